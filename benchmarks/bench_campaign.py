@@ -4,7 +4,7 @@ A 1000-run paired campaign (PID and the proposed controller, 500 uncertain plant
 N = 4 modes, the random-disturbance step, 20 s) runs
 
 1. serially in this process (the baseline), then
-2. on :class:`studies.executors.LocalExecutor` over this machine's cores,
+2. on :class:`studies.run.executors.LocalExecutor` over this machine's cores,
 
 and the script prints runs per second, the speed-up, the parallel efficiency
 ``speed-up / workers`` and whether both gave the same bits. It also prints the cost of
@@ -31,10 +31,10 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 
-from studies.campaign import (Campaign, ControllerSpec, ParameterRange, plan_jobs, run_campaign,  # noqa: E402
+from studies.experiment.campaign import (Campaign, ControllerSpec, ParameterRange, plan_jobs, run_campaign,  # noqa: E402
                              run_chunk)
-from studies.executors import LocalExecutor, SerialExecutor, default_workers  # noqa: E402
-from studies.store import ResultStore, rows_equal  # noqa: E402
+from studies.run.executors import LocalExecutor, SerialExecutor, default_workers  # noqa: E402
+from studies.run.store import ResultStore, rows_equal  # noqa: E402
 
 PARAMETERS = (ParameterRange(name="C_a", low=0.6, high=1.0), ParameterRange(name="C_d", low=0.6, high=1.0),
               ParameterRange(name="EI", low=1.2e6, high=1.8e6, scale="log"),
@@ -53,7 +53,7 @@ def _warm(_):
     import torch  # noqa: F401  (imported by the proposed controller on first use: ~2 s)
 
     import controllers.proposed  # noqa: F401
-    import studies.campaign  # noqa: F401
+    import studies.experiment.campaign  # noqa: F401
 
     time.sleep(0.3)  # keep this worker busy so the next warm-up item goes to another one
     return os.getpid()

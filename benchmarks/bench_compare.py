@@ -37,9 +37,9 @@ def main(argv=None) -> int:
     import numpy as np
 
     from studies.cli import main as crane
-    from studies.runner import available_controllers, run_study
-    from studies.scenarios import PAPER_CONDITIONS, get_scenario
-    from studies.simulation import closed_loop
+    from studies.run.study import available_controllers, run_study
+    from studies.experiment.scenarios import PAPER_CONDITIONS, get_scenario
+    from studies.run.simulation import closed_loop
 
     controllers = [c for c in available_controllers() if c != "nmpc"]
     print(f"cores available: {os.cpu_count()}; controllers: {', '.join(controllers)}")

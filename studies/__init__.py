@@ -9,16 +9,16 @@ The public API of the comparison (issue 5)::
 Importing this package imports neither torch nor matplotlib nor pandas (they load when used).
 """
 
-from .audit import AuditReport, AuditTolerances, audit_report, consistency_checks, measured_from_runs
-from .disturbances import DISTURBANCES, Disturbance
-from .figures import plot_runs, plot_study
+from .analysis.audit import AuditReport, AuditTolerances, audit_report, consistency_checks, measured_from_runs
+from .experiment.disturbances import DISTURBANCES, Disturbance
+from .report.figures import plot_runs, plot_study
 from .metrics import METRICS, evaluate
-from .references import Quintic, Step, TargetSwitching
+from .experiment.references import Quintic, Step, TargetSwitching
 from .result import Result
-from .runner import ControllerSpec, StudyResult, available_controllers, load_study, run_study
-from .scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario, plant_for
-from .simulation import closed_loop
-from .tables import comparison_table, summarize, to_latex, to_markdown, write_tables
+from .run.study import ControllerSpec, StudyResult, available_controllers, load_study, run_study
+from .experiment.scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario, plant_for
+from .run.simulation import closed_loop
+from .analysis.tables import comparison_table, summarize, to_latex, to_markdown, write_tables
 
 __all__ = [
     "Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "plant_for", "Step", "Quintic",

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from studies.references import Quintic
+from studies.experiment.references import Quintic
 
 DT = 0.1
 

@@ -6,7 +6,7 @@ import math
 import pandas as pd
 import pytest
 
-from studies import audit as A
+from studies.analysis import audit as A
 
 
 def rows_by_id(rows):

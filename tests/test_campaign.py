@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 
-import studies.simulation
-from studies.campaign import (Campaign, ControllerSpec, ParameterRange, build_gains, plan_jobs, run_chunk,
+import studies.run.simulation
+from studies.experiment.campaign import (Campaign, ControllerSpec, ParameterRange, build_gains, plan_jobs, run_chunk,
                               run_seed)
-from studies.disturbances import noise_rng
+from studies.experiment.disturbances import noise_rng
 
 
 def _campaign(**kw):
@@ -64,7 +64,7 @@ def test_pairing_every_controller_sees_identical_draws_and_disturbances(rows):
     # The forcing of draw d is the random scenario's noise drawn from the run seed, recomputed
     # independently here from the disturbance's generator: the digest must match.
     sc = c.scenario("random")
-    from studies.campaign import _digest
+    from studies.experiment.campaign import _digest
 
     for d in (0, 4):
         seed = by["pid", d]["seed"]
@@ -80,14 +80,14 @@ def test_drawn_parameters_reach_the_plant(rows):
     r = next(x for x in rs if x["controller"] == "pid" and x["draw"] == 2)
     sc = c.scenario("random")
     params = dataclasses.replace(sc.plant, C_a=r["p_C_a"], EI=r["p_EI"])
-    from studies.campaign import _scenario_setup
-    from studies.store import canonical_json
+    from studies.experiment.campaign import _scenario_setup
+    from studies.run.store import canonical_json
 
     plant = _scenario_setup(canonical_json(c.to_config()), "random")[3]
     ctrl = c.controller("pid").build(design_params=sc.plant, dt=0.1, u_min=-200, u_max=200)
     from studies.metrics import mse
 
-    res = studies.simulation.closed_loop(plant, ctrl, reference=sc.reference_array(),
+    res = studies.run.simulation.closed_loop(plant, ctrl, reference=sc.reference_array(),
                                          forcing=sc.forcing([r["seed"]], 3), seeds=[r["seed"]],
                                          throw=False, params=[params])[0]
     assert mse(res) == pytest.approx(r["mse"], rel=1e-12)
@@ -98,14 +98,14 @@ def test_drawn_parameters_reach_the_plant(rows):
 def test_failing_run_is_a_recorded_row_not_the_end(monkeypatch, rows):
     c, good = rows
     bad_seed = c.run_seeds()[1]
-    real = studies.simulation.closed_loop
+    real = studies.run.simulation.closed_loop
 
     def flaky(plant, controller, **kw):
         if bad_seed in kw["seeds"]:
             raise RuntimeError("solver failed (test)")
         return real(plant, controller, **kw)
 
-    monkeypatch.setattr(studies.simulation, "closed_loop", flaky)
+    monkeypatch.setattr(studies.run.simulation, "closed_loop", flaky)
     rs = run_chunk(plan_jobs(c, [0])[0])  # draws 0..2, pid then proposed
     assert [(r["controller"], r["draw"]) for r in rs] == [(k, d) for k in ("pid", "proposed") for d in (0, 1, 2)]
     ref = {(r["controller"], r["draw"]): r for r in good}
@@ -185,8 +185,8 @@ def test_figures_one_box_per_controller_and_campaign_in_title(rows):
     matplotlib.use("Agg")
     import pandas as pd
 
-    from studies.campaign_figures import comparison_figure, distribution_figure
-    from studies.statistics import compare_controllers
+    from studies.report.campaign_figures import comparison_figure, distribution_figure
+    from studies.analysis.statistics import compare_controllers
 
     c, rs = rows
     table = pd.DataFrame(rs).assign(campaign=c.name, config_hash=c.config_hash)
@@ -201,14 +201,14 @@ def test_figures_one_box_per_controller_and_campaign_in_title(rows):
 
 def test_diverged_run_keeps_its_reason_and_gets_nan_metrics(monkeypatch, rows):
     c, _ = rows
-    real = studies.simulation.closed_loop
+    real = studies.run.simulation.closed_loop
     reason = "simulation diverged at t = 1.2000 s: state q1 = 1e+03 left the envelope |q1| <= 100"
 
     def diverge_second(plant, controller, **kw):
         out = real(plant, controller, **kw)
         return [dataclasses.replace(r, status=reason) if i == 1 else r for i, r in enumerate(out)]
 
-    monkeypatch.setattr(studies.simulation, "closed_loop", diverge_second)
+    monkeypatch.setattr(studies.run.simulation, "closed_loop", diverge_second)
     rs = run_chunk(plan_jobs(c, [1])[0])  # draws 3..5
     bad = [r for r in rs if r["draw"] == 4]
     assert [r["status"] for r in bad] == [reason, reason]

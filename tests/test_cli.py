@@ -4,8 +4,8 @@ import pandas as pd
 import pytest
 
 from studies.cli import build_parser, main
-from studies.commands import QUICK_SCENARIOS
-from studies.runner import available_controllers
+from studies.cli.commands import QUICK_SCENARIOS
+from studies.run.study import available_controllers
 
 
 @pytest.fixture(scope="module")

@@ -169,7 +169,7 @@ def test_acceleration_estimate_closed_form():
 @pytest.fixture(scope="module")
 def smooth_runs(plant):
     """One 20 s run of every controller on the smooth reference, no disturbance (computed once)."""
-    from studies.simulation import closed_loop
+    from studies.run.simulation import closed_loop
 
     ref = quintic_reference()
     return {n: closed_loop(plant, make_controller(n), reference=ref, seeds=0, throw=False)[0]

@@ -35,7 +35,7 @@ def site(tmp_path_factory):
 
 
 def test_site_builds_without_warnings(site):
-    from studies.docs_cli import WARNINGS_FILE
+    from studies.cli.docs import WARNINGS_FILE
 
     status, out = site
     warnings = (out / WARNINGS_FILE).read_text()
@@ -124,7 +124,7 @@ def test_study_configuration_rejects_bad_input(tmp_path):
 
 
 def test_both_profiles_are_valid_without_running_them():
-    from studies.studyfile import load_study
+    from studies.experiment.studyfile import load_study
 
     for profile in ("fast", "full"):
         cfg = crane_docs.load_study_config(profile=profile)

@@ -4,9 +4,9 @@ import operator
 
 import pytest
 
-from studies.campaign import Campaign, ControllerSpec, ParameterRange, plan_jobs, run_campaign, run_chunk
-from studies.executors import DaskExecutor, LocalExecutor, SerialExecutor, make_executor
-from studies.store import ResultStore, rows_equal
+from studies.experiment.campaign import Campaign, ControllerSpec, ParameterRange, plan_jobs, run_campaign, run_chunk
+from studies.run.executors import DaskExecutor, LocalExecutor, SerialExecutor, make_executor
+from studies.run.store import ResultStore, rows_equal
 
 
 def _campaign():

@@ -14,7 +14,7 @@ import pytest
 from controllers.nmpc import FALLBACK_CODES, NmpcController, NmpcOptions
 from ocp_crane import CraneParams
 from ocp_crane.ocp import SolverOptions
-from studies.simulation import closed_loop
+from studies.run.simulation import closed_loop
 from helpers import quintic_reference, settling_time
 
 DT = 0.1

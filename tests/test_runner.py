@@ -7,8 +7,8 @@ import pytest
 
 from controllers.base import Controller, ControllerError
 from studies.metrics import METRICS
-from studies.runner import ControllerSpec, load_study, run_study
-from studies.scenarios import SCENARIOS
+from studies.run.study import ControllerSpec, load_study, run_study
+from studies.experiment.scenarios import SCENARIOS
 
 
 class PD(Controller):

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from ocp_crane import CraneParams
-from studies.disturbances import DISTURBANCES, Disturbance, noise_rng
-from studies.references import Quintic, Step, TargetSwitching
-from studies.scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario, plant_for
-from studies.simulation import closed_loop
+from studies.experiment.disturbances import DISTURBANCES, Disturbance, noise_rng
+from studies.experiment.references import Quintic, Step, TargetSwitching
+from studies.experiment.scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario, plant_for
+from studies.run.simulation import closed_loop
 
 
 def test_named_scenarios_are_versioned_and_cover_the_paper():

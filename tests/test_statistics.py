@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from studies.statistics import (PAPER_CLAIMS, Claim, bootstrap_ci, compare_controllers, evaluate_claims,
+from studies.analysis.statistics import (PAPER_CLAIMS, Claim, bootstrap_ci, compare_controllers, evaluate_claims,
                                 paired_comparison, wilcoxon_pvalue)
 
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from studies.campaign import Campaign, ControllerSpec, ParameterRange, run_campaign
-from studies.executors import SerialExecutor
-from studies.store import ResultStore, StoreError, config_hash, provenance, rows_equal
+from studies.experiment.campaign import Campaign, ControllerSpec, ParameterRange, run_campaign
+from studies.run.executors import SerialExecutor
+from studies.run.store import ResultStore, StoreError, config_hash, provenance, rows_equal
 
 CONFIG = {"name": "s", "draws": 3, "nested": {"b": 1, "a": [1.5, 2]}}
 
@@ -76,9 +76,9 @@ _CHILD = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, {tests!r})
     from test_store import _campaign
-    from studies.campaign import run_campaign
-    from studies.executors import SerialExecutor
-    from studies.store import ResultStore
+    from studies.experiment.campaign import run_campaign
+    from studies.run.executors import SerialExecutor
+    from studies.run.store import ResultStore
 
     class SlowSerial(SerialExecutor):
         # a slow worker: the parent kills this process while chunks remain

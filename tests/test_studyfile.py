@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from studies.cli import main
-from studies.studyfile import StudyFileError, load_study
+from studies.experiment.studyfile import StudyFileError, load_study
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
 
@@ -150,15 +150,15 @@ def test_check_validates_and_runs_nothing(tmp_path, capsys):
 def test_a_dead_worker_is_one_line_and_keeps_the_stored_chunks(tmp_path, capsys, monkeypatch):
     from concurrent.futures.process import BrokenProcessPool
 
-    import studies.executors
+    import studies.run.executors
 
-    class DiesAfterOne(studies.executors.SerialExecutor):
+    class DiesAfterOne(studies.run.executors.SerialExecutor):
         def map_unordered(self, fn, items):
             items = list(items)
             yield 0, fn(items[0])
             raise BrokenProcessPool("A process in the process pool was terminated abruptly")
 
-    monkeypatch.setattr(studies.executors, "make_executor", lambda *a, **k: DiesAfterOne())
+    monkeypatch.setattr(studies.run.executors, "make_executor", lambda *a, **k: DiesAfterOne())
     (tmp_path / "good.toml").write_text(GOOD)
     assert main(["study", str(tmp_path / "good.toml"), "--quiet", "--no-figures"]) == 1
     err = capsys.readouterr().err.strip()

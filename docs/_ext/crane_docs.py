@@ -65,10 +65,10 @@ class StudyConfig:
         Registered controller names (:data:`controllers.CONTROLLER_NAMES`), or
         ``"example_pd"``, the worked example of the Controllers page.
     scenarios : tuple of str
-        Names of ready-made scenarios (:func:`studies.scenarios.get_scenario`), e.g. ``"low-v1"``.
+        Names of ready-made scenarios (:func:`studies.experiment.scenarios.get_scenario`), e.g. ``"low-v1"``.
     n_seeds : int
         Runs per (scenario, controller), >= 1; their seeds are the scenario's
-        :meth:`~studies.scenarios.Scenario.run_seeds`.
+        :meth:`~studies.experiment.scenarios.Scenario.run_seeds`.
     gains : dict of str to dict
         Per controller, overrides of the fields of its gains dataclass.
     metrics : tuple of str
@@ -96,8 +96,8 @@ class StudyConfig:
 
     def __post_init__(self):
         from studies.metrics import METRICS
-        from studies.scenarios import get_scenario
-        from studies.tables import TABLE_METRICS
+        from studies.experiment.scenarios import get_scenario
+        from studies.analysis.tables import TABLE_METRICS
 
         if self.profile not in PROFILES:
             raise ValueError(f"StudyConfig.profile = {self.profile!r} is not allowed: must be one of {PROFILES}")
@@ -146,7 +146,7 @@ def _hash(data) -> str:
 
 
 def _controller_names() -> tuple:
-    from studies.runner import available_controllers
+    from studies.run.study import available_controllers
 
     return tuple(available_controllers()) + ("example_pd",)
 
@@ -199,9 +199,9 @@ def load_study_config(path=None, profile: str = "fast") -> StudyConfig:
 
 # -- controllers ----------------------------------------------------------------------
 def _controller_specs(cfg: StudyConfig) -> list:
-    """One :class:`studies.runner.ControllerSpec` per configured controller, gains applied."""
-    from studies.campaign import build_gains
-    from studies.runner import ControllerSpec, controller_spec
+    """One :class:`studies.run.study.ControllerSpec` per configured controller, gains applied."""
+    from studies.experiment.campaign import build_gains
+    from studies.run.study import ControllerSpec, controller_spec
 
     specs = []
     for name in cfg.controllers:
@@ -255,7 +255,7 @@ def _git_commit() -> str:
 
 
 def _provenance(extra: dict, versions: dict | None = None) -> str:
-    from studies.runner import package_versions
+    from studies.run.study import package_versions
 
     versions = versions or package_versions()
     lines = [f"- **{k}**: {v}" for k, v in extra.items()]
@@ -295,15 +295,15 @@ def _fmt_gain(v) -> str:
 
 # -- the comparison page ------------------------------------------------------------
 def run_comparison(cfg: StudyConfig):
-    """Run the study of ``cfg`` with :func:`studies.runner.run_study`.
+    """Run the study of ``cfg`` with :func:`studies.run.study.run_study`.
 
     Returns
     -------
-    study : studies.runner.StudyResult
+    study : studies.run.study.StudyResult
     seconds : float
         Wall time [s].
     """
-    from studies.runner import run_study
+    from studies.run.study import run_study
 
     start = time.perf_counter()
     study = run_study(_controller_specs(cfg), list(cfg.scenarios), n_seeds=cfg.n_seeds, progress=False)
@@ -318,7 +318,7 @@ def render_comparison(cfg: StudyConfig, outdir, study=None) -> str:
     cfg : StudyConfig
     outdir : str or Path
         Folder for ``comparison.md`` and ``figures/<scenario>.png`` (created if missing).
-    study : studies.runner.StudyResult, optional
+    study : studies.run.study.StudyResult, optional
         Already-run results of ``cfg`` (default: run them here).
 
     Returns
@@ -326,9 +326,9 @@ def render_comparison(cfg: StudyConfig, outdir, study=None) -> str:
     str
         The Markdown of the page (also written to ``outdir / "comparison.md"``).
     """
-    from studies.figures import plot_study
-    from studies.scenarios import get_scenario
-    from studies.tables import comparison_table, to_markdown
+    from studies.report.figures import plot_study
+    from studies.experiment.scenarios import get_scenario
+    from studies.analysis.tables import comparison_table, to_markdown
 
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
@@ -348,9 +348,9 @@ def render_comparison(cfg: StudyConfig, outdir, study=None) -> str:
         extra["simulation time"] = f"{seconds:.1f} s on this machine"
     md = [f"# Controller comparison ({cfg.profile} profile)\n",
           "Every controller of the study configuration on the paper's conditions, run by "
-          "{func}`studies.runner.run_study`; tables by {func}`studies.tables.comparison_table`, "
-          "figures by {func}`studies.figures.plot_study`. Each scenario is a versioned "
-          "{mod}`studies.scenarios` scenario and each column a metric of {mod}`studies.metrics` "
+          "{func}`studies.run.study.run_study`; tables by {func}`studies.analysis.tables.comparison_table`, "
+          "figures by {func}`studies.report.figures.plot_study`. Each scenario is a versioned "
+          "{mod}`studies.experiment.scenarios` scenario and each column a metric of {mod}`studies.metrics` "
           "(window and unit in {doc}`../scenarios_metrics`). Values are means over "
           f"{cfg.n_seeds} run(s) per cell (*runs ok* counts the runs that reached their end); "
           "∞ means the run never settled, — that the value is undefined.\n",
@@ -391,7 +391,7 @@ def render_audit(cfg: StudyConfig, outdir, study=None) -> str:
     ----------
     cfg : StudyConfig
     outdir : str or Path
-    study : studies.runner.StudyResult, optional
+    study : studies.run.study.StudyResult, optional
         A study whose runs include the audit scenario and the audited controllers
         (reused instead of running them again).
 
@@ -400,9 +400,9 @@ def render_audit(cfg: StudyConfig, outdir, study=None) -> str:
     str
         The Markdown of the page.
     """
-    from studies.audit import AUDIT_CONTROLLERS, audit_report, measured_from_runs
-    from studies.runner import available_controllers, run_study
-    from studies.scenarios import get_scenario
+    from studies.analysis.audit import AUDIT_CONTROLLERS, audit_report, measured_from_runs
+    from studies.run.study import available_controllers, run_study
+    from studies.experiment.scenarios import get_scenario
 
     sc = get_scenario(cfg.audit_scenario)
     wanted = [c for c in AUDIT_CONTROLLERS if c in available_controllers()]
@@ -413,7 +413,7 @@ def render_audit(cfg: StudyConfig, outdir, study=None) -> str:
     report = audit_report(measured_from_runs(runs, sc.name), sc.name)
     body = report.to_markdown().split("\n", 1)[1]  # our own title
     text = ("# The paper audit\n\nThe paper's comparison table and claims (SPEC §5), checked for "
-            "internal consistency and against our measured values by {func}`studies.audit.audit_report`. "
+            "internal consistency and against our measured values by {func}`studies.analysis.audit.audit_report`. "
             f"Measured on `{sc.name}` ({sc.description}) with every audited controller at its "
             f"default gains, {cfg.n_seeds} run(s) each; the paper names no scenario for its table.\n\n"
             + _provenance({"scenario": f"`{sc.name}`", "controllers": ", ".join(wanted),
@@ -427,7 +427,7 @@ def render_audit(cfg: StudyConfig, outdir, study=None) -> str:
 
 
 def _read_store_csv(path: Path):
-    """A table written by :meth:`studies.store.ResultStore.write_table` (``#`` header lines)."""
+    """A table written by :meth:`studies.run.store.ResultStore.write_table` (``#`` header lines)."""
     import pandas as pd
 
     lines = Path(path).read_text().splitlines()
@@ -447,7 +447,7 @@ def render_campaign(study_file, outdir) -> str:
     Parameters
     ----------
     study_file : str or Path
-        A study file (:func:`studies.studyfile.load_study`).
+        A study file (:func:`studies.experiment.studyfile.load_study`).
     outdir : str or Path
 
     Returns
@@ -455,13 +455,13 @@ def render_campaign(study_file, outdir) -> str:
     str
         The Markdown of the page.
     """
-    from studies.campaign_cli import run_study
-    from studies.store import provenance
-    from studies.studyfile import load_study
+    from studies.cli.study import run_study
+    from studies.run.store import provenance
+    from studies.experiment.studyfile import load_study
 
     import shutil
 
-    from studies.store import code_version
+    from studies.run.store import code_version
 
     study = load_study(study_file)
     c = study.campaign
@@ -494,7 +494,7 @@ def render_campaign(study_file, outdir) -> str:
           f"{c.draws} uncertain plants per (scenario, controller), drawn by Latin hypercube sampling "
           f"over {ranges}, the same draws and disturbance seeds for every controller (paired). "
           f"Controllers design with the {c.design} plant. Statistics by "
-          "{func}`studies.statistics.compare_controllers`: each controller against the baseline "
+          "{func}`studies.analysis.statistics.compare_controllers`: each controller against the baseline "
           f"`{st.baseline}` on the same draws, {100 * st.confidence:g} % {st.method} bootstrap "
           f"confidence intervals ({st.resamples} resamples) and a Wilcoxon signed-rank p-value.\n",
           _provenance({"campaign hash": f"`{c.config_hash}`", "study file": f"`{Path(study_file).name}`",
@@ -588,8 +588,8 @@ def render_controllers(outdir) -> str:
 def _render_sign_convention(outdir: Path) -> str:
     from controllers import make_controller
     from studies.metrics import METRICS
-    from studies.scenarios import get_scenario
-    from studies.simulation import closed_loop
+    from studies.experiment.scenarios import get_scenario
+    from studies.run.simulation import closed_loop
 
     rows = []
     for sc_name in ("none-v1", "low-v1"):
@@ -626,7 +626,7 @@ def render_definitions(outdir) -> None:
     import inspect
 
     from studies.metrics import METRICS
-    from studies.scenarios import SCENARIOS
+    from studies.experiment.scenarios import SCENARIOS
 
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)

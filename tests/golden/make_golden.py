@@ -47,7 +47,7 @@ def study_rows():
 
 
 def example_hashes():
-    from studies.studyfile import load_study
+    from studies.experiment.studyfile import load_study
 
     return {p.name: load_study(p).campaign.config_hash for p in sorted((ROOT / "examples").glob("*.toml"))}
 

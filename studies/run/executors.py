@@ -2,7 +2,7 @@
 
 An executor maps a pure, picklable, module-level function over work items and yields
 ``(index, result)`` pairs *as they complete*, so the caller can store each result at once.
-The work items of a campaign are chunks (a batch of runs each, :mod:`studies.campaign`);
+The work items of a campaign are chunks (a batch of runs each, :mod:`studies.experiment.campaign`);
 a chunk is the unit of scheduling, of storage and of resume, and its content does not
 depend on the executor, so every executor gives the same bits.
 

@@ -10,7 +10,7 @@ from controllers.base import Controller
 from ocp_crane import Plant, SimulationDiverged
 from ocp_crane.model import RUNTIME_PARAMETERS
 
-from .result import Result
+from ..result import Result
 
 __all__ = ["closed_loop"]
 

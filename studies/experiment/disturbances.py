@@ -106,7 +106,7 @@ class Disturbance:
         return self.noise_std * noise_rng(seed).standard_normal(n_periods)
 
     def forcing(self, n_periods: int, *, seeds, n_sines: int) -> np.ndarray:
-        """Forcing coefficients for :func:`studies.simulation.closed_loop`.
+        """Forcing coefficients for :func:`studies.run.simulation.closed_loop`.
 
         Parameters
         ----------

@@ -18,7 +18,7 @@ _EXPENSIVE = ("nmpc",)
 
 # -- argument types: a bad value gives one line naming what is allowed -------------
 def _controller_name(text: str) -> str:
-    from .runner import available_controllers
+    from ..run.study import available_controllers
 
     allowed = available_controllers()
     if text not in allowed:
@@ -27,7 +27,7 @@ def _controller_name(text: str) -> str:
 
 
 def _scenario_name(text: str) -> str:
-    from .scenarios import get_scenario
+    from ..experiment.scenarios import get_scenario
 
     try:
         return get_scenario(text).name
@@ -62,14 +62,14 @@ def _float_above(lo: float, *, strict: bool):
 
 
 def _scenarios_help() -> str:
-    from .scenarios import SCENARIOS
+    from ..experiment.scenarios import SCENARIOS
 
     return "; ".join(f"{n}: {s.description}" for n, s in SCENARIOS.items())
 
 
 def add_commands(sub) -> None:
     """Register ``compare``, ``simulate`` and ``audit`` on the ``crane`` subparsers."""
-    from .scenarios import PAPER_CONDITIONS
+    from ..experiment.scenarios import PAPER_CONDITIONS
 
     fmt = argparse.RawDescriptionHelpFormatter
     p = sub.add_parser(
@@ -153,7 +153,7 @@ def _add_common(p):
 def _scenarios(names, entry, model=None):
     from dataclasses import replace
 
-    from .scenarios import get_scenario
+    from ..experiment.scenarios import get_scenario
 
     out = []
     for n in names:
@@ -167,10 +167,10 @@ def _scenarios(names, entry, model=None):
 
 
 def _cmd_compare(args) -> int:
-    from .figures import plot_study
-    from .runner import available_controllers, run_study
-    from .scenarios import PAPER_CONDITIONS
-    from .tables import comparison_table, to_markdown, write_tables
+    from ..report.figures import plot_study
+    from ..run.study import available_controllers, run_study
+    from ..experiment.scenarios import PAPER_CONDITIONS
+    from ..analysis.tables import comparison_table, to_markdown, write_tables
 
     start = time.perf_counter()
     controllers = args.controllers or [c for c in available_controllers()
@@ -204,10 +204,10 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from .figures import plot_runs
-    from .metrics import METRICS
-    from .runner import run_study
-    from .tables import format_value
+    from ..report.figures import plot_runs
+    from ..metrics import METRICS
+    from ..run.study import run_study
+    from ..analysis.tables import format_value
 
     sc = _scenarios([args.scenario], args.entry, args.model)[0]
     study = run_study([args.controller], [sc], n_seeds=args.seed_index + 1, progress=False)
@@ -238,8 +238,8 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_audit(args) -> int:
-    from .audit import AUDIT_CONTROLLERS, AuditTolerances, audit_report, measured_from_runs, printed_sign_spec
-    from .runner import available_controllers, run_study
+    from ..analysis.audit import AUDIT_CONTROLLERS, AuditTolerances, audit_report, measured_from_runs, printed_sign_spec
+    from ..run.study import available_controllers, run_study
 
     controllers = [c for c in AUDIT_CONTROLLERS if c in available_controllers()]
     printed = printed_sign_spec()

@@ -68,7 +68,7 @@ def _cmd_model(args) -> int:
 
 # Modules that add subcommands: each has ``add_commands(subparsers)``. Keeping them apart
 # lets each command live beside the code it drives.
-_COMMAND_MODULES = ("studies.commands", "studies.campaign_cli", "studies.docs_cli")
+_COMMAND_MODULES = ("studies.cli.commands", "studies.cli.study", "studies.cli.docs")
 
 
 def build_parser() -> argparse.ArgumentParser:

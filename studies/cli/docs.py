@@ -8,7 +8,7 @@ from pathlib import Path
 __all__ = ["add_commands", "build_docs", "DOCS_DIR", "PROFILES", "WARNINGS_FILE"]
 
 #: The Sphinx source folder of a checkout (``docs/`` beside the packages).
-DOCS_DIR = Path(__file__).resolve().parent.parent / "docs"
+DOCS_DIR = Path(__file__).resolve().parents[2] / "docs"
 #: Results profiles: ``fast`` (CI, seconds of simulation) and ``full`` (a release).
 PROFILES = ("fast", "full")
 #: File in the output folder that receives Sphinx's warnings and errors (empty: a clean build).

@@ -1,6 +1,6 @@
 """``crane study CONFIG.toml``: run a campaign from a study file, resumably.
 
-The file is validated whole first (:func:`studies.studyfile.load_study`): a bad file is
+The file is validated whole first (:func:`studies.experiment.studyfile.load_study`): a bad file is
 one line on stderr and exit status 2, and nothing runs. Then the chunks that the output
 folder does not hold yet run on the chosen executor, each stored as it completes; an
 interrupted campaign (Ctrl-C, a kill, a crash) is resumed by running the same command
@@ -27,7 +27,7 @@ __all__ = ["add_commands", "run_study"]
 
 def add_commands(subparsers) -> None:
     """Add ``study`` to the ``crane`` subcommands."""
-    from .executors import EXECUTOR_KINDS
+    from ..run.executors import EXECUTOR_KINDS
 
     p = subparsers.add_parser(
         "study", help="run a paired uncertainty campaign described in a TOML study file",
@@ -51,7 +51,7 @@ def _err(msg: str) -> int:
 
 
 def _cmd_study(args) -> int:
-    from .studyfile import StudyFileError, load_study
+    from ..experiment.studyfile import StudyFileError, load_study
 
     try:
         study = load_study(args.config)
@@ -79,7 +79,7 @@ def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
 
     Parameters
     ----------
-    study : studies.studyfile.Study
+    study : studies.experiment.studyfile.Study
     figures : bool
         Write the figures.
     quiet : bool
@@ -93,10 +93,10 @@ def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
     """
     from concurrent.futures.process import BrokenProcessPool
 
-    from .campaign import run_campaign
-    from .executors import make_executor
-    from .statistics import compare_controllers, evaluate_claims
-    from .store import ResultStore, StoreError
+    from ..experiment.campaign import run_campaign
+    from ..run.executors import make_executor
+    from ..analysis.statistics import compare_controllers, evaluate_claims
+    from ..run.store import ResultStore, StoreError
 
     c = study.campaign
     try:
@@ -152,7 +152,7 @@ def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
                       f"{100 * r.confidence:.0f} % CI [{100 * r.reduction_low:.1f}, {100 * r.reduction_high:.1f}] %)")
         _print_comparisons(comparisons)
     if figures:
-        from .campaign_figures import save_figures
+        from ..report.campaign_figures import save_figures
 
         save_figures(runs, comparisons, study.output / "figures", metrics=list(c.metrics))
     print(f"wrote {study.output}/runs.csv" + (", statistics.csv" if comparisons is not None else "")

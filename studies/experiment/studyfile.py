@@ -13,7 +13,7 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     name = "paper-uncertainty"       # campaign name
     seed = 2024                      # campaign seed (LHS and every run seed)
     draws = 200                      # uncertain plants per (scenario, controller)
-    scenarios = ["random", "low"]    # studies.scenarios names
+    scenarios = ["random", "low"]    # studies.experiment.scenarios names
     metrics = ["mse", "max_error"]   # studies.metrics names (default: a standard set)
     output = "out/paper"             # output folder, relative to this file
     chunk_size = 50                  # draws per chunk (batch, storage and resume unit)
@@ -65,8 +65,8 @@ from ocp_crane import CraneParams
 
 from .campaign import (DEFAULT_METRICS, DESIGN_MODES, INTEGRATORS, UNCERTAIN_PARAMETERS, Campaign, ControllerSpec,
                        ParameterRange, build_gains, check_metrics)
-from .executors import EXECUTOR_KINDS
-from .statistics import BOOTSTRAP_METHODS, PAPER_CLAIMS, Claim
+from ..run.executors import EXECUTOR_KINDS
+from ..analysis.statistics import BOOTSTRAP_METHODS, PAPER_CLAIMS, Claim
 
 __all__ = ["Study", "StudyFileError", "load_study", "parse_study", "ExecutorSettings",
            "StatisticsSettings"]
@@ -78,7 +78,7 @@ class StudyFileError(ValueError):
 
 @dataclass(frozen=True, kw_only=True)
 class ExecutorSettings:
-    """Where a study runs (:func:`studies.executors.make_executor` arguments)."""
+    """Where a study runs (:func:`studies.run.executors.make_executor` arguments)."""
 
     kind: str = "local"
     workers: int | None = None
@@ -87,7 +87,7 @@ class ExecutorSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class StatisticsSettings:
-    """How a study's results are compared (:func:`studies.statistics.compare_controllers`)."""
+    """How a study's results are compared (:func:`studies.analysis.statistics.compare_controllers`)."""
 
     baseline: str
     confidence: float = 0.95
@@ -103,7 +103,7 @@ class Study:
 
     Attributes
     ----------
-    campaign : studies.campaign.Campaign
+    campaign : studies.experiment.campaign.Campaign
         What is simulated.
     output : pathlib.Path
         Output folder.

@@ -83,7 +83,7 @@ def code_version() -> str:
     """``git rev-parse HEAD`` of the source tree (``-dirty`` if modified), else the package version."""
     global _CODE_VERSION
     if _CODE_VERSION is None:
-        root = Path(__file__).resolve().parent.parent
+        root = Path(__file__).resolve().parents[2]
         rev = _git_revision(root) if (root / ".git").exists() else None
         if rev is None:
             try:

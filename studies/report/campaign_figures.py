@@ -1,7 +1,7 @@
 """Figures of a campaign: metric distributions per controller, paired ratios with CIs.
 
 Both functions take the tables written by ``crane study`` (the per-run table and the
-comparison table of :func:`studies.statistics.compare_controllers`) and return a
+comparison table of :func:`studies.analysis.statistics.compare_controllers`) and return a
 ``matplotlib`` figure whose title names the campaign and its configuration hash.
 """
 
@@ -73,12 +73,12 @@ def comparison_figure(comparisons, *, scenario: str | None = None, tag: str = ""
     """Ratio of means ``controller / baseline`` with its CI, per metric and controller (log axis).
 
     A ratio below 1 means the controller has the lower metric; the interval is the paired
-    bootstrap interval of :func:`studies.statistics.paired_comparison`.
+    bootstrap interval of :func:`studies.analysis.statistics.paired_comparison`.
 
     Parameters
     ----------
     comparisons : pandas.DataFrame
-        Rows of :func:`studies.statistics.compare_controllers`.
+        Rows of :func:`studies.analysis.statistics.compare_controllers`.
     scenario : str, optional
         Only this scenario.
     tag : str

@@ -312,14 +312,14 @@ def audit_claims(measured: dict, tolerances: AuditTolerances | None = None) -> l
 
 
 def printed_sign_spec():
-    """A :class:`~studies.runner.ControllerSpec` for the proposed law with the printed sign.
+    """A :class:`~studies.run.study.ControllerSpec` for the proposed law with the printed sign.
 
     Returns
     -------
     ControllerSpec or None
         ``None`` when the proposed controller (or its ``sign_convention`` option) is not available.
     """
-    from .runner import ControllerSpec, available_controllers
+    from ..run.study import ControllerSpec, available_controllers
 
     if "proposed" not in available_controllers():
         return None
@@ -343,7 +343,7 @@ def measured_from_runs(runs, scenario: str) -> dict:
     Parameters
     ----------
     runs : pandas.DataFrame
-        The run table of a study (:class:`~studies.runner.StudyResult`).
+        The run table of a study (:class:`~studies.run.study.StudyResult`).
     scenario : str
         Versioned scenario name.
 

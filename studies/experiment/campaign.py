@@ -10,13 +10,13 @@ uncertain plants. Draw ``i`` fixes
   noise (and the controllers' initial state and the sensor noise),
 
 and *not* the controller, so run ``i`` of every controller sees the same plant and the same
-disturbance realization (the paired design that :mod:`studies.statistics` relies on). The
+disturbance realization (the paired design that :mod:`studies.analysis.statistics` relies on). The
 controllers design with the scenario's nominal parameters unless ``design = "drawn"``.
 
 The runs are cut into chunks of at most ``chunk_size`` draws of one scenario, run by every
-controller (one batched :func:`~studies.simulation.closed_loop` call per controller): a
+controller (one batched :func:`~studies.run.simulation.closed_loop` call per controller): a
 chunk is the unit of scheduling
-(:mod:`studies.executors`), of storage and of resume (:mod:`studies.store`). The plan is a
+(:mod:`studies.run.executors`), of storage and of resume (:mod:`studies.run.store`). The plan is a
 pure function of the campaign, so every executor computes the same batches and gives the
 same bits. :func:`run_chunk` is the pure, picklable function the executors map.
 
@@ -47,7 +47,7 @@ from scipy.stats import qmc
 from ocp_crane import CraneModel, CraneParams, Plant
 from ocp_crane.model import RUNTIME_PARAMETERS, STRUCTURAL_PARAMETERS, max_frequency
 
-from .store import canonical_json, config_hash
+from ..run.store import canonical_json, config_hash
 
 __all__ = ["ParameterRange", "ControllerSpec", "Campaign", "Chunk", "run_chunk", "DESIGN_MODES",
            "UNCERTAIN_PARAMETERS", "DEFAULT_METRICS", "UNREPRODUCIBLE_METRICS", "check_metrics",
@@ -258,7 +258,7 @@ class Campaign:
     controllers : tuple of ControllerSpec
         At least one; labels unique.
     scenarios : tuple of str
-        Names for :func:`studies.scenarios.get_scenario`; at least one, unique.
+        Names for :func:`studies.experiment.scenarios.get_scenario`; at least one, unique.
     parameters : tuple of ParameterRange
         Uncertain parameters (none: every draw is the nominal plant; only the seeds differ).
     draws : int
@@ -457,7 +457,7 @@ class Campaign:
 
     @property
     def config_hash(self) -> str:
-        """SHA-256 of :meth:`resolved_config` (:func:`studies.store.config_hash`)."""
+        """SHA-256 of :meth:`resolved_config` (:func:`studies.run.store.config_hash`)."""
         return config_hash(self.resolved_config())
 
     @property
@@ -527,7 +527,7 @@ def check_metrics(names) -> tuple:
     ValueError
         For an unknown or unreproducible (timing) metric, listing the allowed ones.
     """
-    from .metrics import METRICS
+    from ..metrics import METRICS
 
     allowed = [m for m in METRICS if m not in UNREPRODUCIBLE_METRICS]
     for n in names:
@@ -538,7 +538,7 @@ def check_metrics(names) -> tuple:
 
 
 def _metric_functions(names):
-    from .metrics import METRICS
+    from ..metrics import METRICS
 
     return {n: METRICS[n] for n in check_metrics(names)}
 
@@ -570,7 +570,7 @@ def run_chunk(job) -> list[dict]:
         ``p_<name>``, digests of the run's parameter vector and forcing (pairing checks),
         and the metrics.
     """
-    from .simulation import closed_loop
+    from ..run.simulation import closed_loop
 
     config_json, index = job
     camp = _campaign(config_json)
@@ -638,9 +638,9 @@ def run_campaign(campaign: Campaign, store, executor, *, progress=None) -> dict:
     Parameters
     ----------
     campaign : Campaign
-    store : studies.store.ResultStore
+    store : studies.run.store.ResultStore
         Opened for this campaign; completed chunks are skipped (resume).
-    executor : studies.executors.Executor
+    executor : studies.run.executors.Executor
     progress : callable, optional
         ``progress(n_done, n_total)`` after every stored chunk.
 

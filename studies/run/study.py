@@ -4,7 +4,7 @@ A study runs every controller on every scenario for ``n_seeds`` seeds. Runs that
 plant structure, controller period, duration, design model, input bounds and sensor noise
 are one batch (the controllers are batch-first): for one controller, the step scenarios
 ``none``, ``low``, ``high`` and ``random`` with all their seeds are a single
-:func:`~studies.simulation.closed_loop` call. Every controller sees the same disturbance
+:func:`~studies.run.simulation.closed_loop` call. Every controller sees the same disturbance
 samples: the noise depends on the run's seed only (:meth:`Scenario.run_seeds`).
 
 The output is a tidy :class:`pandas.DataFrame` (one row per run: controller, scenario,
@@ -31,9 +31,9 @@ import numpy as np
 from controllers.base import Controller, ControllerError
 from ocp_crane import SimulationDiverged
 
-from .metrics import METRICS, evaluate
-from .result import Result
-from .scenarios import Scenario, get_scenario, plant_for, structural_key
+from ..metrics import METRICS, evaluate
+from ..result import Result
+from ..experiment.scenarios import Scenario, get_scenario, plant_for, structural_key
 from .simulation import closed_loop
 
 __all__ = ["ControllerSpec", "controller_spec", "available_controllers", "run_study", "StudyResult",
@@ -278,7 +278,7 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     controllers : sequence of str, ControllerSpec or factory
         See :func:`controller_spec`.
     scenarios : sequence of Scenario or str
-        Scenarios or their names (:func:`~studies.scenarios.get_scenario`).
+        Scenarios or their names (:func:`~studies.experiment.scenarios.get_scenario`).
     n_seeds : int
         Runs per (controller, scenario), >= 1; run ``i`` has seed ``scenario.run_seeds(n)[i]``.
     throw : bool

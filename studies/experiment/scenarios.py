@@ -59,8 +59,8 @@ class Scenario:
         Parameters the model-based controllers design with. ``None``: the plant's (no
         mismatch).
     reference : Reference
-        :class:`~studies.references.Step`, :class:`~studies.references.Quintic` or
-        :class:`~studies.references.TargetSwitching`.
+        :class:`~studies.experiment.references.Step`, :class:`~studies.experiment.references.Quintic` or
+        :class:`~studies.experiment.references.TargetSwitching`.
     disturbance : Disturbance
         The external force and where it enters.
     duration : float
@@ -114,7 +114,7 @@ class Scenario:
         if not isinstance(self.reference, Reference):
             _fail("reference", self.reference, "must be a Step, Quintic or TargetSwitching")
         if not isinstance(self.disturbance, Disturbance):
-            _fail("disturbance", self.disturbance, "must be a studies.disturbances.Disturbance")
+            _fail("disturbance", self.disturbance, "must be a studies.experiment.disturbances.Disturbance")
         for f in ("duration", "dt"):
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):

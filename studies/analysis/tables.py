@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .metrics import METRICS
+from ..metrics import METRICS
 
 __all__ = ["summarize", "comparison_table", "format_value", "to_markdown", "to_latex", "write_tables",
            "TABLE_METRICS"]
@@ -35,7 +35,7 @@ def summarize(runs, metrics: Sequence[str] | None = None):
     Parameters
     ----------
     runs : pandas.DataFrame
-        The run table of :class:`~studies.runner.StudyResult` (``controller``, ``scenario``,
+        The run table of :class:`~studies.run.study.StudyResult` (``controller``, ``scenario``,
         ``status``, metric columns).
     metrics : sequence of str, optional
         Metric columns (default: every metric present).

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-from .result import Result
+from ..result import Result
 
 __all__ = ["plot_runs", "plot_study", "COLORS"]
 
@@ -76,7 +76,7 @@ def plot_study(study, out, *, seed_index: int = 0, scenarios: Sequence[str] | No
 
     Parameters
     ----------
-    study : studies.runner.StudyResult
+    study : studies.run.study.StudyResult
     out : path
         Folder (created).
     seed_index : int
