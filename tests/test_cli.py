@@ -4,7 +4,7 @@ import pandas as pd
 import pytest
 
 from studies.cli import build_parser, main
-from studies.cli.commands import QUICK_SCENARIOS
+from studies.cli.compare import QUICK_SCENARIOS
 from studies.run.study import available_controllers
 
 

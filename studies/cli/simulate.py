@@ -1,0 +1,70 @@
+"""``crane simulate``: one controller on one scenario: metrics, optional plot."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from .common import add_model_option, controller_name, int_at_least, resolve_scenarios, scenario_name, scenarios_help
+
+__all__ = ["add_commands"]
+
+
+def add_commands(sub) -> None:
+    """Register ``simulate`` on the ``crane`` subparsers."""
+    p = sub.add_parser("simulate", help="one controller on one scenario: metrics, optional plot",
+                       description="Simulate one controller on one scenario, print its metrics "
+                                   "(units in the metric names of `crane compare`), optionally plot it.")
+    p.add_argument("--controller", required=True, type=controller_name, metavar="NAME",
+                   help="controller name (pid, lqr, hsmc, nnsmc, proposed, nmpc: those available)")
+    p.add_argument("--scenario", required=True, type=scenario_name, metavar="NAME",
+                   help="scenario, e.g. low or low-v1. Known: " + scenarios_help())
+    p.add_argument("--seed-index", type=int_at_least(0), default=0, metavar="I",
+                   help="which of the scenario's run seeds to use (default 0)")
+    p.add_argument("--entry", choices=("trolley", "distributed"), default=None,
+                   help="where the disturbance enters (default: the scenario's, the trolley)")
+    add_model_option(p)
+    p.add_argument("--plot", nargs="?", const="", default=None, metavar="FILE",
+                   help="draw the run (trolley, load tip, input) to FILE (default "
+                        "<scenario>__<controller>.png in --out or the current folder)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="also write the run's time series and metrics there")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.set_defaults(func=_cmd_simulate)
+
+
+def _cmd_simulate(args) -> int:
+    from ..report.figures import plot_runs
+    from ..metrics import METRICS
+    from ..run.study import run_study
+    from ..analysis.tables import format_value
+
+    sc = resolve_scenarios([args.scenario], args.entry, args.model)[0]
+    study = run_study([args.controller], [sc], n_seeds=args.seed_index + 1, progress=False)
+    run = study.select(seed_index=args.seed_index)
+    row = study.runs[study.runs["seed_index"] == args.seed_index].iloc[0]
+    values = {m: float(row[m]) for m in METRICS}
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        study.write(args.out)
+    if args.plot is not None:
+        if not run:
+            print(f"crane simulate: error: no time series to plot ({row['status']})", file=sys.stderr)
+            return 1
+        path = Path(args.plot) if args.plot else (args.out or Path(".")) / f"{sc.name}__{args.controller}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        plot_runs(run, title=f"{args.controller} on {sc.name}: {sc.description}", path=path)
+    if args.json:
+        print(json.dumps({"controller": args.controller, "scenario": sc.name, "seed": int(row["seed"]),
+                          "status": row["status"], "metrics": values}, indent=2))
+    else:
+        print(f"{args.controller} on {sc.name} (seed {int(row['seed'])}): {sc.description}")
+        print(f"status: {row['status']}")
+        for m, meta in METRICS.items():
+            print(f"  {meta.label + ' [' + meta.unit + ']':<36} {format_value(values[m])}")
+        if args.plot is not None:
+            print(f"wrote {path}")
+    return 0 if row["status"] == "ok" else 1
+
+
