@@ -123,6 +123,14 @@ class Controller(abc.ABC):
         info["compute_time"] = elapsed
         return np.clip(u_raw, self.u_min, self.u_max), info
 
+    def preview_reference(self, reference: np.ndarray) -> None:
+        """Receive the whole reference before a run: ``(K+1, B, 3)``, ``x_d, x_d', x_d''`` at ``k dt``.
+
+        The closed loop calls it after :meth:`reset`. A controller with preview (NMPC over its
+        horizon) keeps it; the default ignores it, so the others see the reference sample by
+        sample only.
+        """
+
     def _finite_total(self, u_raw: np.ndarray, signals: dict) -> float:
         """A number that is finite iff ``u_raw`` and every signal are (their sum).
 

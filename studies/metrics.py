@@ -41,14 +41,16 @@ def _window(result: Result, start: float, end: float | None) -> np.ndarray:
 def last_move(result: Result) -> tuple[float, float, float]:
     """``(t_m, x_0, x_f)``: start time [s], start and target [m] of the reference's last move.
 
-    From ``result.meta["move"] = {"time", "start", "target"}`` when present (``start = None``
-    means the trolley's position at ``t_m``). Otherwise from the sampled ``x_d``: the last
+    From ``result.move`` (or ``result.meta["move"] = {"time", "start", "target"}``) when
+    present (``start = None`` means the trolley's position at ``t_m``). Otherwise from the sampled ``x_d``: the last
     block of consecutive samples where ``x_d`` changes; a single jump at sample ``j`` starts at
     ``t_j`` (a step), a longer block at the sample before it (a smooth move). With no change at
     all the move is a step at ``t = 0`` from the trolley's initial position.
     """
     xf = float(result.reference[-1, 0])
     move = result.meta.get("move") if result.meta else None
+    if result.move is not None:
+        move = {"time": result.move.time, "start": result.move.start, "target": result.move.target}
     if move is not None:
         tm = float(move["time"])
         x0 = move.get("start")
@@ -205,11 +207,10 @@ def saturation_fraction(result: Result) -> float:
     """Fraction [-] of the applied samples at which the clip was active.
 
     Saturated: the controller's unclipped ``u_raw`` lies outside ``[u_min, u_max]``
-    (``result.meta["u_min"], ["u_max"]``, default -200, 200 N). Window: ``u_0..u_{K-1}``.
+    (``result.u_min, result.u_max``: the controller's bounds). Window: ``u_0..u_{K-1}``.
     Without ``u_raw``: samples where ``|u|`` reaches a bound.
     """
-    meta = result.meta or {}
-    lo, hi = float(meta.get("u_min", -200.0)), float(meta.get("u_max", 200.0))
+    lo, hi = result.u_min, result.u_max
     n = max(len(result.inputs) - 1, 1)
     raw = result.signals.get("u_raw")
     v = (raw if raw is not None else result.inputs)[:n]

@@ -6,7 +6,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Result"]
+__all__ = ["Result", "Move"]
+
+
+@dataclass(frozen=True)
+class Move:
+    """The last move of a reference: the window of the step-response metrics.
+
+    Attributes
+    ----------
+    time : float
+        When the move starts [s].
+    start, target : float
+        Reference position before and after the move [m]. ``start = None`` means "wherever
+        the trolley is at ``time``" (a step applied at ``t = 0``).
+    """
+
+    time: float
+    start: float | None
+    target: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,6 +61,11 @@ class Result:
         The run's seed (disturbance realization and controller initial state).
     status : str
         ``"ok"``, or the reason the run stopped early (then the arrays end there).
+    u_min, u_max : float
+        The input bounds [N] the controller clipped to (what "at the bound" means).
+    move : Move, optional
+        The reference's last move, the window of the step-response metrics (``None``:
+        inferred from the sampled reference, :func:`studies.metrics.last_move`).
     meta : dict
         Anything else worth keeping (parameters, versions).
     """
@@ -62,6 +85,9 @@ class Result:
     status: str = "ok"
     state_labels: tuple = ()
     output_labels: tuple = ()
+    u_min: float = -200.0
+    u_max: float = 200.0
+    move: Move | None = None
     meta: dict = field(default_factory=dict)
 
     @property

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..result import Move
+
 __all__ = ["Reference", "Step", "Quintic", "TargetSwitching", "Move"]
 
 
@@ -32,24 +34,6 @@ def _check_finite(owner, name, value, *, positive=False, non_negative=False):
     if not ok:
         rule = "finite and > 0" if positive else "finite and >= 0" if non_negative else "finite"
         raise ValueError(f"{owner}.{name} = {value!r} is not allowed: must be {rule}")
-
-
-@dataclass(frozen=True)
-class Move:
-    """The last move of a reference: the window of the step-response metrics.
-
-    Attributes
-    ----------
-    time : float
-        When the move starts [s].
-    start, target : float
-        Reference position before and after the move [m]. ``start = None`` means "wherever
-        the trolley is at ``time``" (a step applied at ``t = 0``).
-    """
-
-    time: float
-    start: float | None
-    target: float
 
 
 class Reference:
