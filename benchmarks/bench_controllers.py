@@ -20,7 +20,7 @@ one run and for ``B`` runs, with the controller's share of it.
 
 ``--figures`` prints instead the closed-loop figures of issue 3: per controller on the
 faithful plant, smooth reference (quintic 0 -> 1.2 m in 5 s), no disturbance, 20 s: the
-2 % and 5 % settling times, MSE, max error, chattering energy (SPEC §4, ``studies.metrics``);
+2 % and 5 % settling times, MSE, max error, chattering energy (``studies.metrics``, docs/decisions.md#metric-definitions);
 then the NN ablation of the proposed controller: steady error (mean over 15-20 s) holding
 ``x_d = 0`` against a constant +30 N on the trolley, without the NN, with it, and with the
 learning rates scaled, over seeds 0-9.

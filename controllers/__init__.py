@@ -76,7 +76,7 @@ def make_controller(name: str, *, design_params=None, dt: float = 0.1, gains=Non
         Sample period [s].
     gains : frozen dataclass, optional
         The controller's gains object (``PidGains``, ``LqrWeights``, ...); ``None`` for
-        SPEC's defaults.
+        the documented defaults (docs/decisions.md#default-gains).
     u_min, u_max : float
         Input bounds [N].
     **options

@@ -63,7 +63,7 @@ def design_params_or_default(design_params):
 
 
 class AccelerationEstimate:
-    """Trolley acceleration from the measured velocity (SPEC §1), batch-first.
+    """Trolley acceleration from the measured velocity (docs/decisions.md#measurements), batch-first.
 
     ``a_k = a_{k-1} + (1 - exp(-dt/tau)) ((x'_k - x'_{k-1})/dt - a_{k-1})``: a backward
     difference of ``x'`` through a first-order low-pass filter (exact discretization of
@@ -75,7 +75,7 @@ class AccelerationEstimate:
     dt : float
         Sample period [s].
     tau : float
-        Filter time constant [s] (SPEC: 0.5 s).
+        Filter time constant [s] (default 0.5 s).
     """
 
     def __init__(self, dt: float, tau: float = 0.5):

@@ -1,4 +1,4 @@
-"""Fixed-gain hierarchical sliding-mode control on a one-mode design model (SPEC §2)."""
+"""Fixed-gain hierarchical sliding-mode control on a one-mode design model (docs/decisions.md#fixed-gain-hsmc)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ __all__ = ["HsmcGains", "HsmcController"]
 class HsmcGains:
     """Gains of the fixed-gain HSMC (Wang, Yi, Zhao & Liu 2004; Qian & Yi 2016).
 
-    Defaults are SPEC §2's starting gains.
+    Defaults are our starting gains (docs/decisions.md#fixed-gain-hsmc).
 
     Parameters
     ----------

@@ -18,8 +18,8 @@ class LqrWeights:
     """Bryson's-rule LQR weights: each state weighted by ``1 / (acceptable excursion)^2``.
 
     ``Q = diag(1/position^2, 1/modal^2 (N times), 1/velocity^2, 1/modal_rate^2 (N times)
-    [, 1/integral^2])`` and ``R = 1/input^2``. The paper publishes no LQR weights. The rule
-    used here: the input excursion is the actuator limit (200 N); the position excursion
+    [, 1/integral^2])`` and ``R = 1/input^2``. The paper publishes no LQR weights
+    (docs/decisions.md#lqr). The rule used here: the input excursion is the actuator limit (200 N); the position excursion
     0.5 m puts the dominant closed-loop pole pair of the default design model at
     ``-1.33 +- 0.99j`` rad/s (1.66 rad/s, below half the first flexible mode at 3.7 rad/s,
     so the sampled loop at 10 Hz is far from its limits); velocities and modal states get

@@ -108,7 +108,7 @@ class NmpcOptions:
 
 
 class NmpcController(Controller):
-    """Nonlinear MPC on the CasADi design model (SPEC §2), batch-first.
+    """Nonlinear MPC on the CasADi design model (docs/decisions.md#nmpc), batch-first.
 
     At each sample and for each run:
 

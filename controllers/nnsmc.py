@@ -1,4 +1,4 @@
-"""RBF-network sliding-mode control of the trolley alone (J. Liu 2017; SPEC §2)."""
+"""RBF-network sliding-mode control of the trolley alone (J. Liu 2017; docs/decisions.md#nn-smc)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ __all__ = ["NnSmcGains", "NnSmcController"]
 
 @dataclass(frozen=True, kw_only=True)
 class NnSmcGains:
-    """Gains of the RBF-network SMC; defaults are SPEC §2's starting gains.
+    """Gains of the RBF-network SMC; defaults are our starting gains (docs/decisions.md#nn-smc).
 
     Parameters
     ----------
@@ -53,7 +53,7 @@ class NnSmcController(Controller):
 
     ``e1 = x - x_d``, ``M = m_t + m_r`` of the design parameters, ``z = [e1, e1']``, ``h``
     Gaussian RBFs on the grid ``centers x centers``; the weights start at 0 and are
-    updated by explicit Euler after the input is computed. No sway feedback (SPEC §2).
+    updated by explicit Euler after the input is computed. No sway feedback.
 
     Parameters
     ----------

@@ -37,9 +37,9 @@ class PidGains:
         Derivative gain [N s/m].
     anti_windup : bool
         Clamp the integrator while the input is saturated in the direction the error
-        pushes it (on by default, SPEC §2).
+        pushes it (on by default, docs/decisions.md#pid).
     derivative : {"measurement", "error"}
-        ``"measurement"``: ``-Kd x'`` (no reference in the D term, SPEC §2); ``"error"``:
+        ``"measurement"``: ``-Kd x'`` (no reference in the D term); ``"error"``:
         ``-Kd (x' - x_d')``.
     """
 

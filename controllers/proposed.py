@@ -1,6 +1,7 @@
-"""The paper's controller: adaptive hierarchical SMC with an online neural compensator (SPEC §2).
+"""The paper's controller: adaptive hierarchical SMC with an online neural compensator
+(docs/decisions.md#proposed-controller).
 
-Per sample, with ``e1 = x - x_d`` (SPEC; the paper prints ``x_d - x``) and ``e2 = -w_t(L)``::
+Per sample, with ``e1 = x - x_d`` (ours, docs/decisions.md#sign-convention; the paper prints ``x_d - x``) and ``e2 = -w_t(L)``::
 
     a  = LPF_tau[(x'_k - x'_{k-1}) / dt]                     trolley acceleration estimate
     s1 = Kp1 e1 + Ki1 int e1 + Kd1 e1'
@@ -33,7 +34,8 @@ SIGN_CONVENTIONS = ("spec", "printed")
 
 @dataclass(frozen=True, kw_only=True)
 class ProposedGains:
-    """All gains of the proposed controller: the paper's tables, SPEC §2 for the missing ones.
+    """All gains of the proposed controller: the paper's tables, ours for the
+    missing ones (docs/decisions.md#proposed-controller).
 
     Parameters
     ----------
@@ -46,25 +48,25 @@ class ProposedGains:
     alpha, beta : float
         Weights of ``a`` [s^2/m] and ``w_y(L)`` [-] in ``s2`` (paper: 0.2, 0.5).
     K0 : float
-        Global surface gain ``s0 = K0 (s1 + s2)`` [-] (SPEC: 0.01).
+        Global surface gain ``s0 = K0 (s1 + s2)`` [-] (ours: 0.01).
     Ks0, Ks1, Ks2 : float
         Switching gains [N] (paper: 10, 10, 50).
     Ks3, K_bend, K_w : float
         In the paper's gain table but in no equation: kept, unused [N, nominal] (4, 4, 4).
     Kr1, Kr2 : float
-        Reaching gains on ``s1'``, ``s2'`` [N per surface rate] (SPEC: 0.5, 0).
+        Reaching gains on ``s1'``, ``s2'`` [N per surface rate] (ours: 0.5, 0).
     phi : float
-        Smoothing factor of ``sat(r) = r / (|r| + phi)`` [-] (SPEC: 1).
+        Smoothing factor of ``sat(r) = r / (|r| + phi)`` [-] (ours: 1).
     phi0, phi1, phi2 : float
-        Scales of ``s0, s1, s2`` inside ``sat`` [su] (SPEC: 0.1, 10, 1000).
+        Scales of ``s0, s1, s2`` inside ``sat`` [su] (ours: 0.1, 10, 1000).
     gamma : float
         Adaptation rate of ``Theta`` [N/(surface^2 s)] (paper: 2.5).
     theta0 : float
-        Initial adaptive gain ``Theta(0)`` [N per surface unit] (SPEC: -50).
+        Initial adaptive gain ``Theta(0)`` [N per surface unit] (ours: -50).
     alpha1, alpha2 : float
         ``sigma`` for ``|s0| > delta`` and ``|s0| <= delta`` [-] (paper: 2, 1).
     delta : float
-        Switching threshold on ``|s0|`` [su] (SPEC: 0.1).
+        Switching threshold on ``|s0|`` [su] (ours: 0.1).
     eta_min, eta_max : float
         NN learning rates for ``|s0| <= delta`` and ``> delta`` [N/(su s)]: ``W`` is in N
         (paper: 3e-4, 1.2e-3).
@@ -74,20 +76,20 @@ class ProposedGains:
         Standard deviation of the fixed seeded hidden weights ``V`` and biases ``b`` [-], on
         the scaled inputs (0.5).
     input_scales : tuple of 4 floats
-        NN input ``z = [e1, e1', x, x'] / input_scales`` ([m, m/s, m, m/s]; SPEC: 1.2, 0.5, 1.2, 0.5).
+        NN input ``z = [e1, e1', x, x'] / input_scales`` ([m, m/s, m, m/s]; ours: 1.2, 0.5, 1.2, 0.5).
     tau_acc : float
-        Time constant of the acceleration low-pass [s] (SPEC: 0.5).
+        Time constant of the acceleration low-pass [s] (ours: 0.5).
     compensator : bool
         Include the NN term ``W^T tanh(V z + b)`` (on; off gives the same controller
         without it, for the NN ablation).
     theta_projection : bool
-        Project ``Theta`` onto ``[theta_min, 0]`` after each update (SPEC option, off).
+        Project ``Theta`` onto ``[theta_min, 0]`` after each update (option, off).
     theta_min : float
         Lower bound of the projection [N/su].
     anti_windup : bool
         Hold ``int e1`` and ``int e2`` at a sample that follows a saturated one (off).
     sign_convention : {"spec", "printed"}
-        ``e1 = x - x_d`` (SPEC) or the paper's printed ``e1 = x_d - x``.
+        ``e1 = x - x_d`` (ours) or the paper's printed ``e1 = x_d - x``.
     """
 
     Kp1: float = 400.0

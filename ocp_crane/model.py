@@ -21,7 +21,7 @@ STRUCTURAL_PARAMETERS = ("L", "n_modes", "n_quad", "model")
 
 #: Names of the rows of :attr:`CraneModel.outputs`.
 OUTPUT_LABELS = ("x", "x_dot", "w_tip", "w_tip_dot", "w_tip_slope", "root_shear")
-#: The measurements a controller sees (SPEC §1): the first five outputs.
+#: The measurements a controller sees (docs/decisions.md#measurements): the first five outputs.
 MEASUREMENT_LABELS = OUTPUT_LABELS[:5]
 
 
@@ -33,7 +33,7 @@ class CraneModel:
     the equations are ``M z'' = F(z, z', u, F_trolley, F_dist)`` with a constant mass
     matrix ``M``, factored once at construction.
 
-    ``"faithful"`` (the paper, SPEC §1)::
+    ``"faithful"`` (the paper as printed, docs/decisions.md#model-variants)::
 
         (m_t+m_r) x'' + m sum_j b_j q_j''                 = u + F_trolley
         m_e (b_i x'' + L q_i'') + c L q_i' + EI beta_i^4 L q_i = -F_d,i + b_i F_dist / L

@@ -10,6 +10,8 @@ The shapes are ``phi_i(y) = cosh b y - cos b y - sigma_i (sinh b y - sin b y)`` 
 with ``1 - sigma = (sin bL - cos bL - exp(-bL)) / (sinh bL + sin bL)`` and the ratios
 ``sinh z / (sinh bL + sin bL)`` computed from ``exp(z - bL)``: every term is O(1).
 With this normalisation ``int_0^L phi_i phi_j dy = L delta_ij`` and ``phi_i(L) = +-2``.
+Why clamped-free and why this basis: docs/decisions.md#boundary-conditions and
+docs/decisions.md#modal-discretization.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Optimal control of the crane: the problem (*what*) apart from its transcription (*how*).
 
-The problem, :class:`TrackingOcp`, is the tracking OCP of the NMPC (SPEC §2)::
+The problem, :class:`TrackingOcp`, is the tracking OCP of the NMPC (docs/decisions.md#nmpc)::
 
     min  sum_{k=0}^{H-1} dt [ e_k' Q e_k + r u_k^2 + r_du ((u_k - u_{k-1}) / dt)^2 ] + e_H' P e_H
     s.t. x_{k+1} = F(x_k, u_k),  x_0 = x_hat,  u_min <= u_k <= u_max,  |w_tip(x_k)| <= w_max (k >= 1)

@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields
 
 __all__ = ["CraneParams", "MODEL_VARIANTS"]
 
-#: The two model variants of SPEC §1: as printed in the paper, and physically consistent.
+#: The two model variants (docs/decisions.md#model-variants): as printed in the paper, and physically consistent.
 MODEL_VARIANTS = ("faithful", "consistent")
 
 # Declarative checks: field -> (predicate, description of the allowed range).
@@ -21,7 +21,8 @@ _MAX_MODES = 30
 class CraneParams:
     """Parameters of the trolley and its flexible load in water.
 
-    Defaults are the paper's values, completed by SPEC §1 where the paper is silent
+    Defaults are the paper's values, completed by ours where the paper is silent
+    (docs/decisions.md#defaults-we-chose)
     (``L``, ``EI``, ``n_modes``, ``n_quad``). Derived quantities are properties.
     Use :func:`dataclasses.replace` for variants.
 
@@ -52,7 +53,7 @@ class CraneParams:
         ``max(4, 2 * n_modes)``.
     model : {"faithful", "consistent"}
         ``"faithful"``: the equations as printed (default). ``"consistent"``: the trolley
-        row obeys Newton's law for the whole system (SPEC §1).
+        row obeys Newton's law for the whole system (docs/decisions.md#model-variants).
     current_speed : float
         Uniform current speed [m/s] inside the drag, ``v = x' + w_t - U_c`` (off: 0).
     modal_damping_ratio : float

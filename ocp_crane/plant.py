@@ -1,9 +1,9 @@
 """The plant stepper: one controller period under a zero-order-held input.
 
 Within the period ``[t0, t0 + dt]`` the disturbance is evaluated continuously at every
-Runge-Kutta stage, so an 8 Hz force sampled by a 10 Hz controller does not alias to 2 Hz.
+Runge-Kutta stage, so an 8 Hz force sampled by a 10 Hz controller does not alias to 2 Hz (docs/decisions.md#sampling-and-integration).
 The forcing of each channel (trolley, distributed) is a sum of sinusoids plus a value
-held over the period (a noise sample redrawn every period, SPEC §3)::
+held over the period (a noise sample redrawn every period, docs/decisions.md#scenario-definitions)::
 
     F(t) = sum_k a_k sin(2 pi f_k t + phi_k) + c
 

@@ -1,4 +1,4 @@
-"""A plain NumPy implementation of the crane equations, written from SPEC §1 independently
+"""A plain NumPy implementation of the crane equations, written from docs/decisions.md#model-variants independently
 of the CasADi model (dense mass matrix inverted once with NumPy). It is the baseline for the
 integrator benchmark and an independent check of :class:`~ocp_crane.CraneModel` in the tests.
 """

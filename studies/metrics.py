@@ -1,4 +1,4 @@
-"""Performance metrics (SPEC §4): pure functions ``Result -> float``.
+"""Performance metrics (docs/decisions.md#metric-definitions): pure functions ``Result -> float``.
 
 Every metric is computed on the samples at the controller rate, ``t_k = k dt``,
 ``k = 0..K``. ``e = x - x_d`` is the tracking error. The *applied* inputs are ``u_0..u_{K-1}``
@@ -254,7 +254,7 @@ class Metric:
         return self.function(result)
 
 
-#: All metrics of SPEC §4, by column name (the runner's table has one column each).
+#: All metrics, by column name (the runner's table has one column each).
 METRICS: dict[str, Metric] = {m.name: m for m in (
     Metric("mse", mse, "m²", "MSE"),
     Metric("max_error", max_error, "m", "max |e|"),

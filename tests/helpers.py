@@ -10,7 +10,7 @@ DT = 0.1
 
 
 def quintic_reference(T: float = 20.0, dt: float = DT, x1: float = 1.2, t_move: float = 5.0) -> np.ndarray:
-    """SPEC §3's smooth rest-to-rest move ``x_d, x_d', x_d''`` (K+1, 3), quintic 0 -> x1 [m] in t_move [s]."""
+    """The scenarios' smooth rest-to-rest move ``x_d, x_d', x_d''`` (K+1, 3), quintic 0 -> x1 [m] in t_move [s]."""
     t = np.arange(int(round(T / dt)) + 1) * dt
     return Quintic(target=x1, duration=t_move).sample(t)
 

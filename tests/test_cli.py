@@ -56,7 +56,7 @@ def test_audit_prints_computed_verdicts(capsys):
     assert main(["audit", "--scenario", "none"]) == 0
     text = capsys.readouterr().out
     assert "none-v1" in text and "check.min_time.lqr" in text
-    # the printed sign e1 = x_d - x was run and found destabilising (SPEC §5)
+    # the printed sign e1 = x_d - x was run and found destabilising (docs/decisions.md#sign-convention)
     assert "| claim.printed_law_converges" in text and "proposed-printed" in text
     line = next(ln for ln in text.splitlines() if ln.startswith("| claim.printed_law_converges"))
     assert "does not hold" in line

@@ -1,4 +1,4 @@
-"""Metrics on signals with a known answer (SPEC §4), and their invariants."""
+"""Metrics on signals with a known answer (docs/decisions.md#metric-definitions), and their invariants."""
 
 import math
 

@@ -9,17 +9,17 @@ import pytest
 
 from ocp_crane import CantileverModes, CraneModel, CraneParams, cantilever_roots
 
-SPEC_ROOTS = [1.875104, 4.694091, 7.854757, 10.995541, 14.137168]
-SPEC_B_OVER_L = [0.78299, 0.43394, 0.25443, 0.18190]
-# SPEC §1 natural frequencies [Hz] at the defaults
-SPEC_CLAMPED = [0.532, 3.334, 9.334, 18.29]
-SPEC_FAITHFUL = [0.596, 3.474, 9.476, 18.44]
-SPEC_CONSISTENT = [0.813, 4.345, 10.80, 20.36]
+DOC_ROOTS = [1.875104, 4.694091, 7.854757, 10.995541, 14.137168]
+DOC_B_OVER_L = [0.78299, 0.43394, 0.25443, 0.18190]
+# docs/decisions.md#defaults-we-chose: natural frequencies [Hz] at the defaults
+DOC_CLAMPED = [0.532, 3.334, 9.334, 18.29]
+DOC_FAITHFUL = [0.596, 3.474, 9.476, 18.44]
+DOC_CONSISTENT = [0.813, 4.345, 10.80, 20.36]
 
 
 def test_cantilever_roots_match_spec_and_the_characteristic_equation():
     roots = cantilever_roots(12)
-    np.testing.assert_allclose(roots[:5], SPEC_ROOTS, atol=1e-6)
+    np.testing.assert_allclose(roots[:5], DOC_ROOTS, atol=1e-6)
     residual = 1 + np.cos(roots) * np.cosh(roots)
     np.testing.assert_allclose(residual / np.cosh(roots), 0.0, atol=1e-14)
     # asymptotically beta_i L -> (2i - 1) pi / 2
@@ -28,7 +28,7 @@ def test_cantilever_roots_match_spec_and_the_characteristic_equation():
 
 def test_coupling_integrals_closed_form_match_spec_and_quadrature():
     modes = CantileverModes(12, 10.0)
-    np.testing.assert_allclose(modes.coupling[:4] / 10.0, SPEC_B_OVER_L, atol=1e-5)
+    np.testing.assert_allclose(modes.coupling[:4] / 10.0, DOC_B_OVER_L, atol=1e-5)
     y, w = modes.quadrature(200)
     np.testing.assert_allclose(w @ modes.shape(y), modes.coupling, rtol=1e-10, atol=1e-12)
 
@@ -68,10 +68,10 @@ def test_mode_derivatives_against_finite_differences(k):
 
 
 def test_natural_frequencies_match_spec_table(model, consistent_model):
-    np.testing.assert_allclose(model.natural_frequencies("free"), SPEC_FAITHFUL, rtol=5e-3)
-    np.testing.assert_allclose(consistent_model.natural_frequencies("free"), SPEC_CONSISTENT, rtol=5e-3)
-    np.testing.assert_allclose(model.natural_frequencies("fixed"), SPEC_CLAMPED, rtol=5e-3)
-    np.testing.assert_allclose(consistent_model.natural_frequencies("fixed"), SPEC_CLAMPED, rtol=5e-3)
+    np.testing.assert_allclose(model.natural_frequencies("free"), DOC_FAITHFUL, rtol=5e-3)
+    np.testing.assert_allclose(consistent_model.natural_frequencies("free"), DOC_CONSISTENT, rtol=5e-3)
+    np.testing.assert_allclose(model.natural_frequencies("fixed"), DOC_CLAMPED, rtol=5e-3)
+    np.testing.assert_allclose(consistent_model.natural_frequencies("fixed"), DOC_CLAMPED, rtol=5e-3)
 
 
 @pytest.mark.parametrize("variant", ["faithful", "consistent"])

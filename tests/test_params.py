@@ -1,4 +1,4 @@
-"""CraneParams: defaults from the paper and SPEC, every bad value rejected with a clear message."""
+"""CraneParams: defaults from the paper and docs/decisions.md, every bad value rejected with a clear message."""
 
 import dataclasses
 import math
@@ -12,7 +12,7 @@ def test_defaults_are_the_paper_and_spec_values():
     p = CraneParams()
     assert (p.m_t, p.m_r, p.c, p.d, p.rho, p.C_a, p.C_d) == (100, 50, 10, 0.5, 1025, 0.8, 0.8)
     assert (p.L, p.EI, p.n_modes, p.n_quad, p.model) == (10, 1.5e6, 4, 32, "faithful")
-    # SPEC §1: m_a = 161.0 kg/m, k_d = 205 N s^2/m^3
+    # docs/decisions.md#defaults-we-chose: m_a = 161.0 kg/m, k_d = 205 N s^2/m^3
     assert p.added_mass_per_length == pytest.approx(0.25 * math.pi * 1025 * 0.8 * 0.25)
     assert round(p.added_mass_per_length, 1) == 161.0
     assert p.drag_coefficient == pytest.approx(205.0)

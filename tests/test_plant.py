@@ -128,7 +128,7 @@ def test_faithful_model_storage_never_increases_without_drag():
 
 
 def test_faithful_model_energy_can_rise_with_drag_a_known_flaw():
-    """SPEC §1: the drag of the load's absolute velocity never reaches the trolley, so with
+    """docs/decisions.md#model-variants: the drag of the load's absolute velocity never reaches the trolley, so with
     the trolley moving the faithful model's mechanical energy rises. Documented, not fixed."""
     model = CraneModel(CraneParams())
     S = _series(model.storage, _free_motion(model))

@@ -33,7 +33,7 @@ def test_signals_listed():
 def test_printed_sign_convention_diverges(plant):
     """As printed (``e1 = x_d - x``) every feedback path has the wrong sign: the trolley runs away.
 
-    With SPEC's ``e1 = x - x_d`` the same gains track the smooth move within 0.2 m; with the
+    With our ``e1 = x - x_d`` the same gains track the smooth move within 0.2 m; with the
     printed sign the input saturates and the trolley leaves at up to 200 N (tens of metres in
     20 s), or the plant's envelope stops the run.
     """
@@ -143,7 +143,7 @@ def test_options_projection_and_anti_windup(plant):
 
 
 def test_two_steps_match_the_printed_law_by_hand():
-    """An independent scalar transcription of SPEC §2's law, two samples (derivatives, Theta, W)."""
+    """An independent scalar transcription of the law (docs/decisions.md#proposed-controller), two samples (derivatives, Theta, W)."""
     g = ProposedGains()
     ctrl = ProposedController(gains=g)
     ctrl.reset(seed=5)
@@ -189,7 +189,7 @@ def test_two_steps_match_the_printed_law_by_hand():
 
 
 def _scalar_law(g: ProposedGains, ys, rs, V, b, dt=0.1, u_min=-200.0, u_max=200.0):
-    """SPEC §2's law for one run, scalar Python, with every option of ``g``: u_raw and Theta per sample."""
+    """The law for one run, scalar Python, with every option of ``g``: u_raw and Theta per sample."""
     def sat(v):
         return v / (abs(v) + g.phi)
 

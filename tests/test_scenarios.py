@@ -1,4 +1,4 @@
-"""Scenarios, references and disturbances (SPEC §3)."""
+"""Scenarios, references and disturbances (docs/decisions.md#scenario-definitions)."""
 
 import dataclasses
 import math

@@ -412,7 +412,7 @@ def render_audit(cfg: StudyConfig, outdir, study=None) -> str:
     runs = study.runs[(study.runs["scenario"] == sc.name) & study.runs["controller"].isin(wanted)]
     report = audit_report(measured_from_runs(runs, sc.name), sc.name)
     body = report.to_markdown().split("\n", 1)[1]  # our own title
-    text = ("# The paper audit\n\nThe paper's comparison table and claims (SPEC §5), checked for "
+    text = ("# The paper audit\n\nThe paper's comparison table and claims ({ref}`the audit's list <audit-list>`), checked for "
             "internal consistency and against our measured values by {func}`studies.analysis.audit.audit_report`. "
             f"Measured on `{sc.name}` ({sc.description}) with every audited controller at its "
             f"default gains, {cfg.n_seeds} run(s) each; the paper names no scenario for its table.\n\n"
@@ -606,7 +606,7 @@ def _render_sign_convention(outdir: Path) -> str:
             rows.append([f"`{sc.name}`", f"`{conv}`", "ok" if r.ok else "diverged",
                          f"{r.time[-1]:.1f}", f"{np.max(np.abs(r.position)):.4g}", f"{e[-1]:.4g}",
                          _fmt(METRICS["mse"](r)), f"{METRICS['saturation_fraction'](r):.2f}"])
-    text = ("The proposed controller with its default gains, once with SPEC's `e1 = x - x_d` "
+    text = ("The proposed controller with its default gains, once with our `e1 = x - x_d` "
             "(`sign_convention=\"spec\"`) and once with the paper's printed `e1 = x_d - x` "
             "(`\"printed\"`), everything else equal; computed when this page was built.\n\n"
             + _table(["scenario", "sign convention", "status", "run length [s]", "max abs(x) [m]",

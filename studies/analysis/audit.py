@@ -1,4 +1,4 @@
-"""The paper audit (SPEC §5): its table and claims beside our measured values.
+"""The paper audit (docs/decisions.md#audit-list): its table and claims beside our measured values.
 
 Two parts, each row with a computed verdict, ``holds``, ``does not hold`` or ``cannot be
 checked``:
@@ -148,7 +148,7 @@ def min_step_mse(distance: float, mass: float, u_max: float, duration: float) ->
 
 
 def consistency_checks(table=None, text=None, setup=None) -> list[AuditRow]:
-    """SPEC §5: the paper's numbers checked against each other and against physics.
+    """The paper's numbers checked against each other and against physics.
 
     Every verdict is computed from the printed numbers (``table``, ``text``, ``setup``;
     default :data:`PAPER_TABLE`, :data:`PAPER_TEXT`, :data:`PAPER_SETUP`), so changing a
@@ -397,7 +397,7 @@ class AuditReport:
         df = self.to_frame()
         cols = ["id", "statement", "paper", "ours", "verdict", "basis"]
         parts = ["# Audit of the paper's comparison", "",
-                 "## Consistency of the paper's own numbers (SPEC §5)", "",
+                 "## Consistency of the paper's own numbers", "",
                  to_markdown(df[df.part == "consistency"][cols]), "",
                  f"## The paper's table and claims vs our values on `{self.scenario}`", "",
                  "Mapping: MSE = whole-run mean e² [m²]; max error = max |e| after 2 % settling [m]; "

@@ -12,7 +12,7 @@ __all__ = ["add_commands"]
 def add_commands(sub) -> None:
     """Register ``audit`` on the ``crane`` subparsers."""
     p = sub.add_parser("audit", help="the paper's table and claims vs our measured values, with verdicts",
-                       description="Audit the paper (SPEC §5): check its numbers against each other and "
+                       description="Audit the paper (docs/decisions.md#audit-list): check its numbers against each other and "
                                    "physics, then run pid, lqr, proposed, hsmc and nnsmc (those available) "
                                    "and the proposed law with the printed sign e1 = x_d - x "
                                    "on the stated scenario and give every table cell and claim a verdict: "

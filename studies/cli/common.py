@@ -62,7 +62,7 @@ def scenarios_help() -> str:
 def add_model_option(p):
     p.add_argument("--model", choices=("faithful", "consistent"), default=None,
                    help="plant (and design) model variant: faithful = as printed (default), consistent = "
-                        "Newton's law for the whole system (SPEC §1); the scenario names get -consistent")
+                        "Newton's law for the whole system (docs/decisions.md#model-variants); the scenario names get -consistent")
 
 
 def add_common(p):

@@ -1,4 +1,4 @@
-"""External disturbance forces ``F(t)`` [N] (SPEC §3).
+"""External disturbance forces ``F(t)`` [N] (docs/decisions.md#scenario-definitions).
 
 A :class:`Disturbance` is a sum of sinusoids plus an optional Gaussian noise ``n(t)`` held
 over each controller period and redrawn every period from a generator seeded by the run's
@@ -147,7 +147,7 @@ class Disturbance:
         return body + ("" if self.entry == "trolley" else " (distributed on the load)")
 
 
-#: The named disturbances of SPEC §3 (all at the trolley; use :meth:`Disturbance.at`).
+#: The named disturbances (all at the trolley; use :meth:`Disturbance.at`).
 DISTURBANCES = {
     "none": Disturbance(name="none"),
     "low": Disturbance(name="low", sines=(Sinusoid(-50.0, 0.3),)),

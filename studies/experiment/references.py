@@ -1,4 +1,4 @@
-"""Reference trajectories ``x_d(t)`` of the trolley (SPEC §3).
+"""Reference trajectories ``x_d(t)`` of the trolley (docs/decisions.md#scenario-definitions).
 
 Each reference is a frozen description that samples itself at the controller rate as
 ``(K+1, 3)`` rows ``[x_d, x_d', x_d'']`` and says where its last move starts, so that the
@@ -107,9 +107,9 @@ class Quintic(Reference):
     Parameters
     ----------
     start, target : float
-        End positions [m] (SPEC: 0 -> 1.2).
+        End positions [m] (default 0 -> 1.2).
     duration : float
-        Move time [s], > 0 (SPEC: 5).
+        Move time [s], > 0 (default 5).
     t0 : float
         Start of the move [s], >= 0.
 

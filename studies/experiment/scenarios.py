@@ -1,4 +1,5 @@
-"""Scenarios: frozen, versioned, seeded descriptions of a closed-loop run (SPEC §3).
+"""Scenarios: frozen, versioned, seeded descriptions of a closed-loop run
+(docs/decisions.md#scenario-definitions).
 
 A :class:`Scenario` fixes everything about a run except the controller: the plant's
 parameters (and model variant), the parameters the controllers design with (a mismatch
