@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     import importlib
 
     parser = _Parser(prog="crane", description="ocp-crane: compare controllers on a deep-sea crane.")
+    parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in _COMMAND_MODULES:
         try:
@@ -37,10 +38,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _version() -> str:
+    import ocp_crane
+
+    return f"crane (ocp-crane) {ocp_crane.__version__}"
+
+
 def main(argv=None) -> int:
-    """Entry point of the ``crane`` console script."""
-    args = build_parser().parse_args(argv)
-    return args.func(args)
+    """Entry point of the ``crane`` console script.
+
+    A :class:`~studies.cli.common.CliError` raised by a subcommand (a bad path, format or
+    missing extra, found before anything runs) is printed as one line, exit status 2.
+    """
+    from .common import CliError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except CliError as exc:
+        print(f"crane {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -4,18 +4,100 @@ the common options, and scenario resolution."""
 from __future__ import annotations
 
 import argparse
+import difflib
+import importlib.util
+import os
+import tempfile
+from pathlib import Path
 
 __all__ = ["controller_name", "scenario_name", "int_at_least", "float_above", "scenarios_help",
-           "add_model_option", "add_common", "resolve_scenarios"]
+           "add_model_option", "add_common", "resolve_scenarios", "CliError", "require_extra",
+           "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean"]
+
+#: Figure formats every command that draws accepts (``--format``, a ``--plot`` file's suffix).
+FIGURE_FORMATS = ("png", "pdf", "svg")
+
+
+class CliError(Exception):
+    """A usage problem found before anything runs: ``crane`` prints it as one line, exit 2."""
+
+
+def did_you_mean(text: str, allowed) -> str:
+    """``" (did you mean 'x'?)"`` for the closest of ``allowed`` to ``text``, or ``""``."""
+    lower = {a.lower(): a for a in allowed}
+    close = difflib.get_close_matches(text.lower(), list(lower), n=1, cutoff=0.6)
+    return f" (did you mean {lower[close[0]]!r}?)" if close else ""
+
+
+def require_extra(module: str, extra: str, what: str) -> None:
+    """Raise :class:`CliError` with the install command when ``module`` is not importable.
+
+    Parameters
+    ----------
+    module : str
+        Top-level module the feature imports (``"sphinx"``, ``"distributed"``).
+    extra : str
+        The ``pyproject.toml`` extra that installs it (``"docs"``, ``"dist"``).
+    what : str
+        What needs it, for the message (``"crane docs"``).
+    """
+    try:
+        found = importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        raise CliError(f"{what} needs {module}, which is not installed: pip install -e '.[{extra}]'")
+
+
+def check_output_dir(path, option: str = "--out") -> Path:
+    """Create the output folder ``path`` now (before any run) and check that it is writable.
+
+    Raises
+    ------
+    CliError
+        ``path`` is a file, cannot be created, or is not writable (the message names the option).
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise CliError(f"{option} {path} is a file, not a folder: give a folder path")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise CliError(f"{option} {path}: cannot write there ({exc.strerror or exc}): give a writable "
+                       "folder") from None
+    return path
+
+
+def check_figure_file(path, option: str = "--plot") -> Path:
+    """Check a figure file's format (its suffix) and create its folder, before any run.
+
+    Raises
+    ------
+    CliError
+        The suffix is not one of :data:`FIGURE_FORMATS`, or the folder cannot be written.
+    """
+    path = Path(path)
+    fmt = path.suffix.lstrip(".").lower()
+    if fmt not in FIGURE_FORMATS:
+        raise CliError(f"{option} {path}: format {fmt or '(none)'!r} is not supported: the file name must "
+                       f"end in one of {', '.join('.' + f for f in FIGURE_FORMATS)}")
+    if path.is_dir():
+        raise CliError(f"{option} {path} is a folder: give a file name")
+    check_output_dir(path.parent if str(path.parent) else Path(os.curdir), option=f"{option} folder")
+    return path
 
 
 def controller_name(text: str) -> str:
     from ..run.study import available_controllers
 
     allowed = available_controllers()
-    if text not in allowed:
-        raise argparse.ArgumentTypeError(f"unknown controller {text!r}: allowed are {', '.join(allowed)}")
-    return text
+    name = {a.lower(): a for a in allowed}.get(text.lower())
+    if name is None:
+        raise argparse.ArgumentTypeError(f"unknown controller {text!r}{did_you_mean(text, allowed)}: "
+                                         f"allowed are {', '.join(allowed)}")
+    return name
 
 
 def scenario_name(text: str) -> str:

@@ -72,6 +72,15 @@ def build_docs(*, profile: str = "fast", out=None, config=None, source=None, bui
 
 
 def _cmd_docs(args) -> int:
+    from .common import check_output_dir, require_extra
+
+    for module in ("sphinx", "myst_parser", "numpydoc"):  # the [docs] extra, checked before the study runs
+        require_extra(module, "docs", "crane docs")
+    if args.out is not None:
+        check_output_dir(args.out)
+    if args.config is not None and not Path(args.config).is_file():
+        print(f"crane docs: error: --config {args.config} is not a file", file=sys.stderr)
+        return 2
     try:
         status = build_docs(profile=args.profile, out=args.out, config=args.config, quiet=not args.verbose)
     except ValueError as exc:

@@ -287,12 +287,18 @@ def get_scenario(name: str, *, entry: str | None = None) -> Scenario:
     ValueError
         Unknown name (the message lists the known ones) or entry.
     """
+    given, name = name, str(name).strip().lower()  # names are lower case: "Low-V1" is "low-v1"
     if name in SCENARIOS:
         sc = SCENARIOS[name]
     else:
         versions = [s for s in SCENARIOS.values() if s.base_name == name]
         if not versions:
-            raise ValueError(f"unknown scenario {name!r}: allowed are {', '.join(SCENARIOS)} "
+            import difflib
+
+            known = list(SCENARIOS) + list(dict.fromkeys(s.base_name for s in SCENARIOS.values()))
+            close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(f"unknown scenario {given!r}{hint}: allowed are {', '.join(SCENARIOS)} "
                              "(with or without the -vN version)")
         sc = max(versions, key=lambda s: s.version)
     if entry is not None and entry != sc.disturbance.entry:
