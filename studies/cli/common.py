@@ -171,3 +171,109 @@ def resolve_scenarios(names, entry, model=None):
         out.append(sc)
     return out
 
+
+
+# -- experiment overrides (simulate, compare) -------------------------------------------
+def add_experiment_options(p) -> None:
+    """``--duration``, ``--dt``, ``--set``, ``--reference``: change the scenarios' experiment."""
+    p.add_argument("--duration", type=float_above(0.0, strict=True), default=None, metavar="S",
+                   help="run length [s] instead of the scenario's (a whole number of periods)")
+    p.add_argument("--dt", type=float_above(0.0, strict=True), default=None, metavar="S",
+                   help="controller period [s] instead of the scenario's 0.1 s")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a crane parameter: plant.<field>=<value> (plant and controllers' design "
+                        "model) or design.<field>=<value> (design model only: a mismatch), e.g. "
+                        "plant.m_t=200; fields as in `crane model`; repeatable")
+    p.add_argument("--reference", default=None, metavar="SPEC",
+                   help="reference instead of the scenario's: step:TARGET[,TIME[,START]], "
+                        "quintic:START,TARGET,DURATION[,T0], switching:X1,X2,...@T1,T2,... [m, s]")
+
+
+def _parse_overrides(items) -> tuple[dict, dict]:
+    from dataclasses import fields
+
+    from ocp_crane import CraneParams
+
+    kinds = {f.name: f.type if isinstance(f.type, str) else f.type.__name__ for f in fields(CraneParams)}
+    plant, design = {}, {}
+    for item in items:
+        key, eq, text = item.partition("=")
+        target, dot, name = key.strip().partition(".")
+        if not eq or not dot or target not in ("plant", "design"):
+            raise CliError(f"--set {item!r} is not allowed: must be plant.<field>=<value> or "
+                           "design.<field>=<value>, e.g. plant.m_t=200")
+        if name not in kinds:
+            raise CliError(f"--set {item!r}: unknown field {name!r}{did_you_mean(name, kinds)}: allowed are "
+                           f"{', '.join(kinds)}")
+        text = text.strip()
+        if kinds[name] == "str":
+            value = text
+        else:
+            try:
+                value = int(text) if kinds[name] == "int" else float(text)
+            except ValueError:
+                raise CliError(f"--set {item!r}: {text!r} is not a number") from None
+        (plant if target == "plant" else design)[name] = value
+    return plant, design
+
+
+def apply_experiment(scenarios, args) -> list:
+    """The scenarios with ``args``' ``--duration``, ``--dt``, ``--set`` and ``--reference`` applied.
+
+    A changed scenario gets the base name ``<base>-custom`` and its description lists the changes,
+    so its numbers are never filed under the ready-made scenario's name (and its definition, hence
+    the config hash, differs).
+
+    Raises
+    ------
+    CliError
+        One line for a bad override (validated by :class:`~ocp_crane.CraneParams`, the reference
+        classes and :class:`~studies.experiment.scenarios.Scenario`).
+    """
+    from dataclasses import replace
+
+    from ..experiment.references import parse_reference
+
+    plant_set, design_set = _parse_overrides(getattr(args, "overrides", None) or [])
+    reference = None
+    if getattr(args, "reference", None):
+        try:
+            reference = parse_reference(args.reference)
+        except ValueError as exc:
+            raise CliError(f"--reference: {exc}") from None
+    said = [f"duration {args.duration:g} s"] if args.duration else []
+    said += [f"dt {args.dt:g} s"] if args.dt else []
+    said += [f"{k}={v}" for k, v in (*(("plant." + k, v) for k, v in plant_set.items()),
+                                     *(("design." + k, v) for k, v in design_set.items()))]
+    said += [f"reference {args.reference}"] if reference is not None else []
+    if not said:
+        return list(scenarios)
+    out = []
+    for sc in scenarios:
+        try:
+            plant = replace(sc.plant, **plant_set)
+            design = sc.design if sc.design is None or not plant_set else replace(sc.design, **plant_set)
+            if design_set:
+                design = replace(design or plant, **design_set)
+            changes = {"plant": plant, "design": design}
+            if args.duration:
+                changes["duration"] = args.duration
+            if args.dt:
+                changes["dt"] = args.dt
+            if reference is not None:
+                changes["reference"] = reference
+            sc = sc.with_(name=f"{sc.base_name}-custom-v{sc.version}",
+                          description=f"{sc.description} (changed: {', '.join(said)})", **changes)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        out.append(sc)
+    return out
+
+
+def scenario_hash(scenario) -> str:
+    """SHA-256 of a scenario's definition (its description left out): what ``config`` prints."""
+    from ..run.store import config_hash
+
+    d = scenario.to_dict()
+    d.pop("description", None)
+    return config_hash(d)

@@ -7,7 +7,8 @@ import sys
 import time
 from pathlib import Path
 
-from .common import add_common, controller_name, resolve_scenarios, scenario_name, scenarios_help
+from .common import (FIGURE_FORMATS, add_common, add_experiment_options, apply_experiment, check_output_dir,
+                     controller_name, resolve_scenarios, scenario_hash, scenario_name, scenarios_help)
 
 __all__ = ["add_commands", "QUICK_SCENARIOS"]
 
@@ -27,7 +28,7 @@ def add_commands(sub) -> None:
         formatter_class=fmt,
         description="Run every available controller on the paper's conditions with the embedded "
                     "defaults, print the comparison table (means over seeds) and write under --out: "
-                    "comparison.{md,csv,tex}, summary.csv (all metrics), figures/<scenario>.png and "
+                    "comparison.{md,csv,tex}, summary.csv (all metrics), figures/<scenario>.<format> and "
                     "study/ (runs.csv, manifest.json with versions and seeds, timeseries/*.csv).")
     p.add_argument("--quick", action="store_true",
                    help=f"short version: scenarios {', '.join(QUICK_SCENARIOS)} and every controller "
@@ -40,6 +41,9 @@ def add_commands(sub) -> None:
                    help=f"scenarios, with or without version (default: {', '.join(PAPER_CONDITIONS)}). "
                         "Known: " + scenarios_help())
     add_common(p)
+    add_experiment_options(p)
+    p.add_argument("--format", choices=FIGURE_FORMATS, default="png", help="figure format (default png)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr (the same as --no-progress)")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     p.add_argument("--no-timeseries", action="store_true", help="do not write each run's time series")
     p.set_defaults(func=_cmd_compare)
@@ -59,18 +63,26 @@ def _cmd_compare(args) -> int:
               file=sys.stderr)
         return 2
     names = args.scenarios or (QUICK_SCENARIOS if args.quick else PAPER_CONDITIONS)
-    scs = resolve_scenarios(names, args.entry, args.model)
-    study = run_study(controllers, scs, n_seeds=args.seeds, progress=False if args.no_progress else None)
-    out = args.out
+    scs = apply_experiment(resolve_scenarios(names, args.entry, args.model), args)
+    out = check_output_dir(args.out)  # before any run: a bad folder costs no simulation
+    quiet = args.quiet or args.no_progress
+    n_runs = len(controllers) * len(scs) * args.seeds
+    # the header first, so the user knows at once what runs and where it goes
+    print(f"Comparison: {', '.join(controllers)} on {', '.join(s.name for s in scs)}, "
+          f"{args.seeds} seed(s) each ({n_runs} runs); output {out}", flush=True)
+    for s in scs:
+        print(f"  {s.name}: {s.description} (config {scenario_hash(s)[:12]})")
+    sys.stdout.flush()
+    if not quiet:
+        _prepare_plants(scs)
+    study = run_study(controllers, scs, n_seeds=args.seeds, progress=not quiet)
     study.write(out / "study", timeseries=not args.no_timeseries)
     paths = write_tables(study.runs, out)
-    figs = [] if args.no_figures else plot_study(study, out / "figures",
+    figs = [] if args.no_figures else plot_study(study, out / "figures", fmt=args.format,
                                                  descriptions={s.name: s.description for s in scs})
-    print(f"Comparison: {', '.join(controllers)} on {', '.join(s.name for s in scs)}, "
-          f"{args.seeds} seed(s) each; means over seeds; ∞ = never settled, — = undefined; settling, "
-          "rise and overshoot measure the reference's last move (target switching: 2 → 3 m at 20 s)")
-    for s in scs:
-        print(f"  {s.name}: {s.description}")
+    print()
+    print("Means over seeds; ∞ = never settled, — = undefined; settling, rise and overshoot measure the "
+          "reference's last move (target switching: 2 → 3 m at 20 s)")
     print()
     print(to_markdown(comparison_table(study.runs)))
     bad = study.runs[study.runs["status"] != "ok"]
@@ -82,3 +94,25 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+
+
+def _prepare_plants(scenarios) -> None:
+    """Build (or load from the compile cache) each distinct plant now, one line each on stderr.
+
+    The runs would build them anyway; doing it here says what the first seconds are spent on.
+    """
+    from ocp_crane.codegen import cache_dir
+
+    from ..experiment.scenarios import plant_for, structural_key
+
+    seen = set()
+    for sc in scenarios:
+        key = (structural_key(sc.plant), sc.dt)
+        if key in seen:
+            continue
+        seen.add(key)
+        t0 = time.perf_counter()
+        print(f"plant: {sc.plant.model} model, {sc.plant.n_modes} modes, dt = {sc.dt:g} s: compiling "
+              f"(cached in {cache_dir()}) ...", end="", file=sys.stderr, flush=True)
+        plant_for(sc.plant, sc.dt)
+        print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)

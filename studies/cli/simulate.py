@@ -6,7 +6,9 @@ import json
 import sys
 from pathlib import Path
 
-from .common import add_model_option, controller_name, int_at_least, resolve_scenarios, scenario_name, scenarios_help
+from .common import (FIGURE_FORMATS, add_experiment_options, add_model_option, apply_experiment, check_figure_file,
+                     check_output_dir, controller_name, int_at_least, resolve_scenarios, scenario_hash,
+                     scenario_name, scenarios_help)
 
 __all__ = ["add_commands"]
 
@@ -25,12 +27,17 @@ def add_commands(sub) -> None:
     p.add_argument("--entry", choices=("trolley", "distributed"), default=None,
                    help="where the disturbance enters (default: the scenario's, the trolley)")
     add_model_option(p)
+    add_experiment_options(p)
     p.add_argument("--plot", nargs="?", const="", default=None, metavar="FILE",
-                   help="draw the run (trolley, load tip, input) to FILE (default "
-                        "<scenario>__<controller>.png in --out or the current folder)")
+                   help="draw the run (trolley, error, load tip, input) to FILE, whose suffix sets the "
+                        f"format ({', '.join(FIGURE_FORMATS)}; default <scenario>__<controller>.<format> "
+                        "in --out, or in results/simulate)")
+    p.add_argument("--format", choices=FIGURE_FORMATS, default="png",
+                   help="figure format when --plot names no file (default png)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="also write the run's time series and metrics there")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     p.set_defaults(func=_cmd_simulate)
 
 
@@ -40,7 +47,19 @@ def _cmd_simulate(args) -> int:
     from ..run.study import run_study
     from ..analysis.tables import format_value
 
-    sc = resolve_scenarios([args.scenario], args.entry, args.model)[0]
+    sc = apply_experiment(resolve_scenarios([args.scenario], args.entry, args.model), args)[0]
+    # every output is checked before the run: a bad path costs no simulation
+    if args.out is not None:
+        check_output_dir(args.out)
+    path = None
+    if args.plot is not None:
+        path = (Path(args.plot) if args.plot else
+                (args.out or Path("results") / "simulate") / f"{sc.name}__{args.controller}.{args.format}")
+        check_figure_file(path)
+    digest = scenario_hash(sc)
+    if not (args.quiet or args.json):
+        print(f"simulating {args.controller} on {sc.name} ({sc.n_periods} periods of {sc.dt:g} s; "
+              f"config {digest[:12]}) ...", file=sys.stderr, flush=True)
     study = run_study([args.controller], [sc], n_seeds=args.seed_index + 1, progress=False)
     run = study.select(seed_index=args.seed_index)
     row = study.runs[study.runs["seed_index"] == args.seed_index].iloc[0]
@@ -52,14 +71,13 @@ def _cmd_simulate(args) -> int:
         if not run:
             print(f"crane simulate: error: no time series to plot ({row['status']})", file=sys.stderr)
             return 1
-        path = Path(args.plot) if args.plot else (args.out or Path(".")) / f"{sc.name}__{args.controller}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
         plot_runs(run, title=f"{args.controller} on {sc.name}: {sc.description}", path=path)
     if args.json:
         print(json.dumps({"controller": args.controller, "scenario": sc.name, "seed": int(row["seed"]),
-                          "status": row["status"], "metrics": values}, indent=2))
+                          "config_hash": digest, "status": row["status"], "samples": len(run[0].time) if run else None,
+                          "metrics": values, "units": {m: meta.unit for m, meta in METRICS.items()}}, indent=2))
     else:
-        print(f"{args.controller} on {sc.name} (seed {int(row['seed'])}): {sc.description}")
+        print(f"{args.controller} on {sc.name} (seed {int(row['seed'])}; config {digest[:12]}): {sc.description}")
         print(f"status: {row['status']}")
         for m, meta in METRICS.items():
             print(f"  {meta.label + ' [' + meta.unit + ']':<36} {format_value(values[m])}")

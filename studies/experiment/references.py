@@ -11,6 +11,14 @@ reference                 meaning
 :class:`Quintic`          smooth rest-to-rest move, ``10 s^3 - 15 s^4 + 6 s^5`` in ``s``
 :class:`TargetSwitching`  piecewise-constant targets switched at given times
 ========================  ==============================================================
+
+A reference can also be given as text (``crane simulate --reference``, :func:`parse_reference`)
+or as a table (a study file's ``[reference]``, :func:`reference_from_table`)::
+
+    step:1.5                      Step(target=1.5)
+    step:target=1.5,time=2        keyword form, any field
+    quintic:0,1.2,5               Quintic(start=0, target=1.2, duration=5)
+    switching:1,2,3@0,10,20       TargetSwitching(targets=(1, 2, 3), times=(0, 10, 20))
 """
 
 from __future__ import annotations
@@ -22,7 +30,8 @@ import numpy as np
 
 from ..result import Move
 
-__all__ = ["Reference", "Step", "Quintic", "TargetSwitching", "Move"]
+__all__ = ["Reference", "Step", "Quintic", "TargetSwitching", "Move", "REFERENCE_KINDS", "parse_reference",
+           "reference_from_table"]
 
 
 def _check_finite(owner, name, value, *, positive=False, non_negative=False):
@@ -193,3 +202,90 @@ class TargetSwitching(Reference):
         if len(self.targets) == 1:
             return Move(0.0, None, self.targets[0])
         return Move(self.times[-1], self.targets[-2], self.targets[-1])
+
+
+#: Reference classes by ``kind`` (the word before ``:`` in :func:`parse_reference`).
+REFERENCE_KINDS = {"step": Step, "quintic": Quintic, "switching": TargetSwitching}
+#: Positional fields of the text form, in order.
+_POSITIONAL = {"step": ("target", "time", "start"), "quintic": ("start", "target", "duration", "t0")}
+_SYNTAX = ("step:TARGET[,TIME[,START]], quintic:START,TARGET,DURATION[,T0], "
+           "switching:X1,X2,...@T1,T2,... (or KEY=VALUE,... for any field)")
+
+
+def _number(text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"reference {what} = {text!r} is not allowed: must be a number") from None
+
+
+def reference_from_table(table: dict) -> Reference:
+    """A reference from ``{"kind": ..., <field>: value, ...}`` (a study file's ``[reference]``).
+
+    Raises
+    ------
+    ValueError
+        Unknown kind or field (naming the allowed ones), or a bad value (the class's own check).
+    """
+    table = dict(table)
+    kind = str(table.pop("kind", "")).lower()
+    if kind not in REFERENCE_KINDS:
+        raise ValueError(f"reference kind = {kind!r} is not allowed: must be one of {', '.join(REFERENCE_KINDS)}")
+    cls = REFERENCE_KINDS[kind]
+    allowed = [f for f in cls.__dataclass_fields__ if f != "kind"]
+    for key in table:
+        if key not in allowed:
+            raise ValueError(f"reference {kind}: unknown field {key!r}: allowed are {', '.join(allowed)}")
+    for key, value in table.items():
+        if isinstance(value, (list, tuple)):
+            table[key] = tuple(value)
+    return cls(**table)
+
+
+def parse_reference(text: str) -> Reference:
+    """A reference from its text form (see the module docstring), e.g. ``"step:1.5"``.
+
+    Parameters
+    ----------
+    text : str
+        ``kind:arguments``; kinds :data:`REFERENCE_KINDS`.
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    ValueError
+        One line naming what is wrong and the syntax.
+
+    Examples
+    --------
+    >>> parse_reference("step:1.5")
+    Step(target=1.5, time=0.0, start=0.0)
+    >>> parse_reference("switching:1,2@0,10").targets
+    (1.0, 2.0)
+    """
+    kind, sep, rest = str(text).strip().partition(":")
+    kind = kind.lower()
+    if kind not in REFERENCE_KINDS or not sep or not rest.strip():
+        raise ValueError(f"reference {text!r} is not allowed: must be {_SYNTAX}")
+    if "=" in rest:
+        table = {}
+        for item in rest.split(","):
+            key, eq, value = item.partition("=")
+            if not eq:
+                raise ValueError(f"reference {text!r}: {item!r} is not KEY=VALUE")
+            values = [_number(v, key.strip()) for v in value.split(";")]
+            table[key.strip()] = tuple(values) if kind == "switching" else values[0]
+        return reference_from_table({"kind": kind, **table})
+    if kind == "switching":
+        targets, at, times = rest.partition("@")
+        xs = [_number(v, "target") for v in targets.split(",")]
+        ts = [_number(v, "time") for v in times.split(",")] if at else [10.0 * i for i in range(len(xs))]
+        return TargetSwitching(targets=tuple(xs), times=tuple(ts))
+    values = [_number(v, "argument") for v in rest.split(",")]
+    names = _POSITIONAL[kind]
+    if len(values) > len(names):
+        raise ValueError(f"reference {text!r}: {kind} takes at most {len(names)} values ({', '.join(names)})")
+    return REFERENCE_KINDS[kind](**dict(zip(names, values)))
