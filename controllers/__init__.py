@@ -16,13 +16,17 @@ name          class                                             what it is
 ``proposed``  :class:`controllers.proposed.ProposedController`  the paper's adaptive HSMC + NN
 ``nmpc``      :class:`controllers.nmpc.NmpcController`          NMPC on the CasADi model
 ============  ================================================  =========================================
+
+Names are case-insensitive. Controllers of other packages join by name through the
+``ocp_crane.controllers`` entry-point group, and a ``module:Class`` path loads one directly
+(:mod:`controllers.plugins`); both are run through the contract check when they load.
 """
 
 from __future__ import annotations
 
 import importlib
 
-__all__ = ["CONTROLLER_NAMES", "controller_class", "make_controller"]
+__all__ = ["CONTROLLER_NAMES", "controller_class", "controller_names", "make_controller"]
 
 #: Registered controller names, in table order.
 CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")
@@ -37,13 +41,20 @@ _REGISTRY = {
 }
 
 
+def controller_names() -> tuple[str, ...]:
+    """Built-in names (:data:`CONTROLLER_NAMES`) then installed plug-ins', without importing any."""
+    from .plugins import plugin_names
+
+    return CONTROLLER_NAMES + tuple(n for n in plugin_names() if n not in _REGISTRY)
+
+
 def controller_class(name: str):
     """The controller class registered as ``name`` (imported on first use).
 
     Parameters
     ----------
     name : str
-        One of :data:`CONTROLLER_NAMES`.
+        One of :func:`controller_names` (case-insensitive), or a ``module:Class`` path.
 
     Returns
     -------
@@ -53,12 +64,27 @@ def controller_class(name: str):
     Raises
     ------
     ValueError
-        For an unknown name, listing the allowed ones.
+        For an unknown name (with the closest known one and the allowed ones), or a plug-in
+        that fails to load or breaks the contract (:class:`controllers.plugins.PluginError`).
     """
-    if name not in _REGISTRY:
-        raise ValueError(f"controller {name!r} is not known: must be one of {CONTROLLER_NAMES}")
-    module, _, attr = _REGISTRY[name].partition(":")
-    return getattr(importlib.import_module(module), attr)
+    from . import plugins
+
+    if not isinstance(name, str):
+        raise ValueError(f"controller {name!r} is not allowed: must be a name")
+    if plugins.is_import_path(name):
+        return plugins.import_controller(name)
+    key = name.strip().lower()
+    if key in _REGISTRY:
+        module, _, attr = _REGISTRY[key].partition(":")
+        return getattr(importlib.import_module(module), attr)
+    if key in plugins.plugin_names():
+        return plugins.load_plugin(key)
+    import difflib
+
+    allowed = controller_names()
+    close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise ValueError(f"controller {name!r} is not known{hint}: must be one of {allowed}")
 
 
 def make_controller(name: str, *, design_params=None, dt: float = 0.1, gains=None,
@@ -68,7 +94,7 @@ def make_controller(name: str, *, design_params=None, dt: float = 0.1, gains=Non
     Parameters
     ----------
     name : str
-        One of :data:`CONTROLLER_NAMES`.
+        One of :func:`controller_names` (case-insensitive), or a ``module:Class`` path.
     design_params : ocp_crane.CraneParams, optional
         Parameters of the controller's own design model (model-based controllers; default
         :class:`~ocp_crane.CraneParams`). Never the plant itself.

@@ -1,6 +1,6 @@
 """studies: scenarios, metrics, the study runner, tables, figures, the paper audit, the CLI.
 
-The public API of the comparison (issue 5)::
+The public API of the comparison::
 
     from studies import get_scenario, run_study, write_tables, plot_study
     study = run_study(["pid", "lqr", "proposed"], ["none", "random"], n_seeds=3)

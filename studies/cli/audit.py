@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import float_above, int_at_least, resolve_scenarios, scenario_name
+from .common import check_output_dir, float_above, int_at_least, resolve_scenarios, scenario_name
 
 __all__ = ["add_commands"]
 
@@ -37,6 +37,8 @@ def _cmd_audit(args) -> int:
     from ..analysis.audit import AUDIT_CONTROLLERS, AuditTolerances, audit_report, measured_from_runs, printed_sign_spec
     from ..run.study import available_controllers, run_study
 
+    if args.out is not None:
+        check_output_dir(args.out)  # before any run: a bad folder costs no simulation
     controllers = [c for c in AUDIT_CONTROLLERS if c in available_controllers()]
     printed = printed_sign_spec()
     sc = resolve_scenarios([args.scenario], None)[0]

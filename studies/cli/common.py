@@ -184,7 +184,7 @@ def add_experiment_options(p) -> None:
                    help="override a crane parameter: plant.<field>=<value> (plant and controllers' design "
                         "model) or design.<field>=<value> (design model only: a mismatch), e.g. "
                         "plant.m_t=200; fields as in `crane model`; repeatable")
-    p.add_argument("--reference", default=None, metavar="SPEC",
+    p.add_argument("--reference", default=None, metavar="KIND:ARGS",
                    help="reference instead of the scenario's: step:TARGET[,TIME[,START]], "
                         "quintic:START,TARGET,DURATION[,T0], switching:X1,X2,...@T1,T2,... [m, s]")
 

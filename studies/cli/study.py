@@ -42,6 +42,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--allow-import", action="store_true",
+                   help="accept 'module:Class' controller names in the file: they import and run the code "
+                        "they name, so use this only for a file you trust")
     p.set_defaults(func=_cmd_study)
 
 
@@ -54,7 +57,7 @@ def _cmd_study(args) -> int:
     from ..experiment.studyfile import StudyFileError, load_study
 
     try:
-        study = load_study(args.config)
+        study = load_study(args.config, allow_import=args.allow_import)
     except StudyFileError as exc:
         return _err(str(exc))
     if args.workers is not None and args.workers < 1:

@@ -279,6 +279,8 @@ class Campaign:
     integrator : {"etdrk4", "rk4"}
         The plant's integrator (:class:`ocp_crane.Plant` ``method``). ETDRK4 (default)
         integrates the linear part exactly; RK4 gets a substep stable for the stiffest draw.
+    reference : studies.experiment.references.Reference, optional
+        Replaces every scenario's reference (a study file's ``[reference]``).
 
     Raises
     ------
@@ -298,6 +300,7 @@ class Campaign:
     metrics: tuple = DEFAULT_METRICS
     chunk_size: int = 50
     integrator: str = "etdrk4"
+    reference: object = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip():
@@ -328,6 +331,12 @@ class Campaign:
             raise ValueError(f"Campaign.plant = {self.plant!r} is not allowed: {exc}") from None
         if self.duration is not None:
             object.__setattr__(self, "duration", _num("Campaign", "duration", self.duration, positive=True))
+        if self.reference is not None:
+            from .references import Reference
+
+            if not isinstance(self.reference, Reference):
+                raise ValueError(f"Campaign.reference = {self.reference!r} is not allowed: must be a Step, "
+                                 "Quintic or TargetSwitching, or None")
         if self.design not in DESIGN_MODES:
             raise ValueError(f"Campaign.design = {self.design!r} is not allowed: must be one of {DESIGN_MODES}")
         if self.integrator not in INTEGRATORS:
@@ -408,6 +417,8 @@ class Campaign:
                 changes["design"] = replace(sc.design, **self.plant)
         if self.duration is not None:
             changes["duration"] = self.duration
+        if self.reference is not None:  # a study file's [reference]
+            changes["reference"] = self.reference
         return sc.with_(**changes) if changes else sc
 
     def draw_params(self, scenario, draws) -> list[CraneParams]:
@@ -424,7 +435,10 @@ class Campaign:
                 "parameters": [dataclasses.asdict(p) for p in self.parameters],
                 "draws": self.draws, "seed": self.seed, "plant": dict(self.plant),
                 "duration": self.duration, "design": self.design, "metrics": list(self.metrics),
-                "chunk_size": self.chunk_size, "integrator": self.integrator}
+                "chunk_size": self.chunk_size, "integrator": self.integrator,
+                # only when set, so that the hashes of campaigns without one do not change
+                **({"reference": {"kind": self.reference.kind, **dataclasses.asdict(self.reference)}}
+                   if self.reference is not None else {})}
 
     @classmethod
     def from_config(cls, config: dict) -> "Campaign":
@@ -434,6 +448,10 @@ class Campaign:
         c["parameters"] = tuple(ParameterRange(**p) for p in c.get("parameters", ()))
         c["scenarios"] = tuple(c["scenarios"])
         c["metrics"] = tuple(c["metrics"])
+        if c.get("reference") is not None:
+            from .references import reference_from_table
+
+            c["reference"] = reference_from_table(c["reference"])
         return cls(**c)
 
     def resolved_config(self) -> dict:

@@ -24,12 +24,18 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     [plant]                          # CraneParams overrides of the nominal plant
     n_modes = 4
 
+    [reference]                      # replaces every scenario's reference (optional)
+    kind = "quintic"                 # step | quintic | switching, then that class's fields
+    target = 1.5                     # [m]; step: target, time, start; quintic: start,
+    duration = 4.0                   # target, duration, t0; switching: targets, times
+
     [parameters]                     # uncertain parameters, SI units
     C_a = { low = 0.6, high = 1.0 }
     EI = { low = 1.2e6, high = 1.8e6, scale = "log" }
 
     [[controllers]]
-    name = "pid"                     # controllers.make_controller name
+    name = "pid"                     # controllers.make_controller name (or a plug-in's; a
+                                     # "module:Class" path only with allow_import / --allow-import)
     label = "pid"                    # table name (optional, default: name)
     gains = { Kp = 450.0 }           # overrides of the controller's gains (optional)
     options = {}                     # keyword options of the controller (optional)
@@ -134,7 +140,8 @@ _STATISTICS = {"baseline": ("str", False), "confidence": ("float", False), "resa
                "method": ("str", False), "seed": ("int", False), "claims": ("any", False)}
 _CLAIM = {"name": ("str", True), "metric": ("str", True), "controller": ("str", True),
           "baseline": ("str", True), "min_reduction": ("float", True), "source": ("str", False)}
-_TOP = {"study": ("table", True), "plant": ("table", False), "parameters": ("table", False),
+_TOP = {"study": ("table", True), "plant": ("table", False), "reference": ("table", False),
+        "parameters": ("table", False),
         "controllers": ("list[table]", True), "executor": ("table", False),
         "statistics": ("table", False)}
 _TYPE_WORDS = {"str": "a string", "int": "an integer", "float": "a number", "bool": "true or false",
@@ -191,13 +198,16 @@ def _strip(msg: str) -> str:
     return str(msg).splitlines()[0]
 
 
-def load_study(path) -> Study:
+def load_study(path, *, allow_import: bool = False) -> Study:
     """Read and validate a study file.
 
     Parameters
     ----------
     path : path-like
         A ``.toml`` study file.
+    allow_import : bool
+        Accept ``module:Class`` controller names, which import and run code the file names
+        (off: such a file is refused; the file may come from someone else).
 
     Returns
     -------
@@ -219,10 +229,10 @@ def load_study(path) -> Study:
         doc = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise StudyFileError(f"{source}: not valid TOML: {_strip(exc)}") from None
-    return parse_study(doc, source=source, base=path.parent)
+    return parse_study(doc, source=source, base=path.parent, allow_import=allow_import)
 
 
-def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
+def parse_study(doc: dict, *, source: str = "<study>", base=".", allow_import: bool = False) -> Study:
     """Validate a parsed study document (see the module docstring) into a :class:`Study`.
 
     Parameters
@@ -233,6 +243,8 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
         Name used in error messages.
     base : path-like
         Folder that a relative ``output`` is resolved against.
+    allow_import : bool
+        Accept ``module:Class`` controller names (see :func:`load_study`).
 
     Raises
     ------
@@ -258,6 +270,16 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
         if key is None:
             ck.fail("[plant]", _strip(exc))
         ck.value("[plant]", key, plant[key], _strip(exc).split("is not allowed: ", 1)[-1])
+
+    # [reference]
+    reference = None
+    if "reference" in doc:
+        from .references import reference_from_table
+
+        try:
+            reference = reference_from_table(doc["reference"])
+        except (ValueError, TypeError) as exc:
+            ck.fail("[reference]", _strip(exc))
 
     # [parameters]
     ranges = []
@@ -329,22 +351,33 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
     if not ctrls:
         ck.fail("[[controllers]]", "is empty: list at least one controller")
     specs = []
-    from controllers import CONTROLLER_NAMES
+    from controllers import controller_names
+    from controllers.plugins import is_import_path
 
+    known = controller_names()
     for i, c in enumerate(ctrls):
         where = f"[[controllers]] #{i + 1}"
         ck.keys(where, c, _CONTROLLER)
-        if c["name"] not in CONTROLLER_NAMES:
-            ck.value(where, "name", c["name"], f"must be one of {', '.join(CONTROLLER_NAMES)}")
-        label = c.get("label", c["name"])
+        name = c["name"]
+        if is_import_path(name):
+            if not allow_import:
+                ck.fail(where, f"name = {_show(name)} is a class path: it would import and run code this file "
+                               "names; refused unless you trust the file (crane study --allow-import)")
+        elif name.lower() in known:
+            name = name.lower()
+        else:
+            close = difflib.get_close_matches(name.lower(), known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            ck.value(where, "name", name, f"is not a known controller{hint}: must be one of {', '.join(known)}")
+        label = c.get("label", name)
         where = f"[[controllers]] {label!r}"
         if any(s.label == label for s in specs):
             ck.value(where, "label", label, "must be unique: give each controller entry its own label")
         try:
-            gains = build_gains(c["name"], c.get("gains", {}))
+            gains = build_gains(name, c.get("gains", {}))
         except (ValueError, TypeError) as exc:
             ck.fail(where + " gains:", _strip(exc))
-        spec = ControllerSpec(name=c["name"], label=label, gains=c.get("gains", {}),
+        spec = ControllerSpec(name=name, label=label, gains=c.get("gains", {}),
                               options=c.get("options", {}))
         try:  # options and gains together: build the controller once on the nominal plant
             spec.build(design_params=CraneParams(**plant), dt=0.1, u_min=-200.0, u_max=200.0)
@@ -412,7 +445,8 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
         campaign = Campaign(name=st["name"], controllers=tuple(specs), scenarios=tuple(st["scenarios"]),
                             parameters=tuple(ranges), draws=st["draws"], seed=st["seed"], plant=plant,
                             duration=st.get("duration"), design=design, metrics=tuple(metrics),
-                            chunk_size=st.get("chunk_size", 50), integrator=integrator)
+                            chunk_size=st.get("chunk_size", 50), integrator=integrator,
+                            **({"reference": reference} if reference is not None else {}))
     except ValueError as exc:  # pragma: no cover - every field was checked above
         ck.fail("[study]", _strip(exc))
     output = Path(st.get("output", f"out/{st['name']}"))

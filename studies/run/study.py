@@ -69,7 +69,7 @@ def _registry_factory(name: str, options: dict):
     return factory
 
 
-def controller_spec(controller, **options) -> ControllerSpec:
+def controller_spec(controller, *, scenario=None, **options) -> ControllerSpec:
     """A :class:`ControllerSpec` from a registry name, a spec, or ``factory(scenario)``.
 
     Parameters
@@ -77,7 +77,10 @@ def controller_spec(controller, **options) -> ControllerSpec:
     controller : str, ControllerSpec or callable
         A name of :data:`controllers.CONTROLLER_NAMES` (built with
         :func:`controllers.make_controller` and ``options``), a spec, or a factory
-        ``factory(scenario) -> Controller`` (named by the controller's ``name``).
+        ``factory(scenario) -> Controller`` (named by the ``name`` of the controller it builds
+        for ``scenario``; without a scenario, by the factory's own ``name`` or ``__name__``).
+    scenario : Scenario, optional
+        Used only to name a factory.
 
     Raises
     ------
@@ -88,11 +91,15 @@ def controller_spec(controller, **options) -> ControllerSpec:
         return controller
     if isinstance(controller, str):
         allowed = available_controllers()
+        controller = {a.lower(): a for a in allowed}.get(controller.lower(), controller)
         if controller not in allowed:
             raise ValueError(f"unknown controller {controller!r}: allowed are {', '.join(allowed)}")
         return ControllerSpec(controller, _registry_factory(controller, options))
     if callable(controller):
-        name = getattr(controller, "name", None) or getattr(controller, "__name__", "controller")
+        name = getattr(controller, "name", None)
+        if name is None and scenario is not None:  # as documented: the name of the controller it builds
+            name = getattr(controller(scenario), "name", None)
+        name = name or getattr(controller, "__name__", "controller")
         return ControllerSpec(str(name), controller)
     raise ValueError(f"controller = {controller!r} is not allowed: give a name, a ControllerSpec "
                      "or a factory(scenario) -> Controller")
@@ -110,7 +117,9 @@ def available_controllers() -> tuple[str, ...]:
         module = registry[name].partition(":")[0]
         if importlib.util.find_spec(module) is not None:
             out.append(name)
-    return tuple(out)
+    from controllers.plugins import plugin_names  # installed plug-ins (entry points), after the built-ins
+
+    return tuple(out) + tuple(n for n in plugin_names() if n not in registry)
 
 
 def package_versions() -> dict[str, str | None]:
@@ -304,12 +313,12 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     if isinstance(n_seeds, bool) or not isinstance(n_seeds, (int, np.integer)) or n_seeds < 1:
         raise ValueError(f"n_seeds = {n_seeds!r} is not allowed: must be an integer >= 1")
     options = controller_options or {}
-    specs = [controller_spec(c, **options.get(c, {})) if isinstance(c, str) else controller_spec(c)
-             for c in controllers]
     scs = [get_scenario(s) if isinstance(s, str) else s for s in scenarios]
     for s in scs:
         if not isinstance(s, Scenario):
             raise ValueError(f"scenario {s!r} is not allowed: give a Scenario or a scenario name")
+    specs = [controller_spec(c, **options.get(c, {})) if isinstance(c, str)
+             else controller_spec(c, scenario=scs[0] if scs else None) for c in controllers]
     if not specs or not scs:
         raise ValueError("a study needs at least one controller and one scenario")
     groups: dict = {}
