@@ -53,8 +53,8 @@ class PdController(Controller):
     name = "example_pd"
     signal_names = ("e1",)
 
-    def __init__(self, *, gains: PdGains | None = None, **kw):
-        super().__init__(**kw)
+    def __init__(self, *, gains: PdGains | None = None, design_params=None, **kw):
+        super().__init__(**kw)  # design_params: not model-based, accepted like every controller's
         self.gains = gains or PdGains()
 
     def _reset(self, rngs):

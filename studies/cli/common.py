@@ -97,6 +97,13 @@ def controller_name(text: str) -> str:
     if name is None:
         raise argparse.ArgumentTypeError(f"unknown controller {text!r}{did_you_mean(text, allowed)}: "
                                          f"allowed are {', '.join(allowed)}")
+    from controllers import CONTROLLER_NAMES, controller_class
+
+    if name not in CONTROLLER_NAMES:  # a plug-in: load and check it now, before anything runs
+        try:
+            controller_class(name)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
     return name
 
 

@@ -1,0 +1,145 @@
+"""Plug-in controllers: a throwaway package with entry points, installed into a temporary
+``site`` folder (a ``.dist-info`` with ``entry_points.txt`` on the subprocess's path), used by
+name from ``crane simulate`` and a study file; broken ones refused before anything runs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BROKEN = '''
+import numpy as np
+from controllers.base import Controller
+
+
+class NotAController:
+    """Not a subclass of Controller."""
+
+
+class Noisy(Controller):
+    """Breaks seed determinism: draws from the global generator, not from reset's seeds."""
+
+    name = "noisy"
+    signal_names = ()
+
+    def __init__(self, *, gains=None, design_params=None, **kw):
+        super().__init__(**kw)
+
+    def _reset(self, rngs):
+        pass
+
+    def _step(self, t, y, r):
+        return np.random.standard_normal(len(y)), {}
+'''
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    """A folder holding an installed package ``crane_plugin_demo`` with three entry points."""
+    site = tmp_path_factory.mktemp("site")
+    pkg = site / "crane_plugin_demo"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    # the documentation's worked PD example, verbatim, as the user's own module
+    (pkg / "pd.py").write_text((ROOT / "docs" / "_ext" / "crane_example.py").read_text())
+    (pkg / "broken.py").write_text(BROKEN)
+    info = site / "crane_plugin_demo-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: crane-plugin-demo\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(textwrap.dedent("""\
+        [ocp_crane.controllers]
+        MyPD = crane_plugin_demo.pd:PdController
+        notacontroller = crane_plugin_demo.broken:NotAController
+        noisy = crane_plugin_demo.broken:Noisy
+        """))
+    return site
+
+
+def crane(site, *args, cwd=None):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), str(ROOT)]), OMP_NUM_THREADS="1")
+    return subprocess.run([sys.executable, "-m", "studies.cli", *map(str, args)], capture_output=True,
+                          text=True, env=env, cwd=cwd, timeout=300, check=False)
+
+
+def study_file(tmp_path, name, gains=None):
+    path = tmp_path / "plugin.toml"
+    gains_line = "gains = { " + ", ".join(f"{k} = {v!r}" for k, v in gains.items()) + " }" if gains else ""
+    path.write_text("\n".join([
+        "[study]", 'name = "plugin"', "seed = 1", "draws = 2", 'scenarios = ["none"]', "duration = 3.0",
+        'output = "out"', 'metrics = ["mse", "max_error"]', "",
+        "[[controllers]]", f"name = {json.dumps(name)}", gains_line, "",
+        "[executor]", 'kind = "serial"', ""]))
+    return path
+
+
+def test_a_plugin_runs_by_name_in_simulate(site):
+    out = crane(site, "simulate", "--controller", "mypd", "--scenario", "none", "--duration", "5", "--json")
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert res["controller"] == "mypd" and res["status"] == "ok" and res["samples"] == 51
+    assert 0 < res["metrics"]["mse"] < 1.44  # it moved towards the 1.2 m target
+    # names are case-insensitive (the entry point is spelt MyPD)
+    assert crane(site, "simulate", "--controller", "MYPD", "--scenario", "none", "--duration", "1").returncode == 0
+
+
+def test_a_plugin_runs_by_name_in_a_study_file(site, tmp_path):
+    path = study_file(tmp_path, "MyPD", gains={"kp": 200.0})
+    out = crane(site, "study", path, "--quiet", "--no-figures")
+    assert out.returncode == 0, out.stderr
+    import pandas as pd
+
+    runs = pd.read_csv(tmp_path / "out" / "runs.csv", comment="#")
+    assert set(runs["controller"]) == {"mypd"} and len(runs) == 2 and (runs["status"] == "ok").all()
+
+
+def test_a_class_path_in_a_study_file_needs_allow_import(site, tmp_path):
+    path = study_file(tmp_path, "crane_plugin_demo.pd:PdController")
+    refused = crane(site, "study", path, "--check")
+    assert refused.returncode == 2
+    assert len(refused.stderr.strip().splitlines()) == 1 and "--allow-import" in refused.stderr
+    allowed = crane(site, "study", path, "--check", "--allow-import")
+    assert allowed.returncode == 0, allowed.stderr
+
+
+def test_a_plugin_that_is_not_a_controller_is_refused_in_one_line(site, tmp_path):
+    out = crane(site, "simulate", "--controller", "notacontroller", "--scenario", "none")
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "is refused" in out.stderr and "not a subclass of controllers.base.Controller" in out.stderr
+    bad = crane(site, "study", study_file(tmp_path, "notacontroller"), "--check")
+    assert bad.returncode == 2 and "not a subclass" in bad.stderr
+
+
+@pytest.mark.skipif(importlib.util.find_spec("controllers.check") is None,
+                    reason="controllers.check_controller is not in this version")
+def test_a_plugin_that_breaks_the_contract_is_refused_with_the_checks_message(site, tmp_path):
+    from controllers.check import check_controller
+
+    expected = None
+    sys.path.insert(0, str(site))
+    try:
+        from crane_plugin_demo.broken import Noisy
+
+        try:
+            check_controller(lambda: Noisy(dt=0.1))
+        except ValueError as exc:
+            expected = str(exc)
+    finally:
+        sys.path.remove(str(site))
+        sys.modules.pop("crane_plugin_demo.broken", None)
+        sys.modules.pop("crane_plugin_demo", None)
+    assert expected and "seed determinism" in expected
+    expected = expected.split(": u differs")[0]  # the values after it are random draws
+    out = crane(site, "simulate", "--controller", "noisy", "--scenario", "none")
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert expected in out.stderr, out.stderr
+    bad = crane(site, "study", study_file(tmp_path, "noisy"), "--check")
+    assert bad.returncode == 2 and "seed determinism" in bad.stderr, bad.stderr
