@@ -67,6 +67,10 @@ def _cmd_study(args) -> int:
         kind = "dask" if args.address else (args.executor or ex.kind)
         ex = replace(ex, kind=kind, address=args.address or (ex.address if kind == "dask" else None),
                      workers=args.workers or ex.workers)
+    if ex.kind == "dask":  # the [dist] extra, checked before anything runs
+        from .common import require_extra
+
+        require_extra("distributed", "dist", "the dask executor")
     study = replace(study, executor=ex, output=Path(args.output) if args.output else study.output)
     c = study.campaign
     print(f"study {c.name!r}: {c.n_runs} runs = {len(c.scenarios)} scenario(s) x "
