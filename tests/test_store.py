@@ -35,8 +35,12 @@ def test_provenance_names_config_seeds_packages_and_code(tmp_path):
     assert prov["config_hash"] == p["config_hash"]
     import pandas as pd
 
-    text = store.write_table(pd.DataFrame({"x": [1]}), "t.csv").read_text()
-    assert text.splitlines()[:2] == ["# campaign: s", f"# config_hash: {p['config_hash']}"]
+    # a plain CSV (pandas reads it without comment="#"); provenance and units beside it
+    path = store.write_table(pd.DataFrame({"metric": ["mse"], "mean_difference": [1.0]}), "t.csv")
+    assert list(pd.read_csv(path).columns) == ["metric", "unit", "mean_difference"]
+    side = json.loads((tmp_path / "t.units.json").read_text())
+    assert side["provenance"]["campaign"] == "s" and side["provenance"]["config_hash"] == p["config_hash"]
+    assert side["units"]["unit"] == "" and pd.read_csv(path)["unit"][0] == "m²"
 
 
 def test_chunks_round_trip_and_refuse_another_campaign(tmp_path):

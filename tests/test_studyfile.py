@@ -1,5 +1,6 @@
 """Study files: the shipped examples validate; each bad file is one line and runs nothing."""
 
+import json
 from pathlib import Path
 
 import pytest
@@ -133,8 +134,8 @@ def test_cli_runs_resumes_and_writes_tables(tmp_path, capsys):
     for name in ("runs.csv", "statistics.csv", "claims.csv", "provenance.json", "manifest.json"):
         assert (out / name).exists(), name
     runs = (out / "runs.csv").read_text().splitlines()
-    assert runs[0] == "# campaign: t" and runs[1].startswith("# config_hash: ")
-    assert len([r for r in runs if not r.startswith("#")]) == 1 + 4  # header + 2 controllers x 2 draws
+    assert not any(r.startswith("#") for r in runs) and len(runs) == 1 + 4  # header + 2 controllers x 2 draws
+    assert json.loads((out / "runs.units.json").read_text())["provenance"]["campaign"] == "t"
     capsys.readouterr()
     assert main(["study", str(tmp_path / "good.toml"), "--no-figures", "--quiet"]) == 0
     assert "resuming: 2 of 2 chunks already stored" in capsys.readouterr().out

@@ -143,17 +143,82 @@ def _latex_escape(s: str) -> str:
     return s
 
 
-def to_latex(df, *, caption: str = "", label: str = "", digits: int = 4) -> str:
-    """A booktabs LaTeX ``table`` (needs ``\\usepackage{booktabs}``)."""
-    header, body = _cells(df, digits)
-    numeric = [_is_numeric(t) for t in df.dtypes]
-    spec = "".join("r" if n else "l" for n in numeric)
+def _column_scale(values) -> int:
+    """Power of ten ``k`` that a column is printed in (0 when its values read well as they are)."""
+    a = np.abs(np.asarray([v for v in values if isinstance(v, (int, float, np.number))
+                           and not isinstance(v, (bool, np.bool_))], dtype=float))
+    a = a[np.isfinite(a) & (a > 0)]
+    if not a.size:
+        return 0
+    k = int(math.floor(math.log10(a.max())))
+    return 3 * (k // 3) if (k >= 4 or k <= -3) else 0
+
+
+def _sig(v, digits: int, scale: int) -> str:
+    """``v / 10^scale`` with exactly ``digits`` significant figures (trailing zeros kept)."""
+    if isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)):
+        return str(int(v))
+    if not isinstance(v, (float, np.floating)) or not math.isfinite(v) or v == 0:
+        return format_value(v, digits)
+    x = float(v) / 10.0 ** scale
+    text = f"{x:#.{digits}g}"
+    if "e" in text:  # a value far below the column's largest: plain decimals, same digits
+        decimals = max(0, digits - 1 - int(math.floor(math.log10(abs(x)))))
+        text = f"{x:.{decimals}f}"
+    return text.rstrip(".")
+
+
+def to_latex(df, *, caption: str = "", label: str = "", digits: int = 3, group: str | None = None) -> str:
+    """A booktabs LaTeX ``table`` (needs ``\\usepackage{booktabs}``) with consistent figures.
+
+    Every number has ``digits`` significant figures (trailing zeros kept); a numeric column
+    whose values are large or small is printed in a power of ten stated in its header
+    (``[10^6 N²/s]``), never in per-cell exponents. A header ``label [unit]`` is split over two
+    rows (label, unit) to keep the table narrow.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+    caption, label : str
+        LaTeX caption and label.
+    digits : int
+        Significant figures of every number.
+    group : str, optional
+        A column whose runs of equal values become group rows (e.g. ``"scenario"``) instead
+        of a column.
+    """
+    import re
+
+    cols = [c for c in df.columns if c != group]
+    numeric = {c: _is_numeric(df[c].dtype) for c in cols}
+    scales = {c: _column_scale(df[c]) if numeric[c] else 0 for c in cols}
+    names, units = [], []
+    for c in cols:
+        m = re.match(r"^(.*?)\s*\[(.*)\]$", str(c))
+        name, unit = (m.group(1), m.group(2)) if m else (str(c), "")
+        if scales[c]:
+            unit = f"10^{scales[c]} {unit}".strip() if unit not in ("", "-") else f"10^{scales[c]}"
+        names.append(_latex_escape(name))
+        units.append(_latex_escape(f"[{unit}]") if unit else "")
+    units = [re.sub(r"10\^(-?\d+)", r"$10^{\1}$", u) for u in units]
+    spec = "".join("r" if numeric[c] else "l" for c in cols)
     lines = [r"\begin{table}[h!]", r"\centering"]
     if caption:
         lines.append(rf"\caption{{{_latex_escape(caption)}}}")
-    lines += [rf"\begin{{tabular}}{{{spec}}}", r"\toprule",
-              " & ".join(_latex_escape(h) for h in header) + r" \\", r"\midrule"]
-    lines += [" & ".join(_latex_escape(c) for c in row) + r" \\" for row in body]
+    lines += [rf"\begin{{tabular}}{{{spec}}}", r"\toprule", " & ".join(names) + r" \\"]
+    if any(units):
+        lines.append(" & ".join(units) + r" \\")
+    lines.append(r"\midrule")
+    last = object()
+    for row in df.itertuples(index=False):
+        rec = dict(zip(df.columns, row))
+        if group is not None and rec[group] != last:
+            if lines[-1] != r"\midrule":
+                lines.append(r"\midrule")
+            lines.append(rf"\multicolumn{{{len(cols)}}}{{l}}{{\emph{{{_latex_escape(str(rec[group]))}}}}} \\")
+            last = rec[group]
+        cells = [_sig(rec[c], digits, scales[c]) if numeric[c] else format_value(rec[c]) for c in cols]
+        lines.append(" & ".join(_latex_escape(x) for x in cells) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}"]
     if label:
         lines.append(rf"\label{{{label}}}")
@@ -163,7 +228,8 @@ def to_latex(df, *, caption: str = "", label: str = "", digits: int = 4) -> str:
 
 def write_tables(runs, out, *, stem: str = "comparison", metrics: Sequence[str] = TABLE_METRICS,
                  caption: str = "Controller comparison (means over seeds)") -> dict[str, Path]:
-    """Write ``<stem>.md``, ``<stem>.csv``, ``<stem>.tex`` and ``summary.csv`` (all metrics).
+    """Write ``<stem>.md``, ``<stem>.csv``, ``<stem>.tex`` and ``summary.csv`` (all metrics),
+    each CSV with its ``*.units.json`` (:func:`studies.units.write_units`).
 
     Returns
     -------
@@ -176,7 +242,12 @@ def write_tables(runs, out, *, stem: str = "comparison", metrics: Sequence[str] 
     paths = {"md": out / f"{stem}.md", "csv": out / f"{stem}.csv", "tex": out / f"{stem}.tex",
              "summary": out / "summary.csv"}
     paths["md"].write_text(to_markdown(table))
+    from ..units import write_units
+
     table.to_csv(paths["csv"], index=False)
-    paths["tex"].write_text(to_latex(table, caption=caption, label=f"tab:{stem}"))
-    summarize(runs).to_csv(paths["summary"], index=False)
+    write_units(paths["csv"], table.columns)
+    paths["tex"].write_text(to_latex(table, caption=caption, label=f"tab:{stem}", group="scenario"))
+    summary = summarize(runs)
+    summary.to_csv(paths["summary"], index=False)
+    write_units(paths["summary"], summary.columns)
     return paths

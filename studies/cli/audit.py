@@ -48,7 +48,11 @@ def _cmd_audit(args) -> int:
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "audit.md").write_text(report.to_markdown())
-        report.to_frame().to_csv(args.out / "audit.csv", index=False)
+        frame = report.to_frame()
+        frame.to_csv(args.out / "audit.csv", index=False)
+        from ..units import write_units
+
+        write_units(args.out / "audit.csv", frame.columns)
         study.write(args.out / "study")
     if args.json:
         print(report.to_frame().to_json(orient="records", indent=2))

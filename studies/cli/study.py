@@ -13,7 +13,8 @@ again. At the end the folder gets::
     provenance.json   configuration hash, seeds, package and code versions
     figures/*.png     distributions per controller, paired ratios with CIs
 
-Every table starts with ``# campaign``/``# config_hash`` lines naming the campaign.
+Every table is a plain CSV; its units and provenance (campaign, config hash) are in
+``<table>.units.json`` beside it.
 """
 
 from __future__ import annotations

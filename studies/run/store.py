@@ -301,7 +301,12 @@ class ResultStore:
         return df
 
     def write_table(self, df, filename: str, *, notes: dict | None = None) -> Path:
-        """Write a DataFrame as CSV with a provenance header (``# key: value`` lines).
+        """Write a DataFrame as a plain CSV, its units and provenance beside it in a JSON.
+
+        ``statistics.csv`` gets ``statistics.units.json``: ``{"file", "units": {column: unit},
+        "provenance": {campaign, config_hash, code_version, packages, **notes}}``
+        (:func:`studies.units.write_units`). A long table (a ``metric`` column) gets a ``unit``
+        column after it.
 
         Parameters
         ----------
@@ -309,19 +314,22 @@ class ResultStore:
         filename : str
             Name inside the output folder.
         notes : dict, optional
-            Extra ``# key: value`` header lines (e.g. the statistics settings).
+            Extra provenance entries (e.g. the statistics settings).
 
         Returns
         -------
         Path
-            The file written (atomically).
+            The CSV written (atomically).
         """
-        head = [f"# campaign: {self.name}", f"# config_hash: {self.config_hash}",
-                f"# code_version: {self.provenance['code_version']}",
-                "# packages: " + ", ".join(f"{k} {v}" for k, v in self.provenance["packages"].items())]
-        head += [f"# {k}: {v}" for k, v in (notes or {}).items()]
+        from ..units import with_unit_column, write_units
+
+        df = with_unit_column(df)
+        prov = {"campaign": self.name, "config_hash": self.config_hash,
+                "code_version": self.provenance["code_version"], "packages": self.provenance["packages"],
+                **(notes or {})}
         path = self.folder / filename
-        atomic_write_text(path, "\n".join(head) + "\n" + df.to_csv(index=False))
+        atomic_write_text(path, df.to_csv(index=False))
+        write_units(path, df.columns, extra={"provenance": prov})
         return path
 
     def write_provenance(self) -> Path:

@@ -182,15 +182,26 @@ class StudyResult:
         pathlib.Path
             The folder.
         """
+        from ..units import PARAM_UNITS, write_units
+
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         self.runs.to_csv(out / "runs.csv", index=False)
-        (out / "manifest.json").write_text(json.dumps(self.manifest, indent=2, default=_json_default))
+        write_units(out / "runs.csv", self.runs.columns)  # runs.units.json
+        manifest = {**self.manifest, "units": {"scenario plant and design parameters": PARAM_UNITS,
+                                               "scenario": {"duration": "s", "dt": "s", "x0": "m",
+                                                            "u_min": "N", "u_max": "N"}}}
+        (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=_json_default))
         if timeseries:
             ts = out / "timeseries"
             ts.mkdir(exist_ok=True)
+            columns = {}
             for r in self.results:
-                r.to_pandas().to_csv(ts / _series_name(r.scenario, r.controller, r.meta.get("seed_index", 0)))
+                df = r.to_pandas()
+                df.to_csv(ts / _series_name(r.scenario, r.controller, r.meta.get("seed_index", 0)))
+                columns.update(dict.fromkeys(["time", *df.columns]))
+            if self.results:  # one sidecar for the folder: every series shares these columns
+                write_units(ts / "timeseries.csv", columns, extra={"file": "*.csv"})
         return out
 
 
