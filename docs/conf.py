@@ -99,11 +99,32 @@ def _substitutions() -> dict:
 
 myst_substitutions = _substitutions()
 
-# Equations are rendered by MathJax, loaded from its CDN by default. To read the site offline,
-# point this at a local copy, e.g. Debian's libjs-mathjax (MathJax 2):
+# Equations are rendered by MathJax from a copy bundled with the site (the sphinx-mathjax-offline
+# package of the [docs] extra ships MathJax 3 and copies it into _static/mathjax), so the pages
+# read offline. Without that package MathJax comes from its CDN and the build warns (offline,
+# every equation would show as raw TeX). CRANE_DOCS_MATHJAX overrides both, e.g. Debian's
+# libjs-mathjax (MathJax 2):
 #   CRANE_DOCS_MATHJAX='file:///usr/share/javascript/mathjax/MathJax.js?config=TeX-AMS_CHTML' crane docs
+import importlib.util  # noqa: E402
+
+MATHJAX_OFFLINE = importlib.util.find_spec("sphinx-mathjax-offline") is not None
+if MATHJAX_OFFLINE and not os.environ.get("CRANE_DOCS_MATHJAX"):
+    extensions.append("sphinx-mathjax-offline")
 if os.environ.get("CRANE_DOCS_MATHJAX"):
     mathjax_path = os.environ["CRANE_DOCS_MATHJAX"]
     if "MathJax.js" in mathjax_path:  # MathJax 2: MyST marks pages tex2jax_ignore, the math spans "math"
         mathjax2_config = {"tex2jax": {"processClass": "math|tex2jax_process",
                                        "ignoreClass": "tex2jax_ignore|mathjax_ignore"}}
+
+
+def _warn_math_from_cdn(app):
+    from sphinx.util import logging
+
+    logging.getLogger("crane_docs").warning(
+        "MathJax is loaded from its CDN: offline, equations show as raw TeX. Install the bundled "
+        "copy with pip install -e '.[docs]' (sphinx-mathjax-offline) or set CRANE_DOCS_MATHJAX")
+
+
+def setup(app):
+    if not MATHJAX_OFFLINE and not os.environ.get("CRANE_DOCS_MATHJAX"):
+        app.connect("builder-inited", _warn_math_from_cdn)

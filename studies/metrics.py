@@ -255,6 +255,8 @@ class Metric:
 
 
 #: All metrics, by column name (the runner's table has one column each).
+#:
+#: :meta hide-value:
 METRICS: dict[str, Metric] = {m.name: m for m in (
     Metric("mse", mse, "m²", "MSE"),
     Metric("max_error", max_error, "m", "max |e|"),

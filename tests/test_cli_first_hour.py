@@ -204,3 +204,31 @@ def test_version(capsys):
     with pytest.raises(SystemExit) as info:
         main(["--version"])
     assert info.value.code == 0 and ocp_crane.__version__ in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("installed", [True, False])
+def test_docs_bundle_mathjax_or_warn_when_it_comes_from_the_cdn(installed, monkeypatch):
+    import importlib.util
+    import runpy
+
+    real = importlib.util.find_spec
+    if not installed:
+        monkeypatch.setattr(importlib.util, "find_spec",
+                            lambda name, *a: None if name == "sphinx-mathjax-offline" else real(name, *a))
+    elif real("sphinx-mathjax-offline") is None:
+        pytest.skip("sphinx-mathjax-offline is not installed here")
+    monkeypatch.delenv("CRANE_DOCS_MATHJAX", raising=False)
+    monkeypatch.setattr(sys, "path", list(sys.path))  # conf.py prepends its folders
+    conf = runpy.run_path(str(ROOT / "docs" / "conf.py"))
+    assert conf["MATHJAX_OFFLINE"] is installed
+    assert ("sphinx-mathjax-offline" in conf["extensions"]) is installed
+
+    class App:
+        connected = []
+
+        def connect(self, event, fn):
+            self.connected.append((event, fn))
+
+    app = App()
+    conf["setup"](app)
+    assert bool(app.connected) is not installed  # the CDN fallback connects its build warning

@@ -148,6 +148,8 @@ class Disturbance:
 
 
 #: The named disturbances (all at the trolley; use :meth:`Disturbance.at`).
+#:
+#: :meta hide-value:
 DISTURBANCES = {
     "none": Disturbance(name="none"),
     "low": Disturbance(name="low", sines=(Sinusoid(-50.0, 0.3),)),

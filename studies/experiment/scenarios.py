@@ -260,7 +260,9 @@ def _paper_scenarios() -> dict[str, Scenario]:
     return out
 
 
-#: The ready-made scenarios, by versioned name.
+#: The ready-made scenarios, by versioned name (listed in the module docstring).
+#:
+#: :meta hide-value:
 SCENARIOS: dict[str, Scenario] = _paper_scenarios()
 #: The paper's conditions: the four disturbances on the step, and target switching under each.
 PAPER_CONDITIONS = ("none-v1", "low-v1", "high-v1", "random-v1",
