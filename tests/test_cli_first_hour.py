@@ -232,3 +232,25 @@ def test_docs_bundle_mathjax_or_warn_when_it_comes_from_the_cdn(installed, monke
     app = App()
     conf["setup"](app)
     assert bool(app.connected) is not installed  # the CDN fallback connects its build warning
+
+
+def test_a_study_file_scenario_typo_gets_did_you_mean():
+    from studies.experiment.studyfile import StudyFileError, parse_study
+
+    doc = {"study": {"name": "r", "seed": 1, "draws": 2, "scenarios": ["randon"]}, "controllers": [{"name": "pid"}]}
+    with pytest.raises(StudyFileError, match=r"scenarios = .randon. is not allowed: not a known scenario "
+                                             r"\(did you mean 'random'\?\): allowed are none-v1"):
+        parse_study(doc)
+
+
+def test_run_study_names_a_factory_by_the_controller_it_builds():
+    from controllers.pid import PidController
+    from studies.experiment.scenarios import get_scenario
+    from studies.run.study import run_study
+
+    def my_factory(sc):
+        return PidController(dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max)
+
+    sc = get_scenario("none").with_(duration=1.0)
+    study = run_study([my_factory], [sc])
+    assert list(study.runs["controller"]) == ["pid"]  # not "my_factory"

@@ -332,7 +332,9 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".", allow_import: b
         try:
             sc = get_scenario(name)
         except ValueError as exc:
-            ck.value("[study]", "scenarios", name, _strip(exc).split(": ", 1)[-1])
+            head, _, rest = _strip(exc).partition(": ")
+            hint = head[head.index(" (did you mean"):] if " (did you mean" in head else ""
+            ck.value("[study]", "scenarios", name, f"not a known scenario{hint}: {rest}")
         if "duration" in st:
             n = st["duration"] / sc.dt
             if abs(n - round(n)) > 1e-9 * max(1.0, n):
