@@ -90,6 +90,7 @@ def check_figure_file(path, option: str = "--plot") -> Path:
 
 
 def controller_name(text: str) -> str:
+    """argparse type: an available controller name (case-insensitive; a plug-in is loaded and checked)."""
     from ..run.study import available_controllers
 
     allowed = available_controllers()
@@ -108,6 +109,7 @@ def controller_name(text: str) -> str:
 
 
 def scenario_name(text: str) -> str:
+    """argparse type: a scenario name, with or without version, as its versioned name."""
     from ..experiment.scenarios import get_scenario
 
     try:
@@ -117,6 +119,7 @@ def scenario_name(text: str) -> str:
 
 
 def int_at_least(lo: int):
+    """argparse type factory: an integer ``>= lo``."""
     def parse(text: str) -> int:
         try:
             v = int(text)
@@ -129,6 +132,7 @@ def int_at_least(lo: int):
 
 
 def float_above(lo: float, *, strict: bool):
+    """argparse type factory: a finite number ``> lo`` (``strict``) or ``>= lo``."""
     rule = f"> {lo:g}" if strict else f">= {lo:g}"
 
     def parse(text: str) -> float:
@@ -143,18 +147,21 @@ def float_above(lo: float, *, strict: bool):
 
 
 def scenarios_help() -> str:
+    """The ready-made scenarios and their descriptions, for ``--help``."""
     from ..experiment.scenarios import SCENARIOS
 
     return "; ".join(f"{n}: {s.description}" for n, s in SCENARIOS.items())
 
 
 def add_model_option(p):
+    """Add ``--model faithful|consistent`` to parser ``p``."""
     p.add_argument("--model", choices=("faithful", "consistent"), default=None,
                    help="plant (and design) model variant: faithful = as printed (default), consistent = "
                         "Newton's law for the whole system (docs/decisions.md#model-variants); the scenario names get -consistent")
 
 
 def add_common(p):
+    """Add ``--seeds``, ``--entry``, ``--no-progress`` and ``--model`` to parser ``p``."""
     p.add_argument("--seeds", type=int_at_least(1), default=1, metavar="N",
                    help="seeds per (controller, scenario), averaged in the table (default 1)")
     p.add_argument("--entry", choices=("trolley", "distributed"), default=None,
@@ -164,6 +171,7 @@ def add_common(p):
 
 
 def resolve_scenarios(names, entry, model=None):
+    """The scenarios ``names`` with the disturbance moved to ``entry`` and the ``model`` variant applied."""
     from dataclasses import replace
 
     from ..experiment.scenarios import get_scenario
