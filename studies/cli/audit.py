@@ -29,6 +29,7 @@ def add_commands(sub) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="write audit.md, audit.csv and the study there")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_cmd_audit)
 
 
@@ -42,7 +43,14 @@ def _cmd_audit(args) -> int:
     controllers = [c for c in AUDIT_CONTROLLERS if c in available_controllers()]
     printed = printed_sign_spec()
     sc = resolve_scenarios([args.scenario], None)[0]
-    study = run_study(controllers + ([printed] if printed else []), [sc], n_seeds=args.seeds, progress=False)
+    quiet = args.quiet or args.json
+    if not quiet:
+        import sys
+
+        n = (len(controllers) + bool(printed)) * args.seeds
+        print(f"audit: running {n} runs on {sc.name} ({', '.join(controllers)}"
+              f"{' and the printed sign' if printed else ''}) ...", file=sys.stderr, flush=True)
+    study = run_study(controllers + ([printed] if printed else []), [sc], n_seeds=args.seeds, progress=not quiet)
     report = audit_report(measured_from_runs(study.runs, sc.name), sc.name,
                    AuditTolerances(value_rtol=args.value_rtol, reduction_points=args.reduction_points))
     if args.out is not None:

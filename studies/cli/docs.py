@@ -81,6 +81,8 @@ def _cmd_docs(args) -> int:
     if args.config is not None and not Path(args.config).is_file():
         print(f"crane docs: error: --config {args.config} is not a file", file=sys.stderr)
         return 2
+    print(f"crane docs: building the site ({args.profile} profile: the results pages run their study "
+          "first) ...", file=sys.stderr, flush=True)
     try:
         status = build_docs(profile=args.profile, out=args.out, config=args.config, quiet=not args.verbose)
     except ValueError as exc:
