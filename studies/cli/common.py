@@ -12,7 +12,8 @@ from pathlib import Path
 
 __all__ = ["controller_name", "scenario_name", "int_at_least", "float_above", "scenarios_help",
            "add_model_option", "add_common", "resolve_scenarios", "CliError", "require_extra",
-           "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean"]
+           "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean", "add_experiment_options",
+           "apply_experiment", "scenario_hash", "announced"]
 
 #: Figure formats every command that draws accepts (``--format``, a ``--plot`` file's suffix).
 FIGURE_FORMATS = ("png", "pdf", "svg")
@@ -292,3 +293,48 @@ def scenario_hash(scenario) -> str:
     d = scenario.to_dict()
     d.pop("description", None)
     return config_hash(d)
+
+
+def announced(controllers, *, quiet: bool):
+    """The controllers as run-study specs whose first build per controller is announced on stderr.
+
+    Building a model-based controller compiles code the first time (the proposed law, the NMPC
+    solver: seconds to a minute); the line says what the wait is for, above the progress bar.
+    """
+    import sys
+    import threading
+    import time
+
+    from ..run.study import controller_spec
+
+    specs = [controller_spec(c) for c in controllers]
+    if quiet:
+        return specs
+    from dataclasses import replace
+
+    from tqdm.auto import tqdm
+
+    def wrap(spec):
+        seen = []
+
+        def factory(sc):
+            if seen:
+                return spec.factory(sc)
+            t0 = time.perf_counter()
+            # only a build that takes a while is announced (PID, LQR, ... are instant)
+            note = threading.Timer(0.5, lambda: tqdm.write(
+                f"{spec.name}: building the controller (imports; compiles its code on first use, cached after) ...",
+                file=sys.stderr))
+            note.daemon = True
+            note.start()
+            try:
+                ctrl = spec.factory(sc)
+            finally:
+                note.cancel()
+            seen.append(True)
+            if time.perf_counter() - t0 > 0.5:
+                tqdm.write(f"{spec.name}: built in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+            return ctrl
+        return replace(spec, factory=factory)
+
+    return [wrap(s) for s in specs]

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import (FIGURE_FORMATS, add_common, add_experiment_options, apply_experiment, check_output_dir,
+from .common import (FIGURE_FORMATS, add_common, announced, add_experiment_options, apply_experiment, check_output_dir,
                      controller_name, resolve_scenarios, scenario_hash, scenario_name, scenarios_help)
 
 __all__ = ["add_commands", "QUICK_SCENARIOS"]
@@ -75,7 +75,7 @@ def _cmd_compare(args) -> int:
     sys.stdout.flush()
     if not quiet:
         _prepare_plants(scs)
-    study = run_study(controllers, scs, n_seeds=args.seeds, progress=not quiet)
+    study = run_study(announced(controllers, quiet=quiet), scs, n_seeds=args.seeds, progress=not quiet)
     study.write(out / "study", timeseries=not args.no_timeseries)
     paths = write_tables(study.runs, out)
     figs = [] if args.no_figures else plot_study(study, out / "figures", fmt=args.format,
