@@ -232,13 +232,14 @@ class LqrController(Controller):
 
     def _step(self, t, y, r):
         # measurement update (current estimator)
-        xh = self.x_pred_ + (y - self.x_pred_ @ self._C.T) @ self._L.T
+        # row-wise products (einsum, not BLAS matmul): a run's input must not depend on the batch it is in
+        xh = self.x_pred_ + np.einsum("bj,ij->bi", y - np.einsum("bj,ij->bi", self.x_pred_, self._C), self._L)
         dx = xh.copy()
         dx[:, 0] -= r[:, 0]
         dx[:, self._n_modes + 1] -= r[:, 1]
         e1 = y[:, 0] - r[:, 0]
         K = self.K_
-        u_fb = -dx @ K[:self._nx]
+        u_fb = -np.einsum("bj,j->b", dx, K[:self._nx])
         if self.integral:
             trial = self.int_e1_ + e1 * self.dt
             u_try = u_fb - K[-1] * trial
@@ -248,8 +249,8 @@ class LqrController(Controller):
         u_ff = self._mass * r[:, 2] if self.feedforward else np.zeros_like(u_fb)
         u = u_fb + u_ff
         u_applied = np.clip(u, self.u_min, self.u_max)
-        self.x_pred_ = xh @ self._Ad.T + u_applied[:, None] * self._Bd[:, 0]
-        return u, {"u_fb": u_fb, "u_ff": u_ff, "x_hat": xh[:, 0], "w_tip_hat": xh @ self._tip,
+        self.x_pred_ = np.einsum("bj,ij->bi", xh, self._Ad) + u_applied[:, None] * self._Bd[:, 0]
+        return u, {"u_fb": u_fb, "u_ff": u_ff, "x_hat": xh[:, 0], "w_tip_hat": np.einsum("bj,j->b", xh, self._tip),
                    "int_e1": self.int_e1_.copy()}
 
     def __repr__(self):
