@@ -31,8 +31,9 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 
-from studies.experiment.campaign import (Campaign, ControllerSpec, ParameterRange, plan_jobs, run_campaign,  # noqa: E402
-                             run_chunk)
+from studies.experiment.campaign import Campaign  # noqa: E402
+from studies.experiment.specs import ControllerSpec, ParameterRange  # noqa: E402
+from studies.run.pipeline import execute_campaign, plan_jobs, run_chunk  # noqa: E402
 from studies.run.executors import LocalExecutor, SerialExecutor, default_workers  # noqa: E402
 from studies.run.store import ResultStore, rows_equal  # noqa: E402
 
@@ -104,7 +105,7 @@ def _timed(campaign, executor, folder):
     store = ResultStore(folder, config=campaign.resolved_config(), n_chunks=len(campaign.chunks()), name=campaign.name)
     counting = _CpuCounting(executor)
     t0 = time.perf_counter()
-    summary = run_campaign(campaign, store, counting)
+    summary = execute_campaign(campaign, store=store, executor=counting).summary
     return time.perf_counter() - t0, counting.cpu, summary, store.rows()
 
 

@@ -37,7 +37,9 @@ def main(argv=None) -> int:
     import numpy as np
 
     from studies.cli import main as crane
-    from studies.run.study import available_controllers, run_study
+    from studies.experiment.specs import available_controllers
+    from studies.run.batch import plant_for
+    from studies.run.study import run_study
     from studies.experiment.scenarios import PAPER_CONDITIONS, get_scenario
     from studies.run.simulation import closed_loop
 
@@ -61,7 +63,7 @@ def main(argv=None) -> int:
     print(f"  of which the study alone (run_study, metrics included): {wall_s:.2f} s wall, {cpu_s:.2f} s CPU")
 
     sc = get_scenario("random")
-    plant = sc.plant_stepper()
+    plant = plant_for(sc.plant, sc.dt)
     B, K = args.runs, sc.n_periods
     seeds = sc.run_seeds(B)
     F = sc.forcing(seeds, plant.n_sines)

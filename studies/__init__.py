@@ -1,29 +1,44 @@
-"""studies: scenarios, metrics, the study runner, tables, figures, the paper audit, the CLI.
+"""studies: scenarios, metrics, the experiment pipeline, statistics, tables, figures, the CLI.
 
-The public API of the comparison (issue 5)::
+The house, one job per folder (imports flow one way, top to bottom)::
 
-    from studies import get_scenario, run_study, write_tables, plot_study
+    cli/          the ``crane`` command line, one module per subcommand
+    report/       figures
+    analysis/     statistics, the paper audit, tables, CampaignResult
+    run/          closed loop, batches and failure policy, executors, result stores, run_study
+    experiment/   scenarios, references, disturbances, specs, campaigns, study files
+    result.py, metrics.py     a run's time series and the pure metrics of it
+
+The public API::
+
+    from studies import run_study, run_campaign, Campaign, ControllerSpec
     study = run_study(["pid", "lqr", "proposed"], ["none", "random"], n_seeds=3)
-    study.write("out/study"); write_tables(study.runs, "out"); plot_study(study, "out/figures")
+    result = run_campaign(Campaign(name="c", controllers=(ControllerSpec("pid"), ControllerSpec("lqr")),
+                                   scenarios=("random",), draws=20))
 
 Importing this package imports neither torch nor matplotlib nor pandas (they load when used).
 """
 
 from .analysis.audit import AuditReport, AuditTolerances, audit_report, consistency_checks, measured_from_runs
-from .experiment.disturbances import DISTURBANCES, Disturbance
-from .report.figures import plot_runs, plot_study
-from .metrics import METRICS, evaluate
-from .experiment.references import Quintic, Step, TargetSwitching
-from .result import Result
-from .run.study import ControllerSpec, StudyResult, available_controllers, load_study, run_study
-from .experiment.scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario, plant_for
-from .run.simulation import closed_loop
+from .analysis.results import CampaignResult, run_campaign
 from .analysis.tables import comparison_table, summarize, to_latex, to_markdown, write_tables
+from .experiment.campaign import Campaign
+from .experiment.disturbances import DISTURBANCES, Disturbance
+from .experiment.references import Quintic, Step, TargetSwitching
+from .experiment.scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
+from .experiment.specs import ControllerSpec, ParameterRange, available_controllers, controller_spec
+from .metrics import METRICS, evaluate
+from .report.figures import plot_runs, plot_study
+from .result import Move, Result
+from .run.batch import plant_for
+from .run.simulation import closed_loop
+from .run.study import StudyResult, load_study, run_study
 
 __all__ = [
     "Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "plant_for", "Step", "Quintic",
-    "TargetSwitching", "Disturbance", "DISTURBANCES", "METRICS", "evaluate", "Result", "closed_loop",
-    "ControllerSpec", "StudyResult", "run_study", "load_study", "available_controllers", "summarize",
+    "TargetSwitching", "Disturbance", "DISTURBANCES", "METRICS", "evaluate", "Result", "Move", "closed_loop",
+    "ControllerSpec", "ParameterRange", "controller_spec", "Campaign", "run_campaign", "CampaignResult",
+    "StudyResult", "run_study", "load_study", "available_controllers", "summarize",
     "comparison_table", "to_markdown", "to_latex", "write_tables", "plot_runs", "plot_study", "audit_report",
     "AuditReport", "AuditTolerances", "consistency_checks", "measured_from_runs",
 ]

@@ -275,9 +275,20 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
 
 
 def evaluate(result: Result, metrics=None) -> dict[str, float]:
-    """All (or the named) metrics of one run, ``{name: value}``."""
+    """All (or the named) metrics of one run, ``{name: value}``.
+
+    A metric that is undefined for the run (it raises ``ValueError`` or ``ArithmeticError``)
+    is NaN; an unknown metric name raises.
+    """
     names = list(METRICS) if metrics is None else list(metrics)
     unknown = [n for n in names if n not in METRICS]
     if unknown:
         raise ValueError(f"unknown metric(s) {unknown}: allowed are {', '.join(METRICS)}")
-    return {n: METRICS[n](result) for n in names}
+    return {n: _value(METRICS[n], result) for n in names}
+
+
+def _value(metric: Metric, result: Result) -> float:
+    try:
+        return float(metric(result))
+    except (ValueError, ArithmeticError):
+        return math.nan

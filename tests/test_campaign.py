@@ -6,9 +6,11 @@ import json
 import numpy as np
 import pytest
 
+import studies.run.batch
 import studies.run.simulation
-from studies.experiment.campaign import (Campaign, ControllerSpec, ParameterRange, build_gains, plan_jobs, run_chunk,
-                              run_seed)
+from studies.experiment.campaign import Campaign
+from studies.experiment.specs import ControllerSpec, ParameterRange, build_gains, run_seed
+from studies.run.pipeline import plan_jobs, run_chunk
 from studies.experiment.disturbances import noise_rng
 
 
@@ -64,7 +66,7 @@ def test_pairing_every_controller_sees_identical_draws_and_disturbances(rows):
     # The forcing of draw d is the random scenario's noise drawn from the run seed, recomputed
     # independently here from the disturbance's generator: the digest must match.
     sc = c.scenario("random")
-    from studies.experiment.campaign import _digest
+    from studies.run.batch import digest as _digest
 
     for d in (0, 4):
         seed = by["pid", d]["seed"]
@@ -80,11 +82,10 @@ def test_drawn_parameters_reach_the_plant(rows):
     r = next(x for x in rs if x["controller"] == "pid" and x["draw"] == 2)
     sc = c.scenario("random")
     params = dataclasses.replace(sc.plant, C_a=r["p_C_a"], EI=r["p_EI"])
-    from studies.experiment.campaign import _scenario_setup
-    from studies.run.store import canonical_json
+    from studies.run.pipeline import _scenario_setup
 
-    plant = _scenario_setup(canonical_json(c.to_config()), "random")[3]
-    ctrl = c.controller("pid").build(design_params=sc.plant, dt=0.1, u_min=-200, u_max=200)
+    plant = _scenario_setup(c, "random")[2]
+    ctrl = c.controller("pid").build(sc)
     from studies.metrics import mse
 
     res = studies.run.simulation.closed_loop(plant, ctrl, reference=sc.reference_array(),
@@ -105,7 +106,7 @@ def test_failing_run_is_a_recorded_row_not_the_end(monkeypatch, rows):
             raise RuntimeError("solver failed (test)")
         return real(plant, controller, **kw)
 
-    monkeypatch.setattr(studies.run.simulation, "closed_loop", flaky)
+    monkeypatch.setattr(studies.run.batch, "closed_loop", flaky)
     rs = run_chunk(plan_jobs(c, [0])[0])  # draws 0..2, pid then proposed
     assert [(r["controller"], r["draw"]) for r in rs] == [(k, d) for k in ("pid", "proposed") for d in (0, 1, 2)]
     ref = {(r["controller"], r["draw"]): r for r in good}
@@ -208,7 +209,7 @@ def test_diverged_run_keeps_its_reason_and_gets_nan_metrics(monkeypatch, rows):
         out = real(plant, controller, **kw)
         return [dataclasses.replace(r, status=reason) if i == 1 else r for i, r in enumerate(out)]
 
-    monkeypatch.setattr(studies.run.simulation, "closed_loop", diverge_second)
+    monkeypatch.setattr(studies.run.batch, "closed_loop", diverge_second)
     rs = run_chunk(plan_jobs(c, [1])[0])  # draws 3..5
     bad = [r for r in rs if r["draw"] == 4]
     assert [r["status"] for r in bad] == [reason, reason]

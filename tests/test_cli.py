@@ -5,7 +5,7 @@ import pytest
 
 from studies.cli import build_parser, main
 from studies.cli.compare import QUICK_SCENARIOS
-from studies.run.study import available_controllers
+from studies.experiment.specs import available_controllers
 
 
 @pytest.fixture(scope="module")

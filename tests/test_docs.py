@@ -124,12 +124,12 @@ def test_study_configuration_rejects_bad_input(tmp_path):
 
 
 def test_both_profiles_are_valid_without_running_them():
-    from studies.experiment.studyfile import load_study
+    from studies.experiment.studyfile import load_study_file
 
     for profile in ("fast", "full"):
         cfg = crane_docs.load_study_config(profile=profile)
         assert cfg.profile == profile and cfg.campaign_path.is_file()
-        study = load_study(cfg.campaign_path)  # validates the whole campaign file, runs nothing
+        study = load_study_file(cfg.campaign_path)  # validates the whole campaign file, runs nothing
         assert study.campaign.draws >= 1
     fast, full = (crane_docs.load_study_config(profile=p) for p in ("fast", "full"))
     assert fast.config_hash != full.config_hash

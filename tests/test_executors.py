@@ -4,7 +4,8 @@ import operator
 
 import pytest
 
-from studies.experiment.campaign import Campaign, ControllerSpec, ParameterRange, plan_jobs, run_campaign, run_chunk
+from studies.experiment.campaign import Campaign, ControllerSpec, ParameterRange
+from studies.run.pipeline import execute_campaign, plan_jobs, run_chunk
 from studies.run.executors import DaskExecutor, LocalExecutor, SerialExecutor, make_executor
 from studies.run.store import ResultStore, rows_equal
 
@@ -54,7 +55,7 @@ def _fail_on_three(x):
 def test_local_pool_gives_the_same_bits_as_serial(serial_rows, pool, tmp_path):
     c = _campaign()
     store = ResultStore(tmp_path, config=c.resolved_config(), n_chunks=len(c.chunks()), name=c.name)
-    summary = run_campaign(c, store, pool)
+    summary = execute_campaign(c, store=store, executor=pool).summary
     assert summary["runs_run"] == c.n_runs and summary["failed_runs"] == 0
     assert rows_equal(store.rows(), sorted(serial_rows, key=operator.itemgetter("run")))
 
@@ -62,7 +63,7 @@ def test_local_pool_gives_the_same_bits_as_serial(serial_rows, pool, tmp_path):
 def test_dask_local_cluster_gives_the_same_bits_as_serial(serial_rows, dask_executor, tmp_path):
     c = _campaign()
     store = ResultStore(tmp_path, config=c.resolved_config(), n_chunks=len(c.chunks()), name=c.name)
-    run_campaign(c, store, dask_executor)
+    execute_campaign(c, store=store, executor=dask_executor)
     assert rows_equal(store.rows(), sorted(serial_rows, key=operator.itemgetter("run")))
 
 

@@ -7,7 +7,9 @@ import pytest
 
 from controllers.base import Controller, ControllerError
 from studies.metrics import METRICS
-from studies.run.study import ControllerSpec, load_study, run_study
+from studies.experiment.specs import ControllerSpec
+from studies.result import Move
+from studies.run.study import load_study, run_study
 from studies.experiment.scenarios import SCENARIOS
 
 
@@ -57,7 +59,7 @@ def test_the_run_table_is_tidy(study):
     r = study.select(controller="stiff", scenario="low-v1", seed_index=1)[0]
     row = runs[(runs.controller == "stiff") & (runs.scenario == "low-v1") & (runs.seed_index == 1)].iloc[0]
     assert row["mse"] == METRICS["mse"](r) and row["seed"] == r.seed
-    assert r.meta["move"] == {"time": 0.0, "start": None, "target": 1.2}
+    assert r.move == Move(time=0.0, start=None, target=1.2) and (r.u_min, r.u_max) == (-200.0, 200.0)
 
 
 def test_two_controllers_see_bit_identical_disturbance_samples(study):
@@ -97,7 +99,7 @@ def test_write_and_read_back(study, tmp_path):
 def test_a_failing_controller_is_recorded_and_the_study_goes_on():
     res = run_study([spec("broken", cls=Broken), spec("fine")], [SHORT["none-v1"]], progress=False)
     status = dict(zip(res.runs["controller"], res.runs["status"]))
-    assert status["fine"] == "ok" and status["broken"].startswith("failed: ControllerError")
+    assert status["fine"] == "ok" and status["broken"].startswith("error: ControllerError")
     assert np.isnan(res.runs.loc[res.runs.controller == "broken", "mse"]).all()
     with pytest.raises(ControllerError):
         run_study([spec("broken", cls=Broken)], [SHORT["none-v1"]], throw=True, progress=False)

@@ -9,7 +9,8 @@ import pytest
 from ocp_crane import CraneParams
 from studies.experiment.disturbances import DISTURBANCES, Disturbance, noise_rng
 from studies.experiment.references import Quintic, Step, TargetSwitching
-from studies.experiment.scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario, plant_for
+from studies.experiment.scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
+from studies.run.batch import plant_for
 from studies.run.simulation import closed_loop
 
 

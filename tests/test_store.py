@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from studies.experiment.campaign import Campaign, ControllerSpec, ParameterRange, run_campaign
+from studies.experiment.campaign import Campaign, ControllerSpec, ParameterRange
+from studies.run.pipeline import execute_campaign
 from studies.run.executors import SerialExecutor
 from studies.run.store import ResultStore, StoreError, config_hash, provenance, rows_equal
 
@@ -76,7 +77,7 @@ _CHILD = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, {tests!r})
     from test_store import _campaign
-    from studies.experiment.campaign import run_campaign
+    from studies.run.pipeline import execute_campaign
     from studies.run.executors import SerialExecutor
     from studies.run.store import ResultStore
 
@@ -91,7 +92,7 @@ _CHILD = textwrap.dedent("""
     c = _campaign()
     store = ResultStore({folder!r}, config=c.resolved_config(), n_chunks=len(c.chunks()), name=c.name)
     print("started", flush=True)
-    run_campaign(c, store, SlowSerial())
+    execute_campaign(c, store=store, executor=SlowSerial())
     print("finished", flush=True)
 """)
 
@@ -120,15 +121,15 @@ def test_sigkill_mid_campaign_then_resume_equals_uninterrupted_run(tmp_path):
     assert 3 <= len(before) < n_chunks, "the kill must land mid-campaign"
     stored_before = {i: store.read_chunk(i) for i in before}
 
-    summary = run_campaign(c, store, SerialExecutor())  # restart
+    summary = execute_campaign(c, store=store, executor=SerialExecutor()).summary  # restart
     assert summary["chunks_skipped"] == len(before)
     assert summary["chunks_run"] == n_chunks - len(before)
     assert {i: store.read_chunk(i) for i in before} == stored_before  # completed chunks untouched
 
     fresh = ResultStore(tmp_path / "fresh", config=c.resolved_config(), n_chunks=n_chunks, name=c.name)
-    run_campaign(c, fresh, SerialExecutor())
+    execute_campaign(c, store=fresh, executor=SerialExecutor())
     resumed_rows, fresh_rows = store.rows(), fresh.rows()  # rows() raises on a duplicate run
     assert [r["run"] for r in resumed_rows] == list(range(c.n_runs))
     assert rows_equal(resumed_rows, fresh_rows)
     # a third start does nothing
-    assert run_campaign(c, store, SerialExecutor())["chunks_run"] == 0
+    assert execute_campaign(c, store=store, executor=SerialExecutor()).summary["chunks_run"] == 0

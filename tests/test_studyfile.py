@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from studies.cli import main
-from studies.experiment.studyfile import StudyFileError, load_study
+from studies.experiment.studyfile import StudyFileError, load_study_file
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
 
@@ -85,13 +85,13 @@ BAD = [
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
 def test_examples_validate(path):
-    study = load_study(path)
+    study = load_study_file(path)
     assert study.campaign.n_runs >= 2 and study.output.is_absolute() is path.is_absolute()
 
 
 def test_good_file_gives_the_campaign(tmp_path):
     (tmp_path / "good.toml").write_text(GOOD)
-    study = load_study(tmp_path / "good.toml")
+    study = load_study_file(tmp_path / "good.toml")
     c = study.campaign
     assert (c.draws, c.seed, c.labels, c.plant) == (2, 1, ("pid", "pid2"), {"n_modes": 2})
     assert [(p.name, p.scale) for p in c.parameters] == [("C_a", "linear"), ("EI", "log")]
@@ -106,7 +106,7 @@ def test_bad_file_is_one_line_and_runs_nothing(tmp_path, capsys, old, new, words
     path = tmp_path / "bad.toml"
     path.write_text(GOOD.replace(old, new, 1))
     with pytest.raises(StudyFileError) as err:
-        load_study(path)
+        load_study_file(path)
     msg = str(err.value)
     assert "\n" not in msg and msg.startswith("bad.toml: ")
     for w in words:
@@ -120,10 +120,10 @@ def test_bad_file_is_one_line_and_runs_nothing(tmp_path, capsys, old, new, words
 
 def test_missing_file_and_missing_tables(tmp_path):
     with pytest.raises(StudyFileError, match="cannot be read"):
-        load_study(tmp_path / "nope.toml")
+        load_study_file(tmp_path / "nope.toml")
     (tmp_path / "empty.toml").write_text("[study]\nname = 'x'\n")
     with pytest.raises(StudyFileError, match="top level: missing key 'controllers'"):
-        load_study(tmp_path / "empty.toml")
+        load_study_file(tmp_path / "empty.toml")
 
 
 def test_cli_runs_resumes_and_writes_tables(tmp_path, capsys):

@@ -146,7 +146,7 @@ def _hash(data) -> str:
 
 
 def _controller_names() -> tuple:
-    from studies.run.study import available_controllers
+    from studies.experiment.specs import available_controllers
 
     return tuple(available_controllers()) + ("example_pd",)
 
@@ -199,9 +199,8 @@ def load_study_config(path=None, profile: str = "fast") -> StudyConfig:
 
 # -- controllers ----------------------------------------------------------------------
 def _controller_specs(cfg: StudyConfig) -> list:
-    """One :class:`studies.run.study.ControllerSpec` per configured controller, gains applied."""
-    from studies.experiment.campaign import build_gains
-    from studies.run.study import ControllerSpec, controller_spec
+    """One :class:`studies.experiment.specs.ControllerSpec` per configured controller, gains applied."""
+    from studies.experiment.specs import ControllerSpec
 
     specs = []
     for name in cfg.controllers:
@@ -213,8 +212,7 @@ def _controller_specs(cfg: StudyConfig) -> list:
             specs.append(ControllerSpec(name, lambda sc, g=gains: PdController(
                 gains=g, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max)))
         else:
-            gains = build_gains(name, overrides)
-            specs.append(controller_spec(name, **({"gains": gains} if gains is not None else {})))
+            specs.append(ControllerSpec(name, gains=overrides))
     return specs
 
 
@@ -401,7 +399,8 @@ def render_audit(cfg: StudyConfig, outdir, study=None) -> str:
         The Markdown of the page.
     """
     from studies.analysis.audit import AUDIT_CONTROLLERS, audit_report, measured_from_runs
-    from studies.run.study import available_controllers, run_study
+    from studies.experiment.specs import available_controllers
+    from studies.run.study import run_study
     from studies.experiment.scenarios import get_scenario
 
     sc = get_scenario(cfg.audit_scenario)
@@ -447,7 +446,7 @@ def render_campaign(study_file, outdir) -> str:
     Parameters
     ----------
     study_file : str or Path
-        A study file (:func:`studies.experiment.studyfile.load_study`).
+        A study file (:func:`studies.experiment.studyfile.load_study_file`).
     outdir : str or Path
 
     Returns
@@ -455,15 +454,15 @@ def render_campaign(study_file, outdir) -> str:
     str
         The Markdown of the page.
     """
-    from studies.cli.study import run_study
+    from studies.cli.study import run_study_file
     from studies.run.store import provenance
-    from studies.experiment.studyfile import load_study
+    from studies.experiment.studyfile import load_study_file
 
     import shutil
 
     from studies.run.store import code_version
 
-    study = load_study(study_file)
+    study = load_study_file(study_file)
     c = study.campaign
     outdir = Path(outdir)
     # Stored chunks are reused only by the same campaign on the same committed code: the
@@ -481,7 +480,7 @@ def render_campaign(study_file, outdir) -> str:
                                                              address=None))
     start = time.perf_counter()
     with redirect_stdout(io.StringIO()):
-        status = run_study(study, figures=True, quiet=True)
+        status = run_study_file(study, figures=True, quiet=True)
     seconds = time.perf_counter() - start
     if status != 0:
         raise RuntimeError(f"the campaign {study_file} failed with status {status}")
@@ -589,12 +588,13 @@ def _render_sign_convention(outdir: Path) -> str:
     from controllers import make_controller
     from studies.metrics import METRICS
     from studies.experiment.scenarios import get_scenario
+    from studies.run.batch import plant_for
     from studies.run.simulation import closed_loop
 
     rows = []
     for sc_name in ("none-v1", "low-v1"):
         sc = get_scenario(sc_name)
-        plant = sc.plant_stepper()
+        plant = plant_for(sc.plant, sc.dt)
         seeds = sc.run_seeds(1)
         for conv in ("spec", "printed"):
             ctrl = make_controller("proposed", design_params=sc.design_params, dt=sc.dt,
@@ -870,6 +870,9 @@ def write_api_pages(srcdir) -> list[str]:
                            + "".join(f"      {n}\n" for n in names) + "\n")
             text = f"# `{m}`\n\n```{{eval-rst}}\n.. automodule:: {m}\n\n{summary}```\n"
         _write_if_changed(api / f"{m}.md", text)
+    for stale in api.glob("*.md"):  # pages of modules that moved or went away
+        if stale.stem not in mods and stale.name != "index.md":
+            stale.unlink()
     toc = "\n".join(mods)
     _write_if_changed(api / "index.md", "# API reference\n\nGenerated from the docstrings of the "
                       "public modules (those not starting with `_`); each documents its `__all__`.\n\n"

@@ -319,7 +319,7 @@ def printed_sign_spec():
     ControllerSpec or None
         ``None`` when the proposed controller (or its ``sign_convention`` option) is not available.
     """
-    from ..run.study import ControllerSpec, available_controllers
+    from ..experiment.specs import ControllerSpec, available_controllers
 
     if "proposed" not in available_controllers():
         return None

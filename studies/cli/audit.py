@@ -35,7 +35,8 @@ def add_commands(sub) -> None:
 
 def _cmd_audit(args) -> int:
     from ..analysis.audit import AUDIT_CONTROLLERS, AuditTolerances, audit_report, measured_from_runs, printed_sign_spec
-    from ..run.study import available_controllers, run_study
+    from ..experiment.specs import available_controllers
+    from ..run.study import run_study
 
     controllers = [c for c in AUDIT_CONTROLLERS if c in available_controllers()]
     printed = printed_sign_spec()

@@ -10,7 +10,8 @@ __all__ = ["controller_name", "scenario_name", "int_at_least", "float_above", "s
 
 
 def controller_name(text: str) -> str:
-    from ..run.study import available_controllers
+    """Argument type: a registered controller name (one line naming the allowed ones otherwise)."""
+    from ..experiment.specs import available_controllers
 
     allowed = available_controllers()
     if text not in allowed:
@@ -19,6 +20,7 @@ def controller_name(text: str) -> str:
 
 
 def scenario_name(text: str) -> str:
+    """Argument type: a scenario name, with or without version, resolved to the versioned name."""
     from ..experiment.scenarios import get_scenario
 
     try:
@@ -28,6 +30,7 @@ def scenario_name(text: str) -> str:
 
 
 def int_at_least(lo: int):
+    """Argument type factory: an integer ``>= lo``."""
     def parse(text: str) -> int:
         try:
             v = int(text)
@@ -40,6 +43,7 @@ def int_at_least(lo: int):
 
 
 def float_above(lo: float, *, strict: bool):
+    """Argument type factory: a finite number ``> lo`` (``strict``) or ``>= lo``."""
     rule = f"> {lo:g}" if strict else f">= {lo:g}"
 
     def parse(text: str) -> float:
@@ -54,18 +58,21 @@ def float_above(lo: float, *, strict: bool):
 
 
 def scenarios_help() -> str:
+    """The known scenarios and their descriptions, for ``--help``."""
     from ..experiment.scenarios import SCENARIOS
 
     return "; ".join(f"{n}: {s.description}" for n, s in SCENARIOS.items())
 
 
 def add_model_option(p):
+    """Add ``--model faithful|consistent`` to parser ``p``."""
     p.add_argument("--model", choices=("faithful", "consistent"), default=None,
                    help="plant (and design) model variant: faithful = as printed (default), consistent = "
                         "Newton's law for the whole system (SPEC §1); the scenario names get -consistent")
 
 
 def add_common(p):
+    """Add the options ``compare`` shares (``--seeds``, ``--entry``, ``--no-progress``, ``--model``)."""
     p.add_argument("--seeds", type=int_at_least(1), default=1, metavar="N",
                    help="seeds per (controller, scenario), averaged in the table (default 1)")
     p.add_argument("--entry", choices=("trolley", "distributed"), default=None,
@@ -75,6 +82,7 @@ def add_common(p):
 
 
 def resolve_scenarios(names, entry, model=None):
+    """Scenarios by name with the disturbance ``entry`` and the plant ``model`` variant applied (renamed when changed)."""
     from dataclasses import replace
 
     from ..experiment.scenarios import get_scenario

@@ -47,7 +47,8 @@ def add_commands(sub) -> None:
 
 def _cmd_compare(args) -> int:
     from ..report.figures import plot_study
-    from ..run.study import available_controllers, run_study
+    from ..experiment.specs import available_controllers
+    from ..run.study import run_study
     from ..experiment.scenarios import PAPER_CONDITIONS
     from ..analysis.tables import comparison_table, to_markdown, write_tables
 

@@ -1,6 +1,6 @@
 """``crane study CONFIG.toml``: run a campaign from a study file, resumably.
 
-The file is validated whole first (:func:`studies.experiment.studyfile.load_study`): a bad file is
+The file is validated whole first (:func:`studies.experiment.studyfile.load_study_file`): a bad file is
 one line on stderr and exit status 2, and nothing runs. Then the chunks that the output
 folder does not hold yet run on the chosen executor, each stored as it completes; an
 interrupted campaign (Ctrl-C, a kill, a crash) is resumed by running the same command
@@ -22,12 +22,12 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-__all__ = ["add_commands", "run_study"]
+__all__ = ["add_commands", "run_study_file"]
 
 
 def add_commands(subparsers) -> None:
     """Add ``study`` to the ``crane`` subcommands."""
-    from ..run.executors import EXECUTOR_KINDS
+    from ..experiment.studyfile import EXECUTOR_KINDS
 
     p = subparsers.add_parser(
         "study", help="run a paired uncertainty campaign described in a TOML study file",
@@ -51,10 +51,10 @@ def _err(msg: str) -> int:
 
 
 def _cmd_study(args) -> int:
-    from ..experiment.studyfile import StudyFileError, load_study
+    from ..experiment.studyfile import StudyFileError, load_study_file
 
     try:
-        study = load_study(args.config)
+        study = load_study_file(args.config)
     except StudyFileError as exc:
         return _err(str(exc))
     if args.workers is not None and args.workers < 1:
@@ -71,10 +71,10 @@ def _cmd_study(args) -> int:
           f"config {c.config_hash[:12]}; output {study.output}")
     if args.check:
         return 0
-    return run_study(study, figures=not args.no_figures, quiet=args.quiet)
+    return run_study_file(study, figures=not args.no_figures, quiet=args.quiet)
 
 
-def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
+def run_study_file(study, *, figures: bool = True, quiet: bool = False) -> int:
     """Run or resume ``study`` and write its outputs; returns the exit status.
 
     Parameters
@@ -93,9 +93,8 @@ def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
     """
     from concurrent.futures.process import BrokenProcessPool
 
-    from ..experiment.campaign import run_campaign
+    from ..analysis.results import run_campaign
     from ..run.executors import make_executor
-    from ..analysis.statistics import compare_controllers, evaluate_claims
     from ..run.store import ResultStore, StoreError
 
     c = study.campaign
@@ -112,13 +111,13 @@ def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
                   f"{store.provenance['code_version']} (each chunk records the version that wrote it)")
 
     def progress(k, n):
-        if not quiet:
+        if not quiet and k > done:
             print(f"  chunk {k}/{n} stored", file=sys.stderr, flush=True)
 
     ex = study.executor
     try:
         with make_executor(ex.kind, workers=ex.workers, address=ex.address) as executor:
-            summary = run_campaign(c, store, executor, progress=progress)
+            result = run_campaign(c, executor=executor, store=store, statistics=study.statistics, progress=progress)
     except KeyboardInterrupt:
         print(f"\ninterrupted: {len(store.completed())} of {len(c.chunks())} chunks stored in "
               f"{study.output}; run the same command again to resume", file=sys.stderr)
@@ -128,34 +127,22 @@ def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
               f"{len(c.chunks())} chunks are stored in {study.output}: run the same command again "
               "to resume", file=sys.stderr)
         return 1
+    summary = result.summary
     rate = summary["runs_run"] / summary["wall_time"] if summary["wall_time"] > 0 else float("nan")
     print(f"ran {summary['runs_run']} runs in {summary['wall_time']:.1f} s ({rate:.1f} runs/s) on "
           f"{ex.kind}; {summary['failed_runs']} failed (recorded with their reason)")
-
-    runs = store.table()
-    store.write_table(runs, "runs.csv")
-    store.write_provenance()
-    st = study.statistics
-    kw = dict(confidence=st.confidence, n_resamples=st.resamples, method=st.method, seed=st.seed)
-    notes = {"statistics": f"baseline {st.baseline}, paired bootstrap {st.method} {100 * st.confidence:g} % "
-                           f"({st.resamples} resamples, seed {st.seed}), Wilcoxon signed-rank two-sided"}
-    comparisons = None
-    if len(c.controllers) > 1:
-        comparisons = compare_controllers(runs, metrics=list(c.metrics), baseline=st.baseline, **kw)
-        comparisons.insert(0, "campaign", c.name)
-        store.write_table(comparisons, "statistics.csv", notes=notes)
-        claims = evaluate_claims(runs, st.claims, **kw)
-        if len(claims):
-            store.write_table(claims, "claims.csv", notes=notes)
-            for r in claims.itertuples():
-                print(f"  claim {r.name!r} on {r.scenario}: {r.verdict} (reduction {100 * r.reduction:.1f} %, "
-                      f"{100 * r.confidence:.0f} % CI [{100 * r.reduction_low:.1f}, {100 * r.reduction_high:.1f}] %)")
-        _print_comparisons(comparisons)
+    result.write(study.output)
+    if result.claims is not None:
+        for r in result.claims.itertuples():
+            print(f"  claim {r.name!r} on {r.scenario}: {r.verdict} (reduction {100 * r.reduction:.1f} %, "
+                  f"{100 * r.confidence:.0f} % CI [{100 * r.reduction_low:.1f}, {100 * r.reduction_high:.1f}] %)")
+    if result.comparisons is not None:
+        _print_comparisons(result.comparisons)
     if figures:
         from ..report.campaign_figures import save_figures
 
-        save_figures(runs, comparisons, study.output / "figures", metrics=list(c.metrics))
-    print(f"wrote {study.output}/runs.csv" + (", statistics.csv" if comparisons is not None else "")
+        save_figures(result.runs, result.comparisons, study.output / "figures", metrics=list(c.metrics))
+    print(f"wrote {study.output}/runs.csv" + (", statistics.csv" if result.comparisons is not None else "")
           + (", figures/" if figures else ""))
     return 0
 

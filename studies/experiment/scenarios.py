@@ -28,21 +28,17 @@ import dataclasses
 import math
 import re
 from dataclasses import dataclass, replace
-from functools import lru_cache
-
 import numpy as np
 
-from ocp_crane import CraneModel, CraneParams, Plant
+from ocp_crane import CraneParams
 
 from .disturbances import DISTURBANCES, ENTRIES, Disturbance
 from .references import Quintic, Reference, Step, TargetSwitching
+from .specs import run_seed
 
-__all__ = ["Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "scenario_names",
-           "plant_for", "structural_key"]
+__all__ = ["Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "scenario_names"]
 
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_+.-]*-v[0-9]+$")
-#: Fields of :class:`~ocp_crane.CraneParams` that change the compiled plant's structure.
-STRUCTURAL_FIELDS = ("L", "n_modes", "n_quad", "model")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -179,19 +175,15 @@ class Scenario:
         Returns
         -------
         list of int
-            ``SeedSequence([seed, i]).generate_state(1)[0]`` for ``i < n`` (32-bit ints).
+            :func:`~studies.experiment.specs.run_seed` ``(seed, i)`` for ``i < n`` (32-bit ints).
         """
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"n = {n!r} is not allowed: the number of seeds must be an integer >= 1")
-        return [int(np.random.SeedSequence([self.seed, i]).generate_state(1)[0]) for i in range(n)]
+        return [run_seed(self.seed, i) for i in range(n)]
 
     def forcing(self, seeds, n_sines: int = 3) -> np.ndarray:
         """Forcing coefficients of the runs with ``seeds``, shape (K, B, n_forcing)."""
         return self.disturbance.forcing(self.n_periods, seeds=seeds, n_sines=n_sines)
-
-    def plant_stepper(self) -> Plant:
-        """The compiled plant of this scenario (cached, see :func:`plant_for`)."""
-        return plant_for(self.plant, self.dt)
 
     def with_(self, **changes) -> "Scenario":
         """A copy with ``changes`` (:func:`dataclasses.replace`); give it a new name if it is a new scenario."""
@@ -208,35 +200,6 @@ class Scenario:
 
 def _fail(name, value, allowed):
     raise ValueError(f"Scenario.{name} = {value!r} is not allowed: {allowed}")
-
-
-def structural_key(params: CraneParams) -> tuple:
-    """The fields that fix a compiled plant's structure: ``(L, n_modes, n_quad, model)``."""
-    return tuple(getattr(params, f) for f in STRUCTURAL_FIELDS)
-
-
-def plant_for(params: CraneParams, dt: float) -> Plant:
-    """The compiled :class:`~ocp_crane.Plant` that can simulate ``params`` at period ``dt``.
-
-    One plant per structural key (:func:`structural_key`) and ``dt``, built once per process
-    (an LRU cache); the physical parameters are passed at run time
-    (``closed_loop(..., params=params)``). The plant is built from the default physical
-    parameters with those structural fields; if ``params`` has a fastest mode too fast for
-    that plant's RK4 substep, a plant built from ``params`` (more substeps) is cached beside it.
-    """
-    plant = _plant_cached(structural_key(params), float(dt), None)
-    try:
-        plant.param_vector(params)
-    except ValueError:
-        plant = _plant_cached(structural_key(params), float(dt), params)
-    return plant
-
-
-@lru_cache(maxsize=32)
-def _plant_cached(key, dt, params):
-    if params is None:
-        params = CraneParams(**dict(zip(STRUCTURAL_FIELDS, key)))
-    return Plant(CraneModel(params), dt=dt)
 
 
 def _paper_scenarios() -> dict[str, Scenario]:

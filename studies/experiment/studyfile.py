@@ -1,6 +1,6 @@
 """Study files: a campaign described in TOML, validated whole before anything runs.
 
-``crane study CONFIG.toml`` reads one of these (:func:`load_study`). Every key is checked
+``crane study CONFIG.toml`` reads one of these (:func:`load_study_file`). Every key is checked
 (spelling, type, range) and every name resolved (controllers and their gains, scenarios,
 metrics, parameters); the first problem is one line naming the file, the table, the key,
 the value and what is allowed, raised as :class:`StudyFileError` (a ``ValueError``)::
@@ -63,13 +63,16 @@ from pathlib import Path
 
 from ocp_crane import CraneParams
 
-from .campaign import (DEFAULT_METRICS, DESIGN_MODES, INTEGRATORS, UNCERTAIN_PARAMETERS, Campaign, ControllerSpec,
-                       ParameterRange, build_gains, check_metrics)
-from ..run.executors import EXECUTOR_KINDS
-from ..analysis.statistics import BOOTSTRAP_METHODS, PAPER_CLAIMS, Claim
+from .campaign import DEFAULT_METRICS, DESIGN_MODES, PLANT_INTEGRATORS, Campaign, check_metrics
+from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, build_gains
+from .claims import BOOTSTRAP_METHODS, PAPER_CLAIMS, Claim
+from .scenarios import Scenario
 
-__all__ = ["Study", "StudyFileError", "load_study", "parse_study", "ExecutorSettings",
-           "StatisticsSettings"]
+__all__ = ["Study", "StudyFileError", "load_study_file", "parse_study_file", "ExecutorSettings",
+           "StatisticsSettings", "EXECUTOR_KINDS"]
+
+#: How a study's chunks can be run (:func:`studies.run.executors.make_executor`).
+EXECUTOR_KINDS = ("serial", "local", "dask")
 
 
 class StudyFileError(ValueError):
@@ -191,7 +194,7 @@ def _strip(msg: str) -> str:
     return str(msg).splitlines()[0]
 
 
-def load_study(path) -> Study:
+def load_study_file(path) -> Study:
     """Read and validate a study file.
 
     Parameters
@@ -219,10 +222,10 @@ def load_study(path) -> Study:
         doc = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise StudyFileError(f"{source}: not valid TOML: {_strip(exc)}") from None
-    return parse_study(doc, source=source, base=path.parent)
+    return parse_study_file(doc, source=source, base=path.parent)
 
 
-def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
+def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
     """Validate a parsed study document (see the module docstring) into a :class:`Study`.
 
     Parameters
@@ -298,8 +301,8 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
     if design not in DESIGN_MODES:
         ck.value("[study]", "design", design, f"must be one of {', '.join(DESIGN_MODES)}")
     integrator = st.get("integrator", "etdrk4")
-    if integrator not in INTEGRATORS:
-        ck.value("[study]", "integrator", integrator, f"must be one of {', '.join(INTEGRATORS)}")
+    if integrator not in PLANT_INTEGRATORS:
+        ck.value("[study]", "integrator", integrator, f"must be one of {', '.join(PLANT_INTEGRATORS)}")
     if not st["scenarios"]:
         ck.value("[study]", "scenarios", st["scenarios"], "must name at least one scenario")
     if len(set(st["scenarios"])) != len(st["scenarios"]):
@@ -347,7 +350,7 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
         spec = ControllerSpec(name=c["name"], label=label, gains=c.get("gains", {}),
                               options=c.get("options", {}))
         try:  # options and gains together: build the controller once on the nominal plant
-            spec.build(design_params=CraneParams(**plant), dt=0.1, u_min=-200.0, u_max=200.0)
+            spec.build(Scenario(name="check-v1", plant=CraneParams(**plant)))
         except TypeError as exc:
             ck.fail(where + " options:", f"{_strip(exc)} (options = {c.get('options', {})})")
         except ValueError as exc:

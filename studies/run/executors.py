@@ -29,11 +29,12 @@ import os
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable, Iterable, Iterator
 
+from ..experiment.studyfile import EXECUTOR_KINDS
+
 __all__ = ["Executor", "SerialExecutor", "LocalExecutor", "DaskExecutor", "make_executor",
            "EXECUTOR_KINDS", "default_workers"]
 
 #: Executor kinds accepted by :func:`make_executor` (and study files).
-EXECUTOR_KINDS = ("serial", "local", "dask")
 
 
 def default_workers() -> int:

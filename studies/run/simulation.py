@@ -18,7 +18,7 @@ __all__ = ["closed_loop"]
 def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None, x0=None,
                 seeds: Sequence[int | None] | int | None = None, measurement_noise=None,
                 throw: bool = True, scenario: str = "", meta: dict | None = None,
-                params=None, move=None) -> list[Result]:
+                params=None, move=None, label: str | None = None) -> list[Result]:
     """Run ``B`` closed loops at once and return one :class:`Result` per run.
 
     At each sample ``t_k = k dt`` (``k = 0..K``) the controller sees the measurement and
@@ -159,7 +159,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             time=time_axis[:n], states=states[i, :n], outputs=outputs[i, :n],
             measurements=meas[i, :n], reference=np.array(R[:n, i]), inputs=inputs[i, :n],
             disturbance=dist[i, :n], signals={k_: v[i, :n] for k_, v in signals.items()},
-            compute_time=ctime[:n], controller=controller.name, scenario=scenario,
+            compute_time=ctime[:n], controller=label or controller.name, scenario=scenario,
             seed=seeds[i], status=status[i], state_labels=model.state_labels,
             output_labels=model.output_labels, u_min=controller.u_min, u_max=controller.u_max,
             move=move, meta=dict(meta or {})))

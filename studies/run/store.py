@@ -20,7 +20,6 @@ two campaigns; :func:`provenance` records the package versions and the code vers
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -31,11 +30,13 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-__all__ = ["ResultStore", "StoreError", "config_hash", "provenance", "atomic_write_text",
+from ..experiment.config import canonical_json, config_hash
+
+__all__ = ["ResultStore", "MemoryStore", "StoreError", "write_table", "write_provenance", "config_hash", "provenance", "atomic_write_text",
            "canonical_json", "PROVENANCE_PACKAGES"]
 
 #: Distributions whose versions are recorded in the provenance (absent ones are skipped).
-PROVENANCE_PACKAGES = ("ocp-crane", "numpy", "scipy", "casadi", "control", "pandas", "torch",
+PROVENANCE_PACKAGES = ("ocp-crane", "numpy", "scipy", "casadi", "control", "pandas", "matplotlib", "torch", "tqdm",
                        "dask", "distributed")
 
 _CHUNK_PREFIX = "chunk-"
@@ -44,22 +45,6 @@ _SCHEMA = 1
 
 class StoreError(ValueError):
     """The output folder holds something else (another campaign, duplicate or corrupt rows)."""
-
-
-def canonical_json(obj) -> str:
-    """Deterministic JSON of ``obj``: sorted keys, no whitespace, exact float repr.
-
-    Raises
-    ------
-    ValueError
-        For a non-finite float (a configuration never holds one).
-    """
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def config_hash(config) -> str:
-    """SHA-256 (hex) of the canonical JSON of a study configuration (a plain dict)."""
-    return hashlib.sha256(canonical_json(config).encode()).hexdigest()
 
 
 def _git_revision(path: Path) -> str | None:
@@ -273,17 +258,7 @@ class ResultStore:
         StoreError
             If a run appears twice.
         """
-        rows = []
-        for chunk in sorted(self.completed()):
-            rows.extend(self.read_chunk(chunk))
-        rows.sort(key=lambda r: r["run"])
-        runs = [r["run"] for r in rows]
-        if len(set(runs)) != len(runs):
-            seen, dup = set(), set()
-            for r in runs:
-                (dup if r in seen else seen).add(r)
-            raise StoreError(f"{self.folder}: runs stored twice: {sorted(dup)[:10]}")
-        return rows
+        return _sorted_runs(self, self.folder)
 
     def table(self):
         """The stored rows as a DataFrame (one row per run), tagged with the campaign.
@@ -293,12 +268,7 @@ class ResultStore:
         pandas.DataFrame
             The row fields plus ``campaign`` and ``config_hash``, sorted by ``run``.
         """
-        import pandas as pd
-
-        df = pd.DataFrame(self.rows())
-        df["campaign"] = self.name
-        df["config_hash"] = self.config_hash
-        return df
+        return _tagged_table(self)
 
     def write_table(self, df, filename: str, *, notes: dict | None = None) -> Path:
         """Write a DataFrame as CSV with a provenance header (``# key: value`` lines).
@@ -316,19 +286,41 @@ class ResultStore:
         Path
             The file written (atomically).
         """
-        head = [f"# campaign: {self.name}", f"# config_hash: {self.config_hash}",
-                f"# code_version: {self.provenance['code_version']}",
-                "# packages: " + ", ".join(f"{k} {v}" for k, v in self.provenance["packages"].items())]
-        head += [f"# {k}: {v}" for k, v in (notes or {}).items()]
-        path = self.folder / filename
-        atomic_write_text(path, "\n".join(head) + "\n" + df.to_csv(index=False))
-        return path
+        return write_table(self.folder / filename, df, name=self.name, provenance=self.provenance, notes=notes)
 
     def write_provenance(self) -> Path:
         """``folder/provenance.json``: :func:`provenance` of this session."""
-        path = self.folder / "provenance.json"
-        atomic_write_text(path, json.dumps({"name": self.name, **self.provenance}, indent=1, sort_keys=True))
-        return path
+        return write_provenance(self.folder, name=self.name, provenance=self.provenance)
+
+
+def write_table(path, df, *, name: str, provenance: dict, notes: dict | None = None) -> Path:
+    """Write a DataFrame as CSV at ``path`` with a provenance header (``# key: value`` lines), atomically.
+
+    Parameters
+    ----------
+    path : path-like
+    df : pandas.DataFrame
+    name : str
+        Campaign name.
+    provenance : dict
+        :func:`provenance` of the campaign.
+    notes : dict, optional
+        Extra ``# key: value`` header lines (e.g. the statistics settings).
+    """
+    head = [f"# campaign: {name}", f"# config_hash: {provenance['config_hash']}",
+            f"# code_version: {provenance['code_version']}",
+            "# packages: " + ", ".join(f"{k} {v}" for k, v in provenance["packages"].items())]
+    head += [f"# {k}: {v}" for k, v in (notes or {}).items()]
+    path = Path(path)
+    atomic_write_text(path, "\n".join(head) + "\n" + df.to_csv(index=False))
+    return path
+
+
+def write_provenance(folder, *, name: str, provenance: dict) -> Path:
+    """``folder/provenance.json``: the campaign name and its :func:`provenance`."""
+    path = Path(folder) / "provenance.json"
+    atomic_write_text(path, json.dumps({"name": name, **provenance}, indent=1, sort_keys=True))
+    return path
 
 
 def rows_equal(a: list[dict], b: list[dict]) -> bool:
@@ -345,3 +337,72 @@ def rows_equal(a: list[dict], b: list[dict]) -> bool:
             if x != y:
                 return False
     return True
+
+
+def _sorted_runs(store, where) -> list[dict]:
+    """Every row of ``store``'s completed chunks, sorted by ``run``; a run stored twice is a StoreError."""
+    rows = []
+    for chunk in sorted(store.completed()):
+        rows.extend(store.read_chunk(chunk))
+    rows.sort(key=lambda r: r["run"])
+    runs = [r["run"] for r in rows]
+    if len(set(runs)) != len(runs):
+        seen, dup = set(), set()
+        for r in runs:
+            (dup if r in seen else seen).add(r)
+        raise StoreError(f"{where}: runs stored twice: {sorted(dup)[:10]}")
+    return rows
+
+
+def _tagged_table(store):
+    import pandas as pd
+
+    df = pd.DataFrame(store.rows())
+    df["campaign"] = store.name
+    df["config_hash"] = store.config_hash
+    return df
+
+
+class MemoryStore:
+    """The chunks of one campaign, kept in this process (nothing is written; nothing resumes).
+
+    The same reading interface as :class:`ResultStore` (``completed``, ``write_chunk``,
+    ``read_chunk``, ``rows``, ``table``, ``provenance``), for a campaign run in memory.
+
+    Parameters
+    ----------
+    config : dict
+        The study configuration; its hash tags the table.
+    seeds : dict, optional
+        Recorded in the provenance.
+    name : str
+        Campaign name.
+    """
+
+    def __init__(self, *, config: dict, seeds: dict | None = None, name: str = ""):
+        self.config = config
+        self.config_hash = config_hash(config)
+        self.name = name
+        self.provenance = provenance(config, seeds=seeds)
+        self.other_code_versions = []
+        self._chunks: dict[int, list[dict]] = {}
+
+    def completed(self) -> set[int]:
+        """Indices of the chunks held."""
+        return set(self._chunks)
+
+    def write_chunk(self, chunk: int, rows: list[dict], *, info: dict | None = None) -> None:
+        """Keep the rows of a completed chunk."""
+        self._chunks[int(chunk)] = list(rows)
+
+    def read_chunk(self, chunk: int) -> list[dict]:
+        """The rows of one chunk."""
+        return list(self._chunks[int(chunk)])
+
+    def rows(self) -> list[dict]:
+        """Every row, sorted by ``run``."""
+        return _sorted_runs(self, f"campaign {self.name!r}")
+
+    def table(self):
+        """The rows as a DataFrame tagged with ``campaign`` and ``config_hash``."""
+        return _tagged_table(self)

@@ -1,0 +1,158 @@
+"""Running a batch of runs: the one plant cache, the one failure policy, the one metric row.
+
+Everything that executes an experiment goes through here: :func:`studies.run.pipeline.run_campaign`
+(and so :func:`studies.run.study.run_study`, its in-memory preset) simulates each chunk with
+:func:`simulate_runs` and turns each result into a row with :func:`metric_row`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import threading
+from functools import lru_cache
+
+import numpy as np
+
+from controllers.base import ControllerError
+from ocp_crane import CraneModel, CraneParams, Plant, SimulationDiverged
+from ocp_crane.model import STRUCTURAL_PARAMETERS, max_frequency
+
+from ..metrics import evaluate
+from ..result import Result
+from .simulation import closed_loop
+
+__all__ = ["PlantCache", "PLANTS", "plant_for", "RUN_ERRORS", "simulate_runs", "metric_row", "digest",
+           "structural_key"]
+
+#: What a failing run may raise: recorded as that run's status (``throw=False``), never a crash.
+#: CasADi reports solver failures as ``RuntimeError``.
+RUN_ERRORS = (ControllerError, SimulationDiverged, ValueError, ArithmeticError, RuntimeError,
+              np.linalg.LinAlgError)
+#: RK4 ``h omega_max`` the plant substep is chosen for, over the stiffest parameter set (as ``Plant``).
+_OMEGA_H = 1.0
+
+
+def structural_key(params: CraneParams) -> tuple:
+    """The fields that fix a compiled plant's structure (:data:`ocp_crane.model.STRUCTURAL_PARAMETERS`)."""
+    return tuple(getattr(params, f) for f in STRUCTURAL_PARAMETERS)
+
+
+class PlantCache:
+    """Compiled plants, built once per process and thread.
+
+    A :class:`~ocp_crane.Plant` is compiled for a structure (length, modes, quadrature,
+    model variant), a period and an integrator; the physical parameters of each run are
+    passed at run time. Threads (a Dask worker with several) each get their own plant, since
+    a plant keeps per-call buffers.
+    """
+
+    def __init__(self, maxsize: int = 64):
+        self._build = lru_cache(maxsize=maxsize)(self._new)
+
+    @staticmethod
+    def _new(nominal: CraneParams, dt: float, method: str, substeps: int | None, thread: int) -> Plant:
+        return Plant(CraneModel(nominal), dt=dt, method=method, substeps=substeps)
+
+    def get(self, nominal: CraneParams, dt: float, *, method: str = "etdrk4", drawn=()) -> Plant:
+        """The plant that simulates ``nominal`` and every parameter set in ``drawn`` at period ``dt``.
+
+        ``"etdrk4"`` integrates the linear part exactly, so its default substep is stable for
+        any draw; ``"rk4"`` gets the substep that keeps ``h omega_max <= 1`` for the stiffest
+        of ``nominal`` and ``drawn``.
+        """
+        substeps = None
+        if method == "rk4":
+            w = max([max_frequency(nominal)] + [max_frequency(p) for p in drawn])
+            substeps = max(1, math.ceil(dt * w / _OMEGA_H))
+        return self._build(nominal, float(dt), method, substeps, threading.get_ident())
+
+    def clear(self) -> None:
+        """Forget every plant."""
+        self._build.cache_clear()
+
+
+#: The process's plant cache.
+PLANTS = PlantCache()
+
+
+def plant_for(params: CraneParams, dt: float) -> Plant:
+    """The compiled plant that can simulate ``params`` at period ``dt`` (from :data:`PLANTS`).
+
+    One plant per structure and ``dt``, built from the default physical parameters with
+    ``params``' structural fields, so plants that differ in physical parameters share it;
+    if ``params`` has a fastest mode too fast for that plant, a plant built from ``params``.
+    """
+    plant = PLANTS.get(CraneParams(**dict(zip(STRUCTURAL_PARAMETERS, structural_key(params)))), dt)
+    try:
+        plant.param_vector(params)
+    except ValueError:
+        plant = PLANTS.get(params, dt)
+    return plant
+
+
+def digest(a: np.ndarray) -> str:
+    """Short SHA-256 of an array's float64 bytes (pairing checks between controllers)."""
+    return hashlib.sha256(np.ascontiguousarray(a, dtype=float).tobytes()).hexdigest()[:16]
+
+
+def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x0, seeds, params,
+                  throw: bool = False) -> list:
+    """Closed loops of controller ``spec`` on ``scenario``, one per seed: a Result or a failure.
+
+    The failure policy of every study: the runs go as one batch; if the batch raises one of
+    :data:`RUN_ERRORS`, each run is retried alone, and a run that still raises becomes the
+    string ``"error: <type>: <message>"`` (a diverging run is a Result whose ``status`` says
+    where and why, from :func:`~studies.run.simulation.closed_loop`).
+
+    Parameters
+    ----------
+    spec : studies.experiment.specs.ControllerSpec
+    scenario : studies.experiment.scenarios.Scenario
+    plant : ocp_crane.Plant
+    design : CraneParams or list of CraneParams
+        The design parameters: one for the batch, or one per run (each run then gets its own
+        controller).
+    reference : ndarray, shape (K+1, 3)
+    forcing : ndarray, shape (K, B, n_forcing)
+    x0 : ndarray, shape (nx,)
+    seeds : list of B int
+    params : list of B CraneParams
+        The simulated plant of each run.
+    throw : bool
+        Raise instead of recording a failure.
+
+    Returns
+    -------
+    list of (Result or str)
+        One per seed, in order.
+    """
+    if isinstance(design, list):  # one controller per run
+        out = []
+        for i in range(len(seeds)):
+            out += simulate_runs(spec, scenario, plant, design=design[i], reference=reference,
+                                 forcing=forcing[:, i:i + 1], x0=x0, seeds=seeds[i:i + 1],
+                                 params=params[i:i + 1], throw=throw)
+        return out
+    move = scenario.reference.last_move
+    try:
+        controller = spec.build(scenario, design_params=design)
+        results = closed_loop(plant, controller, reference=reference, forcing=forcing, x0=x0, seeds=seeds,
+                              measurement_noise=scenario.measurement_noise, throw=throw,
+                              scenario=scenario.name, label=spec.label, move=move, params=params)
+    except RUN_ERRORS as exc:
+        if throw:
+            raise
+        if len(seeds) == 1:
+            return [f"error: {type(exc).__name__}: {exc}"]
+        return [simulate_runs(spec, scenario, plant, design=design, reference=reference,
+                              forcing=forcing[:, i:i + 1], x0=x0, seeds=seeds[i:i + 1],
+                              params=params[i:i + 1])[0] for i in range(len(seeds))]
+    return results
+
+
+def metric_row(result, metrics) -> dict:
+    """``{metric: value}`` of a run: its metrics if it finished, NaN for each if it failed or stopped."""
+    if isinstance(result, Result) and result.ok:
+        return evaluate(result, metrics)
+    return {m: math.nan for m in metrics}
