@@ -155,6 +155,7 @@ class CraneModel:
         self.storage = ca.Function("storage", [X], [Es], ["x"], ["E"])
         self.momentum = ca.Function(
             "momentum", [X], [ca.dot(ca.DM(self.mass_matrix[0, :]), zd)], ["x"], ["P"])
+        self._rest_linearization = None  # filled by the first linearize() at rest
 
     # -- numeric helpers ----------------------------------------------------------
     def _dynamics(self, X, u, Ft, Fd, v, linear=True):
@@ -248,6 +249,9 @@ class CraneModel:
     def linearize(self, x_eq=None, u_eq: float = 0.0) -> "LinearizedModel":
         """Exact symbolic Jacobians at ``(x_eq, u_eq)``.
 
+        The linearization at rest (the default) is computed once per model and shared: its
+        arrays are read-only (``np.array(lin.A)`` gives a writeable copy).
+
         Parameters
         ----------
         x_eq : array_like, shape (nx,), optional
@@ -261,6 +265,19 @@ class CraneModel:
             ``dx/dt = A dx + B du + Bd [F_trolley, F_dist]``, ``dy = C dx + D du`` with
             ``y`` the :data:`OUTPUT_LABELS`.
         """
+        at_rest = x_eq is None and u_eq == 0.0
+        if at_rest and self._rest_linearization is not None:
+            return self._rest_linearization
+        lin = self._linearization(self.rest_state() if x_eq is None else np.asarray(x_eq, dtype=float),
+                                  u_eq)
+        if at_rest:  # the model is immutable in spirit: the shared arrays must be too
+            for m in (lin.A, lin.B, lin.Bd, lin.C, lin.D):
+                m.flags.writeable = False
+            self._rest_linearization = lin
+        return lin
+
+    def _linearization(self, x_eq: np.ndarray, u_eq: float) -> "LinearizedModel":
+        """Evaluate the Jacobians at ``(x_eq, u_eq)`` (uncached; see :meth:`linearize`)."""
         X = ca.SX.sym("x", self.nx)
         u, Ft, Fd = ca.SX.sym("u"), ca.SX.sym("Ft"), ca.SX.sym("Fd")
         f = self.rhs(X, u, Ft, Fd)
@@ -270,7 +287,6 @@ class CraneModel:
             [ca.jacobian(f, X), ca.jacobian(f, u), ca.jacobian(f, ca.vertcat(Ft, Fd)),
              ca.jacobian(y, X), ca.jacobian(y, u)],
         )
-        x_eq = self.rest_state() if x_eq is None else np.asarray(x_eq, dtype=float)
         A, B, Bd, C, D = (np.array(m) for m in jac(x_eq, u_eq, 0.0, 0.0))
         return LinearizedModel(A=A, B=B, Bd=Bd, C=C, D=D, state_labels=self.state_labels,
                                output_labels=self.output_labels)

@@ -170,3 +170,36 @@ def test_output_matrix_is_the_exact_linear_output_map(model):
     X = rng.normal(size=(4, model.nx))
     np.testing.assert_allclose(X @ model.output_matrix.T, model.output(X), rtol=1e-13, atol=1e-13)
     np.testing.assert_array_equal(model.output_matrix, model.linearize(X[0]).C)
+
+
+def _count_linearizations(monkeypatch) -> list:
+    """Patch ``CraneModel._linearization`` to record each Jacobian evaluation."""
+    calls = []
+    original = CraneModel._linearization
+
+    def counted(self, x_eq, u_eq):
+        calls.append(self)
+        return original(self, x_eq, u_eq)
+
+    monkeypatch.setattr(CraneModel, "_linearization", counted)
+    return calls
+
+
+def test_linearization_at_rest_is_computed_once_and_read_only(monkeypatch):
+    model = CraneModel(CraneParams(n_modes=2))
+    calls = _count_linearizations(monkeypatch)
+    lin = model.linearize()
+    assert model.linearize() is lin and model.linearize(None, 0.0) is lin and len(calls) == 1
+    with pytest.raises(ValueError, match="read-only"):
+        lin.A[0, 0] = 1.0
+    # the cached values are those of an explicit (uncached) evaluation at the rest state
+    again = model.linearize(model.rest_state(), 0.0)
+    assert again is not lin and len(calls) == 2
+    for field in ("A", "B", "Bd", "C", "D"):
+        assert np.array_equal(getattr(again, field), getattr(lin, field)), field
+    # off rest nothing is cached
+    x = model.rest_state(0.4)
+    model.linearize(x, 12.0)
+    model.linearize(x, 12.0)
+    assert len(calls) == 4
+
