@@ -1,13 +1,15 @@
-"""Helpers shared by the controllers: gain checks, saturations, the acceleration estimate."""
+"""Helpers shared by the controllers: gain checks, saturations, the acceleration estimate,
+the clamped integrator, the ZOH discretization and the steady-state Kalman design."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 
-__all__ = ["check_gains", "hard_sat", "AccelerationEstimate", "design_params_or_default"]
+__all__ = ["check_gains", "hard_sat", "AccelerationEstimate", "design_params_or_default",
+           "ClampedIntegrator", "discretize", "KalmanDesign", "steady_state_kalman"]
 
 
 def check_gains(obj, *, positive=(), non_negative=(), finite=(), choices=None) -> None:
@@ -97,3 +99,117 @@ class AccelerationEstimate:
         self.a_ = self.a_ + self.gain * (raw - self.a_)
         self.v_prev_ = v.copy()
         return self.a_
+
+
+class ClampedIntegrator:
+    """``int e dt`` for an input ``u = u_rest - gain int e dt``, with clamping anti-windup.
+
+    The rectangle rule including the current sample: ``I_k = I_{k-1} + e_k dt``. With
+    clamping, ``I_k = I_{k-1}`` (held) at a sample where the trial input
+    ``u_rest - gain I_k`` exceeds a bound and the error would drive it further out
+    (``e < 0`` above ``u_max``, ``e > 0`` below ``u_min``; ``gain >= 0``). Batch-first.
+
+    Parameters
+    ----------
+    dt : float
+        Sample period [s].
+    u_min, u_max : float
+        Input bounds [N].
+    clamp : bool
+        Apply the anti-windup (off: a plain integrator).
+    """
+
+    def __init__(self, dt: float, u_min: float, u_max: float, *, clamp: bool = True):
+        self.dt = float(dt)
+        self.u_min = float(u_min)
+        self.u_max = float(u_max)
+        self.clamp = bool(clamp)
+        self.reset(1)
+
+    def reset(self, batch_size: int) -> None:
+        """Zero the integral for ``batch_size`` runs."""
+        self.value_ = np.zeros(batch_size)
+
+    def update(self, e: np.ndarray, u_rest: np.ndarray, gain: float) -> np.ndarray:
+        """Integrate the error ``e`` (B,); return the new integral (B,) (a fresh array).
+
+        ``u_rest`` (B,) [N] is the input without the integral term, ``gain`` >= 0 the
+        integral gain [N per unit of the integral].
+        """
+        trial = self.value_ + e * self.dt
+        if self.clamp:
+            u_try = u_rest - gain * trial
+            frozen = ((u_try > self.u_max) & (e < 0)) | ((u_try < self.u_min) & (e > 0))
+            trial = np.where(frozen, self.value_, trial)
+        self.value_ = trial
+        return trial
+
+
+def discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization ``(Ad, Bd)`` of ``x' = A x + B u`` over ``dt`` [s]."""
+    import scipy.linalg
+
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = scipy.linalg.expm(M * dt)
+    return E[:n, :n], E[:n, n:]
+
+
+@dataclass(frozen=True, eq=False)
+class KalmanDesign:
+    """A current-form steady-state Kalman filter on a ZOH-discretized linear model.
+
+    ``x_hat = x_pred + L (y - C x_pred)``, ``x_pred' = Ad x_hat + Bd u``.
+
+    Attributes
+    ----------
+    Ad : ndarray, shape (nx, nx)
+    Bd : ndarray, shape (nx, 1)
+        Input matrix for ``u`` [N].
+    C : ndarray, shape (5, nx)
+        Measurement matrix (:data:`ocp_crane.MEASUREMENT_LABELS`).
+    L : ndarray, shape (nx, 5)
+        Steady-state (current-form) Kalman gain.
+    """
+
+    Ad: np.ndarray
+    Bd: np.ndarray
+    C: np.ndarray
+    L: np.ndarray
+
+
+def steady_state_kalman(lin, dt: float, *, force_std: float, load_force_std: float,
+                        measurement_std) -> KalmanDesign:
+    """The steady-state Kalman filter of a design model's linearization.
+
+    Process noise: a trolley force of standard deviation ``force_std`` [N] and a uniform
+    load on the cable of ``load_force_std`` [N] (through ``lin.Bd``, held over a sample),
+    plus ``1e-8`` on every state; measurement noise ``measurement_std`` (5,).
+
+    Parameters
+    ----------
+    lin : ocp_crane.LinearizedModel
+        The linearization (at rest) of the design model.
+    dt : float
+        Sample period [s].
+    force_std, load_force_std : float
+        Process-noise standard deviations [N].
+    measurement_std : sequence of 5 floats
+        Measurement-noise standard deviations of ``x, x', w(L), w_t(L), w_y(L)``.
+
+    Returns
+    -------
+    KalmanDesign
+    """
+    import scipy.linalg
+
+    Ad, Bd = discretize(lin.A, lin.B, dt)
+    _, Gd = discretize(lin.A, lin.Bd, dt)  # (nx, 2): trolley force, load on the cable
+    C = lin.C[:5]
+    nx = Ad.shape[0]
+    Qn = Gd @ np.diag([force_std ** 2, load_force_std ** 2]) @ Gd.T + 1e-8 * np.eye(nx)
+    Rn = np.diag(np.square(np.asarray(measurement_std, dtype=float)))
+    Pp = scipy.linalg.solve_discrete_are(Ad.T, C.T, Qn, Rn)
+    L = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + Rn)
+    return KalmanDesign(Ad=Ad, Bd=Bd, C=C, L=L)

@@ -25,6 +25,7 @@ A controller never holds the plant: model-based controllers get their own design
 from __future__ import annotations
 
 import abc
+import inspect
 import time
 from typing import ClassVar, Sequence
 
@@ -41,25 +42,58 @@ class ControllerError(ValueError):
 
 
 class Controller(abc.ABC):
-    """Base class: input validation, clipping, finiteness checks, timing, seeding.
+    """Base class: gains, input validation, clipping, finiteness checks, timing, seeding.
 
-    Subclasses implement :meth:`_reset` and :meth:`_step`, and list the names of the
-    signals their ``_step`` returns in :attr:`signal_names`.
+    Subclasses implement :meth:`_reset` and :meth:`_step`, list the names of the signals
+    their ``_step`` returns in :attr:`signal_names`, name their frozen gains class in
+    :attr:`gains_type`, and store every constructor argument under its own name (the
+    generic :meth:`__repr__` reads them back). :func:`controllers.check_controller`
+    checks a new controller against this contract.
 
     Parameters
     ----------
+    gains : gains_type, optional
+        The controller's frozen gains (default ``gains_type()``).
+    design_params : CraneParams, optional
+        The design model's parameters. Model-based controllers (:attr:`model_based`)
+        default to :class:`~ocp_crane.CraneParams`; the others keep ``None``.
     dt : float
         Sample period [s].
     u_min, u_max : float
         Input bounds [N].
+
+    Raises
+    ------
+    ValueError
+        For gains that are not a ``gains_type``, design parameters that are not a
+        ``CraneParams``, or bad ``dt`` / bounds.
     """
 
     #: Short name used in tables and on the command line.
     name: ClassVar[str] = "controller"
     #: Names of the internal signals returned in ``info`` at every step.
     signal_names: ClassVar[tuple[str, ...]] = ()
+    #: The frozen gains class; ``gains=None`` builds its defaults. ``None``: gains are
+    #: stored unchecked.
+    gains_type: ClassVar[type | None] = None
+    #: Whether the controller uses a design model (``design_params`` then defaults to
+    #: :class:`~ocp_crane.CraneParams`).
+    model_based: ClassVar[bool] = False
 
-    def __init__(self, *, dt: float = 0.1, u_min: float = -200.0, u_max: float = 200.0):
+    def __init__(self, *, gains=None, design_params=None, dt: float = 0.1, u_min: float = -200.0,
+                 u_max: float = 200.0):
+        from ._common import design_params_or_default
+
+        cls = self.gains_type
+        if cls is not None:
+            if gains is None:
+                gains = cls()
+            elif not isinstance(gains, cls):
+                raise ValueError(f"gains = {gains!r} is not allowed: must be {cls.__name__} or None")
+        self.gains = gains
+        if self.model_based or design_params is not None:
+            design_params = design_params_or_default(design_params)
+        self.design_params = design_params
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is not allowed: must be finite and > 0")
         if not (np.isfinite(u_min) and np.isfinite(u_max) and u_min < u_max):
@@ -110,13 +144,19 @@ class Controller(abc.ABC):
         start = time.perf_counter()
         u_raw, signals = self._step(float(t), y, r)
         elapsed = time.perf_counter() - start
-        u_raw = np.asarray(u_raw, dtype=float).reshape(B)
+        u_raw = np.asarray(u_raw, dtype=float)
+        if u_raw.shape != (B,):
+            if u_raw.size != B:
+                raise ControllerError(f"{self.name}: _step returned an input of shape {u_raw.shape}, "
+                                      f"expected {(B,)}")
+            u_raw = u_raw.reshape(B)
         # one pass over everything (a sum is non-finite iff a term is); name the culprit after
         if not np.isfinite(self._finite_total(u_raw, signals)):
             for key, value in (("u", u_raw), *signals.items()):
                 if not np.all(np.isfinite(value)):
                     raise ControllerError(
-                        f"{self.name}: {key} is not finite at sample {self.k_} (t = {t:.4f} s)")
+                        f"{self.name}: {key} is not finite at sample {self.k_} (t = {t:.4f} s)"
+                        + _non_finite_measurement(y))
         self.k_ += 1
         info = dict(signals)
         info["u_raw"] = u_raw
@@ -144,4 +184,46 @@ class Controller(abc.ABC):
         """Return the unclipped input (B,) and a dict of signals, each (B,)."""
 
     def __repr__(self):
-        return f"{type(self).__name__}(dt={self.dt}, u_min={self.u_min}, u_max={self.u_max})"
+        """``Name(arg=value, ...)`` listing the constructor arguments that differ from their defaults."""
+        parts = []
+        for arg, default in self._repr_defaults().items():
+            value = getattr(self, arg)
+            if not _same(value, default):
+                parts.append(f"{arg}={value!r}")
+        return f"{type(self).__name__}({', '.join(parts)})"
+
+    def _repr_defaults(self) -> dict:
+        """The keyword arguments of the constructor stored on the instance, with the values
+        ``None`` stands for (``gains_type()``, the default design parameters)."""
+        defaults = {}
+        for arg, p in inspect.signature(type(self).__init__).parameters.items():
+            if p.kind is not p.KEYWORD_ONLY or not hasattr(self, arg):
+                continue
+            default = p.default
+            if default is None and arg == "gains" and self.gains_type is not None:
+                default = self.gains_type()
+            elif default is None and arg == "design_params" and self.model_based:
+                from ocp_crane import CraneParams
+
+                default = CraneParams()
+            defaults[arg] = default
+        return defaults
+
+
+def _non_finite_measurement(y: np.ndarray) -> str:
+    """``"; the measurement ... is not finite"`` naming the first such entry, or ``""``."""
+    bad = np.argwhere(~np.isfinite(y))
+    if not len(bad):
+        return ""
+    run, j = bad[0]
+    from ocp_crane.model import MEASUREMENT_LABELS
+
+    return f": its measurement {MEASUREMENT_LABELS[j]} = {y[run, j]!r} (run {run}) is not finite"
+
+
+def _same(a, b) -> bool:
+    """``a == b`` as one bool (False where equality is not one, e.g. for arrays)."""
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):
+        return False

@@ -6,7 +6,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ._common import check_gains, design_params_or_default, hard_sat
+from ._common import check_gains, hard_sat
 from .base import Controller
 
 __all__ = ["HsmcGains", "HsmcController"]
@@ -77,16 +77,14 @@ class HsmcController(Controller):
 
     name = "hsmc"
     signal_names = ("s1", "s2", "S", "u_eq", "u_sw")
+    gains_type = HsmcGains
+    model_based = True
 
     def __init__(self, *, gains: HsmcGains | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0):
-        super().__init__(dt=dt, u_min=u_min, u_max=u_max)
+        super().__init__(gains=gains, design_params=design_params, dt=dt, u_min=u_min, u_max=u_max)
         from ocp_crane import CraneModel
 
-        self.gains = gains or HsmcGains()
-        if not isinstance(self.gains, HsmcGains):
-            raise ValueError(f"gains = {gains!r} is not allowed: must be HsmcGains or None")
-        self.design_params = design_params_or_default(design_params)
         self.design_model = CraneModel(replace(self.design_params, n_modes=1))
         lin = self.design_model.linearize()
         self._b1, self._b2 = float(lin.B[2, 0]), float(lin.B[3, 0])
@@ -114,6 +112,3 @@ class HsmcController(Controller):
         u_eq = (g.alpha * (r[:, 2] - g.c1 * e1d - f1) + (-g.c2 * q1d - f2)) / self._denominator
         u_sw = (-g.kappa * S - g.eta * hard_sat(S / g.Phi)) / self._denominator
         return u_eq + u_sw, {"s1": s1, "s2": s2, "S": S, "u_eq": u_eq, "u_sw": u_sw}
-
-    def __repr__(self):
-        return f"HsmcController(gains={self.gains!r}, dt={self.dt})"

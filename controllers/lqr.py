@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
-from ._common import check_gains, design_params_or_default
+from ._common import ClampedIntegrator, check_gains, design_params_or_default, steady_state_kalman
+from ._common import discretize  # noqa: F401  (its old home: re-exported)
 from .base import Controller
 
 __all__ = ["LqrWeights", "LqrDesign", "design_lqr", "LqrController"]
@@ -96,7 +96,7 @@ class LqrDesign:
 
 
 def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
-               weights: LqrWeights | None = None) -> LqrDesign:
+               weights: LqrWeights | None = None, model=None) -> LqrDesign:
     """Design the LQR with ``control.lqr`` on the exact linearization at rest.
 
     Parameters
@@ -111,6 +111,9 @@ def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
         Augment the state with ``int (x - x_d) dt`` [m s] (its row in ``A`` is the position).
     weights : LqrWeights, optional
         Bryson weights used for the ``Q`` / ``R`` not given (default ``LqrWeights()``).
+    model : CraneModel, optional
+        The design model already built from ``design_params`` (its linearization at rest is
+        reused; ``design_params`` then defaults to its parameters); default: built here.
 
     Returns
     -------
@@ -119,14 +122,20 @@ def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
     Raises
     ------
     ValueError
-        If a weight has the wrong shape.
+        If a weight has the wrong shape, or ``model`` was built from other parameters.
     """
     import control  # deferred: slow to import
 
     from ocp_crane import CraneModel
 
+    if model is not None and design_params is None:
+        design_params = model.params
     params = design_params_or_default(design_params)
-    model = CraneModel(params)
+    if model is None:
+        model = CraneModel(params)
+    elif model.params != params:
+        raise ValueError(f"model = {model!r} is not allowed: it was built from other parameters "
+                         f"than design_params = {params!r}")
     lin = model.linearize()
     A, B = lin.A, lin.B
     if integral:
@@ -143,15 +152,6 @@ def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
     K, P, E = control.lqr(A, B, Q, R)
     return LqrDesign(K=np.asarray(K), P=np.asarray(P), A=A, B=B, Q=Q, R=R,
                      closed_loop_poles=np.asarray(E), integral=integral, params=params)
-
-
-def discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretization ``(Ad, Bd)`` of ``x' = A x + B u`` over ``dt`` [s]."""
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
-    E = scipy.linalg.expm(M * dt)
-    return E[:n, :n], E[:n, n:]
 
 
 class LqrController(Controller):
@@ -189,18 +189,16 @@ class LqrController(Controller):
 
     name = "lqr"
     signal_names = ("u_fb", "u_ff", "x_hat", "w_tip_hat", "int_e1")
+    gains_type = LqrWeights
+    model_based = True
 
     def __init__(self, *, gains: LqrWeights | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0, integral: bool = False,
                  feedforward: bool = True, force_std: float = 20.0, load_force_std: float = 200.0,
                  measurement_std=(1e-3, 1e-3, 1e-3, 1e-3, 1e-3)):
-        super().__init__(dt=dt, u_min=u_min, u_max=u_max)
+        super().__init__(gains=gains, design_params=design_params, dt=dt, u_min=u_min, u_max=u_max)
         from ocp_crane import CraneModel
 
-        self.gains = gains or LqrWeights()
-        if not isinstance(self.gains, LqrWeights):
-            raise ValueError(f"gains = {gains!r} is not allowed: must be LqrWeights or None")
-        self.design_params = design_params_or_default(design_params)
         self.integral = bool(integral)
         self.feedforward = bool(feedforward)
         std = np.asarray(measurement_std, dtype=float)
@@ -209,26 +207,31 @@ class LqrController(Controller):
         for label, value in (("force_std", force_std), ("load_force_std", load_force_std)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{label} = {value!r} is not allowed: must be finite and > 0")
-        self.design = design_lqr(self.design_params, integral=self.integral, weights=self.gains)
+        self.force_std = float(force_std)
+        self.load_force_std = float(load_force_std)
+        self.measurement_std = tuple(float(s) for s in std)
         model = CraneModel(self.design_params)
+        self.design = design_lqr(self.design_params, integral=self.integral, weights=self.gains, model=model)
         lin = model.linearize()
         self._nx = model.nx
         self._n_modes = model.n_modes
-        self._Ad, self._Bd = discretize(lin.A, lin.B, self.dt)
-        _, Gd = discretize(lin.A, lin.Bd, self.dt)  # (nx, 2): trolley force, load on the cable
-        self._C = lin.C[:5]
-        Qn = Gd @ np.diag([force_std ** 2, load_force_std ** 2]) @ Gd.T + 1e-8 * np.eye(self._nx)
-        Rn = np.diag(std ** 2)
-        Pp = scipy.linalg.solve_discrete_are(self._Ad.T, self._C.T, Qn, Rn)
-        self._L = Pp @ self._C.T @ np.linalg.inv(self._C @ Pp @ self._C.T + Rn)
+        kf = steady_state_kalman(lin, self.dt, force_std=force_std, load_force_std=load_force_std,
+                                 measurement_std=std)
+        self._Ad, self._Bd, self._C, self._L = kf.Ad, kf.Bd, kf.C, kf.L
         self._tip = lin.C[2]
         self._mass = self.design_params.total_mass
         self.K_ = self.design.K[0]
+        self._integrator = ClampedIntegrator(self.dt, self.u_min, self.u_max)
+
+    @property
+    def int_e1_(self) -> np.ndarray:
+        """``int (x - x_d) dt`` so far, shape (B,) [m s] (zero without integral action)."""
+        return self._integrator.value_
 
     def _reset(self, rngs):
         B = len(rngs)
         self.x_pred_ = np.zeros((B, self._nx))
-        self.int_e1_ = np.zeros(B)
+        self._integrator.reset(B)
 
     def _step(self, t, y, r):
         # measurement update (current estimator)
@@ -240,19 +243,11 @@ class LqrController(Controller):
         K = self.K_
         u_fb = -dx @ K[:self._nx]
         if self.integral:
-            trial = self.int_e1_ + e1 * self.dt
-            u_try = u_fb - K[-1] * trial
-            frozen = ((u_try > self.u_max) & (e1 < 0)) | ((u_try < self.u_min) & (e1 > 0))
-            self.int_e1_ = np.where(frozen, self.int_e1_, trial)
-            u_fb = u_fb - K[-1] * self.int_e1_
+            u_fb = u_fb - K[-1] * self._integrator.update(e1, u_fb, K[-1])
         u_ff = self._mass * r[:, 2] if self.feedforward else np.zeros_like(u_fb)
         u = u_fb + u_ff
         u_applied = np.clip(u, self.u_min, self.u_max)
         self.x_pred_ = xh @ self._Ad.T + u_applied[:, None] * self._Bd[:, 0]
         return u, {"u_fb": u_fb, "u_ff": u_ff, "x_hat": xh[:, 0], "w_tip_hat": xh @ self._tip,
                    "int_e1": self.int_e1_.copy()}
-
-    def __repr__(self):
-        return (f"LqrController(gains={self.gains!r}, integral={self.integral}, "
-                f"feedforward={self.feedforward}, dt={self.dt})")
 

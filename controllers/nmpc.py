@@ -6,9 +6,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
-from ._common import design_params_or_default
+from ._common import steady_state_kalman
 from .base import Controller
 
 __all__ = ["NmpcOptions", "NmpcController", "FALLBACK_CODES"]
@@ -155,26 +154,23 @@ class NmpcController(Controller):
 
     name = "nmpc"
     signal_names = ("solve_time", "iterations", "status", "fallback", "x_hat", "w_tip_hat")
+    gains_type = NmpcOptions
+    model_based = True
 
     def __init__(self, *, gains: NmpcOptions | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0):
-        super().__init__(dt=dt, u_min=u_min, u_max=u_max)
+        super().__init__(gains=gains, design_params=design_params, dt=dt, u_min=u_min, u_max=u_max)
         from ocp_crane import CraneModel
 
-        from .lqr import design_lqr, discretize
+        from .lqr import design_lqr
 
         ocp = _ocp()
-        if gains is None:
-            gains = NmpcOptions()
-        if not isinstance(gains, NmpcOptions):
-            raise ValueError(f"gains = {gains!r} is not allowed: must be NmpcOptions or None")
-        self.gains = gains
-        self.design_params = design_params_or_default(design_params)
+        gains = self.gains
         model = CraneModel(self.design_params)
         self.model = model
         w = gains.weights
         Q = w.state_weight(model)
-        self.lqr_ = design_lqr(self.design_params, Q=Q, R=[[w.input]])
+        self.lqr_ = design_lqr(self.design_params, Q=Q, R=[[w.input]], model=model)
         problem = ocp.TrackingOcp(model=model, weights=w, u_min=self.u_min, u_max=self.u_max,
                                   tip_bound=gains.tip_bound,
                                   terminal=self.lqr_.P if gains.terminal == "lqr" else None)
@@ -185,14 +181,9 @@ class NmpcController(Controller):
         self._K = self.lqr_.K[0]
 
         lin = model.linearize()
-        Ad, Bd = discretize(lin.A, lin.B, self.dt)
-        self._Ad, self._Bd = Ad, Bd[:, 0]
-        _, Gd = discretize(lin.A, lin.Bd, self.dt)
-        self._C = lin.C[:5]
-        Qn = Gd @ np.diag([gains.force_std ** 2, gains.load_force_std ** 2]) @ Gd.T + 1e-8 * np.eye(model.nx)
-        Rn = np.diag(np.square(gains.measurement_std))
-        Pp = scipy.linalg.solve_discrete_are(Ad.T, self._C.T, Qn, Rn)
-        self._L = Pp @ self._C.T @ np.linalg.inv(self._C @ Pp @ self._C.T + Rn)
+        kf = steady_state_kalman(lin, self.dt, force_std=gains.force_std, load_force_std=gains.load_force_std,
+                                 measurement_std=gains.measurement_std)
+        self._Ad, self._Bd, self._C, self._L = kf.Ad, kf.Bd[:, 0], kf.C, kf.L
         self._tip = lin.C[2]
 
     # -- the contract -------------------------------------------------------------
@@ -258,7 +249,3 @@ class NmpcController(Controller):
         xs = np.vstack([x[a:], np.repeat(x[-1:], a, axis=0)])
         us = np.r_[u[a:], np.repeat(u[-1], a)]
         return xs, us
-
-    def __repr__(self):
-        return (f"NmpcController(horizon={self.gains.horizon}, solver={self.gains.solver.label!r}, "
-                f"integrator={self.gains.integrator!r}, dt={self.dt})")

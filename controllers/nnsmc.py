@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._common import check_gains, design_params_or_default, hard_sat
+from ._common import check_gains, hard_sat
 from .base import Controller
 
 __all__ = ["NnSmcGains", "NnSmcController"]
@@ -67,14 +67,12 @@ class NnSmcController(Controller):
 
     name = "nnsmc"
     signal_names = ("s", "u_nn", "w_norm")
+    gains_type = NnSmcGains
+    model_based = True
 
     def __init__(self, *, gains: NnSmcGains | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0):
-        super().__init__(dt=dt, u_min=u_min, u_max=u_max)
-        self.gains = gains or NnSmcGains()
-        if not isinstance(self.gains, NnSmcGains):
-            raise ValueError(f"gains = {gains!r} is not allowed: must be NnSmcGains or None")
-        self.design_params = design_params_or_default(design_params)
+        super().__init__(gains=gains, design_params=design_params, dt=dt, u_min=u_min, u_max=u_max)
         self.mass = self.design_params.total_mass
         c = np.asarray(self.gains.centers, dtype=float)
         self.centers_ = np.stack(np.meshgrid(c, c, indexing="ij"), -1).reshape(-1, 2)  # (9, 2)
@@ -93,6 +91,3 @@ class NnSmcController(Controller):
         u = u_nn + self.mass * (r[:, 2] - g.c * e1d - g.eta * hard_sat(s / g.Phi) - g.k * s)
         self.W_ = self.W_ + g.gamma * self.dt * s[:, None] * h
         return u, {"s": s, "u_nn": u_nn, "w_norm": np.linalg.norm(self.W_, axis=1)}
-
-    def __repr__(self):
-        return f"NnSmcController(gains={self.gains!r}, dt={self.dt})"

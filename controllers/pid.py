@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._common import check_gains
+from ._common import ClampedIntegrator, check_gains
 from .base import Controller
 
 __all__ = ["PidGains", "PidController"]
@@ -80,17 +80,20 @@ class PidController(Controller):
 
     name = "pid"
     signal_names = ("p", "i", "d", "int_e1")
+    gains_type = PidGains
 
     def __init__(self, *, gains: PidGains | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0):
-        super().__init__(dt=dt, u_min=u_min, u_max=u_max)
-        self.gains = gains or PidGains()
-        if not isinstance(self.gains, PidGains):
-            raise ValueError(f"gains = {gains!r} is not allowed: must be PidGains or None")
-        self.design_params = design_params
+        super().__init__(gains=gains, design_params=design_params, dt=dt, u_min=u_min, u_max=u_max)
+        self._integrator = ClampedIntegrator(self.dt, self.u_min, self.u_max, clamp=self.gains.anti_windup)
+
+    @property
+    def int_e1_(self) -> np.ndarray:
+        """``int e1 dt`` so far, shape (B,) [m s]."""
+        return self._integrator.value_
 
     def _reset(self, rngs):
-        self.int_e1_ = np.zeros(len(rngs))
+        self._integrator.reset(len(rngs))
 
     def _step(self, t, y, r):
         g = self.gains
@@ -98,14 +101,6 @@ class PidController(Controller):
         v = y[:, 1] if g.derivative == "measurement" else y[:, 1] - r[:, 1]
         p = -g.Kp * e1
         d = -g.Kd * v
-        trial = self.int_e1_ + e1 * self.dt
-        if g.anti_windup:
-            u_try = p + d - g.Ki * trial
-            frozen = ((u_try > self.u_max) & (e1 < 0)) | ((u_try < self.u_min) & (e1 > 0))
-            trial = np.where(frozen, self.int_e1_, trial)
-        self.int_e1_ = trial
-        i = -g.Ki * trial
-        return p + i + d, {"p": p, "i": i, "d": d, "int_e1": trial.copy()}
-
-    def __repr__(self):
-        return f"PidController(gains={self.gains!r}, dt={self.dt})"
+        integral = self._integrator.update(e1, p + d, g.Ki)
+        i = -g.Ki * integral
+        return p + i + d, {"p": p, "i": i, "d": d, "int_e1": integral.copy()}

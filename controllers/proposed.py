@@ -261,17 +261,14 @@ class ProposedController(Controller):
 
     name = "proposed"
     signal_names = ("s0", "s1", "s2", "theta", "sigma", "u_psi", "eta", "a_hat", "u_sm", "u_ad")
+    gains_type = ProposedGains
 
     def __init__(self, *, gains: ProposedGains | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0, torch_threads: int | None = 1):
-        super().__init__(dt=dt, u_min=u_min, u_max=u_max)
+        super().__init__(gains=gains, design_params=design_params, dt=dt, u_min=u_min, u_max=u_max)
         import torch  # only here: importing controllers or this module stays torch-free
 
         self._torch = torch
-        self.gains = gains or ProposedGains()
-        if not isinstance(self.gains, ProposedGains):
-            raise ValueError(f"gains = {gains!r} is not allowed: must be ProposedGains or None")
-        self.design_params = design_params
         self._sign = 1.0 if self.gains.sign_convention == "spec" else -1.0
         self._inv_scales = 1.0 / np.asarray(self.gains.input_scales, dtype=float)
         if torch_threads is not None and (isinstance(torch_threads, bool) or not isinstance(
@@ -441,6 +438,3 @@ class ProposedController(Controller):
     def weights_(self) -> np.ndarray:
         """The adaptive output weights ``W``, shape (B, n_hidden) (a copy)."""
         return self.W_.numpy().T.copy()
-
-    def __repr__(self):
-        return f"ProposedController(gains={self.gains!r}, dt={self.dt})"

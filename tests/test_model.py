@@ -203,3 +203,12 @@ def test_linearization_at_rest_is_computed_once_and_read_only(monkeypatch):
     model.linearize(x, 12.0)
     assert len(calls) == 4
 
+
+@pytest.mark.parametrize("name", ["lqr", "nmpc"])
+def test_building_a_model_based_controller_linearizes_once(name, monkeypatch):
+    """The design model is built once and its linearization at rest shared (NMPC used to take six)."""
+    from controllers import make_controller
+
+    calls = _count_linearizations(monkeypatch)
+    make_controller(name, design_params=CraneParams(n_modes=2))
+    assert len(calls) == 1, f"{name}: {len(calls)} linearizations"
