@@ -16,13 +16,19 @@ name          class                                             what it is
 ``proposed``  :class:`controllers.proposed.ProposedController`  the paper's adaptive HSMC + NN
 ``nmpc``      :class:`controllers.nmpc.NmpcController`          NMPC on the CasADi model
 ============  ================================================  =========================================
+
+:func:`check_controller` checks any controller (a new one first) against the contract of
+:class:`controllers.base.Controller`.
 """
 
 from __future__ import annotations
 
 import importlib
 
-__all__ = ["CONTROLLER_NAMES", "controller_class", "make_controller"]
+from .check import ControllerCheckError, ControllerCheckReport, check_controller
+
+__all__ = ["CONTROLLER_NAMES", "controller_class", "make_controller", "check_controller",
+           "ControllerCheckError", "ControllerCheckReport"]
 
 #: Registered controller names, in table order.
 CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")

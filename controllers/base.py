@@ -218,7 +218,7 @@ def _non_finite_measurement(y: np.ndarray) -> str:
     run, j = bad[0]
     from ocp_crane.model import MEASUREMENT_LABELS
 
-    return f": its measurement {MEASUREMENT_LABELS[j]} = {y[run, j]!r} (run {run}) is not finite"
+    return f": its measurement {MEASUREMENT_LABELS[j]} = {float(y[run, j])!r} (run {run}) is not finite"
 
 
 def _same(a, b) -> bool:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import re
 import subprocess
 import sys
 from dataclasses import FrozenInstanceError, replace
@@ -11,45 +12,18 @@ from dataclasses import FrozenInstanceError, replace
 import numpy as np
 import pytest
 
-from controllers import CONTROLLER_NAMES, controller_class, make_controller
+from controllers import CONTROLLER_NAMES, ControllerCheckError, check_controller, controller_class, make_controller
 from controllers._common import AccelerationEstimate
-from controllers.base import Controller, ControllerError
+from controllers.base import ControllerError
+from controllers.check import PROPERTIES, synthetic_measurements
+from controllers.pid import PidController, PidGains
+from ocp_crane import MEASUREMENT_LABELS, CraneParams
 from helpers import quintic_reference, settling_time
 
 #: Every registered controller whose module exists (NMPC joins once controllers/nmpc.py does).
 AVAILABLE = tuple(n for n in CONTROLLER_NAMES
                   if importlib.util.find_spec(controller_class.__module__ + "." + n) is not None)
 DT = 0.1
-#: Samples of the open-loop contract checks (enough for integrators, filters and adaptation to move).
-K_OPEN = 20
-
-
-def synthetic_inputs(B: int, K: int, seed: int = 0, scale: float = 1.0):
-    """Measurements (K, B, 5) and references (K, B, 3) that differ per run: open-loop data."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(K)[:, None] * DT
-    ph = rng.uniform(0, 2 * np.pi, (1, B))
-    amp = rng.uniform(0.5, 1.5, (1, B)) * scale
-    y = np.stack([amp * (1 - np.cos(0.4 * t + ph)), amp * 0.4 * np.sin(0.4 * t + ph),
-                  0.02 * amp * np.sin(3.7 * t + ph), 0.074 * amp * np.cos(3.7 * t + ph),
-                  0.005 * amp * np.sin(3.7 * t + ph)], -1)
-    y += 1e-3 * rng.standard_normal(y.shape)
-    r = np.stack([np.full((K, B), 1.2), np.zeros((K, B)), np.zeros((K, B))], -1)
-    return y, r
-
-
-def run_open_loop(ctrl: Controller, y, r, seed):
-    """Step ``ctrl`` over recorded inputs; return inputs (K, B) and signals {name: (K, B)}."""
-    K, B = y.shape[:2]
-    ctrl.reset(seed=seed, batch_size=B)
-    us, sig = [], {}
-    for k in range(K):
-        u, info = ctrl.step(k * DT, y[k], r[k])
-        us.append(u)
-        for key, val in info.items():
-            if key != "compute_time":
-                sig.setdefault(key, []).append(np.array(val, dtype=float))
-    return np.array(us), {k: np.array(v) for k, v in sig.items()}
 
 
 @pytest.fixture(scope="module", params=AVAILABLE)
@@ -75,64 +49,161 @@ def test_registry_is_lazy_and_checked():
         make_controller("pid", integrall=True)  # a misspelt option is never silently accepted
 
 
-def _timing(key: str) -> bool:
-    """Wall-clock signals (``compute_time``, ``solve_time``, ...) legitimately differ between runs."""
-    return key.endswith("_time")
+def test_check_controller_passes(controller):
+    """The whole contract (controllers.check_controller) on every shipped controller."""
+    report = check_controller(controller)
+    assert report.properties == PROPERTIES and report.name == controller.name
+    assert report.batch_size == 2 and report.n_steps == 10
+    if controller.name != "nmpc":  # NMPC's planned input respects the bounds by construction
+        assert report.saturated_fraction > 0, "the check never exercised the clipping"
+    # every shipped controller uses the trolley position, so a NaN there is a ControllerError
+    assert report.nan_handling["x"] == "error"
+    assert set(report.nan_handling) == set(MEASUREMENT_LABELS)
+    assert 0 < report.max_compute_time < 10
 
 
-def test_same_seed_gives_bit_identical_trajectories(controller):
-    y, r = synthetic_inputs(2, K_OPEN)
-    u1, s1 = run_open_loop(controller, y, r, [4, 5])
-    u2, s2 = run_open_loop(controller, y, r, [4, 5])
-    assert np.array_equal(u1, u2)
-    for key in s1:
-        if not _timing(key):
-            assert np.array_equal(s1[key], s2[key]), key
+def test_check_controller_takes_a_factory_and_checks_its_arguments():
+    report = check_controller(PidController, n_steps=4, batch_size=3)
+    assert report.n_steps == 4 and report.batch_size == 3
+    assert check_controller(lambda: make_controller("pid", u_max=150.0)).saturated_fraction > 0
+    with pytest.raises(ValueError, match="n_steps = 2 is not allowed"):
+        check_controller(PidController(), n_steps=2)
+    with pytest.raises(ValueError, match="batch_size = 1 is not allowed"):
+        check_controller(PidController(), batch_size=1)
+    with pytest.raises(ControllerCheckError, match=r"contract: object has no reset, step"):
+        check_controller(object())
 
 
-def test_outputs_finite_and_within_bounds(controller):
-    y, r = synthetic_inputs(3, K_OPEN, scale=3.0)  # up to 9 m from the target: the input saturates
-    u, sig = run_open_loop(controller, y, r, [1, 2, 3])
-    assert np.all(np.isfinite(u)) and np.all(np.isfinite(sig["u_raw"]))
-    assert np.all((u >= controller.u_min) & (u <= controller.u_max))
-    saturated = np.abs(sig["u_raw"]) > controller.u_max
-    assert saturated.any(), "the test never exercised the clipping"
-    assert np.array_equal(u[saturated], np.clip(sig["u_raw"][saturated], controller.u_min, controller.u_max))
+# deliberately broken controllers: each must fail with the property it breaks
+class _Broken(PidController):
+    name = "broken"
 
 
-def test_batch_equals_single_runs(controller):
-    seeds = [11, 12]
-    y, r = synthetic_inputs(2, K_OPEN, seed=3)
-    u_batch, s_batch = run_open_loop(controller, y, r, seeds)
-    for i, seed in enumerate(seeds):
-        u_one, s_one = run_open_loop(controller, y[:, i:i + 1], r[:, i:i + 1], seed)
-        np.testing.assert_allclose(u_one[:, 0], u_batch[:, i], rtol=0, atol=1e-12)
-        for key in controller.signal_names:
-            if not _timing(key):
-                np.testing.assert_allclose(s_one[key][:, 0], s_batch[key][:, i], rtol=1e-12, atol=1e-12,
-                                           err_msg=key)
+class _BatchPosition(_Broken):
+    """Adds the run's position in the batch to the input."""
+
+    def _step(self, t, y, r):
+        u, signals = super()._step(t, y, r)
+        return u + np.arange(len(u)), signals
 
 
-def test_info_has_its_keys(controller):
-    B = 2
-    controller.reset(seed=0, batch_size=B)
-    y, r = synthetic_inputs(B, 1)
-    u, info = controller.step(0.0, y[0], r[0])
-    assert u.shape == (B,)
-    assert set(controller.signal_names) | {"u_raw", "compute_time"} <= set(info)
-    assert isinstance(info["compute_time"], float) and info["compute_time"] >= 0
-    for key in controller.signal_names:
-        assert np.shape(info[key]) == (B,), key
+class _IgnoresSeed(_Broken):
+    """Draws an input offset from an unseeded generator instead of the run's own."""
+
+    def _reset(self, rngs):
+        super()._reset(rngs)
+        self.offset_ = np.random.default_rng().normal(0.0, 1.0, len(rngs))
+
+    def _step(self, t, y, r):
+        u, signals = super()._step(t, y, r)
+        return u + self.offset_, signals
+
+
+class _ResetForgets(_Broken):
+    """Keeps its integral across reset() (only the first reset starts it)."""
+
+    def _reset(self, rngs):
+        if not hasattr(self, "_started") or len(rngs) != len(self.int_e1_):
+            self._started = True
+            super()._reset(rngs)
+
+
+class _WrongShape(_Broken):
+    def _step(self, t, y, r):
+        u, signals = super()._step(t, y, r)
+        return np.r_[u, 0.0], signals
+
+
+class _WrongSignalShape(_Broken):
+    def _step(self, t, y, r):
+        u, signals = super()._step(t, y, r)
+        return u, {**signals, "p": np.stack([signals["p"]] * 2, 1)}
+
+
+class _MissingSignal(_Broken):
+    signal_names = PidController.signal_names + ("windup",)
+
+
+class _Unclipped(_Broken):
+    def step(self, t, y, r):
+        _, info = super().step(t, y, r)
+        return info["u_raw"], info
+
+
+class _CrashesOnNan(_Broken):
+    def _step(self, t, y, r):
+        if np.isnan(y).any():
+            raise RuntimeError("solver crashed")
+        return super()._step(t, y, r)
+
+
+class _Raises(_Broken):
+    def _step(self, t, y, r):
+        raise KeyError("gain")
+
+
+@pytest.mark.parametrize("broken, prop", [
+    (_BatchPosition, "batch = single runs"),
+    (_IgnoresSeed, "seed determinism"),
+    (_ResetForgets, "seed determinism"),
+    (_WrongShape, "shapes"),
+    (_WrongSignalShape, "shapes"),
+    (_MissingSignal, "info"),
+    (_Unclipped, "bounds"),
+    (_CrashesOnNan, "nan handling"),
+    (_Raises, "step"),
+], ids=lambda v: v.__name__.strip("_") if isinstance(v, type) else None)
+def test_check_controller_names_the_broken_property(broken, prop):
+    assert prop in PROPERTIES
+    with pytest.raises(ControllerCheckError, match=re.escape(f"check_controller(broken): {prop}: ")) as info:
+        check_controller(broken())
+    assert info.value.property == prop
+    assert isinstance(info.value, ValueError) and not isinstance(info.value, ControllerError)
+
+
+def test_check_controller_catches_state_shared_between_instances():
+    """Every instance a factory builds must behave alike: here the second one is offset."""
+    built = []
+
+    def factory():
+        ctrl = _Broken(gains=PidGains(Kp=450.0 + len(built)))
+        built.append(ctrl)
+        return ctrl
+
+    with pytest.raises(ControllerCheckError, match=r"seed determinism: a fresh instance"):
+        check_controller(factory)
+
+
+def test_generic_repr_lists_the_arguments_that_differ_from_the_defaults():
+    assert repr(make_controller("pid")) == "PidController()"
+    assert repr(make_controller("pid", dt=0.05, u_max=150.0)) == "PidController(dt=0.05, u_max=150.0)"
+    g = PidGains(Kp=1.0)
+    assert repr(make_controller("pid", gains=g)) == f"PidController(gains={g!r})"
+    lqr = make_controller("lqr", integral=True, design_params=CraneParams(n_modes=2))
+    assert repr(lqr) == f"LqrController(design_params={CraneParams(n_modes=2)!r}, integral=True)"
+
+
+def test_every_constructor_argument_is_stored_under_its_name(controller):
+    """The generic __repr__ reads the arguments back: each must be an attribute."""
+    import inspect
+
+    params = inspect.signature(type(controller).__init__).parameters
+    args = [a for a, p in params.items() if p.kind is p.KEYWORD_ONLY]
+    assert {"gains", "design_params", "dt", "u_min", "u_max"} <= set(args)
+    assert [a for a in args if not hasattr(controller, a)] == []
+    assert type(controller.gains) is type(controller).gains_type
+    assert repr(controller) == f"{type(controller).__name__}()"
 
 
 def test_non_finite_is_an_error_naming_controller_and_sample(controller):
     controller.reset(seed=0, batch_size=1)
-    y, r = synthetic_inputs(1, 3)
+    y, r = synthetic_measurements(1, 3)
     controller.step(0.0, y[0], r[0])
     controller.step(DT, y[1], r[1])
     bad = y[2].copy()
     bad[0, 0] = np.nan
-    with pytest.raises(ControllerError, match=rf"{controller.name}: .* not finite at sample 2"):
+    with pytest.raises(ControllerError, match=rf"{controller.name}: .* not finite at sample 2 .*"
+                                              r"measurement x = nan \(run 0\) is not finite"):
         controller.step(2 * DT, bad, r[2])
 
 
