@@ -255,3 +255,18 @@ def test_settles_into_the_2_percent_band(name, smooth_runs):
     # enters and stays: at least the last 4 s inside the band
     assert ts <= 16.0, f"{name}: settling time {ts} s"
     assert abs(res.position[-1] - 1.2) <= 0.024
+
+
+def test_clamped_integrator_holds_only_while_saturated_outwards():
+    """``u = u_rest - gain I``: above ``u_max`` a negative error (pushing u up) is held, a positive one integrates."""
+    from controllers._common import ClampedIntegrator
+
+    integ = ClampedIntegrator(dt=0.5, u_min=-10.0, u_max=10.0)
+    integ.reset(4)
+    e = np.array([-1.0, 1.0, -1.0, 1.0])
+    u_rest = np.array([20.0, 20.0, 0.0, -20.0])  # saturated up, up, inside, saturated down
+    got = integ.update(e, u_rest, gain=2.0)
+    np.testing.assert_array_equal(got, [0.0, 0.5, -0.5, 0.0])
+    plain = ClampedIntegrator(dt=0.5, u_min=-10.0, u_max=10.0, clamp=False)
+    plain.reset(4)
+    np.testing.assert_array_equal(plain.update(e, u_rest, gain=2.0), e * 0.5)
