@@ -6,8 +6,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._common import ClampedIntegrator, check_gains, design_params_or_default, steady_state_kalman
-from ._common import discretize  # noqa: F401  (its old home: re-exported)
+from ._common import (  # discretize: re-exported from its old home
+    ClampedIntegrator,
+    check_gains,
+    design_params_or_default,
+    discretize,  # noqa: F401
+    steady_state_kalman,
+)
 from .base import Controller
 
 __all__ = ["LqrWeights", "LqrDesign", "design_lqr", "LqrController"]

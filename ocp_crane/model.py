@@ -276,7 +276,7 @@ class CraneModel:
             self._rest_linearization = lin
         return lin
 
-    def _linearization(self, x_eq: np.ndarray, u_eq: float) -> "LinearizedModel":
+    def _linearization(self, x_eq: np.ndarray, u_eq: float) -> LinearizedModel:
         """Evaluate the Jacobians at ``(x_eq, u_eq)`` (uncached; see :meth:`linearize`)."""
         X = ca.SX.sym("x", self.nx)
         u, Ft, Fd = ca.SX.sym("u"), ca.SX.sym("Ft"), ca.SX.sym("Fd")
