@@ -92,6 +92,9 @@ def add_commands(sub) -> None:
     _add_common(p)
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     p.add_argument("--no-timeseries", action="store_true", help="do not write each run's time series")
+    p.add_argument("--export", choices=("netcdf", "mat"), action="append", default=None,
+                   help="also write every run's time series as study.nc (NetCDF, for xarray) or study.mat "
+                        "(MATLAB) under --out, with units and provenance; may be given twice")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("simulate", help="one controller on one scenario: metrics, optional plot",
@@ -200,6 +203,10 @@ def _cmd_compare(args) -> int:
     print(f"wrote {paths['md']}, {paths['csv']}, {paths['tex']}, {paths['summary']}, "
           f"{len(figs)} figure(s) in {out / 'figures'}, the study in {out / 'study'} "
           f"({time.perf_counter() - start:.1f} s)")
+    for fmt in args.export or ():
+        from .interop.export import export_study
+
+        print(f"wrote {export_study(study, out / 'study', fmt)}")
     return 0
 
 

@@ -12,7 +12,19 @@ from ocp_crane.model import RUNTIME_PARAMETERS
 
 from .result import Result
 
-__all__ = ["closed_loop"]
+__all__ = ["closed_loop", "MEASUREMENT_STREAM", "measurement_rng"]
+
+#: Second word of the sensor-noise generator's seed, ``default_rng([run_seed, MEASUREMENT_STREAM])``.
+MEASUREMENT_STREAM = 1
+
+
+def measurement_rng(seed: int | None) -> np.random.Generator:
+    """The sensor-noise generator of the run with seed ``seed``.
+
+    At every sample ``t_k`` (``k = 0..K``) the run draws ``standard_normal(5)`` from it and
+    scales by the standard deviations (``None``: fresh entropy, not reproducible).
+    """
+    return np.random.default_rng(None if seed is None else [int(seed), MEASUREMENT_STREAM])
 
 
 def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None, x0=None,
@@ -82,7 +94,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     noise_rngs = None
     if measurement_noise is not None:
         std = np.broadcast_to(np.asarray(measurement_noise, dtype=float), (5,))
-        noise_rngs = [np.random.default_rng(None if s is None else [int(s), 1]) for s in seeds]
+        noise_rngs = [measurement_rng(s) for s in seeds]
 
     P = None
     if params is not None:

@@ -1,0 +1,33 @@
+"""Interoperability: Gymnasium environments, controller/policy wrappers, NetCDF and .mat export.
+
+Importing this package imports Gymnasium and registers the environments
+(:data:`~studies.interop.env.ENV_IDS`), one versioned id per ready-made scenario and one per
+scenario family (no disturbance)::
+
+    import gymnasium as gym
+    import studies.interop                        # registers OcpCrane/Track-v0, ...
+    env = gym.make("OcpCrane/Track-low-v0")       # the step under the low-frequency force
+    envs = gym.make_vec("OcpCrane/Track-low-v0", num_envs=1024)   # batched: CraneVectorEnv
+
+``gym.make("studies.interop:OcpCrane/Track-v0")`` imports it for you. ``import studies``
+does not import this package (nor Gymnasium or xarray).
+
+- :class:`CraneEnv`, :class:`CraneVectorEnv`: a scenario's run with the agent choosing the force.
+- :class:`ControllerPolicy`: a shipped controller acting in the environment;
+  :class:`PolicyController` and :func:`policy_spec`: an agent as a controller in
+  :func:`~studies.runner.run_study`.
+- :func:`to_dataset`, :func:`write_netcdf`, :func:`write_mat`, :func:`export_study`: a study's
+  time series for xarray, NetCDF readers and MATLAB (``crane compare --export netcdf|mat``).
+"""
+
+from .env import ENV_IDS, OBSERVATION_LABELS, CraneEnv, RewardWeights, ValidityEnvelope, env_id, register_envs
+from .export import (EXPORT_FORMATS, export_study, load_netcdf, study_to_dataset, to_dataset, write_mat,
+                     write_netcdf)
+from .policy import ControllerPolicy, PolicyController, policy_spec
+from .vector_env import CraneVectorEnv
+
+__all__ = ["CraneEnv", "CraneVectorEnv", "ValidityEnvelope", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
+           "env_id", "register_envs", "ControllerPolicy", "PolicyController", "policy_spec", "to_dataset",
+           "study_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_study", "EXPORT_FORMATS"]
+
+register_envs()

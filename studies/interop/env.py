@@ -1,0 +1,473 @@
+"""A Gymnasium environment on the compiled plant of a scenario.
+
+:class:`CraneEnv` is one closed-loop run of a :class:`~studies.scenarios.Scenario` with the
+controller left out: the agent chooses the trolley force every period ``dt``. Everything
+else is the scenario's, through the same objects :func:`~studies.simulation.closed_loop`
+uses: the compiled plant (:meth:`Scenario.plant_stepper`), the disturbance
+(:meth:`Scenario.forcing`), the reference (:meth:`Scenario.reference_array`), the initial
+state, the sensor noise (:func:`~studies.simulation.measurement_rng`). Stepping it with a
+shipped controller's actions reproduces ``closed_loop`` for the same scenario and seed.
+
+==============  ===============================================================================
+observation     ``[x, x', w(L), w_t(L), w_y(L)]`` measured (with the scenario's sensor noise),
+                then ``[x_d, x_d', x_d'']``: shape (8,), float64, units
+                m, m/s, m, m/s, -, m, m/s, m/s² (:data:`OBSERVATION_LABELS`)
+action          trolley force ``u`` [N], shape (1,), in ``[u_min, u_max]`` of the scenario
+                (actions outside are clipped, like a controller's)
+reward          ``-(w_e (e_{k+1}^2 + [k = 0] e_0^2) / (K + 1) + w_u dt u_k^2)`` for the step from
+                ``t_k`` to ``t_{k+1}``, ``e = x - x_d`` the true tracking error: over a whole
+                episode the rewards sum to ``-(w_e mse + w_u control_energy)``, the metrics
+                :func:`studies.metrics.mse` and :func:`studies.metrics.control_energy` of the same
+                run (:class:`RewardWeights`)
+terminated      the state left the :class:`ValidityEnvelope` (or the plant diverged); the state
+                is then held at its last valid value and ``info["status"]`` says why
+truncated       the scenario's duration is reached (``K = duration / dt`` steps)
+==============  ===============================================================================
+
+``reset(seed=s)`` starts the run with run seed ``s`` (the seed a study gives
+``closed_loop``): the disturbance noise, the sensor noise and, if ``parameters`` are given,
+the plant parameters are functions of it. ``reset()`` without a seed draws the next run
+seed from the environment's generator, so a sequence of resets after ``reset(seed=s)`` is
+reproducible. ``info`` carries ``time`` [s], ``run_seed``, ``status`` and, after a reset,
+the plant parameters ``params``.
+
+The registered ids (:data:`ENV_IDS`) are made by ``gymnasium.make`` after
+``import studies.interop`` (or directly as ``gymnasium.make("studies.interop:OcpCrane/Track-v0")``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ocp_crane import SimulationDiverged
+
+from ..scenarios import SCENARIOS, Scenario, get_scenario
+from ..simulation import measurement_rng
+
+__all__ = ["CraneEnv", "ValidityEnvelope", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
+           "PARAMETER_STREAM", "register_envs", "env_id"]
+
+#: Observation entries, in order: the five measurements, then the reference.
+OBSERVATION_LABELS = ("x", "x_dot", "w_tip", "w_tip_dot", "w_tip_slope", "x_d", "x_d_dot", "x_d_ddot")
+#: Second word of the parameter draw's seed, ``default_rng([run_seed, PARAMETER_STREAM])``.
+PARAMETER_STREAM = 0xA9A
+#: Version of the environments' definition (observation, action, reward, termination).
+ENV_VERSION = 0
+_FAMILIES = {"step": "Track", "quintic": "Smooth", "switching": "Switch"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class ValidityEnvelope:
+    """Where an episode is valid: outside, it terminates.
+
+    The model (small deflections of an Euler-Bernoulli load, a trolley on a finite track) is
+    meaningless far outside this box, so a policy that leaves it is stopped there.
+
+    Parameters
+    ----------
+    tip_fraction : float
+        Largest tip deflection ``|w(L)|`` as a fraction [-] of the load's length ``L``, in (0, 1]
+        (default 0.3: 3 m on the 10 m load).
+    track_min, track_max : float
+        The track [m]: the trolley position ``x`` must stay in ``[track_min, track_max]``
+        (default -5 to 10 m; the ready-made references move between 0 and 3 m).
+
+    Raises
+    ------
+    ValueError
+        Naming the field, the value and the allowed range.
+    """
+
+    tip_fraction: float = 0.3
+    track_min: float = -5.0
+    track_max: float = 10.0
+
+    def __post_init__(self):
+        for f in ("tip_fraction", "track_min", "track_max"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"ValidityEnvelope.{f} = {v!r} is not allowed: must be finite")
+            object.__setattr__(self, f, float(v))
+        if not 0 < self.tip_fraction <= 1:
+            raise ValueError(f"ValidityEnvelope.tip_fraction = {self.tip_fraction!r} is not allowed: "
+                             "must be in (0, 1]")
+        if not self.track_min < self.track_max:
+            raise ValueError(f"ValidityEnvelope.track_max = {self.track_max!r} is not allowed: "
+                             f"must be > track_min = {self.track_min!r}")
+
+    def violation(self, position: np.ndarray, tip: np.ndarray, L: float) -> np.ndarray:
+        """Which states are outside, shape (B,): ``position``, ``tip`` [m] of shape (B,), ``L`` [m]."""
+        inside = (position >= self.track_min) & (position <= self.track_max) \
+            & (np.abs(tip) <= self.tip_fraction * L)
+        return ~inside  # NaN is outside
+
+    def describe(self, position: float, tip: float, L: float) -> str:
+        """Why a state with ``position`` and ``tip`` [m] is outside (for ``info["status"]``)."""
+        if not self.track_min <= position <= self.track_max:
+            return (f"left the validity envelope: trolley x = {position:.6g} m outside the track "
+                    f"[{self.track_min:g}, {self.track_max:g}] m")
+        return (f"left the validity envelope: tip deflection |w(L)| = {abs(tip):.6g} m > "
+                f"{self.tip_fraction:g} L = {self.tip_fraction * L:g} m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RewardWeights:
+    """Weights of the negative tracking-and-effort cost an episode's rewards sum to.
+
+    ``sum_k r_k = -(tracking * mse + effort * control_energy)`` over a whole episode, with
+    the metrics :func:`studies.metrics.mse` [m²] and :func:`studies.metrics.control_energy`
+    [N² s] of the same run.
+
+    Parameters
+    ----------
+    tracking : float
+        Weight ``w_e`` [1/m²] of the mean squared tracking error, >= 0.
+    effort : float
+        Weight ``w_u`` [1/(N² s)] of the control energy, >= 0 (default 1e-7: a 20 s run at
+        100 N costs 0.02, about the MSE of a good step response).
+
+    Raises
+    ------
+    ValueError
+        For a negative or non-finite weight.
+    """
+
+    tracking: float = 1.0
+    effort: float = 1e-7
+
+    def __post_init__(self):
+        for f in ("tracking", "effort"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"RewardWeights.{f} = {v!r} is not allowed: must be finite and >= 0")
+            object.__setattr__(self, f, float(v))
+
+
+class EpisodeSource:
+    """What a run of ``scenario`` needs besides the actions, for one or many run seeds.
+
+    Shared by :class:`CraneEnv` and :class:`~studies.interop.vector_env.CraneVectorEnv` so
+    both compute the same episodes, and both from the scenario's own objects.
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        A scenario or a ready-made scenario's name (:func:`~studies.scenarios.get_scenario`).
+    parameters : sequence of studies.campaign.ParameterRange, optional
+        Plant parameters drawn at every reset, independently and uniformly (log-uniformly
+        for ``scale="log"``) in their ranges, from ``default_rng([run_seed, PARAMETER_STREAM])``.
+    envelope : ValidityEnvelope, optional
+    reward : RewardWeights, optional
+    """
+
+    def __init__(self, scenario="none-v1", *, parameters=(), envelope=None, reward=None):
+        from ..campaign import ParameterRange
+
+        sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
+        if not isinstance(sc, Scenario):
+            raise ValueError(f"scenario = {scenario!r} is not allowed: give a Scenario or a scenario name")
+        params = tuple(parameters)
+        if not all(isinstance(p, ParameterRange) for p in params) or \
+                len({p.name for p in params}) != len(params):
+            raise ValueError(f"parameters = {parameters!r} is not allowed: must be "
+                             "studies.campaign.ParameterRange, one per name")
+        envelope = ValidityEnvelope() if envelope is None else envelope
+        reward = RewardWeights() if reward is None else reward
+        if not isinstance(envelope, ValidityEnvelope):
+            raise ValueError(f"envelope = {envelope!r} is not allowed: must be a ValidityEnvelope")
+        if not isinstance(reward, RewardWeights):
+            raise ValueError(f"reward = {reward!r} is not allowed: must be a RewardWeights")
+        self.scenario, self.parameters, self.envelope, self.weights = sc, params, envelope, reward
+        self.plant = sc.plant_stepper()
+        model = self.plant.model
+        self.C = model.output_matrix[:5]  # measurements are linear in the state
+        self.reference = sc.reference_array()
+        self.x0 = model.rest_state(sc.x0)
+        self.K = sc.n_periods
+        self.dt = sc.dt
+        self.L = sc.plant.L
+        self.noise_std = None if sc.measurement_noise is None else np.asarray(sc.measurement_noise)
+        self.nominal_vector = self.plant.param_vector(sc.plant)
+
+    def draw_params(self, run_seed: int):
+        """The plant parameters of the run with ``run_seed`` (the scenario's without ``parameters``)."""
+        if not self.parameters:
+            return self.scenario.plant
+        u = np.random.default_rng([int(run_seed), PARAMETER_STREAM]).random(len(self.parameters))
+        values = {p.name: float(p.scale_unit(u[j])) for j, p in enumerate(self.parameters)}
+        return replace(self.scenario.plant, **values)
+
+    def episodes(self, run_seeds):
+        """Inputs of the runs with ``run_seeds`` (B of them).
+
+        Returns
+        -------
+        forcing : ndarray, shape (B, K, n_forcing)
+            The disturbance of each period (:meth:`Scenario.forcing`).
+        params : list of CraneParams
+        P : ndarray, shape (B, n_p)
+            Their run-time parameter vectors (:meth:`ocp_crane.Plant.param_vector`).
+        noise : ndarray, shape (B, K+1, 5), or None
+            The sensor noise of every sample (what ``closed_loop`` adds), or None without noise.
+        """
+        seeds = [int(s) for s in run_seeds]
+        forcing = np.ascontiguousarray(self.scenario.forcing(seeds, self.plant.n_sines).transpose(1, 0, 2))
+        params = [self.draw_params(s) for s in seeds]
+        P = np.stack([self.plant.param_vector(p) for p in params])
+        noise = None
+        if self.noise_std is not None:
+            # closed_loop draws standard_normal(5) per sample: the same stream, drawn at once
+            noise = np.stack([measurement_rng(s).standard_normal((self.K + 1, 5)) for s in seeds]) * self.noise_std
+        return forcing, params, P, noise
+
+    def observe(self, X: np.ndarray, k: np.ndarray, noise) -> np.ndarray:
+        """Observations (B, 8) of states ``X`` (B, nx) at samples ``k`` (B,)."""
+        Y = X @ self.C.T
+        if noise is not None:
+            Y = Y + noise
+        return np.concatenate([Y, self.reference[k]], axis=1)
+
+    def rewards(self, X_prev: np.ndarray, X_next: np.ndarray, u: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """Rewards (B,) of the steps from samples ``k`` to ``k + 1`` (see the module docstring)."""
+        e1 = X_next[:, 0] - self.reference[k + 1, 0]
+        sq = e1 * e1
+        first = k == 0
+        if first.any():
+            e0 = X_prev[:, 0] - self.reference[0, 0]
+            sq = sq + np.where(first, e0 * e0, 0.0)
+        w = self.weights
+        return -(w.tracking * sq / (self.K + 1) + w.effort * self.dt * u * u)
+
+    def validate(self, X_next: np.ndarray, t_next: np.ndarray):
+        """``(bad, reasons)``: which runs (B,) stop at ``X_next`` (B, nx), and why (``{run: message}``).
+
+        A run stops when it leaves the :class:`ValidityEnvelope` or the plant's own
+        :class:`~ocp_crane.StateEnvelope` (a non-finite or runaway state, :meth:`ocp_crane.Plant.check`).
+        """
+        tip = X_next @ self.C[2]
+        bad = self.envelope.violation(X_next[:, 0], tip, self.L)
+        try:
+            self.plant.check(X_next, 0.0)
+        except SimulationDiverged:
+            for i in range(X_next.shape[0]):
+                try:
+                    self.plant.check(X_next[i], 0.0)
+                except SimulationDiverged:
+                    bad[i] = True
+        reasons = {}
+        for i in np.flatnonzero(bad):
+            t = float(t_next[i])
+            try:
+                self.plant.check(X_next[i], t)
+            except SimulationDiverged as exc:
+                reasons[int(i)] = str(exc)
+                continue
+            reasons[int(i)] = f"{self.envelope.describe(float(X_next[i, 0]), float(tip[i]), self.L)} at t = {t:.4f} s"
+        return bad, reasons
+
+    def spaces(self):
+        """``(observation_space, action_space)`` of one run."""
+        sc = self.scenario
+        obs = spaces.Box(-np.inf, np.inf, shape=(len(OBSERVATION_LABELS),), dtype=np.float64)
+        act = spaces.Box(sc.u_min, sc.u_max, shape=(1,), dtype=np.float64)
+        return obs, act
+
+    def clip(self, action, batch: int) -> np.ndarray:
+        """Actions as forces (batch,) [N], clipped to the scenario's bounds; non-finite is an error."""
+        u = np.asarray(action, dtype=float)
+        if u.size != batch:
+            raise ValueError(f"action has shape {u.shape}: expected {batch} value(s), (1,) per run")
+        u = u.reshape(batch)
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"action {u!r} is not allowed: must be finite forces [N]")
+        return np.clip(u, self.scenario.u_min, self.scenario.u_max)
+
+
+class CraneEnv(gym.Env):
+    """One run of a scenario as a Gymnasium environment (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        Default ``"none-v1"``.
+    parameters : sequence of studies.campaign.ParameterRange, optional
+        Plant parameters drawn at every reset (:class:`EpisodeSource`).
+    envelope : ValidityEnvelope, optional
+    reward : RewardWeights, optional
+    render_mode : {None, "rgb_array"}
+        ``"rgb_array"``: :meth:`render` returns an image of the trolley and the deflected load.
+
+    Examples
+    --------
+    >>> env = CraneEnv("low-v1")
+    >>> obs, info = env.reset(seed=3)
+    >>> obs.shape, info["time"], info["run_seed"]
+    ((8,), 0.0, 3)
+    >>> obs, reward, terminated, truncated, info = env.step(np.array([50.0]))
+    >>> bool(obs[0] > 0), bool(reward < 0), terminated, truncated, round(info["time"], 9)
+    (True, True, False, False, 0.1)
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, scenario="none-v1", *, parameters=(), envelope=None, reward=None,
+                 render_mode=None):
+        self.source = EpisodeSource(scenario, parameters=parameters, envelope=envelope, reward=reward)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode = {render_mode!r} is not allowed: must be None or 'rgb_array'")
+        self.render_mode = render_mode
+        self.scenario = self.source.scenario
+        self.metadata = {**self.metadata, "render_fps": 1.0 / self.scenario.dt}
+        self.observation_space, self.action_space = self.source.spaces()
+        self._X = None
+        self._k = 0
+        self._figure = None
+
+    # -- the Gymnasium API ------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start a run: with run seed ``seed``, or the next one from the generator.
+
+        Returns
+        -------
+        observation : ndarray, shape (8,)
+        info : dict
+            ``time`` [s], ``run_seed``, ``status``, ``params`` (the plant's CraneParams).
+        """
+        super().reset(seed=seed)
+        run_seed = int(seed) if seed is not None else int(self.np_random.integers(2**32))
+        src = self.source
+        forcing, params, P, noise = src.episodes([run_seed])
+        self._forcing, self._P = forcing[0], P[0]
+        self._noise = None if noise is None else noise[0]
+        self._params, self._run_seed = params[0], run_seed
+        self._X = src.x0.copy()
+        self._k = 0
+        self._status = "ok"
+        return self._observation(), self._info(params=params[0])
+
+    def step(self, action):
+        """Hold the force ``action`` [N] over one period.
+
+        Returns
+        -------
+        observation : ndarray, shape (8,)
+        reward : float
+        terminated, truncated : bool
+        info : dict
+            ``time`` [s], ``run_seed``, ``status`` (``"ok"`` or why the run terminated).
+        """
+        if self._X is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        src, k = self.source, self._k
+        if k >= src.K or self._status != "ok":
+            raise gym.error.ResetNeeded(f"the episode has ended (t = {k * src.dt:.4f} s): call reset()")
+        u = src.clip(action, 1)
+        X_next = self.source.plant.step(self._X, float(u[0]), k * src.dt, self._forcing[k], self._P)
+        kk = np.array([k])
+        bad, reasons = src.validate(X_next[None, :], (kk + 1) * src.dt)
+        terminated = bool(bad[0])
+        if terminated:
+            self._status = reasons[0]
+            X_next = self._X  # hold the last valid state, as closed_loop does
+        reward = float(src.rewards(self._X[None, :], X_next[None, :], u, kk)[0])
+        self._X = X_next
+        self._k = k + 1
+        truncated = not terminated and self._k == src.K
+        return self._observation(), reward, terminated, truncated, self._info()
+
+    def render(self):
+        """An RGB image (H, W, 3) uint8 of the trolley and the deflected load, or None."""
+        if self.render_mode != "rgb_array" or self._X is None:
+            return None
+        from ._render import render_crane
+
+        self._figure, image = render_crane(self.source, self._X, self._k * self.source.dt, self._figure)
+        return image
+
+    def close(self):
+        """Release the figure :meth:`render` keeps (closing twice is allowed)."""
+        if self._figure is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._figure)
+            self._figure = None
+
+    # -- helpers ------------------------------------------------------------------------
+    @property
+    def state(self) -> np.ndarray:
+        """A copy of the plant state (nx,) (:attr:`ocp_crane.CraneModel.state_labels`), or None before reset."""
+        return None if self._X is None else self._X.copy()
+
+    @property
+    def time(self) -> float:
+        """The current sample time ``k dt`` [s]."""
+        return self._k * self.source.dt
+
+    def _observation(self):
+        k = np.array([self._k])
+        noise = None if self._noise is None else self._noise[k]
+        return self.source.observe(self._X[None, :], k, noise)[0]
+
+    def _info(self, **extra):
+        return {"time": self.time, "run_seed": self._run_seed, "status": self._status, **extra}
+
+
+def env_id(scenario: str) -> str:
+    """The Gymnasium id of a ready-made scenario, e.g. ``"low-v1"`` -> ``"OcpCrane/Track-low-v0"``.
+
+    The family (``Track`` for the step references, ``Smooth``, ``Switch``) and the
+    disturbance name the environment; the version is :data:`ENV_VERSION` (the definition of
+    observation, action, reward and termination), not the scenario's, which the
+    environment's ``scenario`` keyword carries.
+    """
+    sc = get_scenario(scenario)
+    kind = sc.reference.kind
+    family = _FAMILIES.get(kind)
+    if family is None:
+        raise ValueError(f"scenario {sc.name!r} has reference kind {kind!r}: no environment family")
+    name = sc.base_name
+    rest = name.split("-", 1)[1] if name.startswith(("switch-", "smooth-")) else name
+    rest = "" if name == "smooth" else rest
+    return f"OcpCrane/{family}{'-' + rest if rest else ''}-v{ENV_VERSION}"
+
+
+def _ids() -> dict[str, str]:
+    out = {}
+    for name in SCENARIOS:
+        out[env_id(name)] = name
+    # family defaults: no disturbance
+    out[f"OcpCrane/Track-v{ENV_VERSION}"] = "none-v1"
+    out[f"OcpCrane/Switch-v{ENV_VERSION}"] = "switch-none-v1"
+    return out
+
+
+#: Registered ids and the ready-made scenario each one runs (``gymnasium.make(id)``).
+ENV_IDS: dict[str, str] = _ids()
+
+
+def register_envs() -> list[str]:
+    """Register :data:`ENV_IDS` with Gymnasium (ids already registered are left alone).
+
+    Each id has the single environment :class:`CraneEnv` as entry point and
+    :class:`~studies.interop.vector_env.CraneVectorEnv` as vector entry point
+    (``gymnasium.make_vec(id, num_envs=B)``).
+
+    Returns
+    -------
+    list of str
+        The ids registered by this call.
+    """
+    new = []
+    for eid, scenario in ENV_IDS.items():
+        if eid in gym.registry:
+            continue
+        gym.register(id=eid, entry_point="studies.interop.env:CraneEnv",
+                     vector_entry_point="studies.interop.vector_env:CraneVectorEnv",
+                     kwargs={"scenario": scenario}, nondeterministic=False)
+        new.append(eid)
+    return new

@@ -1,0 +1,279 @@
+"""Time series of a study as an :class:`xarray.Dataset`, a NetCDF file or a MATLAB ``.mat`` file.
+
+:func:`to_dataset` lays out ``R`` runs on dimensions ``run`` x ``time``:
+
+=================================  ==========================================================
+variable                           content
+=================================  ==========================================================
+``x`` ... ``root_shear``           the true outputs (:data:`ocp_crane.OUTPUT_LABELS`)
+``meas_x`` ... ``meas_w_tip_slope``  what the controller measured
+``x_d``, ``x_d_dot``, ``x_d_ddot``   the reference
+``u``                              the applied input [N]
+``F_trolley``, ``F_dist``          the disturbance at the samples [N]
+``compute_time``                   the controller's time per step and run [s]
+``state_<label>``                  every plant state (:attr:`ocp_crane.CraneModel.state_labels`)
+``sig_<name>``                     the controller's signals (``u_raw``, ...), NaN where a run has none
+=================================  ==========================================================
+
+Every variable has a ``units`` attribute (UDUNITS spelling: ``m``, ``m s-1``, ``N``, ``1``)
+and a ``long_name``. Per run there are coordinates ``controller``, ``scenario``, ``seed``,
+``seed_index``, ``status`` and ``n_samples``; a run that stopped early is NaN after its
+``n_samples`` samples. The dataset's ``provenance`` attribute is the study's manifest as
+JSON (versions, seeds, scenarios, metric definitions).
+
+:func:`write_netcdf` writes NetCDF 3 through SciPy (no binary NetCDF library needed): its
+integers are 32-bit, so the 32-bit unsigned seeds are stored as exact float64 and turned
+back into integers by :func:`load_netcdf`. :func:`write_mat` writes the same variables with
+``scipy.io.savemat`` (arrays run x time, names and statuses as cell arrays, a ``units``
+struct, the provenance as a string).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["to_dataset", "study_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_study",
+           "EXPORT_FORMATS", "variable_units"]
+
+#: ``crane compare --export`` formats and their file suffixes.
+EXPORT_FORMATS = {"netcdf": ".nc", "mat": ".mat"}
+
+_OUTPUT_UNITS = {"x": ("m", "trolley position"), "x_dot": ("m s-1", "trolley velocity"),
+                 "w_tip": ("m", "tip deflection w(L)"), "w_tip_dot": ("m s-1", "tip velocity w_t(L)"),
+                 "w_tip_slope": ("1", "tip slope w_y(L)"), "root_shear": ("N", "root shear EI w_yyy(0)")}
+_OTHER_UNITS = {"x_d": ("m", "reference position"), "x_d_dot": ("m s-1", "reference velocity"),
+                "x_d_ddot": ("m s-2", "reference acceleration"), "u": ("N", "applied trolley force"),
+                "F_trolley": ("N", "disturbance force on the trolley"),
+                "F_dist": ("N", "total distributed disturbance on the load"),
+                "compute_time": ("s", "controller compute time per step and run")}
+# integer coordinates NetCDF 3 cannot hold in 32 bits
+_WIDE_INTEGERS = ("seed",)
+
+
+def variable_units(name: str) -> tuple[str, str]:
+    """``(units, long_name)`` of a variable of :func:`to_dataset` (``"1"``: dimensionless)."""
+    if name in _OUTPUT_UNITS:
+        return _OUTPUT_UNITS[name]
+    if name in _OTHER_UNITS:
+        return _OTHER_UNITS[name]
+    if name.startswith("meas_") and name[5:] in _OUTPUT_UNITS:
+        unit, long = _OUTPUT_UNITS[name[5:]]
+        return unit, f"measured {long}"
+    if name.startswith("state_"):
+        label = name[6:]
+        if label == "x":
+            return "m", "state: trolley position"
+        if label == "x_dot":
+            return "m s-1", "state: trolley velocity"
+        if label.endswith("_dot"):
+            return "m s-1", f"state: modal velocity {label}"
+        return "m", f"state: modal amplitude {label}"
+    if name == "sig_u_raw":
+        return "N", "controller input before clipping"
+    if name.startswith("sig_"):
+        return "unknown", f"controller signal {name[4:]}"
+    raise ValueError(f"no variable {name!r} in an exported dataset")
+
+
+def to_dataset(results, *, provenance: dict | None = None, title: str = "ocp-crane runs"):
+    """Runs as one :class:`xarray.Dataset` on ``run`` x ``time`` (see the module docstring).
+
+    Parameters
+    ----------
+    results : sequence of studies.Result
+        At least one; all sampled with the same period (their times are prefixes of the
+        longest run's).
+    provenance : dict, optional
+        Stored as JSON in the ``provenance`` attribute (e.g. a study's manifest).
+    title : str
+        The ``title`` attribute.
+
+    Returns
+    -------
+    xarray.Dataset
+
+    Raises
+    ------
+    ValueError
+        No results, or runs with different sample times.
+    """
+    import xarray as xr
+
+    from ..runner import _json_default
+
+    results = list(results)
+    if not results:
+        raise ValueError("results is empty: nothing to export")
+    longest = max(results, key=lambda r: len(r.time))
+    time = np.asarray(longest.time, dtype=float)
+    T, R = time.size, len(results)
+    for i, r in enumerate(results):
+        n = len(r.time)
+        if not np.array_equal(np.asarray(r.time), time[:n]):
+            raise ValueError(f"run {i} ({r.controller} on {r.scenario}) has other sample times than run "
+                             f"{results.index(longest)}: export runs with one period dt together")
+    state_labels = tuple(longest.state_labels)
+    for i, r in enumerate(results):
+        if tuple(r.state_labels) != state_labels:
+            raise ValueError(f"run {i} has states {r.state_labels}, not {state_labels}: export runs of one "
+                             "plant structure together")
+
+    def grid(get, width=None):
+        out = np.full((R, T) if width is None else (R, T, width), np.nan)
+        for i, r in enumerate(results):
+            v = np.asarray(get(r), dtype=float)
+            out[i, :v.shape[0]] = v
+        return out
+
+    data = {}
+    outputs = grid(lambda r: r.outputs, len(longest.output_labels))
+    for j, lab in enumerate(longest.output_labels):
+        data[lab] = outputs[:, :, j]
+    meas = grid(lambda r: r.measurements, 5)
+    for j, lab in enumerate(longest.output_labels[:5]):
+        data[f"meas_{lab}"] = meas[:, :, j]
+    ref = grid(lambda r: r.reference, 3)
+    data.update(x_d=ref[:, :, 0], x_d_dot=ref[:, :, 1], x_d_ddot=ref[:, :, 2])
+    data["u"] = grid(lambda r: r.inputs)
+    dist = grid(lambda r: r.disturbance, 2)
+    data.update(F_trolley=dist[:, :, 0], F_dist=dist[:, :, 1])
+    data["compute_time"] = grid(lambda r: r.compute_time)
+    states = grid(lambda r: r.states, len(state_labels))
+    for j, lab in enumerate(state_labels):
+        data[f"state_{lab}"] = states[:, :, j]
+    signals = sorted({k for r in results for k in r.signals})
+    for key in signals:
+        data[f"sig_{key}"] = grid(lambda r: r.signals.get(key, np.full(len(r.time), np.nan)))
+
+    variables = {}
+    for name, values in data.items():
+        unit, long = variable_units(name)
+        variables[name] = (("run", "time"), values, {"units": unit, "long_name": long})
+    coords = {
+        "time": ("time", time, {"units": "s", "long_name": "sample time t_k = k dt"}),
+        "run": ("run", np.arange(R), {"long_name": "run index"}),
+        "controller": ("run", np.array([r.controller for r in results], dtype=str)),
+        "scenario": ("run", np.array([r.scenario for r in results], dtype=str)),
+        "status": ("run", np.array([r.status for r in results], dtype=str)),
+        "seed": ("run", np.array([-1 if r.seed is None else int(r.seed) for r in results], dtype=np.int64),
+                 {"long_name": "run seed (-1: none)"}),
+        "seed_index": ("run", np.array([int((r.meta or {}).get("seed_index", -1)) for r in results],
+                                       dtype=np.int32), {"long_name": "index of the seed in the study (-1: none)"}),
+        "n_samples": ("run", np.array([len(r.time) for r in results], dtype=np.int32),
+                      {"long_name": "valid samples of the run (NaN after)"}),
+    }
+    import ocp_crane
+
+    attrs = {"title": title, "source": f"ocp-crane {ocp_crane.__version__}",
+             "Conventions": "CF-1.8",
+             "provenance": json.dumps(provenance or {}, default=_json_default, sort_keys=True)}
+    return xr.Dataset(variables, coords=coords, attrs=attrs)
+
+
+def study_to_dataset(study):
+    """The time series of a :class:`~studies.runner.StudyResult`, its manifest as provenance."""
+    return to_dataset(study.results, provenance=study.manifest, title="ocp-crane study")
+
+
+def write_netcdf(dataset, path) -> Path:
+    """Write ``dataset`` (from :func:`to_dataset`) as NetCDF 3 with xarray's SciPy engine.
+
+    Returns
+    -------
+    pathlib.Path
+        The file.
+
+    Raises
+    ------
+    ValueError
+        If an integer coordinate does not fit a float64 exactly (above 2^53).
+    """
+    path = Path(path)
+    ds = dataset.copy()
+    for name in _WIDE_INTEGERS:
+        if name in ds.coords and np.issubdtype(ds[name].dtype, np.integer):
+            v = ds[name].values
+            if np.any(np.abs(v) > 2**53):
+                raise ValueError(f"{name} has values above 2^53: they do not fit NetCDF 3 exactly")
+            ds = ds.assign_coords({name: (ds[name].dims, v.astype(np.float64),
+                                          {**ds[name].attrs, "integer": 1})})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ds.to_netcdf(path, engine="scipy")
+    return path
+
+
+def load_netcdf(path):
+    """Read a file of :func:`write_netcdf` back into a :class:`xarray.Dataset` (integers restored)."""
+    import xarray as xr
+
+    ds = xr.load_dataset(path, engine="scipy")
+    for name in _WIDE_INTEGERS:
+        if name in ds.coords and ds[name].attrs.get("integer") == 1:
+            attrs = {k: v for k, v in ds[name].attrs.items() if k != "integer"}
+            ds = ds.assign_coords({name: (ds[name].dims, ds[name].values.astype(np.int64), attrs)})
+    return ds
+
+
+def write_mat(dataset, path) -> Path:
+    """Write ``dataset`` (from :func:`to_dataset`) as a MATLAB file with :func:`scipy.io.savemat`.
+
+    Every variable is an ``R x T`` double array (row ``i`` is run ``i``); ``time`` is
+    ``1 x T``; ``controller``, ``scenario`` and ``status`` are cell arrays of strings;
+    ``seed``, ``seed_index`` and ``n_samples`` are integer vectors; ``units`` and
+    ``long_names`` are structs keyed by variable name; ``provenance`` is the JSON string.
+
+    Returns
+    -------
+    pathlib.Path
+        The file.
+    """
+    from scipy.io import savemat
+
+    path = Path(path)
+    out = {"time": dataset["time"].values}
+    for name in dataset.data_vars:
+        out[name] = dataset[name].values
+    for name in ("controller", "scenario", "status"):
+        out[name] = np.array(dataset[name].values.tolist(), dtype=object)
+    for name in ("seed", "seed_index", "n_samples"):
+        out[name] = dataset[name].values.astype(np.int64)
+    out["units"] = {name: dataset[name].attrs["units"] for name in dataset.data_vars}
+    out["units"]["time"] = "s"
+    out["long_names"] = {name: dataset[name].attrs["long_name"] for name in dataset.data_vars}
+    out["provenance"] = dataset.attrs.get("provenance", "{}")
+    out["source"] = dataset.attrs.get("source", "")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    savemat(path, out, do_compression=True, long_field_names=True)
+    return path
+
+
+def export_study(study, path, fmt: str) -> Path:
+    """Write a study's time series as ``fmt`` (``"netcdf"`` or ``"mat"``) to ``path``.
+
+    Parameters
+    ----------
+    study : studies.runner.StudyResult
+    path : str or Path
+        The file; the format's suffix (:data:`EXPORT_FORMATS`) is added if missing.
+    fmt : {"netcdf", "mat"}
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    ValueError
+        For an unknown format or a study without time series.
+    """
+    if fmt not in EXPORT_FORMATS:
+        raise ValueError(f"fmt = {fmt!r} is not allowed: must be one of {', '.join(EXPORT_FORMATS)}")
+    path = Path(path)
+    if path.suffix != EXPORT_FORMATS[fmt]:
+        path = path.with_name(path.name + EXPORT_FORMATS[fmt])
+    ds = study_to_dataset(study)
+    return write_netcdf(ds, path) if fmt == "netcdf" else write_mat(ds, path)

@@ -1,0 +1,226 @@
+"""A Gymnasium vector environment: ``B`` runs of a scenario stepped by one compiled plant call.
+
+:class:`CraneVectorEnv` is ``B`` copies of :class:`~studies.interop.env.CraneEnv` whose
+plants advance together through the batched :meth:`ocp_crane.Plant.step` (one call per
+period while the copies are in step; copies that fell out of step after an early
+termination are grouped by their sample index, so every copy sees the same time as its
+single environment would). Copy ``i`` equals a single ``CraneEnv`` given the same seeds.
+
+Seeding and autoreset follow Gymnasium 1.x:
+
+- ``reset(seed=s)`` gives copy ``i`` the seed ``s + i`` (a list gives one per copy);
+  ``reset()`` lets every copy draw its next run seed from its own generator.
+- Autoreset mode :attr:`gymnasium.vector.AutoresetMode.NEXT_STEP` (``metadata["autoreset_mode"]``):
+  the step at which a copy terminates or truncates returns that episode's last observation;
+  the next :meth:`~CraneVectorEnv.step` ignores the copy's action, resets it (its next run
+  seed from its generator, as ``CraneEnv.reset()`` does) and returns the new first
+  observation with reward 0 and ``terminated = truncated = False``.
+
+``info`` holds arrays over the copies: ``time`` [s] and ``run_seed``, each with its
+``_time``/``_run_seed`` mask, as Gymnasium's vector environments do.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .env import EpisodeSource
+
+__all__ = ["CraneVectorEnv"]
+
+
+class CraneVectorEnv(VectorEnv):
+    """``num_envs`` copies of a scenario's run, batched (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        Default ``"none-v1"``.
+    num_envs : int
+        Number of copies ``B``, >= 1.
+    parameters : sequence of studies.campaign.ParameterRange, optional
+        Plant parameters drawn at every reset of a copy (as :class:`~studies.interop.env.CraneEnv`).
+    envelope : ValidityEnvelope, optional
+    reward : RewardWeights, optional
+    render_mode : None
+        Rendering is the single environment's.
+
+    Attributes
+    ----------
+    states : ndarray, shape (B, nx)
+        A copy of the plant states.
+
+    Examples
+    --------
+    >>> envs = CraneVectorEnv("low-v1", num_envs=3)
+    >>> obs, info = envs.reset(seed=10)
+    >>> obs.shape, info["run_seed"].tolist()
+    ((3, 8), [10, 11, 12])
+    >>> obs, reward, terminated, truncated, info = envs.step(np.full((3, 1), 50.0))
+    >>> reward.shape, terminated.tolist()
+    ((3,), [False, False, False])
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, scenario="none-v1", num_envs: int = 1, *, parameters=(), envelope=None,
+                 reward=None, render_mode=None):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs = {num_envs!r} is not allowed: must be an integer >= 1")
+        if render_mode is not None:
+            raise ValueError(f"render_mode = {render_mode!r} is not allowed: the vector environment "
+                             "does not render (render a CraneEnv)")
+        self.source = src = EpisodeSource(scenario, parameters=parameters, envelope=envelope, reward=reward)
+        self.scenario = src.scenario
+        self.num_envs = B = int(num_envs)
+        self.single_observation_space, self.single_action_space = src.spaces()
+        self.observation_space = batch_space(self.single_observation_space, B)
+        self.action_space = batch_space(self.single_action_space, B)
+        self.render_mode = None
+        self._rngs = [None] * B
+        self._X = None
+        self._k = np.zeros(B, dtype=int)
+        self._seeds = np.zeros(B, dtype=np.int64)
+        self._autoreset = np.zeros(B, dtype=bool)
+        self._status = ["ok"] * B
+        self._forcing = self._P = self._noise = None
+        # one parameter column for every copy when nothing is drawn: the plant broadcasts it
+        self._shared_P = not src.parameters
+
+    # -- the Gymnasium API ------------------------------------------------------------
+    def reset(self, *, seed=None, options: dict | None = None):
+        """Start a run in every copy.
+
+        Parameters
+        ----------
+        seed : int or sequence of B int, optional
+            ``s``: copy ``i`` gets ``s + i``; ``None``: each copy's next run seed.
+        options : dict, optional
+            Unused.
+
+        Returns
+        -------
+        observations : ndarray, shape (B, 8)
+        info : dict
+            ``time`` (B,) [s], ``run_seed`` (B,), with their masks.
+        """
+        B = self.num_envs
+        if seed is None:
+            seeds = [None] * B
+        elif np.isscalar(seed):
+            seeds = [int(seed) + i for i in range(B)]
+        else:
+            seeds = [None if s is None else int(s) for s in seed]
+            if len(seeds) != B:
+                raise ValueError(f"seed has {len(seeds)} entries: expected one per copy (num_envs = {B})")
+        if seed is not None:
+            self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
+        src = self.source
+        self._X = np.empty((B, src.plant.model.nx))
+        self._forcing = np.empty((B, src.K, src.plant.n_forcing))
+        self._P = np.empty((B, len(src.nominal_vector)))
+        self._noise = None if src.noise_std is None else np.empty((B, src.K + 1, 5))
+        self._reset_copies(np.arange(B), seeds)
+        self._autoreset[:] = False
+        return self._observations(), self._info()
+
+    def step(self, actions):
+        """Hold the forces ``actions`` (B, 1) [N] over one period in every copy.
+
+        Returns
+        -------
+        observations : ndarray, shape (B, 8)
+        rewards : ndarray, shape (B,)
+        terminations, truncations : ndarray of bool, shape (B,)
+        info : dict
+            ``time`` (B,) [s], ``run_seed`` (B,), with their masks.
+        """
+        if self._X is None:
+            raise RuntimeError("call reset() before step()")
+        src, B = self.source, self.num_envs
+        u = src.clip(actions, B)
+        rewards = np.zeros(B)
+        terminated = np.zeros(B, dtype=bool)
+        truncated = np.zeros(B, dtype=bool)
+        restart = np.flatnonzero(self._autoreset)
+        live = np.flatnonzero(~self._autoreset)
+        if live.size:
+            k = self._k[live]
+            X_prev = self._X[live]
+            X_next = self._advance(live, k, u[live])
+            bad, reasons = src.validate(X_next, (k + 1) * src.dt)
+            if bad.any():
+                X_next[bad] = X_prev[bad]  # hold the last valid state
+                for j, msg in reasons.items():
+                    self._status[live[j]] = msg
+            rewards[live] = src.rewards(X_prev, X_next, u[live], k)
+            self._X[live] = X_next
+            self._k[live] = k + 1
+            terminated[live] = bad
+            truncated[live] = ~bad & (k + 1 == src.K)
+        if restart.size:
+            self._reset_copies(restart, [None] * restart.size)
+        self._autoreset = terminated | truncated
+        return self._observations(), rewards, terminated, truncated, self._info()
+
+    def close_extras(self, **kwargs):
+        """Nothing to release (no subprocesses, no figures)."""
+
+    # -- helpers ------------------------------------------------------------------------
+    @property
+    def states(self) -> np.ndarray:
+        """A copy of the plant states (B, nx), or None before reset."""
+        return None if self._X is None else self._X.copy()
+
+    @property
+    def status(self) -> list[str]:
+        """Per copy: ``"ok"`` or why its current episode terminated."""
+        return list(self._status)
+
+    def _advance(self, idx, k, u):
+        # one compiled call per distinct sample index (one call while the copies are in step)
+        src, plant = self.source, self.source.plant
+        X = self._X[idx]
+        out = np.empty_like(X)
+        groups = [slice(None)] if (k == k[0]).all() else [k == v for v in np.unique(k)]
+        for g in groups:
+            kg = int(k[g][0])
+            rows = idx[g]
+            P = src.nominal_vector if self._shared_P else self._P[rows]
+            out[g] = plant.step(X[g], u[g], kg * src.dt, self._forcing[rows, kg], P)
+        return out
+
+    def _reset_copies(self, idx, seeds):
+        src = self.source
+        run_seeds = []
+        for i, s in zip(idx, seeds):
+            if s is not None:
+                self._rngs[i], _ = seeding.np_random(s)
+                run_seeds.append(s)
+            else:
+                if self._rngs[i] is None:
+                    self._rngs[i], _ = seeding.np_random(None)
+                run_seeds.append(int(self._rngs[i].integers(2**32)))
+        forcing, _, P, noise = src.episodes(run_seeds)
+        self._forcing[idx], self._P[idx] = forcing, P
+        if noise is not None:
+            self._noise[idx] = noise
+        self._seeds[idx] = run_seeds
+        self._X[idx] = src.x0
+        self._k[idx] = 0
+        for i in idx:
+            self._status[i] = "ok"
+
+    def _observations(self):
+        k = self._k
+        noise = None if self._noise is None else self._noise[np.arange(self.num_envs), k]
+        return self.source.observe(self._X, k, noise)
+
+    def _info(self):
+        B = self.num_envs
+        mask = np.ones(B, dtype=bool)
+        return {"time": self._k * self.source.dt, "_time": mask, "run_seed": self._seeds.copy(),
+                "_run_seed": mask.copy()}
