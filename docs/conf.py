@@ -25,7 +25,7 @@ copyright = "2026, the ocp-crane developers"
 release = version = ocp_crane.__version__
 
 extensions = [
-    "myst_parser",
+    "myst_nb",  # MyST Markdown (it includes myst_parser) and notebooks executed at build time
     "numpydoc",
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
@@ -34,7 +34,7 @@ extensions = [
     "crane_docs",
 ]
 
-source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
+source_suffix = {".md": "myst-nb", ".rst": "restructuredtext"}
 root_doc = "index"
 # fragments are included into the hand-written pages, they are not pages of their own
 exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "_generated/fragments"]
@@ -44,6 +44,13 @@ templates_path = ["_templates"]
 # docstrings) are not checked: nitpicky stays off.
 nitpicky = False
 highlight_language = "text"  # docstrings' literal blocks are equations in ASCII, not Python
+
+# Notebook pages (a ``kernelspec`` in their front matter, e.g. interop.md) run on every build;
+# an error in a cell fails the build.
+nb_execution_mode = "force"
+nb_execution_timeout = 300
+nb_execution_raise_on_error = True
+nb_execution_show_tb = True
 
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist", "substitution"]
 myst_heading_anchors = 3

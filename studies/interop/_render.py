@@ -11,7 +11,9 @@ def render_crane(source, X, t, figure=None):
     """``(figure, image)``: the state ``X`` (nx,) at time ``t`` [s] drawn as an RGB array (H, W, 3) uint8.
 
     The load hangs down from the trolley; its horizontal offset at depth ``y`` is the
-    deflection ``w(y) = sum_i phi_i(y) q_i`` (drawn to scale). ``figure`` is reused if given.
+    deflection ``w(y) = sum_i phi_i(y) q_i``; the horizontal axis is a window of
+    ``+- tip_fraction L`` around the trolley (stretched against the vertical one), the dashed
+    line the reference. ``figure`` is reused if given.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -32,9 +34,10 @@ def render_crane(source, X, t, figure=None):
     ax.add_patch(_box(x, L))
     k = min(int(round(t / source.dt)), source.K)
     ax.axvline(source.reference[k, 0], color="tab:green", ls="--", lw=1)
-    ax.set_xlim(env.track_min, env.track_max)
+    # a window that follows the trolley, as wide as the envelope lets the tip swing
+    half = max(env.tip_fraction * L, 0.05 * L)
+    ax.set_xlim(x - half, x + half)
     ax.set_ylim(-1.1 * L, 0.15 * L)
-    ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("depth [m]")
     ax.set_title(f"{source.scenario.name}  t = {t:.1f} s", fontsize=10)

@@ -2,18 +2,18 @@
 
 :func:`to_dataset` lays out ``R`` runs on dimensions ``run`` x ``time``:
 
-=================================  ==========================================================
-variable                           content
-=================================  ==========================================================
-``x`` ... ``root_shear``           the true outputs (:data:`ocp_crane.OUTPUT_LABELS`)
+===================================  ===================================================================
+variable                             content
+===================================  ===================================================================
+``x`` ... ``root_shear``             the true outputs (:data:`ocp_crane.OUTPUT_LABELS`)
 ``meas_x`` ... ``meas_w_tip_slope``  what the controller measured
 ``x_d``, ``x_d_dot``, ``x_d_ddot``   the reference
-``u``                              the applied input [N]
-``F_trolley``, ``F_dist``          the disturbance at the samples [N]
-``compute_time``                   the controller's time per step and run [s]
-``state_<label>``                  every plant state (:attr:`ocp_crane.CraneModel.state_labels`)
-``sig_<name>``                     the controller's signals (``u_raw``, ...), NaN where a run has none
-=================================  ==========================================================
+``u``                                the applied input [N]
+``F_trolley``, ``F_dist``            the disturbance at the samples [N]
+``compute_time``                     the controller's time per step and run [s]
+``state_<label>``                    every plant state (:attr:`ocp_crane.CraneModel.state_labels`)
+``sig_<name>``                       the controller's signals (``u_raw``, ...), NaN where a run has none
+===================================  ===================================================================
 
 Every variable has a ``units`` attribute (UDUNITS spelling: ``m``, ``m s-1``, ``N``, ``1``)
 and a ``long_name``. Per run there are coordinates ``controller``, ``scenario``, ``seed``,

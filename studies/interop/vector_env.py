@@ -189,6 +189,11 @@ class CraneVectorEnv(VectorEnv):
         for g in groups:
             kg = int(k[g][0])
             rows = idx[g]
+            if rows.size == 1:  # the plant's one-run path: same compiled code, no batch overhead
+                r = int(rows[0])
+                P = src.nominal_vector if self._shared_P else self._P[r]
+                out[g] = plant.step(self._X[r], float(u[g][0]), kg * src.dt, self._forcing[r, kg], P)
+                continue
             P = src.nominal_vector if self._shared_P else self._P[rows]
             out[g] = plant.step(X[g], u[g], kg * src.dt, self._forcing[rows, kg], P)
         return out
