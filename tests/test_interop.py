@@ -344,3 +344,32 @@ def test_export_study_and_crane_compare_export(study, tmp_path, capsys):
     ds = load_netcdf(out / "study.nc")
     assert ds["controller"].values.tolist() == ["pid"] and ds.sizes["time"] == 201
     assert (out / "study.mat").is_file()
+
+
+def test_campaign_table_exports_with_units_and_provenance(tmp_path):
+    from scipy.io import loadmat
+
+    from studies.campaign import Campaign, ControllerSpec, run_campaign
+    from studies.executors import SerialExecutor
+    from studies.interop import campaign_to_dataset
+    from studies.store import ResultStore
+
+    camp = Campaign(name="exp", controllers=(ControllerSpec(name="pid"),), scenarios=("low",),
+                    parameters=(ParameterRange(name="EI", low=1e6, high=2e6),), draws=3, seed=4, duration=2.0,
+                    metrics=("mse", "control_energy"))
+    store = ResultStore(tmp_path / "c", config=camp.resolved_config(), n_chunks=len(camp.chunks()),
+                        seeds=camp.seeds, name=camp.name)
+    run_campaign(camp, store, SerialExecutor())
+    table = store.table()
+    manifest = json.loads(store.manifest_path.read_text())
+    ds = campaign_to_dataset(table, manifest)
+    assert ds["mse"].attrs["units"] == "m2" and ds["control_energy"].attrs["units"] == "N2 s"
+    assert ds["p_EI"].attrs["units"] == "N m2"
+    back = load_netcdf(write_netcdf(ds, tmp_path / "c.nc"))
+    np.testing.assert_array_equal(back["mse"].values, table["mse"].to_numpy())
+    np.testing.assert_array_equal(back["p_EI"].values, table["p_EI"].to_numpy())
+    assert back["seed"].values.tolist() == table["seed"].tolist() and back["seed"].dtype == np.int64
+    assert json.loads(back.attrs["provenance"])["config_hash"] == camp.config_hash
+    m = loadmat(write_mat(ds, tmp_path / "c.mat"), simplify_cells=True)
+    np.testing.assert_array_equal(m["control_energy"], table["control_energy"].to_numpy())
+    assert list(m["controller"]) == ["pid"] * 3 and m["units"]["p_EI"] == "N m2"

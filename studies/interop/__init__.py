@@ -17,17 +17,18 @@ does not import this package (nor Gymnasium or xarray).
   :class:`PolicyController` and :func:`policy_spec`: an agent as a controller in
   :func:`~studies.runner.run_study`.
 - :func:`to_dataset`, :func:`write_netcdf`, :func:`write_mat`, :func:`export_study`: a study's
-  time series for xarray, NetCDF readers and MATLAB (``crane compare --export netcdf|mat``).
+  time series for xarray, NetCDF readers and MATLAB (``crane compare --export netcdf|mat``);
+  :func:`campaign_to_dataset`: a campaign's table (metrics and drawn parameters per run).
 """
 
 from .env import ENV_IDS, OBSERVATION_LABELS, CraneEnv, RewardWeights, ValidityEnvelope, env_id, register_envs
-from .export import (EXPORT_FORMATS, export_study, load_netcdf, study_to_dataset, to_dataset, write_mat,
-                     write_netcdf)
+from .export import (EXPORT_FORMATS, campaign_to_dataset, export_study, load_netcdf, study_to_dataset, to_dataset,
+                     write_mat, write_netcdf)
 from .policy import ControllerPolicy, PolicyController, policy_spec
 from .vector_env import CraneVectorEnv
 
 __all__ = ["CraneEnv", "CraneVectorEnv", "ValidityEnvelope", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
            "env_id", "register_envs", "ControllerPolicy", "PolicyController", "policy_spec", "to_dataset",
-           "study_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_study", "EXPORT_FORMATS"]
+           "study_to_dataset", "campaign_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_study", "EXPORT_FORMATS"]
 
 register_envs()

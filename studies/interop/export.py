@@ -25,7 +25,8 @@ JSON (versions, seeds, scenarios, metric definitions).
 integers are 32-bit, so the 32-bit unsigned seeds are stored as exact float64 and turned
 back into integers by :func:`load_netcdf`. :func:`write_mat` writes the same variables with
 ``scipy.io.savemat`` (arrays run x time, names and statuses as cell arrays, a ``units``
-struct, the provenance as a string).
+struct, the provenance as a string). :func:`campaign_to_dataset` does the same for a
+campaign's table (a campaign stores metrics per run, not time series).
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["to_dataset", "study_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_study",
-           "EXPORT_FORMATS", "variable_units"]
+__all__ = ["to_dataset", "study_to_dataset", "campaign_to_dataset", "write_netcdf", "load_netcdf", "write_mat",
+           "export_study", "EXPORT_FORMATS", "variable_units"]
 
 #: ``crane compare --export`` formats and their file suffixes.
 EXPORT_FORMATS = {"netcdf": ".nc", "mat": ".mat"}
@@ -49,8 +50,6 @@ _OTHER_UNITS = {"x_d": ("m", "reference position"), "x_d_dot": ("m s-1", "refere
                 "F_trolley": ("N", "disturbance force on the trolley"),
                 "F_dist": ("N", "total distributed disturbance on the load"),
                 "compute_time": ("s", "controller compute time per step and run")}
-# integer coordinates NetCDF 3 cannot hold in 32 bits
-_WIDE_INTEGERS = ("seed",)
 
 
 def variable_units(name: str) -> tuple[str, str]:
@@ -179,7 +178,11 @@ def study_to_dataset(study):
 
 
 def write_netcdf(dataset, path) -> Path:
-    """Write ``dataset`` (from :func:`to_dataset`) as NetCDF 3 with xarray's SciPy engine.
+    """Write ``dataset`` (from :func:`to_dataset` or :func:`campaign_to_dataset`) as NetCDF 3
+    with xarray's SciPy engine.
+
+    NetCDF 3 has no 64-bit integers: integer variables outside the 32-bit range (the seeds)
+    are stored as float64, exact up to 2^53, marked ``integer = 1`` for :func:`load_netcdf`.
 
     Returns
     -------
@@ -189,17 +192,19 @@ def write_netcdf(dataset, path) -> Path:
     Raises
     ------
     ValueError
-        If an integer coordinate does not fit a float64 exactly (above 2^53).
+        If such an integer does not fit a float64 exactly (above 2^53).
     """
     path = Path(path)
     ds = dataset.copy()
-    for name in _WIDE_INTEGERS:
-        if name in ds.coords and np.issubdtype(ds[name].dtype, np.integer):
-            v = ds[name].values
-            if np.any(np.abs(v) > 2**53):
-                raise ValueError(f"{name} has values above 2^53: they do not fit NetCDF 3 exactly")
-            ds = ds.assign_coords({name: (ds[name].dims, v.astype(np.float64),
-                                          {**ds[name].attrs, "integer": 1})})
+    for name in list(ds.variables):
+        v = ds[name].values
+        if not np.issubdtype(v.dtype, np.integer) or v.size == 0 or \
+                (v.min() >= np.iinfo(np.int32).min and v.max() <= np.iinfo(np.int32).max):
+            continue
+        if np.any(np.abs(v.astype(object)) > 2**53):
+            raise ValueError(f"{name} has values above 2^53: they do not fit NetCDF 3 exactly")
+        var = (ds[name].dims, v.astype(np.float64), {**ds[name].attrs, "integer": 1})
+        ds = ds.assign_coords({name: var}) if name in ds.coords else ds.assign({name: var})
     path.parent.mkdir(parents=True, exist_ok=True)
     ds.to_netcdf(path, engine="scipy")
     return path
@@ -210,20 +215,23 @@ def load_netcdf(path):
     import xarray as xr
 
     ds = xr.load_dataset(path, engine="scipy")
-    for name in _WIDE_INTEGERS:
-        if name in ds.coords and ds[name].attrs.get("integer") == 1:
+    for name in list(ds.variables):
+        if ds[name].attrs.get("integer") == 1:
             attrs = {k: v for k, v in ds[name].attrs.items() if k != "integer"}
-            ds = ds.assign_coords({name: (ds[name].dims, ds[name].values.astype(np.int64), attrs)})
+            var = (ds[name].dims, ds[name].values.astype(np.int64), attrs)
+            ds = ds.assign_coords({name: var}) if name in ds.coords else ds.assign({name: var})
     return ds
 
 
 def write_mat(dataset, path) -> Path:
-    """Write ``dataset`` (from :func:`to_dataset`) as a MATLAB file with :func:`scipy.io.savemat`.
+    """Write ``dataset`` (from :func:`to_dataset` or :func:`campaign_to_dataset`) as a MATLAB
+    file with :func:`scipy.io.savemat`.
 
-    Every variable is an ``R x T`` double array (row ``i`` is run ``i``); ``time`` is
-    ``1 x T``; ``controller``, ``scenario`` and ``status`` are cell arrays of strings;
-    ``seed``, ``seed_index`` and ``n_samples`` are integer vectors; ``units`` and
-    ``long_names`` are structs keyed by variable name; ``provenance`` is the JSON string.
+    Every variable is a double array, ``R x T`` for the time series (row ``i`` is run ``i``)
+    and ``R x 1`` per run; ``time`` is ``1 x T``; text coordinates (``controller``,
+    ``scenario``, ``status``, ...) are cell arrays of strings, integer ones (``seed``, ...)
+    integer vectors; ``units`` and ``long_names`` are structs keyed by variable name;
+    ``provenance`` is the JSON string.
 
     Returns
     -------
@@ -233,21 +241,98 @@ def write_mat(dataset, path) -> Path:
     from scipy.io import savemat
 
     path = Path(path)
-    out = {"time": dataset["time"].values}
+    out = {}
+    for name in dataset.coords:
+        v = dataset[name].values
+        if v.dtype.kind in "UO":
+            out[name] = np.array(v.tolist(), dtype=object)
+        elif v.dtype.kind in "iu":
+            out[name] = v.astype(np.int64)
+        else:
+            out[name] = v
     for name in dataset.data_vars:
         out[name] = dataset[name].values
-    for name in ("controller", "scenario", "status"):
-        out[name] = np.array(dataset[name].values.tolist(), dtype=object)
-    for name in ("seed", "seed_index", "n_samples"):
-        out[name] = dataset[name].values.astype(np.int64)
-    out["units"] = {name: dataset[name].attrs["units"] for name in dataset.data_vars}
-    out["units"]["time"] = "s"
-    out["long_names"] = {name: dataset[name].attrs["long_name"] for name in dataset.data_vars}
+    out["units"] = {name: dataset[name].attrs.get("units", "") for name in dataset.data_vars}
+    if "time" in dataset.coords:
+        out["units"]["time"] = "s"
+    out["long_names"] = {name: dataset[name].attrs.get("long_name", "") for name in dataset.data_vars}
     out["provenance"] = dataset.attrs.get("provenance", "{}")
     out["source"] = dataset.attrs.get("source", "")
     path.parent.mkdir(parents=True, exist_ok=True)
     savemat(path, out, do_compression=True, long_field_names=True)
     return path
+
+
+def campaign_to_dataset(table, provenance: dict | None = None, *, title: str = "ocp-crane campaign"):
+    """A campaign's runs (one row each: metrics, drawn parameters) as a Dataset on ``run``.
+
+    A campaign stores metrics, not time series (:mod:`studies.store`); this exports what it
+    stores. Re-simulate chosen draws with :func:`~studies.simulation.closed_loop` and
+    :func:`to_dataset` for their time series.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        :meth:`studies.store.ResultStore.table` (one row per run).
+    provenance : dict, optional
+        The store's manifest (configuration, hash, seeds, versions), stored as JSON.
+    title : str
+        The ``title`` attribute.
+
+    Returns
+    -------
+    xarray.Dataset
+        Numeric columns as variables on ``run`` with ``units`` (metrics from
+        :data:`studies.metrics.METRICS`, drawn parameters ``p_<name>`` from
+        :class:`~ocp_crane.CraneParams`); text columns and ``seed``, ``draw``, ``chunk`` as
+        coordinates.
+    """
+    import xarray as xr
+
+    import ocp_crane
+
+    from ..metrics import METRICS
+    from ..runner import _json_default
+
+    df = table.reset_index(drop=True)
+    coords = {"run": ("run", np.arange(len(df)), {"long_name": "row of the campaign table"})}
+    variables = {}
+    for col in df.columns:
+        v = df[col].to_numpy()
+        if v.dtype.kind in "OUSb" or col in ("seed", "draw", "chunk", "run"):
+            key = "run_index" if col == "run" else col
+            vals = v.astype(str) if v.dtype.kind in "OUS" else v.astype(np.int64)
+            coords[key] = ("run", vals)
+            continue
+        if col in METRICS:
+            attrs = {"units": _udunits(METRICS[col].unit), "long_name": METRICS[col].label}
+        elif col.startswith("p_"):
+            attrs = {"units": _param_unit(col[2:]), "long_name": f"drawn plant parameter {col[2:]}"}
+        else:
+            attrs = {"units": "unknown", "long_name": col}
+        variables[col] = ("run", v.astype(float), attrs)
+    attrs = {"title": title, "source": f"ocp-crane {ocp_crane.__version__}", "Conventions": "CF-1.8",
+             "provenance": json.dumps(provenance or {}, default=_json_default, sort_keys=True)}
+    return xr.Dataset(variables, coords=coords, attrs=attrs)
+
+
+def _udunits(unit: str) -> str:
+    """A metric's unit (``m²``, ``N²/s``, ``%``, ``-``) in ASCII UDUNITS spelling."""
+    u = unit.replace("²", "2").replace("/s", " s-1")
+    return {"%": "percent", "-": "1"}.get(u, u)
+
+
+def _param_unit(name: str) -> str:
+    """The unit of a :class:`~ocp_crane.CraneParams` field, from its docstring (``[-]`` -> ``1``)."""
+    import re
+
+    from ocp_crane import CraneParams
+
+    m = re.search(rf"^\s*{re.escape(name)} : float\n\s+[^\[]*\[([^\]]+)\]", CraneParams.__doc__ or "", re.M)
+    if m is None:
+        return "unknown"
+    u = m.group(1).replace("^", "").replace("/m2", " m-2").replace("/m^2", " m-2").replace("/m3", " m-3")
+    return "1" if u == "-" else u.replace("/s", " s-1")
 
 
 def export_study(study, path, fmt: str) -> Path:
