@@ -9,7 +9,8 @@ environment steps per second (one step = one run advanced by one period) of
 - ``plant``: the bare batched :meth:`ocp_crane.Plant.step` on ``(B, nx)`` states with each
   run's forcing (no observation, reward, envelope check or bookkeeping),
 
-at B = 1 and B = 1024, in one process, inside one episode (no reset in the timed window).
+at B = 1 and B = 1024, in one process, inside one episode (no reset in the timed window; the
+validity envelope is widened so that the random forces end no episode).
 Targets at B = 1024: vector >= 50x single, vector >= 80 % of plant.
 
 Run: ``OMP_NUM_THREADS=1 python benchmarks/bench_env.py [--steps N] [--repeats R]``
@@ -22,9 +23,12 @@ import time
 
 import numpy as np
 
-from studies.interop import CraneEnv, CraneVectorEnv
+from studies.interop import CraneEnv, CraneVectorEnv, ValidityEnvelope
 
 SCENARIO = "high-v1"
+# wide enough that random forces never end an episode inside the timed window (a terminated
+# copy would reset and fall out of step: that is not the case measured here)
+ENVELOPE = ValidityEnvelope(tip_fraction=1.0, track_min=-100.0, track_max=100.0)
 
 
 def _median_time(fn, repeats):
@@ -39,7 +43,7 @@ def _median_time(fn, repeats):
 def bench(B: int, steps: int, repeats: int) -> dict:
     actions = np.random.default_rng(0).uniform(-200.0, 200.0, size=(steps, B, 1))
 
-    envs = [CraneEnv(SCENARIO) for _ in range(B)]
+    envs = [CraneEnv(SCENARIO, envelope=ENVELOPE) for _ in range(B)]
 
     def single():
         for i, e in enumerate(envs):
@@ -51,14 +55,17 @@ def bench(B: int, steps: int, repeats: int) -> dict:
                 e.step(a[i])
         return time.perf_counter() - t0
 
-    venv = CraneVectorEnv(SCENARIO, num_envs=B)
+    venv = CraneVectorEnv(SCENARIO, num_envs=B, envelope=ENVELOPE)
 
     def vector():
         venv.reset(seed=0)
         t0 = time.perf_counter()
         for k in range(steps):
-            venv.step(actions[k])
-        return time.perf_counter() - t0
+            _, _, term, trunc, _ = venv.step(actions[k])
+        elapsed = time.perf_counter() - t0
+        if term.any() or trunc.any():
+            raise RuntimeError("an episode ended inside the timed window: use fewer --steps")
+        return elapsed
 
     src = venv.source
     plant = src.plant
