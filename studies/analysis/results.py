@@ -21,7 +21,6 @@ from pathlib import Path
 
 from ..run.pipeline import execute_campaign
 from ..run.store import write_provenance, write_table
-from .statistics import compare_controllers, evaluate_claims
 
 __all__ = ["CampaignResult", "run_campaign"]
 
@@ -129,6 +128,7 @@ def run_campaign(campaign, *, executor=None, store=None, statistics=None, progre
     CampaignResult
     """
     from ..experiment.studyfile import StatisticsSettings
+    from .statistics import compare_controllers, evaluate_claims  # scipy.stats: imported when judged
 
     done = execute_campaign(campaign, executor=executor, store=store, progress=progress,
                             keep_series=keep_series, throw=throw)

@@ -36,7 +36,6 @@ import dataclasses
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.stats import qmc
 
 from ocp_crane import CraneParams
 
@@ -259,6 +258,8 @@ class Campaign:
         d = len(self.parameters)
         if d == 0:
             return np.zeros((self.draws, 0))
+        from scipy.stats import qmc  # imported here: scipy.stats takes a second to import
+
         gen = np.random.default_rng([self.seed, 0x1A7])
         try:
             sampler = qmc.LatinHypercube(d=d, rng=gen)
