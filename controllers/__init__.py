@@ -17,6 +17,9 @@ name          class                                             what it is
 ``nmpc``      :class:`controllers.nmpc.NmpcController`          NMPC on the CasADi model
 ============  ================================================  =========================================
 
+:func:`check_controller` checks any controller (a new one first) against the contract of
+:class:`controllers.base.Controller`.
+
 Names are case-insensitive. Controllers of other packages join by name through the
 ``ocp_crane.controllers`` entry-point group, and a ``module:Class`` path loads one directly
 (:mod:`controllers.plugins`); both are run through the contract check when they load.
@@ -26,7 +29,10 @@ from __future__ import annotations
 
 import importlib
 
-__all__ = ["CONTROLLER_NAMES", "controller_class", "controller_names", "make_controller"]
+from .check import ControllerCheckError, ControllerCheckReport, check_controller
+
+__all__ = ["CONTROLLER_NAMES", "controller_class", "controller_names", "make_controller", "check_controller",
+           "ControllerCheckError", "ControllerCheckReport"]
 
 #: Registered controller names, in table order.
 CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")

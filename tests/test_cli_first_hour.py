@@ -161,16 +161,16 @@ def test_overrides_change_the_experiment_and_its_hash():
 
 def test_study_file_reference_changes_the_campaign_and_its_hash(tmp_path):
     from studies.experiment.references import Quintic
-    from studies.experiment.studyfile import StudyFileError, parse_study
+    from studies.experiment.studyfile import StudyFileError, parse_study_file
 
     doc = {"study": {"name": "r", "seed": 1, "draws": 2, "scenarios": ["none"]},
            "controllers": [{"name": "PID"}]}
-    plain = parse_study(doc)
-    moved = parse_study({**doc, "reference": {"kind": "quintic", "target": 1.5, "duration": 4.0}})
+    plain = parse_study_file(doc)
+    moved = parse_study_file({**doc, "reference": {"kind": "quintic", "target": 1.5, "duration": 4.0}})
     assert moved.campaign.scenario("none").reference == Quintic(target=1.5, duration=4.0)
     assert plain.campaign.scenario("none").reference != moved.campaign.scenario("none").reference
     assert plain.campaign.config_hash != moved.campaign.config_hash
-    heavier = parse_study({**doc, "plant": {"m_t": 200.0}})
+    heavier = parse_study_file({**doc, "plant": {"m_t": 200.0}})
     assert heavier.campaign.config_hash != plain.campaign.config_hash
     again = type(moved.campaign).from_config(moved.campaign.to_config())
     assert again.config_hash == moved.campaign.config_hash
@@ -178,7 +178,7 @@ def test_study_file_reference_changes_the_campaign_and_its_hash(tmp_path):
                        ({"kind": "step", "targte": 1.0}, "unknown field 'targte'"),
                        ({"kind": "quintic", "duration": -1.0}, "Quintic.duration = -1.0")):
         with pytest.raises(StudyFileError, match="\\[reference\\]") as info:
-            parse_study({**doc, "reference": bad})
+            parse_study_file({**doc, "reference": bad})
         assert words in str(info.value) and "\n" not in str(info.value)
 
 
@@ -235,12 +235,12 @@ def test_docs_bundle_mathjax_or_warn_when_it_comes_from_the_cdn(installed, monke
 
 
 def test_a_study_file_scenario_typo_gets_did_you_mean():
-    from studies.experiment.studyfile import StudyFileError, parse_study
+    from studies.experiment.studyfile import StudyFileError, parse_study_file
 
     doc = {"study": {"name": "r", "seed": 1, "draws": 2, "scenarios": ["randon"]}, "controllers": [{"name": "pid"}]}
     with pytest.raises(StudyFileError, match=r"scenarios = .randon. is not allowed: not a known scenario "
                                              r"\(did you mean 'random'\?\): allowed are none-v1"):
-        parse_study(doc)
+        parse_study_file(doc)
 
 
 def test_run_study_names_a_factory_by_the_controller_it_builds():

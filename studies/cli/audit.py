@@ -36,7 +36,8 @@ def add_commands(sub) -> None:
 
 def _cmd_audit(args) -> int:
     from ..analysis.audit import AUDIT_CONTROLLERS, AuditTolerances, audit_report, measured_from_runs, printed_sign_spec
-    from ..run.study import available_controllers, run_study
+    from ..experiment.specs import available_controllers
+    from ..run.study import run_study
 
     if args.out is not None:
         check_output_dir(args.out)  # before any run: a bad folder costs no simulation

@@ -13,7 +13,7 @@ from pathlib import Path
 __all__ = ["controller_name", "scenario_name", "int_at_least", "float_above", "scenarios_help",
            "add_model_option", "add_common", "resolve_scenarios", "CliError", "require_extra",
            "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean", "add_experiment_options",
-           "apply_experiment", "scenario_hash", "announced"]
+           "apply_experiment", "scenario_hash"]
 
 #: Figure formats every command that draws accepts (``--format``, a ``--plot`` file's suffix).
 FIGURE_FORMATS = ("png", "pdf", "svg")
@@ -91,8 +91,8 @@ def check_figure_file(path, option: str = "--plot") -> Path:
 
 
 def controller_name(text: str) -> str:
-    """argparse type: an available controller name (case-insensitive; a plug-in is loaded and checked)."""
-    from ..run.study import available_controllers
+    """Argument type: an available controller name, case-insensitive (a plug-in is loaded and checked)."""
+    from ..experiment.specs import available_controllers
 
     allowed = available_controllers()
     name = {a.lower(): a for a in allowed}.get(text.lower())
@@ -110,7 +110,7 @@ def controller_name(text: str) -> str:
 
 
 def scenario_name(text: str) -> str:
-    """argparse type: a scenario name, with or without version, as its versioned name."""
+    """Argument type: a scenario name, with or without version, resolved to the versioned name."""
     from ..experiment.scenarios import get_scenario
 
     try:
@@ -120,7 +120,7 @@ def scenario_name(text: str) -> str:
 
 
 def int_at_least(lo: int):
-    """argparse type factory: an integer ``>= lo``."""
+    """Argument type factory: an integer ``>= lo``."""
     def parse(text: str) -> int:
         try:
             v = int(text)
@@ -133,7 +133,7 @@ def int_at_least(lo: int):
 
 
 def float_above(lo: float, *, strict: bool):
-    """argparse type factory: a finite number ``> lo`` (``strict``) or ``>= lo``."""
+    """Argument type factory: a finite number ``> lo`` (``strict``) or ``>= lo``."""
     rule = f"> {lo:g}" if strict else f">= {lo:g}"
 
     def parse(text: str) -> float:
@@ -148,7 +148,7 @@ def float_above(lo: float, *, strict: bool):
 
 
 def scenarios_help() -> str:
-    """The ready-made scenarios and their descriptions, for ``--help``."""
+    """The known scenarios and their descriptions, for ``--help``."""
     from ..experiment.scenarios import SCENARIOS
 
     return "; ".join(f"{n}: {s.description}" for n, s in SCENARIOS.items())
@@ -162,7 +162,7 @@ def add_model_option(p):
 
 
 def add_common(p):
-    """Add ``--seeds``, ``--entry``, ``--no-progress`` and ``--model`` to parser ``p``."""
+    """Add the options ``compare`` shares (``--seeds``, ``--entry``, ``--no-progress``, ``--model``)."""
     p.add_argument("--seeds", type=int_at_least(1), default=1, metavar="N",
                    help="seeds per (controller, scenario), averaged in the table (default 1)")
     p.add_argument("--entry", choices=("trolley", "distributed"), default=None,
@@ -172,7 +172,7 @@ def add_common(p):
 
 
 def resolve_scenarios(names, entry, model=None):
-    """The scenarios ``names`` with the disturbance moved to ``entry`` and the ``model`` variant applied."""
+    """Scenarios by name with the disturbance ``entry`` and the plant ``model`` variant applied (renamed when changed)."""
     from dataclasses import replace
 
     from ..experiment.scenarios import get_scenario
@@ -294,47 +294,3 @@ def scenario_hash(scenario) -> str:
     d.pop("description", None)
     return config_hash(d)
 
-
-def announced(controllers, *, quiet: bool):
-    """The controllers as run-study specs whose first build per controller is announced on stderr.
-
-    Building a model-based controller compiles code the first time (the proposed law, the NMPC
-    solver: seconds to a minute); the line says what the wait is for, above the progress bar.
-    """
-    import sys
-    import threading
-    import time
-
-    from ..run.study import controller_spec
-
-    specs = [controller_spec(c) for c in controllers]
-    if quiet:
-        return specs
-    from dataclasses import replace
-
-    from tqdm.auto import tqdm
-
-    def wrap(spec):
-        seen = []
-
-        def factory(sc):
-            if seen:
-                return spec.factory(sc)
-            t0 = time.perf_counter()
-            # only a build that takes a while is announced (PID, LQR, ... are instant)
-            note = threading.Timer(0.5, lambda: tqdm.write(
-                f"{spec.name}: building the controller (imports; compiles its code on first use, cached after) ...",
-                file=sys.stderr))
-            note.daemon = True
-            note.start()
-            try:
-                ctrl = spec.factory(sc)
-            finally:
-                note.cancel()
-            seen.append(True)
-            if time.perf_counter() - t0 > 0.5:
-                tqdm.write(f"{spec.name}: built in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-            return ctrl
-        return replace(spec, factory=factory)
-
-    return [wrap(s) for s in specs]

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import (FIGURE_FORMATS, add_common, announced, add_experiment_options, apply_experiment, check_output_dir,
+from .common import (FIGURE_FORMATS, add_common, add_experiment_options, apply_experiment, check_output_dir,
                      controller_name, resolve_scenarios, scenario_hash, scenario_name, scenarios_help)
 
 __all__ = ["add_commands", "QUICK_SCENARIOS"]
@@ -46,12 +46,16 @@ def add_commands(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress on stderr (the same as --no-progress)")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     p.add_argument("--no-timeseries", action="store_true", help="do not write each run's time series")
+    p.add_argument("--export", choices=("netcdf", "mat"), action="append", default=None,
+                   help="also write every run's time series as study.nc (NetCDF, for xarray) or study.mat "
+                        "(MATLAB) under --out, with units and provenance; may be given twice")
     p.set_defaults(func=_cmd_compare)
 
 
 def _cmd_compare(args) -> int:
     from ..report.figures import plot_study
-    from ..run.study import available_controllers, run_study
+    from ..experiment.specs import available_controllers
+    from ..run.study import run_study
     from ..experiment.scenarios import PAPER_CONDITIONS
     from ..analysis.tables import comparison_table, to_markdown, write_tables
 
@@ -75,7 +79,7 @@ def _cmd_compare(args) -> int:
     sys.stdout.flush()
     if not quiet:
         _prepare_plants(scs)
-    study = run_study(announced(controllers, quiet=quiet), scs, n_seeds=args.seeds, progress=not quiet)
+    study = run_study(controllers, scs, n_seeds=args.seeds, progress=not quiet)
     study.write(out / "study", timeseries=not args.no_timeseries)
     paths = write_tables(study.runs, out)
     figs = [] if args.no_figures else plot_study(study, out / "figures", fmt=args.format,
@@ -91,6 +95,10 @@ def _cmd_compare(args) -> int:
     print(f"wrote {paths['md']}, {paths['csv']}, {paths['tex']}, {paths['summary']}, "
           f"{len(figs)} figure(s) in {out / 'figures'}, the study in {out / 'study'} "
           f"({time.perf_counter() - start:.1f} s)")
+    for fmt in args.export or ():
+        from ..interop.export import export_study
+
+        print(f"wrote {export_study(study, out / 'study', fmt)}")
     return 0
 
 
@@ -103,7 +111,7 @@ def _prepare_plants(scenarios) -> None:
     """
     from ocp_crane.codegen import cache_dir
 
-    from ..experiment.scenarios import plant_for, structural_key
+    from ..run.batch import plant_for, structural_key
 
     seen = set()
     for sc in scenarios:

@@ -12,13 +12,25 @@ from ocp_crane.model import RUNTIME_PARAMETERS
 
 from ..result import Result
 
-__all__ = ["closed_loop"]
+__all__ = ["closed_loop", "MEASUREMENT_STREAM", "measurement_rng"]
+
+#: Second word of the sensor-noise generator's seed, ``default_rng([run_seed, MEASUREMENT_STREAM])``.
+MEASUREMENT_STREAM = 1
+
+
+def measurement_rng(seed: int | None) -> np.random.Generator:
+    """The sensor-noise generator of the run with seed ``seed``.
+
+    At every sample ``t_k`` (``k = 0..K``) the run draws ``standard_normal(5)`` from it and
+    scales by the standard deviations (``None``: fresh entropy, not reproducible).
+    """
+    return np.random.default_rng(None if seed is None else [int(seed), MEASUREMENT_STREAM])
 
 
 def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None, x0=None,
                 seeds: Sequence[int | None] | int | None = None, measurement_noise=None,
                 throw: bool = True, scenario: str = "", meta: dict | None = None,
-                params=None, move=None) -> list[Result]:
+                params=None, move=None, label: str | None = None) -> list[Result]:
     """Run ``B`` closed loops at once and return one :class:`Result` per run.
 
     At each sample ``t_k = k dt`` (``k = 0..K``) the controller sees the measurement and
@@ -82,7 +94,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     noise_rngs = None
     if measurement_noise is not None:
         std = np.broadcast_to(np.asarray(measurement_noise, dtype=float), (5,))
-        noise_rngs = [np.random.default_rng(None if s is None else [int(s), 1]) for s in seeds]
+        noise_rngs = [measurement_rng(s) for s in seeds]
 
     P = None
     if params is not None:
@@ -159,7 +171,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             time=time_axis[:n], states=states[i, :n], outputs=outputs[i, :n],
             measurements=meas[i, :n], reference=np.array(R[:n, i]), inputs=inputs[i, :n],
             disturbance=dist[i, :n], signals={k_: v[i, :n] for k_, v in signals.items()},
-            compute_time=ctime[:n], controller=controller.name, scenario=scenario,
+            compute_time=ctime[:n], controller=label or controller.name, scenario=scenario,
             seed=seeds[i], status=status[i], state_labels=model.state_labels,
             output_labels=model.output_labels, u_min=controller.u_min, u_max=controller.u_max,
             move=move, meta=dict(meta or {})))
