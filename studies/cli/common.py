@@ -15,8 +15,7 @@ __all__ = ["controller_name", "scenario_name", "int_at_least", "float_above", "s
            "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean", "add_experiment_options",
            "apply_experiment", "scenario_hash"]
 
-#: Figure formats every command that draws accepts (``--format``, a ``--plot`` file's suffix).
-FIGURE_FORMATS = ("png", "pdf", "svg")
+from ..report.figures import FIGURE_FORMATS  # the formats every command that draws accepts
 
 
 class CliError(Exception):
