@@ -93,3 +93,12 @@ def test_every_citation_names_an_existing_decision():
                                          ("ControllerSpec", False), ("decisions.md#pid", False)])
 def test_the_forbidden_pattern_can_fail(text, found):
     assert bool(FORBIDDEN.search(text)) is found
+
+
+def test_no_internal_tracker_jargon_in_what_users_read():
+    jargon = re.compile(r"\(issue \d+\)|\bissue #?\d+\b", re.I)
+    read = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    read += [p for d in CODE_DIRS for p in sorted((ROOT / d).rglob("*.py"))]
+    bad = [f"{p.relative_to(ROOT)}:{i}" for p in read
+           for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1) if jargon.search(line)]
+    assert not bad, f"tracker jargon users cannot follow: {bad}"
