@@ -193,6 +193,10 @@ def test_names_are_case_insensitive_with_did_you_mean(capsys):
     assert make_controller("LQR").name == "lqr" and controller_class("Pid").__name__ == "PidController"
     with pytest.raises(ValueError, match="did you mean 'nnsmc'"):
         controller_class("nnsmcc")
+    from studies.run.study import run_study
+
+    with pytest.raises(ValueError, match="did you mean 'hsmc'"):
+        run_study(["hsmcc"], ["none"])
     with pytest.raises(SystemExit) as info:  # argparse's own exit, one line
         main(["simulate", "--controller", "propsed", "--scenario", "none"])
     assert info.value.code == 2 and "did you mean 'proposed'?" in capsys.readouterr().err

@@ -277,7 +277,11 @@ def controller_spec(controller, *, scenario=None, **options) -> ControllerSpec:
         allowed = available_controllers()
         controller = {a.lower(): a for a in allowed}.get(controller.lower(), controller)
         if controller not in allowed:
-            raise ValueError(f"unknown controller {controller!r}: allowed are {', '.join(allowed)}")
+            import difflib
+
+            close = difflib.get_close_matches(controller.lower(), allowed, n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(f"unknown controller {controller!r}{hint}: allowed are {', '.join(allowed)}")
         return ControllerSpec(controller, options=options)
     if callable(controller):
         name = getattr(controller, "name", None)
