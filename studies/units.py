@@ -19,10 +19,21 @@ from pathlib import Path
 __all__ = ["PARAM_UNITS", "OUTPUT_UNITS", "column_unit", "column_units", "write_units", "units_path",
            "with_unit_column"]
 
-#: Units of :class:`ocp_crane.CraneParams` fields (``""``: a choice or a count).
-PARAM_UNITS = {"m_t": "kg", "m_r": "kg", "L": "m", "d": "m", "EI": "N m²", "c": "N s/m²", "rho": "kg/m³",
-               "C_a": "-", "C_d": "-", "n_modes": "", "n_quad": "", "model": "", "current_speed": "m/s",
-               "modal_damping_ratio": "-"}
+def _param_units() -> dict:
+    """Each :class:`ocp_crane.CraneParams` field's ``[unit]`` from its docstring (one source)."""
+    from ocp_crane import CraneParams
+
+    doc = CraneParams.__doc__ or ""
+    out = {}
+    for f in fields(CraneParams):
+        m = re.search(rf"^\s*{re.escape(f.name)} : [^\n]*\n\s+[^\[\n]*\[([^\]]+)\]", doc, re.M)
+        out[f.name] = m.group(1).replace("^2", "²").replace("^3", "³") if m else ""
+    return out
+
+
+#: Units of :class:`ocp_crane.CraneParams` fields, read from its docstring (``""``: a choice or
+#: a count, ``"-"``: dimensionless).
+PARAM_UNITS = _param_units()
 #: Units of the model's outputs (:data:`ocp_crane.OUTPUT_LABELS`).
 OUTPUT_UNITS = {"x": "m", "x_dot": "m/s", "w_tip": "m", "w_tip_dot": "m/s", "w_tip_slope": "-", "root_shear": "N"}
 #: The unit of a long table's value columns: that row's metric's, named in its ``unit`` column.

@@ -105,6 +105,9 @@ def test_every_parameter_and_audit_column_has_a_unit():
     from studies.analysis.audit import audit_report
 
     assert {f.name for f in fields(CraneParams)} == set(PARAM_UNITS)
+    # read from the docstring: every real-valued field has one, the counts and the choice none
+    assert all(PARAM_UNITS[f.name] for f in fields(CraneParams) if f.type in ("float", float))
+    assert PARAM_UNITS["c"] == "N s/m²" and PARAM_UNITS["C_a"] == "-" and PARAM_UNITS["n_modes"] == ""
     frame = audit_report({}, "none-v1").to_frame()
     assert "unknown" not in column_units(frame.columns).values()
     assert column_unit("a column nobody writes") is None
