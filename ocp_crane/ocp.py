@@ -23,19 +23,14 @@ repeated runs and CI on the same machine do not recompile.
 
 from __future__ import annotations
 
-import atexit
 import math
-import shlex
-import shutil
-import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from .codegen import cache_dir
+from .codegen import jit_options as _jit_options
 from .model import CraneModel
 
 __all__ = [
@@ -770,44 +765,3 @@ def _nlpsol_options(options: SolverOptions, H: int, nx: int, ng: list[int], verb
     if options.method == "ipopt":
         opts["expand"] = False
     return opts
-
-
-# -- JIT compilation, cached on disk --------------------------------------------------
-
-# A compiler wrapper run by CasADi's shell compiler: stdlib only (it starts in ~20 ms). It
-# compiles the generated C source to an object file unless one for the same source, compiler
-# and flags is already in the cache.
-_JIT_WRAPPER = r"""
-import hashlib, os, shutil, subprocess, sys, tempfile
-cache, cc, args = sys.argv[1], sys.argv[2], sys.argv[3:]
-src = next(a for a in args if a.endswith('.c'))
-out = args[args.index('-o') + 1]
-flags = [a for a in args if a not in (src, out, '-o')]
-key = hashlib.sha256(open(src, 'rb').read() + ' '.join([cc] + flags).encode())
-target = os.path.join(cache, key.hexdigest()[:24] + '.o')
-if not os.path.exists(target):
-    done = subprocess.run([cc] + args)
-    if done.returncode != 0:
-        sys.exit(done.returncode)
-    os.makedirs(cache, exist_ok=True)
-    fd, staged = tempfile.mkstemp(dir=cache, suffix='.o.tmp')
-    os.close(fd)
-    shutil.copyfile(out, staged)
-    os.replace(staged, target)
-else:
-    shutil.copyfile(target, out)
-"""
-
-_JIT_DIR = None
-
-
-def _jit_options() -> dict:
-    global _JIT_DIR
-    if _JIT_DIR is None:
-        _JIT_DIR = tempfile.mkdtemp(prefix="ocp_crane_jit_")
-        atexit.register(shutil.rmtree, _JIT_DIR, True)
-    cache = cache_dir() / "jit" / f"casadi-{ca.__version__}"
-    command = " ".join(shlex.quote(s) for s in (sys.executable, "-c", _JIT_WRAPPER, str(cache), "gcc"))
-    return {"jit": True, "compiler": "shell", "jit_temp_suffix": False, "jit_cleanup": True,
-            "jit_options": {"compiler": command, "flags": ["-O1"], "directory": _JIT_DIR + "/",
-                            "verbose": False}}

@@ -91,8 +91,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Entry point of the ``crane`` console script."""
+    from ocp_crane._cache import CacheError
+
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except CacheError as exc:  # an untrusted compile cache: one line naming the folder and the fix
+        print(f"crane {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
