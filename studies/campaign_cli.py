@@ -18,7 +18,10 @@ Every table starts with ``# campaign``/``# config_hash`` lines naming the campai
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
+import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,7 +39,14 @@ def add_commands(subparsers) -> None:
     p.add_argument("config", metavar="CONFIG.toml", help="the study file")
     p.add_argument("--executor", choices=EXECUTOR_KINDS, default=None,
                    help="override [executor] kind (dask without --address starts a LocalCluster)")
-    p.add_argument("--address", default=None, help="Dask scheduler address (implies --executor dask)")
+    p.add_argument("--address", default=None,
+                   help="Dask scheduler address (implies --executor dask). A scheduler is trusted code: "
+                        "what it returns is unpickled here")
+    p.add_argument("--trust-address", action="store_true",
+                   help="connect to the [executor] address of the study file (never done without this flag)")
+    p.add_argument("--tls-ca-file", default=None, help="Dask TLS: certificate authority file")
+    p.add_argument("--tls-cert", default=None, help="Dask TLS: client certificate file")
+    p.add_argument("--tls-key", default=None, help="Dask TLS: client private key file (if not in --tls-cert)")
     p.add_argument("--workers", type=int, default=None, help="processes / Dask workers (default: the cores)")
     p.add_argument("--output", default=None, help="override [study] output folder")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
@@ -57,13 +67,25 @@ def _cmd_study(args) -> int:
         study = load_study(args.config)
     except StudyFileError as exc:
         return _err(str(exc))
-    if args.workers is not None and args.workers < 1:
-        return _err(f"--workers = {args.workers} is not allowed: must be an integer >= 1")
+    from .executors import MAX_WORKERS
+
+    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
+        return _err(f"--workers = {args.workers} is not allowed: must be an integer in [1, {MAX_WORKERS}]")
     ex = study.executor
-    if args.executor or args.address or args.workers:
-        kind = "dask" if args.address else (args.executor or ex.kind)
-        ex = replace(ex, kind=kind, address=args.address or (ex.address if kind == "dask" else None),
-                     workers=args.workers or ex.workers)
+    kind = "dask" if args.address else (args.executor or ex.kind)
+    if kind == "dask" and ex.address and not (args.address or args.trust_address or args.check):
+        return _err(f"{study.source}: [executor] address = {ex.address!r} is not used without confirmation: a "
+                    "Dask scheduler runs code in this process (its results are unpickled); pass --trust-address "
+                    "if you trust it, or choose --executor local")
+    address = args.address or (ex.address if kind == "dask" else None)
+    ex = replace(ex, kind=kind, address=address, workers=args.workers or ex.workers)
+    tls = {k: getattr(args, k) for k in ("tls_ca_file", "tls_cert", "tls_key") if getattr(args, k)}
+    for k, v in tls.items():
+        if not Path(v).is_file():
+            return _err(f"--{k.replace('_', '-')} {v}: no such file")
+    if tls and kind != "dask":
+        return _err("--tls-* options need the dask executor (--address or --executor dask)")
+    args.security = tls or None
     study = replace(study, executor=ex, output=Path(args.output) if args.output else study.output)
     c = study.campaign
     print(f"study {c.name!r}: {c.n_runs} runs = {len(c.scenarios)} scenario(s) x "
@@ -71,10 +93,27 @@ def _cmd_study(args) -> int:
           f"config {c.config_hash[:12]}; output {study.output}")
     if args.check:
         return 0
-    return run_study(study, figures=not args.no_figures, quiet=args.quiet)
+    with _sigterm_as_interrupt():
+        return run_study(study, figures=not args.no_figures, quiet=args.quiet, security=args.security)
 
 
-def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """``SIGTERM`` handled like Ctrl-C: the workers are stopped and the stored chunks kept."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def run_study(study, *, figures: bool = True, quiet: bool = False, security: dict | None = None) -> int:
     """Run or resume ``study`` and write its outputs; returns the exit status.
 
     Parameters
@@ -84,6 +123,10 @@ def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
         Write the figures.
     quiet : bool
         No progress lines.
+    security : dict, optional
+        Dask TLS files (``tls_ca_file``, ``tls_cert``, ``tls_key``) for
+        :class:`distributed.Security`; ``study.executor.address`` is connected to as given
+        (the caller decides whether to trust it).
 
     Returns
     -------
@@ -91,11 +134,6 @@ def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
         0 on success, 2 for a folder that holds another campaign, 130 when interrupted,
         1 when a worker process died (the stored chunks are kept: run again to resume).
     """
-    from concurrent.futures.process import BrokenProcessPool
-
-    from .campaign import run_campaign
-    from .executors import make_executor
-    from .statistics import compare_controllers, evaluate_claims
     from .store import ResultStore, StoreError
 
     c = study.campaign
@@ -104,6 +142,32 @@ def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
                             name=c.name)
     except StoreError as exc:
         return _err(str(exc))
+    except OSError as exc:
+        return _err(_os_error(exc, study.output))
+    try:
+        return _run_in_store(study, store, figures=figures, quiet=quiet, security=security)
+    except OSError as exc:  # full disk, folder removed or made read-only under us
+        return _err(_os_error(exc, study.output) + f"; {len(store.completed())} of {len(c.chunks())} chunks "
+                    "are stored: fix it and run the same command again to resume")
+    finally:
+        store.close()
+
+
+def _os_error(exc: OSError, where) -> str:
+    """One line for an I/O error: the file, the reason."""
+    return f"{exc.filename or where}: {exc.strerror or exc}"
+
+
+def _run_in_store(study, store, *, figures, quiet, security) -> int:
+    from concurrent.futures.process import BrokenProcessPool
+
+    from .campaign import run_campaign
+    from .executors import ExecutorError, make_executor
+    from .statistics import compare_controllers, evaluate_claims
+
+    c = study.campaign
+    for chunk, why, dest in store.quarantined:
+        print(f"quarantined chunk {chunk} ({why}): moved to {dest}; it runs again", file=sys.stderr)
     done = len(store.completed())
     if done:
         print(f"resuming: {done} of {len(c.chunks())} chunks already stored")
@@ -117,8 +181,11 @@ def run_study(study, *, figures: bool = True, quiet: bool = False) -> int:
 
     ex = study.executor
     try:
-        with make_executor(ex.kind, workers=ex.workers, address=ex.address) as executor:
+        opts = {"security": security} if security else {}
+        with make_executor(ex.kind, workers=ex.workers, address=ex.address, **opts) as executor:
             summary = run_campaign(c, store, executor, progress=progress)
+    except ExecutorError as exc:
+        return _err(str(exc))
     except KeyboardInterrupt:
         print(f"\ninterrupted: {len(store.completed())} of {len(c.chunks())} chunks stored in "
               f"{study.output}; run the same command again to resume", file=sys.stderr)

@@ -14,6 +14,11 @@ kind           what runs the chunks
 ``dask``       ``dask.distributed``: a scheduler at ``address``, or a ``LocalCluster``
 =============  ===========================================================================
 
+A Dask scheduler is trusted code: the results it sends back are unpickled in this process,
+so connecting to a scheduler run by someone else lets them run anything as you. Only the
+person running a command chooses an address (``crane study --address`` or
+``--trust-address``), never a study file alone; use TLS (``security``) on real clusters.
+
 Examples
 --------
 >>> with make_executor("serial") as ex:
@@ -24,16 +29,30 @@ Examples
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import multiprocessing
 import os
+import signal
+import sys
+import threading
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable, Iterable, Iterator
 
 __all__ = ["Executor", "SerialExecutor", "LocalExecutor", "DaskExecutor", "make_executor",
-           "EXECUTOR_KINDS", "default_workers"]
+           "EXECUTOR_KINDS", "default_workers", "ExecutorError", "MAX_WORKERS"]
 
 #: Executor kinds accepted by :func:`make_executor` (and study files).
 EXECUTOR_KINDS = ("serial", "local", "dask")
+
+
+#: Most worker processes an executor starts (each holds ~130 MB once it has run a chunk).
+MAX_WORKERS = 256
+#: Seconds to wait for a Dask scheduler to answer.
+_CONNECT_TIMEOUT = 10
+
+
+class ExecutorError(RuntimeError):
+    """The executor cannot be started (unreachable scheduler, ...); one line."""
 
 
 def default_workers() -> int:
@@ -47,8 +66,8 @@ def default_workers() -> int:
 def _check_workers(workers):
     if workers is None:
         return default_workers()
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers = {workers!r} is not allowed: must be an integer >= 1")
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= MAX_WORKERS:
+        raise ValueError(f"workers = {workers!r} is not allowed: must be an integer in [1, {MAX_WORKERS}]")
     return workers
 
 
@@ -68,6 +87,41 @@ def _single_threaded_children():
     finally:
         for v in added:
             os.environ.pop(v, None)
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent: int) -> None:
+    """Make this worker process exit when the process ``parent`` dies, even by ``SIGKILL``.
+
+    Linux: the kernel sends ``SIGKILL`` at the parent's death (``prctl(PR_SET_PDEATHSIG)``).
+    Elsewhere a daemon thread polls the parent's pid once a second.
+    """
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+        except (OSError, AttributeError):  # pragma: no cover - no prctl
+            armed = False
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+    if not armed:  # pragma: no cover - macOS, Windows
+        def watch():
+            import time
+
+            while os.getppid() == parent:
+                time.sleep(1.0)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _worker_init(parent: int, initializer, initargs) -> None:
+    _die_with_parent(parent)
+    if initializer is not None:
+        initializer(*initargs)
 
 
 class Executor:
@@ -125,7 +179,9 @@ class LocalExecutor(Executor):
     its chunks at once (a Ctrl-C leaves little to cancel) and results stream back. Workers
     are spawned with ``OMP_NUM_THREADS = OPENBLAS_NUM_THREADS = MKL_NUM_THREADS = 1`` (unless
     set): one process per core is the parallelism, and nested BLAS threads on the same
-    cores slow the small matrix work of a run down (measured: 1.5-2x).
+    cores slow the small matrix work of a run down (measured: 1.5-2x). Workers exit when this
+    process dies, ``SIGKILL`` included, and are stopped at once when the ``with`` block is
+    left by an exception (Ctrl-C, ``SIGTERM`` in ``crane study``).
 
     Parameters
     ----------
@@ -141,6 +197,7 @@ class LocalExecutor(Executor):
     """
 
     kind = "local"
+    _pool = None
 
     def __init__(self, workers: int | None = None, *, start_method: str = "spawn", prefetch: int = 2,
                  initializer: Callable | None = None, initargs: tuple = ()):
@@ -151,9 +208,11 @@ class LocalExecutor(Executor):
         if isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 1:
             raise ValueError(f"prefetch = {prefetch!r} is not allowed: must be an integer >= 1")
         self.prefetch = prefetch
+        # workers die with this process (no orphans after a SIGKILL of the parent)
         self._pool = ProcessPoolExecutor(max_workers=self.workers,
                                          mp_context=multiprocessing.get_context(start_method),
-                                         initializer=initializer, initargs=initargs)
+                                         initializer=_worker_init,
+                                         initargs=(os.getpid(), initializer, tuple(initargs)))
 
     def map_unordered(self, fn, items):
         items = iter(enumerate(items))
@@ -181,6 +240,21 @@ class LocalExecutor(Executor):
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
+    def terminate(self) -> None:
+        """Stop the workers now, abandoning the chunks they run (interrupt, error)."""
+        if self._pool is not None:
+            for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
+                if proc.is_alive():
+                    proc.terminate()
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __exit__(self, exc_type, *exc):
+        if exc_type is not None:  # interrupted or failed: do not wait for running chunks
+            self.terminate()
+        self.close()
+        return False
+
 
 class DaskExecutor(Executor):
     """``dask.distributed``: a scheduler at ``address``, or a new ``LocalCluster``.
@@ -197,14 +271,18 @@ class DaskExecutor(Executor):
         :class:`LocalExecutor`) or threads of this process.
     client : distributed.Client, optional
         An existing client to use (not closed by :meth:`close`).
+    security : distributed.Security or dict, optional
+        TLS settings for ``address``: a ``Security`` or its file arguments ``tls_ca_file``,
+        ``tls_cert`` (client certificate), ``tls_key`` (client key); encryption is then
+        required. Without it, Dask's configuration (``distributed.comm.tls``) applies.
     """
 
     kind = "dask"
 
     def __init__(self, address: str | None = None, *, workers: int | None = None, processes: bool = True,
-                 client=None):
+                 client=None, security=None):
         try:
-            from distributed import Client, LocalCluster
+            from distributed import Client, LocalCluster, Security
         except ImportError as exc:  # pragma: no cover - optional dependency
             raise ValueError("executor 'dask' needs dask.distributed: pip install 'ocp-crane[dist]'") from exc
         self._own = client is None
@@ -212,7 +290,15 @@ class DaskExecutor(Executor):
         if client is not None:
             self._client = client
         elif address:
-            self._client = Client(address)
+            if isinstance(security, dict):
+                security = Security(tls_ca_file=security.get("tls_ca_file"),
+                                    tls_client_cert=security.get("tls_cert"),
+                                    tls_client_key=security.get("tls_key"), require_encryption=True)
+            try:
+                self._client = Client(address, security=security, timeout=_CONNECT_TIMEOUT)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ExecutorError(f"Dask scheduler {address}: cannot connect ({type(exc).__name__}: "
+                                    f"{str(exc).splitlines()[0] if str(exc) else 'no answer'})") from None
         else:
             extra = {"env": {v: os.environ.get(v, "1") for v in _THREAD_VARIABLES}} if processes else {}
             self._cluster = LocalCluster(n_workers=_check_workers(workers), threads_per_worker=1,

@@ -4,7 +4,9 @@ Layout of an output folder::
 
     manifest.json              campaign name, configuration and its hash, seeds, chunk plan,
                                provenance of every session that wrote into the folder
-    chunks/chunk-000017.json   the rows of one completed chunk (one row per run)
+    chunks/chunk-000017.json   the rows of one completed chunk (one row per run), their digest
+    quarantine/                chunk files that failed verification, moved aside
+    .lock                      held by the one process writing into the folder
 
 A chunk file is written to a temporary name in the same folder, flushed, ``fsync``-ed and
 renamed over its final name with :func:`os.replace` (atomic on POSIX and Windows), and the
@@ -16,6 +18,15 @@ two files.
 
 Every chunk file and the manifest carry the configuration hash, so a folder can never mix
 two campaigns; :func:`provenance` records the package versions and the code version.
+
+Results may come from someone else or be damaged, so nothing stored is trusted unread: each
+chunk carries the SHA-256 of its rows, configuration hash and index (:func:`chunk_digest`),
+checked on every read. At start-up every chunk file is verified; one that is truncated,
+edited (a changed value, a deleted row), from another campaign or another chunk is moved to
+``quarantine/``, reported, and run again. Chunk files without a manifest are refused (the
+campaign they belong to is unknown). Opening with ``readonly=True`` never writes (a
+read-only copy can be opened); a writing store holds an exclusive lock on the folder
+(``.lock``), so two processes never run into one folder at once.
 """
 
 from __future__ import annotations
@@ -27,19 +38,23 @@ import os
 import platform
 import subprocess
 import sys
+import threading
 import time
+import weakref
 from importlib import metadata
 from pathlib import Path
 
 __all__ = ["ResultStore", "StoreError", "config_hash", "provenance", "atomic_write_text",
-           "canonical_json", "PROVENANCE_PACKAGES"]
+           "canonical_json", "PROVENANCE_PACKAGES", "chunk_digest"]
 
 #: Distributions whose versions are recorded in the provenance (absent ones are skipped).
 PROVENANCE_PACKAGES = ("ocp-crane", "numpy", "scipy", "casadi", "control", "pandas", "torch",
                        "dask", "distributed")
 
 _CHUNK_PREFIX = "chunk-"
-_SCHEMA = 1
+#: 2: chunks carry a digest (schema-1 chunks are quarantined and run again).
+_SCHEMA = 2
+_LOCK_NAME = ".lock"
 
 
 class StoreError(ValueError):
@@ -143,15 +158,68 @@ def atomic_write_text(path, text: str) -> None:
 
     Temporary file in the same folder, ``flush`` + ``fsync``, :func:`os.replace`, ``fsync``
     of the folder.
+
+    Raises
+    ------
+    OSError
+        The write failed (the temporary file is removed first).
     """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # full disk, read-only folder, a signal: leave nothing behind
+        tmp.unlink(missing_ok=True)
+        raise
     _fsync_dir(path.parent)
+
+
+def chunk_digest(config_hash_: str, chunk: int, rows: list) -> str:
+    """SHA-256 (hex) of a chunk's rows, bound to its campaign and index.
+
+    The rows are serialised canonically (sorted keys, exact floats, NaN as ``NaN``), so a
+    changed value, a deleted or added row, or a chunk copied from another campaign or
+    another index all change the digest.
+    """
+    body = json.dumps(rows, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(f"{config_hash_}\n{int(chunk)}\n{body}".encode()).hexdigest()
+
+
+_LOCKS: dict = {}  # lock path -> [FileLock, users]: stores of one folder in one process share it
+_LOCKS_GUARD = threading.Lock()
+
+
+def _acquire(folder: Path):
+    from filelock import FileLock, Timeout
+
+    path = str((folder / _LOCK_NAME).resolve())
+    with _LOCKS_GUARD:
+        entry = _LOCKS.get(path)
+        if entry is None:
+            lock = FileLock(path, timeout=0)
+            try:
+                lock.acquire()
+            except Timeout:
+                raise StoreError(f"{folder} is in use by another process (it holds {path}): wait for it to "
+                                 "finish, or choose another output folder") from None
+            entry = _LOCKS[path] = [lock, 0]
+        entry[1] += 1
+    return path
+
+
+def _release(path: str) -> None:
+    with _LOCKS_GUARD:
+        entry = _LOCKS.get(path)
+        if entry is None:
+            return
+        entry[1] -= 1
+        if entry[1] <= 0:
+            entry[0].release()
+            del _LOCKS[path]
 
 
 class ResultStore:
@@ -160,7 +228,7 @@ class ResultStore:
     Parameters
     ----------
     folder : path-like
-        Created if missing.
+        Created if missing (unless ``readonly``).
     config : dict
         The study configuration; its hash identifies the campaign.
     n_chunks : int
@@ -169,25 +237,64 @@ class ResultStore:
         Recorded in the manifest.
     name : str
         Campaign name.
+    readonly : bool
+        Open existing results without writing anything (no lock, no session record, no
+        quarantine: a damaged chunk raises). The ``write_*`` methods then raise.
+
+    Attributes
+    ----------
+    quarantined : list of (int, str, Path)
+        Chunks that failed verification at start-up: index, reason, where they were moved.
 
     Raises
     ------
     StoreError
-        If the folder already holds a campaign with another configuration hash.
+        The folder holds a campaign with another configuration hash, chunk files without a
+        manifest, or another process is writing into it (one line each).
+    OSError
+        The folder cannot be created or written.
     """
 
-    def __init__(self, folder, *, config: dict, n_chunks: int, seeds: dict | None = None, name: str = ""):
+    def __init__(self, folder, *, config: dict, n_chunks: int, seeds: dict | None = None, name: str = "",
+                 readonly: bool = False):
         self.folder = Path(folder)
         self.chunk_dir = self.folder / "chunks"
         self.config = config
         self.config_hash = config_hash(config)
         self.n_chunks = int(n_chunks)
         self.name = name
+        self.readonly = bool(readonly)
         self.provenance = provenance(config, seeds=seeds)
-        self.chunk_dir.mkdir(parents=True, exist_ok=True)
+        self.quarantined = []
+        self._lock = None
+        if self.readonly:
+            if not self.manifest_path.exists():
+                raise StoreError(f"{self.folder} holds no results (no manifest.json)")
+        else:
+            self.chunk_dir.mkdir(parents=True, exist_ok=True)
+            self._lock = _acquire(self.folder)
+            self._finalizer = weakref.finalize(self, _release, self._lock)
         self._open_manifest(seeds)
-        for stray in self.chunk_dir.glob(".*.tmp-*"):  # a write interrupted by a kill
+        if self.readonly:
+            for i in sorted(self.completed()):
+                self.read_chunk(i)
+            return
+        for stray in self.chunk_dir.glob(".*.tmp-*"):  # a write interrupted by a kill (we hold the lock)
             stray.unlink(missing_ok=True)
+        self._verify_all()
+
+    def close(self) -> None:
+        """Release the folder's lock (idempotent; also at garbage collection)."""
+        if self._lock is not None:
+            self._finalizer()
+            self._lock = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
 
     @property
     def manifest_path(self) -> Path:
@@ -202,19 +309,30 @@ class ResultStore:
         if self.manifest_path.exists():
             try:
                 manifest = json.loads(self.manifest_path.read_text(encoding="utf-8"))
-            except (OSError, json.JSONDecodeError) as exc:
+                if not isinstance(manifest, dict):
+                    raise ValueError("not a JSON object")
+            except (OSError, ValueError) as exc:
                 raise StoreError(f"{self.manifest_path}: cannot be read ({exc})") from exc
             if manifest.get("config_hash") != self.config_hash:
                 raise StoreError(
                     f"{self.folder} holds campaign {manifest.get('name')!r} with config hash "
                     f"{str(manifest.get('config_hash'))[:12]}; this study hashes to {self.config_hash[:12]}: "
                     "choose another output folder (or delete that one)")
-            earlier = {x.get("code_version") for x in manifest.get("sessions", [])}
+            sessions = manifest.get("sessions", [])
+            earlier = {x.get("code_version") for x in sessions if isinstance(x, dict)} \
+                if isinstance(sessions, list) else set()
             #: Code versions of earlier sessions that differ from this one (resuming across a
             #: code change: the chunks record which version wrote them).
-            self.other_code_versions = sorted(v for v in earlier if v and v != session["code_version"])
+            self.other_code_versions = sorted(str(v) for v in earlier if v and v != session["code_version"])
+            if self.readonly:
+                self.manifest = manifest
+                return
             manifest.setdefault("sessions", []).append(session)
         else:
+            stored = self._chunk_files()
+            if stored:
+                raise StoreError(f"{self.folder} holds {len(stored)} chunk file(s) but no manifest.json, so which "
+                                 "campaign they belong to is unknown: restore the manifest, or move chunks/ away")
             manifest = {"schema": _SCHEMA, "name": self.name, "config_hash": self.config_hash,
                         "config": self.config, "seeds": dict(seeds or {}), "n_chunks": self.n_chunks,
                         "sessions": [session]}
@@ -224,18 +342,42 @@ class ResultStore:
     def _chunk_path(self, chunk: int) -> Path:
         return self.chunk_dir / f"{_CHUNK_PREFIX}{chunk:06d}.json"
 
+    def _chunk_files(self) -> dict[int, Path]:
+        out = {}
+        if self.chunk_dir.is_dir():
+            for p in self.chunk_dir.glob(f"{_CHUNK_PREFIX}*.json"):
+                try:
+                    out[int(p.stem[len(_CHUNK_PREFIX):])] = p
+                except ValueError:
+                    continue
+        return out
+
     def completed(self) -> set[int]:
-        """Indices of the chunks whose file exists."""
-        done = set()
-        for p in self.chunk_dir.glob(f"{_CHUNK_PREFIX}*.json"):
+        """Indices of the chunks whose file exists (verified at start-up)."""
+        return set(self._chunk_files())
+
+    def _verify_all(self) -> None:
+        """Quarantine every chunk file that fails :meth:`read_chunk` (start-up of a writing store)."""
+        for chunk, path in sorted(self._chunk_files().items()):
             try:
-                done.add(int(p.stem[len(_CHUNK_PREFIX):]))
-            except ValueError:
-                continue
-        return done
+                if not 0 <= chunk < self.n_chunks:
+                    raise StoreError(f"{path}: chunk {chunk} is outside the plan [0, {self.n_chunks})")
+                self.read_chunk(chunk)
+            except StoreError as exc:
+                qdir = self.folder / "quarantine"
+                qdir.mkdir(exist_ok=True)
+                dest = qdir / f"{path.name}.{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{os.getpid()}"
+                os.replace(path, dest)
+                self.quarantined.append((chunk, str(exc).split(": ", 1)[-1], dest))
+        if self.quarantined:
+            _fsync_dir(self.chunk_dir)
+
+    def _check_writable(self):
+        if self.readonly:
+            raise StoreError(f"{self.folder} was opened read-only")
 
     def write_chunk(self, chunk: int, rows: list[dict], *, info: dict | None = None) -> None:
-        """Atomically write the rows of a completed chunk.
+        """Atomically write the rows of a completed chunk, with their digest.
 
         Parameters
         ----------
@@ -246,23 +388,38 @@ class ResultStore:
         info : dict, optional
             Non-result facts (wall time, worker); kept apart from the rows.
         """
+        self._check_writable()
         if not 0 <= chunk < self.n_chunks:
             raise StoreError(f"chunk {chunk} is outside the plan [0, {self.n_chunks})")
         doc = {"schema": _SCHEMA, "chunk": int(chunk), "config_hash": self.config_hash,
                "code_version": self.provenance["code_version"], "info": dict(info or {}),
-               "rows": rows}
+               "digest": chunk_digest(self.config_hash, chunk, rows), "rows": rows}
         atomic_write_text(self._chunk_path(chunk), json.dumps(doc, allow_nan=True))
 
     def read_chunk(self, chunk: int) -> list[dict]:
-        """The rows of one chunk file."""
+        """The rows of one chunk file, verified.
+
+        Raises
+        ------
+        StoreError
+            The file is unreadable or truncated, belongs to another campaign or chunk, or
+            its rows do not match their digest (edited).
+        """
         path = self._chunk_path(chunk)
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # ValueError: bad JSON or bad UTF-8 (a truncated file)
             raise StoreError(f"{path}: cannot be read ({exc})") from exc
+        if not isinstance(doc, dict) or not isinstance(doc.get("rows"), list):
+            raise StoreError(f"{path}: is not a chunk file")
         if doc.get("config_hash") != self.config_hash or doc.get("chunk") != chunk:
             raise StoreError(f"{path}: belongs to config {str(doc.get('config_hash'))[:12]} chunk "
                              f"{doc.get('chunk')}, not to this campaign's chunk {chunk}")
+        if doc.get("digest") != chunk_digest(self.config_hash, chunk, doc["rows"]):
+            raise StoreError(f"{path}: its rows do not match their digest (edited, or written by an older "
+                             "version without one)")
+        if not all(isinstance(r, dict) and isinstance(r.get("run"), int) for r in doc["rows"]):
+            raise StoreError(f"{path}: holds a row without a run index")
         return doc["rows"]
 
     def rows(self) -> list[dict]:
@@ -320,12 +477,14 @@ class ResultStore:
                 f"# code_version: {self.provenance['code_version']}",
                 "# packages: " + ", ".join(f"{k} {v}" for k, v in self.provenance["packages"].items())]
         head += [f"# {k}: {v}" for k, v in (notes or {}).items()]
+        self._check_writable()
         path = self.folder / filename
         atomic_write_text(path, "\n".join(head) + "\n" + df.to_csv(index=False))
         return path
 
     def write_provenance(self) -> Path:
         """``folder/provenance.json``: :func:`provenance` of this session."""
+        self._check_writable()
         path = self.folder / "provenance.json"
         atomic_write_text(path, json.dumps({"name": self.name, **self.provenance}, indent=1, sort_keys=True))
         return path

@@ -37,7 +37,8 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     [executor]
     kind = "local"                   # serial | local | dask
     workers = 2                      # processes / Dask workers (default: the cores)
-    address = "tcp://host:8786"      # Dask scheduler (optional; implies kind = "dask")
+    address = "tcp://host:8786"      # Dask scheduler (optional; implies kind = "dask"; used
+                                     # only with `crane study --trust-address`, see below)
 
     [statistics]
     baseline = "pid"                 # controller label every other one is compared with
@@ -46,6 +47,14 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     method = "BCa"                   # BCa | percentile | basic
     seed = 0
     claims = "paper"                 # "paper", "none", or a list of claim tables
+
+A Dask scheduler is trusted code: whatever it returns is unpickled in this process, so a
+scheduler run by someone else can run anything as you. A study file (which may come from
+anyone) may therefore name an executor kind, but its ``address`` is used only when the
+person running the command confirms it (``crane study --trust-address``) or gives the
+address on the command line (``--address``); otherwise the study is refused before
+anything runs. Real clusters should use TLS (``--tls-ca-file``, ``--tls-cert``,
+``--tls-key``, or Dask's own ``distributed.comm.tls`` configuration).
 
 The campaign itself (what is simulated) is hashed for provenance and resume; the executor,
 the output folder and the statistics are not part of that hash, so the same study resumes
@@ -65,7 +74,7 @@ from ocp_crane import CraneParams
 
 from .campaign import (DEFAULT_METRICS, DESIGN_MODES, INTEGRATORS, UNCERTAIN_PARAMETERS, Campaign, ControllerSpec,
                        ParameterRange, build_gains, check_metrics)
-from .executors import EXECUTOR_KINDS
+from .executors import EXECUTOR_KINDS, MAX_WORKERS
 from .statistics import BOOTSTRAP_METHODS, PAPER_CLAIMS, Claim
 
 __all__ = ["Study", "StudyFileError", "load_study", "parse_study", "ExecutorSettings",
@@ -362,8 +371,8 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
     kind = ex.get("kind", "dask" if ex.get("address") else "local")
     if kind not in EXECUTOR_KINDS:
         ck.value("[executor]", "kind", kind, f"must be one of {', '.join(EXECUTOR_KINDS)}")
-    if "workers" in ex and ex["workers"] < 1:
-        ck.value("[executor]", "workers", ex["workers"], "must be an integer >= 1")
+    if "workers" in ex and not 1 <= ex["workers"] <= MAX_WORKERS:
+        ck.value("[executor]", "workers", ex["workers"], f"must be an integer in [1, {MAX_WORKERS}]")
     if ex.get("address") and kind != "dask":
         ck.value("[executor]", "address", ex["address"], f"needs kind = \"dask\" (kind is {kind!r})")
     executor = ExecutorSettings(kind=kind, workers=ex.get("workers"), address=ex.get("address") or None)

@@ -132,3 +132,95 @@ def test_sigkill_mid_campaign_then_resume_equals_uninterrupted_run(tmp_path):
     assert rows_equal(resumed_rows, fresh_rows)
     # a third start does nothing
     assert run_campaign(c, store, SerialExecutor())["chunks_run"] == 0
+
+
+# -- verification: damaged chunks are quarantined and run again -----------------------
+
+def _edit_value(path):
+    doc = json.loads(path.read_text())
+    doc["rows"][0]["mse"] = doc["rows"][0]["mse"] * 0.5  # still valid JSON, plausible number
+    path.write_text(json.dumps(doc))
+
+
+def _delete_row(path):
+    doc = json.loads(path.read_text())
+    del doc["rows"][1]
+    path.write_text(json.dumps(doc))
+
+
+def _truncate(path):
+    path.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+
+
+def _foreign(path):
+    doc = json.loads(path.read_text())
+    doc["chunk"] = 0  # chunk 0's rows are not this chunk's
+    path.write_text(json.dumps(doc))
+
+
+def test_damaged_chunks_are_quarantined_at_start_up_and_rerun_bit_equal(tmp_path):
+    c = _campaign()
+    n_chunks = len(c.chunks())
+    with ResultStore(tmp_path / "a", config=c.resolved_config(), n_chunks=n_chunks, name=c.name) as store:
+        run_campaign(c, store, SerialExecutor())
+        reference = store.rows()
+    damage = {1: _edit_value, 2: _delete_row, 3: _truncate, 4: _foreign}
+    for i, fn in damage.items():
+        fn(tmp_path / "a" / "chunks" / f"chunk-{i:06d}.json")
+    with ResultStore(tmp_path / "a", config=c.resolved_config(), n_chunks=n_chunks, name=c.name) as store:
+        assert sorted(q[0] for q in store.quarantined) == sorted(damage)
+        reasons = {q[0]: q[1] for q in store.quarantined}
+        assert "digest" in reasons[1] and "digest" in reasons[2]
+        assert "cannot be read" in reasons[3] and "chunk 0" in reasons[4]
+        assert all(q[2].exists() and q[2].parent.name == "quarantine" for q in store.quarantined)
+        assert store.completed() == set(range(n_chunks)) - set(damage)
+        summary = run_campaign(c, store, SerialExecutor())
+        assert summary["chunks_run"] == len(damage)
+        assert rows_equal(store.rows(), reference)
+
+
+def test_missing_manifest_with_chunks_is_refused(tmp_path):
+    store = ResultStore(tmp_path, config=CONFIG, n_chunks=2, name="s")
+    store.write_chunk(0, [{"run": 0}])
+    store.close()
+    (tmp_path / "manifest.json").unlink()
+    with pytest.raises(StoreError, match=r"1 chunk file\(s\) but no manifest.json"):
+        ResultStore(tmp_path, config={**CONFIG, "draws": 9}, n_chunks=2, name="other")
+
+
+def test_readonly_open_writes_nothing_and_refuses_writes(tmp_path):
+    with ResultStore(tmp_path, config=CONFIG, n_chunks=2, name="s") as store:
+        store.write_chunk(0, [{"run": 0, "x": 1.5}])
+    before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in tmp_path.rglob("*") if p.is_file()}
+    ro = ResultStore(tmp_path, config=CONFIG, n_chunks=2, name="s", readonly=True)
+    assert ro.rows() == [{"run": 0, "x": 1.5}]
+    with pytest.raises(StoreError, match="read-only"):
+        ro.write_chunk(1, [{"run": 1}])
+    after = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in tmp_path.rglob("*") if p.is_file()}
+    assert after == before
+
+
+def test_second_writer_is_refused_with_a_clear_message(tmp_path):
+    from filelock import FileLock
+
+    ResultStore(tmp_path, config=CONFIG, n_chunks=2, name="s").close()
+    other = FileLock(str(tmp_path / ".lock"), timeout=0)  # another open file: as another process
+    other.acquire()
+    try:
+        with pytest.raises(StoreError, match=r"in use by another process .*another output folder"):
+            ResultStore(tmp_path, config=CONFIG, n_chunks=2, name="s")
+    finally:
+        other.release()
+    ResultStore(tmp_path, config=CONFIG, n_chunks=2, name="s").close()  # free again
+
+
+def test_failed_write_leaves_no_temporary_file(tmp_path, monkeypatch):
+    from studies import store as store_mod
+
+    def boom(*a):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(store_mod.os, "fsync", boom)
+    with pytest.raises(OSError, match="No space"):
+        store_mod.atomic_write_text(tmp_path / "runs.csv", "x" * 1000)
+    assert list(tmp_path.iterdir()) == []

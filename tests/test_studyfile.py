@@ -73,7 +73,7 @@ BAD = [
     ('label = "pid2"', 'label = "pid"', ["label = \"pid\"", "unique"]),
     ('label = "pid2"', 'label = "pid2"\noptions = { speed = 2 }', ["'pid2' options", "speed"]),
     ('kind = "serial"', 'kind = "cluster"', ["[executor]", 'kind = "cluster"', "serial, local, dask"]),
-    ('kind = "serial"', 'kind = "serial"\nworkers = 0', ["[executor]", "workers = 0", ">= 1"]),
+    ('kind = "serial"', 'kind = "serial"\nworkers = 0', ["[executor]", "workers = 0", "[1, 256]"]),
     ('baseline = "pid"\nresamples', 'baseline = "lqr"\nresamples', ["[statistics]", 'baseline = "lqr"', "pid, pid2"]),
     ("resamples = 200", "resamples = 5", ["resamples = 5", ">= 100"]),
     ('metric = "mse", controller', 'metric = "tip_rms", controller', ["claims", 'metric = "tip_rms"']),
@@ -167,3 +167,90 @@ def test_a_dead_worker_is_one_line_and_keeps_the_stored_chunks(tmp_path, capsys,
     monkeypatch.undo()
     assert main(["study", str(tmp_path / "good.toml"), "--quiet", "--no-figures"]) == 0
     assert "resuming: 1 of 2 chunks already stored" in capsys.readouterr().out
+
+
+def test_dask_address_in_a_study_file_is_not_used_without_confirmation(tmp_path, capsys):
+    import socket
+
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        server.settimeout(0.3)
+        port = server.getsockname()[1]
+        text = GOOD.replace('kind = "serial"', f'kind = "dask"\naddress = "tcp://127.0.0.1:{port}"')
+        (tmp_path / "remote.toml").write_text(text)
+        assert main(["study", str(tmp_path / "remote.toml"), "--quiet", "--no-figures"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "--trust-address" in err and f"127.0.0.1:{port}" in err
+        with pytest.raises(socket.timeout):
+            server.accept()  # nobody connected
+        assert not (tmp_path / "out").exists()
+        assert main(["study", str(tmp_path / "remote.toml"), "--check"]) == 0  # validating is fine
+
+
+_LONG = GOOD.replace("draws = 2", "draws = 200").replace("duration = 2.0", "duration = 20.0") \
+    .replace('kind = "serial"', 'kind = "local"\nworkers = 2')
+
+
+def _descendants(pid: int) -> set[int]:
+    parents = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parents[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parents.items() if pp == p]
+        out.update(kids)
+        todo.extend(kids)
+    return out
+
+
+def _alive(pids) -> set[int]:
+    alive = set()
+    for p in pids:
+        try:
+            state = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            alive.add(p)
+    return alive
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
+def test_killed_study_leaves_no_process_behind(tmp_path, sig):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    (tmp_path / "long.toml").write_text(_LONG)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent.parent))
+    proc = subprocess.Popen([sys.executable, "-m", "studies.cli", "study", str(tmp_path / "long.toml"),
+                             "--no-figures"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    try:
+        line = b""
+        deadline = time.monotonic() + 90
+        while b"stored" not in line and time.monotonic() < deadline and proc.poll() is None:
+            line = proc.stderr.readline()  # workers are running once a chunk is stored
+        kids = _descendants(proc.pid)
+        assert len(kids) >= 2, "the workers must be running when the study is killed"
+        os.kill(proc.pid, getattr(signal, sig))
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    if sig == "SIGTERM":
+        assert proc.returncode == 130, proc.stderr.read().decode()[-500:]
+        assert b"run the same command again to resume" in proc.stderr.read()
+    deadline = time.monotonic() + 5
+    while _alive(kids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(kids), f"orphans after {sig}: {_alive(kids)}"
