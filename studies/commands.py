@@ -35,14 +35,14 @@ def _scenario_name(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _int_at_least(lo: int):
+def _int_in(lo: int, hi: int):
     def parse(text: str) -> int:
         try:
-            v = int(text)
+            v = int(text) if len(text) <= 20 else None  # int() of a huge string is slow
         except ValueError:
             v = None
-        if v is None or v < lo:
-            raise argparse.ArgumentTypeError(f"{text!r} is not allowed: must be an integer >= {lo}")
+        if v is None or not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{text[:30]!r} is not allowed: must be an integer in [{lo}, {hi}]")
         return v
     return parse
 
@@ -69,7 +69,7 @@ def _scenarios_help() -> str:
 
 def add_commands(sub) -> None:
     """Register ``compare``, ``simulate`` and ``audit`` on the ``crane`` subparsers."""
-    from .scenarios import PAPER_CONDITIONS
+    from .scenarios import MAX_SEED_INDEX, MAX_SEEDS, PAPER_CONDITIONS
 
     fmt = argparse.RawDescriptionHelpFormatter
     p = sub.add_parser(
@@ -101,7 +101,7 @@ def add_commands(sub) -> None:
                    help="controller name (pid, lqr, hsmc, nnsmc, proposed, nmpc: those available)")
     p.add_argument("--scenario", required=True, type=_scenario_name, metavar="NAME",
                    help="scenario, e.g. low or low-v1. Known: " + _scenarios_help())
-    p.add_argument("--seed-index", type=_int_at_least(0), default=0, metavar="I",
+    p.add_argument("--seed-index", type=_int_in(0, MAX_SEED_INDEX), default=0, metavar="I",
                    help="which of the scenario's run seeds to use (default 0)")
     p.add_argument("--entry", choices=("trolley", "distributed"), default=None,
                    help="where the disturbance enters (default: the scenario's, the trolley)")
@@ -123,7 +123,7 @@ def add_commands(sub) -> None:
     p.add_argument("--scenario", type=_scenario_name, default="none-v1", metavar="NAME",
                    help="scenario of the measured values (default none-v1: step to 1.2 m, no "
                         "disturbance, 20 s; the paper names none)")
-    p.add_argument("--seeds", type=_int_at_least(1), default=1, metavar="N",
+    p.add_argument("--seeds", type=_int_in(1, MAX_SEEDS), default=1, metavar="N",
                    help="seeds per controller, averaged (default 1)")
     p.add_argument("--value-rtol", type=_float_above(0.0, strict=True), default=0.25, metavar="R",
                    help="a table cell is reproduced within this relative tolerance (default 0.25)")
@@ -142,7 +142,9 @@ def _add_model_option(p):
 
 
 def _add_common(p):
-    p.add_argument("--seeds", type=_int_at_least(1), default=1, metavar="N",
+    from .scenarios import MAX_SEEDS
+
+    p.add_argument("--seeds", type=_int_in(1, MAX_SEEDS), default=1, metavar="N",
                    help="seeds per (controller, scenario), averaged in the table (default 1)")
     p.add_argument("--entry", choices=("trolley", "distributed"), default=None,
                    help="where the disturbance enters (default: the trolley)")
@@ -210,7 +212,7 @@ def _cmd_simulate(args) -> int:
     from .tables import format_value
 
     sc = _scenarios([args.scenario], args.entry, args.model)[0]
-    study = run_study([args.controller], [sc], n_seeds=args.seed_index + 1, progress=False)
+    study = run_study([args.controller], [sc], seed_indices=[args.seed_index], progress=False)  # that run alone
     run = study.select(seed_index=args.seed_index)
     row = study.runs[study.runs["seed_index"] == args.seed_index].iloc[0]
     values = {m: float(row[m]) for m in METRICS}

@@ -33,7 +33,7 @@ from ocp_crane import SimulationDiverged
 
 from .metrics import METRICS, evaluate
 from .result import Result
-from .scenarios import Scenario, get_scenario, plant_for, structural_key
+from .scenarios import MAX_SEEDS, Scenario, get_scenario, plant_for, structural_key
 from .simulation import closed_loop
 
 __all__ = ["ControllerSpec", "controller_spec", "available_controllers", "run_study", "StudyResult",
@@ -237,19 +237,20 @@ def _scenario_meta(sc: Scenario) -> dict:
             "disturbance": sc.disturbance.name, "entry": sc.disturbance.entry}
 
 
-def _simulate(spec: ControllerSpec, scs: list[Scenario], n_seeds: int, throw: bool) -> list[Result]:
-    """One batched closed loop for scenarios of one group."""
+def _simulate(spec: ControllerSpec, scs: list[Scenario], indices: list, throw: bool) -> list[Result]:
+    """One batched closed loop for scenarios of one group, runs ``indices`` of each."""
     first = scs[0]
     plant = plant_for(first.plant, first.dt)
+    n_seeds = len(indices)
     seeds, refs, forcing, x0, params, tags = [], [], [], [], [], []
     for sc in scs:
-        s = sc.run_seeds(n_seeds)
+        s = sc.run_seeds(indices=indices)
         seeds += s
         refs.append(np.broadcast_to(sc.reference_array()[:, None, :], (sc.n_periods + 1, n_seeds, 3)))
         forcing.append(sc.forcing(s, plant.n_sines))
         x0.append(np.broadcast_to(plant.model.rest_state(sc.x0), (n_seeds, plant.model.nx)))
         params += [sc.plant] * n_seeds
-        tags += [(sc, i) for i in range(n_seeds)]
+        tags += [(sc, i) for i in indices]
     controller = spec.factory(first)
     results = closed_loop(plant, controller, reference=np.concatenate(refs, axis=1),
                           forcing=np.concatenate(forcing, axis=1), x0=np.concatenate(x0, axis=0),
@@ -270,7 +271,8 @@ def _failed_row(spec, sc, i, seed, message):
 
 
 def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, throw: bool = False,
-              progress: bool | None = None, controller_options: dict | None = None) -> StudyResult:
+              progress: bool | None = None, controller_options: dict | None = None,
+              seed_indices: Sequence[int] | None = None) -> StudyResult:
     """Run every controller on every scenario for ``n_seeds`` seeds.
 
     Parameters
@@ -288,6 +290,9 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
         Show a tqdm progress bar (on stderr); default: when the study has 50 runs or more.
     controller_options : dict, optional
         ``{name: {option: value}}`` passed to :func:`controllers.make_controller`.
+    seed_indices : sequence of int, optional
+        Run only these run indices (seeds ``scenario.run_seeds(indices=...)``) instead of
+        ``0..n_seeds-1``: ``[i]`` simulates run ``i`` alone.
 
     Returns
     -------
@@ -301,8 +306,9 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     import pandas as pd
     from tqdm.auto import tqdm
 
-    if isinstance(n_seeds, bool) or not isinstance(n_seeds, (int, np.integer)) or n_seeds < 1:
-        raise ValueError(f"n_seeds = {n_seeds!r} is not allowed: must be an integer >= 1")
+    if seed_indices is None and (isinstance(n_seeds, bool) or not isinstance(n_seeds, (int, np.integer))
+                                 or not 1 <= n_seeds <= MAX_SEEDS):
+        raise ValueError(f"n_seeds = {n_seeds!r} is not allowed: must be an integer in [1, {MAX_SEEDS}]")
     options = controller_options or {}
     specs = [controller_spec(c, **options.get(c, {})) if isinstance(c, str) else controller_spec(c)
              for c in controllers]
@@ -312,6 +318,13 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
             raise ValueError(f"scenario {s!r} is not allowed: give a Scenario or a scenario name")
     if not specs or not scs:
         raise ValueError("a study needs at least one controller and one scenario")
+    indices = list(range(n_seeds)) if seed_indices is None else list(seed_indices)
+    if seed_indices is not None:
+        scs[0].run_seeds(indices=indices)  # checks their count and range (ValueError)
+        if len(set(indices)) != len(indices):
+            raise ValueError(f"seed_indices = {indices[:5]!r} is not allowed: must be distinct")
+        indices = [int(i) for i in indices]
+    n_seeds = len(indices)
     groups: dict = {}
     for sc in scs:
         groups.setdefault(_group_key(sc), []).append(sc)
@@ -322,7 +335,7 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     for spec in specs:
         for members in groups.values():
             bar.set_postfix_str(f"{spec.name} on {', '.join(s.name for s in members)}", refresh=False)
-            for batch in _batches(spec, members, n_seeds, throw):
+            for batch in _batches(spec, members, indices, throw):
                 for sc, i, seed, item in batch:
                     by_run[(spec.name, sc.name, i)] = (seed, item)
             bar.update(len(members) * n_seeds)
@@ -331,7 +344,7 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     rows, results = [], []
     for spec in specs:
         for sc in scs:
-            for i, seed in enumerate(sc.run_seeds(n_seeds)):
+            for i, seed in zip(indices, sc.run_seeds(indices=indices)):
                 _, item = by_run[(spec.name, sc.name, i)]
                 if isinstance(item, Result):
                     row = {"controller": spec.name, "scenario": sc.name, "seed_index": i, "seed": seed,
@@ -347,7 +360,7 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
         "controllers": [s.name for s in specs],
         "scenarios": {sc.name: sc.to_dict() for sc in scs},
         "n_seeds": int(n_seeds),
-        "seeds": {sc.name: sc.run_seeds(n_seeds) for sc in scs},
+        "seeds": {sc.name: sc.run_seeds(indices=indices) for sc in scs},
         "metrics": {m.name: {"unit": m.unit, "label": m.label, "doc": (m.function.__doc__ or "").strip()}
                     for m in METRICS.values()},
         "versions": package_versions(),
@@ -355,20 +368,20 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     return StudyResult(runs=runs, results=results, manifest=manifest)
 
 
-def _batches(spec, members, n_seeds, throw):
+def _batches(spec, members, indices, throw):
     """Yield lists of ``(scenario, seed_index, seed, Result or failure message)``."""
     try:
-        results = _simulate(spec, members, n_seeds, throw)
+        results = _simulate(spec, members, indices, throw)
     except (ControllerError, SimulationDiverged, ValueError) as exc:
         if throw:
             raise
         if len(members) > 1:  # find which scenario fails: run them one at a time
             for sc in members:
-                yield from _batches(spec, [sc], n_seeds, throw)
+                yield from _batches(spec, [sc], indices, throw)
             return
         sc = members[0]
         msg = f"failed: {type(exc).__name__}: {exc}"
-        yield [(sc, i, seed, msg) for i, seed in enumerate(sc.run_seeds(n_seeds))]
+        yield [(sc, i, seed, msg) for i, seed in zip(indices, sc.run_seeds(indices=indices))]
         return
     by_name = {sc.name: sc for sc in members}
     yield [(by_name[r.scenario], r.meta["seed_index"], r.seed, r) for r in results]

@@ -38,7 +38,15 @@ from .disturbances import DISTURBANCES, ENTRIES, Disturbance
 from .references import Quintic, Reference, Step, TargetSwitching
 
 __all__ = ["Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "scenario_names",
-           "plant_for", "structural_key"]
+           "plant_for", "structural_key", "MAX_PERIODS", "MAX_SEEDS", "MAX_SEED_INDEX"]
+
+#: Most controller periods in one run (``duration / dt``): 100,000 is 10,000 s at 10 Hz; a run
+#: keeps its whole time series (~0.1 kB per period and run), so longer runs do not fit.
+MAX_PERIODS = 100_000
+#: Most seeds (runs) per (controller, scenario) of a study.
+MAX_SEEDS = 10_000
+#: Largest run index a seed is derived from.
+MAX_SEED_INDEX = 2**32 - 1
 
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_+.-]*-v[0-9]+$")
 #: Fields of :class:`~ocp_crane.CraneParams` that change the compiled plant's structure.
@@ -64,7 +72,7 @@ class Scenario:
     disturbance : Disturbance
         The external force and where it enters.
     duration : float
-        Run length [s], a whole number of periods ``dt``.
+        Run length [s], a whole number of periods ``dt``, at most :data:`MAX_PERIODS` periods.
     dt : float
         Controller period [s], > 0 (paper: 0.1).
     seed : int
@@ -121,6 +129,9 @@ class Scenario:
                 _fail(f, v, "must be finite and > 0")
             object.__setattr__(self, f, float(v))
         n = self.duration / self.dt
+        if n > MAX_PERIODS:
+            _fail("duration", self.duration, f"must be at most {MAX_PERIODS} periods dt = {self.dt} "
+                                             f"({MAX_PERIODS * self.dt:g} s)")
         if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
             _fail("duration", self.duration, f"must be a whole number (>= 1) of periods dt = {self.dt}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -173,17 +184,29 @@ class Scenario:
         """``[x_d, x_d', x_d'']`` at the samples, shape (K+1, 3)."""
         return self.reference.sample(self.time)
 
-    def run_seeds(self, n: int) -> list[int]:
-        """Seeds of runs ``0..n-1``: fixed by ``seed``, independent of the controller.
+    def run_seeds(self, n: int | None = None, *, indices=None) -> list[int]:
+        """Seeds of runs ``0..n-1`` (or of the runs ``indices``): fixed by ``seed``, independent
+        of the controller.
 
         Returns
         -------
         list of int
-            ``SeedSequence([seed, i]).generate_state(1)[0]`` for ``i < n`` (32-bit ints).
+            ``SeedSequence([seed, i]).generate_state(1)[0]`` for ``i < n`` or ``i`` in
+            ``indices`` (32-bit ints).
         """
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"n = {n!r} is not allowed: the number of seeds must be an integer >= 1")
-        return [int(np.random.SeedSequence([self.seed, i]).generate_state(1)[0]) for i in range(n)]
+        if indices is None:
+            if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_SEEDS:
+                raise ValueError(f"n = {n!r} is not allowed: the number of seeds must be an integer in "
+                                 f"[1, {MAX_SEEDS}]")
+            indices = range(n)
+        else:
+            indices = list(indices)
+            if not indices or len(indices) > MAX_SEEDS or not all(
+                    not isinstance(i, bool) and isinstance(i, (int, np.integer)) and 0 <= i <= MAX_SEED_INDEX
+                    for i in indices):
+                raise ValueError(f"indices = {indices[:5]!r} is not allowed: must be 1 to {MAX_SEEDS} integers "
+                                 f"in [0, {MAX_SEED_INDEX}]")
+        return [int(np.random.SeedSequence([self.seed, int(i)]).generate_state(1)[0]) for i in indices]
 
     def forcing(self, seeds, n_sines: int = 3) -> np.ndarray:
         """Forcing coefficients of the runs with ``seeds``, shape (K, B, n_forcing)."""

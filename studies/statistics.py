@@ -31,17 +31,23 @@ from scipy import stats
 
 __all__ = ["PairedComparison", "paired_comparison", "bootstrap_ci", "wilcoxon_pvalue",
            "compare_controllers", "Claim", "ClaimResult", "PAPER_CLAIMS", "evaluate_claims",
-           "BOOTSTRAP_METHODS"]
+           "BOOTSTRAP_METHODS", "MAX_RESAMPLES"]
 
 #: Bootstrap interval methods accepted here (``scipy.stats.bootstrap`` names).
 BOOTSTRAP_METHODS = ("BCa", "percentile", "basic")
+#: Most bootstrap resamples (the interval's Monte Carlo error is far below its width long before).
+MAX_RESAMPLES = 100_000
+#: Array elements one vectorized bootstrap call may hold (resamples x pairs): 2e6 floats are
+#: 16 MB, so the memory stays bounded whatever the number of pairs (10,000 pairs once took 4.9 GB).
+_BATCH_ELEMENTS = 2_000_000
 
 
 def _check_settings(confidence, n_resamples, method):
     if not (isinstance(confidence, (int, float)) and 0 < confidence < 1):
         raise ValueError(f"confidence = {confidence!r} is not allowed: must be in (0, 1)")
-    if isinstance(n_resamples, bool) or not isinstance(n_resamples, (int, np.integer)) or n_resamples < 100:
-        raise ValueError(f"n_resamples = {n_resamples!r} is not allowed: must be an integer >= 100")
+    if isinstance(n_resamples, bool) or not isinstance(n_resamples, (int, np.integer)) \
+            or not 100 <= n_resamples <= MAX_RESAMPLES:
+        raise ValueError(f"n_resamples = {n_resamples!r} is not allowed: must be an integer in [100, {MAX_RESAMPLES}]")
     if method not in BOOTSTRAP_METHODS:
         raise ValueError(f"method = {method!r} is not allowed: must be one of {BOOTSTRAP_METHODS}")
 
@@ -67,7 +73,8 @@ def bootstrap_ci(samples, statistic, *, confidence: float = 0.95, n_resamples: i
     confidence : float
         Confidence level in (0, 1).
     n_resamples : int
-        Bootstrap resamples, >= 100.
+        Bootstrap resamples, in [100, :data:`MAX_RESAMPLES`]. They are drawn in batches of
+        at most ``2e6 / n`` so that the memory is bounded (about 16 MB per array).
     method : {"BCa", "percentile", "basic"}
         Interval method of :func:`scipy.stats.bootstrap`.
     seed : int
@@ -97,8 +104,10 @@ def bootstrap_ci(samples, statistic, *, confidence: float = 0.95, n_resamples: i
         # BCa warns (and returns NaN) when the resampled statistic is degenerate.
         warnings.simplefilter("ignore", stats.DegenerateDataWarning)
         warnings.simplefilter("ignore", RuntimeWarning)
+        # batch: the same resamples (the generator is consumed in order), in bounded memory;
+        # it also bounds BCa's jackknife (n x (n - 1) otherwise)
         kw = dict(n_resamples=int(n_resamples), paired=True, vectorized=True, confidence_level=confidence,
-                  method=method)
+                  method=method, batch=max(1, _BATCH_ELEMENTS // n))
         try:
             res = stats.bootstrap(tuple(samples), statistic, rng=np.random.default_rng(seed), **kw)
         except TypeError:  # scipy < 1.15 calls it ``random_state``

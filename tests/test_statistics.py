@@ -137,3 +137,31 @@ def test_table_with_no_finite_pairs_gives_a_nan_row_not_an_error():
     assert (row["n"], row["n_dropped"]) == (0, 6) and np.isnan(row["ratio"])
     claims = evaluate_claims(t, PAPER_CLAIMS, n_resamples=200)
     assert claims.iloc[0]["verdict"] == "inconclusive"
+
+
+def test_bootstrap_memory_is_bounded_and_batching_keeps_the_bits():
+    """10,000 pairs once peaked at 4.9 GB (resamples x pairs at once); batched it stays small."""
+    import tracemalloc
+
+    from scipy import stats as sps
+
+    from studies import statistics as st
+
+    rng = np.random.default_rng(3)
+    a = rng.lognormal(size=4000)
+    b = a * rng.lognormal(0.1, 0.2, size=4000)
+    tracemalloc.start()
+    low, high = st.bootstrap_ci((a, b), st._mean_difference, n_resamples=2000, method="percentile", seed=4)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 128e6, f"peak {peak / 1e6:.0f} MB"  # measured: 64 MB batched, 256 MB unbatched
+    ref = sps.bootstrap((a, b), st._mean_difference, n_resamples=2000, paired=True, vectorized=True,
+                        method="percentile", rng=np.random.default_rng(4))
+    assert (low, high) == (ref.confidence_interval.low, ref.confidence_interval.high)
+
+
+def test_resamples_are_bounded():
+    from studies import statistics as st
+
+    with pytest.raises(ValueError, match=r"n_resamples = 10000000 is not allowed: .*\[100, 100000\]"):
+        st.bootstrap_ci(([1.0, 2.0], [2.0, 1.0]), st._mean_difference, n_resamples=10_000_000)
