@@ -7,7 +7,9 @@ from dataclasses import fields
 
 import numpy as np
 
-__all__ = ["check_gains", "hard_sat", "AccelerationEstimate", "design_params_or_default"]
+from ocp_crane import _checks
+
+__all__ = ["check_gains", "finite_tuple", "hard_sat", "AccelerationEstimate", "design_params_or_default"]
 
 
 def check_gains(obj, *, positive=(), non_negative=(), finite=(), choices=None) -> None:
@@ -18,9 +20,12 @@ def check_gains(obj, *, positive=(), non_negative=(), finite=(), choices=None) -
     obj : dataclass instance
         The gains object being constructed.
     positive, non_negative, finite : iterable of str
-        Field names that must be finite and ``> 0``, finite and ``>= 0``, or just finite.
+        Field names that must be finite and ``> 0``, finite and ``>= 0``, or just finite;
+        every one at most :data:`ocp_crane._checks.MAX_MAGNITUDE` (1e12) in magnitude.
+        Python and numpy numbers are accepted (numpy ones are stored as ``float``).
     choices : dict of str to tuple, optional
-        Field names whose value must be one of the given tuple.
+        Field names whose value must be one of the given tuple; ``(True, False)`` means a
+        boolean (a string such as ``"no"`` or the number 1 is refused).
 
     Raises
     ------
@@ -28,18 +33,18 @@ def check_gains(obj, *, positive=(), non_negative=(), finite=(), choices=None) -
         Naming the class, the field, the value and the allowed range.
     """
     cls = type(obj).__name__
-    for group, test, what in ((positive, lambda v: v > 0, "finite and > 0"),
-                              (non_negative, lambda v: v >= 0, "finite and >= 0"),
-                              (finite, lambda v: True, "finite")):
+    for group, lo, strict in ((positive, 0.0, True), (non_negative, 0.0, False), (finite, None, False)):
         for name in group:
             value = getattr(obj, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-                    or not math.isfinite(value) or not test(value):
-                raise ValueError(f"{cls}.{name} = {value!r} is not allowed: must be {what}")
+            v = _checks.real(cls, name, value, lo=lo, lo_strict=strict)
+            if type(value) not in (int, float):  # numpy numbers; Python ones kept (config hashes)
+                object.__setattr__(obj, name, v)
     for name, allowed in (choices or {}).items():
         value = getattr(obj, name)
-        if value not in allowed:
-            raise ValueError(f"{cls}.{name} = {value!r} is not allowed: must be one of {allowed}")
+        if tuple(allowed) == (True, False):
+            object.__setattr__(obj, name, _checks.boolean(cls, name, value))
+        elif not isinstance(value, str) or value not in allowed:
+            raise ValueError(f"{cls}.{name} = {_checks.show(value)} is not allowed: must be one of {allowed}")
     known = {f.name for f in fields(obj)}
     unknown = set(positive) | set(non_negative) | set(finite) | set(choices or {})
     if not unknown <= known:  # a programming error in this package, not user input
@@ -49,6 +54,35 @@ def check_gains(obj, *, positive=(), non_negative=(), finite=(), choices=None) -
 def hard_sat(r):
     """The boundary-layer saturation ``clip(r, -1, 1)``."""
     return np.clip(r, -1.0, 1.0)
+
+
+def finite_tuple(obj, name: str, *, length: int | None = None, positive: bool = False) -> None:
+    """Check that field ``name`` of ``obj`` is a sequence of finite numbers; store it as a tuple of floats.
+
+    Parameters
+    ----------
+    length : int, optional
+        Required length (default: at least 1).
+    positive : bool
+        Every value must be ``> 0``.
+
+    Raises
+    ------
+    ValueError
+        Naming the class, the field and what is allowed.
+    """
+    cls = type(obj).__name__
+    value = getattr(obj, name)
+    rule = (f"{length}" if length else "at least 1") + " finite values" + (" > 0" if positive else "") \
+        + f" of magnitude <= {_checks.MAX_MAGNITUDE:g}"
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or (
+            len(value) != length if length else len(value) < 1):
+        raise ValueError(f"{cls}.{name} = {_checks.show(value)} is not allowed: need {rule}")
+    try:
+        out = tuple(_checks.real(cls, name, v, lo=0.0 if positive else None, lo_strict=True) for v in value)
+    except ValueError:
+        raise ValueError(f"{cls}.{name} = {_checks.show(value)} is not allowed: need {rule}") from None
+    object.__setattr__(obj, name, out)
 
 
 def design_params_or_default(design_params):

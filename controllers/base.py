@@ -30,10 +30,14 @@ from typing import ClassVar, Sequence
 
 import numpy as np
 
+from ocp_crane import _checks
+
 __all__ = ["Controller", "ControllerError", "N_MEASUREMENTS", "N_REFERENCE"]
 
 N_MEASUREMENTS = 5
 N_REFERENCE = 3
+#: Longest sample period [s] a controller accepts.
+_MAX_DT = 3600.0
 
 
 class ControllerError(ValueError):
@@ -49,7 +53,7 @@ class Controller(abc.ABC):
     Parameters
     ----------
     dt : float
-        Sample period [s].
+        Sample period [s], in (0, 3600].
     u_min, u_max : float
         Input bounds [N].
     """
@@ -60,13 +64,12 @@ class Controller(abc.ABC):
     signal_names: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, *, dt: float = 0.1, u_min: float = -200.0, u_max: float = 200.0):
-        if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt = {dt!r} is not allowed: must be finite and > 0")
-        if not (np.isfinite(u_min) and np.isfinite(u_max) and u_min < u_max):
+        owner = type(self).__name__
+        self.dt = _checks.real(owner, "dt", dt, lo=0.0, lo_strict=True, hi=_MAX_DT)
+        self.u_min = _checks.real(owner, "u_min", u_min)
+        self.u_max = _checks.real(owner, "u_max", u_max)
+        if not self.u_min < self.u_max:
             raise ValueError(f"u_min, u_max = {u_min!r}, {u_max!r} are not allowed: need finite u_min < u_max")
-        self.dt = float(dt)
-        self.u_min = float(u_min)
-        self.u_max = float(u_max)
         self.batch_size_ = None
         self.k_ = 0
 

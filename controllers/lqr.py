@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from ocp_crane import _checks
+
 from ._common import check_gains, design_params_or_default
 from .base import Controller
 
@@ -201,14 +203,18 @@ class LqrController(Controller):
         if not isinstance(self.gains, LqrWeights):
             raise ValueError(f"gains = {gains!r} is not allowed: must be LqrWeights or None")
         self.design_params = design_params_or_default(design_params)
-        self.integral = bool(integral)
-        self.feedforward = bool(feedforward)
-        std = np.asarray(measurement_std, dtype=float)
-        if std.shape != (5,) or not np.all(np.isfinite(std) & (std > 0)):
-            raise ValueError(f"measurement_std = {measurement_std!r} is not allowed: need 5 finite values > 0")
-        for label, value in (("force_std", force_std), ("load_force_std", load_force_std)):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{label} = {value!r} is not allowed: must be finite and > 0")
+        self.integral = _checks.boolean("LqrController", "integral", integral)  # "no" is not False
+        self.feedforward = _checks.boolean("LqrController", "feedforward", feedforward)
+        try:
+            std = np.asarray([_checks.real("LqrController", "measurement_std", s, lo=0.0, lo_strict=True)
+                              for s in measurement_std], dtype=float)
+        except (TypeError, ValueError):
+            std = np.zeros(0)
+        if std.shape != (5,):
+            raise ValueError(f"measurement_std = {_checks.show(measurement_std)} is not allowed: need 5 finite "
+                             "values > 0")
+        force_std = _checks.real("LqrController", "force_std", force_std, lo=0.0, lo_strict=True)
+        load_force_std = _checks.real("LqrController", "load_force_std", load_force_std, lo=0.0, lo_strict=True)
         self.design = design_lqr(self.design_params, integral=self.integral, weights=self.gains)
         model = CraneModel(self.design_params)
         lin = model.linearize()

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 
-from ._common import design_params_or_default
+from ocp_crane import _checks
+
+from ._common import design_params_or_default, finite_tuple
 from .base import Controller
 
 __all__ = ["NmpcOptions", "NmpcController", "FALLBACK_CODES"]
@@ -82,29 +83,21 @@ class NmpcOptions:
             raise ValueError(f"NmpcOptions.weights = {self.weights!r} is not allowed: must be an OcpWeights")
         if not isinstance(self.solver, ocp.SolverOptions):
             raise ValueError(f"NmpcOptions.solver = {self.solver!r} is not allowed: must be a SolverOptions")
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or not 1 <= self.horizon <= 1000:
-            raise ValueError(f"NmpcOptions.horizon = {self.horizon!r} is not allowed: must be an integer in [1, 1000]")
-        if self.integrator not in ocp.INTEGRATORS:
+        object.__setattr__(self, "horizon", _checks.integer("NmpcOptions", "horizon", self.horizon, 1, 1000))
+        if not isinstance(self.integrator, str) or self.integrator not in ocp.INTEGRATORS:
             raise ValueError(f"NmpcOptions.integrator = {self.integrator!r} is not allowed: "
                              f"must be one of {ocp.INTEGRATORS}")
-        if self.substeps is not None and (isinstance(self.substeps, bool) or not isinstance(self.substeps, int)
-                                          or self.substeps < 1):
-            raise ValueError(f"NmpcOptions.substeps = {self.substeps!r} is not allowed: must be None or an integer >= 1")
-        if self.tip_bound is not None and not (isinstance(self.tip_bound, (int, float))
-                                               and math.isfinite(self.tip_bound) and self.tip_bound > 0):
-            raise ValueError(f"NmpcOptions.tip_bound = {self.tip_bound!r} is not allowed: "
-                             "must be None or finite and > 0")
-        if self.terminal not in _TERMINALS:
+        if self.substeps is not None:
+            object.__setattr__(self, "substeps", _checks.integer("NmpcOptions", "substeps", self.substeps, 1, 1000))
+        if self.tip_bound is not None:
+            object.__setattr__(self, "tip_bound", _checks.real("NmpcOptions", "tip_bound", self.tip_bound, lo=0.0,
+                                                               lo_strict=True))
+        if not isinstance(self.terminal, str) or self.terminal not in _TERMINALS:
             raise ValueError(f"NmpcOptions.terminal = {self.terminal!r} is not allowed: must be one of {_TERMINALS}")
         for name in ("force_std", "load_force_std"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"NmpcOptions.{name} = {v!r} is not allowed: must be finite and > 0")
-        std = tuple(float(s) for s in np.asarray(self.measurement_std, dtype=float).reshape(-1))
-        if len(std) != 5 or not all(math.isfinite(s) and s > 0 for s in std):
-            raise ValueError(f"NmpcOptions.measurement_std = {self.measurement_std!r} is not allowed: "
-                             "need 5 finite values > 0")
-        object.__setattr__(self, "measurement_std", std)
+            object.__setattr__(self, name, _checks.real("NmpcOptions", name, getattr(self, name), lo=0.0,
+                                                        lo_strict=True))
+        finite_tuple(self, "measurement_std", length=5, positive=True)
 
 
 class NmpcController(Controller):

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._common import check_gains, design_params_or_default, hard_sat
+from ._common import check_gains, design_params_or_default, finite_tuple, hard_sat
 from .base import Controller
 
 __all__ = ["NnSmcGains", "NnSmcController"]
@@ -44,8 +44,7 @@ class NnSmcGains:
 
     def __post_init__(self):
         check_gains(self, positive=("c", "Phi", "width"), non_negative=("k", "eta", "gamma"))
-        if len(self.centers) < 1 or not all(np.isfinite(v) for v in self.centers):
-            raise ValueError(f"NnSmcGains.centers = {self.centers!r} is not allowed: need finite values")
+        finite_tuple(self, "centers")
 
 
 class NnSmcController(Controller):

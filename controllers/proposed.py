@@ -22,7 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._common import check_gains
+from ocp_crane import _checks
+
+from ._common import check_gains, finite_tuple
 from .base import Controller
 
 __all__ = ["ProposedGains", "ProposedController", "SIGN_CONVENTIONS"]
@@ -139,14 +141,10 @@ class ProposedGains:
             choices={"sign_convention": SIGN_CONVENTIONS, "compensator": (True, False),
                      "theta_projection": (True, False), "anti_windup": (True, False)},
         )
-        if isinstance(self.n_hidden, bool) or not isinstance(self.n_hidden, (int, np.integer)) \
-                or not 1 <= self.n_hidden <= 10_000:
-            raise ValueError(f"ProposedGains.n_hidden = {self.n_hidden!r} is not allowed: "
-                             "must be an integer in [1, 10000]")
-        scales = np.asarray(self.input_scales, dtype=float)
-        if scales.shape != (4,) or not np.all(np.isfinite(scales) & (scales > 0)):
-            raise ValueError(f"ProposedGains.input_scales = {self.input_scales!r} is not allowed: "
-                             "need 4 finite values > 0")
+        n_hidden = _checks.integer("ProposedGains", "n_hidden", self.n_hidden, 1, 10_000)
+        if type(self.n_hidden) is not int:
+            object.__setattr__(self, "n_hidden", n_hidden)
+        finite_tuple(self, "input_scales", length=4, positive=True)
         if self.theta_projection and not self.theta_min <= min(self.theta0, 0.0):
             raise ValueError(f"ProposedGains.theta_min = {self.theta_min!r} is not allowed: "
                              f"must be <= min(theta0, 0) = {min(self.theta0, 0.0)!r} with projection")

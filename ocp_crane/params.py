@@ -3,18 +3,50 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
-__all__ = ["CraneParams", "MODEL_VARIANTS"]
+from . import _checks
+
+__all__ = ["CraneParams", "MODEL_VARIANTS", "PARAMETER_RANGES"]
 
 #: The two model variants of SPEC §1: as printed in the paper, and physically consistent.
 MODEL_VARIANTS = ("faithful", "consistent")
 
-# Declarative checks: field -> (predicate, description of the allowed range).
-_POSITIVE = ("m_t", "m_r", "L", "d", "EI", "rho")
-_NON_NEGATIVE = ("c", "C_a", "C_d", "modal_damping_ratio")
-_ANY_FINITE = ("current_speed",)
+#: Allowed range of every real field: ``(low, high, low_excluded)`` in SI units. Wide enough
+#: for any crane from a desk model to an offshore rig (and for a vacuum, ``C_a = C_d = 0``),
+#: narrow enough that the model's matrices, natural frequencies and linearization stay finite
+#: for every combination.
+PARAMETER_RANGES = {
+    "m_t": (0.0, 1e7, True),                # kg
+    "m_r": (0.0, 1e7, True),                # kg
+    "L": (0.01, 1e4, False),                # m
+    "d": (0.0, 100.0, True),                # m
+    "EI": (0.0, 1e12, True),                # N m^2
+    "c": (0.0, 1e7, False),                 # N s/m^2
+    "rho": (0.0, 1e5, True),                # kg/m^3
+    "C_a": (0.0, 100.0, False),             # -
+    "C_d": (0.0, 100.0, False),             # -
+    "current_speed": (-100.0, 100.0, False),  # m/s
+    "modal_damping_ratio": (0.0, 100.0, False),  # -
+}
 _MAX_MODES = 30
+_MAX_QUAD = 1000
+#: ``n_quad`` when not given: enough points for the drag integral of ``n_modes`` modes.
+_DEFAULT_QUAD = 32
+
+
+class _AutoQuad(int):
+    """``n_quad`` chosen by the rule ``max(32, 2 n_modes)``, not by the user: stays automatic
+    through :func:`dataclasses.replace` (so ``replace(p, n_modes=30)`` gets 60 points).
+    An ``int`` for everything else (equality, hashing, JSON, repr)."""
+
+    __slots__ = ()
+
+    def __repr__(self):
+        return int.__repr__(self)
+
+    def __reduce__(self):
+        return (_AutoQuad, (int(self),))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -47,9 +79,10 @@ class CraneParams:
         Drag coefficient [-]. ``C_d = 0`` switches the quadratic drag off.
     n_modes : int
         Number of Galerkin (cantilever) modes, 1 to 30.
-    n_quad : int
-        Gauss-Legendre points along the load for the drag integral, at least
-        ``max(4, 2 * n_modes)``.
+    n_quad : int, optional
+        Gauss-Legendre points along the load for the drag integral, in
+        ``[max(4, 2 * n_modes), 1000]``. Default ``max(32, 2 * n_modes)`` (32 up to 16
+        modes), which follows ``n_modes`` through :func:`dataclasses.replace`.
     model : {"faithful", "consistent"}
         ``"faithful"``: the equations as printed (default). ``"consistent"``: the trolley
         row obeys Newton's law for the whole system (SPEC §1).
@@ -57,6 +90,12 @@ class CraneParams:
         Uniform current speed [m/s] inside the drag, ``v = x' + w_t - U_c`` (off: 0).
     modal_damping_ratio : float
         Extra modal damping ratio zeta [-] on each mode (off: 0).
+
+    Every real field accepts Python and numpy numbers within :data:`PARAMETER_RANGES`:
+    ``m_t, m_r`` in (0, 1e7] kg, ``L`` in [0.01, 1e4] m, ``d`` in (0, 100] m, ``EI`` in
+    (0, 1e12] N m^2, ``c`` in [0, 1e7] N s/m^2, ``rho`` in (0, 1e5] kg/m^3, ``C_a, C_d`` in
+    [0, 100], ``current_speed`` in [-100, 100] m/s, ``modal_damping_ratio`` in [0, 100].
+    The model builds for every accepted combination.
 
     Raises
     ------
@@ -84,33 +123,23 @@ class CraneParams:
     C_a: float = 0.8
     C_d: float = 0.8
     n_modes: int = 4
-    n_quad: int = 32
+    n_quad: int = _AutoQuad(_DEFAULT_QUAD)
     model: str = "faithful"
     current_speed: float = 0.0
     modal_damping_ratio: float = 0.0
 
     def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.type in ("float", float):
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    _fail(f.name, value, "must be a real number")
-                object.__setattr__(self, f.name, float(value))
-        for name in _POSITIVE:
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                _fail(name, v, "must be finite and > 0")
-        for name in _NON_NEGATIVE:
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                _fail(name, v, "must be finite and >= 0")
-        for name in _ANY_FINITE:
-            v = getattr(self, name)
-            if not math.isfinite(v):
-                _fail(name, v, "must be finite")
-        _check_int(self, "n_modes", 1, _MAX_MODES)
-        _check_int(self, "n_quad", max(4, 2 * self.n_modes), 1000)
-        if self.model not in MODEL_VARIANTS:
+        for name, (lo, hi, strict) in PARAMETER_RANGES.items():
+            object.__setattr__(self, name, _checks.real("CraneParams", name, getattr(self, name), lo=lo, hi=hi,
+                                                        lo_strict=strict))
+        n_modes = _checks.integer("CraneParams", "n_modes", self.n_modes, 1, _MAX_MODES)
+        object.__setattr__(self, "n_modes", n_modes)
+        if isinstance(self.n_quad, _AutoQuad):
+            object.__setattr__(self, "n_quad", _AutoQuad(max(_DEFAULT_QUAD, 2 * n_modes)))
+        else:
+            object.__setattr__(self, "n_quad", _checks.integer("CraneParams", "n_quad", self.n_quad,
+                                                               max(4, 2 * n_modes), _MAX_QUAD))
+        if not isinstance(self.model, str) or self.model not in MODEL_VARIANTS:
             _fail("model", self.model, f"must be one of {MODEL_VARIANTS}")
 
     # -- derived quantities -------------------------------------------------------
@@ -141,12 +170,4 @@ class CraneParams:
 
 
 def _fail(name, value, allowed):
-    raise ValueError(f"CraneParams.{name} = {value!r} is not allowed: {allowed}")
-
-
-def _check_int(p, name, lo, hi):
-    v = getattr(p, name)
-    if isinstance(v, bool) or not isinstance(v, int):
-        _fail(name, v, f"must be an integer in [{lo}, {hi}]")
-    if not lo <= v <= hi:
-        _fail(name, v, f"must be an integer in [{lo}, {hi}]")
+    raise ValueError(f"CraneParams.{name} = {_checks.show(value)} is not allowed: {allowed}")
