@@ -51,7 +51,8 @@ from .store import canonical_json, config_hash
 
 __all__ = ["ParameterRange", "ControllerSpec", "Campaign", "Chunk", "run_chunk", "DESIGN_MODES",
            "UNCERTAIN_PARAMETERS", "DEFAULT_METRICS", "UNREPRODUCIBLE_METRICS", "check_metrics",
-           "plan_jobs", "run_campaign", "INTEGRATORS", "run_seed", "build_gains"]
+           "plan_jobs", "run_campaign", "INTEGRATORS", "run_seed", "build_gains", "MAX_DRAWS",
+           "memory_estimate"]
 
 #: Plant fields a campaign may draw (the run-time parameters of the compiled plant).
 UNCERTAIN_PARAMETERS = tuple(p for p in RUNTIME_PARAMETERS)
@@ -65,6 +66,9 @@ UNREPRODUCIBLE_METRICS = ("compute_time_mean", "compute_time_max")
 _SCALES = ("linear", "log")
 #: Plant integrators (:class:`ocp_crane.Plant` ``method``).
 INTEGRATORS = ("etdrk4", "rk4")
+#: Most draws per (scenario, controller): 100,000 paired runs resolve any difference a
+#: campaign can show; more only fills the disk (the plan, the draws and the rows are in memory).
+MAX_DRAWS = 100_000
 #: RK4 ``h omega_max`` the plant substep is chosen for, over the worst draw (as ``Plant``).
 _OMEGA_H = 1.0
 
@@ -262,7 +266,7 @@ class Campaign:
     parameters : tuple of ParameterRange
         Uncertain parameters (none: every draw is the nominal plant; only the seeds differ).
     draws : int
-        Draws per (scenario, controller), >= 1.
+        Draws per (scenario, controller), in [1, :data:`MAX_DRAWS`].
     seed : int
         Campaign seed, >= 0: the Latin hypercube and every run seed derive from it.
     plant : dict
@@ -318,9 +322,9 @@ class Campaign:
         if not all(isinstance(p, ParameterRange) for p in params) or len(set(names)) != len(names):
             raise ValueError(f"Campaign.parameters {names} is not allowed: must be ParameterRange, one per name")
         object.__setattr__(self, "parameters", params)
-        _int("Campaign", "draws", self.draws, 1)
-        _int("Campaign", "seed", self.seed, 0)
-        _int("Campaign", "chunk_size", self.chunk_size, 1)
+        _int("Campaign", "draws", self.draws, 1, MAX_DRAWS)
+        _int("Campaign", "seed", self.seed, 0, 2**63 - 1)
+        _int("Campaign", "chunk_size", self.chunk_size, 1, MAX_DRAWS)
         object.__setattr__(self, "plant", dict(self.plant))
         try:
             CraneParams(**self.plant)
@@ -623,6 +627,32 @@ def run_chunk(job) -> list[dict]:
                 row[m] = _metric_value(fn, res) if ok else math.nan
             rows.append(row)
     return rows
+
+
+#: Bytes per stored sample of a run beyond its states: time, outputs, measurements,
+#: reference, input, disturbance, controller signals and compute time (about 40 numbers).
+_SAMPLE_FLOATS = 40
+#: Resident size of a worker that has imported the package and compiled its plant [bytes].
+_WORKER_BASE = 200 * 2**20
+
+
+def memory_estimate(campaign: Campaign, workers: int) -> int:
+    """Peak memory of running ``campaign`` on ``workers`` processes [bytes], an upper estimate.
+
+    A worker holds one chunk's results for one controller at a time: ``chunk_size`` runs of
+    ``K + 1`` samples of the states and about 40 other numbers each, twice (the closed
+    loop's buffers and the results), plus the imported package.
+    """
+    from .scenarios import MAX_PERIODS
+
+    n_modes = int(campaign.plant.get("n_modes", CraneParams().n_modes))
+    nx = 2 * (n_modes + 1) + 2
+    periods = 0
+    for name in campaign.scenarios:
+        sc = campaign.scenario(name)
+        periods = max(periods, min(sc.n_periods, MAX_PERIODS))
+    per_chunk = 2 * 8 * (nx + _SAMPLE_FLOATS) * (periods + 1) * campaign.chunk_size
+    return int(workers) * (per_chunk + _WORKER_BASE)
 
 
 def plan_jobs(campaign: Campaign, chunks=None) -> list[tuple[str, int]]:

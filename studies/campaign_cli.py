@@ -19,6 +19,7 @@ Every table starts with ``# campaign``/``# config_hash`` lines naming the campai
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -55,6 +56,21 @@ def add_commands(subparsers) -> None:
     p.set_defaults(func=_cmd_study)
 
 
+def _available_memory() -> int | None:
+    """Memory available to new processes [bytes] (``MemAvailable``), or None if unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 def _err(msg: str) -> int:
     print(f"crane study: error: {msg}", file=sys.stderr)
     return 2
@@ -88,6 +104,15 @@ def _cmd_study(args) -> int:
     args.security = tls or None
     study = replace(study, executor=ex, output=Path(args.output) if args.output else study.output)
     c = study.campaign
+    from .campaign import memory_estimate
+    from .executors import default_workers
+
+    n_workers = 1 if ex.kind == "serial" else (ex.workers or default_workers())
+    need, have = memory_estimate(c, n_workers), _available_memory()
+    if have is not None and need > have:
+        return _err(f"{study.source}: this study needs about {need / 2**30:.1f} GiB ({n_workers} worker(s) x "
+                    f"chunk_size {c.chunk_size} runs of up to {max(c.scenario(s).n_periods for s in c.scenarios)} "
+                    f"periods) but {have / 2**30:.1f} GiB are available: lower chunk_size, workers or duration")
     print(f"study {c.name!r}: {c.n_runs} runs = {len(c.scenarios)} scenario(s) x "
           f"{len(c.controllers)} controller(s) x {c.draws} draws, {len(c.chunks())} chunks; "
           f"config {c.config_hash[:12]}; output {study.output}")

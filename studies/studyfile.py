@@ -56,6 +56,15 @@ address on the command line (``--address``); otherwise the study is refused befo
 anything runs. Real clusters should use TLS (``--tls-ca-file``, ``--tls-cert``,
 ``--tls-key``, or Dask's own ``distributed.comm.tls`` configuration).
 
+Limits (each a one-line error): the file at most :data:`MAX_FILE_BYTES` and nested at most
+:data:`MAX_DEPTH` levels (both checked before parsing), integers within 64 bits, ``draws``
+at most :data:`studies.campaign.MAX_DRAWS`, runs of at most
+:data:`studies.scenarios.MAX_PERIODS` periods, ``resamples`` at most
+:data:`studies.statistics.MAX_RESAMPLES`, ``workers`` at most
+:data:`studies.executors.MAX_WORKERS`. ``output`` is a relative path that stays inside the
+study file's folder (``crane study --output`` chooses any other place), and ``name`` is a
+plain name (letters, digits, ``._+-``).
+
 The campaign itself (what is simulated) is hashed for provenance and resume; the executor,
 the output folder and the statistics are not part of that hash, so the same study resumes
 in the same folder whichever executor runs it.
@@ -63,22 +72,34 @@ in the same folder whichever executor runs it.
 
 from __future__ import annotations
 
+import datetime
 import difflib
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 from ocp_crane import CraneParams
 
-from .campaign import (DEFAULT_METRICS, DESIGN_MODES, INTEGRATORS, UNCERTAIN_PARAMETERS, Campaign, ControllerSpec,
-                       ParameterRange, build_gains, check_metrics)
+from .campaign import (DEFAULT_METRICS, DESIGN_MODES, INTEGRATORS, MAX_DRAWS, UNCERTAIN_PARAMETERS, Campaign,
+                       ControllerSpec, ParameterRange, build_gains, check_metrics)
 from .executors import EXECUTOR_KINDS, MAX_WORKERS
-from .statistics import BOOTSTRAP_METHODS, PAPER_CLAIMS, Claim
+from .statistics import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim
 
 __all__ = ["Study", "StudyFileError", "load_study", "parse_study", "ExecutorSettings",
-           "StatisticsSettings"]
+           "StatisticsSettings", "MAX_FILE_BYTES", "MAX_DEPTH"]
+
+#: Largest study file read (a study is a page of TOML; checked before parsing).
+MAX_FILE_BYTES = 1_000_000
+#: Deepest nesting of tables, arrays and dotted-key parts (checked before parsing: a
+#: 500-level file exhausted the parser's recursion, a 200 kB dotted key its memory).
+MAX_DEPTH = 32
+#: Largest integer a study file may hold (a 64-bit signed integer, as TOML specifies).
+_MAX_INT = 2**63 - 1
+#: A campaign name: it names the default output folder ``out/<name>``, so no path parts.
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
 
 
 class StudyFileError(ValueError):
@@ -169,6 +190,21 @@ class _Checker:
             if key in table:
                 self.type(where, key, table[key], kind)
 
+    def plain(self, where, key, value, depth=0):
+        """Gains and options hold plain values: strings, numbers, booleans, arrays, tables."""
+        if isinstance(value, (datetime.date, datetime.time)):
+            self.fail(where, f"{key} = {_show(value)} has the wrong type: dates and times are not allowed")
+        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > _MAX_INT:
+            self.fail(where, f"{key} = {_show(value)} is not allowed: integers must fit in 64 bits")
+        if isinstance(value, float) and not math.isfinite(value):
+            self.fail(where, f"{key} = {_show(value)} is not allowed: must be finite")
+        if isinstance(value, list):
+            for v in value:
+                self.plain(where, key, v, depth + 1)
+        elif isinstance(value, dict):
+            for k, v in value.items():
+                self.plain(where, f"{key}.{k}", v, depth + 1)
+
     def type(self, where, key, value, kind):
         ok = {"str": lambda v: isinstance(v, str),
               "int": lambda v: isinstance(v, int) and not isinstance(v, bool),
@@ -180,6 +216,8 @@ class _Checker:
               "any": lambda v: True}[kind](value)
         if not ok:
             self.fail(where, f"{key} = {_show(value)} has the wrong type: expected {_TYPE_WORDS[kind]}")
+        if kind in ("int", "float") and isinstance(value, int) and abs(value) > _MAX_INT:
+            self.fail(where, f"{key} = {_show(value)} is not allowed: integers must fit in 64 bits")
         if kind == "float" and not math.isfinite(value):
             self.fail(where, f"{key} = {_show(value)} is not allowed: must be finite")
 
@@ -189,10 +227,47 @@ class _Checker:
 
 def _show(v) -> str:
     if isinstance(v, str):
-        return repr(v).replace("'", '"') if '"' not in v else repr(v)
+        text = repr(v).replace("'", '"') if '"' not in v else repr(v)
+        return text if len(text) <= 80 else text[:60] + f"...({len(v)} characters)"
     if isinstance(v, bool):
         return "true" if v else "false"
-    return repr(v)
+    if isinstance(v, int) and abs(v) > _MAX_INT:
+        return f"<integer of {len(str(abs(v)))} digits>"
+    text = repr(v)
+    return text if len(text) <= 80 else text[:60] + "..."
+
+
+def _nesting(text: str) -> int:
+    """Deepest nesting of brackets, braces and dotted-key parts of a TOML text, strings and
+    comments skipped; an over-estimate by at most one (a float's dot) and linear in time."""
+    depth = dots = best = 0
+    i, n = 0, len(text)
+    while i < n:
+        ch = text[i]
+        if ch in "\"'":
+            quote = text[i:i + 3] if text[i:i + 3] in ('"""', "'''") else ch
+            j = i + len(quote)
+            while j < n and not text.startswith(quote, j):
+                j += 2 if quote[0] == '"' and text[j] == "\\" else 1
+            i = j + len(quote)
+            continue
+        if ch == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        if ch in "[{":
+            depth += 1
+            dots = 0
+        elif ch in "]}":
+            depth -= 1
+            dots = 0
+        elif ch == ".":
+            dots += 1
+        elif ch in "=,\n":
+            dots = 0
+        best = max(best, depth + dots)
+        i += 1
+    return best
 
 
 def _strip(msg: str) -> str:
@@ -221,13 +296,24 @@ def load_study(path) -> Study:
     path = Path(path)
     source = path.name
     try:
-        raw = path.read_bytes()
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)  # never more: the size is checked before parsing
     except OSError as exc:
         raise StudyFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise StudyFileError(f"{source}: is larger than {MAX_FILE_BYTES} bytes: a study file is a page of TOML")
     try:
-        doc = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
         raise StudyFileError(f"{source}: not valid TOML: {_strip(exc)}") from None
+    depth = _nesting(text)
+    if depth > MAX_DEPTH:
+        raise StudyFileError(f"{source}: is nested {depth} levels deep (tables, arrays, dotted keys): at most "
+                             f"{MAX_DEPTH} are allowed")
+    try:
+        doc = tomllib.loads(text)
+    except (ValueError, RecursionError, MemoryError) as exc:  # TOMLDecodeError is a ValueError
+        raise StudyFileError(f"{source}: not valid TOML: {_strip(exc) or type(exc).__name__}") from None
     return parse_study(doc, source=source, base=path.parent)
 
 
@@ -260,6 +346,8 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
             close = difflib.get_close_matches(key, allowed_plant, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             ck.fail("[plant]", f"unknown key {key!r}{hint}: allowed are {', '.join(allowed_plant)}")
+    for key, value in plant.items():
+        ck.plain("[plant]", key, value)
     try:
         CraneParams(**plant)
     except ValueError as exc:
@@ -293,14 +381,24 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
     # [study] values
     if not st["name"].strip():
         ck.value("[study]", "name", st["name"], "must be a non-empty string")
-    if "output" in st and not st["output"].strip():
-        ck.value("[study]", "output", st["output"], "must name a folder (relative to the study file or absolute)")
+    if not _NAME.match(st["name"]) or st["name"] in (".", ".."):
+        ck.value("[study]", "name", st["name"], "must be a plain name: up to 100 letters, digits and ._+- "
+                                                "(it names the output folder)")
+    if "output" in st:
+        out = st["output"]
+        if not out.strip():
+            ck.value("[study]", "output", out, "must name a folder relative to the study file")
+        inside = os.path.normpath(out)
+        if os.path.isabs(out) or out.startswith("~") or inside == ".." or inside.startswith(".." + os.sep) \
+                or "\0" in out:
+            ck.value("[study]", "output", out, "must stay inside the study file's folder (a relative path "
+                                               "without ..); use crane study --output for another place")
     if st["seed"] < 0:
         ck.value("[study]", "seed", st["seed"], "must be an integer >= 0")
-    if st["draws"] < 1:
-        ck.value("[study]", "draws", st["draws"], "must be an integer >= 1")
-    if "chunk_size" in st and st["chunk_size"] < 1:
-        ck.value("[study]", "chunk_size", st["chunk_size"], "must be an integer >= 1")
+    if not 1 <= st["draws"] <= MAX_DRAWS:
+        ck.value("[study]", "draws", st["draws"], f"must be an integer in [1, {MAX_DRAWS}]")
+    if "chunk_size" in st and not 1 <= st["chunk_size"] <= MAX_DRAWS:
+        ck.value("[study]", "chunk_size", st["chunk_size"], f"must be an integer in [1, {MAX_DRAWS}]")
     if "duration" in st and not st["duration"] > 0:
         ck.value("[study]", "duration", st["duration"], "must be a number > 0 [s]")
     design = st.get("design", "nominal")
@@ -311,17 +409,23 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
         ck.value("[study]", "integrator", integrator, f"must be one of {', '.join(INTEGRATORS)}")
     if not st["scenarios"]:
         ck.value("[study]", "scenarios", st["scenarios"], "must name at least one scenario")
-    if len(set(st["scenarios"])) != len(st["scenarios"]):
-        ck.value("[study]", "scenarios", st["scenarios"], "must not repeat a scenario")
-    from .scenarios import get_scenario
+    from .scenarios import MAX_PERIODS, get_scenario
 
+    resolved = {}
     for name in st["scenarios"]:
         try:
             sc = get_scenario(name)
         except ValueError as exc:
             ck.value("[study]", "scenarios", name, _strip(exc).split(": ", 1)[-1])
+        if sc.name in resolved:  # "random" and "random-v1" are one scenario
+            ck.value("[study]", "scenarios", st["scenarios"],
+                     f"must not repeat a scenario ({resolved[sc.name]!r} and {name!r} are both {sc.name})")
+        resolved[sc.name] = name
         if "duration" in st:
             n = st["duration"] / sc.dt
+            if n > MAX_PERIODS:
+                ck.value("[study]", "duration", st["duration"],
+                         f"must be at most {MAX_PERIODS} periods dt = {sc.dt} ({MAX_PERIODS * sc.dt:g} s)")
             if abs(n - round(n)) > 1e-9 * max(1.0, n):
                 ck.value("[study]", "duration", st["duration"], f"must be a whole number of periods dt = {sc.dt}")
     metrics = st.get("metrics", list(DEFAULT_METRICS))
@@ -343,6 +447,9 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
     for i, c in enumerate(ctrls):
         where = f"[[controllers]] #{i + 1}"
         ck.keys(where, c, _CONTROLLER)
+        for table in ("gains", "options"):
+            for key, value in c.get(table, {}).items():
+                ck.plain(f"{where} {table}:", key, value)
         if c["name"] not in CONTROLLER_NAMES:
             ck.value(where, "name", c["name"], f"must be one of {', '.join(CONTROLLER_NAMES)}")
         label = c.get("label", c["name"])
@@ -386,8 +493,8 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
     conf = sd.get("confidence", 0.95)
     if not 0 < conf < 1:
         ck.value("[statistics]", "confidence", conf, "must be in (0, 1)")
-    if sd.get("resamples", 9999) < 100:
-        ck.value("[statistics]", "resamples", sd["resamples"], "must be an integer >= 100")
+    if not 100 <= sd.get("resamples", 9999) <= MAX_RESAMPLES:
+        ck.value("[statistics]", "resamples", sd["resamples"], f"must be an integer in [100, {MAX_RESAMPLES}]")
     if sd.get("method", "BCa") not in BOOTSTRAP_METHODS:
         ck.value("[statistics]", "method", sd["method"], f"must be one of {', '.join(BOOTSTRAP_METHODS)}")
     if sd.get("seed", 0) < 0:
@@ -424,7 +531,5 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
                             chunk_size=st.get("chunk_size", 50), integrator=integrator)
     except ValueError as exc:  # pragma: no cover - every field was checked above
         ck.fail("[study]", _strip(exc))
-    output = Path(st.get("output", f"out/{st['name']}"))
-    if not output.is_absolute():
-        output = Path(os.path.normpath(Path(base) / output))
+    output = Path(os.path.normpath(Path(base) / st.get("output", f"out/{st['name']}")))
     return Study(campaign=campaign, output=output, executor=executor, statistics=stats, source=source)

@@ -48,7 +48,25 @@ claims = [{ name = "c", metric = "mse", controller = "pid2", baseline = "pid", m
 BAD = [
     ("draws = 2", "drawz = 2", ["[study]", "'drawz'", "did you mean 'draws'", "allowed are"]),
     ("draws = 2", 'draws = "two"', ["[study]", 'draws = "two"', "wrong type", "an integer"]),
-    ("draws = 2", "draws = 0", ["[study]", "draws = 0", "not allowed", ">= 1"]),
+    ("draws = 2", "draws = 0", ["[study]", "draws = 0", "not allowed", "[1, 100000]"]),
+    # oversize and hostile values: one line each, before anything runs
+    ("draws = 2", "draws = 1000000000", ["draws = 1000000000", "[1, 100000]"]),
+    ("duration = 2.0", "duration = 1e7", ["duration = 10000000.0", "at most 100000 periods"]),
+    ("duration = 2.0", "duration = 1" + "0" * 400, ["duration = <integer of 401 digits>", "64 bits"]),
+    ("seed = 1", "seed = 1" + "0" * 30, ["seed = <integer of 31 digits>", "64 bits"]),
+    ("resamples = 200", "resamples = 1000000000", ["resamples = 1000000000", "[100, 100000]"]),
+    ('kind = "serial"', 'kind = "serial"\nworkers = 10000000000', ["workers = 10000000000", "[1, 256]"]),
+    ('scenarios = ["random"]', 'scenarios = ["random", "random-v1"]', ["repeat a scenario", "random-v1"]),
+    ("gains = { Kp = 450.0 }", 'gains = { anti_windup = "no" }', ["'pid' gains", "anti_windup = 'no'",
+                                                                   "true or false"]),
+    ("gains = { Kp = 450.0 }", "gains = { Kp = 1979-05-27 }", ["gains", "Kp", "dates and times"]),
+    ("gains = { Kp = 450.0 }", "gains = { Kp = 1e300 }", ["Kp = 1e+300", "<= 1e+12"]),
+    ('output = "out"', 'output = "../elsewhere"', ['output = "../elsewhere"', "inside the study file's folder"]),
+    ('output = "out"', 'output = "/etc/crane"', ['output = "/etc/crane"', "inside the study file's folder"]),
+    ('output = "out"', 'output = "a/../../b"', ["inside the study file's folder"]),
+    ('name = "t"', 'name = "../../evil"', ['name = "../../evil"', "plain name"]),
+    ("n_modes = 2", "n_modes = 2\nc = 1e308", ["[plant]", "c = 1e+308", "<= 1e+07"]),
+    ("n_modes = 2", "n_modes = 2\nm_t = " + "9" * 500, ["[plant]", "m_t", "64 bits"]),
     ("seed = 1", "seed = -3", ["seed = -3", ">= 0"]),
     ('output = "out"', 'output = ""', ['output = ""', "must name a folder"]),
     ('scenarios = ["random"]', 'scenarios = "random"', ['scenarios = "random"', "an array of strings"]),
@@ -75,7 +93,7 @@ BAD = [
     ('kind = "serial"', 'kind = "cluster"', ["[executor]", 'kind = "cluster"', "serial, local, dask"]),
     ('kind = "serial"', 'kind = "serial"\nworkers = 0', ["[executor]", "workers = 0", "[1, 256]"]),
     ('baseline = "pid"\nresamples', 'baseline = "lqr"\nresamples', ["[statistics]", 'baseline = "lqr"', "pid, pid2"]),
-    ("resamples = 200", "resamples = 5", ["resamples = 5", ">= 100"]),
+    ("resamples = 200", "resamples = 5", ["resamples = 5", "[100, 100000]"]),
     ('metric = "mse", controller', 'metric = "tip_rms", controller', ["claims", 'metric = "tip_rms"']),
     ("min_reduction = 0.1", "min_reduction = 1.5", ["min_reduction = 1.5"]),
     ("[executor]", "[exector]", ["top level", "'exector'", "did you mean 'executor'"]),
@@ -254,3 +272,72 @@ def test_killed_study_leaves_no_process_behind(tmp_path, sig):
     while _alive(kids) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not _alive(kids), f"orphans after {sig}: {_alive(kids)}"
+
+
+@pytest.mark.parametrize("text, words", [
+    ("x = 1\n" * 200_000, ["larger than 1000000 bytes"]),
+    ("a = " + "[" * 500 + "]" * 500 + "\n", ["nested", "levels deep", "at most 32"]),
+    ("a = " + "{ b = " * 300 + "1" + " }" * 300 + "\n", ["nested", "at most 32"]),
+    ("a" + ".a" * 100_000 + " = 1\n", ["nested 100000 levels deep"]),
+    ('[study]\nname = "t"\n' + "[" + "x." * 40 + "y]\n", ["nested", "at most 32"]),
+])
+def test_oversize_file_is_refused_before_parsing_within_two_seconds(tmp_path, text, words):
+    import time
+
+    path = tmp_path / "big.toml"
+    path.write_text(text)
+    start = time.perf_counter()
+    with pytest.raises(StudyFileError) as err:
+        load_study(path)
+    assert time.perf_counter() - start < 2.0
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith("big.toml: ")
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+def test_strings_and_comments_do_not_count_as_nesting(tmp_path):
+    from studies.studyfile import _nesting
+
+    assert _nesting('a = "[[[[[[[.........]"  # {{{{{{{ ....\nb = \'\'\'[[[[\n]]]]\'\'\'\nc = [1.5, [2]]\n') == 2
+    assert _nesting("[a.b.c]\nx.y = 1\n") == 3
+
+
+def test_oversize_command_line_values_are_one_line_within_two_seconds(tmp_path, capsys):
+    import time
+
+    (tmp_path / "good.toml").write_text(GOOD)
+    huge = GOOD.replace("draws = 2", "draws = 100000").replace("chunk_size = 1", "chunk_size = 100000") \
+        .replace("duration = 2.0", "duration = 10000.0")
+    (tmp_path / "huge.toml").write_text(huge)
+    cases = [
+        (["study", str(tmp_path / "good.toml"), "--workers", "10000000000"], "[1, 256]"),
+        (["study", str(tmp_path / "huge.toml"), "--check"], "GiB are available"),
+        (["study", str(tmp_path / "good.toml"), "--output", str(tmp_path / "good.toml")], "good.toml"),
+        (["study", str(tmp_path / "good.toml"), "--output", "/dev/null/x"], "/dev/null"),
+    ]
+    for argv, words in cases:
+        start = time.perf_counter()
+        assert main(argv) == 2, argv
+        assert time.perf_counter() - start < 2.0, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and words in err, (argv, err)
+    for argv in (["simulate", "--controller", "pid", "--scenario", "low", "--seed-index", "10" * 30],
+                 ["compare", "--seeds", "1000000000"]):
+        start = time.perf_counter()
+        with pytest.raises(SystemExit) as exit_:
+            main(argv)
+        assert exit_.value.code == 2 and time.perf_counter() - start < 2.0
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "is not allowed" in err, err
+
+
+def test_seed_index_simulates_that_seed_alone():
+    from studies.runner import run_study
+
+    far = run_study(["pid"], ["low"], seed_indices=[1_000_000_000])
+    assert list(far.runs["seed_index"]) == [1_000_000_000] and len(far.results) == 1
+    both = run_study(["pid"], ["none"], n_seeds=3)
+    alone = run_study(["pid"], ["none"], seed_indices=[2])
+    assert int(alone.runs["seed"].iloc[0]) == int(both.runs["seed"].iloc[2])
+    assert float(alone.runs["mse"].iloc[0]) == float(both.runs["mse"].iloc[2])
