@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -59,6 +60,24 @@ def _float_above(lo: float, *, strict: bool):
             raise argparse.ArgumentTypeError(f"{text!r} is not allowed: must be a finite number {rule}")
         return v
     return parse
+
+
+def _writable_folder(path: Path | None, prog: str) -> str | None:
+    """Why ``path`` cannot receive results (one line), or None: checked before anything runs."""
+    if path is None:
+        return None
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".crane-write-test-", delete=True)
+        probe.close()
+    except OSError as exc:
+        return f"crane {prog}: error: --out {path}: {exc.strerror or exc} (choose a folder you can write to)"
+    return None
+
+
+def _fail(message: str) -> int:
+    print(message, file=sys.stderr)
+    return 2
 
 
 def _scenarios_help() -> str:
@@ -183,12 +202,17 @@ def _cmd_compare(args) -> int:
         return 2
     names = args.scenarios or (QUICK_SCENARIOS if args.quick else PAPER_CONDITIONS)
     scs = _scenarios(names, args.entry, args.model)
-    study = run_study(controllers, scs, n_seeds=args.seeds, progress=False if args.no_progress else None)
     out = args.out
-    study.write(out / "study", timeseries=not args.no_timeseries)
-    paths = write_tables(study.runs, out)
-    figs = [] if args.no_figures else plot_study(study, out / "figures",
-                                                 descriptions={s.name: s.description for s in scs})
+    if (why := _writable_folder(out, "compare")) is not None:
+        return _fail(why)
+    study = run_study(controllers, scs, n_seeds=args.seeds, progress=False if args.no_progress else None)
+    try:
+        study.write(out / "study", timeseries=not args.no_timeseries)
+        paths = write_tables(study.runs, out)
+        figs = [] if args.no_figures else plot_study(study, out / "figures",
+                                                     descriptions={s.name: s.description for s in scs})
+    except OSError as exc:  # full disk, folder removed meanwhile
+        return _fail(f"crane compare: error: writing the results into {out}: {exc.strerror or exc}")
     print(f"Comparison: {', '.join(controllers)} on {', '.join(s.name for s in scs)}, "
           f"{args.seeds} seed(s) each; means over seeds; ∞ = never settled, — = undefined; settling, "
           "rise and overshoot measure the reference's last move (target switching: 2 → 3 m at 20 s)")
@@ -212,6 +236,8 @@ def _cmd_simulate(args) -> int:
     from .tables import format_value
 
     sc = _scenarios([args.scenario], args.entry, args.model)[0]
+    if (why := _writable_folder(args.out, "simulate")) is not None:
+        return _fail(why)
     study = run_study([args.controller], [sc], seed_indices=[args.seed_index], progress=False)  # that run alone
     run = study.select(seed_index=args.seed_index)
     row = study.runs[study.runs["seed_index"] == args.seed_index].iloc[0]
@@ -246,6 +272,8 @@ def _cmd_audit(args) -> int:
     controllers = [c for c in AUDIT_CONTROLLERS if c in available_controllers()]
     printed = printed_sign_spec()
     sc = _scenarios([args.scenario], None)[0]
+    if (why := _writable_folder(args.out, "audit")) is not None:
+        return _fail(why)
     study = run_study(controllers + ([printed] if printed else []), [sc], n_seeds=args.seeds, progress=False)
     report = audit_report(measured_from_runs(study.runs, sc.name), sc.name,
                    AuditTolerances(value_rtol=args.value_rtol, reduction_points=args.reduction_points))

@@ -89,3 +89,18 @@ def test_help_explains_every_option(command):
             assert opt in text
         if action.option_strings and action.dest != "help":
             assert action.help and len(action.help) > 10, action.option_strings
+
+
+@pytest.mark.parametrize("command", [["compare", "--quick"], ["simulate", "--controller", "pid", "--scenario", "low"],
+                                     ["audit"]])
+def test_unwritable_out_is_one_line_before_any_run(tmp_path, capsys, command):
+    import time
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    for out in ("/dev/null", str(blocker), str(blocker / "below")):
+        start = time.perf_counter()
+        assert main(command + ["--out", out]) == 2
+        assert time.perf_counter() - start < 2.0  # nothing was simulated
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and out in err and "--out" in err, err
