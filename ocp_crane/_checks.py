@@ -65,8 +65,8 @@ def real(owner: str, name: str, value, *, lo: float | None = None, hi: float | N
         rule = f"{'>' if lo_strict else '>='} {_fmt(lo_)}"
     else:
         rule = ""
-    rule = ", ".join(r for r in (rule, f"<= {_fmt(hi)}" if hi is not None else "") if r)
-    allowed = f"must be finite{' and ' + rule if rule else ''}"
+    parts = ["finite"] + [r for r in (rule, f"<= {_fmt(hi)}" if hi is not None else "") if r]
+    allowed = "must be " + (", ".join(parts[:-1]) + " and " + parts[-1] if len(parts) > 1 else parts[0])
     if not math.isfinite(v):
         _fail(owner, name, value, allowed)
     if lo_ is not None and (v <= lo_ if lo_strict else v < lo_):

@@ -110,7 +110,7 @@ class CraneParams:
     >>> CraneParams(EI=-1.0)
     Traceback (most recent call last):
     ...
-    ValueError: CraneParams.EI = -1.0 is not allowed: must be finite and > 0
+    ValueError: CraneParams.EI = -1.0 is not allowed: must be finite, > 0 and <= 1e+12
     """
 
     m_t: float = 100.0

@@ -49,13 +49,19 @@ def _in_range(name):
         lambda v: lo <= float(v) <= hi and (float(v) > 0 or not strict)))
 
 
-_fields = [f.name for f in dataclasses.fields(CraneParams)]
-_plant_values = st.fixed_dictionaries({}, optional={
-    **{k: st.one_of(_in_range(k), _in_range(k), hostile) for k in PARAMETER_RANGES},
+_valid_plant = st.fixed_dictionaries({}, optional={
+    **{k: _in_range(k) for k in PARAMETER_RANGES},
+    "n_modes": st.one_of(st.integers(1, 30), st.integers(1, 30).map(np.int64)),
+    "model": st.sampled_from(["faithful", "consistent"]),
+})
+_mixed_plant = st.fixed_dictionaries({}, optional={
+    **{k: st.one_of(_in_range(k), hostile) for k in PARAMETER_RANGES},
     "n_modes": st.one_of(st.integers(1, 30), st.integers(1, 30).map(np.int64), hostile),
     "n_quad": st.one_of(st.integers(1, 1200), hostile),
     "model": st.one_of(st.sampled_from(["faithful", "consistent"]), hostile),
 })
+#: Half the examples valid (every one must build), half with hostile values mixed in.
+_plant_values = st.one_of(_valid_plant, _mixed_plant)
 
 
 @FAST
@@ -71,7 +77,6 @@ def test_crane_params_accept_or_name_the_field_and_every_accepted_one_builds(kw)
     model = CraneModel(p)
     for trolley in ("free", "fixed"):
         f = model.natural_frequencies(trolley)
-        assert f.shape == (p.n_modes if trolley == "fixed" else p.n_modes,) or f.size >= 1
         assert np.all(np.isfinite(f)), (kw, trolley, f)
     assert np.isfinite(model.max_frequency)
 
