@@ -629,7 +629,7 @@ def run_chunk(job) -> list[dict]:
     return rows
 
 
-#: Bytes per stored sample of a run beyond its states: time, outputs, measurements,
+#: Numbers per stored sample of a run beyond its states: time, outputs, measurements,
 #: reference, input, disturbance, controller signals and compute time (about 40 numbers).
 _SAMPLE_FLOATS = 40
 #: Resident size of a worker that has imported the package and compiled its plant [bytes].

@@ -66,7 +66,7 @@ def test_audit_prints_computed_verdicts(capsys):
 @pytest.mark.parametrize("argv,needle", [
     (["compare", "--controllers", "pid", "fuzzy"], "argument --controllers: unknown controller 'fuzzy': allowed are"),
     (["compare", "--scenarios", "storm"], "argument --scenarios: unknown scenario 'storm': allowed are"),
-    (["compare", "--seeds", "0"], "argument --seeds: '0' is not allowed: must be an integer >= 1"),
+    (["compare", "--seeds", "0"], "argument --seeds: '0' is not allowed: must be an integer in [1, 10000]"),
     (["compare", "--entry", "keel"], "argument --entry: invalid choice: 'keel'"),
     (["simulate", "--controller", "pid"], "the following arguments are required: --scenario"),
     (["audit", "--value-rtol", "-1"], "argument --value-rtol: '-1' is not allowed"),
