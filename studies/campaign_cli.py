@@ -109,7 +109,7 @@ def _cmd_study(args) -> int:
 
     n_workers = 1 if ex.kind == "serial" else (ex.workers or default_workers())
     need, have = memory_estimate(c, n_workers), _available_memory()
-    if have is not None and need > have:
+    if have is not None and need > have and not ex.address:  # a remote cluster has its own memory
         return _err(f"{study.source}: this study needs about {need / 2**30:.1f} GiB ({n_workers} worker(s) x "
                     f"chunk_size {c.chunk_size} runs of up to {max(c.scenario(s).n_periods for s in c.scenarios)} "
                     f"periods) but {have / 2**30:.1f} GiB are available: lower chunk_size, workers or duration")
