@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import float_above, int_at_least, resolve_scenarios, scenario_name
+from .common import fail, float_above, int_in, resolve_scenarios, scenario_name, writable_folder
 
 __all__ = ["add_commands"]
 
@@ -20,7 +20,9 @@ def add_commands(sub) -> None:
     p.add_argument("--scenario", type=scenario_name, default="none-v1", metavar="NAME",
                    help="scenario of the measured values (default none-v1: step to 1.2 m, no "
                         "disturbance, 20 s; the paper names none)")
-    p.add_argument("--seeds", type=int_at_least(1), default=1, metavar="N",
+    from ..experiment.scenarios import MAX_SEEDS
+
+    p.add_argument("--seeds", type=int_in(1, MAX_SEEDS), default=1, metavar="N",
                    help="seeds per controller, averaged (default 1)")
     p.add_argument("--value-rtol", type=float_above(0.0, strict=True), default=0.25, metavar="R",
                    help="a table cell is reproduced within this relative tolerance (default 0.25)")
@@ -41,6 +43,8 @@ def _cmd_audit(args) -> int:
     controllers = [c for c in AUDIT_CONTROLLERS if c in available_controllers()]
     printed = printed_sign_spec()
     sc = resolve_scenarios([args.scenario], None)[0]
+    if (why := writable_folder(args.out, "audit")) is not None:
+        return fail(why)
     study = run_study(controllers + ([printed] if printed else []), [sc], n_seeds=args.seeds, progress=False)
     report = audit_report(measured_from_runs(study.runs, sc.name), sc.name,
                    AuditTolerances(value_rtol=args.value_rtol, reduction_points=args.reduction_points))

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import add_common, controller_name, resolve_scenarios, scenario_name, scenarios_help
+from .common import add_common, controller_name, fail, resolve_scenarios, scenario_name, scenarios_help, writable_folder
 
 __all__ = ["add_commands", "QUICK_SCENARIOS"]
 
@@ -64,12 +64,17 @@ def _cmd_compare(args) -> int:
         return 2
     names = args.scenarios or (QUICK_SCENARIOS if args.quick else PAPER_CONDITIONS)
     scs = resolve_scenarios(names, args.entry, args.model)
-    study = run_study(controllers, scs, n_seeds=args.seeds, progress=False if args.no_progress else None)
     out = args.out
-    study.write(out / "study", timeseries=not args.no_timeseries)
-    paths = write_tables(study.runs, out)
-    figs = [] if args.no_figures else plot_study(study, out / "figures",
-                                                 descriptions={s.name: s.description for s in scs})
+    if (why := writable_folder(out, "compare")) is not None:
+        return fail(why)
+    study = run_study(controllers, scs, n_seeds=args.seeds, progress=False if args.no_progress else None)
+    try:
+        study.write(out / "study", timeseries=not args.no_timeseries)
+        paths = write_tables(study.runs, out)
+        figs = [] if args.no_figures else plot_study(study, out / "figures",
+                                                     descriptions={s.name: s.description for s in scs})
+    except OSError as exc:  # full disk, folder removed meanwhile
+        return fail(f"crane compare: error: writing the results into {out}: {exc.strerror or exc}")
     print(f"Comparison: {', '.join(controllers)} on {', '.join(s.name for s in scs)}, "
           f"{args.seeds} seed(s) each; means over seeds; ∞ = never settled, — = undefined; settling, "
           "rise and overshoot measure the reference's last move (target switching: 2 → 3 m at 20 s)")

@@ -6,7 +6,8 @@ import json
 import sys
 from pathlib import Path
 
-from .common import add_model_option, controller_name, int_at_least, resolve_scenarios, scenario_name, scenarios_help
+from .common import (add_model_option, controller_name, fail, int_in, resolve_scenarios, scenario_name,
+                     scenarios_help, writable_folder)
 
 __all__ = ["add_commands"]
 
@@ -20,7 +21,9 @@ def add_commands(sub) -> None:
                    help="controller name (pid, lqr, hsmc, nnsmc, proposed, nmpc: those available)")
     p.add_argument("--scenario", required=True, type=scenario_name, metavar="NAME",
                    help="scenario, e.g. low or low-v1. Known: " + scenarios_help())
-    p.add_argument("--seed-index", type=int_at_least(0), default=0, metavar="I",
+    from ..experiment.scenarios import MAX_SEED_INDEX
+
+    p.add_argument("--seed-index", type=int_in(0, MAX_SEED_INDEX), default=0, metavar="I",
                    help="which of the scenario's run seeds to use (default 0)")
     p.add_argument("--entry", choices=("trolley", "distributed"), default=None,
                    help="where the disturbance enters (default: the scenario's, the trolley)")
@@ -41,7 +44,9 @@ def _cmd_simulate(args) -> int:
     from ..analysis.tables import format_value
 
     sc = resolve_scenarios([args.scenario], args.entry, args.model)[0]
-    study = run_study([args.controller], [sc], n_seeds=args.seed_index + 1, progress=False)
+    if (why := writable_folder(args.out, "simulate")) is not None:
+        return fail(why)
+    study = run_study([args.controller], [sc], seed_indices=[args.seed_index], progress=False)  # that run alone
     run = study.select(seed_index=args.seed_index)
     row = study.runs[study.runs["seed_index"] == args.seed_index].iloc[0]
     values = {m: float(row[m]) for m in METRICS}

@@ -18,7 +18,11 @@ Every table starts with ``# campaign``/``# config_hash`` lines naming the campai
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import sys
+import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,13 +40,35 @@ def add_commands(subparsers) -> None:
     p.add_argument("config", metavar="CONFIG.toml", help="the study file")
     p.add_argument("--executor", choices=EXECUTOR_KINDS, default=None,
                    help="override [executor] kind (dask without --address starts a LocalCluster)")
-    p.add_argument("--address", default=None, help="Dask scheduler address (implies --executor dask)")
+    p.add_argument("--address", default=None,
+                   help="Dask scheduler address (implies --executor dask). A scheduler is trusted code: "
+                        "what it returns is unpickled here")
+    p.add_argument("--trust-address", action="store_true",
+                   help="connect to the [executor] address of the study file (never done without this flag)")
+    p.add_argument("--tls-ca-file", default=None, help="Dask TLS: certificate authority file")
+    p.add_argument("--tls-cert", default=None, help="Dask TLS: client certificate file")
+    p.add_argument("--tls-key", default=None, help="Dask TLS: client private key file (if not in --tls-cert)")
     p.add_argument("--workers", type=int, default=None, help="processes / Dask workers (default: the cores)")
     p.add_argument("--output", default=None, help="override [study] output folder")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_study)
+
+
+def _available_memory() -> int | None:
+    """Memory available to new processes [bytes] (``MemAvailable``), or None if unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 def _err(msg: str) -> int:
@@ -57,24 +83,62 @@ def _cmd_study(args) -> int:
         study = load_study_file(args.config)
     except StudyFileError as exc:
         return _err(str(exc))
-    if args.workers is not None and args.workers < 1:
-        return _err(f"--workers = {args.workers} is not allowed: must be an integer >= 1")
+    from ..run.executors import MAX_WORKERS
+
+    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
+        return _err(f"--workers = {args.workers} is not allowed: must be an integer in [1, {MAX_WORKERS}]")
     ex = study.executor
-    if args.executor or args.address or args.workers:
-        kind = "dask" if args.address else (args.executor or ex.kind)
-        ex = replace(ex, kind=kind, address=args.address or (ex.address if kind == "dask" else None),
-                     workers=args.workers or ex.workers)
+    kind = "dask" if args.address else (args.executor or ex.kind)
+    if kind == "dask" and ex.address and not (args.address or args.trust_address or args.check):
+        return _err(f"{study.source}: [executor] address = {ex.address!r} is not used without confirmation: a "
+                    "Dask scheduler runs code in this process (its results are unpickled); pass --trust-address "
+                    "if you trust it, or choose --executor local")
+    address = args.address or (ex.address if kind == "dask" else None)
+    ex = replace(ex, kind=kind, address=address, workers=args.workers or ex.workers)
+    tls = {k: getattr(args, k) for k in ("tls_ca_file", "tls_cert", "tls_key") if getattr(args, k)}
+    for k, v in tls.items():
+        if not Path(v).is_file():
+            return _err(f"--{k.replace('_', '-')} {v}: no such file")
+    if tls and kind != "dask":
+        return _err("--tls-* options need the dask executor (--address or --executor dask)")
+    args.security = tls or None
     study = replace(study, executor=ex, output=Path(args.output) if args.output else study.output)
     c = study.campaign
+    from ..experiment.campaign import memory_estimate
+    from ..run.executors import default_workers
+
+    n_workers = 1 if ex.kind == "serial" else (ex.workers or default_workers())
+    need, have = memory_estimate(c, n_workers), _available_memory()
+    if have is not None and need > have and not ex.address:  # a remote cluster has its own memory
+        return _err(f"{study.source}: this study needs about {need / 2**30:.1f} GiB ({n_workers} worker(s) x "
+                    f"chunk_size {c.chunk_size} runs of up to {max(c.scenario(s).n_periods for s in c.scenario_names)} "
+                    f"periods) but {have / 2**30:.1f} GiB are available: lower chunk_size, workers or duration")
     print(f"study {c.name!r}: {c.n_runs} runs = {len(c.scenarios)} scenario(s) x "
           f"{len(c.controllers)} controller(s) x {c.draws} draws, {len(c.chunks())} chunks; "
           f"config {c.config_hash[:12]}; output {study.output}")
     if args.check:
         return 0
-    return run_study_file(study, figures=not args.no_figures, quiet=args.quiet)
+    with _sigterm_as_interrupt():
+        return run_study_file(study, figures=not args.no_figures, quiet=args.quiet, security=args.security)
 
 
-def run_study_file(study, *, figures: bool = True, quiet: bool = False) -> int:
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """``SIGTERM`` handled like Ctrl-C: the workers are stopped and the stored chunks kept."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def run_study_file(study, *, figures: bool = True, quiet: bool = False, security: dict | None = None) -> int:
     """Run or resume ``study`` and write its outputs; returns the exit status.
 
     Parameters
@@ -84,6 +148,10 @@ def run_study_file(study, *, figures: bool = True, quiet: bool = False) -> int:
         Write the figures.
     quiet : bool
         No progress lines.
+    security : dict, optional
+        Dask TLS files (``tls_ca_file``, ``tls_cert``, ``tls_key``) for
+        :class:`distributed.Security`; ``study.executor.address`` is connected to as given
+        (the caller decides whether to trust it).
 
     Returns
     -------
@@ -91,10 +159,6 @@ def run_study_file(study, *, figures: bool = True, quiet: bool = False) -> int:
         0 on success, 2 for a folder that holds another campaign, 130 when interrupted,
         1 when a worker process died (the stored chunks are kept: run again to resume).
     """
-    from concurrent.futures.process import BrokenProcessPool
-
-    from ..analysis.results import run_campaign
-    from ..run.executors import make_executor
     from ..run.store import ResultStore, StoreError
 
     c = study.campaign
@@ -103,6 +167,31 @@ def run_study_file(study, *, figures: bool = True, quiet: bool = False) -> int:
                             name=c.name)
     except StoreError as exc:
         return _err(str(exc))
+    except OSError as exc:
+        return _err(_os_error(exc, study.output))
+    try:
+        return _run_in_store(study, store, figures=figures, quiet=quiet, security=security)
+    except OSError as exc:  # full disk, folder removed or made read-only under us
+        return _err(_os_error(exc, study.output) + f"; {len(store.completed())} of {len(c.chunks())} chunks "
+                    "are stored: fix it and run the same command again to resume")
+    finally:
+        store.close()
+
+
+def _os_error(exc: OSError, where) -> str:
+    """One line for an I/O error: the file, the reason."""
+    return f"{exc.filename or where}: {exc.strerror or exc}"
+
+
+def _run_in_store(study, store, *, figures, quiet, security) -> int:
+    from concurrent.futures.process import BrokenProcessPool
+
+    from ..analysis.results import run_campaign
+    from ..run.executors import ExecutorError, make_executor
+
+    c = study.campaign
+    for chunk, why, dest in store.quarantined:
+        print(f"quarantined chunk {chunk} ({why}): moved to {dest}; it runs again", file=sys.stderr)
     done = len(store.completed())
     if done:
         print(f"resuming: {done} of {len(c.chunks())} chunks already stored")
@@ -116,8 +205,11 @@ def run_study_file(study, *, figures: bool = True, quiet: bool = False) -> int:
 
     ex = study.executor
     try:
-        with make_executor(ex.kind, workers=ex.workers, address=ex.address) as executor:
+        opts = {"security": security} if security else {}
+        with make_executor(ex.kind, workers=ex.workers, address=ex.address, **opts) as executor:
             result = run_campaign(c, executor=executor, store=store, statistics=study.statistics, progress=progress)
+    except ExecutorError as exc:
+        return _err(str(exc))
     except KeyboardInterrupt:
         print(f"\ninterrupted: {len(store.completed())} of {len(c.chunks())} chunks stored in "
               f"{study.output}; run the same command again to resume", file=sys.stderr)

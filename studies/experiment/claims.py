@@ -10,10 +10,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["Claim", "ClaimResult", "PAPER_CLAIMS", "BOOTSTRAP_METHODS"]
+__all__ = ["Claim", "ClaimResult", "PAPER_CLAIMS", "BOOTSTRAP_METHODS", "MAX_RESAMPLES"]
 
 #: Bootstrap interval methods accepted here (``scipy.stats.bootstrap`` names).
 BOOTSTRAP_METHODS = ("BCa", "percentile", "basic")
+#: Most bootstrap resamples (the interval's Monte Carlo error is far below its width long before).
+MAX_RESAMPLES = 100_000
 
 
 @dataclass(frozen=True, kw_only=True)
