@@ -64,21 +64,16 @@ def test_results_page_has_tables_figures_and_provenance(site):
     assert "Paired comparisons" in campaign and "CI" in campaign and "<img" in campaign
 
 
-def test_model_page_frequencies_match_the_closed_form(site):
-    # The validation table is computed at build time; check it against an independent value.
-    import numpy as np
-
-    from ocp_crane import CraneParams, cantilever_roots
+def test_model_page_shows_the_validation_tables(site):
+    # The numbers are checked on the DataFrames (tests/test_validation.py); here, that the
+    # built page shows them.
+    from studies.analysis.validation import clamped_frequencies, energy_check
 
     _, out = site
-    text = (DOCS / "_generated" / "fragments" / "validation.md").read_text()
-    p = CraneParams()
-    f1 = cantilever_roots(1)[0] ** 2 / (2 * np.pi * p.L**2) * np.sqrt(p.EI / p.effective_mass_per_length)
-    row = re.search(r"\| in water \| 1 \| [0-9.]+ \| ([0-9.]+) \| ([0-9.]+) \|", text)
-    assert row is not None
-    assert float(row.group(1)) == pytest.approx(f1, rel=1e-4)
-    assert float(row.group(2)) == pytest.approx(f1, rel=1e-4)
-    assert "in water" in (out / "model.html").read_text()
+    html = (out / "model.html").read_text()
+    clamped = clamped_frequencies()
+    assert "in water" in html and f"{clamped['closed_form'].iloc[0]:.5g}" in html
+    assert f"{energy_check()['dE'].iloc[1]:+.4g}" in html  # the consistent variant's energy loss
 
 
 # -- 2. a gain in the study configuration changes the numbers ------------------------------

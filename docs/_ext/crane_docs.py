@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["StudyConfig", "load_study_config", "render_comparison", "render_validation",
+__all__ = ["StudyConfig", "load_study_config", "render_comparison", "render_fragments",
            "write_api_pages", "generate", "setup", "PUBLIC_PACKAGES", "public_modules"]
 
 #: The packages whose API the site documents.
@@ -537,277 +537,20 @@ def render_campaign(study_file, outdir) -> str:
     return text
 
 
-# -- the controllers page -----------------------------------------------------------
-def render_controllers(outdir) -> str:
-    """Write ``gains.md`` (every registered controller's gains) and ``sign_convention.md``.
-
-    Parameters
-    ----------
-    outdir : str or Path
-
-    Returns
-    -------
-    str
-        The Markdown of ``gains.md``.
-    """
-    from numpydoc.docscrape import NumpyDocString
-
-    from controllers import CONTROLLER_NAMES, controller_class
+# -- fragments: tables from the library, written as they are ------------------------
+def render_fragments(outdir) -> None:
+    """Write the fragments the hand-written pages include (:mod:`studies.report.pages`)."""
+    from studies.analysis.tables import to_markdown
+    from studies.analysis.validation import sign_convention_check
+    from studies.report import pages
 
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    md = []
-    for name in CONTROLLER_NAMES:
-        try:
-            cls = controller_class(name)
-        except ImportError as exc:
-            md.append(f"### `{name}`\n\nNot available in this build ({exc}).\n")
-            continue
-        gcls = _gains_class(name)
-        md.append(f"### `{name}`: {{class}}`~{cls.__module__}.{cls.__name__}`\n")
-        summary = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
-        md.append(summary + "\n")
-        if gcls is None:
-            md.append("No gains dataclass.\n")
-            continue
-        gains = gcls()
-        desc = {}
-        for prm in NumpyDocString(gcls.__doc__ or "")["Parameters"]:
-            for n in prm.name.split(","):
-                desc[n.strip()] = " ".join(prm.desc)
-        rows = [[f"`{f.name}`", f"`{_fmt_gain(getattr(gains, f.name))}`", desc.get(f.name, "")]
-                for f in dataclasses.fields(gains)]
-        md.append(f"Defaults of {{class}}`~{gcls.__module__}.{gcls.__name__}`:\n\n"
-                  + _table(["gain", "default", "meaning (from the docstring)"], rows))
-    text = "\n".join(md)
-    (outdir / "gains.md").write_text(text)
-    _render_sign_convention(outdir)
-    return text
-
-
-def _render_sign_convention(outdir: Path) -> str:
-    from controllers import make_controller
-    from studies.metrics import METRICS
-    from studies.experiment.scenarios import get_scenario
-    from studies.run.simulation import closed_loop
-
-    rows = []
-    for sc_name in ("none-v1", "low-v1"):
-        sc = get_scenario(sc_name)
-        plant = sc.plant_stepper()
-        seeds = sc.run_seeds(1)
-        for conv in ("spec", "printed"):
-            ctrl = make_controller("proposed", design_params=sc.design_params, dt=sc.dt,
-                                   gains=_gains_class("proposed")(sign_convention=conv))
-            [r] = closed_loop(plant, ctrl, reference=sc.reference_array(),
-                              forcing=sc.forcing(seeds, n_sines=plant.n_sines), seeds=seeds,
-                              throw=False, scenario=sc.name)
-            e = np.abs(r.error)
-            rows.append([f"`{sc.name}`", f"`{conv}`", "ok" if r.ok else "diverged",
-                         f"{r.time[-1]:.1f}", f"{np.max(np.abs(r.position)):.4g}", f"{e[-1]:.4g}",
-                         _fmt(METRICS["mse"](r)), f"{METRICS['saturation_fraction'](r):.2f}"])
-    text = ("The proposed controller with its default gains, once with SPEC's `e1 = x - x_d` "
-            "(`sign_convention=\"spec\"`) and once with the paper's printed `e1 = x_d - x` "
-            "(`\"printed\"`), everything else equal; computed when this page was built.\n\n"
-            + _table(["scenario", "sign convention", "status", "run length [s]", "max abs(x) [m]",
-                      "abs(e) at the end [m]", "MSE [m²]", "fraction saturated [-]"], rows))
-    (outdir / "sign_convention.md").write_text(text)
-    return text
-
-
-# -- scenarios and metrics --------------------------------------------------------
-def render_definitions(outdir) -> None:
-    """Write ``scenarios.md`` and ``metrics.md``: the definitions, from the code.
-
-    Parameters
-    ----------
-    outdir : str or Path
-    """
-    import inspect
-
-    from studies.metrics import METRICS
-    from studies.experiment.scenarios import SCENARIOS
-
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for sc in SCENARIOS.values():
-        d = sc.disturbance
-        rows.append([f"`{sc.name}`", sc.description, f"{sc.duration:g}", f"{sc.dt:g}",
-                     f"{sc.reference.kind}", f"{d.describe()}", d.entry,
-                     f"[{sc.u_min:g}, {sc.u_max:g}]"])
-    (outdir / "scenarios.md").write_text(_table(
-        ["name", "description", "duration [s]", "dt [s]", "reference", "disturbance [N]",
-         "applied to", "input bounds [N]"], rows))
-    rows = []
-    for m in METRICS.values():
-        doc = " ".join(inspect.getdoc(m.function).split())
-        rows.append([f"`{m.name}`", m.label, m.unit, "lower" if m.lower_is_better else "higher", doc])
-    (outdir / "metrics.md").write_text(_table(
-        ["name", "column", "unit", "better", "definition and window (the function's docstring)"], rows))
-
-
-# -- the validation page ------------------------------------------------------------
-def render_validation(outdir) -> str:
-    """Compute the model-validation tables and write ``outdir / "validation.md"``.
-
-    Parameters
-    ----------
-    outdir : str or Path
-
-    Returns
-    -------
-    str
-        The Markdown of the page.
-    """
-    from ocp_crane import CraneModel, CraneParams, Plant, cantilever_roots
-
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    p = CraneParams()
-    faithful = CraneModel(p)
-    consistent = CraneModel(dataclasses.replace(p, model="consistent"))
-    N = p.n_modes
-    md = ["All numbers in this section are computed by `docs/_ext/crane_docs.py` from "
-          "{class}`ocp_crane.CraneModel` and {class}`ocp_crane.Plant` while the site is built, "
-          "at the default {class}`ocp_crane.CraneParams` unless a column says otherwise.\n",
-          _provenance({"parameters hash": f"`{_hash(dataclasses.asdict(p))}`",
-                       "parameters": f"`{dataclasses.asdict(p)}`",
-                       "seeds": "none (no random input on this page)"})]
-
-    # 1. clamped load against the closed form
-    bl = cantilever_roots(N)
-    rows = []
-    for label, prm in (("in water", p), ("in vacuum", dataclasses.replace(p, C_a=0.0, C_d=0.0))):
-        m = CraneModel(prm)
-        f_model = m.natural_frequencies("fixed")
-        f_exact = bl**2 / (2 * np.pi * prm.L**2) * np.sqrt(prm.EI / prm.effective_mass_per_length)
-        for i in range(N):
-            rows.append([label, i + 1, f"{bl[i]:.6f}", f"{f_exact[i]:.5g}", f"{f_model[i]:.5g}",
-                         f"{abs(f_model[i] / f_exact[i] - 1):.1e}"])
-    md += ["### Clamped load: frequencies against the closed form\n",
-           "With the trolley held (`natural_frequencies(\"fixed\")`) the load is a clamped-free "
-           "Euler-Bernoulli beam with mass m_e = m + m_a per metre (m alone in vacuum), whose "
-           "natural frequencies are known in closed form:\n",
-           "$$f_i = \\frac{(\\beta_i L)^2}{2\\pi L^2}\\sqrt{\\frac{EI}{m_e}},\\qquad "
-           "1 + \\cos\\beta_i L\\,\\cosh\\beta_i L = 0 .$$\n",
-           "The cantilever modes are the exact eigenfunctions of this problem, so the Galerkin model "
-           "must reproduce it to rounding (the viscous damping c is uniform: it moves no |λ|).\n",
-           _table(["medium", "mode", "β_i L", "closed form [Hz]", "model [Hz]", "relative difference"], rows)]
-
-    # 2. faithful vs consistent, trolley free
-    ff, fc = faithful.natural_frequencies("free"), consistent.natural_frequencies("free")
-    fx = faithful.natural_frequencies("fixed")
-    rows = [[i + 1, f"{fx[i]:.4g}", f"{ff[i]:.4g}", f"{fc[i]:.4g}"] for i in range(N)]
-    md += ["\n### Faithful and consistent variants, trolley free\n",
-           "Letting the trolley move raises every frequency (the trolley is a finite mass at the "
-           "clamp). The consistent variant lets the water's added mass act on the trolley row too "
-           "(mass matrix entry (0,0) grows by m_a L and the coupling by m_a b_i), which changes the "
-           "frequencies markedly: the two variants are different systems, not two discretizations "
-           "of one.\n",
-           _table(["mode", "trolley held [Hz]", "faithful, trolley free [Hz]",
-                   "consistent, trolley free [Hz]"], rows)]
-
-    # 3. convergence in the number of modes
-    n_ref = 12
-    ref = {v: CraneModel(dataclasses.replace(p, model=v, n_modes=n_ref, n_quad=32)).natural_frequencies("free")
-           for v in ("faithful", "consistent")}
-    rows, f1 = [], {"faithful": [], "consistent": []}
-    for n in (1, 2, 3, 4, 6, 8):
-        row = [n]
-        for v in ("faithful", "consistent"):
-            f = CraneModel(dataclasses.replace(p, model=v, n_modes=n, n_quad=max(32, 2 * n))).natural_frequencies("free")
-            f1[v].append(f[0])
-            row += [f"{f[0]:.5g}", f"{abs(f[0] / ref[v][0] - 1):.1e}"]
-            row += [f"{abs(f[1] / ref[v][1] - 1):.1e}" if n >= 2 else "–"]
-        rows.append(row)
-    falling = [v for v, fs in f1.items() if np.all(np.diff(fs) <= 0)]
-    md += ["\n### Convergence in the number of modes\n",
-           f"First two trolley-free frequencies with N modes, relative to N = {n_ref}. "
-           "With the trolley free the cantilever modes are no longer exact eigenfunctions "
-           "(the trolley's inertia couples them), so the frequencies depend on N. The consistent "
-           "variant is symmetric: its undamped Galerkin frequencies are Rayleigh-Ritz upper bounds and can "
-           "only fall as N grows. The first frequency falls monotonically here for: "
-           + (", ".join(falling) if falling else "neither variant") + ".\n",
-           _table(["N", "faithful f₁ [Hz]", "rel. diff. f₁", "rel. diff. f₂",
-                   "consistent f₁ [Hz]", "rel. diff. f₁", "rel. diff. f₂"], rows)]
-
-    # 4. convergence in the RK4 step
-    md += ["\n### Convergence in the integration step\n", _step_convergence(faithful)]
-
-    # 5. energy and momentum
-    md += ["\n### Energy and momentum of the two variants\n", _passivity(faithful, consistent)]
-    text = "\n".join(md)
-    (outdir / "validation.md").write_text(text)
-    return text
-
-
-def _step_convergence(model) -> str:
-    from ocp_crane import Plant, Sinusoid, forcing_vector
-
-    dt, K = 0.1, 30
-    forcing = forcing_vector(trolley=[Sinusoid(50.0, 8.0)])
-    u = 100.0 * np.sin(np.arange(K) * 0.5)
-
-    def final_state(method, substeps):
-        pl = Plant(model, dt=dt, substeps=substeps, compiled=False, method=method)
-        x = model.rest_state()
-        for k in range(K):
-            x = pl.step(x, u[k], k * dt, forcing)
-        return x, pl
-
-    auto = {m: Plant(model, dt=dt, compiled=False, method=m).substeps for m in ("etdrk4", "rk4")}
-    n_ref = 32 * auto["rk4"]
-    ref, _ = final_state("rk4", n_ref)
-    rows = []
-    for method in ("etdrk4", "rk4"):
-        prev = None
-        base = auto[method]
-        for s in sorted({max(1, base // 2), base, 2 * base, 4 * base}):
-            if method == "rk4" and dt / s * model.max_frequency > 2.5:
-                continue  # beyond RK4's stability limit
-            x, _ = final_state(method, s)
-            err = float(np.max(np.abs(x - ref)))
-            order = f"{math.log2(prev[1] / err) / math.log2(s / prev[0]):.2f}" if prev and err > 0 else "–"
-            rows.append([method + (" (default)" if method == "etdrk4" else ""), s, f"{dt / s * 1e3:.3g}",
-                         f"{dt / s * model.max_frequency:.3g}", f"{err:.2e}", order,
-                         "automatic" if s == base else ""])
-            prev = (s, err)
-    return ("The plant integrates each controller period on a fixed substep h = dt / substeps, with "
-            f"ETDRK4 by default (automatic choice: {auto['etdrk4']} substeps, h ≤ 25 ms) or classical RK4 "
-            f"(automatic: {auto['rk4']} substeps, h ω_max ≤ 1). Below: the largest state error after {K} "
-            "periods (input u_k = 100 sin(0.5 k) N and the 8 Hz, 50 N trolley disturbance, evaluated "
-            f"continuously) against RK4 with {n_ref} substeps; the observed order should approach 4 "
-            "as the step shrinks.\n\n"
-            + _table(["integrator", "substeps", "h [ms]", "h ω_max", "max state error", "observed order", "note"],
-                     rows))
-
-
-def _passivity(faithful, consistent) -> str:
-    from ocp_crane import Plant
-
-    rows = []
-    for model in (faithful, consistent):
-        pl = Plant(model, dt=0.01, compiled=False)
-        x = model.rest_state()
-        x[model.nz] = 1.0  # trolley at 1 m/s, load at rest
-        E0, P0 = float(model.energy(x)), float(model.momentum(x))
-        E, P = [E0], [P0]
-        for k in range(100):
-            x = pl.step(x, 0.0, k * 0.01)
-            E.append(float(model.energy(x)))
-            P.append(float(model.momentum(x)))
-        E, P = np.array(E), np.array(P)
-        rows.append([model.params.model, f"{E0:.4g}", f"{np.max(np.diff(E)):+.3g}", f"{E[-1] - E0:+.4g}",
-                     f"{P0:.4g}", f"{P[-1] - P0:+.3g}"])
-    return ("From the trolley moving at 1 m/s with the load at rest, u = 0, drag on, 1 s at dt = 0.01 s. "
-            "The energy is the same function for both (kinetic energy of trolley, load and entrained "
-            "water plus strain energy). As printed (faithful) the water forces never reach the trolley: "
-            "its momentum row is conserved exactly, and the drag on the load's absolute velocity does "
-            "not reach the trolley, so the energy can *rise* between samples. The consistent variant "
-            "is passive: its energy only falls, and the drag takes momentum out.\n\n"
-            + _table(["variant", "E(0) [J]", "largest rise per 0.01 s [J]", "E(1 s) − E(0) [J]",
-                      "P(0) [kg m/s]", "P(1 s) − P(0) [kg m/s]"], rows))
+    (outdir / "validation.md").write_text(pages.validation_page())
+    (outdir / "gains.md").write_text(pages.gains_page())
+    (outdir / "sign_convention.md").write_text(pages.sign_convention_page(sign_convention_check()))
+    (outdir / "scenarios.md").write_text(to_markdown(pages.scenario_table()))
+    (outdir / "metrics.md").write_text(to_markdown(pages.metric_table()))
 
 
 # -- API pages ------------------------------------------------------------------------
@@ -923,9 +666,7 @@ def generate(srcdir, profile: str = "fast", config_path=None) -> dict:
         crane_main(["model"])
     (gen / "crane_model.txt").write_text(buf.getvalue())
     fragments = gen / "fragments"  # included into hand-written pages, not pages themselves
-    render_validation(fragments)
-    render_controllers(fragments)
-    render_definitions(fragments)
+    render_fragments(fragments)
     cfg = load_study_config(config_path, profile)
     study, _ = run_comparison(cfg)
     render_comparison(cfg, gen, study)

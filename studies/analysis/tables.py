@@ -111,15 +111,41 @@ def _is_numeric(dtype) -> bool:
     return is_numeric_dtype(dtype) and not is_bool_dtype(dtype)
 
 
-def _cells(df, digits):
+def _cells(df, digits, formats=None):
     header = [str(c) for c in df.columns]
-    body = [[format_value(v, digits) for v in row] for row in df.itertuples(index=False)]
+    cell = [_formatter((formats or {}).get(c), digits) for c in df.columns]
+    body = [[f(v) for f, v in zip(cell, row)] for row in df.itertuples(index=False)]
     return header, body
 
 
-def to_markdown(df, *, digits: int = 4) -> str:
-    """A GitHub-flavoured Markdown table (text columns left-aligned, numbers right-aligned)."""
-    header, body = _cells(df, digits)
+def _formatter(fmt, digits):
+    """A cell formatter: ``fmt`` a callable, a ``str.format`` spec such as ``"{:.1e}"`` (nan and
+    inf still as ``—`` and ``∞``), or None for :func:`format_value` with ``digits``."""
+    if callable(fmt):
+        return fmt
+    if fmt is None:
+        return lambda v: format_value(v, digits)
+
+    def cell(v):
+        if v is None or isinstance(v, str) or (isinstance(v, (float, np.floating)) and not math.isfinite(v)):
+            return format_value(v, digits)
+        return fmt.format(v)
+    return cell
+
+
+def to_markdown(df, *, digits: int = 4, formats: dict | None = None) -> str:
+    """A GitHub-flavoured Markdown table (text columns left-aligned, numbers right-aligned).
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+    digits : int
+        Significant digits of :func:`format_value`.
+    formats : dict, optional
+        Per column: a ``str.format`` spec (``"{:.1e}"``) or a callable ``value -> str``
+        replacing :func:`format_value` (NaN and inf keep ``—`` and ``∞`` with a spec).
+    """
+    header, body = _cells(df, digits, formats)
     numeric = [_is_numeric(t) for t in df.dtypes]
     esc = [[c.replace("|", "\\|") for c in row] for row in [header] + body]
     widths = [max(len(r[i]) for r in esc) for i in range(len(header))]
@@ -128,7 +154,9 @@ def to_markdown(df, *, digits: int = 4) -> str:
         return "| " + " | ".join(c.rjust(w) if num else c.ljust(w)
                                  for c, w, num in zip(cells, widths, numeric)) + " |"
 
-    rule = "| " + " | ".join(("-" * (w - 1) + ":") if num else "-" * w for w, num in zip(widths, numeric)) + " |"
+    # a delimiter cell needs a hyphen besides its colon, even under a one-character column
+    rule = "| " + " | ".join(("-" * max(w - 1, 1) + ":") if num else "-" * w
+                             for w, num in zip(widths, numeric)) + " |"
     return "\n".join([line(esc[0]), rule] + [line(r) for r in esc[1:]]) + "\n"
 
 
