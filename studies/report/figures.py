@@ -13,7 +13,7 @@ from typing import Sequence
 
 from ..result import Result
 
-__all__ = ["plot_runs", "plot_study", "COLORS"]
+__all__ = ["plot_runs", "plot_study", "plot_campaign", "COLORS"]
 
 #: Line colours per controller name (others cycle through the default palette).
 COLORS = {"pid": "tab:blue", "lqr": "tab:orange", "hsmc": "tab:green", "nnsmc": "tab:purple",
@@ -91,12 +91,30 @@ def plot_study(study, out, *, seed_index: int = 0, scenarios: Sequence[str] | No
     list of pathlib.Path
         The files written.
     """
+    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(r.scenario for r in study.results))
+    return _plot_scenarios(lambda name: study.select(scenario=name, seed_index=seed_index), names, out,
+                           descriptions)
+
+
+def plot_campaign(result, out, *, draw: int = 0, scenarios: Sequence[str] | None = None,
+                  descriptions: dict | None = None) -> list[Path]:
+    """:func:`plot_study` for a :class:`~studies.run.pipeline.CampaignResult` run with
+    ``keep_series=True``: one figure per scenario of its runs table, of draw ``draw``."""
+    runs = result.runs
+    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(runs["scenario"]))
+
+    def select(name):
+        controllers = dict.fromkeys(runs.loc[(runs["scenario"] == name) & (runs["draw"] == draw), "controller"])
+        return [result.series(name, c, draw) for c in controllers]
+    return _plot_scenarios(select, names, out, descriptions)
+
+
+def _plot_scenarios(select, names, out, descriptions) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(r.scenario for r in study.results))
     paths = []
     for name in names:
-        runs = study.select(scenario=name, seed_index=seed_index)
+        runs = select(name)
         if not runs:
             continue
         title = name + (f": {descriptions[name]}" if descriptions and descriptions.get(name) else "")

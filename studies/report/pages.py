@@ -13,11 +13,12 @@ from __future__ import annotations
 import dataclasses
 import inspect
 
-from ..analysis.tables import to_markdown
+from ..analysis.tables import format_value, to_markdown
 from ..run.store import provenance
 
 __all__ = ["provenance_block", "validation_page", "gains_table", "gains_page", "sign_convention_page",
-           "scenario_table", "metric_table"]
+           "scenario_table", "metric_table", "comparison_page", "audit_page", "campaign_page",
+           "PUBLIC_PACKAGES", "public_modules", "object_home", "api_pages"]
 
 
 # -- provenance ---------------------------------------------------------------------
@@ -272,3 +273,287 @@ def metric_table():
                           "better": "lower" if m.lower_is_better else "higher",
                           "definition and window (the function's docstring)":
                               " ".join(inspect.getdoc(m.function).split())} for m in METRICS.values()])
+
+
+# -- the Results pages ----------------------------------------------------------------
+def _seeds_text(result) -> str:
+    seeds = (result.provenance or {}).get("seeds", {})
+    return "; ".join(f"{k}: {v}" for k, v in seeds.items()) or "none"
+
+
+def _runs_ok(runs) -> dict:
+    """``{(scenario, controller): "k/n"}``: how many runs reached their end."""
+    ok = runs.groupby(["scenario", "controller"], sort=False)["status"]
+    return {key: f"{int((s == 'ok').sum())}/{len(s)}" for key, s in ok}
+
+
+def comparison_page(result, campaign, *, figures: dict | None = None, title: str = "Controller comparison",
+                    source: str = "") -> str:
+    """The comparison page: per scenario, the mean of every metric per controller.
+
+    Parameters
+    ----------
+    result : studies.run.pipeline.CampaignResult
+        The campaign's results (``runs``, ``provenance``, ``summary``).
+    campaign : studies.experiment.campaign.Campaign
+        What was run (its metrics are the columns; its gains are listed).
+    figures : dict, optional
+        ``{scenario: path}`` of a figure to show under each scenario's table, relative to the
+        page.
+    title : str
+        Page title.
+    source : str
+        The study file's name, for the provenance.
+
+    Returns
+    -------
+    str
+        MyST Markdown of a whole page.
+    """
+    from ..analysis.tables import comparison_table
+    from ..experiment.scenarios import get_scenario
+
+    runs = result.runs
+    metrics = [m for m in campaign.metrics if m in runs.columns]
+    table = comparison_table(runs, metrics)
+    ok = _runs_ok(runs)
+    wall = (result.summary or {}).get("wall_time")
+    extra = {"campaign hash": f"`{campaign.config_hash[:12]}`", "study file": f"`{source}`" if source else "—",
+             "draws": f"{campaign.draws} per (scenario, controller), nominal plant" if not campaign.parameters
+             else f"{campaign.draws} per (scenario, controller)",
+             "seeds": _seeds_text(result)}
+    if wall is not None:
+        extra["simulation time"] = f"{wall:.1f} s on this machine"
+    md = [f"# {title}\n",
+          "Every controller of the study file on the paper's conditions, run by "
+          "{func}`studies.run.pipeline.run_campaign`; tables by {func}`studies.analysis.tables.comparison_table`. "
+          "Each scenario is a versioned {mod}`studies.experiment.scenarios` scenario and each column a "
+          "metric of {mod}`studies.metrics` (window and unit in {doc}`../scenarios_metrics`). Values are "
+          f"means over {campaign.draws} run(s) per cell (*runs ok* counts the runs that reached their end); "
+          "∞ means the run never settled, — that the value is undefined.\n",
+          provenance_block(extra, result.provenance)]
+    for name in campaign.scenarios:
+        sc = get_scenario(name)
+        sub = table[table["scenario"] == name].drop(columns=["scenario"]).copy()
+        sub.insert(1, "runs ok", [ok[(name, c)] for c in sub["controller"]])
+        md.append(f"\n## Scenario `{name}`\n\n{sc.description}.\n")
+        # colon fences: a backtick fence's info string may not contain backticks
+        md.append(f":::{{table}} Scenario `{name}`: means over {campaign.draws} run(s)\n"
+                  f":name: table-{name}\n\n" + to_markdown(sub) + "\n:::\n")
+        if figures and name in figures:
+            md.append(f":::{{figure}} {figures[name]}\n:name: fig-{name}\n:width: 100%\n\n"
+                      f"Scenario `{name}`, first draw: trolley position and reference, load tip "
+                      "deflection w(L) and applied input u, controllers overlaid.\n:::\n")
+    bad = runs[runs["status"] != "ok"]
+    if len(bad):
+        md.append("\n## Runs that did not finish\n\n"
+                  + to_markdown(bad[["controller", "scenario", "draw", "seed", "status"]]))
+    md.append("\n## Gains used\n\nThe gains each controller ran with (its defaults, with the "
+              "study file's overrides applied).\n")
+    gains = campaign.resolved_config()["gains"]
+    for label in campaign.labels:
+        g = gains.get(label) or {}
+        md.append(f"- `{label}`: " + (", ".join(f"{k} = {_gain_text(v)}" for k, v in g.items())
+                                     or "no gains object"))
+    return "\n".join(md) + "\n"
+
+
+def audit_page(runs, scenario: str, *, prov: dict | None = None, n_runs: int = 1) -> str:
+    """The paper audit (:func:`studies.analysis.audit.audit_report`) on the runs of ``scenario``.
+
+    Parameters
+    ----------
+    runs : pandas.DataFrame
+        One row per run (``controller``, ``scenario``, ``status``, the metric columns
+        :func:`~studies.analysis.audit.measured_from_runs` reads), at the default gains.
+    scenario : str
+        Versioned scenario name.
+    prov : dict, optional
+        :func:`studies.run.store.provenance` of the runs.
+    n_runs : int
+        Runs per controller (for the text).
+
+    Returns
+    -------
+    str
+        MyST Markdown of a whole page.
+    """
+    from ..analysis.audit import audit_report, measured_from_runs
+    from ..experiment.scenarios import get_scenario
+
+    sc = get_scenario(scenario)
+    sub = runs[runs["scenario"] == scenario]
+    controllers = list(dict.fromkeys(sub["controller"]))
+    report = audit_report(measured_from_runs(sub, scenario), scenario)
+    body = report.to_markdown().split("\n", 1)[1]  # our own title
+    seeds = ", ".join(str(s) for s in dict.fromkeys(sub["seed"])) if "seed" in sub else "—"
+    return ("# The paper audit\n\nThe paper's comparison table and claims, checked for internal "
+            "consistency and against our measured values by {func}`studies.analysis.audit.audit_report`. "
+            f"Measured on `{scenario}` ({sc.description}) with every audited controller at its "
+            f"default gains, {n_runs} run(s) each; the paper names no scenario for its table.\n\n"
+            + provenance_block({"scenario": f"`{scenario}`", "controllers": ", ".join(controllers),
+                                "seeds": seeds, "tolerances": f"`{dataclasses.asdict(report.tolerances)}`"},
+                               prov)
+            + body)
+
+
+def campaign_page(result, study, *, figures=(), source: str = "") -> str:
+    """The parameter-uncertainty page: paired comparisons and claim verdicts of a campaign.
+
+    Parameters
+    ----------
+    result : studies.run.pipeline.CampaignResult
+        With ``comparisons`` and ``claims`` (run with the study's statistics settings).
+    study : studies.experiment.studyfile.Study
+        The study file it ran.
+    figures : sequence of str
+        Figure paths relative to the page (``paired_*`` and ``dist_*`` files).
+    source : str
+        The study file's name.
+
+    Returns
+    -------
+    str
+        MyST Markdown of a whole page.
+    """
+    c, st, runs = study.campaign, study.statistics, result.runs
+    ranges = ", ".join(f"{p.name} ∈ [{p.low:g}, {p.high:g}]" + (f" ({p.scale})" if p.scale != "linear" else "")
+                       for p in c.parameters)
+    wall = (result.summary or {}).get("wall_time")
+    md = [f"# Parameter-uncertainty campaign `{c.name}`\n",
+          f"{c.draws} uncertain plants per (scenario, controller), drawn by Latin hypercube sampling "
+          f"over {ranges}, the same draws and disturbance seeds for every controller (paired). "
+          f"Controllers design with the {c.design} plant. Statistics by "
+          "{func}`studies.analysis.statistics.compare_controllers`: each controller against the baseline "
+          f"`{st.baseline}` on the same draws, {100 * st.confidence:g} % {st.method} bootstrap "
+          f"confidence intervals ({st.resamples} resamples) and a Wilcoxon signed-rank p-value.\n",
+          provenance_block({"campaign hash": f"`{c.config_hash[:12]}`", "study file": f"`{source}`",
+                            "campaign seed": c.seed, "draws": c.draws,
+                            "scenarios": ", ".join(f"`{s}`" for s in c.scenarios),
+                            "controllers": ", ".join(f"`{x}`" for x in c.labels),
+                            "runs": f"{len(runs)} ({int((runs['status'] == 'ok').sum())} ok)"
+                                    + (f", {wall:.1f} s for this build" if wall is not None else "")},
+                           result.provenance)]
+    comp = result.comparisons
+    if comp is not None and len(comp):
+        ci = f"ratio [{100 * st.confidence:g} % CI]"
+        table = comp.assign(
+            scenario=[f"`{s}`" for s in comp["scenario"]], controller=[f"`{s}`" for s in comp["controller"]],
+            **{ci: [f"{format_value(r)} [{format_value(lo)}, {format_value(hi)}]"
+                    for r, lo, hi in zip(comp["ratio"], comp["ratio_low"], comp["ratio_high"])]},
+            reduction=[f"{format_value(100 * x, 3)} %" for x in comp["reduction"]],
+        )[["scenario", "metric", "controller", "n", "mean_controller", "mean_baseline", ci, "reduction",
+           "wilcoxon_p"]]
+        table = table.rename(columns={"n": "pairs", "mean_controller": "mean",
+                                      "mean_baseline": f"mean {st.baseline}", "wilcoxon_p": "Wilcoxon p"})
+        md.append("\n## Paired comparisons\n\n"
+                  f"Ratio = mean(controller) / mean(`{st.baseline}`) with its confidence interval; "
+                  "reduction = 1 − ratio.\n\n" + to_markdown(table, formats={"Wilcoxon p": "{:.2g}"}))
+    claims = result.claims
+    if claims is not None and len(claims):
+        pct = "{:.1f}".format
+        table = claims.assign(
+            scenario=[f"`{s}`" for s in claims["scenario"]],
+            pair=[f"{a} vs {b}" for a, b in zip(claims["controller"], claims["baseline"])],
+            claimed=[f"{pct(100 * x)} %" for x in claims["claimed_reduction"]],
+            measured=[f"{pct(100 * r)} % [{pct(100 * lo)}, {pct(100 * hi)}]" for r, lo, hi in
+                      zip(claims["reduction"], claims["reduction_low"], claims["reduction_high"])],
+        )[["name", "scenario", "metric", "pair", "claimed", "measured", "verdict"]]
+        md.append("\n## Claims\n\n" + to_markdown(table.rename(columns={
+            "name": "claim", "claimed": "claimed reduction", "measured": "measured [CI]"})))
+    if figures:
+        md.append("\n## Figures\n")
+    for f in figures:
+        stem = str(f).rsplit("/", 1)[-1].rsplit(".", 1)[0]
+        what = "paired comparison" if stem.startswith("paired_") else "distribution over the draws"
+        md.append(f":::{{figure}} {f}\n:width: 90%\n\n`{stem}`: {what}.\n:::\n")
+    return "\n".join(md) + "\n"
+
+
+# -- the API reference ------------------------------------------------------------------
+#: The packages whose API the site documents.
+PUBLIC_PACKAGES = ("ocp_crane", "controllers", "studies")
+
+
+def public_modules(package: str) -> list[str]:
+    """Importable public modules of ``package`` (names not starting with ``_``), sorted.
+
+    Parameters
+    ----------
+    package : str
+        A top-level package name, e.g. ``"ocp_crane"``.
+
+    Returns
+    -------
+    list of str
+        Dotted module names, the package itself first.
+    """
+    import importlib
+    import pkgutil
+
+    pkg = importlib.import_module(package)
+    names = [info.name for info in pkgutil.walk_packages(pkg.__path__, prefix=package + ".")
+             if not any(part.startswith("_") for part in info.name.split("."))]
+    return [package] + sorted(names)
+
+
+def object_home(module, name: str) -> str:
+    """Dotted name of the module that defines ``module.name`` (for data: whose ``__all__`` has it)."""
+    import importlib
+
+    obj = getattr(module, name, None)
+    if inspect.isclass(obj) or inspect.isfunction(obj):
+        return f"{obj.__module__}.{name}"
+    if hasattr(module, "__path__"):
+        for m in public_modules(module.__name__)[1:]:
+            if name in getattr(importlib.import_module(m), "__all__", ()):
+                return f"{m}.{name}"
+    return f"{module.__name__}.{name}"
+
+
+def api_pages(packages=PUBLIC_PACKAGES) -> dict[str, str]:
+    """The API reference: ``{"index.md": ..., "<module>.md": ...}``, one page per public module.
+
+    A package's page documents what it defines itself and lists what it re-exports; a
+    module's page has a summary table of its ``__all__``, then the entries (autodoc inside
+    ``eval-rst``: autodoc emits reStructuredText).
+
+    Parameters
+    ----------
+    packages : sequence of str
+
+    Returns
+    -------
+    dict of str to str
+        File name (relative to the ``api`` folder) -> MyST Markdown.
+    """
+    import importlib
+
+    mods = [m for pkg in packages for m in public_modules(pkg)]
+    out = {}
+    for m in mods:
+        module = importlib.import_module(m)
+        exported = getattr(module, "__all__", None)
+        if hasattr(module, "__path__"):
+            own = [n for n in (exported or ()) if object_home(module, n) == f"{m}.{n}"]
+            members = f"   :members: {', '.join(own)}\n" if own else "   :no-members:\n"
+            text = f"# `{m}`\n\n```{{eval-rst}}\n.. automodule:: {m}\n{members}```\n"
+            reexported = [n for n in (exported or ()) if n not in own]
+            if reexported:
+                text += "\nRe-exported here, documented in their modules: " + ", ".join(
+                    f"{{py:obj}}`~{object_home(module, n)}`" for n in reexported) + "\n"
+        else:
+            names = exported if exported is not None else sorted(
+                n for n, o in vars(module).items() if not n.startswith("_")
+                and getattr(o, "__module__", None) == m and (inspect.isclass(o) or inspect.isfunction(o)))
+            summary = ""
+            if names:  # directive content: placed after the module docstring, before the members
+                summary = ("   .. autosummary::\n      :nosignatures:\n\n"
+                           + "".join(f"      {n}\n" for n in names) + "\n")
+            text = f"# `{m}`\n\n```{{eval-rst}}\n.. automodule:: {m}\n\n{summary}```\n"
+        out[f"{m}.md"] = text
+    toc = "\n".join(mods)
+    out["index.md"] = ("# API reference\n\nGenerated from the docstrings of the public modules (those not "
+                       "starting with `_`); each documents its `__all__`.\n\n"
+                       f"```{{toctree}}\n:maxdepth: 1\n\n{toc}\n```\n")
+    return out
