@@ -91,30 +91,12 @@ def plot_study(study, out, *, seed_index: int = 0, scenarios: Sequence[str] | No
     list of pathlib.Path
         The files written.
     """
-    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(r.scenario for r in study.results))
-    return _plot_scenarios(lambda name: study.select(scenario=name, seed_index=seed_index), names, out,
-                           descriptions)
-
-
-def plot_campaign(result, out, *, draw: int = 0, scenarios: Sequence[str] | None = None,
-                  descriptions: dict | None = None) -> list[Path]:
-    """:func:`plot_study` for a :class:`~studies.run.pipeline.CampaignResult` run with
-    ``keep_series=True``: one figure per scenario of its runs table, of draw ``draw``."""
-    runs = result.runs
-    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(runs["scenario"]))
-
-    def select(name):
-        controllers = dict.fromkeys(runs.loc[(runs["scenario"] == name) & (runs["draw"] == draw), "controller"])
-        return [result.series(name, c, draw) for c in controllers]
-    return _plot_scenarios(select, names, out, descriptions)
-
-
-def _plot_scenarios(select, names, out, descriptions) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(r.scenario for r in study.results))
     paths = []
     for name in names:
-        runs = select(name)
+        runs = study.select(scenario=name, seed_index=seed_index)
         if not runs:
             continue
         title = name + (f": {descriptions[name]}" if descriptions and descriptions.get(name) else "")
@@ -122,6 +104,26 @@ def _plot_scenarios(select, names, out, descriptions) -> list[Path]:
         plot_runs(runs, title=_wrap(title), path=path)
         paths.append(path)
     return paths
+
+
+def plot_campaign(result, out, *, draw: int = 0, scenarios: Sequence[str] | None = None,
+                  descriptions: dict | None = None) -> list[Path]:
+    """:func:`plot_study` for a :class:`~studies.run.pipeline.CampaignResult` run with
+    ``keep_series=True``: one figure per scenario of its runs table, of draw ``draw``."""
+    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(result.runs["scenario"]))
+    return plot_study(_SeriesView(result), out, seed_index=draw, scenarios=names, descriptions=descriptions)
+
+
+class _SeriesView:
+    """What :func:`plot_study` reads of a study (``select``), served by a campaign's series."""
+
+    def __init__(self, result):
+        self.result = result
+
+    def select(self, *, scenario: str, seed_index: int) -> list[Result]:
+        runs = self.result.runs
+        mine = (runs["scenario"] == scenario) & (runs["draw"] == seed_index)
+        return [self.result.series(scenario, c, seed_index) for c in dict.fromkeys(runs.loc[mine, "controller"])]
 
 
 def _wrap(text: str, width: int = 80) -> str:

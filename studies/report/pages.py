@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import math
 
 from ..analysis.tables import format_value, to_markdown
 from ..run.store import provenance
@@ -276,6 +277,11 @@ def metric_table():
 
 
 # -- the Results pages ----------------------------------------------------------------
+def _percent(x, unit: str = " %") -> str:
+    """A fraction as a percentage with one decimal (``—`` if undefined)."""
+    return f"{100 * x:.1f}{unit}" if math.isfinite(x) else format_value(x)
+
+
 def _seeds_text(result) -> str:
     seeds = (result.provenance or {}).get("seeds", {})
     return "; ".join(f"{k}: {v}" for k, v in seeds.items()) or "none"
@@ -441,7 +447,7 @@ def campaign_page(result, study, *, figures=(), source: str = "") -> str:
             scenario=[f"`{s}`" for s in comp["scenario"]], controller=[f"`{s}`" for s in comp["controller"]],
             **{ci: [f"{format_value(r)} [{format_value(lo)}, {format_value(hi)}]"
                     for r, lo, hi in zip(comp["ratio"], comp["ratio_low"], comp["ratio_high"])]},
-            reduction=[f"{format_value(100 * x, 3)} %" for x in comp["reduction"]],
+            reduction=[_percent(x) for x in comp["reduction"]],
         )[["scenario", "metric", "controller", "n", "mean_controller", "mean_baseline", ci, "reduction",
            "wilcoxon_p"]]
         table = table.rename(columns={"n": "pairs", "mean_controller": "mean",
@@ -451,12 +457,11 @@ def campaign_page(result, study, *, figures=(), source: str = "") -> str:
                   "reduction = 1 − ratio.\n\n" + to_markdown(table, formats={"Wilcoxon p": "{:.2g}"}))
     claims = result.claims
     if claims is not None and len(claims):
-        pct = "{:.1f}".format
         table = claims.assign(
             scenario=[f"`{s}`" for s in claims["scenario"]],
             pair=[f"{a} vs {b}" for a, b in zip(claims["controller"], claims["baseline"])],
-            claimed=[f"{pct(100 * x)} %" for x in claims["claimed_reduction"]],
-            measured=[f"{pct(100 * r)} % [{pct(100 * lo)}, {pct(100 * hi)}]" for r, lo, hi in
+            claimed=[_percent(x) for x in claims["claimed_reduction"]],
+            measured=[f"{_percent(r)} [{_percent(lo, '')}, {_percent(hi, '')}]" for r, lo, hi in
                       zip(claims["reduction"], claims["reduction_low"], claims["reduction_high"])],
         )[["name", "scenario", "metric", "pair", "claimed", "measured", "verdict"]]
         md.append("\n## Claims\n\n" + to_markdown(table.rename(columns={
