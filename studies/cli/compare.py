@@ -42,12 +42,16 @@ def add_commands(sub) -> None:
     add_common(p)
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     p.add_argument("--no-timeseries", action="store_true", help="do not write each run's time series")
+    p.add_argument("--export", choices=("netcdf", "mat"), action="append", default=None,
+                   help="also write every run's time series as study.nc (NetCDF, for xarray) or study.mat "
+                        "(MATLAB) under --out, with units and provenance; may be given twice")
     p.set_defaults(func=_cmd_compare)
 
 
 def _cmd_compare(args) -> int:
     from ..report.figures import plot_study
-    from ..run.study import available_controllers, run_study
+    from ..experiment.specs import available_controllers
+    from ..run.study import run_study
     from ..experiment.scenarios import PAPER_CONDITIONS
     from ..analysis.tables import comparison_table, to_markdown, write_tables
 
@@ -79,6 +83,10 @@ def _cmd_compare(args) -> int:
     print(f"wrote {paths['md']}, {paths['csv']}, {paths['tex']}, {paths['summary']}, "
           f"{len(figs)} figure(s) in {out / 'figures'}, the study in {out / 'study'} "
           f"({time.perf_counter() - start:.1f} s)")
+    for fmt in args.export or ():
+        from ..interop.export import export_study
+
+        print(f"wrote {export_study(study, out / 'study', fmt)}")
     return 0
 
 
