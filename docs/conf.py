@@ -1,10 +1,11 @@
 """Sphinx configuration of the ocp-crane documentation.
 
 Build with ``crane docs`` (``--profile fast`` in CI, ``--profile full`` for a release), or
-directly with ``sphinx-build -W -b html docs docs/_build/html``. The results pages and the
-API reference are generated at build time by ``docs/_ext/crane_docs.py``; the profile is
-read from the ``CRANE_DOCS_PROFILE`` environment variable (``fast`` by default) or from
-``-D crane_docs_profile=full``.
+directly with ``sphinx-build -W -b html docs docs/_build/html``. The results pages are
+generated at build time by ``docs/_ext/crane_docs.py`` (from the profile's study files,
+``docs/study_<profile>.toml`` and its campaign), the API reference by ``docs/_ext/crane_api.py``;
+the profile is read from the ``CRANE_DOCS_PROFILE`` environment variable (``fast`` by
+default) or from ``-D crane_docs_profile=full``.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ extensions = [
     "sphinx.ext.autosummary",
     "sphinx.ext.mathjax",
     "sphinx.ext.viewcode",
+    "crane_api",
     "crane_docs",
 ]
 

@@ -1,5 +1,5 @@
 """The documentation: the site builds (fast profile, warnings as errors), its results change
-with the study configuration, every docstring example runs, every public object is documented.
+with the study files, every docstring example runs, every public object is documented.
 """
 
 from __future__ import annotations
@@ -20,7 +20,10 @@ sys.path.insert(0, str(DOCS / "_ext"))
 
 import crane_docs  # noqa: E402
 
-MODULES = [m for pkg in crane_docs.PUBLIC_PACKAGES for m in crane_docs.public_modules(pkg)]
+from studies.experiment.studyfile import load_study_file  # noqa: E402
+from studies.report.pages import PUBLIC_PACKAGES, public_modules  # noqa: E402
+
+MODULES = [m for pkg in PUBLIC_PACKAGES for m in public_modules(pkg)]
 DOCTEST_FLAGS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
 
 
@@ -48,18 +51,18 @@ def test_site_builds_without_warnings(site):
 def test_results_page_has_tables_figures_and_provenance(site):
     _, out = site
     html = (out / "_generated" / "comparison.html").read_text()
-    cfg = crane_docs.load_study_config(profile="fast")
-    assert cfg.config_hash in html
-    assert html.count("<table") >= len(cfg.scenarios)
-    for sc in cfg.scenarios:
+    c = load_study_file(DOCS / crane_docs.PROFILES["fast"][0]).campaign
+    assert c.config_hash[:12] in html
+    assert html.count("<table") >= len(c.scenarios)
+    for sc in c.scenarios:
         img = out / "_images" / f"{sc}.png"
         assert img.is_file() and img.stat().st_size > 10_000, img
         assert f'src="../_images/{sc}.png"' in html
-    for ctrl in cfg.controllers:
+    for ctrl in c.labels:
         assert re.search(rf"<td[^>]*><p>{ctrl}</p></td>", html), ctrl
     assert "Provenance" in html and "numpy " in html and "casadi " in html
     audit = (out / "_generated" / "audit.html").read_text()
-    assert "does not hold" in audit and cfg.audit_scenario in audit
+    assert "does not hold" in audit and crane_docs.AUDIT_SCENARIO in audit
     campaign = (out / "_generated" / "campaign.html").read_text()
     assert "Paired comparisons" in campaign and "CI" in campaign and "<img" in campaign
 
@@ -76,59 +79,39 @@ def test_model_page_shows_the_validation_tables(site):
     assert f"{energy_check()['dE'].iloc[1]:+.4g}" in html  # the consistent variant's energy loss
 
 
-# -- 2. a gain in the study configuration changes the numbers ------------------------------
-def _pid_row(markdown: str) -> list[str]:
-    rows = [line for line in markdown.splitlines() if re.match(r"^\|\s*pid\s*\|", line)]
-    assert len(rows) == 1, rows
-    return [c.strip() for c in rows[0].strip("|").split("|")][2:]  # the metric cells
+# -- 2. a gain in the study file changes the numbers -----------------------------------------
+def test_results_page_follows_the_gain_in_the_study_file(tmp_path):
+    from studies.report.pages import comparison_page
+    from studies.analysis.results import run_campaign
+
+    base = ('[study]\nname = "gain-test"\nseed = 7\ndraws = 1\nscenarios = ["low-v1"]\n'
+            'metrics = ["mse", "settling_time"]\n[[controllers]]\nname = "pid"\n')
+    files = {"a": base, "b": base + "gains = { Kp = 150.0 }\n"}
+    campaigns = {}
+    for label, text in files.items():
+        (tmp_path / f"{label}.toml").write_text(text)
+        campaigns[label] = load_study_file(tmp_path / f"{label}.toml").campaign
+    assert campaigns["a"].config_hash != campaigns["b"].config_hash
+    runs = {k: run_campaign(c).runs for k, c in campaigns.items()}
+    again = run_campaign(campaigns["a"]).runs
+    assert runs["a"]["mse"].tolist() == again["mse"].tolist()  # same study: same numbers
+    assert runs["a"]["mse"].iloc[0] != runs["b"]["mse"].iloc[0]  # one gain changed: the numbers change
+    result_b = run_campaign(campaigns["b"])
+    page_b = comparison_page(result_b, campaigns["b"])
+    assert "Kp = 150" in page_b and campaigns["b"].config_hash[:12] in page_b
 
 
-def test_results_page_follows_the_gain_in_the_configuration(tmp_path):
-    base = 'controllers = ["pid"]\n[fast]\nscenarios = ["low-v1"]\nn_seeds = 1\n'
-    files = {}
-    for label, kp in (("a", None), ("b", 150.0)):
-        text = base + (f"[fast.gains.pid]\nKp = {kp}\n" if kp is not None else "")
-        files[label] = tmp_path / f"{label}.toml"
-        files[label].write_text(text)
-    cfg_a = crane_docs.load_study_config(files["a"], "fast")
-    cfg_b = crane_docs.load_study_config(files["b"], "fast")
-    assert cfg_b.gains == {"pid": {"Kp": 150.0}}
-    assert cfg_a.config_hash != cfg_b.config_hash
-    page_a = crane_docs.render_comparison(cfg_a, tmp_path / "a")
-    page_a2 = crane_docs.render_comparison(cfg_a, tmp_path / "a2")
-    page_b = crane_docs.render_comparison(cfg_b, tmp_path / "b")
-    assert _pid_row(page_a) == _pid_row(page_a2)  # same configuration: same numbers
-    assert _pid_row(page_a) != _pid_row(page_b)  # one gain changed: the numbers change
-    mse_a, mse_b = float(_pid_row(page_a)[0]), float(_pid_row(page_b)[0])
-    assert mse_a != mse_b
-    assert "Kp = 150" in page_b and cfg_b.config_hash in page_b
-    assert (tmp_path / "b" / "figures" / "low-v1.png").is_file()
-
-
-def test_study_configuration_rejects_bad_input(tmp_path):
-    bad = tmp_path / "bad.toml"
-    bad.write_text('controllers = ["pid"]\nscenario = ["low-v1"]\n')
-    with pytest.raises(ValueError, match="unknown keys.*scenario"):
-        crane_docs.load_study_config(bad, "fast")
-    with pytest.raises(ValueError, match="StudyConfig.controllers"):
-        crane_docs.StudyConfig(controllers=("pdi",))
-    with pytest.raises(ValueError, match="unknown scenario"):
-        crane_docs.StudyConfig(scenarios=("stormy-v1",))
-    with pytest.raises(ValueError, match="profile"):
-        crane_docs.load_study_config(None, "medium")
-
-
-def test_both_profiles_are_valid_without_running_them():
-    from studies.experiment.studyfile import load_study_file
-
-    for profile in ("fast", "full"):
-        cfg = crane_docs.load_study_config(profile=profile)
-        assert cfg.profile == profile and cfg.campaign_path.is_file()
-        study = load_study_file(cfg.campaign_path)  # validates the whole campaign file, runs nothing
-        assert study.campaign.draws >= 1
-    fast, full = (crane_docs.load_study_config(profile=p) for p in ("fast", "full"))
-    assert fast.config_hash != full.config_hash
-    assert len(full.scenarios) * full.n_seeds > len(fast.scenarios) * fast.n_seeds
+def test_both_profiles_are_ordinary_study_files_without_running_them():
+    studies = {p: [load_study_file(DOCS / f) for f in files] for p, files in crane_docs.PROFILES.items()}
+    assert set(studies) == {"fast", "full"}
+    for comparison, campaign in studies.values():
+        assert comparison.campaign.parameters == ()  # the comparison runs the nominal plant
+        assert campaign.campaign.parameters and campaign.campaign.draws >= 2
+        names = {s.name for s in comparison.campaign.controllers}
+        assert crane_docs.AUDIT_SCENARIO in comparison.campaign.scenarios
+        assert {"pid", "lqr", "proposed", "hsmc", "nnsmc"} <= names  # the audit reuses these runs
+    fast, full = studies["fast"][0].campaign, studies["full"][0].campaign
+    assert fast.config_hash != full.config_hash and full.n_runs > fast.n_runs
 
 
 # -- 3. doctests ---------------------------------------------------------------------------

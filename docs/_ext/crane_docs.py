@@ -1,766 +1,102 @@
-"""Sphinx extension: the pages of the ocp-crane site that are computed, not written.
+"""Sphinx extension: write the computed pages into the source tree before Sphinx reads it.
 
-At ``builder-inited`` (before Sphinx reads any page) this writes into the source tree:
-
-``api/*.md``
-    One API page per public module of ``ocp_crane``, ``controllers`` and ``studies``
-    (``automodule``, which documents the module's ``__all__``).
-``_generated/crane_model.txt``
-    The output of ``crane model`` (Getting started shows it).
-``_generated/fragments/validation.md``
-    The model-validation tables: natural frequencies against the closed form, the faithful
-    and consistent variants, convergence in the number of modes and in the RK4 step,
-    energy and momentum of the two variants.
-``_generated/comparison.md`` and ``_generated/fig_*.png``
-    The closed-loop comparison of the controllers of a study configuration
-    (:class:`StudyConfig`), with metrics, figures and provenance.
-
-Every number on these pages is computed here from the code at build time. The study
-configuration is a TOML file (``docs/study.toml`` by default, one table per profile);
-:func:`render_comparison` can also be called directly, which is what the test that changes
-a gain does.
+``_generated/crane_model.txt`` is the output of ``crane model``; ``_generated/fragments/``
+holds what the hand-written pages include (:mod:`studies.report.pages`); the Results pages
+render the profile's two study files (:data:`PROFILES`; ordinary study files, which
+``crane study FILE`` also runs), run by :func:`studies.analysis.results.run_campaign`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import importlib
-import inspect
 import io
-import json
-import math
 import os
-import pkgutil
-import subprocess
-import sys
-import time
+import shutil
 from contextlib import redirect_stdout
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
+from crane_api import write_if_changed
 
-__all__ = ["StudyConfig", "load_study_config", "render_comparison", "render_fragments",
-           "write_api_pages", "generate", "setup", "PUBLIC_PACKAGES", "public_modules"]
-
-#: The packages whose API the site documents.
-PUBLIC_PACKAGES = ("ocp_crane", "controllers", "studies")
-
-PROFILES = ("fast", "full")
 DOCS_DIR = Path(__file__).resolve().parent.parent
-GENERATED = "_generated"
-
-
-# -- study configuration -------------------------------------------------------------
-@dataclass(frozen=True, kw_only=True)
-class StudyConfig:
-    """What the results pages simulate: one profile of ``docs/study.toml``.
-
-    Parameters
-    ----------
-    profile : {"fast", "full"}
-        Name of the profile (``fast`` for CI: a few seconds of simulation).
-    controllers : tuple of str
-        Registered controller names (:data:`controllers.CONTROLLER_NAMES`), or
-        ``"example_pd"``, the worked example of the Controllers page.
-    scenarios : tuple of str
-        Names of ready-made scenarios (:func:`studies.experiment.scenarios.get_scenario`), e.g. ``"low-v1"``.
-    n_seeds : int
-        Runs per (scenario, controller), >= 1; their seeds are the scenario's
-        :meth:`~studies.experiment.scenarios.Scenario.run_seeds`.
-    gains : dict of str to dict
-        Per controller, overrides of the fields of its gains dataclass.
-    metrics : tuple of str
-        Columns of the tables: names in :data:`studies.metrics.METRICS`.
-    audit_scenario : str
-        Scenario whose measured values the paper audit compares with the paper's table
-        ("" skips the audit page).
-    campaign : str
-        A ``crane study`` file (TOML, relative to ``base_dir``) for the
-        parameter-uncertainty page ("" skips it).
-    base_dir : str
-        Folder that relative paths are resolved against (the configuration file's); not
-        part of :attr:`config_hash`.
-    """
-
-    profile: str = "fast"
-    controllers: tuple = ("pid", "lqr")
-    scenarios: tuple = ("none-v1",)
-    n_seeds: int = 1
-    gains: dict = field(default_factory=dict)
-    metrics: tuple = ()
-    audit_scenario: str = ""
-    campaign: str = ""
-    base_dir: str = field(default="", compare=False)
-
-    def __post_init__(self):
-        from studies.metrics import METRICS
-        from studies.experiment.scenarios import get_scenario
-        from studies.analysis.tables import TABLE_METRICS
-
-        if self.profile not in PROFILES:
-            raise ValueError(f"StudyConfig.profile = {self.profile!r} is not allowed: must be one of {PROFILES}")
-        if not self.scenarios:
-            raise ValueError("StudyConfig.scenarios = () is not allowed: name at least one scenario")
-        for name in self.scenarios + ((self.audit_scenario,) if self.audit_scenario else ()):
-            get_scenario(name)  # raises ValueError listing the known names
-        allowed = _controller_names()
-        if not self.controllers or not set(self.controllers) <= set(allowed):
-            raise ValueError(f"StudyConfig.controllers = {self.controllers!r} is not allowed: "
-                             f"a non-empty subset of {allowed}")
-        if isinstance(self.n_seeds, bool) or not isinstance(self.n_seeds, int) or self.n_seeds < 1:
-            raise ValueError(f"StudyConfig.n_seeds = {self.n_seeds!r} is not allowed: an integer >= 1")
-        if not set(self.gains) <= set(self.controllers):
-            raise ValueError(f"StudyConfig.gains names {sorted(set(self.gains) - set(self.controllers))}, "
-                             f"which are not among the controllers {self.controllers}")
-        if not self.metrics:
-            object.__setattr__(self, "metrics", tuple(TABLE_METRICS))
-        unknown = [m for m in self.metrics if m not in METRICS]
-        if unknown:
-            raise ValueError(f"StudyConfig.metrics = {self.metrics!r} is not allowed: names in {tuple(METRICS)}")
-
-    def as_dict(self) -> dict:
-        """The configuration as plain JSON-able data (tuples as lists), without ``base_dir``."""
-        d = dataclasses.asdict(self)
-        d.pop("base_dir")
-        return json.loads(json.dumps(d))
-
-    @property
-    def campaign_path(self) -> Path | None:
-        """The campaign study file, resolved against ``base_dir`` (None if there is none)."""
-        if not self.campaign:
-            return None
-        return (Path(self.base_dir or DOCS_DIR) / self.campaign).resolve()
-
-    @property
-    def config_hash(self) -> str:
-        """First 12 hex digits of the SHA-256 of the canonical JSON of :meth:`as_dict`."""
-        return _hash(self.as_dict())
-
-
-def _hash(data) -> str:
-    """First 12 hex digits of the SHA-256 of the canonical JSON of ``data``."""
-    blob = json.dumps(data, sort_keys=True, separators=(",", ":")).encode()
-    return hashlib.sha256(blob).hexdigest()[:12]
-
-
-def _controller_names() -> tuple:
-    from studies.run.study import available_controllers
-
-    return tuple(available_controllers()) + ("example_pd",)
-
-
-def load_study_config(path=None, profile: str = "fast") -> StudyConfig:
-    """Read one profile of a study-configuration TOML file.
-
-    Parameters
-    ----------
-    path : str or Path, optional
-        The file (default ``docs/study.toml``). Top-level keys are shared by every
-        profile; a table ``[fast]`` or ``[full]`` overrides them; ``[<profile>.gains.<name>]``
-        (or a top-level ``[gains.<name>]``) holds the gain overrides of controller ``<name>``.
-        A relative ``campaign`` path is resolved against the file's folder
-        (:attr:`StudyConfig.campaign_path`).
-    profile : {"fast", "full"}
-
-    Returns
-    -------
-    StudyConfig
-
-    Raises
-    ------
-    ValueError
-        For an unknown profile or key, naming it.
-    """
-    import tomllib
-
-    if profile not in PROFILES:
-        raise ValueError(f"profile = {profile!r} is not allowed: must be one of {PROFILES}")
-    path = DOCS_DIR / "study.toml" if path is None else Path(path)
-    data = tomllib.loads(Path(path).read_text())
-    shared = {k: v for k, v in data.items() if k not in PROFILES}
-    own = data.get(profile, {})
-    merged = {**shared, **own}
-    gains = {}
-    for source in (shared.get("gains", {}), own.get("gains", {})):
-        for name, values in source.items():
-            gains[name] = {**gains.get(name, {}), **values}
-    known = {f.name for f in dataclasses.fields(StudyConfig)} - {"profile"}
-    unknown = set(merged) - known
-    if unknown:
-        raise ValueError(f"{path}: unknown keys {sorted(unknown)}; allowed: {sorted(known)}")
-    for key in ("controllers", "scenarios", "metrics"):
-        if key in merged:
-            merged[key] = tuple(merged[key])
-    merged["gains"] = {c: g for c, g in gains.items() if c in merged.get("controllers", ())}
-    return StudyConfig(profile=profile, base_dir=str(Path(path).resolve().parent), **merged)
-
-
-# -- controllers ----------------------------------------------------------------------
-def _controller_specs(cfg: StudyConfig) -> list:
-    """One :class:`studies.run.study.ControllerSpec` per configured controller, gains applied."""
-    from studies.experiment.campaign import build_gains
-    from studies.run.study import ControllerSpec, controller_spec
-
-    specs = []
-    for name in cfg.controllers:
-        overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.gains.get(name, {}).items()}
-        if name == "example_pd":
-            from crane_example import PdController, PdGains
-
-            gains = PdGains(**overrides)
-            specs.append(ControllerSpec(name, lambda sc, g=gains: PdController(
-                gains=g, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max)))
-        else:
-            gains = build_gains(name, overrides)
-            specs.append(controller_spec(name, **({"gains": gains} if gains is not None else {})))
-    return specs
-
-
-def _gains_class(name: str):
-    """The gains dataclass that controller ``name`` takes (from its ``gains`` annotation), or None."""
-    import typing
-
-    if name == "example_pd":
-        from crane_example import PdGains
-
-        return PdGains
-    from controllers import controller_class
-
-    hint = typing.get_type_hints(controller_class(name).__init__).get("gains")
-    found = [a for a in typing.get_args(hint) or (hint,) if dataclasses.is_dataclass(a)]
-    return found[0] if found else None
-
-
-def _gains_used(name: str, cfg: StudyConfig) -> dict:
-    """The gains controller ``name`` runs with under ``cfg``: defaults plus overrides."""
-    gcls = _gains_class(name)
-    if gcls is None:
-        return {}
-    overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.gains.get(name, {}).items()}
-    return dataclasses.asdict(gcls(**overrides))
-
-
-# -- provenance ---------------------------------------------------------------------
-def _git_commit() -> str:
-    try:
-        sha = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=DOCS_DIR, text=True,
-                             capture_output=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=DOCS_DIR,
-                               text=True, capture_output=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return (sha or "unknown") + (" (with local changes)" if dirty else "")
-
-
-def _provenance(extra: dict, versions: dict | None = None) -> str:
-    from studies.run.study import package_versions
-
-    versions = versions or package_versions()
-    lines = [f"- **{k}**: {v}" for k, v in extra.items()]
-    lines.append(f"- **code**: git {_git_commit()}")
-    lines.append("- **versions**: " + ", ".join(f"{k} {v}" for k, v in versions.items() if v))
-    return ":::{admonition} Provenance\n:class: provenance\n\n" + "\n".join(lines) + "\n:::\n"
-
-
-def _table(header, rows) -> str:
-    def cell(c):
-        return str(c).replace("|", "\\|")  # a literal bar would end the cell
-
-    def numeric(j):
-        try:
-            [float(str(row[j]).split()[0].rstrip("%")) for row in rows]
-        except (ValueError, IndexError):
-            return False
-        return bool(rows)
-
-    rule = "|" + "".join("---:|" if numeric(j) else "---|" for j in range(len(header)))
-    out = ["| " + " | ".join(map(cell, header)) + " |", rule]
-    out += ["| " + " | ".join(map(cell, row)) + " |" for row in rows]
-    return "\n".join(out) + "\n"
-
-
-def _fmt(v, spec="{:.4g}") -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "n/a"
-    if isinstance(v, float) and math.isinf(v):
-        return "never"
-    return spec.format(v)
-
-
-def _fmt_gain(v) -> str:
-    return f"{v:g}" if isinstance(v, float) else str(v)
-
-
-# -- the comparison page ------------------------------------------------------------
-def run_comparison(cfg: StudyConfig):
-    """Run the study of ``cfg`` with :func:`studies.run.study.run_study`.
-
-    Returns
-    -------
-    study : studies.run.study.StudyResult
-    seconds : float
-        Wall time [s].
-    """
-    from studies.run.study import run_study
-
-    start = time.perf_counter()
-    study = run_study(_controller_specs(cfg), list(cfg.scenarios), n_seeds=cfg.n_seeds, progress=False)
-    return study, time.perf_counter() - start
-
-
-def render_comparison(cfg: StudyConfig, outdir, study=None) -> str:
-    """Run the study ``cfg`` and write its page (Markdown) and figures into ``outdir``.
-
-    Parameters
-    ----------
-    cfg : StudyConfig
-    outdir : str or Path
-        Folder for ``comparison.md`` and ``figures/<scenario>.png`` (created if missing).
-    study : studies.run.study.StudyResult, optional
-        Already-run results of ``cfg`` (default: run them here).
-
-    Returns
-    -------
-    str
-        The Markdown of the page (also written to ``outdir / "comparison.md"``).
-    """
-    from studies.report.figures import plot_study
-    from studies.experiment.scenarios import get_scenario
-    from studies.analysis.tables import comparison_table, to_markdown
-
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    seconds = None
-    if study is None:
-        study, seconds = run_comparison(cfg)
-    scs = [get_scenario(n) for n in cfg.scenarios]
-    figs = {p.stem: p for p in plot_study(study, outdir / "figures",
-                                            descriptions={s.name: s.description for s in scs})}
-    table = comparison_table(study.runs, list(cfg.metrics))
-    summary = study.runs.groupby(["scenario", "controller"], sort=False)["status"].apply(
-        lambda s: f"{int((s == 'ok').sum())}/{len(s)}")
-    extra = {"configuration hash": f"`{cfg.config_hash}`", "profile": cfg.profile,
-             "seeds": "; ".join(f"{k}: {', '.join(map(str, v))}" for k, v in study.manifest["seeds"].items()),
-             "configuration": f"`{json.dumps(cfg.as_dict(), sort_keys=True)}`"}
-    if seconds is not None:
-        extra["simulation time"] = f"{seconds:.1f} s on this machine"
-    md = [f"# Controller comparison ({cfg.profile} profile)\n",
-          "Every controller of the study configuration on the paper's conditions, run by "
-          "{func}`studies.run.study.run_study`; tables by {func}`studies.analysis.tables.comparison_table`, "
-          "figures by {func}`studies.report.figures.plot_study`. Each scenario is a versioned "
-          "{mod}`studies.experiment.scenarios` scenario and each column a metric of {mod}`studies.metrics` "
-          "(window and unit in {doc}`../scenarios_metrics`). Values are means over "
-          f"{cfg.n_seeds} run(s) per cell (*runs ok* counts the runs that reached their end); "
-          "∞ means the run never settled, — that the value is undefined.\n",
-          _provenance(extra, study.manifest["versions"])]
-    for sc in scs:
-        sub = table[table["scenario"] == sc.name].drop(columns=["scenario"]).copy()
-        sub.insert(1, "runs ok", [summary[(sc.name, c)] for c in sub["controller"]])
-        md.append(f"\n## Scenario `{sc.name}`\n\n{sc.description}.\n")
-        # colon fences: a backtick fence's info string may not contain backticks
-        md.append(f":::{{table}} Scenario `{sc.name}`: means over {cfg.n_seeds} run(s)\n"
-                  f":name: table-{sc.name}\n\n" + to_markdown(sub) + "\n:::\n")
-        if sc.name in figs:
-            md.append(f":::{{figure}} figures/{figs[sc.name].name}\n:name: fig-{sc.name}\n:width: 100%\n\n"
-                      f"Scenario `{sc.name}`, first seed: trolley position and reference, load tip "
-                      "deflection w(L) and applied input u, controllers overlaid.\n:::\n")
-    bad = study.runs[study.runs["status"] != "ok"]
-    if len(bad):
-        md.append("\n## Runs that did not finish\n\n" + _table(
-            ["controller", "scenario", "seed", "status"],
-            [[r.controller, r.scenario, r.seed, r.status] for r in bad.itertuples(index=False)]))
-    md.append("\n## Gains used\n\nThe gains each controller ran with (its defaults, with the "
-              "configuration's overrides applied).\n")
-    for name in cfg.controllers:
-        runs = study.select(controller=name)
-        g = _gains_used(name, cfg)
-        md.append(f"- `{name}`: " + (", ".join(f"{k} = {_fmt_gain(v)}" for k, v in g.items())
-                                    or "no gains object") + ("" if runs else " (no run produced a time series)"))
-    text = "\n".join(md) + "\n"
-    (outdir / "comparison.md").write_text(text)
-    return text
-
-
-# -- the audit page -----------------------------------------------------------------
-def render_audit(cfg: StudyConfig, outdir, study=None) -> str:
-    """The paper audit on ``cfg.audit_scenario``: write ``outdir / "audit.md"``.
-
-    Parameters
-    ----------
-    cfg : StudyConfig
-    outdir : str or Path
-    study : studies.run.study.StudyResult, optional
-        A study whose runs include the audit scenario and the audited controllers
-        (reused instead of running them again).
-
-    Returns
-    -------
-    str
-        The Markdown of the page.
-    """
-    from studies.analysis.audit import AUDIT_CONTROLLERS, audit_report, measured_from_runs
-    from studies.run.study import available_controllers, run_study
-    from studies.experiment.scenarios import get_scenario
-
-    sc = get_scenario(cfg.audit_scenario)
-    wanted = [c for c in AUDIT_CONTROLLERS if c in available_controllers()]
-    have = set() if study is None else set(study.runs[study.runs["scenario"] == sc.name]["controller"])
-    if study is None or not set(wanted) <= have or cfg.gains:
-        study = run_study(wanted, [sc], n_seeds=cfg.n_seeds, progress=False)  # defaults, as audited
-    runs = study.runs[(study.runs["scenario"] == sc.name) & study.runs["controller"].isin(wanted)]
-    report = audit_report(measured_from_runs(runs, sc.name), sc.name)
-    body = report.to_markdown().split("\n", 1)[1]  # our own title
-    text = ("# The paper audit\n\nThe paper's comparison table and claims (SPEC §5), checked for "
-            "internal consistency and against our measured values by {func}`studies.analysis.audit.audit_report`. "
-            f"Measured on `{sc.name}` ({sc.description}) with every audited controller at its "
-            f"default gains, {cfg.n_seeds} run(s) each; the paper names no scenario for its table.\n\n"
-            + _provenance({"scenario": f"`{sc.name}`", "controllers": ", ".join(wanted),
-                           "seeds": ", ".join(map(str, sc.run_seeds(cfg.n_seeds))),
-                           "tolerances": f"`{dataclasses.asdict(report.tolerances)}`"},
-                          study.manifest["versions"]) + body)
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    (outdir / "audit.md").write_text(text)
-    return text
-
-
-def _read_store_csv(path: Path):
-    """A table written by :meth:`studies.run.store.ResultStore.write_table` (``#`` header lines)."""
-    import pandas as pd
-
-    lines = Path(path).read_text().splitlines()
-    skip = next(i for i, line in enumerate(lines) if not line.startswith("#"))
-    return pd.read_csv(path, skiprows=skip)
-
-
-# -- the uncertainty campaign page --------------------------------------------------
-def render_campaign(study_file, outdir) -> str:
-    """Run (or resume) the ``crane study`` file and write ``outdir / "campaign.md"``.
-
-    The campaign's store lives in ``outdir / "campaign" / <campaign hash>-<commit>``: a rebuild
-    of the same campaign on the same commit resumes from it; a changed campaign, another commit
-    or uncommitted changes run it afresh. It always runs on the serial executor (the study
-    file's executor is for the command line).
-
-    Parameters
-    ----------
-    study_file : str or Path
-        A study file (:func:`studies.experiment.studyfile.load_study`).
-    outdir : str or Path
-
-    Returns
-    -------
-    str
-        The Markdown of the page.
-    """
-    from studies.cli.study import run_study
-    from studies.run.store import provenance
-    from studies.experiment.studyfile import load_study
-
-    import shutil
-
-    from studies.run.store import code_version
-
-    study = load_study(study_file)
-    c = study.campaign
-    outdir = Path(outdir)
-    # Stored chunks are reused only by the same campaign on the same committed code: the
-    # campaign hash does not cover the code, and numbers of older code must not reappear.
-    code = code_version()
-    key = "".join(ch if ch.isalnum() else "-" for ch in code)[:12]
-    folder = outdir / "campaign" / f"{c.config_hash[:16]}-{key}"
-    if "dirty" in code or "unknown" in code:
-        shutil.rmtree(folder, ignore_errors=True)
-    for old in (outdir / "campaign").glob(f"{c.config_hash[:16]}-*"):
-        if old != folder:  # the same campaign on older code: never shown again
-            shutil.rmtree(old, ignore_errors=True)
-    study = dataclasses.replace(study, output=folder,
-                                executor=dataclasses.replace(study.executor, kind="serial", workers=None,
-                                                             address=None))
-    start = time.perf_counter()
-    with redirect_stdout(io.StringIO()):
-        status = run_study(study, figures=True, quiet=True)
-    seconds = time.perf_counter() - start
-    if status != 0:
-        raise RuntimeError(f"the campaign {study_file} failed with status {status}")
-    runs = _read_store_csv(folder / "runs.csv")
-    st = study.statistics
-    prov = provenance(c.to_config(), seeds=c.seeds)
-    ranges = ", ".join(f"{p.name} ∈ [{p.low:g}, {p.high:g}]" + (f" ({p.scale})" if p.scale != "linear" else "")
-                       for p in c.parameters)
-    md = [f"# Parameter-uncertainty campaign `{c.name}`\n",
-          f"{c.draws} uncertain plants per (scenario, controller), drawn by Latin hypercube sampling "
-          f"over {ranges}, the same draws and disturbance seeds for every controller (paired). "
-          f"Controllers design with the {c.design} plant. Statistics by "
-          "{func}`studies.analysis.statistics.compare_controllers`: each controller against the baseline "
-          f"`{st.baseline}` on the same draws, {100 * st.confidence:g} % {st.method} bootstrap "
-          f"confidence intervals ({st.resamples} resamples) and a Wilcoxon signed-rank p-value.\n",
-          _provenance({"campaign hash": f"`{c.config_hash}`", "study file": f"`{Path(study_file).name}`",
-                       "campaign seed": c.seed, "draws": c.draws,
-                       "scenarios": ", ".join(f"`{s}`" for s in c.scenarios),
-                       "controllers": ", ".join(f"`{x.label}`" for x in c.controllers),
-                       "runs": f"{len(runs)} ({int((runs['status'] == 'ok').sum())} ok), "
-                               f"{seconds:.1f} s for this build"},
-                      prov.get("packages"))]
-    stats_path = folder / "statistics.csv"
-    if stats_path.exists():
-        df = _read_store_csv(stats_path)
-        rows = [[f"`{r.scenario}`", r.metric, f"`{r.controller}`", r.n, _fmt(r.mean_controller),
-                 _fmt(r.mean_baseline), f"{_fmt(r.ratio)} [{_fmt(r.ratio_low)}, {_fmt(r.ratio_high)}]",
-                 f"{_fmt(100 * r.reduction, '{:.1f}')} %", _fmt(r.wilcoxon_p, "{:.2g}")]
-                for r in df.itertuples(index=False)]
-        md.append("\n## Paired comparisons\n\n"
-                  f"Ratio = mean(controller) / mean(`{st.baseline}`) with its confidence interval; "
-                  "reduction = 1 − ratio.\n\n" + _table(
-                      ["scenario", "metric", "controller", "pairs", "mean", f"mean {st.baseline}",
-                       f"ratio [{100 * st.confidence:g} % CI]", "reduction", "Wilcoxon p"], rows))
-    claims_path = folder / "claims.csv"
-    if claims_path.exists():
-        df = _read_store_csv(claims_path)
-        rows = [[r.name, f"`{r.scenario}`", r.metric, f"{r.controller} vs {r.baseline}",
-                 f"{100 * r.claimed_reduction:.1f} %",
-                 f"{100 * r.reduction:.1f} % [{100 * r.reduction_low:.1f}, {100 * r.reduction_high:.1f}]",
-                 r.verdict] for r in df.itertuples(index=False)]
-        md.append("\n## Claims\n\n" + _table(
-            ["claim", "scenario", "metric", "pair", "claimed reduction", "measured [CI]", "verdict"], rows))
-    figs = sorted((folder / "figures").glob("paired_*.png")) + sorted((folder / "figures").glob("dist_*.png"))
-    if figs:
-        md.append("\n## Figures\n")
-    for f in figs:
-        rel = f.relative_to(outdir)
-        what = "paired comparison" if f.name.startswith("paired_") else "distribution over the draws"
-        md.append(f":::{{figure}} {rel.as_posix()}\n:width: 90%\n\n`{f.stem}`: {what}.\n:::\n")
-    text = "\n".join(md) + "\n"
-    (outdir / "campaign.md").write_text(text)
-    return text
-
-
-# -- fragments: tables from the library, written as they are ------------------------
-def render_fragments(outdir) -> None:
-    """Write the fragments the hand-written pages include (:mod:`studies.report.pages`)."""
+#: Per profile: the comparison study (nominal plant) and the uncertainty campaign, under docs/.
+PROFILES = {"fast": ("study_fast.toml", "campaign_fast.toml"),
+            "full": ("study_full.toml", "../examples/paper_uncertainty.toml")}
+AUDIT_SCENARIO = "none-v1"  # the paper names no scenario for its table
+
+
+def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
+    """Write every generated page into ``srcdir``; return the Results pages written."""
+    from studies.analysis.audit import AUDIT_CONTROLLERS
     from studies.analysis.tables import to_markdown
     from studies.analysis.validation import sign_convention_check
-    from studies.report import pages
-
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    (outdir / "validation.md").write_text(pages.validation_page())
-    (outdir / "gains.md").write_text(pages.gains_page())
-    (outdir / "sign_convention.md").write_text(pages.sign_convention_page(sign_convention_check()))
-    (outdir / "scenarios.md").write_text(to_markdown(pages.scenario_table()))
-    (outdir / "metrics.md").write_text(to_markdown(pages.metric_table()))
-
-
-# -- API pages ------------------------------------------------------------------------
-def public_modules(package: str) -> list[str]:
-    """Importable public modules of ``package`` (names not starting with ``_``), sorted.
-
-    Parameters
-    ----------
-    package : str
-        A top-level package name, e.g. ``"ocp_crane"``.
-
-    Returns
-    -------
-    list of str
-        Dotted module names, the package itself first.
-    """
-    pkg = importlib.import_module(package)
-    names = [package]
-    for info in pkgutil.walk_packages(pkg.__path__, prefix=package + "."):
-        if not any(part.startswith("_") for part in info.name.split(".")):
-            names.append(info.name)
-    return [names[0]] + sorted(names[1:])
-
-
-def write_api_pages(srcdir) -> list[str]:
-    """Write ``api/index.md`` and one page per public module; return the module names.
-
-    Parameters
-    ----------
-    srcdir : str or Path
-        The Sphinx source folder.
-    """
-    api = Path(srcdir) / "api"
-    api.mkdir(exist_ok=True)
-    mods = []
-    for pkg in PUBLIC_PACKAGES:
-        mods += public_modules(pkg)
-    for m in mods:
-        module = importlib.import_module(m)
-        exported = getattr(module, "__all__", None)
-        # eval-rst: autodoc emits reStructuredText, which a MyST page would read as Markdown
-        if hasattr(module, "__path__"):
-            # a package: its docstring and what it defines itself; the names it re-exports
-            # from its modules are documented there (and listed here)
-            own = [n for n in (exported or ()) if _home(module, n) == f"{m}.{n}"]
-            members = f"   :members: {', '.join(own)}\n" if own else "   :no-members:\n"
-            text = f"# `{m}`\n\n```{{eval-rst}}\n.. automodule:: {m}\n{members}```\n"
-            reexported = [n for n in (exported or ()) if n not in own]
-            if reexported:
-                text += "\nRe-exported here, documented in their modules: " + ", ".join(
-                    f"{{py:obj}}`~{_home(module, n)}`" for n in reexported) + "\n"
-        else:
-            # a summary table of the module's public names, then their full entries
-            names = exported if exported is not None else sorted(
-                n for n, o in vars(module).items() if not n.startswith("_")
-                and getattr(o, "__module__", None) == m and (inspect.isclass(o) or inspect.isfunction(o)))
-            summary = ""
-            if names:  # directive content: placed after the module docstring, before the members
-                summary = ("   .. autosummary::\n      :nosignatures:\n\n"
-                           + "".join(f"      {n}\n" for n in names) + "\n")
-            text = f"# `{m}`\n\n```{{eval-rst}}\n.. automodule:: {m}\n\n{summary}```\n"
-        _write_if_changed(api / f"{m}.md", text)
-    toc = "\n".join(mods)
-    _write_if_changed(api / "index.md", "# API reference\n\nGenerated from the docstrings of the "
-                      "public modules (those not starting with `_`); each documents its `__all__`.\n\n"
-                      f"```{{toctree}}\n:maxdepth: 1\n\n{toc}\n```\n")
-    return mods
-
-
-def _home(module, name) -> str:
-    """Dotted name of the module that defines ``module.name`` (for data: whose ``__all__`` has it)."""
-    obj = getattr(module, name, None)
-    if inspect.isclass(obj) or inspect.isfunction(obj):
-        return f"{obj.__module__}.{name}"
-    if hasattr(module, "__path__"):
-        for m in public_modules(module.__name__)[1:]:
-            if name in getattr(importlib.import_module(m), "__all__", ()):
-                return f"{m}.{name}"
-    return f"{module.__name__}.{name}"
-
-
-def _write_if_changed(path: Path, text: str) -> None:
-    # Leaving unchanged files alone keeps Sphinx's incremental rebuilds incremental.
-    if not path.exists() or path.read_text() != text:
-        path.write_text(text)
-
-
-# -- everything -----------------------------------------------------------------------
-def generate(srcdir, profile: str = "fast", config_path=None) -> dict:
-    """Write every generated page into the Sphinx source folder ``srcdir``.
-
-    Parameters
-    ----------
-    srcdir : str or Path
-    profile : {"fast", "full"}
-    config_path : str or Path, optional
-        The study configuration (default ``docs/study.toml``).
-
-    Returns
-    -------
-    dict
-        ``{"modules": [...], "config_hash": str, "seconds": float}``.
-    """
-    start = time.perf_counter()
-    srcdir = Path(srcdir)
-    gen = srcdir / GENERATED
-    gen.mkdir(exist_ok=True)
-    mods = write_api_pages(srcdir)
     from studies.cli import main as crane_main
+    from studies.analysis.results import run_campaign
+    from studies.experiment.specs import ControllerSpec
+    from studies.experiment.studyfile import load_study_file
+    from studies.report import pages
+    from studies.report.campaign_figures import save_figures
+    from studies.report.figures import plot_campaign
+    from studies.run.store import ResultStore, code_version
 
-    buf = io.StringIO()
-    with redirect_stdout(buf):
+    gen = Path(srcdir) / "_generated"
+    (gen / "fragments").mkdir(parents=True, exist_ok=True)
+    with redirect_stdout(io.StringIO()) as out:
         crane_main(["model"])
-    (gen / "crane_model.txt").write_text(buf.getvalue())
-    fragments = gen / "fragments"  # included into hand-written pages, not pages themselves
-    render_fragments(fragments)
-    cfg = load_study_config(config_path, profile)
-    study, _ = run_comparison(cfg)
-    render_comparison(cfg, gen, study)
-    pages = ["comparison"]
-    if cfg.audit_scenario:
-        render_audit(cfg, gen, study)
-        pages.append("audit")
-    if cfg.campaign:
-        render_campaign(cfg.campaign_path, gen)
-        pages.append("campaign")
-    toc = "\n".join(f"/{GENERATED}/{p}" for p in pages)
-    _write_if_changed(fragments / "results_toc.md", f"```{{toctree}}\n:maxdepth: 2\n\n{toc}\n```\n")
-    return {"modules": mods, "config_hash": cfg.config_hash, "seconds": time.perf_counter() - start,
-            "pages": pages}
+    fragments = {"validation": pages.validation_page(), "gains": pages.gains_page(),
+                 "sign_convention": pages.sign_convention_page(sign_convention_check()),
+                 "scenarios": to_markdown(pages.scenario_table()), "metrics": to_markdown(pages.metric_table())}
+    for name, text in fragments.items():
+        (gen / "fragments" / f"{name}.md").write_text(text)
+    (gen / "crane_model.txt").write_text(out.getvalue())
+
+    comparison_file, campaign_file = (Path(comparison) if comparison else DOCS_DIR / PROFILES[profile][0],
+                                      DOCS_DIR / PROFILES[profile][1])
+    study = load_study_file(comparison_file)
+    c = study.campaign
+    result = run_campaign(c, keep_series=True)
+    figs = plot_campaign(result, gen / "figures", descriptions={s: c.scenario(s).description for s in c.scenarios})
+    (gen / "comparison.md").write_text(pages.comparison_page(
+        result, c, figures={p.stem: f"figures/{p.name}" for p in figs}, source=comparison_file.name,
+        title=f"Controller comparison ({profile} profile)"))
+
+    # the audit reads the audited controllers at their defaults: reuse the comparison's runs if it has them
+    defaults = {s.label for s in c.controllers if s.label == s.name and not s.gains and not s.options}
+    if AUDIT_SCENARIO not in c.scenarios or not set(AUDIT_CONTROLLERS) <= defaults:
+        c = dataclasses.replace(c, name="docs-audit", scenarios=(AUDIT_SCENARIO,),
+                                controllers=tuple(ControllerSpec(name=n) for n in AUDIT_CONTROLLERS))
+        result = run_campaign(c)
+    (gen / "audit.md").write_text(pages.audit_page(result.runs[result.runs["controller"].isin(AUDIT_CONTROLLERS)],
+                                                   AUDIT_SCENARIO, prov=result.provenance, n_runs=c.draws))
+
+    # the campaign's chunks are reused by a rebuild of the same campaign on the same committed code
+    study = load_study_file(campaign_file)
+    c, code = study.campaign, code_version()
+    folder = gen / "campaign" / f"{c.config_hash[:16]}-{''.join(ch for ch in code if ch.isalnum())[:12]}"
+    for old in (gen / "campaign").glob(f"{c.config_hash[:16]}-*"):
+        if old != folder or "dirty" in code or "unknown" in code:  # older or uncommitted code: never shown
+            shutil.rmtree(old, ignore_errors=True)
+    store = ResultStore(folder, config=c.resolved_config(), n_chunks=len(c.chunks()), seeds=c.seeds, name=c.name)
+    result = run_campaign(c, store=store, statistics=study.statistics)
+    figs = save_figures(result.runs, result.comparisons, folder / "figures", metrics=list(c.metrics))
+    figs = sorted(figs, key=lambda p: (not p.name.startswith("paired_"), p.name))
+    (gen / "campaign.md").write_text(pages.campaign_page(
+        result, study, figures=[p.relative_to(gen).as_posix() for p in figs], source=campaign_file.name))
+
+    toc = "\n".join(f"/_generated/{p}" for p in ("comparison", "audit", "campaign"))
+    write_if_changed(gen / "fragments" / "results_toc.md", f"```{{toctree}}\n:maxdepth: 2\n\n{toc}\n```\n")
+    return ["comparison", "audit", "campaign"]
 
 
 def _on_builder_inited(app):
     profile = app.config.crane_docs_profile
     if profile not in PROFILES:
-        raise ValueError(f"crane_docs_profile = {profile!r} is not allowed: must be one of {PROFILES}")
-    info = generate(app.srcdir, profile, app.config.crane_docs_config or None)
-    from sphinx.util import logging
-
-    logging.getLogger(__name__).info(
-        f"crane_docs: generated pages ({profile} profile, config {info['config_hash']}) "
-        f"in {info['seconds']:.1f} s")
-
-
-#: numpydoc section titles; numpydoc leaves them as rST sections in *module* docstrings.
-_NUMPYDOC_SECTIONS = ("Parameters", "Returns", "Yields", "Raises", "Warns", "See Also", "Notes",
-                      "References", "Examples", "Attributes", "Methods")
-
-
-def _module_sections_as_rubrics(app, what, name, obj, options, lines):
-    """Turn ``Examples`` / ``--------`` in a module docstring into ``.. rubric:: Examples``.
-
-    numpydoc reformats the sections of functions and classes but not of modules; left as rST
-    sections, two modules' ``Examples`` would become the same label on two API pages.
-    """
-    if what != "module":
-        return
-    i = 0
-    while i + 1 < len(lines):
-        title, rule = lines[i].strip(), lines[i + 1].strip()
-        if title in _NUMPYDOC_SECTIONS and rule and set(rule) == {"-"} and len(rule) >= len(title):
-            lines[i:i + 2] = [f".. rubric:: {title}", ""]
-        i += 1
-
-
-def _resolve_reexport(app, env, node, contnode):
-    """Resolve ``ocp_crane.CraneParams`` to ``ocp_crane.params.CraneParams`` (a package re-export).
-
-    The API pages document every object in its own module; a reference through the package
-    that re-exports it is retried with the object's home (``__module__``) or, for data, the
-    module whose ``__all__`` defines it.
-    """
-    if node.get("refdomain") != "py":
-        return None
-    target = node.get("reftarget", "")
-    package, _, name = target.partition(".")
-    if package not in PUBLIC_PACKAGES or not name or "." in name:
-        return None
-    try:
-        obj = getattr(importlib.import_module(package), name)
-    except (ImportError, AttributeError):
-        return None
-    home = getattr(obj, "__module__", None) if (inspect.isclass(obj) or inspect.isfunction(obj)) else None
-    if home is None:
-        for m in public_modules(package)[1:]:
-            if name in getattr(importlib.import_module(m), "__all__", ()):
-                home = m
-                break
-    if not home or home == package:
-        return None
-    domain = env.get_domain("py")
-    return domain.resolve_xref(env, node.get("refdoc"), app.builder, node.get("reftype"),
-                               f"{home}.{name}", node, contnode)
+        raise ValueError(f"crane_docs_profile = {profile!r} is not allowed: must be one of {tuple(PROFILES)}")
+    generate(app.srcdir, profile, app.config.crane_docs_config or None)
 
 
 def setup(app):
-    """Register the extension with Sphinx.
-
-    Parameters
-    ----------
-    app : sphinx.application.Sphinx
-
-    Returns
-    -------
-    dict
-        Extension metadata.
-    """
+    """Register the extension: ``crane_docs_profile`` (fast/full), ``crane_docs_config`` (a study file)."""
     app.add_config_value("crane_docs_profile", os.environ.get("CRANE_DOCS_PROFILE", "fast"), "env")
     app.add_config_value("crane_docs_config", os.environ.get("CRANE_DOCS_CONFIG", ""), "env")
     app.connect("builder-inited", _on_builder_inited)
-    app.connect("autodoc-process-docstring", _module_sections_as_rubrics)
-    app.connect("missing-reference", _resolve_reexport)
-    return {"version": "1", "parallel_read_safe": True, "parallel_write_safe": True}
+    return {"version": "2", "parallel_read_safe": True, "parallel_write_safe": True}

@@ -256,20 +256,21 @@ def sign_convention_check(scenarios=("none-v1", "low-v1")):
     """
     from controllers import make_controller
 
-    from ..experiment.campaign import _gains_class
+    from ..experiment.specs import gains_class
     from ..experiment.scenarios import get_scenario
     from ..metrics import METRICS
+    from ..run.batch import plant_for
     from ..run.simulation import closed_loop
 
-    gains_class = _gains_class("proposed")
+    proposed_gains = gains_class("proposed")
     rows = []
     for name in scenarios:
         sc = get_scenario(name)
-        plant = sc.plant_stepper()
+        plant = plant_for(sc.plant, sc.dt)
         seeds = sc.run_seeds(1)
         for convention in ("spec", "printed"):
             ctrl = make_controller("proposed", design_params=sc.design_params, dt=sc.dt,
-                                   gains=gains_class(sign_convention=convention))
+                                   gains=proposed_gains(sign_convention=convention))
             [r] = closed_loop(plant, ctrl, reference=sc.reference_array(),
                               forcing=sc.forcing(seeds, n_sines=plant.n_sines), seeds=seeds,
                               throw=False, scenario=sc.name)

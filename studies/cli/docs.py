@@ -19,16 +19,18 @@ def build_docs(*, profile: str = "fast", out=None, config=None, source=None, bui
                quiet: bool = True) -> int:
     """Build the site with Sphinx, warnings as errors; return Sphinx's exit status.
 
-    The results pages are generated during the build by running the study in ``config``.
+    The results pages are generated during the build by running the profile's study files
+    (``docs/study_<profile>.toml`` and its uncertainty campaign).
 
     Parameters
     ----------
     profile : {"fast", "full"}
-        Which profile of the study configuration to run.
+        Which profile's study files to run.
     out : str or Path, optional
         Output folder (default ``docs/_build/<builder>``).
     config : str or Path, optional
-        Study configuration (TOML; default ``docs/study.toml``).
+        A study file (:func:`studies.experiment.studyfile.load_study`) replacing the profile's
+        comparison study (default ``docs/study_<profile>.toml``).
     source : str or Path, optional
         Sphinx source folder (default :data:`DOCS_DIR`).
     builder : str
@@ -62,7 +64,7 @@ def build_docs(*, profile: str = "fast", out=None, config=None, source=None, bui
     if config is not None:
         config = Path(config).resolve()
         if not config.is_file():
-            raise ValueError(f"study configuration {config} does not exist")
+            raise ValueError(f"study file {config} does not exist")
         args += ["-D", f"crane_docs_config={config}"]
     if quiet:
         args.append("-q")
@@ -97,12 +99,12 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser(
         "docs", help="build the documentation site (warnings are errors)",
         description="Build the documentation site with Sphinx, warnings treated as errors. The results "
-                    "pages are generated during the build by running the study configuration "
-                    "(docs/study.toml) in the chosen profile.")
+                    "pages are generated during the build by running the chosen profile's study files "
+                    "(docs/study_<profile>.toml and its uncertainty campaign).")
     p.add_argument("--profile", choices=PROFILES, default="fast",
                    help="fast: a few seconds of simulation (CI); full: the release study (default fast)")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default docs/_build/html)")
     p.add_argument("--config", metavar="FILE", default=None,
-                   help="study configuration, TOML (default docs/study.toml)")
+                   help="study file replacing the comparison study (default docs/study_<profile>.toml)")
     p.add_argument("--verbose", action="store_true", help="show Sphinx's progress output")
     p.set_defaults(func=_cmd_docs)

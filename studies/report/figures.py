@@ -108,7 +108,7 @@ def plot_study(study, out, *, seed_index: int = 0, scenarios: Sequence[str] | No
 
 def plot_campaign(result, out, *, draw: int = 0, scenarios: Sequence[str] | None = None,
                   descriptions: dict | None = None) -> list[Path]:
-    """:func:`plot_study` for a :class:`~studies.run.pipeline.CampaignResult` run with
+    """:func:`plot_study` for a :class:`~studies.analysis.results.CampaignResult` run with
     ``keep_series=True``: one figure per scenario of its runs table, of draw ``draw``."""
     names = list(scenarios) if scenarios is not None else list(dict.fromkeys(result.runs["scenario"]))
     return plot_study(_SeriesView(result), out, seed_index=draw, scenarios=names, descriptions=descriptions)

@@ -1,7 +1,7 @@
 """The Markdown the documentation includes: tables and results turned into page text.
 
 Each function takes what was computed (a DataFrame of :mod:`studies.analysis.validation`,
-a :class:`~studies.run.pipeline.CampaignResult`, the registries of controllers, scenarios
+a :class:`~studies.analysis.results.CampaignResult`, the registries of controllers, scenarios
 and metrics) and returns MyST Markdown; it computes nothing itself. The docs extension
 (``docs/_ext/crane_docs.py``) only writes these strings into the source tree. Tables go
 through :func:`studies.analysis.tables.to_markdown`, provenance through
@@ -151,12 +151,6 @@ def validation_page(params=None) -> str:
 
 
 # -- the Controllers page -----------------------------------------------------------
-def _gains_class(name: str):
-    from ..experiment.campaign import _gains_class as gains_class
-
-    return gains_class(name)
-
-
 def _gain_text(v) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
@@ -180,7 +174,9 @@ def gains_table(name: str, overrides: dict | None = None):
     import pandas as pd
     from numpydoc.docscrape import NumpyDocString
 
-    gcls = _gains_class(name)
+    from ..experiment.specs import gains_class
+
+    gcls = gains_class(name)
     if gcls is None:
         return None
     gains = gcls(**(overrides or {}))
@@ -196,6 +192,8 @@ def gains_page() -> str:
     """Every registered controller with the defaults of its gains (:func:`gains_table`)."""
     from controllers import CONTROLLER_NAMES, controller_class
 
+    from ..experiment.specs import gains_class
+
     md = []
     for name in CONTROLLER_NAMES:
         try:
@@ -209,7 +207,7 @@ def gains_page() -> str:
         if table is None:
             md.append("No gains dataclass.\n")
             continue
-        gcls = _gains_class(name)
+        gcls = gains_class(name)
         table = table.assign(gain=[f"`{g}`" for g in table["gain"]], value=[f"`{x}`" for x in table["value"]])
         md.append(f"Defaults of {{class}}`~{gcls.__module__}.{gcls.__name__}`:\n\n"
                   + to_markdown(table.rename(columns={"value": "default",
@@ -299,7 +297,7 @@ def comparison_page(result, campaign, *, figures: dict | None = None, title: str
 
     Parameters
     ----------
-    result : studies.run.pipeline.CampaignResult
+    result : studies.analysis.results.CampaignResult
         The campaign's results (``runs``, ``provenance``, ``summary``).
     campaign : studies.experiment.campaign.Campaign
         What was run (its metrics are the columns; its gains are listed).
@@ -332,7 +330,7 @@ def comparison_page(result, campaign, *, figures: dict | None = None, title: str
         extra["simulation time"] = f"{wall:.1f} s on this machine"
     md = [f"# {title}\n",
           "Every controller of the study file on the paper's conditions, run by "
-          "{func}`studies.run.pipeline.run_campaign`; tables by {func}`studies.analysis.tables.comparison_table`. "
+          "{func}`studies.analysis.results.run_campaign`; tables by {func}`studies.analysis.tables.comparison_table`. "
           "Each scenario is a versioned {mod}`studies.experiment.scenarios` scenario and each column a "
           "metric of {mod}`studies.metrics` (window and unit in {doc}`../scenarios_metrics`). Values are "
           f"means over {campaign.draws} run(s) per cell (*runs ok* counts the runs that reached their end); "
@@ -408,7 +406,7 @@ def campaign_page(result, study, *, figures=(), source: str = "") -> str:
 
     Parameters
     ----------
-    result : studies.run.pipeline.CampaignResult
+    result : studies.analysis.results.CampaignResult
         With ``comparisons`` and ``claims`` (run with the study's statistics settings).
     study : studies.experiment.studyfile.Study
         The study file it ran.
