@@ -102,6 +102,8 @@ def test_results_page_follows_the_gain_in_the_study_file(tmp_path):
 
 
 def test_both_profiles_are_ordinary_study_files_without_running_them():
+    from studies.experiment.scenarios import get_scenario
+
     studies = {p: [load_study_file(DOCS / f) for f in files] for p, files in crane_docs.PROFILES.items()}
     assert set(studies) == {"fast", "full"}
     for comparison, campaign in studies.values():
@@ -110,6 +112,9 @@ def test_both_profiles_are_ordinary_study_files_without_running_them():
         names = {s.name for s in comparison.campaign.controllers}
         assert crane_docs.AUDIT_SCENARIO in comparison.campaign.scenarios
         assert {"pid", "lqr", "proposed", "hsmc", "nnsmc"} <= names  # the audit reuses these runs
+        c = comparison.campaign
+        for name in c.scenarios:  # seeded as run_study / crane compare: the same numbers on the page
+            assert c.run_seeds(name) == get_scenario(name).run_seeds(c.draws)
     fast, full = studies["fast"][0].campaign, studies["full"][0].campaign
     assert fast.config_hash != full.config_hash and full.n_runs > fast.n_runs
 

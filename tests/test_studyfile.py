@@ -55,6 +55,7 @@ BAD = [
     ("gains = { Kp = 450.0 }", 'gains = { Kp = "high" }', ["'pid' gains", "Kp = 'high'"]),
     ("C_a = { low = 0.6, high = 1.0 }", "C_a = 0.8", ["[parameters]", "C_a = 0.8", "wrong type"]),
     ("seed = 1", 'seed = 1\nintegrator = "euler"', ['integrator = "euler"', "etdrk4, rk4"]),
+    ("seed = 1", 'seed = 1\nscenario_seeds = "yes"', ['scenario_seeds = "yes"', "true or false"]),
     ("duration = 2.0", "duration = 2.05", ["duration = 2.05", "whole number of periods"]),
     ('scenarios = ["random"]', 'scenarios = ["randon"]', ["scenarios = \"randon\"", "allowed are"]),
     ('metrics = ["mse", "chattering_energy"]', 'metrics = ["mse", "mse2"]', ['metrics = "mse2"', "allowed are"]),
@@ -98,6 +99,18 @@ def test_good_file_gives_the_campaign(tmp_path):
     assert study.executor.kind == "serial" and study.statistics.resamples == 200
     assert study.output == tmp_path / "out"
     assert study.statistics.claims[0].controller == "pid2"
+    assert c.scenario_seeds is False
+
+
+def test_scenario_seeds_give_each_scenario_its_own_run_seeds(tmp_path):
+    from studies.experiment.scenarios import get_scenario
+
+    (tmp_path / "good.toml").write_text(GOOD)
+    (tmp_path / "own.toml").write_text(GOOD.replace("seed = 1", "seed = 1\nscenario_seeds = true", 1))
+    c = load_study_file(tmp_path / "own.toml").campaign
+    assert c.scenario_seeds is True
+    assert c.run_seeds("random") == get_scenario("random").run_seeds(c.draws)  # as run_study seeds them
+    assert c.run_seeds("random") != load_study_file(tmp_path / "good.toml").campaign.run_seeds("random")
 
 
 @pytest.mark.parametrize("old, new, words", BAD, ids=[b[1].split("\n")[-1][:30] for b in BAD])

@@ -20,6 +20,7 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     duration = 20.0                  # [s], overrides the scenarios' (optional)
     design = "nominal"               # or "drawn": controllers design with the drawn plant
     integrator = "etdrk4"            # plant integrator: etdrk4 (default) or rk4
+    scenario_seeds = false           # true: run seeds from each scenario's seed (as run_study)
 
     [plant]                          # CraneParams overrides of the nominal plant
     n_modes = 4
@@ -128,7 +129,7 @@ class Study:
 _STUDY = {"name": ("str", True), "seed": ("int", True), "draws": ("int", True),
           "scenarios": ("list[str]", True), "metrics": ("list[str]", False), "output": ("str", False),
           "chunk_size": ("int", False), "duration": ("float", False), "design": ("str", False),
-          "integrator": ("str", False)}
+          "integrator": ("str", False), "scenario_seeds": ("bool", False)}
 _CONTROLLER = {"name": ("str", True), "label": ("str", False), "gains": ("table", False),
                "options": ("table", False)}
 _RANGE = {"low": ("float", True), "high": ("float", True), "scale": ("str", False)}
@@ -415,7 +416,8 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
         campaign = Campaign(name=st["name"], controllers=tuple(specs), scenarios=tuple(st["scenarios"]),
                             parameters=tuple(ranges), draws=st["draws"], seed=st["seed"], plant=plant,
                             duration=st.get("duration"), design=design, metrics=tuple(metrics),
-                            chunk_size=st.get("chunk_size", 50), integrator=integrator)
+                            chunk_size=st.get("chunk_size", 50), integrator=integrator,
+                            scenario_seeds=st.get("scenario_seeds", False))
     except ValueError as exc:  # pragma: no cover - every field was checked above
         ck.fail("[study]", _strip(exc))
     output = Path(st.get("output", f"out/{st['name']}"))
