@@ -53,6 +53,8 @@ def test_comparison_page_lists_runs_and_gains(study_and_result):
     assert "- `pid-soft`: Kp = 200" in text and "- `pid`: Kp = 450" in text
     assert ":::{figure} figures/none.png" in text
     assert "Runs that did not finish" not in text
+    seeds = ", ".join(map(str, study.campaign.run_seeds("none")))
+    assert f"- **run seeds**: none: {seeds}" in text
 
 
 def test_provenance_block_names_code_and_versions(study_and_result):

@@ -128,7 +128,8 @@ def test_definition_and_gains_tables():
 
     assert len(pages.scenario_table()) == len(SCENARIOS)
     metrics = pages.metric_table()
-    assert len(metrics) == len(METRICS) and metrics["definition and window (the function's docstring)"].str.len().min() > 10
+    assert len(metrics) == len(METRICS)
+    assert metrics["definition and window (the function's docstring)"].str.len().min() > 10
     pid = pages.gains_table("pid", {"Kp": 150.0}).set_index("gain")
     assert pid.loc["Kp", "value"] == "150" and "[N/m]" in pid.loc["Kp", "meaning"]
     page = pages.gains_page()

@@ -280,8 +280,9 @@ def _percent(x, unit: str = " %") -> str:
     return f"{100 * x:.1f}{unit}" if math.isfinite(x) else format_value(x)
 
 
-def _seeds_text(result) -> str:
-    seeds = (result.provenance or {}).get("seeds", {})
+def _seeds_text(runs) -> str:
+    """The run seeds per scenario, as the runs table records them."""
+    seeds = runs.groupby("scenario", sort=False)["seed"].apply(lambda s: ", ".join(map(str, dict.fromkeys(s))))
     return "; ".join(f"{k}: {v}" for k, v in seeds.items()) or "none"
 
 
@@ -325,7 +326,7 @@ def comparison_page(result, campaign, *, figures: dict | None = None, title: str
     extra = {"campaign hash": f"`{campaign.config_hash[:12]}`", "study file": f"`{source}`" if source else "—",
              "draws": f"{campaign.draws} per (scenario, controller), nominal plant" if not campaign.parameters
              else f"{campaign.draws} per (scenario, controller)",
-             "seeds": _seeds_text(result)}
+             "run seeds": _seeds_text(runs)}
     if wall is not None:
         extra["simulation time"] = f"{wall:.1f} s on this machine"
     md = [f"# {title}\n",
@@ -390,13 +391,13 @@ def audit_page(runs, scenario: str, *, prov: dict | None = None, n_runs: int = 1
     controllers = list(dict.fromkeys(sub["controller"]))
     report = audit_report(measured_from_runs(sub, scenario), scenario)
     body = report.to_markdown().split("\n", 1)[1]  # our own title
-    seeds = ", ".join(str(s) for s in dict.fromkeys(sub["seed"])) if "seed" in sub else "—"
     return ("# The paper audit\n\nThe paper's comparison table and claims, checked for internal "
             "consistency and against our measured values by {func}`studies.analysis.audit.audit_report`. "
             f"Measured on `{scenario}` ({sc.description}) with every audited controller at its "
             f"default gains, {n_runs} run(s) each; the paper names no scenario for its table.\n\n"
             + provenance_block({"scenario": f"`{scenario}`", "controllers": ", ".join(controllers),
-                                "seeds": seeds, "tolerances": f"`{dataclasses.asdict(report.tolerances)}`"},
+                                "run seeds": _seeds_text(sub),
+                                "tolerances": f"`{dataclasses.asdict(report.tolerances)}`"},
                                prov)
             + body)
 
