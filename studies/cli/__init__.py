@@ -48,15 +48,17 @@ def main(argv=None) -> int:
     """Entry point of the ``crane`` console script.
 
     A :class:`~studies.cli.common.CliError` raised by a subcommand (a bad path, format or
-    missing extra, found before anything runs) is printed as one line, exit status 2.
+    missing extra, found before anything runs) or an untrusted compile cache is printed as
+    one line, exit status 2.
     """
+    from ocp_crane._cache import CacheError
+
     from .common import CliError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except CliError as exc:
+    except (CliError, CacheError) as exc:  # one line naming the problem and the fix
         print(f"crane {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

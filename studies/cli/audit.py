@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import check_output_dir, float_above, int_at_least, resolve_scenarios, scenario_name
+from .common import check_output_dir, float_above, int_in, resolve_scenarios, scenario_name
 
 __all__ = ["add_commands"]
 
@@ -20,7 +20,9 @@ def add_commands(sub) -> None:
     p.add_argument("--scenario", type=scenario_name, default="none-v1", metavar="NAME",
                    help="scenario of the measured values (default none-v1: step to 1.2 m, no "
                         "disturbance, 20 s; the paper names none)")
-    p.add_argument("--seeds", type=int_at_least(1), default=1, metavar="N",
+    from ..experiment.scenarios import MAX_SEEDS
+
+    p.add_argument("--seeds", type=int_in(1, MAX_SEEDS), default=1, metavar="N",
                    help="seeds per controller, averaged (default 1)")
     p.add_argument("--value-rtol", type=float_above(0.0, strict=True), default=0.25, metavar="R",
                    help="a table cell is reproduced within this relative tolerance (default 0.25)")

@@ -7,11 +7,12 @@ import argparse
 import difflib
 import importlib.util
 import os
+import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["controller_name", "scenario_name", "int_at_least", "float_above", "scenarios_help",
-           "add_model_option", "add_common", "resolve_scenarios", "CliError", "require_extra",
+__all__ = ["controller_name", "scenario_name", "int_in", "float_above", "scenarios_help",
+           "add_model_option", "add_common", "resolve_scenarios", "writable_folder", "fail", "CliError", "require_extra",
            "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean", "add_experiment_options",
            "apply_experiment", "scenario_hash"]
 
@@ -118,15 +119,15 @@ def scenario_name(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def int_at_least(lo: int):
-    """Argument type factory: an integer ``>= lo``."""
+def int_in(lo: int, hi: int):
+    """Argument type factory: an integer in ``[lo, hi]``."""
     def parse(text: str) -> int:
         try:
-            v = int(text)
+            v = int(text) if len(text) <= 20 else None  # int() of a huge string is slow
         except ValueError:
             v = None
-        if v is None or v < lo:
-            raise argparse.ArgumentTypeError(f"{text!r} is not allowed: must be an integer >= {lo}")
+        if v is None or not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{text[:30]!r} is not allowed: must be an integer in [{lo}, {hi}]")
         return v
     return parse
 
@@ -146,6 +147,26 @@ def float_above(lo: float, *, strict: bool):
     return parse
 
 
+def writable_folder(path: Path | None, prog: str) -> str | None:
+    """Why ``path`` cannot receive results (one line), or None: checked before anything runs.
+
+    The message form of :func:`check_output_dir` (which creates the folder and probes it).
+    """
+    if path is None:
+        return None
+    try:
+        check_output_dir(path)
+    except CliError as exc:
+        return f"crane {prog}: error: {exc}"
+    return None
+
+
+def fail(message: str) -> int:
+    """Print ``message`` on stderr; the exit status 2."""
+    print(message, file=sys.stderr)
+    return 2
+
+
 def scenarios_help() -> str:
     """The known scenarios and their descriptions, for ``--help``."""
     from ..experiment.scenarios import SCENARIOS
@@ -162,7 +183,9 @@ def add_model_option(p):
 
 def add_common(p):
     """Add the options ``compare`` shares (``--seeds``, ``--entry``, ``--no-progress``, ``--model``)."""
-    p.add_argument("--seeds", type=int_at_least(1), default=1, metavar="N",
+    from ..experiment.scenarios import MAX_SEEDS
+
+    p.add_argument("--seeds", type=int_in(1, MAX_SEEDS), default=1, metavar="N",
                    help="seeds per (controller, scenario), averaged in the table (default 1)")
     p.add_argument("--entry", choices=("trolley", "distributed"), default=None,
                    help="where the disturbance enters (default: the trolley)")

@@ -80,10 +80,14 @@ def _cmd_compare(args) -> int:
     if not quiet:
         _prepare_plants(scs)
     study = run_study(controllers, scs, n_seeds=args.seeds, progress=not quiet)
-    study.write(out / "study", timeseries=not args.no_timeseries)
-    paths = write_tables(study.runs, out)
-    figs = [] if args.no_figures else plot_study(study, out / "figures", fmt=args.format,
-                                                 descriptions={s.name: s.description for s in scs})
+    try:
+        study.write(out / "study", timeseries=not args.no_timeseries)
+        paths = write_tables(study.runs, out)
+        figs = [] if args.no_figures else plot_study(study, out / "figures", fmt=args.format,
+                                                     descriptions={s.name: s.description for s in scs})
+    except OSError as exc:  # full disk, folder removed meanwhile
+        print(f"crane compare: error: writing the results into {out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     print()
     print("Means over seeds; ∞ = never settled, — = undefined; settling, rise and overshoot measure the "
           "reference's last move (target switching: 2 → 3 m at 20 s)")

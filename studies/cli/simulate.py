@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from .common import (FIGURE_FORMATS, add_experiment_options, add_model_option, apply_experiment, check_figure_file,
-                     check_output_dir, controller_name, int_at_least, resolve_scenarios, scenario_hash,
+                     check_output_dir, controller_name, int_in, resolve_scenarios, scenario_hash,
                      scenario_name, scenarios_help)
 
 __all__ = ["add_commands"]
@@ -22,7 +22,9 @@ def add_commands(sub) -> None:
                    help="controller name (pid, lqr, hsmc, nnsmc, proposed, nmpc: those available)")
     p.add_argument("--scenario", required=True, type=scenario_name, metavar="NAME",
                    help="scenario, e.g. low or low-v1. Known: " + scenarios_help())
-    p.add_argument("--seed-index", type=int_at_least(0), default=0, metavar="I",
+    from ..experiment.scenarios import MAX_SEED_INDEX
+
+    p.add_argument("--seed-index", type=int_in(0, MAX_SEED_INDEX), default=0, metavar="I",
                    help="which of the scenario's run seeds to use (default 0)")
     p.add_argument("--entry", choices=("trolley", "distributed"), default=None,
                    help="where the disturbance enters (default: the scenario's, the trolley)")
@@ -60,7 +62,7 @@ def _cmd_simulate(args) -> int:
     if not (args.quiet or args.json):
         print(f"simulating {args.controller} on {sc.name} ({sc.n_periods} periods of {sc.dt:g} s; "
               f"config {digest[:12]}) ...", file=sys.stderr, flush=True)
-    study = run_study([args.controller], [sc], n_seeds=args.seed_index + 1, progress=False)
+    study = run_study([args.controller], [sc], seed_indices=[args.seed_index], progress=False)  # that run alone
     run = study.select(seed_index=args.seed_index)
     row = study.runs[study.runs["seed_index"] == args.seed_index].iloc[0]
     values = {m: float(row[m]) for m in METRICS}

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..result import Result
 
-__all__ = ["plot_runs", "plot_study", "COLORS", "STYLES", "chatters", "FIGURE_FORMATS"]
+__all__ = ["plot_runs", "plot_study", "plot_campaign", "COLORS", "STYLES", "chatters", "FIGURE_FORMATS"]
 
 #: Line colours per controller name (others cycle through a fallback palette).
 COLORS = {"pid": "tab:blue", "lqr": "tab:orange", "hsmc": "tab:green", "nnsmc": "tab:purple",
@@ -188,6 +188,27 @@ def plot_study(study, out, *, seed_index: int = 0, scenarios: Sequence[str] | No
         plot_runs(runs, title=title, path=path)
         paths.append(path)
     return paths
+
+
+def plot_campaign(result, out, *, draw: int = 0, scenarios: Sequence[str] | None = None,
+                  descriptions: dict | None = None, fmt: str = "png") -> list[Path]:
+    """:func:`plot_study` for a :class:`~studies.analysis.results.CampaignResult` run with
+    ``keep_series=True``: one figure per scenario of its runs table, of draw ``draw``."""
+    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(result.runs["scenario"]))
+    return plot_study(_SeriesView(result), out, seed_index=draw, scenarios=names, descriptions=descriptions,
+                      fmt=fmt)
+
+
+class _SeriesView:
+    """What :func:`plot_study` reads of a study (``select``), served by a campaign's series."""
+
+    def __init__(self, result):
+        self.result = result
+
+    def select(self, *, scenario: str, seed_index: int) -> list[Result]:
+        runs = self.result.runs
+        mine = (runs["scenario"] == scenario) & (runs["draw"] == seed_index)
+        return [self.result.series(scenario, c, seed_index) for c in dict.fromkeys(runs.loc[mine, "controller"])]
 
 
 def _wrap(text: str, width: int = 80) -> str:

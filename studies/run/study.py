@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from ..experiment.campaign import Campaign
-from ..experiment.scenarios import Scenario, get_scenario
+from ..experiment.scenarios import MAX_SEEDS, Scenario, get_scenario
 from ..experiment.specs import controller_spec
 from ..metrics import METRICS
 from ..result import Result
@@ -148,7 +148,8 @@ def load_study(folder):
 
 
 def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, throw: bool = False,
-              progress: bool | None = None, controller_options: dict | None = None) -> StudyResult:
+              progress: bool | None = None, controller_options: dict | None = None,
+              seed_indices: Sequence[int] | None = None) -> StudyResult:
     """Run every controller on every scenario for ``n_seeds`` seeds.
 
     Parameters
@@ -166,6 +167,9 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
         Show a tqdm progress bar (on stderr); default: when the study has 50 runs or more.
     controller_options : dict, optional
         ``{name: {option: value}}`` passed to :func:`controllers.make_controller`.
+    seed_indices : sequence of int, optional
+        Run only these run indices (seeds ``scenario.run_seeds(indices=...)``) instead of
+        ``0..n_seeds-1``: ``[i]`` simulates run ``i`` alone.
 
     Returns
     -------
@@ -179,8 +183,9 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     import pandas as pd
     from tqdm.auto import tqdm
 
-    if isinstance(n_seeds, bool) or not isinstance(n_seeds, (int, np.integer)) or n_seeds < 1:
-        raise ValueError(f"n_seeds = {n_seeds!r} is not allowed: must be an integer >= 1")
+    if seed_indices is None and (isinstance(n_seeds, bool) or not isinstance(n_seeds, (int, np.integer))
+                                 or not 1 <= n_seeds <= MAX_SEEDS):
+        raise ValueError(f"n_seeds = {n_seeds!r} is not allowed: must be an integer in [1, {MAX_SEEDS}]")
     options = controller_options or {}
     scs = [get_scenario(s) if isinstance(s, str) else s for s in scenarios]
     for s in scs:
@@ -190,8 +195,16 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
              else controller_spec(c, scenario=scs[0] if scs else None) for c in controllers]
     if not specs or not scs:
         raise ValueError("a study needs at least one controller and one scenario")
-    campaign = Campaign(name="study", controllers=tuple(specs), scenarios=tuple(scs), draws=int(n_seeds),
-                        scenario_seeds=True, metrics=tuple(METRICS), chunk_size=int(n_seeds))
+    indices = list(range(n_seeds)) if seed_indices is None else list(seed_indices)
+    if seed_indices is not None:
+        scs[0].run_seeds(indices=indices)  # checks their count and range (ValueError)
+        if len(set(indices)) != len(indices):
+            raise ValueError(f"seed_indices = {indices[:5]!r} is not allowed: must be distinct")
+        indices = [int(i) for i in indices]
+    n_seeds = len(indices)
+    campaign = Campaign(name="study", controllers=tuple(specs), scenarios=tuple(scs), draws=n_seeds,
+                        scenario_seeds=True, metrics=tuple(METRICS), chunk_size=n_seeds,
+                        seed_indices=None if seed_indices is None else tuple(indices))
     n_runs = campaign.n_runs
     bar = tqdm(total=n_runs, unit="run", desc="study", disable=not (n_runs >= 50 if progress is None else progress))
 
@@ -205,9 +218,9 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     rows, results = [], []
     for spec in specs:
         for sc in scs:
-            for i in range(n_seeds):
-                r = by_run[(spec.label, sc.name, i)]
-                res = done.results.get((sc.name, spec.label, i))
+            for d, i in enumerate(indices):
+                r = by_run[(spec.label, sc.name, d)]
+                res = done.results.get((sc.name, spec.label, d))
                 row = {"controller": spec.label, "scenario": sc.name, "seed_index": i, "seed": r["seed"],
                        "status": r["status"], "duration": float(res.time[-1]) if res is not None else 0.0}
                 row.update({m: r[m] for m in METRICS})
@@ -219,7 +232,7 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
         "controllers": [s.label for s in specs],
         "scenarios": {sc.name: sc.to_dict() for sc in scs},
         "n_seeds": int(n_seeds),
-        "seeds": {sc.name: sc.run_seeds(n_seeds) for sc in scs},
+        "seeds": {sc.name: sc.run_seeds(indices=indices) for sc in scs},
         "metrics": {m.name: {"unit": m.unit, "label": m.label, "doc": (m.function.__doc__ or "").strip()}
                     for m in METRICS.values()},
         "versions": package_versions(),
