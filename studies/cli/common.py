@@ -14,7 +14,7 @@ from pathlib import Path
 __all__ = ["controller_name", "scenario_name", "int_in", "float_above", "scenarios_help",
            "add_model_option", "add_common", "resolve_scenarios", "writable_folder", "fail", "CliError", "require_extra",
            "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean", "add_experiment_options",
-           "apply_experiment", "scenario_hash"]
+           "apply_experiment", "scenario_hash", "check_compile_cache"]
 
 from ..report.figures import FIGURE_FORMATS  # the formats every command that draws accepts
 
@@ -316,3 +316,17 @@ def scenario_hash(scenario) -> str:
     d.pop("description", None)
     return config_hash(d)
 
+
+
+def check_compile_cache() -> None:
+    """Check the compile cache (this user's alone, its key readable) before anything runs or prints.
+
+    Raises
+    ------
+    ocp_crane._cache.CacheError
+        As the first compile would, one line naming the folder and the fix.
+    """
+    from ocp_crane import _cache
+    from ocp_crane.codegen import cache_dir
+
+    _cache.user_key(_cache.secure_dir(cache_dir()))

@@ -7,8 +7,9 @@ import sys
 import time
 from pathlib import Path
 
-from .common import (FIGURE_FORMATS, add_common, add_experiment_options, apply_experiment, check_output_dir,
-                     controller_name, resolve_scenarios, scenario_hash, scenario_name, scenarios_help)
+from .common import (FIGURE_FORMATS, add_common, add_experiment_options, apply_experiment, check_compile_cache,
+                     check_output_dir, controller_name, resolve_scenarios, scenario_hash, scenario_name,
+                     scenarios_help)
 
 __all__ = ["add_commands", "QUICK_SCENARIOS"]
 
@@ -69,6 +70,7 @@ def _cmd_compare(args) -> int:
     names = args.scenarios or (QUICK_SCENARIOS if args.quick else PAPER_CONDITIONS)
     scs = apply_experiment(resolve_scenarios(names, args.entry, args.model), args)
     out = check_output_dir(args.out)  # before any run: a bad folder costs no simulation
+    check_compile_cache()
     quiet = args.quiet or args.no_progress
     n_runs = len(controllers) * len(scs) * args.seeds
     # the header first, so the user knows at once what runs and where it goes

@@ -76,7 +76,8 @@ def build_docs(*, profile: str = "fast", out=None, config=None, source=None, bui
 def _cmd_docs(args) -> int:
     from .common import check_output_dir, require_extra
 
-    for module in ("sphinx", "myst_parser", "numpydoc", "sphinx-mathjax-offline"):  # the [docs] extra, before the study runs
+    # the [docs] extra, checked before the study runs
+    for module in ("sphinx", "myst_parser", "myst_nb", "numpydoc", "sphinx-mathjax-offline"):
         require_extra(module, "docs", "crane docs")
     if args.out is not None:
         check_output_dir(args.out)

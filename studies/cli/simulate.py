@@ -6,9 +6,9 @@ import json
 import sys
 from pathlib import Path
 
-from .common import (FIGURE_FORMATS, add_experiment_options, add_model_option, apply_experiment, check_figure_file,
-                     check_output_dir, controller_name, int_in, resolve_scenarios, scenario_hash,
-                     scenario_name, scenarios_help)
+from .common import (FIGURE_FORMATS, add_experiment_options, add_model_option, apply_experiment, check_compile_cache,
+                     check_figure_file, check_output_dir, controller_name, int_in, resolve_scenarios,
+                     scenario_hash, scenario_name, scenarios_help)
 
 __all__ = ["add_commands"]
 
@@ -58,6 +58,7 @@ def _cmd_simulate(args) -> int:
         path = (Path(args.plot) if args.plot else
                 (args.out or Path("results") / "simulate") / f"{sc.name}__{args.controller}.{args.format}")
         check_figure_file(path)
+    check_compile_cache()
     digest = scenario_hash(sc)
     if not (args.quiet or args.json):
         print(f"simulating {args.controller} on {sc.name} ({sc.n_periods} periods of {sc.dt:g} s; "
