@@ -281,3 +281,58 @@ def evaluate(result: Result, metrics=None) -> dict[str, float]:
     if unknown:
         raise ValueError(f"unknown metric(s) {unknown}: allowed are {', '.join(METRICS)}")
     return {n: METRICS[n](result) for n in names}
+
+
+# -- limit cycles -----------------------------------------------------------------
+#: Defaults of :func:`limit_cycle_index`: the window is the last third of the applied inputs.
+LIMIT_CYCLE_WINDOW = 1 / 3
+#: At-bound fraction of the window from which a sustained oscillation is a limit cycle [-].
+LIMIT_CYCLE_AT_BOUND = 0.2
+
+
+def limit_cycle_index(result: Result, *, window: float = LIMIT_CYCLE_WINDOW, bound_tol: float = 0.01,
+                      min_crossings: int = 6, persistence: float = 0.5) -> float:
+    """Fraction [-] of the final window with the input at a bound, when the input oscillates
+    there without decaying; 0 otherwise.
+
+    Window: the last ``window`` (a fraction) of the applied inputs ``u_0..u_{K-1}``. At a bound:
+    ``u >= u_max - bound_tol (u_max - u_min)`` or ``u <= u_min + bound_tol (u_max - u_min)``.
+    Sustained oscillation: the input crosses the middle of its range in the window, with a
+    hysteresis of 5 % of ``u_max - u_min``, at least ``min_crossings`` times, and its largest
+    deviation from that middle in the window's last quarter is at least ``persistence`` times
+    that in its first quarter (a decaying oscillation fails this). ``nan`` for a window of fewer than 8 samples.
+    """
+    if not 0 < window <= 1:
+        raise ValueError(f"window = {window!r} is not allowed: must be in (0, 1]")
+    u = _applied(result)
+    n = int(round(window * u.size))
+    if n < 8:
+        return math.nan
+    w = u[-n:]
+    span = result.u_max - result.u_min
+    at_bound = (w >= result.u_max - bound_tol * span) | (w <= result.u_min + bound_tol * span)
+    dev = w - 0.5 * (w.max() + w.min())
+    # sign with hysteresis: only excursions beyond 5 % of the span count as a side
+    side = np.where(dev > 0.05 * span, 1, np.where(dev < -0.05 * span, -1, 0))
+    sides = side[side != 0]
+    crossings = int(np.count_nonzero(np.diff(sides))) if sides.size else 0
+    q = max(n // 4, 1)
+    first, last = np.max(np.abs(dev[:q])), np.max(np.abs(dev[-q:]))
+    sustained = crossings >= min_crossings and last >= persistence * first and last > 0.05 * span
+    return float(np.mean(at_bound)) if sustained else 0.0
+
+
+def limit_cycle(result: Result, *, at_bound: float = LIMIT_CYCLE_AT_BOUND, **options) -> float:
+    """Limit-cycle flag [-]: 1 when :func:`limit_cycle_index` is at least ``at_bound``, else 0.
+
+    Window and options as :func:`limit_cycle_index` (``nan`` where it is).
+    """
+    index = limit_cycle_index(result, **options)
+    return index if math.isnan(index) else float(index >= at_bound)
+
+
+__all__ += ["limit_cycle_index", "limit_cycle"]
+METRICS.update({m.name: m for m in (
+    Metric("limit_cycle_index", limit_cycle_index, "-", "at bound in a sustained oscillation"),
+    Metric("limit_cycle", limit_cycle, "-", "limit cycle (flag)"),
+)})

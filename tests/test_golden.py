@@ -25,4 +25,6 @@ def test_run_study_grid_metrics_to_the_bit():
     got = rows_of(study)
     assert len(got) == len(expected) == len(CONTROLLERS) * len(SCENARIOS) * N_SEEDS
     for g, e in zip(got, expected):
-        assert g == e, f"{e['controller']} on {e['scenario']} seed {e['seed_index']}"
+        # a metric added since is a new column; every pinned one must be there, to the bit
+        assert set(e) <= set(g), f"columns missing: {sorted(set(e) - set(g))}"
+        assert {k: g[k] for k in e} == e, f"{e['controller']} on {e['scenario']} seed {e['seed_index']}"
