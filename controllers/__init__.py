@@ -16,16 +16,24 @@ name          class                                             what it is
 ``proposed``  :class:`controllers.proposed.ProposedController`  the paper's adaptive HSMC + NN
 ``nmpc``      :class:`controllers.nmpc.NmpcController`          NMPC on the CasADi model
 ============  ================================================  =========================================
+
+Ablations of the proposed law (:mod:`controllers.ablations`) are registered too, under
+:data:`ABLATION_NAMES` (``proposed-nn-off``, ``proposed-sigma-off``, ``proposed-theta-fixed``,
+``proposed-theta-projection``, ``proposed-eta-1e3``, ``proposed-eta-1e4``); they are accepted
+wherever a name is, but are not in the default set :data:`CONTROLLER_NAMES`.
 """
 
 from __future__ import annotations
 
 import importlib
 
-__all__ = ["CONTROLLER_NAMES", "controller_class", "make_controller"]
+__all__ = ["CONTROLLER_NAMES", "ABLATION_NAMES", "controller_class", "make_controller"]
 
 #: Registered controller names, in table order.
 CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")
+#: Registered ablations of the proposed law (:mod:`controllers.ablations`), in table order.
+ABLATION_NAMES = ("proposed-nn-off", "proposed-sigma-off", "proposed-theta-fixed", "proposed-theta-projection",
+                  "proposed-eta-1e3", "proposed-eta-1e4")
 
 _REGISTRY = {
     "pid": "controllers.pid:PidController",
@@ -34,6 +42,12 @@ _REGISTRY = {
     "nnsmc": "controllers.nnsmc:NnSmcController",
     "proposed": "controllers.proposed:ProposedController",
     "nmpc": "controllers.nmpc:NmpcController",
+    "proposed-nn-off": "controllers.ablations:ProposedNnOff",
+    "proposed-sigma-off": "controllers.ablations:ProposedSigmaOff",
+    "proposed-theta-fixed": "controllers.ablations:ProposedThetaFixed",
+    "proposed-theta-projection": "controllers.ablations:ProposedThetaProjection",
+    "proposed-eta-1e3": "controllers.ablations:ProposedEta1e3",
+    "proposed-eta-1e4": "controllers.ablations:ProposedEta1e4",
 }
 
 
@@ -43,7 +57,7 @@ def controller_class(name: str):
     Parameters
     ----------
     name : str
-        One of :data:`CONTROLLER_NAMES`.
+        One of :data:`CONTROLLER_NAMES` or :data:`ABLATION_NAMES`.
 
     Returns
     -------
@@ -56,7 +70,7 @@ def controller_class(name: str):
         For an unknown name, listing the allowed ones.
     """
     if name not in _REGISTRY:
-        raise ValueError(f"controller {name!r} is not known: must be one of {CONTROLLER_NAMES}")
+        raise ValueError(f"controller {name!r} is not known: must be one of {CONTROLLER_NAMES + ABLATION_NAMES}")
     module, _, attr = _REGISTRY[name].partition(":")
     return getattr(importlib.import_module(module), attr)
 

@@ -12,7 +12,7 @@ __all__ = ["controller_name", "scenario_name", "int_at_least", "float_above", "s
 def controller_name(text: str) -> str:
     from ..run.study import available_controllers
 
-    allowed = available_controllers()
+    allowed = available_controllers(ablations=True)
     if text not in allowed:
         raise argparse.ArgumentTypeError(f"unknown controller {text!r}: allowed are {', '.join(allowed)}")
     return text

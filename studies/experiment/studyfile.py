@@ -329,13 +329,13 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
     if not ctrls:
         ck.fail("[[controllers]]", "is empty: list at least one controller")
     specs = []
-    from controllers import CONTROLLER_NAMES
+    from controllers import ABLATION_NAMES, CONTROLLER_NAMES
 
     for i, c in enumerate(ctrls):
         where = f"[[controllers]] #{i + 1}"
         ck.keys(where, c, _CONTROLLER)
-        if c["name"] not in CONTROLLER_NAMES:
-            ck.value(where, "name", c["name"], f"must be one of {', '.join(CONTROLLER_NAMES)}")
+        if c["name"] not in CONTROLLER_NAMES + ABLATION_NAMES:
+            ck.value(where, "name", c["name"], f"must be one of {', '.join(CONTROLLER_NAMES + ABLATION_NAMES)}")
         label = c.get("label", c["name"])
         where = f"[[controllers]] {label!r}"
         if any(s.label == label for s in specs):

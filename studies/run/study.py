@@ -87,7 +87,7 @@ def controller_spec(controller, **options) -> ControllerSpec:
     if isinstance(controller, ControllerSpec):
         return controller
     if isinstance(controller, str):
-        allowed = available_controllers()
+        allowed = available_controllers(ablations=True)
         if controller not in allowed:
             raise ValueError(f"unknown controller {controller!r}: allowed are {', '.join(allowed)}")
         return ControllerSpec(controller, _registry_factory(controller, options))
@@ -98,11 +98,17 @@ def controller_spec(controller, **options) -> ControllerSpec:
                      "or a factory(scenario) -> Controller")
 
 
-def available_controllers() -> tuple[str, ...]:
-    """Registered controller names whose module exists, in table order."""
+def available_controllers(*, ablations: bool = False) -> tuple[str, ...]:
+    """Registered controller names whose module exists, in table order.
+
+    ``ablations=True`` adds the ablations of the proposed law
+    (:data:`controllers.ABLATION_NAMES`), which are accepted by name but not in the default set.
+    """
     try:
         import controllers
         names, registry = controllers.CONTROLLER_NAMES, controllers._REGISTRY
+        if ablations:
+            names = names + controllers.ABLATION_NAMES
     except (ImportError, AttributeError):
         return ()
     out = []
