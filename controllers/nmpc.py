@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import math
+import sys
+import time
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 
 from ._common import design_params_or_default
-from .base import Controller
+from .base import Controller, ControllerError
 
 __all__ = ["NmpcOptions", "NmpcController", "FALLBACK_CODES"]
 
@@ -37,11 +41,14 @@ class NmpcOptions:
         input rate). Default ``OcpWeights()``.
     solver : ocp_crane.ocp.SolverOptions
         NLP solver, QP solver, Hessian, real-time iteration, tolerance, JIT. Default
-        ``SolverOptions(tol_du=1e-2)``: Gauss-Newton SQP with HPIPM, converged to a primal
-        tolerance of 1e-8 and a dual one of 1e-2 (``|grad L|`` is ~1e2 at a sample's first
-        iterate; the cost is then optimal to ~1e-7 relative, in ~4 instead of ~15
-        iterations), no JIT. ``jit=True`` is the real-time setting: the first build compiles
-        (20 s to minutes, by integrator), later ones load the cached code.
+        ``SolverOptions(tol_du=1e-2, jit=True)``: Gauss-Newton SQP with HPIPM, converged to a
+        primal tolerance of 1e-8 and a dual one of 1e-2 (``|grad L|`` is ~1e2 at a sample's
+        first iterate; the cost is then optimal to ~1e-7 relative, in ~4 instead of ~15
+        iterations), just-in-time compiled to C: the first build of a configuration compiles
+        (about 40 s for the default horizon on a busy 2-core machine, minutes for long
+        horizons or ``"rk4"``) and says so on stderr; later builds load the code from the
+        on-disk cache (about 2 s). Pass a ``SolverOptions`` with ``jit=False`` to skip the
+        compiler (slower steps).
     integrator : {"exp-rk4", "rk4"}
         Integrator of the multiple-shooting intervals (:class:`ocp_crane.ocp.MultipleShooting`).
         ``"exp-rk4"`` (default) is exact on the linear dynamics and about six times cheaper to
@@ -59,6 +66,12 @@ class NmpcOptions:
         Kalman process noise: total uniform load on the cable [N].
     measurement_std : tuple of 5 floats
         Kalman measurement noise of ``x, x', w(L), w_t(L), w_y(L)``.
+    preview : bool
+        Track the reference over the horizon: the stage references are the samples
+        ``k..k+H`` of the reference the closed loop hands over before the run
+        (:meth:`NmpcController.preview_reference`; held at its last sample past the end), so
+        the plan accelerates along a known move instead of chasing it (on by default).
+        ``False``, or no reference handed over: the current sample held over the horizon.
     """
 
     horizon: int = 20
@@ -71,13 +84,14 @@ class NmpcOptions:
     force_std: float = 20.0
     load_force_std: float = 200.0
     measurement_std: tuple = (1e-3, 1e-3, 1e-3, 1e-3, 1e-3)
+    preview: bool = True
 
     def __post_init__(self):
         ocp = _ocp()
         if self.weights is None:
             object.__setattr__(self, "weights", ocp.OcpWeights())
         if self.solver is None:
-            object.__setattr__(self, "solver", ocp.SolverOptions(tol_du=1e-2))
+            object.__setattr__(self, "solver", ocp.SolverOptions(tol_du=1e-2, jit=True))
         if not isinstance(self.weights, ocp.OcpWeights):
             raise ValueError(f"NmpcOptions.weights = {self.weights!r} is not allowed: must be an OcpWeights")
         if not isinstance(self.solver, ocp.SolverOptions):
@@ -105,6 +119,44 @@ class NmpcOptions:
             raise ValueError(f"NmpcOptions.measurement_std = {self.measurement_std!r} is not allowed: "
                              "need 5 finite values > 0")
         object.__setattr__(self, "measurement_std", std)
+        if self.preview not in (True, False):
+            raise ValueError(f"NmpcOptions.preview = {self.preview!r} is not allowed: must be True or False")
+
+
+@contextlib.contextmanager
+def _announce_first_compile(ctrl, jit: bool):
+    """Say on stderr when a JIT build of this configuration has not been done on this machine.
+
+    The compiled code is cached by a hash of its C source (:mod:`ocp_crane.ocp`); a marker
+    per controller configuration (options, design model, period, bounds, CasADi version)
+    records that it was built, and how long that took.
+    """
+    if not jit:
+        yield
+        return
+    import casadi
+
+    from ocp_crane.codegen import cache_dir
+
+    key = hashlib.sha256(repr((ctrl.gains, ctrl.design_params, ctrl.dt, ctrl.u_min, ctrl.u_max,
+                               casadi.__version__)).encode()).hexdigest()[:20]
+    marker = cache_dir() / "jit" / f"nmpc-{key}.built"
+    first = not marker.exists()
+    if first:
+        print(f"nmpc: compiling the OCP solver to C (JIT, horizon {ctrl.gains.horizon}, "
+              f"{ctrl.gains.integrator}) for the first time on this machine: about 40 s for the "
+              "default horizon, minutes for long ones; later builds load it from the cache "
+              f"({marker.parent})", file=sys.stderr, flush=True)
+    start = time.perf_counter()
+    yield
+    if first:
+        elapsed = time.perf_counter() - start
+        print(f"nmpc: compiled in {elapsed:.0f} s", file=sys.stderr, flush=True)
+        try:
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.write_text(f"{elapsed:.1f}\n")
+        except OSError:  # a read-only cache only means the announcement repeats
+            pass
 
 
 class NmpcController(Controller):
@@ -120,8 +172,11 @@ class NmpcController(Controller):
        nonlinear design model (the OCP's own interval integrator) driven by the applied,
        clipped input (the linear ZOH model if that prediction is not finite).
     2. **Solve** the tracking OCP (:class:`ocp_crane.ocp.TrackingOcp`) from the estimate, the
-       reference held over the horizon (``x_d``, ``x_d'`` of the current sample) and the
-       previous input, warm-started with the previous plan shifted by one sample.
+       stage references and the previous input, warm-started with the previous plan shifted
+       by one sample. With ``preview`` (default) the stage references are the reference's
+       next ``H + 1`` samples (``x_d``, ``x_d'``; :meth:`preview_reference`), so the plan's
+       input carries the feed-forward of a known move (the force that accelerates the
+       trolley along it); without, the current sample is held over the horizon.
     3. **Fall back** when the solve fails or does not converge (in real-time-iteration mode
        an iteration that finishes is a success): apply the next input of the previous plan
        while it lasts, else the LQR law ``u = -K (x_hat - x_ref)`` with the ``K`` of the
@@ -180,7 +235,8 @@ class NmpcController(Controller):
                                   terminal=self.lqr_.P if gains.terminal == "lqr" else None)
         shooting = ocp.MultipleShooting(horizon=gains.horizon, dt=self.dt, substeps=gains.substeps,
                                         integrator=gains.integrator)
-        self.solver_ = ocp.transcribe(problem, shooting, gains.solver)
+        with _announce_first_compile(self, gains.solver.jit):
+            self.solver_ = ocp.transcribe(problem, shooting, gains.solver)
         self._interval = self.solver_.interval
         self._K = self.lqr_.K[0]
 
@@ -203,6 +259,7 @@ class NmpcController(Controller):
         self.n_failures_ = np.zeros(B, dtype=int)
         self.plans_ = [None] * B      # (x (H+1, nx), u (H,)) of the last successful solve
         self.plan_age_ = np.zeros(B, dtype=int)
+        self.preview_ = None          # (K+1, B, 3) from preview_reference
 
     def _step(self, t, y, r):
         B, H = y.shape[0], self.solver_.horizon
@@ -213,7 +270,7 @@ class NmpcController(Controller):
         for i in range(B):
             xp = self.x_pred_[i]
             xh = xp + self._L @ (y[i] - self._C @ xp)
-            x_ref = _ocp().reference_states(self.model, r[i, 0], r[i, 1])
+            x_ref = self._stage_reference(i, r[i])
             sol = self.solver_.solve(xh, x_ref=x_ref, u_prev=self.u_prev_[i], guess=self._shifted(i))
             if sol.success:
                 u[i] = sol.u[0]
@@ -244,6 +301,32 @@ class NmpcController(Controller):
             out["x_hat"][i] = xh[0]
             out["w_tip_hat"][i] = self._tip @ xh
         return u, out
+
+    def preview_reference(self, reference):
+        """Keep the whole reference ``(K+1, B, 3)`` for the horizon (with ``preview=True``).
+
+        Checked at each step against the sample handed to :meth:`step`: a step whose
+        reference differs from the kept one raises :class:`~controllers.base.ControllerError`.
+        """
+        if not self.gains.preview:
+            return
+        R = np.asarray(reference, dtype=float)
+        if R.ndim != 3 or R.shape[1:] != (self.batch_size_, 3):
+            raise ControllerError(f"{self.name}: previewed reference has shape {R.shape}, expected "
+                                  f"(K+1, {self.batch_size_}, 3)")
+        self.preview_ = R.copy()
+
+    def _stage_reference(self, i, r):
+        """Reference states of run ``i`` over the horizon, (H+1, nx) (or (1, nx) held)."""
+        R = self.preview_
+        if R is None:
+            return _ocp().reference_states(self.model, r[0], r[1])
+        k, H = self.k_, self.solver_.horizon
+        if k >= len(R) or not np.array_equal(R[k, i], r):
+            raise ControllerError(f"{self.name}: the reference at sample {k} is not the previewed one "
+                                  "(call preview_reference after reset with the reference the steps use)")
+        stages = R[np.minimum(np.arange(k, k + H + 1), len(R) - 1), i]
+        return _ocp().reference_states(self.model, stages[:, 0], stages[:, 1])
 
     def _shifted(self, i):
         """The previous plan shifted to the current sample (last state and input repeated)."""

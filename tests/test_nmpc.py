@@ -54,7 +54,7 @@ def test_closed_loop_settles_with_the_input_in_bounds(smooth_run):
 def test_design_model_may_differ_from_the_plant(plant):
     """Two modes, 8 drag nodes and a 20 % heavier trolley, on the faithful 4-mode plant."""
     design = CraneParams(n_modes=2, n_quad=8, m_t=120.0)
-    ctrl = NmpcController(gains=NmpcOptions(horizon=15), design_params=design)
+    ctrl = NmpcController(gains=NmpcOptions(horizon=15, solver=SolverOptions(tol_du=1e-2)), design_params=design)
     assert ctrl.model.nx == 6
     res = closed_loop(plant, ctrl, reference=quintic_reference(), seeds=0)[0]
     assert res.ok, res.status
@@ -82,7 +82,7 @@ def test_infeasible_tip_bound_falls_back_and_is_counted(plant):
 def test_failed_solve_uses_the_shifted_plan_then_lqr():
     """Forced failures: the next inputs of the last plan are applied in turn, then the LQR law."""
     H = 4
-    ctrl = NmpcController(gains=NmpcOptions(horizon=H))
+    ctrl = NmpcController(gains=NmpcOptions(horizon=H, solver=SolverOptions(tol_du=1e-2)))
     real_solve = ctrl.solver_.solve
     failing = {"on": False}
 
@@ -112,7 +112,7 @@ def test_failed_solve_uses_the_shifted_plan_then_lqr():
 
 def test_lqr_fallback_is_the_riccati_law():
     """With no plan, the input is ``-K (x_hat - x_ref)`` for the terminal cost's Riccati gain."""
-    ctrl = NmpcController(gains=NmpcOptions(horizon=3, tip_bound=1e-4))
+    ctrl = NmpcController(gains=NmpcOptions(horizon=3, tip_bound=1e-4, solver=SolverOptions(tol_du=1e-2)))
     ctrl.reset(seed=0, batch_size=1)
     y = np.array([[0.1, 0.0, 0.04, 0.0, 0.01]])  # deflected tip: the 0.1 mm bound is infeasible
     r = np.array([[1.2, 0.0, 0.0]])
