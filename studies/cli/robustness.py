@@ -1,0 +1,62 @@
+"""``crane robustness CONFIG.toml``: the robustness matrix of a ``[robustness]`` table.
+
+Writes ``robustness.csv`` (one row per controller x condition x scenario x seed, with the
+flags), ``robustness_summary.csv`` (controllers x conditions) and ``robustness.png`` (the heat
+map) into the output folder, and prints the summary's flags. A bad file is one line on stderr
+and exit status 2; nothing runs.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["add_commands"]
+
+
+def add_commands(sub) -> None:
+    """Register ``robustness`` on the ``crane`` subparsers."""
+    p = sub.add_parser("robustness", help="the robustness matrix: model errors, noise, delay, rate limit",
+                       description="Run every controller of a [robustness] table under model-variant swaps, "
+                                   "fewer design modes, parameter errors, sensor noise, input delays and rate "
+                                   "limits, plus the worst case over a parameter box; write robustness.csv and "
+                                   "a heat map (studies/analysis/robustness.py).")
+    p.add_argument("config", metavar="CONFIG.toml", help="a TOML file with a [robustness] table")
+    p.add_argument("--out", type=Path, default=Path("out/robustness"), metavar="DIR",
+                   help="output folder (default out/robustness)")
+    p.add_argument("--no-figure", action="store_true", help="skip the heat map")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_cmd_robustness)
+
+
+def _cmd_robustness(args) -> int:
+    from ..analysis.robustness import RobustnessConfig, run_robustness, summarize_matrix
+
+    try:
+        config = RobustnessConfig.from_toml(args.config)
+    except (ValueError, TypeError) as exc:
+        print(f"crane robustness: error: {exc}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+
+    def progress(done, total, label):
+        if not args.quiet:
+            print(f"[{done}/{total}] {label} ({time.perf_counter() - start:.0f} s)", file=sys.stderr, flush=True)
+
+    result = run_robustness(config, progress=progress)
+    path = result.write(args.out)
+    summary = summarize_matrix(result.table, config.metric)
+    summary.to_csv(args.out / "robustness_summary.csv")
+    if not args.no_figure:
+        from ..report.robustness import plot_robustness
+
+        plot_robustness(result.table, metric=config.metric, path=args.out / "robustness.png")
+    flagged = summary[(summary["diverged"] > 0) | (summary["limit_cycle"] > 0) | (summary["invalid"] > 0)]
+    print(f"{len(result.table)} runs, {len(result.conditions)} conditions in {time.perf_counter() - start:.0f} s; "
+          f"wrote {path}")
+    if len(flagged):
+        print("flagged (controller, condition: runs diverged / limit cycle / invalid):")
+        for (ctrl, cond), row in flagged.iterrows():
+            print(f"  {ctrl}, {cond}: {row['diverged']} / {row['limit_cycle']} / {row['invalid']} of {row['runs']}")
+    return 0
