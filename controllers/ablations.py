@@ -75,6 +75,16 @@ class Eta1e4Gains(ProposedGains):
     eta_max: float = 1e4 * _G.eta_max
 
 
+def _document(cls: type) -> None:
+    """Give an ablation's gains class the parameters of :class:`ProposedGains` (units included)."""
+    doc = ProposedGains.__doc__
+    cls.__doc__ = cls.__doc__.strip() + "\n\n    " + doc[doc.index("Parameters\n"):].rstrip() + "\n    "
+
+
+for _cls in (NnOffGains, SigmaOffGains, ThetaFixedGains, ThetaProjectionGains, Eta1e3Gains, Eta1e4Gains):
+    _document(_cls)
+
+
 def _variant(name: str, gains_class: type, class_name: str) -> type:
     """A :class:`ProposedController` subclass named ``name`` whose gains default to ``gains_class()``."""
 
@@ -90,8 +100,9 @@ def _variant(name: str, gains_class: type, class_name: str) -> type:
     # resolved, not strings: the studies read the gains class from this hint
     __init__.__annotations__ = {"gains": Optional[gains_class], "design_params": object, "dt": float,
                                 "u_min": float, "u_max": float, "torch_threads": Optional[int]}
-    doc = (f"``{name}``: the proposed controller with gains :class:`{gains_class.__name__}`.\n\n"
-           f"    {gains_class.__doc__} Parameters as :class:`ProposedController`.\n    ")
+    summary = gains_class.__doc__.strip().splitlines()[0].rstrip(".")
+    doc = (f"``{name}``: the proposed controller with the gains :class:`{gains_class.__name__}`.\n\n"
+           f"    That is {summary}. Parameters as :class:`ProposedController`.\n    ")
     cls = type(class_name, (ProposedController,), {"name": name, "__init__": __init__, "__doc__": doc,
                                                     "__module__": __name__})
     __init__.__qualname__ = f"{class_name}.__init__"

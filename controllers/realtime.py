@@ -6,14 +6,14 @@ at every sample and decides what reaches the plant. The closed loop needs no cha
     from controllers.realtime import with_actuation
     ctrl = with_actuation(make_controller("nmpc", dt=0.1), latency="measured", input_delay=1)
 
-=================  ======================================================================
-wrapper            what reaches the plant at sample ``k``
-=================  ======================================================================
-:class:`Latency`   the input computed at ``k`` if its computation delay is at most ``dt``
-                   (deadline met), else the previously applied input (deadline missed)
-:class:`InputDelay` the input computed ``n`` samples earlier (0 N before the first ``n``)
-:class:`RateLimit` the input moved towards the computed one by at most ``rate dt``
-=================  ======================================================================
+====================  ===================================================================
+wrapper               what reaches the plant at sample ``k``
+====================  ===================================================================
+:class:`Latency`      the input computed at ``k`` if its computation delay is at most
+                      ``dt`` (deadline met), else the previously applied input (missed)
+:class:`InputDelay`   the input computed ``n`` samples earlier (0 N before the first ``n``)
+:class:`RateLimit`    the input moved towards the computed one by at most ``rate dt``
+====================  ===================================================================
 
 Each wrapper passes the wrapped controller's signals through and adds ``u_controller`` (the
 innermost controller's own unclipped input) and its own signals. ``info["u_raw"]`` is what

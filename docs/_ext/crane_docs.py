@@ -648,6 +648,27 @@ def render_definitions(outdir) -> None:
 
 
 # -- the validation page ------------------------------------------------------------
+def render_margins(outdir) -> str:
+    """The stability-margin table of PID and LQR (:func:`studies.analysis.margins.margins_table`).
+
+    Writes ``outdir / "margins.md"`` and returns its Markdown.
+    """
+    from studies.analysis.margins import margins_table
+
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    t = margins_table()
+    rows = [[r.controller, r.case, "yes" if r.stable else "**no**", _fmt(r.gain_margin),
+             _fmt(r.gain_margin_low), _fmt(r.phase_margin, "{:.3g}"), _fmt(r.delay_margin * 1e3, "{:.3g}"),
+             _fmt(r.crossover, "{:.3g}"), _fmt(r.phase_margin_loss, "{:.3g}")] for r in t.itertuples()]
+    text = _table(["controller", "design / plant", "stable", "gain margin ×", "lower gain margin ×",
+                   "phase margin [deg]", "delay margin [ms]", "crossover [rad/s]",
+                   "phase margin lost [deg]"], rows)
+    text += "\n" + _provenance({"computed by": "studies.analysis.margins.margins_table()", "dt": "0.1 s"})
+    (outdir / "margins.md").write_text(text)
+    return text
+
+
 def render_validation(outdir) -> str:
     """Compute the model-validation tables and write ``outdir / "validation.md"``.
 
@@ -926,6 +947,7 @@ def generate(srcdir, profile: str = "fast", config_path=None) -> dict:
     render_validation(fragments)
     render_controllers(fragments)
     render_definitions(fragments)
+    render_margins(fragments)
     cfg = load_study_config(config_path, profile)
     study, _ = run_comparison(cfg)
     render_comparison(cfg, gen, study)
