@@ -21,13 +21,19 @@ Ablations of the proposed law (:mod:`controllers.ablations`) are registered too,
 :data:`ABLATION_NAMES` (``proposed-nn-off``, ``proposed-sigma-off``, ``proposed-theta-fixed``,
 ``proposed-theta-projection``, ``proposed-eta-1e3``, ``proposed-eta-1e4``); they are accepted
 wherever a name is, but are not in the default set :data:`CONTROLLER_NAMES`.
+
+:func:`check_controller` checks any controller (a new one first) against the contract of
+:class:`controllers.base.Controller`.
 """
 
 from __future__ import annotations
 
 import importlib
 
-__all__ = ["CONTROLLER_NAMES", "ABLATION_NAMES", "controller_class", "make_controller"]
+from .check import ControllerCheckError, ControllerCheckReport, check_controller
+
+__all__ = ["CONTROLLER_NAMES", "ABLATION_NAMES", "controller_class", "make_controller", "check_controller",
+           "ControllerCheckError", "ControllerCheckReport"]
 
 #: Registered controller names, in table order.
 CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")

@@ -275,12 +275,23 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
 
 
 def evaluate(result: Result, metrics=None) -> dict[str, float]:
-    """All (or the named) metrics of one run, ``{name: value}``."""
+    """All (or the named) metrics of one run, ``{name: value}``.
+
+    A metric that is undefined for the run (it raises ``ValueError`` or ``ArithmeticError``)
+    is NaN; an unknown metric name raises.
+    """
     names = list(METRICS) if metrics is None else list(metrics)
     unknown = [n for n in names if n not in METRICS]
     if unknown:
         raise ValueError(f"unknown metric(s) {unknown}: allowed are {', '.join(METRICS)}")
-    return {n: METRICS[n](result) for n in names}
+    return {n: _value(METRICS[n], result) for n in names}
+
+
+def _value(metric: Metric, result: Result) -> float:
+    try:
+        return float(metric(result))
+    except (ValueError, ArithmeticError):
+        return math.nan
 
 
 # -- limit cycles -----------------------------------------------------------------
@@ -300,7 +311,8 @@ def limit_cycle_index(result: Result, *, window: float = LIMIT_CYCLE_WINDOW, bou
     Sustained oscillation: the input crosses the middle of its range in the window, with a
     hysteresis of 5 % of ``u_max - u_min``, at least ``min_crossings`` times, and its largest
     deviation from that middle in the window's last quarter is at least ``persistence`` times
-    that in its first quarter (a decaying oscillation fails this). ``nan`` for a window of fewer than 8 samples.
+    that in its first quarter (a decaying oscillation fails this). ``nan`` for a window of
+    fewer than 8 samples.
     """
     if not 0 < window <= 1:
         raise ValueError(f"window = {window!r} is not allowed: must be in (0, 1]")

@@ -102,7 +102,7 @@ def test_what_each_ablation_changes():
 
 def test_ablation_gains_apply_on_top_and_guard_the_ablation():
     cls = controller_class("proposed-nn-off")
-    from studies.experiment.campaign import build_gains
+    from studies.experiment.specs import build_gains
 
     g = build_gains("proposed-nn-off", {"Kp1": 300.0})
     assert g.Kp1 == 300.0 and g.compensator is False

@@ -32,9 +32,10 @@ The worst case over the parameter box (``C_a, C_d, EI, m_t, m_r`` within +-``box
 per controller and base scenario: a Latin hypercube of draws, then a coordinate search
 around the worst draws (:func:`worst_case`).
 
-Everything is a function of the configuration and the scenarios' seeds; the runs go through
-:func:`studies.run.study.run_study` (one batched closed loop per controller and group of
-scenarios).
+Everything is a function of the configuration and the scenarios' seeds; each condition is one
+:class:`~studies.experiment.campaign.Campaign` executed by
+:func:`studies.run.pipeline.execute_campaign` (one batched closed loop per controller and
+group of scenarios; no paired statistics).
 """
 
 from __future__ import annotations
@@ -130,7 +131,7 @@ class RobustnessConfig:
         from controllers.realtime import check_latency
 
         from ..metrics import METRICS
-        from ..run.study import available_controllers
+        from ..experiment.specs import available_controllers
 
         def fail(name, value, allowed):
             raise ValueError(f"[robustness] {name} = {value!r} is not allowed: {allowed}")
@@ -333,23 +334,37 @@ def _scenario(base, cond: Condition, duration):
 
 def _spec(name: str, cond: Condition):
     """The controller ``name`` built for a scenario, wrapped for the condition's actuator."""
-    from controllers.realtime import with_actuation
-
-    from ..run.study import ControllerSpec, controller_spec
+    from ..experiment.specs import ControllerSpec, controller_spec
 
     base = controller_spec(name)
     if cond.input_delay == 0 and cond.rate_limit is None and cond.latency == "none":
         return base
-    return ControllerSpec(name, lambda sc: with_actuation(base.factory(sc), latency=cond.latency,
-                                                          input_delay=cond.input_delay,
-                                                          rate_limit=cond.rate_limit))
+
+    def factory(sc):
+        from controllers.realtime import with_actuation
+
+        return with_actuation(base.build(sc), latency=cond.latency, input_delay=cond.input_delay,
+                              rate_limit=cond.rate_limit)
+
+    factory.__qualname__ = f"robustness[{cond.slug}]"
+    return ControllerSpec(name, factory)
 
 
 def _run(names, scenarios, cond, n_seeds):
-    from ..run.study import run_study
+    """One campaign (no parameter ranges: the scenarios carry the plants): its rows.
 
-    study = run_study([_spec(n, cond) for n in names], scenarios, n_seeds=n_seeds, throw=False, progress=False)
-    return study
+    Columns as :class:`studies.run.pipeline.CampaignRuns` ``runs``, with ``draw`` renamed
+    ``seed_index``; the seeds are each scenario's own (``scenario_seeds=True``).
+    """
+    from ..experiment.campaign import Campaign
+    from ..metrics import METRICS
+    from ..run.pipeline import execute_campaign
+
+    campaign = Campaign(name=f"robustness-{cond.slug}", controllers=tuple(_spec(n, cond) for n in names),
+                        scenarios=tuple(scenarios), draws=int(n_seeds), scenario_seeds=True,
+                        metrics=tuple(METRICS), chunk_size=int(n_seeds))
+    runs = execute_campaign(campaign, throw=False).runs
+    return runs.rename(columns={"draw": "seed_index"})
 
 
 @dataclass
@@ -414,8 +429,7 @@ def run_robustness(config: RobustnessConfig, *, progress=None) -> RobustnessResu
     total = len(conds) + (1 if config.worst_case_box > 0 else 0)
     for i, cond in enumerate(conds):
         scs = [_scenario(b, cond, config.duration) for b in bases]
-        study = _run(config.controllers, scs, cond, config.seeds)
-        df = study.runs.copy()
+        df = _run(config.controllers, scs, cond, config.seeds).copy()
         base_of = {sc.name: b.name for sc, b in zip(scs, bases)}
         moves = {sc.name: sc.reference.last_move for sc in scs}
         df["move_size"] = [_move_size(moves[s]) for s in df["scenario"]]
@@ -477,8 +491,7 @@ def worst_case(name: str, base, config: RobustnessConfig) -> dict:
         return out
 
     def evaluate(points):
-        study = _run([name], scenarios(points), Condition("worst", "worst-case", "wc"), 1)
-        rows = study.runs.to_dict("records")
+        rows = _run([name], scenarios(points), Condition("worst", "worst-case", "wc"), 1).to_dict("records")
         by_name = {r["scenario"]: r for r in rows}
         scs = scenarios(points)
         out = []
