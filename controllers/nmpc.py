@@ -127,8 +127,9 @@ def _announce_first_compile(ctrl, jit: bool):
     """Say on stderr when a JIT build of this configuration has not been done on this machine.
 
     The compiled code is cached by a hash of its C source (:mod:`ocp_crane.ocp`); a marker
-    per controller configuration (options, design model, period, bounds, CasADi version)
-    records that it was built, and how long that took.
+    per OCP configuration (design model, period, bounds, horizon, weights, solver,
+    integrator, tip bound, terminal cost, CasADi version) records that it was built, and how
+    long that took.
     """
     if not jit:
         yield
@@ -137,7 +138,9 @@ def _announce_first_compile(ctrl, jit: bool):
 
     from ocp_crane.codegen import cache_dir
 
-    key = hashlib.sha256(repr((ctrl.gains, ctrl.design_params, ctrl.dt, ctrl.u_min, ctrl.u_max,
+    g = ctrl.gains  # what the compiled code depends on (not the estimator's or the preview's options)
+    key = hashlib.sha256(repr((ctrl.design_params, ctrl.dt, ctrl.u_min, ctrl.u_max, g.horizon, g.weights, g.solver,
+                               g.integrator, g.substeps, g.tip_bound, g.terminal,
                                casadi.__version__)).encode()).hexdigest()[:20]
     marker = cache_dir() / "jit" / f"nmpc-{key}.built"
     first = not marker.exists()

@@ -71,7 +71,11 @@ def test_first_jit_build_is_announced_once(tmp_path, monkeypatch, capsys):
     assert capsys.readouterr().err == ""  # built before: silent
     with _announce_first_compile(types.SimpleNamespace(**{**vars(fake), "dt": 0.05}), True):
         pass
-    assert "compiling" in capsys.readouterr().err  # another configuration
+    assert "compiling" in capsys.readouterr().err  # another OCP
+    with _announce_first_compile(types.SimpleNamespace(**{**vars(fake), "gains": NmpcOptions(
+            solver=SOLVER, preview=False, force_std=5.0)}), True):
+        pass
+    assert capsys.readouterr().err == ""  # the same OCP: preview and estimator are not compiled
     with _announce_first_compile(fake, False):
         pass
     assert capsys.readouterr().err == ""
