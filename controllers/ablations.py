@@ -90,10 +90,8 @@ def _variant(name: str, gains_class: type, class_name: str) -> type:
 
     def __init__(self, *, gains=None, design_params=None, dt: float = 0.1, u_min: float = -200.0,
                  u_max: float = 200.0, torch_threads: int | None = 1):
-        if gains is None:
-            gains = gains_class()
-        if not isinstance(gains, gains_class):  # plain ProposedGains would silently undo the ablation
-            raise ValueError(f"gains = {gains!r} is not allowed: must be {gains_class.__name__} or None")
+        # gains_type makes the base class default to the ablated gains and refuse plain
+        # ProposedGains, which would silently undo the ablation
         ProposedController.__init__(self, gains=gains, design_params=design_params, dt=dt, u_min=u_min,
                                     u_max=u_max, torch_threads=torch_threads)
 
@@ -103,8 +101,8 @@ def _variant(name: str, gains_class: type, class_name: str) -> type:
     summary = gains_class.__doc__.strip().splitlines()[0].rstrip(".")
     doc = (f"``{name}``: the proposed controller with the gains :class:`{gains_class.__name__}`.\n\n"
            f"    That is {summary}. Parameters as :class:`ProposedController`.\n    ")
-    cls = type(class_name, (ProposedController,), {"name": name, "__init__": __init__, "__doc__": doc,
-                                                    "__module__": __name__})
+    cls = type(class_name, (ProposedController,), {"name": name, "gains_type": gains_class, "__init__": __init__,
+                                                    "__doc__": doc, "__module__": __name__})
     __init__.__qualname__ = f"{class_name}.__init__"
     return cls
 

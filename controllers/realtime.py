@@ -52,6 +52,7 @@ class ControllerWrapper(Controller):
         super().__init__(dt=inner.dt, u_min=inner.u_min, u_max=inner.u_max)
         self.inner = inner
         self.name = inner.name  # results and tables keep the controller's name
+        self.gains, self.design_params = inner.gains, inner.design_params  # the base class set None
         extra = () if "u_controller" in inner.signal_names else ("u_controller",)
         self.signal_names = tuple(inner.signal_names) + extra + self.own_signals
 

@@ -109,3 +109,14 @@ def test_with_actuation_stacks_and_defaults_are_identity():
         InputDelay(inner, samples=-1)
     with pytest.raises(ValueError, match="rate"):
         RateLimit(inner, rate=0.0)
+
+
+def test_wrappers_follow_the_contract_and_expose_the_wrapped_controller():
+    from controllers import check_controller, make_controller
+
+    for kw in (dict(latency=0.01), dict(input_delay=2), dict(rate_limit=500.0),
+               dict(latency=0.5, input_delay=1, rate_limit=100.0)):
+        check_controller(lambda: with_actuation(make_controller("pid"), **kw))
+    pid = make_controller("pid")
+    wrapped = with_actuation(pid, input_delay=1)
+    assert wrapped.gains is pid.gains and wrapped.u_max == pid.u_max and wrapped.name == "pid"
