@@ -82,10 +82,13 @@ def test_cli_writes_the_csv_and_the_figure(tmp_path, capsys):
     cfg = tmp_path / "r.toml"
     cfg.write_text('[robustness]\ncontrollers = ["pid"]\nscenarios = ["none"]\nduration = 5.0\n'
                    'model_swap = false\ndesign_modes = []\nparameters = []\nnoise_levels = []\n'
-                   'input_delays = [1]\nrate_limits = []\nworst_case_box = 0.0\n')
+                   'input_delays = [1]\nrate_limits = []\nlatency = [0.5]\nworst_case_box = 0.0\n')
     assert main(["robustness", str(cfg), "--out", str(tmp_path / "out"), "--quiet"]) == 0
     table = pd.read_csv(tmp_path / "out" / "robustness.csv")
-    assert list(table["condition"]) == ["nominal", "input delay 1"]
+    assert list(table["condition"]) == ["nominal", "input delay 1", "latency 0.5"]
+    # a 0.5 s computation misses every 0.1 s deadline: the rest input is held, the trolley stays
+    late = table.set_index("condition").loc["latency 0.5"]
+    assert late["control_energy"] == 0.0 and late["max_error"] == pytest.approx(1.2)
     assert (tmp_path / "out" / "robustness.png").stat().st_size > 0
     assert (tmp_path / "out" / "robustness_summary.csv").exists()
     cfg.write_text('[robustness]\nseeds = 0\n')
