@@ -11,7 +11,8 @@ flag               meaning
                    largest tracking error exceeds ``runaway`` times the size of the move
 ``limit_cycle``    :func:`studies.metrics.limit_cycle`: a sustained oscillation of the
                    input with the input at a bound at least 20 % of the final third
-``valid``          not diverged and the chosen metric is finite
+``valid``          not diverged, not outside the scenario's validity envelope (status
+                   ``invalid: ...``, where the pipeline marks it) and the metric finite
 =================  ===================================================================
 
 Conditions (:func:`conditions`):
@@ -400,9 +401,12 @@ def _flags(df, metric: str, runaway: float):
     """Add ``diverged``, ``limit_cycle`` (bool) and ``valid`` to a table of runs (in place)."""
     move = df["move_size"].abs().clip(lower=1e-9)
     runaway_run = df["max_error"] > runaway * move
-    df["diverged"] = (df["status"] != "ok") | runaway_run.fillna(False)
+    status = df["status"].astype(str)
+    # "invalid: ..." (outside the scenario's validity envelope) ran to the end: not diverged
+    outside = status.str.startswith("invalid")
+    df["diverged"] = ((status != "ok") & ~outside) | runaway_run.fillna(False)
     df["limit_cycle"] = (df["limit_cycle"] == 1.0) & ~df["diverged"]
-    df["valid"] = ~df["diverged"] & np.isfinite(df[metric].astype(float))
+    df["valid"] = ~df["diverged"] & ~outside & np.isfinite(df[metric].astype(float))
     return df
 
 
