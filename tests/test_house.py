@@ -10,7 +10,7 @@ PACKAGES = ("ocp_crane", "controllers", "studies")
 #: Names that several modules define on purpose: a protocol, not a copy.
 PROTOCOL_NAMES = {"add_commands"}  # every studies/cli module registers its subcommand with it
 #: The layers of ``studies``, top to bottom: a module imports only from its own layer or below.
-LAYERS = ("cli", "report", "analysis", "run", "experiment", "base")
+LAYERS = ("cli", "interop", "report", "analysis", "run", "experiment", "base")
 
 
 def _modules():
