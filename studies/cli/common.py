@@ -16,7 +16,7 @@ def controller_name(text: str) -> str:
     """Argument type: a registered controller name (one line naming the allowed ones otherwise)."""
     from ..experiment.specs import available_controllers
 
-    allowed = available_controllers()
+    allowed = available_controllers(ablations=True)
     if text not in allowed:
         raise argparse.ArgumentTypeError(f"unknown controller {text!r}: allowed are {', '.join(allowed)}")
     return text

@@ -447,7 +447,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
     if not ctrls:
         ck.fail("[[controllers]]", "is empty: list at least one controller")
     specs = []
-    from controllers import CONTROLLER_NAMES
+    from controllers import ABLATION_NAMES, CONTROLLER_NAMES
 
     for i, c in enumerate(ctrls):
         where = f"[[controllers]] #{i + 1}"
@@ -455,8 +455,8 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
         for table in ("gains", "options"):
             for key, value in c.get(table, {}).items():
                 ck.plain(f"{where} {table}:", key, value)
-        if c["name"] not in CONTROLLER_NAMES:
-            ck.value(where, "name", c["name"], f"must be one of {', '.join(CONTROLLER_NAMES)}")
+        if c["name"] not in CONTROLLER_NAMES + ABLATION_NAMES:
+            ck.value(where, "name", c["name"], f"must be one of {', '.join(CONTROLLER_NAMES + ABLATION_NAMES)}")
         label = c.get("label", c["name"])
         where = f"[[controllers]] {label!r}"
         if any(s.label == label for s in specs):

@@ -45,6 +45,28 @@ def provenance_block(extra: dict, prov: dict | None = None) -> str:
     return ":::{admonition} Provenance\n:class: provenance\n\n" + "\n".join(lines) + "\n:::\n"
 
 
+def margins_page(table) -> str:
+    """The stability-margin table of PID and LQR as Markdown.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        :func:`studies.analysis.margins.margins_table`.
+    """
+    def num(v, fmt="{:.3g}"):
+        return "∞" if v == float("inf") else ("—" if v != v else fmt.format(v))
+
+    head = ["controller", "design / plant", "stable", "gain margin ×", "lower gain margin ×",
+            "phase margin [deg]", "delay margin [ms]", "crossover [rad/s]", "phase margin lost [deg]"]
+    rows = [[r.controller, r.case, "yes" if r.stable else "**no**", num(r.gain_margin), num(r.gain_margin_low),
+             num(r.phase_margin), num(r.delay_margin * 1e3), num(r.crossover), num(r.phase_margin_loss)]
+            for r in table.itertuples()]
+    text = "| " + " | ".join(head) + " |\n|" + "|".join(["---"] * len(head)) + "|\n"
+    text += "".join("| " + " | ".join(row) + " |\n" for row in rows)
+    return text + "\n" + provenance_block({"computed by": "{func}`studies.analysis.margins.margins_table`",
+                                            "dt": "0.1 s"})
+
+
 # -- the validation section of the Model page -----------------------------------------
 def validation_page(params=None) -> str:
     """The model-validation section: every table of :mod:`studies.analysis.validation`.
