@@ -17,6 +17,11 @@ name          class                                             what it is
 ``nmpc``      :class:`controllers.nmpc.NmpcController`          NMPC on the CasADi model
 ============  ================================================  =========================================
 
+Ablations of the proposed law (:mod:`controllers.ablations`) are registered too, under
+:data:`ABLATION_NAMES` (``proposed-nn-off``, ``proposed-sigma-off``, ``proposed-theta-fixed``,
+``proposed-theta-projection``, ``proposed-eta-1e3``, ``proposed-eta-1e4``); they are accepted
+wherever a name is, but are not in the default set :data:`CONTROLLER_NAMES`.
+
 :func:`check_controller` checks any controller (a new one first) against the contract of
 :class:`controllers.base.Controller`.
 
@@ -31,11 +36,15 @@ import importlib
 
 from .check import ControllerCheckError, ControllerCheckReport, check_controller
 
-__all__ = ["CONTROLLER_NAMES", "controller_class", "controller_names", "make_controller", "check_controller",
+__all__ = ["CONTROLLER_NAMES", "ABLATION_NAMES", "controller_class", "controller_names", "make_controller",
+           "check_controller",
            "ControllerCheckError", "ControllerCheckReport"]
 
 #: Registered controller names, in table order.
 CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")
+#: Registered ablations of the proposed law (:mod:`controllers.ablations`), in table order.
+ABLATION_NAMES = ("proposed-nn-off", "proposed-sigma-off", "proposed-theta-fixed", "proposed-theta-projection",
+                  "proposed-eta-1e3", "proposed-eta-1e4")
 
 _REGISTRY = {
     "pid": "controllers.pid:PidController",
@@ -44,14 +53,21 @@ _REGISTRY = {
     "nnsmc": "controllers.nnsmc:NnSmcController",
     "proposed": "controllers.proposed:ProposedController",
     "nmpc": "controllers.nmpc:NmpcController",
+    "proposed-nn-off": "controllers.ablations:ProposedNnOff",
+    "proposed-sigma-off": "controllers.ablations:ProposedSigmaOff",
+    "proposed-theta-fixed": "controllers.ablations:ProposedThetaFixed",
+    "proposed-theta-projection": "controllers.ablations:ProposedThetaProjection",
+    "proposed-eta-1e3": "controllers.ablations:ProposedEta1e3",
+    "proposed-eta-1e4": "controllers.ablations:ProposedEta1e4",
 }
 
 
 def controller_names() -> tuple[str, ...]:
-    """Built-in names (:data:`CONTROLLER_NAMES`) then installed plug-ins', without importing any."""
+    """Every name :func:`controller_class` accepts: :data:`CONTROLLER_NAMES`, :data:`ABLATION_NAMES`,
+    then the installed plug-ins', without importing any."""
     from .plugins import plugin_names
 
-    return CONTROLLER_NAMES + tuple(n for n in plugin_names() if n not in _REGISTRY)
+    return CONTROLLER_NAMES + ABLATION_NAMES + tuple(n for n in plugin_names() if n not in _REGISTRY)
 
 
 def controller_class(name: str):
@@ -60,7 +76,8 @@ def controller_class(name: str):
     Parameters
     ----------
     name : str
-        One of :func:`controller_names` (case-insensitive), or a ``module:Class`` path.
+        One of :func:`controller_names` (:data:`CONTROLLER_NAMES`, :data:`ABLATION_NAMES`, the
+        installed plug-ins; case-insensitive), or a ``module:Class`` path.
 
     Returns
     -------

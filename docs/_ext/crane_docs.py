@@ -27,6 +27,7 @@ AUDIT_SCENARIO = "none-v1"  # the paper names no scenario for its table
 def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     """Write every generated page into ``srcdir``; return the Results pages written."""
     from studies.analysis.audit import AUDIT_CONTROLLERS
+    from studies.analysis.margins import margins_table
     from studies.analysis.tables import to_markdown
     from studies.analysis.validation import sign_convention_check
     from studies.cli import main as crane_main
@@ -44,7 +45,8 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
         crane_main(["model"])
     fragments = {"validation": pages.validation_page(), "gains": pages.gains_page(),
                  "sign_convention": pages.sign_convention_page(sign_convention_check()),
-                 "scenarios": to_markdown(pages.scenario_table()), "metrics": to_markdown(pages.metric_table())}
+                 "scenarios": to_markdown(pages.scenario_table()), "metrics": to_markdown(pages.metric_table()),
+                 "margins": pages.margins_page(margins_table())}
     for name, text in fragments.items():
         (gen / "fragments" / f"{name}.md").write_text(text)
     (gen / "crane_model.txt").write_text(out.getvalue())

@@ -94,14 +94,14 @@ def controller_name(text: str) -> str:
     """Argument type: an available controller name, case-insensitive (a plug-in is loaded and checked)."""
     from ..experiment.specs import available_controllers
 
-    allowed = available_controllers()
+    allowed = available_controllers(ablations=True)
     name = {a.lower(): a for a in allowed}.get(text.lower())
     if name is None:
         raise argparse.ArgumentTypeError(f"unknown controller {text!r}{did_you_mean(text, allowed)}: "
                                          f"allowed are {', '.join(allowed)}")
-    from controllers import CONTROLLER_NAMES, controller_class
+    from controllers import ABLATION_NAMES, CONTROLLER_NAMES, controller_class
 
-    if name not in CONTROLLER_NAMES:  # a plug-in: load and check it now, before anything runs
+    if name not in CONTROLLER_NAMES + ABLATION_NAMES:  # a plug-in: load and check it now, before anything runs
         try:
             controller_class(name)
         except ValueError as exc:
