@@ -985,12 +985,15 @@ def _resolve_reexport(app, env, node, contnode):
     if node.get("refdomain") != "py":
         return None
     target = node.get("reftarget", "")
-    package, _, name = target.partition(".")
-    if package not in PUBLIC_PACKAGES or not name or "." in name:
+    package, _, name = target.rpartition(".")  # a subpackage too: ocp_crane.ocp.TrackingOcp
+    if package.partition(".")[0] not in PUBLIC_PACKAGES or not name:
         return None
     try:
-        obj = getattr(importlib.import_module(package), name)
+        module = importlib.import_module(package)
+        obj = getattr(module, name)
     except (ImportError, AttributeError):
+        return None
+    if not hasattr(module, "__path__"):
         return None
     home = getattr(obj, "__module__", None) if (inspect.isclass(obj) or inspect.isfunction(obj)) else None
     if home is None:

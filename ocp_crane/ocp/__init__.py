@@ -1,0 +1,33 @@
+"""Optimal control of the crane: the problem (*what*) apart from its transcription (*how*).
+
+The problem, :class:`TrackingOcp`, is the tracking OCP of the NMPC (SPEC §2)::
+
+    min  sum_{k=0}^{H-1} dt [ e_k' Q e_k + r u_k^2 + r_du ((u_k - u_{k-1}) / dt)^2 ] + e_H' P e_H
+    s.t. x_{k+1} = F(x_k, u_k),  x_0 = x_hat,  u_min <= u_k <= u_max,  |w_tip(x_k)| <= w_max (k >= 1)
+
+with ``e_k = x_k - x_ref,k`` (the reference state is the rest shape at ``x_d,k`` moving at
+``x_d',k``), ``Q`` built from :class:`OcpWeights` on the outputs (trolley position and
+velocity, tip deflection and tip velocity), ``P`` a terminal weight (the LQR Riccati solution)
+and ``u_{-1}`` the input applied before the horizon.
+
+The transcription, :class:`MultipleShooting`, integrates the design model with fixed-step RK4
+substeps (or Lawson's exponential RK4) over each interval ``dt`` and orders the decision vector
+stage-wise ``[s_0, u_0, s_1, u_1, .., s_H]`` (``s_k = [x_k, u_{k-1}]``, the input in units of
+its bound) so that structure-exploiting solvers (HPIPM, FATROP) see the OCP blocks. :class:`SolverOptions` chooses the solver; :func:`transcribe` compiles everything
+once into an :class:`OcpSolver` whose :meth:`OcpSolver.solve` is called with warm starts.
+
+The package's modules: :mod:`~ocp_crane.ocp.problem` (the *what*),
+:mod:`~ocp_crane.ocp.transcription` (the *how*), :mod:`~ocp_crane.ocp.solver` (options,
+compiled solver, solution) and :mod:`~ocp_crane.ocp.rti` (the real-time iteration); every
+name is importable from ``ocp_crane.ocp``.
+"""
+
+from .problem import OcpWeights, TrackingOcp, reference_states
+from .solver import QP_SOLVERS, SOLVERS, STATUS_CODES, OcpSolution, OcpSolver, SolverOptions
+from .transcription import INTEGRATORS, MultipleShooting, exp_rk4_interval, rk4_interval, transcribe
+
+__all__ = [
+    "OcpWeights", "TrackingOcp", "MultipleShooting", "SolverOptions", "OcpSolver", "OcpSolution",
+    "transcribe", "reference_states", "rk4_interval", "exp_rk4_interval", "STATUS_CODES", "SOLVERS",
+    "QP_SOLVERS", "INTEGRATORS",
+]
