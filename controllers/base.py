@@ -69,6 +69,7 @@ class Controller(abc.ABC):
         self.u_max = float(u_max)
         self.batch_size_ = None
         self.k_ = 0
+        self.nonfinite_: dict[int, str] = {}
 
     # -- the contract -------------------------------------------------------------
     def reset(self, *, seed: int | Sequence[int] | None = None, batch_size: int | None = None) -> None:
@@ -96,8 +97,27 @@ class Controller(abc.ABC):
         self.k_ = 0
         self._reset([np.random.default_rng(s) for s in seeds])
 
-    def step(self, t: float, y, r) -> tuple[np.ndarray, dict]:
-        """One sample: measurement ``y`` (B, 5) and reference ``r`` (B, 3) to input ``u`` (B,)."""
+    def step(self, t: float, y, r, *, check: bool = True) -> tuple[np.ndarray, dict]:
+        """One sample: measurement ``y`` (B, 5) and reference ``r`` (B, 3) to input ``u`` (B,).
+
+        Parameters
+        ----------
+        t : float
+            Sample time [s].
+        y : array_like, shape (B, 5)
+        r : array_like, shape (B, 3)
+        check : bool
+            ``True``: a non-finite input or signal raises :class:`ControllerError`.
+            ``False``: it is returned as it is, and :attr:`nonfinite_` maps each run that has
+            one to the reason (a batch runner stops those runs alone).
+
+        Returns
+        -------
+        u : ndarray, shape (B,)
+            Input [N], clipped to ``[u_min, u_max]``.
+        info : dict
+            The signals (each (B,)), ``u_raw`` and ``compute_time`` [s].
+        """
         if self.batch_size_ is None:
             raise ControllerError(f"{self.name}: call reset() before step()")
         B = self.batch_size_
@@ -112,11 +132,17 @@ class Controller(abc.ABC):
         elapsed = time.perf_counter() - start
         u_raw = np.asarray(u_raw, dtype=float).reshape(B)
         # one pass over everything (a sum is non-finite iff a term is); name the culprit after
+        self.nonfinite_ = {}
         if not np.isfinite(self._finite_total(u_raw, signals)):
             for key, value in (("u", u_raw), *signals.items()):
-                if not np.all(np.isfinite(value)):
-                    raise ControllerError(
-                        f"{self.name}: {key} is not finite at sample {self.k_} (t = {t:.4f} s)")
+                v = np.asarray(value)
+                bad = ~np.isfinite(v) if v.shape == (B,) else np.full(B, not np.all(np.isfinite(v)))
+                if bad.any():
+                    why = f"{self.name}: {key} is not finite at sample {self.k_} (t = {t:.4f} s)"
+                    if check:
+                        raise ControllerError(why)
+                    for i in np.flatnonzero(bad):
+                        self.nonfinite_.setdefault(int(i), why)
         self.k_ += 1
         info = dict(signals)
         info["u_raw"] = u_raw

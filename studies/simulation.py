@@ -90,22 +90,27 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
         if len(plist) != B:
             raise ValueError(f"params has {len(plist)} entries: expected one per run (B = {B})")
         P = np.stack([plant.param_vector(p) for p in plist])
+        if np.all(P == P[0]):
+            # one parameter column broadcast to every run: the same arithmetic per run, but
+            # the plant maps one set of coefficients instead of B copies (ETD: 1.3x faster)
+            P = P[0]
 
     C = model.output_matrix
     # every output but the root shear EI w_yyy(0) is kinematic; the shear scales with each run's EI
     shear_scale = None
     if P is not None:
-        shear_scale = P[:, RUNTIME_PARAMETERS.index("EI")] / model.params.EI
+        shear_scale = P[..., RUNTIME_PARAMETERS.index("EI")] / model.params.EI
     dt = plant.dt
     n_y = C.shape[0]
     # batch-major storage: each run's series is a contiguous view, no copies at the end
     states = np.empty((B, K + 1, model.nx))
     outputs = np.empty((B, K + 1, n_y))
     meas = np.empty((B, K + 1, 5))
-    inputs = np.empty((B, K + 1))
-    dist = np.empty((B, K + 1, 2))
+    # scalar series are written time-major (a contiguous row per sample, not B strided
+    # values) and transposed once at the end
+    inputs_t = np.empty((K + 1, B))
     ctime = np.empty(K + 1)
-    signals: dict[str, np.ndarray] = {}
+    signals_t: dict[str, np.ndarray] = {}
     alive = np.ones(B, dtype=bool)
     end = np.full(B, K + 1)  # number of valid samples per run
     status = ["ok"] * B
@@ -113,29 +118,40 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     controller.reset(seed=seeds if B > 1 else seeds[0], batch_size=B)
     for k in range(K + 1):
         t = k * dt
-        Y = X @ C.T  # the outputs are linear in the state
+        # the outputs are linear in the state; a one-run batch is padded to two rows so that
+        # it takes BLAS's matrix-matrix path (each row rounded alike at any B >= 2) rather than
+        # the matrix-vector one: a run gives the same bits alone as in any batch
+        Y = X @ C.T if B > 1 else (np.vstack([X, X]) @ C.T)[:1]
         if shear_scale is not None:
             Y[:, 5] *= shear_scale
         Ym = Y[:, :5]
         if noise_rngs is not None:
             Ym = Ym + np.stack([g.standard_normal(5) for g in noise_rngs]) * std
-        u, info = controller.step(t, Ym, R[k])
-        states[:, k], outputs[:, k], meas[:, k], inputs[:, k] = X, Y, Ym, u
-        dist[:, k] = plant.force(t, F[min(k, K - 1)])
+        u, info = controller.step(t, Ym, R[k], check=throw)
+        if not throw and controller.nonfinite_:
+            # this sample's input of these runs is not finite: they end here, the others go on
+            for i, why in controller.nonfinite_.items():
+                if alive[i]:
+                    status[i] = f"controller failed: {why}"
+                    end[i] = k + 1
+                    alive[i] = False
+        states[:, k], outputs[:, k], meas[:, k], inputs_t[k] = X, Y, Ym, u
         ctime[k] = info.get("compute_time", np.nan) / B
         for key, val in info.items():
             if key == "compute_time":
                 continue
             val = np.asarray(val)
             if val.shape == (B,):
-                if key not in signals:
-                    signals[key] = np.empty((B, K + 1), dtype=val.dtype)
-                signals[key][:, k] = val
+                if key not in signals_t:
+                    signals_t[key] = np.empty((K + 1, B), dtype=val.dtype)
+                signals_t[key][k] = val
         if k == K:
             break
+        if not alive.all():
+            u = np.where(alive, u, 0.0)  # a stopped run's input (maybe NaN) is not applied
         X_next = plant.step(X, u, t, F[k], P)
         try:
-            plant.check(X_next[alive], t + dt)
+            plant.check(X_next if alive.all() else X_next[alive], t + dt)
         except SimulationDiverged:
             if throw:
                 plant.check(X_next, t + dt)  # re-raise naming the run within the whole batch
@@ -146,9 +162,12 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                     status[i] = str(exc)
                     end[i] = k + 1
                     alive[i] = False
-        X = np.where(alive[:, None], X_next, X)  # a stopped run holds its last good state
+        X = X_next if alive.all() else np.where(alive[:, None], X_next, X)  # a stopped run holds its last good state
 
     time_axis = np.arange(K + 1) * dt
+    inputs = np.ascontiguousarray(inputs_t.T)
+    signals = {key: np.ascontiguousarray(val.T) for key, val in signals_t.items()}
+    dist = _disturbance(plant, F, time_axis)
     for arr in (states, outputs, meas, inputs, dist, ctime, time_axis, *signals.values()):
         arr.flags.writeable = False  # results are frozen; the runs share these buffers
     results = []
@@ -163,3 +182,18 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             output_labels=model.output_labels, meta=dict(meta or {})))
     return results
 
+
+
+def _disturbance(plant: Plant, F: np.ndarray, time_axis: np.ndarray, block: int = 64) -> np.ndarray:
+    """``[F_trolley, F_dist]`` (B, K+1, 2) at the samples, sample ``K`` with the last period's forcing.
+
+    Evaluated a block of samples at a time (the same elementwise arithmetic as one sample at
+    a time, without a Python call per sample).
+    """
+    K, B = F.shape[0], F.shape[1]
+    dist = np.empty((B, K + 1, 2))
+    for k0 in range(0, K + 1, block):
+        ks = np.arange(k0, min(k0 + block, K + 1))
+        d = plant.force(time_axis[ks, None], F[np.minimum(ks, K - 1)])  # (n, B, 2)
+        dist[:, ks] = d.transpose(1, 0, 2)
+    return dist

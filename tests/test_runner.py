@@ -97,8 +97,11 @@ def test_write_and_read_back(study, tmp_path):
 def test_a_failing_controller_is_recorded_and_the_study_goes_on():
     res = run_study([spec("broken", cls=Broken), spec("fine")], [SHORT["none-v1"]], progress=False)
     status = dict(zip(res.runs["controller"], res.runs["status"]))
-    assert status["fine"] == "ok" and status["broken"].startswith("failed: ControllerError")
-    assert np.isnan(res.runs.loc[res.runs.controller == "broken", "mse"]).all()
+    # the broken run alone stops, at the sample whose input is NaN (t = 1 s)
+    assert status["fine"] == "ok" and status["broken"] == (
+        "controller failed: broken: u is not finite at sample 10 (t = 1.0000 s)")
+    broken = res.select(controller="broken")[0]
+    assert broken.time[-1] == 1.0 and np.isnan(broken.inputs[-1]) and np.all(np.isfinite(broken.inputs[:-1]))
     with pytest.raises(ControllerError):
         run_study([spec("broken", cls=Broken)], [SHORT["none-v1"]], throw=True, progress=False)
 
