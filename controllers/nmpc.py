@@ -148,13 +148,25 @@ class NmpcController(Controller):
 
     Notes
     -----
-    Signals (each (B,)): ``solve_time`` [s], ``iterations``, ``status``
+    With a real-time iteration (``SolverOptions(rti=True)``) the solve is split as real-time
+    NMPC does it: after the input is applied, the **preparation** linearizes the OCP for the
+    next sample at the shifted plan from the predicted state (:meth:`OcpSolver.prepare
+    <ocp_crane.ocp.OcpSolver.prepare>`); at the next sample the **feedback** embeds the
+    estimate and solves the QP (:meth:`OcpSolver.feedback <ocp_crane.ocp.OcpSolver.feedback>`).
+    Without a plan to shift (the first sample, after the LQR fallback) the preparation is done
+    at the sample, from the estimate.
+
+    Signals (each (B,)): ``solve_time`` [s] (the solver's work in this step,
+    ``feedback_time + prepare_time``), ``feedback_time`` [s] (the latency from the estimate
+    to the plan, including a preparation done at the sample), ``prepare_time`` [s] (the
+    preparation done after the input for the next sample), ``iterations``, ``status``
     (:data:`ocp_crane.ocp.STATUS_CODES`), ``fallback`` (:data:`FALLBACK_CODES`), ``x_hat``
     [m], ``w_tip_hat`` [m].
     """
 
     name = "nmpc"
-    signal_names = ("solve_time", "iterations", "status", "fallback", "x_hat", "w_tip_hat")
+    signal_names = ("solve_time", "feedback_time", "prepare_time", "iterations", "status", "fallback", "x_hat",
+                    "w_tip_hat")
 
     def __init__(self, *, gains: NmpcOptions | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0):
@@ -203,18 +215,26 @@ class NmpcController(Controller):
         self.n_failures_ = np.zeros(B, dtype=int)
         self.plans_ = [None] * B      # (x (H+1, nx), u (H,)) of the last successful solve
         self.plan_age_ = np.zeros(B, dtype=int)
+        self.prepared_ = [None] * B   # real-time iteration: the next sample's prepared QP
 
     def _step(self, t, y, r):
         B, H = y.shape[0], self.solver_.horizon
         u = np.empty(B)
-        out = {k: np.zeros(B) for k in ("solve_time", "iterations", "status", "fallback", "x_hat", "w_tip_hat")}
+        out = {k: np.zeros(B) for k in self.signal_names}
+        solver, rti = self.solver_, self.solver_.options.rti
         # Run by run with 1-D arithmetic: a batch gives bit-identical results to single runs
         # (a batched matrix product may round differently, and an iterative solver amplifies it).
         for i in range(B):
             xp = self.x_pred_[i]
             xh = xp + self._L @ (y[i] - self._C @ xp)
             x_ref = _ocp().reference_states(self.model, r[i, 0], r[i, 1])
-            sol = self.solver_.solve(xh, x_ref=x_ref, u_prev=self.u_prev_[i], guess=self._shifted(i))
+            prepared = self.prepared_[i]
+            if prepared is not None:
+                sol = solver.feedback(prepared, xh, x_ref=x_ref, u_prev=self.u_prev_[i])
+                latency = sol.feedback_time
+            else:
+                sol = solver.solve(xh, x_ref=x_ref, u_prev=self.u_prev_[i], guess=self._shifted(i))
+                latency = sol.solve_time
             if sol.success:
                 u[i] = sol.u[0]
                 self.plans_[i] = (sol.x, sol.u)
@@ -237,7 +257,17 @@ class NmpcController(Controller):
                 x_next = self._Ad @ xh + self._Bd * u_applied
             self.x_pred_[i] = x_next
             self.u_prev_[i] = u_applied
-            out["solve_time"][i] = sol.solve_time
+            prep_time = 0.0
+            self.prepared_[i] = None
+            if rti:  # the preparation for the next sample, from the predicted state
+                guess = self._shifted(i)
+                if guess is not None:
+                    guess[0][0] = x_next
+                    self.prepared_[i] = solver.prepare(guess, u_prev=u_applied)
+                    prep_time = self.prepared_[i].prepare_time
+            out["solve_time"][i] = latency + prep_time
+            out["feedback_time"][i] = latency
+            out["prepare_time"][i] = prep_time
             out["iterations"][i] = sol.iterations
             out["status"][i] = sol.status
             out["fallback"][i] = fallback

@@ -137,3 +137,39 @@ def test_options_are_checked():
         NmpcController(gains=object())
     with pytest.raises(dataclasses.FrozenInstanceError):
         NmpcOptions().horizon = 3
+
+
+def test_feedback_and_preparation_times_are_in_info_every_step(smooth_run):
+    mode, ctrl, res = smooth_run
+    fb, prep, solve = (res.signals[k] for k in ("feedback_time", "prepare_time", "solve_time"))
+    assert np.all(fb > 0) and np.all(prep >= 0)
+    # measured inside the step: together no more than its compute time (B = 1)
+    assert np.all(fb + prep <= res.compute_time)
+    np.testing.assert_allclose(solve, fb + prep, rtol=1e-15)
+    if mode == "rti":  # after every sample the next one is prepared (the plan never fails here)
+        assert np.all(prep > 0)
+    else:
+        assert np.all(prep == 0)
+
+
+def test_split_rti_controller_stays_close_to_the_undivided_one(plant):
+    """Preparing from the Kalman prediction instead of the estimate: the inputs differ by the
+    product of the innovation and the step, far below the inputs themselves."""
+    def run(split):
+        ctrl = NmpcController(gains=NmpcOptions(solver=SolverOptions(rti=True)))
+        if not split:  # drop every preparation: each sample is one undivided iteration, as before
+            step = ctrl._step
+
+            def undivided(t, y, r):
+                ctrl.prepared_ = [None] * len(ctrl.prepared_)
+                return step(t, y, r)
+
+            ctrl._step = undivided
+        return closed_loop(plant, ctrl, reference=quintic_reference(T=6.0), seeds=0)[0]
+
+    split, whole = run(True), run(False)
+    assert split.ok and whole.ok
+    assert np.all(whole.signals["prepare_time"] > 0) and np.max(np.abs(whole.inputs)) > 40.0
+    diff = np.max(np.abs(split.inputs - whole.inputs))
+    assert 0 < diff < 1e-2  # N (measured 2.5e-4 N; the inputs reach 42 N)
+    np.testing.assert_allclose(split.position, whole.position, atol=1e-5)

@@ -224,3 +224,89 @@ def test_options_are_checked(model):
         TrackingOcp(model=model, terminal=np.eye(3))
     with pytest.raises(dataclasses.FrozenInstanceError):
         OcpWeights().tip = 1.0
+
+
+# -- the real-time iteration split into preparation and feedback ------------------------
+RTI_CHOICES = [SolverOptions(rti=True), SolverOptions(rti=True, qpsol="daqp", condensing="full"),
+               SolverOptions(rti=True, qpsol="qpoases", condensing="full")]
+
+
+def _rti_loop(solver, model, K, split, kick=None):
+    """A closed loop on the transcription's own model; ``split``: prepare from the prediction."""
+    x_ref = reference_states(model, 1.2, 0.0)
+    x, u_prev, guess, prep, us = model.rest_state(), 0.0, None, None, []
+    for k in range(K):
+        if split and prep is not None:
+            sol = solver.feedback(prep, x, x_ref=x_ref, u_prev=u_prev)
+        else:
+            sol = solver.solve(x, x_ref=x_ref, u_prev=u_prev, guess=guess)
+        assert sol.success and sol.feedback_time > 0 and sol.prepare_time > 0
+        assert sol.solve_time == sol.prepare_time + sol.feedback_time
+        u_prev = float(sol.u[0])
+        guess = (np.vstack([sol.x[1:], sol.x[-1:]]), np.r_[sol.u[1:], sol.u[-1]])
+        x = np.array(solver.interval(x, u_prev)).reshape(-1)
+        if split:  # the predicted state is exact: the plant is the transcription's model
+            prep = solver.prepare((np.vstack([x, guess[0][1:]]), guess[1]), u_prev=u_prev)
+        us.append(u_prev)
+    return np.array(us)
+
+
+@pytest.mark.parametrize("opts", RTI_CHOICES, ids=lambda o: o.label)
+def test_split_rti_equals_the_undivided_rti_when_the_prediction_is_exact(model, opts):
+    solver = transcribe(step_problem(model), MultipleShooting(horizon=8, integrator="exp-rk4"), opts)
+    whole = _rti_loop(solver, model, 25, split=False)
+    split = _rti_loop(solver, model, 25, split=True)
+    assert np.any(np.abs(whole) == 200.0)  # the input bound is active on the way
+    np.testing.assert_allclose(split, whole, rtol=0, atol=1e-9)
+
+
+def test_condensed_rti_solves_the_same_qp_as_the_structured_one(model):
+    """With the tip bound active: the dense QP in the inputs has the structured QP's solution."""
+    problem = step_problem(model, tip_bound=0.02)
+    shooting = MultipleShooting(horizon=8, integrator="exp-rk4")
+    x_ref = reference_states(model, 1.2, 0.0)
+    ref = transcribe(problem, shooting, SolverOptions(rti=True)).solve(model.rest_state(), x_ref=x_ref)
+    for opts in RTI_CHOICES[1:]:
+        sol = transcribe(problem, shooting, opts).solve(model.rest_state(), x_ref=x_ref)
+        assert sol.status == 1 and sol.success, sol.return_status
+        np.testing.assert_allclose(sol.u, ref.u, atol=1e-6)
+        assert sol.objective == pytest.approx(ref.objective, rel=1e-9)
+        assert np.max(np.abs(sol.x[1:] @ model.linearize().C[2])) == pytest.approx(0.02, rel=1e-6)
+
+
+def test_feedback_from_a_predicted_state_errs_by_the_product_of_deviation_and_step(model):
+    """Jacobians at the prediction ``x_p``: the inputs differ from the undivided RTI at ``x0`` by
+    ``O(|x0 - x_p| |d|)``, linear in the deviation and a small part of the feedback's response."""
+    solver = transcribe(step_problem(model), MultipleShooting(horizon=8, integrator="exp-rk4"), RTI_CHOICES[2])
+    x_ref = reference_states(model, 1.2, 0.0)
+    x, u_prev, guess = model.rest_state(), 0.0, None
+    for _ in range(12):  # a moving state, away from the bound
+        sol = solver.solve(x, x_ref=x_ref, u_prev=u_prev, guess=guess)
+        guess, u_prev = (np.vstack([sol.x[1:], sol.x[-1:]]), np.r_[sol.u[1:], sol.u[-1]]), float(sol.u[0])
+        x = np.array(solver.interval(x, u_prev)).reshape(-1)
+    prep = solver.prepare((np.vstack([x, guess[0][1:]]), guess[1]), u_prev=u_prev)
+    at_x = solver.solve(x, x_ref=x_ref, u_prev=u_prev, guess=guess).u
+    np.testing.assert_allclose(solver.feedback(prep, x, x_ref=x_ref, u_prev=u_prev).u, at_x, atol=1e-9)
+    dev = np.random.default_rng(1).standard_normal(x.size) * np.maximum(np.abs(x), 1e-3)
+    errors, responses = [], []
+    for eps in (0.1, 0.05, 0.025):
+        x0 = x + eps * dev
+        exact = solver.solve(x0, x_ref=x_ref, u_prev=u_prev, guess=guess).u
+        errors.append(np.max(np.abs(solver.feedback(prep, x0, x_ref=x_ref, u_prev=u_prev).u - exact)))
+        responses.append(np.max(np.abs(exact - at_x)))
+    assert all(e < 1e-2 * r for e, r in zip(errors, responses))
+    assert errors[0] / errors[1] == pytest.approx(2, rel=0.25) and errors[1] / errors[2] == pytest.approx(2, rel=0.25)
+
+
+def test_condensing_and_preparation_arguments_are_checked(model):
+    with pytest.raises(ValueError, match=r"SolverOptions\.condensing = 'partial' is not allowed"):
+        SolverOptions(rti=True, condensing="partial")
+    with pytest.raises(ValueError, match=r"condensing = 'full' is not allowed with rti = False"):
+        SolverOptions(qpsol="daqp", condensing="full")
+    with pytest.raises(ValueError, match=r"condensing = 'full' is not allowed .* qpsol = 'hpipm'"):
+        SolverOptions(rti=True, condensing="full")
+    a = transcribe(step_problem(model), MultipleShooting(horizon=3), SolverOptions(rti=True))
+    b = transcribe(step_problem(model), MultipleShooting(horizon=3), SolverOptions(rti=True))
+    prep = a.prepare(a.initial_guess(model.rest_state()))
+    with pytest.raises(ValueError, match="Preparation made by this solver"):
+        b.feedback(prep, model.rest_state())

@@ -22,7 +22,8 @@ import numpy as np
 from ..codegen import cache_dir
 from .problem import _input_scale
 
-__all__ = ["SolverOptions", "OcpSolver", "OcpSolution", "STATUS_CODES", "SOLVERS", "QP_SOLVERS"]
+__all__ = ["SolverOptions", "OcpSolver", "OcpSolution", "Preparation", "STATUS_CODES", "SOLVERS",
+           "QP_SOLVERS", "DENSE_QP_SOLVERS"]
 
 #: Numeric solver status reported per solve (and per run by the NMPC controller).
 STATUS_CODES = {
@@ -34,7 +35,10 @@ STATUS_CODES = {
 #: NLP solvers of :class:`SolverOptions`.
 SOLVERS = ("ipopt", "sqp", "fatrop")
 #: QP solvers for ``method="sqp"`` (CasADi conic plugins).
-QP_SOLVERS = ("hpipm", "qrqp", "osqp", "daqp")
+QP_SOLVERS = ("hpipm", "qrqp", "osqp", "daqp", "qpoases")
+#: QP solvers of a fully condensed real-time iteration (a dense QP in the inputs).
+DENSE_QP_SOLVERS = ("daqp", "qpoases", "osqp")
+_CONDENSING = ("none", "full")
 _HESSIANS = ("gauss-newton", "exact")
 # HPIPM's "speed" mode is up to 10x faster on the first, saturated samples but less accurate:
 # enough for one real-time iteration, not for a converged SQP (it stalls above tol).
@@ -56,7 +60,14 @@ class SolverOptions:
         curvature is dropped with ``casadi.no_hess``). ``"exact"``: the Lagrangian Hessian
         (IPOPT and FATROP only).
     rti : bool
-        Real-time iteration: one SQP iteration per sample (``method="sqp"`` only).
+        Real-time iteration: one SQP iteration per sample (``method="sqp"`` only), split into
+        a preparation (:meth:`OcpSolver.prepare`) and a feedback phase
+        (:meth:`OcpSolver.feedback`).
+    condensing : {"none", "full"}
+        Real-time iteration only: ``"none"`` gives the QP solver the structured QP (HPIPM
+        sees the OCP blocks); ``"full"`` eliminates the states in the preparation and leaves
+        a dense QP in the ``H`` inputs for the feedback (``qpsol`` one of
+        :data:`DENSE_QP_SOLVERS`).
     max_iter : int
         Iteration limit of a converged solve.
     tol : float
@@ -74,6 +85,7 @@ class SolverOptions:
     qpsol: str = "hpipm"
     hessian: str = "gauss-newton"
     rti: bool = False
+    condensing: str = "none"
     max_iter: int = 50
     tol: float = 1e-8
     tol_du: float | None = None
@@ -93,6 +105,13 @@ class SolverOptions:
         if self.rti and self.method != "sqp":
             raise ValueError(f"SolverOptions.rti = True is not allowed with method = {self.method!r}: "
                              "real-time iteration needs method = 'sqp'")
+        if self.condensing not in _CONDENSING:
+            raise ValueError(f"SolverOptions.condensing = {self.condensing!r} is not allowed: "
+                             f"must be one of {_CONDENSING}")
+        if self.condensing == "full" and not (self.rti and self.qpsol in DENSE_QP_SOLVERS):
+            raise ValueError(f"SolverOptions.condensing = 'full' is not allowed with rti = {self.rti!r}, "
+                             f"qpsol = {self.qpsol!r}: it needs rti = True and a dense QP solver, one of "
+                             f"{DENSE_QP_SOLVERS}")
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ValueError(f"SolverOptions.max_iter = {self.max_iter!r} is not allowed: must be an integer >= 1")
         for name in ("tol", "tol_du"):
@@ -107,7 +126,7 @@ class SolverOptions:
         """Short description, e.g. ``"sqp-gn-hpipm-rti"``, ``"ipopt-exact"``."""
         if self.method != "sqp":
             return self.method + ("-exact" if self.hessian == "exact" else "")
-        return f"sqp-gn-{self.qpsol}" + ("-rti" if self.rti else "")
+        return f"sqp-gn-{self.qpsol}" + ("-rti" if self.rti else "") + ("-condensed" if self.condensing == "full" else "")
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,12 +148,18 @@ class OcpSolution:
     iterations : int
         Solver iterations.
     solve_time : float
-        Wall-clock time of the solver call [s].
+        Wall-clock time of the solver [s]: ``prepare_time + feedback_time``.
     lam_x, lam_g : ndarray
         Multipliers (for a warm start).
     success : bool
         The plan can be applied: solved (status 0), or a real-time iteration that finished
         (status 1 with ``rti``), with finite values.
+    prepare_time : float
+        Wall-clock time of the preparation this solution used [s] (:meth:`OcpSolver.prepare`;
+        a real-time iteration's linearization, else only the packing of the guess).
+    feedback_time : float
+        Wall-clock time of the feedback phase [s] (:meth:`OcpSolver.feedback`): from the new
+        state to the plan.
     """
 
     x: np.ndarray
@@ -147,6 +172,27 @@ class OcpSolution:
     lam_x: np.ndarray
     lam_g: np.ndarray
     success: bool = False
+    prepare_time: float = 0.0
+    feedback_time: float = 0.0
+
+
+class Preparation:
+    """A prepared linearization point of one :class:`OcpSolver` (from :meth:`OcpSolver.prepare`).
+
+    Attributes
+    ----------
+    solver : OcpSolver
+        The solver that made it (and alone may use it).
+    w0 : ndarray
+        The packed guess.
+    prepare_time : float
+        Wall-clock time of the preparation [s].
+    """
+
+    __slots__ = ("solver", "w0", "lin", "prepare_time")
+
+    def __init__(self, solver, w0, lin, prepare_time):
+        self.solver, self.w0, self.lin, self.prepare_time = solver, w0, lin, prepare_time
 
 
 class OcpSolver:
@@ -222,8 +268,102 @@ class OcpSolver:
         return np.array(xs)
 
     # -- solving ------------------------------------------------------------------
+    def prepare(self, guess, *, u_prev: float = 0.0) -> "Preparation":
+        """The preparation phase: everything that does not need the next state.
+
+        For a real-time iteration (``options.rti``) this linearizes the OCP at ``guess``, whose
+        first state is the *predicted* next state, and (``condensing="full"``) builds the
+        dense QP; :meth:`feedback` then only embeds the measured state and solves the QP.
+        Other solvers keep the packed guess (their whole solve is the feedback).
+
+        Parameters
+        ----------
+        guess : tuple (x (H+1, nx), u (H,))
+            The linearization point / primal warm start; ``x[0]`` the predicted state.
+        u_prev : float
+            Input applied before the horizon [N].
+
+        Returns
+        -------
+        Preparation
+            To pass to :meth:`feedback` (once or more, for this solver only).
+        """
+        start = time.perf_counter()
+        w0 = self.pack(*guess, u_prev=u_prev)
+        lin = self.nlpsol.prepare(w0) if self.options.rti else None
+        return Preparation(self, w0, lin, time.perf_counter() - start)
+
+    def feedback(self, prepared: "Preparation", x0, *, x_ref=None, u_prev: float = 0.0, lam_x=None,
+                 lam_g=None) -> OcpSolution:
+        """The feedback phase: the OCP from the state ``x0``, at a point made by :meth:`prepare`.
+
+        Parameters are those of :meth:`solve`; the guess is the prepared one. A real-time
+        iteration linearized at a predicted state ``x_p`` takes the QP step with
+        ``d_0 = x0 - x_p``: its Jacobians are those at ``x_p``, so the result differs from
+        :meth:`solve` at ``x0`` by ``O(|x0 - x_p| (|x0 - x_p| + |d|))`` (``d`` the step), and
+        equals it when the prediction is exact.
+
+        Returns
+        -------
+        OcpSolution
+            Never raises for a solver failure: the status says what happened.
+        """
+        if not isinstance(prepared, Preparation) or prepared.solver is not self:
+            raise ValueError("prepared must be a Preparation made by this solver's prepare()")
+        start = time.perf_counter()
+        nx, H = self.nx, self.horizon
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        if x0.shape != (nx,):
+            raise ValueError(f"x0 has shape {x0.shape}: expected ({nx},)")
+        if x_ref is None:
+            x_ref = np.zeros((H + 1, nx))
+        x_ref = np.broadcast_to(np.asarray(x_ref, dtype=float), (H + 1, nx))
+        lbx, ubx = self._lbx.copy(), self._ubx.copy()
+        lbx[self._ix[0]] = ubx[self._ix[0]] = x0
+        lbx[self._il[0]] = ubx[self._il[0]] = u_prev / self._u_scale
+        p = x_ref.reshape(-1)
+        try:
+            if prepared.lin is not None:
+                out = self.nlpsol.feedback(prepared.lin, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+            else:
+                w0 = prepared.w0.copy()
+                w0[self._ix[0]] = x0
+                args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+                if lam_x is not None:
+                    args["lam_x0"] = lam_x
+                if lam_g is not None:
+                    args["lam_g0"] = lam_g
+                out = self.nlpsol(**args)
+            failed_call = None
+        except RuntimeError as exc:  # a solver that raises (error_on_fail is off; kept as a guard)
+            out, failed_call = None, exc
+        if out is None:
+            elapsed = time.perf_counter() - start
+            nan_x = np.full((H + 1, nx), np.nan)
+            return OcpSolution(x=nan_x, u=np.full(H, np.nan), objective=np.nan, status=3,
+                               return_status=f"exception: {failed_call}", iterations=0,
+                               solve_time=prepared.prepare_time + elapsed, lam_x=np.zeros_like(prepared.w0),
+                               lam_g=np.zeros(self._n_g), prepare_time=prepared.prepare_time,
+                               feedback_time=elapsed)
+        try:
+            stats = self.nlpsol.stats()
+        except RuntimeError as exc:  # seen with an exact-Hessian SQP whose QP failed
+            stats = {"return_status": f"no stats: {exc}", "success": False}
+        w = np.array(out["x"]).reshape(-1)
+        xs, us = self.unpack(w)
+        f = float(out["f"])
+        status = _status_code(stats, bool(np.all(np.isfinite(w)) and math.isfinite(f)))
+        success = status == 0 or (status == 1 and self.options.rti)
+        elapsed = time.perf_counter() - start
+        return OcpSolution(x=xs, u=us, objective=f, status=status, success=success,
+                           return_status=str(stats.get("return_status", "")),
+                           iterations=int(stats.get("iter_count", 0)),
+                           solve_time=prepared.prepare_time + elapsed,
+                           lam_x=np.array(out["lam_x"]).reshape(-1), lam_g=np.array(out["lam_g"]).reshape(-1),
+                           prepare_time=prepared.prepare_time, feedback_time=elapsed)
+
     def solve(self, x0, *, x_ref=None, u_prev: float = 0.0, guess=None, lam_x=None, lam_g=None) -> OcpSolution:
-        """Solve the OCP from the state ``x0``.
+        """Solve the OCP from the state ``x0``: :meth:`prepare` at the guess with ``x0`` first, then :meth:`feedback`.
 
         Parameters
         ----------
@@ -243,50 +383,15 @@ class OcpSolver:
         OcpSolution
             Never raises for a solver failure: the status says what happened.
         """
-        nx, H = self.nx, self.horizon
         x0 = np.asarray(x0, dtype=float).reshape(-1)
-        if x0.shape != (nx,):
-            raise ValueError(f"x0 has shape {x0.shape}: expected ({nx},)")
-        if x_ref is None:
-            x_ref = np.zeros((H + 1, nx))
-        x_ref = np.broadcast_to(np.asarray(x_ref, dtype=float), (H + 1, nx))
+        if x0.shape != (self.nx,):
+            raise ValueError(f"x0 has shape {x0.shape}: expected ({self.nx},)")
         if guess is None:
             guess = self.initial_guess(x0)
-        w0 = self.pack(*guess, u_prev=u_prev)
-        w0[self._ix[0]] = x0
-        lbx, ubx = self._lbx.copy(), self._ubx.copy()
-        lbx[self._ix[0]] = ubx[self._ix[0]] = x0
-        lbx[self._il[0]] = ubx[self._il[0]] = u_prev / self._u_scale
-        args = dict(x0=w0, p=x_ref.reshape(-1), lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
-        if lam_x is not None:
-            args["lam_x0"] = lam_x
-        if lam_g is not None:
-            args["lam_g0"] = lam_g
-        start = time.perf_counter()
-        try:
-            out = self.nlpsol(**args)
-            failed_call = None
-        except RuntimeError as exc:  # a solver that raises (error_on_fail is off; kept as a guard)
-            out, failed_call = None, exc
-        elapsed = time.perf_counter() - start
-        if out is None:
-            nan_x = np.full((H + 1, nx), np.nan)
-            return OcpSolution(x=nan_x, u=np.full(H, np.nan), objective=np.nan, status=3,
-                               return_status=f"exception: {failed_call}", iterations=0, solve_time=elapsed,
-                               lam_x=np.zeros_like(w0), lam_g=np.zeros(self._n_g))
-        try:
-            stats = self.nlpsol.stats()
-        except RuntimeError as exc:  # seen with an exact-Hessian SQP whose QP failed
-            stats = {"return_status": f"no stats: {exc}", "success": False}
-        w = np.array(out["x"]).reshape(-1)
-        xs, us = self.unpack(w)
-        f = float(out["f"])
-        status = _status_code(stats, bool(np.all(np.isfinite(w)) and math.isfinite(f)))
-        success = status == 0 or (status == 1 and self.options.rti)
-        return OcpSolution(x=xs, u=us, objective=f, status=status, success=success,
-                           return_status=str(stats.get("return_status", "")),
-                           iterations=int(stats.get("iter_count", 0)), solve_time=elapsed,
-                           lam_x=np.array(out["lam_x"]).reshape(-1), lam_g=np.array(out["lam_g"]).reshape(-1))
+        xs = np.array(guess[0], dtype=float)
+        xs[0] = x0  # linearized at the state itself: one undivided real-time iteration
+        prepared = self.prepare((xs, guess[1]), u_prev=u_prev)
+        return self.feedback(prepared, x0, x_ref=x_ref, u_prev=u_prev, lam_x=lam_x, lam_g=lam_g)
 
     def objective(self, x, u, *, x_ref=None, u_prev: float = 0.0) -> float:
         """The OCP's cost of a plan (states (H+1, nx), inputs (H,)), evaluated in NumPy."""
@@ -333,6 +438,8 @@ def _qp_options(options: SolverOptions, H: int, nx: int, ng: list[int]) -> dict:
                                  "polish": True}, "warm_start_primal": True})
     elif options.qpsol == "daqp":
         qp_opts.update({"daqp": {"eps_prox": 1e-2, "iter_limit": 10000}})
+    elif options.qpsol == "qpoases":
+        qp_opts.update({"printLevel": "none"})
     return qp_opts
 
 
