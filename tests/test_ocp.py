@@ -98,10 +98,14 @@ SOLVER_CHOICES = [
     # first-order (ADMM) and proximal-point QP solvers: inexact multipliers, looser KKT test
     SolverOptions(method="sqp", qpsol="osqp", tol=1e-6),
     SolverOptions(method="sqp", qpsol="daqp", tol=1e-6),
+    # our own Gauss-Newton SQP on the condensed, dense QP
+    SolverOptions(method="sqp", qpsol="daqp", condensing="full", tol=1e-10),
+    SolverOptions(method="sqp", qpsol="qpoases", condensing="full", tol=1e-10),
 ]
 #: With the tip bound active too (OSQP, DAQP and qrqp do not converge on this one: see the report).
 TIP_SOLVER_CHOICES = [SolverOptions(method="ipopt", tol=1e-10), SolverOptions(method="fatrop", tol=1e-8),
-                      SolverOptions(method="sqp", qpsol="hpipm", tol=1e-8)]
+                      SolverOptions(method="sqp", qpsol="hpipm", tol=1e-8),
+                      SolverOptions(method="sqp", qpsol="daqp", condensing="full", tol=1e-8)]
 
 
 def _solve_all(problem, model, choices):
@@ -256,7 +260,7 @@ def test_split_rti_equals_the_undivided_rti_when_the_prediction_is_exact(model, 
     solver = transcribe(step_problem(model), MultipleShooting(horizon=8, integrator="exp-rk4"), opts)
     whole = _rti_loop(solver, model, 25, split=False)
     split = _rti_loop(solver, model, 25, split=True)
-    assert np.any(np.abs(whole) == 200.0)  # the input bound is active on the way
+    assert np.max(np.abs(whole)) > 200.0 - 1e-6  # the input bound is active on the way
     np.testing.assert_allclose(split, whole, rtol=0, atol=1e-9)
 
 
@@ -301,8 +305,8 @@ def test_feedback_from_a_predicted_state_errs_by_the_product_of_deviation_and_st
 def test_condensing_and_preparation_arguments_are_checked(model):
     with pytest.raises(ValueError, match=r"SolverOptions\.condensing = 'partial' is not allowed"):
         SolverOptions(rti=True, condensing="partial")
-    with pytest.raises(ValueError, match=r"condensing = 'full' is not allowed with rti = False"):
-        SolverOptions(qpsol="daqp", condensing="full")
+    with pytest.raises(ValueError, match=r"condensing = 'full' is not allowed with method = .ipopt."):
+        SolverOptions(method="ipopt", qpsol="daqp", condensing="full")
     with pytest.raises(ValueError, match=r"condensing = 'full' is not allowed .* qpsol = 'hpipm'"):
         SolverOptions(rti=True, condensing="full")
     a = transcribe(step_problem(model), MultipleShooting(horizon=3), SolverOptions(rti=True))

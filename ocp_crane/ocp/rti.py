@@ -56,11 +56,21 @@ class _RealTimeIteration:
     tip rows as general constraints) for a dense solver (DAQP, qpOASES).
     """
 
-    def __init__(self, nlp: dict, H_J: ca.DM, options: SolverOptions, H: int, ns: int, ng: list[int]):
+    def __init__(self, nlp: dict, H_J: ca.DM, options: SolverOptions, H: int, ns: int, ng: list[int],
+                 interval: ca.Function, u_scale: float, tip_row):
         w, p, J, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
         fopts = _jit_options() if options.jit else {}
         A = ca.jacobian(g, w)
-        self._data = ca.Function("rti_data", [w, p], [g, A], fopts)
+        self._condensed = options.condensing == "full"
+        if self._condensed:
+            # the intervals' values and Jacobians, dense, stage by stage: all condensing needs
+            x, u = ca.SX.sym("x", ns - 1), ca.SX.sym("u")
+            F = interval(x, u)
+            blocks = ca.Function("rti_blocks", [x, u], [F, ca.jacobian(F, x), ca.jacobian(F, u)], fopts)
+            self._blocks = blocks.map(H)
+        else:
+            self._data = ca.Function("rti_data", [w, p], [g, A], fopts)
+        self._u_scale, self._tip_row = float(u_scale), None if tip_row is None else np.asarray(tip_row, float)
         # The cost is a quadratic form in (w, p) (sums of squares of linear terms):
         # J = 1/2 w'Mww w + w'Mwp p + 1/2 p'Mpp p, its gradient Mww w + Mwp p; in sparse NumPy
         # the feedback needs no CasADi call for it.
@@ -71,15 +81,12 @@ class _RealTimeIteration:
         self._Mww, self._Mwp, self._Mpp = M[:n_w, :n_w], M[:n_w, n_w:], M[n_w:, n_w:]
         self._H = H_J
         self._qpsol = options.qpsol
-        self._condensed = options.condensing == "full"
+        self._rti, self._max_iter, self._tol = options.rti, options.max_iter, options.tol
+        self._tol_du = options.tol if options.tol_du is None else options.tol_du
         self._N, self._ns = H, ns
         self._n_w, self._n_g = int(w.numel()), int(g.numel())
-        self._a_sp = A.sparsity()
         self._stats: dict = {}
         has_tip = any(ng)
-        rows = [np.arange(ns)] + [ns + (k - 1) * (ns + 1) + np.arange(ns) for k in range(1, H)] if has_tip \
-            else [k * ns + np.arange(ns) for k in range(H)]
-        self._gap_rows = rows
         self._tip_rows = np.array([ns + (k - 1) * (ns + 1) + ns for k in range(1, H)] + [H * ns + H - 1]) \
             if has_tip else np.zeros(0, dtype=int)
         self._is = [k * (ns + 1) + np.arange(ns) for k in range(H + 1)]
@@ -107,9 +114,10 @@ class _RealTimeIteration:
         """Linearize at ``w_lin`` (n_w,) and, condensing, build the dense QP."""
         start = time.perf_counter()
         w_lin = np.asarray(w_lin, dtype=float).reshape(-1)
+        if self._condensed:
+            return _Linearization(w_lin, None, None, self._condense(w_lin), time.perf_counter() - start)
         g, A = self._data(w_lin, 0)
-        cond = self._condense(np.array(g).reshape(-1), A, w_lin) if self._condensed else None
-        return _Linearization(w_lin, g, A, cond, time.perf_counter() - start)
+        return _Linearization(w_lin, g, A, None, time.perf_counter() - start)
 
     def feedback(self, lin: _Linearization, *, p, lbx, ubx, lbg, ubg) -> dict:
         """Solve the prepared QP for the bounds (which carry the new state) and reference ``p``."""
@@ -125,9 +133,30 @@ class _RealTimeIteration:
         return {"x": w + d, "f": self._objective(w + d, p), "lam_x": sol["lam_x"], "lam_g": sol["lam_a"]}
 
     def __call__(self, *, x0, p, lbx, ubx, lbg, ubg, lam_x0=None, lam_g0=None):
-        """Both phases at ``x0`` (its first stage already the new state), like an ``nlpsol`` call."""
-        return self.feedback(self.prepare(x0), p=p, lbx=np.asarray(lbx, dtype=float),
-                             ubx=np.asarray(ubx, dtype=float), lbg=lbg, ubg=ubg)
+        """Both phases at ``x0`` (its first stage already the new state), like an ``nlpsol`` call.
+
+        A converged solve (``rti=False``, condensed) repeats them from each iterate, taking full
+        steps, until the gaps are below ``tol`` and the QP step's gradient ``|Hc du|_inf``
+        (the change of the reduced gradient it makes, the dual infeasibility it removes) is
+        below ``tol_du``, or ``max_iter`` iterations.
+        """
+        lbx, ubx = np.asarray(lbx, dtype=float), np.asarray(ubx, dtype=float)
+        if self._rti:
+            return self.feedback(self.prepare(x0), p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        w = np.asarray(x0, dtype=float).reshape(-1)
+        for it in range(1, self._max_iter + 1):
+            lin = self.prepare(w)
+            out = self.feedback(lin, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            if not self._stats["return_status"].startswith("Maximum"):  # the QP failed
+                self._stats["iter_count"] = it
+                return out
+            w = out["x"]
+            du = w[self._iu] - lin.w[self._iu]
+            if lin.cond["gap"] <= self._tol and np.max(np.abs(lin.cond["Hc"] @ du)) <= self._tol_du:
+                self._stats = {"return_status": "Solve_Succeeded", "success": True, "iter_count": it}
+                return out
+        self._stats = {"return_status": "Maximum_Iterations_Exceeded", "success": False, "iter_count": it}
+        return out
 
     def stats(self) -> dict:
         """``return_status``, ``success`` and ``iter_count`` of the last call, like ``nlpsol``."""
@@ -149,30 +178,42 @@ class _RealTimeIteration:
         Mp = self._Mwp @ p
         return float(0.5 * w @ (self._Mww @ w) + w @ Mp + 0.5 * p @ (self._Mpp @ p))
 
-    def _condense(self, g: np.ndarray, A_dm, w) -> dict:
+    def _condense(self, w) -> dict:
         """Eliminate the states: ``d = Z du + z0 d_0 + zc`` and the dense QP's matrices."""
         N, ns = self._N, self._ns
-        A = np.array(ca.densify(A_dm))
+        nx = ns - 1
+        S = w[np.concatenate(self._is)].reshape(N + 1, ns)  # stage states [x_k, u_{k-1}] (scaled)
+        su = w[self._iu]
+        F, Jx, Ju = (np.array(v) for v in self._blocks(S[:N, :nx].T, su * self._u_scale))
+        Jx = Jx.reshape(nx, N, nx)  # Jx[:, k, :] = dF/dx at stage k
         Z = np.zeros((self._n_w, N))
         z0 = np.zeros((self._n_w, ns))
         zc = np.zeros(self._n_w)
         T, Gam, c = np.eye(ns), np.zeros((ns, N)), np.zeros(ns)
         z0[self._is[0]] = T
         for k in range(N):
-            r = self._gap_rows[k]
-            Ak, Bk = A[np.ix_(r, self._is[k])], A[r, self._iu[k]]
-            # linearized gap: g_k + A_k ds_k + B_k du_k - ds_{k+1} = 0
-            T, Gam, c = Ak @ T, Ak @ Gam, Ak @ c + g[r]
-            Gam[:, k] += Bk
+            # linearized gap (F - s_{k+1}): ds_{k+1} = A_k ds_k + B_k du_k + g_k, where A_k acts on
+            # x_k only (F does not depend on u_{k-1}) and the lifted input is copied
+            Ak = Jx[:, k, :]
+            Tn, Gn, cn = np.empty((ns, ns)), np.empty((ns, N)), np.empty(ns)
+            Tn[:nx], Gn[:nx], cn[:nx] = Ak @ T[:nx], Ak @ Gam[:nx], Ak @ c[:nx] + F[:, k] - S[k + 1, :nx]
+            Tn[nx], Gn[nx], cn[nx] = 0.0, 0.0, su[k] - S[k + 1, nx]
+            Gn[:nx, k] += Ju[:, k] * self._u_scale
+            Gn[nx, k] = 1.0
+            T, Gam, c = Tn, Gn, cn
             z0[self._is[k + 1]], Z[self._is[k + 1]], zc[self._is[k + 1]] = T, Gam, c
         Z[self._iu, np.arange(N)] = 1.0
         # the dense QP's linear term Z'(grad + H off), off = z0 d_0 + zc and grad = Mww w + Mwp p,
         # is affine in (d_0, p): g_q = q + Qp p + Q0 d_0
         HZ = np.asarray(self._Mww @ Z)
-        At = A[self._tip_rows]
-        return {"Z": Z, "z0": z0, "zc": zc, "Hc": Z.T @ HZ,
-                "q": Z.T @ (self._Mww @ w) + HZ.T @ zc, "Qp": np.asarray((self._Mwp.T @ Z).T),
-                "Q0": HZ.T @ z0, "Ac": At @ Z, "At": At, "gt": g[self._tip_rows]}
+        gap = max(np.max(np.abs(F - S[1:, :nx].T)), np.max(np.abs(su - S[1:, nx])))
+        cond = {"gap": gap, "Z": Z, "z0": z0, "zc": zc, "Hc": Z.T @ HZ, "q": Z.T @ (self._Mww @ w) + HZ.T @ zc,
+                "Qp": np.asarray((self._Mwp.T @ Z).T), "Q0": HZ.T @ z0}
+        if self._tip_row is not None:  # tip rows c' x_k, k = 1..H: general constraints on du
+            ix = np.stack([self._is[k][:nx] for k in range(1, N + 1)])
+            cond.update(Ac=np.einsum("j,kjh->kh", self._tip_row, Z[ix]), At0=np.einsum("j,kjh->kh", self._tip_row, z0[ix]),
+                        Atc=zc[ix] @ self._tip_row, gt=S[1:, :nx] @ self._tip_row)
+        return cond
 
     def _feedback_condensed(self, lin, p, lbx, ubx, lbg, ubg) -> dict:
         c, w = lin.cond, lin.w
@@ -182,7 +223,7 @@ class _RealTimeIteration:
         iu = self._iu
         qp_args = dict(h=c["Hc"], g=gq, lbx=lbx[iu] - w[iu], ubx=ubx[iu] - w[iu])
         if self._tip_rows.size:
-            base = c["gt"] + c["At"] @ (c["z0"] @ d0 + c["zc"])
+            base = c["gt"] + c["At0"] @ d0 + c["Atc"]
             qp_args.update(a=c["Ac"], lba=np.asarray(lbg)[self._tip_rows] - base,
                            uba=np.asarray(ubg)[self._tip_rows] - base)
         sol = self._qp(**qp_args)

@@ -64,10 +64,13 @@ class SolverOptions:
         a preparation (:meth:`OcpSolver.prepare`) and a feedback phase
         (:meth:`OcpSolver.feedback`).
     condensing : {"none", "full"}
-        Real-time iteration only: ``"none"`` gives the QP solver the structured QP (HPIPM
-        sees the OCP blocks); ``"full"`` eliminates the states in the preparation and leaves
-        a dense QP in the ``H`` inputs for the feedback (``qpsol`` one of
-        :data:`DENSE_QP_SOLVERS`).
+        ``method="sqp"``: ``"none"`` gives the QP solver the structured QP (HPIPM sees the OCP
+        blocks); ``"full"`` eliminates the states by the linearized dynamics and leaves a dense
+        QP in the ``H`` inputs (``qpsol`` one of :data:`DENSE_QP_SOLVERS`), built in a real-time
+        iteration's preparation. A converged solve then iterates full Gauss-Newton steps
+        itself (no line search) until the gaps are below ``tol`` and the step's gradient
+        ``|Hc du|`` below ``tol_du``: a saturated input costs a dense active-set QP, not an
+        interior-point one.
     max_iter : int
         Iteration limit of a converged solve.
     tol : float
@@ -108,9 +111,9 @@ class SolverOptions:
         if self.condensing not in _CONDENSING:
             raise ValueError(f"SolverOptions.condensing = {self.condensing!r} is not allowed: "
                              f"must be one of {_CONDENSING}")
-        if self.condensing == "full" and not (self.rti and self.qpsol in DENSE_QP_SOLVERS):
-            raise ValueError(f"SolverOptions.condensing = 'full' is not allowed with rti = {self.rti!r}, "
-                             f"qpsol = {self.qpsol!r}: it needs rti = True and a dense QP solver, one of "
+        if self.condensing == "full" and not (self.method == "sqp" and self.qpsol in DENSE_QP_SOLVERS):
+            raise ValueError(f"SolverOptions.condensing = 'full' is not allowed with method = {self.method!r}, "
+                             f"qpsol = {self.qpsol!r}: it needs method = 'sqp' and a dense QP solver, one of "
                              f"{DENSE_QP_SOLVERS}")
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ValueError(f"SolverOptions.max_iter = {self.max_iter!r} is not allowed: must be an integer >= 1")

@@ -220,8 +220,9 @@ def transcribe(problem: TrackingOcp, transcription: MultipleShooting | None = No
         opts["hess_lag"] = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [lam_f * H_J],
                                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     name = f"ocp_{options.label.replace('-', '_')}"
-    if options.rti:
-        solver = _RealTimeIteration(nlp, H_J, options, H, ns, ng)
+    if options.rti or options.condensing == "full":
+        solver = _RealTimeIteration(nlp, H_J, options, H, ns, ng, interval, u_scale,
+                                    None if problem.tip_bound is None else model.linearize().C[2])
     else:
         solver = ca.nlpsol(name, _plugin(options), nlp, opts)
 
