@@ -28,7 +28,7 @@ from .result import Result
 __all__ = ["mse", "max_error", "max_error_settled", "settling_time", "settling_time_5", "rise_time",
            "overshoot", "chattering_energy", "total_variation", "control_energy", "tip_peak", "tip_rms",
            "saturation_fraction", "compute_time_mean", "compute_time_max", "last_move", "Metric",
-           "METRICS", "evaluate"]
+           "METRICS", "evaluate", "evaluate_batch"]
 
 
 # -- windows ----------------------------------------------------------------------
@@ -280,3 +280,150 @@ def evaluate(result: Result, metrics=None) -> dict[str, float]:
     if unknown:
         raise ValueError(f"unknown metric(s) {unknown}: allowed are {', '.join(METRICS)}")
     return {n: METRICS[n](result) for n in names}
+
+
+def evaluate_batch(results, metrics=None) -> list[dict[str, float]]:
+    """:func:`evaluate` of many runs at once: the same values to the bit, vectorized over runs.
+
+    Runs with the same sample times, last move, input bounds and signals are evaluated
+    together (the arithmetic of each metric is applied to a (runs, samples) array along the
+    samples, in the order :func:`evaluate` applies it to one run); any other run alone.
+
+    Parameters
+    ----------
+    results : sequence of Result
+    metrics : sequence of str, optional
+        Metric names (default: all of :data:`METRICS`).
+
+    Returns
+    -------
+    list of dict
+        ``evaluate(r, metrics)`` for each ``r``, in order.
+    """
+    names = list(METRICS) if metrics is None else list(metrics)
+    unknown = [n for n in names if n not in METRICS]
+    if unknown:
+        raise ValueError(f"unknown metric(s) {unknown}: allowed are {', '.join(METRICS)}")
+    results = list(results)
+    out: list = [None] * len(results)
+    groups: dict = {}
+    for i, r in enumerate(results):
+        meta = r.meta or {}
+        move = meta.get("move")
+        move = (move["time"], move.get("start"), move.get("target")) if move is not None else last_move(r)
+        key = (len(r.time), r.time[0], r.time[-1], move, meta.get("u_min", -200.0),
+               meta.get("u_max", 200.0), "u_raw" in r.signals)
+        groups.setdefault(key, []).append(i)
+    for idx in groups.values():
+        if len(idx) == 1:
+            out[idx[0]] = evaluate(results[idx[0]], names)
+            continue
+        cols = _batch_metrics([results[i] for i in idx], names)
+        for j, i in enumerate(idx):
+            out[i] = {n: cols[n][j] for n in names}
+    return out
+
+
+def _batch_metrics(runs: list[Result], names: list[str]) -> dict[str, list[float]]:
+    """Every metric of runs that share times, move, bounds and signals: ``{name: [value per run]}``."""
+    first = runs[0]
+    t = first.time
+    n = len(t)
+    B = len(runs)
+    X = np.stack([r.position for r in runs])
+    E = np.stack([r.error for r in runs])
+    move = (first.meta or {}).get("move")
+    if move is not None and move.get("start") is None:  # the start is each run's own position
+        moves = [last_move(r) for r in runs]
+        tm, xf = moves[0][0], moves[0][2]
+        x0s = np.array([m[1] for m in moves])
+    else:
+        tm, x0, xf = last_move(first)
+        x0s = np.full(B, x0)
+    k0 = int(np.searchsorted(t, tm - 1e-9))
+    res: dict[str, list[float]] = {}
+    whole = _window(first, 0.0, None)
+
+    def col(values):
+        return [float(v) for v in values]
+
+    def rows(fn, M):
+        # a sum or mean row by row: NumPy's reduction along an axis of a 2-D array may add in
+        # another order than its pairwise sum over one contiguous 1-D array (what evaluate does)
+        return [float(fn(row)) for row in M]
+
+    need = set(names)
+    if "mse" in need:
+        res["mse"] = rows(np.mean, E[:, whole] ** 2) if whole.any() else [math.nan] * B
+    if "max_error" in need:
+        res["max_error"] = col(np.max(np.abs(E[:, whole]), axis=1)) if whole.any() else [math.nan] * B
+    moved = xf != x0s
+    settle = {}
+    for band in (0.02, 0.05):
+        tol = np.where(moved, band * np.abs(xf - x0s), band * max(abs(xf), 1e-12))
+        outside = np.abs(X[:, k0:] - xf) > tol[:, None]
+        m = outside.shape[1]
+        last_out = m - 1 - np.argmax(outside[:, ::-1], axis=1)
+        ts = np.where(last_out == m - 1, math.inf, t[np.minimum(k0 + last_out + 1, n - 1)] - tm)
+        settle[band] = np.where(outside.any(axis=1), ts, 0.0)
+    if "settling_time" in need:
+        res["settling_time"] = col(settle[0.02])
+    if "settling_time_5" in need:
+        res["settling_time_5"] = col(settle[0.05])
+    if "max_error_settled" in need:
+        vals = []
+        for j, ts in enumerate(settle[0.02].tolist()):
+            if not math.isfinite(ts):
+                vals.append(math.nan)
+                continue
+            w = _window(first, tm + ts, None)
+            vals.append(float(np.max(np.abs(E[j, w]))) if w.any() else math.nan)
+        res["max_error_settled"] = vals
+    if "rise_time" in need:
+        vals = []
+        for j in range(B):
+            d = float(x0s[j])
+            if xf == d:
+                vals.append(math.nan)
+                continue
+            tt, xx, sign = t[k0:], X[j, k0:], math.copysign(1.0, xf - d)
+            t_lo = _crossing(tt, xx, d + 0.1 * (xf - d), sign)
+            t_hi = _crossing(tt, xx, d + 0.9 * (xf - d), sign)
+            vals.append(t_hi - t_lo if math.isfinite(t_hi) else math.inf)
+        res["rise_time"] = vals
+    if "overshoot" in need:
+        sign = np.where(xf - x0s >= 0, 1.0, -1.0)  # math.copysign(1, xf - x0) for a move (xf != x0)
+        mx = (sign[:, None] * (X[:, k0:] - xf)).max(axis=1)
+        # max(0.0, m) is m if m > 0.0 else 0.0 (NaN included)
+        val = 100.0 * np.where(mx > 0.0, mx, 0.0) / np.abs(xf - x0s)
+        res["overshoot"] = col(np.where(moved, val, math.nan))
+    U = np.stack([r.inputs for r in runs])
+    Ua = U[:, :-1] if n > 1 else U
+    dt = first.dt
+    if "chattering_energy" in need:
+        res["chattering_energy"] = [v / dt for v in rows(np.sum, np.diff(Ua, axis=1) ** 2)] \
+            if Ua.shape[1] > 1 else [0.0] * B
+    if "total_variation" in need:
+        res["total_variation"] = rows(np.sum, np.abs(np.diff(Ua, axis=1)))
+    if "control_energy" in need:
+        res["control_energy"] = [dt * v for v in rows(np.sum, Ua ** 2)]
+    if "tip_peak" in need or "tip_rms" in need:
+        W = np.stack([r.tip_deflection for r in runs])
+        res["tip_peak"] = col(np.max(np.abs(W), axis=1))
+        res["tip_rms"] = rows(lambda row: np.sqrt(np.mean(row)), W ** 2)
+    if "saturation_fraction" in need:
+        meta = first.meta or {}
+        lo, hi = float(meta.get("u_min", -200.0)), float(meta.get("u_max", 200.0))
+        m = max(n - 1, 1)
+        if "u_raw" in first.signals:
+            V = np.stack([r.signals["u_raw"] for r in runs])[:, :m]
+            sat = (V > hi) | (V < lo)
+        else:
+            V = U[:, :m]
+            sat = (V >= hi) | (V <= lo)
+        res["saturation_fraction"] = rows(np.mean, sat)
+    if "compute_time_mean" in need or "compute_time_max" in need:
+        C = np.stack([r.compute_time for r in runs])
+        res["compute_time_mean"] = rows(np.mean, C)
+        res["compute_time_max"] = col(np.max(C, axis=1))
+    return res

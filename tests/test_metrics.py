@@ -148,3 +148,45 @@ def test_evaluate_names_every_metric_and_rejects_unknown(first_order):
     assert set(values) == set(M.METRICS)
     with pytest.raises(ValueError, match="unknown metric"):
         M.evaluate(first_order, ["mse", "nope"])
+
+
+# -- the batched evaluation is evaluate to the bit ----------------------------------------
+def _same_bits(a: float, b: float) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or (a == b and math.copysign(1.0, a) == math.copysign(1.0, b))
+
+
+def test_evaluate_batch_equals_evaluate_to_the_bit():
+    from controllers import make_controller
+    from studies.scenarios import SCENARIOS
+    from studies.simulation import closed_loop
+
+    runs = []
+    for name in ("none-v1", "low-v1", "random-v1"):  # a step with meta["move"] start None
+        sc = SCENARIOS[name].with_(duration=6.0)
+        plant = sc.plant_stepper()
+        seeds = sc.run_seeds(4)
+        x0 = np.zeros((4, plant.model.nx))
+        x0[3, 0] = np.nan  # one run fails at its first sample: a one-sample result
+        meta = {"move": {"time": 0.0, "start": None, "target": 1.2}, "u_min": sc.u_min, "u_max": sc.u_max}
+        for ctrl in ("pid", "hsmc"):
+            runs += closed_loop(plant, make_controller(ctrl, dt=sc.dt), reference=sc.reference_array(),
+                                forcing=sc.forcing(seeds, plant.n_sines), x0=x0, seeds=seeds, throw=False,
+                                meta=meta)
+    t = np.arange(201) * 0.05
+    smooth = np.clip(t / 4, 0, 1) * 0.8 + 0.4  # references without meta: the move from x_d
+    for k in range(3):  # a shared reference, and runs that settle, overshoot, never settle
+        x = smooth * (1 + 0.05 * k * np.sin(3 * t)) + (0.2 if k == 2 else 0.0) * (t > 9)
+        runs.append(make_result(t, x, smooth, u=200 * np.sin(t + k), u_raw=250 * np.sin(t + k), w_tip=0.01 * x))
+    runs.append(make_result(t, np.zeros_like(t), np.zeros_like(t)))  # no move at all: nan rise time
+    assert sum(not r.ok for r in runs) == 6 and len(runs) == 28
+    batch = M.evaluate_batch(runs)
+    for r, got in zip(runs, batch):
+        want = M.evaluate(r)
+        assert got.keys() == want.keys()
+        bad = {k: (got[k], want[k]) for k in want if not _same_bits(got[k], want[k])}
+        assert not bad, bad
+    values = [v for d in batch for v in d.values()]
+    assert any(math.isinf(v) for v in values) and any(math.isnan(v) for v in values)
+    assert M.evaluate_batch(runs[:2], ["mse", "tip_rms"]) == [M.evaluate(r, ["mse", "tip_rms"]) for r in runs[:2]]
+    with pytest.raises(ValueError, match="unknown metric"):
+        M.evaluate_batch(runs, ["mse", "msq"])
