@@ -11,10 +11,15 @@ and the script prints runs per second, the speed-up, the parallel efficiency
 1000 PID runs on one core, with the plant's per-draw set-up (the integrator's matrix
 exponentials) and without it (set-up cached). These are figures, not pass/fail tests.
 
+With ``--nmpc-runs R`` it then runs an NMPC campaign of ``R`` runs (20 s each, uncertain
+plants, NMPC gains from ``--nmpc-gains``, by default the converged SQP compiled by JIT) on
+the local executor and prints its wall time and runs per second.
+
 Usage::
 
     python benchmarks/bench_campaign.py [--draws 500] [--chunk-size 50] [--workers N]
-                                        [--integrator etdrk4|rk4]
+                                        [--integrator etdrk4|rk4] [--nmpc-runs 200]
+                                        [--nmpc-gains '{"solver": {"rti": true, "jit": true}}']
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -41,8 +47,9 @@ PARAMETERS = (ParameterRange(name="C_a", low=0.6, high=1.0), ParameterRange(name
               ParameterRange(name="m_r", low=40.0, high=60.0), ParameterRange(name="c", low=5.0, high=20.0))
 
 
-def _campaign(controllers, draws, chunk_size, integrator, seed=2024):
-    return Campaign(name="bench", controllers=tuple(ControllerSpec(name=c) for c in controllers),
+def _campaign(controllers, draws, chunk_size, integrator, seed=2024, gains=None):
+    return Campaign(name="bench", controllers=tuple(ControllerSpec(name=c, gains=(gains or {}).get(c, {}))
+                                                    for c in controllers),
                     scenarios=("random",), parameters=PARAMETERS, draws=draws, seed=seed,
                     plant={"n_modes": 4}, duration=20.0, chunk_size=chunk_size, integrator=integrator,
                     metrics=("mse", "max_error", "chattering_energy"))
@@ -122,7 +129,44 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk-size", type=int, default=50)
     ap.add_argument("--workers", type=int, default=default_workers())
     ap.add_argument("--integrator", choices=("etdrk4", "rk4"), default="etdrk4")
+    ap.add_argument("--nmpc-runs", type=int, default=0, help="runs of an NMPC campaign on the local executor")
+    ap.add_argument("--nmpc-gains", default='{"solver": {"jit": true}}', help="NmpcOptions fields, JSON")
+    ap.add_argument("--skip-paired", action="store_true", help="only the NMPC campaign")
     args = ap.parse_args(argv)
+    if not args.skip_paired:
+        _paired(args)
+    if args.nmpc_runs:
+        _nmpc(args)
+    return 0
+
+
+def _nmpc(args):
+    """An NMPC campaign on the local executor: wall time and runs per second."""
+    gains = json.loads(args.nmpc_gains)
+    camp = _campaign(("nmpc",), args.nmpc_runs, max(1, min(args.chunk_size, args.nmpc_runs // (2 * args.workers))),
+                     args.integrator, seed=11, gains={"nmpc": gains})
+    with tempfile.TemporaryDirectory() as tmp, LocalExecutor(args.workers) as ex:
+        # a first chunk builds (and with JIT compiles into the cache) the solver in each worker
+        list(ex.map_unordered(_warm_nmpc, [json.dumps(gains)] * (2 * args.workers)))
+        load = os.getloadavg()[0]
+        wall, cpu, summary, _ = _timed(camp, ex, os.path.join(tmp, "nmpc"))
+    print(f"NMPC campaign: {camp.n_runs} runs of 20 s ({gains}), {len(camp.chunks())} chunks, "
+          f"{args.workers} workers: {wall:.1f} s wall, {camp.n_runs / wall:.2f} runs/s, worker CPU {cpu:.1f} s, "
+          f"{summary['failed_runs']} failed; load average {load:.2f} before, {os.getloadavg()[0]:.2f} after "
+          f"on {os.cpu_count()} cores (shared machine)")
+
+
+def _warm_nmpc(gains_json):
+    """Build the NMPC once in a worker (its JIT code then comes from the cache)."""
+    from controllers import make_controller
+    from studies.campaign import build_gains
+
+    make_controller("nmpc", gains=build_gains("nmpc", json.loads(gains_json)))
+    time.sleep(0.3)
+    return os.getpid()
+
+
+def _paired(args):
 
     camp = _campaign(("pid", "proposed"), args.draws, args.chunk_size, args.integrator)
     print(f"campaign: {camp.n_runs} runs (pid + proposed, {args.draws} draws, N = 4, 20 s, random), "
@@ -161,7 +205,6 @@ def main(argv=None) -> int:
     (t_cold, c_cold), (t_warm, c_warm) = [_run_serially(jobs) for _ in range(2)]
     print(f"1000 PID runs on one core (target <= 2 s): with the per-draw plant set-up {t_cold:.2f} s wall, "
           f"{c_cold:.2f} s CPU; with it cached {t_warm:.2f} s wall, {c_warm:.2f} s CPU")
-    return 0
 
 
 if __name__ == "__main__":

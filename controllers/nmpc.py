@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -32,16 +33,17 @@ class NmpcOptions:
     ----------
     horizon : int
         Prediction horizon ``H`` in samples (``H dt`` seconds), 1 to 1000.
-    weights : ocp_crane.ocp.OcpWeights
+    weights : ocp_crane.ocp.OcpWeights or dict
         Tracking-cost weights (position, velocity, tip deflection, tip velocity, input,
-        input rate). Default ``OcpWeights()``.
-    solver : ocp_crane.ocp.SolverOptions
+        input rate). Default ``OcpWeights()``; a dict gives its fields (a study file's table).
+    solver : ocp_crane.ocp.SolverOptions or dict
         NLP solver, QP solver, Hessian, real-time iteration, tolerance, JIT. Default
         ``SolverOptions(tol_du=1e-2)``: Gauss-Newton SQP with HPIPM, converged to a primal
         tolerance of 1e-8 and a dual one of 1e-2 (``|grad L|`` is ~1e2 at a sample's first
         iterate; the cost is then optimal to ~1e-7 relative, in ~4 instead of ~15
         iterations), no JIT. ``jit=True`` is the real-time setting: the first build compiles
-        (20 s to minutes, by integrator), later ones load the cached code.
+        (20 s to minutes, by integrator), later ones load the cached code. A dict replaces
+        fields of the default, e.g. ``{"rti": True, "jit": True}``.
     integrator : {"exp-rk4", "rk4"}
         Integrator of the multiple-shooting intervals (:class:`ocp_crane.ocp.MultipleShooting`).
         ``"exp-rk4"`` (default) is exact on the linear dynamics and about six times cheaper to
@@ -78,6 +80,17 @@ class NmpcOptions:
             object.__setattr__(self, "weights", ocp.OcpWeights())
         if self.solver is None:
             object.__setattr__(self, "solver", ocp.SolverOptions(tol_du=1e-2))
+        # from a study file: plain tables of the fields (the solver's on top of the default's)
+        for name, cls, base in (("weights", ocp.OcpWeights, ocp.OcpWeights()),
+                                ("solver", ocp.SolverOptions, ocp.SolverOptions(tol_du=1e-2))):
+            table = getattr(self, name)
+            if isinstance(table, dict):
+                allowed = [f.name for f in dataclasses.fields(cls)]
+                unknown = sorted(set(table) - set(allowed))
+                if unknown:
+                    raise ValueError(f"NmpcOptions.{name} has no field {unknown[0]!r}: allowed are "
+                                     f"{', '.join(allowed)}")
+                object.__setattr__(self, name, dataclasses.replace(base, **table))
         if not isinstance(self.weights, ocp.OcpWeights):
             raise ValueError(f"NmpcOptions.weights = {self.weights!r} is not allowed: must be an OcpWeights")
         if not isinstance(self.solver, ocp.SolverOptions):

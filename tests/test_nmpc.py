@@ -173,3 +173,13 @@ def test_split_rti_controller_stays_close_to_the_undivided_one(plant):
     diff = np.max(np.abs(split.inputs - whole.inputs))
     assert 0 < diff < 1e-2  # N (measured 2.5e-4 N; the inputs reach 42 N)
     np.testing.assert_allclose(split.position, whole.position, atol=1e-5)
+
+
+def test_options_from_plain_tables_as_a_study_file_gives_them():
+    o = NmpcOptions(solver={"rti": True, "jit": False}, weights={"tip": 10.0})
+    assert o.solver == SolverOptions(tol_du=1e-2, rti=True) and o.weights.tip == 10.0
+    assert o.weights.position == NmpcOptions().weights.position
+    with pytest.raises(ValueError, match="NmpcOptions.solver has no field 'rtii'"):
+        NmpcOptions(solver={"rtii": True})
+    with pytest.raises(ValueError, match=r"SolverOptions\.rti = True is not allowed with method = 'ipopt'"):
+        NmpcOptions(solver={"rti": True, "method": "ipopt"})
