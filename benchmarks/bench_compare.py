@@ -32,6 +32,8 @@ def _timed(fn):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000, help="PID runs in the batch (default 1000)")
+    ap.add_argument("--no-compare", action="store_true", help="only the batch of PID runs")
+    ap.add_argument("--repeats", type=int, default=3, help="each timing is the least CPU time of this many")
     args = ap.parse_args(argv)
 
     import numpy as np
@@ -45,6 +47,14 @@ def main(argv=None) -> int:
     print(f"cores available: {os.cpu_count()}; controllers: {', '.join(controllers)}")
     run_study(controllers, ["none"], progress=False)  # warm-up: imports, compiled plant, designs
 
+    if not args.no_compare:
+        _compare(controllers, crane, run_study, PAPER_CONDITIONS)
+    _pid_batch(args, closed_loop, run_study, get_scenario, np)
+    return 0
+
+
+def _compare(controllers, crane, run_study, PAPER_CONDITIONS):
+    """Wall time of ``crane compare`` and of its study alone."""
     with tempfile.TemporaryDirectory() as tmp:
         argv = ["compare", "--out", tmp, "--no-progress", "--controllers", *controllers]
         devnull = open(os.devnull, "w")
@@ -59,6 +69,11 @@ def main(argv=None) -> int:
           f"{wall:.2f} s wall, {cpu:.2f} s CPU (rc {rc}; target < 60 s)")
     _, wall_s, cpu_s = _timed(lambda: run_study(controllers, PAPER_CONDITIONS, progress=False))
     print(f"  of which the study alone (run_study, metrics included): {wall_s:.2f} s wall, {cpu_s:.2f} s CPU")
+
+
+def _pid_batch(args, closed_loop, run_study, get_scenario, np):
+    """A batch of PID runs: the plant alone, the closed loop, the metrics, the whole study."""
+    from studies.metrics import evaluate, evaluate_batch
 
     sc = get_scenario("random")
     plant = sc.plant_stepper()
@@ -80,17 +95,26 @@ def main(argv=None) -> int:
     def closed():
         return closed_loop(plant, pid, reference=ref, forcing=F, seeds=seeds, params=sc.plant)
 
-    _, w0, c0 = _timed(plant_only)
-    res, w1, c1 = _timed(closed)
+    def best(fn):  # the least CPU time over the repeats, taken in turn (a load burst hits all)
+        return min((_timed(fn) for _ in range(args.repeats)), key=lambda o: o[2])
+
+    _, w0, c0 = best(plant_only)
+    res, w1, c1 = best(closed)
     assert len(res) == B and all(r.ok for r in res)
-    _, w2, c2 = _timed(lambda: run_study(["pid"], [sc], n_seeds=B, progress=False))
+    _, w2, c2 = best(lambda: run_study(["pid"], [sc], n_seeds=B, progress=False))
+    rows, w3, c3 = best(lambda: [evaluate(r) for r in res])
+    rows_b, w4, c4 = best(lambda: evaluate_batch(res))
+    assert rows_b == rows
     print(f"batch of {B} PID runs, N = {plant.model.n_modes}, {sc.duration:g} s, {plant.substeps} {getattr(plant, 'method', 'rk4')} substeps/period:")
     print(f"  baseline, plant alone       : {w0:.2f} s wall, {c0:.2f} s CPU -> {B / c0:,.0f} runs/s per core")
     print(f"  closed loop (closed_loop)   : {w1:.2f} s wall, {c1:.2f} s CPU -> {B / c1:,.0f} runs/s per core "
           f"(x{c1 / c0:.2f} the baseline; target >= 500 runs/s per core)")
     print(f"  study (run_study + metrics) : {w2:.2f} s wall, {c2:.2f} s CPU -> {B / c2:,.0f} runs/s per core "
           f"(x{c2 / c0:.2f} the baseline)")
-    return 0
+    print(f"  metrics, evaluate per run   : {c3:.3f} s CPU (x{c3 / c0:.3f} the baseline); evaluate_batch {c4:.3f} s "
+          f"CPU (x{c4 / c0:.3f}), the same values to the bit")
+    print(f"  closed loop + evaluate_batch: x{(c1 + c4) / c0:.2f} the baseline (the pipeline's share; target x1.3)")
+    print(f"  (load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores: a shared machine)")
 
 
 if __name__ == "__main__":
