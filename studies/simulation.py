@@ -104,8 +104,10 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     n_y = C.shape[0]
     # batch-major storage: each run's series is a contiguous view, no copies at the end
     states = np.empty((B, K + 1, model.nx))
-    outputs = np.empty((B, K + 1, n_y))
-    meas = np.empty((B, K + 1, 5))
+    # without noise the measurements are the first outputs: one stored array (memory traffic
+    # of the per-sample copies is most of the loop's own cost); the outputs of the stored
+    # states are recomputed at the end in one product, with the same bits row by row
+    meas = np.empty((B, K + 1, 5)) if noise_rngs is not None else None
     # scalar series are written time-major (a contiguous row per sample, not B strided
     # values) and transposed once at the end
     inputs_t = np.empty((K + 1, B))
@@ -135,7 +137,9 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                     status[i] = f"controller failed: {why}"
                     end[i] = k + 1
                     alive[i] = False
-        states[:, k], outputs[:, k], meas[:, k], inputs_t[k] = X, Y, Ym, u
+        states[:, k], inputs_t[k] = X, u
+        if meas is not None:
+            meas[:, k] = Ym
         ctime[k] = info.get("compute_time", np.nan) / B
         for key, val in info.items():
             if key == "compute_time":
@@ -165,6 +169,9 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
         X = X_next if alive.all() else np.where(alive[:, None], X_next, X)  # a stopped run holds its last good state
 
     time_axis = np.arange(K + 1) * dt
+    outputs = _outputs(states, C, shear_scale)
+    if meas is None:
+        meas = outputs[:, :, :5]
     inputs = np.ascontiguousarray(inputs_t.T)
     signals = {key: np.ascontiguousarray(val.T) for key, val in signals_t.items()}
     dist = _disturbance(plant, F, time_axis)
@@ -182,6 +189,15 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             output_labels=model.output_labels, meta=dict(meta or {})))
     return results
 
+
+
+def _outputs(states: np.ndarray, C: np.ndarray, shear_scale) -> np.ndarray:
+    """The outputs (B, K+1, n_y) of the states (B, K+1, nx), as the loop computes them per sample."""
+    B, n, nx = states.shape
+    Y = (states.reshape(B * n, nx) @ C.T).reshape(B, n, -1)
+    if shear_scale is not None:
+        Y[:, :, 5] *= np.reshape(shear_scale, (-1, 1))
+    return Y
 
 
 def _disturbance(plant: Plant, F: np.ndarray, time_axis: np.ndarray, block: int = 64) -> np.ndarray:
