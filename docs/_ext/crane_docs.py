@@ -984,16 +984,23 @@ def _resolve_reexport(app, env, node, contnode):
     """
     if node.get("refdomain") != "py":
         return None
-    target = node.get("reftarget", "")
-    package, _, name = target.rpartition(".")  # a subpackage too: ocp_crane.ocp.TrackingOcp
-    if package.partition(".")[0] not in PUBLIC_PACKAGES or not name:
+    parts = node.get("reftarget", "").split(".")
+    if parts[0] not in PUBLIC_PACKAGES or len(parts) < 2:
         return None
-    try:
-        module = importlib.import_module(package)
-        obj = getattr(module, name)
-    except (ImportError, AttributeError):
+    # the longest importable prefix is the package (a subpackage too: ocp_crane.ocp), then
+    # the re-exported name, then perhaps its attribute (ocp_crane.ocp.OcpSolver.solve)
+    for i in range(len(parts) - 1, 0, -1):
+        package = ".".join(parts[:i])
+        try:
+            module = importlib.import_module(package)
+            break
+        except ImportError:
+            continue
+    else:
         return None
-    if not hasattr(module, "__path__"):
+    name, rest = parts[i], "".join("." + p for p in parts[i + 1:])
+    obj = getattr(module, name, None)
+    if obj is None or not hasattr(module, "__path__"):
         return None
     home = getattr(obj, "__module__", None) if (inspect.isclass(obj) or inspect.isfunction(obj)) else None
     if home is None:
@@ -1005,7 +1012,7 @@ def _resolve_reexport(app, env, node, contnode):
         return None
     domain = env.get_domain("py")
     return domain.resolve_xref(env, node.get("refdoc"), app.builder, node.get("reftype"),
-                               f"{home}.{name}", node, contnode)
+                               f"{home}.{name}{rest}", node, contnode)
 
 
 def setup(app):
