@@ -153,6 +153,7 @@ def acados_worker(args) -> int:
         ocp.constraints.x0 = np.zeros(nx + 1)
         so.integrator_type, so.hessian_approx = "DISCRETE", "GAUSS_NEWTON"
         so.qp_solver, so.nlp_solver_type, so.print_level = "PARTIAL_CONDENSING_HPIPM", kind, 0
+        so.ext_fun_compile_flags = "-O1"  # as our JIT (and -O2 takes minutes on the rk4 model)
         if kind == "SQP":
             so.nlp_solver_max_iter = 50
             so.nlp_solver_tol_eq = so.nlp_solver_tol_ineq = so.nlp_solver_tol_comp = args.tol
