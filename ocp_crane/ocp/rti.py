@@ -91,6 +91,7 @@ class _RealTimeIteration:
             if has_tip else np.zeros(0, dtype=int)
         self._is = [k * (ns + 1) + np.arange(ns) for k in range(H + 1)]
         self._iu = np.array([k * (ns + 1) + ns for k in range(H)])
+        self._is_all = np.concatenate(self._is)
         if self._condensed:
             n_t = self._tip_rows.size
             qp_opts: dict = {"error_on_fail": False}
@@ -182,31 +183,34 @@ class _RealTimeIteration:
         """Eliminate the states: ``d = Z du + z0 d_0 + zc`` and the dense QP's matrices."""
         N, ns = self._N, self._ns
         nx = ns - 1
-        S = w[np.concatenate(self._is)].reshape(N + 1, ns)  # stage states [x_k, u_{k-1}] (scaled)
+        S = w[self._is_all].reshape(N + 1, ns)  # stage states [x_k, u_{k-1}] (scaled)
         su = w[self._iu]
         F, Jx, Ju = (np.array(v) for v in self._blocks(S[:N, :nx].T, su * self._u_scale))
         Jx = Jx.reshape(nx, N, nx)  # Jx[:, k, :] = dF/dx at stage k
+        # M[k] = [T_k | Gam_k | c_k]: ds_k = T_k d_0 + Gam_k du + c_k, by the linearized gaps
+        # (F - s_{k+1}): ds_{k+1} = A_k ds_k + B_k du_k + g_k, where A_k acts on x_k only (F
+        # does not depend on u_{k-1}) and the lifted input is copied; one product per stage
+        M = np.zeros((N + 1, ns, ns + N + 1))
+        M[0, :, :ns] = np.eye(ns)
+        Bx = Ju * self._u_scale
+        gx = F - S[1:, :nx].T
+        for k in range(N):
+            Mk = M[k + 1]
+            np.matmul(Jx[:, k, :], M[k, :nx], out=Mk[:nx])
+            Mk[:nx, ns + k] += Bx[:, k]
+            Mk[:nx, -1] += gx[:, k]
+            Mk[nx, ns + k] = 1.0
+            Mk[nx, -1] = su[k] - S[k + 1, nx]
+        M = M.reshape((N + 1) * ns, ns + N + 1)
         Z = np.zeros((self._n_w, N))
         z0 = np.zeros((self._n_w, ns))
         zc = np.zeros(self._n_w)
-        T, Gam, c = np.eye(ns), np.zeros((ns, N)), np.zeros(ns)
-        z0[self._is[0]] = T
-        for k in range(N):
-            # linearized gap (F - s_{k+1}): ds_{k+1} = A_k ds_k + B_k du_k + g_k, where A_k acts on
-            # x_k only (F does not depend on u_{k-1}) and the lifted input is copied
-            Ak = Jx[:, k, :]
-            Tn, Gn, cn = np.empty((ns, ns)), np.empty((ns, N)), np.empty(ns)
-            Tn[:nx], Gn[:nx], cn[:nx] = Ak @ T[:nx], Ak @ Gam[:nx], Ak @ c[:nx] + F[:, k] - S[k + 1, :nx]
-            Tn[nx], Gn[nx], cn[nx] = 0.0, 0.0, su[k] - S[k + 1, nx]
-            Gn[:nx, k] += Ju[:, k] * self._u_scale
-            Gn[nx, k] = 1.0
-            T, Gam, c = Tn, Gn, cn
-            z0[self._is[k + 1]], Z[self._is[k + 1]], zc[self._is[k + 1]] = T, Gam, c
+        Z[self._is_all], z0[self._is_all], zc[self._is_all] = M[:, ns:ns + N], M[:, :ns], M[:, -1]
         Z[self._iu, np.arange(N)] = 1.0
         # the dense QP's linear term Z'(grad + H off), off = z0 d_0 + zc and grad = Mww w + Mwp p,
         # is affine in (d_0, p): g_q = q + Qp p + Q0 d_0
         HZ = np.asarray(self._Mww @ Z)
-        gap = max(np.max(np.abs(F - S[1:, :nx].T)), np.max(np.abs(su - S[1:, nx])))
+        gap = max(np.max(np.abs(gx)), np.max(np.abs(su - S[1:, nx])))
         cond = {"gap": gap, "Z": Z, "z0": z0, "zc": zc, "Hc": Z.T @ HZ, "q": Z.T @ (self._Mww @ w) + HZ.T @ zc,
                 "Qp": np.asarray((self._Mwp.T @ Z).T), "Q0": HZ.T @ z0}
         if self._tip_row is not None:  # tip rows c' x_k, k = 1..H: general constraints on du
