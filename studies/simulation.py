@@ -43,8 +43,10 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     measurement_noise : array_like, shape (5,), optional
         Standard deviations of white measurement noise (off by default).
     throw : bool
-        ``True``: a diverging run raises :class:`ocp_crane.SimulationDiverged`.
-        ``False``: that run stops, and its result ends there with the reason as ``status``.
+        ``True``: a diverging run raises :class:`ocp_crane.SimulationDiverged`, a non-finite
+        controller input or signal :class:`controllers.base.ControllerError`.
+        ``False``: that run alone stops, and its result ends there with the time and the
+        reason as ``status``; the other runs go on, with the bits they have without it.
     scenario : str
         Name recorded in the results.
     meta : dict, optional
