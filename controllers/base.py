@@ -106,6 +106,7 @@ class Controller(abc.ABC):
             raise ValueError(f"u_min, u_max = {u_min!r}, {u_max!r} are not allowed: need finite u_min < u_max")
         self.batch_size_ = None
         self.k_ = 0
+        self.nonfinite_: dict[int, str] = {}
 
     # -- the contract -------------------------------------------------------------
     def reset(self, *, seed: int | Sequence[int] | None = None, batch_size: int | None = None) -> None:
@@ -133,8 +134,27 @@ class Controller(abc.ABC):
         self.k_ = 0
         self._reset([np.random.default_rng(s) for s in seeds])
 
-    def step(self, t: float, y, r) -> tuple[np.ndarray, dict]:
-        """One sample: measurement ``y`` (B, 5) and reference ``r`` (B, 3) to input ``u`` (B,)."""
+    def step(self, t: float, y, r, *, check: bool = True) -> tuple[np.ndarray, dict]:
+        """One sample: measurement ``y`` (B, 5) and reference ``r`` (B, 3) to input ``u`` (B,).
+
+        Parameters
+        ----------
+        t : float
+            Sample time [s].
+        y : array_like, shape (B, 5)
+        r : array_like, shape (B, 3)
+        check : bool
+            ``True``: a non-finite input or signal raises :class:`ControllerError`.
+            ``False``: it is returned as it is, and :attr:`nonfinite_` maps each run that has
+            one to the reason (a batch runner stops those runs alone).
+
+        Returns
+        -------
+        u : ndarray, shape (B,)
+            Input [N], clipped to ``[u_min, u_max]``.
+        info : dict
+            The signals (each (B,)), ``u_raw`` and ``compute_time`` [s].
+        """
         if self.batch_size_ is None:
             raise ControllerError(f"{self.name}: call reset() before step()")
         B = self.batch_size_
@@ -154,12 +174,17 @@ class Controller(abc.ABC):
                                       f"expected {(B,)}")
             u_raw = u_raw.reshape(B)
         # one pass over everything (a sum is non-finite iff a term is); name the culprit after
+        self.nonfinite_ = {}
         if not np.isfinite(self._finite_total(u_raw, signals)):
             for key, value in (("u", u_raw), *signals.items()):
-                if not np.all(np.isfinite(value)):
-                    raise ControllerError(
-                        f"{self.name}: {key} is not finite at sample {self.k_} (t = {t:.4f} s)"
-                        + _non_finite_measurement(y))
+                v = np.asarray(value)
+                bad = ~np.isfinite(v) if v.shape == (B,) else np.full(B, not np.all(np.isfinite(v)))
+                if bad.any():
+                    why = f"{self.name}: {key} is not finite at sample {self.k_} (t = {t:.4f} s)"
+                    if check:
+                        raise ControllerError(why + _non_finite_measurement(y))
+                    for i in np.flatnonzero(bad):
+                        self.nonfinite_.setdefault(int(i), why)
         self.k_ += 1
         info = dict(signals)
         info["u_raw"] = u_raw

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import sys
 import time
@@ -36,10 +37,10 @@ class NmpcOptions:
     ----------
     horizon : int
         Prediction horizon ``H`` in samples (``H dt`` seconds), 1 to 1000.
-    weights : ocp_crane.ocp.OcpWeights
+    weights : ocp_crane.ocp.OcpWeights or dict
         Tracking-cost weights (position, velocity, tip deflection, tip velocity, input,
-        input rate). Default ``OcpWeights()``.
-    solver : ocp_crane.ocp.SolverOptions
+        input rate). Default ``OcpWeights()``; a dict gives its fields (a study file's table).
+    solver : ocp_crane.ocp.SolverOptions or dict
         NLP solver, QP solver, Hessian, real-time iteration, tolerance, JIT. Default
         ``SolverOptions(tol_du=1e-2, jit=True)``: Gauss-Newton SQP with HPIPM, converged to a
         primal tolerance of 1e-8 and a dual one of 1e-2 (``|grad L|`` is ~1e2 at a sample's
@@ -48,7 +49,8 @@ class NmpcOptions:
         (about 40 s for the default horizon on a busy 2-core machine, minutes for long
         horizons or ``"rk4"``) and says so on stderr; later builds load the code from the
         on-disk cache (about 2 s). Pass a ``SolverOptions`` with ``jit=False`` to skip the
-        compiler (slower steps).
+        compiler (slower steps). A dict replaces fields of the default, e.g.
+        ``{"rti": True}`` (the split real-time iteration).
     integrator : {"exp-rk4", "rk4"}
         Integrator of the multiple-shooting intervals (:class:`ocp_crane.ocp.MultipleShooting`).
         ``"exp-rk4"`` (default) is exact on the linear dynamics and about six times cheaper to
@@ -92,6 +94,17 @@ class NmpcOptions:
             object.__setattr__(self, "weights", ocp.OcpWeights())
         if self.solver is None:
             object.__setattr__(self, "solver", ocp.SolverOptions(tol_du=1e-2, jit=True))
+        # from a study file: plain tables of the fields (the solver's on top of the default's)
+        for name, cls, base in (("weights", ocp.OcpWeights, ocp.OcpWeights()),
+                                ("solver", ocp.SolverOptions, ocp.SolverOptions(tol_du=1e-2, jit=True))):
+            table = getattr(self, name)
+            if isinstance(table, dict):
+                allowed = [f.name for f in dataclasses.fields(cls)]
+                unknown = sorted(set(table) - set(allowed))
+                if unknown:
+                    raise ValueError(f"NmpcOptions.{name} has no field {unknown[0]!r}: allowed are "
+                                     f"{', '.join(allowed)}")
+                object.__setattr__(self, name, dataclasses.replace(base, **table))
         if not isinstance(self.weights, ocp.OcpWeights):
             raise ValueError(f"NmpcOptions.weights = {self.weights!r} is not allowed: must be an OcpWeights")
         if not isinstance(self.solver, ocp.SolverOptions):
@@ -198,13 +211,25 @@ class NmpcController(Controller):
 
     Notes
     -----
-    Signals (each (B,)): ``solve_time`` [s], ``iterations``, ``status``
+    With a real-time iteration (``SolverOptions(rti=True)``) the solve is split as real-time
+    NMPC does it: after the input is applied, the **preparation** linearizes the OCP for the
+    next sample at the shifted plan from the predicted state (:meth:`OcpSolver.prepare
+    <ocp_crane.ocp.OcpSolver.prepare>`); at the next sample the **feedback** embeds the
+    estimate and solves the QP (:meth:`OcpSolver.feedback <ocp_crane.ocp.OcpSolver.feedback>`).
+    Without a plan to shift (the first sample, after the LQR fallback) the preparation is done
+    at the sample, from the estimate.
+
+    Signals (each (B,)): ``solve_time`` [s] (the solver's work in this step,
+    ``feedback_time + prepare_time``), ``feedback_time`` [s] (the latency from the estimate
+    to the plan, including a preparation done at the sample), ``prepare_time`` [s] (the
+    preparation done after the input for the next sample), ``iterations``, ``status``
     (:data:`ocp_crane.ocp.STATUS_CODES`), ``fallback`` (:data:`FALLBACK_CODES`), ``x_hat``
     [m], ``w_tip_hat`` [m].
     """
 
     name = "nmpc"
-    signal_names = ("solve_time", "iterations", "status", "fallback", "x_hat", "w_tip_hat")
+    signal_names = ("solve_time", "feedback_time", "prepare_time", "iterations", "status", "fallback", "x_hat",
+                    "w_tip_hat")
     gains_type = NmpcOptions
     model_based = True
 
@@ -247,18 +272,26 @@ class NmpcController(Controller):
         self.plans_ = [None] * B      # (x (H+1, nx), u (H,)) of the last successful solve
         self.plan_age_ = np.zeros(B, dtype=int)
         self.preview_ = None          # (K+1, B, 3) from preview_reference
+        self.prepared_ = [None] * B   # real-time iteration: the next sample's prepared QP
 
     def _step(self, t, y, r):
         B, H = y.shape[0], self.solver_.horizon
         u = np.empty(B)
-        out = {k: np.zeros(B) for k in ("solve_time", "iterations", "status", "fallback", "x_hat", "w_tip_hat")}
+        out = {k: np.zeros(B) for k in self.signal_names}
+        solver, rti = self.solver_, self.solver_.options.rti
         # Run by run with 1-D arithmetic: a batch gives bit-identical results to single runs
         # (a batched matrix product may round differently, and an iterative solver amplifies it).
         for i in range(B):
             xp = self.x_pred_[i]
             xh = xp + self._L @ (y[i] - self._C @ xp)
             x_ref = self._stage_reference(i, r[i])
-            sol = self.solver_.solve(xh, x_ref=x_ref, u_prev=self.u_prev_[i], guess=self._shifted(i))
+            prepared = self.prepared_[i]
+            if prepared is not None:
+                sol = solver.feedback(prepared, xh, x_ref=x_ref, u_prev=self.u_prev_[i])
+                latency = sol.feedback_time
+            else:
+                sol = solver.solve(xh, x_ref=x_ref, u_prev=self.u_prev_[i], guess=self._shifted(i))
+                latency = sol.solve_time
             if sol.success:
                 u[i] = sol.u[0]
                 self.plans_[i] = (sol.x, sol.u)
@@ -281,7 +314,17 @@ class NmpcController(Controller):
                 x_next = self._Ad @ xh + self._Bd * u_applied
             self.x_pred_[i] = x_next
             self.u_prev_[i] = u_applied
-            out["solve_time"][i] = sol.solve_time
+            prep_time = 0.0
+            self.prepared_[i] = None
+            if rti:  # the preparation for the next sample, from the predicted state
+                guess = self._shifted(i)
+                if guess is not None:
+                    guess[0][0] = x_next
+                    self.prepared_[i] = solver.prepare(guess, u_prev=u_applied)
+                    prep_time = self.prepared_[i].prepare_time
+            out["solve_time"][i] = latency + prep_time
+            out["feedback_time"][i] = latency
+            out["prepare_time"][i] = prep_time
             out["iterations"][i] = sol.iterations
             out["status"][i] = sol.status
             out["fallback"][i] = fallback

@@ -148,3 +148,9 @@ def test_evaluate_names_every_metric_and_rejects_unknown(first_order):
     assert set(values) == set(M.METRICS)
     with pytest.raises(ValueError, match="unknown metric"):
         M.evaluate(first_order, ["mse", "nope"])
+
+
+# -- the batched evaluation is evaluate to the bit ----------------------------------------
+def _same_bits(a: float, b: float) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or (a == b and math.copysign(1.0, a) == math.copysign(1.0, b))
+

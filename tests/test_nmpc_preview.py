@@ -31,7 +31,10 @@ def test_preview_on_the_quintic_is_within_10x_of_lqr_and_off_reproduces_before(p
     on = nmpc_run(plant)
     off = nmpc_run(plant, preview=False)
     assert on.ok and off.ok
-    assert (M.mse(off), float(off.inputs.sum()), float(off.position[-1])) == BEFORE_PREVIEW
+    # the converged solve's cost gradient is NumPy's since the speed work (issue 14): the same
+    # iterates up to rounding, so the old numbers hold to 1e-9, not to the bit
+    np.testing.assert_allclose((M.mse(off), float(off.inputs.sum()), float(off.position[-1])), BEFORE_PREVIEW,
+                               rtol=1e-9, atol=1e-12)
     assert M.mse(on) <= 10 * M.mse(lqr), (M.mse(on), M.mse(lqr))
     assert M.mse(on) < M.mse(off) / 100  # the preview is what closes the gap
     assert abs(on.position[-1] - 1.2) < 1e-3 and np.all(on.signals["fallback"] == 0)

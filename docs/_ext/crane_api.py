@@ -39,18 +39,28 @@ def _module_sections_as_rubrics(app, what, name, obj, options, lines):
 
 
 def _resolve_reexport(app, env, node, contnode):
-    # ``ocp_crane.CraneParams`` is documented as ``ocp_crane.params.CraneParams``: retry there
-    package, _, name = node.get("reftarget", "").partition(".")
-    if node.get("refdomain") != "py" or package not in PUBLIC_PACKAGES or not name or "." in name:
+    # ``ocp_crane.CraneParams`` is documented as ``ocp_crane.params.CraneParams``: retry there.
+    # The longest importable prefix is the package (a subpackage too: ocp_crane.ocp), then the
+    # re-exported name, then perhaps its attribute (ocp_crane.ocp.OcpSolver.solve).
+    parts = node.get("reftarget", "").split(".")
+    if node.get("refdomain") != "py" or parts[0] not in PUBLIC_PACKAGES or len(parts) < 2:
         return None
-    module = importlib.import_module(package)
-    if not hasattr(module, name):
+    for i in range(len(parts) - 1, 0, -1):
+        try:
+            module = importlib.import_module(".".join(parts[:i]))
+            break
+        except ImportError:
+            continue
+    else:
+        return None
+    name, rest = parts[i], "".join("." + p for p in parts[i + 1:])
+    if not hasattr(module, "__path__") or not hasattr(module, name):
         return None
     home = object_home(module, name)
-    if home == f"{package}.{name}":
+    if home == f"{module.__name__}.{name}":
         return None
     return env.get_domain("py").resolve_xref(env, node.get("refdoc"), app.builder, node.get("reftype"),
-                                             home, node, contnode)
+                                             home + rest, node, contnode)
 
 
 def setup(app):
