@@ -27,8 +27,15 @@ from .result import Result
 
 __all__ = ["mse", "max_error", "max_error_settled", "settling_time", "settling_time_5", "rise_time",
            "overshoot", "chattering_energy", "total_variation", "control_energy", "tip_peak", "tip_rms",
-           "saturation_fraction", "compute_time_mean", "compute_time_max", "last_move", "Metric",
-           "METRICS", "evaluate"]
+           "saturation_fraction", "compute_time_mean", "compute_time_max", "iae", "itae",
+           "steady_state_error", "steady_state_rms", "peak_time", "residual_sway", "time_at_bound",
+           "input_rate", "deadline_miss_fraction", "excess_mse", "STEADY_WINDOW", "BOUND_TOLERANCE",
+           "last_move", "Metric", "METRICS", "evaluate"]
+
+#: Length [s] of the final window of the steady-state metrics (the last 2 s of the run).
+STEADY_WINDOW = 2.0
+#: ``eps`` of :func:`time_at_bound` as a fraction of the input half-range ``(u_max - u_min) / 2``.
+BOUND_TOLERANCE = 1e-3
 
 
 # -- windows ----------------------------------------------------------------------
@@ -90,6 +97,49 @@ def max_error(result: Result, *, start: float = 0.0, end: float | None = None) -
     """
     w = _window(result, start, end)
     return float(np.max(np.abs(result.error[w]))) if w.any() else math.nan
+
+def iae(result: Result, *, start: float = 0.0, end: float | None = None) -> float:
+    """Integral of the absolute error ``dt sum_k |e_k|`` [m s] (rectangle rule on the samples).
+
+    Window: samples with ``start <= t_k <= end`` (default: the whole run, ``k = 0..K``);
+    ``nan`` if the window is empty.
+    """
+    w = _window(result, start, end)
+    return float(result.dt * np.sum(np.abs(result.error[w]))) if w.any() else math.nan
+
+
+def itae(result: Result, *, start: float = 0.0, end: float | None = None) -> float:
+    """Integral of the time-weighted absolute error ``dt sum_k (t_k - start) |e_k|`` [m s²].
+
+    Window as :func:`iae` (default: the whole run, time counted from ``t = 0``). Late errors
+    weigh more: a controller that settles and stays settled has a small ITAE.
+    """
+    w = _window(result, start, end)
+    if not w.any():
+        return math.nan
+    return float(result.dt * np.sum((result.time[w] - start) * np.abs(result.error[w])))
+
+
+def _steady(result: Result, window: float) -> np.ndarray:
+    if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
+        raise ValueError(f"window = {window!r} is not allowed: must be finite and > 0 [s]")
+    return result.error[_window(result, float(result.time[-1]) - window, None)]
+
+
+def steady_state_error(result: Result, *, window: float = STEADY_WINDOW) -> float:
+    """Steady-state error ``|mean_k e_k|`` [m] over the final window.
+
+    Window: the last ``window`` seconds, ``T - window <= t_k <= T`` (default 2 s,
+    :data:`STEADY_WINDOW`). A bias that survives to the end of the run; oscillation around the
+    target averages out (see :func:`steady_state_rms`).
+    """
+    return float(abs(np.mean(_steady(result, window))))
+
+
+def steady_state_rms(result: Result, *, window: float = STEADY_WINDOW) -> float:
+    """RMS tracking error ``sqrt(mean_k e_k^2)`` [m] over the final window (as
+    :func:`steady_state_error`): bias and residual oscillation together."""
+    return float(np.sqrt(np.mean(_steady(result, window) ** 2)))
 
 
 def settling_time(result: Result, *, band: float = 0.02) -> float:
@@ -172,6 +222,34 @@ def overshoot(result: Result) -> float:
     over = math.copysign(1.0, xf - x0) * (result.position[k0:] - xf)
     return float(100.0 * max(0.0, float(over.max())) / abs(xf - x0))
 
+def peak_time(result: Result) -> float:
+    """Peak time [s]: from ``t_m`` to the first sample where ``sign(x_f - x_0) x_k`` is largest.
+
+    Window: the last move, ``t_m <= t_k <= T``. With overshoot this is the first overshoot peak;
+    a response that creeps up monotonically peaks at the end of the run. ``nan`` for a move of
+    size zero.
+    """
+    tm, x0, xf = last_move(result)
+    if xf == x0:
+        return math.nan
+    k0 = int(np.searchsorted(result.time, tm - 1e-9))
+    x = math.copysign(1.0, xf - x0) * result.position[k0:]
+    return float(result.time[k0 + int(np.argmax(x))] - tm)
+
+
+def residual_sway(result: Result, *, band: float = 0.02) -> float:
+    """Residual sway [m]: largest tip deflection ``max_k |w(L, t_k)|`` once the trolley has arrived.
+
+    Window: ``t_m + T_s <= t_k <= T`` with ``T_s`` the ``band`` settling time of the trolley
+    (:func:`settling_time`): the swing of the load that the operator still has to wait out
+    after the trolley is in its band. ``nan`` when the trolley never settles (no window).
+    """
+    ts = settling_time(result, band=band)
+    if not math.isfinite(ts):
+        return math.nan
+    w = _window(result, last_move(result)[0] + ts, None)
+    return float(np.max(np.abs(result.tip_deflection[w])))
+
 
 # -- input ------------------------------------------------------------------------
 def _applied(result: Result) -> np.ndarray:
@@ -217,6 +295,33 @@ def saturation_fraction(result: Result) -> float:
     sat = (v > hi) | (v < lo) if raw is not None else (v >= hi) | (v <= lo)
     return float(np.mean(sat))
 
+def time_at_bound(result: Result, *, eps: float | None = None) -> float:
+    """Time [s] the applied input spends at a bound: ``dt * #{k : u_k >= u_max - eps or u_k <= u_min + eps}``.
+
+    Window: applied inputs ``u_0..u_{K-1}`` (``[0, T)``). ``u_min, u_max`` are the controller's
+    bounds (``result.u_min, result.u_max``); ``eps`` [N] defaults to :data:`BOUND_TOLERANCE`
+    times the half-range ``(u_max - u_min) / 2`` (0.2 N for +-200 N), so an optimizer that
+    stops a solver tolerance inside the bound counts as at the bound. Unlike
+    :func:`saturation_fraction` (the clip was active), this counts an input that *chose* the bound.
+    """
+    lo, hi = result.u_min, result.u_max
+    if eps is None:
+        eps = BOUND_TOLERANCE * 0.5 * (hi - lo)
+    if not (isinstance(eps, (int, float)) and math.isfinite(eps) and 0 <= eps < 0.5 * (hi - lo)):
+        raise ValueError(f"eps = {eps!r} is not allowed: must be in [0, (u_max - u_min) / 2) [N]")
+    u = _applied(result)
+    return float(result.dt * np.count_nonzero((u >= hi - eps) | (u <= lo + eps)))
+
+
+def input_rate(result: Result) -> float:
+    """Largest input rate ``max_k |u_k - u_{k-1}| / dt`` [N/s] of the applied input.
+
+    Window: applied inputs ``u_0..u_{K-1}``, differences ``k = 1..K-1`` (as
+    :func:`chattering_energy`); ``0`` with fewer than two applied inputs.
+    """
+    u = _applied(result)
+    return float(np.max(np.abs(np.diff(u))) / result.dt) if u.size > 1 else 0.0
+
 
 # -- load -------------------------------------------------------------------------
 def tip_peak(result: Result) -> float:
@@ -238,6 +343,31 @@ def compute_time_mean(result: Result) -> float:
 def compute_time_max(result: Result) -> float:
     """Largest controller compute time per step and run [s] (a batch step's time / B)."""
     return float(np.max(result.compute_time))
+
+def deadline_miss_fraction(result: Result) -> float:
+    """Fraction [-] of the samples whose controller compute time exceeds the period ``dt``.
+
+    Window: all samples ``k = 0..K``. ``compute_time`` is per step and run (a batch step's time
+    divided by ``B``); a sample without a time (``nan``) does not count as a miss. A wall-clock
+    measurement: not reproducible bit for bit.
+    """
+    ct = np.asarray(result.compute_time, dtype=float)
+    return float(np.count_nonzero(ct > result.dt) / ct.size) if ct.size else math.nan
+
+
+# -- against the optimum --------------------------------------------------------------
+def excess_mse(result: Result) -> float:
+    """Excess MSE [-]: ``mse / mse_floor - 1``, how far the run is above the best any input can do.
+
+    ``result.mse_floor`` [m²] is the smallest whole-run MSE any input within the bounds reaches
+    on the same plant, reference and disturbance realization (:mod:`studies.run.floors`; the
+    pipeline sets it when floors are requested). Window: the whole run, as :func:`mse`.
+    ``nan`` without a floor.
+    """
+    floor = result.mse_floor
+    if floor is None or not (math.isfinite(floor) and floor > 0):
+        return math.nan
+    return mse(result) / floor - 1.0
 
 
 @dataclass(frozen=True)
@@ -268,9 +398,19 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
     Metric("control_energy", control_energy, "N² s", "control energy ∫u² dt"),
     Metric("tip_peak", tip_peak, "m", "peak |w(L)|"),
     Metric("tip_rms", tip_rms, "m", "RMS w(L)"),
-    Metric("saturation_fraction", saturation_fraction, "-", "fraction saturated"),
+    Metric("saturation_fraction", saturation_fraction, "-", "fraction clipped"),
     Metric("compute_time_mean", compute_time_mean, "s", "compute time / step"),
     Metric("compute_time_max", compute_time_max, "s", "max compute time / step"),
+    Metric("iae", iae, "m s", "IAE ∫|e| dt"),
+    Metric("itae", itae, "m s²", "ITAE ∫t|e| dt"),
+    Metric("steady_state_error", steady_state_error, "m", "|mean e|, last 2 s"),
+    Metric("steady_state_rms", steady_state_rms, "m", "RMS e, last 2 s"),
+    Metric("peak_time", peak_time, "s", "peak time"),
+    Metric("residual_sway", residual_sway, "m", "max |w(L)| after 2 % settling"),
+    Metric("time_at_bound", time_at_bound, "s", "time at the input bound"),
+    Metric("input_rate", input_rate, "N/s", "max |Δu|/dt"),
+    Metric("deadline_miss_fraction", deadline_miss_fraction, "-", "fraction of steps > dt"),
+    Metric("excess_mse", excess_mse, "-", "MSE / floor - 1"),
 )}
 
 

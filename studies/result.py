@@ -66,6 +66,14 @@ class Result:
     move : Move, optional
         The reference's last move, the window of the step-response metrics (``None``:
         inferred from the sampled reference, :func:`studies.metrics.last_move`).
+    mse_floor : float, optional
+        The smallest whole-run MSE [m²] any input within the bounds reaches on this run's
+        plant, reference and disturbance realization (:mod:`studies.run.floors`), set by the
+        pipeline when floors are requested; ``None``: not computed
+        (:func:`studies.metrics.excess_mse` is then ``nan``).
+    invalid : str, optional
+        Why the run left its scenario's validity envelope (time and state), ``None`` when it
+        stayed inside (:meth:`studies.experiment.scenarios.ValidityEnvelope.check`).
     meta : dict
         Anything else worth keeping (parameters, versions).
     """
@@ -88,6 +96,8 @@ class Result:
     u_min: float = -200.0
     u_max: float = 200.0
     move: Move | None = None
+    mse_floor: float | None = None
+    invalid: str | None = None
     meta: dict = field(default_factory=dict)
 
     @property

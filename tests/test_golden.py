@@ -25,4 +25,5 @@ def test_run_study_grid_metrics_to_the_bit():
     got = rows_of(study)
     assert len(got) == len(expected) == len(CONTROLLERS) * len(SCENARIOS) * N_SEEDS
     for g, e in zip(got, expected):
-        assert g == e, f"{e['controller']} on {e['scenario']} seed {e['seed_index']}"
+        # the pinned columns to the bit; metrics added later are new columns, not pinned here
+        assert {k: g.get(k) for k in e} == e, f"{e['controller']} on {e['scenario']} seed {e['seed_index']}"

@@ -61,7 +61,7 @@ DESIGN_MODES = ("nominal", "drawn")
 DEFAULT_METRICS = ("mse", "max_error", "settling_time", "chattering_energy", "control_energy",
                    "tip_rms")
 #: Metrics a campaign refuses: timings are not reproducible, so results would differ run to run.
-UNREPRODUCIBLE_METRICS = ("compute_time_mean", "compute_time_max")
+UNREPRODUCIBLE_METRICS = ("compute_time_mean", "compute_time_max", "deadline_miss_fraction")
 _SCALES = ("linear", "log")
 #: Plant integrators (:class:`ocp_crane.Plant` ``method``).
 INTEGRATORS = ("etdrk4", "rk4")

@@ -32,7 +32,7 @@ def encode(value):
 
 
 #: Columns that measure wall-clock time, not the computation: left out of the comparison.
-TIMING = ("compute_time_mean", "compute_time_max")
+TIMING = ("compute_time_mean", "compute_time_max", "deadline_miss_fraction")
 
 
 def rows_of(study):
