@@ -1,0 +1,99 @@
+"""MSE floors (studies.run.floors): below every controller, reproduced by their own input,
+cached as validated data."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from controllers.base import Controller
+from studies import metrics as M
+from studies.experiment.scenarios import get_scenario
+from studies.run import floors as F
+from studies.run.simulation import closed_loop
+from studies.run.study import run_study
+
+
+class Replay(Controller):
+    """Plays back a fixed input sequence (open loop)."""
+
+    name = "replay"
+
+    def __init__(self, inputs, **kw):
+        super().__init__(**kw)
+        self._u = np.asarray(inputs, dtype=float)
+
+    def _reset(self, rngs):
+        pass
+
+    def _step(self, t, y, r):
+        return np.full(self.batch_size_, self._u[min(self.k_, self._u.size - 1)]), {}
+
+
+@pytest.fixture(scope="module")
+def short():
+    """low-v1 (a 0.3 Hz force on the trolley) cut to 4 s, its first seed and its floor."""
+    sc = get_scenario("low-v1").with_(name="low-short-v1", duration=4.0)
+    return sc, sc.run_seeds(1)[0]
+
+
+@pytest.fixture(scope="module")
+def floor(short, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("floors")
+    mp = pytest.MonkeyPatch()
+    mp.setattr(F, "floor_folder", lambda: folder)
+    yield F.mse_floor(*short)
+    mp.undo()
+
+
+def test_floor_input_replayed_through_the_closed_loop_reproduces_it(short, floor):
+    sc, seed = short
+    assert floor.inputs.shape == (sc.n_periods,)
+    assert np.all(floor.inputs >= sc.u_min) and np.all(floor.inputs <= sc.u_max)
+    plant = sc.plant_stepper()
+    r = closed_loop(plant, Replay(floor.inputs, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max),
+                    reference=sc.reference_array(), forcing=sc.forcing([seed], plant.n_sines),
+                    x0=plant.model.rest_state(sc.x0), seeds=[seed], params=[sc.plant])[0]
+    assert M.mse(r) == pytest.approx(floor.mse, rel=1e-12)       # the same computation
+    assert M.mse(r) == pytest.approx(floor.objective, rel=1e-6)   # the optimizer's own value
+    # the optimum rides the bound at the start of the step (a minimum-time-like move)
+    assert M.time_at_bound(r) > 0
+
+
+def test_floor_is_below_every_controller(short, floor):
+    sc, seed = short
+    study = run_study(["pid", "lqr", "hsmc", "nnsmc", "proposed"], [sc], progress=False)
+    assert (study.runs.seed == seed).all()
+    mses = dict(zip(study.runs.controller, study.runs.mse))
+    for c, m in mses.items():
+        assert floor.mse <= m, f"{c}: MSE {m} below the floor {floor.mse}"
+    # a different disturbance realization is a different problem
+    assert F.floor_key(sc, seed) != F.floor_key(sc.with_(disturbance=get_scenario("high-v1").disturbance), seed)
+
+
+def test_cached_floor_is_validated_on_read(short, floor, tmp_path, monkeypatch):
+    sc, seed = short
+    monkeypatch.setattr(F, "floor_folder", lambda: tmp_path)
+    F._write_cached(tmp_path / "x.json", floor)
+    path = next(tmp_path.glob("x.json")).rename(tmp_path / f"{sc.name}-{seed}-{floor.key[:24]}.json")
+    hit = F.mse_floor(sc, seed, cache=True)
+    assert hit.cached and hit.mse == floor.mse
+    body = json.loads(path.read_text())
+    # a lower floor than its input achieves, an input outside the bounds, a wrong key: all refused
+    for change in ({"mse": floor.mse * 0.5}, {"inputs": [1e4] * sc.n_periods}, {"key": "0" * 64},
+                   {"inputs": "nope"}, {"extra": 1}):
+        path.write_text(json.dumps({**body, **change}))
+        with pytest.warns(RuntimeWarning, match="ignoring the cached floor"):
+            assert F._read_cached(path, floor.key, sc, seed, None) is None
+
+
+def test_excess_mse_from_a_floor(short, floor):
+    import dataclasses
+
+    sc, seed = short
+    study = run_study(["pid"], [sc], progress=False)
+    r = dataclasses.replace(study.results[0], mse_floor=floor.mse)
+    assert M.excess_mse(r) == pytest.approx(M.mse(r) / floor.mse - 1)
+    assert M.excess_mse(r) >= 0
+    assert math.isnan(M.excess_mse(study.results[0]))
