@@ -31,7 +31,9 @@ from scipy import stats
 
 __all__ = ["PairedComparison", "paired_comparison", "bootstrap_ci", "wilcoxon_pvalue",
            "compare_controllers", "Claim", "ClaimResult", "PAPER_CLAIMS", "evaluate_claims",
-           "BOOTSTRAP_METHODS"]
+           "BOOTSTRAP_METHODS", "DEFAULT_MARGIN", "EFFECT_VERDICTS", "EFFECT_RULE", "paired_ratios",
+           "median_ratio_ci", "rank_pvalue", "effect_verdict", "paired_effect", "holm_adjust",
+           "compare_effects", "claims_across_scenarios", "ACROSS_RULE"]
 
 #: Bootstrap interval methods accepted here (``scipy.stats.bootstrap`` names).
 BOOTSTRAP_METHODS = ("BCa", "percentile", "basic")
@@ -423,5 +425,271 @@ def evaluate_claims(table, claims, *, confidence: float = 0.95, n_resamples: int
                                         metric=claim.metric, controller=claim.controller,
                                         baseline=claim.baseline, confidence=confidence,
                                         n_resamples=n_resamples, method=method, seed=seed)
-            rows.append({"scenario": scenario, **asdict(claim.judge(comp))})
+            a = wide[claim.controller].to_numpy(dtype=float)
+            b = wide[claim.baseline].to_numpy(dtype=float)
+            rows.append({"scenario": scenario, **asdict(claim.judge(comp)),
+                         "p_value": _claim_pvalue(a, b, 1.0 - claim.min_reduction)})
+    df = pd.DataFrame(rows)
+    if len(df):
+        # the claims are one family: Holm-Bonferroni over every (claim, scenario) row; a claim
+        # whose interval holds but whose adjusted p-value is not below 1 - confidence is inconclusive
+        df["p_holm"] = holm_adjust(df["p_value"].to_numpy())
+        weak = (df["verdict"] == "holds") & ~(df["p_holm"] < 1.0 - confidence)
+        df.loc[weak, "verdict"] = "inconclusive"
+    return df
+
+
+def _claim_pvalue(a, b, bound: float) -> float:
+    """One-sided Wilcoxon p-value of "``a_i < bound b_i``" over the finite pairs (``nan``: < 2 pairs)."""
+    keep = np.isfinite(a) & np.isfinite(b)
+    d = a[keep] - bound * b[keep]
+    if d.size < 2:
+        return math.nan
+    if np.all(d == 0):
+        return 1.0
+    return float(stats.wilcoxon(d, zero_method="wilcox", alternative="less").pvalue)
+
+
+# -- effects with never-settled runs kept, a practical-equivalence margin, Holm ------------------
+
+#: Default practical-equivalence margin on ratios: within ``[1 - 0.05, 1 + 0.05]`` is "no difference".
+DEFAULT_MARGIN = 0.05
+#: Verdicts of a comparison "controller lower than baseline" (:func:`paired_effect`).
+EFFECT_VERDICTS = ("holds", "fails", "equivalent", "inconclusive")
+#: The rule of :func:`paired_effect`'s verdict, as printed beside the tables.
+EFFECT_RULE = ("verdict on the CI of the median paired ratio r = median(a_i / b_i) (inf kept: a run "
+               "that never settles is worse than any that does): holds if CI < 1 - margin, fails if "
+               "CI > 1 + margin, equivalent if CI within [1 - margin, 1 + margin], else inconclusive")
+#: Resamples per chunk of :func:`median_ratio_ci` (bounds memory: chunk x n indices).
+_CHUNK = 1000
+
+
+def _check_margin(margin):
+    if isinstance(margin, bool) or not (isinstance(margin, (int, float)) and math.isfinite(margin)
+                                        and 0 <= margin < 1):
+        raise ValueError(f"margin = {margin!r} is not allowed: must be in [0, 1) (a fraction, 0.05 = 5 %)")
+
+
+def paired_ratios(values, baseline_values) -> np.ndarray:
+    """Paired ratios ``a_i / b_i`` of non-negative metrics, with ``inf`` kept as a value.
+
+    ``inf / inf = 1`` (both never settled: a tie), ``inf / b = inf``, ``a / inf = 0``,
+    ``0 / 0 = 1``, ``a / 0 = inf``. A pair with a ``nan`` (a failed run) gives ``nan``.
+
+    Parameters
+    ----------
+    values, baseline_values : array_like, shape (n,)
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    a = np.asarray(values, dtype=float)
+    b = np.asarray(baseline_values, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = a / b
+    tie = (a == b) & ~np.isnan(a)  # inf == inf and 0 == 0
+    r[tie] = 1.0
+    r[np.isnan(a) | np.isnan(b)] = np.nan
+    return r
+
+
+def median_ratio_ci(ratios, *, confidence: float = 0.95, n_resamples: int = 9999,
+                    seed: int = 0) -> tuple[float, float, float]:
+    """Median of paired ratios and its percentile bootstrap interval (``inf`` allowed).
+
+    Resamples the pairs in chunks of 1000 (memory ``O(1000 n)``, not ``O(n_resamples n)``);
+    the order statistics are taken without interpolation (``inverted_cdf``), so an ``inf``
+    median stays ``inf`` and never becomes ``nan``.
+
+    Returns
+    -------
+    (median, low, high) : tuple of float
+    """
+    _check_settings(confidence, n_resamples, "percentile")
+    r = np.asarray(ratios, dtype=float)
+    n = r.size
+    if n < 2 or np.isnan(r).any():
+        raise ValueError(f"median_ratio_ci needs >= 2 ratios and no nan, got {n} with "
+                         f"{int(np.isnan(r).sum())} nan")
+    point = float(np.quantile(r, 0.5, method="inverted_cdf"))
+    rng = np.random.default_rng(seed)
+    meds = np.empty(int(n_resamples))
+    for start in range(0, int(n_resamples), _CHUNK):
+        m = min(_CHUNK, int(n_resamples) - start)
+        idx = rng.integers(0, n, size=(m, n))
+        meds[start:start + m] = np.quantile(r[idx], 0.5, axis=1, method="inverted_cdf")
+    alpha = 1.0 - confidence
+    low, high = np.quantile(meds, [alpha / 2, 1 - alpha / 2], method="inverted_cdf")
+    return point, float(low), float(high)
+
+
+def rank_pvalue(values, baseline_values) -> float:
+    """Two-sided Wilcoxon signed-rank p-value with never-settled (``inf``) runs kept.
+
+    ``inf - inf`` is a tie (difference 0); ``inf - b`` ranks above every finite difference
+    (the infinities are replaced by a value larger than every finite one: only ranks
+    matter). Pairs with ``nan`` are left out.
+    """
+    a = np.asarray(values, dtype=float)
+    b = np.asarray(baseline_values, dtype=float)
+    keep = ~(np.isnan(a) | np.isnan(b))
+    a, b = a[keep], b[keep]
+    finite = np.concatenate([a[np.isfinite(a)], b[np.isfinite(b)], [0.0]])
+    big = 2.0 * (np.abs(finite).max() + 1.0) * 10.0
+    a = np.where(np.isposinf(a), big, a)
+    b = np.where(np.isposinf(b), big, b)
+    return wilcoxon_pvalue(a, b) if a.size else math.nan
+
+
+def effect_verdict(low: float, high: float, margin: float = DEFAULT_MARGIN) -> str:
+    """``holds`` / ``fails`` / ``equivalent`` / ``inconclusive`` from a ratio's interval (:data:`EFFECT_RULE`).
+
+    For "controller lower than baseline": *holds* when the whole interval is below
+    ``1 - margin``, *fails* when it is above ``1 + margin``, *equivalent* when it lies within
+    ``[1 - margin, 1 + margin]`` (a difference too small to matter), else *inconclusive*.
+    """
+    _check_margin(margin)
+    if not (low <= high) or math.isnan(low) or math.isnan(high):
+        return "inconclusive"
+    if high < 1.0 - margin:
+        return "holds"
+    if low > 1.0 + margin:
+        return "fails"
+    if low >= 1.0 - margin and high <= 1.0 + margin:
+        return "equivalent"
+    return "inconclusive"
+
+
+def paired_effect(values, baseline_values, *, margin: float = DEFAULT_MARGIN, confidence: float = 0.95,
+                  n_resamples: int = 9999, seed: int = 0) -> dict:
+    """The effect of a controller against a baseline with every pair kept (never-settled too).
+
+    Parameters
+    ----------
+    values, baseline_values : array_like, shape (n,)
+        A non-negative metric (lower is better), paired by run; ``inf`` (never settled) is a
+        value, ``nan`` (a failed run) is left out and counted.
+    margin : float
+        Practical-equivalence margin on the ratio, in [0, 1) (default 0.05: +-5 %).
+    confidence, n_resamples, seed
+        Of the bootstrap interval (:func:`median_ratio_ci`).
+
+    Returns
+    -------
+    dict
+        ``n_pairs`` (pairs kept), ``n_failed`` (left out), ``finite_controller`` and
+        ``finite_baseline`` (fraction of kept runs with a finite value: for a settling time,
+        the fraction that settled), ``median_controller``, ``median_baseline``,
+        ``median_ratio`` with ``median_ratio_low``/``median_ratio_high``, ``rank_p``
+        (:func:`rank_pvalue`), ``margin`` and ``verdict`` (:func:`effect_verdict`).
+    """
+    _check_margin(margin)
+    a = np.asarray(values, dtype=float)
+    b = np.asarray(baseline_values, dtype=float)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"values have shapes {a.shape} and {b.shape}: expected equal 1-D shapes")
+    r = paired_ratios(a, b)
+    keep = ~np.isnan(r)
+    a, b, r = a[keep], b[keep], r[keep]
+    out = {"n_pairs": int(keep.sum()), "n_failed": int((~keep).sum()), "margin": float(margin)}
+    nan = math.nan
+    if a.size < 2:
+        out.update(finite_controller=nan, finite_baseline=nan, median_controller=nan, median_baseline=nan,
+                   median_ratio=nan, median_ratio_low=nan, median_ratio_high=nan, rank_p=nan,
+                   verdict="inconclusive")
+        return out
+    med, lo, hi = median_ratio_ci(r, confidence=confidence, n_resamples=n_resamples, seed=seed)
+    out.update(finite_controller=float(np.isfinite(a).mean()), finite_baseline=float(np.isfinite(b).mean()),
+               median_controller=float(np.quantile(a, 0.5, method="inverted_cdf")),
+               median_baseline=float(np.quantile(b, 0.5, method="inverted_cdf")),
+               median_ratio=med, median_ratio_low=lo, median_ratio_high=hi, rank_p=rank_pvalue(a, b),
+               verdict=effect_verdict(lo, hi, margin))
+    return out
+
+
+def holm_adjust(pvalues) -> np.ndarray:
+    """Holm-Bonferroni adjusted p-values of one family (``nan`` entries stay ``nan``, not counted).
+
+    ``p_(i)`` sorted ascending over the ``m`` finite entries is adjusted to
+    ``max_{j <= i} min(1, (m - j + 1) p_(j))``; rejecting where the adjusted value is below
+    ``alpha`` controls the family-wise error at ``alpha``.
+    """
+    p = np.asarray(pvalues, dtype=float)
+    out = np.full(p.shape, np.nan)
+    ok = np.flatnonzero(~np.isnan(p))
+    m = ok.size
+    if m == 0:
+        return out
+    order = ok[np.argsort(p[ok], kind="stable")]
+    adj = np.minimum(1.0, (m - np.arange(m)) * p[order])
+    out[order] = np.maximum.accumulate(adj)
+    return out
+
+
+def compare_effects(table, *, metrics, baseline: str, key=("scenario", "draw"), margin: float = DEFAULT_MARGIN,
+                    confidence: float = 0.95, n_resamples: int = 9999, seed: int = 0):
+    """Every controller against ``baseline`` on every metric, per scenario, every pair kept.
+
+    The companion of :func:`compare_controllers` (which drops non-finite pairs and reports
+    the mean difference and the ratio of means): one row per (scenario, metric, controller)
+    with the :func:`paired_effect` fields, the ratio of means over the finite pairs beside
+    the median paired ratio, the rank p-value Holm-adjusted over the whole table
+    (``rank_p_holm``, one family) and the rule of the verdict (``rule``).
+    """
+    import pandas as pd
+
+    if baseline not in set(table["controller"]):
+        raise ValueError(f"baseline = {baseline!r} is not a controller of this table: "
+                         f"{sorted(set(table['controller']))}")
+    rows = []
+    for scenario, sub in table.groupby("scenario", sort=True):
+        for metric in metrics:
+            if metric not in table.columns:
+                raise ValueError(f"metric {metric!r} is not a column of the table")
+            wide = _paired_matrix(sub, metric, list(key))
+            for ctrl in wide.columns:
+                if ctrl == baseline:
+                    continue
+                a, b = wide[ctrl].to_numpy(dtype=float), wide[baseline].to_numpy(dtype=float)
+                fin = np.isfinite(a) & np.isfinite(b)
+                rom = float(a[fin].mean() / b[fin].mean()) if fin.sum() and b[fin].mean() != 0 else math.nan
+                eff = paired_effect(a, b, margin=margin, confidence=confidence, n_resamples=n_resamples,
+                                    seed=seed)
+                rows.append({"scenario": scenario, "metric": metric, "controller": ctrl, "baseline": baseline,
+                             **eff, "ratio_of_means": rom, "n_finite_pairs": int(fin.sum())})
+    df = pd.DataFrame(rows)
+    if len(df):
+        df["rank_p_holm"] = holm_adjust(df["rank_p"].to_numpy())
+        df["rule"] = EFFECT_RULE
+    return df
+
+
+#: How :func:`claims_across_scenarios` combines a claim's per-scenario verdicts.
+ACROSS_RULE = ("holds if it holds in every scenario; fails if it fails in at least one; "
+               "otherwise inconclusive")
+
+
+def claims_across_scenarios(claims):
+    """One verdict per claim across scenarios (:data:`ACROSS_RULE`), from :func:`evaluate_claims`' rows.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per claim: ``name``, ``verdict``, ``scenarios`` (how many), ``holds``,
+        ``fails``, ``inconclusive`` (counts), the smallest and largest measured reduction and
+        ``rule``.
+    """
+    import pandas as pd
+
+    rows = []
+    if claims is None or not len(claims):
+        return pd.DataFrame(rows)
+    for name, sub in claims.groupby("name", sort=False):
+        v = list(sub["verdict"])
+        verdict = "fails" if "fails" in v else ("holds" if all(x == "holds" for x in v) else "inconclusive")
+        rows.append({"name": name, "verdict": verdict, "scenarios": len(v), "holds": v.count("holds"),
+                     "fails": v.count("fails"), "inconclusive": v.count("inconclusive"),
+                     "reduction_min": float(sub["reduction"].min()), "reduction_max": float(sub["reduction"].max()),
+                     "rule": ACROSS_RULE})
     return pd.DataFrame(rows)

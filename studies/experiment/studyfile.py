@@ -46,6 +46,8 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     method = "BCa"                   # BCa | percentile | basic
     seed = 0
     claims = "paper"                 # "paper", "none", or a list of claim tables
+    margin = 0.05                    # practical-equivalence margin on ratios (+-5 %): within it,
+                                     # a comparison is "equivalent", not "holds" or "fails"
 
 The campaign itself (what is simulated) is hashed for provenance and resume; the executor,
 the output folder and the statistics are not part of that hash, so the same study resumes
@@ -87,7 +89,9 @@ class ExecutorSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class StatisticsSettings:
-    """How a study's results are compared (:func:`studies.analysis.statistics.compare_controllers`)."""
+    """How a study's results are compared (:func:`studies.analysis.statistics.compare_controllers`,
+    :func:`~studies.analysis.statistics.compare_effects`); ``margin`` is the practical-equivalence
+    margin on ratios (a fraction, default 0.05)."""
 
     baseline: str
     confidence: float = 0.95
@@ -95,6 +99,7 @@ class StatisticsSettings:
     method: str = "BCa"
     seed: int = 0
     claims: tuple = ()
+    margin: float = 0.05
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -131,7 +136,8 @@ _CONTROLLER = {"name": ("str", True), "label": ("str", False), "gains": ("table"
 _RANGE = {"low": ("float", True), "high": ("float", True), "scale": ("str", False)}
 _EXECUTOR = {"kind": ("str", False), "workers": ("int", False), "address": ("str", False)}
 _STATISTICS = {"baseline": ("str", False), "confidence": ("float", False), "resamples": ("int", False),
-               "method": ("str", False), "seed": ("int", False), "claims": ("any", False)}
+               "method": ("str", False), "seed": ("int", False), "claims": ("any", False),
+               "margin": ("float", False)}
 _CLAIM = {"name": ("str", True), "metric": ("str", True), "controller": ("str", True),
           "baseline": ("str", True), "min_reduction": ("float", True), "source": ("str", False)}
 _TOP = {"study": ("table", True), "plant": ("table", False), "parameters": ("table", False),
@@ -383,6 +389,9 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
         ck.value("[statistics]", "method", sd["method"], f"must be one of {', '.join(BOOTSTRAP_METHODS)}")
     if sd.get("seed", 0) < 0:
         ck.value("[statistics]", "seed", sd["seed"], "must be an integer >= 0")
+    margin = sd.get("margin", 0.05)
+    if not 0 <= margin < 1:
+        ck.value("[statistics]", "margin", margin, "must be in [0, 1) (equivalence margin on ratios, 0.05 = +-5 %)")
     claims_raw = sd.get("claims", "paper")
     if claims_raw == "paper":
         claims = PAPER_CLAIMS
@@ -406,7 +415,8 @@ def parse_study(doc: dict, *, source: str = "<study>", base=".") -> Study:
     else:
         ck.value("[statistics]", "claims", claims_raw, 'must be "paper", "none" or an array of claim tables')
     stats = StatisticsSettings(baseline=baseline, confidence=float(conf), resamples=sd.get("resamples", 9999),
-                               method=sd.get("method", "BCa"), seed=sd.get("seed", 0), claims=claims)
+                               method=sd.get("method", "BCa"), seed=sd.get("seed", 0), claims=claims,
+                               margin=float(margin))
 
     try:
         campaign = Campaign(name=st["name"], controllers=tuple(specs), scenarios=tuple(st["scenarios"]),
