@@ -44,7 +44,8 @@ def summarize(runs, metrics: Sequence[str] | None = None):
     -------
     pandas.DataFrame
         One row per (scenario, controller), scenarios then controllers in first-seen order: ``n_runs``, ``n_ok`` (runs that
-        reached their end) and the mean of each metric.
+        reached their end inside the validity envelope), ``n_invalid`` (runs that left it: not in
+        the means) and the mean of each metric over the valid runs.
     """
     import pandas as pd
 
@@ -58,9 +59,11 @@ def summarize(runs, metrics: Sequence[str] | None = None):
     groups = sorted(runs.groupby(["scenario", "controller"], sort=False),
                     key=lambda kv: (order_s[kv[0][0]], order_c[kv[0][1]]))
     for (scenario, controller), g in groups:
+        invalid = g["status"].astype(str).str.startswith("invalid")
         row = {"scenario": scenario, "controller": controller, "n_runs": len(g),
-               "n_ok": int((g["status"] == "ok").sum())}
-        row.update({m: _mean(g[m]) for m in cols})
+               "n_ok": int((g["status"] == "ok").sum()), "n_invalid": int(invalid.sum())}
+        # a run outside the validity envelope is counted, never averaged in
+        row.update({m: _mean(g.loc[~invalid, m]) for m in cols})
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -74,8 +77,9 @@ def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
         Columns ``scenario``, ``controller``, then one per metric, named by its label and unit.
     """
     s = summarize(runs, metrics)
-    s = s[["scenario", "controller", *metrics]]
-    return s.rename(columns={m: _header(m) for m in metrics})
+    invalid = ["n_invalid"] if s["n_invalid"].any() else []  # shown whenever a run is invalid
+    s = s[["scenario", "controller", *invalid, *metrics]]
+    return s.rename(columns={m: _header(m) for m in metrics} | {"n_invalid": "invalid runs"})
 
 
 def _header(m: str) -> str:

@@ -37,7 +37,7 @@ from ..experiment.scenarios import Scenario, get_scenario, plant_for, structural
 from .simulation import closed_loop
 
 __all__ = ["ControllerSpec", "controller_spec", "available_controllers", "run_study", "StudyResult",
-           "load_study", "package_versions"]
+           "load_study", "package_versions", "mark_validity", "attach_floors"]
 
 #: Packages whose versions a study records.
 _PACKAGES = ("ocp-crane", "numpy", "scipy", "casadi", "control", "pandas", "matplotlib", "torch", "tqdm")
@@ -258,7 +258,41 @@ def _simulate(spec: ControllerSpec, scs: list[Scenario], n_seeds: int, throw: bo
     out = []
     for r, (sc, i) in zip(results, tags):
         meta = {**_scenario_meta(sc), "seed_index": i}
-        out.append(dataclasses.replace(r, controller=spec.name, scenario=sc.name, meta=meta))
+        out.append(mark_validity(dataclasses.replace(r, controller=spec.name, scenario=sc.name, meta=meta), sc))
+    return out
+
+
+def mark_validity(result: Result, scenario: Scenario) -> Result:
+    """``result`` with :attr:`~studies.result.Result.invalid` set (and, for a run that reached
+    its end, ``status``) when it left the scenario's validity envelope
+    (:attr:`~studies.experiment.scenarios.Scenario.validity`); unchanged otherwise."""
+    why = scenario.validity.check(result, scenario)
+    if why is None:
+        return result
+    return dataclasses.replace(result, invalid=why, status=why if result.ok else result.status)
+
+
+def attach_floors(results: Sequence[Result], scenarios: dict, *, cache: bool = True) -> list[Result]:
+    """The results with :attr:`~studies.result.Result.mse_floor` set (:func:`studies.run.floors.mse_floor`).
+
+    Parameters
+    ----------
+    results : sequence of Result
+        Runs of a study (their ``scenario`` and ``seed`` name the floor problem; the plant is
+        the scenario's).
+    scenarios : dict
+        ``{name: Scenario}``.
+    cache : bool
+        Use the floor cache.
+    """
+    from .floors import mse_floor
+
+    out, memo = [], {}
+    for r in results:
+        key = (r.scenario, r.seed)
+        if key not in memo:
+            memo[key] = mse_floor(scenarios[r.scenario], int(r.seed), cache=cache).mse
+        out.append(dataclasses.replace(r, mse_floor=memo[key]))
     return out
 
 
@@ -270,7 +304,8 @@ def _failed_row(spec, sc, i, seed, message):
 
 
 def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, throw: bool = False,
-              progress: bool | None = None, controller_options: dict | None = None) -> StudyResult:
+              progress: bool | None = None, controller_options: dict | None = None,
+              floors: bool = False) -> StudyResult:
     """Run every controller on every scenario for ``n_seeds`` seeds.
 
     Parameters
@@ -288,6 +323,14 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
         Show a tqdm progress bar (on stderr); default: when the study has 50 runs or more.
     controller_options : dict, optional
         ``{name: {option: value}}`` passed to :func:`controllers.make_controller`.
+    floors : bool
+        Also compute each run's MSE floor (:mod:`studies.run.floors`, cached on disk), so that
+        ``excess_mse`` and the ``mse_floor`` column are filled; off by default (a cold floor
+        costs ~15 s per scenario and seed).
+
+    A run that leaves its scenario's validity envelope has ``status = "invalid: ..."`` (time
+    and state) and is kept in the table (:func:`studies.analysis.tables.summarize` counts it
+    and leaves it out of the means).
 
     Returns
     -------
@@ -334,9 +377,13 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
             for i, seed in enumerate(sc.run_seeds(n_seeds)):
                 _, item = by_run[(spec.name, sc.name, i)]
                 if isinstance(item, Result):
+                    if floors:
+                        item = attach_floors([item], {sc.name: sc})[0]
                     row = {"controller": spec.name, "scenario": sc.name, "seed_index": i, "seed": seed,
                            "status": item.status, "duration": float(item.time[-1])}
                     row.update(evaluate(item))
+                    if floors:
+                        row["mse_floor"] = item.mse_floor
                     results.append(item)
                     rows.append(row)
                 else:
