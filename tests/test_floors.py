@@ -11,6 +11,7 @@ from controllers.base import Controller
 from studies import metrics as M
 from studies.experiment.scenarios import get_scenario
 from studies.run import floors as F
+from studies.run.batch import plant_for
 from studies.run.simulation import closed_loop
 from studies.run.study import run_study
 
@@ -51,7 +52,7 @@ def test_floor_input_replayed_through_the_closed_loop_reproduces_it(short, floor
     sc, seed = short
     assert floor.inputs.shape == (sc.n_periods,)
     assert np.all(floor.inputs >= sc.u_min) and np.all(floor.inputs <= sc.u_max)
-    plant = sc.plant_stepper()
+    plant = plant_for(sc.plant, sc.dt)
     r = closed_loop(plant, Replay(floor.inputs, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max),
                     reference=sc.reference_array(), forcing=sc.forcing([seed], plant.n_sines),
                     x0=plant.model.rest_state(sc.x0), seeds=[seed], params=[sc.plant])[0]

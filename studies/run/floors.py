@@ -41,9 +41,10 @@ import numpy as np
 
 from ocp_crane import CraneModel, CraneParams, Plant, cache_dir
 
-from ..experiment.scenarios import Scenario, plant_for, structural_key
+from ..experiment.scenarios import Scenario
+from .batch import plant_for, structural_key
 
-__all__ = ["Floor", "mse_floor", "floor_key", "replay_mse", "floor_folder", "FLOOR_FORMAT"]
+__all__ = ["Floor", "mse_floor", "floor_key", "replay_mse", "floor_folder", "attach_floors", "FLOOR_FORMAT"]
 
 #: Version of the floor problem and of its cache files (a change invalidates every cached floor).
 FLOOR_FORMAT = 1
@@ -301,3 +302,33 @@ def _write_cached(path: Path, floor: Floor) -> None:
     with os.fdopen(fd, "w") as fh:
         json.dump(body, fh)
     os.replace(staged, path)  # atomic: a concurrent reader sees the old file or the whole new one
+
+
+def attach_floors(results, scenarios: dict, *, params=None, cache: bool = True) -> list:
+    """The results with :attr:`~studies.result.Result.mse_floor` set (one floor per scenario and seed).
+
+    Parameters
+    ----------
+    results : sequence of Result
+        Runs (their ``scenario`` and ``seed`` name the floor problem).
+    scenarios : dict
+        ``{name: Scenario}``.
+    params : sequence of CraneParams, optional
+        The plant of each run (a campaign's draws); default: each scenario's ``plant``.
+    cache : bool
+        Use the floor cache.
+
+    Returns
+    -------
+    list of Result
+    """
+    import dataclasses
+
+    out, memo = [], {}
+    for i, r in enumerate(results):
+        p = None if params is None else params[i]
+        key = (r.scenario, r.seed, None if p is None else floor_key(scenarios[r.scenario], int(r.seed), p))
+        if key not in memo:
+            memo[key] = mse_floor(scenarios[r.scenario], int(r.seed), params=p, cache=cache).mse
+        out.append(dataclasses.replace(r, mse_floor=memo[key]))
+    return out
