@@ -53,7 +53,7 @@ def test_simulate_prints_metrics_and_plots(tmp_path, capsys):
 
 
 def test_audit_prints_computed_verdicts(capsys):
-    assert main(["audit", "--scenario", "none"]) == 0
+    assert main(["audit", "--scenario", "none", "--draws", "4"]) == 0
     text = capsys.readouterr().out
     assert "none-v1" in text and "check.min_time.lqr" in text
     # the printed sign e1 = x_d - x was run and found destabilising (SPEC §5)

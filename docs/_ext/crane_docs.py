@@ -76,6 +76,8 @@ class StudyConfig:
     audit_scenario : str
         Scenario whose measured values the paper audit compares with the paper's table
         ("" skips the audit page).
+    audit_draws : int
+        Paired uncertain plants of the audit campaign (:func:`studies.analysis.audit.run_audit`).
     campaign : str
         A ``crane study`` file (TOML, relative to ``base_dir``) for the
         parameter-uncertainty page ("" skips it).
@@ -91,6 +93,7 @@ class StudyConfig:
     gains: dict = field(default_factory=dict)
     metrics: tuple = ()
     audit_scenario: str = ""
+    audit_draws: int = 10
     campaign: str = ""
     base_dir: str = field(default="", compare=False)
 
@@ -398,27 +401,26 @@ def render_audit(cfg: StudyConfig, outdir, study=None) -> str:
     str
         The Markdown of the page.
     """
-    from studies.analysis.audit import AUDIT_CONTROLLERS, audit_report, measured_from_runs
-    from studies.experiment.specs import available_controllers
-    from studies.run.study import run_study
+    from studies.analysis.audit import run_audit
     from studies.experiment.scenarios import get_scenario
+    from studies.run.store import package_versions
 
     sc = get_scenario(cfg.audit_scenario)
-    wanted = [c for c in AUDIT_CONTROLLERS if c in available_controllers()]
-    have = set() if study is None else set(study.runs[study.runs["scenario"] == sc.name]["controller"])
-    if study is None or not set(wanted) <= have or cfg.gains:
-        study = run_study(wanted, [sc], n_seeds=cfg.n_seeds, progress=False)  # defaults, as audited
-    runs = study.runs[(study.runs["scenario"] == sc.name) & study.runs["controller"].isin(wanted)]
-    report = audit_report(measured_from_runs(runs, sc.name), sc.name)
+    # the one audit computation, as `crane audit --draws N` runs it (study is not reused: the
+    # audit is a paired campaign of its own)
+    report = run_audit(sc.name, draws=cfg.audit_draws)
+    c = report.campaign
     body = report.to_markdown().split("\n", 1)[1]  # our own title
     text = ("# The paper audit\n\nThe paper's comparison table and claims (SPEC §5), checked for "
-            "internal consistency and against our measured values by {func}`studies.analysis.audit.audit_report`. "
+            "internal consistency and against our measured values by {func}`studies.analysis.audit.run_audit` "
+            f"(the same computation as `crane audit --draws {cfg.audit_draws}`). "
             f"Measured on `{sc.name}` ({sc.description}) with every audited controller at its "
-            f"default gains, {cfg.n_seeds} run(s) each; the paper names no scenario for its table.\n\n"
-            + _provenance({"scenario": f"`{sc.name}`", "controllers": ", ".join(wanted),
-                           "seeds": ", ".join(map(str, sc.run_seeds(cfg.n_seeds))),
+            f"default gains over {c['draws']} paired uncertain plants; the paper names no scenario for its table.\n\n"
+            + _provenance({"scenario": f"`{sc.name}`", "controllers": ", ".join(c["controllers"]),
+                           "campaign": f"seed {c['seed']}, hash `{c['config_hash']}`",
+                           "margin": f"±{100 * c['margin']:g} %",
                            "tolerances": f"`{dataclasses.asdict(report.tolerances)}`"},
-                          study.manifest["versions"]) + body)
+                          package_versions()) + body)
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     (outdir / "audit.md").write_text(text)
@@ -454,6 +456,8 @@ def render_campaign(study_file, outdir) -> str:
     str
         The Markdown of the page.
     """
+    from studies.analysis.audit import format_reduction
+
     from studies.cli.study import run_study_file
     from studies.run.store import provenance
     from studies.experiment.studyfile import load_study_file
@@ -508,11 +512,11 @@ def render_campaign(study_file, outdir) -> str:
         df = _read_store_csv(stats_path)
         rows = [[f"`{r.scenario}`", r.metric, f"`{r.controller}`", r.n, _fmt(r.mean_controller),
                  _fmt(r.mean_baseline), f"{_fmt(r.ratio)} [{_fmt(r.ratio_low)}, {_fmt(r.ratio_high)}]",
-                 f"{_fmt(100 * r.reduction, '{:.1f}')} %", _fmt(r.wilcoxon_p, "{:.2g}")]
+                 format_reduction(r.reduction), _fmt(r.wilcoxon_p, "{:.2g}")]
                 for r in df.itertuples(index=False)]
         md.append("\n## Paired comparisons\n\n"
                   f"Ratio = mean(controller) / mean(`{st.baseline}`) with its confidence interval; "
-                  "reduction = 1 − ratio.\n\n" + _table(
+                  "reduction = 1 − ratio (beyond −100 % shown as the ratio).\n\n" + _table(
                       ["scenario", "metric", "controller", "pairs", "mean", f"mean {st.baseline}",
                        f"ratio [{100 * st.confidence:g} % CI]", "reduction", "Wilcoxon p"], rows))
     claims_path = folder / "claims.csv"
@@ -520,7 +524,8 @@ def render_campaign(study_file, outdir) -> str:
         df = _read_store_csv(claims_path)
         rows = [[r.name, f"`{r.scenario}`", r.metric, f"{r.controller} vs {r.baseline}",
                  f"{100 * r.claimed_reduction:.1f} %",
-                 f"{100 * r.reduction:.1f} % [{100 * r.reduction_low:.1f}, {100 * r.reduction_high:.1f}]",
+                 f"{format_reduction(r.reduction)} [{format_reduction(r.reduction_low)}, "
+                 f"{format_reduction(r.reduction_high)}]",
                  r.verdict] for r in df.itertuples(index=False)]
         md.append("\n## Claims\n\n" + _table(
             ["claim", "scenario", "metric", "pair", "claimed reduction", "measured [CI]", "verdict"], rows))

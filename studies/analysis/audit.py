@@ -34,9 +34,12 @@ from dataclasses import dataclass, field
 __all__ = ["PAPER_TABLE", "PAPER_TEXT", "AuditTolerances", "AuditRow", "AuditReport", "HOLDS",
            "DOES_NOT_HOLD", "CANNOT_CHECK", "consistency_checks", "audit_claims", "measured_from_runs",
            "audit_report", "min_rest_to_rest_time", "min_reach_time", "min_step_mse", "AUDIT_CONTROLLERS",
-           "PRINTED_SIGN", "printed_sign_spec"]
+           "PRINTED_SIGN", "printed_sign_spec", "INCONCLUSIVE", "AUDIT_PARAMETERS", "AUDIT_METRICS",
+           "audit_campaign", "run_audit", "format_reduction"]
 
 HOLDS, DOES_NOT_HOLD, CANNOT_CHECK = "holds", "does not hold", "cannot be checked"
+#: A comparison whose campaign interval straddles the margin: neither holds nor fails.
+INCONCLUSIVE = "inconclusive"
 
 #: The paper's Table "Performance Comparison of Three Controllers", as printed (strings keep
 #: the printed precision, which sets the rounding tolerance of the checks).
@@ -147,13 +150,16 @@ def min_step_mse(distance: float, mass: float, u_max: float, duration: float) ->
     return 8.0 / 15.0 * distance**2 * min_reach_time(distance, mass, u_max) / duration
 
 
-def consistency_checks(table=None, text=None, setup=None) -> list[AuditRow]:
-    """SPEC §5: the paper's numbers checked against each other and against physics.
+def consistency_checks(table=None, text=None, setup=None, floor=None) -> list[AuditRow]:
+    """The paper's numbers checked against each other and against physics.
 
     Every verdict is computed from the printed numbers (``table``, ``text``, ``setup``;
     default :data:`PAPER_TABLE`, :data:`PAPER_TEXT`, :data:`PAPER_SETUP`), so changing a
     number changes the verdict. A quoted percentage "holds" when the table's numbers give
-    it to the printed precision.
+    it to the printed precision. ``floor = (mse, where)`` is the MSE floor [m²] of the
+    audited scenario on our plant (:func:`studies.run.floors.mse_floor`) and a description of
+    it; without it the reachability rows cannot be checked (a continuous rigid-body bound is
+    not a bound for the flexible, sampled plant).
     """
     table = PAPER_TABLE if table is None else table
     text = PAPER_TEXT if text is None else text
@@ -193,14 +199,20 @@ def consistency_checks(table=None, text=None, setup=None) -> list[AuditRow]:
                          HOLDS if float(t_text) == float(t_table) else DOES_NOT_HOLD, "ours = text - table [s]"))
     D, M, U, T = setup["distance"], setup["mass"], setup["u_max"], setup["duration"]
     t_min, t_reach = min_rest_to_rest_time(D, M, U), min_reach_time(D, M, U)
-    mse_min = min_step_mse(D, M, U, T)
-    bounds = (  # (id, metric, bound, unit, statement, basis)
+    bounds = [  # (id, metric, bound, unit, statement, basis)
         ("min_time", "response_time", t_min, "s", "response time >= minimum rest-to-rest time",
          f"bang-bang 2 sqrt(D M / u_max) = {t_min:.3f} s for D = {D:g} m, M = {M:g} kg, u_max = {U:g} N "
-         f"(even reaching {D:g} m without braking takes {t_reach:.3f} s)"),
-        ("min_mse", "mse", mse_min, "m²", f"MSE is reachable on the paper's step ({D:g} m at t = 0, {T:g} s)",
-         f"rigid {M:g} kg, |u| <= {U:g} N: MSE >= (8/15) D² t_r / T = {mse_min:.4f} m² "
-         f"(t_r = {t_reach:.3f} s); a smoother reference or another window would change this"))
+         f"(even reaching {D:g} m without braking takes {t_reach:.3f} s)")]
+    statement = f"MSE is reachable on the paper's step ({D:g} m at t = 0, {T:g} s)"
+    if floor is None:
+        for c in ("lqr", "pid", "proposed"):
+            rows.append(AuditRow(f"check.min_mse.{c}", f"{c.upper()} {statement}", f"{table[c]['mse']} m²", None,
+                                 CANNOT_CHECK, "needs the MSE floor of the audited scenario (studies.run.floors)"))
+    else:
+        value, where = floor
+        bounds.append(("min_mse", "mse", value, "m²", statement,
+                       f"the smallest whole-run MSE any input with |u| <= {U:g} N reaches on our plant ({where}; "
+                       f"optimized over the whole run, studies.run.floors) = {value:.4g} m²"))
     for key, metric, bound, unit, statement, basis in bounds:
         for c in ("lqr", "pid", "proposed"):
             rows.append(AuditRow(f"check.{key}.{c}", f"{c.upper()} {statement}", f"{table[c][metric]} {unit}",
@@ -221,8 +233,15 @@ def _num(v):
     return None if math.isnan(v) else v
 
 
-def audit_claims(measured: dict, tolerances: AuditTolerances | None = None) -> list[AuditRow]:
+def audit_claims(measured: dict, tolerances: AuditTolerances | None = None,
+                 evidence: "CampaignEvidence | None" = None) -> list[AuditRow]:
     """The table cells and the comparative claims against measured values.
+
+    A table cell is one measured value against one printed value. Every claim that compares
+    controllers is judged on a paired campaign (``evidence``, :func:`run_audit`): a reduction
+    claim on the bootstrap interval of the ratio of means, an order claim ("lower than") on the
+    interval of the median paired ratio with the practical-equivalence margin; without
+    ``evidence`` those rows are "cannot be checked".
 
     Parameters
     ----------
@@ -232,6 +251,8 @@ def audit_claims(measured: dict, tolerances: AuditTolerances | None = None) -> l
         :data:`PRINTED_SIGN` is the proposed law run with the printed sign. A missing controller or metric, or
         ``nan``, makes its rows "cannot be checked"; ``inf`` (never settled) is a value.
     tolerances : AuditTolerances, optional
+    evidence : CampaignEvidence, optional
+        The paired campaign of the comparative claims.
 
     Returns
     -------
@@ -256,52 +277,7 @@ def audit_claims(measured: dict, tolerances: AuditTolerances | None = None) -> l
             rows.append(AuditRow(f"table.{c}.{m}", f"{c.upper()} {words[m]} = {printed} {units[m]}",
                                  printed, ours, verdict, f"holds if within {100 * tol.value_rtol:g} % of the paper"))
 
-    def reduction(row_id, statement, printed, c_ref, metric, basis):
-        a, b = get("proposed", metric), get(c_ref, metric)
-        if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)) or b <= 0:
-            rows.append(AuditRow(row_id, statement, f"{printed} %", None, CANNOT_CHECK,
-                                 f"needs finite measured {metric} of proposed and {c_ref}"))
-            return
-        ours = 100.0 * (1.0 - a / b)
-        ok = ours >= float(printed) - tol.reduction_points
-        rows.append(AuditRow(row_id, statement, f"{printed} %", ours, HOLDS if ok else DOES_NOT_HOLD,
-                             f"{basis}; holds if >= {printed} - {tol.reduction_points:g} points"))
-
-    reduction("claim.mse_vs_pid", "MSE reduced by 93.6 % relative to PID", PAPER_TEXT["mse_reduction_vs_pid"],
-              "pid", "mse", "100 (1 - MSE_proposed / MSE_pid)")
-    reduction("claim.mse_vs_lqr", "MSE reduced by 94.8 % relative to LQR", PAPER_TEXT["mse_reduction_vs_lqr"],
-              "lqr", "mse", "100 (1 - MSE_proposed / MSE_lqr)")
-    reduction("claim.mse_vs_hsmc", "MSE reduced by 37.2 % versus fixed-gain HSMC",
-              PAPER_TEXT["mse_reduction_vs_hsmc"], "hsmc", "mse", "100 (1 - MSE_proposed / MSE_hsmc)")
-    reduction("claim.chattering_vs_nnsmc", "chattering energy cut by 46 % compared with NN-SMC",
-              PAPER_TEXT["chattering_reduction_vs_nnsmc"], "nnsmc", "chattering_energy",
-              "100 (1 - chattering_proposed / chattering_nnsmc)")
-    reduction("claim.max_error_vs_lqr", "max error reduced by 64.4 % vs LQR",
-              PAPER_TEXT["max_error_reduction_vs_lqr"], "lqr", "max_error", "100 (1 - max_proposed / max_lqr)")
-
-    def order(row_id, statement, names, metric, basis):
-        vals = [get(c, metric) for c in names]
-        if any(v is None for v in vals):
-            rows.append(AuditRow(row_id, statement, "—", None, CANNOT_CHECK,
-                                 f"needs measured {metric} of {', '.join(names)}"))
-            return
-        ok = all(a < b for a, b in zip(vals, vals[1:]))
-        rows.append(AuditRow(row_id, statement, "—", vals[0], HOLDS if ok else DOES_NOT_HOLD,
-                             basis + ": " + " < ".join(f"{c} {v:.4g}" for c, v in zip(names, vals))))
-
-    order("claim.mse_lowest_vs_pid", "proposed has a lower MSE than PID", ("proposed", "pid"), "mse",
-          "ours = proposed MSE; holds if strictly lower")
-    order("claim.mse_lowest_vs_lqr", "proposed has a lower MSE than LQR", ("proposed", "lqr"), "mse",
-          "ours = proposed MSE; holds if strictly lower")
-    order("claim.max_error_vs_pid", "proposed max error outperforms PID's", ("proposed", "pid"), "max_error",
-          "ours = proposed max error")
-    order("claim.response_order", "response: LQR faster than proposed, proposed faster than PID",
-          ("lqr", "proposed", "pid"), "response_time", "ours = LQR response time")
-    t, worst = get(PRINTED_SIGN, "response_time"), get(PRINTED_SIGN, "max_error_total")
-    rows.append(AuditRow(
-        "claim.printed_law_converges", "the law as printed (e1 = x_d - x) brings the trolley to the target",
-        "—", worst, CANNOT_CHECK if t is None else (HOLDS if math.isfinite(t) else DOES_NOT_HOLD),
-        "ours = whole-run max |e| [m] of the proposed law with the printed sign; holds if it settles (2 %)"))
+    rows += _comparative_rows(evidence, tol)
     t = get("proposed", "response_time")
     printed = PAPER_TEXT["response_time_proposed"]
     rows.append(AuditRow("claim.response_time_text", f"proposed response time = {printed} s (text)", printed, t,
@@ -325,16 +301,14 @@ def printed_sign_spec():
         return None
     from dataclasses import fields
 
-    from controllers import controller_class, make_controller
+    from controllers import controller_class
 
     gains_cls = getattr(importlib.import_module(controller_class("proposed").__module__), "ProposedGains", None)
     if gains_cls is None or "sign_convention" not in {f.name for f in fields(gains_cls)}:
         return None
 
-    def factory(sc):
-        return make_controller("proposed", design_params=sc.design_params, dt=sc.dt, u_min=sc.u_min,
-                               u_max=sc.u_max, gains=gains_cls(sign_convention="printed"))
-    return ControllerSpec(PRINTED_SIGN, factory)
+    # a registry spec (gains as data): a campaign can store and hash it
+    return ControllerSpec("proposed", label=PRINTED_SIGN, gains={"sign_convention": "printed"})
 
 
 def measured_from_runs(runs, scenario: str) -> dict:
@@ -374,6 +348,10 @@ class AuditReport:
     claims: list = field(default_factory=list)
     consistency: list = field(default_factory=list)
     tolerances: AuditTolerances = field(default_factory=AuditTolerances)
+    #: How the audit campaign was run (:func:`run_audit`): draws, seed, margin, hash, invalid runs.
+    campaign: dict = field(default_factory=dict)
+    #: The audit campaign's run table (:func:`run_audit`), or None.
+    runs: object = None
 
     def to_frame(self):
         """All rows as a DataFrame with a ``part`` column (``claims`` / ``consistency``)."""
@@ -385,10 +363,20 @@ class AuditReport:
 
     def counts(self) -> dict:
         """``{verdict: number of rows}`` over both parts."""
-        out = {HOLDS: 0, DOES_NOT_HOLD: 0, CANNOT_CHECK: 0}
+        out = {HOLDS: 0, DOES_NOT_HOLD: 0, INCONCLUSIVE: 0, CANNOT_CHECK: 0}
         for r in self.claims + self.consistency:
             out[r.verdict] += 1
         return out
+
+    def _campaign_lines(self) -> list:
+        c = self.campaign
+        if not c:
+            return ["Comparative claims need a paired campaign (run_audit): here they cannot be checked.", ""]
+        return [f"Table cells: means over {c['draws']} paired uncertain plants ({c['parameters']}; campaign seed "
+                f"{c['seed']}, hash `{c['config_hash']}`) of the valid runs. Comparative claims: paired "
+                f"{100 * c['confidence']:g} % bootstrap intervals ({c['resamples']} resamples) with a "
+                f"±{100 * c['margin']:g} % equivalence margin. Runs outside the validity envelope: "
+                f"{c['invalid_runs']} (counted, not averaged in).", ""]
 
     def to_markdown(self) -> str:
         """The report as Markdown: the consistency checks, then the claims vs our values."""
@@ -402,13 +390,250 @@ class AuditReport:
                  f"## The paper's table and claims vs our values on `{self.scenario}`", "",
                  "Mapping: MSE = whole-run mean e² [m²]; max error = max |e| after 2 % settling [m]; "
                  "response time = 2 % settling time [s]; chattering = Σ(Δu)²/dt [N²/s].", "",
+                 *self._campaign_lines(),
                  to_markdown(df[df.part == "claims"][cols]), "",
                  "Verdicts: " + ", ".join(f"{k}: {v}" for k, v in self.counts().items()), ""]
         return "\n".join(parts)
 
 
-def audit_report(measured: dict, scenario: str, tolerances: AuditTolerances | None = None) -> AuditReport:
-    """The full audit: :func:`consistency_checks` and :func:`audit_claims` on ``measured``."""
+def audit_report(measured: dict, scenario: str, tolerances: AuditTolerances | None = None,
+                 evidence: CampaignEvidence | None = None, floor=None) -> AuditReport:
+    """The audit of given measured values: :func:`consistency_checks` and :func:`audit_claims`
+    (the comparative claims need ``evidence``; :func:`run_audit` does it all)."""
     tol = tolerances or AuditTolerances()
-    return AuditReport(scenario=scenario, claims=audit_claims(measured, tol), consistency=consistency_checks(),
-                       tolerances=tol)
+    return AuditReport(scenario=scenario, claims=audit_claims(measured, tol, evidence),
+                       consistency=consistency_checks(floor=floor), tolerances=tol)
+
+
+# -- the comparative claims on a paired campaign ------------------------------------------
+
+#: The audit campaign's uncertain plants (those of ``examples/paper_claims.toml``).
+AUDIT_PARAMETERS = (("C_a", 0.6, 1.0, "linear"), ("C_d", 0.6, 1.0, "linear"), ("EI", 1.2e6, 1.8e6, "log"))
+#: Metric columns the audit campaign computes (the table's terms map onto them, module docstring).
+AUDIT_METRICS = ("mse", "max_error_settled", "settling_time", "chattering_energy", "max_error")
+_COLUMN = {"mse": "mse", "max_error": "max_error_settled", "response_time": "settling_time",
+           "chattering_energy": "chattering_energy"}
+
+
+def format_reduction(reduction: float) -> str:
+    """A relative reduction ``1 - ratio`` for a table: a percentage down to -100 %, beyond that the
+    ratio (``-39267 %`` reads ``393.7x the baseline``)."""
+    if reduction is None or not math.isfinite(reduction):
+        return "—" if reduction is None or math.isnan(reduction) else "-∞ %"
+    if reduction < -1.0:
+        return f"{1.0 - reduction:.4g}× the baseline"
+    return f"{100.0 * reduction:.1f} %"
+
+
+@dataclass(frozen=True)
+class CampaignEvidence:
+    """A paired campaign's runs and how its intervals are computed (:func:`run_audit`).
+
+    Attributes
+    ----------
+    runs : pandas.DataFrame
+        One row per run: ``scenario``, ``controller``, ``draw``, ``status`` and the metric
+        columns of :data:`AUDIT_METRICS` (a run outside its validity envelope has status
+        ``"invalid: ..."``).
+    confidence : float
+    margin : float
+        Practical-equivalence margin on ratios (:func:`studies.analysis.statistics.effect_verdict`).
+    resamples : int
+    seed : int
+    """
+
+    runs: object
+    confidence: float = 0.95
+    margin: float = 0.05
+    resamples: int = 2000
+    seed: int = 0
+
+    @property
+    def n(self) -> int:
+        """Paired draws per controller."""
+        return int(self.runs["draw"].nunique()) if len(self.runs) else 0
+
+    def has(self, controller: str) -> bool:
+        return bool((self.runs["controller"] == controller).any())
+
+    def effect(self, metric: str, controller: str, baseline: str) -> dict:
+        """:func:`~studies.analysis.statistics.paired_effect` of ``controller`` vs ``baseline`` on a column."""
+        from .statistics import _paired_matrix, paired_effect
+
+        wide = _paired_matrix(self.runs, metric, ["scenario", "draw"])
+        return paired_effect(wide[controller].to_numpy(dtype=float), wide[baseline].to_numpy(dtype=float),
+                             margin=self.margin, confidence=self.confidence, n_resamples=self.resamples,
+                             seed=self.seed)
+
+
+def _effect_text(e: dict, a: str, b: str, ev: CampaignEvidence) -> str:
+    def f(v):
+        return "∞" if v == math.inf else f"{v:.4g}"
+    settled = ""
+    if e["finite_controller"] < 1 or e["finite_baseline"] < 1:
+        settled = f"; finite in {100 * e['finite_controller']:.0f} % ({a}) and {100 * e['finite_baseline']:.0f} % ({b}) of the runs"
+    return (f"median paired ratio {a}/{b} = {f(e['median_ratio'])} [{f(e['median_ratio_low'])}, "
+            f"{f(e['median_ratio_high'])}] ({100 * ev.confidence:g} % CI over {e['n_pairs']} paired plants"
+            f"{settled}); margin ±{100 * ev.margin:g} %: {e['verdict']}")
+
+
+_EFFECT_TO_AUDIT = {"holds": HOLDS, "fails": DOES_NOT_HOLD, "equivalent": DOES_NOT_HOLD,
+                    "inconclusive": INCONCLUSIVE}
+
+
+def _comparative_rows(ev: CampaignEvidence | None, tol: AuditTolerances) -> list[AuditRow]:
+    from .statistics import Claim, evaluate_claims
+
+    rows = []
+    reductions = (  # (id, statement, text key, baseline, table term)
+        ("claim.mse_vs_pid", "MSE reduced by 93.6 % relative to PID", "mse_reduction_vs_pid", "pid", "mse"),
+        ("claim.mse_vs_lqr", "MSE reduced by 94.8 % relative to LQR", "mse_reduction_vs_lqr", "lqr", "mse"),
+        ("claim.mse_vs_hsmc", "MSE reduced by 37.2 % versus fixed-gain HSMC", "mse_reduction_vs_hsmc", "hsmc", "mse"),
+        ("claim.chattering_vs_nnsmc", "chattering energy cut by 46 % compared with NN-SMC",
+         "chattering_reduction_vs_nnsmc", "nnsmc", "chattering_energy"),
+        ("claim.max_error_vs_lqr", "max error reduced by 64.4 % vs LQR", "max_error_reduction_vs_lqr", "lqr",
+         "max_error"))
+    orders = (  # (id, statement, [(controller, baseline)], table term)
+        ("claim.mse_lowest_vs_pid", "proposed has a lower MSE than PID", [("proposed", "pid")], "mse"),
+        ("claim.mse_lowest_vs_lqr", "proposed has a lower MSE than LQR", [("proposed", "lqr")], "mse"),
+        ("claim.max_error_vs_pid", "proposed max error outperforms PID's", [("proposed", "pid")], "max_error"),
+        ("claim.response_order", "response: LQR faster than proposed, proposed faster than PID",
+         [("lqr", "proposed"), ("proposed", "pid")], "response_time"))
+    if ev is None:
+        for rid, statement, key, *_ in reductions:
+            rows.append(AuditRow(rid, statement, f"{PAPER_TEXT[key]} %", None, CANNOT_CHECK,
+                                 "compares controllers: needs a paired campaign (run_audit), not single runs"))
+        for rid, statement, *_ in orders:
+            rows.append(AuditRow(rid, statement, "—", None, CANNOT_CHECK,
+                                 "compares controllers: needs a paired campaign (run_audit), not single runs"))
+        rows.append(AuditRow("claim.printed_law_converges",
+                             "the law as printed (e1 = x_d - x) brings the trolley to the target", "—", None,
+                             CANNOT_CHECK, "needs the audit campaign's runs of the printed law"))
+        return rows
+
+    # reductions: one claim family, CI of the ratio of means, Holm across the family
+    claims, ids = [], {}
+    for rid, statement, key, base, term in reductions:
+        if not (ev.has("proposed") and ev.has(base)):
+            rows.append(AuditRow(rid, statement, f"{PAPER_TEXT[key]} %", None, CANNOT_CHECK,
+                                 f"needs campaign runs of proposed and {base}"))
+            continue
+        floor = (float(PAPER_TEXT[key]) - tol.reduction_points) / 100.0
+        claims.append(Claim(name=rid, metric=_COLUMN[term], controller="proposed", baseline=base,
+                            min_reduction=floor))
+        ids[rid] = (statement, key, base, term)
+    if claims:
+        judged = evaluate_claims(ev.runs, claims, confidence=ev.confidence, n_resamples=ev.resamples,
+                                 method="percentile", seed=ev.seed)
+        for r in judged.itertuples(index=False):
+            statement, key, base, term = ids[r.name]
+            if r.n < 2:
+                rows.append(AuditRow(r.name, statement, f"{PAPER_TEXT[key]} %", None, CANNOT_CHECK,
+                                     f"{_COLUMN[term]} is not finite in 2 paired runs of proposed and {base} "
+                                     f"(never settled, or invalid)"))
+                continue
+            verdict = {"holds": HOLDS, "fails": DOES_NOT_HOLD}.get(r.verdict, INCONCLUSIVE)
+            rows.append(AuditRow(
+                r.name, statement, f"{PAPER_TEXT[key]} %", 100.0 * r.reduction, verdict,
+                f"1 - mean ratio proposed/{base} = {format_reduction(r.reduction)} "
+                f"[{format_reduction(r.reduction_low)}, {format_reduction(r.reduction_high)}] "
+                f"({100 * ev.confidence:g} % CI over {r.n} paired plants, Holm p = {r.p_holm:.2g}); holds if the "
+                f"whole interval is >= {PAPER_TEXT[key]} - {tol.reduction_points:g} points, fails if below"))
+
+    for rid, statement, pairs, term in orders:
+        need = sorted({c for p in pairs for c in p})
+        if not all(ev.has(c) for c in need):
+            rows.append(AuditRow(rid, statement, "—", None, CANNOT_CHECK,
+                                 f"needs campaign runs of {', '.join(need)}"))
+            continue
+        effects = [(a, b, ev.effect(_COLUMN[term], a, b)) for a, b in pairs]
+        missing = [(a, b) for a, b, e in effects
+                   if e["n_pairs"] < 2 or (e["finite_controller"] == 0 and e["finite_baseline"] == 0)]
+        if missing:
+            a, b = missing[0]
+            rows.append(AuditRow(rid, statement, "—", None, CANNOT_CHECK,
+                                 f"{_COLUMN[term]} does not exist for {a} nor {b} (no run settles, or all invalid)"))
+            continue
+        verdicts = [_EFFECT_TO_AUDIT[e["verdict"]] for _, _, e in effects]
+        verdict = (DOES_NOT_HOLD if DOES_NOT_HOLD in verdicts else
+                   HOLDS if all(v == HOLDS for v in verdicts) else INCONCLUSIVE)
+        rows.append(AuditRow(rid, statement, "—", effects[0][2]["median_ratio"], verdict,
+                             "; ".join(_effect_text(e, a, b, ev) for a, b, e in effects)
+                             + ". ours = the first median paired ratio; holds if every ratio's CI is below 1 - margin"))
+
+    sub = ev.runs[ev.runs["controller"] == PRINTED_SIGN]
+    statement = "the law as printed (e1 = x_d - x) brings the trolley to the target"
+    if not len(sub):
+        rows.append(AuditRow("claim.printed_law_converges", statement, "—", None, CANNOT_CHECK,
+                             "the proposed law with the printed sign was not run"))
+    else:
+        status = sub["status"].astype(str)
+        invalid = status.str.startswith("invalid")
+        settled = (~invalid) & (status == "ok") & sub["settling_time"].apply(lambda v: math.isfinite(float(v)))
+        frac = float(settled.mean())
+        basis = f"settles (2 %) inside the validity envelope in {int(settled.sum())} of {len(sub)} runs"
+        if invalid.any():
+            basis += f"; {int(invalid.sum())} left the envelope, the first {status[invalid].iloc[0][len('invalid: '):]}"
+        rows.append(AuditRow("claim.printed_law_converges", statement, "—", frac,
+                             HOLDS if frac == 1.0 else DOES_NOT_HOLD,
+                             "ours = fraction of runs that converge; holds if every run does: " + basis))
+    return rows
+
+
+def audit_campaign(scenario: str = "none-v1", *, draws: int = 20, seed: int = 31):
+    """The paired campaign of the audit: :data:`AUDIT_CONTROLLERS` (those available) and the
+    printed-sign law on ``scenario`` over ``draws`` uncertain plants (:data:`AUDIT_PARAMETERS`,
+    Latin hypercube, the same plants and disturbance seeds for every controller)."""
+    from ..experiment.campaign import Campaign
+    from ..experiment.specs import ControllerSpec, ParameterRange, available_controllers
+
+    specs = [ControllerSpec(c) for c in AUDIT_CONTROLLERS if c in available_controllers()]
+    printed = printed_sign_spec()
+    if printed is not None:
+        specs.append(printed)
+    params = tuple(ParameterRange(name=n, low=lo, high=hi, scale=sc) for n, lo, hi, sc in AUDIT_PARAMETERS)
+    return Campaign(name="audit", controllers=tuple(specs), scenarios=(scenario,), parameters=params,
+                    draws=int(draws), seed=int(seed), metrics=AUDIT_METRICS, chunk_size=int(draws))
+
+
+def run_audit(scenario: str = "none-v1", *, draws: int = 20, seed: int = 31, margin: float = 0.05,
+              confidence: float = 0.95, resamples: int = 2000, tolerances: AuditTolerances | None = None,
+              floor: bool = True, executor=None) -> "AuditReport":
+    """The whole audit, one computation for the command line and the docs.
+
+    Runs :func:`audit_campaign` with :func:`~studies.analysis.results.run_campaign`; the table
+    cells are the campaign's means over the valid runs, every comparative claim is judged on
+    the campaign's paired intervals with the margin (:func:`audit_claims`), and the
+    reachability check uses the scenario's MSE floor (:func:`studies.run.floors.mse_floor`,
+    nominal plant, cached on disk; ``floor=False`` skips it).
+
+    Returns
+    -------
+    AuditReport
+    """
+    from ..experiment.scenarios import get_scenario
+    from .results import run_campaign
+
+    tol = tolerances or AuditTolerances()
+    campaign = audit_campaign(scenario, draws=draws, seed=seed)
+    sc_name = campaign.scenarios[0] if isinstance(campaign.scenarios[0], str) else campaign.scenarios[0].name
+    result = run_campaign(campaign, executor=executor)
+    runs = result.runs
+    name = runs["scenario"].iloc[0]
+    ev = CampaignEvidence(runs=runs, confidence=confidence, margin=margin, resamples=resamples, seed=seed)
+    fl = None
+    if floor:
+        from ..run.floors import mse_floor
+
+        sc = get_scenario(sc_name) if isinstance(sc_name, str) else sc_name
+        f = mse_floor(sc, sc.run_seeds(1)[0])
+        fl = (f.mse, f"{sc.name}, nominal {sc.plant.model} plant, dt = {sc.dt:g} s")
+    report = AuditReport(scenario=name, claims=audit_claims(measured_from_runs(runs, name), tol, ev),
+                         consistency=consistency_checks(floor=fl), tolerances=tol)
+    report.campaign = {"draws": int(draws), "seed": int(seed), "margin": margin, "confidence": confidence,
+                       "resamples": resamples, "config_hash": result.provenance.get("config_hash"),
+                       "controllers": [s.label for s in campaign.controllers],
+                       "invalid_runs": int(runs["status"].astype(str).str.startswith("invalid").sum()),
+                       "parameters": ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, lo, hi, _ in AUDIT_PARAMETERS)}
+    report.runs = runs
+    return report
