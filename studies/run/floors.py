@@ -11,9 +11,10 @@ the input bounds and the period ``dt``. The *floor* is::
 with ``Phi`` the plant's own period map (:attr:`ocp_crane.Plant.step_function`, ETDRK4 with
 the disturbance evaluated continuously): not a design model, so no controller, however well
 informed, can do better on that run. It is solved by direct multiple shooting over the whole
-run with IPOPT (the Hessian of the cost only: the drag's curvature is tiny, so the
-Gauss-Newton Hessian converges in as many iterations as the exact one, measured 24 on
-``none-v1``, at a fraction of the cost).
+run with IPOPT: first with the Hessian of the cost only (Gauss-Newton: on a single step the
+drag's curvature is tiny and it converges in as many iterations as the exact one, 24 on
+``none-v1``, at about half the cost), and if that stalls (target switching, where the drag
+matters) with the exact Hessian.
 
 The floor reported is the MSE of the optimal input *replayed* through the compiled
 :class:`~ocp_crane.Plant`, the same computation as :func:`~studies.run.simulation.closed_loop`
@@ -50,6 +51,8 @@ __all__ = ["Floor", "mse_floor", "floor_key", "replay_mse", "floor_folder", "att
 FLOOR_FORMAT = 1
 #: Largest cache file read [bytes] (a floor of 10 000 periods is ~250 kB).
 _MAX_FILE = 4_000_000
+#: Iterations of the Gauss-Newton attempt before the exact Hessian takes over.
+GN_ITERATIONS = 60
 #: Relative agreement required between a cached MSE and its replay.
 _REPLAY_RTOL = 1e-9
 
@@ -226,29 +229,39 @@ def _solve(scenario, seed, params, key, tol, max_iter) -> Floor:
     lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
     hess = ca.Function("nlp_hess_l", [w, ca.MX.sym("p", 0), lf, lg], [lf * ca.MX(Hfull)],
                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-    opts = {"print_time": False, "hess_lag": hess, "error_on_fail": False,
-            "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter}}
-    solver = ca.nlpsol("mse_floor", "ipopt", {"x": w, "f": J, "g": g}, opts)
     # start from the free response (u = 0): a feasible trajectory
-    u0 = np.zeros(K)
     xs = [x0]
     for k in range(K):
         xs.append(plant.step(xs[-1], 0.0, k * dt, forcing[k], p))
-    w0 = np.r_[np.array(xs[1:]).reshape(-1), u0]
+    w0 = np.r_[np.array(xs[1:]).reshape(-1), np.zeros(K)]
     lbx = np.r_[np.full(nx * K, -np.inf), np.full(K, scenario.u_min)]
     ubx = np.r_[np.full(nx * K, np.inf), np.full(K, scenario.u_max)]
-    start = time.perf_counter()
-    out = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
-    elapsed = time.perf_counter() - start
-    stats = solver.stats()
-    status = str(stats.get("return_status", ""))
-    if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+    # the Gauss-Newton Hessian (the cost's) first: enough for a single step (24 iterations on
+    # none-v1); the drag's curvature matters for target switching, where it stalls: then the
+    # exact Hessian (27 iterations on a 12 s switch, ~2x the cost per iteration)
+    elapsed, iterations = 0.0, 0
+    for hessian, limit in (("gauss-newton", min(GN_ITERATIONS, max_iter)), ("exact", max_iter)):
+        opts = {"print_time": False, "error_on_fail": False,
+                "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": limit}}
+        if hessian == "gauss-newton":
+            opts["hess_lag"] = hess
+        solver = ca.nlpsol("mse_floor", "ipopt", {"x": w, "f": J, "g": g}, opts)
+        start = time.perf_counter()
+        out = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        elapsed += time.perf_counter() - start
+        stats = solver.stats()
+        iterations += int(stats.get("iter_count", 0))
+        status = str(stats.get("return_status", ""))
+        if status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            break
+    else:
         raise RuntimeError(f"MSE floor of {scenario.name} seed {seed}: IPOPT stopped with {status!r} "
-                           f"after {stats.get('iter_count')} iterations")
+                           f"after {iterations} iterations (Gauss-Newton, then exact Hessian)")
+    status = f"{status} ({hessian})"
     u = np.clip(np.array(out["x"][nx * K:]).reshape(-1), scenario.u_min, scenario.u_max)
     u.setflags(write=False)
     return Floor(scenario=scenario.name, seed=seed, mse=replay_mse(scenario, seed, u, params), inputs=u,
-                 objective=float(out["f"]), status=status, iterations=int(stats.get("iter_count", 0)),
+                 objective=float(out["f"]), status=status, iterations=iterations,
                  solve_time=elapsed, cached=False, key=key)
 
 
