@@ -50,7 +50,7 @@ __all__ = ["Campaign", "Chunk", "DESIGN_MODES", "DEFAULT_METRICS", "UNREPRODUCIB
 #: What the controllers design with: the scenario's nominal plant, or each run's drawn plant.
 DESIGN_MODES = ("nominal", "drawn")
 #: Metrics computed by default (names of :data:`studies.metrics.METRICS`).
-DEFAULT_METRICS = ("mse", "max_error", "settling_time", "chattering_energy", "control_energy",
+DEFAULT_METRICS = ("mse", "iae", "settling_time", "chattering_energy", "control_energy",
                    "tip_rms")
 #: Metrics a stored campaign refuses: timings are not reproducible, so results would differ run to run.
 UNREPRODUCIBLE_METRICS = ("compute_time_mean", "compute_time_max", "deadline_miss_fraction")
