@@ -98,3 +98,15 @@ def test_excess_mse_from_a_floor(short, floor):
     assert M.excess_mse(r) == pytest.approx(M.mse(r) / floor.mse - 1)
     assert M.excess_mse(r) >= 0
     assert math.isnan(M.excess_mse(study.results[0]))
+
+
+def test_tables_show_the_excess_beside_the_mse(short, floor, monkeypatch):
+    from studies.analysis.tables import comparison_table
+
+    sc, seed = short
+    monkeypatch.setattr(F, "mse_floor", lambda *a, **k: floor)  # the fixture's floor: no solve
+    study = run_study(["pid", "lqr"], [sc], progress=False, floors=True)
+    assert (study.runs.mse_floor == floor.mse).all()
+    assert np.allclose(study.runs.excess_mse, study.runs.mse / floor.mse - 1)
+    cols = list(comparison_table(study.runs, ["mse", "settling_time"]).columns)
+    assert cols[2:4] == ["MSE [m²]", "MSE / floor - 1 [-]"]

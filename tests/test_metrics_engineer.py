@@ -134,3 +134,18 @@ def test_excess_mse_needs_a_floor(first_order):
     with_floor = dataclasses.replace(first_order, mse_floor=floor)
     assert M.excess_mse(with_floor) == pytest.approx(1.0)
     assert math.isnan(M.excess_mse(dataclasses.replace(first_order, mse_floor=0.0)))
+
+
+def test_nmpc_sits_at_the_bound_on_none_v1_without_clipping():
+    # the optimizer chooses the bound (to a solver tolerance): the clip is never active, so the
+    # old saturation_fraction reads 0, while the time at the bound is positive
+    from studies.run.study import run_study
+
+    r = run_study(["nmpc"], ["none-v1"], progress=False).results[0]
+    u = r.inputs[:-1]
+    eps = M.BOUND_TOLERANCE * 0.5 * (r.u_max - r.u_min)
+    at = (u >= r.u_max - eps) | (u <= r.u_min + eps)
+    assert M.time_at_bound(r) == pytest.approx(r.dt * at.sum()) and M.time_at_bound(r) > 0
+    assert M.saturation_fraction(r) == 0.0
+    # nothing is exactly at the bound: with eps = 0 the count falls to the exact hits only
+    assert M.time_at_bound(r, eps=0.0) <= M.time_at_bound(r)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from ..run.pipeline import execute_campaign
 from ..run.store import write_provenance, write_table
-from .statistics import compare_controllers, evaluate_claims
+from .statistics import claims_across_scenarios, compare_controllers, compare_effects, evaluate_claims
 
 __all__ = ["CampaignResult", "run_campaign"]
 
@@ -42,6 +42,14 @@ class CampaignResult:
     claims : pandas.DataFrame or None
         The claims' verdicts (:func:`~studies.analysis.statistics.evaluate_claims`); ``None``
         without claims.
+    effects : pandas.DataFrame or None
+        Every pair kept (never-settled runs too): median paired ratio with its interval beside
+        the ratio of means, settled fractions, holds / fails / equivalent / inconclusive with
+        the margin (:func:`~studies.analysis.statistics.compare_effects`); ``None`` with one
+        controller.
+    claims_across : pandas.DataFrame or None
+        One verdict per claim across scenarios, with the rule
+        (:func:`~studies.analysis.statistics.claims_across_scenarios`).
     provenance : dict
         Configuration hash, seeds, package and code versions.
     summary : dict
@@ -60,6 +68,8 @@ class CampaignResult:
     summary: dict = field(default_factory=dict)
     statistics: object = None
     results: dict = field(default_factory=dict)
+    effects: object = None
+    claims_across: object = None
 
     def series(self, scenario: str, controller: str, draw: int = 0):
         """The time series of one run (kept with ``keep_series=True``).
@@ -85,7 +95,8 @@ class CampaignResult:
                               f"({st.resamples} resamples, seed {st.seed}), Wilcoxon signed-rank two-sided"}
 
     def write(self, folder) -> Path:
-        """Write ``runs.csv``, ``statistics.csv`` and ``claims.csv`` (when present), ``provenance.json``.
+        """Write ``runs.csv``, ``statistics.csv``, ``claims.csv``, ``effects.csv`` and
+        ``claims_across.csv`` (when present), ``provenance.json``.
 
         Returns
         -------
@@ -96,7 +107,8 @@ class CampaignResult:
         folder.mkdir(parents=True, exist_ok=True)
         name = self.campaign.name
         write_table(folder / "runs.csv", self.runs, name=name, provenance=self.provenance)
-        for filename, df in (("statistics.csv", self.comparisons), ("claims.csv", self.claims)):
+        for filename, df in (("statistics.csv", self.comparisons), ("claims.csv", self.claims),
+                             ("effects.csv", self.effects), ("claims_across.csv", self.claims_across)):
             if df is not None and len(df):
                 write_table(folder / filename, df, name=name, provenance=self.provenance, notes=self.notes)
         write_provenance(folder, name=name, provenance=self.provenance)
@@ -134,11 +146,17 @@ def run_campaign(campaign, *, executor=None, store=None, statistics=None, progre
                             keep_series=keep_series, throw=throw)
     st = statistics or StatisticsSettings(baseline=campaign.labels[0])
     kw = dict(confidence=st.confidence, n_resamples=st.resamples, method=st.method, seed=st.seed)
-    comparisons = claims = None
+    comparisons = claims = effects = across = None
     if len(campaign.controllers) > 1:
         comparisons = compare_controllers(done.runs, metrics=list(campaign.metrics), baseline=st.baseline, **kw)
         comparisons.insert(0, "campaign", campaign.name)
+        effects = compare_effects(done.runs, metrics=list(campaign.metrics), baseline=st.baseline,
+                                  margin=getattr(st, "margin", 0.05), confidence=st.confidence,
+                                  n_resamples=st.resamples, seed=st.seed)
+        effects.insert(0, "campaign", campaign.name)
         if st.claims:
             claims = evaluate_claims(done.runs, st.claims, **kw)
+            across = claims_across_scenarios(claims)
     return CampaignResult(campaign=campaign, runs=done.runs, comparisons=comparisons, claims=claims,
-                          provenance=done.provenance, summary=done.summary, statistics=st, results=done.results)
+                          provenance=done.provenance, summary=done.summary, statistics=st, results=done.results,
+                          effects=effects, claims_across=across)

@@ -71,11 +71,19 @@ def summarize(runs, metrics: Sequence[str] | None = None):
 def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
     """The summary restricted to ``metrics``, with headers ``label [unit]``.
 
+    With floors computed (an ``excess_mse`` column with values, ``run_study(..., floors=True)``)
+    the excess MSE is shown beside the MSE; with runs outside their validity envelope, their
+    number (``invalid runs``).
+
     Returns
     -------
     pandas.DataFrame
         Columns ``scenario``, ``controller``, then one per metric, named by its label and unit.
     """
+    metrics = list(metrics)
+    if ("mse" in metrics and "excess_mse" not in metrics and "excess_mse" in runs.columns
+            and runs["excess_mse"].notna().any()):
+        metrics.insert(metrics.index("mse") + 1, "excess_mse")  # floors computed: beside the raw value
     s = summarize(runs, metrics)
     invalid = ["n_invalid"] if s["n_invalid"].any() else []  # shown whenever a run is invalid
     s = s[["scenario", "controller", *invalid, *metrics]]
