@@ -3,6 +3,7 @@ cached as validated data."""
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,3 +111,55 @@ def test_tables_show_the_excess_beside_the_mse(short, floor, monkeypatch):
     assert np.allclose(study.runs.excess_mse, study.runs.mse / floor.mse - 1)
     cols = list(comparison_table(study.runs, ["mse", "settling_time"]).columns)
     assert cols[2:4] == ["MSE [m²]", "MSE / floor - 1 [-]"]
+
+
+# -- the paper's conditions, both plant variants: floors from a fixture, controllers live --------
+FIXTURE = Path(__file__).resolve().parent / "golden" / "floors.json"
+FAST = ("pid", "lqr", "hsmc", "nnsmc", "proposed")
+
+
+def _fixture():
+    return json.loads(FIXTURE.read_text())
+
+
+def _scenario(entry):
+    from ocp_crane import CraneParams
+
+    return get_scenario(entry["scenario"]).with_(plant=CraneParams(model=entry["variant"]))
+
+
+def test_fixture_floors_are_achieved_by_their_inputs():
+    # written by benchmarks/bench_floors.py (IPOPT over the whole run); here each stored input is
+    # replayed through the plant: it must give the stored floor (so the floor is achievable)
+    from studies.experiment.scenarios import PAPER_CONDITIONS
+    from ocp_crane import MODEL_VARIANTS
+
+    entries = _fixture()
+    assert {(e["scenario"], e["variant"]) for e in entries} == {(s, v) for s in PAPER_CONDITIONS
+                                                                for v in MODEL_VARIANTS}
+    for e in entries:
+        sc = _scenario(e)
+        assert e["seed"] == sc.run_seeds(1)[0]
+        u = np.asarray(e["inputs"])
+        assert u.shape == (sc.n_periods,) and u.min() >= sc.u_min and u.max() <= sc.u_max
+        assert F.replay_mse(sc, e["seed"], u) == pytest.approx(e["mse"], rel=1e-9), (e["scenario"], e["variant"])
+
+
+def test_floor_is_below_every_controller_on_every_paper_condition():
+    # the two variants share scenario names: one study per variant
+    entries = _fixture()
+    for variant in sorted({e["variant"] for e in entries}):
+        sub = [e for e in entries if e["variant"] == variant]
+        study = run_study(list(FAST), [_scenario(e) for e in sub], progress=False)
+        for e in sub:
+            rows = study.runs[study.runs.scenario == e["scenario"]]
+            assert len(rows) == len(FAST) and (rows.seed == e["seed"]).all()
+            for c, m in zip(rows.controller, rows.mse):
+                assert e["mse"] <= m, f"{c} on {e['scenario']} ({variant}): MSE {m} below the floor {e['mse']}"
+
+
+@pytest.mark.slow
+def test_floor_is_below_nmpc_on_every_paper_condition():
+    for e in _fixture():
+        study = run_study(["nmpc"], [_scenario(e)], progress=False)
+        assert e["mse"] <= study.runs.mse.iloc[0], (e["scenario"], e["variant"])

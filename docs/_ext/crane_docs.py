@@ -519,6 +519,20 @@ def render_campaign(study_file, outdir) -> str:
                   "reduction = 1 − ratio (beyond −100 % shown as the ratio).\n\n" + _table(
                       ["scenario", "metric", "controller", "pairs", "mean", f"mean {st.baseline}",
                        f"ratio [{100 * st.confidence:g} % CI]", "reduction", "Wilcoxon p"], rows))
+    effects_path = folder / "effects.csv"
+    if effects_path.exists():
+        df = _read_store_csv(effects_path)
+        rows = [[f"`{r.scenario}`", r.metric, f"`{r.controller}`", r.n_pairs,
+                 f"{_fmt(100 * r.finite_controller, '{:.0f}')} / {_fmt(100 * r.finite_baseline, '{:.0f}')} %",
+                 f"{_fmt(r.median_ratio)} [{_fmt(r.median_ratio_low)}, {_fmt(r.median_ratio_high)}]",
+                 _fmt(r.ratio_of_means), _fmt(r.rank_p_holm, "{:.2g}"), r.verdict]
+                for r in df.itertuples(index=False)]
+        md.append("\n## Effects, every pair kept\n\n"
+                  f"Median paired ratio controller / `{st.baseline}` with its {100 * st.confidence:g} % interval "
+                  f"(never-settled runs kept as ∞), the ratio of means beside it; verdict with a "
+                  f"±{100 * st.margin:g} % equivalence margin. Rule: {df.rule.iloc[0] if len(df) else ''}.\n\n"
+                  + _table(["scenario", "metric", "controller", "pairs", "finite (ctrl / base)",
+                            "median ratio [CI]", "ratio of means", "rank p (Holm)", "verdict"], rows))
     claims_path = folder / "claims.csv"
     if claims_path.exists():
         df = _read_store_csv(claims_path)

@@ -9,7 +9,10 @@ again. At the end the folder gets::
     runs.csv          one row per run (metrics, drawn parameters, seed, status)
     statistics.csv    every controller against the baseline: paired differences, ratio CIs,
                       Wilcoxon p-values
-    claims.csv        the claims as hypotheses: holds / fails / inconclusive
+    claims.csv        the claims as hypotheses: holds / fails / inconclusive (Holm-adjusted)
+    effects.csv       every pair kept (never-settled too): median paired ratio with its CI beside
+                      the ratio of means, holds / fails / equivalent / inconclusive with the margin
+    claims_across.csv one verdict per claim across scenarios, with the rule
     provenance.json   configuration hash, seeds, package and code versions
     figures/*.png     distributions per controller, paired ratios with CIs
 
@@ -133,9 +136,16 @@ def run_study_file(study, *, figures: bool = True, quiet: bool = False) -> int:
           f"{ex.kind}; {summary['failed_runs']} failed (recorded with their reason)")
     result.write(study.output)
     if result.claims is not None:
+        from ..analysis.audit import format_reduction
+
         for r in result.claims.itertuples():
-            print(f"  claim {r.name!r} on {r.scenario}: {r.verdict} (reduction {100 * r.reduction:.1f} %, "
-                  f"{100 * r.confidence:.0f} % CI [{100 * r.reduction_low:.1f}, {100 * r.reduction_high:.1f}] %)")
+            print(f"  claim {r.name!r} on {r.scenario}: {r.verdict} (reduction {format_reduction(r.reduction)}, "
+                  f"{100 * r.confidence:.0f} % CI [{format_reduction(r.reduction_low)}, "
+                  f"{format_reduction(r.reduction_high)}])")
+        if result.claims_across is not None and len(result.claims_across):
+            for r in result.claims_across.itertuples():
+                print(f"  claim {r.name!r} across {r.scenarios} scenarios: {r.verdict}")
+            print(f"  (rule: {result.claims_across.rule.iloc[0]})")
     if result.comparisons is not None:
         _print_comparisons(result.comparisons)
     if figures:
