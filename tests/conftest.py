@@ -30,3 +30,13 @@ def plant(model):
 @pytest.fixture(scope="session")
 def consistent_plant(consistent_model):
     return Plant(consistent_model, dt=0.1)
+
+
+def pytest_collection_modifyitems(config, items):
+    """``slow`` tests run only when selected (``-m slow``), as the README says."""
+    if "slow" in (config.getoption("-m") or ""):
+        return
+    skip = pytest.mark.skip(reason="slow: run with -m slow")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
