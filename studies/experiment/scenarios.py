@@ -36,14 +36,15 @@ from .disturbances import DISTURBANCES, ENTRIES, Disturbance
 from .references import Quintic, Reference, Step, TargetSwitching
 from .specs import run_seed
 
-__all__ = ["Scenario", "ValidityEnvelope", "DEFAULT_ENVELOPE", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "scenario_names"]
+__all__ = ["Scenario", "PhysicalLimits", "DEFAULT_ENVELOPE", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "scenario_names"]
 
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_+.-]*-v[0-9]+$")
 
 
 @dataclass(frozen=True, kw_only=True)
-class ValidityEnvelope:
-    """Physical limits of a scenario: a run outside them is *invalid* (the model does not hold there).
+class PhysicalLimits:
+    """Physical limits of a scenario (its validity envelope): a run outside them is *invalid* (the
+    model does not hold there).
 
     The plant's divergence envelope (:class:`ocp_crane.StateEnvelope`, 1 km, 100 m) only
     catches numerical blow-up; this one states where the results mean something: the
@@ -52,7 +53,7 @@ class ValidityEnvelope:
     Parameters
     ----------
     tip_fraction : float
-        Largest tip deflection as a fraction of the load's length, ``|w(L)| <= tip_fraction L``,
+        Largest tip deflection as a fraction [-] of the load's length, ``|w(L)| <= tip_fraction L``,
         in (0, 1] (default 0.2: 2 m on a 10 m load).
     track : tuple of 2 float, optional
         ``(x_min, x_max)`` [m] the trolley must stay within. ``None`` (default): the
@@ -68,14 +69,14 @@ class ValidityEnvelope:
     def __post_init__(self):
         f = self.tip_fraction
         if isinstance(f, bool) or not (isinstance(f, (int, float)) and 0 < f <= 1):
-            raise ValueError(f"ValidityEnvelope.tip_fraction = {f!r} is not allowed: must be in (0, 1]")
+            raise ValueError(f"PhysicalLimits.tip_fraction = {f!r} is not allowed: must be in (0, 1]")
         m = self.track_margin
         if isinstance(m, bool) or not (isinstance(m, (int, float)) and math.isfinite(m) and m >= 0):
-            raise ValueError(f"ValidityEnvelope.track_margin = {m!r} is not allowed: must be finite and >= 0 [m]")
+            raise ValueError(f"PhysicalLimits.track_margin = {m!r} is not allowed: must be finite and >= 0 [m]")
         if self.track is not None:
             tr = tuple(float(v) for v in self.track)
             if len(tr) != 2 or not (all(math.isfinite(v) for v in tr) and tr[0] < tr[1]):
-                raise ValueError(f"ValidityEnvelope.track = {self.track!r} is not allowed: "
+                raise ValueError(f"PhysicalLimits.track = {self.track!r} is not allowed: "
                                  "must be (x_min, x_max) with finite x_min < x_max [m]")
             object.__setattr__(self, "track", tr)
 
@@ -109,7 +110,7 @@ class ValidityEnvelope:
 
 
 #: The envelope a scenario has unless it states its own.
-DEFAULT_ENVELOPE = ValidityEnvelope()
+DEFAULT_ENVELOPE = PhysicalLimits()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -142,7 +143,7 @@ class Scenario:
         Input bounds [N] the controllers clip to (paper: -200, 200).
     measurement_noise : tuple of 5 float, optional
         Sensor noise standard deviations (:data:`ocp_crane.MEASUREMENT_LABELS` units); off.
-    envelope : ValidityEnvelope, optional
+    envelope : PhysicalLimits, optional
         Physical limits of a valid run; ``None``: :data:`DEFAULT_ENVELOPE` (tip deflection
         <= 0.2 L, trolley within 5 m of the reference's range). Only a non-default envelope
         enters :meth:`to_dict` (and so a campaign's hash).
@@ -173,7 +174,7 @@ class Scenario:
     u_min: float = -200.0
     u_max: float = 200.0
     measurement_noise: tuple | None = None
-    envelope: ValidityEnvelope | None = None
+    envelope: PhysicalLimits | None = None
     description: str = ""
 
     def __post_init__(self):
@@ -209,8 +210,8 @@ class Scenario:
             if len(mn) != 5 or not all(math.isfinite(v) and v >= 0 for v in mn):
                 _fail("measurement_noise", self.measurement_noise, "must be 5 finite values >= 0 or None")
             object.__setattr__(self, "measurement_noise", mn)
-        if self.envelope is not None and not isinstance(self.envelope, ValidityEnvelope):
-            _fail("envelope", self.envelope, "must be a ValidityEnvelope or None")
+        if self.envelope is not None and not isinstance(self.envelope, PhysicalLimits):
+            _fail("envelope", self.envelope, "must be a PhysicalLimits or None")
         if self.envelope == DEFAULT_ENVELOPE:
             object.__setattr__(self, "envelope", None)  # one spelling of the default (and of the hash)
 
@@ -236,7 +237,7 @@ class Scenario:
         return self.design is not None and self.design != self.plant
 
     @property
-    def validity(self) -> ValidityEnvelope:
+    def validity(self) -> PhysicalLimits:
         """The envelope of a valid run (:attr:`envelope` or :data:`DEFAULT_ENVELOPE`)."""
         return DEFAULT_ENVELOPE if self.envelope is None else self.envelope
 
