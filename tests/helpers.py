@@ -23,3 +23,26 @@ def settling_time(time, x, target: float, band: float = 0.02) -> float:
     if outside[-1] == len(x) - 1:
         return math.inf
     return float(time[outside[-1] + 1])
+
+
+def seed_floor_cache(scenario: str = "none-v1", variant: str = "faithful") -> None:
+    """Put the fixture floor of ``scenario`` (tests/golden/floors.json) into the floor cache, so a
+    test that needs it does not solve it (~15 s cold); it is validated on read like any cached floor."""
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from ocp_crane import CraneParams
+    from studies.experiment.scenarios import get_scenario
+    from studies.run import floors as F
+
+    entry = next(e for e in json.loads((Path(__file__).resolve().parent / "golden" / "floors.json").read_text())
+                 if e["scenario"] == scenario and e["variant"] == variant)
+    sc = get_scenario(scenario)
+    if variant != sc.plant.model:
+        sc = sc.with_(plant=CraneParams(model=variant))
+    key = F.floor_key(sc, entry["seed"])
+    floor = F.Floor(scenario=sc.name, seed=entry["seed"], mse=entry["mse"], inputs=np.asarray(entry["inputs"]),
+                    objective=entry["mse"], status="fixture", iterations=0, solve_time=0.0, cached=False, key=key)
+    F._write_cached(F.floor_folder() / f"{sc.name}-{entry['seed']}-{key[:24]}.json", floor)

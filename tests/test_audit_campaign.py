@@ -15,6 +15,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "docs" / "_ext")
 
 @pytest.fixture(scope="module")
 def report():
+    from helpers import seed_floor_cache
+
+    seed_floor_cache()  # the none-v1 floor from the fixture (validated on read), not a 15 s solve
     return A.run_audit("none-v1", draws=4)
 
 

@@ -53,6 +53,9 @@ def test_simulate_prints_metrics_and_plots(tmp_path, capsys):
 
 
 def test_audit_prints_computed_verdicts(capsys):
+    from helpers import seed_floor_cache
+
+    seed_floor_cache()  # the none-v1 MSE floor from the fixture, validated on read (no 15 s solve)
     assert main(["audit", "--scenario", "none", "--draws", "4"]) == 0
     text = capsys.readouterr().out
     assert "none-v1" in text and "check.min_time.lqr" in text
