@@ -43,14 +43,20 @@ _FIXED = {"time": "s", "x_d": "m", "x_d_dot": "m/s", "x_d_ddot": "m/s²", "u": "
           "F_dist": "N", "compute_time": "s", "duration": "s",
           # names, ids, seeds and digests: no unit
           "scenario": "", "controller": "", "status": "", "seed": "", "seed_index": "", "run": "", "chunk": "",
-          "draw": "", "params_digest": "", "forcing_digest": "", "n_runs": "", "n_ok": "",
+          "draw": "", "params_digest": "", "forcing_digest": "", "n_runs": "", "n_ok": "", "n_invalid": "",
           # statistics.csv and claims.csv (long tables: one row per metric, its unit in "unit")
           "campaign": "", "config_hash": "", "metric": "", "unit": "", "baseline": "", "n": "", "n_dropped": "", "method": "",
           "name": "", "verdict": "", "source": "",
           "mean_controller": _ROW, "mean_baseline": _ROW, "mean_difference": _ROW, "diff_low": _ROW,
           "diff_high": _ROW, "ratio": "-", "ratio_low": "-", "ratio_high": "-", "reduction": "-",
           "reduction_low": "-", "reduction_high": "-", "claimed_reduction": "-", "min_reduction": "-",
-          "wilcoxon_p": "-", "confidence": "-",
+          "wilcoxon_p": "-", "confidence": "-", "p_value": "-", "p_holm": "-",
+          # effects.csv and claims_across.csv (every pair kept, verdicts with a margin)
+          "n_pairs": "", "n_finite_pairs": "", "n_failed": "", "finite_controller": "-", "finite_baseline": "-",
+          "median_controller": _ROW, "median_baseline": _ROW, "median_ratio": "-", "median_ratio_low": "-",
+          "median_ratio_high": "-", "ratio_of_means": "-", "rank_p": "-", "rank_p_holm": "-", "margin": "-",
+          "rule": "", "scenarios": "", "holds": "", "fails": "", "inconclusive": "", "equivalent": "",
+          "reduction_min": "-", "reduction_max": "-",
           # audit.csv: the paper's number is printed with its unit; ours is in that same unit
           "part": "", "id": "", "statement": "", "paper": "as printed, with its unit", "basis": "",
           "ours": "the unit of the row's 'paper' value (% for a reduction or share)"}

@@ -34,7 +34,10 @@ def test_campaign_page_has_every_comparison_and_claim(study_and_result):
     study, result = study_and_result
     text = pages.campaign_page(result, study, source="pages-test.toml")
     assert text.startswith("# Parameter-uncertainty campaign `pages-test`")
-    rows = _table_rows(text, "`none`")
+    head, _, effects = text.partition("## Effects, every pair kept")
+    rows = _table_rows(head, "`none`")
+    # the effects table: every pair of every comparison, with a margin verdict
+    assert len(_table_rows(effects.split("## Claims")[0], "`none`")) == len(result.effects) == 4
     comparisons = result.comparisons
     assert len(comparisons) == 2 * 2  # (lqr, pid-soft) x 2 metrics
     assert len([r for r in rows if r[1] in ("mse", "control_energy")]) == len(comparisons)

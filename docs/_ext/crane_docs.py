@@ -8,7 +8,6 @@ render the profile's two study files (:data:`PROFILES`; ordinary study files, wh
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import os
 import shutil
@@ -22,17 +21,17 @@ DOCS_DIR = Path(__file__).resolve().parent.parent
 PROFILES = {"fast": ("study_fast.toml", "campaign_fast.toml"),
             "full": ("study_full.toml", "../examples/paper_uncertainty.toml")}
 AUDIT_SCENARIO = "none-v1"  # the paper names no scenario for its table
+AUDIT_DRAWS = 10  # paired uncertain plants of the docs' audit campaign
 
 
 def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     """Write every generated page into ``srcdir``; return the Results pages written."""
-    from studies.analysis.audit import AUDIT_CONTROLLERS
+    from studies.analysis.audit import run_audit
     from studies.analysis.margins import margins_table
     from studies.analysis.tables import to_markdown
     from studies.analysis.validation import sign_convention_check
     from studies.cli import main as crane_main
     from studies.analysis.results import run_campaign
-    from studies.experiment.specs import ControllerSpec
     from studies.experiment.studyfile import load_study_file
     from studies.report import pages
     from studies.report.campaign_figures import save_figures
@@ -61,14 +60,8 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
         result, c, figures={p.stem: f"figures/{p.name}" for p in figs}, source=comparison_file.name,
         title=f"Controller comparison ({profile} profile)"))
 
-    # the audit reads the audited controllers at their defaults: reuse the comparison's runs if it has them
-    defaults = {s.label for s in c.controllers if s.label == s.name and not s.gains and not s.options}
-    if AUDIT_SCENARIO not in c.scenarios or not set(AUDIT_CONTROLLERS) <= defaults:
-        c = dataclasses.replace(c, name="docs-audit", scenarios=(AUDIT_SCENARIO,),
-                                controllers=tuple(ControllerSpec(name=n) for n in AUDIT_CONTROLLERS))
-        result = run_campaign(c)
-    (gen / "audit.md").write_text(pages.audit_page(result.runs[result.runs["controller"].isin(AUDIT_CONTROLLERS)],
-                                                   AUDIT_SCENARIO, prov=result.provenance, n_runs=c.draws))
+    # the one audit computation, as `crane audit --draws AUDIT_DRAWS` runs it (a paired campaign of its own)
+    (gen / "audit.md").write_text(pages.audit_page(run_audit(AUDIT_SCENARIO, draws=AUDIT_DRAWS)))
 
     # the campaign's chunks are reused by a rebuild of the same campaign on the same committed code
     study = load_study_file(campaign_file)

@@ -15,6 +15,7 @@ import inspect
 import math
 
 from ..analysis.tables import format_value, to_markdown
+from ..analysis.audit import format_reduction
 from ..run.store import provenance
 
 __all__ = ["provenance_block", "validation_page", "gains_table", "gains_page", "sign_convention_page",
@@ -385,42 +386,35 @@ def comparison_page(result, campaign, *, figures: dict | None = None, title: str
     return "\n".join(md) + "\n"
 
 
-def audit_page(runs, scenario: str, *, prov: dict | None = None, n_runs: int = 1) -> str:
-    """The paper audit (:func:`studies.analysis.audit.audit_report`) on the runs of ``scenario``.
+def audit_page(report, *, prov: dict | None = None) -> str:
+    """The paper audit page from :func:`studies.analysis.audit.run_audit` (what ``crane audit`` prints).
 
     Parameters
     ----------
-    runs : pandas.DataFrame
-        One row per run (``controller``, ``scenario``, ``status``, the metric columns
-        :func:`~studies.analysis.audit.measured_from_runs` reads), at the default gains.
-    scenario : str
-        Versioned scenario name.
+    report : studies.analysis.audit.AuditReport
+        With its ``campaign`` (draws, seed, margin, hash, controllers).
     prov : dict, optional
-        :func:`studies.run.store.provenance` of the runs.
-    n_runs : int
-        Runs per controller (for the text).
+        :func:`studies.run.store.provenance` (default: this process's versions).
 
     Returns
     -------
     str
         MyST Markdown of a whole page.
     """
-    from ..analysis.audit import audit_report, measured_from_runs
     from ..experiment.scenarios import get_scenario
 
-    sc = get_scenario(scenario)
-    sub = runs[runs["scenario"] == scenario]
-    controllers = list(dict.fromkeys(sub["controller"]))
-    report = audit_report(measured_from_runs(sub, scenario), scenario)
+    sc = get_scenario(report.scenario)
+    c = report.campaign
     body = report.to_markdown().split("\n", 1)[1]  # our own title
     return ("# The paper audit\n\nThe paper's comparison table and claims, checked for internal "
-            "consistency and against our measured values by {func}`studies.analysis.audit.audit_report`. "
-            f"Measured on `{scenario}` ({sc.description}) with every audited controller at its "
-            f"default gains, {n_runs} run(s) each; the paper names no scenario for its table.\n\n"
-            + provenance_block({"scenario": f"`{scenario}`", "controllers": ", ".join(controllers),
-                                "run seeds": _seeds_text(sub),
-                                "tolerances": f"`{dataclasses.asdict(report.tolerances)}`"},
-                               prov)
+            "consistency and against our measured values by {func}`studies.analysis.audit.run_audit` "
+            f"(the same computation as `crane audit --draws {c['draws']}`). Measured on `{report.scenario}` "
+            f"({sc.description}) with every audited controller at its default gains over {c['draws']} paired "
+            "uncertain plants; the paper names no scenario for its table.\n\n"
+            + provenance_block({"scenario": f"`{report.scenario}`", "controllers": ", ".join(c["controllers"]),
+                                "campaign": f"seed {c['seed']}, hash `{str(c['config_hash'])[:12]}`",
+                                "margin": f"±{100 * c['margin']:g} %",
+                                "tolerances": f"`{dataclasses.asdict(report.tolerances)}`"}, prov)
             + body)
 
 
@@ -468,21 +462,40 @@ def campaign_page(result, study, *, figures=(), source: str = "") -> str:
             scenario=[f"`{s}`" for s in comp["scenario"]], controller=[f"`{s}`" for s in comp["controller"]],
             **{ci: [f"{format_value(r)} [{format_value(lo)}, {format_value(hi)}]"
                     for r, lo, hi in zip(comp["ratio"], comp["ratio_low"], comp["ratio_high"])]},
-            reduction=[_percent(x) for x in comp["reduction"]],
+            reduction=[format_reduction(x) for x in comp["reduction"]],
         )[["scenario", "metric", "controller", "n", "mean_controller", "mean_baseline", ci, "reduction",
            "wilcoxon_p"]]
         table = table.rename(columns={"n": "pairs", "mean_controller": "mean",
                                       "mean_baseline": f"mean {st.baseline}", "wilcoxon_p": "Wilcoxon p"})
         md.append("\n## Paired comparisons\n\n"
                   f"Ratio = mean(controller) / mean(`{st.baseline}`) with its confidence interval; "
-                  "reduction = 1 − ratio.\n\n" + to_markdown(table, formats={"Wilcoxon p": "{:.2g}"}))
+                  "reduction = 1 − ratio (beyond −100 % shown as the ratio).\n\n"
+                  + to_markdown(table, formats={"Wilcoxon p": "{:.2g}"}))
+    eff = result.effects
+    if eff is not None and len(eff):
+        ci = f"median ratio [{100 * st.confidence:g} % CI]"
+        table = eff.assign(
+            scenario=[f"`{s}`" for s in eff["scenario"]], controller=[f"`{s}`" for s in eff["controller"]],
+            finite=[f"{format_value(100 * a, 3)} / {format_value(100 * b, 3)} %"
+                    for a, b in zip(eff["finite_controller"], eff["finite_baseline"])],
+            **{ci: [f"{format_value(r)} [{format_value(lo)}, {format_value(hi)}]" for r, lo, hi in
+                    zip(eff["median_ratio"], eff["median_ratio_low"], eff["median_ratio_high"])]},
+        )[["scenario", "metric", "controller", "n_pairs", "finite", ci, "ratio_of_means", "rank_p_holm", "verdict"]]
+        md.append("\n## Effects, every pair kept\n\n"
+                  f"Median paired ratio controller / `{st.baseline}` with its interval (never-settled runs kept "
+                  f"as ∞), the ratio of means beside it; verdict with a ±{100 * getattr(st, 'margin', 0.05):g} % "
+                  f"equivalence margin. Rule: {eff['rule'].iloc[0]}.\n\n"
+                  + to_markdown(table.rename(columns={"n_pairs": "pairs", "finite": "finite (ctrl / base)",
+                                                      "ratio_of_means": "ratio of means",
+                                                      "rank_p_holm": "rank p (Holm)"}),
+                                formats={"rank p (Holm)": "{:.2g}"}))
     claims = result.claims
     if claims is not None and len(claims):
         table = claims.assign(
             scenario=[f"`{s}`" for s in claims["scenario"]],
             pair=[f"{a} vs {b}" for a, b in zip(claims["controller"], claims["baseline"])],
             claimed=[_percent(x) for x in claims["claimed_reduction"]],
-            measured=[f"{_percent(r)} [{_percent(lo, '')}, {_percent(hi, '')}]" for r, lo, hi in
+            measured=[f"{format_reduction(r)} [{format_reduction(lo)}, {format_reduction(hi)}]" for r, lo, hi in
                       zip(claims["reduction"], claims["reduction_low"], claims["reduction_high"])],
         )[["name", "scenario", "metric", "pair", "claimed", "measured", "verdict"]]
         md.append("\n## Claims\n\n" + to_markdown(table.rename(columns={

@@ -7,6 +7,7 @@ Everything that executes an experiment goes through here: :func:`studies.run.pip
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import threading
@@ -23,7 +24,7 @@ from ..result import Result
 from .simulation import closed_loop
 
 __all__ = ["PlantCache", "PLANTS", "plant_for", "RUN_ERRORS", "simulate_runs", "metric_row", "digest",
-           "structural_key"]
+           "structural_key", "mark_validity"]
 
 #: What a failing run may raise: recorded as that run's status (``throw=False``), never a crash.
 #: CasADi reports solver failures as ``RuntimeError``.
@@ -148,11 +149,23 @@ def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x
         return [simulate_runs(spec, scenario, plant, design=design, reference=reference,
                               forcing=forcing[:, i:i + 1], x0=x0, seeds=seeds[i:i + 1],
                               params=params[i:i + 1])[0] for i in range(len(seeds))]
-    return results
+    return [mark_validity(r, scenario) for r in results]
+
+
+def mark_validity(result: Result, scenario) -> Result:
+    """``result`` with :attr:`~studies.result.Result.invalid` set (and, for a run that reached
+    its end, ``status``) when it left the scenario's validity envelope
+    (:attr:`~studies.experiment.scenarios.Scenario.validity`); unchanged otherwise."""
+    why = scenario.validity.check(result, scenario)
+    if why is None:
+        return result
+    return dataclasses.replace(result, invalid=why, status=why if result.ok else result.status)
 
 
 def metric_row(result, metrics) -> dict:
-    """``{metric: value}`` of a run: its metrics if it finished, NaN for each if it failed or stopped."""
-    if isinstance(result, Result) and result.ok:
+    """``{metric: value}`` of a run: its metrics if it finished (inside or outside the validity
+    envelope: an invalid run keeps its values, the tables and statistics leave it out by its
+    status), NaN for each if it failed or stopped."""
+    if isinstance(result, Result) and (result.ok or (result.invalid is not None and result.status == result.invalid)):
         return evaluate(result, metrics)
     return {m: math.nan for m in metrics}

@@ -28,6 +28,8 @@ from ..experiment.scenarios import MAX_SEEDS, Scenario, get_scenario
 from ..experiment.specs import controller_spec
 from ..metrics import METRICS
 from ..result import Result
+from .batch import metric_row
+from .floors import attach_floors
 from .pipeline import execute_campaign
 from .store import package_versions
 
@@ -149,7 +151,7 @@ def load_study(folder):
 
 def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, throw: bool = False,
               progress: bool | None = None, controller_options: dict | None = None,
-              seed_indices: Sequence[int] | None = None) -> StudyResult:
+              seed_indices: Sequence[int] | None = None, floors: bool = False) -> StudyResult:
     """Run every controller on every scenario for ``n_seeds`` seeds.
 
     Parameters
@@ -170,6 +172,14 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     seed_indices : sequence of int, optional
         Run only these run indices (seeds ``scenario.run_seeds(indices=...)``) instead of
         ``0..n_seeds-1``: ``[i]`` simulates run ``i`` alone.
+    floors : bool
+        Also compute each run's MSE floor (:mod:`studies.run.floors`, cached on disk): fills the
+        ``mse_floor`` column and ``excess_mse``; off by default (a cold floor costs ~15-40 s
+        per scenario and seed, a cached one ~50 ms).
+
+    A run that leaves its scenario's validity envelope has ``status = "invalid: ..."`` (time
+    and state): it keeps its metrics in the table, and :func:`studies.analysis.tables.summarize`
+    and the statistics count it and leave it out.
 
     Returns
     -------
@@ -224,6 +234,10 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
                 row = {"controller": spec.label, "scenario": sc.name, "seed_index": i, "seed": r["seed"],
                        "status": r["status"], "duration": float(res.time[-1]) if res is not None else 0.0}
                 row.update({m: r[m] for m in METRICS})
+                if floors and res is not None:
+                    res = attach_floors([res], {sc.name: sc})[0]
+                    row["mse_floor"] = res.mse_floor
+                    row["excess_mse"] = metric_row(res, ["excess_mse"])["excess_mse"]
                 rows.append(row)
                 if res is not None:
                     results.append(dataclasses.replace(res, meta={**res.meta, **_scenario_meta(sc), "seed_index": i}))
