@@ -13,10 +13,16 @@ PROTOCOL_NAMES = {"add_commands"}  # every studies/cli module registers its subc
 LAYERS = ("cli", "interop", "report", "analysis", "run", "experiment", "base")
 
 
+def is_moved(path: Path) -> bool:
+    """A module kept at an old path for one release (``_MOVED_TO``): it re-exports, defines nothing."""
+    return "\n_MOVED_TO = " in path.read_text(encoding="utf-8")
+
+
 def _modules():
     for pkg in PACKAGES:
         for path in sorted((ROOT / pkg).rglob("*.py")):
-            yield path
+            if not is_moved(path):
+                yield path
 
 
 def _public_definitions(path: Path):
@@ -82,7 +88,8 @@ def _imports(path: Path, module: str):
                 yield alias.name
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "studies").rglob("*.py")), ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("path", [p for p in sorted((ROOT / "studies").rglob("*.py")) if not is_moved(p)],
+                         ids=lambda p: str(p.relative_to(ROOT)))
 def test_studies_imports_flow_one_way(path):
     rel = path.relative_to(ROOT).with_suffix("")
     module = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
@@ -95,3 +102,19 @@ def test_studies_imports_flow_one_way(path):
         layer = _layer(target)
         if layer in LAYERS and layer != "base":
             assert LAYERS.index(layer) >= own, f"{module} imports {target}: a higher layer ({layer})"
+
+
+def test_old_module_paths_still_import_and_warn():
+    import importlib
+    import warnings
+
+    moved = [p for p in sorted((ROOT / "studies").glob("*.py")) if is_moved(p)]
+    assert len(moved) >= 15
+    for path in moved:
+        name = f"studies.{path.stem}"
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            module = importlib.reload(importlib.import_module(name))
+        assert any(issubclass(w.category, DeprecationWarning) and module._MOVED_TO in str(w.message) for w in caught)
+        new = importlib.import_module(module._MOVED_TO)
+        assert all(getattr(module, n) is getattr(new, n) for n in getattr(new, "__all__", ()))
