@@ -16,7 +16,7 @@ from ocp_crane import _checks
 from ._common import finite_tuple, steady_state_kalman
 from .base import Controller, ControllerError
 
-__all__ = ["NmpcOptions", "NmpcController", "FALLBACK_CODES"]
+__all__ = ["NmpcOptions", "NmpcController", "FALLBACK_CODES", "default_solver"]
 
 #: Values of the ``fallback`` signal.
 FALLBACK_CODES = {0: "nmpc plan", 1: "shifted previous plan", 2: "lqr"}
@@ -27,6 +27,15 @@ def _ocp():
     from ocp_crane import ocp  # deferred with the rest of the CasADi set-up
 
     return ocp
+
+
+def default_solver():
+    """The default NMPC solver: the split real-time iteration on a condensed DAQP QP, JIT-compiled.
+
+    ``SolverOptions(tol_du=1e-2, jit=True, rti=True, qpsol="daqp", condensing="full")``; see
+    :class:`NmpcOptions` ``solver`` for why.
+    """
+    return _ocp().SolverOptions(tol_du=1e-2, jit=True, rti=True, qpsol="daqp", condensing="full")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -42,15 +51,17 @@ class NmpcOptions:
         input rate). Default ``OcpWeights()``; a dict gives its fields (a study file's table).
     solver : ocp_crane.ocp.SolverOptions or dict
         NLP solver, QP solver, Hessian, real-time iteration, tolerance, JIT. Default
-        ``SolverOptions(tol_du=1e-2, jit=True)``: Gauss-Newton SQP with HPIPM, converged to a
-        primal tolerance of 1e-8 and a dual one of 1e-2 (``|grad L|`` is ~1e2 at a sample's
-        first iterate; the cost is then optimal to ~1e-7 relative, in ~4 instead of ~15
-        iterations), just-in-time compiled to C: the first build of a configuration compiles
-        (about 40 s for the default horizon on a busy 2-core machine, minutes for long
-        horizons or ``"rk4"``) and says so on stderr; later builds load the code from the
-        on-disk cache (about 2 s). Pass a ``SolverOptions`` with ``jit=False`` to skip the
-        compiler (slower steps). A dict replaces fields of the default, e.g.
-        ``{"rti": True}`` (the split real-time iteration).
+        :func:`default_solver`, the real-time setting: the split real-time iteration (one
+        Gauss-Newton QP per sample, prepared between samples from the predicted state, the
+        feedback embedding the new measurement), fully condensed to a dense QP in the inputs and
+        solved by DAQP, just-in-time compiled to C. Measured on the paper conditions it misses no
+        deadline (max ~20 ms against dt = 0.1 s on a loaded 2-core machine) and tracks to four
+        digits of the converged solve's MSE; the converged SQP (``{"rti": False, "condensing":
+        "none", "qpsol": "hpipm"}``) missed 0.3-0.7 % of the deadlines at the target switches.
+        The first build of a configuration compiles (about 40 s for the default horizon on a
+        busy 2-core machine, minutes for long horizons or ``"rk4"``) and says so on stderr;
+        later builds load the code from the on-disk cache (about 2 s). A ``SolverOptions``
+        replaces it; a dict replaces fields of the default, e.g. ``{"jit": False}``.
     integrator : {"exp-rk4", "rk4"}
         Integrator of the multiple-shooting intervals (:class:`ocp_crane.ocp.MultipleShooting`).
         ``"exp-rk4"`` (default) is exact on the linear dynamics and about six times cheaper to
@@ -93,10 +104,10 @@ class NmpcOptions:
         if self.weights is None:
             object.__setattr__(self, "weights", ocp.OcpWeights())
         if self.solver is None:
-            object.__setattr__(self, "solver", ocp.SolverOptions(tol_du=1e-2, jit=True))
+            object.__setattr__(self, "solver", default_solver())
         # from a study file: plain tables of the fields (the solver's on top of the default's)
         for name, cls, base in (("weights", ocp.OcpWeights, ocp.OcpWeights()),
-                                ("solver", ocp.SolverOptions, ocp.SolverOptions(tol_du=1e-2, jit=True))):
+                                ("solver", ocp.SolverOptions, default_solver())):
             table = getattr(self, name)
             if isinstance(table, dict):
                 allowed = [f.name for f in dataclasses.fields(cls)]

@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from controllers.nmpc import FALLBACK_CODES, NmpcController, NmpcOptions
+from controllers.nmpc import FALLBACK_CODES, NmpcController, NmpcOptions, default_solver
 from ocp_crane import CraneParams
 from ocp_crane.ocp import SolverOptions
 from studies.run.simulation import closed_loop
@@ -177,7 +177,7 @@ def test_split_rti_controller_stays_close_to_the_undivided_one(plant):
 
 def test_options_from_plain_tables_as_a_study_file_gives_them():
     o = NmpcOptions(solver={"rti": True, "jit": False}, weights={"tip": 10.0})
-    assert o.solver == SolverOptions(tol_du=1e-2, rti=True) and o.weights.tip == 10.0
+    assert o.solver == dataclasses.replace(default_solver(), jit=False) and o.weights.tip == 10.0  # on the default
     assert o.weights.position == NmpcOptions().weights.position
     with pytest.raises(ValueError, match="NmpcOptions.solver has no field 'rtii'"):
         NmpcOptions(solver={"rtii": True})
