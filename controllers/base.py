@@ -76,6 +76,9 @@ class Controller(abc.ABC):
     #: The frozen gains class; ``gains=None`` builds its defaults. ``None``: gains are
     #: stored unchecked.
     gains_type: ClassVar[type | None] = None
+    #: The tunable parameters of the gains (:class:`controllers.search.SearchSpace`), with
+    #: the defaults as one point; ``None``: not tunable.
+    search_space: ClassVar[object | None] = None
     #: Whether the controller uses a design model (``design_params`` then defaults to
     #: :class:`~ocp_crane.CraneParams`).
     model_based: ClassVar[bool] = False

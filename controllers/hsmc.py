@@ -8,6 +8,7 @@ import numpy as np
 
 from ._common import check_gains, hard_sat
 from .base import Controller
+from .search import SearchSpace, Tunable
 
 __all__ = ["HsmcGains", "HsmcController"]
 
@@ -78,6 +79,13 @@ class HsmcController(Controller):
     name = "hsmc"
     signal_names = ("s1", "s2", "S", "u_eq", "u_sw")
     gains_type = HsmcGains
+    search_space = SearchSpace(HsmcGains, (
+        Tunable("c1", 0.2, 10.0, log=True, unit="1/s"),
+        Tunable("c2", -2.0, 5.0, unit="1/s"),
+        Tunable("alpha", 0.5, 50.0, log=True),
+        Tunable("kappa", 0.1, 10.0, log=True, unit="1/s"),
+        Tunable("eta", 0.05, 20.0, log=True, unit="m/s^2"),
+        Tunable("Phi", 0.05, 10.0, log=True, unit="m/s")))
     model_based = True
 
     def __init__(self, *, gains: HsmcGains | None = None, design_params=None, dt: float = 0.1,

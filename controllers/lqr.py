@@ -14,6 +14,7 @@ from ._common import (  # discretize: re-exported from its old home
     steady_state_kalman,
 )
 from .base import Controller
+from .search import SearchSpace, Tunable
 
 __all__ = ["LqrWeights", "LqrDesign", "design_lqr", "LqrController"]
 
@@ -195,6 +196,13 @@ class LqrController(Controller):
     name = "lqr"
     signal_names = ("u_fb", "u_ff", "x_hat", "w_tip_hat", "int_e1")
     gains_type = LqrWeights
+    #: Bryson excursions, a decade either side of the defaults; the input excursion stays
+    #: the actuator limit (only the ratios of Q to R matter).
+    search_space = SearchSpace(LqrWeights, (
+        Tunable("position", 0.05, 5.0, log=True, unit="m"),
+        Tunable("velocity", 0.1, 10.0, log=True, unit="m/s"),
+        Tunable("modal", 0.05, 5.0, log=True, unit="m"),
+        Tunable("modal_rate", 0.1, 10.0, log=True, unit="m/s")))
     model_based = True
 
     def __init__(self, *, gains: LqrWeights | None = None, design_params=None, dt: float = 0.1,

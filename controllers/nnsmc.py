@@ -8,6 +8,7 @@ import numpy as np
 
 from ._common import check_gains, hard_sat
 from .base import Controller
+from .search import SearchSpace, Tunable
 
 __all__ = ["NnSmcGains", "NnSmcController"]
 
@@ -68,6 +69,13 @@ class NnSmcController(Controller):
     name = "nnsmc"
     signal_names = ("s", "u_nn", "w_norm")
     gains_type = NnSmcGains
+    search_space = SearchSpace(NnSmcGains, (
+        Tunable("c", 0.2, 10.0, log=True, unit="1/s"),
+        Tunable("k", 0.2, 20.0, log=True, unit="1/s"),
+        Tunable("eta", 0.01, 5.0, log=True, unit="m/s^2"),
+        Tunable("Phi", 0.005, 2.0, log=True, unit="m/s"),
+        Tunable("gamma", 0.01, 100.0, log=True, unit="1/m"),
+        Tunable("width", 0.05, 5.0, log=True)))
     model_based = True
 
     def __init__(self, *, gains: NnSmcGains | None = None, design_params=None, dt: float = 0.1,

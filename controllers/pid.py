@@ -8,6 +8,7 @@ import numpy as np
 
 from ._common import ClampedIntegrator, check_gains
 from .base import Controller
+from .search import SearchSpace, Tunable
 
 __all__ = ["PidGains", "PidController"]
 
@@ -81,6 +82,9 @@ class PidController(Controller):
     name = "pid"
     signal_names = ("p", "i", "d", "int_e1")
     gains_type = PidGains
+    #: Tuned through the pole-placement rule: one bandwidth, the three gains on its line.
+    search_space = SearchSpace(PidGains, (Tunable("omega", 0.25, 4.0, log=True, unit="rad/s"),),
+                               builder="from_bandwidth", default={"omega": _TUNING_OMEGA})
 
     def __init__(self, *, gains: PidGains | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0):

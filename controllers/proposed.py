@@ -24,6 +24,7 @@ import numpy as np
 
 from ._common import check_gains
 from .base import Controller
+from .search import Constraint, SearchSpace, Tunable
 
 __all__ = ["ProposedGains", "ProposedController", "SIGN_CONVENTIONS"]
 
@@ -262,6 +263,15 @@ class ProposedController(Controller):
     name = "proposed"
     signal_names = ("s0", "s1", "s2", "theta", "sigma", "u_psi", "eta", "a_hat", "u_sm", "u_ad")
     gains_type = ProposedGains
+    #: The surface, switching, adaptation and learning-rate gains, a decade either side of
+    #: the paper's values; the NN learning rate near the surface stays below the one away from it.
+    search_space = SearchSpace(ProposedGains, (
+        Tunable("Kp1", 40.0, 4000.0, log=True), Tunable("Kd1", 15.0, 1500.0, log=True),
+        Tunable("Kp2", 10.0, 1000.0, log=True), Tunable("Kd2", 5.0, 500.0, log=True),
+        Tunable("K0", 1e-3, 0.1, log=True), Tunable("Ks0", 1.0, 100.0, log=True, unit="N"),
+        Tunable("gamma", 0.25, 25.0, log=True),
+        Tunable("eta_min", 3e-5, 3e-3, log=True), Tunable("eta_max", 1.2e-4, 1.2e-2, log=True)),
+        constraints=(Constraint("eta_min", "eta_max"),))
 
     def __init__(self, *, gains: ProposedGains | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0, torch_threads: int | None = 1):

@@ -1,0 +1,74 @@
+"""Search spaces declared next to the gains: checked data, defaults as one point."""
+
+import math
+
+import pytest
+
+from controllers import CONTROLLER_NAMES, controller_class
+from controllers.hsmc import HsmcGains
+from controllers.pid import PidGains
+from controllers.search import Constraint, SearchSpace, SearchSpaceError, Tunable
+
+TUNABLE = [n for n in CONTROLLER_NAMES if controller_class(n).search_space is not None]
+
+
+def test_every_cheap_controller_declares_a_space():
+    assert set(TUNABLE) >= {"pid", "lqr", "hsmc", "nnsmc", "proposed"}
+
+
+@pytest.mark.parametrize("name", TUNABLE)
+def test_defaults_are_a_point_of_the_space(name):
+    cls = controller_class(name)
+    space = cls.search_space
+    assert space.gains_type is cls.gains_type
+    point = space.default_point()
+    for t in space.tunables:
+        assert t.low <= point[t.name] <= t.high, t.name
+    assert space.check(point) is point
+    assert space.gains(point) == cls.gains_type()
+    assert space.gains_dict(point) == {}
+
+
+def test_pid_space_follows_the_bandwidth_rule():
+    space = controller_class("pid").search_space
+    assert space.gains({"omega": 2.0}) == PidGains.from_bandwidth(2.0)
+    assert space.gains_dict({"omega": 2.0}) == {"Kp": 1800.0, "Ki": 1200.0, "Kd": 900.0}
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(name="a", low=2.0, high=1.0), r"high = 1.0 is not allowed: must be > low = 2.0"),
+    (dict(name="a", low=0.0, high=1.0, log=True), r"low = 0.0 is not allowed with log = True"),
+    (dict(name="a", low=0.5, high=3.0, integer=True), r"integer parameter"),
+    (dict(name="a", low=math.nan, high=1.0), r"low = nan is not allowed"),
+    (dict(name="1a", low=0.0, high=1.0), r"name = '1a'"),
+])
+def test_bad_tunable_names_the_field(kwargs, match):
+    with pytest.raises(SearchSpaceError, match=match):
+        Tunable(**kwargs)
+
+
+def test_bad_spaces_are_refused():
+    with pytest.raises(SearchSpaceError, match="'c3' is not a gain"):
+        SearchSpace(HsmcGains, (Tunable("c3", 0.1, 1.0),))
+    with pytest.raises(SearchSpaceError, match="not a point of the space"):  # default c1 = 2 outside
+        SearchSpace(HsmcGains, (Tunable("c1", 3.0, 4.0),))
+    with pytest.raises(SearchSpaceError, match="must be unique"):
+        SearchSpace(HsmcGains, (Tunable("c1", 1.0, 4.0), Tunable("c1", 1.0, 4.0)))
+    with pytest.raises(SearchSpaceError, match="not a point of the space"):  # defaults: c2 = 0.5 < c1 = 2
+        SearchSpace(HsmcGains, (Tunable("c1", 1.0, 4.0), Tunable("c2", 0.0, 1.0)),
+                    constraints=(Constraint("c1", "c2"),))
+    with pytest.raises(SearchSpaceError, match="must give the default point"):
+        SearchSpace(PidGains, (Tunable("omega", 0.5, 2.0),), builder="from_bandwidth")
+    with pytest.raises(SearchSpaceError, match="does not give PidGains"):
+        SearchSpace(PidGains, (Tunable("omega", 0.5, 2.0),), builder="from_bandwidth", default={"omega": 1.5})
+
+
+def test_check_names_the_parameter_out_of_place():
+    space = controller_class("proposed").search_space
+    point = space.default_point()
+    with pytest.raises(SearchSpaceError, match=r"eta_min = .* must be <= eta_max"):
+        space.check({**point, "eta_min": 2e-3, "eta_max": 1e-3})
+    with pytest.raises(SearchSpaceError, match=r"Kp1 = 1.0 is not allowed: must be in \[40, 4000\]"):
+        space.check({**point, "Kp1": 1.0})
+    with pytest.raises(SearchSpaceError, match="'Kq' is not a tunable"):
+        space.check({**point, "Kq": 1.0})
