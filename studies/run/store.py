@@ -79,15 +79,23 @@ def code_version() -> str:
     return _CODE_VERSION
 
 
+_PACKAGE_VERSIONS = None
+
+
 def package_versions() -> dict:
-    """Versions of :data:`PROVENANCE_PACKAGES` and of Python, without importing them."""
-    out = {"python": platform.python_version()}
-    for name in PROVENANCE_PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            pass
-    return out
+    """Versions of :data:`PROVENANCE_PACKAGES` and of Python, without importing them.
+
+    Read once per process (a metadata scan costs ~50 ms: a tuning builds a campaign per trial)."""
+    global _PACKAGE_VERSIONS
+    if _PACKAGE_VERSIONS is None:
+        out = {"python": platform.python_version()}
+        for name in PROVENANCE_PACKAGES:
+            try:
+                out[name] = metadata.version(name)
+            except metadata.PackageNotFoundError:
+                pass
+        _PACKAGE_VERSIONS = out
+    return dict(_PACKAGE_VERSIONS)
 
 
 def provenance(config: dict, *, seeds: dict | None = None) -> dict:
