@@ -7,7 +7,8 @@ import pytest
 from studies.cli import main
 from studies.experiment.studyfile import StudyFileError, load_study_file
 
-EXAMPLES = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
+EXAMPLES = sorted(p for p in (Path(__file__).parent.parent / "examples").glob("*.toml")
+                  if not p.name.startswith("tune_"))  # tuning files: tests/test_tune_cli.py
 
 GOOD = """
 [study]

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..experiment.config import canonical_json
-from .tuning import (TUNED_SUFFIX, Tuning, best_trials, front_dominance, hypervolume_2d, kendall_tau,
+from .tuning import (TUNED_SUFFIX, Tuning, best_trials, create_studies, front_dominance, hypervolume_2d, kendall_tau,
                      pareto_front, run_trials, trials_table)
 
 __all__ = ["TuningResult", "run_tuning", "tune_job", "sqlite_url", "tuned_label"]
@@ -143,6 +143,7 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     start = time.perf_counter()
     cj = canonical_json(tuning.to_config())
     jobs = [(cj, url, c, s, m, tuning.trials) for c, s, m in tuning.jobs()]
+    create_studies(tuning, url)
     if executor.kind == "serial" or len(jobs) == 1:
         results = [tune_job(j) for j in jobs]
     else:
@@ -167,10 +168,9 @@ def _fronts(result: TuningResult) -> None:
 
     t = result.trials
     mo = t[(t["mode"] == "pareto") & (t["state"] == "COMPLETE")]
-    worst = result.tuning.objective.worst
+    mo = mo[mo["failed"] == 0]  # a trial with a failed run (or a broken constraint) has no point
     for (c, s), sub in mo.groupby(["controller", "seed"], sort=False):
         P = sub[["value", "value2"]].to_numpy(dtype=float)
-        P = P[np.all(P < worst, axis=1)]
         result.fronts[(c, int(s))] = P[pareto_front(P)] if len(P) else P.reshape(0, 2)
     allp = [f for f in result.fronts.values() if len(f)]
     if result.tuning.reference is not None:

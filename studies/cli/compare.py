@@ -39,6 +39,9 @@ def add_commands(sub) -> None:
     p.add_argument("--scenarios", nargs="+", type=scenario_name, metavar="NAME",
                    help=f"scenarios, with or without version (default: {', '.join(PAPER_CONDITIONS)}). "
                         "Known: " + scenarios_help())
+    p.add_argument("--gains", nargs="+", type=Path, default=(), metavar="FILE",
+                   help="tuned-gains files (written by `crane tune`): each adds its controller with those "
+                        "gains, labelled <controller>-tuned, next to the defaults")
     add_common(p)
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     p.add_argument("--no-timeseries", action="store_true", help="do not write each run's time series")
@@ -59,6 +62,11 @@ def _cmd_compare(args) -> int:
         print("crane compare: error: no controller is available (controllers/ has none registered)",
               file=sys.stderr)
         return 2
+    try:
+        controllers = list(controllers) + _tuned_specs(args.gains)
+    except ValueError as exc:
+        print(f"crane compare: error: {exc}", file=sys.stderr)
+        return 2
     names = args.scenarios or (QUICK_SCENARIOS if args.quick else PAPER_CONDITIONS)
     scs = resolve_scenarios(names, args.entry, args.model)
     study = run_study(controllers, scs, n_seeds=args.seeds, progress=False if args.no_progress else None)
@@ -67,7 +75,7 @@ def _cmd_compare(args) -> int:
     paths = write_tables(study.runs, out)
     figs = [] if args.no_figures else plot_study(study, out / "figures",
                                                  descriptions={s.name: s.description for s in scs})
-    print(f"Comparison: {', '.join(controllers)} on {', '.join(s.name for s in scs)}, "
+    print(f"Comparison: {', '.join(c if isinstance(c, str) else c.label for c in controllers)} on {', '.join(s.name for s in scs)}, "
           f"{args.seeds} seed(s) each; means over seeds; ∞ = never settled, — = undefined; settling, "
           "rise and overshoot measure the reference's last move (target switching: 2 → 3 m at 20 s)")
     for s in scs:
@@ -83,3 +91,20 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+
+
+def _tuned_specs(paths) -> list:
+    """One ControllerSpec per tuned-gains file, labelled ``<controller>-tuned`` (``-tuned-2``, ...)."""
+    from ..experiment.gainsfile import load_gains_file
+    from ..experiment.specs import ControllerSpec
+
+    specs, labels = [], set()
+    for path in paths:
+        controller, gains, _ = load_gains_file(path)
+        label, k = f"{controller}-tuned", 1
+        while label in labels:
+            k += 1
+            label = f"{controller}-tuned-{k}"
+        labels.add(label)
+        specs.append(ControllerSpec(controller, label=label, gains=gains))
+    return specs

@@ -32,6 +32,7 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     name = "pid"                     # controllers.make_controller name
     label = "pid"                    # table name (optional, default: name)
     gains = { Kp = 450.0 }           # overrides of the controller's gains (optional)
+    # gains_file = "tuned/pid-3f2a....toml"   # or: tuned gains from `crane tune` (relative to this file)
     options = {}                     # keyword options of the controller (optional)
 
     [executor]
@@ -130,7 +131,7 @@ _STUDY = {"name": ("str", True), "seed": ("int", True), "draws": ("int", True),
           "chunk_size": ("int", False), "duration": ("float", False), "design": ("str", False),
           "integrator": ("str", False)}
 _CONTROLLER = {"name": ("str", True), "label": ("str", False), "gains": ("table", False),
-               "options": ("table", False)}
+               "gains_file": ("str", False), "options": ("table", False)}
 _RANGE = {"low": ("float", True), "high": ("float", True), "scale": ("str", False)}
 _EXECUTOR = {"kind": ("str", False), "workers": ("int", False), "address": ("str", False)}
 _STATISTICS = {"baseline": ("str", False), "confidence": ("float", False), "resamples": ("int", False),
@@ -343,6 +344,19 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
         where = f"[[controllers]] {label!r}"
         if any(s.label == label for s in specs):
             ck.value(where, "label", label, "must be unique: give each controller entry its own label")
+        if "gains_file" in c:  # tuned gains (crane tune), relative to this file
+            if "gains" in c:
+                ck.fail(where, "gains and gains_file are not allowed together: give one")
+            from .gainsfile import load_gains_file
+
+            gpath = Path(c["gains_file"])
+            try:
+                tuned_name, tuned_gains, _ = load_gains_file(gpath if gpath.is_absolute() else Path(base) / gpath)
+            except ValueError as exc:
+                ck.fail(where + " gains_file:", _strip(exc))
+            if tuned_name != c["name"]:
+                ck.value(where, "gains_file", c["gains_file"], f"holds gains of {tuned_name!r}, not {c['name']!r}")
+            c = {**c, "gains": tuned_gains}
         try:
             gains = build_gains(c["name"], c.get("gains", {}))
         except (ValueError, TypeError) as exc:

@@ -1,0 +1,104 @@
+"""``crane tune CONFIG.toml``: tune every controller by one rule, judge it on held-out draws.
+
+The file is validated whole first (:func:`studies.experiment.tunefile.load_tuning_file`): a bad
+file is one line on stderr, exit status 2, and no output folder. Then every (controller,
+sampler seed, mode) Optuna study runs to its planned trials (studies in parallel on the
+executor), resuming whatever the storage holds (``tuning.db`` in the output folder, or the
+file's ``storage`` URL), and the tuned gains are judged on the held-out draws. The folder
+gets the files of :mod:`studies.report.tuning_report`.
+
+Several machines can share one tuning: give every machine the same file with
+``storage = "postgresql://user@host/db"`` (or ``--storage``) and run ``crane tune`` on each;
+Optuna hands each trial to one worker (the trial count is then reached, not exceeded by
+more than one trial per worker; the exact trials depend on timing: a fixed seed reproduces
+a tuning exactly only with one worker).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+__all__ = ["add_commands"]
+
+
+def add_commands(subparsers) -> None:
+    """Add ``tune`` to the ``crane`` subcommands."""
+    from ..experiment.studyfile import EXECUTOR_KINDS
+    from .common import int_at_least
+
+    p = subparsers.add_parser(
+        "tune", help="tune every controller with the same optimizer and budget; judge on held-out draws",
+        description="Tune every listed controller over its declared search space with Optuna (same sampler, "
+                    "trials, training draws and objective), then compare tuned and default gains on held-out "
+                    "draws. See studies/experiment/tunefile.py or examples/tune_paper.toml.")
+    p.add_argument("config", metavar="CONFIG.toml", help="the tuning file")
+    p.add_argument("--executor", choices=EXECUTOR_KINDS, default=None, help="override [executor] kind")
+    p.add_argument("--workers", type=int_at_least(1), default=None, help="processes (default: the cores)")
+    p.add_argument("--trials", type=int_at_least(1), default=None, metavar="N",
+                   help="override [tuning] trials (more trials resume the same studies)")
+    p.add_argument("--output", default=None, metavar="DIR", help="override [tuning] output folder")
+    p.add_argument("--storage", default=None, metavar="URL",
+                   help="Optuna storage URL shared by several machines (e.g. postgresql://user@host/db)")
+    p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_cmd_tune)
+
+
+def _err(msg: str) -> int:
+    print(f"crane tune: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _cmd_tune(args) -> int:
+    from ..experiment.tunefile import TuningFileError, load_tuning_file
+
+    try:
+        tf = load_tuning_file(args.config)
+    except TuningFileError as exc:
+        return _err(str(exc))
+    tuning = tf.tuning if args.trials is None else replace(tf.tuning, trials=args.trials)
+    output = Path(args.output) if args.output else tf.output
+    ex = tf.executor
+    if args.executor or args.workers:
+        ex = replace(ex, kind=args.executor or ex.kind, workers=args.workers or ex.workers)
+    n_jobs = len(tuning.jobs())
+    per = tuning.trials * tuning.training.n_runs
+    print(f"tuning {tuning.name!r}: {len(tuning.controllers)} controller(s) x {len(tuning.seeds)} seed(s)"
+          f"{' x 2 modes' if tuning.multi_objective else ''} = {n_jobs} studies of {tuning.trials} trials x "
+          f"{tuning.training.n_runs} training draws ({per} closed loops each); held-out "
+          f"{tuning.heldout.n_runs} draws; config {tuning.config_hash[:12]}; output {output}")
+    if args.check:
+        return 0
+    from ..analysis.tuning_results import run_tuning
+    from ..report.tuning_report import heldout_summary, write_tuning
+    from ..run.executors import make_executor
+
+    def progress(msg):
+        if not args.quiet:
+            print(f"  {msg}", file=sys.stderr, flush=True)
+
+    try:
+        with make_executor(ex.kind, workers=ex.workers, address=ex.address) as executor:
+            result = run_tuning(tuning, output, storage=args.storage or tf.storage, executor=executor,
+                                progress=progress, statistics=tf.statistics)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: the completed trials are stored in {args.storage or tf.storage or output}; "
+              "run the same command again to resume", file=sys.stderr)
+        return 130
+    paths = write_tuning(result, output, figures=not args.no_figures)
+    s = result.summary
+    n = int(result.evaluations().sum())
+    print(f"tuned in {s['tune_time']:.1f} s ({n} closed loops, {n / max(s['tune_time'], 1e-9):.0f} per s); "
+          f"total {s['wall_time']:.1f} s")
+    table = heldout_summary(result, metrics=("mse",))
+    if table is not None:
+        for r in table.itertuples():
+            print(f"  held-out {r.scenario:<10} {r.controller:<16} mse {r.default:.4g} -> {r.tuned:.4g} "
+                  f"(ratio {r.ratio:.3f} [{r.ratio_low:.3f}, {r.ratio_high:.3f}])")
+    for (a, b), tau in result.tau.items():
+        print(f"  Kendall's tau of the held-out ranking, seeds {a} vs {b}: {tau:.2f}")
+    print(f"wrote {len(paths)} files in {output} (tuned gains in {output / 'tuned'})")
+    return 0

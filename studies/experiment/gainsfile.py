@@ -1,0 +1,122 @@
+"""Tuned-gains files: one controller's gains from a tuning, as a small versioned TOML.
+
+``crane tune`` writes one per controller (``tuned/<controller>-<config hash>.toml``);
+``crane compare --gains FILE`` and a study file's ``gains_file`` read them back::
+
+    format = "ocp-crane-tuned-gains-v1"
+    controller = "pid"
+    tuning = "paper-tuning"
+    config_hash = "3f2a..."          # of the tuning configuration that produced it
+    sampler = "tpe"
+    seed = 0
+    trial = 41
+    objective = 0.0532
+    evaluations = 1200               # closed loops the tuner spent on this controller
+
+    [point]                          # the point of the search space
+    omega = 1.93
+
+    [gains]                          # overrides of the controller's gains class
+    Kp = 1676.4
+    Ki = 1066.9
+    Kd = 868.5
+
+A file is untrusted input: its format, controller and every gain are checked
+(:func:`load_gains_file`), and a bad one is one line naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+__all__ = ["GAINS_FORMAT", "GainsFileError", "load_gains_file", "write_gains_file", "to_toml"]
+
+#: The ``format`` line of a tuned-gains file.
+GAINS_FORMAT = "ocp-crane-tuned-gains-v1"
+
+
+class GainsFileError(ValueError):
+    """A tuned-gains file is invalid (one line naming the file and the key)."""
+
+
+def _value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def to_toml(top: dict, tables: dict) -> str:
+    """TOML text of scalar keys ``top`` and one level of ``tables`` (what these files need)."""
+    lines = [f"{k} = {_value(v)}" for k, v in top.items() if v is not None]
+    for name, table in tables.items():
+        lines += ["", f"[{name}]"] + [f"{k} = {_value(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_gains_file(path, *, controller: str, gains: dict, point: dict, meta: dict) -> Path:
+    """Write a tuned-gains file; returns its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = "# Tuned gains written by `crane tune`; read by `crane compare --gains` and study files.\n"
+    text += to_toml({"format": GAINS_FORMAT, "controller": controller, **meta},
+                    {"point": dict(point), "gains": dict(gains)})
+    path.write_text(text)
+    return path
+
+
+def load_gains_file(path) -> tuple[str, dict, dict]:
+    """Read and check a tuned-gains file.
+
+    Returns
+    -------
+    controller : str
+    gains : dict
+        Gain overrides (valid for the controller's gains class).
+    meta : dict
+        The other top-level keys (tuning, config_hash, seed, trial, objective, ...).
+
+    Raises
+    ------
+    GainsFileError
+        Unreadable file, bad TOML, another format, an unknown controller, an unknown or bad gain.
+    """
+    from .specs import build_gains
+
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise GainsFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise GainsFileError(f"{path.name}: not valid TOML: {str(exc).splitlines()[0]}") from None
+    if doc.get("format") != GAINS_FORMAT:
+        raise GainsFileError(f"{path.name}: format = {doc.get('format')!r} is not allowed: must be {GAINS_FORMAT!r}")
+    from controllers import CONTROLLER_NAMES
+
+    controller = doc.get("controller")
+    if controller not in CONTROLLER_NAMES:
+        raise GainsFileError(f"{path.name}: controller = {controller!r} is not allowed: must be one of "
+                             f"{', '.join(CONTROLLER_NAMES)}")
+    gains = doc.get("gains", {})
+    if not isinstance(gains, dict):
+        raise GainsFileError(f"{path.name}: [gains] must be a table")
+    try:
+        build_gains(controller, gains)
+    except (TypeError, ValueError) as exc:
+        raise GainsFileError(f"{path.name}: [gains] {str(exc).splitlines()[0]}") from None
+    meta = {k: v for k, v in doc.items() if k not in ("format", "controller", "gains", "point")}
+    return controller, dict(gains), meta

@@ -1,0 +1,276 @@
+"""Tuning files: a fair-comparison tuning described in TOML, validated whole before anything runs.
+
+``crane tune CONFIG.toml`` reads one of these (:func:`load_tuning_file`); the first problem is
+one line naming the file, the table, the key and what is allowed (:class:`TuningFileError`)::
+
+    bad.toml: [tuning] trials = 0 is not allowed: must be an integer >= 1
+
+A complete file (see ``examples/tune_paper.toml``)::
+
+    [tuning]
+    name = "paper-tuning"
+    controllers = ["pid", "lqr", "hsmc", "nnsmc", "proposed"]   # each with a search space
+    sampler = "tpe"                  # tpe | cmaes
+    trials = 60                      # per controller and seed; each trial = every training draw
+    seeds = [0, 1, 2]                # sampler seeds (rank stability)
+    multi_objective = true           # also NSGA-II on [objective] pareto, same budget
+    population = 10                  # NSGA-II population
+    output = "out/tune-paper"        # relative to this file
+    storage = "postgresql://u@host/db"   # optional; default sqlite tuning.db in the output
+
+    [parameters]                     # uncertain parameters of both training and held-out draws
+    C_d = { low = 0.6, high = 1.0 }
+
+    [plant]                          # CraneParams overrides (optional)
+    n_modes = 4
+
+    [training]                       # the draws the tuner sees
+    scenarios = ["none", "random"]
+    draws = 10                       # per scenario
+    seed = 11
+    duration = 20.0                  # optional [s]
+
+    [heldout]                        # the draws it is judged on: other seeds, other draws,
+    scenarios = ["none", "random", "low"]   # and a scenario type the training lacks
+    draws = 20
+    seed = 12
+
+    [objective]
+    terms = { mse = 1.0, chattering_energy = 1e-8 }   # metric -> weight on its mean
+    saturation_limit = 0.1           # allowed saturation fraction; the excess is penalized
+    saturation_penalty = 1.0
+    tip_bound = 0.6                  # [m], optional; the excess of the worst run is penalized
+    tip_penalty = 1.0
+    worst = 1000.0                   # value of a trial with a failed run
+    pareto = ["mse", "chattering_energy"]
+    reference = [0.2, 5e6]           # hypervolume reference point (optional)
+
+    [space.pid]                      # bound overrides of a declared search space (optional)
+    omega = { low = 0.3, high = 3.0, log = true }
+
+    [executor]
+    kind = "local"                   # serial | local | dask
+    workers = 2
+
+    [statistics]
+    confidence = 0.95
+    resamples = 2000
+    method = "BCa"
+    seed = 0
+    claims = "paper"                 # "paper" or "none": re-judged with tuned controllers
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from .studyfile import (BOOTSTRAP_METHODS, EXECUTOR_KINDS, ExecutorSettings, StatisticsSettings, _Checker,
+                        _show, _strip)
+
+__all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "parse_tuning_file"]
+
+
+class TuningFileError(ValueError):
+    """A tuning file is invalid; one line naming file, key, value and what is allowed."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class TuningFile:
+    """A validated tuning file: the :class:`~studies.analysis.tuning.Tuning`, where it writes,
+    how it runs and how its intervals are computed."""
+
+    tuning: object
+    output: Path
+    storage: str | None
+    executor: ExecutorSettings
+    statistics: StatisticsSettings
+    source: str = ""
+
+
+_TOP = {"tuning": ("table", True), "parameters": ("table", False), "plant": ("table", False),
+        "training": ("table", True), "heldout": ("table", True), "objective": ("table", False),
+        "space": ("table", False), "executor": ("table", False), "statistics": ("table", False)}
+_TUNING = {"name": ("str", True), "controllers": ("list[str]", True), "sampler": ("str", False),
+           "trials": ("int", True), "seeds": ("any", False), "multi_objective": ("bool", False),
+           "population": ("int", False), "output": ("str", False), "storage": ("str", False)}
+_DRAWS = {"scenarios": ("list[str]", True), "draws": ("int", True), "seed": ("int", True),
+          "duration": ("float", False)}
+_OBJECTIVE = {"terms": ("table", False), "saturation_limit": ("float", False),
+              "saturation_penalty": ("float", False), "tip_bound": ("float", False),
+              "tip_penalty": ("float", False), "worst": ("float", False), "pareto": ("list[str]", False),
+              "reference": ("any", False)}
+_TUNABLE = {"low": ("float", False), "high": ("float", False), "log": ("bool", False), "integer": ("bool", False)}
+_EXECUTOR = {"kind": ("str", False), "workers": ("int", False), "address": ("str", False)}
+_STATISTICS = {"confidence": ("float", False), "resamples": ("int", False), "method": ("str", False),
+               "seed": ("int", False), "claims": ("str", False)}
+
+
+class _TuneChecker(_Checker):
+    def fail(self, where: str, message: str):
+        raise TuningFileError(f"{self.source}: {where} {message}".replace("  ", " "))
+
+
+def load_tuning_file(path) -> TuningFile:
+    """Read and validate a tuning file (see the module docstring).
+
+    Raises
+    ------
+    TuningFileError
+        One line for the first problem.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise TuningFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise TuningFileError(f"{path.name}: not valid TOML: {_strip(exc)}") from None
+    return parse_tuning_file(doc, source=path.name, base=path.parent)
+
+
+def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> TuningFile:
+    """Validate a parsed tuning document into a :class:`TuningFile` (raises :class:`TuningFileError`)."""
+    from controllers import CONTROLLER_NAMES, controller_class
+
+    from .tuningspec import SAMPLERS, DrawSpec, Objective, Tuning, tuning_space
+    from .campaign import check_metrics
+    from .claims import PAPER_CLAIMS
+    from .studyfile import parse_study_file
+
+    ck = _TuneChecker(source)
+    ck.keys("top level:", doc, _TOP)
+    tu = doc["tuning"]
+    ck.keys("[tuning]", tu, _TUNING)
+    if not tu["name"].strip():
+        ck.value("[tuning]", "name", tu["name"], "must be a non-empty string")
+    if not tu["controllers"] or len(set(tu["controllers"])) != len(tu["controllers"]):
+        ck.value("[tuning]", "controllers", tu["controllers"], "must name at least one controller, each once")
+    tunable = [n for n in CONTROLLER_NAMES if controller_class(n).search_space is not None]
+    for c in tu["controllers"]:
+        if c not in tunable:
+            why = "declares no search space" if c in CONTROLLER_NAMES else "is not known"
+            ck.fail("[tuning]", f"controllers: {c!r} {why}: allowed are {', '.join(tunable)}")
+    if tu["trials"] < 1:
+        ck.value("[tuning]", "trials", tu["trials"], "must be an integer >= 1")
+    sampler = tu.get("sampler", "tpe")
+    if sampler not in SAMPLERS:
+        ck.value("[tuning]", "sampler", sampler, f"must be one of {', '.join(SAMPLERS)}")
+    seeds = tu.get("seeds", [0])
+    if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                                                      for s in seeds) and len(set(seeds)) == len(seeds)):
+        ck.value("[tuning]", "seeds", seeds, "must be a non-empty array of distinct integers >= 0")
+    if tu.get("population", 10) < 2:
+        ck.value("[tuning]", "population", tu["population"], "must be an integer >= 2")
+
+    # [parameters], [plant], the scenarios: checked by the study-file rules on a stand-in study
+    draws = {}
+    for part in ("training", "heldout"):
+        d = doc[part]
+        ck.keys(f"[{part}]", d, _DRAWS)
+        stand_in = {"study": {"name": part, "seed": d["seed"], "draws": d["draws"], "scenarios": d["scenarios"],
+                              **({"duration": d["duration"]} if "duration" in d else {})},
+                    "controllers": [{"name": "pid"}], "statistics": {"claims": "none"}}
+        for key in ("parameters", "plant"):
+            if key in doc:
+                stand_in[key] = doc[key]
+        try:
+            study = parse_study_file(stand_in, source=source)
+        except ValueError as exc:
+            raise TuningFileError(str(exc).replace("[study]", f"[{part}]")) from None
+        c = study.campaign
+        draws[part] = DrawSpec(scenarios=c.scenarios, draws=c.draws, seed=c.seed, parameters=c.parameters,
+                               duration=c.duration, plant=c.plant)
+
+    # [objective]
+    ob = doc.get("objective", {})
+    ck.keys("[objective]", ob, _OBJECTIVE)
+    kw = {k: ob[k] for k in ("saturation_limit", "saturation_penalty", "tip_bound", "tip_penalty", "worst") if k in ob}
+    for m, w in ob.get("terms", {}).items():
+        try:
+            check_metrics([m])
+        except ValueError as exc:
+            ck.fail("[objective] terms:", _strip(exc))
+        ck.type("[objective] terms:", m, w, "float")
+    for m in ob.get("pareto", []):
+        try:
+            check_metrics([m])
+        except ValueError as exc:
+            ck.fail("[objective] pareto:", _strip(exc))
+    if "terms" in ob:
+        kw["terms"] = dict(ob["terms"])
+    if "pareto" in ob:
+        kw["pareto"] = tuple(ob["pareto"])
+    try:
+        objective = Objective(**kw)
+    except ValueError as exc:
+        ck.fail("[objective]", _strip(exc).replace("Objective.", ""))
+    reference = ob.get("reference")
+    if reference is not None and not (isinstance(reference, list) and len(reference) == 2
+                                      and all(isinstance(v, (int, float)) and v > 0 for v in reference)):
+        ck.value("[objective]", "reference", reference, "must be two numbers > 0")
+
+    # [space.<controller>]
+    spaces = {}
+    for c, over in doc.get("space", {}).items():
+        if c not in tu["controllers"]:
+            ck.fail("[space]", f"unknown controller {c!r}: must be one of [tuning] controllers "
+                               f"{', '.join(tu['controllers'])}")
+        if not isinstance(over, dict):
+            ck.fail("[space]", f"{c} = {_show(over)} has the wrong type: expected a table")
+        names = controller_class(c).search_space.names
+        for name, bounds in over.items():
+            where = f"[space.{c}]"
+            if name not in names:
+                ck.fail(where, f"unknown parameter {name!r}: allowed are {', '.join(names)}")
+            if not isinstance(bounds, dict):
+                ck.fail(where, f"{name} = {_show(bounds)} has the wrong type: expected a table {{ low = ..., high = ... }}")
+            ck.keys(f"[space.{c}.{name}]", bounds, _TUNABLE)
+        try:
+            tuning_space(c, over)
+        except ValueError as exc:
+            ck.fail(f"[space.{c}]", _strip(exc))
+        spaces[c] = {k: dict(v) for k, v in over.items()}
+
+    # [executor], [statistics]
+    ex = doc.get("executor", {})
+    ck.keys("[executor]", ex, _EXECUTOR)
+    kind = ex.get("kind", "dask" if ex.get("address") else "local")
+    if kind not in EXECUTOR_KINDS:
+        ck.value("[executor]", "kind", kind, f"must be one of {', '.join(EXECUTOR_KINDS)}")
+    if "workers" in ex and ex["workers"] < 1:
+        ck.value("[executor]", "workers", ex["workers"], "must be an integer >= 1")
+    executor = ExecutorSettings(kind=kind, workers=ex.get("workers"), address=ex.get("address") or None)
+    sd = doc.get("statistics", {})
+    ck.keys("[statistics]", sd, _STATISTICS)
+    if not 0 < sd.get("confidence", 0.95) < 1:
+        ck.value("[statistics]", "confidence", sd["confidence"], "must be in (0, 1)")
+    if sd.get("resamples", 2000) < 100:
+        ck.value("[statistics]", "resamples", sd["resamples"], "must be an integer >= 100")
+    if sd.get("method", "BCa") not in BOOTSTRAP_METHODS:
+        ck.value("[statistics]", "method", sd["method"], f"must be one of {', '.join(BOOTSTRAP_METHODS)}")
+    claims_key = sd.get("claims", "paper")
+    if claims_key not in ("paper", "none"):
+        ck.value("[statistics]", "claims", claims_key, 'must be "paper" or "none"')
+    claims = () if claims_key == "none" else tuple(
+        cl for cl in PAPER_CLAIMS if cl.controller in tu["controllers"] and cl.baseline in tu["controllers"])
+    statistics = StatisticsSettings(baseline=tu["controllers"][0], confidence=float(sd.get("confidence", 0.95)),
+                                    resamples=sd.get("resamples", 2000), method=sd.get("method", "BCa"),
+                                    seed=sd.get("seed", 0), claims=claims)
+    try:
+        tuning = Tuning(name=tu["name"], controllers=tuple(tu["controllers"]), training=draws["training"],
+                        heldout=draws["heldout"], objective=objective, sampler=sampler, trials=tu["trials"],
+                        seeds=tuple(seeds), multi_objective=tu.get("multi_objective", False),
+                        population=tu.get("population", 10), spaces=spaces,
+                        reference=None if reference is None else tuple(float(v) for v in reference), claims=claims)
+    except ValueError as exc:  # the held-out draws overlap the training ones
+        ck.fail("[heldout]", _strip(exc))
+    output = Path(tu.get("output", f"out/{tu['name']}"))
+    if not output.is_absolute():
+        output = Path(os.path.normpath(Path(base) / output))
+    return TuningFile(tuning=tuning, output=output, storage=tu.get("storage"), executor=executor,
+                      statistics=statistics, source=source)

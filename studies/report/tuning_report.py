@@ -1,0 +1,215 @@
+"""What a tuning writes: tuned-gains files, tables, the tuning curve, the Pareto fronts, a summary.
+
+:func:`write_tuning` writes a :class:`~studies.analysis.tuning_results.TuningResult` to a folder::
+
+    tuned/<controller>-<hash>.toml   tuned gains of the first sampler seed (versioned, with the
+                                     tuning's configuration hash; ``crane compare --gains``)
+    trials.csv                       every trial of every study: parameters, value(s), every metric
+    heldout.csv                      tuned vs default on the held-out draws: every metric, paired CIs
+    heldout_runs.csv                 the held-out campaign's rows
+    ranking.csv                      held-out objective and rank per seed (and the defaults')
+    claims.csv                       claims with default and with tuned controllers (held-out)
+    fronts.csv, hypervolume.csv      the multi-objective fronts and their hypervolumes
+    figures/tuning_curve.png         best objective so far against closed-loop evaluations
+    figures/pareto.png               every controller's front; the weighted-sum optimum marked
+    summary.md                       the tables above in Markdown (:func:`tuning_markdown`)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_tuning", "tuning_markdown", "plot_tuning_curves", "plot_fronts", "gains_file_name"]
+
+
+def gains_file_name(controller: str, config_hash: str) -> str:
+    """``<controller>-<first 12 hex digits of the configuration hash>.toml``."""
+    return f"{controller}-{config_hash[:12]}.toml"
+
+
+def plot_tuning_curves(result, path=None):
+    """Best objective so far against closed-loop evaluations, every controller (and seed) on one plot.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    t = result.trials
+    single = t[(t["mode"] == "single") & (t["state"] == "COMPLETE")]
+    colors = {}
+    for (c, s), sub in single.groupby(["controller", "seed"], sort=False):
+        sub = sub.sort_values("slot")
+        evals = np.cumsum(sub["evaluations"].to_numpy())
+        best = np.minimum.accumulate(sub["value"].to_numpy(dtype=float))
+        line, = ax.step(evals, best, where="post", color=colors.get(c), alpha=1.0 if s == result.tuning.seeds[0] else 0.45,
+                        label=c if c not in colors else None, gid=f"curve:{c}:s{s}")
+        colors.setdefault(c, line.get_color())
+    ax.set_yscale("log")
+    ax.set_xlabel("closed-loop evaluations")
+    ax.set_ylabel("best objective so far (training)")
+    ax.set_title(f"{result.tuning.name}: {result.tuning.sampler}, {result.tuning.trials} trials x "
+                 f"{result.tuning.training.n_runs} draws per controller and seed")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=120)
+    return fig
+
+
+def plot_fronts(result, path=None):
+    """Every controller's Pareto front (training objectives) on one plot; faint lines for the
+    other seeds; a star at each controller's weighted-sum optimum.
+
+    Each front is a line whose ``gid`` is ``front:<controller>:s<seed>`` and whose points are
+    exactly the front (:func:`studies.analysis.tuning.pareto_front`).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    tuning = result.tuning
+    fig, ax = plt.subplots(figsize=(7, 4.6))
+    colors = {}
+    for (c, s), front in result.fronts.items():
+        if not len(front):
+            continue
+        first = s == tuning.seeds[0]
+        line, = ax.plot(front[:, 0], front[:, 1], marker="o", ms=4 if first else 2, lw=1.2 if first else 0.6,
+                        alpha=1.0 if first else 0.4, color=colors.get(c), drawstyle="steps-post",
+                        label=c if c not in colors else None, gid=f"front:{c}:s{s}")
+        colors.setdefault(c, line.get_color())
+    a, b = tuning.objective.pareto
+    for (c, s), (_, _, row) in result.tuned.items():
+        if s == tuning.seeds[0] and c in colors:
+            pen = tuning.objective.penalty(row.to_dict())
+            ax.plot([row[a] + pen], [row[b]], marker="*", ms=13, color=colors[c], mec="k", ls="none",
+                    gid=f"weighted:{c}")
+    if result.reference is not None:
+        ax.plot(*result.reference, marker="x", color="k", ls="none", label="reference point")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(f"{a} (+ penalties), training mean")
+    ax.set_ylabel(f"{b}, training mean")
+    ax.set_title("Pareto fronts (NSGA-II, same budget); * = weighted-sum optimum")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=120)
+    return fig
+
+
+def _md(df, floatfmt=".4g") -> str:
+    if df is None or not len(df):
+        return "(none)\n"
+    cols = list(df.columns)
+    out = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
+    for row in df.itertuples(index=False):
+        cells = [format(v, floatfmt) if isinstance(v, float) else str(v) for v in row]
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+def heldout_summary(result, metrics=("mse", "chattering_energy", "saturation_fraction")):
+    """The held-out table reduced to a few metrics: default mean, tuned mean, ratio and its CI."""
+    h = result.heldout
+    if h is None or not len(h):
+        return None
+    h = h[h["metric"].isin(metrics)]
+    return h[["scenario", "metric", "controller", "mean_baseline", "mean_controller", "ratio", "ratio_low",
+              "ratio_high", "wilcoxon_p", "n"]].rename(columns={"mean_baseline": "default", "mean_controller": "tuned"})
+
+
+def tuning_markdown(result) -> str:
+    """The tuning's tables in Markdown: budget, held-out comparison, ranking, tau, fronts, claims."""
+    import pandas as pd
+
+    tu = result.tuning
+    lines = [f"# Tuning {tu.name!r}", "",
+             f"Sampler {tu.sampler}, {tu.trials} trials per controller and seed, seeds {list(tu.seeds)}; "
+             f"each trial = {tu.training.n_runs} closed loops (training: {', '.join(tu.training.scenarios)}, "
+             f"{tu.training.draws} draws, seed {tu.training.seed}); held-out: {', '.join(tu.heldout.scenarios)}, "
+             f"{tu.heldout.draws} draws, seed {tu.heldout.seed}. Objective: "
+             + " + ".join(f"{w:g} {m}" for m, w in tu.objective.terms.items())
+             + f" + penalties (saturation beyond {tu.objective.saturation_limit:g}"
+             + ("" if tu.objective.tip_bound is None else f", tip beyond {tu.objective.tip_bound:g} m")
+             + f"); a failed run scores {tu.objective.worst:g}.", "",
+             "## Closed-loop evaluations per controller", ""]
+    ev = result.evaluations().reset_index()
+    lines += [_md(ev, "g"), "## Held-out: tuned against the defaults (ratio = tuned / default)", "",
+              _md(heldout_summary(result)), "## Held-out objective and rank", "", _md(result.ranking)]
+    if result.tau:
+        lines += ["Kendall's tau of the held-out ranking between seeds: "
+                  + ", ".join(f"{a} vs {b}: {t:.2f}" for (a, b), t in result.tau.items()), ""]
+    if result.hypervolume is not None:
+        hv = result.hypervolume.groupby("controller")["hypervolume"].agg(["mean", "std", "min", "max"]).reset_index()
+        lines += [f"## Pareto fronts: hypervolume at the reference point {tuple(float(v) for v in result.reference)}",
+                  "", _md(hv)]
+        if result.dominance:
+            dom = pd.DataFrame([{"front": a, "over": b, "fraction dominated": f}
+                                for (a, b), f in result.dominance.items() if f > 0])
+            lines += ["Fraction of one front's points dominated by another's (first seed; 1 = dominates it):", "",
+                      _md(dom)]
+    if result.claims is not None and len(result.claims):
+        c = result.claims[["scenario", "name", "verdict", "reduction", "reduction_low", "reduction_high"]]
+        lines += ["## Claims on the held-out draws (defaults, then tuned controllers)", "", _md(c)]
+    return "\n".join(lines)
+
+
+def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
+    """Write everything listed in the module docstring; returns the paths written."""
+    from ..experiment.gainsfile import write_gains_file
+    from ..run.store import code_version
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tu = result.tuning
+    h = tu.config_hash
+    paths = []
+    for (c, s), (point, gains, row) in result.tuned.items():
+        if s != tu.seeds[0]:
+            continue
+        meta = {"tuning": tu.name, "config_hash": h, "sampler": tu.sampler, "seed": s, "trial": int(row["number"]),
+                "objective": float(row["value"]), "evaluations": int(tu.trials * tu.training.n_runs),
+                "code_version": code_version()}
+        paths.append(write_gains_file(folder / "tuned" / gains_file_name(c, h), controller=c, gains=gains,
+                                      point=point, meta=meta))
+    tables = {"trials.csv": result.trials, "heldout.csv": result.heldout, "heldout_runs.csv": result.heldout_runs,
+              "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume}
+    if result.fronts:
+        import pandas as pd
+
+        tables["fronts.csv"] = pd.DataFrame([{"controller": c, "seed": s, tu.objective.pareto[0]: p[0],
+                                              tu.objective.pareto[1]: p[1]}
+                                             for (c, s), f in result.fronts.items() for p in f])
+    for name, df in tables.items():
+        if df is not None and len(df):
+            df.to_csv(folder / name, index=False)
+            paths.append(folder / name)
+    (folder / "summary.md").write_text(tuning_markdown(result))
+    paths.append(folder / "summary.md")
+    if figures:
+        import matplotlib.pyplot as plt
+
+        for fn, name in ((plot_tuning_curves, "tuning_curve.png"), (plot_fronts, "pareto.png")):
+            if name == "pareto.png" and not result.fronts:
+                continue
+            plt.close(fn(result, folder / "figures" / name))
+            paths.append(folder / "figures" / name)
+    return paths
