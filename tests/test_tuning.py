@@ -17,7 +17,9 @@ from controllers.lqr import LqrWeights
 from studies.analysis.tuning import (DrawSpec, Objective, Tuning, check_disjoint, front_dominance,
                                      hypervolume_2d, kendall_tau, pareto_front, run_trials, study_name,
                                      trials_table)
+from studies.analysis.tuning_results import run_tuning
 from studies.experiment.specs import ParameterRange
+from studies.report.tuning_report import plot_fronts
 
 PARAMS = (ParameterRange(name="C_d", low=0.6, high=1.0), ParameterRange(name="m_r", low=40.0, high=60.0))
 ROOT = Path(__file__).resolve().parents[1]
@@ -118,12 +120,18 @@ def test_sigkill_and_restart_gives_the_planned_trials_and_the_same_trials_as_uni
 
 
 # -- equal budgets, logged metrics, fronts --------------------------------------------------------
-def test_every_controller_gets_the_same_closed_loop_evaluations_single_and_multi_objective(tmp_path):
-    tuning = small_tuning(trials=4, multi_objective=True, population=2)
-    url = f"sqlite:///{tmp_path / 'b.db'}"
-    for c, s, m in tuning.jobs():
-        run_trials(tuning, c, s, m, url)
-    table = trials_table(tuning, url)
+@pytest.fixture(scope="module")
+def mo_tuning(tmp_path_factory):
+    """PID and HSMC, single- and multi-objective, 6 trials each, stored in a SQLite file."""
+    folder = tmp_path_factory.mktemp("mo")
+    return folder, run_tuning(small_tuning(trials=6, multi_objective=True, population=3), folder, heldout=False)
+
+
+def test_every_controller_gets_the_same_closed_loop_evaluations_single_and_multi_objective(mo_tuning):
+    tmp_path, result = mo_tuning
+    tuning = result.tuning
+    table = result.trials
+    assert table.equals(trials_table(tuning, f"sqlite:///{tmp_path / 'tuning.db'}"))
     assert set(table["state"]) == {"COMPLETE"}
     evals = table.groupby(["mode", "controller"])["evaluations"].sum()
     assert set(evals) == {tuning.trials * tuning.training.n_runs}
@@ -186,3 +194,30 @@ def test_heldout_draws_share_no_seed_and_no_parameter_draw_with_training():
     with pytest.raises(ValueError, match="share 2 parameter draw"):
         check_disjoint(train, train.__class__(**{**vars(train), "scenario_seeds": True,
                                                  "scenarios": ("none", "low")}))
+
+
+def test_every_point_drawn_on_a_front_is_non_dominated_within_its_controllers_trials(mo_tuning):
+    import matplotlib.pyplot as plt
+
+    result = mo_tuning[1]
+    fig = plot_fronts(result)
+    t = result.trials
+    drawn = [ln for ln in fig.axes[0].get_lines() if str(ln.get_gid()).startswith("front:")]
+    assert len(drawn) == 2  # two controllers, one seed
+    for line in drawn:
+        _, c, s = line.get_gid().split(":")
+        mine = t[(t["controller"] == c) & (t["seed"] == int(s[1:])) & (t["mode"] == "pareto")
+                 & (t["state"] == "COMPLETE") & (t["failed"] == 0)]
+        P = mine[["value", "value2"]].to_numpy()
+        pts = line.get_xydata()
+        assert len(pts) >= 1
+        for p in pts:
+            assert any(np.allclose(p, q) for q in P)  # a trial of this controller and seed
+            assert not np.any(np.all(P <= p, axis=1) & np.any(P < p, axis=1))  # dominated by none
+        # and every non-dominated trial is drawn
+        nd = [q for q in P if not np.any(np.all(P <= q, axis=1) & np.any(P < q, axis=1))]
+        assert len({tuple(q) for q in nd}) == len(pts)
+    stars = [ln for ln in fig.axes[0].get_lines() if str(ln.get_gid()).startswith("weighted:")]
+    assert {ln.get_gid() for ln in stars} == {"weighted:pid", "weighted:hsmc"}
+    plt.close(fig)
+    assert set(result.hypervolume["controller"]) == {"pid", "hsmc"} and (result.hypervolume["hypervolume"] > 0).all()
