@@ -10,7 +10,7 @@ A :class:`Tuning` tunes each listed controller over its declared search space
   (``trials x training runs``) on the same plants and disturbances;
 - the trial's value is the :class:`Objective` (a weighted sum of metric means plus
   penalties; a failed run gives the worst value), and every metric mean is logged on the
-  trial (``user_attrs``), not only the objective;
+  trial (``user_attrs["metrics"]``), not only the objective;
 - the multi-objective mode (NSGA-II) minimizes a tracking metric and chattering with the
   same budget; :func:`pareto_front` and :func:`hypervolume_2d` read the fronts.
 
@@ -50,7 +50,11 @@ def make_sampler(kind: str, seed: int, *, population: int = 10):
     import optuna
 
     if kind == "tpe":
-        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=10)
+        import warnings
+
+        with warnings.catch_warnings():  # multivariate: all parameters in one draw (one read of the trials)
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return optuna.samplers.TPESampler(seed=seed, n_startup_trials=10, multivariate=True)
     if kind == "cmaes":
         import warnings
 
@@ -62,7 +66,7 @@ def make_sampler(kind: str, seed: int, *, population: int = 10):
     raise ValueError(f"sampler = {kind!r} is not allowed: must be one of {SAMPLERS + MO_SAMPLERS}")
 
 
-def open_storage(url: str):
+def open_storage(url: str, *, created: bool = False):
     """Optuna RDB storage at ``url``.
 
     SQLite runs in write-ahead-log mode with ``synchronous = NORMAL``: a commit is then not
@@ -85,7 +89,9 @@ def open_storage(url: str):
             return conn
 
         kw = {"creator": connect}
-    return optuna.storages.RDBStorage(url, engine_kwargs=kw)
+    # a worker opens a storage whose tables the parent created: skip the schema checks (~2 s)
+    return optuna.storages.RDBStorage(url, engine_kwargs=kw, skip_compatibility_check=created,
+                                      skip_table_creation=created)
 
 
 def study_name(tuning: Tuning, controller: str, seed: int, mode: str) -> str:
@@ -187,8 +193,8 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
 
     def finish(trial_id, number, values):
         summary = evaluate(controller, space.gains_dict(values) if values is not None else {})
-        for key, v in summary.items():
-            storage.set_trial_user_attr(trial_id, key, v)
+        # every metric, as one attribute: one commit instead of one per metric
+        storage.set_trial_user_attr(trial_id, "metrics", summary)
         objective = tuning.objective.values(summary) if mode == "pareto" else tuning.objective.value(summary)
         study.tell(number, objective)
 
@@ -214,8 +220,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         try:
             space.check(values)
         except ValueError:  # a declared constraint fails: the worst value, same budget
-            for key, v in {"evaluations": tuning.training.n_runs, "failed": -1}.items():
-                trial.set_user_attr(key, v)
+            trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
             w = tuning.objective.worst
             study.tell(trial, (w, w) if mode == "pareto" else w)
         else:
@@ -248,7 +253,7 @@ def trials_table(tuning: Tuning, storage):
             else:
                 row["value"], row["value2"] = vals[0], math.nan
             row.update({f"param_{k}": v for k, v in t.params.items()})
-            row.update({k: v for k, v in t.user_attrs.items() if k not in ("worker", "slot")})
+            row.update(t.user_attrs.get("metrics", {}))
             rows.append(row)
     return pd.DataFrame(rows)
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..experiment.config import canonical_json
-from .tuning import (TUNED_SUFFIX, Tuning, best_trials, create_studies, front_dominance, hypervolume_2d, kendall_tau,
+from .tuning import (TUNED_SUFFIX, Tuning, best_trials, create_studies, open_storage, front_dominance, hypervolume_2d, kendall_tau,
                      pareto_front, run_trials, trials_table)
 
 __all__ = ["TuningResult", "run_tuning", "tune_job", "sqlite_url", "tuned_label"]
@@ -50,7 +50,7 @@ def tune_job(job) -> dict:
     """
     config_json, url, controller, seed, mode, n_trials = job
     tuning = Tuning.from_config(json.loads(config_json))
-    study = run_trials(tuning, controller, seed, mode, url, n_trials=n_trials)
+    study = run_trials(tuning, controller, seed, mode, open_storage(url, created=True), n_trials=n_trials)
     import optuna
 
     n = len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)))
