@@ -72,3 +72,14 @@ def test_check_names_the_parameter_out_of_place():
         space.check({**point, "Kp1": 1.0})
     with pytest.raises(SearchSpaceError, match="'Kq' is not a tunable"):
         space.check({**point, "Kq": 1.0})
+
+
+def test_the_docs_table_of_search_spaces_is_the_declared_one():
+    from pathlib import Path
+
+    from studies.report.tuning_report import search_spaces_markdown
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "controllers.md").read_text()
+    start = text.index("<!-- search-spaces:")
+    body = text[text.index("\n", start) + 1:text.index("<!-- /search-spaces -->")]
+    assert body == search_spaces_markdown()

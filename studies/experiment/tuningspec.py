@@ -130,6 +130,7 @@ class Objective:
         return (float(summary[a] + self.penalty(summary)), float(summary[b]))
 
     def to_config(self) -> dict:
+        """The objective as a plain dict (hashed with the tuning)."""
         return {"terms": dict(self.terms), "saturation_limit": self.saturation_limit,
                 "saturation_penalty": self.saturation_penalty, "tip_bound": self.tip_bound,
                 "tip_penalty": self.tip_penalty, "worst": self.worst, "pareto": list(self.pareto)}
@@ -181,6 +182,7 @@ class DrawSpec:
                         chunk_size=chunk_size or self.draws)
 
     def to_config(self) -> dict:
+        """The draws as a plain dict (hashed with the tuning)."""
         return {"scenarios": list(self.scenarios), "draws": self.draws, "seed": self.seed,
                 "parameters": [{"name": p.name, "low": p.low, "high": p.high, "scale": p.scale}
                                for p in self.parameters],
@@ -188,6 +190,7 @@ class DrawSpec:
 
     @classmethod
     def from_config(cls, c: dict) -> "DrawSpec":
+        """Inverse of :meth:`to_config`."""
         c = dict(c)
         c["parameters"] = tuple(ParameterRange(**p) for p in c.get("parameters", ()))
         return cls(**c)
@@ -308,6 +311,7 @@ class Tuning:
         return self.heldout.campaign(f"{self.name}-heldout", specs, metrics)
 
     def to_config(self, *, with_trials: bool = True) -> dict:
+        """The tuning as a plain, JSON-able dict (what a worker rebuilds it from; hashed)."""
         c = {"name": self.name, "controllers": list(self.controllers), "training": self.training.to_config(),
              "heldout": self.heldout.to_config(), "objective": self.objective.to_config(),
              "sampler": self.sampler, "seeds": list(self.seeds), "multi_objective": self.multi_objective,
@@ -320,6 +324,7 @@ class Tuning:
 
     @classmethod
     def from_config(cls, c: dict) -> "Tuning":
+        """Inverse of :meth:`to_config`."""
         from .claims import Claim
 
         c = dict(c)

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_tuning", "tuning_markdown", "plot_tuning_curves", "plot_fronts", "gains_file_name"]
+__all__ = ["write_tuning", "tuning_markdown", "plot_tuning_curves", "plot_fronts", "gains_file_name",
+           "search_spaces_markdown"]
 
 
 def gains_file_name(controller: str, config_hash: str) -> str:
@@ -113,6 +114,29 @@ def plot_fronts(result, path=None):
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=120)
     return fig
+
+
+def search_spaces_markdown() -> str:
+    """The declared search space of every tunable controller as one Markdown table
+    (controller, parameter, range, scale, default, rule), read from the classes."""
+    from controllers import CONTROLLER_NAMES, controller_class
+
+    out = ["| controller | parameter | range | scale | default | how it enters the gains |",
+           "|---|---|---|---|---|---|"]
+    for name in CONTROLLER_NAMES:
+        space = controller_class(name).search_space
+        if space is None:
+            out.append(f"| `{name}` | — | — | — | — | not tuned (no declared space) |")
+            continue
+        how = (f"`{space.gains_type.__name__}.{space.builder}(...)`" if space.builder
+               else f"field of `{space.gains_type.__name__}`")
+        for row in space.to_rows():
+            mine = [c for c in space.constraints if row["name"] in (c.lower, c.upper)]
+            cons = "; " + ", ".join(f"{c.lower} ≤ {c.upper}" for c in mine) if mine else ""
+            unit = f" {row['unit']}" if row["unit"] else ""
+            out.append(f"| `{name}` | `{row['name']}` | [{row['low']:g}, {row['high']:g}]{unit} | {row['scale']}"
+                       f"{', integer' if row['integer'] else ''} | {row['default']:g} | {how}{cons} |")
+    return "\n".join(out) + "\n"
 
 
 def _md(df, floatfmt=".4g") -> str:
