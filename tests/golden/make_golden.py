@@ -49,7 +49,8 @@ def study_rows():
 def example_hashes():
     from studies.experiment.studyfile import load_study_file
 
-    return {p.name: load_study_file(p).campaign.config_hash for p in sorted((ROOT / "examples").glob("*.toml"))}
+    return {p.name: load_study_file(p).campaign.config_hash for p in sorted((ROOT / "examples").glob("*.toml"))
+            if not p.name.startswith("tune_")}  # tuning files are not study files
 
 
 if __name__ == "__main__":
