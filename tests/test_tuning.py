@@ -221,3 +221,17 @@ def test_every_point_drawn_on_a_front_is_non_dominated_within_its_controllers_tr
     assert {ln.get_gid() for ln in stars} == {"weighted:pid", "weighted:hsmc"}
     plt.close(fig)
     assert set(result.hypervolume["controller"]) == {"pid", "hsmc"} and (result.hypervolume["hypervolume"] > 0).all()
+
+
+def test_gains_the_controller_refuses_score_the_worst_value_and_count_in_the_budget():
+    def evaluate(c, g):
+        if g.get("Kp", 450.0) > 1000.0:
+            raise ValueError("refused")
+        return summary(0.1)
+
+    tuning = small_tuning(trials=12)
+    study = run_trials(tuning, "pid", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate)
+    refused = [t for t in study.trials if t.params["omega"] > math.sqrt(1000 / 450)]
+    assert refused and all(t.value == tuning.objective.worst for t in refused)
+    assert all(t.user_attrs["metrics"]["evaluations"] == 2 for t in study.trials)
+    assert [t.state.name for t in study.trials] == ["COMPLETE"] * 12

@@ -192,7 +192,11 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     State = optuna.trial.TrialState
 
     def finish(trial_id, number, values):
-        summary = evaluate(controller, space.gains_dict(values) if values is not None else {})
+        try:
+            summary = evaluate(controller, space.gains_dict(values))
+        except (ValueError, ArithmeticError) as exc:  # gains the controller refuses (e.g. a singular design)
+            n = tuning.training.n_runs
+            summary = {"evaluations": n, "failed": n, "error": str(exc).splitlines()[0][:300]}
         # every metric, as one attribute: one commit instead of one per metric
         storage.set_trial_user_attr(trial_id, "metrics", summary)
         objective = tuning.objective.values(summary) if mode == "pareto" else tuning.objective.value(summary)
