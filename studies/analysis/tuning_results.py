@@ -83,6 +83,8 @@ class TuningResult:
     hypervolume : pandas.DataFrame or None
         Hypervolume per (controller, seed) at the common reference point.
     reference : tuple or None
+        The common hypervolume reference point (given, or 1.1 x the nadir of the front of
+        every controller's points together).
     dominance : dict
         ``{(a, b): fraction of b's front dominated by a's}`` (fronts of the first seed).
     summary : dict
@@ -175,14 +177,17 @@ def _fronts(result: TuningResult) -> None:
     allp = [f for f in result.fronts.values() if len(f)]
     if result.tuning.reference is not None:
         ref = tuple(result.tuning.reference)
-    elif allp:
-        ref = tuple(1.1 * np.max(np.vstack(allp), axis=0))
+    elif allp:  # 1.1 x the nadir of the union's front: the region where some controller is best
+        union = np.vstack(allp)
+        ref = tuple(float(v) for v in 1.1 * np.max(union[pareto_front(union)], axis=0))
     else:
         ref = None
     result.reference = ref
     if ref is not None:
+        box = ref[0] * ref[1]  # the area between the origin and the reference point
         result.hypervolume = pd.DataFrame([{"controller": c, "seed": s, "hypervolume": hypervolume_2d(f, ref),
-                                            "front_points": len(f)} for (c, s), f in result.fronts.items()])
+                                            "fraction_of_box": hypervolume_2d(f, ref) / box, "front_points": len(f)}
+                                           for (c, s), f in result.fronts.items()])
     first = result.tuning.seeds[0]
     result.dominance = front_dominance({c: f for (c, s), f in result.fronts.items() if s == first})
 

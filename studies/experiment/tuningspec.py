@@ -255,7 +255,8 @@ class Tuning:
     spaces : dict
         Controller -> tunable bound overrides (:func:`tuning_space`).
     reference : tuple of 2 float, optional
-        Common hypervolume reference point; default: 1.1 x the largest front values.
+        Common hypervolume reference point; default: 1.1 x the nadir of the front of every
+        controller's points together.
     claims : tuple of Claim
         Claims to re-judge with tuned controllers on the held-out draws.
     """

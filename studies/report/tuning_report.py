@@ -182,9 +182,11 @@ def tuning_markdown(result) -> str:
         lines += ["Kendall's tau of the held-out ranking between seeds: "
                   + ", ".join(f"{a} vs {b}: {t:.2f}" for (a, b), t in result.tau.items()), ""]
     if result.hypervolume is not None:
-        hv = result.hypervolume.groupby("controller")["hypervolume"].agg(["mean", "std", "min", "max"]).reset_index()
-        lines += [f"## Pareto fronts: hypervolume at the reference point {tuple(float(v) for v in result.reference)}",
-                  "", _md(hv)]
+        hv = result.hypervolume.groupby("controller")["fraction_of_box"].agg(["mean", "std", "min", "max"]).reset_index()
+        lines += [f"## Pareto fronts: hypervolume at the common reference point "
+                  f"({result.reference[0]:.4g}, {result.reference[1]:.4g})", "",
+                  "As a fraction of the box between the origin and the reference point, over the seeds:", "",
+                  _md(hv)]
         if result.dominance:
             dom = pd.DataFrame([{"front": a, "over": b, "fraction dominated": f}
                                 for (a, b), f in result.dominance.items() if f > 0])
