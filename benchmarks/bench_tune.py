@@ -62,7 +62,7 @@ def main() -> None:
         per_loop[c] = (time.perf_counter() - start) / (args.baseline_repeats * tuning.training.n_runs)
     loops = len(CONTROLLERS) * args.trials * tuning.training.n_runs
     ideal = sum(per_loop.values()) * args.trials * tuning.training.n_runs / args.workers
-    print(f"baseline (execute_campaign, default gains, 1 core): "
+    print("baseline (execute_campaign, default gains, 1 core): "
           + ", ".join(f"{c} {1e3 * v:.1f} ms" for c, v in per_loop.items()) + " per 20-s closed loop")
     with tempfile.TemporaryDirectory() as folder, LocalExecutor(args.workers) as executor:
         start = time.perf_counter()

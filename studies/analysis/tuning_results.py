@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..experiment.config import canonical_json
-from .tuning import (TUNED_SUFFIX, Tuning, best_trials, create_studies, open_storage, front_dominance, hypervolume_2d, kendall_tau,
+from .tuning import (TUNED_SUFFIX, Tuning, best_trials, create_studies, open_storage, study_name, front_dominance, hypervolume_2d, kendall_tau,
                      pareto_front, run_trials, trials_table)
 
 __all__ = ["TuningResult", "run_tuning", "tune_job", "sqlite_url", "tuned_label"]
@@ -46,15 +46,20 @@ def tune_job(job) -> dict:
     Returns
     -------
     dict
-        ``controller``, ``seed``, ``mode``, ``complete`` (complete trials in the study).
+        ``controller``, ``seed``, ``mode``, ``complete`` (complete trials in the study), ``new``
+        (completed by this call).
     """
-    config_json, url, controller, seed, mode, n_trials = job
-    tuning = Tuning.from_config(json.loads(config_json))
-    study = run_trials(tuning, controller, seed, mode, open_storage(url, created=True), n_trials=n_trials)
     import optuna
 
-    n = len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)))
-    return {"controller": controller, "seed": seed, "mode": mode, "complete": n}
+    config_json, url, controller, seed, mode, n_trials = job
+    tuning = Tuning.from_config(json.loads(config_json))
+    storage = open_storage(url, created=True)
+    done = (optuna.trial.TrialState.COMPLETE,)
+    before = len(optuna.load_study(study_name=study_name(tuning, controller, seed, mode),
+                                   storage=storage).get_trials(deepcopy=False, states=done))
+    study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials)
+    n = len(study.get_trials(deepcopy=False, states=done))
+    return {"controller": controller, "seed": seed, "mode": mode, "complete": n, "new": n - before}
 
 
 @dataclass
@@ -154,9 +159,11 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
         if progress:
             progress(f"{r['controller']} ({r['mode']}, seed {r['seed']}): {r['complete']} trials")
     tune_time = time.perf_counter() - start
+    new_trials = sum(r["new"] for r in results)
     table = trials_table(tuning, url)
     result = TuningResult(tuning=tuning, trials=table, tuned=best_trials(tuning, table),
-                          summary={"tune_time": tune_time})
+                          summary={"tune_time": tune_time, "trials_run": new_trials,
+                                   "evaluations_run": new_trials * tuning.training.n_runs})
     if tuning.multi_objective:
         _fronts(result)
     if heldout:

@@ -90,9 +90,9 @@ def _cmd_tune(args) -> int:
         return 130
     paths = write_tuning(result, output, figures=not args.no_figures)
     s = result.summary
-    n = int(result.evaluations().sum())
-    print(f"tuned in {s['tune_time']:.1f} s ({n} closed loops, {n / max(s['tune_time'], 1e-9):.0f} per s); "
-          f"total {s['wall_time']:.1f} s")
+    n, total = s["evaluations_run"], int(result.evaluations().sum())
+    print(f"tuned in {s['tune_time']:.1f} s: {s['trials_run']} trials, {n} closed loops run now "
+          f"({n / max(s['tune_time'], 1e-9):.0f} per s), {total} stored; total {s['wall_time']:.1f} s")
     table = heldout_summary(result, metrics=("mse",))
     if table is not None:
         for r in table.itertuples():

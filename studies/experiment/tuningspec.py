@@ -344,8 +344,9 @@ class Tuning:
 
     @property
     def study_key(self) -> str:
-        """Hash of the configuration without the trial count: more trials resume the same studies."""
-        return config_hash(self.to_config(with_trials=False))[:12]
+        """Hash of the configuration without the trial count and the hypervolume reference (the
+        trials depend on neither): more trials, or another reference, resume the same studies."""
+        return config_hash({**self.to_config(with_trials=False), "reference": None})[:12]
 
     def jobs(self) -> list[tuple[str, int, str]]:
         """``(controller, seed, mode)`` of every Optuna study, mode ``"single"`` or ``"pareto"``."""
