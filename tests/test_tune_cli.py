@@ -93,7 +93,7 @@ def test_a_tiny_tuning_writes_gains_that_compare_and_study_files_accept(tmp_path
     code, out, err = run_cli(["tune", str(tmp_path / "t.toml"), "--no-figures", "--quiet"], capsys)
     assert code == 0, err
     folder = tmp_path / "out"
-    for name in ("trials.csv", "heldout.csv", "ranking.csv", "summary.md", "tuning.db"):
+    for name in ("trials.csv", "heldout.csv", "ranking.csv", "summary.md", "tuning"):
         assert (folder / name).exists(), name
     files = sorted((folder / "tuned").glob("*.toml"))
     assert [f.name.split("-")[0] for f in files] == ["hsmc", "pid"]

@@ -17,7 +17,7 @@ from controllers.lqr import LqrWeights
 from studies.analysis.tuning import (DrawSpec, Objective, Tuning, check_disjoint, front_dominance,
                                      hypervolume_2d, kendall_tau, pareto_front, run_trials, study_name,
                                      trials_table)
-from studies.analysis.tuning_results import run_tuning
+from studies.analysis.tuning_results import run_tuning, storage_urls
 from studies.experiment.specs import ParameterRange
 from studies.report.tuning_report import plot_fronts
 
@@ -131,7 +131,7 @@ def test_every_controller_gets_the_same_closed_loop_evaluations_single_and_multi
     tmp_path, result = mo_tuning
     tuning = result.tuning
     table = result.trials
-    assert table.equals(trials_table(tuning, f"sqlite:///{tmp_path / 'tuning.db'}"))
+    assert table.equals(trials_table(tuning, storage_urls(tuning, tmp_path)))
     assert set(table["state"]) == {"COMPLETE"}
     evals = table.groupby(["mode", "controller"])["evaluations"].sum()
     assert set(evals) == {tuning.trials * tuning.training.n_runs}
@@ -235,3 +235,13 @@ def test_gains_the_controller_refuses_score_the_worst_value_and_count_in_the_bud
     assert refused and all(t.value == tuning.objective.worst for t in refused)
     assert all(t.user_attrs["metrics"]["evaluations"] == 2 for t in study.trials)
     assert [t.state.name for t in study.trials] == ["COMPLETE"] * 12
+
+
+def test_one_shared_database_holds_every_study(tmp_path):
+    tuning = small_tuning(trials=2)
+    url = f"sqlite:///{tmp_path / 'shared.db'}"
+    result = run_tuning(tuning, tmp_path / "out", storage=url, heldout=False)
+    assert set(storage_urls(tuning, tmp_path, url).values()) == {url}
+    assert len(optuna.get_all_study_summaries(url)) == len(tuning.jobs()) == 2
+    assert result.evaluations().tolist() == [2 * tuning.training.n_runs] * 2
+    assert not list((tmp_path / "out" / "tuning").glob("*.db"))

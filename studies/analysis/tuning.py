@@ -14,8 +14,9 @@ A :class:`Tuning` tunes each listed controller over its declared search space
 - the multi-objective mode (NSGA-II) minimizes a tracking metric and chattering with the
   same budget; :func:`pareto_front` and :func:`hypervolume_2d` read the fronts.
 
-Storage is Optuna's RDB storage (SQLite ``tuning.db`` in the output folder by default, any
-SQLAlchemy URL such as ``postgresql://user@host/db`` to share one tuning between machines).
+Storage is Optuna's RDB storage (by default one SQLite file per study under ``tuning/`` in the
+output folder; any SQLAlchemy URL such as ``postgresql://user@host/db`` to share one tuning
+between machines).
 Trials are numbered by *slot* (the count of completed trials when a trial is asked), and
 the sampler is re-seeded from ``(seed, slot)`` before each ask, so a tuning killed at any
 point and restarted ends with the planned number of trials, none duplicated (a trial whose
@@ -100,15 +101,29 @@ def study_name(tuning: Tuning, controller: str, seed: int, mode: str) -> str:
 
 
 def create_studies(tuning: Tuning, storage) -> None:
-    """Create the storage's tables and every study of ``tuning`` (before workers start: two
-    workers creating the same tables race)."""
+    """Create the storages' tables and every study of ``tuning`` (before workers start: two
+    workers creating the same tables race).
+
+    ``storage``: one URL or storage for every study, or ``{(controller, seed, mode): URL}``.
+    """
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    storage = open_storage(storage) if isinstance(storage, str) else storage
+    opened = {}
     for c, s, m in tuning.jobs():
-        optuna.create_study(study_name=study_name(tuning, c, s, m), storage=storage, load_if_exists=True,
+        st = _storage_of(storage, (c, s, m), opened)
+        optuna.create_study(study_name=study_name(tuning, c, s, m), storage=st, load_if_exists=True,
                             directions=["minimize", "minimize"] if m == "pareto" else ["minimize"])
+
+
+def _storage_of(storage, job, opened: dict):
+    """The opened storage of ``job`` (``storage`` a URL, a storage, or a dict of URLs per job)."""
+    url = storage[job] if isinstance(storage, dict) else storage
+    if not isinstance(url, str):
+        return url
+    if url not in opened:
+        opened[url] = open_storage(url)
+    return opened[url]
 
 
 def _suggest(trial, space) -> dict:
@@ -236,18 +251,20 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
 # -- reading a tuning ---------------------------------------------------------------------
 def trials_table(tuning: Tuning, storage):
     """Every trial of every study: controller, seed, mode, number, slot, state, value(s),
-    evaluations, parameters (``param_<name>``) and logged metrics. pandas DataFrame."""
+    evaluations, parameters (``param_<name>``) and logged metrics. pandas DataFrame.
+
+    ``storage``: one URL or storage for every study, or ``{(controller, seed, mode): URL}``.
+    """
     import optuna
     import pandas as pd
 
-    storage = open_storage(storage) if isinstance(storage, str) else storage
-    known = {s.study_name for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}
-    rows = []
+    rows, opened = [], {}
     for controller, seed, mode in tuning.jobs():
         name = study_name(tuning, controller, seed, mode)
-        if name not in known:
+        st = _storage_of(storage, (controller, seed, mode), opened)
+        if name not in {s.study_name for s in optuna.get_all_study_summaries(st, include_best_trial=False)}:
             continue
-        study = optuna.load_study(study_name=name, storage=storage)
+        study = optuna.load_study(study_name=name, storage=st)
         for t in study.get_trials(deepcopy=False):
             row = {"controller": controller, "seed": seed, "mode": mode, "number": t.number,
                    "slot": t.user_attrs.get("slot"), "state": t.state.name}

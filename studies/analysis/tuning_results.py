@@ -22,12 +22,21 @@ from ..experiment.config import canonical_json
 from .tuning import (TUNED_SUFFIX, Tuning, best_trials, create_studies, open_storage, study_name, front_dominance, hypervolume_2d, kendall_tau,
                      pareto_front, run_trials, trials_table)
 
-__all__ = ["TuningResult", "run_tuning", "tune_job", "sqlite_url", "tuned_label"]
+__all__ = ["TuningResult", "run_tuning", "tune_job", "storage_urls", "tuned_label"]
 
 
-def sqlite_url(folder) -> str:
-    """The default storage: ``sqlite:///<folder>/tuning.db``."""
-    return f"sqlite:///{Path(folder).resolve() / 'tuning.db'}"
+def storage_urls(tuning: Tuning, folder, storage: str | None = None) -> dict:
+    """``{(controller, seed, mode): storage URL}`` of every study of ``tuning``.
+
+    With a ``storage`` URL (a PostgreSQL database shared by several machines) every study
+    lives there. By default each study has its own SQLite file,
+    ``<folder>/tuning/<study name>.db``: two processes writing one SQLite file wait for each
+    other's locks (measured: 250-360 ms per trial instead of 170 ms with one file each).
+    """
+    if storage:
+        return {job: storage for job in tuning.jobs()}
+    base = Path(folder).resolve() / "tuning"
+    return {(c, s, m): f"sqlite:///{base / study_name(tuning, c, s, m)}.db" for c, s, m in tuning.jobs()}
 
 
 def tuned_label(controller: str, seed: int) -> str:
@@ -41,7 +50,8 @@ def tune_job(job) -> dict:
     Parameters
     ----------
     job : tuple
-        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials)``.
+        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, created)``;
+        ``created``: the storage's tables exist already (a shared database).
 
     Returns
     -------
@@ -51,12 +61,14 @@ def tune_job(job) -> dict:
     """
     import optuna
 
-    config_json, url, controller, seed, mode, n_trials = job
+    config_json, url, controller, seed, mode, n_trials, created = job
     tuning = Tuning.from_config(json.loads(config_json))
-    storage = open_storage(url, created=True)
+    storage = open_storage(url, created=created)
     done = (optuna.trial.TrialState.COMPLETE,)
-    before = len(optuna.load_study(study_name=study_name(tuning, controller, seed, mode),
-                                   storage=storage).get_trials(deepcopy=False, states=done))
+    name = study_name(tuning, controller, seed, mode)
+    before = 0
+    if name in {s.study_name for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}:
+        before = len(optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False, states=done))
     study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials)
     n = len(study.get_trials(deepcopy=False, states=done))
     return {"controller": controller, "seed": seed, "mode": mode, "complete": n, "new": n - before}
@@ -124,9 +136,10 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     ----------
     tuning : Tuning
     output : path-like
-        Folder of the default SQLite storage.
+        Folder of the default SQLite storage (:func:`storage_urls`).
     storage : str, optional
-        An Optuna storage URL (``postgresql://...`` to share the tuning with other machines).
+        One Optuna storage URL for every study (``postgresql://...`` to share the tuning
+        with other machines).
     executor : studies.run.executors.Executor, optional
         Runs the studies in parallel (one study per job) and the held-out campaign's chunks.
     heldout : bool
@@ -145,12 +158,14 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     from ..run.executors import SerialExecutor
 
     executor = executor or SerialExecutor()
-    url = storage or sqlite_url(output)
-    Path(output).mkdir(parents=True, exist_ok=True)
+    urls = storage_urls(tuning, output, storage)
+    (Path(output) / "tuning").mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     cj = canonical_json(tuning.to_config())
-    jobs = [(cj, url, c, s, m, tuning.trials) for c, s, m in tuning.jobs()]
-    create_studies(tuning, url)
+    if storage:  # one shared database: its tables and studies are made once, before the workers
+        create_studies(tuning, storage)
+    # (one file per study: each worker makes its own)
+    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(storage)) for c, s, m in tuning.jobs()]
     if executor.kind == "serial" or len(jobs) == 1:
         results = [tune_job(j) for j in jobs]
     else:
@@ -160,7 +175,7 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
             progress(f"{r['controller']} ({r['mode']}, seed {r['seed']}): {r['complete']} trials")
     tune_time = time.perf_counter() - start
     new_trials = sum(r["new"] for r in results)
-    table = trials_table(tuning, url)
+    table = trials_table(tuning, urls)
     result = TuningResult(tuning=tuning, trials=table, tuned=best_trials(tuning, table),
                           summary={"tune_time": tune_time, "trials_run": new_trials,
                                    "evaluations_run": new_trials * tuning.training.n_runs})

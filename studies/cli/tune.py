@@ -3,8 +3,8 @@
 The file is validated whole first (:func:`studies.experiment.tunefile.load_tuning_file`): a bad
 file is one line on stderr, exit status 2, and no output folder. Then every (controller,
 sampler seed, mode) Optuna study runs to its planned trials (studies in parallel on the
-executor), resuming whatever the storage holds (``tuning.db`` in the output folder, or the
-file's ``storage`` URL), and the tuned gains are judged on the held-out draws. The folder
+executor), resuming whatever the storage holds (one SQLite file per study in ``<output>/tuning/``,
+or the file's ``storage`` URL), and the tuned gains are judged on the held-out draws. The folder
 gets the files of :mod:`studies.report.tuning_report`.
 
 Several machines can share one tuning: give every machine the same file with

@@ -16,7 +16,7 @@ A complete file (see ``examples/tune_paper.toml``)::
     multi_objective = true           # also NSGA-II on [objective] pareto, same budget
     population = 10                  # NSGA-II population
     output = "out/tune-paper"        # relative to this file
-    storage = "postgresql://u@host/db"   # optional; default sqlite tuning.db in the output
+    storage = "postgresql://u@host/db"   # optional; default one SQLite file per study in <output>/tuning/
 
     [parameters]                     # uncertain parameters of both training and held-out draws
     C_d = { low = 0.6, high = 1.0 }

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["write_tuning", "tuning_markdown", "plot_tuning_curves", "plot_fronts", "gains_file_name",
-           "search_spaces_markdown"]
+           "search_spaces_markdown", "fair_comparison_page"]
 
 
 def gains_file_name(controller: str, config_hash: str) -> str:
@@ -239,3 +239,39 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
             plt.close(fn(result, folder / "figures" / name))
             paths.append(folder / "figures" / name)
     return paths
+
+
+def fair_comparison_page(config, folder, *, executor=None, figures_url: str = "figures") -> str:
+    """Run (or resume) the tuning file ``config`` in ``folder`` and return a "Fair comparison" page.
+
+    The page is :func:`tuning_markdown` with the tuning curve and the Pareto fronts; a docs
+    build calls it on a small tuning (``docs/tune_fast.toml``) and writes the result as a page.
+
+    Parameters
+    ----------
+    config : path-like
+        A tuning file (:func:`studies.experiment.tunefile.load_tuning_file`).
+    folder : path-like
+        Output folder (its ``tuning/`` databases make a rebuild resume instead of re-tune).
+    executor : studies.run.executors.Executor, optional
+    figures_url : str
+        Where the page finds ``folder/figures`` (relative to the page).
+
+    Returns
+    -------
+    str
+        Markdown.
+    """
+    from ..analysis.tuning_results import run_tuning
+    from ..experiment.tunefile import load_tuning_file
+
+    tf = load_tuning_file(config)
+    result = run_tuning(tf.tuning, folder, storage=tf.storage, executor=executor, statistics=tf.statistics)
+    write_tuning(result, folder)
+    body = tuning_markdown(result).split("\n", 1)[1]
+    figs = f"![tuning curve]({figures_url}/tuning_curve.png)\n"
+    if result.fronts:
+        figs += f"\n![Pareto fronts]({figures_url}/pareto.png)\n"
+    return (f"# Fair comparison\n\nEvery controller tuned by the same optimizer with the same budget, "
+            f"judged on held-out draws (generated from `{Path(config).name}`, configuration "
+            f"{result.tuning.config_hash[:12]}; see {{doc}}`tuning` for the protocol).\n\n{figs}{body}")
