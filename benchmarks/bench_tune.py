@@ -75,6 +75,9 @@ def main() -> None:
           f"{loops} closed loops in {wall:.1f} s on {args.workers} workers: {loops / wall:.0f} evaluations/s "
           f"(target: 6000 in <= 30 s = 200/s)")
     print(f"ratio to the ideal (baseline / workers, {ideal:.1f} s): {wall / ideal:.2f}")
+    times = result.summary["study_times"]
+    print("wall time of each study in its worker: " + ", ".join(f"{c} {t:.1f} s" for (c, _, _), t in times.items())
+          + f" (sum {sum(times.values()):.1f} s)")
     print(f"load average (1, 5, 15 min): before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
           f"after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} on {os.cpu_count()} cores")
 

@@ -57,10 +57,13 @@ def tune_job(job) -> dict:
     -------
     dict
         ``controller``, ``seed``, ``mode``, ``complete`` (complete trials in the study), ``new``
-        (completed by this call).
+        (completed by this call), ``wall_time`` [s].
     """
+    import time
+
     import optuna
 
+    start = time.perf_counter()
     config_json, url, controller, seed, mode, n_trials, created = job
     tuning = Tuning.from_config(json.loads(config_json))
     storage = open_storage(url, created=created)
@@ -71,7 +74,8 @@ def tune_job(job) -> dict:
         before = len(optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False, states=done))
     study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials)
     n = len(study.get_trials(deepcopy=False, states=done))
-    return {"controller": controller, "seed": seed, "mode": mode, "complete": n, "new": n - before}
+    return {"controller": controller, "seed": seed, "mode": mode, "complete": n, "new": n - before,
+            "wall_time": time.perf_counter() - start}
 
 
 @dataclass
@@ -172,12 +176,14 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
         results = [out for _, out in executor.map_unordered(tune_job, jobs)]
     for r in results:
         if progress:
-            progress(f"{r['controller']} ({r['mode']}, seed {r['seed']}): {r['complete']} trials")
+            progress(f"{r['controller']} ({r['mode']}, seed {r['seed']}): {r['complete']} trials, "
+                     f"{r['new']} run now in {r['wall_time']:.1f} s")
     tune_time = time.perf_counter() - start
     new_trials = sum(r["new"] for r in results)
+    study_times = {(r["controller"], r["seed"], r["mode"]): r["wall_time"] for r in results}
     table = trials_table(tuning, urls)
     result = TuningResult(tuning=tuning, trials=table, tuned=best_trials(tuning, table),
-                          summary={"tune_time": tune_time, "trials_run": new_trials,
+                          summary={"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
                                    "evaluations_run": new_trials * tuning.training.n_runs})
     if tuning.multi_objective:
         _fronts(result)

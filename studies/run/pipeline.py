@@ -73,9 +73,29 @@ def _campaign(config_json: str) -> Campaign:
     return Campaign.from_config(json.loads(config_json))
 
 
+#: What a scenario's set-up (plants, drawn parameters, seeds) does not depend on.
+_NOT_IN_SETUP = ("name", "controllers", "metrics", "chunk_size", "design")
+
+
 @lru_cache(maxsize=64)
+def _setup_key(config_json: str) -> str:
+    import json
+
+    return canonical_json({k: v for k, v in json.loads(config_json).items() if k not in _NOT_IN_SETUP})
+
+
+_SETUPS: dict = {}
+
+
 def _setup_cached(config_json: str, name: str, thread: int):
-    return _scenario_setup(_campaign(config_json), name)
+    """The set-up of scenario ``name``, shared by every campaign with the same draws: campaigns
+    that differ only in their controllers (a tuning's trials) reuse the drawn plants."""
+    key = (_setup_key(config_json), name, thread)
+    if key not in _SETUPS:
+        if len(_SETUPS) >= 64:
+            _SETUPS.pop(next(iter(_SETUPS)))
+        _SETUPS[key] = _scenario_setup(_campaign(config_json), name)
+    return _SETUPS[key]
 
 
 def chunk_runs(campaign: Campaign, index: int, *, keep_series: bool = False, throw: bool = False,
