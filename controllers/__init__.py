@@ -17,8 +17,17 @@ name          class                                             what it is
 ``nmpc``      :class:`controllers.nmpc.NmpcController`          NMPC on the CasADi model
 ============  ================================================  =========================================
 
+Ablations of the proposed law (:mod:`controllers.ablations`) are registered too, under
+:data:`ABLATION_NAMES` (``proposed-nn-off``, ``proposed-sigma-off``, ``proposed-theta-fixed``,
+``proposed-theta-projection``, ``proposed-eta-1e3``, ``proposed-eta-1e4``); they are accepted
+wherever a name is, but are not in the default set :data:`CONTROLLER_NAMES`.
+
 :func:`check_controller` checks any controller (a new one first) against the contract of
 :class:`controllers.base.Controller`.
+
+Names are case-insensitive. Controllers of other packages join by name through the
+``ocp_crane.controllers`` entry-point group, and a ``module:Class`` path loads one directly
+(:mod:`controllers.plugins`); both are run through the contract check when they load.
 """
 
 from __future__ import annotations
@@ -27,11 +36,15 @@ import importlib
 
 from .check import ControllerCheckError, ControllerCheckReport, check_controller
 
-__all__ = ["CONTROLLER_NAMES", "controller_class", "make_controller", "check_controller",
+__all__ = ["CONTROLLER_NAMES", "ABLATION_NAMES", "controller_class", "controller_names", "make_controller",
+           "check_controller",
            "ControllerCheckError", "ControllerCheckReport"]
 
 #: Registered controller names, in table order.
 CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")
+#: Registered ablations of the proposed law (:mod:`controllers.ablations`), in table order.
+ABLATION_NAMES = ("proposed-nn-off", "proposed-sigma-off", "proposed-theta-fixed", "proposed-theta-projection",
+                  "proposed-eta-1e3", "proposed-eta-1e4")
 
 _REGISTRY = {
     "pid": "controllers.pid:PidController",
@@ -40,7 +53,21 @@ _REGISTRY = {
     "nnsmc": "controllers.nnsmc:NnSmcController",
     "proposed": "controllers.proposed:ProposedController",
     "nmpc": "controllers.nmpc:NmpcController",
+    "proposed-nn-off": "controllers.ablations:ProposedNnOff",
+    "proposed-sigma-off": "controllers.ablations:ProposedSigmaOff",
+    "proposed-theta-fixed": "controllers.ablations:ProposedThetaFixed",
+    "proposed-theta-projection": "controllers.ablations:ProposedThetaProjection",
+    "proposed-eta-1e3": "controllers.ablations:ProposedEta1e3",
+    "proposed-eta-1e4": "controllers.ablations:ProposedEta1e4",
 }
+
+
+def controller_names() -> tuple[str, ...]:
+    """Every name :func:`controller_class` accepts: :data:`CONTROLLER_NAMES`, :data:`ABLATION_NAMES`,
+    then the installed plug-ins', without importing any."""
+    from .plugins import plugin_names
+
+    return CONTROLLER_NAMES + ABLATION_NAMES + tuple(n for n in plugin_names() if n not in _REGISTRY)
 
 
 def controller_class(name: str):
@@ -49,7 +76,8 @@ def controller_class(name: str):
     Parameters
     ----------
     name : str
-        One of :data:`CONTROLLER_NAMES`.
+        One of :func:`controller_names` (:data:`CONTROLLER_NAMES`, :data:`ABLATION_NAMES`, the
+        installed plug-ins; case-insensitive), or a ``module:Class`` path.
 
     Returns
     -------
@@ -59,12 +87,27 @@ def controller_class(name: str):
     Raises
     ------
     ValueError
-        For an unknown name, listing the allowed ones.
+        For an unknown name (with the closest known one and the allowed ones), or a plug-in
+        that fails to load or breaks the contract (:class:`controllers.plugins.PluginError`).
     """
-    if name not in _REGISTRY:
-        raise ValueError(f"controller {name!r} is not known: must be one of {CONTROLLER_NAMES}")
-    module, _, attr = _REGISTRY[name].partition(":")
-    return getattr(importlib.import_module(module), attr)
+    from . import plugins
+
+    if not isinstance(name, str):
+        raise ValueError(f"controller {name!r} is not allowed: must be a name")
+    if plugins.is_import_path(name):
+        return plugins.import_controller(name)
+    key = name.strip().lower()
+    if key in _REGISTRY:
+        module, _, attr = _REGISTRY[key].partition(":")
+        return getattr(importlib.import_module(module), attr)
+    if key in plugins.plugin_names():
+        return plugins.load_plugin(key)
+    import difflib
+
+    allowed = controller_names()
+    close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise ValueError(f"controller {name!r} is not known{hint}: must be one of {allowed}")
 
 
 def make_controller(name: str, *, design_params=None, dt: float = 0.1, gains=None,
@@ -74,7 +117,7 @@ def make_controller(name: str, *, design_params=None, dt: float = 0.1, gains=Non
     Parameters
     ----------
     name : str
-        One of :data:`CONTROLLER_NAMES`.
+        One of :func:`controller_names` (case-insensitive), or a ``module:Class`` path.
     design_params : ocp_crane.CraneParams, optional
         Parameters of the controller's own design model (model-based controllers; default
         :class:`~ocp_crane.CraneParams`). Never the plant itself.
@@ -82,7 +125,7 @@ def make_controller(name: str, *, design_params=None, dt: float = 0.1, gains=Non
         Sample period [s].
     gains : frozen dataclass, optional
         The controller's gains object (``PidGains``, ``LqrWeights``, ...); ``None`` for
-        SPEC's defaults.
+        the documented defaults (docs/decisions.md#default-gains).
     u_min, u_max : float
         Input bounds [N].
     **options

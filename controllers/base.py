@@ -31,10 +31,14 @@ from typing import ClassVar, Sequence
 
 import numpy as np
 
+from ocp_crane import _checks
+
 __all__ = ["Controller", "ControllerError", "N_MEASUREMENTS", "N_REFERENCE"]
 
 N_MEASUREMENTS = 5
 N_REFERENCE = 3
+#: Longest sample period [s] a controller accepts.
+_MAX_DT = 3600.0
 
 
 class ControllerError(ValueError):
@@ -58,7 +62,7 @@ class Controller(abc.ABC):
         The design model's parameters. Model-based controllers (:attr:`model_based`)
         default to :class:`~ocp_crane.CraneParams`; the others keep ``None``.
     dt : float
-        Sample period [s].
+        Sample period [s], in (0, 3600].
     u_min, u_max : float
         Input bounds [N].
 
@@ -97,15 +101,15 @@ class Controller(abc.ABC):
         if self.model_based or design_params is not None:
             design_params = design_params_or_default(design_params)
         self.design_params = design_params
-        if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt = {dt!r} is not allowed: must be finite and > 0")
-        if not (np.isfinite(u_min) and np.isfinite(u_max) and u_min < u_max):
+        owner = type(self).__name__
+        self.dt = _checks.real(owner, "dt", dt, lo=0.0, lo_strict=True, hi=_MAX_DT)
+        self.u_min = _checks.real(owner, "u_min", u_min)
+        self.u_max = _checks.real(owner, "u_max", u_max)
+        if not self.u_min < self.u_max:
             raise ValueError(f"u_min, u_max = {u_min!r}, {u_max!r} are not allowed: need finite u_min < u_max")
-        self.dt = float(dt)
-        self.u_min = float(u_min)
-        self.u_max = float(u_max)
         self.batch_size_ = None
         self.k_ = 0
+        self.nonfinite_: dict[int, str] = {}
 
     # -- the contract -------------------------------------------------------------
     def reset(self, *, seed: int | Sequence[int] | None = None, batch_size: int | None = None) -> None:
@@ -133,8 +137,27 @@ class Controller(abc.ABC):
         self.k_ = 0
         self._reset([np.random.default_rng(s) for s in seeds])
 
-    def step(self, t: float, y, r) -> tuple[np.ndarray, dict]:
-        """One sample: measurement ``y`` (B, 5) and reference ``r`` (B, 3) to input ``u`` (B,)."""
+    def step(self, t: float, y, r, *, check: bool = True) -> tuple[np.ndarray, dict]:
+        """One sample: measurement ``y`` (B, 5) and reference ``r`` (B, 3) to input ``u`` (B,).
+
+        Parameters
+        ----------
+        t : float
+            Sample time [s].
+        y : array_like, shape (B, 5)
+        r : array_like, shape (B, 3)
+        check : bool
+            ``True``: a non-finite input or signal raises :class:`ControllerError`.
+            ``False``: it is returned as it is, and :attr:`nonfinite_` maps each run that has
+            one to the reason (a batch runner stops those runs alone).
+
+        Returns
+        -------
+        u : ndarray, shape (B,)
+            Input [N], clipped to ``[u_min, u_max]``.
+        info : dict
+            The signals (each (B,)), ``u_raw`` and ``compute_time`` [s].
+        """
         if self.batch_size_ is None:
             raise ControllerError(f"{self.name}: call reset() before step()")
         B = self.batch_size_
@@ -154,12 +177,17 @@ class Controller(abc.ABC):
                                       f"expected {(B,)}")
             u_raw = u_raw.reshape(B)
         # one pass over everything (a sum is non-finite iff a term is); name the culprit after
+        self.nonfinite_ = {}
         if not np.isfinite(self._finite_total(u_raw, signals)):
             for key, value in (("u", u_raw), *signals.items()):
-                if not np.all(np.isfinite(value)):
-                    raise ControllerError(
-                        f"{self.name}: {key} is not finite at sample {self.k_} (t = {t:.4f} s)"
-                        + _non_finite_measurement(y))
+                v = np.asarray(value)
+                bad = ~np.isfinite(v) if v.shape == (B,) else np.full(B, not np.all(np.isfinite(v)))
+                if bad.any():
+                    why = f"{self.name}: {key} is not finite at sample {self.k_} (t = {t:.4f} s)"
+                    if check:
+                        raise ControllerError(why + _non_finite_measurement(y))
+                    for i in np.flatnonzero(bad):
+                        self.nonfinite_.setdefault(int(i), why)
         self.k_ += 1
         info = dict(signals)
         info["u_raw"] = u_raw

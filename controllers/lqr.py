@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ocp_crane import _checks
+
 from ._common import (  # discretize: re-exported from its old home
     ClampedIntegrator,
     check_gains,
@@ -24,8 +26,8 @@ class LqrWeights:
     """Bryson's-rule LQR weights: each state weighted by ``1 / (acceptable excursion)^2``.
 
     ``Q = diag(1/position^2, 1/modal^2 (N times), 1/velocity^2, 1/modal_rate^2 (N times)
-    [, 1/integral^2])`` and ``R = 1/input^2``. The paper publishes no LQR weights. The rule
-    used here: the input excursion is the actuator limit (200 N); the position excursion
+    [, 1/integral^2])`` and ``R = 1/input^2``. The paper publishes no LQR weights
+    (docs/decisions.md#lqr). The rule used here: the input excursion is the actuator limit (200 N); the position excursion
     0.5 m puts the dominant closed-loop pole pair of the default design model at
     ``-1.33 +- 0.99j`` rad/s (1.66 rad/s, below half the first flexible mode at 3.7 rad/s,
     so the sampled loop at 10 Hz is far from its limits); velocities and modal states get
@@ -212,16 +214,19 @@ class LqrController(Controller):
         super().__init__(gains=gains, design_params=design_params, dt=dt, u_min=u_min, u_max=u_max)
         from ocp_crane import CraneModel
 
-        self.integral = bool(integral)
-        self.feedforward = bool(feedforward)
-        std = np.asarray(measurement_std, dtype=float)
-        if std.shape != (5,) or not np.all(np.isfinite(std) & (std > 0)):
-            raise ValueError(f"measurement_std = {measurement_std!r} is not allowed: need 5 finite values > 0")
-        for label, value in (("force_std", force_std), ("load_force_std", load_force_std)):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{label} = {value!r} is not allowed: must be finite and > 0")
-        self.force_std = float(force_std)
-        self.load_force_std = float(load_force_std)
+        self.integral = _checks.boolean("LqrController", "integral", integral)  # "no" is not False
+        self.feedforward = _checks.boolean("LqrController", "feedforward", feedforward)
+        try:
+            std = np.asarray([_checks.real("LqrController", "measurement_std", s, lo=0.0, lo_strict=True)
+                              for s in measurement_std], dtype=float)
+        except (TypeError, ValueError):
+            std = np.zeros(0)
+        if std.shape != (5,):
+            raise ValueError(f"measurement_std = {_checks.show(measurement_std)} is not allowed: need 5 finite "
+                             "values > 0")
+        self.force_std = force_std = _checks.real("LqrController", "force_std", force_std, lo=0.0, lo_strict=True)
+        self.load_force_std = load_force_std = _checks.real("LqrController", "load_force_std", load_force_std,
+                                                            lo=0.0, lo_strict=True)
         self.measurement_std = tuple(float(s) for s in std)
         model = CraneModel(self.design_params)
         self.design = design_lqr(self.design_params, integral=self.integral, weights=self.gains, model=model)

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
-import math
+import contextlib
+import dataclasses
+import hashlib
+import sys
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from ._common import steady_state_kalman
-from .base import Controller
+from ocp_crane import _checks
+
+from ._common import finite_tuple, steady_state_kalman
+from .base import Controller, ControllerError
 
 __all__ = ["NmpcOptions", "NmpcController", "FALLBACK_CODES"]
 
@@ -31,16 +37,20 @@ class NmpcOptions:
     ----------
     horizon : int
         Prediction horizon ``H`` in samples (``H dt`` seconds), 1 to 1000.
-    weights : ocp_crane.ocp.OcpWeights
+    weights : ocp_crane.ocp.OcpWeights or dict
         Tracking-cost weights (position, velocity, tip deflection, tip velocity, input,
-        input rate). Default ``OcpWeights()``.
-    solver : ocp_crane.ocp.SolverOptions
+        input rate). Default ``OcpWeights()``; a dict gives its fields (a study file's table).
+    solver : ocp_crane.ocp.SolverOptions or dict
         NLP solver, QP solver, Hessian, real-time iteration, tolerance, JIT. Default
-        ``SolverOptions(tol_du=1e-2)``: Gauss-Newton SQP with HPIPM, converged to a primal
-        tolerance of 1e-8 and a dual one of 1e-2 (``|grad L|`` is ~1e2 at a sample's first
-        iterate; the cost is then optimal to ~1e-7 relative, in ~4 instead of ~15
-        iterations), no JIT. ``jit=True`` is the real-time setting: the first build compiles
-        (20 s to minutes, by integrator), later ones load the cached code.
+        ``SolverOptions(tol_du=1e-2, jit=True)``: Gauss-Newton SQP with HPIPM, converged to a
+        primal tolerance of 1e-8 and a dual one of 1e-2 (``|grad L|`` is ~1e2 at a sample's
+        first iterate; the cost is then optimal to ~1e-7 relative, in ~4 instead of ~15
+        iterations), just-in-time compiled to C: the first build of a configuration compiles
+        (about 40 s for the default horizon on a busy 2-core machine, minutes for long
+        horizons or ``"rk4"``) and says so on stderr; later builds load the code from the
+        on-disk cache (about 2 s). Pass a ``SolverOptions`` with ``jit=False`` to skip the
+        compiler (slower steps). A dict replaces fields of the default, e.g.
+        ``{"rti": True}`` (the split real-time iteration).
     integrator : {"exp-rk4", "rk4"}
         Integrator of the multiple-shooting intervals (:class:`ocp_crane.ocp.MultipleShooting`).
         ``"exp-rk4"`` (default) is exact on the linear dynamics and about six times cheaper to
@@ -58,6 +68,12 @@ class NmpcOptions:
         Kalman process noise: total uniform load on the cable [N].
     measurement_std : tuple of 5 floats
         Kalman measurement noise of ``x, x', w(L), w_t(L), w_y(L)``.
+    preview : bool
+        Track the reference over the horizon: the stage references are the samples
+        ``k..k+H`` of the reference the closed loop hands over before the run
+        (:meth:`NmpcController.preview_reference`; held at its last sample past the end), so
+        the plan accelerates along a known move instead of chasing it (on by default).
+        ``False``, or no reference handed over: the current sample held over the horizon.
     """
 
     horizon: int = 20
@@ -70,44 +86,89 @@ class NmpcOptions:
     force_std: float = 20.0
     load_force_std: float = 200.0
     measurement_std: tuple = (1e-3, 1e-3, 1e-3, 1e-3, 1e-3)
+    preview: bool = True
 
     def __post_init__(self):
         ocp = _ocp()
         if self.weights is None:
             object.__setattr__(self, "weights", ocp.OcpWeights())
         if self.solver is None:
-            object.__setattr__(self, "solver", ocp.SolverOptions(tol_du=1e-2))
+            object.__setattr__(self, "solver", ocp.SolverOptions(tol_du=1e-2, jit=True))
+        # from a study file: plain tables of the fields (the solver's on top of the default's)
+        for name, cls, base in (("weights", ocp.OcpWeights, ocp.OcpWeights()),
+                                ("solver", ocp.SolverOptions, ocp.SolverOptions(tol_du=1e-2, jit=True))):
+            table = getattr(self, name)
+            if isinstance(table, dict):
+                allowed = [f.name for f in dataclasses.fields(cls)]
+                unknown = sorted(set(table) - set(allowed))
+                if unknown:
+                    raise ValueError(f"NmpcOptions.{name} has no field {unknown[0]!r}: allowed are "
+                                     f"{', '.join(allowed)}")
+                object.__setattr__(self, name, dataclasses.replace(base, **table))
         if not isinstance(self.weights, ocp.OcpWeights):
             raise ValueError(f"NmpcOptions.weights = {self.weights!r} is not allowed: must be an OcpWeights")
         if not isinstance(self.solver, ocp.SolverOptions):
             raise ValueError(f"NmpcOptions.solver = {self.solver!r} is not allowed: must be a SolverOptions")
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or not 1 <= self.horizon <= 1000:
-            raise ValueError(f"NmpcOptions.horizon = {self.horizon!r} is not allowed: must be an integer in [1, 1000]")
-        if self.integrator not in ocp.INTEGRATORS:
+        object.__setattr__(self, "horizon", _checks.integer("NmpcOptions", "horizon", self.horizon, 1, 1000))
+        if not isinstance(self.integrator, str) or self.integrator not in ocp.INTEGRATORS:
             raise ValueError(f"NmpcOptions.integrator = {self.integrator!r} is not allowed: "
                              f"must be one of {ocp.INTEGRATORS}")
-        if self.substeps is not None and (isinstance(self.substeps, bool) or not isinstance(self.substeps, int)
-                                          or self.substeps < 1):
-            raise ValueError(f"NmpcOptions.substeps = {self.substeps!r} is not allowed: must be None or an integer >= 1")
-        if self.tip_bound is not None and not (isinstance(self.tip_bound, (int, float))
-                                               and math.isfinite(self.tip_bound) and self.tip_bound > 0):
-            raise ValueError(f"NmpcOptions.tip_bound = {self.tip_bound!r} is not allowed: "
-                             "must be None or finite and > 0")
-        if self.terminal not in _TERMINALS:
+        if self.substeps is not None:
+            object.__setattr__(self, "substeps", _checks.integer("NmpcOptions", "substeps", self.substeps, 1, 1000))
+        if self.tip_bound is not None:
+            object.__setattr__(self, "tip_bound", _checks.real("NmpcOptions", "tip_bound", self.tip_bound, lo=0.0,
+                                                               lo_strict=True))
+        if not isinstance(self.terminal, str) or self.terminal not in _TERMINALS:
             raise ValueError(f"NmpcOptions.terminal = {self.terminal!r} is not allowed: must be one of {_TERMINALS}")
         for name in ("force_std", "load_force_std"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"NmpcOptions.{name} = {v!r} is not allowed: must be finite and > 0")
-        std = tuple(float(s) for s in np.asarray(self.measurement_std, dtype=float).reshape(-1))
-        if len(std) != 5 or not all(math.isfinite(s) and s > 0 for s in std):
-            raise ValueError(f"NmpcOptions.measurement_std = {self.measurement_std!r} is not allowed: "
-                             "need 5 finite values > 0")
-        object.__setattr__(self, "measurement_std", std)
+            object.__setattr__(self, name, _checks.real("NmpcOptions", name, getattr(self, name), lo=0.0,
+                                                        lo_strict=True))
+        finite_tuple(self, "measurement_std", length=5, positive=True)
+        if self.preview not in (True, False):
+            raise ValueError(f"NmpcOptions.preview = {self.preview!r} is not allowed: must be True or False")
+
+
+@contextlib.contextmanager
+def _announce_first_compile(ctrl, jit: bool):
+    """Say on stderr when a JIT build of this configuration has not been done on this machine.
+
+    The compiled code is cached by a hash of its C source (:mod:`ocp_crane.ocp`); a marker
+    per OCP configuration (design model, period, bounds, horizon, weights, solver,
+    integrator, tip bound, terminal cost, CasADi version) records that it was built, and how
+    long that took.
+    """
+    if not jit:
+        yield
+        return
+    import casadi
+
+    from ocp_crane.codegen import cache_dir
+
+    g = ctrl.gains  # what the compiled code depends on (not the estimator's or the preview's options)
+    key = hashlib.sha256(repr((ctrl.design_params, ctrl.dt, ctrl.u_min, ctrl.u_max, g.horizon, g.weights, g.solver,
+                               g.integrator, g.substeps, g.tip_bound, g.terminal,
+                               casadi.__version__)).encode()).hexdigest()[:20]
+    marker = cache_dir() / "jit" / f"nmpc-{key}.built"
+    first = not marker.exists()
+    if first:
+        print(f"nmpc: compiling the OCP solver to C (JIT, horizon {ctrl.gains.horizon}, "
+              f"{ctrl.gains.integrator}) for the first time on this machine: about 40 s for the "
+              "default horizon, minutes for long ones; later builds load it from the cache "
+              f"({marker.parent})", file=sys.stderr, flush=True)
+    start = time.perf_counter()
+    yield
+    if first:
+        elapsed = time.perf_counter() - start
+        print(f"nmpc: compiled in {elapsed:.0f} s", file=sys.stderr, flush=True)
+        try:
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.write_text(f"{elapsed:.1f}\n")
+        except OSError:  # a read-only cache only means the announcement repeats
+            pass
 
 
 class NmpcController(Controller):
-    """Nonlinear MPC on the CasADi design model (SPEC §2), batch-first.
+    """Nonlinear MPC on the CasADi design model (docs/decisions.md#nmpc), batch-first.
 
     At each sample and for each run:
 
@@ -119,8 +180,11 @@ class NmpcController(Controller):
        nonlinear design model (the OCP's own interval integrator) driven by the applied,
        clipped input (the linear ZOH model if that prediction is not finite).
     2. **Solve** the tracking OCP (:class:`ocp_crane.ocp.TrackingOcp`) from the estimate, the
-       reference held over the horizon (``x_d``, ``x_d'`` of the current sample) and the
-       previous input, warm-started with the previous plan shifted by one sample.
+       stage references and the previous input, warm-started with the previous plan shifted
+       by one sample. With ``preview`` (default) the stage references are the reference's
+       next ``H + 1`` samples (``x_d``, ``x_d'``; :meth:`preview_reference`), so the plan's
+       input carries the feed-forward of a known move (the force that accelerates the
+       trolley along it); without, the current sample is held over the horizon.
     3. **Fall back** when the solve fails or does not converge (in real-time-iteration mode
        an iteration that finishes is a success): apply the next input of the previous plan
        while it lasts, else the LQR law ``u = -K (x_hat - x_ref)`` with the ``K`` of the
@@ -147,13 +211,25 @@ class NmpcController(Controller):
 
     Notes
     -----
-    Signals (each (B,)): ``solve_time`` [s], ``iterations``, ``status``
+    With a real-time iteration (``SolverOptions(rti=True)``) the solve is split as real-time
+    NMPC does it: after the input is applied, the **preparation** linearizes the OCP for the
+    next sample at the shifted plan from the predicted state (:meth:`OcpSolver.prepare
+    <ocp_crane.ocp.OcpSolver.prepare>`); at the next sample the **feedback** embeds the
+    estimate and solves the QP (:meth:`OcpSolver.feedback <ocp_crane.ocp.OcpSolver.feedback>`).
+    Without a plan to shift (the first sample, after the LQR fallback) the preparation is done
+    at the sample, from the estimate.
+
+    Signals (each (B,)): ``solve_time`` [s] (the solver's work in this step,
+    ``feedback_time + prepare_time``), ``feedback_time`` [s] (the latency from the estimate
+    to the plan, including a preparation done at the sample), ``prepare_time`` [s] (the
+    preparation done after the input for the next sample), ``iterations``, ``status``
     (:data:`ocp_crane.ocp.STATUS_CODES`), ``fallback`` (:data:`FALLBACK_CODES`), ``x_hat``
     [m], ``w_tip_hat`` [m].
     """
 
     name = "nmpc"
-    signal_names = ("solve_time", "iterations", "status", "fallback", "x_hat", "w_tip_hat")
+    signal_names = ("solve_time", "feedback_time", "prepare_time", "iterations", "status", "fallback", "x_hat",
+                    "w_tip_hat")
     gains_type = NmpcOptions
     model_based = True
 
@@ -176,7 +252,8 @@ class NmpcController(Controller):
                                   terminal=self.lqr_.P if gains.terminal == "lqr" else None)
         shooting = ocp.MultipleShooting(horizon=gains.horizon, dt=self.dt, substeps=gains.substeps,
                                         integrator=gains.integrator)
-        self.solver_ = ocp.transcribe(problem, shooting, gains.solver)
+        with _announce_first_compile(self, gains.solver.jit):
+            self.solver_ = ocp.transcribe(problem, shooting, gains.solver)
         self._interval = self.solver_.interval
         self._K = self.lqr_.K[0]
 
@@ -194,18 +271,27 @@ class NmpcController(Controller):
         self.n_failures_ = np.zeros(B, dtype=int)
         self.plans_ = [None] * B      # (x (H+1, nx), u (H,)) of the last successful solve
         self.plan_age_ = np.zeros(B, dtype=int)
+        self.preview_ = None          # (K+1, B, 3) from preview_reference
+        self.prepared_ = [None] * B   # real-time iteration: the next sample's prepared QP
 
     def _step(self, t, y, r):
         B, H = y.shape[0], self.solver_.horizon
         u = np.empty(B)
-        out = {k: np.zeros(B) for k in ("solve_time", "iterations", "status", "fallback", "x_hat", "w_tip_hat")}
+        out = {k: np.zeros(B) for k in self.signal_names}
+        solver, rti = self.solver_, self.solver_.options.rti
         # Run by run with 1-D arithmetic: a batch gives bit-identical results to single runs
         # (a batched matrix product may round differently, and an iterative solver amplifies it).
         for i in range(B):
             xp = self.x_pred_[i]
             xh = xp + self._L @ (y[i] - self._C @ xp)
-            x_ref = _ocp().reference_states(self.model, r[i, 0], r[i, 1])
-            sol = self.solver_.solve(xh, x_ref=x_ref, u_prev=self.u_prev_[i], guess=self._shifted(i))
+            x_ref = self._stage_reference(i, r[i])
+            prepared = self.prepared_[i]
+            if prepared is not None:
+                sol = solver.feedback(prepared, xh, x_ref=x_ref, u_prev=self.u_prev_[i])
+                latency = sol.feedback_time
+            else:
+                sol = solver.solve(xh, x_ref=x_ref, u_prev=self.u_prev_[i], guess=self._shifted(i))
+                latency = sol.solve_time
             if sol.success:
                 u[i] = sol.u[0]
                 self.plans_[i] = (sol.x, sol.u)
@@ -228,13 +314,49 @@ class NmpcController(Controller):
                 x_next = self._Ad @ xh + self._Bd * u_applied
             self.x_pred_[i] = x_next
             self.u_prev_[i] = u_applied
-            out["solve_time"][i] = sol.solve_time
+            prep_time = 0.0
+            self.prepared_[i] = None
+            if rti:  # the preparation for the next sample, from the predicted state
+                guess = self._shifted(i)
+                if guess is not None:
+                    guess[0][0] = x_next
+                    self.prepared_[i] = solver.prepare(guess, u_prev=u_applied)
+                    prep_time = self.prepared_[i].prepare_time
+            out["solve_time"][i] = latency + prep_time
+            out["feedback_time"][i] = latency
+            out["prepare_time"][i] = prep_time
             out["iterations"][i] = sol.iterations
             out["status"][i] = sol.status
             out["fallback"][i] = fallback
             out["x_hat"][i] = xh[0]
             out["w_tip_hat"][i] = self._tip @ xh
         return u, out
+
+    def preview_reference(self, reference):
+        """Keep the whole reference ``(K+1, B, 3)`` for the horizon (with ``preview=True``).
+
+        Checked at each step against the sample handed to :meth:`step`: a step whose
+        reference differs from the kept one raises :class:`~controllers.base.ControllerError`.
+        """
+        if not self.gains.preview:
+            return
+        R = np.asarray(reference, dtype=float)
+        if R.ndim != 3 or R.shape[1:] != (self.batch_size_, 3):
+            raise ControllerError(f"{self.name}: previewed reference has shape {R.shape}, expected "
+                                  f"(K+1, {self.batch_size_}, 3)")
+        self.preview_ = R.copy()
+
+    def _stage_reference(self, i, r):
+        """Reference states of run ``i`` over the horizon, (H+1, nx) (or (1, nx) held)."""
+        R = self.preview_
+        if R is None:
+            return _ocp().reference_states(self.model, r[0], r[1])
+        k, H = self.k_, self.solver_.horizon
+        if k >= len(R) or not np.array_equal(R[k, i], r):
+            raise ControllerError(f"{self.name}: the reference at sample {k} is not the previewed one "
+                                  "(call preview_reference after reset with the reference the steps use)")
+        stages = R[np.minimum(np.arange(k, k + H + 1), len(R) - 1), i]
+        return _ocp().reference_states(self.model, stages[:, 0], stages[:, 1])
 
     def _shifted(self, i):
         """The previous plan shifted to the current sample (last state and input repeated)."""

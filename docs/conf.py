@@ -1,10 +1,11 @@
 """Sphinx configuration of the ocp-crane documentation.
 
 Build with ``crane docs`` (``--profile fast`` in CI, ``--profile full`` for a release), or
-directly with ``sphinx-build -W -b html docs docs/_build/html``. The results pages and the
-API reference are generated at build time by ``docs/_ext/crane_docs.py``; the profile is
-read from the ``CRANE_DOCS_PROFILE`` environment variable (``fast`` by default) or from
-``-D crane_docs_profile=full``.
+directly with ``sphinx-build -W -b html docs docs/_build/html``. The results pages are
+generated at build time by ``docs/_ext/crane_docs.py`` (from the profile's study files,
+``docs/study_<profile>.toml`` and its campaign), the API reference by ``docs/_ext/crane_api.py``;
+the profile is read from the ``CRANE_DOCS_PROFILE`` environment variable (``fast`` by
+default) or from ``-D crane_docs_profile=full``.
 """
 
 from __future__ import annotations
@@ -25,16 +26,17 @@ copyright = "2026, the ocp-crane developers"
 release = version = ocp_crane.__version__
 
 extensions = [
-    "myst_parser",
+    "myst_nb",  # MyST Markdown (it includes myst_parser) and notebooks executed at build time
     "numpydoc",
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
     "sphinx.ext.mathjax",
     "sphinx.ext.viewcode",
+    "crane_api",
     "crane_docs",
 ]
 
-source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
+source_suffix = {".md": "myst-nb", ".rst": "restructuredtext"}
 root_doc = "index"
 # fragments are included into the hand-written pages, they are not pages of their own
 exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "_generated/fragments"]
@@ -44,6 +46,13 @@ templates_path = ["_templates"]
 # docstrings) are not checked: nitpicky stays off.
 nitpicky = False
 highlight_language = "text"  # docstrings' literal blocks are equations in ASCII, not Python
+
+# Notebook pages (a ``kernelspec`` in their front matter, e.g. interop.md) run on every build;
+# an error in a cell fails the build.
+nb_execution_mode = "force"
+nb_execution_timeout = 300
+nb_execution_raise_on_error = True
+nb_execution_show_tb = True
 
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist", "substitution"]
 myst_heading_anchors = 3
@@ -99,11 +108,32 @@ def _substitutions() -> dict:
 
 myst_substitutions = _substitutions()
 
-# Equations are rendered by MathJax, loaded from its CDN by default. To read the site offline,
-# point this at a local copy, e.g. Debian's libjs-mathjax (MathJax 2):
+# Equations are rendered by MathJax from a copy bundled with the site (the sphinx-mathjax-offline
+# package of the [docs] extra ships MathJax 3 and copies it into _static/mathjax), so the pages
+# read offline. Without that package MathJax comes from its CDN and the build warns (offline,
+# every equation would show as raw TeX). CRANE_DOCS_MATHJAX overrides both, e.g. Debian's
+# libjs-mathjax (MathJax 2):
 #   CRANE_DOCS_MATHJAX='file:///usr/share/javascript/mathjax/MathJax.js?config=TeX-AMS_CHTML' crane docs
+import importlib.util  # noqa: E402
+
+MATHJAX_OFFLINE = importlib.util.find_spec("sphinx-mathjax-offline") is not None
+if MATHJAX_OFFLINE and not os.environ.get("CRANE_DOCS_MATHJAX"):
+    extensions.append("sphinx-mathjax-offline")
 if os.environ.get("CRANE_DOCS_MATHJAX"):
     mathjax_path = os.environ["CRANE_DOCS_MATHJAX"]
     if "MathJax.js" in mathjax_path:  # MathJax 2: MyST marks pages tex2jax_ignore, the math spans "math"
         mathjax2_config = {"tex2jax": {"processClass": "math|tex2jax_process",
                                        "ignoreClass": "tex2jax_ignore|mathjax_ignore"}}
+
+
+def _warn_math_from_cdn(app):
+    from sphinx.util import logging
+
+    logging.getLogger("crane_docs").warning(
+        "MathJax is loaded from its CDN: offline, equations show as raw TeX. Install the bundled "
+        "copy with pip install -e '.[docs]' (sphinx-mathjax-offline) or set CRANE_DOCS_MATHJAX")
+
+
+def setup(app):
+    if not MATHJAX_OFFLINE and not os.environ.get("CRANE_DOCS_MATHJAX"):
+        app.connect("builder-inited", _warn_math_from_cdn)

@@ -56,7 +56,7 @@ def test_audit_prints_computed_verdicts(capsys):
     assert main(["audit", "--scenario", "none"]) == 0
     text = capsys.readouterr().out
     assert "none-v1" in text and "check.min_time.lqr" in text
-    # the printed sign e1 = x_d - x was run and found destabilising (SPEC §5)
+    # the printed sign e1 = x_d - x was run and found destabilising (docs/decisions.md#sign-convention)
     assert "| claim.printed_law_converges" in text and "proposed-printed" in text
     line = next(ln for ln in text.splitlines() if ln.startswith("| claim.printed_law_converges"))
     assert "does not hold" in line
@@ -66,7 +66,7 @@ def test_audit_prints_computed_verdicts(capsys):
 @pytest.mark.parametrize("argv,needle", [
     (["compare", "--controllers", "pid", "fuzzy"], "argument --controllers: unknown controller 'fuzzy': allowed are"),
     (["compare", "--scenarios", "storm"], "argument --scenarios: unknown scenario 'storm': allowed are"),
-    (["compare", "--seeds", "0"], "argument --seeds: '0' is not allowed: must be an integer >= 1"),
+    (["compare", "--seeds", "0"], "argument --seeds: '0' is not allowed: must be an integer in [1, 10000]"),
     (["compare", "--entry", "keel"], "argument --entry: invalid choice: 'keel'"),
     (["simulate", "--controller", "pid"], "the following arguments are required: --scenario"),
     (["audit", "--value-rtol", "-1"], "argument --value-rtol: '-1' is not allowed"),
@@ -89,3 +89,18 @@ def test_help_explains_every_option(command):
             assert opt in text
         if action.option_strings and action.dest != "help":
             assert action.help and len(action.help) > 10, action.option_strings
+
+
+@pytest.mark.parametrize("command", [["compare", "--quick"], ["simulate", "--controller", "pid", "--scenario", "low"],
+                                     ["audit"]])
+def test_unwritable_out_is_one_line_before_any_run(tmp_path, capsys, command):
+    import time
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    for out in ("/dev/null", str(blocker), str(blocker / "below")):
+        start = time.perf_counter()
+        assert main(command + ["--out", out]) == 2
+        assert time.perf_counter() - start < 2.0  # nothing was simulated
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and out in err and "--out" in err, err

@@ -54,7 +54,7 @@ def test_closed_loop_settles_with_the_input_in_bounds(smooth_run):
 def test_design_model_may_differ_from_the_plant(plant):
     """Two modes, 8 drag nodes and a 20 % heavier trolley, on the faithful 4-mode plant."""
     design = CraneParams(n_modes=2, n_quad=8, m_t=120.0)
-    ctrl = NmpcController(gains=NmpcOptions(horizon=15), design_params=design)
+    ctrl = NmpcController(gains=NmpcOptions(horizon=15, solver=SolverOptions(tol_du=1e-2)), design_params=design)
     assert ctrl.model.nx == 6
     res = closed_loop(plant, ctrl, reference=quintic_reference(), seeds=0)[0]
     assert res.ok, res.status
@@ -82,7 +82,7 @@ def test_infeasible_tip_bound_falls_back_and_is_counted(plant):
 def test_failed_solve_uses_the_shifted_plan_then_lqr():
     """Forced failures: the next inputs of the last plan are applied in turn, then the LQR law."""
     H = 4
-    ctrl = NmpcController(gains=NmpcOptions(horizon=H))
+    ctrl = NmpcController(gains=NmpcOptions(horizon=H, solver=SolverOptions(tol_du=1e-2)))
     real_solve = ctrl.solver_.solve
     failing = {"on": False}
 
@@ -112,7 +112,7 @@ def test_failed_solve_uses_the_shifted_plan_then_lqr():
 
 def test_lqr_fallback_is_the_riccati_law():
     """With no plan, the input is ``-K (x_hat - x_ref)`` for the terminal cost's Riccati gain."""
-    ctrl = NmpcController(gains=NmpcOptions(horizon=3, tip_bound=1e-4))
+    ctrl = NmpcController(gains=NmpcOptions(horizon=3, tip_bound=1e-4, solver=SolverOptions(tol_du=1e-2)))
     ctrl.reset(seed=0, batch_size=1)
     y = np.array([[0.1, 0.0, 0.04, 0.0, 0.01]])  # deflected tip: the 0.1 mm bound is infeasible
     r = np.array([[1.2, 0.0, 0.0]])
@@ -137,3 +137,49 @@ def test_options_are_checked():
         NmpcController(gains=object())
     with pytest.raises(dataclasses.FrozenInstanceError):
         NmpcOptions().horizon = 3
+
+
+def test_feedback_and_preparation_times_are_in_info_every_step(smooth_run):
+    mode, ctrl, res = smooth_run
+    fb, prep, solve = (res.signals[k] for k in ("feedback_time", "prepare_time", "solve_time"))
+    assert np.all(fb > 0) and np.all(prep >= 0)
+    # measured inside the step: together no more than its compute time (B = 1)
+    assert np.all(fb + prep <= res.compute_time)
+    np.testing.assert_allclose(solve, fb + prep, rtol=1e-15)
+    if mode == "rti":  # after every sample the next one is prepared (the plan never fails here)
+        assert np.all(prep > 0)
+    else:
+        assert np.all(prep == 0)
+
+
+def test_split_rti_controller_stays_close_to_the_undivided_one(plant):
+    """Preparing from the Kalman prediction instead of the estimate: the inputs differ by the
+    product of the innovation and the step, far below the inputs themselves."""
+    def run(split):
+        ctrl = NmpcController(gains=NmpcOptions(solver=SolverOptions(rti=True)))
+        if not split:  # drop every preparation: each sample is one undivided iteration, as before
+            step = ctrl._step
+
+            def undivided(t, y, r):
+                ctrl.prepared_ = [None] * len(ctrl.prepared_)
+                return step(t, y, r)
+
+            ctrl._step = undivided
+        return closed_loop(plant, ctrl, reference=quintic_reference(T=6.0), seeds=0)[0]
+
+    split, whole = run(True), run(False)
+    assert split.ok and whole.ok
+    assert np.all(whole.signals["prepare_time"] > 0) and np.max(np.abs(whole.inputs)) > 40.0
+    diff = np.max(np.abs(split.inputs - whole.inputs))
+    assert 0 < diff < 1e-2  # N (measured 2.5e-4 N; the inputs reach 42 N)
+    np.testing.assert_allclose(split.position, whole.position, atol=1e-5)
+
+
+def test_options_from_plain_tables_as_a_study_file_gives_them():
+    o = NmpcOptions(solver={"rti": True, "jit": False}, weights={"tip": 10.0})
+    assert o.solver == SolverOptions(tol_du=1e-2, rti=True) and o.weights.tip == 10.0
+    assert o.weights.position == NmpcOptions().weights.position
+    with pytest.raises(ValueError, match="NmpcOptions.solver has no field 'rtii'"):
+        NmpcOptions(solver={"rtii": True})
+    with pytest.raises(ValueError, match=r"SolverOptions\.rti = True is not allowed with method = 'ipopt'"):
+        NmpcOptions(solver={"rti": True, "method": "ipopt"})

@@ -36,7 +36,6 @@ import dataclasses
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.stats import qmc
 
 from ocp_crane import CraneParams
 
@@ -45,7 +44,7 @@ from .scenarios import Scenario, get_scenario
 from .specs import ControllerSpec, ParameterRange, check_integer, check_number, run_seed
 
 __all__ = ["Campaign", "Chunk", "DESIGN_MODES", "DEFAULT_METRICS", "UNREPRODUCIBLE_METRICS", "check_metrics",
-           "PLANT_INTEGRATORS"]
+           "PLANT_INTEGRATORS", "MAX_DRAWS", "memory_estimate"]
 
 #: What the controllers design with: the scenario's nominal plant, or each run's drawn plant.
 DESIGN_MODES = ("nominal", "drawn")
@@ -56,6 +55,9 @@ DEFAULT_METRICS = ("mse", "max_error", "settling_time", "chattering_energy", "co
 UNREPRODUCIBLE_METRICS = ("compute_time_mean", "compute_time_max")
 #: Plant integrators (:class:`ocp_crane.Plant` ``method``).
 PLANT_INTEGRATORS = ("etdrk4", "rk4")
+#: Most draws per (scenario, controller): 100,000 paired runs resolve any difference a
+#: campaign can show; more only fills the disk (the plan, the draws and the rows are in memory).
+MAX_DRAWS = 100_000
 
 
 def check_metrics(names, *, timings: bool = False) -> tuple:
@@ -117,7 +119,7 @@ class Campaign:
     parameters : tuple of ParameterRange
         Uncertain parameters (none: every draw is the nominal plant; only the seeds differ).
     draws : int
-        Draws per (scenario, controller), >= 1.
+        Draws per (scenario, controller), in [1, :data:`MAX_DRAWS`].
     seed : int
         Campaign seed, >= 0: the Latin hypercube and every run seed derive from it.
     plant : dict
@@ -138,6 +140,11 @@ class Campaign:
         ``False`` (default): draw ``i`` of every scenario has seed ``run_seed(seed, i)``.
         ``True``: each scenario's own seed, ``run_seed(scenario.seed, i)`` (what
         :func:`studies.run.study.run_study` does); the drawn parameters still follow ``seed``.
+    seed_indices : tuple of int, optional
+        The run index each draw's seed derives from (``run_seed(base, seed_indices[d])``), one
+        per draw; default: the draw number. Lets a study rerun one chosen run of a scenario.
+    reference : studies.experiment.references.Reference, optional
+        Replaces every scenario's reference (a study file's ``[reference]``).
 
     Raises
     ------
@@ -158,6 +165,8 @@ class Campaign:
     chunk_size: int = 50
     integrator: str = "etdrk4"
     scenario_seeds: bool = False
+    seed_indices: tuple | None = None
+    reference: object = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip():
@@ -181,9 +190,9 @@ class Campaign:
         if not all(isinstance(p, ParameterRange) for p in params) or len(set(names)) != len(names):
             raise ValueError(f"Campaign.parameters {names} is not allowed: must be ParameterRange, one per name")
         object.__setattr__(self, "parameters", params)
-        check_integer("Campaign", "draws", self.draws, 1)
-        check_integer("Campaign", "seed", self.seed, 0)
-        check_integer("Campaign", "chunk_size", self.chunk_size, 1)
+        check_integer("Campaign", "draws", self.draws, 1, MAX_DRAWS)
+        check_integer("Campaign", "seed", self.seed, 0, 2**63 - 1)
+        check_integer("Campaign", "chunk_size", self.chunk_size, 1, MAX_DRAWS)
         object.__setattr__(self, "plant", dict(self.plant))
         try:
             CraneParams(**self.plant)
@@ -191,11 +200,24 @@ class Campaign:
             raise ValueError(f"Campaign.plant = {self.plant!r} is not allowed: {exc}") from None
         if self.duration is not None:
             object.__setattr__(self, "duration", check_number("Campaign", "duration", self.duration, positive=True))
+        if self.reference is not None:
+            from .references import Reference
+
+            if not isinstance(self.reference, Reference):
+                raise ValueError(f"Campaign.reference = {self.reference!r} is not allowed: must be a Step, "
+                                 "Quintic or TargetSwitching, or None")
         if self.design not in DESIGN_MODES:
             raise ValueError(f"Campaign.design = {self.design!r} is not allowed: must be one of {DESIGN_MODES}")
         if self.integrator not in PLANT_INTEGRATORS:
             raise ValueError(f"Campaign.integrator = {self.integrator!r} is not allowed: must be one of "
                              f"{PLANT_INTEGRATORS}")
+        if self.seed_indices is not None:
+            idx = tuple(self.seed_indices)
+            if len(idx) != self.draws or len(set(idx)) != len(idx) or not all(
+                    not isinstance(i, bool) and isinstance(i, (int, np.integer)) and 0 <= i <= 2**32 - 1 for i in idx):
+                raise ValueError(f"Campaign.seed_indices = {idx[:5]!r} is not allowed: must be {self.draws} distinct "
+                                 "integers in [0, 2**32 - 1], one per draw")
+            object.__setattr__(self, "seed_indices", tuple(int(i) for i in idx))
         if not isinstance(self.scenario_seeds, bool):
             raise ValueError(f"Campaign.scenario_seeds = {self.scenario_seeds!r} is not allowed: must be True or False")
         object.__setattr__(self, "metrics", tuple(self.metrics))
@@ -259,6 +281,8 @@ class Campaign:
         d = len(self.parameters)
         if d == 0:
             return np.zeros((self.draws, 0))
+        from scipy.stats import qmc  # imported here: scipy.stats takes a second to import
+
         gen = np.random.default_rng([self.seed, 0x1A7])
         try:
             sampler = qmc.LatinHypercube(d=d, rng=gen)
@@ -278,7 +302,8 @@ class Campaign:
         With ``scenario_seeds`` the seeds of ``scenario`` (a name) follow its own seed.
         """
         base = self.scenario(scenario).seed if (self.scenario_seeds and scenario is not None) else self.seed
-        return [run_seed(base, i) for i in range(self.draws)]
+        indices = self.seed_indices if self.seed_indices is not None else range(self.draws)
+        return [run_seed(base, i) for i in indices]
 
     def scenario(self, name: str) -> Scenario:
         """The scenario ``name`` with the campaign's plant overrides and duration."""
@@ -292,6 +317,8 @@ class Campaign:
                 changes["design"] = replace(sc.design, **self.plant)
         if self.duration is not None:
             changes["duration"] = self.duration
+        if self.reference is not None:  # a study file's [reference]
+            changes["reference"] = self.reference
         return sc.with_(**changes) if changes else sc
 
     def draw_params(self, scenario, draws) -> list[CraneParams]:
@@ -309,8 +336,12 @@ class Campaign:
                 "draws": self.draws, "seed": self.seed, "plant": dict(self.plant),
                 "duration": self.duration, "design": self.design, "metrics": list(self.metrics),
                 "chunk_size": self.chunk_size, "integrator": self.integrator}
+        if self.reference is not None:  # only when set, like scenario_seeds
+            config["reference"] = {"kind": self.reference.kind, **dataclasses.asdict(self.reference)}
         if self.scenario_seeds:  # only when set: the hash of every campaign before it is unchanged
             config["scenario_seeds"] = True
+        if self.seed_indices is not None:
+            config["seed_indices"] = list(self.seed_indices)
         return config
 
     @classmethod
@@ -321,6 +352,12 @@ class Campaign:
         c["parameters"] = tuple(ParameterRange(**p) for p in c.get("parameters", ()))
         c["scenarios"] = tuple(c["scenarios"])
         c["metrics"] = tuple(c["metrics"])
+        if c.get("seed_indices") is not None:
+            c["seed_indices"] = tuple(c["seed_indices"])
+        if c.get("reference") is not None:
+            from .references import reference_from_table
+
+            c["reference"] = reference_from_table(c["reference"])
         return cls(**c)
 
     def resolved_config(self) -> dict:
@@ -351,3 +388,29 @@ class Campaign:
     def seeds(self) -> dict:
         """The seeds a campaign's provenance records."""
         return {"campaign": self.seed, "lhs": [self.seed, 0x1A7], "run_seed": "SeedSequence([seed, draw])"}
+
+
+#: Numbers per stored sample of a run beyond its states: time, outputs, measurements,
+#: reference, input, disturbance, controller signals and compute time (about 40 numbers).
+_SAMPLE_FLOATS = 40
+#: Resident size of a worker that has imported the package and compiled its plant [bytes].
+_WORKER_BASE = 200 * 2**20
+
+
+def memory_estimate(campaign: Campaign, workers: int) -> int:
+    """Peak memory of running ``campaign`` on ``workers`` processes [bytes], an upper estimate.
+
+    A worker holds one chunk's results for one controller at a time: ``chunk_size`` runs of
+    ``K + 1`` samples of the states and about 40 other numbers each, twice (the closed
+    loop's buffers and the results), plus the imported package.
+    """
+    from .scenarios import MAX_PERIODS
+
+    n_modes = int(campaign.plant.get("n_modes", CraneParams().n_modes))
+    nx = 2 * (n_modes + 1) + 2
+    periods = 0
+    for name in campaign.scenario_names:
+        sc = campaign.scenario(name)
+        periods = max(periods, min(sc.n_periods, MAX_PERIODS))
+    per_chunk = 2 * 8 * (nx + _SAMPLE_FLOATS) * (periods + 1) * campaign.chunk_size
+    return int(workers) * (per_chunk + _WORKER_BASE)

@@ -235,11 +235,17 @@ class ControllerSpec:
         return build_gains(self.name, self.gains) if self.gains else default_gains(self.name)
 
 
-def available_controllers() -> tuple[str, ...]:
-    """Registered controller names whose module exists, in table order."""
+def available_controllers(*, ablations: bool = False) -> tuple[str, ...]:
+    """Registered controller names whose module exists, in table order.
+
+    ``ablations=True`` adds the ablations of the proposed law
+    (:data:`controllers.ABLATION_NAMES`), which are accepted by name but not in the default set.
+    """
     try:
         import controllers
         names, registry = controllers.CONTROLLER_NAMES, controllers._REGISTRY
+        if ablations:
+            names = names + controllers.ABLATION_NAMES
     except (ImportError, AttributeError):
         return ()
     out = []
@@ -247,19 +253,24 @@ def available_controllers() -> tuple[str, ...]:
         module = registry[name].partition(":")[0]
         if importlib.util.find_spec(module) is not None:
             out.append(name)
-    return tuple(out)
+    from controllers.plugins import plugin_names  # installed plug-ins (entry points), after the built-ins
+
+    return tuple(out) + tuple(n for n in plugin_names() if n not in registry)
 
 
-def controller_spec(controller, **options) -> ControllerSpec:
+def controller_spec(controller, *, scenario=None, **options) -> ControllerSpec:
     """A :class:`ControllerSpec` from a registry name, a spec, or ``factory(scenario)``.
 
     Parameters
     ----------
     controller : str, ControllerSpec or callable
         A name of :data:`controllers.CONTROLLER_NAMES` (built with
-        :func:`controllers.make_controller` and ``options``), a spec, or a factory
-        ``factory(scenario) -> Controller`` (named by its ``name`` attribute, else its
-        function name).
+        :func:`controllers.make_controller` and ``options``; case-insensitive; installed
+        plug-ins included), a spec, or a factory ``factory(scenario) -> Controller``, named
+        by its ``name`` attribute, else by the ``name`` of the controller it builds for
+        ``scenario``, else by its function name.
+    scenario : Scenario, optional
+        Used only to name a factory.
 
     Raises
     ------
@@ -269,12 +280,20 @@ def controller_spec(controller, **options) -> ControllerSpec:
     if isinstance(controller, ControllerSpec):
         return controller
     if isinstance(controller, str):
-        allowed = available_controllers()
+        allowed = available_controllers(ablations=True)
+        controller = {a.lower(): a for a in allowed}.get(controller.lower(), controller)
         if controller not in allowed:
-            raise ValueError(f"unknown controller {controller!r}: allowed are {', '.join(allowed)}")
+            import difflib
+
+            close = difflib.get_close_matches(controller.lower(), allowed, n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(f"unknown controller {controller!r}{hint}: allowed are {', '.join(allowed)}")
         return ControllerSpec(controller, options=options)
     if callable(controller):
-        name = getattr(controller, "name", None) or getattr(controller, "__name__", "controller")
+        name = getattr(controller, "name", None)
+        if name is None and scenario is not None:  # the name of the controller it builds (not "<lambda>")
+            name = getattr(controller(scenario), "name", None)
+        name = name or getattr(controller, "__name__", "controller")
         return ControllerSpec(str(name), controller)
     raise ValueError(f"controller = {controller!r} is not allowed: give a name, a ControllerSpec "
                      "or a factory(scenario) -> Controller")

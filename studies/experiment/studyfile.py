@@ -20,16 +20,23 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     duration = 20.0                  # [s], overrides the scenarios' (optional)
     design = "nominal"               # or "drawn": controllers design with the drawn plant
     integrator = "etdrk4"            # plant integrator: etdrk4 (default) or rk4
+    scenario_seeds = false           # true: run seeds from each scenario's seed (as run_study)
 
     [plant]                          # CraneParams overrides of the nominal plant
     n_modes = 4
+
+    [reference]                      # replaces every scenario's reference (optional)
+    kind = "quintic"                 # step | quintic | switching, then that class's fields
+    target = 1.5                     # [m]; step: target, time, start; quintic: start,
+    duration = 4.0                   # target, duration, t0; switching: targets, times
 
     [parameters]                     # uncertain parameters, SI units
     C_a = { low = 0.6, high = 1.0 }
     EI = { low = 1.2e6, high = 1.8e6, scale = "log" }
 
     [[controllers]]
-    name = "pid"                     # controllers.make_controller name
+    name = "pid"                     # controllers.make_controller name (or a plug-in's; a
+                                     # "module:Class" path only with allow_import / --allow-import)
     label = "pid"                    # table name (optional, default: name)
     gains = { Kp = 450.0 }           # overrides of the controller's gains (optional)
     # gains_file = "tuned/pid-3f2a....toml"   # or: tuned gains from `crane tune` (relative to this file)
@@ -38,7 +45,8 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     [executor]
     kind = "local"                   # serial | local | dask
     workers = 2                      # processes / Dask workers (default: the cores)
-    address = "tcp://host:8786"      # Dask scheduler (optional; implies kind = "dask")
+    address = "tcp://host:8786"      # Dask scheduler (optional; implies kind = "dask"; used
+                                     # only with `crane study --trust-address`, see below)
 
     [statistics]
     baseline = "pid"                 # controller label every other one is compared with
@@ -48,6 +56,23 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     seed = 0
     claims = "paper"                 # "paper", "none", or a list of claim tables
 
+A Dask scheduler is trusted code: whatever it returns is unpickled in this process, so a
+scheduler run by someone else can run anything as you. A study file (which may come from
+anyone) may therefore name an executor kind, but its ``address`` is used only when the
+person running the command confirms it (``crane study --trust-address``) or gives the
+address on the command line (``--address``); otherwise the study is refused before
+anything runs. Real clusters should use TLS (``--tls-ca-file``, ``--tls-cert``,
+``--tls-key``, or Dask's own ``distributed.comm.tls`` configuration).
+
+Limits (each a one-line error): the file at most :data:`MAX_FILE_BYTES` and nested at most
+:data:`MAX_DEPTH` levels (both checked before parsing), integers within 64 bits, ``draws``
+at most :data:`studies.experiment.campaign.MAX_DRAWS`, runs of at most
+:data:`studies.experiment.scenarios.MAX_PERIODS` periods, ``resamples`` at most
+:data:`studies.analysis.statistics.MAX_RESAMPLES`, ``workers`` at most
+:data:`studies.run.executors.MAX_WORKERS`. ``output`` is a relative path that stays inside the
+study file's folder (``crane study --output`` chooses any other place), and ``name`` is a
+plain name (letters, digits, ``._+-``).
+
 The campaign itself (what is simulated) is hashed for provenance and resume; the executor,
 the output folder and the statistics are not part of that hash, so the same study resumes
 in the same folder whichever executor runs it.
@@ -55,25 +80,38 @@ in the same folder whichever executor runs it.
 
 from __future__ import annotations
 
+import datetime
 import difflib
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 from ocp_crane import CraneParams
 
-from .campaign import DEFAULT_METRICS, DESIGN_MODES, PLANT_INTEGRATORS, Campaign, check_metrics
-from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, build_gains
-from .claims import BOOTSTRAP_METHODS, PAPER_CLAIMS, Claim
+from .campaign import DEFAULT_METRICS, DESIGN_MODES, MAX_DRAWS, PLANT_INTEGRATORS, Campaign, check_metrics
+from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim
 from .scenarios import Scenario
+from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, build_gains
 
 __all__ = ["Study", "StudyFileError", "load_study_file", "parse_study_file", "ExecutorSettings",
-           "StatisticsSettings", "EXECUTOR_KINDS"]
+           "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "MAX_FILE_BYTES", "MAX_DEPTH"]
 
 #: How a study's chunks can be run (:func:`studies.run.executors.make_executor`).
 EXECUTOR_KINDS = ("serial", "local", "dask")
+#: Most worker processes an executor starts (each holds ~130 MB once it has run a chunk).
+MAX_WORKERS = 256
+#: Largest study file read (a study is a page of TOML; checked before parsing).
+MAX_FILE_BYTES = 1_000_000
+#: Deepest nesting of tables, arrays and dotted-key parts (checked before parsing: a
+#: 500-level file exhausted the parser's recursion, a 200 kB dotted key its memory).
+MAX_DEPTH = 32
+#: Largest integer a study file may hold (a 64-bit signed integer, as TOML specifies).
+_MAX_INT = 2**63 - 1
+#: A campaign name: it names the default output folder ``out/<name>``, so no path parts.
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
 
 
 class StudyFileError(ValueError):
@@ -129,7 +167,7 @@ class Study:
 _STUDY = {"name": ("str", True), "seed": ("int", True), "draws": ("int", True),
           "scenarios": ("list[str]", True), "metrics": ("list[str]", False), "output": ("str", False),
           "chunk_size": ("int", False), "duration": ("float", False), "design": ("str", False),
-          "integrator": ("str", False)}
+          "integrator": ("str", False), "scenario_seeds": ("bool", False)}
 _CONTROLLER = {"name": ("str", True), "label": ("str", False), "gains": ("table", False),
                "gains_file": ("str", False), "options": ("table", False)}
 _RANGE = {"low": ("float", True), "high": ("float", True), "scale": ("str", False)}
@@ -138,7 +176,8 @@ _STATISTICS = {"baseline": ("str", False), "confidence": ("float", False), "resa
                "method": ("str", False), "seed": ("int", False), "claims": ("any", False)}
 _CLAIM = {"name": ("str", True), "metric": ("str", True), "controller": ("str", True),
           "baseline": ("str", True), "min_reduction": ("float", True), "source": ("str", False)}
-_TOP = {"study": ("table", True), "plant": ("table", False), "parameters": ("table", False),
+_TOP = {"study": ("table", True), "plant": ("table", False), "reference": ("table", False),
+        "parameters": ("table", False),
         "controllers": ("list[table]", True), "executor": ("table", False),
         "statistics": ("table", False)}
 _TYPE_WORDS = {"str": "a string", "int": "an integer", "float": "a number", "bool": "true or false",
@@ -164,6 +203,21 @@ class _Checker:
             if key in table:
                 self.type(where, key, table[key], kind)
 
+    def plain(self, where, key, value, depth=0):
+        """Gains and options hold plain values: strings, numbers, booleans, arrays, tables."""
+        if isinstance(value, (datetime.date, datetime.time)):
+            self.fail(where, f"{key} = {_show(value)} has the wrong type: dates and times are not allowed")
+        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > _MAX_INT:
+            self.fail(where, f"{key} = {_show(value)} is not allowed: integers must fit in 64 bits")
+        if isinstance(value, float) and not math.isfinite(value):
+            self.fail(where, f"{key} = {_show(value)} is not allowed: must be finite")
+        if isinstance(value, list):
+            for v in value:
+                self.plain(where, key, v, depth + 1)
+        elif isinstance(value, dict):
+            for k, v in value.items():
+                self.plain(where, f"{key}.{k}", v, depth + 1)
+
     def type(self, where, key, value, kind):
         ok = {"str": lambda v: isinstance(v, str),
               "int": lambda v: isinstance(v, int) and not isinstance(v, bool),
@@ -175,6 +229,8 @@ class _Checker:
               "any": lambda v: True}[kind](value)
         if not ok:
             self.fail(where, f"{key} = {_show(value)} has the wrong type: expected {_TYPE_WORDS[kind]}")
+        if kind in ("int", "float") and isinstance(value, int) and abs(value) > _MAX_INT:
+            self.fail(where, f"{key} = {_show(value)} is not allowed: integers must fit in 64 bits")
         if kind == "float" and not math.isfinite(value):
             self.fail(where, f"{key} = {_show(value)} is not allowed: must be finite")
 
@@ -184,10 +240,47 @@ class _Checker:
 
 def _show(v) -> str:
     if isinstance(v, str):
-        return repr(v).replace("'", '"') if '"' not in v else repr(v)
+        text = repr(v).replace("'", '"') if '"' not in v else repr(v)
+        return text if len(text) <= 80 else text[:60] + f"...({len(v)} characters)"
     if isinstance(v, bool):
         return "true" if v else "false"
-    return repr(v)
+    if isinstance(v, int) and abs(v) > _MAX_INT:
+        return f"<integer of {len(str(abs(v)))} digits>"
+    text = repr(v)
+    return text if len(text) <= 80 else text[:60] + "..."
+
+
+def _nesting(text: str) -> int:
+    """Deepest nesting of brackets, braces and dotted-key parts of a TOML text, strings and
+    comments skipped; an over-estimate by at most one (a float's dot) and linear in time."""
+    depth = dots = best = 0
+    i, n = 0, len(text)
+    while i < n:
+        ch = text[i]
+        if ch in "\"'":
+            quote = text[i:i + 3] if text[i:i + 3] in ('"""', "'''") else ch
+            j = i + len(quote)
+            while j < n and not text.startswith(quote, j):
+                j += 2 if quote[0] == '"' and text[j] == "\\" else 1
+            i = j + len(quote)
+            continue
+        if ch == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        if ch in "[{":
+            depth += 1
+            dots = 0
+        elif ch in "]}":
+            depth -= 1
+            dots = 0
+        elif ch == ".":
+            dots += 1
+        elif ch in "=,\n":
+            dots = 0
+        best = max(best, depth + dots)
+        i += 1
+    return best
 
 
 def _strip(msg: str) -> str:
@@ -195,13 +288,16 @@ def _strip(msg: str) -> str:
     return str(msg).splitlines()[0]
 
 
-def load_study_file(path) -> Study:
+def load_study_file(path, *, allow_import: bool = False) -> Study:
     """Read and validate a study file.
 
     Parameters
     ----------
     path : path-like
         A ``.toml`` study file.
+    allow_import : bool
+        Accept ``module:Class`` controller names, which import and run code the file names
+        (off: such a file is refused; the file may come from someone else).
 
     Returns
     -------
@@ -216,17 +312,28 @@ def load_study_file(path) -> Study:
     path = Path(path)
     source = path.name
     try:
-        raw = path.read_bytes()
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)  # never more: the size is checked before parsing
     except OSError as exc:
         raise StudyFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise StudyFileError(f"{source}: is larger than {MAX_FILE_BYTES} bytes: a study file is a page of TOML")
     try:
-        doc = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
         raise StudyFileError(f"{source}: not valid TOML: {_strip(exc)}") from None
-    return parse_study_file(doc, source=source, base=path.parent)
+    depth = _nesting(text)
+    if depth > MAX_DEPTH:
+        raise StudyFileError(f"{source}: is nested {depth} levels deep (tables, arrays, dotted keys): at most "
+                             f"{MAX_DEPTH} are allowed")
+    try:
+        doc = tomllib.loads(text)
+    except (ValueError, RecursionError, MemoryError) as exc:  # TOMLDecodeError is a ValueError
+        raise StudyFileError(f"{source}: not valid TOML: {_strip(exc) or type(exc).__name__}") from None
+    return parse_study_file(doc, source=source, base=path.parent, allow_import=allow_import)
 
 
-def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
+def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_import: bool = False) -> Study:
     """Validate a parsed study document (see the module docstring) into a :class:`Study`.
 
     Parameters
@@ -237,6 +344,8 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
         Name used in error messages.
     base : path-like
         Folder that a relative ``output`` is resolved against.
+    allow_import : bool
+        Accept ``module:Class`` controller names (see :func:`load_study_file`).
 
     Raises
     ------
@@ -255,6 +364,8 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
             close = difflib.get_close_matches(key, allowed_plant, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             ck.fail("[plant]", f"unknown key {key!r}{hint}: allowed are {', '.join(allowed_plant)}")
+    for key, value in plant.items():
+        ck.plain("[plant]", key, value)
     try:
         CraneParams(**plant)
     except ValueError as exc:
@@ -262,6 +373,16 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
         if key is None:
             ck.fail("[plant]", _strip(exc))
         ck.value("[plant]", key, plant[key], _strip(exc).split("is not allowed: ", 1)[-1])
+
+    # [reference]
+    reference = None
+    if "reference" in doc:
+        from .references import reference_from_table
+
+        try:
+            reference = reference_from_table(doc["reference"])
+        except (ValueError, TypeError) as exc:
+            ck.fail("[reference]", _strip(exc))
 
     # [parameters]
     ranges = []
@@ -288,14 +409,24 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
     # [study] values
     if not st["name"].strip():
         ck.value("[study]", "name", st["name"], "must be a non-empty string")
-    if "output" in st and not st["output"].strip():
-        ck.value("[study]", "output", st["output"], "must name a folder (relative to the study file or absolute)")
+    if not _NAME.match(st["name"]) or st["name"] in (".", ".."):
+        ck.value("[study]", "name", st["name"], "must be a plain name: up to 100 letters, digits and ._+- "
+                                                "(it names the output folder)")
+    if "output" in st:
+        out = st["output"]
+        if not out.strip():
+            ck.value("[study]", "output", out, "must name a folder relative to the study file")
+        inside = os.path.normpath(out)
+        if os.path.isabs(out) or out.startswith("~") or inside == ".." or inside.startswith(".." + os.sep) \
+                or "\0" in out:
+            ck.value("[study]", "output", out, "must stay inside the study file's folder (a relative path "
+                                               "without ..); use crane study --output for another place")
     if st["seed"] < 0:
         ck.value("[study]", "seed", st["seed"], "must be an integer >= 0")
-    if st["draws"] < 1:
-        ck.value("[study]", "draws", st["draws"], "must be an integer >= 1")
-    if "chunk_size" in st and st["chunk_size"] < 1:
-        ck.value("[study]", "chunk_size", st["chunk_size"], "must be an integer >= 1")
+    if not 1 <= st["draws"] <= MAX_DRAWS:
+        ck.value("[study]", "draws", st["draws"], f"must be an integer in [1, {MAX_DRAWS}]")
+    if "chunk_size" in st and not 1 <= st["chunk_size"] <= MAX_DRAWS:
+        ck.value("[study]", "chunk_size", st["chunk_size"], f"must be an integer in [1, {MAX_DRAWS}]")
     if "duration" in st and not st["duration"] > 0:
         ck.value("[study]", "duration", st["duration"], "must be a number > 0 [s]")
     design = st.get("design", "nominal")
@@ -306,17 +437,25 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
         ck.value("[study]", "integrator", integrator, f"must be one of {', '.join(PLANT_INTEGRATORS)}")
     if not st["scenarios"]:
         ck.value("[study]", "scenarios", st["scenarios"], "must name at least one scenario")
-    if len(set(st["scenarios"])) != len(st["scenarios"]):
-        ck.value("[study]", "scenarios", st["scenarios"], "must not repeat a scenario")
-    from .scenarios import get_scenario
+    from .scenarios import MAX_PERIODS, get_scenario
 
+    resolved = {}
     for name in st["scenarios"]:
         try:
             sc = get_scenario(name)
         except ValueError as exc:
-            ck.value("[study]", "scenarios", name, _strip(exc).split(": ", 1)[-1])
+            head, _, rest = _strip(exc).partition(": ")
+            hint = head[head.index(" (did you mean"):] if " (did you mean" in head else ""
+            ck.value("[study]", "scenarios", name, f"not a known scenario{hint}: {rest}")
+        if sc.name in resolved:  # "random" and "random-v1" are one scenario
+            ck.value("[study]", "scenarios", st["scenarios"],
+                     f"must not repeat a scenario ({resolved[sc.name]!r} and {name!r} are both {sc.name})")
+        resolved[sc.name] = name
         if "duration" in st:
             n = st["duration"] / sc.dt
+            if n > MAX_PERIODS:
+                ck.value("[study]", "duration", st["duration"],
+                         f"must be at most {MAX_PERIODS} periods dt = {sc.dt} ({MAX_PERIODS * sc.dt:g} s)")
             if abs(n - round(n)) > 1e-9 * max(1.0, n):
                 ck.value("[study]", "duration", st["duration"], f"must be a whole number of periods dt = {sc.dt}")
     metrics = st.get("metrics", list(DEFAULT_METRICS))
@@ -333,14 +472,28 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
     if not ctrls:
         ck.fail("[[controllers]]", "is empty: list at least one controller")
     specs = []
-    from controllers import CONTROLLER_NAMES
+    from controllers import controller_names
+    from controllers.plugins import is_import_path
 
+    known = controller_names()
     for i, c in enumerate(ctrls):
         where = f"[[controllers]] #{i + 1}"
         ck.keys(where, c, _CONTROLLER)
-        if c["name"] not in CONTROLLER_NAMES:
-            ck.value(where, "name", c["name"], f"must be one of {', '.join(CONTROLLER_NAMES)}")
-        label = c.get("label", c["name"])
+        for table in ("gains", "options"):
+            for key, value in c.get(table, {}).items():
+                ck.plain(f"{where} {table}:", key, value)
+        name = c["name"]
+        if is_import_path(name):
+            if not allow_import:
+                ck.fail(where, f"name = {_show(name)} is a class path: it would import and run code this file "
+                               "names; refused unless you trust the file (crane study --allow-import)")
+        elif name.lower() in known:
+            name = name.lower()
+        else:
+            close = difflib.get_close_matches(name.lower(), known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            ck.value(where, "name", name, f"is not a known controller{hint}: must be one of {', '.join(known)}")
+        label = c.get("label", name)
         where = f"[[controllers]] {label!r}"
         if any(s.label == label for s in specs):
             ck.value(where, "label", label, "must be unique: give each controller entry its own label")
@@ -358,10 +511,10 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
                 ck.value(where, "gains_file", c["gains_file"], f"holds gains of {tuned_name!r}, not {c['name']!r}")
             c = {**c, "gains": tuned_gains}
         try:
-            gains = build_gains(c["name"], c.get("gains", {}))
+            gains = build_gains(name, c.get("gains", {}))
         except (ValueError, TypeError) as exc:
             ck.fail(where + " gains:", _strip(exc))
-        spec = ControllerSpec(name=c["name"], label=label, gains=c.get("gains", {}),
+        spec = ControllerSpec(name=name, label=label, gains=c.get("gains", {}),
                               options=c.get("options", {}))
         try:  # options and gains together: build the controller once on the nominal plant
             spec.build(Scenario(name="check-v1", plant=CraneParams(**plant)))
@@ -379,8 +532,8 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
     kind = ex.get("kind", "dask" if ex.get("address") else "local")
     if kind not in EXECUTOR_KINDS:
         ck.value("[executor]", "kind", kind, f"must be one of {', '.join(EXECUTOR_KINDS)}")
-    if "workers" in ex and ex["workers"] < 1:
-        ck.value("[executor]", "workers", ex["workers"], "must be an integer >= 1")
+    if "workers" in ex and not 1 <= ex["workers"] <= MAX_WORKERS:
+        ck.value("[executor]", "workers", ex["workers"], f"must be an integer in [1, {MAX_WORKERS}]")
     if ex.get("address") and kind != "dask":
         ck.value("[executor]", "address", ex["address"], f"needs kind = \"dask\" (kind is {kind!r})")
     executor = ExecutorSettings(kind=kind, workers=ex.get("workers"), address=ex.get("address") or None)
@@ -394,8 +547,8 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
     conf = sd.get("confidence", 0.95)
     if not 0 < conf < 1:
         ck.value("[statistics]", "confidence", conf, "must be in (0, 1)")
-    if sd.get("resamples", 9999) < 100:
-        ck.value("[statistics]", "resamples", sd["resamples"], "must be an integer >= 100")
+    if not 100 <= sd.get("resamples", 9999) <= MAX_RESAMPLES:
+        ck.value("[statistics]", "resamples", sd["resamples"], f"must be an integer in [100, {MAX_RESAMPLES}]")
     if sd.get("method", "BCa") not in BOOTSTRAP_METHODS:
         ck.value("[statistics]", "method", sd["method"], f"must be one of {', '.join(BOOTSTRAP_METHODS)}")
     if sd.get("seed", 0) < 0:
@@ -429,10 +582,10 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".") -> Study:
         campaign = Campaign(name=st["name"], controllers=tuple(specs), scenarios=tuple(st["scenarios"]),
                             parameters=tuple(ranges), draws=st["draws"], seed=st["seed"], plant=plant,
                             duration=st.get("duration"), design=design, metrics=tuple(metrics),
-                            chunk_size=st.get("chunk_size", 50), integrator=integrator)
+                            chunk_size=st.get("chunk_size", 50), integrator=integrator,
+                            scenario_seeds=st.get("scenario_seeds", False),
+                            **({"reference": reference} if reference is not None else {}))
     except ValueError as exc:  # pragma: no cover - every field was checked above
         ck.fail("[study]", _strip(exc))
-    output = Path(st.get("output", f"out/{st['name']}"))
-    if not output.is_absolute():
-        output = Path(os.path.normpath(Path(base) / output))
+    output = Path(os.path.normpath(Path(base) / st.get("output", f"out/{st['name']}")))
     return Study(campaign=campaign, output=output, executor=executor, statistics=stats, source=source)

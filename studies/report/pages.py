@@ -1,0 +1,585 @@
+"""The Markdown the documentation includes: tables and results turned into page text.
+
+Each function takes what was computed (a DataFrame of :mod:`studies.analysis.validation`,
+a :class:`~studies.analysis.results.CampaignResult`, the registries of controllers, scenarios
+and metrics) and returns MyST Markdown; it computes nothing itself. The docs extension
+(``docs/_ext/crane_docs.py``) only writes these strings into the source tree. Tables go
+through :func:`studies.analysis.tables.to_markdown`, provenance through
+:func:`studies.run.store.provenance`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import math
+
+from ..analysis.tables import format_value, to_markdown
+from ..run.store import provenance
+
+__all__ = ["provenance_block", "validation_page", "gains_table", "gains_page", "sign_convention_page",
+           "scenario_table", "metric_table", "comparison_page", "audit_page", "campaign_page",
+           "PUBLIC_PACKAGES", "public_modules", "object_home", "api_pages"]
+
+
+# -- provenance ---------------------------------------------------------------------
+def provenance_block(extra: dict, prov: dict | None = None) -> str:
+    """A "Provenance" admonition: ``extra`` lines, then the code version and package versions.
+
+    Parameters
+    ----------
+    extra : dict
+        Label -> Markdown value, shown first.
+    prov : dict, optional
+        As returned by :func:`studies.run.store.provenance` (default: of an empty
+        configuration, i.e. this process's code and package versions).
+
+    Returns
+    -------
+    str
+    """
+    prov = prov or provenance({})
+    lines = [f"- **{k}**: {v}" for k, v in extra.items()]
+    lines.append(f"- **code**: {prov['code_version']}")
+    lines.append("- **versions**: " + ", ".join(f"{k} {v}" for k, v in prov["packages"].items() if v))
+    return ":::{admonition} Provenance\n:class: provenance\n\n" + "\n".join(lines) + "\n:::\n"
+
+
+def margins_page(table) -> str:
+    """The stability-margin table of PID and LQR as Markdown.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        :func:`studies.analysis.margins.margins_table`.
+    """
+    def num(v, fmt="{:.3g}"):
+        return "∞" if v == float("inf") else ("—" if v != v else fmt.format(v))
+
+    head = ["controller", "design / plant", "stable", "gain margin ×", "lower gain margin ×",
+            "phase margin [deg]", "delay margin [ms]", "crossover [rad/s]", "phase margin lost [deg]"]
+    rows = [[r.controller, r.case, "yes" if r.stable else "**no**", num(r.gain_margin), num(r.gain_margin_low),
+             num(r.phase_margin), num(r.delay_margin * 1e3), num(r.crossover), num(r.phase_margin_loss)]
+            for r in table.itertuples()]
+    text = "| " + " | ".join(head) + " |\n|" + "|".join(["---"] * len(head)) + "|\n"
+    text += "".join("| " + " | ".join(row) + " |\n" for row in rows)
+    return text + "\n" + provenance_block({"computed by": "{func}`studies.analysis.margins.margins_table`",
+                                            "dt": "0.1 s"})
+
+
+# -- the validation section of the Model page -----------------------------------------
+def validation_page(params=None) -> str:
+    """The model-validation section: every table of :mod:`studies.analysis.validation`.
+
+    Parameters
+    ----------
+    params : ocp_crane.CraneParams, optional
+        Default :class:`~ocp_crane.CraneParams` ().
+
+    Returns
+    -------
+    str
+        MyST Markdown (level-3 headings: it is included into a page).
+    """
+    from ocp_crane import CraneParams
+
+    from ..analysis import validation as v
+
+    p = params or CraneParams()
+    config = dataclasses.asdict(p)
+    md = ["All numbers in this section are computed by {mod}`studies.analysis.validation` from "
+          "{class}`ocp_crane.CraneModel` and {class}`ocp_crane.Plant` while the site is built, "
+          "at the default {class}`ocp_crane.CraneParams` unless a column says otherwise.\n",
+          provenance_block({"parameters hash": f"`{provenance(config)['config_hash'][:12]}`",
+                            "parameters": f"`{config}`", "seeds": "none (no random input on this page)"})]
+
+    clamped = v.clamped_frequencies(p).rename(columns={
+        "beta_L": "β_i L", "closed_form": "closed form [Hz]", "model": "model [Hz]",
+        "rel_diff": "relative difference"})
+    md += ["### Clamped load: frequencies against the closed form\n",
+           "With the trolley held (`natural_frequencies(\"fixed\")`) the load is a clamped-free "
+           "Euler-Bernoulli beam with mass m_e = m + m_a per metre (m alone in vacuum), whose "
+           "natural frequencies are known in closed form:\n",
+           "$$f_i = \\frac{(\\beta_i L)^2}{2\\pi L^2}\\sqrt{\\frac{EI}{m_e}},\\qquad "
+           "1 + \\cos\\beta_i L\\,\\cosh\\beta_i L = 0 .$$\n",
+           "The cantilever modes are the exact eigenfunctions of this problem, so the Galerkin model "
+           "must reproduce it to rounding (the viscous damping c is uniform: it moves no |λ|).\n",
+           to_markdown(clamped, formats={"β_i L": "{:.6f}", "closed form [Hz]": "{:.5g}",
+                                         "model [Hz]": "{:.5g}", "relative difference": "{:.1e}"})]
+
+    variants = v.variant_frequencies(p).rename(columns={
+        "held": "trolley held [Hz]", "faithful_free": "faithful, trolley free [Hz]",
+        "consistent_free": "consistent, trolley free [Hz]"})
+    md += ["\n### Faithful and consistent variants, trolley free\n",
+           "Letting the trolley move raises every frequency (the trolley is a finite mass at the "
+           "clamp). The consistent variant lets the water's added mass act on the trolley row too "
+           "(mass matrix entry (0,0) grows by m_a L and the coupling by m_a b_i), which changes the "
+           "frequencies markedly: the two variants are different systems, not two discretizations "
+           "of one.\n", to_markdown(variants, digits=4)]
+
+    conv = v.mode_convergence(p)
+    n_ref = 12  # the default reference of mode_convergence
+    wide = conv[conv["variant"] == v.VARIANTS[0]][["n_modes"]].rename(columns={"n_modes": "N"})
+    wide = wide.reset_index(drop=True)
+    falling = []
+    for variant in v.VARIANTS:
+        sub = conv[conv["variant"] == variant].reset_index(drop=True)
+        wide[f"{variant} f₁ [Hz]"] = sub["f1"]
+        wide[f"{variant}: rel. diff. f₁"] = sub["rel_diff_f1"]
+        wide[f"{variant}: rel. diff. f₂"] = sub["rel_diff_f2"]
+        if (sub["f1"].diff().dropna() <= 0).all():
+            falling.append(variant)
+    md += ["\n### Convergence in the number of modes\n",
+           f"First two trolley-free frequencies with N modes, relative to N = {n_ref}. "
+           "With the trolley free the cantilever modes are no longer exact eigenfunctions "
+           "(the trolley's inertia couples them), so the frequencies depend on N. The consistent "
+           "variant is symmetric: its undamped Galerkin frequencies are Rayleigh-Ritz upper bounds and can "
+           "only fall as N grows. The first frequency falls monotonically here for: "
+           + (", ".join(falling) if falling else "neither variant") + ".\n",
+           to_markdown(wide, formats={c: ("{:.5g}" if "[Hz]" in c else "{:.1e}") for c in wide.columns[1:]})]
+
+    steps = v.step_convergence(p)
+    auto = {r.integrator: r.substeps for r in steps[steps["automatic"]].itertuples()}
+    ref_substeps = 32 * auto["rk4"]  # the default reference of step_convergence
+    table = steps.assign(
+        integrator=[m + (" (default)" if m == "etdrk4" else "") for m in steps["integrator"]],
+        h=1e3 * steps["h"], automatic=["automatic" if a else "" for a in steps["automatic"]],
+    ).rename(columns={"h": "h [ms]", "h_omega_max": "h ω_max", "max_error": "max state error",
+                      "observed_order": "observed order", "automatic": "note"})
+    md += ["\n### Convergence in the integration step\n",
+           "The plant integrates each controller period on a fixed substep h = dt / substeps, with "
+           f"ETDRK4 by default (automatic choice: {auto['etdrk4']} substeps, h ≤ 25 ms) or classical RK4 "
+           f"(automatic: {auto['rk4']} substeps, h ω_max ≤ 1). Below: the largest state error after 30 "
+           "periods (input u_k = 100 sin(0.5 k) N and the 8 Hz, 50 N trolley disturbance, evaluated "
+           f"continuously) against RK4 with {ref_substeps} substeps; the observed order should approach 4 "
+           "as the step shrinks.\n",
+           to_markdown(table, formats={"h [ms]": "{:.3g}", "h ω_max": "{:.3g}", "max state error": "{:.2e}",
+                                       "observed order": "{:.2f}"})]
+
+    energy = v.energy_check(p).rename(columns={
+        "E0": "E(0) [J]", "max_rise": "largest rise per 0.01 s [J]", "dE": "E(1 s) − E(0) [J]",
+        "P0": "P(0) [kg m/s]", "dP": "P(1 s) − P(0) [kg m/s]"})
+    md += ["\n### Energy and momentum of the two variants\n",
+           "From the trolley moving at 1 m/s with the load at rest, u = 0, drag on, 1 s at dt = 0.01 s. "
+           "The energy is the same function for both (kinetic energy of trolley, load and entrained "
+           "water plus strain energy). As printed (faithful) the water forces never reach the trolley: "
+           "its momentum row is conserved exactly, and the drag on the load's absolute velocity does "
+           "not reach the trolley, so the energy can *rise* between samples. The consistent variant "
+           "is passive: its energy only falls, and the drag takes momentum out.\n",
+           to_markdown(energy, formats={"E(0) [J]": "{:.4g}", "largest rise per 0.01 s [J]": "{:+.3g}",
+                                        "E(1 s) − E(0) [J]": "{:+.4g}", "P(0) [kg m/s]": "{:.4g}",
+                                        "P(1 s) − P(0) [kg m/s]": "{:+.3g}"})]
+    return "\n".join(md)
+
+
+# -- the Controllers page -----------------------------------------------------------
+def _gain_text(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def gains_table(name: str, overrides: dict | None = None):
+    """The gains controller ``name`` runs with: its defaults with ``overrides`` applied.
+
+    Parameters
+    ----------
+    name : str
+        A registry name (:data:`controllers.CONTROLLER_NAMES`).
+    overrides : dict, optional
+        Field -> value replacing defaults.
+
+    Returns
+    -------
+    pandas.DataFrame or None
+        One row per field: ``gain``, ``value`` (as text), ``meaning`` (the gains dataclass's
+        numpydoc description); None if the controller takes no gains.
+    """
+    import pandas as pd
+    from numpydoc.docscrape import NumpyDocString
+
+    from ..experiment.specs import gains_class
+
+    gcls = gains_class(name)
+    if gcls is None:
+        return None
+    gains = gcls(**(overrides or {}))
+    desc = {}
+    for prm in NumpyDocString(gcls.__doc__ or "")["Parameters"]:
+        for n in prm.name.split(","):
+            desc[n.strip()] = " ".join(prm.desc)
+    return pd.DataFrame([{"gain": f.name, "value": _gain_text(getattr(gains, f.name)),
+                          "meaning": desc.get(f.name, "")} for f in dataclasses.fields(gains)])
+
+
+def gains_page() -> str:
+    """Every registered controller with the defaults of its gains (:func:`gains_table`)."""
+    from controllers import CONTROLLER_NAMES, controller_class
+
+    from ..experiment.specs import gains_class
+
+    md = []
+    for name in CONTROLLER_NAMES:
+        try:
+            cls = controller_class(name)
+        except ImportError as exc:
+            md.append(f"### `{name}`\n\nNot available in this build ({exc}).\n")
+            continue
+        md.append(f"### `{name}`: {{class}}`~{cls.__module__}.{cls.__name__}`\n")
+        md.append(((cls.__doc__ or "").strip().splitlines() or [""])[0] + "\n")
+        table = gains_table(name)
+        if table is None:
+            md.append("No gains dataclass.\n")
+            continue
+        gcls = gains_class(name)
+        table = table.assign(gain=[f"`{g}`" for g in table["gain"]], value=[f"`{x}`" for x in table["value"]])
+        md.append(f"Defaults of {{class}}`~{gcls.__module__}.{gcls.__name__}`:\n\n"
+                  + to_markdown(table.rename(columns={"value": "default",
+                                                      "meaning": "meaning (from the docstring)"})))
+    return "\n".join(md)
+
+
+def sign_convention_page(check) -> str:
+    """The table of :func:`studies.analysis.validation.sign_convention_check`, with its caption.
+
+    Parameters
+    ----------
+    check : pandas.DataFrame
+        As returned by :func:`~studies.analysis.validation.sign_convention_check`.
+    """
+    table = check.assign(scenario=[f"`{s}`" for s in check["scenario"]],
+                         convention=[f"`{c}`" for c in check["convention"]],
+                         ok=["ok" if ok else "diverged" for ok in check["ok"]])
+    table = table.rename(columns={
+        "convention": "sign convention", "ok": "status", "duration": "run length [s]",
+        "max_abs_position": "max abs(x) [m]", "final_abs_error": "abs(e) at the end [m]",
+        "mse": "MSE [m²]", "saturation_fraction": "fraction saturated [-]"})
+    return ("The proposed controller with its default gains, once with our `e1 = x - x_d` "
+            "(`sign_convention=\"spec\"`) and once with the paper's printed `e1 = x_d - x` "
+            "(`\"printed\"`), everything else equal; computed when this page was built.\n\n"
+            + to_markdown(table, formats={"run length [s]": "{:.1f}", "fraction saturated [-]": "{:.2f}"}))
+
+
+# -- the Scenarios and metrics page ---------------------------------------------------
+def scenario_table():
+    """The ready-made scenarios (:data:`studies.experiment.scenarios.SCENARIOS`), one row each.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``name``, ``description``, ``duration [s]``, ``dt [s]``, ``reference``,
+        ``disturbance [N]``, ``applied to``, ``input bounds [N]``.
+    """
+    import pandas as pd
+
+    from ..experiment.scenarios import SCENARIOS
+
+    return pd.DataFrame([{"name": f"`{sc.name}`", "description": sc.description,
+                          "duration [s]": sc.duration, "dt [s]": sc.dt, "reference": sc.reference.kind,
+                          "disturbance [N]": sc.disturbance.describe(), "applied to": sc.disturbance.entry,
+                          "input bounds [N]": f"[{sc.u_min:g}, {sc.u_max:g}]"} for sc in SCENARIOS.values()])
+
+
+def metric_table():
+    """The metrics (:data:`studies.metrics.METRICS`), one row each, defined by their docstrings.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``name``, ``column``, ``unit``, ``better``, ``definition and window``.
+    """
+    import pandas as pd
+
+    from ..metrics import METRICS
+
+    return pd.DataFrame([{"name": f"`{m.name}`", "column": m.label, "unit": m.unit,
+                          "better": "lower" if m.lower_is_better else "higher",
+                          "definition and window (the function's docstring)":
+                              " ".join(inspect.getdoc(m.function).split())} for m in METRICS.values()])
+
+
+# -- the Results pages ----------------------------------------------------------------
+def _percent(x, unit: str = " %") -> str:
+    """A fraction as a percentage with one decimal (``—`` if undefined)."""
+    return f"{100 * x:.1f}{unit}" if math.isfinite(x) else format_value(x)
+
+
+def _seeds_text(runs) -> str:
+    """The run seeds per scenario, as the runs table records them."""
+    seeds = runs.groupby("scenario", sort=False)["seed"].apply(lambda s: ", ".join(map(str, dict.fromkeys(s))))
+    return "; ".join(f"{k}: {v}" for k, v in seeds.items()) or "none"
+
+
+def _runs_ok(runs) -> dict:
+    """``{(scenario, controller): "k/n"}``: how many runs reached their end."""
+    ok = runs.groupby(["scenario", "controller"], sort=False)["status"]
+    return {key: f"{int((s == 'ok').sum())}/{len(s)}" for key, s in ok}
+
+
+def comparison_page(result, campaign, *, figures: dict | None = None, title: str = "Controller comparison",
+                    source: str = "") -> str:
+    """The comparison page: per scenario, the mean of every metric per controller.
+
+    Parameters
+    ----------
+    result : studies.analysis.results.CampaignResult
+        The campaign's results (``runs``, ``provenance``, ``summary``).
+    campaign : studies.experiment.campaign.Campaign
+        What was run (its metrics are the columns; its gains are listed).
+    figures : dict, optional
+        ``{scenario: path}`` of a figure to show under each scenario's table, relative to the
+        page.
+    title : str
+        Page title.
+    source : str
+        The study file's name, for the provenance.
+
+    Returns
+    -------
+    str
+        MyST Markdown of a whole page.
+    """
+    from ..analysis.tables import comparison_table
+    from ..experiment.scenarios import get_scenario
+
+    runs = result.runs
+    metrics = [m for m in campaign.metrics if m in runs.columns]
+    table = comparison_table(runs, metrics)
+    ok = _runs_ok(runs)
+    wall = (result.summary or {}).get("wall_time")
+    extra = {"campaign hash": f"`{campaign.config_hash[:12]}`", "study file": f"`{source}`" if source else "—",
+             "draws": f"{campaign.draws} per (scenario, controller), nominal plant" if not campaign.parameters
+             else f"{campaign.draws} per (scenario, controller)",
+             "run seeds": _seeds_text(runs)}
+    if wall is not None:
+        extra["simulation time"] = f"{wall:.1f} s on this machine"
+    md = [f"# {title}\n",
+          "Every controller of the study file on the paper's conditions, run by "
+          "{func}`studies.analysis.results.run_campaign`; tables by {func}`studies.analysis.tables.comparison_table`. "
+          "Each scenario is a versioned {mod}`studies.experiment.scenarios` scenario and each column a "
+          "metric of {mod}`studies.metrics` (window and unit in {doc}`../scenarios_metrics`). Values are "
+          f"means over {campaign.draws} run(s) per cell (*runs ok* counts the runs that reached their end); "
+          "∞ means the run never settled, — that the value is undefined.\n",
+          provenance_block(extra, result.provenance)]
+    for name in campaign.scenarios:
+        sc = get_scenario(name)
+        sub = table[table["scenario"] == name].drop(columns=["scenario"]).copy()
+        sub.insert(1, "runs ok", [ok[(name, c)] for c in sub["controller"]])
+        md.append(f"\n## Scenario `{name}`\n\n{sc.description}.\n")
+        # colon fences: a backtick fence's info string may not contain backticks
+        md.append(f":::{{table}} Scenario `{name}`: means over {campaign.draws} run(s)\n"
+                  f":name: table-{name}\n\n" + to_markdown(sub) + "\n:::\n")
+        if figures and name in figures:
+            md.append(f":::{{figure}} {figures[name]}\n:name: fig-{name}\n:width: 100%\n\n"
+                      f"Scenario `{name}`, first draw: trolley position and reference, load tip "
+                      "deflection w(L) and applied input u, controllers overlaid.\n:::\n")
+    bad = runs[runs["status"] != "ok"]
+    if len(bad):
+        md.append("\n## Runs that did not finish\n\n"
+                  + to_markdown(bad[["controller", "scenario", "draw", "seed", "status"]]))
+    md.append("\n## Gains used\n\nThe gains each controller ran with (its defaults, with the "
+              "study file's overrides applied).\n")
+    gains = campaign.resolved_config()["gains"]
+    for label in campaign.labels:
+        g = gains.get(label) or {}
+        md.append(f"- `{label}`: " + (", ".join(f"{k} = {_gain_text(v)}" for k, v in g.items())
+                                     or "no gains object"))
+    return "\n".join(md) + "\n"
+
+
+def audit_page(runs, scenario: str, *, prov: dict | None = None, n_runs: int = 1) -> str:
+    """The paper audit (:func:`studies.analysis.audit.audit_report`) on the runs of ``scenario``.
+
+    Parameters
+    ----------
+    runs : pandas.DataFrame
+        One row per run (``controller``, ``scenario``, ``status``, the metric columns
+        :func:`~studies.analysis.audit.measured_from_runs` reads), at the default gains.
+    scenario : str
+        Versioned scenario name.
+    prov : dict, optional
+        :func:`studies.run.store.provenance` of the runs.
+    n_runs : int
+        Runs per controller (for the text).
+
+    Returns
+    -------
+    str
+        MyST Markdown of a whole page.
+    """
+    from ..analysis.audit import audit_report, measured_from_runs
+    from ..experiment.scenarios import get_scenario
+
+    sc = get_scenario(scenario)
+    sub = runs[runs["scenario"] == scenario]
+    controllers = list(dict.fromkeys(sub["controller"]))
+    report = audit_report(measured_from_runs(sub, scenario), scenario)
+    body = report.to_markdown().split("\n", 1)[1]  # our own title
+    return ("# The paper audit\n\nThe paper's comparison table and claims, checked for internal "
+            "consistency and against our measured values by {func}`studies.analysis.audit.audit_report`. "
+            f"Measured on `{scenario}` ({sc.description}) with every audited controller at its "
+            f"default gains, {n_runs} run(s) each; the paper names no scenario for its table.\n\n"
+            + provenance_block({"scenario": f"`{scenario}`", "controllers": ", ".join(controllers),
+                                "run seeds": _seeds_text(sub),
+                                "tolerances": f"`{dataclasses.asdict(report.tolerances)}`"},
+                               prov)
+            + body)
+
+
+def campaign_page(result, study, *, figures=(), source: str = "") -> str:
+    """The parameter-uncertainty page: paired comparisons and claim verdicts of a campaign.
+
+    Parameters
+    ----------
+    result : studies.analysis.results.CampaignResult
+        With ``comparisons`` and ``claims`` (run with the study's statistics settings).
+    study : studies.experiment.studyfile.Study
+        The study file it ran.
+    figures : sequence of str
+        Figure paths relative to the page (``paired_*`` and ``dist_*`` files).
+    source : str
+        The study file's name.
+
+    Returns
+    -------
+    str
+        MyST Markdown of a whole page.
+    """
+    c, st, runs = study.campaign, study.statistics, result.runs
+    ranges = ", ".join(f"{p.name} ∈ [{p.low:g}, {p.high:g}]" + (f" ({p.scale})" if p.scale != "linear" else "")
+                       for p in c.parameters)
+    wall = (result.summary or {}).get("wall_time")
+    md = [f"# Parameter-uncertainty campaign `{c.name}`\n",
+          f"{c.draws} uncertain plants per (scenario, controller), drawn by Latin hypercube sampling "
+          f"over {ranges}, the same draws and disturbance seeds for every controller (paired). "
+          f"Controllers design with the {c.design} plant. Statistics by "
+          "{func}`studies.analysis.statistics.compare_controllers`: each controller against the baseline "
+          f"`{st.baseline}` on the same draws, {100 * st.confidence:g} % {st.method} bootstrap "
+          f"confidence intervals ({st.resamples} resamples) and a Wilcoxon signed-rank p-value.\n",
+          provenance_block({"campaign hash": f"`{c.config_hash[:12]}`", "study file": f"`{source}`",
+                            "campaign seed": c.seed, "draws": c.draws,
+                            "scenarios": ", ".join(f"`{s}`" for s in c.scenarios),
+                            "controllers": ", ".join(f"`{x}`" for x in c.labels),
+                            "runs": f"{len(runs)} ({int((runs['status'] == 'ok').sum())} ok)"
+                                    + (f", {wall:.1f} s for this build" if wall is not None else "")},
+                           result.provenance)]
+    comp = result.comparisons
+    if comp is not None and len(comp):
+        ci = f"ratio [{100 * st.confidence:g} % CI]"
+        table = comp.assign(
+            scenario=[f"`{s}`" for s in comp["scenario"]], controller=[f"`{s}`" for s in comp["controller"]],
+            **{ci: [f"{format_value(r)} [{format_value(lo)}, {format_value(hi)}]"
+                    for r, lo, hi in zip(comp["ratio"], comp["ratio_low"], comp["ratio_high"])]},
+            reduction=[_percent(x) for x in comp["reduction"]],
+        )[["scenario", "metric", "controller", "n", "mean_controller", "mean_baseline", ci, "reduction",
+           "wilcoxon_p"]]
+        table = table.rename(columns={"n": "pairs", "mean_controller": "mean",
+                                      "mean_baseline": f"mean {st.baseline}", "wilcoxon_p": "Wilcoxon p"})
+        md.append("\n## Paired comparisons\n\n"
+                  f"Ratio = mean(controller) / mean(`{st.baseline}`) with its confidence interval; "
+                  "reduction = 1 − ratio.\n\n" + to_markdown(table, formats={"Wilcoxon p": "{:.2g}"}))
+    claims = result.claims
+    if claims is not None and len(claims):
+        table = claims.assign(
+            scenario=[f"`{s}`" for s in claims["scenario"]],
+            pair=[f"{a} vs {b}" for a, b in zip(claims["controller"], claims["baseline"])],
+            claimed=[_percent(x) for x in claims["claimed_reduction"]],
+            measured=[f"{_percent(r)} [{_percent(lo, '')}, {_percent(hi, '')}]" for r, lo, hi in
+                      zip(claims["reduction"], claims["reduction_low"], claims["reduction_high"])],
+        )[["name", "scenario", "metric", "pair", "claimed", "measured", "verdict"]]
+        md.append("\n## Claims\n\n" + to_markdown(table.rename(columns={
+            "name": "claim", "claimed": "claimed reduction", "measured": "measured [CI]"})))
+    if figures:
+        md.append("\n## Figures\n")
+    for f in figures:
+        stem = str(f).rsplit("/", 1)[-1].rsplit(".", 1)[0]
+        what = "paired comparison" if stem.startswith("paired_") else "distribution over the draws"
+        md.append(f":::{{figure}} {f}\n:width: 90%\n\n`{stem}`: {what}.\n:::\n")
+    return "\n".join(md) + "\n"
+
+
+# -- the API reference ------------------------------------------------------------------
+#: The packages whose API the site documents.
+PUBLIC_PACKAGES = ("ocp_crane", "controllers", "studies")
+
+
+def public_modules(package: str) -> list[str]:
+    """Importable public modules of ``package`` (names not starting with ``_``), sorted.
+
+    Parameters
+    ----------
+    package : str
+        A top-level package name, e.g. ``"ocp_crane"``.
+
+    Returns
+    -------
+    list of str
+        Dotted module names, the package itself first.
+    """
+    import importlib
+    import pkgutil
+
+    pkg = importlib.import_module(package)
+    names = [info.name for info in pkgutil.walk_packages(pkg.__path__, prefix=package + ".")
+             if not any(part.startswith("_") for part in info.name.split("."))]
+    return [package] + sorted(names)
+
+
+def object_home(module, name: str) -> str:
+    """Dotted name of the module that defines ``module.name`` (for data: whose ``__all__`` has it)."""
+    import importlib
+
+    obj = getattr(module, name, None)
+    if inspect.isclass(obj) or inspect.isfunction(obj):
+        return f"{obj.__module__}.{name}"
+    if hasattr(module, "__path__"):
+        for m in public_modules(module.__name__)[1:]:
+            if name in getattr(importlib.import_module(m), "__all__", ()):
+                return f"{m}.{name}"
+    return f"{module.__name__}.{name}"
+
+
+def api_pages(packages=PUBLIC_PACKAGES) -> dict[str, str]:
+    """The API reference: ``{"index.md": ..., "<module>.md": ...}``, one page per public module.
+
+    A package's page documents what it defines itself and lists what it re-exports; a
+    module's page has a summary table of its ``__all__``, then the entries (autodoc inside
+    ``eval-rst``: autodoc emits reStructuredText).
+
+    Parameters
+    ----------
+    packages : sequence of str
+
+    Returns
+    -------
+    dict of str to str
+        File name (relative to the ``api`` folder) -> MyST Markdown.
+    """
+    import importlib
+
+    mods = [m for pkg in packages for m in public_modules(pkg)]
+    out = {}
+    for m in mods:
+        module = importlib.import_module(m)
+        exported = getattr(module, "__all__", None)
+        if hasattr(module, "__path__"):
+            own = [n for n in (exported or ()) if object_home(module, n) == f"{m}.{n}"]
+            members = f"   :members: {', '.join(own)}\n" if own else "   :no-members:\n"
+            text = f"# `{m}`\n\n```{{eval-rst}}\n.. automodule:: {m}\n{members}```\n"
+            reexported = [n for n in (exported or ()) if n not in own]
+            if reexported:
+                text += "\nRe-exported here, documented in their modules: " + ", ".join(
+                    f"{{py:obj}}`~{object_home(module, n)}`" for n in reexported) + "\n"
+        else:
+            names = exported if exported is not None else sorted(
+                n for n, o in vars(module).items() if not n.startswith("_")
+                and getattr(o, "__module__", None) == m and (inspect.isclass(o) or inspect.isfunction(o)))
+            summary = ""
+            if names:  # directive content: placed after the module docstring, before the members
+                summary = ("   .. autosummary::\n      :nosignatures:\n\n"
+                           + "".join(f"      {n}\n" for n in names) + "\n")
+            text = f"# `{m}`\n\n```{{eval-rst}}\n.. automodule:: {m}\n\n{summary}```\n"
+        out[f"{m}.md"] = text
+    toc = "\n".join(mods)
+    out["index.md"] = ("# API reference\n\nGenerated from the docstrings of the public modules (those not "
+                       "starting with `_`); each documents its `__all__`.\n\n"
+                       f"```{{toctree}}\n:maxdepth: 1\n\n{toc}\n```\n")
+    return out
