@@ -138,3 +138,20 @@ def _prepare_plants(scenarios) -> None:
               f"(cached in {cache_dir()}) ...", end="", file=sys.stderr, flush=True)
         plant_for(sc.plant, sc.dt)
         print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+
+
+def _tuned_specs(paths) -> list:
+    """One ControllerSpec per tuned-gains file, labelled ``<controller>-tuned`` (``-tuned-2``, ...)."""
+    from ..experiment.gainsfile import load_gains_file
+    from ..experiment.specs import ControllerSpec
+
+    specs, labels = [], set()
+    for path in paths:
+        controller, gains, _ = load_gains_file(path)
+        label, k = f"{controller}-tuned", 1
+        while label in labels:
+            k += 1
+            label = f"{controller}-tuned-{k}"
+        labels.add(label)
+        specs.append(ControllerSpec(controller, label=label, gains=gains))
+    return specs

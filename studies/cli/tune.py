@@ -26,7 +26,7 @@ __all__ = ["add_commands"]
 def add_commands(subparsers) -> None:
     """Add ``tune`` to the ``crane`` subcommands."""
     from ..experiment.studyfile import EXECUTOR_KINDS
-    from .common import int_at_least
+    from .common import int_in
 
     p = subparsers.add_parser(
         "tune", help="tune every controller with the same optimizer and budget; judge on held-out draws",
@@ -35,8 +35,8 @@ def add_commands(subparsers) -> None:
                     "draws. See studies/experiment/tunefile.py or examples/tune_paper.toml.")
     p.add_argument("config", metavar="CONFIG.toml", help="the tuning file")
     p.add_argument("--executor", choices=EXECUTOR_KINDS, default=None, help="override [executor] kind")
-    p.add_argument("--workers", type=int_at_least(1), default=None, help="processes (default: the cores)")
-    p.add_argument("--trials", type=int_at_least(1), default=None, metavar="N",
+    p.add_argument("--workers", type=int_in(1, 1024), default=None, help="processes (default: the cores)")
+    p.add_argument("--trials", type=int_in(1, 10 ** 6), default=None, metavar="N",
                    help="override [tuning] trials (more trials resume the same studies)")
     p.add_argument("--output", default=None, metavar="DIR", help="override [tuning] output folder")
     p.add_argument("--storage", default=None, metavar="URL",
