@@ -76,6 +76,7 @@ def _compare(controllers, crane, run_study, PAPER_CONDITIONS):
 def _pid_batch(args, closed_loop, run_study, get_scenario, np):
     """A batch of PID runs: the plant alone, the closed loop, the metrics, the whole study."""
     from studies.metrics import evaluate
+    from studies.run.batch import plant_for
 
     sc = get_scenario("random")
     plant = plant_for(sc.plant, sc.dt)

@@ -136,16 +136,23 @@ def test_excess_mse_needs_a_floor(first_order):
     assert math.isnan(M.excess_mse(dataclasses.replace(first_order, mse_floor=0.0)))
 
 
-def test_nmpc_sits_at_the_bound_on_none_v1_without_clipping():
-    # the optimizer chooses the bound (to a solver tolerance): the clip is never active, so the
-    # old saturation_fraction reads 0, while the time at the bound is positive
+@pytest.mark.parametrize("solver", [{"rti": False, "condensing": "none", "qpsol": "hpipm"}, None],
+                         ids=["converged", "default-rti"])
+def test_nmpc_sits_at_the_bound_on_none_v1_without_clipping(solver):
+    # the optimizer chooses the bound (to a solver tolerance): the converged solve never asks
+    # beyond it, so the clip-counting saturation_fraction reads 0 while the time at the bound is
+    # positive; the real-time iteration's single QP step overshoots the bound on a few samples
+    from studies.experiment.specs import ControllerSpec
     from studies.run.study import run_study
 
-    r = run_study(["nmpc"], ["none-v1"], progress=False).results[0]
+    spec = ControllerSpec("nmpc") if solver is None else ControllerSpec("nmpc", gains={"solver": solver})
+    r = run_study([spec], ["none-v1"], progress=False).results[0]
     u = r.inputs[:-1]
     eps = M.BOUND_TOLERANCE * 0.5 * (r.u_max - r.u_min)
     at = (u >= r.u_max - eps) | (u <= r.u_min + eps)
     assert M.time_at_bound(r) == pytest.approx(r.dt * at.sum()) and M.time_at_bound(r) > 0
-    assert M.saturation_fraction(r) == 0.0
+    if solver is not None:
+        assert M.saturation_fraction(r) == 0.0
+    assert M.saturation_fraction(r) < M.time_at_bound(r) / (r.dt * (len(r.inputs) - 1))
     # nothing is exactly at the bound: with eps = 0 the count falls to the exact hits only
     assert M.time_at_bound(r, eps=0.0) <= M.time_at_bound(r)

@@ -41,6 +41,9 @@ def add_commands(sub) -> None:
     p.add_argument("--scenarios", nargs="+", type=scenario_name, metavar="NAME",
                    help=f"scenarios, with or without version (default: {', '.join(PAPER_CONDITIONS)}). "
                         "Known: " + scenarios_help())
+    p.add_argument("--gains", nargs="+", type=Path, default=(), metavar="FILE",
+                   help="tuned-gains files (written by `crane tune`): each adds its controller with those "
+                        "gains, labelled <controller>-tuned, next to the defaults")
     add_common(p)
     add_experiment_options(p)
     p.add_argument("--format", choices=FIGURE_FORMATS, default="png", help="figure format (default png)")
@@ -67,6 +70,11 @@ def _cmd_compare(args) -> int:
         print("crane compare: error: no controller is available (controllers/ has none registered)",
               file=sys.stderr)
         return 2
+    try:
+        controllers = list(controllers) + _tuned_specs(args.gains)
+    except ValueError as exc:
+        print(f"crane compare: error: {exc}", file=sys.stderr)
+        return 2
     names = args.scenarios or (QUICK_SCENARIOS if args.quick else PAPER_CONDITIONS)
     scs = apply_experiment(resolve_scenarios(names, args.entry, args.model), args)
     out = check_output_dir(args.out)  # before any run: a bad folder costs no simulation
@@ -74,7 +82,7 @@ def _cmd_compare(args) -> int:
     quiet = args.quiet or args.no_progress
     n_runs = len(controllers) * len(scs) * args.seeds
     # the header first, so the user knows at once what runs and where it goes
-    print(f"Comparison: {', '.join(controllers)} on {', '.join(s.name for s in scs)}, "
+    print(f"Comparison: {', '.join(c if isinstance(c, str) else c.label for c in controllers)} on {', '.join(s.name for s in scs)}, "
           f"{args.seeds} seed(s) each ({n_runs} runs); output {out}", flush=True)
     for s in scs:
         print(f"  {s.name}: {s.description} (config {scenario_hash(s)[:12]})")
@@ -130,3 +138,20 @@ def _prepare_plants(scenarios) -> None:
               f"(cached in {cache_dir()}) ...", end="", file=sys.stderr, flush=True)
         plant_for(sc.plant, sc.dt)
         print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+
+
+def _tuned_specs(paths) -> list:
+    """One ControllerSpec per tuned-gains file, labelled ``<controller>-tuned`` (``-tuned-2``, ...)."""
+    from ..experiment.gainsfile import load_gains_file
+    from ..experiment.specs import ControllerSpec
+
+    specs, labels = [], set()
+    for path in paths:
+        controller, gains, _ = load_gains_file(path)
+        label, k = f"{controller}-tuned", 1
+        while label in labels:
+            k += 1
+            label = f"{controller}-tuned-{k}"
+        labels.add(label)
+        specs.append(ControllerSpec(controller, label=label, gains=gains))
+    return specs
