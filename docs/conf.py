@@ -39,7 +39,8 @@ extensions = [
 source_suffix = {".md": "myst-nb", ".rst": "restructuredtext"}
 root_doc = "index"
 # fragments are included into the hand-written pages, they are not pages of their own
-exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "_generated/fragments"]
+exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "_generated/fragments",
+                    "_generated/tuning/**/*.md", "_generated/campaign/**/*.md"]  # a tuning's own summaries
 templates_path = ["_templates"]
 
 # Warnings are errors (`-W`); references we cannot resolve (numpy, casadi types named in

@@ -22,6 +22,8 @@ PROFILES = {"fast": ("study_fast.toml", "campaign_fast.toml"),
             "full": ("study_full.toml", "../examples/paper_uncertainty.toml")}
 AUDIT_SCENARIO = "none-v1"  # the paper names no scenario for its table
 AUDIT_DRAWS = 10  # paired uncertain plants of the docs' audit campaign
+#: Per profile: the tuning file of the "Fair comparison" page (a release tunes examples/tune_paper.toml).
+TUNING = {"fast": "tune_fast.toml", "full": "../examples/tune_paper.toml"}
 
 
 def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
@@ -34,6 +36,7 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     from studies.analysis.results import run_campaign
     from studies.experiment.studyfile import load_study_file
     from studies.report import pages
+    from studies.report.tuning_report import fair_comparison_page
     from studies.report.campaign_figures import save_figures
     from studies.report.figures import plot_campaign
     from studies.run.store import ResultStore, code_version
@@ -77,9 +80,19 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     (gen / "campaign.md").write_text(pages.campaign_page(
         result, study, figures=[p.relative_to(gen).as_posix() for p in figs], source=campaign_file.name))
 
-    toc = "\n".join(f"/_generated/{p}" for p in ("comparison", "audit", "campaign"))
+    # the fair comparison: a small tuning of every cheap controller, resumed on the same committed code
+    tag = "".join(ch for ch in code if ch.isalnum())[:12]
+    tuned = gen / "tuning" / tag
+    for old in (gen / "tuning").glob("*"):
+        if old != tuned or "dirty" in code or "unknown" in code:
+            shutil.rmtree(old, ignore_errors=True)
+    (gen / "fair.md").write_text(fair_comparison_page(DOCS_DIR / TUNING[profile], tuned,
+                                                      figures_url=f"tuning/{tag}/figures"))
+
+    pages_written = ["comparison", "audit", "campaign", "fair"]
+    toc = "\n".join(f"/_generated/{p}" for p in pages_written)
     write_if_changed(gen / "fragments" / "results_toc.md", f"```{{toctree}}\n:maxdepth: 2\n\n{toc}\n```\n")
-    return ["comparison", "audit", "campaign"]
+    return pages_written
 
 
 def _on_builder_inited(app):

@@ -274,4 +274,4 @@ def fair_comparison_page(config, folder, *, executor=None, figures_url: str = "f
         figs += f"\n![Pareto fronts]({figures_url}/pareto.png)\n"
     return (f"# Fair comparison\n\nEvery controller tuned by the same optimizer with the same budget, "
             f"judged on held-out draws (generated from `{Path(config).name}`, configuration "
-            f"{result.tuning.config_hash[:12]}; see {{doc}}`tuning` for the protocol).\n\n{figs}{body}")
+            f"{result.tuning.config_hash[:12]}; see {{doc}}`/tuning` for the protocol).\n\n{figs}{body}")
