@@ -269,6 +269,29 @@ def _paired_matrix(table, metric, key):
     return wide
 
 
+def _paired_columns(table, metrics, baseline, key):
+    """Yield ``(scenario, metric, controller, wide)`` for every controller but ``baseline``, per
+    scenario and metric: ``wide`` is the paired table (:func:`_paired_matrix`), one column per
+    controller.
+
+    Raises
+    ------
+    ValueError
+        If ``baseline`` or a metric is absent.
+    """
+    if baseline not in set(table["controller"]):
+        raise ValueError(f"baseline = {baseline!r} is not a controller of this table: "
+                         f"{sorted(set(table['controller']))}")
+    for scenario, sub in table.groupby("scenario", sort=True):
+        for metric in metrics:
+            if metric not in table.columns:
+                raise ValueError(f"metric {metric!r} is not a column of the table")
+            wide = _paired_matrix(sub, metric, list(key))
+            for ctrl in wide.columns:
+                if ctrl != baseline:
+                    yield scenario, metric, ctrl, wide
+
+
 def compare_controllers(table, *, metrics, baseline: str, key=("scenario", "draw"),
                         confidence: float = 0.95, n_resamples: int = 9999, method: str = "BCa",
                         seed: int = 0):
@@ -303,22 +326,12 @@ def compare_controllers(table, *, metrics, baseline: str, key=("scenario", "draw
     """
     import pandas as pd
 
-    if baseline not in set(table["controller"]):
-        raise ValueError(f"baseline = {baseline!r} is not a controller of this table: "
-                         f"{sorted(set(table['controller']))}")
     rows = []
-    for scenario, sub in table.groupby("scenario", sort=True):
-        for metric in metrics:
-            if metric not in table.columns:
-                raise ValueError(f"metric {metric!r} is not a column of the table")
-            wide = _paired_matrix(sub, metric, list(key))
-            for ctrl in wide.columns:
-                if ctrl == baseline:
-                    continue
-                c = _comparison_or_empty(wide[ctrl].to_numpy(), wide[baseline].to_numpy(), metric=metric,
-                                         controller=ctrl, baseline=baseline, confidence=confidence,
-                                         n_resamples=n_resamples, method=method, seed=seed)
-                rows.append({"scenario": scenario, **c.as_dict()})
+    for scenario, metric, ctrl, wide in _paired_columns(table, metrics, baseline, key):
+        c = _comparison_or_empty(wide[ctrl].to_numpy(), wide[baseline].to_numpy(), metric=metric,
+                                 controller=ctrl, baseline=baseline, confidence=confidence,
+                                 n_resamples=n_resamples, method=method, seed=seed)
+        rows.append({"scenario": scenario, **c.as_dict()})
     return pd.DataFrame(rows)
 
 
@@ -568,25 +581,15 @@ def compare_effects(table, *, metrics, baseline: str, key=("scenario", "draw"), 
     """
     import pandas as pd
 
-    if baseline not in set(table["controller"]):
-        raise ValueError(f"baseline = {baseline!r} is not a controller of this table: "
-                         f"{sorted(set(table['controller']))}")
     rows = []
-    for scenario, sub in table.groupby("scenario", sort=True):
-        for metric in metrics:
-            if metric not in table.columns:
-                raise ValueError(f"metric {metric!r} is not a column of the table")
-            wide = _paired_matrix(sub, metric, list(key))
-            for ctrl in wide.columns:
-                if ctrl == baseline:
-                    continue
-                a, b = wide[ctrl].to_numpy(dtype=float), wide[baseline].to_numpy(dtype=float)
-                fin = np.isfinite(a) & np.isfinite(b)
-                rom = float(a[fin].mean() / b[fin].mean()) if fin.sum() and b[fin].mean() != 0 else math.nan
-                eff = paired_effect(a, b, margin=margin, confidence=confidence, n_resamples=n_resamples,
-                                    seed=seed)
-                rows.append({"scenario": scenario, "metric": metric, "controller": ctrl, "baseline": baseline,
-                             **eff, "ratio_of_means": rom, "n_finite_pairs": int(fin.sum())})
+    for scenario, metric, ctrl, wide in _paired_columns(table, metrics, baseline, key):
+        a, b = wide[ctrl].to_numpy(dtype=float), wide[baseline].to_numpy(dtype=float)
+        fin = np.isfinite(a) & np.isfinite(b)
+        rom = float(a[fin].mean() / b[fin].mean()) if fin.sum() and b[fin].mean() != 0 else math.nan
+        eff = paired_effect(a, b, margin=margin, confidence=confidence, n_resamples=n_resamples,
+                            seed=seed)
+        rows.append({"scenario": scenario, "metric": metric, "controller": ctrl, "baseline": baseline,
+                     **eff, "ratio_of_means": rom, "n_finite_pairs": int(fin.sum())})
     df = pd.DataFrame(rows)
     if len(df):
         df["rank_p_holm"] = holm_adjust(df["rank_p"].to_numpy())
