@@ -58,6 +58,11 @@ def plot_tuning_curves(result, path=None):
     ax.set_ylabel("best objective so far (training)")
     ax.set_title(f"{result.tuning.name}: {result.tuning.sampler}, {result.tuning.trials} trials x "
                  f"{result.tuning.training.n_runs} draws per controller and seed")
+    return _finish(fig, ax, path)
+
+
+def _finish(fig, ax, path):
+    """Grid, legend and layout of a log-log tuning figure; saved to ``path`` when given."""
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -107,13 +112,7 @@ def plot_fronts(result, path=None):
     ax.set_xlabel(f"{a} (+ penalties), training mean")
     ax.set_ylabel(f"{b}, training mean")
     ax.set_title("Pareto fronts (NSGA-II, same budget); * = weighted-sum optimum")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=120)
-    return fig
+    return _finish(fig, ax, path)
 
 
 def search_spaces_markdown() -> str:
