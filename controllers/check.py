@@ -116,7 +116,7 @@ def synthetic_measurements(batch_size: int, n_steps: int, *, dt: float = 0.1, se
 
 
 def check_controller(controller, *, n_steps: int = 10, batch_size: int = 2, seed: int = 0,
-                     scale: float = 3.0, rtol: float = 1e-12, atol: float = 1e-12) -> ControllerCheckReport:
+                     scale: float = 3.0, rtol: float = 0.0, atol: float = 0.0) -> ControllerCheckReport:
     """Check that a controller follows the :class:`~controllers.base.Controller` contract.
 
     Properties (:data:`PROPERTIES`), each on synthetic open-loop data
@@ -134,7 +134,8 @@ def check_controller(controller, *, n_steps: int = 10, batch_size: int = 2, seed
       follow, bit for bit (signals ending in ``_time`` are wall-clock and exempt); with a
       factory, also from a fresh instance;
     - **batch = single runs**: run ``i`` of a batch equals the same run alone (same seed,
-      same measurements) to ``rtol``/``atol`` (``u`` [N] and signals);
+      same measurements), bit for bit by default (``u`` [N] and signals; a shipped controller
+      constructs this, docs/reproducibility.md), or to ``rtol``/``atol`` when given;
     - **nan handling**: a NaN in any one measurement channel (at the second sample) either
       raises a :class:`~controllers.base.ControllerError` or gives a finite input within
       bounds;
@@ -154,7 +155,10 @@ def check_controller(controller, *, n_steps: int = 10, batch_size: int = 2, seed
     scale : float
         Amplitude of the synthetic trolley motion (:func:`synthetic_measurements`).
     rtol, atol : float
-        Tolerances of "batch = single runs" (a batched matrix product may round differently).
+        Tolerances of "batch = single runs"; both 0 (the default) asks for identical bits. A
+        controller of your own that uses batched matrix products (BLAS, ``einsum``) rounds a
+        run differently in a batch: compute per run in a fixed order
+        (:func:`ocp_crane.batched.matvec_rows`) or loosen these.
 
     Returns
     -------
@@ -194,7 +198,7 @@ def check_controller(controller, *, n_steps: int = 10, batch_size: int = 2, seed
         singles.append((u1, sig1))
         checker.compare("batch = single runs", f"run {i} in the batch and alone (seed {s})",
                         (u[:, i:i + 1], {k: v[:, i:i + 1] for k, v in sig.items()}), (u1, sig1),
-                        exact=False, rtol=rtol, atol=atol)
+                        exact=rtol == 0 and atol == 0, rtol=rtol, atol=atol)
     nan_handling = checker.nan_handling(y[:, :1], r[:, :1], seeds[0], singles[0])
     lo, hi = float(ctrl.u_min), float(ctrl.u_max)
     return ControllerCheckReport(

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ocp_crane import _checks
+from ocp_crane.batched import dot_rows, matvec_rows
 
 from ._common import (  # discretize: re-exported from its old home
     ClampedIntegrator,
@@ -253,20 +254,21 @@ class LqrController(Controller):
 
     def _step(self, t, y, r):
         # measurement update (current estimator)
-        # row-wise products (einsum, not BLAS matmul): a run's input must not depend on the batch it is in
-        xh = self.x_pred_ + np.einsum("bj,ij->bi", y - np.einsum("bj,ij->bi", self.x_pred_, self._C), self._L)
+        # fixed-order row-wise products (not BLAS or einsum): a run's input must not depend on
+        # the batch it is in
+        xh = self.x_pred_ + matvec_rows(y - matvec_rows(self.x_pred_, self._C), self._L)
         dx = xh.copy()
         dx[:, 0] -= r[:, 0]
         dx[:, self._n_modes + 1] -= r[:, 1]
         e1 = y[:, 0] - r[:, 0]
         K = self.K_
-        u_fb = -np.einsum("bj,j->b", dx, K[:self._nx])
+        u_fb = -dot_rows(dx, K[:self._nx])
         if self.integral:
             u_fb = u_fb - K[-1] * self._integrator.update(e1, u_fb, K[-1])
         u_ff = self._mass * r[:, 2] if self.feedforward else np.zeros_like(u_fb)
         u = u_fb + u_ff
         u_applied = np.clip(u, self.u_min, self.u_max)
-        self.x_pred_ = np.einsum("bj,ij->bi", xh, self._Ad) + u_applied[:, None] * self._Bd[:, 0]
-        return u, {"u_fb": u_fb, "u_ff": u_ff, "x_hat": xh[:, 0], "w_tip_hat": np.einsum("bj,j->b", xh, self._tip),
+        self.x_pred_ = matvec_rows(xh, self._Ad) + u_applied[:, None] * self._Bd[:, 0]
+        return u, {"u_fb": u_fb, "u_ff": u_ff, "x_hat": xh[:, 0], "w_tip_hat": dot_rows(xh, self._tip),
                    "int_e1": self.int_e1_.copy()}
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ocp_crane import _checks
+from ocp_crane.blas import one_thread
 
 from ._common import finite_tuple, steady_state_kalman
 from .base import Controller, ControllerError
@@ -286,62 +287,68 @@ class NmpcController(Controller):
         self.prepared_ = [None] * B   # real-time iteration: the next sample's prepared QP
 
     def _step(self, t, y, r):
-        B, H = y.shape[0], self.solver_.horizon
+        B = y.shape[0]
         u = np.empty(B)
         out = {k: np.zeros(B) for k in self.signal_names}
-        solver, rti = self.solver_, self.solver_.options.rti
-        # Run by run with 1-D arithmetic: a batch gives bit-identical results to single runs
-        # (a batched matrix product may round differently, and an iterative solver amplifies it).
-        for i in range(B):
-            xp = self.x_pred_[i]
-            xh = xp + self._L @ (y[i] - self._C @ xp)
-            x_ref = self._stage_reference(i, r[i])
-            prepared = self.prepared_[i]
-            if prepared is not None:
-                sol = solver.feedback(prepared, xh, x_ref=x_ref, u_prev=self.u_prev_[i])
-                latency = sol.feedback_time
-            else:
-                sol = solver.solve(xh, x_ref=x_ref, u_prev=self.u_prev_[i], guess=self._shifted(i))
-                latency = sol.solve_time
-            if sol.success:
-                u[i] = sol.u[0]
-                self.plans_[i] = (sol.x, sol.u)
-                self.plan_age_[i] = 0
-                fallback = 0
-            else:
-                self.n_failures_[i] += 1
-                plan = self.plans_[i]
-                if plan is not None and self.plan_age_[i] + 1 < H:
-                    self.plan_age_[i] += 1
-                    u[i] = plan[1][self.plan_age_[i]]
-                    fallback = 1
-                else:
-                    self.plans_[i] = None
-                    u[i] = -self._K @ (xh - x_ref[0])
-                    fallback = 2
-            u_applied = min(max(u[i], self.u_min), self.u_max)
-            x_next = np.asarray(self._interval(xh, u_applied)).reshape(-1)
-            if not np.all(np.isfinite(x_next)):  # the drag blew up from an absurd estimate
-                x_next = self._Ad @ xh + self._Bd * u_applied
-            self.x_pred_[i] = x_next
-            self.u_prev_[i] = u_applied
-            prep_time = 0.0
-            self.prepared_[i] = None
-            if rti:  # the preparation for the next sample, from the predicted state
-                guess = self._shifted(i)
-                if guess is not None:
-                    guess[0][0] = x_next
-                    self.prepared_[i] = solver.prepare(guess, u_prev=u_applied)
-                    prep_time = self.prepared_[i].prepare_time
-            out["solve_time"][i] = latency + prep_time
-            out["feedback_time"][i] = latency
-            out["prepare_time"][i] = prep_time
-            out["iterations"][i] = sol.iterations
-            out["status"][i] = sol.status
-            out["fallback"][i] = fallback
-            out["x_hat"][i] = xh[0]
-            out["w_tip_hat"][i] = self._tip @ xh
+        # Run by run with 1-D arithmetic, BLAS on one thread: a batch gives bit-identical
+        # results to single runs whatever the thread count (a batched or threaded matrix
+        # product may round differently, and an iterative solver amplifies it).
+        with one_thread():
+            for i in range(B):
+                self._step_run(i, y, r, u, out)
         return u, out
+
+    def _step_run(self, i, y, r, u, out):
+        """Sample of run ``i``: writes ``u[i]`` and the signals ``out[name][i]``."""
+        solver, rti, H = self.solver_, self.solver_.options.rti, self.solver_.horizon
+        xp = self.x_pred_[i]
+        xh = xp + self._L @ (y[i] - self._C @ xp)
+        x_ref = self._stage_reference(i, r[i])
+        prepared = self.prepared_[i]
+        if prepared is not None:
+            sol = solver.feedback(prepared, xh, x_ref=x_ref, u_prev=self.u_prev_[i])
+            latency = sol.feedback_time
+        else:
+            sol = solver.solve(xh, x_ref=x_ref, u_prev=self.u_prev_[i], guess=self._shifted(i))
+            latency = sol.solve_time
+        if sol.success:
+            u[i] = sol.u[0]
+            self.plans_[i] = (sol.x, sol.u)
+            self.plan_age_[i] = 0
+            fallback = 0
+        else:
+            self.n_failures_[i] += 1
+            plan = self.plans_[i]
+            if plan is not None and self.plan_age_[i] + 1 < H:
+                self.plan_age_[i] += 1
+                u[i] = plan[1][self.plan_age_[i]]
+                fallback = 1
+            else:
+                self.plans_[i] = None
+                u[i] = -self._K @ (xh - x_ref[0])
+                fallback = 2
+        u_applied = min(max(u[i], self.u_min), self.u_max)
+        x_next = np.asarray(self._interval(xh, u_applied)).reshape(-1)
+        if not np.all(np.isfinite(x_next)):  # the drag blew up from an absurd estimate
+            x_next = self._Ad @ xh + self._Bd * u_applied
+        self.x_pred_[i] = x_next
+        self.u_prev_[i] = u_applied
+        prep_time = 0.0
+        self.prepared_[i] = None
+        if rti:  # the preparation for the next sample, from the predicted state
+            guess = self._shifted(i)
+            if guess is not None:
+                guess[0][0] = x_next
+                self.prepared_[i] = solver.prepare(guess, u_prev=u_applied)
+                prep_time = self.prepared_[i].prepare_time
+        out["solve_time"][i] = latency + prep_time
+        out["feedback_time"][i] = latency
+        out["prepare_time"][i] = prep_time
+        out["iterations"][i] = sol.iterations
+        out["status"][i] = sol.status
+        out["fallback"][i] = fallback
+        out["x_hat"][i] = xh[0]
+        out["w_tip_hat"][i] = self._tip @ xh
 
     def preview_reference(self, reference):
         """Keep the whole reference ``(K+1, B, 3)`` for the horizon (with ``preview=True``).

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ocp_crane.batched import dot_rows
+
 from ._common import check_gains, finite_tuple, hard_sat
 from .base import Controller
 from .search import SearchSpace, Tunable
@@ -93,8 +95,9 @@ class NnSmcController(Controller):
         e1d = y[:, 1] - r[:, 1]
         s = g.c * e1 + e1d
         z = np.stack([e1, e1d], 1)
-        h = np.exp(-((z[:, None, :] - self.centers_) ** 2).sum(-1) / (2 * g.width ** 2))  # (B, 9)
-        u_nn = -self.mass * np.einsum("bj,bj->b", self.W_, h)
+        dz = (z[:, None, :] - self.centers_) ** 2
+        h = np.exp(-(dz[:, :, 0] + dz[:, :, 1]) / (2 * g.width ** 2))  # (B, 9)
+        u_nn = -self.mass * dot_rows(self.W_, h)  # fixed order: a run's bits do not depend on the batch
         u = u_nn + self.mass * (r[:, 2] - g.c * e1d - g.eta * hard_sat(s / g.Phi) - g.k * s)
         self.W_ = self.W_ + g.gamma * self.dt * s[:, None] * h
-        return u, {"s": s, "u_nn": u_nn, "w_norm": np.linalg.norm(self.W_, axis=1)}
+        return u, {"s": s, "u_nn": u_nn, "w_norm": np.sqrt(dot_rows(self.W_, self.W_))}

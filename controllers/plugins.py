@@ -117,7 +117,8 @@ def _checked(cls, origin: str):
     except ImportError:  # the contract check is not in this version of the package: the subclass test only
         return cls
     try:
-        check_controller(lambda: cls(dt=0.1))
+        # a plug-in may use batched (BLAS) products: its batch = single runs to 1e-12, not bits
+        check_controller(lambda: cls(dt=0.1), rtol=1e-12, atol=1e-12)
     except Exception as exc:  # the check's message says which property broke
         raise PluginError(f"controller {origin} is refused: {exc}") from None
     return cls

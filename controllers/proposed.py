@@ -159,6 +159,9 @@ class ProposedGains:
 _COLUMNS = ("s0", "s1", "s2", "theta", "sigma", "u_psi", "eta", "a_hat", "u_sm", "u_ad",
             "int_e1", "int_e2", "v", "theta_next", "u")
 _COL = {name: i for i, name in enumerate(_COLUMNS)}
+#: The batch axis of the NN's tensors is padded to a multiple of this (twice the widest
+#: vector of doubles torch dispatches to, AVX-512).
+_TORCH_LANES = 16
 
 
 def _law_column(c: dict, *, first: bool, anti_windup: bool, theta_projection: bool):
@@ -243,8 +246,12 @@ class ProposedController(Controller):
     compiles once (about 0.2 s, two small libraries: the first sample and the others) and
     is cached on disk. Each step writes a fresh block (B, 15) holding this step's signals
     and the next step's state: the returned signals are read-only views of it that later
-    steps never overwrite. The NN is seven in-place torch operations on preallocated
-    tensors (``V z + b`` as four ``addcmul``, ``tanh_``, one ``vecdot``, one ``addcmul_``).
+    steps never overwrite. The NN is in-place torch operations on preallocated tensors
+    (``V z + b`` as four ``addcmul``, ``tanh_``, ``W^T h`` as one product and ``H - 1``
+    ``addcmul`` over the hidden units, the update as one ``addcmul_``), on a batch axis padded
+    to a multiple of 16: every operation is elementwise in a fixed order and every entry goes
+    through the same vectorized kernel, so a run's bits do not depend on the batch
+    (docs/reproducibility.md; with ``torch_threads = 1``, the default).
 
     Parameters
     ----------
@@ -299,19 +306,24 @@ class ProposedController(Controller):
     def _reset(self, rngs):
         torch, g, B = self._torch, self.gains, len(rngs)
         H = g.n_hidden
-        V = np.empty((B, H, 4))
-        b = np.empty((B, H))
+        # the batch axis padded to a whole number of torch's widest vector loop (2 x 8
+        # doubles): every run's entries then go through the same vectorized kernel, never
+        # the scalar tail, so a run's bits do not depend on the batch size or its position
+        Bp = -(-B // _TORCH_LANES) * _TORCH_LANES
+        V = np.zeros((Bp, H, 4))
+        b = np.zeros((Bp, H))
         for i, rng in enumerate(rngs):  # each run's network from its own seed
             V[i] = rng.normal(0.0, g.hidden_std, (H, 4))
             b[i] = rng.normal(0.0, g.hidden_std, H)
         # layout (input, hidden, batch): the batch is the contiguous, vectorized axis
-        self.V_ = torch.from_numpy(np.ascontiguousarray(V.transpose(2, 1, 0)))  # (4, H, B)
-        self.b_ = torch.from_numpy(np.ascontiguousarray(b.T))  # (H, B)
-        self.W_ = torch.zeros((H, B), dtype=torch.float64)  # (H, B)
-        self._V_rows = tuple(self.V_[j] for j in range(4))
-        self._pre = torch.empty((H, B), dtype=torch.float64)
+        self._V = torch.from_numpy(np.ascontiguousarray(V.transpose(2, 1, 0)))  # (4, H, Bp)
+        self._b = torch.from_numpy(np.ascontiguousarray(b.T))  # (H, Bp)
+        self._W = torch.zeros((H, Bp), dtype=torch.float64)  # (H, Bp)
+        self._V_rows = tuple(self._V[j] for j in range(4))
+        self._pre = torch.empty((H, Bp), dtype=torch.float64)
+        self._u_psi = np.zeros(Bp)
         # the law's NN outputs: z (4 rows) and the step -eta s0 dt, rows the torch views share
-        self._nn_in = np.zeros((5, B))
+        self._nn_in = np.zeros((5, Bp))
         nn_in = torch.from_numpy(self._nn_in)
         self._z_rows, self._nn_step = tuple(nn_in[j] for j in range(4)), nn_in[4]
         block = np.zeros((B, len(_COLUMNS)))
@@ -330,7 +342,7 @@ class ProposedController(Controller):
             buffer.set_arg(0, memoryview(self._y_in))
             buffer.set_arg(1, memoryview(self._r_in))
             for j in range(5):
-                buffer.set_res(j + 1, memoryview(self._nn_in[j]))
+                buffer.set_res(j + 1, memoryview(self._nn_in[j, :B]))
             self._buffers.append((buffer, trigger))
         self._buffer, self._trigger = self._buffers[0]
 
@@ -386,25 +398,34 @@ class ProposedController(Controller):
         if switch:
             torch.set_num_threads(n)
         try:
-            V, z, h = self._V_rows, self._z_rows, self._pre
-            torch.addcmul(self.b_, V[0], z[0], out=h)
+            V, z, h, W = self._V_rows, self._z_rows, self._pre, self._W
+            torch.addcmul(self._b, V[0], z[0], out=h)
             h.addcmul_(V[1], z[1]).addcmul_(V[2], z[2]).addcmul_(V[3], z[3]).tanh_()
-            torch.linalg.vecdot(self.W_, h, dim=0, out=torch.from_numpy(u_psi))
-            self.W_.addcmul_(h, self._nn_step)
+            # W^T h as a fixed sequence of elementwise products over the hidden units (a
+            # reduction kernel would choose its order by the batch size)
+            acc = torch.from_numpy(self._u_psi)
+            torch.mul(W[0], h[0], out=acc)
+            for j in range(1, W.shape[0]):
+                acc.addcmul_(W[j], h[j])
+            u_psi[:] = self._u_psi[:len(u_psi)]
+            W.addcmul_(h, self._nn_step)
         finally:
             if switch:
                 torch.set_num_threads(previous)
 
     def _hidden(self, z):
-        """``tanh(V z + b)`` (H, B) for unscaled inputs ``z`` (4, B) (scaled in place; under no_grad)."""
+        """``tanh(V z + b)`` (H, B) for unscaled inputs ``z`` (4, B) (under no_grad), by the
+        same padded kernels as a step."""
         torch = self._torch
-        z *= self._inv_scales[:, None]
-        zt = torch.from_numpy(z)
-        V = self.V_
-        pre = torch.addcmul(self.b_, V[0], zt[0])
+        B = z.shape[1]
+        zp = np.zeros((4, self._b.shape[1]))
+        zp[:, :B] = z * self._inv_scales[:, None]
+        zt = torch.from_numpy(zp)
+        V = self._V
+        pre = torch.addcmul(self._b, V[0], zt[0])
         for j in range(1, 4):
             pre.addcmul_(V[j], zt[j])
-        return pre.tanh_()
+        return pre.tanh_()[:, :B]
 
     @contextlib.contextmanager
     def _threads(self):
@@ -447,4 +468,14 @@ class ProposedController(Controller):
     @property
     def weights_(self) -> np.ndarray:
         """The adaptive output weights ``W``, shape (B, n_hidden) (a copy)."""
-        return self.W_.numpy().T.copy()
+        return self._W.numpy()[:, :self.batch_size_].T.copy()
+
+    @property
+    def V_(self):
+        """The fixed hidden weights ``V`` of every run, a torch tensor (4, n_hidden, B) (a view)."""
+        return self._V[:, :, :self.batch_size_]
+
+    @property
+    def b_(self):
+        """The fixed hidden biases ``b`` of every run, a torch tensor (n_hidden, B) (a view)."""
+        return self._b[:, :self.batch_size_]

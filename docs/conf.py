@@ -26,7 +26,7 @@ copyright = "2026, the ocp-crane developers"
 release = version = ocp_crane.__version__
 
 extensions = [
-    "myst_nb",  # MyST Markdown (it includes myst_parser) and notebooks executed at build time
+    "myst_parser",
     "numpydoc",
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
@@ -34,9 +34,10 @@ extensions = [
     "sphinx.ext.viewcode",
     "crane_api",
     "crane_docs",
+    "crane_cells",  # code cells run in this process at build time (no notebook kernel)
 ]
 
-source_suffix = {".md": "myst-nb", ".rst": "restructuredtext"}
+source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 root_doc = "index"
 # fragments are included into the hand-written pages, they are not pages of their own
 exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "_generated/fragments",
@@ -48,12 +49,9 @@ templates_path = ["_templates"]
 nitpicky = False
 highlight_language = "text"  # docstrings' literal blocks are equations in ASCII, not Python
 
-# Notebook pages (a ``kernelspec`` in their front matter, e.g. interop.md) run on every build;
-# an error in a cell fails the build.
-nb_execution_mode = "force"
-nb_execution_timeout = 300
-nb_execution_raise_on_error = True
-nb_execution_show_tb = True
+# Pages with ``crane-cell`` blocks (interop.md) run them on every build, in this process; a
+# failing cell, or one that runs longer than this [s], stops the build with one line.
+crane_cell_timeout = 600
 
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist", "substitution"]
 myst_heading_anchors = 3

@@ -34,7 +34,9 @@ from ._cache import CacheError
 
 __all__ = ["compile_function", "cache_dir", "jit_options", "CacheError"]
 
-_FLAGS = ("-O3", "-fPIC", "-shared")  # no -ffast-math: results stay IEEE, bit-reproducible
+# no -ffast-math and no contraction of a*b+c into one FMA: every operation is one IEEE
+# rounding, the same in a vectorized loop and its scalar remainder, on every CPU
+_FLAGS = ("-O3", "-ffp-contract=off", "-fPIC", "-shared")
 
 
 def cache_dir() -> Path:
@@ -113,6 +115,8 @@ def jit_options() -> dict:
         atexit.register(shutil.rmtree, _JIT_DIR, True)
     # -I: isolated (no script folder, user site or PYTHON* variables on the path)
     command = " ".join(shlex.quote(s) for s in (sys.executable, "-I", _cache.__file__, root, cache, "gcc"))
-    return {"jit": True, "compiler": "shell", "jit_temp_suffix": False, "jit_cleanup": True,
-            "jit_options": {"compiler": command, "flags": ["-O1"], "directory": _JIT_DIR + "/",
-                            "verbose": False}}
+    # the folder goes as a whole at exit: CasADi's own clean-up would come after it (its
+    # objects die last) and warn about every file already gone
+    return {"jit": True, "compiler": "shell", "jit_temp_suffix": False, "jit_cleanup": False,
+            "jit_options": {"compiler": command, "flags": ["-O1", "-ffp-contract=off"], "directory": _JIT_DIR + "/",
+                            "verbose": False, "cleanup": False}}

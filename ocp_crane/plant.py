@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 
+from .blas import one_thread
 from .codegen import compile_function
 from .model import RUNTIME_PARAMETERS, CraneModel, max_frequency, modal_matrices
 from .params import CraneParams
@@ -28,19 +29,6 @@ __all__ = ["Plant", "Sinusoid", "forcing_vector", "SimulationDiverged", "StateEn
 
 #: Largest ETDRK4 step [s]: resolves an 8 Hz force to ~1e-4 (the linear part is exact).
 ETD_MAX_STEP = 0.025
-
-
-_BLAS = []
-
-
-def _blas_controller():
-    # threadpool_limits() rescans the loaded libraries on every call (~0.5 ms); one
-    # controller, scanned once, makes a limit cost microseconds
-    if not _BLAS:
-        from threadpoolctl import ThreadpoolController
-
-        _BLAS.append(ThreadpoolController())
-    return _BLAS[0]
 
 
 class SimulationDiverged(RuntimeError):
@@ -251,7 +239,7 @@ class Plant:
     def _build_etdrk4(self) -> ca.Function:
         # Cox & Matthews (2002) ETDRK4 on x' = A(p) x + n(x, t): the linear part (stiffness,
         # damping, coupling) is exact through matrix exponentials computed per parameter
-        # vector (:meth:`_etd_coefficients`); the drag, input and forcing go through RK4-like
+        # vector (:meth:`etd_coefficients`); the drag, input and forcing go through RK4-like
         # stages. The nonlinear term only has acceleration rows, so the phi-matrices are
         # needed on those nz columns only.
         model, K = self.model, self.n_sines
@@ -294,8 +282,21 @@ class Plant:
         return ca.Function("plant_step_etd", [X0, U, T0, C, Pm, Co], [xs[:, -1]],
                            ["x0", "u", "t0", "forcing", "p", "etd"], ["x1"])
 
-    def _etd_coefficients(self, p: np.ndarray) -> np.ndarray:
-        """ETDRK4 matrices for the run-time parameters ``p``, flattened column-major."""
+    def etd_coefficients(self, p: np.ndarray) -> np.ndarray:
+        """The ETDRK4 step's constant matrices for run-time parameters ``p`` (the ``etd`` input of
+        :attr:`step_function`).
+
+        Parameters
+        ----------
+        p : ndarray, shape (n_p,)
+            Run-time parameters (:meth:`param_vector`).
+
+        Returns
+        -------
+        ndarray, shape (2 nx^2 + 4 nx nz,)
+            ``e^{Ah}``, ``e^{Ah/2}`` and the phi-matrices on the acceleration columns, each
+            flattened column-major, concatenated; cached per ``p``.
+        """
         key = p.tobytes()
         hit = self._etd_cache.get(key)
         if hit is not None:
@@ -324,8 +325,8 @@ class Plant:
             Ew = expm(W)
             return [Ew[:nx, :nx]] + [Ew[:nx, nx + k * nz:nx + (k + 1) * nz] for k in range(order)]
 
-        # small products: threaded BLAS only adds overhead (measured 70x on a loaded machine)
-        with _blas_controller().limit(limits=1, user_api="blas"):
+        # one BLAS thread: bits independent of the thread count, and no overhead on small products
+        with one_thread():
             E, p1, p2, p3 = phis(A * h, 3)
             E2, q1 = phis(A * (h / 2), 1)
         Q = (h / 2) * q1  # the nonlinear term lives in the acceleration rows
@@ -420,7 +421,7 @@ class Plant:
         # the same parameter columns come back at every step of a run: keep the DM
         local, key = self._local, P.tobytes()
         if getattr(local, "etd_key", None) != key:
-            cols = [self._etd_coefficients(np.ascontiguousarray(P[:, j])) for j in range(P.shape[1])]
+            cols = [self.etd_coefficients(np.ascontiguousarray(P[:, j])) for j in range(P.shape[1])]
             local.etd_val = ca.DM(np.stack(cols, axis=1))
             local.etd_key = key
         return local.etd_val
@@ -447,7 +448,7 @@ class Plant:
         b.c[:] = forcing
         b.p[:] = p
         if self.method == "etdrk4":
-            b.e[:] = self._etd_coefficients(p)
+            b.e[:] = self.etd_coefficients(p)
         b.buffer[1]()
         return b.res.copy()
 

@@ -1,4 +1,5 @@
-"""The documentation: the site builds (fast profile, warnings as errors), its results change
+"""The documentation: the site builds (fast profile, warnings as errors; the ``docs`` marker: ``.ci/run``
+runs these after the default suite, ``pytest -m docs``), its results change
 with the study files, every docstring example runs, every public object is documented.
 """
 
@@ -29,14 +30,25 @@ DOCTEST_FLAGS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
 
 # -- 1. the site builds with the documented command, no warnings --------------------------
 @pytest.fixture(scope="module")
-def site(tmp_path_factory):
+def site_build(tmp_path_factory):
+    import contextlib
+    import io
+
     from studies.cli import main
 
     out = tmp_path_factory.mktemp("site")
-    status = main(["docs", "--profile", "fast", "--out", str(out)])  # the documented command
-    return status, out
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        status = main(["docs", "--profile", "fast", "--out", str(out)])  # the documented command
+    return status, out, err.getvalue()
 
 
+@pytest.fixture(scope="module")
+def site(site_build):
+    return site_build[:2]
+
+
+@pytest.mark.docs
 def test_site_builds_without_warnings(site):
     from studies.cli.docs import WARNINGS_FILE
 
@@ -48,6 +60,7 @@ def test_site_builds_without_warnings(site):
         assert (out / f"{page}.html").is_file(), page
 
 
+@pytest.mark.docs
 def test_results_page_has_tables_figures_and_provenance(site):
     _, out = site
     html = (out / "_generated" / "comparison.html").read_text()
@@ -67,6 +80,7 @@ def test_results_page_has_tables_figures_and_provenance(site):
     assert "Paired comparisons" in campaign and "CI" in campaign and "<img" in campaign
 
 
+@pytest.mark.docs
 def test_model_page_shows_the_validation_tables(site):
     # The numbers are checked on the DataFrames (tests/test_validation.py); here, that the
     # built page shows them.
@@ -77,6 +91,50 @@ def test_model_page_shows_the_validation_tables(site):
     clamped = clamped_frequencies()
     assert "in water" in html and f"{clamped['closed_form'].iloc[0]:.5g}" in html
     assert f"{energy_check()['dE'].iloc[1]:+.4g}" in html  # the consistent variant's energy loss
+
+
+@pytest.mark.docs
+def test_the_build_reports_its_stages(site_build):
+    """Progress while the results pages compute and the worked example runs: never minutes of silence."""
+    _, _, err = site_build
+    for page in ("results/comparison", "results/audit", "results/campaign", "results/fair"):
+        assert f"crane docs: {page}: " in err and re.search(rf"crane docs: {page}: done in [0-9.]+ s", err), page
+    assert "crane docs: running the cells of interop" in err and re.search(r"interop: 7 cells in", err)
+
+
+def _tiny_site(tmp_path, cell: str, timeout: int):
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "conf.py").write_text(
+        "import sys\nsys.path.insert(0, %r)\nextensions = ['myst_parser', 'crane_cells']\n"
+        "crane_cell_timeout = %d\n" % (str(DOCS / "_ext"), timeout))
+    (src / "index.md").write_text(f"# Tiny\n\n```{{crane-cell}}\nx = 6 * 7\nx\n```\n\n```{{crane-cell}}\n{cell}\n```\n")
+    return src
+
+
+def test_a_cell_that_never_ends_fails_in_one_line_within_its_timeout(tmp_path):
+    """What a kernel that never starts did (a 10-minute silent hang): now a timeout, one line, the page named."""
+    import subprocess
+    import time
+
+    src = _tiny_site(tmp_path, "import time\ntime.sleep(3600)", timeout=2)
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "sphinx", "-q", "-W", "-b", "html", str(src), str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode != 0 and time.perf_counter() - start < 120
+    lines = [ln for ln in done.stderr.splitlines() if "crane docs:" in ln and "timed out" in ln]
+    assert len(lines) == 1 and "index, cell 2" in lines[0] and "timed out after 2 s" in lines[0], done.stderr
+
+
+def test_cells_share_a_namespace_and_show_values(tmp_path):
+    import subprocess
+
+    src = _tiny_site(tmp_path, "print('the answer is', x)", timeout=60)
+    done = subprocess.run([sys.executable, "-m", "sphinx", "-q", "-W", "-b", "html", str(src), str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    html = (tmp_path / "out" / "index.html").read_text()
+    assert "42" in html and "the answer is 42" in html
 
 
 # -- 2. a gain in the study file changes the numbers -----------------------------------------

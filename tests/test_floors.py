@@ -145,6 +145,7 @@ def test_fixture_floors_are_achieved_by_their_inputs():
         assert F.replay_mse(sc, e["seed"], u) == pytest.approx(e["mse"], rel=1e-9), (e["scenario"], e["variant"])
 
 
+@pytest.mark.slow  # 80 runs; test_floor_is_below_every_controller checks one condition by default
 def test_floor_is_below_every_controller_on_every_paper_condition():
     # the two variants share scenario names: one study per variant
     entries = _fixture()

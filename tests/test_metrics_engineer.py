@@ -136,8 +136,9 @@ def test_excess_mse_needs_a_floor(first_order):
     assert math.isnan(M.excess_mse(dataclasses.replace(first_order, mse_floor=0.0)))
 
 
-@pytest.mark.parametrize("solver", [{"rti": False, "condensing": "none", "qpsol": "hpipm"}, None],
-                         ids=["converged", "default-rti"])
+@pytest.mark.parametrize("solver", [pytest.param({"rti": False, "condensing": "none", "qpsol": "hpipm"},
+                                                  marks=pytest.mark.slow, id="converged"),  # 40 s
+                                     pytest.param(None, id="default-rti")])
 def test_nmpc_sits_at_the_bound_on_none_v1_without_clipping(solver):
     # the optimizer chooses the bound (to a solver tolerance): the converged solve never asks
     # beyond it, so the clip-counting saturation_fraction reads 0 while the time at the bound is

@@ -27,7 +27,7 @@ def test_quintic_reference_is_rest_to_rest():
     assert np.all(np.diff(r[:, 0]) >= 0)
 
 
-@pytest.fixture(scope="module", params=["converged", "rti"])
+@pytest.fixture(scope="module", params=[pytest.param("converged", marks=pytest.mark.slow), "rti"])
 def smooth_run(request, plant):
     solver = SolverOptions(rti=request.param == "rti")
     ctrl = NmpcController(gains=NmpcOptions(solver=solver))

@@ -26,6 +26,7 @@ def nmpc_run(plant, **options):
     return closed_loop(plant, ctrl, reference=quintic_reference(), seeds=0)[0]
 
 
+@pytest.mark.slow  # two converged solves without JIT: 20 s
 def test_preview_on_the_quintic_is_within_10x_of_lqr_and_off_reproduces_before(plant):
     lqr = closed_loop(plant, make_controller("lqr"), reference=quintic_reference(), seeds=0)[0]
     on = nmpc_run(plant)

@@ -16,8 +16,8 @@ REPRODUCIBLE = [m for m in METRICS if m not in UNREPRODUCIBLE_METRICS]
 
 
 @pytest.fixture(scope="module")
-def study():
-    return run_study(list(CONTROLLERS), list(SCENARIOS), n_seeds=N_SEEDS, progress=False)
+def study(golden_study):
+    return golden_study
 
 
 def test_a_campaign_without_parameter_ranges_equals_run_study_to_the_bit(study):

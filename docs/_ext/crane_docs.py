@@ -8,9 +8,12 @@ render the profile's two study files (:data:`PROFILES`; ordinary study files, wh
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import shutil
+import sys
+import time
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -26,8 +29,31 @@ AUDIT_DRAWS = 10  # paired uncertain plants of the docs' audit campaign
 TUNING = {"fast": "tune_fast.toml", "full": "../examples/tune_paper.toml"}
 
 
+@contextlib.contextmanager
+def stage(page: str, what: str):
+    """A progress line on stderr around one generated page; a failure becomes one line naming it.
+
+    Raises
+    ------
+    sphinx.errors.ExtensionError
+        ``crane docs: <page>: <error type>: <first line of the message>``.
+    """
+    from sphinx.errors import ExtensionError
+
+    print(f"crane docs: {page}: {what} ...", file=sys.stderr, flush=True)
+    start = time.perf_counter()
+    try:
+        yield
+    except Exception as exc:  # any failure of the page's computation: one line, the build stops
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise ExtensionError(f"crane docs: {page}: {type(exc).__name__}: {detail}") from None
+    print(f"crane docs: {page}: done in {time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True)
+
+
 def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
-    """Write every generated page into ``srcdir``; return the Results pages written."""
+    """Write every generated page into ``srcdir``; return the Results pages written.
+
+    Each page is one :func:`stage` (a progress line before and after it on stderr)."""
     from studies.analysis.audit import run_audit
     from studies.analysis.margins import margins_table
     from studies.analysis.tables import to_markdown
@@ -43,51 +69,57 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
 
     gen = Path(srcdir) / "_generated"
     (gen / "fragments").mkdir(parents=True, exist_ok=True)
-    with redirect_stdout(io.StringIO()) as out:
-        crane_main(["model"])
-    fragments = {"validation": pages.validation_page(), "gains": pages.gains_page(),
-                 "sign_convention": pages.sign_convention_page(sign_convention_check()),
-                 "scenarios": to_markdown(pages.scenario_table()), "metrics": to_markdown(pages.metric_table()),
-                 "margins": pages.margins_page(margins_table())}
-    for name, text in fragments.items():
-        (gen / "fragments" / f"{name}.md").write_text(text)
-    (gen / "crane_model.txt").write_text(out.getvalue())
+    with stage("model, validation, gains, margins", "the fragments of the guide"):
+        with redirect_stdout(io.StringIO()) as out:
+            crane_main(["model"])
+        fragments = {"validation": pages.validation_page(), "gains": pages.gains_page(),
+                     "sign_convention": pages.sign_convention_page(sign_convention_check()),
+                     "scenarios": to_markdown(pages.scenario_table()), "metrics": to_markdown(pages.metric_table()),
+                     "margins": pages.margins_page(margins_table())}
+        for name, text in fragments.items():
+            (gen / "fragments" / f"{name}.md").write_text(text)
+        (gen / "crane_model.txt").write_text(out.getvalue())
 
     comparison_file, campaign_file = (Path(comparison) if comparison else DOCS_DIR / PROFILES[profile][0],
                                       DOCS_DIR / PROFILES[profile][1])
     study = load_study_file(comparison_file)
     c = study.campaign
-    result = run_campaign(c, keep_series=True)
-    figs = plot_campaign(result, gen / "figures", descriptions={s: c.scenario(s).description for s in c.scenarios})
-    (gen / "comparison.md").write_text(pages.comparison_page(
-        result, c, figures={p.stem: f"figures/{p.name}" for p in figs}, source=comparison_file.name,
-        title=f"Controller comparison ({profile} profile)"))
+    with stage("results/comparison", f"{c.n_runs} runs of {comparison_file.name}"):
+        result = run_campaign(c, keep_series=True)
+        figs = plot_campaign(result, gen / "figures", descriptions={s: c.scenario(s).description for s in c.scenarios})
+        (gen / "comparison.md").write_text(pages.comparison_page(
+            result, c, figures={p.stem: f"figures/{p.name}" for p in figs}, source=comparison_file.name,
+            title=f"Controller comparison ({profile} profile)"))
 
     # the one audit computation, as `crane audit --draws AUDIT_DRAWS` runs it (a paired campaign of its own)
-    (gen / "audit.md").write_text(pages.audit_page(run_audit(AUDIT_SCENARIO, draws=AUDIT_DRAWS)))
+    with stage("results/audit", f"the paper's claims on {AUDIT_SCENARIO}, {AUDIT_DRAWS} paired plants"):
+        (gen / "audit.md").write_text(pages.audit_page(run_audit(AUDIT_SCENARIO, draws=AUDIT_DRAWS)))
 
     # the campaign's chunks are reused by a rebuild of the same campaign on the same committed code
     study = load_study_file(campaign_file)
     c, code = study.campaign, code_version()
-    folder = gen / "campaign" / f"{c.config_hash[:16]}-{''.join(ch for ch in code if ch.isalnum())[:12]}"
-    for old in (gen / "campaign").glob(f"{c.config_hash[:16]}-*"):
-        if old != folder or "dirty" in code or "unknown" in code:  # older or uncommitted code: never shown
-            shutil.rmtree(old, ignore_errors=True)
-    store = ResultStore(folder, config=c.resolved_config(), n_chunks=len(c.chunks()), seeds=c.seeds, name=c.name)
-    result = run_campaign(c, store=store, statistics=study.statistics)
-    figs = save_figures(result.runs, result.comparisons, folder / "figures", metrics=list(c.metrics))
-    figs = sorted(figs, key=lambda p: (not p.name.startswith("paired_"), p.name))
-    (gen / "campaign.md").write_text(pages.campaign_page(
-        result, study, figures=[p.relative_to(gen).as_posix() for p in figs], source=campaign_file.name))
+    with stage("results/campaign", f"{c.n_runs} runs of {campaign_file.name} (resumed where stored)"):
+        folder = gen / "campaign" / f"{c.config_hash[:16]}-{''.join(ch for ch in code if ch.isalnum())[:12]}"
+        for old in (gen / "campaign").glob(f"{c.config_hash[:16]}-*"):
+            if old != folder or "dirty" in code or "unknown" in code:  # older or uncommitted code: never shown
+                shutil.rmtree(old, ignore_errors=True)
+        store = ResultStore(folder, config=c.resolved_config(), n_chunks=len(c.chunks()), seeds=c.seeds,
+                            name=c.name)
+        result = run_campaign(c, store=store, statistics=study.statistics)
+        figs = save_figures(result.runs, result.comparisons, folder / "figures", metrics=list(c.metrics))
+        figs = sorted(figs, key=lambda p: (not p.name.startswith("paired_"), p.name))
+        (gen / "campaign.md").write_text(pages.campaign_page(
+            result, study, figures=[p.relative_to(gen).as_posix() for p in figs], source=campaign_file.name))
 
     # the fair comparison: a small tuning of every cheap controller, resumed on the same committed code
     tag = "".join(ch for ch in code if ch.isalnum())[:12]
     tuned = gen / "tuning" / tag
-    for old in (gen / "tuning").glob("*"):
-        if old != tuned or "dirty" in code or "unknown" in code:
-            shutil.rmtree(old, ignore_errors=True)
-    (gen / "fair.md").write_text(fair_comparison_page(DOCS_DIR / TUNING[profile], tuned,
-                                                      figures_url=f"tuning/{tag}/figures"))
+    with stage("results/fair", f"the tuning of {TUNING[profile]} (resumed where stored)"):
+        for old in (gen / "tuning").glob("*"):
+            if old != tuned or "dirty" in code or "unknown" in code:
+                shutil.rmtree(old, ignore_errors=True)
+        (gen / "fair.md").write_text(fair_comparison_page(DOCS_DIR / TUNING[profile], tuned,
+                                                          figures_url=f"tuning/{tag}/figures"))
 
     pages_written = ["comparison", "audit", "campaign", "fair"]
     toc = "\n".join(f"/_generated/{p}" for p in pages_written)
@@ -96,6 +128,8 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
 
 
 def _on_builder_inited(app):
+    if app.config.crane_docs_generated:  # `crane docs` has just written them
+        return
     profile = app.config.crane_docs_profile
     if profile not in PROFILES:
         raise ValueError(f"crane_docs_profile = {profile!r} is not allowed: must be one of {tuple(PROFILES)}")
@@ -106,5 +140,6 @@ def setup(app):
     """Register the extension: ``crane_docs_profile`` (fast/full), ``crane_docs_config`` (a study file)."""
     app.add_config_value("crane_docs_profile", os.environ.get("CRANE_DOCS_PROFILE", "fast"), "env")
     app.add_config_value("crane_docs_config", os.environ.get("CRANE_DOCS_CONFIG", ""), "env")
+    app.add_config_value("crane_docs_generated", 0, "env")  # 1: the pages are already written
     app.connect("builder-inited", _on_builder_inited)
     return {"version": "2", "parallel_read_safe": True, "parallel_write_safe": True}

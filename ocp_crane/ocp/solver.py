@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..blas import limited  # one BLAS thread in every solve: bits and speed
 from ..codegen import jit_options as _jit_options  # the one verified compile cache
 from .problem import _input_scale
 
@@ -266,6 +267,7 @@ class OcpSolver:
         return np.array(xs)
 
     # -- solving ------------------------------------------------------------------
+    @limited
     def prepare(self, guess, *, u_prev: float = 0.0) -> "Preparation":
         """The preparation phase: everything that does not need the next state.
 
@@ -291,6 +293,7 @@ class OcpSolver:
         lin = self.nlpsol.prepare(w0) if self.options.rti else None
         return Preparation(self, w0, lin, time.perf_counter() - start)
 
+    @limited
     def feedback(self, prepared: "Preparation", x0, *, x_ref=None, u_prev: float = 0.0, lam_x=None,
                  lam_g=None) -> OcpSolution:
         """The feedback phase: the OCP from the state ``x0``, at a point made by :meth:`prepare`.
@@ -360,6 +363,7 @@ class OcpSolver:
                            lam_x=np.array(out["lam_x"]).reshape(-1), lam_g=np.array(out["lam_g"]).reshape(-1),
                            prepare_time=prepared.prepare_time, feedback_time=elapsed)
 
+    @limited
     def solve(self, x0, *, x_ref=None, u_prev: float = 0.0, guess=None, lam_x=None, lam_g=None) -> OcpSolution:
         """Solve the OCP from the state ``x0``: :meth:`prepare` at the guess with ``x0`` first, then :meth:`feedback`.
 

@@ -577,10 +577,19 @@ def compare_effects(table, *, metrics, baseline: str, key=("scenario", "draw"), 
     the mean difference and the ratio of means): one row per (scenario, metric, controller)
     with the :func:`paired_effect` fields, the ratio of means over the finite pairs beside
     the median paired ratio, the rank p-value Holm-adjusted over the whole table
-    (``rank_p_holm``, one family) and the rule of the verdict (``rule``).
+    (``rank_p_holm``, one family) and the rule of the verdict (``rule``). With a ``sensitive``
+    column (:attr:`Campaign.sensitivity <studies.experiment.campaign.Campaign>`), also
+    ``n_sensitive_pairs``: pairs in which either run is sensitive (its values are reproducible
+    on another CPU only to its measured spread, docs/reproducibility.md).
     """
     import pandas as pd
 
+    sensitive = {}
+    if "sensitive" in table.columns:
+        flags = table.assign(sensitive=table["sensitive"].fillna(False).astype(float))
+        sensitive = {sc: sub.pivot_table(index=list(key), columns="controller", values="sensitive",
+                                         aggfunc="first", dropna=False)
+                     for sc, sub in flags.groupby("scenario", sort=True)}
     rows = []
     for scenario, metric, ctrl, wide in _paired_columns(table, metrics, baseline, key):
         a, b = wide[ctrl].to_numpy(dtype=float), wide[baseline].to_numpy(dtype=float)
@@ -588,8 +597,12 @@ def compare_effects(table, *, metrics, baseline: str, key=("scenario", "draw"), 
         rom = float(a[fin].mean() / b[fin].mean()) if fin.sum() and b[fin].mean() != 0 else math.nan
         eff = paired_effect(a, b, margin=margin, confidence=confidence, n_resamples=n_resamples,
                             seed=seed)
-        rows.append({"scenario": scenario, "metric": metric, "controller": ctrl, "baseline": baseline,
-                     **eff, "ratio_of_means": rom, "n_finite_pairs": int(fin.sum())})
+        row = {"scenario": scenario, "metric": metric, "controller": ctrl, "baseline": baseline,
+               **eff, "ratio_of_means": rom, "n_finite_pairs": int(fin.sum())}
+        if scenario in sensitive:
+            flags = sensitive[scenario].reindex(wide.index)
+            row["n_sensitive_pairs"] = int(((flags[ctrl] > 0) | (flags[baseline] > 0)).sum())
+        rows.append(row)
     df = pd.DataFrame(rows)
     if len(df):
         df["rank_p_holm"] = holm_adjust(df["rank_p"].to_numpy())

@@ -45,7 +45,9 @@ def summarize(runs, metrics: Sequence[str] | None = None):
     pandas.DataFrame
         One row per (scenario, controller), scenarios then controllers in first-seen order: ``n_runs``, ``n_ok`` (runs that
         reached their end inside the validity envelope), ``n_invalid`` (runs that left it: not in
-        the means) and the mean of each metric over the valid runs.
+        the means), ``n_sensitive`` (when the table has a ``sensitive`` column: runs whose
+        metrics a one-ulp nudge moves, reproducible on another CPU only to their spread) and
+        the mean of each metric over the valid runs.
     """
     import pandas as pd
 
@@ -62,6 +64,8 @@ def summarize(runs, metrics: Sequence[str] | None = None):
         invalid = g["status"].astype(str).str.startswith("invalid")
         row = {"scenario": scenario, "controller": controller, "n_runs": len(g),
                "n_ok": int((g["status"] == "ok").sum()), "n_invalid": int(invalid.sum())}
+        if "sensitive" in g.columns:
+            row["n_sensitive"] = int(g["sensitive"].fillna(False).astype(bool).sum())
         # a run outside the validity envelope is counted, never averaged in
         row.update({m: _mean(g.loc[~invalid, m]) for m in cols})
         rows.append(row)
@@ -86,8 +90,11 @@ def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
         metrics.insert(metrics.index("mse") + 1, "excess_mse")  # floors computed: beside the raw value
     s = summarize(runs, metrics)
     invalid = ["n_invalid"] if s["n_invalid"].any() else []  # shown whenever a run is invalid
-    s = s[["scenario", "controller", *invalid, *metrics]]
-    return s.rename(columns={m: _header(m) for m in metrics} | {"n_invalid": "invalid runs"})
+    # shown whenever a run is sensitive: its values hold on another CPU only to its spread
+    sensitive = ["n_sensitive"] if "n_sensitive" in s.columns and s["n_sensitive"].any() else []
+    s = s[["scenario", "controller", *invalid, *sensitive, *metrics]]
+    return s.rename(columns={m: _header(m) for m in metrics} | {"n_invalid": "invalid runs",
+                                                               "n_sensitive": "sensitive runs"})
 
 
 def _header(m: str) -> str:

@@ -47,7 +47,8 @@ def build_docs(*, profile: str = "fast", out=None, config=None, source=None, bui
     Raises
     ------
     ValueError
-        For an unknown profile, or a missing source folder or configuration file.
+        For an unknown profile, a missing source folder or configuration file, or a computed
+        page that failed (one line: the page and the cause).
     """
     if profile not in PROFILES:
         raise ValueError(f"profile = {profile!r} is not allowed: must be one of {PROFILES}")
@@ -69,15 +70,29 @@ def build_docs(*, profile: str = "fast", out=None, config=None, source=None, bui
     if quiet:
         args.append("-q")
     from sphinx.cmd.build import build_main
+    from sphinx.errors import ExtensionError
 
-    return build_main(args + [str(source), str(out)])
+    # the computed pages first, outside Sphinx: a failure is one line naming the page, and
+    # Sphinx then only renders (the extension skips its own generation)
+    sys.path.insert(0, str(source / "_ext"))
+    try:
+        import crane_docs
+    finally:
+        sys.path.pop(0)
+    try:
+        crane_docs.generate(source, profile, config)
+    except ExtensionError as exc:  # one line: the page and the cause
+        message = str(exc).removeprefix("crane docs: ")
+        (out / WARNINGS_FILE).write_text(message + "\n")
+        raise ValueError(message) from None
+    return build_main(args + ["-D", "crane_docs_generated=1", str(source), str(out)])
 
 
 def _cmd_docs(args) -> int:
     from .common import check_output_dir, require_extra
 
     # the [docs] extra, checked before the study runs
-    for module in ("sphinx", "myst_parser", "myst_nb", "numpydoc", "sphinx-mathjax-offline"):
+    for module in ("sphinx", "myst_parser", "numpydoc", "sphinx-mathjax-offline"):
         require_extra(module, "docs", "crane docs")
     if args.out is not None:
         check_output_dir(args.out)

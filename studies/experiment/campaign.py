@@ -145,6 +145,10 @@ class Campaign:
         per draw; default: the draw number. Lets a study rerun one chosen run of a scenario.
     reference : studies.experiment.references.Reference, optional
         Replaces every scenario's reference (a study file's ``[reference]``).
+    sensitivity : bool
+        Also run every run with one ulp added to its first input and record how far its
+        metrics move (``sensitivity``, ``sensitive`` columns; :func:`studies.run.batch.metric_spread`).
+        Doubles the simulation; off by default.
 
     Raises
     ------
@@ -167,6 +171,7 @@ class Campaign:
     scenario_seeds: bool = False
     seed_indices: tuple | None = None
     reference: object = None
+    sensitivity: bool = False
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip():
@@ -218,6 +223,8 @@ class Campaign:
                 raise ValueError(f"Campaign.seed_indices = {idx[:5]!r} is not allowed: must be {self.draws} distinct "
                                  "integers in [0, 2**32 - 1], one per draw")
             object.__setattr__(self, "seed_indices", tuple(int(i) for i in idx))
+        if not isinstance(self.sensitivity, bool):
+            raise ValueError(f"Campaign.sensitivity = {self.sensitivity!r} is not allowed: must be True or False")
         if not isinstance(self.scenario_seeds, bool):
             raise ValueError(f"Campaign.scenario_seeds = {self.scenario_seeds!r} is not allowed: must be True or False")
         object.__setattr__(self, "metrics", tuple(self.metrics))
@@ -342,6 +349,8 @@ class Campaign:
             config["scenario_seeds"] = True
         if self.seed_indices is not None:
             config["seed_indices"] = list(self.seed_indices)
+        if self.sensitivity:  # only when set: the hash of every campaign without it is unchanged
+            config["sensitivity"] = True
         return config
 
     @classmethod

@@ -24,7 +24,13 @@ from ..result import Result
 from .simulation import closed_loop
 
 __all__ = ["PlantCache", "PLANTS", "plant_for", "RUN_ERRORS", "simulate_runs", "metric_row", "digest",
-           "structural_key", "mark_validity"]
+           "structural_key", "mark_validity", "metric_spread", "SENSITIVITY_THRESHOLD"]
+
+#: A run is *sensitive* when one ulp added to its first input (:func:`closed_loop`'s ``nudge``)
+#: moves a metric by more than this, relatively: 1e8 times the perturbation. Measured on the
+#: golden grid (docs/reproducibility.md): well-posed runs move by < 1e-11, NN-SMC's default
+#: limit cycle by 1e-7 to 1e-3.
+SENSITIVITY_THRESHOLD = 1e-8
 
 #: What a failing run may raise: recorded as that run's status (``throw=False``), never a crash.
 #: CasADi reports solver failures as ``RuntimeError``.
@@ -98,7 +104,7 @@ def digest(a: np.ndarray) -> str:
 
 
 def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x0, seeds, params,
-                  throw: bool = False) -> list:
+                  throw: bool = False, nudge: bool = False) -> list:
     """Closed loops of controller ``spec`` on ``scenario``, one per seed: a Result or a failure.
 
     The failure policy of every study: the runs go as one batch; if the batch raises one of
@@ -122,6 +128,8 @@ def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x
         The simulated plant of each run.
     throw : bool
         Raise instead of recording a failure.
+    nudge : bool
+        Add one ulp to every run's first input (:func:`~studies.run.simulation.closed_loop`).
 
     Returns
     -------
@@ -133,14 +141,14 @@ def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x
         for i in range(len(seeds)):
             out += simulate_runs(spec, scenario, plant, design=design[i], reference=reference,
                                  forcing=forcing[:, i:i + 1], x0=x0, seeds=seeds[i:i + 1],
-                                 params=params[i:i + 1], throw=throw)
+                                 params=params[i:i + 1], throw=throw, nudge=nudge)
         return out
     move = scenario.reference.last_move
     try:
         controller = spec.build(scenario, design_params=design)
         results = closed_loop(plant, controller, reference=reference, forcing=forcing, x0=x0, seeds=seeds,
                               measurement_noise=scenario.measurement_noise, throw=throw,
-                              scenario=scenario.name, label=spec.label, move=move, params=params)
+                              scenario=scenario.name, label=spec.label, move=move, params=params, nudge=nudge)
     except RUN_ERRORS as exc:
         if throw:
             raise
@@ -148,7 +156,7 @@ def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x
             return [f"error: {type(exc).__name__}: {exc}"]
         return [simulate_runs(spec, scenario, plant, design=design, reference=reference,
                               forcing=forcing[:, i:i + 1], x0=x0, seeds=seeds[i:i + 1],
-                              params=params[i:i + 1])[0] for i in range(len(seeds))]
+                              params=params[i:i + 1], nudge=nudge)[0] for i in range(len(seeds))]
     return [mark_validity(r, scenario) for r in results]
 
 
@@ -169,3 +177,36 @@ def metric_row(result, metrics) -> dict:
     if isinstance(result, Result) and (result.ok or (result.invalid is not None and result.status == result.invalid)):
         return evaluate(result, metrics)
     return {m: math.nan for m in metrics}
+
+
+def metric_spread(row: dict, nudged: dict) -> float:
+    """Largest relative change of a metric between a run and the same run nudged by one ulp.
+
+    ``|a - b| / max(|a|, |b|)`` over the metrics of both rows (a metric that is 0 in both, or
+    NaN in both, does not count; one finite and the other not counts as ``inf``). Above
+    :data:`SENSITIVITY_THRESHOLD` the run is sensitive: its values are reproducible on another
+    CPU only to about this spread, not to the bit.
+
+    Parameters
+    ----------
+    row, nudged : dict
+        ``{metric: value}`` of the run and of its nudged copy (:func:`metric_row`).
+
+    Returns
+    -------
+    float
+        The spread [-]; NaN when neither run has a metric value (a failed run).
+    """
+    worst, seen = 0.0, False
+    for name, a in row.items():
+        b = nudged.get(name, math.nan)
+        a, b = float(a), float(b)
+        if math.isnan(a) and math.isnan(b):
+            continue
+        seen = True
+        if a == b:
+            continue
+        if not (math.isfinite(a) and math.isfinite(b)):
+            return math.inf
+        worst = max(worst, abs(a - b) / max(abs(a), abs(b)))
+    return worst if seen else math.nan

@@ -209,7 +209,7 @@ def _solve(scenario, seed, params, key, tol, max_iter) -> Floor:
     K, dt, nx = scenario.n_periods, scenario.dt, plant.model.nx
     # the plant's period map in the CasADi VM (differentiable); the compiled replay is the same code
     sym = Plant(CraneModel(params), dt=dt, compiled=False, substeps=plant.substeps)
-    etd = sym._etd_coefficients(p)  # noqa: SLF001  (the map's constant matrices for these parameters)
+    etd = sym.etd_coefficients(p)  # the map's constant matrices for these parameters
     C0 = plant.model.output_matrix[0]
 
     X = ca.MX.sym("X", nx, K)                     # x_1..x_K

@@ -19,11 +19,11 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..experiment.campaign import Campaign, check_metrics
+from ..experiment.campaign import UNREPRODUCIBLE_METRICS, Campaign, check_metrics
 from ..experiment.config import canonical_json
 from ..experiment.specs import UNCERTAIN_PARAMETERS
 from ..result import Result
-from .batch import PLANTS, digest, metric_row, simulate_runs
+from .batch import PLANTS, SENSITIVITY_THRESHOLD, digest, metric_row, metric_spread, simulate_runs
 from .executors import SerialExecutor
 from .store import MemoryStore
 
@@ -119,7 +119,8 @@ def chunk_runs(campaign: Campaign, index: int, *, keep_series: bool = False, thr
     rows : list of dict
         ``run, chunk, scenario, controller, draw, seed, status``, the drawn parameters as
         ``p_<name>``, digests of the run's parameter vector and forcing (pairing checks), and
-        the metrics (NaN for a run that failed or stopped early).
+        the metrics (NaN for a run that failed or stopped early); with ``campaign.sensitivity``
+        also ``sensitivity`` (:func:`~studies.run.batch.metric_spread`) and ``sensitive``.
     results : dict
         ``{(scenario, controller, draw): Result}`` (empty unless ``keep_series``).
     """
@@ -135,9 +136,12 @@ def chunk_runs(campaign: Campaign, index: int, *, keep_series: bool = False, thr
     design = sc.design_params if campaign.design == "nominal" else params
     names = [p.name for p in campaign.parameters]
     rows, kept = [], {}
+    reproducible = [m for m in metrics if m not in UNREPRODUCIBLE_METRICS]
     for spec in campaign.controllers:
         results = simulate_runs(spec, sc, plant, design=design, reference=R, forcing=F, x0=x0,
                                 seeds=seeds, params=params, throw=throw)
+        nudged = simulate_runs(spec, sc, plant, design=design, reference=R, forcing=F, x0=x0, seeds=seeds,
+                               params=params, throw=throw, nudge=True) if campaign.sensitivity else None
         for j, (d, res) in enumerate(zip(draws, results)):
             row = {"run": campaign.run_index(chunk.scenario, spec.label, d), "chunk": index,
                    "scenario": chunk.scenario, "controller": spec.label, "draw": d, "seed": seeds[j],
@@ -147,6 +151,10 @@ def chunk_runs(campaign: Campaign, index: int, *, keep_series: bool = False, thr
             row["params_digest"] = digest(P_all[d])
             row["forcing_digest"] = digest(F[:, j])
             row.update(metric_row(res, metrics))
+            if nudged is not None:
+                spread = metric_spread({m: row[m] for m in reproducible}, metric_row(nudged[j], reproducible))
+                row["sensitivity"] = spread
+                row["sensitive"] = bool(spread > SENSITIVITY_THRESHOLD)
             rows.append(row)
             if keep_series and isinstance(res, Result):
                 kept[(chunk.scenario, spec.label, d)] = res

@@ -8,6 +8,7 @@ import numpy as np
 
 from controllers.base import Controller
 from ocp_crane import Plant, SimulationDiverged
+from ocp_crane.batched import matvec_rows
 from ocp_crane.model import RUNTIME_PARAMETERS
 
 from ..result import Result
@@ -30,7 +31,7 @@ def measurement_rng(seed: int | None) -> np.random.Generator:
 def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None, x0=None,
                 seeds: Sequence[int | None] | int | None = None, measurement_noise=None,
                 throw: bool = True, scenario: str = "", meta: dict | None = None,
-                params=None, move=None, label: str | None = None) -> list[Result]:
+                params=None, move=None, label: str | None = None, nudge: bool = False) -> list[Result]:
     """Run ``B`` closed loops at once and return one :class:`Result` per run.
 
     At each sample ``t_k = k dt`` (``k = 0..K``) the controller sees the measurement and
@@ -66,6 +67,10 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     params : CraneParams or sequence of B CraneParams, optional
         Physical parameters of the simulated crane, per run (:meth:`ocp_crane.Plant.param_vector`;
         the structural fields must be the plant's). Default: the plant model's own.
+    nudge : bool
+        Add one ulp at the input's scale, ``spacing(max(|u_0|, u_max))``, to the first applied
+        input of every run: the probe of :func:`studies.run.batch.metric_spread` (a run whose
+        metrics move far more than that is sensitive, docs/reproducibility.md).
 
     Returns
     -------
@@ -135,16 +140,17 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     controller.preview_reference(R)
     for k in range(K + 1):
         t = k * dt
-        # the outputs are linear in the state; a one-run batch is padded to two rows so that
-        # it takes BLAS's matrix-matrix path (each row rounded alike at any B >= 2) rather than
-        # the matrix-vector one: a run gives the same bits alone as in any batch
-        Y = X @ C.T if B > 1 else (np.vstack([X, X]) @ C.T)[:1]
+        # the outputs are linear in the state, computed in a fixed order per run (not BLAS):
+        # a run gives the same bits alone as in any batch
+        Y = matvec_rows(X, C)
         if shear_scale is not None:
             Y[:, 5] *= shear_scale
         Ym = Y[:, :5]
         if noise_rngs is not None:
             Ym = Ym + np.stack([g.standard_normal(5) for g in noise_rngs]) * std
         u, info = controller.step(t, Ym, R[k], check=throw)
+        if nudge and k == 0:
+            u = u + np.spacing(np.maximum(np.abs(u), abs(controller.u_max)))
         if not throw and controller.nonfinite_:
             # this sample's input of these runs is not finite: they end here, the others go on
             for i, why in controller.nonfinite_.items():
@@ -210,7 +216,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
 def _outputs(states: np.ndarray, C: np.ndarray, shear_scale) -> np.ndarray:
     """The outputs (B, K+1, n_y) of the states (B, K+1, nx), as the loop computes them per sample."""
     B, n, nx = states.shape
-    Y = (states.reshape(B * n, nx) @ C.T).reshape(B, n, -1)
+    Y = matvec_rows(states.reshape(B * n, nx), C).reshape(B, n, -1)
     if shear_scale is not None:
         Y[:, :, 5] *= np.reshape(shear_scale, (-1, 1))
     return Y

@@ -151,7 +151,8 @@ def load_study(folder):
 
 def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, throw: bool = False,
               progress: bool | None = None, controller_options: dict | None = None,
-              seed_indices: Sequence[int] | None = None, floors: bool = False) -> StudyResult:
+              seed_indices: Sequence[int] | None = None, floors: bool = False,
+              sensitivity: bool = False) -> StudyResult:
     """Run every controller on every scenario for ``n_seeds`` seeds.
 
     Parameters
@@ -176,6 +177,9 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
         Also compute each run's MSE floor (:mod:`studies.run.floors`, cached on disk): fills the
         ``mse_floor`` column and ``excess_mse``; off by default (a cold floor costs ~15-40 s
         per scenario and seed, a cached one ~50 ms).
+    sensitivity : bool
+        Also run each run nudged by one ulp and record ``sensitivity`` and ``sensitive``
+        (:attr:`Campaign.sensitivity <studies.experiment.campaign.Campaign>`).
 
     A run that leaves its scenario's validity envelope has ``status = "invalid: ..."`` (time
     and state): it keeps its metrics in the table, and :func:`studies.analysis.tables.summarize`
@@ -214,7 +218,7 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     n_seeds = len(indices)
     campaign = Campaign(name="study", controllers=tuple(specs), scenarios=tuple(scs), draws=n_seeds,
                         scenario_seeds=True, metrics=tuple(METRICS), chunk_size=n_seeds,
-                        seed_indices=None if seed_indices is None else tuple(indices))
+                        seed_indices=None if seed_indices is None else tuple(indices), sensitivity=sensitivity)
     n_runs = campaign.n_runs
     bar = tqdm(total=n_runs, unit="run", desc="study", disable=not (n_runs >= 50 if progress is None else progress))
 
@@ -234,6 +238,8 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
                 row = {"controller": spec.label, "scenario": sc.name, "seed_index": i, "seed": r["seed"],
                        "status": r["status"], "duration": float(res.time[-1]) if res is not None else 0.0}
                 row.update({m: r[m] for m in METRICS})
+                if sensitivity:
+                    row["sensitivity"], row["sensitive"] = r["sensitivity"], r["sensitive"]
                 if floors and res is not None:
                     res = attach_floors([res], {sc.name: sc})[0]
                     row["mse_floor"] = res.mse_floor
