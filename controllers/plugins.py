@@ -16,6 +16,11 @@ and being installed (``pip install -e .``). The class must subclass
 that check's message (:class:`PluginError`). Built-in names win over a plug-in of the same
 name; names are case-insensitive.
 
+Plug-ins never join a comparison on their own: ``crane compare`` runs the shipped controllers
+unless the user names others (``--controllers``, a study file) or asks for every installed
+plug-in (``--with-plugins``, :func:`usable_plugins`), which skips a plug-in that fails to load
+or to pass the check with one warning line naming it and why.
+
 A ``module:Class`` path (:func:`import_controller`) loads a class without an entry point.
 That imports and runs code named by the caller, so a study file (possibly someone else's)
 may use it only when the user says so on the command line (``crane study --allow-import``).
@@ -27,8 +32,8 @@ import functools
 import importlib
 import re
 
-__all__ = ["ENTRY_POINT_GROUP", "PluginError", "plugin_names", "load_plugin", "import_controller",
-           "is_import_path"]
+__all__ = ["ENTRY_POINT_GROUP", "PluginError", "plugin_names", "plugin_origin", "load_plugin", "usable_plugins",
+           "import_controller", "is_import_path"]
 
 #: The entry-point group read for controller plug-ins.
 ENTRY_POINT_GROUP = "ocp_crane.controllers"
@@ -57,6 +62,43 @@ def _entry_points() -> dict:
 def plugin_names() -> tuple[str, ...]:
     """Names (lower case) of the installed controller plug-ins, sorted; nothing is imported."""
     return tuple(sorted(_entry_points()))
+
+
+def plugin_origin(name: str) -> str:
+    """Where the installed plug-in ``name`` comes from, ``"module:Class"`` (its entry point's value)."""
+    ep = _entry_points().get(str(name).lower())
+    if ep is None:
+        raise PluginError(f"no controller plug-in {name!r} is installed (entry-point group {ENTRY_POINT_GROUP!r})")
+    return ep.value
+
+
+def usable_plugins(exclude=()) -> tuple[tuple[str, ...], dict[str, str]]:
+    """The installed plug-ins that load and pass the contract check, and why the others do not.
+
+    Parameters
+    ----------
+    exclude : iterable of str
+        Names not to consider (the built-in names, which win over a plug-in of the same name).
+
+    Returns
+    -------
+    names : tuple of str
+        Usable plug-ins (lower case), sorted.
+    skipped : dict of str to str
+        Every other installed plug-in -> the one-line reason (:class:`PluginError`'s message).
+    """
+    exclude = {str(n).lower() for n in exclude}
+    names, skipped = [], {}
+    for name in plugin_names():
+        if name in exclude:
+            continue
+        try:
+            load_plugin(name)
+        except PluginError as exc:
+            skipped[name] = " ".join(str(exc).split("\n"))  # one line, whatever the check said
+        else:
+            names.append(name)
+    return tuple(names), skipped
 
 
 def refresh() -> None:

@@ -78,6 +78,7 @@ def test_bad_paths_formats_and_overrides_fail_in_one_line_before_any_run(case, a
     (["docs"], "numpydoc", "pip install -e '.[docs]'"),
     (["study", str(ROOT / "examples" / "smoke.toml"), "--executor", "dask"], "distributed",
      "pip install -e '.[dist]'"),
+    (["compare", "--quick", "--export", "mat", "--export", "netcdf"], "xarray", "pip install -e '.[interop]'"),
 ])
 def test_a_missing_extra_gives_the_install_command(argv, module, fix, monkeypatch, no_runs, capsys, tmp_path):
     import importlib.util
@@ -258,3 +259,39 @@ def test_run_study_names_a_factory_by_the_controller_it_builds():
     sc = get_scenario("none").with_(duration=1.0)
     study = run_study([my_factory], [sc])
     assert list(study.runs["controller"]) == ["pid"]  # not "my_factory"
+
+
+_BLOCK = """
+import sys
+
+
+class Block:
+    \"\"\"Refuse to import these packages, as if they were not installed.\"\"\"
+
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in {"gymnasium", "xarray"}:
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+
+
+sys.meta_path.insert(0, Block())
+from studies.cli import main
+
+rc = main(sys.argv[1:])
+assert "gymnasium" not in sys.modules and "xarray" not in sys.modules, "the export imported them"
+sys.exit(rc)
+"""
+
+
+def test_export_mat_needs_neither_gymnasium_nor_xarray(tmp_path):
+    from scipy.io import loadmat
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    out = tmp_path / "cmp"
+    proc = subprocess.run([sys.executable, "-c", _BLOCK, "compare", "--controllers", "pid", "--scenarios", "none",
+                           "--duration", "2", "--no-figures", "--no-timeseries", "--quiet", "--export", "mat",
+                           "--out", str(out)], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert f"wrote {out / 'study.mat'}" in proc.stdout
+    m = loadmat(out / "study.mat", simplify_cells=True)
+    assert m["controller"] == "pid" and m["u"].shape == (21,) and m["units"]["u"] == "N"
+    assert m["time"][-1] == pytest.approx(2.0)

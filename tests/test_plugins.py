@@ -143,3 +143,77 @@ def test_a_plugin_that_breaks_the_contract_is_refused_with_the_checks_message(si
     assert expected in out.stderr, out.stderr
     bad = crane(site, "study", study_file(tmp_path, "noisy"), "--check")
     assert bad.returncode == 2 and "seed determinism" in bad.stderr, bad.stderr
+
+
+# -- plug-ins cannot break the paper comparison ----------------------------------------------
+@pytest.fixture
+def broken_site(tmp_path, monkeypatch):
+    """In this process: an installed package with a good plug-in (the docs' PD) and one whose module
+    is missing, found through ``sys.path`` like any installed distribution."""
+    from controllers import plugins
+
+    pkg = tmp_path / "crane_plugin_mixed"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "pd.py").write_text((ROOT / "docs" / "_ext" / "crane_example.py").read_text())
+    info = tmp_path / "crane_plugin_mixed-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: crane-plugin-mixed\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[ocp_crane.controllers]\nmixedpd = crane_plugin_mixed.pd:PdController\n"
+                                           "ghost = crane_plugin_mixed.missing:Ghost\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    plugins.refresh()
+    yield tmp_path
+    plugins.refresh()
+    for name in [m for m in sys.modules if m.startswith("crane_plugin_mixed")]:
+        del sys.modules[name]
+
+
+def _compare(argv, capsys):
+    from studies.cli import main
+
+    rc = main(["compare", *map(str, argv)])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_a_broken_plugin_leaves_compare_quick_to_the_shipped_controllers(broken_site, tmp_path, capsys):
+    import pandas as pd
+
+    from controllers import CONTROLLER_NAMES
+
+    rc, out, err = _compare(["--quick", "--duration", "1", "--no-figures", "--no-timeseries", "--quiet",
+                             "--out", tmp_path / "q"], capsys)
+    assert rc == 0, err
+    warnings = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(warnings) == 1, err  # one line naming the broken plug-in and why
+    assert warnings[0].startswith("crane compare: warning: plug-in 'ghost' skipped:")
+    assert "ModuleNotFoundError" in warnings[0] and "crane_plugin_mixed.missing" in warnings[0]
+    runs = pd.read_csv(tmp_path / "q" / "study" / "runs.csv")
+    shipped = [c for c in CONTROLLER_NAMES if c != "nmpc"]
+    assert list(dict.fromkeys(runs["controller"])) == shipped and (runs["status"] == "ok").all()
+    # the good plug-in is named in the header, but does not join the paper comparison
+    assert "installed plug-ins not compared: mixedpd" in out and "mixedpd" not in out.split("\n\n", 1)[1]
+
+
+def test_with_plugins_adds_the_good_ones_and_lists_them_in_the_header(broken_site, tmp_path, capsys):
+    import pandas as pd
+
+    rc, out, err = _compare(["--controllers", "pid", "--with-plugins", "--scenarios", "none", "--duration", "1",
+                             "--no-figures", "--no-timeseries", "--quiet", "--out", tmp_path / "w"], capsys)
+    assert rc == 0, err
+    assert out.startswith("Comparison: pid, mixedpd on none-custom-v1")
+    assert "  plug-ins: mixedpd (crane_plugin_mixed.pd:PdController)" in out
+    assert len(err.strip().splitlines()) == 1 and "'ghost' skipped" in err
+    runs = pd.read_csv(tmp_path / "w" / "study" / "runs.csv")
+    assert list(runs["controller"]) == ["pid", "mixedpd"]
+
+
+def test_a_broken_plugin_named_on_the_command_line_is_refused_in_one_line(broken_site, capsys):
+    from studies.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["compare", "--controllers", "pid", "ghost"])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "argument --controllers" in err and "'ghost'" in err and "failed to load" in err

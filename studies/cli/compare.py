@@ -7,9 +7,11 @@ import sys
 import time
 from pathlib import Path
 
+from controllers import ABLATION_NAMES, CONTROLLER_NAMES  # the shipped controllers (no module is imported)
+
 from .common import (FIGURE_FORMATS, add_common, add_experiment_options, apply_experiment, check_compile_cache,
-                     check_output_dir, controller_name, resolve_scenarios, scenario_hash, scenario_name,
-                     scenarios_help)
+                     check_output_dir, controller_name, require_extra, resolve_scenarios, scenario_hash,
+                     scenario_name, scenarios_help)
 
 __all__ = ["add_commands", "QUICK_SCENARIOS"]
 
@@ -37,7 +39,12 @@ def add_commands(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("results/compare"), metavar="DIR",
                    help="output folder (default: results/compare)")
     p.add_argument("--controllers", nargs="+", type=controller_name, metavar="NAME",
-                   help="controllers to compare (default: every available one)")
+                   help="controllers to compare (default: the shipped ones; a plug-in named here is loaded "
+                        "and checked, and refused in one line if it fails)")
+    p.add_argument("--with-plugins", action="store_true",
+                   help="add every installed controller plug-in (entry-point group ocp_crane.controllers) "
+                        "that loads and passes the contract check; one that does not is skipped with a "
+                        "warning line")
     p.add_argument("--scenarios", nargs="+", type=scenario_name, metavar="NAME",
                    help=f"scenarios, with or without version (default: {', '.join(PAPER_CONDITIONS)}). "
                         "Known: " + scenarios_help())
@@ -52,7 +59,8 @@ def add_commands(sub) -> None:
     p.add_argument("--no-timeseries", action="store_true", help="do not write each run's time series")
     p.add_argument("--export", choices=("netcdf", "mat"), action="append", default=None,
                    help="also write every run's time series as study.nc (NetCDF, for xarray) or study.mat "
-                        "(MATLAB) under --out, with units and provenance; may be given twice")
+                        "(MATLAB) under --out, with units and provenance; may be given twice (NetCDF needs xarray, the "
+                        "interop extra; .mat needs only SciPy)")
     p.set_defaults(func=_cmd_compare)
 
 
@@ -64,8 +72,11 @@ def _cmd_compare(args) -> int:
     from ..analysis.tables import comparison_table, to_markdown, write_tables
 
     start = time.perf_counter()
-    controllers = args.controllers or [c for c in available_controllers()
-                                       if not (args.quick and c in _EXPENSIVE)]
+    controllers = args.controllers or [c for c in available_controllers() if c in CONTROLLER_NAMES
+                                       and not (args.quick and c in _EXPENSIVE)]
+    plugins = _installed_plugins()
+    if args.with_plugins:
+        controllers = list(controllers) + [c for c in plugins if c not in controllers]
     if not controllers:
         print("crane compare: error: no controller is available (controllers/ has none registered)",
               file=sys.stderr)
@@ -78,6 +89,8 @@ def _cmd_compare(args) -> int:
     names = args.scenarios or (QUICK_SCENARIOS if args.quick else PAPER_CONDITIONS)
     scs = apply_experiment(resolve_scenarios(names, args.entry, args.model), args)
     out = check_output_dir(args.out)  # before any run: a bad folder costs no simulation
+    if "netcdf" in (args.export or ()):  # .mat needs SciPy only
+        require_extra("xarray", "interop", "crane compare --export netcdf")
     check_compile_cache()
     quiet = args.quiet or args.no_progress
     n_runs = len(controllers) * len(scs) * args.seeds
@@ -86,6 +99,7 @@ def _cmd_compare(args) -> int:
           f"{args.seeds} seed(s) each ({n_runs} runs); output {out}", flush=True)
     for s in scs:
         print(f"  {s.name}: {s.description} (config {scenario_hash(s)[:12]})")
+    _print_plugins(controllers, plugins)
     sys.stdout.flush()
     if not quiet:
         _prepare_plants(scs)
@@ -116,6 +130,32 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+
+
+def _installed_plugins() -> tuple[str, ...]:
+    """The installed plug-ins that load and pass the contract check; one warning line on stderr for
+    each that does not: it is skipped, the comparison goes on (only a plug-in named on the command
+    line is refused)."""
+    from controllers.plugins import usable_plugins
+
+    names, skipped = usable_plugins(exclude=CONTROLLER_NAMES + ABLATION_NAMES)
+    for name, reason in skipped.items():
+        print(f"crane compare: warning: plug-in {name!r} skipped: {reason}", file=sys.stderr, flush=True)
+    return names
+
+
+def _print_plugins(controllers, usable) -> None:
+    """Header lines: the plug-ins that take part (with where they come from), and the usable ones
+    left out of the comparison."""
+    from controllers.plugins import plugin_origin
+
+    names = {c if isinstance(c, str) else c.name for c in controllers}
+    joined = [n for n in names if n not in CONTROLLER_NAMES + ABLATION_NAMES]
+    if joined:
+        print("  plug-ins: " + ", ".join(f"{n} ({plugin_origin(n)})" for n in sorted(joined)))
+    left = [n for n in usable if n not in names]
+    if left:
+        print(f"  installed plug-ins not compared: {', '.join(left)} (--with-plugins or --controllers adds them)")
 
 
 def _prepare_plants(scenarios) -> None:

@@ -1,6 +1,6 @@
 """Interoperability: Gymnasium environments, controller/policy wrappers, NetCDF and .mat export.
 
-Importing this package imports Gymnasium and registers the environments
+Importing this package imports Gymnasium (when it is installed) and registers the environments
 (:data:`~studies.interop.env.ENV_IDS`), one versioned id per ready-made scenario and one per
 scenario family (no disturbance)::
 
@@ -10,7 +10,9 @@ scenario family (no disturbance)::
     envs = gym.make_vec("OcpCrane/Track-low-v0", num_envs=1024)   # batched: CraneVectorEnv
 
 ``gym.make("studies.interop:OcpCrane/Track-v0")`` imports it for you. ``import studies``
-does not import this package (nor Gymnasium or xarray).
+does not import this package (nor Gymnasium or xarray). The exports need no Gymnasium:
+without it this package still gives them, and the environment classes raise an
+``ImportError`` naming the extra to install.
 
 - :class:`CraneEnv`, :class:`CraneVectorEnv`: a scenario's run with the agent choosing the force.
 - :class:`ControllerPolicy`: a shipped controller acting in the environment;
@@ -21,14 +23,30 @@ does not import this package (nor Gymnasium or xarray).
   :func:`campaign_to_dataset`: a campaign's table (metrics and drawn parameters per run).
 """
 
-from .env import ENV_IDS, OBSERVATION_LABELS, CraneEnv, RewardWeights, ValidityEnvelope, env_id, register_envs
 from .export import (EXPORT_FORMATS, campaign_to_dataset, export_study, load_netcdf, study_to_dataset, to_dataset,
                      write_mat, write_netcdf)
 from .policy import ControllerPolicy, PolicyController, policy_spec
-from .vector_env import CraneVectorEnv
+
+_ENV_NAMES = ("CraneEnv", "CraneVectorEnv", "ValidityEnvelope", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
+              "env_id", "register_envs")
 
 __all__ = ["CraneEnv", "CraneVectorEnv", "ValidityEnvelope", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
            "env_id", "register_envs", "ControllerPolicy", "PolicyController", "policy_spec", "to_dataset",
            "study_to_dataset", "campaign_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_study", "EXPORT_FORMATS"]
 
-register_envs()
+try:
+    import gymnasium as _gymnasium  # noqa: F401  (only the environments need it)
+except ImportError:
+    _gymnasium = None
+
+if _gymnasium is not None:
+    from .env import ENV_IDS, OBSERVATION_LABELS, CraneEnv, RewardWeights, ValidityEnvelope, env_id, register_envs
+    from .vector_env import CraneVectorEnv
+
+    register_envs()
+else:
+    def __getattr__(name):
+        if name in _ENV_NAMES:
+            raise ImportError(f"studies.interop.{name} needs gymnasium, which is not installed: "
+                              "pip install 'ocp-crane[interop]'")
+        raise AttributeError(f"module 'studies.interop' has no attribute {name!r}")

@@ -27,6 +27,10 @@ back into integers by :func:`load_netcdf`. :func:`write_mat` writes the same var
 ``scipy.io.savemat`` (arrays run x time, names and statuses as cell arrays, a ``units``
 struct, the provenance as a string). :func:`campaign_to_dataset` does the same for a
 campaign's table (a campaign stores metrics per run, not time series).
+
+What each format needs: NetCDF goes through xarray (and SciPy's NetCDF 3 writer); ``.mat``
+through SciPy alone (:func:`export_study` builds the MATLAB file without xarray). Nothing here
+imports Gymnasium.
 """
 
 from __future__ import annotations
@@ -101,6 +105,14 @@ def to_dataset(results, *, provenance: dict | None = None, title: str = "ocp-cra
     """
     import xarray as xr
 
+    variables, coords, attrs = _run_columns(results, provenance=provenance, title=title)
+    return xr.Dataset(variables, coords=coords, attrs=attrs)
+
+
+def _run_columns(results, *, provenance, title) -> tuple[dict, dict, dict]:
+    """What :func:`to_dataset` lays out, as plain ``{name: (dims, values, attrs)}`` for the data
+    variables and the coordinates, and the dataset's attributes: xarray builds a Dataset of them,
+    :func:`_save_mat` a MATLAB file without xarray."""
     from ..run.study import _json_default
 
     results = list(results)
@@ -154,9 +166,9 @@ def to_dataset(results, *, provenance: dict | None = None, title: str = "ocp-cra
     coords = {
         "time": ("time", time, {"units": "s", "long_name": "sample time t_k = k dt"}),
         "run": ("run", np.arange(R), {"long_name": "run index"}),
-        "controller": ("run", np.array([r.controller for r in results], dtype=str)),
-        "scenario": ("run", np.array([r.scenario for r in results], dtype=str)),
-        "status": ("run", np.array([r.status for r in results], dtype=str)),
+        "controller": ("run", np.array([r.controller for r in results], dtype=str), {}),
+        "scenario": ("run", np.array([r.scenario for r in results], dtype=str), {}),
+        "status": ("run", np.array([r.status for r in results], dtype=str), {}),
         "seed": ("run", np.array([-1 if r.seed is None else int(r.seed) for r in results], dtype=np.int64),
                  {"long_name": "run seed (-1: none)"}),
         "seed_index": ("run", np.array([int((r.meta or {}).get("seed_index", -1)) for r in results],
@@ -169,7 +181,7 @@ def to_dataset(results, *, provenance: dict | None = None, title: str = "ocp-cra
     attrs = {"title": title, "source": f"ocp-crane {ocp_crane.__version__}",
              "Conventions": "CF-1.8",
              "provenance": json.dumps(provenance or {}, default=_json_default, sort_keys=True)}
-    return xr.Dataset(variables, coords=coords, attrs=attrs)
+    return variables, coords, attrs
 
 
 def study_to_dataset(study):
@@ -238,26 +250,34 @@ def write_mat(dataset, path) -> Path:
     pathlib.Path
         The file.
     """
+    def columns(names):
+        return {n: (dataset[n].dims, dataset[n].values, dict(dataset[n].attrs)) for n in names}
+
+    return _save_mat(columns(dataset.data_vars), columns(dataset.coords), dict(dataset.attrs), path)
+
+
+def _save_mat(variables: dict, coords: dict, attrs: dict, path) -> Path:
+    """:func:`write_mat` of ``{name: (dims, values, attrs)}`` columns (SciPy only, no xarray)."""
     from scipy.io import savemat
 
     path = Path(path)
     out = {}
-    for name in dataset.coords:
-        v = dataset[name].values
+    for name, (_, v, _) in coords.items():
+        v = np.asarray(v)
         if v.dtype.kind in "UO":
             out[name] = np.array(v.tolist(), dtype=object)
         elif v.dtype.kind in "iu":
             out[name] = v.astype(np.int64)
         else:
             out[name] = v
-    for name in dataset.data_vars:
-        out[name] = dataset[name].values
-    out["units"] = {name: dataset[name].attrs.get("units", "") for name in dataset.data_vars}
-    if "time" in dataset.coords:
+    for name, (_, v, _) in variables.items():
+        out[name] = np.asarray(v)
+    out["units"] = {name: a.get("units", "") for name, (_, _, a) in variables.items()}
+    if "time" in coords:
         out["units"]["time"] = "s"
-    out["long_names"] = {name: dataset[name].attrs.get("long_name", "") for name in dataset.data_vars}
-    out["provenance"] = dataset.attrs.get("provenance", "{}")
-    out["source"] = dataset.attrs.get("source", "")
+    out["long_names"] = {name: a.get("long_name", "") for name, (_, _, a) in variables.items()}
+    out["provenance"] = attrs.get("provenance", "{}")
+    out["source"] = attrs.get("source", "")
     path.parent.mkdir(parents=True, exist_ok=True)
     savemat(path, out, do_compression=True, long_field_names=True)
     return path
@@ -354,11 +374,14 @@ def export_study(study, path, fmt: str) -> Path:
     ------
     ValueError
         For an unknown format or a study without time series.
+
+    ``"netcdf"`` needs xarray (the ``interop`` extra); ``"mat"`` needs only SciPy.
     """
     if fmt not in EXPORT_FORMATS:
         raise ValueError(f"fmt = {fmt!r} is not allowed: must be one of {', '.join(EXPORT_FORMATS)}")
     path = Path(path)
     if path.suffix != EXPORT_FORMATS[fmt]:
         path = path.with_name(path.name + EXPORT_FORMATS[fmt])
-    ds = study_to_dataset(study)
-    return write_netcdf(ds, path) if fmt == "netcdf" else write_mat(ds, path)
+    if fmt == "mat":  # SciPy alone: no xarray needed
+        return _save_mat(*_run_columns(study.results, provenance=study.manifest, title="ocp-crane study"), path)
+    return write_netcdf(study_to_dataset(study), path)
