@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import difflib
 import importlib.util
+import math
 import os
 import sys
 import tempfile
@@ -14,7 +15,9 @@ from pathlib import Path
 __all__ = ["controller_name", "scenario_name", "int_in", "float_above", "scenarios_help",
            "add_model_option", "add_common", "resolve_scenarios", "writable_folder", "fail", "CliError", "require_extra",
            "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean", "add_experiment_options",
-           "apply_experiment", "scenario_hash", "check_compile_cache"]
+           "apply_experiment", "scenario_hash", "check_compile_cache", "PLAUSIBLE_RANGES", "plausibility_warnings",
+           "describe_reference", "add_controller_options", "parse_controller_options", "controller_specs",
+           "options_text", "run_config_hash", "json_safe", "display_label"]
 
 from ..report.figures import FIGURE_FORMATS  # the formats every command that draws accepts
 
@@ -246,13 +249,130 @@ def _parse_overrides(items) -> tuple[dict, dict]:
         text = text.strip()
         if kinds[name] == "str":
             value = text
+        elif kinds[name] == "int":
+            value = _integer(text, f"--set {item!r}", f"{target}.{name}")
         else:
             try:
-                value = int(text) if kinds[name] == "int" else float(text)
+                value = float(text)
             except ValueError:
                 raise CliError(f"--set {item!r}: {text!r} is not a number") from None
         (plant if target == "plant" else design)[name] = value
     return plant, design
+
+
+def _integer(text: str, where: str, field: str) -> int:
+    """``text`` as an integer, or a :class:`CliError` saying the field takes whole numbers."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        v = float(text)
+    except ValueError:
+        raise CliError(f"{where}: {field} takes an integer: {text!r} is not one") from None
+    hint = f" (e.g. {math.floor(v)} or {math.ceil(v)})" if math.isfinite(v) and abs(v) < 1e6 else ""
+    raise CliError(f"{where}: {field} takes an integer: {text!r} is not a whole number{hint}")
+
+
+#: What a deep-sea crane's parameters plausibly are, ``field: (low, high)`` in SI units: a value
+#: outside is accepted (:data:`ocp_crane.params.PARAMETER_RANGES` bounds what the model can
+#: build) but warned about, with what it implies. From a lab model in a tank to an offshore
+#: trolley: docs/getting_started.md lists them.
+PLAUSIBLE_RANGES = {
+    "m_t": (10.0, 1e5),            # kg
+    "m_r": (1.0, 1e5),             # kg
+    "L": (1.0, 5000.0),            # m
+    "d": (0.01, 5.0),              # m
+    "EI": (1e3, 1e10),             # N m^2
+    "c": (0.0, 1e4),               # N s/m^2
+    "rho": (800.0, 1100.0),        # kg/m^3: water
+    "C_a": (0.0, 3.0),             # -
+    "C_d": (0.0, 3.0),             # -
+    "current_speed": (-3.0, 3.0),  # m/s
+    "modal_damping_ratio": (0.0, 0.3),  # -
+}
+
+
+def plausibility_warnings(params, where: str = "plant") -> list[str]:
+    """One line per field of ``params`` (a :class:`~ocp_crane.CraneParams`) outside
+    :data:`PLAUSIBLE_RANGES`, stating the range and what the value implies: the first natural
+    frequency (trolley free) against the default's, and for a mass the rigid acceleration at
+    200 N. An empty list when every field is plausible (nothing is computed then)."""
+    from ocp_crane import CraneModel, CraneParams
+
+    from ..units import PARAM_UNITS
+
+    default = CraneParams()
+    odd = [(n, getattr(params, n)) for n, (lo, hi) in PLAUSIBLE_RANGES.items()
+           if not lo <= getattr(params, n) <= hi]
+    if not odd:
+        return []
+
+    def f1(p):
+        f = CraneModel(p).natural_frequencies("free")
+        return float(f[0]) if f.size else float("nan")
+
+    mine, base = f1(params), f1(default)
+    ratio = mine / base if base > 0 else float("nan")
+    if not math.isfinite(ratio):
+        implies = f"gives f1 = {mine:.3g} Hz"
+    elif ratio < 1 / 1.5:
+        implies = f"gives f1 = {mine:.2g} Hz, {1 / ratio:.0f}× below the default ({base:.3g} Hz)"
+    elif ratio > 1.5:
+        implies = f"gives f1 = {mine:.3g} Hz, {ratio:.0f}× above the default ({base:.3g} Hz)"
+    else:
+        implies = f"gives f1 = {mine:.3g} Hz (default {base:.3g} Hz)"
+    out = []
+    for name, value in odd:
+        lo, hi = PLAUSIBLE_RANGES[name]
+        unit = PARAM_UNITS.get(name, "")
+        unit = "" if unit in ("", "-") else f" {unit}"
+        what = implies
+        if name in ("m_t", "m_r"):
+            what += f"; 200 N accelerates the whole crane at {200.0 / params.total_mass:.3g} m/s² " \
+                    f"(default {200.0 / default.total_mass:.3g} m/s²)"
+        out.append(f"{where}.{name} = {value:g}{unit} is far outside a deep-sea crane's range "
+                   f"({lo:g} to {hi:g}{unit}): it {what}")
+    return out
+
+
+def describe_reference(reference) -> str:
+    """The reference in words, as the ready-made scenarios' descriptions begin (``step 0 → 1.2 m``)."""
+    from ..experiment.references import Quintic, Step, TargetSwitching
+
+    if isinstance(reference, Step):
+        at = f" at {reference.time:g} s" if reference.time else ""
+        return f"step {reference.start:g} → {reference.target:g} m{at}"
+    if isinstance(reference, Quintic):
+        at = f" from {reference.t0:g} s" if reference.t0 else ""
+        return (f"quintic rest-to-rest move {reference.start:g} → {reference.target:g} m in "
+                f"{reference.duration:g} s{at}")
+    if isinstance(reference, TargetSwitching):
+        return (f"target switching {', '.join(f'{v:g}' for v in reference.targets)} m at "
+                f"{', '.join(f'{v:g}' for v in reference.times)} s")
+    return str(reference)
+
+
+def _reference_arity(text: str) -> None:
+    """The positional forms need their required values: ``quintic:0,1.2`` is not a move."""
+    kind, _, rest = str(text).strip().partition(":")
+    required = {"step": ("TARGET",), "quintic": ("START", "TARGET", "DURATION")}.get(kind.lower())
+    if required is None or "=" in rest or not rest.strip():
+        return
+    given = len(rest.split(","))
+    if given < len(required):
+        form = {"step": "step:TARGET[,TIME[,START]], e.g. step:1.5",
+                "quintic": "quintic:START,TARGET,DURATION[,T0], e.g. quintic:0,1.2,5"}[kind.lower()]
+        raise CliError(f"--reference {text!r}: {kind.lower()} needs {len(required)} values "
+                       f"({', '.join(required)}), got {given}: {form} [m, s]")
+
+
+def _duration_hint(duration: float, dt: float) -> str:
+    """``--duration`` values near ``duration`` that are whole numbers of periods ``dt``."""
+    n = duration / dt
+    lo, hi = max(1, math.floor(n)), max(1, math.ceil(n))
+    options = sorted({round(k * dt, 9) for k in (lo, hi)})
+    return " or ".join(f"--duration {v:g} ({round(v / dt)} periods)" for v in options)
 
 
 def apply_experiment(scenarios, args) -> list:
@@ -275,6 +395,7 @@ def apply_experiment(scenarios, args) -> list:
     plant_set, design_set = _parse_overrides(getattr(args, "overrides", None) or [])
     reference = None
     if getattr(args, "reference", None):
+        _reference_arity(args.reference)
         try:
             reference = parse_reference(args.reference)
         except ValueError as exc:
@@ -298,14 +419,46 @@ def apply_experiment(scenarios, args) -> list:
                 changes["duration"] = args.duration
             if args.dt:
                 changes["dt"] = args.dt
+            description = sc.description
             if reference is not None:
                 changes["reference"] = reference
+                # the description says what runs: the new reference, not the base scenario's
+                old = describe_reference(sc.reference)
+                new = describe_reference(reference)
+                description = new + description[len(old):] if description.startswith(old) \
+                    else f"{new}; {description}"
+            dt = changes.get("dt", sc.dt)
+            n = changes.get("duration", sc.duration) / dt
+            if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
+                raise CliError(f"the run of {changes.get('duration', sc.duration):g} s is not a whole number "
+                               f"of periods dt = {dt:g} s ({sc.name}): try "
+                               f"{_duration_hint(changes.get('duration', sc.duration), dt)}")
             sc = sc.with_(name=f"{sc.base_name}-custom-v{sc.version}",
-                          description=f"{sc.description} (changed: {', '.join(said)})", **changes)
+                          description=f"{description} (changed: {', '.join(said)})", **changes)
         except ValueError as exc:
             raise CliError(str(exc)) from None
         out.append(sc)
+    _warn_plausibility(out, plant_set, design_set, getattr(args, "command", ""))
+    for sc in out:  # a move after the end: the step-response metrics would measure nothing
+        move = sc.reference.last_move.time
+        if move >= sc.duration:
+            print(f"crane {getattr(args, 'command', '')}: warning: {sc.name}: the reference's last move (at "
+                  f"{move:g} s) comes after the run's end ({sc.duration:g} s): settling, rise and overshoot "
+                  f"see no move; give --duration above {move:g}", file=sys.stderr, flush=True)
     return out
+
+
+def _warn_plausibility(scenarios, plant_set, design_set, command) -> None:
+    """Warn once (stderr) about each ``--set`` value outside :data:`PLAUSIBLE_RANGES`."""
+    if not scenarios or not (plant_set or design_set):
+        return
+    sc = scenarios[0]
+    lines = []
+    for where, changed, params in (("plant", plant_set, sc.plant), ("design", design_set, sc.design_params)):
+        lines += [ln for ln in plausibility_warnings(params, where) if ln.split(" = ")[0].split(".")[1] in changed]
+    prefix = f"crane {command}: " if command else ""
+    for line in lines:
+        print(f"{prefix}warning: {line}", file=sys.stderr, flush=True)
 
 
 def scenario_hash(scenario) -> str:
@@ -330,3 +483,185 @@ def check_compile_cache() -> None:
     from ocp_crane.codegen import cache_dir
 
     _cache.user_key(_cache.secure_dir(cache_dir()))
+
+
+# -- controller options (simulate, compare) -------------------------------------------------
+_BOUND_BY_SCENARIO = ("gains", "design_params", "dt")  # set by the scenario, never an option
+
+
+def add_controller_options(p) -> None:
+    """``--option CONTROLLER.KEY=VALUE``: a controller's gain or option from the command line."""
+    p.add_argument("--option", dest="controller_options", action="append", default=[],
+                   metavar="CONTROLLER.KEY=VALUE",
+                   help="set a controller's option: a field of its gains or a keyword of its class, e.g. "
+                        "nmpc.horizon=30, nmpc.solver=ipopt (that solver with its own defaults), "
+                        "nmpc.solver.max_iter=5 (one field of the default solver), pid.Kp=300; "
+                        "checked before anything runs, shown in the header and part of the config hash; "
+                        "repeatable")
+
+
+def _parse_value(text: str, default, annotation: str, where: str, field: str):
+    """``text`` as the kind of value ``field`` takes (from its default, else its annotation)."""
+    text = text.strip()
+    kind = type(default).__name__ if default is not None else next(
+        (k for k in ("bool", "int", "float", "tuple", "str") if k in str(annotation)), "str")
+    if text.lower() == "none" and default is None:
+        return None
+    if kind == "bool":
+        words = {"true": True, "1": True, "yes": True, "on": True, "false": False, "0": False, "no": False,
+                 "off": False}
+        if text.lower() not in words:
+            raise CliError(f"{where}: {field} takes true or false: {text!r} is neither")
+        return words[text.lower()]
+    if kind == "int":
+        return _integer(text, where, field)
+    if kind in ("float", "tuple"):
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            raise CliError(f"{where}: {field} takes {'numbers' if kind == 'tuple' else 'a number'}: "
+                           f"{text!r} is not") from None
+        if kind == "float" and len(values) != 1:
+            raise CliError(f"{where}: {field} takes one number, not {text!r}")
+        return values if kind == "tuple" else values[0]
+    return text
+
+
+def parse_controller_options(items, controllers) -> dict:
+    """``--option`` items as ``{controller: {"gains": {...}, "options": {...}}}``, checked.
+
+    ``CONTROLLER.FIELD=VALUE`` sets a field of the controller's gains dataclass (for NMPC its
+    :class:`~controllers.nmpc.NmpcOptions`: ``horizon``, ``solver``, ...) or a keyword option
+    of its class (``lqr.integral``). A field holding a dataclass (NMPC's ``solver``,
+    ``weights``) takes ``FIELD.SUB=VALUE`` for one of its fields on top of the default, or
+    ``FIELD=WORD`` for that class with its first field (the solver's ``method``) set and its own
+    defaults for the rest.
+
+    Parameters
+    ----------
+    items : list of str
+        The ``--option`` arguments.
+    controllers : sequence of str
+        The controllers of this run (an option for another is refused).
+
+    Raises
+    ------
+    CliError
+        One line: the form, an unknown controller or field (with the allowed ones), or a value
+        its gains dataclass refuses.
+    """
+    import dataclasses
+    import inspect
+
+    from controllers import controller_class
+
+    from ..experiment.specs import build_gains, gains_class
+
+    names = [c for c in controllers if isinstance(c, str)]
+    out: dict = {}
+    for item in items or ():
+        where = f"--option {item!r}"
+        key, eq, text = item.partition("=")
+        controller, dot, path = key.strip().partition(".")
+        controller = controller.lower()  # controller names are case-insensitive, field names are not
+        field, _, sub = path.partition(".")
+        if not eq or not dot or not field:
+            raise CliError(f"{where} is not allowed: must be CONTROLLER.KEY=VALUE, e.g. nmpc.horizon=30")
+        if controller not in names:
+            raise CliError(f"{where}: controller {controller!r} is not in this run{did_you_mean(controller, names)}: "
+                           f"it runs {', '.join(names)}")
+        gcls = gains_class(controller)
+        gain_fields = {f.name: f for f in dataclasses.fields(gcls)} if gcls is not None else {}
+        signature = inspect.signature(controller_class(controller).__init__).parameters
+        keywords = {n: p for n, p in signature.items()
+                    if p.kind is p.KEYWORD_ONLY and n not in _BOUND_BY_SCENARIO}
+        entry = out.setdefault(controller, {"gains": {}, "options": {}})
+        if field in gain_fields:
+            default = getattr(gcls(), field)
+            if dataclasses.is_dataclass(default):
+                sub_fields = {f.name: f for f in dataclasses.fields(default)}
+                table = entry["gains"].setdefault(field, {})
+                if not isinstance(table, dict):
+                    raise CliError(f"{where}: {controller}.{field} is already set as a whole")
+                if sub:
+                    if sub not in sub_fields:
+                        raise CliError(f"{where}: {controller}.{field} has no field {sub!r}"
+                                       f"{did_you_mean(sub, sub_fields)}: allowed are {', '.join(sub_fields)}")
+                    table[sub] = _parse_value(text, getattr(default, sub), sub_fields[sub].type, where,
+                                              f"{controller}.{field}.{sub}")
+                else:  # one word: that class with its first field set, its own defaults for the rest
+                    first = next(iter(sub_fields))
+                    try:
+                        whole = type(default)(**{first: text.strip()})
+                    except (TypeError, ValueError) as exc:
+                        raise CliError(f"{where}: {exc}") from None
+                    entry["gains"][field] = dataclasses.asdict(whole)
+            elif sub:
+                raise CliError(f"{where}: {controller}.{field} has no fields: give {controller}.{field}=VALUE")
+            else:
+                entry["gains"][field] = _parse_value(text, default, gain_fields[field].type, where,
+                                                     f"{controller}.{field}")
+        elif field in keywords and not sub:
+            p = keywords[field]
+            default = None if p.default is inspect.Parameter.empty else p.default
+            entry["options"][field] = _parse_value(text, default, p.annotation, where, f"{controller}.{field}")
+        else:
+            allowed = [*gain_fields, *keywords]
+            raise CliError(f"{where}: {controller} has no option {field!r}{did_you_mean(field, allowed)}: "
+                           f"allowed are {', '.join(allowed)}")
+        try:
+            build_gains(controller, entry["gains"])
+        except (TypeError, ValueError) as exc:
+            raise CliError(f"{where}: {exc}") from None
+    return out
+
+
+def controller_specs(controllers, options: dict) -> list:
+    """``controllers`` with each named one that has ``options`` (from :func:`parse_controller_options`)
+    as a :class:`~studies.experiment.specs.ControllerSpec` carrying them."""
+    from ..experiment.specs import ControllerSpec
+
+    return [ControllerSpec(c, gains=options[c]["gains"], options=options[c]["options"])
+            if isinstance(c, str) and c in options else c for c in controllers]
+
+
+def options_text(items) -> str:
+    """The ``--option`` items as the header shows them (``nmpc.horizon=30, ...``)."""
+    return ", ".join(item.strip() for item in items)
+
+
+def run_config_hash(scenario, controller_options: dict | None = None) -> str:
+    """:func:`scenario_hash`, with the controllers' ``--option`` values when there are any (absent
+    otherwise, so the hash of an unchanged run stands)."""
+    from ..run.store import config_hash
+
+    d = scenario.to_dict()
+    d.pop("description", None)
+    if controller_options:
+        d["controller_options"] = controller_options
+    return config_hash(d)
+
+
+def json_safe(value):
+    """``value`` with every non-finite float (``nan``: undefined, ``inf``: never reached) as ``None``,
+    which JSON has (``NaN`` and ``Infinity`` are not JSON)."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def display_label(spec) -> str:
+    """A controller's name in tables and figures, marked when it sees more than the others:
+    ``nmpc (preview)`` when NMPC tracks the reference over its horizon (docs/decisions.md#nmpc)."""
+    from ..experiment.specs import ControllerSpec
+
+    spec = spec if isinstance(spec, ControllerSpec) else ControllerSpec(spec)
+    try:
+        gains = spec.effective_gains()
+    except (ValueError, TypeError):
+        return spec.label
+    return f"{spec.label} (preview)" if getattr(gains, "preview", False) is True else spec.label

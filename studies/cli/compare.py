@@ -9,8 +9,9 @@ from pathlib import Path
 
 from controllers import ABLATION_NAMES, CONTROLLER_NAMES  # the shipped controllers (no module is imported)
 
-from .common import (FIGURE_FORMATS, add_common, add_experiment_options, apply_experiment, check_compile_cache,
-                     check_output_dir, controller_name, require_extra, resolve_scenarios, scenario_hash,
+from .common import (FIGURE_FORMATS, add_common, add_controller_options, add_experiment_options, apply_experiment,
+                     check_compile_cache, check_output_dir, controller_name, controller_specs, display_label,
+                     options_text, parse_controller_options, require_extra, resolve_scenarios, run_config_hash,
                      scenario_name, scenarios_help)
 
 __all__ = ["add_commands", "QUICK_SCENARIOS"]
@@ -53,6 +54,7 @@ def add_commands(sub) -> None:
                         "gains, labelled <controller>-tuned, next to the defaults")
     add_common(p)
     add_experiment_options(p)
+    add_controller_options(p)
     p.add_argument("--format", choices=FIGURE_FORMATS, default="png", help="figure format (default png)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr (the same as --no-progress)")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
@@ -88,6 +90,9 @@ def _cmd_compare(args) -> int:
         return 2
     names = args.scenarios or (QUICK_SCENARIOS if args.quick else PAPER_CONDITIONS)
     scs = apply_experiment(resolve_scenarios(names, args.entry, args.model), args)
+    options = parse_controller_options(args.controller_options, controllers)
+    controllers = controller_specs(controllers, options)
+    labels = {(c if isinstance(c, str) else c.label): display_label(c) for c in controllers}
     out = check_output_dir(args.out)  # before any run: a bad folder costs no simulation
     if "netcdf" in (args.export or ()):  # .mat needs SciPy only
         require_extra("xarray", "interop", "crane compare --export netcdf")
@@ -95,28 +100,36 @@ def _cmd_compare(args) -> int:
     quiet = args.quiet or args.no_progress
     n_runs = len(controllers) * len(scs) * args.seeds
     # the header first, so the user knows at once what runs and where it goes
-    print(f"Comparison: {', '.join(c if isinstance(c, str) else c.label for c in controllers)} on {', '.join(s.name for s in scs)}, "
+    print(f"Comparison: {', '.join(labels.values())} on {', '.join(s.name for s in scs)}, "
           f"{args.seeds} seed(s) each ({n_runs} runs); output {out}", flush=True)
     for s in scs:
-        print(f"  {s.name}: {s.description} (config {scenario_hash(s)[:12]})")
+        print(f"  {s.name}: {s.description} (config {run_config_hash(s, options)[:12]})")
+    if options:
+        print(f"  controller options: {options_text(args.controller_options)} (in each config hash)")
     _print_plugins(controllers, plugins)
+    preview = [v for v in labels.values() if v.endswith("(preview)")]
+    if preview:
+        print(f"  {', '.join(preview)}: sees the reference over its prediction horizon; the others see only "
+              "its current sample (docs/decisions.md#nmpc)")
     sys.stdout.flush()
     if not quiet:
         _prepare_plants(scs)
     study = run_study(controllers, scs, n_seeds=args.seeds, progress=not quiet)
     try:
         study.write(out / "study", timeseries=not args.no_timeseries)
-        paths = write_tables(study.runs, out)
+        marked = study.runs.replace({"controller": labels})  # the tables say which controller previews
+        paths = write_tables(marked, out)
+        note = f"; {', '.join(preview)} previews the reference" if preview else ""
         figs = [] if args.no_figures else plot_study(study, out / "figures", fmt=args.format,
-                                                     descriptions={s.name: s.description for s in scs})
+                                                     descriptions={s.name: s.description + note for s in scs})
     except OSError as exc:  # full disk, folder removed meanwhile
         print(f"crane compare: error: writing the results into {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     print()
     print("Means over seeds; ∞ = never settled, — = undefined; settling, rise and overshoot measure the "
-          "reference's last move (target switching: 2 → 3 m at 20 s)")
+          f"reference's last move{_last_moves(scs)}")
     print()
-    print(to_markdown(comparison_table(study.runs)))
+    print(to_markdown(comparison_table(marked)))
     bad = study.runs[study.runs["status"] != "ok"]
     for row in bad.itertuples(index=False):
         print(f"note: {row.controller} on {row.scenario} (seed {row.seed}): {row.status}")
@@ -130,6 +143,19 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+
+
+def _last_moves(scenarios) -> str:
+    """`` (switch-none-v1: 2 → 3 m at 20 s; ...)``: the last move of every reference with more than
+    one, from the scenarios that run (a changed reference says its own)."""
+    moves = {}
+    for sc in scenarios:
+        m = sc.reference.last_move
+        if m.time > 0 and m.start is not None:
+            moves.setdefault(f"{m.start:g} → {m.target:g} m at {m.time:g} s", []).append(sc.name)
+    if not moves:
+        return ""
+    return " (" + "; ".join(f"{', '.join(n)}: {text}" for text, n in moves.items()) + ")"
 
 
 def _installed_plugins() -> tuple[str, ...]:
