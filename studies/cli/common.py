@@ -17,7 +17,7 @@ __all__ = ["controller_name", "scenario_name", "int_in", "float_above", "scenari
            "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean", "add_experiment_options",
            "apply_experiment", "scenario_hash", "check_compile_cache", "PLAUSIBLE_RANGES", "plausibility_warnings",
            "describe_reference", "add_controller_options", "parse_controller_options", "controller_specs",
-           "options_text", "run_config_hash", "json_safe", "display_label"]
+           "options_text", "run_config_hash", "json_safe", "display_label", "shipped_file"]
 
 from ..report.figures import FIGURE_FORMATS  # the formats every command that draws accepts
 
@@ -665,3 +665,25 @@ def display_label(spec) -> str:
     except (ValueError, TypeError):
         return spec.label
     return f"{spec.label} (preview)" if getattr(gains, "preview", False) is True else spec.label
+
+
+def shipped_file(relative) -> Path:
+    """A file the README names beside the packages (``examples/...``, ``tests/golden/...``,
+    ``docs/*.toml``): the checkout's when running from one, else the copy a wheel carries in
+    ``studies/_shipped`` (``setup.py``).
+
+    Raises
+    ------
+    FileNotFoundError
+        Neither has it.
+    """
+    from importlib import resources
+
+    relative = Path(relative)
+    checkout = Path(__file__).resolve().parents[2] / relative
+    if checkout.exists():
+        return checkout
+    packaged = Path(str(resources.files("studies") / "_shipped" / relative))
+    if packaged.exists():
+        return packaged
+    raise FileNotFoundError(f"{relative} is neither in a checkout nor in the installed package")

@@ -28,10 +28,10 @@ def add_commands(sub) -> None:
 
     fmt = argparse.RawDescriptionHelpFormatter
     p = sub.add_parser(
-        "compare", help="every controller on the paper's conditions: table, figures, data",
+        "compare", help="the shipped controllers on the paper's conditions: table, figures, data",
         formatter_class=fmt,
-        description="Run every available controller on the paper's conditions with the embedded "
-                    "defaults, print the comparison table (means over seeds) and write under --out: "
+        description="Run the shipped controllers (installed plug-ins only with --with-plugins or "
+                    "--controllers) on the paper's conditions with the embedded defaults, print the comparison table (means over seeds) and write under --out: "
                     "comparison.{md,csv,tex}, summary.csv (all metrics), figures/<scenario>.<format> and "
                     "study/ (runs.csv, manifest.json with versions and seeds, timeseries/*.csv).")
     p.add_argument("--quick", action="store_true",

@@ -23,7 +23,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["ANIMATION_FORMATS", "animate_runs", "frame_times", "check_animation_file"]
+__all__ = ["ANIMATION_FORMATS", "animate_runs", "frame_times", "check_animation_file", "load_deflection"]
 
 #: File suffixes :func:`animate_runs` writes, and what each needs.
 ANIMATION_FORMATS = {"gif": "Pillow (matplotlib's PillowWriter)", "mp4": "ffmpeg on the PATH"}
@@ -43,6 +43,27 @@ def frame_times(duration: float, fps: float) -> np.ndarray:
         raise ValueError(f"fps = {fps!r} is not allowed: must be finite and > 0 [1/s]")
     n = int(math.floor(duration * fps + 1e-9)) + 1
     return np.arange(n) / fps
+
+
+def load_deflection(result, L: float, y) -> np.ndarray:
+    """The load's deflection ``w(y_j, t_k) = sum_i phi_i(y_j) q_i(t_k)`` [m] of a run, shape (K+1, len(y)).
+
+    Parameters
+    ----------
+    result : studies.Result
+        A run whose states hold the modal amplitudes ``q1 .. qN``.
+    L : float
+        Load length [m].
+    y : array_like
+        Depths along the load [m], ``0`` (trolley) to ``L`` (tip).
+    """
+    from ocp_crane.modes import CantileverModes
+
+    modal = [lab for lab in result.state_labels if lab.startswith("q") and not lab.endswith("_dot")]
+    if not modal:
+        raise ValueError(f"run {result.controller} on {result.scenario} has no modal states: cannot draw its load")
+    q = np.asarray(result.states[:, [result.state_labels.index(lab) for lab in modal]], dtype=float)
+    return q @ CantileverModes(len(modal), L).shape(np.asarray(y, dtype=float)).T  # for drawing only
 
 
 def check_animation_file(path) -> Path:
@@ -100,8 +121,6 @@ def animate_runs(runs: Sequence, path, *, L: float, fps: float = 10.0, labels: S
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
 
-    from ocp_crane.modes import CantileverModes
-
     from .figures import COLORS
 
     runs = list(runs)
@@ -114,16 +133,8 @@ def animate_runs(runs: Sequence, path, *, L: float, fps: float = 10.0, labels: S
     times = frame_times(max(float(r.time[-1]) for r in runs), fps)
 
     y = np.linspace(0.0, L, _DEPTH_POINTS)
-    panels = []
-    for r in runs:
-        modal = [lab for lab in r.state_labels if lab.startswith("q") and not lab.endswith("_dot")]
-        if not modal:
-            raise ValueError(f"run {r.controller} on {r.scenario} has no modal states: cannot draw its load")
-        idx = [r.state_labels.index(lab) for lab in modal]
-        shapes = CantileverModes(len(modal), L).shape(y)  # (points, N)
-        x = np.asarray(r.states[:, r.state_labels.index("x")], dtype=float)
-        w = np.asarray(r.states[:, idx], dtype=float) @ shapes.T  # (K+1, points), for drawing only
-        panels.append((r, x, w))
+    panels = [(r, np.asarray(r.states[:, r.state_labels.index("x")], dtype=float), load_deflection(r, L, y))
+              for r in runs]
     # one horizontal window for every panel: the travel of trolleys, loads and references
     lo = min(min(np.nanmin(x + w.min(axis=1)), np.nanmin(r.reference[:, 0])) for r, x, w in panels)
     hi = max(max(np.nanmax(x + w.max(axis=1)), np.nanmax(r.reference[:, 0])) for r, x, w in panels)
@@ -197,10 +208,14 @@ def animate_runs(runs: Sequence, path, *, L: float, fps: float = 10.0, labels: S
 
 
 def _write_gif(frames, path: Path, fps: float) -> None:
-    """A looping GIF of RGB ``frames`` with Pillow (what matplotlib's PillowWriter does)."""
+    """A looping GIF of RGB ``frames`` with Pillow (as matplotlib's PillowWriter writes one)."""
     from PIL import Image
 
-    images = [Image.fromarray(f) for f in frames]
+    # one palette for the whole animation (from a few frames; the drawing has few colours) and
+    # no dithering: six times cheaper than quantizing each frame on its own, and no flicker
+    sample = np.concatenate(frames[::max(1, len(frames) // 4)], axis=0)
+    palette = Image.fromarray(sample).quantize(colors=255, method=Image.Quantize.FASTOCTREE)
+    images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
     # GIF delays are whole centiseconds
     images[0].save(path, save_all=True, append_images=images[1:], duration=int(round(1000 / fps)), loop=0)
 

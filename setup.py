@@ -1,0 +1,36 @@
+"""The wheel also carries the files the README and docs name beside the packages.
+
+``pyproject.toml`` holds the project's metadata; this file only adds to the build: the examples
+(``examples/**/*.toml``), the golden values (``tests/golden/*.json``) and the docs' study files
+(``docs/*.toml``) are copied into the built package as ``studies/_shipped/<same path>``, where
+:func:`studies.cli.common.shipped_file` finds them when there is no checkout
+(``MANIFEST.in`` puts them into the sdist, from which ``python -m build`` builds the wheel).
+"""
+
+import shutil
+from pathlib import Path
+
+from setuptools import setup
+from setuptools.command.build_py import build_py
+
+#: Globs, relative to the project root, of the files shipped inside the package.
+SHIPPED = ("examples/**/*.toml", "tests/golden/*.json", "docs/*.toml")
+
+
+class BuildWithShippedFiles(build_py):
+    """``build_py`` that also copies :data:`SHIPPED` into ``studies/_shipped``."""
+
+    def run(self):
+        super().run()
+        if getattr(self, "editable_mode", False):  # an editable install reads the checkout itself
+            return
+        root = Path(__file__).resolve().parent
+        target = Path(self.build_lib) / "studies" / "_shipped"
+        for pattern in SHIPPED:
+            for src in sorted(root.glob(pattern)):
+                dest = target / src.relative_to(root)
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(src, dest)
+
+
+setup(cmdclass={"build_py": BuildWithShippedFiles})
