@@ -51,6 +51,21 @@ def bad_commands(a_file):
         "compare --set form": (["compare", "--quick", "--set", "m_t=1"], "plant.<field>=<value>"),
         "compare --reference": (["compare", "--quick", "--reference", "ramp:2"], "step:TARGET"),
         "compare --duration": (["compare", "--quick", "--duration", "1.05"], "whole number"),
+        "compare --dt hint": (["compare", "--quick", "--dt", "0.3"],
+                              "try --duration 19.8 (66 periods) or --duration 20.1 (67 periods)"),
+        "compare --set integer": (["compare", "--quick", "--set", "plant.n_modes=2.5"],
+                                  "plant.n_modes takes an integer: '2.5' is not a whole number (e.g. 2 or 3)"),
+        "compare --reference arity": (["compare", "--quick", "--reference", "quintic:0,1.2"],
+                                      "quintic needs 3 values (START, TARGET, DURATION), got 2"),
+        "compare --option form": (["compare", "--quick", "--option", "horizon=30"], "CONTROLLER.KEY=VALUE"),
+        "compare --option not run": (["compare", "--quick", "--option", "nmpc.horizon=30"],
+                                     "controller 'nmpc' is not in this run"),
+        "compare --option typo": (["compare", "--quick", "--option", "pid.kp=300"],
+                                  "pid has no option 'kp' (did you mean 'Kp'?)"),
+        "compare --option value": (["compare", "--controllers", "nmpc", "--option", "nmpc.horizon=0"],
+                                   "NmpcOptions.horizon = 0 is not allowed"),
+        "compare --option solver": (["compare", "--controllers", "nmpc", "--option", "nmpc.solver=simplex"],
+                                    "SolverOptions.method = 'simplex' is not allowed"),
         "simulate --plot xyz": (["simulate", "--controller", "pid", "--scenario", "none", "--plot", "p.xyz"],
                                 "format 'xyz' is not supported"),
         "simulate --out FILE": (["simulate", "--controller", "pid", "--scenario", "none", "--out", a_file],
@@ -278,6 +293,14 @@ from studies.cli import main
 
 rc = main(sys.argv[1:])
 assert "gymnasium" not in sys.modules and "xarray" not in sys.modules, "the export imported them"
+import studies.interop  # the exports import without Gymnasium; the environments say what is missing
+
+try:
+    studies.interop.CraneEnv
+except ImportError as exc:
+    assert "needs gymnasium" in str(exc) and "ocp-crane[interop]" in str(exc), exc
+else:
+    raise AssertionError("CraneEnv without gymnasium")
 sys.exit(rc)
 """
 
@@ -295,3 +318,99 @@ def test_export_mat_needs_neither_gymnasium_nor_xarray(tmp_path):
     m = loadmat(out / "study.mat", simplify_cells=True)
     assert m["controller"] == "pid" and m["u"].shape == (21,) and m["units"]["u"] == "N"
     assert m["time"][-1] == pytest.approx(2.0)
+
+
+def _simulate(*argv):
+    """``crane simulate ... --json`` in this process: (parsed JSON, stderr)."""
+    import contextlib
+    import io
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(["simulate", "--json", *argv])
+    assert rc in (0, 1), err.getvalue()
+
+    def refuse(text):
+        raise AssertionError(f"{text} is not JSON")
+
+    return json.loads(out.getvalue(), parse_constant=refuse), err.getvalue()
+
+
+def test_json_has_null_for_undefined_numbers_and_says_why():
+    # 3 s of target switching: the last move (at 20 s) never comes, so its step metrics are undefined
+    res, err = _simulate("--controller", "pid", "--scenario", "switch-none", "--duration", "3")
+    assert res["metrics"]["rise_time"] is None and res["metrics"]["overshoot"] is None
+    assert res["undefined"]["rise_time"] == "never reached (inf)"
+    assert res["undefined"]["overshoot"] == "undefined (nan)"
+    assert all(v is not None for k, v in res["metrics"].items() if k not in res["undefined"])
+    assert "the reference's last move (at 20 s) comes after the run's end (3 s)" in err
+
+
+def test_a_value_far_outside_a_cranes_range_is_warned_about_with_what_it_implies():
+    from ocp_crane import CraneModel, CraneParams
+
+    f1 = CraneModel(CraneParams(EI=1.5)).natural_frequencies("free")[0]
+    f1_default = CraneModel(CraneParams()).natural_frequencies("free")[0]
+    res, err = _simulate("--controller", "pid", "--scenario", "none", "--duration", "2", "--set", "plant.EI=1.5")
+    lines = [ln for ln in err.splitlines() if "warning" in ln]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("crane simulate: warning: plant.EI = 1.5 N m² is far outside a deep-sea crane's "
+                               "range (1000 to 1e+10 N m²)")
+    assert f"f1 = {f1:.2g} Hz, {f1_default / f1:.0f}× below the default ({f1_default:.3g} Hz)" in lines[0]
+    assert res["status"] == "ok"  # warned, not refused
+    _, quiet = _simulate("--controller", "pid", "--scenario", "none", "--duration", "2", "--set", "plant.m_t=200")
+    assert "warning" not in quiet  # a heavier trolley is a plausible crane
+
+
+def test_a_new_reference_rewrites_the_description():
+    from studies.cli.common import describe_reference
+    from studies.experiment.scenarios import SCENARIOS
+
+    for sc in SCENARIOS.values():  # the ready-made descriptions begin with their reference in words
+        assert sc.description.startswith(describe_reference(sc.reference)), sc.name
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["simulate", "--controller", "pid", "--scenario", "none", "--duration", "2",
+                     "--reference", "step:1.5"]) == 0
+    header = out.getvalue().splitlines()[0]
+    assert "): step 0 → 1.5 m, no disturbance" in header and "1.2 m" not in header
+
+
+def test_controller_options_change_the_run_and_its_hash_and_are_shown():
+    base, _ = _simulate("--controller", "pid", "--scenario", "none", "--duration", "5")
+    stiff, err = _simulate("--controller", "pid", "--scenario", "none", "--duration", "5",
+                           "--option", "pid.Kp=900", "--option", "pid.anti_windup=false")
+    assert stiff["controller_options"] == {"gains": {"Kp": 900.0, "anti_windup": False}, "options": {}}
+    assert stiff["config_hash"] != base["config_hash"] and stiff["scenario"] == base["scenario"]
+    assert stiff["metrics"]["mse"] != base["metrics"]["mse"]
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        main(["simulate", "--controller", "pid", "--scenario", "none", "--duration", "1", "--option", "pid.Kp=900"])
+    assert "options pid.Kp=900)" in err.getvalue()
+
+
+def test_nmpc_solver_and_preview_options_parse_to_its_gains():
+    import dataclasses
+
+    from controllers.nmpc import NmpcOptions
+    from ocp_crane.ocp import SolverOptions
+    from studies.cli.common import CliError, display_label, parse_controller_options
+    from studies.experiment.specs import ControllerSpec, build_gains
+
+    opts = parse_controller_options(["nmpc.horizon=30", "nmpc.solver=ipopt", "NMPC.preview=off"], ["pid", "nmpc"])
+    gains = build_gains("nmpc", opts["nmpc"]["gains"])
+    assert isinstance(gains, NmpcOptions) and gains.horizon == 30 and gains.preview is False
+    assert gains.solver == SolverOptions(method="ipopt")  # that solver with its own defaults
+    one = parse_controller_options(["nmpc.solver.max_iter=5"], ["nmpc"])
+    assert build_gains("nmpc", one["nmpc"]["gains"]).solver == dataclasses.replace(NmpcOptions().solver, max_iter=5)
+    # the label says when NMPC previews the reference (its default), and not when it does not
+    assert display_label("nmpc") == "nmpc (preview)" and display_label("pid") == "pid"
+    assert display_label(ControllerSpec("nmpc", gains={"preview": False})) == "nmpc"
+    with pytest.raises(CliError, match="nmpc.preview takes true or false"):
+        parse_controller_options(["nmpc.preview=maybe"], ["nmpc"])

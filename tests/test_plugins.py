@@ -185,7 +185,8 @@ def test_a_broken_plugin_leaves_compare_quick_to_the_shipped_controllers(broken_
     rc, out, err = _compare(["--quick", "--duration", "1", "--no-figures", "--no-timeseries", "--quiet",
                              "--out", tmp_path / "q"], capsys)
     assert rc == 0, err
-    warnings = [ln for ln in err.splitlines() if ln.strip()]
+    # (a 1 s run also warns that switch-random's last move comes after its end)
+    warnings = [ln for ln in err.splitlines() if "plug-in" in ln]
     assert len(warnings) == 1, err  # one line naming the broken plug-in and why
     assert warnings[0].startswith("crane compare: warning: plug-in 'ghost' skipped:")
     assert "ModuleNotFoundError" in warnings[0] and "crane_plugin_mixed.missing" in warnings[0]
