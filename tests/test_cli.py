@@ -34,7 +34,10 @@ def test_compare_quick_writes_its_tables_and_figures(quick):
     for sc in QUICK_SCENARIOS:
         png = out / "figures" / f"{sc}.png"
         assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    expected = [c for c in available_controllers() if c != "nmpc"]
+    from controllers import CONTROLLER_NAMES
+
+    # the shipped controllers only: an installed plug-in does not join unless asked for
+    expected = [c for c in available_controllers() if c in CONTROLLER_NAMES and c != "nmpc"]
     table = pd.read_csv(out / "comparison.csv")
     assert len(table) == len(expected) * len(QUICK_SCENARIOS)
     assert list(dict.fromkeys(table["controller"])) == expected
