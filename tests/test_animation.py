@@ -4,6 +4,8 @@ bad files refused in one line before any run."""
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -55,8 +57,6 @@ def test_simulate_animate_writes_a_gif_with_one_frame_per_step_of_the_frame_rate
 @pytest.mark.parametrize("name, needle", [("run.avi", "format 'avi' is not supported"),
                                           ("run.mp4", "an MP4 needs ffmpeg, which is not on the PATH")])
 def test_a_bad_animation_file_is_one_line_before_any_run(name, needle, tmp_path, monkeypatch, capsys):
-    import shutil
-
     import studies.run.study
 
     monkeypatch.setattr(shutil, "which", lambda cmd, *a, **k: None)  # no ffmpeg, whatever this machine has
@@ -64,3 +64,17 @@ def test_a_bad_animation_file_is_one_line_before_any_run(name, needle, tmp_path,
     rc = main(["simulate", "--controller", "pid", "--scenario", "none", "--animate", str(tmp_path / name)])
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1 and needle in err, err
+
+
+@pytest.mark.skipif(not (shutil.which("ffmpeg") and shutil.which("ffprobe")),
+                    reason="ffmpeg is not installed here (an MP4 needs it; a GIF does not)")
+def test_an_mp4_where_ffmpeg_exists_has_the_same_frames(tmp_path):
+    import subprocess
+
+    movie = tmp_path / "run.mp4"
+    assert main(["simulate", "--controller", "pid", "--scenario", "none", "--duration", "2", "--fps", "5",
+                 "--animate", str(movie), "--quiet"]) == 0
+    probe = subprocess.run(["ffprobe", "-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries",
+                            "stream=nb_read_frames,r_frame_rate,codec_name", "-of", "default=nw=1", str(movie)],
+                           capture_output=True, text=True, check=True).stdout.split()
+    assert {"codec_name=h264", "r_frame_rate=5/1", "nb_read_frames=11"} <= set(probe), probe
