@@ -31,7 +31,8 @@ def add_commands(sub) -> None:
         "compare", help="the shipped controllers on the paper's conditions: table, figures, data",
         formatter_class=fmt,
         description="Run the shipped controllers (installed plug-ins only with --with-plugins or "
-                    "--controllers) on the paper's conditions with the embedded defaults, print the comparison table (means over seeds) and write under --out: "
+                    "--controllers) on the paper's conditions with the embedded defaults, print the "
+                    "comparison table (means over seeds) and write under --out: "
                     "comparison.{md,csv,tex}, summary.csv (all metrics), figures/<scenario>.<format> and "
                     "study/ (runs.csv, manifest.json with versions and seeds, timeseries/*.csv).")
     p.add_argument("--quick", action="store_true",
@@ -61,8 +62,8 @@ def add_commands(sub) -> None:
     p.add_argument("--no-timeseries", action="store_true", help="do not write each run's time series")
     p.add_argument("--export", choices=("netcdf", "mat"), action="append", default=None,
                    help="also write every run's time series as study.nc (NetCDF, for xarray) or study.mat "
-                        "(MATLAB) under --out, with units and provenance; may be given twice (NetCDF needs xarray, the "
-                        "interop extra; .mat needs only SciPy)")
+                        "(MATLAB) under --out, with units and provenance; may be given twice (NetCDF needs "
+                        "xarray, the interop extra; .mat needs only SciPy)")
     p.set_defaults(func=_cmd_compare)
 
 
