@@ -8,10 +8,10 @@ JIT objects share the same cache (:func:`jit_options`).
 A cached library is native code that this process loads, so the cache is trusted only as
 far as it is private (:mod:`ocp_crane._cache`): the folder (``~/.cache/ocp-crane``, or
 ``$OCP_CRANE_CACHE``) is created ``0700`` and refused, with a one-line
-:class:`CacheError`, when another user owns it or group/others can write to it; every
-artefact is checked against an HMAC recorded by this user when it was built (a truncated,
-edited or copied artefact is rebuilt, never loaded) and published with ``fsync`` and an
-atomic rename.
+:class:`CacheError`, when another user owns it or group/others can write to it, or to a
+folder above it; every artefact is checked against an HMAC under this user's key (kept in
+``~/.config/ocp-crane``, not in the cache: a copied cache is rebuilt, never loaded) and what
+is loaded is a private copy of the verified bytes, never the cache file by its path.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import casadi as ca
 from . import _cache
 from ._cache import CacheError
 
-__all__ = ["compile_function", "cache_dir", "jit_options", "CacheError"]
+__all__ = ["compile_function", "cache_dir", "check_cache", "jit_options", "CacheError"]
 
 # no -ffast-math and no contraction of a*b+c into one FMA: every operation is one IEEE
 # rounding, the same in a vectorized loop and its scalar remainder, on every CPU
@@ -44,6 +44,18 @@ def cache_dir() -> Path:
     root = os.environ.get("OCP_CRANE_CACHE") or os.path.join(
         os.path.expanduser("~"), ".cache", "ocp-crane")
     return Path(root)
+
+
+def check_cache() -> None:
+    """Check the key and the cache folder (and the folders above them), creating them if missing.
+
+    Raises
+    ------
+    CacheError
+        As the first compile would, one line naming the folder and the fix.
+    """
+    _cache.user_key()
+    _cache.secure_dir(cache_dir())
 
 
 def compile_function(f: ca.Function, *, enabled: bool = True) -> ca.Function:
@@ -60,21 +72,26 @@ def compile_function(f: ca.Function, *, enabled: bool = True) -> ca.Function:
     -------
     casadi.Function
         Same name, inputs and outputs; evaluated by compiled code.
+
+    Raises
+    ------
+    CacheError
+        The key, the cache folder or a folder above it is not this user's alone.
     """
     compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if not enabled or compiler is None:
         return f
-    root = _cache.secure_dir(cache_dir())  # refused before anything is generated or loaded
-    key = _cache.user_key(root)
+    key = _cache.user_key()  # refused before anything is generated or loaded
     name = f.name()
-    with tempfile.TemporaryDirectory() as tmp:
+    with _cache.open_folder(cache_dir()) as folder, tempfile.TemporaryDirectory(dir=_cache.system_temp()) as tmp:
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         cg.add(f)
         cg.generate(tmp + os.sep)
         source = Path(tmp, f"{name}.c").read_bytes()
         digest = hashlib.sha256(source + " ".join(_FLAGS).encode() + ca.__version__.encode())
-        target = os.path.join(root, f"{name}_{digest.hexdigest()[:20]}.so")
-        if _cache.read_verified(target, key) is None:  # missing, truncated, edited or foreign: rebuild
+        artefact = f"{name}_{digest.hexdigest()[:20]}.so{_cache.SIGNED_SUFFIX}"
+        data = _cache.read_verified(folder, artefact, key)
+        if data is None:  # missing, truncated, edited or foreign: rebuild
             partial = Path(tmp, "out.so")
             done = subprocess.run([compiler, *_FLAGS, str(Path(tmp, f"{name}.c")), "-o", str(partial)],
                                   capture_output=True, text=True)
@@ -82,19 +99,23 @@ def compile_function(f: ca.Function, *, enabled: bool = True) -> ca.Function:
                 warnings.warn(f"compiling {name} failed, using the CasADi VM: {done.stderr[:500]}",
                               RuntimeWarning, stacklevel=2)
                 return f
-            _cache.publish(target, partial.read_bytes(), key)
-    return ca.external(name, target)
+            data = partial.read_bytes()
+            _cache.publish(folder, artefact, data, key)
+        # the verified (or just built) bytes themselves: the cache file could change after the check
+        library = _cache.private_copy(folder.path, f"{name}.so", data)
+    return ca.external(name, library)
 
 
-_JIT_DIR = None
+_JIT_DIR = None  # (pid, folder)
 
 
 def jit_options() -> dict:
     """CasADi options that JIT-compile a function's C code through the verified cache.
 
     CasADi runs a shell compiler: a stdlib-only wrapper (:func:`ocp_crane._cache.jit_main`)
-    that copies a verified object for the same source, compiler and flags from
-    ``cache_dir()/jit/casadi-<version>`` or compiles and publishes one.
+    that writes a verified object for the same source, compiler and flags from
+    ``cache_dir()/jit/casadi-<version>`` into this process's private folder (from where
+    CasADi loads it), or compiles and publishes one.
 
     Returns
     -------
@@ -104,19 +125,22 @@ def jit_options() -> dict:
     Raises
     ------
     CacheError
-        The cache folder is not this user's alone.
+        The key, the cache folder or a folder above them is not this user's alone.
     """
-    global _JIT_DIR
+    _cache.user_key()
     root = _cache.secure_dir(cache_dir())
-    _cache.user_key(root)
     cache = _cache.secure_dir(os.path.join(root, "jit", f"casadi-{ca.__version__}"))
-    if _JIT_DIR is None:
-        _JIT_DIR = tempfile.mkdtemp(prefix="ocp_crane_jit_")  # 0700: where CasADi loads from
-        atexit.register(shutil.rmtree, _JIT_DIR, True)
-    # -I: isolated (no script folder, user site or PYTHON* variables on the path)
-    command = " ".join(shlex.quote(s) for s in (sys.executable, "-I", _cache.__file__, root, cache, "gcc"))
+    global _JIT_DIR
+    if _JIT_DIR is None or _JIT_DIR[0] != os.getpid():  # 0700, this process's: where CasADi writes and loads from
+        _JIT_DIR = (os.getpid(), tempfile.mkdtemp(prefix="ocp_crane_jit_", dir=_cache.system_temp()))
+        atexit.register(shutil.rmtree, _JIT_DIR[1], True)
+    directory = _JIT_DIR[1]
+    # -I: isolated (no script folder, user site or PYTHON* variables on the path); the key's
+    # folder, not the key, is on the command line
+    command = " ".join(shlex.quote(s) for s in (sys.executable, "-I", _cache.__file__, _cache.key_dir(), cache,
+                                                "gcc"))
     # the folder goes as a whole at exit: CasADi's own clean-up would come after it (its
     # objects die last) and warn about every file already gone
     return {"jit": True, "compiler": "shell", "jit_temp_suffix": False, "jit_cleanup": False,
-            "jit_options": {"compiler": command, "flags": ["-O1", "-ffp-contract=off"], "directory": _JIT_DIR + "/",
+            "jit_options": {"compiler": command, "flags": ["-O1", "-ffp-contract=off"], "directory": directory + "/",
                             "verbose": False, "cleanup": False}}

@@ -319,14 +319,13 @@ def scenario_hash(scenario) -> str:
 
 
 def check_compile_cache() -> None:
-    """Check the compile cache (this user's alone, its key readable) before anything runs or prints.
+    """Check the compile cache and the user's key (theirs alone, as the folders above them) before anything runs.
 
     Raises
     ------
     ocp_crane._cache.CacheError
         As the first compile would, one line naming the folder and the fix.
     """
-    from ocp_crane import _cache
-    from ocp_crane.codegen import cache_dir
+    from ocp_crane.codegen import check_cache
 
-    _cache.user_key(_cache.secure_dir(cache_dir()))
+    check_cache()
