@@ -86,3 +86,48 @@ def test_make_executor_and_bad_arguments():
         LocalExecutor(0)
     with pytest.raises(ValueError, match="prefetch = 0 is not allowed"):
         LocalExecutor(1, prefetch=0)
+
+
+def _joins(address: str, security=None) -> bool:
+    """Whether a Dask client with ``security`` gets a working connection to ``address``."""
+    from distributed import Client
+
+    try:
+        with Client(address, security=security, timeout=3) as c:
+            return c.submit(abs, -3).result(timeout=5) == 3  # a builtin: importable by any worker
+    except Exception:  # noqa: BLE001 - any refusal (handshake, closed comm, timeout) is "cannot connect"
+        return False
+
+
+def _bare_tls_answer(address: str) -> bytes | None:
+    """What a TLS client without a certificate (not checking the server's) is sent; None if cut off."""
+    import socket
+    import ssl
+
+    host, port = address.removeprefix("tls://").rsplit(":", 1)
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    ctx.check_hostname, ctx.verify_mode = False, ssl.CERT_NONE
+    try:
+        with socket.create_connection((host, int(port)), timeout=3) as raw, \
+                ctx.wrap_socket(raw, server_hostname=host) as tls:
+            tls.sendall(b"\0" * 8)
+            return tls.recv(1024) or None  # TLS 1.3: the refusal of the missing certificate comes here
+    except (ssl.SSLError, OSError):
+        return None
+
+
+def test_a_second_client_without_the_credentials_cannot_connect(dask_executor):
+    """The LocalCluster (scheduler and every worker) speaks only TLS and demands its own certificate:
+    another local user who finds the port gets nothing, with plain TCP, a certificate of their
+    own, or no certificate; the cluster's own credentials do get in (the test can fail)."""
+    from distributed import Security
+
+    info = dask_executor.client.scheduler_info()
+    addresses = [dask_executor.client.scheduler.address, *info["workers"]]
+    assert len(addresses) == 3 and all(a.startswith("tls://127.0.0.1:") for a in addresses)
+    scheduler = addresses[0]
+    assert _joins(scheduler, dask_executor.security)  # holders of the credentials join
+    assert not _joins(scheduler.replace("tls://", "tcp://"))
+    assert not _joins(scheduler, Security.temporary())  # a throwaway CA of the attacker's own
+    for address in addresses:
+        assert _bare_tls_answer(address) is None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import check_output_dir, float_above, int_in, scenario_name
+from .common import CliError, check_output_dir, float_above, int_in, scenario_name
 
 __all__ = ["add_commands"]
 
@@ -52,7 +52,7 @@ def _cmd_audit(args) -> int:
     if args.out is not None:
         check_output_dir(args.out)  # before any run: a bad folder costs no simulation
     if not args.confidence < 1 or not args.margin < 1:
-        raise SystemExit("crane audit: error: --confidence and --margin must be below 1")
+        raise CliError(f"--confidence {args.confidence:g} / --margin {args.margin:g}: both must be below 1")
     if not (args.quiet or args.json):
         import sys
 

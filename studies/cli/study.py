@@ -35,23 +35,14 @@ __all__ = ["add_commands", "run_study_file"]
 
 def add_commands(subparsers) -> None:
     """Add ``study`` to the ``crane`` subcommands."""
-    from ..experiment.studyfile import EXECUTOR_KINDS
+    from .trust import add_executor_options
 
     p = subparsers.add_parser(
         "study", help="run a paired uncertainty campaign described in a TOML study file",
         description="Run (or resume) the campaign of a TOML study file and write its tables, "
                     "statistics and figures. See studies/studyfile.py or examples/*.toml.")
     p.add_argument("config", metavar="CONFIG.toml", help="the study file")
-    p.add_argument("--executor", choices=EXECUTOR_KINDS, default=None,
-                   help="override [executor] kind (dask without --address starts a LocalCluster)")
-    p.add_argument("--address", default=None,
-                   help="Dask scheduler address (implies --executor dask). A scheduler is trusted code: "
-                        "what it returns is unpickled here")
-    p.add_argument("--trust-address", action="store_true",
-                   help="connect to the [executor] address of the study file (never done without this flag)")
-    p.add_argument("--tls-ca-file", default=None, help="Dask TLS: certificate authority file")
-    p.add_argument("--tls-cert", default=None, help="Dask TLS: client certificate file")
-    p.add_argument("--tls-key", default=None, help="Dask TLS: client private key file (if not in --tls-cert)")
+    add_executor_options(p, file_kind="study file")
     p.add_argument("--workers", type=int, default=None, help="processes / Dask workers (default: the cores)")
     p.add_argument("--output", default=None, help="override [study] output folder")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
@@ -94,25 +85,9 @@ def _cmd_study(args) -> int:
 
     if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
         return _err(f"--workers = {args.workers} is not allowed: must be an integer in [1, {MAX_WORKERS}]")
-    ex = study.executor
-    kind = "dask" if args.address else (args.executor or ex.kind)
-    if kind == "dask" and ex.address and not (args.address or args.trust_address or args.check):
-        return _err(f"{study.source}: [executor] address = {ex.address!r} is not used without confirmation: a "
-                    "Dask scheduler runs code in this process (its results are unpickled); pass --trust-address "
-                    "if you trust it, or choose --executor local")
-    address = args.address or (ex.address if kind == "dask" else None)
-    ex = replace(ex, kind=kind, address=address, workers=args.workers or ex.workers)
-    tls = {k: getattr(args, k) for k in ("tls_ca_file", "tls_cert", "tls_key") if getattr(args, k)}
-    for k, v in tls.items():
-        if not Path(v).is_file():
-            return _err(f"--{k.replace('_', '-')} {v}: no such file")
-    if tls and kind != "dask":
-        return _err("--tls-* options need the dask executor (--address or --executor dask)")
-    args.security = tls or None
-    if ex.kind == "dask":  # the [dist] extra, checked before anything runs
-        from .common import require_extra
+    from .trust import resolve_executor
 
-        require_extra("distributed", "dist", "the dask executor")
+    ex, args.security = resolve_executor(args, study.executor, study.source, check=args.check)
     study = replace(study, executor=ex, output=Path(args.output) if args.output else study.output)
     c = study.campaign
     from ..experiment.campaign import memory_estimate
@@ -198,7 +173,8 @@ def _run_in_store(study, store, *, figures, quiet, security) -> int:
     from concurrent.futures.process import BrokenProcessPool
 
     from ..analysis.results import run_campaign
-    from ..run.executors import ExecutorError, make_executor
+    from ..run.executors import ExecutorError
+    from .trust import open_executor
 
     c = study.campaign
     for chunk, why, dest in store.quarantined:
@@ -214,10 +190,8 @@ def _run_in_store(study, store, *, figures, quiet, security) -> int:
         if not quiet and k > done:
             print(f"  chunk {k}/{n} stored", file=sys.stderr, flush=True)
 
-    ex = study.executor
     try:
-        opts = {"security": security} if security else {}
-        with make_executor(ex.kind, workers=ex.workers, address=ex.address, **opts) as executor:
+        with open_executor(study.executor, security) as executor:
             result = run_campaign(c, executor=executor, store=store, statistics=study.statistics, progress=progress)
     except ExecutorError as exc:
         return _err(str(exc))
@@ -233,7 +207,7 @@ def _run_in_store(study, store, *, figures, quiet, security) -> int:
     summary = result.summary
     rate = summary["runs_run"] / summary["wall_time"] if summary["wall_time"] > 0 else float("nan")
     print(f"ran {summary['runs_run']} runs in {summary['wall_time']:.1f} s ({rate:.1f} runs/s) on "
-          f"{ex.kind}; {summary['failed_runs']} failed (recorded with their reason)")
+          f"{study.executor.kind}; {summary['failed_runs']} failed (recorded with their reason)")
     result.write(study.output)
     if result.claims is not None:
         from ..analysis.audit import format_reduction

@@ -25,8 +25,8 @@ __all__ = ["add_commands"]
 
 def add_commands(subparsers) -> None:
     """Add ``tune`` to the ``crane`` subcommands."""
-    from ..experiment.studyfile import EXECUTOR_KINDS
     from .common import int_in
+    from .trust import add_executor_options
 
     p = subparsers.add_parser(
         "tune", help="tune every controller with the same optimizer and budget; judge on held-out draws",
@@ -34,7 +34,7 @@ def add_commands(subparsers) -> None:
                     "trials, training draws and objective), then compare tuned and default gains on held-out "
                     "draws. See studies/experiment/tunefile.py or examples/tune_paper.toml.")
     p.add_argument("config", metavar="CONFIG.toml", help="the tuning file")
-    p.add_argument("--executor", choices=EXECUTOR_KINDS, default=None, help="override [executor] kind")
+    add_executor_options(p, file_kind="tuning file")
     p.add_argument("--workers", type=int_in(1, 1024), default=None, help="processes (default: the cores)")
     p.add_argument("--trials", type=int_in(1, 10 ** 6), default=None, metavar="N",
                    help="override [tuning] trials (more trials resume the same studies)")
@@ -61,9 +61,9 @@ def _cmd_tune(args) -> int:
         return _err(str(exc))
     tuning = tf.tuning if args.trials is None else replace(tf.tuning, trials=args.trials)
     output = Path(args.output) if args.output else tf.output
-    ex = tf.executor
-    if args.executor or args.workers:
-        ex = replace(ex, kind=args.executor or ex.kind, workers=args.workers or ex.workers)
+    from .trust import resolve_executor
+
+    ex, security = resolve_executor(args, tf.executor, tf.source, check=args.check)
     n_jobs = len(tuning.jobs())
     per = tuning.trials * tuning.training.n_runs
     print(f"tuning {tuning.name!r}: {len(tuning.controllers)} controller(s) x {len(tuning.seeds)} seed(s)"
@@ -74,16 +74,19 @@ def _cmd_tune(args) -> int:
         return 0
     from ..analysis.tuning_results import run_tuning
     from ..report.tuning_report import heldout_summary, write_tuning
-    from ..run.executors import make_executor
+    from ..run.executors import ExecutorError
+    from .trust import open_executor
 
     def progress(msg):
         if not args.quiet:
             print(f"  {msg}", file=sys.stderr, flush=True)
 
     try:
-        with make_executor(ex.kind, workers=ex.workers, address=ex.address) as executor:
+        with open_executor(ex, security) as executor:
             result = run_tuning(tuning, output, storage=args.storage or tf.storage, executor=executor,
                                 progress=progress, statistics=tf.statistics)
+    except ExecutorError as exc:
+        return _err(str(exc))
     except KeyboardInterrupt:
         print(f"\ninterrupted: the completed trials are stored in {args.storage or tf.storage or output}; "
               "run the same command again to resume", file=sys.stderr)

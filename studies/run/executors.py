@@ -16,8 +16,13 @@ kind           what runs the chunks
 
 A Dask scheduler is trusted code: the results it sends back are unpickled in this process,
 so connecting to a scheduler run by someone else lets them run anything as you. Only the
-person running a command chooses an address (``crane study --address`` or
-``--trust-address``), never a study file alone; use TLS (``security``) on real clusters.
+person running a command chooses an address (``--address``, or a file's address with
+``--trust-address``: :mod:`studies.cli.trust`), never a file alone; use TLS (``security``)
+on real clusters. The reverse holds too: a scheduler runs whatever its clients send, so the
+``LocalCluster`` that ``dask`` starts without an address speaks only TLS with throwaway
+credentials (a self-signed certificate and key made in memory for this cluster,
+``distributed.Security.temporary``, required of every client, worker and nanny): another
+user of the machine who finds its port on 127.0.0.1 cannot connect to it.
 
 Examples
 --------
@@ -259,7 +264,9 @@ class DaskExecutor(Executor):
     ----------
     address : str, optional
         Scheduler address (``"tcp://host:8786"``); without it a ``LocalCluster`` is started
-        (and closed by :meth:`close`).
+        (and closed by :meth:`close`), listening on 127.0.0.1 with TLS only, every connection
+        authenticated by a certificate made for it in memory (:attr:`security`): no other
+        process can join or use it.
     workers : int, optional
         Workers of the local cluster (default: the usable cores), one thread each.
     processes : bool
@@ -283,6 +290,7 @@ class DaskExecutor(Executor):
             raise ValueError("executor 'dask' needs dask.distributed: pip install 'ocp-crane[dist]'") from exc
         self._own = client is None
         self._cluster = None
+        self.security = None
         if client is not None:
             self._client = client
         elif address:
@@ -297,9 +305,15 @@ class DaskExecutor(Executor):
                                     f"{str(exc).splitlines()[0] if str(exc) else 'no answer'})") from None
         else:
             extra = {"env": {v: os.environ.get(v, "1") for v in _THREAD_VARIABLES}} if processes else {}
+            try:  # the cluster's own credentials: only holders (this process, its workers) get in
+                self.security = Security.temporary()
+            except ImportError:  # pragma: no cover - the [dist] extra installs it
+                raise ValueError("executor 'dask' needs cryptography for its local cluster's TLS credentials: "
+                                 "pip install 'ocp-crane[dist]'") from None
             self._cluster = LocalCluster(n_workers=_check_workers(workers), threads_per_worker=1,
-                                         processes=processes, dashboard_address=None, **extra)
-            self._client = Client(self._cluster)
+                                         processes=processes, dashboard_address=None, host="127.0.0.1",
+                                         protocol="tls://", security=self.security, **extra)
+            self._client = Client(self._cluster, security=self.security)
         self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
 
     @property
