@@ -41,6 +41,7 @@ import secrets
 import stat
 import subprocess
 import sys
+import threading
 
 KEY_NAME = "user.key"
 KEY_DIR_ENV = "OCP_CRANE_KEY_DIR"
@@ -100,11 +101,13 @@ def check_parent(path: str, st: os.stat_result, below: str, what: str, fix=_fix)
     """
     uid = os.geteuid()
     if st.st_uid not in (uid, 0):
-        raise CacheError(f"compile cache {what} {below}: the folder {path} above it is owned by uid {st.st_uid} "
+        where = "it" if path == below else f"the folder {path} above it"
+        raise CacheError(f"compile cache {what} {below}: {where} is owned by uid {st.st_uid} "
                          f"(not you, uid {uid}, nor root), who could swap it between a check and a load: "
                          + fix(below))
     if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
-        raise CacheError(f"compile cache {what} {below}: the folder {path} above it has mode "
+        where = "it" if path == below else f"the folder {path} above it"
+        raise CacheError(f"compile cache {what} {below}: {where} has mode "
                          f"{stat.S_IMODE(st.st_mode):o} (writable by group/others, not sticky), so another user "
                          f"could swap it between a check and a load: run `chmod go-w {path}` or " + fix(below))
 
@@ -237,11 +240,15 @@ def _read_file(folder: Folder, name: str, what: str, *, private: bool = False, f
     except OSError as exc:  # a symbolic link (ELOOP) or unreadable: not ours to trust
         raise CacheError(f"compile cache {what} {path} cannot be opened safely ({exc.strerror or exc}): "
                          + fix(path)) from None
-    with os.fdopen(fd, "rb") as fh:
-        st = os.fstat(fh.fileno())
+    try:
+        st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
             raise CacheError(f"compile cache {what} {path} is not a regular file: " + fix(path))
         check_owned(path, st, what, private=private, fix=fix)
+    except BaseException:
+        os.close(fd)
+        raise
+    with os.fdopen(fd, "rb") as fh:
         if st.st_size > limit:
             return None
         return fh.read(limit + 1)
@@ -370,6 +377,7 @@ def publish(folder: Folder, name: str, data: bytes, key: bytes) -> None:
 _PRIVATE: dict = {}  # (pid, resolved cache path) -> (the cache's tmp Folder, this process's Folder in it)
 _COPIES: dict = {}  # (pid, private folder fd, file name, sha256) -> load path of a private copy
 _TEMP: dict = {}  # pid -> the checked system temporary folder
+_LOCK = threading.RLock()  # plants are built in several threads at once (Dask's threaded workers)
 
 
 def private_dir(cache) -> Folder:
@@ -383,6 +391,11 @@ def private_dir(cache) -> Folder:
     CacheError
         ``cache`` or a folder above it is not this user's alone.
     """
+    with _LOCK:
+        return _private_dir(cache)
+
+
+def _private_dir(cache) -> Folder:
     import atexit
     import shutil
 
@@ -439,7 +452,12 @@ def private_copy(cache, filename: str, data: bytes) -> str:
     names the folder this process created whatever happens to the cache's path. The same
     bytes under the same name are written once per process.
     """
-    folder = private_dir(cache)
+    with _LOCK:
+        return _private_copy(cache, filename, data)
+
+
+def _private_copy(cache, filename: str, data: bytes) -> str:
+    folder = _private_dir(cache)
     digest = hashlib.sha256(data).hexdigest()[:16]
     k = (os.getpid(), folder.fd, filename, digest)
     if k not in _COPIES:
@@ -503,7 +521,8 @@ def adopt(cache, key: bytes, *, apply: bool) -> list[tuple[str, str]]:
     -------
     list of (str, str)
         ``(path, action)`` for every artefact: ``"re-signed"``, ``"converted"`` or
-        ``"skipped (...)"`` (with ``apply=False``: what would happen).
+        ``"skipped (...)"`` (already signed with ``key``, or broken; with ``apply=False``:
+        what would happen).
     """
     done = []
     with open_folder(cache, "folder", create=False) as root:
@@ -516,6 +535,9 @@ def adopt(cache, key: bytes, *, apply: bool) -> list[tuple[str, str]]:
                     if name.endswith(SIGNED_SUFFIX):
                         if blob is None or not blob.startswith(MAGIC) or len(blob) < head:
                             done.append((folder.join(name), "skipped (not an artefact of this format)"))
+                            continue
+                        if unseal(key, name, blob) is not None:
+                            done.append((folder.join(name), "skipped (already yours)"))
                             continue
                         target, data, action = name, blob[head:], "re-signed"
                     else:

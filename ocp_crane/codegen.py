@@ -47,7 +47,9 @@ def cache_dir() -> Path:
 
 
 def check_cache() -> None:
-    """Check the key and the cache folder (and the folders above them), creating them if missing.
+    """Check the key, the cache folder and the system's temporary folder (and the folders above them).
+
+    The key and cache folders are created if missing.
 
     Raises
     ------
@@ -56,6 +58,7 @@ def check_cache() -> None:
     """
     _cache.user_key()
     _cache.secure_dir(cache_dir())
+    _cache.system_temp()  # where builds and the JIT's objects go
 
 
 def compile_function(f: ca.Function, *, enabled: bool = True) -> ca.Function:

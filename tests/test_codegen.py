@@ -202,8 +202,10 @@ def test_links_and_special_files_in_the_cache_are_refused(tmp_path):
     elsewhere.write_bytes(b"x")
     (root / "a.so.signed").symlink_to(elsewhere)
     os.mkfifo(root / "b.so.signed")  # opened without blocking, then refused
+    (root / "c.so.signed").mkdir()
     with _cache.open_folder(root) as folder:
-        for name, why in (("a.so.signed", "cannot be opened safely"), ("b.so.signed", "not a regular file")):
+        for name, why in (("a.so.signed", "cannot be opened safely"), ("b.so.signed", "not a regular file"),
+                          ("c.so.signed", "not a regular file")):
             with pytest.raises(CacheError, match=why):
                 _cache.read_verified(folder, name, _cache.user_key())
     # a link to a good cache folder is resolved once, then walked without following anything
@@ -221,6 +223,10 @@ def test_the_key_is_made_once_private_and_per_purpose(tmp_path, own_key):
     (own_key / KEY_NAME).chmod(0o600)
     (own_key / KEY_NAME).write_bytes(b"short")
     with pytest.raises(CacheError, match="malformed"):
+        _cache.user_key()
+    (own_key / KEY_NAME).unlink()
+    (own_key / KEY_NAME).mkdir()
+    with pytest.raises(CacheError, match="not a regular file"):
         _cache.user_key()
 
 
@@ -276,6 +282,7 @@ def test_a_swap_between_the_check_and_the_load_never_loads_the_planted_library(t
     root = tmp_path / "c"
     codegen.compile_function(f)
     name = _artefact_name(f)
+    genuine = (root / name).read_bytes()
     evil = _plant_so(tmp_path, marker, f.name())
     twin = tmp_path / "twin"
     twin.mkdir(mode=0o700)
@@ -305,9 +312,9 @@ def test_a_swap_between_the_check_and_the_load_never_loads_the_planted_library(t
             os.rename(root, twin)
             os.rename(tmp_path / "c.real", root)
         else:
-            monkeypatch.setattr(_cache, "read_verified", verified)
-            codegen.compile_function(f)  # the replaced artefact is rebuilt (its tag is not ours)
-            monkeypatch.setattr(_cache, "read_verified", swap_after_check)
+            assert (root / name).read_bytes() == evil  # the swap did happen
+            (root / ".genuine").write_bytes(genuine)
+            os.replace(root / ".genuine", root / name)
     assert kinds.count("folder") == kinds.count("file") == 25
 
 

@@ -16,7 +16,9 @@ __all__ = ["add_commands"]
 def add_commands(subparsers) -> None:
     """Add ``cache`` (``cache adopt DIR``) to the ``crane`` subcommands."""
     p = subparsers.add_parser("cache", help="the compile cache: adopt a cache built elsewhere, on purpose",
-                              description=__doc__.split("\n\n", 1)[1])
+                              description="crane loads only compiled artefacts signed with your own key "
+                                          "(~/.config/ocp-crane): a cache folder copied into place is rebuilt. "
+                                          "'crane cache adopt DIR --yes' signs one on purpose.")
     sub = p.add_subparsers(dest="cache_command", required=True)
     a = sub.add_parser("adopt", help="sign every artefact of a cache folder with your key (after --yes)",
                        description="Sign every compiled artefact of DIR with your key, so that crane loads "

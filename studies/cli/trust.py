@@ -100,7 +100,7 @@ def resolve_executor(args, settings, source, *, check: bool = False):
     """
     from .common import CliError
 
-    if args.address:
+    if args.address is not None:  # an empty one too: never a silent fall-back to the file's
         check_address(args.address, "--address")
     kind = "dask" if args.address else (args.executor or settings.kind)
     from_file = settings.address if kind == "dask" and not args.address else None
