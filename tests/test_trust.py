@@ -154,3 +154,18 @@ def test_audit_usage_errors_exit_2(capsys):
     assert main(["audit", "--confidence", "1.5"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("crane audit: error:") and "below 1" in err
+
+
+def test_tls_files_must_exist_and_need_an_address(tmp_path, capsys):
+    from test_studyfile import GOOD
+
+    (tmp_path / "s.toml").write_text(GOOD)
+    (tmp_path / "ca.pem").write_text("x")
+    for extra, needle in ((["--address", "tls://h:1", "--tls-ca-file", str(tmp_path / "no.pem")], "no such file"),
+                          (["--executor", "dask", "--tls-ca-file", str(tmp_path / "ca.pem")], "makes its own"),
+                          (["--tls-cert", str(tmp_path / "ca.pem")], "for a scheduler at an address")):
+        assert main(["study", str(tmp_path / "s.toml"), "--check", *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and needle in err, err
+    assert main(["study", str(tmp_path / "s.toml"), "--check", "--address", "tls://h:1", "--tls-ca-file",
+                 str(tmp_path / "ca.pem")]) == 0

@@ -9,7 +9,7 @@ command reads (study files, tuning files) may come from anyone, so:
   (``--trust-address``); a file's address without the flag is refused before anything
   runs (one line, exit 2), and ``--check`` validates without connecting;
 - an address is ``tcp://host:port`` or ``tls://host:port``; TLS files (``--tls-ca-file``,
-  ``--tls-cert``, ``--tls-key``) must exist and need the Dask executor;
+  ``--tls-cert``, ``--tls-key``) must exist and are for a scheduler at an address;
 - ``--executor dask`` without an address starts a LocalCluster that only this process
   can join (TLS with throwaway credentials, :class:`studies.run.executors.DaskExecutor`).
 
@@ -96,7 +96,7 @@ def resolve_executor(args, settings, source, *, check: bool = False):
     ------
     CliError
         A file's address without ``--trust-address``, a malformed address, a missing TLS
-        file, or TLS options without the Dask executor.
+        file, or TLS options without an address.
     """
     from .common import CliError
 
@@ -119,8 +119,9 @@ def resolve_executor(args, settings, source, *, check: bool = False):
     for k, v in tls.items():
         if not Path(v).is_file():
             raise CliError(f"--{k.replace('_', '-')} {v}: no such file")
-    if tls and kind != "dask":
-        raise CliError("--tls-* options need the dask executor (--address or --executor dask)")
+    if tls and not address:
+        raise CliError("--tls-* options are for a scheduler at an address (--address, or the file's with "
+                       "--trust-address): the local cluster of --executor dask makes its own credentials")
     if kind == "dask":  # the [dist] extra, checked before anything runs
         from .common import require_extra
 
