@@ -221,6 +221,9 @@ class OcpSolver:
         self.nx = problem.model.nx
         self._n_g = n_g
         self._ix, self._il, self._iu = ix, il, iu
+        # rti.py's iteration (a real-time iteration, or the condensed SQP) takes the state and
+        # previous input as they are and holds its own bounds
+        self._own_iteration = options.rti or options.condensing == "full"
         n_w = ix.size + il.size + iu.size
         self._u_scale = _input_scale(problem)
         self._lbx = np.full(n_w, -np.inf)
@@ -317,24 +320,28 @@ class OcpSolver:
         if x0.shape != (nx,):
             raise ValueError(f"x0 has shape {x0.shape}: expected ({nx},)")
         if x_ref is None:
-            x_ref = np.zeros((H + 1, nx))
-        x_ref = np.broadcast_to(np.asarray(x_ref, dtype=float), (H + 1, nx))
-        lbx, ubx = self._lbx.copy(), self._ubx.copy()
-        lbx[self._ix[0]] = ubx[self._ix[0]] = x0
-        lbx[self._il[0]] = ubx[self._il[0]] = u_prev / self._u_scale
-        p = x_ref.reshape(-1)
+            p = np.zeros((H + 1) * nx)
+        else:
+            p = np.broadcast_to(np.asarray(x_ref, dtype=float), (H + 1, nx)).reshape(-1)
+        ul = u_prev / self._u_scale
         try:
-            if prepared.lin is not None:
-                out = self.nlpsol.feedback(prepared.lin, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+            if prepared.lin is not None:  # a real-time iteration: the QP prepared
+                out = self.nlpsol.feedback(prepared.lin, x0=x0, u_prev=ul, p=p)
             else:
                 w0 = prepared.w0.copy()
                 w0[self._ix[0]] = x0
-                args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
-                if lam_x is not None:
-                    args["lam_x0"] = lam_x
-                if lam_g is not None:
-                    args["lam_g0"] = lam_g
-                out = self.nlpsol(**args)
+                if self._own_iteration:  # the condensed Gauss-Newton SQP
+                    out = self.nlpsol.solve(w0, x0=x0, u_prev=ul, p=p)
+                else:
+                    lbx, ubx = self._lbx.copy(), self._ubx.copy()
+                    lbx[self._ix[0]] = ubx[self._ix[0]] = x0
+                    lbx[self._il[0]] = ubx[self._il[0]] = ul
+                    args = dict(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+                    if lam_x is not None:
+                        args["lam_x0"] = lam_x
+                    if lam_g is not None:
+                        args["lam_g0"] = lam_g
+                    out = self.nlpsol(**args)
             failed_call = None
         except RuntimeError as exc:  # a solver that raises (error_on_fail is off; kept as a guard)
             out, failed_call = None, exc

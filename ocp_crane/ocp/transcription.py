@@ -222,7 +222,9 @@ def transcribe(problem: TrackingOcp, transcription: MultipleShooting | None = No
     name = f"ocp_{options.label.replace('-', '_')}"
     if options.rti or options.condensing == "full":
         solver = _RealTimeIteration(nlp, H_J, options, H, ns, ng, interval, u_scale,
-                                    None if problem.tip_bound is None else model.linearize().C[2])
+                                    None if problem.tip_bound is None else model.linearize().C[2],
+                                    u_bounds=(problem.u_min / u_scale, problem.u_max / u_scale),
+                                    tip_bound=problem.tip_bound)
     else:
         solver = ca.nlpsol(name, _plugin(options), nlp, opts)
 
