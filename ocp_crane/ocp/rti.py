@@ -24,6 +24,7 @@ when ``qpsol="daqp"`` and ``jit``) and recovers the states by the linearized dyn
 
 from __future__ import annotations
 
+import math
 import os
 import time
 
@@ -161,17 +162,19 @@ class _RealTimeIteration:
         g, A = self._data(w_lin, 0)
         return _Linearization(w_lin, g, A, None, time.perf_counter() - start)
 
-    def feedback(self, lin: _Linearization, *, x0, u_prev: float, p) -> dict:
-        """Solve the prepared QP from the state ``x0`` (nx,), previous input ``u_prev`` (scaled)
-        and reference ``p`` (the stage references flattened); the step's result.
+    def feedback(self, lin: _Linearization, *, x0, u_prev: float, x_ref) -> dict:
+        """Solve the prepared QP from the state ``x0`` (nx,), the previous input ``u_prev`` (in
+        the bound scale) and the stage references ``x_ref`` ((N+1, nx) or broadcast to it).
 
         Returns a dict: ``x`` the new decision vector, ``f`` its cost, ``lam_x``, ``lam_g``
-        the multipliers, ``hdu`` (condensed) ``|Hc du|_inf``.
+        the multipliers; condensed also ``xs`` (N+1, nx) and ``us`` (N,) [N] the plan,
+        ``hdu`` = ``|Hc du|_inf`` and ``finite`` (every output finite). Condensed, they are
+        views of one array the call allocated.
         """
         if self._condensed:
-            return self._feedback_condensed(lin, x0, u_prev, p)
+            return self._feedback_condensed(lin, x0, u_prev, x_ref)
         w = lin.w
-        p = np.asarray(p, dtype=float).reshape(-1)
+        p = np.broadcast_to(np.asarray(x_ref, dtype=float), (self._N + 1, self._nx)).reshape(-1)
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         s0 = self._is[0]
         lbx[s0[:-1]] = ubx[s0[:-1]] = x0
@@ -185,7 +188,7 @@ class _RealTimeIteration:
         return {"x": x, "f": self._objective(x, p), "lam_x": np.array(sol["lam_x"]).reshape(-1),
                 "lam_g": np.array(sol["lam_a"]).reshape(-1)}
 
-    def solve(self, w0, *, x0, u_prev: float, p) -> dict:
+    def solve(self, w0, *, x0, u_prev: float, x_ref) -> dict:
         """Both phases from ``w0`` (its first stage already the new state), like an ``nlpsol`` call.
 
         A converged solve (``rti=False``, condensed) repeats them from each iterate, taking full
@@ -194,11 +197,11 @@ class _RealTimeIteration:
         below ``tol_du``, or ``max_iter`` iterations.
         """
         if self._rti:
-            return self.feedback(self.prepare(w0), x0=x0, u_prev=u_prev, p=p)
+            return self.feedback(self.prepare(w0), x0=x0, u_prev=u_prev, x_ref=x_ref)
         w = w0
         for it in range(1, self._max_iter + 1):
             lin = self.prepare(w)
-            out = self.feedback(lin, x0=x0, u_prev=u_prev, p=p)
+            out = self.feedback(lin, x0=x0, u_prev=u_prev, x_ref=x_ref)
             if not self._stats["return_status"].startswith("Maximum"):  # the QP failed
                 self._stats["iter_count"] = it
                 return out
@@ -345,15 +348,29 @@ class _RealTimeIteration:
         f = 0.5 * ca.bilin(_dm(self._Mww), w_new, w_new) + ca.dot(w_new, ca.mtimes(_dm(self._Mwp), p)) \
             + 0.5 * ca.bilin(_dm(self._Mpp), p, p)
         hdu = ca.norm_inf(ca.mtimes(Hc, du))
-        out = ca.densify(ca.vertcat(w_new, f, hdu, qp_out["lam_x"], qp_out["lam_a"]))
+        # the plan as OcpSolution holds it (states (N+1, nx) row-major, inputs [N]) and the
+        # multipliers in the full vectors, so that the caller only takes views
+        W_new = ca.reshape(w_new[:N * (ns + 1)], ns + 1, N)
+        x_plan = ca.vec(ca.horzcat(W_new[:nx, :], w_new[N * (ns + 1):N * (ns + 1) + nx]))
+        u_plan = W_new[ns, :].T * us
+        lam_x = ca.MX(n_w, 1)
+        lam_x[iu] = qp_out["lam_x"]
+        lam_g = ca.MX(self._n_g, 1)
+        if n_t:
+            lam_g[self._tip_rows.tolist()] = qp_out["lam_a"]
+        body = ca.vertcat(w_new, x_plan, u_plan, lam_x, lam_g, f, hdu)
+        out = ca.densify(ca.vertcat(body, ca.sum1(body)))  # the sum: finite iff every entry is
         self._n_out = int(out.numel())
+        self._out_slices = np.cumsum([0, n_w, nx * (N + 1), N, n_w, self._n_g]).tolist()
         if fused:
             feedback = ca.Function("rti_feedback", [data, x0, up, p], [out], _daqp_jit_options(fopts))
             self._fb = _Buffers(feedback, ["data", "x0", "u_prev", "p"], [0, nx, 1, n_p], skip=(0,))
+            self._fb.p_stages = self._fb.p.reshape(N + 1, nx)
         else:
             post = ca.Function("rti_feedback_step", [data, x0, up, p] + [qp_out[k] for k in ("x", "lam_x", "lam_a")],
                                [out], fopts)
             self._fb = _Buffers(pre, ["data", "x0", "u_prev", "p"], [0, nx, 1, n_p], skip=(0,))
+            self._fb.p_stages = self._fb.p.reshape(N + 1, nx)
             self._qp = qp
             self._qp_names = names
             self._qp_sizes = [int(q_sym[k].numel()) for k in names]
@@ -373,11 +390,11 @@ class _RealTimeIteration:
                                      "max_iter": 20000, "polish": True}})
         return qp_opts
 
-    def _feedback_condensed(self, lin, x0, u_prev, p) -> dict:
+    def _feedback_condensed(self, lin, x0, u_prev, x_ref) -> dict:
         fb = self._fb
         fb.x0[:] = x0
         fb.u_prev[0] = u_prev
-        fb.p[:] = p
+        fb.p_stages[:] = x_ref
         fb.buffer.set_arg(0, memoryview(lin.data))
         out = np.empty(self._n_out)
         if self._qp is None:
@@ -387,16 +404,13 @@ class _RealTimeIteration:
             text = "Maximum_Iterations_Exceeded" if fb.buffer.ret() == 0 else "QP failed: DAQP did not solve it"
         else:
             text = self._split_qp(lin, out)
-        n_w, N = self._n_w, self._N
-        w_new = out[:n_w]
-        if text.startswith("Maximum") and not np.all(np.isfinite(out[:n_w + 1])):
+        o = self._out_slices
+        if text.startswith("Maximum") and not math.isfinite(out[-1]):
             text = "QP failed: non-finite step"
         self._stats = {"return_status": text, "success": False, "iter_count": 1}
-        lam_x = np.zeros(n_w)
-        lam_x[self._iu] = out[n_w + 2:n_w + 2 + N]
-        lam_g = np.zeros(self._n_g)
-        lam_g[self._tip_rows] = out[n_w + 2 + N:]
-        return {"x": w_new, "f": float(out[n_w]), "hdu": float(out[n_w + 1]), "lam_x": lam_x, "lam_g": lam_g}
+        return {"x": out[:o[1]], "xs": out[o[1]:o[2]].reshape(self._N + 1, self._nx), "us": out[o[2]:o[3]],
+                "lam_x": out[o[3]:o[4]], "lam_g": out[o[4]:o[5]], "f": out[-3], "hdu": out[-2],
+                "finite": math.isfinite(out[-1])}
 
     def _split_qp(self, lin, out) -> str:
         """The QP between the compiled halves (solvers without code generation): its status text."""

@@ -245,11 +245,17 @@ class OcpSolver:
     # -- packing ------------------------------------------------------------------
     def pack(self, x: np.ndarray, u: np.ndarray, u_prev: float = 0.0) -> np.ndarray:
         """Stage-wise decision vector from states (H+1, nx), inputs (H,) and the previous input."""
-        u = np.asarray(u, dtype=float).reshape(-1)
+        H, nx = self.horizon, self.nx
         w = np.empty(self._lbx.size)
-        w[self._ix] = np.asarray(x, dtype=float)
-        w[self._iu] = u / self._u_scale
-        w[self._il] = np.r_[u_prev, u] / self._u_scale
+        stages = w[:H * (nx + 2)].reshape(H, nx + 2)  # [x_k, u_{k-1}, u_k] (views: no index arrays)
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float).reshape(-1) / self._u_scale
+        stages[:, :nx] = x[:H]
+        stages[0, nx] = u_prev / self._u_scale
+        stages[1:, nx] = u[:-1]
+        stages[:, nx + 1] = u
+        w[H * (nx + 2):-1] = x[H]
+        w[-1] = u[-1]
         return w
 
     def unpack(self, w) -> tuple[np.ndarray, np.ndarray]:
@@ -320,19 +326,18 @@ class OcpSolver:
         if x0.shape != (nx,):
             raise ValueError(f"x0 has shape {x0.shape}: expected ({nx},)")
         if x_ref is None:
-            p = np.zeros((H + 1) * nx)
-        else:
-            p = np.broadcast_to(np.asarray(x_ref, dtype=float), (H + 1, nx)).reshape(-1)
+            x_ref = 0.0
         ul = u_prev / self._u_scale
         try:
             if prepared.lin is not None:  # a real-time iteration: the QP prepared
-                out = self.nlpsol.feedback(prepared.lin, x0=x0, u_prev=ul, p=p)
+                out = self.nlpsol.feedback(prepared.lin, x0=x0, u_prev=ul, x_ref=x_ref)
             else:
                 w0 = prepared.w0.copy()
                 w0[self._ix[0]] = x0
                 if self._own_iteration:  # the condensed Gauss-Newton SQP
-                    out = self.nlpsol.solve(w0, x0=x0, u_prev=ul, p=p)
+                    out = self.nlpsol.solve(w0, x0=x0, u_prev=ul, x_ref=x_ref)
                 else:
+                    p = np.broadcast_to(np.asarray(x_ref, dtype=float), (H + 1, nx)).reshape(-1)
                     lbx, ubx = self._lbx.copy(), self._ubx.copy()
                     lbx[self._ix[0]] = ubx[self._ix[0]] = x0
                     lbx[self._il[0]] = ubx[self._il[0]] = ul
@@ -357,17 +362,22 @@ class OcpSolver:
             stats = self.nlpsol.stats()
         except RuntimeError as exc:  # seen with an exact-Hessian SQP whose QP failed
             stats = {"return_status": f"no stats: {exc}", "success": False}
-        w = np.array(out["x"]).reshape(-1)
-        xs, us = self.unpack(w)
         f = float(out["f"])
-        status = _status_code(stats, bool(np.all(np.isfinite(w)) and math.isfinite(f)))
+        if "xs" in out:  # the condensed iteration's plan and multipliers, in arrays of their own
+            xs, us, finite = out["xs"], out["us"], out["finite"]
+            lam_xs, lam_gs = out["lam_x"], out["lam_g"]
+        else:
+            w = np.array(out["x"]).reshape(-1)
+            xs, us = self.unpack(w)
+            finite = bool(np.all(np.isfinite(w)) and math.isfinite(f))
+            lam_xs, lam_gs = np.array(out["lam_x"]).reshape(-1), np.array(out["lam_g"]).reshape(-1)
+        status = _status_code(stats, finite)
         success = status == 0 or (status == 1 and self.options.rti)
         elapsed = time.perf_counter() - start
         return OcpSolution(x=xs, u=us, objective=f, status=status, success=success,
                            return_status=str(stats.get("return_status", "")),
                            iterations=int(stats.get("iter_count", 0)),
-                           solve_time=prepared.prepare_time + elapsed,
-                           lam_x=np.array(out["lam_x"]).reshape(-1), lam_g=np.array(out["lam_g"]).reshape(-1),
+                           solve_time=prepared.prepare_time + elapsed, lam_x=lam_xs, lam_g=lam_gs,
                            prepare_time=prepared.prepare_time, feedback_time=elapsed)
 
     @limited
