@@ -314,3 +314,43 @@ def test_condensing_and_preparation_arguments_are_checked(model):
     prep = a.prepare(a.initial_guess(model.rest_state()))
     with pytest.raises(ValueError, match="Preparation made by this solver"):
         b.feedback(prep, model.rest_state())
+
+
+def _closed_loop_cost(model, problem, xs, us):
+    """``sum_k dt [e'Qe + r u^2 + r_du (du/dt)^2]`` of a closed loop (states (K+1, nx), inputs (K,))."""
+    w, e = problem.weights, xs[:-1] - reference_states(model, 1.2, 0.0)[0]
+    du = np.diff(np.r_[0.0, us]) / DT
+    return float(DT * (np.einsum("ki,ij,kj->", e, problem.state_weight, e) + w.input * us @ us
+                       + w.input_rate * du @ du))
+
+
+def _loop(solver, model, K):
+    """A closed loop on the transcription's own model, warm-started by the shifted plan."""
+    x_ref = reference_states(model, 1.2, 0.0)
+    x, u_prev, guess, xs, us = model.rest_state(), 0.0, None, [model.rest_state()], []
+    for _ in range(K):
+        sol = solver.solve(x, x_ref=x_ref, u_prev=u_prev, guess=guess)
+        assert sol.success, sol.return_status
+        u_prev = float(sol.u[0])
+        guess = (np.vstack([sol.x[1:], sol.x[-1:]]), np.r_[sol.u[1:], sol.u[-1]])
+        x = np.array(solver.interval(x, u_prev)).reshape(-1)
+        xs.append(x)
+        us.append(u_prev)
+    return np.array(xs), np.array(us)
+
+
+def test_condensed_closed_loops_cost_what_the_independent_solvers_cost(model):
+    """The compiled condensing (preparation and feedback) against solvers that do not condense:
+    the real-time iteration's closed loop is the structured HPIPM one's (the same QP per sample),
+    and the converged condensed SQP's costs what IPOPT's does to the optimum's tolerance (1e-6)."""
+    problem = step_problem(model)
+    shooting = MultipleShooting(horizon=8, integrator="exp-rk4")
+    loops = {o.label: _loop(transcribe(problem, shooting, o), model, 25) for o in (
+        SolverOptions(rti=True), SolverOptions(rti=True, qpsol="daqp", condensing="full"),
+        SolverOptions(method="ipopt", tol=1e-10), SolverOptions(qpsol="daqp", condensing="full", tol=1e-10))}
+    cost = {k: _closed_loop_cost(model, problem, *v) for k, v in loops.items()}
+    assert np.max(np.abs(loops["sqp-gn-hpipm-rti"][1])) > 200.0 - 1e-6  # the input bound is active on the way
+    np.testing.assert_allclose(loops["sqp-gn-daqp-rti-condensed"][1], loops["sqp-gn-hpipm-rti"][1], atol=1e-4)
+    assert cost["sqp-gn-daqp-rti-condensed"] == pytest.approx(cost["sqp-gn-hpipm-rti"], rel=1e-9)
+    assert cost["sqp-gn-daqp-condensed"] == pytest.approx(cost["ipopt"], rel=1e-6)
+    assert cost["sqp-gn-daqp-rti-condensed"] != cost["ipopt"]  # the RTI is not the converged loop
