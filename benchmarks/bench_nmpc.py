@@ -161,6 +161,7 @@ def _acados_ocp(args, kind, H, model, interval, x_ref, P):
     ocp.constraints.x0 = np.zeros(nx + 1)
     so.integrator_type, so.hessian_approx = "DISCRETE", "GAUSS_NEWTON"
     so.qp_solver, so.nlp_solver_type, so.print_level = "PARTIAL_CONDENSING_HPIPM", kind, 0
+    so.qp_solver_iter_max = args.acados_qp_iter_max  # 50 by default: some saturated samples need more
     # its generated functions compiled as our JIT compiles ours
     ocp.code_gen_options.ext_fun_compile_flags = " ".join(jit_options()["jit_options"]["flags"])
     if kind == "SQP":
@@ -259,7 +260,8 @@ def acados_child(args, integrator, H, build):
                                            os.environ.get("PYTHONPATH", "")]))
     cmd = [sys.executable, __file__, "--acados-worker", "--acados-build", str(build), "--horizons", str(H),
            "--integrators", integrator, "--samples", str(args.samples), "--repeats", str(args.repeats),
-           "--tol", str(args.tol), "--sqp-tol-du", str(args.sqp_tol_du)] + (["--rti-only"] if args.rti_only else [])
+           "--tol", str(args.tol), "--sqp-tol-du", str(args.sqp_tol_du),
+           "--acados-qp-iter-max", str(args.acados_qp_iter_max)] + (["--rti-only"] if args.rti_only else [])
 
     def run():
         done = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=build)
@@ -409,6 +411,8 @@ def main(argv=None) -> int:
     ap.add_argument("--acados", metavar="DIR", default=os.environ.get("ACADOS_SOURCE_DIR"),
                     help="an acados source tree built and installed in place (default: $ACADOS_SOURCE_DIR); "
                          "without it the acados rows are skipped")
+    ap.add_argument("--acados-qp-iter-max", type=int, default=50,
+                    help="acados's HPIPM iteration limit (its default 50)")
     ap.add_argument("--acados-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--acados-build", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)

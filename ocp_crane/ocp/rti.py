@@ -154,7 +154,7 @@ class _RealTimeIteration:
         if self._condensed:
             b = self._prep
             b.w[:] = w_lin
-            data = np.empty(self._n_data)
+            data = np.zeros(self._n_data)
             b.buffer.set_res(0, memoryview(data))
             b.trigger()
             return _Linearization(data[:self._n_w], None, None, data, time.perf_counter() - start)
@@ -392,11 +392,16 @@ class _RealTimeIteration:
 
     def _feedback_condensed(self, lin, x0, u_prev, x_ref) -> dict:
         fb = self._fb
+        if self._qp is None:
+            # a fresh memory per call: DAQP's generated code keeps its working set between
+            # calls of one memory, so a solution would depend on the calls before it (other
+            # runs of a batch): each call starts from the same state, batch = single
+            fb.renew()
         fb.x0[:] = x0
         fb.u_prev[0] = u_prev
         fb.p_stages[:] = x_ref
         fb.buffer.set_arg(0, memoryview(lin.data))
-        out = np.empty(self._n_out)
+        out = np.zeros(self._n_out)
         if self._qp is None:
             fb.buffer.set_res(0, memoryview(out))
             fb.trigger()
@@ -446,9 +451,16 @@ class _Buffers:
     """A compiled function's buffer interface with its input arrays owned here (set once)."""
 
     def __init__(self, f: ca.Function, names, sizes, skip=()):
-        self.buffer, self.trigger = f.buffer()
+        self._f, self._inputs = f, []
         for j, (name, n) in enumerate(zip(names, sizes)):
             arr = np.zeros(n)
             setattr(self, name, arr)
             if j not in skip:  # skipped inputs point at each call's own array
-                self.buffer.set_arg(j, memoryview(arr))
+                self._inputs.append((j, arr))
+        self.renew()
+
+    def renew(self) -> None:
+        """A new buffer (a memory of its own, checked out afresh) on the same input arrays."""
+        self.buffer, self.trigger = self._f.buffer()
+        for j, arr in self._inputs:
+            self.buffer.set_arg(j, memoryview(arr))
