@@ -51,6 +51,8 @@ _FIXED = {"time": "s", "x_d": "m", "x_d_dot": "m/s", "x_d_ddot": "m/s²", "u": "
           "diff_high": _ROW, "ratio": "-", "ratio_low": "-", "ratio_high": "-", "reduction": "-",
           "reduction_low": "-", "reduction_high": "-", "claimed_reduction": "-", "min_reduction": "-",
           "wilcoxon_p": "-", "confidence": "-", "p_value": "-", "p_holm": "-",
+          # which method ran (bootstrap interval, signed-rank path) and on which side a claim was tested
+          "resamples": "", "wilcoxon_method": "", "p_side": "", "p_method": "", "ci_method": "", "rank_method": "",
           # effects.csv and claims_across.csv (every pair kept, verdicts with a margin)
           "n_pairs": "", "n_finite_pairs": "", "n_failed": "", "finite_controller": "-", "finite_baseline": "-",
           "median_controller": _ROW, "median_baseline": _ROW, "median_ratio": "-", "median_ratio_low": "-",

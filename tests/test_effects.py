@@ -101,3 +101,30 @@ def test_compare_effects_and_one_verdict_per_claim_across_scenarios():
     assert across.rule.iloc[0] == S.ACROSS_RULE
     ok = S.claims_across_scenarios(rows[rows.scenario != "s3"])
     assert ok.verdict.tolist() == ["holds"]
+
+
+def test_exact_median_interval_equals_every_resample_enumerated():
+    """The exact bootstrap distribution of the median: every one of the 6^6 resamples of 6
+    ratios (ties and an inf among them), their medians' inverted-cdf quantiles, equal it exactly."""
+    import itertools
+
+    r = np.array([0.8, 1.1, 0.8, np.inf, 0.95, 1.3])
+    idx = np.array(list(itertools.product(range(6), repeat=6)))
+    meds = np.quantile(r[idx], 0.5, axis=1, method="inverted_cdf")
+    for confidence in (0.5, 0.8, 0.95):
+        alpha = (1 - confidence) / 2
+        want = np.quantile(meds, [alpha, 1 - alpha], method="inverted_cdf")
+        assert S._median_interval_exact(r, alpha) == tuple(want)
+
+
+def test_median_interval_path_by_size_and_monte_carlo_agreement(monkeypatch):
+    r = _rng(6).lognormal(0.0, 0.3, 500)
+    exact = S._median_interval_exact(r, 0.025)
+    med, lo, hi, method = S.median_ratio_interval(r, n_resamples=4000, seed=1)  # 2e6 values: Monte Carlo
+    assert method == "percentile, 4000 resamples"
+    # Monte Carlo error: at most two order statistics (spacing 0.0016 here, interval width 0.08; equal here)
+    assert lo == pytest.approx(exact[0], abs=0.004) and hi == pytest.approx(exact[1], abs=0.004)
+    monkeypatch.setattr(S, "MAX_MEDIAN_MONTE_CARLO_VALUES", 1_000_000)
+    assert S.median_ratio_interval(r, n_resamples=4000, seed=1) == (med, *exact, "percentile, exact bootstrap distribution")
+    e = S.paired_effect(r, np.ones_like(r), n_resamples=4000)
+    assert e["ci_method"] == "percentile, exact bootstrap distribution" and e["rank_method"] == "normal approximation"

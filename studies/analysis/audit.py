@@ -537,8 +537,10 @@ def _comparative_rows(ev: CampaignEvidence | None, tol: AuditTolerances) -> list
                 r.name, statement, f"{PAPER_TEXT[key]} %", 100.0 * r.reduction, verdict,
                 f"1 - mean ratio proposed/{base} = {format_reduction(r.reduction)} "
                 f"[{format_reduction(r.reduction_low)}, {format_reduction(r.reduction_high)}] "
-                f"({100 * ev.confidence:g} % CI over {r.n} paired plants, Holm p = {r.p_holm:.2g}); holds if the "
-                f"whole interval is >= {PAPER_TEXT[key]} - {tol.reduction_points:g} points, fails if below"))
+                f"({100 * ev.confidence:g} % CI over {r.n} paired plants, Holm p = {r.p_holm:.2g} on the "
+                f"'{r.p_side}' side); holds if the whole interval is >= {PAPER_TEXT[key]} - "
+                f"{tol.reduction_points:g} points, fails if it is below, each only with a Holm p < "
+                f"{1 - ev.confidence:g} for the one-sided signed-rank test on its side"))
 
     for rid, statement, pairs, term in orders:
         need = sorted({c for p in pairs for c in p})
