@@ -17,7 +17,7 @@ least 93.6 % lower than PID's") judged by one rule both ways (:data:`CLAIM_RULE`
 test on that side is significant after Holm's adjustment, *fails* when the whole interval is
 on the other side and the same test on the other side is, and is *inconclusive* otherwise.
 
-At scale (docs/decisions.md, "Statistics"): BCa's acceleration comes from closed-form
+At scale (docs/decisions.md#statistics): BCa's acceleration comes from closed-form
 leave-one-out values (:class:`PairedStatistic`, ``O(n)``, not scipy's ``O(n^2)``); the
 resamples are scipy's own stream, fewer above 2e8 resampled values
 (:func:`bootstrap_resamples`); the median's interval uses its exact bootstrap distribution
