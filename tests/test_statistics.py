@@ -352,6 +352,8 @@ def test_signed_rank_exact_with_ties_and_zeros_matches_enumeration(alternative):
     p, method = signed_rank_test(d, np.zeros_like(d), alternative=alternative)
     assert method == "exact (ties)"
     assert p == pytest.approx(_enumerated_signed_rank(d, alternative), rel=1e-12)
+    nan_p, nan_method = signed_rank_test(np.r_[d, np.nan], np.zeros(d.size + 1), alternative=alternative)
+    assert math.isnan(nan_p) and nan_method.startswith("undefined")
 
 
 def test_signed_rank_normal_approximation_matches_scipy_in_bounded_memory():

@@ -421,12 +421,15 @@ def signed_rank_test(a, b, *, alternative: str = "two-sided") -> tuple[float, st
     -------
     (p, method) : tuple of float and str
         The p-value (1.0 when every difference is zero: no evidence) and the path that ran:
-        ``"exact"``, ``"exact (ties)"``, ``"normal approximation (ties corrected)"`` or
-        ``"none (every difference is zero)"``.
+        ``"exact"``, ``"exact (ties)"``, ``"normal approximation"``, ``"normal approximation
+        (ties corrected)"``, ``"none (every difference is zero)"`` or, with a ``nan`` difference
+        (p is ``nan``), ``"undefined (a difference is nan)"``.
     """
     if alternative not in _ALTERNATIVES:
         raise ValueError(f"alternative = {alternative!r} is not allowed: must be one of {_ALTERNATIVES}")
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if np.isnan(d).any():  # as scipy's nan_policy="propagate": the caller drops failed runs first
+        return math.nan, "undefined (a difference is nan)"
     d = d[d != 0]
     n = d.size
     if n == 0:
