@@ -409,7 +409,7 @@ def signed_rank_test(a, b, *, alternative: str = "two-sided") -> tuple[float, st
       conditional one (scipy's permutation test does the same up to 13 pairs);
     - above: the normal approximation with the ties correction, no continuity correction
       (scipy's ``"asymptotic"``): ``z = (W+ - n(n+1)/4) / sqrt((n(n+1)(2n+1) - sum(t^3 - t)/2) / 24)``.
-      One sort of ``|d|`` (``O(n log n)`` time, a few arrays of ``n``: 40 MB at 10^6 pairs).
+      One sort of ``|d|`` (``O(n log n)`` time, a few arrays of ``n``: about 33 bytes per pair).
 
     Parameters
     ----------
