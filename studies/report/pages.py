@@ -47,7 +47,8 @@ def provenance_block(extra: dict, prov: dict | None = None) -> str:
 
 
 def margins_page(table) -> str:
-    """The stability-margin table of PID and LQR as Markdown.
+    """The stability-margin tables of the controllers with a linear form as Markdown, one per
+    input delay.
 
     Parameters
     ----------
@@ -58,14 +59,22 @@ def margins_page(table) -> str:
         return "∞" if v == float("inf") else ("—" if v != v else fmt.format(v))
 
     head = ["controller", "design / plant", "stable", "gain margin ×", "lower gain margin ×",
-            "phase margin [deg]", "delay margin [ms]", "crossover [rad/s]", "phase margin lost [deg]"]
-    rows = [[r.controller, r.case, "yes" if r.stable else "**no**", num(r.gain_margin), num(r.gain_margin_low),
-             num(r.phase_margin), num(r.delay_margin * 1e3), num(r.crossover), num(r.phase_margin_loss)]
-            for r in table.itertuples()]
-    text = "| " + " | ".join(head) + " |\n|" + "|".join(["---"] * len(head)) + "|\n"
-    text += "".join("| " + " | ".join(row) + " |\n" for row in rows)
-    return text + "\n" + provenance_block({"computed by": "{func}`studies.analysis.margins.margins_table`",
-                                            "dt": "0.1 s"})
+            "phase margin [deg]", "at [rad/s]", "delay margin [ms]", "delay margin [samples]",
+            "phase margin lost [deg]", "confirmed"]
+    text = ""
+    for delay, part in table.groupby("input_delay", sort=True):
+        title = "Without input delay" if delay == 0 else f"With {delay} sample{'s' if delay > 1 else ''} of input delay"
+        rows = []
+        for r in part.itertuples():
+            stable = "yes" if r.stable else f"**no** (stable for gains {r.stable_gains})"
+            rows.append([r.controller, r.case, stable, num(r.gain_margin), num(r.gain_margin_low),
+                         num(r.phase_margin), num(r.crossover), num(r.delay_margin * 1e3),
+                         num(r.delay_margin_samples, "{:.0f}"), num(r.phase_margin_loss),
+                         "yes" if r.confirmed else "**no**"])
+        text += f"**{title}**\n\n| " + " | ".join(head) + " |\n|" + "|".join(["---"] * len(head)) + "|\n"
+        text += "".join("| " + " | ".join(row) + " |\n" for row in rows) + "\n"
+    return text + provenance_block({"computed by": "{func}`studies.analysis.margins.margins_table` "
+                                                   "(`crane margins`)", "dt": "0.1 s"})
 
 
 # -- the validation section of the Model page -----------------------------------------
