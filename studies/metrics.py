@@ -18,6 +18,7 @@ time ``inf``; a window with no samples gives ``nan`` (said in each docstring).
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 from typing import Callable
 
@@ -437,56 +438,262 @@ def _value(metric: Metric, result: Result) -> float:
 
 
 # -- limit cycles -----------------------------------------------------------------
-#: Defaults of :func:`limit_cycle_index`: the window is the last third of the applied inputs.
+#: Length of each window of the limit-cycle detector, a fraction of the applied inputs: the
+#: last third ("late") is compared with the third before it ("middle").
 LIMIT_CYCLE_WINDOW = 1 / 3
-#: At-bound fraction of the window from which a sustained oscillation is a limit cycle [-].
+#: Share of the late window's variance (after its mean and trend) that a sinusoid at the
+#: dominant frequency must explain to be an oscillation rather than noise [-].
+LIMIT_CYCLE_TONAL = 0.5
+#: Smallest late amplitude of an oscillation, a fraction of the input half-range ``(u_max - u_min) / 2``
+#: (1 N for +-200 N) [-].
+LIMIT_CYCLE_FLOOR = 0.005
+#: An oscillation whose growth rate is above ``-LIMIT_CYCLE_DECAY`` [1/s] is sustained (or growing).
+LIMIT_CYCLE_DECAY = 0.01
+#: A disturbance channel with this share of its variance at the oscillation's frequency forces it [-].
+LIMIT_CYCLE_FORCED = 0.1
+#: At-bound fraction of the window from which a saturating oscillation is a limit cycle [-].
 LIMIT_CYCLE_AT_BOUND = 0.2
 
 
-def limit_cycle_index(result: Result, *, window: float = LIMIT_CYCLE_WINDOW, bound_tol: float = 0.01,
-                      min_crossings: int = 6, persistence: float = 0.5) -> float:
-    """Fraction [-] of the final window with the input at a bound, when the input oscillates
-    there without decaying; 0 otherwise.
+@dataclass(frozen=True)
+class Oscillation:
+    """The dominant oscillation of a run's applied input, late against middle window.
 
-    Window: the last ``window`` (a fraction) of the applied inputs ``u_0..u_{K-1}``. At a bound:
-    ``u >= u_max - bound_tol (u_max - u_min)`` or ``u <= u_min + bound_tol (u_max - u_min)``.
-    Sustained oscillation: the input crosses the middle of its range in the window, with a
-    hysteresis of 5 % of ``u_max - u_min``, at least ``min_crossings`` times, and its largest
-    deviation from that middle in the window's last quarter is at least ``persistence`` times
-    that in its first quarter (a decaying oscillation fails this). ``nan`` for a window of
-    fewer than 8 samples.
+    Attributes
+    ----------
+    frequency : float
+        Dominant frequency of the late window that the disturbance does not force [Hz]
+        (``nan``: none above the amplitude floor).
+    amplitude_middle, amplitude_late : float
+        Least-squares amplitude of a sinusoid at ``frequency`` in each window [N].
+    growth : float
+        ``ln(amplitude_late / amplitude_middle) / (t_late - t_middle)`` [1/s], the window
+        centres ``t``: > 0 growing, about 0 sustained, < 0 decaying.
+    tonal : float
+        Share of the late window's variance explained by that sinusoid [-].
+    tip_amplitude_late : float
+        The tip deflection's amplitude at ``frequency`` in the late window [m].
+    tip_growth : float
+        Its growth rate between the windows [1/s].
+    at_bound : float
+        Fraction of the late window with the input at a bound [-].
+    sustained : bool
+        The spectral rule: a tonal, unforced oscillation above the floor that does not decay.
+    saturating : bool
+        The saturation rule: the input crosses the middle of its range at least ``min_crossings``
+        times in the late window without decaying and sits at a bound at least
+        ``LIMIT_CYCLE_AT_BOUND`` of it (bang-bang).
+    rms : float
+        RMS of the late window's input about its mean and trend, over the half-range [-].
     """
-    if not 0 < window <= 1:
-        raise ValueError(f"window = {window!r} is not allowed: must be in (0, 1]")
+
+    frequency: float
+    amplitude_middle: float
+    amplitude_late: float
+    growth: float
+    tonal: float
+    tip_amplitude_late: float
+    tip_growth: float
+    at_bound: float
+    sustained: bool
+    saturating: bool
+    rms: float
+
+    @property
+    def limit_cycle(self) -> bool:
+        """Either rule."""
+        return self.sustained or self.saturating
+
+
+_NO_OSCILLATION = dict(frequency=math.nan, amplitude_middle=0.0, amplitude_late=0.0, growth=math.nan, tonal=0.0,
+                       tip_amplitude_late=0.0, tip_growth=math.nan)
+
+
+def _detrended(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``x`` minus its least-squares mean and trend."""
+    tc = t - t.mean()
+    slope = float(np.dot(tc, x) / np.dot(tc, tc))
+    return x - x.mean() - slope * tc
+
+
+def _sine_fit(t: np.ndarray, x: np.ndarray, f: float, dt: float) -> tuple[float, float]:
+    """Least-squares ``mean + trend + a cos + b sin`` at ``f`` [Hz]: ``(hypot(a, b), explained share)``.
+
+    The share is the fraction of the variance left after mean and trend that the sinusoid
+    removes. At the Nyquist frequency the sine column vanishes on the samples and is dropped.
+    """
+    r = _detrended(t, x)
+    base = float(np.dot(r, r))
+    if base == 0.0:
+        return 0.0, 0.0
+    ph = 2 * np.pi * f * (t - t[0])
+    cols = [np.cos(ph)] if abs(f * dt - 0.5) < 1e-9 else [np.cos(ph), np.sin(ph)]
+    # the sinusoid columns made orthogonal to mean and trend, then fitted to the residual
+    ortho = [_detrended(t, c) for c in cols]
+    G = np.array([[np.dot(a, b) for b in ortho] for a in ortho])
+    rhs = np.array([np.dot(a, r) for a in ortho])
+    try:
+        coef = np.linalg.solve(G, rhs)
+    except np.linalg.LinAlgError:
+        return 0.0, 0.0
+    explained = float(np.dot(coef, rhs))  # = |projection|^2
+    return float(np.hypot(*coef)) if coef.size == 2 else float(abs(coef[0])), min(max(explained / base, 0.0), 1.0)
+
+
+def _peaks(t: np.ndarray, x: np.ndarray, dt: float, f_min: float, count: int = 3) -> list[float]:
+    """The ``count`` largest local maxima [Hz] of the Hann-windowed, 16x zero-padded
+    periodogram of the detrended ``x``, at frequencies >= ``f_min``."""
+    n = x.size
+    pad = 16 * n
+    power = np.abs(np.fft.rfft(_detrended(t, x) * np.hanning(n), pad)) ** 2
+    freq = np.fft.rfftfreq(pad, dt)
+    power[freq < f_min] = 0.0
+    left = np.r_[-1.0, power[:-1]]
+    right = np.r_[power[1:], -1.0]
+    local = np.flatnonzero((power > 0) & (power >= left) & (power >= right))
+    order = local[np.argsort(-power[local], kind="stable")]
+    return [float(freq[i]) for i in order[:count]]
+
+
+def _forced(t: np.ndarray, disturbance: np.ndarray, f: float, resolution: float, dt: float) -> bool:
+    """Does a disturbance channel carry a line within ``resolution`` of ``f`` [Hz]?"""
+    for d in disturbance.T:
+        if not np.any(d != d[0]):
+            continue
+        for g in np.linspace(f - resolution, f + resolution, 9):
+            if 0 < g <= 0.5 / dt and _sine_fit(t, d, float(g), dt)[1] >= LIMIT_CYCLE_FORCED:
+                return True
+    return False
+
+
+#: One analysis per run for the four limit-cycle metrics (default options), dropped with the run.
+_OSCILLATIONS: "weakref.WeakKeyDictionary[Result, Oscillation | None]" = weakref.WeakKeyDictionary()
+
+
+def oscillation(result: Result, *, window: float = LIMIT_CYCLE_WINDOW, bound_tol: float = 0.01,
+                min_crossings: int = 6, persistence: float = 0.5) -> Oscillation | None:
+    """The dominant oscillation of the applied input (:class:`Oscillation`), ``None`` for a window
+    of fewer than 16 samples.
+
+    Window: the applied inputs ``u_0..u_{K-1}``; "late" is their last ``window`` (a fraction),
+    "middle" the same length before it. The dominant frequency is the largest of the three
+    largest peaks (at least two periods per window) of the late window's periodogram that the
+    disturbance (``result.disturbance``, both channels over both windows) does not force: a
+    disturbance line within one frequency resolution (``1 / window length``) of it, explaining
+    at least :data:`LIMIT_CYCLE_FORCED` of that channel's variance, makes a peak forced. Below
+    the amplitude floor :data:`LIMIT_CYCLE_FLOOR` there is no oscillation (``frequency = nan``).
+
+    ``sustained``: tonal (at least :data:`LIMIT_CYCLE_TONAL`), unforced, above the floor and a
+    growth rate of at least ``-LIMIT_CYCLE_DECAY``. ``saturating`` (``bound_tol``,
+    ``min_crossings``, ``persistence``): at a bound means ``u >= u_max - bound_tol (u_max -
+    u_min)`` or the same at ``u_min``; the input crosses the middle of its late-window range,
+    with a hysteresis of 5 % of ``u_max - u_min``, at least ``min_crossings`` times; the largest
+    deviation from that middle in the window's last quarter is at least ``persistence`` times
+    that in its first quarter; and it is at a bound at least :data:`LIMIT_CYCLE_AT_BOUND` of
+    the window.
+    """
+    if not 0 < window <= 0.5:
+        raise ValueError(f"window = {window!r} is not allowed: must be in (0, 0.5] (two windows fit)")
+    default = (window, bound_tol, min_crossings, persistence) == (LIMIT_CYCLE_WINDOW, 0.01, 6, 0.5)
+    if default and result in _OSCILLATIONS:  # the four limit-cycle metrics share one analysis
+        return _OSCILLATIONS[result]
+    found = _oscillation(result, window, bound_tol, min_crossings, persistence)
+    if default:
+        _OSCILLATIONS[result] = found
+    return found
+
+
+def _oscillation(result, window, bound_tol, min_crossings, persistence):
     u = _applied(result)
     n = int(round(window * u.size))
-    if n < 8:
-        return math.nan
-    w = u[-n:]
-    span = result.u_max - result.u_min
-    at_bound = (w >= result.u_max - bound_tol * span) | (w <= result.u_min + bound_tol * span)
+    if n < 16 or 2 * n > u.size:
+        return None
+    dt = result.dt
+    t = result.time[:u.size]
+    late, middle = slice(u.size - n, u.size), slice(u.size - 2 * n, u.size - n)
+    half = 0.5 * (result.u_max - result.u_min)
+    tl, tm = t[late], t[middle]
+    rms = float(np.sqrt(np.mean(_detrended(tl, u[late]) ** 2))) / half
+    span = 2 * half
+    w = u[late]
+    at_bound = float(np.mean((w >= result.u_max - bound_tol * span) | (w <= result.u_min + bound_tol * span)))
     dev = w - 0.5 * (w.max() + w.min())
-    # sign with hysteresis: only excursions beyond 5 % of the span count as a side
     side = np.where(dev > 0.05 * span, 1, np.where(dev < -0.05 * span, -1, 0))
     sides = side[side != 0]
     crossings = int(np.count_nonzero(np.diff(sides))) if sides.size else 0
     q = max(n // 4, 1)
     first, last = np.max(np.abs(dev[:q])), np.max(np.abs(dev[-q:]))
-    sustained = crossings >= min_crossings and last >= persistence * first and last > 0.05 * span
-    return float(np.mean(at_bound)) if sustained else 0.0
+    saturating = bool(crossings >= min_crossings and last >= persistence * first and last > 0.05 * span
+                      and at_bound >= LIMIT_CYCLE_AT_BOUND)
+    found = dict(_NO_OSCILLATION)
+    resolution = 1.0 / (n * dt)
+    both = slice(u.size - 2 * n, u.size)
+    disturbance = np.asarray(result.disturbance)[:u.size]
+    for f in _peaks(tl, u[late], dt, 2 * resolution):
+        if disturbance.size and _forced(t[both], disturbance[both], f, resolution, dt):
+            continue
+        a_late, tonal = _sine_fit(tl, u[late], f, dt)
+        if a_late < LIMIT_CYCLE_FLOOR * half:
+            break
+        a_mid = _sine_fit(tm, u[middle], f, dt)[0]
+        tip = result.tip_deflection[:u.size]
+        tip_late, tip_mid = _sine_fit(tl, tip[late], f, dt)[0], _sine_fit(tm, tip[middle], f, dt)[0]
+        gap = float(tl.mean() - tm.mean())
+        found = dict(frequency=f, amplitude_middle=a_mid, amplitude_late=a_late,
+                     growth=math.log(a_late / a_mid) / gap if a_mid > 0 else math.inf, tonal=tonal,
+                     tip_amplitude_late=tip_late,
+                     tip_growth=math.log(tip_late / tip_mid) / gap if tip_mid > 0 and tip_late > 0 else math.nan)
+        break
+    sustained = bool(math.isfinite(found["frequency"]) and found["tonal"] >= LIMIT_CYCLE_TONAL
+                     and found["growth"] >= -LIMIT_CYCLE_DECAY)
+    return Oscillation(**found, at_bound=at_bound, sustained=sustained, saturating=saturating, rms=rms)
 
 
-def limit_cycle(result: Result, *, at_bound: float = LIMIT_CYCLE_AT_BOUND, **options) -> float:
-    """Limit-cycle flag [-]: 1 when :func:`limit_cycle_index` is at least ``at_bound``, else 0.
+def limit_cycle_index(result: Result, **options) -> float:
+    """Size [-] of a limit cycle: the RMS of the late window's input (about its mean and trend)
+    over the input half-range ``(u_max - u_min) / 2`` when :func:`limit_cycle` flags the run, 0
+    otherwise (1 for a bang-bang between the bounds).
 
-    Window and options as :func:`limit_cycle_index` (``nan`` where it is).
+    Window and options as :func:`oscillation`; ``nan`` for a window of fewer than 16 samples.
     """
-    index = limit_cycle_index(result, **options)
-    return index if math.isnan(index) else float(index >= at_bound)
+    osc = oscillation(result, **options)
+    if osc is None:
+        return math.nan
+    return osc.rms if osc.limit_cycle else 0.0
 
 
-__all__ += ["limit_cycle_index", "limit_cycle"]
+def limit_cycle(result: Result, **options) -> float:
+    """Limit-cycle flag [-]: 1 when the applied input oscillates without decaying, else 0.
+
+    Either rule of :func:`oscillation`: a tonal oscillation, not forced by the disturbance,
+    above 0.5 % of the half-range and not decaying faster than 0.01 1/s between the middle and
+    the late third of the run (no saturation needed); or a saturating one (at a bound at least
+    20 % of the late third). ``nan`` where :func:`oscillation` is ``None``.
+    """
+    osc = oscillation(result, **options)
+    return math.nan if osc is None else float(osc.limit_cycle)
+
+
+def limit_cycle_frequency(result: Result, **options) -> float:
+    """Frequency [Hz] of the input's dominant unforced oscillation in the late third of the run
+    (:func:`oscillation`), flagged or not; ``nan`` when none is above 0.5 % of the half-range
+    (or the window is too short)."""
+    osc = oscillation(result, **options)
+    return math.nan if osc is None else osc.frequency
+
+
+def limit_cycle_growth(result: Result, **options) -> float:
+    """Growth rate [1/s] of that oscillation from the middle to the late third of the run
+    (:func:`oscillation`): > 0 growing, < 0 decaying; ``nan`` where the frequency is."""
+    osc = oscillation(result, **options)
+    return math.nan if osc is None else osc.growth
+
+
+__all__ += ["limit_cycle_index", "limit_cycle", "limit_cycle_frequency", "limit_cycle_growth", "oscillation",
+            "Oscillation"]
 METRICS.update({m.name: m for m in (
-    Metric("limit_cycle_index", limit_cycle_index, "-", "at bound in a sustained oscillation"),
+    Metric("limit_cycle_index", limit_cycle_index, "-", "limit-cycle RMS / half-range"),
     Metric("limit_cycle", limit_cycle, "-", "limit cycle (flag)"),
+    Metric("limit_cycle_frequency", limit_cycle_frequency, "Hz", "oscillation frequency, last third"),
+    Metric("limit_cycle_growth", limit_cycle_growth, "1/s", "oscillation growth rate, middle to last third"),
 )})
