@@ -8,12 +8,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from studies.analysis.robustness import RobustnessConfig, conditions, run_robustness, summarize_matrix
+from studies.analysis.robustness import (RobustnessConfig, box_vertices, conditions, run_robustness, search_box,
+                                        summarize_matrix)
 
-#: The smallest matrix that holds the variant swap: two controllers, the step, a short worst case.
+#: The smallest matrix that holds the variant swap: two controllers, the step, a short worst case
+#: over two parameters (4 vertices).
 TINY = dict(controllers=("lqr", "hsmc"), scenarios=("none",), design_modes=(), parameters=(),
-            noise_levels=(), input_delays=(), rate_limits=(250.0,), worst_case_box=0.3,
-            worst_case_draws=2, worst_case_refine=1, worst_case_rounds=1)
+            noise_levels=(), input_delays=(), rate_limits=(250.0,), modal_damping=(), worst_case_box=0.3,
+            worst_case_parameters=("m_t", "C_d"), worst_case_draws=2, worst_case_refine=1,
+            worst_case_rounds=1)
 
 
 @pytest.fixture(scope="module")
@@ -46,15 +49,46 @@ def test_worst_case_and_rate_limit_rows(tiny):
     t = tiny.table
     wc = t[t["axis"] == "worst-case"]
     assert list(wc["controller"]) == ["lqr", "hsmc"]
-    for p in ("C_a", "C_d", "EI", "m_t", "m_r"):
+    for p in ("C_d", "m_t"):
         assert wc[f"p_{p}"].abs().max() <= 0.3 + 1e-12
-    # 2 draws and one refinement round of the worst: 2 + 10 distinct points at most
-    assert np.all((wc["evaluations"] > 2) & (wc["evaluations"] <= 12))
-    # the worst case is at least as bad as the nominal run (relative >= 1 unless the box helps)
+    assert "p_EI" not in wc or wc["p_EI"].isna().all()
+    # 4 vertices, 2 draws and one refinement round of the worst (2 coordinates, both ways)
+    assert np.all((wc["evaluations"] > 6) & (wc["evaluations"] <= 10))
+    # the worst point is at least as bad as the worst vertex, which is among the points searched
+    assert np.all(wc["mse"] >= wc["worst_vertex"]) and set(wc["worst_stage"]) <= {"vertex", "lhs", "search"}
     nominal = t[t["axis"] == "nominal"].set_index("controller")["mse"]
     assert np.all(wc.set_index("controller")["mse"] >= 0.5 * nominal)
     rate = t[t["condition"] == "rate limit 250 N/s"]
     assert len(rate) == 2 and np.all(rate["relative"] > 1.0)  # a slower actuator tracks worse
+
+
+def test_the_search_returns_the_worst_vertex():
+    """A box whose worst point is a vertex (a concave score peaking there): found exactly, by the
+    vertices; without them the Latin hypercube and the coordinate search stop short of it."""
+    box, corner = 0.3, np.array([0.3, -0.3, 0.3, 0.3, -0.3])
+    calls = []
+
+    def score(points):
+        calls.append(len(points))
+        return [-float(np.sum((np.asarray(p) - corner) ** 2)) for p in points]
+
+    point, evaluated = search_box(score, 5, box, draws=16, refine=3, rounds=2, seed=0)
+    assert point == tuple(corner) and evaluated[point] == (0.0, "vertex")
+    assert calls[0] == 32 and len(calls) == 4  # the vertices, the draws, two search rounds
+    point, evaluated = search_box(score, 5, box, vertices=False, draws=16, refine=3, rounds=2, seed=0)
+    assert point != tuple(corner) and evaluated[point][0] < 0
+
+
+def test_box_vertices_and_the_fraction_above_eight():
+    v = np.array(box_vertices(5, 0.3))
+    assert v.shape == (32, 5) and len({tuple(r) for r in v}) == 32 and np.all(np.abs(v) == 0.3)
+    assert tuple(v[0]) == (0.3,) * 5
+    f = np.array(box_vertices(9, 1.0))  # 2^(9-1) in 256 runs
+    assert f.shape == (256, 9) and len({tuple(r) for r in f}) == 256
+    # balanced, and every two main effects orthogonal (resolution >= III)
+    assert np.all(f.sum(axis=0) == 0) and np.array_equal(f.T @ f, 256 * np.eye(9))
+    with pytest.raises(ValueError, match="k = 0"):
+        box_vertices(0, 0.3)
 
 
 def test_conditions_and_config_checks(tmp_path):
@@ -64,6 +98,16 @@ def test_conditions_and_config_checks(tmp_path):
     assert "1-mode design, 8-mode plant" in labels and "masses -50 %" in labels
     masses = next(c for c in conds if c.label == "masses +30 %")
     assert masses.plant == {"m_t": pytest.approx(130.0), "m_r": pytest.approx(65.0)} and masses.design == {}
+    # damping alone and with each delay: the plant's extra modal damping, the design's none
+    zeta = next(c for c in conds if c.label == "plant ζ = 0.5 %")
+    assert zeta.axis == "damping" and zeta.plant == {"modal_damping_ratio": 0.005} and zeta.design == {}
+    both = next(c for c in conds if c.label == "input delay 1, plant ζ = 2 %")
+    assert both.input_delay == 1 and both.plant == {"modal_damping_ratio": 0.02}
+    assert sum(c.axis == "damping-delay" for c in conds) == 6
+    with pytest.raises(ValueError, match="modal_damping = 2"):
+        RobustnessConfig(modal_damping=(2,))
+    with pytest.raises(ValueError, match="worst_case_parameters = 'x'"):
+        RobustnessConfig(worst_case_parameters=("x",))
     with pytest.raises(ValueError, match="no key 'controler'"):
         RobustnessConfig.from_dict({"robustness": {"controler": ["pid"]}})
     with pytest.raises(ValueError, match="parameter_errors = 1.5"):
@@ -82,7 +126,7 @@ def test_cli_writes_the_csv_and_the_figure(tmp_path, capsys):
     cfg = tmp_path / "r.toml"
     cfg.write_text('[robustness]\ncontrollers = ["pid"]\nscenarios = ["none"]\nduration = 5.0\n'
                    'model_swap = false\ndesign_modes = []\nparameters = []\nnoise_levels = []\n'
-                   'input_delays = [1]\nrate_limits = []\nlatency = [0.5]\nworst_case_box = 0.0\n')
+                   'input_delays = [1]\nrate_limits = []\nmodal_damping = []\nlatency = [0.5]\nworst_case_box = 0.0\n')
     assert main(["robustness", str(cfg), "--out", str(tmp_path / "out"), "--quiet"]) == 0
     table = pd.read_csv(tmp_path / "out" / "robustness.csv")
     assert list(table["condition"]) == ["nominal", "input delay 1", "latency 0.5"]

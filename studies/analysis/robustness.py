@@ -9,8 +9,11 @@ flag               meaning
 =================  ===================================================================
 ``diverged``       the run stopped (plant check or controller error), or ran away: its
                    largest tracking error exceeds ``runaway`` times the size of the move
-``limit_cycle``    :func:`studies.metrics.limit_cycle`: a sustained oscillation of the
-                   input with the input at a bound at least 20 % of the final third
+``limit_cycle``    :func:`studies.metrics.limit_cycle`: the input oscillates without
+                   decaying from the middle to the last third of the run (a tonal
+                   oscillation the disturbance does not force, above 0.5 % of the
+                   half-range; or a saturating one); its frequency and growth rate are
+                   the columns ``limit_cycle_frequency``, ``limit_cycle_growth``
 ``valid``          not diverged, not outside the scenario's validity envelope (status
                    ``invalid: ...``, where the pipeline marks it) and the metric finite
 =================  ===================================================================
@@ -25,13 +28,19 @@ Conditions (:func:`conditions`):
   ``m_t, m_r`` off by +-10/30/50 % while the design keeps the nominal values;
 - **noise**: sensor-noise levels (standard deviations of the 5 measurements);
 - **delay**: an input delay of 1, 2 samples (:class:`controllers.realtime.InputDelay`);
+- **damping**: the plant's extra modal damping ratio ``zeta`` (0.1, 0.5, 2 %) on every
+  flexible mode (:attr:`ocp_crane.CraneParams.modal_damping_ratio`; the design keeps its own),
+  alone and (**damping-delay**) with each input delay: a delay verdict can hang on damping the
+  model does not know;
 - **rate**: an actuator rate limit [N/s] (:class:`controllers.realtime.RateLimit`);
 - **latency** (optional): the measured compute time applied (:class:`controllers.realtime.Latency`).
 
 The controllers always design with explicit parameters (never the perturbed plant's).
 The worst case over the parameter box (``C_a, C_d, EI, m_t, m_r`` within +-``box``) is searched
-per controller and base scenario: a Latin hypercube of draws, then a coordinate search
-around the worst draws (:func:`worst_case`).
+per controller and base scenario (:func:`worst_case`, :func:`search_box`): the box's vertices
+first (all ``2^k`` for ``k <= 8`` parameters, a regular fraction in 256 runs above), then a
+Latin hypercube of draws, then a coordinate search around the worst points found; the worst
+point is reported with its coordinates.
 
 Everything is a function of the configuration and the scenarios' seeds; each condition is one
 :class:`~studies.experiment.campaign.Campaign` executed by
@@ -48,11 +57,15 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RobustnessConfig", "Condition", "conditions", "run_robustness", "worst_case",
-           "RobustnessResult", "BOX_PARAMETERS", "summarize_matrix"]
+__all__ = ["RobustnessConfig", "Condition", "conditions", "run_robustness", "worst_case", "search_box",
+           "box_vertices", "RobustnessResult", "BOX_PARAMETERS", "BOX_CANDIDATES", "summarize_matrix", "worst_points"]
 
 #: Parameters of the worst-case box (relative errors of the plant against the design).
 BOX_PARAMETERS = ("C_a", "C_d", "EI", "m_t", "m_r")
+#: The CraneParams fields a box may scale (non-zero at the defaults).
+BOX_CANDIDATES = ("m_t", "m_r", "L", "d", "EI", "c", "rho", "C_a", "C_d")
+#: Up to this many box parameters every vertex is run (2^8 = 256); above, a fraction of 256.
+FULL_VERTICES = 8
 #: Names accepted in ``parameters``: a CraneParams field, or "masses" for m_t and m_r together.
 _PARAMETER_GROUPS = {"C_a": ("C_a",), "C_d": ("C_d",), "EI": ("EI",), "masses": ("m_t", "m_r"),
                      "m_t": ("m_t",), "m_r": ("m_r",), "c": ("c",), "d": ("d",)}
@@ -90,11 +103,19 @@ class RobustnessConfig:
         Input delays [samples], >= 1.
     rate_limits : tuple of float
         Actuator rate limits [N/s], > 0.
+    modal_damping : tuple of float
+        Extra modal damping ratios ``zeta`` [-] of the plant, in (0, 1) (the damping axis).
+    damping_delay : bool
+        Also every damping ratio with every input delay.
     latency : tuple
         ``"measured"`` or seconds: computation-latency conditions (default none: measured
         latencies make the results depend on the machine).
     worst_case_box : float
         Half-width of the worst-case box as a relative error (0: no worst case).
+    worst_case_parameters : tuple of str
+        The box's parameters (:data:`BOX_CANDIDATES`), default :data:`BOX_PARAMETERS`.
+    worst_case_vertices : bool
+        Start from the box's vertices (all ``2^k`` up to ``k = 8``, a fraction of 256 above).
     worst_case_draws : int
         Latin-hypercube draws.
     worst_case_refine : int
@@ -120,8 +141,12 @@ class RobustnessConfig:
     noise_levels: tuple = ((1e-3, 1e-3, 1e-3, 1e-3, 1e-4), (5e-3, 5e-3, 5e-3, 5e-3, 5e-4))
     input_delays: tuple = (1, 2)
     rate_limits: tuple = (1000.0, 250.0)
+    modal_damping: tuple = (0.001, 0.005, 0.02)
+    damping_delay: bool = True
     latency: tuple = ()
     worst_case_box: float = 0.3
+    worst_case_parameters: tuple = BOX_PARAMETERS
+    worst_case_vertices: bool = True
     worst_case_draws: int = 16
     worst_case_refine: int = 3
     worst_case_rounds: int = 2
@@ -143,7 +168,8 @@ class RobustnessConfig:
                 fail(name, v, f"must be an integer >= {lo}")
 
         for name in ("controllers", "scenarios", "design_modes", "parameters", "parameter_errors",
-                     "noise_levels", "input_delays", "rate_limits", "latency"):
+                     "noise_levels", "input_delays", "rate_limits", "modal_damping", "latency",
+                     "worst_case_parameters"):
             v = getattr(self, name)
             if isinstance(v, (str, bytes)) or not hasattr(v, "__iter__"):
                 fail(name, v, "must be a list")
@@ -191,6 +217,14 @@ class RobustnessConfig:
         for r in self.rate_limits:
             if isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and r > 0):
                 fail("rate_limits", r, "each must be a finite rate > 0 [N/s]")
+        for z in self.modal_damping:
+            if isinstance(z, bool) or not isinstance(z, (int, float)) or not 0 < z < 1:
+                fail("modal_damping", z, "each must be a damping ratio in (0, 1)")
+        for p in self.worst_case_parameters:
+            if p not in BOX_CANDIDATES:
+                fail("worst_case_parameters", p, f"each must be one of {', '.join(BOX_CANDIDATES)}")
+        if not self.worst_case_parameters or len(set(self.worst_case_parameters)) != len(self.worst_case_parameters):
+            fail("worst_case_parameters", list(self.worst_case_parameters), "must be distinct names, at least one")
         for lat in self.latency:
             try:
                 check_latency(lat)
@@ -201,8 +235,9 @@ class RobustnessConfig:
             fail("worst_case_box", b, "must be a relative error in [0, 1) (0: no worst case)")
         if not (isinstance(self.runaway, (int, float)) and self.runaway > 1):
             fail("runaway", self.runaway, "must be a number > 1")
-        if self.model_swap not in (True, False):
-            fail("model_swap", self.model_swap, "must be true or false")
+        for name in ("model_swap", "damping_delay", "worst_case_vertices"):
+            if getattr(self, name) not in (True, False) or not isinstance(getattr(self, name), bool):
+                fail(name, getattr(self, name), "must be true or false")
 
     @classmethod
     def from_toml(cls, path) -> "RobustnessConfig":
@@ -245,7 +280,8 @@ class Condition:
     label : str
         Column label, e.g. ``"C_d +30 %"``.
     axis : str
-        ``nominal``, ``model``, ``modes``, ``parameter``, ``noise``, ``delay``, ``rate``, ``latency``.
+        ``nominal``, ``model``, ``modes``, ``parameter``, ``noise``, ``delay``, ``damping``,
+        ``damping-delay``, ``rate``, ``latency``.
     slug : str
         Part of the scenario names (lower case).
     plant : dict
@@ -313,6 +349,15 @@ def conditions(config: RobustnessConfig, nominal=None) -> list[Condition]:
                              noise=tuple(float(v) for v in n)))
     for d in config.input_delays:
         out.append(Condition(f"input delay {d}", "delay", f"delay{d}", input_delay=int(d)))
+    for z in config.modal_damping:
+        out.append(Condition(f"plant ζ = {100 * z:g} %", "damping", f"zeta{100 * z:g}pct",
+                             plant={"modal_damping_ratio": float(z)}))
+    if config.damping_delay:
+        for d in config.input_delays:
+            for z in config.modal_damping:
+                out.append(Condition(f"input delay {d}, plant ζ = {100 * z:g} %", "damping-delay",
+                                     f"delay{d}-zeta{100 * z:g}pct", plant={"modal_damping_ratio": float(z)},
+                                     input_delay=int(d)))
     for r in config.rate_limits:
         out.append(Condition(f"rate limit {r:g} N/s", "rate", f"rate{r:g}", rate_limit=float(r)))
     for lat in config.latency:
@@ -378,8 +423,8 @@ class RobustnessResult:
         One row per controller x condition x scenario x seed: ``controller, scenario,
         condition, axis, seed_index, seed, status``, every metric, ``relative`` (the chosen
         metric over the same controller's nominal run), ``diverged, limit_cycle, valid``; the
-        worst-case rows have ``axis = "worst-case"`` and the parameters ``p_<name>`` of the
-        worst point.
+        worst-case rows have ``axis = "worst-case"``, the parameters ``p_<name>`` of the
+        worst point, where it was found (``worst_stage``) and the worst vertex's metric.
     config : RobustnessConfig
     conditions : list of Condition
     """
@@ -462,77 +507,161 @@ def _move_size(move) -> float:
     return abs(move.target - start) or 1.0
 
 
+def box_vertices(k: int, box: float) -> list[tuple]:
+    """The vertices of the box ``[-box, box]^k``: all ``2^k`` for ``k <= 8``; above, a regular
+    ``2^(k-p)`` fraction in 256 runs (the first 8 coordinates a full factorial, each further one
+    the product of the signs of as many of them as possible: 255, 254, ... in the Sylvester
+    Hadamard order). Coordinate ``j`` of vertex ``i`` is ``-box`` where bit ``j`` of ``i`` is set,
+    so vertex 0 is all ``+box``.
+
+    Raises
+    ------
+    ValueError
+        For ``k`` outside ``[1, 16]``.
+    """
+    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= 16:
+        raise ValueError(f"k = {k!r} is not allowed: must be an integer number of box parameters in [1, 16]")
+    if k <= FULL_VERTICES:
+        columns = [1 << j for j in range(k)]
+        runs = 1 << k
+    else:
+        runs = 1 << FULL_VERTICES
+        extra = sorted((c for c in range(runs) if bin(c).count("1") >= 2),
+                       key=lambda c: (-bin(c).count("1"), -c))[:k - FULL_VERTICES]
+        columns = [1 << j for j in range(FULL_VERTICES)] + extra
+    # Sylvester Hadamard entry (i, c) = (-1)^popcount(i & c)
+    return [tuple(float(box) * (-1.0 if bin(i & c).count("1") % 2 else 1.0) for c in columns) for i in range(runs)]
+
+
+def search_box(evaluate, k: int, box: float, *, vertices: bool = True, draws: int = 16, refine: int = 3,
+               rounds: int = 2, seed: int = 0):
+    """The point of ``[-box, box]^k`` with the largest score, searched in three stages.
+
+    1. the vertices (:func:`box_vertices`), when ``vertices``;
+    2. ``draws`` Latin-hypercube points (seeded by ``seed``);
+    3. ``rounds`` times, every coordinate of each of the ``refine`` worst points so far moved
+       by ``+-step`` (``box / 2``, halved each round, clipped to the box).
+
+    Parameters
+    ----------
+    evaluate : callable
+        ``evaluate(points) -> scores``: a list of ``k``-tuples to a list of floats (larger is
+        worse; ``inf`` for a diverged run), called once per stage (a batch).
+
+    Returns
+    -------
+    point : tuple
+        The worst point (the first evaluated among equals).
+    evaluated : dict
+        Every point evaluated -> ``(score, stage)`` with stage ``"vertex"``, ``"lhs"`` or
+        ``"search"``, in evaluation order.
+    """
+    from scipy.stats import qmc
+
+    evaluated: dict = {}
+
+    def run(points, stage):
+        points = [p for p in dict.fromkeys(points) if p not in evaluated]
+        if points:
+            evaluated.update((p, (float(v), stage)) for p, v in zip(points, evaluate(points)))
+
+    if vertices:
+        run(box_vertices(k, box), "vertex")
+    if draws > 0:
+        lhs = qmc.LatinHypercube(d=k, seed=seed).random(draws)
+        run([tuple(float(-box + 2 * box * u) for u in row) for row in lhs], "lhs")
+    step = box / 2
+    for _ in range(rounds):
+        worst = sorted(evaluated, key=lambda p: evaluated[p][0], reverse=True)[:refine]
+        candidates = []
+        for p in worst:
+            for j in range(k):
+                for sgn in (-1.0, 1.0):
+                    q = list(p)
+                    q[j] = float(np.clip(q[j] + sgn * step, -box, box))
+                    candidates.append(tuple(q))
+        run(candidates, "search")
+        step /= 2
+    if not evaluated:
+        raise ValueError("search_box: nothing to evaluate (no vertices and no draws)")
+    return max(evaluated, key=lambda p: evaluated[p][0]), evaluated
+
+
 def worst_case(name: str, base, config: RobustnessConfig) -> dict:
     """The worst ``config.metric`` of controller ``name`` over the parameter box.
 
-    The plant's ``C_a, C_d, EI, m_t, m_r`` are scaled by ``1 + e`` with ``e`` in
-    ``[-box, box]``; the design keeps the nominal values. Search: ``worst_case_draws``
-    Latin-hypercube draws (seeded); then, ``worst_case_rounds`` times, every coordinate of
-    each of the ``worst_case_refine`` worst points is moved by ``+-step`` (``box / 2``,
-    halved each round, clipped to the box) and a move is kept if it makes the metric worse.
-    A diverged run, or a non-finite metric, counts as the worst possible (``inf``). One seed
-    (the scenario's first).
+    The plant's ``config.worst_case_parameters`` are scaled by ``1 + e`` with ``e`` in
+    ``[-box, box]``; the design keeps the nominal values. The search is :func:`search_box`:
+    the vertices, ``worst_case_draws`` Latin-hypercube draws, then ``worst_case_rounds``
+    rounds of a coordinate search around the ``worst_case_refine`` worst points. A diverged
+    run, or a non-finite metric, counts as the worst possible (``inf``). One seed (the
+    scenario's first).
 
     Returns
     -------
     dict
         A row: ``controller, scenario, condition, axis = "worst-case", seed_index, seed,
         status``, the metrics of the worst run, ``p_<name>`` (relative errors of the worst
-        point) and ``evaluations``.
+        point), ``worst_stage`` (``vertex``, ``lhs`` or ``search``: where it was found),
+        ``worst_vertex`` (the worst vertex's metric), ``evaluations``.
     """
-    from scipy.stats import qmc
-
     box = config.worst_case_box
+    names = tuple(config.worst_case_parameters)
     p0 = base.plant
     cond_label = f"worst case ±{box * 100:g} %"
+    rows: dict = {}
 
     def scenarios(points):
         out = []
         for j, e in enumerate(points):
-            plant = replace(p0, **{n: getattr(p0, n) * (1 + v) for n, v in zip(BOX_PARAMETERS, e)})
-            sc = base.with_(name=f"{base.base_name}-wc{j}-v{base.version}", plant=plant, design=base.design_params)
+            plant = replace(p0, **{n: getattr(p0, n) * (1 + v) for n, v in zip(names, e)})
+            sc = base.with_(name=f"{base.base_name}-wc{len(rows) + j}-v{base.version}", plant=plant,
+                            design=base.design_params)
             out.append(sc if config.duration is None else sc.with_(duration=float(config.duration)))
         return out
 
     def evaluate(points):
-        rows = _run([name], scenarios(points), Condition("worst", "worst-case", "wc"), 1).to_dict("records")
-        by_name = {r["scenario"]: r for r in rows}
         scs = scenarios(points)
-        out = []
-        for sc in scs:
+        by_name = {r["scenario"]: r for r in
+                   _run([name], scs, Condition("worst", "worst-case", "wc"), 1).to_dict("records")}
+        scores = []
+        for p, sc in zip(points, scs):
             r = by_name[sc.name]
             runaway = r.get("max_error", np.nan) > config.runaway * _move_size(sc.reference.last_move)
             v = float(r.get(config.metric, np.nan))
-            score = math.inf if (r["status"] != "ok" or runaway or not math.isfinite(v)) else v
-            out.append((score, r, sc))
-        return out
+            scores.append(math.inf if (r["status"] != "ok" or runaway or not math.isfinite(v)) else v)
+            rows[p] = (r, sc)
+        return scores
 
-    n = max(config.worst_case_draws, 1)
-    lhs = qmc.LatinHypercube(d=len(BOX_PARAMETERS), seed=config.worst_case_seed).random(n)
-    points = [tuple(-box + 2 * box * u) for u in lhs]
-    evaluated = dict(zip(points, evaluate(points)))
-    step = box / 2
-    for _ in range(config.worst_case_rounds):
-        worst = sorted(evaluated, key=lambda p: evaluated[p][0], reverse=True)[:config.worst_case_refine]
-        candidates = []
-        for p in worst:
-            for j in range(len(p)):
-                for s in (-step, step):
-                    q = list(p)
-                    q[j] = float(np.clip(q[j] + s, -box, box))
-                    q = tuple(q)
-                    if q not in evaluated and q not in candidates:
-                        candidates.append(q)
-        if candidates:
-            evaluated.update(zip(candidates, evaluate(candidates)))
-        step /= 2
-    p_worst = max(evaluated, key=lambda p: evaluated[p][0])
-    score, row, sc = evaluated[p_worst]
+    p_worst, evaluated = search_box(evaluate, len(names), box, vertices=config.worst_case_vertices,
+                                    draws=max(config.worst_case_draws, 0 if config.worst_case_vertices else 1),
+                                    refine=config.worst_case_refine, rounds=config.worst_case_rounds,
+                                    seed=config.worst_case_seed)
+    row, sc = rows[p_worst]
     row = dict(row)
+    vertex_scores = [v for v, stage in evaluated.values() if stage == "vertex"]
     row.update({"scenario": base.name, "condition": cond_label, "axis": "worst-case",
-                "move_size": _move_size(sc.reference.last_move), "evaluations": len(evaluated)})
-    row.update({f"p_{n_}": v for n_, v in zip(BOX_PARAMETERS, p_worst)})
+                "move_size": _move_size(sc.reference.last_move), "evaluations": len(evaluated),
+                "worst_stage": evaluated[p_worst][1],
+                "worst_vertex": max(vertex_scores) if vertex_scores else math.nan})
+    row.update({f"p_{n_}": v for n_, v in zip(names, p_worst)})
     return row
+
+
+def worst_points(table, metric: str = "mse"):
+    """The worst-case rows of a robustness table with the coordinates of their worst points.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per controller and base scenario: ``controller, scenario``, the metric,
+        ``relative`` (to the nominal run), ``worst_stage``, ``worst_vertex`` (the worst vertex's
+        metric), ``evaluations`` and ``p_<name>`` (relative errors of the worst point).
+    """
+    wc = table[table["axis"] == "worst-case"]
+    coords = [c for c in wc.columns if c.startswith("p_") and wc[c].notna().any()]
+    keep = ["controller", "scenario", metric, "relative", "worst_stage", "worst_vertex", "evaluations", *coords]
+    return wc[[c for c in keep if c in wc.columns]].reset_index(drop=True)
 
 
 def summarize_matrix(table, metric: str = "mse"):

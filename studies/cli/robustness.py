@@ -31,7 +31,7 @@ def add_commands(sub) -> None:
 
 
 def _cmd_robustness(args) -> int:
-    from ..analysis.robustness import RobustnessConfig, run_robustness, summarize_matrix
+    from ..analysis.robustness import RobustnessConfig, run_robustness, summarize_matrix, worst_points
 
     try:
         config = RobustnessConfig.from_toml(args.config)
@@ -59,4 +59,10 @@ def _cmd_robustness(args) -> int:
         print("flagged (controller, condition: runs diverged / limit cycle / invalid):")
         for (ctrl, cond), row in flagged.iterrows():
             print(f"  {ctrl}, {cond}: {row['diverged']} / {row['limit_cycle']} / {row['invalid']} of {row['runs']}")
+    worst = worst_points(result.table, config.metric)
+    if len(worst):
+        print(f"worst case ({config.metric} relative to nominal, where found, the point's relative errors):")
+        for r in worst.to_dict("records"):
+            where = ", ".join(f"{k[2:]} {100 * v:+.0f} %" for k, v in r.items() if k.startswith("p_"))
+            print(f"  {r['controller']}, {r['scenario']}: {r['relative']:.4g} ({r['worst_stage']}; {where})")
     return 0
