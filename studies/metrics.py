@@ -547,10 +547,12 @@ def _peaks(t: np.ndarray, x: np.ndarray, dt: float, f_min: float, count: int = 3
     pad = 16 * n
     power = np.abs(np.fft.rfft(_detrended(t, x) * np.hanning(n), pad)) ** 2
     freq = np.fft.rfftfreq(pad, dt)
-    power[freq < f_min] = 0.0
+    # a peak inside the band (its left neighbour too: the first bin would only be the leakage of
+    # slower content); the Nyquist bin may be one
+    inside = freq >= f_min
     left = np.r_[-1.0, power[:-1]]
     right = np.r_[power[1:], -1.0]
-    local = np.flatnonzero((power > 0) & (power >= left) & (power >= right))
+    local = np.flatnonzero(inside & np.r_[False, inside[:-1]] & (power > 0) & (power >= left) & (power >= right))
     order = local[np.argsort(-power[local], kind="stable")]
     return [float(freq[i]) for i in order[:count]]
 
