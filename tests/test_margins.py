@@ -215,3 +215,27 @@ def test_margins_table_rows():
     assert t["confirmed"].all()
     with pytest.raises(ValueError, match="no linear form"):
         margins_table(controllers=("hsmc",))
+
+
+def test_cli_writes_the_table_units_and_figures(tmp_path, capsys):
+    import json
+
+    import pandas as pd
+
+    from studies.cli import main
+
+    out = tmp_path / "m"
+    assert main(["margins", "--controllers", "pid", "--delays", "0,1", "--set", "plant.n_modes=2",
+                 "--out", str(out), "--quiet"]) == 0
+    table = pd.read_csv(out / "margins.csv")
+    assert list(table["input_delay"]) == [0, 1] and list(table["case"]) == ["n_modes=2"] * 2
+    assert table.loc[0, "stable"] and not table.loc[1, "stable"] and table["confirmed"].all()
+    units = json.loads((out / "margins.units.json").read_text())["units"]
+    assert units["phase_margin"] == "deg" and units["delay_margin"] == "s" and set(units) == set(table.columns)
+    for kind in ("bode", "nyquist"):  # a case of one's own is drawn without delay
+        assert (out / f"{kind}_pid_n-modes-2_delay0.png").stat().st_size > 0
+        assert not (out / f"{kind}_pid_n-modes-2_delay1.png").exists()
+    assert "pid" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exc:
+        main(["margins", "--controllers", "hsmc"])
+    assert exc.value.code == 2 and "linear form" in capsys.readouterr().err

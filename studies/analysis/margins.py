@@ -183,6 +183,20 @@ class Loop:
 
     The loop transfer ``L(z) = C (zI - A)^-1 B + D``; the closed loop with gain ``k`` is
     ``e = -k L`` (negative feedback).
+
+    Attributes
+    ----------
+    A : ndarray, shape (n, n)
+    B : ndarray, shape (n, 1)
+    C : ndarray, shape (1, n)
+    D : float
+    dt : float
+        Sample time [s], > 0.
+
+    Raises
+    ------
+    ValueError
+        For matrices of the wrong shapes, a non-finite entry or ``dt <= 0``.
     """
 
     A: np.ndarray
@@ -190,6 +204,22 @@ class Loop:
     C: np.ndarray
     D: float
     dt: float
+
+    def __post_init__(self):
+        A, B, C = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (self.A, self.B, self.C))
+        n = A.shape[0]
+        if A.shape != (n, n) or B.shape != (n, 1) or C.shape != (1, n):
+            raise ValueError(f"Loop: shapes A {A.shape}, B {B.shape}, C {C.shape} are not allowed: need "
+                             "(n, n), (n, 1), (1, n)")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(C))
+                and math.isfinite(self.D)):
+            raise ValueError("Loop: every entry of A, B, C, D must be finite")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"Loop.dt = {self.dt!r} is not allowed: must be finite and > 0 [s]")
+        for name, m in (("A", A), ("B", B), ("C", C)):
+            object.__setattr__(self, name, m)
+        object.__setattr__(self, "D", float(self.D))
+        object.__setattr__(self, "dt", float(self.dt))
 
     @property
     def n_states(self) -> int:
@@ -426,11 +456,12 @@ def _transmission_zeros(loop: Loop) -> np.ndarray:
     return zs[np.isfinite(zs)]
 
 
-def _grid(loop: Loop) -> np.ndarray:
-    """Angles ``theta = w dt`` in ``[THETA_MIN, pi]``: uniform, logarithmic, and dense near every
-    lightly damped pole, zero and closed-loop pole: ``theta_p +- d 10^(-2..2)`` with ``d < 0.01``
-    its distance from the unit circle (the half-width of its resonance)."""
-    theta = [np.linspace(0.0, np.pi, 2001)[1:], np.geomspace(THETA_MIN, np.pi, 501)]
+def _grid(loop: Loop, uniform: int = 2000, logarithmic: int = 500) -> np.ndarray:
+    """Angles ``theta = w dt`` in ``[THETA_MIN, pi]``: ``uniform`` evenly spaced, ``logarithmic``
+    log-spaced, and dense near every lightly damped pole, zero and closed-loop pole:
+    ``theta_p +- d 10^(-2..2)`` with ``d < 0.01`` its distance from the unit circle (the
+    half-width of its resonance)."""
+    theta = [np.linspace(0.0, np.pi, uniform + 1)[1:], np.geomspace(THETA_MIN, np.pi, logarithmic + 1)]
     points = np.concatenate([np.linalg.eigvals(loop.A) if loop.n_states else np.zeros(0),
                              _transmission_zeros(loop), closed_loop_poles(loop) if loop.n_states else np.zeros(0)])
     steps = np.geomspace(1e-2, 1e2, 33)
@@ -443,11 +474,12 @@ def _grid(loop: Loop) -> np.ndarray:
     return np.unique(theta[(theta >= THETA_MIN) & (theta <= np.pi)])
 
 
-def frequency_grid(loop: Loop) -> np.ndarray:
-    """The search's frequencies [rad/s] in ``[THETA_MIN / dt, pi / dt]``: dense at every lightly
-    damped pole, zero and closed-loop pole (for plots that must show the resonances)."""
+def frequency_grid(loop: Loop, *, uniform: int = 2000, logarithmic: int = 500) -> np.ndarray:
+    """The search's frequencies [rad/s] in ``[THETA_MIN / dt, pi / dt]``: ``uniform`` evenly and
+    ``logarithmic`` log-spaced ones, and dense at every lightly damped pole, zero and closed-loop
+    pole (for plots that must show the resonances: fewer evenly spaced ones will do)."""
     with one_thread():
-        return _grid(loop) / loop.dt
+        return _grid(loop, uniform, logarithmic) / loop.dt
 
 
 def _bisect(f, a: float, b: float, fa: float, points: int = 32) -> float:

@@ -69,8 +69,8 @@ def add_commands(sub) -> None:
     p.add_argument("--dt", type=float_above(0.0, strict=True), default=0.1, metavar="S",
                    help="controller period [s] (default 0.1)")
     p.add_argument("--figures", choices=("nominal", "all", "none"), default="nominal",
-                   help="Bode and Nyquist figures of the nominal cases without delay (default), of every "
-                        "row, or none")
+                   help="Bode and Nyquist figures of the nominal cases (or the --set case) without delay "
+                        "(default), of every row, or none")
     p.add_argument("--format", choices=FIGURE_FORMATS, default="png", help="figure format (default png)")
     p.add_argument("--out", type=Path, default=Path("results/margins"), metavar="DIR",
                    help="output folder (default results/margins)")
@@ -133,8 +133,10 @@ def _cmd_margins(args) -> int:
         from ..report.margins import plot_bode, plot_nyquist
 
         for c in found:
-            nominal = c.design == c.plant and c.input_delay == 0 and not c.plant.modal_damping_ratio
-            if args.figures == "all" or nominal or args.overrides:
+            # "nominal": the exact designs without delay or extra damping, or a case of one's own without delay
+            nominal = c.input_delay == 0 and (bool(args.overrides) or (c.design == c.plant
+                                                                         and not c.plant.modal_damping_ratio))
+            if args.figures == "all" or nominal:
                 stem = f"{c.controller}_{_slug(c.case)}_delay{c.input_delay}"
                 title = f"{c.controller}: {c.case}, input delay {c.input_delay}"
                 for kind, plot in (("bode", plot_bode), ("nyquist", plot_nyquist)):

@@ -28,7 +28,7 @@ def _figure(size):
 def _omega(loop):
     from ..analysis.margins import frequency_grid
 
-    w = frequency_grid(loop)
+    w = frequency_grid(loop, uniform=0, logarithmic=400)
     return w[w >= 1e-2]
 
 
@@ -39,7 +39,8 @@ def _label(margins) -> str:
     if not margins.stable:
         return "closed loop unstable (stable gains: " + (", ".join(
             f"{lo:.3g}–{hi:.3g}" for lo, hi in margins.stable_gains) or "none") + ")"
-    return (f"GM {num(margins.gain_margin, '{:.3g}')}× (lower {num(margins.gain_margin_low, '{:.3g}')}), "
+    low = "no lower" if margins.gain_margin_low == 0 else f"lower {num(margins.gain_margin_low, '{:.3g}')}"
+    return (f"GM {num(margins.gain_margin, '{:.3g}')}× ({low}), "
             f"PM {num(margins.phase_margin, '{:.3g}')}° at {num(margins.crossover, '{:.3g}')} rad/s, "
             f"delay margin {num(margins.delay_margin * 1e3, '{:.3g}')} ms")
 

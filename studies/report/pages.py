@@ -67,7 +67,8 @@ def margins_page(table) -> str:
         rows = []
         for r in part.itertuples():
             stable = "yes" if r.stable else f"**no** (stable for gains {r.stable_gains})"
-            rows.append([r.controller, r.case, stable, num(r.gain_margin), num(r.gain_margin_low),
+            low = "none" if r.gain_margin_low == 0 else num(r.gain_margin_low)
+            rows.append([r.controller, r.case, stable, num(r.gain_margin), low,
                          num(r.phase_margin), num(r.crossover), num(r.delay_margin * 1e3),
                          num(r.delay_margin_samples, "{:.0f}"), num(r.phase_margin_loss),
                          "yes" if r.confirmed else "**no**"])
