@@ -223,6 +223,7 @@ class Loop:
 
     @property
     def n_states(self) -> int:
+        """Number of states ``n``."""
         return self.A.shape[0]
 
     def delayed(self, n: int) -> "Loop":
