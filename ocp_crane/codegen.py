@@ -32,7 +32,7 @@ import casadi as ca
 from . import _cache
 from ._cache import CacheError
 
-__all__ = ["compile_function", "cache_dir", "jit_options", "CacheError"]
+__all__ = ["compile_function", "compile_library", "cache_dir", "jit_options", "CacheError"]
 
 # no -ffast-math and no contraction of a*b+c into one FMA: every operation is one IEEE
 # rounding, the same in a vectorized loop and its scalar remainder, on every CPU
@@ -61,29 +61,72 @@ def compile_function(f: ca.Function, *, enabled: bool = True) -> ca.Function:
     casadi.Function
         Same name, inputs and outputs; evaluated by compiled code.
     """
-    compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    if not enabled or compiler is None:
+    if not enabled or _compiler() is None:
         return f
-    root = _cache.secure_dir(cache_dir())  # refused before anything is generated or loaded
-    key = _cache.user_key(root)
+    _cache.secure_dir(cache_dir())  # refused before anything is generated or loaded
     name = f.name()
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         cg.add(f)
         cg.generate(tmp + os.sep)
         source = Path(tmp, f"{name}.c").read_bytes()
-        digest = hashlib.sha256(source + " ".join(_FLAGS).encode() + ca.__version__.encode())
-        target = os.path.join(root, f"{name}_{digest.hexdigest()[:20]}.so")
-        if _cache.read_verified(target, key) is None:  # missing, truncated, edited or foreign: rebuild
+    target = compile_library(name, source, fallback="the CasADi VM")
+    return f if target is None else ca.external(name, target)
+
+
+def _compiler() -> str | None:
+    return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+
+
+def compile_library(name: str, source, *, optimization: str = "-O3", flags=(),
+                    fallback: str = "a slower path") -> str | None:
+    """Compile C ``source`` to a shared library in the verified cache (built once per source and flags).
+
+    Parameters
+    ----------
+    name : str
+        Prefix of the library's file name.
+    source : str or bytes
+        The C source.
+    optimization : str
+        The optimization flag.
+    flags : sequence of str
+        Compiler flags beyond the fixed ones (``-ffp-contract=off -fPIC -shared``).
+    fallback : str
+        What the caller uses instead if compiling fails (for the warning).
+
+    Returns
+    -------
+    str or None
+        Path of the verified library; ``None`` when there is no compiler or compiling failed
+        (with a ``RuntimeWarning``).
+
+    Raises
+    ------
+    CacheError
+        The cache folder is not this user's alone.
+    """
+    compiler = _compiler()
+    if compiler is None:
+        return None
+    source = source.encode() if isinstance(source, str) else source
+    root = _cache.secure_dir(cache_dir())
+    key = _cache.user_key(root)
+    all_flags = (optimization, *_FLAGS[1:], *flags)  # every flag is part of the cache key
+    digest = hashlib.sha256(source + " ".join(all_flags).encode() + ca.__version__.encode())
+    target = os.path.join(root, f"{name}_{digest.hexdigest()[:20]}.so")
+    if _cache.read_verified(target, key) is None:  # missing, truncated, edited or foreign: rebuild
+        with tempfile.TemporaryDirectory() as tmp:
+            Path(tmp, f"{name}.c").write_bytes(source)
             partial = Path(tmp, "out.so")
-            done = subprocess.run([compiler, *_FLAGS, str(Path(tmp, f"{name}.c")), "-o", str(partial)],
+            done = subprocess.run([compiler, *all_flags, str(Path(tmp, f"{name}.c")), "-o", str(partial)],
                                   capture_output=True, text=True)
             if done.returncode != 0:
-                warnings.warn(f"compiling {name} failed, using the CasADi VM: {done.stderr[:500]}",
-                              RuntimeWarning, stacklevel=2)
-                return f
+                warnings.warn(f"compiling {name} failed, using {fallback}: {done.stderr[:500]}",
+                              RuntimeWarning, stacklevel=3)
+                return None
             _cache.publish(target, partial.read_bytes(), key)
-    return ca.external(name, target)
+    return target
 
 
 _JIT_DIR = None

@@ -14,14 +14,17 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, replace
+import types
+import warnings
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from .batched import matvec_rows
 from .blas import one_thread
-from .codegen import compile_function
-from .model import RUNTIME_PARAMETERS, CraneModel, max_frequency, modal_matrices
+from .kernel import PlantKernel
+from .model import RUNTIME_PARAMETERS, STRUCTURAL_PARAMETERS, CraneModel, max_frequency
 from .params import CraneParams
 
 __all__ = ["Plant", "Sinusoid", "forcing_vector", "SimulationDiverged", "StateEnvelope"]
@@ -29,6 +32,8 @@ __all__ = ["Plant", "Sinusoid", "forcing_vector", "SimulationDiverged", "StateEn
 
 #: Largest ETDRK4 step [s]: resolves an 8 Hz force to ~1e-4 (the linear part is exact).
 ETD_MAX_STEP = 0.025
+#: Parameter sets whose set-up (matrix exponentials, kernel constants) a plant keeps.
+_SETUP_CACHE_SIZE = 4096
 
 
 class SimulationDiverged(RuntimeError):
@@ -113,7 +118,7 @@ def forcing_vector(trolley=(), distributed=(), *, trolley_held=0.0, distributed_
 class Plant:
     """Advance the crane by one controller period ``dt`` under a zero-order-held input.
 
-    Two fixed-step integrators, both compiled to C once and called without rebuilding:
+    Two fixed-step integrators of the symbolic model:
 
     ``"etdrk4"`` (default)
         Exponential time differencing RK4 (Cox & Matthews 2002) on ``x' = A(p) x + n(x, t)``:
@@ -128,7 +133,13 @@ class Plant:
     Measured on a bang-bang move with an 8 Hz force near mode 3, against a 384-substep RK4
     reference: ETDRK4 with 4 substeps has state error 2.1e-4 and is ~1.7x faster than RK4
     with 12 substeps (state error 2.8e-3, concentrated in the 18 Hz fourth mode).
-    Batches of runs are evaluated by the same compiled code column by column.
+
+    Compiled (the default), every step goes through the batched kernel
+    (:mod:`ocp_crane.kernel`): C generated from the same symbolic substep, the runs innermost,
+    a run's bits independent of its batch. :meth:`step` is the array interface;
+    :meth:`bind` binds the arrays of a whole closed loop once, so that a step is one call
+    without conversion; :meth:`prepare` does the per-run set-up (matrix exponentials and
+    the kernel's constants) of many parameter sets at once.
 
     Parameters
     ----------
@@ -144,7 +155,8 @@ class Plant:
     n_sines : int
         Sinusoid slots per forcing channel.
     compiled : bool
-        Compile to C (cached on disk); ``False`` uses the CasADi virtual machine.
+        Step through the compiled kernel (cached on disk); ``False`` evaluates
+        :attr:`step_function` in the CasADi virtual machine (slow: the reference).
     envelope : StateEnvelope, optional
         Bounds for :meth:`check`.
     method : {"etdrk4", "rk4"}
@@ -153,8 +165,13 @@ class Plant:
     Attributes
     ----------
     step_function : casadi.Function
-        ``x1 = step(x0, u, t0, forcing, p[, etd])``; ``x0`` (nx,), ``u`` [N], ``t0`` [s],
-        ``forcing`` (n_forcing,), ``p`` run-time parameters, ``etd`` the ETDRK4 matrices.
+        The period map ``x1 = step(x0, u, t0, forcing, p[, etd])`` in the CasADi virtual
+        machine (symbolic: the floors' NLP differentiates it); ``x0`` (nx,), ``u`` [N],
+        ``t0`` [s], ``forcing`` (n_forcing,), ``p`` run-time parameters, ``etd`` the
+        ETDRK4 matrices (:meth:`etd_coefficients`). The kernel integrates the same substep
+        and agrees with it to ~1e-14 (its forcing times are computed in another order).
+    kernel : ocp_crane.kernel.PlantKernel or None
+        The compiled kernel (``None`` with ``compiled=False`` or without a C compiler).
 
     Examples
     --------
@@ -193,95 +210,118 @@ class Plant:
         self.envelope = envelope or StateEnvelope()
         self.no_forcing = np.zeros(self.n_forcing)
         self.default_params = model.param_vector()
-        build = self._build if method == "rk4" else self._build_etdrk4
-        self.step_function = compile_function(build(), enabled=compiled)
-        # per-thread call buffers and batch cache: a Plant may be shared by threads
+        self.step_function = self._period_function()
+        self.kernel = _kernel(self) if compiled else None
+        # per-thread call buffers: a Plant may be shared by threads
         self._local = threading.local()
-        self._etd_cache: dict = {}
-        self._etd_lock = threading.Lock()
+        self._setup_cache: dict = {}  # parameter bytes -> (ETD coefficients, kernel constants)
+        self._setup_lock = threading.Lock()
+        self._linear_part = None
         nz = model.nz
         limits = np.empty(model.nx)
         limits[0], limits[1:nz] = self.envelope.position, self.envelope.modal
         limits[nz:] = self.envelope.velocity
         self._limits = limits
 
-    def _build(self) -> ca.Function:
-        nx, K, h = self.model.nx, self.n_sines, self.dt / self.substeps
-        x = ca.SX.sym("x", nx)
-        u, t = ca.SX.sym("u"), ca.SX.sym("t")
-        c = ca.SX.sym("forcing", self.n_forcing)
+    # -- the symbolic step ------------------------------------------------------------
+    @property
+    def n_coefficients(self) -> int:
+        """Length of a run's integrator coefficients: the ETDRK4 matrices, or the RK4 substep."""
+        nx, nz = self.model.nx, self.model.nz
+        return 2 * nx * nx + 4 * nx * nz if self.method == "etdrk4" else 1
 
-        def force(tt, off):
-            a, f, ph, held = c[off:off + K], c[off + K:off + 2 * K], c[off + 2 * K:off + 3 * K], c[off + 3 * K]
-            return ca.sum1(a * ca.sin(2 * math.pi * f * tt + ph)) + held
+    def _substep(self, x, u, ft, fd, prm, co):
+        """The state after one substep (SX): ``ft``, ``fd`` the forcing at its start, middle
+        and end; ``co`` the ETDRK4 matrices (:meth:`etd_coefficients`) or, for RK4, ``[h]``."""
+        model = self.model
+        if self.method == "rk4":
+            h = co[0]
 
-        prm = ca.SX.sym("p", len(RUNTIME_PARAMETERS))
+            def rhs(xx, j):
+                return model.rhs_parametric(xx, u, ft[j], fd[j], prm)
 
-        def rhs(xx, tt):
-            return self.model.rhs_parametric(xx, u, force(tt, 0), force(tt, 3 * K + 1), prm)
-
-        k1 = rhs(x, t)
-        k2 = rhs(x + 0.5 * h * k1, t + 0.5 * h)
-        k3 = rhs(x + 0.5 * h * k2, t + 0.5 * h)
-        k4 = rhs(x + h * k3, t + h)
-        substep = ca.Function("rk4_substep", [x, u, t, c, prm],
-                              [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-        acc = substep.mapaccum("rk4_loop", self.substeps)
-        X0 = ca.MX.sym("x0", nx)
-        U, T0, C = ca.MX.sym("u"), ca.MX.sym("t0"), ca.MX.sym("forcing", self.n_forcing)
-        Pm = ca.MX.sym("p", len(RUNTIME_PARAMETERS))
-        times = T0 + h * ca.DM(np.arange(self.substeps)).T
-        n = self.substeps
-        xs = acc(X0, ca.repmat(U, 1, n), times, ca.repmat(C, 1, n), ca.repmat(Pm, 1, n))
-        return ca.Function("plant_step", [X0, U, T0, C, Pm], [xs[:, -1]],
-                           ["x0", "u", "t0", "forcing", "p"], ["x1"])
-
-    def _build_etdrk4(self) -> ca.Function:
+            k1 = rhs(x, 0)
+            k2 = rhs(x + 0.5 * h * k1, 1)
+            k3 = rhs(x + 0.5 * h * k2, 1)
+            k4 = rhs(x + h * k3, 2)
+            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         # Cox & Matthews (2002) ETDRK4 on x' = A(p) x + n(x, t): the linear part (stiffness,
         # damping, coupling) is exact through matrix exponentials computed per parameter
         # vector (:meth:`etd_coefficients`); the drag, input and forcing go through RK4-like
         # stages. The nonlinear term only has acceleration rows, so the phi-matrices are
         # needed on those nz columns only.
-        model, K = self.model, self.n_sines
-        nx, nz, h = model.nx, model.nz, self.dt / self.substeps
-        x = ca.SX.sym("x", nx)
-        u, t = ca.SX.sym("u"), ca.SX.sym("t")
-        c = ca.SX.sym("forcing", self.n_forcing)
-        prm = ca.SX.sym("p", len(RUNTIME_PARAMETERS))
-        co = ca.SX.sym("etd", 2 * nx * nx + 4 * nx * nz)
+        nx, nz = model.nx, model.nz
         sizes = [nx * nx, nx * nx, nx * nz, nx * nz, nx * nz, nx * nz]
         offs = np.cumsum([0] + sizes)
         shapes = [(nx, nx), (nx, nx)] + [(nx, nz)] * 4
         E, E2, Q, F1, F2, F3 = (ca.reshape(co[offs[i]:offs[i + 1]], *shapes[i]) for i in range(6))
 
+        def n(xx, j):
+            return model.nonlinear_parametric(xx, u, ft[j], fd[j], prm)
+
+        Nu = n(x, 0)
+        E2x = ca.mtimes(E2, x)
+        a = E2x + ca.mtimes(Q, Nu)
+        Na = n(a, 1)
+        b = E2x + ca.mtimes(Q, Na)
+        Nb = n(b, 1)
+        cc = ca.mtimes(E2, a) + ca.mtimes(Q, 2 * Nb - Nu)
+        Nc = n(cc, 2)
+        return ca.mtimes(E, x) + ca.mtimes(F1, Nu) + ca.mtimes(F2, Na + Nb) + ca.mtimes(F3, Nc)
+
+    def _symbols(self):
+        nx = self.model.nx
+        return (ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("p", len(RUNTIME_PARAMETERS)))
+
+    def substep_function(self) -> ca.Function:
+        """One substep with the forcing given at its start, middle and end (what the kernel compiles).
+
+        Returns
+        -------
+        casadi.Function
+            ``x1 = substep(x, u, F_trolley, F_dist, p, coefficients)``: state (nx,), input [N],
+            forcing values (3,) [N] at ``t, t + h/2, t + h``, run-time parameters (n_p,) and
+            the integrator's coefficients (:attr:`n_coefficients`,).
+        """
+        x, u, prm = self._symbols()
+        ft, fd = ca.SX.sym("F_trolley", 3), ca.SX.sym("F_dist", 3)
+        co = ca.SX.sym("coefficients", self.n_coefficients)
+        name = f"plant_{self.method}_{self.model.params.model}"
+        return ca.Function(name, [x, u, ft, fd, prm, co], [self._substep(x, u, ft, fd, prm, co)],
+                           ["x", "u", "F_trolley", "F_dist", "p", "coefficients"], ["x1"])
+
+    def _period_function(self) -> ca.Function:
+        nx, K, h = self.model.nx, self.n_sines, self.dt / self.substeps
+        x, u, prm = self._symbols()
+        t = ca.SX.sym("t")
+        c = ca.SX.sym("forcing", self.n_forcing)
+
         def force(tt, off):
             a, f, ph, held = c[off:off + K], c[off + K:off + 2 * K], c[off + 2 * K:off + 3 * K], c[off + 3 * K]
             return ca.sum1(a * ca.sin(2 * math.pi * f * tt + ph)) + held
 
-        def n(xx, tt):
-            return model.nonlinear_parametric(xx, u, force(tt, 0), force(tt, 3 * K + 1), prm)
-
-        Nu = n(x, t)
-        E2x = ca.mtimes(E2, x)
-        a = E2x + ca.mtimes(Q, Nu)
-        Na = n(a, t + 0.5 * h)
-        b = E2x + ca.mtimes(Q, Na)
-        Nb = n(b, t + 0.5 * h)
-        cc = ca.mtimes(E2, a) + ca.mtimes(Q, 2 * Nb - Nu)
-        Nc = n(cc, t + h)
-        x1 = ca.mtimes(E, x) + ca.mtimes(F1, Nu) + ca.mtimes(F2, Na + Nb) + ca.mtimes(F3, Nc)
-        substep = ca.Function("etdrk4_substep", [x, u, t, c, prm, co], [x1])
-        acc = substep.mapaccum("etdrk4_loop", self.substeps)
+        times = (t, t + 0.5 * h, t + h)
+        ft = [force(tt, 0) for tt in times]
+        fd = [force(tt, 3 * K + 1) for tt in times]
+        etd = self.method == "etdrk4"
+        co = ca.SX.sym("etd", self.n_coefficients) if etd else [h]
+        args = [x, u, t, c, prm] + ([co] if etd else [])
+        substep = ca.Function(f"{self.method}_substep", args, [self._substep(x, u, ft, fd, prm, co)])
+        acc = substep.mapaccum(f"{self.method}_loop", self.substeps)
         X0 = ca.MX.sym("x0", nx)
         U, T0, C = ca.MX.sym("u"), ca.MX.sym("t0"), ca.MX.sym("forcing", self.n_forcing)
-        Pm, Co = ca.MX.sym("p", len(RUNTIME_PARAMETERS)), ca.MX.sym("etd", co.numel())
-        n_sub = self.substeps
-        times = T0 + h * ca.DM(np.arange(n_sub)).T
-        xs = acc(X0, ca.repmat(U, 1, n_sub), times, ca.repmat(C, 1, n_sub), ca.repmat(Pm, 1, n_sub),
-                 ca.repmat(Co, 1, n_sub))
-        return ca.Function("plant_step_etd", [X0, U, T0, C, Pm, Co], [xs[:, -1]],
-                           ["x0", "u", "t0", "forcing", "p", "etd"], ["x1"])
+        Pm = ca.MX.sym("p", len(RUNTIME_PARAMETERS))
+        n = self.substeps
+        times = T0 + h * ca.DM(np.arange(n)).T
+        ins, names = [X0, U, T0, C, Pm], ["x0", "u", "t0", "forcing", "p"]
+        rep = [ca.repmat(U, 1, n), times, ca.repmat(C, 1, n), ca.repmat(Pm, 1, n)]
+        if etd:
+            Co = ca.MX.sym("etd", self.n_coefficients)
+            ins, names, rep = ins + [Co], names + ["etd"], rep + [ca.repmat(Co, 1, n)]
+        xs = acc(X0, *rep)
+        return ca.Function("plant_step_etd" if etd else "plant_step", ins, [xs[:, -1]], names, ["x1"])
 
+    # -- per-run set-up -------------------------------------------------------------
     def etd_coefficients(self, p: np.ndarray) -> np.ndarray:
         """The ETDRK4 step's constant matrices for run-time parameters ``p`` (the ``etd`` input of
         :attr:`step_function`).
@@ -295,35 +335,89 @@ class Plant:
         -------
         ndarray, shape (2 nx^2 + 4 nx nz,)
             ``e^{Ah}``, ``e^{Ah/2}`` and the phi-matrices on the acceleration columns, each
-            flattened column-major, concatenated; cached per ``p``.
+            flattened column-major, concatenated; cached per ``p`` (the same bits as
+            :meth:`prepare` computes for a batch).
         """
-        key = p.tobytes()
-        hit = self._etd_cache.get(key)
-        if hit is not None:
-            return hit
-        from scipy.linalg import expm
+        if self.method != "etdrk4":
+            raise ValueError(f"etd_coefficients: this plant integrates with {self.method!r}, not 'etdrk4'")
+        p = np.ascontiguousarray(p, dtype=float)
+        return self._setup(p.reshape(1, -1))[0][0]
 
+    def prepare(self, params) -> np.ndarray:
+        """Run-time parameters of a batch of parameter sets, with their set-up done at once.
+
+        The set-up of a parameter set (the ETDRK4 matrix exponentials, the kernel's per-run
+        constants) is computed here for every set not seen before, stacked (one exponential
+        call for the batch, one BLAS thread), and kept for :meth:`step` and :meth:`bind`.
+
+        Parameters
+        ----------
+        params : sequence of CraneParams, or array_like, shape (n, n_p)
+            Parameter sets (checked by :meth:`param_vector`), or their vectors.
+
+        Returns
+        -------
+        ndarray, shape (n, n_p)
+        """
+        if isinstance(params, np.ndarray) and params.ndim == 2:
+            P = np.ascontiguousarray(params, dtype=float)
+            if P.shape[1] != len(RUNTIME_PARAMETERS):
+                raise ValueError(f"params has shape {P.shape}: expected (n, {len(RUNTIME_PARAMETERS)})")
+        else:
+            P = np.stack([self.param_vector(p) for p in params])
+        self._setup(P)
+        return P
+
+    def _setup(self, P: np.ndarray):
+        """``(coefficients (n, n_co), constants (n, n_c) or None)`` of parameter vectors ``P`` (n, n_p),
+        computed for the missing ones in one batch and cached."""
+        keys = [row.tobytes() for row in P]
+        cache = self._setup_cache
+        missing = list(dict.fromkeys(k for k in keys if k not in cache))
+        if missing:
+            Pm = np.stack([np.frombuffer(k) for k in missing])
+            co = self._etd_rows(Pm) if self.method == "etdrk4" else np.full((len(Pm), 1), self.dt / self.substeps)
+            const = self.kernel.constants(Pm, co) if self.kernel is not None else [None] * len(Pm)
+            with self._setup_lock:
+                if len(cache) + len(missing) > _SETUP_CACHE_SIZE:
+                    cache.clear()
+                for k, c, k_c in zip(missing, co, const):
+                    cache[k] = (c, k_c)
+            found = dict(zip(missing, zip(co, const)))
+            rows = [cache.get(k) or found[k] for k in keys]
+        else:
+            rows = [cache[k] for k in keys]
+        return [r[0] for r in rows], [r[1] for r in rows]
+
+    def _etd_rows(self, P: np.ndarray) -> np.ndarray:
+        # The linear part A(p) from the symbolic model (its Jacobian at rest with the drag off:
+        # the drag is in the nonlinear term), evaluated for the whole batch in one call.
         model = self.model
         nx, nz, h = model.nx, model.nz, self.dt / self.substeps
-        params = replace(model.params, **dict(zip(RUNTIME_PARAMETERS, p.tolist())))
-        M, C, Kmat = modal_matrices(params, model.modes)
-        A = np.zeros((nx, nx))
-        A[:nz, nz:] = np.eye(nz)
-        A[nz:, :nz] = -np.linalg.solve(M, Kmat)
-        A[nz:, nz:] = -np.linalg.solve(M, C)
+        if self._linear_part is None:
+            x, _, prm = self._symbols()
+            i = RUNTIME_PARAMETERS.index("C_d")
+            xdot = model.rhs_parametric(x, 0, 0, 0, ca.vertcat(prm[:i], 0, prm[i + 1:]))
+            A = ca.substitute(ca.jacobian(xdot, x), x, ca.DM.zeros(nx))
+            self._linear_part = ca.Function("linear_part", [prm], [ca.vec(A)])
+        from scipy.linalg import expm  # deferred: scipy.linalg is slow to import
+
+        n = len(P)
+        A = np.array(self._linear_part(ca.DM(P.T))).T.reshape(n, nx, nx).transpose(0, 2, 1)
 
         def phis(Z, order):
             # exp of [[Z, S, 0..], [0, 0, I, ..], ..., [0, .., 0]] (S selects the nz
             # acceleration columns) holds e^Z and phi_k(Z) S, k = 1..order: an
-            # (nx + order nz)-square exponential instead of (order + 1) nx.
-            n = nx + order * nz
-            W = np.zeros((n, n))
-            W[:nx, :nx] = Z
-            W[nz:nx, nx:nx + nz] = np.eye(nz)
+            # (nx + order nz)-square exponential instead of (order + 1) nx; one call for
+            # the batch (scipy exponentiates each matrix on its own: the same bits as alone).
+            m = nx + order * nz
+            W = np.zeros((n, m, m))
+            W[:, :nx, :nx] = Z
+            W[:, nz:nx, nx:nx + nz] = np.eye(nz)
             for k in range(1, order):
-                W[nx + (k - 1) * nz:nx + k * nz, nx + k * nz:nx + (k + 1) * nz] = np.eye(nz)
+                W[:, nx + (k - 1) * nz:nx + k * nz, nx + k * nz:nx + (k + 1) * nz] = np.eye(nz)
             Ew = expm(W)
-            return [Ew[:nx, :nx]] + [Ew[:nx, nx + k * nz:nx + (k + 1) * nz] for k in range(order)]
+            return [Ew[:, :nx, :nx]] + [Ew[:, :nx, nx + k * nz:nx + (k + 1) * nz] for k in range(order)]
 
         # one BLAS thread: bits independent of the thread count, and no overhead on small products
         with one_thread():
@@ -333,12 +427,8 @@ class Plant:
         F1 = h * (p1 - 3 * p2 + 4 * p3)
         F2 = 2 * h * (p2 - 2 * p3)
         F3 = h * (4 * p3 - p2)
-        out = np.concatenate([m.ravel(order="F") for m in (E, E2, Q, F1, F2, F3)])
-        with self._etd_lock:
-            if len(self._etd_cache) > 4096:
-                self._etd_cache.clear()
-            self._etd_cache[key] = out
-        return out
+        # each matrix flattened column-major, as the symbolic step reshapes them
+        return np.concatenate([m.transpose(0, 2, 1).reshape(n, -1) for m in (E, E2, Q, F1, F2, F3)], axis=1)
 
     def param_vector(self, params: CraneParams | None = None) -> np.ndarray:
         """Run-time parameters of ``params`` for :meth:`step`, checked against this plant.
@@ -370,6 +460,7 @@ class Plant:
                     f"Plant with more substeps")
         return vec
 
+    # -- stepping ---------------------------------------------------------------------
     def step(self, x, u, t0: float, forcing=None, params=None) -> np.ndarray:
         """Advance one period.
 
@@ -404,53 +495,96 @@ class Plant:
                 raise ValueError(f"{name} has shape {arr.shape}: expected ({width},) or ({B}, {width})")
         if np.size(u) not in (1, B):
             raise ValueError(f"u has shape {np.shape(u)}: expected a scalar or ({B},)")
-        if x.ndim == 1 and forcing.ndim == 1 and np.ndim(u) == 0 and p.ndim == 1:
-            return self._step_one(x, float(u), float(t0), forcing, p)
-        X = np.ascontiguousarray(np.broadcast_to(x, (B, self.model.nx)).T)
+        if self.kernel is None:
+            out = self._step_vm(x.reshape(B, nx), u, float(t0), forcing, p)
+        else:
+            buf = self._buffers(B)
+            buf.x[0] = x
+            buf.u[0] = u
+            buf.f[0] = forcing
+            buf.batch.use(self._blocked(p, B))
+            buf.batch.step(0, float(t0))
+            out = buf.out[0].copy()
+        return out if x.ndim == 2 else out[0]
+
+    def bind(self, params=None, *, x, u, forcing, out, outputs=None):
+        """Bind the arrays of a batch of runs for many steps without conversion.
+
+        Every array has the sample on its first axis and the run on its second (any strides:
+        views of a closed loop's storage, broadcast forcing). ``B`` is ``x.shape[1]``.
+
+        Parameters
+        ----------
+        params : array_like, shape (n_p,) or (B, n_p), optional
+            Run-time parameters, shared or per run (default the model's own).
+        x : ndarray, shape (n_k, B, nx)
+            State at sample ``k``.
+        u : ndarray, shape (n_k, B)
+            Input [N] over period ``k``.
+        forcing : ndarray, shape (n_k, B, n_forcing)
+            Forcing coefficients of period ``k``.
+        out : ndarray, shape (n_k, B, nx)
+            Where the state at ``k + 1`` is written.
+        outputs : ndarray, shape (n_k, B, ny), optional
+            Where its outputs ``C x`` (:attr:`CraneModel.output_matrix`, the order of
+            :func:`ocp_crane.batched.matvec_rows`) are written.
+
+        Returns
+        -------
+        BoundBatch
+            ``bound.step(k, t0)`` advances sample ``k`` (start time ``t0`` [s]) and returns
+            the number of runs whose new state is out of the envelope or not finite (then
+            :meth:`check` names them).
+        """
+        B = x.shape[1]
+        p = self.default_params if params is None else np.asarray(params, dtype=float)
+        if p.ndim == 2 and p.shape[0] != B or p.shape[-1] != len(self.default_params):
+            raise ValueError(f"params has shape {p.shape}: expected ({len(self.default_params)},) or "
+                             f"({B}, {len(self.default_params)})")
+        if self.kernel is None:
+            return _VmBatch(self, p, x=x, u=u, forcing=forcing, out=out, outputs=outputs)
+        return self.kernel.bind(B, self._blocked(p, B), x=x, u=u, forcing=forcing, out=out, outputs=outputs,
+                                substeps=self.substeps, h=self.dt / self.substeps,
+                                output_matrix=self.model.output_matrix, limits=self._limits)
+
+    def _blocked(self, p: np.ndarray, B: int) -> np.ndarray:
+        # the kernel's constants laid out for B runs (one block for shared parameters);
+        # the same parameters come back at every step of a run: keep the last layout
+        local = self._local
+        key = (p.tobytes(), p.ndim, B)
+        if getattr(local, "blocked_key", None) != key:
+            rows = np.stack(self._setup(p.reshape(-1, p.shape[-1]))[1])
+            local.blocked = self.kernel.blocked(rows if p.ndim == 2 and len(rows) == B else rows[:1])
+            local.blocked_key = key
+        return local.blocked
+
+    def _buffers(self, B: int):
+        # per-thread arrays bound once per batch size: a call copies into them
+        local = self._local
+        bufs = getattr(local, "buffers", None)
+        if bufs is None:
+            bufs = local.buffers = {}
+        buf = bufs.get(B)
+        if buf is None:
+            if len(bufs) > 8:
+                bufs.clear()
+            nx = self.model.nx
+            buf = bufs[B] = types.SimpleNamespace()
+            buf.x, buf.out = np.zeros((1, B, nx)), np.zeros((1, B, nx))
+            buf.u, buf.f = np.zeros((1, B)), np.zeros((1, B, self.n_forcing))
+            buf.batch = self.bind(self.default_params, x=buf.x, u=buf.u, forcing=buf.f, out=buf.out)
+        return buf
+
+    def _step_vm(self, X, u, t0, forcing, p):
+        # the CasADi virtual machine, column by column (the reference of the kernel)
+        B = X.shape[0]
         U = np.broadcast_to(np.asarray(u, dtype=float).reshape(-1), (B,)).reshape(1, B)
         C = np.ascontiguousarray(np.broadcast_to(forcing, (B, self.n_forcing)).T)
-        # CasADi maps over columns; a single column is broadcast to every run
         P = p.reshape(-1, 1) if p.ndim == 1 else np.ascontiguousarray(np.broadcast_to(p, (B, p.shape[-1])).T)
         extra = ()
         if self.method == "etdrk4":
-            extra = (self._etd_batch(P),)
-        out = np.array(self.step_function(X, U, float(t0), C, P, *extra)).T
-        return out if x.ndim == 2 else out[0]
-
-    def _etd_batch(self, P):
-        # the same parameter columns come back at every step of a run: keep the DM
-        local, key = self._local, P.tobytes()
-        if getattr(local, "etd_key", None) != key:
-            cols = [self.etd_coefficients(np.ascontiguousarray(P[:, j])) for j in range(P.shape[1])]
-            local.etd_val = ca.DM(np.stack(cols, axis=1))
-            local.etd_key = key
-        return local.etd_val
-
-    def _step_one(self, x, u, t0, forcing, p):
-        # CasADi's buffer interface: a call costs ~0.2 us instead of ~20 us.
-        b = self._local
-        if getattr(b, "buffer", None) is None:
-            b.x, b.u, b.t = np.zeros(self.model.nx), np.zeros(1), np.zeros(1)
-            b.c, b.p = np.zeros(self.n_forcing), np.zeros(len(RUNTIME_PARAMETERS))
-            b.res = np.zeros(self.model.nx)
-            args = [b.x, b.u, b.t, b.c, b.p]
-            if self.method == "etdrk4":
-                b.e = np.zeros(self.step_function.size1_in(5))
-                args.append(b.e)
-            buf, trigger = self.step_function.buffer()
-            for i, arr in enumerate(args):
-                buf.set_arg(i, memoryview(arr))
-            buf.set_res(0, memoryview(b.res))
-            b.buffer = (buf, trigger)
-        b.x[:] = x
-        b.u[0] = u
-        b.t[0] = t0
-        b.c[:] = forcing
-        b.p[:] = p
-        if self.method == "etdrk4":
-            b.e[:] = self.etd_coefficients(p)
-        b.buffer[1]()
-        return b.res.copy()
+            extra = (np.stack(self._setup(np.ascontiguousarray(P.T))[0], axis=1),)
+        return np.array(self.step_function(np.ascontiguousarray(X.T), U, t0, C, P, *extra)).T
 
     def force(self, t, forcing) -> np.ndarray:
         """Evaluate the forcing at times ``t``.
@@ -471,8 +605,14 @@ class Plant:
         t = np.asarray(t, dtype=float)[..., None]
         out = []
         for off in (0, 3 * K + 1):
-            a, f, ph = c[..., off:off + K], c[..., off + K:off + 2 * K], c[..., off + 2 * K:off + 3 * K]
-            out.append((a * np.sin(2 * np.pi * f * t + ph)).sum(-1) + c[..., off + 3 * K])
+            held = c[..., off + 3 * K]
+            # slots with no amplitude anywhere add nothing: left out (most scenarios use one or two)
+            active = off + np.flatnonzero(np.any(c[..., off:off + K] != 0, axis=tuple(range(c.ndim - 1))))
+            if active.size == 0:
+                out.append(np.broadcast_to(held, np.broadcast_shapes(held.shape, t.shape[:-1])))
+                continue
+            a, f, ph = c[..., active], c[..., active + K], c[..., active + 2 * K]
+            out.append((a * np.sin(2 * np.pi * f * t + ph)).sum(-1) + held)
         return np.stack(out, axis=-1)
 
     def check(self, x, t: float) -> None:
@@ -496,3 +636,44 @@ class Plant:
                 f"simulation diverged at t = {t:.4f} s: state {label} = {value:.6g} {why}"
                 + (f" (run {run} of the batch)" if x2.shape[0] > 1 else ""),
                 time=t, state=label, run=int(run))
+
+
+_KERNELS: dict = {}
+_KERNELS_LOCK = threading.Lock()
+
+
+def _kernel(plant: Plant) -> PlantKernel | None:
+    """The compiled kernel of ``plant``'s structure, built once per process (``None``, with a
+    warning, when it cannot be compiled: the plant then steps in the CasADi VM)."""
+    key = (tuple(getattr(plant.model.params, f) for f in STRUCTURAL_PARAMETERS), plant.method, plant.n_sines)
+    with _KERNELS_LOCK:
+        if key not in _KERNELS:
+            try:
+                _KERNELS[key] = PlantKernel(plant.substep_function(), n_sines=plant.n_sines,
+                                            n_outputs=plant.model.output_matrix.shape[0])
+            except RuntimeError as exc:
+                warnings.warn(f"{exc}: the plant steps in the CasADi VM (slow)", RuntimeWarning, stacklevel=3)
+                _KERNELS[key] = None
+        return _KERNELS[key]
+
+
+class _VmBatch:
+    """:meth:`Plant.bind` of an uncompiled plant: the same interface, stepped in the CasADi VM."""
+
+    def __init__(self, plant: Plant, p, *, x, u, forcing, out, outputs):
+        self.plant, self.p = plant, p
+        self.x, self.u, self.forcing, self.out, self.outputs = x, u, forcing, out, outputs
+        self.first_bad = -1
+
+    def use(self, blocked) -> None:  # pragma: no cover - the VM has no constants to swap
+        pass
+
+    def step(self, k: int, t0: float) -> int:
+        plant = self.plant
+        X = plant._step_vm(np.asarray(self.x[k]), self.u[k], float(t0), np.asarray(self.forcing[k]), self.p)
+        self.out[k] = X
+        if self.outputs is not None:
+            self.outputs[k] = matvec_rows(X, plant.model.output_matrix)
+        bad = ~np.all(np.abs(X) <= plant._limits, axis=1)  # NaN compares False: caught too
+        self.first_bad = int(np.argmax(bad)) if bad.any() else -1
+        return int(bad.sum())

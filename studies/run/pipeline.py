@@ -62,7 +62,7 @@ def _scenario_setup(campaign: Campaign, name: str):
     sc = campaign.scenario(name)
     drawn = campaign.draw_params(sc, range(campaign.draws))
     plant = PLANTS.get(sc.plant, sc.dt, method=campaign.integrator, drawn=drawn)
-    P = np.stack([plant.param_vector(p) for p in drawn])
+    P = plant.prepare(drawn)  # every draw's set-up at once (stacked matrix exponentials)
     return sc, drawn, plant, P, campaign.run_seeds(sc.name)
 
 

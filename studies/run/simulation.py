@@ -110,8 +110,8 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             raise ValueError(f"params has {len(plist)} entries: expected one per run (B = {B})")
         P = np.stack([plant.param_vector(p) for p in plist])
         if np.all(P == P[0]):
-            # one parameter column broadcast to every run: the same arithmetic per run, but
-            # the plant maps one set of coefficients instead of B copies (ETD: 1.3x faster)
+            # one set of the kernel's constants for every run: the same arithmetic per run,
+            # less memory to stream
             P = P[0]
 
     C = model.output_matrix
@@ -121,33 +121,36 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
         shear_scale = P[..., RUNTIME_PARAMETERS.index("EI")] / model.params.EI
     dt = plant.dt
     n_y = C.shape[0]
-    # batch-major storage: each run's series is a contiguous view, no copies at the end
+    # batch-major storage: each run's series is a contiguous view, no copies at the end. The
+    # plant writes each new state and its outputs (the same fixed-order products as
+    # matvec_rows: a run's bits do not depend on its batch) straight into these arrays.
     states = np.empty((B, K + 1, model.nx))
-    # without noise the measurements are the first outputs: one stored array (memory traffic
-    # of the per-sample copies is most of the loop's own cost); the outputs of the stored
-    # states are recomputed at the end in one product, with the same bits row by row
+    outputs = np.empty((B, K + 1, n_y))
+    states[:, 0] = X
+    matvec_rows(X, C, out=outputs[:, 0])
+    # with noise the controller sees other values than the outputs: stored apart
     meas = np.empty((B, K + 1, 5)) if noise_rngs is not None else None
     # scalar series are written time-major (a contiguous row per sample, not B strided
     # values) and transposed once at the end
     inputs_t = np.empty((K + 1, B))
+    applied = np.empty((1, B))  # the input the plant holds (a stopped run's is 0)
     ctime = np.empty(K + 1)
     signals_t: dict[str, np.ndarray] = {}
     alive = np.ones(B, dtype=bool)
     end = np.full(B, K + 1)  # number of valid samples per run
     status = ["ok"] * B
+    by_sample = states.transpose(1, 0, 2)
+    stepper = plant.bind(P, x=by_sample, u=np.broadcast_to(applied, (K, B)), forcing=F, out=by_sample[1:],
+                         outputs=outputs.transpose(1, 0, 2)[1:])
 
     controller.reset(seed=seeds if B > 1 else seeds[0], batch_size=B)
     controller.preview_reference(R)
     for k in range(K + 1):
         t = k * dt
-        # the outputs are linear in the state, computed in a fixed order per run (not BLAS):
-        # a run gives the same bits alone as in any batch
-        Y = matvec_rows(X, C)
-        if shear_scale is not None:
-            Y[:, 5] *= shear_scale
-        Ym = Y[:, :5]
+        Ym = outputs[:, k, :5]
         if noise_rngs is not None:
             Ym = Ym + np.stack([g.standard_normal(5) for g in noise_rngs]) * std
+            meas[:, k] = Ym
         u, info = controller.step(t, Ym, R[k], check=throw)
         if nudge and k == 0:
             u = u + np.spacing(np.maximum(np.abs(u), abs(controller.u_max)))
@@ -158,9 +161,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                     status[i] = f"controller failed: {why}"
                     end[i] = k + 1
                     alive[i] = False
-        states[:, k], inputs_t[k] = X, u
-        if meas is not None:
-            meas[:, k] = Ym
+        inputs_t[k] = u
         ctime[k] = info.get("compute_time", np.nan) / B
         for key, val in info.items():
             if key == "compute_time":
@@ -172,25 +173,31 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                 signals_t[key][k] = val
         if k == K:
             break
-        if not alive.all():
-            u = np.where(alive, u, 0.0)  # a stopped run's input (maybe NaN) is not applied
-        X_next = plant.step(X, u, t, F[k], P)
-        try:
-            plant.check(X_next if alive.all() else X_next[alive], t + dt)
-        except SimulationDiverged:
-            if throw:
-                plant.check(X_next, t + dt)  # re-raise naming the run within the whole batch
-            for i in np.flatnonzero(alive):
-                try:
-                    plant.check(X_next[i], t + dt)
-                except SimulationDiverged as exc:
-                    status[i] = str(exc)
-                    end[i] = k + 1
-                    alive[i] = False
-        X = X_next if alive.all() else np.where(alive[:, None], X_next, X)  # a stopped run holds its last good state
+        all_alive = alive.all()
+        # a stopped run's input (maybe NaN) is not applied
+        applied[0] = u if all_alive else np.where(alive, u, 0.0)
+        if stepper.step(k, t):  # some run left the envelope or is not finite
+            X_next = states[:, k + 1]
+            try:
+                plant.check(X_next if all_alive else X_next[alive], t + dt)
+            except SimulationDiverged:
+                if throw:
+                    plant.check(X_next, t + dt)  # re-raise naming the run within the whole batch
+                for i in np.flatnonzero(alive):
+                    try:
+                        plant.check(X_next[i], t + dt)
+                    except SimulationDiverged as exc:
+                        status[i] = str(exc)
+                        end[i] = k + 1
+                        alive[i] = False
+        if not alive.all():  # a stopped run holds its last good state
+            stopped = ~alive
+            states[stopped, k + 1] = states[stopped, k]
+            outputs[stopped, k + 1] = outputs[stopped, k]
 
     time_axis = np.arange(K + 1) * dt
-    outputs = _outputs(states, C, shear_scale)
+    if shear_scale is not None:
+        outputs[:, :, 5] *= np.reshape(shear_scale, (-1, 1))
     if meas is None:
         meas = outputs[:, :, :5]
     inputs = np.ascontiguousarray(inputs_t.T)
@@ -213,15 +220,6 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
 
 
 
-def _outputs(states: np.ndarray, C: np.ndarray, shear_scale) -> np.ndarray:
-    """The outputs (B, K+1, n_y) of the states (B, K+1, nx), as the loop computes them per sample."""
-    B, n, nx = states.shape
-    Y = matvec_rows(states.reshape(B * n, nx), C).reshape(B, n, -1)
-    if shear_scale is not None:
-        Y[:, :, 5] *= np.reshape(shear_scale, (-1, 1))
-    return Y
-
-
 def _disturbance(plant: Plant, F: np.ndarray, time_axis: np.ndarray, block: int = 64) -> np.ndarray:
     """``[F_trolley, F_dist]`` (B, K+1, 2) at the samples, sample ``K`` with the last period's forcing.
 
@@ -230,8 +228,8 @@ def _disturbance(plant: Plant, F: np.ndarray, time_axis: np.ndarray, block: int 
     """
     K, B = F.shape[0], F.shape[1]
     dist = np.empty((B, K + 1, 2))
-    for k0 in range(0, K + 1, block):
-        ks = np.arange(k0, min(k0 + block, K + 1))
-        d = plant.force(time_axis[ks, None], F[np.minimum(ks, K - 1)])  # (n, B, 2)
-        dist[:, ks] = d.transpose(1, 0, 2)
+    for k0 in range(0, K, block):
+        k1 = min(k0 + block, K)
+        dist[:, k0:k1] = plant.force(time_axis[k0:k1, None], F[k0:k1]).transpose(1, 0, 2)  # (n, B, 2)
+    dist[:, K] = plant.force(time_axis[K], F[K - 1])
     return dist
