@@ -6,10 +6,11 @@ from its CasADi substep (the same symbolic expression as :attr:`Plant.step_funct
 
 - **runs innermost.** Every scalar operation of the substep becomes one operation on a
   vector of ``LANES`` runs (GCC vector extensions), so the compiler emits SIMD across runs;
-  a batch is processed ``LANES`` runs at a time, the last block padded with copies of its
-  first run. Every run goes through the same vector instructions whatever its position and
-  the batch size, and the code is built with ``-ffp-contract=off`` (no FMA contraction):
-  a run's bits do not depend on its batch (docs/reproducibility.md).
+  a batch is processed ``LANES`` runs at a time, and the runs that do not fill a block go
+  through a second copy of the same generated code on scalars. Each operation is one IEEE
+  rounding in both copies, and the code is built with ``-ffp-contract=off`` (no FMA
+  contraction, no reassociation): a run's bits do not depend on its position or its batch
+  (docs/reproducibility.md; ``tests/test_kernel.py`` checks every position and size).
 - **hoists what depends on the parameters only.** An instruction of the substep whose
   inputs are run-time parameters, matrix-exponential coefficients or constants is moved
   to a per-run set-up function, evaluated once per parameter set (:meth:`PlantKernel.constants`);
@@ -77,12 +78,12 @@ def _split(substep: ca.Function, n_step_inputs: int):
         kind, expr = slots[w]
         if kind == "step":
             return expr
-        if kind == "const":  # a vector in a table: one memory operand, no broadcast
-            return f"KC[{constants.setdefault(expr, len(constants))}]"
+        if kind == "const":  # from a table (a vector each in the vector code)
+            return f"KCAT({constants.setdefault(expr, len(constants))})"
         if expr not in exported:  # a per-run constant the step reads: export it
             exported[expr] = len(exported)
             prep.append(f"  pc[{exported[expr]}] = {expr};")
-        return f"K[{exported[expr]}]"
+        return f"KAT({exported[expr]})"
 
     outputs = {}
     for k in range(substep.n_instructions()):
@@ -108,7 +109,7 @@ def _split(substep: ca.Function, n_step_inputs: int):
             slots[outs[0]] = ("prep", name)
             continue
         exprs = [as_step(w) for w in args]
-        step.append(f"  const vd {name} = {_vector(op, exprs)};")
+        step.append(f"  const VT {name} = {_vector(op, exprs)};")
         slots[outs[0]] = ("step", name)
     n_out = substep.nnz_out(0)
     step += [f"  x1[{i}] = {outputs[(0, i)]};" for i in range(n_out)]
@@ -135,13 +136,13 @@ def _vector(op, a):
     if op in _UNARY_SHARED:
         return _UNARY_SHARED[op].format(a=a[0])
     if op == ca.OP_INV:
-        return f"(ONE / {a[0]})"
+        return f"(ONEV / {a[0]})"
     if op == ca.OP_FABS:  # clear the sign bit: fabs, lane by lane, in one instruction
-        return f"vabs({a[0]})"
+        return f"VABS({a[0]})"
     if op in _LIBM_UNARY:
-        return f"lanes1({_LIBM_UNARY[op]}, {a[0]})"
+        return f"LANES1({_LIBM_UNARY[op]}, {a[0]})"
     if op in _LIBM_BINARY:
-        return f"lanes2({_LIBM_BINARY[op]}, {a[0]}, {a[1]})"
+        return f"LANES2({_LIBM_BINARY[op]}, {a[0]}, {a[1]})"
     raise NotImplementedError(f"the plant kernel has no translation of CasADi operation {op}")
 
 
@@ -169,8 +170,9 @@ typedef int64_t vi __attribute__((vector_size(8 * LANES)));
 static const vi ABS_MASK = VCI(INT64_MAX);
 static const vd ONE = VCI(1.0);
 static inline vd vabs(vd a) { return (vd)((vi)a & ABS_MASK); }  /* fabs: the sign bit cleared */
-/* the substep's constants, one vector each */
+/* the substep's constants, one vector each, and as scalars */
 static const vd KC[@NKC@] = {@KC@};
+static const double KC1[@NKC@] = {@KC1@};
 #define lanes1(f, a) ({ vd a_ = (a), r_; for (int l = 0; l < LANES; l++) r_[l] = f(a_[l]); r_; })
 #define lanes2(f, a, b) ({ vd a_ = (a), b_ = (b), r_; for (int l = 0; l < LANES; l++) r_[l] = f(a_[l], b_[l]); r_; })
 
@@ -182,8 +184,38 @@ static void constants_one(const double* p, const double* e, double* pc)
 }
 
 /* one substep for LANES runs: forcing values at the substep's start, middle and end */
-static inline void substep(const vd* restrict x, const vd u, const vd* restrict ft,
-                           const vd* restrict fd, const vdu* restrict K, vd* restrict x1)
+#define VT vd
+#define KAT(j) K[j]
+#define KCAT(i) KC[i]
+#define VABS(a) vabs(a)
+#define ONEV ONE
+#define LANES1(f, a) lanes1(f, a)
+#define LANES2(f, a, b) lanes2(f, a, b)
+static void substep(const vd* restrict x, const vd u, const vd* restrict ft,
+                    const vd* restrict fd, const vdu* restrict K, vd* restrict x1)
+{
+  (void)u; (void)ft; (void)fd; (void)K;
+@STEP@
+}
+#undef VT
+#undef KAT
+#undef KCAT
+#undef VABS
+#undef ONEV
+#undef LANES1
+#undef LANES2
+
+/* the same substep for one run (lane l of a block of constants): the same IEEE operations
+   in the same order on scalars, so the same bits as any lane of the vector code */
+#define VT double
+#define KAT(j) K[(j) * LANES]
+#define KCAT(i) KC1[i]
+#define VABS(a) fabs(a)
+#define ONEV 1.0
+#define LANES1(f, a) f(a)
+#define LANES2(f, a, b) f(a, b)
+static void substep1(const double* restrict x, const double u, const double* restrict ft,
+                     const double* restrict fd, const double* restrict K, double* restrict x1)
 {
   (void)u; (void)ft; (void)fd; (void)K;
 @STEP@
@@ -237,6 +269,26 @@ typedef struct {
 
 #define AT(v, k, r, i) ((v).base[(k) * (v).sk + (r) * (v).sr + (i) * (v).si])
 
+/* store run r's new state and its outputs y_i = ((x_0 c_i0 + x_1 c_i1) + ...) (matvec_rows's
+   order); 1 if the state is out of the envelope or not finite */
+static int finish(batch* b, int64_t k, int64_t r, const double* v)
+{
+  int bad = 0;
+  for (int i = 0; i < NX; i++) {
+    AT(b->xo, k, r, i) = v[i];
+    bad |= !(fabs(v[i]) <= b->lim[i]);  /* NaN compares false */
+  }
+  if (b->y.base) {
+    for (int i = 0; i < NY; i++) {
+      double acc = v[0] * b->c[i * NX];
+      for (int j = 1; j < NX; j++) { const double t = v[j] * b->c[i * NX + j]; acc = acc + t; }
+      AT(b->y, k, r, i) = acc;
+    }
+  }
+  if (bad && b->first_bad < 0) b->first_bad = r;
+  return bad;
+}
+
 /* advance every run of the batch by one period from sample k (time t0); returns the number
    of runs whose new state is out of the envelope or not finite */
 int64_t @NAME@_step(batch* b, int64_t k, double t0)
@@ -244,12 +296,12 @@ int64_t @NAME@_step(batch* b, int64_t k, double t0)
   int64_t n_bad = 0;
   const int ns = (int)b->ns, nt = 2 * ns + 1;
   b->first_bad = -1;
-  for (int64_t r0 = 0; r0 < b->n; r0 += LANES) {
-    const int m = b->n - r0 < LANES ? (int)(b->n - r0) : LANES;
+  const int64_t full = b->n - b->n % LANES;
+  for (int64_t r0 = 0; r0 < full; r0 += LANES) {  /* whole blocks: the vector code */
     vd xa[NX], xb[NX], ft[nt], fd[nt], u;
     vd *xs = xa, *x1 = xb;
     for (int l = 0; l < LANES; l++) {
-      const int64_t r = r0 + (l < m ? l : 0);  /* padding lanes repeat the block's first run */
+      const int64_t r = r0 + l;
       for (int i = 0; i < NX; i++) xs[i][l] = AT(b->x, k, r, i);
       u[l] = AT(b->u, k, r, 0);
       double tmp[nt];
@@ -263,23 +315,25 @@ int64_t @NAME@_step(batch* b, int64_t k, double t0)
       substep(xs, u, ft + 2 * s, fd + 2 * s, K, x1);
       vd* t = xs; xs = x1; x1 = t;
     }
-    for (int l = 0; l < m; l++) {
-      const int64_t r = r0 + l;
-      int bad = 0;
-      for (int i = 0; i < NX; i++) {
-        const double v = xs[i][l];
-        AT(b->xo, k, r, i) = v;
-        bad |= !(fabs(v) <= b->lim[i]);  /* NaN compares false */
-      }
-      if (bad) { if (b->first_bad < 0) b->first_bad = r; n_bad++; }
+    for (int l = 0; l < LANES; l++) {
+      double v[NX];
+      for (int i = 0; i < NX; i++) v[i] = xs[i][l];
+      n_bad += finish(b, k, r0 + l, v);
     }
-    if (b->y.base) {  /* y_i = ((x_0 c_i0 + x_1 c_i1) + ...): matvec_rows's order */
-      for (int i = 0; i < NY; i++) {
-        vd acc = xs[0] * VC(b->c[i * NX]);
-        for (int j = 1; j < NX; j++) { const vd t = xs[j] * VC(b->c[i * NX + j]); acc = acc + t; }
-        for (int l = 0; l < m; l++) AT(b->y, k, r0 + l, i) = acc[l];
-      }
+  }
+  for (int64_t r = full; r < b->n; r++) {  /* the rest one by one: the scalar code */
+    double xa[NX], xb[NX], ft[nt], fd[nt];
+    double *xs = xa, *x1 = xb;
+    for (int i = 0; i < NX; i++) xs[i] = AT(b->x, k, r, i);
+    const double u = AT(b->u, k, r, 0);
+    forcing(&AT(b->f, k, r, 0), t0, b->hh, nt, ft);
+    forcing(&AT(b->f, k, r, NCH), t0, b->hh, nt, fd);
+    const double* K = b->pc + (r / LANES) * b->spc + r % LANES;
+    for (int s = 0; s < ns; s++) {
+      substep1(xs, u, ft + 2 * s, fd + 2 * s, K, x1);
+      double* t = xs; xs = x1; x1 = t;
     }
+    n_bad += finish(b, k, r, xs);
   }
   return n_bad;
 }
@@ -317,7 +371,8 @@ def kernel_source(substep: ca.Function, *, name: str, n_sines: int, n_outputs: i
     values = {"LANES": lanes, "NX": substep.nnz_in(0), "NSIN": n_sines, "NP": substep.nnz_in(4),
               "NE": max(1, substep.nnz_in(5)), "NPC": max(1, n_pc), "NY": n_outputs, "NAME": name,
               "PREP": prep, "STEP": step, "BROADCAST": ", ".join(["(c)"] * lanes),
-              "NKC": max(1, len(consts)), "KC": ", ".join(f"VCI({c})" for c in consts) or "VCI(0.0)"}
+              "NKC": max(1, len(consts)), "KC": ", ".join(f"VCI({c})" for c in consts) or "VCI(0.0)",
+              "KC1": ", ".join(consts) or "0.0"}
     src = _TEMPLATE
     for key, val in values.items():
         src = src.replace(f"@{key}@", str(val))

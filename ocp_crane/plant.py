@@ -486,21 +486,31 @@ class Plant:
         x = np.asarray(x, dtype=float)
         forcing = self.no_forcing if forcing is None else np.asarray(forcing, dtype=float)
         p = self.default_params if params is None else np.asarray(params, dtype=float)
+        u = np.asarray(u, dtype=float)
         nx = self.model.nx
+        if (self.kernel is not None and x.shape == (nx,) and u.ndim == 0 and forcing.shape == self.no_forcing.shape
+                and p.shape == self.default_params.shape):  # one run (an environment, a replay): the short way
+            buf = self._buffers(1)
+            buf.x1[:] = x
+            buf.u1[0] = u
+            buf.f1[:] = forcing
+            buf.batch.use(self._blocked(p, 1))
+            buf.batch.step(0, float(t0))
+            return buf.out1.copy()
         if x.shape[-1:] != (nx,) or x.ndim > 2:
             raise ValueError(f"x has shape {x.shape}: expected ({nx},) or (B, {nx})")
         B = x.shape[0] if x.ndim == 2 else 1
         for name, arr, width in (("forcing", forcing, self.n_forcing), ("params", p, len(self.default_params))):
             if arr.shape[-1:] != (width,) or arr.ndim > 2 or (arr.ndim == 2 and arr.shape[0] not in (1, B)):
                 raise ValueError(f"{name} has shape {arr.shape}: expected ({width},) or ({B}, {width})")
-        if np.size(u) not in (1, B):
-            raise ValueError(f"u has shape {np.shape(u)}: expected a scalar or ({B},)")
+        if u.size not in (1, B):
+            raise ValueError(f"u has shape {u.shape}: expected a scalar or ({B},)")
         if self.kernel is None:
             out = self._step_vm(x.reshape(B, nx), u, float(t0), forcing, p)
         else:
             buf = self._buffers(B)
             buf.x[0] = x
-            buf.u[0] = u
+            buf.u[0] = u.reshape(-1)
             buf.f[0] = forcing
             buf.batch.use(self._blocked(p, B))
             buf.batch.step(0, float(t0))
@@ -573,6 +583,7 @@ class Plant:
             buf.x, buf.out = np.zeros((1, B, nx)), np.zeros((1, B, nx))
             buf.u, buf.f = np.zeros((1, B)), np.zeros((1, B, self.n_forcing))
             buf.batch = self.bind(self.default_params, x=buf.x, u=buf.u, forcing=buf.f, out=buf.out)
+            buf.x1, buf.u1, buf.f1, buf.out1 = buf.x[0, 0], buf.u[0], buf.f[0, 0], buf.out[0, 0]  # B = 1 views
         return buf
 
     def _step_vm(self, X, u, t0, forcing, p):
