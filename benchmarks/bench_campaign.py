@@ -1,15 +1,23 @@
-"""Benchmark: a paired campaign serially and on the local process pool.
+"""Benchmark: the plant kernel through the campaign pipeline, and a paired campaign serially and on a pool.
 
-A 1000-run paired campaign (PID and the proposed controller, 500 uncertain plants each,
-N = 4 modes, the random-disturbance step, 20 s) runs
+**1000 PID runs on one core, old path against new** (``--stages``, the default): a campaign of
+1000 PID runs (uncertain plants, N = 4 modes, the random-disturbance step, 20 s, chunks of
+250) through four stages, each in this process with the old path (the plant and closed loop
+before the kernel, from git: ``benchmarks/_baseline.py``) and the new one alternated:
 
-1. serially in this process (the baseline), then
-2. on :class:`studies.run.executors.LocalExecutor` over this machine's cores,
+1. the bare plant stepping the campaign's runs (their parameters and forcing),
+2. their closed loops (``closed_loop`` with PID, no metrics),
+3. the campaign (``run_chunk``: closed loops, metrics, rows) with the set-up cached,
+4. the same with the set-up (draws, parameter vectors, matrix exponentials, kernel
+   constants) done again before each timing.
 
-and the script prints runs per second, the speed-up, the parallel efficiency
-``speed-up / workers`` and whether both gave the same bits. It also prints the cost of
-1000 PID runs on one core, with the plant's per-draw set-up (the integrator's matrix
-exponentials) and without it (set-up cached). These are figures, not pass/fail tests.
+It prints runs per second per core (CPU time) and the ratios (targets: >= 4x with the set-up
+cached, >= 2.5x with it).
+
+**A paired campaign on a pool** (``--paired``): a 1000-run paired campaign (PID and the
+proposed controller, 500 uncertain plants each) serially in this process, then on
+:class:`studies.run.executors.LocalExecutor` over this machine's cores: runs per second,
+speed-up, parallel efficiency and whether both gave the same bits.
 
 With ``--nmpc-runs R`` it then runs an NMPC campaign of ``R`` runs (20 s each, uncertain
 plants, NMPC gains from ``--nmpc-gains``, by default the converged SQP compiled by JIT) on
@@ -17,7 +25,8 @@ the local executor and prints its wall time and runs per second.
 
 Usage::
 
-    python benchmarks/bench_campaign.py [--draws 500] [--chunk-size 50] [--workers N]
+    python benchmarks/bench_campaign.py [--repeats 3] [--baseline REV] [--paired]
+                                        [--draws 500] [--chunk-size 50] [--workers N]
                                         [--integrator etdrk4|rk4] [--nmpc-runs 200]
                                         [--nmpc-gains '{"solver": {"rti": true, "jit": true}}']
 """
@@ -28,8 +37,7 @@ import os
 
 # One BLAS thread in this process too, before numpy loads: the serial baseline then runs
 # like one pool worker (LocalExecutor spawns its workers with these set to 1).
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import _common  # noqa: F401
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -116,14 +124,6 @@ def _timed(campaign, executor, folder):
     return time.perf_counter() - t0, counting.cpu, summary, store.rows()
 
 
-def _run_serially(jobs):
-    """Wall and CPU time [s] of running ``jobs`` in this process."""
-    t0, c0 = time.perf_counter(), time.process_time()
-    for job in jobs:
-        run_chunk(job)
-    return time.perf_counter() - t0, time.process_time() - c0
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--draws", type=int, default=500, help="draws per controller (runs = 2 x draws)")
@@ -132,9 +132,15 @@ def main(argv=None) -> int:
     ap.add_argument("--integrator", choices=("etdrk4", "rk4"), default="etdrk4")
     ap.add_argument("--nmpc-runs", type=int, default=0, help="runs of an NMPC campaign on the local executor")
     ap.add_argument("--nmpc-gains", default='{"solver": {"jit": true}}', help="NmpcOptions fields, JSON")
-    ap.add_argument("--skip-paired", action="store_true", help="only the NMPC campaign")
+    ap.add_argument("--paired", action="store_true", help="also the paired campaign, serial and on the pool")
+    ap.add_argument("--skip-stages", action="store_true", help="not the old/new comparison of the four stages")
+    ap.add_argument("--repeats", type=int, default=3, help="timings of each stage and path")
+    ap.add_argument("--baseline", default=None, help="git revision of the old path (default: before the kernel)")
     args = ap.parse_args(argv)
-    if not args.skip_paired:
+    print(_common.machine_line())
+    if not args.skip_stages:
+        _stages(args)
+    if args.paired:
         _paired(args)
     if args.nmpc_runs:
         _nmpc(args)
@@ -200,12 +206,103 @@ def _paired(args):
         print(f"machine check: a pure CPU-bound task gets {100 * machine:.0f} % parallel efficiency through "
               f"the same pool right now; the campaign reaches {100 * speedup / args.workers / machine:.0f} % of that")
 
-    # 1000 PID runs on one core: with the per-draw plant set-up, and with it cached.
-    pid = _campaign(("pid",), 1000, 250, args.integrator, seed=7)
-    jobs = plan_jobs(pid)
-    (t_cold, c_cold), (t_warm, c_warm) = [_run_serially(jobs) for _ in range(2)]
-    print(f"1000 PID runs on one core (target <= 2 s): with the per-draw plant set-up {t_cold:.2f} s wall, "
-          f"{c_cold:.2f} s CPU; with it cached {t_warm:.2f} s wall, {c_warm:.2f} s CPU")
+
+def _stages(args):
+    """1000 PID runs on one core through the four stages, the old path and the new alternated."""
+    import numpy as np
+
+    from _baseline import Baseline
+    from controllers import make_controller
+    from studies.run import pipeline
+    from studies.run.batch import PLANTS
+    from studies.run.simulation import closed_loop
+
+    base = Baseline(args.baseline)
+    camp = _campaign(("pid",), 1000, 250, args.integrator, seed=7)
+    jobs = plan_jobs(camp)
+    sc = camp.scenario(camp.chunks()[0].scenario)
+    print(f"\n1000 PID runs on one core ({len(jobs)} chunks of 250, {args.integrator}, N = 4, 20 s, random); "
+          f"old path: revision {base.revision[:12]}, new: the working tree; CPU time, median of {args.repeats}")
+
+    def chunks(setup):  # each chunk's plant, parameters, forcing, seeds
+        sc_, drawn, plant, P, seeds_all = setup(camp, sc.name)
+        for c in camp.chunks():
+            draws = list(range(c.start, c.stop))
+            seeds = [seeds_all[i] for i in draws]
+            yield plant, P[draws], [drawn[i] for i in draws], sc_.forcing(seeds, plant.n_sines), seeds
+
+    new_setup = pipeline._scenario_setup
+    with base.legacy_pipeline():
+        old_setup = pipeline._scenario_setup
+    old_chunks, new_chunks = list(chunks(old_setup)), list(chunks(new_setup))
+    R, x0 = sc.reference_array(), None
+    K = R.shape[0] - 1
+    U = 150.0 * np.sin(np.linspace(0, 6, K))[:, None]
+
+    def bare_old():
+        for plant, P, _, F, _ in old_chunks:
+            X = np.zeros((len(P), plant.model.nx))
+            for k in range(K):
+                X = plant.step(X, U[k] * np.ones(len(P)), k * sc.dt, F[k], P)
+
+    bound = []
+    for plant, P, _, F, _ in new_chunks:
+        states = np.zeros((len(P), K + 1, plant.model.nx))
+        by_k = states.transpose(1, 0, 2)
+        bound.append(plant.bind(P, x=by_k, u=np.ascontiguousarray(np.broadcast_to(U, (K, len(P)))), forcing=F,
+                                out=by_k[1:], outputs=np.zeros((K, len(P), 6))))
+
+    def bare_new():
+        for b in bound:
+            for k in range(K):
+                b.step(k, k * sc.dt)
+
+    def loops(fn, chunk_list):
+        def run():
+            for plant, _, draws, F, seeds in chunk_list:
+                fn(plant, make_controller("pid"), reference=R, forcing=F, x0=x0, seeds=seeds, params=draws)
+        return run
+
+    def campaign_old():
+        with base.legacy_pipeline():
+            for job in jobs:
+                run_chunk(job)
+
+    def campaign_new():
+        for job in jobs:
+            run_chunk(job)
+
+    def clear(name):
+        if not name.endswith("set-up"):
+            return
+        pipeline._SETUPS.clear()
+        if name.startswith("old"):
+            base.clear_set_up()
+        else:
+            plant = PLANTS.get(sc.plant, sc.dt, method=camp.integrator)
+            plant._setup_cache.clear()
+            plant._local.__dict__.clear()
+
+    variants = {"old bare plant": bare_old, "new bare plant": bare_new,
+                "old closed_loop": loops(base.simulation.closed_loop, old_chunks),
+                "new closed_loop": loops(closed_loop, new_chunks),
+                "old campaign": campaign_old, "new campaign": campaign_new,
+                "old campaign with set-up": campaign_old, "new campaign with set-up": campaign_new}
+    for fn in variants.values():
+        fn()  # warm: compiled code loaded, set-up cached
+    stages = ("bare plant", "closed_loop", "campaign", "campaign with set-up")
+    times = {}
+    for stage in stages:
+        pair = {f"old {stage}": variants[f"old {stage}"], f"new {stage}": variants[f"new {stage}"]}
+        times.update(_common.alternated(pair, args.repeats, before=clear))
+    targets = {"campaign": ">= 4x", "campaign with set-up": ">= 2.5x"}
+    print(f"   {'stage':<22} {'old runs/s':>10} {'new runs/s':>10} {'new/old':>8}   (old, new CPU s)")
+    for stage in stages:
+        old, new = _common.median(times[f"old {stage}"]), _common.median(times[f"new {stage}"])
+        note = f"  target {targets[stage]}" if stage in targets else ""
+        print(f"   {stage:<22} {1000 / old:>10.0f} {1000 / new:>10.0f} {old / new:>7.2f}x   "
+              f"({old:.2f}, {new:.2f}){note}")
+    print(_common.machine_line())
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ import numpy as np
 
 from .codegen import compile_library
 
-__all__ = ["PlantKernel", "kernel_source", "LANES"]
+__all__ = ["PlantKernel", "BoundBatch", "kernel_source", "LANES"]
 
 #: Runs per vector: four doubles fill an AVX2 register (two SSE2 registers without AVX2).
 LANES = 4
@@ -170,9 +170,11 @@ typedef int64_t vi __attribute__((vector_size(8 * LANES)));
 static const vi ABS_MASK = VCI(INT64_MAX);
 static const vd ONE = VCI(1.0);
 static inline vd vabs(vd a) { return (vd)((vi)a & ABS_MASK); }  /* fabs: the sign bit cleared */
-/* the substep's constants, one vector each, and as scalars */
-static const vd KC[@NKC@] = {@KC@};
-static const double KC1[@NKC@] = {@KC1@};
+/* the substep's constants, one vector each, and as scalars; not const, so the compiler reads
+   them as memory operands instead of broadcasting each from a scalar (fewer instructions: the
+   substep is bound by their number); hidden: no indirection */
+__attribute__((visibility("hidden"))) vd KC[@NKC@] = {@KC@};
+__attribute__((visibility("hidden"))) double KC1[@NKC@] = {@KC1@};
 #define lanes1(f, a) ({ vd a_ = (a), r_; for (int l = 0; l < LANES; l++) r_[l] = f(a_[l]); r_; })
 #define lanes2(f, a, b) ({ vd a_ = (a), b_ = (b), r_; for (int l = 0; l < LANES; l++) r_[l] = f(a_[l], b_[l]); r_; })
 
@@ -259,7 +261,8 @@ typedef struct {
   int64_t n;           /* runs */
   int64_t ns;          /* substeps per period */
   double hh;           /* half substep [s] */
-  view x, u, f, xo, y;  /* state in, input, forcing coefficients, state out, outputs (base NULL: none) */
+  view x, u, f, xo, y, d;  /* state in, input, forcing coefficients, state out, its outputs, the forces
+                              at the period's start [F_trolley, F_dist] (base NULL: none) */
   const double* pc;    /* blocked per-run constants: block b at pc + b * spc, (NPC, LANES) */
   int64_t spc;         /* 0: one block shared by every run */
   const double* c;     /* output matrix (NY, NX), row-major */
@@ -269,21 +272,13 @@ typedef struct {
 
 #define AT(v, k, r, i) ((v).base[(k) * (v).sk + (r) * (v).sr + (i) * (v).si])
 
-/* store run r's new state and its outputs y_i = ((x_0 c_i0 + x_1 c_i1) + ...) (matvec_rows's
-   order); 1 if the state is out of the envelope or not finite */
-static int finish(batch* b, int64_t k, int64_t r, const double* v)
+/* store run r's new state; 1 if it is out of the envelope or not finite */
+static int store(batch* b, int64_t k, int64_t r, const double* v)
 {
   int bad = 0;
   for (int i = 0; i < NX; i++) {
     AT(b->xo, k, r, i) = v[i];
     bad |= !(fabs(v[i]) <= b->lim[i]);  /* NaN compares false */
-  }
-  if (b->y.base) {
-    for (int i = 0; i < NY; i++) {
-      double acc = v[0] * b->c[i * NX];
-      for (int j = 1; j < NX; j++) { const double t = v[j] * b->c[i * NX + j]; acc = acc + t; }
-      AT(b->y, k, r, i) = acc;
-    }
   }
   if (bad && b->first_bad < 0) b->first_bad = r;
   return bad;
@@ -309,6 +304,7 @@ int64_t @NAME@_step(batch* b, int64_t k, double t0)
       for (int j = 0; j < nt; j++) ft[j][l] = tmp[j];
       forcing(&AT(b->f, k, r, NCH), t0, b->hh, nt, tmp);
       for (int j = 0; j < nt; j++) fd[j][l] = tmp[j];
+      if (b->d.base) { AT(b->d, k, r, 0) = ft[0][l]; AT(b->d, k, r, 1) = tmp[0]; }
     }
     const vdu* K = (const vdu*)(b->pc + (r0 / LANES) * b->spc);
     for (int s = 0; s < ns; s++) {
@@ -318,7 +314,14 @@ int64_t @NAME@_step(batch* b, int64_t k, double t0)
     for (int l = 0; l < LANES; l++) {
       double v[NX];
       for (int i = 0; i < NX; i++) v[i] = xs[i][l];
-      n_bad += finish(b, k, r0 + l, v);
+      n_bad += store(b, k, r0 + l, v);
+    }
+    if (b->y.base) {  /* y_i = ((x_0 c_i0 + x_1 c_i1) + ...): matvec_rows's order */
+      for (int i = 0; i < NY; i++) {
+        vd acc = xs[0] * VC(b->c[i * NX]);
+        for (int j = 1; j < NX; j++) { const vd t = xs[j] * VC(b->c[i * NX + j]); acc = acc + t; }
+        for (int l = 0; l < LANES; l++) AT(b->y, k, r0 + l, i) = acc[l];
+      }
     }
   }
   for (int64_t r = full; r < b->n; r++) {  /* the rest one by one: the scalar code */
@@ -328,12 +331,20 @@ int64_t @NAME@_step(batch* b, int64_t k, double t0)
     const double u = AT(b->u, k, r, 0);
     forcing(&AT(b->f, k, r, 0), t0, b->hh, nt, ft);
     forcing(&AT(b->f, k, r, NCH), t0, b->hh, nt, fd);
+    if (b->d.base) { AT(b->d, k, r, 0) = ft[0]; AT(b->d, k, r, 1) = fd[0]; }
     const double* K = b->pc + (r / LANES) * b->spc + r % LANES;
     for (int s = 0; s < ns; s++) {
       substep1(xs, u, ft + 2 * s, fd + 2 * s, K, x1);
       double* t = xs; xs = x1; x1 = t;
     }
-    n_bad += finish(b, k, r, xs);
+    n_bad += store(b, k, r, xs);
+    if (b->y.base) {  /* the same sums on scalars */
+      for (int i = 0; i < NY; i++) {
+        double acc = xs[0] * b->c[i * NX];
+        for (int j = 1; j < NX; j++) { const double t = xs[j] * b->c[i * NX + j]; acc = acc + t; }
+        AT(b->y, k, r, i) = acc;
+      }
+    }
   }
   return n_bad;
 }
@@ -395,7 +406,7 @@ class _View(ctypes.Structure):
 
 class _Batch(ctypes.Structure):
     _fields_ = [("n", ctypes.c_int64), ("ns", ctypes.c_int64), ("hh", ctypes.c_double), ("x", _View),
-                ("u", _View), ("f", _View), ("xo", _View), ("y", _View), ("pc", ctypes.c_void_p),
+                ("u", _View), ("f", _View), ("xo", _View), ("y", _View), ("d", _View), ("pc", ctypes.c_void_p),
                 ("spc", ctypes.c_int64), ("c", ctypes.c_void_p), ("lim", ctypes.c_void_p),
                 ("first_bad", ctypes.c_int64)]
 
@@ -481,22 +492,22 @@ class PlantKernel:
         idx = np.where(idx < n, idx, (idx // L) * L)
         return np.ascontiguousarray(rows[idx].reshape(nb, L, -1).transpose(0, 2, 1))
 
-    def bind(self, n: int, blocked: np.ndarray, *, x, u, forcing, out, outputs=None, substeps: int, h: float,
-             output_matrix: np.ndarray, limits: np.ndarray) -> "BoundBatch":
+    def bind(self, n: int, blocked: np.ndarray, *, x, u, forcing, out, outputs=None, forces=None, substeps: int,
+             h: float, output_matrix: np.ndarray, limits: np.ndarray) -> "BoundBatch":
         """Bind the arrays of ``n`` runs (:meth:`ocp_crane.Plant.bind`).
 
         ``blocked`` is :meth:`blocked` of the runs' constants, or of one run's for every run
         (one block, shared); ``substeps`` and ``h`` [s] the period's substeps; the outputs are
         ``output_matrix @ x`` (ny, nx) and a run is bad when ``|x_i| > limits[i]`` or not finite.
         """
-        return BoundBatch(self, n, blocked, x=x, u=u, forcing=forcing, out=out, outputs=outputs,
+        return BoundBatch(self, n, blocked, x=x, u=u, forcing=forcing, out=out, outputs=outputs, forces=forces,
                           substeps=substeps, h=h, output_matrix=output_matrix, limits=limits)
 
 
 class BoundBatch:
     """Arrays bound to the kernel: :meth:`step` advances sample ``k`` with no conversion."""
 
-    def __init__(self, kernel: PlantKernel, n: int, blocked, *, x, u, forcing, out, outputs, substeps, h,
+    def __init__(self, kernel: PlantKernel, n: int, blocked, *, x, u, forcing, out, outputs, forces, substeps, h,
                  output_matrix, limits):
         nx, nf = kernel.nx, kernel.n_forcing
         C = np.ascontiguousarray(output_matrix, dtype=float)
@@ -505,7 +516,7 @@ class BoundBatch:
             raise ValueError(f"output matrix {C.shape} and limits {lim.shape}: expected "
                              f"({kernel.n_outputs}, {nx}) and ({nx},)")
         for arr, name, width in ((x, "x", nx), (out, "out", nx), (forcing, "forcing", nf),
-                                 (outputs, "outputs", kernel.n_outputs)):
+                                 (outputs, "outputs", kernel.n_outputs), (forces, "forces", 2)):
             if arr is not None and (np.ndim(arr) != 3 or arr.shape[1:] != (n, width)):
                 raise ValueError(f"{name} has shape {np.shape(arr)}: expected (n_k, {n}, {width})")
         if np.ndim(u) != 2 or u.shape[1] != n:
@@ -513,11 +524,11 @@ class BoundBatch:
         uv = _view(u, 2, "u")
         self._kernel, self.n = kernel, n
         # the samples every bound array holds: the C code does not check k
-        self.n_samples = min(a.shape[0] for a in (x, u, forcing, out, outputs) if a is not None)
-        self._keep = (x, u, forcing, out, outputs, C, lim)  # the memory the kernel points into
+        self.n_samples = min(a.shape[0] for a in (x, u, forcing, out, outputs, forces) if a is not None)
+        self._keep = (x, u, forcing, out, outputs, forces, C, lim)  # the memory the kernel points into
         self._args = _Batch(n, int(substeps), float(h) / 2, _view(x, 3, "x"), _View(uv.base, uv.sk, uv.sr, 0),
                             _view(forcing, 3, "forcing"), _view(out, 3, "out"), _view(outputs, 3, "outputs"),
-                            None, 0, C.ctypes.data, lim.ctypes.data, -1)
+                            _view(forces, 3, "forces"), None, 0, C.ctypes.data, lim.ctypes.data, -1)
         self._blocked = None
         self.use(blocked)
         self._ref = ctypes.addressof(self._args)

@@ -372,21 +372,28 @@ class Plant:
         """``(coefficients (n, n_co), constants (n, n_c) or None)`` of parameter vectors ``P`` (n, n_p),
         computed for the missing ones in one batch and cached."""
         keys = [row.tobytes() for row in P]
-        cache = self._setup_cache
-        missing = list(dict.fromkeys(k for k in keys if k not in cache))
+        cache, found, missing = self._setup_cache, {}, []
+        for k in dict.fromkeys(keys):
+            hit = cache.get(k)  # another thread may clear the cache meanwhile: get, never index
+            if hit is None:
+                missing.append(k)
+            else:
+                found[k] = hit
         if missing:
             Pm = np.stack([np.frombuffer(k) for k in missing])
             co = self._etd_rows(Pm) if self.method == "etdrk4" else np.full((len(Pm), 1), self.dt / self.substeps)
-            const = self.kernel.constants(Pm, co) if self.kernel is not None else [None] * len(Pm)
+            co.flags.writeable = False  # shared by every caller: read-only
+            const = [None] * len(Pm)
+            if self.kernel is not None:
+                const = self.kernel.constants(Pm, co)
+                const.flags.writeable = False
+            new = {k: (c, k_c) for k, c, k_c in zip(missing, co, const)}
             with self._setup_lock:
-                if len(cache) + len(missing) > _SETUP_CACHE_SIZE:
+                if len(cache) + len(new) > _SETUP_CACHE_SIZE:
                     cache.clear()
-                for k, c, k_c in zip(missing, co, const):
-                    cache[k] = (c, k_c)
-            found = dict(zip(missing, zip(co, const)))
-            rows = [cache.get(k) or found[k] for k in keys]
-        else:
-            rows = [cache[k] for k in keys]
+                cache.update(new)
+            found.update(new)
+        rows = [found[k] for k in keys]
         return [r[0] for r in rows], [r[1] for r in rows]
 
     def _etd_rows(self, P: np.ndarray) -> np.ndarray:
@@ -517,7 +524,7 @@ class Plant:
             out = buf.out[0].copy()
         return out if x.ndim == 2 else out[0]
 
-    def bind(self, params=None, *, x, u, forcing, out, outputs=None):
+    def bind(self, params=None, *, x, u, forcing, out, outputs=None, forces=None):
         """Bind the arrays of a batch of runs for many steps without conversion.
 
         Every array has the sample on its first axis and the run on its second (any strides:
@@ -538,6 +545,9 @@ class Plant:
         outputs : ndarray, shape (n_k, B, ny), optional
             Where its outputs ``C x`` (:attr:`CraneModel.output_matrix`, the order of
             :func:`ocp_crane.batched.matvec_rows`) are written.
+        forces : ndarray, shape (n_k, B, 2), optional
+            Where ``[F_trolley, F_dist]`` [N] at the period's start is written (:meth:`force`
+            at ``t0``, as the integrator evaluates it).
 
         Returns
         -------
@@ -552,8 +562,9 @@ class Plant:
             raise ValueError(f"params has shape {p.shape}: expected ({len(self.default_params)},) or "
                              f"({B}, {len(self.default_params)})")
         if self.kernel is None:
-            return _VmBatch(self, p, x=x, u=u, forcing=forcing, out=out, outputs=outputs)
+            return _VmBatch(self, p, x=x, u=u, forcing=forcing, out=out, outputs=outputs, forces=forces)
         return self.kernel.bind(B, self._blocked(p, B), x=x, u=u, forcing=forcing, out=out, outputs=outputs,
+                                forces=forces,
                                 substeps=self.substeps, h=self.dt / self.substeps,
                                 output_matrix=self.model.output_matrix, limits=self._limits)
 
@@ -671,9 +682,9 @@ def _kernel(plant: Plant) -> PlantKernel | None:
 class _VmBatch:
     """:meth:`Plant.bind` of an uncompiled plant: the same interface, stepped in the CasADi VM."""
 
-    def __init__(self, plant: Plant, p, *, x, u, forcing, out, outputs):
+    def __init__(self, plant: Plant, p, *, x, u, forcing, out, outputs, forces):
         self.plant, self.p = plant, p
-        self.x, self.u, self.forcing, self.out, self.outputs = x, u, forcing, out, outputs
+        self.x, self.u, self.forcing, self.out, self.outputs, self.forces = x, u, forcing, out, outputs, forces
         self.first_bad = -1
 
     def use(self, blocked) -> None:  # pragma: no cover - the VM has no constants to swap
@@ -685,6 +696,8 @@ class _VmBatch:
         self.out[k] = X
         if self.outputs is not None:
             self.outputs[k] = matvec_rows(X, plant.model.output_matrix)
+        if self.forces is not None:
+            self.forces[k] = plant.force(t0, self.forcing[k])
         bad = ~np.all(np.abs(X) <= plant._limits, axis=1)  # NaN compares False: caught too
         self.first_bad = int(np.argmax(bad)) if bad.any() else -1
         return int(bad.sum())

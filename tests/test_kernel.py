@@ -81,7 +81,7 @@ def test_kernel_equals_the_vm_over_20_s_closed_loops_per_run_parameters(variant_
             continue  # a limit cycle: one ulp anywhere moves it (docs/reproducibility.md)
         assert _scale_error(a.states, b.states) <= RTOL, (name, i)
         np.testing.assert_allclose(a.outputs, b.outputs, rtol=0, atol=RTOL * np.abs(b.outputs).max())
-        np.testing.assert_array_equal(a.disturbance, b.disturbance)  # recorded by the same code
+        np.testing.assert_allclose(a.disturbance, b.disturbance, rtol=0, atol=RTOL * np.abs(b.disturbance).max())
     # the test can fail: the reference really is another computation, not the kernel again
     assert any(not np.array_equal(a.states, b.states) for a, b in zip(fast, ref))
 
@@ -151,11 +151,13 @@ def test_bound_batch_writes_outputs_and_counts_runs_out_of_the_envelope(plant):
     states[4, 0, 0] = 2e3  # beyond the 1e3 m envelope
     by_k = states.transpose(1, 0, 2)
     u = np.full((n_k, B), 50.0)
-    F = np.broadcast_to(plant.no_forcing, (n_k, B, plant.n_forcing))
-    bound = plant.bind(x=by_k, u=u, forcing=F, out=by_k[1:], outputs=outputs.transpose(1, 0, 2)[1:])
-    assert bound.step(0, 0.0) == 2 and bound.first_bad == 3
+    F = np.broadcast_to(_forcing(1)[0, 0], (n_k, B, plant.n_forcing))  # one forcing for every run
+    forces = np.zeros((n_k, B, 2))
+    bound = plant.bind(x=by_k, u=u, forcing=F, out=by_k[1:], outputs=outputs.transpose(1, 0, 2)[1:], forces=forces)
+    assert bound.step(0, 0.3) == 2 and bound.first_bad == 3
     np.testing.assert_array_equal(outputs[:3, 1], matvec_rows(states[:3, 1], model.output_matrix))
-    np.testing.assert_array_equal(states[:3, 1], plant.step(states[:3, 0], 50.0, 0.0))
+    np.testing.assert_array_equal(states[:3, 1], plant.step(states[:3, 0], 50.0, 0.3, F[0, 0]))
+    np.testing.assert_allclose(forces[0], plant.force(0.3, F[0]), rtol=1e-15, atol=1e-13)
     with pytest.raises(IndexError, match="sample 3 is outside"):
         bound.step(3, 0.3)
     with pytest.raises(ValueError, match="forcing has shape"):

@@ -137,11 +137,13 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     ctime = np.empty(K + 1)
     signals_t: dict[str, np.ndarray] = {}
     alive = np.ones(B, dtype=bool)
+    all_alive = True
     end = np.full(B, K + 1)  # number of valid samples per run
     status = ["ok"] * B
+    dist = np.empty((B, K + 1, 2))  # [F_trolley, F_dist] at the samples, as the plant evaluates them
     by_sample = states.transpose(1, 0, 2)
     stepper = plant.bind(P, x=by_sample, u=np.broadcast_to(applied, (K, B)), forcing=F, out=by_sample[1:],
-                         outputs=outputs.transpose(1, 0, 2)[1:])
+                         outputs=outputs.transpose(1, 0, 2)[1:], forces=dist.transpose(1, 0, 2))
 
     controller.reset(seed=seeds if B > 1 else seeds[0], batch_size=B)
     controller.preview_reference(R)
@@ -160,7 +162,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                 if alive[i]:
                     status[i] = f"controller failed: {why}"
                     end[i] = k + 1
-                    alive[i] = False
+                    alive[i] = all_alive = False
         inputs_t[k] = u
         ctime[k] = info.get("compute_time", np.nan) / B
         for key, val in info.items():
@@ -173,7 +175,6 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                 signals_t[key][k] = val
         if k == K:
             break
-        all_alive = alive.all()
         # a stopped run's input (maybe NaN) is not applied
         applied[0] = u if all_alive else np.where(alive, u, 0.0)
         if stepper.step(k, t):  # some run left the envelope or is not finite
@@ -189,8 +190,8 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                     except SimulationDiverged as exc:
                         status[i] = str(exc)
                         end[i] = k + 1
-                        alive[i] = False
-        if not alive.all():  # a stopped run holds its last good state
+                        alive[i] = all_alive = False
+        if not all_alive:  # a stopped run holds its last good state
             stopped = ~alive
             states[stopped, k + 1] = states[stopped, k]
             outputs[stopped, k + 1] = outputs[stopped, k]
@@ -202,7 +203,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
         meas = outputs[:, :, :5]
     inputs = np.ascontiguousarray(inputs_t.T)
     signals = {key: np.ascontiguousarray(val.T) for key, val in signals_t.items()}
-    dist = _disturbance(plant, F, time_axis)
+    dist[:, K] = plant.force(time_axis[K], F[K - 1])  # the last sample, with the last period's forcing
     for arr in (states, outputs, meas, inputs, dist, ctime, time_axis, *signals.values()):
         arr.flags.writeable = False  # results are frozen; the runs share these buffers
     results = []
@@ -217,19 +218,3 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             output_labels=model.output_labels, u_min=controller.u_min, u_max=controller.u_max,
             move=move, meta=dict(meta or {})))
     return results
-
-
-
-def _disturbance(plant: Plant, F: np.ndarray, time_axis: np.ndarray, block: int = 64) -> np.ndarray:
-    """``[F_trolley, F_dist]`` (B, K+1, 2) at the samples, sample ``K`` with the last period's forcing.
-
-    Evaluated a block of samples at a time (the same elementwise arithmetic as one sample at
-    a time, without a Python call per sample).
-    """
-    K, B = F.shape[0], F.shape[1]
-    dist = np.empty((B, K + 1, 2))
-    for k0 in range(0, K, block):
-        k1 = min(k0 + block, K)
-        dist[:, k0:k1] = plant.force(time_axis[k0:k1, None], F[k0:k1]).transpose(1, 0, 2)  # (n, B, 2)
-    dist[:, K] = plant.force(time_axis[K], F[K - 1])
-    return dist
