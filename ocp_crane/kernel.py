@@ -105,32 +105,19 @@ def _split(substep: ca.Function, n_step_inputs: int):
         name = f"r{k}"
         if "step" not in kinds:  # parameters and constants only: computed once per run
             exprs = [slots[w][1] for w in args]
-            prep.append(f"  const double {name} = {_scalar(op, exprs)};")
+            prep.append(f"  const double {name} = {_expression(op, exprs)};")
             slots[outs[0]] = ("prep", name)
             continue
         exprs = [as_step(w) for w in args]
-        step.append(f"  const VT {name} = {_vector(op, exprs)};")
+        step.append(f"  const VT {name} = {_expression(op, exprs)};")
         slots[outs[0]] = ("step", name)
     n_out = substep.nnz_out(0)
     step += [f"  x1[{i}] = {outputs[(0, i)]};" for i in range(n_out)]
     return "\n".join(prep), "\n".join(step), len(exported), list(constants)
 
 
-def _scalar(op, a):
-    if op in _BINARY:
-        return _BINARY[op].format(a=a[0], b=a[1])
-    if op in _UNARY_SHARED:
-        return _UNARY_SHARED[op].format(a=a[0])
-    if op == ca.OP_INV:
-        return f"(1.0 / {a[0]})"
-    if op in _LIBM_UNARY:
-        return f"{_LIBM_UNARY[op]}({a[0]})"
-    if op in _LIBM_BINARY:
-        return f"{_LIBM_BINARY[op]}({a[0]}, {a[1]})"
-    raise NotImplementedError(f"the plant kernel has no translation of CasADi operation {op}")
-
-
-def _vector(op, a):
+def _expression(op, a):
+    """C of one operation on arguments ``a``, through the macros the template defines for scalars and vectors."""
     if op in _BINARY:
         return _BINARY[op].format(a=a[0], b=a[1])
     if op in _UNARY_SHARED:
@@ -178,12 +165,37 @@ __attribute__((visibility("hidden"))) double KC1[@NKC@] = {@KC1@};
 #define lanes1(f, a) ({ vd a_ = (a), r_; for (int l = 0; l < LANES; l++) r_[l] = f(a_[l]); r_; })
 #define lanes2(f, a, b) ({ vd a_ = (a), b_ = (b), r_; for (int l = 0; l < LANES; l++) r_[l] = f(a_[l], b_[l]); r_; })
 
+/* the operations on scalars (the set-up and the one-run substep) */
+#define VT double
+#define KCAT(i) KC1[i]
+#define VABS(a) fabs(a)
+#define ONEV 1.0
+#define LANES1(f, a) f(a)
+#define LANES2(f, a, b) f(a, b)
+
 /* per-run constants of one parameter set: p (NP,), e (NE,) -> pc (NPC,) */
 static void constants_one(const double* p, const double* e, double* pc)
 {
   (void)p; (void)e;
 @PREP@
 }
+
+/* the same substep for one run (lane l of a block of constants): the same IEEE operations
+   in the same order on scalars, so the same bits as any lane of the vector code */
+#define KAT(j) K[(j) * LANES]
+static void substep1(const double* restrict x, const double u, const double* restrict ft,
+                     const double* restrict fd, const double* restrict K, double* restrict x1)
+{
+  (void)u; (void)ft; (void)fd; (void)K;
+@STEP@
+}
+#undef VT
+#undef KAT
+#undef KCAT
+#undef VABS
+#undef ONEV
+#undef LANES1
+#undef LANES2
 
 /* one substep for LANES runs: forcing values at the substep's start, middle and end */
 #define VT vd
@@ -199,29 +211,7 @@ static void substep(const vd* restrict x, const vd u, const vd* restrict ft,
   (void)u; (void)ft; (void)fd; (void)K;
 @STEP@
 }
-#undef VT
-#undef KAT
-#undef KCAT
-#undef VABS
-#undef ONEV
-#undef LANES1
-#undef LANES2
 
-/* the same substep for one run (lane l of a block of constants): the same IEEE operations
-   in the same order on scalars, so the same bits as any lane of the vector code */
-#define VT double
-#define KAT(j) K[(j) * LANES]
-#define KCAT(i) KC1[i]
-#define VABS(a) fabs(a)
-#define ONEV 1.0
-#define LANES1(f, a) f(a)
-#define LANES2(f, a, b) f(a, b)
-static void substep1(const double* restrict x, const double u, const double* restrict ft,
-                     const double* restrict fd, const double* restrict K, double* restrict x1)
-{
-  (void)u; (void)ft; (void)fd; (void)K;
-@STEP@
-}
 
 int64_t @NAME@_n_constants(void) { return NPC; }
 int64_t @NAME@_lanes(void) { return LANES; }
