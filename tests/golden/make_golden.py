@@ -30,8 +30,12 @@ N_SEEDS = 2
 #: Columns that are not metrics (identify the run) or are wall-clock timings (not reproducible).
 ID_COLUMNS = ("controller", "scenario", "seed_index", "seed", "status", "duration", "sensitive", "sensitivity")
 TIMING = ("compute_time_mean", "compute_time_max", "deadline_miss_fraction")
-#: A sensitive run's metrics must agree to this many times its measured one-ulp spread.
-SENSITIVE_FACTOR = 3.0
+#: A sensitive run's metrics must agree to this many times its measured one-ulp spread. The
+#: spread is one sample (one perturbation direction) of a chaotic run's amplification, the
+#: cross-kernel difference another: their ratio was <= 1.9 on 32 sensitive runs (16 per tree,
+#: before and after the plant kernel, sandybridge and prescott kernels), and 6.8 (sandybridge)
+#: and 11.4 (prescott) for one run of tests/kernel_grid.py, whose one-ulp spread is small.
+SENSITIVE_FACTOR = 10.0
 #: Smallest relative tolerance of a metric of a well-posed run.
 MIN_RTOL = 1e-10
 
