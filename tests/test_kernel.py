@@ -64,12 +64,13 @@ def _scale_error(a, b):
 
 
 @pytest.mark.parametrize("name", CONTROLLERS)
-def test_kernel_equals_the_vm_over_20_s_closed_loops_per_run_parameters(variant_setup, name):
+def test_kernel_equals_the_vm_over_20_s_closed_loops_and_a_run_alone_its_batch(variant_setup, name):
     s = variant_setup
+    ctrl = make_controller(name)  # closed_loop resets it: one controller serves every run below
     common = dict(reference=_reference(), forcing=s["forcing"], seeds=[0, 1, 2], params=s["draws"])
-    fast = closed_loop(s["kernel"], make_controller(name), **common)
-    ref = closed_loop(s["vm"], make_controller(name), **common)
-    nudged = closed_loop(s["kernel"], make_controller(name), nudge=True, **common)
+    fast = closed_loop(s["kernel"], ctrl, **common)
+    ref = closed_loop(s["vm"], ctrl, **common)
+    nudged = closed_loop(s["kernel"], ctrl, nudge=True, **common)
     vm = s["vm"]
     for i, (a, b, c) in enumerate(zip(fast, ref, nudged)):
         assert a.ok and b.ok, (a.status, b.status)
@@ -84,17 +85,11 @@ def test_kernel_equals_the_vm_over_20_s_closed_loops_per_run_parameters(variant_
         np.testing.assert_allclose(a.disturbance, b.disturbance, rtol=0, atol=RTOL * np.abs(b.disturbance).max())
     # the test can fail: the reference really is another computation, not the kernel again
     assert any(not np.array_equal(a.states, b.states) for a, b in zip(fast, ref))
-
-
-@pytest.mark.parametrize("name", CONTROLLERS)
-def test_a_run_gives_the_same_bits_alone_and_in_the_batch(variant_setup, name):
-    s = variant_setup
-    common = dict(reference=_reference(), forcing=s["forcing"], seeds=[0, 1, 2], params=s["draws"])
-    batch = closed_loop(s["kernel"], make_controller(name), **common)
-    alone = closed_loop(s["kernel"], make_controller(name), reference=_reference(), forcing=s["forcing"][:, 1:2],
-                        seeds=[1], params=s["draws"][1:2])[0]
+    # the middle run alone: the same bits as in the batch
+    alone = closed_loop(s["kernel"], ctrl, reference=_reference(), forcing=s["forcing"][:, 1:2], seeds=[1],
+                        params=s["draws"][1:2])[0]
     for field in ("states", "outputs", "inputs", "disturbance"):
-        np.testing.assert_array_equal(getattr(batch[1], field), getattr(alone, field), err_msg=f"{name}: {field}")
+        np.testing.assert_array_equal(getattr(fast[1], field), getattr(alone, field), err_msg=f"{name}: {field}")
 
 
 def test_nmpc_closed_loop_equals_the_vm_and_batch_equals_single(plant):
@@ -104,11 +99,10 @@ def test_nmpc_closed_loop_equals_the_vm_and_batch_equals_single(plant):
     vm = Plant(plant.model, compiled=False)
     draws, F = _draws("faithful")[:2], _forcing(2, seed=1)[:20]
     common = dict(reference=_reference()[:21], forcing=F, seeds=[0, 1], params=draws)
-    gains = NmpcOptions(horizon=10)
-    fast = closed_loop(plant, NmpcController(gains=gains), **common)
-    ref = closed_loop(vm, NmpcController(gains=gains), **common)
-    alone = closed_loop(plant, NmpcController(gains=gains), reference=_reference()[:21], forcing=F[:, 1:2],
-                        seeds=[1], params=draws[1:2])[0]
+    ctrl = NmpcController(gains=NmpcOptions(horizon=10))
+    fast = closed_loop(plant, ctrl, **common)
+    ref = closed_loop(vm, ctrl, **common)
+    alone = closed_loop(plant, ctrl, reference=_reference()[:21], forcing=F[:, 1:2], seeds=[1], params=draws[1:2])[0]
     for a, b in zip(fast, ref):
         assert a.ok and b.ok
         assert _scale_error(a.states, b.states) <= RTOL
