@@ -16,6 +16,7 @@ from ocp_crane.blas import one_thread
 
 from ._common import finite_tuple, steady_state_kalman
 from .base import Controller, ControllerError
+from .search import SearchSpace, Tunable
 
 __all__ = ["NmpcOptions", "NmpcController", "FALLBACK_CODES", "default_solver"]
 
@@ -74,6 +75,8 @@ class NmpcOptions:
     terminal : {"lqr", "none"}
         Terminal cost: ``e' P e`` with ``P`` the continuous-time Riccati solution for the same
         ``Q, R`` (:func:`controllers.lqr.design_lqr`), or none.
+    terminal_scale : float
+        Factor on the terminal cost's ``P`` (> 0; 1: the Riccati solution itself).
     force_std : float
         Kalman process noise: trolley force [N].
     load_force_std : float
@@ -95,6 +98,7 @@ class NmpcOptions:
     substeps: int | None = None
     tip_bound: float | None = None
     terminal: str = "lqr"
+    terminal_scale: float = 1.0
     force_std: float = 20.0
     load_force_std: float = 200.0
     measurement_std: tuple = (1e-3, 1e-3, 1e-3, 1e-3, 1e-3)
@@ -132,12 +136,26 @@ class NmpcOptions:
                                                                lo_strict=True))
         if not isinstance(self.terminal, str) or self.terminal not in _TERMINALS:
             raise ValueError(f"NmpcOptions.terminal = {self.terminal!r} is not allowed: must be one of {_TERMINALS}")
-        for name in ("force_std", "load_force_std"):
+        for name in ("terminal_scale", "force_std", "load_force_std"):
             object.__setattr__(self, name, _checks.real("NmpcOptions", name, getattr(self, name), lo=0.0,
                                                         lo_strict=True))
         finite_tuple(self, "measurement_std", length=5, positive=True)
         if self.preview not in (True, False):
             raise ValueError(f"NmpcOptions.preview = {self.preview!r} is not allowed: must be True or False")
+
+    @classmethod
+    def from_weights(cls, *, position: float, velocity: float, tip: float, tip_rate: float, input: float,
+                     input_rate: float, terminal_scale: float, **options) -> "NmpcOptions":
+        """Options with these tracking weights (:class:`ocp_crane.ocp.OcpWeights`' fields) and
+        terminal scale, the rest ``options`` (the search space's rule)."""
+        weights = _ocp().OcpWeights(position=position, velocity=velocity, tip=tip, tip_rate=tip_rate, input=input,
+                                    input_rate=input_rate)
+        return cls(weights=weights, terminal_scale=terminal_scale, **options)
+
+
+def _weights_at_run_time(solver) -> bool:
+    """Whether ``solver`` (SolverOptions) takes the weights at run time (one compile for every weighting)."""
+    return solver.method == "sqp" and solver.condensing == "full"
 
 
 @contextlib.contextmanager
@@ -145,9 +163,9 @@ def _announce_first_compile(ctrl, jit: bool):
     """Say on stderr when a JIT build of this configuration has not been done on this machine.
 
     The compiled code is cached by a hash of its C source (:mod:`ocp_crane.ocp`); a marker
-    per OCP configuration (design model, period, bounds, horizon, weights, solver,
-    integrator, tip bound, terminal cost, CasADi version) records that it was built, and how
-    long that took.
+    per OCP configuration (design model, period, bounds, horizon, solver, integrator, tip
+    bound, CasADi version; the weights and terminal cost too unless the solver is condensed,
+    which takes them at run time) records that it was built, and how long that took.
     """
     if not jit:
         yield
@@ -157,9 +175,10 @@ def _announce_first_compile(ctrl, jit: bool):
     from ocp_crane.codegen import cache_dir
 
     g = ctrl.gains  # what the compiled code depends on (not the estimator's or the preview's options)
-    key = hashlib.sha256(repr((ctrl.design_params, ctrl.dt, ctrl.u_min, ctrl.u_max, g.horizon, g.weights, g.solver,
-                               g.integrator, g.substeps, g.tip_bound, g.terminal,
-                               casadi.__version__)).encode()).hexdigest()[:20]
+    # condensed, the weights and the terminal cost are inputs of the compiled code, not part of it
+    cost = None if _weights_at_run_time(g.solver) else (g.weights, g.terminal, g.terminal_scale)
+    key = hashlib.sha256(repr((ctrl.design_params, ctrl.dt, ctrl.u_min, ctrl.u_max, g.horizon, cost, g.solver,
+                               g.integrator, g.substeps, g.tip_bound, casadi.__version__)).encode()).hexdigest()[:20]
     marker = cache_dir() / "jit" / f"nmpc-{key}.built"
     first = not marker.exists()
     if first:
@@ -243,6 +262,19 @@ class NmpcController(Controller):
     signal_names = ("solve_time", "feedback_time", "prepare_time", "iterations", "status", "fallback", "x_hat",
                     "w_tip_hat")
     gains_type = NmpcOptions
+    #: The cost's weights and terminal scale (not the horizon: it sets the QP's size, so each
+    #: horizon is a compile of its own). The default solver takes them at run time: every
+    #: trial of a tuning runs on the one compiled solver (:func:`ocp_crane.ocp.build_count`).
+    search_space = SearchSpace(NmpcOptions, (
+        Tunable("position", 10.0, 1e4, log=True, unit="1/(m^2 s)"),
+        Tunable("velocity", 0.04, 400.0, log=True, unit="s/m^2"),
+        Tunable("tip", 1.0, 1e4, log=True, unit="1/(m^2 s)"),
+        Tunable("tip_rate", 0.0, 40.0, unit="s/m^2"),
+        Tunable("input", 1e-7, 1e-3, log=True, unit="1/(N^2 s)"),
+        Tunable("input_rate", 1e-10, 1e-5, log=True, unit="s/N^2"),
+        Tunable("terminal_scale", 0.1, 10.0, log=True),
+    ), builder="from_weights", default={"position": 400.0, "velocity": 4.0, "tip": 400.0, "tip_rate": 0.0,
+                                        "input": 2.5e-5, "input_rate": 6.25e-8, "terminal_scale": 1.0})
     model_based = True
 
     def __init__(self, *, gains: NmpcOptions | None = None, design_params=None, dt: float = 0.1,
@@ -261,7 +293,7 @@ class NmpcController(Controller):
         self.lqr_ = design_lqr(self.design_params, Q=Q, R=[[w.input]], model=model)
         problem = ocp.TrackingOcp(model=model, weights=w, u_min=self.u_min, u_max=self.u_max,
                                   tip_bound=gains.tip_bound,
-                                  terminal=self.lqr_.P if gains.terminal == "lqr" else None)
+                                  terminal=gains.terminal_scale * self.lqr_.P if gains.terminal == "lqr" else None)
         shooting = ocp.MultipleShooting(horizon=gains.horizon, dt=self.dt, substeps=gains.substeps,
                                         integrator=gains.integrator)
         with _announce_first_compile(self, gains.solver.jit):

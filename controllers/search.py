@@ -26,7 +26,7 @@ True
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields, is_dataclass
 
 __all__ = ["Tunable", "Constraint", "SearchSpace", "SearchSpaceError"]
 
@@ -237,7 +237,9 @@ class SearchSpace:
         (what :class:`studies.ControllerSpec` ``gains`` and a tuned-gains file hold)."""
         g = self.gains(values)
         default = self.gains_type()
-        return {f.name: getattr(g, f.name) for f in fields(g) if getattr(g, f.name) != getattr(default, f.name)}
+        # a nested options object (NMPC's weights) as the plain table of its fields
+        return {f.name: asdict(v) if is_dataclass(v := getattr(g, f.name)) else v
+                for f in fields(g) if getattr(g, f.name) != getattr(default, f.name)}
 
     def to_rows(self) -> list[dict]:
         """One row per tunable (name, low, high, scale, integer, unit, default) for tables."""

@@ -20,10 +20,17 @@ Jacobians and condenses them by the ``O(H^2 nx^2)`` recursions below into one fl
 feedback reads that array where the preparation wrote it, forms the QP's linear term and
 bounds by two ``O(H nx^2)`` sweeps, solves it (DAQP's code generated into the same function
 when ``qpsol="daqp"`` and ``jit``) and recovers the states by the linearized dynamics.
+
+**Weights at run time.** Condensed, the cost's weights (:class:`~ocp_crane.ocp.OcpWeights`
+and the terminal matrix ``P``) are an input of both compiled functions, not constants of
+their code: the stage cost is linear in them (:func:`runtime_weights` packs them), so one
+compiled pair serves every weighting, and this process keeps it (:func:`build_count`
+counts the pairs it built). A tuning trial with other weights costs a solve, not a compile.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import time
@@ -34,7 +41,53 @@ import scipy.sparse
 
 from .solver import SolverOptions, _jit_options, _qp_options
 
-__all__: list[str] = []
+__all__ = ["runtime_weights", "build_count"]
+
+#: The compiled condensed functions of this process, by everything their code depends on
+#: (the interval's serialized graph, the horizon, the bounds, the solver options): not the weights.
+_COMPILED: dict = {}
+_BUILDS = [0]
+
+
+def build_count() -> int:
+    """How many condensed real-time iterations this process has generated and compiled (or
+    loaded from the disk cache): one per structure, whatever the weights."""
+    return _BUILDS[0]
+
+
+def runtime_weights(weights, terminal, nx: int) -> np.ndarray:
+    """The run-time weight vector of a condensed solver, ``(6 + nx^2,)``.
+
+    ``[position, velocity, tip, tip_rate, input, input_rate, vec(P)]`` (``P`` column-major,
+    zero for no terminal cost).
+    """
+    P = np.zeros((nx, nx)) if terminal is None else np.asarray(terminal, dtype=float)
+    w = (weights.position, weights.velocity, weights.tip, weights.tip_rate, weights.input, weights.input_rate)
+    return np.concatenate([np.array(w, dtype=float), P.reshape(-1, order="F")])
+
+
+class _RuntimeCost:
+    """The stage cost's blocks as expressions of the run-time weights ``theta`` (MX, (6 + nx^2,)).
+
+    In the decision vector's units (the input scaled by ``us``), per stage on ``(s_k, u_k)``
+    with ``s_k = [x_k, ul_k]`` (``ul_k = u_{k-1}``) and ``a = 2 r_du us^2 / dt``::
+
+        Q_k = [[2 dt Q, 0], [0, a]],  S_k = [0, -a],  R_k = 2 dt r us^2 + a,  P_H = [[2 P, 0], [0, 0]]
+
+    (the Hessian of ``J``, so that ``J = 1/2 d'Hd + ...``), ``Q = sum_j w_j c_j c_j'`` over the
+    weighted output rows ``c_j``.
+    """
+
+    def __init__(self, theta, outputs, dt: float, us: float, nx: int):
+        self.theta = theta
+        self.Qx = 2 * dt * sum(theta[j] * ca.DM(np.outer(outputs[j], outputs[j])) for j in range(4))
+        self.r2 = 2 * dt * theta[4] * us ** 2           # d2/du2 of dt r (us u)^2
+        self.a = 2 * theta[5] * us ** 2 / dt             # d2/du2 of r_du ((us u - us ul) / dt)^2 dt
+        self.P2 = 2 * ca.reshape(theta[6:6 + nx * nx], nx, nx)
+        self.Q = ca.diagcat(self.Qx, self.a)
+        self.S = ca.horzcat(ca.MX(1, nx), -self.a)
+        self.R = self.r2 + self.a
+        self.terminal = ca.diagcat(self.P2, ca.MX(1, 1))
 
 
 class _Linearization:
@@ -101,14 +154,23 @@ class _RealTimeIteration:
         Input bounds in the decision vector's units (the bound scale).
     tip_bound : float or None
         ``|w(L)| <= tip_bound`` [m] at stages 1..H (the rows ``tip_row``).
+    dt : float
+        Interval [s] (the stage cost's factor).
+    outputs : ndarray, shape (>= 4, nx)
+        The weighted output rows ``c_j`` of :meth:`OcpWeights.state_weight`.
+    weights : ndarray
+        The run-time weights (:func:`runtime_weights`); condensed, :meth:`set_weights` changes them.
 
     The condensed phases keep their argument arrays between calls (the buffer interface
     reads raw pointers): one object serves one thread.
     """
 
     def __init__(self, nlp: dict, H_J: ca.DM, options: SolverOptions, H: int, ns: int, ng: list[int],
-                 interval: ca.Function, u_scale: float, tip_row, *, u_bounds, tip_bound):
+                 interval: ca.Function, u_scale: float, tip_row, *, u_bounds, tip_bound, dt: float, outputs,
+                 weights: np.ndarray):
         w, p, J, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
+        self._dt, self._outputs = float(dt), np.asarray(outputs, dtype=float)[:4]
+        self._weights = np.array(weights, dtype=float)
         fopts = _jit_options() if options.jit else {}
         self._condensed = options.condensing == "full"
         self._u_scale, self._tip_row = float(u_scale), None if tip_row is None else np.asarray(tip_row, float)
@@ -246,20 +308,82 @@ class _RealTimeIteration:
             raise RuntimeError("condensing needs a stage-wise cost: the cost Hessian couples stages")
         return [(ca.DM(b[:ns, :ns]), ca.DM(b[ns:, :ns]), float(b[ns, ns])) for b in blocks], ca.DM(terminal)
 
+    def _check_runtime_cost(self, cost: _RuntimeCost) -> None:
+        """The run-time blocks at this solver's weights equal the transcribed cost's Hessian blocks."""
+        stages, terminal = self._stage_blocks()
+        f = ca.Function("blocks_at", [cost.theta], [cost.Q, cost.S, cost.R, cost.terminal])
+        Q, S, R, P = (np.array(ca.densify(v)) for v in f(self._weights))
+        scale = max(1.0, float(np.abs(Q).max()), float(np.abs(P).max()))
+        for Q_k, S_k, R_k in stages:
+            gap = max(np.abs(Q - np.array(Q_k)).max(), np.abs(S - np.array(S_k)).max(), abs(float(R.item()) - R_k))
+            if gap > 1e-12 * scale:  # an invariant of the transcription, not user input
+                raise RuntimeError(f"the run-time stage cost differs from the transcribed one by {gap:.3g}")
+        if np.abs(P - np.array(terminal)).max() > 1e-12 * scale:
+            raise RuntimeError("the run-time terminal cost differs from the transcribed one")
+
+    def _structure_key(self, interval: ca.Function, options: SolverOptions) -> tuple:
+        """Everything the condensed functions' code depends on (not the weights)."""
+        digest = hashlib.sha256(interval.serialize().encode()).hexdigest()
+        tip = None if self._tip_row is None else tuple(self._tip_row.tolist())
+        return (digest, self._N, self._ns, self._dt, self._u_scale, self._u_lo, self._u_hi, tip, self._tip_bound,
+                tuple(self._outputs.ravel().tolist()), options.qpsol, options.jit)
+
     def _build_condensed(self, interval: ca.Function, options: SolverOptions, fopts: dict) -> None:
-        """The compiled preparation and feedback of the fully condensed QP, and their buffers."""
+        """The compiled preparation and feedback of the fully condensed QP (once per structure), and buffers."""
+        nx = self._nx
+        theta = ca.MX.sym("weights", self._weights.size)
+        self._check_runtime_cost(_RuntimeCost(theta, self._outputs, self._dt, self._u_scale, nx))
+        key = self._structure_key(interval, options)
+        compiled = _COMPILED.get(key)
+        if compiled is None:
+            compiled = self._compile_condensed(interval, options, fopts)
+            _COMPILED[key] = compiled
+            _BUILDS[0] += 1
+        self._n_data, self._n_out, self._out_slices = compiled["n_data"], compiled["n_out"], compiled["out_slices"]
+        N, n_p, n_th = self._N, self._n_p, self._weights.size
+        names, sizes = ["data", "x0", "u_prev", "p", "weights"], [0, nx, 1, n_p, n_th]
+        if compiled["fused"]:
+            self._fb = _Buffers(compiled["feedback"], names, sizes, skip=(0,))
+            self._qp = None
+        else:
+            self._fb = _Buffers(compiled["pre"], names, sizes, skip=(0,))
+            self._qp = compiled["qp"]
+            self._qp_names, self._qp_sizes, self._post = compiled["qp_names"], compiled["qp_sizes"], compiled["post"]
+        self._fb.p_stages = self._fb.p.reshape(N + 1, nx)
+        self._prep = _Buffers(compiled["prepare"], ["w", "weights"], [self._n_w, n_th])
+        self.set_weights(self._weights)
+
+    def set_weights(self, weights) -> None:
+        """Condensed: the run-time weights (:func:`runtime_weights`) of the next preparations and feedbacks.
+
+        A preparation made before keeps the condensed Hessian of the weights it was made
+        with; its feedback uses the new ones for the linear term and the cost.
+        """
+        weights = np.asarray(weights, dtype=float).reshape(-1)
+        if not self._condensed:
+            raise ValueError("run-time weights need condensing = 'full': the structured solvers compile them in")
+        if weights.shape != self._weights.shape or not np.all(np.isfinite(weights)):
+            raise ValueError(f"weights must be finite, shape {self._weights.shape}: got shape {weights.shape}")
+        self._weights = weights.copy()
+        self._prep.weights[:] = weights
+        self._fb.weights[:] = weights
+
+    def _compile_condensed(self, interval: ca.Function, options: SolverOptions, fopts: dict) -> dict:
+        """The preparation and feedback of the fully condensed QP as compiled functions of the weights."""
         N, ns, nx, n_w, n_p = self._N, self._ns, self._nx, self._n_w, self._n_p
         n_t = self._tip_rows.size
         us = self._u_scale
-        stages, terminal = self._stage_blocks()
         # the intervals' values and Jacobians, stage by stage
         xs, uu = ca.SX.sym("x", nx), ca.SX.sym("u")
         Fs = interval(xs, uu)
         blocks = ca.Function("rti_blocks", [xs, uu], [Fs, ca.jacobian(Fs, xs), ca.jacobian(Fs, uu)]).map(N)
         tip = None if self._tip_row is None else ca.DM(self._tip_row).T  # (1, nx)
 
-        # ---- preparation: w -> data = [w, Jx, Bx, gx, gu, Hc, Ac, gap] -------------------
+        # ---- preparation: (w, weights) -> data = [w, Jx, Bx, gx, gu, Hc, Ac, gap] ---------
         w = ca.MX.sym("w", n_w)
+        theta = ca.MX.sym("weights", self._weights.size)
+        cost = _RuntimeCost(theta, self._outputs, self._dt, us, nx)
+        Q_s, S_s, R_s, terminal = cost.Q, cost.S, cost.R, cost.terminal  # the same at every stage
         SU = ca.reshape(w[:N * (ns + 1)], ns + 1, N)
         S = ca.horzcat(SU[:ns, :], w[N * (ns + 1):])  # (ns, N+1): stage states [x_k, u_{k-1}]
         X, UL, U = S[:nx, :], S[nx, :], SU[ns, :]
@@ -273,12 +397,12 @@ class _RealTimeIteration:
         diag, v = [None] * N, [None] * N
         P = terminal  # P_{i+1} in the sweep below
         for i in range(N - 1, -1, -1):
-            Q_i, S_i, R_i = stages[i]
             PB = ca.mtimes(P, Bbar[i])
-            diag[i] = R_i + ca.dot(Bbar[i], PB)
-            v[i] = ca.vertcat(ca.mtimes(A[i].T, PB[:nx]), 0) + S_i.T
+            diag[i] = R_s + ca.dot(Bbar[i], PB)
+            v[i] = ca.vertcat(ca.mtimes(A[i].T, PB[:nx]), 0) + S_s.T
             if i:
-                P = Q_i + ca.diagcat(ca.mtimes(A[i].T, ca.mtimes(P[:nx, :nx], A[i])), ca.MX(1, 1))
+                PA = ca.mtimes(P[:nx, :nx], A[i])
+                P = Q_s + ca.diagcat(ca.mtimes(A[i].T, PA), ca.MX(1, 1))
         rows, tips, G = [], [], None  # G: Gamma_i's state rows (nx, i); its lifted-input row is e_{i-1}'
         for i in range(N):
             if i:
@@ -295,13 +419,13 @@ class _RealTimeIteration:
         Ac = ca.densify(ca.vertcat(*tips)) if tips else ca.MX(0, N)
         parts = [w, ca.vec(Jx), ca.vec(Bx), ca.vec(gx), ca.vec(gu), ca.vec(Hc), ca.vec(Ac), gap]
         # dense outputs: a buffer holds nonzeros only, so a structural zero would shift the rest
-        prepare = ca.Function("rti_prepare", [w], [ca.densify(ca.vertcat(*parts))], fopts)
+        prepare = ca.Function("rti_prepare", [w, theta], [ca.densify(ca.vertcat(*parts))], fopts)
         sizes = [int(e.numel()) for e in parts]
-        self._n_data = int(sum(sizes))
+        n_data = int(sum(sizes))
         offsets = np.cumsum([0] + sizes)
 
-        # ---- feedback: (data, x0, u_prev, p) -> [w_new, f, |Hc du|, lam_u, lam_a] ----------
-        data = ca.MX.sym("data", self._n_data)
+        # ---- feedback: (data, x0, u_prev, p, weights) -> [w_new, f, |Hc du|, lam_u, lam_a] -
+        data = ca.MX.sym("data", n_data)
         x0, up, p = ca.MX.sym("x0", nx), ca.MX.sym("u_prev"), ca.MX.sym("p", n_p)
         seg = [data[int(offsets[j]):int(offsets[j + 1])] for j in range(len(parts))]
         w, Jx, Bx = seg[0], ca.reshape(seg[1], nx, nx * N), ca.reshape(seg[2], nx, N)
@@ -311,17 +435,36 @@ class _RealTimeIteration:
         Bbar = [ca.vertcat(Bx[:, k], 1) for k in range(N)]
         iu = self._iu.tolist()
         d0 = ca.vertcat(x0 - w[:nx], up - w[nx])
-        grad = ca.mtimes(_dm(self._Mww), w) + ca.mtimes(_dm(self._Mwp), p)
+        Xref = ca.reshape(p, nx, N + 1)
+
+        def stage_gradient(wv, k):
+            """The cost's gradient on ``s_k`` and (k < N) on ``u_k``, at the decision vector ``wv``."""
+            x_k, ul_k = wv[self._is[k][:nx].tolist()], wv[int(self._is[k][nx])]
+            if k == N:
+                return ca.vertcat(ca.mtimes(cost.P2, x_k - Xref[:, N]), 0), None
+            u_k = wv[iu[k]]
+            rate = cost.a * (u_k - ul_k)
+            return ca.vertcat(ca.mtimes(cost.Qx, x_k - Xref[:, k]), -rate), cost.r2 * u_k + rate
+
+        def objective(wv):
+            """``J`` at the decision vector ``wv`` (its Hessian blocks are the cost's: J is quadratic)."""
+            J = 0
+            for k in range(N):
+                e = wv[self._is[k][:nx].tolist()] - Xref[:, k]
+                u_k, ul_k = wv[iu[k]], wv[int(self._is[k][nx])]
+                J += 0.5 * (ca.bilin(cost.Qx, e, e) + cost.r2 * u_k ** 2 + cost.a * (u_k - ul_k) ** 2)
+            e = wv[self._is[N][:nx].tolist()] - Xref[:, N]
+            return J + 0.5 * ca.bilin(cost.P2, e, e)
+
         o = [d0]  # the free response: the step with du = 0
         for k in range(N):
             o.append(ca.vertcat(ca.mtimes(A[k], o[k][:nx]) + gx[:, k], gu[k]))
-        gs = [grad[self._is[k].tolist()] for k in range(N + 1)]
-        lam = ca.mtimes(terminal, o[N]) + gs[N]
+        grads = [stage_gradient(w, k) for k in range(N + 1)]
+        lam = ca.mtimes(terminal, o[N]) + grads[N][0]
         gq = [None] * N
         for k in range(N - 1, -1, -1):
-            Q_k, S_k, _ = stages[k]
-            gq[k] = grad[iu[k]] + ca.mtimes(S_k, o[k]) + ca.dot(Bbar[k], lam)
-            lam = ca.mtimes(Q_k, o[k]) + gs[k] + ca.vertcat(ca.mtimes(A[k].T, lam[:nx]), 0)
+            gq[k] = grads[k][1] + ca.mtimes(S_s, o[k]) + ca.dot(Bbar[k], lam)
+            lam = ca.mtimes(Q_s, o[k]) + grads[k][0] + ca.vertcat(ca.mtimes(A[k].T, lam[:nx]), 0)
         gq = ca.vertcat(*gq)
         wu = w[iu]
         qp_in = {"h": Hc, "g": gq, "lbx": self._u_lo - wu, "ubx": self._u_hi - wu}
@@ -331,22 +474,23 @@ class _RealTimeIteration:
         fused = options.qpsol == "daqp" and options.jit
         qp = ca.conic("rti_dense_qp", options.qpsol, {"h": ca.Sparsity.dense(N, N), "a": ca.Sparsity.dense(n_t, N)},
                       self._dense_qp_options(options, error_on_fail=fused))
+        compiled = {"fused": fused, "n_data": n_data}
+        args = [data, x0, up, p, theta]
         if fused:  # DAQP's C code generated into the feedback: one call, its failure the return code
             qp_out = qp(**qp_in)
-            self._qp = None
         else:  # the QP called between two compiled halves (its plugin has no code generation)
             names = list(qp_in)
-            pre = ca.Function("rti_feedback_qp", [data, x0, up, p], [ca.densify(qp_in[k]) for k in names], fopts)
+            compiled["pre"] = ca.Function("rti_feedback_qp", args, [ca.densify(qp_in[k]) for k in names], fopts)
             q_sym = {k: ca.MX.sym(k, qp_in[k].sparsity()) for k in names}
             qp_out = {k: ca.MX.sym(k, qp.sparsity_out(k)) for k in ("x", "lam_x", "lam_a")}
+            compiled.update(qp=qp, qp_names=names, qp_sizes=[int(q_sym[k].numel()) for k in names])
         du = qp_out["x"]
         ds = [d0]
         for k in range(N):
             ds.append(ca.vertcat(ca.mtimes(A[k], ds[k][:nx]) + Bx[:, k] * du[k] + gx[:, k], du[k] + gu[k]))
         d = ca.vertcat(*[e for k in range(N) for e in (ds[k], du[k])], ds[N])
         w_new = w + d
-        f = 0.5 * ca.bilin(_dm(self._Mww), w_new, w_new) + ca.dot(w_new, ca.mtimes(_dm(self._Mwp), p)) \
-            + 0.5 * ca.bilin(_dm(self._Mpp), p, p)
+        f = objective(w_new)
         hdu = ca.norm_inf(ca.mtimes(Hc, du))
         # the plan as OcpSolution holds it (states (N+1, nx) row-major, inputs [N]) and the
         # multipliers in the full vectors, so that the caller only takes views
@@ -360,22 +504,15 @@ class _RealTimeIteration:
             lam_g[self._tip_rows.tolist()] = qp_out["lam_a"]
         body = ca.vertcat(w_new, x_plan, u_plan, lam_x, lam_g, f, hdu)
         out = ca.densify(ca.vertcat(body, ca.sum1(body)))  # the sum: finite iff every entry is
-        self._n_out = int(out.numel())
-        self._out_slices = np.cumsum([0, n_w, nx * (N + 1), N, n_w, self._n_g]).tolist()
+        compiled["n_out"] = int(out.numel())
+        compiled["out_slices"] = np.cumsum([0, n_w, nx * (N + 1), N, n_w, self._n_g]).tolist()
         if fused:
-            feedback = ca.Function("rti_feedback", [data, x0, up, p], [out], _daqp_jit_options(fopts))
-            self._fb = _Buffers(feedback, ["data", "x0", "u_prev", "p"], [0, nx, 1, n_p], skip=(0,))
-            self._fb.p_stages = self._fb.p.reshape(N + 1, nx)
+            compiled["feedback"] = ca.Function("rti_feedback", args, [out], _daqp_jit_options(fopts))
         else:
-            post = ca.Function("rti_feedback_step", [data, x0, up, p] + [qp_out[k] for k in ("x", "lam_x", "lam_a")],
-                               [out], fopts)
-            self._fb = _Buffers(pre, ["data", "x0", "u_prev", "p"], [0, nx, 1, n_p], skip=(0,))
-            self._fb.p_stages = self._fb.p.reshape(N + 1, nx)
-            self._qp = qp
-            self._qp_names = names
-            self._qp_sizes = [int(q_sym[k].numel()) for k in names]
-            self._post = post
-        self._prep = _Buffers(prepare, ["w"], [n_w])
+            compiled["post"] = ca.Function("rti_feedback_step", args + [qp_out[k] for k in ("x", "lam_x", "lam_a")],
+                                           [out], fopts)
+        compiled["prepare"] = prepare
+        return compiled
 
     def _dense_qp_options(self, options: SolverOptions, *, error_on_fail: bool) -> dict:
         qp_opts: dict = {"error_on_fail": error_on_fail}
@@ -433,7 +570,8 @@ class _RealTimeIteration:
                 qbuf.set_res(self._qp.index_out(name), memoryview(arr))
             pbuf, ptrig = self._post.buffer()
             fb = self._fb
-            for j, arr in enumerate([fb.x0, fb.u_prev, fb.p, qp_res["x"], qp_res["lam_x"], qp_res["lam_a"]]):
+            for j, arr in enumerate([fb.x0, fb.u_prev, fb.p, fb.weights, qp_res["x"], qp_res["lam_x"],
+                                     qp_res["lam_a"]]):
                 pbuf.set_arg(j + 1, memoryview(arr))
             self._split = (qp_args, qbuf, qtrig, qp_res, pbuf, ptrig)
         qp_args, qbuf, qtrig, qp_res, pbuf, ptrig = self._split

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..model import CraneModel
 from .problem import TrackingOcp, _input_scale
-from .rti import _RealTimeIteration
+from .rti import _RealTimeIteration, runtime_weights
 from .solver import OcpSolver, SolverOptions, _nlpsol_options, _plugin
 
 __all__ = ["MultipleShooting", "transcribe", "rk4_interval", "exp_rk4_interval", "INTEGRATORS"]
@@ -224,7 +224,8 @@ def transcribe(problem: TrackingOcp, transcription: MultipleShooting | None = No
         solver = _RealTimeIteration(nlp, H_J, options, H, ns, ng, interval, u_scale,
                                     None if problem.tip_bound is None else model.linearize().C[2],
                                     u_bounds=(problem.u_min / u_scale, problem.u_max / u_scale),
-                                    tip_bound=problem.tip_bound)
+                                    tip_bound=problem.tip_bound, dt=dt, outputs=model.linearize().C,
+                                    weights=runtime_weights(problem.weights, problem.terminal, nx))
     else:
         solver = ca.nlpsol(name, _plugin(options), nlp, opts)
 
