@@ -138,6 +138,10 @@ def _acados_ocp(args, kind, H, model, interval, x_ref, P):
     so = ocp.solver_options
     so.N_horizon = H
     so.tf = H * dt
+    # acados multiplies each stage cost by its time step unless told otherwise (cost_scaling
+    # [dt, .., dt, 1]): W below already holds the dt of ours, so no scaling (else its stage
+    # cost is dt^2-weighted against the terminal P: another OCP)
+    so.cost_scaling = np.ones(H + 1)
     # stage cost dt [e'Qe + r u^2 + r_du ((u - u_prev) / dt)^2] as linear least squares on the
     # weighted outputs (Q = sum_j w_j c_j c_j', as OcpWeights builds it: a diagonal W, which
     # acados accepts, where Q itself is only semi-definite)

@@ -354,3 +354,27 @@ def test_condensed_closed_loops_cost_what_the_independent_solvers_cost(model):
     assert cost["sqp-gn-daqp-rti-condensed"] == pytest.approx(cost["sqp-gn-hpipm-rti"], rel=1e-9)
     assert cost["sqp-gn-daqp-condensed"] == pytest.approx(cost["ipopt"], rel=1e-6)
     assert cost["sqp-gn-daqp-rti-condensed"] != cost["ipopt"]  # the RTI is not the converged loop
+
+
+def test_condensed_weights_are_run_time_inputs_of_one_compiled_solver(model, monkeypatch):
+    """Other weights and another terminal matrix: no new build, and the condensed solver's
+    converged plan is the one HPIPM's structured SQP (weights compiled in) finds for them."""
+    from ocp_crane.ocp import build_count, rti
+
+    monkeypatch.setattr(rti, "_COMPILED", {})  # this test's builds only
+    base = step_problem(model)
+    other = dataclasses.replace(base, weights=OcpWeights(position=3000.0, velocity=0.5, tip=20.0, tip_rate=2.0,
+                                                         input=4e-6, input_rate=1e-9), terminal=0.3 * base.terminal)
+    shooting = MultipleShooting(horizon=8, integrator="exp-rk4")
+    condensed = SolverOptions(qpsol="daqp", condensing="full", tol=1e-10)
+    before = build_count()
+    solvers = [transcribe(p, shooting, condensed) for p in (base, other)]
+    assert build_count() - before == 1
+    x0, x_ref = model.rest_state(), reference_states(model, 1.2, 0.0)[0]
+    plans = [s.solve(x0, x_ref=x_ref) for s in solvers]
+    for problem, plan in zip((base, other), plans):
+        ref = transcribe(problem, shooting, SolverOptions(qpsol="hpipm", tol=1e-10)).solve(x0, x_ref=x_ref)
+        assert plan.status == 0 and ref.status == 0
+        np.testing.assert_allclose(plan.u, ref.u, atol=1e-5)
+        assert plan.objective == pytest.approx(ref.objective, rel=1e-9)
+    assert np.max(np.abs(plans[0].u - plans[1].u)) > 1.0  # the weights changed the plan

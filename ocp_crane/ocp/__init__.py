@@ -25,10 +25,11 @@ name is importable from ``ocp_crane.ocp``.
 from .problem import OcpWeights, TrackingOcp, reference_states
 from .solver import (DENSE_QP_SOLVERS, QP_SOLVERS, SOLVERS, STATUS_CODES, OcpSolution, OcpSolver, Preparation,
                      SolverOptions)
+from .rti import build_count, runtime_weights
 from .transcription import INTEGRATORS, MultipleShooting, exp_rk4_interval, rk4_interval, transcribe
 
 __all__ = [
     "OcpWeights", "TrackingOcp", "MultipleShooting", "SolverOptions", "OcpSolver", "OcpSolution",
     "transcribe", "reference_states", "rk4_interval", "exp_rk4_interval", "STATUS_CODES", "SOLVERS",
-    "QP_SOLVERS", "INTEGRATORS", "Preparation", "DENSE_QP_SOLVERS",
+    "QP_SOLVERS", "INTEGRATORS", "Preparation", "DENSE_QP_SOLVERS", "build_count", "runtime_weights",
 ]

@@ -44,7 +44,7 @@ from .solver import SolverOptions, _jit_options, _qp_options
 __all__ = ["runtime_weights", "build_count"]
 
 #: The compiled condensed functions of this process, by everything their code depends on
-#: (the interval's serialized graph, the horizon, the bounds, the solver options): not the weights.
+#: (the interval sensitivities' serialized graph, the horizon, the bounds, the solver options): not the weights.
 _COMPILED: dict = {}
 _BUILDS = [0]
 
@@ -160,14 +160,17 @@ class _RealTimeIteration:
         The weighted output rows ``c_j`` of :meth:`OcpWeights.state_weight`.
     weights : ndarray
         The run-time weights (:func:`runtime_weights`); condensed, :meth:`set_weights` changes them.
+    sensitivities : casadi.Function
+        ``(x, u) -> (x_next, dx_next/dx, dx_next/du)`` of the interval
+        (:func:`~ocp_crane.ocp.sensitivities.interval_sensitivities`), the condensed preparation's stages.
 
     The condensed phases keep their argument arrays between calls (the buffer interface
     reads raw pointers): one object serves one thread.
     """
 
     def __init__(self, nlp: dict, H_J: ca.DM, options: SolverOptions, H: int, ns: int, ng: list[int],
-                 interval: ca.Function, u_scale: float, tip_row, *, u_bounds, tip_bound, dt: float, outputs,
-                 weights: np.ndarray):
+                 u_scale: float, tip_row, *, u_bounds, tip_bound, dt: float, outputs,
+                 weights: np.ndarray, sensitivities: ca.Function):
         w, p, J, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
         self._dt, self._outputs = float(dt), np.asarray(outputs, dtype=float)[:4]
         self._weights = np.array(weights, dtype=float)
@@ -202,7 +205,7 @@ class _RealTimeIteration:
         if has_tip:
             self._lbg[self._tip_rows], self._ubg[self._tip_rows] = -tip_bound, tip_bound
         if self._condensed:
-            self._build_condensed(interval, options, fopts)
+            self._build_condensed(sensitivities, options, fopts)
         else:
             A = ca.jacobian(g, w)
             self._data = ca.Function("rti_data", [w, p], [g, A], fopts)
@@ -321,22 +324,22 @@ class _RealTimeIteration:
         if np.abs(P - np.array(terminal)).max() > 1e-12 * scale:
             raise RuntimeError("the run-time terminal cost differs from the transcribed one")
 
-    def _structure_key(self, interval: ca.Function, options: SolverOptions) -> tuple:
+    def _structure_key(self, sensitivities: ca.Function, options: SolverOptions) -> tuple:
         """Everything the condensed functions' code depends on (not the weights)."""
-        digest = hashlib.sha256(interval.serialize().encode()).hexdigest()
+        digest = hashlib.sha256(sensitivities.serialize().encode()).hexdigest()
         tip = None if self._tip_row is None else tuple(self._tip_row.tolist())
         return (digest, self._N, self._ns, self._dt, self._u_scale, self._u_lo, self._u_hi, tip, self._tip_bound,
                 tuple(self._outputs.ravel().tolist()), options.qpsol, options.jit)
 
-    def _build_condensed(self, interval: ca.Function, options: SolverOptions, fopts: dict) -> None:
+    def _build_condensed(self, sensitivities: ca.Function, options: SolverOptions, fopts: dict) -> None:
         """The compiled preparation and feedback of the fully condensed QP (once per structure), and buffers."""
         nx = self._nx
         theta = ca.MX.sym("weights", self._weights.size)
         self._check_runtime_cost(_RuntimeCost(theta, self._outputs, self._dt, self._u_scale, nx))
-        key = self._structure_key(interval, options)
+        key = self._structure_key(sensitivities, options) + (repr(fopts.get("jit_options", {}).get("flags")),)
         compiled = _COMPILED.get(key)
         if compiled is None:
-            compiled = self._compile_condensed(interval, options, fopts)
+            compiled = self._compile_condensed(sensitivities, options, fopts)
             _COMPILED[key] = compiled
             _BUILDS[0] += 1
         self._n_data, self._n_out, self._out_slices = compiled["n_data"], compiled["n_out"], compiled["out_slices"]
@@ -368,15 +371,12 @@ class _RealTimeIteration:
         self._prep.weights[:] = weights
         self._fb.weights[:] = weights
 
-    def _compile_condensed(self, interval: ca.Function, options: SolverOptions, fopts: dict) -> dict:
+    def _compile_condensed(self, sensitivities: ca.Function, options: SolverOptions, fopts: dict) -> dict:
         """The preparation and feedback of the fully condensed QP as compiled functions of the weights."""
         N, ns, nx, n_w, n_p = self._N, self._ns, self._nx, self._n_w, self._n_p
         n_t = self._tip_rows.size
         us = self._u_scale
-        # the intervals' values and Jacobians, stage by stage
-        xs, uu = ca.SX.sym("x", nx), ca.SX.sym("u")
-        Fs = interval(xs, uu)
-        blocks = ca.Function("rti_blocks", [xs, uu], [Fs, ca.jacobian(Fs, xs), ca.jacobian(Fs, uu)]).map(N)
+        blocks = sensitivities.map(N)  # the intervals' values and Jacobians, stage by stage
         tip = None if self._tip_row is None else ca.DM(self._tip_row).T  # (1, nx)
 
         # ---- preparation: (w, weights) -> data = [w, Jx, Bx, gx, gu, Hc, Ac, gap] ---------

@@ -17,6 +17,7 @@ import numpy as np
 from ..model import CraneModel
 from .problem import TrackingOcp, _input_scale
 from .rti import _RealTimeIteration, runtime_weights
+from .sensitivities import interval_sensitivities
 from .solver import OcpSolver, SolverOptions, _nlpsol_options, _plugin
 
 __all__ = ["MultipleShooting", "transcribe", "rk4_interval", "exp_rk4_interval", "INTEGRATORS"]
@@ -109,37 +110,9 @@ def exp_rk4_interval(model: CraneModel, dt: float, substeps: int = 1) -> ca.Func
     drag), each substep ``h`` applies the exact affine flow ``phi_t(x) = e^{A t} x + G_t u``
     and integrates ``e^{A (h - s)} n(x(s))`` with RK4's weights.
     """
-    from scipy.linalg import expm
+    from .sensitivities import exp_rk4_sensitivities  # the same operations, with or without the Jacobians
 
-    lin = model.linearize()
-    A, B = lin.A, lin.B
-    nx = model.nx
-    h = dt / substeps
-
-    def flow(t):  # e^{At} and G_t = int_0^t e^{As} ds B, from one block exponential
-        blk = np.zeros((nx + 1, nx + 1))
-        blk[:nx, :nx], blk[:nx, nx:] = A, B
-        E = expm(blk * t)
-        return ca.DM(E[:nx, :nx]), ca.DM(E[:nx, nx:])
-
-    E1, G1 = flow(h / 2)
-    E2, G2 = flow(h)
-    x = ca.SX.sym("x", nx)
-    u = ca.SX.sym("u")
-
-    def n(xx):
-        return model.rhs(xx, 0, 0, 0) - ca.mtimes(ca.DM(A), xx)
-
-    xk = x
-    for _ in range(substeps):
-        half = ca.mtimes(E1, xk) + G1 * u
-        full = ca.mtimes(E2, xk) + G2 * u
-        k1 = n(xk)
-        k2 = n(half + h / 2 * ca.mtimes(E1, k1))
-        k3 = n(half + h / 2 * k2)
-        k4 = n(full + h * ca.mtimes(E1, k3))
-        xk = full + h / 6 * (ca.mtimes(E2, k1) + 2 * ca.mtimes(E1, k2 + k3) + k4)
-    return ca.Function("interval", [x, u], [xk], ["x", "u"], ["x_next"])
+    return exp_rk4_sensitivities(model, dt, substeps, jacobians=False)
 
 
 def transcribe(problem: TrackingOcp, transcription: MultipleShooting | None = None,
@@ -221,11 +194,12 @@ def transcribe(problem: TrackingOcp, transcription: MultipleShooting | None = No
                                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     name = f"ocp_{options.label.replace('-', '_')}"
     if options.rti or options.condensing == "full":
-        solver = _RealTimeIteration(nlp, H_J, options, H, ns, ng, interval, u_scale,
+        solver = _RealTimeIteration(nlp, H_J, options, H, ns, ng, u_scale,
                                     None if problem.tip_bound is None else model.linearize().C[2],
                                     u_bounds=(problem.u_min / u_scale, problem.u_max / u_scale),
                                     tip_bound=problem.tip_bound, dt=dt, outputs=model.linearize().C,
-                                    weights=runtime_weights(problem.weights, problem.terminal, nx))
+                                    weights=runtime_weights(problem.weights, problem.terminal, nx),
+                                    sensitivities=interval_sensitivities(transcription, model))
     else:
         solver = ca.nlpsol(name, _plugin(options), nlp, opts)
 
