@@ -378,3 +378,27 @@ def test_condensed_weights_are_run_time_inputs_of_one_compiled_solver(model, mon
         np.testing.assert_allclose(plan.u, ref.u, atol=1e-5)
         assert plan.objective == pytest.approx(ref.objective, rel=1e-9)
     assert np.max(np.abs(plans[0].u - plans[1].u)) > 1.0  # the weights changed the plan
+
+
+@pytest.mark.parametrize("substeps", [1, 2])
+def test_exp_rk4_sensitivities_are_the_interval_and_its_derivatives(small_model, substeps):
+    """The chain-rule Jacobians of the condensed preparation against CasADi's automatic
+    differentiation of the interval; the value is the interval's to the bit."""
+    import casadi as ca
+
+    from ocp_crane.ocp.sensitivities import interval_sensitivities
+
+    shooting = MultipleShooting(horizon=4, integrator="exp-rk4", substeps=substeps)
+    interval, sens = shooting.interval(small_model), interval_sensitivities(shooting, small_model)
+    x, u = ca.SX.sym("x", small_model.nx), ca.SX.sym("u")
+    F = interval(x, u)
+    ad = ca.Function("ad", [x, u], [F, ca.jacobian(F, x), ca.jacobian(F, u)])
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        xv, uv = 0.5 * rng.normal(size=small_model.nx), 150.0 * rng.normal()
+        value, jx, ju = (np.array(v) for v in sens(xv, uv))
+        ref = [np.array(v) for v in ad(xv, uv)]
+        assert np.array_equal(value, np.array(interval(xv, uv)))
+        assert np.abs(jx).max() > 0.5 and np.abs(ref[2]).max() > 0
+        np.testing.assert_allclose(jx, ref[1], rtol=0, atol=1e-13 * np.abs(ref[1]).max())
+        np.testing.assert_allclose(ju, ref[2], rtol=0, atol=1e-13 * np.abs(ref[2]).max())
