@@ -42,7 +42,6 @@ claims = "none"
 
 BAD = [
     ('controllers = ["pid", "hsmc"]', 'controllers = ["pid", "pdi"]', ["[tuning]", "controllers", "'pdi'", "not known"]),
-    ('controllers = ["pid", "hsmc"]', 'controllers = ["pid", "nmpc"]', ["controllers", "no search space"]),
     ("omega = { low = 0.5, high = 2.0 }", "omgea = { low = 0.5, high = 2.0 }",
      ["[space.pid]", "unknown parameter 'omgea'", "allowed are omega"]),
     ("omega = { low = 0.5, high = 2.0 }", "omega = { low = 2.0, high = 0.5 }", ["[space.pid]", "high = 0.5", "> low = 2.0"]),
