@@ -124,8 +124,8 @@ def _acados_ocp(args, kind, H, model, interval, x_ref, P):
     import casadi as ca
     from acados_template import AcadosModel, AcadosOcp
 
-    from ocp_crane.codegen import jit_options
     from ocp_crane.ocp import OcpWeights
+    from ocp_crane.ocp.rti import condensed_jit_options
 
     dt, nx, w = 0.1, model.nx, OcpWeights()
     s, u = ca.SX.sym("s", nx + 1), ca.SX.sym("u")
@@ -166,8 +166,8 @@ def _acados_ocp(args, kind, H, model, interval, x_ref, P):
     so.integrator_type, so.hessian_approx = "DISCRETE", "GAUSS_NEWTON"
     so.qp_solver, so.nlp_solver_type, so.print_level = "PARTIAL_CONDENSING_HPIPM", kind, 0
     so.qp_solver_iter_max = args.acados_qp_iter_max  # 50 by default: some saturated samples need more
-    # its generated functions compiled as our JIT compiles ours
-    ocp.code_gen_options.ext_fun_compile_flags = " ".join(jit_options()["jit_options"]["flags"])
+    # its generated functions compiled as our JIT compiles our condensed real-time iteration
+    ocp.code_gen_options.ext_fun_compile_flags = " ".join(condensed_jit_options()["jit_options"]["flags"])
     if kind == "SQP":
         so.nlp_solver_max_iter = 50
         so.nlp_solver_tol_eq = so.nlp_solver_tol_ineq = so.nlp_solver_tol_comp = args.tol

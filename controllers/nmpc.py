@@ -51,6 +51,9 @@ class NmpcOptions:
     weights : ocp_crane.ocp.OcpWeights or dict
         Tracking-cost weights (position, velocity, tip deflection, tip velocity, input,
         input rate). Default ``OcpWeights()``; a dict gives its fields (a study file's table).
+        The default (condensed) solver takes them, and the terminal cost, at run time: a
+        controller with other weights reuses the solver this process compiled (the tuning's
+        search space, :attr:`NmpcController.search_space`); other solvers compile them in.
     solver : ocp_crane.ocp.SolverOptions or dict
         NLP solver, QP solver, Hessian, real-time iteration, tolerance, JIT. Default
         :func:`default_solver`, the real-time setting: the split real-time iteration (one

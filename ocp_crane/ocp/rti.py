@@ -41,7 +41,7 @@ import scipy.sparse
 
 from .solver import SolverOptions, _jit_options, _qp_options
 
-__all__ = ["runtime_weights", "build_count"]
+__all__ = ["runtime_weights", "build_count", "condensed_jit_options", "CONDENSED_FLAGS"]
 
 #: The compiled condensed functions of this process, by everything their code depends on
 #: (the interval sensitivities' serialized graph, the horizon, the bounds, the solver options): not the weights.
@@ -53,6 +53,19 @@ def build_count() -> int:
     """How many condensed real-time iterations this process has generated and compiled (or
     loaded from the disk cache): one per structure, whatever the weights."""
     return _BUILDS[0]
+
+
+#: The condensed functions' compile flags: -O2 is 16-19 % faster per sample than the JIT's
+#: default -O1 (H = 20 and 50, alternated in one process) and compiles no slower at H = 50;
+#: no contraction into FMA, as everywhere (the same bits at every level).
+CONDENSED_FLAGS = ("-O2", "-ffp-contract=off")
+
+
+def condensed_jit_options() -> dict:
+    """The JIT's options (:func:`ocp_crane.codegen.jit_options`) with :data:`CONDENSED_FLAGS`."""
+    opts = _jit_options()
+    opts["jit_options"] = dict(opts["jit_options"], flags=list(CONDENSED_FLAGS))
+    return opts
 
 
 def runtime_weights(weights, terminal, nx: int) -> np.ndarray:
@@ -174,7 +187,7 @@ class _RealTimeIteration:
         w, p, J, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
         self._dt, self._outputs = float(dt), np.asarray(outputs, dtype=float)[:4]
         self._weights = np.array(weights, dtype=float)
-        fopts = _jit_options() if options.jit else {}
+        fopts = (condensed_jit_options() if options.condensing == "full" else _jit_options()) if options.jit else {}
         self._condensed = options.condensing == "full"
         self._u_scale, self._tip_row = float(u_scale), None if tip_row is None else np.asarray(tip_row, float)
         # The cost is a quadratic form in (w, p) (sums of squares of linear terms):
