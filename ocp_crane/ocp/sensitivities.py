@@ -8,10 +8,10 @@ substep. Its Jacobian by the chain rule,
     dx+ = [E_2, G_2] + h/6 (E_2 dk_1 + 2 E_1 (dk_2 + dk_3) + dk_4),
 
 needs ``N = dn/dx`` only where it is structurally non-zero (the drag acts on the velocity rows
-and depends on the velocities: 45 of 100 entries for four modes), so it costs about half the
-operations of differentiating the whole step by automatic differentiation (16k against 31k
-for the default design model), with the same value to the last bit and Jacobians equal to
-rounding.
+and depends on the velocities only: 25 of 100 entries for four modes), so it costs about half
+the operations of differentiating the whole step by automatic differentiation (15.3k against
+28.1k per stage for the default design model; 31.4k with the former ``n = f(y) - A y``), with
+Jacobians equal to rounding.
 """
 
 from __future__ import annotations
@@ -64,10 +64,15 @@ def exp_rk4_sensitivities(model: CraneModel, dt: float, substeps: int = 1, *, ja
     nx = model.nx
     h = dt / substeps
     E1, G1, E2, G2 = exp_rk4_flows(model, h)
-    A = ca.DM(model.linearize().A)
     x, u = ca.SX.sym("x", nx), ca.SX.sym("u")
     y = ca.SX.sym("y", nx)
-    n_y = model.rhs(y, 0, 0, 0) - ca.mtimes(A, y)
+    # n = f(y, 0) - A y is the drag's accelerations less their slope at rest (zero without a
+    # current): the model's nonlinear part itself, not rhs - A y, whose stiffness terms cancel
+    # only numerically (and would make dn/dx depend on the positions structurally)
+    n_y = ca.vertcat(ca.SX(model.nz, 1), model.nonlinear_parametric(y, 0, 0, 0, model.param_vector()))
+    slope = np.array(ca.Function("slope", [y], [ca.jacobian(n_y, y)])(np.zeros(nx)))
+    if np.any(slope != 0):
+        n_y = n_y - ca.mtimes(ca.DM(slope), y)
     drag = ca.Function("drag", [y], [n_y, ca.jacobian(n_y, y)] if jacobians else [n_y], {"cse": True})
 
     def n(xx):
