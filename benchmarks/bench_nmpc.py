@@ -23,8 +23,9 @@ Rows:
   ``DIR/include``, ``DIR/bin/t_renderer``, ``DIR/interfaces/acados_template``; the Python
   interface's own requirements importable, e.g. through ``PYTHONPATH``). Nothing of acados is
   part of this project. The identical OCP (lifted state ``[x, u_prev]``, the same discrete
-  interval function, linear least-squares cost, HPIPM; its generated functions compiled with
-  our JIT's flags) runs in a child process (its libraries found through ``LD_LIBRARY_PATH``),
+  interval function, linear least-squares cost without acados's default scaling of the stage
+  costs by the time step, HPIPM; its generated functions compiled with the flags of our
+  condensed iteration, ``ocp_crane.ocp.rti.CONDENSED_FLAGS``) runs in a child process (its libraries found through ``LD_LIBRARY_PATH``),
   RTI timed by phase as ours; the rounds alternate between it and ours. Without it the
   benchmark says so in one line and runs the rest.
 
