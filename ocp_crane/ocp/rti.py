@@ -173,9 +173,10 @@ class _RealTimeIteration:
         The weighted output rows ``c_j`` of :meth:`OcpWeights.state_weight`.
     weights : ndarray
         The run-time weights (:func:`runtime_weights`); condensed, :meth:`set_weights` changes them.
-    sensitivities : casadi.Function
+    sensitivities : casadi.Function or None
         ``(x, u) -> (x_next, dx_next/dx, dx_next/du)`` of the interval
-        (:func:`~ocp_crane.ocp.sensitivities.interval_sensitivities`), the condensed preparation's stages.
+        (:func:`~ocp_crane.ocp.sensitivities.interval_sensitivities`), the condensed preparation's
+        stages (unused without condensing).
 
     The condensed phases keep their argument arrays between calls (the buffer interface
     reads raw pointers): one object serves one thread.
@@ -183,7 +184,7 @@ class _RealTimeIteration:
 
     def __init__(self, nlp: dict, H_J: ca.DM, options: SolverOptions, H: int, ns: int, ng: list[int],
                  u_scale: float, tip_row, *, u_bounds, tip_bound, dt: float, outputs,
-                 weights: np.ndarray, sensitivities: ca.Function):
+                 weights: np.ndarray, sensitivities: ca.Function | None):
         w, p, J, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
         self._dt, self._outputs = float(dt), np.asarray(outputs, dtype=float)[:4]
         self._weights = np.array(weights, dtype=float)

@@ -199,7 +199,8 @@ def transcribe(problem: TrackingOcp, transcription: MultipleShooting | None = No
                                     u_bounds=(problem.u_min / u_scale, problem.u_max / u_scale),
                                     tip_bound=problem.tip_bound, dt=dt, outputs=model.linearize().C,
                                     weights=runtime_weights(problem.weights, problem.terminal, nx),
-                                    sensitivities=interval_sensitivities(transcription, model))
+                                    sensitivities=interval_sensitivities(transcription, model)
+                                    if options.condensing == "full" else None)
     else:
         solver = ca.nlpsol(name, _plugin(options), nlp, opts)
 
