@@ -19,6 +19,18 @@ def test_the_search_space_gives_the_defaults_and_plain_tables():
     assert NmpcOptions(**table) == space.gains(point)
 
 
+def test_a_tuned_gains_file_holds_the_weights_as_a_table(tmp_path):
+    from studies.experiment.gainsfile import load_gains_file, write_gains_file
+    from studies.experiment.specs import build_gains
+
+    space = NmpcController.search_space
+    point = dict(space.default_point(), tip=20.0, input_rate=1e-9)
+    path = write_gains_file(tmp_path / "nmpc.toml", controller="nmpc", gains=space.gains_dict(point), point=point,
+                            meta={"tuning": "t"})
+    controller, gains, _ = load_gains_file(path)
+    assert controller == "nmpc" and build_gains("nmpc", gains) == space.gains(point)
+
+
 def test_five_trials_of_an_nmpc_tuning_compile_once_and_the_weights_change_the_loop(monkeypatch):
     monkeypatch.setattr(rti, "_COMPILED", {})  # this test's builds only
     params = (ParameterRange(name="C_d", low=0.6, high=1.0),)
