@@ -18,18 +18,21 @@ once into an :class:`OcpSolver` whose :meth:`OcpSolver.solve` is called with war
 
 The package's modules: :mod:`~ocp_crane.ocp.problem` (the *what*),
 :mod:`~ocp_crane.ocp.transcription` (the *how*), :mod:`~ocp_crane.ocp.solver` (options,
-compiled solver, solution) and :mod:`~ocp_crane.ocp.rti` (the real-time iteration); every
-name is importable from ``ocp_crane.ocp``.
+compiled solver, solution), :mod:`~ocp_crane.ocp.rti` (the real-time iteration, its weights at
+run time) and :mod:`~ocp_crane.ocp.sensitivities` (the intervals' Jacobians by structure);
+every name is importable from ``ocp_crane.ocp``.
 """
 
 from .problem import OcpWeights, TrackingOcp, reference_states
 from .solver import (DENSE_QP_SOLVERS, QP_SOLVERS, SOLVERS, STATUS_CODES, OcpSolution, OcpSolver, Preparation,
                      SolverOptions)
 from .rti import build_count, runtime_weights
+from .sensitivities import interval_sensitivities
 from .transcription import INTEGRATORS, MultipleShooting, exp_rk4_interval, rk4_interval, transcribe
 
 __all__ = [
     "OcpWeights", "TrackingOcp", "MultipleShooting", "SolverOptions", "OcpSolver", "OcpSolution",
     "transcribe", "reference_states", "rk4_interval", "exp_rk4_interval", "STATUS_CODES", "SOLVERS",
     "QP_SOLVERS", "INTEGRATORS", "Preparation", "DENSE_QP_SOLVERS", "build_count", "runtime_weights",
+    "interval_sensitivities",
 ]
