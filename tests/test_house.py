@@ -13,16 +13,9 @@ PROTOCOL_NAMES = {"add_commands"}  # every studies/cli module registers its subc
 LAYERS = ("cli", "interop", "report", "analysis", "run", "experiment", "base")
 
 
-def is_moved(path: Path) -> bool:
-    """A module kept at an old path for one release (``_MOVED_TO``): it re-exports, defines nothing."""
-    return "\n_MOVED_TO = " in path.read_text(encoding="utf-8")
-
-
 def _modules():
     for pkg in PACKAGES:
-        for path in sorted((ROOT / pkg).rglob("*.py")):
-            if not is_moved(path):
-                yield path
+        yield from sorted((ROOT / pkg).rglob("*.py"))
 
 
 def _public_definitions(path: Path):
@@ -88,8 +81,7 @@ def _imports(path: Path, module: str):
                 yield alias.name
 
 
-@pytest.mark.parametrize("path", [p for p in sorted((ROOT / "studies").rglob("*.py")) if not is_moved(p)],
-                         ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("path", sorted((ROOT / "studies").rglob("*.py")), ids=lambda p: str(p.relative_to(ROOT)))
 def test_studies_imports_flow_one_way(path):
     rel = path.relative_to(ROOT).with_suffix("")
     module = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
@@ -104,17 +96,36 @@ def test_studies_imports_flow_one_way(path):
             assert LAYERS.index(layer) >= own, f"{module} imports {target}: a higher layer ({layer})"
 
 
-def test_old_module_paths_still_import_and_warn():
-    import importlib
-    import warnings
+def re_exporting_modules(paths) -> list:
+    """Modules (not a package's ``__init__``, whose job it is) that define nothing: they only hand on
+    names imported from elsewhere."""
+    out = []
+    for path in paths:
+        if path.name == "__init__.py":
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        defined = [n for n in _public_definitions(path) if n != "__all__"]
+        imports = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+        if imports and not defined and not any(isinstance(n, (ast.If, ast.Expr)) and not _is_docstring(n)
+                                               for n in tree.body):
+            out.append(str(path.relative_to(ROOT)))
+    return out
 
-    moved = [p for p in sorted((ROOT / "studies").glob("*.py")) if is_moved(p)]
-    assert len(moved) >= 15
-    for path in moved:
-        name = f"studies.{path.stem}"
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            module = importlib.reload(importlib.import_module(name))
-        assert any(issubclass(w.category, DeprecationWarning) and module._MOVED_TO in str(w.message) for w in caught)
-        new = importlib.import_module(module._MOVED_TO)
-        assert all(getattr(module, n) is getattr(new, n) for n in getattr(new, "__all__", ()))
+
+def _is_docstring(node) -> bool:
+    return isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)
+
+
+def test_no_module_only_re_exports_another():
+    assert not re_exporting_modules(_modules())
+
+
+def test_the_re_export_test_can_fail(tmp_path):
+    global ROOT
+    (tmp_path / "old.py").write_text('"""Moved."""\n\nfrom .new import *  # noqa\nfrom .new import thing\n')
+    (tmp_path / "new.py").write_text("thing = 1\n")
+    root, ROOT = ROOT, tmp_path
+    try:
+        assert re_exporting_modules([tmp_path / "old.py", tmp_path / "new.py"]) == ["old.py"]
+    finally:
+        ROOT = root

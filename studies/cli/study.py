@@ -40,7 +40,7 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser(
         "study", help="run a paired uncertainty campaign described in a TOML study file",
         description="Run (or resume) the campaign of a TOML study file and write its tables, "
-                    "statistics and figures. See studies/studyfile.py or examples/*.toml.")
+                    "statistics and figures. See studies/experiment/studyfile.py or examples/*.toml.")
     p.add_argument("config", metavar="CONFIG.toml", help="the study file")
     p.add_argument("--executor", choices=EXECUTOR_KINDS, default=None,
                    help="override [executor] kind (dask without --address starts a LocalCluster)")

@@ -533,17 +533,7 @@ def public_modules(package: str) -> list[str]:
     pkg = importlib.import_module(package)
     names = [info.name for info in pkgutil.walk_packages(pkg.__path__, prefix=package + ".")
              if not any(part.startswith("_") for part in info.name.split("."))]
-    # old paths kept for one release (``_MOVED_TO``) are not documented: their new homes are
-    names = [n for n in names if not _is_moved(n)]
     return [package] + sorted(names)
-
-
-def _is_moved(module: str) -> bool:
-    import importlib.util
-
-    spec = importlib.util.find_spec(module)
-    origin = getattr(spec, "origin", None)
-    return bool(origin) and origin.endswith(".py") and "\n_MOVED_TO = " in open(origin, encoding="utf-8").read()
 
 
 def object_home(module, name: str) -> str:
