@@ -160,7 +160,7 @@ def _nmpc(args):
 def _warm_nmpc(gains_json):
     """Build the NMPC once in a worker (its JIT code then comes from the cache)."""
     from controllers import make_controller
-    from studies.experiment.campaign import build_gains
+    from studies.experiment.specs import build_gains
 
     make_controller("nmpc", gains=build_gains("nmpc", json.loads(gains_json)))
     time.sleep(0.3)

@@ -13,12 +13,12 @@ from .modes import CantileverModes, cantilever_roots
 from .ocp import (MultipleShooting, OcpSolution, OcpSolver, OcpWeights, SolverOptions, TrackingOcp,
                   transcribe)
 from .params import MODEL_VARIANTS, CraneParams
-from .plant import Plant, SimulationDiverged, Sinusoid, StateEnvelope, forcing_vector
+from .plant import Plant, SimulationDiverged, Sinusoid, StateEnvelope, forcing_vector, substeps_for
 
 __all__ = [
     "CraneParams", "MODEL_VARIANTS", "CantileverModes", "cantilever_roots", "CraneModel",
     "LinearizedModel", "OUTPUT_LABELS", "MEASUREMENT_LABELS", "Plant", "Sinusoid",
-    "StateEnvelope", "forcing_vector", "SimulationDiverged", "compile_function", "cache_dir",
+    "StateEnvelope", "forcing_vector", "substeps_for", "SimulationDiverged", "compile_function", "cache_dir",
     "OcpWeights", "TrackingOcp", "MultipleShooting", "SolverOptions", "OcpSolver", "OcpSolution",
     "transcribe",
 ]

@@ -11,7 +11,7 @@ from .modes import CantileverModes
 from .params import CraneParams
 
 __all__ = ["CraneModel", "LinearizedModel", "OUTPUT_LABELS", "MEASUREMENT_LABELS",
-           "RUNTIME_PARAMETERS", "STRUCTURAL_PARAMETERS", "modal_matrices", "max_frequency"]
+           "RUNTIME_PARAMETERS", "STRUCTURAL_PARAMETERS", "modal_matrices", "max_frequency", "state_size"]
 
 #: Parameters that the compiled functions take at run time (a batch may differ in them).
 RUNTIME_PARAMETERS = ("m_t", "m_r", "d", "EI", "c", "rho", "C_a", "C_d", "current_speed",
@@ -102,7 +102,7 @@ class CraneModel:
         N = p.n_modes
         self.n_modes = N
         self.nz = N + 1
-        self.nx = 2 * (N + 1)
+        self.nx = state_size(p)
         self.state_labels = (
             ("x",) + tuple(f"q{i}" for i in range(1, N + 1))
             + ("x_dot",) + tuple(f"q{i}_dot" for i in range(1, N + 1))
@@ -320,6 +320,12 @@ class CraneModel:
 
     def __repr__(self):
         return f"CraneModel({self.params!r})"
+
+
+def state_size(params: CraneParams) -> int:
+    """Length ``nx = 2 (N + 1)`` of the state of a model of ``params`` (trolley and N modes, then
+    their velocities), without building the model."""
+    return 2 * (params.n_modes + 1)
 
 
 def modal_matrices(p: CraneParams, modes: CantileverModes | None = None):

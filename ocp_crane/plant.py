@@ -24,11 +24,30 @@ from .codegen import compile_function
 from .model import RUNTIME_PARAMETERS, CraneModel, max_frequency, modal_matrices
 from .params import CraneParams
 
-__all__ = ["Plant", "Sinusoid", "forcing_vector", "SimulationDiverged", "StateEnvelope"]
+__all__ = ["Plant", "Sinusoid", "forcing_vector", "SimulationDiverged", "StateEnvelope", "substeps_for",
+           "ETD_MAX_STEP", "RK4_OMEGA_H", "RK4_MAX_OMEGA_H"]
 
 
 #: Largest ETDRK4 step [s]: resolves an 8 Hz force to ~1e-4 (the linear part is exact).
 ETD_MAX_STEP = 0.025
+#: RK4's target ``h omega_max`` for the automatic substep.
+RK4_OMEGA_H = 1.0
+#: Largest ``h omega_max`` an RK4 substep may reach (RK4 is stable to 2.83: a margin).
+RK4_MAX_OMEGA_H = 2.5
+
+
+def substeps_for(method: str, dt: float, omega_max: float = 0.0, *, omega_h: float = RK4_OMEGA_H) -> int:
+    """The substep rule: how many substeps integrate a period ``dt`` [s] by default.
+
+    ``"etdrk4"`` integrates the linear part exactly, so its substep only has to resolve the
+    forcing and the drag: ``ceil(dt / ETD_MAX_STEP)``. ``"rk4"`` is bounded by the fastest
+    mode ``omega_max`` [rad/s]: ``ceil(dt omega_max / omega_h)``, so that ``h omega_max <= omega_h``.
+    Everything that chooses a substep (a plant, a campaign's plant for its stiffest draw, the
+    NMPC's prediction model) asks this function.
+    """
+    if method == "rk4":
+        return max(1, math.ceil(dt * omega_max / omega_h))
+    return max(1, math.ceil(dt / ETD_MAX_STEP))
 
 
 class SimulationDiverged(RuntimeError):
@@ -140,7 +159,8 @@ class Plant:
         Substeps per period; by default ``ceil(dt / 0.025)`` for ETDRK4 and
         ``ceil(dt * omega_max / omega_h)`` for RK4.
     omega_h : float
-        RK4 only: target ``h * omega_max`` for the automatic substep, in (0, 2.5].
+        RK4 only: target ``h * omega_max`` for the automatic substep (:func:`substeps_for`), in
+        (0, :data:`RK4_MAX_OMEGA_H`].
     n_sines : int
         Sinusoid slots per forcing channel.
     compiled : bool
@@ -165,21 +185,18 @@ class Plant:
     """
 
     def __init__(self, model: CraneModel, dt: float = 0.1, *, substeps: int | None = None,
-                 omega_h: float = 1.0, n_sines: int = 3, compiled: bool = True,
+                 omega_h: float = RK4_OMEGA_H, n_sines: int = 3, compiled: bool = True,
                  envelope: StateEnvelope | None = None, method: str = "etdrk4"):
         if not isinstance(model, CraneModel):
             raise ValueError(f"model must be a CraneModel, got {type(model).__name__}")
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is not allowed: must be finite and > 0")
-        if not (isinstance(omega_h, (int, float)) and 0 < omega_h <= 2.5):
-            raise ValueError(f"omega_h = {omega_h!r} is not allowed: must be in (0, 2.5]")
+        if not (isinstance(omega_h, (int, float)) and 0 < omega_h <= RK4_MAX_OMEGA_H):
+            raise ValueError(f"omega_h = {omega_h!r} is not allowed: must be in (0, {RK4_MAX_OMEGA_H}]")
         if method not in ("rk4", "etdrk4"):
             raise ValueError(f"method = {method!r} is not allowed: must be 'rk4' or 'etdrk4'")
         if substeps is None:
-            if method == "rk4":
-                substeps = max(1, math.ceil(dt * model.max_frequency / omega_h))
-            else:  # the linear part is exact: the step only has to resolve forcing and drag
-                substeps = max(1, math.ceil(dt / ETD_MAX_STEP))
+            substeps = substeps_for(method, dt, model.max_frequency if method == "rk4" else 0.0, omega_h=omega_h)
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps = {substeps!r} is not allowed: must be an integer >= 1")
         if not isinstance(n_sines, int) or n_sines < 1:
@@ -363,10 +380,10 @@ class Plant:
         if self.method == "rk4" and params is not None and params is not self.model.params:
             w = max_frequency(params, self.model.modes)
             h = self.dt / self.substeps
-            if h * w > 2.5:
+            if h * w > RK4_MAX_OMEGA_H:
                 raise ValueError(
                     f"CraneParams with EI = {params.EI!r} give omega_max = {w:.4g} rad/s: too fast for "
-                    f"this plant's RK4 substep h = {h:.4g} s (needs h omega_max <= 2.5); build the "
+                    f"this plant's RK4 substep h = {h:.4g} s (needs h omega_max <= {RK4_MAX_OMEGA_H}); build the "
                     f"Plant with more substeps")
         return vec
 

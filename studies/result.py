@@ -1,12 +1,56 @@
-"""The result of one closed-loop run."""
+"""The result of one closed-loop run, and how a run ended (:class:`Outcome`)."""
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Result", "Move"]
+__all__ = ["Result", "Move", "Outcome"]
+
+
+class Outcome(enum.Enum):
+    """How a run ended, one of four (diffrax's ``RESULTS`` spirit): the kind, with its meaning.
+
+    The run's ``status`` text says the details (when, which state, which error) and is what
+    the tables print; the outcome is what code decides on, so no one parses that text.
+
+    ==============  =========================================================================
+    member          the run
+    ==============  =========================================================================
+    ``OK``          reached its end inside its scenario's validity envelope
+    ``INVALID``     reached its end, but left the validity envelope (its metrics are kept,
+                    the means leave it out)
+    ``DIVERGED``    stopped early: the plant left its state envelope, or the controller's
+                    input was not finite
+    ``ERROR``       produced no time series: building or running the controller raised
+    ==============  =========================================================================
+    """
+
+    OK = "ok"
+    INVALID = "invalid"
+    DIVERGED = "diverged"
+    ERROR = "error"
+
+    @property
+    def message(self) -> str:
+        """What the outcome means, one line."""
+        return _MESSAGES[self]
+
+    @property
+    def finished(self) -> bool:
+        """Whether the run reached its end (its metrics have values)."""
+        return self in (Outcome.OK, Outcome.INVALID)
+
+
+_MESSAGES = {
+    Outcome.OK: "the run reached its end inside its scenario's validity envelope",
+    Outcome.INVALID: "the run reached its end but left its scenario's validity envelope",
+    Outcome.DIVERGED: "the run stopped early: the plant left its state envelope or the controller's input "
+                      "was not finite",
+    Outcome.ERROR: "the run has no time series: building or running the controller raised an error",
+}
 
 
 @dataclass(frozen=True)
@@ -60,7 +104,10 @@ class Result:
     seed : int or None
         The run's seed (disturbance realization and controller initial state).
     status : str
-        ``"ok"``, or the reason the run stopped early (then the arrays end there).
+        ``"ok"``, or what happened: the reason the run stopped early (then the arrays end
+        there), or where it left the validity envelope.
+    outcome : Outcome
+        How the run ended (:class:`Outcome`); set by whoever sets ``status``.
     u_min, u_max : float
         The input bounds [N] the controller clipped to (what "at the bound" means).
     move : Move, optional
@@ -91,6 +138,7 @@ class Result:
     scenario: str = ""
     seed: int | None = None
     status: str = "ok"
+    outcome: Outcome = Outcome.OK
     state_labels: tuple = ()
     output_labels: tuple = ()
     u_min: float = -200.0
@@ -102,8 +150,8 @@ class Result:
 
     @property
     def ok(self) -> bool:
-        """True when the run reached its end."""
-        return self.status == "ok"
+        """True when the run reached its end inside the validity envelope (:attr:`Outcome.OK`)."""
+        return self.outcome is Outcome.OK
 
     @property
     def dt(self) -> float:

@@ -12,6 +12,7 @@ from studies.experiment.campaign import Campaign
 from studies.experiment.specs import ControllerSpec, ParameterRange, build_gains, run_seed
 from studies.run.pipeline import plan_jobs, run_chunk
 from studies.experiment.disturbances import noise_rng
+from studies.result import Outcome
 
 
 def _campaign(**kw):
@@ -82,9 +83,10 @@ def test_drawn_parameters_reach_the_plant(rows):
     r = next(x for x in rs if x["controller"] == "pid" and x["draw"] == 2)
     sc = c.scenario("random")
     params = dataclasses.replace(sc.plant, C_a=r["p_C_a"], EI=r["p_EI"])
-    from studies.run.pipeline import _scenario_setup
+    from studies.run.batch import PLANTS
 
-    plant = _scenario_setup(c, "random")[2]
+    chunk = c.chunks()[0]
+    plant = PLANTS.get(chunk.scenario.plant, chunk.scenario.dt, substeps=chunk.substeps)
     ctrl = c.controller("pid").build(sc)
     from studies.metrics import mse
 
@@ -138,9 +140,15 @@ def test_config_round_trip_and_hash():
 def test_chunks_cover_every_run_once_and_hold_every_controller():
     c = _campaign(draws=7, chunk_size=3)
     chunks = c.chunks()
-    assert [(ch.start, ch.stop) for ch in chunks] == [(0, 3), (3, 6), (6, 7)]
-    runs = [c.run_index(ch.scenario, lab, d) for ch in chunks for lab in c.labels for d in range(ch.start, ch.stop)]
+    assert [ch.draws for ch in chunks] == [(0, 1, 2), (3, 4, 5), (6,)] and c.n_chunks == len(chunks)
+    runs = [c.run_index(ch.name, lab, d) for ch in chunks for lab in c.labels for d in ch.draws]
     assert sorted(runs) == list(range(c.n_runs))
+    # the chunk carries the plan: its run indices, seeds and drawn plants are the campaign's
+    assert sorted(first + j for ch in chunks for first in ch.first_runs for j in range(len(ch.draws))) == sorted(runs)
+    seeds = c.run_seeds()
+    assert [s for ch in chunks for s in ch.seeds] == seeds
+    sc = c.scenario(c.scenario_names[0])
+    assert [p for ch in chunks for p in ch.params] == c.draw_params(sc, range(c.draws))
 
 
 @pytest.mark.parametrize("kw, match", [
@@ -207,11 +215,12 @@ def test_diverged_run_keeps_its_reason_and_gets_nan_metrics(monkeypatch, rows):
 
     def diverge_second(plant, controller, **kw):
         out = real(plant, controller, **kw)
-        return [dataclasses.replace(r, status=reason) if i == 1 else r for i, r in enumerate(out)]
+        return [dataclasses.replace(r, status=reason, outcome=Outcome.DIVERGED) if i == 1 else r
+                for i, r in enumerate(out)]
 
     monkeypatch.setattr(studies.run.batch, "closed_loop", diverge_second)
     rs = run_chunk(plan_jobs(c, [1])[0])  # draws 3..5
     bad = [r for r in rs if r["draw"] == 4]
-    assert [r["status"] for r in bad] == [reason, reason]
+    assert [r["status"] for r in bad] == [reason, reason] and {r["outcome"] for r in bad} == {"diverged"}
     assert all(np.isnan(r["mse"]) and np.isnan(r["control_energy"]) for r in bad)
     assert all(r["status"] == "ok" and np.isfinite(r["mse"]) for r in rs if r["draw"] != 4)

@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 
 from ..model import CraneModel
+from ..plant import RK4_MAX_OMEGA_H, substeps_for
 from .problem import TrackingOcp, _input_scale
 from .rti import _RealTimeIteration
 from .solver import OcpSolver, SolverOptions, _nlpsol_options, _plugin
@@ -36,10 +37,11 @@ class MultipleShooting:
     dt : float
         Interval length [s] (the controller period), > 0.
     substeps : int, optional
-        RK4 substeps per interval; by default ``ceil(dt * omega_max / omega_h)`` from the
-        design model's fastest linear mode.
+        RK4 substeps per interval; by default the plant's rule (:func:`ocp_crane.plant.substeps_for`)
+        with this ``omega_h`` on the design model's fastest linear mode.
     omega_h : float
-        Target ``h * omega_max`` for the automatic substep, in (0, 2.5] (RK4 is stable to 2.83).
+        Target ``h * omega_max`` for the automatic substep, in (0, 2.5] (RK4 is stable to 2.83):
+        coarser than the plant's, a prediction model trades accuracy for speed.
     integrator : {"rk4", "exp-rk4"}
         ``"rk4"``: classical Runge-Kutta 4 on the whole right-hand side (the substep is bounded
         by the stiff modes). ``"exp-rk4"``: Lawson's exponential RK4 (integrating factor): the
@@ -65,8 +67,9 @@ class MultipleShooting:
                                           or self.substeps < 1):
             raise ValueError(f"MultipleShooting.substeps = {self.substeps!r} is not allowed: "
                              "must be None or an integer >= 1")
-        if not (isinstance(self.omega_h, (int, float)) and 0 < self.omega_h <= 2.5):
-            raise ValueError(f"MultipleShooting.omega_h = {self.omega_h!r} is not allowed: must be in (0, 2.5]")
+        if not (isinstance(self.omega_h, (int, float)) and 0 < self.omega_h <= RK4_MAX_OMEGA_H):
+            raise ValueError(f"MultipleShooting.omega_h = {self.omega_h!r} is not allowed: must be in "
+                             f"(0, {RK4_MAX_OMEGA_H}]")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"MultipleShooting.integrator = {self.integrator!r} is not allowed: "
                              f"must be one of {INTEGRATORS}")
@@ -77,7 +80,7 @@ class MultipleShooting:
             return self.substeps
         if self.integrator == "exp-rk4":
             return 1
-        return max(1, math.ceil(self.dt * model.max_frequency / self.omega_h))
+        return substeps_for("rk4", self.dt, model.max_frequency, omega_h=self.omega_h)
 
     def interval(self, model: CraneModel) -> ca.Function:
         """``x_next = interval(x, u)``: one interval ``dt`` of ``model`` without disturbance."""

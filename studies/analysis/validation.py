@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from ocp_crane import CraneModel, CraneParams, Plant, Sinusoid, cantilever_roots, forcing_vector
+from ocp_crane.plant import RK4_MAX_OMEGA_H
 
 __all__ = ["clamped_frequencies", "variant_frequencies", "mode_convergence", "step_convergence",
            "energy_check", "sign_convention_check", "VARIANTS"]
@@ -183,7 +184,7 @@ def step_convergence(params: CraneParams | None = None, *, dt: float = 0.1, peri
     for method in ("etdrk4", "rk4"):
         prev = None
         for s in sorted({max(1, auto[method] // 2), auto[method], 2 * auto[method], 4 * auto[method]}):
-            if method == "rk4" and dt / s * model.max_frequency > 2.5:
+            if method == "rk4" and dt / s * model.max_frequency > RK4_MAX_OMEGA_H:
                 continue  # beyond RK4's stability limit
             err = float(np.max(np.abs(final_state(method, s) - ref)))
             order = math.log2(prev[1] / err) / math.log2(s / prev[0]) if prev and err > 0 else math.nan

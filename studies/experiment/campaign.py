@@ -33,11 +33,13 @@ True
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ocp_crane import CraneParams
+from ocp_crane import CraneParams, substeps_for
+from ocp_crane.model import max_frequency, state_size
 
 from .config import config_hash
 from .scenarios import Scenario, get_scenario
@@ -84,24 +86,61 @@ def check_metrics(names, *, timings: bool = False) -> tuple:
     return tuple(names)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Chunk:
-    """The draws ``[start, stop)`` of one scenario, run by every controller of the campaign.
+    """The draws ``draws`` of one scenario, run by every controller: the unit of scheduling, of
+    storage and of resume, carrying everything its runs need.
+
+    The plan travels whole: the scenario resolved, every draw's seed and plant, the
+    controllers and what to measure are here, so executing a chunk reads nothing back from the
+    campaign (:func:`studies.run.pipeline.run_chunk`).
 
     Attributes
     ----------
     index : int
         Position in :meth:`Campaign.chunks`.
-    scenario : str
-        Scenario name as given in the campaign.
-    start, stop : int
-        Draw range.
+    name : str
+        The scenario's name as the campaign gives it (the runs' ``scenario`` column).
+    scenario : Scenario
+        The scenario, resolved (:meth:`Campaign.scenario`: the campaign's plant overrides,
+        duration and reference applied).
+    draws : tuple of int
+        The draw numbers, consecutive.
+    seeds : tuple of int
+        The run seed of each draw (:meth:`Campaign.run_seeds`).
+    params : tuple of CraneParams
+        The drawn plant of each draw (:meth:`Campaign.draw_params`).
+    first_runs : tuple of int
+        Per controller (in ``controllers`` order), the run index of the first draw; the next
+        draws follow it.
+    controllers : tuple of ControllerSpec
+    parameters : tuple of str
+        The names of the drawn parameters (the ``p_<name>`` columns).
+    metrics : tuple of str
+    design : {"nominal", "drawn"}
+        What the controllers design with.
+    integrator : {"etdrk4", "rk4"}
+    substeps : int
+        The plant's substeps per period (:func:`ocp_crane.substeps_for`; RK4: for the stiffest
+        draw of the scenario, so every chunk of it runs on the same plant).
+    sensitivity : bool
+        Also run every run nudged by one ulp.
     """
 
     index: int
-    scenario: str
-    start: int
-    stop: int
+    name: str
+    scenario: Scenario
+    draws: tuple
+    seeds: tuple
+    params: tuple
+    first_runs: tuple
+    controllers: tuple
+    parameters: tuple = ()
+    metrics: tuple = ()
+    design: str = "nominal"
+    integrator: str = "etdrk4"
+    substeps: int = 1
+    sensitivity: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -269,18 +308,47 @@ class Campaign:
         c = self.labels.index(controller)
         return (s * len(self.controllers) + c) * self.draws + int(draw)
 
+    @property
+    def n_chunks(self) -> int:
+        """Number of chunks of the plan (without building it)."""
+        return len(self.scenarios) * -(-self.draws // self.chunk_size)
+
     def chunks(self) -> list[Chunk]:
-        """The chunk plan: per scenario, blocks of ``chunk_size`` draws.
+        """The chunk plan: per scenario, blocks of ``chunk_size`` draws, each a whole :class:`Chunk`.
 
         A chunk runs every controller on its draws, so whatever is stored is paired (an
         interrupted campaign can already be compared) and a draw's plant set-up (the
-        integrator's matrix exponentials) is computed once, not once per controller.
+        integrator's matrix exponentials) is computed once, not once per controller. Built
+        once per campaign; a scenario's draws are shared by campaigns with the same draws
+        (the trials of a tuning differ only in their gains).
         """
+        return list(self._plan)
+
+    @functools.cached_property
+    def _plan(self) -> tuple:
         out = []
-        for s in self.scenario_names:
+        labels = self.labels
+        names = tuple(p.name for p in self.parameters)
+        for name in self.scenario_names:
+            sc, params, seeds, substeps = self._draws_of(name)
             for start in range(0, self.draws, self.chunk_size):
-                out.append(Chunk(len(out), s, start, min(start + self.chunk_size, self.draws)))
-        return out
+                stop = min(start + self.chunk_size, self.draws)
+                out.append(Chunk(index=len(out), name=name, scenario=sc, draws=tuple(range(start, stop)),
+                                 seeds=seeds[start:stop], params=params[start:stop],
+                                 first_runs=tuple(self.run_index(name, c, start) for c in labels),
+                                 controllers=self.controllers, parameters=names, metrics=self.metrics,
+                                 design=self.design, integrator=self.integrator, substeps=substeps,
+                                 sensitivity=self.sensitivity))
+        return tuple(out)
+
+    def _draws_of(self, name: str):
+        """The resolved scenario ``name``, its drawn plants, seeds and plant substeps."""
+        sc = self.scenario(name)
+        key = config_hash({"scenario": sc.to_dict(), "parameters": [dataclasses.asdict(p) for p in self.parameters],
+                           "draws": self.draws, "seed": self.seed, "integrator": self.integrator,
+                           "seeds": "scenario" if self.scenario_seeds else "campaign",
+                           "seed_indices": self.seed_indices})
+        return _resolved_draws(key, self, sc)
 
     # -- draws --------------------------------------------------------------------
     def unit_draws(self) -> np.ndarray:
@@ -410,16 +478,37 @@ def memory_estimate(campaign: Campaign, workers: int) -> int:
     """Peak memory of running ``campaign`` on ``workers`` processes [bytes], an upper estimate.
 
     A worker holds one chunk's results for one controller at a time: ``chunk_size`` runs of
-    ``K + 1`` samples of the states and about 40 other numbers each, twice (the closed
-    loop's buffers and the results), plus the imported package.
+    ``K + 1`` samples of the states (:func:`ocp_crane.model.state_size` of the scenario's plant)
+    and about 40 other numbers each, twice (the closed loop's buffers and the results), plus
+    the imported package.
     """
     from .scenarios import MAX_PERIODS
 
-    n_modes = int(campaign.plant.get("n_modes", CraneParams().n_modes))
-    nx = 2 * (n_modes + 1) + 2
-    periods = 0
+    per_run = 0
     for name in campaign.scenario_names:
         sc = campaign.scenario(name)
-        periods = max(periods, min(sc.n_periods, MAX_PERIODS))
-    per_chunk = 2 * 8 * (nx + _SAMPLE_FLOATS) * (periods + 1) * campaign.chunk_size
+        per_run = max(per_run, (state_size(sc.plant) + _SAMPLE_FLOATS) * (min(sc.n_periods, MAX_PERIODS) + 1))
+    per_chunk = 2 * 8 * per_run * campaign.chunk_size
     return int(workers) * (per_chunk + _WORKER_BASE)
+
+
+#: The resolved draws of the last scenarios planned (:func:`_resolved_draws`), by what they depend on.
+_DRAWS: dict = {}
+_DRAWS_KEPT = 16
+
+
+def _resolved_draws(key: str, campaign: Campaign, sc: Scenario):
+    """``(scenario, params, seeds, substeps)`` of scenario ``sc`` of ``campaign``, computed once
+    per ``key`` (a hash of everything they depend on) in this process."""
+    hit = _DRAWS.get(key)
+    if hit is None:
+        params = tuple(campaign.draw_params(sc, range(campaign.draws)))
+        seeds = tuple(campaign.run_seeds(sc.name))
+        omega = 0.0
+        if campaign.integrator == "rk4":  # the stiffest of the nominal plant and every draw
+            omega = max([max_frequency(sc.plant)] + [max_frequency(p) for p in params])
+        hit = (sc, params, seeds, substeps_for(campaign.integrator, sc.dt, omega))
+        if len(_DRAWS) >= _DRAWS_KEPT:
+            _DRAWS.pop(next(iter(_DRAWS)), None)
+        _DRAWS[key] = hit
+    return hit

@@ -17,14 +17,15 @@ import numpy as np
 
 from controllers.base import ControllerError
 from ocp_crane import CraneModel, CraneParams, Plant, SimulationDiverged
-from ocp_crane.model import STRUCTURAL_PARAMETERS, max_frequency
+from ocp_crane.model import STRUCTURAL_PARAMETERS
 
 from ..metrics import evaluate
-from ..result import Result
+from ..result import Outcome, Result
 from .simulation import closed_loop
 
 __all__ = ["PlantCache", "PLANTS", "plant_for", "RUN_ERRORS", "simulate_runs", "metric_row", "digest",
-           "structural_key", "mark_validity", "metric_spread", "SENSITIVITY_THRESHOLD"]
+           "structural_key", "mark_validity", "metric_spread", "SENSITIVITY_THRESHOLD", "run_status",
+           "run_outcome"]
 
 #: A run is *sensitive* when one ulp added to its first input (:func:`closed_loop`'s ``nudge``)
 #: moves a metric by more than this, relatively: 1e8 times the perturbation. Measured on the
@@ -36,8 +37,6 @@ SENSITIVITY_THRESHOLD = 1e-8
 #: CasADi reports solver failures as ``RuntimeError``.
 RUN_ERRORS = (ControllerError, SimulationDiverged, ValueError, ArithmeticError, RuntimeError,
               np.linalg.LinAlgError)
-#: RK4 ``h omega_max`` the plant substep is chosen for, over the stiffest parameter set (as ``Plant``).
-_OMEGA_H = 1.0
 
 
 def structural_key(params: CraneParams) -> tuple:
@@ -61,17 +60,13 @@ class PlantCache:
     def _new(nominal: CraneParams, dt: float, method: str, substeps: int | None, thread: int) -> Plant:
         return Plant(CraneModel(nominal), dt=dt, method=method, substeps=substeps)
 
-    def get(self, nominal: CraneParams, dt: float, *, method: str = "etdrk4", drawn=()) -> Plant:
-        """The plant that simulates ``nominal`` and every parameter set in ``drawn`` at period ``dt``.
+    def get(self, nominal: CraneParams, dt: float, *, method: str = "etdrk4", substeps: int | None = None) -> Plant:
+        """The plant that simulates ``nominal`` (and parameter sets of the same structure) at period ``dt``.
 
-        ``"etdrk4"`` integrates the linear part exactly, so its default substep is stable for
-        any draw; ``"rk4"`` gets the substep that keeps ``h omega_max <= 1`` for the stiffest
-        of ``nominal`` and ``drawn``.
+        ``substeps``: the plant's substeps per period; ``None`` lets the plant choose by its rule
+        (:func:`ocp_crane.substeps_for`). A campaign gives the substeps its plan chose for the
+        stiffest draw of a scenario (RK4), so every chunk of the scenario runs on one plant.
         """
-        substeps = None
-        if method == "rk4":
-            w = max([max_frequency(nominal)] + [max_frequency(p) for p in drawn])
-            substeps = max(1, math.ceil(dt * w / _OMEGA_H))
         return self._build(nominal, float(dt), method, substeps, threading.get_ident())
 
     def clear(self) -> None:
@@ -162,19 +157,32 @@ def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x
 
 def mark_validity(result: Result, scenario) -> Result:
     """``result`` with :attr:`~studies.result.Result.invalid` set (and, for a run that reached
-    its end, ``status``) when it left the scenario's validity envelope
-    (:attr:`~studies.experiment.scenarios.Scenario.validity`); unchanged otherwise."""
+    its end, ``status`` and ``outcome`` :attr:`~studies.result.Outcome.INVALID`) when it left the
+    scenario's validity envelope (:attr:`~studies.experiment.scenarios.Scenario.validity`);
+    unchanged otherwise."""
     why = scenario.validity.check(result, scenario)
     if why is None:
         return result
-    return dataclasses.replace(result, invalid=why, status=why if result.ok else result.status)
+    if not result.ok:  # stopped early: it keeps its outcome and reason
+        return dataclasses.replace(result, invalid=why)
+    return dataclasses.replace(result, invalid=why, status=why, outcome=Outcome.INVALID)
+
+
+def run_status(result) -> str:
+    """The status text of a run: its ``status``, or the failure text of :func:`simulate_runs`."""
+    return result.status if isinstance(result, Result) else str(result)
+
+
+def run_outcome(result) -> Outcome:
+    """The :class:`~studies.result.Outcome` of a run (a failure of :func:`simulate_runs`: ``ERROR``)."""
+    return result.outcome if isinstance(result, Result) else Outcome.ERROR
 
 
 def metric_row(result, metrics) -> dict:
     """``{metric: value}`` of a run: its metrics if it finished (inside or outside the validity
     envelope: an invalid run keeps its values, the tables and statistics leave it out by its
-    status), NaN for each if it failed or stopped."""
-    if isinstance(result, Result) and (result.ok or (result.invalid is not None and result.status == result.invalid)):
+    outcome), NaN for each if it failed or stopped."""
+    if isinstance(result, Result) and result.outcome.finished:
         return evaluate(result, metrics)
     return {m: math.nan for m in metrics}
 

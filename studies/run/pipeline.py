@@ -15,15 +15,11 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 
-import numpy as np
-
-from ..experiment.campaign import UNREPRODUCIBLE_METRICS, Campaign, check_metrics
-from ..experiment.config import canonical_json
-from ..experiment.specs import UNCERTAIN_PARAMETERS
-from ..result import Result
-from .batch import PLANTS, SENSITIVITY_THRESHOLD, digest, metric_row, metric_spread, simulate_runs
+from ..experiment.campaign import UNREPRODUCIBLE_METRICS, Campaign, Chunk, check_metrics
+from ..result import Outcome, Result
+from .batch import (PLANTS, SENSITIVITY_THRESHOLD, digest, metric_row, metric_spread, run_outcome, run_status,
+                    simulate_runs)
 from .executors import SerialExecutor
 from .store import MemoryStore
 
@@ -57,98 +53,52 @@ class CampaignRuns:
     results: dict = field(default_factory=dict)
 
 
-def _scenario_setup(campaign: Campaign, name: str):
-    """Scenario, drawn parameters, plant, parameter vectors and seeds of one scenario."""
-    sc = campaign.scenario(name)
-    drawn = campaign.draw_params(sc, range(campaign.draws))
-    plant = PLANTS.get(sc.plant, sc.dt, method=campaign.integrator, drawn=drawn)
-    P = np.stack([plant.param_vector(p) for p in drawn])
-    return sc, drawn, plant, P, campaign.run_seeds(sc.name)
+def chunk_runs(chunk: Chunk, *, keep_series: bool = False, throw: bool = False):
+    """Simulate ``chunk``: its rows and (optionally) its results.
 
-
-@lru_cache(maxsize=8)
-def _campaign(config_json: str) -> Campaign:
-    import json
-
-    return Campaign.from_config(json.loads(config_json))
-
-
-#: What a scenario's set-up (plants, drawn parameters, seeds) does not depend on.
-_NOT_IN_SETUP = ("name", "controllers", "metrics", "chunk_size", "design")
-
-
-@lru_cache(maxsize=64)
-def _setup_key(config_json: str) -> str:
-    import json
-
-    return canonical_json({k: v for k, v in json.loads(config_json).items() if k not in _NOT_IN_SETUP})
-
-
-_SETUPS: dict = {}
-
-
-def _setup_cached(config_json: str, name: str, thread: int):
-    """The set-up of scenario ``name``, shared by every campaign with the same draws: campaigns
-    that differ only in their controllers (a tuning's trials) reuse the drawn plants."""
-    key = (_setup_key(config_json), name, thread)
-    if key not in _SETUPS:
-        if len(_SETUPS) >= 64:
-            _SETUPS.pop(next(iter(_SETUPS)))
-        _SETUPS[key] = _scenario_setup(_campaign(config_json), name)
-    return _SETUPS[key]
-
-
-def chunk_runs(campaign: Campaign, index: int, *, keep_series: bool = False, throw: bool = False,
-               timings: bool = False, _setup=None):
-    """Simulate chunk ``index`` of ``campaign``: its rows and (optionally) its results.
+    Everything comes from the chunk (:class:`~studies.experiment.campaign.Chunk`: the resolved
+    scenario, the draws' seeds and plants, the controllers): nothing is read back from the
+    campaign that planned it.
 
     Parameters
     ----------
-    campaign : Campaign
-    index : int
-        Position in :meth:`Campaign.chunks`.
+    chunk : Chunk
     keep_series : bool
         Also return the time series.
     throw : bool
         Raise on a failing run instead of recording it.
-    timings : bool
-        Allow the timing metrics (not reproducible; an in-memory study only).
 
     Returns
     -------
     rows : list of dict
-        ``run, chunk, scenario, controller, draw, seed, status``, the drawn parameters as
-        ``p_<name>``, digests of the run's parameter vector and forcing (pairing checks), and
-        the metrics (NaN for a run that failed or stopped early); with ``campaign.sensitivity``
+        ``run, chunk, scenario, controller, draw, seed, status, outcome``, the drawn parameters
+        as ``p_<name>``, digests of the run's parameter vector and forcing (pairing checks), and
+        the metrics (NaN for a run that failed or stopped early); with ``chunk.sensitivity``
         also ``sensitivity`` (:func:`~studies.run.batch.metric_spread`) and ``sensitive``.
     results : dict
         ``{(scenario, controller, draw): Result}`` (empty unless ``keep_series``).
     """
-    chunk = campaign.chunks()[index]
-    sc, drawn, plant, P_all, seeds_all = _setup or _scenario_setup(campaign, chunk.scenario)
-    metrics = check_metrics(campaign.metrics, timings=timings)
-    draws = list(range(chunk.start, chunk.stop))
-    seeds = [seeds_all[i] for i in draws]
+    sc, draws, seeds, params = chunk.scenario, chunk.draws, list(chunk.seeds), list(chunk.params)
+    metrics = chunk.metrics  # checked by the execution, before any run
+    plant = PLANTS.get(sc.plant, sc.dt, method=chunk.integrator, substeps=chunk.substeps)
+    P = [plant.param_vector(p) for p in params]
     R = sc.reference_array()
     F = sc.forcing(seeds, plant.n_sines)
     x0 = plant.model.rest_state(sc.x0)
-    params = [drawn[d] for d in draws]
-    design = sc.design_params if campaign.design == "nominal" else params
-    names = [p.name for p in campaign.parameters]
+    design = sc.design_params if chunk.design == "nominal" else params
     rows, kept = [], {}
     reproducible = [m for m in metrics if m not in UNREPRODUCIBLE_METRICS]
-    for spec in campaign.controllers:
+    for spec, first in zip(chunk.controllers, chunk.first_runs):
         results = simulate_runs(spec, sc, plant, design=design, reference=R, forcing=F, x0=x0,
                                 seeds=seeds, params=params, throw=throw)
         nudged = simulate_runs(spec, sc, plant, design=design, reference=R, forcing=F, x0=x0, seeds=seeds,
-                               params=params, throw=throw, nudge=True) if campaign.sensitivity else None
+                               params=params, throw=throw, nudge=True) if chunk.sensitivity else None
         for j, (d, res) in enumerate(zip(draws, results)):
-            row = {"run": campaign.run_index(chunk.scenario, spec.label, d), "chunk": index,
-                   "scenario": chunk.scenario, "controller": spec.label, "draw": d, "seed": seeds[j],
-                   "status": res.status if isinstance(res, Result) else res}
-            for name in names:
-                row[f"p_{name}"] = float(P_all[d][UNCERTAIN_PARAMETERS.index(name)])
-            row["params_digest"] = digest(P_all[d])
+            row = {"run": first + j, "chunk": chunk.index, "scenario": chunk.name, "controller": spec.label,
+                   "draw": d, "seed": seeds[j], "status": run_status(res), "outcome": run_outcome(res).value}
+            for name in chunk.parameters:
+                row[f"p_{name}"] = float(getattr(params[j], name))
+            row["params_digest"] = digest(P[j])
             row["forcing_digest"] = digest(F[:, j])
             row.update(metric_row(res, metrics))
             if nudged is not None:
@@ -157,39 +107,33 @@ def chunk_runs(campaign: Campaign, index: int, *, keep_series: bool = False, thr
                 row["sensitive"] = bool(spread > SENSITIVITY_THRESHOLD)
             rows.append(row)
             if keep_series and isinstance(res, Result):
-                kept[(chunk.scenario, spec.label, d)] = res
+                kept[(chunk.name, spec.label, d)] = res
     return rows, kept
 
 
-def run_chunk(job) -> list[dict]:
-    """Run one chunk of a campaign and return one row per run (the function executors map).
+def run_chunk(chunk: Chunk) -> list[dict]:
+    """Run one chunk and return one row per run (the function executors map).
 
-    Pure: the rows depend only on ``job``; the plant and scenario set-up are cached per
-    process and thread.
+    Pure: the rows depend only on ``chunk``; the compiled plant is cached per process and
+    thread (:data:`~studies.run.batch.PLANTS`).
 
     Parameters
     ----------
-    job : tuple (str, int)
-        The canonical JSON of :meth:`Campaign.to_config` and the chunk index.
+    chunk : Chunk
+        One chunk of a plan (:meth:`~studies.experiment.campaign.Campaign.chunks`), picklable.
 
     Returns
     -------
     list of dict
         See :func:`chunk_runs`.
     """
-    import threading
-
-    config_json, index = job
-    campaign = _campaign(config_json)
-    setup = _setup_cached(config_json, campaign.chunks()[index].scenario, threading.get_ident())
-    return chunk_runs(campaign, index, _setup=setup)[0]
+    return chunk_runs(chunk)[0]
 
 
-def plan_jobs(campaign: Campaign, chunks=None) -> list[tuple[str, int]]:
-    """``run_chunk`` jobs for ``chunks`` (indices; default all), in plan order."""
-    cj = canonical_json(campaign.to_config())
-    idx = range(len(campaign.chunks())) if chunks is None else chunks
-    return [(cj, int(i)) for i in idx]
+def plan_jobs(campaign: Campaign, chunks=None) -> list[Chunk]:
+    """The :func:`run_chunk` jobs of ``chunks`` (indices; default all): the campaign's chunks, in plan order."""
+    plan = campaign.chunks()
+    return plan if chunks is None else [plan[int(i)] for i in chunks]
 
 
 def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=None,
@@ -231,16 +175,16 @@ def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=
     elif campaign.in_memory_only and not isinstance(store, MemoryStore):
         raise ValueError(f"campaign {campaign.name!r} cannot be stored: a factory controller or an "
                          "unregistered scenario has no configuration to resume from")
-    timings = in_process and isinstance(store, MemoryStore)
-    check_metrics(campaign.metrics, timings=timings)  # before any run
+    # before any run: names known, and timings (not reproducible) only in memory, in this process
+    check_metrics(campaign.metrics, timings=in_process and isinstance(store, MemoryStore))
     plan = campaign.chunks()
     done = store.completed()
     todo = [c.index for c in plan if c.index not in done]
-    if in_process:  # the campaign object itself, in this process: series kept, factories allowed
-        fn = functools.partial(_in_process_chunk, campaign, {}, keep_series, throw, timings)
-        items = todo
+    items = plan_jobs(campaign, todo)
+    if in_process:  # in this process: series kept, factories allowed
+        fn = functools.partial(_in_process_chunk, keep_series, throw)
     else:  # a picklable job per chunk: any executor
-        fn, items = run_chunk, plan_jobs(campaign, todo)
+        fn = run_chunk
     start = time.perf_counter()
     n_runs = n_failed = 0
     kept: dict = {}
@@ -251,7 +195,7 @@ def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=
         store.write_chunk(todo[pos], rows, info={"executor": executor.kind})
         kept.update(results)
         n_runs += len(rows)
-        n_failed += sum(r["status"] != "ok" for r in rows)
+        n_failed += sum(r["outcome"] != Outcome.OK.value for r in rows)
         if progress is not None:
             progress(len(done) + k, len(plan))
     summary = {"chunks_total": len(plan), "chunks_skipped": len(done), "chunks_run": len(todo),
@@ -260,10 +204,6 @@ def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=
                         results=kept)
 
 
-def _in_process_chunk(campaign, setups: dict, keep_series, throw, timings, index):
-    """:func:`chunk_runs` with the scenario set-up cached in ``setups`` (one execution's)."""
-    name = campaign.chunks()[index].scenario
-    if name not in setups:
-        setups[name] = _scenario_setup(campaign, name)
-    return chunk_runs(campaign, index, keep_series=keep_series, throw=throw, timings=timings,
-                      _setup=setups[name])
+def _in_process_chunk(keep_series, throw, chunk):
+    """:func:`chunk_runs` with the options of an execution in this process."""
+    return chunk_runs(chunk, keep_series=keep_series, throw=throw)

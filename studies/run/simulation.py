@@ -11,7 +11,7 @@ from ocp_crane import Plant, SimulationDiverged
 from ocp_crane.batched import matvec_rows
 from ocp_crane.model import RUNTIME_PARAMETERS
 
-from ..result import Result
+from ..result import Outcome, Result
 
 __all__ = ["closed_loop", "MEASUREMENT_STREAM", "measurement_rng"]
 
@@ -135,6 +135,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     alive = np.ones(B, dtype=bool)
     end = np.full(B, K + 1)  # number of valid samples per run
     status = ["ok"] * B
+    outcome = [Outcome.OK] * B
 
     controller.reset(seed=seeds if B > 1 else seeds[0], batch_size=B)
     controller.preview_reference(R)
@@ -156,6 +157,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             for i, why in controller.nonfinite_.items():
                 if alive[i]:
                     status[i] = f"controller failed: {why}"
+                    outcome[i] = Outcome.DIVERGED
                     end[i] = k + 1
                     alive[i] = False
         states[:, k], inputs_t[k] = X, u
@@ -185,6 +187,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                     plant.check(X_next[i], t + dt)
                 except SimulationDiverged as exc:
                     status[i] = str(exc)
+                    outcome[i] = Outcome.DIVERGED
                     end[i] = k + 1
                     alive[i] = False
         X = X_next if alive.all() else np.where(alive[:, None], X_next, X)  # a stopped run holds its last good state
@@ -206,7 +209,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             measurements=meas[i, :n], reference=np.array(R[:n, i]), inputs=inputs[i, :n],
             disturbance=dist[i, :n], signals={k_: v[i, :n] for k_, v in signals.items()},
             compute_time=ctime[:n], controller=label or controller.name, scenario=scenario,
-            seed=seeds[i], status=status[i], state_labels=model.state_labels,
+            seed=seeds[i], status=status[i], outcome=outcome[i], state_labels=model.state_labels,
             output_labels=model.output_labels, u_min=controller.u_min, u_max=controller.u_max,
             move=move, meta=dict(meta or {})))
     return results
