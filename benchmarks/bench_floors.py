@@ -15,7 +15,7 @@ import time
 
 from ocp_crane import MODEL_VARIANTS, CraneParams
 from studies.experiment.scenarios import PAPER_CONDITIONS, get_scenario
-from studies.run.floors import floor_folder, mse_floor
+from studies.analysis.floors import floor_folder, mse_floor
 from studies.experiment.specs import available_controllers
 from studies.run.study import run_study
 

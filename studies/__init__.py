@@ -20,7 +20,7 @@ Importing this package imports neither torch nor matplotlib nor pandas (they loa
 """
 
 from .analysis.audit import AuditReport, AuditTolerances, audit_report, consistency_checks, measured_from_runs
-from .analysis.results import CampaignResult, run_campaign
+from .analysis.judgement import judge, run_campaign
 from .analysis.tables import comparison_table, summarize, to_latex, to_markdown, write_tables
 from .experiment.campaign import Campaign
 from .experiment.disturbances import DISTURBANCES, Disturbance
@@ -28,17 +28,18 @@ from .experiment.references import Quintic, Step, TargetSwitching
 from .experiment.scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
 from .experiment.specs import ControllerSpec, ParameterRange, available_controllers, controller_spec
 from .metrics import METRICS, evaluate
-from .report.figures import plot_runs, plot_study
+from .report.figures import plot_runs, plot_scenarios
 from .result import Move, Result
 from .run.batch import plant_for
 from .run.simulation import closed_loop
-from .run.study import StudyResult, load_study, run_study
+from .run.campaign_result import CampaignResult, load_result
+from .run.study import run_study
 
 __all__ = [
     "Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "plant_for", "Step", "Quintic",
     "TargetSwitching", "Disturbance", "DISTURBANCES", "METRICS", "evaluate", "Result", "Move", "closed_loop",
     "ControllerSpec", "ParameterRange", "controller_spec", "Campaign", "run_campaign", "CampaignResult",
-    "StudyResult", "run_study", "load_study", "available_controllers", "summarize",
-    "comparison_table", "to_markdown", "to_latex", "write_tables", "plot_runs", "plot_study", "audit_report",
+    "judge", "run_study", "load_result", "available_controllers", "summarize",
+    "comparison_table", "to_markdown", "to_latex", "write_tables", "plot_runs", "plot_scenarios", "audit_report",
     "AuditReport", "AuditTolerances", "consistency_checks", "measured_from_runs",
 ]

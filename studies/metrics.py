@@ -360,7 +360,7 @@ def excess_mse(result: Result) -> float:
     """Excess MSE [-]: ``mse / mse_floor - 1``, how far the run is above the best any input can do.
 
     ``result.mse_floor`` [m²] is the smallest whole-run MSE any input within the bounds reaches
-    on the same plant, reference and disturbance realization (:mod:`studies.run.floors`; the
+    on the same plant, reference and disturbance realization (:mod:`studies.analysis.floors`; the
     pipeline sets it when floors are requested). Window: the whole run, as :func:`mse`.
     ``nan`` without a floor.
     """

@@ -43,6 +43,21 @@ class Outcome(enum.Enum):
         """Whether the run reached its end (its metrics have values)."""
         return self in (Outcome.OK, Outcome.INVALID)
 
+    @classmethod
+    def of_status(cls, status: str) -> "Outcome":
+        """The outcome of a stored row written before rows recorded it, from its status text.
+
+        The one reader of that text: an output folder of an earlier version still resumes, and
+        its rows then have an outcome like the new ones.
+        """
+        text = str(status)
+        if text == "ok":
+            return cls.OK
+        for outcome in (cls.INVALID, cls.ERROR):
+            if text.startswith(outcome.value + ":"):
+                return outcome
+        return cls.DIVERGED
+
 
 _MESSAGES = {
     Outcome.OK: "the run reached its end inside its scenario's validity envelope",
@@ -115,7 +130,7 @@ class Result:
         inferred from the sampled reference, :func:`studies.metrics.last_move`).
     mse_floor : float, optional
         The smallest whole-run MSE [m²] any input within the bounds reaches on this run's
-        plant, reference and disturbance realization (:mod:`studies.run.floors`), set by the
+        plant, reference and disturbance realization (:mod:`studies.analysis.floors`), set by the
         pipeline when floors are requested; ``None``: not computed
         (:func:`studies.metrics.excess_mse` is then ``nan``).
     invalid : str, optional

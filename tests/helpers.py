@@ -35,7 +35,7 @@ def seed_floor_cache(scenario: str = "none-v1", variant: str = "faithful") -> No
 
     from ocp_crane import CraneParams
     from studies.experiment.scenarios import get_scenario
-    from studies.run import floors as F
+    from studies.analysis import floors as F
 
     entry = next(e for e in json.loads((Path(__file__).resolve().parent / "golden" / "floors.json").read_text())
                  if e["scenario"] == scenario and e["variant"] == variant)

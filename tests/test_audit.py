@@ -71,8 +71,9 @@ def campaign_runs(factors, n=12, seed=0, settling=None, status=None):
     rows = []
     for c, f in factors.items():
         for i in range(n):
-            row = {"scenario": "none-v1", "controller": c, "draw": i,
-                   "status": (status or {}).get(c, "ok")}
+            text = (status or {}).get(c, "ok")
+            row = {"scenario": "none-v1", "controller": c, "draw": i, "status": text,
+                   "outcome": "ok" if text == "ok" else "invalid"}
             for m in A.AUDIT_METRICS:
                 row[m] = base[m][i] * f.get(m, f["all"]) * (1 + 0.002 * rng.standard_normal())
             if settling is not None and c in settling:
@@ -161,11 +162,11 @@ def test_reductions_beyond_minus_100_percent_read_as_ratios():
 
 def test_measured_values_come_from_the_run_table():
     runs = pd.DataFrame([
-        {"controller": "pid", "scenario": "none-v1", "status": "ok", "mse": 0.02, "max_error_settled": 0.01,
+        {"controller": "pid", "scenario": "none-v1", "status": "ok", "outcome": "ok", "mse": 0.02, "max_error_settled": 0.01,
          "settling_time": 8.0, "chattering_energy": 1.0, "max_error": 1.2},
-        {"controller": "pid", "scenario": "none-v1", "status": "ok", "mse": 0.04, "max_error_settled": 0.03,
+        {"controller": "pid", "scenario": "none-v1", "status": "ok", "outcome": "ok", "mse": 0.04, "max_error_settled": 0.03,
          "settling_time": 10.0, "chattering_energy": 3.0, "max_error": 1.2},
-        {"controller": "pid", "scenario": "low-v1", "status": "ok", "mse": 9.0, "max_error_settled": 9.0,
+        {"controller": "pid", "scenario": "low-v1", "status": "ok", "outcome": "ok", "mse": 9.0, "max_error_settled": 9.0,
          "settling_time": 9.0, "chattering_energy": 9.0, "max_error": 9.0},
     ])
     m = A.measured_from_runs(runs, "none-v1")

@@ -27,7 +27,7 @@ def rows_by_id(rows):
 
 def test_campaign_verdicts_and_the_printed_law_is_invalid(report):
     rows = rows_by_id(report.claims)
-    assert report.campaign["draws"] == 4 and set(report.runs["draw"]) == {0, 1, 2, 3}
+    assert report.campaign["draws"] == 4 and set(report.result.runs["draw"]) == {0, 1, 2, 3}
     # the MSE order claim: proposed and PID are within a few per mille on none-v1, so with the
     # 5 % margin it is "equivalent", i.e. it does not hold; the basis shows the campaign interval
     row = rows["claim.mse_lowest_vs_pid"]
@@ -36,7 +36,8 @@ def test_campaign_verdicts_and_the_printed_law_is_invalid(report):
     printed = rows["claim.printed_law_converges"]
     assert printed.verdict == A.DOES_NOT_HOLD and "left the envelope" in printed.basis
     assert report.campaign["invalid_runs"] == 4
-    assert (report.runs[report.runs.controller == A.PRINTED_SIGN]["status"].str.startswith("invalid")).all()
+    runs = report.result.runs
+    assert (runs[runs.controller == A.PRINTED_SIGN]["outcome"] == "invalid").all()
     # the reachability check uses the plant's MSE floor
     floor = rows_by_id(report.consistency)["check.min_mse.pid"]
     assert floor.ours == pytest.approx(0.05228, rel=1e-3) and floor.verdict == A.DOES_NOT_HOLD

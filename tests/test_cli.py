@@ -29,7 +29,7 @@ def quick(tmp_path_factory):
 def test_compare_quick_writes_its_tables_and_figures(quick):
     out, text = quick
     for name in ("comparison.md", "comparison.csv", "comparison.tex", "summary.csv",
-                 "study/runs.csv", "study/manifest.json"):
+                 "study/runs.csv", "study/provenance.json"):
         assert (out / name).is_file(), name
     for sc in QUICK_SCENARIOS:
         png = out / "figures" / f"{sc}.png"

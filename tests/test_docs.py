@@ -140,7 +140,7 @@ def test_cells_share_a_namespace_and_show_values(tmp_path):
 # -- 2. a gain in the study file changes the numbers -----------------------------------------
 def test_results_page_follows_the_gain_in_the_study_file(tmp_path):
     from studies.report.pages import comparison_page
-    from studies.analysis.results import run_campaign
+    from studies.analysis.judgement import run_campaign
 
     base = ('[study]\nname = "gain-test"\nseed = 7\ndraws = 1\nscenarios = ["low-v1"]\n'
             'metrics = ["mse", "settling_time"]\n[[controllers]]\nname = "pid"\n')
@@ -155,7 +155,7 @@ def test_results_page_follows_the_gain_in_the_study_file(tmp_path):
     assert runs["a"]["mse"].tolist() == again["mse"].tolist()  # same study: same numbers
     assert runs["a"]["mse"].iloc[0] != runs["b"]["mse"].iloc[0]  # one gain changed: the numbers change
     result_b = run_campaign(campaigns["b"])
-    page_b = comparison_page(result_b, campaigns["b"])
+    page_b = comparison_page(result_b)
     assert "Kp = 150" in page_b and campaigns["b"].config_hash[:12] in page_b
 
 

@@ -15,7 +15,7 @@ from studies.run.study import run_study
 @pytest.fixture(scope="module")
 def runs():
     sc = get_scenario("random").with_(duration=4.0)
-    smooth = run_study(["pid"], [sc]).results[0]
+    smooth = run_study(["pid"], [sc]).select()[0]
     u = np.where(np.arange(len(smooth.time)) % 2 == 0, 200.0, -200.0)  # bang-bang every sample
     noisy = dataclasses.replace(smooth, controller="chatter", inputs=u)
     return smooth, noisy

@@ -1,4 +1,4 @@
-"""MSE floors (studies.run.floors): below every controller, reproduced by their own input,
+"""MSE floors (studies.analysis.floors): below every controller, reproduced by their own input,
 cached as validated data."""
 
 import json
@@ -11,7 +11,7 @@ import pytest
 from controllers.base import Controller
 from studies import metrics as M
 from studies.experiment.scenarios import get_scenario
-from studies.run import floors as F
+from studies.analysis import floors as F
 from studies.run.batch import plant_for
 from studies.run.simulation import closed_loop
 from studies.run.study import run_study
@@ -95,10 +95,10 @@ def test_excess_mse_from_a_floor(short, floor):
 
     sc, seed = short
     study = run_study(["pid"], [sc], progress=False)
-    r = dataclasses.replace(study.results[0], mse_floor=floor.mse)
+    r = dataclasses.replace(study.select()[0], mse_floor=floor.mse)
     assert M.excess_mse(r) == pytest.approx(M.mse(r) / floor.mse - 1)
     assert M.excess_mse(r) >= 0
-    assert math.isnan(M.excess_mse(study.results[0]))
+    assert math.isnan(M.excess_mse(study.select()[0]))
 
 
 def test_tables_show_the_excess_beside_the_mse(short, floor, monkeypatch):
@@ -106,8 +106,8 @@ def test_tables_show_the_excess_beside_the_mse(short, floor, monkeypatch):
 
     sc, seed = short
     monkeypatch.setattr(F, "mse_floor", lambda *a, **k: floor)  # the fixture's floor: no solve
-    study = run_study(["pid", "lqr"], [sc], progress=False, floors=True)
-    assert (study.runs.mse_floor == floor.mse).all()
+    study = F.attach_floors(run_study(["pid", "lqr"], [sc], progress=False))
+    assert (study.runs.mse_floor == floor.mse).all() and all(r.mse_floor == floor.mse for r in study.select())
     assert np.allclose(study.runs.excess_mse, study.runs.mse / floor.mse - 1)
     cols = list(comparison_table(study.runs, ["mse", "settling_time"]).columns)
     assert cols[2:4] == ["MSE [m²]", "MSE / floor - 1 [-]"]

@@ -18,8 +18,8 @@ from controllers import make_controller  # noqa: E402
 from studies import closed_loop, get_scenario, plant_for, run_study  # noqa: E402
 from studies.experiment.specs import ParameterRange  # noqa: E402
 from studies.interop import (ENV_IDS, ControllerPolicy, CraneEnv, CraneVectorEnv, PolicyController,  # noqa: E402
-                             RewardWeights, ValidityEnvelope, export_study, load_netcdf, policy_spec,
-                             study_to_dataset, write_mat, write_netcdf)
+                             RewardWeights, ValidityEnvelope, export_result, load_netcdf, policy_spec,
+                             result_to_dataset, write_mat, write_netcdf)
 from studies.metrics import control_energy, mse  # noqa: E402
 
 TOL = 1e-12
@@ -255,7 +255,7 @@ def test_an_agent_in_a_study_equals_the_agent_in_the_env():
     assert (study.runs["status"] == "ok").all()
     env = CraneEnv(sc)
     for i, seed in enumerate(sc.run_seeds(2)):
-        res = study.select(controller="pd-agent", seed_index=i)[0]
+        res = study.select(controller="pd-agent", draw=i)[0]
         X, O, U, *_ = _episode(env, lambda obs, info: np.clip(_pd_agent(obs), -200, 200), seed)
         np.testing.assert_allclose(X, res.states, rtol=0, atol=TOL)
         np.testing.assert_allclose(U, res.inputs[:-1], rtol=0, atol=TOL)
@@ -289,7 +289,7 @@ def study():
 
 
 def test_netcdf_round_trip_keeps_values_units_and_provenance(study, tmp_path):
-    ds = study_to_dataset(study)
+    ds = result_to_dataset(study)
     assert dict(ds.sizes) == {"run": 8, "time": 301}
     path = write_netcdf(ds, tmp_path / "s.nc")
     back = load_netcdf(path)
@@ -297,15 +297,18 @@ def test_netcdf_round_trip_keeps_values_units_and_provenance(study, tmp_path):
         np.testing.assert_array_equal(back[name].values, ds[name].values)
         assert back[name].attrs["units"] == ds[name].attrs["units"]
     assert back["u"].attrs["units"] == "N" and back["x_dot"].attrs["units"] == "m s-1"
-    for name in ("controller", "scenario", "status", "seed", "seed_index", "n_samples"):
+    assert back["mse"].attrs["units"] == "m2"
+    for name in ("controller", "scenario", "status", "outcome", "seed", "draw", "run_index", "n_samples"):
         assert back[name].values.tolist() == ds[name].values.tolist(), name
     assert back["seed"].dtype == np.int64
-    assert json.loads(back.attrs["provenance"]) == json.loads(json.dumps(study.manifest, default=str))
-    assert json.loads(back.attrs["provenance"])["versions"]["numpy"] == np.__version__
-    # values are the study's, run by run; a 20 s run is NaN after its 201 samples
-    for i, r in enumerate(study.results):
+    prov = json.loads(back.attrs["provenance"])
+    assert prov["config_hash"] == study.config_hash and prov["packages"]["numpy"] == np.__version__
+    assert prov["config"]["campaign"]["draws"] == 2
+    # values are the study's, run by run (rows of its runs table); a 20 s run is NaN after its 201 samples
+    for i, row in enumerate(study.runs.itertuples()):
+        r = study.result_of(row.scenario, row.controller, row.draw)
         n = len(r.time)
-        assert int(back["n_samples"][i]) == n
+        assert int(back["n_samples"][i]) == n and float(back["mse"][i]) == row.mse
         np.testing.assert_array_equal(back["x"].values[i, :n], r.position)
         np.testing.assert_array_equal(back["sig_u_raw"].values[i, :n], r.signals["u_raw"])
         np.testing.assert_array_equal(back["state_q2_dot"].values[i, :n], r.states[:, r.state_labels.index("q2_dot")])
@@ -316,10 +319,11 @@ def test_netcdf_round_trip_keeps_values_units_and_provenance(study, tmp_path):
 def test_mat_file_loads_and_equals_the_time_series(study, tmp_path):
     from scipy.io import loadmat
 
-    path = write_mat(study_to_dataset(study), tmp_path / "s.mat")
+    path = write_mat(result_to_dataset(study), tmp_path / "s.mat")
     m = loadmat(path, simplify_cells=True)
     assert m["time"].shape == (301,) and m["u"].shape == (8, 301)
-    for i, r in enumerate(study.results):
+    for i, row in enumerate(study.runs.itertuples()):
+        r = study.result_of(row.scenario, row.controller, row.draw)
         n = len(r.time)
         np.testing.assert_array_equal(m["time"][:n], r.time)
         np.testing.assert_array_equal(m["u"][i, :n], r.inputs)
@@ -328,15 +332,15 @@ def test_mat_file_loads_and_equals_the_time_series(study, tmp_path):
         assert m["controller"][i] == r.controller and m["scenario"][i] == r.scenario
         assert int(m["seed"][i]) == r.seed and m["status"][i] == "ok"
     assert m["units"]["u"] == "N" and m["units"]["time"] == "s"
-    assert json.loads(m["provenance"])["seeds"] == json.loads(json.dumps(study.manifest["seeds"]))
+    assert json.loads(m["provenance"])["seeds"] == study.provenance["seeds"]
 
 
-def test_export_study_and_crane_compare_export(study, tmp_path, capsys):
+def test_export_result_and_crane_compare_export(study, tmp_path, capsys):
     from studies.cli import main
 
-    assert export_study(study, tmp_path / "x", "mat").name == "x.mat"
+    assert export_result(study, tmp_path / "x", "mat").name == "x.mat"
     with pytest.raises(ValueError, match="netcdf, mat"):
-        export_study(study, tmp_path / "x", "csv")
+        export_result(study, tmp_path / "x", "csv")
     out = tmp_path / "cmp"
     assert main(["compare", "--controllers", "pid", "--scenarios", "none", "--no-figures", "--no-progress",
                  "--export", "netcdf", "--export", "mat", "--out", str(out)]) == 0
@@ -353,7 +357,6 @@ def test_campaign_table_exports_with_units_and_provenance(tmp_path):
     from studies.experiment.specs import ControllerSpec
     from studies.run.pipeline import execute_campaign
     from studies.run.executors import SerialExecutor
-    from studies.interop import campaign_to_dataset
     from studies.run.store import ResultStore
 
     camp = Campaign(name="exp", controllers=(ControllerSpec(name="pid"),), scenarios=("low",),
@@ -361,10 +364,10 @@ def test_campaign_table_exports_with_units_and_provenance(tmp_path):
                     metrics=("mse", "control_energy"))
     store = ResultStore(tmp_path / "c", config=camp.resolved_config(), n_chunks=len(camp.chunks()),
                         seeds=camp.seeds, name=camp.name)
-    execute_campaign(camp, store=store, executor=SerialExecutor())
-    table = store.table()
-    manifest = json.loads(store.manifest_path.read_text())
-    ds = campaign_to_dataset(table, manifest)
+    result = execute_campaign(camp, store=store, executor=SerialExecutor())
+    table = result.runs
+    ds = result_to_dataset(result)
+    assert "time" not in ds.sizes  # a campaign in a folder keeps metrics, not time series
     assert ds["mse"].attrs["units"] == "m2" and ds["control_energy"].attrs["units"] == "N2 s"
     assert ds["p_EI"].attrs["units"] == "N m2"
     back = load_netcdf(write_netcdf(ds, tmp_path / "c.nc"))

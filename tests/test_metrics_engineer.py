@@ -147,7 +147,7 @@ def test_nmpc_sits_at_the_bound_on_none_v1_without_clipping(solver):
     from studies.run.study import run_study
 
     spec = ControllerSpec("nmpc") if solver is None else ControllerSpec("nmpc", gains={"solver": solver})
-    r = run_study([spec], ["none-v1"], progress=False).results[0]
+    r = run_study([spec], ["none-v1"], progress=False).select()[0]
     u = r.inputs[:-1]
     eps = M.BOUND_TOLERANCE * 0.5 * (r.u_max - r.u_min)
     at = (u >= r.u_max - eps) | (u <= r.u_min + eps)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from studies.analysis.results import run_campaign
+from studies.analysis.judgement import run_campaign
 from studies.experiment.studyfile import parse_study_file
 from studies.report import pages
 
@@ -32,7 +32,7 @@ def _table_rows(text: str, first_cell: str) -> list[list[str]]:
 
 def test_campaign_page_has_every_comparison_and_claim(study_and_result):
     study, result = study_and_result
-    text = pages.campaign_page(result, study, source="pages-test.toml")
+    text = pages.campaign_page(result, source="pages-test.toml")
     assert text.startswith("# Parameter-uncertainty campaign `pages-test`")
     head, _, effects = text.partition("## Effects, every pair kept")
     rows = _table_rows(head, "`none`")
@@ -49,7 +49,7 @@ def test_campaign_page_has_every_comparison_and_claim(study_and_result):
 
 def test_comparison_page_lists_runs_and_gains(study_and_result):
     study, result = study_and_result
-    text = pages.comparison_page(result, study.campaign, figures={"none": "figures/none.png"})
+    text = pages.comparison_page(result, figures={"none": "figures/none.png"})
     for label in study.campaign.labels:
         [row] = _table_rows(text, label)
         assert row[1] == "4/4"  # runs ok

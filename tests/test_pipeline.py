@@ -25,7 +25,7 @@ def test_a_campaign_without_parameter_ranges_equals_run_study_to_the_bit(study):
                  draws=N_SEEDS, seed=0, metrics=tuple(REPRODUCIBLE))
     runs = run_campaign(c).runs
     assert len(runs) == len(study.runs) == len(CONTROLLERS) * len(SCENARIOS) * N_SEEDS
-    ref = study.runs.set_index(["controller", "scenario", "seed_index"])
+    ref = study.runs.set_index(["controller", "scenario", "draw"])
     for r in runs.to_dict("records"):
         row = ref.loc[(r["controller"], r["scenario"], r["draw"])]
         assert r["seed"] == row["seed"] and r["status"] == row["status"] == "ok"
@@ -50,7 +50,7 @@ def test_saturation_fraction_uses_the_controllers_own_bounds(bound):
     c = Campaign(name="bounds", controllers=(ControllerSpec("pid", options={"u_min": -bound, "u_max": bound}),),
                  scenarios=("none",), draws=1, duration=5.0, metrics=("saturation_fraction",))
     done = execute_campaign(c, keep_series=True)
-    res = done.results[("none", "pid", 0)]  # the scenario as the campaign names it
+    res = done.series[("none", "pid", 0)]  # the scenario as the campaign names it
     assert (res.u_min, res.u_max) == (-bound, bound) and np.max(np.abs(res.inputs)) <= bound
     raw = res.signals["u_raw"][:-1]
     at_own = np.mean((raw > bound) | (raw < -bound))
@@ -61,7 +61,7 @@ def test_saturation_fraction_uses_the_controllers_own_bounds(bound):
 
 
 def test_run_study_results_carry_typed_bounds_and_move(study):
-    r = study.select(controller="pid", scenario="switch-low-v1", seed_index=1)[0]
+    r = study.select(controller="pid", scenario="switch-low-v1", draw=1)[0]
     assert (r.u_min, r.u_max) == (-200.0, 200.0)
     assert (r.move.time, r.move.start, r.move.target) == (20.0, 2.0, 3.0)
     assert r.controller == "pid" and r.scenario == "switch-low-v1"

@@ -22,7 +22,7 @@ def tiny():
 
 
 def test_variant_swap_failures_are_flags(tiny):
-    t = tiny.table.set_index(["controller", "condition"])
+    t = tiny.runs.set_index(["controller", "condition"])
     swap = "consistent design, faithful plant"
     # LQR designed on the consistent variant, closing the loop around the faithful plant:
     # a sustained bang-bang oscillation, flagged as a limit cycle (the run itself ends)
@@ -37,13 +37,13 @@ def test_variant_swap_failures_are_flags(tiny):
         row = t.loc[(c, "nominal")]
         assert row["valid"] and not row["diverged"] and not row["limit_cycle"] and row["relative"] == 1.0
     # the summary keeps them as counts, and does not average a diverged run into a number
-    s = summarize_matrix(tiny.table)
+    s = summarize_matrix(tiny.runs)
     assert s.loc[("hsmc", swap), "diverged"] == 1 and math.isnan(s.loc[("hsmc", swap), "relative"])
     assert s.loc[("lqr", swap), "limit_cycle"] == 1
 
 
 def test_worst_case_and_rate_limit_rows(tiny):
-    t = tiny.table
+    t = tiny.runs
     wc = t[t["axis"] == "worst-case"]
     assert list(wc["controller"]) == ["lqr", "hsmc"]
     for p in ("C_a", "C_d", "EI", "m_t", "m_r"):
@@ -84,7 +84,7 @@ def test_cli_writes_the_csv_and_the_figure(tmp_path, capsys):
                    'model_swap = false\ndesign_modes = []\nparameters = []\nnoise_levels = []\n'
                    'input_delays = [1]\nrate_limits = []\nlatency = [0.5]\nworst_case_box = 0.0\n')
     assert main(["robustness", str(cfg), "--out", str(tmp_path / "out"), "--quiet"]) == 0
-    table = pd.read_csv(tmp_path / "out" / "robustness.csv")
+    table = pd.read_csv(tmp_path / "out" / "runs.csv")
     assert list(table["condition"]) == ["nominal", "input delay 1", "latency 0.5"]
     # a 0.5 s computation misses every 0.1 s deadline: the rest input is held, the trolley stays
     late = table.set_index("condition").loc["latency 0.5"]

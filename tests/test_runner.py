@@ -9,7 +9,8 @@ from controllers.base import Controller, ControllerError
 from studies.metrics import METRICS
 from studies.experiment.specs import ControllerSpec
 from studies.result import Move
-from studies.run.study import load_study, run_study
+from studies.run.campaign_result import load_result
+from studies.run.study import run_study
 from studies.experiment.scenarios import SCENARIOS
 
 
@@ -51,49 +52,53 @@ def study():
 
 def test_the_run_table_is_tidy(study):
     runs = study.runs
-    assert len(runs) == 2 * 3 * 2 == len(study.results)
-    assert {"controller", "scenario", "seed_index", "seed", "status", *METRICS} <= set(runs.columns)
-    assert not runs.duplicated(["controller", "scenario", "seed_index"]).any()
-    assert (runs["status"] == "ok").all()
+    assert len(runs) == 2 * 3 * 2 == len(study.series)
+    assert {"run", "controller", "scenario", "draw", "seed", "status", "outcome", *METRICS} <= set(runs.columns)
+    assert not runs.duplicated(["controller", "scenario", "draw"]).any() and list(runs["run"]) == list(range(12))
+    assert (runs["status"] == "ok").all() and (runs["outcome"] == "ok").all()
     # the table's metrics are the metrics of the stored results
-    r = study.select(controller="stiff", scenario="low-v1", seed_index=1)[0]
-    row = runs[(runs.controller == "stiff") & (runs.scenario == "low-v1") & (runs.seed_index == 1)].iloc[0]
+    r = study.select(controller="stiff", scenario="low-v1", draw=1)[0]
+    row = runs[(runs.controller == "stiff") & (runs.scenario == "low-v1") & (runs.draw == 1)].iloc[0]
     assert row["mse"] == METRICS["mse"](r) and row["seed"] == r.seed
     assert r.move == Move(time=0.0, start=None, target=1.2) and (r.u_min, r.u_max) == (-200.0, 200.0)
 
 
 def test_two_controllers_see_bit_identical_disturbance_samples(study):
     for i in range(2):
-        a = study.select(controller="soft", scenario="random-v1", seed_index=i)[0]
-        b = study.select(controller="stiff", scenario="random-v1", seed_index=i)[0]
+        a = study.select(controller="soft", scenario="random-v1", draw=i)[0]
+        b = study.select(controller="stiff", scenario="random-v1", draw=i)[0]
         assert a.seed == b.seed
         np.testing.assert_array_equal(a.disturbance, b.disturbance)
         assert not np.array_equal(a.position, b.position)  # the controllers did differ
-    s0, s1 = (study.select(controller="soft", scenario="random-v1", seed_index=i)[0] for i in range(2))
+    s0, s1 = (study.select(controller="soft", scenario="random-v1", draw=i)[0] for i in range(2))
     assert not np.array_equal(s0.disturbance, s1.disturbance)  # seeds differ, realizations differ
 
 
 def test_a_batched_run_equals_the_same_run_alone(study):
     alone = run_study([spec("stiff", Kp=600.0)], [SHORT["random-v1"]], n_seeds=2, progress=False)
     for i in range(2):
-        a = alone.select(seed_index=i)[0]
-        b = study.select(controller="stiff", scenario="random-v1", seed_index=i)[0]
+        a = alone.select(draw=i)[0]
+        b = study.select(controller="stiff", scenario="random-v1", draw=i)[0]
         np.testing.assert_allclose(a.states, b.states, rtol=1e-12, atol=1e-14)
 
 
 def test_write_and_read_back(study, tmp_path):
     study.write(tmp_path)
-    runs, manifest, series = load_study(tmp_path)
-    assert runs.shape == study.runs.shape
-    np.testing.assert_allclose(runs["mse"], study.runs["mse"], rtol=1e-12)
-    assert manifest["versions"]["numpy"] == np.__version__ and manifest["n_seeds"] == 2
-    assert manifest["seeds"]["random-v1"] == SCENARIOS["random-v1"].run_seeds(2)
-    assert manifest["scenarios"]["low-v1"]["disturbance"]["sines"][0]["amplitude"] == -50.0
-    r = study.select(controller="soft", scenario="low-v1", seed_index=0)[0]
-    ts = series("low-v1", "soft", 0)
-    np.testing.assert_allclose(ts["x"].to_numpy(), r.position, rtol=1e-12)
-    np.testing.assert_allclose(ts.index.to_numpy(), r.time)
-    assert not list(tmp_path.rglob("*.pkl")) and json.loads((tmp_path / "manifest.json").read_text())
+    back = load_result(tmp_path)
+    assert back.runs.shape == study.runs.shape and back.name == study.name
+    np.testing.assert_allclose(back.runs["mse"], study.runs["mse"], rtol=1e-12)
+    assert back.provenance["packages"]["numpy"] == np.__version__ and back.config_hash == study.config_hash
+    assert back.config["campaign"]["draws"] == 2
+    assert list(back.runs.loc[back.runs.scenario == "random-v1", "seed"][:2]) == SCENARIOS["random-v1"].run_seeds(2)
+    assert back.config["scenarios"]["low-v1"]["disturbance"]["sines"][0]["amplitude"] == -50.0
+    r = study.select(controller="soft", scenario="low-v1", draw=0)[0]
+    ts = back.result_of("low-v1", "soft", 0)
+    np.testing.assert_allclose(ts.position, r.position, rtol=1e-12)
+    np.testing.assert_allclose(ts.time, r.time)
+    np.testing.assert_allclose(ts.states, r.states, rtol=1e-12)
+    assert (ts.u_min, ts.u_max, ts.outcome, ts.status) == (r.u_min, r.u_max, r.outcome, r.status)
+    assert set(back.series) == set(study.series)
+    assert not list(tmp_path.rglob("*.pkl")) and json.loads((tmp_path / "provenance.json").read_text())
 
 
 def test_a_failing_controller_is_recorded_and_the_study_goes_on():

@@ -348,10 +348,12 @@ def test_oversize_command_line_values_are_one_line_within_two_seconds(tmp_path, 
 
 
 def test_seed_index_simulates_that_seed_alone():
+    from studies.experiment.scenarios import get_scenario
     from studies.run.study import run_study
 
     far = run_study(["pid"], ["low"], seed_indices=[1_000_000_000])
-    assert list(far.runs["seed_index"]) == [1_000_000_000] and len(far.results) == 1
+    assert list(far.runs["draw"]) == [0] and len(far.series) == 1
+    assert list(far.runs["seed"]) == get_scenario("low").run_seeds(indices=[1_000_000_000])
     both = run_study(["pid"], ["none"], n_seeds=3)
     alone = run_study(["pid"], ["none"], seed_indices=[2])
     assert int(alone.runs["seed"].iloc[0]) == int(both.runs["seed"].iloc[2])

@@ -82,7 +82,7 @@ _KILLED = textwrap.dedent("""
         if len(calls) == 4:  # the 4th trial: its parameters are stored, then the worker dies mid-run
             open({marker!r}, "w").close()
             time.sleep(120)
-        return evaluate_gains(tuning, c, g)
+        return tuning.objective.summarize(evaluate_gains(tuning, c, g).runs)
     run_trials(tuning, "pid", 3, "single", {url!r}, evaluate=evaluate)
 """)
 

@@ -24,7 +24,8 @@ def test_printed_sign_runaway_is_invalid_with_time_and_state(runaway):
     runs = runaway.runs.set_index("controller")
     status = runs.loc["proposed-printed", "status"]
     assert status.startswith("invalid: at t = ") and "x = " in status and "w(L) = " in status
-    assert runs.loc["pid", "status"] == "ok"
+    assert runs.loc["proposed-printed", "outcome"] == "invalid"
+    assert runs.loc["pid", "status"] == "ok" and runs.loc["pid", "outcome"] == "ok"
     r = runaway.select(controller="proposed-printed")[0]
     assert r.invalid == status
     # the state named is the first sample outside: x beyond 1.2 + 5 m or |w(L)| > 2 m

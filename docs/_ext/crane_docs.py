@@ -3,7 +3,7 @@
 ``_generated/crane_model.txt`` is the output of ``crane model``; ``_generated/fragments/``
 holds what the hand-written pages include (:mod:`studies.report.pages`); the Results pages
 render the profile's two study files (:data:`PROFILES`; ordinary study files, which
-``crane study FILE`` also runs), run by :func:`studies.analysis.results.run_campaign`.
+``crane study FILE`` also runs), run by :func:`studies.analysis.judgement.run_campaign`.
 """
 
 from __future__ import annotations
@@ -59,12 +59,12 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     from studies.analysis.tables import to_markdown
     from studies.analysis.validation import sign_convention_check
     from studies.cli import main as crane_main
-    from studies.analysis.results import run_campaign
+    from studies.analysis.judgement import run_campaign
     from studies.experiment.studyfile import load_study_file
     from studies.report import pages
     from studies.report.tuning_report import fair_comparison_page
     from studies.report.campaign_figures import save_figures
-    from studies.report.figures import plot_campaign
+    from studies.report.figures import plot_scenarios
     from studies.run.store import ResultStore, code_version
 
     gen = Path(srcdir) / "_generated"
@@ -86,9 +86,9 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     c = study.campaign
     with stage("results/comparison", f"{c.n_runs} runs of {comparison_file.name}"):
         result = run_campaign(c, keep_series=True)
-        figs = plot_campaign(result, gen / "figures", descriptions={s: c.scenario(s).description for s in c.scenarios})
+        figs = plot_scenarios(result, gen / "figures", descriptions={s: c.scenario(s).description for s in c.scenarios})
         (gen / "comparison.md").write_text(pages.comparison_page(
-            result, c, figures={p.stem: f"figures/{p.name}" for p in figs}, source=comparison_file.name,
+            result, figures={p.stem: f"figures/{p.name}" for p in figs}, source=comparison_file.name,
             title=f"Controller comparison ({profile} profile)"))
 
     # the one audit computation, as `crane audit --draws AUDIT_DRAWS` runs it (a paired campaign of its own)
@@ -106,10 +106,10 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
         store = ResultStore(folder, config=c.resolved_config(), n_chunks=len(c.chunks()), seeds=c.seeds,
                             name=c.name)
         result = run_campaign(c, store=store, statistics=study.statistics)
-        figs = save_figures(result.runs, result.comparisons, folder / "figures", metrics=list(c.metrics))
+        figs = save_figures(result, folder / "figures")
         figs = sorted(figs, key=lambda p: (not p.name.startswith("paired_"), p.name))
         (gen / "campaign.md").write_text(pages.campaign_page(
-            result, study, figures=[p.relative_to(gen).as_posix() for p in figs], source=campaign_file.name))
+            result, figures=[p.relative_to(gen).as_posix() for p in figs], source=campaign_file.name))
 
     # the fair comparison: a small tuning of every cheap controller, resumed on the same committed code
     tag = "".join(ch for ch in code if ch.isalnum())[:12]

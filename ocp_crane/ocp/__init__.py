@@ -16,12 +16,18 @@ stage-wise ``[s_0, u_0, s_1, u_1, .., s_H]`` (``s_k = [x_k, u_{k-1}]``, the inpu
 its bound) so that structure-exploiting solvers (HPIPM, FATROP) see the OCP blocks. :class:`SolverOptions` chooses the solver; :func:`transcribe` compiles everything
 once into an :class:`OcpSolver` whose :meth:`OcpSolver.solve` is called with warm starts.
 
+A second problem, :class:`HindsightOcp` (:mod:`~ocp_crane.ocp.hindsight`), is the best input of
+one whole run known in advance (the plant's own period map, its disturbance realization): the
+MSE floor no controller can beat, transcribed the same way (multiple shooting, the period map
+one interval) by :func:`transcribe_hindsight`.
+
 The package's modules: :mod:`~ocp_crane.ocp.problem` (the *what*),
 :mod:`~ocp_crane.ocp.transcription` (the *how*), :mod:`~ocp_crane.ocp.solver` (options,
-compiled solver, solution) and :mod:`~ocp_crane.ocp.rti` (the real-time iteration); every
-name is importable from ``ocp_crane.ocp``.
+compiled solver, solution), :mod:`~ocp_crane.ocp.rti` (the real-time iteration) and
+:mod:`~ocp_crane.ocp.hindsight`; every name is importable from ``ocp_crane.ocp``.
 """
 
+from .hindsight import HindsightOcp, HindsightSolution, transcribe_hindsight
 from .problem import OcpWeights, TrackingOcp, reference_states
 from .solver import (DENSE_QP_SOLVERS, QP_SOLVERS, SOLVERS, STATUS_CODES, OcpSolution, OcpSolver, Preparation,
                      SolverOptions)
@@ -30,5 +36,6 @@ from .transcription import INTEGRATORS, MultipleShooting, exp_rk4_interval, rk4_
 __all__ = [
     "OcpWeights", "TrackingOcp", "MultipleShooting", "SolverOptions", "OcpSolver", "OcpSolution",
     "transcribe", "reference_states", "rk4_interval", "exp_rk4_interval", "STATUS_CODES", "SOLVERS",
-    "QP_SOLVERS", "INTEGRATORS", "Preparation", "DENSE_QP_SOLVERS",
+    "QP_SOLVERS", "INTEGRATORS", "Preparation", "DENSE_QP_SOLVERS", "HindsightOcp", "HindsightSolution",
+    "transcribe_hindsight",
 ]

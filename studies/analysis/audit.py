@@ -157,7 +157,7 @@ def consistency_checks(table=None, text=None, setup=None, floor=None) -> list[Au
     default :data:`PAPER_TABLE`, :data:`PAPER_TEXT`, :data:`PAPER_SETUP`), so changing a
     number changes the verdict. A quoted percentage "holds" when the table's numbers give
     it to the printed precision. ``floor = (mse, where)`` is the MSE floor [m²] of the
-    audited scenario on our plant (:func:`studies.run.floors.mse_floor`) and a description of
+    audited scenario on our plant (:func:`studies.analysis.floors.mse_floor`) and a description of
     it; without it the reachability rows cannot be checked (a continuous rigid-body bound is
     not a bound for the flexible, sampled plant).
     """
@@ -207,12 +207,12 @@ def consistency_checks(table=None, text=None, setup=None, floor=None) -> list[Au
     if floor is None:
         for c in ("lqr", "pid", "proposed"):
             rows.append(AuditRow(f"check.min_mse.{c}", f"{c.upper()} {statement}", f"{table[c]['mse']} m²", None,
-                                 CANNOT_CHECK, "needs the MSE floor of the audited scenario (studies.run.floors)"))
+                                 CANNOT_CHECK, "needs the MSE floor of the audited scenario (studies.analysis.floors)"))
     else:
         value, where = floor
         bounds.append(("min_mse", "mse", value, "m²", statement,
                        f"the smallest whole-run MSE any input with |u| <= {U:g} N reaches on our plant ({where}; "
-                       f"optimized over the whole run, studies.run.floors) = {value:.4g} m²"))
+                       f"optimized over the whole run, studies.analysis.floors) = {value:.4g} m²"))
     for key, metric, bound, unit, statement, basis in bounds:
         for c in ("lqr", "pid", "proposed"):
             rows.append(AuditRow(f"check.{key}.{c}", f"{c.upper()} {statement}", f"{table[c][metric]} {unit}",
@@ -288,7 +288,7 @@ def audit_claims(measured: dict, tolerances: AuditTolerances | None = None,
 
 
 def printed_sign_spec():
-    """A :class:`~studies.run.study.ControllerSpec` for the proposed law with the printed sign.
+    """A :class:`~studies.experiment.specs.ControllerSpec` for the proposed law with the printed sign.
 
     Returns
     -------
@@ -317,7 +317,7 @@ def measured_from_runs(runs, scenario: str) -> dict:
     Parameters
     ----------
     runs : pandas.DataFrame
-        The run table of a study (:class:`~studies.run.study.StudyResult`).
+        A runs table (:attr:`studies.run.campaign_result.CampaignResult.runs`).
     scenario : str
         Versioned scenario name.
 
@@ -350,8 +350,9 @@ class AuditReport:
     tolerances: AuditTolerances = field(default_factory=AuditTolerances)
     #: How the audit campaign was run (:func:`run_audit`): draws, seed, margin, hash, invalid runs.
     campaign: dict = field(default_factory=dict)
-    #: The audit campaign's run table (:func:`run_audit`), or None.
-    runs: object = None
+    #: What the audit campaign returned (:func:`run_audit`: a
+    #: :class:`~studies.run.campaign_result.CampaignResult`), or None.
+    result: object = None
 
     def to_frame(self):
         """All rows as a DataFrame with a ``part`` column (``claims`` / ``consistency``)."""
@@ -432,9 +433,9 @@ class CampaignEvidence:
     Attributes
     ----------
     runs : pandas.DataFrame
-        One row per run: ``scenario``, ``controller``, ``draw``, ``status`` and the metric
-        columns of :data:`AUDIT_METRICS` (a run outside its validity envelope has status
-        ``"invalid: ..."``).
+        One row per run: ``scenario``, ``controller``, ``draw``, ``status``, ``outcome`` and the
+        metric columns of :data:`AUDIT_METRICS` (a run outside its validity envelope has outcome
+        ``invalid``).
     confidence : float
     margin : float
         Practical-equivalence margin on ratios (:func:`studies.analysis.statistics.effect_verdict`).
@@ -568,8 +569,8 @@ def _comparative_rows(ev: CampaignEvidence | None, tol: AuditTolerances) -> list
                              "the proposed law with the printed sign was not run"))
     else:
         status = sub["status"].astype(str)
-        invalid = status.str.startswith("invalid")
-        settled = (~invalid) & (status == "ok") & sub["settling_time"].apply(lambda v: math.isfinite(float(v)))
+        invalid = sub["outcome"] == "invalid"
+        settled = (sub["outcome"] == "ok") & sub["settling_time"].apply(lambda v: math.isfinite(float(v)))
         frac = float(settled.mean())
         basis = f"settles (2 %) inside the validity envelope in {int(settled.sum())} of {len(sub)} runs"
         if invalid.any():
@@ -601,10 +602,10 @@ def run_audit(scenario: str = "none-v1", *, draws: int = 20, seed: int = 31, mar
               floor: bool = True, executor=None) -> "AuditReport":
     """The whole audit, one computation for the command line and the docs.
 
-    Runs :func:`audit_campaign` with :func:`~studies.analysis.results.run_campaign`; the table
+    Runs :func:`audit_campaign` with :func:`~studies.run.pipeline.execute_campaign`; the table
     cells are the campaign's means over the valid runs, every comparative claim is judged on
     the campaign's paired intervals with the margin (:func:`audit_claims`), and the
-    reachability check uses the scenario's MSE floor (:func:`studies.run.floors.mse_floor`,
+    reachability check uses the scenario's MSE floor (:func:`studies.analysis.floors.mse_floor`,
     nominal plant, cached on disk; ``floor=False`` skips it).
 
     Returns
@@ -612,18 +613,18 @@ def run_audit(scenario: str = "none-v1", *, draws: int = 20, seed: int = 31, mar
     AuditReport
     """
     from ..experiment.scenarios import get_scenario
-    from .results import run_campaign
+    from ..run.pipeline import execute_campaign
 
     tol = tolerances or AuditTolerances()
     campaign = audit_campaign(scenario, draws=draws, seed=seed)
     sc_name = campaign.scenarios[0] if isinstance(campaign.scenarios[0], str) else campaign.scenarios[0].name
-    result = run_campaign(campaign, executor=executor)
+    result = execute_campaign(campaign, executor=executor)  # the claims are judged below, with the margin
     runs = result.runs
     name = runs["scenario"].iloc[0]
     ev = CampaignEvidence(runs=runs, confidence=confidence, margin=margin, resamples=resamples, seed=seed)
     fl = None
     if floor:
-        from ..run.floors import mse_floor
+        from .floors import mse_floor
 
         sc = get_scenario(sc_name) if isinstance(sc_name, str) else sc_name
         f = mse_floor(sc, sc.run_seeds(1)[0])
@@ -633,7 +634,7 @@ def run_audit(scenario: str = "none-v1", *, draws: int = 20, seed: int = 31, mar
     report.campaign = {"draws": int(draws), "seed": int(seed), "margin": margin, "confidence": confidence,
                        "resamples": resamples, "config_hash": result.provenance.get("config_hash"),
                        "controllers": [s.label for s in campaign.controllers],
-                       "invalid_runs": int(runs["status"].astype(str).str.startswith("invalid").sum()),
+                       "invalid_runs": int((runs["outcome"] == "invalid").sum()),
                        "parameters": ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, lo, hi, _ in AUDIT_PARAMETERS)}
-    report.runs = runs
+    report.result = result
     return report

@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["RobustnessConfig", "Condition", "conditions", "run_robustness", "worst_case",
-           "RobustnessResult", "BOX_PARAMETERS", "summarize_matrix"]
+           "BOX_PARAMETERS", "summarize_matrix"]
 
 #: Parameters of the worst-case box (relative errors of the plant against the design).
 BOX_PARAMETERS = ("C_a", "C_d", "EI", "m_t", "m_r")
@@ -352,10 +352,13 @@ def _spec(name: str, cond: Condition):
 
 
 def _run(names, scenarios, cond, n_seeds):
-    """One campaign (no parameter ranges: the scenarios carry the plants): its rows.
+    """One campaign (no parameter ranges: the scenarios carry the plants), executed.
 
-    Columns as :class:`studies.run.pipeline.CampaignRuns` ``runs``, with ``draw`` renamed
-    ``seed_index``; the seeds are each scenario's own (``scenario_seeds=True``).
+    The seeds are each scenario's own (``scenario_seeds=True``).
+
+    Returns
+    -------
+    studies.run.campaign_result.CampaignResult
     """
     from ..experiment.campaign import Campaign
     from ..metrics import METRICS
@@ -364,53 +367,22 @@ def _run(names, scenarios, cond, n_seeds):
     campaign = Campaign(name=f"robustness-{cond.slug}", controllers=tuple(_spec(n, cond) for n in names),
                         scenarios=tuple(scenarios), draws=int(n_seeds), scenario_seeds=True,
                         metrics=tuple(METRICS), chunk_size=int(n_seeds))
-    runs = execute_campaign(campaign, throw=False).runs
-    return runs.rename(columns={"draw": "seed_index"})
-
-
-@dataclass
-class RobustnessResult:
-    """What :func:`run_robustness` returns.
-
-    Attributes
-    ----------
-    table : pandas.DataFrame
-        One row per controller x condition x scenario x seed: ``controller, scenario,
-        condition, axis, seed_index, seed, status``, every metric, ``relative`` (the chosen
-        metric over the same controller's nominal run), ``diverged, limit_cycle, valid``; the
-        worst-case rows have ``axis = "worst-case"`` and the parameters ``p_<name>`` of the
-        worst point.
-    config : RobustnessConfig
-    conditions : list of Condition
-    """
-
-    table: "object"
-    config: RobustnessConfig
-    conditions: list
-
-    def write(self, folder) -> Path:
-        """Write ``robustness.csv`` into ``folder`` (created); returns its path."""
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / "robustness.csv"
-        self.table.to_csv(path, index=False)
-        return path
+    return execute_campaign(campaign, throw=False)
 
 
 def _flags(df, metric: str, runaway: float):
     """Add ``diverged``, ``limit_cycle`` (bool) and ``valid`` to a table of runs (in place)."""
     move = df["move_size"].abs().clip(lower=1e-9)
     runaway_run = df["max_error"] > runaway * move
-    status = df["status"].astype(str)
-    # "invalid: ..." (outside the scenario's validity envelope) ran to the end: not diverged
-    outside = status.str.startswith("invalid")
-    df["diverged"] = ((status != "ok") & ~outside) | runaway_run.fillna(False)
+    # outside the scenario's validity envelope, the run went to its end: not diverged
+    outside = df["outcome"] == "invalid"
+    df["diverged"] = ((df["outcome"] != "ok") & ~outside) | runaway_run.fillna(False)
     df["limit_cycle"] = (df["limit_cycle"] == 1.0) & ~df["diverged"]
     df["valid"] = ~df["diverged"] & ~outside & np.isfinite(df[metric].astype(float))
     return df
 
 
-def run_robustness(config: RobustnessConfig, *, progress=None) -> RobustnessResult:
+def run_robustness(config: RobustnessConfig, *, progress=None):
     """Run the matrix of ``config`` (and its worst case).
 
     Parameters
@@ -421,19 +393,35 @@ def run_robustness(config: RobustnessConfig, *, progress=None) -> RobustnessResu
 
     Returns
     -------
-    RobustnessResult
+    studies.run.campaign_result.CampaignResult
+        Its runs: one row per controller x condition x scenario x draw (the ``run`` index
+        counts them all), every metric, ``condition, axis``, ``relative`` (the chosen metric
+        over the same controller's nominal run), ``diverged, limit_cycle, valid``; the
+        worst-case rows have ``axis = "worst-case"``, the parameters ``p_<name>`` of the worst
+        point and ``evaluations``. Its configuration: the ``[robustness]`` table and every
+        condition's scenarios and gains; its summary: the condition labels and the wall time.
     """
+    import time
+    from dataclasses import asdict
+
     import pandas as pd
 
     from ..experiment.scenarios import get_scenario
+    from ..run.campaign_result import CampaignResult
+    from ..run.store import provenance
 
+    start = time.perf_counter()
     bases = [get_scenario(s) for s in config.scenarios]
     conds = conditions(config, bases[0].plant)
-    frames = []
+    frames, scenarios, gains, metrics = [], {}, {}, []
     total = len(conds) + (1 if config.worst_case_box > 0 else 0)
     for i, cond in enumerate(conds):
         scs = [_scenario(b, cond, config.duration) for b in bases]
-        df = _run(config.controllers, scs, cond, config.seeds).copy()
+        done = _run(config.controllers, scs, cond, config.seeds)
+        scenarios.update(done.config["scenarios"])
+        gains.update(done.config["gains"])
+        metrics = done.config["campaign"]["metrics"]
+        df = done.runs.copy()
         base_of = {sc.name: b.name for sc, b in zip(scs, bases)}
         moves = {sc.name: sc.reference.last_move for sc in scs}
         df["move_size"] = [_move_size(moves[s]) for s in df["scenario"]]
@@ -449,12 +437,18 @@ def run_robustness(config: RobustnessConfig, *, progress=None) -> RobustnessResu
         table = pd.concat([table, pd.DataFrame(worst)], ignore_index=True)
         if progress is not None:
             progress(total, total, "worst case")
+    table["run"] = range(len(table))  # one run index over every condition's campaign
     _flags(table, config.metric, config.runaway)
-    nominal = table[table["axis"] == "nominal"].set_index(["controller", "scenario", "seed_index"])[config.metric]
-    keys = list(zip(table["controller"], table["scenario"], table["seed_index"]))
+    nominal = table[table["axis"] == "nominal"].set_index(["controller", "scenario", "draw"])[config.metric]
+    keys = list(zip(table["controller"], table["scenario"], table["draw"]))
     ref = np.array([nominal.get(k, np.nan) for k in keys], dtype=float)
     table["relative"] = table[config.metric].astype(float) / ref
-    return RobustnessResult(table=table, config=config, conditions=conds)
+    resolved = {"robustness": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()},
+                "campaign": {"name": "robustness", "metrics": metrics, "draws": config.seeds, "parameters": []},
+                "scenarios": scenarios, "gains": gains}
+    table["campaign"], table["config_hash"] = "robustness", provenance(resolved)["config_hash"]
+    return CampaignResult(name="robustness", config=resolved, runs=table, provenance=provenance(resolved),
+                          summary={"conditions": [c.label for c in conds], "wall_time": time.perf_counter() - start})
 
 
 def _move_size(move) -> float:
@@ -476,8 +470,8 @@ def worst_case(name: str, base, config: RobustnessConfig) -> dict:
     Returns
     -------
     dict
-        A row: ``controller, scenario, condition, axis = "worst-case", seed_index, seed,
-        status``, the metrics of the worst run, ``p_<name>`` (relative errors of the worst
+        A row: ``controller, scenario, condition, axis = "worst-case", draw, seed,
+        status, outcome``, the metrics of the worst run, ``p_<name>`` (relative errors of the worst
         point) and ``evaluations``.
     """
     from scipy.stats import qmc
@@ -495,7 +489,7 @@ def worst_case(name: str, base, config: RobustnessConfig) -> dict:
         return out
 
     def evaluate(points):
-        rows = _run([name], scenarios(points), Condition("worst", "worst-case", "wc"), 1).to_dict("records")
+        rows = _run([name], scenarios(points), Condition("worst", "worst-case", "wc"), 1).runs.to_dict("records")
         by_name = {r["scenario"]: r for r in rows}
         scs = scenarios(points)
         out = []
@@ -503,7 +497,7 @@ def worst_case(name: str, base, config: RobustnessConfig) -> dict:
             r = by_name[sc.name]
             runaway = r.get("max_error", np.nan) > config.runaway * _move_size(sc.reference.last_move)
             v = float(r.get(config.metric, np.nan))
-            score = math.inf if (r["status"] != "ok" or runaway or not math.isfinite(v)) else v
+            score = math.inf if (r["outcome"] != "ok" or runaway or not math.isfinite(v)) else v
             out.append((score, r, sc))
         return out
 

@@ -258,10 +258,10 @@ def _comparison_or_empty(a, b, **kw) -> PairedComparison:
 def _paired_matrix(table, metric, key):
     """Pivot a long results table into (pairing key) x controller for one metric.
 
-    A run outside its validity envelope (``status`` starting with ``"invalid"``) counts as
-    missing (``nan``): dropped and counted, never averaged in."""
-    if "status" in table.columns:
-        invalid = table["status"].astype(str).str.startswith("invalid")
+    A run outside its validity envelope (outcome ``invalid``) counts as missing (``nan``):
+    dropped and counted, never averaged in."""
+    if "outcome" in table.columns:
+        invalid = table["outcome"] == "invalid"
         if invalid.any():
             table = table.assign(**{metric: table[metric].where(~invalid)})
     wide = table.pivot_table(index=key, columns="controller", values=metric, aggfunc="first",

@@ -15,6 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from ..metrics import METRICS
+from ..result import Outcome
 
 __all__ = ["summarize", "comparison_table", "format_value", "to_markdown", "to_latex", "write_tables",
            "TABLE_METRICS"]
@@ -35,8 +36,8 @@ def summarize(runs, metrics: Sequence[str] | None = None):
     Parameters
     ----------
     runs : pandas.DataFrame
-        The run table of :class:`~studies.run.study.StudyResult` (``controller``, ``scenario``,
-        ``status``, metric columns).
+        A runs table (:attr:`studies.run.campaign_result.CampaignResult.runs`: ``controller``,
+        ``scenario``, ``outcome``, metric columns).
     metrics : sequence of str, optional
         Metric columns (default: every metric present).
 
@@ -61,9 +62,9 @@ def summarize(runs, metrics: Sequence[str] | None = None):
     groups = sorted(runs.groupby(["scenario", "controller"], sort=False),
                     key=lambda kv: (order_s[kv[0][0]], order_c[kv[0][1]]))
     for (scenario, controller), g in groups:
-        invalid = g["status"].astype(str).str.startswith("invalid")
+        invalid = g["outcome"] == Outcome.INVALID.value
         row = {"scenario": scenario, "controller": controller, "n_runs": len(g),
-               "n_ok": int((g["status"] == "ok").sum()), "n_invalid": int(invalid.sum())}
+               "n_ok": int((g["outcome"] == Outcome.OK.value).sum()), "n_invalid": int(invalid.sum())}
         if "sensitive" in g.columns:
             row["n_sensitive"] = int(g["sensitive"].fillna(False).astype(bool).sum())
         # a run outside the validity envelope is counted, never averaged in
@@ -75,7 +76,7 @@ def summarize(runs, metrics: Sequence[str] | None = None):
 def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
     """The summary restricted to ``metrics``, with headers ``label [unit]``.
 
-    With floors computed (an ``excess_mse`` column with values, ``run_study(..., floors=True)``)
+    With floors computed (an ``excess_mse`` column with values, :func:`studies.analysis.floors.attach_floors`)
     the excess MSE is shown beside the MSE; with runs outside their validity envelope, their
     number (``invalid runs``).
 
@@ -273,10 +274,16 @@ def to_latex(df, *, caption: str = "", label: str = "", digits: int = 3, group: 
     return "\n".join(lines) + "\n"
 
 
-def write_tables(runs, out, *, stem: str = "comparison", metrics: Sequence[str] = TABLE_METRICS,
+def write_tables(result, out, *, stem: str = "comparison", metrics: Sequence[str] = TABLE_METRICS,
                  caption: str = "Controller comparison (means over seeds)") -> dict[str, Path]:
-    """Write ``<stem>.md``, ``<stem>.csv``, ``<stem>.tex`` and ``summary.csv`` (all metrics),
-    each CSV with its ``*.units.json`` (:func:`studies.units.write_units`).
+    """Write ``<stem>.md``, ``<stem>.csv``, ``<stem>.tex`` and ``summary.csv`` (all metrics) of a
+    result, each CSV with its ``*.units.json`` (:func:`studies.units.write_units`).
+
+    Parameters
+    ----------
+    result : studies.run.campaign_result.CampaignResult
+    out : path
+        Folder (created).
 
     Returns
     -------
@@ -285,7 +292,8 @@ def write_tables(runs, out, *, stem: str = "comparison", metrics: Sequence[str] 
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    table = comparison_table(runs, metrics)
+    runs = result.runs
+    table = comparison_table(runs, [m for m in metrics if m in runs.columns])
     paths = {"md": out / f"{stem}.md", "csv": out / f"{stem}.csv", "tex": out / f"{stem}.tex",
              "summary": out / "summary.csv"}
     paths["md"].write_text(to_markdown(table))

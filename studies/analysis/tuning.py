@@ -136,12 +136,17 @@ def _suggest(trial, space) -> dict:
     return values
 
 
-def evaluate_gains(tuning: Tuning, controller: str, gains: dict, *, executor=None) -> dict:
-    """Summary (:meth:`Objective.summarize`) of ``controller`` with ``gains`` on the training draws."""
+def evaluate_gains(tuning: Tuning, controller: str, gains: dict, *, executor=None):
+    """``controller`` with ``gains`` on the training draws: one trial's evaluation.
+
+    Returns
+    -------
+    studies.run.campaign_result.CampaignResult
+        Its runs are what :meth:`Objective.summarize` reads.
+    """
     from ..run.pipeline import execute_campaign
 
-    runs = execute_campaign(tuning.training_campaign(controller, gains), executor=executor).runs
-    return tuning.objective.summarize(runs)
+    return execute_campaign(tuning.training_campaign(controller, gains), executor=executor)
 
 
 def _worker_id() -> str:
@@ -178,8 +183,8 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     storage : str or optuna storage
         Where the study lives (created if absent, resumed if present).
     evaluate : callable, optional
-        ``evaluate(controller, gains_dict) -> summary`` (default :func:`evaluate_gains`, the
-        closed loops); a test injects a known function here.
+        ``evaluate(controller, gains_dict) -> summary`` (default: :meth:`Objective.summarize` of
+        :func:`evaluate_gains`, the closed loops); a test injects a known function here.
     n_trials : int, optional
         Default ``tuning.trials``.
     executor : studies.run.executors.Executor, optional
@@ -196,7 +201,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     space = tuning.space(controller)
     n_trials = tuning.trials if n_trials is None else n_trials
-    evaluate = evaluate or (lambda c, g: evaluate_gains(tuning, c, g, executor=executor))
+    evaluate = evaluate or (lambda c, g: tuning.objective.summarize(evaluate_gains(tuning, c, g, executor=executor).runs))
     storage = open_storage(storage) if isinstance(storage, str) else storage
     directions = ["minimize", "minimize"] if mode == "pareto" else ["minimize"]
     kind = "nsga2" if mode == "pareto" else tuning.sampler

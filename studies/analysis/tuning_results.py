@@ -89,8 +89,8 @@ class TuningResult:
         :func:`~studies.analysis.tuning.trials_table`.
     tuned : dict
         ``{(controller, seed): (point, gains_dict, best_row)}``.
-    heldout_runs : pandas.DataFrame or None
-        The held-out campaign's rows (defaults and every tuned label).
+    heldout_result : studies.run.campaign_result.CampaignResult or None
+        The held-out campaign (defaults and every tuned label).
     heldout : pandas.DataFrame or None
         Tuned against defaults, every metric, per held-out scenario.
     ranking : pandas.DataFrame or None
@@ -115,7 +115,7 @@ class TuningResult:
     tuning: Tuning
     trials: object
     tuned: dict
-    heldout_runs: object = None
+    heldout_result: object = None
     heldout: object = None
     ranking: object = None
     tau: dict = field(default_factory=dict)
@@ -231,8 +231,8 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
     tuned = {tuned_label(c, s): (c, g) for (c, s), (_, g, _) in result.tuned.items()}
     campaign = tuning.heldout_campaign(tuned)
     ex = executor if not campaign.in_memory_only else None
-    runs = execute_campaign(campaign, executor=ex).runs
-    result.heldout_runs = runs
+    result.heldout_result = execute_campaign(campaign, executor=ex)
+    runs = result.heldout_result.runs
     kw = {} if statistics is None else dict(confidence=statistics.confidence, n_resamples=statistics.resamples,
                                             method=statistics.method, seed=statistics.seed)
     result.heldout = heldout_table(runs, {lab: c for lab, (c, _) in tuned.items()}, **kw)

@@ -69,8 +69,7 @@ def _cmd_audit(args) -> int:
         frame = report.to_frame()
         frame.to_csv(args.out / "audit.csv", index=False)
         write_units(args.out / "audit.csv", frame.columns)
-        report.runs.to_csv(args.out / "runs.csv", index=False)
-        write_units(args.out / "runs.csv", report.runs.columns)
+        report.result.write(args.out)
     if args.json:
         print(report.to_frame().to_json(orient="records", indent=2))
     else:

@@ -30,7 +30,8 @@ def add_commands(sub) -> None:
         description="Run every available controller on the paper's conditions with the embedded "
                     "defaults, print the comparison table (means over seeds) and write under --out: "
                     "comparison.{md,csv,tex}, summary.csv (all metrics), figures/<scenario>.<format> and "
-                    "study/ (runs.csv, manifest.json with versions and seeds, timeseries/*.csv).")
+                    "study/ (runs.csv, provenance.json with versions, seeds and the configuration, "
+                    "timeseries/*.csv).")
     p.add_argument("--quick", action="store_true",
                    help=f"short version: scenarios {', '.join(QUICK_SCENARIOS)} and every controller "
                         f"except {', '.join(_EXPENSIVE)} (unless --controllers/--scenarios say otherwise)")
@@ -57,7 +58,7 @@ def add_commands(sub) -> None:
 
 
 def _cmd_compare(args) -> int:
-    from ..report.figures import plot_study
+    from ..report.figures import plot_scenarios
     from ..experiment.specs import available_controllers
     from ..run.study import run_study
     from ..experiment.scenarios import PAPER_CONDITIONS
@@ -92,9 +93,9 @@ def _cmd_compare(args) -> int:
     study = run_study(controllers, scs, n_seeds=args.seeds, progress=not quiet)
     try:
         study.write(out / "study", timeseries=not args.no_timeseries)
-        paths = write_tables(study.runs, out)
-        figs = [] if args.no_figures else plot_study(study, out / "figures", fmt=args.format,
-                                                     descriptions={s.name: s.description for s in scs})
+        paths = write_tables(study, out)
+        figs = [] if args.no_figures else plot_scenarios(study, out / "figures", fmt=args.format,
+                                                         descriptions={s.name: s.description for s in scs})
     except OSError as exc:  # full disk, folder removed meanwhile
         print(f"crane compare: error: writing the results into {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
@@ -103,17 +104,23 @@ def _cmd_compare(args) -> int:
           "reference's last move (target switching: 2 → 3 m at 20 s)")
     print()
     print(to_markdown(comparison_table(study.runs)))
-    bad = study.runs[study.runs["status"] != "ok"]
-    for row in bad.itertuples(index=False):
+    for row in _not_ok(study.runs).itertuples(index=False):
         print(f"note: {row.controller} on {row.scenario} (seed {row.seed}): {row.status}")
     print(f"wrote {paths['md']}, {paths['csv']}, {paths['tex']}, {paths['summary']}, "
           f"{len(figs)} figure(s) in {out / 'figures'}, the study in {out / 'study'} "
           f"({time.perf_counter() - start:.1f} s)")
     for fmt in args.export or ():
-        from ..interop.export import export_study
+        from ..interop.export import export_result
 
-        print(f"wrote {export_study(study, out / 'study', fmt)}")
+        print(f"wrote {export_result(study, out / 'study', fmt)}")
     return 0
+
+
+def _not_ok(runs):
+    """The runs that did not end ``ok``, controller by controller (the order of the table's notes)."""
+    order = {c: i for i, c in enumerate(dict.fromkeys(runs["controller"]))}
+    bad = runs[runs["outcome"] != "ok"]
+    return bad.iloc[sorted(range(len(bad)), key=lambda i: (order[bad["controller"].iloc[i]], i))]
 
 
 

@@ -1,8 +1,9 @@
 """``crane robustness CONFIG.toml``: the robustness matrix of a ``[robustness]`` table.
 
-Writes ``robustness.csv`` (one row per controller x condition x scenario x seed, with the
-flags), ``robustness_summary.csv`` (controllers x conditions) and ``robustness.png`` (the heat
-map) into the output folder, and prints the summary's flags. A bad file is one line on stderr
+Writes the result (:meth:`~studies.run.campaign_result.CampaignResult.write`: ``runs.csv``,
+one row per controller x condition x scenario x seed, with the flags; ``provenance.json``),
+``robustness_summary.csv`` (controllers x conditions) and ``robustness.png`` (the heat map)
+into the output folder, and prints the summary's flags. A bad file is one line on stderr
 and exit status 2; nothing runs.
 """
 
@@ -20,7 +21,7 @@ def add_commands(sub) -> None:
     p = sub.add_parser("robustness", help="the robustness matrix: model errors, noise, delay, rate limit",
                        description="Run every controller of a [robustness] table under model-variant swaps, "
                                    "fewer design modes, parameter errors, sensor noise, input delays and rate "
-                                   "limits, plus the worst case over a parameter box; write robustness.csv and "
+                                   "limits, plus the worst case over a parameter box; write runs.csv and "
                                    "a heat map (studies/analysis/robustness.py).")
     p.add_argument("config", metavar="CONFIG.toml", help="a TOML file with a [robustness] table")
     p.add_argument("--out", type=Path, default=Path("out/robustness"), metavar="DIR",
@@ -45,16 +46,16 @@ def _cmd_robustness(args) -> int:
             print(f"[{done}/{total}] {label} ({time.perf_counter() - start:.0f} s)", file=sys.stderr, flush=True)
 
     result = run_robustness(config, progress=progress)
-    path = result.write(args.out)
-    summary = summarize_matrix(result.table, config.metric)
+    path = result.write(args.out) / "runs.csv"
+    summary = summarize_matrix(result.runs, config.metric)
     summary.to_csv(args.out / "robustness_summary.csv")
     if not args.no_figure:
         from ..report.robustness import plot_robustness
 
-        plot_robustness(result.table, metric=config.metric, path=args.out / "robustness.png")
+        plot_robustness(result.runs, metric=config.metric, path=args.out / "robustness.png")
     flagged = summary[(summary["diverged"] > 0) | (summary["limit_cycle"] > 0) | (summary["invalid"] > 0)]
-    print(f"{len(result.table)} runs, {len(result.conditions)} conditions in {time.perf_counter() - start:.0f} s; "
-          f"wrote {path}")
+    print(f"{len(result.runs)} runs, {len(result.summary['conditions'])} conditions in "
+          f"{time.perf_counter() - start:.0f} s; wrote {path}")
     if len(flagged):
         print("flagged (controller, condition: runs diverged / limit cycle / invalid):")
         for (ctrl, cond), row in flagged.iterrows():

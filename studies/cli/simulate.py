@@ -64,8 +64,8 @@ def _cmd_simulate(args) -> int:
         print(f"simulating {args.controller} on {sc.name} ({sc.n_periods} periods of {sc.dt:g} s; "
               f"config {digest[:12]}) ...", file=sys.stderr, flush=True)
     study = run_study([args.controller], [sc], seed_indices=[args.seed_index], progress=False)  # that run alone
-    run = study.select(seed_index=args.seed_index)
-    row = study.runs[study.runs["seed_index"] == args.seed_index].iloc[0]
+    run = study.select()
+    row = study.runs.iloc[0]
     values = {m: float(row[m]) for m in METRICS}
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
@@ -86,6 +86,6 @@ def _cmd_simulate(args) -> int:
             print(f"  {meta.label + ' [' + meta.unit + ']':<36} {format_value(values[m])}")
         if args.plot is not None:
             print(f"wrote {path}")
-    return 0 if row["status"] == "ok" else 1
+    return 0 if row["outcome"] == "ok" else 1
 
 

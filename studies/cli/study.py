@@ -13,8 +13,9 @@ again. At the end the folder gets::
     effects.csv       every pair kept (never-settled too): median paired ratio with its CI beside
                       the ratio of means, holds / fails / equivalent / inconclusive with the margin
     claims_across.csv one verdict per claim across scenarios, with the rule
-    provenance.json   configuration hash, seeds, package and code versions
+    provenance.json   configuration hash, seeds, package and code versions, the configuration
     figures/*.png     distributions per controller, paired ratios with CIs
+    study.nc, .mat    with --export netcdf|mat: the runs table for xarray or MATLAB
 
 Every table is a plain CSV; its units and provenance (campaign, config hash) are in
 ``<table>.units.json`` beside it.
@@ -57,6 +58,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--export", choices=("netcdf", "mat"), action="append", default=None,
+                   help="also write the runs table as study.nc (NetCDF, for xarray) or study.mat (MATLAB) in the "
+                        "output folder, with units and provenance; may be given twice")
     p.add_argument("--allow-import", action="store_true",
                    help="accept 'module:Class' controller names in the file: they import and run the code "
                         "they name, so use this only for a file you trust")
@@ -130,7 +134,8 @@ def _cmd_study(args) -> int:
     if args.check:
         return 0
     with _sigterm_as_interrupt():
-        return run_study_file(study, figures=not args.no_figures, quiet=args.quiet, security=args.security)
+        return run_study_file(study, figures=not args.no_figures, quiet=args.quiet, security=args.security,
+                              export=args.export or ())
 
 
 @contextlib.contextmanager
@@ -149,7 +154,8 @@ def _sigterm_as_interrupt():
         signal.signal(signal.SIGTERM, old)
 
 
-def run_study_file(study, *, figures: bool = True, quiet: bool = False, security: dict | None = None) -> int:
+def run_study_file(study, *, figures: bool = True, quiet: bool = False, security: dict | None = None,
+                   export=()) -> int:
     """Run or resume ``study`` and write its outputs; returns the exit status.
 
     Parameters
@@ -163,6 +169,8 @@ def run_study_file(study, *, figures: bool = True, quiet: bool = False, security
         Dask TLS files (``tls_ca_file``, ``tls_cert``, ``tls_key``) for
         :class:`distributed.Security`; ``study.executor.address`` is connected to as given
         (the caller decides whether to trust it).
+    export : sequence of {"netcdf", "mat"}
+        Also write the result in these formats (:func:`studies.interop.export_result`).
 
     Returns
     -------
@@ -181,7 +189,7 @@ def run_study_file(study, *, figures: bool = True, quiet: bool = False, security
     except OSError as exc:
         return _err(_os_error(exc, study.output))
     try:
-        return _run_in_store(study, store, figures=figures, quiet=quiet, security=security)
+        return _run_in_store(study, store, figures=figures, quiet=quiet, security=security, export=export)
     except OSError as exc:  # full disk, folder removed or made read-only under us
         return _err(_os_error(exc, study.output) + f"; {len(store.completed())} of {len(c.chunks())} chunks "
                     "are stored: fix it and run the same command again to resume")
@@ -194,10 +202,10 @@ def _os_error(exc: OSError, where) -> str:
     return f"{exc.filename or where}: {exc.strerror or exc}"
 
 
-def _run_in_store(study, store, *, figures, quiet, security) -> int:
+def _run_in_store(study, store, *, figures, quiet, security, export=()) -> int:
     from concurrent.futures.process import BrokenProcessPool
 
-    from ..analysis.results import run_campaign
+    from ..analysis.judgement import run_campaign
     from ..run.executors import ExecutorError, make_executor
 
     c = study.campaign
@@ -251,9 +259,13 @@ def _run_in_store(study, store, *, figures, quiet, security) -> int:
     if figures:
         from ..report.campaign_figures import save_figures
 
-        save_figures(result.runs, result.comparisons, study.output / "figures", metrics=list(c.metrics))
+        save_figures(result, study.output / "figures")
     print(f"wrote {study.output}/runs.csv" + (", statistics.csv" if result.comparisons is not None else "")
           + (", figures/" if figures else ""))
+    for fmt in export:
+        from ..interop.export import export_result
+
+        print(f"wrote {export_result(result, study.output / 'study', fmt)}")
     return 0
 
 

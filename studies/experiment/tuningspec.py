@@ -96,9 +96,10 @@ class Objective:
 
     def summarize(self, runs) -> dict:
         """Means of every metric over ``runs`` (a campaign's rows), plus ``tip_peak_max``,
-        ``failed`` (runs not ``ok`` or with a non-finite objective metric) and ``evaluations``."""
+        ``failed`` (runs whose outcome is not ``ok`` or with a non-finite objective metric) and
+        ``evaluations``."""
         out = {"evaluations": int(len(runs))}
-        bad = runs["status"] != "ok"
+        bad = runs["outcome"] != "ok"
         for m in self.metrics:
             v = runs[m].to_numpy(dtype=float)
             bad = bad | ~np.isfinite(v)

@@ -16,19 +16,18 @@ does not import this package (nor Gymnasium or xarray).
 - :class:`ControllerPolicy`: a shipped controller acting in the environment;
   :class:`PolicyController` and :func:`policy_spec`: an agent as a controller in
   :func:`~studies.run.study.run_study`.
-- :func:`to_dataset`, :func:`write_netcdf`, :func:`write_mat`, :func:`export_study`: a study's
-  time series for xarray, NetCDF readers and MATLAB (``crane compare --export netcdf|mat``);
-  :func:`campaign_to_dataset`: a campaign's table (metrics and drawn parameters per run).
+- :func:`result_to_dataset`, :func:`write_netcdf`, :func:`write_mat`, :func:`export_result`: a
+  result's runs and time series for xarray, NetCDF readers and MATLAB (``crane compare
+  --export netcdf|mat``, ``crane study --export``); :func:`to_dataset`: any runs' time series.
 """
 
 from .env import ENV_IDS, OBSERVATION_LABELS, CraneEnv, RewardWeights, ValidityEnvelope, env_id, register_envs
-from .export import (EXPORT_FORMATS, campaign_to_dataset, export_study, load_netcdf, study_to_dataset, to_dataset,
-                     write_mat, write_netcdf)
+from .export import EXPORT_FORMATS, export_result, load_netcdf, result_to_dataset, to_dataset, write_mat, write_netcdf
 from .policy import ControllerPolicy, PolicyController, policy_spec
 from .vector_env import CraneVectorEnv
 
 __all__ = ["CraneEnv", "CraneVectorEnv", "ValidityEnvelope", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
            "env_id", "register_envs", "ControllerPolicy", "PolicyController", "policy_spec", "to_dataset",
-           "study_to_dataset", "campaign_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_study", "EXPORT_FORMATS"]
+           "result_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_result", "EXPORT_FORMATS"]
 
 register_envs()

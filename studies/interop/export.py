@@ -1,6 +1,10 @@
-"""Time series of a study as an :class:`xarray.Dataset`, a NetCDF file or a MATLAB ``.mat`` file.
+"""A result's runs and time series as an :class:`xarray.Dataset`, a NetCDF file or a MATLAB ``.mat`` file.
 
-:func:`to_dataset` lays out ``R`` runs on dimensions ``run`` x ``time``:
+:func:`result_to_dataset` exports a :class:`~studies.run.campaign_result.CampaignResult`
+(whatever produced it): its runs table on dimension ``run`` (every numeric column a variable:
+the metrics, the drawn parameters ``p_<name>``; names, status, outcome, seed, draw as
+coordinates) and, when the time series were kept, every run's series on ``run`` x ``time``
+(:func:`to_dataset`):
 
 ===================================  ===================================================================
 variable                             content
@@ -17,16 +21,15 @@ variable                             content
 
 Every variable has a ``units`` attribute (UDUNITS spelling: ``m``, ``m s-1``, ``N``, ``1``)
 and a ``long_name``. Per run there are coordinates ``controller``, ``scenario``, ``seed``,
-``seed_index``, ``status`` and ``n_samples``; a run that stopped early is NaN after its
-``n_samples`` samples. The dataset's ``provenance`` attribute is the study's manifest as
-JSON (versions, seeds, scenarios, metric definitions).
+``status`` and ``n_samples``; a run that stopped early (or has no series) is NaN after its
+``n_samples`` samples. The dataset's ``provenance`` attribute is the result's provenance as
+JSON (configuration hash, seeds, versions, the resolved configuration).
 
 :func:`write_netcdf` writes NetCDF 3 through SciPy (no binary NetCDF library needed): its
 integers are 32-bit, so the 32-bit unsigned seeds are stored as exact float64 and turned
 back into integers by :func:`load_netcdf`. :func:`write_mat` writes the same variables with
 ``scipy.io.savemat`` (arrays run x time, names and statuses as cell arrays, a ``units``
-struct, the provenance as a string). :func:`campaign_to_dataset` does the same for a
-campaign's table (a campaign stores metrics per run, not time series).
+struct, the provenance as a string).
 """
 
 from __future__ import annotations
@@ -36,8 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["to_dataset", "study_to_dataset", "campaign_to_dataset", "write_netcdf", "load_netcdf", "write_mat",
-           "export_study", "EXPORT_FORMATS", "variable_units"]
+__all__ = ["to_dataset", "result_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_result",
+           "EXPORT_FORMATS", "variable_units"]
 
 #: ``crane compare --export`` formats and their file suffixes.
 EXPORT_FORMATS = {"netcdf": ".nc", "mat": ".mat"}
@@ -101,8 +104,6 @@ def to_dataset(results, *, provenance: dict | None = None, title: str = "ocp-cra
     """
     import xarray as xr
 
-    from ..run.study import _json_default
-
     results = list(results)
     if not results:
         raise ValueError("results is empty: nothing to export")
@@ -159,8 +160,6 @@ def to_dataset(results, *, provenance: dict | None = None, title: str = "ocp-cra
         "status": ("run", np.array([r.status for r in results], dtype=str)),
         "seed": ("run", np.array([-1 if r.seed is None else int(r.seed) for r in results], dtype=np.int64),
                  {"long_name": "run seed (-1: none)"}),
-        "seed_index": ("run", np.array([int((r.meta or {}).get("seed_index", -1)) for r in results],
-                                       dtype=np.int32), {"long_name": "index of the seed in the study (-1: none)"}),
         "n_samples": ("run", np.array([len(r.time) for r in results], dtype=np.int32),
                       {"long_name": "valid samples of the run (NaN after)"}),
     }
@@ -172,13 +171,19 @@ def to_dataset(results, *, provenance: dict | None = None, title: str = "ocp-cra
     return xr.Dataset(variables, coords=coords, attrs=attrs)
 
 
-def study_to_dataset(study):
-    """The time series of a :class:`~studies.run.study.StudyResult`, its manifest as provenance."""
-    return to_dataset(study.results, provenance=study.manifest, title="ocp-crane study")
+def _json_default(obj):
+    """JSON of the NumPy scalars and arrays a provenance may hold."""
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
 
 
 def write_netcdf(dataset, path) -> Path:
-    """Write ``dataset`` (from :func:`to_dataset` or :func:`campaign_to_dataset`) as NetCDF 3
+    """Write ``dataset`` (from :func:`result_to_dataset` or :func:`to_dataset`) as NetCDF 3
     with xarray's SciPy engine.
 
     NetCDF 3 has no 64-bit integers: integer variables outside the 32-bit range (the seeds)
@@ -224,7 +229,7 @@ def load_netcdf(path):
 
 
 def write_mat(dataset, path) -> Path:
-    """Write ``dataset`` (from :func:`to_dataset` or :func:`campaign_to_dataset`) as a MATLAB
+    """Write ``dataset`` (from :func:`result_to_dataset` or :func:`to_dataset`) as a MATLAB
     file with :func:`scipy.io.savemat`.
 
     Every variable is a double array, ``R x T`` for the time series (row ``i`` is run ``i``)
@@ -263,39 +268,34 @@ def write_mat(dataset, path) -> Path:
     return path
 
 
-def campaign_to_dataset(table, provenance: dict | None = None, *, title: str = "ocp-crane campaign"):
-    """A campaign's runs (one row each: metrics, drawn parameters) as a Dataset on ``run``.
-
-    A campaign stores metrics, not time series (:mod:`studies.run.store`); this exports what it
-    stores. Re-simulate chosen draws with :func:`~studies.run.simulation.closed_loop` and
-    :func:`to_dataset` for their time series.
+def result_to_dataset(result, *, title: str = "ocp-crane runs"):
+    """A result's runs table on ``run`` and, when kept, its time series on ``run`` x ``time``.
 
     Parameters
     ----------
-    table : pandas.DataFrame
-        :meth:`studies.run.store.ResultStore.table` (one row per run).
-    provenance : dict, optional
-        The store's manifest (configuration, hash, seeds, versions), stored as JSON.
+    result : studies.run.campaign_result.CampaignResult
+        Whatever produced it (a study, a campaign, a robustness matrix, a tuning evaluation).
     title : str
         The ``title`` attribute.
 
     Returns
     -------
     xarray.Dataset
-        Numeric columns as variables on ``run`` with ``units`` (metrics from
+        Numeric columns of the runs table as variables on ``run`` with ``units`` (metrics from
         :data:`studies.metrics.METRICS`, drawn parameters ``p_<name>`` from
         :class:`~ocp_crane.CraneParams`); text columns and ``seed``, ``draw``, ``chunk`` as
-        coordinates.
+        coordinates (the table's ``run`` as ``run_index``); the time series of
+        :func:`to_dataset` for the runs that have one (NaN for the others).
     """
     import xarray as xr
 
     import ocp_crane
 
     from ..metrics import METRICS
-    from ..run.study import _json_default
 
-    df = table.reset_index(drop=True)
-    coords = {"run": ("run", np.arange(len(df)), {"long_name": "row of the campaign table"})}
+    df = result.runs.reset_index(drop=True)
+    prov = {**result.provenance, "name": result.name, "config": result.config}
+    coords = {"run": ("run", np.arange(len(df)), {"long_name": "row of the runs table"})}
     variables = {}
     for col in df.columns:
         v = df[col].to_numpy()
@@ -311,9 +311,24 @@ def campaign_to_dataset(table, provenance: dict | None = None, *, title: str = "
         else:
             attrs = {"units": "unknown", "long_name": col}
         variables[col] = ("run", v.astype(float), attrs)
-    attrs = {"title": title, "source": f"ocp-crane {ocp_crane.__version__}", "Conventions": "CF-1.8",
-             "provenance": json.dumps(provenance or {}, default=_json_default, sort_keys=True)}
-    return xr.Dataset(variables, coords=coords, attrs=attrs)
+    ds = xr.Dataset(variables, coords=coords,
+                    attrs={"title": title, "source": f"ocp-crane {ocp_crane.__version__}", "Conventions": "CF-1.8",
+                           "provenance": json.dumps(prov, default=_json_default, sort_keys=True)})
+    keys = list(zip(df["scenario"], df["controller"], df["draw"].astype(int)))
+    kept = [result.series[k] for k in keys if k in result.series]
+    if not kept:
+        return ds
+    series = to_dataset(kept)
+    rows = np.array([i for i, k in enumerate(keys) if k in result.series])
+    T = series.sizes["time"]
+    out = {"n_samples": ("run", np.zeros(len(df), dtype=np.int32), {"long_name": "valid samples of the run (NaN after)"})}
+    out["n_samples"][1][rows] = series["n_samples"].values
+    for name, var in series.data_vars.items():
+        full = np.full((len(df), T), np.nan)
+        full[rows] = var.values
+        variables_name = name if name not in ds else f"series_{name}"
+        out[variables_name] = (("run", "time"), full, dict(var.attrs))
+    return ds.assign_coords(time=series["time"], n_samples=out.pop("n_samples")).assign(out)
 
 
 def _udunits(unit: str) -> str:
@@ -335,12 +350,12 @@ def _param_unit(name: str) -> str:
     return "1" if u == "-" else u.replace("/s", " s-1")
 
 
-def export_study(study, path, fmt: str) -> Path:
-    """Write a study's time series as ``fmt`` (``"netcdf"`` or ``"mat"``) to ``path``.
+def export_result(result, path, fmt: str) -> Path:
+    """Write a result (:func:`result_to_dataset`) as ``fmt`` (``"netcdf"`` or ``"mat"``) to ``path``.
 
     Parameters
     ----------
-    study : studies.run.study.StudyResult
+    result : studies.run.campaign_result.CampaignResult
     path : str or Path
         The file; the format's suffix (:data:`EXPORT_FORMATS`) is added if missing.
     fmt : {"netcdf", "mat"}
@@ -353,12 +368,12 @@ def export_study(study, path, fmt: str) -> Path:
     Raises
     ------
     ValueError
-        For an unknown format or a study without time series.
+        For an unknown format.
     """
     if fmt not in EXPORT_FORMATS:
         raise ValueError(f"fmt = {fmt!r} is not allowed: must be one of {', '.join(EXPORT_FORMATS)}")
     path = Path(path)
     if path.suffix != EXPORT_FORMATS[fmt]:
         path = path.with_name(path.name + EXPORT_FORMATS[fmt])
-    ds = study_to_dataset(study)
+    ds = result_to_dataset(result)
     return write_netcdf(ds, path) if fmt == "netcdf" else write_mat(ds, path)

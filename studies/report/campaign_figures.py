@@ -1,8 +1,10 @@
 """Figures of a campaign: metric distributions per controller, paired ratios with CIs.
 
-Both functions take the tables written by ``crane study`` (the per-run table and the
-comparison table of :func:`studies.analysis.statistics.compare_controllers`) and return a
-``matplotlib`` figure whose title names the campaign and its configuration hash.
+:func:`distribution_figure` and :func:`comparison_figure` take the tables written by
+``crane study`` (the per-run table and the comparison table of
+:func:`studies.analysis.statistics.compare_controllers`) and return a ``matplotlib`` figure
+whose title names the campaign and its configuration hash; :func:`save_figures` writes every
+one of a :class:`~studies.run.campaign_result.CampaignResult`.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def distribution_figure(runs, metric: str, *, scenario: str | None = None, log: 
     """
     plt = _pyplot()
     sub = runs if scenario is None else runs[runs["scenario"] == scenario]
-    sub = sub[sub["status"] == "ok"]
+    sub = sub[sub["outcome"] == "ok"]
     labels = list(dict.fromkeys(sub["controller"]))
     data = [sub.loc[sub["controller"] == c, metric].to_numpy(dtype=float) for c in labels]
     data = [d[np.isfinite(d)] for d in data]
@@ -105,8 +107,16 @@ def comparison_figure(comparisons, *, scenario: str | None = None, tag: str = ""
     return fig
 
 
-def save_figures(runs, comparisons, folder, *, metrics) -> list:
-    """Write every distribution and comparison figure of a campaign as PNG into ``folder``.
+def save_figures(result, folder, *, metrics=None) -> list:
+    """Write every distribution and comparison figure of a result as PNG into ``folder``.
+
+    Parameters
+    ----------
+    result : studies.run.campaign_result.CampaignResult
+        Its runs (a distribution per scenario and metric) and, when judged, its comparisons.
+    folder : path
+    metrics : sequence of str, optional
+        Default: the result's metrics.
 
     Returns
     -------
@@ -116,6 +126,8 @@ def save_figures(runs, comparisons, folder, *, metrics) -> list:
     from pathlib import Path
 
     plt = _pyplot()
+    runs, comparisons = result.runs, result.comparisons
+    metrics = result.metrics if metrics is None else list(metrics)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = []

@@ -20,14 +20,14 @@ import numpy as np
 
 from ..result import Result
 
-__all__ = ["plot_runs", "plot_study", "plot_campaign", "COLORS", "STYLES", "chatters", "FIGURE_FORMATS"]
+__all__ = ["plot_runs", "plot_scenarios", "COLORS", "STYLES", "chatters", "FIGURE_FORMATS"]
 
 #: Line colours per controller name (others cycle through a fallback palette).
 COLORS = {"pid": "tab:blue", "lqr": "tab:orange", "hsmc": "tab:green", "nnsmc": "tab:purple",
           "proposed": "tab:red", "nmpc": "tab:brown"}
 #: Line styles per controller name, so that curves differ without colour.
 STYLES = {"pid": "-", "lqr": "--", "hsmc": "-.", "nnsmc": ":", "proposed": "-", "nmpc": (0, (5, 1, 1, 1))}
-#: Formats :func:`plot_study` writes (``fmt``) and the CLI accepts.
+#: Formats :func:`plot_scenarios` writes (``fmt``) and the CLI accepts.
 FIGURE_FORMATS = ("png", "pdf", "svg")
 #: Envelope window of a chattering input [s].
 _ENVELOPE = 1.0
@@ -150,19 +150,20 @@ def plot_runs(results: Sequence[Result], *, title: str = "", path=None, dpi: int
     return fig
 
 
-def plot_study(study, out, *, seed_index: int = 0, scenarios: Sequence[str] | None = None,
-               descriptions: dict | None = None, fmt: str = "png") -> list[Path]:
-    """One figure per scenario of a study, controllers overlaid, as ``<out>/<scenario>.<fmt>``.
+def plot_scenarios(result, out, *, draw: int = 0, scenarios: Sequence[str] | None = None,
+                   descriptions: dict | None = None, fmt: str = "png") -> list[Path]:
+    """One figure per scenario of a result, controllers overlaid, as ``<out>/<scenario>.<fmt>``.
 
     Parameters
     ----------
-    study : studies.run.study.StudyResult
+    result : studies.run.campaign_result.CampaignResult
+        Its kept time series (``keep_series=True``; a scenario without any is skipped).
     out : path
         Folder (created).
-    seed_index : int
-        Which seed's runs to draw.
+    draw : int
+        Which draw's runs to draw.
     scenarios : sequence of str, optional
-        Default: every scenario of the study.
+        Default: every scenario of the runs table.
     descriptions : dict, optional
         ``{scenario: text}`` for the titles.
     fmt : {"png", "pdf", "svg"}
@@ -177,10 +178,10 @@ def plot_study(study, out, *, seed_index: int = 0, scenarios: Sequence[str] | No
         raise ValueError(f"fmt = {fmt!r} is not allowed: must be one of {', '.join(FIGURE_FORMATS)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(r.scenario for r in study.results))
+    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(result.runs["scenario"]))
     paths = []
     for name in names:
-        runs = study.select(scenario=name, seed_index=seed_index)
+        runs = result.select(scenario=name, draw=draw)
         if not runs:
             continue
         title = name + (f": {descriptions[name]}" if descriptions and descriptions.get(name) else "")
@@ -188,27 +189,6 @@ def plot_study(study, out, *, seed_index: int = 0, scenarios: Sequence[str] | No
         plot_runs(runs, title=title, path=path)
         paths.append(path)
     return paths
-
-
-def plot_campaign(result, out, *, draw: int = 0, scenarios: Sequence[str] | None = None,
-                  descriptions: dict | None = None, fmt: str = "png") -> list[Path]:
-    """:func:`plot_study` for a :class:`~studies.analysis.results.CampaignResult` run with
-    ``keep_series=True``: one figure per scenario of its runs table, of draw ``draw``."""
-    names = list(scenarios) if scenarios is not None else list(dict.fromkeys(result.runs["scenario"]))
-    return plot_study(_SeriesView(result), out, seed_index=draw, scenarios=names, descriptions=descriptions,
-                      fmt=fmt)
-
-
-class _SeriesView:
-    """What :func:`plot_study` reads of a study (``select``), served by a campaign's series."""
-
-    def __init__(self, result):
-        self.result = result
-
-    def select(self, *, scenario: str, seed_index: int) -> list[Result]:
-        runs = self.result.runs
-        mine = (runs["scenario"] == scenario) & (runs["draw"] == seed_index)
-        return [self.result.series(scenario, c, seed_index) for c in dict.fromkeys(runs.loc[mine, "controller"])]
 
 
 def _wrap(text: str, width: int = 80) -> str:

@@ -1,7 +1,7 @@
 """The Markdown the documentation includes: tables and results turned into page text.
 
 Each function takes what was computed (a DataFrame of :mod:`studies.analysis.validation`,
-a :class:`~studies.analysis.results.CampaignResult`, the registries of controllers, scenarios
+a :class:`~studies.run.campaign_result.CampaignResult`, the registries of controllers, scenarios
 and metrics) and returns MyST Markdown; it computes nothing itself. The docs extension
 (``docs/_ext/crane_docs.py``) only writes these strings into the source tree. Tables go
 through :func:`studies.analysis.tables.to_markdown`, provenance through
@@ -310,21 +310,30 @@ def _seeds_text(runs) -> str:
 
 
 def _runs_ok(runs) -> dict:
-    """``{(scenario, controller): "k/n"}``: how many runs reached their end."""
-    ok = runs.groupby(["scenario", "controller"], sort=False)["status"]
+    """``{(scenario, controller): "k/n"}``: how many runs reached their end (outcome ``ok``)."""
+    ok = runs.groupby(["scenario", "controller"], sort=False)["outcome"]
     return {key: f"{int((s == 'ok').sum())}/{len(s)}" for key, s in ok}
 
 
-def comparison_page(result, campaign, *, figures: dict | None = None, title: str = "Controller comparison",
+def _description(name: str) -> str:
+    """The description of a ready-made scenario (``""`` for another one)."""
+    from ..experiment.scenarios import get_scenario
+
+    try:
+        return get_scenario(name).description
+    except ValueError:
+        return ""
+
+
+def comparison_page(result, *, figures: dict | None = None, title: str = "Controller comparison",
                     source: str = "") -> str:
     """The comparison page: per scenario, the mean of every metric per controller.
 
     Parameters
     ----------
-    result : studies.analysis.results.CampaignResult
-        The campaign's results (``runs``, ``provenance``, ``summary``).
-    campaign : studies.experiment.campaign.Campaign
-        What was run (its metrics are the columns; its gains are listed).
+    result : studies.run.campaign_result.CampaignResult
+        What was run and measured: its runs (its metrics are the columns), its configuration
+        (its gains are listed), provenance and summary.
     figures : dict, optional
         ``{scenario: path}`` of a figure to show under each scenario's table, relative to the
         page.
@@ -339,47 +348,47 @@ def comparison_page(result, campaign, *, figures: dict | None = None, title: str
         MyST Markdown of a whole page.
     """
     from ..analysis.tables import comparison_table
-    from ..experiment.scenarios import get_scenario
 
     runs = result.runs
-    metrics = [m for m in campaign.metrics if m in runs.columns]
+    metrics = result.metrics
     table = comparison_table(runs, metrics)
     ok = _runs_ok(runs)
     wall = (result.summary or {}).get("wall_time")
-    extra = {"campaign hash": f"`{campaign.config_hash[:12]}`", "study file": f"`{source}`" if source else "—",
-             "draws": f"{campaign.draws} per (scenario, controller), nominal plant" if not campaign.parameters
-             else f"{campaign.draws} per (scenario, controller)",
+    per_cell = int(runs.groupby(["scenario", "controller"]).size().max()) if len(runs) else 0
+    drawn = bool((result.config.get("campaign") or {}).get("parameters"))
+    extra = {"campaign hash": f"`{result.config_hash[:12]}`", "study file": f"`{source}`" if source else "—",
+             "draws": f"{per_cell} per (scenario, controller)" + ("" if drawn else ", nominal plant"),
              "run seeds": _seeds_text(runs)}
     if wall is not None:
         extra["simulation time"] = f"{wall:.1f} s on this machine"
     md = [f"# {title}\n",
           "Every controller of the study file on the paper's conditions, run by "
-          "{func}`studies.analysis.results.run_campaign`; tables by {func}`studies.analysis.tables.comparison_table`. "
+          "{func}`studies.analysis.judgement.run_campaign`; tables by {func}`studies.analysis.tables.comparison_table`. "
           "Each scenario is a versioned {mod}`studies.experiment.scenarios` scenario and each column a "
           "metric of {mod}`studies.metrics` (window and unit in {doc}`../scenarios_metrics`). Values are "
-          f"means over {campaign.draws} run(s) per cell (*runs ok* counts the runs that reached their end); "
+          f"means over {per_cell} run(s) per cell (*runs ok* counts the runs that reached their end); "
           "∞ means the run never settled, — that the value is undefined.\n",
           provenance_block(extra, result.provenance)]
-    for name in campaign.scenarios:
-        sc = get_scenario(name)
+    for name in dict.fromkeys(runs["scenario"]):
         sub = table[table["scenario"] == name].drop(columns=["scenario"]).copy()
         sub.insert(1, "runs ok", [ok[(name, c)] for c in sub["controller"]])
-        md.append(f"\n## Scenario `{name}`\n\n{sc.description}.\n")
+        description = _description(name)
+        md.append(f"\n## Scenario `{name}`\n\n" + (f"{description}.\n" if description else ""))
         # colon fences: a backtick fence's info string may not contain backticks
-        md.append(f":::{{table}} Scenario `{name}`: means over {campaign.draws} run(s)\n"
+        md.append(f":::{{table}} Scenario `{name}`: means over {per_cell} run(s)\n"
                   f":name: table-{name}\n\n" + to_markdown(sub) + "\n:::\n")
         if figures and name in figures:
             md.append(f":::{{figure}} {figures[name]}\n:name: fig-{name}\n:width: 100%\n\n"
                       f"Scenario `{name}`, first draw: trolley position and reference, load tip "
                       "deflection w(L) and applied input u, controllers overlaid.\n:::\n")
-    bad = runs[runs["status"] != "ok"]
+    bad = runs[runs["outcome"] != "ok"]
     if len(bad):
         md.append("\n## Runs that did not finish\n\n"
                   + to_markdown(bad[["controller", "scenario", "draw", "seed", "status"]]))
     md.append("\n## Gains used\n\nThe gains each controller ran with (its defaults, with the "
               "study file's overrides applied).\n")
-    gains = campaign.resolved_config()["gains"]
-    for label in campaign.labels:
+    gains = result.config.get("gains") or {}
+    for label in result.labels:
         g = gains.get(label) or {}
         md.append(f"- `{label}`: " + (", ".join(f"{k} = {_gain_text(v)}" for k, v in g.items())
                                      or "no gains object"))
@@ -418,15 +427,13 @@ def audit_page(report, *, prov: dict | None = None) -> str:
             + body)
 
 
-def campaign_page(result, study, *, figures=(), source: str = "") -> str:
+def campaign_page(result, *, figures=(), source: str = "") -> str:
     """The parameter-uncertainty page: paired comparisons and claim verdicts of a campaign.
 
     Parameters
     ----------
-    result : studies.analysis.results.CampaignResult
-        With ``comparisons`` and ``claims`` (run with the study's statistics settings).
-    study : studies.experiment.studyfile.Study
-        The study file it ran.
+    result : studies.run.campaign_result.CampaignResult
+        Judged (``comparisons``, ``effects``, ``claims``: run with the study's statistics settings).
     figures : sequence of str
         Figure paths relative to the page (``paired_*`` and ``dist_*`` files).
     source : str
@@ -437,22 +444,26 @@ def campaign_page(result, study, *, figures=(), source: str = "") -> str:
     str
         MyST Markdown of a whole page.
     """
-    c, st, runs = study.campaign, study.statistics, result.runs
-    ranges = ", ".join(f"{p.name} ∈ [{p.low:g}, {p.high:g}]" + (f" ({p.scale})" if p.scale != "linear" else "")
-                       for p in c.parameters)
+    from ..experiment.studyfile import StatisticsSettings
+
+    c, runs = result.config.get("campaign") or {}, result.runs
+    st = result.statistics or StatisticsSettings(baseline=result.labels[0])
+    ranges = ", ".join(f"{p['name']} ∈ [{p['low']:g}, {p['high']:g}]"
+                       + (f" ({p['scale']})" if p.get("scale", "linear") != "linear" else "")
+                       for p in c.get("parameters", ()))
     wall = (result.summary or {}).get("wall_time")
-    md = [f"# Parameter-uncertainty campaign `{c.name}`\n",
-          f"{c.draws} uncertain plants per (scenario, controller), drawn by Latin hypercube sampling "
+    md = [f"# Parameter-uncertainty campaign `{result.name}`\n",
+          f"{c.get('draws')} uncertain plants per (scenario, controller), drawn by Latin hypercube sampling "
           f"over {ranges}, the same draws and disturbance seeds for every controller (paired). "
-          f"Controllers design with the {c.design} plant. Statistics by "
+          f"Controllers design with the {c.get('design', 'nominal')} plant. Statistics by "
           "{func}`studies.analysis.statistics.compare_controllers`: each controller against the baseline "
           f"`{st.baseline}` on the same draws, {100 * st.confidence:g} % {st.method} bootstrap "
           f"confidence intervals ({st.resamples} resamples) and a Wilcoxon signed-rank p-value.\n",
-          provenance_block({"campaign hash": f"`{c.config_hash[:12]}`", "study file": f"`{source}`",
-                            "campaign seed": c.seed, "draws": c.draws,
-                            "scenarios": ", ".join(f"`{s}`" for s in c.scenarios),
-                            "controllers": ", ".join(f"`{x}`" for x in c.labels),
-                            "runs": f"{len(runs)} ({int((runs['status'] == 'ok').sum())} ok)"
+          provenance_block({"campaign hash": f"`{result.config_hash[:12]}`", "study file": f"`{source}`",
+                            "campaign seed": c.get("seed"), "draws": c.get("draws"),
+                            "scenarios": ", ".join(f"`{s}`" for s in dict.fromkeys(runs["scenario"])),
+                            "controllers": ", ".join(f"`{x}`" for x in result.labels),
+                            "runs": f"{len(runs)} ({int((runs['outcome'] == 'ok').sum())} ok)"
                                     + (f", {wall:.1f} s for this build" if wall is not None else "")},
                            result.provenance)]
     comp = result.comparisons
@@ -483,7 +494,7 @@ def campaign_page(result, study, *, figures=(), source: str = "") -> str:
         )[["scenario", "metric", "controller", "n_pairs", "finite", ci, "ratio_of_means", "rank_p_holm", "verdict"]]
         md.append("\n## Effects, every pair kept\n\n"
                   f"Median paired ratio controller / `{st.baseline}` with its interval (never-settled runs kept "
-                  f"as ∞), the ratio of means beside it; verdict with a ±{100 * getattr(st, 'margin', 0.05):g} % "
+                  f"as ∞), the ratio of means beside it; verdict with a ±{100 * st.margin:g} % "
                   f"equivalence margin. Rule: {eff['rule'].iloc[0]}.\n\n"
                   + to_markdown(table.rename(columns={"n_pairs": "pairs", "finite": "finite (ctrl / base)",
                                                       "ratio_of_means": "ratio of means",

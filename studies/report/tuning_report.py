@@ -215,7 +215,9 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
                 "code_version": code_version()}
         paths.append(write_gains_file(folder / "tuned" / gains_file_name(c, h), controller=c, gains=gains,
                                       point=point, meta=meta))
-    tables = {"trials.csv": result.trials, "heldout.csv": result.heldout, "heldout_runs.csv": result.heldout_runs,
+    held = result.heldout_result
+    tables = {"trials.csv": result.trials, "heldout.csv": result.heldout,
+              "heldout_runs.csv": None if held is None else held.runs,
               "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume}
     if result.fronts:
         import pandas as pd

@@ -3,8 +3,9 @@
 :func:`execute_campaign` is the one way an experiment runs: every chunk of the plan
 (:meth:`studies.experiment.campaign.Campaign.chunks`) that the store does not hold yet is
 simulated by :func:`run_chunk` (one batched closed loop per controller,
-:func:`studies.run.batch.simulate_runs`) and stored; the result is a :class:`CampaignRuns`.
-:func:`studies.run_campaign` adds the paired statistics and claims on top.
+:func:`studies.run.batch.simulate_runs`) and stored; the result is a
+:class:`~studies.run.campaign_result.CampaignResult`. :func:`studies.run_campaign` adds the
+paired statistics and claims on top.
 
 The plan and the rows are pure functions of the campaign, so every executor computes the
 same bits, and a resumed campaign equals an uninterrupted one.
@@ -14,43 +15,16 @@ from __future__ import annotations
 
 import functools
 import time
-from dataclasses import dataclass, field
 
 from ..experiment.campaign import UNREPRODUCIBLE_METRICS, Campaign, Chunk, check_metrics
 from ..result import Outcome, Result
+from .campaign_result import CampaignResult
 from .batch import (PLANTS, SENSITIVITY_THRESHOLD, digest, metric_row, metric_spread, run_outcome, run_status,
                     simulate_runs)
 from .executors import SerialExecutor
 from .store import MemoryStore
 
-__all__ = ["execute_campaign", "CampaignRuns", "run_chunk", "chunk_runs", "plan_jobs"]
-
-
-@dataclass
-class CampaignRuns:
-    """What :func:`execute_campaign` returns.
-
-    Attributes
-    ----------
-    campaign : Campaign
-    runs : pandas.DataFrame
-        One row per run (:func:`run_chunk`'s fields, tagged with ``campaign`` and
-        ``config_hash``), sorted by ``run``.
-    provenance : dict
-        Configuration hash, seeds, package and code versions (:func:`studies.run.store.provenance`).
-    summary : dict
-        ``chunks_total``, ``chunks_skipped``, ``chunks_run``, ``runs_run``, ``failed_runs``,
-        ``wall_time`` [s].
-    results : dict
-        ``{(scenario, controller, draw): Result}`` for the runs simulated with
-        ``keep_series=True`` (a failed run has none).
-    """
-
-    campaign: Campaign
-    runs: object
-    provenance: dict
-    summary: dict
-    results: dict = field(default_factory=dict)
+__all__ = ["execute_campaign", "run_chunk", "chunk_runs", "plan_jobs"]
 
 
 def chunk_runs(chunk: Chunk, *, keep_series: bool = False, throw: bool = False):
@@ -137,7 +111,7 @@ def plan_jobs(campaign: Campaign, chunks=None) -> list[Chunk]:
 
 
 def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=None,
-                     keep_series: bool = False, throw: bool = False) -> CampaignRuns:
+                     keep_series: bool = False, throw: bool = False) -> CampaignResult:
     """Run the chunks of ``campaign`` that ``store`` does not hold yet, storing each as it completes.
 
     Parameters
@@ -156,7 +130,8 @@ def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=
 
     Returns
     -------
-    CampaignRuns
+    CampaignResult
+        Without a judgement (:func:`studies.run_campaign` adds it).
 
     Raises
     ------
@@ -200,8 +175,8 @@ def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=
             progress(len(done) + k, len(plan))
     summary = {"chunks_total": len(plan), "chunks_skipped": len(done), "chunks_run": len(todo),
                "runs_run": n_runs, "failed_runs": n_failed, "wall_time": time.perf_counter() - start}
-    return CampaignRuns(campaign=campaign, runs=store.table(), provenance=store.provenance, summary=summary,
-                        results=kept)
+    return CampaignResult(name=campaign.name, config=store.config, runs=store.table(), provenance=store.provenance,
+                          summary=summary, series=kept, campaign=campaign)
 
 
 def _in_process_chunk(keep_series, throw, chunk):

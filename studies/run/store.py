@@ -537,7 +537,13 @@ def _sorted_runs(store, where) -> list[dict]:
 def _tagged_table(store):
     import pandas as pd
 
-    df = pd.DataFrame(store.rows())
+    from ..result import Outcome
+
+    rows = store.rows()
+    for r in rows:
+        if "outcome" not in r:  # a chunk stored before rows recorded their outcome
+            r["outcome"] = Outcome.of_status(r["status"]).value
+    df = pd.DataFrame(rows)
     df["campaign"] = store.name
     df["config_hash"] = store.config_hash
     return df

@@ -50,9 +50,28 @@ def decode(value):
         else value
 
 
+#: Columns of the pipeline's runs table that identify a run's place or pair it (the golden rows
+#: name a run by controller, scenario, seed_index and seed instead).
+PLACE_COLUMNS = ("run", "chunk", "draw", "outcome", "params_digest", "forcing_digest", "campaign", "config_hash")
+
+
 def rows_of(study):
-    """The golden rows of a study: every column but the timings, floats as ``float.hex``."""
-    return [{k: encode(v) for k, v in row.items() if k not in TIMING} for row in study.runs.to_dict("records")]
+    """The golden rows of a study (a :class:`studies.CampaignResult` of ``run_study``), in the order
+    they were written (controller, scenario, seed): every metric but the timings, floats as
+    ``float.hex``, the draw as ``seed_index`` and the run's length as ``duration``."""
+    runs = study.runs
+    order = {c: i for i, c in enumerate(dict.fromkeys(runs["controller"]))}
+    scenarios = {s: i for i, s in enumerate(dict.fromkeys(runs["scenario"]))}
+    rows = sorted(runs.to_dict("records"), key=lambda r: (order[r["controller"]], scenarios[r["scenario"]], r["draw"]))
+    out = []
+    for row in rows:
+        key = (row["scenario"], row["controller"], row["draw"])
+        head = {"controller": row["controller"], "scenario": row["scenario"], "seed_index": row["draw"],
+                "seed": row["seed"], "status": row["status"],
+                "duration": float(study.series[key].time[-1]) if key in study.series else 0.0}
+        head.update({k: v for k, v in row.items() if k not in TIMING and k not in PLACE_COLUMNS and k not in head})
+        out.append({k: encode(v) for k, v in head.items()})
+    return out
 
 
 def study_rows():

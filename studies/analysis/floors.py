@@ -10,11 +10,11 @@ the input bounds and the period ``dt``. The *floor* is::
 
 with ``Phi`` the plant's own period map (:attr:`ocp_crane.Plant.step_function`, ETDRK4 with
 the disturbance evaluated continuously): not a design model, so no controller, however well
-informed, can do better on that run. It is solved by direct multiple shooting over the whole
-run with IPOPT: first with the Hessian of the cost only (Gauss-Newton: on a single step the
-drag's curvature is tiny and it converges in as many iterations as the exact one, 24 on
-``none-v1``, at about half the cost), and if that stalls (target switching, where the drag
-matters) with the exact Hessian.
+informed, can do better on that run. The problem and its solution are optimal control, in
+:mod:`ocp_crane.ocp.hindsight` (:class:`~ocp_crane.ocp.HindsightOcp`, multiple shooting over the
+whole run with IPOPT: Gauss-Newton first, on a single step as fast as the exact Hessian, 24
+iterations on ``none-v1``; the exact Hessian where that stalls); this module states it for a
+scenario's run, caches its answer and attaches it to a result (:func:`attach_floors`).
 
 The floor reported is the MSE of the optimal input *replayed* through the compiled
 :class:`~ocp_crane.Plant`, the same computation as :func:`~studies.run.simulation.closed_loop`
@@ -27,23 +27,24 @@ and replays to its stored MSE.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
 import os
 import tempfile
-import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
-from ocp_crane import CraneModel, CraneParams, Plant, cache_dir
+from ocp_crane import CraneParams, cache_dir
+from ocp_crane.ocp import HindsightOcp, transcribe_hindsight
 
 from ..experiment.scenarios import Scenario
-from .batch import plant_for, structural_key
+from ..metrics import evaluate
+from ..run.batch import plant_for, structural_key
 
 __all__ = ["Floor", "mse_floor", "floor_key", "replay_mse", "floor_folder", "attach_floors", "FLOOR_FORMAT"]
 
@@ -51,8 +52,6 @@ __all__ = ["Floor", "mse_floor", "floor_key", "replay_mse", "floor_folder", "att
 FLOOR_FORMAT = 1
 #: Largest cache file read [bytes] (a floor of 10 000 periods is ~250 kB).
 _MAX_FILE = 4_000_000
-#: Iterations of the Gauss-Newton attempt before the exact Hessian takes over.
-GN_ITERATIONS = 60
 #: Relative agreement required between a cached MSE and its replay.
 _REPLAY_RTOL = 1e-9
 
@@ -206,63 +205,15 @@ def mse_floor(scenario: Scenario, seed: int, *, params: CraneParams | None = Non
 
 def _solve(scenario, seed, params, key, tol, max_iter) -> Floor:
     plant, p, forcing, ref, x0, params = _problem(scenario, seed, params)
-    K, dt, nx = scenario.n_periods, scenario.dt, plant.model.nx
-    # the plant's period map in the CasADi VM (differentiable); the compiled replay is the same code
-    sym = Plant(CraneModel(params), dt=dt, compiled=False, substeps=plant.substeps)
-    etd = sym.etd_coefficients(p)  # the map's constant matrices for these parameters
-    C0 = plant.model.output_matrix[0]
-
-    X = ca.MX.sym("X", nx, K)                     # x_1..x_K
-    U = ca.MX.sym("U", 1, K)
-    Xall = ca.horzcat(ca.DM(x0), X)
-    step = sym.step_function.expand().map(K, "serial")  # SX per period: its Jacobian is built once
-    Xn = step(Xall[:, :K], U, ca.DM(np.arange(K) * dt).T, ca.DM(forcing.T), ca.repmat(ca.DM(p), 1, K),
-              ca.repmat(ca.DM(etd), 1, K))
-    g = ca.reshape(Xn - X, -1, 1)
-    e = ca.mtimes(ca.DM(C0).T, Xall) - ca.DM(ref[:, 0]).T
-    J = ca.sumsqr(e) / (K + 1)
-    w = ca.vertcat(ca.reshape(X, -1, 1), U.T)
-    # Hessian of the cost (constant): 2/(K+1) c0 c0' on every state block, nothing on the inputs
-    blk = 2.0 / (K + 1) * np.outer(C0, C0)
-    Hc = ca.DM(blk)
-    Hfull = ca.sparsify(ca.triu(ca.diagcat(*([Hc] * K), ca.DM.zeros(K, K))))
-    lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
-    hess = ca.Function("nlp_hess_l", [w, ca.MX.sym("p", 0), lf, lg], [lf * ca.MX(Hfull)],
-                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-    # start from the free response (u = 0): a feasible trajectory
-    xs = [x0]
-    for k in range(K):
-        xs.append(plant.step(xs[-1], 0.0, k * dt, forcing[k], p))
-    w0 = np.r_[np.array(xs[1:]).reshape(-1), np.zeros(K)]
-    lbx = np.r_[np.full(nx * K, -np.inf), np.full(K, scenario.u_min)]
-    ubx = np.r_[np.full(nx * K, np.inf), np.full(K, scenario.u_max)]
-    # the Gauss-Newton Hessian (the cost's) first: enough for a single step (24 iterations on
-    # none-v1); the drag's curvature matters for target switching, where it stalls: then the
-    # exact Hessian (27 iterations on a 12 s switch, ~2x the cost per iteration)
-    elapsed, iterations = 0.0, 0
-    for hessian, limit in (("gauss-newton", min(GN_ITERATIONS, max_iter)), ("exact", max_iter)):
-        opts = {"print_time": False, "error_on_fail": False,
-                "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": limit}}
-        if hessian == "gauss-newton":
-            opts["hess_lag"] = hess
-        solver = ca.nlpsol("mse_floor", "ipopt", {"x": w, "f": J, "g": g}, opts)
-        start = time.perf_counter()
-        out = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
-        elapsed += time.perf_counter() - start
-        stats = solver.stats()
-        iterations += int(stats.get("iter_count", 0))
-        status = str(stats.get("return_status", ""))
-        if status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
-            break
-    else:
-        raise RuntimeError(f"MSE floor of {scenario.name} seed {seed}: IPOPT stopped with {status!r} "
-                           f"after {iterations} iterations (Gauss-Newton, then exact Hessian)")
-    status = f"{status} ({hessian})"
-    u = np.clip(np.array(out["x"][nx * K:]).reshape(-1), scenario.u_min, scenario.u_max)
-    u.setflags(write=False)
-    return Floor(scenario=scenario.name, seed=seed, mse=replay_mse(scenario, seed, u, params), inputs=u,
-                 objective=float(out["f"]), status=status, iterations=iterations,
-                 solve_time=elapsed, cached=False, key=key)
+    problem = HindsightOcp(plant=plant, params=p, forcing=forcing, reference=ref[:, 0], x0=x0,
+                           u_min=scenario.u_min, u_max=scenario.u_max)
+    try:
+        sol = transcribe_hindsight(problem, tol=tol, max_iter=max_iter)
+    except RuntimeError as exc:
+        raise RuntimeError(f"MSE floor of {scenario.name} seed {seed}: {exc}") from None
+    return Floor(scenario=scenario.name, seed=seed, mse=replay_mse(scenario, seed, sol.inputs, params),
+                 inputs=sol.inputs, objective=sol.objective, status=sol.status, iterations=sol.iterations,
+                 solve_time=sol.solve_time, cached=False, key=key)
 
 
 _FIELDS = {"format", "key", "scenario", "seed", "mse", "objective", "status", "iterations", "inputs"}
@@ -317,31 +268,47 @@ def _write_cached(path: Path, floor: Floor) -> None:
     os.replace(staged, path)  # atomic: a concurrent reader sees the old file or the whole new one
 
 
-def attach_floors(results, scenarios: dict, *, params=None, cache: bool = True) -> list:
-    """The results with :attr:`~studies.result.Result.mse_floor` set (one floor per scenario and seed).
+def attach_floors(result, *, cache: bool = True):
+    """``result`` with each run's MSE floor: the ``mse_floor`` column and ``excess_mse`` filled in.
+
+    One floor per run (its scenario, seed and drawn plant: the chunk plan of the result's
+    campaign), for the runs whose time series were kept (``keep_series=True``, as
+    :func:`studies.run_study` does); the others get NaN. The kept series get
+    :attr:`~studies.result.Result.mse_floor`, and ``excess_mse`` is the metric of them.
 
     Parameters
     ----------
-    results : sequence of Result
-        Runs (their ``scenario`` and ``seed`` name the floor problem).
-    scenarios : dict
-        ``{name: Scenario}``.
-    params : sequence of CraneParams, optional
-        The plant of each run (a campaign's draws); default: each scenario's ``plant``.
+    result : studies.run.campaign_result.CampaignResult
+        With its campaign (an execution of this process).
     cache : bool
         Use the floor cache.
 
     Returns
     -------
-    list of Result
-    """
-    import dataclasses
+    CampaignResult
 
-    out, memo = [], {}
-    for i, r in enumerate(results):
-        p = None if params is None else params[i]
-        key = (r.scenario, r.seed, None if p is None else floor_key(scenarios[r.scenario], int(r.seed), p))
-        if key not in memo:
-            memo[key] = mse_floor(scenarios[r.scenario], int(r.seed), params=p, cache=cache).mse
-        out.append(dataclasses.replace(r, mse_floor=memo[key]))
-    return out
+    Raises
+    ------
+    ValueError
+        A result without its campaign (read back from a folder).
+    """
+    if result.campaign is None:
+        raise ValueError(f"result {result.name!r} has no campaign (read from a folder?): floors need the runs' plan")
+    plan = {(ch.name, d): (ch.scenario, prm) for ch in result.campaign.chunks() for d, prm in zip(ch.draws, ch.params)}
+    series, memo = dict(result.series), {}
+    floors, excess = [], []
+    for row in result.runs[["scenario", "controller", "draw", "seed"]].itertuples(index=False):
+        key = (row.scenario, row.controller, int(row.draw))
+        if key not in series:
+            floors.append(math.nan)
+            excess.append(math.nan)
+            continue
+        sc, prm = plan[(row.scenario, int(row.draw))]
+        problem = floor_key(sc, int(row.seed), prm)
+        if problem not in memo:
+            memo[problem] = mse_floor(sc, int(row.seed), params=prm, cache=cache).mse
+        series[key] = r = dataclasses.replace(series[key], mse_floor=memo[problem])
+        floors.append(memo[problem])
+        excess.append(evaluate(r, ["excess_mse"])["excess_mse"] if r.outcome.finished else math.nan)
+    runs = result.runs.assign(mse_floor=floors, excess_mse=excess)
+    return dataclasses.replace(result, runs=runs, series=series)

@@ -1,0 +1,201 @@
+"""The hindsight tracking problem: the best input of one whole run, known in advance (a second *problem*).
+
+Beside the NMPC's :class:`~ocp_crane.ocp.problem.TrackingOcp` (a horizon, a design model,
+disturbance unknown), :class:`HindsightOcp` fixes everything of one run but the input: the
+plant's own period map (:attr:`ocp_crane.Plant.step_function`, the disturbance evaluated
+continuously), its run-time parameters, the forcing of every period, the reference, the
+initial state and the input bounds::
+
+    min_{u_0..u_{K-1}}  1/(K+1) sum_{k=0}^{K} (x_k - x_d,k)^2
+    s.t. x_{k+1} = Phi(x_k, u_k, t_k, forcing_k),  x_0 given,  u_min <= u_k <= u_max
+
+Its transcription (:func:`transcribe_hindsight`) is the multiple shooting of the tracking OCP
+over the whole run (the states of every period are decision variables, the period map one
+shooting interval), solved by IPOPT: first with the Hessian of the cost only (Gauss-Newton,
+the :class:`~ocp_crane.ocp.solver.SolverOptions` ``hessian = "gauss-newton"`` of the NMPC),
+and if that stalls (target switching, where the drag matters) with the exact Hessian. The
+period map needs the ETDRK4 step's matrices, which the plant gives
+(:meth:`ocp_crane.Plant.etd_coefficients`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import casadi as ca
+import numpy as np
+
+from ..model import RUNTIME_PARAMETERS, CraneModel
+from ..plant import Plant
+
+__all__ = ["HindsightOcp", "HindsightSolution", "transcribe_hindsight", "GN_ITERATIONS"]
+
+#: Iterations of the Gauss-Newton attempt before the exact Hessian takes over.
+GN_ITERATIONS = 60
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class HindsightOcp:
+    """One run of a plant with everything but the input fixed (the *what*, see the module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+        The compiled plant of the run (its model's structure, period ``dt``, integrator and substeps).
+    params : ndarray, shape (n_p,)
+        The run's run-time parameters (:meth:`Plant.param_vector`).
+    forcing : ndarray, shape (K, n_forcing)
+        The forcing coefficients of every period.
+    reference : ndarray, shape (K+1,)
+        The reference position ``x_d`` at the samples [m].
+    x0 : ndarray, shape (nx,)
+        The initial state.
+    u_min, u_max : float
+        Input bounds [N], ``u_min < u_max``.
+
+    Raises
+    ------
+    ValueError
+        Naming the field and what is allowed.
+    """
+
+    plant: Plant
+    params: np.ndarray
+    forcing: np.ndarray
+    reference: np.ndarray
+    x0: np.ndarray
+    u_min: float = -200.0
+    u_max: float = 200.0
+
+    def __post_init__(self):
+        if not isinstance(self.plant, Plant):
+            raise ValueError(f"HindsightOcp.plant must be a Plant, got {type(self.plant).__name__}")
+        ref = np.asarray(self.reference, dtype=float).reshape(-1)
+        K = ref.size - 1
+        if K < 1 or not np.all(np.isfinite(ref)):
+            raise ValueError(f"HindsightOcp.reference has {ref.size} samples: needs K + 1 >= 2 finite values")
+        F = np.asarray(self.forcing, dtype=float)
+        if F.shape != (K, self.plant.n_forcing):
+            raise ValueError(f"HindsightOcp.forcing has shape {F.shape}: expected ({K}, {self.plant.n_forcing})")
+        nx = self.plant.model.nx
+        x0 = np.asarray(self.x0, dtype=float)
+        if x0.shape != (nx,):
+            raise ValueError(f"HindsightOcp.x0 has shape {x0.shape}: expected ({nx},)")
+        if not (math.isfinite(self.u_min) and math.isfinite(self.u_max) and self.u_min < self.u_max):
+            raise ValueError(f"HindsightOcp.u_min, u_max = {self.u_min!r}, {self.u_max!r} are not allowed: "
+                             "need finite u_min < u_max")
+        object.__setattr__(self, "reference", ref)
+        object.__setattr__(self, "forcing", F)
+        object.__setattr__(self, "x0", x0)
+        object.__setattr__(self, "params", np.asarray(self.params, dtype=float))
+
+    @property
+    def periods(self) -> int:
+        """``K``, the number of periods (inputs)."""
+        return self.reference.size - 1
+
+
+@dataclass(frozen=True)
+class HindsightSolution:
+    """The solve of a :class:`HindsightOcp`.
+
+    Attributes
+    ----------
+    inputs : ndarray, shape (K,)
+        The optimal input per period [N], clipped to the bounds (read-only).
+    objective : float
+        IPOPT's objective [m²] at the optimum.
+    status : str
+        IPOPT's return status and the Hessian that reached it (``"... (gauss-newton)"``).
+    iterations : int
+        Iterations of both attempts.
+    solve_time : float
+        Wall-clock time of the solves [s].
+    """
+
+    inputs: np.ndarray = field(repr=False)
+    objective: float
+    status: str
+    iterations: int
+    solve_time: float
+
+
+def transcribe_hindsight(problem: HindsightOcp, *, tol: float = 1e-10, max_iter: int = 300) -> HindsightSolution:
+    """Transcribe ``problem`` by multiple shooting over the whole run and solve it with IPOPT.
+
+    Parameters
+    ----------
+    problem : HindsightOcp
+    tol, max_iter
+        IPOPT's tolerance and iteration limit.
+
+    Returns
+    -------
+    HindsightSolution
+
+    Raises
+    ------
+    RuntimeError
+        When IPOPT does not converge (the status is in the message).
+    """
+    if not isinstance(problem, HindsightOcp):
+        raise ValueError(f"problem must be a HindsightOcp, got {type(problem).__name__}")
+    plant, p, forcing, x0 = problem.plant, problem.params, problem.forcing, problem.x0
+    K, dt, nx = problem.periods, plant.dt, plant.model.nx
+    params = replace(plant.model.params, **dict(zip(RUNTIME_PARAMETERS, p.tolist())))  # the run's plant
+    # the plant's period map in the CasADi VM (differentiable); the compiled plant is the same code
+    sym = Plant(CraneModel(params), dt=dt, compiled=False, substeps=plant.substeps)
+    etd = sym.etd_coefficients(p)  # the map's constant matrices for these parameters
+    C0 = plant.model.output_matrix[0]
+
+    X = ca.MX.sym("X", nx, K)                     # x_1..x_K
+    U = ca.MX.sym("U", 1, K)
+    Xall = ca.horzcat(ca.DM(x0), X)
+    step = sym.step_function.expand().map(K, "serial")  # SX per period: its Jacobian is built once
+    Xn = step(Xall[:, :K], U, ca.DM(np.arange(K) * dt).T, ca.DM(forcing.T), ca.repmat(ca.DM(p), 1, K),
+              ca.repmat(ca.DM(etd), 1, K))
+    g = ca.reshape(Xn - X, -1, 1)
+    e = ca.mtimes(ca.DM(C0).T, Xall) - ca.DM(problem.reference).T
+    J = ca.sumsqr(e) / (K + 1)
+    w = ca.vertcat(ca.reshape(X, -1, 1), U.T)
+    # Hessian of the cost (constant): 2/(K+1) c0 c0' on every state block, nothing on the inputs
+    blk = 2.0 / (K + 1) * np.outer(C0, C0)
+    Hc = ca.DM(blk)
+    Hfull = ca.sparsify(ca.triu(ca.diagcat(*([Hc] * K), ca.DM.zeros(K, K))))
+    lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
+    hess = ca.Function("nlp_hess_l", [w, ca.MX.sym("p", 0), lf, lg], [lf * ca.MX(Hfull)],
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    # start from the free response (u = 0): a feasible trajectory
+    xs = [x0]
+    for k in range(K):
+        xs.append(plant.step(xs[-1], 0.0, k * dt, forcing[k], p))
+    w0 = np.r_[np.array(xs[1:]).reshape(-1), np.zeros(K)]
+    lbx = np.r_[np.full(nx * K, -np.inf), np.full(K, problem.u_min)]
+    ubx = np.r_[np.full(nx * K, np.inf), np.full(K, problem.u_max)]
+    # the Gauss-Newton Hessian (the cost's) first: enough for a single step (24 iterations on
+    # none-v1); the drag's curvature matters for target switching, where it stalls: then the
+    # exact Hessian (27 iterations on a 12 s switch, ~2x the cost per iteration)
+    elapsed, iterations = 0.0, 0
+    for hessian, limit in (("gauss-newton", min(GN_ITERATIONS, max_iter)), ("exact", max_iter)):
+        opts = {"print_time": False, "error_on_fail": False,
+                "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": limit}}
+        if hessian == "gauss-newton":
+            opts["hess_lag"] = hess
+        solver = ca.nlpsol("mse_floor", "ipopt", {"x": w, "f": J, "g": g}, opts)
+        start = time.perf_counter()
+        out = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        elapsed += time.perf_counter() - start
+        stats = solver.stats()
+        iterations += int(stats.get("iter_count", 0))
+        status = str(stats.get("return_status", ""))
+        if status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            break
+    else:
+        raise RuntimeError(f"IPOPT stopped with {status!r} after {iterations} iterations (Gauss-Newton, "
+                           "then exact Hessian)")
+    u = np.clip(np.array(out["x"][nx * K:]).reshape(-1), problem.u_min, problem.u_max)
+    u.setflags(write=False)
+    return HindsightSolution(inputs=u, objective=float(out["f"]), status=f"{status} ({hessian})",
+                             iterations=iterations, solve_time=elapsed)
