@@ -39,13 +39,13 @@ def main(argv=None) -> int:
     import numpy as np
 
     from studies.cli import main as crane
-    from studies.experiment.specs import available_controllers
+    from controllers import controller_names
     from studies.run.batch import plant_for
     from studies.run.study import run_study
     from studies.experiment.scenarios import PAPER_CONDITIONS, get_scenario
     from studies.run.simulation import closed_loop
 
-    controllers = [c for c in available_controllers() if c != "nmpc"]
+    controllers = [c for c in controller_names(ablations=False) if c != "nmpc"]
     print(f"cores available: {os.cpu_count()}; controllers: {', '.join(controllers)}")
     run_study(controllers, ["none"], progress=False)  # warm-up: imports, compiled plant, designs
 

@@ -29,7 +29,6 @@ learning rates scaled, over seeds 0-9.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import time
 
 import numpy as np
@@ -158,7 +157,7 @@ def figures() -> None:
 
     plant = Plant(CraneModel(CraneParams()), dt=0.1)
     ref = Quintic().sample(np.arange(201) * 0.1)
-    names = [n for n in CONTROLLER_NAMES if n != "nmpc" or importlib.util.find_spec("controllers.nmpc")]
+    names = list(CONTROLLER_NAMES)
     print("smooth reference, faithful plant, no disturbance, 20 s (settling from t = 0, the move's start)")
     print(f"{'controller':<10} {'t_s 2% [s]':>10} {'t_s 5% [s]':>10} {'MSE [m^2]':>11} {'max|e| [m]':>11} "
           f"{'chattering [N^2/s]':>19} {'TV [N]':>8} {'max|u| [N]':>10}")

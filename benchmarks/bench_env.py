@@ -23,12 +23,13 @@ import time
 
 import numpy as np
 
-from studies.interop import CraneEnv, CraneVectorEnv, ValidityEnvelope
+from studies.experiment.envelope import ValidityEnvelope
+from studies.interop import CraneEnv, CraneVectorEnv
 
 SCENARIO = "high-v1"
 # wide enough that random forces never end an episode inside the timed window (a terminated
 # copy would reset and fall out of step: that is not the case measured here)
-ENVELOPE = ValidityEnvelope(tip_fraction=1.0, track_min=-100.0, track_max=100.0)
+ENVELOPE = ValidityEnvelope(tip_fraction=1.0, track=(-100.0, 100.0))
 
 
 def _median_time(fn, repeats):

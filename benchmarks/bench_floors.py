@@ -16,7 +16,7 @@ import time
 from ocp_crane import MODEL_VARIANTS, CraneParams
 from studies.experiment.scenarios import PAPER_CONDITIONS, get_scenario
 from studies.analysis.floors import floor_folder, mse_floor
-from studies.experiment.specs import available_controllers
+from controllers import controller_names
 from studies.run.study import run_study
 
 
@@ -28,7 +28,7 @@ def main():
     args = ap.parse_args()
     shutil.rmtree(floor_folder(), ignore_errors=True)
     fixture, rows = [], []
-    ctrls = list(available_controllers())
+    ctrls = list(controller_names(ablations=False))
     for variant in MODEL_VARIANTS:
         scs = [get_scenario(n).with_(plant=CraneParams(model=variant)) for n in args.scenarios]
         study = None if args.no_controllers else run_study(ctrls, scs, progress=False)

@@ -25,89 +25,24 @@ wherever a name is, but are not in the default set :data:`CONTROLLER_NAMES`.
 :func:`check_controller` checks any controller (a new one first) against the contract of
 :class:`controllers.base.Controller`.
 
-Names are case-insensitive. Controllers of other packages join by name through the
-``ocp_crane.controllers`` entry-point group, and a ``module:Class`` path loads one directly
-(:mod:`controllers.plugins`); both are run through the contract check when they load.
+Every controller has one public record (:class:`ControllerRecord`, :mod:`controllers.registry`):
+its name, entry point, group, gains class and search space; whatever lists or builds
+controllers reads it. Names are case-insensitive. Controllers of other packages join by name
+through the ``ocp_crane.controllers`` entry-point group, and a ``module:Class`` path loads one
+directly (:mod:`controllers.plugins`); both are run through the contract check when they load.
 """
 
 from __future__ import annotations
 
-import importlib
-
+from .base import Controller, ControllerError
 from .check import ControllerCheckError, ControllerCheckReport, check_controller
+from .registry import (ABLATION_NAMES, CONTROLLER_NAMES, ControllerRecord, controller_class, controller_names,
+                       controller_record)
+from .search import Constraint, SearchSpace, SearchSpaceError, Tunable
 
-__all__ = ["CONTROLLER_NAMES", "ABLATION_NAMES", "controller_class", "controller_names", "make_controller",
-           "check_controller",
-           "ControllerCheckError", "ControllerCheckReport"]
-
-#: Registered controller names, in table order.
-CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")
-#: Registered ablations of the proposed law (:mod:`controllers.ablations`), in table order.
-ABLATION_NAMES = ("proposed-nn-off", "proposed-sigma-off", "proposed-theta-fixed", "proposed-theta-projection",
-                  "proposed-eta-1e3", "proposed-eta-1e4")
-
-_REGISTRY = {
-    "pid": "controllers.pid:PidController",
-    "lqr": "controllers.lqr:LqrController",
-    "hsmc": "controllers.hsmc:HsmcController",
-    "nnsmc": "controllers.nnsmc:NnSmcController",
-    "proposed": "controllers.proposed:ProposedController",
-    "nmpc": "controllers.nmpc:NmpcController",
-    "proposed-nn-off": "controllers.ablations:ProposedNnOff",
-    "proposed-sigma-off": "controllers.ablations:ProposedSigmaOff",
-    "proposed-theta-fixed": "controllers.ablations:ProposedThetaFixed",
-    "proposed-theta-projection": "controllers.ablations:ProposedThetaProjection",
-    "proposed-eta-1e3": "controllers.ablations:ProposedEta1e3",
-    "proposed-eta-1e4": "controllers.ablations:ProposedEta1e4",
-}
-
-
-def controller_names() -> tuple[str, ...]:
-    """Every name :func:`controller_class` accepts: :data:`CONTROLLER_NAMES`, :data:`ABLATION_NAMES`,
-    then the installed plug-ins', without importing any."""
-    from .plugins import plugin_names
-
-    return CONTROLLER_NAMES + ABLATION_NAMES + tuple(n for n in plugin_names() if n not in _REGISTRY)
-
-
-def controller_class(name: str):
-    """The controller class registered as ``name`` (imported on first use).
-
-    Parameters
-    ----------
-    name : str
-        One of :func:`controller_names` (:data:`CONTROLLER_NAMES`, :data:`ABLATION_NAMES`, the
-        installed plug-ins; case-insensitive), or a ``module:Class`` path.
-
-    Returns
-    -------
-    type
-        A subclass of :class:`controllers.base.Controller`.
-
-    Raises
-    ------
-    ValueError
-        For an unknown name (with the closest known one and the allowed ones), or a plug-in
-        that fails to load or breaks the contract (:class:`controllers.plugins.PluginError`).
-    """
-    from . import plugins
-
-    if not isinstance(name, str):
-        raise ValueError(f"controller {name!r} is not allowed: must be a name")
-    if plugins.is_import_path(name):
-        return plugins.import_controller(name)
-    key = name.strip().lower()
-    if key in _REGISTRY:
-        module, _, attr = _REGISTRY[key].partition(":")
-        return getattr(importlib.import_module(module), attr)
-    if key in plugins.plugin_names():
-        return plugins.load_plugin(key)
-    import difflib
-
-    allowed = controller_names()
-    close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
-    raise ValueError(f"controller {name!r} is not known{hint}: must be one of {allowed}")
+__all__ = ["CONTROLLER_NAMES", "ABLATION_NAMES", "ControllerRecord", "controller_record", "controller_class",
+           "controller_names", "make_controller", "check_controller", "ControllerCheckError", "ControllerCheckReport",
+           "Controller", "ControllerError", "SearchSpace", "Tunable", "Constraint", "SearchSpaceError"]
 
 
 def make_controller(name: str, *, design_params=None, dt: float = 0.1, gains=None,

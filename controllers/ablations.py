@@ -20,7 +20,6 @@ name                             change to the paper's law
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
 
 from .proposed import ProposedController, ProposedGains
 
@@ -86,25 +85,17 @@ for _cls in (NnOffGains, SigmaOffGains, ThetaFixedGains, ThetaProjectionGains, E
 
 
 def _variant(name: str, gains_class: type, class_name: str) -> type:
-    """A :class:`ProposedController` subclass named ``name`` whose gains default to ``gains_class()``."""
+    """A :class:`ProposedController` subclass named ``name`` whose gains class is ``gains_class``.
 
-    def __init__(self, *, gains=None, design_params=None, dt: float = 0.1, u_min: float = -200.0,
-                 u_max: float = 200.0, torch_threads: int | None = 1):
-        # gains_type makes the base class default to the ablated gains and refuse plain
-        # ProposedGains, which would silently undo the ablation
-        ProposedController.__init__(self, gains=gains, design_params=design_params, dt=dt, u_min=u_min,
-                                    u_max=u_max, torch_threads=torch_threads)
-
-    # resolved, not strings: the studies read the gains class from this hint
-    __init__.__annotations__ = {"gains": Optional[gains_class], "design_params": object, "dt": float,
-                                "u_min": float, "u_max": float, "torch_threads": Optional[int]}
+    ``gains_type`` makes the base class default to the ablated gains and refuse plain
+    :class:`ProposedGains`, which would silently undo the ablation; the registry record reads
+    it (:attr:`controllers.registry.ControllerRecord.gains_type`).
+    """
     summary = gains_class.__doc__.strip().splitlines()[0].rstrip(".")
     doc = (f"``{name}``: the proposed controller with the gains :class:`{gains_class.__name__}`.\n\n"
            f"    That is {summary}. Parameters as :class:`ProposedController`.\n    ")
-    cls = type(class_name, (ProposedController,), {"name": name, "gains_type": gains_class, "__init__": __init__,
-                                                    "__doc__": doc, "__module__": __name__})
-    __init__.__qualname__ = f"{class_name}.__init__"
-    return cls
+    return type(class_name, (ProposedController,), {"name": name, "gains_type": gains_class, "__doc__": doc,
+                                                    "__module__": __name__, "__qualname__": class_name})
 
 
 ProposedNnOff = _variant("proposed-nn-off", NnOffGains, "ProposedNnOff")

@@ -27,8 +27,8 @@ import functools
 import importlib
 import re
 
-__all__ = ["ENTRY_POINT_GROUP", "PluginError", "plugin_names", "load_plugin", "import_controller",
-           "is_import_path"]
+__all__ = ["ENTRY_POINT_GROUP", "PluginError", "plugin_names", "plugin_entry_point", "load_plugin",
+           "import_controller", "is_import_path"]
 
 #: The entry-point group read for controller plug-ins.
 ENTRY_POINT_GROUP = "ocp_crane.controllers"
@@ -57,6 +57,14 @@ def _entry_points() -> dict:
 def plugin_names() -> tuple[str, ...]:
     """Names (lower case) of the installed controller plug-ins, sorted; nothing is imported."""
     return tuple(sorted(_entry_points()))
+
+
+def plugin_entry_point(name: str) -> str:
+    """The ``module:Class`` an installed plug-in ``name`` declares (nothing is imported)."""
+    ep = _entry_points().get(str(name).lower())
+    if ep is None:
+        raise PluginError(f"no controller plug-in {name!r} is installed (entry-point group {ENTRY_POINT_GROUP!r})")
+    return ep.value
 
 
 def refresh() -> None:
@@ -109,13 +117,10 @@ def import_controller(path: str):
 def _checked(cls, origin: str):
     """``cls`` after the contract check (once per class and process)."""
     from .base import Controller
+    from .check import check_controller
 
     if not (isinstance(cls, type) and issubclass(cls, Controller)):
         raise PluginError(f"controller {origin} is refused: {cls!r} is not a subclass of controllers.base.Controller")
-    try:
-        from .check import check_controller
-    except ImportError:  # the contract check is not in this version of the package: the subclass test only
-        return cls
     try:
         # a plug-in may use batched (BLAS) products: its batch = single runs to 1e-12, not bits
         check_controller(lambda: cls(dt=0.1), rtol=1e-12, atol=1e-12)

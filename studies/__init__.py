@@ -26,7 +26,7 @@ from .experiment.campaign import Campaign
 from .experiment.disturbances import DISTURBANCES, Disturbance
 from .experiment.references import Quintic, Step, TargetSwitching
 from .experiment.scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
-from .experiment.specs import ControllerSpec, ParameterRange, available_controllers, controller_spec
+from .experiment.specs import ControllerSpec, ParameterRange, controller_spec
 from .metrics import METRICS, evaluate
 from .report.figures import plot_runs, plot_scenarios
 from .result import Move, Result
@@ -39,7 +39,7 @@ __all__ = [
     "Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "plant_for", "Step", "Quintic",
     "TargetSwitching", "Disturbance", "DISTURBANCES", "METRICS", "evaluate", "Result", "Move", "closed_loop",
     "ControllerSpec", "ParameterRange", "controller_spec", "Campaign", "run_campaign", "CampaignResult",
-    "judge", "run_study", "load_result", "available_controllers", "summarize",
+    "judge", "run_study", "load_result", "summarize",
     "comparison_table", "to_markdown", "to_latex", "write_tables", "plot_runs", "plot_scenarios", "audit_report",
     "AuditReport", "AuditTolerances", "consistency_checks", "measured_from_runs",
 ]

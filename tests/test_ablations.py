@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controllers import ABLATION_NAMES, controller_class, make_controller
+from controllers import ABLATION_NAMES, check_controller, controller_class, controller_record, make_controller
 from controllers.proposed import ProposedGains
 
 pytest.importorskip("torch")
@@ -39,31 +39,9 @@ def run(ctrl, y, r, seed=0):
     return np.array(us), {k: np.array(v) for k, v in sig.items()}
 
 
-def contract(name):
-    """The contract suite (:func:`controllers.check_controller` once merged, else its core)."""
-    try:
-        from controllers import check_controller
-    except ImportError:
-        check_controller = None
-    if check_controller is not None:
-        check_controller(lambda: make_controller(name, dt=DT))
-        return
-    y, r = open_loop_data(B=3, K=12)
-    ctrl = make_controller(name, dt=DT)
-    u, sig = run(ctrl, y, r)
-    u2, sig2 = run(ctrl, y, r)  # reset restores everything, bit for bit
-    np.testing.assert_array_equal(u, u2)
-    assert set(sig) == set(ctrl.signal_names) | {"u_raw"}
-    assert np.all(np.isfinite(u)) and np.all((u >= ctrl.u_min) & (u <= ctrl.u_max))
-    np.testing.assert_array_equal(u, np.clip(sig["u_raw"], ctrl.u_min, ctrl.u_max))
-    for i in range(3):  # a batch equals its runs alone
-        ui, _ = run(make_controller(name, dt=DT), y[:, i:i + 1], r[:, i:i + 1], seed=i)
-        np.testing.assert_allclose(u[:, i:i + 1], ui, rtol=1e-12, atol=1e-12)
-
-
 @pytest.mark.parametrize("name", ABLATION_NAMES)
 def test_each_ablation_follows_the_contract(name):
-    contract(name)
+    check_controller(lambda: make_controller(name, dt=DT))
     assert make_controller(name).name == name
 
 
@@ -102,6 +80,8 @@ def test_what_each_ablation_changes():
 
 def test_ablation_gains_apply_on_top_and_guard_the_ablation():
     cls = controller_class("proposed-nn-off")
+    record = controller_record("proposed-nn-off")
+    assert record.group == "ablation" and record.gains_type is cls.gains_type and record.search_space is None
     from studies.experiment.specs import build_gains
 
     g = build_gains("proposed-nn-off", {"Kp1": 300.0})

@@ -11,7 +11,7 @@ import pytest
 from studies import Campaign, CampaignResult, ControllerSpec, load_result, run_campaign, run_study
 from studies.experiment.scenarios import get_scenario
 from studies.experiment.specs import ParameterRange
-from studies.experiment.studyfile import StatisticsSettings
+from studies.experiment.settings import StatisticsSettings
 
 SHORT = get_scenario("none-v1").with_(name="none-short-v1", duration=2.0)
 

@@ -5,7 +5,7 @@ import pytest
 
 from studies.cli import build_parser, main
 from studies.cli.compare import QUICK_SCENARIOS
-from studies.experiment.specs import available_controllers
+from controllers import controller_names
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,7 @@ def test_compare_quick_writes_its_tables_and_figures(quick):
     for sc in QUICK_SCENARIOS:
         png = out / "figures" / f"{sc}.png"
         assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    expected = [c for c in available_controllers() if c != "nmpc"]
+    expected = [c for c in controller_names(ablations=False) if c != "nmpc"]
     table = pd.read_csv(out / "comparison.csv")
     assert len(table) == len(expected) * len(QUICK_SCENARIOS)
     assert list(dict.fromkeys(table["controller"])) == expected

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import re
 import subprocess
@@ -20,9 +19,8 @@ from controllers.pid import PidController, PidGains
 from ocp_crane import MEASUREMENT_LABELS, CraneParams
 from helpers import quintic_reference, settling_time
 
-#: Every registered controller whose module exists (NMPC joins once controllers/nmpc.py does).
-AVAILABLE = tuple(n for n in CONTROLLER_NAMES
-                  if importlib.util.find_spec(controller_class.__module__ + "." + n) is not None)
+#: Every registered controller of the paper's comparison.
+AVAILABLE = CONTROLLER_NAMES
 DT = 0.1
 
 

@@ -16,9 +16,10 @@ pytest.importorskip("xarray")
 
 from controllers import make_controller  # noqa: E402
 from studies import closed_loop, get_scenario, plant_for, run_study  # noqa: E402
+from studies.experiment.envelope import DEFAULT_ENVELOPE, ValidityEnvelope  # noqa: E402
 from studies.experiment.specs import ParameterRange  # noqa: E402
 from studies.interop import (ENV_IDS, ControllerPolicy, CraneEnv, CraneVectorEnv, PolicyController,  # noqa: E402
-                             RewardWeights, ValidityEnvelope, export_result, load_netcdf, policy_spec,
+                             RewardWeights, export_result, load_netcdf, policy_spec,
                              result_to_dataset, write_mat, write_netcdf)
 from studies.metrics import control_energy, mse  # noqa: E402
 
@@ -137,8 +138,19 @@ def test_reset_seeding_draws_parameters_and_is_reproducible():
     np.testing.assert_allclose(X, ref.states, rtol=0, atol=TOL)
 
 
+def test_an_episode_and_a_study_share_the_scenarios_envelope():
+    # the scenario's envelope (tip <= 0.2 L, the reference's range +- 5 m) ends the episode where
+    # the study marks the run invalid
+    sc = get_scenario("none").with_(envelope=ValidityEnvelope(tip_fraction=0.05))
+    env = CraneEnv(sc)
+    assert env.source.limits == sc.validity.limits(sc) == (-5.0, 6.2, 0.5)
+    assert CraneEnv("none").source.limits == DEFAULT_ENVELOPE.limits(get_scenario("none"))
+    *_, terminated, _, info = _episode(env, lambda obs, info: np.array([200.0]), 0)
+    assert terminated and "0.05 L = 0.5 m" in info["status"]
+
+
 def test_leaving_the_validity_envelope_terminates_with_the_reason():
-    env = CraneEnv("none", envelope=ValidityEnvelope(track_min=-1.0, track_max=0.5))
+    env = CraneEnv("none", envelope=ValidityEnvelope(track=(-1.0, 0.5)))
     X, O, U, R, terminated, truncated, info = _episode(env, lambda obs, info: np.array([200.0]), 0)
     assert terminated and not truncated
     assert "outside the track [-1, 0.5] m" in info["status"] and "at t = " in info["status"]
@@ -150,10 +162,10 @@ def test_leaving_the_validity_envelope_terminates_with_the_reason():
     assert terminated and "tip deflection" in info["status"]
 
 
-@pytest.mark.parametrize("field,value", [("tip_fraction", 0.0), ("tip_fraction", 1.5), ("track_max", -6.0),
-                                         ("track_min", float("nan"))])
+@pytest.mark.parametrize("field,value", [("tip_fraction", 0.0), ("tip_fraction", 1.5), ("track", (1.0, -6.0)),
+                                         ("track", (float("nan"), 1.0)), ("track_margin", -1.0)])
 def test_validity_envelope_rejects_bad_values(field, value):
-    with pytest.raises(ValueError, match=f"ValidityEnvelope.{field}|ValidityEnvelope.track_max"):
+    with pytest.raises(ValueError, match=f"ValidityEnvelope.{field}"):
         ValidityEnvelope(**{field: value})
     with pytest.raises(ValueError, match="RewardWeights.effort"):
         RewardWeights(effort=-1.0)
@@ -186,7 +198,7 @@ def test_vector_env_equals_single_envs_with_autoreset():
     # terminate early at different steps, so they fall out of step and reset at different times
     sc = _noisy("random", duration=1.0)
     kw = dict(parameters=(ParameterRange(name="C_a", low=0.8, high=1.2),),
-              envelope=ValidityEnvelope(track_min=-0.5, track_max=0.05))
+              envelope=ValidityEnvelope(track=(-0.5, 0.05)))
     B, n_steps = 5, 27
     venv = CraneVectorEnv(sc, num_envs=B, **kw)
     envs = [CraneEnv(sc, **kw) for _ in range(B)]

@@ -4,7 +4,6 @@ name from ``crane simulate`` and a study file; broken ones refused before anythi
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -118,8 +117,6 @@ def test_a_plugin_that_is_not_a_controller_is_refused_in_one_line(site, tmp_path
     assert bad.returncode == 2 and "not a subclass" in bad.stderr
 
 
-@pytest.mark.skipif(importlib.util.find_spec("controllers.check") is None,
-                    reason="controllers.check_controller is not in this version")
 def test_a_plugin_that_breaks_the_contract_is_refused_with_the_checks_message(site, tmp_path):
     from controllers.check import check_controller
 

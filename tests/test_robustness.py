@@ -64,7 +64,7 @@ def test_conditions_and_config_checks(tmp_path):
     assert "1-mode design, 8-mode plant" in labels and "masses -50 %" in labels
     masses = next(c for c in conds if c.label == "masses +30 %")
     assert masses.plant == {"m_t": pytest.approx(130.0), "m_r": pytest.approx(65.0)} and masses.design == {}
-    with pytest.raises(ValueError, match="no key 'controler'"):
+    with pytest.raises(ValueError, match="unknown key 'controler' \\(did you mean 'controllers'\\?\\)"):
         RobustnessConfig.from_dict({"robustness": {"controler": ["pid"]}})
     with pytest.raises(ValueError, match="parameter_errors = 1.5"):
         RobustnessConfig(parameter_errors=(1.5,))
@@ -72,7 +72,7 @@ def test_conditions_and_config_checks(tmp_path):
         RobustnessConfig(controllers=("fuzzy",))
     bad = tmp_path / "bad.toml"
     bad.write_text("[robustness\n")
-    with pytest.raises(ValueError, match="cannot read a TOML file"):
+    with pytest.raises(ValueError, match="bad.toml: not valid TOML"):
         RobustnessConfig.from_toml(bad)
 
 

@@ -289,35 +289,6 @@ def test_killed_study_leaves_no_process_behind(tmp_path, sig):
     assert not _alive(kids), f"orphans after {sig}: {_alive(kids)}"
 
 
-@pytest.mark.parametrize("text, words", [
-    ("x = 1\n" * 200_000, ["larger than 1000000 bytes"]),
-    ("a = " + "[" * 500 + "]" * 500 + "\n", ["nested", "levels deep", "at most 32"]),
-    ("a = " + "{ b = " * 300 + "1" + " }" * 300 + "\n", ["nested", "at most 32"]),
-    ("a" + ".a" * 100_000 + " = 1\n", ["nested 100000 levels deep"]),
-    ('[study]\nname = "t"\n' + "[" + "x." * 40 + "y]\n", ["nested", "at most 32"]),
-])
-def test_oversize_file_is_refused_before_parsing_within_two_seconds(tmp_path, text, words):
-    import time
-
-    path = tmp_path / "big.toml"
-    path.write_text(text)
-    start = time.perf_counter()
-    with pytest.raises(StudyFileError) as err:
-        load_study_file(path)
-    assert time.perf_counter() - start < 2.0
-    msg = str(err.value)
-    assert "\n" not in msg and msg.startswith("big.toml: ")
-    for w in words:
-        assert w in msg, (w, msg)
-
-
-def test_strings_and_comments_do_not_count_as_nesting(tmp_path):
-    from studies.experiment.studyfile import _nesting
-
-    assert _nesting('a = "[[[[[[[.........]"  # {{{{{{{ ....\nb = \'\'\'[[[[\n]]]]\'\'\'\nc = [1.5, [2]]\n') == 2
-    assert _nesting("[a.b.c]\nx.y = 1\n") == 3
-
-
 def test_oversize_command_line_values_are_one_line_within_two_seconds(tmp_path, capsys):
     import time
 

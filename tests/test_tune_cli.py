@@ -133,7 +133,7 @@ def test_bad_gains_files_name_the_key(tmp_path):
                             meta={"seed": 0})
     assert load_gains_file(good)[:2] == ("pid", {"Kp": 900.0})
     for text, word in ((good.read_text().replace("Kp = 900.0", "Kq = 900.0"), "no gain 'Kq'"),
-                       (good.read_text().replace('controller = "pid"', 'controller = "pdi"'), "controller = 'pdi'"),
+                       (good.read_text().replace('controller = "pid"', 'controller = "pdi"'), 'controller = "pdi" is not allowed'),
                        (good.read_text().replace("Kp = 900.0", "Kp = -900.0"), "Kp = -900.0"),
                        (good.read_text().replace("-v1", "-v9"), "format")):
         (tmp_path / "bad.toml").write_text(text)

@@ -8,7 +8,8 @@ import pytest
 
 from studies.analysis.audit import printed_sign_spec
 from studies.analysis.tables import comparison_table, summarize
-from studies.experiment.scenarios import DEFAULT_ENVELOPE, PhysicalLimits, get_scenario
+from studies.experiment.envelope import DEFAULT_ENVELOPE, ValidityEnvelope
+from studies.experiment.scenarios import get_scenario
 from studies.run.study import run_study
 
 
@@ -49,11 +50,11 @@ def test_tables_count_invalid_runs_and_leave_them_out_of_the_means(runaway):
 def test_envelope_checks_and_hash():
     sc = get_scenario("none-v1")
     assert sc.envelope is None and "envelope" not in sc.to_dict()
-    assert sc.with_(envelope=PhysicalLimits()).envelope is None      # the default, spelled once
-    tight = sc.with_(envelope=PhysicalLimits(tip_fraction=0.01, track=(-1.0, 2.0)))
+    assert sc.with_(envelope=ValidityEnvelope()).envelope is None      # the default, spelled once
+    tight = sc.with_(envelope=ValidityEnvelope(tip_fraction=0.01, track=(-1.0, 2.0)))
     assert tight.to_dict()["envelope"]["tip_fraction"] == 0.01
     for bad in (dict(tip_fraction=0.0), dict(tip_fraction=2.0), dict(track=(3.0, 1.0)), dict(track_margin=-1.0)):
-        with pytest.raises(ValueError, match="PhysicalLimits"):
-            PhysicalLimits(**bad)
+        with pytest.raises(ValueError, match="ValidityEnvelope"):
+            ValidityEnvelope(**bad)
     r = run_study(["pid"], [tight], progress=False)
     assert r.runs.status.iloc[0].startswith("invalid") and "0.01 L = 0.1 m" in r.runs.status.iloc[0]

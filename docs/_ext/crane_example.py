@@ -52,10 +52,10 @@ class PdController(Controller):
 
     name = "example_pd"
     signal_names = ("e1",)
+    gains_type = PdGains  # gains=None means PdGains(); a study file's gains are its fields
 
     def __init__(self, *, gains: PdGains | None = None, design_params=None, **kw):
-        super().__init__(**kw)  # design_params: not model-based, accepted like every controller's
-        self.gains = gains or PdGains()
+        super().__init__(gains=gains, **kw)  # design_params: not model-based, accepted like every controller's
 
     def _reset(self, rngs):
         pass  # no internal state: nothing to restore

@@ -27,7 +27,6 @@ chattering energy   :func:`studies.metrics.chattering_energy` [N²/s]
 
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass, field
 
@@ -288,26 +287,13 @@ def audit_claims(measured: dict, tolerances: AuditTolerances | None = None,
 
 
 def printed_sign_spec():
-    """A :class:`~studies.experiment.specs.ControllerSpec` for the proposed law with the printed sign.
+    """The :class:`~studies.experiment.specs.ControllerSpec` of the proposed law with the printed sign.
 
-    Returns
-    -------
-    ControllerSpec or None
-        ``None`` when the proposed controller (or its ``sign_convention`` option) is not available.
+    A registry spec (gains as data: ``sign_convention = "printed"``), so a campaign can store
+    and hash it.
     """
-    from ..experiment.specs import ControllerSpec, available_controllers
+    from ..experiment.specs import ControllerSpec
 
-    if "proposed" not in available_controllers():
-        return None
-    from dataclasses import fields
-
-    from controllers import controller_class
-
-    gains_cls = getattr(importlib.import_module(controller_class("proposed").__module__), "ProposedGains", None)
-    if gains_cls is None or "sign_convention" not in {f.name for f in fields(gains_cls)}:
-        return None
-
-    # a registry spec (gains as data): a campaign can store and hash it
     return ControllerSpec("proposed", label=PRINTED_SIGN, gains={"sign_convention": "printed"})
 
 
@@ -582,16 +568,13 @@ def _comparative_rows(ev: CampaignEvidence | None, tol: AuditTolerances) -> list
 
 
 def audit_campaign(scenario: str = "none-v1", *, draws: int = 20, seed: int = 31):
-    """The paired campaign of the audit: :data:`AUDIT_CONTROLLERS` (those available) and the
-    printed-sign law on ``scenario`` over ``draws`` uncertain plants (:data:`AUDIT_PARAMETERS`,
-    Latin hypercube, the same plants and disturbance seeds for every controller)."""
+    """The paired campaign of the audit: :data:`AUDIT_CONTROLLERS` and the printed-sign law on
+    ``scenario`` over ``draws`` uncertain plants (:data:`AUDIT_PARAMETERS`, Latin hypercube, the
+    same plants and disturbance seeds for every controller)."""
     from ..experiment.campaign import Campaign
-    from ..experiment.specs import ControllerSpec, ParameterRange, available_controllers
+    from ..experiment.specs import ControllerSpec, ParameterRange
 
-    specs = [ControllerSpec(c) for c in AUDIT_CONTROLLERS if c in available_controllers()]
-    printed = printed_sign_spec()
-    if printed is not None:
-        specs.append(printed)
+    specs = [ControllerSpec(c) for c in AUDIT_CONTROLLERS] + [printed_sign_spec()]
     params = tuple(ParameterRange(name=n, low=lo, high=hi, scale=sc) for n, lo, hi, sc in AUDIT_PARAMETERS)
     return Campaign(name="audit", controllers=tuple(specs), scenarios=(scenario,), parameters=params,
                     draws=int(draws), seed=int(seed), metrics=AUDIT_METRICS, chunk_size=int(draws))

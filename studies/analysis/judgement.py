@@ -30,7 +30,7 @@ def judge(result, statistics=None):
     Parameters
     ----------
     result : studies.run.campaign_result.CampaignResult
-    statistics : studies.experiment.studyfile.StatisticsSettings, optional
+    statistics : studies.experiment.settings.StatisticsSettings, optional
         Baseline, confidence, resamples, method, seed, claims and margin. Default: the first
         controller is the baseline, 95 % BCa with 9999 resamples, no claims.
 
@@ -40,7 +40,7 @@ def judge(result, statistics=None):
         A copy with ``statistics`` set and, with two controllers or more, ``comparisons``,
         ``effects`` and (with claims) ``claims`` and ``claims_across``.
     """
-    from ..experiment.studyfile import StatisticsSettings
+    from ..experiment.settings import StatisticsSettings
     from .statistics import (claims_across_scenarios, compare_controllers, compare_effects,  # scipy.stats: imported
                              evaluate_claims)  # when judged
 
@@ -72,7 +72,7 @@ def run_campaign(campaign, *, executor=None, store=None, statistics=None, progre
         Default: serial, in this process.
     store : studies.run.store.ResultStore, optional
         A resumable output folder; default: in memory.
-    statistics : studies.experiment.studyfile.StatisticsSettings, optional
+    statistics : studies.experiment.settings.StatisticsSettings, optional
         See :func:`judge`.
     progress : callable, optional
         ``progress(n_done, n_total)`` per stored chunk.

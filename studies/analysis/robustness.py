@@ -42,7 +42,6 @@ group of scenarios; no paired statistics).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
@@ -129,10 +128,10 @@ class RobustnessConfig:
     runaway: float = 10.0
 
     def __post_init__(self):
+        from controllers import controller_names
         from controllers.realtime import check_latency
 
         from ..metrics import METRICS
-        from ..experiment.specs import available_controllers
 
         def fail(name, value, allowed):
             raise ValueError(f"[robustness] {name} = {value!r} is not allowed: {allowed}")
@@ -148,7 +147,7 @@ class RobustnessConfig:
             if isinstance(v, (str, bytes)) or not hasattr(v, "__iter__"):
                 fail(name, v, "must be a list")
             object.__setattr__(self, name, tuple(tuple(x) if isinstance(x, list) else x for x in v))
-        allowed = available_controllers(ablations=True)
+        allowed = controller_names()
         for c in self.controllers:
             if c not in allowed:
                 fail("controllers", c, f"must be among {', '.join(allowed)}")
@@ -206,34 +205,34 @@ class RobustnessConfig:
 
     @classmethod
     def from_toml(cls, path) -> "RobustnessConfig":
-        """Read the ``[robustness]`` table of a TOML file (an untrusted file: every key checked).
+        """Read the ``[robustness]`` table of a TOML file (an untrusted file: every key checked,
+        :mod:`studies.experiment.tomlfile`).
 
         Raises
         ------
-        ValueError
-            For a file that is not TOML, a missing table, an unknown key or a bad value.
+        studies.experiment.tomlfile.TomlFileError
+            One line: a file that is not TOML, a missing table, an unknown key or a bad value.
         """
+        from ..experiment.tomlfile import read_toml
+
         path = Path(path)
-        try:
-            doc = tomllib.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise ValueError(f"{path}: cannot read a TOML file: {exc}") from None
-        return cls.from_dict(doc, where=str(path))
+        return cls.from_dict(read_toml(path, what="a robustness file is a page of TOML"), where=path.name)
 
     @classmethod
     def from_dict(cls, doc: dict, where: str = "config") -> "RobustnessConfig":
         """The configuration from a parsed document holding a ``[robustness]`` table."""
-        extra = sorted(set(doc) - {"robustness"})
-        if "robustness" not in doc or not isinstance(doc["robustness"], dict):
-            raise ValueError(f"{where}: needs a [robustness] table")
-        if extra:
-            raise ValueError(f"{where}: unknown table(s) {extra}: only [robustness] is allowed")
+        from ..experiment.tomlfile import Checker, first_line
+
+        ck = Checker(where)
+        ck.keys("top level:", doc, {"robustness": ("table", True)})
         table = doc["robustness"]
-        allowed = [f.name for f in fields(cls)]
-        unknown = sorted(set(table) - set(allowed))
-        if unknown:
-            raise ValueError(f"{where}: [robustness] has no key {unknown[0]!r}: allowed are {', '.join(allowed)}")
-        return cls(**table)
+        ck.keys("[robustness]", table, {f.name: ("any", False) for f in fields(cls)})
+        for key, value in table.items():
+            ck.plain("[robustness]", key, value)
+        try:
+            return cls(**table)
+        except (TypeError, ValueError) as exc:
+            ck.fail("", first_line(exc))
 
 
 @dataclass(frozen=True)

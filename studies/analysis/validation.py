@@ -255,15 +255,14 @@ def sign_convention_check(scenarios=("none-v1", "low-v1")):
         reached its end), ``duration`` [s] (time reached), ``max_abs_position`` [m],
         ``final_abs_error`` [m], ``mse`` [m²], ``saturation_fraction`` [-].
     """
-    from controllers import make_controller
+    from controllers import controller_record, make_controller
 
-    from ..experiment.specs import gains_class
     from ..experiment.scenarios import get_scenario
     from ..metrics import METRICS
     from ..run.batch import plant_for
     from ..run.simulation import closed_loop
 
-    proposed_gains = gains_class("proposed")
+    proposed_gains = controller_record("proposed").gains_type
     rows = []
     for name in scenarios:
         sc = get_scenario(name)

@@ -91,19 +91,18 @@ def check_figure_file(path, option: str = "--plot") -> Path:
 
 
 def controller_name(text: str) -> str:
-    """Argument type: an available controller name, case-insensitive (a plug-in is loaded and checked)."""
-    from ..experiment.specs import available_controllers
+    """Argument type: a registered controller name, case-insensitive (a plug-in is loaded and checked)."""
+    from controllers import controller_names, controller_record
 
-    allowed = available_controllers(ablations=True)
+    allowed = controller_names()
     name = {a.lower(): a for a in allowed}.get(text.lower())
     if name is None:
         raise argparse.ArgumentTypeError(f"unknown controller {text!r}{did_you_mean(text, allowed)}: "
                                          f"allowed are {', '.join(allowed)}")
-    from controllers import ABLATION_NAMES, CONTROLLER_NAMES, controller_class
-
-    if name not in CONTROLLER_NAMES + ABLATION_NAMES:  # a plug-in: load and check it now, before anything runs
+    record = controller_record(name)
+    if record.group == "plugin":  # load and check it now, before anything runs
         try:
-            controller_class(name)
+            record.load()
         except ValueError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
     return name

@@ -58,14 +58,15 @@ def add_commands(sub) -> None:
 
 
 def _cmd_compare(args) -> int:
+    from controllers import controller_names
+
     from ..report.figures import plot_scenarios
-    from ..experiment.specs import available_controllers
     from ..run.study import run_study
     from ..experiment.scenarios import PAPER_CONDITIONS
     from ..analysis.tables import comparison_table, to_markdown, write_tables
 
     start = time.perf_counter()
-    controllers = args.controllers or [c for c in available_controllers()
+    controllers = args.controllers or [c for c in controller_names(ablations=False)
                                        if not (args.quick and c in _EXPENSIVE)]
     if not controllers:
         print("crane compare: error: no controller is available (controllers/ has none registered)",

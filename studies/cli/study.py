@@ -36,7 +36,7 @@ __all__ = ["add_commands", "run_study_file"]
 
 def add_commands(subparsers) -> None:
     """Add ``study`` to the ``crane`` subcommands."""
-    from ..experiment.studyfile import EXECUTOR_KINDS
+    from ..experiment.settings import EXECUTOR_KINDS
 
     p = subparsers.add_parser(
         "study", help="run a paired uncertainty campaign described in a TOML study file",
@@ -94,7 +94,7 @@ def _cmd_study(args) -> int:
         study = load_study_file(args.config, allow_import=args.allow_import)
     except StudyFileError as exc:
         return _err(str(exc))
-    from ..run.executors import MAX_WORKERS
+    from ..experiment.settings import MAX_WORKERS
 
     if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
         return _err(f"--workers = {args.workers} is not allowed: must be an integer in [1, {MAX_WORKERS}]")

@@ -25,7 +25,7 @@ __all__ = ["add_commands"]
 
 def add_commands(subparsers) -> None:
     """Add ``tune`` to the ``crane`` subcommands."""
-    from ..experiment.studyfile import EXECUTOR_KINDS
+    from ..experiment.settings import EXECUTOR_KINDS
     from .common import int_in
 
     p = subparsers.add_parser(
@@ -63,7 +63,11 @@ def _cmd_tune(args) -> int:
     output = Path(args.output) if args.output else tf.output
     ex = tf.executor
     if args.executor or args.workers:
-        ex = replace(ex, kind=args.executor or ex.kind, workers=args.workers or ex.workers)
+        kind = args.executor or ex.kind
+        try:
+            ex = replace(ex, kind=kind, workers=args.workers or ex.workers, address=ex.address if kind == "dask" else None)
+        except ValueError as exc:  # checked at construction: --workers beyond the limit
+            return _err(str(exc))
     n_jobs = len(tuning.jobs())
     per = tuning.trials * tuning.training.n_runs
     print(f"tuning {tuning.name!r}: {len(tuning.controllers)} controller(s) x {len(tuning.seeds)} seed(s)"

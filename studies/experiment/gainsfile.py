@@ -28,16 +28,23 @@ A file is untrusted input: its format, controller and every gain are checked
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
+
+from .tomlfile import Checker, TomlFileError, first_line, read_toml
 
 __all__ = ["GAINS_FORMAT", "GainsFileError", "load_gains_file", "write_gains_file", "to_toml"]
 
 #: The ``format`` line of a tuned-gains file.
 GAINS_FORMAT = "ocp-crane-tuned-gains-v1"
+#: Its keys (:class:`~studies.experiment.tomlfile.Checker` schema): the format, the controller,
+#: its point and gains, and what the tuning recorded about them.
+_SCHEMA = {"format": ("str", True), "controller": ("str", True), "gains": ("table", False), "point": ("table", False),
+           "tuning": ("str", False), "config_hash": ("str", False), "sampler": ("str", False), "seed": ("int", False),
+           "trial": ("int", False), "objective": ("float", False), "evaluations": ("int", False),
+           "code_version": ("str", False)}
 
 
-class GainsFileError(ValueError):
+class GainsFileError(TomlFileError):
     """A tuned-gains file is invalid (one line naming the file and the key)."""
 
 
@@ -94,29 +101,25 @@ def load_gains_file(path) -> tuple[str, dict, dict]:
     GainsFileError
         Unreadable file, bad TOML, another format, an unknown controller, an unknown or bad gain.
     """
+    from controllers import controller_names
+
     from .specs import build_gains
 
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise GainsFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise GainsFileError(f"{path.name}: not valid TOML: {str(exc).splitlines()[0]}") from None
-    if doc.get("format") != GAINS_FORMAT:
-        raise GainsFileError(f"{path.name}: format = {doc.get('format')!r} is not allowed: must be {GAINS_FORMAT!r}")
-    from controllers import CONTROLLER_NAMES
-
-    controller = doc.get("controller")
-    if controller not in CONTROLLER_NAMES:
-        raise GainsFileError(f"{path.name}: controller = {controller!r} is not allowed: must be one of "
-                             f"{', '.join(CONTROLLER_NAMES)}")
+    doc = read_toml(path, error=GainsFileError, what="a tuned-gains file is a few lines of TOML")
+    ck = Checker(path.name, GainsFileError)
+    ck.keys("top level:", doc, _SCHEMA)
+    if doc["format"] != GAINS_FORMAT:
+        ck.value("top level:", "format", doc["format"], f"must be {GAINS_FORMAT!r}")
+    controller, known = doc["controller"], controller_names()
+    if controller not in known:
+        ck.value("top level:", "controller", controller, f"must be one of {', '.join(known)}")
     gains = doc.get("gains", {})
-    if not isinstance(gains, dict):
-        raise GainsFileError(f"{path.name}: [gains] must be a table")
+    for key, value in gains.items():
+        ck.plain("[gains]", key, value)
     try:
         build_gains(controller, gains)
     except (TypeError, ValueError) as exc:
-        raise GainsFileError(f"{path.name}: [gains] {str(exc).splitlines()[0]}") from None
+        ck.fail("[gains]", first_line(exc))
     meta = {k: v for k, v in doc.items() if k not in ("format", "controller", "gains", "point")}
     return controller, dict(gains), meta

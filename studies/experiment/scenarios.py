@@ -34,11 +34,12 @@ import numpy as np
 from ocp_crane import CraneParams
 
 from .disturbances import DISTURBANCES, ENTRIES, Disturbance
+from .envelope import DEFAULT_ENVELOPE, ValidityEnvelope
 from .references import Quintic, Reference, Step, TargetSwitching
 from .specs import run_seed
 
-__all__ = ["Scenario", "PhysicalLimits", "DEFAULT_ENVELOPE", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario",
-           "scenario_names", "MAX_PERIODS", "MAX_SEEDS", "MAX_SEED_INDEX"]
+__all__ = ["Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "scenario_names", "MAX_PERIODS", "MAX_SEEDS",
+           "MAX_SEED_INDEX"]
 
 #: Most controller periods in one run (``duration / dt``): 100,000 is 10,000 s at 10 Hz; a run
 #: keeps its whole time series (~0.1 kB per period and run), so longer runs do not fit.
@@ -49,78 +50,6 @@ MAX_SEEDS = 10_000
 MAX_SEED_INDEX = 2**32 - 1
 
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_+.-]*-v[0-9]+$")
-
-
-@dataclass(frozen=True, kw_only=True)
-class PhysicalLimits:
-    """Physical limits of a scenario (its validity envelope): a run outside them is *invalid* (the
-    model does not hold there).
-
-    The plant's divergence envelope (:class:`ocp_crane.StateEnvelope`, 1 km, 100 m) only
-    catches numerical blow-up; this one states where the results mean something: the
-    cantilever model is a small-deflection model, and a real trolley runs on a track.
-
-    Parameters
-    ----------
-    tip_fraction : float
-        Largest tip deflection as a fraction [-] of the load's length, ``|w(L)| <= tip_fraction L``,
-        in (0, 1] (default 0.2: 2 m on a 10 m load).
-    track : tuple of 2 float, optional
-        ``(x_min, x_max)`` [m] the trolley must stay within. ``None`` (default): the
-        reference's range widened by ``track_margin`` on both sides (always containing ``x0``).
-    track_margin : float
-        Margin [m] of the default track, >= 0 (default 5 m).
-    """
-
-    tip_fraction: float = 0.2
-    track: tuple | None = None
-    track_margin: float = 5.0
-
-    def __post_init__(self):
-        f = self.tip_fraction
-        if isinstance(f, bool) or not (isinstance(f, (int, float)) and 0 < f <= 1):
-            raise ValueError(f"PhysicalLimits.tip_fraction = {f!r} is not allowed: must be in (0, 1]")
-        m = self.track_margin
-        if isinstance(m, bool) or not (isinstance(m, (int, float)) and math.isfinite(m) and m >= 0):
-            raise ValueError(f"PhysicalLimits.track_margin = {m!r} is not allowed: must be finite and >= 0 [m]")
-        if self.track is not None:
-            tr = tuple(float(v) for v in self.track)
-            if len(tr) != 2 or not (all(math.isfinite(v) for v in tr) and tr[0] < tr[1]):
-                raise ValueError(f"PhysicalLimits.track = {self.track!r} is not allowed: "
-                                 "must be (x_min, x_max) with finite x_min < x_max [m]")
-            object.__setattr__(self, "track", tr)
-
-    def limits(self, scenario: "Scenario") -> tuple[float, float, float]:
-        """``(x_min, x_max, w_max)`` [m] for ``scenario``."""
-        if self.track is not None:
-            lo, hi = self.track
-        else:
-            xd = scenario.reference_array()[:, 0]
-            lo = min(float(xd.min()), scenario.x0) - self.track_margin
-            hi = max(float(xd.max()), scenario.x0) + self.track_margin
-        return lo, hi, self.tip_fraction * scenario.plant.L
-
-    def check(self, result, scenario: "Scenario") -> str | None:
-        """Why ``result`` left the envelope (time and state), or ``None`` when it stayed inside.
-
-        Parameters
-        ----------
-        result : studies.result.Result
-        scenario : Scenario
-            The scenario of the run (its reference and load length set the limits).
-        """
-        lo, hi, w_max = self.limits(scenario)
-        x, w = result.position, result.tip_deflection
-        bad = (x < lo) | (x > hi) | (np.abs(w) > w_max) | ~np.isfinite(x) | ~np.isfinite(w)
-        if not bad.any():
-            return None
-        k = int(np.argmax(bad))
-        return (f"invalid: at t = {result.time[k]:.2f} s x = {x[k]:.4g} m, w(L) = {w[k]:.4g} m: outside the "
-                f"validity envelope (trolley in [{lo:g}, {hi:g}] m, |w(L)| <= {self.tip_fraction:g} L = {w_max:g} m)")
-
-
-#: The envelope a scenario has unless it states its own.
-DEFAULT_ENVELOPE = PhysicalLimits()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -153,8 +82,9 @@ class Scenario:
         Input bounds [N] the controllers clip to (paper: -200, 200).
     measurement_noise : tuple of 5 float, optional
         Sensor noise standard deviations (:data:`ocp_crane.MEASUREMENT_LABELS` units); off.
-    envelope : PhysicalLimits, optional
-        Physical limits of a valid run; ``None``: :data:`DEFAULT_ENVELOPE` (tip deflection
+    envelope : ValidityEnvelope, optional
+        Physical limits of a valid run (:mod:`studies.experiment.envelope`); ``None``:
+        :data:`~studies.experiment.envelope.DEFAULT_ENVELOPE` (tip deflection
         <= 0.2 L, trolley within 5 m of the reference's range). Only a non-default envelope
         enters :meth:`to_dict` (and so a campaign's hash).
     description : str
@@ -184,7 +114,7 @@ class Scenario:
     u_min: float = -200.0
     u_max: float = 200.0
     measurement_noise: tuple | None = None
-    envelope: PhysicalLimits | None = None
+    envelope: ValidityEnvelope | None = None
     description: str = ""
 
     def __post_init__(self):
@@ -223,8 +153,8 @@ class Scenario:
             if len(mn) != 5 or not all(math.isfinite(v) and v >= 0 for v in mn):
                 _fail("measurement_noise", self.measurement_noise, "must be 5 finite values >= 0 or None")
             object.__setattr__(self, "measurement_noise", mn)
-        if self.envelope is not None and not isinstance(self.envelope, PhysicalLimits):
-            _fail("envelope", self.envelope, "must be a PhysicalLimits or None")
+        if self.envelope is not None and not isinstance(self.envelope, ValidityEnvelope):
+            _fail("envelope", self.envelope, "must be a ValidityEnvelope or None")
         if self.envelope == DEFAULT_ENVELOPE:
             object.__setattr__(self, "envelope", None)  # one spelling of the default (and of the hash)
 
@@ -250,7 +180,7 @@ class Scenario:
         return self.design is not None and self.design != self.plant
 
     @property
-    def validity(self) -> PhysicalLimits:
+    def validity(self) -> ValidityEnvelope:
         """The envelope of a valid run (:attr:`envelope` or :data:`DEFAULT_ENVELOPE`)."""
         return DEFAULT_ENVELOPE if self.envelope is None else self.envelope
 

@@ -9,9 +9,7 @@ index into the seed of that run's disturbance, sensor noise and controller initi
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
-import typing
 from dataclasses import KW_ONLY, dataclass, fields
 from typing import Callable
 
@@ -21,7 +19,7 @@ from ocp_crane import CraneParams
 from ocp_crane.model import RUNTIME_PARAMETERS
 
 __all__ = ["ControllerSpec", "ParameterRange", "UNCERTAIN_PARAMETERS", "run_seed", "controller_spec",
-           "available_controllers", "build_gains", "default_gains", "gains_class"]
+           "build_gains", "default_gains"]
 
 #: Plant fields a campaign may draw (the run-time parameters of the compiled plant).
 UNCERTAIN_PARAMETERS = tuple(RUNTIME_PARAMETERS)
@@ -102,19 +100,11 @@ class ParameterRange:
         return self.low + u * (self.high - self.low)
 
 
-def gains_class(controller: str):
-    """The gains dataclass of registry controller ``controller`` (``None`` if it takes no gains)."""
-    from controllers import controller_class
-
-    cls = controller_class(controller)
-    hint = typing.get_type_hints(cls.__init__).get("gains")
-    candidates = [a for a in typing.get_args(hint) or (hint,) if dataclasses.is_dataclass(a)]
-    return candidates[0] if candidates else None
-
-
 def default_gains(controller: str):
-    """The default gains object of ``controller`` (``None`` if it takes no gains)."""
-    gcls = gains_class(controller)
+    """The default gains object of registry controller ``controller`` (``None`` if it takes no gains)."""
+    from controllers import controller_record
+
+    gcls = controller_record(controller).gains_type
     return None if gcls is None else gcls()
 
 
@@ -140,7 +130,9 @@ def build_gains(controller: str, gains: dict):
     """
     if not gains:
         return None
-    gcls = gains_class(controller)
+    from controllers import controller_record
+
+    gcls = controller_record(controller).gains_type
     if gcls is None:
         raise ValueError(f"controller {controller!r} takes no gains")
     allowed = [f.name for f in fields(gcls)]
@@ -154,7 +146,7 @@ def build_gains(controller: str, gains: dict):
 class ControllerSpec:
     """How a study builds a controller for a scenario.
 
-    Either a registry name (:data:`controllers.CONTROLLER_NAMES`) with gain overrides and
+    Either a registered name (:func:`controllers.controller_names`) with gain overrides and
     options, or a ``factory(scenario) -> Controller`` for a controller the registry does not
     know. A spec with a factory runs in memory only: it has no configuration to store.
 
@@ -235,38 +227,15 @@ class ControllerSpec:
         return build_gains(self.name, self.gains) if self.gains else default_gains(self.name)
 
 
-def available_controllers(*, ablations: bool = False) -> tuple[str, ...]:
-    """Registered controller names whose module exists, in table order.
-
-    ``ablations=True`` adds the ablations of the proposed law
-    (:data:`controllers.ABLATION_NAMES`), which are accepted by name but not in the default set.
-    """
-    try:
-        import controllers
-        names, registry = controllers.CONTROLLER_NAMES, controllers._REGISTRY
-        if ablations:
-            names = names + controllers.ABLATION_NAMES
-    except (ImportError, AttributeError):
-        return ()
-    out = []
-    for name in names:
-        module = registry[name].partition(":")[0]
-        if importlib.util.find_spec(module) is not None:
-            out.append(name)
-    from controllers.plugins import plugin_names  # installed plug-ins (entry points), after the built-ins
-
-    return tuple(out) + tuple(n for n in plugin_names() if n not in registry)
-
-
 def controller_spec(controller, *, scenario=None, **options) -> ControllerSpec:
     """A :class:`ControllerSpec` from a registry name, a spec, or ``factory(scenario)``.
 
     Parameters
     ----------
     controller : str, ControllerSpec or callable
-        A name of :data:`controllers.CONTROLLER_NAMES` (built with
-        :func:`controllers.make_controller` and ``options``; case-insensitive; installed
-        plug-ins included), a spec, or a factory ``factory(scenario) -> Controller``, named
+        A registered name (:func:`controllers.controller_names`: built with
+        :func:`controllers.make_controller` and ``options``; case-insensitive; ablations and
+        installed plug-ins included), a spec, or a factory ``factory(scenario) -> Controller``, named
         by its ``name`` attribute, else by the ``name`` of the controller it builds for
         ``scenario``, else by its function name.
     scenario : Scenario, optional
@@ -280,7 +249,9 @@ def controller_spec(controller, *, scenario=None, **options) -> ControllerSpec:
     if isinstance(controller, ControllerSpec):
         return controller
     if isinstance(controller, str):
-        allowed = available_controllers(ablations=True)
+        from controllers import controller_names
+
+        allowed = controller_names()
         controller = {a.lower(): a for a in allowed}.get(controller.lower(), controller)
         if controller not in allowed:
             import difflib

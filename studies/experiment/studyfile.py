@@ -66,12 +66,13 @@ address on the command line (``--address``); otherwise the study is refused befo
 anything runs. Real clusters should use TLS (``--tls-ca-file``, ``--tls-cert``,
 ``--tls-key``, or Dask's own ``distributed.comm.tls`` configuration).
 
-Limits (each a one-line error): the file at most :data:`MAX_FILE_BYTES` and nested at most
-:data:`MAX_DEPTH` levels (both checked before parsing), integers within 64 bits, ``draws``
+Limits (each a one-line error): the file's size, nesting and integers as every TOML file a user
+may receive (:data:`studies.experiment.tomlfile.LIMITS`, size and nesting checked before
+parsing), ``draws``
 at most :data:`studies.experiment.campaign.MAX_DRAWS`, runs of at most
 :data:`studies.experiment.scenarios.MAX_PERIODS` periods, ``resamples`` at most
 :data:`studies.analysis.statistics.MAX_RESAMPLES`, ``workers`` at most
-:data:`studies.run.executors.MAX_WORKERS`. ``output`` is a relative path that stays inside the
+:data:`studies.experiment.settings.MAX_WORKERS`. ``output`` is a relative path that stays inside the
 study file's folder (``crane study --output`` chooses any other place), and ``name`` is a
 plain name (letters, digits, ``._+-``).
 
@@ -82,12 +83,9 @@ in the same folder whichever executor runs it.
 
 from __future__ import annotations
 
-import datetime
 import difflib
-import math
 import os
 import re
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -97,51 +95,17 @@ from .campaign import DEFAULT_METRICS, DESIGN_MODES, MAX_DRAWS, PLANT_INTEGRATOR
 from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim
 from .scenarios import Scenario
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, build_gains
+from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
+from .tomlfile import Checker, TomlFileError, first_line, read_toml, show
 
-__all__ = ["Study", "StudyFileError", "load_study_file", "parse_study_file", "ExecutorSettings",
-           "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "MAX_FILE_BYTES", "MAX_DEPTH"]
+__all__ = ["Study", "StudyFileError", "load_study_file", "parse_study_file"]
 
-#: How a study's chunks can be run (:func:`studies.run.executors.make_executor`).
-EXECUTOR_KINDS = ("serial", "local", "dask")
-#: Most worker processes an executor starts (each holds ~130 MB once it has run a chunk).
-MAX_WORKERS = 256
-#: Largest study file read (a study is a page of TOML; checked before parsing).
-MAX_FILE_BYTES = 1_000_000
-#: Deepest nesting of tables, arrays and dotted-key parts (checked before parsing: a
-#: 500-level file exhausted the parser's recursion, a 200 kB dotted key its memory).
-MAX_DEPTH = 32
-#: Largest integer a study file may hold (a 64-bit signed integer, as TOML specifies).
-_MAX_INT = 2**63 - 1
 #: A campaign name: it names the default output folder ``out/<name>``, so no path parts.
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
 
 
-class StudyFileError(ValueError):
+class StudyFileError(TomlFileError):
     """A study file is invalid; the message is one line naming file, key, value and what is allowed."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class ExecutorSettings:
-    """Where a study runs (:func:`studies.run.executors.make_executor` arguments)."""
-
-    kind: str = "local"
-    workers: int | None = None
-    address: str | None = None
-
-
-@dataclass(frozen=True, kw_only=True)
-class StatisticsSettings:
-    """How a study's results are compared (:func:`studies.analysis.statistics.compare_controllers`,
-    :func:`~studies.analysis.statistics.compare_effects`); ``margin`` is the practical-equivalence
-    margin on ratios (a fraction, default 0.05)."""
-
-    baseline: str
-    confidence: float = 0.95
-    resamples: int = 9999
-    method: str = "BCa"
-    seed: int = 0
-    claims: tuple = ()
-    margin: float = 0.05
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -186,114 +150,6 @@ _TOP = {"study": ("table", True), "plant": ("table", False), "reference": ("tabl
         "parameters": ("table", False),
         "controllers": ("list[table]", True), "executor": ("table", False),
         "statistics": ("table", False)}
-_TYPE_WORDS = {"str": "a string", "int": "an integer", "float": "a number", "bool": "true or false",
-               "list[str]": "an array of strings", "table": "a table", "list[table]": "an array of tables"}
-
-
-class _Checker:
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, where: str, message: str):
-        raise StudyFileError(f"{self.source}: {where} {message}".replace("  ", " "))
-
-    def keys(self, where: str, table: dict, schema: dict):
-        for key in table:
-            if key not in schema:
-                close = difflib.get_close_matches(key, list(schema), n=1)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                self.fail(where, f"unknown key {key!r}{hint}: allowed are {', '.join(schema)}")
-        for key, (kind, required) in schema.items():
-            if required and key not in table:
-                self.fail(where, f"missing key {key!r} ({_TYPE_WORDS.get(kind, 'a value')})")
-            if key in table:
-                self.type(where, key, table[key], kind)
-
-    def plain(self, where, key, value, depth=0):
-        """Gains and options hold plain values: strings, numbers, booleans, arrays, tables."""
-        if isinstance(value, (datetime.date, datetime.time)):
-            self.fail(where, f"{key} = {_show(value)} has the wrong type: dates and times are not allowed")
-        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > _MAX_INT:
-            self.fail(where, f"{key} = {_show(value)} is not allowed: integers must fit in 64 bits")
-        if isinstance(value, float) and not math.isfinite(value):
-            self.fail(where, f"{key} = {_show(value)} is not allowed: must be finite")
-        if isinstance(value, list):
-            for v in value:
-                self.plain(where, key, v, depth + 1)
-        elif isinstance(value, dict):
-            for k, v in value.items():
-                self.plain(where, f"{key}.{k}", v, depth + 1)
-
-    def type(self, where, key, value, kind):
-        ok = {"str": lambda v: isinstance(v, str),
-              "int": lambda v: isinstance(v, int) and not isinstance(v, bool),
-              "float": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
-              "bool": lambda v: isinstance(v, bool),
-              "list[str]": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
-              "table": lambda v: isinstance(v, dict),
-              "list[table]": lambda v: isinstance(v, list) and all(isinstance(x, dict) for x in v),
-              "any": lambda v: True}[kind](value)
-        if not ok:
-            self.fail(where, f"{key} = {_show(value)} has the wrong type: expected {_TYPE_WORDS[kind]}")
-        if kind in ("int", "float") and isinstance(value, int) and abs(value) > _MAX_INT:
-            self.fail(where, f"{key} = {_show(value)} is not allowed: integers must fit in 64 bits")
-        if kind == "float" and not math.isfinite(value):
-            self.fail(where, f"{key} = {_show(value)} is not allowed: must be finite")
-
-    def value(self, where, key, value, allowed):
-        self.fail(where, f"{key} = {_show(value)} is not allowed: {allowed}")
-
-
-def _show(v) -> str:
-    if isinstance(v, str):
-        text = repr(v).replace("'", '"') if '"' not in v else repr(v)
-        return text if len(text) <= 80 else text[:60] + f"...({len(v)} characters)"
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int) and abs(v) > _MAX_INT:
-        return f"<integer of {len(str(abs(v)))} digits>"
-    text = repr(v)
-    return text if len(text) <= 80 else text[:60] + "..."
-
-
-def _nesting(text: str) -> int:
-    """Deepest nesting of brackets, braces and dotted-key parts of a TOML text, strings and
-    comments skipped; an over-estimate by at most one (a float's dot) and linear in time."""
-    depth = dots = best = 0
-    i, n = 0, len(text)
-    while i < n:
-        ch = text[i]
-        if ch in "\"'":
-            quote = text[i:i + 3] if text[i:i + 3] in ('"""', "'''") else ch
-            j = i + len(quote)
-            while j < n and not text.startswith(quote, j):
-                j += 2 if quote[0] == '"' and text[j] == "\\" else 1
-            i = j + len(quote)
-            continue
-        if ch == "#":
-            j = text.find("\n", i)
-            i = n if j < 0 else j
-            continue
-        if ch in "[{":
-            depth += 1
-            dots = 0
-        elif ch in "]}":
-            depth -= 1
-            dots = 0
-        elif ch == ".":
-            dots += 1
-        elif ch in "=,\n":
-            dots = 0
-        best = max(best, depth + dots)
-        i += 1
-    return best
-
-
-def _strip(msg: str) -> str:
-    """A ValueError message from a dataclass check, reduced to ``key = value is not allowed: ...``."""
-    return str(msg).splitlines()[0]
-
-
 def load_study_file(path, *, allow_import: bool = False) -> Study:
     """Read and validate a study file.
 
@@ -316,27 +172,8 @@ def load_study_file(path, *, allow_import: bool = False) -> Study:
         key, wrong type, out-of-range value, unknown name).
     """
     path = Path(path)
-    source = path.name
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(MAX_FILE_BYTES + 1)  # never more: the size is checked before parsing
-    except OSError as exc:
-        raise StudyFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise StudyFileError(f"{source}: is larger than {MAX_FILE_BYTES} bytes: a study file is a page of TOML")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise StudyFileError(f"{source}: not valid TOML: {_strip(exc)}") from None
-    depth = _nesting(text)
-    if depth > MAX_DEPTH:
-        raise StudyFileError(f"{source}: is nested {depth} levels deep (tables, arrays, dotted keys): at most "
-                             f"{MAX_DEPTH} are allowed")
-    try:
-        doc = tomllib.loads(text)
-    except (ValueError, RecursionError, MemoryError) as exc:  # TOMLDecodeError is a ValueError
-        raise StudyFileError(f"{source}: not valid TOML: {_strip(exc) or type(exc).__name__}") from None
-    return parse_study_file(doc, source=source, base=path.parent, allow_import=allow_import)
+    doc = read_toml(path, error=StudyFileError, what="a study file is a page of TOML")
+    return parse_study_file(doc, source=path.name, base=path.parent, allow_import=allow_import)
 
 
 def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_import: bool = False) -> Study:
@@ -357,7 +194,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
     ------
     StudyFileError
     """
-    ck = _Checker(source)
+    ck = Checker(source, StudyFileError)
     ck.keys("top level:", doc, _TOP)
     st = doc["study"]
     ck.keys("[study]", st, _STUDY)
@@ -377,8 +214,8 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
     except ValueError as exc:
         key = next((k for k in plant if f"CraneParams.{k} " in str(exc)), None)
         if key is None:
-            ck.fail("[plant]", _strip(exc))
-        ck.value("[plant]", key, plant[key], _strip(exc).split("is not allowed: ", 1)[-1])
+            ck.fail("[plant]", first_line(exc))
+        ck.value("[plant]", key, plant[key], first_line(exc).split("is not allowed: ", 1)[-1])
 
     # [reference]
     reference = None
@@ -388,7 +225,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
         try:
             reference = reference_from_table(doc["reference"])
         except (ValueError, TypeError) as exc:
-            ck.fail("[reference]", _strip(exc))
+            ck.fail("[reference]", first_line(exc))
 
     # [parameters]
     ranges = []
@@ -399,7 +236,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             ck.fail("[parameters]", f"unknown parameter {key!r}{hint}: allowed are {', '.join(UNCERTAIN_PARAMETERS)}")
         if not isinstance(spec, dict):
-            ck.fail("[parameters]", f"{key} = {_show(spec)} has the wrong type: expected a table "
+            ck.fail("[parameters]", f"{key} = {show(spec)} has the wrong type: expected a table "
                                     "{ low = ..., high = ... }")
         ck.keys(where, spec, _RANGE)
         if spec.get("scale", "linear") not in ("linear", "log"):
@@ -410,7 +247,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
             ranges.append(ParameterRange(name=key, low=spec["low"], high=spec["high"],
                                          scale=spec.get("scale", "linear")))
         except ValueError as exc:
-            ck.fail(where, _strip(exc))
+            ck.fail(where, first_line(exc))
 
     # [study] values
     if not st["name"].strip():
@@ -450,7 +287,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
         try:
             sc = get_scenario(name)
         except ValueError as exc:
-            head, _, rest = _strip(exc).partition(": ")
+            head, _, rest = first_line(exc).partition(": ")
             hint = head[head.index(" (did you mean"):] if " (did you mean" in head else ""
             ck.value("[study]", "scenarios", name, f"not a known scenario{hint}: {rest}")
         if sc.name in resolved:  # "random" and "random-v1" are one scenario
@@ -471,7 +308,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
         try:
             check_metrics([m])
         except ValueError as exc:
-            ck.fail("[study]", f"metrics = {_show(m)} {_strip(exc).split(f'{m!r} ', 1)[-1]}")
+            ck.fail("[study]", f"metrics = {show(m)} {first_line(exc).split(f'{m!r} ', 1)[-1]}")
 
     # [[controllers]]
     ctrls = doc["controllers"]
@@ -491,7 +328,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
         name = c["name"]
         if is_import_path(name):
             if not allow_import:
-                ck.fail(where, f"name = {_show(name)} is a class path: it would import and run code this file "
+                ck.fail(where, f"name = {show(name)} is a class path: it would import and run code this file "
                                "names; refused unless you trust the file (crane study --allow-import)")
         elif name.lower() in known:
             name = name.lower()
@@ -512,22 +349,22 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
             try:
                 tuned_name, tuned_gains, _ = load_gains_file(gpath if gpath.is_absolute() else Path(base) / gpath)
             except ValueError as exc:
-                ck.fail(where + " gains_file:", _strip(exc))
+                ck.fail(where + " gains_file:", first_line(exc))
             if tuned_name != c["name"]:
                 ck.value(where, "gains_file", c["gains_file"], f"holds gains of {tuned_name!r}, not {c['name']!r}")
             c = {**c, "gains": tuned_gains}
         try:
             gains = build_gains(name, c.get("gains", {}))
         except (ValueError, TypeError) as exc:
-            ck.fail(where + " gains:", _strip(exc))
+            ck.fail(where + " gains:", first_line(exc))
         spec = ControllerSpec(name=name, label=label, gains=c.get("gains", {}),
                               options=c.get("options", {}))
         try:  # options and gains together: build the controller once on the nominal plant
             spec.build(Scenario(name="check-v1", plant=CraneParams(**plant)))
         except TypeError as exc:
-            ck.fail(where + " options:", f"{_strip(exc)} (options = {c.get('options', {})})")
+            ck.fail(where + " options:", f"{first_line(exc)} (options = {c.get('options', {})})")
         except ValueError as exc:
-            ck.fail(where + ":", _strip(exc))
+            ck.fail(where + ":", first_line(exc))
         del gains
         specs.append(spec)
     labels = [s.label for s in specs]
@@ -580,7 +417,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
             try:
                 claims.append(Claim(**cl))
             except ValueError as exc:
-                ck.fail(where, _strip(exc))
+                ck.fail(where, first_line(exc))
         claims = tuple(claims)
     else:
         ck.value("[statistics]", "claims", claims_raw, 'must be "paper", "none" or an array of claim tables')
@@ -596,6 +433,6 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
                             scenario_seeds=st.get("scenario_seeds", False),
                             **({"reference": reference} if reference is not None else {}))
     except ValueError as exc:  # pragma: no cover - every field was checked above
-        ck.fail("[study]", _strip(exc))
+        ck.fail("[study]", first_line(exc))
     output = Path(os.path.normpath(Path(base) / st.get("output", f"out/{st['name']}")))
     return Study(campaign=campaign, output=output, executor=executor, statistics=stats, source=source)

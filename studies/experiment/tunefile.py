@@ -63,17 +63,17 @@ A complete file (see ``examples/tune_paper.toml``)::
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from .studyfile import (BOOTSTRAP_METHODS, EXECUTOR_KINDS, ExecutorSettings, StatisticsSettings, _Checker,
-                        _show, _strip)
+from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES
+from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
+from .tomlfile import Checker, TomlFileError, first_line, read_toml, show
 
 __all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "parse_tuning_file"]
 
 
-class TuningFileError(ValueError):
+class TuningFileError(TomlFileError):
     """A tuning file is invalid; one line naming file, key, value and what is allowed."""
 
 
@@ -108,11 +108,6 @@ _STATISTICS = {"confidence": ("float", False), "resamples": ("int", False), "met
                "seed": ("int", False), "claims": ("str", False)}
 
 
-class _TuneChecker(_Checker):
-    def fail(self, where: str, message: str):
-        raise TuningFileError(f"{self.source}: {where} {message}".replace("  ", " "))
-
-
 def load_tuning_file(path) -> TuningFile:
     """Read and validate a tuning file (see the module docstring).
 
@@ -122,27 +117,20 @@ def load_tuning_file(path) -> TuningFile:
         One line for the first problem.
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise TuningFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    try:
-        doc = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise TuningFileError(f"{path.name}: not valid TOML: {_strip(exc)}") from None
+    doc = read_toml(path, error=TuningFileError, what="a tuning file is a page of TOML")
     return parse_tuning_file(doc, source=path.name, base=path.parent)
 
 
 def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> TuningFile:
     """Validate a parsed tuning document into a :class:`TuningFile` (raises :class:`TuningFileError`)."""
-    from controllers import CONTROLLER_NAMES, controller_class
+    from controllers import controller_names, controller_record
 
     from .tuningspec import SAMPLERS, DrawSpec, Objective, Tuning, tuning_space
     from .campaign import check_metrics
     from .claims import PAPER_CLAIMS
     from .studyfile import parse_study_file
 
-    ck = _TuneChecker(source)
+    ck = Checker(source, TuningFileError)
     ck.keys("top level:", doc, _TOP)
     tu = doc["tuning"]
     ck.keys("[tuning]", tu, _TUNING)
@@ -150,10 +138,11 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
         ck.value("[tuning]", "name", tu["name"], "must be a non-empty string")
     if not tu["controllers"] or len(set(tu["controllers"])) != len(tu["controllers"]):
         ck.value("[tuning]", "controllers", tu["controllers"], "must name at least one controller, each once")
-    tunable = [n for n in CONTROLLER_NAMES if controller_class(n).search_space is not None]
+    known = controller_names()
+    tunable = [n for n in known if controller_record(n).search_space is not None]
     for c in tu["controllers"]:
         if c not in tunable:
-            why = "declares no search space" if c in CONTROLLER_NAMES else "is not known"
+            why = "declares no search space" if c in known else "is not known"
             ck.fail("[tuning]", f"controllers: {c!r} {why}: allowed are {', '.join(tunable)}")
     if tu["trials"] < 1:
         ck.value("[tuning]", "trials", tu["trials"], "must be an integer >= 1")
@@ -194,13 +183,13 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
         try:
             check_metrics([m])
         except ValueError as exc:
-            ck.fail("[objective] terms:", _strip(exc))
+            ck.fail("[objective] terms:", first_line(exc))
         ck.type("[objective] terms:", m, w, "float")
     for m in ob.get("pareto", []):
         try:
             check_metrics([m])
         except ValueError as exc:
-            ck.fail("[objective] pareto:", _strip(exc))
+            ck.fail("[objective] pareto:", first_line(exc))
     if "terms" in ob:
         kw["terms"] = dict(ob["terms"])
     if "pareto" in ob:
@@ -208,7 +197,7 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
     try:
         objective = Objective(**kw)
     except ValueError as exc:
-        ck.fail("[objective]", _strip(exc).replace("Objective.", ""))
+        ck.fail("[objective]", first_line(exc).replace("Objective.", ""))
     reference = ob.get("reference")
     if reference is not None and not (isinstance(reference, list) and len(reference) == 2
                                       and all(isinstance(v, (int, float)) and v > 0 for v in reference)):
@@ -221,19 +210,19 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
             ck.fail("[space]", f"unknown controller {c!r}: must be one of [tuning] controllers "
                                f"{', '.join(tu['controllers'])}")
         if not isinstance(over, dict):
-            ck.fail("[space]", f"{c} = {_show(over)} has the wrong type: expected a table")
-        names = controller_class(c).search_space.names
+            ck.fail("[space]", f"{c} = {show(over)} has the wrong type: expected a table")
+        names = controller_record(c).search_space.names
         for name, bounds in over.items():
             where = f"[space.{c}]"
             if name not in names:
                 ck.fail(where, f"unknown parameter {name!r}: allowed are {', '.join(names)}")
             if not isinstance(bounds, dict):
-                ck.fail(where, f"{name} = {_show(bounds)} has the wrong type: expected a table {{ low = ..., high = ... }}")
+                ck.fail(where, f"{name} = {show(bounds)} has the wrong type: expected a table {{ low = ..., high = ... }}")
             ck.keys(f"[space.{c}.{name}]", bounds, _TUNABLE)
         try:
             tuning_space(c, over)
         except ValueError as exc:
-            ck.fail(f"[space.{c}]", _strip(exc))
+            ck.fail(f"[space.{c}]", first_line(exc))
         spaces[c] = {k: dict(v) for k, v in over.items()}
 
     # [executor], [statistics]
@@ -242,17 +231,21 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
     kind = ex.get("kind", "dask" if ex.get("address") else "local")
     if kind not in EXECUTOR_KINDS:
         ck.value("[executor]", "kind", kind, f"must be one of {', '.join(EXECUTOR_KINDS)}")
-    if "workers" in ex and ex["workers"] < 1:
-        ck.value("[executor]", "workers", ex["workers"], "must be an integer >= 1")
+    if "workers" in ex and not 1 <= ex["workers"] <= MAX_WORKERS:
+        ck.value("[executor]", "workers", ex["workers"], f"must be an integer in [1, {MAX_WORKERS}]")
+    if ex.get("address") and kind != "dask":
+        ck.value("[executor]", "address", ex["address"], f"needs kind = \"dask\" (kind is {kind!r})")
     executor = ExecutorSettings(kind=kind, workers=ex.get("workers"), address=ex.get("address") or None)
     sd = doc.get("statistics", {})
     ck.keys("[statistics]", sd, _STATISTICS)
     if not 0 < sd.get("confidence", 0.95) < 1:
         ck.value("[statistics]", "confidence", sd["confidence"], "must be in (0, 1)")
-    if sd.get("resamples", 2000) < 100:
-        ck.value("[statistics]", "resamples", sd["resamples"], "must be an integer >= 100")
+    if not 100 <= sd.get("resamples", 2000) <= MAX_RESAMPLES:
+        ck.value("[statistics]", "resamples", sd["resamples"], f"must be an integer in [100, {MAX_RESAMPLES}]")
     if sd.get("method", "BCa") not in BOOTSTRAP_METHODS:
         ck.value("[statistics]", "method", sd["method"], f"must be one of {', '.join(BOOTSTRAP_METHODS)}")
+    if sd.get("seed", 0) < 0:
+        ck.value("[statistics]", "seed", sd["seed"], "must be an integer >= 0")
     claims_key = sd.get("claims", "paper")
     if claims_key not in ("paper", "none"):
         ck.value("[statistics]", "claims", claims_key, 'must be "paper" or "none"')
@@ -268,7 +261,7 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
                         population=tu.get("population", 10), spaces=spaces,
                         reference=None if reference is None else tuple(float(v) for v in reference), claims=claims)
     except ValueError as exc:  # the held-out draws overlap the training ones
-        ck.fail("[heldout]", _strip(exc))
+        ck.fail("[heldout]", first_line(exc))
     output = Path(tu.get("output", f"out/{tu['name']}"))
     if not output.is_absolute():
         output = Path(os.path.normpath(Path(base) / output))

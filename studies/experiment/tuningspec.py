@@ -212,10 +212,9 @@ def tuning_space(controller: str, overrides: dict | None = None):
     ValueError
         A controller without a search space, an unknown tunable, or bad bounds.
     """
-    from controllers import controller_class
-    from controllers.search import Tunable
+    from controllers import Tunable, controller_record
 
-    space = controller_class(controller).search_space
+    space = controller_record(controller).search_space
     if space is None:
         raise ValueError(f"controller {controller!r} declares no search space: it cannot be tuned")
     if not overrides:

@@ -21,12 +21,12 @@ does not import this package (nor Gymnasium or xarray).
   --export netcdf|mat``, ``crane study --export``); :func:`to_dataset`: any runs' time series.
 """
 
-from .env import ENV_IDS, OBSERVATION_LABELS, CraneEnv, RewardWeights, ValidityEnvelope, env_id, register_envs
+from .env import ENV_IDS, OBSERVATION_LABELS, CraneEnv, RewardWeights, env_id, register_envs
 from .export import EXPORT_FORMATS, export_result, load_netcdf, result_to_dataset, to_dataset, write_mat, write_netcdf
 from .policy import ControllerPolicy, PolicyController, policy_spec
 from .vector_env import CraneVectorEnv
 
-__all__ = ["CraneEnv", "CraneVectorEnv", "ValidityEnvelope", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
+__all__ = ["CraneEnv", "CraneVectorEnv", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
            "env_id", "register_envs", "ControllerPolicy", "PolicyController", "policy_spec", "to_dataset",
            "result_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_result", "EXPORT_FORMATS"]
 

@@ -25,17 +25,17 @@ def render_crane(source, X, t, figure=None):
         FigureCanvasAgg(figure)
     figure.clear()
     ax = figure.add_subplot(1, 1, 1)
-    env = source.envelope
+    lo, hi, w_max = source.limits
     y = np.linspace(0.0, L, 41)
     w = model.modes.shape(y) @ X[1:N + 1]
     x = X[0]
-    ax.plot([env.track_min, env.track_max], [0.0, 0.0], color="0.5", lw=2)  # the track
+    ax.plot([lo, hi], [0.0, 0.0], color="0.5", lw=2)  # the track
     ax.plot(x + w, -y, color="tab:blue", lw=3)  # the load, deflected
     ax.add_patch(_box(x, L))
     k = min(int(round(t / source.dt)), source.K)
     ax.axvline(source.reference[k, 0], color="tab:green", ls="--", lw=1)
     # a window that follows the trolley, as wide as the envelope lets the tip swing
-    half = max(env.tip_fraction * L, 0.05 * L)
+    half = max(w_max, 0.05 * L)
     ax.set_xlim(x - half, x + half)
     ax.set_ylim(-1.1 * L, 0.15 * L)
     ax.set_xlabel("x [m]")

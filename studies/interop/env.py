@@ -19,8 +19,10 @@ reward          ``-(w_e (e_{k+1}^2 + [k = 0] e_0^2) / (K + 1) + w_u dt u_k^2)`` 
                 episode the rewards sum to ``-(w_e mse + w_u control_energy)``, the metrics
                 :func:`studies.metrics.mse` and :func:`studies.metrics.control_energy` of the same
                 run (:class:`RewardWeights`)
-terminated      the state left the :class:`ValidityEnvelope` (or the plant diverged); the state
-                is then held at its last valid value and ``info["status"]`` says why
+terminated      the state left the scenario's validity envelope
+                (:class:`~studies.experiment.envelope.ValidityEnvelope`, the one a study marks
+                invalid runs by) or the plant diverged; the state is then held at its last valid
+                value and ``info["status"]`` says why
 truncated       the scenario's duration is reached (``K = duration / dt`` steps)
 ==============  ===============================================================================
 
@@ -46,11 +48,12 @@ from gymnasium import spaces
 
 from ocp_crane import SimulationDiverged
 
+from ..experiment.envelope import ValidityEnvelope
 from ..experiment.scenarios import SCENARIOS, Scenario, get_scenario
 from ..run.batch import plant_for
 from ..run.simulation import measurement_rng
 
-__all__ = ["CraneEnv", "ValidityEnvelope", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
+__all__ = ["CraneEnv", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
            "PARAMETER_STREAM", "register_envs", "env_id"]
 
 #: Observation entries, in order: the five measurements, then the reference.
@@ -60,60 +63,6 @@ PARAMETER_STREAM = 0xA9A
 #: Version of the environments' definition (observation, action, reward, termination).
 ENV_VERSION = 0
 _FAMILIES = {"step": "Track", "quintic": "Smooth", "switching": "Switch"}
-
-
-@dataclass(frozen=True, kw_only=True)
-class ValidityEnvelope:
-    """Where an episode is valid: outside, it terminates.
-
-    The model (small deflections of an Euler-Bernoulli load, a trolley on a finite track) is
-    meaningless far outside this box, so a policy that leaves it is stopped there.
-
-    Parameters
-    ----------
-    tip_fraction : float
-        Largest tip deflection ``|w(L)|`` as a fraction [-] of the load's length ``L``, in (0, 1]
-        (default 0.3: 3 m on the 10 m load).
-    track_min, track_max : float
-        The track [m]: the trolley position ``x`` must stay in ``[track_min, track_max]``
-        (default -5 to 10 m; the ready-made references move between 0 and 3 m).
-
-    Raises
-    ------
-    ValueError
-        Naming the field, the value and the allowed range.
-    """
-
-    tip_fraction: float = 0.3
-    track_min: float = -5.0
-    track_max: float = 10.0
-
-    def __post_init__(self):
-        for f in ("tip_fraction", "track_min", "track_max"):
-            v = getattr(self, f)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"ValidityEnvelope.{f} = {v!r} is not allowed: must be finite")
-            object.__setattr__(self, f, float(v))
-        if not 0 < self.tip_fraction <= 1:
-            raise ValueError(f"ValidityEnvelope.tip_fraction = {self.tip_fraction!r} is not allowed: "
-                             "must be in (0, 1]")
-        if not self.track_min < self.track_max:
-            raise ValueError(f"ValidityEnvelope.track_max = {self.track_max!r} is not allowed: "
-                             f"must be > track_min = {self.track_min!r}")
-
-    def violation(self, position: np.ndarray, tip: np.ndarray, L: float) -> np.ndarray:
-        """Which states are outside, shape (B,): ``position``, ``tip`` [m] of shape (B,), ``L`` [m]."""
-        inside = (position >= self.track_min) & (position <= self.track_max) \
-            & (np.abs(tip) <= self.tip_fraction * L)
-        return ~inside  # NaN is outside
-
-    def describe(self, position: float, tip: float, L: float) -> str:
-        """Why a state with ``position`` and ``tip`` [m] is outside (for ``info["status"]``)."""
-        if not self.track_min <= position <= self.track_max:
-            return (f"left the validity envelope: trolley x = {position:.6g} m outside the track "
-                    f"[{self.track_min:g}, {self.track_max:g}] m")
-        return (f"left the validity envelope: tip deflection |w(L)| = {abs(tip):.6g} m > "
-                f"{self.tip_fraction:g} L = {self.tip_fraction * L:g} m")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -163,6 +112,7 @@ class EpisodeSource:
         Plant parameters drawn at every reset, independently and uniformly (log-uniformly
         for ``scale="log"``) in their ranges, from ``default_rng([run_seed, PARAMETER_STREAM])``.
     envelope : ValidityEnvelope, optional
+        Default: the scenario's (:attr:`Scenario.validity`).
     reward : RewardWeights, optional
     """
 
@@ -177,13 +127,14 @@ class EpisodeSource:
                 len({p.name for p in params}) != len(params):
             raise ValueError(f"parameters = {parameters!r} is not allowed: must be "
                              "studies.experiment.specs.ParameterRange, one per name")
-        envelope = ValidityEnvelope() if envelope is None else envelope
+        envelope = sc.validity if envelope is None else envelope
         reward = RewardWeights() if reward is None else reward
         if not isinstance(envelope, ValidityEnvelope):
             raise ValueError(f"envelope = {envelope!r} is not allowed: must be a ValidityEnvelope")
         if not isinstance(reward, RewardWeights):
             raise ValueError(f"reward = {reward!r} is not allowed: must be a RewardWeights")
         self.scenario, self.parameters, self.envelope, self.weights = sc, params, envelope, reward
+        self.limits = envelope.limits(sc)  # (x_min, x_max, w_max) [m]
         self.plant = plant_for(sc.plant, sc.dt)
         model = self.plant.model
         self.C = model.output_matrix[:5]  # measurements are linear in the state
@@ -247,11 +198,11 @@ class EpisodeSource:
     def validate(self, X_next: np.ndarray, t_next: np.ndarray):
         """``(bad, reasons)``: which runs (B,) stop at ``X_next`` (B, nx), and why (``{run: message}``).
 
-        A run stops when it leaves the :class:`ValidityEnvelope` or the plant's own
+        A run stops when it leaves the scenario's validity envelope or the plant's own
         :class:`~ocp_crane.StateEnvelope` (a non-finite or runaway state, :meth:`ocp_crane.Plant.check`).
         """
         tip = X_next @ self.C[2]
-        bad = self.envelope.violation(X_next[:, 0], tip, self.L)
+        bad = self.envelope.outside(X_next[:, 0], tip, self.limits)
         try:
             self.plant.check(X_next, 0.0)
         except SimulationDiverged:
@@ -268,7 +219,7 @@ class EpisodeSource:
             except SimulationDiverged as exc:
                 reasons[int(i)] = str(exc)
                 continue
-            reasons[int(i)] = f"{self.envelope.describe(float(X_next[i, 0]), float(tip[i]), self.L)} at t = {t:.4f} s"
+            reasons[int(i)] = f"{self.envelope.describe(float(X_next[i, 0]), float(tip[i]), self.limits)} at t = {t:.4f} s"
         return bad, reasons
 
     def spaces(self):
@@ -299,6 +250,7 @@ class CraneEnv(gym.Env):
     parameters : sequence of studies.experiment.specs.ParameterRange, optional
         Plant parameters drawn at every reset (:class:`EpisodeSource`).
     envelope : ValidityEnvelope, optional
+        Default: the scenario's.
     reward : RewardWeights, optional
     render_mode : {None, "rgb_array"}
         ``"rgb_array"``: :meth:`render` returns an image of the trolley and the deflected load.

@@ -184,7 +184,7 @@ def gains_table(name: str, overrides: dict | None = None):
     Parameters
     ----------
     name : str
-        A registry name (:data:`controllers.CONTROLLER_NAMES`).
+        A registered name (:func:`controllers.controller_names`).
     overrides : dict, optional
         Field -> value replacing defaults.
 
@@ -197,9 +197,9 @@ def gains_table(name: str, overrides: dict | None = None):
     import pandas as pd
     from numpydoc.docscrape import NumpyDocString
 
-    from ..experiment.specs import gains_class
+    from controllers import controller_record
 
-    gcls = gains_class(name)
+    gcls = controller_record(name).gains_type
     if gcls is None:
         return None
     gains = gcls(**(overrides or {}))
@@ -213,24 +213,19 @@ def gains_table(name: str, overrides: dict | None = None):
 
 def gains_page() -> str:
     """Every registered controller with the defaults of its gains (:func:`gains_table`)."""
-    from controllers import CONTROLLER_NAMES, controller_class
-
-    from ..experiment.specs import gains_class
+    from controllers import CONTROLLER_NAMES, controller_record
 
     md = []
     for name in CONTROLLER_NAMES:
-        try:
-            cls = controller_class(name)
-        except ImportError as exc:
-            md.append(f"### `{name}`\n\nNot available in this build ({exc}).\n")
-            continue
+        record = controller_record(name)
+        cls = record.load()
         md.append(f"### `{name}`: {{class}}`~{cls.__module__}.{cls.__name__}`\n")
         md.append(((cls.__doc__ or "").strip().splitlines() or [""])[0] + "\n")
         table = gains_table(name)
         if table is None:
             md.append("No gains dataclass.\n")
             continue
-        gcls = gains_class(name)
+        gcls = record.gains_type
         table = table.assign(gain=[f"`{g}`" for g in table["gain"]], value=[f"`{x}`" for x in table["value"]])
         md.append(f"Defaults of {{class}}`~{gcls.__module__}.{gcls.__name__}`:\n\n"
                   + to_markdown(table.rename(columns={"value": "default",
@@ -444,7 +439,7 @@ def campaign_page(result, *, figures=(), source: str = "") -> str:
     str
         MyST Markdown of a whole page.
     """
-    from ..experiment.studyfile import StatisticsSettings
+    from ..experiment.settings import StatisticsSettings
 
     c, runs = result.config.get("campaign") or {}, result.runs
     st = result.statistics or StatisticsSettings(baseline=result.labels[0])

@@ -118,12 +118,12 @@ def plot_fronts(result, path=None):
 def search_spaces_markdown() -> str:
     """The declared search space of every tunable controller as one Markdown table
     (controller, parameter, range, scale, default, rule), read from the classes."""
-    from controllers import CONTROLLER_NAMES, controller_class
+    from controllers import CONTROLLER_NAMES, controller_record
 
     out = ["| controller | parameter | range | scale | default | how it enters the gains |",
            "|---|---|---|---|---|---|"]
     for name in CONTROLLER_NAMES:
-        space = controller_class(name).search_space
+        space = controller_record(name).search_space
         if space is None:
             out.append(f"| `{name}` | — | — | — | — | not tuned (no declared space) |")
             continue

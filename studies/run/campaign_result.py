@@ -62,7 +62,7 @@ class CampaignResult:
     campaign : studies.experiment.campaign.Campaign or None
         The campaign object, when this process ran it (``None`` when read back: the
         configuration says what it was).
-    statistics : studies.experiment.studyfile.StatisticsSettings or None
+    statistics : studies.experiment.settings.StatisticsSettings or None
         The settings of the judgement, ``None`` without one.
     comparisons, effects, claims, claims_across : pandas.DataFrame or None
         The judgement (:func:`studies.analysis.judge`): every controller against the

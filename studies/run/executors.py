@@ -38,10 +38,10 @@ import threading
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable, Iterable, Iterator
 
-from ..experiment.studyfile import EXECUTOR_KINDS, MAX_WORKERS
+from ..experiment.settings import EXECUTOR_KINDS, MAX_WORKERS
 
 __all__ = ["Executor", "SerialExecutor", "LocalExecutor", "DaskExecutor", "make_executor",
-           "EXECUTOR_KINDS", "default_workers", "ExecutorError", "MAX_WORKERS"]
+           "default_workers", "ExecutorError"]
 
 #: Seconds to wait for a Dask scheduler to answer.
 _CONNECT_TIMEOUT = 10

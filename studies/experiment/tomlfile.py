@@ -1,0 +1,191 @@
+"""The one reader and checker of the TOML files a user may receive: study, tuning, tuned-gains
+and robustness files.
+
+Every such file may come from someone else, so it is read with the limits of :data:`LIMITS`
+(its size and its nesting checked before it is parsed, its integers within 64 bits) and
+checked key by key with one error style: one line naming the file, the table, the key, the
+value and what is allowed, raised as the file kind's error (a :class:`TomlFileError`)::
+
+    bad.toml: [study] draws = 0 is not allowed: must be an integer >= 1
+"""
+
+from __future__ import annotations
+
+import datetime
+import difflib
+import math
+import tomllib
+from pathlib import Path
+
+__all__ = ["LIMITS", "TomlFileError", "read_toml", "Checker", "show", "first_line", "nesting"]
+
+#: The limits of every file read: its size [bytes] and its nesting (tables, arrays, dotted-key
+#: parts), both checked before parsing (a 500-level file exhausted the parser's recursion, a
+#: 200 kB dotted key its memory), and the largest integer (a 64-bit signed one, as TOML specifies).
+LIMITS = {"file_bytes": 1_000_000, "depth": 32, "integer": 2**63 - 1}
+
+
+class TomlFileError(ValueError):
+    """A file is invalid; the message is one line naming file, key, value and what is allowed."""
+
+
+def read_toml(path, *, error: type = TomlFileError, what: str = "a file of this kind is a page of TOML") -> dict:
+    """Read a TOML file within :data:`LIMITS`.
+
+    Parameters
+    ----------
+    path : path-like
+    error : type
+        The :class:`TomlFileError` subclass raised.
+    what : str
+        What such a file is, for the size message.
+
+    Raises
+    ------
+    TomlFileError
+        One line: unreadable, too large, not UTF-8, nested too deep, not TOML.
+    """
+    path = Path(path)
+    source, limit = path.name, LIMITS["file_bytes"]
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(limit + 1)  # never more: the size is checked before parsing
+    except OSError as exc:
+        raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if len(raw) > limit:
+        raise error(f"{source}: is larger than {limit} bytes: {what}")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{source}: not valid TOML: {first_line(exc)}") from None
+    depth = nesting(text)
+    if depth > LIMITS["depth"]:
+        raise error(f"{source}: is nested {depth} levels deep (tables, arrays, dotted keys): at most "
+                    f"{LIMITS['depth']} are allowed")
+    try:
+        return tomllib.loads(text)
+    except (ValueError, RecursionError, MemoryError) as exc:  # TOMLDecodeError is a ValueError
+        raise error(f"{source}: not valid TOML: {first_line(exc) or type(exc).__name__}") from None
+
+
+_TYPE_WORDS = {"str": "a string", "int": "an integer", "float": "a number", "bool": "true or false",
+               "list[str]": "an array of strings", "table": "a table", "list[table]": "an array of tables"}
+
+
+class Checker:
+    """Checks the keys, types and values of a parsed file; every problem is one line.
+
+    Parameters
+    ----------
+    source : str
+        The file's name, first in every message.
+    error : type
+        The :class:`TomlFileError` subclass raised.
+    """
+
+    def __init__(self, source: str, error: type = TomlFileError):
+        self.source = source
+        self.error = error
+
+    def fail(self, where: str, message: str):
+        """Raise ``error`` with ``"<source>: <where> <message>"``."""
+        raise self.error(f"{self.source}: {where} {message}".replace("  ", " "))
+
+    def keys(self, where: str, table: dict, schema: dict):
+        """Check ``table`` against ``schema`` (key -> (kind, required)): unknown keys, missing ones, types."""
+        for key in table:
+            if key not in schema:
+                close = difflib.get_close_matches(key, list(schema), n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                self.fail(where, f"unknown key {key!r}{hint}: allowed are {', '.join(schema)}")
+        for key, (kind, required) in schema.items():
+            if required and key not in table:
+                self.fail(where, f"missing key {key!r} ({_TYPE_WORDS.get(kind, 'a value')})")
+            if key in table:
+                self.type(where, key, table[key], kind)
+
+    def plain(self, where, key, value, depth=0):
+        """Gains and options hold plain values: strings, numbers, booleans, arrays, tables."""
+        if isinstance(value, (datetime.date, datetime.time)):
+            self.fail(where, f"{key} = {show(value)} has the wrong type: dates and times are not allowed")
+        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > LIMITS['integer']:
+            self.fail(where, f"{key} = {show(value)} is not allowed: integers must fit in 64 bits")
+        if isinstance(value, float) and not math.isfinite(value):
+            self.fail(where, f"{key} = {show(value)} is not allowed: must be finite")
+        if isinstance(value, list):
+            for v in value:
+                self.plain(where, key, v, depth + 1)
+        elif isinstance(value, dict):
+            for k, v in value.items():
+                self.plain(where, f"{key}.{k}", v, depth + 1)
+
+    def type(self, where, key, value, kind):
+        ok = {"str": lambda v: isinstance(v, str),
+              "int": lambda v: isinstance(v, int) and not isinstance(v, bool),
+              "float": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+              "bool": lambda v: isinstance(v, bool),
+              "list[str]": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+              "table": lambda v: isinstance(v, dict),
+              "list[table]": lambda v: isinstance(v, list) and all(isinstance(x, dict) for x in v),
+              "any": lambda v: True}[kind](value)
+        if not ok:
+            self.fail(where, f"{key} = {show(value)} has the wrong type: expected {_TYPE_WORDS[kind]}")
+        if kind in ("int", "float") and isinstance(value, int) and abs(value) > LIMITS['integer']:
+            self.fail(where, f"{key} = {show(value)} is not allowed: integers must fit in 64 bits")
+        if kind == "float" and not math.isfinite(value):
+            self.fail(where, f"{key} = {show(value)} is not allowed: must be finite")
+
+    def value(self, where, key, value, allowed):
+        self.fail(where, f"{key} = {show(value)} is not allowed: {allowed}")
+
+
+def show(v) -> str:
+    if isinstance(v, str):
+        text = repr(v).replace("'", '"') if '"' not in v else repr(v)
+        return text if len(text) <= 80 else text[:60] + f"...({len(v)} characters)"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int) and abs(v) > LIMITS['integer']:
+        return f"<integer of {len(str(abs(v)))} digits>"
+    text = repr(v)
+    return text if len(text) <= 80 else text[:60] + "..."
+
+
+def nesting(text: str) -> int:
+    """Deepest nesting of brackets, braces and dotted-key parts of a TOML text, strings and
+    comments skipped; an over-estimate by at most one (a float's dot) and linear in time."""
+    depth = dots = best = 0
+    i, n = 0, len(text)
+    while i < n:
+        ch = text[i]
+        if ch in "\"'":
+            quote = text[i:i + 3] if text[i:i + 3] in ('"""', "'''") else ch
+            j = i + len(quote)
+            while j < n and not text.startswith(quote, j):
+                j += 2 if quote[0] == '"' and text[j] == "\\" else 1
+            i = j + len(quote)
+            continue
+        if ch == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        if ch in "[{":
+            depth += 1
+            dots = 0
+        elif ch in "]}":
+            depth -= 1
+            dots = 0
+        elif ch == ".":
+            dots += 1
+        elif ch in "=,\n":
+            dots = 0
+        best = max(best, depth + dots)
+        i += 1
+    return best
+
+
+def first_line(msg: str) -> str:
+    """A ValueError message from a dataclass check, reduced to ``key = value is not allowed: ...``."""
+    return str(msg).splitlines()[0]
+
+
