@@ -8,7 +8,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ocp_crane import _checks
+from ocp_crane import checks
 
 __all__ = ["check_gains", "finite_tuple", "hard_sat", "AccelerationEstimate", "design_params_or_default",
            "ClampedIntegrator", "discretize", "KalmanDesign", "steady_state_kalman"]
@@ -23,7 +23,7 @@ def check_gains(obj, *, positive=(), non_negative=(), finite=(), choices=None) -
         The gains object being constructed.
     positive, non_negative, finite : iterable of str
         Field names that must be finite and ``> 0``, finite and ``>= 0``, or just finite;
-        every one at most :data:`ocp_crane._checks.MAX_MAGNITUDE` (1e12) in magnitude.
+        every one at most :data:`ocp_crane.checks.MAX_MAGNITUDE` (1e12) in magnitude.
         Python and numpy numbers are accepted (numpy ones are stored as ``float``).
     choices : dict of str to tuple, optional
         Field names whose value must be one of the given tuple; ``(True, False)`` means a
@@ -38,15 +38,15 @@ def check_gains(obj, *, positive=(), non_negative=(), finite=(), choices=None) -
     for group, lo, strict in ((positive, 0.0, True), (non_negative, 0.0, False), (finite, None, False)):
         for name in group:
             value = getattr(obj, name)
-            v = _checks.real(cls, name, value, lo=lo, lo_strict=strict)
+            v = checks.real(cls, name, value, lo=lo, lo_strict=strict)
             if type(value) not in (int, float):  # numpy numbers; Python ones kept (config hashes)
                 object.__setattr__(obj, name, v)
     for name, allowed in (choices or {}).items():
         value = getattr(obj, name)
         if tuple(allowed) == (True, False):
-            object.__setattr__(obj, name, _checks.boolean(cls, name, value))
+            object.__setattr__(obj, name, checks.boolean(cls, name, value))
         elif not isinstance(value, str) or value not in allowed:
-            raise ValueError(f"{cls}.{name} = {_checks.show(value)} is not allowed: must be one of {allowed}")
+            raise ValueError(f"{cls}.{name} = {checks.show(value)} is not allowed: must be one of {allowed}")
     known = {f.name for f in fields(obj)}
     unknown = set(positive) | set(non_negative) | set(finite) | set(choices or {})
     if not unknown <= known:  # a programming error in this package, not user input
@@ -76,14 +76,14 @@ def finite_tuple(obj, name: str, *, length: int | None = None, positive: bool = 
     cls = type(obj).__name__
     value = getattr(obj, name)
     rule = (f"{length}" if length else "at least 1") + " finite values" + (" > 0" if positive else "") \
-        + f" of magnitude <= {_checks.MAX_MAGNITUDE:g}"
+        + f" of magnitude <= {checks.MAX_MAGNITUDE:g}"
     if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or (
             len(value) != length if length else len(value) < 1):
-        raise ValueError(f"{cls}.{name} = {_checks.show(value)} is not allowed: need {rule}")
+        raise ValueError(f"{cls}.{name} = {checks.show(value)} is not allowed: need {rule}")
     try:
-        out = tuple(_checks.real(cls, name, v, lo=0.0 if positive else None, lo_strict=True) for v in value)
+        out = tuple(checks.real(cls, name, v, lo=0.0 if positive else None, lo_strict=True) for v in value)
     except ValueError:
-        raise ValueError(f"{cls}.{name} = {_checks.show(value)} is not allowed: need {rule}") from None
+        raise ValueError(f"{cls}.{name} = {checks.show(value)} is not allowed: need {rule}") from None
     object.__setattr__(obj, name, out)
 
 

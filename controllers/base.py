@@ -31,7 +31,7 @@ from typing import ClassVar, Sequence
 
 import numpy as np
 
-from ocp_crane import _checks
+from ocp_crane import checks
 
 __all__ = ["Controller", "ControllerError", "N_MEASUREMENTS", "N_REFERENCE"]
 
@@ -102,9 +102,9 @@ class Controller(abc.ABC):
             design_params = design_params_or_default(design_params)
         self.design_params = design_params
         owner = type(self).__name__
-        self.dt = _checks.real(owner, "dt", dt, lo=0.0, lo_strict=True, hi=_MAX_DT)
-        self.u_min = _checks.real(owner, "u_min", u_min)
-        self.u_max = _checks.real(owner, "u_max", u_max)
+        self.dt = checks.real(owner, "dt", dt, lo=0.0, lo_strict=True, hi=_MAX_DT)
+        self.u_min = checks.real(owner, "u_min", u_min)
+        self.u_max = checks.real(owner, "u_max", u_max)
         if not self.u_min < self.u_max:
             raise ValueError(f"u_min, u_max = {u_min!r}, {u_max!r} are not allowed: need finite u_min < u_max")
         self.batch_size_ = None

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ocp_crane import _checks
+from ocp_crane import checks
 from ocp_crane.batched import dot_rows, matvec_rows
 
 from ._common import (  # discretize: re-exported from its old home
@@ -215,18 +215,18 @@ class LqrController(Controller):
         super().__init__(gains=gains, design_params=design_params, dt=dt, u_min=u_min, u_max=u_max)
         from ocp_crane import CraneModel
 
-        self.integral = _checks.boolean("LqrController", "integral", integral)  # "no" is not False
-        self.feedforward = _checks.boolean("LqrController", "feedforward", feedforward)
+        self.integral = checks.boolean("LqrController", "integral", integral)  # "no" is not False
+        self.feedforward = checks.boolean("LqrController", "feedforward", feedforward)
         try:
-            std = np.asarray([_checks.real("LqrController", "measurement_std", s, lo=0.0, lo_strict=True)
+            std = np.asarray([checks.real("LqrController", "measurement_std", s, lo=0.0, lo_strict=True)
                               for s in measurement_std], dtype=float)
         except (TypeError, ValueError):
             std = np.zeros(0)
         if std.shape != (5,):
-            raise ValueError(f"measurement_std = {_checks.show(measurement_std)} is not allowed: need 5 finite "
+            raise ValueError(f"measurement_std = {checks.show(measurement_std)} is not allowed: need 5 finite "
                              "values > 0")
-        self.force_std = force_std = _checks.real("LqrController", "force_std", force_std, lo=0.0, lo_strict=True)
-        self.load_force_std = load_force_std = _checks.real("LqrController", "load_force_std", load_force_std,
+        self.force_std = force_std = checks.real("LqrController", "force_std", force_std, lo=0.0, lo_strict=True)
+        self.load_force_std = load_force_std = checks.real("LqrController", "load_force_std", load_force_std,
                                                             lo=0.0, lo_strict=True)
         self.measurement_std = tuple(float(s) for s in std)
         model = CraneModel(self.design_params)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ocp_crane import _checks
+from ocp_crane import checks as _checks  # the public checks of user-supplied numbers
 from ocp_crane.blas import one_thread
 
 from ._common import finite_tuple, steady_state_kalman

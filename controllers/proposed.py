@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ocp_crane import _checks
+from ocp_crane import checks
 
 from ._common import check_gains, finite_tuple
 from .base import Controller
@@ -144,7 +144,7 @@ class ProposedGains:
             choices={"sign_convention": SIGN_CONVENTIONS, "compensator": (True, False),
                      "theta_projection": (True, False), "anti_windup": (True, False)},
         )
-        n_hidden = _checks.integer("ProposedGains", "n_hidden", self.n_hidden, 1, 10_000)
+        n_hidden = checks.integer("ProposedGains", "n_hidden", self.n_hidden, 1, 10_000)
         if type(self.n_hidden) is not int:
             object.__setattr__(self, "n_hidden", n_hidden)
         finite_tuple(self, "input_scales", length=4, positive=True)

@@ -32,7 +32,7 @@ import casadi as ca
 from . import _cache
 from ._cache import CacheError
 
-__all__ = ["compile_function", "cache_dir", "jit_options", "CacheError"]
+__all__ = ["compile_function", "cache_dir", "check_cache", "jit_options", "CacheError"]
 
 # no -ffast-math and no contraction of a*b+c into one FMA: every operation is one IEEE
 # rounding, the same in a vectorized loop and its scalar remainder, on every CPU
@@ -44,6 +44,17 @@ def cache_dir() -> Path:
     root = os.environ.get("OCP_CRANE_CACHE") or os.path.join(
         os.path.expanduser("~"), ".cache", "ocp-crane")
     return Path(root)
+
+
+def check_cache() -> None:
+    """Check the compile cache as the first compile would (this user's alone, its key readable).
+
+    Raises
+    ------
+    CacheError
+        One line naming the folder and the fix.
+    """
+    _cache.user_key(_cache.secure_dir(cache_dir()))
 
 
 def compile_function(f: ca.Function, *, enabled: bool = True) -> ca.Function:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from . import _checks
+from . import checks
 
 __all__ = ["CraneParams", "MODEL_VARIANTS", "PARAMETER_RANGES"]
 
@@ -131,14 +131,14 @@ class CraneParams:
 
     def __post_init__(self):
         for name, (lo, hi, strict) in PARAMETER_RANGES.items():
-            object.__setattr__(self, name, _checks.real("CraneParams", name, getattr(self, name), lo=lo, hi=hi,
+            object.__setattr__(self, name, checks.real("CraneParams", name, getattr(self, name), lo=lo, hi=hi,
                                                         lo_strict=strict))
-        n_modes = _checks.integer("CraneParams", "n_modes", self.n_modes, 1, _MAX_MODES)
+        n_modes = checks.integer("CraneParams", "n_modes", self.n_modes, 1, _MAX_MODES)
         object.__setattr__(self, "n_modes", n_modes)
         if isinstance(self.n_quad, _AutoQuad):
             object.__setattr__(self, "n_quad", _AutoQuad(max(_DEFAULT_QUAD, 2 * n_modes)))
         else:
-            object.__setattr__(self, "n_quad", _checks.integer("CraneParams", "n_quad", self.n_quad,
+            object.__setattr__(self, "n_quad", checks.integer("CraneParams", "n_quad", self.n_quad,
                                                                max(4, 2 * n_modes), _MAX_QUAD))
         if not isinstance(self.model, str) or self.model not in MODEL_VARIANTS:
             _fail("model", self.model, f"must be one of {MODEL_VARIANTS}")
@@ -171,4 +171,4 @@ class CraneParams:
 
 
 def _fail(name, value, allowed):
-    raise ValueError(f"CraneParams.{name} = {_checks.show(value)} is not allowed: {allowed}")
+    raise ValueError(f"CraneParams.{name} = {checks.show(value)} is not allowed: {allowed}")

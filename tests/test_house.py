@@ -129,3 +129,160 @@ def test_the_re_export_test_can_fail(tmp_path):
         assert re_exporting_modules([tmp_path / "old.py", tmp_path / "new.py"]) == ["old.py"]
     finally:
         ROOT = root
+
+
+# -- one home per concept -------------------------------------------------------------------
+#: Concepts whose constants have one home: a name below, given a literal (a module constant, a class
+#: attribute or field default, a keyword default), in two places is a second definition.
+CONCEPT_CONSTANTS = {
+    "validity envelope bounds": ("tip_fraction", "track_margin", "track_min", "track_max"),
+    "substep rule": ("ETD_MAX_STEP", "RK4_OMEGA_H", "RK4_MAX_OMEGA_H", "_OMEGA_H", "OMEGA_H"),
+}
+
+
+def _is_literal(node) -> bool:
+    if isinstance(node, ast.UnaryOp):
+        return _is_literal(node.operand)
+    if isinstance(node, (ast.Tuple, ast.List)):
+        return all(_is_literal(e) for e in node.elts)
+    return isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool)
+
+
+def _literal_definitions(tree):
+    """``(name, line)`` of every name given a literal: module and class assignments, keyword defaults."""
+    bodies = [tree.body] + [n.body for n in ast.walk(tree) if isinstance(n, ast.ClassDef)]
+    for body in bodies:
+        for node in body:
+            if isinstance(node, ast.Assign) and _is_literal(node.value):
+                yield from ((t.id, node.lineno) for t in node.targets if isinstance(t, ast.Name))
+            elif isinstance(node, ast.AnnAssign) and node.value is not None and _is_literal(node.value) \
+                    and isinstance(node.target, ast.Name):
+                yield node.target.id, node.lineno
+    for fn in (n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))):
+        args = fn.args.args[len(fn.args.args) - len(fn.args.defaults):] + fn.args.kwonlyargs
+        defaults = fn.args.defaults + fn.args.kw_defaults
+        for arg, default in zip(args, defaults):
+            if default is not None and _is_literal(default):
+                yield arg.arg, fn.lineno
+
+
+def _substep_rules(tree):
+    """``(function, line)`` of the functions computing a substep count: ``ceil(dt omega / omega_h)``,
+    ``ceil(dt / ETD_MAX_STEP)``."""
+    for fn in (n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))):
+        for node in ast.walk(fn):
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) == "ceil":
+                names = {getattr(n, "id", getattr(n, "attr", "")) for n in ast.walk(node.args[0]) if
+                         isinstance(n, (ast.Name, ast.Attribute))} if node.args else set()
+                if any("omega" in n.lower() or "max_frequency" in n or n == "ETD_MAX_STEP" for n in names):
+                    yield fn.name, fn.lineno
+                    break
+
+
+def concepts_defined_twice(paths) -> dict:
+    """``{concept: [places]}`` for a concept whose constant, or the substep rule itself, has two homes."""
+    where: dict = {}
+    for path in paths:
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        rel = str(path.relative_to(ROOT))
+        for name, line in _literal_definitions(tree):
+            for concept, names in CONCEPT_CONSTANTS.items():
+                if name in names:
+                    where.setdefault((concept, name), []).append(f"{rel}:{line}")
+        for name, line in _substep_rules(tree):
+            where.setdefault(("substep rule", "ceil(dt omega_max / omega_h)"), []).append(f"{rel}:{line} {name}")
+    return {f"{c}: {n}": p for (c, n), p in where.items() if len(p) > 1}
+
+
+def test_every_concept_constant_has_one_home():
+    twice = concepts_defined_twice(_modules())
+    assert not twice, f"a concept defined in two places: {twice}"
+
+
+def test_the_concept_test_can_fail(tmp_path):
+    global ROOT
+    (tmp_path / "a.py").write_text("from dataclasses import dataclass\n\n@dataclass\nclass Limits:\n"
+                                   "    tip_fraction: float = 0.2\n\n"
+                                   "def plant(dt, w):\n    return math.ceil(dt * w.max_frequency / 1.0)\n")
+    (tmp_path / "b.py").write_text("class Envelope:\n    tip_fraction = 0.3\n\n"
+                                   "def cache(dt, omega, omega_h=1.0):\n    return math.ceil(dt * omega / omega_h)\n")
+    (tmp_path / "c.py").write_text("def run(tip_fraction=0.2):\n    pass\n")
+    root, ROOT = ROOT, tmp_path
+    try:
+        twice = concepts_defined_twice([tmp_path / "a.py", tmp_path / "b.py"])
+        assert set(twice) == {"validity envelope bounds: tip_fraction", "substep rule: ceil(dt omega_max / omega_h)"}
+        assert concepts_defined_twice([tmp_path / "b.py", tmp_path / "c.py"]) == {
+            "validity envelope bounds: tip_fraction": ["b.py:2", "c.py:1"]}
+    finally:
+        ROOT = root
+
+
+# -- ocp_crane's private names stay inside it -------------------------------------------------
+def _private_methods_of(package: str) -> set:
+    """Names of the private methods (``_x``, not dunders) defined in ``package``'s classes."""
+    out = set()
+    for path in (ROOT / package).rglob("*.py"):
+        for cls in (n for n in ast.walk(ast.parse(path.read_text(encoding="utf-8"))) if isinstance(n, ast.ClassDef)):
+            out |= {f.name for f in cls.body if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
+                    and _private(f.name)}
+    return out
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def private_reads(paths, package: str = "ocp_crane") -> list:
+    """Places outside ``package`` that read a private name of it: a private module, an imported private
+    name, a private attribute of an imported module, a private method only ``package`` defines."""
+    inside = set(_private_methods_of(package))
+    for path in paths:
+        for cls in (n for n in ast.walk(ast.parse(path.read_text(encoding="utf-8"))) if isinstance(n, ast.ClassDef)):
+            inside -= {f.name for f in cls.body if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))}
+    out = []
+    for path in paths:
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        rel = str(path.relative_to(ROOT))
+        bound = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").split(".")[0] == package:
+                parts = node.module.split(".")
+                for alias in node.names:
+                    if any(_private(p) for p in parts) or _private(alias.name):
+                        out.append(f"{rel}:{node.lineno}: from {node.module} import {alias.name}")
+                    bound.add(alias.asname or alias.name)
+            elif isinstance(node, ast.Import):
+                for alias in node.names:
+                    if alias.name.split(".")[0] == package:
+                        if any(_private(p) for p in alias.name.split(".")):
+                            out.append(f"{rel}:{node.lineno}: import {alias.name}")
+                        bound.add((alias.asname or alias.name).split(".")[0])
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and _private(node.attr):
+                if isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"):
+                    continue  # an object's own attribute
+                if isinstance(node.value, ast.Name) and node.value.id in bound:
+                    out.append(f"{rel}:{node.lineno}: {node.value.id}.{node.attr}")
+                elif node.attr in inside:
+                    out.append(f"{rel}:{node.lineno}: .{node.attr} (private to {package})")
+    return sorted(out, key=lambda s: (s.split(":")[0], int(s.split(":")[1])))
+
+
+def test_no_module_outside_ocp_crane_reads_its_private_names():
+    outside = [p for pkg in ("controllers", "studies") for p in sorted((ROOT / pkg).rglob("*.py"))]
+    assert not private_reads(outside)
+
+
+def test_the_private_name_test_can_fail(tmp_path):
+    global ROOT
+    (tmp_path / "ocp_crane").mkdir()
+    (tmp_path / "ocp_crane" / "plant.py").write_text("class Plant:\n    def _etd_coefficients(self):\n        pass\n")
+    user = tmp_path / "user.py"
+    user.write_text("from ocp_crane import _checks\nfrom ocp_crane.checks import real\nimport ocp_crane\n\n"
+                    "ocp_crane._cache.x\nreal._hidden\nplant._etd_coefficients(p)\nocp_crane.__version__\n")
+    root, ROOT = ROOT, tmp_path
+    try:
+        assert private_reads([user]) == ["user.py:1: from ocp_crane import _checks", "user.py:5: ocp_crane._cache",
+                                         "user.py:6: real._hidden", "user.py:7: ._etd_coefficients (private to ocp_crane)"]
+    finally:
+        ROOT = root

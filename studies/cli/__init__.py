@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     missing extra, found before anything runs) or an untrusted compile cache is printed as
     one line, exit status 2.
     """
-    from ocp_crane._cache import CacheError
+    from ocp_crane.codegen import CacheError
 
     from .common import CliError
 

@@ -322,10 +322,9 @@ def check_compile_cache() -> None:
 
     Raises
     ------
-    ocp_crane._cache.CacheError
+    ocp_crane.codegen.CacheError
         As the first compile would, one line naming the folder and the fix.
     """
-    from ocp_crane import _cache
-    from ocp_crane.codegen import cache_dir
+    from ocp_crane.codegen import check_cache
 
-    _cache.user_key(_cache.secure_dir(cache_dir()))
+    check_cache()
