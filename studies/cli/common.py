@@ -318,7 +318,7 @@ def scenario_hash(scenario) -> str:
 
 
 def check_compile_cache() -> None:
-    """Check the compile cache (this user's alone, its key readable) before anything runs or prints.
+    """Check the compile cache and the user's key (theirs alone, as the folders above them) before anything runs.
 
     Raises
     ------
