@@ -135,7 +135,7 @@ class Result:
         (:func:`studies.metrics.excess_mse` is then ``nan``).
     invalid : str, optional
         Why the run left its scenario's validity envelope (time and state), ``None`` when it
-        stayed inside (:meth:`studies.experiment.scenarios.PhysicalLimits.check`).
+        stayed inside (:meth:`studies.experiment.envelope.ValidityEnvelope.check`).
     meta : dict
         Anything else worth keeping (parameters, versions).
     """

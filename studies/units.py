@@ -42,7 +42,7 @@ _ROW = "the row's metric's (column unit)"
 _FIXED = {"time": "s", "x_d": "m", "x_d_dot": "m/s", "x_d_ddot": "m/s²", "u": "N", "F_trolley": "N",
           "F_dist": "N", "compute_time": "s", "duration": "s",
           # names, ids, seeds and digests: no unit
-          "scenario": "", "controller": "", "status": "", "seed": "", "seed_index": "", "run": "", "chunk": "",
+          "scenario": "", "controller": "", "status": "", "seed": "", "outcome": "", "run": "", "chunk": "",
           "draw": "", "params_digest": "", "forcing_digest": "", "n_runs": "", "n_ok": "", "n_invalid": "",
           # statistics.csv and claims.csv (long tables: one row per metric, its unit in "unit")
           "campaign": "", "config_hash": "", "metric": "", "unit": "", "baseline": "", "n": "", "n_dropped": "", "method": "",

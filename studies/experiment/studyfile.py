@@ -96,7 +96,7 @@ from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim
 from .scenarios import Scenario
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, build_gains
 from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
-from .tomlfile import Checker, TomlFileError, first_line, read_toml, show
+from .tomlfile import Checker, TomlFileError, as_toml, first_line, read_toml
 
 __all__ = ["Study", "StudyFileError", "load_study_file", "parse_study_file"]
 
@@ -236,7 +236,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             ck.fail("[parameters]", f"unknown parameter {key!r}{hint}: allowed are {', '.join(UNCERTAIN_PARAMETERS)}")
         if not isinstance(spec, dict):
-            ck.fail("[parameters]", f"{key} = {show(spec)} has the wrong type: expected a table "
+            ck.fail("[parameters]", f"{key} = {as_toml(spec)} has the wrong type: expected a table "
                                     "{ low = ..., high = ... }")
         ck.keys(where, spec, _RANGE)
         if spec.get("scale", "linear") not in ("linear", "log"):
@@ -308,7 +308,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
         try:
             check_metrics([m])
         except ValueError as exc:
-            ck.fail("[study]", f"metrics = {show(m)} {first_line(exc).split(f'{m!r} ', 1)[-1]}")
+            ck.fail("[study]", f"metrics = {as_toml(m)} {first_line(exc).split(f'{m!r} ', 1)[-1]}")
 
     # [[controllers]]
     ctrls = doc["controllers"]
@@ -328,7 +328,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
         name = c["name"]
         if is_import_path(name):
             if not allow_import:
-                ck.fail(where, f"name = {show(name)} is a class path: it would import and run code this file "
+                ck.fail(where, f"name = {as_toml(name)} is a class path: it would import and run code this file "
                                "names; refused unless you trust the file (crane study --allow-import)")
         elif name.lower() in known:
             name = name.lower()

@@ -17,7 +17,7 @@ import math
 import tomllib
 from pathlib import Path
 
-__all__ = ["LIMITS", "TomlFileError", "read_toml", "Checker", "show", "first_line", "nesting"]
+__all__ = ["LIMITS", "TomlFileError", "read_toml", "Checker", "as_toml", "first_line", "nesting"]
 
 #: The limits of every file read: its size [bytes] and its nesting (tables, arrays, dotted-key
 #: parts), both checked before parsing (a 500-level file exhausted the parser's recursion, a
@@ -107,11 +107,11 @@ class Checker:
     def plain(self, where, key, value, depth=0):
         """Gains and options hold plain values: strings, numbers, booleans, arrays, tables."""
         if isinstance(value, (datetime.date, datetime.time)):
-            self.fail(where, f"{key} = {show(value)} has the wrong type: dates and times are not allowed")
+            self.fail(where, f"{key} = {as_toml(value)} has the wrong type: dates and times are not allowed")
         if isinstance(value, int) and not isinstance(value, bool) and abs(value) > LIMITS['integer']:
-            self.fail(where, f"{key} = {show(value)} is not allowed: integers must fit in 64 bits")
+            self.fail(where, f"{key} = {as_toml(value)} is not allowed: integers must fit in 64 bits")
         if isinstance(value, float) and not math.isfinite(value):
-            self.fail(where, f"{key} = {show(value)} is not allowed: must be finite")
+            self.fail(where, f"{key} = {as_toml(value)} is not allowed: must be finite")
         if isinstance(value, list):
             for v in value:
                 self.plain(where, key, v, depth + 1)
@@ -129,17 +129,18 @@ class Checker:
               "list[table]": lambda v: isinstance(v, list) and all(isinstance(x, dict) for x in v),
               "any": lambda v: True}[kind](value)
         if not ok:
-            self.fail(where, f"{key} = {show(value)} has the wrong type: expected {_TYPE_WORDS[kind]}")
+            self.fail(where, f"{key} = {as_toml(value)} has the wrong type: expected {_TYPE_WORDS[kind]}")
         if kind in ("int", "float") and isinstance(value, int) and abs(value) > LIMITS['integer']:
-            self.fail(where, f"{key} = {show(value)} is not allowed: integers must fit in 64 bits")
+            self.fail(where, f"{key} = {as_toml(value)} is not allowed: integers must fit in 64 bits")
         if kind == "float" and not math.isfinite(value):
-            self.fail(where, f"{key} = {show(value)} is not allowed: must be finite")
+            self.fail(where, f"{key} = {as_toml(value)} is not allowed: must be finite")
 
     def value(self, where, key, value, allowed):
-        self.fail(where, f"{key} = {show(value)} is not allowed: {allowed}")
+        self.fail(where, f"{key} = {as_toml(value)} is not allowed: {allowed}")
 
 
-def show(v) -> str:
+def as_toml(v) -> str:
+    """A value as a TOML file writes it (strings in double quotes, huge integers by their length), shortened."""
     if isinstance(v, str):
         text = repr(v).replace("'", '"') if '"' not in v else repr(v)
         return text if len(text) <= 80 else text[:60] + f"...({len(v)} characters)"

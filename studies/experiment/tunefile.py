@@ -68,7 +68,7 @@ from pathlib import Path
 
 from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES
 from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
-from .tomlfile import Checker, TomlFileError, first_line, read_toml, show
+from .tomlfile import Checker, TomlFileError, as_toml, first_line, read_toml
 
 __all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "parse_tuning_file"]
 
@@ -210,14 +210,14 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
             ck.fail("[space]", f"unknown controller {c!r}: must be one of [tuning] controllers "
                                f"{', '.join(tu['controllers'])}")
         if not isinstance(over, dict):
-            ck.fail("[space]", f"{c} = {show(over)} has the wrong type: expected a table")
+            ck.fail("[space]", f"{c} = {as_toml(over)} has the wrong type: expected a table")
         names = controller_record(c).search_space.names
         for name, bounds in over.items():
             where = f"[space.{c}]"
             if name not in names:
                 ck.fail(where, f"unknown parameter {name!r}: allowed are {', '.join(names)}")
             if not isinstance(bounds, dict):
-                ck.fail(where, f"{name} = {show(bounds)} has the wrong type: expected a table {{ low = ..., high = ... }}")
+                ck.fail(where, f"{name} = {as_toml(bounds)} has the wrong type: expected a table {{ low = ..., high = ... }}")
             ck.keys(f"[space.{c}.{name}]", bounds, _TUNABLE)
         try:
             tuning_space(c, over)
