@@ -37,8 +37,8 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 
-from studies.experiment.campaign import Campaign  # noqa: E402
-from studies.experiment.specs import ControllerSpec, ParameterRange  # noqa: E402
+from studies.experiment import Campaign  # noqa: E402
+from studies.experiment import ControllerSpec, ParameterRange  # noqa: E402
 from studies.run.pipeline import execute_campaign, plan_jobs, run_chunk  # noqa: E402
 from studies.run.executors import LocalExecutor, SerialExecutor, default_workers  # noqa: E402
 from studies.run.store import ResultStore, rows_equal  # noqa: E402

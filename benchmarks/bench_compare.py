@@ -40,10 +40,10 @@ def main(argv=None) -> int:
 
     from studies.cli import main as crane
     from controllers import controller_names
-    from studies.run.batch import plant_for
-    from studies.run.study import run_study
-    from studies.experiment.scenarios import PAPER_CONDITIONS, get_scenario
-    from studies.run.simulation import closed_loop
+    from studies.run import plant_for
+    from studies.run import run_study
+    from studies.experiment import PAPER_CONDITIONS, get_scenario
+    from studies.run import closed_loop
 
     controllers = [c for c in controller_names(ablations=False) if c != "nmpc"]
     print(f"cores available: {os.cpu_count()}; controllers: {', '.join(controllers)}")
@@ -76,7 +76,7 @@ def _compare(controllers, crane, run_study, PAPER_CONDITIONS):
 def _pid_batch(args, closed_loop, run_study, get_scenario, np):
     """A batch of PID runs: the plant alone, the closed loop, the metrics, the whole study."""
     from studies.metrics import evaluate
-    from studies.run.batch import plant_for
+    from studies.run import plant_for
 
     sc = get_scenario("random")
     plant = plant_for(sc.plant, sc.dt)

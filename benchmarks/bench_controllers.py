@@ -126,7 +126,7 @@ def run_cost(name: str, B: int, repeat: int) -> tuple[float, float]:
     """Best wall time [s] of a 20 s closed loop of ``B`` runs, and the controller's share of it [s]."""
     from controllers import make_controller
     from ocp_crane import CraneModel, CraneParams, Plant
-    from studies.run.simulation import closed_loop
+    from studies.run import closed_loop
 
     plant = Plant(CraneModel(CraneParams()), dt=0.1)
     t = np.arange(201) * 0.1
@@ -152,8 +152,8 @@ def figures() -> None:
     from controllers.proposed import ProposedController, ProposedGains
     from ocp_crane import CraneModel, CraneParams, Plant, forcing_vector
     from studies import metrics
-    from studies.experiment.references import Quintic
-    from studies.run.simulation import closed_loop
+    from studies.experiment import Quintic
+    from studies.run import closed_loop
 
     plant = Plant(CraneModel(CraneParams()), dt=0.1)
     ref = Quintic().sample(np.arange(201) * 0.1)

@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from studies.experiment.envelope import ValidityEnvelope
+from studies.experiment import ValidityEnvelope
 from studies.interop import CraneEnv, CraneVectorEnv
 
 SCENARIO = "high-v1"

@@ -14,10 +14,10 @@ import shutil
 import time
 
 from ocp_crane import MODEL_VARIANTS, CraneParams
-from studies.experiment.scenarios import PAPER_CONDITIONS, get_scenario
+from studies.experiment import PAPER_CONDITIONS, get_scenario
 from studies.analysis.floors import floor_folder, mse_floor
 from controllers import controller_names
-from studies.run.study import run_study
+from studies.run import run_study
 
 
 def main():

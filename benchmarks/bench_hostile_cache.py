@@ -411,7 +411,7 @@ def cluster_cases() -> None:
     """Connect to every listener of a LocalCluster without its credentials."""
     from distributed import Security
 
-    from studies.run.executors import DaskExecutor
+    from studies.run import DaskExecutor
     from test_executors import _bare_tls_answer, _joins
 
     with DaskExecutor(workers=2, processes=False) as ex:

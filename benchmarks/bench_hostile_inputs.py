@@ -34,7 +34,7 @@ def main() -> None:
 
     import test_fuzz as fz
     from ocp_crane import CraneModel, CraneParams
-    from studies.experiment.studyfile import StudyFileError, parse_study_file
+    from studies.experiment import StudyFileError, parse_study_file
 
     counts = {k: collections.Counter() for k in ("CraneParams", "gains", "study file")}
     defects = []

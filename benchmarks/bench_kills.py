@@ -124,7 +124,7 @@ def main() -> None:
         ref = subprocess.run([*cmd[:4], str(tmp / "ref" / "serial.toml"), "--no-figures", "--quiet"], env=env,
                              capture_output=True, text=True)
         from studies.run.store import ResultStore, rows_equal
-        from studies.experiment.studyfile import load_study_file
+        from studies.experiment import load_study_file
 
         c = load_study_file(tmp / "local.toml").campaign
         rows = ResultStore(tmp / "out", config=c.resolved_config(), n_chunks=len(c.chunks()), readonly=True).rows()

@@ -28,11 +28,11 @@ import argparse  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 
-from studies.analysis.tuning_results import run_tuning  # noqa: E402
-from studies.experiment.specs import ControllerSpec, ParameterRange  # noqa: E402
-from studies.experiment.tuningspec import DrawSpec, Tuning  # noqa: E402
-from studies.run.executors import LocalExecutor  # noqa: E402
-from studies.run.pipeline import execute_campaign  # noqa: E402
+from studies.tuning import run_tuning  # noqa: E402
+from studies.experiment import ControllerSpec, ParameterRange  # noqa: E402
+from studies.tuning import DrawSpec, Tuning  # noqa: E402
+from studies.run import LocalExecutor  # noqa: E402
+from studies.run import execute_campaign  # noqa: E402
 
 CONTROLLERS = ("pid", "lqr", "hsmc", "nnsmc", "proposed")
 PARAMETERS = (ParameterRange(name="C_a", low=0.6, high=1.0), ParameterRange(name="C_d", low=0.6, high=1.0),

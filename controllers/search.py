@@ -1,7 +1,7 @@
 """Search spaces: the tunable parameters of a controller, declared next to its gains.
 
 A controller class names its space in :attr:`controllers.base.Controller.search_space`; a
-tuner (:mod:`studies.analysis.tuning`) samples a point of it and turns the point into the
+tuner (:mod:`studies.tuning.trials`) samples a point of it and turns the point into the
 controller's gains with :meth:`SearchSpace.gains`. The space is data: every bound, scale and
 constraint is checked when the class is defined, and the shipped defaults are one point of
 it (:meth:`SearchSpace.default_point`), so a tuning can always return the defaults.

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from studies.experiment.references import Quintic
+from studies.experiment import Quintic
 
 DT = 0.1
 
@@ -34,7 +34,7 @@ def seed_floor_cache(scenario: str = "none-v1", variant: str = "faithful") -> No
     import numpy as np
 
     from ocp_crane import CraneParams
-    from studies.experiment.scenarios import get_scenario
+    from studies.experiment import get_scenario
     from studies.analysis import floors as F
 
     entry = next(e for e in json.loads((Path(__file__).resolve().parent / "golden" / "floors.json").read_text())

@@ -66,10 +66,10 @@ def _same(a, b) -> bool:
 
 def grid(perturb_position: bool = False, controllers=CONTROLLERS, scenarios=SCENARIOS) -> dict:
     from controllers import check_controller, make_controller
-    from studies.experiment.scenarios import get_scenario
+    from studies.experiment import get_scenario
     from studies.metrics import METRICS, evaluate
     from studies.run.batch import metric_spread, plant_for
-    from studies.run.simulation import closed_loop
+    from studies.run import closed_loop
 
     metrics = [m for m in METRICS if not m.startswith(("compute_time", "deadline"))]
     runs, same = [], {}

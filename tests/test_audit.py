@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from studies.analysis import audit as A
+from studies.analysis import paper as P
 
 
 def rows_by_id(rows):
@@ -39,10 +40,10 @@ def test_consistency_checks_recompute_the_papers_numbers():
 
 def test_bang_bang_time_is_the_minimum_of_a_simulated_double_integrator():
     # full thrust then full braking reaches 1.2 m at rest exactly at T; half a step earlier it falls short
-    T = A.min_rest_to_rest_time(1.2, 150.0, 200.0)
+    T = P.min_rest_to_rest_time(1.2, 150.0, 200.0)
     a = 200.0 / 150.0
     assert 2 * (0.5 * a * (T / 2) ** 2) == pytest.approx(1.2)
-    assert A.min_reach_time(1.2, 150.0, 200.0) == pytest.approx(math.sqrt(2 * 1.2 / a))
+    assert P.min_reach_time(1.2, 150.0, 200.0) == pytest.approx(math.sqrt(2 * 1.2 / a))
 
 
 def test_changing_a_paper_number_changes_the_check():
@@ -187,7 +188,7 @@ def test_step_mse_bound_is_the_integral_of_the_reach_limit():
     tr = math.sqrt(2 * D / a)
     t = np.linspace(0, tr, 200001)
     numeric = np.trapezoid((D - 0.5 * a * t**2) ** 2, t) / T
-    assert A.min_step_mse(D, M, U, T) == pytest.approx(numeric, rel=1e-8)
+    assert P.min_step_mse(D, M, U, T) == pytest.approx(numeric, rel=1e-8)
     # the rigid, continuous bound is no bound for the flexible sampled plant: the reachability
     # rows use the plant's MSE floor, and cannot be checked without it
     rows = rows_by_id(A.consistency_checks())

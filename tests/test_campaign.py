@@ -8,7 +8,7 @@ import pytest
 
 import studies.run.batch
 import studies.run.simulation
-from studies.experiment.campaign import Campaign
+from studies.experiment import Campaign
 from studies.experiment.specs import ControllerSpec, ParameterRange, build_gains, run_seed
 from studies.run.pipeline import plan_jobs, run_chunk
 from studies.experiment.disturbances import noise_rng
@@ -83,7 +83,7 @@ def test_drawn_parameters_reach_the_plant(rows):
     r = next(x for x in rs if x["controller"] == "pid" and x["draw"] == 2)
     sc = c.scenario("random")
     params = dataclasses.replace(sc.plant, C_a=r["p_C_a"], EI=r["p_EI"])
-    from studies.run.batch import PLANTS
+    from studies.run import PLANTS
 
     chunk = c.chunks()[0]
     plant = PLANTS.get(chunk.scenario.plant, chunk.scenario.dt, substeps=chunk.substeps)
@@ -194,8 +194,8 @@ def test_figures_one_box_per_controller_and_campaign_in_title(rows):
     matplotlib.use("Agg")
     import pandas as pd
 
-    from studies.report.campaign_figures import comparison_figure, distribution_figure
-    from studies.analysis.statistics import compare_controllers
+    from studies.report import comparison_figure, distribution_figure
+    from studies.analysis import compare_controllers
 
     c, rs = rows
     table = pd.DataFrame(rs).assign(campaign=c.name, config_hash=c.config_hash)

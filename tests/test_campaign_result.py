@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from studies import Campaign, CampaignResult, ControllerSpec, load_result, run_campaign, run_study
-from studies.experiment.scenarios import get_scenario
-from studies.experiment.specs import ParameterRange
-from studies.experiment.settings import StatisticsSettings
+from studies.experiment import get_scenario
+from studies.experiment import ParameterRange
+from studies.experiment import StatisticsSettings
 
 SHORT = get_scenario("none-v1").with_(name="none-short-v1", duration=2.0)
 
@@ -28,7 +28,7 @@ def _campaign():
 
 
 def _robustness():
-    from studies.analysis.robustness import RobustnessConfig, run_robustness
+    from studies.robustness import RobustnessConfig, run_robustness
 
     return run_robustness(RobustnessConfig(controllers=("pid",), scenarios=("none",), duration=2.0, model_swap=False,
                                            design_modes=(), parameters=(), noise_levels=(), input_delays=(1,),
@@ -36,7 +36,7 @@ def _robustness():
 
 
 def _tuning_evaluation():
-    from studies.analysis.tuning import DrawSpec, Tuning, evaluate_gains
+    from studies.tuning import DrawSpec, Tuning, evaluate_gains
 
     rng = (ParameterRange(name="C_d", low=0.6, high=1.0),)
     tuning = Tuning(name="one-type", controllers=("pid",), trials=1,
@@ -55,11 +55,11 @@ def produced(request):
 
 
 def test_every_consumer_takes_every_execution_and_its_read_back(produced, tmp_path):
-    from studies.analysis.tables import comparison_table, write_tables
-    from studies.interop.export import load_netcdf, result_to_dataset, write_netcdf
+    from studies.analysis import comparison_table, write_tables
+    from studies.interop import load_netcdf, result_to_dataset, write_netcdf
     from studies.report import pages
-    from studies.report.campaign_figures import save_figures
-    from studies.report.figures import plot_scenarios
+    from studies.report import save_figures
+    from studies.report import plot_scenarios
 
     name, result = produced
     assert isinstance(result, CampaignResult)

@@ -18,10 +18,17 @@ from studies.cli import main
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture
-def no_runs(monkeypatch):
-    """Count the runs started (``run_study`` and the closed loop); the CLI resolves both at call time."""
-    import studies.run.simulation
+def guard_runs(monkeypatch) -> list:
+    """Make every run refuse to start, recording it: the names the pipeline calls, not where they live.
+
+    Every execution plans its chunks with ``studies.run.pipeline.plan_jobs`` (in this process,
+    whichever executor then runs them) and every closed loop of a chunk goes through
+    ``studies.run.batch.closed_loop``, the name :func:`~studies.run.batch.simulate_runs` calls;
+    ``studies.run.study.run_study`` is what ``compare`` and ``simulate`` call. Patching
+    ``studies.run.simulation.closed_loop`` would see none of them (``batch`` bound the name at import).
+    """
+    import studies.run.batch
+    import studies.run.pipeline
     import studies.run.study
 
     calls = []
@@ -31,8 +38,44 @@ def no_runs(monkeypatch):
         raise AssertionError("a run started")
 
     monkeypatch.setattr(studies.run.study, "run_study", refuse)
-    monkeypatch.setattr(studies.run.simulation, "closed_loop", refuse)
+    monkeypatch.setattr(studies.run.pipeline, "plan_jobs", refuse)
+    monkeypatch.setattr(studies.run.batch, "closed_loop", refuse)
     return calls
+
+
+@pytest.fixture
+def no_runs(monkeypatch):
+    """Count the runs started (:func:`guard_runs`)."""
+    return guard_runs(monkeypatch)
+
+
+@pytest.mark.parametrize("run", ["run_campaign", "crane study", "crane robustness", "simulate_runs"])
+def test_the_guard_fails_when_a_campaign_runs_before_the_check(run, monkeypatch, tmp_path):
+    from studies import Campaign, ControllerSpec, run_campaign
+
+    calls = guard_runs(monkeypatch)
+    with pytest.raises(AssertionError, match="a run started"):
+        if run == "run_campaign":
+            run_campaign(Campaign(name="g", controllers=(ControllerSpec("pid"),), scenarios=("none",), draws=1,
+                                  duration=1.0, metrics=("mse",)))
+        elif run == "crane study":
+            main(["study", str(ROOT / "examples" / "smoke.toml"), "--executor", "serial", "--output",
+                  str(tmp_path / "out"), "--no-figures", "--quiet"])
+        elif run == "crane robustness":
+            cfg = tmp_path / "r.toml"
+            cfg.write_text('[robustness]\ncontrollers = ["pid"]\nscenarios = ["none"]\nduration = 1.0\n')
+            main(["robustness", str(cfg), "--out", str(tmp_path / "r"), "--quiet"])
+        else:  # the batch itself, below any campaign: its closed loop is what the guard patches
+            from studies.experiment import get_scenario
+            from studies.run import plant_for
+            from studies.run.batch import simulate_runs
+
+            sc = get_scenario("none").with_(duration=1.0)
+            plant = plant_for(sc.plant, sc.dt)
+            simulate_runs(ControllerSpec("pid"), sc, plant, design=sc.plant, reference=sc.reference_array(),
+                          forcing=sc.forcing([0], plant.n_sines), x0=plant.model.rest_state(), seeds=[0],
+                          params=[sc.plant], throw=True)
+    assert calls
 
 
 @pytest.fixture
@@ -160,8 +203,8 @@ def test_overrides_change_the_experiment_and_its_hash():
 
 
 def test_study_file_reference_changes_the_campaign_and_its_hash(tmp_path):
-    from studies.experiment.references import Quintic
-    from studies.experiment.studyfile import StudyFileError, parse_study_file
+    from studies.experiment import Quintic
+    from studies.experiment import StudyFileError, parse_study_file
 
     doc = {"study": {"name": "r", "seed": 1, "draws": 2, "scenarios": ["none"]},
            "controllers": [{"name": "PID"}]}
@@ -183,7 +226,7 @@ def test_study_file_reference_changes_the_campaign_and_its_hash(tmp_path):
 
 
 def test_names_are_case_insensitive_with_did_you_mean(capsys):
-    from studies.experiment.scenarios import get_scenario
+    from studies.experiment import get_scenario
 
     assert get_scenario("LOW-V1").name == "low-v1"
     with pytest.raises(ValueError, match="did you mean 'random'"):
@@ -193,7 +236,7 @@ def test_names_are_case_insensitive_with_did_you_mean(capsys):
     assert make_controller("LQR").name == "lqr" and controller_class("Pid").__name__ == "PidController"
     with pytest.raises(ValueError, match="did you mean 'nnsmc'"):
         controller_class("nnsmcc")
-    from studies.run.study import run_study
+    from studies.run import run_study
 
     with pytest.raises(ValueError, match="did you mean 'hsmc'"):
         run_study(["hsmcc"], ["none"])
@@ -239,7 +282,7 @@ def test_docs_bundle_mathjax_or_warn_when_it_comes_from_the_cdn(installed, monke
 
 
 def test_a_study_file_scenario_typo_gets_did_you_mean():
-    from studies.experiment.studyfile import StudyFileError, parse_study_file
+    from studies.experiment import StudyFileError, parse_study_file
 
     doc = {"study": {"name": "r", "seed": 1, "draws": 2, "scenarios": ["randon"]}, "controllers": [{"name": "pid"}]}
     with pytest.raises(StudyFileError, match=r"scenarios = .randon. is not allowed: not a known scenario "
@@ -249,8 +292,8 @@ def test_a_study_file_scenario_typo_gets_did_you_mean():
 
 def test_run_study_names_a_factory_by_the_controller_it_builds():
     from controllers.pid import PidController
-    from studies.experiment.scenarios import get_scenario
-    from studies.run.study import run_study
+    from studies.experiment import get_scenario
+    from studies.run import run_study
 
     def my_factory(sc):
         return PidController(dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max)

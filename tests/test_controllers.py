@@ -13,7 +13,7 @@ import pytest
 
 from controllers import CONTROLLER_NAMES, ControllerCheckError, check_controller, controller_class, make_controller
 from controllers._common import AccelerationEstimate
-from controllers.base import ControllerError
+from controllers import ControllerError
 from controllers.check import PROPERTIES, synthetic_measurements
 from controllers.pid import PidController, PidGains
 from ocp_crane import MEASUREMENT_LABELS, CraneParams
@@ -238,7 +238,7 @@ def test_acceleration_estimate_closed_form():
 @pytest.fixture(scope="module")
 def smooth_runs(plant):
     """One 20 s run of every controller on the smooth reference, no disturbance (computed once)."""
-    from studies.run.simulation import closed_loop
+    from studies.run import closed_loop
 
     ref = quintic_reference()
     return {n: closed_loop(plant, make_controller(n), reference=ref, seeds=0, throw=False)[0]

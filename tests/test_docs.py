@@ -21,8 +21,8 @@ sys.path.insert(0, str(DOCS / "_ext"))
 
 import crane_docs  # noqa: E402
 
-from studies.experiment.studyfile import load_study_file  # noqa: E402
-from studies.report.pages import PUBLIC_PACKAGES, public_modules  # noqa: E402
+from studies.experiment import load_study_file  # noqa: E402
+from studies.report.api_pages import PUBLIC_PACKAGES, public_modules  # noqa: E402
 
 MODULES = [m for pkg in PUBLIC_PACKAGES for m in public_modules(pkg)]
 DOCTEST_FLAGS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
@@ -84,7 +84,7 @@ def test_results_page_has_tables_figures_and_provenance(site):
 def test_model_page_shows_the_validation_tables(site):
     # The numbers are checked on the DataFrames (tests/test_validation.py); here, that the
     # built page shows them.
-    from studies.analysis.validation import clamped_frequencies, energy_check
+    from studies.analysis import clamped_frequencies, energy_check
 
     _, out = site
     html = (out / "model.html").read_text()
@@ -139,8 +139,8 @@ def test_cells_share_a_namespace_and_show_values(tmp_path):
 
 # -- 2. a gain in the study file changes the numbers -----------------------------------------
 def test_results_page_follows_the_gain_in_the_study_file(tmp_path):
-    from studies.report.pages import comparison_page
-    from studies.analysis.judgement import run_campaign
+    from studies.report import comparison_page
+    from studies.analysis import run_campaign
 
     base = ('[study]\nname = "gain-test"\nseed = 7\ndraws = 1\nscenarios = ["low-v1"]\n'
             'metrics = ["mse", "settling_time"]\n[[controllers]]\nname = "pid"\n')
@@ -160,7 +160,7 @@ def test_results_page_follows_the_gain_in_the_study_file(tmp_path):
 
 
 def test_both_profiles_are_ordinary_study_files_without_running_them():
-    from studies.experiment.scenarios import get_scenario
+    from studies.experiment import get_scenario
 
     studies = {p: [load_study_file(DOCS / f) for f in files] for p, files in crane_docs.PROFILES.items()}
     assert set(studies) == {"fast", "full"}

@@ -4,9 +4,9 @@ import operator
 
 import pytest
 
-from studies.experiment.campaign import Campaign, ControllerSpec, ParameterRange
+from studies.experiment import Campaign, ControllerSpec, ParameterRange
 from studies.run.pipeline import execute_campaign, plan_jobs, run_chunk
-from studies.run.executors import DaskExecutor, LocalExecutor, SerialExecutor, make_executor
+from studies.run import DaskExecutor, LocalExecutor, SerialExecutor, make_executor
 from studies.run.store import ResultStore, rows_equal
 
 

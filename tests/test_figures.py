@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from studies.experiment.scenarios import get_scenario
+from studies.experiment import get_scenario
 from studies.report.figures import FIGURE_FORMATS, chatters, plot_runs
-from studies.run.study import run_study
+from studies.run import run_study
 
 
 @pytest.fixture(scope="module")

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.base import Controller
+from controllers import Controller
 from studies import metrics as M
-from studies.experiment.scenarios import get_scenario
+from studies.experiment import get_scenario
 from studies.analysis import floors as F
-from studies.run.batch import plant_for
-from studies.run.simulation import closed_loop
-from studies.run.study import run_study
+from studies.run import plant_for
+from studies.run import closed_loop
+from studies.run import run_study
 
 
 class Replay(Controller):
@@ -102,7 +102,7 @@ def test_excess_mse_from_a_floor(short, floor):
 
 
 def test_tables_show_the_excess_beside_the_mse(short, floor, monkeypatch):
-    from studies.analysis.tables import comparison_table
+    from studies.analysis import comparison_table
 
     sc, seed = short
     monkeypatch.setattr(F, "mse_floor", lambda *a, **k: floor)  # the fixture's floor: no solve
@@ -131,7 +131,7 @@ def _scenario(entry):
 def test_fixture_floors_are_achieved_by_their_inputs():
     # written by benchmarks/bench_floors.py (IPOPT over the whole run); here each stored input is
     # replayed through the plant: it must give the stored floor (so the floor is achievable)
-    from studies.experiment.scenarios import PAPER_CONDITIONS
+    from studies.experiment import PAPER_CONDITIONS
     from ocp_crane import MODEL_VARIANTS
 
     entries = _fixture()

@@ -19,7 +19,7 @@ from hypothesis import strategies as st  # noqa: E402
 
 from ocp_crane import CraneModel, CraneParams  # noqa: E402
 from ocp_crane.params import PARAMETER_RANGES  # noqa: E402
-from studies.experiment.studyfile import StudyFileError, parse_study_file  # noqa: E402
+from studies.experiment import StudyFileError, parse_study_file  # noqa: E402
 
 FAST = settings(max_examples=60, deadline=5000, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 
@@ -174,7 +174,7 @@ def test_study_file_parser_accepts_or_gives_one_line(slots, data):
 @settings(max_examples=40, deadline=2000, derandomize=True)
 @given(st.text(alphabet=st.sampled_from(list("[]{}.=,\"'#\n abc1")), max_size=200))
 def test_study_file_text_fuzz_never_escapes(tmp_path_factory, text):
-    from studies.experiment.studyfile import load_study_file
+    from studies.experiment import load_study_file
 
     path = tmp_path_factory.mktemp("fz") / "f.toml"
     path.write_text(text)

@@ -9,8 +9,9 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("ocp_crane", "controllers", "studies")
 #: Names that several modules define on purpose: a protocol, not a copy.
 PROTOCOL_NAMES = {"add_commands"}  # every studies/cli module registers its subcommand with it
-#: The layers of ``studies``, top to bottom: a module imports only from its own layer or below.
-LAYERS = ("cli", "interop", "report", "analysis", "run", "experiment", "base")
+#: The layers of ``studies``, top to bottom: a module imports only from its own layer or below (the
+#: feature folders, tuning and robustness, sit above the layers they use).
+LAYERS = ("cli", "interop", "tuning", "robustness", "report", "analysis", "run", "experiment", "base")
 
 
 def _modules():
@@ -284,5 +285,41 @@ def test_the_private_name_test_can_fail(tmp_path):
     try:
         assert private_reads([user]) == ["user.py:1: from ocp_crane import _checks", "user.py:5: ocp_crane._cache",
                                          "user.py:6: real._hidden", "user.py:7: ._etd_coefficients (private to ocp_crane)"]
+    finally:
+        ROOT = root
+
+
+# -- a feature folder reaches the layers through their faces -----------------------------------
+FEATURES = ("tuning", "robustness")
+#: The layers' faces (a module at the base, ``studies.metrics``, is its own face).
+FACED = ("cli", "interop", "report", "analysis", "run", "experiment")
+
+
+def reached_around_a_face(paths) -> list:
+    """``module -> target`` where a feature folder's module imports a layer's module, not its face."""
+    out = []
+    for path in paths:
+        rel = path.relative_to(ROOT).with_suffix("")
+        module = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
+        for target in _imports(path, module):
+            parts = target.split(".")
+            if parts[0] == "studies" and len(parts) > 2 and parts[1] in FACED:
+                out.append(f"{module} -> {target}")
+    return out
+
+
+def test_feature_folders_reach_the_layers_through_their_faces():
+    paths = [p for f in FEATURES for p in sorted((ROOT / "studies" / f).glob("*.py"))]
+    assert len(paths) >= 7 and not reached_around_a_face(paths)
+
+
+def test_the_face_test_can_fail(tmp_path):
+    global ROOT
+    (tmp_path / "studies" / "tuning").mkdir(parents=True)
+    bad = tmp_path / "studies" / "tuning" / "trials.py"
+    bad.write_text("from ..run.pipeline import execute_campaign\nfrom ..run import closed_loop\nfrom ..metrics import METRICS\n")
+    root, ROOT = ROOT, tmp_path
+    try:
+        assert reached_around_a_face([bad]) == ["studies.tuning.trials -> studies.run.pipeline"]
     finally:
         ROOT = root

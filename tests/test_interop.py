@@ -16,8 +16,8 @@ pytest.importorskip("xarray")
 
 from controllers import make_controller  # noqa: E402
 from studies import closed_loop, get_scenario, plant_for, run_study  # noqa: E402
-from studies.experiment.envelope import DEFAULT_ENVELOPE, ValidityEnvelope  # noqa: E402
-from studies.experiment.specs import ParameterRange  # noqa: E402
+from studies.experiment import DEFAULT_ENVELOPE, ValidityEnvelope  # noqa: E402
+from studies.experiment import ParameterRange  # noqa: E402
 from studies.interop import (ENV_IDS, ControllerPolicy, CraneEnv, CraneVectorEnv, PolicyController,  # noqa: E402
                              RewardWeights, export_result, load_netcdf, policy_spec,
                              result_to_dataset, write_mat, write_netcdf)
@@ -365,11 +365,11 @@ def test_export_result_and_crane_compare_export(study, tmp_path, capsys):
 def test_campaign_table_exports_with_units_and_provenance(tmp_path):
     from scipy.io import loadmat
 
-    from studies.experiment.campaign import Campaign
-    from studies.experiment.specs import ControllerSpec
-    from studies.run.pipeline import execute_campaign
-    from studies.run.executors import SerialExecutor
-    from studies.run.store import ResultStore
+    from studies.experiment import Campaign
+    from studies.experiment import ControllerSpec
+    from studies.run import execute_campaign
+    from studies.run import SerialExecutor
+    from studies.run import ResultStore
 
     camp = Campaign(name="exp", controllers=(ControllerSpec(name="pid"),), scenarios=("low",),
                     parameters=(ParameterRange(name="EI", low=1e6, high=2e6),), draws=3, seed=4, duration=2.0,

@@ -80,7 +80,7 @@ def test_kalman_estimator_is_stable_and_tracks_the_plant(plant):
     E = (np.eye(n) - ctrl._L @ ctrl._C) @ ctrl._Ad
     assert np.max(np.abs(np.linalg.eigvals(E))) < 1.0
     # on the faithful plant the estimate of the tip deflection follows the true one
-    from studies.run.simulation import closed_loop
+    from studies.run import closed_loop
 
     from test_controllers import quintic_reference
 

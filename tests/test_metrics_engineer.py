@@ -143,8 +143,8 @@ def test_nmpc_sits_at_the_bound_on_none_v1_without_clipping(solver):
     # the optimizer chooses the bound (to a solver tolerance): the converged solve never asks
     # beyond it, so the clip-counting saturation_fraction reads 0 while the time at the bound is
     # positive; the real-time iteration's single QP step overshoots the bound on a few samples
-    from studies.experiment.specs import ControllerSpec
-    from studies.run.study import run_study
+    from studies.experiment import ControllerSpec
+    from studies.run import run_study
 
     spec = ControllerSpec("nmpc") if solver is None else ControllerSpec("nmpc", gains={"solver": solver})
     r = run_study([spec], ["none-v1"], progress=False).select()[0]

@@ -13,8 +13,8 @@ import pytest
 
 from controllers.nmpc import FALLBACK_CODES, NmpcController, NmpcOptions, default_solver
 from ocp_crane import CraneParams
-from ocp_crane.ocp import SolverOptions
-from studies.run.simulation import closed_loop
+from ocp_crane import SolverOptions
+from studies.run import closed_loop
 from helpers import quintic_reference, settling_time
 
 DT = 0.1

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from controllers import make_controller
-from controllers.base import ControllerError
+from controllers import ControllerError
 from controllers.nmpc import NmpcController, NmpcOptions, _announce_first_compile
-from ocp_crane.ocp import SolverOptions
+from ocp_crane import SolverOptions
 from studies import metrics as M
-from studies.run.simulation import closed_loop
+from studies.run import closed_loop
 from helpers import quintic_reference
 
 #: NMPC without preview on the quintic before preview existed (solver without JIT, seed 0):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from studies.analysis.judgement import run_campaign
-from studies.experiment.studyfile import parse_study_file
+from studies.analysis import run_campaign
+from studies.experiment import parse_study_file
 from studies.report import pages
 
 STUDY = {

@@ -9,8 +9,8 @@ from golden.make_golden import CONTROLLERS, N_SEEDS, SCENARIOS
 from studies import Campaign, ControllerSpec, run_campaign, run_study
 from studies.experiment.campaign import UNREPRODUCIBLE_METRICS
 from studies.metrics import METRICS, saturation_fraction
-from studies.run.pipeline import execute_campaign
-from studies.run.store import ResultStore
+from studies.run import execute_campaign
+from studies.run import ResultStore
 
 REPRODUCIBLE = [m for m in METRICS if m not in UNREPRODUCIBLE_METRICS]
 

@@ -184,7 +184,7 @@ def test_nan_state_is_reported(plant):
 def test_closed_loop_outputs_follow_per_run_parameters(model, plant):
     """Root shear EI w_yyy(0) uses each run's EI, not the plant model's."""
     from controllers import make_controller
-    from studies.run.simulation import closed_loop
+    from studies.run import closed_loop
 
     R = np.zeros((21, 3))
     R[:, 0] = 1.0

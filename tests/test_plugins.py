@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 BROKEN = '''
 import numpy as np
-from controllers.base import Controller
+from controllers import Controller
 
 
 class NotAController:
@@ -118,7 +118,7 @@ def test_a_plugin_that_is_not_a_controller_is_refused_in_one_line(site, tmp_path
 
 
 def test_a_plugin_that_breaks_the_contract_is_refused_with_the_checks_message(site, tmp_path):
-    from controllers.check import check_controller
+    from controllers import check_controller
 
     expected = None
     sys.path.insert(0, str(site))

@@ -9,7 +9,7 @@ import pytest
 
 from controllers.proposed import ProposedController, ProposedGains
 from ocp_crane import forcing_vector
-from studies.run.simulation import closed_loop
+from studies.run import closed_loop
 from test_controllers import quintic_reference
 
 REQUIRED_SIGNALS = {"s0", "s1", "s2", "theta", "sigma", "u_psi", "eta"}

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from controllers.base import Controller
+from controllers import Controller
 from controllers.realtime import InputDelay, Latency, RateLimit, with_actuation
 
 DT = 0.02

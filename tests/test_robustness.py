@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from studies.analysis.robustness import RobustnessConfig, conditions, run_robustness, summarize_matrix
+from studies.robustness import RobustnessConfig, conditions, run_robustness, summarize_matrix
 
 #: The smallest matrix that holds the variant swap: two controllers, the step, a short worst case.
 TINY = dict(controllers=("lqr", "hsmc"), scenarios=("none",), design_modes=(), parameters=(),

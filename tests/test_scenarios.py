@@ -8,10 +8,10 @@ import pytest
 
 from ocp_crane import CraneParams
 from studies.experiment.disturbances import DISTURBANCES, Disturbance, noise_rng
-from studies.experiment.references import Quintic, Step, TargetSwitching
-from studies.experiment.scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
-from studies.run.batch import plant_for
-from studies.run.simulation import closed_loop
+from studies.experiment import Quintic, Step, TargetSwitching
+from studies.experiment import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
+from studies.run import plant_for
+from studies.run import closed_loop
 
 
 def test_named_scenarios_are_versioned_and_cover_the_paper():
@@ -115,7 +115,7 @@ def test_one_plant_per_structure_and_parameters_at_run_time(plant):
     # exactly as in a plant built with them
     ref = np.zeros((11, 3))
     heavy = CraneParams(m_t=300.0)
-    from controllers.base import Controller
+    from controllers import Controller
 
     class Push(Controller):
         name = "push"

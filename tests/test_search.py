@@ -7,7 +7,7 @@ import pytest
 from controllers import CONTROLLER_NAMES, controller_class
 from controllers.hsmc import HsmcGains
 from controllers.pid import PidGains
-from controllers.search import Constraint, SearchSpace, SearchSpaceError, Tunable
+from controllers import Constraint, SearchSpace, SearchSpaceError, Tunable
 
 TUNABLE = [n for n in CONTROLLER_NAMES if controller_class(n).search_space is not None]
 
@@ -77,7 +77,7 @@ def test_check_names_the_parameter_out_of_place():
 def test_the_docs_table_of_search_spaces_is_the_declared_one():
     from pathlib import Path
 
-    from studies.report.tuning_report import search_spaces_markdown
+    from studies.tuning.report import search_spaces_markdown
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "controllers.md").read_text()
     start = text.index("<!-- search-spaces:")

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from controllers import make_controller
-from controllers.base import ControllerError
+from controllers import ControllerError
 from ocp_crane import SimulationDiverged
-from studies.experiment.scenarios import get_scenario
-from studies.run.batch import plant_for
-from studies.run.simulation import closed_loop
+from studies.experiment import get_scenario
+from studies.run import plant_for
+from studies.run import closed_loop
 
 FIELDS = ("time", "states", "outputs", "measurements", "reference", "inputs", "disturbance")
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from studies.experiment.campaign import Campaign, ControllerSpec, ParameterRange
-from studies.run.pipeline import execute_campaign
-from studies.run.executors import SerialExecutor
+from studies.experiment import Campaign, ControllerSpec, ParameterRange
+from studies.run import execute_campaign
+from studies.run import SerialExecutor
 from studies.run.store import ResultStore, StoreError, config_hash, provenance, rows_equal
 
 CONFIG = {"name": "s", "draws": 3, "nested": {"b": 1, "a": [1.5, 2]}}
@@ -81,9 +81,9 @@ _CHILD = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, {tests!r})
     from test_store import _campaign
-    from studies.run.pipeline import execute_campaign
-    from studies.run.executors import SerialExecutor
-    from studies.run.store import ResultStore
+    from studies.run import execute_campaign
+    from studies.run import SerialExecutor
+    from studies.run import ResultStore
 
     class SlowSerial(SerialExecutor):
         # a slow worker: the parent kills this process while chunks remain

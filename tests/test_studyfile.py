@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from studies.cli import main
-from studies.experiment.studyfile import StudyFileError, load_study_file
+from studies.experiment import StudyFileError, load_study_file
 
 EXAMPLES = sorted(p for p in (Path(__file__).parent.parent / "examples").glob("*.toml")
                   if not p.name.startswith("tune_"))  # tuning files: tests/test_tune_cli.py
@@ -123,7 +123,7 @@ def test_good_file_gives_the_campaign(tmp_path):
 
 
 def test_scenario_seeds_give_each_scenario_its_own_run_seeds(tmp_path):
-    from studies.experiment.scenarios import get_scenario
+    from studies.experiment import get_scenario
 
     (tmp_path / "good.toml").write_text(GOOD)
     (tmp_path / "own.toml").write_text(GOOD.replace("seed = 1", "seed = 1\nscenario_seeds = true", 1))
@@ -319,8 +319,8 @@ def test_oversize_command_line_values_are_one_line_within_two_seconds(tmp_path, 
 
 
 def test_seed_index_simulates_that_seed_alone():
-    from studies.experiment.scenarios import get_scenario
-    from studies.run.study import run_study
+    from studies.experiment import get_scenario
+    from studies.run import run_study
 
     far = run_study(["pid"], ["low"], seed_indices=[1_000_000_000])
     assert list(far.runs["draw"]) == [0] and len(far.series) == 1

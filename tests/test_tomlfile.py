@@ -7,11 +7,11 @@ import time
 
 import pytest
 
-from studies.analysis.robustness import RobustnessConfig
-from studies.experiment.gainsfile import GainsFileError, load_gains_file
-from studies.experiment.studyfile import StudyFileError, load_study_file
+from studies.robustness import RobustnessConfig
+from studies.experiment import GainsFileError, load_gains_file
+from studies.experiment import StudyFileError, load_study_file
 from studies.experiment.tomlfile import LIMITS, TomlFileError, nesting
-from studies.experiment.tunefile import TuningFileError, load_tuning_file
+from studies.tuning import TuningFileError, load_tuning_file
 
 #: Every reader of a TOML file and the error it raises (each a TomlFileError).
 READERS = {"study": (load_study_file, StudyFileError), "tuning": (load_tuning_file, TuningFileError),

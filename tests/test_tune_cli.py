@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 
 from studies.cli import main
-from studies.experiment.gainsfile import GainsFileError, load_gains_file, write_gains_file
-from studies.experiment.tunefile import load_tuning_file
+from studies.experiment import GainsFileError, load_gains_file, write_gains_file
+from studies.tuning import load_tuning_file
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tune_paper.toml"
 
@@ -117,7 +117,7 @@ name = "pid"
 label = "pid-tuned"
 gains_file = "{files[1]}"
 """)
-    from studies.experiment.studyfile import load_study_file
+    from studies.experiment import load_study_file
 
     study = load_study_file(tmp_path / "s.toml")
     assert study.campaign.controller("pid-tuned").gains == gains

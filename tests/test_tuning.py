@@ -14,12 +14,12 @@ import optuna
 import pytest
 
 from controllers.lqr import LqrWeights
-from studies.analysis.tuning import (DrawSpec, Objective, Tuning, check_disjoint, front_dominance,
+from studies.tuning.trials import (DrawSpec, Objective, Tuning, check_disjoint, front_dominance,
                                      hypervolume_2d, kendall_tau, pareto_front, run_trials, study_name,
                                      trials_table)
-from studies.analysis.tuning_results import run_tuning, storage_urls
-from studies.experiment.specs import ParameterRange
-from studies.report.tuning_report import plot_fronts
+from studies.tuning.results import run_tuning, storage_urls
+from studies.experiment import ParameterRange
+from studies.tuning.report import plot_fronts
 
 PARAMS = (ParameterRange(name="C_d", low=0.6, high=1.0), ParameterRange(name="m_r", low=40.0, high=60.0))
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,7 +74,7 @@ _KILLED = textwrap.dedent("""
     import os, sys, time
     sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
     from test_tuning import small_tuning
-    from studies.analysis.tuning import evaluate_gains, run_trials
+    from studies.tuning import evaluate_gains, run_trials
     tuning = small_tuning()
     calls = []
     def evaluate(c, g):

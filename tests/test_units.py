@@ -86,7 +86,7 @@ def test_the_units_are_the_metrics_and_the_physics(outputs):
 
 
 def test_json_outputs_name_their_units(outputs):
-    manifest = json.loads((outputs / "compare" / "study" / "manifest.json").read_text())
+    manifest = json.loads((outputs / "compare" / "study" / "provenance.json").read_text())
     assert manifest["units"]["scenario plant and design parameters"]["m_t"] == "kg"
     assert manifest["metrics"]["mse"]["unit"] == "m²"
     buf = io.StringIO()
@@ -102,7 +102,7 @@ def test_json_outputs_name_their_units(outputs):
 
 def test_every_parameter_and_audit_column_has_a_unit():
     from ocp_crane import CraneParams
-    from studies.analysis.audit import audit_report
+    from studies.analysis import audit_report
 
     assert {f.name for f in fields(CraneParams)} == set(PARAM_UNITS)
     # read from the docstring: every real-valued field has one, the counts and the choice none

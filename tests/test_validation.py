@@ -13,7 +13,7 @@ import pytest
 
 from ocp_crane import CraneParams
 from studies.analysis import validation
-from studies.analysis.tables import to_markdown
+from studies.analysis import to_markdown
 from studies.report import pages
 
 
@@ -123,7 +123,7 @@ def test_to_markdown_formats_and_a_one_character_numeric_column():
 
 def test_definition_and_gains_tables():
     from controllers import CONTROLLER_NAMES
-    from studies.experiment.scenarios import SCENARIOS
+    from studies.experiment import SCENARIOS
     from studies.metrics import METRICS
 
     assert len(pages.scenario_table()) == len(SCENARIOS)

@@ -1,11 +1,11 @@
-"""Sphinx extension: the API reference (:func:`studies.report.pages.api_pages`) and two autodoc fixes."""
+"""Sphinx extension: the API reference (:func:`studies.report.api_pages.api_pages`) and two autodoc fixes."""
 
 from __future__ import annotations
 
 import importlib
 from pathlib import Path
 
-from studies.report.pages import PUBLIC_PACKAGES, api_pages, object_home
+from studies.report.api_pages import PUBLIC_PACKAGES, api_pages, object_home
 
 #: numpydoc section titles; numpydoc leaves them as rST sections in *module* docstrings.
 _SECTIONS = ("Parameters", "Returns", "Yields", "Raises", "Warns", "See Also", "Notes", "References",

@@ -54,18 +54,18 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     """Write every generated page into ``srcdir``; return the Results pages written.
 
     Each page is one :func:`stage` (a progress line before and after it on stderr)."""
-    from studies.analysis.audit import run_audit
-    from studies.analysis.margins import margins_table
-    from studies.analysis.tables import to_markdown
-    from studies.analysis.validation import sign_convention_check
+    from studies.analysis import run_audit
+    from studies.analysis import margins_table
+    from studies.analysis import to_markdown
+    from studies.analysis import sign_convention_check
     from studies.cli import main as crane_main
-    from studies.analysis.judgement import run_campaign
-    from studies.experiment.studyfile import load_study_file
+    from studies.analysis import run_campaign
+    from studies.experiment import load_study_file
     from studies.report import pages
-    from studies.report.tuning_report import fair_comparison_page
-    from studies.report.campaign_figures import save_figures
-    from studies.report.figures import plot_scenarios
-    from studies.run.store import ResultStore, code_version
+    from studies.tuning import fair_comparison_page
+    from studies.report import save_figures
+    from studies.report import plot_scenarios
+    from studies.run import ResultStore, code_version
 
     gen = Path(srcdir) / "_generated"
     (gen / "fragments").mkdir(parents=True, exist_ok=True)

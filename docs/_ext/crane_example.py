@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.base import Controller
+from controllers import Controller
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -46,7 +46,7 @@ from ..experiment.scenarios import Scenario
 from ..metrics import evaluate
 from ..run.batch import plant_for, structural_key
 
-__all__ = ["Floor", "mse_floor", "floor_key", "replay_mse", "floor_folder", "attach_floors", "FLOOR_FORMAT"]
+__all__ = ["attach_floors", "mse_floor", "Floor"]
 
 #: Version of the floor problem and of its cache files (a change invalidates every cached floor).
 FLOOR_FORMAT = 1

@@ -31,11 +31,10 @@ from scipy import stats
 
 from ..experiment.claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim, ClaimResult
 
-__all__ = ["PairedComparison", "paired_comparison", "bootstrap_ci", "wilcoxon_pvalue",
-           "compare_controllers", "Claim", "ClaimResult", "PAPER_CLAIMS", "evaluate_claims",
-           "BOOTSTRAP_METHODS", "MAX_RESAMPLES", "DEFAULT_MARGIN", "EFFECT_VERDICTS", "EFFECT_RULE", "paired_ratios",
-           "median_ratio_ci", "rank_pvalue", "effect_verdict", "paired_effect", "holm_adjust",
-           "compare_effects", "claims_across_scenarios", "ACROSS_RULE"]
+__all__ = ["PairedComparison", "paired_comparison", "bootstrap_ci", "wilcoxon_pvalue", "compare_controllers",
+           "evaluate_claims", "DEFAULT_MARGIN", "EFFECT_VERDICTS", "EFFECT_RULE", "paired_ratios",
+           "median_ratio_ci", "rank_pvalue", "effect_verdict", "paired_effect", "holm_adjust", "compare_effects",
+           "claims_across_scenarios", "ACROSS_RULE"]
 
 #: Array elements one vectorized bootstrap call may hold (resamples x pairs): 2e6 floats are
 #: 16 MB, so the memory stays bounded whatever the number of pairs (10,000 pairs once took 4.9 GB).

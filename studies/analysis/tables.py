@@ -17,8 +17,7 @@ import numpy as np
 from ..metrics import METRICS
 from ..result import Outcome
 
-__all__ = ["summarize", "comparison_table", "format_value", "to_markdown", "to_latex", "write_tables",
-           "TABLE_METRICS"]
+__all__ = ["summarize", "comparison_table", "to_markdown", "to_latex", "write_tables", "format_value"]
 
 #: The metrics in the printed comparison table (the CSV has them all).
 TABLE_METRICS = ("mse", "max_error_settled", "settling_time", "overshoot", "chattering_energy",

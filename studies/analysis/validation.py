@@ -29,8 +29,8 @@ import numpy as np
 from ocp_crane import CraneModel, CraneParams, Plant, Sinusoid, cantilever_roots, forcing_vector
 from ocp_crane.plant import RK4_MAX_OMEGA_H
 
-__all__ = ["clamped_frequencies", "variant_frequencies", "mode_convergence", "step_convergence",
-           "energy_check", "sign_convention_check", "VARIANTS"]
+__all__ = ["clamped_frequencies", "variant_frequencies", "mode_convergence", "step_convergence", "energy_check",
+           "sign_convention_check"]
 
 #: The two model variants (``CraneParams.model``), in table order.
 VARIANTS = ("faithful", "consistent")

@@ -11,10 +11,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["controller_name", "scenario_name", "int_in", "float_above", "scenarios_help",
-           "add_model_option", "add_common", "resolve_scenarios", "writable_folder", "fail", "CliError", "require_extra",
-           "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean", "add_experiment_options",
-           "apply_experiment", "scenario_hash", "check_compile_cache"]
+__all__ = ["CliError"]  # the rest serves the subcommands, not users
 
 from ..report.figures import FIGURE_FORMATS  # the formats every command that draws accepts
 
@@ -309,7 +306,7 @@ def apply_experiment(scenarios, args) -> list:
 
 def scenario_hash(scenario) -> str:
     """SHA-256 of a scenario's definition (its description left out): what ``config`` prints."""
-    from ..run.store import config_hash
+    from ..experiment import config_hash
 
     d = scenario.to_dict()
     d.pop("description", None)

@@ -131,7 +131,7 @@ def _prepare_plants(scenarios) -> None:
 
     The runs would build them anyway; doing it here says what the first seconds are spent on.
     """
-    from ocp_crane.codegen import cache_dir
+    from ocp_crane import cache_dir
 
     from ..run.batch import plant_for, structural_key
 

@@ -22,7 +22,7 @@ def add_commands(sub) -> None:
                        description="Run every controller of a [robustness] table under model-variant swaps, "
                                    "fewer design modes, parameter errors, sensor noise, input delays and rate "
                                    "limits, plus the worst case over a parameter box; write runs.csv and "
-                                   "a heat map (studies/analysis/robustness.py).")
+                                   "a heat map (studies/robustness/matrix.py).")
     p.add_argument("config", metavar="CONFIG.toml", help="a TOML file with a [robustness] table")
     p.add_argument("--out", type=Path, default=Path("out/robustness"), metavar="DIR",
                    help="output folder (default out/robustness)")
@@ -32,7 +32,7 @@ def add_commands(sub) -> None:
 
 
 def _cmd_robustness(args) -> int:
-    from ..analysis.robustness import RobustnessConfig, run_robustness, summarize_matrix
+    from ..robustness import RobustnessConfig, run_robustness, summarize_matrix
 
     try:
         config = RobustnessConfig.from_toml(args.config)
@@ -50,7 +50,7 @@ def _cmd_robustness(args) -> int:
     summary = summarize_matrix(result.runs, config.metric)
     summary.to_csv(args.out / "robustness_summary.csv")
     if not args.no_figure:
-        from ..report.robustness import plot_robustness
+        from ..robustness import plot_robustness
 
         plot_robustness(result.runs, metric=config.metric, path=args.out / "robustness.png")
     flagged = summary[(summary["diverged"] > 0) | (summary["limit_cycle"] > 0) | (summary["invalid"] > 0)]

@@ -94,7 +94,7 @@ def _cmd_study(args) -> int:
     ex, args.security = resolve_executor(args, study.executor, study.source, check=args.check)
     study = replace(study, executor=ex, output=Path(args.output) if args.output else study.output)
     c = study.campaign
-    from ..experiment.campaign import memory_estimate
+    from ..experiment import memory_estimate
     from ..run.executors import default_workers
 
     n_workers = 1 if ex.kind == "serial" else (ex.workers or default_workers())

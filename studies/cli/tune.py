@@ -1,11 +1,11 @@
 """``crane tune CONFIG.toml``: tune every controller by one rule, judge it on held-out draws.
 
-The file is validated whole first (:func:`studies.experiment.tunefile.load_tuning_file`): a bad
+The file is validated whole first (:func:`studies.tuning.file.load_tuning_file`): a bad
 file is one line on stderr, exit status 2, and no output folder. Then every (controller,
 sampler seed, mode) Optuna study runs to its planned trials (studies in parallel on the
 executor), resuming whatever the storage holds (one SQLite file per study in ``<output>/tuning/``,
 or the file's ``storage`` URL), and the tuned gains are judged on the held-out draws. The folder
-gets the files of :mod:`studies.report.tuning_report`.
+gets the files of :mod:`studies.tuning.report`.
 
 Several machines can share one tuning: give every machine the same file with
 ``storage = "postgresql://user@host/db"`` (or ``--storage``) and run ``crane tune`` on each;
@@ -32,7 +32,7 @@ def add_commands(subparsers) -> None:
         "tune", help="tune every controller with the same optimizer and budget; judge on held-out draws",
         description="Tune every listed controller over its declared search space with Optuna (same sampler, "
                     "trials, training draws and objective), then compare tuned and default gains on held-out "
-                    "draws. See studies/experiment/tunefile.py or examples/tune_paper.toml.")
+                    "draws. See studies/tuning/file.py or examples/tune_paper.toml.")
     p.add_argument("config", metavar="CONFIG.toml", help="the tuning file")
     add_executor_options(p, file_kind="tuning file")
     p.add_argument("--workers", type=int_in(1, 1024), default=None, help="processes (default: the cores)")
@@ -53,7 +53,7 @@ def _err(msg: str) -> int:
 
 
 def _cmd_tune(args) -> int:
-    from ..experiment.tunefile import TuningFileError, load_tuning_file
+    from ..tuning import TuningFileError, load_tuning_file
 
     try:
         tf = load_tuning_file(args.config)
@@ -72,8 +72,8 @@ def _cmd_tune(args) -> int:
           f"{tuning.heldout.n_runs} draws; config {tuning.config_hash[:12]}; output {output}")
     if args.check:
         return 0
-    from ..analysis.tuning_results import run_tuning
-    from ..report.tuning_report import heldout_summary, write_tuning
+    from ..tuning import run_tuning, write_tuning
+    from ..tuning.report import heldout_summary
     from ..run.executors import ExecutorError
     from .trust import open_executor
 

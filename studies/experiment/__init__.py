@@ -1,1 +1,25 @@
-"""experiment"""
+"""What is simulated, resolved and checked before anything runs: scenarios, controllers' specs,
+campaigns and their plans, and the files that describe them (study, tuned-gains)."""
+
+from .campaign import DEFAULT_METRICS, MAX_DRAWS, Campaign, check_metrics
+from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim, ClaimResult
+from .config import canonical_json, config_hash
+from .disturbances import DISTURBANCES, Disturbance
+from .envelope import DEFAULT_ENVELOPE, ValidityEnvelope
+from .gainsfile import GainsFileError, load_gains_file, write_gains_file
+from .plan import Chunk, memory_estimate
+from .references import Quintic, Reference, Step, TargetSwitching, parse_reference
+from .scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
+from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
+from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, controller_spec, run_seed
+from .studyfile import Study, StudyFileError, load_study_file, parse_study_file
+from .tomlfile import LIMITS, Checker, TomlFileError, as_toml, first_line, read_toml
+
+__all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "check_metrics", "Claim", "ClaimResult", "PAPER_CLAIMS",
+           "BOOTSTRAP_METHODS", "MAX_RESAMPLES", "config_hash", "canonical_json",
+           "Disturbance", "DISTURBANCES", "ValidityEnvelope", "DEFAULT_ENVELOPE", "GainsFileError", "load_gains_file",
+           "write_gains_file", "Chunk", "memory_estimate", "Reference", "Step", "Quintic", "TargetSwitching",
+           "parse_reference", "Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "ExecutorSettings",
+           "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "ControllerSpec", "ParameterRange", "controller_spec", "run_seed",
+           "UNCERTAIN_PARAMETERS", "Study", "StudyFileError", "load_study_file", "parse_study_file", "TomlFileError", "LIMITS", "read_toml",
+           "Checker", "as_toml", "first_line"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 
-__all__ = ["canonical_json", "config_hash"]
+__all__ = ["config_hash", "canonical_json"]
 
 
 def canonical_json(obj) -> str:

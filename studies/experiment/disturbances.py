@@ -26,7 +26,7 @@ import numpy as np
 
 from ocp_crane import Sinusoid, forcing_vector
 
-__all__ = ["Disturbance", "DISTURBANCES", "ENTRIES", "NOISE_STREAM", "noise_rng"]
+__all__ = ["Disturbance", "DISTURBANCES"]
 
 #: Where a disturbance acts.
 ENTRIES = ("trolley", "distributed")

@@ -32,7 +32,7 @@ from pathlib import Path
 
 from .tomlfile import Checker, TomlFileError, first_line, read_toml
 
-__all__ = ["GAINS_FORMAT", "GainsFileError", "load_gains_file", "write_gains_file", "to_toml"]
+__all__ = ["GainsFileError", "load_gains_file", "write_gains_file"]
 
 #: The ``format`` line of a tuned-gains file.
 GAINS_FORMAT = "ocp-crane-tuned-gains-v1"

@@ -30,8 +30,7 @@ import numpy as np
 
 from ..result import Move
 
-__all__ = ["Reference", "Step", "Quintic", "TargetSwitching", "Move", "REFERENCE_KINDS", "parse_reference",
-           "reference_from_table"]
+__all__ = ["Reference", "Step", "Quintic", "TargetSwitching", "parse_reference"]
 
 
 def _check_finite(owner, name, value, *, positive=False, non_negative=False):

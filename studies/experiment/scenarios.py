@@ -38,8 +38,7 @@ from .envelope import DEFAULT_ENVELOPE, ValidityEnvelope
 from .references import Quintic, Reference, Step, TargetSwitching
 from .specs import run_seed
 
-__all__ = ["Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "scenario_names", "MAX_PERIODS", "MAX_SEEDS",
-           "MAX_SEED_INDEX"]
+__all__ = ["Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario"]
 
 #: Most controller periods in one run (``duration / dt``): 100,000 is 10,000 s at 10 Hz; a run
 #: keeps its whole time series (~0.1 kB per period and run), so longer runs do not fit.

@@ -18,8 +18,7 @@ import numpy as np
 from ocp_crane import CraneParams
 from ocp_crane.model import RUNTIME_PARAMETERS
 
-__all__ = ["ControllerSpec", "ParameterRange", "UNCERTAIN_PARAMETERS", "run_seed", "controller_spec",
-           "build_gains", "default_gains"]
+__all__ = ["ControllerSpec", "ParameterRange", "controller_spec", "run_seed", "UNCERTAIN_PARAMETERS"]
 
 #: Plant fields a campaign may draw (the run-time parameters of the compiled plant).
 UNCERTAIN_PARAMETERS = tuple(RUNTIME_PARAMETERS)

@@ -17,7 +17,7 @@ import math
 import tomllib
 from pathlib import Path
 
-__all__ = ["LIMITS", "TomlFileError", "read_toml", "Checker", "as_toml", "first_line", "nesting"]
+__all__ = ["TomlFileError", "LIMITS", "read_toml", "Checker", "as_toml", "first_line"]
 
 #: The limits of every file read: its size [bytes] and its nesting (tables, arrays, dotted-key
 #: parts), both checked before parsing (a 500-level file exhausted the parser's recursion, a
@@ -105,7 +105,7 @@ class Checker:
                 self.type(where, key, table[key], kind)
 
     def plain(self, where, key, value, depth=0):
-        """Gains and options hold plain values: strings, numbers, booleans, arrays, tables."""
+        """Check a free-form value (gains, options): plain strings, finite numbers, booleans, arrays, tables."""
         if isinstance(value, (datetime.date, datetime.time)):
             self.fail(where, f"{key} = {as_toml(value)} has the wrong type: dates and times are not allowed")
         if isinstance(value, int) and not isinstance(value, bool) and abs(value) > LIMITS['integer']:
@@ -120,6 +120,7 @@ class Checker:
                 self.plain(where, f"{key}.{k}", v, depth + 1)
 
     def type(self, where, key, value, kind):
+        """Check that ``value`` is of ``kind`` (a schema kind), integers within 64 bits, numbers finite."""
         ok = {"str": lambda v: isinstance(v, str),
               "int": lambda v: isinstance(v, int) and not isinstance(v, bool),
               "float": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
@@ -136,6 +137,7 @@ class Checker:
             self.fail(where, f"{key} = {as_toml(value)} is not allowed: must be finite")
 
     def value(self, where, key, value, allowed):
+        """Refuse ``key = value``, saying what is ``allowed``."""
         self.fail(where, f"{key} = {as_toml(value)} is not allowed: {allowed}")
 
 

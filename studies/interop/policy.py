@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from controllers.base import Controller, ControllerError
+from controllers import Controller, ControllerError
 
 __all__ = ["ControllerPolicy", "PolicyController", "policy_spec"]
 

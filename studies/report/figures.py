@@ -20,7 +20,7 @@ import numpy as np
 
 from ..result import Result
 
-__all__ = ["plot_runs", "plot_scenarios", "COLORS", "STYLES", "chatters", "FIGURE_FORMATS"]
+__all__ = ["plot_runs", "plot_scenarios", "FIGURE_FORMATS"]
 
 #: Line colours per controller name (others cycle through a fallback palette).
 COLORS = {"pid": "tab:blue", "lqr": "tab:orange", "hsmc": "tab:green", "nnsmc": "tab:purple",

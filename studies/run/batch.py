@@ -15,7 +15,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from controllers.base import ControllerError
+from controllers import ControllerError
 from ocp_crane import CraneModel, CraneParams, Plant, SimulationDiverged
 from ocp_crane.model import STRUCTURAL_PARAMETERS
 
@@ -23,9 +23,7 @@ from ..metrics import evaluate
 from ..result import Outcome, Result
 from .simulation import closed_loop
 
-__all__ = ["PlantCache", "PLANTS", "plant_for", "RUN_ERRORS", "simulate_runs", "metric_row", "digest",
-           "structural_key", "mark_validity", "metric_spread", "SENSITIVITY_THRESHOLD", "run_status",
-           "run_outcome"]
+__all__ = ["plant_for", "PLANTS"]
 
 #: A run is *sensitive* when one ulp added to its first input (:func:`closed_loop`'s ``nudge``)
 #: moves a metric by more than this, relatively: 1e8 times the perturbation. Measured on the

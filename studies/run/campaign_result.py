@@ -27,9 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..result import Outcome, Result
-from .store import write_provenance, write_table
+from .provenance import write_provenance, write_table
 
-__all__ = ["CampaignResult", "load_result", "JUDGEMENT_TABLES"]
+__all__ = ["CampaignResult", "load_result"]
 
 #: The judgement's tables and the file each is written to.
 JUDGEMENT_TABLES = {"comparisons": "statistics.csv", "claims": "claims.csv", "effects": "effects.csv",
@@ -143,7 +143,8 @@ class CampaignResult:
 
             runs.csv              the runs table (its units and provenance in runs.units.json)
             statistics.csv, effects.csv, claims.csv, claims_across.csv   the judgement (if any)
-            provenance.json       name, configuration hash, seeds, versions, the resolved configuration
+            provenance.json       name, configuration hash, seeds, versions, the resolved configuration,
+                                  the units of its scenarios' fields and its metrics' definitions
             timeseries/<scenario>__<controller>__<draw>.csv   each kept run (``timeseries``)
 
         Returns
@@ -151,7 +152,8 @@ class CampaignResult:
         pathlib.Path
             The folder.
         """
-        from ..units import write_units
+        from ..metrics import METRICS
+        from ..units import PARAM_UNITS, write_units
 
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
@@ -160,7 +162,12 @@ class CampaignResult:
             df = getattr(self, attr)
             if df is not None and len(df):
                 write_table(folder / filename, df, name=self.name, provenance=self.provenance, notes=self.notes)
-        write_provenance(folder, name=self.name, provenance={**self.provenance, "config": self.config})
+        units = {"scenario plant and design parameters": PARAM_UNITS,
+                 "scenario": {"duration": "s", "dt": "s", "x0": "m", "u_min": "N", "u_max": "N"}}
+        metrics = {m.name: {"unit": m.unit, "label": m.label, "doc": (m.function.__doc__ or "").strip()}
+                   for m in METRICS.values() if m.name in self.runs.columns}
+        write_provenance(folder, name=self.name, provenance={**self.provenance, "config": self.config,
+                                                             "units": units, "metrics": metrics})
         if timeseries and self.series:
             ts = folder / _SERIES
             ts.mkdir(exist_ok=True)
@@ -203,6 +210,8 @@ def load_result(folder) -> CampaignResult:
         raise ValueError(f"{folder / 'provenance.json'} is not a result's provenance")
     name = str(doc.pop("name", ""))
     config = doc.pop("config", {})
+    for derived in ("units", "metrics"):  # what the writer adds for a reader of the files
+        doc.pop(derived, None)
     tables = {attr: pd.read_csv(folder / f) for attr, f in JUDGEMENT_TABLES.items() if (folder / f).is_file()}
     series = {}
     ts = folder / _SERIES

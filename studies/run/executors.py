@@ -45,8 +45,7 @@ from typing import Callable, Iterable, Iterator
 
 from ..experiment.settings import EXECUTOR_KINDS, MAX_WORKERS
 
-__all__ = ["Executor", "SerialExecutor", "LocalExecutor", "DaskExecutor", "make_executor",
-           "default_workers", "ExecutorError"]
+__all__ = ["make_executor", "Executor", "SerialExecutor", "LocalExecutor", "DaskExecutor", "ExecutorError"]
 
 #: Seconds to wait for a Dask scheduler to answer.
 _CONNECT_TIMEOUT = 10

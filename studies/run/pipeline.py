@@ -16,7 +16,8 @@ from __future__ import annotations
 import functools
 import time
 
-from ..experiment.campaign import UNREPRODUCIBLE_METRICS, Campaign, Chunk, check_metrics
+from ..experiment.campaign import UNREPRODUCIBLE_METRICS, Campaign, check_metrics
+from ..experiment.plan import Chunk
 from ..result import Outcome, Result
 from .campaign_result import CampaignResult
 from .batch import (PLANTS, SENSITIVITY_THRESHOLD, digest, metric_row, metric_spread, run_outcome, run_status,
@@ -24,7 +25,7 @@ from .batch import (PLANTS, SENSITIVITY_THRESHOLD, digest, metric_row, metric_sp
 from .executors import SerialExecutor
 from .store import MemoryStore
 
-__all__ = ["execute_campaign", "run_chunk", "chunk_runs", "plan_jobs"]
+__all__ = ["execute_campaign"]
 
 
 def chunk_runs(chunk: Chunk, *, keep_series: bool = False, throw: bool = False):

@@ -129,7 +129,7 @@ def mismatches(got, expected, tolerances) -> list[str]:
 
 
 def example_hashes():
-    from studies.experiment.studyfile import load_study_file
+    from studies.experiment import load_study_file
 
     return {p.name: load_study_file(p).campaign.config_hash for p in sorted((ROOT / "examples").glob("*.toml"))
             if not p.name.startswith("tune_")}  # tuning files are not study files

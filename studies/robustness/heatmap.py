@@ -15,7 +15,7 @@ __all__ = ["plot_robustness"]
 
 
 def plot_robustness(table, *, metric: str = "mse", path=None, dpi: int = 120, decades: float = 2.0):
-    """Heat map of a robustness table (:attr:`studies.analysis.robustness.RobustnessResult.table`).
+    """Heat map of a robustness table (the runs of :func:`studies.robustness.matrix.run_robustness`).
 
     Parameters
     ----------
@@ -39,7 +39,7 @@ def plot_robustness(table, *, metric: str = "mse", path=None, dpi: int = 120, de
     from matplotlib.figure import Figure
     from matplotlib.patches import Patch, Rectangle
 
-    from ..analysis.robustness import summarize_matrix
+    from .matrix import summarize_matrix
 
     summary = summarize_matrix(table, metric)
     controllers = list(dict.fromkeys(table["controller"]))

@@ -1,6 +1,6 @@
 """What a tuning writes: tuned-gains files, tables, the tuning curve, the Pareto fronts, a summary.
 
-:func:`write_tuning` writes a :class:`~studies.analysis.tuning_results.TuningResult` to a folder::
+:func:`write_tuning` writes a :class:`~studies.tuning.results.TuningResult` to a folder::
 
     tuned/<controller>-<hash>.toml   tuned gains of the first sampler seed (versioned, with the
                                      tuning's configuration hash; ``crane compare --gains``)
@@ -21,8 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_tuning", "tuning_markdown", "plot_tuning_curves", "plot_fronts", "gains_file_name",
-           "search_spaces_markdown", "fair_comparison_page"]
+__all__ = ["write_tuning", "tuning_markdown", "fair_comparison_page"]
 
 
 def gains_file_name(controller: str, config_hash: str) -> str:
@@ -77,7 +76,7 @@ def plot_fronts(result, path=None):
     other seeds; a star at each controller's weighted-sum optimum.
 
     Each front is a line whose ``gid`` is ``front:<controller>:s<seed>`` and whose points are
-    exactly the front (:func:`studies.analysis.tuning.pareto_front`).
+    exactly the front (:func:`studies.tuning.trials.pareto_front`).
 
     Returns
     -------
@@ -199,8 +198,8 @@ def tuning_markdown(result) -> str:
 
 def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
     """Write everything listed in the module docstring; returns the paths written."""
-    from ..experiment.gainsfile import write_gains_file
-    from ..run.store import code_version
+    from ..experiment import write_gains_file
+    from ..run import code_version
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -251,7 +250,7 @@ def fair_comparison_page(config, folder, *, executor=None, figures_url: str = "f
     Parameters
     ----------
     config : path-like
-        A tuning file (:func:`studies.experiment.tunefile.load_tuning_file`).
+        A tuning file (:func:`studies.tuning.file.load_tuning_file`).
     folder : path-like
         Output folder (its ``tuning/`` databases make a rebuild resume instead of re-tune).
     executor : studies.run.executors.Executor, optional
@@ -263,8 +262,8 @@ def fair_comparison_page(config, folder, *, executor=None, figures_url: str = "f
     str
         Markdown.
     """
-    from ..analysis.tuning_results import run_tuning
-    from ..experiment.tunefile import load_tuning_file
+    from .file import load_tuning_file
+    from .results import run_tuning
 
     tf = load_tuning_file(config)
     result = run_tuning(tf.tuning, folder, storage=tf.storage, executor=executor, statistics=tf.statistics)

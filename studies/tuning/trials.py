@@ -5,7 +5,7 @@ A :class:`Tuning` tunes each listed controller over its declared search space
 (controller, sampler seed, mode):
 
 - every trial is one campaign (:func:`studies.run.pipeline.execute_campaign`) of the trial's
-  gains on the *training* draws (:class:`~studies.experiment.tuningspec.DrawSpec`: scenarios x Latin-hypercube parameter
+  gains on the *training* draws (:class:`~studies.tuning.spec.DrawSpec`: scenarios x Latin-hypercube parameter
   draws x disturbance seeds), so every controller gets the same closed-loop evaluations
   (``trials x training runs``) on the same plants and disturbances;
 - the trial's value is the :class:`Objective` (a weighted sum of metric means plus
@@ -35,14 +35,11 @@ import socket
 
 import numpy as np
 
-from ..experiment.specs import run_seed
-from ..experiment.tuningspec import (MO_SAMPLERS, SAMPLERS, TUNED_SUFFIX, DrawSpec, Objective, Tuning,
+from ..experiment import run_seed
+from .spec import (MO_SAMPLERS, SAMPLERS, TUNED_SUFFIX, DrawSpec, Objective, Tuning,
                                      check_disjoint, tuning_space)
 
-__all__ = ["Objective", "DrawSpec", "Tuning", "SAMPLERS", "MO_SAMPLERS", "tuning_space", "make_sampler",
-           "evaluate_gains", "run_trials", "study_name", "create_studies", "open_storage", "trials_table", "best_trials",
-           "pareto_front", "hypervolume_2d", "front_dominance", "check_disjoint",
-           "heldout_table", "kendall_tau", "TUNED_SUFFIX"]
+__all__ = ["evaluate_gains", "run_trials", "trials_table", "pareto_front", "hypervolume_2d"]
 
 
 # -- the trial loop -------------------------------------------------------------------
@@ -144,7 +141,7 @@ def evaluate_gains(tuning: Tuning, controller: str, gains: dict, *, executor=Non
     studies.run.campaign_result.CampaignResult
         Its runs are what :meth:`Objective.summarize` reads.
     """
-    from ..run.pipeline import execute_campaign
+    from ..run import execute_campaign
 
     return execute_campaign(tuning.training_campaign(controller, gains), executor=executor)
 
@@ -359,7 +356,7 @@ def heldout_table(runs, tuned_labels: dict, *, confidence=0.95, n_resamples=2000
     """
     import pandas as pd
 
-    from .statistics import compare_controllers
+    from ..analysis import compare_controllers
 
     metrics = [m for m in runs.columns if m in _metric_names()]
     parts = []

@@ -1,7 +1,7 @@
 """A whole tuning: every study run (in parallel on an executor), then judged on held-out draws.
 
 :func:`run_tuning` runs every (controller, seed, mode) study of a
-:class:`~studies.analysis.tuning.Tuning` to its planned trials (resuming whatever the storage
+:class:`~studies.tuning.trials.Tuning` to its planned trials (resuming whatever the storage
 holds), then runs one held-out campaign with every controller's defaults and its tuned gains
 for every seed, and returns a :class:`TuningResult`: the trial table, the tuned gains, the
 held-out comparison (tuned against the defaults, paired CIs), the held-out ranking per seed
@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..experiment.config import canonical_json
-from .tuning import (TUNED_SUFFIX, Tuning, best_trials, create_studies, open_storage, study_name, front_dominance, hypervolume_2d, kendall_tau,
+from ..experiment import canonical_json
+from .trials import (TUNED_SUFFIX, Tuning, best_trials, create_studies, open_storage, study_name, front_dominance, hypervolume_2d, kendall_tau,
                      pareto_front, run_trials, trials_table)
 
-__all__ = ["TuningResult", "run_tuning", "tune_job", "storage_urls", "tuned_label"]
+__all__ = ["TuningResult", "run_tuning"]
 
 
 def storage_urls(tuning: Tuning, folder, storage: str | None = None) -> dict:
@@ -86,7 +86,7 @@ class TuningResult:
     ----------
     tuning : Tuning
     trials : pandas.DataFrame
-        :func:`~studies.analysis.tuning.trials_table`.
+        :func:`~studies.tuning.trials.trials_table`.
     tuned : dict
         ``{(controller, seed): (point, gains_dict, best_row)}``.
     heldout_result : studies.run.campaign_result.CampaignResult or None
@@ -159,7 +159,7 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     """
     import time
 
-    from ..run.executors import SerialExecutor
+    from ..run import SerialExecutor
 
     executor = executor or SerialExecutor()
     urls = storage_urls(tuning, output, storage)
@@ -223,9 +223,9 @@ def _fronts(result: TuningResult) -> None:
 def _judge(result: TuningResult, *, executor, statistics) -> None:
     import pandas as pd
 
-    from ..run.pipeline import execute_campaign
-    from .statistics import evaluate_claims
-    from .tuning import heldout_table
+    from ..analysis import evaluate_claims
+    from ..run import execute_campaign
+    from .trials import heldout_table
 
     tuning = result.tuning
     tuned = {tuned_label(c, s): (c, g) for (c, s), (_, g, _) in result.tuned.items()}

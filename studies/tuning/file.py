@@ -66,11 +66,11 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES
-from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
-from .tomlfile import Checker, TomlFileError, as_toml, first_line, read_toml
+from ..experiment import (BOOTSTRAP_METHODS, EXECUTOR_KINDS, MAX_RESAMPLES, MAX_WORKERS, PAPER_CLAIMS, Checker,
+                          ExecutorSettings, StatisticsSettings, TomlFileError, as_toml, check_metrics, first_line,
+                          parse_study_file, read_toml)
 
-__all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "parse_tuning_file"]
+__all__ = ["TuningFile", "TuningFileError", "load_tuning_file"]
 
 
 class TuningFileError(TomlFileError):
@@ -79,7 +79,7 @@ class TuningFileError(TomlFileError):
 
 @dataclass(frozen=True, kw_only=True)
 class TuningFile:
-    """A validated tuning file: the :class:`~studies.analysis.tuning.Tuning`, where it writes,
+    """A validated tuning file: the :class:`~studies.tuning.trials.Tuning`, where it writes,
     how it runs and how its intervals are computed."""
 
     tuning: object
@@ -125,10 +125,7 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
     """Validate a parsed tuning document into a :class:`TuningFile` (raises :class:`TuningFileError`)."""
     from controllers import controller_names, controller_record
 
-    from .tuningspec import SAMPLERS, DrawSpec, Objective, Tuning, tuning_space
-    from .campaign import check_metrics
-    from .claims import PAPER_CLAIMS
-    from .studyfile import parse_study_file
+    from .spec import SAMPLERS, DrawSpec, Objective, Tuning, tuning_space
 
     ck = Checker(source, TuningFileError)
     ck.keys("top level:", doc, _TOP)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from studies.analysis.audit import printed_sign_spec
-from studies.analysis.tables import comparison_table, summarize
-from studies.experiment.envelope import DEFAULT_ENVELOPE, ValidityEnvelope
-from studies.experiment.scenarios import get_scenario
-from studies.run.study import run_study
+from studies.analysis import comparison_table, summarize
+from studies.experiment import DEFAULT_ENVELOPE, ValidityEnvelope
+from studies.experiment import get_scenario
+from studies.run import run_study
 
 
 @pytest.fixture(scope="module")

@@ -1,17 +1,17 @@
-"""The study runner: batching, identical disturbances, output folder, failures."""
+"""The study preset (studies.run.study): batching, identical disturbances, output folder, failures."""
 
 import json
 
 import numpy as np
 import pytest
 
-from controllers.base import Controller, ControllerError
+from controllers import Controller, ControllerError
 from studies.metrics import METRICS
-from studies.experiment.specs import ControllerSpec
+from studies.experiment import ControllerSpec
 from studies.result import Move
-from studies.run.campaign_result import load_result
-from studies.run.study import run_study
-from studies.experiment.scenarios import SCENARIOS
+from studies.run import load_result
+from studies.run import run_study
+from studies.experiment import SCENARIOS
 
 
 class PD(Controller):

@@ -1,6 +1,6 @@
 """What a tuning is: its objective, its training and held-out draws, its controllers and budget.
 
-A :class:`Tuning` says what :mod:`studies.analysis.tuning` runs (and nothing runs here): every
+A :class:`Tuning` says what :mod:`studies.tuning.trials` runs (and nothing runs here): every
 listed controller tuned over its declared search space (:func:`tuning_space`) by one sampler
 with ``trials`` trials per sampler seed, each trial one campaign on the *training* draws
 (:class:`DrawSpec`), judged by one :class:`Objective`; then judged on the *held-out* draws,
@@ -15,12 +15,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .campaign import Campaign, check_metrics
-from .config import config_hash
-from .specs import ControllerSpec, ParameterRange, check_integer
+from ocp_crane.checks import integer
 
-__all__ = ["Objective", "DrawSpec", "Tuning", "SAMPLERS", "MO_SAMPLERS", "TUNED_SUFFIX", "tuning_space",
-           "check_disjoint"]
+from ..experiment import (DEFAULT_METRICS, MAX_DRAWS, Campaign, Claim, ControllerSpec, ParameterRange, check_metrics,
+                          config_hash)
+
+__all__ = ["Tuning", "DrawSpec", "Objective"]
 
 #: Single-objective samplers (Optuna's TPE and CMA-ES).
 SAMPLERS = ("tpe", "cmaes")
@@ -167,8 +167,8 @@ class DrawSpec:
     def __post_init__(self):
         object.__setattr__(self, "scenarios", tuple(self.scenarios))
         object.__setattr__(self, "parameters", tuple(self.parameters))
-        check_integer("DrawSpec", "draws", self.draws, 1)
-        check_integer("DrawSpec", "seed", self.seed, 0)
+        integer("DrawSpec", "draws", self.draws, 1, MAX_DRAWS)
+        integer("DrawSpec", "seed", self.seed, 0, 2**63 - 1)
 
     @property
     def n_runs(self) -> int:
@@ -284,8 +284,8 @@ class Tuning:
             tuning_space(c, self.spaces.get(c))
         if self.sampler not in SAMPLERS:
             raise ValueError(f"Tuning.sampler = {self.sampler!r} is not allowed: must be one of {SAMPLERS}")
-        check_integer("Tuning", "trials", self.trials, 1)
-        check_integer("Tuning", "population", self.population, 2)
+        integer("Tuning", "trials", self.trials, 1, 10**6)
+        integer("Tuning", "population", self.population, 2, 10**4)
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
             raise ValueError(f"Tuning.seeds = {self.seeds!r} is not allowed: must be unique integers >= 0")
         check_disjoint(self.training_campaign(), self.heldout_campaign({}))
@@ -304,8 +304,6 @@ class Tuning:
 
         ``tuned`` maps a label (``pid-tuned-s0``) to ``(controller, gains)``.
         """
-        from .campaign import DEFAULT_METRICS
-
         specs = [ControllerSpec(c) for c in self.controllers]
         specs += [ControllerSpec(c, label=label, gains=g) for label, (c, g) in tuned.items()]
         metrics = tuple(dict.fromkeys(DEFAULT_METRICS + self.objective.metrics))
@@ -326,8 +324,6 @@ class Tuning:
     @classmethod
     def from_config(cls, c: dict) -> "Tuning":
         """Inverse of :meth:`to_config`."""
-        from .claims import Claim
-
         c = dict(c)
         c["training"] = DrawSpec.from_config(c["training"])
         c["heldout"] = DrawSpec.from_config(c["heldout"])

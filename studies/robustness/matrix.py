@@ -153,7 +153,7 @@ class RobustnessConfig:
                 fail("controllers", c, f"must be among {', '.join(allowed)}")
         if not self.controllers or not self.scenarios:
             fail("controllers" if not self.controllers else "scenarios", [], "must not be empty")
-        from ..experiment.scenarios import get_scenario
+        from ..experiment import get_scenario
 
         for s in self.scenarios:
             try:
@@ -213,7 +213,7 @@ class RobustnessConfig:
         studies.experiment.tomlfile.TomlFileError
             One line: a file that is not TOML, a missing table, an unknown key or a bad value.
         """
-        from ..experiment.tomlfile import read_toml
+        from ..experiment import read_toml
 
         path = Path(path)
         return cls.from_dict(read_toml(path, what="a robustness file is a page of TOML"), where=path.name)
@@ -221,7 +221,7 @@ class RobustnessConfig:
     @classmethod
     def from_dict(cls, doc: dict, where: str = "config") -> "RobustnessConfig":
         """The configuration from a parsed document holding a ``[robustness]`` table."""
-        from ..experiment.tomlfile import Checker, first_line
+        from ..experiment import Checker, first_line
 
         ck = Checker(where)
         ck.keys("top level:", doc, {"robustness": ("table", True)})
@@ -334,7 +334,7 @@ def _scenario(base, cond: Condition, duration):
 
 def _spec(name: str, cond: Condition):
     """The controller ``name`` built for a scenario, wrapped for the condition's actuator."""
-    from ..experiment.specs import ControllerSpec, controller_spec
+    from ..experiment import ControllerSpec, controller_spec
 
     base = controller_spec(name)
     if cond.input_delay == 0 and cond.rate_limit is None and cond.latency == "none":
@@ -359,9 +359,9 @@ def _run(names, scenarios, cond, n_seeds):
     -------
     studies.run.campaign_result.CampaignResult
     """
-    from ..experiment.campaign import Campaign
+    from ..experiment import Campaign
     from ..metrics import METRICS
-    from ..run.pipeline import execute_campaign
+    from ..run import execute_campaign
 
     campaign = Campaign(name=f"robustness-{cond.slug}", controllers=tuple(_spec(n, cond) for n in names),
                         scenarios=tuple(scenarios), draws=int(n_seeds), scenario_seeds=True,
@@ -405,9 +405,8 @@ def run_robustness(config: RobustnessConfig, *, progress=None):
 
     import pandas as pd
 
-    from ..experiment.scenarios import get_scenario
-    from ..run.campaign_result import CampaignResult
-    from ..run.store import provenance
+    from ..experiment import get_scenario
+    from ..run import CampaignResult, provenance
 
     start = time.perf_counter()
     bases = [get_scenario(s) for s in config.scenarios]
