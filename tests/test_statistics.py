@@ -9,8 +9,9 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from studies.analysis.statistics import (PAPER_CLAIMS, Claim, bootstrap_ci, compare_controllers, evaluate_claims,
-                                paired_comparison, wilcoxon_pvalue)
+from studies.analysis.statistics import (bootstrap_ci, compare_controllers, evaluate_claims, paired_comparison,
+                                         wilcoxon_pvalue)
+from studies.experiment import PAPER_CLAIMS, Claim
 
 
 def _exact_wilcoxon_p(d):

@@ -14,9 +14,9 @@ import optuna
 import pytest
 
 from controllers.lqr import LqrWeights
-from studies.tuning.trials import (DrawSpec, Objective, Tuning, check_disjoint, front_dominance,
-                                     hypervolume_2d, kendall_tau, pareto_front, run_trials, study_name,
-                                     trials_table)
+from studies.tuning import DrawSpec, Objective, Tuning, hypervolume_2d, pareto_front, run_trials, trials_table
+from studies.tuning.spec import check_disjoint
+from studies.tuning.trials import front_dominance, kendall_tau, study_name
 from studies.tuning.results import run_tuning, storage_urls
 from studies.experiment import ParameterRange
 from studies.tuning.report import plot_fronts

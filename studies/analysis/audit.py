@@ -309,7 +309,8 @@ _EFFECT_TO_AUDIT = {"holds": HOLDS, "fails": DOES_NOT_HOLD, "equivalent": DOES_N
 
 
 def _comparative_rows(ev: CampaignEvidence | None, tol: AuditTolerances) -> list[AuditRow]:
-    from .statistics import Claim, evaluate_claims
+    from ..experiment import Claim
+    from .statistics import evaluate_claims
 
     rows = []
     reductions = (  # (id, statement, text key, baseline, table term)

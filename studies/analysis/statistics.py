@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import stats
 
-from ..experiment.claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim, ClaimResult
+from ..experiment.claims import BOOTSTRAP_METHODS, MAX_RESAMPLES
 
 __all__ = ["PairedComparison", "paired_comparison", "bootstrap_ci", "wilcoxon_pvalue", "compare_controllers",
            "evaluate_claims", "DEFAULT_MARGIN", "EFFECT_VERDICTS", "EFFECT_RULE", "paired_ratios",

@@ -10,7 +10,7 @@ from .gainsfile import GainsFileError, load_gains_file, write_gains_file
 from .plan import Chunk, memory_estimate
 from .references import Quintic, Reference, Step, TargetSwitching, parse_reference
 from .scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
-from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
+from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings, bootstrap_from_table, executor_from_table
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, controller_spec, run_seed
 from .studyfile import Study, StudyFileError, load_study_file, parse_study_file
 from .tomlfile import LIMITS, Checker, TomlFileError, as_toml, first_line, read_toml
@@ -20,6 +20,6 @@ __all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "check_metrics", "Claim",
            "Disturbance", "DISTURBANCES", "ValidityEnvelope", "DEFAULT_ENVELOPE", "GainsFileError", "load_gains_file",
            "write_gains_file", "Chunk", "memory_estimate", "Reference", "Step", "Quintic", "TargetSwitching",
            "parse_reference", "Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "ExecutorSettings",
-           "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "ControllerSpec", "ParameterRange", "controller_spec", "run_seed",
+           "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "executor_from_table", "bootstrap_from_table", "ControllerSpec", "ParameterRange", "controller_spec", "run_seed",
            "UNCERTAIN_PARAMETERS", "Study", "StudyFileError", "load_study_file", "parse_study_file", "TomlFileError", "LIMITS", "read_toml",
            "Checker", "as_toml", "first_line"]

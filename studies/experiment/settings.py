@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, Claim
 
-__all__ = ["ExecutorSettings", "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS"]
+__all__ = ["ExecutorSettings", "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "executor_from_table",
+           "bootstrap_from_table"]
 
 #: How a study's chunks can be run (:func:`studies.run.executors.make_executor`).
 EXECUTOR_KINDS = ("serial", "local", "dask")
@@ -60,6 +61,46 @@ class ExecutorSettings:
         if self.address is not None and self.kind != "dask":
             raise ValueError(f"ExecutorSettings.address = {self.address!r} is not allowed: needs kind = 'dask' "
                              f"(kind is {self.kind!r})")
+
+
+#: The keys of a file's ``[executor]`` table (:class:`studies.experiment.tomlfile.Checker` schema).
+EXECUTOR_TABLE = {"kind": ("str", False), "workers": ("int", False), "address": ("str", False)}
+
+
+def executor_from_table(table: dict, checker) -> ExecutorSettings:
+    """The settings of a study or tuning file's ``[executor]`` table, every key checked by ``checker``
+    (a :class:`~studies.experiment.tomlfile.Checker`: a bad value is the file's one-line error).
+
+    ``kind`` defaults to ``"dask"`` when the table names an ``address``, else ``"local"``.
+    """
+    where = "[executor]"
+    checker.keys(where, table, EXECUTOR_TABLE)
+    kind = table.get("kind", "dask" if table.get("address") else "local")
+    if kind not in EXECUTOR_KINDS:
+        checker.value(where, "kind", kind, f"must be one of {', '.join(EXECUTOR_KINDS)}")
+    if "workers" in table and not 1 <= table["workers"] <= MAX_WORKERS:
+        checker.value(where, "workers", table["workers"], f"must be an integer in [1, {MAX_WORKERS}]")
+    if table.get("address") and kind != "dask":
+        checker.value(where, "address", table["address"], f"needs kind = \"dask\" (kind is {kind!r})")
+    return ExecutorSettings(kind=kind, workers=table.get("workers"), address=table.get("address") or None)
+
+
+def bootstrap_from_table(table: dict, checker, *, resamples: int = 9999) -> dict:
+    """``confidence, resamples, method, seed`` of a file's ``[statistics]`` table (defaults 0.95,
+    ``resamples``, BCa, 0), each checked by ``checker`` as :class:`StatisticsSettings` would."""
+    where = "[statistics]"
+    out = {"confidence": table.get("confidence", 0.95), "resamples": table.get("resamples", resamples),
+           "method": table.get("method", "BCa"), "seed": table.get("seed", 0)}
+    if not 0 < out["confidence"] < 1:
+        checker.value(where, "confidence", out["confidence"], "must be in (0, 1)")
+    if not 100 <= out["resamples"] <= MAX_RESAMPLES:
+        checker.value(where, "resamples", out["resamples"], f"must be an integer in [100, {MAX_RESAMPLES}]")
+    if out["method"] not in BOOTSTRAP_METHODS:
+        checker.value(where, "method", out["method"], f"must be one of {', '.join(BOOTSTRAP_METHODS)}")
+    if out["seed"] < 0:
+        checker.value(where, "seed", out["seed"], "must be an integer >= 0")
+    out["confidence"] = float(out["confidence"])
+    return out
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -92,10 +92,10 @@ from pathlib import Path
 from ocp_crane import CraneParams
 
 from .campaign import DEFAULT_METRICS, DESIGN_MODES, MAX_DRAWS, PLANT_INTEGRATORS, Campaign, check_metrics
-from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim
+from .claims import PAPER_CLAIMS, Claim
 from .scenarios import Scenario
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, build_gains
-from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
+from .settings import ExecutorSettings, StatisticsSettings, bootstrap_from_table, executor_from_table
 from .tomlfile import Checker, TomlFileError, as_toml, first_line, read_toml
 
 __all__ = ["Study", "StudyFileError", "load_study_file", "parse_study_file"]
@@ -140,7 +140,6 @@ _STUDY = {"name": ("str", True), "seed": ("int", True), "draws": ("int", True),
 _CONTROLLER = {"name": ("str", True), "label": ("str", False), "gains": ("table", False),
                "gains_file": ("str", False), "options": ("table", False)}
 _RANGE = {"low": ("float", True), "high": ("float", True), "scale": ("str", False)}
-_EXECUTOR = {"kind": ("str", False), "workers": ("int", False), "address": ("str", False)}
 _STATISTICS = {"baseline": ("str", False), "confidence": ("float", False), "resamples": ("int", False),
                "method": ("str", False), "seed": ("int", False), "claims": ("any", False),
                "margin": ("float", False)}
@@ -370,16 +369,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
     labels = [s.label for s in specs]
 
     # [executor]
-    ex = doc.get("executor", {})
-    ck.keys("[executor]", ex, _EXECUTOR)
-    kind = ex.get("kind", "dask" if ex.get("address") else "local")
-    if kind not in EXECUTOR_KINDS:
-        ck.value("[executor]", "kind", kind, f"must be one of {', '.join(EXECUTOR_KINDS)}")
-    if "workers" in ex and not 1 <= ex["workers"] <= MAX_WORKERS:
-        ck.value("[executor]", "workers", ex["workers"], f"must be an integer in [1, {MAX_WORKERS}]")
-    if ex.get("address") and kind != "dask":
-        ck.value("[executor]", "address", ex["address"], f"needs kind = \"dask\" (kind is {kind!r})")
-    executor = ExecutorSettings(kind=kind, workers=ex.get("workers"), address=ex.get("address") or None)
+    executor = executor_from_table(doc.get("executor", {}), ck)
 
     # [statistics]
     sd = doc.get("statistics", {})
@@ -387,15 +377,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
     baseline = sd.get("baseline", labels[0])
     if baseline not in labels:
         ck.value("[statistics]", "baseline", baseline, f"must be a controller label: {', '.join(labels)}")
-    conf = sd.get("confidence", 0.95)
-    if not 0 < conf < 1:
-        ck.value("[statistics]", "confidence", conf, "must be in (0, 1)")
-    if not 100 <= sd.get("resamples", 9999) <= MAX_RESAMPLES:
-        ck.value("[statistics]", "resamples", sd["resamples"], f"must be an integer in [100, {MAX_RESAMPLES}]")
-    if sd.get("method", "BCa") not in BOOTSTRAP_METHODS:
-        ck.value("[statistics]", "method", sd["method"], f"must be one of {', '.join(BOOTSTRAP_METHODS)}")
-    if sd.get("seed", 0) < 0:
-        ck.value("[statistics]", "seed", sd["seed"], "must be an integer >= 0")
+    bootstrap = bootstrap_from_table(sd, ck)
     margin = sd.get("margin", 0.05)
     if not 0 <= margin < 1:
         ck.value("[statistics]", "margin", margin, "must be in [0, 1) (equivalence margin on ratios, 0.05 = +-5 %)")
@@ -421,9 +403,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
         claims = tuple(claims)
     else:
         ck.value("[statistics]", "claims", claims_raw, 'must be "paper", "none" or an array of claim tables')
-    stats = StatisticsSettings(baseline=baseline, confidence=float(conf), resamples=sd.get("resamples", 9999),
-                               method=sd.get("method", "BCa"), seed=sd.get("seed", 0), claims=claims,
-                               margin=float(margin))
+    stats = StatisticsSettings(baseline=baseline, claims=claims, margin=float(margin), **bootstrap)
 
     try:
         campaign = Campaign(name=st["name"], controllers=tuple(specs), scenarios=tuple(st["scenarios"]),

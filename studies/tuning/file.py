@@ -66,9 +66,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..experiment import (BOOTSTRAP_METHODS, EXECUTOR_KINDS, MAX_RESAMPLES, MAX_WORKERS, PAPER_CLAIMS, Checker,
-                          ExecutorSettings, StatisticsSettings, TomlFileError, as_toml, check_metrics, first_line,
-                          parse_study_file, read_toml)
+from ..experiment import (PAPER_CLAIMS, Checker, ExecutorSettings, StatisticsSettings, TomlFileError, as_toml,
+                          bootstrap_from_table, check_metrics, executor_from_table, first_line, parse_study_file,
+                          read_toml)
 
 __all__ = ["TuningFile", "TuningFileError", "load_tuning_file"]
 
@@ -103,7 +103,6 @@ _OBJECTIVE = {"terms": ("table", False), "saturation_limit": ("float", False),
               "tip_penalty": ("float", False), "worst": ("float", False), "pareto": ("list[str]", False),
               "reference": ("any", False)}
 _TUNABLE = {"low": ("float", False), "high": ("float", False), "log": ("bool", False), "integer": ("bool", False)}
-_EXECUTOR = {"kind": ("str", False), "workers": ("int", False), "address": ("str", False)}
 _STATISTICS = {"confidence": ("float", False), "resamples": ("int", False), "method": ("str", False),
                "seed": ("int", False), "claims": ("str", False)}
 
@@ -223,34 +222,16 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
         spaces[c] = {k: dict(v) for k, v in over.items()}
 
     # [executor], [statistics]
-    ex = doc.get("executor", {})
-    ck.keys("[executor]", ex, _EXECUTOR)
-    kind = ex.get("kind", "dask" if ex.get("address") else "local")
-    if kind not in EXECUTOR_KINDS:
-        ck.value("[executor]", "kind", kind, f"must be one of {', '.join(EXECUTOR_KINDS)}")
-    if "workers" in ex and not 1 <= ex["workers"] <= MAX_WORKERS:
-        ck.value("[executor]", "workers", ex["workers"], f"must be an integer in [1, {MAX_WORKERS}]")
-    if ex.get("address") and kind != "dask":
-        ck.value("[executor]", "address", ex["address"], f"needs kind = \"dask\" (kind is {kind!r})")
-    executor = ExecutorSettings(kind=kind, workers=ex.get("workers"), address=ex.get("address") or None)
+    executor = executor_from_table(doc.get("executor", {}), ck)
     sd = doc.get("statistics", {})
     ck.keys("[statistics]", sd, _STATISTICS)
-    if not 0 < sd.get("confidence", 0.95) < 1:
-        ck.value("[statistics]", "confidence", sd["confidence"], "must be in (0, 1)")
-    if not 100 <= sd.get("resamples", 2000) <= MAX_RESAMPLES:
-        ck.value("[statistics]", "resamples", sd["resamples"], f"must be an integer in [100, {MAX_RESAMPLES}]")
-    if sd.get("method", "BCa") not in BOOTSTRAP_METHODS:
-        ck.value("[statistics]", "method", sd["method"], f"must be one of {', '.join(BOOTSTRAP_METHODS)}")
-    if sd.get("seed", 0) < 0:
-        ck.value("[statistics]", "seed", sd["seed"], "must be an integer >= 0")
+    bootstrap = bootstrap_from_table(sd, ck, resamples=2000)
     claims_key = sd.get("claims", "paper")
     if claims_key not in ("paper", "none"):
         ck.value("[statistics]", "claims", claims_key, 'must be "paper" or "none"')
     claims = () if claims_key == "none" else tuple(
         cl for cl in PAPER_CLAIMS if cl.controller in tu["controllers"] and cl.baseline in tu["controllers"])
-    statistics = StatisticsSettings(baseline=tu["controllers"][0], confidence=float(sd.get("confidence", 0.95)),
-                                    resamples=sd.get("resamples", 2000), method=sd.get("method", "BCa"),
-                                    seed=sd.get("seed", 0), claims=claims)
+    statistics = StatisticsSettings(baseline=tu["controllers"][0], claims=claims, **bootstrap)
     try:
         tuning = Tuning(name=tu["name"], controllers=tuple(tu["controllers"]), training=draws["training"],
                         heldout=draws["heldout"], objective=objective, sampler=sampler, trials=tu["trials"],

@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from ..experiment import canonical_json
-from .trials import (TUNED_SUFFIX, Tuning, best_trials, create_studies, open_storage, study_name, front_dominance, hypervolume_2d, kendall_tau,
-                     pareto_front, run_trials, trials_table)
+from .spec import TUNED_SUFFIX, Tuning
+from .trials import (best_trials, create_studies, front_dominance, hypervolume_2d, kendall_tau, open_storage,
+                     pareto_front, run_trials, study_name, trials_table)
 
 __all__ = ["TuningResult", "run_tuning"]
 

@@ -36,8 +36,7 @@ import socket
 import numpy as np
 
 from ..experiment import run_seed
-from .spec import (MO_SAMPLERS, SAMPLERS, TUNED_SUFFIX, DrawSpec, Objective, Tuning,
-                                     check_disjoint, tuning_space)
+from .spec import MO_SAMPLERS, SAMPLERS, Tuning
 
 __all__ = ["evaluate_gains", "run_trials", "trials_table", "pareto_front", "hypervolume_2d"]
 
