@@ -32,7 +32,8 @@ import casadi as ca
 from . import _cache
 from ._cache import CacheError, key_dir
 
-__all__ = ["compile_function", "cache_dir", "check_cache", "adopt_cache", "key_dir", "jit_options", "CacheError"]
+__all__ = ["compile_function", "compile_library", "cache_dir", "check_cache", "adopt_cache", "key_dir", "jit_options",
+           "CacheError"]
 
 # no -ffast-math and no contraction of a*b+c into one FMA: every operation is one IEEE
 # rounding, the same in a vectorized loop and its scalar remainder, on every CPU
@@ -95,32 +96,75 @@ def compile_function(f: ca.Function, *, enabled: bool = True) -> ca.Function:
     CacheError
         The key, the cache folder or a folder above it is not this user's alone.
     """
-    compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    if not enabled or compiler is None:
+    if not enabled or _compiler() is None:
         return f
-    key = _cache.user_key()  # refused before anything is generated or loaded
+    _cache.user_key()  # refused before anything is generated or loaded
     name = f.name()
-    with _cache.open_folder(cache_dir()) as folder, tempfile.TemporaryDirectory(dir=_cache.system_temp()) as tmp:
+    with tempfile.TemporaryDirectory(dir=_cache.system_temp()) as tmp:
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         cg.add(f)
         cg.generate(tmp + os.sep)
         source = Path(tmp, f"{name}.c").read_bytes()
-        digest = hashlib.sha256(source + " ".join(_FLAGS).encode() + ca.__version__.encode())
-        artefact = f"{name}_{digest.hexdigest()[:20]}.so{_cache.SIGNED_SUFFIX}"
+    library = compile_library(name, source, fallback="the CasADi VM")
+    return f if library is None else ca.external(name, library)
+
+
+def _compiler() -> str | None:
+    return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+
+
+def compile_library(name: str, source, *, optimization: str = "-O3", flags=(),
+                    fallback: str = "a slower path") -> str | None:
+    """Compile C ``source`` to a shared library through the verified cache (built once per source and flags).
+
+    Parameters
+    ----------
+    name : str
+        Prefix of the library's file name.
+    source : str or bytes
+        The C source.
+    optimization : str
+        The optimization flag.
+    flags : sequence of str
+        Compiler flags beyond the fixed ones (``-ffp-contract=off -fPIC -shared``).
+    fallback : str
+        What the caller uses instead if compiling fails (for the warning).
+
+    Returns
+    -------
+    str or None
+        Path of this process's private copy of the verified (or just built) library; ``None``
+        when there is no compiler or compiling failed (with a ``RuntimeWarning``).
+
+    Raises
+    ------
+    CacheError
+        The key, the cache folder or a folder above it is not this user's alone.
+    """
+    compiler = _compiler()
+    if compiler is None:
+        return None
+    source = source.encode() if isinstance(source, str) else source
+    key = _cache.user_key()
+    all_flags = (optimization, *_FLAGS[1:], *flags)  # every flag is part of the cache key
+    digest = hashlib.sha256(source + " ".join(all_flags).encode() + ca.__version__.encode())
+    artefact = f"{name}_{digest.hexdigest()[:20]}.so{_cache.SIGNED_SUFFIX}"
+    with _cache.open_folder(cache_dir()) as folder:
         data = _cache.read_verified(folder, artefact, key)
         if data is None:  # missing, truncated, edited or foreign: rebuild
-            partial = Path(tmp, "out.so")
-            done = subprocess.run([compiler, *_FLAGS, str(Path(tmp, f"{name}.c")), "-o", str(partial)],
-                                  capture_output=True, text=True)
-            if done.returncode != 0:
-                warnings.warn(f"compiling {name} failed, using the CasADi VM: {done.stderr[:500]}",
-                              RuntimeWarning, stacklevel=2)
-                return f
-            data = partial.read_bytes()
+            with tempfile.TemporaryDirectory(dir=_cache.system_temp()) as tmp:
+                Path(tmp, f"{name}.c").write_bytes(source)
+                partial = Path(tmp, "out.so")
+                done = subprocess.run([compiler, *all_flags, str(Path(tmp, f"{name}.c")), "-o", str(partial)],
+                                      capture_output=True, text=True)
+                if done.returncode != 0:
+                    warnings.warn(f"compiling {name} failed, using {fallback}: {done.stderr[:500]}",
+                                  RuntimeWarning, stacklevel=3)
+                    return None
+                data = partial.read_bytes()
             _cache.publish(folder, artefact, data, key)
         # the verified (or just built) bytes themselves: the cache file could change after the check
-        library = _cache.private_copy(folder.path, f"{name}.so", data)
-    return ca.external(name, library)
+        return _cache.private_copy(folder.path, f"{name}.so", data)
 
 
 _JIT_DIR = None  # (pid, folder)

@@ -5,8 +5,8 @@ One feature in one folder: the matrix (:mod:`~studies.robustness.matrix`) and it
 """
 
 from .heatmap import plot_robustness
-from .matrix import (BOX_PARAMETERS, Condition, RobustnessConfig, conditions, run_robustness, summarize_matrix,
-                     worst_case)
+from .matrix import (BOX_CANDIDATES, BOX_PARAMETERS, Condition, RobustnessConfig, box_vertices, conditions,
+                     run_robustness, search_box, summarize_matrix, worst_case, worst_points)
 
 __all__ = ["plot_robustness", "RobustnessConfig", "Condition", "conditions", "run_robustness", "worst_case",
-           "BOX_PARAMETERS", "summarize_matrix"]
+           "BOX_PARAMETERS", "BOX_CANDIDATES", "summarize_matrix", "worst_points", "box_vertices", "search_box"]
