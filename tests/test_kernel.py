@@ -19,7 +19,7 @@ from controllers import make_controller
 from ocp_crane import CraneModel, CraneParams, Plant, Sinusoid, forcing_vector
 from ocp_crane.batched import matvec_rows
 from ocp_crane.kernel import LANES
-from studies.run.simulation import closed_loop
+from studies.run import closed_loop
 
 CONTROLLERS = ("pid", "lqr", "hsmc", "nnsmc", "proposed")
 K = 200  # 20 s at dt = 0.1 s

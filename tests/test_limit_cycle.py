@@ -107,7 +107,7 @@ def pid_60s():
     """PID on the step with one sample of input delay for 60 s, and alone for the usual 20 s."""
     from controllers.realtime import with_actuation
     from studies import get_scenario, run_study
-    from studies.experiment.specs import ControllerSpec, controller_spec
+    from studies.experiment import ControllerSpec, controller_spec
 
     base = controller_spec("pid")
 
@@ -116,8 +116,8 @@ def pid_60s():
 
     delayed.__qualname__ = "pid-delay1"
     late = run_study([ControllerSpec("pid-delay1", delayed)], [get_scenario("none").with_(duration=60.0)],
-                     progress=False).results[0]
-    return {"pid-delay1": late, "pid": run_study(["pid"], ["none"], progress=False).results[0]}
+                     progress=False).select()[0]
+    return {"pid-delay1": late, "pid": run_study(["pid"], ["none"], progress=False).select()[0]}
 
 
 def test_pid_with_one_sample_of_delay_is_flagged(pid_60s):
