@@ -56,7 +56,9 @@ def produced(request):
 
 def test_every_consumer_takes_every_execution_and_its_read_back(produced, tmp_path):
     from studies.analysis import comparison_table, write_tables
-    from studies.interop import load_netcdf, result_to_dataset, write_netcdf
+    from scipy.io import loadmat
+
+    from studies.interop import export_result, load_netcdf, result_to_dataset, write_netcdf
     from studies.report import pages
     from studies.report import save_figures
     from studies.report import plot_scenarios
@@ -85,3 +87,7 @@ def test_every_consumer_takes_every_execution_and_its_read_back(produced, tmp_pa
         ds = load_netcdf(write_netcdf(result_to_dataset(r), folder / "r.nc"))
         assert ds.sizes["run"] == len(r.runs) and ("time" in ds.sizes) == bool(r.series)
         assert json.loads(ds.attrs["provenance"])["config_hash"] == result.config_hash
+        mat = loadmat(export_result(r, folder / "r", "mat"))  # built without xarray: the same columns
+        np.testing.assert_array_equal(mat["mse"].ravel(), ds["mse"].values)
+        assert ("time" in mat) == bool(r.series) and json.loads(str(mat["provenance"][0]))["config_hash"] == \
+            result.config_hash
