@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from studies.analysis import statistics as S
+from studies.experiment import Claim
 
 
 def _rng(seed=0):
@@ -93,7 +94,7 @@ def test_compare_effects_and_one_verdict_per_claim_across_scenarios():
     eff = S.compare_effects(t, metrics=["mse"], baseline="pid", n_resamples=500)
     assert list(eff.verdict) == ["holds", "holds", "fails"]
     assert (eff.rank_p_holm >= eff.rank_p).all() and eff.rule.iloc[0] == S.EFFECT_RULE
-    claim = S.Claim(name="MSE -40 %", metric="mse", controller="p", baseline="pid", min_reduction=0.4)
+    claim = Claim(name="MSE -40 %", metric="mse", controller="p", baseline="pid", min_reduction=0.4)
     rows = S.evaluate_claims(t, [claim], n_resamples=500)
     assert list(rows.verdict) == ["holds", "holds", "fails"] and "p_holm" in rows
     across = S.claims_across_scenarios(rows)

@@ -71,7 +71,7 @@ may receive (:data:`studies.experiment.tomlfile.LIMITS`, size and nesting checke
 parsing), ``draws``
 at most :data:`studies.experiment.campaign.MAX_DRAWS`, runs of at most
 :data:`studies.experiment.scenarios.MAX_PERIODS` periods, ``resamples`` at most
-:data:`studies.analysis.statistics.MAX_RESAMPLES`, ``workers`` at most
+:data:`studies.experiment.MAX_RESAMPLES`, ``workers`` at most
 :data:`studies.experiment.settings.MAX_WORKERS`. ``output`` is a relative path that stays inside the
 study file's folder (``crane study --output`` chooses any other place), and ``name`` is a
 plain name (letters, digits, ``._+-``).
