@@ -30,9 +30,10 @@ from pathlib import Path
 import casadi as ca
 
 from . import _cache
-from ._cache import CacheError
+from ._cache import CacheError, key_dir
 
-__all__ = ["compile_function", "compile_library", "cache_dir", "check_cache", "jit_options", "CacheError"]
+__all__ = ["compile_function", "compile_library", "cache_dir", "check_cache", "adopt_cache", "key_dir", "jit_options",
+           "CacheError"]
 
 # no -ffast-math and no contraction of a*b+c into one FMA: every operation is one IEEE
 # rounding, the same in a vectorized loop and its scalar remainder, on every CPU
@@ -59,6 +60,20 @@ def check_cache() -> None:
     _cache.user_key()
     _cache.secure_dir(cache_dir())
     _cache.system_temp()  # where builds and the JIT's objects go
+
+
+def adopt_cache(folder, *, apply: bool) -> list[tuple[str, str]]:
+    """Sign every artefact of the cache folder ``folder`` with this user's key (``apply``), or list them.
+
+    The user's say-so that a cache built elsewhere is theirs (``crane cache adopt``); the
+    artefacts are native code this process then loads. Returns ``(path, action)`` per artefact.
+
+    Raises
+    ------
+    CacheError
+        An untrusted folder (someone else's, open to others), one line.
+    """
+    return _cache.adopt(folder, _cache.user_key(), apply=apply)
 
 
 def compile_function(f: ca.Function, *, enabled: bool = True) -> ca.Function:

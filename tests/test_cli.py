@@ -5,7 +5,7 @@ import pytest
 
 from studies.cli import build_parser, main
 from studies.cli.compare import QUICK_SCENARIOS
-from studies.experiment.specs import available_controllers
+from controllers import controller_names
 
 
 @pytest.fixture(scope="module")
@@ -29,15 +29,13 @@ def quick(tmp_path_factory):
 def test_compare_quick_writes_its_tables_and_figures(quick):
     out, text = quick
     for name in ("comparison.md", "comparison.csv", "comparison.tex", "summary.csv",
-                 "study/runs.csv", "study/manifest.json"):
+                 "study/runs.csv", "study/provenance.json"):
         assert (out / name).is_file(), name
     for sc in QUICK_SCENARIOS:
         png = out / "figures" / f"{sc}.png"
         assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    from controllers import CONTROLLER_NAMES
-
     # the shipped controllers only: an installed plug-in does not join unless asked for
-    expected = [c for c in available_controllers() if c in CONTROLLER_NAMES and c != "nmpc"]
+    expected = [c for c in controller_names(ablations=False, plugins=False) if c != "nmpc"]
     table = pd.read_csv(out / "comparison.csv")
     assert len(table) == len(expected) * len(QUICK_SCENARIOS)
     assert list(dict.fromkeys(table["controller"])) == expected

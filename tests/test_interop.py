@@ -16,10 +16,11 @@ pytest.importorskip("xarray")
 
 from controllers import make_controller  # noqa: E402
 from studies import closed_loop, get_scenario, plant_for, run_study  # noqa: E402
-from studies.experiment.specs import ParameterRange  # noqa: E402
+from studies.experiment import DEFAULT_ENVELOPE, ValidityEnvelope  # noqa: E402
+from studies.experiment import ParameterRange  # noqa: E402
 from studies.interop import (ENV_IDS, ControllerPolicy, CraneEnv, CraneVectorEnv, PolicyController,  # noqa: E402
-                             RewardWeights, ValidityEnvelope, export_study, load_netcdf, policy_spec,
-                             study_to_dataset, write_mat, write_netcdf)
+                             RewardWeights, export_result, load_netcdf, policy_spec,
+                             result_to_dataset, write_mat, write_netcdf)
 from studies.metrics import control_energy, mse  # noqa: E402
 
 TOL = 1e-12
@@ -137,8 +138,19 @@ def test_reset_seeding_draws_parameters_and_is_reproducible():
     np.testing.assert_allclose(X, ref.states, rtol=0, atol=TOL)
 
 
+def test_an_episode_and_a_study_share_the_scenarios_envelope():
+    # the scenario's envelope (tip <= 0.2 L, the reference's range +- 5 m) ends the episode where
+    # the study marks the run invalid
+    sc = get_scenario("none").with_(envelope=ValidityEnvelope(tip_fraction=0.05))
+    env = CraneEnv(sc)
+    assert env.source.limits == sc.validity.limits(sc) == (-5.0, 6.2, 0.5)
+    assert CraneEnv("none").source.limits == DEFAULT_ENVELOPE.limits(get_scenario("none"))
+    *_, terminated, _, info = _episode(env, lambda obs, info: np.array([200.0]), 0)
+    assert terminated and "0.05 L = 0.5 m" in info["status"]
+
+
 def test_leaving_the_validity_envelope_terminates_with_the_reason():
-    env = CraneEnv("none", envelope=ValidityEnvelope(track_min=-1.0, track_max=0.5))
+    env = CraneEnv("none", envelope=ValidityEnvelope(track=(-1.0, 0.5)))
     X, O, U, R, terminated, truncated, info = _episode(env, lambda obs, info: np.array([200.0]), 0)
     assert terminated and not truncated
     assert "outside the track [-1, 0.5] m" in info["status"] and "at t = " in info["status"]
@@ -150,10 +162,10 @@ def test_leaving_the_validity_envelope_terminates_with_the_reason():
     assert terminated and "tip deflection" in info["status"]
 
 
-@pytest.mark.parametrize("field,value", [("tip_fraction", 0.0), ("tip_fraction", 1.5), ("track_max", -6.0),
-                                         ("track_min", float("nan"))])
+@pytest.mark.parametrize("field,value", [("tip_fraction", 0.0), ("tip_fraction", 1.5), ("track", (1.0, -6.0)),
+                                         ("track", (float("nan"), 1.0)), ("track_margin", -1.0)])
 def test_validity_envelope_rejects_bad_values(field, value):
-    with pytest.raises(ValueError, match=f"ValidityEnvelope.{field}|ValidityEnvelope.track_max"):
+    with pytest.raises(ValueError, match=f"ValidityEnvelope.{field}"):
         ValidityEnvelope(**{field: value})
     with pytest.raises(ValueError, match="RewardWeights.effort"):
         RewardWeights(effort=-1.0)
@@ -186,7 +198,7 @@ def test_vector_env_equals_single_envs_with_autoreset():
     # terminate early at different steps, so they fall out of step and reset at different times
     sc = _noisy("random", duration=1.0)
     kw = dict(parameters=(ParameterRange(name="C_a", low=0.8, high=1.2),),
-              envelope=ValidityEnvelope(track_min=-0.5, track_max=0.05))
+              envelope=ValidityEnvelope(track=(-0.5, 0.05)))
     B, n_steps = 5, 27
     venv = CraneVectorEnv(sc, num_envs=B, **kw)
     envs = [CraneEnv(sc, **kw) for _ in range(B)]
@@ -255,7 +267,7 @@ def test_an_agent_in_a_study_equals_the_agent_in_the_env():
     assert (study.runs["status"] == "ok").all()
     env = CraneEnv(sc)
     for i, seed in enumerate(sc.run_seeds(2)):
-        res = study.select(controller="pd-agent", seed_index=i)[0]
+        res = study.select(controller="pd-agent", draw=i)[0]
         X, O, U, *_ = _episode(env, lambda obs, info: np.clip(_pd_agent(obs), -200, 200), seed)
         np.testing.assert_allclose(X, res.states, rtol=0, atol=TOL)
         np.testing.assert_allclose(U, res.inputs[:-1], rtol=0, atol=TOL)
@@ -289,7 +301,7 @@ def study():
 
 
 def test_netcdf_round_trip_keeps_values_units_and_provenance(study, tmp_path):
-    ds = study_to_dataset(study)
+    ds = result_to_dataset(study)
     assert dict(ds.sizes) == {"run": 8, "time": 301}
     path = write_netcdf(ds, tmp_path / "s.nc")
     back = load_netcdf(path)
@@ -297,15 +309,18 @@ def test_netcdf_round_trip_keeps_values_units_and_provenance(study, tmp_path):
         np.testing.assert_array_equal(back[name].values, ds[name].values)
         assert back[name].attrs["units"] == ds[name].attrs["units"]
     assert back["u"].attrs["units"] == "N" and back["x_dot"].attrs["units"] == "m s-1"
-    for name in ("controller", "scenario", "status", "seed", "seed_index", "n_samples"):
+    assert back["mse"].attrs["units"] == "m2"
+    for name in ("controller", "scenario", "status", "outcome", "seed", "draw", "run_index", "n_samples"):
         assert back[name].values.tolist() == ds[name].values.tolist(), name
     assert back["seed"].dtype == np.int64
-    assert json.loads(back.attrs["provenance"]) == json.loads(json.dumps(study.manifest, default=str))
-    assert json.loads(back.attrs["provenance"])["versions"]["numpy"] == np.__version__
-    # values are the study's, run by run; a 20 s run is NaN after its 201 samples
-    for i, r in enumerate(study.results):
+    prov = json.loads(back.attrs["provenance"])
+    assert prov["config_hash"] == study.config_hash and prov["packages"]["numpy"] == np.__version__
+    assert prov["config"]["campaign"]["draws"] == 2
+    # values are the study's, run by run (rows of its runs table); a 20 s run is NaN after its 201 samples
+    for i, row in enumerate(study.runs.itertuples()):
+        r = study.result_of(row.scenario, row.controller, row.draw)
         n = len(r.time)
-        assert int(back["n_samples"][i]) == n
+        assert int(back["n_samples"][i]) == n and float(back["mse"][i]) == row.mse
         np.testing.assert_array_equal(back["x"].values[i, :n], r.position)
         np.testing.assert_array_equal(back["sig_u_raw"].values[i, :n], r.signals["u_raw"])
         np.testing.assert_array_equal(back["state_q2_dot"].values[i, :n], r.states[:, r.state_labels.index("q2_dot")])
@@ -316,10 +331,11 @@ def test_netcdf_round_trip_keeps_values_units_and_provenance(study, tmp_path):
 def test_mat_file_loads_and_equals_the_time_series(study, tmp_path):
     from scipy.io import loadmat
 
-    path = write_mat(study_to_dataset(study), tmp_path / "s.mat")
+    path = write_mat(result_to_dataset(study), tmp_path / "s.mat")
     m = loadmat(path, simplify_cells=True)
     assert m["time"].shape == (301,) and m["u"].shape == (8, 301)
-    for i, r in enumerate(study.results):
+    for i, row in enumerate(study.runs.itertuples()):
+        r = study.result_of(row.scenario, row.controller, row.draw)
         n = len(r.time)
         np.testing.assert_array_equal(m["time"][:n], r.time)
         np.testing.assert_array_equal(m["u"][i, :n], r.inputs)
@@ -328,15 +344,15 @@ def test_mat_file_loads_and_equals_the_time_series(study, tmp_path):
         assert m["controller"][i] == r.controller and m["scenario"][i] == r.scenario
         assert int(m["seed"][i]) == r.seed and m["status"][i] == "ok"
     assert m["units"]["u"] == "N" and m["units"]["time"] == "s"
-    assert json.loads(m["provenance"])["seeds"] == json.loads(json.dumps(study.manifest["seeds"]))
+    assert json.loads(m["provenance"])["seeds"] == study.provenance["seeds"]
 
 
-def test_export_study_and_crane_compare_export(study, tmp_path, capsys):
+def test_export_result_and_crane_compare_export(study, tmp_path, capsys):
     from studies.cli import main
 
-    assert export_study(study, tmp_path / "x", "mat").name == "x.mat"
+    assert export_result(study, tmp_path / "x", "mat").name == "x.mat"
     with pytest.raises(ValueError, match="netcdf, mat"):
-        export_study(study, tmp_path / "x", "csv")
+        export_result(study, tmp_path / "x", "csv")
     out = tmp_path / "cmp"
     assert main(["compare", "--controllers", "pid", "--scenarios", "none", "--no-figures", "--no-progress",
                  "--export", "netcdf", "--export", "mat", "--out", str(out)]) == 0
@@ -349,22 +365,21 @@ def test_export_study_and_crane_compare_export(study, tmp_path, capsys):
 def test_campaign_table_exports_with_units_and_provenance(tmp_path):
     from scipy.io import loadmat
 
-    from studies.experiment.campaign import Campaign
-    from studies.experiment.specs import ControllerSpec
-    from studies.run.pipeline import execute_campaign
-    from studies.run.executors import SerialExecutor
-    from studies.interop import campaign_to_dataset
-    from studies.run.store import ResultStore
+    from studies.experiment import Campaign
+    from studies.experiment import ControllerSpec
+    from studies.run import execute_campaign
+    from studies.run import SerialExecutor
+    from studies.run import ResultStore
 
     camp = Campaign(name="exp", controllers=(ControllerSpec(name="pid"),), scenarios=("low",),
                     parameters=(ParameterRange(name="EI", low=1e6, high=2e6),), draws=3, seed=4, duration=2.0,
                     metrics=("mse", "control_energy"))
     store = ResultStore(tmp_path / "c", config=camp.resolved_config(), n_chunks=len(camp.chunks()),
                         seeds=camp.seeds, name=camp.name)
-    execute_campaign(camp, store=store, executor=SerialExecutor())
-    table = store.table()
-    manifest = json.loads(store.manifest_path.read_text())
-    ds = campaign_to_dataset(table, manifest)
+    result = execute_campaign(camp, store=store, executor=SerialExecutor())
+    table = result.runs
+    ds = result_to_dataset(result)
+    assert "time" not in ds.sizes  # a campaign in a folder keeps metrics, not time series
     assert ds["mse"].attrs["units"] == "m2" and ds["control_energy"].attrs["units"] == "N2 s"
     assert ds["p_EI"].attrs["units"] == "N m2"
     back = load_netcdf(write_netcdf(ds, tmp_path / "c.nc"))

@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from studies.analysis.robustness import (RobustnessConfig, box_vertices, conditions, run_robustness, search_box,
-                                        summarize_matrix)
+from studies.robustness import (RobustnessConfig, box_vertices, conditions, run_robustness, search_box,
+                                 summarize_matrix)
 
 #: The smallest matrix that holds the variant swap: two controllers, the step, a short worst case
 #: over two parameters (4 vertices).
@@ -25,7 +25,7 @@ def tiny():
 
 
 def test_variant_swap_failures_are_flags(tiny):
-    t = tiny.table.set_index(["controller", "condition"])
+    t = tiny.runs.set_index(["controller", "condition"])
     swap = "consistent design, faithful plant"
     # LQR designed on the consistent variant, closing the loop around the faithful plant:
     # a sustained bang-bang oscillation, flagged as a limit cycle (the run itself ends)
@@ -40,13 +40,13 @@ def test_variant_swap_failures_are_flags(tiny):
         row = t.loc[(c, "nominal")]
         assert row["valid"] and not row["diverged"] and not row["limit_cycle"] and row["relative"] == 1.0
     # the summary keeps them as counts, and does not average a diverged run into a number
-    s = summarize_matrix(tiny.table)
+    s = summarize_matrix(tiny.runs)
     assert s.loc[("hsmc", swap), "diverged"] == 1 and math.isnan(s.loc[("hsmc", swap), "relative"])
     assert s.loc[("lqr", swap), "limit_cycle"] == 1
 
 
 def test_worst_case_and_rate_limit_rows(tiny):
-    t = tiny.table
+    t = tiny.runs
     wc = t[t["axis"] == "worst-case"]
     assert list(wc["controller"]) == ["lqr", "hsmc"]
     for p in ("C_d", "m_t"):
@@ -108,7 +108,7 @@ def test_conditions_and_config_checks(tmp_path):
         RobustnessConfig(modal_damping=(2,))
     with pytest.raises(ValueError, match="worst_case_parameters = 'x'"):
         RobustnessConfig(worst_case_parameters=("x",))
-    with pytest.raises(ValueError, match="no key 'controler'"):
+    with pytest.raises(ValueError, match="unknown key 'controler' \\(did you mean 'controllers'\\?\\)"):
         RobustnessConfig.from_dict({"robustness": {"controler": ["pid"]}})
     with pytest.raises(ValueError, match="parameter_errors = 1.5"):
         RobustnessConfig(parameter_errors=(1.5,))
@@ -116,7 +116,7 @@ def test_conditions_and_config_checks(tmp_path):
         RobustnessConfig(controllers=("fuzzy",))
     bad = tmp_path / "bad.toml"
     bad.write_text("[robustness\n")
-    with pytest.raises(ValueError, match="cannot read a TOML file"):
+    with pytest.raises(ValueError, match="bad.toml: not valid TOML"):
         RobustnessConfig.from_toml(bad)
 
 
@@ -128,7 +128,7 @@ def test_cli_writes_the_csv_and_the_figure(tmp_path, capsys):
                    'model_swap = false\ndesign_modes = []\nparameters = []\nnoise_levels = []\n'
                    'input_delays = [1]\nrate_limits = []\nmodal_damping = []\nlatency = [0.5]\nworst_case_box = 0.0\n')
     assert main(["robustness", str(cfg), "--out", str(tmp_path / "out"), "--quiet"]) == 0
-    table = pd.read_csv(tmp_path / "out" / "robustness.csv")
+    table = pd.read_csv(tmp_path / "out" / "runs.csv")
     assert list(table["condition"]) == ["nominal", "input delay 1", "latency 0.5"]
     # a 0.5 s computation misses every 0.1 s deadline: the rest input is held, the trolley stays
     late = table.set_index("condition").loc["latency 0.5"]

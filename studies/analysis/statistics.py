@@ -36,11 +36,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import special, stats
 
-from ..experiment.claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim, ClaimResult
+from ..experiment.claims import BOOTSTRAP_METHODS, MAX_RESAMPLES
 
 __all__ = ["PairedComparison", "paired_comparison", "bootstrap_ci", "wilcoxon_pvalue",
-           "compare_controllers", "Claim", "ClaimResult", "PAPER_CLAIMS", "evaluate_claims",
-           "BOOTSTRAP_METHODS", "MAX_RESAMPLES", "DEFAULT_MARGIN", "EFFECT_VERDICTS", "EFFECT_RULE", "paired_ratios",
+           "compare_controllers", "evaluate_claims", "DEFAULT_MARGIN", "EFFECT_VERDICTS", "EFFECT_RULE", "paired_ratios",
            "median_ratio_ci", "rank_pvalue", "effect_verdict", "paired_effect", "holm_adjust",
            "compare_effects", "claims_across_scenarios", "ACROSS_RULE", "CLAIM_RULE", "PairedStatistic",
            "BootstrapInterval", "bootstrap_intervals", "bootstrap_resamples", "bca_acceleration",
@@ -610,10 +609,10 @@ def _comparison_or_empty(a, b, **kw) -> PairedComparison:
 def _paired_matrix(table, metric, key):
     """Pivot a long results table into (pairing key) x controller for one metric.
 
-    A run outside its validity envelope (``status`` starting with ``"invalid"``) counts as
-    missing (``nan``): dropped and counted, never averaged in."""
-    if "status" in table.columns:
-        invalid = table["status"].astype(str).str.startswith("invalid")
+    A run outside its validity envelope (outcome ``invalid``) counts as missing (``nan``):
+    dropped and counted, never averaged in."""
+    if "outcome" in table.columns:
+        invalid = table["outcome"] == "invalid"
         if invalid.any():
             table = table.assign(**{metric: table[metric].where(~invalid)})
     wide = table.pivot_table(index=key, columns="controller", values=metric, aggfunc="first",

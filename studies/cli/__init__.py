@@ -29,13 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in _COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        module.add_commands(sub)
+        importlib.import_module(name).add_commands(sub)
     return parser
 
 
@@ -52,7 +46,7 @@ def main(argv=None) -> int:
     missing extra, found before anything runs) or an untrusted compile cache is printed as
     one line, exit status 2.
     """
-    from ocp_crane._cache import CacheError
+    from ocp_crane.codegen import CacheError
 
     from .common import CliError
 

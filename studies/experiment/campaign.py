@@ -33,6 +33,7 @@ True
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -40,11 +41,11 @@ import numpy as np
 from ocp_crane import CraneParams
 
 from .config import config_hash
+from .plan import Chunk, _resolved_draws
 from .scenarios import Scenario, get_scenario
 from .specs import ControllerSpec, ParameterRange, check_integer, check_number, run_seed
 
-__all__ = ["Campaign", "Chunk", "DESIGN_MODES", "DEFAULT_METRICS", "UNREPRODUCIBLE_METRICS", "check_metrics",
-           "PLANT_INTEGRATORS", "MAX_DRAWS", "memory_estimate"]
+__all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "check_metrics"]
 
 #: What the controllers design with: the scenario's nominal plant, or each run's drawn plant.
 DESIGN_MODES = ("nominal", "drawn")
@@ -82,26 +83,6 @@ def check_metrics(names, *, timings: bool = False) -> tuple:
             why = "is a timing, not reproducible" if n in UNREPRODUCIBLE_METRICS else "is not known"
             raise ValueError(f"metric {n!r} {why}: allowed are {', '.join(allowed)}")
     return tuple(names)
-
-
-@dataclass(frozen=True)
-class Chunk:
-    """The draws ``[start, stop)`` of one scenario, run by every controller of the campaign.
-
-    Attributes
-    ----------
-    index : int
-        Position in :meth:`Campaign.chunks`.
-    scenario : str
-        Scenario name as given in the campaign.
-    start, stop : int
-        Draw range.
-    """
-
-    index: int
-    scenario: str
-    start: int
-    stop: int
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -269,18 +250,47 @@ class Campaign:
         c = self.labels.index(controller)
         return (s * len(self.controllers) + c) * self.draws + int(draw)
 
+    @property
+    def n_chunks(self) -> int:
+        """Number of chunks of the plan (without building it)."""
+        return len(self.scenarios) * -(-self.draws // self.chunk_size)
+
     def chunks(self) -> list[Chunk]:
-        """The chunk plan: per scenario, blocks of ``chunk_size`` draws.
+        """The chunk plan: per scenario, blocks of ``chunk_size`` draws, each a whole :class:`Chunk`.
 
         A chunk runs every controller on its draws, so whatever is stored is paired (an
         interrupted campaign can already be compared) and a draw's plant set-up (the
-        integrator's matrix exponentials) is computed once, not once per controller.
+        integrator's matrix exponentials) is computed once, not once per controller. Built
+        once per campaign; a scenario's draws are shared by campaigns with the same draws
+        (the trials of a tuning differ only in their gains).
         """
+        return list(self._plan)
+
+    @functools.cached_property
+    def _plan(self) -> tuple:
         out = []
-        for s in self.scenario_names:
+        labels = self.labels
+        names = tuple(p.name for p in self.parameters)
+        for name in self.scenario_names:
+            sc, params, seeds, substeps = self._draws_of(name)
             for start in range(0, self.draws, self.chunk_size):
-                out.append(Chunk(len(out), s, start, min(start + self.chunk_size, self.draws)))
-        return out
+                stop = min(start + self.chunk_size, self.draws)
+                out.append(Chunk(index=len(out), name=name, scenario=sc, draws=tuple(range(start, stop)),
+                                 seeds=seeds[start:stop], params=params[start:stop],
+                                 first_runs=tuple(self.run_index(name, c, start) for c in labels),
+                                 controllers=self.controllers, parameters=names, metrics=self.metrics,
+                                 design=self.design, integrator=self.integrator, substeps=substeps,
+                                 sensitivity=self.sensitivity))
+        return tuple(out)
+
+    def _draws_of(self, name: str):
+        """The resolved scenario ``name``, its drawn plants, seeds and plant substeps."""
+        sc = self.scenario(name)
+        key = config_hash({"scenario": sc.to_dict(), "parameters": [dataclasses.asdict(p) for p in self.parameters],
+                           "draws": self.draws, "seed": self.seed, "integrator": self.integrator,
+                           "seeds": "scenario" if self.scenario_seeds else "campaign",
+                           "seed_indices": self.seed_indices})
+        return _resolved_draws(key, self, sc)
 
     # -- draws --------------------------------------------------------------------
     def unit_draws(self) -> np.ndarray:
@@ -397,29 +407,3 @@ class Campaign:
     def seeds(self) -> dict:
         """The seeds a campaign's provenance records."""
         return {"campaign": self.seed, "lhs": [self.seed, 0x1A7], "run_seed": "SeedSequence([seed, draw])"}
-
-
-#: Numbers per stored sample of a run beyond its states: time, outputs, measurements,
-#: reference, input, disturbance, controller signals and compute time (about 40 numbers).
-_SAMPLE_FLOATS = 40
-#: Resident size of a worker that has imported the package and compiled its plant [bytes].
-_WORKER_BASE = 200 * 2**20
-
-
-def memory_estimate(campaign: Campaign, workers: int) -> int:
-    """Peak memory of running ``campaign`` on ``workers`` processes [bytes], an upper estimate.
-
-    A worker holds one chunk's results for one controller at a time: ``chunk_size`` runs of
-    ``K + 1`` samples of the states and about 40 other numbers each, twice (the closed
-    loop's buffers and the results), plus the imported package.
-    """
-    from .scenarios import MAX_PERIODS
-
-    n_modes = int(campaign.plant.get("n_modes", CraneParams().n_modes))
-    nx = 2 * (n_modes + 1) + 2
-    periods = 0
-    for name in campaign.scenario_names:
-        sc = campaign.scenario(name)
-        periods = max(periods, min(sc.n_periods, MAX_PERIODS))
-    per_chunk = 2 * 8 * (nx + _SAMPLE_FLOATS) * (periods + 1) * campaign.chunk_size
-    return int(workers) * (per_chunk + _WORKER_BASE)

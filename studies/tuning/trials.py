@@ -5,7 +5,7 @@ A :class:`Tuning` tunes each listed controller over its declared search space
 (controller, sampler seed, mode):
 
 - every trial is one campaign (:func:`studies.run.pipeline.execute_campaign`) of the trial's
-  gains on the *training* draws (:class:`~studies.experiment.tuningspec.DrawSpec`: scenarios x Latin-hypercube parameter
+  gains on the *training* draws (:class:`~studies.tuning.spec.DrawSpec`: scenarios x Latin-hypercube parameter
   draws x disturbance seeds), so every controller gets the same closed-loop evaluations
   (``trials x training runs``) on the same plants and disturbances;
 - the trial's value is the :class:`Objective` (a weighted sum of metric means plus
@@ -35,14 +35,10 @@ import socket
 
 import numpy as np
 
-from ..experiment.specs import run_seed
-from ..experiment.tuningspec import (MO_SAMPLERS, SAMPLERS, TUNED_SUFFIX, DrawSpec, Objective, Tuning,
-                                     check_disjoint, tuning_space)
+from ..experiment import run_seed
+from .spec import MO_SAMPLERS, SAMPLERS, Tuning
 
-__all__ = ["Objective", "DrawSpec", "Tuning", "SAMPLERS", "MO_SAMPLERS", "tuning_space", "make_sampler",
-           "evaluate_gains", "run_trials", "study_name", "create_studies", "open_storage", "trials_table", "best_trials",
-           "pareto_front", "hypervolume_2d", "front_dominance", "check_disjoint",
-           "heldout_table", "kendall_tau", "TUNED_SUFFIX"]
+__all__ = ["evaluate_gains", "run_trials", "trials_table", "pareto_front", "hypervolume_2d"]
 
 
 # -- the trial loop -------------------------------------------------------------------
@@ -136,12 +132,17 @@ def _suggest(trial, space) -> dict:
     return values
 
 
-def evaluate_gains(tuning: Tuning, controller: str, gains: dict, *, executor=None) -> dict:
-    """Summary (:meth:`Objective.summarize`) of ``controller`` with ``gains`` on the training draws."""
-    from ..run.pipeline import execute_campaign
+def evaluate_gains(tuning: Tuning, controller: str, gains: dict, *, executor=None):
+    """``controller`` with ``gains`` on the training draws: one trial's evaluation.
 
-    runs = execute_campaign(tuning.training_campaign(controller, gains), executor=executor).runs
-    return tuning.objective.summarize(runs)
+    Returns
+    -------
+    studies.run.campaign_result.CampaignResult
+        Its runs are what :meth:`Objective.summarize` reads.
+    """
+    from ..run import execute_campaign
+
+    return execute_campaign(tuning.training_campaign(controller, gains), executor=executor)
 
 
 def _worker_id() -> str:
@@ -178,8 +179,8 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     storage : str or optuna storage
         Where the study lives (created if absent, resumed if present).
     evaluate : callable, optional
-        ``evaluate(controller, gains_dict) -> summary`` (default :func:`evaluate_gains`, the
-        closed loops); a test injects a known function here.
+        ``evaluate(controller, gains_dict) -> summary`` (default: :meth:`Objective.summarize` of
+        :func:`evaluate_gains`, the closed loops); a test injects a known function here.
     n_trials : int, optional
         Default ``tuning.trials``.
     executor : studies.run.executors.Executor, optional
@@ -196,7 +197,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     space = tuning.space(controller)
     n_trials = tuning.trials if n_trials is None else n_trials
-    evaluate = evaluate or (lambda c, g: evaluate_gains(tuning, c, g, executor=executor))
+    evaluate = evaluate or (lambda c, g: tuning.objective.summarize(evaluate_gains(tuning, c, g, executor=executor).runs))
     storage = open_storage(storage) if isinstance(storage, str) else storage
     directions = ["minimize", "minimize"] if mode == "pareto" else ["minimize"]
     kind = "nsga2" if mode == "pareto" else tuning.sampler
@@ -354,7 +355,7 @@ def heldout_table(runs, tuned_labels: dict, *, confidence=0.95, n_resamples=2000
     """
     import pandas as pd
 
-    from .statistics import compare_controllers
+    from ..analysis import compare_controllers
 
     metrics = [m for m in runs.columns if m in _metric_names()]
     parts = []
