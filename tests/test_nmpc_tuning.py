@@ -6,8 +6,8 @@ import optuna
 
 from controllers.nmpc import NmpcController, NmpcOptions
 from ocp_crane.ocp import build_count, rti
-from studies.analysis.tuning import DrawSpec, Objective, Tuning, run_trials
 from studies.experiment.specs import ParameterRange
+from studies.tuning import DrawSpec, Objective, Tuning, run_trials
 
 
 def test_the_search_space_gives_the_defaults_and_plain_tables():

@@ -9,8 +9,9 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from studies.analysis.statistics import (PAPER_CLAIMS, Claim, bootstrap_ci, compare_controllers, evaluate_claims,
-                                paired_comparison, wilcoxon_pvalue)
+from studies.analysis.statistics import (bootstrap_ci, compare_controllers, evaluate_claims, paired_comparison,
+                                         wilcoxon_pvalue)
+from studies.experiment import PAPER_CLAIMS, Claim
 
 
 def _exact_wilcoxon_p(d):
@@ -380,7 +381,7 @@ def _mirrored_claim_tables(n):
     """The same pairs, once with the controller 30 % below the claimed bound and once 30 % above."""
     from studies.analysis import statistics as st
 
-    claim = st.Claim(name="c", metric="mse", controller="p", baseline="pid", min_reduction=0.5)
+    claim = Claim(name="c", metric="mse", controller="p", baseline="pid", min_reduction=0.5)
     base = np.random.default_rng(n).lognormal(0.0, 0.3, n)
     noise = np.exp(0.01 * np.random.default_rng(n + 1).standard_normal(n))
     tables = {}
@@ -419,7 +420,7 @@ def test_a_claim_fails_only_with_its_test_significant():
         base = rng.lognormal(0.0, 0.3, 6)
         rows += [{"scenario": f"s{sc}", "draw": i, "controller": c, "mse": v}
                  for i in range(6) for c, v in (("pid", base[i]), ("p", 0.9 * base[i]))]
-    claim = st.Claim(name="c", metric="mse", controller="p", baseline="pid", min_reduction=0.5)
+    claim = Claim(name="c", metric="mse", controller="p", baseline="pid", min_reduction=0.5)
     res = st.evaluate_claims(pd.DataFrame(rows), [claim], n_resamples=200)
     assert (res.reduction_high < 0.5).all() and (res.p_side == "fails").all()
     assert (res.p_value == 1 / 64).all() and (res.p_holm > 0.05).all()

@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 
 from studies.cli import main
-from studies.experiment.gainsfile import GainsFileError, load_gains_file, write_gains_file
-from studies.experiment.tunefile import load_tuning_file
+from studies.experiment import GainsFileError, load_gains_file, write_gains_file
+from studies.tuning import load_tuning_file
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tune_paper.toml"
 
@@ -116,7 +116,7 @@ name = "pid"
 label = "pid-tuned"
 gains_file = "{files[1]}"
 """)
-    from studies.experiment.studyfile import load_study_file
+    from studies.experiment import load_study_file
 
     study = load_study_file(tmp_path / "s.toml")
     assert study.campaign.controller("pid-tuned").gains == gains
@@ -132,7 +132,7 @@ def test_bad_gains_files_name_the_key(tmp_path):
                             meta={"seed": 0})
     assert load_gains_file(good)[:2] == ("pid", {"Kp": 900.0})
     for text, word in ((good.read_text().replace("Kp = 900.0", "Kq = 900.0"), "no gain 'Kq'"),
-                       (good.read_text().replace('controller = "pid"', 'controller = "pdi"'), "controller = 'pdi'"),
+                       (good.read_text().replace('controller = "pid"', 'controller = "pdi"'), 'controller = "pdi" is not allowed'),
                        (good.read_text().replace("Kp = 900.0", "Kp = -900.0"), "Kp = -900.0"),
                        (good.read_text().replace("-v1", "-v9"), "format")):
         (tmp_path / "bad.toml").write_text(text)

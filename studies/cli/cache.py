@@ -1,7 +1,7 @@
 """``crane cache adopt DIR``: trust a compile cache that this user did not build, on purpose.
 
 A compile cache holds native code that ``crane`` loads, so only artefacts signed with the
-user's own key (``~/.config/ocp-crane``, :mod:`ocp_crane._cache`) are ever loaded; a cache
+user's own key (``~/.config/ocp-crane``, :mod:`ocp_crane.codegen`) are ever loaded; a cache
 folder copied into place (a CI cache restore, a colleague's tarball) is rebuilt, and so is a
 cache of the previous format. ``crane cache adopt DIR`` lists what it would sign; with
 ``--yes`` it signs every artefact of ``DIR`` with the user's key, after which they load as if
@@ -31,7 +31,7 @@ def add_commands(subparsers) -> None:
 def _cmd_adopt(args) -> int:
     import os
 
-    from ocp_crane import _cache
+    from ocp_crane.codegen import adopt_cache, key_dir
 
     from .common import CliError
 
@@ -39,12 +39,12 @@ def _cmd_adopt(args) -> int:
         raise CliError(f"{args.folder}: no such folder: give the cache folder to adopt")
     # an untrusted folder (someone else's, open to others, below such a folder) is refused as a
     # cache would be: CacheError, one line
-    actions = _cache.adopt(args.folder, _cache.user_key(), apply=args.yes)
+    actions = adopt_cache(args.folder, apply=args.yes)
     signed = [a for a in actions if not a[1].startswith("skipped")]
     for path, action in actions:
         print(f"  {action if args.yes else 'would be ' + action}: {path}")
     if args.yes:
-        print(f"signed {len(signed)} artefact(s) of {args.folder} with your key ({_cache.key_dir()}); "
+        print(f"signed {len(signed)} artefact(s) of {args.folder} with your key ({key_dir()}); "
               f"{len(actions) - len(signed)} skipped")
     else:
         print(f"{len(signed)} artefact(s) of {args.folder} would be signed with your key: they are native code "

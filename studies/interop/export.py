@@ -1,6 +1,10 @@
-"""Time series of a study as an :class:`xarray.Dataset`, a NetCDF file or a MATLAB ``.mat`` file.
+"""A result's runs and time series as an :class:`xarray.Dataset`, a NetCDF file or a MATLAB ``.mat`` file.
 
-:func:`to_dataset` lays out ``R`` runs on dimensions ``run`` x ``time``:
+:func:`result_to_dataset` exports a :class:`~studies.run.campaign_result.CampaignResult`
+(whatever produced it): its runs table on dimension ``run`` (every numeric column a variable:
+the metrics, the drawn parameters ``p_<name>``; names, status, outcome, seed, draw as
+coordinates) and, when the time series were kept, every run's series on ``run`` x ``time``
+(:func:`to_dataset`):
 
 ===================================  ===================================================================
 variable                             content
@@ -17,19 +21,18 @@ variable                             content
 
 Every variable has a ``units`` attribute (UDUNITS spelling: ``m``, ``m s-1``, ``N``, ``1``)
 and a ``long_name``. Per run there are coordinates ``controller``, ``scenario``, ``seed``,
-``seed_index``, ``status`` and ``n_samples``; a run that stopped early is NaN after its
-``n_samples`` samples. The dataset's ``provenance`` attribute is the study's manifest as
-JSON (versions, seeds, scenarios, metric definitions).
+``status`` and ``n_samples``; a run that stopped early (or has no series) is NaN after its
+``n_samples`` samples. The dataset's ``provenance`` attribute is the result's provenance as
+JSON (configuration hash, seeds, versions, the resolved configuration).
 
 :func:`write_netcdf` writes NetCDF 3 through SciPy (no binary NetCDF library needed): its
 integers are 32-bit, so the 32-bit unsigned seeds are stored as exact float64 and turned
 back into integers by :func:`load_netcdf`. :func:`write_mat` writes the same variables with
 ``scipy.io.savemat`` (arrays run x time, names and statuses as cell arrays, a ``units``
-struct, the provenance as a string). :func:`campaign_to_dataset` does the same for a
-campaign's table (a campaign stores metrics per run, not time series).
+struct, the provenance as a string).
 
 What each format needs: NetCDF goes through xarray (and SciPy's NetCDF 3 writer); ``.mat``
-through SciPy alone (:func:`export_study` builds the MATLAB file without xarray). Nothing here
+through SciPy alone (:func:`export_result` builds the MATLAB file without xarray). Nothing here
 imports Gymnasium.
 """
 
@@ -40,8 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["to_dataset", "study_to_dataset", "campaign_to_dataset", "write_netcdf", "load_netcdf", "write_mat",
-           "export_study", "EXPORT_FORMATS", "variable_units"]
+__all__ = ["to_dataset", "result_to_dataset", "write_netcdf", "load_netcdf", "write_mat", "export_result",
+           "EXPORT_FORMATS", "variable_units"]
 
 #: ``crane compare --export`` formats and their file suffixes.
 EXPORT_FORMATS = {"netcdf": ".nc", "mat": ".mat"}
@@ -113,8 +116,6 @@ def _run_columns(results, *, provenance, title) -> tuple[dict, dict, dict]:
     """What :func:`to_dataset` lays out, as plain ``{name: (dims, values, attrs)}`` for the data
     variables and the coordinates, and the dataset's attributes: xarray builds a Dataset of them,
     :func:`_save_mat` a MATLAB file without xarray."""
-    from ..run.study import _json_default
-
     results = list(results)
     if not results:
         raise ValueError("results is empty: nothing to export")
@@ -171,8 +172,6 @@ def _run_columns(results, *, provenance, title) -> tuple[dict, dict, dict]:
         "status": ("run", np.array([r.status for r in results], dtype=str), {}),
         "seed": ("run", np.array([-1 if r.seed is None else int(r.seed) for r in results], dtype=np.int64),
                  {"long_name": "run seed (-1: none)"}),
-        "seed_index": ("run", np.array([int((r.meta or {}).get("seed_index", -1)) for r in results],
-                                       dtype=np.int32), {"long_name": "index of the seed in the study (-1: none)"}),
         "n_samples": ("run", np.array([len(r.time) for r in results], dtype=np.int32),
                       {"long_name": "valid samples of the run (NaN after)"}),
     }
@@ -184,13 +183,19 @@ def _run_columns(results, *, provenance, title) -> tuple[dict, dict, dict]:
     return variables, coords, attrs
 
 
-def study_to_dataset(study):
-    """The time series of a :class:`~studies.run.study.StudyResult`, its manifest as provenance."""
-    return to_dataset(study.results, provenance=study.manifest, title="ocp-crane study")
+def _json_default(obj):
+    """JSON of the NumPy scalars and arrays a provenance may hold."""
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
 
 
 def write_netcdf(dataset, path) -> Path:
-    """Write ``dataset`` (from :func:`to_dataset` or :func:`campaign_to_dataset`) as NetCDF 3
+    """Write ``dataset`` (from :func:`result_to_dataset` or :func:`to_dataset`) as NetCDF 3
     with xarray's SciPy engine.
 
     NetCDF 3 has no 64-bit integers: integer variables outside the 32-bit range (the seeds)
@@ -236,7 +241,7 @@ def load_netcdf(path):
 
 
 def write_mat(dataset, path) -> Path:
-    """Write ``dataset`` (from :func:`to_dataset` or :func:`campaign_to_dataset`) as a MATLAB
+    """Write ``dataset`` (from :func:`result_to_dataset` or :func:`to_dataset`) as a MATLAB
     file with :func:`scipy.io.savemat`.
 
     Every variable is a double array, ``R x T`` for the time series (row ``i`` is run ``i``)
@@ -283,46 +288,47 @@ def _save_mat(variables: dict, coords: dict, attrs: dict, path) -> Path:
     return path
 
 
-def campaign_to_dataset(table, provenance: dict | None = None, *, title: str = "ocp-crane campaign"):
-    """A campaign's runs (one row each: metrics, drawn parameters) as a Dataset on ``run``.
-
-    A campaign stores metrics, not time series (:mod:`studies.run.store`); this exports what it
-    stores. Re-simulate chosen draws with :func:`~studies.run.simulation.closed_loop` and
-    :func:`to_dataset` for their time series.
+def result_to_dataset(result, *, title: str = "ocp-crane runs"):
+    """A result's runs table on ``run`` and, when kept, its time series on ``run`` x ``time``.
 
     Parameters
     ----------
-    table : pandas.DataFrame
-        :meth:`studies.run.store.ResultStore.table` (one row per run).
-    provenance : dict, optional
-        The store's manifest (configuration, hash, seeds, versions), stored as JSON.
+    result : studies.run.campaign_result.CampaignResult
+        Whatever produced it (a study, a campaign, a robustness matrix, a tuning evaluation).
     title : str
         The ``title`` attribute.
 
     Returns
     -------
     xarray.Dataset
-        Numeric columns as variables on ``run`` with ``units`` (metrics from
+        Numeric columns of the runs table as variables on ``run`` with ``units`` (metrics from
         :data:`studies.metrics.METRICS`, drawn parameters ``p_<name>`` from
         :class:`~ocp_crane.CraneParams`); text columns and ``seed``, ``draw``, ``chunk`` as
-        coordinates.
+        coordinates (the table's ``run`` as ``run_index``); the time series of
+        :func:`to_dataset` for the runs that have one (NaN for the others).
     """
     import xarray as xr
 
+    variables, coords, attrs = _result_columns(result, title=title)
+    return xr.Dataset(variables, coords=coords, attrs=attrs)
+
+
+def _result_columns(result, *, title: str) -> tuple[dict, dict, dict]:
+    """What :func:`result_to_dataset` lays out, as :func:`_run_columns` does (no xarray)."""
     import ocp_crane
 
     from ..metrics import METRICS
-    from ..run.study import _json_default
 
-    df = table.reset_index(drop=True)
-    coords = {"run": ("run", np.arange(len(df)), {"long_name": "row of the campaign table"})}
+    df = result.runs.reset_index(drop=True)
+    prov = {**result.provenance, "name": result.name, "config": result.config}
+    coords = {"run": ("run", np.arange(len(df)), {"long_name": "row of the runs table"})}
     variables = {}
     for col in df.columns:
         v = df[col].to_numpy()
         if v.dtype.kind in "OUSb" or col in ("seed", "draw", "chunk", "run"):
             key = "run_index" if col == "run" else col
             vals = v.astype(str) if v.dtype.kind in "OUS" else v.astype(np.int64)
-            coords[key] = ("run", vals)
+            coords[key] = ("run", vals, {})
             continue
         if col in METRICS:
             attrs = {"units": _udunits(METRICS[col].unit), "long_name": METRICS[col].label}
@@ -332,8 +338,24 @@ def campaign_to_dataset(table, provenance: dict | None = None, *, title: str = "
             attrs = {"units": "unknown", "long_name": col}
         variables[col] = ("run", v.astype(float), attrs)
     attrs = {"title": title, "source": f"ocp-crane {ocp_crane.__version__}", "Conventions": "CF-1.8",
-             "provenance": json.dumps(provenance or {}, default=_json_default, sort_keys=True)}
-    return xr.Dataset(variables, coords=coords, attrs=attrs)
+             "provenance": json.dumps(prov, default=_json_default, sort_keys=True)}
+    keys = list(zip(df["scenario"], df["controller"], df["draw"].astype(int)))
+    kept = [result.series[k] for k in keys if k in result.series]
+    if not kept:
+        return variables, coords, attrs
+    series, series_coords, _ = _run_columns(kept, provenance=None, title=title)
+    rows = np.array([i for i, k in enumerate(keys) if k in result.series])
+    time = series_coords["time"]
+    T = len(time[1])
+    n_samples = np.zeros(len(df), dtype=np.int32)
+    n_samples[rows] = series_coords["n_samples"][1]
+    coords["time"] = time
+    coords["n_samples"] = ("run", n_samples, series_coords["n_samples"][2])
+    for name, (_, values, var_attrs) in series.items():
+        full = np.full((len(df), T), np.nan)
+        full[rows] = values
+        variables[name if name not in variables else f"series_{name}"] = (("run", "time"), full, dict(var_attrs))
+    return variables, coords, attrs
 
 
 def _udunits(unit: str) -> str:
@@ -355,12 +377,12 @@ def _param_unit(name: str) -> str:
     return "1" if u == "-" else u.replace("/s", " s-1")
 
 
-def export_study(study, path, fmt: str) -> Path:
-    """Write a study's time series as ``fmt`` (``"netcdf"`` or ``"mat"``) to ``path``.
+def export_result(result, path, fmt: str) -> Path:
+    """Write a result (:func:`result_to_dataset`) as ``fmt`` (``"netcdf"`` or ``"mat"``) to ``path``.
 
     Parameters
     ----------
-    study : studies.run.study.StudyResult
+    result : studies.run.campaign_result.CampaignResult
     path : str or Path
         The file; the format's suffix (:data:`EXPORT_FORMATS`) is added if missing.
     fmt : {"netcdf", "mat"}
@@ -373,7 +395,7 @@ def export_study(study, path, fmt: str) -> Path:
     Raises
     ------
     ValueError
-        For an unknown format or a study without time series.
+        For an unknown format.
 
     ``"netcdf"`` needs xarray (the ``interop`` extra); ``"mat"`` needs only SciPy.
     """
@@ -383,5 +405,5 @@ def export_study(study, path, fmt: str) -> Path:
     if path.suffix != EXPORT_FORMATS[fmt]:
         path = path.with_name(path.name + EXPORT_FORMATS[fmt])
     if fmt == "mat":  # SciPy alone: no xarray needed
-        return _save_mat(*_run_columns(study.results, provenance=study.manifest, title="ocp-crane study"), path)
-    return write_netcdf(study_to_dataset(study), path)
+        return _save_mat(*_result_columns(result, title="ocp-crane runs"), path)
+    return write_netcdf(result_to_dataset(result), path)

@@ -11,7 +11,7 @@ from ocp_crane import Plant, SimulationDiverged
 from ocp_crane.batched import matvec_rows
 from ocp_crane.model import RUNTIME_PARAMETERS
 
-from ..result import Result
+from ..result import Outcome, Result
 
 __all__ = ["closed_loop", "MEASUREMENT_STREAM", "measurement_rng"]
 
@@ -140,6 +140,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     all_alive = True
     end = np.full(B, K + 1)  # number of valid samples per run
     status = ["ok"] * B
+    outcome = [Outcome.OK] * B
     dist = np.empty((B, K + 1, 2))  # [F_trolley, F_dist] at the samples, as the plant evaluates them
     by_sample = states.transpose(1, 0, 2)
     stepper = plant.bind(P, x=by_sample, u=np.broadcast_to(applied, (K, B)), forcing=F, out=by_sample[1:],
@@ -161,6 +162,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             for i, why in controller.nonfinite_.items():
                 if alive[i]:
                     status[i] = f"controller failed: {why}"
+                    outcome[i] = Outcome.DIVERGED
                     end[i] = k + 1
                     alive[i] = all_alive = False
         inputs_t[k] = u
@@ -189,6 +191,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                         plant.check(X_next[i], t + dt)
                     except SimulationDiverged as exc:
                         status[i] = str(exc)
+                        outcome[i] = Outcome.DIVERGED
                         end[i] = k + 1
                         alive[i] = all_alive = False
         if not all_alive:  # a stopped run holds its last good state
@@ -214,7 +217,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             measurements=meas[i, :n], reference=np.array(R[:n, i]), inputs=inputs[i, :n],
             disturbance=dist[i, :n], signals={k_: v[i, :n] for k_, v in signals.items()},
             compute_time=ctime[:n], controller=label or controller.name, scenario=scenario,
-            seed=seeds[i], status=status[i], state_labels=model.state_labels,
+            seed=seeds[i], status=status[i], outcome=outcome[i], state_labels=model.state_labels,
             output_labels=model.output_labels, u_min=controller.u_min, u_max=controller.u_max,
             move=move, meta=dict(meta or {})))
     return results
