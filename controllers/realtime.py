@@ -13,6 +13,10 @@ wrapper               what reaches the plant at sample ``k``
                       ``dt`` (deadline met), else the previously applied input (missed)
 :class:`InputDelay`   the input computed ``n`` samples earlier (0 N before the first ``n``)
 :class:`RateLimit`    the input moved towards the computed one by at most ``rate dt``
+:class:`FirstOrderLag` the actuator's force, a first-order lag of time constant ``tau``
+                      behind the input handed to it
+:class:`Quantizer`    (on the measurement side) the controller sees each measurement
+                      rounded to its sensor's resolution (an encoder's count)
 ====================  ===================================================================
 
 Each wrapper passes the wrapped controller's signals through and adds ``u_controller`` (the
@@ -29,7 +33,8 @@ import numpy as np
 
 from .base import Controller
 
-__all__ = ["ControllerWrapper", "Latency", "InputDelay", "RateLimit", "with_actuation", "LATENCY_MODES"]
+__all__ = ["ControllerWrapper", "Latency", "InputDelay", "RateLimit", "FirstOrderLag", "Quantizer", "with_actuation",
+           "LATENCY_MODES"]
 
 #: The string values of ``latency`` (a number of seconds is the third form).
 LATENCY_MODES = ("none", "measured")
@@ -215,6 +220,104 @@ class RateLimit(ControllerWrapper):
         return f"RateLimit({self.inner!r}, rate={self.rate})"
 
 
+class FirstOrderLag(ControllerWrapper):
+    """An actuator whose force follows the input handed to it with a first-order lag.
+
+    ``tau f' + f = u``, sampled at the controller period: with the input ``u_k`` handed on
+    at ``t_k`` and held, the lag's exact response at the next sample is
+    ``f_{k+1} = a f_k + (1 - a) u_k``, ``a = exp(-dt / tau)``. The plant holds one value per
+    period, so it gets ``f_k`` over ``[t_k, t_k + dt)``: the force the actuator has reached
+    when the period starts (the exponential inside the period is not resolved; the lag then
+    adds, beside ``tau``, the half-period of the hold that every input has anyway). The force
+    starts at 0 N (rest).
+
+    Parameters
+    ----------
+    inner : Controller
+        The wrapped controller.
+    tau : float
+        Time constant [s], finite and ``> 0``.
+
+    Notes
+    -----
+    Signal ``actuator_force`` (``f_k`` [N], before the clip to the bounds).
+    """
+
+    name = "first_order_lag"
+    own_signals = ("actuator_force",)
+
+    def __init__(self, inner: Controller, *, tau: float):
+        super().__init__(inner)
+        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not (math.isfinite(tau) and tau > 0):
+            raise ValueError(f"tau = {tau!r} is not allowed: must be finite and > 0 [s]")
+        self.tau = float(tau)
+        self.pole = math.exp(-self.dt / self.tau)
+
+    def _reset(self, rngs):
+        self.force_ = np.zeros(len(rngs))
+
+    def _step(self, t, y, r):
+        raw, signals, _ = self._inner_step(t, y, r)
+        applied = self.force_
+        # the actuator's input is what the bounds let through: a lag does not store a clipped excess
+        self.force_ = self.pole * applied + (1.0 - self.pole) * np.clip(raw, self.u_min, self.u_max)
+        signals["actuator_force"] = applied.copy()
+        return applied.copy(), signals
+
+    def __repr__(self):
+        return f"FirstOrderLag({self.inner!r}, tau={self.tau})"
+
+
+class Quantizer(ControllerWrapper):
+    """The controller sees each measurement rounded to its sensor's resolution.
+
+    ``y_i -> q_i round(y_i / q_i)`` (to the nearest level, halves to even) for every channel
+    with ``q_i > 0``; a channel with ``q_i = 0`` passes unchanged. An encoder on the trolley's
+    drive is the first channel. Applied after the sensor noise of the closed loop (the noise
+    is analogue, the count is taken of the noisy signal).
+
+    Parameters
+    ----------
+    inner : Controller
+        The wrapped controller.
+    steps : tuple of 5 float
+        Resolution of ``x`` [m], ``x'`` [m/s], ``w(L)`` [m], ``w_t(L)`` [m/s], ``w_y(L)`` [-]
+        (:data:`ocp_crane.MEASUREMENT_LABELS`), each finite and ``>= 0``.
+    """
+
+    name = "quantizer"
+
+    def __init__(self, inner: Controller, *, steps):
+        super().__init__(inner)
+        self.steps = check_quantization(steps)
+        self._q = np.array(self.steps)
+
+    def _reset(self, rngs):
+        pass
+
+    def _step(self, t, y, r):
+        q = self._q
+        y = np.asarray(y, dtype=float)
+        levels = np.round(y / np.where(q > 0, q, 1.0)) * q
+        u, signals, _ = self._inner_step(t, np.where(q > 0, levels, y), r)
+        return u, signals
+
+    def __repr__(self):
+        return f"Quantizer({self.inner!r}, steps={self.steps})"
+
+
+def check_quantization(steps) -> tuple:
+    """``steps`` checked: 5 finite resolutions ``>= 0`` (:class:`Quantizer`), as a tuple of float."""
+    try:
+        out = tuple(float(v) for v in steps)
+    except (TypeError, ValueError):
+        out = ()
+    if len(out) != 5 or not all(math.isfinite(v) and v >= 0 for v in out):
+        raise ValueError(f"quantization = {steps!r} is not allowed: must be 5 finite resolutions >= 0 "
+                         "(x [m], x' [m/s], w(L) [m], w_t(L) [m/s], w_y(L) [-])")
+    return out
+
+
 def check_latency(latency):
     """``latency`` checked: ``"none"``, ``"measured"`` or a float of seconds (finite, ``>= 0``)."""
     if isinstance(latency, str):
@@ -230,12 +333,15 @@ def check_latency(latency):
 
 
 def with_actuation(controller: Controller, *, latency="none", input_delay: int = 0,
-                   rate_limit: float | None = None) -> Controller:
-    """``controller`` wrapped for computation latency, an input delay and a rate limit.
+                   rate_limit: float | None = None, lag: float | None = None,
+                   quantization=None) -> Controller:
+    """``controller`` wrapped for computation latency, an input delay, an actuator and a quantizer.
 
-    Order from the controller out: :class:`Latency` (the computation), :class:`InputDelay`
-    (the transport), :class:`RateLimit` (the actuator). Options at their defaults add no
-    wrapper, so the defaults return ``controller`` itself.
+    Order from the controller out: :class:`Quantizer` (the sensors, on the measurement side),
+    :class:`Latency` (the computation), :class:`InputDelay` (the transport), :class:`RateLimit`
+    then :class:`FirstOrderLag` (the actuator: its command moves at a bounded rate, its force
+    lags the command). Options at their defaults add no wrapper, so the defaults return
+    ``controller`` itself.
 
     Parameters
     ----------
@@ -246,12 +352,20 @@ def with_actuation(controller: Controller, *, latency="none", input_delay: int =
         Samples, see :class:`InputDelay` (0: no wrapper).
     rate_limit : float, optional
         [N/s], see :class:`RateLimit` (``None``: no wrapper).
+    lag : float, optional
+        Time constant [s], see :class:`FirstOrderLag` (``None``: no wrapper).
+    quantization : tuple of 5 float, optional
+        Resolutions, see :class:`Quantizer` (``None``: no wrapper).
     """
     latency = check_latency(latency)
+    if quantization is not None:
+        controller = Quantizer(controller, steps=quantization)
     if latency != "none":
         controller = Latency(controller, latency=latency)
     if input_delay:
         controller = InputDelay(controller, samples=input_delay)
     if rate_limit is not None:
         controller = RateLimit(controller, rate=rate_limit)
+    if lag is not None:
+        controller = FirstOrderLag(controller, tau=lag)
     return controller

@@ -699,3 +699,124 @@ METRICS.update({m.name: m for m in (
     Metric("limit_cycle_frequency", limit_cycle_frequency, "Hz", "oscillation frequency, last third"),
     Metric("limit_cycle_growth", limit_cycle_growth, "1/s", "oscillation growth rate, middle to last third"),
 )})
+
+
+# -- the crane engineer's energy, chattering split and sway after the move -----------
+#: Length [s] of the transient after the start ``t_m`` of the last move: the steady-state
+#: window of :func:`chattering_steady`, :func:`input_power_above`, :func:`sway_after_move`
+#: and :func:`regulation_mse` is ``t_m + TRANSIENT_WINDOW <= t_k <= T``.
+TRANSIENT_WINDOW = 10.0
+#: Cut-off [Hz] of :func:`input_power_above` (a crane drive that is asked for more than 1 Hz
+#: is chattering, not positioning).
+HIGH_FREQUENCY = 1.0
+
+
+def _steady_start(result: Result) -> float:
+    return last_move(result)[0] + TRANSIENT_WINDOW
+
+
+def mechanical_work(result: Result) -> float:
+    """Mechanical work of the drive ``int |u x'| dt`` [J], ``sum_k |u_k (x_{k+1} - x_k)|``.
+
+    Window: the applied inputs ``u_0..u_{K-1}``, each held over ``[t_k, t_{k+1})``. Exact when
+    the trolley's speed keeps its sign inside each period (else a lower bound): braking work
+    counts as work, as it does for a drive without regeneration.
+    """
+    x = result.position
+    return float(np.sum(np.abs(_applied(result) * np.diff(x)))) if x.size > 1 else 0.0
+
+
+def peak_power(result: Result) -> float:
+    """Peak mechanical power of the drive ``max |u x'|`` [W].
+
+    Window: each applied input ``u_k`` (``k = 0..K-1``) times the trolley speed ``x'`` at both
+    ends of its period, ``t_k`` and ``t_{k+1}`` (the peak inside a period is not resolved).
+    """
+    u, v = _applied(result), result.outputs[:, 1]
+    if v.size < 2:
+        return 0.0
+    return float(max(np.max(np.abs(u * v[:-1])), np.max(np.abs(u * v[1:]))))
+
+
+def _chattering_split(result: Result) -> tuple[float, float]:
+    u = _applied(result)
+    if u.size < 2:
+        return 0.0, 0.0
+    jumps = np.diff(u) ** 2 / result.dt
+    late = result.time[1:u.size] >= _steady_start(result) - 1e-9  # the jump at t_k belongs to u_k
+    return float(np.sum(jumps[~late])), float(np.sum(jumps[late]))
+
+
+def chattering_transient(result: Result) -> float:
+    """Chattering energy of the transient, ``sum (u_k - u_{k-1})^2 / dt`` over ``t_k < t_m + 10 s`` [N^2/s].
+
+    Window: the jumps of :func:`chattering_energy` at ``t_k < t_m +`` :data:`TRANSIENT_WINDOW`;
+    with :func:`chattering_steady` it adds up to :func:`chattering_energy`.
+    """
+    return _chattering_split(result)[0]
+
+
+def chattering_steady(result: Result) -> float:
+    """Chattering energy at steady state, the jumps at ``t_k >= t_m + 10 s`` [N^2/s].
+
+    Window: the jumps of :func:`chattering_energy` at ``t_k >= t_m +`` :data:`TRANSIENT_WINDOW`
+    (0 when the run ends before): what the drive suffers while the crane is meant to be still.
+    """
+    return _chattering_split(result)[1]
+
+
+def input_power_above(result: Result, *, cutoff: float = HIGH_FREQUENCY) -> float:
+    """Mean power of the applied input above ``cutoff`` Hz at steady state [N^2].
+
+    Window: the applied inputs at ``t_m + 10 s <= t_k < T``; their discrete Fourier transform's
+    share above ``cutoff`` (default :data:`HIGH_FREQUENCY`, 1 Hz), scaled by Parseval so that all
+    frequencies together give ``mean(u_k^2)``: a sinusoid of amplitude ``A`` above the cut-off
+    gives ``A^2 / 2``. ``nan`` with fewer than 2 samples in the window.
+    """
+    u = _applied(result)
+    u = u[result.time[:u.size] >= _steady_start(result) - 1e-9]
+    n = u.size
+    if n < 2:
+        return math.nan
+    spectrum = np.abs(np.fft.rfft(u)) ** 2 / n**2
+    spectrum[1:(n + 1) // 2] *= 2.0  # the negative frequencies (not the Nyquist bin of an even n)
+    f = np.fft.rfftfreq(n, result.dt)
+    return float(np.sum(spectrum[f > cutoff]))
+
+
+def input_power_above_1hz(result: Result) -> float:
+    """:func:`input_power_above` at 1 Hz [N^2] (window: ``t_m + 10 s <= t_k < T``)."""
+    return input_power_above(result)
+
+
+def sway_after_move(result: Result) -> float:
+    """Residual sway as an RMS: ``sqrt(mean w(L, t_k)^2)`` over ``t_k >= t_m + 10 s`` [m].
+
+    Unlike :func:`residual_sway` (a peak after the 2 % settling time, ``nan`` when the trolley
+    never settles) it is defined for every run that lasts beyond the transient, also one that
+    oscillates. ``nan`` when the window is empty.
+    """
+    w = _window(result, _steady_start(result), None)
+    return float(np.sqrt(np.mean(result.tip_deflection[w] ** 2))) if w.any() else math.nan
+
+
+def regulation_mse(result: Result) -> float:
+    """MSE after the move ``mean(e_k^2)`` over ``t_k >= t_m + 10 s`` [m^2]: how well the target is held.
+
+    The metric of a regulation scenario (``sea-v1``: a current and waves on the load), where the
+    whole-run MSE would be the move's. ``nan`` when the window is empty.
+    """
+    return mse(result, start=_steady_start(result))
+
+
+__all__ += ["mechanical_work", "peak_power", "chattering_transient", "chattering_steady", "input_power_above",
+            "input_power_above_1hz", "sway_after_move", "regulation_mse", "TRANSIENT_WINDOW", "HIGH_FREQUENCY"]
+METRICS.update({m.name: m for m in (
+    Metric("mechanical_work", mechanical_work, "J", "work ∫|u x'| dt"),
+    Metric("peak_power", peak_power, "W", "peak power max|u x'|"),
+    Metric("chattering_transient", chattering_transient, "N²/s", "chattering, first 10 s of the move"),
+    Metric("chattering_steady", chattering_steady, "N²/s", "chattering, 10 s after the move on"),
+    Metric("input_power_above_1hz", input_power_above_1hz, "N²", "input power > 1 Hz, 10 s after the move on"),
+    Metric("sway_after_move", sway_after_move, "m", "RMS w(L), 10 s after the move on"),
+    Metric("regulation_mse", regulation_mse, "m²", "MSE, 10 s after the move on"),
+)})

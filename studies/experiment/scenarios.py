@@ -21,6 +21,23 @@ name                    run
 ``switch-<d>-v1``       targets 1, 2, 3 m at 0, 10, 20 s, 30 s, disturbance ``<d>`` in
                         none, low, high, random
 ======================  ============================================================
+
+The scenarios that discriminate (:data:`DISCRIMINATING`, docs/decisions.md#sampled-data-realism)
+run 60 s on the consistent plant with one sample of computation delay for every controller
+(:data:`~studies.experiment.realism.SAMPLED_DATA`); each has a ``-faithful`` twin on the
+paper's plant (:data:`HEADLINE_PAIRS`, the consistent one first):
+
+======================  ============================================================
+name                    run
+======================  ============================================================
+``sea-v1``              step 0 -> 1.2 m, then regulation under a 0.2 m/s current and
+                        JONSWAP waves (4 std = 60 N, T_p = 8 s) distributed on the load
+``move-<s>-v1``         step 0 -> ``s`` m, ``s`` in 0.3, 0.6, 1.2, 2, 3 (saturation is
+                        not the whole story)
+``actuator-v1``         step 0 -> 1.2 m through an actuator with a 0.2 s lag and a
+                        1000 N/s rate limit
+``sensor-v1``           step 0 -> 1.2 m, sensor noise and a 0.1 mm trolley encoder
+======================  ============================================================
 """
 
 from __future__ import annotations
@@ -34,11 +51,14 @@ import numpy as np
 from ocp_crane import CraneParams
 
 from .disturbances import DISTURBANCES, ENTRIES, Disturbance
+from .realism import SAMPLED_DATA, Actuation
 from .references import Quintic, Reference, Step, TargetSwitching
 from .specs import run_seed
+from .waves import WaveLoad
 
 __all__ = ["Scenario", "PhysicalLimits", "DEFAULT_ENVELOPE", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario",
-           "scenario_names", "MAX_PERIODS", "MAX_SEEDS", "MAX_SEED_INDEX"]
+           "scenario_names", "MAX_PERIODS", "MAX_SEEDS", "MAX_SEED_INDEX", "DISCRIMINATING", "HEADLINE_PAIRS",
+           "MOVE_SIZES", "with_damping"]
 
 #: Most controller periods in one run (``duration / dt``): 100,000 is 10,000 s at 10 Hz; a run
 #: keeps its whole time series (~0.1 kB per period and run), so longer runs do not fit.
@@ -157,6 +177,10 @@ class Scenario:
         Physical limits of a valid run; ``None``: :data:`DEFAULT_ENVELOPE` (tip deflection
         <= 0.2 L, trolley within 5 m of the reference's range). Only a non-default envelope
         enters :meth:`to_dict` (and so a campaign's hash).
+    actuation : studies.experiment.realism.Actuation, optional
+        Computation delay, actuator and quantizer applied to every controller
+        (:meth:`actuated`); ``None``: none (the paper's ideal loop). Only a non-ideal one
+        enters :meth:`to_dict`.
     description : str
         One line for tables and ``--help``.
 
@@ -186,6 +210,7 @@ class Scenario:
     measurement_noise: tuple | None = None
     envelope: PhysicalLimits | None = None
     description: str = ""
+    actuation: Actuation | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not _NAME.match(self.name):
@@ -227,6 +252,10 @@ class Scenario:
             _fail("envelope", self.envelope, "must be a PhysicalLimits or None")
         if self.envelope == DEFAULT_ENVELOPE:
             object.__setattr__(self, "envelope", None)  # one spelling of the default (and of the hash)
+        if self.actuation is not None and not isinstance(self.actuation, Actuation):
+            _fail("actuation", self.actuation, "must be a studies.experiment.realism.Actuation or None")
+        if self.actuation is not None and self.actuation.is_ideal:
+            object.__setattr__(self, "actuation", None)
 
     # -- derived ------------------------------------------------------------------
     @property
@@ -294,7 +323,13 @@ class Scenario:
 
     def forcing(self, seeds, n_sines: int = 3) -> np.ndarray:
         """Forcing coefficients of the runs with ``seeds``, shape (K, B, n_forcing)."""
+        if isinstance(self.disturbance, WaveLoad):  # sampled at the scenario's period
+            return self.disturbance.forcing(self.n_periods, seeds=seeds, n_sines=n_sines, dt=self.dt)
         return self.disturbance.forcing(self.n_periods, seeds=seeds, n_sines=n_sines)
+
+    def actuated(self, controller):
+        """``controller`` inside the scenario's :attr:`actuation` (itself when there is none)."""
+        return controller if self.actuation is None else self.actuation.apply(controller)
 
     def with_(self, **changes) -> "Scenario":
         """A copy with ``changes`` (:func:`dataclasses.replace`); give it a new name if it is a new scenario."""
@@ -308,6 +343,10 @@ class Scenario:
         d["mismatch"] = self.mismatch
         if self.envelope is None:
             del d["envelope"]  # the default envelope: absent, so existing campaign hashes stand
+        if self.actuation is None:
+            del d["actuation"]  # likewise the ideal loop
+        if isinstance(self.disturbance, WaveLoad):
+            d["disturbance"]["kind"] = "jonswap"
         return d
 
 
@@ -335,10 +374,77 @@ def _paper_scenarios() -> dict[str, Scenario]:
     return out
 
 
+#: Sizes [m] of the family of moves ``move-<s>-v1``.
+MOVE_SIZES = (0.3, 0.6, 1.2, 2.0, 3.0)
+#: Sensor noise of ``sensor-v1``: the robustness matrix's first level (std of x [m], x' [m/s],
+#: w(L) [m], w_t(L) [m/s], w_y(L) [-]).
+_SENSOR_NOISE = (1e-3, 1e-3, 1e-3, 1e-3, 1e-4)
+#: ``sensor-v1``'s resolutions: a 0.1 mm trolley encoder, and the speed differenced from it
+#: (0.1 mm / 0.1 s = 1 mm/s); the load's sensors unquantized.
+_ENCODER = (1e-4, 1e-3, 0.0, 0.0, 0.0)
+
+
+def _discriminating_scenarios() -> dict[str, Scenario]:
+    """The scenarios that discriminate, each on the consistent plant then its faithful twin."""
+    step = Step(target=1.2)
+    sea = WaveLoad(name="sea", significant_force=60.0, peak_period=8.0)
+    current = 0.2  # m/s: k_d L U^2 = 82 N of steady drag, 41 % of the actuator (consistent plant)
+    base = [
+        dict(name="sea", reference=step, disturbance=sea, current=current,
+             description=f"{_words(step)}, then regulation under a {current:g} m/s current and "
+                         f"{sea.describe()}; one sample of delay, 60 s"),
+        *[dict(name=f"move-{s:g}", reference=Step(target=s), description=f"{_words(Step(target=s))}, no disturbance; "
+                                                                            "one sample of delay, 60 s")
+          for s in MOVE_SIZES],
+        dict(name="actuator", reference=step, actuation=Actuation(input_delay=1, lag=0.2, rate_limit=1000.0),
+             description=f"{_words(step)} through an actuator with a 0.2 s lag and a 1000 N/s rate limit; "
+                         "one sample of delay, 60 s"),
+        dict(name="sensor", reference=step, actuation=Actuation(input_delay=1, quantization=_ENCODER),
+             noise=_SENSOR_NOISE,
+             description=f"{_words(step)}, sensor noise (1 mm, 1 mm/s) and a 0.1 mm trolley encoder; "
+                         "one sample of delay, 60 s"),
+    ]
+    out = {}
+    for b in base:
+        for variant, suffix in (("consistent", ""), ("faithful", "-faithful")):
+            plant = CraneParams(model=variant, current_speed=b.get("current", 0.0))
+            name = f"{b['name']}{suffix}-v1"
+            out[name] = Scenario(name=name, plant=plant, reference=b["reference"],
+                                 disturbance=b.get("disturbance", DISTURBANCES["none"]), duration=60.0,
+                                 measurement_noise=b.get("noise"), actuation=b.get("actuation", SAMPLED_DATA),
+                                 description=b["description"] + f" ({variant} plant)")
+    return out
+
+
+def _words(reference) -> str:
+    """A step in words, as the ready-made descriptions begin (``step 0 → 1.2 m``)."""
+    return f"step {reference.start:g} → {reference.target:g} m"
+
+
+def with_damping(scenario: Scenario, ratio: float) -> Scenario:
+    """``scenario`` on a plant with extra modal damping ``ratio`` [-] on every flexible mode.
+
+    The structural-damping sensitivity axis (:data:`~studies.experiment.realism.DAMPING_RATIOS`):
+    the plant's ``modal_damping_ratio`` (the controllers still design with the scenario's own
+    parameters, so the damping is a mismatch, as in the margins' ``DAMPING_CASES``). The name
+    gets ``-zeta<percent>pct``, e.g. ``sea-zeta0.5pct-v1``.
+    """
+    if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not (math.isfinite(ratio) and ratio >= 0):
+        raise ValueError(f"ratio = {ratio!r} is not allowed: must be finite and >= 0 (a damping ratio [-])")
+    design = scenario.design_params
+    return scenario.with_(name=f"{scenario.base_name}-zeta{100 * ratio:g}pct-v{scenario.version}",
+                          plant=replace(scenario.plant, modal_damping_ratio=float(ratio)), design=design,
+                          description=scenario.description + f", plant ζ + {100 * ratio:g} %")
+
+
 #: The ready-made scenarios, by versioned name (listed in the module docstring).
 #:
 #: :meta hide-value:
-SCENARIOS: dict[str, Scenario] = _paper_scenarios()
+SCENARIOS: dict[str, Scenario] = {**_paper_scenarios(), **_discriminating_scenarios()}
+#: The scenarios that discriminate (consistent plant, one sample of delay, 60 s).
+DISCRIMINATING = tuple(n for n in SCENARIOS if SCENARIOS[n].actuation is not None and "-faithful" not in n)
+#: The headline tables' pairs: each discriminating scenario on the consistent plant, then on the faithful one.
+HEADLINE_PAIRS = tuple((n, n.replace("-v1", "-faithful-v1")) for n in DISCRIMINATING)
 #: The paper's conditions: the four disturbances on the step, and target switching under each.
 PAPER_CONDITIONS = ("none-v1", "low-v1", "high-v1", "random-v1",
                     "switch-none-v1", "switch-low-v1", "switch-high-v1", "switch-random-v1")

@@ -145,7 +145,7 @@ def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x
         return out
     move = scenario.reference.last_move
     try:
-        controller = spec.build(scenario, design_params=design)
+        controller = scenario.actuated(spec.build(scenario, design_params=design))  # delay, actuator, encoder
         results = closed_loop(plant, controller, reference=reference, forcing=forcing, x0=x0, seeds=seeds,
                               measurement_noise=scenario.measurement_noise, throw=throw,
                               scenario=scenario.name, label=spec.label, move=move, params=params, nudge=nudge)
