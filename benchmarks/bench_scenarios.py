@@ -37,8 +37,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     names = [n for pair in HEADLINE_PAIRS for n in pair]
     if args.scenarios:
-        wanted = set(args.scenarios.split(","))
-        names = [n for n in names if n in wanted or n.replace("-faithful", "") in wanted]
+        wanted = {w.removesuffix("-v1") for w in args.scenarios.split(",")}
+        names = [n for n in names if n.removesuffix("-v1").removesuffix("-faithful") in wanted]
     scenarios = [get_scenario(n) for n in names]
     if args.no_delay:
         scenarios = [s.with_(actuation=None) if s.actuation and s.actuation.input_delay == 1
