@@ -58,7 +58,11 @@ def main(argv=None) -> int:
     bad = runs[runs["status"] != "ok"][["scenario", "controller", "seed_index", "status"]]
     if len(bad):
         print(bad.to_string())
-    print(f"\n{len(runs)} runs in {elapsed:.0f} s, load average {os.getloadavg()[0]:.2f}")
+    print(f"\n{len(runs)} runs in {elapsed:.0f} s, load average {os.getloadavg()[0]:.2f}\n")
+    from studies.analysis.headline import headline_table
+
+    for metric in ("mse", "regulation_mse"):
+        print(headline_table(runs, metric).to_string(float_format=lambda v: f"{v:.4g}"))
     margins = margins_table(("pid", "lqr"), {"faithful": ({}, {}), "consistent": ({"model": "consistent"},
                                                                                  {"model": "consistent"})},
                             input_delays=(0, 1), delays=False)

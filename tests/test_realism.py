@@ -201,3 +201,23 @@ def test_one_sample_of_delay_destabilizes_pid_and_lqr_on_the_faithful_plant():
     table = margins_table(("pid", "lqr"), {"faithful": ({}, {})}, input_delays=(0, 1), delays=False)
     stable = {(r.controller, r.input_delay): bool(r.stable) for r in table.itertuples()}
     assert stable == {("pid", 0): True, ("pid", 1): False, ("lqr", 0): True, ("lqr", 1): False}
+
+
+def test_headline_table_puts_the_consistent_plant_first():
+    import pandas as pd
+
+    from studies.analysis.headline import headline_table
+
+    runs = pd.DataFrame([
+        dict(scenario="sea-faithful-v1", controller="pid", status="ok", mse=1.0, limit_cycle=1.0),
+        dict(scenario="sea-v1", controller="pid", status="ok", mse=3.0, limit_cycle=0.0),
+        dict(scenario="sea-v1", controller="pid", status="ok", mse=5.0, limit_cycle=1.0),
+        dict(scenario="sea-v1", controller="pid", status="invalid: at t = 1 s", mse=99.0, limit_cycle=1.0),
+        dict(scenario="move-3-v1", controller="lqr", status="ok", mse=7.0, limit_cycle=0.0)])
+    table = headline_table(runs).set_index(["scenario", "controller"])
+    assert list(table.columns) == ["mse (consistent)", "limit cycles (consistent)", "mse (faithful)",
+                                   "limit cycles (faithful)"]
+    assert table.loc[("sea-v1", "pid")].tolist() == [4.0, 0.5, 1.0, 1.0]  # the invalid run is not averaged
+    assert table.loc[("move-3-v1", "lqr"), "mse (consistent)"] == 7.0
+    assert math.isnan(table.loc[("move-3-v1", "lqr"), "mse (faithful)"])
+    assert list(table.index) == [("sea-v1", "pid"), ("move-3-v1", "lqr")]  # HEADLINE_PAIRS' order
