@@ -14,10 +14,10 @@ from typing import Sequence
 
 from .tables import summarize
 
-__all__ = ["headline_table", "VARIANTS"]
+__all__ = ["headline_table", "HEADLINE_VARIANTS"]
 
 #: The two plant variants in the order the headline tables show them.
-VARIANTS = ("consistent", "faithful")
+HEADLINE_VARIANTS = ("consistent", "faithful")
 
 
 def headline_table(runs, metric: str = "mse", pairs: Sequence[tuple[str, str]] | None = None):
@@ -40,7 +40,7 @@ def headline_table(runs, metric: str = "mse", pairs: Sequence[tuple[str, str]] |
     pandas.DataFrame
         One row per (pair, controller) that ran on either side, pairs in the given order,
         controllers in first-seen order: ``scenario`` (the consistent one's name), ``controller``, then for each variant of
-        :data:`VARIANTS` ``<metric> (<variant>)`` and ``limit cycles (<variant>)`` (the fraction of
+        :data:`HEADLINE_VARIANTS` ``<metric> (<variant>)`` and ``limit cycles (<variant>)`` (the fraction of
         valid runs flagged, NaN without the column).
     """
     import math
@@ -60,7 +60,7 @@ def headline_table(runs, metric: str = "mse", pairs: Sequence[tuple[str, str]] |
             if not any((name, controller) in summary.index for name in pair):
                 continue  # a controller that ran on neither side
             row = {"scenario": pair[0], "controller": controller}
-            for variant, name in zip(VARIANTS, pair):
+            for variant, name in zip(HEADLINE_VARIANTS, pair):
                 have = (name, controller) in summary.index
                 row[f"{metric} ({variant})"] = summary.loc[(name, controller), metric] if have else math.nan
                 row[f"limit cycles ({variant})"] = (summary.loc[(name, controller), "limit_cycle"]
