@@ -221,3 +221,15 @@ def test_headline_table_puts_the_consistent_plant_first():
     assert table.loc[("move-3-v1", "lqr"), "mse (consistent)"] == 7.0
     assert math.isnan(table.loc[("move-3-v1", "lqr"), "mse (faithful)"])
     assert list(table.index) == [("sea-v1", "pid"), ("move-3-v1", "lqr")]  # HEADLINE_PAIRS' order
+
+
+def test_wave_load_keeps_its_own_sinusoids_and_noise():
+    from ocp_crane import Sinusoid
+
+    sea = WaveLoad(name="sea+low", sines=(Sinusoid(-50.0, 0.3),), noise_std=5.0, entry="trolley")
+    assert sea.describe().startswith("-50 sin(2π·0.3 t) + N(0, 5²) held per period + JONSWAP waves 4σ = 60 N")
+    assert "N(0" not in WaveLoad(name="sea").describe()
+    own = sea.without_waves().forcing(50, seeds=[4], n_sines=3)
+    both = sea.forcing(50, seeds=[4], n_sines=3, dt=DT)
+    assert np.array_equal(both[:, 0, :9], own[:, 0, :9])          # the sinusoid slots unchanged
+    assert np.array_equal(both[:, 0, 9], own[:, 0, 9] + sea.wave_force(50, 4, DT))  # waves on the trolley's held value

@@ -117,6 +117,10 @@ class WaveLoad(Disturbance):
         """True: the sea depends on the seed."""
         return True
 
+    def without_waves(self) -> Disturbance:
+        """The disturbance's own part (sinusoids and held noise), without the waves."""
+        return Disturbance(name=self.name, sines=self.sines, noise_std=self.noise_std, entry=self.entry)
+
     def components(self, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(amplitudes [N], frequencies [Hz], phases [rad])`` of the run with ``seed``, each (n_components,).
 
@@ -156,7 +160,7 @@ class WaveLoad(Disturbance):
         """As :meth:`Disturbance.forcing <studies.experiment.disturbances.Disturbance.forcing>`, with the
         wave force added to the held value of the entry's channel (period ``dt`` [s])."""
         seeds = list(seeds)
-        out = super().forcing(n_periods, seeds=seeds, n_sines=n_sines)
+        out = self.without_waves().forcing(n_periods, seeds=seeds, n_sines=n_sines)
         held_index = 3 * n_sines if self.entry == "trolley" else 2 * (3 * n_sines + 1) - 1
         for b, s in enumerate(seeds):
             out[:, b, held_index] += self.wave_force(n_periods, s, dt)
@@ -164,7 +168,7 @@ class WaveLoad(Disturbance):
 
     def describe(self) -> str:
         """The load in words, e.g. ``JONSWAP waves H = 60 N, T_p = 8 s, γ = 3.3 (distributed on the load)``."""
-        own = Disturbance.describe(self).replace(" (distributed on the load)", "")
+        own = self.without_waves().describe().replace(" (distributed on the load)", "")
         waves = (f"JONSWAP waves 4σ = {self.significant_force:g} N, T_p = {self.peak_period:g} s, "
                  f"γ = {self.gamma:g}")
         body = waves if own == "0" else f"{own} + {waves}"
