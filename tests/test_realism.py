@@ -198,9 +198,14 @@ def test_one_sample_of_delay_destabilizes_pid_and_lqr_on_the_faithful_plant():
         assert row["limit_cycle_growth"] > 0.0, ctrl                 # ... still growing after 60 s
     ideal = run_study(["pid"], [get_scenario(name).with_(actuation=None)], n_seeds=1, progress=False).runs
     assert ideal["limit_cycle"].iloc[0] == 0.0  # without the delay the same loop is quiet
-    table = margins_table(("pid", "lqr"), {"faithful": ({}, {})}, input_delays=(0, 1), delays=False)
-    stable = {(r.controller, r.input_delay): bool(r.stable) for r in table.itertuples()}
-    assert stable == {("pid", 0): True, ("pid", 1): False, ("lqr", 0): True, ("lqr", 1): False}
+    damped = run_study(["pid"], [with_damping(get_scenario(name), 0.005)], n_seeds=1, progress=False).runs
+    assert damped["limit_cycle"].iloc[0] == 0.0  # 0.5 % of modal damping: the delayed loop is stable again
+    cases = {"faithful": ({}, {}), "damped": ({}, {"modal_damping_ratio": 0.005})}
+    table = margins_table(("pid", "lqr"), cases, input_delays=(0, 1), delays=False)
+    stable = {(r.controller, r.case, r.input_delay): bool(r.stable) for r in table.itertuples()}
+    assert stable == {("pid", "faithful", 0): True, ("pid", "faithful", 1): False, ("lqr", "faithful", 0): True,
+                      ("lqr", "faithful", 1): False, ("pid", "damped", 0): True, ("pid", "damped", 1): True,
+                      ("lqr", "damped", 0): True, ("lqr", "damped", 1): False}
 
 
 def test_headline_table_puts_the_consistent_plant_first():
