@@ -22,7 +22,8 @@ DT = 0.1
 
 def _result(u, x, v=None, w_tip=None, t_move=0.0):
     t = np.arange(len(x)) * DT
-    r = make_result(t, x, np.zeros(len(x)), u=u, w_tip=w_tip, meta={"move": {"time": t_move, "start": 0.0, "target": 1.0}})
+    move = {"time": t_move, "start": 0.0, "target": 1.0}
+    r = make_result(t, x, np.zeros(len(x)), u=u, w_tip=w_tip, meta={"move": move})
     if v is not None:
         out = r.outputs.copy()
         out[:, 1] = v

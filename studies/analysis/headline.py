@@ -39,9 +39,10 @@ def headline_table(runs, metric: str = "mse", pairs: Sequence[tuple[str, str]] |
     -------
     pandas.DataFrame
         One row per (pair, controller) that ran on either side, pairs in the given order,
-        controllers in first-seen order: ``scenario`` (the consistent one's name), ``controller``, then for each variant of
-        :data:`HEADLINE_VARIANTS` ``<metric> (<variant>)`` and ``limit cycles (<variant>)`` (the fraction of
-        valid runs flagged, NaN without the column).
+        controllers in first-seen order: ``scenario`` (the consistent one's name),
+        ``controller``, then for each variant of :data:`HEADLINE_VARIANTS` ``<metric> (<variant>)``
+        and ``limit cycles (<variant>)`` (the fraction of valid runs flagged, NaN without the
+        column).
     """
     import math
 
