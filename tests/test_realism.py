@@ -125,6 +125,8 @@ def test_actuation_checks_its_fields_and_ideal_is_none():
         field = next(iter(bad))
         with pytest.raises(ValueError, match=rf"Actuation\.{field} = "):
             Actuation(**bad)
+    with pytest.raises(ValueError, match=r"Scenario\.actuation = "):
+        get_scenario("none").with_(actuation={"input_delay": 1})
     sc = get_scenario("none").with_(actuation=Actuation())
     assert sc.actuation is None and "actuation" not in sc.to_dict()
     pid = make_controller("pid")
