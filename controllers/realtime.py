@@ -240,7 +240,9 @@ class FirstOrderLag(ControllerWrapper):
 
     Notes
     -----
-    Signal ``actuator_force`` (``f_k`` [N], before the clip to the bounds).
+    Signal ``actuator_force`` (``f_k`` [N]). The raw input handed on is the force, which the
+    lag keeps within the bounds: behind a lag the clip is never active, and the controller's
+    own unclipped input is the ``u_controller`` signal.
     """
 
     name = "first_order_lag"
