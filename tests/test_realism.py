@@ -216,12 +216,13 @@ def test_headline_table_puts_the_consistent_plant_first():
 
     from studies.analysis.headline import headline_table
 
+    ok, invalid = dict(status="ok", outcome="ok"), dict(status="invalid: at t = 1 s", outcome="invalid")
     runs = pd.DataFrame([
-        dict(scenario="sea-faithful-v1", controller="pid", status="ok", mse=1.0, limit_cycle=1.0),
-        dict(scenario="sea-v1", controller="pid", status="ok", mse=3.0, limit_cycle=0.0),
-        dict(scenario="sea-v1", controller="pid", status="ok", mse=5.0, limit_cycle=1.0),
-        dict(scenario="sea-v1", controller="pid", status="invalid: at t = 1 s", mse=99.0, limit_cycle=1.0),
-        dict(scenario="move-3-v1", controller="lqr", status="ok", mse=7.0, limit_cycle=0.0)])
+        dict(scenario="sea-faithful-v1", controller="pid", **ok, mse=1.0, limit_cycle=1.0),
+        dict(scenario="sea-v1", controller="pid", **ok, mse=3.0, limit_cycle=0.0),
+        dict(scenario="sea-v1", controller="pid", **ok, mse=5.0, limit_cycle=1.0),
+        dict(scenario="sea-v1", controller="pid", **invalid, mse=99.0, limit_cycle=1.0),
+        dict(scenario="move-3-v1", controller="lqr", **ok, mse=7.0, limit_cycle=0.0)])
     table = headline_table(runs).set_index(["scenario", "controller"])
     assert list(table.columns) == ["mse (consistent)", "limit cycles (consistent)", "mse (faithful)",
                                    "limit cycles (faithful)"]
