@@ -242,3 +242,24 @@ def test_wave_load_keeps_its_own_sinusoids_and_noise():
     both = sea.forcing(50, seeds=[4], n_sines=3, dt=DT)
     assert np.array_equal(both[:, 0, :9], own[:, 0, :9])          # the sinusoid slots unchanged
     assert np.array_equal(both[:, 0, 9], own[:, 0, 9] + sea.wave_force(50, 4, DT))  # waves on the trolley's held value
+
+
+def test_a_campaign_applies_the_scenarios_actuator_to_every_controller():
+    from studies import Campaign, ControllerSpec
+    from studies.run.pipeline import execute_campaign
+
+    c = Campaign(name="act", controllers=(ControllerSpec("pid"), ControllerSpec("hsmc")), scenarios=("actuator",),
+                 draws=1, duration=3.0, metrics=("mse",))
+    done = execute_campaign(c, keep_series=True)
+    a, step = math.exp(-DT / 0.2), 1000.0 * DT
+    for ctrl in ("pid", "hsmc"):
+        res = done.results[("actuator", ctrl, 0)]
+        v = res.signals["u_controller"]  # the controller's own input, before delay, rate limit and lag
+        # rebuilt by hand: one sample late, then at most 1000 N/s, then the 0.2 s lag, from rest
+        command, force = 0.0, [0.0]
+        for k in range(len(v) - 1):
+            delayed = v[k - 1] if k else 0.0
+            command += np.clip(np.clip(delayed, -200, 200) - command, -step, step)
+            force.append(a * force[-1] + (1 - a) * command)
+        assert np.allclose(res.inputs[:-1], force[:-1], rtol=0, atol=1e-9), ctrl
+        assert np.any(res.signals["rate_limited"][:-1] == 1.0), ctrl  # the limit did bind
