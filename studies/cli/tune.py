@@ -100,7 +100,8 @@ def _cmd_tune(args) -> int:
     if table is not None:
         for r in table.itertuples():
             print(f"  held-out {r.scenario:<10} {r.controller:<16} mse {r.default:.4g} -> {r.tuned:.4g} "
-                  f"(ratio {r.ratio:.3f} [{r.ratio_low:.3f}, {r.ratio_high:.3f}])")
+                  f"(ratio {r.ratio:.3f} [{r.ratio_low:.3f}, {r.ratio_high:.3f}])"
+                  + ("  WORSE than default" if r.worse_than_default else ""))
     for (a, b), tau in result.tau.items():
         print(f"  Kendall's tau of the held-out ranking, seeds {a} vs {b}: {tau:.2f}")
     print(f"wrote {len(paths)} files in {output} (tuned gains in {output / 'tuned'})")

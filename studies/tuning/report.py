@@ -149,13 +149,16 @@ def _md(df, floatfmt=".4g") -> str:
 
 
 def heldout_summary(result, metrics=("mse", "chattering_energy", "saturation_fraction")):
-    """The held-out table reduced to a few metrics: default mean, tuned mean, ratio and its CI."""
+    """The held-out table reduced to a few metrics: default mean, tuned mean, ratio and its CI, and
+    ``worse_than_default`` ("WORSE" where the tuned mean is worse than the default's)."""
     h = result.heldout
     if h is None or not len(h):
         return None
     h = h[h["metric"].isin(metrics)]
-    return h[["scenario", "metric", "controller", "mean_baseline", "mean_controller", "ratio", "ratio_low",
-              "ratio_high", "wilcoxon_p", "n"]].rename(columns={"mean_baseline": "default", "mean_controller": "tuned"})
+    h = h[["scenario", "metric", "controller", "mean_baseline", "mean_controller", "ratio", "ratio_low",
+           "ratio_high", "wilcoxon_p", "n", "worse_than_default"]]
+    h = h.rename(columns={"mean_baseline": "default", "mean_controller": "tuned"})
+    return h.assign(worse_than_default=h["worse_than_default"].map({True: "WORSE", False: ""}))
 
 
 def tuning_markdown(result) -> str:

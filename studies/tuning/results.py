@@ -94,7 +94,8 @@ class TuningResult:
     heldout : pandas.DataFrame or None
         Tuned against defaults, every metric, per held-out scenario.
     ranking : pandas.DataFrame or None
-        Held-out objective and rank of each controller, per seed.
+        Held-out objective and rank of each controller, per seed, beside its defaults'
+        (``default_objective``; ``worse_than_default`` flags a tuned result worse than it).
     tau : dict
         ``{(seed_a, seed_b): Kendall's tau}`` of the held-out rankings.
     claims : pandas.DataFrame or None
@@ -238,6 +239,8 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
     result.heldout = heldout_table(runs, {lab: c for lab, (c, _) in tuned.items()}, **kw)
     # the held-out ranking per seed: the tuning objective on the held-out runs
     rows, rankings = [], {}
+    defaults = {c: tuning.objective.value(tuning.objective.summarize(runs[runs["controller"] == c]))
+                for c in tuning.controllers}
     for s in tuning.seeds:
         scores = {}
         for c in tuning.controllers:
@@ -247,13 +250,12 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
                 scores[c] = tuning.objective.value(tuning.objective.summarize(sub))
         rankings[s] = scores
         order = sorted(scores, key=lambda n: (scores[n], n))
-        rows += [{"seed": s, "controller": c, "heldout_objective": scores[c], "rank": order.index(c) + 1}
+        rows += [{"seed": s, "controller": c, "heldout_objective": scores[c], "rank": order.index(c) + 1,
+                  "default_objective": defaults[c], "worse_than_default": bool(scores[c] > defaults[c])}
                  for c in order]
     for c in tuning.controllers:  # the defaults, for reference
-        sub = runs[runs["controller"] == c]
-        rows.append({"seed": "default", "controller": c,
-                     "heldout_objective": tuning.objective.value(tuning.objective.summarize(sub)),
-                     "rank": math.nan})
+        rows.append({"seed": "default", "controller": c, "heldout_objective": defaults[c], "rank": math.nan,
+                     "default_objective": defaults[c], "worse_than_default": False})
     result.ranking = pd.DataFrame(rows)
     result.tau = kendall_tau(rankings) if len(rankings) > 1 else {}
     if tuning.claims:

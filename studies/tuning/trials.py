@@ -109,8 +109,21 @@ def create_studies(tuning: Tuning, storage) -> None:
     opened = {}
     for c, s, m in tuning.jobs():
         st = _storage_of(storage, (c, s, m), opened)
-        optuna.create_study(study_name=study_name(tuning, c, s, m), storage=st, load_if_exists=True,
-                            directions=["minimize", "minimize"] if m == "pareto" else ["minimize"])
+        study = optuna.create_study(study_name=study_name(tuning, c, s, m), storage=st, load_if_exists=True,
+                                    directions=["minimize", "minimize"] if m == "pareto" else ["minimize"])
+        enqueue_default(study, tuning.space(c))
+
+
+def enqueue_default(study, space) -> bool:
+    """Make the shipped defaults the first trial of a study that holds no trial yet.
+
+    With any budget >= 1 the best training objective is then <= the default's: a tuning can
+    only improve on the defaults (on its training draws). Returns whether it enqueued.
+    """
+    if study.get_trials(deepcopy=False):
+        return False
+    study.enqueue_trial(space.default_point(), user_attrs={"default": True})
+    return True
 
 
 def _storage_of(storage, job, opened: dict):
@@ -206,6 +219,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     study = optuna.create_study(study_name=name, storage=storage, directions=directions, load_if_exists=True)
     study.set_user_attr("evaluations_per_trial", tuning.training.n_runs)
     study.set_user_attr("controller", controller)
+    enqueue_default(study, space)
     State = optuna.trial.TrialState
 
     def finish(trial_id, number, values):
@@ -252,8 +266,8 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
 
 # -- reading a tuning ---------------------------------------------------------------------
 def trials_table(tuning: Tuning, storage):
-    """Every trial of every study: controller, seed, mode, number, slot, state, value(s),
-    evaluations, parameters (``param_<name>``) and logged metrics. pandas DataFrame.
+    """Every trial of every study: controller, seed, mode, number, slot, state, ``default``
+    (the enqueued shipped defaults), value(s), evaluations, parameters (``param_<name>``) and logged metrics. pandas DataFrame.
 
     ``storage``: one URL or storage for every study, or ``{(controller, seed, mode): URL}``.
     """
@@ -269,7 +283,8 @@ def trials_table(tuning: Tuning, storage):
         study = optuna.load_study(study_name=name, storage=st)
         for t in study.get_trials(deepcopy=False):
             row = {"controller": controller, "seed": seed, "mode": mode, "number": t.number,
-                   "slot": t.user_attrs.get("slot"), "state": t.state.name}
+                   "slot": t.user_attrs.get("slot"), "state": t.state.name,
+                   "default": bool(t.user_attrs.get("default", False))}
             vals = t.values or [math.nan] * (2 if mode == "pareto" else 1)
             if mode == "pareto":
                 row["value"], row["value2"] = vals
@@ -352,19 +367,30 @@ def heldout_table(runs, tuned_labels: dict, *, confidence=0.95, n_resamples=2000
     -------
     pandas.DataFrame
         :func:`~studies.analysis.statistics.compare_controllers` rows (tuned against the
-        default of the same controller), with ``controller`` the tuned label.
+        default of the same controller), with ``controller`` the tuned label, and
+        ``worse_than_default`` (the tuned mean is worse than the default's in the metric's
+        direction: the flag the tables show).
     """
     import pandas as pd
 
     from ..analysis import compare_controllers
 
-    metrics = [m for m in runs.columns if m in _metric_names()]
+    known = _metric_names()
+    metrics = [m for m in runs.columns if m in known]
     parts = []
     for label, name in tuned_labels.items():
         sub = runs[runs["controller"].isin([name, label])]
         parts.append(compare_controllers(sub, metrics=metrics, baseline=name, confidence=confidence,
                                          n_resamples=n_resamples, method=method, seed=seed))
-    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    if not parts:
+        return pd.DataFrame()
+    table = pd.concat(parts, ignore_index=True)
+    # tuned worse than its own defaults on draws it never saw: flagged, never hidden
+    lower = table["metric"].map(lambda m: known[m].lower_is_better)
+    worse = np.where(lower, table["mean_controller"] > table["mean_baseline"],
+                     table["mean_controller"] < table["mean_baseline"])
+    table["worse_than_default"] = worse.astype(bool)
+    return table
 
 
 def _metric_names():
