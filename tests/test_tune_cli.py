@@ -3,6 +3,7 @@ tuned-gains files feed ``crane compare --gains`` and study files."""
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from studies.cli import main
@@ -90,8 +91,20 @@ def test_the_example_validates():
 
 def test_a_tiny_tuning_writes_gains_that_compare_and_study_files_accept(tmp_path, capsys):
     (tmp_path / "t.toml").write_text(GOOD)
-    code, out, err = run_cli(["tune", str(tmp_path / "t.toml"), "--no-figures", "--quiet"], capsys)
+    code, out, err = run_cli(["tune", str(tmp_path / "t.toml"), "--no-figures"], capsys)
     assert code == 0, err
+    # one line per finished trial as it finishes (serial executor: the studies run here)
+    import re
+
+    text = err.replace("\r", "\n")  # the bar redraws itself with carriage returns
+    lines = re.findall(r"^  (pid|hsmc) seed 0 trial (\d)/3: objective (\S+), best (\S+) \(trial (\d)\)(.*)$", text, re.M)
+    assert [(c, int(k)) for c, k, *_ in lines] == [("pid", 1), ("pid", 2), ("pid", 3), ("hsmc", 1), ("hsmc", 2),
+                                                 ("hsmc", 3)]
+    assert all(note == ", the defaults" for c, k, *_, note in lines if k == "1")
+    for c in ("pid", "hsmc"):  # best so far: the running minimum of the objectives
+        values = [float(v) for cc, _, v, *_ in lines if cc == c]
+        bests = [float(b) for cc, _, _, b, *_ in lines if cc == c]
+        assert np.allclose(bests, np.minimum.accumulate(values), rtol=1e-3)
     folder = tmp_path / "out"
     for name in ("trials.csv", "heldout.csv", "ranking.csv", "summary.md", "tuning"):
         assert (folder / name).exists(), name

@@ -78,13 +78,13 @@ def _cmd_tune(args) -> int:
     from .trust import open_executor
 
     def progress(msg):
-        if not args.quiet:
-            print(f"  {msg}", file=sys.stderr, flush=True)
+        print(f"  {msg}", file=sys.stderr, flush=True)
 
     try:
         with open_executor(ex, security) as executor:
             result = run_tuning(tuning, output, storage=args.storage or tf.storage, executor=executor,
-                                progress=progress, statistics=tf.statistics)
+                                progress=None if args.quiet else progress, bar=not args.quiet,
+                                statistics=tf.statistics)
     except ExecutorError as exc:
         return _err(str(exc))
     except KeyboardInterrupt:

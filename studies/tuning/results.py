@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..experiment import canonical_json
-from .trials import (TUNED_SUFFIX, Tuning, best_trials, create_studies, open_storage, study_name, front_dominance, hypervolume_2d, kendall_tau,
-                     pareto_front, run_trials, trials_table)
+from .trials import (TUNED_SUFFIX, Tuning, best_trials, create_studies, front_dominance, hypervolume_2d, kendall_tau,
+                     open_storage, pareto_front, run_trials, study_name, trial_line, trials_table)
 
 __all__ = ["TuningResult", "run_tuning"]
 
@@ -44,14 +44,17 @@ def tuned_label(controller: str, seed: int) -> str:
     return f"{controller}{TUNED_SUFFIX}-s{seed}"
 
 
-def tune_job(job) -> dict:
+def tune_job(job, on_trial=None) -> dict:
     """Run one study to its planned trials (the function executors map; picklable job).
 
     Parameters
     ----------
     job : tuple
-        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, created)``;
-        ``created``: the storage's tables exist already (a shared database).
+        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, created, lines)``;
+        ``created``: the storage's tables exist already (a shared database); ``lines``: print
+        one line per finished trial on this process's stderr (:func:`~studies.tuning.trials.trial_line`).
+    on_trial : callable, optional
+        Called instead with every finished trial's ``info`` (:func:`~studies.tuning.trials.run_trials`).
 
     Returns
     -------
@@ -64,7 +67,7 @@ def tune_job(job) -> dict:
     import optuna
 
     start = time.perf_counter()
-    config_json, url, controller, seed, mode, n_trials, created = job
+    config_json, url, controller, seed, mode, n_trials, created, lines = job
     tuning = Tuning.from_config(json.loads(config_json))
     storage = open_storage(url, created=created)
     done = (optuna.trial.TrialState.COMPLETE,)
@@ -72,10 +75,18 @@ def tune_job(job) -> dict:
     before = 0
     if name in {s.study_name for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}:
         before = len(optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False, states=done))
-    study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials)
+    study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials,
+                       on_trial=on_trial or (_print_trial if lines else None))
     n = len(study.get_trials(deepcopy=False, states=done))
     return {"controller": controller, "seed": seed, "mode": mode, "complete": n, "new": n - before,
             "wall_time": time.perf_counter() - start}
+
+
+def _print_trial(info: dict) -> None:
+    """A worker's per-trial line, on its stderr (the terminal of a local process pool)."""
+    import sys
+
+    print(f"  {trial_line(info)}", file=sys.stderr, flush=True)
 
 
 @dataclass
@@ -134,7 +145,7 @@ class TuningResult:
 
 
 def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=None, heldout: bool = True,
-               progress=None, statistics=None) -> TuningResult:
+               progress=None, bar: bool = False, statistics=None) -> TuningResult:
     """Run (or resume) every study of ``tuning`` and judge the tuned gains on the held-out draws.
 
     Parameters
@@ -150,7 +161,11 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     heldout : bool
         Also run the held-out campaign.
     progress : callable, optional
-        ``progress(message)``.
+        ``progress(message)``: one line per finished trial (:func:`~studies.tuning.trials.trial_line`)
+        when the studies run in this process; with a parallel executor the workers print those
+        lines on their stderr and ``progress`` gets one line per finished study.
+    bar : bool
+        A progress bar on stderr (tqdm): trials when the studies run here, studies otherwise.
     statistics : StatisticsSettings, optional
         Confidence, resamples, method and seed of the paired intervals.
 
@@ -170,15 +185,35 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     if storage:  # one shared database: its tables and studies are made once, before the workers
         create_studies(tuning, storage)
     # (one file per study: each worker makes its own)
-    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(storage)) for c, s, m in tuning.jobs()]
-    if executor.kind == "serial" or len(jobs) == 1:
-        results = [tune_job(j) for j in jobs]
-    else:
-        results = [out for _, out in executor.map_unordered(tune_job, jobs)]
-    for r in results:
-        if progress:
-            progress(f"{r['controller']} ({r['mode']}, seed {r['seed']}): {r['complete']} trials, "
-                     f"{r['new']} run now in {r['wall_time']:.1f} s")
+    here = executor.kind == "serial" or len(tuning.jobs()) == 1
+    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(storage), bool(progress) and not here)
+            for c, s, m in tuning.jobs()]
+    import sys
+
+    from tqdm import tqdm
+
+    total = len(jobs) * tuning.trials if here else len(jobs)
+    with tqdm(total=total, unit="trial" if here else "study", file=sys.stderr, disable=not bar,
+              dynamic_ncols=True, leave=False) as pbar:
+        def say(msg):
+            if progress:
+                pbar.clear()
+                progress(msg)
+                pbar.refresh()
+
+        if here:
+            def on_trial(info):
+                say(trial_line(info))
+                pbar.update(1)
+
+            results = [tune_job(j, on_trial) for j in jobs]
+        else:
+            results = []
+            for _, r in executor.map_unordered(tune_job, jobs):
+                results.append(r)
+                say(f"{r['controller']} ({r['mode']}, seed {r['seed']}): {r['complete']} trials, "
+                    f"{r['new']} run now in {r['wall_time']:.1f} s")
+                pbar.update(1)
     tune_time = time.perf_counter() - start
     new_trials = sum(r["new"] for r in results)
     study_times = {(r["controller"], r["seed"], r["mode"]): r["wall_time"] for r in results}

@@ -179,8 +179,23 @@ def _is_stale(trial) -> bool:
     return False
 
 
+def trial_line(info: dict) -> str:
+    """One line for a finished trial (what ``crane tune`` prints)::
+
+        pid seed 0 trial 7/60: objective 0.06213, best 0.05987 (trial 4)
+
+    Trials count from 1 (the slot + 1).
+    """
+    mode = "" if info["mode"] == "single" else f" {info['mode']}"
+    value = info["value"] if info["mode"] == "single" else info["value"][0]
+    best = "" if info["best"] is None else f", best {info['best']:.4g} (trial {info['best_trial'] + 1})"
+    extra = "".join(f", {k}" for k in info.get("notes", ()))
+    return (f"{info['controller']}{mode} seed {info['seed']} trial {info['trial'] + 1}/{info['planned']}: "
+            f"objective {value:.4g}{best}{extra}")
+
+
 def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *, evaluate=None,
-               n_trials: int | None = None, executor=None, stop_after: int | None = None):
+               n_trials: int | None = None, executor=None, stop_after: int | None = None, on_trial=None):
     """Run the trials of one (controller, seed, mode) study until it holds ``n_trials`` complete ones.
 
     Parameters
@@ -201,6 +216,11 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         Runs each trial's campaign (its chunks).
     stop_after : int, optional
         Stop after this many new trials (tests simulate an interruption with it).
+    on_trial : callable, optional
+        ``on_trial(info)`` after every trial this call finishes; ``info`` holds ``controller``,
+        ``seed``, ``mode``, ``trial`` (its slot), ``planned``, ``value``, ``best`` (best
+        single-objective value so far, None in the Pareto mode), ``best_trial`` and ``notes``
+        (:func:`trial_line` formats it).
 
     Returns
     -------
@@ -222,6 +242,21 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     enqueue_default(study, space)
     State = optuna.trial.TrialState
 
+    best = [math.inf, None]  # single objective: best value so far and its slot
+
+    def report(slot, value, notes=()):
+        if mode == "single" and value < best[0]:
+            best[:] = [value, slot]
+        if on_trial is not None:
+            on_trial({"controller": controller, "seed": seed, "mode": mode, "trial": slot, "planned": n_trials,
+                      "value": value, "best": best[0] if mode == "single" else None, "best_trial": best[1],
+                      "notes": tuple(notes)})
+
+    if mode == "single":
+        for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
+            if t.value < best[0]:
+                best[:] = [t.value, t.user_attrs.get("slot", t.number)]
+
     def finish(trial_id, number, values):
         try:
             summary = evaluate(controller, space.gains_dict(values))
@@ -232,13 +267,15 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         storage.set_trial_user_attr(trial_id, "metrics", summary)
         objective = tuning.objective.values(summary) if mode == "pareto" else tuning.objective.value(summary)
         study.tell(number, objective)
+        return objective
 
     # a trial whose worker died: re-evaluate it with its stored parameters (no trial lost)
     for t in study.get_trials(deepcopy=False, states=(State.RUNNING,)):
         if _is_stale(t):
             if set(t.params) == set(space.names):
                 storage.set_trial_user_attr(t._trial_id, "worker", _worker_id())
-                finish(t._trial_id, t.number, space.check(dict(t.params)))
+                report(t.user_attrs.get("slot", t.number), finish(t._trial_id, t.number, space.check(dict(t.params))),
+                       ("re-run after its worker died",))
             else:  # died while suggesting: nothing evaluated, its slot is asked again
                 study.tell(t.number, state=State.FAIL)
     new = 0
@@ -252,14 +289,18 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         trial.set_user_attr("worker", _worker_id())
         trial.set_user_attr("slot", slot)
         values = _suggest(trial, space)
+        notes = ("the defaults",) if trial.user_attrs.get("default") else ()
         try:
             space.check(values)
         except ValueError:  # a declared constraint fails: the worst value, same budget
             trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
             w = tuning.objective.worst
-            study.tell(trial, (w, w) if mode == "pareto" else w)
+            value = (w, w) if mode == "pareto" else w
+            study.tell(trial, value)
+            notes += ("outside a declared constraint",)
         else:
-            finish(trial._trial_id, trial.number, values)
+            value = finish(trial._trial_id, trial.number, values)
+        report(slot, value, notes)
         new += 1
     return study
 
