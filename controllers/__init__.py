@@ -38,11 +38,12 @@ from .base import Controller, ControllerError
 from .check import ControllerCheckError, ControllerCheckReport, check_controller
 from .registry import (ABLATION_NAMES, CONTROLLER_NAMES, ControllerRecord, controller_class, controller_names,
                        controller_record)
-from .search import Constraint, SearchSpace, SearchSpaceError, Tunable
+from .search import Choice, Constraint, SearchSpace, SearchSpaceError, Tunable
 
 __all__ = ["CONTROLLER_NAMES", "ABLATION_NAMES", "ControllerRecord", "controller_record", "controller_class",
            "controller_names", "make_controller", "check_controller", "ControllerCheckError", "ControllerCheckReport",
-           "Controller", "ControllerError", "SearchSpace", "Tunable", "Constraint", "SearchSpaceError"]
+           "Controller", "ControllerError", "SearchSpace", "Tunable", "Choice", "Constraint",
+           "SearchSpaceError"]
 
 
 def make_controller(name: str, *, design_params=None, dt: float = 0.1, gains=None,

@@ -8,7 +8,7 @@ import numpy as np
 
 from ._common import ClampedIntegrator, check_gains
 from .base import Controller
-from .search import SearchSpace, Tunable
+from .search import Choice, SearchSpace, Tunable
 
 __all__ = ["PidGains", "PidController"]
 
@@ -61,6 +61,35 @@ class PidGains:
             raise ValueError(f"omega = {omega!r} is not allowed: must be finite and > 0")
         return cls(Kp=3 * mass * omega ** 2, Ki=mass * omega ** 3, Kd=3 * mass * omega, **options)
 
+    @classmethod
+    def from_poles(cls, omega: float, zeta: float = 1.0, pole_ratio: float = 1.0, mass: float = _TUNING_MASS,
+                   **options) -> "PidGains":
+        """Gains placing the rigid loop's poles at ``s^2 + 2 zeta omega s + omega^2`` and ``s = -pole_ratio omega``.
+
+        ``M (s + a w)(s^2 + 2 z w s + w^2) = M s^3 + Kd s^2 + Kp s + Ki`` gives ``Kd = M w (a + 2 z)``,
+        ``Kp = M w^2 (1 + 2 a z)``, ``Ki = M a w^3``. Every stable third-order loop is one
+        ``(omega, zeta, pole_ratio)``, so the three gains reach every stable ratio;
+        ``zeta = pole_ratio = 1`` is the triple pole of :meth:`from_bandwidth`.
+
+        Parameters
+        ----------
+        omega : float
+            Natural frequency of the pair [rad/s], > 0.
+        zeta : float
+            Damping ratio of the pair [-], > 0 (> 1: two real poles).
+        pole_ratio : float
+            The real pole over ``omega`` [-], > 0.
+        mass : float
+            Rigid mass of the rule [kg].
+        **options
+            ``anti_windup``, ``derivative``.
+        """
+        for name, v in (("omega", omega), ("zeta", zeta), ("pole_ratio", pole_ratio)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r} is not allowed: must be finite and > 0")
+        a, z, w = pole_ratio, zeta, omega
+        return cls(Kp=mass * w ** 2 * (1 + 2 * a * z), Ki=mass * a * w ** 3, Kd=mass * w * (a + 2 * z), **options)
+
 
 class PidController(Controller):
     """``u = -Kp e1 - Ki int e1 dt - Kd x'`` (derivative on measurement), ``e1 = x - x_d``.
@@ -82,9 +111,21 @@ class PidController(Controller):
     name = "pid"
     signal_names = ("p", "i", "d", "int_e1")
     gains_type = PidGains
-    #: Tuned through the pole-placement rule: one bandwidth, the three gains on its line.
-    search_space = SearchSpace(PidGains, (Tunable("omega", 0.25, 4.0, log=True, unit="rad/s"),),
-                               builder="from_bandwidth", default={"omega": _TUNING_OMEGA})
+    #: Tuned through the closed-loop poles (:meth:`PidGains.from_poles`): the three gains at
+    #: every stable ratio, the defaults' triple pole at the origin, and the two modes.
+    search_space = SearchSpace(PidGains, (
+        # a sixteenth of the default's 1 rad/s ... 4 rad/s, just above the first flexible mode
+        # (3.7 rad/s): faster than that the rigid-trolley rule no longer describes the loop
+        Tunable("omega", 0.25, 4.0, log=True, unit="rad/s"),
+        # a lightly damped pair (about 50 % overshoot) ... two real poles 34x apart
+        Tunable("zeta", 0.2, 3.0, log=True),
+        # the real (integral) pole a decade either side of the pair
+        Tunable("pole_ratio", 0.1, 10.0, log=True),
+        Choice("anti_windup", (True, False)),
+        Choice("derivative", ("measurement", "error"))),
+        builder="from_poles",
+        default={"omega": _TUNING_OMEGA, "zeta": 1.0, "pole_ratio": 1.0, "anti_windup": True,
+                 "derivative": "measurement"})
 
     def __init__(self, *, gains: PidGains | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0):

@@ -272,12 +272,25 @@ class ProposedController(Controller):
     gains_type = ProposedGains
     #: The surface, switching, adaptation and learning-rate gains, a decade either side of
     #: the paper's values; the NN learning rate near the surface stays below the one away from it.
+    #: Then every constant we chose where the paper is silent (docs/decisions.md#proposed-controller).
     search_space = SearchSpace(ProposedGains, (
         Tunable("Kp1", 40.0, 4000.0, log=True), Tunable("Kd1", 15.0, 1500.0, log=True),
         Tunable("Kp2", 10.0, 1000.0, log=True), Tunable("Kd2", 5.0, 500.0, log=True),
         Tunable("K0", 1e-3, 0.1, log=True), Tunable("Ks0", 1.0, 100.0, log=True, unit="N"),
         Tunable("gamma", 0.25, 25.0, log=True),
-        Tunable("eta_min", 3e-5, 3e-3, log=True), Tunable("eta_max", 1.2e-4, 1.2e-2, log=True)),
+        Tunable("eta_min", 3e-5, 3e-3, log=True), Tunable("eta_max", 1.2e-4, 1.2e-2, log=True),
+        # reaching gain on s1': 0 (no reaching term) ... 4, the span over which the step was
+        # seen to turn into a limit cycle (at 0, 0.1, 1, 2 and 4): linear, it must reach 0
+        Tunable("Kr1", 0.0, 4.0, unit="N/su"),
+        # the sigma / learning-rate switching threshold on |s0| and the three sat() scales:
+        # a decade either side of ours (0.1; 0.1, 10, 1000)
+        Tunable("delta", 0.01, 1.0, log=True, unit="su"),
+        Tunable("phi0", 0.01, 1.0, log=True, unit="su"), Tunable("phi1", 1.0, 100.0, log=True, unit="su"),
+        Tunable("phi2", 100.0, 1e4, log=True, unit="su"),
+        # Theta(0): from 10x ours (-500, the projection's default floor) to 0 (no initial gain)
+        Tunable("theta0", -500.0, 0.0, unit="N/su"),
+        # acceleration low-pass: one sample (0.1 s) ... 10x ours (0.5 s)
+        Tunable("tau_acc", 0.1, 5.0, log=True, unit="s")),
         constraints=(Constraint("eta_min", "eta_max"),))
 
     def __init__(self, *, gains: ProposedGains | None = None, design_params=None, dt: float = 0.1,

@@ -16,7 +16,7 @@ Examples
 >>> rec.name, rec.entry_point, rec.group
 ('pid', 'controllers.pid:PidController', 'paper')
 >>> rec.gains_type.__name__, rec.search_space.names
-('PidGains', ('omega',))
+('PidGains', ('omega', 'zeta', 'pole_ratio', 'anti_windup', 'derivative'))
 """
 
 from __future__ import annotations

@@ -10,16 +10,19 @@ Two kinds of space:
 
 - *direct*: each :class:`Tunable` is a field of the gains class (LQR's ``position``, ...);
 - *through a rule*: the tunables are the arguments of a classmethod of the gains class
-  (``builder``), e.g. PID by its closed-loop bandwidth (:meth:`controllers.pid.PidGains.from_bandwidth`),
-  which keeps the three gains on the pole-placement line instead of searching 3-D.
+  (``builder``), e.g. PID by its closed-loop poles (:meth:`controllers.pid.PidGains.from_poles`),
+  which reaches every stable Kp:Ki:Kd ratio with the triple pole of the defaults at its origin.
+
+A tunable is a numeric range (:class:`Tunable`) or a categorical choice (:class:`Choice`: a mode,
+an on/off option).
 
 Examples
 --------
 >>> from controllers.pid import PidController
 >>> space = PidController.search_space
 >>> space.names
-('omega',)
->>> space.gains({"omega": 1.0}) == PidController.gains_type()
+('omega', 'zeta', 'pole_ratio', 'anti_windup', 'derivative')
+>>> space.gains(space.default_point()) == PidController.gains_type()
 True
 """
 
@@ -28,7 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-__all__ = ["Tunable", "Constraint", "SearchSpace", "SearchSpaceError"]
+__all__ = ["Tunable", "Choice", "Constraint", "SearchSpace", "SearchSpaceError"]
 
 
 class SearchSpaceError(ValueError):
@@ -102,6 +105,46 @@ class Tunable:
 
 
 @dataclass(frozen=True)
+class Choice:
+    """One categorical parameter: a value among ``choices`` (a mode, an on/off option).
+
+    Parameters
+    ----------
+    name : str
+        A field of the gains class (direct space) or an argument of its ``builder``.
+    choices : tuple
+        At least two distinct values, each a bool, int, float or str (what Optuna stores).
+    unit : str
+        Unit, for tables (usually ``""``).
+    """
+
+    name: str
+    choices: tuple
+    unit: str = ""
+    #: A choice is searched neither on a log scale nor as an integer range.
+    log = False
+    integer = False
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.isidentifier():
+            raise SearchSpaceError(f"Choice.name = {self.name!r} is not allowed: must be an identifier")
+        choices = tuple(self.choices) if isinstance(self.choices, (tuple, list)) else None
+        if (choices is None or len(choices) < 2 or len(set(map(repr, choices))) != len(choices)
+                or not all(isinstance(c, (bool, int, float, str)) for c in choices)):
+            raise SearchSpaceError(f"Choice({self.name}).choices = {self.choices!r} is not allowed: must be at "
+                                   "least two distinct bools, numbers or strings")
+        object.__setattr__(self, "choices", choices)
+
+    def contains(self, value) -> bool:
+        """Whether ``value`` is one of the choices (of the same type: ``1`` is not ``True``)."""
+        return any(type(value) is type(c) and value == c for c in self.choices)
+
+    def describe(self) -> str:
+        """The choices as a table shows them: ``{True, False}``."""
+        return "{" + ", ".join(map(str, self.choices)) + "}"
+
+
+@dataclass(frozen=True)
 class Constraint:
     """``lower <= upper`` between two tunables (e.g. NN learning rates ``eta_min <= eta_max``)."""
 
@@ -121,7 +164,7 @@ class SearchSpace:
     ----------
     gains_type : type
         The frozen gains dataclass the space produces.
-    tunables : tuple of Tunable
+    tunables : tuple of Tunable or Choice
         At least one; names unique.
     builder : str, optional
         Name of a classmethod of ``gains_type`` taking the tunables as keyword arguments
@@ -148,8 +191,8 @@ class SearchSpace:
     def __post_init__(self):
         owner = f"SearchSpace({getattr(self.gains_type, '__name__', self.gains_type)!s})"
         tun = tuple(self.tunables)
-        if not tun or not all(isinstance(t, Tunable) for t in tun):
-            raise SearchSpaceError(f"{owner}.tunables is not allowed: must be a non-empty tuple of Tunable")
+        if not tun or not all(isinstance(t, (Tunable, Choice)) for t in tun):
+            raise SearchSpaceError(f"{owner}.tunables is not allowed: must be a non-empty tuple of Tunable or Choice")
         names = [t.name for t in tun]
         if len(set(names)) != len(names):
             raise SearchSpaceError(f"{owner}.tunables {names} are not allowed: names must be unique")
@@ -169,8 +212,9 @@ class SearchSpace:
             raise SearchSpaceError(f"{owner}.default = {self.default!r} is not allowed: a space through "
                                    f"{self.builder!r} must give the default point of {names}")
         object.__setattr__(self, "constraints", tuple(self.constraints))
+        numeric = [t.name for t in tun if isinstance(t, Tunable)]
         for c in self.constraints:
-            if not isinstance(c, Constraint) or c.lower not in names or c.upper not in names:
+            if not isinstance(c, Constraint) or c.lower not in numeric or c.upper not in numeric:
                 raise SearchSpaceError(f"{owner}.constraints: {c!r} must be a Constraint between tunables {names}")
         point = self.default_point()
         try:
@@ -217,8 +261,9 @@ class SearchSpace:
             if t.name not in values:
                 raise SearchSpaceError(f"tunable {t.name!r} is missing")
             if not t.contains(values[t.name]):
-                raise SearchSpaceError(f"{t.name} = {values[t.name]!r} is not allowed: must be in "
-                                       f"[{t.low:g}, {t.high:g}]" + (" and whole" if t.integer else ""))
+                allowed = (f"one of {t.describe()}" if isinstance(t, Choice) else
+                           f"in [{t.low:g}, {t.high:g}]" + (" and whole" if t.integer else ""))
+                raise SearchSpaceError(f"{t.name} = {values[t.name]!r} is not allowed: must be {allowed}")
         for c in self.constraints:
             if not c.holds(values):
                 raise SearchSpaceError(f"{c.lower} = {values[c.lower]!r} is not allowed: must be <= "
@@ -227,7 +272,8 @@ class SearchSpace:
 
     def gains(self, values: dict):
         """The gains object at the point ``values`` (the other gains at their defaults)."""
-        values = {n: (int(values[n]) if self.tunable(n).integer else float(values[n])) for n in self.names}
+        values = {t.name: (values[t.name] if isinstance(t, Choice) else
+                           int(values[t.name]) if t.integer else float(values[t.name])) for t in self.tunables}
         if self.builder is not None:
             return getattr(self.gains_type, self.builder)(**values)
         return self.gains_type(**values)
@@ -240,7 +286,16 @@ class SearchSpace:
         return {f.name: getattr(g, f.name) for f in fields(g) if getattr(g, f.name) != getattr(default, f.name)}
 
     def to_rows(self) -> list[dict]:
-        """One row per tunable (name, low, high, scale, integer, unit, default) for tables."""
+        """One row per tunable (name, range, low, high, scale, integer, unit, default) for tables;
+        a :class:`Choice` has ``low = high = None``, scale ``"categorical"`` and its choices as range."""
         point = self.default_point()
-        return [{"name": t.name, "low": t.low, "high": t.high, "scale": "log" if t.log else "linear",
-                 "integer": t.integer, "unit": t.unit, "default": point[t.name]} for t in self.tunables]
+        rows = []
+        for t in self.tunables:
+            if isinstance(t, Choice):
+                rows.append({"name": t.name, "range": t.describe(), "low": None, "high": None,
+                             "scale": "categorical", "integer": False, "unit": t.unit, "default": point[t.name]})
+            else:
+                rows.append({"name": t.name, "range": f"[{t.low:g}, {t.high:g}]", "low": t.low, "high": t.high,
+                             "scale": "log" if t.log else "linear", "integer": t.integer, "unit": t.unit,
+                             "default": point[t.name]})
+        return rows

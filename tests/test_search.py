@@ -2,12 +2,13 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from controllers import CONTROLLER_NAMES, controller_class
 from controllers.hsmc import HsmcGains
 from controllers.pid import PidGains
-from controllers import Constraint, SearchSpace, SearchSpaceError, Tunable
+from controllers import Choice, Constraint, SearchSpace, SearchSpaceError, Tunable
 
 TUNABLE = [n for n in CONTROLLER_NAMES if controller_class(n).search_space is not None]
 
@@ -23,16 +24,49 @@ def test_defaults_are_a_point_of_the_space(name):
     assert space.gains_type is cls.gains_type
     point = space.default_point()
     for t in space.tunables:
-        assert t.low <= point[t.name] <= t.high, t.name
+        assert t.contains(point[t.name]), t.name
+        if isinstance(t, Tunable):
+            assert t.low <= point[t.name] <= t.high, t.name
     assert space.check(point) is point
     assert space.gains(point) == cls.gains_type()
     assert space.gains_dict(point) == {}
 
 
-def test_pid_space_follows_the_bandwidth_rule():
+def test_pid_space_places_the_poles_and_reaches_other_ratios_and_modes():
     space = controller_class("pid").search_space
-    assert space.gains({"omega": 2.0}) == PidGains.from_bandwidth(2.0)
-    assert space.gains_dict({"omega": 2.0}) == {"Kp": 1800.0, "Ki": 1200.0, "Kd": 900.0}
+    point = space.default_point()
+    # zeta = pole_ratio = 1: the triple pole of the bandwidth rule
+    assert space.gains({**point, "omega": 2.0}) == PidGains.from_bandwidth(2.0)
+    assert space.gains_dict({**point, "omega": 2.0}) == {"Kp": 1800.0, "Ki": 1200.0, "Kd": 900.0}
+    # another point: the closed-loop polynomial M s^3 + Kd s^2 + Kp s + Ki has the asked roots
+    g = space.gains({**point, "omega": 1.5, "zeta": 0.4, "pole_ratio": 3.0, "anti_windup": False,
+                     "derivative": "error"})
+    roots = np.sort_complex(np.roots([150.0, g.Kd, g.Kp, g.Ki]))
+    pair = 1.5 * (-0.4 + 1j * np.sqrt(1 - 0.4 ** 2))
+    assert np.allclose(roots, np.sort_complex([-4.5, pair, np.conj(pair)]), atol=1e-9)
+    assert (g.anti_windup, g.derivative) == (False, "error")
+    # the ratios leave the triple-pole line (Kp Kd / Ki = 9 M on it)
+    assert abs(g.Kp * g.Kd / g.Ki / 150.0 - 9.0) > 1.0
+
+
+def test_a_choice_is_checked_and_overridable():
+    space = controller_class("pid").search_space
+    point = space.default_point()
+    with pytest.raises(SearchSpaceError, match=r"anti_windup = 1 is not allowed: must be one of \{True, False\}"):
+        space.check({**point, "anti_windup": 1})
+    with pytest.raises(SearchSpaceError, match="at least two distinct"):
+        Choice("mode", ("a",))
+    with pytest.raises(SearchSpaceError, match="Constraint between tunables"):
+        SearchSpace(PidGains, space.tunables, builder="from_poles", default=point,
+                    constraints=(Constraint("omega", "anti_windup"),))
+    from studies.tuning.spec import tuning_space
+
+    narrowed = tuning_space("pid", {"derivative": {"choices": ["error", "measurement"]}})
+    assert narrowed.tunable("derivative").choices == ("error", "measurement")
+    with pytest.raises(SearchSpaceError, match="must be among"):
+        tuning_space("pid", {"derivative": {"choices": ["error", "setpoint"]}})
+    with pytest.raises(SearchSpaceError, match="only 'choices' can be set"):
+        tuning_space("pid", {"anti_windup": {"low": 0.0}})
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -42,14 +42,26 @@ def summary(mse, chattering=0.0):
 
 # -- known optima -----------------------------------------------------------------------
 def test_tpe_finds_the_known_optimum_of_a_quadratic_in_the_pid_gains():
-    """Objective (Kp/1000 - 1.3)^2: best Kp = 1300 N/m, i.e. omega* = sqrt(1300/450) rad/s on the
-    bandwidth rule Kp = 3 M omega^2. Tolerance: 3 % on omega after 40 TPE trials."""
-    tuning = small_tuning(trials=40)
-    study = run_trials(tuning, "pid", 0, "single", optuna.storages.InMemoryStorage(),
-                       evaluate=lambda c, g: summary((g.get("Kp", 450.0) / 1000 - 1.3) ** 2 + 0.05))
-    omega = study.best_params["omega"]
-    assert abs(omega / math.sqrt(1300 / 450) - 1) < 0.03
-    assert 0.05 <= study.best_value < 0.05 + 0.01  # consistent with the 3 % on omega (6 % on Kp)
+    """Objective sum log(K/K*)^2 over Kp, Ki, Kd with K* = from_poles(1.5, 0.5, 2) (off the
+    triple-pole line, inside the space), plus 0.05 for the error derivative: minimum 0.05 at
+    that point with derivative on measurement. Tolerance 0.15 on the objective after 60 TPE
+    trials (5-D, two of them categorical)."""
+    from controllers.pid import PidGains
+
+    star = PidGains.from_poles(1.5, zeta=0.5, pole_ratio=2.0)
+    default = PidGains()
+
+    def evaluate(c, g):
+        k = {n: g.get(n, getattr(default, n)) for n in ("Kp", "Ki", "Kd")}
+        mode = 0.05 if g.get("derivative", "measurement") == "error" else 0.0
+        return summary(sum(math.log(k[n] / getattr(star, n)) ** 2 for n in k) + mode + 0.05)
+
+    tuning = small_tuning(trials=60)
+    study = run_trials(tuning, "pid", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate)
+    assert 0.05 <= study.best_value < 0.05 + 0.15
+    assert study.best_params["derivative"] == "measurement"
+    default_value = study.trials[0].value  # the defaults: log(K/K*)^2 summed, about 1.2 above the minimum
+    assert default_value > 1.0 and study.best_value < default_value / 5
 
 
 @pytest.mark.parametrize("sampler, trials, tol", [("cmaes", 150, 0.03), ("tpe", 80, 0.1)])
@@ -231,7 +243,8 @@ def test_gains_the_controller_refuses_score_the_worst_value_and_count_in_the_bud
 
     tuning = small_tuning(trials=12)
     study = run_trials(tuning, "pid", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate)
-    refused = [t for t in study.trials if t.params["omega"] > math.sqrt(1000 / 450)]
+    space = tuning.space("pid")
+    refused = [t for t in study.trials if space.gains(t.params).Kp > 1000.0]
     assert refused and all(t.value == tuning.objective.worst for t in refused)
     assert all(t.user_attrs["metrics"]["evaluations"] == 2 for t in study.trials)
     assert [t.state.name for t in study.trials] == ["COMPLETE"] * 12
@@ -298,3 +311,89 @@ def test_a_heldout_result_worse_than_the_default_is_flagged():
     table = heldout_table(pd.DataFrame(rows), {"pid-tuned-s0": "pid"}, n_resamples=200)
     flags = dict(zip(table["metric"], table["worse_than_default"]))
     assert flags == {"mse": True, "chattering_energy": False}
+
+
+# -- convergence ----------------------------------------------------------------------------------
+def test_the_criterion_stops_a_tuning_with_a_known_optimum_and_not_one_still_improving():
+    """Known optimum: 1 + log(w/w*)^2 in LQR's position weight (w* = 0.2 m inside [0.05, 5], the
+    other weights ignored), TPE: it must stop before the 200-trial ceiling with the best within
+    a log-distance of 0.1 of w* (objective < 1.01). Still improving: a value that falls as 1/k
+    with the trial count k whatever the gains (the best improves by 25 % over every last
+    quarter): it must run to the ceiling."""
+    from studies.tuning import Convergence
+
+    criterion = Convergence(tolerance=0.005, window=0.25, min_trials=20)
+
+    def quadratic(c, g):
+        return summary(1.0 + math.log(g.get("position", LqrWeights().position) / 0.2) ** 2)
+
+    for seed in (0, 1):
+        tuning = small_tuning(controllers=("lqr",), trials=200, convergence=criterion)
+        study = run_trials(tuning, "lqr", seed, "single", optuna.storages.InMemoryStorage(), evaluate=quadratic)
+        assert 20 <= len(study.trials) < 200
+        values = [t.value for t in study.trials]
+        assert criterion.holds(values) and (len(values) == 20 or not criterion.holds(values[:-1]))
+        assert study.best_value < 1.01
+
+    calls = []
+
+    def improving(c, g):
+        calls.append(1)
+        return summary(1.0 / len(calls))
+
+    tuning = small_tuning(controllers=("lqr",), trials=60, convergence=criterion)
+    study = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=improving)
+    assert len(study.trials) == 60
+    assert criterion.improvement([t.value for t in study.trials]) == pytest.approx(1 - 45 / 60, rel=0.05)
+
+
+def test_convergence_criterion_closed_forms_and_bad_values():
+    from studies.tuning import Convergence
+
+    c = Convergence(tolerance=0.01, window=0.25, min_trials=4)
+    assert c.improvement([5.0, 4.0, 3.0]) == math.inf  # before min_trials
+    # 8 trials, window 2: best 2.0 after trial 6, 1.99 after trial 8: 0.5 % <= 1 %
+    assert c.improvement([5, 4, 3, 2.5, 2.2, 2.0, 2.0, 1.99]) == pytest.approx(0.005)
+    assert c.holds([5, 4, 3, 2.5, 2.2, 2.0, 2.0, 1.99])
+    assert not c.holds([5, 4, 3, 2.5, 2.2, 2.0, 2.0, 1.9])
+    for kw, word in ((dict(tolerance=-0.1), "tolerance"), (dict(window=0.0), "window"),
+                     (dict(min_trials=1), "min_trials")):
+        with pytest.raises(ValueError, match=word):
+            Convergence(**kw)
+
+
+def test_rank_intervals_show_a_flipping_rank_and_a_stable_one():
+    import pandas as pd
+
+    from studies.tuning.results import rank_intervals
+
+    ranking = pd.DataFrame([{"seed": 0, "controller": "a", "rank": 1}, {"seed": 0, "controller": "b", "rank": 2},
+                            {"seed": 0, "controller": "c", "rank": 3}, {"seed": 1, "controller": "a", "rank": 2},
+                            {"seed": 1, "controller": "b", "rank": 1}, {"seed": 1, "controller": "c", "rank": 3},
+                            {"seed": "default", "controller": "a", "rank": math.nan}])
+    training = ranking[ranking["seed"] != "default"].assign(budget=1.0)
+    table = rank_intervals(ranking, training).set_index("controller")
+    assert table.loc["a", "heldout_flips"] and table.loc["b", "heldout_flips"]
+    assert not table.loc["c", "heldout_flips"]
+    assert (table.loc["a", "heldout_rank_min"], table.loc["a", "heldout_rank_max"]) == (1, 2)
+    assert table.loc["c", "heldout_rank_median"] == 3.0
+
+
+def test_the_tuning_report_has_bands_over_seeds_and_says_what_converged(mo_tuning):
+    import matplotlib.pyplot as plt
+
+    from studies.tuning import tuning_markdown
+    from studies.tuning.report import plot_tuning_curves
+
+    result = mo_tuning[1]
+    fig = plot_tuning_curves(result)
+    gids = {str(a.get_gid()) for a in fig.axes[0].get_children()}
+    assert {"curve:pid", "band:pid", "curve:hsmc", "band:hsmc"} <= gids
+    plt.close(fig)
+    conv = result.convergence.set_index("controller")
+    # 6 trials < the default criterion's 20: not converged, and said so
+    assert not conv["converged"].any() and (conv["trials"] == 6).all()
+    assert result.converged() == {"pid": False, "hsmc": False}
+    text = tuning_markdown(result)
+    assert "## Convergence" in text and "| pid | no (1 of 1 seeds not)" in text
+    assert "asks for >= 5 seeds" in text

@@ -67,7 +67,8 @@ def _cmd_tune(args) -> int:
     n_jobs = len(tuning.jobs())
     per = tuning.trials * tuning.training.n_runs
     print(f"tuning {tuning.name!r}: {len(tuning.controllers)} controller(s) x {len(tuning.seeds)} seed(s)"
-          f"{' x 2 modes' if tuning.multi_objective else ''} = {n_jobs} studies of {tuning.trials} trials x "
+          f"{' x 2 modes' if tuning.multi_objective else ''} = {n_jobs} studies of "
+          f"{'up to ' if tuning.convergence else ''}{tuning.trials} trials x "
           f"{tuning.training.n_runs} training draws ({per} closed loops each); held-out "
           f"{tuning.heldout.n_runs} draws; config {tuning.config_hash[:12]}; output {output}")
     if args.check:
@@ -102,6 +103,11 @@ def _cmd_tune(args) -> int:
             print(f"  held-out {r.scenario:<10} {r.controller:<16} mse {r.default:.4g} -> {r.tuned:.4g} "
                   f"(ratio {r.ratio:.3f} [{r.ratio_low:.3f}, {r.ratio_high:.3f}])"
                   + ("  WORSE than default" if r.worse_than_default else ""))
+    for c, ok in result.converged().items():
+        conv = result.convergence[result.convergence["controller"] == c]
+        print(f"  {c:<10} {'converged' if ok else 'NOT converged'} on {len(conv)} seed(s)"
+              + (f" by trial {int(conv['trials_to_convergence'].max())}" if ok else "")
+              + f" ({int(conv['trials'].max())} trials run)")
     for (a, b), tau in result.tau.items():
         print(f"  Kendall's tau of the held-out ranking, seeds {a} vs {b}: {tau:.2f}")
     print(f"wrote {len(paths)} files in {output} (tuned gains in {output / 'tuned'})")

@@ -9,9 +9,10 @@ its held-out judgement (:mod:`~studies.tuning.results`) and what it writes
 from .file import TuningFile, TuningFileError, load_tuning_file
 from .report import fair_comparison_page, tuning_markdown, write_tuning
 from .results import TuningResult, run_tuning
-from .spec import DrawSpec, Objective, Tuning
+from .spec import Convergence, DrawSpec, Objective, Tuning
 from .trials import evaluate_gains, hypervolume_2d, pareto_front, run_trials, trials_table
 
 __all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "write_tuning", "tuning_markdown",
-           "fair_comparison_page", "TuningResult", "run_tuning", "Tuning", "DrawSpec", "Objective", "evaluate_gains",
+           "fair_comparison_page", "TuningResult", "run_tuning", "Tuning", "DrawSpec", "Objective", "Convergence",
+           "evaluate_gains",
            "run_trials", "trials_table", "pareto_front", "hypervolume_2d"]

@@ -18,6 +18,12 @@ A complete file (see ``examples/tune_paper.toml``)::
     output = "out/tune-paper"        # relative to this file
     storage = "postgresql://u@host/db"   # optional; default one SQLite file per study in <output>/tuning/
 
+    [convergence]                    # optional: run each study until converged, trials the ceiling
+    tolerance = 0.005                # at most 0.5 % better ...
+    window = 0.25                    # ... over the last quarter of the trials
+    min_trials = 20                  # tested from this trial on
+    min_seeds = 5                    # the seeds the criterion asks for (fewer are reported)
+
     [parameters]                     # uncertain parameters of both training and held-out draws
     C_d = { low = 0.6, high = 1.0 }
 
@@ -47,6 +53,7 @@ A complete file (see ``examples/tune_paper.toml``)::
 
     [space.pid]                      # bound overrides of a declared search space (optional)
     omega = { low = 0.3, high = 3.0, log = true }
+    anti_windup = { choices = [true] }   # a choice: a subset of its declared choices
 
     [executor]
     kind = "local"                   # serial | local | dask
@@ -90,7 +97,8 @@ class TuningFile:
     source: str = ""
 
 
-_TOP = {"tuning": ("table", True), "parameters": ("table", False), "plant": ("table", False),
+_TOP = {"tuning": ("table", True), "convergence": ("table", False), "parameters": ("table", False),
+        "plant": ("table", False),
         "training": ("table", True), "heldout": ("table", True), "objective": ("table", False),
         "space": ("table", False), "executor": ("table", False), "statistics": ("table", False)}
 _TUNING = {"name": ("str", True), "controllers": ("list[str]", True), "sampler": ("str", False),
@@ -102,7 +110,10 @@ _OBJECTIVE = {"terms": ("table", False), "saturation_limit": ("float", False),
               "saturation_penalty": ("float", False), "tip_bound": ("float", False),
               "tip_penalty": ("float", False), "worst": ("float", False), "pareto": ("list[str]", False),
               "reference": ("any", False)}
-_TUNABLE = {"low": ("float", False), "high": ("float", False), "log": ("bool", False), "integer": ("bool", False)}
+_CONVERGENCE = {"tolerance": ("float", False), "window": ("float", False), "min_trials": ("int", False),
+                "min_seeds": ("int", False)}
+_TUNABLE = {"low": ("float", False), "high": ("float", False), "log": ("bool", False), "integer": ("bool", False),
+            "choices": ("any", False)}
 _EXECUTOR = {"kind": ("str", False), "workers": ("int", False), "address": ("str", False)}
 _STATISTICS = {"confidence": ("float", False), "resamples": ("int", False), "method": ("str", False),
                "seed": ("int", False), "claims": ("str", False)}
@@ -125,7 +136,7 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
     """Validate a parsed tuning document into a :class:`TuningFile` (raises :class:`TuningFileError`)."""
     from controllers import controller_names, controller_record
 
-    from .spec import SAMPLERS, DrawSpec, Objective, Tuning, tuning_space
+    from .spec import SAMPLERS, Convergence, DrawSpec, Objective, Tuning, tuning_space
 
     ck = Checker(source, TuningFileError)
     ck.keys("top level:", doc, _TOP)
@@ -171,6 +182,16 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
         c = study.campaign
         draws[part] = DrawSpec(scenarios=c.scenarios, draws=c.draws, seed=c.seed, parameters=c.parameters,
                                duration=c.duration, plant=c.plant)
+
+    # [convergence]: run each study until it holds, [tuning] trials the ceiling
+    convergence = None
+    if "convergence" in doc:
+        cv = doc["convergence"]
+        ck.keys("[convergence]", cv, _CONVERGENCE)
+        try:
+            convergence = Convergence(**cv)
+        except ValueError as exc:
+            ck.fail("[convergence]", first_line(exc).replace("Convergence.", ""))
 
     # [objective]
     ob = doc.get("objective", {})
@@ -256,7 +277,8 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
                         heldout=draws["heldout"], objective=objective, sampler=sampler, trials=tu["trials"],
                         seeds=tuple(seeds), multi_objective=tu.get("multi_objective", False),
                         population=tu.get("population", 10), spaces=spaces,
-                        reference=None if reference is None else tuple(float(v) for v in reference), claims=claims)
+                        reference=None if reference is None else tuple(float(v) for v in reference), claims=claims,
+                        convergence=convergence)
     except ValueError as exc:  # the held-out draws overlap the training ones
         ck.fail("[heldout]", first_line(exc))
     output = Path(tu.get("output", f"out/{tu['name']}"))

@@ -7,10 +7,13 @@
     trials.csv                       every trial of every study: parameters, value(s), every metric
     heldout.csv                      tuned vs default on the held-out draws: every metric, paired CIs
     heldout_runs.csv                 the held-out campaign's rows
-    ranking.csv                      held-out objective and rank per seed (and the defaults')
+    ranking.csv                      held-out objective and rank per seed (and the defaults'), flagged
+                                     where the tuned result is worse than the default
+    convergence.csv                  per study: trials, converged, trials to convergence
+    rank_intervals.csv               per controller: rank min / median / max over seeds (and budgets)
     claims.csv                       claims with default and with tuned controllers (held-out)
     fronts.csv, hypervolume.csv      the multi-objective fronts and their hypervolumes
-    figures/tuning_curve.png         best objective so far against closed-loop evaluations
+    figures/tuning_curve.png         best objective so far against trials: median and band over seeds
     figures/pareto.png               every controller's front; the weighted-sum optimum marked
     summary.md                       the tables above in Markdown (:func:`tuning_markdown`)
 """
@@ -29,8 +32,26 @@ def gains_file_name(controller: str, config_hash: str) -> str:
     return f"{controller}-{config_hash[:12]}.toml"
 
 
+def best_so_far(result) -> dict:
+    """``{controller: array (seeds, trials)}``: each seed's best training value after each trial;
+    a study that stopped early (converged) holds its last value to the longest one's length."""
+    t = result.trials
+    single = t[(t["mode"] == "single") & (t["state"] == "COMPLETE")]
+    curves = {}
+    for (c, s), sub in single.groupby(["controller", "seed"], sort=False):
+        curves.setdefault(c, []).append(np.minimum.accumulate(sub.sort_values(["slot", "number"])["value"]
+                                                                 .to_numpy(dtype=float)))
+    out = {}
+    for c, cs in curves.items():
+        n = max(len(b) for b in cs)
+        out[c] = np.vstack([np.r_[b, np.full(n - len(b), b[-1])] for b in cs])
+    return out
+
+
 def plot_tuning_curves(result, path=None):
-    """Best objective so far against closed-loop evaluations, every controller (and seed) on one plot.
+    """Best training objective so far against trials: per controller the median over the
+    sampler seeds (line, ``gid = "curve:<controller>"``) inside the band from the best to the
+    worst seed (``gid = "band:<controller>"``); a dot where every seed had converged.
 
     Returns
     -------
@@ -42,21 +63,24 @@ def plot_tuning_curves(result, path=None):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    t = result.trials
-    single = t[(t["mode"] == "single") & (t["state"] == "COMPLETE")]
-    colors = {}
-    for (c, s), sub in single.groupby(["controller", "seed"], sort=False):
-        sub = sub.sort_values("slot")
-        evals = np.cumsum(sub["evaluations"].to_numpy())
-        best = np.minimum.accumulate(sub["value"].to_numpy(dtype=float))
-        line, = ax.step(evals, best, where="post", color=colors.get(c), alpha=1.0 if s == result.tuning.seeds[0] else 0.45,
-                        label=c if c not in colors else None, gid=f"curve:{c}:s{s}")
-        colors.setdefault(c, line.get_color())
+    conv = result.convergence
+    for c, B in best_so_far(result).items():
+        x = np.arange(1, B.shape[1] + 1)
+        line, = ax.step(x, np.median(B, axis=0), where="post", label=f"{c} ({B.shape[0]} seeds)", gid=f"curve:{c}")
+        ax.fill_between(x, B.min(axis=0), B.max(axis=0), step="post", alpha=0.2, color=line.get_color(),
+                        gid=f"band:{c}")
+        if conv is not None and len(conv):
+            mine = conv[conv["controller"] == c]
+            if len(mine) and mine["converged"].all():
+                k = int(mine["trials_to_convergence"].max())
+                ax.plot([k], [np.median(B[:, k - 1])], marker="o", color=line.get_color(), ls="none",
+                        gid=f"converged:{c}")
     ax.set_yscale("log")
-    ax.set_xlabel("closed-loop evaluations")
+    ax.set_xlabel(f"trial (each {result.tuning.training.n_runs} closed loops)")
     ax.set_ylabel("best objective so far (training)")
-    ax.set_title(f"{result.tuning.name}: {result.tuning.sampler}, {result.tuning.trials} trials x "
-                 f"{result.tuning.training.n_runs} draws per controller and seed")
+    cr = result.criterion
+    ax.set_title(f"{result.tuning.name}: {result.tuning.sampler}; median and range over seeds; "
+                 f"dot: converged ({cr.tolerance:.1%} over the last {cr.window:.0%})", fontsize=9)
     return _finish(fig, ax, path)
 
 
@@ -132,8 +156,9 @@ def search_spaces_markdown() -> str:
             mine = [c for c in space.constraints if row["name"] in (c.lower, c.upper)]
             cons = "; " + ", ".join(f"{c.lower} ≤ {c.upper}" for c in mine) if mine else ""
             unit = f" {row['unit']}" if row["unit"] else ""
-            out.append(f"| `{name}` | `{row['name']}` | [{row['low']:g}, {row['high']:g}]{unit} | {row['scale']}"
-                       f"{', integer' if row['integer'] else ''} | {row['default']:g} | {how}{cons} |")
+            default = row["default"] if isinstance(row["default"], (bool, str)) else format(row["default"], "g")
+            out.append(f"| `{name}` | `{row['name']}` | {row['range']}{unit} | {row['scale']}"
+                       f"{', integer' if row['integer'] else ''} | {default} | {how}{cons} |")
     return "\n".join(out) + "\n"
 
 
@@ -161,6 +186,24 @@ def heldout_summary(result, metrics=("mse", "chattering_energy", "saturation_fra
     return h.assign(worse_than_default=h["worse_than_default"].map({True: "WORSE", False: ""}))
 
 
+def _convergence_table(result):
+    """Per controller: converged on every seed, trials to convergence (max over seeds), trials run."""
+    import pandas as pd
+
+    conv = result.convergence
+    if conv is None or not len(conv):
+        return None
+    rows = []
+    for c, sub in conv.groupby("controller", sort=False):
+        rows.append({"controller": c, "converged": "yes" if sub["converged"].all() else
+                     f"no ({int((~sub['converged']).sum())} of {len(sub)} seeds not)",
+                     "trials_to_convergence": sub["trials_to_convergence"].max() if sub["converged"].all()
+                     else float("nan"),
+                     "trials_run": int(sub["trials"].max()),
+                     "last_window_improvement": float(sub["improvement"].max())})
+    return pd.DataFrame(rows)
+
+
 def tuning_markdown(result) -> str:
     """The tuning's tables in Markdown: budget, held-out comparison, ranking, tau, fronts, claims."""
     import pandas as pd
@@ -177,8 +220,22 @@ def tuning_markdown(result) -> str:
              + f"); a failed run scores {tu.objective.worst:g}.", "",
              "## Closed-loop evaluations per controller", ""]
     ev = result.evaluations().reset_index()
-    lines += [_md(ev, "g"), "## Held-out: tuned against the defaults (ratio = tuned / default)", "",
-              _md(heldout_summary(result)), "## Held-out objective and rank", "", _md(result.ranking)]
+    cr = result.criterion
+    lines += [_md(ev, "g"), "## Convergence", "",
+              (f"Criterion: the best training value improved by at most {cr.tolerance:.2%} over the last "
+               f"{cr.window:.0%} of the trials, tested from trial {cr.min_trials}, on every one of "
+               f"the {len(tu.seeds)} sampler seed(s)"
+               + ("" if len(tu.seeds) >= cr.min_seeds else f" (the criterion asks for >= {cr.min_seeds} seeds: "
+                  "fewer here, so a 'converged' is weaker than stated)")
+               + (f"; the studies ran until it held, within {tu.trials} trials." if tu.convergence is not None else
+                  f"; this tuning ran a fixed {tu.trials} trials and is judged by it afterwards.")), "",
+              _md(_convergence_table(result), "g"),
+              "## Held-out: tuned against the defaults (ratio = tuned / default; WORSE: tuned worse than default)",
+              "", _md(heldout_summary(result)), "## Held-out objective and rank", "", _md(result.ranking)]
+    if result.rank_intervals is not None and len(result.rank_intervals):
+        lines += ["Ranks over the sampler seeds (held-out) and over seeds and budgets of a quarter, half and all "
+                  "of the trials (training); a rank whose min and max differ flips:", "",
+                  _md(result.rank_intervals, "g")]
     if result.tau:
         lines += ["Kendall's tau of the held-out ranking between seeds: "
                   + ", ".join(f"{a} vs {b}: {t:.2f}" for (a, b), t in result.tau.items()), ""]
@@ -220,7 +277,8 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
     held = result.heldout_result
     tables = {"trials.csv": result.trials, "heldout.csv": result.heldout,
               "heldout_runs.csv": None if held is None else held.runs,
-              "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume}
+              "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume,
+              "convergence.csv": result.convergence, "rank_intervals.csv": result.rank_intervals}
     if result.fronts:
         import pandas as pd
 

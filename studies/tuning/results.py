@@ -120,6 +120,17 @@ class TuningResult:
         every controller's points together).
     dominance : dict
         ``{(a, b): fraction of b's front dominated by a's}`` (fronts of the first seed).
+    convergence : pandas.DataFrame or None
+        Per (controller, seed) single-objective study: ``trials``, ``converged`` (the tuning's
+        criterion, or the default :class:`~studies.tuning.spec.Convergence` judged afterwards on
+        a fixed-count tuning), ``trials_to_convergence`` (the first trial count at which it
+        held; NaN if never) and ``improvement`` (over the last window at the end).
+    rank_intervals : pandas.DataFrame or None
+        Per controller: the held-out rank's min / median / max over the seeds, the training
+        rank's over seeds and budgets (a quarter, half and all of each study's trials), and
+        whether each flips.
+    training_ranks : pandas.DataFrame or None
+        The best training value's rank per (seed, budget fraction).
     summary : dict
         Wall times, evaluations.
     """
@@ -136,7 +147,23 @@ class TuningResult:
     hypervolume: object = None
     reference: tuple | None = None
     dominance: dict = field(default_factory=dict)
+    convergence: object = None
+    training_ranks: object = None
+    rank_intervals: object = None
     summary: dict = field(default_factory=dict)
+
+    @property
+    def criterion(self):
+        """The convergence criterion the tables judge by (the tuning's, or the default one)."""
+        from .spec import Convergence
+
+        return self.tuning.convergence or Convergence()
+
+    def converged(self) -> dict:
+        """``{controller: bool}``: every sampler seed's study converged."""
+        if self.convergence is None or not len(self.convergence):
+            return {}
+        return {c: bool(sub["converged"].all()) for c, sub in self.convergence.groupby("controller", sort=False)}
 
     def evaluations(self) -> object:
         """Closed-loop evaluations per (controller, seed, mode) of the complete trials."""
@@ -221,12 +248,59 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     result = TuningResult(tuning=tuning, trials=table, tuned=best_trials(tuning, table),
                           summary={"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
                                    "evaluations_run": new_trials * tuning.training.n_runs})
+    _convergence(result)
     if tuning.multi_objective:
         _fronts(result)
     if heldout:
         _judge(result, executor=executor, statistics=statistics)
     result.summary["wall_time"] = time.perf_counter() - start
     return result
+
+
+def _convergence(result: TuningResult) -> None:
+    """Convergence per study, and the training ranks at a quarter, half and all of the budget."""
+    import pandas as pd
+
+    criterion = result.criterion
+    t = result.trials
+    single = t[(t["mode"] == "single") & (t["state"] == "COMPLETE")] if len(t) else t
+    rows, curves = [], {}
+    for (c, s), sub in single.groupby(["controller", "seed"], sort=False):
+        values = sub.sort_values(["slot", "number"])["value"].to_numpy(dtype=float)
+        curves[(c, int(s))] = np.minimum.accumulate(values)
+        first = next((n for n in range(criterion.min_trials, len(values) + 1) if criterion.holds(values[:n])),
+                     math.nan)
+        rows.append({"controller": c, "seed": int(s), "trials": len(values), "converged": criterion.holds(values),
+                     "trials_to_convergence": first, "improvement": criterion.improvement(values)})
+    result.convergence = pd.DataFrame(rows)
+    ranks = []
+    for s in result.tuning.seeds:
+        for frac in (0.25, 0.5, 1.0):
+            scores = {c: b[max(0, math.ceil(frac * len(b)) - 1)] for (c, ss), b in curves.items() if ss == s}
+            order = sorted(scores, key=lambda n: (scores[n], n))
+            ranks += [{"controller": c, "seed": s, "budget": frac, "rank": order.index(c) + 1} for c in order]
+    result.training_ranks = pd.DataFrame(ranks)
+    result.rank_intervals = rank_intervals(None, result.training_ranks)
+
+
+def rank_intervals(ranking, training_ranks) -> object:
+    """Per controller: the held-out rank's min / median / max over seeds, the training rank's
+    over seeds and budgets, and whether either flips (min != max). pandas DataFrame."""
+    import pandas as pd
+
+    rows = []
+    held = ranking[ranking["seed"] != "default"] if ranking is not None else None
+    for c in dict.fromkeys(training_ranks["controller"]) if len(training_ranks) else ():
+        row = {"controller": c}
+        if held is not None and len(held):
+            r = held[held["controller"] == c]["rank"].astype(float)
+            row.update(heldout_rank_min=int(r.min()), heldout_rank_median=float(r.median()),
+                       heldout_rank_max=int(r.max()), heldout_flips=bool(r.min() != r.max()))
+        tr = training_ranks[training_ranks["controller"] == c]["rank"]
+        row.update(training_rank_min=int(tr.min()), training_rank_max=int(tr.max()),
+                   training_flips=bool(tr.min() != tr.max()))
+        rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def _fronts(result: TuningResult) -> None:
@@ -292,6 +366,7 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
         rows.append({"seed": "default", "controller": c, "heldout_objective": defaults[c], "rank": math.nan,
                      "default_objective": defaults[c], "worse_than_default": False})
     result.ranking = pd.DataFrame(rows)
+    result.rank_intervals = rank_intervals(result.ranking, result.training_ranks)
     result.tau = kendall_tau(rankings) if len(rankings) > 1 else {}
     if tuning.claims:
         claims = list(tuning.claims)

@@ -20,7 +20,7 @@ from ocp_crane.checks import integer
 from ..experiment import (DEFAULT_METRICS, MAX_DRAWS, Campaign, Claim, ControllerSpec, ParameterRange, check_metrics,
                           config_hash)
 
-__all__ = ["Tuning", "DrawSpec", "Objective"]
+__all__ = ["Tuning", "DrawSpec", "Objective", "Convergence"]
 
 #: Single-objective samplers (Optuna's TPE and CMA-ES).
 SAMPLERS = ("tpe", "cmaes")
@@ -197,6 +197,67 @@ class DrawSpec:
         return cls(**c)
 
 
+@dataclass(frozen=True, kw_only=True)
+class Convergence:
+    """When a study has converged: no relative improvement of the best value beyond
+    ``tolerance`` over the last ``window`` of its trials, after at least ``min_trials``.
+
+    A tuning with a :class:`Convergence` runs each study until the criterion holds or the
+    tuning's ``trials`` (then a ceiling) are reached; a controller has converged when every
+    sampler seed's study has (the criterion asks for ``min_seeds`` seeds: fewer are reported).
+
+    Parameters
+    ----------
+    tolerance : float
+        Largest relative improvement ``(b[n - m] - b[n]) / |b[n - m]|`` of the best-so-far
+        value ``b`` over the last ``m = ceil(window n)`` trials that still counts as converged
+        (0.005: half a percent).
+    window : float
+        The fraction of the trials so far that the improvement is measured over, in (0, 1].
+    min_trials : int
+        Trials before the criterion is tested (>= 2): the sampler's random start-up alone
+        does not converge.
+    min_seeds : int
+        Sampler seeds the criterion asks for (>= 1): a tuning with fewer is reported as such.
+    """
+
+    tolerance: float = 0.005
+    window: float = 0.25
+    min_trials: int = 20
+    min_seeds: int = 5
+
+    def __post_init__(self):
+        if not (math.isfinite(self.tolerance) and 0 <= self.tolerance < 1):
+            raise ValueError(f"Convergence.tolerance = {self.tolerance!r} is not allowed: must be in [0, 1)")
+        if not (math.isfinite(self.window) and 0 < self.window <= 1):
+            raise ValueError(f"Convergence.window = {self.window!r} is not allowed: must be in (0, 1]")
+        integer("Convergence", "min_trials", self.min_trials, 2, 10**6)
+        integer("Convergence", "min_seeds", self.min_seeds, 1, 10**4)
+
+    def improvement(self, values) -> float:
+        """The relative improvement of the best-so-far over the last window of ``values`` (trial
+        values in trial order); ``inf`` before ``min_trials``."""
+        v = np.asarray(values, dtype=float)
+        n = len(v)
+        if n < self.min_trials:
+            return math.inf
+        best = np.minimum.accumulate(v)
+        m = max(1, math.ceil(self.window * n))
+        before, now = best[n - 1 - m], best[n - 1]
+        if before == now:
+            return 0.0
+        return float((before - now) / max(abs(before), 1e-300))
+
+    def holds(self, values) -> bool:
+        """Whether a study with trial values ``values`` (in trial order) has converged."""
+        return self.improvement(values) <= self.tolerance
+
+    def to_config(self) -> dict:
+        """The criterion as a plain dict (hashed with the tuning)."""
+        return {"tolerance": self.tolerance, "window": self.window, "min_trials": self.min_trials,
+                "min_seeds": self.min_seeds}
+
+
 def tuning_space(controller: str, overrides: dict | None = None):
     """The search space of registry controller ``controller``, with bound overrides.
 
@@ -205,14 +266,14 @@ def tuning_space(controller: str, overrides: dict | None = None):
     controller : str
     overrides : dict, optional
         Tunable name -> ``{"low", "high", "log", "integer"}`` (any subset), replacing the
-        declared values.
+        declared values; a choice takes ``{"choices": [...]}`` (a subset of its declared ones).
 
     Raises
     ------
     ValueError
         A controller without a search space, an unknown tunable, or bad bounds.
     """
-    from controllers import Tunable, controller_record
+    from controllers import Choice, SearchSpaceError, Tunable, controller_record
 
     space = controller_record(controller).search_space
     if space is None:
@@ -224,9 +285,22 @@ def tuning_space(controller: str, overrides: dict | None = None):
         space.tunable(name)  # unknown name -> SearchSpaceError
     for t in space.tunables:
         o = overrides.get(t.name)
-        tun.append(t if o is None else Tunable(t.name, o.get("low", t.low), o.get("high", t.high),
-                                               log=o.get("log", t.log), integer=o.get("integer", t.integer),
-                                               unit=t.unit))
+        if o is None:
+            tun.append(t)
+        elif isinstance(t, Choice):
+            if set(o) - {"choices"}:
+                raise SearchSpaceError(f"{t.name} is a choice among {t.describe()}: only 'choices' can be set, "
+                                       f"not {', '.join(sorted(set(o) - {'choices'}))}")
+            chosen = Choice(t.name, tuple(o.get("choices", t.choices)), unit=t.unit)
+            if not all(t.contains(c) for c in chosen.choices):
+                raise SearchSpaceError(f"{t.name}.choices = {list(chosen.choices)!r} is not allowed: must be "
+                                       f"among {t.describe()}")
+            tun.append(chosen)
+        else:
+            if "choices" in o:
+                raise SearchSpaceError(f"{t.name} is a range, not a choice: set low, high, log or integer")
+            tun.append(Tunable(t.name, o.get("low", t.low), o.get("high", t.high), log=o.get("log", t.log),
+                               integer=o.get("integer", t.integer), unit=t.unit))
     return replace(space, tunables=tuple(tun))
 
 
@@ -245,7 +319,8 @@ class Tuning:
     objective : Objective
     sampler : {"tpe", "cmaes"}
     trials : int
-        Trials per (controller, seed), >= 1 (each ``training.n_runs`` closed loops).
+        Trials per (controller, seed), >= 1 (each ``training.n_runs`` closed loops); with a
+        ``convergence`` criterion, the ceiling.
     seeds : tuple of int
         Sampler seeds (several: rank stability).
     multi_objective : bool
@@ -259,6 +334,9 @@ class Tuning:
         controller's points together.
     claims : tuple of Claim
         Claims to re-judge with tuned controllers on the held-out draws.
+    convergence : Convergence, optional
+        Run each single-objective study until this criterion holds (within ``trials``);
+        ``None``: exactly ``trials`` trials. The Pareto mode always runs ``trials``.
     """
 
     name: str
@@ -274,6 +352,7 @@ class Tuning:
     spaces: dict = field(default_factory=dict)
     reference: tuple | None = None
     claims: tuple = ()
+    convergence: Convergence | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "controllers", tuple(self.controllers))
@@ -310,7 +389,8 @@ class Tuning:
         return self.heldout.campaign(f"{self.name}-heldout", specs, metrics)
 
     def to_config(self, *, with_trials: bool = True) -> dict:
-        """The tuning as a plain, JSON-able dict (what a worker rebuilds it from; hashed)."""
+        """The tuning as a plain, JSON-able dict (what a worker rebuilds it from; hashed);
+        ``with_trials=False`` leaves out the trial count and the convergence criterion."""
         c = {"name": self.name, "controllers": list(self.controllers), "training": self.training.to_config(),
              "heldout": self.heldout.to_config(), "objective": self.objective.to_config(),
              "sampler": self.sampler, "seeds": list(self.seeds), "multi_objective": self.multi_objective,
@@ -319,6 +399,8 @@ class Tuning:
              "claims": [vars(cl) for cl in self.claims]}
         if with_trials:
             c["trials"] = self.trials
+        if with_trials and self.convergence is not None:  # absent when off: fixed-count hashes stand
+            c["convergence"] = self.convergence.to_config()
         return c
 
     @classmethod
@@ -331,6 +413,8 @@ class Tuning:
         c["claims"] = tuple(Claim(**cl) for cl in c.get("claims", ()))
         if c.get("reference") is not None:
             c["reference"] = tuple(c["reference"])
+        if c.get("convergence") is not None:
+            c["convergence"] = Convergence(**c["convergence"])
         return cls(**c)
 
     @property
@@ -340,8 +424,9 @@ class Tuning:
 
     @property
     def study_key(self) -> str:
-        """Hash of the configuration without the trial count and the hypervolume reference (the
-        trials depend on neither): more trials, or another reference, resume the same studies."""
+        """Hash of the configuration without the trial count, the stopping criterion and the
+        hypervolume reference (the trials depend on none of them): more trials, another
+        criterion or another reference resume the same studies."""
         return config_hash({**self.to_config(with_trials=False), "reference": None})[:12]
 
     def jobs(self) -> list[tuple[str, int, str]]:

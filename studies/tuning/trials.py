@@ -139,7 +139,9 @@ def _storage_of(storage, job, opened: dict):
 def _suggest(trial, space) -> dict:
     values = {}
     for t in space.tunables:
-        if t.integer:
+        if hasattr(t, "choices"):
+            values[t.name] = trial.suggest_categorical(t.name, list(t.choices))
+        elif t.integer:
             values[t.name] = trial.suggest_int(t.name, int(t.low), int(t.high), log=t.log)
         else:
             values[t.name] = trial.suggest_float(t.name, t.low, t.high, log=t.log)
@@ -279,8 +281,11 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
             else:  # died while suggesting: nothing evaluated, its slot is asked again
                 study.tell(t.number, state=State.FAIL)
     new = 0
+    criterion = tuning.convergence if mode == "single" else None
     while True:
         trials = study.get_trials(deepcopy=False, states=(State.COMPLETE, State.RUNNING))
+        if criterion is not None and _converged(study, criterion):
+            break
         if len(trials) >= n_trials or (stop_after is not None and new >= stop_after):
             break
         slot = sum(t.state == State.COMPLETE for t in trials)
@@ -303,6 +308,19 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         report(slot, value, notes)
         new += 1
     return study
+
+
+def _converged(study, criterion) -> bool:
+    """Whether the complete trials of ``study``, in slot order, meet ``criterion``."""
+    return criterion.holds(study_values(study))
+
+
+def study_values(study) -> list:
+    """The values of a single-objective study's complete trials, in slot order."""
+    import optuna
+
+    done = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    return [t.value for t in sorted(done, key=lambda t: (t.user_attrs.get("slot", t.number), t.number))]
 
 
 # -- reading a tuning ---------------------------------------------------------------------
@@ -344,9 +362,19 @@ def best_trials(tuning: Tuning, table) -> dict:
     for (c, s), sub in done.groupby(["controller", "seed"], sort=False):
         row = sub.sort_values(["value", "number"]).iloc[0]
         space = tuning.space(c)
-        point = {n: float(row[f"param_{n}"]) for n in space.names}
+        point = {t.name: _point_value(t, row[f"param_{t.name}"]) for t in space.tunables}
         out[(c, int(s))] = (point, space.gains_dict(point), row)
     return out
+
+
+def _point_value(tunable, value):
+    """A parameter as a table row holds it, back in the tunable's type (a choice's own value)."""
+    if hasattr(tunable, "choices"):
+        for c in tunable.choices:
+            if value == c and (isinstance(value, bool) or not isinstance(c, bool)):
+                return c
+        return value
+    return int(value) if tunable.integer else float(value)
 
 
 def pareto_front(points) -> np.ndarray:
