@@ -134,9 +134,12 @@ def test_sigkill_and_restart_gives_the_planned_trials_and_the_same_trials_as_uni
 # -- equal budgets, logged metrics, fronts --------------------------------------------------------
 @pytest.fixture(scope="module")
 def mo_tuning(tmp_path_factory):
-    """PID and HSMC, single- and multi-objective, 6 trials each, stored in a SQLite file."""
+    """PID and HSMC, single- and multi-objective, 6 trials each, stored in a SQLite file, judged
+    on the held-out draws (the fronts are drawn there)."""
     folder = tmp_path_factory.mktemp("mo")
-    return folder, run_tuning(small_tuning(trials=6, multi_objective=True, population=3), folder, heldout=False)
+    tuning = small_tuning(trials=6, multi_objective=True, population=3,
+                          objective=Objective(terms={"mse": 1.0, "chattering_energy": 1e-8}))
+    return folder, run_tuning(tuning, folder)
 
 
 def test_every_controller_gets_the_same_closed_loop_evaluations_single_and_multi_objective(mo_tuning):
@@ -145,7 +148,11 @@ def test_every_controller_gets_the_same_closed_loop_evaluations_single_and_multi
     table = result.trials
     assert table.equals(trials_table(tuning, storage_urls(tuning, tmp_path)))
     assert set(table["state"]) == {"COMPLETE"}
-    evals = table.groupby(["mode", "controller"])["evaluations"].sum()
+    # the same trials each; a trial that reused an earlier one's parameters ran no closed loop
+    reused = table["reused_from"].notna() if "reused_from" in table else table["evaluations"] < 0
+    assert (table[reused]["evaluations"] == 0).all()
+    table = table.assign(budget=np.where(reused, tuning.training.n_runs, table["evaluations"]))
+    evals = table.groupby(["mode", "controller"])["budget"].sum()
     assert set(evals) == {tuning.trials * tuning.training.n_runs}
     assert len(evals) == 4
     for m in tuning.objective.metrics:  # every metric logged per trial, not only the objective
@@ -153,7 +160,8 @@ def test_every_controller_gets_the_same_closed_loop_evaluations_single_and_multi
     single = table[table["mode"] == "single"]
     # the objective is the declared weighted sum plus the saturation penalty (a 2-s step saturates)
     penalty = np.maximum(0.0, single["saturation_fraction"] - 0.1)
-    assert np.allclose(single["value"], single["mse"] + penalty) and (penalty > 0).any()
+    assert np.allclose(single["value"], single["mse"] + 1e-8 * single["chattering_energy"] + penalty)
+    assert (penalty > 0).any()
 
 
 def test_a_failed_run_gives_the_worst_value():
@@ -208,31 +216,72 @@ def test_heldout_draws_share_no_seed_and_no_parameter_draw_with_training():
                                                  "scenarios": ("none", "low")}))
 
 
-def test_every_point_drawn_on_a_front_is_non_dominated_within_its_controllers_trials(mo_tuning):
+def test_every_front_point_is_non_dominated_among_its_controllers_heldout_evaluations(mo_tuning, tmp_path):
     import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from studies.tuning import write_tuning
 
     result = mo_tuning[1]
+    ev = result.front_evaluations
+    assert set(ev["source"]) == {"default", "tuned", "pareto"}
+    # the evaluations are held-out ones: each is the objective of that label's held-out runs
+    runs = result.heldout_result.runs
+    row = ev[(ev["source"] == "default") & (ev["controller"] == "pid")].iloc[0]
+    summ = result.tuning.objective.summarize(runs[runs["controller"] == "pid"])
+    assert row["mse"] == pytest.approx(summ["mse"]) and row["mse_penalised"] == pytest.approx(
+        summ["mse"] + result.tuning.objective.penalty(summ))
     fig = plot_fronts(result)
-    t = result.trials
     drawn = [ln for ln in fig.axes[0].get_lines() if str(ln.get_gid()).startswith("front:")]
     assert len(drawn) == 2  # two controllers, one seed
     for line in drawn:
         _, c, s = line.get_gid().split(":")
-        mine = t[(t["controller"] == c) & (t["seed"] == int(s[1:])) & (t["mode"] == "pareto")
-                 & (t["state"] == "COMPLETE") & (t["failed"] == 0)]
-        P = mine[["value", "value2"]].to_numpy()
+        mine = ev[(ev["controller"] == c) & (ev["seed"] == int(s[1:])) & (ev["failed"] == 0)]
+        P = mine[["mse_penalised", "chattering_energy_objective"]].to_numpy()
         pts = line.get_xydata()
         assert len(pts) >= 1
         for p in pts:
-            assert any(np.allclose(p, q) for q in P)  # a trial of this controller and seed
+            assert any(np.allclose(p, q) for q in P)  # a held-out evaluation of this controller and seed
             assert not np.any(np.all(P <= p, axis=1) & np.any(P < p, axis=1))  # dominated by none
-        # and every non-dominated trial is drawn
         nd = [q for q in P if not np.any(np.all(P <= q, axis=1) & np.any(P < q, axis=1))]
-        assert len({tuple(q) for q in nd}) == len(pts)
+        assert len({tuple(q) for q in nd}) == len(pts)  # and every non-dominated one is drawn
     stars = [ln for ln in fig.axes[0].get_lines() if str(ln.get_gid()).startswith("weighted:")]
     assert {ln.get_gid() for ln in stars} == {"weighted:pid", "weighted:hsmc"}
     plt.close(fig)
-    assert set(result.hypervolume["controller"]) == {"pid", "hsmc"} and (result.hypervolume["hypervolume"] > 0).any()
+    # hypervolume fractions of the best front found lie in [0, 1]; the reference is the defaults' median
+    hv = result.hypervolume
+    assert set(hv["controller"]) == {"pid", "hsmc"}
+    assert ((hv["fraction_of_best"] >= 0) & (hv["fraction_of_best"] <= 1 + 1e-12)).all()
+    d = ev[(ev["source"] == "default")]
+    assert result.reference == pytest.approx((np.median(d["mse_penalised"]), np.median(d["chattering_energy_objective"])))
+    # fronts.csv: raw metrics and penalised objectives in separate columns
+    write_tuning(result, tmp_path, figures=False)
+    fronts = pd.read_csv(tmp_path / "fronts.csv")
+    assert {"mse", "penalty", "mse_penalised", "chattering_energy", "saturation_fraction"} <= set(fronts.columns)
+    assert np.allclose(fronts["mse_penalised"], fronts["mse"] + fronts["penalty"])
+
+
+def test_no_trial_parameters_are_evaluated_twice_in_one_study():
+    """A PID space of 2^5 = 32 points (integer ranges of two values, two choices): 40 NSGA-II
+    trials must re-propose points; each point is evaluated once, a repeat reuses its value."""
+    spaces = {"pid": {n: {"low": 1.0, "high": 2.0, "integer": True, "log": False}
+                      for n in ("omega", "zeta", "pole_ratio")}}
+    tuning = small_tuning(controllers=("pid",), trials=40, population=4, spaces=spaces)
+    seen = []
+
+    def evaluate(c, g):
+        seen.append(tuple(sorted(g.items())))
+        return summary(g.get("Kp", 450.0) / 1000, g.get("Kd", 450.0))
+
+    study = run_trials(tuning, "pid", 0, "pareto", optuna.storages.InMemoryStorage(), evaluate=evaluate)
+    params = [tuple(sorted(t.params.items())) for t in study.trials]
+    assert len(study.trials) == 40 and len(set(params)) < 40  # the sampler did re-propose
+    assert len(seen) == len(set(params)) == len(set(seen))  # one evaluation per distinct point
+    for t in study.trials:
+        m = t.user_attrs["metrics"]
+        if "reused_from" in m:
+            twin = study.trials[m["reused_from"]]
+            assert twin.params == t.params and twin.values == t.values and m["evaluations"] == 0
 
 
 def test_gains_the_controller_refuses_score_the_worst_value_and_count_in_the_budget():

@@ -49,7 +49,8 @@ A complete file (see ``examples/tune_paper.toml``)::
     tip_penalty = 1.0
     worst = 1000.0                   # value of a trial with a failed run
     pareto = ["mse", "chattering_energy"]
-    reference = [0.2, 5e6]           # hypervolume reference point (optional)
+    reference = [0.2, 5e6]           # hypervolume reference point (optional; default: the median of
+                                     # the controllers' default held-out points, where the defaults live)
 
     [space.pid]                      # bound overrides of a declared search space (optional)
     omega = { low = 0.3, high = 3.0, log = true }

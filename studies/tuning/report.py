@@ -12,7 +12,8 @@
     convergence.csv                  per study: trials, converged, trials to convergence
     rank_intervals.csv               per controller: rank min / median / max over seeds (and budgets)
     claims.csv                       claims with default and with tuned controllers (held-out)
-    fronts.csv, hypervolume.csv      the multi-objective fronts and their hypervolumes
+    fronts.csv, hypervolume.csv      the held-out fronts (raw metrics, penalty and penalised objectives
+                                     in separate columns) and their hypervolumes
     figures/tuning_curve.png         best objective so far against trials: median and band over seeds
     figures/pareto.png               every controller's front; the weighted-sum optimum marked
     summary.md                       the tables above in Markdown (:func:`tuning_markdown`)
@@ -96,8 +97,8 @@ def _finish(fig, ax, path):
 
 
 def plot_fronts(result, path=None):
-    """Every controller's Pareto front (training objectives) on one plot; faint lines for the
-    other seeds; a star at each controller's weighted-sum optimum.
+    """Every controller's Pareto front on the held-out draws on one plot; faint lines for the
+    other seeds; a star at each controller's weighted-sum optimum (held-out).
 
     Each front is a line whose ``gid`` is ``front:<controller>:s<seed>`` and whose points are
     exactly the front (:func:`studies.tuning.trials.pareto_front`).
@@ -123,18 +124,19 @@ def plot_fronts(result, path=None):
                         label=c if c not in colors else None, gid=f"front:{c}:s{s}")
         colors.setdefault(c, line.get_color())
     a, b = tuning.objective.pareto
-    for (c, s), (_, _, row) in result.tuned.items():
-        if s == tuning.seeds[0] and c in colors:
-            pen = tuning.objective.penalty(row.to_dict())
-            ax.plot([row[a] + pen], [row[b]], marker="*", ms=13, color=colors[c], mec="k", ls="none",
-                    gid=f"weighted:{c}")
+    ev = result.front_evaluations
+    if ev is not None and len(ev):
+        for row in ev[(ev["source"] == "tuned") & (ev["seed"] == tuning.seeds[0])].itertuples():
+            if row.controller in colors:
+                ax.plot([getattr(row, f"{a}_penalised")], [getattr(row, f"{b}_objective")], marker="*", ms=13,
+                        color=colors[row.controller], mec="k", ls="none", gid=f"weighted:{row.controller}")
     if result.reference is not None:
         ax.plot(*result.reference, marker="x", color="k", ls="none", label="reference point")
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel(f"{a} (+ penalties), training mean")
-    ax.set_ylabel(f"{b}, training mean")
-    ax.set_title("Pareto fronts (NSGA-II, same budget); * = weighted-sum optimum")
+    ax.set_xlabel(f"{a} (+ penalties), held-out mean")
+    ax.set_ylabel(f"{b}, held-out mean")
+    ax.set_title("Held-out fronts (NSGA-II candidates, defaults, tuned); * = weighted-sum optimum", fontsize=9)
     return _finish(fig, ax, path)
 
 
@@ -240,11 +242,15 @@ def tuning_markdown(result) -> str:
         lines += ["Kendall's tau of the held-out ranking between seeds: "
                   + ", ".join(f"{a} vs {b}: {t:.2f}" for (a, b), t in result.tau.items()), ""]
     if result.hypervolume is not None:
-        hv = result.hypervolume.groupby("controller")["fraction_of_box"].agg(["mean", "std", "min", "max"]).reset_index()
-        lines += [f"## Pareto fronts: hypervolume at the common reference point "
+        hv = result.hypervolume.groupby("controller")["fraction_of_best"].agg(["mean", "std", "min", "max"]).reset_index()
+        a, b = tu.objective.pareto
+        lines += [f"## Pareto fronts on the held-out draws: hypervolume at the reference point "
                   f"({result.reference[0]:.4g}, {result.reference[1]:.4g})", "",
-                  "As a fraction of the box between the origin and the reference point, over the seeds:", "",
-                  _md(hv)]
+                  f"Each front: the non-dominated points among the controller's held-out evaluations (its defaults, "
+                  f"its tuned gains, its NSGA-II training front), objectives `{a}` plus penalties and `{b}`. "
+                  f"Reference point: {result.summary.get('reference_rule', 'given')}. Hypervolume as a fraction "
+                  "of the best front found (every controller's held-out fronts together; the hindsight frontier "
+                  "is not yet the yardstick), over the seeds:", "", _md(hv)]
         if result.dominance:
             dom = pd.DataFrame([{"front": a, "over": b, "fraction dominated": f}
                                 for (a, b), f in result.dominance.items() if f > 0])
@@ -279,12 +285,7 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
               "heldout_runs.csv": None if held is None else held.runs,
               "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume,
               "convergence.csv": result.convergence, "rank_intervals.csv": result.rank_intervals}
-    if result.fronts:
-        import pandas as pd
-
-        tables["fronts.csv"] = pd.DataFrame([{"controller": c, "seed": s, tu.objective.pareto[0]: p[0],
-                                              tu.objective.pareto[1]: p[1]}
-                                             for (c, s), f in result.fronts.items() for p in f])
+    tables["fronts.csv"] = result.front_table  # raw metric means, penalty, penalised objectives apart
     for name, df in tables.items():
         if df is not None and len(df):
             df.to_csv(folder / name, index=False)

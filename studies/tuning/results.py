@@ -112,12 +112,21 @@ class TuningResult:
     claims : pandas.DataFrame or None
         Claims judged on the held-out draws, with default and with tuned controllers.
     fronts : dict
-        ``{(controller, seed): array (n, 2)}``: Pareto fronts of the multi-objective studies.
+        ``{(controller, seed): array (n, 2)}``: Pareto fronts on the *held-out* draws (penalised
+        tracking objective, activity metric): the non-dominated points among the controller's
+        held-out evaluations (its defaults, its tuned gains, its Pareto study's training front).
+    front_table : pandas.DataFrame or None
+        The front points with raw metric means, the penalty and the penalised objectives
+        apart (``fronts.csv``).
+    front_evaluations : pandas.DataFrame or None
+        Every held-out evaluation the fronts are drawn from (:func:`heldout_points`).
     hypervolume : pandas.DataFrame or None
-        Hypervolume per (controller, seed) at the common reference point.
+        Hypervolume per (controller, seed) at the common reference point, and as a fraction
+        of the best front found (every controller's together; the hindsight frontier's once
+        it exists).
     reference : tuple or None
-        The common hypervolume reference point (given, or 1.1 x the nadir of the front of
-        every controller's points together).
+        The common hypervolume reference point (given, or the median of the controllers'
+        default held-out points: where the defaults live).
     dominance : dict
         ``{(a, b): fraction of b's front dominated by a's}`` (fronts of the first seed).
     convergence : pandas.DataFrame or None
@@ -144,6 +153,8 @@ class TuningResult:
     tau: dict = field(default_factory=dict)
     claims: object = None
     fronts: dict = field(default_factory=dict)
+    front_table: object = None
+    front_evaluations: object = None
     hypervolume: object = None
     reference: tuple | None = None
     dominance: dict = field(default_factory=dict)
@@ -249,8 +260,6 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
                           summary={"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
                                    "evaluations_run": new_trials * tuning.training.n_runs})
     _convergence(result)
-    if tuning.multi_objective:
-        _fronts(result)
     if heldout:
         _judge(result, executor=executor, statistics=statistics)
     result.summary["wall_time"] = time.perf_counter() - start
@@ -303,31 +312,117 @@ def rank_intervals(ranking, training_ranks) -> object:
     return pd.DataFrame(rows)
 
 
-def _fronts(result: TuningResult) -> None:
-    import pandas as pd
+def front_candidates(result: TuningResult) -> dict:
+    """``{label: (controller, seed, trial number, gains)}``: the Pareto studies' non-dominated
+    training trials, each to be evaluated on the held-out draws (label ``<c>-front-s<seed>-n<number>``).
 
+    A trial with a failed run, or one that reused an earlier trial's parameters, is no candidate.
+    """
     t = result.trials
-    mo = t[(t["mode"] == "pareto") & (t["state"] == "COMPLETE")]
-    mo = mo[mo["failed"] == 0]  # a trial with a failed run (or a broken constraint) has no point
+    if not len(t):
+        return {}
+    mo = t[(t["mode"] == "pareto") & (t["state"] == "COMPLETE") & (t["failed"] == 0)]
+    if "reused_from" in mo:
+        mo = mo[mo["reused_from"].isna()]
+    out = {}
+    from .trials import _point_value
+
     for (c, s), sub in mo.groupby(["controller", "seed"], sort=False):
         P = sub[["value", "value2"]].to_numpy(dtype=float)
-        result.fronts[(c, int(s))] = P[pareto_front(P)] if len(P) else P.reshape(0, 2)
-    allp = [f for f in result.fronts.values() if len(f)]
-    if result.tuning.reference is not None:
-        ref = tuple(result.tuning.reference)
-    elif allp:  # 1.1 x the nadir of the union's front: the region where some controller is best
-        union = np.vstack(allp)
-        ref = tuple(float(v) for v in 1.1 * np.max(union[pareto_front(union)], axis=0))
-    else:
-        ref = None
+        space = result.tuning.space(c)
+        for i in pareto_front(P):
+            row = sub.iloc[i]
+            point = {tn.name: _point_value(tn, row[f"param_{tn.name}"]) for tn in space.tunables}
+            out[f"{c}-front-s{int(s)}-n{int(row['number'])}"] = (c, int(s), int(row["number"]), space.gains_dict(point))
+    return out
+
+
+def heldout_points(result: TuningResult, candidates: dict) -> object:
+    """Every held-out evaluation a front is drawn from, one row per (controller, seed, source):
+    the controller's defaults, its single-objective tuned gains and its Pareto candidates, with
+    the raw metric means, the penalty and the two penalised objectives. pandas DataFrame."""
+    import pandas as pd
+
+    tuning = result.tuning
+    a, b = tuning.objective.pareto
+    runs = result.heldout_result.runs
+    rows = []
+
+    def add(c, s, source, trial, label):
+        sub = runs[runs["controller"] == label]
+        if not len(sub):
+            return
+        summ = tuning.objective.summarize(sub)
+        v1, v2 = tuning.objective.values(summ)
+        rows.append({"controller": c, "seed": s, "source": source, "trial": trial, a: summ[a], b: summ[b],
+                     "saturation_fraction": summ["saturation_fraction"], "penalty": tuning.objective.penalty(summ),
+                     "failed": summ["failed"], f"{a}_penalised": v1, f"{b}_objective": v2})
+
+    for s in tuning.seeds:
+        for c in tuning.controllers:
+            add(c, s, "default", math.nan, c)
+            add(c, s, "tuned", math.nan, tuned_label(c, s))
+    for label, (c, s, number, _) in candidates.items():
+        add(c, s, "pareto", number, label)
+    return pd.DataFrame(rows)
+
+
+def best_front(fronts: dict) -> np.ndarray:
+    """The non-dominated points of every front together: the best front found, the yardstick of
+    :func:`hypervolume_fractions` until the hindsight frontier replaces it (issue 22's hook)."""
+    allp = [f for f in fronts.values() if len(f)]
+    if not allp:
+        return np.zeros((0, 2))
+    union = np.vstack(allp)
+    return union[pareto_front(union)]
+
+
+def hypervolume_fractions(fronts: dict, reference, yardstick=None) -> object:
+    """Hypervolume of every front at ``reference`` and as a fraction of the yardstick's (default
+    :func:`best_front`: each front's points are among its points, so the fraction is in [0, 1];
+    NaN when the yardstick dominates nothing inside the reference box). pandas DataFrame."""
+    import pandas as pd
+
+    yard = best_front(fronts) if yardstick is None else np.asarray(yardstick, dtype=float)
+    total = hypervolume_2d(yard, reference) if len(yard) else 0.0
+    rows = []
+    for (c, s), f in fronts.items():
+        hv = hypervolume_2d(f, reference) if len(f) else 0.0
+        rows.append({"controller": c, "seed": s, "hypervolume": hv,
+                     "fraction_of_best": hv / total if total > 0 else math.nan, "front_points": len(f),
+                     "reference_1": reference[0], "reference_2": reference[1]})
+    return pd.DataFrame(rows)
+
+
+def _fronts(result: TuningResult, points) -> None:
+    """Held-out fronts, the reference point where the defaults live, hypervolume fractions."""
+    tuning = result.tuning
+    a, b = tuning.objective.pareto
+    cols = [f"{a}_penalised", f"{b}_objective"]
+    ok = points[points["failed"] == 0]
+    fronts, members = {}, []
+    for (c, s), sub in ok.groupby(["controller", "seed"], sort=False):
+        P = sub[cols].to_numpy(dtype=float)
+        idx = pareto_front(P)
+        fronts[(c, int(s))] = P[idx]
+        members.append(sub.iloc[idx])
+    result.fronts = fronts
+    result.front_evaluations = points
+    import pandas as pd
+
+    result.front_table = pd.concat(members, ignore_index=True) if members else None
+    if tuning.reference is not None:
+        ref, how = tuple(tuning.reference), "given in the tuning file"
+    else:  # where the defaults live: the median of the controllers' defaults, per objective
+        d = ok[(ok["source"] == "default") & (ok["seed"] == tuning.seeds[0])]
+        ref = (float(np.median(d[cols[0]])), float(np.median(d[cols[1]]))) if len(d) else None
+        how = "the median of the controllers' default held-out points"
     result.reference = ref
+    result.summary["reference_rule"] = how
     if ref is not None:
-        box = ref[0] * ref[1]  # the area between the origin and the reference point
-        result.hypervolume = pd.DataFrame([{"controller": c, "seed": s, "hypervolume": hypervolume_2d(f, ref),
-                                            "fraction_of_box": hypervolume_2d(f, ref) / box, "front_points": len(f)}
-                                           for (c, s), f in result.fronts.items()])
-    first = result.tuning.seeds[0]
-    result.dominance = front_dominance({c: f for (c, s), f in result.fronts.items() if s == first})
+        result.hypervolume = hypervolume_fractions(fronts, ref)
+    first = tuning.seeds[0]
+    result.dominance = front_dominance({c: f for (c, s), f in fronts.items() if s == first})
 
 
 def _judge(result: TuningResult, *, executor, statistics) -> None:
@@ -339,10 +434,14 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
 
     tuning = result.tuning
     tuned = {tuned_label(c, s): (c, g) for (c, s), (_, g, _) in result.tuned.items()}
-    campaign = tuning.heldout_campaign(tuned)
+    # the Pareto studies' training fronts are candidates: their fronts are drawn on held-out runs
+    candidates = front_candidates(result) if tuning.multi_objective else {}
+    campaign = tuning.heldout_campaign({**tuned, **{lab: (c, g) for lab, (c, _, _, g) in candidates.items()}})
     ex = executor if not campaign.in_memory_only else None
     result.heldout_result = execute_campaign(campaign, executor=ex)
     runs = result.heldout_result.runs
+    if tuning.multi_objective:
+        _fronts(result, heldout_points(result, candidates))
     kw = {} if statistics is None else dict(confidence=statistics.confidence, n_resamples=statistics.resamples,
                                             method=statistics.method, seed=statistics.seed)
     result.heldout = heldout_table(runs, {lab: c for lab, (c, _) in tuned.items()}, **kw)

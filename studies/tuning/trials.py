@@ -265,11 +265,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         except (ValueError, ArithmeticError) as exc:  # gains the controller refuses (e.g. a singular design)
             n = tuning.training.n_runs
             summary = {"evaluations": n, "failed": n, "error": str(exc).splitlines()[0][:300]}
-        # every metric, as one attribute: one commit instead of one per metric
-        storage.set_trial_user_attr(trial_id, "metrics", summary)
-        objective = tuning.objective.values(summary) if mode == "pareto" else tuning.objective.value(summary)
-        study.tell(number, objective)
-        return objective
+        return store_trial(study, storage, trial_id, number, summary, tuning.objective, mode)
 
     # a trial whose worker died: re-evaluate it with its stored parameters (no trial lost)
     for t in study.get_trials(deepcopy=False, states=(State.RUNNING,)):
@@ -295,6 +291,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         trial.set_user_attr("slot", slot)
         values = _suggest(trial, space)
         notes = ("the defaults",) if trial.user_attrs.get("default") else ()
+        twin = _evaluated_twin(trials, values)
         try:
             space.check(values)
         except ValueError:  # a declared constraint fails: the worst value, same budget
@@ -304,10 +301,35 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
             study.tell(trial, value)
             notes += ("outside a declared constraint",)
         else:
-            value = finish(trial._trial_id, trial.number, values)
+            if twin is not None:  # parameters evaluated before (NSGA-II re-proposes): its value, no closed loop
+                summary = {**twin.user_attrs.get("metrics", {}), "evaluations": 0, "reused_from": twin.number}
+                value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode)
+                notes += (f"the parameters of trial {twin.user_attrs.get('slot', twin.number) + 1}: reused",)
+            else:
+                value = finish(trial._trial_id, trial.number, values)
         report(slot, value, notes)
         new += 1
     return study
+
+
+def store_trial(study, storage, trial_id, number, summary: dict, objective: Objective, mode: str):
+    """Store a finished trial: every metric of ``summary`` as one attribute (one commit, not one
+    per metric), then its value(s), which it returns. The one place a trial's result is written."""
+    storage.set_trial_user_attr(trial_id, "metrics", summary)
+    value = objective.values(summary) if mode == "pareto" else objective.value(summary)
+    study.tell(number, value)
+    return value
+
+
+def _evaluated_twin(trials, values: dict):
+    """A complete trial among ``trials`` with exactly the parameters ``values`` (not re-reused), or None."""
+    import optuna
+
+    for t in trials:
+        if (t.state == optuna.trial.TrialState.COMPLETE and t.params == values
+                and "reused_from" not in t.user_attrs.get("metrics", {})):
+            return t
+    return None
 
 
 def _converged(study, criterion) -> bool:
