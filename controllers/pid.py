@@ -114,7 +114,7 @@ class PidController(Controller):
     #: Tuned through the closed-loop poles (:meth:`PidGains.from_poles`): the three gains at
     #: every stable ratio, the defaults' triple pole at the origin, and the two modes.
     search_space = SearchSpace(PidGains, (
-        # a sixteenth of the default's 1 rad/s ... 4 rad/s, just above the first flexible mode
+        # a quarter of the default's 1 rad/s ... 4 rad/s, just above the first flexible mode
         # (3.7 rad/s): faster than that the rigid-trolley rule no longer describes the loop
         Tunable("omega", 0.25, 4.0, log=True, unit="rad/s"),
         # a lightly damped pair (about 50 % overshoot) ... two real poles 34x apart

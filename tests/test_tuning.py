@@ -138,7 +138,9 @@ def mo_tuning(tmp_path_factory):
     on the held-out draws (the fronts are drawn there)."""
     folder = tmp_path_factory.mktemp("mo")
     tuning = small_tuning(trials=6, multi_objective=True, population=3,
-                          objective=Objective(terms={"mse": 1.0, "chattering_energy": 1e-8}))
+                          objective=Objective(terms={"mse": 1.0, "chattering_energy": 1e-8}),
+                          heldout=DrawSpec(scenarios=("none", "random"), draws=4, seed=2, parameters=PARAMS,
+                                           duration=2.0, outside=0.5, widen=3.0))
     return folder, run_tuning(tuning, folder)
 
 
@@ -226,7 +228,7 @@ def test_every_front_point_is_non_dominated_among_its_controllers_heldout_evalua
     ev = result.front_evaluations
     assert set(ev["source"]) == {"default", "tuned", "pareto"}
     # the evaluations are held-out ones: each is the objective of that label's held-out runs
-    runs = result.heldout_result.runs
+    runs = result.heldout_runs  # both boxes' draws
     row = ev[(ev["source"] == "default") & (ev["controller"] == "pid")].iloc[0]
     summ = result.tuning.objective.summarize(runs[runs["controller"] == "pid"])
     assert row["mse"] == pytest.approx(summ["mse"]) and row["mse_penalised"] == pytest.approx(
@@ -446,3 +448,49 @@ def test_the_tuning_report_has_bands_over_seeds_and_says_what_converged(mo_tunin
     text = tuning_markdown(result)
     assert "## Convergence" in text and "| pid | no (1 of 1 seeds not)" in text
     assert "asks for >= 5 seeds" in text
+
+
+# -- held-out that generalises --------------------------------------------------------------------
+def test_heldout_draws_partly_outside_the_training_box_and_the_default_keeps_todays_draws():
+    inside_only = DrawSpec(scenarios=("none", "random"), draws=4, seed=2, parameters=PARAMS, duration=2.0)
+    assert inside_only.widened() is None and inside_only.inside() is inside_only
+    assert set(inside_only.to_config()) == {"scenarios", "draws", "seed", "parameters", "duration", "plant"}
+    tuning = small_tuning(heldout=DrawSpec(scenarios=("none", "random"), draws=4, seed=2, parameters=PARAMS,
+                                           duration=2.0, outside=0.5, widen=3.0))
+    inner = tuning.heldout_campaign({}).parameter_table()
+    wide_campaign = tuning.heldout_widened_campaign({})
+    wide = wide_campaign.parameter_table()
+    assert len(inner) == len(wide) == 2
+    lows = np.array([p.low for p in PARAMS])
+    highs = np.array([p.high for p in PARAMS])
+    assert np.all((inner >= lows) & (inner <= highs))
+    # the widened box: C_d in [0.2, 1.4], m_r in [20, 80]; its draws fall outside the training box
+    assert [(p.low, p.high) for p in wide_campaign.parameters] == [pytest.approx((0.2, 1.4)), pytest.approx((20.0, 80.0))]
+    assert np.any((wide < lows) | (wide > highs))
+    # disjoint from the training draws, and classified apart
+    check_disjoint(tuning.training_campaign(), wide_campaign)
+    assert tuning.heldout_kind("none") == "interpolation"
+    assert tuning.heldout_kind("none", widened=True) == "outside the box"
+    assert tuning.heldout_kind("random") == "new scenario type"
+    with pytest.raises(ValueError, match="outside = 0.1 is not allowed with 4 draws"):
+        DrawSpec(scenarios=("none",), draws=4, seed=2, parameters=PARAMS, outside=0.1)
+    with pytest.raises(ValueError, match="widen = 0.5"):
+        DrawSpec(scenarios=("none",), draws=4, seed=2, parameters=PARAMS, outside=0.5, widen=0.5)
+
+
+def test_the_heldout_table_reports_interpolation_apart_from_generalisation(mo_tuning):
+    from studies.tuning.report import heldout_summary
+
+    result = mo_tuning[1]
+    h = result.heldout
+    kinds = dict(zip(h["scenario"], h["kind"]))
+    assert kinds == {"none": "interpolation", "random": "new scenario type",
+                     "none [widened box]": "outside the box",
+                     "random [widened box]": "new scenario type, outside the box"}
+    summary_table = heldout_summary(result)
+    assert list(dict.fromkeys(summary_table["kind"]))[0] == "interpolation"
+    assert set(summary_table["worse_than_default"]) <= {"WORSE", ""}
+    # the widened draws were run: 2 per scenario, numbered after the 2 inside ones
+    runs = result.heldout_runs
+    wide = runs[runs["scenario"].str.endswith("[widened box]") & (runs["controller"] == "pid")]
+    assert sorted(wide["draw"]) == [2, 2, 3, 3]

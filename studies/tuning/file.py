@@ -40,6 +40,8 @@ A complete file (see ``examples/tune_paper.toml``)::
     scenarios = ["none", "random", "low"]   # and a scenario type the training lacks
     draws = 20
     seed = 12
+    outside = 0.5                    # optional: this fraction of the draws from a widened box
+    widen = 2.0                      # ... each range this many times wider about its centre
 
     [objective]
     terms = { mse = 1.0, chattering_energy = 1e-8 }   # metric -> weight on its mean
@@ -107,6 +109,7 @@ _TUNING = {"name": ("str", True), "controllers": ("list[str]", True), "sampler":
            "population": ("int", False), "output": ("str", False), "storage": ("str", False)}
 _DRAWS = {"scenarios": ("list[str]", True), "draws": ("int", True), "seed": ("int", True),
           "duration": ("float", False)}
+_HELDOUT = {**_DRAWS, "outside": ("float", False), "widen": ("float", False)}
 _OBJECTIVE = {"terms": ("table", False), "saturation_limit": ("float", False),
               "saturation_penalty": ("float", False), "tip_bound": ("float", False),
               "tip_penalty": ("float", False), "worst": ("float", False), "pareto": ("list[str]", False),
@@ -169,7 +172,7 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
     draws = {}
     for part in ("training", "heldout"):
         d = doc[part]
-        ck.keys(f"[{part}]", d, _DRAWS)
+        ck.keys(f"[{part}]", d, _HELDOUT if part == "heldout" else _DRAWS)
         stand_in = {"study": {"name": part, "seed": d["seed"], "draws": d["draws"], "scenarios": d["scenarios"],
                               **({"duration": d["duration"]} if "duration" in d else {})},
                     "controllers": [{"name": "pid"}], "statistics": {"claims": "none"}}
@@ -181,8 +184,12 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
         except ValueError as exc:
             raise TuningFileError(str(exc).replace("[study]", f"[{part}]")) from None
         c = study.campaign
-        draws[part] = DrawSpec(scenarios=c.scenarios, draws=c.draws, seed=c.seed, parameters=c.parameters,
-                               duration=c.duration, plant=c.plant)
+        extra = {k: d[k] for k in ("outside", "widen") if k in d}
+        try:
+            draws[part] = DrawSpec(scenarios=c.scenarios, draws=c.draws, seed=c.seed, parameters=c.parameters,
+                                   duration=c.duration, plant=c.plant, **extra)
+        except ValueError as exc:
+            ck.fail(f"[{part}]", first_line(exc).replace("DrawSpec.", ""))
 
     # [convergence]: run each study until it holds, [tuning] trials the ceiling
     convergence = None

@@ -177,14 +177,17 @@ def _md(df, floatfmt=".4g") -> str:
 
 def heldout_summary(result, metrics=("mse", "chattering_energy", "saturation_fraction")):
     """The held-out table reduced to a few metrics: default mean, tuned mean, ratio and its CI, and
-    ``worse_than_default`` ("WORSE" where the tuned mean is worse than the default's)."""
+    ``worse_than_default`` ("WORSE" where the tuned mean is worse than the default's); rows by
+    ``kind``: interpolation first, then draws outside the training box, then new scenario types."""
     h = result.heldout
     if h is None or not len(h):
         return None
     h = h[h["metric"].isin(metrics)]
-    h = h[["scenario", "metric", "controller", "mean_baseline", "mean_controller", "ratio", "ratio_low",
+    h = h[["scenario", "kind", "metric", "controller", "mean_baseline", "mean_controller", "ratio", "ratio_low",
            "ratio_high", "wilcoxon_p", "n", "worse_than_default"]]
     h = h.rename(columns={"mean_baseline": "default", "mean_controller": "tuned"})
+    order = {"interpolation": 0, "outside the box": 1, "new scenario type": 2}  # interpolation apart, first
+    h = h.iloc[np.argsort([order.get(k, 3) for k in h["kind"]], kind="stable")]
     return h.assign(worse_than_default=h["worse_than_default"].map({True: "WORSE", False: ""}))
 
 
@@ -280,9 +283,7 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
                 "code_version": code_version()}
         paths.append(write_gains_file(folder / "tuned" / gains_file_name(c, h), controller=c, gains=gains,
                                       point=point, meta=meta))
-    held = result.heldout_result
-    tables = {"trials.csv": result.trials, "heldout.csv": result.heldout,
-              "heldout_runs.csv": None if held is None else held.runs,
+    tables = {"trials.csv": result.trials, "heldout.csv": result.heldout, "heldout_runs.csv": result.heldout_runs,
               "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume,
               "convergence.csv": result.convergence, "rank_intervals.csv": result.rank_intervals}
     tables["fronts.csv"] = result.front_table  # raw metric means, penalty, penalised objectives apart

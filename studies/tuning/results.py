@@ -25,6 +25,10 @@ from .trials import (TUNED_SUFFIX, Tuning, best_trials, create_studies, front_do
 __all__ = ["TuningResult", "run_tuning"]
 
 
+#: Suffix of a held-out scenario's name for its draws from the widened box.
+WIDENED = "[widened box]"
+
+
 def storage_urls(tuning: Tuning, folder, storage: str | None = None) -> dict:
     """``{(controller, seed, mode): storage URL}`` of every study of ``tuning``.
 
@@ -101,7 +105,12 @@ class TuningResult:
     tuned : dict
         ``{(controller, seed): (point, gains_dict, best_row)}``.
     heldout_result : studies.run.campaign_result.CampaignResult or None
-        The held-out campaign (defaults and every tuned label).
+        The held-out campaign (defaults and every tuned label) on the training box's draws.
+    heldout_widened_result : studies.run.campaign_result.CampaignResult or None
+        The same on the draws from the widened box (``[heldout] outside``), or None.
+    heldout_runs : pandas.DataFrame or None
+        Both campaigns' rows, with ``kind`` (:meth:`~studies.tuning.spec.Tuning.heldout_kind`);
+        the widened draws' scenarios carry the suffix :data:`WIDENED` and draws numbered on.
     heldout : pandas.DataFrame or None
         Tuned against defaults, every metric, per held-out scenario.
     ranking : pandas.DataFrame or None
@@ -148,6 +157,8 @@ class TuningResult:
     trials: object
     tuned: dict
     heldout_result: object = None
+    heldout_widened_result: object = None
+    heldout_runs: object = None
     heldout: object = None
     ranking: object = None
     tau: dict = field(default_factory=dict)
@@ -345,7 +356,7 @@ def heldout_points(result: TuningResult, candidates: dict) -> object:
 
     tuning = result.tuning
     a, b = tuning.objective.pareto
-    runs = result.heldout_result.runs
+    runs = result.heldout_runs
     rows = []
 
     def add(c, s, source, trial, label):
@@ -436,15 +447,31 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
     tuned = {tuned_label(c, s): (c, g) for (c, s), (_, g, _) in result.tuned.items()}
     # the Pareto studies' training fronts are candidates: their fronts are drawn on held-out runs
     candidates = front_candidates(result) if tuning.multi_objective else {}
-    campaign = tuning.heldout_campaign({**tuned, **{lab: (c, g) for lab, (c, _, _, g) in candidates.items()}})
+    labels = {**tuned, **{lab: (c, g) for lab, (c, _, _, g) in candidates.items()}}
+    campaign = tuning.heldout_campaign(labels)
     ex = executor if not campaign.in_memory_only else None
     result.heldout_result = execute_campaign(campaign, executor=ex)
-    runs = result.heldout_result.runs
+    runs = result.heldout_result.runs.assign(
+        kind=[tuning.heldout_kind(sc) for sc in result.heldout_result.runs["scenario"]])
+    wide = tuning.heldout_widened_campaign(labels)
+    if wide is not None:  # the draws outside the training box: their own rows, never pooled with the rest
+        result.heldout_widened_result = execute_campaign(wide, executor=ex)
+        w = result.heldout_widened_result.runs
+        w = w.assign(kind=[tuning.heldout_kind(sc, widened=True) for sc in w["scenario"]],
+                     scenario=[f"{sc} {WIDENED}" for sc in w["scenario"]],
+                     draw=w["draw"] + campaign.draws)
+        import pandas as pd
+
+        runs = pd.concat([runs, w], ignore_index=True)
+    result.heldout_runs = runs
     if tuning.multi_objective:
         _fronts(result, heldout_points(result, candidates))
     kw = {} if statistics is None else dict(confidence=statistics.confidence, n_resamples=statistics.resamples,
                                             method=statistics.method, seed=statistics.seed)
     result.heldout = heldout_table(runs, {lab: c for lab, (c, _) in tuned.items()}, **kw)
+    if len(result.heldout):  # how each held-out scenario differs from the training
+        kinds = dict(zip(runs["scenario"], runs["kind"]))
+        result.heldout.insert(1, "kind", result.heldout["scenario"].map(kinds))
     # the held-out ranking per seed: the tuning objective on the held-out runs
     rows, rankings = [], {}
     defaults = {c: tuning.objective.value(tuning.objective.summarize(runs[runs["controller"] == c]))

@@ -18,7 +18,7 @@ import numpy as np
 from ocp_crane.checks import integer
 
 from ..experiment import (DEFAULT_METRICS, MAX_DRAWS, Campaign, Claim, ControllerSpec, ParameterRange, check_metrics,
-                          config_hash)
+                          config_hash, run_seed)
 
 __all__ = ["Tuning", "DrawSpec", "Objective", "Convergence"]
 
@@ -155,6 +155,14 @@ class DrawSpec:
         Run length [s] overriding the scenarios'.
     plant : dict
         :class:`~ocp_crane.CraneParams` overrides.
+    outside : float
+        Fraction of the draws (per scenario, rounded) drawn from the box widened by ``widen``
+        instead of the parameters' own box, in [0, 1) (held-out draws that extrapolate; 0:
+        none, the behaviour of a file that does not ask).
+    widen : float
+        Factor (> 1) on the width of every parameter range about its centre (of its log for a
+        log range) for the ``outside`` draws; a bound the plant refuses is pulled back to the
+        farthest one it accepts (:func:`widened_range`).
     """
 
     scenarios: tuple
@@ -163,17 +171,44 @@ class DrawSpec:
     parameters: tuple = ()
     duration: float | None = None
     plant: dict = field(default_factory=dict)
+    outside: float = 0.0
+    widen: float = 2.0
 
     def __post_init__(self):
         object.__setattr__(self, "scenarios", tuple(self.scenarios))
         object.__setattr__(self, "parameters", tuple(self.parameters))
         integer("DrawSpec", "draws", self.draws, 1, MAX_DRAWS)
         integer("DrawSpec", "seed", self.seed, 0, 2**63 - 1)
+        if isinstance(self.outside, bool) or not (isinstance(self.outside, (int, float)) and 0 <= self.outside < 1):
+            raise ValueError(f"DrawSpec.outside = {self.outside!r} is not allowed: must be in [0, 1)")
+        if isinstance(self.widen, bool) or not (isinstance(self.widen, (int, float)) and math.isfinite(self.widen)
+                                                and self.widen > 1):
+            raise ValueError(f"DrawSpec.widen = {self.widen!r} is not allowed: must be a finite factor > 1")
+        if self.outside > 0 and (not self.parameters or self.n_outside in (0, self.draws)):
+            raise ValueError(f"DrawSpec.outside = {self.outside!r} is not allowed with {self.draws} draws"
+                             f"{'' if self.parameters else ' and no uncertain parameters'}: it must leave at least "
+                             "one draw inside the box and take at least one outside")
+
+    @property
+    def n_outside(self) -> int:
+        """Draws per scenario from the widened box."""
+        return int(round(self.outside * self.draws))
 
     @property
     def n_runs(self) -> int:
         """Closed loops per controller: scenarios x draws."""
         return len(self.scenarios) * self.draws
+
+    def widened(self) -> "DrawSpec | None":
+        """The draws from the widened box (``n_outside`` per scenario, their own seed), or None."""
+        if self.n_outside == 0:
+            return None
+        return replace(self, draws=self.n_outside, seed=run_seed(self.seed, 2**20), outside=0.0,
+                       parameters=tuple(widened_range(p, self.widen) for p in self.parameters))
+
+    def inside(self) -> "DrawSpec":
+        """The draws from the parameters' own box (all of them without ``outside``)."""
+        return self if self.n_outside == 0 else replace(self, draws=self.draws - self.n_outside, outside=0.0)
 
     def campaign(self, name: str, controllers, metrics, *, chunk_size: int | None = None) -> Campaign:
         """The campaign of ``controllers`` (ControllerSpecs) on these draws."""
@@ -183,11 +218,15 @@ class DrawSpec:
                         chunk_size=chunk_size or self.draws)
 
     def to_config(self) -> dict:
-        """The draws as a plain dict (hashed with the tuning)."""
-        return {"scenarios": list(self.scenarios), "draws": self.draws, "seed": self.seed,
-                "parameters": [{"name": p.name, "low": p.low, "high": p.high, "scale": p.scale}
-                               for p in self.parameters],
-                "duration": self.duration, "plant": dict(self.plant)}
+        """The draws as a plain dict (hashed with the tuning; ``outside`` and ``widen`` only when
+        some draws are outside: the hashes of tunings without them stand)."""
+        c = {"scenarios": list(self.scenarios), "draws": self.draws, "seed": self.seed,
+             "parameters": [{"name": p.name, "low": p.low, "high": p.high, "scale": p.scale}
+                            for p in self.parameters],
+             "duration": self.duration, "plant": dict(self.plant)}
+        if self.outside > 0:
+            c.update(outside=self.outside, widen=self.widen)
+        return c
 
     @classmethod
     def from_config(cls, c: dict) -> "DrawSpec":
@@ -195,6 +234,42 @@ class DrawSpec:
         c = dict(c)
         c["parameters"] = tuple(ParameterRange(**p) for p in c.get("parameters", ()))
         return cls(**c)
+
+
+def widened_range(p: ParameterRange, factor: float) -> ParameterRange:
+    """``p`` with its width times ``factor`` about its centre (of ``log`` for a log range); a
+    bound the plant refuses (e.g. a negative coefficient) is pulled back towards ``p``'s own
+    bound, by bisection, to the farthest value the plant accepts (within 1e-9 of the interval)."""
+    log = p.scale == "log"
+    f = (lambda v: math.log(v)) if log else (lambda v: v)
+    g = (lambda u: math.exp(u)) if log else (lambda u: u)
+    lo, hi = f(p.low), f(p.high)
+    mid, half = (lo + hi) / 2, (hi - lo) / 2 * factor
+    bounds = []
+    for inner, outer in ((lo, mid - half), (hi, mid + half)):
+        if _valid(p, g(outer)):
+            bounds.append(g(outer))
+            continue
+        ok, bad = inner, outer
+        for _ in range(60):
+            m = (ok + bad) / 2
+            ok, bad = (m, bad) if _valid(p, g(m)) else (ok, m)
+            if abs(bad - ok) <= 1e-9 * max(1.0, abs(ok)):
+                break
+        bounds.append(g(ok))
+    return ParameterRange(name=p.name, low=bounds[0], high=bounds[1], scale=p.scale)
+
+
+def _valid(p: ParameterRange, value: float) -> bool:
+    """Whether the plant accepts ``value`` for ``p.name`` (and it is > 0 for a log range): the
+    check :class:`ParameterRange` makes of its bounds, on a range one ulp wide."""
+    if not math.isfinite(value) or (p.scale == "log" and value <= 0):
+        return False
+    try:
+        ParameterRange(name=p.name, low=value, high=math.nextafter(value, math.inf))
+    except ValueError:
+        return False
+    return True
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -368,6 +443,9 @@ class Tuning:
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
             raise ValueError(f"Tuning.seeds = {self.seeds!r} is not allowed: must be unique integers >= 0")
         check_disjoint(self.training_campaign(), self.heldout_campaign({}))
+        wide = self.heldout_widened_campaign({})
+        if wide is not None:
+            check_disjoint(self.training_campaign(), wide)
 
     def space(self, controller: str):
         """The search space ``controller`` is tuned over."""
@@ -379,14 +457,35 @@ class Tuning:
                                       self.objective.metrics)
 
     def heldout_campaign(self, tuned: dict) -> Campaign:
-        """Every controller with its defaults and its tuned gains on the held-out draws.
+        """Every controller with its defaults and its tuned gains on the held-out draws of the
+        parameters' own box (all of them unless ``[heldout] outside``).
 
         ``tuned`` maps a label (``pid-tuned-s0``) to ``(controller, gains)``.
         """
+        return self.heldout.inside().campaign(f"{self.name}-heldout", self._heldout_specs(tuned), self._heldout_metrics)
+
+    def heldout_widened_campaign(self, tuned: dict) -> Campaign | None:
+        """The same controllers on the held-out draws from the widened box (``[heldout] outside``), or None."""
+        wide = self.heldout.widened()
+        if wide is None:
+            return None
+        return wide.campaign(f"{self.name}-heldout-widened", self._heldout_specs(tuned), self._heldout_metrics)
+
+    def _heldout_specs(self, tuned: dict) -> list:
         specs = [ControllerSpec(c) for c in self.controllers]
-        specs += [ControllerSpec(c, label=label, gains=g) for label, (c, g) in tuned.items()]
-        metrics = tuple(dict.fromkeys(DEFAULT_METRICS + self.objective.metrics))
-        return self.heldout.campaign(f"{self.name}-heldout", specs, metrics)
+        return specs + [ControllerSpec(c, label=label, gains=g) for label, (c, g) in tuned.items()]
+
+    @property
+    def _heldout_metrics(self) -> tuple:
+        return tuple(dict.fromkeys(DEFAULT_METRICS + self.objective.metrics))
+
+    def heldout_kind(self, scenario: str, widened: bool = False) -> str:
+        """How a held-out scenario differs from the training: ``"interpolation"`` (a training
+        scenario, parameters in the training box), ``"outside the box"`` (a training scenario,
+        parameters from the widened box) or ``"new scenario type"``."""
+        if scenario not in self.training.scenarios:
+            return "new scenario type" + (", outside the box" if widened else "")
+        return "outside the box" if widened else "interpolation"
 
     def to_config(self, *, with_trials: bool = True) -> dict:
         """The tuning as a plain, JSON-able dict (what a worker rebuilds it from; hashed);
