@@ -58,6 +58,10 @@ BAD = [
     ("seed = 2\n", "seed = 1\n", ["[heldout]", "share", "run seed"]),
     ('scenarios = ["none", "random"]', 'scenarios = ["none"]', ["[heldout]", "scenario type out"]),
     ("[space.pid]", "[space.lqr]", ["[space]", "unknown controller 'lqr'"]),
+    ('claims = "none"', 'claims = "none"\n[convergence]\nwindow = 0.0', ["[convergence]", "window = 0.0", "(0, 1]"]),
+    ('claims = "none"', 'claims = "none"\n[convergence]\npatience = 3', ["[convergence]", "patience"]),
+    ("seed = 2\n", "seed = 2\noutside = 1.5\n", ["[heldout]", "outside = 1.5", "[0, 1)"]),
+    ("seed = 1\n", "seed = 1\noutside = 0.5\n", ["[training]", "outside"]),
 ]
 
 

@@ -407,8 +407,13 @@ def test_convergence_criterion_closed_forms_and_bad_values():
     assert c.improvement([5, 4, 3, 2.5, 2.2, 2.0, 2.0, 1.99]) == pytest.approx(0.005)
     assert c.holds([5, 4, 3, 2.5, 2.2, 2.0, 2.0, 1.99])
     assert not c.holds([5, 4, 3, 2.5, 2.2, 2.0, 2.0, 1.9])
+    # a budget growing with the dimension: 3 per tunable, 4 tunables -> tested from trial 12
+    d = Convergence(tolerance=0.01, window=0.25, min_trials=4, per_dimension=3)
+    flat = [5, 4, 3, 2.5, 2.2, 2.0, 2.0, 2.0]
+    assert c.holds(flat) and d.holds(flat, dimension=1) and not d.holds(flat, dimension=4)
+    assert d.first_test(4) == 12 and d.holds(flat + [2.0] * 4, dimension=4)
     for kw, word in ((dict(tolerance=-0.1), "tolerance"), (dict(window=0.0), "window"),
-                     (dict(min_trials=1), "min_trials")):
+                     (dict(min_trials=1), "min_trials"), (dict(per_dimension=-1), "per_dimension")):
         with pytest.raises(ValueError, match=word):
             Convergence(**kw)
 

@@ -23,6 +23,7 @@ A complete file (see ``examples/tune_paper.toml``)::
     window = 0.25                    # ... over the last quarter of the trials
     min_trials = 20                  # tested from this trial on
     min_seeds = 5                    # the seeds the criterion asks for (fewer are reported)
+    per_dimension = 4                # ... and from 4 trials per tunable (a budget growing with it)
 
     [parameters]                     # uncertain parameters of both training and held-out draws
     C_d = { low = 0.6, high = 1.0 }
@@ -115,7 +116,7 @@ _OBJECTIVE = {"terms": ("table", False), "saturation_limit": ("float", False),
               "tip_penalty": ("float", False), "worst": ("float", False), "pareto": ("list[str]", False),
               "reference": ("any", False)}
 _CONVERGENCE = {"tolerance": ("float", False), "window": ("float", False), "min_trials": ("int", False),
-                "min_seeds": ("int", False)}
+                "min_seeds": ("int", False), "per_dimension": ("int", False)}
 _TUNABLE = {"low": ("float", False), "high": ("float", False), "log": ("bool", False), "integer": ("bool", False),
             "choices": ("any", False)}
 _EXECUTOR = {"kind": ("str", False), "workers": ("int", False), "address": ("str", False)}

@@ -228,7 +228,9 @@ def tuning_markdown(result) -> str:
     cr = result.criterion
     lines += [_md(ev, "g"), "## Convergence", "",
               (f"Criterion: the best training value improved by at most {cr.tolerance:.2%} over the last "
-               f"{cr.window:.0%} of the trials, tested from trial {cr.min_trials}, on every one of "
+               f"{cr.window:.0%} of the trials, tested from trial {cr.min_trials}"
+               + (f" or {cr.per_dimension} per tunable, whichever is more," if cr.per_dimension else "")
+               + " on every one of "
                f"the {len(tu.seeds)} sampler seed(s)"
                + ("" if len(tu.seeds) >= cr.min_seeds else f" (the criterion asks for >= {cr.min_seeds} seeds: "
                   "fewer here, so a 'converged' is weaker than stated)")

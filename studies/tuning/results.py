@@ -5,8 +5,9 @@
 holds), then runs one held-out campaign with every controller's defaults and its tuned gains
 for every seed, and returns a :class:`TuningResult`: the trial table, the tuned gains, the
 held-out comparison (tuned against the defaults, paired CIs), the held-out ranking per seed
-with Kendall's tau between seeds, the Pareto fronts with their hypervolumes, and the claims
-re-judged with tuned controllers.
+with Kendall's tau between seeds and rank intervals, the convergence of every study, the Pareto
+fronts drawn on held-out evaluations with their hypervolumes, and the claims re-judged with
+tuned controllers.
 """
 
 from __future__ import annotations
@@ -115,7 +116,8 @@ class TuningResult:
         Tuned against defaults, every metric, per held-out scenario.
     ranking : pandas.DataFrame or None
         Held-out objective and rank of each controller, per seed, beside its defaults'
-        (``default_objective``; ``worse_than_default`` flags a tuned result worse than it).
+        (``default_objective``; ``worse_than_default`` flags a tuned result worse than it), and
+        whether the controller's tuning converged (every seed).
     tau : dict
         ``{(seed_a, seed_b): Kendall's tau}`` of the held-out rankings.
     claims : pandas.DataFrame or None
@@ -288,10 +290,12 @@ def _convergence(result: TuningResult) -> None:
     for (c, s), sub in single.groupby(["controller", "seed"], sort=False):
         values = sub.sort_values(["slot", "number"])["value"].to_numpy(dtype=float)
         curves[(c, int(s))] = np.minimum.accumulate(values)
-        first = next((n for n in range(criterion.min_trials, len(values) + 1) if criterion.holds(values[:n])),
+        d = len(result.tuning.space(c).tunables)
+        first = next((n for n in range(criterion.first_test(d), len(values) + 1) if criterion.holds(values[:n], d)),
                      math.nan)
-        rows.append({"controller": c, "seed": int(s), "trials": len(values), "converged": criterion.holds(values),
-                     "trials_to_convergence": first, "improvement": criterion.improvement(values)})
+        rows.append({"controller": c, "seed": int(s), "dimension": d, "trials": len(values),
+                     "converged": criterion.holds(values, d), "trials_to_convergence": first,
+                     "improvement": criterion.improvement(values, d)})
     result.convergence = pd.DataFrame(rows)
     ranks = []
     for s in result.tuning.seeds:
@@ -485,12 +489,14 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
                 scores[c] = tuning.objective.value(tuning.objective.summarize(sub))
         rankings[s] = scores
         order = sorted(scores, key=lambda n: (scores[n], n))
+        converged = result.converged()
         rows += [{"seed": s, "controller": c, "heldout_objective": scores[c], "rank": order.index(c) + 1,
-                  "default_objective": defaults[c], "worse_than_default": bool(scores[c] > defaults[c])}
+                  "default_objective": defaults[c], "worse_than_default": bool(scores[c] > defaults[c]),
+                  "converged": converged.get(c)}
                  for c in order]
     for c in tuning.controllers:  # the defaults, for reference
         rows.append({"seed": "default", "controller": c, "heldout_objective": defaults[c], "rank": math.nan,
-                     "default_objective": defaults[c], "worse_than_default": False})
+                     "default_objective": defaults[c], "worse_than_default": False, "converged": None})
     result.ranking = pd.DataFrame(rows)
     result.rank_intervals = rank_intervals(result.ranking, result.training_ranks)
     result.tau = kendall_tau(rankings) if len(rankings) > 1 else {}

@@ -294,12 +294,17 @@ class Convergence:
         does not converge.
     min_seeds : int
         Sampler seeds the criterion asks for (>= 1): a tuning with fewer is reported as such.
+    per_dimension : int
+        Trials per tunable before the criterion is tested (>= 0): a study of ``d`` tunables is
+        tested from ``max(min_trials, per_dimension * d)`` trials on, a budget that grows with
+        the dimension (a 16-knob space stalls on its first plateaus; 0: off).
     """
 
     tolerance: float = 0.005
     window: float = 0.25
     min_trials: int = 20
     min_seeds: int = 5
+    per_dimension: int = 0
 
     def __post_init__(self):
         if not (math.isfinite(self.tolerance) and 0 <= self.tolerance < 1):
@@ -308,13 +313,18 @@ class Convergence:
             raise ValueError(f"Convergence.window = {self.window!r} is not allowed: must be in (0, 1]")
         integer("Convergence", "min_trials", self.min_trials, 2, 10**6)
         integer("Convergence", "min_seeds", self.min_seeds, 1, 10**4)
+        integer("Convergence", "per_dimension", self.per_dimension, 0, 10**4)
 
-    def improvement(self, values) -> float:
+    def first_test(self, dimension: int = 1) -> int:
+        """The trial count from which a study of ``dimension`` tunables is tested."""
+        return max(self.min_trials, self.per_dimension * dimension)
+
+    def improvement(self, values, dimension: int = 1) -> float:
         """The relative improvement of the best-so-far over the last window of ``values`` (trial
-        values in trial order); ``inf`` before ``min_trials``."""
+        values in trial order); ``inf`` before :meth:`first_test`."""
         v = np.asarray(values, dtype=float)
         n = len(v)
-        if n < self.min_trials:
+        if n < self.first_test(dimension):
             return math.inf
         best = np.minimum.accumulate(v)
         m = max(1, math.ceil(self.window * n))
@@ -323,14 +333,18 @@ class Convergence:
             return 0.0
         return float((before - now) / max(abs(before), 1e-300))
 
-    def holds(self, values) -> bool:
-        """Whether a study with trial values ``values`` (in trial order) has converged."""
-        return self.improvement(values) <= self.tolerance
+    def holds(self, values, dimension: int = 1) -> bool:
+        """Whether a study of ``dimension`` tunables with trial values ``values`` (in trial
+        order) has converged."""
+        return self.improvement(values, dimension) <= self.tolerance
 
     def to_config(self) -> dict:
         """The criterion as a plain dict (hashed with the tuning)."""
-        return {"tolerance": self.tolerance, "window": self.window, "min_trials": self.min_trials,
-                "min_seeds": self.min_seeds}
+        c = {"tolerance": self.tolerance, "window": self.window, "min_trials": self.min_trials,
+             "min_seeds": self.min_seeds}
+        if self.per_dimension:
+            c["per_dimension"] = self.per_dimension
+        return c
 
 
 def tuning_space(controller: str, overrides: dict | None = None):

@@ -12,7 +12,11 @@ A :class:`Tuning` tunes each listed controller over its declared search space
   penalties; a failed run gives the worst value), and every metric mean is logged on the
   trial (``user_attrs["metrics"]``), not only the objective;
 - the multi-objective mode (NSGA-II) minimizes a tracking metric and chattering with the
-  same budget; :func:`pareto_front` and :func:`hypervolume_2d` read the fronts.
+  same budget; :func:`pareto_front` and :func:`hypervolume_2d` read the fronts;
+- the shipped defaults are every study's first trial (:func:`enqueue_default`), a trial whose
+  parameters a complete trial already has reuses its value (no closed loop twice), and every
+  result is written by :func:`store_trial`; :func:`best_trials` picks the tuned gains;
+- with a :class:`~studies.tuning.spec.Convergence` a single-objective study stops when it holds.
 
 Storage is Optuna's RDB storage (by default one SQLite file per study under ``tuning/`` in the
 output folder; any SQLAlchemy URL such as ``postgresql://user@host/db`` to share one tuning
@@ -280,7 +284,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     criterion = tuning.convergence if mode == "single" else None
     while True:
         trials = study.get_trials(deepcopy=False, states=(State.COMPLETE, State.RUNNING))
-        if criterion is not None and _converged(study, criterion):
+        if criterion is not None and criterion.holds(study_values(study), len(space.tunables)):
             break
         if len(trials) >= n_trials or (stop_after is not None and new >= stop_after):
             break
@@ -330,11 +334,6 @@ def _evaluated_twin(trials, values: dict):
                 and "reused_from" not in t.user_attrs.get("metrics", {})):
             return t
     return None
-
-
-def _converged(study, criterion) -> bool:
-    """Whether the complete trials of ``study``, in slot order, meet ``criterion``."""
-    return criterion.holds(study_values(study))
 
 
 def study_values(study) -> list:
