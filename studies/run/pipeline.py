@@ -56,7 +56,7 @@ def chunk_runs(chunk: Chunk, *, keep_series: bool = False, throw: bool = False):
     sc, draws, seeds, params = chunk.scenario, chunk.draws, list(chunk.seeds), list(chunk.params)
     metrics = chunk.metrics  # checked by the execution, before any run
     plant = PLANTS.get(sc.plant, sc.dt, method=chunk.integrator, substeps=chunk.substeps)
-    P = [plant.param_vector(p) for p in params]
+    P = plant.prepare(params)  # every draw's set-up at once (stacked matrix exponentials)
     R = sc.reference_array()
     F = sc.forcing(seeds, plant.n_sines)
     x0 = plant.model.rest_state(sc.x0)
