@@ -18,6 +18,13 @@ A complete file (see ``examples/tune_paper.toml``)::
     output = "out/tune-paper"        # relative to this file
     storage = "postgresql://u@host/db"   # optional; default one SQLite file per study in <output>/tuning/
 
+    [convergence]                    # optional: run each study until converged, trials the ceiling
+    tolerance = 0.005                # at most 0.5 % better ...
+    window = 0.25                    # ... over the last quarter of the trials
+    min_trials = 20                  # tested from this trial on
+    min_seeds = 5                    # the seeds the criterion asks for (fewer are reported)
+    per_dimension = 4                # ... and from 4 trials per tunable (a budget growing with it)
+
     [parameters]                     # uncertain parameters of both training and held-out draws
     C_d = { low = 0.6, high = 1.0 }
 
@@ -34,6 +41,8 @@ A complete file (see ``examples/tune_paper.toml``)::
     scenarios = ["none", "random", "low"]   # and a scenario type the training lacks
     draws = 20
     seed = 12
+    outside = 0.5                    # optional: this fraction of the draws from a widened box
+    widen = 2.0                      # ... each range this many times wider about its centre
 
     [objective]
     terms = { mse = 1.0, chattering_energy = 1e-8 }   # metric -> weight on its mean
@@ -43,10 +52,12 @@ A complete file (see ``examples/tune_paper.toml``)::
     tip_penalty = 1.0
     worst = 1000.0                   # value of a trial with a failed run
     pareto = ["mse", "chattering_energy"]
-    reference = [0.2, 5e6]           # hypervolume reference point (optional)
+    reference = [0.2, 5e6]           # hypervolume reference point (optional; default: the median of
+                                     # the controllers' default held-out points, where the defaults live)
 
     [space.pid]                      # bound overrides of a declared search space (optional)
     omega = { low = 0.3, high = 3.0, log = true }
+    anti_windup = { choices = [true] }   # a choice: a subset of its declared choices
 
     [executor]
     kind = "local"                   # serial | local | dask
@@ -90,7 +101,8 @@ class TuningFile:
     source: str = ""
 
 
-_TOP = {"tuning": ("table", True), "parameters": ("table", False), "plant": ("table", False),
+_TOP = {"tuning": ("table", True), "convergence": ("table", False), "parameters": ("table", False),
+        "plant": ("table", False),
         "training": ("table", True), "heldout": ("table", True), "objective": ("table", False),
         "space": ("table", False), "executor": ("table", False), "statistics": ("table", False)}
 _TUNING = {"name": ("str", True), "controllers": ("list[str]", True), "sampler": ("str", False),
@@ -98,11 +110,15 @@ _TUNING = {"name": ("str", True), "controllers": ("list[str]", True), "sampler":
            "population": ("int", False), "output": ("str", False), "storage": ("str", False)}
 _DRAWS = {"scenarios": ("list[str]", True), "draws": ("int", True), "seed": ("int", True),
           "duration": ("float", False)}
+_HELDOUT = {**_DRAWS, "outside": ("float", False), "widen": ("float", False)}
 _OBJECTIVE = {"terms": ("table", False), "saturation_limit": ("float", False),
               "saturation_penalty": ("float", False), "tip_bound": ("float", False),
               "tip_penalty": ("float", False), "worst": ("float", False), "pareto": ("list[str]", False),
               "reference": ("any", False)}
-_TUNABLE = {"low": ("float", False), "high": ("float", False), "log": ("bool", False), "integer": ("bool", False)}
+_CONVERGENCE = {"tolerance": ("float", False), "window": ("float", False), "min_trials": ("int", False),
+                "min_seeds": ("int", False), "per_dimension": ("int", False)}
+_TUNABLE = {"low": ("float", False), "high": ("float", False), "log": ("bool", False), "integer": ("bool", False),
+            "choices": ("any", False)}
 _STATISTICS = {"confidence": ("float", False), "resamples": ("int", False), "method": ("str", False),
                "seed": ("int", False), "claims": ("str", False)}
 
@@ -124,7 +140,7 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
     """Validate a parsed tuning document into a :class:`TuningFile` (raises :class:`TuningFileError`)."""
     from controllers import controller_names, controller_record
 
-    from .spec import SAMPLERS, DrawSpec, Objective, Tuning, tuning_space
+    from .spec import SAMPLERS, Convergence, DrawSpec, Objective, Tuning, tuning_space
 
     ck = Checker(source, TuningFileError)
     ck.keys("top level:", doc, _TOP)
@@ -156,7 +172,7 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
     draws = {}
     for part in ("training", "heldout"):
         d = doc[part]
-        ck.keys(f"[{part}]", d, _DRAWS)
+        ck.keys(f"[{part}]", d, _HELDOUT if part == "heldout" else _DRAWS)
         stand_in = {"study": {"name": part, "seed": d["seed"], "draws": d["draws"], "scenarios": d["scenarios"],
                               **({"duration": d["duration"]} if "duration" in d else {})},
                     "controllers": [{"name": "pid"}], "statistics": {"claims": "none"}}
@@ -168,8 +184,22 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
         except ValueError as exc:
             raise TuningFileError(str(exc).replace("[study]", f"[{part}]")) from None
         c = study.campaign
-        draws[part] = DrawSpec(scenarios=c.scenarios, draws=c.draws, seed=c.seed, parameters=c.parameters,
-                               duration=c.duration, plant=c.plant)
+        extra = {k: d[k] for k in ("outside", "widen") if k in d}
+        try:
+            draws[part] = DrawSpec(scenarios=c.scenarios, draws=c.draws, seed=c.seed, parameters=c.parameters,
+                                   duration=c.duration, plant=c.plant, **extra)
+        except ValueError as exc:
+            ck.fail(f"[{part}]", first_line(exc).replace("DrawSpec.", ""))
+
+    # [convergence]: run each study until it holds, [tuning] trials the ceiling
+    convergence = None
+    if "convergence" in doc:
+        cv = doc["convergence"]
+        ck.keys("[convergence]", cv, _CONVERGENCE)
+        try:
+            convergence = Convergence(**cv)
+        except ValueError as exc:
+            ck.fail("[convergence]", first_line(exc).replace("Convergence.", ""))
 
     # [objective]
     ob = doc.get("objective", {})
@@ -237,7 +267,8 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
                         heldout=draws["heldout"], objective=objective, sampler=sampler, trials=tu["trials"],
                         seeds=tuple(seeds), multi_objective=tu.get("multi_objective", False),
                         population=tu.get("population", 10), spaces=spaces,
-                        reference=None if reference is None else tuple(float(v) for v in reference), claims=claims)
+                        reference=None if reference is None else tuple(float(v) for v in reference), claims=claims,
+                        convergence=convergence)
     except ValueError as exc:  # the held-out draws overlap the training ones
         ck.fail("[heldout]", first_line(exc))
     output = Path(tu.get("output", f"out/{tu['name']}"))

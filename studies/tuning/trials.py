@@ -12,7 +12,11 @@ A :class:`Tuning` tunes each listed controller over its declared search space
   penalties; a failed run gives the worst value), and every metric mean is logged on the
   trial (``user_attrs["metrics"]``), not only the objective;
 - the multi-objective mode (NSGA-II) minimizes a tracking metric and chattering with the
-  same budget; :func:`pareto_front` and :func:`hypervolume_2d` read the fronts.
+  same budget; :func:`pareto_front` and :func:`hypervolume_2d` read the fronts;
+- the shipped defaults are every study's first trial (:func:`enqueue_default`), a trial whose
+  parameters a complete trial already has reuses its value (no closed loop twice), and every
+  result is written by :func:`store_trial`; :func:`best_trials` picks the tuned gains;
+- with a :class:`~studies.tuning.spec.Convergence` a single-objective study stops when it holds.
 
 Storage is Optuna's RDB storage (by default one SQLite file per study under ``tuning/`` in the
 output folder; any SQLAlchemy URL such as ``postgresql://user@host/db`` to share one tuning
@@ -36,7 +40,7 @@ import socket
 import numpy as np
 
 from ..experiment import run_seed
-from .spec import MO_SAMPLERS, SAMPLERS, Tuning
+from .spec import MO_SAMPLERS, SAMPLERS, Objective, Tuning
 
 __all__ = ["evaluate_gains", "run_trials", "trials_table", "pareto_front", "hypervolume_2d"]
 
@@ -108,8 +112,21 @@ def create_studies(tuning: Tuning, storage) -> None:
     opened = {}
     for c, s, m in tuning.jobs():
         st = _storage_of(storage, (c, s, m), opened)
-        optuna.create_study(study_name=study_name(tuning, c, s, m), storage=st, load_if_exists=True,
-                            directions=["minimize", "minimize"] if m == "pareto" else ["minimize"])
+        study = optuna.create_study(study_name=study_name(tuning, c, s, m), storage=st, load_if_exists=True,
+                                    directions=["minimize", "minimize"] if m == "pareto" else ["minimize"])
+        enqueue_default(study, tuning.space(c))
+
+
+def enqueue_default(study, space) -> bool:
+    """Make the shipped defaults the first trial of a study that holds no trial yet.
+
+    With any budget >= 1 the best training objective is then <= the default's: a tuning can
+    only improve on the defaults (on its training draws). Returns whether it enqueued.
+    """
+    if study.get_trials(deepcopy=False):
+        return False
+    study.enqueue_trial(space.default_point(), user_attrs={"default": True})
+    return True
 
 
 def _storage_of(storage, job, opened: dict):
@@ -125,7 +142,9 @@ def _storage_of(storage, job, opened: dict):
 def _suggest(trial, space) -> dict:
     values = {}
     for t in space.tunables:
-        if t.integer:
+        if hasattr(t, "choices"):
+            values[t.name] = trial.suggest_categorical(t.name, list(t.choices))
+        elif t.integer:
             values[t.name] = trial.suggest_int(t.name, int(t.low), int(t.high), log=t.log)
         else:
             values[t.name] = trial.suggest_float(t.name, t.low, t.high, log=t.log)
@@ -165,8 +184,23 @@ def _is_stale(trial) -> bool:
     return False
 
 
+def trial_line(info: dict) -> str:
+    """One line for a finished trial (what ``crane tune`` prints)::
+
+        pid seed 0 trial 7/60: objective 0.06213, best 0.05987 (trial 4)
+
+    Trials count from 1 (the slot + 1).
+    """
+    mode = "" if info["mode"] == "single" else f" {info['mode']}"
+    value = info["value"] if info["mode"] == "single" else info["value"][0]
+    best = "" if info["best"] is None else f", best {info['best']:.4g} (trial {info['best_trial'] + 1})"
+    extra = "".join(f", {k}" for k in info.get("notes", ()))
+    return (f"{info['controller']}{mode} seed {info['seed']} trial {info['trial'] + 1}/{info['planned']}: "
+            f"objective {value:.4g}{best}{extra}")
+
+
 def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *, evaluate=None,
-               n_trials: int | None = None, executor=None, stop_after: int | None = None):
+               n_trials: int | None = None, executor=None, stop_after: int | None = None, on_trial=None):
     """Run the trials of one (controller, seed, mode) study until it holds ``n_trials`` complete ones.
 
     Parameters
@@ -187,6 +221,11 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         Runs each trial's campaign (its chunks).
     stop_after : int, optional
         Stop after this many new trials (tests simulate an interruption with it).
+    on_trial : callable, optional
+        ``on_trial(info)`` after every trial this call finishes; ``info`` holds ``controller``,
+        ``seed``, ``mode``, ``trial`` (its slot), ``planned``, ``value``, ``best`` (best
+        single-objective value so far, None in the Pareto mode), ``best_trial`` and ``notes``
+        (:func:`trial_line` formats it).
 
     Returns
     -------
@@ -205,7 +244,23 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     study = optuna.create_study(study_name=name, storage=storage, directions=directions, load_if_exists=True)
     study.set_user_attr("evaluations_per_trial", tuning.training.n_runs)
     study.set_user_attr("controller", controller)
+    enqueue_default(study, space)
     State = optuna.trial.TrialState
+
+    best = [math.inf, None]  # single objective: best value so far and its slot
+
+    def report(slot, value, notes=()):
+        if mode == "single" and value < best[0]:
+            best[:] = [value, slot]
+        if on_trial is not None:
+            on_trial({"controller": controller, "seed": seed, "mode": mode, "trial": slot, "planned": n_trials,
+                      "value": value, "best": best[0] if mode == "single" else None, "best_trial": best[1],
+                      "notes": tuple(notes)})
+
+    if mode == "single":
+        for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
+            if t.value < best[0]:
+                best[:] = [t.value, t.user_attrs.get("slot", t.number)]
 
     def finish(trial_id, number, values):
         try:
@@ -213,22 +268,23 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         except (ValueError, ArithmeticError) as exc:  # gains the controller refuses (e.g. a singular design)
             n = tuning.training.n_runs
             summary = {"evaluations": n, "failed": n, "error": str(exc).splitlines()[0][:300]}
-        # every metric, as one attribute: one commit instead of one per metric
-        storage.set_trial_user_attr(trial_id, "metrics", summary)
-        objective = tuning.objective.values(summary) if mode == "pareto" else tuning.objective.value(summary)
-        study.tell(number, objective)
+        return store_trial(study, storage, trial_id, number, summary, tuning.objective, mode)
 
     # a trial whose worker died: re-evaluate it with its stored parameters (no trial lost)
     for t in study.get_trials(deepcopy=False, states=(State.RUNNING,)):
         if _is_stale(t):
             if set(t.params) == set(space.names):
                 storage.set_trial_user_attr(t._trial_id, "worker", _worker_id())
-                finish(t._trial_id, t.number, space.check(dict(t.params)))
+                report(t.user_attrs.get("slot", t.number), finish(t._trial_id, t.number, space.check(dict(t.params))),
+                       ("re-run after its worker died",))
             else:  # died while suggesting: nothing evaluated, its slot is asked again
                 study.tell(t.number, state=State.FAIL)
     new = 0
+    criterion = tuning.convergence if mode == "single" else None
     while True:
         trials = study.get_trials(deepcopy=False, states=(State.COMPLETE, State.RUNNING))
+        if criterion is not None and criterion.holds(study_values(study), len(space.tunables)):
+            break
         if len(trials) >= n_trials or (stop_after is not None and new >= stop_after):
             break
         slot = sum(t.state == State.COMPLETE for t in trials)
@@ -237,22 +293,60 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         trial.set_user_attr("worker", _worker_id())
         trial.set_user_attr("slot", slot)
         values = _suggest(trial, space)
+        notes = ("the defaults",) if trial.user_attrs.get("default") else ()
+        twin = _evaluated_twin(trials, values)
         try:
             space.check(values)
         except ValueError:  # a declared constraint fails: the worst value, same budget
             trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
             w = tuning.objective.worst
-            study.tell(trial, (w, w) if mode == "pareto" else w)
+            value = (w, w) if mode == "pareto" else w
+            study.tell(trial, value)
+            notes += ("outside a declared constraint",)
         else:
-            finish(trial._trial_id, trial.number, values)
+            if twin is not None:  # parameters evaluated before (NSGA-II re-proposes): its value, no closed loop
+                summary = {**twin.user_attrs.get("metrics", {}), "evaluations": 0, "reused_from": twin.number}
+                value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode)
+                notes += (f"the parameters of trial {twin.user_attrs.get('slot', twin.number) + 1}: reused",)
+            else:
+                value = finish(trial._trial_id, trial.number, values)
+        report(slot, value, notes)
         new += 1
     return study
 
 
+def store_trial(study, storage, trial_id, number, summary: dict, objective: Objective, mode: str):
+    """Store a finished trial: every metric of ``summary`` as one attribute (one commit, not one
+    per metric), then its value(s), which it returns. The one place a trial's result is written."""
+    storage.set_trial_user_attr(trial_id, "metrics", summary)
+    value = objective.values(summary) if mode == "pareto" else objective.value(summary)
+    study.tell(number, value)
+    return value
+
+
+def _evaluated_twin(trials, values: dict):
+    """A complete trial among ``trials`` with exactly the parameters ``values`` (not re-reused), or None."""
+    import optuna
+
+    for t in trials:
+        if (t.state == optuna.trial.TrialState.COMPLETE and t.params == values
+                and "reused_from" not in t.user_attrs.get("metrics", {})):
+            return t
+    return None
+
+
+def study_values(study) -> list:
+    """The values of a single-objective study's complete trials, in slot order."""
+    import optuna
+
+    done = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    return [t.value for t in sorted(done, key=lambda t: (t.user_attrs.get("slot", t.number), t.number))]
+
+
 # -- reading a tuning ---------------------------------------------------------------------
 def trials_table(tuning: Tuning, storage):
-    """Every trial of every study: controller, seed, mode, number, slot, state, value(s),
-    evaluations, parameters (``param_<name>``) and logged metrics. pandas DataFrame.
+    """Every trial of every study: controller, seed, mode, number, slot, state, ``default``
+    (the enqueued shipped defaults), value(s), evaluations, parameters (``param_<name>``) and logged metrics. pandas DataFrame.
 
     ``storage``: one URL or storage for every study, or ``{(controller, seed, mode): URL}``.
     """
@@ -268,7 +362,8 @@ def trials_table(tuning: Tuning, storage):
         study = optuna.load_study(study_name=name, storage=st)
         for t in study.get_trials(deepcopy=False):
             row = {"controller": controller, "seed": seed, "mode": mode, "number": t.number,
-                   "slot": t.user_attrs.get("slot"), "state": t.state.name}
+                   "slot": t.user_attrs.get("slot"), "state": t.state.name,
+                   "default": bool(t.user_attrs.get("default", False))}
             vals = t.values or [math.nan] * (2 if mode == "pareto" else 1)
             if mode == "pareto":
                 row["value"], row["value2"] = vals
@@ -287,9 +382,19 @@ def best_trials(tuning: Tuning, table) -> dict:
     for (c, s), sub in done.groupby(["controller", "seed"], sort=False):
         row = sub.sort_values(["value", "number"]).iloc[0]
         space = tuning.space(c)
-        point = {n: float(row[f"param_{n}"]) for n in space.names}
+        point = {t.name: _point_value(t, row[f"param_{t.name}"]) for t in space.tunables}
         out[(c, int(s))] = (point, space.gains_dict(point), row)
     return out
+
+
+def _point_value(tunable, value):
+    """A parameter as a table row holds it, back in the tunable's type (a choice's own value)."""
+    if hasattr(tunable, "choices"):
+        for c in tunable.choices:
+            if value == c and (isinstance(value, bool) or not isinstance(c, bool)):
+                return c
+        return value
+    return int(value) if tunable.integer else float(value)
 
 
 def pareto_front(points) -> np.ndarray:
@@ -351,19 +456,30 @@ def heldout_table(runs, tuned_labels: dict, *, confidence=0.95, n_resamples=2000
     -------
     pandas.DataFrame
         :func:`~studies.analysis.statistics.compare_controllers` rows (tuned against the
-        default of the same controller), with ``controller`` the tuned label.
+        default of the same controller), with ``controller`` the tuned label, and
+        ``worse_than_default`` (the tuned mean is worse than the default's in the metric's
+        direction: the flag the tables show).
     """
     import pandas as pd
 
     from ..analysis import compare_controllers
 
-    metrics = [m for m in runs.columns if m in _metric_names()]
+    known = _metric_names()
+    metrics = [m for m in runs.columns if m in known]
     parts = []
     for label, name in tuned_labels.items():
         sub = runs[runs["controller"].isin([name, label])]
         parts.append(compare_controllers(sub, metrics=metrics, baseline=name, confidence=confidence,
                                          n_resamples=n_resamples, method=method, seed=seed))
-    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    if not parts:
+        return pd.DataFrame()
+    table = pd.concat(parts, ignore_index=True)
+    # tuned worse than its own defaults on draws it never saw: flagged, never hidden
+    lower = table["metric"].map(lambda m: known[m].lower_is_better)
+    worse = np.where(lower, table["mean_controller"] > table["mean_baseline"],
+                     table["mean_controller"] < table["mean_baseline"])
+    table["worse_than_default"] = worse.astype(bool)
+    return table
 
 
 def _metric_names():
