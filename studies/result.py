@@ -1,12 +1,71 @@
-"""The result of one closed-loop run."""
+"""The result of one closed-loop run, and how a run ended (:class:`Outcome`)."""
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Result", "Move"]
+__all__ = ["Result", "Move", "Outcome"]
+
+
+class Outcome(enum.Enum):
+    """How a run ended, one of four (diffrax's ``RESULTS`` spirit): the kind, with its meaning.
+
+    The run's ``status`` text says the details (when, which state, which error) and is what
+    the tables print; the outcome is what code decides on, so no one parses that text.
+
+    ==============  =========================================================================
+    member          the run
+    ==============  =========================================================================
+    ``OK``          reached its end inside its scenario's validity envelope
+    ``INVALID``     reached its end, but left the validity envelope (its metrics are kept,
+                    the means leave it out)
+    ``DIVERGED``    stopped early: the plant left its state envelope, or the controller's
+                    input was not finite
+    ``ERROR``       produced no time series: building or running the controller raised
+    ==============  =========================================================================
+    """
+
+    OK = "ok"
+    INVALID = "invalid"
+    DIVERGED = "diverged"
+    ERROR = "error"
+
+    @property
+    def message(self) -> str:
+        """What the outcome means, one line."""
+        return _MESSAGES[self]
+
+    @property
+    def finished(self) -> bool:
+        """Whether the run reached its end (its metrics have values)."""
+        return self in (Outcome.OK, Outcome.INVALID)
+
+    @classmethod
+    def of_status(cls, status: str) -> "Outcome":
+        """The outcome of a stored row written before rows recorded it, from its status text.
+
+        The one reader of that text: an output folder of an earlier version still resumes, and
+        its rows then have an outcome like the new ones.
+        """
+        text = str(status)
+        if text == "ok":
+            return cls.OK
+        for outcome in (cls.INVALID, cls.ERROR):
+            if text.startswith(outcome.value + ":"):
+                return outcome
+        return cls.DIVERGED
+
+
+_MESSAGES = {
+    Outcome.OK: "the run reached its end inside its scenario's validity envelope",
+    Outcome.INVALID: "the run reached its end but left its scenario's validity envelope",
+    Outcome.DIVERGED: "the run stopped early: the plant left its state envelope or the controller's input "
+                      "was not finite",
+    Outcome.ERROR: "the run has no time series: building or running the controller raised an error",
+}
 
 
 @dataclass(frozen=True)
@@ -60,7 +119,10 @@ class Result:
     seed : int or None
         The run's seed (disturbance realization and controller initial state).
     status : str
-        ``"ok"``, or the reason the run stopped early (then the arrays end there).
+        ``"ok"``, or what happened: the reason the run stopped early (then the arrays end
+        there), or where it left the validity envelope.
+    outcome : Outcome
+        How the run ended (:class:`Outcome`); set by whoever sets ``status``.
     u_min, u_max : float
         The input bounds [N] the controller clipped to (what "at the bound" means).
     move : Move, optional
@@ -68,12 +130,12 @@ class Result:
         inferred from the sampled reference, :func:`studies.metrics.last_move`).
     mse_floor : float, optional
         The smallest whole-run MSE [m²] any input within the bounds reaches on this run's
-        plant, reference and disturbance realization (:mod:`studies.run.floors`), set by the
+        plant, reference and disturbance realization (:mod:`studies.analysis.floors`), set by the
         pipeline when floors are requested; ``None``: not computed
         (:func:`studies.metrics.excess_mse` is then ``nan``).
     invalid : str, optional
         Why the run left its scenario's validity envelope (time and state), ``None`` when it
-        stayed inside (:meth:`studies.experiment.scenarios.PhysicalLimits.check`).
+        stayed inside (:meth:`studies.experiment.envelope.ValidityEnvelope.check`).
     meta : dict
         Anything else worth keeping (parameters, versions).
     """
@@ -91,6 +153,7 @@ class Result:
     scenario: str = ""
     seed: int | None = None
     status: str = "ok"
+    outcome: Outcome = Outcome.OK
     state_labels: tuple = ()
     output_labels: tuple = ()
     u_min: float = -200.0
@@ -102,8 +165,8 @@ class Result:
 
     @property
     def ok(self) -> bool:
-        """True when the run reached its end."""
-        return self.status == "ok"
+        """True when the run reached its end inside the validity envelope (:attr:`Outcome.OK`)."""
+        return self.outcome is Outcome.OK
 
     @property
     def dt(self) -> float:

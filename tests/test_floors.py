@@ -1,4 +1,4 @@
-"""MSE floors (studies.run.floors): below every controller, reproduced by their own input,
+"""MSE floors (studies.analysis.floors): below every controller, reproduced by their own input,
 cached as validated data."""
 
 import json
@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.base import Controller
+from controllers import Controller
 from studies import metrics as M
-from studies.experiment.scenarios import get_scenario
-from studies.run import floors as F
-from studies.run.batch import plant_for
-from studies.run.simulation import closed_loop
-from studies.run.study import run_study
+from studies.experiment import get_scenario
+from studies.analysis import floors as F
+from studies.run import plant_for
+from studies.run import closed_loop
+from studies.run import run_study
 
 
 class Replay(Controller):
@@ -95,19 +95,19 @@ def test_excess_mse_from_a_floor(short, floor):
 
     sc, seed = short
     study = run_study(["pid"], [sc], progress=False)
-    r = dataclasses.replace(study.results[0], mse_floor=floor.mse)
+    r = dataclasses.replace(study.select()[0], mse_floor=floor.mse)
     assert M.excess_mse(r) == pytest.approx(M.mse(r) / floor.mse - 1)
     assert M.excess_mse(r) >= 0
-    assert math.isnan(M.excess_mse(study.results[0]))
+    assert math.isnan(M.excess_mse(study.select()[0]))
 
 
 def test_tables_show_the_excess_beside_the_mse(short, floor, monkeypatch):
-    from studies.analysis.tables import comparison_table
+    from studies.analysis import comparison_table
 
     sc, seed = short
     monkeypatch.setattr(F, "mse_floor", lambda *a, **k: floor)  # the fixture's floor: no solve
-    study = run_study(["pid", "lqr"], [sc], progress=False, floors=True)
-    assert (study.runs.mse_floor == floor.mse).all()
+    study = F.attach_floors(run_study(["pid", "lqr"], [sc], progress=False))
+    assert (study.runs.mse_floor == floor.mse).all() and all(r.mse_floor == floor.mse for r in study.select())
     assert np.allclose(study.runs.excess_mse, study.runs.mse / floor.mse - 1)
     cols = list(comparison_table(study.runs, ["mse", "settling_time"]).columns)
     assert cols[2:4] == ["MSE [m²]", "MSE / floor - 1 [-]"]
@@ -131,7 +131,7 @@ def _scenario(entry):
 def test_fixture_floors_are_achieved_by_their_inputs():
     # written by benchmarks/bench_floors.py (IPOPT over the whole run); here each stored input is
     # replayed through the plant: it must give the stored floor (so the floor is achievable)
-    from studies.experiment.scenarios import PAPER_CONDITIONS
+    from studies.experiment import PAPER_CONDITIONS
     from ocp_crane import MODEL_VARIANTS
 
     entries = _fixture()

@@ -253,7 +253,7 @@ def test_a_campaign_applies_the_scenarios_actuator_to_every_controller():
     done = execute_campaign(c, keep_series=True)
     a, step = math.exp(-DT / 0.2), 1000.0 * DT
     for ctrl in ("pid", "hsmc"):
-        res = done.results[("actuator", ctrl, 0)]
+        res = done.series[("actuator", ctrl, 0)]
         v = res.signals["u_controller"]  # the controller's own input, before delay, rate limit and lag
         # rebuilt by hand: one sample late, then at most 1000 N/s, then the 0.2 s lag, from rest
         command, force = 0.0, [0.0]

@@ -12,12 +12,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["controller_name", "scenario_name", "int_in", "float_above", "scenarios_help",
-           "add_model_option", "add_common", "resolve_scenarios", "writable_folder", "fail", "CliError", "require_extra",
-           "check_output_dir", "check_figure_file", "FIGURE_FORMATS", "did_you_mean", "add_experiment_options",
-           "apply_experiment", "scenario_hash", "check_compile_cache", "PLAUSIBLE_RANGES", "plausibility_warnings",
-           "describe_reference", "add_controller_options", "parse_controller_options", "controller_specs",
-           "options_text", "run_config_hash", "json_safe", "display_label", "shipped_file"]
+__all__ = ["CliError"]  # the rest serves the subcommands, not users
 
 from ..report.figures import FIGURE_FORMATS  # the formats every command that draws accepts
 
@@ -94,19 +89,18 @@ def check_figure_file(path, option: str = "--plot") -> Path:
 
 
 def controller_name(text: str) -> str:
-    """Argument type: an available controller name, case-insensitive (a plug-in is loaded and checked)."""
-    from ..experiment.specs import available_controllers
+    """Argument type: a registered controller name, case-insensitive (a plug-in is loaded and checked)."""
+    from controllers import controller_names, controller_record
 
-    allowed = available_controllers(ablations=True)
+    allowed = controller_names()
     name = {a.lower(): a for a in allowed}.get(text.lower())
     if name is None:
         raise argparse.ArgumentTypeError(f"unknown controller {text!r}{did_you_mean(text, allowed)}: "
                                          f"allowed are {', '.join(allowed)}")
-    from controllers import ABLATION_NAMES, CONTROLLER_NAMES, controller_class
-
-    if name not in CONTROLLER_NAMES + ABLATION_NAMES:  # a plug-in: load and check it now, before anything runs
+    record = controller_record(name)
+    if record.group == "plugin":  # load and check it now, before anything runs
         try:
-            controller_class(name)
+            record.load()
         except ValueError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
     return name
@@ -463,7 +457,7 @@ def _warn_plausibility(scenarios, plant_set, design_set, command) -> None:
 
 def scenario_hash(scenario) -> str:
     """SHA-256 of a scenario's definition (its description left out): what ``config`` prints."""
-    from ..run.store import config_hash
+    from ..experiment import config_hash
 
     d = scenario.to_dict()
     d.pop("description", None)
@@ -476,7 +470,7 @@ def check_compile_cache() -> None:
 
     Raises
     ------
-    ocp_crane._cache.CacheError
+    ocp_crane.codegen.CacheError
         As the first compile would, one line naming the folder and the fix.
     """
     from ocp_crane.codegen import check_cache
@@ -552,9 +546,9 @@ def parse_controller_options(items, controllers) -> dict:
     import dataclasses
     import inspect
 
-    from controllers import controller_class
+    from controllers import controller_class, controller_record
 
-    from ..experiment.specs import build_gains, gains_class
+    from ..experiment.specs import build_gains
 
     names = [c for c in controllers if isinstance(c, str)]
     out: dict = {}
@@ -569,7 +563,7 @@ def parse_controller_options(items, controllers) -> dict:
         if controller not in names:
             raise CliError(f"{where}: controller {controller!r} is not in this run{did_you_mean(controller, names)}: "
                            f"it runs {', '.join(names)}")
-        gcls = gains_class(controller)
+        gcls = controller_record(controller).gains_type
         gain_fields = {f.name: f for f in dataclasses.fields(gcls)} if gcls is not None else {}
         signature = inspect.signature(controller_class(controller).__init__).parameters
         keywords = {n: p for n, p in signature.items()

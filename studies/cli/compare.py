@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from controllers import ABLATION_NAMES, CONTROLLER_NAMES  # the shipped controllers (no module is imported)
@@ -34,7 +35,8 @@ def add_commands(sub) -> None:
                     "--controllers) on the paper's conditions with the embedded defaults, print the "
                     "comparison table (means over seeds) and write under --out: "
                     "comparison.{md,csv,tex}, summary.csv (all metrics), figures/<scenario>.<format> and "
-                    "study/ (runs.csv, manifest.json with versions and seeds, timeseries/*.csv).")
+                    "study/ (runs.csv, provenance.json with versions, seeds and the configuration, "
+                    "timeseries/*.csv).")
     p.add_argument("--quick", action="store_true",
                    help=f"short version: scenarios {', '.join(QUICK_SCENARIOS)} and every controller "
                         f"except {', '.join(_EXPENSIVE)} (unless --controllers/--scenarios say otherwise)")
@@ -68,15 +70,16 @@ def add_commands(sub) -> None:
 
 
 def _cmd_compare(args) -> int:
-    from ..report.figures import plot_study
-    from ..experiment.specs import available_controllers
+    from controllers import controller_names
+
+    from ..report.figures import plot_scenarios
     from ..run.study import run_study
     from ..experiment.scenarios import PAPER_CONDITIONS
     from ..analysis.tables import comparison_table, to_markdown, write_tables
 
     start = time.perf_counter()
-    controllers = args.controllers or [c for c in available_controllers() if c in CONTROLLER_NAMES
-                                       and not (args.quick and c in _EXPENSIVE)]
+    controllers = args.controllers or [c for c in controller_names(ablations=False, plugins=False)
+                                       if not (args.quick and c in _EXPENSIVE)]
     plugins = _installed_plugins()
     if args.with_plugins:
         controllers = list(controllers) + [c for c in plugins if c not in controllers]
@@ -118,11 +121,12 @@ def _cmd_compare(args) -> int:
     study = run_study(controllers, scs, n_seeds=args.seeds, progress=not quiet)
     try:
         study.write(out / "study", timeseries=not args.no_timeseries)
-        marked = study.runs.replace({"controller": labels})  # the tables say which controller previews
+        # the tables say which controller previews
+        marked = replace(study, runs=study.runs.replace({"controller": labels}))
         paths = write_tables(marked, out)
         note = f"; {', '.join(preview)} previews the reference" if preview else ""
-        figs = [] if args.no_figures else plot_study(study, out / "figures", fmt=args.format,
-                                                     descriptions={s.name: s.description + note for s in scs})
+        figs = [] if args.no_figures else plot_scenarios(study, out / "figures", fmt=args.format,
+                                                         descriptions={s.name: s.description + note for s in scs})
     except OSError as exc:  # full disk, folder removed meanwhile
         print(f"crane compare: error: writing the results into {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
@@ -130,20 +134,24 @@ def _cmd_compare(args) -> int:
     print("Means over seeds; ∞ = never settled, — = undefined; settling, rise and overshoot measure the "
           f"reference's last move{_last_moves(scs)}")
     print()
-    print(to_markdown(comparison_table(marked)))
-    bad = study.runs[study.runs["status"] != "ok"]
-    for row in bad.itertuples(index=False):
+    print(to_markdown(comparison_table(marked.runs)))
+    for row in _not_ok(study.runs).itertuples(index=False):
         print(f"note: {row.controller} on {row.scenario} (seed {row.seed}): {row.status}")
     print(f"wrote {paths['md']}, {paths['csv']}, {paths['tex']}, {paths['summary']}, "
           f"{len(figs)} figure(s) in {out / 'figures'}, the study in {out / 'study'} "
           f"({time.perf_counter() - start:.1f} s)")
     for fmt in args.export or ():
-        from ..interop.export import export_study
+        from ..interop.export import export_result
 
-        print(f"wrote {export_study(study, out / 'study', fmt)}")
+        print(f"wrote {export_result(study, out / 'study', fmt)}")
     return 0
 
 
+def _not_ok(runs):
+    """The runs that did not end ``ok``, controller by controller (the order of the table's notes)."""
+    order = {c: i for i, c in enumerate(dict.fromkeys(runs["controller"]))}
+    bad = runs[runs["outcome"] != "ok"]
+    return bad.iloc[sorted(range(len(bad)), key=lambda i: (order[bad["controller"].iloc[i]], i))]
 
 
 def _last_moves(scenarios) -> str:
@@ -190,7 +198,7 @@ def _prepare_plants(scenarios) -> None:
 
     The runs would build them anyway; doing it here says what the first seconds are spent on.
     """
-    from ocp_crane.codegen import cache_dir
+    from ocp_crane import cache_dir
 
     from ..run.batch import plant_for, structural_key
 

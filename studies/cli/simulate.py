@@ -97,8 +97,8 @@ def _cmd_simulate(args) -> int:
         print(f"simulating {', '.join(labels)} on {sc.name} ({sc.n_periods} periods of {sc.dt:g} s; "
               f"config {digest[:12]}{said}) ...", file=sys.stderr, flush=True)
     study = run_study(specs, [sc], seed_indices=[args.seed_index], progress=False)  # those runs alone
-    rows = study.runs[study.runs["seed_index"] == args.seed_index]
-    runs = {r.controller: r for r in study.select(seed_index=args.seed_index)}
+    rows = study.runs  # one run per controller: the seed index asked for, as draw 0
+    runs = {r.controller: r for r in study.select()}
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         study.write(args.out)
@@ -139,4 +139,4 @@ def _cmd_simulate(args) -> int:
         for written in (path, movie):
             if written is not None:
                 print(f"wrote {written}")
-    return 0 if (rows["status"] == "ok").all() else 1
+    return 0 if (rows["outcome"] == "ok").all() else 1

@@ -43,7 +43,7 @@ def add_executor_options(p, *, file_kind: str) -> None:
     file_kind : str
         What the command reads (``"study file"``, ``"tuning file"``), for the help.
     """
-    from ..experiment.studyfile import EXECUTOR_KINDS
+    from ..experiment.settings import EXECUTOR_KINDS
 
     p.add_argument("--executor", choices=EXECUTOR_KINDS, default=None,
                    help="override [executor] kind (dask without --address starts a LocalCluster only this "
@@ -79,7 +79,7 @@ def resolve_executor(args, settings, source, *, check: bool = False):
     ----------
     args : argparse.Namespace
         With the options of :func:`add_executor_options` (and optionally ``workers``).
-    settings : studies.experiment.studyfile.ExecutorSettings
+    settings : studies.experiment.settings.ExecutorSettings
         The file's ``[executor]``.
     source : str or Path
         The file, for messages.
@@ -128,7 +128,10 @@ def resolve_executor(args, settings, source, *, check: bool = False):
         require_extra("distributed", "dist", "the dask executor")
         if not address:
             require_extra("cryptography", "dist", "the dask executor's local cluster (its TLS credentials)")
-    return replace(settings, kind=kind, address=address, workers=workers), tls or None
+    try:
+        return replace(settings, kind=kind, address=address, workers=workers), tls or None
+    except ValueError as exc:  # the settings check themselves: --workers beyond the limit
+        raise CliError(str(exc)) from None
 
 
 def open_executor(settings, security: dict | None = None):
