@@ -40,12 +40,13 @@ import os
 import signal
 import sys
 import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable, Iterable, Iterator
 
 from ..experiment.settings import EXECUTOR_KINDS, MAX_WORKERS
 
-__all__ = ["make_executor", "Executor", "SerialExecutor", "LocalExecutor", "DaskExecutor", "ExecutorError"]
+__all__ = ["make_executor", "Executor", "SerialExecutor", "LocalExecutor", "DaskExecutor", "ExecutorError", "WorkersLost"]
 
 #: Seconds to wait for a Dask scheduler to answer.
 _CONNECT_TIMEOUT = 10
@@ -256,13 +257,60 @@ class LocalExecutor(Executor):
         return False
 
 
+#: Chunks in flight per worker thread on Dask: enough that no thread waits while a result travels
+#: back, few enough that a 10^5-run study never puts its chunks on the scheduler at once.
+DASK_PREFETCH = 2
+#: Seconds a Dask study waits with no usable worker (all died or left, or none joined) before it stops.
+DEFAULT_WORKER_TIMEOUT = 120.0
+#: Seconds between looks at the scheduler's workers while chunks run.
+_POLL = 0.5
+
+
+class WorkersLost(ExecutorError):
+    """No usable Dask worker for the worker timeout: the study stops; what is stored is kept for resume."""
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0][:200]}" if text else type(exc).__name__
+
+
+def _connect_error(address: str, exc: BaseException, tls: bool) -> ExecutorError:
+    """One line for a failed connection to the scheduler at ``address``: what failed and the likely fix."""
+    text = str(exc)
+    if isinstance(exc, TypeError) and "ssl_context" in text:
+        why = "it speaks TLS (tls://) but no TLS files were given: pass --tls-ca-file and --tls-cert"
+    elif isinstance(exc, RuntimeError) and "encryption required" in text:
+        why = "TLS files were given but the address is tcp://: use the scheduler's tls:// address"
+    elif "certificate does not match" in text or "CERTIFICATE_VERIFY_FAILED" in text or "UNKNOWN_CA" in text:
+        why = ("its TLS certificate is not signed by --tls-ca-file (wrong CA), or it refused our certificate: "
+               "use the CA and client certificate of this cluster")
+    elif tls and "EOF occurred" in text:
+        why = "it refused our TLS certificate (not signed by its CA): use the client certificate of this cluster"
+    elif address.startswith("tcp://") and ("reset by peer" in text or "EOF" in text):
+        why = ("it closed the connection: a scheduler that requires TLS does so to tcp:// clients; use its "
+               "tls:// address with --tls-ca-file and --tls-cert")
+    else:
+        why = f"cannot connect ({_first_line(exc) if text else 'no answer'})"
+    return ExecutorError(f"Dask scheduler {address}: {why}")
+
+
 class DaskExecutor(Executor):
     """``dask.distributed``: a scheduler at ``address``, or a new ``LocalCluster``.
+
+    Before any chunk runs, every worker is asked for its :func:`studies.run.versions.code_versions`
+    and a worker that differs from this process is refused (:class:`ExecutorError`, one line
+    naming the worker and the difference); a worker that joins later is checked when it is
+    first seen, and one that differs is left out (one line on stderr) and never given a chunk
+    (every chunk is restricted to the checked workers). Chunks are submitted in bounded
+    batches: at most ``prefetch`` per thread of the checked workers are on the scheduler.
+    When no checked worker is left for ``worker_timeout`` seconds, :meth:`map_unordered`
+    stops with :class:`WorkersLost` (the chunks already yielded are stored by the caller).
 
     Parameters
     ----------
     address : str, optional
-        Scheduler address (``"tcp://host:8786"``); without it a ``LocalCluster`` is started
+        Scheduler address (``"tls://host:8786"``); without it a ``LocalCluster`` is started
         (and closed by :meth:`close`), listening on 127.0.0.1 with TLS only, every connection
         authenticated by a certificate made for it in memory (:attr:`security`): no other
         process can join or use it.
@@ -277,18 +325,38 @@ class DaskExecutor(Executor):
         TLS settings for ``address``: a ``Security`` or its file arguments ``tls_ca_file``,
         ``tls_cert`` (client certificate), ``tls_key`` (client key); encryption is then
         required. Without it, Dask's configuration (``distributed.comm.tls``) applies.
+    worker_timeout : float
+        Seconds without a usable worker before the study stops, > 0
+        (default :data:`DEFAULT_WORKER_TIMEOUT`).
+    prefetch : int
+        Chunks in flight per worker thread, >= 1 (default :data:`DASK_PREFETCH`).
+    connect_timeout : float
+        Seconds to wait for the scheduler to answer.
+
+    Raises
+    ------
+    ExecutorError
+        The scheduler cannot be reached or refuses the TLS settings, or a worker runs other
+        code (one line each).
     """
 
     kind = "dask"
 
     def __init__(self, address: str | None = None, *, workers: int | None = None, processes: bool = True,
-                 client=None, security=None):
+                 client=None, security=None, worker_timeout: float = DEFAULT_WORKER_TIMEOUT,
+                 prefetch: int = DASK_PREFETCH, connect_timeout: float = _CONNECT_TIMEOUT):
         try:
             from distributed import Client, LocalCluster, Security
         except ImportError as exc:  # pragma: no cover - optional dependency
             raise ValueError("executor 'dask' needs dask.distributed: pip install 'ocp-crane[dist]'") from exc
+        if isinstance(worker_timeout, bool) or not isinstance(worker_timeout, (int, float)) \
+                or not 0 < worker_timeout < float("inf"):
+            raise ValueError(f"worker_timeout = {worker_timeout!r} is not allowed: must be a finite number > 0 [s]")
+        if isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 1:
+            raise ValueError(f"prefetch = {prefetch!r} is not allowed: must be an integer >= 1")
+        self.worker_timeout, self.prefetch = float(worker_timeout), prefetch
         self._own = client is None
-        self._cluster = None
+        self._cluster = self._client = None
         self.security = None
         if client is not None:
             self._client = client
@@ -298,10 +366,11 @@ class DaskExecutor(Executor):
                                     tls_client_cert=security.get("tls_cert"),
                                     tls_client_key=security.get("tls_key"), require_encryption=True)
             try:
-                self._client = Client(address, security=security, timeout=_CONNECT_TIMEOUT)
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise ExecutorError(f"Dask scheduler {address}: cannot connect ({type(exc).__name__}: "
-                                    f"{str(exc).splitlines()[0] if str(exc) else 'no answer'})") from None
+                self._client = Client(address, security=security, timeout=connect_timeout)
+            except (OSError, TimeoutError, ValueError, TypeError, RuntimeError) as exc:
+                # OSError covers ssl.SSLError and Dask's CommClosedError; TypeError and RuntimeError are
+                # how Dask reports a tls:// address without TLS settings and TLS settings on tcp://
+                raise _connect_error(address, exc, tls=security is not None) from None
         else:
             extra = {"env": {v: os.environ.get(v, "1") for v in _THREAD_VARIABLES}} if processes else {}
             try:  # the cluster's own credentials: only holders (this process, its workers) get in
@@ -313,24 +382,130 @@ class DaskExecutor(Executor):
                                          processes=processes, dashboard_address=None, host="127.0.0.1",
                                          protocol="tls://", security=self.security, **extra)
             self._client = Client(self._cluster, security=self.security)
-        self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
+        from .versions import code_versions
+
+        self.address = address or self._client.scheduler.address
+        self.code_versions = code_versions()
+        self._checked: dict[str, int] = {}  # worker address -> threads, same code as this process
+        self._refused: set[str] = set()
+        self._last_check = -float("inf")
+        try:
+            self._check_workers(first=True)
+        except BaseException:
+            self.close()
+            raise
+        self.workers = max(1, len(self._checked))
 
     @property
     def client(self):
         """The ``distributed.Client`` in use."""
         return self._client
 
-    def map_unordered(self, fn, items):
-        from distributed import as_completed
+    def _check_workers(self, *, first: bool = False) -> None:
+        """Ask workers not seen yet for their code versions; keep those equal to this process's.
 
-        items = list(items)
-        futures = self._client.map(fn, items, pure=False)
-        index = {f.key: i for i, f in enumerate(futures)}
+        A differing worker raises :class:`ExecutorError` on the first look (before any chunk)
+        and is left out, with one line on stderr, when it joins later.
+        """
+        from .versions import code_versions, version_differences
+
+        self._last_check = time.monotonic()
+        present = self._client.scheduler_info(n_workers=-1).get("workers", {})
+        for gone in set(self._checked) - set(present):
+            del self._checked[gone]
+        new = [w for w in present if w not in self._checked and w not in self._refused]
+        if not new:
+            return
+        replies = self._client.run(code_versions, workers=new, on_error="return")
+        for worker in new:
+            if worker not in replies:  # left while asked: looked at again if it comes back
+                continue
+            reply = replies[worker]
+            if isinstance(reply, BaseException):
+                diffs = [f"cannot tell its code version ({_first_line(reply)})"]
+            else:
+                diffs = version_differences(self.code_versions, reply)
+            if not diffs:
+                self._checked[worker] = int(present[worker].get("nthreads", 1) or 1)
+                continue
+            self._refused.add(worker)
+            line = (f"Dask worker {worker} runs other code than this client: {'; '.join(diffs)}: start the workers "
+                    "from the same source tree and libraries (docs/cluster.md#matching-versions)")
+            if first:
+                raise ExecutorError(line)
+            print(f"warning: {line}; it gets no chunk", file=sys.stderr, flush=True)
+
+    def map_unordered(self, fn, items):
+        """Apply ``fn`` to every item on the checked workers, at most ``prefetch`` per thread in flight.
+
+        Raises
+        ------
+        WorkersLost
+            No checked worker for ``worker_timeout`` seconds.
+        ExecutorError
+            A chunk's workers kept dying (Dask's ``KilledWorker``), or the scheduler was lost.
+        """
+        from distributed import wait as dask_wait
+        from distributed.client import FutureCancelledError
+
         try:
-            for fut in as_completed(futures):
-                yield index[fut.key], fut.result()
+            from distributed.scheduler import KilledWorker
+        except ImportError:  # pragma: no cover - older distributed
+            KilledWorker = RuntimeError  # noqa: N806
+        items = iter(enumerate(items))
+        pending: dict = {}  # future -> (position, item, the workers it may run on)
+        exhausted = False
+        seen_worker = time.monotonic()
+        try:
+            while True:
+                if time.monotonic() - self._last_check >= _POLL or not pending:
+                    try:
+                        self._check_workers()
+                    except OSError as exc:  # the scheduler is gone or unreachable
+                        raise ExecutorError(f"Dask scheduler {self.address}: lost ({_first_line(exc)})") from None
+                checked = sorted(self._checked)
+                if checked:
+                    seen_worker = time.monotonic()
+                elif time.monotonic() - seen_worker > self.worker_timeout:
+                    raise WorkersLost(f"no Dask worker with this code at {self.address} for {self.worker_timeout:g} s "
+                                      f"(all died or left, or none joined; {len(pending)} chunk(s) were in flight)")
+                for fut, (pos, item, allowed) in list(pending.items()):  # their workers all left: run elsewhere
+                    if checked and not allowed & self._checked.keys() and not fut.done():
+                        fut.cancel()
+                        del pending[fut]
+                        pending[self._client.submit(fn, item, pure=False, workers=checked)] = (pos, item, set(checked))
+                limit = self.prefetch * sum(self._checked.values())
+                while not exhausted and len(pending) < limit:
+                    nxt = next(items, None)
+                    if nxt is None:
+                        exhausted = True
+                        break
+                    fut = self._client.submit(fn, nxt[1], pure=False, workers=checked)
+                    pending[fut] = (nxt[0], nxt[1], set(checked))
+                if not pending:
+                    if exhausted:
+                        return
+                    time.sleep(_POLL)  # no worker yet: wait for one (or the timeout)
+                    continue
+                try:
+                    done, _ = dask_wait(list(pending), timeout=_POLL, return_when="FIRST_COMPLETED")
+                except TimeoutError:
+                    continue
+                for fut in sorted(done, key=lambda f: pending[f][0]):
+                    pos = pending.pop(fut)[0]
+                    try:
+                        result = fut.result()
+                    except KilledWorker as exc:
+                        raise ExecutorError(f"a chunk's Dask workers died while running it, again and again "
+                                            f"({_first_line(exc)}): it may need more memory than a worker has") from None
+                    except FutureCancelledError:
+                        raise ExecutorError(f"Dask scheduler {self.address}: a chunk was cancelled (the scheduler "
+                                            "restarted or was lost)") from None
+                    yield pos, result
         finally:
-            self._client.cancel([f for f in futures if not f.done()])
+            if pending and self._client is not None:
+                with contextlib.suppress(Exception):  # closing down: the scheduler may be gone
+                    self._client.cancel(list(pending))
 
     def close(self):
         if self._own and self._client is not None:
