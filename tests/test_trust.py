@@ -167,5 +167,7 @@ def test_tls_files_must_exist_and_need_an_address(tmp_path, capsys):
         assert main(["study", str(tmp_path / "s.toml"), "--check", *extra]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and needle in err, err
+    # a file that is there but is no certificate: one line too (tests/test_dask_cluster.py has the others)
     assert main(["study", str(tmp_path / "s.toml"), "--check", "--address", "tls://h:1", "--tls-ca-file",
-                 str(tmp_path / "ca.pem")]) == 0
+                 str(tmp_path / "ca.pem")]) == 2
+    assert "not a PEM certificate authority" in capsys.readouterr().err

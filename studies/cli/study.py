@@ -110,6 +110,7 @@ def _cmd_study(args) -> int:
         return 0
     with _sigterm_as_interrupt():
         return run_study_file(study, figures=not args.no_figures, quiet=args.quiet, security=args.security,
+                              worker_timeout=args.worker_timeout,
                               export=args.export or ())
 
 
@@ -130,7 +131,7 @@ def _sigterm_as_interrupt():
 
 
 def run_study_file(study, *, figures: bool = True, quiet: bool = False, security: dict | None = None,
-                   export=()) -> int:
+                   export=(), worker_timeout: float | None = None) -> int:
     """Run or resume ``study`` and write its outputs; returns the exit status.
 
     Parameters
@@ -146,12 +147,16 @@ def run_study_file(study, *, figures: bool = True, quiet: bool = False, security
         (the caller decides whether to trust it).
     export : sequence of {"netcdf", "mat"}
         Also write the result in these formats (:func:`studies.interop.export_result`).
+    worker_timeout : float, optional
+        Dask: seconds with no usable worker before the study stops (default
+        :data:`studies.run.executors.DEFAULT_WORKER_TIMEOUT`).
 
     Returns
     -------
     int
-        0 on success, 2 for a folder that holds another campaign, 130 when interrupted,
-        1 when a worker process died (the stored chunks are kept: run again to resume).
+        0 on success, 2 for a folder that holds another campaign, a scheduler that cannot be
+        reached or a worker with other code, 130 when interrupted, 1 when a worker process
+        died or no Dask worker was left (the stored chunks are kept: run again to resume).
     """
     from ..run.store import ResultStore, StoreError
 
@@ -164,7 +169,8 @@ def run_study_file(study, *, figures: bool = True, quiet: bool = False, security
     except OSError as exc:
         return _err(_os_error(exc, study.output))
     try:
-        return _run_in_store(study, store, figures=figures, quiet=quiet, security=security, export=export)
+        return _run_in_store(study, store, figures=figures, quiet=quiet, security=security, export=export,
+                             worker_timeout=worker_timeout)
     except OSError as exc:  # full disk, folder removed or made read-only under us
         return _err(_os_error(exc, study.output) + f"; {len(store.completed())} of {len(c.chunks())} chunks "
                     "are stored: fix it and run the same command again to resume")
@@ -177,11 +183,11 @@ def _os_error(exc: OSError, where) -> str:
     return f"{exc.filename or where}: {exc.strerror or exc}"
 
 
-def _run_in_store(study, store, *, figures, quiet, security, export=()) -> int:
+def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_timeout=None) -> int:
     from concurrent.futures.process import BrokenProcessPool
 
     from ..analysis.judgement import run_campaign
-    from ..run.executors import ExecutorError
+    from ..run.executors import ExecutorError, WorkersLost
     from .trust import open_executor
 
     c = study.campaign
@@ -199,8 +205,12 @@ def _run_in_store(study, store, *, figures, quiet, security, export=()) -> int:
             print(f"  chunk {k}/{n} stored", file=sys.stderr, flush=True)
 
     try:
-        with open_executor(study.executor, security) as executor:
+        with open_executor(study.executor, security, worker_timeout=worker_timeout) as executor:
             result = run_campaign(c, executor=executor, store=store, statistics=study.statistics, progress=progress)
+    except WorkersLost as exc:  # every worker died or left: what is stored stays, a rerun resumes
+        print(f"crane study: error: {exc}; {len(store.completed())} of {len(c.chunks())} chunks are stored in "
+              f"{study.output}: start workers and run the same command again to resume", file=sys.stderr)
+        return 1
     except ExecutorError as exc:
         return _err(str(exc))
     except KeyboardInterrupt:

@@ -9,7 +9,8 @@ command reads (study files, tuning files) may come from anyone, so:
   (``--trust-address``); a file's address without the flag is refused before anything
   runs (one line, exit 2), and ``--check`` validates without connecting;
 - an address is ``tcp://host:port`` or ``tls://host:port``; TLS files (``--tls-ca-file``,
-  ``--tls-cert``, ``--tls-key``) must exist and are for a scheduler at an address;
+  ``--tls-cert``, ``--tls-key``) must be readable PEM files (loaded into a TLS context before
+  anything runs) and are for a scheduler at a ``tls://`` address;
 - ``--executor dask`` without an address starts a LocalCluster that only this process
   can join (TLS with throwaway credentials, :class:`studies.run.executors.DaskExecutor`).
 
@@ -30,7 +31,8 @@ from pathlib import Path
 __all__ = ["add_executor_options", "resolve_executor", "open_executor", "check_address", "TRUST_OPTIONS"]
 
 #: The options :func:`add_executor_options` adds (every command with ``--executor`` has them all).
-TRUST_OPTIONS = ("--executor", "--address", "--trust-address", "--tls-ca-file", "--tls-cert", "--tls-key")
+TRUST_OPTIONS = ("--executor", "--address", "--trust-address", "--tls-ca-file", "--tls-cert", "--tls-key",
+                 "--worker-timeout")
 _ADDRESS = re.compile(r"^(tcp|tls)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9][A-Za-z0-9.-]{0,252}):([0-9]{1,5})$")
 
 
@@ -57,6 +59,12 @@ def add_executor_options(p, *, file_kind: str) -> None:
     p.add_argument("--tls-cert", default=None, metavar="FILE", help="Dask TLS: client certificate file")
     p.add_argument("--tls-key", default=None, metavar="FILE",
                    help="Dask TLS: client private key file (if not in --tls-cert)")
+    from ..run.executors import DEFAULT_WORKER_TIMEOUT
+    from .common import float_above
+
+    p.add_argument("--worker-timeout", type=float_above(0.0, strict=True), default=DEFAULT_WORKER_TIMEOUT,
+                   metavar="S", help="Dask: stop after S seconds with no usable worker (all died or left), keeping "
+                                     f"what is stored for resume (default {DEFAULT_WORKER_TIMEOUT:g})")
     p.set_defaults(trust_rule=True)
 
 
@@ -122,6 +130,8 @@ def resolve_executor(args, settings, source, *, check: bool = False):
     if tls and not address:
         raise CliError("--tls-* options are for a scheduler at an address (--address, or the file's with "
                        "--trust-address): the local cluster of --executor dask makes its own credentials")
+    if tls:
+        _check_tls_files(tls, address)
     if kind == "dask":  # the [dist] extra, checked before anything runs
         from .common import require_extra
 
@@ -134,8 +144,43 @@ def resolve_executor(args, settings, source, *, check: bool = False):
         raise CliError(str(exc)) from None
 
 
-def open_executor(settings, security: dict | None = None):
+def _check_tls_files(tls: dict, address: str) -> None:
+    """Load the TLS files into a context now, so a wrong file is one line before anything runs.
+
+    Raises
+    ------
+    CliError
+        An unreadable file, one that is not a PEM certificate (or key), a key that does not
+        match its certificate, or TLS files with a ``tcp://`` address.
+    """
+    import ssl
+
+    from .common import CliError
+
+    if address.startswith("tcp://"):
+        raise CliError(f"--address {address} is plain tcp:// but --tls-* files were given: use the scheduler's "
+                       "tls:// address (or drop the TLS files if the scheduler really has no TLS)")
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    option, path = "--tls-ca-file", tls.get("tls_ca_file")
+    try:
+        if path is not None:
+            ctx.load_verify_locations(cafile=path)
+        if "tls_cert" in tls or "tls_key" in tls:
+            option, path = "--tls-cert", tls.get("tls_cert", tls.get("tls_key"))
+            ctx.load_cert_chain(path, tls.get("tls_key"))
+    except ssl.SSLError as exc:
+        what = "a PEM certificate authority" if option == "--tls-ca-file" else \
+            "a PEM certificate with its private key (or the key in --tls-key matching it)"
+        raise CliError(f"{option} {path}: not {what} ({exc.reason or exc})") from None
+    except OSError as exc:
+        raise CliError(f"{option} {path}: cannot read it ({exc.strerror or exc})") from None
+
+
+def open_executor(settings, security: dict | None = None, *, worker_timeout: float | None = None):
     """The executor of ``settings`` (from :func:`resolve_executor`), a context manager.
+
+    ``worker_timeout`` (``--worker-timeout``) is for Dask: seconds with no usable worker
+    before the command stops (:class:`studies.run.executors.WorkersLost`).
 
     Raises
     ------
@@ -145,4 +190,6 @@ def open_executor(settings, security: dict | None = None):
     from ..run.executors import make_executor
 
     opts = {"security": security} if security else {}
+    if settings.kind == "dask" and worker_timeout is not None:
+        opts["worker_timeout"] = worker_timeout
     return make_executor(settings.kind, workers=settings.workers, address=settings.address, **opts)

@@ -82,10 +82,10 @@ def _cmd_tune(args) -> int:
             print(f"  {msg}", file=sys.stderr, flush=True)
 
     try:
-        with open_executor(ex, security) as executor:
+        with open_executor(ex, security, worker_timeout=args.worker_timeout) as executor:
             result = run_tuning(tuning, output, storage=args.storage or tf.storage, executor=executor,
                                 progress=progress, statistics=tf.statistics)
-    except ExecutorError as exc:
+    except ExecutorError as exc:  # WorkersLost too: the completed trials are stored, a rerun resumes
         return _err(str(exc))
     except KeyboardInterrupt:
         print(f"\ninterrupted: the completed trials are stored in {args.storage or tf.storage or output}; "

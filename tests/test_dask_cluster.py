@@ -1,0 +1,228 @@
+"""Running on a Dask cluster: workers with other code refused, a study whose workers all die
+ends with a one-line timeout (its chunks kept for resume), chunks submitted in bounded batches,
+TLS mistakes as one line (docs/cluster.md)."""
+
+import datetime
+import ipaddress
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+distributed = pytest.importorskip("distributed")  # the "dist" extra
+
+from studies.cli import main  # noqa: E402
+from studies.run.executors import DaskExecutor, ExecutorError  # noqa: E402
+from studies.run.versions import code_versions, version_differences  # noqa: E402
+
+from test_studyfile import GOOD  # noqa: E402
+
+#: A source digest no checkout has (16 hex digits, like studies.run.versions.DIGEST_CHARS).
+OTHER_DIGEST = "0123456789abcdef"
+
+
+# -- certificates: two certificate authorities, each with one certificate for 127.0.0.1 ---------------------
+def _make_tls(folder: Path, name: str) -> dict:
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    def build(subject, issuer, public, signer, ca):
+        now = datetime.datetime.now(datetime.timezone.utc)
+        b = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject)]))
+             .issuer_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, issuer)])).public_key(public)
+             .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(hours=1))
+             .not_valid_after(now + datetime.timedelta(days=1))
+             .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
+        if not ca:
+            b = b.add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost"),
+                                                             x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+                                critical=False)
+        return b.sign(signer, hashes.SHA256()).public_bytes(serialization.Encoding.PEM)
+
+    folder.mkdir(parents=True)
+    ca_key, key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
+    (folder / "ca.pem").write_bytes(build(f"{name} CA", f"{name} CA", ca_key.public_key(), ca_key, True))
+    pem_key = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                serialization.NoEncryption())
+    (folder / "node.pem").write_bytes(build(name, f"{name} CA", key.public_key(), ca_key, False) + pem_key)
+    return {"ca": str(folder / "ca.pem"), "cert": str(folder / "node.pem")}
+
+
+@pytest.fixture(scope="module")
+def tls(tmp_path_factory):
+    """A TLS scheduler (no worker: these tests never get past the handshake) and two CAs' files."""
+    pytest.importorskip("cryptography")
+    from distributed import LocalCluster, Security
+
+    root = tmp_path_factory.mktemp("tls")
+    ours, theirs = _make_tls(root / "ours", "ours"), _make_tls(root / "theirs", "theirs")
+    security = Security(tls_ca_file=ours["ca"], tls_scheduler_cert=ours["cert"], tls_worker_cert=ours["cert"],
+                        tls_client_cert=ours["cert"], require_encryption=True)
+    with LocalCluster(n_workers=0, processes=False, protocol="tls://", host="127.0.0.1", security=security,
+                      dashboard_address=None) as cluster:
+        yield {"address": cluster.scheduler_address, "ours": ours, "theirs": theirs, "root": root}
+
+
+def _one_line_error(argv, capsys, status=2) -> str:
+    assert main(argv) == status
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+def _study(tmp_path, text=GOOD) -> list:
+    (tmp_path / "s.toml").write_text(text)
+    return ["study", str(tmp_path / "s.toml"), "--output", str(tmp_path / "out"), "--quiet", "--no-figures"]
+
+
+def test_tls_mistakes_are_one_line_each(tls, tmp_path, capsys):
+    """Each mistake names what is wrong and exits 2; the right files get past the handshake (the test can fail)."""
+    address, ours, theirs = tls["address"], tls["ours"], tls["theirs"]
+    garbage = tmp_path / "garbage.pem"
+    garbage.write_text("-----BEGIN CERTIFICATE-----\nnot base64\n")
+    argv = _study(tmp_path)
+    cases = [  # (options, words of the one line)
+        (["--address", address, "--tls-ca-file", ours["ca"], "--tls-cert", str(tmp_path / "none.pem")],
+         ["--tls-cert", "no such file"]),
+        (["--address", address, "--tls-ca-file", ours["ca"], "--tls-cert", str(garbage)],
+         ["--tls-cert", "not a PEM certificate"]),
+        (["--address", address, "--tls-ca-file", str(garbage), "--tls-cert", ours["cert"]],
+         ["--tls-ca-file", "not a PEM certificate authority"]),
+        (["--address", address.replace("tls://", "tcp://"), "--tls-ca-file", ours["ca"], "--tls-cert", ours["cert"]],
+         ["plain tcp://", "tls://"]),
+        (["--address", address.replace("tls://", "tcp://")], ["closed the connection", "requires TLS", "tls://"]),
+        (["--address", address], ["speaks TLS", "--tls-ca-file"]),
+        (["--address", address, "--tls-ca-file", theirs["ca"], "--tls-cert", ours["cert"]], ["wrong CA"]),
+        (["--address", address, "--tls-ca-file", ours["ca"], "--tls-cert", theirs["cert"]], ["refused our"]),
+    ]
+    for options, words in cases:
+        err = _one_line_error(argv + options, capsys)
+        assert err.startswith("crane study: error:") and all(w in err for w in words), (options, err)
+        assert "Traceback" not in err
+    # the right files connect (no worker, so the executor is opened and closed without running a chunk)
+    with DaskExecutor(address, security={"tls_ca_file": ours["ca"], "tls_cert": ours["cert"]}) as ex:
+        assert ex.client.scheduler_info()["address"] == address
+
+
+@pytest.fixture(scope="module")
+def other_code_worker():
+    """A scheduler with one worker *process* that says it runs other source (its digest replaced)."""
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", protocol="tcp://",
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        # in the worker process only: what a worker started from an edited checkout would compute
+        client.run(exec, f"import studies.run.versions as v; v._SOURCE_DIGEST = {OTHER_DIGEST!r}")
+        yield cluster.scheduler_address, list(client.scheduler_info()["workers"])[0]
+
+
+def test_a_worker_with_other_code_is_refused_with_one_line_before_any_chunk(other_code_worker, tmp_path, capsys):
+    address, worker = other_code_worker
+    err = _one_line_error(_study(tmp_path) + ["--address", address], capsys)
+    assert f"Dask worker {worker} runs other code" in err
+    assert f"source digest {OTHER_DIGEST} (client {code_versions()['source']})" in err
+    assert not list((tmp_path / "out" / "chunks").glob("chunk-*"))  # nothing ran
+
+
+def test_version_differences_name_each_entry():
+    mine = code_versions()
+    assert set(mine) == {"ocp-crane", "source", "numpy", "scipy", "casadi", "torch"}
+    assert version_differences(mine, dict(mine)) == []
+    assert version_differences(mine, dict(mine, scipy="1.0", source="x")) == [
+        f"source digest x (client {mine['source']})", f"scipy 1.0 (client {mine['scipy']})"]
+    assert version_differences(mine, {k: v for k, v in mine.items() if k != "torch"}) == [
+        f"torch missing (client {mine['torch']})"]
+    assert version_differences(mine, None)[0].startswith("no version answer")
+
+
+def _chunk_files(folder: Path) -> list:
+    return sorted((folder / "chunks").glob("chunk-*"))
+
+
+def test_a_study_whose_workers_all_die_ends_with_a_one_line_timeout_and_resumes(tmp_path, capsys):
+    """A real `dask worker` process SIGKILLed after the first stored chunk: the study stops after
+    --worker-timeout with one line (chunks stored, how to resume); the stored chunks are kept and a
+    rerun runs only the others."""
+    from distributed import LocalCluster
+
+    from studies.experiment.studyfile import load_study_file
+
+    argv = _study(tmp_path, GOOD.replace("draws = 2", "draws = 6"))
+    n = len(load_study_file(tmp_path / "s.toml").campaign.chunks())
+    out = tmp_path / "out"
+    with LocalCluster(n_workers=0, processes=False, host="127.0.0.1", protocol="tcp://",
+                      dashboard_address=None) as cluster:
+        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address,
+                                   "--nthreads", "1", "--no-nanny", "--no-dashboard"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=dict(os.environ))
+
+        def kill_after_first_chunk():
+            deadline = time.monotonic() + 120
+            while not _chunk_files(out) and time.monotonic() < deadline and worker.poll() is None:
+                time.sleep(0.05)
+            worker.send_signal(signal.SIGKILL)
+
+        deadline = time.monotonic() + 60  # the worker joins before the study starts (the timeout is short)
+        while not cluster.scheduler.workers and time.monotonic() < deadline:
+            time.sleep(0.05)
+        killer = threading.Thread(target=kill_after_first_chunk, daemon=True)
+        killer.start()
+        try:
+            start = time.monotonic()
+            err = _one_line_error(argv + ["--address", cluster.scheduler_address, "--worker-timeout", "2"], capsys,
+                                  status=1)
+            took = time.monotonic() - start
+        finally:
+            worker.kill()
+            worker.wait()
+            killer.join()
+    kept = {p.name: p.read_bytes() for p in _chunk_files(out)}
+    assert 1 <= len(kept) < n
+    assert "no Dask worker" in err and "for 2 s" in err
+    assert f"{len(kept)} of {n} chunks are stored in {out}" in err and "run the same command again to resume" in err, err
+    assert took < 100
+    # resume (serially: the executor is not part of a run's bits): only the missing chunks run
+    assert main(argv + ["--executor", "serial"]) == 0
+    assert f"resuming: {len(kept)} of {n} chunks already stored" in capsys.readouterr().out
+    assert len(_chunk_files(out)) == n
+    assert all((out / "chunks" / name).read_bytes() == data for name, data in kept.items())
+
+
+def _slow_square(x):
+    time.sleep(0.02)
+    return x * x
+
+
+def test_chunks_are_submitted_in_bounded_batches():
+    """At most prefetch x threads futures exist at any time (counted on the scheduler), every item once."""
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, host="127.0.0.1", protocol="tcp://",
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        ex = DaskExecutor(client=client, prefetch=2)
+        peak = 0
+        out = []
+        for pos, value in ex.map_unordered(_slow_square, range(40)):
+            peak = max(peak, len(cluster.scheduler.tasks))
+            out.append((pos, value))
+        assert sorted(out) == [(i, i * i) for i in range(40)]
+        assert 2 <= peak <= 2 * 2  # bounded (and more than one at a time: both workers fed)
+
+
+def test_worker_timeout_and_prefetch_are_checked():
+    with pytest.raises(ValueError, match=r"worker_timeout = 0 is not allowed"):
+        DaskExecutor(client=object(), worker_timeout=0)
+    with pytest.raises(ValueError, match=r"prefetch = 0 is not allowed"):
+        DaskExecutor(client=object(), prefetch=0)
+
+
+def test_an_unreachable_scheduler_is_one_line():
+    with pytest.raises(ExecutorError, match=r"^Dask scheduler tcp://127\.0\.0\.1:9: cannot connect"):
+        DaskExecutor("tcp://127.0.0.1:9", connect_timeout=2)
