@@ -4,10 +4,6 @@ TLS mistakes as one line (docs/cluster.md)."""
 
 import datetime
 import ipaddress
-import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -147,7 +143,9 @@ def _chunk_files(folder: Path) -> list:
 
 
 def test_a_study_whose_workers_all_die_ends_with_a_one_line_timeout_and_resumes(tmp_path, capsys):
-    """A real `dask worker` process SIGKILLed after the first stored chunk: the study stops after
+    """The only worker removed after the first stored chunk (in-process, to keep the test cheap: the
+    client sees what it sees when a worker process is SIGKILLed, a worker gone with chunks in flight,
+    as benchmarks/dask_cluster.py does with real `dask worker` processes): the study stops after
     --worker-timeout with one line (chunks stored, how to resume); the stored chunks are kept and a
     rerun runs only the others."""
     from distributed import LocalCluster
@@ -157,22 +155,15 @@ def test_a_study_whose_workers_all_die_ends_with_a_one_line_timeout_and_resumes(
     argv = _study(tmp_path, GOOD.replace("draws = 2", "draws = 6"))
     n = len(load_study_file(tmp_path / "s.toml").campaign.chunks())
     out = tmp_path / "out"
-    with LocalCluster(n_workers=0, processes=False, host="127.0.0.1", protocol="tcp://",
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1", protocol="tcp://",
                       dashboard_address=None) as cluster:
-        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address,
-                                   "--nthreads", "1", "--no-nanny", "--no-dashboard"],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=dict(os.environ))
-
-        def kill_after_first_chunk():
+        def remove_after_first_chunk():
             deadline = time.monotonic() + 120
-            while not _chunk_files(out) and time.monotonic() < deadline and worker.poll() is None:
-                time.sleep(0.05)
-            worker.send_signal(signal.SIGKILL)
+            while not _chunk_files(out) and time.monotonic() < deadline:
+                time.sleep(0.02)
+            cluster.scale(0)
 
-        deadline = time.monotonic() + 60  # the worker joins before the study starts (the timeout is short)
-        while not cluster.scheduler.workers and time.monotonic() < deadline:
-            time.sleep(0.05)
-        killer = threading.Thread(target=kill_after_first_chunk, daemon=True)
+        killer = threading.Thread(target=remove_after_first_chunk, daemon=True)
         killer.start()
         try:
             start = time.monotonic()
@@ -180,8 +171,6 @@ def test_a_study_whose_workers_all_die_ends_with_a_one_line_timeout_and_resumes(
                                   status=1)
             took = time.monotonic() - start
         finally:
-            worker.kill()
-            worker.wait()
             killer.join()
     kept = {p.name: p.read_bytes() for p in _chunk_files(out)}
     assert 1 <= len(kept) < n

@@ -491,10 +491,16 @@ class DaskExecutor(Executor):
                     done, _ = dask_wait(list(pending), timeout=_POLL, return_when="FIRST_COMPLETED")
                 except TimeoutError:
                     continue
-                for fut in sorted(done, key=lambda f: pending[f][0]):
+                done = sorted(done, key=lambda f: pending[f][0])
+                finished = [f for f in done if f.status == "finished"]
+                fetched = dict(zip(finished, self._client.gather(finished))) if finished else {}  # one round trip
+                for fut in done:
                     pos = pending.pop(fut)[0]
+                    if fut in fetched:
+                        yield pos, fetched.pop(fut)
+                        continue
                     try:
-                        result = fut.result()
+                        result = fut.result()  # an error (raised here) or a cancellation
                     except KilledWorker as exc:
                         raise ExecutorError(f"a chunk's Dask workers died while running it, again and again "
                                             f"({_first_line(exc)}): it may need more memory than a worker has") from None
