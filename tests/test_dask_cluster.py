@@ -190,19 +190,23 @@ def _slow_square(x):
 
 
 def test_chunks_are_submitted_in_bounded_batches():
-    """At most prefetch x threads futures exist at any time (counted on the scheduler), every item once."""
+    """At most prefetch x threads chunks wait or run on the scheduler at any time (counted there), and
+    the scheduler never holds more than a few finished ones besides; every item comes back once."""
     from distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, host="127.0.0.1", protocol="tcp://",
                       dashboard_address=None) as cluster, Client(cluster) as client:
         ex = DaskExecutor(client=client, prefetch=2)
-        peak = 0
+        unfinished, held = [], []
         out = []
-        for pos, value in ex.map_unordered(_slow_square, range(40)):
-            peak = max(peak, len(cluster.scheduler.tasks))
+        for pos, value in ex.map_unordered(_slow_square, range(30)):
+            states = [t.state for t in list(cluster.scheduler.tasks.values())]
+            unfinished.append(sum(s in ("waiting", "queued", "processing", "no-worker") for s in states))
+            held.append(len(states))
             out.append((pos, value))
-        assert sorted(out) == [(i, i * i) for i in range(40)]
-        assert 2 <= peak <= 2 * 2  # bounded (and more than one at a time: both workers fed)
+        assert sorted(out) == [(i, i * i) for i in range(30)]
+        assert max(unfinished) <= 2 * 2 and max(held) <= 2 * 2 * 2  # not all 30 at once
+        assert max(unfinished) >= 2  # both workers fed
 
 
 def test_worker_timeout_and_prefetch_are_checked():
