@@ -204,15 +204,20 @@ def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_t
         if not quiet and k > done:
             print(f"  chunk {k}/{n} stored", file=sys.stderr, flush=True)
 
+    running = False
     try:
         with open_executor(study.executor, security, worker_timeout=worker_timeout) as executor:
+            running = True
             result = run_campaign(c, executor=executor, store=store, statistics=study.statistics, progress=progress)
-    except WorkersLost as exc:  # every worker died or left: what is stored stays, a rerun resumes
-        print(f"crane study: error: {exc}; {len(store.completed())} of {len(c.chunks())} chunks are stored in "
-              f"{study.output}: start workers and run the same command again to resume", file=sys.stderr)
-        return 1
     except ExecutorError as exc:
-        return _err(str(exc))
+        if not running:  # cannot connect, TLS refused, a worker with other code: nothing ran
+            return _err(str(exc))
+        # every worker died or left (WorkersLost), a chunk kept killing its workers, the scheduler was lost:
+        # what is stored stays, a rerun resumes
+        fix = "start workers and run" if isinstance(exc, WorkersLost) else "run"
+        print(f"crane study: error: {exc}; {len(store.completed())} of {len(c.chunks())} chunks are stored in "
+              f"{study.output}: {fix} the same command again to resume", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"\ninterrupted: {len(store.completed())} of {len(c.chunks())} chunks stored in "
               f"{study.output}; run the same command again to resume", file=sys.stderr)
