@@ -63,7 +63,10 @@ def tls(tmp_path_factory):
                         tls_client_cert=ours["cert"], require_encryption=True)
     with LocalCluster(n_workers=0, processes=False, protocol="tls://", host="127.0.0.1", security=security,
                       dashboard_address=None) as cluster:
-        yield {"address": cluster.scheduler_address, "ours": ours, "theirs": theirs, "root": root}
+        garbage = root / "garbage.pem"
+        garbage.write_text("-----BEGIN CERTIFICATE-----\nnot base64\n")
+        yield {"address": cluster.scheduler_address, "ours": ours, "theirs": theirs, "root": root,
+               "garbage": str(garbage)}
 
 
 def _one_line_error(argv, capsys, status=2) -> str:
@@ -78,33 +81,38 @@ def _study(tmp_path, text=GOOD) -> list:
     return ["study", str(tmp_path / "s.toml"), "--output", str(tmp_path / "out"), "--quiet", "--no-figures"]
 
 
-def test_tls_mistakes_are_one_line_each(tls, tmp_path, capsys):
-    """Each mistake names what is wrong and exits 2; the right files get past the handshake (the test can fail)."""
-    address, ours, theirs = tls["address"], tls["ours"], tls["theirs"]
-    garbage = tmp_path / "garbage.pem"
-    garbage.write_text("-----BEGIN CERTIFICATE-----\nnot base64\n")
-    argv = _study(tmp_path)
-    cases = [  # (options, words of the one line)
-        (["--address", address, "--tls-ca-file", ours["ca"], "--tls-cert", str(tmp_path / "none.pem")],
-         ["--tls-cert", "no such file"]),
-        (["--address", address, "--tls-ca-file", ours["ca"], "--tls-cert", str(garbage)],
-         ["--tls-cert", "not a PEM certificate"]),
-        (["--address", address, "--tls-ca-file", str(garbage), "--tls-cert", ours["cert"]],
-         ["--tls-ca-file", "not a PEM certificate authority"]),
-        (["--address", address.replace("tls://", "tcp://"), "--tls-ca-file", ours["ca"], "--tls-cert", ours["cert"]],
-         ["plain tcp://", "tls://"]),
-        (["--address", address.replace("tls://", "tcp://")], ["closed the connection", "requires TLS", "tls://"]),
-        (["--address", address], ["speaks TLS", "--tls-ca-file"]),
-        (["--address", address, "--tls-ca-file", theirs["ca"], "--tls-cert", ours["cert"]], ["wrong CA"]),
-        (["--address", address, "--tls-ca-file", ours["ca"], "--tls-cert", theirs["cert"]], ["refused our"]),
-    ]
-    for options, words in cases:
-        err = _one_line_error(argv + options, capsys)
-        assert err.startswith("crane study: error:") and all(w in err for w in words), (options, err)
-        assert "Traceback" not in err
-    # the right files connect (no worker, so the executor is opened and closed without running a chunk)
-    with DaskExecutor(address, security={"tls_ca_file": ours["ca"], "tls_cert": ours["cert"]}) as ex:
-        assert ex.client.scheduler_info()["address"] == address
+#: (case, options as a function of the fixture, words of the one line)
+TLS_MISTAKES = [
+    ("missing certificate", lambda t: ["--address", t["address"], "--tls-ca-file", t["ours"]["ca"], "--tls-cert",
+                                       str(t["root"] / "none.pem")], ["--tls-cert", "no such file"]),
+    ("certificate file not a certificate", lambda t: ["--address", t["address"], "--tls-ca-file", t["ours"]["ca"],
+                                                      "--tls-cert", t["garbage"]], ["--tls-cert", "not a PEM certificate"]),
+    ("CA file not a certificate", lambda t: ["--address", t["address"], "--tls-ca-file", t["garbage"],
+                                             "--tls-cert", t["ours"]["cert"]],
+     ["--tls-ca-file", "not a PEM certificate authority"]),
+    ("tcp:// with TLS files", lambda t: ["--address", t["address"].replace("tls://", "tcp://"), "--tls-ca-file",
+                                         t["ours"]["ca"], "--tls-cert", t["ours"]["cert"]], ["plain tcp://", "tls://"]),
+    ("tcp:// where TLS is required", lambda t: ["--address", t["address"].replace("tls://", "tcp://")],
+     ["closed the connection", "requires TLS", "tls://"]),
+    ("tls:// without TLS files", lambda t: ["--address", t["address"]], ["speaks TLS", "--tls-ca-file"]),
+    ("wrong CA", lambda t: ["--address", t["address"], "--tls-ca-file", t["theirs"]["ca"], "--tls-cert",
+                            t["ours"]["cert"]], ["wrong CA"]),
+    ("client certificate of another CA", lambda t: ["--address", t["address"], "--tls-ca-file", t["ours"]["ca"],
+                                                    "--tls-cert", t["theirs"]["cert"]], ["refused our"]),
+]
+
+
+@pytest.mark.parametrize("case, options, words", TLS_MISTAKES, ids=[c[0] for c in TLS_MISTAKES])
+def test_a_tls_mistake_is_one_line_exit_2(case, options, words, tls, tmp_path, capsys):
+    err = _one_line_error(_study(tmp_path) + options(tls), capsys)
+    assert err.startswith("crane study: error:") and all(w in err for w in words), err
+    assert not list((tmp_path / "out" / "chunks").glob("chunk-*"))
+
+
+def test_the_right_tls_files_connect(tls):
+    """The same scheduler with the cluster's own files gets past the handshake (so the mistakes above can fail)."""
+    with DaskExecutor(tls["address"], security={"tls_ca_file": tls["ours"]["ca"], "tls_cert": tls["ours"]["cert"]}) as ex:
+        assert ex.client.scheduler_info()["address"] == tls["address"]
 
 
 @pytest.fixture(scope="module")
