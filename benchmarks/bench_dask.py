@@ -2,14 +2,16 @@
 
 1. A fixed campaign on 1, 2 and 4 workers (one thread each): wall time, runs/s and efficiency
    (speed-up over 1 worker / workers). Each worker count gets a warm-up campaign first (imports,
-   compiled plant loaded), so the timed one measures running, not starting.
+   compiled plant loaded), so the timed one measures running, not starting; the best of
+   ``--repeat`` timed campaigns is shown (the machine is shared).
 2. The scheduler's memory (RSS of the `dask scheduler` process, sampled every 20 ms) and its
-   task count while many items run: bounded submission (:class:`studies.run.executors.DaskExecutor`,
+   task count while many tiny items run (a round trip each: slow, but the scheduler's view of a
+   study of many chunks): bounded submission (:class:`studies.run.executors.DaskExecutor`,
    at most prefetch x threads in flight) against everything submitted at once (``Client.map``).
 
 Usage::
 
-    PYTHONPATH=. python benchmarks/bench_dask.py [--workers 1 2 4] [--draws 12] [--many 10000]
+    PYTHONPATH=. python benchmarks/bench_dask.py [--workers 1 2 4] [--draws 12] [--repeat 2] [--many 1000 4000]
 
 Prints the load average; on a machine with fewer cores than workers the efficiency is bounded by
 cores / workers.
@@ -75,7 +77,7 @@ def wait_for_workers(client, n: int) -> None:
         time.sleep(0.1)
 
 
-def scaling(file: Path, address: str, counts, draws: int) -> None:
+def scaling(file: Path, address: str, counts, draws: int, repeat: int) -> None:
     from distributed import Client
 
     c = campaign(draws)
@@ -88,9 +90,12 @@ def scaling(file: Path, address: str, counts, draws: int) -> None:
                 wait_for_workers(client, n)
                 ex = DaskExecutor(client=client)
                 execute_campaign(campaign(n, seed=99), executor=ex)  # warm-up: every worker imports and loads
-                t = time.perf_counter()
-                result = execute_campaign(campaign(draws), executor=ex)
-                wall = time.perf_counter() - t
+                walls = []
+                for _ in range(repeat):  # the best of `repeat`: the machine is shared, the fastest is the least disturbed
+                    t = time.perf_counter()
+                    result = execute_campaign(campaign(draws), executor=ex)
+                    walls.append(time.perf_counter() - t)
+                wall = min(walls)
         finally:
             stop(workers)
         rate = result.summary["runs_run"] / wall
@@ -99,7 +104,7 @@ def scaling(file: Path, address: str, counts, draws: int) -> None:
               f"efficiency {rate / base / n:4.2f}   (load {os.getloadavg()[0]:.1f})", flush=True)
 
 
-def memory(file: Path, address: str, scheduler_pid: int, many: int) -> None:
+def memory(file: Path, address: str, scheduler_pid: int, sizes) -> None:
     from distributed import Client, as_completed
 
     proc = psutil.Process(scheduler_pid)
@@ -107,7 +112,7 @@ def memory(file: Path, address: str, scheduler_pid: int, many: int) -> None:
     try:
         with Client(address) as client:
             wait_for_workers(client, 2)
-            for mode in ("bounded", "all at once"):
+            for many, mode in ((m, mode) for m in sizes for mode in ("bounded", "all at once")):
                 time.sleep(1.0)
                 before = proc.memory_info().rss
                 peak = [before, 0]
@@ -137,7 +142,7 @@ def memory(file: Path, address: str, scheduler_pid: int, many: int) -> None:
                 stop_flag.set()
                 for th in threads:
                     th.join()
-                print(f"  {mode:>11}: {n} items in {wall:5.1f} s; scheduler RSS {before / 2**20:.0f} MiB before, "
+                print(f"  {mode:>11}: {n:6d} items in {wall:5.1f} s; scheduler RSS {before / 2**20:.0f} MiB before, "
                       f"peak {peak[0] / 2**20:.0f} MiB (+{(peak[0] - before) / 2**20:.0f}); peak tasks {peak[1]}"
                       f"   (load {os.getloadavg()[0]:.1f})", flush=True)
     finally:
@@ -152,7 +157,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--draws", type=int, default=12)
-    ap.add_argument("--many", type=int, default=10000, help="items of the memory measurement (0: skip)")
+    ap.add_argument("--repeat", type=int, default=2, help="timed campaigns per worker count (the best is shown)")
+    ap.add_argument("--many", type=int, nargs="*", default=[1000, 4000],
+                    help="item counts of the memory measurement (none: skip)")
     args = ap.parse_args()
     print(f"cores {os.cpu_count()}, load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -162,9 +169,9 @@ def main() -> None:
 
             address = json.loads(file.read_text())["address"]
             if args.workers:
-                scaling(file, address, args.workers, args.draws)
+                scaling(file, address, args.workers, args.draws, args.repeat)
             if args.many:
-                print(f"scheduler memory, {args.many} items (abs) on 2 workers:")
+                print("scheduler memory, items of `abs` on 2 workers:")
                 memory(file, address, scheduler.pid, args.many)
         finally:
             stop([scheduler])
