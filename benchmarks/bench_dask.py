@@ -2,10 +2,10 @@
 
 1. A fixed campaign on 1, 2 and 4 workers (one thread each): wall time, runs/s and efficiency
    (speed-up over 1 worker / workers). Each worker count gets a warm-up campaign first (imports,
-   compiled plant loaded), so the timed one measures running, not starting; the best of
-   ``--repeat`` timed campaigns is shown (the machine is shared).
+   compiled plant loaded), so the timed one measures running, not starting; the worker counts
+   are alternated ``--repeat`` times and the best of each is shown (the machine is shared).
 2. The scheduler's memory (RSS of the `dask scheduler` process, sampled every 20 ms) and its
-   task count while many tiny items run (a round trip each: slow, but the scheduler's view of a
+   task count while many items of a chunk's size run (a round trip each: slow, but the scheduler's view of a
    study of many chunks): bounded submission (:class:`studies.run.executors.DaskExecutor`,
    at most prefetch x threads in flight) against everything submitted at once (``Client.map``).
 
@@ -36,6 +36,9 @@ sys.path.insert(0, str(ROOT))
 from studies.experiment import Campaign, ControllerSpec, ParameterRange  # noqa: E402
 from studies.run.executors import DaskExecutor  # noqa: E402
 from studies.run.pipeline import execute_campaign  # noqa: E402
+
+#: Bytes of a pickled chunk of :func:`campaign` (4 runs): the payload each item of the memory measurement carries.
+CHUNK_BYTES = 1735
 
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
        "MKL_NUM_THREADS": "1"}
@@ -81,27 +84,29 @@ def scaling(file: Path, address: str, counts, draws: int, repeat: int) -> None:
     from distributed import Client
 
     c = campaign(draws)
-    print(f"fixed campaign: {c.n_runs} runs in {len(c.chunks())} chunks, duration 10 s, n_modes 2")
-    base = None
-    for n in counts:
-        workers = start_workers(file, n)
-        try:
-            with Client(address) as client:
-                wait_for_workers(client, n)
-                ex = DaskExecutor(client=client)
-                execute_campaign(campaign(n, seed=99), executor=ex)  # warm-up: every worker imports and loads
-                walls = []
-                for _ in range(repeat):  # the best of `repeat`: the machine is shared, the fastest is the least disturbed
+    print(f"fixed campaign: {c.n_runs} runs in {len(c.chunks())} chunks, duration 10 s, n_modes 2; "
+          f"worker counts alternated {repeat} times, the best of each shown")
+    walls: dict = {n: [] for n in counts}
+    for _ in range(repeat):  # alternated: a change of the machine's load falls on every count alike
+        for n in counts:
+            workers = start_workers(file, n)
+            try:
+                with Client(address) as client:
+                    wait_for_workers(client, n)
+                    ex = DaskExecutor(client=client)
+                    execute_campaign(campaign(n, seed=99), executor=ex)  # warm-up: every worker imports and loads
                     t = time.perf_counter()
-                    result = execute_campaign(campaign(draws), executor=ex)
-                    walls.append(time.perf_counter() - t)
-                wall = min(walls)
-        finally:
-            stop(workers)
-        rate = result.summary["runs_run"] / wall
-        base = base or rate
-        print(f"  {n} worker(s): {wall:6.1f} s, {rate:5.2f} runs/s, speed-up {rate / base:4.2f}, "
-              f"efficiency {rate / base / n:4.2f}   (load {os.getloadavg()[0]:.1f})", flush=True)
+                    result = execute_campaign(c, executor=ex)
+                    walls[n].append(time.perf_counter() - t)
+                    assert result.summary["runs_run"] == c.n_runs
+            finally:
+                stop(workers)
+            print(f"    {n} worker(s): {walls[n][-1]:6.1f} s   (load {os.getloadavg()[0]:.1f})", flush=True)
+    base = c.n_runs / min(walls[counts[0]])
+    for n in counts:
+        rate = c.n_runs / min(walls[n])
+        print(f"  {n} worker(s): best {min(walls[n]):6.1f} s, {rate:5.2f} runs/s, speed-up {rate / base:4.2f}, "
+              f"efficiency {rate / base / n:4.2f}")
 
 
 def memory(file: Path, address: str, scheduler_pid: int, sizes) -> None:
@@ -132,10 +137,11 @@ def memory(file: Path, address: str, scheduler_pid: int, sizes) -> None:
                 for th in threads:
                     th.start()
                 t = time.perf_counter()
+                items = (bytes(CHUNK_BYTES) for _ in range(many))  # a pickled chunk's size, built as consumed
                 if mode == "bounded":
-                    n = sum(1 for _ in DaskExecutor(client=client).map_unordered(abs, range(many)))
+                    n = sum(1 for _ in DaskExecutor(client=client).map_unordered(len, items))
                 else:
-                    futures = client.map(abs, range(many), pure=False)
+                    futures = client.map(len, list(items), pure=False)
                     n = sum(1 for _ in as_completed(futures))
                     del futures
                 wall = time.perf_counter() - t
@@ -157,7 +163,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--draws", type=int, default=12)
-    ap.add_argument("--repeat", type=int, default=2, help="timed campaigns per worker count (the best is shown)")
+    ap.add_argument("--repeat", type=int, default=2, help="rounds over the worker counts (the best of each is shown)")
     ap.add_argument("--many", type=int, nargs="*", default=[1000, 4000],
                     help="item counts of the memory measurement (none: skip)")
     args = ap.parse_args()
@@ -171,7 +177,7 @@ def main() -> None:
             if args.workers:
                 scaling(file, address, args.workers, args.draws, args.repeat)
             if args.many:
-                print("scheduler memory, items of `abs` on 2 workers:")
+                print(f"scheduler memory, items of {CHUNK_BYTES} B (a pickled chunk's size, `len` on 2 workers):")
                 memory(file, address, scheduler.pid, args.many)
         finally:
             stop([scheduler])
