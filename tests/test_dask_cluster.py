@@ -227,3 +227,42 @@ def test_worker_timeout_and_prefetch_are_checked():
 def test_an_unreachable_scheduler_is_one_line():
     with pytest.raises(ExecutorError, match=r"^Dask scheduler tcp://127\.0\.0\.1:9: cannot connect"):
         DaskExecutor("tcp://127.0.0.1:9", connect_timeout=2)
+
+
+def _where(x):
+    from distributed import get_worker
+
+    return get_worker().address
+
+
+@pytest.mark.slow
+def test_a_worker_with_other_code_that_joins_later_gets_no_chunk(capsys):
+    """A `dask worker` process that joins after the start and runs other code (its digest replaced)
+    is named in one warning line and never given a chunk; the checked worker runs them all."""
+    import subprocess
+    import sys
+
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1", protocol="tcp://",
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        good = list(client.scheduler_info()["workers"])[0]
+        ex = DaskExecutor(client=client)
+        late = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address,
+                                 "--nthreads", "1", "--no-nanny", "--no-dashboard"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 120
+            while len(client.scheduler_info()["workers"]) < 2 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            bad = next(w for w in client.scheduler_info()["workers"] if w != good)
+            client.run(exec, f"import studies.run.versions as v; v._SOURCE_DIGEST = {OTHER_DIGEST!r}", workers=[bad])
+            where = [address for _, address in ex.map_unordered(_where, range(12))]
+        finally:
+            late.kill()
+            late.wait()
+    assert where == [good] * 12
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if "runs other code" in ln]
+    assert len(lines) == 1 and bad in lines[0] and f"source digest {OTHER_DIGEST}" in lines[0]
+    assert "it gets no chunk" in lines[0]
