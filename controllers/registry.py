@@ -112,9 +112,9 @@ def _records() -> dict:
 
 
 def _plugin_entry(name: str) -> str:
-    from .plugins import plugin_entry_point
+    from .plugins import plugin_origin
 
-    return plugin_entry_point(name)
+    return plugin_origin(name)
 
 
 def controller_names(*, ablations: bool = True, plugins: bool = True) -> tuple[str, ...]:

@@ -9,13 +9,16 @@ flag               meaning
 =================  ===================================================================
 ``diverged``       the run stopped (plant check or controller error), or ran away: its
                    largest tracking error exceeds ``runaway`` times the size of the move
-``limit_cycle``    :func:`studies.metrics.limit_cycle`: a sustained oscillation of the
-                   input with the input at a bound at least 20 % of the final third
+``limit_cycle``    :func:`studies.metrics.limit_cycle`: the input oscillates without
+                   decaying from the middle to the last third of the run (a tonal
+                   oscillation the disturbance does not force, above 0.5 % of the
+                   half-range; or a saturating one); its frequency and growth rate are
+                   the columns ``limit_cycle_frequency``, ``limit_cycle_growth``
 ``valid``          not diverged, not outside the scenario's validity envelope (status
                    ``invalid: ...``, where the pipeline marks it) and the metric finite
 =================  ===================================================================
 
-Conditions (:func:`conditions`):
+Conditions (:func:`~studies.robustness.conditions.conditions`):
 
 - **model**: the design model on one variant, the plant on the other (faithful <->
   consistent), and the consistent plant with an exact design (to tell the variant's own
@@ -25,13 +28,19 @@ Conditions (:func:`conditions`):
   ``m_t, m_r`` off by +-10/30/50 % while the design keeps the nominal values;
 - **noise**: sensor-noise levels (standard deviations of the 5 measurements);
 - **delay**: an input delay of 1, 2 samples (:class:`controllers.realtime.InputDelay`);
+- **damping**: the plant's extra modal damping ratio ``zeta`` (0.1, 0.5, 2 %) on every
+  flexible mode (:attr:`ocp_crane.CraneParams.modal_damping_ratio`; the design keeps its own),
+  alone and (**damping-delay**) with each input delay: a delay verdict can hang on damping the
+  model does not know;
 - **rate**: an actuator rate limit [N/s] (:class:`controllers.realtime.RateLimit`);
 - **latency** (optional): the measured compute time applied (:class:`controllers.realtime.Latency`).
 
 The controllers always design with explicit parameters (never the perturbed plant's).
 The worst case over the parameter box (``C_a, C_d, EI, m_t, m_r`` within +-``box``) is searched
-per controller and base scenario: a Latin hypercube of draws, then a coordinate search
-around the worst draws (:func:`worst_case`).
+per controller and base scenario (:func:`worst_case`, :func:`~studies.robustness.box.search_box`): the box's vertices
+first (all ``2^k`` for ``k <= 8`` parameters, a regular fraction in 256 runs above), then a
+Latin hypercube of draws, then a coordinate search around the worst points found; the worst
+point is reported with its coordinates.
 
 Everything is a function of the configuration and the scenarios' seeds; each condition is one
 :class:`~studies.experiment.campaign.Campaign` executed by
@@ -42,281 +51,14 @@ group of scenarios; no paired statistics).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
-from pathlib import Path
+from dataclasses import replace
 
 import numpy as np
 
-__all__ = ["RobustnessConfig", "Condition", "conditions", "run_robustness", "worst_case",
-           "BOX_PARAMETERS", "summarize_matrix"]
+from .box import search_box
+from .conditions import Condition, RobustnessConfig, conditions
 
-#: Parameters of the worst-case box (relative errors of the plant against the design).
-BOX_PARAMETERS = ("C_a", "C_d", "EI", "m_t", "m_r")
-#: Names accepted in ``parameters``: a CraneParams field, or "masses" for m_t and m_r together.
-_PARAMETER_GROUPS = {"C_a": ("C_a",), "C_d": ("C_d",), "EI": ("EI",), "masses": ("m_t", "m_r"),
-                     "m_t": ("m_t",), "m_r": ("m_r",), "c": ("c",), "d": ("d",)}
-
-
-@dataclass(frozen=True, kw_only=True)
-class RobustnessConfig:
-    """What a robustness study runs (the ``[robustness]`` table of its TOML file).
-
-    Parameters
-    ----------
-    controllers : tuple of str
-        Registered controller names (ablations included).
-    scenarios : tuple of str
-        Base scenarios (:func:`studies.experiment.scenarios.get_scenario`).
-    seeds : int
-        Runs per controller, scenario and condition (>= 1).
-    duration : float, optional
-        Run length [s] replacing the scenarios' own.
-    metric : str
-        The metric of the relative colour and the worst case (:data:`studies.metrics.METRICS`).
-    model_swap : bool
-        Include the faithful <-> consistent conditions.
-    design_modes : tuple of int
-        Design-model mode counts against a plant with ``plant_modes``.
-    plant_modes : int
-        Modes of the plant in the mode conditions.
-    parameters : tuple of str
-        Plant parameters to perturb: ``C_a``, ``C_d``, ``EI``, ``masses`` (m_t and m_r), ...
-    parameter_errors : tuple of float
-        Relative errors, each applied with both signs (``0.3``: -30 % and +30 %), in (0, 1).
-    noise_levels : tuple of 5-tuples
-        Sensor-noise standard deviations of ``x, x', w(L), w_t(L), w_y(L)``.
-    input_delays : tuple of int
-        Input delays [samples], >= 1.
-    rate_limits : tuple of float
-        Actuator rate limits [N/s], > 0.
-    latency : tuple
-        ``"measured"`` or seconds: computation-latency conditions (default none: measured
-        latencies make the results depend on the machine).
-    worst_case_box : float
-        Half-width of the worst-case box as a relative error (0: no worst case).
-    worst_case_draws : int
-        Latin-hypercube draws.
-    worst_case_refine : int
-        How many of the worst draws the coordinate search refines.
-    worst_case_rounds : int
-        Rounds of the coordinate search (step ``box / 2``, halved each round).
-    worst_case_seed : int
-        Seed of the Latin hypercube.
-    runaway : float
-        A run whose largest tracking error exceeds ``runaway`` times its move has diverged.
-    """
-
-    controllers: tuple = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")
-    scenarios: tuple = ("none", "random")
-    seeds: int = 1
-    duration: float | None = None
-    metric: str = "mse"
-    model_swap: bool = True
-    design_modes: tuple = (1, 2, 4)
-    plant_modes: int = 8
-    parameters: tuple = ("C_a", "C_d", "EI", "masses")
-    parameter_errors: tuple = (0.1, 0.3, 0.5)
-    noise_levels: tuple = ((1e-3, 1e-3, 1e-3, 1e-3, 1e-4), (5e-3, 5e-3, 5e-3, 5e-3, 5e-4))
-    input_delays: tuple = (1, 2)
-    rate_limits: tuple = (1000.0, 250.0)
-    latency: tuple = ()
-    worst_case_box: float = 0.3
-    worst_case_draws: int = 16
-    worst_case_refine: int = 3
-    worst_case_rounds: int = 2
-    worst_case_seed: int = 0
-    runaway: float = 10.0
-
-    def __post_init__(self):
-        from controllers import controller_names
-        from controllers.realtime import check_latency
-
-        from ..metrics import METRICS
-
-        def fail(name, value, allowed):
-            raise ValueError(f"[robustness] {name} = {value!r} is not allowed: {allowed}")
-
-        def ints(name, lo):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                fail(name, v, f"must be an integer >= {lo}")
-
-        for name in ("controllers", "scenarios", "design_modes", "parameters", "parameter_errors",
-                     "noise_levels", "input_delays", "rate_limits", "latency"):
-            v = getattr(self, name)
-            if isinstance(v, (str, bytes)) or not hasattr(v, "__iter__"):
-                fail(name, v, "must be a list")
-            object.__setattr__(self, name, tuple(tuple(x) if isinstance(x, list) else x for x in v))
-        allowed = controller_names()
-        for c in self.controllers:
-            if c not in allowed:
-                fail("controllers", c, f"must be among {', '.join(allowed)}")
-        if not self.controllers or not self.scenarios:
-            fail("controllers" if not self.controllers else "scenarios", [], "must not be empty")
-        from ..experiment import get_scenario
-
-        for s in self.scenarios:
-            try:
-                get_scenario(s)
-            except ValueError as exc:
-                fail("scenarios", s, str(exc))
-        ints("seeds", 1)
-        ints("plant_modes", 1)
-        for name in ("worst_case_draws", "worst_case_refine", "worst_case_rounds", "worst_case_seed"):
-            ints(name, 0)
-        if self.metric not in METRICS:
-            fail("metric", self.metric, f"must be one of {', '.join(METRICS)}")
-        if self.duration is not None and not (isinstance(self.duration, (int, float)) and
-                                              not isinstance(self.duration, bool) and
-                                              math.isfinite(self.duration) and self.duration > 0):
-            fail("duration", self.duration, "must be a finite number of seconds > 0")
-        for m in self.design_modes:
-            if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= 30:
-                fail("design_modes", m, "each must be an integer in [1, 30]")
-        for p in self.parameters:
-            if p not in _PARAMETER_GROUPS:
-                fail("parameters", p, f"each must be one of {', '.join(_PARAMETER_GROUPS)}")
-        for e in self.parameter_errors:
-            if isinstance(e, bool) or not isinstance(e, (int, float)) or not 0 < e < 1:
-                fail("parameter_errors", e, "each must be a relative error in (0, 1)")
-        for n in self.noise_levels:
-            if not (isinstance(n, tuple) and len(n) == 5 and all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
-                    for v in n)):
-                fail("noise_levels", n, "each must be 5 finite standard deviations >= 0")
-        for d in self.input_delays:
-            if isinstance(d, bool) or not isinstance(d, int) or not 1 <= d <= 1000:
-                fail("input_delays", d, "each must be an integer number of samples in [1, 1000]")
-        for r in self.rate_limits:
-            if isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and r > 0):
-                fail("rate_limits", r, "each must be a finite rate > 0 [N/s]")
-        for lat in self.latency:
-            try:
-                check_latency(lat)
-            except ValueError as exc:
-                fail("latency", lat, str(exc))
-        b = self.worst_case_box
-        if isinstance(b, bool) or not isinstance(b, (int, float)) or not 0 <= b < 1:
-            fail("worst_case_box", b, "must be a relative error in [0, 1) (0: no worst case)")
-        if not (isinstance(self.runaway, (int, float)) and self.runaway > 1):
-            fail("runaway", self.runaway, "must be a number > 1")
-        if self.model_swap not in (True, False):
-            fail("model_swap", self.model_swap, "must be true or false")
-
-    @classmethod
-    def from_toml(cls, path) -> "RobustnessConfig":
-        """Read the ``[robustness]`` table of a TOML file (an untrusted file: every key checked,
-        :mod:`studies.experiment.tomlfile`).
-
-        Raises
-        ------
-        studies.experiment.tomlfile.TomlFileError
-            One line: a file that is not TOML, a missing table, an unknown key or a bad value.
-        """
-        from ..experiment import read_toml
-
-        path = Path(path)
-        return cls.from_dict(read_toml(path, what="a robustness file is a page of TOML"), where=path.name)
-
-    @classmethod
-    def from_dict(cls, doc: dict, where: str = "config") -> "RobustnessConfig":
-        """The configuration from a parsed document holding a ``[robustness]`` table."""
-        from ..experiment import Checker, first_line
-
-        ck = Checker(where)
-        ck.keys("top level:", doc, {"robustness": ("table", True)})
-        table = doc["robustness"]
-        ck.keys("[robustness]", table, {f.name: ("any", False) for f in fields(cls)})
-        for key, value in table.items():
-            ck.plain("[robustness]", key, value)
-        try:
-            return cls(**table)
-        except (TypeError, ValueError) as exc:
-            ck.fail("", first_line(exc))
-
-
-@dataclass(frozen=True)
-class Condition:
-    """One cell column of the matrix: how the plant, design, sensor and actuator differ.
-
-    Attributes
-    ----------
-    label : str
-        Column label, e.g. ``"C_d +30 %"``.
-    axis : str
-        ``nominal``, ``model``, ``modes``, ``parameter``, ``noise``, ``delay``, ``rate``, ``latency``.
-    slug : str
-        Part of the scenario names (lower case).
-    plant : dict
-        CraneParams changes of the plant (absolute values).
-    design : dict
-        CraneParams changes of the design model, on the base scenario's plant.
-    noise : tuple of 5 float, optional
-        Sensor noise (replaces the scenario's).
-    input_delay : int
-        Samples.
-    rate_limit : float, optional
-        [N/s].
-    latency : str or float
-        ``"none"``, ``"measured"`` or seconds.
-    """
-
-    label: str
-    axis: str
-    slug: str
-    plant: dict = field(default_factory=dict)
-    design: dict = field(default_factory=dict)
-    noise: tuple | None = None
-    input_delay: int = 0
-    rate_limit: float | None = None
-    latency: object = "none"
-
-
-def conditions(config: RobustnessConfig, nominal=None) -> list[Condition]:
-    """The conditions of ``config``, nominal first, one axis at a time.
-
-    Parameters
-    ----------
-    config : RobustnessConfig
-    nominal : ocp_crane.CraneParams, optional
-        The nominal parameters the relative errors scale (default ``CraneParams()``).
-    """
-    from ocp_crane import CraneParams
-
-    p0 = nominal or CraneParams()
-    out = [Condition("nominal", "nominal", "nom")]
-    if config.model_swap:
-        other = "consistent" if p0.model == "faithful" else "faithful"
-        out += [Condition(f"{other} plant, exact design", "model", f"{other[:4]}",
-                          plant={"model": other}, design={"model": other}),
-                Condition(f"{p0.model} design, {other} plant", "model", f"{p0.model[:4]}-on-{other[:4]}",
-                          plant={"model": other}),
-                Condition(f"{other} design, {p0.model} plant", "model", f"{other[:4]}-on-{p0.model[:4]}",
-                          design={"model": other})]
-    n_quad = max(p0.n_quad, 2 * config.plant_modes)
-    for m in config.design_modes:
-        out.append(Condition(f"{m}-mode design, {config.plant_modes}-mode plant", "modes",
-                             f"modes{m}-on-{config.plant_modes}",
-                             plant={"n_modes": config.plant_modes, "n_quad": n_quad},
-                             design={"n_modes": m, "n_quad": max(p0.n_quad, 2 * m)}))
-    for group in config.parameters:
-        for e in config.parameter_errors:
-            for sign in (-1, 1):
-                f = 1 + sign * e
-                pct = f"{sign * e * 100:+.0f} %"
-                out.append(Condition(f"{group} {pct}", "parameter",
-                                     f"{group.lower()}{'+' if sign > 0 else 'm'}{round(e * 100)}",
-                                     plant={n: getattr(p0, n) * f for n in _PARAMETER_GROUPS[group]}))
-    for i, n in enumerate(config.noise_levels):
-        out.append(Condition(f"noise {n[0] * 1e3:g} mm, {n[1] * 1e3:g} mm/s", "noise", f"noise{i + 1}",
-                             noise=tuple(float(v) for v in n)))
-    for d in config.input_delays:
-        out.append(Condition(f"input delay {d}", "delay", f"delay{d}", input_delay=int(d)))
-    for r in config.rate_limits:
-        out.append(Condition(f"rate limit {r:g} N/s", "rate", f"rate{r:g}", rate_limit=float(r)))
-    for lat in config.latency:
-        out.append(Condition(f"latency {lat}", "latency", f"latency-{lat}", latency=lat))
-    return out
+__all__ = ["run_robustness", "worst_case", "summarize_matrix", "worst_points"]
 
 
 def _scenario(base, cond: Condition, duration):
@@ -397,7 +139,8 @@ def run_robustness(config: RobustnessConfig, *, progress=None):
         counts them all), every metric, ``condition, axis``, ``relative`` (the chosen metric
         over the same controller's nominal run), ``diverged, limit_cycle, valid``; the
         worst-case rows have ``axis = "worst-case"``, the parameters ``p_<name>`` of the worst
-        point and ``evaluations``. Its configuration: the ``[robustness]`` table and every
+        point, where it was found (``worst_stage``), the worst vertex's metric (``worst_vertex``)
+        and ``evaluations``. Its configuration: the ``[robustness]`` table and every
         condition's scenarios and gains; its summary: the condition labels and the wall time.
     """
     import time
@@ -457,74 +200,78 @@ def _move_size(move) -> float:
 def worst_case(name: str, base, config: RobustnessConfig) -> dict:
     """The worst ``config.metric`` of controller ``name`` over the parameter box.
 
-    The plant's ``C_a, C_d, EI, m_t, m_r`` are scaled by ``1 + e`` with ``e`` in
-    ``[-box, box]``; the design keeps the nominal values. Search: ``worst_case_draws``
-    Latin-hypercube draws (seeded); then, ``worst_case_rounds`` times, every coordinate of
-    each of the ``worst_case_refine`` worst points is moved by ``+-step`` (``box / 2``,
-    halved each round, clipped to the box) and a move is kept if it makes the metric worse.
-    A diverged run, or a non-finite metric, counts as the worst possible (``inf``). One seed
-    (the scenario's first).
+    The plant's ``config.worst_case_parameters`` are scaled by ``1 + e`` with ``e`` in
+    ``[-box, box]``; the design keeps the nominal values. The search is :func:`search_box`:
+    the vertices, ``worst_case_draws`` Latin-hypercube draws, then ``worst_case_rounds``
+    rounds of a coordinate search around the ``worst_case_refine`` worst points. A diverged
+    run, or a non-finite metric, counts as the worst possible (``inf``). One seed (the
+    scenario's first).
 
     Returns
     -------
     dict
         A row: ``controller, scenario, condition, axis = "worst-case", draw, seed,
         status, outcome``, the metrics of the worst run, ``p_<name>`` (relative errors of the worst
-        point) and ``evaluations``.
+        point), ``worst_stage`` (``vertex``, ``lhs`` or ``search``: where it was found),
+        ``worst_vertex`` (the worst vertex's metric), ``evaluations``.
     """
-    from scipy.stats import qmc
-
     box = config.worst_case_box
+    names = tuple(config.worst_case_parameters)
     p0 = base.plant
     cond_label = f"worst case ±{box * 100:g} %"
+    rows: dict = {}
 
     def scenarios(points):
         out = []
         for j, e in enumerate(points):
-            plant = replace(p0, **{n: getattr(p0, n) * (1 + v) for n, v in zip(BOX_PARAMETERS, e)})
-            sc = base.with_(name=f"{base.base_name}-wc{j}-v{base.version}", plant=plant, design=base.design_params)
+            plant = replace(p0, **{n: getattr(p0, n) * (1 + v) for n, v in zip(names, e)})
+            sc = base.with_(name=f"{base.base_name}-wc{len(rows) + j}-v{base.version}", plant=plant,
+                            design=base.design_params)
             out.append(sc if config.duration is None else sc.with_(duration=float(config.duration)))
         return out
 
     def evaluate(points):
-        rows = _run([name], scenarios(points), Condition("worst", "worst-case", "wc"), 1).runs.to_dict("records")
-        by_name = {r["scenario"]: r for r in rows}
         scs = scenarios(points)
-        out = []
-        for sc in scs:
+        by_name = {r["scenario"]: r for r in
+                   _run([name], scs, Condition("worst", "worst-case", "wc"), 1).runs.to_dict("records")}
+        scores = []
+        for p, sc in zip(points, scs):
             r = by_name[sc.name]
             runaway = r.get("max_error", np.nan) > config.runaway * _move_size(sc.reference.last_move)
             v = float(r.get(config.metric, np.nan))
-            score = math.inf if (r["outcome"] != "ok" or runaway or not math.isfinite(v)) else v
-            out.append((score, r, sc))
-        return out
+            scores.append(math.inf if (r["outcome"] != "ok" or runaway or not math.isfinite(v)) else v)
+            rows[p] = (r, sc)
+        return scores
 
-    n = max(config.worst_case_draws, 1)
-    lhs = qmc.LatinHypercube(d=len(BOX_PARAMETERS), seed=config.worst_case_seed).random(n)
-    points = [tuple(-box + 2 * box * u) for u in lhs]
-    evaluated = dict(zip(points, evaluate(points)))
-    step = box / 2
-    for _ in range(config.worst_case_rounds):
-        worst = sorted(evaluated, key=lambda p: evaluated[p][0], reverse=True)[:config.worst_case_refine]
-        candidates = []
-        for p in worst:
-            for j in range(len(p)):
-                for s in (-step, step):
-                    q = list(p)
-                    q[j] = float(np.clip(q[j] + s, -box, box))
-                    q = tuple(q)
-                    if q not in evaluated and q not in candidates:
-                        candidates.append(q)
-        if candidates:
-            evaluated.update(zip(candidates, evaluate(candidates)))
-        step /= 2
-    p_worst = max(evaluated, key=lambda p: evaluated[p][0])
-    score, row, sc = evaluated[p_worst]
+    p_worst, evaluated = search_box(evaluate, len(names), box, vertices=config.worst_case_vertices,
+                                    draws=max(config.worst_case_draws, 0 if config.worst_case_vertices else 1),
+                                    refine=config.worst_case_refine, rounds=config.worst_case_rounds,
+                                    seed=config.worst_case_seed)
+    row, sc = rows[p_worst]
     row = dict(row)
+    vertex_scores = [v for v, stage in evaluated.values() if stage == "vertex"]
     row.update({"scenario": base.name, "condition": cond_label, "axis": "worst-case",
-                "move_size": _move_size(sc.reference.last_move), "evaluations": len(evaluated)})
-    row.update({f"p_{n_}": v for n_, v in zip(BOX_PARAMETERS, p_worst)})
+                "move_size": _move_size(sc.reference.last_move), "evaluations": len(evaluated),
+                "worst_stage": evaluated[p_worst][1],
+                "worst_vertex": max(vertex_scores) if vertex_scores else math.nan})
+    row.update({f"p_{n_}": v for n_, v in zip(names, p_worst)})
     return row
+
+
+def worst_points(table, metric: str = "mse"):
+    """The worst-case rows of a robustness table with the coordinates of their worst points.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per controller and base scenario: ``controller, scenario``, the metric,
+        ``relative`` (to the nominal run), ``worst_stage``, ``worst_vertex`` (the worst vertex's
+        metric), ``evaluations`` and ``p_<name>`` (relative errors of the worst point).
+    """
+    wc = table[table["axis"] == "worst-case"]
+    coords = [c for c in wc.columns if c.startswith("p_") and wc[c].notna().any()]
+    keep = ["controller", "scenario", metric, "relative", "worst_stage", "worst_vertex", "evaluations", *coords]
+    return wc[[c for c in keep if c in wc.columns]].reset_index(drop=True)
 
 
 def summarize_matrix(table, metric: str = "mse"):
