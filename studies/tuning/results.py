@@ -385,7 +385,7 @@ def heldout_points(result: TuningResult, candidates: dict) -> object:
 
 def best_front(fronts: dict) -> np.ndarray:
     """The non-dominated points of every front together: the best front found, the yardstick of
-    :func:`hypervolume_fractions` until the hindsight frontier replaces it (issue 22's hook)."""
+    :func:`hypervolume_fractions` unless a hindsight frontier is given as its ``yardstick``."""
     allp = [f for f in fronts.values() if len(f)]
     if not allp:
         return np.zeros((0, 2))
