@@ -28,12 +28,15 @@ from .result import Result
 __all__ = ["mse", "max_error", "max_error_settled", "settling_time", "settling_time_5", "rise_time",
            "overshoot", "chattering_energy", "total_variation", "control_energy", "tip_peak", "tip_rms",
            "saturation_fraction", "compute_time_mean", "compute_time_max", "iae", "itae",
-           "steady_state_error", "steady_state_rms", "peak_time", "residual_sway", "time_at_bound",
+           "steady_state_error", "steady_state_rms", "peak_time", "residual_sway", "sway_after_move", "SWAY_DELAY", "time_at_bound",
            "input_rate", "deadline_miss_fraction", "excess_mse", "STEADY_WINDOW", "BOUND_TOLERANCE",
            "last_move", "Metric", "METRICS", "evaluate"]
 
 #: Length [s] of the final window of the steady-state metrics (the last 2 s of the run).
 STEADY_WINDOW = 2.0
+#: Delay [s] after the last move's start at which :func:`sway_after_move`'s window opens (an
+#: operator waiting 5 s after a 1.2 m move, about three periods of the 0.6 Hz pendulum mode).
+SWAY_DELAY = 5.0
 #: ``eps`` of :func:`time_at_bound` as a fraction of the input half-range ``(u_max - u_min) / 2``.
 BOUND_TOLERANCE = 1e-3
 
@@ -251,6 +254,21 @@ def residual_sway(result: Result, *, band: float = 0.02) -> float:
     return float(np.max(np.abs(result.tip_deflection[w])))
 
 
+def sway_after_move(result: Result, *, delay: float | None = None) -> float:
+    """RMS tip deflection [m] over a fixed window after the move: ``sqrt(mean_k w(L, t_k)^2)``.
+
+    Window: ``t_m + delay <= t_k <= T`` (``t_m`` the last move's start, ``delay``
+    :data:`SWAY_DELAY` by default): fixed in time, unlike :func:`residual_sway`'s, so the
+    hindsight frontier (:class:`ocp_crane.ocp.FrontierOcp`) bounds the same sum. ``nan`` when the
+    window has no samples.
+    """
+    delay = SWAY_DELAY if delay is None else delay
+    w = _window(result, last_move(result)[0] + delay, None)
+    if not np.any(w):
+        return math.nan
+    return float(np.sqrt(np.mean(result.tip_deflection[w] ** 2)))
+
+
 # -- input ------------------------------------------------------------------------
 def _applied(result: Result) -> np.ndarray:
     return result.inputs[:-1] if len(result.inputs) > 1 else result.inputs
@@ -409,6 +427,7 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
     Metric("steady_state_rms", steady_state_rms, "m", "RMS e, last 2 s"),
     Metric("peak_time", peak_time, "s", "peak time"),
     Metric("residual_sway", residual_sway, "m", "max |w(L)| after 2 % settling"),
+    Metric("sway_after_move", sway_after_move, "m", "RMS w(L) from 5 s after the move"),
     Metric("time_at_bound", time_at_bound, "s", "time at the input bound"),
     Metric("input_rate", input_rate, "N/s", "max |Δu|/dt"),
     Metric("deadline_miss_fraction", deadline_miss_fraction, "-", "fraction of steps > dt"),

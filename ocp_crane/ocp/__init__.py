@@ -19,14 +19,18 @@ once into an :class:`OcpSolver` whose :meth:`OcpSolver.solve` is called with war
 A second problem, :class:`HindsightOcp` (:mod:`~ocp_crane.ocp.hindsight`), is the best input of
 one whole run known in advance (the plant's own period map, its disturbance realization): the
 MSE floor no controller can beat, transcribed the same way (multiple shooting, the period map
-one interval) by :func:`transcribe_hindsight`.
+one interval) by :func:`transcribe_hindsight`. Its generalization, :class:`FrontierOcp`
+(:mod:`~ocp_crane.ocp.frontier`), adds an input-activity term and a residual-sway bound: one point
+of the hindsight trade-off frontier, by the same transcription (the floor is its ``lambda = 0``,
+unbounded point).
 
 The package's modules: :mod:`~ocp_crane.ocp.problem` (the *what*),
 :mod:`~ocp_crane.ocp.transcription` (the *how*), :mod:`~ocp_crane.ocp.solver` (options,
 compiled solver, solution), :mod:`~ocp_crane.ocp.rti` (the real-time iteration) and
-:mod:`~ocp_crane.ocp.hindsight`; every name is importable from ``ocp_crane.ocp``.
+:mod:`~ocp_crane.ocp.hindsight`, :mod:`~ocp_crane.ocp.frontier`; every name is importable from ``ocp_crane.ocp``.
 """
 
+from .frontier import FrontierOcp, transcribe_frontier
 from .hindsight import HindsightOcp, HindsightSolution, transcribe_hindsight
 from .problem import OcpWeights, TrackingOcp, reference_states
 from .solver import (DENSE_QP_SOLVERS, QP_SOLVERS, SOLVERS, STATUS_CODES, OcpSolution, OcpSolver, Preparation,
@@ -37,5 +41,5 @@ __all__ = [
     "OcpWeights", "TrackingOcp", "MultipleShooting", "SolverOptions", "OcpSolver", "OcpSolution",
     "transcribe", "reference_states", "rk4_interval", "exp_rk4_interval", "STATUS_CODES", "SOLVERS",
     "QP_SOLVERS", "INTEGRATORS", "Preparation", "DENSE_QP_SOLVERS", "HindsightOcp", "HindsightSolution",
-    "transcribe_hindsight",
+    "transcribe_hindsight", "FrontierOcp", "transcribe_frontier",
 ]

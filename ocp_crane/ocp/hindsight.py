@@ -30,7 +30,7 @@ import numpy as np
 from ..model import RUNTIME_PARAMETERS, CraneModel
 from ..plant import Plant
 
-__all__ = ["HindsightOcp", "HindsightSolution", "transcribe_hindsight", "GN_ITERATIONS"]
+__all__ = ["HindsightOcp", "HindsightSolution", "transcribe_hindsight", "solve_whole_run", "GN_ITERATIONS"]
 
 #: Iterations of the Gauss-Newton attempt before the exact Hessian takes over.
 GN_ITERATIONS = 60
@@ -125,6 +125,9 @@ class HindsightSolution:
 def transcribe_hindsight(problem: HindsightOcp, *, tol: float = 1e-10, max_iter: int = 300) -> HindsightSolution:
     """Transcribe ``problem`` by multiple shooting over the whole run and solve it with IPOPT.
 
+    The MSE floor: the ``lambda = 0``, no-sway-bound point of the trade-off frontier
+    (:func:`~ocp_crane.ocp.frontier.transcribe_frontier`), solved by the same transcription.
+
     Parameters
     ----------
     problem : HindsightOcp
@@ -142,6 +145,31 @@ def transcribe_hindsight(problem: HindsightOcp, *, tol: float = 1e-10, max_iter:
     """
     if not isinstance(problem, HindsightOcp):
         raise ValueError(f"problem must be a HindsightOcp, got {type(problem).__name__}")
+    return solve_whole_run(problem, tol=tol, max_iter=max_iter)
+
+
+def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway_rows=None,
+                    sway_bound: float | None = None, u_start=None, tol: float = 1e-10,
+                    max_iter: int = 300) -> HindsightSolution:
+    """The one transcription of the whole-run problems (the floor and every frontier point).
+
+    ``min MSE + activity_weight * sum_k (u_k - u_{k-1})^2 / dt`` subject to the period map,
+    the input bounds and, with ``sway_bound``, ``mean_{k in sway_rows} w_tip,k^2 <= sway_bound^2``.
+
+    Parameters
+    ----------
+    problem : HindsightOcp
+    activity_weight : float
+        ``lambda`` [m² s / N²], >= 0.
+    sway_rows : ndarray of int, optional
+        The samples ``k`` (in ``0..K``) of the sway window.
+    sway_bound : float, optional
+        Bound on the RMS tip deflection over ``sway_rows`` [m], > 0; None: no bound.
+    u_start : ndarray, shape (K,), optional
+        The start's input [N] (its states are the plant's response to it); default ``u = 0``.
+    tol, max_iter
+        IPOPT's tolerance and iteration limit.
+    """
     plant, p, forcing, x0 = problem.plant, problem.params, problem.forcing, problem.x0
     K, dt, nx = problem.periods, plant.dt, plant.model.nx
     params = replace(plant.model.params, **dict(zip(RUNTIME_PARAMETERS, p.tolist())))  # the run's plant
@@ -149,6 +177,7 @@ def transcribe_hindsight(problem: HindsightOcp, *, tol: float = 1e-10, max_iter:
     sym = Plant(CraneModel(params), dt=dt, compiled=False, substeps=plant.substeps)
     etd = sym.etd_coefficients(p)  # the map's constant matrices for these parameters
     C0 = plant.model.output_matrix[0]
+    C2 = plant.model.output_matrix[2]
 
     X = ca.MX.sym("X", nx, K)                     # x_1..x_K
     U = ca.MX.sym("U", 1, K)
@@ -160,20 +189,44 @@ def transcribe_hindsight(problem: HindsightOcp, *, tol: float = 1e-10, max_iter:
     e = ca.mtimes(ca.DM(C0).T, Xall) - ca.DM(problem.reference).T
     J = ca.sumsqr(e) / (K + 1)
     w = ca.vertcat(ca.reshape(X, -1, 1), U.T)
-    # Hessian of the cost (constant): 2/(K+1) c0 c0' on every state block, nothing on the inputs
-    blk = 2.0 / (K + 1) * np.outer(C0, C0)
-    Hc = ca.DM(blk)
-    Hfull = ca.sparsify(ca.triu(ca.diagcat(*([Hc] * K), ca.DM.zeros(K, K))))
-    lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
-    hess = ca.Function("nlp_hess_l", [w, ca.MX.sym("p", 0), lf, lg], [lf * ca.MX(Hfull)],
+    # Hessian of the cost (constant): 2/(K+1) c0 c0' on every state block; on the inputs the
+    # activity's 2 lambda/dt D'D (D the first difference)
+    Hx = [2.0 / (K + 1) * np.outer(C0, C0) for _ in range(K)]
+    Hu = np.zeros((K, K))
+    if activity_weight > 0 and K > 1:
+        J = J + activity_weight * ca.sumsqr(U[:, 1:] - U[:, :-1]) / dt
+        D = np.diff(np.eye(K), axis=0)
+        Hu = 2.0 * activity_weight / dt * (D.T @ D)
+    lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel() + (sway_bound is not None))
+    H = lf * ca.MX(ca.sparsify(ca.triu(ca.diagcat(*[ca.DM(b) for b in Hx], ca.DM(Hu)))))
+    ng = g.numel()
+    if sway_bound is not None:
+        rows = np.asarray(sway_rows, dtype=int)
+        if rows.size == 0 or rows.min() < 0 or rows.max() > K:
+            raise ValueError(f"sway_rows must be a non-empty subset of 0..{K}")
+        tips = ca.mtimes(ca.DM(C2).T, Xall)
+        scale = 1.0 / (rows.size * sway_bound ** 2)  # the constraint in units of the bound: <= 1
+        g = ca.vertcat(g, scale * ca.sumsqr(tips[:, rows.tolist()]))
+        # its Hessian (constant, on the window's state blocks), weighted by its multiplier
+        Hs = [np.zeros((nx, nx)) for _ in range(K)]
+        for k in rows[rows >= 1]:
+            Hs[k - 1] = 2.0 * scale * np.outer(C2, C2)
+        H = H + lg[ng] * ca.MX(ca.sparsify(ca.triu(ca.diagcat(*[ca.DM(b) for b in Hs], ca.DM.zeros(K, K)))))
+    hess = ca.Function("nlp_hess_l", [w, ca.MX.sym("p", 0), lf, lg], [H],
                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-    # start from the free response (u = 0): a feasible trajectory
+    # the start: the plant's response to u_start (a trajectory satisfying the dynamics)
+    u0 = np.zeros(K) if u_start is None else np.clip(np.asarray(u_start, dtype=float).reshape(K),
+                                                       problem.u_min, problem.u_max)
     xs = [x0]
     for k in range(K):
-        xs.append(plant.step(xs[-1], 0.0, k * dt, forcing[k], p))
-    w0 = np.r_[np.array(xs[1:]).reshape(-1), np.zeros(K)]
+        xs.append(plant.step(xs[-1], float(u0[k]), k * dt, forcing[k], p))
+    w0 = np.r_[np.array(xs[1:]).reshape(-1), u0]
     lbx = np.r_[np.full(nx * K, -np.inf), np.full(K, problem.u_min)]
     ubx = np.r_[np.full(nx * K, np.inf), np.full(K, problem.u_max)]
+    lbg = np.zeros(g.numel())
+    ubg = np.zeros(g.numel())
+    if sway_bound is not None:
+        lbg[-1], ubg[-1] = -np.inf, 1.0
     # the Gauss-Newton Hessian (the cost's) first: enough for a single step (24 iterations on
     # none-v1); the drag's curvature matters for target switching, where it stalls: then the
     # exact Hessian (27 iterations on a 12 s switch, ~2x the cost per iteration)
@@ -183,9 +236,9 @@ def transcribe_hindsight(problem: HindsightOcp, *, tol: float = 1e-10, max_iter:
                 "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": limit}}
         if hessian == "gauss-newton":
             opts["hess_lag"] = hess
-        solver = ca.nlpsol("mse_floor", "ipopt", {"x": w, "f": J, "g": g}, opts)
+        solver = ca.nlpsol("whole_run", "ipopt", {"x": w, "f": J, "g": g}, opts)
         start = time.perf_counter()
-        out = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        out = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         elapsed += time.perf_counter() - start
         stats = solver.stats()
         iterations += int(stats.get("iter_count", 0))

@@ -1,0 +1,575 @@
+"""The hindsight trade-off frontier of a run, its cache, and every run as a distance to it.
+
+For one run (a scenario, a seed, the plant's parameters) the frontier is the set of best
+(MSE, activity, residual sway) triples any admissible input reaches with the disturbance
+known in hindsight, on the plant's own period map and input bounds: the points of
+:class:`ocp_crane.ocp.FrontierOcp` over a grid (:class:`FrontierGrid`) of activity weights
+``lambda`` and sway bounds. The three coordinates are the metrics of the runs table, computed
+by the same pure functions on the replayed optimum (:func:`~studies.run.simulation.closed_loop`
+with the optimal input played back):
+
+- MSE: :func:`studies.metrics.mse` [m²], the whole run;
+- activity: :func:`studies.metrics.chattering_energy` ``sum (u_k - u_{k-1})^2 / dt`` [N²/s].
+  Chosen over the total variation ``sum |du|`` (better at bang-bang inputs) because it is
+  quadratic: the drag-free problem is then a convex QP with a unique minimiser per
+  ``lambda``, and it tends to ``int u'^2 dt`` as ``dt -> 0`` for a smooth input;
+- sway: :func:`studies.metrics.sway_after_move`, the RMS tip deflection from
+  :data:`~studies.metrics.SWAY_DELAY` after the last move's start [m] (a fixed window: the
+  problem bounds the same sum).
+
+Names say what the numbers are: a point is a *hindsight optimum, best found* (IPOPT's local
+optimum, the best of a multi-start; its spread stored); it is a *floor* (a proven bound) only
+where the problem is convex (drag-free plant), and the ``lambda = 0`` unbounded point is the
+MSE floor of :mod:`studies.analysis.floors` (same problem, same transcription).
+
+The sway bounds are fractions of the unbounded point's own sway at the same ``lambda``
+(:attr:`FrontierGrid.sway_fractions`), so every bound is active.
+
+Distances (columns of the runs table, :func:`attach_frontier`):
+
+- ``frontier_excess_mse`` [-]: ``mse / F(activity) - 1``, ``F`` the frontier's MSE at the
+  run's activity: the lower envelope of the points in (activity, MSE), non-increasing,
+  interpolated linearly in ``log10(activity)``, equal to the floor beyond the largest
+  activity, ``nan`` below the smallest (not covered by the grid);
+- ``frontier_epsilon`` [decades]: the additive epsilon-indicator of the run against the
+  points in ``log10`` of (MSE, activity, sway): ``min_f max_i (log10 r_i - log10 f_i)``, how
+  many decades the run must improve in every coordinate at once to reach a frontier point
+  (> 0 above the frontier; sways below :data:`SWAY_RESOLUTION` count as that).
+
+A scenario is *non-discriminating* (:func:`discrimination`) when the spread (largest minus
+smallest) of the shipped controllers' median ``frontier_excess_mse`` is below
+:data:`DISCRIMINATION_THRESHOLD`: the controllers are then all the same distance from what is
+achievable, and a ranking on it says little.
+
+Frontiers are cached on disk (``ocp_crane.cache_dir() / "frontiers"``) as JSON, keyed by the
+floor's problem hash and the grid; a cached file is untrusted data: it is used only when every
+point's input is within the bounds and replays to its stored metrics (relative 1e-9).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controllers import Controller
+from ocp_crane import CraneParams, cache_dir
+from ocp_crane.ocp import FrontierOcp, HindsightOcp, transcribe_frontier
+
+from .. import metrics as M
+from ..experiment.scenarios import Scenario
+from ..run.simulation import closed_loop
+from .floors import _problem, floor_key
+
+__all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "attach_frontier",
+           "discrimination", "FAST_GRID", "FULL_GRID", "DISCRIMINATION_THRESHOLD", "FRONTIER_TOLERANCE",
+           "SWAY_RESOLUTION", "FRONTIER_COLUMNS"]
+
+#: Version of the frontier problem and of its cache files (a change invalidates every cached frontier).
+FRONTIER_FORMAT = 1
+#: Largest cache file read [bytes].
+_MAX_FILE = 20_000_000
+#: Relative agreement required between a cached point's metrics and its replay.
+_REPLAY_RTOL = 1e-9
+#: Sway [m] below which two sways are not told apart by the epsilon-indicator (1 mm).
+SWAY_RESOLUTION = 1e-3
+#: Spread [-] of the controllers' median excess MSE at equal activity below which a scenario
+#: does not discriminate: 5 percentage points of MSE.
+DISCRIMINATION_THRESHOLD = 0.05
+#: How far [-] a run may lie below its frontier (``frontier_excess_mse >= -tolerance``): the
+#: grid's interpolation error plus IPOPT's local optimality (measured: see docs/results.md).
+FRONTIER_TOLERANCE = 0.02
+#: The distance columns :func:`attach_frontier` fills in.
+FRONTIER_COLUMNS = ("frontier_mse", "frontier_excess_mse", "frontier_epsilon")
+
+
+@dataclass(frozen=True)
+class FrontierGrid:
+    """The grid of a frontier: activity weights, sway bounds and starts.
+
+    Parameters
+    ----------
+    activity_weights : tuple of float
+        ``lambda`` [m² s / N²], each finite and >= 0, increasing; 0 is the MSE floor.
+    sway_fractions : tuple of float
+        Each in (0, 1): a bound at this fraction of the unbounded point's sway (same ``lambda``).
+    starts : int
+        Starts per point, >= 1: the continuation from the previous point (or ``u = 0``), then
+        ``u = 0``, then seeded random inputs.
+    sway_delay : float
+        The sway window's delay after the move [s] (:func:`studies.metrics.sway_after_move`).
+    """
+
+    activity_weights: tuple = (0.0, 1e-9, 1e-8, 1e-7, 1e-6)
+    sway_fractions: tuple = (0.5,)
+    starts: int = 2
+    sway_delay: float = M.SWAY_DELAY
+
+    def __post_init__(self):
+        lam = tuple(self.activity_weights)
+        if not lam or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0
+                          for v in lam) or any(b <= a for a, b in zip(lam, lam[1:])):
+            raise ValueError(f"FrontierGrid.activity_weights = {lam!r} is not allowed: "
+                             "must be finite values >= 0, increasing")
+        fr = tuple(self.sway_fractions)
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1 for v in fr):
+            raise ValueError(f"FrontierGrid.sway_fractions = {fr!r} is not allowed: each must be in (0, 1)")
+        if isinstance(self.starts, bool) or not isinstance(self.starts, int) or not 1 <= self.starts <= 20:
+            raise ValueError(f"FrontierGrid.starts = {self.starts!r} is not allowed: must be an integer in [1, 20]")
+        if not (isinstance(self.sway_delay, (int, float)) and math.isfinite(self.sway_delay) and self.sway_delay >= 0):
+            raise ValueError(f"FrontierGrid.sway_delay = {self.sway_delay!r} is not allowed: must be finite and >= 0")
+        object.__setattr__(self, "activity_weights", tuple(float(v) for v in lam))
+        object.__setattr__(self, "sway_fractions", tuple(float(v) for v in fr))
+
+    def to_dict(self) -> dict:
+        return {"activity_weights": list(self.activity_weights), "sway_fractions": list(self.sway_fractions),
+                "starts": self.starts, "sway_delay": float(self.sway_delay)}
+
+
+#: The CI (fast) profile: three weights, one sway bound, one start.
+FAST_GRID = FrontierGrid(activity_weights=(0.0, 1e-8, 1e-6), sway_fractions=(0.5,), starts=1)
+#: The release (full) profile.
+FULL_GRID = FrontierGrid(activity_weights=(0.0, 1e-10, 1e-9, 3e-9, 1e-8, 3e-8, 1e-7, 1e-6, 1e-5),
+                         sway_fractions=(0.5, 0.2), starts=2)
+
+
+@dataclass(frozen=True, eq=False)
+class FrontierPoint:
+    """One point of a frontier: a hindsight optimum, best found over the starts.
+
+    Attributes
+    ----------
+    activity_weight : float
+        ``lambda`` [m² s / N²].
+    sway_bound : float or None
+        The bound on :attr:`sway` [m]; None: unbounded.
+    mse, activity, sway : float
+        The replayed input's :func:`~studies.metrics.mse` [m²],
+        :func:`~studies.metrics.chattering_energy` [N²/s] and
+        :func:`~studies.metrics.sway_after_move` [m].
+    objective : float
+        IPOPT's objective (MSE + lambda activity) of the best start.
+    spread : float
+        ``(max - min) / min`` of the objective over the converged starts [-] (0 with one start).
+    inputs : ndarray, shape (K,)
+        The optimal input [N] (read-only).
+    """
+
+    activity_weight: float
+    sway_bound: float | None
+    mse: float
+    activity: float
+    sway: float
+    objective: float
+    spread: float
+    inputs: np.ndarray
+
+    @property
+    def label(self) -> str:
+        """``"floor"`` for the unbounded ``lambda = 0`` point, else ``"best found"``."""
+        return "floor" if self.activity_weight == 0 and self.sway_bound is None else "best found"
+
+
+@dataclass(frozen=True, eq=False)
+class Frontier:
+    """The hindsight trade-off frontier of one run (module docstring).
+
+    Attributes
+    ----------
+    scenario : str
+    seed : int
+    points : tuple of FrontierPoint
+        In grid order (per ``lambda``: the unbounded point, then the bounds).
+    grid : FrontierGrid
+    key : str
+        Hash of the problem and the grid.
+    solve_time : float
+        Wall-clock time of the solves [s] (``0`` when read from the cache).
+    cached : bool
+    """
+
+    scenario: str
+    seed: int
+    points: tuple
+    grid: FrontierGrid
+    key: str
+    solve_time: float = 0.0
+    cached: bool = False
+
+    @property
+    def floor(self) -> float:
+        """The MSE floor [m²]: the smallest MSE of any point (the ``lambda = 0`` point's)."""
+        return min(p.mse for p in self.points)
+
+    def curve(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(activity, mse)``: the lower envelope of the points, activity increasing, MSE non-increasing.
+
+        A point is kept when no point with at most its activity has a smaller MSE.
+        """
+        pts = sorted(((p.activity, p.mse) for p in self.points), key=lambda v: (v[0], v[1]))
+        act, mse, best = [], [], math.inf
+        for a, m in pts:
+            if m < best:
+                act.append(a)
+                mse.append(m)
+                best = m
+        return np.asarray(act), np.asarray(mse)
+
+    def mse_at(self, activity) -> np.ndarray:
+        """The frontier's MSE [m²] at ``activity`` [N²/s] (interpolated; module docstring).
+
+        Returns an array of ``activity``'s shape: linear in ``log10(activity)`` between the
+        curve's points, the floor beyond the largest activity, ``nan`` below the smallest.
+        """
+        a = np.atleast_1d(np.asarray(activity, dtype=float))
+        act, mse = self.curve()
+        out = np.full(a.shape, np.nan)
+        la = np.log10(np.maximum(act, 1e-300))
+        ok = np.isfinite(a) & (a >= act[0])
+        if act.size == 1:
+            out[ok] = mse[0]
+        else:
+            out[ok] = np.interp(np.log10(np.maximum(a[ok], 1e-300)), la, mse)  # clamps above: the floor
+        return out
+
+    def epsilon(self, mse: float, activity: float, sway: float) -> float:
+        """The additive epsilon-indicator [decades] of a run (module docstring); nan for a nan metric."""
+        r = np.array([mse, activity, sway], dtype=float)
+        if not np.all(np.isfinite(r)):
+            return math.nan
+        F = np.array([[p.mse, p.activity, p.sway] for p in self.points])
+        floor = np.array([1e-300, 1e-300, SWAY_RESOLUTION])
+        lr, lf = np.log10(np.maximum(r, floor)), np.log10(np.maximum(F, floor))
+        return float(np.min(np.max(lr[None, :] - lf, axis=1)))
+
+    def table(self):
+        """One row per point: ``lambda``, the sway bound, MSE, activity, sway, spread, label (a DataFrame)."""
+        import pandas as pd
+
+        return pd.DataFrame([{"lambda": p.activity_weight, "sway_bound": p.sway_bound, "mse": p.mse,
+                              "activity": p.activity, "sway": p.sway, "spread": p.spread, "label": p.label}
+                             for p in self.points])
+
+
+class _Playback(Controller):
+    """Plays back one fixed input sequence per run of the batch (open loop): the replay of optima."""
+
+    name = "hindsight"
+
+    def __init__(self, inputs, **kw):
+        super().__init__(**kw)
+        self._u = np.atleast_2d(np.asarray(inputs, dtype=float))  # (B, K)
+
+    def _reset(self, rngs):
+        pass
+
+    def _step(self, t, y, r):
+        k = min(self.k_, self._u.shape[1] - 1)
+        return self._u[:, k].copy(), {}
+
+
+def replay_metrics(scenario: Scenario, seed: int, inputs, params: CraneParams | None = None,
+                   *, sway_delay: float = M.SWAY_DELAY) -> np.ndarray:
+    """``(mse, activity, sway)`` of open-loop inputs replayed through :func:`closed_loop`, shape (B, 3).
+
+    Parameters
+    ----------
+    scenario, seed, params
+        The run (as :func:`hindsight_frontier`).
+    inputs : array_like, shape (B, K) or (K,)
+        Inputs [N] held over each period, one row per replay.
+    sway_delay : float
+        The delay of :func:`~studies.metrics.sway_after_move` [s].
+    """
+    plant, p, forcing, ref, x0, params = _problem(scenario, seed, params)
+    U = np.atleast_2d(np.asarray(inputs, dtype=float))
+    B, K = U.shape
+    if K != scenario.n_periods:
+        raise ValueError(f"inputs have {K} periods: expected {scenario.n_periods}")
+    ctrl = _Playback(U, dt=scenario.dt, u_min=scenario.u_min, u_max=scenario.u_max)
+    runs = closed_loop(plant, ctrl, reference=scenario.reference_array(),
+                       forcing=np.repeat(forcing[:, None, :], B, axis=1), x0=np.tile(x0, (B, 1)),
+                       seeds=[int(seed)] * B, params=[params] * B, move=scenario.reference.last_move)
+    return np.array([[M.mse(r), M.chattering_energy(r), M.sway_after_move(r, delay=sway_delay)] for r in runs])
+
+
+def frontier_key(scenario: Scenario, seed: int, params: CraneParams | None, grid: FrontierGrid) -> str:
+    """Hash [hex] of the run's problem (:func:`~studies.analysis.floors.floor_key`), the grid and the window."""
+    h = hashlib.sha256()
+    h.update(floor_key(scenario, seed, params).encode())
+    h.update(json.dumps({"format": FRONTIER_FORMAT, "grid": grid.to_dict(),
+                         "move": scenario.reference.last_move.time}, sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def frontier_folder() -> Path:
+    """Where frontiers are cached: ``ocp_crane.cache_dir() / "frontiers"``."""
+    return cache_dir() / "frontiers"
+
+
+def hindsight_frontier(scenario: Scenario, seed: int, *, params: CraneParams | None = None,
+                       grid: FrontierGrid = FAST_GRID, cache: bool = True, tol: float = 1e-10,
+                       max_iter: int = 300) -> Frontier:
+    """The hindsight trade-off frontier of one run (module docstring), from the cache or solved.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    seed : int
+        The run's seed (its disturbance realization).
+    params : CraneParams, optional
+        The run's plant (a campaign's draw); default ``scenario.plant``.
+    grid : FrontierGrid
+    cache : bool
+        Read and write :func:`frontier_folder`.
+    tol, max_iter
+        IPOPT's tolerance and iteration limit per start.
+
+    Returns
+    -------
+    Frontier
+
+    Raises
+    ------
+    RuntimeError
+        When no start of a point converges (the statuses are in the message); nothing is cached.
+    """
+    if not isinstance(grid, FrontierGrid):
+        raise ValueError(f"grid must be a FrontierGrid, got {type(grid).__name__}")
+    key = frontier_key(scenario, seed, params, grid)
+    path = frontier_folder() / f"{scenario.name}-{int(seed)}-{key[:24]}.json"
+    if cache:
+        hit = _read_cached(path, key, scenario, int(seed), params, grid)
+        if hit is not None:
+            return hit
+    frontier = _solve(scenario, int(seed), params, grid, key, tol, max_iter)
+    if cache:
+        _write_cached(path, frontier)
+    return frontier
+
+
+def _best_of_starts(problem: FrontierOcp, starts: list, tol, max_iter):
+    sols, errors = [], []
+    for u0 in starts:
+        try:
+            sols.append(transcribe_frontier(problem, u_start=u0, tol=tol, max_iter=max_iter))
+        except RuntimeError as exc:
+            errors.append(str(exc))
+    if not sols:
+        raise RuntimeError("; ".join(errors))
+    obj = np.array([s.objective for s in sols])
+    best = sols[int(np.argmin(obj))]
+    spread = float((obj.max() - obj.min()) / abs(obj.min())) if len(sols) > 1 else 0.0
+    return best, spread
+
+
+def _starts(n: int, previous, K: int, u_min: float, u_max: float, seed: int) -> list:
+    out = [previous if previous is not None else np.zeros(K)]
+    if n >= 2:
+        out.append(np.zeros(K) if previous is not None else np.full(K, 0.5 * u_max))
+    rng = np.random.default_rng(seed)
+    for _ in range(n - len(out)):  # a seeded smooth random input (a cumulative walk, clipped)
+        out.append(np.clip(np.cumsum(rng.normal(0.0, 0.1 * (u_max - u_min), K)), u_min, u_max))
+    return out
+
+
+def _solve(scenario, seed, params, grid, key, tol, max_iter) -> Frontier:
+    plant, p, forcing, ref, x0, prm = _problem(scenario, seed, params)
+    run = HindsightOcp(plant=plant, params=p, forcing=forcing, reference=ref[:, 0], x0=x0,
+                       u_min=scenario.u_min, u_max=scenario.u_max)
+    t_sway = min(scenario.reference.last_move.time + grid.sway_delay, scenario.duration)
+    K = scenario.n_periods
+    specs, inputs, objectives, spreads = [], [], [], []
+    previous, start = None, time.perf_counter()
+    for lam in grid.activity_weights:
+        for frac in (None, *grid.sway_fractions):
+            bound = None
+            if frac is not None:  # the bound: a fraction of this lambda's unbounded sway
+                sway = float(replay_metrics(scenario, seed, inputs[unbounded], prm, sway_delay=grid.sway_delay)[0, 2])
+                if not (math.isfinite(sway) and sway > 0):
+                    continue
+                bound = frac * sway
+            problem = FrontierOcp(run=run, activity_weight=lam, sway_start=t_sway, sway_bound=bound)
+            seeds = seed + 7919 * len(specs)
+            try:
+                sol, spread = _best_of_starts(problem, _starts(grid.starts, previous, K, scenario.u_min,
+                                                               scenario.u_max, seeds), tol, max_iter)
+            except RuntimeError as exc:
+                raise RuntimeError(f"frontier of {scenario.name} seed {seed}, lambda {lam:g}, "
+                                   f"sway bound {bound}: {exc}") from None
+            if frac is None:
+                unbounded = len(inputs)
+                previous = sol.inputs
+            specs.append((lam, bound))
+            inputs.append(sol.inputs)
+            objectives.append(sol.objective)
+            spreads.append(spread)
+    elapsed = time.perf_counter() - start
+    metrics = replay_metrics(scenario, seed, np.array(inputs), prm, sway_delay=grid.sway_delay)
+    points = tuple(FrontierPoint(activity_weight=lam, sway_bound=b, mse=float(m[0]), activity=float(m[1]),
+                                 sway=float(m[2]), objective=float(o), spread=float(s), inputs=u)
+                   for (lam, b), m, o, s, u in zip(specs, metrics, objectives, spreads, inputs))
+    return Frontier(scenario=scenario.name, seed=seed, points=points, grid=grid, key=key, solve_time=elapsed)
+
+
+_FIELDS = {"format", "key", "scenario", "seed", "grid", "points"}
+_POINT_FIELDS = {"activity_weight", "sway_bound", "mse", "activity", "sway", "objective", "spread", "inputs"}
+
+
+def _number(v, name, positive=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (positive and v < 0):
+        raise ValueError(f"{name} = {v!r} is not a {'non-negative ' if positive else ''}number")
+    return float(v)
+
+
+def _read_cached(path: Path, key, scenario, seed, params, grid) -> Frontier | None:
+    """A cached frontier, or None when absent or not trustworthy (then warn and recompute)."""
+    try:
+        if not path.is_file():
+            return None
+        if path.stat().st_size > _MAX_FILE:
+            raise ValueError(f"larger than {_MAX_FILE} bytes")
+        d = json.loads(path.read_text())
+        if not isinstance(d, dict) or set(d) != _FIELDS:
+            raise ValueError(f"fields {sorted(d) if isinstance(d, dict) else type(d).__name__}, "
+                             f"expected {sorted(_FIELDS)}")
+        if d["format"] != FRONTIER_FORMAT or d["key"] != key or d["grid"] != grid.to_dict():
+            raise ValueError("written for another problem")
+        pts = d["points"]
+        if not isinstance(pts, list) or not pts:
+            raise ValueError("points is not a non-empty list")
+        specs, U = [], []
+        for i, e in enumerate(pts):
+            if not isinstance(e, dict) or set(e) != _POINT_FIELDS:
+                raise ValueError(f"point {i} has the wrong fields")
+            u = e["inputs"]
+            if not (isinstance(u, list) and len(u) == scenario.n_periods
+                    and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in u)):
+                raise ValueError(f"point {i}'s inputs are not {scenario.n_periods} numbers")
+            u = np.asarray(u, dtype=float)
+            if not (np.all(np.isfinite(u)) and u.min() >= scenario.u_min and u.max() <= scenario.u_max):
+                raise ValueError(f"point {i}'s inputs are outside the bounds")
+            b = None if e["sway_bound"] is None else _number(e["sway_bound"], "sway_bound", True)
+            specs.append((_number(e["activity_weight"], "activity_weight", True), b,
+                          _number(e["objective"], "objective"), _number(e["spread"], "spread", True),
+                          [_number(e[k], k, True) for k in ("mse", "activity")] + [float(e["sway"])]))
+            U.append(u)
+        replay = replay_metrics(scenario, seed, np.array(U), params, sway_delay=grid.sway_delay)
+        for i, (spec, m) in enumerate(zip(specs, replay)):
+            stored = np.array(spec[4])
+            if not np.allclose(m, stored, rtol=_REPLAY_RTOL, atol=0.0, equal_nan=True):
+                raise ValueError(f"point {i}'s input replays to {m.tolist()}, not the stored {stored.tolist()}")
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        warnings.warn(f"ignoring the cached frontier {path}: {exc}", RuntimeWarning, stacklevel=3)
+        return None
+    points = []
+    for (lam, b, obj, spread, _), m, u in zip(specs, replay, U):
+        u.setflags(write=False)
+        points.append(FrontierPoint(activity_weight=lam, sway_bound=b, mse=float(m[0]), activity=float(m[1]),
+                                    sway=float(m[2]), objective=obj, spread=spread, inputs=u))
+    return Frontier(scenario=scenario.name, seed=int(seed), points=tuple(points), grid=grid, key=key, cached=True)
+
+
+def _write_cached(path: Path, frontier: Frontier) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    body = {"format": FRONTIER_FORMAT, "key": frontier.key, "scenario": frontier.scenario, "seed": frontier.seed,
+            "grid": frontier.grid.to_dict(),
+            "points": [{"activity_weight": p.activity_weight, "sway_bound": p.sway_bound, "mse": p.mse,
+                        "activity": p.activity, "sway": p.sway, "objective": p.objective, "spread": p.spread,
+                        "inputs": [float(v) for v in p.inputs]} for p in frontier.points]}
+    fd, staged = tempfile.mkstemp(dir=path.parent, suffix=".json.tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(body, fh)
+    os.replace(staged, path)  # atomic: a concurrent reader sees the old file or the whole new one
+
+
+def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = True):
+    """``result`` with every run's distance to its hindsight frontier (:data:`FRONTIER_COLUMNS`).
+
+    One frontier per run (its scenario, seed and drawn plant: the chunk plan of the result's
+    campaign), read from the runs table's ``mse``, ``chattering_energy`` and ``sway_after_move``
+    columns. Runs that did not finish get NaN.
+
+    Parameters
+    ----------
+    result : studies.run.campaign_result.CampaignResult
+        With its campaign (an execution of this process).
+    grid : FrontierGrid
+    cache : bool
+        Use the frontier cache.
+
+    Returns
+    -------
+    CampaignResult
+        Its runs with the columns ``frontier_mse`` [m²] (the frontier at the run's activity),
+        ``frontier_excess_mse`` [-] and ``frontier_epsilon`` [decades].
+
+    Raises
+    ------
+    ValueError
+        A result without its campaign, or a runs table without the three metric columns.
+    """
+    if result.campaign is None:
+        raise ValueError(f"result {result.name!r} has no campaign (read from a folder?): frontiers need the "
+                         "runs' plan")
+    need = {"mse", "chattering_energy", "sway_after_move"}
+    if not need <= set(result.runs.columns):
+        raise ValueError(f"the runs table lacks {sorted(need - set(result.runs.columns))}: the frontier's "
+                         "distances need them")
+    plan = {(ch.name, d): (ch.scenario, prm) for ch in result.campaign.chunks() for d, prm in zip(ch.draws, ch.params)}
+    memo, cols = {}, {c: [] for c in FRONTIER_COLUMNS}
+    for row in result.runs[["scenario", "draw", "seed", "mse", "chattering_energy", "sway_after_move"]].itertuples(
+            index=False):
+        sc, prm = plan[(row.scenario, int(row.draw))]
+        k = frontier_key(sc, int(row.seed), prm, grid)
+        if k not in memo:
+            memo[k] = hindsight_frontier(sc, int(row.seed), params=prm, grid=grid, cache=cache)
+        f = memo[k]
+        fm = float(f.mse_at(row.chattering_energy)[0]) if math.isfinite(row.mse) else math.nan
+        cols["frontier_mse"].append(fm)
+        cols["frontier_excess_mse"].append(row.mse / fm - 1.0 if math.isfinite(fm) else math.nan)
+        cols["frontier_epsilon"].append(f.epsilon(row.mse, row.chattering_energy, row.sway_after_move))
+    return dataclasses.replace(result, runs=result.runs.assign(**cols))
+
+
+def discrimination(runs, *, threshold: float = DISCRIMINATION_THRESHOLD):
+    """Per scenario: does it discriminate between the controllers (module docstring)?
+
+    Parameters
+    ----------
+    runs : pandas.DataFrame
+        With ``scenario``, ``controller`` and ``frontier_excess_mse`` (:func:`attach_frontier`).
+    threshold : float
+        :data:`DISCRIMINATION_THRESHOLD` [-], > 0.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per scenario: ``spread`` (largest minus smallest controller median of
+        ``frontier_excess_mse``), ``best``, ``worst`` (the controllers), ``controllers`` (how
+        many had a finite median) and ``discriminating`` (``spread >= threshold``; False with
+        fewer than two controllers).
+    """
+    import pandas as pd
+
+    if not (isinstance(threshold, (int, float)) and math.isfinite(threshold) and threshold > 0):
+        raise ValueError(f"threshold = {threshold!r} is not allowed: must be finite and > 0")
+    if "frontier_excess_mse" not in runs.columns:
+        raise ValueError("runs has no frontier_excess_mse column: attach_frontier first")
+    rows = []
+    for sc, sub in runs.groupby("scenario", sort=False):
+        med = sub.groupby("controller", sort=False)["frontier_excess_mse"].median().dropna()
+        spread = float(med.max() - med.min()) if len(med) >= 2 else math.nan
+        rows.append({"scenario": sc, "spread": spread, "best": med.idxmin() if len(med) else "",
+                     "worst": med.idxmax() if len(med) else "", "controllers": int(len(med)),
+                     "discriminating": bool(len(med) >= 2 and spread >= threshold)})
+    return pd.DataFrame(rows)
