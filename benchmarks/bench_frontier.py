@@ -1,0 +1,68 @@
+"""The hindsight trade-off frontier of the paper's step and the stand-in scenarios: its points
+(lambda, MSE, activity, sway), its cost cold and cached, every shipped controller's distance
+to it, and which scenarios discriminate (docs/results.md#frontier).
+
+    PYTHONPATH=$PWD python benchmarks/bench_frontier.py [--grid fast|full] [--nmpc] [--write]
+
+``--write`` stores the fast-profile frontiers as tests/golden/frontiers.json (the fixture the
+default suite reads, validated by replay).
+"""
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent / "tests"))
+
+from frontier_cases import FAST_CONTROLLERS, cases  # noqa: E402
+
+from studies.analysis import frontier as FR  # noqa: E402
+from studies.run import run_study  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--grid", choices=("fast", "full"), default="fast")
+    ap.add_argument("--nmpc", action="store_true", help="also run NMPC (compiles its solver)")
+    ap.add_argument("--write", action="store_true", help="write tests/golden/frontiers.json (fast grid)")
+    ap.add_argument("--cases", nargs="*", default=None)
+    args = ap.parse_args(argv)
+    grid = FR.FAST_GRID if args.grid == "fast" else FR.FULL_GRID
+    print(f"load average {os.getloadavg()}")
+    controllers = list(FAST_CONTROLLERS) + (["nmpc"] if args.nmpc else [])
+    fixture = []
+    for name, sc in cases().items():
+        if args.cases and name not in args.cases:
+            continue
+        seed = sc.run_seeds(1)[0]
+        with tempfile.TemporaryDirectory() as tmp:
+            FR.frontier_folder = lambda: Path(tmp)  # a cold cache: measure the solve
+            t0 = time.perf_counter()
+            f = FR.hindsight_frontier(sc, seed, grid=grid)
+            cold = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            hit = FR.hindsight_frontier(sc, seed, grid=grid)
+            warm = time.perf_counter() - t0
+            assert hit.cached
+            body = json.loads(next(Path(tmp).glob("*.json")).read_text())
+            study = FR.attach_frontier(run_study(controllers, [sc], progress=False), grid=grid)
+        fixture.append({"case": name, "body": body})
+        print(f"\n## {name} ({sc.description}), seed {seed}: {len(f.points)} points, "
+              f"cold {cold:.1f} s (IPOPT {f.solve_time:.1f} s), cached {warm:.2f} s")
+        print(f.table().to_string(index=False))
+        cols = ["controller", "mse", "chattering_energy", "sway_after_move", *FR.FRONTIER_COLUMNS]
+        print(study.runs[cols].to_string(index=False))
+        print(FR.discrimination(study.runs).to_string(index=False))
+    if args.write and args.grid == "fast":
+        out = HERE.parent / "tests" / "golden" / "frontiers.json"
+        out.write_text(json.dumps(fixture))
+        print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

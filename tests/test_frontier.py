@@ -1,0 +1,196 @@
+"""The hindsight trade-off frontier (ocp_crane.ocp.frontier, studies.analysis.frontier): replayed
+through closed_loop, monotone, below every shipped controller, equal to an independent QP where
+the problem is one, validated on read; and the discrimination rule.
+
+The frontiers come from tests/golden/frontiers.json (benchmarks/bench_frontier.py --write, the
+fast grid; a cold solve is ~20 s to minutes), seeded into a temporary cache and validated by
+replay when read; the controllers run live."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controllers import Controller
+from frontier_cases import FAST_CONTROLLERS, cases
+from studies import metrics as M
+from studies.analysis import frontier as FR
+from studies.run import closed_loop, plant_for, run_study
+
+FIXTURE = Path(__file__).resolve().parent / "golden" / "frontiers.json"
+
+
+class Replay(Controller):
+    """Plays back a fixed input sequence (open loop)."""
+
+    name = "replay"
+
+    def __init__(self, inputs, **kw):
+        super().__init__(**kw)
+        self._u = np.asarray(inputs, dtype=float)
+
+    def _reset(self, rngs):
+        pass
+
+    def _step(self, t, y, r):
+        return np.full(self.batch_size_, self._u[min(self.k_, self._u.size - 1)]), {}
+
+
+@pytest.fixture(scope="module")
+def frontiers(tmp_path_factory):
+    """``{case: (scenario, seed, Frontier)}`` read through the (validating) cache."""
+    folder = tmp_path_factory.mktemp("frontiers")
+    mp = pytest.MonkeyPatch()
+    mp.setattr(FR, "frontier_folder", lambda: folder)
+    out = {}
+    for entry in json.loads(FIXTURE.read_text()):
+        sc = cases()[entry["case"]]
+        seed = sc.run_seeds(1)[0]
+        key = FR.frontier_key(sc, seed, None, FR.FAST_GRID)
+        assert entry["body"]["key"] == key, f"{entry['case']}: the fixture is for another problem (regenerate it)"
+        (folder / f"{sc.name}-{seed}-{key[:24]}.json").write_text(json.dumps(entry["body"]))
+        f = FR.hindsight_frontier(sc, seed, grid=FR.FAST_GRID)
+        assert f.cached  # read, not solved: the replay agreed with the stored metrics
+        out[entry["case"]] = (sc, seed, f)
+    yield out
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def study(frontiers):
+    scs = [sc for sc, _, _ in frontiers.values()]
+    return FR.attach_frontier(run_study(list(FAST_CONTROLLERS), scs, progress=False), grid=FR.FAST_GRID)
+
+
+def test_frontier_points_replay_through_the_closed_loop(frontiers):
+    for name, (sc, seed, f) in frontiers.items():
+        plant = plant_for(sc.plant, sc.dt)
+        for p in f.points:
+            r = closed_loop(plant, Replay(p.inputs, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max),
+                            reference=sc.reference_array(), forcing=sc.forcing([seed], plant.n_sines),
+                            x0=plant.model.rest_state(sc.x0), seeds=[seed], params=[sc.plant],
+                            move=sc.reference.last_move)[0]
+            assert M.mse(r) == pytest.approx(p.mse, rel=1e-9, abs=0), name
+            assert M.chattering_energy(r) == pytest.approx(p.activity, rel=1e-9, abs=0), name
+            assert M.sway_after_move(r) == pytest.approx(p.sway, rel=1e-9, abs=0), name
+            assert p.inputs.min() >= sc.u_min and p.inputs.max() <= sc.u_max
+            if p.sway_bound is not None:  # the bound holds (IPOPT's constraint tolerance)
+                assert p.sway <= p.sway_bound * (1 + 1e-6), name
+            # the optimizer's objective is the replayed one
+            assert p.objective == pytest.approx(p.mse + p.activity_weight * p.activity, rel=1e-6), name
+
+
+def test_mse_along_the_frontier_is_non_increasing_in_activity(frontiers):
+    for name, (sc, seed, f) in frontiers.items():
+        act, mse = f.curve()
+        assert np.all(np.diff(act) > 0) and np.all(np.diff(mse) <= 0), name
+        grid = np.logspace(np.log10(act[0]) + 1e-12, np.log10(act[-1]) + 1, 200)
+        assert np.all(np.diff(f.mse_at(grid)) <= 1e-15), name
+        assert f.mse_at(act[-1] * 10)[0] == f.floor and math.isnan(f.mse_at(act[0] / 2)[0])
+        # the scalarization: a larger lambda buys less activity with more MSE (unbounded points)
+        free = [p for p in f.points if p.sway_bound is None]
+        assert [p.activity_weight for p in free] == list(FR.FAST_GRID.activity_weights)
+        assert all(b.mse >= a.mse * (1 - 1e-9) and b.activity <= a.activity * (1 + 1e-9)
+                   for a, b in zip(free, free[1:])), name
+        assert free[0].label == "floor" and all(p.label == "best found" for p in f.points[1:])
+
+
+def test_no_shipped_controller_lies_below_its_frontier(study):
+    runs = study.runs
+    assert runs.frontier_excess_mse.notna().all(), runs[["scenario", "controller", "frontier_excess_mse"]]
+    below = runs[runs.frontier_excess_mse < -FR.FRONTIER_TOLERANCE]
+    assert below.empty, below[["scenario", "controller", "mse", "chattering_energy", "frontier_mse"]]
+    # excess at equal activity is the MSE over the interpolated frontier, never the floor's ratio
+    assert np.allclose(runs.frontier_excess_mse, runs.mse / runs.frontier_mse - 1)
+    assert (runs.frontier_epsilon > -0.01).all()
+
+
+def _linear_responses(sc, seed):
+    """``(p_free, G)``: positions of the free response and of a unit input in each period (a linear plant)."""
+    K = sc.n_periods
+    U = np.vstack([np.zeros(K), np.eye(K)])
+    plant = plant_for(sc.plant, sc.dt)
+    runs = closed_loop(plant, FR._Playback(U, dt=sc.dt, u_min=-2.0, u_max=2.0), reference=sc.reference_array(),
+                       forcing=np.repeat(sc.forcing([seed], plant.n_sines), K + 1, axis=1),
+                       x0=np.tile(plant.model.rest_state(sc.x0), (K + 1, 1)), seeds=[seed] * (K + 1),
+                       params=[sc.plant] * (K + 1))
+    P = np.array([r.position for r in runs])           # (K+1 runs, K+1 samples)
+    return P[0], (P[1:] - P[0]).T                      # G: (K+1 samples, K inputs)
+
+
+def test_drag_free_frontier_matches_the_independent_qp(frontiers):
+    # C_d = 0: the period map is linear, so MSE + lambda * chattering over box bounds is a convex
+    # QP; solved here by scipy's bounded least squares on the plant's own impulse responses
+    from scipy.optimize import lsq_linear
+
+    sc, seed, f = frontiers["qp-v1"]
+    assert sc.plant.C_d == 0.0
+    K, dt = sc.n_periods, sc.dt
+    p_free, G = _linear_responses(sc, seed)
+    b0 = sc.reference_array()[:, 0] - p_free
+    D = np.diff(np.eye(K), axis=0)
+    for p in (q for q in f.points if q.sway_bound is None):
+        A = np.vstack([G / math.sqrt(K + 1), math.sqrt(p.activity_weight / dt) * D])
+        b = np.r_[b0 / math.sqrt(K + 1), np.zeros(K - 1)]
+        qp = lsq_linear(A, b, bounds=(sc.u_min, sc.u_max), method="bvls", tol=1e-14)
+        mse = float(np.mean((p_free + G @ qp.x - sc.reference_array()[:, 0]) ** 2))
+        act = float(np.sum(np.diff(qp.x) ** 2) / dt)
+        assert p.mse + p.activity_weight * p.activity == pytest.approx(mse + p.activity_weight * act, rel=1e-6)
+        if p.activity_weight > 0:  # strictly convex: the same minimiser (at lambda = 0 only its MSE is unique)
+            assert p.mse == pytest.approx(mse, rel=1e-6) and p.activity == pytest.approx(act, rel=1e-6)
+            assert np.max(np.abs(p.inputs - qp.x)) < 1e-3 * sc.u_max
+
+
+def test_discrimination_rule(study):
+    d = FR.discrimination(study.runs).set_index("scenario")
+    assert not d.loc["none-v1", "discriminating"], d
+    assert d.loc["sea-stand-in-v1", "discriminating"], d
+    assert (d.controllers == len(FAST_CONTROLLERS)).all()
+    with pytest.raises(ValueError, match="threshold"):
+        FR.discrimination(study.runs, threshold=0)
+
+
+def test_cached_frontier_is_validated_on_read(frontiers, tmp_path, monkeypatch):
+    sc, seed, f = frontiers["qp-v1"]
+    monkeypatch.setattr(FR, "frontier_folder", lambda: tmp_path)
+    FR._write_cached(tmp_path / f"{sc.name}-{seed}-{f.key[:24]}.json", f)
+    path = next(tmp_path.glob("*.json"))
+    assert FR.hindsight_frontier(sc, seed, grid=FR.FAST_GRID).cached
+    body = json.loads(path.read_text())
+    p0 = body["points"][0]
+    for change in ({"mse": p0["mse"] * 0.5}, {"inputs": [1e4] * sc.n_periods}, {"activity": 1.0},
+                   {"inputs": "nope"}, {"extra": 1}):
+        bad = {**body, "points": [{**p0, **change}, *body["points"][1:]]}
+        path.write_text(json.dumps(bad))
+        with pytest.warns(RuntimeWarning, match="ignoring the cached frontier"):
+            assert FR._read_cached(path, f.key, sc, seed, None, FR.FAST_GRID) is None
+    path.write_text(json.dumps({**body, "key": "0" * 64}))
+    with pytest.warns(RuntimeWarning, match="another problem"):
+        assert FR._read_cached(path, f.key, sc, seed, None, FR.FAST_GRID) is None
+
+
+def test_bad_settings_name_the_field(frontiers):
+    from ocp_crane.ocp import FrontierOcp, HindsightOcp
+
+    with pytest.raises(ValueError, match="activity_weights"):
+        FR.FrontierGrid(activity_weights=(1e-8, 0.0))
+    with pytest.raises(ValueError, match="sway_fractions"):
+        FR.FrontierGrid(sway_fractions=(1.5,))
+    sc, seed, _ = frontiers["qp-v1"]
+    plant = plant_for(sc.plant, sc.dt)
+    run = HindsightOcp(plant=plant, params=plant.param_vector(sc.plant),
+                       forcing=sc.forcing([seed], plant.n_sines)[:, 0, :], reference=sc.reference_array()[:, 0],
+                       x0=plant.model.rest_state(0.0))
+    for field, value in (("activity_weight", -1.0), ("sway_bound", 0.0), ("sway_start", 1e3)):
+        with pytest.raises(ValueError, match=f"FrontierOcp.{field}"):
+            FrontierOcp(run=run, **{field: value})
+
+
+@pytest.mark.slow  # ~20 s cold: the fixture's drag-free frontier solved again
+def test_drag_free_frontier_solved_live_equals_the_fixture(frontiers):
+    sc, seed, f = frontiers["qp-v1"]
+    live = FR.hindsight_frontier(sc, seed, grid=FR.FAST_GRID, cache=False)
+    for a, b in zip(live.points, f.points):
+        assert a.mse == pytest.approx(b.mse, rel=1e-6) and a.activity == pytest.approx(b.activity, rel=1e-5)
