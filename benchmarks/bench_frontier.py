@@ -17,9 +17,6 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent / "tests"))
-
-from frontier_cases import FAST_CONTROLLERS, cases  # noqa: E402
 
 from studies.analysis import frontier as FR  # noqa: E402
 from studies.run import run_study  # noqa: E402
@@ -34,9 +31,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     grid = FR.FAST_GRID if args.grid == "fast" else FR.FULL_GRID
     print(f"load average {os.getloadavg()}")
-    controllers = list(FAST_CONTROLLERS) + (["nmpc"] if args.nmpc else [])
+    controllers = list(FR.SHIPPED_FAST) + (["nmpc"] if args.nmpc else [])
     fixture = []
-    for name, sc in cases().items():
+    for name, sc in FR.frontier_cases().items():
         if args.cases and name not in args.cases:
             continue
         seed = sc.run_seeds(1)[0]

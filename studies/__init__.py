@@ -25,7 +25,7 @@ Both return a :class:`CampaignResult` (runs, series, provenance, the judgement),
 imports neither torch nor matplotlib nor pandas (they load when used).
 """
 
-from .analysis import (AuditReport, AuditTolerances, attach_floors, audit_report, comparison_table, judge,
+from .analysis import (AuditReport, AuditTolerances, attach_floors, attach_frontier, audit_report, comparison_table, judge,
                        measured_from_runs, run_audit, run_campaign, summarize, to_latex, to_markdown, write_tables)
 from .experiment import (DISTURBANCES, PAPER_CONDITIONS, SCENARIOS, Campaign, ControllerSpec, Disturbance,
                          ParameterRange, Quintic, Scenario, StatisticsSettings, Step, TargetSwitching, ValidityEnvelope,
@@ -40,6 +40,6 @@ __all__ = [
     "TargetSwitching", "Disturbance", "DISTURBANCES", "METRICS", "evaluate", "Result", "Move", "Outcome",
     "closed_loop", "ControllerSpec", "ParameterRange", "controller_spec", "Campaign", "StatisticsSettings",
     "load_study_file", "execute_campaign", "run_campaign", "judge", "run_study", "CampaignResult", "load_result",
-    "attach_floors", "summarize", "comparison_table", "to_markdown", "to_latex", "write_tables", "plot_runs",
+    "attach_floors", "attach_frontier", "summarize", "comparison_table", "to_markdown", "to_latex", "write_tables", "plot_runs",
     "plot_scenarios", "run_audit", "audit_report", "AuditReport", "AuditTolerances", "measured_from_runs",
 ]

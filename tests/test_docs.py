@@ -78,6 +78,12 @@ def test_results_page_has_tables_figures_and_provenance(site):
     assert "does not hold" in audit and crane_docs.AUDIT_SCENARIO in audit
     campaign = (out / "_generated" / "campaign.html").read_text()
     assert "Paired comparisons" in campaign and "CI" in campaign and "<img" in campaign
+    frontier = (out / "_generated" / "frontier.html").read_text()
+    from studies.analysis.frontier import frontier_cases
+
+    for name in frontier_cases():  # per scenario: its frontier figure and whether it discriminates
+        assert f'src="../_images/frontier_{name}.png"' in frontier, name
+    assert "does not discriminate" in frontier and "discriminates" in frontier
 
 
 @pytest.mark.docs
@@ -97,7 +103,7 @@ def test_model_page_shows_the_validation_tables(site):
 def test_the_build_reports_its_stages(site_build):
     """Progress while the results pages compute and the worked example runs: never minutes of silence."""
     _, _, err = site_build
-    for page in ("results/comparison", "results/audit", "results/campaign", "results/fair"):
+    for page in ("results/comparison", "results/audit", "results/campaign", "results/fair", "results/frontier"):
         assert f"crane docs: {page}: " in err and re.search(rf"crane docs: {page}: done in [0-9.]+ s", err), page
     assert "crane docs: running the cells of interop" in err and re.search(r"interop: 7 cells in", err)
 

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from controllers import Controller
-from frontier_cases import FAST_CONTROLLERS, cases
 from studies import metrics as M
 from studies.analysis import frontier as FR
 from studies.run import closed_loop, plant_for, run_study
@@ -46,7 +45,7 @@ def frontiers(tmp_path_factory):
     mp.setattr(FR, "frontier_folder", lambda: folder)
     out = {}
     for entry in json.loads(FIXTURE.read_text()):
-        sc = cases()[entry["case"]]
+        sc = FR.frontier_cases()[entry["case"]]
         seed = sc.run_seeds(1)[0]
         key = FR.frontier_key(sc, seed, None, FR.FAST_GRID)
         assert entry["body"]["key"] == key, f"{entry['case']}: the fixture is for another problem (regenerate it)"
@@ -61,7 +60,7 @@ def frontiers(tmp_path_factory):
 @pytest.fixture(scope="module")
 def study(frontiers):
     scs = [sc for sc, _, _ in frontiers.values()]
-    return FR.attach_frontier(run_study(list(FAST_CONTROLLERS), scs, progress=False), grid=FR.FAST_GRID)
+    return FR.attach_frontier(run_study(list(FR.SHIPPED_FAST), scs, progress=False), grid=FR.FAST_GRID)
 
 
 def test_frontier_points_replay_through_the_closed_loop(frontiers):
@@ -143,11 +142,23 @@ def test_drag_free_frontier_matches_the_independent_qp(frontiers):
             assert np.max(np.abs(p.inputs - qp.x)) < 1e-3 * sc.u_max
 
 
+def test_drag_free_frontier_is_a_proven_floor_below_every_controller(frontiers, study):
+    # convex: each point is the global optimum of MSE + lambda activity, so the supporting lines
+    # bound every input's MSE at its activity, with no tolerance but rounding
+    sc, seed, f = frontiers["qp-v1"]
+    runs = study.runs[study.runs.scenario == "qp-v1"]
+    bound = f.lower_bound(runs.chattering_energy.to_numpy())
+    assert np.all(runs.mse.to_numpy() >= bound * (1 - 1e-9))
+    act, mse = f.curve()
+    assert np.all(f.lower_bound(act) <= mse * (1 + 1e-9))   # the bound lies below the points
+    assert f.lower_bound([1e12])[0] == pytest.approx(f.floor)
+
+
 def test_discrimination_rule(study):
     d = FR.discrimination(study.runs).set_index("scenario")
     assert not d.loc["none-v1", "discriminating"], d
     assert d.loc["sea-stand-in-v1", "discriminating"], d
-    assert (d.controllers == len(FAST_CONTROLLERS)).all()
+    assert (d.controllers == len(FR.SHIPPED_FAST)).all()
     with pytest.raises(ValueError, match="threshold"):
         FR.discrimination(study.runs, threshold=0)
 
@@ -194,3 +205,33 @@ def test_drag_free_frontier_solved_live_equals_the_fixture(frontiers):
     live = FR.hindsight_frontier(sc, seed, grid=FR.FAST_GRID, cache=False)
     for a, b in zip(live.points, f.points):
         assert a.mse == pytest.approx(b.mse, rel=1e-6) and a.activity == pytest.approx(b.activity, rel=1e-5)
+
+
+def test_tables_statistics_figure_and_page_read_the_distances(frontiers, study):
+    from studies.analysis import comparison_table, compare_effects
+    from studies.report import frontier_figure, frontier_page
+
+    cols = list(comparison_table(study.runs, ["mse", "chattering_energy"]).columns)
+    assert cols[2:5] == ["MSE [m²]", "MSE / frontier at equal activity - 1 [-]", "ε-indicator to the frontier [decades]"]
+    # paired effects on the distance: the same rows, paired by scenario and draw
+    eff = compare_effects(study.runs, metrics=["frontier_excess_mse"], baseline="pid")
+    assert set(eff.metric) == {"frontier_excess_mse"} and len(eff) == (len(FR.SHIPPED_FAST) - 1) * len(frontiers)
+    verdicts = FR.discrimination(study.runs)
+    fig = frontier_figure(frontiers["qp-v1"][2], study.runs[study.runs.scenario == "qp-v1"], discriminating=True)
+    assert len(fig.axes[0].lines) >= 3 + len(FR.SHIPPED_FAST) and "discriminates" in fig.axes[0].get_title()
+    page = frontier_page(study, {k: v[2] for k, v in frontiers.items()}, verdicts, figures={"qp-v1": "f.png"})
+    for name in frontiers:
+        assert f"## {name}" in page
+    assert "![qp-v1: runs against the frontier](f.png)" in page and "discriminat" in page
+
+
+@pytest.mark.slow  # two drag-free frontiers (~40 s cold)
+def test_causal_reference_says_when_knowing_the_disturbance_matters(frontiers):
+    from studies.experiment import get_scenario
+
+    sc, seed, f = frontiers["qp-v1"]
+    calm = FR.causal_reference(sc, seed, cache=False)  # no disturbance: the plan is the optimum
+    assert calm.value_of_hindsight == pytest.approx(0.0, abs=1e-9) and not calm.matters
+    windy = sc.with_(name="qp-windy-v1", disturbance=get_scenario("low-v1").disturbance)
+    ref = FR.causal_reference(windy, windy.run_seeds(1)[0], cache=False)
+    assert ref.value_of_hindsight > 0 and ref.metrics.shape == (len(f.points), 3)

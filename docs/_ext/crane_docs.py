@@ -25,6 +25,8 @@ PROFILES = {"fast": ("study_fast.toml", "campaign_fast.toml"),
             "full": ("study_full.toml", "../examples/paper_uncertainty.toml")}
 AUDIT_SCENARIO = "none-v1"  # the paper names no scenario for its table
 AUDIT_DRAWS = 10  # paired uncertain plants of the docs' audit campaign
+#: Per profile: the frontier grid (:mod:`studies.analysis.frontier`) and whether NMPC runs against it.
+FRONTIER = {"fast": ("FAST_GRID", False), "full": ("FULL_GRID", True)}
 #: Per profile: the tuning file of the "Fair comparison" page (a release tunes examples/tune_paper.toml).
 TUNING = {"fast": "tune_fast.toml", "full": "../examples/tune_paper.toml"}
 
@@ -121,7 +123,27 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
         (gen / "fair.md").write_text(fair_comparison_page(DOCS_DIR / TUNING[profile], tuned,
                                                           figures_url=f"tuning/{tag}/figures"))
 
-    pages_written = ["comparison", "audit", "campaign", "fair"]
+    # the yardstick: each reference case's hindsight frontier (cached on disk) and the controllers against it
+    from studies.analysis import frontier as FR
+    from studies.report import frontier_figure, frontier_page
+
+    grid_name, with_nmpc = FRONTIER[profile]
+    cases = FR.frontier_cases()
+    with stage("results/frontier", f"the hindsight frontiers of {', '.join(cases)} ({grid_name})"):
+        controllers = list(FR.SHIPPED_FAST) + (["nmpc"] if with_nmpc else [])
+        fr_result, frontiers, verdicts = FR.frontier_comparison(list(cases.values()), controllers,
+                                                                grid=getattr(FR, grid_name))
+        flags = dict(zip(verdicts.scenario, verdicts.discriminating))
+        (gen / "figures").mkdir(parents=True, exist_ok=True)
+        paths = {}
+        for name, f in frontiers.items():
+            fig = frontier_figure(f, fr_result.runs[fr_result.runs.scenario == name], discriminating=flags.get(name))
+            fig.savefig(gen / "figures" / f"frontier_{name}.png", dpi=110)
+            paths[name] = f"figures/frontier_{name}.png"
+        (gen / "frontier.md").write_text(frontier_page(fr_result, frontiers, verdicts, figures=paths, profile=profile,
+                                                       descriptions={n: sc.description for n, sc in cases.items()}))
+
+    pages_written = ["comparison", "audit", "campaign", "fair", "frontier"]
     toc = "\n".join(f"/_generated/{p}" for p in pages_written)
     write_if_changed(gen / "fragments" / "results_toc.md", f"```{{toctree}}\n:maxdepth: 2\n\n{toc}\n```\n")
     return pages_written

@@ -1,4 +1,5 @@
-"""What runs say: the judgement of a campaign (statistics, claims), tables, MSE floors, the paper
+"""What runs say: the judgement of a campaign (statistics, claims), tables, MSE floors, the hindsight
+trade-off frontier and every run's distance to it, the paper
 audit, the model's validation and the controllers' stability margins.
 
 The paired statistics load ``scipy.stats`` (a second): their names are imported from
@@ -7,6 +8,8 @@ The paired statistics load ``scipy.stats`` (a second): their names are imported 
 
 from .audit import AuditReport, AuditTolerances, audit_report, measured_from_runs, run_audit
 from .floors import Floor, attach_floors, mse_floor
+from .frontier import (FAST_GRID, FULL_GRID, Frontier, FrontierGrid, FrontierPoint, attach_frontier, discrimination,
+                       hindsight_frontier)
 from .judgement import judge, run_campaign
 from .margins import margins_table
 from .paper import PAPER_TABLE, PAPER_TEXT, consistency_checks
@@ -18,7 +21,8 @@ _STATISTICS = ("compare_controllers", "compare_effects", "evaluate_claims", "cla
                "paired_comparison", "paired_effect")
 
 __all__ = ["run_audit", "AuditReport", "AuditTolerances", "audit_report", "measured_from_runs", "attach_floors",
-           "mse_floor", "Floor", "run_campaign", "judge", "margins_table", "PAPER_TABLE", "PAPER_TEXT",
+           "mse_floor", "Floor", "hindsight_frontier", "attach_frontier", "discrimination", "Frontier",
+           "FrontierGrid", "FrontierPoint", "FAST_GRID", "FULL_GRID", "run_campaign", "judge", "margins_table", "PAPER_TABLE", "PAPER_TEXT",
            "consistency_checks", "summarize", "comparison_table", "to_markdown", "to_latex", "write_tables",
            "format_value", "clamped_frequencies", "variant_frequencies", "mode_convergence", "step_convergence",
            "energy_check", "sign_convention_check", *_STATISTICS]

@@ -224,12 +224,7 @@ def _read_cached(path: Path, key, scenario, seed, params) -> Floor | None:
     try:
         if not path.is_file():
             return None
-        if path.stat().st_size > _MAX_FILE:
-            raise ValueError(f"larger than {_MAX_FILE} bytes")
-        d = json.loads(path.read_text())
-        if not isinstance(d, dict) or set(d) != _FIELDS:
-            raise ValueError(f"fields {sorted(d) if isinstance(d, dict) else type(d).__name__}, "
-                             f"expected {sorted(_FIELDS)}")
+        d = read_cache_body(path, _FIELDS, _MAX_FILE)
         if d["format"] != FLOOR_FORMAT or d["key"] != key:
             raise ValueError("written for another problem")
         u = d["inputs"]
@@ -258,14 +253,29 @@ def _read_cached(path: Path, key, scenario, seed, params) -> Floor | None:
 
 
 def _write_cached(path: Path, floor: Floor) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
     body = {"format": FLOOR_FORMAT, "key": floor.key, "scenario": floor.scenario, "seed": floor.seed,
             "mse": floor.mse, "objective": floor.objective, "status": floor.status,
             "iterations": floor.iterations, "inputs": [float(v) for v in floor.inputs]}
+    write_cache_body(path, body)
+
+
+def read_cache_body(path: Path, fields: set, max_bytes: int) -> dict:
+    """The JSON object of a cache file with exactly ``fields``; ValueError when it is not one."""
+    if path.stat().st_size > max_bytes:
+        raise ValueError(f"larger than {max_bytes} bytes")
+    d = json.loads(path.read_text())
+    if not isinstance(d, dict) or set(d) != fields:
+        raise ValueError(f"fields {sorted(d) if isinstance(d, dict) else type(d).__name__}, expected {sorted(fields)}")
+    return d
+
+
+def write_cache_body(path: Path, body: dict) -> None:
+    """Write ``body`` as JSON to ``path`` atomically (a concurrent reader sees the old file or the whole new one)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, staged = tempfile.mkstemp(dir=path.parent, suffix=".json.tmp")
     with os.fdopen(fd, "w") as fh:
         json.dump(body, fh)
-    os.replace(staged, path)  # atomic: a concurrent reader sees the old file or the whole new one
+    os.replace(staged, path)
 
 
 def attach_floors(result, *, cache: bool = True):

@@ -52,8 +52,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass
@@ -68,9 +66,10 @@ from ocp_crane.ocp import FrontierOcp, HindsightOcp, transcribe_frontier
 from .. import metrics as M
 from ..experiment.scenarios import Scenario
 from ..run.simulation import closed_loop
-from .floors import _problem, floor_key
+from .floors import _problem, floor_key, read_cache_body, write_cache_body
 
-__all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "attach_frontier",
+__all__ = ["frontier_cases", "SHIPPED_FAST", "FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "attach_frontier", "frontier_comparison", "causal_reference", "CausalReference",
+           "HINDSIGHT_MATTERS",
            "discrimination", "FAST_GRID", "FULL_GRID", "DISCRIMINATION_THRESHOLD", "FRONTIER_TOLERANCE",
            "SWAY_RESOLUTION", "FRONTIER_COLUMNS"]
 
@@ -88,6 +87,9 @@ DISCRIMINATION_THRESHOLD = 0.05
 #: How far [-] a run may lie below its frontier (``frontier_excess_mse >= -tolerance``): the
 #: grid's interpolation error plus IPOPT's local optimality (measured: see docs/results.md).
 FRONTIER_TOLERANCE = 0.02
+#: The shipped controllers the default suite and the fast docs run against the frontier (NMPC,
+#: which compiles its solver, in the full profile and the benchmark).
+SHIPPED_FAST = ("pid", "lqr", "hsmc", "nnsmc", "proposed")
 #: The distance columns :func:`attach_frontier` fills in.
 FRONTIER_COLUMNS = ("frontier_mse", "frontier_excess_mse", "frontier_epsilon")
 
@@ -241,6 +243,19 @@ class Frontier:
             out[ok] = np.interp(np.log10(np.maximum(a[ok], 1e-300)), la, mse)  # clamps above: the floor
         return out
 
+    def lower_bound(self, activity) -> np.ndarray:
+        """The supporting-line bound [m²] on the MSE at ``activity`` [N²/s]: ``max_i MSE_i - lambda_i (a - a_i)``.
+
+        Over the unbounded points ``i``: each minimises ``MSE + lambda_i a``, so no input with
+        activity ``a`` has an MSE below ``MSE_i + lambda_i (a_i - a)``, *if* the point is the
+        global optimum. That holds where the problem is convex (the drag-free plant): there this
+        is a proven floor of the whole trade-off; elsewhere a bound on what was found.
+        """
+        a = np.atleast_1d(np.asarray(activity, dtype=float))
+        free = [p for p in self.points if p.sway_bound is None]
+        lines = np.array([[p.mse, p.activity_weight, p.activity] for p in free])
+        return np.max(lines[:, :1].T + lines[:, 1:2].T * (lines[:, 2:3].T - a[:, None]), axis=1)
+
     def epsilon(self, mse: float, activity: float, sway: float) -> float:
         """The additive epsilon-indicator [decades] of a run (module docstring); nan for a nan metric."""
         r = np.array([mse, activity, sway], dtype=float)
@@ -275,6 +290,28 @@ class _Playback(Controller):
     def _step(self, t, y, r):
         k = min(self.k_, self._u.shape[1] - 1)
         return self._u[:, k].copy(), {}
+
+
+def frontier_cases() -> dict:
+    """``{name: Scenario}``: the runs the yardstick is shown and tested on (each scenario's first seed).
+
+    The paper's step (``none-v1``); ``sea-stand-in-v1``, a stand-in for the sea-state
+    regulation of issue 22 until those scenarios exist (a 0.3 m move the actuator never
+    saturates on, and a 100 N force near the 0.6 Hz pendulum mode distributed along the load:
+    rejecting it decides the MSE, not the saturated transient); ``qp-v1``, drag-free with one
+    mode over 6 s, where every frontier point is a convex QP (a proven floor).
+    """
+    from ocp_crane import Sinusoid
+
+    from ..experiment import Disturbance, Step, get_scenario
+
+    step = get_scenario("none-v1")
+    sea = step.with_(name="sea-stand-in-v1", reference=Step(target=0.3),
+                     disturbance=Disturbance(name="resonant", sines=(Sinusoid(100.0, 0.6),), entry="distributed"),
+                     description="stand-in: 0.3 m move, 100 N at 0.6 Hz distributed on the load")
+    qp = step.with_(name="qp-v1", duration=6.0, plant=CraneParams(n_modes=1, C_d=0.0),
+                    description="drag-free, one mode, 6 s: the frontier problem is a convex QP")
+    return {"none-v1": step, "sea-stand-in-v1": sea, "qp-v1": qp}
 
 
 def replay_metrics(scenario: Scenario, seed: int, inputs, params: CraneParams | None = None,
@@ -436,12 +473,7 @@ def _read_cached(path: Path, key, scenario, seed, params, grid) -> Frontier | No
     try:
         if not path.is_file():
             return None
-        if path.stat().st_size > _MAX_FILE:
-            raise ValueError(f"larger than {_MAX_FILE} bytes")
-        d = json.loads(path.read_text())
-        if not isinstance(d, dict) or set(d) != _FIELDS:
-            raise ValueError(f"fields {sorted(d) if isinstance(d, dict) else type(d).__name__}, "
-                             f"expected {sorted(_FIELDS)}")
+        d = read_cache_body(path, _FIELDS, _MAX_FILE)
         if d["format"] != FRONTIER_FORMAT or d["key"] != key or d["grid"] != grid.to_dict():
             raise ValueError("written for another problem")
         pts = d["points"]
@@ -480,16 +512,12 @@ def _read_cached(path: Path, key, scenario, seed, params, grid) -> Frontier | No
 
 
 def _write_cached(path: Path, frontier: Frontier) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
     body = {"format": FRONTIER_FORMAT, "key": frontier.key, "scenario": frontier.scenario, "seed": frontier.seed,
             "grid": frontier.grid.to_dict(),
             "points": [{"activity_weight": p.activity_weight, "sway_bound": p.sway_bound, "mse": p.mse,
                         "activity": p.activity, "sway": p.sway, "objective": p.objective, "spread": p.spread,
                         "inputs": [float(v) for v in p.inputs]} for p in frontier.points]}
-    fd, staged = tempfile.mkstemp(dir=path.parent, suffix=".json.tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(body, fh)
-    os.replace(staged, path)  # atomic: a concurrent reader sees the old file or the whole new one
+    write_cache_body(path, body)
 
 
 def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = True):
@@ -539,6 +567,82 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
         cols["frontier_excess_mse"].append(row.mse / fm - 1.0 if math.isfinite(fm) else math.nan)
         cols["frontier_epsilon"].append(f.epsilon(row.mse, row.chattering_energy, row.sway_after_move))
     return dataclasses.replace(result, runs=result.runs.assign(**cols))
+
+
+#: Above this relative worsening of the floor when the input is planned without the disturbance,
+#: knowing the disturbance matters and the causal reference is given beside the hindsight one.
+HINDSIGHT_MATTERS = 0.05
+
+
+@dataclass(frozen=True, eq=False)
+class CausalReference:
+    """The undisturbed run's frontier replayed on the disturbed run: a reference that does not know the disturbance.
+
+    Attributes
+    ----------
+    scenario : str
+    value_of_hindsight : float
+        ``mse(undisturbed floor's input on the disturbed run) / disturbed floor - 1`` [-].
+    matters : bool
+        ``value_of_hindsight > HINDSIGHT_MATTERS``.
+    metrics : ndarray, shape (n_points, 3)
+        ``(mse, activity, sway)`` of each undisturbed frontier point's input on the disturbed run.
+    """
+
+    scenario: str
+    value_of_hindsight: float
+    matters: bool
+    metrics: np.ndarray
+
+
+def causal_reference(scenario: Scenario, seed: int, *, params: CraneParams | None = None,
+                     grid: FrontierGrid = FAST_GRID, cache: bool = True) -> CausalReference:
+    """The open-loop plan made without the disturbance, replayed with it (:class:`CausalReference`).
+
+    The plan is causal (it uses no disturbance sample), so no feedback controller needs to
+    beat it; where it is far above the hindsight frontier (more than :data:`HINDSIGHT_MATTERS`
+    at the floor), the hindsight frontier credits knowledge no controller has, and a table
+    should say which reference it uses.
+    """
+    from ..experiment.disturbances import DISTURBANCES
+
+    calm = scenario.with_(name=f"{scenario.base_name}-calm-v{scenario.version}", disturbance=DISTURBANCES["none"])
+    plan = hindsight_frontier(calm, seed, params=params, grid=grid, cache=cache)
+    real = hindsight_frontier(scenario, seed, params=params, grid=grid, cache=cache)
+    metrics = replay_metrics(scenario, seed, np.array([p.inputs for p in plan.points]), params,
+                             sway_delay=grid.sway_delay)
+    k = next(i for i, p in enumerate(plan.points) if p.label == "floor")
+    value = float(metrics[k, 0] / real.floor - 1.0)
+    return CausalReference(scenario=scenario.name, value_of_hindsight=value, matters=value > HINDSIGHT_MATTERS,
+                           metrics=metrics)
+
+
+def frontier_comparison(scenarios, controllers=SHIPPED_FAST, *, grid: FrontierGrid = FAST_GRID, cache: bool = True):
+    """Run ``controllers`` on ``scenarios`` (one seed each) and measure them against their frontiers.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+    controllers : sequence of str
+        Registered controller names (default gains).
+    grid : FrontierGrid
+    cache : bool
+
+    Returns
+    -------
+    result : CampaignResult
+        With the distance columns (:func:`attach_frontier`).
+    frontiers : dict of str to Frontier
+        Per scenario name.
+    verdicts : pandas.DataFrame
+        :func:`discrimination` of the runs.
+    """
+    from ..run import run_study
+
+    scenarios = list(scenarios)
+    frontiers = {sc.name: hindsight_frontier(sc, sc.run_seeds(1)[0], grid=grid, cache=cache) for sc in scenarios}
+    result = attach_frontier(run_study(list(controllers), scenarios, progress=False), grid=grid, cache=cache)
+    return result, frontiers, discrimination(result.runs)
 
 
 def discrimination(runs, *, threshold: float = DISCRIMINATION_THRESHOLD):

@@ -24,6 +24,12 @@ TABLE_METRICS = ("mse", "max_error_settled", "settling_time", "overshoot", "chat
                  "control_energy", "tip_peak", "saturation_fraction")
 
 
+#: Columns that are not metrics of one result but distances to the run's hindsight frontier
+#: (:func:`studies.analysis.frontier.attach_frontier`): ``name: (label, unit)``.
+DISTANCE_COLUMNS = {"frontier_excess_mse": ("MSE / frontier at equal activity - 1", "-"),
+                    "frontier_epsilon": ("ε-indicator to the frontier", "decades")}
+
+
 def _mean(values) -> float:
     a = np.asarray(values, dtype=float)
     return float(np.mean(a)) if a.size else math.nan  # inf and nan propagate on purpose
@@ -51,10 +57,10 @@ def summarize(runs, metrics: Sequence[str] | None = None):
     """
     import pandas as pd
 
-    cols = [m for m in (metrics or METRICS) if m in runs.columns]
-    unknown = [m for m in (metrics or ()) if m not in METRICS]
+    cols = [m for m in (metrics or (*METRICS, *DISTANCE_COLUMNS)) if m in runs.columns]
+    unknown = [m for m in (metrics or ()) if m not in METRICS and m not in DISTANCE_COLUMNS]
     if unknown:
-        raise ValueError(f"unknown metric(s) {unknown}: allowed are {', '.join(METRICS)}")
+        raise ValueError(f"unknown metric(s) {unknown}: allowed are {', '.join([*METRICS, *DISTANCE_COLUMNS])}")
     rows = []
     order_s = {n: i for i, n in enumerate(dict.fromkeys(runs["scenario"]))}
     order_c = {n: i for i, n in enumerate(dict.fromkeys(runs["controller"]))}
@@ -76,7 +82,9 @@ def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
     """The summary restricted to ``metrics``, with headers ``label [unit]``.
 
     With floors computed (an ``excess_mse`` column with values, :func:`studies.analysis.floors.attach_floors`)
-    the excess MSE is shown beside the MSE; with runs outside their validity envelope, their
+    the excess MSE is shown beside the MSE, and so are the distances to the hindsight frontier
+    when computed (:data:`DISTANCE_COLUMNS`, :func:`studies.analysis.frontier.attach_frontier`;
+    the reference is the hindsight one: the disturbance known); with runs outside their validity envelope, their
     number (``invalid runs``).
 
     Returns
@@ -88,6 +96,11 @@ def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
     if ("mse" in metrics and "excess_mse" not in metrics and "excess_mse" in runs.columns
             and runs["excess_mse"].notna().any()):
         metrics.insert(metrics.index("mse") + 1, "excess_mse")  # floors computed: beside the raw value
+    if "mse" in metrics:
+        at = metrics.index("mse") + 1 + ("excess_mse" in metrics)
+        for col in reversed([c for c in DISTANCE_COLUMNS if c not in metrics and c in runs.columns
+                             and runs[c].notna().any()]):
+            metrics.insert(at, col)  # frontier computed: beside the MSE
     s = summarize(runs, metrics)
     invalid = ["n_invalid"] if s["n_invalid"].any() else []  # shown whenever a run is invalid
     # shown whenever a run is sensitive: its values hold on another CPU only to its spread
@@ -98,6 +111,9 @@ def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
 
 
 def _header(m: str) -> str:
+    if m in DISTANCE_COLUMNS:
+        label, unit = DISTANCE_COLUMNS[m]
+        return f"{label} [{unit}]"
     meta = METRICS[m]
     return f"{meta.label} [{meta.unit}]"
 

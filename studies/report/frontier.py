@@ -1,0 +1,127 @@
+"""The frontier figure: each controller's runs against the hindsight trade-off frontier, per scenario.
+
+:func:`frontier_figure` draws, in the (activity, MSE) plane (log activity), the frontier's
+points (the unbounded ones joined as the lower envelope, the sway-bounded ones as open
+markers) and every run of a runs table (:func:`studies.analysis.frontier.attach_frontier`) as a
+marker per controller; the title says whether the scenario discriminates
+(:func:`studies.analysis.frontier.discrimination`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .campaign_figures import _pyplot
+
+__all__ = ["frontier_figure"]
+
+
+def frontier_figure(frontier, runs=None, *, discriminating: bool | None = None, title: str | None = None):
+    """One scenario's frontier and runs.
+
+    Parameters
+    ----------
+    frontier : studies.analysis.frontier.Frontier
+    runs : pandas.DataFrame, optional
+        Rows of this scenario: ``controller``, ``mse`` [m²], ``chattering_energy`` [N²/s].
+    discriminating : bool, optional
+        Said in the title when given.
+    title : str, optional
+        Default: the scenario's name.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.6, 3.8), layout="constrained")
+    act, mse = frontier.curve()
+    ax.plot(act, mse, "-", color="0.3", lw=1.2, label="hindsight frontier (best found)")
+    free = [p for p in frontier.points if p.sway_bound is None]
+    bounded = [p for p in frontier.points if p.sway_bound is not None]
+    ax.plot([p.activity for p in free], [p.mse for p in free], "o", color="0.3", ms=4)
+    if bounded:
+        ax.plot([p.activity for p in bounded], [p.mse for p in bounded], "o", mfc="none", color="0.3", ms=5,
+                label="with a residual-sway bound")
+    ax.axhline(frontier.floor, color="0.6", lw=0.8, ls=":", label=f"MSE floor {frontier.floor:.4g} m²")
+    if runs is not None and len(runs):
+        for c, sub in runs.groupby("controller", sort=False):
+            a, m = sub["chattering_energy"].to_numpy(float), sub["mse"].to_numpy(float)
+            ok = np.isfinite(a) & np.isfinite(m) & (a > 0)
+            ax.plot(a[ok], m[ok], "x" if len(sub) < 5 else ".", ms=7, label=str(c))
+    ax.set_xscale("log")
+    ax.set_xlabel("activity: chattering Σ(Δu)²/dt [N²/s]")
+    ax.set_ylabel("MSE [m²]")
+    head = title or frontier.scenario
+    if discriminating is not None:
+        head += " — " + ("discriminates" if discriminating else "does not discriminate")
+    ax.set_title(head, fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    return fig
+
+
+def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = None, profile: str = "fast",
+                  descriptions: dict | None = None) -> str:
+    """The frontier page: per scenario, the frontier's points, each controller's distance, the verdict.
+
+    Parameters
+    ----------
+    result : CampaignResult
+        With the distance columns (:func:`studies.analysis.frontier.attach_frontier`).
+    frontiers : dict of str to Frontier
+    verdicts : pandas.DataFrame
+        :func:`studies.analysis.frontier.discrimination` of ``result.runs``.
+    figures : dict, optional
+        ``{scenario: path}`` of :func:`frontier_figure` relative to the page.
+    profile : str
+        Named in the title (fast: CI; full: a release).
+    descriptions : dict, optional
+        ``{scenario: one line}``.
+
+    Returns
+    -------
+    str
+        MyST Markdown of a whole page.
+    """
+    import pandas as pd
+
+    from ..analysis.frontier import DISCRIMINATION_THRESHOLD, FRONTIER_TOLERANCE
+    from ..analysis.tables import to_markdown
+
+    verdict = verdicts.set_index("scenario")
+    out = [f"# The hindsight frontier ({profile} profile)", "",
+           "Per scenario, the best (MSE, activity, residual sway) an input reaches with the disturbance known "
+           "in hindsight, on the plant's own period map and input bounds ({mod}`studies.analysis.frontier`): "
+           "*hindsight optimum, best found* (a local optimum of IPOPT, the best of its starts); only the "
+           "drag-free case is a convex problem, where a point is a proven floor. Activity is the chattering "
+           "energy Σ(Δu)²/dt [N²/s]; sway the RMS tip deflection from 5 s after the move [m]. Every point "
+           "is replayed through the compiled plant. Each controller (default gains, one seed) is a distance "
+           "to it: its MSE over the frontier's MSE at equal activity, minus 1, and the additive ε-indicator "
+           "in decades of (MSE, activity, sway). The reference is the hindsight one (the disturbance known) "
+           "in every table.", "",
+           f"A scenario *does not discriminate* when the spread of the controllers' median excess MSE at "
+           f"equal activity is below {DISCRIMINATION_THRESHOLD:.0%}: they are all the same distance from "
+           f"what is achievable. A run may lie below the (interpolated) frontier by at most "
+           f"{FRONTIER_TOLERANCE:.0%} (the grid's interpolation, the optimizer's local optimum).", ""]
+    for name, f in frontiers.items():
+        runs = result.runs[result.runs.scenario == name]
+        v = verdict.loc[name] if name in verdict.index else None
+        out += [f"## {name}", ""]
+        if descriptions and name in descriptions:
+            out += [descriptions[name], ""]
+        if v is not None:
+            word = "**discriminates**" if v["discriminating"] else "**does not discriminate**"
+            out += [f"This scenario {word}: spread {v['spread']:.1%} of excess MSE at equal activity "
+                    f"(best {v['best']}, worst {v['worst']}).", ""]
+        tab = f.table().rename(columns={"lambda": "λ [m² s/N²]", "sway_bound": "sway bound [m]", "mse": "MSE [m²]",
+                                        "activity": "activity [N²/s]", "sway": "sway [m]", "spread": "start spread [-]"})
+        out += [f"Frontier ({len(f.points)} points):", "", to_markdown(tab), ""]
+        dist = pd.DataFrame({"controller": runs.controller, "MSE [m²]": runs.mse,
+                             "activity [N²/s]": runs.chattering_energy, "sway [m]": runs.sway_after_move,
+                             "frontier MSE at equal activity [m²]": runs.frontier_mse,
+                             "excess MSE at equal activity [-]": runs.frontier_excess_mse,
+                             "ε-indicator [decades]": runs.frontier_epsilon})
+        out += ["Controllers against it:", "", to_markdown(dist), ""]
+        if figures and name in figures:
+            out += [f"![{name}: runs against the frontier]({figures[name]})", ""]
+    return "\n".join(out)
