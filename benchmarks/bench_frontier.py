@@ -11,15 +11,14 @@ default suite reads, validated by replay).
 import argparse
 import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
+from studies.analysis import frontier as FR
+from studies.run import run_study
 
-from studies.analysis import frontier as FR  # noqa: E402
-from studies.run import run_study  # noqa: E402
+HERE = Path(__file__).resolve().parent
 
 
 def main(argv=None):

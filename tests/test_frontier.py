@@ -99,11 +99,15 @@ def test_mse_along_the_frontier_is_non_increasing_in_activity(frontiers):
 def test_no_shipped_controller_lies_below_its_frontier(study):
     runs = study.runs
     assert runs.frontier_excess_mse.notna().all(), runs[["scenario", "controller", "frontier_excess_mse"]]
-    below = runs[runs.frontier_excess_mse < -FR.FRONTIER_TOLERANCE]
-    assert below.empty, below[["scenario", "controller", "mse", "chattering_energy", "frontier_mse"]]
-    # excess at equal activity is the MSE over the interpolated frontier, never the floor's ratio
+    # below the supporting-line bound (what the points prove if they are global optima): never,
+    # beyond the stated tolerance
+    below = runs[runs.frontier_excess_mse_max < -FR.FRONTIER_TOLERANCE]
+    assert below.empty, below[["scenario", "controller", "mse", "chattering_energy", "frontier_excess_mse_max"]]
+    # the interpolated frontier lies above the bound: the true excess is between the two columns
+    assert (runs.frontier_excess_mse <= runs.frontier_excess_mse_max + 1e-12).all()
     assert np.allclose(runs.frontier_excess_mse, runs.mse / runs.frontier_mse - 1)
-    assert (runs.frontier_epsilon > -0.01).all()
+    # no run dominates a frontier point in (MSE, activity, sway) by more than the tolerance
+    assert (runs.frontier_epsilon > np.log10(1 - FR.FRONTIER_TOLERANCE)).all(), runs.frontier_epsilon
 
 
 def _linear_responses(sc, seed):
@@ -212,7 +216,8 @@ def test_tables_statistics_figure_and_page_read_the_distances(frontiers, study):
     from studies.report import frontier_figure, frontier_page
 
     cols = list(comparison_table(study.runs, ["mse", "chattering_energy"]).columns)
-    assert cols[2:5] == ["MSE [m²]", "MSE / frontier at equal activity - 1 [-]", "ε-indicator to the frontier [decades]"]
+    assert cols[2:6] == ["MSE [m²]", "MSE / frontier at equal activity - 1 [-]", "MSE / frontier's bound - 1 [-]",
+                         "ε-indicator to the frontier [decades]"]
     # paired effects on the distance: the same rows, paired by scenario and draw
     eff = compare_effects(study.runs, metrics=["frontier_excess_mse"], baseline="pid")
     assert set(eff.metric) == {"frontier_excess_mse"} and len(eff) == (len(FR.SHIPPED_FAST) - 1) * len(frontiers)

@@ -88,6 +88,22 @@ def test_residual_sway_of_a_damped_sinusoid():
     assert math.isnan(M.residual_sway(r2))
 
 
+def test_sway_after_move_is_the_rms_over_its_fixed_window():
+    # w = W sin(2 pi f t): over whole periods the sampled mean of sin^2 is exactly 1/2, so the
+    # RMS from t_m + 5 s to the end (10 whole periods of 1 s) is W / sqrt(2); before the window
+    # a large swing that must not count
+    dt, W = 1e-2, 0.03
+    t = np.round(np.arange(0, 17 + dt / 2, dt), 12)
+    w = np.where(t < 7.0 - 1e-9, 1.0, W * np.sin(2 * np.pi * (t - 7.0)))
+    r = make_result(t, np.full(t.size, A), np.full(t.size, A), w_tip=w,
+                    meta={"move": {"time": 2.0, "start": 0.0, "target": A}})
+    k = t >= 7.0 - 1e-9
+    n = int(k.sum())  # 1001 samples: 1000 over whole periods, plus the end (sin = 0)
+    assert M.sway_after_move(r) == pytest.approx(W * math.sqrt(0.5 * 1000 / n), rel=1e-12)
+    assert M.sway_after_move(r, delay=20.0) != M.sway_after_move(r)  # an empty window: nan
+    assert math.isnan(M.sway_after_move(r, delay=20.0))
+
+
 def test_time_at_bound_of_a_clipped_sine():
     # u = clip(a sin(2 pi t), -u_max, u_max), a = 2 u_max: |sin| >= 1/2 for 2/3 of each period
     dt, u_max = 1e-4, 200.0

@@ -31,6 +31,10 @@ Distances (columns of the runs table, :func:`attach_frontier`):
   run's activity: the lower envelope of the points in (activity, MSE), non-increasing,
   interpolated linearly in ``log10(activity)``, equal to the floor beyond the largest
   activity, ``nan`` below the smallest (not covered by the grid);
+- ``frontier_excess_mse_max`` [-]: ``mse / B(activity) - 1``, ``B`` the supporting-line bound
+  (:meth:`Frontier.lower_bound`): where the points are global optima the frontier lies between
+  ``B`` and ``F``, so the true excess lies between the two columns (their gap is the grid's
+  resolution; on the drag-free case the upper one is proven);
 - ``frontier_epsilon`` [decades]: the additive epsilon-indicator of the run against the
   points in ``log10`` of (MSE, activity, sway): ``min_f max_i (log10 r_i - log10 f_i)``, how
   many decades the run must improve in every coordinate at once to reach a frontier point
@@ -39,7 +43,7 @@ Distances (columns of the runs table, :func:`attach_frontier`):
 A scenario is *non-discriminating* (:func:`discrimination`) when the spread (largest minus
 smallest) of the shipped controllers' median ``frontier_excess_mse`` is below
 :data:`DISCRIMINATION_THRESHOLD`: the controllers are then all the same distance from what is
-achievable, and a ranking on it says little.
+achievable (to the grid's resolution), and a ranking on it says little.
 
 Frontiers are cached on disk (``ocp_crane.cache_dir() / "frontiers"``) as JSON, keyed by the
 floor's problem hash and the grid; a cached file is untrusted data: it is used only when every
@@ -82,16 +86,18 @@ _REPLAY_RTOL = 1e-9
 #: Sway [m] below which two sways are not told apart by the epsilon-indicator (1 mm).
 SWAY_RESOLUTION = 1e-3
 #: Spread [-] of the controllers' median excess MSE at equal activity below which a scenario
-#: does not discriminate: 5 percentage points of MSE.
-DISCRIMINATION_THRESHOLD = 0.05
-#: How far [-] a run may lie below its frontier (``frontier_excess_mse >= -tolerance``): the
-#: grid's interpolation error plus IPOPT's local optimality (measured: see docs/results.md).
-FRONTIER_TOLERANCE = 0.02
+#: does not discriminate: 10 percentage points of MSE, the fast grid's resolution on the
+#: paper's step (the gap between the interpolated frontier and its supporting-line bound at
+#: default PID's activity is 9.9 %: smaller spreads are not resolved).
+DISCRIMINATION_THRESHOLD = 0.10
+#: How far [-] a run may lie below its frontier's supporting-line bound
+#: (``mse >= (1 - tolerance) B(activity)``): IPOPT's local optimum where the problem is not convex.
+FRONTIER_TOLERANCE = 0.01
 #: The shipped controllers the default suite and the fast docs run against the frontier (NMPC,
 #: which compiles its solver, in the full profile and the benchmark).
 SHIPPED_FAST = ("pid", "lqr", "hsmc", "nnsmc", "proposed")
 #: The distance columns :func:`attach_frontier` fills in.
-FRONTIER_COLUMNS = ("frontier_mse", "frontier_excess_mse", "frontier_epsilon")
+FRONTIER_COLUMNS = ("frontier_mse", "frontier_excess_mse", "frontier_excess_mse_max", "frontier_epsilon")
 
 
 @dataclass(frozen=True)
@@ -539,7 +545,7 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
     -------
     CampaignResult
         Its runs with the columns ``frontier_mse`` [m²] (the frontier at the run's activity),
-        ``frontier_excess_mse`` [-] and ``frontier_epsilon`` [decades].
+        ``frontier_excess_mse`` [-], ``frontier_excess_mse_max`` [-] and ``frontier_epsilon`` [decades].
 
     Raises
     ------
@@ -565,6 +571,8 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
         fm = float(f.mse_at(row.chattering_energy)[0]) if math.isfinite(row.mse) else math.nan
         cols["frontier_mse"].append(fm)
         cols["frontier_excess_mse"].append(row.mse / fm - 1.0 if math.isfinite(fm) else math.nan)
+        lb = float(f.lower_bound(row.chattering_energy)[0]) if math.isfinite(row.chattering_energy) else math.nan
+        cols["frontier_excess_mse_max"].append(row.mse / lb - 1.0 if math.isfinite(row.mse) and lb > 0 else math.nan)
         cols["frontier_epsilon"].append(f.epsilon(row.mse, row.chattering_energy, row.sway_after_move))
     return dataclasses.replace(result, runs=result.runs.assign(**cols))
 

@@ -27,6 +27,7 @@ TABLE_METRICS = ("mse", "max_error_settled", "settling_time", "overshoot", "chat
 #: Columns that are not metrics of one result but distances to the run's hindsight frontier
 #: (:func:`studies.analysis.frontier.attach_frontier`): ``name: (label, unit)``.
 DISTANCE_COLUMNS = {"frontier_excess_mse": ("MSE / frontier at equal activity - 1", "-"),
+                    "frontier_excess_mse_max": ("MSE / frontier's bound - 1", "-"),
                     "frontier_epsilon": ("ε-indicator to the frontier", "decades")}
 
 

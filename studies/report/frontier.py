@@ -96,13 +96,16 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
            "drag-free case is a convex problem, where a point is a proven floor. Activity is the chattering "
            "energy Σ(Δu)²/dt [N²/s]; sway the RMS tip deflection from 5 s after the move [m]. Every point "
            "is replayed through the compiled plant. Each controller (default gains, one seed) is a distance "
-           "to it: its MSE over the frontier's MSE at equal activity, minus 1, and the additive ε-indicator "
+           "to it: its MSE over the frontier's MSE at equal activity (interpolated in log activity), minus 1; "
+           "the same over the frontier's supporting-line bound (the largest the excess can be if the points "
+           "are global optima: the true excess lies between the two); and the additive ε-indicator "
            "in decades of (MSE, activity, sway). The reference is the hindsight one (the disturbance known) "
            "in every table.", "",
            f"A scenario *does not discriminate* when the spread of the controllers' median excess MSE at "
            f"equal activity is below {DISCRIMINATION_THRESHOLD:.0%}: they are all the same distance from "
-           f"what is achievable. A run may lie below the (interpolated) frontier by at most "
-           f"{FRONTIER_TOLERANCE:.0%} (the grid's interpolation, the optimizer's local optimum).", ""]
+           f"what is achievable, to the grid's resolution. No run may lie below the supporting-line bound by "
+           f"more than {FRONTIER_TOLERANCE:.0%} (the optimizer's local optimum); below the interpolated "
+           f"frontier it may, where the grid is coarse.", ""]
     for name, f in frontiers.items():
         runs = result.runs[result.runs.scenario == name]
         v = verdict.loc[name] if name in verdict.index else None
@@ -120,6 +123,7 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
                              "activity [N²/s]": runs.chattering_energy, "sway [m]": runs.sway_after_move,
                              "frontier MSE at equal activity [m²]": runs.frontier_mse,
                              "excess MSE at equal activity [-]": runs.frontier_excess_mse,
+                             "at most (vs the bound) [-]": runs.frontier_excess_mse_max,
                              "ε-indicator [decades]": runs.frontier_epsilon})
         out += ["Controllers against it:", "", to_markdown(dist), ""]
         if figures and name in figures:
