@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from studies.analysis import frontier as FR
+from studies.analysis import frontier_distances as FD
 from studies.run import run_study
 
 HERE = Path(__file__).resolve().parent
@@ -30,9 +31,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     grid = FR.FAST_GRID if args.grid == "fast" else FR.FULL_GRID
     print(f"load average {os.getloadavg()}")
-    controllers = list(FR.SHIPPED_FAST) + (["nmpc"] if args.nmpc else [])
+    controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if args.nmpc else [])
     fixture = []
-    for name, sc in FR.frontier_cases().items():
+    for name, sc in FD.frontier_cases().items():
         if args.cases and name not in args.cases:
             continue
         seed = sc.run_seeds(1)[0]
@@ -46,14 +47,14 @@ def main(argv=None):
             warm = time.perf_counter() - t0
             assert hit.cached
             body = json.loads(next(Path(tmp).glob("*.json")).read_text())
-            study = FR.attach_frontier(run_study(controllers, [sc], progress=False), grid=grid)
+            study = FD.attach_frontier(run_study(controllers, [sc], progress=False), grid=grid)
         fixture.append({"case": name, "body": body})
         print(f"\n## {name} ({sc.description}), seed {seed}: {len(f.points)} points, "
               f"cold {cold:.1f} s (IPOPT {f.solve_time:.1f} s), cached {warm:.2f} s")
         print(f.table().to_string(index=False))
-        cols = ["controller", "mse", "chattering_energy", "sway_after_move", *FR.FRONTIER_COLUMNS]
+        cols = ["controller", "mse", "chattering_energy", "sway_after_move", *FD.FRONTIER_COLUMNS]
         print(study.runs[cols].to_string(index=False))
-        print(FR.discrimination(study.runs).to_string(index=False))
+        print(FD.discrimination(study.runs).to_string(index=False))
     if args.write and args.grid == "fast":
         out = HERE.parent / "tests" / "golden" / "frontiers.json"
         out.write_text(json.dumps(fixture))

@@ -79,7 +79,7 @@ def test_results_page_has_tables_figures_and_provenance(site):
     campaign = (out / "_generated" / "campaign.html").read_text()
     assert "Paired comparisons" in campaign and "CI" in campaign and "<img" in campaign
     frontier = (out / "_generated" / "frontier.html").read_text()
-    from studies.analysis.frontier import frontier_cases
+    from studies.analysis.frontier_distances import frontier_cases
 
     for name in frontier_cases():  # per scenario: its frontier figure and whether it discriminates
         assert f'src="../_images/frontier_{name}.png"' in frontier, name

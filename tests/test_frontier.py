@@ -16,6 +16,7 @@ import pytest
 from controllers import Controller
 from studies import metrics as M
 from studies.analysis import frontier as FR
+from studies.analysis import frontier_distances as FD
 from studies.run import closed_loop, plant_for, run_study
 
 FIXTURE = Path(__file__).resolve().parent / "golden" / "frontiers.json"
@@ -45,7 +46,7 @@ def frontiers(tmp_path_factory):
     mp.setattr(FR, "frontier_folder", lambda: folder)
     out = {}
     for entry in json.loads(FIXTURE.read_text()):
-        sc = FR.frontier_cases()[entry["case"]]
+        sc = FD.frontier_cases()[entry["case"]]
         seed = sc.run_seeds(1)[0]
         key = FR.frontier_key(sc, seed, None, FR.FAST_GRID)
         assert entry["body"]["key"] == key, f"{entry['case']}: the fixture is for another problem (regenerate it)"
@@ -60,7 +61,7 @@ def frontiers(tmp_path_factory):
 @pytest.fixture(scope="module")
 def study(frontiers):
     scs = [sc for sc, _, _ in frontiers.values()]
-    return FR.attach_frontier(run_study(list(FR.SHIPPED_FAST), scs, progress=False), grid=FR.FAST_GRID)
+    return FD.attach_frontier(run_study(list(FD.SHIPPED_FAST), scs, progress=False), grid=FR.FAST_GRID)
 
 
 def test_frontier_points_replay_through_the_closed_loop(frontiers):
@@ -101,13 +102,13 @@ def test_no_shipped_controller_lies_below_its_frontier(study):
     assert runs.frontier_excess_mse.notna().all(), runs[["scenario", "controller", "frontier_excess_mse"]]
     # below the supporting-line bound (what the points prove if they are global optima): never,
     # beyond the stated tolerance
-    below = runs[runs.frontier_excess_mse_max < -FR.FRONTIER_TOLERANCE]
+    below = runs[runs.frontier_excess_mse_max < -FD.FRONTIER_TOLERANCE]
     assert below.empty, below[["scenario", "controller", "mse", "chattering_energy", "frontier_excess_mse_max"]]
     # the interpolated frontier lies above the bound: the true excess is between the two columns
     assert (runs.frontier_excess_mse <= runs.frontier_excess_mse_max + 1e-12).all()
     assert np.allclose(runs.frontier_excess_mse, runs.mse / runs.frontier_mse - 1)
     # no run dominates a frontier point in (MSE, activity, sway) by more than the tolerance
-    assert (runs.frontier_epsilon > np.log10(1 - FR.FRONTIER_TOLERANCE)).all(), runs.frontier_epsilon
+    assert (runs.frontier_epsilon > np.log10(1 - FD.FRONTIER_TOLERANCE)).all(), runs.frontier_epsilon
 
 
 def _linear_responses(sc, seed):
@@ -159,12 +160,12 @@ def test_drag_free_frontier_is_a_proven_floor_below_every_controller(frontiers, 
 
 
 def test_discrimination_rule(study):
-    d = FR.discrimination(study.runs).set_index("scenario")
+    d = FD.discrimination(study.runs).set_index("scenario")
     assert not d.loc["none-v1", "discriminating"], d
     assert d.loc["sea-stand-in-v1", "discriminating"], d
-    assert (d.controllers == len(FR.SHIPPED_FAST)).all()
+    assert (d.controllers == len(FD.SHIPPED_FAST)).all()
     with pytest.raises(ValueError, match="threshold"):
-        FR.discrimination(study.runs, threshold=0)
+        FD.discrimination(study.runs, threshold=0)
 
 
 def test_cached_frontier_is_validated_on_read(frontiers, tmp_path, monkeypatch):
@@ -220,10 +221,10 @@ def test_tables_statistics_figure_and_page_read_the_distances(frontiers, study):
                          "ε-indicator to the frontier [decades]"]
     # paired effects on the distance: the same rows, paired by scenario and draw
     eff = compare_effects(study.runs, metrics=["frontier_excess_mse"], baseline="pid")
-    assert set(eff.metric) == {"frontier_excess_mse"} and len(eff) == (len(FR.SHIPPED_FAST) - 1) * len(frontiers)
-    verdicts = FR.discrimination(study.runs)
+    assert set(eff.metric) == {"frontier_excess_mse"} and len(eff) == (len(FD.SHIPPED_FAST) - 1) * len(frontiers)
+    verdicts = FD.discrimination(study.runs)
     fig = frontier_figure(frontiers["qp-v1"][2], study.runs[study.runs.scenario == "qp-v1"], discriminating=True)
-    assert len(fig.axes[0].lines) >= 3 + len(FR.SHIPPED_FAST) and "discriminates" in fig.axes[0].get_title()
+    assert len(fig.axes[0].lines) >= 3 + len(FD.SHIPPED_FAST) and "discriminates" in fig.axes[0].get_title()
     page = frontier_page(study, {k: v[2] for k, v in frontiers.items()}, verdicts, figures={"qp-v1": "f.png"})
     for name in frontiers:
         assert f"## {name}" in page
@@ -235,8 +236,8 @@ def test_causal_reference_says_when_knowing_the_disturbance_matters(frontiers):
     from studies.experiment import get_scenario
 
     sc, seed, f = frontiers["qp-v1"]
-    calm = FR.causal_reference(sc, seed, cache=False)  # no disturbance: the plan is the optimum
+    calm = FD.causal_reference(sc, seed, cache=False)  # no disturbance: the plan is the optimum
     assert calm.value_of_hindsight == pytest.approx(0.0, abs=1e-9) and not calm.matters
     windy = sc.with_(name="qp-windy-v1", disturbance=get_scenario("low-v1").disturbance)
-    ref = FR.causal_reference(windy, windy.run_seeds(1)[0], cache=False)
+    ref = FD.causal_reference(windy, windy.run_seeds(1)[0], cache=False)
     assert ref.value_of_hindsight > 0 and ref.metrics.shape == (len(f.points), 3)

@@ -125,13 +125,14 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
 
     # the yardstick: each reference case's hindsight frontier (cached on disk) and the controllers against it
     from studies.analysis import frontier as FR
+    from studies.analysis import frontier_distances as FD
     from studies.report import frontier_figure, frontier_page
 
     grid_name, with_nmpc = FRONTIER[profile]
-    cases = FR.frontier_cases()
+    cases = FD.frontier_cases()
     with stage("results/frontier", f"the hindsight frontiers of {', '.join(cases)} ({grid_name})"):
-        controllers = list(FR.SHIPPED_FAST) + (["nmpc"] if with_nmpc else [])
-        fr_result, frontiers, verdicts = FR.frontier_comparison(list(cases.values()), controllers,
+        controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if with_nmpc else [])
+        fr_result, frontiers, verdicts = FD.frontier_comparison(list(cases.values()), controllers,
                                                                 grid=getattr(FR, grid_name))
         flags = dict(zip(verdicts.scenario, verdicts.discriminating))
         (gen / "figures").mkdir(parents=True, exist_ok=True)

@@ -25,7 +25,7 @@ TABLE_METRICS = ("mse", "max_error_settled", "settling_time", "overshoot", "chat
 
 
 #: Columns that are not metrics of one result but distances to the run's hindsight frontier
-#: (:func:`studies.analysis.frontier.attach_frontier`): ``name: (label, unit)``.
+#: (:func:`studies.analysis.frontier_distances.attach_frontier`): ``name: (label, unit)``.
 DISTANCE_COLUMNS = {"frontier_excess_mse": ("MSE / frontier at equal activity - 1", "-"),
                     "frontier_excess_mse_max": ("MSE / frontier's bound - 1", "-"),
                     "frontier_epsilon": ("ε-indicator to the frontier", "decades")}
@@ -84,7 +84,7 @@ def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
 
     With floors computed (an ``excess_mse`` column with values, :func:`studies.analysis.floors.attach_floors`)
     the excess MSE is shown beside the MSE, and so are the distances to the hindsight frontier
-    when computed (:data:`DISTANCE_COLUMNS`, :func:`studies.analysis.frontier.attach_frontier`;
+    when computed (:data:`DISTANCE_COLUMNS`, :func:`studies.analysis.frontier_distances.attach_frontier`;
     the reference is the hindsight one: the disturbance known); with runs outside their validity envelope, their
     number (``invalid runs``).
 

@@ -2,9 +2,9 @@
 
 :func:`frontier_figure` draws, in the (activity, MSE) plane (log activity), the frontier's
 points (the unbounded ones joined as the lower envelope, the sway-bounded ones as open
-markers) and every run of a runs table (:func:`studies.analysis.frontier.attach_frontier`) as a
+markers) and every run of a runs table (:func:`studies.analysis.frontier_distances.attach_frontier`) as a
 marker per controller; the title says whether the scenario discriminates
-(:func:`studies.analysis.frontier.discrimination`).
+(:func:`studies.analysis.frontier_distances.discrimination`).
 """
 
 from __future__ import annotations
@@ -67,10 +67,10 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
     Parameters
     ----------
     result : CampaignResult
-        With the distance columns (:func:`studies.analysis.frontier.attach_frontier`).
+        With the distance columns (:func:`studies.analysis.frontier_distances.attach_frontier`).
     frontiers : dict of str to Frontier
     verdicts : pandas.DataFrame
-        :func:`studies.analysis.frontier.discrimination` of ``result.runs``.
+        :func:`studies.analysis.frontier_distances.discrimination` of ``result.runs``.
     figures : dict, optional
         ``{scenario: path}`` of :func:`frontier_figure` relative to the page.
     profile : str
@@ -85,7 +85,7 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
     """
     import pandas as pd
 
-    from ..analysis.frontier import DISCRIMINATION_THRESHOLD, FRONTIER_TOLERANCE
+    from ..analysis.frontier_distances import DISCRIMINATION_THRESHOLD, FRONTIER_TOLERANCE
     from ..analysis.tables import to_markdown
 
     verdict = verdicts.set_index("scenario")
