@@ -39,9 +39,11 @@ __all__ = ["attach_frontier", "discrimination", "frontier_comparison", "causal_r
            "FRONTIER_COLUMNS"]
 
 #: Spread [-] of the controllers' median excess MSE at equal activity below which a scenario
-#: does not discriminate: 10 percentage points of MSE, the fast grid's resolution on the
-#: paper's step (the gap between the interpolated frontier and its supporting-line bound at
-#: default PID's activity is 9.9 %: smaller spreads are not resolved).
+#: does not discriminate: 10 percentage points of MSE. A choice, above the fast grid's
+#: resolution on the paper's step (the gap between its interpolated frontier and its
+#: supporting-line bound is 9.9 % at default PID's activity); measured with default gains, the
+#: step spreads by 7.9 points on the fast grid and 6.8 on a six-weight grid, the sea-state
+#: stand-in by 90 (docs/results.md).
 DISCRIMINATION_THRESHOLD = 0.10
 #: How far [-] a run may lie below its frontier's supporting-line bound
 #: (``mse >= (1 - tolerance) B(activity)``): IPOPT's local optimum where the problem is not convex.
