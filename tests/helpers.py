@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 
+from controllers import Controller
 from studies.experiment import Quintic
 
 DT = 0.1
@@ -46,3 +47,19 @@ def seed_floor_cache(scenario: str = "none-v1", variant: str = "faithful") -> No
     floor = F.Floor(scenario=sc.name, seed=entry["seed"], mse=entry["mse"], inputs=np.asarray(entry["inputs"]),
                     objective=entry["mse"], status="fixture", iterations=0, solve_time=0.0, cached=False, key=key)
     F._write_cached(F.floor_folder() / f"{sc.name}-{entry['seed']}-{key[:24]}.json", floor)
+
+
+class Replay(Controller):
+    """Plays back a fixed input sequence (open loop)."""
+
+    name = "replay"
+
+    def __init__(self, inputs, **kw):
+        super().__init__(**kw)
+        self._u = np.asarray(inputs, dtype=float)
+
+    def _reset(self, rngs):
+        pass
+
+    def _step(self, t, y, r):
+        return np.full(self.batch_size_, self._u[min(self.k_, self._u.size - 1)]), {}

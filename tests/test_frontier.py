@@ -13,29 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers import Controller
+from helpers import Replay
 from studies import metrics as M
 from studies.analysis import frontier as FR
 from studies.analysis import frontier_distances as FD
 from studies.run import closed_loop, plant_for, run_study
 
 FIXTURE = Path(__file__).resolve().parent / "golden" / "frontiers.json"
-
-
-class Replay(Controller):
-    """Plays back a fixed input sequence (open loop)."""
-
-    name = "replay"
-
-    def __init__(self, inputs, **kw):
-        super().__init__(**kw)
-        self._u = np.asarray(inputs, dtype=float)
-
-    def _reset(self, rngs):
-        pass
-
-    def _step(self, t, y, r):
-        return np.full(self.batch_size_, self._u[min(self.k_, self._u.size - 1)]), {}
 
 
 @pytest.fixture(scope="module")
