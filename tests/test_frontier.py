@@ -209,7 +209,11 @@ def test_tables_statistics_figure_and_page_read_the_distances(frontiers, study):
     verdicts = FD.discrimination(study.runs)
     fig = frontier_figure(frontiers["qp-v1"][2], study.runs[study.runs.scenario == "qp-v1"], discriminating=True)
     assert len(fig.axes[0].lines) >= 3 + len(FD.SHIPPED_FAST) and "discriminates" in fig.axes[0].get_title()
-    page = frontier_page(study, {k: v[2] for k, v in frontiers.items()}, verdicts, figures={"qp-v1": "f.png"})
+    causal = {"qp-v1": FD.CausalReference(scenario="qp-v1", value_of_hindsight=0.2, matters=True,
+                                          metrics=np.zeros((1, 3)))}
+    page = frontier_page(study, {k: v[2] for k, v in frontiers.items()}, verdicts, figures={"qp-v1": "f.png"},
+                         causal=causal)
+    assert "20.0% above the floor; it matters" in page
     for name in frontiers:
         assert f"## {name}" in page
     assert "![qp-v1: runs against the frontier](f.png)" in page and "discriminat" in page

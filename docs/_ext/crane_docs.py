@@ -141,8 +141,13 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
             fig = frontier_figure(f, fr_result.runs[fr_result.runs.scenario == name], discriminating=flags.get(name))
             fig.savefig(gen / "figures" / f"frontier_{name}.png", dpi=110)
             paths[name] = f"figures/frontier_{name}.png"
+        # the value of knowing the disturbance, at the floor (two floor solves per disturbed case)
+        floors_only = FR.FrontierGrid(activity_weights=(0.0,), sway_fractions=(), starts=1)
+        causal = {n: FD.causal_reference(sc, sc.run_seeds(1)[0], grid=floors_only) for n, sc in cases.items()
+                  if sc.disturbance.name != "none"}
         (gen / "frontier.md").write_text(frontier_page(fr_result, frontiers, verdicts, figures=paths, profile=profile,
-                                                       descriptions={n: sc.description for n, sc in cases.items()}))
+                                                       descriptions={n: sc.description for n, sc in cases.items()},
+                                                       causal=causal))
 
     pages_written = ["comparison", "audit", "campaign", "fair", "frontier"]
     toc = "\n".join(f"/_generated/{p}" for p in pages_written)

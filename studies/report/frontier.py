@@ -61,7 +61,7 @@ def frontier_figure(frontier, runs=None, *, discriminating: bool | None = None, 
 
 
 def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = None, profile: str = "fast",
-                  descriptions: dict | None = None) -> str:
+                  descriptions: dict | None = None, causal: dict | None = None) -> str:
     """The frontier page: per scenario, the frontier's points, each controller's distance, the verdict.
 
     Parameters
@@ -77,6 +77,9 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
         Named in the title (fast: CI; full: a release).
     descriptions : dict, optional
         ``{scenario: one line}``.
+    causal : dict, optional
+        ``{scenario: CausalReference}`` (:func:`studies.analysis.frontier_distances.causal_reference`)
+        of the scenarios with a disturbance.
 
     Returns
     -------
@@ -112,6 +115,13 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
         out += [f"## {name}", ""]
         if descriptions and name in descriptions:
             out += [descriptions[name], ""]
+        if causal and name in causal:
+            c = causal[name]
+            out += [f"Knowing the disturbance: the floor's plan made without it, replayed on this run, is "
+                    f"{c.value_of_hindsight:.1%} above the floor; "
+                    + ("it matters (above 5 %): the causal reference (the calm frontier replayed here) is "
+                       "the fairer yardstick, and the tables below still use the hindsight one." if c.matters else
+                       "it does not matter (at most 5 %): the tables use the hindsight reference."), ""]
         if v is not None:
             word = "**discriminates**" if v["discriminating"] else "**does not discriminate**"
             out += [f"This scenario {word}: spread {v['spread']:.1%} of excess MSE at equal activity "
