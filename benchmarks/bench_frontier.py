@@ -5,7 +5,9 @@ to it, and which scenarios discriminate (docs/results.md#frontier).
     PYTHONPATH=$PWD python benchmarks/bench_frontier.py [--grid fast|full] [--nmpc] [--write]
 
 ``--write`` stores the fast-profile frontiers as tests/golden/frontiers.json (the fixture the
-default suite reads, validated by replay).
+default suite reads, validated by replay). ``--rekey`` keeps the fixture's optimal inputs and
+re-replays them when the plant's bits moved by rounding only (every metric within 1e-6 of the
+stored one; otherwise it refuses: the problem changed and needs a fresh solve).
 """
 
 import argparse
@@ -28,7 +30,10 @@ def main(argv=None):
     ap.add_argument("--nmpc", action="store_true", help="also run NMPC (compiles its solver)")
     ap.add_argument("--write", action="store_true", help="write tests/golden/frontiers.json (fast grid)")
     ap.add_argument("--cases", nargs="*", default=None)
+    ap.add_argument("--rekey", action="store_true", help="re-replay the fixture's inputs (rounding-level plant change)")
     args = ap.parse_args(argv)
+    if args.rekey:
+        return rekey()
     grid = FR.FAST_GRID if args.grid == "fast" else FR.FULL_GRID
     print(f"load average {os.getloadavg()}")
     controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if args.nmpc else [])
@@ -59,6 +64,29 @@ def main(argv=None):
         out = HERE.parent / "tests" / "golden" / "frontiers.json"
         out.write_text(json.dumps(fixture))
         print(f"wrote {out}")
+
+
+def rekey(rtol: float = 1e-6):
+    """Re-key and re-replay tests/golden/frontiers.json on this plant (see the module docstring)."""
+    import numpy as np
+
+    out = HERE.parent / "tests" / "golden" / "frontiers.json"
+    fixture = json.loads(out.read_text())
+    for entry in fixture:
+        sc = FD.frontier_cases()[entry["case"]]
+        seed = sc.run_seeds(1)[0]
+        body = entry["body"]
+        U = np.array([p["inputs"] for p in body["points"]])
+        replay = FR.replay_metrics(sc, seed, U)
+        stored = np.array([[p["mse"], p["activity"], p["sway"]] for p in body["points"]])
+        worst = float(np.nanmax(np.abs(replay - stored) / np.abs(stored)))
+        if not worst <= rtol:
+            raise SystemExit(f"{entry['case']}: the stored optima replay {worst:.2g} away (> {rtol:g}): re-solve with --write")
+        for p, m in zip(body["points"], replay):
+            p["mse"], p["activity"], p["sway"] = (float(v) for v in m)
+        body["key"] = FR.frontier_key(sc, seed, None, FR.FAST_GRID)
+        print(f"{entry['case']}: re-keyed, largest relative change {worst:.2g}")
+    out.write_text(json.dumps(fixture))
 
 
 if __name__ == "__main__":
