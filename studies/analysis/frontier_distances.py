@@ -43,7 +43,7 @@ __all__ = ["attach_frontier", "discrimination", "frontier_comparison", "causal_r
 #: resolution on the paper's step (the gap between its interpolated frontier and its
 #: supporting-line bound is 9.9 % at default PID's activity); measured with default gains, the
 #: step spreads by 7.9 points on the fast grid and 6.8 on a six-weight grid, the sea-state
-#: stand-in by 90 (docs/results.md).
+#: stand-in by 90 (benchmarks/bench_frontier.py; the docs' frontier page shows the current numbers).
 DISCRIMINATION_THRESHOLD = 0.10
 #: How far [-] a run may lie below its frontier's supporting-line bound
 #: (``mse >= (1 - tolerance) B(activity)``): IPOPT's local optimum where the problem is not convex.
