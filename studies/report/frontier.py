@@ -1,8 +1,8 @@
 """The frontier figure: each controller's runs against the hindsight trade-off frontier, per scenario.
 
 :func:`frontier_figure` draws, in the (activity, MSE) plane (log activity), the frontier's
-points (the unbounded ones joined as the lower envelope, the sway-bounded ones as open
-markers) and every run of a runs table (:func:`studies.analysis.frontier_distances.attach_frontier`) as a
+points (their lower envelope joined, the sway-bounded ones as open markers, the
+supporting-line bound dashed) and every run of a runs table (:func:`studies.analysis.frontier_distances.attach_frontier`) as a
 marker per controller; the title says whether the scenario discriminates
 (:func:`studies.analysis.frontier_distances.discrimination`).
 """
@@ -43,6 +43,9 @@ def frontier_figure(frontier, runs=None, *, discriminating: bool | None = None, 
     if bounded:
         ax.plot([p.activity for p in bounded], [p.mse for p in bounded], "o", mfc="none", color="0.3", ms=5,
                 label="with a residual-sway bound")
+    grid = np.logspace(np.log10(act[0]), np.log10(max(act[-1], act[0] * 10)), 200)
+    ax.plot(grid, frontier.lower_bound(grid), "--", color="0.5", lw=0.8,
+            label="supporting-line bound (the frontier lies between)")
     ax.axhline(frontier.floor, color="0.6", lw=0.8, ls=":", label=f"MSE floor {frontier.floor:.4g} m²")
     if runs is not None and len(runs):
         for c, sub in runs.groupby("controller", sort=False):
