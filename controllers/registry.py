@@ -16,7 +16,7 @@ Examples
 >>> rec.name, rec.entry_point, rec.group
 ('pid', 'controllers.pid:PidController', 'paper')
 >>> rec.gains_type.__name__, rec.search_space.names
-('PidGains', ('omega',))
+('PidGains', ('omega', 'zeta', 'pole_ratio', 'anti_windup', 'derivative'))
 """
 
 from __future__ import annotations
@@ -112,9 +112,9 @@ def _records() -> dict:
 
 
 def _plugin_entry(name: str) -> str:
-    from .plugins import plugin_entry_point
+    from .plugins import plugin_origin
 
-    return plugin_entry_point(name)
+    return plugin_origin(name)
 
 
 def controller_names(*, ablations: bool = True, plugins: bool = True) -> tuple[str, ...]:

@@ -30,6 +30,10 @@ integers are 32-bit, so the 32-bit unsigned seeds are stored as exact float64 an
 back into integers by :func:`load_netcdf`. :func:`write_mat` writes the same variables with
 ``scipy.io.savemat`` (arrays run x time, names and statuses as cell arrays, a ``units``
 struct, the provenance as a string).
+
+What each format needs: NetCDF goes through xarray (and SciPy's NetCDF 3 writer); ``.mat``
+through SciPy alone (:func:`export_result` builds the MATLAB file without xarray). Nothing here
+imports Gymnasium.
 """
 
 from __future__ import annotations
@@ -104,6 +108,14 @@ def to_dataset(results, *, provenance: dict | None = None, title: str = "ocp-cra
     """
     import xarray as xr
 
+    variables, coords, attrs = _run_columns(results, provenance=provenance, title=title)
+    return xr.Dataset(variables, coords=coords, attrs=attrs)
+
+
+def _run_columns(results, *, provenance, title) -> tuple[dict, dict, dict]:
+    """What :func:`to_dataset` lays out, as plain ``{name: (dims, values, attrs)}`` for the data
+    variables and the coordinates, and the dataset's attributes: xarray builds a Dataset of them,
+    :func:`_save_mat` a MATLAB file without xarray."""
     results = list(results)
     if not results:
         raise ValueError("results is empty: nothing to export")
@@ -155,9 +167,9 @@ def to_dataset(results, *, provenance: dict | None = None, title: str = "ocp-cra
     coords = {
         "time": ("time", time, {"units": "s", "long_name": "sample time t_k = k dt"}),
         "run": ("run", np.arange(R), {"long_name": "run index"}),
-        "controller": ("run", np.array([r.controller for r in results], dtype=str)),
-        "scenario": ("run", np.array([r.scenario for r in results], dtype=str)),
-        "status": ("run", np.array([r.status for r in results], dtype=str)),
+        "controller": ("run", np.array([r.controller for r in results], dtype=str), {}),
+        "scenario": ("run", np.array([r.scenario for r in results], dtype=str), {}),
+        "status": ("run", np.array([r.status for r in results], dtype=str), {}),
         "seed": ("run", np.array([-1 if r.seed is None else int(r.seed) for r in results], dtype=np.int64),
                  {"long_name": "run seed (-1: none)"}),
         "n_samples": ("run", np.array([len(r.time) for r in results], dtype=np.int32),
@@ -168,7 +180,7 @@ def to_dataset(results, *, provenance: dict | None = None, title: str = "ocp-cra
     attrs = {"title": title, "source": f"ocp-crane {ocp_crane.__version__}",
              "Conventions": "CF-1.8",
              "provenance": json.dumps(provenance or {}, default=_json_default, sort_keys=True)}
-    return xr.Dataset(variables, coords=coords, attrs=attrs)
+    return variables, coords, attrs
 
 
 def _json_default(obj):
@@ -243,26 +255,34 @@ def write_mat(dataset, path) -> Path:
     pathlib.Path
         The file.
     """
+    def columns(names):
+        return {n: (dataset[n].dims, dataset[n].values, dict(dataset[n].attrs)) for n in names}
+
+    return _save_mat(columns(dataset.data_vars), columns(dataset.coords), dict(dataset.attrs), path)
+
+
+def _save_mat(variables: dict, coords: dict, attrs: dict, path) -> Path:
+    """:func:`write_mat` of ``{name: (dims, values, attrs)}`` columns (SciPy only, no xarray)."""
     from scipy.io import savemat
 
     path = Path(path)
     out = {}
-    for name in dataset.coords:
-        v = dataset[name].values
+    for name, (_, v, _) in coords.items():
+        v = np.asarray(v)
         if v.dtype.kind in "UO":
             out[name] = np.array(v.tolist(), dtype=object)
         elif v.dtype.kind in "iu":
             out[name] = v.astype(np.int64)
         else:
             out[name] = v
-    for name in dataset.data_vars:
-        out[name] = dataset[name].values
-    out["units"] = {name: dataset[name].attrs.get("units", "") for name in dataset.data_vars}
-    if "time" in dataset.coords:
+    for name, (_, v, _) in variables.items():
+        out[name] = np.asarray(v)
+    out["units"] = {name: a.get("units", "") for name, (_, _, a) in variables.items()}
+    if "time" in coords:
         out["units"]["time"] = "s"
-    out["long_names"] = {name: dataset[name].attrs.get("long_name", "") for name in dataset.data_vars}
-    out["provenance"] = dataset.attrs.get("provenance", "{}")
-    out["source"] = dataset.attrs.get("source", "")
+    out["long_names"] = {name: a.get("long_name", "") for name, (_, _, a) in variables.items()}
+    out["provenance"] = attrs.get("provenance", "{}")
+    out["source"] = attrs.get("source", "")
     path.parent.mkdir(parents=True, exist_ok=True)
     savemat(path, out, do_compression=True, long_field_names=True)
     return path
@@ -289,6 +309,12 @@ def result_to_dataset(result, *, title: str = "ocp-crane runs"):
     """
     import xarray as xr
 
+    variables, coords, attrs = _result_columns(result, title=title)
+    return xr.Dataset(variables, coords=coords, attrs=attrs)
+
+
+def _result_columns(result, *, title: str) -> tuple[dict, dict, dict]:
+    """What :func:`result_to_dataset` lays out, as :func:`_run_columns` does (no xarray)."""
     import ocp_crane
 
     from ..metrics import METRICS
@@ -302,7 +328,7 @@ def result_to_dataset(result, *, title: str = "ocp-crane runs"):
         if v.dtype.kind in "OUSb" or col in ("seed", "draw", "chunk", "run"):
             key = "run_index" if col == "run" else col
             vals = v.astype(str) if v.dtype.kind in "OUS" else v.astype(np.int64)
-            coords[key] = ("run", vals)
+            coords[key] = ("run", vals, {})
             continue
         if col in METRICS:
             attrs = {"units": _udunits(METRICS[col].unit), "long_name": METRICS[col].label}
@@ -311,24 +337,25 @@ def result_to_dataset(result, *, title: str = "ocp-crane runs"):
         else:
             attrs = {"units": "unknown", "long_name": col}
         variables[col] = ("run", v.astype(float), attrs)
-    ds = xr.Dataset(variables, coords=coords,
-                    attrs={"title": title, "source": f"ocp-crane {ocp_crane.__version__}", "Conventions": "CF-1.8",
-                           "provenance": json.dumps(prov, default=_json_default, sort_keys=True)})
+    attrs = {"title": title, "source": f"ocp-crane {ocp_crane.__version__}", "Conventions": "CF-1.8",
+             "provenance": json.dumps(prov, default=_json_default, sort_keys=True)}
     keys = list(zip(df["scenario"], df["controller"], df["draw"].astype(int)))
     kept = [result.series[k] for k in keys if k in result.series]
     if not kept:
-        return ds
-    series = to_dataset(kept)
+        return variables, coords, attrs
+    series, series_coords, _ = _run_columns(kept, provenance=None, title=title)
     rows = np.array([i for i, k in enumerate(keys) if k in result.series])
-    T = series.sizes["time"]
-    out = {"n_samples": ("run", np.zeros(len(df), dtype=np.int32), {"long_name": "valid samples of the run (NaN after)"})}
-    out["n_samples"][1][rows] = series["n_samples"].values
-    for name, var in series.data_vars.items():
+    time = series_coords["time"]
+    T = len(time[1])
+    n_samples = np.zeros(len(df), dtype=np.int32)
+    n_samples[rows] = series_coords["n_samples"][1]
+    coords["time"] = time
+    coords["n_samples"] = ("run", n_samples, series_coords["n_samples"][2])
+    for name, (_, values, var_attrs) in series.items():
         full = np.full((len(df), T), np.nan)
-        full[rows] = var.values
-        variables_name = name if name not in ds else f"series_{name}"
-        out[variables_name] = (("run", "time"), full, dict(var.attrs))
-    return ds.assign_coords(time=series["time"], n_samples=out.pop("n_samples")).assign(out)
+        full[rows] = values
+        variables[name if name not in variables else f"series_{name}"] = (("run", "time"), full, dict(var_attrs))
+    return variables, coords, attrs
 
 
 def _udunits(unit: str) -> str:
@@ -369,11 +396,14 @@ def export_result(result, path, fmt: str) -> Path:
     ------
     ValueError
         For an unknown format.
+
+    ``"netcdf"`` needs xarray (the ``interop`` extra); ``"mat"`` needs only SciPy.
     """
     if fmt not in EXPORT_FORMATS:
         raise ValueError(f"fmt = {fmt!r} is not allowed: must be one of {', '.join(EXPORT_FORMATS)}")
     path = Path(path)
     if path.suffix != EXPORT_FORMATS[fmt]:
         path = path.with_name(path.name + EXPORT_FORMATS[fmt])
-    ds = result_to_dataset(result)
-    return write_netcdf(ds, path) if fmt == "netcdf" else write_mat(ds, path)
+    if fmt == "mat":  # SciPy alone: no xarray needed
+        return _save_mat(*_result_columns(result, title="ocp-crane runs"), path)
+    return write_netcdf(result_to_dataset(result), path)
