@@ -4,9 +4,9 @@ to it, and which scenarios discriminate (docs/results.md#frontier).
 
     PYTHONPATH=$PWD python benchmarks/bench_frontier.py [--grid fast|full] [--nmpc] [--write]
 
-``--write`` stores the fast-profile frontiers as tests/golden/frontiers.json (the fixture the
-default suite reads, validated by replay). ``--rekey`` keeps the fixture's optimal inputs and
-re-replays them when the plant's bits moved by rounding only (every metric within 1e-6 of the
+``--write`` stores the fast-profile frontiers as docs/frontiers_fast.json (what the default
+suite and the docs' fast profile seed their cache with, ``frontier.seed_cache``; validated by
+replay when read). ``--rekey`` keeps the fixture's optimal inputs and re-replays them when the plant's bits moved by rounding only (every metric within 1e-6 of the
 stored one; otherwise it refuses: the problem changed and needs a fresh solve).
 """
 
@@ -28,7 +28,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--grid", choices=("fast", "full"), default="fast")
     ap.add_argument("--nmpc", action="store_true", help="also run NMPC (compiles its solver)")
-    ap.add_argument("--write", action="store_true", help="write tests/golden/frontiers.json (fast grid)")
+    ap.add_argument("--write", action="store_true", help="write docs/frontiers_fast.json (fast grid)")
     ap.add_argument("--cases", nargs="*", default=None)
     ap.add_argument("--rekey", action="store_true", help="re-replay the fixture's inputs (rounding-level plant change)")
     args = ap.parse_args(argv)
@@ -61,16 +61,16 @@ def main(argv=None):
         print(study.runs[cols].to_string(index=False))
         print(FD.discrimination(study.runs).to_string(index=False))
     if args.write and args.grid == "fast":
-        out = HERE.parent / "tests" / "golden" / "frontiers.json"
+        out = HERE.parent / "docs" / "frontiers_fast.json"
         out.write_text(json.dumps(fixture))
         print(f"wrote {out}")
 
 
 def rekey(rtol: float = 1e-6):
-    """Re-key and re-replay tests/golden/frontiers.json on this plant (see the module docstring)."""
+    """Re-key and re-replay docs/frontiers_fast.json on this plant (see the module docstring)."""
     import numpy as np
 
-    out = HERE.parent / "tests" / "golden" / "frontiers.json"
+    out = HERE.parent / "docs" / "frontiers_fast.json"
     fixture = json.loads(out.read_text())
     for entry in fixture:
         sc = FD.frontier_cases()[entry["case"]]

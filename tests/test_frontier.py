@@ -2,9 +2,9 @@
 through closed_loop, monotone, below every shipped controller, equal to an independent QP where
 the problem is one, validated on read; and the discrimination rule.
 
-The frontiers come from tests/golden/frontiers.json (benchmarks/bench_frontier.py --write, the
-fast grid; a cold solve is ~20 s to minutes), seeded into a temporary cache and validated by
-replay when read; the controllers run live."""
+The frontiers come from docs/frontiers_fast.json (benchmarks/bench_frontier.py --write, the
+fast grid; a cold solve is ~20 s to minutes), seeded into a temporary cache (frontier.seed_cache,
+as the docs' fast profile does) and validated by replay when read; the controllers run live."""
 
 import json
 import math
@@ -19,7 +19,7 @@ from studies.analysis import frontier as FR
 from studies.analysis import frontier_distances as FD
 from studies.run import closed_loop, plant_for, run_study
 
-FIXTURE = Path(__file__).resolve().parent / "golden" / "frontiers.json"
+FIXTURE = Path(__file__).resolve().parent.parent / "docs" / "frontiers_fast.json"
 
 
 @pytest.fixture(scope="module")
@@ -28,16 +28,15 @@ def frontiers(tmp_path_factory):
     folder = tmp_path_factory.mktemp("frontiers")
     mp = pytest.MonkeyPatch()
     mp.setattr(FR, "frontier_folder", lambda: folder)
+    cases = FD.frontier_cases()
+    # every case seeded: a skipped one means the fixture is for another problem (regenerate it)
+    assert FR.seed_cache(FIXTURE, cases) == list(cases)
     out = {}
-    for entry in json.loads(FIXTURE.read_text()):
-        sc = FD.frontier_cases()[entry["case"]]
+    for name, sc in cases.items():
         seed = sc.run_seeds(1)[0]
-        key = FR.frontier_key(sc, seed, None, FR.FAST_GRID)
-        assert entry["body"]["key"] == key, f"{entry['case']}: the fixture is for another problem (regenerate it)"
-        (folder / f"{sc.name}-{seed}-{key[:24]}.json").write_text(json.dumps(entry["body"]))
         f = FR.hindsight_frontier(sc, seed, grid=FR.FAST_GRID)
         assert f.cached  # read, not solved: the replay agreed with the stored metrics
-        out[entry["case"]] = (sc, seed, f)
+        out[name] = (sc, seed, f)
     yield out
     mp.undo()
 
@@ -217,6 +216,27 @@ def test_tables_statistics_figure_and_page_read_the_distances(frontiers, study):
     for name in frontiers:
         assert f"## {name}" in page
     assert "![qp-v1: runs against the frontier](f.png)" in page and "discriminat" in page
+    assert "computed in the full (release) profile" not in page
+    # the fast profile computes no causal reference: the page says where it is, and no case claims one
+    fast = frontier_page(study, {k: v[2] for k, v in frontiers.items()}, verdicts, causal=None)
+    assert "computed in the full (release) profile" in fast and "Knowing the disturbance" not in fast
+
+
+def test_seed_cache_skips_entries_for_another_problem_naming_the_case(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setattr(FR, "frontier_folder", lambda: cache)
+    body = json.loads(FIXTURE.read_text())[0]["body"]
+    stored = tmp_path / "stored.json"
+    stored.write_text(json.dumps([{"case": "none-v1", "body": {**body, "key": "0" * 64}},
+                                  {"case": "no-such-case", "body": body}]))
+    with pytest.warns(RuntimeWarning) as caught:
+        assert FR.seed_cache(stored, FD.frontier_cases()) == []
+    text = " ".join(str(w.message) for w in caught)
+    assert "'none-v1'" in text and "another problem" in text and "'no-such-case'" in text
+    assert not cache.exists() or not any(cache.iterdir())
+    stored.write_text(json.dumps({"case": "none-v1"}))
+    with pytest.raises(ValueError, match="not a list"):
+        FR.seed_cache(stored, FD.frontier_cases())
 
 
 @pytest.mark.slow  # two drag-free frontiers (~40 s cold)

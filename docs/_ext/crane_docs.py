@@ -29,6 +29,8 @@ AUDIT_DRAWS = 10  # paired uncertain plants of the docs' audit campaign
 FRONTIER = {"fast": ("FAST_GRID", False), "full": ("FULL_GRID", True)}
 #: Per profile: the tuning file of the "Fair comparison" page (a release tunes examples/tune_paper.toml).
 TUNING = {"fast": "tune_fast.toml", "full": "../examples/tune_paper.toml"}
+#: The fast profile's frontiers, stored (``benchmarks/bench_frontier.py --write``): seeded into the cache.
+FAST_FRONTIERS = DOCS_DIR / "frontiers_fast.json"
 
 
 @contextlib.contextmanager
@@ -131,6 +133,8 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     grid_name, with_nmpc = FRONTIER[profile]
     cases = FD.frontier_cases()
     with stage("results/frontier", f"the hindsight frontiers of {', '.join(cases)} ({grid_name})"):
+        if profile == "fast":  # a cold machine (CI) reads the stored frontiers, validated by replay, not a solve
+            FR.seed_cache(FAST_FRONTIERS, cases, grid=FR.FAST_GRID)
         controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if with_nmpc else [])
         fr_result, frontiers, verdicts = FD.frontier_comparison(list(cases.values()), controllers,
                                                                 grid=getattr(FR, grid_name))
@@ -141,10 +145,12 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
             fig = frontier_figure(f, fr_result.runs[fr_result.runs.scenario == name], discriminating=flags.get(name))
             fig.savefig(gen / "figures" / f"frontier_{name}.png", dpi=110)
             paths[name] = f"figures/frontier_{name}.png"
-        # the value of knowing the disturbance, at the floor (two floor solves per disturbed case)
-        floors_only = FR.FrontierGrid(activity_weights=(0.0,), sway_fractions=(), starts=1)
-        causal = {n: FD.causal_reference(sc, sc.run_seeds(1)[0], grid=floors_only) for n, sc in cases.items()
-                  if sc.disturbance.name != "none"}
+        # the value of knowing the disturbance, at the floor (two floor solves per disturbed case: a release only)
+        causal = None
+        if profile == "full":
+            floors_only = FR.FrontierGrid(activity_weights=(0.0,), sway_fractions=(), starts=1)
+            causal = {n: FD.causal_reference(sc, sc.run_seeds(1)[0], grid=floors_only) for n, sc in cases.items()
+                      if sc.disturbance.name != "none"}
         (gen / "frontier.md").write_text(frontier_page(fr_result, frontiers, verdicts, figures=paths, profile=profile,
                                                        descriptions={n: sc.description for n, sc in cases.items()},
                                                        causal=causal))

@@ -30,6 +30,9 @@ Every run as a distance to it: :mod:`studies.analysis.frontier_distances`.
 Frontiers are cached on disk (``ocp_crane.cache_dir() / "frontiers"``) as JSON, keyed by the
 floor's problem hash and the grid; a cached file is untrusted data: it is used only when every
 point's input is within the bounds and replays to its stored metrics (relative 1e-9).
+:func:`seed_cache` fills the cache from a file of stored frontiers (``docs/frontiers_fast.json``,
+written by ``benchmarks/bench_frontier.py --write``) so that a cold machine need not solve;
+the seeded files are read like any other, validated by replay.
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ from ..run.simulation import closed_loop
 from .floors import _problem, floor_key, read_cache_body, write_cache_body
 
 __all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "replay_metrics", "frontier_key",
-           "FAST_GRID", "FULL_GRID", "SWAY_RESOLUTION"]
+           "frontier_folder", "seed_cache", "FAST_GRID", "FULL_GRID", "SWAY_RESOLUTION"]
 
 #: Version of the frontier problem and of its cache files (a change invalidates every cached frontier).
 FRONTIER_FORMAT = 1
@@ -303,6 +306,66 @@ def frontier_folder() -> Path:
     return cache_dir() / "frontiers"
 
 
+def _cache_path(scenario: Scenario, seed: int, key: str) -> Path:
+    return frontier_folder() / f"{scenario.name}-{int(seed)}-{key[:24]}.json"
+
+
+def seed_cache(path, cases: dict, *, grid: FrontierGrid = FAST_GRID) -> list[str]:
+    """Write the stored frontiers of ``path`` whose key matches the current problem into :func:`frontier_folder`.
+
+    The file is a JSON list of ``{"case": name, "body": cache file}`` (``benchmarks/bench_frontier.py
+    --write``). It is not trusted: an entry is only copied, never used as is; reading it through
+    :func:`hindsight_frontier` validates it by bounds and replay (module docstring), and a bad entry
+    is then ignored with a warning and solved. An entry of an unknown case or for another problem
+    (its key is not the current one: the plant's bits or the grid moved) is skipped with a warning
+    naming the case.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file of stored frontiers.
+    cases : dict of str to Scenario
+        The cases by name (:func:`studies.analysis.frontier_distances.frontier_cases`); each entry's
+        frontier is of the case's first run seed (``scenario.run_seeds(1)[0]``) on its nominal plant.
+    grid : FrontierGrid
+        The grid the stored frontiers were solved on.
+
+    Returns
+    -------
+    list of str
+        The cases written.
+
+    Raises
+    ------
+    ValueError
+        When the file is larger than the cache's limit or is not a list of such entries.
+    """
+    path = Path(path)
+    if path.stat().st_size > len(cases) * _MAX_FILE + 1:
+        raise ValueError(f"{path}: larger than {len(cases) * _MAX_FILE} bytes")
+    entries = json.loads(path.read_text())
+    if not isinstance(entries, list) or not all(isinstance(e, dict) and set(e) == {"case", "body"}
+                                                and isinstance(e["body"], dict) for e in entries):
+        raise ValueError(f"{path}: not a list of {{'case', 'body'}} entries")
+    written = []
+    for e in entries:
+        name = e["case"]
+        if not isinstance(name, str) or name not in cases:
+            warnings.warn(f"{path}: skipping the case {name!r}: not one of {sorted(cases)}", RuntimeWarning,
+                          stacklevel=2)
+            continue
+        sc = cases[name]
+        seed = sc.run_seeds(1)[0]
+        key = frontier_key(sc, seed, None, grid)
+        if e["body"].get("key") != key:
+            warnings.warn(f"{path}: skipping the case {name!r}: stored for another problem (regenerate with "
+                          "benchmarks/bench_frontier.py --write)", RuntimeWarning, stacklevel=2)
+            continue
+        write_cache_body(_cache_path(sc, seed, key), e["body"])
+        written.append(name)
+    return written
+
+
 def hindsight_frontier(scenario: Scenario, seed: int, *, params: CraneParams | None = None,
                        grid: FrontierGrid = FAST_GRID, cache: bool = True, tol: float = 1e-10,
                        max_iter: int = 300) -> Frontier:
@@ -333,7 +396,7 @@ def hindsight_frontier(scenario: Scenario, seed: int, *, params: CraneParams | N
     if not isinstance(grid, FrontierGrid):
         raise ValueError(f"grid must be a FrontierGrid, got {type(grid).__name__}")
     key = frontier_key(scenario, seed, params, grid)
-    path = frontier_folder() / f"{scenario.name}-{int(seed)}-{key[:24]}.json"
+    path = _cache_path(scenario, seed, key)
     if cache:
         hit = _read_cached(path, key, scenario, int(seed), params, grid)
         if hit is not None:

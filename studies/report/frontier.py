@@ -82,7 +82,8 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
         ``{scenario: one line}``.
     causal : dict, optional
         ``{scenario: CausalReference}`` (:func:`studies.analysis.frontier_distances.causal_reference`)
-        of the scenarios with a disturbance.
+        of the scenarios with a disturbance; None: not computed (the fast profile), and the page says
+        where it is.
 
     Returns
     -------
@@ -112,6 +113,9 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
            f"what is achievable, to the grid's resolution. No run may lie below the supporting-line bound by "
            f"more than {FRONTIER_TOLERANCE:.0%} (the optimizer's local optimum); below the interpolated "
            f"frontier it may, where the grid is coarse.", ""]
+    if causal is None:
+        out += ["The value of knowing the disturbance (the causal reference) is computed in the full "
+                "(release) profile.", ""]
     for name, f in frontiers.items():
         runs = result.runs[result.runs.scenario == name]
         v = verdict.loc[name] if name in verdict.index else None
