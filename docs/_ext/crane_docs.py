@@ -125,7 +125,21 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
         (gen / "fair.md").write_text(fair_comparison_page(DOCS_DIR / TUNING[profile], tuned,
                                                           figures_url=f"tuning/{tag}/figures"))
 
-    # the yardstick: each reference case's hindsight frontier (cached on disk) and the controllers against it
+    frontier_stage(gen, profile)
+
+    pages_written = ["comparison", "audit", "campaign", "fair", "frontier"]
+    toc = "\n".join(f"/_generated/{p}" for p in pages_written)
+    write_if_changed(gen / "fragments" / "results_toc.md", f"```{{toctree}}\n:maxdepth: 2\n\n{toc}\n```\n")
+    return pages_written
+
+
+def frontier_stage(gen: Path, profile: str) -> None:
+    """The "results/frontier" page: each reference case's hindsight frontier (cached on disk) and the
+    controllers against it, written under ``gen``.
+
+    The fast profile seeds the cache from :data:`FAST_FRONTIERS` (validated by replay when read), so
+    a cold machine does not solve, and leaves the causal reference (floor solves) to the full profile.
+    """
     from studies.analysis import frontier as FR
     from studies.analysis import frontier_distances as FD
     from studies.report import frontier_figure, frontier_page
@@ -154,11 +168,6 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
         (gen / "frontier.md").write_text(frontier_page(fr_result, frontiers, verdicts, figures=paths, profile=profile,
                                                        descriptions={n: sc.description for n, sc in cases.items()},
                                                        causal=causal))
-
-    pages_written = ["comparison", "audit", "campaign", "fair", "frontier"]
-    toc = "\n".join(f"/_generated/{p}" for p in pages_written)
-    write_if_changed(gen / "fragments" / "results_toc.md", f"```{{toctree}}\n:maxdepth: 2\n\n{toc}\n```\n")
-    return pages_written
 
 
 def _on_builder_inited(app):
