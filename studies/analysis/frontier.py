@@ -108,6 +108,7 @@ class FrontierGrid:
         object.__setattr__(self, "sway_fractions", tuple(float(v) for v in fr))
 
     def to_dict(self) -> dict:
+        """The grid as plain JSON values (part of :func:`frontier_key` and of a cache file)."""
         return {"activity_weights": list(self.activity_weights), "sway_fractions": list(self.sway_fractions),
                 "starts": self.starts, "sway_delay": float(self.sway_delay)}
 
