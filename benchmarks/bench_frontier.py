@@ -1,0 +1,93 @@
+"""The hindsight trade-off frontier of the paper's step and the stand-in scenarios: its points
+(lambda, MSE, activity, sway), its cost cold and cached, every shipped controller's distance
+to it, and which scenarios discriminate (docs/results.md#frontier).
+
+    PYTHONPATH=$PWD python benchmarks/bench_frontier.py [--grid fast|full] [--nmpc] [--write]
+
+``--write`` stores the fast-profile frontiers as docs/frontiers_fast.json (what the default
+suite and the docs' fast profile seed their cache with, ``frontier.seed_cache``; validated by
+replay when read). ``--rekey`` keeps the fixture's optimal inputs and re-replays them when the plant's bits moved by rounding only (every metric within 1e-6 of the
+stored one; otherwise it refuses: the problem changed and needs a fresh solve).
+"""
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from studies.analysis import frontier as FR
+from studies.analysis import frontier_distances as FD
+from studies.run import run_study
+
+HERE = Path(__file__).resolve().parent
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--grid", choices=("fast", "full"), default="fast")
+    ap.add_argument("--nmpc", action="store_true", help="also run NMPC (compiles its solver)")
+    ap.add_argument("--write", action="store_true", help="write docs/frontiers_fast.json (fast grid)")
+    ap.add_argument("--cases", nargs="*", default=None)
+    ap.add_argument("--rekey", action="store_true", help="re-replay the fixture's inputs (rounding-level plant change)")
+    args = ap.parse_args(argv)
+    if args.rekey:
+        return rekey()
+    grid = FR.FAST_GRID if args.grid == "fast" else FR.FULL_GRID
+    print(f"load average {os.getloadavg()}")
+    controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if args.nmpc else [])
+    fixture = []
+    for name, sc in FD.frontier_cases().items():
+        if args.cases and name not in args.cases:
+            continue
+        seed = sc.run_seeds(1)[0]
+        with tempfile.TemporaryDirectory() as tmp:
+            FR.frontier_folder = lambda: Path(tmp)  # a cold cache: measure the solve
+            t0 = time.perf_counter()
+            f = FR.hindsight_frontier(sc, seed, grid=grid)
+            cold = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            hit = FR.hindsight_frontier(sc, seed, grid=grid)
+            warm = time.perf_counter() - t0
+            assert hit.cached
+            body = json.loads(next(Path(tmp).glob("*.json")).read_text())
+            study = FD.attach_frontier(run_study(controllers, [sc], progress=False), grid=grid)
+        fixture.append({"case": name, "body": body})
+        print(f"\n## {name} ({sc.description}), seed {seed}: {len(f.points)} points, "
+              f"cold {cold:.1f} s (IPOPT {f.solve_time:.1f} s), cached {warm:.2f} s")
+        print(f.table().to_string(index=False))
+        cols = ["controller", "mse", "chattering_energy", "sway_after_move", *FD.FRONTIER_COLUMNS]
+        print(study.runs[cols].to_string(index=False))
+        print(FD.discrimination(study.runs).to_string(index=False))
+    if args.write and args.grid == "fast":
+        out = HERE.parent / "docs" / "frontiers_fast.json"
+        out.write_text(json.dumps(fixture))
+        print(f"wrote {out}")
+
+
+def rekey(rtol: float = 1e-6):
+    """Re-key and re-replay docs/frontiers_fast.json on this plant (see the module docstring)."""
+    import numpy as np
+
+    out = HERE.parent / "docs" / "frontiers_fast.json"
+    fixture = json.loads(out.read_text())
+    for entry in fixture:
+        sc = FD.frontier_cases()[entry["case"]]
+        seed = sc.run_seeds(1)[0]
+        body = entry["body"]
+        U = np.array([p["inputs"] for p in body["points"]])
+        replay = FR.replay_metrics(sc, seed, U)
+        stored = np.array([[p["mse"], p["activity"], p["sway"]] for p in body["points"]])
+        worst = float(np.nanmax(np.abs(replay - stored) / np.abs(stored)))
+        if not worst <= rtol:
+            raise SystemExit(f"{entry['case']}: the stored optima replay {worst:.2g} away (> {rtol:g}): re-solve with --write")
+        for p, m in zip(body["points"], replay):
+            p["mse"], p["activity"], p["sway"] = (float(v) for v in m)
+        body["key"] = FR.frontier_key(sc, seed, None, FR.FAST_GRID)
+        print(f"{entry['case']}: re-keyed, largest relative change {worst:.2g}")
+    out.write_text(json.dumps(fixture))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,251 @@
+"""The hindsight trade-off frontier (ocp_crane.ocp.frontier, studies.analysis.frontier): replayed
+through closed_loop, monotone, below every shipped controller, equal to an independent QP where
+the problem is one, validated on read; and the discrimination rule.
+
+The frontiers come from docs/frontiers_fast.json (benchmarks/bench_frontier.py --write, the
+fast grid; a cold solve is ~20 s to minutes), seeded into a temporary cache (frontier.seed_cache,
+as the docs' fast profile does) and validated by replay when read; the controllers run live."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helpers import Replay
+from studies import metrics as M
+from studies.analysis import frontier as FR
+from studies.analysis import frontier_distances as FD
+from studies.run import closed_loop, plant_for, run_study
+
+FIXTURE = Path(__file__).resolve().parent.parent / "docs" / "frontiers_fast.json"
+
+
+@pytest.fixture(scope="module")
+def frontiers(tmp_path_factory):
+    """``{case: (scenario, seed, Frontier)}`` read through the (validating) cache."""
+    folder = tmp_path_factory.mktemp("frontiers")
+    mp = pytest.MonkeyPatch()
+    mp.setattr(FR, "frontier_folder", lambda: folder)
+    cases = FD.frontier_cases()
+    # every case seeded: a skipped one means the fixture is for another problem (regenerate it)
+    assert FR.seed_cache(FIXTURE, cases) == list(cases)
+    out = {}
+    for name, sc in cases.items():
+        seed = sc.run_seeds(1)[0]
+        f = FR.hindsight_frontier(sc, seed, grid=FR.FAST_GRID)
+        assert f.cached  # read, not solved: the replay agreed with the stored metrics
+        out[name] = (sc, seed, f)
+    yield out
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def study(frontiers):
+    scs = [sc for sc, _, _ in frontiers.values()]
+    return FD.attach_frontier(run_study(list(FD.SHIPPED_FAST), scs, progress=False), grid=FR.FAST_GRID)
+
+
+def test_frontier_points_replay_through_the_closed_loop(frontiers):
+    for name, (sc, seed, f) in frontiers.items():
+        plant = plant_for(sc.plant, sc.dt)
+        for p in f.points:
+            r = closed_loop(plant, Replay(p.inputs, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max),
+                            reference=sc.reference_array(), forcing=sc.forcing([seed], plant.n_sines),
+                            x0=plant.model.rest_state(sc.x0), seeds=[seed], params=[sc.plant],
+                            move=sc.reference.last_move)[0]
+            assert M.mse(r) == pytest.approx(p.mse, rel=1e-9, abs=0), name
+            assert M.chattering_energy(r) == pytest.approx(p.activity, rel=1e-9, abs=0), name
+            assert M.sway_after_move(r) == pytest.approx(p.sway, rel=1e-9, abs=0), name
+            assert p.inputs.min() >= sc.u_min and p.inputs.max() <= sc.u_max
+            if p.sway_bound is not None:  # the bound holds (IPOPT's constraint tolerance)
+                assert p.sway <= p.sway_bound * (1 + 1e-6), name
+            # the optimizer's objective is the replayed one
+            assert p.objective == pytest.approx(p.mse + p.activity_weight * p.activity, rel=1e-6), name
+
+
+def test_mse_along_the_frontier_is_non_increasing_in_activity(frontiers):
+    for name, (sc, seed, f) in frontiers.items():
+        act, mse = f.curve()
+        assert np.all(np.diff(act) > 0) and np.all(np.diff(mse) <= 0), name
+        grid = np.logspace(np.log10(act[0]) + 1e-12, np.log10(act[-1]) + 1, 200)
+        assert np.all(np.diff(f.mse_at(grid)) <= 1e-15), name
+        assert f.mse_at(act[-1] * 10)[0] == f.floor and math.isnan(f.mse_at(act[0] / 2)[0])
+        # the scalarization: a larger lambda buys less activity with more MSE (unbounded points)
+        free = [p for p in f.points if p.sway_bound is None]
+        assert [p.activity_weight for p in free] == list(FR.FAST_GRID.activity_weights)
+        assert all(b.mse >= a.mse * (1 - 1e-9) and b.activity <= a.activity * (1 + 1e-9)
+                   for a, b in zip(free, free[1:])), name
+        assert free[0].label == "floor" and all(p.label == "best found" for p in f.points[1:])
+
+
+def test_no_shipped_controller_lies_below_its_frontier(study):
+    runs = study.runs
+    assert runs.frontier_excess_mse.notna().all(), runs[["scenario", "controller", "frontier_excess_mse"]]
+    # below the supporting-line bound (what the points prove if they are global optima): never,
+    # beyond the stated tolerance
+    below = runs[runs.frontier_excess_mse_max < -FD.FRONTIER_TOLERANCE]
+    assert below.empty, below[["scenario", "controller", "mse", "chattering_energy", "frontier_excess_mse_max"]]
+    # the interpolated frontier lies above the bound: the true excess is between the two columns
+    assert (runs.frontier_excess_mse <= runs.frontier_excess_mse_max + 1e-12).all()
+    assert np.allclose(runs.frontier_excess_mse, runs.mse / runs.frontier_mse - 1)
+    # no run dominates a frontier point in (MSE, activity, sway) by more than the tolerance
+    assert (runs.frontier_epsilon > np.log10(1 - FD.FRONTIER_TOLERANCE)).all(), runs.frontier_epsilon
+
+
+def _linear_responses(sc, seed):
+    """``(p_free, G)``: positions of the free response and of a unit input in each period (a linear plant)."""
+    K = sc.n_periods
+    U = np.vstack([np.zeros(K), np.eye(K)])
+    plant = plant_for(sc.plant, sc.dt)
+    runs = closed_loop(plant, FR._Playback(U, dt=sc.dt, u_min=-2.0, u_max=2.0), reference=sc.reference_array(),
+                       forcing=np.repeat(sc.forcing([seed], plant.n_sines), K + 1, axis=1),
+                       x0=np.tile(plant.model.rest_state(sc.x0), (K + 1, 1)), seeds=[seed] * (K + 1),
+                       params=[sc.plant] * (K + 1))
+    P = np.array([r.position for r in runs])           # (K+1 runs, K+1 samples)
+    return P[0], (P[1:] - P[0]).T                      # G: (K+1 samples, K inputs)
+
+
+def test_drag_free_frontier_matches_the_independent_qp(frontiers):
+    # C_d = 0: the period map is linear, so MSE + lambda * chattering over box bounds is a convex
+    # QP; solved here by scipy's bounded least squares on the plant's own impulse responses
+    from scipy.optimize import lsq_linear
+
+    sc, seed, f = frontiers["qp-v1"]
+    assert sc.plant.C_d == 0.0
+    K, dt = sc.n_periods, sc.dt
+    p_free, G = _linear_responses(sc, seed)
+    b0 = sc.reference_array()[:, 0] - p_free
+    D = np.diff(np.eye(K), axis=0)
+    for p in (q for q in f.points if q.sway_bound is None):
+        A = np.vstack([G / math.sqrt(K + 1), math.sqrt(p.activity_weight / dt) * D])
+        b = np.r_[b0 / math.sqrt(K + 1), np.zeros(K - 1)]
+        qp = lsq_linear(A, b, bounds=(sc.u_min, sc.u_max), method="bvls", tol=1e-14)
+        mse = float(np.mean((p_free + G @ qp.x - sc.reference_array()[:, 0]) ** 2))
+        act = float(np.sum(np.diff(qp.x) ** 2) / dt)
+        assert p.mse + p.activity_weight * p.activity == pytest.approx(mse + p.activity_weight * act, rel=1e-6)
+        if p.activity_weight > 0:  # strictly convex: the same minimiser (at lambda = 0 only its MSE is unique)
+            assert p.mse == pytest.approx(mse, rel=1e-6) and p.activity == pytest.approx(act, rel=1e-6)
+            assert np.max(np.abs(p.inputs - qp.x)) < 1e-3 * sc.u_max
+
+
+def test_drag_free_frontier_is_a_proven_floor_below_every_controller(frontiers, study):
+    # convex: each point is the global optimum of MSE + lambda activity, so the supporting lines
+    # bound every input's MSE at its activity, with no tolerance but rounding
+    sc, seed, f = frontiers["qp-v1"]
+    runs = study.runs[study.runs.scenario == "qp-v1"]
+    bound = f.lower_bound(runs.chattering_energy.to_numpy())
+    assert np.all(runs.mse.to_numpy() >= bound * (1 - 1e-9))
+    act, mse = f.curve()
+    assert np.all(f.lower_bound(act) <= mse * (1 + 1e-9))   # the bound lies below the points
+    assert f.lower_bound([1e12])[0] == pytest.approx(f.floor)
+
+
+def test_discrimination_rule(study):
+    d = FD.discrimination(study.runs).set_index("scenario")
+    assert not d.loc["none-v1", "discriminating"], d
+    assert d.loc["sea-stand-in-v1", "discriminating"], d
+    assert (d.controllers == len(FD.SHIPPED_FAST)).all()
+    with pytest.raises(ValueError, match="threshold"):
+        FD.discrimination(study.runs, threshold=0)
+
+
+def test_cached_frontier_is_validated_on_read(frontiers, tmp_path, monkeypatch):
+    sc, seed, f = frontiers["qp-v1"]
+    monkeypatch.setattr(FR, "frontier_folder", lambda: tmp_path)
+    FR._write_cached(tmp_path / f"{sc.name}-{seed}-{f.key[:24]}.json", f)
+    path = next(tmp_path.glob("*.json"))
+    assert FR.hindsight_frontier(sc, seed, grid=FR.FAST_GRID).cached
+    body = json.loads(path.read_text())
+    p0 = body["points"][0]
+    for change in ({"mse": p0["mse"] * 0.5}, {"inputs": [1e4] * sc.n_periods}, {"activity": 1.0},
+                   {"inputs": "nope"}, {"extra": 1}):
+        bad = {**body, "points": [{**p0, **change}, *body["points"][1:]]}
+        path.write_text(json.dumps(bad))
+        with pytest.warns(RuntimeWarning, match="ignoring the cached frontier"):
+            assert FR._read_cached(path, f.key, sc, seed, None, FR.FAST_GRID) is None
+    path.write_text(json.dumps({**body, "key": "0" * 64}))
+    with pytest.warns(RuntimeWarning, match="another problem"):
+        assert FR._read_cached(path, f.key, sc, seed, None, FR.FAST_GRID) is None
+
+
+def test_bad_settings_name_the_field(frontiers):
+    from ocp_crane.ocp import FrontierOcp, HindsightOcp
+
+    with pytest.raises(ValueError, match="activity_weights"):
+        FR.FrontierGrid(activity_weights=(1e-8, 0.0))
+    with pytest.raises(ValueError, match="sway_fractions"):
+        FR.FrontierGrid(sway_fractions=(1.5,))
+    sc, seed, _ = frontiers["qp-v1"]
+    plant = plant_for(sc.plant, sc.dt)
+    run = HindsightOcp(plant=plant, params=plant.param_vector(sc.plant),
+                       forcing=sc.forcing([seed], plant.n_sines)[:, 0, :], reference=sc.reference_array()[:, 0],
+                       x0=plant.model.rest_state(0.0))
+    for field, value in (("activity_weight", -1.0), ("sway_bound", 0.0), ("sway_start", 1e3)):
+        with pytest.raises(ValueError, match=f"FrontierOcp.{field}"):
+            FrontierOcp(run=run, **{field: value})
+
+
+@pytest.mark.slow  # ~20 s cold: the fixture's drag-free frontier solved again
+def test_drag_free_frontier_solved_live_equals_the_fixture(frontiers):
+    sc, seed, f = frontiers["qp-v1"]
+    live = FR.hindsight_frontier(sc, seed, grid=FR.FAST_GRID, cache=False)
+    for a, b in zip(live.points, f.points):
+        assert a.mse == pytest.approx(b.mse, rel=1e-6) and a.activity == pytest.approx(b.activity, rel=1e-5)
+
+
+def test_tables_statistics_figure_and_page_read_the_distances(frontiers, study):
+    from studies.analysis import comparison_table, compare_effects
+    from studies.report import frontier_figure, frontier_page
+
+    cols = list(comparison_table(study.runs, ["mse", "chattering_energy"]).columns)
+    assert cols[2:6] == ["MSE [m²]", "MSE / frontier at equal activity - 1 [-]", "MSE / frontier's bound - 1 [-]",
+                         "ε-indicator to the frontier [decades]"]
+    # paired effects on the distance: the same rows, paired by scenario and draw
+    eff = compare_effects(study.runs, metrics=["frontier_excess_mse"], baseline="pid")
+    assert set(eff.metric) == {"frontier_excess_mse"} and len(eff) == (len(FD.SHIPPED_FAST) - 1) * len(frontiers)
+    verdicts = FD.discrimination(study.runs)
+    fig = frontier_figure(frontiers["qp-v1"][2], study.runs[study.runs.scenario == "qp-v1"], discriminating=True)
+    assert len(fig.axes[0].lines) >= 3 + len(FD.SHIPPED_FAST) and "discriminates" in fig.axes[0].get_title()
+    causal = {"qp-v1": FD.CausalReference(scenario="qp-v1", value_of_hindsight=0.2, matters=True,
+                                          metrics=np.zeros((1, 3)))}
+    page = frontier_page(study, {k: v[2] for k, v in frontiers.items()}, verdicts, figures={"qp-v1": "f.png"},
+                         causal=causal)
+    assert "20.0% above the floor; it matters" in page
+    for name in frontiers:
+        assert f"## {name}" in page
+    assert "![qp-v1: runs against the frontier](f.png)" in page and "discriminat" in page
+    assert "computed in the full (release) profile" not in page
+    # the fast profile computes no causal reference: the page says where it is, and no case claims one
+    fast = frontier_page(study, {k: v[2] for k, v in frontiers.items()}, verdicts, causal=None)
+    assert "computed in the full (release) profile" in fast and "Knowing the disturbance" not in fast
+
+
+def test_seed_cache_skips_entries_for_another_problem_naming_the_case(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setattr(FR, "frontier_folder", lambda: cache)
+    body = json.loads(FIXTURE.read_text())[0]["body"]
+    stored = tmp_path / "stored.json"
+    stored.write_text(json.dumps([{"case": "none-v1", "body": {**body, "key": "0" * 64}},
+                                  {"case": "no-such-case", "body": body}]))
+    with pytest.warns(RuntimeWarning) as caught:
+        assert FR.seed_cache(stored, FD.frontier_cases()) == []
+    text = " ".join(str(w.message) for w in caught)
+    assert "'none-v1'" in text and "another problem" in text and "'no-such-case'" in text
+    assert not cache.exists() or not any(cache.iterdir())
+    stored.write_text(json.dumps({"case": "none-v1"}))
+    with pytest.raises(ValueError, match="not a list"):
+        FR.seed_cache(stored, FD.frontier_cases())
+
+
+@pytest.mark.slow  # two drag-free frontiers (~40 s cold)
+def test_causal_reference_says_when_knowing_the_disturbance_matters(frontiers):
+    from studies.experiment import get_scenario
+
+    sc, seed, f = frontiers["qp-v1"]
+    calm = FD.causal_reference(sc, seed, cache=False)  # no disturbance: the plan is the optimum
+    assert calm.value_of_hindsight == pytest.approx(0.0, abs=1e-9) and not calm.matters
+    windy = sc.with_(name="qp-windy-v1", disturbance=get_scenario("low-v1").disturbance)
+    ref = FD.causal_reference(windy, windy.run_seeds(1)[0], cache=False)
+    assert ref.value_of_hindsight > 0 and ref.metrics.shape == (len(f.points), 3)
