@@ -722,8 +722,7 @@ METRICS.update({m.name: m for m in (
 
 # -- the crane engineer's energy, chattering split and sway after the move -----------
 #: Length [s] of the transient after the start ``t_m`` of the last move: the steady-state
-#: window of :func:`chattering_steady`, :func:`input_power_above`, :func:`sway_after_move`
-#: and :func:`regulation_mse` is ``t_m + TRANSIENT_WINDOW <= t_k <= T``.
+#: window of :func:`chattering_steady`, :func:`input_power_above` and :func:`regulation_mse` is ``t_m + TRANSIENT_WINDOW <= t_k <= T``.
 TRANSIENT_WINDOW = 10.0
 #: Cut-off [Hz] of :func:`input_power_above` (a crane drive that is asked for more than 1 Hz
 #: is chattering, not positioning).
@@ -808,17 +807,6 @@ def input_power_above_1hz(result: Result) -> float:
     return input_power_above(result)
 
 
-def sway_after_move(result: Result) -> float:
-    """Residual sway as an RMS: ``sqrt(mean w(L, t_k)^2)`` over ``t_k >= t_m + 10 s`` [m].
-
-    Unlike :func:`residual_sway` (a peak after the 2 % settling time, ``nan`` when the trolley
-    never settles) it is defined for every run that lasts beyond the transient, also one that
-    oscillates. ``nan`` when the window is empty.
-    """
-    w = _window(result, _steady_start(result), None)
-    return float(np.sqrt(np.mean(result.tip_deflection[w] ** 2))) if w.any() else math.nan
-
-
 def regulation_mse(result: Result) -> float:
     """MSE after the move ``mean(e_k^2)`` over ``t_k >= t_m + 10 s`` [m^2]: how well the target is held.
 
@@ -829,13 +817,12 @@ def regulation_mse(result: Result) -> float:
 
 
 __all__ += ["mechanical_work", "peak_power", "chattering_transient", "chattering_steady", "input_power_above",
-            "input_power_above_1hz", "sway_after_move", "regulation_mse", "TRANSIENT_WINDOW", "HIGH_FREQUENCY"]
+            "input_power_above_1hz", "regulation_mse", "TRANSIENT_WINDOW", "HIGH_FREQUENCY"]
 METRICS.update({m.name: m for m in (
     Metric("mechanical_work", mechanical_work, "J", "work ∫|u x'| dt"),
     Metric("peak_power", peak_power, "W", "peak power max|u x'|"),
     Metric("chattering_transient", chattering_transient, "N²/s", "chattering, first 10 s of the move"),
     Metric("chattering_steady", chattering_steady, "N²/s", "chattering, 10 s after the move on"),
     Metric("input_power_above_1hz", input_power_above_1hz, "N²", "input power > 1 Hz, 10 s after the move on"),
-    Metric("sway_after_move", sway_after_move, "m", "RMS w(L), 10 s after the move on"),
     Metric("regulation_mse", regulation_mse, "m²", "MSE, 10 s after the move on"),
 )})

@@ -68,7 +68,9 @@ def test_sway_and_regulation_after_the_move():
     w = np.where(t >= 15.0, 0.02 * np.sin(2 * np.pi * t), 0.5)  # a big transient, then 2 cm of sway
     r = _result(np.zeros(601), np.where(t >= 15.0, 0.01, 1.0), w_tip=w, t_move=5.0)
     # 451 samples in [15, 60] s, 10 per cycle of sin(2 pi t): sum sin^2 = 45 cycles * 5 (the last sample is 0)
-    assert M.sway_after_move(r) == pytest.approx(0.02 * math.sqrt(225 / 451), rel=1e-12)
+    assert M.sway_after_move(r, delay=M.TRANSIENT_WINDOW) == pytest.approx(0.02 * math.sqrt(225 / 451), rel=1e-12)
+    # the default window opens 5 s after the move (SWAY_DELAY): the last 5 s of the transient count
+    assert M.sway_after_move(r) == pytest.approx(math.sqrt((50 * 0.25 + 225 * 0.02**2) / 501), rel=1e-12)
     assert M.regulation_mse(r) == pytest.approx(1e-4, rel=1e-12)
     assert math.isnan(M.sway_after_move(_result(np.zeros(50), np.zeros(50), t_move=0.0)))
 

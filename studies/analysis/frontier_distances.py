@@ -59,7 +59,7 @@ def frontier_cases() -> dict:
     """``{name: Scenario}``: the runs the yardstick is shown and tested on (each scenario's first seed).
 
     The paper's step (``none-v1``); ``sea-stand-in-v1``, a stand-in for the sea-state
-    regulation of issue 22 until those scenarios exist (a 0.3 m move the actuator never
+    regulation scenarios, which have no stored frontier yet (a 0.3 m move the actuator never
     saturates on, and a 100 N force near the 0.6 Hz pendulum mode distributed along the load:
     rejecting it decides the MSE, not the saturated transient); ``qp-v1``, drag-free with one
     mode over 6 s, where every frontier point is a convex QP (a proven floor).
