@@ -42,14 +42,26 @@ def summary(mse, chattering=0.0):
 
 # -- known optima -----------------------------------------------------------------------
 def test_tpe_finds_the_known_optimum_of_a_quadratic_in_the_pid_gains():
-    """Objective (Kp/1000 - 1.3)^2: best Kp = 1300 N/m, i.e. omega* = sqrt(1300/450) rad/s on the
-    bandwidth rule Kp = 3 M omega^2. Tolerance: 3 % on omega after 40 TPE trials."""
-    tuning = small_tuning(trials=40)
-    study = run_trials(tuning, "pid", 0, "single", optuna.storages.InMemoryStorage(),
-                       evaluate=lambda c, g: summary((g.get("Kp", 450.0) / 1000 - 1.3) ** 2 + 0.05))
-    omega = study.best_params["omega"]
-    assert abs(omega / math.sqrt(1300 / 450) - 1) < 0.03
-    assert 0.05 <= study.best_value < 0.05 + 0.01  # consistent with the 3 % on omega (6 % on Kp)
+    """Objective sum log(K/K*)^2 over Kp, Ki, Kd with K* = from_poles(1.5, 0.5, 2) (off the
+    triple-pole line, inside the space), plus 0.05 for the error derivative: minimum 0.05 at
+    that point with derivative on measurement. Tolerance 0.15 on the objective after 60 TPE
+    trials (5-D, two of them categorical)."""
+    from controllers.pid import PidGains
+
+    star = PidGains.from_poles(1.5, zeta=0.5, pole_ratio=2.0)
+    default = PidGains()
+
+    def evaluate(c, g):
+        k = {n: g.get(n, getattr(default, n)) for n in ("Kp", "Ki", "Kd")}
+        mode = 0.05 if g.get("derivative", "measurement") == "error" else 0.0
+        return summary(sum(math.log(k[n] / getattr(star, n)) ** 2 for n in k) + mode + 0.05)
+
+    tuning = small_tuning(trials=60)
+    study = run_trials(tuning, "pid", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate)
+    assert 0.05 <= study.best_value < 0.05 + 0.15
+    assert study.best_params["derivative"] == "measurement"
+    default_value = study.trials[0].value  # the defaults: log(K/K*)^2 summed, about 1.2 above the minimum
+    assert default_value > 1.0 and study.best_value < default_value / 5
 
 
 @pytest.mark.parametrize("sampler, trials, tol", [("cmaes", 150, 0.03), ("tpe", 80, 0.1)])
@@ -122,9 +134,14 @@ def test_sigkill_and_restart_gives_the_planned_trials_and_the_same_trials_as_uni
 # -- equal budgets, logged metrics, fronts --------------------------------------------------------
 @pytest.fixture(scope="module")
 def mo_tuning(tmp_path_factory):
-    """PID and HSMC, single- and multi-objective, 6 trials each, stored in a SQLite file."""
+    """PID and HSMC, single- and multi-objective, 6 trials each, stored in a SQLite file, judged
+    on the held-out draws (the fronts are drawn there)."""
     folder = tmp_path_factory.mktemp("mo")
-    return folder, run_tuning(small_tuning(trials=6, multi_objective=True, population=3), folder, heldout=False)
+    tuning = small_tuning(trials=6, multi_objective=True, population=3,
+                          objective=Objective(terms={"mse": 1.0, "chattering_energy": 1e-8}),
+                          heldout=DrawSpec(scenarios=("none", "random"), draws=4, seed=2, parameters=PARAMS,
+                                           duration=2.0, outside=0.5, widen=3.0))
+    return folder, run_tuning(tuning, folder)
 
 
 def test_every_controller_gets_the_same_closed_loop_evaluations_single_and_multi_objective(mo_tuning):
@@ -133,7 +150,11 @@ def test_every_controller_gets_the_same_closed_loop_evaluations_single_and_multi
     table = result.trials
     assert table.equals(trials_table(tuning, storage_urls(tuning, tmp_path)))
     assert set(table["state"]) == {"COMPLETE"}
-    evals = table.groupby(["mode", "controller"])["evaluations"].sum()
+    # the same trials each; a trial that reused an earlier one's parameters ran no closed loop
+    reused = table["reused_from"].notna() if "reused_from" in table else table["evaluations"] < 0
+    assert (table[reused]["evaluations"] == 0).all()
+    table = table.assign(budget=np.where(reused, tuning.training.n_runs, table["evaluations"]))
+    evals = table.groupby(["mode", "controller"])["budget"].sum()
     assert set(evals) == {tuning.trials * tuning.training.n_runs}
     assert len(evals) == 4
     for m in tuning.objective.metrics:  # every metric logged per trial, not only the objective
@@ -141,7 +162,8 @@ def test_every_controller_gets_the_same_closed_loop_evaluations_single_and_multi
     single = table[table["mode"] == "single"]
     # the objective is the declared weighted sum plus the saturation penalty (a 2-s step saturates)
     penalty = np.maximum(0.0, single["saturation_fraction"] - 0.1)
-    assert np.allclose(single["value"], single["mse"] + penalty) and (penalty > 0).any()
+    assert np.allclose(single["value"], single["mse"] + 1e-8 * single["chattering_energy"] + penalty)
+    assert (penalty > 0).any()
 
 
 def test_a_failed_run_gives_the_worst_value():
@@ -196,31 +218,72 @@ def test_heldout_draws_share_no_seed_and_no_parameter_draw_with_training():
                                                  "scenarios": ("none", "low")}))
 
 
-def test_every_point_drawn_on_a_front_is_non_dominated_within_its_controllers_trials(mo_tuning):
+def test_every_front_point_is_non_dominated_among_its_controllers_heldout_evaluations(mo_tuning, tmp_path):
     import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from studies.tuning import write_tuning
 
     result = mo_tuning[1]
+    ev = result.front_evaluations
+    assert set(ev["source"]) == {"default", "tuned", "pareto"}
+    # the evaluations are held-out ones: each is the objective of that label's held-out runs
+    runs = result.heldout_runs  # both boxes' draws
+    row = ev[(ev["source"] == "default") & (ev["controller"] == "pid")].iloc[0]
+    summ = result.tuning.objective.summarize(runs[runs["controller"] == "pid"])
+    assert row["mse"] == pytest.approx(summ["mse"]) and row["mse_penalised"] == pytest.approx(
+        summ["mse"] + result.tuning.objective.penalty(summ))
     fig = plot_fronts(result)
-    t = result.trials
     drawn = [ln for ln in fig.axes[0].get_lines() if str(ln.get_gid()).startswith("front:")]
     assert len(drawn) == 2  # two controllers, one seed
     for line in drawn:
         _, c, s = line.get_gid().split(":")
-        mine = t[(t["controller"] == c) & (t["seed"] == int(s[1:])) & (t["mode"] == "pareto")
-                 & (t["state"] == "COMPLETE") & (t["failed"] == 0)]
-        P = mine[["value", "value2"]].to_numpy()
+        mine = ev[(ev["controller"] == c) & (ev["seed"] == int(s[1:])) & (ev["failed"] == 0)]
+        P = mine[["mse_penalised", "chattering_energy_objective"]].to_numpy()
         pts = line.get_xydata()
         assert len(pts) >= 1
         for p in pts:
-            assert any(np.allclose(p, q) for q in P)  # a trial of this controller and seed
+            assert any(np.allclose(p, q) for q in P)  # a held-out evaluation of this controller and seed
             assert not np.any(np.all(P <= p, axis=1) & np.any(P < p, axis=1))  # dominated by none
-        # and every non-dominated trial is drawn
         nd = [q for q in P if not np.any(np.all(P <= q, axis=1) & np.any(P < q, axis=1))]
-        assert len({tuple(q) for q in nd}) == len(pts)
+        assert len({tuple(q) for q in nd}) == len(pts)  # and every non-dominated one is drawn
     stars = [ln for ln in fig.axes[0].get_lines() if str(ln.get_gid()).startswith("weighted:")]
     assert {ln.get_gid() for ln in stars} == {"weighted:pid", "weighted:hsmc"}
     plt.close(fig)
-    assert set(result.hypervolume["controller"]) == {"pid", "hsmc"} and (result.hypervolume["hypervolume"] > 0).all()
+    # hypervolume fractions of the best front found lie in [0, 1]; the reference is the defaults' median
+    hv = result.hypervolume
+    assert set(hv["controller"]) == {"pid", "hsmc"}
+    assert ((hv["fraction_of_best"] >= 0) & (hv["fraction_of_best"] <= 1 + 1e-12)).all()
+    d = ev[(ev["source"] == "default")]
+    assert result.reference == pytest.approx((np.median(d["mse_penalised"]), np.median(d["chattering_energy_objective"])))
+    # fronts.csv: raw metrics and penalised objectives in separate columns
+    write_tuning(result, tmp_path, figures=False)
+    fronts = pd.read_csv(tmp_path / "fronts.csv")
+    assert {"mse", "penalty", "mse_penalised", "chattering_energy", "saturation_fraction"} <= set(fronts.columns)
+    assert np.allclose(fronts["mse_penalised"], fronts["mse"] + fronts["penalty"])
+
+
+def test_no_trial_parameters_are_evaluated_twice_in_one_study():
+    """A PID space of 2^5 = 32 points (integer ranges of two values, two choices): 40 NSGA-II
+    trials must re-propose points; each point is evaluated once, a repeat reuses its value."""
+    spaces = {"pid": {n: {"low": 1.0, "high": 2.0, "integer": True, "log": False}
+                      for n in ("omega", "zeta", "pole_ratio")}}
+    tuning = small_tuning(controllers=("pid",), trials=40, population=4, spaces=spaces)
+    seen = []
+
+    def evaluate(c, g):
+        seen.append(tuple(sorted(g.items())))
+        return summary(g.get("Kp", 450.0) / 1000, g.get("Kd", 450.0))
+
+    study = run_trials(tuning, "pid", 0, "pareto", optuna.storages.InMemoryStorage(), evaluate=evaluate)
+    params = [tuple(sorted(t.params.items())) for t in study.trials]
+    assert len(study.trials) == 40 and len(set(params)) < 40  # the sampler did re-propose
+    assert len(seen) == len(set(params)) == len(set(seen))  # one evaluation per distinct point
+    for t in study.trials:
+        m = t.user_attrs["metrics"]
+        if "reused_from" in m:
+            twin = study.trials[m["reused_from"]]
+            assert twin.params == t.params and twin.values == t.values and m["evaluations"] == 0
 
 
 def test_gains_the_controller_refuses_score_the_worst_value_and_count_in_the_budget():
@@ -231,7 +294,8 @@ def test_gains_the_controller_refuses_score_the_worst_value_and_count_in_the_bud
 
     tuning = small_tuning(trials=12)
     study = run_trials(tuning, "pid", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate)
-    refused = [t for t in study.trials if t.params["omega"] > math.sqrt(1000 / 450)]
+    space = tuning.space("pid")
+    refused = [t for t in study.trials if space.gains(t.params).Kp > 1000.0]
     assert refused and all(t.value == tuning.objective.worst for t in refused)
     assert all(t.user_attrs["metrics"]["evaluations"] == 2 for t in study.trials)
     assert [t.state.name for t in study.trials] == ["COMPLETE"] * 12
@@ -245,3 +309,193 @@ def test_one_shared_database_holds_every_study(tmp_path):
     assert len(optuna.get_all_study_summaries(url)) == len(tuning.jobs()) == 2
     assert result.evaluations().tolist() == [2 * tuning.training.n_runs] * 2
     assert not list((tmp_path / "out" / "tuning").glob("*.db"))
+
+
+# -- the defaults are the first trial -------------------------------------------------------------
+@pytest.mark.parametrize("controller", ["pid", "hsmc", "proposed"])
+def test_the_first_trial_is_the_default_and_the_tuned_objective_is_no_worse(controller):
+    """The objective is a quadratic whose optimum lies away from the defaults; the defaults score
+    (1 + ...) and random trials mostly worse: with 1 trial the best is exactly the default, with
+    more it is <= the default's value."""
+    from controllers import controller_record
+
+    space = controller_record(controller).search_space
+    default = space.default_point()
+    numeric = [t for t in space.tunables if not getattr(t, "choices", None)]
+
+    def value(g):  # squared distance in the unit cube to a point 0.9 of the way up every range
+        point = {**default, **{k: v for k, v in g.items() if k in default}}
+        return sum((t.to_unit(point[t.name]) - 0.9) ** 2 for t in numeric if t.name in point)
+
+    calls = []
+
+    def evaluate(c, g):
+        calls.append(dict(g))
+        return summary(value({**space.gains_dict(default), **g}) + 1.0)
+
+    tuning = small_tuning(controllers=(controller,), trials=1)
+    study = run_trials(tuning, controller, 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate)
+    first = study.trials[0]
+    assert first.params == default and first.user_attrs["default"] is True
+    assert calls[0] == {}  # the default point is the shipped gains: no override
+    default_value = first.value
+    assert study.best_value == default_value
+    for n in (2, 5):
+        tuning = small_tuning(controllers=(controller,), trials=n)
+        study = run_trials(tuning, controller, 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate)
+        assert study.trials[0].params == default
+        assert study.best_value <= default_value
+        assert [t.user_attrs.get("default", False) for t in study.trials].count(True) == 1
+
+
+def test_a_heldout_result_worse_than_the_default_is_flagged():
+    import pandas as pd
+
+    from studies.tuning.trials import heldout_table
+
+    rows = []
+    for d in range(6):
+        rows.append({"controller": "pid", "scenario": "none", "draw": d, "mse": 1.0 + 0.01 * d,
+                     "chattering_energy": 2.0})
+        rows.append({"controller": "pid-tuned-s0", "scenario": "none", "draw": d, "mse": 1.5 + 0.01 * d,
+                     "chattering_energy": 1.0})
+    table = heldout_table(pd.DataFrame(rows), {"pid-tuned-s0": "pid"}, n_resamples=200)
+    flags = dict(zip(table["metric"], table["worse_than_default"]))
+    assert flags == {"mse": True, "chattering_energy": False}
+
+
+# -- convergence ----------------------------------------------------------------------------------
+def test_the_criterion_stops_a_tuning_with_a_known_optimum_and_not_one_still_improving():
+    """Known optimum: 1 + log(w/w*)^2 in LQR's position weight (w* = 0.2 m inside [0.05, 5], the
+    other weights ignored), TPE: it must stop before the 200-trial ceiling with the best within
+    a log-distance of 0.1 of w* (objective < 1.01). Still improving: a value that falls as 1/k
+    with the trial count k whatever the gains (the best improves by 25 % over every last
+    quarter): it must run to the ceiling."""
+    from studies.tuning import Convergence
+
+    criterion = Convergence(tolerance=0.005, window=0.25, min_trials=20)
+
+    def quadratic(c, g):
+        return summary(1.0 + math.log(g.get("position", LqrWeights().position) / 0.2) ** 2)
+
+    for seed in (0, 1):
+        tuning = small_tuning(controllers=("lqr",), trials=200, convergence=criterion)
+        study = run_trials(tuning, "lqr", seed, "single", optuna.storages.InMemoryStorage(), evaluate=quadratic)
+        assert 20 <= len(study.trials) < 200
+        values = [t.value for t in study.trials]
+        assert criterion.holds(values) and (len(values) == 20 or not criterion.holds(values[:-1]))
+        assert study.best_value < 1.01
+
+    calls = []
+
+    def improving(c, g):
+        calls.append(1)
+        return summary(1.0 / len(calls))
+
+    tuning = small_tuning(controllers=("lqr",), trials=60, convergence=criterion)
+    study = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=improving)
+    assert len(study.trials) == 60
+    assert criterion.improvement([t.value for t in study.trials]) == pytest.approx(1 - 45 / 60, rel=0.05)
+
+
+def test_convergence_criterion_closed_forms_and_bad_values():
+    from studies.tuning import Convergence
+
+    c = Convergence(tolerance=0.01, window=0.25, min_trials=4)
+    assert c.improvement([5.0, 4.0, 3.0]) == math.inf  # before min_trials
+    # 8 trials, window 2: best 2.0 after trial 6, 1.99 after trial 8: 0.5 % <= 1 %
+    assert c.improvement([5, 4, 3, 2.5, 2.2, 2.0, 2.0, 1.99]) == pytest.approx(0.005)
+    assert c.holds([5, 4, 3, 2.5, 2.2, 2.0, 2.0, 1.99])
+    assert not c.holds([5, 4, 3, 2.5, 2.2, 2.0, 2.0, 1.9])
+    # a budget growing with the dimension: 3 per tunable, 4 tunables -> tested from trial 12
+    d = Convergence(tolerance=0.01, window=0.25, min_trials=4, per_dimension=3)
+    flat = [5, 4, 3, 2.5, 2.2, 2.0, 2.0, 2.0]
+    assert c.holds(flat) and d.holds(flat, dimension=1) and not d.holds(flat, dimension=4)
+    assert d.first_test(4) == 12 and d.holds(flat + [2.0] * 4, dimension=4)
+    for kw, word in ((dict(tolerance=-0.1), "tolerance"), (dict(window=0.0), "window"),
+                     (dict(min_trials=1), "min_trials"), (dict(per_dimension=-1), "per_dimension")):
+        with pytest.raises(ValueError, match=word):
+            Convergence(**kw)
+
+
+def test_rank_intervals_show_a_flipping_rank_and_a_stable_one():
+    import pandas as pd
+
+    from studies.tuning.results import rank_intervals
+
+    ranking = pd.DataFrame([{"seed": 0, "controller": "a", "rank": 1}, {"seed": 0, "controller": "b", "rank": 2},
+                            {"seed": 0, "controller": "c", "rank": 3}, {"seed": 1, "controller": "a", "rank": 2},
+                            {"seed": 1, "controller": "b", "rank": 1}, {"seed": 1, "controller": "c", "rank": 3},
+                            {"seed": "default", "controller": "a", "rank": math.nan}])
+    training = ranking[ranking["seed"] != "default"].assign(budget=1.0)
+    table = rank_intervals(ranking, training).set_index("controller")
+    assert table.loc["a", "heldout_flips"] and table.loc["b", "heldout_flips"]
+    assert not table.loc["c", "heldout_flips"]
+    assert (table.loc["a", "heldout_rank_min"], table.loc["a", "heldout_rank_max"]) == (1, 2)
+    assert table.loc["c", "heldout_rank_median"] == 3.0
+
+
+def test_the_tuning_report_has_bands_over_seeds_and_says_what_converged(mo_tuning):
+    import matplotlib.pyplot as plt
+
+    from studies.tuning import tuning_markdown
+    from studies.tuning.report import plot_tuning_curves
+
+    result = mo_tuning[1]
+    fig = plot_tuning_curves(result)
+    gids = {str(a.get_gid()) for a in fig.axes[0].get_children()}
+    assert {"curve:pid", "band:pid", "curve:hsmc", "band:hsmc"} <= gids
+    plt.close(fig)
+    conv = result.convergence.set_index("controller")
+    # 6 trials < the default criterion's 20: not converged, and said so
+    assert not conv["converged"].any() and (conv["trials"] == 6).all()
+    assert result.converged() == {"pid": False, "hsmc": False}
+    text = tuning_markdown(result)
+    assert "## Convergence" in text and "| pid | no (1 of 1 seeds not)" in text
+    assert "asks for >= 5 seeds" in text
+
+
+# -- held-out that generalises --------------------------------------------------------------------
+def test_heldout_draws_partly_outside_the_training_box_and_the_default_keeps_todays_draws():
+    inside_only = DrawSpec(scenarios=("none", "random"), draws=4, seed=2, parameters=PARAMS, duration=2.0)
+    assert inside_only.widened() is None and inside_only.inside() is inside_only
+    assert set(inside_only.to_config()) == {"scenarios", "draws", "seed", "parameters", "duration", "plant"}
+    tuning = small_tuning(heldout=DrawSpec(scenarios=("none", "random"), draws=4, seed=2, parameters=PARAMS,
+                                           duration=2.0, outside=0.5, widen=3.0))
+    inner = tuning.heldout_campaign({}).parameter_table()
+    wide_campaign = tuning.heldout_widened_campaign({})
+    wide = wide_campaign.parameter_table()
+    assert len(inner) == len(wide) == 2
+    lows = np.array([p.low for p in PARAMS])
+    highs = np.array([p.high for p in PARAMS])
+    assert np.all((inner >= lows) & (inner <= highs))
+    # the widened box: C_d in [0.2, 1.4], m_r in [20, 80]; its draws fall outside the training box
+    assert [(p.low, p.high) for p in wide_campaign.parameters] == [pytest.approx((0.2, 1.4)), pytest.approx((20.0, 80.0))]
+    assert np.any((wide < lows) | (wide > highs))
+    # disjoint from the training draws, and classified apart
+    check_disjoint(tuning.training_campaign(), wide_campaign)
+    assert tuning.heldout_kind("none") == "interpolation"
+    assert tuning.heldout_kind("none", widened=True) == "outside the box"
+    assert tuning.heldout_kind("random") == "new scenario type"
+    with pytest.raises(ValueError, match="outside = 0.1 is not allowed with 4 draws"):
+        DrawSpec(scenarios=("none",), draws=4, seed=2, parameters=PARAMS, outside=0.1)
+    with pytest.raises(ValueError, match="widen = 0.5"):
+        DrawSpec(scenarios=("none",), draws=4, seed=2, parameters=PARAMS, outside=0.5, widen=0.5)
+
+
+def test_the_heldout_table_reports_interpolation_apart_from_generalisation(mo_tuning):
+    from studies.tuning.report import heldout_summary
+
+    result = mo_tuning[1]
+    h = result.heldout
+    kinds = dict(zip(h["scenario"], h["kind"]))
+    assert kinds == {"none": "interpolation", "random": "new scenario type",
+                     "none [widened box]": "outside the box",
+                     "random [widened box]": "new scenario type, outside the box"}
+    summary_table = heldout_summary(result)
+    assert list(dict.fromkeys(summary_table["kind"]))[0] == "interpolation"
+    assert set(summary_table["worse_than_default"]) <= {"WORSE", ""}
+    # the widened draws were run: 2 per scenario, numbered after the 2 inside ones
+    runs = result.heldout_runs
+    wide = runs[runs["scenario"].str.endswith("[widened box]") & (runs["controller"] == "pid")]
+    assert sorted(wide["draw"]) == [2, 2, 3, 3]

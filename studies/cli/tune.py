@@ -67,7 +67,8 @@ def _cmd_tune(args) -> int:
     n_jobs = len(tuning.jobs())
     per = tuning.trials * tuning.training.n_runs
     print(f"tuning {tuning.name!r}: {len(tuning.controllers)} controller(s) x {len(tuning.seeds)} seed(s)"
-          f"{' x 2 modes' if tuning.multi_objective else ''} = {n_jobs} studies of {tuning.trials} trials x "
+          f"{' x 2 modes' if tuning.multi_objective else ''} = {n_jobs} studies of "
+          f"{'up to ' if tuning.convergence else ''}{tuning.trials} trials x "
           f"{tuning.training.n_runs} training draws ({per} closed loops each); held-out "
           f"{tuning.heldout.n_runs} draws; config {tuning.config_hash[:12]}; output {output}")
     if args.check:
@@ -78,14 +79,14 @@ def _cmd_tune(args) -> int:
     from .trust import open_executor
 
     def progress(msg):
-        if not args.quiet:
-            print(f"  {msg}", file=sys.stderr, flush=True)
+        print(f"  {msg}", file=sys.stderr, flush=True)
 
     try:
-        with open_executor(ex, security) as executor:
+        with open_executor(ex, security, worker_timeout=args.worker_timeout) as executor:
             result = run_tuning(tuning, output, storage=args.storage or tf.storage, executor=executor,
-                                progress=progress, statistics=tf.statistics)
-    except ExecutorError as exc:
+                                progress=None if args.quiet else progress, bar=not args.quiet,
+                                statistics=tf.statistics)
+    except ExecutorError as exc:  # WorkersLost too: the completed trials are stored, a rerun resumes
         return _err(str(exc))
     except KeyboardInterrupt:
         print(f"\ninterrupted: the completed trials are stored in {args.storage or tf.storage or output}; "
@@ -100,7 +101,13 @@ def _cmd_tune(args) -> int:
     if table is not None:
         for r in table.itertuples():
             print(f"  held-out {r.scenario:<10} {r.controller:<16} mse {r.default:.4g} -> {r.tuned:.4g} "
-                  f"(ratio {r.ratio:.3f} [{r.ratio_low:.3f}, {r.ratio_high:.3f}])")
+                  f"(ratio {r.ratio:.3f} [{r.ratio_low:.3f}, {r.ratio_high:.3f}])"
+                  + ("  WORSE than default" if r.worse_than_default else ""))
+    for c, ok in result.converged().items():
+        conv = result.convergence[result.convergence["controller"] == c]
+        print(f"  {c:<10} {'converged' if ok else 'NOT converged'} on {len(conv)} seed(s)"
+              + (f" by trial {int(conv['trials_to_convergence'].max())}" if ok else "")
+              + f" ({int(conv['trials'].max())} trials run)")
     for (a, b), tau in result.tau.items():
         print(f"  Kendall's tau of the held-out ranking, seeds {a} vs {b}: {tau:.2f}")
     print(f"wrote {len(paths)} files in {output} (tuned gains in {output / 'tuned'})")

@@ -7,10 +7,14 @@
     trials.csv                       every trial of every study: parameters, value(s), every metric
     heldout.csv                      tuned vs default on the held-out draws: every metric, paired CIs
     heldout_runs.csv                 the held-out campaign's rows
-    ranking.csv                      held-out objective and rank per seed (and the defaults')
+    ranking.csv                      held-out objective and rank per seed (and the defaults'), flagged
+                                     where the tuned result is worse than the default
+    convergence.csv                  per study: trials, converged, trials to convergence
+    rank_intervals.csv               per controller: rank min / median / max over seeds (and budgets)
     claims.csv                       claims with default and with tuned controllers (held-out)
-    fronts.csv, hypervolume.csv      the multi-objective fronts and their hypervolumes
-    figures/tuning_curve.png         best objective so far against closed-loop evaluations
+    fronts.csv, hypervolume.csv      the held-out fronts (raw metrics, penalty and penalised objectives
+                                     in separate columns) and their hypervolumes
+    figures/tuning_curve.png         best objective so far against trials: median and band over seeds
     figures/pareto.png               every controller's front; the weighted-sum optimum marked
     summary.md                       the tables above in Markdown (:func:`tuning_markdown`)
 """
@@ -29,8 +33,26 @@ def gains_file_name(controller: str, config_hash: str) -> str:
     return f"{controller}-{config_hash[:12]}.toml"
 
 
+def best_so_far(result) -> dict:
+    """``{controller: array (seeds, trials)}``: each seed's best training value after each trial;
+    a study that stopped early (converged) holds its last value to the longest one's length."""
+    t = result.trials
+    single = t[(t["mode"] == "single") & (t["state"] == "COMPLETE")]
+    curves = {}
+    for (c, s), sub in single.groupby(["controller", "seed"], sort=False):
+        curves.setdefault(c, []).append(np.minimum.accumulate(sub.sort_values(["slot", "number"])["value"]
+                                                                 .to_numpy(dtype=float)))
+    out = {}
+    for c, cs in curves.items():
+        n = max(len(b) for b in cs)
+        out[c] = np.vstack([np.r_[b, np.full(n - len(b), b[-1])] for b in cs])
+    return out
+
+
 def plot_tuning_curves(result, path=None):
-    """Best objective so far against closed-loop evaluations, every controller (and seed) on one plot.
+    """Best training objective so far against trials: per controller the median over the
+    sampler seeds (line, ``gid = "curve:<controller>"``) inside the band from the best to the
+    worst seed (``gid = "band:<controller>"``); a dot where every seed had converged.
 
     Returns
     -------
@@ -42,21 +64,24 @@ def plot_tuning_curves(result, path=None):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    t = result.trials
-    single = t[(t["mode"] == "single") & (t["state"] == "COMPLETE")]
-    colors = {}
-    for (c, s), sub in single.groupby(["controller", "seed"], sort=False):
-        sub = sub.sort_values("slot")
-        evals = np.cumsum(sub["evaluations"].to_numpy())
-        best = np.minimum.accumulate(sub["value"].to_numpy(dtype=float))
-        line, = ax.step(evals, best, where="post", color=colors.get(c), alpha=1.0 if s == result.tuning.seeds[0] else 0.45,
-                        label=c if c not in colors else None, gid=f"curve:{c}:s{s}")
-        colors.setdefault(c, line.get_color())
+    conv = result.convergence
+    for c, B in best_so_far(result).items():
+        x = np.arange(1, B.shape[1] + 1)
+        line, = ax.step(x, np.median(B, axis=0), where="post", label=f"{c} ({B.shape[0]} seeds)", gid=f"curve:{c}")
+        ax.fill_between(x, B.min(axis=0), B.max(axis=0), step="post", alpha=0.2, color=line.get_color(),
+                        gid=f"band:{c}")
+        if conv is not None and len(conv):
+            mine = conv[conv["controller"] == c]
+            if len(mine) and mine["converged"].all():
+                k = int(mine["trials_to_convergence"].max())
+                ax.plot([k], [np.median(B[:, k - 1])], marker="o", color=line.get_color(), ls="none",
+                        gid=f"converged:{c}")
     ax.set_yscale("log")
-    ax.set_xlabel("closed-loop evaluations")
+    ax.set_xlabel(f"trial (each {result.tuning.training.n_runs} closed loops)")
     ax.set_ylabel("best objective so far (training)")
-    ax.set_title(f"{result.tuning.name}: {result.tuning.sampler}, {result.tuning.trials} trials x "
-                 f"{result.tuning.training.n_runs} draws per controller and seed")
+    cr = result.criterion
+    ax.set_title(f"{result.tuning.name}: {result.tuning.sampler}; median and range over seeds; "
+                 f"dot: converged ({cr.tolerance:.1%} over the last {cr.window:.0%})", fontsize=9)
     return _finish(fig, ax, path)
 
 
@@ -72,8 +97,8 @@ def _finish(fig, ax, path):
 
 
 def plot_fronts(result, path=None):
-    """Every controller's Pareto front (training objectives) on one plot; faint lines for the
-    other seeds; a star at each controller's weighted-sum optimum.
+    """Every controller's Pareto front on the held-out draws on one plot; faint lines for the
+    other seeds; a star at each controller's weighted-sum optimum (held-out).
 
     Each front is a line whose ``gid`` is ``front:<controller>:s<seed>`` and whose points are
     exactly the front (:func:`studies.tuning.trials.pareto_front`).
@@ -99,18 +124,19 @@ def plot_fronts(result, path=None):
                         label=c if c not in colors else None, gid=f"front:{c}:s{s}")
         colors.setdefault(c, line.get_color())
     a, b = tuning.objective.pareto
-    for (c, s), (_, _, row) in result.tuned.items():
-        if s == tuning.seeds[0] and c in colors:
-            pen = tuning.objective.penalty(row.to_dict())
-            ax.plot([row[a] + pen], [row[b]], marker="*", ms=13, color=colors[c], mec="k", ls="none",
-                    gid=f"weighted:{c}")
+    ev = result.front_evaluations
+    if ev is not None and len(ev):
+        for row in ev[(ev["source"] == "tuned") & (ev["seed"] == tuning.seeds[0])].itertuples():
+            if row.controller in colors:
+                ax.plot([getattr(row, f"{a}_penalised")], [getattr(row, f"{b}_objective")], marker="*", ms=13,
+                        color=colors[row.controller], mec="k", ls="none", gid=f"weighted:{row.controller}")
     if result.reference is not None:
         ax.plot(*result.reference, marker="x", color="k", ls="none", label="reference point")
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel(f"{a} (+ penalties), training mean")
-    ax.set_ylabel(f"{b}, training mean")
-    ax.set_title("Pareto fronts (NSGA-II, same budget); * = weighted-sum optimum")
+    ax.set_xlabel(f"{a} (+ penalties), held-out mean")
+    ax.set_ylabel(f"{b}, held-out mean")
+    ax.set_title("Held-out fronts (NSGA-II candidates, defaults, tuned); * = weighted-sum optimum", fontsize=9)
     return _finish(fig, ax, path)
 
 
@@ -132,8 +158,9 @@ def search_spaces_markdown() -> str:
             mine = [c for c in space.constraints if row["name"] in (c.lower, c.upper)]
             cons = "; " + ", ".join(f"{c.lower} ≤ {c.upper}" for c in mine) if mine else ""
             unit = f" {row['unit']}" if row["unit"] else ""
-            out.append(f"| `{name}` | `{row['name']}` | [{row['low']:g}, {row['high']:g}]{unit} | {row['scale']}"
-                       f"{', integer' if row['integer'] else ''} | {row['default']:g} | {how}{cons} |")
+            default = row["default"] if isinstance(row["default"], (bool, str)) else format(row["default"], "g")
+            out.append(f"| `{name}` | `{row['name']}` | {row['range']}{unit} | {row['scale']}"
+                       f"{', integer' if row['integer'] else ''} | {default} | {how}{cons} |")
     return "\n".join(out) + "\n"
 
 
@@ -149,13 +176,37 @@ def _md(df, floatfmt=".4g") -> str:
 
 
 def heldout_summary(result, metrics=("mse", "chattering_energy", "saturation_fraction")):
-    """The held-out table reduced to a few metrics: default mean, tuned mean, ratio and its CI."""
+    """The held-out table reduced to a few metrics: default mean, tuned mean, ratio and its CI, and
+    ``worse_than_default`` ("WORSE" where the tuned mean is worse than the default's); rows by
+    ``kind``: interpolation first, then draws outside the training box, then new scenario types."""
     h = result.heldout
     if h is None or not len(h):
         return None
     h = h[h["metric"].isin(metrics)]
-    return h[["scenario", "metric", "controller", "mean_baseline", "mean_controller", "ratio", "ratio_low",
-              "ratio_high", "wilcoxon_p", "n"]].rename(columns={"mean_baseline": "default", "mean_controller": "tuned"})
+    h = h[["scenario", "kind", "metric", "controller", "mean_baseline", "mean_controller", "ratio", "ratio_low",
+           "ratio_high", "wilcoxon_p", "n", "worse_than_default"]]
+    h = h.rename(columns={"mean_baseline": "default", "mean_controller": "tuned"})
+    order = {"interpolation": 0, "outside the box": 1, "new scenario type": 2}  # interpolation apart, first
+    h = h.iloc[np.argsort([order.get(k, 3) for k in h["kind"]], kind="stable")]
+    return h.assign(worse_than_default=h["worse_than_default"].map({True: "WORSE", False: ""}))
+
+
+def _convergence_table(result):
+    """Per controller: converged on every seed, trials to convergence (max over seeds), trials run."""
+    import pandas as pd
+
+    conv = result.convergence
+    if conv is None or not len(conv):
+        return None
+    rows = []
+    for c, sub in conv.groupby("controller", sort=False):
+        rows.append({"controller": c, "converged": "yes" if sub["converged"].all() else
+                     f"no ({int((~sub['converged']).sum())} of {len(sub)} seeds not)",
+                     "trials_to_convergence": sub["trials_to_convergence"].max() if sub["converged"].all()
+                     else float("nan"),
+                     "trials_run": int(sub["trials"].max()),
+                     "last_window_improvement": float(sub["improvement"].max())})
+    return pd.DataFrame(rows)
 
 
 def tuning_markdown(result) -> str:
@@ -174,17 +225,37 @@ def tuning_markdown(result) -> str:
              + f"); a failed run scores {tu.objective.worst:g}.", "",
              "## Closed-loop evaluations per controller", ""]
     ev = result.evaluations().reset_index()
-    lines += [_md(ev, "g"), "## Held-out: tuned against the defaults (ratio = tuned / default)", "",
-              _md(heldout_summary(result)), "## Held-out objective and rank", "", _md(result.ranking)]
+    cr = result.criterion
+    lines += [_md(ev, "g"), "## Convergence", "",
+              (f"Criterion: the best training value improved by at most {cr.tolerance:.2%} over the last "
+               f"{cr.window:.0%} of the trials, tested from trial {cr.min_trials}"
+               + (f" or {cr.per_dimension} per tunable, whichever is more," if cr.per_dimension else "")
+               + " on every one of "
+               f"the {len(tu.seeds)} sampler seed(s)"
+               + ("" if len(tu.seeds) >= cr.min_seeds else f" (the criterion asks for >= {cr.min_seeds} seeds: "
+                  "fewer here, so a 'converged' is weaker than stated)")
+               + (f"; the studies ran until it held, within {tu.trials} trials." if tu.convergence is not None else
+                  f"; this tuning ran a fixed {tu.trials} trials and is judged by it afterwards.")), "",
+              _md(_convergence_table(result), "g"),
+              "## Held-out: tuned against the defaults (ratio = tuned / default; WORSE: tuned worse than default)",
+              "", _md(heldout_summary(result)), "## Held-out objective and rank", "", _md(result.ranking)]
+    if result.rank_intervals is not None and len(result.rank_intervals):
+        lines += ["Ranks over the sampler seeds (held-out) and over seeds and budgets of a quarter, half and all "
+                  "of the trials (training); a rank whose min and max differ flips:", "",
+                  _md(result.rank_intervals, "g")]
     if result.tau:
         lines += ["Kendall's tau of the held-out ranking between seeds: "
                   + ", ".join(f"{a} vs {b}: {t:.2f}" for (a, b), t in result.tau.items()), ""]
     if result.hypervolume is not None:
-        hv = result.hypervolume.groupby("controller")["fraction_of_box"].agg(["mean", "std", "min", "max"]).reset_index()
-        lines += [f"## Pareto fronts: hypervolume at the common reference point "
+        hv = result.hypervolume.groupby("controller")["fraction_of_best"].agg(["mean", "std", "min", "max"]).reset_index()
+        a, b = tu.objective.pareto
+        lines += [f"## Pareto fronts on the held-out draws: hypervolume at the reference point "
                   f"({result.reference[0]:.4g}, {result.reference[1]:.4g})", "",
-                  "As a fraction of the box between the origin and the reference point, over the seeds:", "",
-                  _md(hv)]
+                  f"Each front: the non-dominated points among the controller's held-out evaluations (its defaults, "
+                  f"its tuned gains, its NSGA-II training front), objectives `{a}` plus penalties and `{b}`. "
+                  f"Reference point: {result.summary.get('reference_rule', 'given')}. Hypervolume as a fraction "
+                  "of the best front found (every controller's held-out fronts together; the hindsight frontier "
+                  "is not yet the yardstick), over the seeds:", "", _md(hv)]
         if result.dominance:
             dom = pd.DataFrame([{"front": a, "over": b, "fraction dominated": f}
                                 for (a, b), f in result.dominance.items() if f > 0])
@@ -214,16 +285,10 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
                 "code_version": code_version()}
         paths.append(write_gains_file(folder / "tuned" / gains_file_name(c, h), controller=c, gains=gains,
                                       point=point, meta=meta))
-    held = result.heldout_result
-    tables = {"trials.csv": result.trials, "heldout.csv": result.heldout,
-              "heldout_runs.csv": None if held is None else held.runs,
-              "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume}
-    if result.fronts:
-        import pandas as pd
-
-        tables["fronts.csv"] = pd.DataFrame([{"controller": c, "seed": s, tu.objective.pareto[0]: p[0],
-                                              tu.objective.pareto[1]: p[1]}
-                                             for (c, s), f in result.fronts.items() for p in f])
+    tables = {"trials.csv": result.trials, "heldout.csv": result.heldout, "heldout_runs.csv": result.heldout_runs,
+              "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume,
+              "convergence.csv": result.convergence, "rank_intervals.csv": result.rank_intervals}
+    tables["fronts.csv"] = result.front_table  # raw metric means, penalty, penalised objectives apart
     for name, df in tables.items():
         if df is not None and len(df):
             df.to_csv(folder / name, index=False)
