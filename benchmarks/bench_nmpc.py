@@ -23,8 +23,9 @@ Rows:
   ``DIR/include``, ``DIR/bin/t_renderer``, ``DIR/interfaces/acados_template``; the Python
   interface's own requirements importable, e.g. through ``PYTHONPATH``). Nothing of acados is
   part of this project. The identical OCP (lifted state ``[x, u_prev]``, the same discrete
-  interval function, linear least-squares cost, HPIPM; its generated functions compiled with
-  our JIT's flags) runs in a child process (its libraries found through ``LD_LIBRARY_PATH``),
+  interval function, linear least-squares cost without acados's default scaling of the stage
+  costs by the time step, HPIPM; its generated functions compiled with the flags of our
+  condensed iteration, ``ocp_crane.ocp.rti.CONDENSED_FLAGS``) runs in a child process (its libraries found through ``LD_LIBRARY_PATH``),
   RTI timed by phase as ours; the rounds alternate between it and ours. Without it the
   benchmark says so in one line and runs the rest.
 
@@ -124,8 +125,8 @@ def _acados_ocp(args, kind, H, model, interval, x_ref, P):
     import casadi as ca
     from acados_template import AcadosModel, AcadosOcp
 
-    from ocp_crane.codegen import jit_options
     from ocp_crane.ocp import OcpWeights
+    from ocp_crane.ocp.rti import condensed_jit_options
 
     dt, nx, w = 0.1, model.nx, OcpWeights()
     s, u = ca.SX.sym("s", nx + 1), ca.SX.sym("u")
@@ -138,6 +139,10 @@ def _acados_ocp(args, kind, H, model, interval, x_ref, P):
     so = ocp.solver_options
     so.N_horizon = H
     so.tf = H * dt
+    # acados multiplies each stage cost by its time step unless told otherwise (cost_scaling
+    # [dt, .., dt, 1]): W below already holds the dt of ours, so no scaling (else its stage
+    # cost is dt^2-weighted against the terminal P: another OCP)
+    so.cost_scaling = np.ones(H + 1)
     # stage cost dt [e'Qe + r u^2 + r_du ((u - u_prev) / dt)^2] as linear least squares on the
     # weighted outputs (Q = sum_j w_j c_j c_j', as OcpWeights builds it: a diagonal W, which
     # acados accepts, where Q itself is only semi-definite)
@@ -162,8 +167,8 @@ def _acados_ocp(args, kind, H, model, interval, x_ref, P):
     so.integrator_type, so.hessian_approx = "DISCRETE", "GAUSS_NEWTON"
     so.qp_solver, so.nlp_solver_type, so.print_level = "PARTIAL_CONDENSING_HPIPM", kind, 0
     so.qp_solver_iter_max = args.acados_qp_iter_max  # 50 by default: some saturated samples need more
-    # its generated functions compiled as our JIT compiles ours
-    ocp.code_gen_options.ext_fun_compile_flags = " ".join(jit_options()["jit_options"]["flags"])
+    # its generated functions compiled as our JIT compiles our condensed real-time iteration
+    ocp.code_gen_options.ext_fun_compile_flags = " ".join(condensed_jit_options()["jit_options"]["flags"])
     if kind == "SQP":
         so.nlp_solver_max_iter = 50
         so.nlp_solver_tol_eq = so.nlp_solver_tol_ineq = so.nlp_solver_tol_comp = args.tol
