@@ -109,7 +109,7 @@ class _CpuCounting:
 
 
 def _timed(campaign, executor, folder):
-    store = ResultStore(folder, config=campaign.resolved_config(), n_chunks=len(campaign.chunks()), name=campaign.name)
+    store = ResultStore(folder, config=campaign.resolved_config(), plan=campaign.chunks(), name=campaign.name)
     counting = _CpuCounting(executor)
     t0 = time.perf_counter()
     summary = execute_campaign(campaign, store=store, executor=counting).summary

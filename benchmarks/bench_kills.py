@@ -127,8 +127,8 @@ def main() -> None:
         from studies.experiment import load_study_file
 
         c = load_study_file(tmp / "local.toml").campaign
-        rows = ResultStore(tmp / "out", config=c.resolved_config(), n_chunks=len(c.chunks()), readonly=True).rows()
-        ref_rows = ResultStore(tmp / "ref" / "out", config=c.resolved_config(), n_chunks=len(c.chunks()),
+        rows = ResultStore(tmp / "out", config=c.resolved_config(), plan=c.chunks(), readonly=True).rows()
+        ref_rows = ResultStore(tmp / "ref" / "out", config=c.resolved_config(), plan=c.chunks(),
                                readonly=True).rows()
         print(f"kills survived: {survived}; orphans 5 s after the kills: {orphans}; final run exit "
               f"{done.returncode}, reference exit {ref.returncode}; rows {len(rows)} bit-equal to an "

@@ -30,9 +30,10 @@ from pathlib import Path
 import casadi as ca
 
 from . import _cache
-from ._cache import CacheError, key_dir
+from ._cache import CacheError, key_dir, user_key
 
-__all__ = ["compile_function", "cache_dir", "check_cache", "adopt_cache", "key_dir", "jit_options", "CacheError"]
+__all__ = ["compile_function", "cache_dir", "check_cache", "adopt_cache", "key_dir", "user_key", "jit_options",
+           "CacheError"]
 
 # no -ffast-math and no contraction of a*b+c into one FMA: every operation is one IEEE
 # rounding, the same in a vectorized loop and its scalar remainder, on every CPU

@@ -54,7 +54,7 @@ def _fail_on_three(x):
 
 def test_local_pool_gives_the_same_bits_as_serial(serial_rows, pool, tmp_path):
     c = _campaign()
-    store = ResultStore(tmp_path, config=c.resolved_config(), n_chunks=len(c.chunks()), name=c.name)
+    store = ResultStore(tmp_path, config=c.resolved_config(), plan=c.chunks(), name=c.name)
     summary = execute_campaign(c, store=store, executor=pool).summary
     assert summary["runs_run"] == c.n_runs and summary["failed_runs"] == 0
     assert rows_equal(store.rows(), sorted(serial_rows, key=operator.itemgetter("run")))
@@ -62,7 +62,7 @@ def test_local_pool_gives_the_same_bits_as_serial(serial_rows, pool, tmp_path):
 
 def test_dask_local_cluster_gives_the_same_bits_as_serial(serial_rows, dask_executor, tmp_path):
     c = _campaign()
-    store = ResultStore(tmp_path, config=c.resolved_config(), n_chunks=len(c.chunks()), name=c.name)
+    store = ResultStore(tmp_path, config=c.resolved_config(), plan=c.chunks(), name=c.name)
     execute_campaign(c, store=store, executor=dask_executor)
     assert rows_equal(store.rows(), sorted(serial_rows, key=operator.itemgetter("run")))
 

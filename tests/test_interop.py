@@ -374,7 +374,7 @@ def test_campaign_table_exports_with_units_and_provenance(tmp_path):
     camp = Campaign(name="exp", controllers=(ControllerSpec(name="pid"),), scenarios=("low",),
                     parameters=(ParameterRange(name="EI", low=1e6, high=2e6),), draws=3, seed=4, duration=2.0,
                     metrics=("mse", "control_energy"))
-    store = ResultStore(tmp_path / "c", config=camp.resolved_config(), n_chunks=len(camp.chunks()),
+    store = ResultStore(tmp_path / "c", config=camp.resolved_config(), plan=camp.chunks(),
                         seeds=camp.seeds, name=camp.name)
     result = execute_campaign(camp, store=store, executor=SerialExecutor())
     table = result.runs

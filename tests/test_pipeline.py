@@ -37,7 +37,7 @@ def test_the_same_campaign_stored_in_a_folder_gives_the_same_rows(tmp_path):
     c = Campaign(name="small", controllers=(ControllerSpec("pid"), ControllerSpec("hsmc")), scenarios=("low",),
                  draws=3, duration=3.0, chunk_size=2, metrics=("mse", "chattering_energy"))
     in_memory = run_campaign(c)
-    store = ResultStore(tmp_path, config=c.resolved_config(), n_chunks=len(c.chunks()), name=c.name)
+    store = ResultStore(tmp_path, config=c.resolved_config(), plan=c.chunks(), name=c.name)
     stored = run_campaign(c, store=store)
     assert in_memory.runs.equals(stored.runs)
     assert in_memory.comparisons is not None and len(in_memory.comparisons) == 2  # hsmc vs pid, 2 metrics

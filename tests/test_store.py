@@ -94,7 +94,7 @@ _CHILD = textwrap.dedent("""
                 yield i, out
 
     c = _campaign()
-    store = ResultStore({folder!r}, config=c.resolved_config(), n_chunks=len(c.chunks()), name=c.name)
+    store = ResultStore({folder!r}, config=c.resolved_config(), plan=c.chunks(), name=c.name)
     print("started", flush=True)
     execute_campaign(c, store=store, executor=SlowSerial())
     print("finished", flush=True)
@@ -120,7 +120,7 @@ def test_sigkill_mid_campaign_then_resume_equals_uninterrupted_run(tmp_path):
     finally:
         proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
-    store = ResultStore(killed, config=c.resolved_config(), n_chunks=n_chunks, name=c.name)
+    store = ResultStore(killed, config=c.resolved_config(), plan=c.chunks(), name=c.name)
     before = store.completed()
     assert 3 <= len(before) < n_chunks, "the kill must land mid-campaign"
     stored_before = {i: store.read_chunk(i) for i in before}
@@ -130,7 +130,7 @@ def test_sigkill_mid_campaign_then_resume_equals_uninterrupted_run(tmp_path):
     assert summary["chunks_run"] == n_chunks - len(before)
     assert {i: store.read_chunk(i) for i in before} == stored_before  # completed chunks untouched
 
-    fresh = ResultStore(tmp_path / "fresh", config=c.resolved_config(), n_chunks=n_chunks, name=c.name)
+    fresh = ResultStore(tmp_path / "fresh", config=c.resolved_config(), plan=c.chunks(), name=c.name)
     execute_campaign(c, store=fresh, executor=SerialExecutor())
     resumed_rows, fresh_rows = store.rows(), fresh.rows()  # rows() raises on a duplicate run
     assert [r["run"] for r in resumed_rows] == list(range(c.n_runs))
@@ -166,16 +166,16 @@ def _foreign(path):
 def test_damaged_chunks_are_quarantined_at_start_up_and_rerun_bit_equal(tmp_path):
     c = _campaign()
     n_chunks = len(c.chunks())
-    with ResultStore(tmp_path / "a", config=c.resolved_config(), n_chunks=n_chunks, name=c.name) as store:
+    with ResultStore(tmp_path / "a", config=c.resolved_config(), plan=c.chunks(), name=c.name) as store:
         execute_campaign(c, store=store, executor=SerialExecutor())
         reference = store.rows()
     damage = {1: _edit_value, 2: _delete_row, 3: _truncate, 4: _foreign}
     for i, fn in damage.items():
         fn(tmp_path / "a" / "chunks" / f"chunk-{i:06d}.json")
-    with ResultStore(tmp_path / "a", config=c.resolved_config(), n_chunks=n_chunks, name=c.name) as store:
+    with ResultStore(tmp_path / "a", config=c.resolved_config(), plan=c.chunks(), name=c.name) as store:
         assert sorted(q[0] for q in store.quarantined) == sorted(damage)
         reasons = {q[0]: q[1] for q in store.quarantined}
-        assert "digest" in reasons[1] and "digest" in reasons[2]
+        assert "not signed by this user's key" in reasons[1] and "the plan gives chunk 2 4 runs" in reasons[2]
         assert "cannot be read" in reasons[3] and "chunk 0" in reasons[4]
         assert all(q[2].exists() and q[2].parent.name == "quarantine" for q in store.quarantined)
         assert store.completed() == set(range(n_chunks)) - set(damage)

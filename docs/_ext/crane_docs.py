@@ -103,7 +103,7 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
         for old in (gen / "campaign").glob(f"{c.config_hash[:16]}-*"):
             if old != folder or "dirty" in code or "unknown" in code:  # older or uncommitted code: never shown
                 shutil.rmtree(old, ignore_errors=True)
-        store = ResultStore(folder, config=c.resolved_config(), n_chunks=len(c.chunks()), seeds=c.seeds,
+        store = ResultStore(folder, config=c.resolved_config(), plan=c.chunks(), seeds=c.seeds,
                             name=c.name)
         result = run_campaign(c, store=store, statistics=study.statistics)
         figs = save_figures(result, folder / "figures")

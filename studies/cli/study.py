@@ -157,7 +157,7 @@ def run_study_file(study, *, figures: bool = True, quiet: bool = False, security
 
     c = study.campaign
     try:
-        store = ResultStore(study.output, config=c.resolved_config(), n_chunks=len(c.chunks()), seeds=c.seeds,
+        store = ResultStore(study.output, config=c.resolved_config(), plan=c.chunks(), seeds=c.seeds,
                             name=c.name)
     except StoreError as exc:
         return _err(str(exc))

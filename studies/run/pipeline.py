@@ -23,7 +23,7 @@ from .campaign_result import CampaignResult
 from .batch import (PLANTS, SENSITIVITY_THRESHOLD, digest, metric_row, metric_spread, run_outcome, run_status,
                     simulate_runs)
 from .executors import SerialExecutor
-from .store import MemoryStore
+from .store import MemoryStore, StoreError, check_rows
 
 __all__ = ["execute_campaign"]
 
@@ -140,6 +140,8 @@ def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=
         A campaign that cannot be rebuilt from its configuration (a factory spec, an
         unregistered scenario), time series or ``throw`` asked of a parallel executor, or
         such a campaign given a folder store.
+    StoreError
+        A chunk's rows, as the executor returned them, are not the plan's (:func:`~studies.run.store.check_rows`).
     """
     executor = SerialExecutor() if executor is None else executor
     in_process = campaign.in_memory_only or keep_series or throw
@@ -168,6 +170,10 @@ def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=
         progress(len(done), len(plan))
     for k, (pos, out) in enumerate(executor.map_unordered(fn, items), start=1):
         rows, results = out if in_process else (out, {})
+        try:  # a worker (a remote one too) returns the plan's runs, or nothing is stored
+            check_rows(items[pos], rows)
+        except StoreError as exc:
+            raise StoreError(f"chunk {todo[pos]} from the {executor.kind} executor: {exc}") from None
         store.write_chunk(todo[pos], rows, info={"executor": executor.kind})
         kept.update(results)
         n_runs += len(rows)

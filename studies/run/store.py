@@ -19,19 +19,28 @@ two files.
 Every chunk file and the manifest carry the configuration hash, so a folder can never mix
 two campaigns; :func:`provenance` records the package versions and the code version.
 
-Results may come from someone else or be damaged, so nothing stored is trusted unread: each
-chunk carries the SHA-256 of its rows, configuration hash and index (:func:`chunk_digest`),
-checked on every read. At start-up every chunk file is verified; one that is truncated,
-edited (a changed value, a deleted row), from another campaign or another chunk is moved to
-``quarantine/``, reported, and run again. Chunk files without a manifest are refused (the
-campaign they belong to is unknown). Opening with ``readonly=True`` never writes (a
-read-only copy can be opened); a writing store holds an exclusive lock on the folder
-(``.lock``), so two processes never run into one folder at once.
+Results may come from someone else or be damaged, so nothing stored is trusted unread. Each
+chunk carries an HMAC-SHA256 of its rows, configuration hash and index under **this user's
+key** (:func:`chunk_digest`; the key of :func:`ocp_crane.codegen.user_key`, purpose
+``"results"``, kept in the user's configuration folder, never in the output folder), and its
+rows are **checked against the plan** (:func:`check_rows`: the run indices, scenario and
+controller labels, draws, seeds and drawn parameters the plan gives that chunk, their count,
+every column and its type) before they are used. A writing store verifies every chunk at
+start-up: one that is truncated, edited, from another campaign or chunk, not signed by this
+user's key (written elsewhere, or by a version before the key) or not the plan's is moved to
+``quarantine/``, reported, and run again. A read-only store (``readonly=True``, which never
+writes) cannot run anything: it reports a chunk not signed by this key but consistent with the
+plan as *unverified* (:attr:`ResultStore.unverified`; ``crane verify --rerun K`` re-runs
+chunks to confirm them by evidence) and a damaged or off-plan one as *rejected*
+(:attr:`ResultStore.rejected`, and reading it raises). Chunk files without a manifest are
+refused (the campaign they belong to is unknown); a writing store holds an exclusive lock on
+the folder (``.lock``), so two processes never run into one folder at once.
 """
 
 from __future__ import annotations
 
 import hashlib
+import hmac
 import json
 import math
 import os
@@ -44,11 +53,14 @@ from pathlib import Path
 from ..experiment.config import config_hash
 from .provenance import _fsync_dir, atomic_write_text, provenance, write_provenance, write_table
 
-__all__ = ["ResultStore", "MemoryStore", "StoreError"]
+__all__ = ["ResultStore", "MemoryStore", "StoreError", "check_rows"]
 
 _CHUNK_PREFIX = "chunk-"
+#: 3: the digest is keyed with the user's key (schema-2 chunks, unkeyed, are foreign: run again);
 #: 2: chunks carry a digest (schema-1 chunks are quarantined and run again).
-_SCHEMA = 2
+_SCHEMA = 3
+#: What the results key signs (:func:`ocp_crane.codegen.user_key`: one key per purpose).
+KEY_PURPOSE = "results"
 _LOCK_NAME = ".lock"
 
 
@@ -56,15 +68,101 @@ class StoreError(ValueError):
     """The output folder holds something else (another campaign, duplicate or corrupt rows)."""
 
 
-def chunk_digest(config_hash_: str, chunk: int, rows: list) -> str:
-    """SHA-256 (hex) of a chunk's rows, bound to its campaign and index.
+def chunk_digest(key: bytes, config_hash_: str, chunk: int, rows: list) -> str:
+    """HMAC-SHA256 (hex) of a chunk's rows under ``key``, bound to its campaign and index.
 
     The rows are serialised canonically (sorted keys, exact floats, NaN as ``NaN``), so a
     changed value, a deleted or added row, or a chunk copied from another campaign or
-    another index all change the digest.
+    another index all change the digest; without the key no one can make a digest that
+    verifies (a recomputed unkeyed SHA-256, as schema 2 stored, does not).
     """
     body = json.dumps(rows, sort_keys=True, separators=(",", ":"), allow_nan=True)
-    return hashlib.sha256(f"{config_hash_}\n{int(chunk)}\n{body}".encode()).hexdigest()
+    return hmac.new(key, f"{config_hash_}\n{int(chunk)}\n{body}".encode(), hashlib.sha256).hexdigest()
+
+
+def results_key() -> bytes:
+    """This user's key for stored results (created on first use; one line if its folder is unsafe).
+
+    Raises
+    ------
+    StoreError
+        The key folder is someone else's or open to others (the message names the fix).
+    """
+    from ocp_crane.codegen import CacheError, user_key
+
+    try:
+        return user_key(KEY_PURPOSE)
+    except CacheError as exc:
+        raise StoreError(str(exc)) from None
+
+
+_ROW_BASE = {"run": int, "chunk": int, "scenario": str, "controller": str, "draw": int, "seed": int,
+             "status": str, "outcome": str, "params_digest": str, "forcing_digest": str}
+_OUTCOMES = frozenset(("ok", "invalid", "diverged", "error"))  # studies.result.Outcome values
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_rows(chunk, rows) -> None:
+    """Check a chunk's rows against its plan before they are used.
+
+    Parameters
+    ----------
+    chunk : studies.experiment.plan.Chunk
+        The plan's chunk (what :func:`studies.run.pipeline.chunk_runs` makes its rows from).
+    rows : list
+        The stored (or returned) rows.
+
+    Raises
+    ------
+    StoreError
+        One line naming the first run that differs from the plan: a missing, extra or
+        duplicated run, a wrong scenario or controller label, draw, seed or drawn parameter,
+        a column missing or added, a value of the wrong type (a metric that is not a number,
+        an unknown outcome).
+    """
+    expected = {}
+    for spec, first in zip(chunk.controllers, chunk.first_runs):
+        for j, d in enumerate(chunk.draws):
+            expected[first + j] = {"chunk": chunk.index, "scenario": chunk.name, "controller": spec.label,
+                                   "draw": d, "seed": chunk.seeds[j],
+                                   **{f"p_{n}": float(getattr(chunk.params[j], n)) for n in chunk.parameters}}
+    columns = set(_ROW_BASE) | {f"p_{n}" for n in chunk.parameters} | set(chunk.metrics)
+    if chunk.sensitivity:
+        columns |= {"sensitivity", "sensitive"}
+    if not isinstance(rows, list) or len(rows) != len(expected):
+        raise StoreError(f"holds {len(rows) if isinstance(rows, list) else 'no list of'} rows; the plan gives "
+                         f"chunk {chunk.index} {len(expected)} runs")
+    seen = set()
+    for row in rows:
+        if not isinstance(row, dict) or not _is_int(row.get("run")):
+            raise StoreError("holds a row without an integer run index")
+        run = row["run"]
+        if run not in expected or run in seen:
+            raise StoreError(f"holds run {run}, {'stored twice' if run in seen else 'not in the plan of this chunk'}")
+        seen.add(run)
+        if row.keys() != columns:
+            odd = sorted(set(row) ^ columns)[:3]
+            raise StoreError(f"run {run}: columns differ from the plan's ({', '.join(map(str, odd))})")
+        for name, kind in _ROW_BASE.items():
+            if not isinstance(row[name], kind) or (kind is int and not _is_int(row[name])):
+                raise StoreError(f"run {run}: {name} = {row[name]!r} is not of type {kind.__name__}")
+        for name, want in expected[run].items():
+            if row[name] != want:
+                raise StoreError(f"run {run}: {name} = {row[name]!r}, the plan gives {want!r}")
+        if row["outcome"] not in _OUTCOMES:
+            raise StoreError(f"run {run}: outcome {row['outcome']!r} is not one of {sorted(_OUTCOMES)}")
+        for name in (*chunk.metrics, *(("sensitivity",) if chunk.sensitivity else ())):
+            if not _is_number(row[name]):
+                raise StoreError(f"run {run}: {name} = {row[name]!r} is not a number")
+        if chunk.sensitivity and not isinstance(row["sensitive"], bool):
+            raise StoreError(f"run {run}: sensitive = {row['sensitive']!r} is not true or false")
 
 
 _LOCKS: dict = {}  # lock path -> [FileLock, users]: stores of one folder in one process share it
@@ -109,20 +207,30 @@ class ResultStore:
         Created if missing (unless ``readonly``).
     config : dict
         The study configuration; its hash identifies the campaign.
-    n_chunks : int
-        Number of chunks in the campaign's plan.
+    n_chunks : int, optional
+        Number of chunks in the campaign's plan (default ``len(plan)``).
+    plan : sequence of Chunk, optional
+        The campaign's chunk plan (:meth:`~studies.experiment.campaign.Campaign.chunks`): every
+        chunk's rows are checked against it (:func:`check_rows`) before use. Every campaign
+        passes it; only synthetic rows (tests of the layout) go without.
     seeds : dict, optional
         Recorded in the manifest.
     name : str
         Campaign name.
     readonly : bool
         Open existing results without writing anything (no lock, no session record, no
-        quarantine: a damaged chunk raises). The ``write_*`` methods then raise.
+        quarantine). The ``write_*`` methods then raise.
 
     Attributes
     ----------
     quarantined : list of (int, str, Path)
         Chunks that failed verification at start-up: index, reason, where they were moved.
+    unverified : list of (int, str)
+        Read-only: chunks consistent with the plan but not signed by this user's key (from
+        another user or machine, or edited): index, reason. Their rows are readable.
+    rejected : list of (int, str)
+        Read-only: chunks that are damaged, another campaign's or chunk's, or not the plan's:
+        index, reason. Reading one raises.
 
     Raises
     ------
@@ -133,17 +241,23 @@ class ResultStore:
         The folder cannot be created or written.
     """
 
-    def __init__(self, folder, *, config: dict, n_chunks: int, seeds: dict | None = None, name: str = "",
-                 readonly: bool = False):
+    def __init__(self, folder, *, config: dict, n_chunks: int | None = None, plan=None, seeds: dict | None = None,
+                 name: str = "", readonly: bool = False):
         self.folder = Path(folder)
         self.chunk_dir = self.folder / "chunks"
         self.config = config
         self.config_hash = config_hash(config)
-        self.n_chunks = int(n_chunks)
+        self.plan = None if plan is None else tuple(plan)
+        if n_chunks is None and self.plan is None:
+            raise TypeError("ResultStore needs the plan (or, for synthetic rows, n_chunks)")
+        self.n_chunks = len(self.plan) if n_chunks is None else int(n_chunks)
+        if self.plan is not None and self.n_chunks != len(self.plan):
+            raise ValueError(f"n_chunks = {self.n_chunks} but the plan has {len(self.plan)} chunks")
         self.name = name
         self.readonly = bool(readonly)
         self.provenance = provenance(config, seeds=seeds)
-        self.quarantined = []
+        self.quarantined, self.unverified, self.rejected = [], [], []
+        self._key = results_key()
         self._lock = None
         if self.readonly:
             if not self.manifest_path.exists():
@@ -154,8 +268,7 @@ class ResultStore:
             self._finalizer = weakref.finalize(self, _release, self._lock)
         self._open_manifest(seeds)
         if self.readonly:
-            for i in sorted(self.completed()):
-                self.read_chunk(i)
+            self._classify_all()
             return
         for stray in self.chunk_dir.glob(".*.tmp-*"):  # a write interrupted by a kill (we hold the lock)
             stray.unlink(missing_ok=True)
@@ -234,13 +347,23 @@ class ResultStore:
         """Indices of the chunks whose file exists (verified at start-up)."""
         return set(self._chunk_files())
 
+    def _classify_all(self) -> None:
+        """Sort the chunk files of a read-only store into verified, :attr:`unverified` and :attr:`rejected`."""
+        self._unverified_ok = set()
+        for chunk, path in sorted(self._chunk_files().items()):
+            try:
+                self._load(chunk, path)
+            except _Unsigned as exc:
+                self.unverified.append((chunk, str(exc)))
+                self._unverified_ok.add(chunk)
+            except StoreError as exc:
+                self.rejected.append((chunk, str(exc).split(": ", 1)[-1]))
+
     def _verify_all(self) -> None:
         """Quarantine every chunk file that fails :meth:`read_chunk` (start-up of a writing store)."""
         for chunk, path in sorted(self._chunk_files().items()):
             try:
-                if not 0 <= chunk < self.n_chunks:
-                    raise StoreError(f"{path}: chunk {chunk} is outside the plan [0, {self.n_chunks})")
-                self.read_chunk(chunk)
+                self._load(chunk, path)
             except StoreError as exc:
                 qdir = self.folder / "quarantine"
                 qdir.mkdir(exist_ok=True)
@@ -255,7 +378,10 @@ class ResultStore:
             raise StoreError(f"{self.folder} was opened read-only")
 
     def write_chunk(self, chunk: int, rows: list[dict], *, info: dict | None = None) -> None:
-        """Atomically write the rows of a completed chunk, with their digest.
+        """Atomically write the rows of a completed chunk, with their keyed digest.
+
+        The rows are checked against the plan by whoever computed or received them
+        (:func:`studies.run.pipeline.execute_campaign`), not again here.
 
         Parameters
         ----------
@@ -271,19 +397,33 @@ class ResultStore:
             raise StoreError(f"chunk {chunk} is outside the plan [0, {self.n_chunks})")
         doc = {"schema": _SCHEMA, "chunk": int(chunk), "config_hash": self.config_hash,
                "code_version": self.provenance["code_version"], "info": dict(info or {}),
-               "digest": chunk_digest(self.config_hash, chunk, rows), "rows": rows}
+               "digest": chunk_digest(self._key, self.config_hash, chunk, rows), "rows": rows}
         atomic_write_text(self._chunk_path(chunk), json.dumps(doc, allow_nan=True))
 
     def read_chunk(self, chunk: int) -> list[dict]:
-        """The rows of one chunk file, verified.
+        """The rows of one chunk file, verified by key and by plan.
+
+        A read-only store also returns the rows of an :attr:`unverified` chunk (it was told).
 
         Raises
         ------
         StoreError
-            The file is unreadable or truncated, belongs to another campaign or chunk, or
-            its rows do not match their digest (edited).
+            The file is unreadable or truncated, belongs to another campaign or chunk, its rows
+            do not match their keyed digest (edited, another user's, or written before the
+            key) or are not the plan's.
         """
         path = self._chunk_path(chunk)
+        try:
+            return self._load(chunk, path)
+        except _Unsigned as exc:
+            if self.readonly and chunk in getattr(self, "_unverified_ok", ()):
+                return exc.rows
+            raise StoreError(f"{path}: {exc}") from None
+
+    def _load(self, chunk: int, path: Path) -> list[dict]:
+        """Read and verify ``path`` as chunk ``chunk``; :class:`_Unsigned` if only the key fails."""
+        if not 0 <= chunk < self.n_chunks:
+            raise StoreError(f"{path}: chunk {chunk} is outside the plan [0, {self.n_chunks})")
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:  # ValueError: bad JSON or bad UTF-8 (a truncated file)
@@ -293,12 +433,20 @@ class ResultStore:
         if doc.get("config_hash") != self.config_hash or doc.get("chunk") != chunk:
             raise StoreError(f"{path}: belongs to config {str(doc.get('config_hash'))[:12]} chunk "
                              f"{doc.get('chunk')}, not to this campaign's chunk {chunk}")
-        if doc.get("digest") != chunk_digest(self.config_hash, chunk, doc["rows"]):
-            raise StoreError(f"{path}: its rows do not match their digest (edited, or written by an older "
-                             "version without one)")
-        if not all(isinstance(r, dict) and isinstance(r.get("run"), int) for r in doc["rows"]):
+        rows = doc["rows"]
+        if self.plan is not None:
+            try:
+                check_rows(self.plan[chunk], rows)
+            except StoreError as exc:
+                raise StoreError(f"{path}: not the plan's rows: {exc}") from None
+        elif not all(isinstance(r, dict) and _is_int(r.get("run")) for r in rows):
             raise StoreError(f"{path}: holds a row without a run index")
-        return doc["rows"]
+        digest = doc.get("digest")
+        if not (isinstance(digest, str)
+                and hmac.compare_digest(digest, chunk_digest(self._key, self.config_hash, chunk, rows))):
+            raise _Unsigned("not signed by this user's key (written by another user or machine, by a version "
+                            "before the key, or edited)", rows)
+        return rows
 
     def rows(self) -> list[dict]:
         """Every stored row, sorted by ``run``.
@@ -348,6 +496,14 @@ class ResultStore:
         """``folder/provenance.json``: :func:`provenance` of this session."""
         self._check_writable()
         return write_provenance(self.folder, name=self.name, provenance=self.provenance)
+
+
+class _Unsigned(StoreError):
+    """A chunk consistent with the plan whose digest is not this user's key's (its rows attached)."""
+
+    def __init__(self, message: str, rows: list):
+        super().__init__(message)
+        self.rows = rows
 
 
 def rows_equal(a: list[dict], b: list[dict]) -> bool:
