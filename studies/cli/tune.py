@@ -72,20 +72,21 @@ def _cmd_tune(args) -> int:
           f"{tuning.heldout.n_runs} draws; config {tuning.config_hash[:12]}; output {output}")
     if args.check:
         return 0
-    from ..tuning import run_tuning, write_tuning
+    from ..tuning import TrialCheckError, run_tuning, write_tuning
     from ..tuning.report import heldout_summary
     from ..run.executors import ExecutorError
+    from .study import _sigterm_as_interrupt
     from .trust import open_executor
 
     def progress(msg):
         if not args.quiet:
             print(f"  {msg}", file=sys.stderr, flush=True)
 
-    try:
-        with open_executor(ex, security) as executor:
+    try:  # SIGTERM as Ctrl-C: the trial under way stays RUNNING and is re-evaluated on resume
+        with _sigterm_as_interrupt(), open_executor(ex, security) as executor:
             result = run_tuning(tuning, output, storage=args.storage or tf.storage, executor=executor,
                                 progress=progress, statistics=tf.statistics)
-    except ExecutorError as exc:
+    except (ExecutorError, TrialCheckError) as exc:
         return _err(str(exc))
     except KeyboardInterrupt:
         print(f"\ninterrupted: the completed trials are stored in {args.storage or tf.storage or output}; "

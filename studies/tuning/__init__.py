@@ -11,7 +11,8 @@ from .report import fair_comparison_page, tuning_markdown, write_tuning
 from .results import TuningResult, run_tuning
 from .spec import DrawSpec, Objective, Tuning
 from .trials import evaluate_gains, hypervolume_2d, pareto_front, run_trials, trials_table
+from .verify import TrialCheckError
 
 __all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "write_tuning", "tuning_markdown",
            "fair_comparison_page", "TuningResult", "run_tuning", "Tuning", "DrawSpec", "Objective", "evaluate_gains",
-           "run_trials", "trials_table", "pareto_front", "hypervolume_2d"]
+           "run_trials", "trials_table", "pareto_front", "hypervolume_2d", "TrialCheckError"]

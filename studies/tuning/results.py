@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..experiment import canonical_json
-from .trials import (TUNED_SUFFIX, Tuning, best_trials, create_studies, open_storage, study_name, front_dominance, hypervolume_2d, kendall_tau,
+from .verify import check_studies, confirm_best
+from .trials import (TUNED_SUFFIX, Tuning, best_trials, create_studies, evaluate_gains, open_storage, study_name, front_dominance, hypervolume_2d, kendall_tau,
                      pareto_front, run_trials, trials_table)
 
 __all__ = ["TuningResult", "run_tuning"]
@@ -181,8 +182,13 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     tune_time = time.perf_counter() - start
     new_trials = sum(r["new"] for r in results)
     study_times = {(r["controller"], r["seed"], r["mode"]): r["wall_time"] for r in results}
+    check_studies(tuning, urls)  # every finished trial sealed by this user, before any is read
     table = trials_table(tuning, urls)
-    result = TuningResult(tuning=tuning, trials=table, tuned=best_trials(tuning, table),
+    tuned = best_trials(tuning, table)
+    # the best trials reproduce their stored objective before their gains are used or written
+    confirm_best(tuning, tuned, evaluate=lambda c, g: tuning.objective.summarize(
+        evaluate_gains(tuning, c, g, executor=executor).runs))
+    result = TuningResult(tuning=tuning, trials=table, tuned=tuned,
                           summary={"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
                                    "evaluations_run": new_trials * tuning.training.n_runs})
     if tuning.multi_objective:

@@ -38,6 +38,7 @@ import numpy as np
 from ..experiment import run_seed
 from .spec import (MO_SAMPLERS, SAMPLERS, TUNED_SUFFIX, DrawSpec, Objective, Tuning,
                                      check_disjoint, tuning_space)
+from .verify import check_study, seal_trial
 
 __all__ = ["evaluate_gains", "run_trials", "trials_table", "pareto_front", "hypervolume_2d"]
 
@@ -204,6 +205,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     kind = "nsga2" if mode == "pareto" else tuning.sampler
     name = study_name(tuning, controller, seed, mode)
     study = optuna.create_study(study_name=name, storage=storage, directions=directions, load_if_exists=True)
+    check_study(study)  # a resumed study's finished trials are this user's, unedited (TrialCheckError)
     study.set_user_attr("evaluations_per_trial", tuning.training.n_runs)
     study.set_user_attr("controller", controller)
     State = optuna.trial.TrialState
@@ -217,6 +219,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         # every metric, as one attribute: one commit instead of one per metric
         storage.set_trial_user_attr(trial_id, "metrics", summary)
         objective = tuning.objective.values(summary) if mode == "pareto" else tuning.objective.value(summary)
+        seal_trial(storage, trial_id, name, objective)
         study.tell(number, objective)
 
     # a trial whose worker died: re-evaluate it with its stored parameters (no trial lost)
@@ -243,6 +246,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         except ValueError:  # a declared constraint fails: the worst value, same budget
             trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
             w = tuning.objective.worst
+            seal_trial(storage, trial._trial_id, name, (w, w) if mode == "pareto" else w)
             study.tell(trial, (w, w) if mode == "pareto" else w)
         else:
             finish(trial._trial_id, trial.number, values)
