@@ -12,7 +12,10 @@ from ._common import check_gains, finite_tuple, hard_sat
 from .base import Controller
 from .search import SearchSpace, Tunable
 
-__all__ = ["NnSmcGains", "NnSmcController"]
+__all__ = ["NnSmcGains", "NnSmcController", "MAX_CENTERS"]
+
+#: Most grid values of the RBF centres per axis (a grid of 1024 RBFs).
+MAX_CENTERS = 32
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -32,7 +35,8 @@ class NnSmcGains:
     gamma : float
         Weight adaptation rate ``W' = gamma s h`` [1/m].
     centers : tuple of float
-        Grid values of the RBF centres in each of ``e1`` [m] and ``e1'`` [m/s] (3 x 3 grid).
+        Grid values of the RBF centres in each of ``e1`` [m] and ``e1'`` [m/s] (3 x 3 grid); at most
+        :data:`MAX_CENTERS` (the grid has their square: 100,000 values asked for 74.5 GiB).
     width : float
         RBF width ``b`` in ``h_j = exp(-|z - c_j|^2 / (2 b^2))`` [m and m/s: the units of ``z = [e1, e1']``].
     """
@@ -47,6 +51,9 @@ class NnSmcGains:
 
     def __post_init__(self):
         check_gains(self, positive=("c", "Phi", "width"), non_negative=("k", "eta", "gamma"))
+        if isinstance(self.centers, (tuple, list)) and not 1 <= len(self.centers) <= MAX_CENTERS:
+            raise ValueError(f"NnSmcGains.centers has {len(self.centers)} values: must have 1 to {MAX_CENTERS} "
+                             f"(the RBF grid is their square)")
         finite_tuple(self, "centers")
 
 

@@ -39,6 +39,12 @@ def _cmd_robustness(args) -> int:
     except (ValueError, TypeError) as exc:
         print(f"crane robustness: error: {exc}", file=sys.stderr)
         return 2
+    from .common import writable_folder
+
+    bad_out = writable_folder(args.out, "robustness")  # before the matrix runs, not after it
+    if bad_out:
+        print(bad_out, file=sys.stderr)
+        return 2
     start = time.perf_counter()
 
     def progress(done, total, label):

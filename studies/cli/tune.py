@@ -36,7 +36,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("config", metavar="CONFIG.toml", help="the tuning file")
     add_executor_options(p, file_kind="tuning file")
     p.add_argument("--workers", type=int_in(1, 1024), default=None, help="processes (default: the cores)")
-    p.add_argument("--trials", type=int_in(1, 10 ** 6), default=None, metavar="N",
+    from ..tuning.file import MAX_TRIALS
+
+    p.add_argument("--trials", type=int_in(1, MAX_TRIALS), default=None, metavar="N",
                    help="override [tuning] trials (more trials resume the same studies)")
     p.add_argument("--output", default=None, metavar="DIR", help="override [tuning] output folder")
     p.add_argument("--storage", default=None, metavar="URL",
@@ -59,6 +61,12 @@ def _cmd_tune(args) -> int:
         tf = load_tuning_file(args.config)
     except TuningFileError as exc:
         return _err(str(exc))
+    if args.storage is not None:
+        from ..tuning.file import check_storage_url
+
+        why = check_storage_url(args.storage)
+        if why:
+            return _err(f"--storage {args.storage!r}: {why}")
     tuning = tf.tuning if args.trials is None else replace(tf.tuning, trials=args.trials)
     output = Path(args.output) if args.output else tf.output
     from .trust import resolve_executor

@@ -38,7 +38,7 @@ __all__ = ["GainsFileError", "load_gains_file", "write_gains_file"]
 GAINS_FORMAT = "ocp-crane-tuned-gains-v1"
 #: Its keys (:class:`~studies.experiment.tomlfile.Checker` schema): the format, the controller,
 #: its point and gains, and what the tuning recorded about them.
-_SCHEMA = {"format": ("str", True), "controller": ("str", True), "gains": ("table", False), "point": ("table", False),
+_SCHEMA = {"format": ("str", True), "controller": ("str", True), "gains": ("table", True), "point": ("table", False),
            "tuning": ("str", False), "config_hash": ("str", False), "sampler": ("str", False), "seed": ("int", False),
            "trial": ("int", False), "objective": ("float", False), "evaluations": ("int", False),
            "code_version": ("str", False)}
@@ -114,7 +114,7 @@ def load_gains_file(path) -> tuple[str, dict, dict]:
     controller, known = doc["controller"], controller_names()
     if controller not in known:
         ck.value("top level:", "controller", controller, f"must be one of {', '.join(known)}")
-    gains = doc.get("gains", {})
+    gains = doc["gains"]  # required: a file without it is not a tuning's (it would pass as "-tuned" defaults)
     for key, value in gains.items():
         ck.plain("[gains]", key, value)
     try:

@@ -2,7 +2,9 @@
 and robustness files.
 
 Every such file may come from someone else, so it is read with the limits of :data:`LIMITS`
-(its size and its nesting checked before it is parsed, its integers within 64 bits) and
+(a regular file only, opened without blocking, so a FIFO or a device such as ``/dev/zero``
+is refused at once; its size and its nesting checked before it is parsed, its integers
+within 64 bits) and
 checked key by key with one error style: one line naming the file, the table, the key, the
 value and what is allowed, raised as the file kind's error (a :class:`TomlFileError`)::
 
@@ -14,6 +16,8 @@ from __future__ import annotations
 import datetime
 import difflib
 import math
+import os
+import stat
 import tomllib
 from pathlib import Path
 
@@ -43,15 +47,22 @@ def read_toml(path, *, error: type = TomlFileError, what: str = "a file of this 
     Raises
     ------
     TomlFileError
-        One line: unreadable, too large, not UTF-8, nested too deep, not TOML.
+        One line: unreadable, not a regular file, too large, not UTF-8, nested too deep, not TOML.
     """
     path = Path(path)
     source, limit = path.name, LIMITS["file_bytes"]
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(limit + 1)  # never more: the size is checked before parsing
+    try:  # O_NONBLOCK: opening a FIFO returns at once (without it, it waits for a writer forever)
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
     except OSError as exc:
         raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise error(f"{path}: is not a regular file (a folder, FIFO or device): give a TOML file")
+    with os.fdopen(fd, "rb") as fh:
+        try:
+            raw = fh.read(limit + 1)  # never more: the size is checked before parsing
+        except OSError as exc:
+            raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
     if len(raw) > limit:
         raise error(f"{source}: is larger than {limit} bytes: {what}")
     try:

@@ -63,14 +63,81 @@ A complete file (see ``examples/tune_paper.toml``)::
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..experiment import (BOOTSTRAP_METHODS, EXECUTOR_KINDS, MAX_RESAMPLES, MAX_WORKERS, PAPER_CLAIMS, Checker,
+from ..experiment import (BOOTSTRAP_METHODS, EXECUTOR_KINDS, LIMITS, MAX_RESAMPLES, MAX_WORKERS, PAPER_CLAIMS, Checker,
                           ExecutorSettings, StatisticsSettings, TomlFileError, as_toml, check_metrics, first_line,
                           parse_study_file, read_toml)
 
-__all__ = ["TuningFile", "TuningFileError", "load_tuning_file"]
+__all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "check_storage_url"]
+
+#: A tuning name: it names the studies and their SQLite files in ``<output>/tuning/``, so no path parts.
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")
+#: Storage URL back ends (SQLAlchemy dialects Optuna's RDB storage runs on).
+STORAGE_BACKENDS = ("sqlite", "postgresql", "mysql")
+_MAX_URL = 2000
+#: Most trials per study (as ``crane tune --trials``).
+MAX_TRIALS = 10**6
+
+
+def check_storage_url(url) -> str | None:
+    """Why ``url`` cannot be a tuning's Optuna storage (one phrase), or None.
+
+    Checked before anything runs: a string without spaces or control characters, a URL
+    SQLAlchemy parses, one of :data:`STORAGE_BACKENDS` whose driver is installed; SQLite: a file
+    (not ``:memory:``, not a folder) in an existing folder; a server: a host, a port in
+    [1, 65535] and a database name. Nothing is connected to.
+    """
+    if not isinstance(url, str) or not url.strip():
+        return "must be a database URL such as sqlite:///path/to/file.db or postgresql://user@host/db"
+    if len(url) > _MAX_URL or any(ch.isspace() or ord(ch) < 32 or ord(ch) == 127 for ch in url):
+        return f"must be a URL of at most {_MAX_URL} characters without spaces or control characters"
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError
+
+    try:
+        u = make_url(url)
+    except (ArgumentError, ValueError) as exc:
+        return f"is not a database URL ({str(exc).splitlines()[0][:120]}): e.g. sqlite:///path/to/file.db"
+    backend = u.get_backend_name()
+    if backend not in STORAGE_BACKENDS:
+        return f"has scheme {u.drivername!r}: must be one of {', '.join(STORAGE_BACKENDS)} (e.g. sqlite:///tune.db)"
+    if backend == "sqlite":
+        path = u.database or ""
+        if not path or path == ":memory:" or path.startswith("file:"):
+            return "must name an SQLite file (sqlite:///path/to/file.db): an in-memory database is lost at exit"
+        folder = os.path.dirname(os.path.abspath(path))
+        if os.path.isdir(path):
+            return f"names the folder {path}: must name an SQLite file in it"
+        if not os.path.isdir(folder):
+            return f"names a file in {folder}, which does not exist: create it first"
+        if not os.access(folder, os.W_OK):
+            return f"names a file in {folder}, which you cannot write"
+        return _driver(u)
+    if not u.host:
+        return "must name the database server's host (postgresql://user@host/db)"
+    try:
+        port = u.port
+    except ValueError:
+        port = -1
+    if port is not None and not 1 <= port <= 65535:
+        return f"has port {port}: must be in [1, 65535]"
+    if not u.database:
+        return "must name the database (postgresql://user@host/db)"
+    return _driver(u)
+
+
+def _driver(u) -> str | None:
+    """Why the driver of URL ``u`` cannot be loaded, or None."""
+    try:
+        u.get_dialect().import_dbapi()
+    except ImportError as exc:
+        return f"needs the database driver of {u.drivername!r}, not installed ({exc.name or exc})"
+    except Exception as exc:  # an unknown driver name (sqlalchemy's NoSuchModuleError)
+        return f"has an unknown driver {u.drivername!r} ({str(exc).splitlines()[0][:120]})"
+    return None
 
 
 class TuningFileError(TomlFileError):
@@ -131,8 +198,9 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
     ck.keys("top level:", doc, _TOP)
     tu = doc["tuning"]
     ck.keys("[tuning]", tu, _TUNING)
-    if not tu["name"].strip():
-        ck.value("[tuning]", "name", tu["name"], "must be a non-empty string")
+    if not _NAME.match(tu["name"]) or tu["name"] in (".", ".."):
+        ck.value("[tuning]", "name", tu["name"], "must be a plain name: up to 64 letters, digits and ._+- (it names "
+                                                 "the databases in <output>/tuning/)")
     if not tu["controllers"] or len(set(tu["controllers"])) != len(tu["controllers"]):
         ck.value("[tuning]", "controllers", tu["controllers"], "must name at least one controller, each once")
     known = controller_names()
@@ -141,17 +209,25 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
         if c not in tunable:
             why = "declares no search space" if c in known else "is not known"
             ck.fail("[tuning]", f"controllers: {c!r} {why}: allowed are {', '.join(tunable)}")
-    if tu["trials"] < 1:
-        ck.value("[tuning]", "trials", tu["trials"], "must be an integer >= 1")
+    if not 1 <= tu["trials"] <= MAX_TRIALS:
+        ck.value("[tuning]", "trials", tu["trials"], f"must be an integer in [1, {MAX_TRIALS}]")
     sampler = tu.get("sampler", "tpe")
     if sampler not in SAMPLERS:
         ck.value("[tuning]", "sampler", sampler, f"must be one of {', '.join(SAMPLERS)}")
     seeds = tu.get("seeds", [0])
-    if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
-                                                      for s in seeds) and len(set(seeds)) == len(seeds)):
-        ck.value("[tuning]", "seeds", seeds, "must be a non-empty array of distinct integers >= 0")
-    if tu.get("population", 10) < 2:
-        ck.value("[tuning]", "population", tu["population"], "must be an integer >= 2")
+    if not (isinstance(seeds, list) and 0 < len(seeds) <= 1000
+            and all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= LIMITS["integer"] for s in seeds)
+            and len(set(seeds)) == len(seeds)):
+        ck.value("[tuning]", "seeds", seeds, f"must be an array of 1 to 1000 distinct integers in [0, {LIMITS['integer']}]")
+    if "output" in tu and (not tu["output"].strip() or tu["output"].startswith("~") or "\0" in tu["output"]):
+        ck.value("[tuning]", "output", tu["output"], "must name a folder relative to this file (~ is not expanded: "
+                                                     "write the path)")
+    if "storage" in tu:
+        why = check_storage_url(tu["storage"])
+        if why:
+            ck.value("[tuning]", "storage", tu["storage"], why)
+    if not 2 <= tu.get("population", 10) <= 10_000:
+        ck.value("[tuning]", "population", tu["population"], "must be an integer in [2, 10000]")
 
     # [parameters], [plant], the scenarios: checked by the study-file rules on a stand-in study
     draws = {}
@@ -217,9 +293,17 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
                 ck.fail(where, f"{name} = {as_toml(bounds)} has the wrong type: expected a table {{ low = ..., high = ... }}")
             ck.keys(f"[space.{c}.{name}]", bounds, _TUNABLE)
         try:
-            tuning_space(c, over)
+            space = tuning_space(c, over)
         except ValueError as exc:
             ck.fail(f"[space.{c}]", first_line(exc))
+        for corner in ("low", "high"):  # bounds whose gains overflow or are refused fail now, not after trials
+            point = {t.name: getattr(t, corner) for t in space.tunables}
+            try:
+                space.gains_dict(point)
+            except (ValueError, ArithmeticError, TypeError) as exc:
+                why = first_line(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
+                ck.fail(f"[space.{c}]", f"the {corner} corner of the space gives no valid gains ({why}): "
+                                        "narrow the bounds")
         spaces[c] = {k: dict(v) for k, v in over.items()}
 
     # [executor], [statistics]

@@ -37,7 +37,13 @@ def storage_urls(tuning: Tuning, folder, storage: str | None = None) -> dict:
     if storage:
         return {job: storage for job in tuning.jobs()}
     base = Path(folder).resolve() / "tuning"
-    return {(c, s, m): f"sqlite:///{base / study_name(tuning, c, s, m)}.db" for c, s, m in tuning.jobs()}
+    urls = {}
+    for c, s, m in tuning.jobs():
+        path = base / f"{study_name(tuning, c, s, m)}.db"
+        if path.resolve().parent != base:  # a name with path parts (the tuning file refuses them)
+            raise ValueError(f"tuning name {tuning.name!r} would put its database outside {base}")
+        urls[(c, s, m)] = f"sqlite:///{path}"
+    return urls
 
 
 def tuned_label(controller: str, seed: int) -> str:
