@@ -12,7 +12,8 @@ folder is then trusted by evidence, not by signature. Nothing in the folder is w
 
 Exit status: 0 every stored chunk is the plan's and every re-run chunk is identical; 1 a
 chunk is rejected or differs from its re-run (each named); 2 a usage error (no such folder, no
-manifest, a manifest that is not a campaign).
+manifest, a manifest that is not a campaign). Why evidence and not signatures:
+docs/decisions.md#stored-results-verified.
 """
 
 from __future__ import annotations

@@ -230,8 +230,12 @@ class EpisodeSource:
         return obs, act
 
     def clip(self, action, batch: int) -> np.ndarray:
-        """Actions as forces (batch,) [N], clipped to the scenario's bounds; non-finite is an error."""
-        u = np.asarray(action, dtype=float)
+        """Actions as forces (batch,) [N], clipped to the scenario's bounds; non-finite or not numbers is an error."""
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "fiu":  # "1" and True would pass float(): a string or a flag is no force
+            raise ValueError(f"action {action!r} is not allowed: must be numbers (forces [N]), not "
+                             f"{'booleans' if raw.dtype.kind == 'b' else 'strings or objects'}")
+        u = raw.astype(float)
         if u.size != batch:
             raise ValueError(f"action has shape {u.shape}: expected {batch} value(s), (1,) per run")
         u = u.reshape(batch)

@@ -34,7 +34,9 @@ plan as *unverified* (:attr:`ResultStore.unverified`; ``crane verify --rerun K``
 chunks to confirm them by evidence) and a damaged or off-plan one as *rejected*
 (:attr:`ResultStore.rejected`, and reading it raises). Chunk files without a manifest are
 refused (the campaign they belong to is unknown); a writing store holds an exclusive lock on
-the folder (``.lock``), so two processes never run into one folder at once.
+the folder (``.lock``), so two processes never run into one folder at once. A folder written
+before the key (schema 2) resumes by running its chunks again
+(docs/decisions.md#stored-results-verified).
 """
 
 from __future__ import annotations

@@ -229,6 +229,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
                 storage.set_trial_user_attr(t._trial_id, "worker", _worker_id())
                 finish(t._trial_id, t.number, space.check(dict(t.params)))
             else:  # died while suggesting: nothing evaluated, its slot is asked again
+                storage.set_trial_user_attr(t._trial_id, "abandoned", True)  # not a result: no row in trials.csv
                 study.tell(t.number, state=State.FAIL)
     new = 0
     while True:
@@ -272,6 +273,8 @@ def trials_table(tuning: Tuning, storage):
             continue
         study = optuna.load_study(study_name=name, storage=st)
         for t in study.get_trials(deepcopy=False):
+            if t.user_attrs.get("abandoned"):  # a kill's leftover (run_trials asked its slot again)
+                continue
             row = {"controller": controller, "seed": seed, "mode": mode, "number": t.number,
                    "slot": t.user_attrs.get("slot"), "state": t.state.name}
             vals = t.values or [math.nan] * (2 if mode == "pareto" else 1)

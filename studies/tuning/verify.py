@@ -13,7 +13,7 @@ its gains. So:
   or parameter, a deleted attribute, a trial copied to another number or study, a database
   from another user or from before seals) **refuses the tuning**, naming the trials; Optuna
   cannot re-tell a finished trial and its sampler has read it, so nothing is repaired in
-  place: start a new output folder (docs/decisions.md, "Tuning databases verified");
+  place: start a new output folder (docs/decisions.md#stored-results-verified);
 - before the tuned gains are used or written, each best trial is **re-evaluated** on the
   training draws and must reproduce its stored objective bit for bit (:func:`confirm_best`:
   the closed loops are deterministic on one machine); otherwise the gains are refused.
