@@ -8,6 +8,7 @@ quarantined and run again, and the resumed rows equal an honest run bit for bit.
 import copy
 import hashlib
 import json
+import os
 import shutil
 
 import pytest
@@ -168,3 +169,8 @@ def test_crane_verify_usage_errors_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["verify", str(tmp_path), "--rerun", "-1"])
     assert exc.value.code == 2
+    fifo = tmp_path / "f"
+    fifo.mkdir()
+    os.mkfifo(fifo / "manifest.json")  # refused at once, not waited on
+    assert main(["verify", str(fifo)]) == 2
+    assert "not a regular file" in capsys.readouterr().err

@@ -47,16 +47,12 @@ def _campaign_of(folder: Path):
     """The campaign of ``folder``'s manifest (CliError, one line, if there is none)."""
     import json
 
-    from ..experiment import Campaign
+    from ..experiment import Campaign, read_regular
 
     manifest = folder / "manifest.json"
     if not folder.is_dir():
         raise CliError(f"{folder}: no such folder")
-    try:
-        with open(manifest, "rb") as fh:
-            data = fh.read(MAX_MANIFEST_BYTES + 1)
-    except OSError as exc:
-        raise CliError(f"{manifest}: {exc.strerror or exc}: not a results folder") from None
+    data = read_regular(manifest, MAX_MANIFEST_BYTES, error=CliError)  # a FIFO or device: refused at once
     if len(data) > MAX_MANIFEST_BYTES:
         raise CliError(f"{manifest}: larger than {MAX_MANIFEST_BYTES >> 20} MiB: not a manifest")
     try:

@@ -21,7 +21,7 @@ import stat
 import tomllib
 from pathlib import Path
 
-__all__ = ["TomlFileError", "LIMITS", "read_toml", "Checker", "as_toml", "first_line"]
+__all__ = ["TomlFileError", "LIMITS", "read_toml", "read_regular", "Checker", "as_toml", "first_line"]
 
 #: The limits of every file read: its size [bytes] and its nesting (tables, arrays, dotted-key
 #: parts), both checked before parsing (a 500-level file exhausted the parser's recursion, a
@@ -51,18 +51,7 @@ def read_toml(path, *, error: type = TomlFileError, what: str = "a file of this 
     """
     path = Path(path)
     source, limit = path.name, LIMITS["file_bytes"]
-    try:  # O_NONBLOCK: opening a FIFO returns at once (without it, it waits for a writer forever)
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
-    except OSError as exc:
-        raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    if not stat.S_ISREG(os.fstat(fd).st_mode):
-        os.close(fd)
-        raise error(f"{path}: is not a regular file (a folder, FIFO or device): give a TOML file")
-    with os.fdopen(fd, "rb") as fh:
-        try:
-            raw = fh.read(limit + 1)  # never more: the size is checked before parsing
-        except OSError as exc:
-            raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    raw = read_regular(path, limit, error=error)
     if len(raw) > limit:
         raise error(f"{source}: is larger than {limit} bytes: {what}")
     try:
@@ -77,6 +66,31 @@ def read_toml(path, *, error: type = TomlFileError, what: str = "a file of this 
         return tomllib.loads(text)
     except (ValueError, RecursionError, MemoryError) as exc:  # TOMLDecodeError is a ValueError
         raise error(f"{source}: not valid TOML: {first_line(exc) or type(exc).__name__}") from None
+
+
+def read_regular(path, limit: int, *, error: type = TomlFileError) -> bytes:
+    """At most ``limit + 1`` bytes of the regular file ``path`` (the caller compares with ``limit``).
+
+    Opened without blocking, so a FIFO returns at once; a folder, FIFO or device (``/dev/zero``)
+    is refused before anything is read.
+
+    Raises
+    ------
+    TomlFileError
+        (``error``) One line: cannot be opened or read, or not a regular file.
+    """
+    try:  # O_NONBLOCK: opening a FIFO returns at once (without it, it waits for a writer forever)
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise error(f"{path}: is not a regular file (a folder, FIFO or device): give a file")
+    with os.fdopen(fd, "rb") as fh:
+        try:
+            return fh.read(limit + 1)  # never more: the size is checked before parsing
+        except OSError as exc:
+            raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
 
 
 _TYPE_WORDS = {"str": "a string", "int": "an integer", "float": "a number", "bool": "true or false",
