@@ -62,7 +62,7 @@ _CHUNK_PREFIX = "chunk-"
 #: 2: chunks carry a digest (schema-1 chunks are quarantined and run again).
 _SCHEMA = 3
 #: What the results key signs (:func:`ocp_crane.codegen.user_key`: one key per purpose).
-KEY_PURPOSE = "results"
+RESULTS_KEY_PURPOSE = "results"
 _LOCK_NAME = ".lock"
 
 
@@ -93,7 +93,7 @@ def results_key() -> bytes:
     from ocp_crane.codegen import CacheError, user_key
 
     try:
-        return user_key(KEY_PURPOSE)
+        return user_key(RESULTS_KEY_PURPOSE)
     except CacheError as exc:
         raise StoreError(str(exc)) from None
 

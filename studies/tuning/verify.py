@@ -28,7 +28,7 @@ import math
 
 __all__ = ["TrialCheckError", "trial_seal", "seal_trial", "check_study", "check_studies", "confirm_best"]
 
-KEY_PURPOSE = "tuning trials"
+TRIALS_KEY_PURPOSE = "tuning trials"
 SEAL_ATTR = "seal"
 
 
@@ -39,7 +39,7 @@ class TrialCheckError(ValueError):
 def _key() -> bytes:
     from ocp_crane.codegen import user_key
 
-    return user_key(KEY_PURPOSE)
+    return user_key(TRIALS_KEY_PURPOSE)
 
 
 def _canonical(obj) -> str:
