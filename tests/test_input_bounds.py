@@ -79,6 +79,12 @@ def _files(tmp):
                                         "/dev/null"], None, "--out /dev/null is a file, not a folder"),
         "robustness file nested": (["robustness", "FILE"], "[robustness]\na = " + "{x = " * 40 + "1" + "}" * 40,
                                    "nested"),
+        "robustness seeds = 10**12": (["robustness", "FILE"], "[robustness]\nseeds = 1000000000000\n",
+                                      "seeds = 1000000000000 is not allowed"),
+        "robustness plant_modes = 100000": (["robustness", "FILE"], "[robustness]\nplant_modes = 100000\n",
+                                            "plant_modes = 100000 is not allowed"),
+        "robustness duration = 1e300": (["robustness", "FILE"], "[robustness]\nduration = 1e300\n",
+                                        "duration = 1e+300 is not allowed"),
     } | {f"storage {kind}": (["tune", "FILE", "--check"], _storage(url), words) for kind, url, words in [
         ("empty", '""', "must be a database URL"),
         ("unknown scheme", '"foo://x/y"', "has scheme 'foo'"),

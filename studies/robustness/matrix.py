@@ -136,10 +136,10 @@ class RobustnessConfig:
         def fail(name, value, allowed):
             raise ValueError(f"[robustness] {name} = {value!r} is not allowed: {allowed}")
 
-        def ints(name, lo):
+        def ints(name, lo, hi):  # bounded above too: a huge count passes the file and exhausts the run
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                fail(name, v, f"must be an integer >= {lo}")
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+                fail(name, v, f"must be an integer in [{lo}, {hi}]")
 
         for name in ("controllers", "scenarios", "design_modes", "parameters", "parameter_errors",
                      "noise_levels", "input_delays", "rate_limits", "latency"):
@@ -160,16 +160,26 @@ class RobustnessConfig:
                 get_scenario(s)
             except ValueError as exc:
                 fail("scenarios", s, str(exc))
-        ints("seeds", 1)
-        ints("plant_modes", 1)
-        for name in ("worst_case_draws", "worst_case_refine", "worst_case_rounds", "worst_case_seed"):
-            ints(name, 0)
+        from ..experiment import LIMITS, MAX_DRAWS
+        from ..experiment.scenarios import MAX_PERIODS
+
+        ints("seeds", 1, MAX_DRAWS)
+        ints("plant_modes", 1, 30)
+        ints("worst_case_draws", 0, 10_000)
+        ints("worst_case_refine", 0, 1_000)
+        ints("worst_case_rounds", 0, 30)
+        ints("worst_case_seed", 0, LIMITS["integer"])
         if self.metric not in METRICS:
             fail("metric", self.metric, f"must be one of {', '.join(METRICS)}")
         if self.duration is not None and not (isinstance(self.duration, (int, float)) and
                                               not isinstance(self.duration, bool) and
                                               math.isfinite(self.duration) and self.duration > 0):
             fail("duration", self.duration, "must be a finite number of seconds > 0")
+        if self.duration is not None:
+            for s in self.scenarios:
+                longest = MAX_PERIODS * get_scenario(s).dt
+                if self.duration > longest:
+                    fail("duration", self.duration, f"must be at most {longest:g} s ({MAX_PERIODS} periods of {s})")
         for m in self.design_modes:
             if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= 30:
                 fail("design_modes", m, "each must be an integer in [1, 30]")
