@@ -217,14 +217,14 @@ def test_a_trial_abandoned_by_a_kill_leaves_no_fail_row(monkeypatch):
     assert [t.state.name for t in study.get_trials()] == ["FAIL", "COMPLETE", "COMPLETE"]
 
 
-@pytest.mark.parametrize("action", ["1", True, [True], ["0.5"], None])
-def test_env_actions_that_are_not_numbers_are_refused(action):
+def test_env_actions_that_are_not_numbers_are_refused():
     pytest.importorskip("gymnasium")
     from studies.interop import CraneEnv
 
     env = CraneEnv("none-v1")
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="must be numbers"):
-        env.step(action)
+    for action in ("1", True, [True], ["0.5"], None):
+        with pytest.raises(ValueError, match="must be numbers"):
+            env.step(action)
     env.step(1.0)
     env.step([1])  # an integer force is a force

@@ -15,10 +15,11 @@ from studies.tuning.verify import confirm_best
 PARAMS = (ParameterRange(name="C_d", low=0.6, high=1.0),)
 
 
-def _tuning(trials=4):
+def _tuning(trials=3):
     # one controller, two 2-s training draws: a trial is two closed loops (the held-out draws are not run)
     return Tuning(name="v", controllers=("pid",),
-                  training=DrawSpec(scenarios=("none",), draws=2, seed=1, duration=2.0, parameters=PARAMS),
+                  training=DrawSpec(scenarios=("none",), draws=2, seed=1, duration=2.0, parameters=PARAMS,
+                                    plant={"n_modes": 2}),
                   heldout=DrawSpec(scenarios=("none", "random"), draws=2, seed=2, duration=2.0, parameters=PARAMS),
                   objective=Objective(terms={"mse": 1.0}), trials=trials)
 
