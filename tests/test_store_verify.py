@@ -174,3 +174,19 @@ def test_crane_verify_usage_errors_exit_2(tmp_path, capsys):
     os.mkfifo(fifo / "manifest.json")  # refused at once, not waited on
     assert main(["verify", str(fifo)]) == 2
     assert "not a regular file" in capsys.readouterr().err
+
+
+def test_a_colleagues_honest_folder_is_unverified_and_confirmed_by_rerun(honest, tmp_path, capsys, monkeypatch):
+    import studies.run.store
+
+    c, folder, reference = _copy(honest, tmp_path)
+    monkeypatch.setattr(studies.run.store, "results_key", lambda: b"another user's key".ljust(32, b"\0"))
+    assert main(["verify", str(folder), "--rerun", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "0 signed by your key, 3 unverified" in out and out.count("identical bit for bit") == 3
+    assert "confirmed" in out and "3 chunk(s) are not signed by your key" in out
+    # a writing store runs them again (foreign), to the same bits
+    with ResultStore(folder, config=c.resolved_config(), plan=c.chunks(), name=c.name) as store:
+        assert len(store.quarantined) == 3
+        execute_campaign(c, store=store, executor=SerialExecutor())
+        assert rows_equal(store.rows(), reference)
