@@ -190,3 +190,17 @@ def test_a_colleagues_honest_folder_is_unverified_and_confirmed_by_rerun(honest,
         assert len(store.quarantined) == 3
         execute_campaign(c, store=store, executor=SerialExecutor())
         assert rows_equal(store.rows(), reference)
+
+
+def test_a_chunk_that_is_a_fifo_or_links_to_dev_zero_is_refused_at_once(honest, tmp_path):
+    c, folder, reference = _copy(honest, tmp_path)
+    (folder / "chunks" / "chunk-000000.json").unlink()
+    os.symlink("/dev/zero", folder / "chunks" / "chunk-000000.json")
+    (folder / "chunks" / "chunk-000001.json").unlink()
+    os.mkfifo(folder / "chunks" / "chunk-000001.json")
+    ro = ResultStore(folder, config=c.resolved_config(), plan=c.chunks(), name=c.name, readonly=True)
+    assert [(i, "not a regular file" in why) for i, why in ro.rejected] == [(0, True), (1, True)]
+    with ResultStore(folder, config=c.resolved_config(), plan=c.chunks(), name=c.name) as store:
+        assert sorted(q[0] for q in store.quarantined) == [0, 1]
+        execute_campaign(c, store=store, executor=SerialExecutor())
+        assert rows_equal(store.rows(), reference)

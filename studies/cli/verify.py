@@ -24,10 +24,6 @@ from .common import CliError, int_in
 
 __all__ = ["add_commands"]
 
-#: A manifest is a few kB (the configuration and the sessions); a larger one is not read.
-MAX_MANIFEST_BYTES = 16 * 2**20
-
-
 def add_commands(sub) -> None:
     """Register ``verify`` on the ``crane`` subparsers."""
     p = sub.add_parser("verify", help="check a results folder against its plan and your key; re-run chunks",
@@ -48,6 +44,7 @@ def _campaign_of(folder: Path):
     import json
 
     from ..experiment import Campaign, read_regular
+    from ..run.store import MAX_MANIFEST_BYTES
 
     manifest = folder / "manifest.json"
     if not folder.is_dir():

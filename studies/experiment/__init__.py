@@ -9,13 +9,13 @@ from .envelope import DEFAULT_ENVELOPE, ValidityEnvelope
 from .gainsfile import GainsFileError, load_gains_file, write_gains_file
 from .plan import Chunk, memory_estimate
 from .references import Quintic, Reference, Step, TargetSwitching, parse_reference
-from .scenarios import PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
+from .scenarios import MAX_PERIODS, PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
 from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, controller_spec, run_seed
 from .studyfile import Study, StudyFileError, load_study_file, parse_executor_table, parse_study_file
 from .tomlfile import LIMITS, Checker, TomlFileError, as_toml, first_line, read_regular, read_toml
 
-__all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "check_metrics", "Claim", "ClaimResult", "PAPER_CLAIMS",
+__all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "MAX_PERIODS", "check_metrics", "Claim", "ClaimResult", "PAPER_CLAIMS",
            "BOOTSTRAP_METHODS", "MAX_RESAMPLES", "config_hash", "canonical_json",
            "Disturbance", "DISTURBANCES", "ValidityEnvelope", "DEFAULT_ENVELOPE", "GainsFileError", "load_gains_file",
            "write_gains_file", "Chunk", "memory_estimate", "Reference", "Step", "Quintic", "TargetSwitching",

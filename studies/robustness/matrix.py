@@ -160,8 +160,7 @@ class RobustnessConfig:
                 get_scenario(s)
             except ValueError as exc:
                 fail("scenarios", s, str(exc))
-        from ..experiment import LIMITS, MAX_DRAWS
-        from ..experiment.scenarios import MAX_PERIODS
+        from ..experiment import LIMITS, MAX_DRAWS, MAX_PERIODS
 
         ints("seeds", 1, MAX_DRAWS)
         ints("plant_modes", 1, 30)

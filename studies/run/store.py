@@ -53,6 +53,7 @@ import weakref
 from pathlib import Path
 
 from ..experiment.config import config_hash
+from ..experiment.tomlfile import read_regular
 from .provenance import _fsync_dir, atomic_write_text, provenance, write_provenance, write_table
 
 __all__ = ["ResultStore", "MemoryStore", "StoreError", "check_rows"]
@@ -64,6 +65,10 @@ _SCHEMA = 3
 #: What the results key signs (:func:`ocp_crane.codegen.user_key`: one key per purpose).
 RESULTS_KEY_PURPOSE = "results"
 _LOCK_NAME = ".lock"
+#: Largest manifest and chunk file read [bytes]: a received folder's files are read bounded, regular
+#: files only (a chunk links to /dev/zero, a FIFO: refused at once).
+MAX_MANIFEST_BYTES = 16 * 2**20
+MAX_CHUNK_BYTES = 256 * 2**20
 
 
 class StoreError(ValueError):
@@ -301,11 +306,11 @@ class ResultStore:
                    "packages": self.provenance["packages"], "argv": sys.argv[:]}
         if self.manifest_path.exists():
             try:
-                manifest = json.loads(self.manifest_path.read_text(encoding="utf-8"))
+                manifest = json.loads(_read_bounded(self.manifest_path, MAX_MANIFEST_BYTES).decode("utf-8"))
                 if not isinstance(manifest, dict):
                     raise ValueError("not a JSON object")
-            except (OSError, ValueError) as exc:
-                raise StoreError(f"{self.manifest_path}: cannot be read ({exc})") from exc
+            except (OSError, ValueError, RecursionError) as exc:
+                raise StoreError(f"{self.manifest_path}: cannot be read ({exc})") from None
             if manifest.get("config_hash") != self.config_hash:
                 raise StoreError(
                     f"{self.folder} holds campaign {manifest.get('name')!r} with config hash "
@@ -427,9 +432,9 @@ class ResultStore:
         if not 0 <= chunk < self.n_chunks:
             raise StoreError(f"{path}: chunk {chunk} is outside the plan [0, {self.n_chunks})")
         try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:  # ValueError: bad JSON or bad UTF-8 (a truncated file)
-            raise StoreError(f"{path}: cannot be read ({exc})") from exc
+            doc = json.loads(_read_bounded(path, MAX_CHUNK_BYTES).decode("utf-8"))
+        except (OSError, ValueError, RecursionError) as exc:  # ValueError: bad JSON or UTF-8 (a truncated file)
+            raise StoreError(f"{path}: cannot be read ({exc})") from None
         if not isinstance(doc, dict) or not isinstance(doc.get("rows"), list):
             raise StoreError(f"{path}: is not a chunk file")
         if doc.get("config_hash") != self.config_hash or doc.get("chunk") != chunk:
@@ -498,6 +503,14 @@ class ResultStore:
         """``folder/provenance.json``: :func:`provenance` of this session."""
         self._check_writable()
         return write_provenance(self.folder, name=self.name, provenance=self.provenance)
+
+
+def _read_bounded(path: Path, limit: int) -> bytes:
+    """The bytes of the regular file ``path``, at most ``limit`` (ValueError beyond; OSError if unreadable)."""
+    data = read_regular(path, limit, error=OSError)
+    if len(data) > limit:
+        raise ValueError(f"larger than {limit >> 20} MiB")
+    return data
 
 
 class _Unsigned(StoreError):
