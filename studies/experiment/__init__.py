@@ -12,7 +12,7 @@ from .references import Quintic, Reference, Step, TargetSwitching, parse_referen
 from .scenarios import MAX_PERIODS, PAPER_CONDITIONS, SCENARIOS, Scenario, get_scenario
 from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, controller_spec, run_seed
-from .studyfile import Study, StudyFileError, load_study_file, parse_executor_table, parse_study_file
+from .studyfile import Study, StudyFileError, load_study_file, parse_study_file
 from .tomlfile import LIMITS, Checker, TomlFileError, as_toml, first_line, read_regular, read_toml
 
 __all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "MAX_PERIODS", "check_metrics", "Claim", "ClaimResult", "PAPER_CLAIMS",
@@ -21,5 +21,5 @@ __all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "MAX_PERIODS", "check_met
            "write_gains_file", "Chunk", "memory_estimate", "Reference", "Step", "Quintic", "TargetSwitching",
            "parse_reference", "Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "ExecutorSettings",
            "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "ControllerSpec", "ParameterRange", "controller_spec", "run_seed",
-           "UNCERTAIN_PARAMETERS", "Study", "StudyFileError", "load_study_file", "parse_study_file", "parse_executor_table", "TomlFileError", "LIMITS", "read_toml", "read_regular",
+           "UNCERTAIN_PARAMETERS", "Study", "StudyFileError", "load_study_file", "parse_study_file", "TomlFileError", "LIMITS", "read_toml", "read_regular",
            "Checker", "as_toml", "first_line"]

@@ -98,7 +98,7 @@ from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, build_g
 from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings
 from .tomlfile import Checker, TomlFileError, as_toml, first_line, read_toml
 
-__all__ = ["Study", "StudyFileError", "load_study_file", "parse_study_file", "parse_executor_table"]
+__all__ = ["Study", "StudyFileError", "load_study_file", "parse_study_file"]
 
 #: A campaign name: it names the default output folder ``out/<name>``, so no path parts.
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
@@ -150,23 +150,6 @@ _TOP = {"study": ("table", True), "plant": ("table", False), "reference": ("tabl
         "parameters": ("table", False),
         "controllers": ("list[table]", True), "executor": ("table", False),
         "statistics": ("table", False)}
-def parse_executor_table(ck: Checker, ex: dict) -> ExecutorSettings:
-    """The ``[executor]`` table of a study or tuning file, checked (``ck`` raises its file kind's error).
-
-    An address needs ``kind = "dask"``; whether it is connected to is the command line's say-so
-    (:mod:`studies.cli.trust`).
-    """
-    ck.keys("[executor]", ex, _EXECUTOR)
-    kind = ex.get("kind", "dask" if ex.get("address") else "local")
-    if kind not in EXECUTOR_KINDS:
-        ck.value("[executor]", "kind", kind, f"must be one of {', '.join(EXECUTOR_KINDS)}")
-    if "workers" in ex and not 1 <= ex["workers"] <= MAX_WORKERS:
-        ck.value("[executor]", "workers", ex["workers"], f"must be an integer in [1, {MAX_WORKERS}]")
-    if ex.get("address") and kind != "dask":
-        ck.value("[executor]", "address", ex["address"], f"needs kind = \"dask\" (kind is {kind!r})")
-    return ExecutorSettings(kind=kind, workers=ex.get("workers"), address=ex.get("address") or None)
-
-
 def load_study_file(path, *, allow_import: bool = False) -> Study:
     """Read and validate a study file.
 
@@ -386,7 +369,17 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
         specs.append(spec)
     labels = [s.label for s in specs]
 
-    executor = parse_executor_table(ck, doc.get("executor", {}))
+    # [executor]
+    ex = doc.get("executor", {})
+    ck.keys("[executor]", ex, _EXECUTOR)
+    kind = ex.get("kind", "dask" if ex.get("address") else "local")
+    if kind not in EXECUTOR_KINDS:
+        ck.value("[executor]", "kind", kind, f"must be one of {', '.join(EXECUTOR_KINDS)}")
+    if "workers" in ex and not 1 <= ex["workers"] <= MAX_WORKERS:
+        ck.value("[executor]", "workers", ex["workers"], f"must be an integer in [1, {MAX_WORKERS}]")
+    if ex.get("address") and kind != "dask":
+        ck.value("[executor]", "address", ex["address"], f"needs kind = \"dask\" (kind is {kind!r})")
+    executor = ExecutorSettings(kind=kind, workers=ex.get("workers"), address=ex.get("address") or None)
 
     # [statistics]
     sd = doc.get("statistics", {})

@@ -67,8 +67,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..experiment import (BOOTSTRAP_METHODS, LIMITS, MAX_RESAMPLES, PAPER_CLAIMS, Checker, ExecutorSettings,
-                          StatisticsSettings, TomlFileError, as_toml, check_metrics, first_line, parse_executor_table,
+from ..experiment import (BOOTSTRAP_METHODS, EXECUTOR_KINDS, LIMITS, MAX_RESAMPLES, MAX_WORKERS, PAPER_CLAIMS, Checker,
+                          ExecutorSettings, StatisticsSettings, TomlFileError, as_toml, check_metrics, first_line,
                           parse_study_file, read_toml)
 
 __all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "check_storage_url"]
@@ -170,6 +170,7 @@ _OBJECTIVE = {"terms": ("table", False), "saturation_limit": ("float", False),
               "tip_penalty": ("float", False), "worst": ("float", False), "pareto": ("list[str]", False),
               "reference": ("any", False)}
 _TUNABLE = {"low": ("float", False), "high": ("float", False), "log": ("bool", False), "integer": ("bool", False)}
+_EXECUTOR = {"kind": ("str", False), "workers": ("int", False), "address": ("str", False)}
 _STATISTICS = {"confidence": ("float", False), "resamples": ("int", False), "method": ("str", False),
                "seed": ("int", False), "claims": ("str", False)}
 
@@ -306,7 +307,16 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
         spaces[c] = {k: dict(v) for k, v in over.items()}
 
     # [executor], [statistics]
-    executor = parse_executor_table(ck, doc.get("executor", {}))
+    ex = doc.get("executor", {})
+    ck.keys("[executor]", ex, _EXECUTOR)
+    kind = ex.get("kind", "dask" if ex.get("address") else "local")
+    if kind not in EXECUTOR_KINDS:
+        ck.value("[executor]", "kind", kind, f"must be one of {', '.join(EXECUTOR_KINDS)}")
+    if "workers" in ex and not 1 <= ex["workers"] <= MAX_WORKERS:
+        ck.value("[executor]", "workers", ex["workers"], f"must be an integer in [1, {MAX_WORKERS}]")
+    if ex.get("address") and kind != "dask":
+        ck.value("[executor]", "address", ex["address"], f"needs kind = \"dask\" (kind is {kind!r})")
+    executor = ExecutorSettings(kind=kind, workers=ex.get("workers"), address=ex.get("address") or None)
     sd = doc.get("statistics", {})
     ck.keys("[statistics]", sd, _STATISTICS)
     if not 0 < sd.get("confidence", 0.95) < 1:
