@@ -211,7 +211,7 @@ def test_a_trial_abandoned_by_a_kill_leaves_no_fail_row(monkeypatch):
     dead.wait()
     trial = study.ask()  # killed between ask and suggest: a RUNNING trial without parameters
     trial.set_user_attr("worker", f"{socket.gethostname()}:{dead.pid}")
-    run_trials(tuning, "pid", 0, "single", storage, evaluate=lambda c, g: _summary(g["Kp"]))
+    run_trials(tuning, "pid", 0, "single", storage, evaluate=lambda c, g: _summary(g.get("Kp", 450.0)))
     table = trials_table(tuning, storage)
     assert list(table["state"]) == ["COMPLETE", "COMPLETE"]
     assert [t.state.name for t in study.get_trials()] == ["FAIL", "COMPLETE", "COMPLETE"]

@@ -106,7 +106,7 @@ def test_the_written_gains_are_those_of_the_true_best_trial(tuned):
     study = optuna.load_study(study_name=optuna.get_all_study_summaries(url)[0].study_name, storage=url)
     best = min(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)), key=lambda t: (t.value, t.number))
     point, gains, row = result.tuned[("pid", 0)]
-    assert int(row["number"]) == best.number and point == pytest.approx(best.params, rel=0, abs=0)
+    assert int(row["number"]) == best.number and point == best.params  # exactly its parameters
     assert all("seal" in t.user_attrs for t in study.trials)
 
 
@@ -130,14 +130,14 @@ def test_a_best_trial_that_does_not_reproduce_its_objective_is_refused():
 
     def evaluate(c, g):  # the same gains give another value on the re-evaluation: not reproducible
         calls.append(g)
-        return _summary(g["Kp"] * (1 + 1e-12 * (len(calls) > 3)))
+        return _summary(g.get("Kp", 450.0) * (1 + 1e-12 * (len(calls) > 3)))
 
     run_trials(tuning, "pid", 0, "single", storage, evaluate=evaluate)
     best = best_trials(tuning, trials_table(tuning, storage))
     with pytest.raises(TrialCheckError, match=r"best trial \(\d+\) of pid seed 0 stores objective .* re-evaluation"):
         confirm_best(tuning, best, evaluate=evaluate)
     calls.clear()  # a reproducible evaluation passes
-    confirm_best(tuning, best, evaluate=lambda c, g: _summary(g["Kp"]))
+    confirm_best(tuning, best, evaluate=lambda c, g: _summary(g.get("Kp", 450.0)))
 
 
 def _summary(mse):

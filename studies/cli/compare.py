@@ -5,11 +5,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
-from .common import (FIGURE_FORMATS, add_common, add_experiment_options, apply_experiment, check_compile_cache,
-                     check_output_dir, controller_name, resolve_scenarios, scenario_hash, scenario_name,
-                     scenarios_help)
+from controllers import ABLATION_NAMES, CONTROLLER_NAMES  # the shipped controllers (no module is imported)
+
+from .common import (FIGURE_FORMATS, add_common, add_controller_options, add_experiment_options, apply_experiment,
+                     check_compile_cache, check_output_dir, controller_name, controller_specs, display_label,
+                     options_text, parse_controller_options, require_extra, resolve_scenarios, run_config_hash,
+                     scenario_name, scenarios_help)
 
 __all__ = ["add_commands", "QUICK_SCENARIOS"]
 
@@ -25,10 +29,11 @@ def add_commands(sub) -> None:
 
     fmt = argparse.RawDescriptionHelpFormatter
     p = sub.add_parser(
-        "compare", help="every controller on the paper's conditions: table, figures, data",
+        "compare", help="the shipped controllers on the paper's conditions: table, figures, data",
         formatter_class=fmt,
-        description="Run every available controller on the paper's conditions with the embedded "
-                    "defaults, print the comparison table (means over seeds) and write under --out: "
+        description="Run the shipped controllers (installed plug-ins only with --with-plugins or "
+                    "--controllers) on the paper's conditions with the embedded defaults, print the "
+                    "comparison table (means over seeds) and write under --out: "
                     "comparison.{md,csv,tex}, summary.csv (all metrics), figures/<scenario>.<format> and "
                     "study/ (runs.csv, provenance.json with versions, seeds and the configuration, "
                     "timeseries/*.csv).")
@@ -38,7 +43,12 @@ def add_commands(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("results/compare"), metavar="DIR",
                    help="output folder (default: results/compare)")
     p.add_argument("--controllers", nargs="+", type=controller_name, metavar="NAME",
-                   help="controllers to compare (default: every available one)")
+                   help="controllers to compare (default: the shipped ones; a plug-in named here is loaded "
+                        "and checked, and refused in one line if it fails)")
+    p.add_argument("--with-plugins", action="store_true",
+                   help="add every installed controller plug-in (entry-point group ocp_crane.controllers) "
+                        "that loads and passes the contract check; one that does not is skipped with a "
+                        "warning line")
     p.add_argument("--scenarios", nargs="+", type=scenario_name, metavar="NAME",
                    help=f"scenarios, with or without version (default: {', '.join(PAPER_CONDITIONS)}). "
                         "Known: " + scenarios_help())
@@ -47,13 +57,15 @@ def add_commands(sub) -> None:
                         "gains, labelled <controller>-tuned, next to the defaults")
     add_common(p)
     add_experiment_options(p)
+    add_controller_options(p)
     p.add_argument("--format", choices=FIGURE_FORMATS, default="png", help="figure format (default png)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr (the same as --no-progress)")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     p.add_argument("--no-timeseries", action="store_true", help="do not write each run's time series")
     p.add_argument("--export", choices=("netcdf", "mat"), action="append", default=None,
                    help="also write every run's time series as study.nc (NetCDF, for xarray) or study.mat "
-                        "(MATLAB) under --out, with units and provenance; may be given twice")
+                        "(MATLAB) under --out, with units and provenance; may be given twice (NetCDF needs "
+                        "xarray, the interop extra; .mat needs only SciPy)")
     p.set_defaults(func=_cmd_compare)
 
 
@@ -66,8 +78,11 @@ def _cmd_compare(args) -> int:
     from ..analysis.tables import comparison_table, to_markdown, write_tables
 
     start = time.perf_counter()
-    controllers = args.controllers or [c for c in controller_names(ablations=False)
+    controllers = args.controllers or [c for c in controller_names(ablations=False, plugins=False)
                                        if not (args.quick and c in _EXPENSIVE)]
+    plugins = _installed_plugins()
+    if args.with_plugins:
+        controllers = list(controllers) + [c for c in plugins if c not in controllers]
     if not controllers:
         print("crane compare: error: no controller is available (controllers/ has none registered)",
               file=sys.stderr)
@@ -79,32 +94,47 @@ def _cmd_compare(args) -> int:
         return 2
     names = args.scenarios or (QUICK_SCENARIOS if args.quick else PAPER_CONDITIONS)
     scs = apply_experiment(resolve_scenarios(names, args.entry, args.model), args)
+    options = parse_controller_options(args.controller_options, controllers)
+    controllers = controller_specs(controllers, options)
+    labels = {(c if isinstance(c, str) else c.label): display_label(c) for c in controllers}
     out = check_output_dir(args.out)  # before any run: a bad folder costs no simulation
+    if "netcdf" in (args.export or ()):  # .mat needs SciPy only
+        require_extra("xarray", "interop", "crane compare --export netcdf")
     check_compile_cache()
     quiet = args.quiet or args.no_progress
     n_runs = len(controllers) * len(scs) * args.seeds
     # the header first, so the user knows at once what runs and where it goes
-    print(f"Comparison: {', '.join(c if isinstance(c, str) else c.label for c in controllers)} on {', '.join(s.name for s in scs)}, "
+    print(f"Comparison: {', '.join(labels.values())} on {', '.join(s.name for s in scs)}, "
           f"{args.seeds} seed(s) each ({n_runs} runs); output {out}", flush=True)
     for s in scs:
-        print(f"  {s.name}: {s.description} (config {scenario_hash(s)[:12]})")
+        print(f"  {s.name}: {s.description} (config {run_config_hash(s, options)[:12]})")
+    if options:
+        print(f"  controller options: {options_text(args.controller_options)} (in each config hash)")
+    _print_plugins(controllers, plugins)
+    preview = [v for v in labels.values() if v.endswith("(preview)")]
+    if preview:
+        print(f"  {', '.join(preview)}: sees the reference over its prediction horizon; the others see only "
+              "its current sample (docs/decisions.md#nmpc)")
     sys.stdout.flush()
     if not quiet:
         _prepare_plants(scs)
     study = run_study(controllers, scs, n_seeds=args.seeds, progress=not quiet)
     try:
         study.write(out / "study", timeseries=not args.no_timeseries)
-        paths = write_tables(study, out)
+        # the tables say which controller previews
+        marked = replace(study, runs=study.runs.replace({"controller": labels}))
+        paths = write_tables(marked, out)
+        note = f"; {', '.join(preview)} previews the reference" if preview else ""
         figs = [] if args.no_figures else plot_scenarios(study, out / "figures", fmt=args.format,
-                                                         descriptions={s.name: s.description for s in scs})
+                                                         descriptions={s.name: s.description + note for s in scs})
     except OSError as exc:  # full disk, folder removed meanwhile
         print(f"crane compare: error: writing the results into {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     print()
     print("Means over seeds; ∞ = never settled, — = undefined; settling, rise and overshoot measure the "
-          "reference's last move (target switching: 2 → 3 m at 20 s)")
+          f"reference's last move{_last_moves(scs)}")
     print()
-    print(to_markdown(comparison_table(study.runs)))
+    print(to_markdown(comparison_table(marked.runs)))
     for row in _not_ok(study.runs).itertuples(index=False):
         print(f"note: {row.controller} on {row.scenario} (seed {row.seed}): {row.status}")
     print(f"wrote {paths['md']}, {paths['csv']}, {paths['tex']}, {paths['summary']}, "
@@ -124,6 +154,43 @@ def _not_ok(runs):
     return bad.iloc[sorted(range(len(bad)), key=lambda i: (order[bad["controller"].iloc[i]], i))]
 
 
+def _last_moves(scenarios) -> str:
+    """`` (switch-none-v1: 2 → 3 m at 20 s; ...)``: the last move of every reference with more than
+    one, from the scenarios that run (a changed reference says its own)."""
+    moves = {}
+    for sc in scenarios:
+        m = sc.reference.last_move
+        if m.time > 0 and m.start is not None:
+            moves.setdefault(f"{m.start:g} → {m.target:g} m at {m.time:g} s", []).append(sc.name)
+    if not moves:
+        return ""
+    return " (" + "; ".join(f"{', '.join(n)}: {text}" for text, n in moves.items()) + ")"
+
+
+def _installed_plugins() -> tuple[str, ...]:
+    """The installed plug-ins that load and pass the contract check; one warning line on stderr for
+    each that does not: it is skipped, the comparison goes on (only a plug-in named on the command
+    line is refused)."""
+    from controllers.plugins import usable_plugins
+
+    names, skipped = usable_plugins(exclude=CONTROLLER_NAMES + ABLATION_NAMES)
+    for name, reason in skipped.items():
+        print(f"crane compare: warning: plug-in {name!r} skipped: {reason}", file=sys.stderr, flush=True)
+    return names
+
+
+def _print_plugins(controllers, usable) -> None:
+    """Header lines: the plug-ins that take part (with where they come from), and the usable ones
+    left out of the comparison."""
+    from controllers.plugins import plugin_origin
+
+    names = {c if isinstance(c, str) else c.name for c in controllers}
+    joined = [n for n in names if n not in CONTROLLER_NAMES + ABLATION_NAMES]
+    if joined:
+        print("  plug-ins: " + ", ".join(f"{n} ({plugin_origin(n)})" for n in sorted(joined)))
+    left = [n for n in usable if n not in names]
+    if left:
+        print(f"  installed plug-ins not compared: {', '.join(left)} (--with-plugins or --controllers adds them)")
 
 
 def _prepare_plants(scenarios) -> None:

@@ -5,8 +5,9 @@
 holds), then runs one held-out campaign with every controller's defaults and its tuned gains
 for every seed, and returns a :class:`TuningResult`: the trial table, the tuned gains, the
 held-out comparison (tuned against the defaults, paired CIs), the held-out ranking per seed
-with Kendall's tau between seeds, the Pareto fronts with their hypervolumes, and the claims
-re-judged with tuned controllers.
+with Kendall's tau between seeds and rank intervals, the convergence of every study, the Pareto
+fronts drawn on held-out evaluations with their hypervolumes, and the claims re-judged with
+tuned controllers.
 """
 
 from __future__ import annotations
@@ -19,11 +20,16 @@ from pathlib import Path
 import numpy as np
 
 from ..experiment import canonical_json
+from .spec import TUNED_SUFFIX, Tuning
+from .trials import (best_trials, create_studies, evaluate_gains, front_dominance, hypervolume_2d, kendall_tau,
+                     open_storage, pareto_front, run_trials, study_name, trial_line, trials_table)
 from .verify import check_studies, confirm_best
-from .trials import (TUNED_SUFFIX, Tuning, best_trials, create_studies, evaluate_gains, open_storage, study_name, front_dominance, hypervolume_2d, kendall_tau,
-                     pareto_front, run_trials, trials_table)
 
 __all__ = ["TuningResult", "run_tuning"]
+
+
+#: Suffix of a held-out scenario's name for its draws from the widened box.
+WIDENED = "[widened box]"
 
 
 def storage_urls(tuning: Tuning, folder, storage: str | None = None) -> dict:
@@ -51,14 +57,17 @@ def tuned_label(controller: str, seed: int) -> str:
     return f"{controller}{TUNED_SUFFIX}-s{seed}"
 
 
-def tune_job(job) -> dict:
+def tune_job(job, on_trial=None) -> dict:
     """Run one study to its planned trials (the function executors map; picklable job).
 
     Parameters
     ----------
     job : tuple
-        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, created)``;
-        ``created``: the storage's tables exist already (a shared database).
+        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, created, lines)``;
+        ``created``: the storage's tables exist already (a shared database); ``lines``: print
+        one line per finished trial on this process's stderr (:func:`~studies.tuning.trials.trial_line`).
+    on_trial : callable, optional
+        Called instead with every finished trial's ``info`` (:func:`~studies.tuning.trials.run_trials`).
 
     Returns
     -------
@@ -71,7 +80,7 @@ def tune_job(job) -> dict:
     import optuna
 
     start = time.perf_counter()
-    config_json, url, controller, seed, mode, n_trials, created = job
+    config_json, url, controller, seed, mode, n_trials, created, lines = job
     tuning = Tuning.from_config(json.loads(config_json))
     storage = open_storage(url, created=created)
     done = (optuna.trial.TrialState.COMPLETE,)
@@ -79,10 +88,18 @@ def tune_job(job) -> dict:
     before = 0
     if name in {s.study_name for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}:
         before = len(optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False, states=done))
-    study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials)
+    study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials,
+                       on_trial=on_trial or (_print_trial if lines else None))
     n = len(study.get_trials(deepcopy=False, states=done))
     return {"controller": controller, "seed": seed, "mode": mode, "complete": n, "new": n - before,
             "wall_time": time.perf_counter() - start}
+
+
+def _print_trial(info: dict) -> None:
+    """A worker's per-trial line, on its stderr (the terminal of a local process pool)."""
+    import sys
+
+    print(f"  {trial_line(info)}", file=sys.stderr, flush=True)
 
 
 @dataclass
@@ -97,24 +114,51 @@ class TuningResult:
     tuned : dict
         ``{(controller, seed): (point, gains_dict, best_row)}``.
     heldout_result : studies.run.campaign_result.CampaignResult or None
-        The held-out campaign (defaults and every tuned label).
+        The held-out campaign (defaults and every tuned label) on the training box's draws.
+    heldout_widened_result : studies.run.campaign_result.CampaignResult or None
+        The same on the draws from the widened box (``[heldout] outside``), or None.
+    heldout_runs : pandas.DataFrame or None
+        Both campaigns' rows, with ``kind`` (:meth:`~studies.tuning.spec.Tuning.heldout_kind`);
+        the widened draws' scenarios carry the suffix :data:`WIDENED` and draws numbered on.
     heldout : pandas.DataFrame or None
         Tuned against defaults, every metric, per held-out scenario.
     ranking : pandas.DataFrame or None
-        Held-out objective and rank of each controller, per seed.
+        Held-out objective and rank of each controller, per seed, beside its defaults'
+        (``default_objective``; ``worse_than_default`` flags a tuned result worse than it), and
+        whether the controller's tuning converged (every seed).
     tau : dict
         ``{(seed_a, seed_b): Kendall's tau}`` of the held-out rankings.
     claims : pandas.DataFrame or None
         Claims judged on the held-out draws, with default and with tuned controllers.
     fronts : dict
-        ``{(controller, seed): array (n, 2)}``: Pareto fronts of the multi-objective studies.
+        ``{(controller, seed): array (n, 2)}``: Pareto fronts on the *held-out* draws (penalised
+        tracking objective, activity metric): the non-dominated points among the controller's
+        held-out evaluations (its defaults, its tuned gains, its Pareto study's training front).
+    front_table : pandas.DataFrame or None
+        The front points with raw metric means, the penalty and the penalised objectives
+        apart (``fronts.csv``).
+    front_evaluations : pandas.DataFrame or None
+        Every held-out evaluation the fronts are drawn from (:func:`heldout_points`).
     hypervolume : pandas.DataFrame or None
-        Hypervolume per (controller, seed) at the common reference point.
+        Hypervolume per (controller, seed) at the common reference point, and as a fraction
+        of the best front found (every controller's together; the hindsight frontier's once
+        it exists).
     reference : tuple or None
-        The common hypervolume reference point (given, or 1.1 x the nadir of the front of
-        every controller's points together).
+        The common hypervolume reference point (given, or the median of the controllers'
+        default held-out points: where the defaults live).
     dominance : dict
         ``{(a, b): fraction of b's front dominated by a's}`` (fronts of the first seed).
+    convergence : pandas.DataFrame or None
+        Per (controller, seed) single-objective study: ``trials``, ``converged`` (the tuning's
+        criterion, or the default :class:`~studies.tuning.spec.Convergence` judged afterwards on
+        a fixed-count tuning), ``trials_to_convergence`` (the first trial count at which it
+        held; NaN if never) and ``improvement`` (over the last window at the end).
+    rank_intervals : pandas.DataFrame or None
+        Per controller: the held-out rank's min / median / max over the seeds, the training
+        rank's over seeds and budgets (a quarter, half and all of each study's trials), and
+        whether each flips.
+    training_ranks : pandas.DataFrame or None
+        The best training value's rank per (seed, budget fraction).
     summary : dict
         Wall times, evaluations.
     """
@@ -123,15 +167,35 @@ class TuningResult:
     trials: object
     tuned: dict
     heldout_result: object = None
+    heldout_widened_result: object = None
+    heldout_runs: object = None
     heldout: object = None
     ranking: object = None
     tau: dict = field(default_factory=dict)
     claims: object = None
     fronts: dict = field(default_factory=dict)
+    front_table: object = None
+    front_evaluations: object = None
     hypervolume: object = None
     reference: tuple | None = None
     dominance: dict = field(default_factory=dict)
+    convergence: object = None
+    training_ranks: object = None
+    rank_intervals: object = None
     summary: dict = field(default_factory=dict)
+
+    @property
+    def criterion(self):
+        """The convergence criterion the tables judge by (the tuning's, or the default one)."""
+        from .spec import Convergence
+
+        return self.tuning.convergence or Convergence()
+
+    def converged(self) -> dict:
+        """``{controller: bool}``: every sampler seed's study converged."""
+        if self.convergence is None or not len(self.convergence):
+            return {}
+        return {c: bool(sub["converged"].all()) for c, sub in self.convergence.groupby("controller", sort=False)}
 
     def evaluations(self) -> object:
         """Closed-loop evaluations per (controller, seed, mode) of the complete trials."""
@@ -140,7 +204,7 @@ class TuningResult:
 
 
 def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=None, heldout: bool = True,
-               progress=None, statistics=None) -> TuningResult:
+               progress=None, bar: bool = False, statistics=None) -> TuningResult:
     """Run (or resume) every study of ``tuning`` and judge the tuned gains on the held-out draws.
 
     Parameters
@@ -156,7 +220,11 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     heldout : bool
         Also run the held-out campaign.
     progress : callable, optional
-        ``progress(message)``.
+        ``progress(message)``: one line per finished trial (:func:`~studies.tuning.trials.trial_line`)
+        when the studies run in this process; with a parallel executor the workers print those
+        lines on their stderr and ``progress`` gets one line per finished study.
+    bar : bool
+        A progress bar on stderr (tqdm): trials when the studies run here, studies otherwise.
     statistics : StatisticsSettings, optional
         Confidence, resamples, method and seed of the paired intervals.
 
@@ -176,15 +244,35 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     if storage:  # one shared database: its tables and studies are made once, before the workers
         create_studies(tuning, storage)
     # (one file per study: each worker makes its own)
-    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(storage)) for c, s, m in tuning.jobs()]
-    if executor.kind == "serial" or len(jobs) == 1:
-        results = [tune_job(j) for j in jobs]
-    else:
-        results = [out for _, out in executor.map_unordered(tune_job, jobs)]
-    for r in results:
-        if progress:
-            progress(f"{r['controller']} ({r['mode']}, seed {r['seed']}): {r['complete']} trials, "
-                     f"{r['new']} run now in {r['wall_time']:.1f} s")
+    here = executor.kind == "serial" or len(tuning.jobs()) == 1
+    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(storage), bool(progress) and not here)
+            for c, s, m in tuning.jobs()]
+    import sys
+
+    from tqdm import tqdm
+
+    total = len(jobs) * tuning.trials if here else len(jobs)
+    with tqdm(total=total, unit="trial" if here else "study", file=sys.stderr, disable=not bar,
+              dynamic_ncols=True, leave=False) as pbar:
+        def say(msg):
+            if progress:
+                pbar.clear()
+                progress(msg)
+                pbar.refresh()
+
+        if here:
+            def on_trial(info):
+                say(trial_line(info))
+                pbar.update(1)
+
+            results = [tune_job(j, on_trial) for j in jobs]
+        else:
+            results = []
+            for _, r in executor.map_unordered(tune_job, jobs):
+                results.append(r)
+                say(f"{r['controller']} ({r['mode']}, seed {r['seed']}): {r['complete']} trials, "
+                    f"{r['new']} run now in {r['wall_time']:.1f} s")
+                pbar.update(1)
     tune_time = time.perf_counter() - start
     new_trials = sum(r["new"] for r in results)
     study_times = {(r["controller"], r["seed"], r["mode"]): r["wall_time"] for r in results}
@@ -197,39 +285,172 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     result = TuningResult(tuning=tuning, trials=table, tuned=tuned,
                           summary={"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
                                    "evaluations_run": new_trials * tuning.training.n_runs})
-    if tuning.multi_objective:
-        _fronts(result)
+    _convergence(result)
     if heldout:
         _judge(result, executor=executor, statistics=statistics)
     result.summary["wall_time"] = time.perf_counter() - start
     return result
 
 
-def _fronts(result: TuningResult) -> None:
+def _convergence(result: TuningResult) -> None:
+    """Convergence per study, and the training ranks at a quarter, half and all of the budget."""
     import pandas as pd
 
+    criterion = result.criterion
     t = result.trials
-    mo = t[(t["mode"] == "pareto") & (t["state"] == "COMPLETE")]
-    mo = mo[mo["failed"] == 0]  # a trial with a failed run (or a broken constraint) has no point
+    single = t[(t["mode"] == "single") & (t["state"] == "COMPLETE")] if len(t) else t
+    rows, curves = [], {}
+    for (c, s), sub in single.groupby(["controller", "seed"], sort=False):
+        values = sub.sort_values(["slot", "number"])["value"].to_numpy(dtype=float)
+        curves[(c, int(s))] = np.minimum.accumulate(values)
+        d = len(result.tuning.space(c).tunables)
+        first = next((n for n in range(criterion.first_test(d), len(values) + 1) if criterion.holds(values[:n], d)),
+                     math.nan)
+        rows.append({"controller": c, "seed": int(s), "dimension": d, "trials": len(values),
+                     "converged": criterion.holds(values, d), "trials_to_convergence": first,
+                     "improvement": criterion.improvement(values, d)})
+    result.convergence = pd.DataFrame(rows)
+    ranks = []
+    for s in result.tuning.seeds:
+        for frac in (0.25, 0.5, 1.0):
+            scores = {c: b[max(0, math.ceil(frac * len(b)) - 1)] for (c, ss), b in curves.items() if ss == s}
+            order = sorted(scores, key=lambda n: (scores[n], n))
+            ranks += [{"controller": c, "seed": s, "budget": frac, "rank": order.index(c) + 1} for c in order]
+    result.training_ranks = pd.DataFrame(ranks)
+    result.rank_intervals = rank_intervals(None, result.training_ranks)
+
+
+def rank_intervals(ranking, training_ranks) -> object:
+    """Per controller: the held-out rank's min / median / max over seeds, the training rank's
+    over seeds and budgets, and whether either flips (min != max). pandas DataFrame."""
+    import pandas as pd
+
+    rows = []
+    held = ranking[ranking["seed"] != "default"] if ranking is not None else None
+    for c in dict.fromkeys(training_ranks["controller"]) if len(training_ranks) else ():
+        row = {"controller": c}
+        if held is not None and len(held):
+            r = held[held["controller"] == c]["rank"].astype(float)
+            row.update(heldout_rank_min=int(r.min()), heldout_rank_median=float(r.median()),
+                       heldout_rank_max=int(r.max()), heldout_flips=bool(r.min() != r.max()))
+        tr = training_ranks[training_ranks["controller"] == c]["rank"]
+        row.update(training_rank_min=int(tr.min()), training_rank_max=int(tr.max()),
+                   training_flips=bool(tr.min() != tr.max()))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def front_candidates(result: TuningResult) -> dict:
+    """``{label: (controller, seed, trial number, gains)}``: the Pareto studies' non-dominated
+    training trials, each to be evaluated on the held-out draws (label ``<c>-front-s<seed>-n<number>``).
+
+    A trial with a failed run, or one that reused an earlier trial's parameters, is no candidate.
+    """
+    t = result.trials
+    if not len(t):
+        return {}
+    mo = t[(t["mode"] == "pareto") & (t["state"] == "COMPLETE") & (t["failed"] == 0)]
+    if "reused_from" in mo:
+        mo = mo[mo["reused_from"].isna()]
+    out = {}
+    from .trials import _point_value
+
     for (c, s), sub in mo.groupby(["controller", "seed"], sort=False):
         P = sub[["value", "value2"]].to_numpy(dtype=float)
-        result.fronts[(c, int(s))] = P[pareto_front(P)] if len(P) else P.reshape(0, 2)
-    allp = [f for f in result.fronts.values() if len(f)]
-    if result.tuning.reference is not None:
-        ref = tuple(result.tuning.reference)
-    elif allp:  # 1.1 x the nadir of the union's front: the region where some controller is best
-        union = np.vstack(allp)
-        ref = tuple(float(v) for v in 1.1 * np.max(union[pareto_front(union)], axis=0))
-    else:
-        ref = None
+        space = result.tuning.space(c)
+        for i in pareto_front(P):
+            row = sub.iloc[i]
+            point = {tn.name: _point_value(tn, row[f"param_{tn.name}"]) for tn in space.tunables}
+            out[f"{c}-front-s{int(s)}-n{int(row['number'])}"] = (c, int(s), int(row["number"]), space.gains_dict(point))
+    return out
+
+
+def heldout_points(result: TuningResult, candidates: dict) -> object:
+    """Every held-out evaluation a front is drawn from, one row per (controller, seed, source):
+    the controller's defaults, its single-objective tuned gains and its Pareto candidates, with
+    the raw metric means, the penalty and the two penalised objectives. pandas DataFrame."""
+    import pandas as pd
+
+    tuning = result.tuning
+    a, b = tuning.objective.pareto
+    runs = result.heldout_runs
+    rows = []
+
+    def add(c, s, source, trial, label):
+        sub = runs[runs["controller"] == label]
+        if not len(sub):
+            return
+        summ = tuning.objective.summarize(sub)
+        v1, v2 = tuning.objective.values(summ)
+        rows.append({"controller": c, "seed": s, "source": source, "trial": trial, a: summ[a], b: summ[b],
+                     "saturation_fraction": summ["saturation_fraction"], "penalty": tuning.objective.penalty(summ),
+                     "failed": summ["failed"], f"{a}_penalised": v1, f"{b}_objective": v2})
+
+    for s in tuning.seeds:
+        for c in tuning.controllers:
+            add(c, s, "default", math.nan, c)
+            add(c, s, "tuned", math.nan, tuned_label(c, s))
+    for label, (c, s, number, _) in candidates.items():
+        add(c, s, "pareto", number, label)
+    return pd.DataFrame(rows)
+
+
+def best_front(fronts: dict) -> np.ndarray:
+    """The non-dominated points of every front together: the best front found, the yardstick of
+    :func:`hypervolume_fractions` until the hindsight frontier replaces it (issue 22's hook)."""
+    allp = [f for f in fronts.values() if len(f)]
+    if not allp:
+        return np.zeros((0, 2))
+    union = np.vstack(allp)
+    return union[pareto_front(union)]
+
+
+def hypervolume_fractions(fronts: dict, reference, yardstick=None) -> object:
+    """Hypervolume of every front at ``reference`` and as a fraction of the yardstick's (default
+    :func:`best_front`: each front's points are among its points, so the fraction is in [0, 1];
+    NaN when the yardstick dominates nothing inside the reference box). pandas DataFrame."""
+    import pandas as pd
+
+    yard = best_front(fronts) if yardstick is None else np.asarray(yardstick, dtype=float)
+    total = hypervolume_2d(yard, reference) if len(yard) else 0.0
+    rows = []
+    for (c, s), f in fronts.items():
+        hv = hypervolume_2d(f, reference) if len(f) else 0.0
+        rows.append({"controller": c, "seed": s, "hypervolume": hv,
+                     "fraction_of_best": hv / total if total > 0 else math.nan, "front_points": len(f),
+                     "reference_1": reference[0], "reference_2": reference[1]})
+    return pd.DataFrame(rows)
+
+
+def _fronts(result: TuningResult, points) -> None:
+    """Held-out fronts, the reference point where the defaults live, hypervolume fractions."""
+    tuning = result.tuning
+    a, b = tuning.objective.pareto
+    cols = [f"{a}_penalised", f"{b}_objective"]
+    ok = points[points["failed"] == 0]
+    fronts, members = {}, []
+    for (c, s), sub in ok.groupby(["controller", "seed"], sort=False):
+        P = sub[cols].to_numpy(dtype=float)
+        idx = pareto_front(P)
+        fronts[(c, int(s))] = P[idx]
+        members.append(sub.iloc[idx])
+    result.fronts = fronts
+    result.front_evaluations = points
+    import pandas as pd
+
+    result.front_table = pd.concat(members, ignore_index=True) if members else None
+    if tuning.reference is not None:
+        ref, how = tuple(tuning.reference), "given in the tuning file"
+    else:  # where the defaults live: the median of the controllers' defaults, per objective
+        d = ok[(ok["source"] == "default") & (ok["seed"] == tuning.seeds[0])]
+        ref = (float(np.median(d[cols[0]])), float(np.median(d[cols[1]]))) if len(d) else None
+        how = "the median of the controllers' default held-out points"
     result.reference = ref
+    result.summary["reference_rule"] = how
     if ref is not None:
-        box = ref[0] * ref[1]  # the area between the origin and the reference point
-        result.hypervolume = pd.DataFrame([{"controller": c, "seed": s, "hypervolume": hypervolume_2d(f, ref),
-                                            "fraction_of_box": hypervolume_2d(f, ref) / box, "front_points": len(f)}
-                                           for (c, s), f in result.fronts.items()])
-    first = result.tuning.seeds[0]
-    result.dominance = front_dominance({c: f for (c, s), f in result.fronts.items() if s == first})
+        result.hypervolume = hypervolume_fractions(fronts, ref)
+    first = tuning.seeds[0]
+    result.dominance = front_dominance({c: f for (c, s), f in fronts.items() if s == first})
 
 
 def _judge(result: TuningResult, *, executor, statistics) -> None:
@@ -241,15 +462,37 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
 
     tuning = result.tuning
     tuned = {tuned_label(c, s): (c, g) for (c, s), (_, g, _) in result.tuned.items()}
-    campaign = tuning.heldout_campaign(tuned)
+    # the Pareto studies' training fronts are candidates: their fronts are drawn on held-out runs
+    candidates = front_candidates(result) if tuning.multi_objective else {}
+    labels = {**tuned, **{lab: (c, g) for lab, (c, _, _, g) in candidates.items()}}
+    campaign = tuning.heldout_campaign(labels)
     ex = executor if not campaign.in_memory_only else None
     result.heldout_result = execute_campaign(campaign, executor=ex)
-    runs = result.heldout_result.runs
+    runs = result.heldout_result.runs.assign(
+        kind=[tuning.heldout_kind(sc) for sc in result.heldout_result.runs["scenario"]])
+    wide = tuning.heldout_widened_campaign(labels)
+    if wide is not None:  # the draws outside the training box: their own rows, never pooled with the rest
+        result.heldout_widened_result = execute_campaign(wide, executor=ex)
+        w = result.heldout_widened_result.runs
+        w = w.assign(kind=[tuning.heldout_kind(sc, widened=True) for sc in w["scenario"]],
+                     scenario=[f"{sc} {WIDENED}" for sc in w["scenario"]],
+                     draw=w["draw"] + campaign.draws)
+        import pandas as pd
+
+        runs = pd.concat([runs, w], ignore_index=True)
+    result.heldout_runs = runs
+    if tuning.multi_objective:
+        _fronts(result, heldout_points(result, candidates))
     kw = {} if statistics is None else dict(confidence=statistics.confidence, n_resamples=statistics.resamples,
                                             method=statistics.method, seed=statistics.seed)
     result.heldout = heldout_table(runs, {lab: c for lab, (c, _) in tuned.items()}, **kw)
+    if len(result.heldout):  # how each held-out scenario differs from the training
+        kinds = dict(zip(runs["scenario"], runs["kind"]))
+        result.heldout.insert(1, "kind", result.heldout["scenario"].map(kinds))
     # the held-out ranking per seed: the tuning objective on the held-out runs
     rows, rankings = [], {}
+    defaults = {c: tuning.objective.value(tuning.objective.summarize(runs[runs["controller"] == c]))
+                for c in tuning.controllers}
     for s in tuning.seeds:
         scores = {}
         for c in tuning.controllers:
@@ -259,14 +502,16 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
                 scores[c] = tuning.objective.value(tuning.objective.summarize(sub))
         rankings[s] = scores
         order = sorted(scores, key=lambda n: (scores[n], n))
-        rows += [{"seed": s, "controller": c, "heldout_objective": scores[c], "rank": order.index(c) + 1}
+        converged = result.converged()
+        rows += [{"seed": s, "controller": c, "heldout_objective": scores[c], "rank": order.index(c) + 1,
+                  "default_objective": defaults[c], "worse_than_default": bool(scores[c] > defaults[c]),
+                  "converged": converged.get(c)}
                  for c in order]
     for c in tuning.controllers:  # the defaults, for reference
-        sub = runs[runs["controller"] == c]
-        rows.append({"seed": "default", "controller": c,
-                     "heldout_objective": tuning.objective.value(tuning.objective.summarize(sub)),
-                     "rank": math.nan})
+        rows.append({"seed": "default", "controller": c, "heldout_objective": defaults[c], "rank": math.nan,
+                     "default_objective": defaults[c], "worse_than_default": False, "converged": None})
     result.ranking = pd.DataFrame(rows)
+    result.rank_intervals = rank_intervals(result.ranking, result.training_ranks)
     result.tau = kendall_tau(rankings) if len(rankings) > 1 else {}
     if tuning.claims:
         claims = list(tuning.claims)

@@ -18,9 +18,9 @@ import numpy as np
 from ocp_crane.checks import integer
 
 from ..experiment import (DEFAULT_METRICS, MAX_DRAWS, Campaign, Claim, ControllerSpec, ParameterRange, check_metrics,
-                          config_hash)
+                          config_hash, run_seed)
 
-__all__ = ["Tuning", "DrawSpec", "Objective"]
+__all__ = ["Tuning", "DrawSpec", "Objective", "Convergence"]
 
 #: Single-objective samplers (Optuna's TPE and CMA-ES).
 SAMPLERS = ("tpe", "cmaes")
@@ -155,6 +155,14 @@ class DrawSpec:
         Run length [s] overriding the scenarios'.
     plant : dict
         :class:`~ocp_crane.CraneParams` overrides.
+    outside : float
+        Fraction of the draws (per scenario, rounded) drawn from the box widened by ``widen``
+        instead of the parameters' own box, in [0, 1) (held-out draws that extrapolate; 0:
+        none, the behaviour of a file that does not ask).
+    widen : float
+        Factor (> 1) on the width of every parameter range about its centre (of its log for a
+        log range) for the ``outside`` draws; a bound the plant refuses is pulled back to the
+        farthest one it accepts (:func:`widened_range`).
     """
 
     scenarios: tuple
@@ -163,17 +171,44 @@ class DrawSpec:
     parameters: tuple = ()
     duration: float | None = None
     plant: dict = field(default_factory=dict)
+    outside: float = 0.0
+    widen: float = 2.0
 
     def __post_init__(self):
         object.__setattr__(self, "scenarios", tuple(self.scenarios))
         object.__setattr__(self, "parameters", tuple(self.parameters))
         integer("DrawSpec", "draws", self.draws, 1, MAX_DRAWS)
         integer("DrawSpec", "seed", self.seed, 0, 2**63 - 1)
+        if isinstance(self.outside, bool) or not (isinstance(self.outside, (int, float)) and 0 <= self.outside < 1):
+            raise ValueError(f"DrawSpec.outside = {self.outside!r} is not allowed: must be in [0, 1)")
+        if isinstance(self.widen, bool) or not (isinstance(self.widen, (int, float)) and math.isfinite(self.widen)
+                                                and self.widen > 1):
+            raise ValueError(f"DrawSpec.widen = {self.widen!r} is not allowed: must be a finite factor > 1")
+        if self.outside > 0 and (not self.parameters or self.n_outside in (0, self.draws)):
+            raise ValueError(f"DrawSpec.outside = {self.outside!r} is not allowed with {self.draws} draws"
+                             f"{'' if self.parameters else ' and no uncertain parameters'}: it must leave at least "
+                             "one draw inside the box and take at least one outside")
+
+    @property
+    def n_outside(self) -> int:
+        """Draws per scenario from the widened box."""
+        return int(round(self.outside * self.draws))
 
     @property
     def n_runs(self) -> int:
         """Closed loops per controller: scenarios x draws."""
         return len(self.scenarios) * self.draws
+
+    def widened(self) -> "DrawSpec | None":
+        """The draws from the widened box (``n_outside`` per scenario, their own seed), or None."""
+        if self.n_outside == 0:
+            return None
+        return replace(self, draws=self.n_outside, seed=run_seed(self.seed, 2**20), outside=0.0,
+                       parameters=tuple(widened_range(p, self.widen) for p in self.parameters))
+
+    def inside(self) -> "DrawSpec":
+        """The draws from the parameters' own box (all of them without ``outside``)."""
+        return self if self.n_outside == 0 else replace(self, draws=self.draws - self.n_outside, outside=0.0)
 
     def campaign(self, name: str, controllers, metrics, *, chunk_size: int | None = None) -> Campaign:
         """The campaign of ``controllers`` (ControllerSpecs) on these draws."""
@@ -183,11 +218,15 @@ class DrawSpec:
                         chunk_size=chunk_size or self.draws)
 
     def to_config(self) -> dict:
-        """The draws as a plain dict (hashed with the tuning)."""
-        return {"scenarios": list(self.scenarios), "draws": self.draws, "seed": self.seed,
-                "parameters": [{"name": p.name, "low": p.low, "high": p.high, "scale": p.scale}
-                               for p in self.parameters],
-                "duration": self.duration, "plant": dict(self.plant)}
+        """The draws as a plain dict (hashed with the tuning; ``outside`` and ``widen`` only when
+        some draws are outside: the hashes of tunings without them stand)."""
+        c = {"scenarios": list(self.scenarios), "draws": self.draws, "seed": self.seed,
+             "parameters": [{"name": p.name, "low": p.low, "high": p.high, "scale": p.scale}
+                            for p in self.parameters],
+             "duration": self.duration, "plant": dict(self.plant)}
+        if self.outside > 0:
+            c.update(outside=self.outside, widen=self.widen)
+        return c
 
     @classmethod
     def from_config(cls, c: dict) -> "DrawSpec":
@@ -195,6 +234,117 @@ class DrawSpec:
         c = dict(c)
         c["parameters"] = tuple(ParameterRange(**p) for p in c.get("parameters", ()))
         return cls(**c)
+
+
+def widened_range(p: ParameterRange, factor: float) -> ParameterRange:
+    """``p`` with its width times ``factor`` about its centre (of ``log`` for a log range); a
+    bound the plant refuses (e.g. a negative coefficient) is pulled back towards ``p``'s own
+    bound, by bisection, to the farthest value the plant accepts (within 1e-9 of the interval)."""
+    log = p.scale == "log"
+    f = (lambda v: math.log(v)) if log else (lambda v: v)
+    g = (lambda u: math.exp(u)) if log else (lambda u: u)
+    lo, hi = f(p.low), f(p.high)
+    mid, half = (lo + hi) / 2, (hi - lo) / 2 * factor
+    bounds = []
+    for inner, outer in ((lo, mid - half), (hi, mid + half)):
+        if _valid(p, g(outer)):
+            bounds.append(g(outer))
+            continue
+        ok, bad = inner, outer
+        for _ in range(60):
+            m = (ok + bad) / 2
+            ok, bad = (m, bad) if _valid(p, g(m)) else (ok, m)
+            if abs(bad - ok) <= 1e-9 * max(1.0, abs(ok)):
+                break
+        bounds.append(g(ok))
+    return ParameterRange(name=p.name, low=bounds[0], high=bounds[1], scale=p.scale)
+
+
+def _valid(p: ParameterRange, value: float) -> bool:
+    """Whether the plant accepts ``value`` for ``p.name`` (and it is > 0 for a log range): the
+    check :class:`ParameterRange` makes of its bounds, on a range one ulp wide."""
+    if not math.isfinite(value) or (p.scale == "log" and value <= 0):
+        return False
+    try:
+        ParameterRange(name=p.name, low=value, high=math.nextafter(value, math.inf))
+    except ValueError:
+        return False
+    return True
+
+
+@dataclass(frozen=True, kw_only=True)
+class Convergence:
+    """When a study has converged: no relative improvement of the best value beyond
+    ``tolerance`` over the last ``window`` of its trials, after at least ``min_trials``.
+
+    A tuning with a :class:`Convergence` runs each study until the criterion holds or the
+    tuning's ``trials`` (then a ceiling) are reached; a controller has converged when every
+    sampler seed's study has (the criterion asks for ``min_seeds`` seeds: fewer are reported).
+
+    Parameters
+    ----------
+    tolerance : float
+        Largest relative improvement ``(b[n - m] - b[n]) / |b[n - m]|`` of the best-so-far
+        value ``b`` over the last ``m = ceil(window n)`` trials that still counts as converged
+        (0.005: half a percent).
+    window : float
+        The fraction of the trials so far that the improvement is measured over, in (0, 1].
+    min_trials : int
+        Trials before the criterion is tested (>= 2): the sampler's random start-up alone
+        does not converge.
+    min_seeds : int
+        Sampler seeds the criterion asks for (>= 1): a tuning with fewer is reported as such.
+    per_dimension : int
+        Trials per tunable before the criterion is tested (>= 0): a study of ``d`` tunables is
+        tested from ``max(min_trials, per_dimension * d)`` trials on, a budget that grows with
+        the dimension (a 16-knob space stalls on its first plateaus; 0: off).
+    """
+
+    tolerance: float = 0.005
+    window: float = 0.25
+    min_trials: int = 20
+    min_seeds: int = 5
+    per_dimension: int = 0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.tolerance) and 0 <= self.tolerance < 1):
+            raise ValueError(f"Convergence.tolerance = {self.tolerance!r} is not allowed: must be in [0, 1)")
+        if not (math.isfinite(self.window) and 0 < self.window <= 1):
+            raise ValueError(f"Convergence.window = {self.window!r} is not allowed: must be in (0, 1]")
+        integer("Convergence", "min_trials", self.min_trials, 2, 10**6)
+        integer("Convergence", "min_seeds", self.min_seeds, 1, 10**4)
+        integer("Convergence", "per_dimension", self.per_dimension, 0, 10**4)
+
+    def first_test(self, dimension: int = 1) -> int:
+        """The trial count from which a study of ``dimension`` tunables is tested."""
+        return max(self.min_trials, self.per_dimension * dimension)
+
+    def improvement(self, values, dimension: int = 1) -> float:
+        """The relative improvement of the best-so-far over the last window of ``values`` (trial
+        values in trial order); ``inf`` before :meth:`first_test`."""
+        v = np.asarray(values, dtype=float)
+        n = len(v)
+        if n < self.first_test(dimension):
+            return math.inf
+        best = np.minimum.accumulate(v)
+        m = max(1, math.ceil(self.window * n))
+        before, now = best[n - 1 - m], best[n - 1]
+        if before == now:
+            return 0.0
+        return float((before - now) / max(abs(before), 1e-300))
+
+    def holds(self, values, dimension: int = 1) -> bool:
+        """Whether a study of ``dimension`` tunables with trial values ``values`` (in trial
+        order) has converged."""
+        return self.improvement(values, dimension) <= self.tolerance
+
+    def to_config(self) -> dict:
+        """The criterion as a plain dict (hashed with the tuning)."""
+        c = {"tolerance": self.tolerance, "window": self.window, "min_trials": self.min_trials,
+             "min_seeds": self.min_seeds}
+        if self.per_dimension:
+            c["per_dimension"] = self.per_dimension
+        return c
 
 
 def tuning_space(controller: str, overrides: dict | None = None):
@@ -205,14 +355,14 @@ def tuning_space(controller: str, overrides: dict | None = None):
     controller : str
     overrides : dict, optional
         Tunable name -> ``{"low", "high", "log", "integer"}`` (any subset), replacing the
-        declared values.
+        declared values; a choice takes ``{"choices": [...]}`` (a subset of its declared ones).
 
     Raises
     ------
     ValueError
         A controller without a search space, an unknown tunable, or bad bounds.
     """
-    from controllers import Tunable, controller_record
+    from controllers import Choice, SearchSpaceError, Tunable, controller_record
 
     space = controller_record(controller).search_space
     if space is None:
@@ -224,9 +374,22 @@ def tuning_space(controller: str, overrides: dict | None = None):
         space.tunable(name)  # unknown name -> SearchSpaceError
     for t in space.tunables:
         o = overrides.get(t.name)
-        tun.append(t if o is None else Tunable(t.name, o.get("low", t.low), o.get("high", t.high),
-                                               log=o.get("log", t.log), integer=o.get("integer", t.integer),
-                                               unit=t.unit))
+        if o is None:
+            tun.append(t)
+        elif isinstance(t, Choice):
+            if set(o) - {"choices"}:
+                raise SearchSpaceError(f"{t.name} is a choice among {t.describe()}: only 'choices' can be set, "
+                                       f"not {', '.join(sorted(set(o) - {'choices'}))}")
+            chosen = Choice(t.name, tuple(o.get("choices", t.choices)), unit=t.unit)
+            if not all(t.contains(c) for c in chosen.choices):
+                raise SearchSpaceError(f"{t.name}.choices = {list(chosen.choices)!r} is not allowed: must be "
+                                       f"among {t.describe()}")
+            tun.append(chosen)
+        else:
+            if "choices" in o:
+                raise SearchSpaceError(f"{t.name} is a range, not a choice: set low, high, log or integer")
+            tun.append(Tunable(t.name, o.get("low", t.low), o.get("high", t.high), log=o.get("log", t.log),
+                               integer=o.get("integer", t.integer), unit=t.unit))
     return replace(space, tunables=tuple(tun))
 
 
@@ -245,7 +408,8 @@ class Tuning:
     objective : Objective
     sampler : {"tpe", "cmaes"}
     trials : int
-        Trials per (controller, seed), >= 1 (each ``training.n_runs`` closed loops).
+        Trials per (controller, seed), >= 1 (each ``training.n_runs`` closed loops); with a
+        ``convergence`` criterion, the ceiling.
     seeds : tuple of int
         Sampler seeds (several: rank stability).
     multi_objective : bool
@@ -259,6 +423,9 @@ class Tuning:
         controller's points together.
     claims : tuple of Claim
         Claims to re-judge with tuned controllers on the held-out draws.
+    convergence : Convergence, optional
+        Run each single-objective study until this criterion holds (within ``trials``);
+        ``None``: exactly ``trials`` trials. The Pareto mode always runs ``trials``.
     """
 
     name: str
@@ -274,6 +441,7 @@ class Tuning:
     spaces: dict = field(default_factory=dict)
     reference: tuple | None = None
     claims: tuple = ()
+    convergence: Convergence | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "controllers", tuple(self.controllers))
@@ -289,6 +457,9 @@ class Tuning:
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
             raise ValueError(f"Tuning.seeds = {self.seeds!r} is not allowed: must be unique integers >= 0")
         check_disjoint(self.training_campaign(), self.heldout_campaign({}))
+        wide = self.heldout_widened_campaign({})
+        if wide is not None:
+            check_disjoint(self.training_campaign(), wide)
 
     def space(self, controller: str):
         """The search space ``controller`` is tuned over."""
@@ -300,17 +471,39 @@ class Tuning:
                                       self.objective.metrics)
 
     def heldout_campaign(self, tuned: dict) -> Campaign:
-        """Every controller with its defaults and its tuned gains on the held-out draws.
+        """Every controller with its defaults and its tuned gains on the held-out draws of the
+        parameters' own box (all of them unless ``[heldout] outside``).
 
         ``tuned`` maps a label (``pid-tuned-s0``) to ``(controller, gains)``.
         """
+        return self.heldout.inside().campaign(f"{self.name}-heldout", self._heldout_specs(tuned), self._heldout_metrics)
+
+    def heldout_widened_campaign(self, tuned: dict) -> Campaign | None:
+        """The same controllers on the held-out draws from the widened box (``[heldout] outside``), or None."""
+        wide = self.heldout.widened()
+        if wide is None:
+            return None
+        return wide.campaign(f"{self.name}-heldout-widened", self._heldout_specs(tuned), self._heldout_metrics)
+
+    def _heldout_specs(self, tuned: dict) -> list:
         specs = [ControllerSpec(c) for c in self.controllers]
-        specs += [ControllerSpec(c, label=label, gains=g) for label, (c, g) in tuned.items()]
-        metrics = tuple(dict.fromkeys(DEFAULT_METRICS + self.objective.metrics))
-        return self.heldout.campaign(f"{self.name}-heldout", specs, metrics)
+        return specs + [ControllerSpec(c, label=label, gains=g) for label, (c, g) in tuned.items()]
+
+    @property
+    def _heldout_metrics(self) -> tuple:
+        return tuple(dict.fromkeys(DEFAULT_METRICS + self.objective.metrics))
+
+    def heldout_kind(self, scenario: str, widened: bool = False) -> str:
+        """How a held-out scenario differs from the training: ``"interpolation"`` (a training
+        scenario, parameters in the training box), ``"outside the box"`` (a training scenario,
+        parameters from the widened box) or ``"new scenario type"``."""
+        if scenario not in self.training.scenarios:
+            return "new scenario type" + (", outside the box" if widened else "")
+        return "outside the box" if widened else "interpolation"
 
     def to_config(self, *, with_trials: bool = True) -> dict:
-        """The tuning as a plain, JSON-able dict (what a worker rebuilds it from; hashed)."""
+        """The tuning as a plain, JSON-able dict (what a worker rebuilds it from; hashed);
+        ``with_trials=False`` leaves out the trial count and the convergence criterion."""
         c = {"name": self.name, "controllers": list(self.controllers), "training": self.training.to_config(),
              "heldout": self.heldout.to_config(), "objective": self.objective.to_config(),
              "sampler": self.sampler, "seeds": list(self.seeds), "multi_objective": self.multi_objective,
@@ -319,6 +512,8 @@ class Tuning:
              "claims": [vars(cl) for cl in self.claims]}
         if with_trials:
             c["trials"] = self.trials
+        if with_trials and self.convergence is not None:  # absent when off: fixed-count hashes stand
+            c["convergence"] = self.convergence.to_config()
         return c
 
     @classmethod
@@ -331,6 +526,8 @@ class Tuning:
         c["claims"] = tuple(Claim(**cl) for cl in c.get("claims", ()))
         if c.get("reference") is not None:
             c["reference"] = tuple(c["reference"])
+        if c.get("convergence") is not None:
+            c["convergence"] = Convergence(**c["convergence"])
         return cls(**c)
 
     @property
@@ -340,8 +537,9 @@ class Tuning:
 
     @property
     def study_key(self) -> str:
-        """Hash of the configuration without the trial count and the hypervolume reference (the
-        trials depend on neither): more trials, or another reference, resume the same studies."""
+        """Hash of the configuration without the trial count, the stopping criterion and the
+        hypervolume reference (the trials depend on none of them): more trials, another
+        criterion or another reference resume the same studies."""
         return config_hash({**self.to_config(with_trials=False), "reference": None})[:12]
 
     def jobs(self) -> list[tuple[str, int, str]]:
