@@ -41,6 +41,7 @@ import numpy as np
 
 from ..experiment import run_seed
 from .spec import MO_SAMPLERS, SAMPLERS, Objective, Tuning
+from .verify import check_study, seal_trial
 
 __all__ = ["evaluate_gains", "run_trials", "trials_table", "pareto_front", "hypervolume_2d"]
 
@@ -242,6 +243,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     kind = "nsga2" if mode == "pareto" else tuning.sampler
     name = study_name(tuning, controller, seed, mode)
     study = optuna.create_study(study_name=name, storage=storage, directions=directions, load_if_exists=True)
+    check_study(study)  # a resumed study's finished trials are this user's, unedited (TrialCheckError)
     study.set_user_attr("evaluations_per_trial", tuning.training.n_runs)
     study.set_user_attr("controller", controller)
     enqueue_default(study, space)
@@ -278,6 +280,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
                 report(t.user_attrs.get("slot", t.number), finish(t._trial_id, t.number, space.check(dict(t.params))),
                        ("re-run after its worker died",))
             else:  # died while suggesting: nothing evaluated, its slot is asked again
+                storage.set_trial_user_attr(t._trial_id, "abandoned", True)  # not a result: no row in trials.csv
                 study.tell(t.number, state=State.FAIL)
     new = 0
     criterion = tuning.convergence if mode == "single" else None
@@ -301,6 +304,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
             trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
             w = tuning.objective.worst
             value = (w, w) if mode == "pareto" else w
+            seal_trial(storage, trial._trial_id, study.study_name, value)
             study.tell(trial, value)
             notes += ("outside a declared constraint",)
         else:
@@ -317,9 +321,11 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
 
 def store_trial(study, storage, trial_id, number, summary: dict, objective: Objective, mode: str):
     """Store a finished trial: every metric of ``summary`` as one attribute (one commit, not one
-    per metric), then its value(s), which it returns. The one place a trial's result is written."""
+    per metric), its seal (:func:`~studies.tuning.verify.seal_trial`), then its value(s), which it
+    returns. The one place a trial's result is written."""
     storage.set_trial_user_attr(trial_id, "metrics", summary)
     value = objective.values(summary) if mode == "pareto" else objective.value(summary)
+    seal_trial(storage, trial_id, study.study_name, value)  # keyed: a later edit of the database is refused
     study.tell(number, value)
     return value
 
@@ -361,6 +367,8 @@ def trials_table(tuning: Tuning, storage):
             continue
         study = optuna.load_study(study_name=name, storage=st)
         for t in study.get_trials(deepcopy=False):
+            if t.user_attrs.get("abandoned"):  # a kill's leftover (run_trials asked its slot again)
+                continue
             row = {"controller": controller, "seed": seed, "mode": mode, "number": t.number,
                    "slot": t.user_attrs.get("slot"), "state": t.state.name,
                    "default": bool(t.user_attrs.get("default", False))}
