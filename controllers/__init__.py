@@ -6,16 +6,17 @@ torch nor any controller module::
     from controllers import make_controller
     ctrl = make_controller("pid", dt=0.1)
 
-============  ================================================  =========================================
-name          class                                             what it is
-============  ================================================  =========================================
-``pid``       :class:`controllers.pid.PidController`            PID on ``e1`` (derivative on measurement)
-``lqr``       :class:`controllers.lqr.LqrController`            LQR + steady-state Kalman filter
-``hsmc``      :class:`controllers.hsmc.HsmcController`          fixed-gain hierarchical SMC (one mode)
-``nnsmc``     :class:`controllers.nnsmc.NnSmcController`        RBF-network SMC, no sway feedback
-``proposed``  :class:`controllers.proposed.ProposedController`  the paper's adaptive HSMC + NN
-``nmpc``      :class:`controllers.nmpc.NmpcController`          NMPC on the CasADi model
-============  ================================================  =========================================
+==============  ===================================================  ===========================================
+name            class                                                what it is
+==============  ===================================================  ===========================================
+``pid``         :class:`controllers.pid.PidController`               PID on ``e1`` (derivative on measurement)
+``lqr``         :class:`controllers.lqr.LqrController`               LQR + steady-state Kalman filter
+``hsmc``        :class:`controllers.hsmc.HsmcController`             fixed-gain hierarchical SMC (one mode)
+``nnsmc``       :class:`controllers.nnsmc.NnSmcController`           RBF-network SMC, no sway feedback
+``proposed``    :class:`controllers.proposed.ProposedController`     the paper's adaptive HSMC + NN
+``nmpc``        :class:`controllers.nmpc.NmpcController`             NMPC on the CasADi model
+``lq-preview``  :class:`controllers.lq_preview.LqPreviewController`  NMPC's cost, linear, unconstrained, clipped
+==============  ===================================================  ===========================================
 
 Ablations of the proposed law (:mod:`controllers.ablations`) are registered too, under
 :data:`ABLATION_NAMES` (``proposed-nn-off``, ``proposed-sigma-off``, ``proposed-theta-fixed``,
@@ -41,7 +42,7 @@ __all__ = ["CONTROLLER_NAMES", "ABLATION_NAMES", "controller_class", "controller
            "ControllerCheckError", "ControllerCheckReport"]
 
 #: Registered controller names, in table order.
-CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")
+CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc", "lq-preview")
 #: Registered ablations of the proposed law (:mod:`controllers.ablations`), in table order.
 ABLATION_NAMES = ("proposed-nn-off", "proposed-sigma-off", "proposed-theta-fixed", "proposed-theta-projection",
                   "proposed-eta-1e3", "proposed-eta-1e4")
@@ -53,6 +54,7 @@ _REGISTRY = {
     "nnsmc": "controllers.nnsmc:NnSmcController",
     "proposed": "controllers.proposed:ProposedController",
     "nmpc": "controllers.nmpc:NmpcController",
+    "lq-preview": "controllers.lq_preview:LqPreviewController",
     "proposed-nn-off": "controllers.ablations:ProposedNnOff",
     "proposed-sigma-off": "controllers.ablations:ProposedSigmaOff",
     "proposed-theta-fixed": "controllers.ablations:ProposedThetaFixed",

@@ -8,6 +8,7 @@ import numpy as np
 
 from ocp_crane import _checks
 from ocp_crane.batched import dot_rows, matvec_rows
+from ocp_crane.blas import one_thread
 
 from ._common import (  # discretize: re-exported from its old home
     ClampedIntegrator,
@@ -19,7 +20,7 @@ from ._common import (  # discretize: re-exported from its old home
 from .base import Controller
 from .search import SearchSpace, Tunable
 
-__all__ = ["LqrWeights", "LqrDesign", "design_lqr", "LqrController"]
+__all__ = ["LqrWeights", "LqrDesign", "LQR_DESIGNS", "design_lqr", "LqrController"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -69,9 +70,13 @@ class LqrWeights:
         return np.diag(q), np.array([[1 / self.input ** 2]])
 
 
+#: How :class:`LqrController` designs its gain (docs/decisions.md#lqr).
+LQR_DESIGNS = ("discrete", "continuous")
+
+
 @dataclass(frozen=True, eq=False)
 class LqrDesign:
-    """A continuous-time LQR design ``u = -K (x - x_ref)``.
+    """An LQR design ``u = -K (x - x_ref)``, for the sampled loop or in continuous time.
 
     Attributes
     ----------
@@ -79,18 +84,25 @@ class LqrDesign:
         State feedback gain [N per state unit]; the last column multiplies
         ``int (x - x_d) dt`` when ``integral``.
     P : ndarray, shape (nx[+1], nx[+1])
-        Stabilizing solution of the continuous Riccati equation; ``x^T P x`` is the
-        infinite-horizon cost-to-go (an NMPC terminal cost).
+        Stabilizing solution of the Riccati equation; ``x^T P x`` is the infinite-horizon
+        cost-to-go of ``int (x'Q x + u'R u) dt`` (continuous), or of its sampled sum
+        ``sum dt (x_k'Q x_k + u_k'R u_k)`` (discrete): in both cases an NMPC terminal cost
+        for a stage cost weighted by ``dt``.
     A, B : ndarray
-        The (augmented) linearization at rest of the design model.
+        The (augmented) continuous linearization at rest of the design model.
     Q, R : ndarray
-        The weights used.
+        The weights used (per second).
     closed_loop_poles : ndarray, shape (nx[+1],)
-        Eigenvalues of ``A - B K`` [rad/s].
+        Continuous design: eigenvalues of ``A - B K`` [rad/s]. Discrete design: eigenvalues
+        of ``Ad - Bd K`` [-] (the z-plane; ``log(z) / dt`` are their s-plane equivalents).
     integral : bool
         Whether the integral of the position error is a state.
     params : CraneParams
         The design parameters.
+    dt : float or None
+        Sample period of a discrete design [s]; ``None`` for a continuous one.
+    Ad, Bd : ndarray or None
+        The zero-order-hold sampling of ``(A, B)`` over ``dt`` (discrete design), else ``None``.
     """
 
     K: np.ndarray
@@ -102,20 +114,35 @@ class LqrDesign:
     closed_loop_poles: np.ndarray
     integral: bool
     params: object
+    dt: float | None = None
+    Ad: np.ndarray | None = None
+    Bd: np.ndarray | None = None
+
+    @property
+    def discrete(self) -> bool:
+        """Whether the gain was designed for the sampled loop."""
+        return self.dt is not None
 
 
 def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
-               weights: LqrWeights | None = None, model=None) -> LqrDesign:
-    """Design the LQR with ``control.lqr`` on the exact linearization at rest.
+               weights: LqrWeights | None = None, model=None, dt: float | None = None) -> LqrDesign:
+    """Design the LQR on the exact linearization at rest, for the sampled loop or in continuous time.
+
+    With ``dt`` the design is discrete (docs/decisions.md#lqr): the linearization is sampled
+    with a zero-order hold over ``dt`` and ``control.dlqr`` minimises
+    ``sum_k dt (x_k'Q x_k + u_k'R u_k)`` on that model, which knows the hold and the
+    sampling (the continuous gain run at 10 Hz does not: the flexible modes above the Nyquist
+    frequency alias). Without ``dt``, ``control.lqr`` minimises ``int (x'Q x + u'R u) dt`` on
+    the continuous model (the NMPC's terminal cost and fallback use this one).
 
     Parameters
     ----------
     design_params : CraneParams, optional
         Parameters of the design model (default :class:`~ocp_crane.CraneParams`).
     Q : array_like, shape (nx[+1], nx[+1]), optional
-        State weight (default from ``weights``).
+        State weight per second (default from ``weights``).
     R : array_like, shape (1, 1) or scalar, optional
-        Input weight [1/N^2] (default from ``weights``).
+        Input weight [1/(N^2 s)] (default from ``weights``).
     integral : bool
         Augment the state with ``int (x - x_d) dt`` [m s] (its row in ``A`` is the position).
     weights : LqrWeights, optional
@@ -123,6 +150,8 @@ def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
     model : CraneModel, optional
         The design model already built from ``design_params`` (its linearization at rest is
         reused; ``design_params`` then defaults to its parameters); default: built here.
+    dt : float, optional
+        Sample period [s] of a discrete design, in (0, 3600]; ``None``: continuous.
 
     Returns
     -------
@@ -131,12 +160,15 @@ def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
     Raises
     ------
     ValueError
-        If a weight has the wrong shape, or ``model`` was built from other parameters.
+        If a weight has the wrong shape, ``dt`` is not a period, or ``model`` was built from
+        other parameters.
     """
     import control  # deferred: slow to import
 
     from ocp_crane import CraneModel
 
+    if dt is not None:
+        dt = _checks.real("design_lqr", "dt", dt, lo=0.0, lo_strict=True, hi=3600.0)
     if model is not None and design_params is None:
         design_params = model.params
     params = design_params_or_default(design_params)
@@ -158,16 +190,25 @@ def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
         raise ValueError(f"Q has shape {Q.shape}, expected {(A.shape[0],) * 2}")
     if R.shape != (1, 1):
         raise ValueError(f"R has shape {R.shape}, expected (1, 1)")
-    K, P, E = control.lqr(A, B, Q, R)
-    return LqrDesign(K=np.asarray(K), P=np.asarray(P), A=A, B=B, Q=Q, R=R,
-                     closed_loop_poles=np.asarray(E), integral=integral, params=params)
+    with one_thread():  # a design's bits must not depend on the thread count
+        if dt is None:
+            K, P, E = control.lqr(A, B, Q, R)
+            return LqrDesign(K=np.asarray(K), P=np.asarray(P), A=A, B=B, Q=Q, R=R,
+                             closed_loop_poles=np.asarray(E), integral=integral, params=params)
+        Ad, Bd = discretize(A, B, dt)
+        K, P, E = control.dlqr(Ad, Bd, Q * dt, R * dt)
+    return LqrDesign(K=np.asarray(K), P=np.asarray(P), A=A, B=B, Q=Q, R=R, closed_loop_poles=np.asarray(E),
+                     integral=integral, params=params, dt=dt, Ad=Ad, Bd=Bd)
 
 
 class LqrController(Controller):
     """LQR state feedback on a steady-state Kalman estimate of the design model's state.
 
     ``u = -K (x_hat - x_ref) [- K_i int e1] + M x_d''`` with ``x_ref = [x_d, 0.., x_d', 0..]``,
-    ``e1 = x - x_d``, and the rigid-body feed-forward ``M = m_t + m_r`` (option). The state
+    ``e1 = x - x_d``, and the rigid-body feed-forward ``M = m_t + m_r`` (option). The gain is
+    designed for the sampled loop by default (``design="discrete"``: the discrete Riccati
+    equation of the zero-order-hold model, :func:`design_lqr` with ``dt``); ``"continuous"``
+    keeps the continuous-time design run at ``dt`` (docs/decisions.md#lqr). The state
     estimate is a current-form steady-state Kalman filter on the ZOH discretization of the
     design model's linearization, predicted with the clipped input; process noise: a
     trolley force of standard deviation ``force_std``, a uniform load on the cable of
@@ -185,6 +226,8 @@ class LqrController(Controller):
         Sample period [s], input bounds [N].
     integral : bool
         Integral action on the position error.
+    design : {"discrete", "continuous"}
+        How the gain is designed: for the sampled loop (default) or in continuous time.
     feedforward : bool
         Add ``(m_t + m_r) x_d''``.
     force_std : float
@@ -194,6 +237,11 @@ class LqrController(Controller):
         linearization at rest does not contain (``k_d v|v| L`` is ~300 N at 0.4 m/s).
     measurement_std : sequence of 5 floats
         Measurement-noise standard deviations of ``x, x', w(L), w_t(L), w_y(L)``.
+
+    Attributes
+    ----------
+    design_ : LqrDesign
+        The Riccati design the gain ``K_`` comes from.
     """
 
     name = "lqr"
@@ -210,13 +258,17 @@ class LqrController(Controller):
 
     def __init__(self, *, gains: LqrWeights | None = None, design_params=None, dt: float = 0.1,
                  u_min: float = -200.0, u_max: float = 200.0, integral: bool = False,
-                 feedforward: bool = True, force_std: float = 20.0, load_force_std: float = 200.0,
-                 measurement_std=(1e-3, 1e-3, 1e-3, 1e-3, 1e-3)):
+                 design: str = "discrete", feedforward: bool = True, force_std: float = 20.0,
+                 load_force_std: float = 200.0, measurement_std=(1e-3, 1e-3, 1e-3, 1e-3, 1e-3)):
         super().__init__(gains=gains, design_params=design_params, dt=dt, u_min=u_min, u_max=u_max)
         from ocp_crane import CraneModel
 
         self.integral = _checks.boolean("LqrController", "integral", integral)  # "no" is not False
         self.feedforward = _checks.boolean("LqrController", "feedforward", feedforward)
+        if not isinstance(design, str) or design not in LQR_DESIGNS:
+            raise ValueError(f"LqrController.design = {_checks.show(design)} is not allowed: must be one of "
+                             f"{LQR_DESIGNS}")
+        self.design = design
         try:
             std = np.asarray([_checks.real("LqrController", "measurement_std", s, lo=0.0, lo_strict=True)
                               for s in measurement_std], dtype=float)
@@ -230,7 +282,8 @@ class LqrController(Controller):
                                                             lo=0.0, lo_strict=True)
         self.measurement_std = tuple(float(s) for s in std)
         model = CraneModel(self.design_params)
-        self.design = design_lqr(self.design_params, integral=self.integral, weights=self.gains, model=model)
+        self.design_ = design_lqr(self.design_params, integral=self.integral, weights=self.gains, model=model,
+                                  dt=self.dt if design == "discrete" else None)
         lin = model.linearize()
         self._nx = model.nx
         self._n_modes = model.n_modes
@@ -239,7 +292,7 @@ class LqrController(Controller):
         self._Ad, self._Bd, self._C, self._L = kf.Ad, kf.Bd, kf.C, kf.L
         self._tip = lin.C[2]
         self._mass = self.design_params.total_mass
-        self.K_ = self.design.K[0]
+        self.K_ = self.design_.K[0]
         self._integrator = ClampedIntegrator(self.dt, self.u_min, self.u_max)
 
     @property

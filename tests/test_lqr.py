@@ -1,12 +1,13 @@
-"""LQR design: against an independent Riccati solve, closed forms, and closed-loop stability."""
+"""LQR design, continuous and for the sampled loop: against independent Riccati solves, closed forms, stability."""
 
 from __future__ import annotations
 
+import control
 import numpy as np
 import pytest
 import scipy.linalg
 
-from controllers.lqr import LqrController, LqrWeights, design_lqr, discretize
+from controllers.lqr import LQR_DESIGNS, LqrController, LqrWeights, design_lqr, discretize
 from ocp_crane import CraneModel, CraneParams
 
 
@@ -87,3 +88,59 @@ def test_kalman_estimator_is_stable_and_tracks_the_plant(plant):
     res = closed_loop(plant, ctrl, reference=quintic_reference(T=8.0), seeds=0)[0]
     err = res.signals["w_tip_hat"] - res.tip_deflection
     assert np.max(np.abs(err[20:])) < 0.1 * np.max(np.abs(res.tip_deflection)) + 1e-4
+
+
+# -- the design for the sampled loop (the default) ------------------------------------------
+@pytest.fixture(scope="module", params=[False, True], ids=["plain", "integral"])
+def sampled_design(request):
+    return design_lqr(CraneParams(), integral=request.param, dt=0.1)
+
+
+def test_discrete_gain_equals_direct_discrete_riccati_solution(sampled_design):
+    """Against scipy's DARE on an independently sampled model: ``K = (R dt + B'PB)^-1 B'PA``."""
+    d, dt = sampled_design, 0.1
+    M = scipy.linalg.expm(np.block([[d.A, d.B], [np.zeros((1, d.A.shape[0] + 1))]]) * dt)
+    n = d.A.shape[0]
+    Ad, Bd = M[:n, :n], M[:n, n:]
+    P = scipy.linalg.solve_discrete_are(Ad, Bd, d.Q * dt, d.R * dt)
+    K = np.linalg.solve(d.R * dt + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+    np.testing.assert_allclose(d.K, K, rtol=1e-7, atol=1e-7 * np.abs(K).max())
+    np.testing.assert_allclose(d.P, P, rtol=1e-7, atol=1e-7 * np.abs(P).max())
+    assert d.discrete and d.dt == dt
+    z = np.linalg.eigvals(Ad - Bd @ d.K)
+    assert np.max(np.abs(z)) < 1.0
+    np.testing.assert_allclose(np.sort_complex(z), np.sort_complex(d.closed_loop_poles), rtol=1e-7, atol=1e-12)
+
+
+def test_discrete_design_knows_the_aliased_modes_the_continuous_one_does_not():
+    """The continuous gain sees the 3rd and 4th modes at 59.5 and 116 rad/s, above the Nyquist
+    frequency (31.4 rad/s); sampled at 10 Hz they alias to about 3.3 and 9.8 rad/s, next to the
+    first mode. The sampled design weights them there, and the loop's distance to -1 grows."""
+    from studies.analysis.margins import lqr_system, plant_system
+
+    plant = plant_system(CraneParams(), 0.1)
+    margin = {}
+    for design in LQR_DESIGNS:
+        ctrl = LqrController(design=design)
+        loop = -(lqr_system(ctrl) * plant)
+        margin[design] = float(control.stability_margins(loop)[2])  # min |1 + L(e^jwT)|
+        assert np.all(np.abs(control.poles(control.feedback(loop, 1, sign=-1))) < 1)
+    assert margin["discrete"] > 1.5 * margin["continuous"], margin  # measured 0.80 against 0.38
+    assert LqrController().design == "discrete"
+    np.testing.assert_array_equal(LqrController(design="continuous").K_, design_lqr(CraneParams()).K[0])
+    with pytest.raises(ValueError, match=r"LqrController\.design = 'sampled' is not allowed"):
+        LqrController(design="sampled")
+    with pytest.raises(ValueError, match=r"design_lqr\.dt = 0\.0 is not allowed"):
+        design_lqr(CraneParams(), dt=0.0)
+
+
+def test_discrete_design_chatters_less_at_about_the_same_mse(plant):
+    """On the paper step (measured: chattering -42 %, MSE +1.5 %)."""
+    import studies.metrics as M
+    from studies.run.simulation import closed_loop
+
+    ref = np.zeros((101, 3))
+    ref[:, 0] = 1.2
+    runs = {d: closed_loop(plant, LqrController(design=d), reference=ref)[0] for d in LQR_DESIGNS}
+    assert M.chattering_energy(runs["discrete"]) < 0.7 * M.chattering_energy(runs["continuous"])
+    assert M.mse(runs["discrete"]) < 1.05 * M.mse(runs["continuous"])

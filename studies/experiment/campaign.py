@@ -43,11 +43,15 @@ from .config import config_hash
 from .scenarios import Scenario, get_scenario
 from .specs import ControllerSpec, ParameterRange, check_integer, check_number, run_seed
 
-__all__ = ["Campaign", "Chunk", "DESIGN_MODES", "DEFAULT_METRICS", "UNREPRODUCIBLE_METRICS", "check_metrics",
+__all__ = ["Campaign", "Chunk", "DESIGN_MODES", "INFORMATION_SETTINGS", "DEFAULT_METRICS", "UNREPRODUCIBLE_METRICS", "check_metrics",
            "PLANT_INTEGRATORS", "MAX_DRAWS", "memory_estimate"]
 
 #: What the controllers design with: the scenario's nominal plant, or each run's drawn plant.
 DESIGN_MODES = ("nominal", "drawn")
+#: What the controllers know of the reference (docs/decisions.md#information-settings): the
+#: next samples over a horizon for those that use them (``"preview"``, the default), or only
+#: the current sample for every controller (``"sample"``).
+INFORMATION_SETTINGS = ("preview", "sample")
 #: Metrics computed by default (names of :data:`studies.metrics.METRICS`).
 DEFAULT_METRICS = ("mse", "iae", "settling_time", "chattering_energy", "control_energy",
                    "tip_rms")
@@ -149,6 +153,10 @@ class Campaign:
         Also run every run with one ulp added to its first input and record how far its
         metrics move (``sensitivity``, ``sensitive`` columns; :func:`studies.run.batch.metric_spread`).
         Doubles the simulation; off by default.
+    information : {"preview", "sample"}
+        The information setting (:func:`studies.run.simulation.closed_loop`): ``"preview"``
+        (default) hands every controller the whole reference before a run, and NMPC and the LQ
+        tracker use its next samples; ``"sample"``: no controller sees a future reference.
 
     Raises
     ------
@@ -172,6 +180,7 @@ class Campaign:
     seed_indices: tuple | None = None
     reference: object = None
     sensitivity: bool = False
+    information: str = "preview"
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip():
@@ -213,6 +222,9 @@ class Campaign:
                                  "Quintic or TargetSwitching, or None")
         if self.design not in DESIGN_MODES:
             raise ValueError(f"Campaign.design = {self.design!r} is not allowed: must be one of {DESIGN_MODES}")
+        if self.information not in INFORMATION_SETTINGS:
+            raise ValueError(f"Campaign.information = {self.information!r} is not allowed: must be one of "
+                             f"{INFORMATION_SETTINGS}")
         if self.integrator not in PLANT_INTEGRATORS:
             raise ValueError(f"Campaign.integrator = {self.integrator!r} is not allowed: must be one of "
                              f"{PLANT_INTEGRATORS}")
@@ -351,6 +363,8 @@ class Campaign:
             config["seed_indices"] = list(self.seed_indices)
         if self.sensitivity:  # only when set: the hash of every campaign without it is unchanged
             config["sensitivity"] = True
+        if self.information != "preview":  # only when not the default, like sensitivity
+            config["information"] = self.information
         return config
 
     @classmethod

@@ -21,6 +21,7 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     design = "nominal"               # or "drawn": controllers design with the drawn plant
     integrator = "etdrk4"            # plant integrator: etdrk4 (default) or rk4
     scenario_seeds = false           # true: run seeds from each scenario's seed (as run_study)
+    information = "preview"          # or "sample": no controller sees the future reference
 
     [plant]                          # CraneParams overrides of the nominal plant
     n_modes = 4
@@ -93,7 +94,8 @@ from pathlib import Path
 
 from ocp_crane import CraneParams
 
-from .campaign import DEFAULT_METRICS, DESIGN_MODES, MAX_DRAWS, PLANT_INTEGRATORS, Campaign, check_metrics
+from .campaign import (DEFAULT_METRICS, DESIGN_MODES, INFORMATION_SETTINGS, MAX_DRAWS, PLANT_INTEGRATORS, Campaign,
+                       check_metrics)
 from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim
 from .scenarios import Scenario
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, build_gains
@@ -172,7 +174,7 @@ class Study:
 _STUDY = {"name": ("str", True), "seed": ("int", True), "draws": ("int", True),
           "scenarios": ("list[str]", True), "metrics": ("list[str]", False), "output": ("str", False),
           "chunk_size": ("int", False), "duration": ("float", False), "design": ("str", False),
-          "integrator": ("str", False), "scenario_seeds": ("bool", False)}
+          "integrator": ("str", False), "scenario_seeds": ("bool", False), "information": ("str", False)}
 _CONTROLLER = {"name": ("str", True), "label": ("str", False), "gains": ("table", False),
                "gains_file": ("str", False), "options": ("table", False)}
 _RANGE = {"low": ("float", True), "high": ("float", True), "scale": ("str", False)}
@@ -441,6 +443,9 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
     integrator = st.get("integrator", "etdrk4")
     if integrator not in PLANT_INTEGRATORS:
         ck.value("[study]", "integrator", integrator, f"must be one of {', '.join(PLANT_INTEGRATORS)}")
+    information = st.get("information", "preview")
+    if information not in INFORMATION_SETTINGS:
+        ck.value("[study]", "information", information, f"must be one of {', '.join(INFORMATION_SETTINGS)}")
     if not st["scenarios"]:
         ck.value("[study]", "scenarios", st["scenarios"], "must name at least one scenario")
     from .scenarios import MAX_PERIODS, get_scenario
@@ -593,7 +598,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
                             parameters=tuple(ranges), draws=st["draws"], seed=st["seed"], plant=plant,
                             duration=st.get("duration"), design=design, metrics=tuple(metrics),
                             chunk_size=st.get("chunk_size", 50), integrator=integrator,
-                            scenario_seeds=st.get("scenario_seeds", False),
+                            scenario_seeds=st.get("scenario_seeds", False), information=information,
                             **({"reference": reference} if reference is not None else {}))
     except ValueError as exc:  # pragma: no cover - every field was checked above
         ck.fail("[study]", _strip(exc))

@@ -104,7 +104,7 @@ def digest(a: np.ndarray) -> str:
 
 
 def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x0, seeds, params,
-                  throw: bool = False, nudge: bool = False) -> list:
+                  throw: bool = False, nudge: bool = False, information: str = "preview") -> list:
     """Closed loops of controller ``spec`` on ``scenario``, one per seed: a Result or a failure.
 
     The failure policy of every study: the runs go as one batch; if the batch raises one of
@@ -130,6 +130,8 @@ def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x
         Raise instead of recording a failure.
     nudge : bool
         Add one ulp to every run's first input (:func:`~studies.run.simulation.closed_loop`).
+    information : {"preview", "sample"}
+        The information setting (:func:`~studies.run.simulation.closed_loop`).
 
     Returns
     -------
@@ -141,14 +143,15 @@ def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x
         for i in range(len(seeds)):
             out += simulate_runs(spec, scenario, plant, design=design[i], reference=reference,
                                  forcing=forcing[:, i:i + 1], x0=x0, seeds=seeds[i:i + 1],
-                                 params=params[i:i + 1], throw=throw, nudge=nudge)
+                                 params=params[i:i + 1], throw=throw, nudge=nudge, information=information)
         return out
     move = scenario.reference.last_move
     try:
         controller = spec.build(scenario, design_params=design)
         results = closed_loop(plant, controller, reference=reference, forcing=forcing, x0=x0, seeds=seeds,
                               measurement_noise=scenario.measurement_noise, throw=throw,
-                              scenario=scenario.name, label=spec.label, move=move, params=params, nudge=nudge)
+                              scenario=scenario.name, label=spec.label, move=move, params=params, nudge=nudge,
+                              information=information)
     except RUN_ERRORS as exc:
         if throw:
             raise
@@ -156,7 +159,8 @@ def simulate_runs(spec, scenario, plant: Plant, *, design, reference, forcing, x
             return [f"error: {type(exc).__name__}: {exc}"]
         return [simulate_runs(spec, scenario, plant, design=design, reference=reference,
                               forcing=forcing[:, i:i + 1], x0=x0, seeds=seeds[i:i + 1],
-                              params=params[i:i + 1], nudge=nudge)[0] for i in range(len(seeds))]
+                              params=params[i:i + 1], nudge=nudge, information=information)[0]
+                for i in range(len(seeds))]
     return [mark_validity(r, scenario) for r in results]
 
 

@@ -139,9 +139,10 @@ def chunk_runs(campaign: Campaign, index: int, *, keep_series: bool = False, thr
     reproducible = [m for m in metrics if m not in UNREPRODUCIBLE_METRICS]
     for spec in campaign.controllers:
         results = simulate_runs(spec, sc, plant, design=design, reference=R, forcing=F, x0=x0,
-                                seeds=seeds, params=params, throw=throw)
+                                seeds=seeds, params=params, throw=throw, information=campaign.information)
         nudged = simulate_runs(spec, sc, plant, design=design, reference=R, forcing=F, x0=x0, seeds=seeds,
-                               params=params, throw=throw, nudge=True) if campaign.sensitivity else None
+                               params=params, throw=throw, nudge=True,
+                               information=campaign.information) if campaign.sensitivity else None
         for j, (d, res) in enumerate(zip(draws, results)):
             row = {"run": campaign.run_index(chunk.scenario, spec.label, d), "chunk": index,
                    "scenario": chunk.scenario, "controller": spec.label, "draw": d, "seed": seeds[j],

@@ -11,6 +11,7 @@ from ocp_crane import Plant, SimulationDiverged
 from ocp_crane.batched import matvec_rows
 from ocp_crane.model import RUNTIME_PARAMETERS
 
+from ..experiment.campaign import INFORMATION_SETTINGS
 from ..result import Result
 
 __all__ = ["closed_loop", "MEASUREMENT_STREAM", "measurement_rng"]
@@ -31,7 +32,8 @@ def measurement_rng(seed: int | None) -> np.random.Generator:
 def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None, x0=None,
                 seeds: Sequence[int | None] | int | None = None, measurement_noise=None,
                 throw: bool = True, scenario: str = "", meta: dict | None = None,
-                params=None, move=None, label: str | None = None, nudge: bool = False) -> list[Result]:
+                params=None, move=None, label: str | None = None, nudge: bool = False,
+                information: str = "preview") -> list[Result]:
     """Run ``B`` closed loops at once and return one :class:`Result` per run.
 
     At each sample ``t_k = k dt`` (``k = 0..K``) the controller sees the measurement and
@@ -71,12 +73,20 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
         Add one ulp at the input's scale, ``spacing(max(|u_0|, u_max))``, to the first applied
         input of every run: the probe of :func:`studies.run.batch.metric_spread` (a run whose
         metrics move far more than that is sensitive, docs/reproducibility.md).
+    information : {"preview", "sample"}
+        What the controller knows of the reference (docs/decisions.md#information-settings).
+        ``"preview"`` (default): the whole reference is handed over before the run
+        (:meth:`~controllers.base.Controller.preview_reference`; NMPC and the LQ tracker use it
+        over their horizon, the others ignore it). ``"sample"``: never; every controller sees
+        the reference sample by sample, at the step it applies to.
 
     Returns
     -------
     list of Result
         One per run, in batch order.
     """
+    if information not in INFORMATION_SETTINGS:
+        raise ValueError(f"information = {information!r} is not allowed: must be one of {INFORMATION_SETTINGS}")
     model = plant.model
     R = np.asarray(reference, dtype=float)
     K = R.shape[0] - 1
@@ -137,7 +147,8 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     status = ["ok"] * B
 
     controller.reset(seed=seeds if B > 1 else seeds[0], batch_size=B)
-    controller.preview_reference(R)
+    if information == "preview":
+        controller.preview_reference(R)
     for k in range(K + 1):
         t = k * dt
         # the outputs are linear in the state, computed in a fixed order per run (not BLAS):

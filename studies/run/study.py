@@ -152,7 +152,7 @@ def load_study(folder):
 def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, throw: bool = False,
               progress: bool | None = None, controller_options: dict | None = None,
               seed_indices: Sequence[int] | None = None, floors: bool = False,
-              sensitivity: bool = False) -> StudyResult:
+              sensitivity: bool = False, information: str = "preview") -> StudyResult:
     """Run every controller on every scenario for ``n_seeds`` seeds.
 
     Parameters
@@ -180,6 +180,9 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     sensitivity : bool
         Also run each run nudged by one ulp and record ``sensitivity`` and ``sensitive``
         (:attr:`Campaign.sensitivity <studies.experiment.campaign.Campaign>`).
+    information : {"preview", "sample"}
+        The information setting (:attr:`Campaign.information <studies.experiment.campaign.Campaign>`;
+        docs/decisions.md#information-settings), recorded in the manifest.
 
     A run that leaves its scenario's validity envelope has ``status = "invalid: ..."`` (time
     and state): it keeps its metrics in the table, and :func:`studies.analysis.tables.summarize`
@@ -218,7 +221,8 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     n_seeds = len(indices)
     campaign = Campaign(name="study", controllers=tuple(specs), scenarios=tuple(scs), draws=n_seeds,
                         scenario_seeds=True, metrics=tuple(METRICS), chunk_size=n_seeds,
-                        seed_indices=None if seed_indices is None else tuple(indices), sensitivity=sensitivity)
+                        seed_indices=None if seed_indices is None else tuple(indices), sensitivity=sensitivity,
+                        information=information)
     n_runs = campaign.n_runs
     bar = tqdm(total=n_runs, unit="run", desc="study", disable=not (n_runs >= 50 if progress is None else progress))
 
@@ -252,6 +256,7 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
         "controllers": [s.label for s in specs],
         "scenarios": {sc.name: sc.to_dict() for sc in scs},
         "n_seeds": int(n_seeds),
+        "information": information,
         "seeds": {sc.name: sc.run_seeds(indices=indices) for sc in scs},
         "metrics": {m.name: {"unit": m.unit, "label": m.label, "doc": (m.function.__doc__ or "").strip()}
                     for m in METRICS.values()},
