@@ -176,3 +176,14 @@ def test_information_is_a_campaign_and_study_file_setting_outside_the_default_ha
         parse_study_file(_study_doc(information="future"))
     with pytest.raises(ValueError, match="Campaign.information"):
         Campaign(name="c", controllers=(ControllerSpec("pid"),), scenarios=("none",), information="all")
+
+
+def test_results_pages_say_which_information_setting_they_show():
+    from studies.analysis.results import run_campaign
+    from studies.report.pages import comparison_page
+
+    for info, text in (("preview", "*H-step preview*"), ("sample", "no controller sees the future reference")):
+        camp = Campaign(name="info", controllers=(ControllerSpec("pid"),), scenarios=("none-v1",), draws=1,
+                        duration=1.0, metrics=("mse",), information=info)
+        page = comparison_page(run_campaign(camp), camp)
+        assert text in page and f"run(s), {info} information setting" in page and f"- **information**: {info}" in page

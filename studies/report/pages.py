@@ -298,6 +298,14 @@ def metric_table():
 
 
 # -- the Results pages ----------------------------------------------------------------
+#: What each information setting means, in one sentence of a results page (docs/decisions.md#information-settings).
+_INFORMATION_TEXT = {
+    "preview": "Information setting *H-step preview*: the controllers that can use the reference's next samples "
+               "(NMPC, the LQ tracker) do; the others see it sample by sample.",
+    "sample": "Information setting *sample by sample*: no controller sees the future reference.",
+}
+
+
 def _percent(x, unit: str = " %") -> str:
     """A fraction as a percentage with one decimal (``—`` if undefined)."""
     return f"{100 * x:.1f}{unit}" if math.isfinite(x) else format_value(x)
@@ -349,7 +357,7 @@ def comparison_page(result, campaign, *, figures: dict | None = None, title: str
     extra = {"campaign hash": f"`{campaign.config_hash[:12]}`", "study file": f"`{source}`" if source else "—",
              "draws": f"{campaign.draws} per (scenario, controller), nominal plant" if not campaign.parameters
              else f"{campaign.draws} per (scenario, controller)",
-             "run seeds": _seeds_text(runs)}
+             "run seeds": _seeds_text(runs), "information": campaign.information}
     if wall is not None:
         extra["simulation time"] = f"{wall:.1f} s on this machine"
     md = [f"# {title}\n",
@@ -358,7 +366,8 @@ def comparison_page(result, campaign, *, figures: dict | None = None, title: str
           "Each scenario is a versioned {mod}`studies.experiment.scenarios` scenario and each column a "
           "metric of {mod}`studies.metrics` (window and unit in {doc}`../scenarios_metrics`). Values are "
           f"means over {campaign.draws} run(s) per cell (*runs ok* counts the runs that reached their end); "
-          "∞ means the run never settled, — that the value is undefined.\n",
+          "∞ means the run never settled, — that the value is undefined. "
+          f"{_INFORMATION_TEXT[campaign.information]}\n",
           provenance_block(extra, result.provenance)]
     for name in campaign.scenarios:
         sc = get_scenario(name)
@@ -366,7 +375,8 @@ def comparison_page(result, campaign, *, figures: dict | None = None, title: str
         sub.insert(1, "runs ok", [ok[(name, c)] for c in sub["controller"]])
         md.append(f"\n## Scenario `{name}`\n\n{sc.description}.\n")
         # colon fences: a backtick fence's info string may not contain backticks
-        md.append(f":::{{table}} Scenario `{name}`: means over {campaign.draws} run(s)\n"
+        md.append(f":::{{table}} Scenario `{name}`: means over {campaign.draws} run(s), "
+                  f"{campaign.information} information setting\n"
                   f":name: table-{name}\n\n" + to_markdown(sub) + "\n:::\n")
         if figures and name in figures:
             md.append(f":::{{figure}} {figures[name]}\n:name: fig-{name}\n:width: 100%\n\n"
@@ -444,12 +454,12 @@ def campaign_page(result, study, *, figures=(), source: str = "") -> str:
     md = [f"# Parameter-uncertainty campaign `{c.name}`\n",
           f"{c.draws} uncertain plants per (scenario, controller), drawn by Latin hypercube sampling "
           f"over {ranges}, the same draws and disturbance seeds for every controller (paired). "
-          f"Controllers design with the {c.design} plant. Statistics by "
+          f"Controllers design with the {c.design} plant. {_INFORMATION_TEXT[c.information]} Statistics by "
           "{func}`studies.analysis.statistics.compare_controllers`: each controller against the baseline "
           f"`{st.baseline}` on the same draws, {100 * st.confidence:g} % {st.method} bootstrap "
           f"confidence intervals ({st.resamples} resamples) and a Wilcoxon signed-rank p-value.\n",
           provenance_block({"campaign hash": f"`{c.config_hash[:12]}`", "study file": f"`{source}`",
-                            "campaign seed": c.seed, "draws": c.draws,
+                            "campaign seed": c.seed, "draws": c.draws, "information": c.information,
                             "scenarios": ", ".join(f"`{s}`" for s in c.scenarios),
                             "controllers": ", ".join(f"`{x}`" for x in c.labels),
                             "runs": f"{len(runs)} ({int((runs['status'] == 'ok').sum())} ok)"
