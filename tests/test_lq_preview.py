@@ -187,3 +187,11 @@ def test_results_pages_say_which_information_setting_they_show():
                         duration=1.0, metrics=("mse",), information=info)
         page = comparison_page(run_campaign(camp), camp)
         assert text in page and f"run(s), {info} information setting" in page and f"- **information**: {info}" in page
+
+
+def test_passes_the_controller_contract_bit_exact():
+    """check_controller: among others, a batch equals its runs alone, bit for bit."""
+    from controllers import check_controller, make_controller
+
+    report = check_controller(lambda: make_controller("lq-preview", gains=LqPreviewGains(horizon=7)))
+    assert report.name == "lq-preview" and "batch = single runs" in report.properties
