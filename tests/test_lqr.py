@@ -115,17 +115,21 @@ def test_discrete_gain_equals_direct_discrete_riccati_solution(sampled_design):
 def test_discrete_design_knows_the_aliased_modes_the_continuous_one_does_not():
     """The continuous gain sees the 3rd and 4th modes at 59.5 and 116 rad/s, above the Nyquist
     frequency (31.4 rad/s); sampled at 10 Hz they alias to about 3.3 and 9.8 rad/s, next to the
-    first mode. The sampled design weights them there, and the loop's distance to -1 grows."""
-    from studies.analysis.margins import lqr_system, plant_system
+    first mode. The sampled design weights them there: every margin of the loop grows (measured:
+    gain 3.71 -> 5.00, phase 22.6 -> 61.1 deg, delay 18 -> 66 ms, min |1 + L| 0.38 -> 0.80)."""
+    from studies.analysis.margins import frequency_grid, frequency_response, lqr_system, loop_of, margins_of, plant_system
 
     plant = plant_system(CraneParams(), 0.1)
-    margin = {}
+    m, distance = {}, {}
     for design in LQR_DESIGNS:
-        ctrl = LqrController(design=design)
-        loop = -(lqr_system(ctrl) * plant)
-        margin[design] = float(control.stability_margins(loop)[2])  # min |1 + L(e^jwT)|
-        assert np.all(np.abs(control.poles(control.feedback(loop, 1, sign=-1))) < 1)
-    assert margin["discrete"] > 1.5 * margin["continuous"], margin  # measured 0.80 against 0.38
+        loop = loop_of(lqr_system(LqrController(design=design)), plant)
+        m[design] = margins_of(loop, delays=False)
+        distance[design] = float(np.min(np.abs(1 + frequency_response(loop, frequency_grid(loop)))))
+        assert m[design].stable and m[design].confirmed
+    assert distance["discrete"] > 1.5 * distance["continuous"], distance
+    assert m["discrete"].gain_margin > 1.2 * m["continuous"].gain_margin
+    assert m["discrete"].phase_margin > 2 * m["continuous"].phase_margin
+    assert m["discrete"].delay_margin > 2 * m["continuous"].delay_margin
     assert LqrController().design == "discrete"
     np.testing.assert_array_equal(LqrController(design="continuous").K_, design_lqr(CraneParams()).K[0])
     with pytest.raises(ValueError, match=r"LqrController\.design = 'sampled' is not allowed"):
