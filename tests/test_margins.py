@@ -125,6 +125,7 @@ def faithful_loops():
 
     plant = plant_system(CraneParams(), DT)
     ctrls = {name: make_controller(name, dt=DT) for name in ("pid", "lqr")}
+    ctrls["lqr-continuous"] = make_controller("lqr", dt=DT, design="continuous")  # the design before issue 24
     loops = {name: loop_of(linear_form(c), plant) for name, c in ctrls.items()}
     return ctrls, loops, {name: margins_of(loop) for name, loop in loops.items()}
 
@@ -136,7 +137,8 @@ def _closed_loop_stable(loop: Loop, gain: float) -> bool:
     return bool(np.max(np.abs(control.poles(control.feedback(gain * loop.to_control(), 1)))) < 1)
 
 
-@pytest.mark.parametrize("name, gm, pm, w_c", [("pid", 4.6166, 33.684, 21.990), ("lqr", 3.7100, 22.571, 22.227)])
+@pytest.mark.parametrize("name, gm, pm, w_c", [("pid", 4.6166, 33.684, 21.990), ("lqr", 4.9977, 61.063, 4.9667),
+                                                ("lqr-continuous", 3.7100, 22.571, 22.227)])
 def test_gain_margins_are_confirmed_by_eigenvalues(faithful_loops, name, gm, pm, w_c):
     _, loops, margins = faithful_loops
     loop, m = loops[name], margins[name]
