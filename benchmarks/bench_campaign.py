@@ -45,8 +45,8 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 
-from studies.experiment.campaign import Campaign  # noqa: E402
-from studies.experiment.specs import ControllerSpec, ParameterRange  # noqa: E402
+from studies.experiment import Campaign  # noqa: E402
+from studies.experiment import ControllerSpec, ParameterRange  # noqa: E402
 from studies.run.pipeline import execute_campaign, plan_jobs, run_chunk  # noqa: E402
 from studies.run.executors import LocalExecutor, SerialExecutor, default_workers  # noqa: E402
 from studies.run.store import ResultStore, rows_equal  # noqa: E402
@@ -166,7 +166,7 @@ def _nmpc(args):
 def _warm_nmpc(gains_json):
     """Build the NMPC once in a worker (its JIT code then comes from the cache)."""
     from controllers import make_controller
-    from studies.experiment.campaign import build_gains
+    from studies.experiment.specs import build_gains
 
     make_controller("nmpc", gains=build_gains("nmpc", json.loads(gains_json)))
     time.sleep(0.3)

@@ -29,7 +29,6 @@ learning rates scaled, over seeds 0-9.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import time
 
 import numpy as np
@@ -127,7 +126,7 @@ def run_cost(name: str, B: int, repeat: int) -> tuple[float, float]:
     """Best wall time [s] of a 20 s closed loop of ``B`` runs, and the controller's share of it [s]."""
     from controllers import make_controller
     from ocp_crane import CraneModel, CraneParams, Plant
-    from studies.run.simulation import closed_loop
+    from studies.run import closed_loop
 
     plant = Plant(CraneModel(CraneParams()), dt=0.1)
     t = np.arange(201) * 0.1
@@ -153,12 +152,12 @@ def figures() -> None:
     from controllers.proposed import ProposedController, ProposedGains
     from ocp_crane import CraneModel, CraneParams, Plant, forcing_vector
     from studies import metrics
-    from studies.experiment.references import Quintic
-    from studies.run.simulation import closed_loop
+    from studies.experiment import Quintic
+    from studies.run import closed_loop
 
     plant = Plant(CraneModel(CraneParams()), dt=0.1)
     ref = Quintic().sample(np.arange(201) * 0.1)
-    names = [n for n in CONTROLLER_NAMES if n != "nmpc" or importlib.util.find_spec("controllers.nmpc")]
+    names = list(CONTROLLER_NAMES)
     print("smooth reference, faithful plant, no disturbance, 20 s (settling from t = 0, the move's start)")
     print(f"{'controller':<10} {'t_s 2% [s]':>10} {'t_s 5% [s]':>10} {'MSE [m^2]':>11} {'max|e| [m]':>11} "
           f"{'chattering [N^2/s]':>19} {'TV [N]':>8} {'max|u| [N]':>10}")

@@ -109,7 +109,8 @@ def sizes_table(sizes, old_max: int, repeats: int, n_resamples: int) -> None:
 def campaign(n_metrics: int) -> None:
     import pandas as pd
 
-    from studies.analysis.statistics import Claim, compare_controllers, compare_effects, evaluate_claims
+    from studies.analysis.statistics import compare_controllers, compare_effects, evaluate_claims
+    from studies.experiment import Claim
 
     controllers, scenarios, draws = ("pid", "lqr", "hsmc", "nnsmc", "proposed"), ("s1", "s2"), 100_000
     rng = np.random.default_rng(1)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ocp_crane import _checks
+from ocp_crane import checks
 from ocp_crane.batched import dot_rows, matvec_rows
 from ocp_crane.blas import one_thread
 
@@ -78,7 +78,7 @@ class LqPreviewGains:
     preview: bool = True
 
     def __post_init__(self):
-        object.__setattr__(self, "horizon", _checks.integer("LqPreviewGains", "horizon", self.horizon, 1, 1000))
+        object.__setattr__(self, "horizon", checks.integer("LqPreviewGains", "horizon", self.horizon, 1, 1000))
         check_gains(self, positive=("input",), non_negative=("position", "velocity", "tip", "tip_rate", "input_rate"),
                     choices={"terminal": TERMINALS, "preview": (True, False)})
 
@@ -244,14 +244,14 @@ class LqPreviewController(Controller):
         from .lqr import design_lqr
 
         owner = "LqPreviewController"
-        self.force_std = _checks.real(owner, "force_std", force_std, lo=0.0, lo_strict=True)
-        self.load_force_std = _checks.real(owner, "load_force_std", load_force_std, lo=0.0, lo_strict=True)
+        self.force_std = checks.real(owner, "force_std", force_std, lo=0.0, lo_strict=True)
+        self.load_force_std = checks.real(owner, "load_force_std", load_force_std, lo=0.0, lo_strict=True)
         try:
-            std = tuple(_checks.real(owner, "measurement_std", s, lo=0.0, lo_strict=True) for s in measurement_std)
+            std = tuple(checks.real(owner, "measurement_std", s, lo=0.0, lo_strict=True) for s in measurement_std)
         except (TypeError, ValueError):
             std = ()
         if len(std) != 5:
-            raise ValueError(f"measurement_std = {_checks.show(measurement_std)} is not allowed: need 5 finite "
+            raise ValueError(f"measurement_std = {checks.show(measurement_std)} is not allowed: need 5 finite "
                              "values > 0")
         self.measurement_std = std
         g = self.gains

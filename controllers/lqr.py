@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ocp_crane import _checks
+from ocp_crane import checks
 from ocp_crane.batched import dot_rows, matvec_rows
 from ocp_crane.blas import one_thread
 
@@ -168,7 +168,7 @@ def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
     from ocp_crane import CraneModel
 
     if dt is not None:
-        dt = _checks.real("design_lqr", "dt", dt, lo=0.0, lo_strict=True, hi=3600.0)
+        dt = checks.real("design_lqr", "dt", dt, lo=0.0, lo_strict=True, hi=3600.0)
     if model is not None and design_params is None:
         design_params = model.params
     params = design_params_or_default(design_params)
@@ -263,22 +263,22 @@ class LqrController(Controller):
         super().__init__(gains=gains, design_params=design_params, dt=dt, u_min=u_min, u_max=u_max)
         from ocp_crane import CraneModel
 
-        self.integral = _checks.boolean("LqrController", "integral", integral)  # "no" is not False
-        self.feedforward = _checks.boolean("LqrController", "feedforward", feedforward)
+        self.integral = checks.boolean("LqrController", "integral", integral)  # "no" is not False
+        self.feedforward = checks.boolean("LqrController", "feedforward", feedforward)
         if not isinstance(design, str) or design not in LQR_DESIGNS:
-            raise ValueError(f"LqrController.design = {_checks.show(design)} is not allowed: must be one of "
+            raise ValueError(f"LqrController.design = {checks.show(design)} is not allowed: must be one of "
                              f"{LQR_DESIGNS}")
         self.design = design
         try:
-            std = np.asarray([_checks.real("LqrController", "measurement_std", s, lo=0.0, lo_strict=True)
+            std = np.asarray([checks.real("LqrController", "measurement_std", s, lo=0.0, lo_strict=True)
                               for s in measurement_std], dtype=float)
         except (TypeError, ValueError):
             std = np.zeros(0)
         if std.shape != (5,):
-            raise ValueError(f"measurement_std = {_checks.show(measurement_std)} is not allowed: need 5 finite "
+            raise ValueError(f"measurement_std = {checks.show(measurement_std)} is not allowed: need 5 finite "
                              "values > 0")
-        self.force_std = force_std = _checks.real("LqrController", "force_std", force_std, lo=0.0, lo_strict=True)
-        self.load_force_std = load_force_std = _checks.real("LqrController", "load_force_std", load_force_std,
+        self.force_std = force_std = checks.real("LqrController", "force_std", force_std, lo=0.0, lo_strict=True)
+        self.load_force_std = load_force_std = checks.real("LqrController", "load_force_std", load_force_std,
                                                             lo=0.0, lo_strict=True)
         self.measurement_std = tuple(float(s) for s in std)
         model = CraneModel(self.design_params)

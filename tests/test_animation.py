@@ -22,12 +22,11 @@ def test_frame_times_cover_the_run_at_the_frame_rate():
 
 
 def test_the_load_drawn_is_the_plants_tip_deflection():
-    from studies.experiment.scenarios import get_scenario
+    from studies import get_scenario, run_study
     from studies.report.animation import load_deflection
-    from studies.run.study import run_study
 
     sc = get_scenario("low").with_(duration=3.0)
-    run = run_study(["pid"], [sc]).results[0]
+    run = run_study(["pid"], [sc]).select()[0]
     w = load_deflection(run, sc.plant.L, [0.0, sc.plant.L])
     assert np.abs(run.tip_deflection).max() > 1e-3  # the load swings
     np.testing.assert_allclose(w[:, 1], run.tip_deflection, rtol=1e-10, atol=1e-13)  # the plant's own output

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import re
 import subprocess
@@ -14,15 +13,14 @@ import pytest
 
 from controllers import CONTROLLER_NAMES, ControllerCheckError, check_controller, controller_class, make_controller
 from controllers._common import AccelerationEstimate
-from controllers.base import ControllerError
+from controllers import ControllerError
 from controllers.check import PROPERTIES, synthetic_measurements
 from controllers.pid import PidController, PidGains
 from ocp_crane import MEASUREMENT_LABELS, CraneParams
 from helpers import quintic_reference, settling_time
 
-#: Every registered controller whose module exists (NMPC joins once controllers/nmpc.py does).
-AVAILABLE = tuple(n for n in CONTROLLER_NAMES
-                  if importlib.util.find_spec(controller_class.__module__ + "." + n) is not None)
+#: Every registered controller of the paper's comparison.
+AVAILABLE = CONTROLLER_NAMES
 DT = 0.1
 
 
@@ -240,7 +238,7 @@ def test_acceleration_estimate_closed_form():
 @pytest.fixture(scope="module")
 def smooth_runs(plant):
     """One 20 s run of every controller on the smooth reference, no disturbance (computed once)."""
-    from studies.run.simulation import closed_loop
+    from studies.run import closed_loop
 
     ref = quintic_reference()
     return {n: closed_loop(plant, make_controller(n), reference=ref, seeds=0, throw=False)[0]

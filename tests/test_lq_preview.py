@@ -11,10 +11,8 @@ from controllers.base import Controller
 from controllers.lq_preview import LqPreviewController, LqPreviewGains, design_lq_preview
 from controllers.lqr import discretize
 from ocp_crane import CraneModel, CraneParams
-from studies.experiment.campaign import Campaign
-from studies.experiment.specs import ControllerSpec
-from studies.experiment.studyfile import StudyFileError, parse_study_file
-from studies.run.simulation import closed_loop
+from studies.experiment import Campaign, ControllerSpec, StudyFileError, parse_study_file
+from studies.run import closed_loop
 
 DT = 0.1
 
@@ -89,7 +87,7 @@ def test_gains_are_nmpcs_and_checked():
 
 
 def _switching():
-    from studies.experiment.scenarios import get_scenario
+    from studies.experiment import get_scenario
 
     return get_scenario("switch-none-v1")
 
@@ -147,7 +145,7 @@ def test_sample_setting_gives_no_controller_a_future_reference(plant):
         steps = [e for e in Recorder.log if e[0] == "step"]
         assert len(steps) == len(R) and all(np.array_equal(r[0], R[k]) for _, k, r in steps)
     # and through a whole campaign (the pipeline every study and tuning uses)
-    from studies.run.pipeline import execute_campaign
+    from studies.run import execute_campaign
 
     Recorder.log = []
     camp = Campaign(name="info", controllers=(ControllerSpec("recorder", lambda sc: Recorder(dt=sc.dt)),),
@@ -179,13 +177,13 @@ def test_information_is_a_campaign_and_study_file_setting_outside_the_default_ha
 
 
 def test_results_pages_say_which_information_setting_they_show():
-    from studies.analysis.results import run_campaign
-    from studies.report.pages import comparison_page
+    from studies.analysis import run_campaign
+    from studies.report import comparison_page
 
     for info, text in (("preview", "*H-step preview*"), ("sample", "no controller sees the future reference")):
         camp = Campaign(name="info", controllers=(ControllerSpec("pid"),), scenarios=("none-v1",), draws=1,
                         duration=1.0, metrics=("mse",), information=info)
-        page = comparison_page(run_campaign(camp), camp)
+        page = comparison_page(run_campaign(camp))
         assert text in page and f"run(s), {info} information setting" in page and f"- **information**: {info}" in page
 
 

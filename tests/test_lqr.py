@@ -81,7 +81,7 @@ def test_kalman_estimator_is_stable_and_tracks_the_plant(plant):
     E = (np.eye(n) - ctrl._L @ ctrl._C) @ ctrl._Ad
     assert np.max(np.abs(np.linalg.eigvals(E))) < 1.0
     # on the faithful plant the estimate of the tip deflection follows the true one
-    from studies.run.simulation import closed_loop
+    from studies.run import closed_loop
 
     from test_controllers import quintic_reference
 
@@ -141,7 +141,7 @@ def test_discrete_design_knows_the_aliased_modes_the_continuous_one_does_not():
 def test_discrete_design_chatters_less_at_about_the_same_mse(plant):
     """On the paper step (measured: chattering -42 %, MSE +1.5 %)."""
     import studies.metrics as M
-    from studies.run.simulation import closed_loop
+    from studies.run import closed_loop
 
     ref = np.zeros((101, 3))
     ref[:, 0] = 1.2

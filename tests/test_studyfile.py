@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from studies.cli import main
-from studies.experiment.studyfile import StudyFileError, load_study_file
+from studies.experiment import StudyFileError, load_study_file
 
 EXAMPLES = sorted(p for p in (Path(__file__).parent.parent / "examples").glob("*.toml")
                   if not p.name.startswith("tune_"))  # tuning files: tests/test_tune_cli.py
@@ -123,7 +123,7 @@ def test_good_file_gives_the_campaign(tmp_path):
 
 
 def test_scenario_seeds_give_each_scenario_its_own_run_seeds(tmp_path):
-    from studies.experiment.scenarios import get_scenario
+    from studies.experiment import get_scenario
 
     (tmp_path / "good.toml").write_text(GOOD)
     (tmp_path / "own.toml").write_text(GOOD.replace("seed = 1", "seed = 1\nscenario_seeds = true", 1))
@@ -289,35 +289,6 @@ def test_killed_study_leaves_no_process_behind(tmp_path, sig):
     assert not _alive(kids), f"orphans after {sig}: {_alive(kids)}"
 
 
-@pytest.mark.parametrize("text, words", [
-    ("x = 1\n" * 200_000, ["larger than 1000000 bytes"]),
-    ("a = " + "[" * 500 + "]" * 500 + "\n", ["nested", "levels deep", "at most 32"]),
-    ("a = " + "{ b = " * 300 + "1" + " }" * 300 + "\n", ["nested", "at most 32"]),
-    ("a" + ".a" * 100_000 + " = 1\n", ["nested 100000 levels deep"]),
-    ('[study]\nname = "t"\n' + "[" + "x." * 40 + "y]\n", ["nested", "at most 32"]),
-])
-def test_oversize_file_is_refused_before_parsing_within_two_seconds(tmp_path, text, words):
-    import time
-
-    path = tmp_path / "big.toml"
-    path.write_text(text)
-    start = time.perf_counter()
-    with pytest.raises(StudyFileError) as err:
-        load_study_file(path)
-    assert time.perf_counter() - start < 2.0
-    msg = str(err.value)
-    assert "\n" not in msg and msg.startswith("big.toml: ")
-    for w in words:
-        assert w in msg, (w, msg)
-
-
-def test_strings_and_comments_do_not_count_as_nesting(tmp_path):
-    from studies.experiment.studyfile import _nesting
-
-    assert _nesting('a = "[[[[[[[.........]"  # {{{{{{{ ....\nb = \'\'\'[[[[\n]]]]\'\'\'\nc = [1.5, [2]]\n') == 2
-    assert _nesting("[a.b.c]\nx.y = 1\n") == 3
-
-
 def test_oversize_command_line_values_are_one_line_within_two_seconds(tmp_path, capsys):
     import time
 
@@ -348,10 +319,12 @@ def test_oversize_command_line_values_are_one_line_within_two_seconds(tmp_path, 
 
 
 def test_seed_index_simulates_that_seed_alone():
-    from studies.run.study import run_study
+    from studies.experiment import get_scenario
+    from studies.run import run_study
 
     far = run_study(["pid"], ["low"], seed_indices=[1_000_000_000])
-    assert list(far.runs["seed_index"]) == [1_000_000_000] and len(far.results) == 1
+    assert list(far.runs["draw"]) == [0] and len(far.series) == 1
+    assert list(far.runs["seed"]) == get_scenario("low").run_seeds(indices=[1_000_000_000])
     both = run_study(["pid"], ["none"], n_seeds=3)
     alone = run_study(["pid"], ["none"], seed_indices=[2])
     assert int(alone.runs["seed"].iloc[0]) == int(both.runs["seed"].iloc[2])

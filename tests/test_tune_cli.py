@@ -3,11 +3,12 @@ tuned-gains files feed ``crane compare --gains`` and study files."""
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from studies.cli import main
-from studies.experiment.gainsfile import GainsFileError, load_gains_file, write_gains_file
-from studies.experiment.tunefile import load_tuning_file
+from studies.experiment import GainsFileError, load_gains_file, write_gains_file
+from studies.tuning import load_tuning_file
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tune_paper.toml"
 
@@ -57,6 +58,10 @@ BAD = [
     ("seed = 2\n", "seed = 1\n", ["[heldout]", "share", "run seed"]),
     ('scenarios = ["none", "random"]', 'scenarios = ["none"]', ["[heldout]", "scenario type out"]),
     ("[space.pid]", "[space.lqr]", ["[space]", "unknown controller 'lqr'"]),
+    ('claims = "none"', 'claims = "none"\n[convergence]\nwindow = 0.0', ["[convergence]", "window = 0.0", "(0, 1]"]),
+    ('claims = "none"', 'claims = "none"\n[convergence]\npatience = 3', ["[convergence]", "patience"]),
+    ("seed = 2\n", "seed = 2\noutside = 1.5\n", ["[heldout]", "outside = 1.5", "[0, 1)"]),
+    ("seed = 1\n", "seed = 1\noutside = 0.5\n", ["[training]", "outside"]),
 ]
 
 
@@ -90,8 +95,20 @@ def test_the_example_validates():
 
 def test_a_tiny_tuning_writes_gains_that_compare_and_study_files_accept(tmp_path, capsys):
     (tmp_path / "t.toml").write_text(GOOD)
-    code, out, err = run_cli(["tune", str(tmp_path / "t.toml"), "--no-figures", "--quiet"], capsys)
+    code, out, err = run_cli(["tune", str(tmp_path / "t.toml"), "--no-figures"], capsys)
     assert code == 0, err
+    # one line per finished trial as it finishes (serial executor: the studies run here)
+    import re
+
+    text = err.replace("\r", "\n")  # the bar redraws itself with carriage returns
+    lines = re.findall(r"^  (pid|hsmc) seed 0 trial (\d)/3: objective (\S+), best (\S+) \(trial (\d)\)(.*)$", text, re.M)
+    assert [(c, int(k)) for c, k, *_ in lines] == [("pid", 1), ("pid", 2), ("pid", 3), ("hsmc", 1), ("hsmc", 2),
+                                                 ("hsmc", 3)]
+    assert all(note == ", the defaults" for c, k, *_, note in lines if k == "1")
+    for c in ("pid", "hsmc"):  # best so far: the running minimum of the objectives
+        values = [float(v) for cc, _, v, *_ in lines if cc == c]
+        bests = [float(b) for cc, _, _, b, *_ in lines if cc == c]
+        assert np.allclose(bests, np.minimum.accumulate(values), rtol=1e-3)
     folder = tmp_path / "out"
     for name in ("trials.csv", "heldout.csv", "ranking.csv", "summary.md", "tuning"):
         assert (folder / name).exists(), name
@@ -117,7 +134,7 @@ name = "pid"
 label = "pid-tuned"
 gains_file = "{files[1]}"
 """)
-    from studies.experiment.studyfile import load_study_file
+    from studies.experiment import load_study_file
 
     study = load_study_file(tmp_path / "s.toml")
     assert study.campaign.controller("pid-tuned").gains == gains
@@ -133,7 +150,7 @@ def test_bad_gains_files_name_the_key(tmp_path):
                             meta={"seed": 0})
     assert load_gains_file(good)[:2] == ("pid", {"Kp": 900.0})
     for text, word in ((good.read_text().replace("Kp = 900.0", "Kq = 900.0"), "no gain 'Kq'"),
-                       (good.read_text().replace('controller = "pid"', 'controller = "pdi"'), "controller = 'pdi'"),
+                       (good.read_text().replace('controller = "pid"', 'controller = "pdi"'), 'controller = "pdi" is not allowed'),
                        (good.read_text().replace("Kp = 900.0", "Kp = -900.0"), "Kp = -900.0"),
                        (good.read_text().replace("-v1", "-v9"), "format")):
         (tmp_path / "bad.toml").write_text(text)

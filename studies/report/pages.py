@@ -1,7 +1,7 @@
 """The Markdown the documentation includes: tables and results turned into page text.
 
 Each function takes what was computed (a DataFrame of :mod:`studies.analysis.validation`,
-a :class:`~studies.analysis.results.CampaignResult`, the registries of controllers, scenarios
+a :class:`~studies.run.campaign_result.CampaignResult`, the registries of controllers, scenarios
 and metrics) and returns MyST Markdown; it computes nothing itself. The docs extension
 (``docs/_ext/crane_docs.py``) only writes these strings into the source tree. Tables go
 through :func:`studies.analysis.tables.to_markdown`, provenance through
@@ -16,11 +16,10 @@ import math
 
 from ..analysis.tables import format_value, to_markdown
 from ..analysis.audit import format_reduction
-from ..run.store import provenance
+from ..run.provenance import provenance
 
 __all__ = ["provenance_block", "validation_page", "gains_table", "gains_page", "sign_convention_page",
-           "scenario_table", "metric_table", "comparison_page", "audit_page", "campaign_page",
-           "PUBLIC_PACKAGES", "public_modules", "object_home", "api_pages"]
+           "scenario_table", "metric_table", "comparison_page", "audit_page", "campaign_page", "margins_page"]
 
 
 # -- provenance ---------------------------------------------------------------------
@@ -194,7 +193,7 @@ def gains_table(name: str, overrides: dict | None = None):
     Parameters
     ----------
     name : str
-        A registry name (:data:`controllers.CONTROLLER_NAMES`).
+        A registered name (:func:`controllers.controller_names`).
     overrides : dict, optional
         Field -> value replacing defaults.
 
@@ -207,9 +206,9 @@ def gains_table(name: str, overrides: dict | None = None):
     import pandas as pd
     from numpydoc.docscrape import NumpyDocString
 
-    from ..experiment.specs import gains_class
+    from controllers import controller_record
 
-    gcls = gains_class(name)
+    gcls = controller_record(name).gains_type
     if gcls is None:
         return None
     gains = gcls(**(overrides or {}))
@@ -223,24 +222,19 @@ def gains_table(name: str, overrides: dict | None = None):
 
 def gains_page() -> str:
     """Every registered controller with the defaults of its gains (:func:`gains_table`)."""
-    from controllers import CONTROLLER_NAMES, controller_class
-
-    from ..experiment.specs import gains_class
+    from controllers import CONTROLLER_NAMES, controller_record
 
     md = []
     for name in CONTROLLER_NAMES:
-        try:
-            cls = controller_class(name)
-        except ImportError as exc:
-            md.append(f"### `{name}`\n\nNot available in this build ({exc}).\n")
-            continue
+        record = controller_record(name)
+        cls = record.load()
         md.append(f"### `{name}`: {{class}}`~{cls.__module__}.{cls.__name__}`\n")
         md.append(((cls.__doc__ or "").strip().splitlines() or [""])[0] + "\n")
         table = gains_table(name)
         if table is None:
             md.append("No gains dataclass.\n")
             continue
-        gcls = gains_class(name)
+        gcls = record.gains_type
         table = table.assign(gain=[f"`{g}`" for g in table["gain"]], value=[f"`{x}`" for x in table["value"]])
         md.append(f"Defaults of {{class}}`~{gcls.__module__}.{gcls.__name__}`:\n\n"
                   + to_markdown(table.rename(columns={"value": "default",
@@ -316,6 +310,15 @@ _INFORMATION_TEXT = {
 }
 
 
+def _information(result) -> str:
+    """The information setting a result was run in (its campaign configuration omits the default)."""
+    return (result.config.get("campaign") or {}).get("information", "preview")
+
+
+def _information_text(information: str) -> str:
+    return _INFORMATION_TEXT.get(information, f"Information setting `{information}`.")
+
+
 def _percent(x, unit: str = " %") -> str:
     """A fraction as a percentage with one decimal (``—`` if undefined)."""
     return f"{100 * x:.1f}{unit}" if math.isfinite(x) else format_value(x)
@@ -328,21 +331,30 @@ def _seeds_text(runs) -> str:
 
 
 def _runs_ok(runs) -> dict:
-    """``{(scenario, controller): "k/n"}``: how many runs reached their end."""
-    ok = runs.groupby(["scenario", "controller"], sort=False)["status"]
+    """``{(scenario, controller): "k/n"}``: how many runs reached their end (outcome ``ok``)."""
+    ok = runs.groupby(["scenario", "controller"], sort=False)["outcome"]
     return {key: f"{int((s == 'ok').sum())}/{len(s)}" for key, s in ok}
 
 
-def comparison_page(result, campaign, *, figures: dict | None = None, title: str = "Controller comparison",
+def _description(name: str) -> str:
+    """The description of a ready-made scenario (``""`` for another one)."""
+    from ..experiment.scenarios import get_scenario
+
+    try:
+        return get_scenario(name).description
+    except ValueError:
+        return ""
+
+
+def comparison_page(result, *, figures: dict | None = None, title: str = "Controller comparison",
                     source: str = "") -> str:
     """The comparison page: per scenario, the mean of every metric per controller.
 
     Parameters
     ----------
-    result : studies.analysis.results.CampaignResult
-        The campaign's results (``runs``, ``provenance``, ``summary``).
-    campaign : studies.experiment.campaign.Campaign
-        What was run (its metrics are the columns; its gains are listed).
+    result : studies.run.campaign_result.CampaignResult
+        What was run and measured: its runs (its metrics are the columns), its configuration
+        (its gains are listed), provenance and summary.
     figures : dict, optional
         ``{scenario: path}`` of a figure to show under each scenario's table, relative to the
         page.
@@ -357,49 +369,50 @@ def comparison_page(result, campaign, *, figures: dict | None = None, title: str
         MyST Markdown of a whole page.
     """
     from ..analysis.tables import comparison_table
-    from ..experiment.scenarios import get_scenario
 
     runs = result.runs
-    metrics = [m for m in campaign.metrics if m in runs.columns]
+    metrics = result.metrics
     table = comparison_table(runs, metrics)
     ok = _runs_ok(runs)
     wall = (result.summary or {}).get("wall_time")
-    extra = {"campaign hash": f"`{campaign.config_hash[:12]}`", "study file": f"`{source}`" if source else "—",
-             "draws": f"{campaign.draws} per (scenario, controller), nominal plant" if not campaign.parameters
-             else f"{campaign.draws} per (scenario, controller)",
-             "run seeds": _seeds_text(runs), "information": campaign.information}
+    information = _information(result)
+    per_cell = int(runs.groupby(["scenario", "controller"]).size().max()) if len(runs) else 0
+    drawn = bool((result.config.get("campaign") or {}).get("parameters"))
+    extra = {"campaign hash": f"`{result.config_hash[:12]}`", "study file": f"`{source}`" if source else "—",
+             "draws": f"{per_cell} per (scenario, controller)" + ("" if drawn else ", nominal plant"),
+             "run seeds": _seeds_text(runs), "information": information}
     if wall is not None:
         extra["simulation time"] = f"{wall:.1f} s on this machine"
     md = [f"# {title}\n",
           "Every controller of the study file on the paper's conditions, run by "
-          "{func}`studies.analysis.results.run_campaign`; tables by {func}`studies.analysis.tables.comparison_table`. "
+          "{func}`studies.analysis.judgement.run_campaign`; tables by {func}`studies.analysis.tables.comparison_table`. "
           "Each scenario is a versioned {mod}`studies.experiment.scenarios` scenario and each column a "
           "metric of {mod}`studies.metrics` (window and unit in {doc}`../scenarios_metrics`). Values are "
-          f"means over {campaign.draws} run(s) per cell (*runs ok* counts the runs that reached their end); "
+          f"means over {per_cell} run(s) per cell (*runs ok* counts the runs that reached their end); "
           "∞ means the run never settled, — that the value is undefined. "
-          f"{_INFORMATION_TEXT[campaign.information]}\n",
+          f"{_information_text(information)}\n",
           provenance_block(extra, result.provenance)]
-    for name in campaign.scenarios:
-        sc = get_scenario(name)
+    for name in dict.fromkeys(runs["scenario"]):
         sub = table[table["scenario"] == name].drop(columns=["scenario"]).copy()
         sub.insert(1, "runs ok", [ok[(name, c)] for c in sub["controller"]])
-        md.append(f"\n## Scenario `{name}`\n\n{sc.description}.\n")
+        description = _description(name)
+        md.append(f"\n## Scenario `{name}`\n\n" + (f"{description}.\n" if description else ""))
         # colon fences: a backtick fence's info string may not contain backticks
-        md.append(f":::{{table}} Scenario `{name}`: means over {campaign.draws} run(s), "
-                  f"{campaign.information} information setting\n"
+        md.append(f":::{{table}} Scenario `{name}`: means over {per_cell} run(s), "
+                  f"{information} information setting\n"
                   f":name: table-{name}\n\n" + to_markdown(sub) + "\n:::\n")
         if figures and name in figures:
             md.append(f":::{{figure}} {figures[name]}\n:name: fig-{name}\n:width: 100%\n\n"
                       f"Scenario `{name}`, first draw: trolley position and reference, load tip "
                       "deflection w(L) and applied input u, controllers overlaid.\n:::\n")
-    bad = runs[runs["status"] != "ok"]
+    bad = runs[runs["outcome"] != "ok"]
     if len(bad):
         md.append("\n## Runs that did not finish\n\n"
                   + to_markdown(bad[["controller", "scenario", "draw", "seed", "status"]]))
     md.append("\n## Gains used\n\nThe gains each controller ran with (its defaults, with the "
               "study file's overrides applied).\n")
-    gains = campaign.resolved_config()["gains"]
-    for label in campaign.labels:
+    gains = result.config.get("gains") or {}
+    for label in result.labels:
         g = gains.get(label) or {}
         md.append(f"- `{label}`: " + (", ".join(f"{k} = {_gain_text(v)}" for k, v in g.items())
                                      or "no gains object"))
@@ -438,15 +451,13 @@ def audit_page(report, *, prov: dict | None = None) -> str:
             + body)
 
 
-def campaign_page(result, study, *, figures=(), source: str = "") -> str:
+def campaign_page(result, *, figures=(), source: str = "") -> str:
     """The parameter-uncertainty page: paired comparisons and claim verdicts of a campaign.
 
     Parameters
     ----------
-    result : studies.analysis.results.CampaignResult
-        With ``comparisons`` and ``claims`` (run with the study's statistics settings).
-    study : studies.experiment.studyfile.Study
-        The study file it ran.
+    result : studies.run.campaign_result.CampaignResult
+        Judged (``comparisons``, ``effects``, ``claims``: run with the study's statistics settings).
     figures : sequence of str
         Figure paths relative to the page (``paired_*`` and ``dist_*`` files).
     source : str
@@ -457,22 +468,28 @@ def campaign_page(result, study, *, figures=(), source: str = "") -> str:
     str
         MyST Markdown of a whole page.
     """
-    c, st, runs = study.campaign, study.statistics, result.runs
-    ranges = ", ".join(f"{p.name} ∈ [{p.low:g}, {p.high:g}]" + (f" ({p.scale})" if p.scale != "linear" else "")
-                       for p in c.parameters)
+    from ..experiment.settings import StatisticsSettings
+
+    c, runs = result.config.get("campaign") or {}, result.runs
+    st = result.statistics or StatisticsSettings(baseline=result.labels[0])
+    ranges = ", ".join(f"{p['name']} ∈ [{p['low']:g}, {p['high']:g}]"
+                       + (f" ({p['scale']})" if p.get("scale", "linear") != "linear" else "")
+                       for p in c.get("parameters", ()))
     wall = (result.summary or {}).get("wall_time")
-    md = [f"# Parameter-uncertainty campaign `{c.name}`\n",
-          f"{c.draws} uncertain plants per (scenario, controller), drawn by Latin hypercube sampling "
+    md = [f"# Parameter-uncertainty campaign `{result.name}`\n",
+          f"{c.get('draws')} uncertain plants per (scenario, controller), drawn by Latin hypercube sampling "
           f"over {ranges}, the same draws and disturbance seeds for every controller (paired). "
-          f"Controllers design with the {c.design} plant. {_INFORMATION_TEXT[c.information]} Statistics by "
+          f"Controllers design with the {c.get('design', 'nominal')} plant. "
+          f"{_information_text(_information(result))} Statistics by "
           "{func}`studies.analysis.statistics.compare_controllers`: each controller against the baseline "
           f"`{st.baseline}` on the same draws, {100 * st.confidence:g} % {st.method} bootstrap "
           f"confidence intervals ({st.resamples} resamples) and a Wilcoxon signed-rank p-value.\n",
-          provenance_block({"campaign hash": f"`{c.config_hash[:12]}`", "study file": f"`{source}`",
-                            "campaign seed": c.seed, "draws": c.draws, "information": c.information,
-                            "scenarios": ", ".join(f"`{s}`" for s in c.scenarios),
-                            "controllers": ", ".join(f"`{x}`" for x in c.labels),
-                            "runs": f"{len(runs)} ({int((runs['status'] == 'ok').sum())} ok)"
+          provenance_block({"campaign hash": f"`{result.config_hash[:12]}`", "study file": f"`{source}`",
+                            "campaign seed": c.get("seed"), "draws": c.get("draws"),
+                            "information": _information(result),
+                            "scenarios": ", ".join(f"`{s}`" for s in dict.fromkeys(runs["scenario"])),
+                            "controllers": ", ".join(f"`{x}`" for x in result.labels),
+                            "runs": f"{len(runs)} ({int((runs['outcome'] == 'ok').sum())} ok)"
                                     + (f", {wall:.1f} s for this build" if wall is not None else "")},
                            result.provenance)]
     comp = result.comparisons
@@ -503,7 +520,7 @@ def campaign_page(result, study, *, figures=(), source: str = "") -> str:
         )[["scenario", "metric", "controller", "n_pairs", "finite", ci, "ratio_of_means", "rank_p_holm", "verdict"]]
         md.append("\n## Effects, every pair kept\n\n"
                   f"Median paired ratio controller / `{st.baseline}` with its interval (never-settled runs kept "
-                  f"as ∞), the ratio of means beside it; verdict with a ±{100 * getattr(st, 'margin', 0.05):g} % "
+                  f"as ∞), the ratio of means beside it; verdict with a ±{100 * st.margin:g} % "
                   f"equivalence margin. Rule: {eff['rule'].iloc[0]}.\n\n"
                   + to_markdown(table.rename(columns={"n_pairs": "pairs", "finite": "finite (ctrl / base)",
                                                       "ratio_of_means": "ratio of means",
@@ -527,102 +544,3 @@ def campaign_page(result, study, *, figures=(), source: str = "") -> str:
         what = "paired comparison" if stem.startswith("paired_") else "distribution over the draws"
         md.append(f":::{{figure}} {f}\n:width: 90%\n\n`{stem}`: {what}.\n:::\n")
     return "\n".join(md) + "\n"
-
-
-# -- the API reference ------------------------------------------------------------------
-#: The packages whose API the site documents.
-PUBLIC_PACKAGES = ("ocp_crane", "controllers", "studies")
-
-
-def public_modules(package: str) -> list[str]:
-    """Importable public modules of ``package`` (names not starting with ``_``), sorted.
-
-    Parameters
-    ----------
-    package : str
-        A top-level package name, e.g. ``"ocp_crane"``.
-
-    Returns
-    -------
-    list of str
-        Dotted module names, the package itself first.
-    """
-    import importlib
-    import pkgutil
-
-    pkg = importlib.import_module(package)
-    names = [info.name for info in pkgutil.walk_packages(pkg.__path__, prefix=package + ".")
-             if not any(part.startswith("_") for part in info.name.split("."))]
-    # old paths kept for one release (``_MOVED_TO``) are not documented: their new homes are
-    names = [n for n in names if not _is_moved(n)]
-    return [package] + sorted(names)
-
-
-def _is_moved(module: str) -> bool:
-    import importlib.util
-
-    spec = importlib.util.find_spec(module)
-    origin = getattr(spec, "origin", None)
-    return bool(origin) and origin.endswith(".py") and "\n_MOVED_TO = " in open(origin, encoding="utf-8").read()
-
-
-def object_home(module, name: str) -> str:
-    """Dotted name of the module that defines ``module.name`` (for data: whose ``__all__`` has it)."""
-    import importlib
-
-    obj = getattr(module, name, None)
-    if inspect.isclass(obj) or inspect.isfunction(obj):
-        return f"{obj.__module__}.{name}"
-    if hasattr(module, "__path__"):
-        for m in public_modules(module.__name__)[1:]:
-            if name in getattr(importlib.import_module(m), "__all__", ()):
-                return f"{m}.{name}"
-    return f"{module.__name__}.{name}"
-
-
-def api_pages(packages=PUBLIC_PACKAGES) -> dict[str, str]:
-    """The API reference: ``{"index.md": ..., "<module>.md": ...}``, one page per public module.
-
-    A package's page documents what it defines itself and lists what it re-exports; a
-    module's page has a summary table of its ``__all__``, then the entries (autodoc inside
-    ``eval-rst``: autodoc emits reStructuredText).
-
-    Parameters
-    ----------
-    packages : sequence of str
-
-    Returns
-    -------
-    dict of str to str
-        File name (relative to the ``api`` folder) -> MyST Markdown.
-    """
-    import importlib
-
-    mods = [m for pkg in packages for m in public_modules(pkg)]
-    out = {}
-    for m in mods:
-        module = importlib.import_module(m)
-        exported = getattr(module, "__all__", None)
-        if hasattr(module, "__path__"):
-            own = [n for n in (exported or ()) if object_home(module, n) == f"{m}.{n}"]
-            members = f"   :members: {', '.join(own)}\n" if own else "   :no-members:\n"
-            text = f"# `{m}`\n\n```{{eval-rst}}\n.. automodule:: {m}\n{members}```\n"
-            reexported = [n for n in (exported or ()) if n not in own]
-            if reexported:
-                text += "\nRe-exported here, documented in their modules: " + ", ".join(
-                    f"{{py:obj}}`~{object_home(module, n)}`" for n in reexported) + "\n"
-        else:
-            names = exported if exported is not None else sorted(
-                n for n, o in vars(module).items() if not n.startswith("_")
-                and getattr(o, "__module__", None) == m and (inspect.isclass(o) or inspect.isfunction(o)))
-            summary = ""
-            if names:  # directive content: placed after the module docstring, before the members
-                summary = ("   .. autosummary::\n      :nosignatures:\n\n"
-                           + "".join(f"      {n}\n" for n in names) + "\n")
-            text = f"# `{m}`\n\n```{{eval-rst}}\n.. automodule:: {m}\n\n{summary}```\n"
-        out[f"{m}.md"] = text
-    toc = "\n".join(mods)
-    out["index.md"] = ("# API reference\n\nGenerated from the docstrings of the public modules (those not "
-                       "starting with `_`); each documents its `__all__`.\n\n"
-                       f"```{{toctree}}\n:maxdepth: 1\n\n{toc}\n```\n")
-    return out
