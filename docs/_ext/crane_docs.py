@@ -25,8 +25,12 @@ PROFILES = {"fast": ("study_fast.toml", "campaign_fast.toml"),
             "full": ("study_full.toml", "../examples/paper_uncertainty.toml")}
 AUDIT_SCENARIO = "none-v1"  # the paper names no scenario for its table
 AUDIT_DRAWS = 10  # paired uncertain plants of the docs' audit campaign
+#: Per profile: the frontier grid (:mod:`studies.analysis.frontier`) and whether NMPC runs against it.
+FRONTIER = {"fast": ("FAST_GRID", False), "full": ("FULL_GRID", True)}
 #: Per profile: the tuning file of the "Fair comparison" page (a release tunes examples/tune_paper.toml).
 TUNING = {"fast": "tune_fast.toml", "full": "../examples/tune_paper.toml"}
+#: The fast profile's frontiers, stored (``benchmarks/bench_frontier.py --write``): seeded into the cache.
+FAST_FRONTIERS = DOCS_DIR / "frontiers_fast.json"
 
 
 @contextlib.contextmanager
@@ -121,10 +125,49 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
         (gen / "fair.md").write_text(fair_comparison_page(DOCS_DIR / TUNING[profile], tuned,
                                                           figures_url=f"tuning/{tag}/figures"))
 
-    pages_written = ["comparison", "audit", "campaign", "fair"]
+    frontier_stage(gen, profile)
+
+    pages_written = ["comparison", "audit", "campaign", "fair", "frontier"]
     toc = "\n".join(f"/_generated/{p}" for p in pages_written)
     write_if_changed(gen / "fragments" / "results_toc.md", f"```{{toctree}}\n:maxdepth: 2\n\n{toc}\n```\n")
     return pages_written
+
+
+def frontier_stage(gen: Path, profile: str) -> None:
+    """The "results/frontier" page: each reference case's hindsight frontier (cached on disk) and the
+    controllers against it, written under ``gen``.
+
+    The fast profile seeds the cache from :data:`FAST_FRONTIERS` (validated by replay when read), so
+    a cold machine does not solve, and leaves the causal reference (floor solves) to the full profile.
+    """
+    from studies.analysis import frontier as FR
+    from studies.analysis import frontier_distances as FD
+    from studies.report import frontier_figure, frontier_page
+
+    grid_name, with_nmpc = FRONTIER[profile]
+    cases = FD.frontier_cases()
+    with stage("results/frontier", f"the hindsight frontiers of {', '.join(cases)} ({grid_name})"):
+        if profile == "fast":  # a cold machine (CI) reads the stored frontiers, validated by replay, not a solve
+            FR.seed_cache(FAST_FRONTIERS, cases, grid=FR.FAST_GRID)
+        controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if with_nmpc else [])
+        fr_result, frontiers, verdicts = FD.frontier_comparison(list(cases.values()), controllers,
+                                                                grid=getattr(FR, grid_name))
+        flags = dict(zip(verdicts.scenario, verdicts.discriminating))
+        (gen / "figures").mkdir(parents=True, exist_ok=True)
+        paths = {}
+        for name, f in frontiers.items():
+            fig = frontier_figure(f, fr_result.runs[fr_result.runs.scenario == name], discriminating=flags.get(name))
+            fig.savefig(gen / "figures" / f"frontier_{name}.png", dpi=110)
+            paths[name] = f"figures/frontier_{name}.png"
+        # the value of knowing the disturbance, at the floor (two floor solves per disturbed case: a release only)
+        causal = None
+        if profile == "full":
+            floors_only = FR.FrontierGrid(activity_weights=(0.0,), sway_fractions=(), starts=1)
+            causal = {n: FD.causal_reference(sc, sc.run_seeds(1)[0], grid=floors_only) for n, sc in cases.items()
+                      if sc.disturbance.name != "none"}
+        (gen / "frontier.md").write_text(frontier_page(fr_result, frontiers, verdicts, figures=paths, profile=profile,
+                                                       descriptions={n: sc.description for n, sc in cases.items()},
+                                                       causal=causal))
 
 
 def _on_builder_inited(app):
