@@ -31,7 +31,7 @@ __all__ = ["ControllerRecord", "CONTROLLER_NAMES", "ABLATION_NAMES", "GROUPS", "
 #: plug-ins, and a class named by its ``module:Class`` path (not registered: the caller's code).
 GROUPS = ("paper", "ablation", "plugin", "path")
 #: Registered controller names, in table order (the default set of a comparison).
-CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc")
+CONTROLLER_NAMES = ("pid", "lqr", "hsmc", "nnsmc", "proposed", "nmpc", "lq-preview")
 #: Registered ablations of the proposed law (:mod:`controllers.ablations`), in table order.
 ABLATION_NAMES = ("proposed-nn-off", "proposed-sigma-off", "proposed-theta-fixed", "proposed-theta-projection",
                   "proposed-eta-1e3", "proposed-eta-1e4")
@@ -92,6 +92,7 @@ _BUILT_IN = {
     "nnsmc": "controllers.nnsmc:NnSmcController",
     "proposed": "controllers.proposed:ProposedController",
     "nmpc": "controllers.nmpc:NmpcController",
+    "lq-preview": "controllers.lq_preview:LqPreviewController",
     "proposed-nn-off": "controllers.ablations:ProposedNnOff",
     "proposed-sigma-off": "controllers.ablations:ProposedSigmaOff",
     "proposed-theta-fixed": "controllers.ablations:ProposedThetaFixed",

@@ -65,9 +65,10 @@ def chunk_runs(chunk: Chunk, *, keep_series: bool = False, throw: bool = False):
     reproducible = [m for m in metrics if m not in UNREPRODUCIBLE_METRICS]
     for spec, first in zip(chunk.controllers, chunk.first_runs):
         results = simulate_runs(spec, sc, plant, design=design, reference=R, forcing=F, x0=x0,
-                                seeds=seeds, params=params, throw=throw)
+                                seeds=seeds, params=params, throw=throw, information=chunk.information)
         nudged = simulate_runs(spec, sc, plant, design=design, reference=R, forcing=F, x0=x0, seeds=seeds,
-                               params=params, throw=throw, nudge=True) if chunk.sensitivity else None
+                               params=params, throw=throw, nudge=True,
+                               information=chunk.information) if chunk.sensitivity else None
         for j, (d, res) in enumerate(zip(draws, results)):
             row = {"run": first + j, "chunk": chunk.index, "scenario": chunk.name, "controller": spec.label,
                    "draw": d, "seed": seeds[j], "status": run_status(res), "outcome": run_outcome(res).value}
