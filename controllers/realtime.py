@@ -6,18 +6,18 @@ at every sample and decides what reaches the plant. The closed loop needs no cha
     from controllers.realtime import with_actuation
     ctrl = with_actuation(make_controller("nmpc", dt=0.1), latency="measured", input_delay=1)
 
-====================  ===================================================================
-wrapper               what reaches the plant at sample ``k``
-====================  ===================================================================
-:class:`Latency`      the input computed at ``k`` if its computation delay is at most
-                      ``dt`` (deadline met), else the previously applied input (missed)
-:class:`InputDelay`   the input computed ``n`` samples earlier (0 N before the first ``n``)
-:class:`RateLimit`    the input moved towards the computed one by at most ``rate dt``
-:class:`FirstOrderLag` the actuator's force, a first-order lag of time constant ``tau``
-                      behind the input handed to it
-:class:`Quantizer`    (on the measurement side) the controller sees each measurement
-                      rounded to its sensor's resolution (an encoder's count)
-====================  ===================================================================
+========================  ===================================================================
+wrapper                   what reaches the plant at sample ``k``
+========================  ===================================================================
+:class:`Latency`          the input computed at ``k`` if its computation delay is at most
+                          ``dt`` (deadline met), else the previously applied input (missed)
+:class:`InputDelay`       the input computed ``n`` samples earlier (0 N before the first ``n``)
+:class:`RateLimit`        the input moved towards the computed one by at most ``rate dt``
+:class:`FirstOrderLag`    the actuator's force, a first-order lag of time constant ``tau``
+                          behind the input handed to it
+:class:`Quantizer`        (on the measurement side) the controller sees each measurement
+                          rounded to its sensor's resolution (an encoder's count)
+========================  ===================================================================
 
 Each wrapper passes the wrapped controller's signals through and adds ``u_controller`` (the
 innermost controller's own unclipped input) and its own signals. ``info["u_raw"]`` is what

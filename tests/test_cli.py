@@ -4,6 +4,7 @@ import pandas as pd
 import pytest
 
 from studies.cli import build_parser, main
+from studies.cli.common import display_label
 from studies.cli.compare import QUICK_SCENARIOS
 from controllers import controller_names
 
@@ -35,7 +36,8 @@ def test_compare_quick_writes_its_tables_and_figures(quick):
         png = out / "figures" / f"{sc}.png"
         assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # the shipped controllers only: an installed plug-in does not join unless asked for
-    expected = [c for c in controller_names(ablations=False, plugins=False) if c != "nmpc"]
+    # (a controller that previews the reference is marked: "lq-preview (preview)")
+    expected = [display_label(c) for c in controller_names(ablations=False, plugins=False) if c != "nmpc"]
     table = pd.read_csv(out / "comparison.csv")
     assert len(table) == len(expected) * len(QUICK_SCENARIOS)
     assert list(dict.fromkeys(table["controller"])) == expected

@@ -649,7 +649,8 @@ def json_safe(value):
 
 def display_label(spec) -> str:
     """A controller's name in tables and figures, marked when it sees more than the others:
-    ``nmpc (preview)`` when NMPC tracks the reference over its horizon (docs/decisions.md#nmpc)."""
+    ``nmpc (preview)``, ``lq-preview (preview)`` when the controller tracks the reference over its
+    horizon (docs/decisions.md#nmpc, docs/decisions.md#information-settings)."""
     from ..experiment.specs import ControllerSpec
 
     spec = spec if isinstance(spec, ControllerSpec) else ControllerSpec(spec)

@@ -139,7 +139,9 @@ class CampaignResult:
 
     # -- the one writer ----------------------------------------------------------------
     def write(self, folder, *, timeseries: bool = True) -> Path:
-        """Write the result into ``folder`` (created), the one writer every command uses::
+        """Write the result into ``folder`` (created): the one writer every command uses.
+
+        The files::
 
             runs.csv              the runs table (its units and provenance in runs.units.json)
             statistics.csv, effects.csv, claims.csv, claims_across.csv   the judgement (if any)
