@@ -17,7 +17,8 @@ import numpy as np
 from ..metrics import METRICS
 from ..result import Outcome
 
-__all__ = ["summarize", "comparison_table", "to_markdown", "to_latex", "write_tables", "format_value"]
+__all__ = ["summarize", "comparison_table", "to_markdown", "to_latex", "write_tables", "format_value",
+           "finite_text", "undefined_reason", "comparison_lines", "metric_header", "what_finite_means"]
 
 #: The metrics in the printed comparison table (the CSV has them all).
 TABLE_METRICS = ("mse", "max_error_settled", "settling_time", "overshoot", "chattering_energy",
@@ -107,11 +108,12 @@ def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
     # shown whenever a run is sensitive: its values hold on another CPU only to its spread
     sensitive = ["n_sensitive"] if "n_sensitive" in s.columns and s["n_sensitive"].any() else []
     s = s[["scenario", "controller", *invalid, *sensitive, *metrics]]
-    return s.rename(columns={m: _header(m) for m in metrics} | {"n_invalid": "invalid runs",
+    return s.rename(columns={m: metric_header(m) for m in metrics} | {"n_invalid": "invalid runs",
                                                                "n_sensitive": "sensitive runs"})
 
 
-def _header(m: str) -> str:
+def metric_header(m: str) -> str:
+    """``label [unit]`` of a metric or distance column (a table header, a figure axis)."""
     if m in DISTANCE_COLUMNS:
         label, unit = DISTANCE_COLUMNS[m]
         return f"{label} [{unit}]"
@@ -139,6 +141,100 @@ def format_value(v, digits: int = 4) -> str:
     if 1e-3 <= abs(v) < 1e4:
         return f"{v:.{digits}g}"
     return f"{v:.{digits - 1}e}"
+
+
+def finite_text(finite_controller: float, finite_baseline: float) -> str:
+    """``a / b %``: the percentage of kept runs with a finite value, controller / baseline.
+
+    For a settling time, the settled fraction (:func:`studies.analysis.statistics.paired_effect`'s
+    ``finite_controller`` and ``finite_baseline``, fractions in [0, 1], ``nan`` when undefined).
+    """
+    return f"{format_value(100 * finite_controller, 3)} / {format_value(100 * finite_baseline, 3)} %"
+
+
+def what_finite_means(metric: str) -> str:
+    """What a non-finite value of ``metric`` means, as a past participle (``settled``)."""
+    if "settl" in metric:
+        return "settled"
+    if metric == "rise_time":
+        return "reached 90 %"
+    return "had a finite value"
+
+
+def undefined_reason(metric: str, controller: str, baseline: str, *, n: int, n_total: int,
+                     finite_controller: float, finite_baseline: float) -> str:
+    """Why a paired comparison of means uses fewer than all pairs, or ``""`` when it uses them all.
+
+    Parameters
+    ----------
+    metric, controller, baseline : str
+    n : int
+        Pairs with both values finite (those the ratio of means uses).
+    n_total : int
+        Pairs in all (used and dropped).
+    finite_controller, finite_baseline : float
+        Fraction of kept runs with a finite value per arm, in [0, 1] (``nan``: none kept).
+
+    Returns
+    -------
+    str
+        E.g. ``"hsmc never settled (0 of 100 runs)"``, ``"n = 0: no run settled in either arm (of 100
+        pairs)"``, ``"n = 31 of 100 pairs: survivors only"``.
+    """
+    if n >= n_total:
+        return ""
+    verb = what_finite_means(metric)
+    if n < 2:
+        fc, fb = finite_controller, finite_baseline
+        if fc == 0 and fb == 0:
+            return f"n = {n}: no run {verb} in either arm (of {n_total} pairs)"
+        if fc == 0:
+            return f"{controller} never {verb} (0 of {n_total} runs)"
+        if fb == 0:
+            return f"{baseline} never {verb} (0 of {n_total} runs)"
+        if math.isnan(fc) or math.isnan(fb):
+            return f"n = {n} of {n_total} pairs: the other runs failed"
+        return f"n = {n} of {n_total} pairs: too few pairs with both runs finite"
+    return f"n = {n} of {n_total} pairs: survivors only"
+
+
+def comparison_lines(comparisons, effects=None) -> list[str]:
+    """One printed line per comparison row, saying why where a ratio of means is undefined or partial.
+
+    Parameters
+    ----------
+    comparisons : pandas.DataFrame
+        Rows of :func:`studies.analysis.statistics.compare_controllers`.
+    effects : pandas.DataFrame, optional
+        Rows of :func:`studies.analysis.statistics.compare_effects` (the every-pair-kept table of
+        the docs' study page): where a comparison drops pairs, its line gives the reason, the
+        finite (settled) percentage of each arm and the median paired ratio with every pair kept.
+
+    Returns
+    -------
+    list of str
+    """
+    eff = {} if effects is None or not len(effects) else {
+        (r.scenario, r.metric, r.controller): r for r in effects.itertuples()}
+    lines = []
+    for r in comparisons.itertuples():
+        head = f"  {r.scenario:<12} {r.metric:<18} {r.controller:>9} / {r.baseline:<9}"
+        n_total = int(r.n + r.n_dropped)
+        e = eff.get((r.scenario, r.metric, r.controller))
+        fc = e.finite_controller if e is not None else math.nan
+        fb = e.finite_baseline if e is not None else math.nan
+        why = undefined_reason(r.metric, r.controller, r.baseline, n=int(r.n), n_total=n_total,
+                               finite_controller=fc, finite_baseline=fb)
+        kept = "" if e is None or not why else (
+            f"; every pair kept: median ratio {format_value(e.median_ratio)} [{format_value(e.median_ratio_low)}, "
+            f"{format_value(e.median_ratio_high)}], {'settled' if 'settl' in r.metric else 'finite'} "
+            f"{finite_text(fc, fb)}, {e.verdict}")
+        if r.n < 2:
+            lines.append(f"{head} {why}{kept}")
+            continue
+        lines.append(f"{head} ratio {r.ratio:.4g} [{r.ratio_low:.4g}, {r.ratio_high:.4g}]  Wilcoxon p = "
+                     f"{r.wilcoxon_p:.3g}  ({why or f'n = {r.n}'}){kept}")
+    return lines
 
 
 def _is_numeric(dtype) -> bool:

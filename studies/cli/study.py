@@ -244,7 +244,10 @@ def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_t
                 print(f"  claim {r.name!r} across {r.scenarios} scenarios: {r.verdict}")
             print(f"  (rule: {result.claims_across.rule.iloc[0]})")
     if result.comparisons is not None:
-        _print_comparisons(result.comparisons)
+        from ..analysis.tables import comparison_lines
+
+        for line in comparison_lines(result.comparisons, result.effects):
+            print(line)
     if figures:
         from ..report.campaign_figures import save_figures
 
@@ -256,9 +259,3 @@ def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_t
 
         print(f"wrote {export_result(result, study.output / 'study', fmt)}")
     return 0
-
-
-def _print_comparisons(df) -> None:
-    for r in df.itertuples():
-        print(f"  {r.scenario:<12} {r.metric:<18} {r.controller:>9} / {r.baseline:<9} ratio {r.ratio:.4g} "
-              f"[{r.ratio_low:.4g}, {r.ratio_high:.4g}]  Wilcoxon p = {r.wilcoxon_p:.3g}  (n = {r.n})")

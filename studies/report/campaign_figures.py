@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..metrics import METRICS
+
 __all__ = ["distribution_figure", "comparison_figure", "save_figures"]
 
 
@@ -47,17 +49,23 @@ def distribution_figure(runs, metric: str, *, scenario: str | None = None, log: 
     matplotlib.figure.Figure
     """
     plt = _pyplot()
+    from ..analysis.tables import metric_header, what_finite_means
+
     sub = runs if scenario is None else runs[runs["scenario"] == scenario]
     sub = sub[sub["outcome"] == "ok"]
     labels = list(dict.fromkeys(sub["controller"]))
     data = [sub.loc[sub["controller"] == c, metric].to_numpy(dtype=float) for c in labels]
+    totals = [d.size for d in data]
     data = [d[np.isfinite(d)] for d in data]
     fig, ax = plt.subplots(figsize=(1.6 + 1.2 * max(1, len(labels)), 3.6), layout="constrained")
+    # an arm with runs but no finite value (never settled) gets a text in its empty column, a partial
+    # one its count under its name: an empty column never reads as "no runs"
+    ticks = [c if d.size == n else f"{c}\n{d.size} of {n}" for c, d, n in zip(labels, data, totals)]
     if any(len(d) for d in data):
         try:
-            ax.boxplot(data, tick_labels=labels, showfliers=False)
+            ax.boxplot(data, tick_labels=ticks, showfliers=False)
         except TypeError:  # matplotlib < 3.9 calls it ``labels``
-            ax.boxplot(data, labels=labels, showfliers=False)
+            ax.boxplot(data, labels=ticks, showfliers=False)
         rng = np.random.default_rng(0)
         for i, d in enumerate(data, start=1):
             ax.plot(i + 0.08 * rng.standard_normal(d.size), d, ".", ms=2, alpha=0.4, color="k")
@@ -66,7 +74,15 @@ def distribution_figure(runs, metric: str, *, scenario: str | None = None, log: 
             log = pos.size > 0 and pos.max() / max(pos.min(), 1e-300) > 100
         if log:
             ax.set_yscale("log")
-    ax.set_ylabel(metric)
+    else:
+        ax.set_xticks(range(1, len(labels) + 1), ticks)
+        ax.set_xlim(0.5, len(labels) + 0.5)
+    for i, (d, n) in enumerate(zip(data, totals), start=1):
+        if n and not d.size:
+            ax.text(i, 0.5, f"never {what_finite_means(metric)}\n(0 of {n} runs)", transform=ax.get_xaxis_transform(),
+                    ha="center", va="center", rotation=90, fontsize=8, color="0.3")
+    ax.set_xlabel("controller")
+    ax.set_ylabel(metric_header(metric) if metric in METRICS else metric)
     ax.set_title(f"{metric}{' — ' + scenario if scenario else ''}\n{_tag(runs)}", fontsize=9)
     return fig
 

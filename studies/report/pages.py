@@ -14,7 +14,7 @@ import dataclasses
 import inspect
 import math
 
-from ..analysis.tables import format_value, to_markdown
+from ..analysis.tables import finite_text, format_value, to_markdown
 from ..analysis.audit import format_reduction
 from ..run.provenance import provenance
 
@@ -491,8 +491,7 @@ def campaign_page(result, *, figures=(), source: str = "") -> str:
         ci = f"median ratio [{100 * st.confidence:g} % CI]"
         table = eff.assign(
             scenario=[f"`{s}`" for s in eff["scenario"]], controller=[f"`{s}`" for s in eff["controller"]],
-            finite=[f"{format_value(100 * a, 3)} / {format_value(100 * b, 3)} %"
-                    for a, b in zip(eff["finite_controller"], eff["finite_baseline"])],
+            finite=[finite_text(a, b) for a, b in zip(eff["finite_controller"], eff["finite_baseline"])],
             **{ci: [f"{format_value(r)} [{format_value(lo)}, {format_value(hi)}]" for r, lo, hi in
                     zip(eff["median_ratio"], eff["median_ratio_low"], eff["median_ratio_high"])]},
         )[["scenario", "metric", "controller", "n_pairs", "finite", ci, "ratio_of_means", "rank_p_holm", "verdict"]]

@@ -1,0 +1,67 @@
+"""Summaries and figures that say why a metric is undefined, never a bare ``nan`` (issue 29, must show 3)."""
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from studies.analysis import statistics as S
+from studies.analysis.tables import comparison_lines, undefined_reason
+
+
+def _campaign(n=40):
+    """A paired campaign on one scenario: ``pid`` always settles, ``hsmc`` never, ``lqr`` in 1 of 4 runs."""
+    rng = np.random.default_rng(3)
+    base = rng.lognormal(1.0, 0.2, n)
+    lqr = np.where(np.arange(n) % 4 == 0, 0.8 * base, math.inf)
+    rows = []
+    for ctrl, v in {"pid": base, "hsmc": np.full(n, math.inf), "lqr": lqr}.items():
+        rows += [{"scenario": "random", "controller": ctrl, "draw": i, "outcome": "ok", "settling_time": x,
+                  "mse": 1.0 + 0.1 * i} for i, x in enumerate(v)]
+    return pd.DataFrame(rows)
+
+
+def _lines(runs):
+    kw = dict(metrics=["settling_time", "mse"], baseline="pid", n_resamples=300)
+    return comparison_lines(S.compare_controllers(runs, **kw), S.compare_effects(runs, **kw))
+
+
+def test_an_arm_that_never_settles_prints_the_reason_not_nan():
+    lines = _lines(_campaign())
+    assert len(lines) == 4 and not any("nan" in line for line in lines), lines
+    never = next(x for x in lines if "hsmc" in x and "settling_time" in x)
+    assert "hsmc never settled (0 of 40 runs)" in never
+    # the every-pair-kept effect beside it: the never-settled runs count as inf, so the ratio is inf
+    assert "every pair kept: median ratio ∞" in never and "settled 0 / 100 %" in never
+    assert never.rstrip().endswith("fails")
+    partial = next(x for x in lines if "lqr" in x and "settling_time" in x)
+    assert "n = 10 of 40 pairs: survivors only" in partial and "settled 25 / 100 %" in partial
+    # a complete comparison says only its n, no reason and no every-pair-kept addition
+    full = next(x for x in lines if "lqr" in x and " mse " in x)
+    assert "(n = 40)" in full and "every pair kept" not in full
+
+
+def test_reason_when_no_arm_settles_and_when_all_pairs_are_used():
+    assert undefined_reason("settling_time", "a", "b", n=0, n_total=100, finite_controller=0.0,
+                            finite_baseline=0.0) == "n = 0: no run settled in either arm (of 100 pairs)"
+    assert undefined_reason("rise_time", "a", "b", n=0, n_total=8, finite_controller=1.0,
+                            finite_baseline=0.0) == "b never reached 90 % (0 of 8 runs)"
+    assert undefined_reason("settling_time", "a", "b", n=5, n_total=5, finite_controller=1.0,
+                            finite_baseline=1.0) == ""
+
+
+def test_box_plot_marks_the_never_settled_arm_and_carries_units():
+    from studies.report.campaign_figures import distribution_figure
+
+    fig = distribution_figure(_campaign(), "settling_time", scenario="random")
+    ax = fig.axes[0]
+    texts = [t.get_text() for t in ax.texts]
+    assert texts == ["never settled\n(0 of 40 runs)"]
+    # the text stands in hsmc's column (the second), the partial arm's tick says how many settled
+    assert ax.texts[0].get_position()[0] == 2
+    ticks = [t.get_text() for t in ax.get_xticklabels()]
+    assert ticks == ["pid", "hsmc\n0 of 40", "lqr\n10 of 40"]
+    assert ax.get_ylabel() == "2 % settling time [s]" and ax.get_xlabel() == "controller"
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
