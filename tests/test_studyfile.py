@@ -107,7 +107,8 @@ BAD = [
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
 def test_examples_validate(path):
     study = load_study_file(path)
-    assert study.campaign.n_runs >= 2 and study.output.is_absolute() is path.is_absolute()
+    # the shipped examples name no output: the working directory's results/study/<name>
+    assert study.campaign.n_runs >= 2 and study.output == Path("results", "study", study.campaign.name)
 
 
 def test_good_file_gives_the_campaign(tmp_path):

@@ -24,8 +24,8 @@ def add_commands(sub) -> None:
                                    "limits, plus the worst case over a parameter box; write runs.csv and "
                                    "a heat map (studies/robustness/matrix.py).")
     p.add_argument("config", metavar="CONFIG.toml", help="a TOML file with a [robustness] table")
-    p.add_argument("--out", type=Path, default=Path("out/robustness"), metavar="DIR",
-                   help="output folder (default out/robustness)")
+    p.add_argument("--out", type=Path, default=Path("results/robustness"), metavar="DIR",
+                   help="output folder (default results/robustness)")
     p.add_argument("--no-figure", action="store_true", help="skip the heat map")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_robustness)

@@ -14,7 +14,26 @@ from dataclasses import dataclass
 from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, Claim
 
 __all__ = ["ExecutorSettings", "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "executor_from_table",
-           "bootstrap_from_table"]
+           "bootstrap_from_table", "RESULTS_ROOT", "default_output"]
+
+#: Where every command writes by default, relative to the working directory: ``results/<command>/...``.
+RESULTS_ROOT = "results"
+
+
+def default_output(command: str, name: str | None = None):
+    """The default output folder of ``crane <command>`` (a relative :class:`~pathlib.Path`, under :data:`RESULTS_ROOT`).
+
+    Parameters
+    ----------
+    command : str
+        The subcommand (``compare``, ``study``, ``tune``, ...).
+    name : str, optional
+        The campaign or tuning name, for the commands whose files name one.
+    """
+    from pathlib import Path
+
+    out = Path(RESULTS_ROOT) / command
+    return out / name if name else out
 
 #: How a study's chunks can be run (:func:`studies.run.executors.make_executor`).
 EXECUTOR_KINDS = ("serial", "local", "dask")

@@ -15,7 +15,7 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     draws = 200                      # uncertain plants per (scenario, controller)
     scenarios = ["random", "low"]    # studies.experiment.scenarios names
     metrics = ["mse", "max_error"]   # studies.metrics names (default: a standard set)
-    output = "out/paper"             # output folder, relative to this file
+    output = "out/paper"             # optional, relative to this file (default results/study/<name>)
     chunk_size = 50                  # draws per chunk (batch, storage and resume unit)
     duration = 20.0                  # [s], overrides the scenarios' (optional)
     design = "nominal"               # or "drawn": controllers design with the drawn plant
@@ -73,8 +73,9 @@ at most :data:`studies.experiment.campaign.MAX_DRAWS`, runs of at most
 :data:`studies.experiment.scenarios.MAX_PERIODS` periods, ``resamples`` at most
 :data:`studies.experiment.MAX_RESAMPLES`, ``workers`` at most
 :data:`studies.experiment.settings.MAX_WORKERS`. ``output`` is a relative path that stays inside the
-study file's folder (``crane study --output`` chooses any other place), and ``name`` is a
-plain name (letters, digits, ``._+-``).
+study file's folder (``crane study --output`` chooses any other place); without it a study writes
+to ``results/study/<name>`` in the working directory, like every command
+(:func:`studies.experiment.settings.default_output`); ``name`` is a plain name (letters, digits, ``._+-``).
 
 The campaign itself (what is simulated) is hashed for provenance and resume; the executor,
 the output folder and the statistics are not part of that hash, so the same study resumes
@@ -95,12 +96,12 @@ from .campaign import DEFAULT_METRICS, DESIGN_MODES, MAX_DRAWS, PLANT_INTEGRATOR
 from .claims import PAPER_CLAIMS, Claim
 from .scenarios import Scenario
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, build_gains
-from .settings import ExecutorSettings, StatisticsSettings, bootstrap_from_table, executor_from_table
+from .settings import ExecutorSettings, StatisticsSettings, bootstrap_from_table, default_output, executor_from_table
 from .tomlfile import Checker, TomlFileError, as_toml, first_line, read_toml
 
 __all__ = ["Study", "StudyFileError", "load_study_file", "parse_study_file"]
 
-#: A campaign name: it names the default output folder ``out/<name>``, so no path parts.
+#: A campaign name: it names the default output folder ``results/study/<name>``, so no path parts.
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
 
 
@@ -185,7 +186,8 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
     source : str
         Name used in error messages.
     base : path-like
-        Folder that a relative ``output`` is resolved against.
+        Folder that a relative ``output`` is resolved against (without ``output``: the working
+        directory's ``results/study/<name>``).
     allow_import : bool
         Accept ``module:Class`` controller names (see :func:`load_study_file`).
 
@@ -414,5 +416,6 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
                             **({"reference": reference} if reference is not None else {}))
     except ValueError as exc:  # pragma: no cover - every field was checked above
         ck.fail("[study]", first_line(exc))
-    output = Path(os.path.normpath(Path(base) / st.get("output", f"out/{st['name']}")))
+    output = (Path(os.path.normpath(Path(base) / st["output"])) if "output" in st
+              else default_output("study", st["name"]))
     return Study(campaign=campaign, output=output, executor=executor, statistics=stats, source=source)

@@ -15,7 +15,7 @@ A complete file (see ``examples/tune_paper.toml``)::
     seeds = [0, 1, 2]                # sampler seeds (rank stability)
     multi_objective = true           # also NSGA-II on [objective] pareto, same budget
     population = 10                  # NSGA-II population
-    output = "out/tune-paper"        # relative to this file
+    output = "out/tune-paper"        # optional, relative to this file (default results/tune/<name>)
     storage = "postgresql://u@host/db"   # optional; default one SQLite file per study in <output>/tuning/
 
     [convergence]                    # optional: run each study until converged, trials the ceiling
@@ -271,8 +271,13 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
                         convergence=convergence)
     except ValueError as exc:  # the held-out draws overlap the training ones
         ck.fail("[heldout]", first_line(exc))
-    output = Path(tu.get("output", f"out/{tu['name']}"))
-    if not output.is_absolute():
-        output = Path(os.path.normpath(Path(base) / output))
+    from ..experiment.settings import default_output
+
+    if "output" in tu:  # named in the file: relative to it
+        output = Path(tu["output"])
+        if not output.is_absolute():
+            output = Path(os.path.normpath(Path(base) / output))
+    else:  # the working directory's results/tune/<name>, like every command
+        output = default_output("tune", tu["name"])
     return TuningFile(tuning=tuning, output=output, storage=tu.get("storage"), executor=executor,
                       statistics=statistics, source=source)
