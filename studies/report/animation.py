@@ -121,7 +121,7 @@ def animate_runs(runs: Sequence, path, *, L: float, fps: float = 10.0, labels: S
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
 
-    from .figures import COLORS
+    from .figures import series_styles
 
     runs = list(runs)
     if not runs:
@@ -148,12 +148,13 @@ def animate_runs(runs: Sequence, path, *, L: float, fps: float = 10.0, labels: S
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(2 * rows, cols, height_ratios=[8, 1] * rows, hspace=0.55)
     suptitle = fig.suptitle(title, fontsize=10)
+    styles = series_styles([r.controller for r in runs])
     draw = []
     for i, (r, x, w) in enumerate(panels):
         row, col = divmod(i, cols)
         ax = fig.add_subplot(grid[2 * row, col])
         bar_ax = fig.add_subplot(grid[2 * row + 1, col])
-        color = COLORS.get(r.controller, "tab:blue")
+        color = styles[r.controller][0]
         ax.axhline(0.0, color="0.5", lw=2)  # the track
         ref_line = ax.axvline(r.reference[0, 0], color="tab:green", ls="--", lw=1, label="reference")
         (load,) = ax.plot(x[0] + w[0], -y, color=color, lw=3)

@@ -20,13 +20,20 @@ import numpy as np
 
 from ..result import Result
 
-__all__ = ["plot_runs", "plot_scenarios", "FIGURE_FORMATS"]
+__all__ = ["plot_runs", "plot_scenarios", "series_styles", "FIGURE_FORMATS"]
 
 #: Line colours per controller name (others cycle through a fallback palette).
 COLORS = {"pid": "tab:blue", "lqr": "tab:orange", "hsmc": "tab:green", "nnsmc": "tab:purple",
           "proposed": "tab:red", "nmpc": "tab:brown"}
 #: Line styles per controller name, so that curves differ without colour.
 STYLES = {"pid": "-", "lqr": "--", "hsmc": "-.", "nnsmc": ":", "proposed": "-", "nmpc": (0, (5, 1, 1, 1))}
+#: Colours of controllers without one of their own (plug-ins), in order of appearance; reused with
+#: another line style once every one is taken.
+PALETTE = ("tab:cyan", "tab:olive", "tab:pink", "tab:gray", "black", "gold", "teal", "navy")
+#: Line styles tried in turn for a colour already taken (a variant of a controller, a reused colour).
+LINE_STYLES = ("-", "--", "-.", ":", (0, (5, 1, 1, 1)), (0, (3, 1, 1, 1, 1, 1)), (0, (1, 1)), (0, (6, 3)))
+#: Markers of a controller's variants (``pid-tuned``, ``proposed-nn-off``), one per variant of a base.
+VARIANT_MARKERS = ("o", "s", "^", "D", "v", "x", "P", "*")
 #: Formats :func:`plot_scenarios` writes (``fmt``) and the CLI accepts.
 FIGURE_FORMATS = ("png", "pdf", "svg")
 #: Envelope window of a chattering input [s].
@@ -63,9 +70,52 @@ def _envelope(t, u, dt):
     return win.min(axis=1), win.max(axis=1), win.mean(axis=1)
 
 
-def _style(name, fallback):
-    color = COLORS.get(name) or next(fallback[0], "tab:gray")
-    return color, STYLES.get(name) or next(fallback[1], "-")
+def _base(name: str) -> str | None:
+    """The shipped controller that ``name`` varies (``pid-tuned`` -> ``pid``), or None."""
+    if name in COLORS:
+        return name
+    bases = [b for b in COLORS if name.startswith(b + "-")]
+    return max(bases, key=len) if bases else None
+
+
+def series_styles(names: Sequence[str]) -> dict:
+    """Colour, line style and marker of each series, distinct for every name (as many as 64 plug-ins).
+
+    A shipped controller has its own colour and style (:data:`COLORS`, :data:`STYLES`); a variant
+    of one (``pid-tuned``, ``proposed-nn-off``: the base name, a hyphen, a suffix) keeps its
+    base's colour with the next free line style and a marker of its own, so a tuned controller
+    reads as its base's kin; any other name takes the next :data:`PALETTE` colour, and once
+    every colour is taken, a colour again with a line style not yet drawn in it.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Series names in drawing order (repeats get the first one's style).
+
+    Returns
+    -------
+    dict
+        ``name -> (color, linestyle, marker)``; ``marker`` is None for a base controller and a plug-in.
+    """
+    out, taken, variants = {}, set(), {}
+    colors = iter([c for c in PALETTE] * len(LINE_STYLES))
+    for name in dict.fromkeys(names):
+        base = _base(name)
+        marker = None
+        if base == name:
+            color, ls = COLORS[name], STYLES.get(name, "-")
+        elif base is not None:
+            color, ls = COLORS[base], None
+            marker = VARIANT_MARKERS[variants.setdefault(base, 0) % len(VARIANT_MARKERS)]
+            variants[base] += 1
+        else:
+            color, ls = next(colors, "tab:gray"), None
+        if ls is None or (color, ls) in taken:
+            free = [s for s in LINE_STYLES if (color, s) not in taken]
+            ls = free[0] if free else LINE_STYLES[len(out) % len(LINE_STYLES)]
+        taken.add((color, ls))
+        out[name] = (color, ls, marker)
+    return out
 
 
 def plot_runs(results: Sequence[Result], *, title: str = "", path=None, dpi: int = 120):
@@ -98,12 +148,14 @@ def plot_runs(results: Sequence[Result], *, title: str = "", path=None, dpi: int
     ax_x, ax_e, ax_w, ax_u = fig.subplots(4, 1, sharex=True, gridspec_kw={"height_ratios": (1.1, 1, 0.9, 1.2)})
     first = results[0]
     ax_x.plot(first.time, first.reference[:, 0], color="k", ls=(0, (2, 2)), lw=1.0, label="reference $x_d$")
-    fallback = (iter(("tab:cyan", "tab:olive", "tab:pink", "tab:gray")), iter(("--", "-.", ":", "-")))
+    styles = series_styles([r.controller for r in results])
     bounds = set()
     for z, r in enumerate(results):
-        color, ls = _style(r.controller, fallback)
+        color, ls, marker = styles[r.controller]
         label = r.controller + ("" if r.ok else " (stopped)")
         kw = dict(color=color, ls=ls, lw=1.4 if ls == "-" else 1.6, zorder=3 + z)
+        if marker is not None:  # a variant: its base's colour, its own style and marker
+            kw.update(marker=marker, markevery=max(1, len(r.time) // 12), ms=4)
         ax_x.plot(r.time, r.position, label=label, **kw)
         ax_e.plot(r.time, r.error, **kw)
         ax_w.plot(r.time, r.tip_deflection * 1e3, **kw)
