@@ -1,6 +1,7 @@
 """Summaries and figures that say why a metric is undefined, never a bare ``nan`` (issue 29, must show 3)."""
 
 import math
+import re
 
 import numpy as np
 import pandas as pd
@@ -65,3 +66,51 @@ def test_box_plot_marks_the_never_settled_arm_and_carries_units():
     import matplotlib.pyplot as plt
 
     plt.close(fig)
+
+
+STUDY = """
+[study]
+name = "never"
+seed = 3
+draws = 3
+scenarios = ["none"]
+duration = 1.0
+output = "study"
+metrics = ["mse", "settling_time"]
+
+[[controllers]]
+name = "pid"
+
+[[controllers]]
+name = "lqr"
+
+[executor]
+kind = "serial"
+
+[statistics]
+resamples = 200
+claims = [{ name = "c", metric = "mse", controller = "lqr", baseline = "pid", min_reduction = 0.1 }]
+"""
+
+
+def test_crane_study_says_why_says_what_it_does_and_lists_every_file(tmp_path, capsys):
+    """A 1 s campaign: no run settles; the summary says so, each phase prints a line, every file is listed."""
+    from studies.cli import main
+
+    (tmp_path / "s.toml").write_text(STUDY)
+    assert main(["study", str(tmp_path / "s.toml")]) == 0
+    cap = capsys.readouterr()
+    out, err = cap.out, cap.err
+    assert not re.search(r"\bnan\b", out, re.IGNORECASE), out
+    assert "n = 0: no run settled in either arm (of 3 pairs)" in out
+    # no silence between the header and the first chunk, the last chunk and the tables, the tables and the figures
+    for phase in ("setting up: serial executor", "statistics: 1 controller(s) against the baseline on 2 metric(s)",
+                  f"figures: drawing into {tmp_path / 'study' / 'figures'}"):
+        assert phase in err, err
+    assert err.index("setting up") < err.index("chunk 1/1 stored") < err.index("statistics:")
+    folder = tmp_path / "study"
+    wrote = next(line for line in out.splitlines() if line.startswith("wrote "))
+    listed = ["runs.csv", "statistics.csv", "claims.csv", "effects.csv", "claims_across.csv", "provenance.json"]
+    assert all(name in wrote for name in listed) and "figures/ (3 PNG)" in wrote, wrote
+    assert all((folder / name).is_file() for name in listed)
+    assert len(list((folder / "figures").glob("*.png"))) == 3

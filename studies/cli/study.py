@@ -186,7 +186,8 @@ def _os_error(exc: OSError, where) -> str:
 def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_timeout=None) -> int:
     from concurrent.futures.process import BrokenProcessPool
 
-    from ..analysis.judgement import run_campaign
+    from ..analysis.judgement import judge
+    from ..run.pipeline import execute_campaign
     from ..run.executors import ExecutorError, WorkersLost
     from .trust import open_executor
 
@@ -200,15 +201,23 @@ def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_t
             print(f"note: earlier sessions ran code version(s) {', '.join(store.other_code_versions)}; this is "
                   f"{store.provenance['code_version']} (each chunk records the version that wrote it)")
 
+    def say(line):
+        if not quiet:
+            print(line, file=sys.stderr, flush=True)
+
     def progress(k, n):
-        if not quiet and k > done:
-            print(f"  chunk {k}/{n} stored", file=sys.stderr, flush=True)
+        if k > done:
+            say(f"  chunk {k}/{n} stored")
+
+    if done < len(c.chunks()):
+        say(f"setting up: {study.executor.kind} executor; each worker builds its plant and controllers before "
+            f"its first chunk (compiled code comes from the cache when it holds it)")
 
     running = False
     try:
         with open_executor(study.executor, security, worker_timeout=worker_timeout) as executor:
             running = True
-            result = run_campaign(c, executor=executor, store=store, statistics=study.statistics, progress=progress)
+            done_runs = execute_campaign(c, executor=executor, store=store, progress=progress)
     except ExecutorError as exc:
         if not running:  # cannot connect, TLS refused, a worker with other code: nothing ran
             return _err(str(exc))
@@ -227,6 +236,12 @@ def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_t
               f"{len(c.chunks())} chunks are stored in {study.output}: run the same command again "
               "to resume", file=sys.stderr)
         return 1
+    if len(done_runs.labels) > 1:
+        st = study.statistics
+        say(f"statistics: {len(done_runs.labels) - 1} controller(s) against the baseline on "
+            f"{len(done_runs.metrics)} metric(s) x {len(c.scenarios)} scenario(s), "
+            f"{st.resamples if st is not None else 'default'} bootstrap resamples each")
+    result = judge(done_runs, study.statistics)
     summary = result.summary
     rate = summary["runs_run"] / summary["wall_time"] if summary["wall_time"] > 0 else float("nan")
     print(f"ran {summary['runs_run']} runs in {summary['wall_time']:.1f} s ({rate:.1f} runs/s) on "
@@ -248,12 +263,15 @@ def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_t
 
         for line in comparison_lines(result.comparisons, result.effects):
             print(line)
+    drawn = []
     if figures:
         from ..report.campaign_figures import save_figures
 
-        save_figures(result, study.output / "figures")
-    print(f"wrote {study.output}/runs.csv" + (", statistics.csv" if result.comparisons is not None else "")
-          + (", figures/" if figures else ""))
+        say(f"figures: drawing into {study.output / 'figures'}")
+        drawn = save_figures(result, study.output / "figures")
+    # every file: the tables (each with its .units.json), the provenance, the figures
+    files = [*result.table_files(), "provenance.json", *([f"figures/ ({len(drawn)} PNG)"] if figures else [])]
+    print(f"wrote {study.output}/: {', '.join(files)}; each CSV with its .units.json")
     for fmt in export:
         from ..interop.export import export_result
 

@@ -138,6 +138,11 @@ class CampaignResult:
                               f"({st.resamples} resamples, seed {st.seed}), Wilcoxon signed-rank two-sided"}
 
     # -- the one writer ----------------------------------------------------------------
+    def table_files(self) -> list[str]:
+        """The tables :meth:`write` writes: ``runs.csv``, then each judgement table the result has."""
+        return ["runs.csv", *(name for attr, name in JUDGEMENT_TABLES.items()
+                              if getattr(self, attr) is not None and len(getattr(self, attr)))]
+
     def write(self, folder, *, timeseries: bool = True) -> Path:
         """Write the result into ``folder`` (created), the one writer every command uses::
 
@@ -158,10 +163,10 @@ class CampaignResult:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         write_table(folder / "runs.csv", self.runs, name=self.name, provenance=self.provenance)
-        for attr, filename in JUDGEMENT_TABLES.items():
-            df = getattr(self, attr)
-            if df is not None and len(df):
-                write_table(folder / filename, df, name=self.name, provenance=self.provenance, notes=self.notes)
+        tables = {name: attr for attr, name in JUDGEMENT_TABLES.items()}
+        for filename in self.table_files()[1:]:
+            write_table(folder / filename, getattr(self, tables[filename]), name=self.name,
+                        provenance=self.provenance, notes=self.notes)
         units = {"scenario plant and design parameters": PARAM_UNITS,
                  "scenario": {"duration": "s", "dt": "s", "x0": "m", "u_min": "N", "u_max": "N"}}
         metrics = {m.name: {"unit": m.unit, "label": m.label, "doc": (m.function.__doc__ or "").strip()}
