@@ -114,3 +114,11 @@ def test_crane_study_says_why_says_what_it_does_and_lists_every_file(tmp_path, c
     assert all(name in wrote for name in listed) and "figures/ (3 PNG)" in wrote, wrote
     assert all((folder / name).is_file() for name in listed)
     assert len(list((folder / "figures").glob("*.png"))) == 3
+
+
+def test_compare_notes_how_many_runs_settled_where_a_mean_is_infinite():
+    from studies.analysis.tables import never_finite_notes
+
+    notes = never_finite_notes(_campaign())
+    assert notes == ["hsmc on random: settling_time: settled in 0 of 40 runs (0 %): its mean is ∞",
+                     "lqr on random: settling_time: settled in 10 of 40 runs (25 %): its mean is ∞"]

@@ -18,7 +18,7 @@ from ..metrics import METRICS
 from ..result import Outcome
 
 __all__ = ["summarize", "comparison_table", "to_markdown", "to_latex", "write_tables", "format_value",
-           "finite_text", "undefined_reason", "comparison_lines", "metric_header", "what_finite_means"]
+           "finite_text", "undefined_reason", "comparison_lines", "metric_header", "what_finite_means", "never_finite_notes"]
 
 #: The metrics in the printed comparison table (the CSV has them all).
 TABLE_METRICS = ("mse", "max_error_settled", "settling_time", "overshoot", "chattering_energy",
@@ -196,6 +196,35 @@ def undefined_reason(metric: str, controller: str, baseline: str, *, n: int, n_t
             return f"n = {n} of {n_total} pairs: the other runs failed"
         return f"n = {n} of {n_total} pairs: too few pairs with both runs finite"
     return f"n = {n} of {n_total} pairs: survivors only"
+
+
+def never_finite_notes(runs, metrics: Sequence[str] = ("settling_time", "rise_time")) -> list[str]:
+    """One line per (scenario, controller, metric) whose mean is ``∞`` because some runs never settled.
+
+    Parameters
+    ----------
+    runs : pandas.DataFrame
+        A runs table (``scenario``, ``controller``, ``outcome``, metric columns); runs outside
+        their validity envelope are left out, as in :func:`summarize`.
+    metrics : sequence of str
+        The metrics whose ``inf`` means "never" (:func:`what_finite_means`).
+
+    Returns
+    -------
+    list of str
+        E.g. ``"hsmc on random: settling_time: settled in 31 of 100 runs (31 %): its mean is ∞"``.
+    """
+    lines = []
+    valid = runs[runs["outcome"] != Outcome.INVALID.value]
+    for (scenario, controller), g in valid.groupby(["scenario", "controller"], sort=False):
+        for m in (m for m in metrics if m in g.columns):
+            v = g[m].to_numpy(dtype=float)
+            v = v[~np.isnan(v)]
+            k = int(np.isfinite(v).sum())
+            if v.size and k < v.size:
+                lines.append(f"{controller} on {scenario}: {m}: {what_finite_means(m)} in {k} of {v.size} runs "
+                             f"({format_value(100 * k / v.size, 3)} %): its mean is ∞")
+    return lines
 
 
 def comparison_lines(comparisons, effects=None) -> list[str]:

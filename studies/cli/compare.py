@@ -75,7 +75,7 @@ def _cmd_compare(args) -> int:
     from ..report.figures import plot_scenarios
     from ..run.study import run_study
     from ..experiment.scenarios import PAPER_CONDITIONS
-    from ..analysis.tables import comparison_table, to_markdown, write_tables
+    from ..analysis.tables import comparison_table, never_finite_notes, to_markdown, write_tables
 
     start = time.perf_counter()
     controllers = args.controllers or [c for c in controller_names(ablations=False, plugins=False)
@@ -135,6 +135,8 @@ def _cmd_compare(args) -> int:
           f"reference's last move{_last_moves(scs)}")
     print()
     print(to_markdown(comparison_table(marked.runs)))
+    for line in never_finite_notes(marked.runs):
+        print(f"note: {line}")
     for row in _not_ok(study.runs).itertuples(index=False):
         print(f"note: {row.controller} on {row.scenario} (seed {row.seed}): {row.status}")
     print(f"wrote {paths['md']}, {paths['csv']}, {paths['tex']}, {paths['summary']}, "
