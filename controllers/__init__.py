@@ -6,16 +6,17 @@ torch nor any controller module::
     from controllers import make_controller
     ctrl = make_controller("pid", dt=0.1)
 
-============  ================================================  =========================================
-name          class                                             what it is
-============  ================================================  =========================================
-``pid``       :class:`controllers.pid.PidController`            PID on ``e1`` (derivative on measurement)
-``lqr``       :class:`controllers.lqr.LqrController`            LQR + steady-state Kalman filter
-``hsmc``      :class:`controllers.hsmc.HsmcController`          fixed-gain hierarchical SMC (one mode)
-``nnsmc``     :class:`controllers.nnsmc.NnSmcController`        RBF-network SMC, no sway feedback
-``proposed``  :class:`controllers.proposed.ProposedController`  the paper's adaptive HSMC + NN
-``nmpc``      :class:`controllers.nmpc.NmpcController`          NMPC on the CasADi model
-============  ================================================  =========================================
+==============  ===================================================  ===========================================
+name            class                                                what it is
+==============  ===================================================  ===========================================
+``pid``         :class:`controllers.pid.PidController`               PID on ``e1`` (derivative on measurement)
+``lqr``         :class:`controllers.lqr.LqrController`               LQR + steady-state Kalman filter
+``hsmc``        :class:`controllers.hsmc.HsmcController`             fixed-gain hierarchical SMC (one mode)
+``nnsmc``       :class:`controllers.nnsmc.NnSmcController`           RBF-network SMC, no sway feedback
+``proposed``    :class:`controllers.proposed.ProposedController`     the paper's adaptive HSMC + NN
+``nmpc``        :class:`controllers.nmpc.NmpcController`             NMPC on the CasADi model
+``lq-preview``  :class:`controllers.lq_preview.LqPreviewController`  NMPC's cost, linear, unconstrained, clipped
+==============  ===================================================  ===========================================
 
 Ablations of the proposed law (:mod:`controllers.ablations`) are registered too, under
 :data:`ABLATION_NAMES` (``proposed-nn-off``, ``proposed-sigma-off``, ``proposed-theta-fixed``,

@@ -56,6 +56,8 @@ class Chunk:
         draw of the scenario, so every chunk of it runs on the same plant).
     sensitivity : bool
         Also run every run nudged by one ulp.
+    information : {"preview", "sample"}
+        What the controllers know of the reference (:attr:`Campaign.information`).
     """
 
     index: int
@@ -72,6 +74,7 @@ class Chunk:
     integrator: str = "etdrk4"
     substeps: int = 1
     sensitivity: bool = False
+    information: str = "preview"
 
 
 #: Numbers per stored sample of a run beyond its states: time, outputs, measurements,

@@ -302,6 +302,23 @@ def metric_table():
 
 
 # -- the Results pages ----------------------------------------------------------------
+#: What each information setting means, in one sentence of a results page (docs/decisions.md#information-settings).
+_INFORMATION_TEXT = {
+    "preview": "Information setting *H-step preview*: the controllers that can use the reference's next samples "
+               "(NMPC, the LQ tracker) do; the others see it sample by sample.",
+    "sample": "Information setting *sample by sample*: no controller sees the future reference.",
+}
+
+
+def _information(result) -> str:
+    """The information setting a result was run in (its campaign configuration omits the default)."""
+    return (result.config.get("campaign") or {}).get("information", "preview")
+
+
+def _information_text(information: str) -> str:
+    return _INFORMATION_TEXT.get(information, f"Information setting `{information}`.")
+
+
 def _percent(x, unit: str = " %") -> str:
     """A fraction as a percentage with one decimal (``—`` if undefined)."""
     return f"{100 * x:.1f}{unit}" if math.isfinite(x) else format_value(x)
@@ -358,11 +375,12 @@ def comparison_page(result, *, figures: dict | None = None, title: str = "Contro
     table = comparison_table(runs, metrics)
     ok = _runs_ok(runs)
     wall = (result.summary or {}).get("wall_time")
+    information = _information(result)
     per_cell = int(runs.groupby(["scenario", "controller"]).size().max()) if len(runs) else 0
     drawn = bool((result.config.get("campaign") or {}).get("parameters"))
     extra = {"campaign hash": f"`{result.config_hash[:12]}`", "study file": f"`{source}`" if source else "—",
              "draws": f"{per_cell} per (scenario, controller)" + ("" if drawn else ", nominal plant"),
-             "run seeds": _seeds_text(runs)}
+             "run seeds": _seeds_text(runs), "information": information}
     if wall is not None:
         extra["simulation time"] = f"{wall:.1f} s on this machine"
     md = [f"# {title}\n",
@@ -371,7 +389,8 @@ def comparison_page(result, *, figures: dict | None = None, title: str = "Contro
           "Each scenario is a versioned {mod}`studies.experiment.scenarios` scenario and each column a "
           "metric of {mod}`studies.metrics` (window and unit in {doc}`../scenarios_metrics`). Values are "
           f"means over {per_cell} run(s) per cell (*runs ok* counts the runs that reached their end); "
-          "∞ means the run never settled, — that the value is undefined.\n",
+          "∞ means the run never settled, — that the value is undefined. "
+          f"{_information_text(information)}\n",
           provenance_block(extra, result.provenance)]
     for name in dict.fromkeys(runs["scenario"]):
         sub = table[table["scenario"] == name].drop(columns=["scenario"]).copy()
@@ -379,7 +398,8 @@ def comparison_page(result, *, figures: dict | None = None, title: str = "Contro
         description = _description(name)
         md.append(f"\n## Scenario `{name}`\n\n" + (f"{description}.\n" if description else ""))
         # colon fences: a backtick fence's info string may not contain backticks
-        md.append(f":::{{table}} Scenario `{name}`: means over {per_cell} run(s)\n"
+        md.append(f":::{{table}} Scenario `{name}`: means over {per_cell} run(s), "
+                  f"{information} information setting\n"
                   f":name: table-{name}\n\n" + to_markdown(sub) + "\n:::\n")
         if figures and name in figures:
             md.append(f":::{{figure}} {figures[name]}\n:name: fig-{name}\n:width: 100%\n\n"
@@ -459,12 +479,14 @@ def campaign_page(result, *, figures=(), source: str = "") -> str:
     md = [f"# Parameter-uncertainty campaign `{result.name}`\n",
           f"{c.get('draws')} uncertain plants per (scenario, controller), drawn by Latin hypercube sampling "
           f"over {ranges}, the same draws and disturbance seeds for every controller (paired). "
-          f"Controllers design with the {c.get('design', 'nominal')} plant. Statistics by "
+          f"Controllers design with the {c.get('design', 'nominal')} plant. "
+          f"{_information_text(_information(result))} Statistics by "
           "{func}`studies.analysis.statistics.compare_controllers`: each controller against the baseline "
           f"`{st.baseline}` on the same draws, {100 * st.confidence:g} % {st.method} bootstrap "
           f"confidence intervals ({st.resamples} resamples) and a Wilcoxon signed-rank p-value.\n",
           provenance_block({"campaign hash": f"`{result.config_hash[:12]}`", "study file": f"`{source}`",
                             "campaign seed": c.get("seed"), "draws": c.get("draws"),
+                            "information": _information(result),
                             "scenarios": ", ".join(f"`{s}`" for s in dict.fromkeys(runs["scenario"])),
                             "controllers": ", ".join(f"`{x}`" for x in result.labels),
                             "runs": f"{len(runs)} ({int((runs['outcome'] == 'ok').sum())} ok)"

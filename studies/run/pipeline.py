@@ -23,7 +23,7 @@ from .campaign_result import CampaignResult
 from .batch import (PLANTS, SENSITIVITY_THRESHOLD, digest, metric_row, metric_spread, run_outcome, run_status,
                     simulate_runs)
 from .executors import SerialExecutor
-from .store import MemoryStore
+from .store import MemoryStore, StoreError, check_rows
 
 __all__ = ["execute_campaign"]
 
@@ -65,9 +65,10 @@ def chunk_runs(chunk: Chunk, *, keep_series: bool = False, throw: bool = False):
     reproducible = [m for m in metrics if m not in UNREPRODUCIBLE_METRICS]
     for spec, first in zip(chunk.controllers, chunk.first_runs):
         results = simulate_runs(spec, sc, plant, design=design, reference=R, forcing=F, x0=x0,
-                                seeds=seeds, params=params, throw=throw)
+                                seeds=seeds, params=params, throw=throw, information=chunk.information)
         nudged = simulate_runs(spec, sc, plant, design=design, reference=R, forcing=F, x0=x0, seeds=seeds,
-                               params=params, throw=throw, nudge=True) if chunk.sensitivity else None
+                               params=params, throw=throw, nudge=True,
+                               information=chunk.information) if chunk.sensitivity else None
         for j, (d, res) in enumerate(zip(draws, results)):
             row = {"run": first + j, "chunk": chunk.index, "scenario": chunk.name, "controller": spec.label,
                    "draw": d, "seed": seeds[j], "status": run_status(res), "outcome": run_outcome(res).value}
@@ -140,6 +141,8 @@ def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=
         A campaign that cannot be rebuilt from its configuration (a factory spec, an
         unregistered scenario), time series or ``throw`` asked of a parallel executor, or
         such a campaign given a folder store.
+    StoreError
+        A chunk's rows, as the executor returned them, are not the plan's (:func:`~studies.run.store.check_rows`).
     """
     executor = SerialExecutor() if executor is None else executor
     in_process = campaign.in_memory_only or keep_series or throw
@@ -168,6 +171,10 @@ def execute_campaign(campaign: Campaign, *, executor=None, store=None, progress=
         progress(len(done), len(plan))
     for k, (pos, out) in enumerate(executor.map_unordered(fn, items), start=1):
         rows, results = out if in_process else (out, {})
+        try:  # a worker (a remote one too) returns the plan's runs, or nothing is stored
+            check_rows(items[pos], rows)
+        except StoreError as exc:
+            raise StoreError(f"chunk {todo[pos]} from the {executor.kind} executor: {exc}") from None
         store.write_chunk(todo[pos], rows, info={"executor": executor.kind})
         kept.update(results)
         n_runs += len(rows)

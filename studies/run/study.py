@@ -27,7 +27,7 @@ __all__ = ["run_study", "study_campaign"]
 
 def study_campaign(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1,
                    controller_options: dict | None = None, seed_indices: Sequence[int] | None = None,
-                   sensitivity: bool = False, name: str = "study") -> Campaign:
+                   sensitivity: bool = False, name: str = "study", information: str = "preview") -> Campaign:
     """The campaign of a study (see :func:`run_study` for the arguments).
 
     Raises
@@ -56,12 +56,14 @@ def study_campaign(controllers: Sequence, scenarios: Sequence, *, n_seeds: int =
         indices = tuple(int(i) for i in indices)
     draws = n_seeds if indices is None else len(indices)
     return Campaign(name=name, controllers=tuple(specs), scenarios=tuple(scs), draws=draws, scenario_seeds=True,
-                    metrics=tuple(METRICS), chunk_size=draws, seed_indices=indices, sensitivity=sensitivity)
+                    metrics=tuple(METRICS), chunk_size=draws, seed_indices=indices, sensitivity=sensitivity,
+                    information=information)
 
 
 def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, throw: bool = False,
               progress: bool | None = None, controller_options: dict | None = None,
-              seed_indices: Sequence[int] | None = None, sensitivity: bool = False) -> CampaignResult:
+              seed_indices: Sequence[int] | None = None, sensitivity: bool = False,
+              information: str = "preview") -> CampaignResult:
     """Run every controller on every scenario for ``n_seeds`` seeds, keeping every time series.
 
     Parameters
@@ -85,6 +87,9 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     sensitivity : bool
         Also run each run nudged by one ulp and record ``sensitivity`` and ``sensitive``
         (:attr:`Campaign.sensitivity <studies.experiment.campaign.Campaign>`).
+    information : {"preview", "sample"}
+        The information setting (:attr:`Campaign.information <studies.experiment.campaign.Campaign>`;
+        docs/decisions.md#information-settings).
 
     A run that leaves its scenario's validity envelope has outcome ``invalid`` (its status
     says when and where): it keeps its metrics in the table, and
@@ -104,7 +109,7 @@ def run_study(controllers: Sequence, scenarios: Sequence, *, n_seeds: int = 1, t
     from tqdm.auto import tqdm
 
     campaign = study_campaign(controllers, scenarios, n_seeds=n_seeds, controller_options=controller_options,
-                              seed_indices=seed_indices, sensitivity=sensitivity)
+                              seed_indices=seed_indices, sensitivity=sensitivity, information=information)
     n_runs = campaign.n_runs
     bar = tqdm(total=n_runs, unit="run", desc="study", disable=not (n_runs >= 50 if progress is None else progress))
     per_chunk = len(campaign.controllers) * campaign.draws

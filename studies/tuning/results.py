@@ -21,8 +21,9 @@ import numpy as np
 
 from ..experiment import canonical_json
 from .spec import TUNED_SUFFIX, Tuning
-from .trials import (best_trials, create_studies, front_dominance, hypervolume_2d, kendall_tau, open_storage,
-                     pareto_front, run_trials, study_name, trial_line, trials_table)
+from .trials import (best_trials, create_studies, evaluate_gains, front_dominance, hypervolume_2d, kendall_tau,
+                     open_storage, pareto_front, run_trials, study_name, trial_line, trials_table)
+from .verify import check_studies, confirm_best
 
 __all__ = ["TuningResult", "run_tuning"]
 
@@ -42,7 +43,13 @@ def storage_urls(tuning: Tuning, folder, storage: str | None = None) -> dict:
     if storage:
         return {job: storage for job in tuning.jobs()}
     base = Path(folder).resolve() / "tuning"
-    return {(c, s, m): f"sqlite:///{base / study_name(tuning, c, s, m)}.db" for c, s, m in tuning.jobs()}
+    urls = {}
+    for c, s, m in tuning.jobs():
+        path = base / f"{study_name(tuning, c, s, m)}.db"
+        if path.resolve().parent != base:  # a name with path parts (the tuning file refuses them)
+            raise ValueError(f"tuning name {tuning.name!r} would put its database outside {base}")
+        urls[(c, s, m)] = f"sqlite:///{path}"
+    return urls
 
 
 def tuned_label(controller: str, seed: int) -> str:
@@ -269,8 +276,13 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     tune_time = time.perf_counter() - start
     new_trials = sum(r["new"] for r in results)
     study_times = {(r["controller"], r["seed"], r["mode"]): r["wall_time"] for r in results}
+    check_studies(tuning, urls)  # every finished trial sealed by this user, before any is read
     table = trials_table(tuning, urls)
-    result = TuningResult(tuning=tuning, trials=table, tuned=best_trials(tuning, table),
+    tuned = best_trials(tuning, table)
+    # the best trials reproduce their stored objective before their gains are used or written
+    confirm_best(tuning, tuned, evaluate=lambda c, g: tuning.objective.summarize(
+        evaluate_gains(tuning, c, g, executor=executor).runs))
+    result = TuningResult(tuning=tuning, trials=table, tuned=tuned,
                           summary={"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
                                    "evaluations_run": new_trials * tuning.training.n_runs})
     _convergence(result)
