@@ -10,8 +10,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: Subcommands that write no result (they print, or sign a cache on purpose), and ``crane docs``, which
 #: builds the Sphinx site into its build folder: each is listed here so that a new command must be classified.
-WRITES_NO_RESULT = {"model": "prints", "cache": "signs a cache folder it is given", "verify": "checks a folder it is given",
-                    "docs": "docs/_build/html, the Sphinx build folder"}
+WRITES_NO_RESULT = {"model": "prints", "cache": "signs a cache folder it is given",
+                    "verify": "checks a folder it is given", "docs": "docs/_build/html, the Sphinx build folder"}
 
 
 def _subcommands():

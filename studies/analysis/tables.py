@@ -18,7 +18,8 @@ from ..metrics import METRICS
 from ..result import Outcome
 
 __all__ = ["summarize", "comparison_table", "to_markdown", "to_latex", "write_tables", "format_value",
-           "finite_text", "undefined_reason", "comparison_lines", "metric_header", "what_finite_means", "never_finite_notes"]
+           "finite_text", "undefined_reason", "comparison_lines", "metric_header", "what_finite_means",
+           "never_finite_notes"]
 
 #: The metrics in the printed comparison table (the CSV has them all).
 TABLE_METRICS = ("mse", "max_error_settled", "settling_time", "overshoot", "chattering_energy",
