@@ -64,19 +64,9 @@ def test_every_subcommand_writes_under_results_by_default(tmp_path):
     # relative to the working directory, never to the file (tmp_path) nor absolute
     assert all(not v.is_absolute() and v.parts[:2] == ("results", k) for k, v in found.items() if v is not None)
 
-
-def test_shipped_examples_write_under_results_with_unchanged_hashes():
-    import json
-
-    from studies.experiment import load_study_file
+    # the shipped study examples (tests/test_studyfile.py::test_examples_validate) and tuning examples name no
+    # output: they write under results/ too; tests/test_golden.py checks their config hashes are unchanged
     from studies.tuning.file import load_tuning_file
 
-    hashes = json.loads((ROOT / "tests" / "golden" / "config_hashes.json").read_text())
-    for path in sorted((ROOT / "examples").glob("*.toml")):
-        if path.name.startswith("tune"):
-            out = load_tuning_file(path).output
-            assert out.parts[:2] == ("results", "tune"), path
-            continue
-        study = load_study_file(path)
-        assert study.output.parts[:2] == ("results", "study"), path
-        assert study.campaign.config_hash == hashes[path.name], path  # output is not part of the hash
+    for path in sorted((ROOT / "examples").glob("tune_*.toml")):
+        assert load_tuning_file(path).output.parts[:2] == ("results", "tune"), path
