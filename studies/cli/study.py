@@ -45,7 +45,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("config", metavar="CONFIG.toml", help="the study file")
     add_executor_options(p, file_kind="study file")
     p.add_argument("--workers", type=int, default=None, help="processes / Dask workers (default: the cores)")
-    p.add_argument("--output", default=None, help="override [study] output folder")
+    p.add_argument("--output", default=None,
+                   help="output folder (default: the file's [study] output, else results/study/<name>)")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -40,7 +40,8 @@ def add_commands(subparsers) -> None:
 
     p.add_argument("--trials", type=int_in(1, MAX_TRIALS), default=None, metavar="N",
                    help="override [tuning] trials (more trials resume the same studies)")
-    p.add_argument("--output", default=None, metavar="DIR", help="override [tuning] output folder")
+    p.add_argument("--output", default=None, metavar="DIR",
+                   help="output folder (default: the file's [tuning] output, else results/tune/<name>)")
     p.add_argument("--storage", default=None, metavar="URL",
                    help="Optuna storage URL shared by several machines (e.g. postgresql://user@host/db)")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
