@@ -12,7 +12,8 @@ from .references import Quintic, Reference, Step, TargetSwitching, parse_referen
 from .realism import DAMPING_RATIOS, SAMPLED_DATA, Actuation
 from .scenarios import (DISCRIMINATING, HEADLINE_PAIRS, MAX_PERIODS, PAPER_CONDITIONS, SCENARIOS, Scenario,
                         get_scenario, with_damping)
-from .settings import EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings, bootstrap_from_table, executor_from_table
+from .settings import (EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings, bootstrap_from_table,
+                       default_output, executor_from_table)
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, controller_spec, run_seed
 from .studyfile import Study, StudyFileError, load_study_file, parse_study_file
 from .tomlfile import LIMITS, Checker, TomlFileError, as_toml, first_line, read_regular, read_toml
@@ -25,6 +26,6 @@ __all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "MAX_PERIODS", "check_met
            "parse_reference", "Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "DISCRIMINATING",
            "HEADLINE_PAIRS", "with_damping", "Actuation", "SAMPLED_DATA", "DAMPING_RATIOS", "WaveLoad",
            "ExecutorSettings",
-           "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "executor_from_table", "bootstrap_from_table", "ControllerSpec", "ParameterRange", "controller_spec", "run_seed",
+           "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "executor_from_table", "bootstrap_from_table", "default_output", "ControllerSpec", "ParameterRange", "controller_spec", "run_seed",
            "UNCERTAIN_PARAMETERS", "Study", "StudyFileError", "load_study_file", "parse_study_file", "TomlFileError", "LIMITS", "read_toml", "read_regular",
            "Checker", "as_toml", "first_line"]

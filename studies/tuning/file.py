@@ -356,7 +356,7 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
                         convergence=convergence)
     except ValueError as exc:  # the held-out draws overlap the training ones
         ck.fail("[heldout]", first_line(exc))
-    from ..experiment.settings import default_output
+    from ..experiment import default_output
 
     if "output" in tu:  # named in the file: relative to it
         output = Path(tu["output"])
