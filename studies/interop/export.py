@@ -38,6 +38,7 @@ imports Gymnasium.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -223,8 +224,20 @@ def write_netcdf(dataset, path) -> Path:
         var = (ds[name].dims, v.astype(np.float64), {**ds[name].attrs, "integer": 1})
         ds = ds.assign_coords({name: var}) if name in ds.coords else ds.assign({name: var})
     path.parent.mkdir(parents=True, exist_ok=True)
-    ds.to_netcdf(path, engine="scipy")
+    with _own_dask_scheduler():
+        ds.to_netcdf(path, engine="scipy")
     return path
+
+
+def _own_dask_scheduler():
+    """The arrays are numpy's, but xarray asks dask which scheduler to lock for: a process that
+    used a Dask cluster (``--executor dask``) may still name "dask.distributed" without a live
+    client, and the export would fail. The synchronous scheduler is the right answer here."""
+    try:
+        import dask
+    except ImportError:
+        return contextlib.nullcontext()
+    return dask.config.set(scheduler="synchronous")
 
 
 def load_netcdf(path):
