@@ -22,6 +22,7 @@ GAINS_HEAD = 'format = "ocp-crane-tuned-gains-v1"\ncontroller = "{c}"\n'
 def _tune(line="", sub=None):
     """The shipped tuning file with ``sub = (pattern, replacement)`` applied and ``line`` appended."""
     text = TUNE if sub is None else re.sub(sub[0], lambda m: sub[1], TUNE, count=1, flags=re.M)
+    assert sub is None or text != TUNE, f"{sub[0]!r} is not in the shipped tuning file: the case tests nothing"
     return text + ("\n" + line + "\n" if line else "")
 
 
@@ -67,7 +68,7 @@ def _files(tmp):
                             "trials = 1000000000000 is not allowed"),
         "name with ../": (["tune", "FILE", "--check"], _tune(sub=(r"^name = .*$", 'name = "../../evil"')),
                           'name = "../../evil" is not allowed: must be a plain name'),
-        "output = ~/x": (["tune", "FILE", "--check"], _tune(sub=(r"^output = .*$", 'output = "~/x"')),
+        "output = ~/x": (["tune", "FILE", "--check"], _tune(sub=(r"^\[tuning\]\n", '[tuning]\noutput = "~/x"\n')),
                          'output = "~/x" is not allowed'),
         "20,000-part dotted key": (["tune", "FILE", "--check"], "a" + ".a" * 20000 + " = 1\n", "nested 20000 levels"),
         "500 nested arrays": (["tune", "FILE", "--check"], "a = " + "[" * 500 + "]" * 500 + "\n", "nested 500 levels"),
