@@ -10,8 +10,20 @@ import numpy as np
 
 from ocp_crane import checks
 
-__all__ = ["check_gains", "finite_tuple", "hard_sat", "AccelerationEstimate", "design_params_or_default",
+__all__ = ["checked_preview", "check_gains", "finite_tuple", "hard_sat", "AccelerationEstimate", "design_params_or_default",
            "ClampedIntegrator", "discretize", "KalmanDesign", "steady_state_kalman"]
+
+
+def checked_preview(controller, reference) -> np.ndarray:
+    """A copy of the whole reference ``(K+1, B, 3)`` handed to ``preview_reference``, checked
+    against the controller's batch (:class:`~controllers.base.ControllerError` naming it otherwise)."""
+    from .base import ControllerError
+
+    R = np.asarray(reference, dtype=float)
+    if R.ndim != 3 or R.shape[1:] != (controller.batch_size_, 3):
+        raise ControllerError(f"{controller.name}: previewed reference has shape {R.shape}, expected "
+                              f"(K+1, {controller.batch_size_}, 3)")
+    return R.copy()
 
 
 def check_gains(obj, *, positive=(), non_negative=(), finite=(), choices=None) -> None:

@@ -18,7 +18,7 @@ from ocp_crane import checks
 from ocp_crane.batched import dot_rows, matvec_rows
 from ocp_crane.blas import one_thread
 
-from ._common import check_gains, design_params_or_default, steady_state_kalman
+from ._common import check_gains, checked_preview, design_params_or_default, steady_state_kalman
 from .base import Controller, ControllerError
 from .search import SearchSpace, Tunable
 
@@ -282,13 +282,8 @@ class LqPreviewController(Controller):
         Checked at each step against the sample handed to :meth:`step`: a step whose
         reference differs from the kept one raises :class:`~controllers.base.ControllerError`.
         """
-        if not self.gains.preview:
-            return
-        R = np.asarray(reference, dtype=float)
-        if R.ndim != 3 or R.shape[1:] != (self.batch_size_, 3):
-            raise ControllerError(f"{self.name}: previewed reference has shape {R.shape}, expected "
-                                  f"(K+1, {self.batch_size_}, 3)")
-        self.preview_ = R.copy()
+        if self.gains.preview:
+            self.preview_ = checked_preview(self, reference)
 
     def _stages(self, r):
         """Position and velocity references of stages ``1..H``, shape (B, H * 2), stage-major."""

@@ -14,7 +14,7 @@ import numpy as np
 from ocp_crane import checks as _checks  # the public checks of user-supplied numbers
 from ocp_crane.blas import one_thread
 
-from ._common import finite_tuple, steady_state_kalman
+from ._common import checked_preview, finite_tuple, steady_state_kalman
 from .base import Controller, ControllerError
 from .search import SearchSpace, Tunable
 
@@ -391,13 +391,8 @@ class NmpcController(Controller):
         Checked at each step against the sample handed to :meth:`step`: a step whose
         reference differs from the kept one raises :class:`~controllers.base.ControllerError`.
         """
-        if not self.gains.preview:
-            return
-        R = np.asarray(reference, dtype=float)
-        if R.ndim != 3 or R.shape[1:] != (self.batch_size_, 3):
-            raise ControllerError(f"{self.name}: previewed reference has shape {R.shape}, expected "
-                                  f"(K+1, {self.batch_size_}, 3)")
-        self.preview_ = R.copy()
+        if self.gains.preview:
+            self.preview_ = checked_preview(self, reference)
 
     def _stage_reference(self, i, r):
         """Reference states of run ``i`` over the horizon, (H+1, nx) (or (1, nx) held)."""
