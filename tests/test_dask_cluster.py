@@ -20,6 +20,10 @@ from test_studyfile import GOOD  # noqa: E402
 
 #: A source digest no checkout has (16 hex digits, like studies.run.versions.DIGEST_CHARS).
 OTHER_DIGEST = "0123456789abcdef"
+#: The test clusters' dashboard is off and their scheduler binds no fixed port: without a
+#: dashboard it still serves its HTTP routes (health, metrics) on 8787 by default, and warns
+#: "Port 8787 is already in use" whenever another cluster holds it; port 0 takes a free one.
+NO_DASHBOARD = {"dashboard_address": None, "scheduler_kwargs": {"dashboard": False, "dashboard_address": "127.0.0.1:0"}}
 
 
 # -- certificates: two certificate authorities, each with one certificate for 127.0.0.1 ---------------------
@@ -62,7 +66,7 @@ def tls(tmp_path_factory):
     security = Security(tls_ca_file=ours["ca"], tls_scheduler_cert=ours["cert"], tls_worker_cert=ours["cert"],
                         tls_client_cert=ours["cert"], require_encryption=True)
     with LocalCluster(n_workers=0, processes=False, protocol="tls://", host="127.0.0.1", security=security,
-                      dashboard_address=None) as cluster:
+                      **NO_DASHBOARD) as cluster:
         garbage = root / "garbage.pem"
         garbage.write_text("-----BEGIN CERTIFICATE-----\nnot base64\n")
         yield {"address": cluster.scheduler_address, "ours": ours, "theirs": theirs, "root": root,
@@ -121,7 +125,7 @@ def other_code_worker():
     from distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", protocol="tcp://",
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      **NO_DASHBOARD) as cluster, Client(cluster) as client:
         # in the worker process only: what a worker started from an edited checkout would compute
         client.run(exec, f"import studies.run.versions as v; v._SOURCE_DIGEST = {OTHER_DIGEST!r}")
         yield cluster.scheduler_address, list(client.scheduler_info()["workers"])[0]
@@ -165,7 +169,7 @@ def test_a_study_whose_workers_all_die_ends_with_a_one_line_timeout_and_resumes(
     n = len(load_study_file(tmp_path / "s.toml").campaign.chunks())
     out = tmp_path / "out"
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1", protocol="tcp://",
-                      dashboard_address=None) as cluster:
+                      **NO_DASHBOARD) as cluster:
         def remove_after_first_chunk():
             deadline = time.monotonic() + 120
             while not _chunk_files(out) and time.monotonic() < deadline:
@@ -204,7 +208,7 @@ def test_chunks_are_submitted_in_bounded_batches():
     from distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, host="127.0.0.1", protocol="tcp://",
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      **NO_DASHBOARD) as cluster, Client(cluster) as client:
         ex = DaskExecutor(client=client, prefetch=2)
         unfinished, held = [], []
         out = []
@@ -246,7 +250,7 @@ def test_a_worker_with_other_code_that_joins_later_gets_no_chunk(capsys):
     from distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1", protocol="tcp://",
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      **NO_DASHBOARD) as cluster, Client(cluster) as client:
         good = list(client.scheduler_info()["workers"])[0]
         ex = DaskExecutor(client=client)
         late = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address,
