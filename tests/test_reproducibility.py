@@ -5,6 +5,11 @@ constructed: fixed-order products, a padded torch batch, one BLAS thread in the 
 every shipped controller passes ``check_controller``'s bit-exact "batch = single runs"; across
 configurations the metrics agree within the golden tolerances (tests/golden/tolerances.json),
 a sensitive run within its own measured spread.
+
+The default suite runs the grid here and in one other configuration, the one that switches all
+three kernels at once (OpenBLAS's core type, NumPy's SIMD loops, torch's CPU capability): two
+grids, run at the same time. The same checks over every configuration of
+``kernel_grid.KERNEL_CONFIGURATIONS`` (five grids in all) are ``slow``.
 """
 
 import json
@@ -23,8 +28,9 @@ from golden.make_golden import decode, relative_difference
 
 HERE = Path(__file__).resolve().parent
 TOLERANCES = json.loads((HERE / "golden" / "tolerances.json").read_text())
-#: Two configurations beside the process's own: three in all.
-CHECKED = ("sandybridge-sse-torch-default", "nehalem-torch-default")
+#: The configuration the default suite checks beside the process's own: it differs from any
+#: host in each of the three kernel families (``slow``: every configuration).
+CHECKED = ("sandybridge-sse-torch-default",)
 
 pytestmark = pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"),
                                 reason="the kernel configurations name x86-64 OpenBLAS cores and SIMD levels")
@@ -71,16 +77,21 @@ def cross_kernel_failures(results: dict) -> tuple[list[str], dict]:
     return failures, largest
 
 
-@pytest.fixture(scope="module")
-def kernels():
-    """The grid in this process (its own kernels) and in two subprocesses with others, at once."""
+def run_grids(configurations) -> dict:
+    """The grid in this process (its own kernels) and beside it in a subprocess per configuration, two at a time."""
     with ThreadPoolExecutor(max_workers=2) as pool:
-        children = {name: pool.submit(_child, kernel_grid.KERNEL_CONFIGURATIONS[name]) for name in CHECKED}
+        children = {name: pool.submit(_child, kernel_grid.KERNEL_CONFIGURATIONS[name]) for name in configurations}
         own = kernel_grid.grid()
         return {"native": own, **{name: f.result() for name, f in children.items()}}
 
 
-def test_batch_equals_single_in_every_kernel_and_metrics_agree_across_kernels(kernels, capsys):
+@pytest.fixture(scope="module")
+def kernels():
+    """The grid here and under :data:`CHECKED`'s kernels."""
+    return run_grids(CHECKED)
+
+
+def _check_across_kernels(kernels, capsys):
     failures, largest = cross_kernel_failures(kernels)
     with capsys.disabled():
         print("\nlargest cross-kernel relative difference per metric (runs not sensitive), "
@@ -92,6 +103,16 @@ def test_batch_equals_single_in_every_kernel_and_metrics_agree_across_kernels(ke
     flags = {(r["controller"], decode(r["sensitivity"]) > kernel_grid.SENSITIVITY_THRESHOLD)
              for r in kernels["native"]["runs"]}
     assert ("nnsmc", True) in flags and ("pid", False) in flags
+
+
+def test_batch_equals_single_in_every_kernel_and_metrics_agree_across_kernels(kernels, capsys):
+    assert set(kernels) == {"native", *CHECKED}
+    _check_across_kernels(kernels, capsys)
+
+
+@pytest.mark.slow
+def test_the_same_in_every_kernel_configuration(capsys):
+    _check_across_kernels(run_grids(kernel_grid.KERNEL_CONFIGURATIONS), capsys)
 
 
 def test_the_check_fails_for_a_batch_position_dependent_rounding(kernels):
