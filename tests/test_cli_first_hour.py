@@ -165,10 +165,11 @@ def _first_stderr_output(proc, found, stop):
     found["stderr"] = buf.decode(errors="replace")
 
 
-def test_compare_prints_its_header_and_first_progress_line_within_5_s(tmp_path):
+def test_compare_prints_its_header_and_first_progress_line_within_5_s(tmp_path, capfd):
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "studies.cli", "compare", "--controllers", "pid", "lqr", "--scenarios", "none",
-           "low", "--out", str(tmp_path / "out"), "--no-figures", "--no-timeseries"]
+    args = ["compare", "--controllers", "pid", "lqr", "--scenarios", "none", "low", "--out", str(tmp_path / "out"),
+            "--no-figures", "--no-timeseries"]
+    cmd = [sys.executable, "-m", "studies.cli", *args]
     start = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     found, stop = {}, threading.Event()
@@ -185,8 +186,13 @@ def test_compare_prints_its_header_and_first_progress_line_within_5_s(tmp_path):
     text = stdout.decode()
     assert text.startswith("Comparison: pid, lqr on none-v1, low-v1, 1 seed(s) each (4 runs)")
     assert "4/4" in found["stderr"]  # the bar reached the end
-    quiet = subprocess.run(cmd + ["--quiet"], capture_output=True, text=True, env=env, timeout=300)
-    assert quiet.returncode == 0 and "study:" not in quiet.stderr and "plant:" not in quiet.stderr
+    # the same command with --quiet (in this process: its latency is not the question; capfd sees
+    # whatever reaches file descriptor 2 as well as sys.stderr) prints no progress line
+    capfd.readouterr()
+    assert main(args + ["--quiet"]) == 0
+    quiet = capfd.readouterr()
+    assert quiet.out.startswith("Comparison: pid, lqr on none-v1, low-v1")
+    assert "study:" not in quiet.err and "plant:" not in quiet.err, quiet.err
 
 
 def _simulate_json(*extra):
