@@ -16,6 +16,8 @@ from studies.run import execute_campaign
 from studies.run import SerialExecutor
 from studies.run.store import ResultStore, StoreError, config_hash, provenance, rows_equal
 
+from store_files import read_chunk_file, write_chunk_file
+
 CONFIG = {"name": "s", "draws": 3, "nested": {"b": 1, "a": [1.5, 2]}}
 
 
@@ -48,7 +50,7 @@ def test_chunks_round_trip_and_refuse_another_campaign(tmp_path):
     store = ResultStore(tmp_path, config=CONFIG, n_chunks=3, name="s")
     rows = [{"run": 3, "v": 0.1 + 0.2, "m": float("nan")}, {"run": 2, "v": 1e-300, "m": float("inf")}]
     store.write_chunk(1, rows)
-    (store.chunk_dir / ".chunk-000002.json.tmp-999").write_text("{partial")  # a write killed midway
+    (store.chunk_dir / ".chunk-000002.parquet.tmp-999").write_text("{partial")  # a write killed midway
     again = ResultStore(tmp_path, config=CONFIG, n_chunks=3, name="s")
     assert again.completed() == {1}
     assert not list(again.chunk_dir.glob(".*tmp*"))
@@ -58,6 +60,41 @@ def test_chunks_round_trip_and_refuse_another_campaign(tmp_path):
         ResultStore(tmp_path, config={**CONFIG, "draws": 4}, n_chunks=3)
     with pytest.raises(StoreError, match="outside the plan"):
         again.write_chunk(3, rows)
+
+
+def test_a_chunk_is_a_parquet_file_with_its_digest_in_the_metadata_and_every_value_bit_exact(tmp_path):
+    import struct
+
+    import pyarrow.parquet as pq
+
+    store = ResultStore(tmp_path, config=CONFIG, n_chunks=1, name="s")
+    values = [0.1 + 0.2, -0.0, 5e-324, 1.7976931348623157e308, float("nan"), float("-inf"), float("inf")]
+    rows = [{"run": i, "v": v, "label": "Lagrange ü ∑", "flag": i % 2 == 0, "seed": 2**32 - 1 - i}
+            for i, v in enumerate(values)]
+    store.write_chunk(0, rows, info={"executor": "serial"})
+    path = tmp_path / "chunks" / "chunk-000000.parquet"
+    assert sorted(p.name for p in (tmp_path / "chunks").iterdir()) == [path.name]  # no JSON, no temporary file
+    schema = pq.read_schema(path)
+    assert [str(schema.field(n).type) for n in ("run", "v", "label", "flag", "seed")] == \
+        ["int64", "double", "string", "bool", "int64"]
+    facts = json.loads(schema.metadata[b"ocp_crane.chunk"])
+    assert facts["chunk"] == 0 and facts["config_hash"] == config_hash(CONFIG) and len(facts["digest"]) == 64
+    back = ResultStore(tmp_path, config=CONFIG, n_chunks=1, name="s").read_chunk(0)
+
+    def bits(v):
+        return struct.pack("<d", v) if isinstance(v, float) else v
+
+    assert [{k: bits(v) for k, v in r.items()} for r in back] == [{k: bits(v) for k, v in r.items()} for r in rows]
+    assert [type(v) for v in back[1].values()] == [int, float, str, bool, int]
+
+
+def test_rows_that_cannot_be_stored_exactly_are_refused(tmp_path):
+    store = ResultStore(tmp_path, config=CONFIG, n_chunks=1, name="s")
+    with pytest.raises(StoreError, match="chunk 0: rows cannot be stored as columns"):
+        store.write_chunk(0, [{"run": 0, "v": 2**64}])  # beyond int64
+    with pytest.raises(StoreError, match="chunk 0: rows cannot be stored with the same values"):
+        store.write_chunk(0, [{"run": 0, "v": 1.0}, {"run": 1}])  # a row without a column
+    assert not list((tmp_path / "chunks").iterdir())
 
 
 def test_duplicate_runs_are_detected(tmp_path):
@@ -112,7 +149,7 @@ def test_sigkill_mid_campaign_then_resume_equals_uninterrupted_run(tmp_path):
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
-            n = len(list(chunk_dir.glob("chunk-*.json"))) if chunk_dir.exists() else 0
+            n = len(list(chunk_dir.glob("chunk-*.parquet"))) if chunk_dir.exists() else 0
             if n >= 3 or proc.poll() is not None:
                 break
             time.sleep(0.01)
@@ -142,15 +179,15 @@ def test_sigkill_mid_campaign_then_resume_equals_uninterrupted_run(tmp_path):
 # -- verification: damaged chunks are quarantined and run again -----------------------
 
 def _edit_value(path):
-    doc = json.loads(path.read_text())
-    doc["rows"][0]["mse"] = doc["rows"][0]["mse"] * 0.5  # still valid JSON, plausible number
-    path.write_text(json.dumps(doc))
+    facts, rows = read_chunk_file(path)
+    rows[0]["mse"] = rows[0]["mse"] * 0.5  # still a valid chunk file, plausible number
+    write_chunk_file(path, facts, rows)
 
 
 def _delete_row(path):
-    doc = json.loads(path.read_text())
-    del doc["rows"][1]
-    path.write_text(json.dumps(doc))
+    facts, rows = read_chunk_file(path)
+    del rows[1]
+    write_chunk_file(path, facts, rows)
 
 
 def _truncate(path):
@@ -158,9 +195,9 @@ def _truncate(path):
 
 
 def _foreign(path):
-    doc = json.loads(path.read_text())
-    doc["chunk"] = 0  # chunk 0's rows are not this chunk's
-    path.write_text(json.dumps(doc))
+    facts, rows = read_chunk_file(path)
+    facts["chunk"] = 0  # chunk 0's rows are not this chunk's
+    write_chunk_file(path, facts, rows)
 
 
 def test_damaged_chunks_are_quarantined_at_start_up_and_rerun_bit_equal(tmp_path):
@@ -171,7 +208,7 @@ def test_damaged_chunks_are_quarantined_at_start_up_and_rerun_bit_equal(tmp_path
         reference = store.rows()
     damage = {1: _edit_value, 2: _delete_row, 3: _truncate, 4: _foreign}
     for i, fn in damage.items():
-        fn(tmp_path / "a" / "chunks" / f"chunk-{i:06d}.json")
+        fn(tmp_path / "a" / "chunks" / f"chunk-{i:06d}.parquet")
     with ResultStore(tmp_path / "a", config=c.resolved_config(), plan=c.chunks(), name=c.name) as store:
         assert sorted(q[0] for q in store.quarantined) == sorted(damage)
         reasons = {q[0]: q[1] for q in store.quarantined}

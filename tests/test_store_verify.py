@@ -18,6 +18,8 @@ from studies.experiment import Campaign, ControllerSpec, ParameterRange
 from studies.run import SerialExecutor, execute_campaign
 from studies.run.store import ResultStore, StoreError, check_rows, rows_equal
 
+from store_files import read_chunk_file, write_chunk_file
+
 
 def _campaign():
     # 3 chunks of 2 draws x 2 controllers, 2 s each: the whole file stays within a few seconds
@@ -33,11 +35,11 @@ def _unkeyed(config_hash_, chunk, rows):
 
 
 def _forge(path, edit):
-    doc = json.loads(path.read_text())
-    edit(doc["rows"])
-    doc["schema"] = 2
-    doc["digest"] = _unkeyed(doc["config_hash"], doc["chunk"], doc["rows"])
-    path.write_text(json.dumps(doc, allow_nan=True))
+    facts, rows = read_chunk_file(path)
+    edit(rows)
+    facts["schema"] = 2
+    facts["digest"] = _unkeyed(facts["config_hash"], facts["chunk"], rows)
+    write_chunk_file(path, facts, rows)
 
 
 def _swap_labels(rows):
@@ -92,7 +94,7 @@ def test_each_forgery_with_a_recomputed_unkeyed_digest_is_quarantined_and_rerun(
         dest = tmp_path / f"f{k}"
         shutil.copytree(folder, dest)
         chunk = k % n
-        _forge(dest / "chunks" / f"chunk-{chunk:06d}.json", edit)
+        _forge(dest / "chunks" / f"chunk-{chunk:06d}.parquet", edit)
         with ResultStore(dest, config=c.resolved_config(), plan=c.chunks(), name=c.name) as store:
             assert [q[0] for q in store.quarantined] == [chunk], name
             assert store.completed() == set(range(n)) - {chunk}, name
@@ -106,7 +108,7 @@ def test_a_readonly_store_rejects_off_plan_forgeries_and_flags_the_others_unveri
     for k, (name, (edit, off_plan)) in enumerate(FORGERIES.items()):
         dest = tmp_path / f"r{k}"
         shutil.copytree(folder, dest)
-        _forge(dest / "chunks" / "chunk-000001.json", edit)
+        _forge(dest / "chunks" / "chunk-000001.parquet", edit)
         ro = ResultStore(dest, config=c.resolved_config(), plan=c.chunks(), name=c.name, readonly=True)
         assert [x[0] for x in ro.rejected] == ([1] if off_plan else []), name
         assert [x[0] for x in ro.unverified] == ([] if off_plan else [1]), name
@@ -132,7 +134,7 @@ def test_rows_a_worker_returns_are_checked_against_the_plan_before_they_are_stor
 
 def test_a_folder_written_before_the_key_resumes_by_running_its_chunks_again(honest, tmp_path):
     c, folder, reference = _copy(honest, tmp_path)
-    for path in (folder / "chunks").glob("chunk-*.json"):  # schema 2, exactly as the old store wrote it
+    for path in (folder / "chunks").glob("chunk-*.parquet"):  # an unkeyed digest, as schema 2 stored
         _forge(path, lambda rows: None)
     with ResultStore(folder, config=c.resolved_config(), plan=c.chunks(), name=c.name) as store:
         assert len(store.quarantined) == 3
@@ -148,13 +150,13 @@ def test_crane_verify_confirms_an_honest_folder_and_names_the_forged_chunk(hones
     assert "--seed 1 repeats the choice" in out and out.count("identical bit for bit") == 2
     assert "confirmed" in out
 
-    _forge(folder / "chunks" / "chunk-000002.json", FORGERIES["changed value"][0])
+    _forge(folder / "chunks" / "chunk-000002.parquet", FORGERIES["changed value"][0])
     assert main(["verify", str(folder), "--rerun", "2"]) == 1  # the unverified chunk is re-run first
     out = capsys.readouterr().out
     assert "1 unverified" in out and "chunk 2: DIFFERS from its re-run (run" in out and "mse stored" in out
     assert "not confirmed: chunk(s) [2]" in out
 
-    _forge(folder / "chunks" / "chunk-000000.json", FORGERIES["swapped controller labels"][0])
+    _forge(folder / "chunks" / "chunk-000000.parquet", FORGERIES["swapped controller labels"][0])
     assert main(["verify", str(folder)]) == 1
     out = capsys.readouterr().out
     assert "rejected chunk 0: not the plan's rows: run" in out and "controller" in out
@@ -194,10 +196,10 @@ def test_a_colleagues_honest_folder_is_unverified_and_confirmed_by_rerun(honest,
 
 def test_a_chunk_that_is_a_fifo_or_links_to_dev_zero_is_refused_at_once(honest, tmp_path):
     c, folder, reference = _copy(honest, tmp_path)
-    (folder / "chunks" / "chunk-000000.json").unlink()
-    os.symlink("/dev/zero", folder / "chunks" / "chunk-000000.json")
-    (folder / "chunks" / "chunk-000001.json").unlink()
-    os.mkfifo(folder / "chunks" / "chunk-000001.json")
+    (folder / "chunks" / "chunk-000000.parquet").unlink()
+    os.symlink("/dev/zero", folder / "chunks" / "chunk-000000.parquet")
+    (folder / "chunks" / "chunk-000001.parquet").unlink()
+    os.mkfifo(folder / "chunks" / "chunk-000001.parquet")
     ro = ResultStore(folder, config=c.resolved_config(), plan=c.chunks(), name=c.name, readonly=True)
     assert [(i, "not a regular file" in why) for i, why in ro.rejected] == [(0, True), (1, True)]
     with ResultStore(folder, config=c.resolved_config(), plan=c.chunks(), name=c.name) as store:

@@ -2,7 +2,7 @@
 units and provenance beside it.
 
 :func:`provenance` records the configuration hash, the seeds, the package versions and the
-code version (``git rev-parse HEAD``); :func:`atomic_write_text` writes a file so that readers
+code version (``git rev-parse HEAD``); :func:`atomic_write_text` (:func:`atomic_write_bytes`) writes a file so that readers
 see the old one or the whole new one; :func:`write_table` and :func:`write_provenance` are how
 every table and provenance file of a result is written (:mod:`studies.run.store`,
 :meth:`studies.run.campaign_result.CampaignResult.write`).
@@ -110,7 +110,13 @@ def _fsync_dir(path: Path) -> None:
 
 
 def atomic_write_text(path, text: str) -> None:
-    """Write ``text`` to ``path`` so that readers see the old file or the whole new one.
+    """Write ``text`` (UTF-8) to ``path`` so that readers see the old file or the whole new one
+    (:func:`atomic_write_bytes`)."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see the old file or the whole new one.
 
     Temporary file in the same folder, ``flush`` + ``fsync``, :func:`os.replace`, ``fsync``
     of the folder.
@@ -123,8 +129,8 @@ def atomic_write_text(path, text: str) -> None:
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with open(tmp, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

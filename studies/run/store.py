@@ -4,7 +4,8 @@ Layout of an output folder::
 
     manifest.json              campaign name, configuration and its hash, seeds, chunk plan,
                                provenance of every session that wrote into the folder
-    chunks/chunk-000017.json   the rows of one completed chunk (one row per run), their digest
+    chunks/chunk-000017.parquet  the rows of one completed chunk (one row per run, columns), their
+                               digest in the file's metadata (:mod:`studies.run.chunkfiles`)
     quarantine/                chunk files that failed verification, moved aside
     .lock                      held by the one process writing into the folder
 
@@ -36,7 +37,10 @@ chunks to confirm them by evidence) and a damaged or off-plan one as *rejected*
 refused (the campaign they belong to is unknown); a writing store holds an exclusive lock on
 the folder (``.lock``), so two processes never run into one folder at once. A folder written
 before the key (schema 2) resumes by running its chunks again
-(docs/decisions.md#stored-results-verified).
+(docs/decisions.md#stored-results-verified). A folder of JSON chunks (schema 3, before Parquet)
+is migrated by the first writing store that opens it: each chunk that verifies is rewritten as
+Parquet with the same rows and removed (:attr:`ResultStore.migrated`); a read-only store reads
+the JSON chunks as they are.
 """
 
 from __future__ import annotations
@@ -54,14 +58,18 @@ from pathlib import Path
 
 from ..experiment.config import config_hash
 from ..experiment.tomlfile import read_regular
-from .provenance import _fsync_dir, atomic_write_text, provenance, write_provenance, write_table
+from .chunkfiles import (CHUNK_SUFFIX, JSON_SUFFIX, ChunkFormatError, columns_of, decode_chunk, decode_json_chunk,
+                         encode_chunk)
+from .provenance import _fsync_dir, atomic_write_bytes, atomic_write_text, provenance, write_provenance, write_table
 
 __all__ = ["ResultStore", "MemoryStore", "StoreError", "check_rows"]
 
 _CHUNK_PREFIX = "chunk-"
+#: 4: chunks are Parquet files, their facts and digest in the file's metadata (schema-3 JSON chunks
+#: are migrated by a writing store: verified, rewritten as Parquet, removed);
 #: 3: the digest is keyed with the user's key (schema-2 chunks, unkeyed, are foreign: run again);
 #: 2: chunks carry a digest (schema-1 chunks are quarantined and run again).
-_SCHEMA = 3
+_SCHEMA = 4
 #: What the results key signs (:func:`ocp_crane.codegen.user_key`: one key per purpose).
 RESULTS_KEY_PURPOSE = "results"
 _LOCK_NAME = ".lock"
@@ -338,17 +346,21 @@ class ResultStore:
         atomic_write_text(self.manifest_path, json.dumps(manifest, indent=1, sort_keys=True))
 
     def _chunk_path(self, chunk: int) -> Path:
-        return self.chunk_dir / f"{_CHUNK_PREFIX}{chunk:06d}.json"
+        return self.chunk_dir / f"{_CHUNK_PREFIX}{chunk:06d}{CHUNK_SUFFIX}"
 
-    def _chunk_files(self) -> dict[int, Path]:
+    def _files_of(self, suffix: str) -> dict[int, Path]:
         out = {}
         if self.chunk_dir.is_dir():
-            for p in self.chunk_dir.glob(f"{_CHUNK_PREFIX}*.json"):
+            for p in self.chunk_dir.glob(f"{_CHUNK_PREFIX}*{suffix}"):
                 try:
-                    out[int(p.stem[len(_CHUNK_PREFIX):])] = p
+                    out[int(p.name[len(_CHUNK_PREFIX):-len(suffix)])] = p
                 except ValueError:
                     continue
         return out
+
+    def _chunk_files(self) -> dict[int, Path]:
+        """Chunk index -> its file: Parquet, else (a folder not yet migrated, read-only) the JSON of before."""
+        return {**self._files_of(JSON_SUFFIX), **self._files_of(CHUNK_SUFFIX)}
 
     def completed(self) -> set[int]:
         """Indices of the chunks whose file exists (verified at start-up)."""
@@ -367,18 +379,46 @@ class ResultStore:
                 self.rejected.append((chunk, str(exc).split(": ", 1)[-1]))
 
     def _verify_all(self) -> None:
-        """Quarantine every chunk file that fails :meth:`read_chunk` (start-up of a writing store)."""
-        for chunk, path in sorted(self._chunk_files().items()):
+        """Quarantine every chunk file that fails :meth:`read_chunk`, migrate JSON chunks (start-up of a writing store).
+
+        A JSON chunk of the previous format that verifies (key and plan) is rewritten as
+        Parquet with the same rows, code version and facts, and then removed (:attr:`migrated`);
+        one that fails is quarantined like any other. A kill in between leaves both files:
+        the Parquet one is verified, the JSON one removed at the next start.
+        """
+        self.migrated = []
+        parquet, legacy = self._files_of(CHUNK_SUFFIX), self._files_of(JSON_SUFFIX)
+        for chunk, path in sorted(parquet.items()):
             try:
                 self._load(chunk, path)
             except StoreError as exc:
-                qdir = self.folder / "quarantine"
-                qdir.mkdir(exist_ok=True)
-                dest = qdir / f"{path.name}.{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{os.getpid()}"
-                os.replace(path, dest)
-                self.quarantined.append((chunk, str(exc).split(": ", 1)[-1], dest))
-        if self.quarantined:
+                self._quarantine(chunk, path, exc)
+        for chunk, path in sorted(legacy.items()):
+            if self._chunk_path(chunk).exists():  # migrated by a session killed before it removed the JSON
+                path.unlink()
+                continue
+            try:
+                facts, rows = self._load_facts(chunk, path)
+            except StoreError as exc:
+                self._quarantine(chunk, path, exc)
+                continue
+            self._write(chunk, rows, code_version=facts.get("code_version"),
+                        info={**(facts.get("info") if isinstance(facts.get("info"), dict) else {}),
+                              "migrated_from": "json"})
+            path.unlink()
+            self.migrated.append(chunk)
+        if self.quarantined or self.migrated:
             _fsync_dir(self.chunk_dir)
+        if self.migrated and self.manifest.get("schema") != _SCHEMA:
+            self.manifest["schema"] = _SCHEMA
+            atomic_write_text(self.manifest_path, json.dumps(self.manifest, indent=1, sort_keys=True))
+
+    def _quarantine(self, chunk: int, path: Path, exc: StoreError) -> None:
+        qdir = self.folder / "quarantine"
+        qdir.mkdir(exist_ok=True)
+        dest = qdir / f"{path.name}.{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{os.getpid()}"
+        os.replace(path, dest)
+        self.quarantined.append((chunk, str(exc).split(": ", 1)[-1], dest))
 
     def _check_writable(self):
         if self.readonly:
@@ -402,10 +442,19 @@ class ResultStore:
         self._check_writable()
         if not 0 <= chunk < self.n_chunks:
             raise StoreError(f"chunk {chunk} is outside the plan [0, {self.n_chunks})")
-        doc = {"schema": _SCHEMA, "chunk": int(chunk), "config_hash": self.config_hash,
-               "code_version": self.provenance["code_version"], "info": dict(info or {}),
-               "digest": chunk_digest(self._key, self.config_hash, chunk, rows), "rows": rows}
-        atomic_write_text(self._chunk_path(chunk), json.dumps(doc, allow_nan=True))
+        self._write(chunk, rows, code_version=self.provenance["code_version"], info=info)
+
+    def _write(self, chunk: int, rows: list[dict], *, code_version, info) -> None:
+        """The Parquet file of a chunk, written atomically; its digest over the rows as they read back."""
+        try:
+            table, stored = columns_of(rows)
+        except ChunkFormatError as exc:
+            raise StoreError(f"chunk {chunk}: {exc}") from None
+        facts = {"schema": _SCHEMA, "chunk": int(chunk), "config_hash": self.config_hash,
+                 "code_version": code_version, "info": dict(info or {}),
+                 "digest": chunk_digest(self._key, self.config_hash, chunk, stored)}
+        data = encode_chunk(table, facts)
+        atomic_write_bytes(self._chunk_path(chunk), data)
 
     def read_chunk(self, chunk: int) -> list[dict]:
         """The rows of one chunk file, verified by key and by plan.
@@ -429,18 +478,31 @@ class ResultStore:
 
     def _load(self, chunk: int, path: Path) -> list[dict]:
         """Read and verify ``path`` as chunk ``chunk``; :class:`_Unsigned` if only the key fails."""
+        return self._load_facts(chunk, path)[1]
+
+    def _load_facts(self, chunk: int, path: Path) -> tuple[dict, list[dict]]:
+        """The facts and verified rows of ``path`` as chunk ``chunk`` (Parquet, or the JSON of before)."""
         if not 0 <= chunk < self.n_chunks:
             raise StoreError(f"{path}: chunk {chunk} is outside the plan [0, {self.n_chunks})")
         try:
-            doc = json.loads(_read_bounded(path, MAX_CHUNK_BYTES).decode("utf-8"))
-        except (OSError, ValueError, RecursionError) as exc:  # ValueError: bad JSON or UTF-8 (a truncated file)
+            data = _read_bounded(path, MAX_CHUNK_BYTES)
+        except (OSError, ValueError) as exc:
             raise StoreError(f"{path}: cannot be read ({exc})") from None
-        if not isinstance(doc, dict) or not isinstance(doc.get("rows"), list):
-            raise StoreError(f"{path}: is not a chunk file")
+        return self._verify_bytes(chunk, path, data)
+
+    def _verify_bytes(self, chunk: int, path: Path, data: bytes) -> tuple[dict, list[dict]]:
+        """Verify a chunk file's bytes by its facts, the plan and the key; its facts and rows."""
+        try:
+            if path.name.endswith(JSON_SUFFIX):
+                doc, rows = decode_json_chunk(data)
+            else:
+                doc, table = decode_chunk(data)
+                rows = table.to_pylist()
+        except ChunkFormatError as exc:
+            raise StoreError(f"{path}: {exc}") from None
         if doc.get("config_hash") != self.config_hash or doc.get("chunk") != chunk:
             raise StoreError(f"{path}: belongs to config {str(doc.get('config_hash'))[:12]} chunk "
                              f"{doc.get('chunk')}, not to this campaign's chunk {chunk}")
-        rows = doc["rows"]
         if self.plan is not None:
             try:
                 check_rows(self.plan[chunk], rows)
@@ -453,7 +515,7 @@ class ResultStore:
                 and hmac.compare_digest(digest, chunk_digest(self._key, self.config_hash, chunk, rows))):
             raise _Unsigned("not signed by this user's key (written by another user or machine, by a version "
                             "before the key, or edited)", rows)
-        return rows
+        return doc, rows
 
     def rows(self) -> list[dict]:
         """Every stored row, sorted by ``run``.
