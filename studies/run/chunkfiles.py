@@ -25,8 +25,12 @@ import hashlib
 import hmac
 import io
 import json
+import os
+import stat
+from pathlib import Path
 
-__all__ = ["columns_of", "encode_chunk", "decode_chunk", "decode_json_chunk", "ChunkFormatError", "CHUNK_SUFFIX", "JSON_SUFFIX"]
+__all__ = ["columns_of", "encode_chunk", "decode_chunk", "decode_json_chunk", "ChunkFormatError", "VerifiedIndex",
+           "CHUNK_SUFFIX", "JSON_SUFFIX"]
 
 CHUNK_SUFFIX = ".parquet"
 JSON_SUFFIX = ".json"  # the previous format: read for migration only
@@ -142,6 +146,126 @@ def decode_json_chunk(data: bytes) -> tuple[dict, list]:
         raise ChunkFormatError("is not a chunk file")
     rows = doc.pop("rows")
     return doc, rows
+
+
+# -- the index of verified chunk files ---------------------------------------------------
+
+INDEX_NAME = "verified-chunks.jsonl"
+#: Largest index read [bytes] (about 250 B per chunk: 10^6 chunks fit).
+MAX_INDEX_BYTES = 512 * 2**20
+_INDEX_PURPOSE = "ocp-crane verified chunk index v1"  # domain separation from the chunk digests
+
+
+def file_identity(path: Path) -> dict | None:
+    """``size``, ``mtime_ns``, ``ctime_ns``, ``ino`` of the regular file ``path`` (not following a link), or None."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return None
+    if not stat.S_ISREG(st.st_mode):
+        return None
+    return {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns, "ino": st.st_ino}
+
+
+class VerifiedIndex:
+    """Which chunk files of a folder were verified, and what they were then (an append-only JSON-lines file).
+
+    A record names the file, its chunk, its identity (:func:`file_identity`), the SHA-256 of its
+    bytes and its digest, and carries an HMAC of all that and the campaign's hash under the
+    user's key. A record is used only if its HMAC verifies and the file's identity is the
+    recorded one now: an edited or forged record, a record of another campaign or user, an
+    index copied with its folder (new inodes and ctimes), a file replaced or touched since
+    (another ctime: only root sets it) all fall back to full verification. Whatever is read
+    later is also checked against the recorded SHA-256 of its bytes (:meth:`sha256_of`).
+
+    Parameters
+    ----------
+    path : Path
+        The index file.
+    key : bytes
+        The user's results key.
+    config_hash : str
+        The campaign's hash (bound into every record).
+    """
+
+    def __init__(self, path: Path, key: bytes, config_hash: str):
+        self.path = Path(path)
+        self._key = key
+        self._config_hash = config_hash
+        self._records: dict[str, dict] = {}
+        self.ignored = 0  # lines that failed to parse or verify (a kill mid-append, an edit)
+
+    def _mac(self, record: dict) -> str:
+        body = json.dumps({k: v for k, v in record.items() if k != "mac"}, sort_keys=True, separators=(",", ":"))
+        return hmac.new(self._key, f"{_INDEX_PURPOSE}\n{self._config_hash}\n{body}".encode(),
+                        hashlib.sha256).hexdigest()
+
+    def load(self) -> None:
+        """Read the index file (absent, unreadable or oversized: empty; bad lines are ignored)."""
+        from ..experiment.tomlfile import read_regular
+
+        self._records.clear()
+        if not self.path.exists():
+            return
+        try:
+            data = read_regular(self.path, MAX_INDEX_BYTES, error=OSError)
+        except OSError:
+            return
+        if len(data) > MAX_INDEX_BYTES:
+            return
+        for line in data.split(b"\n"):
+            if not line:
+                continue
+            try:
+                record = json.loads(line.decode("utf-8"))
+                ok = (isinstance(record, dict) and isinstance(record.get("mac"), str)
+                      and isinstance(record.get("file"), str)
+                      and hmac.compare_digest(record["mac"], self._mac(record)))
+            except (ValueError, RecursionError, TypeError):
+                ok = False
+            if ok:
+                self._records[record["file"]] = record
+            else:
+                self.ignored += 1
+
+    def lookup(self, path: Path, chunk: int) -> dict | None:
+        """The record of ``path`` as chunk ``chunk`` if it verifies and the file is unchanged since, else None."""
+        record = self._records.get(path.name)
+        if record is None or record.get("chunk") != chunk:
+            return None
+        now = file_identity(path)
+        if now is None or any(record.get(k) != v for k, v in now.items()):
+            return None
+        return record
+
+    def record(self, path: Path, chunk: int, sha256: str, digest: str, identity: dict | None) -> dict | None:
+        """A signed record of ``path`` with ``identity`` (:func:`file_identity` taken before its bytes were read)."""
+        ident = identity
+        if ident is None:
+            return None
+        rec = {"file": path.name, "chunk": int(chunk), **ident, "sha256": sha256, "digest": str(digest)}
+        rec["mac"] = self._mac(rec)
+        self._records[path.name] = rec
+        return rec
+
+    def append(self, record: dict | None) -> None:
+        """Add one record to the file (not fsync-ed: a lost record costs one re-verification)."""
+        if record is None:
+            return
+        with open(self.path, "a", encoding="utf-8") as fh:
+            fh.write(json.dumps(record, sort_keys=True) + "\n")
+
+    def names(self) -> set:
+        """The files that have a record."""
+        return set(self._records)
+
+    def rewrite(self, names) -> None:
+        """Replace the file by the records of ``names`` only (atomically)."""
+        from .provenance import atomic_write_text
+
+        keep = [self._records[n] for n in sorted(names) if n in self._records]
+        self._records = {r["file"]: r for r in keep}
+        atomic_write_text(self.path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in keep))
 
 
 def sha256_hex(data: bytes) -> str:

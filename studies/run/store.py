@@ -7,6 +7,7 @@ Layout of an output folder::
     chunks/chunk-000017.parquet  the rows of one completed chunk (one row per run, columns), their
                                digest in the file's metadata (:mod:`studies.run.chunkfiles`)
     quarantine/                chunk files that failed verification, moved aside
+    verified-chunks.jsonl      the index of verified chunk files (:class:`~studies.run.chunkfiles.VerifiedIndex`)
     .lock                      held by the one process writing into the folder
 
 A chunk file is written to a temporary name in the same folder, flushed, ``fsync``-ed and
@@ -27,7 +28,9 @@ key** (:func:`chunk_digest`; the key of :func:`ocp_crane.codegen.user_key`, purp
 rows are **checked against the plan** (:func:`check_rows`: the run indices, scenario and
 controller labels, draws, seeds and drawn parameters the plan gives that chunk, their count,
 every column and its type) before they are used. A writing store verifies every chunk at
-start-up: one that is truncated, edited, from another campaign or chunk, not signed by this
+start-up (a chunk file the index vouches for, signed by this key and unchanged since it was
+verified, is not read again: see :class:`~studies.run.chunkfiles.VerifiedIndex`; what is read
+later must have the SHA-256 of the verified bytes or is verified again): one that is truncated, edited, from another campaign or chunk, not signed by this
 user's key (written elsewhere, or by a version before the key) or not the plan's is moved to
 ``quarantine/``, reported, and run again. A read-only store (``readonly=True``, which never
 writes) cannot run anything: it reports a chunk not signed by this key but consistent with the
@@ -58,8 +61,8 @@ from pathlib import Path
 
 from ..experiment.config import config_hash
 from ..experiment.tomlfile import read_regular
-from .chunkfiles import (CHUNK_SUFFIX, JSON_SUFFIX, ChunkFormatError, columns_of, decode_chunk, decode_json_chunk,
-                         encode_chunk)
+from .chunkfiles import (CHUNK_SUFFIX, INDEX_NAME, JSON_SUFFIX, ChunkFormatError, VerifiedIndex, columns_of,
+                         decode_chunk, decode_json_chunk, encode_chunk, file_identity, sha256_hex)
 from .provenance import _fsync_dir, atomic_write_bytes, atomic_write_text, provenance, write_provenance, write_table
 
 __all__ = ["ResultStore", "MemoryStore", "StoreError", "check_rows"]
@@ -271,9 +274,15 @@ class ResultStore:
         self.name = name
         self.readonly = bool(readonly)
         self.provenance = provenance(config, seeds=seeds)
-        self.quarantined, self.unverified, self.rejected = [], [], []
+        self.quarantined, self.unverified, self.rejected, self.migrated = [], [], [], []
         self._key = results_key()
         self._lock = None
+        #: chunk -> SHA-256 of the bytes verified (by key and plan, or read-only unverified): what is read later
+        self._verified: dict[int, str] = {}
+        #: chunk files verified in full at start-up (the others were vouched for by the index)
+        self.verified_in_full = 0
+        self._index = VerifiedIndex(self.folder / INDEX_NAME, self._key, self.config_hash)
+        self._index.load()
         if self.readonly:
             if not self.manifest_path.exists():
                 raise StoreError(f"{self.folder} holds no results (no manifest.json)")
@@ -371,12 +380,44 @@ class ResultStore:
         self._unverified_ok = set()
         for chunk, path in sorted(self._chunk_files().items()):
             try:
-                self._load(chunk, path)
+                self._verified[chunk] = self._check_file(chunk, path)
             except _Unsigned as exc:
                 self.unverified.append((chunk, str(exc)))
                 self._unverified_ok.add(chunk)
+                self._verified[chunk] = exc.sha256
             except StoreError as exc:
                 self.rejected.append((chunk, str(exc).split(": ", 1)[-1]))
+
+    def _check_file(self, chunk: int, path: Path) -> str:
+        """Verify one chunk file, unread if the index vouches for it; the SHA-256 of its verified bytes.
+
+        The index (:class:`~studies.run.chunkfiles.VerifiedIndex`) vouches only for a file whose
+        identity (size, mtime, ctime, inode) is the one recorded, under this user's key, when it
+        was verified; anything else is read and verified in full (and recorded).
+
+        Raises
+        ------
+        StoreError
+            As :meth:`read_chunk` (:class:`_Unsigned`, with ``sha256``, when only the key fails).
+        """
+        record = self._index.lookup(path, chunk)
+        if record is not None:
+            return record["sha256"]
+        identity = file_identity(path)  # before reading: a change while reading makes the record stale
+        try:
+            data = _read_bounded(path, MAX_CHUNK_BYTES)
+        except (OSError, ValueError) as exc:
+            raise StoreError(f"{path}: cannot be read ({exc})") from None
+        sha = sha256_hex(data)
+        self.verified_in_full += 1
+        try:
+            facts, _ = self._verify_bytes(chunk, path, data)
+        except _Unsigned as exc:
+            exc.sha256 = sha
+            raise
+        if path.name.endswith(CHUNK_SUFFIX):
+            self._index.record(path, chunk, sha, facts.get("digest"), identity)
+        return sha
 
     def _verify_all(self) -> None:
         """Quarantine every chunk file that fails :meth:`read_chunk`, migrate JSON chunks (start-up of a writing store).
@@ -386,11 +427,10 @@ class ResultStore:
         one that fails is quarantined like any other. A kill in between leaves both files:
         the Parquet one is verified, the JSON one removed at the next start.
         """
-        self.migrated = []
         parquet, legacy = self._files_of(CHUNK_SUFFIX), self._files_of(JSON_SUFFIX)
         for chunk, path in sorted(parquet.items()):
             try:
-                self._load(chunk, path)
+                self._verified[chunk] = self._check_file(chunk, path)
             except StoreError as exc:
                 self._quarantine(chunk, path, exc)
         for chunk, path in sorted(legacy.items()):
@@ -412,6 +452,9 @@ class ResultStore:
         if self.migrated and self.manifest.get("schema") != _SCHEMA:
             self.manifest["schema"] = _SCHEMA
             atomic_write_text(self.manifest_path, json.dumps(self.manifest, indent=1, sort_keys=True))
+        names = {self._chunk_path(c).name for c in self._verified}
+        if self.verified_in_full or self._index.ignored or self._index.names() != names:
+            self._index.rewrite(names)  # one record per verified file: stale, bad and duplicate lines go
 
     def _quarantine(self, chunk: int, path: Path, exc: StoreError) -> None:
         qdir = self.folder / "quarantine"
@@ -454,7 +497,11 @@ class ResultStore:
                  "code_version": code_version, "info": dict(info or {}),
                  "digest": chunk_digest(self._key, self.config_hash, chunk, stored)}
         data = encode_chunk(table, facts)
-        atomic_write_bytes(self._chunk_path(chunk), data)
+        path = self._chunk_path(chunk)
+        atomic_write_bytes(path, data)
+        sha = sha256_hex(data)
+        self._index.append(self._index.record(path, chunk, sha, facts["digest"], file_identity(path)))
+        self._verified[chunk] = sha
 
     def read_chunk(self, chunk: int) -> list[dict]:
         """The rows of one chunk file, verified by key and by plan.
