@@ -16,8 +16,9 @@ consumer (tables, figures, pages, exports) is written once against it:
   ``claims_across``), filled in when statistics were asked for
   (:func:`studies.analysis.judge`).
 
-:meth:`CampaignResult.write` stores it as CSV and JSON (no pickles) and :func:`load_result`
-reads it back, time series included.
+:meth:`CampaignResult.write` stores it as CSV and JSON (no pickles), the runs table also as
+``runs.parquet`` (exact float64 bits, read by column), and :func:`load_result` reads it back,
+time series included (``columns=`` loads only the run fields a table or statistic needs).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..result import Outcome, Result
-from .provenance import write_provenance, write_table
+from .provenance import atomic_write_bytes, write_provenance, write_table
 
 __all__ = ["CampaignResult", "load_result"]
 
@@ -149,6 +150,7 @@ class CampaignResult:
         The files::
 
             runs.csv              the runs table (its units and provenance in runs.units.json)
+            runs.parquet          the same table, every value's bits (zstd; what load_result reads)
             statistics.csv, effects.csv, claims.csv, claims_across.csv   the judgement (if any)
             provenance.json       name, configuration hash, seeds, versions, the resolved configuration,
                                   the units of its scenarios' fields and its metrics' definitions
@@ -165,6 +167,8 @@ class CampaignResult:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         write_table(folder / "runs.csv", self.runs, name=self.name, provenance=self.provenance)
+        atomic_write_bytes(folder / RUNS_PARQUET, _parquet_of(self.runs, {"campaign": self.name,
+                                                                          "config_hash": self.config_hash}))
         tables = {name: attr for attr, name in JUDGEMENT_TABLES.items()}
         for filename in self.table_files()[1:]:
             write_table(folder / filename, getattr(self, tables[filename]), name=self.name,
@@ -187,17 +191,66 @@ class CampaignResult:
         return folder
 
 
+RUNS_PARQUET = "runs.parquet"
+_SERIES_KEYS = ("scenario", "controller", "draw", "seed", "status", "outcome")
+
+
+def _parquet_of(df, facts: dict) -> bytes:
+    """A DataFrame as Parquet bytes (no index), ``facts`` in its metadata."""
+    import io
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                           b"ocp_crane.result": json.dumps(facts, sort_keys=True).encode()})
+    sink = io.BytesIO()
+    pq.write_table(table, sink, compression="zstd")
+    return sink.getvalue()
+
+
+def _read_runs(folder: Path, columns, with_series: bool):
+    """The runs table of a result folder: ``runs.parquet`` (only ``columns``) if written, else ``runs.csv``."""
+    import pandas as pd
+
+    path = folder / RUNS_PARQUET
+    if not path.is_file():  # a result written before runs.parquet
+        runs = pd.read_csv(folder / "runs.csv")
+        return runs if columns is None else runs[[c for c in columns if c in runs.columns]]
+    import pyarrow as pa
+    import pyarrow.dataset as ds
+
+    try:
+        dataset = ds.dataset(str(path), format="parquet")
+        if columns is not None:
+            names = set(dataset.schema.names)
+            need = list(dict.fromkeys([*columns, *(_SERIES_KEYS if with_series else ())]))
+            columns = [c for c in need if c in names]
+        return dataset.to_table(columns=columns).to_pandas()
+    except pa.ArrowException as exc:
+        raise ValueError(f"{path}: cannot be read ({str(exc).splitlines()[0][:200]})") from None
+
+
 def _series_file(scenario, controller, draw) -> str:
     return f"{scenario}__{controller}__{int(draw)}.csv"
 
 
 # -- the one reader ----------------------------------------------------------------------
-def load_result(folder) -> CampaignResult:
+def load_result(folder, *, columns=None) -> CampaignResult:
     """Read a result written by :meth:`CampaignResult.write` (its time series included).
 
-    The files are data, not code: tables are read as CSV, the provenance as JSON, and each
-    time series is rebuilt as a :class:`~studies.result.Result` from its CSV and its
+    The files are data, not code: the runs table is read from ``runs.parquet`` (``runs.csv``
+    for a result written before it), the judgement's tables as CSV, the provenance as JSON,
+    and each time series is rebuilt as a :class:`~studies.result.Result` from its CSV and its
     scenario's input bounds in the configuration.
+
+    Parameters
+    ----------
+    folder : path-like
+    columns : sequence of str, optional
+        Load only these fields of the runs table (:mod:`pyarrow.dataset` decodes no other
+        column of ``runs.parquet``; with time series, their identifying fields come too).
 
     Raises
     ------
@@ -209,9 +262,9 @@ def load_result(folder) -> CampaignResult:
 
     folder = Path(folder)
     try:
-        runs = pd.read_csv(folder / "runs.csv")
+        runs = _read_runs(folder, columns, (folder / _SERIES).is_dir())
         doc = json.loads((folder / "provenance.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, KeyError) as exc:
         raise ValueError(f"{folder} holds no readable result: {exc}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("config", {}), dict):
         raise ValueError(f"{folder / 'provenance.json'} is not a result's provenance")

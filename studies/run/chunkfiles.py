@@ -117,14 +117,17 @@ def decode_chunk(data: bytes, columns=None):
     Raises
     ------
     ChunkFormatError
-        Truncated, not Parquet, no facts, or a requested column missing.
+        Truncated, not Parquet, or no facts.
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     facts = chunk_facts(data)
     try:
-        table = pq.read_table(pa.BufferReader(data), columns=None if columns is None else list(columns))
+        if columns is not None:  # a field this chunk lacks is left out (the caller names what is missing)
+            names = set(pq.read_schema(pa.BufferReader(data)).names)
+            columns = [c for c in columns if c in names]
+        table = pq.read_table(pa.BufferReader(data), columns=columns)
     except (pa.ArrowException, OSError, ValueError) as exc:
         raise ChunkFormatError(f"cannot be read ({str(exc).splitlines()[0][:200]})") from None
     return facts, table

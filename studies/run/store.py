@@ -367,6 +367,15 @@ class ResultStore:
                     continue
         return out
 
+    def _path_of(self, chunk: int) -> Path:
+        """The file of a stored chunk: Parquet, else the JSON of before (a read-only store of an old folder)."""
+        path = self._chunk_path(chunk)
+        if not path.exists():
+            legacy = path.with_name(path.name[:-len(CHUNK_SUFFIX)] + JSON_SUFFIX)
+            if legacy.exists():
+                return legacy
+        return path
+
     def _chunk_files(self) -> dict[int, Path]:
         """Chunk index -> its file: Parquet, else (a folder not yet migrated, read-only) the JSON of before."""
         return {**self._files_of(JSON_SUFFIX), **self._files_of(CHUNK_SUFFIX)}
@@ -515,7 +524,7 @@ class ResultStore:
             do not match their keyed digest (edited, another user's, or written before the
             key) or are not the plan's.
         """
-        path = self._chunk_path(chunk)
+        path = self._path_of(chunk)
         try:
             return self._load(chunk, path)
         except _Unsigned as exc:
@@ -574,15 +583,51 @@ class ResultStore:
         """
         return _sorted_runs(self, self.folder)
 
-    def table(self):
+    def table(self, columns=None):
         """The stored rows as a DataFrame (one row per run), tagged with the campaign.
+
+        Only the bytes verified at start-up are decoded (each chunk file's SHA-256 is compared
+        with the verified one; a file changed since is verified again, and refused if it fails),
+        and of them only ``columns``: one chunk's bytes and the columns asked for are in memory
+        at a time.
+
+        Parameters
+        ----------
+        columns : sequence of str, optional
+            The row fields to load (``run`` always comes too); default every field.
 
         Returns
         -------
         pandas.DataFrame
             The row fields plus ``campaign`` and ``config_hash``, sorted by ``run``.
+
+        Raises
+        ------
+        StoreError
+            A run stored twice, or a chunk file that changed since start-up and fails verification.
         """
-        return _tagged_table(self)
+        want = None if columns is None else list(dict.fromkeys(["run", *columns]))
+        return _frame_of(self, [self._chunk_table(c, want) for c in sorted(self.completed())], self.folder)
+
+    def _chunk_table(self, chunk: int, columns):
+        """The Arrow table of one stored chunk's verified bytes (only ``columns``, if given)."""
+        path = self._path_of(chunk)
+        try:
+            data = _read_bounded(path, MAX_CHUNK_BYTES)
+        except (OSError, ValueError) as exc:
+            raise StoreError(f"{path}: cannot be read ({exc})") from None
+        if self._verified.get(chunk) != sha256_hex(data):  # changed since it was verified: verify these bytes
+            try:
+                self._verify_bytes(chunk, path, data)
+            except _Unsigned as exc:
+                raise StoreError(f"{path}: {exc}") from None
+        try:
+            if path.name.endswith(JSON_SUFFIX):
+                table = columns_of(decode_json_chunk(data)[1])[0]
+                return table if columns is None else table.select([c for c in columns if c in table.column_names])
+            return decode_chunk(data, columns)[1]
+        except ChunkFormatError as exc:
+            raise StoreError(f"{path}: {exc}") from None
 
     def write_table(self, df, filename: str, *, notes: dict | None = None) -> Path:
         """Write a DataFrame as a plain CSV, its units and provenance beside it in a JSON.
@@ -661,7 +706,7 @@ def _sorted_runs(store, where) -> list[dict]:
     return rows
 
 
-def _tagged_table(store):
+def _tagged_table(store, columns=None):
     import pandas as pd
 
     from ..result import Outcome
@@ -671,6 +716,33 @@ def _tagged_table(store):
         if "outcome" not in r:  # a chunk stored before rows recorded their outcome
             r["outcome"] = Outcome.of_status(r["status"]).value
     df = pd.DataFrame(rows)
+    if columns is not None:
+        df = df[[c for c in dict.fromkeys(["run", *columns]) if c in df.columns]]
+    df["campaign"] = store.name
+    df["config_hash"] = store.config_hash
+    return df
+
+
+def _frame_of(store, tables: list, where):
+    """One DataFrame of the chunks' Arrow tables: sorted by ``run``, a run stored twice refused, tagged."""
+    import numpy as np
+    import pandas as pd
+    import pyarrow as pa
+
+    if not tables or not any(t.num_columns for t in tables):
+        df = pd.DataFrame()
+    else:
+        table = pa.concat_tables(tables, promote_options="permissive")  # int and float chunks of a column: float
+        runs = table.column("run").to_numpy()
+        order = np.argsort(runs, kind="stable")
+        dup = runs[order][1:][np.diff(runs[order]) == 0]
+        if len(dup):
+            raise StoreError(f"{where}: runs stored twice: {sorted(set(dup.tolist()))[:10]}")
+        df = table.take(pa.array(order)).to_pandas()
+        if "outcome" not in df.columns and "status" in df.columns:  # chunks stored before rows recorded it
+            from ..result import Outcome
+
+            df["outcome"] = [Outcome.of_status(s).value for s in df["status"]]
     df["campaign"] = store.name
     df["config_hash"] = store.config_hash
     return df
@@ -716,6 +788,6 @@ class MemoryStore:
         """Every row, sorted by ``run``."""
         return _sorted_runs(self, f"campaign {self.name!r}")
 
-    def table(self):
-        """The rows as a DataFrame tagged with ``campaign`` and ``config_hash``."""
-        return _tagged_table(self)
+    def table(self, columns=None):
+        """The rows as a DataFrame tagged with ``campaign`` and ``config_hash`` (only ``columns``, and ``run``, if given)."""
+        return _tagged_table(self, columns)
