@@ -195,6 +195,9 @@ def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_t
     c = study.campaign
     for chunk, why, dest in store.quarantined:
         print(f"quarantined chunk {chunk} ({why}): moved to {dest}; it runs again", file=sys.stderr)
+    if store.migrated:
+        print(f"migrated {len(store.migrated)} chunk(s) of {study.output} from JSON to Parquet (verified, "
+              "rewritten, the JSON removed)", file=sys.stderr)
     done = len(store.completed())
     if done:
         print(f"resuming: {done} of {len(c.chunks())} chunks already stored")
