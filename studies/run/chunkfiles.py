@@ -94,25 +94,28 @@ def encode_chunk(table, facts: dict) -> bytes:
     return sink.getvalue()
 
 
-def chunk_facts(data: bytes) -> dict:
-    """The facts in the metadata of a chunk file's bytes (only the footer is parsed)."""
+def _open(data: bytes):
+    """The Parquet file of ``data`` and the facts in its metadata (only the footer is parsed)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     try:
-        meta = pq.read_schema(pa.BufferReader(data)).metadata or {}
-        facts = json.loads(meta[META_KEY].decode("utf-8"))
+        pf = pq.ParquetFile(pa.BufferReader(data))
+        facts = json.loads((pf.schema_arrow.metadata or {})[META_KEY].decode("utf-8"))
     except KeyError:
         raise ChunkFormatError("is not a chunk file (no ocp_crane.chunk metadata)") from None
     except (pa.ArrowException, OSError, ValueError, RecursionError) as exc:
         raise ChunkFormatError(f"cannot be read ({str(exc).splitlines()[0][:200]})") from None
     if not isinstance(facts, dict):
         raise ChunkFormatError("is not a chunk file (its metadata is not a JSON object)")
-    return facts
+    return pf, facts
 
 
 def decode_chunk(data: bytes, columns=None):
     """The facts and the Arrow table of a chunk file's bytes (only ``columns``, if given, are decoded).
+
+    A field the chunk lacks is left out (the caller names what is missing). One thread: a
+    chunk is small, and the store reads many.
 
     Raises
     ------
@@ -120,17 +123,16 @@ def decode_chunk(data: bytes, columns=None):
         Truncated, not Parquet, or no facts.
     """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    facts = chunk_facts(data)
+    pf, facts = _open(data)
+    if columns is not None:
+        names = set(pf.schema_arrow.names)
+        columns = [c for c in columns if c in names]
     try:
-        if columns is not None:  # a field this chunk lacks is left out (the caller names what is missing)
-            names = set(pq.read_schema(pa.BufferReader(data)).names)
-            columns = [c for c in columns if c in names]
-        table = pq.read_table(pa.BufferReader(data), columns=columns)
+        table = pf.read(columns=columns, use_threads=False)
     except (pa.ArrowException, OSError, ValueError) as exc:
         raise ChunkFormatError(f"cannot be read ({str(exc).splitlines()[0][:200]})") from None
-    return facts, table
+    return facts, table.replace_schema_metadata(None)
 
 
 def decode_json_chunk(data: bytes) -> tuple[dict, list]:
