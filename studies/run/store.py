@@ -4,8 +4,10 @@ Layout of an output folder::
 
     manifest.json              campaign name, configuration and its hash, seeds, chunk plan,
                                provenance of every session that wrote into the folder
-    chunks/chunk-000017.json   the rows of one completed chunk (one row per run), their digest
+    chunks/chunk-000017.parquet  the rows of one completed chunk (one row per run, columns), their
+                               digest in the file's metadata (:mod:`studies.run.chunkfiles`)
     quarantine/                chunk files that failed verification, moved aside
+    verified-chunks.jsonl      the index of verified chunk files (:class:`~studies.run.chunkfiles.VerifiedIndex`)
     .lock                      held by the one process writing into the folder
 
 A chunk file is written to a temporary name in the same folder, flushed, ``fsync``-ed and
@@ -26,7 +28,9 @@ key** (:func:`chunk_digest`; the key of :func:`ocp_crane.codegen.user_key`, purp
 rows are **checked against the plan** (:func:`check_rows`: the run indices, scenario and
 controller labels, draws, seeds and drawn parameters the plan gives that chunk, their count,
 every column and its type) before they are used. A writing store verifies every chunk at
-start-up: one that is truncated, edited, from another campaign or chunk, not signed by this
+start-up (a chunk file the index vouches for, signed by this key and unchanged since it was
+verified, is not read again: see :class:`~studies.run.chunkfiles.VerifiedIndex`; what is read
+later must have the SHA-256 of the verified bytes or is verified again): one that is truncated, edited, from another campaign or chunk, not signed by this
 user's key (written elsewhere, or by a version before the key) or not the plan's is moved to
 ``quarantine/``, reported, and run again. A read-only store (``readonly=True``, which never
 writes) cannot run anything: it reports a chunk not signed by this key but consistent with the
@@ -36,7 +40,10 @@ chunks to confirm them by evidence) and a damaged or off-plan one as *rejected*
 refused (the campaign they belong to is unknown); a writing store holds an exclusive lock on
 the folder (``.lock``), so two processes never run into one folder at once. A folder written
 before the key (schema 2) resumes by running its chunks again
-(docs/decisions.md#stored-results-verified).
+(docs/decisions.md#stored-results-verified). A folder of JSON chunks (schema 3, before Parquet)
+is migrated by the first writing store that opens it: each chunk that verifies is rewritten as
+Parquet with the same rows and removed (:attr:`ResultStore.migrated`); a read-only store reads
+the JSON chunks as they are.
 """
 
 from __future__ import annotations
@@ -54,14 +61,18 @@ from pathlib import Path
 
 from ..experiment.config import config_hash
 from ..experiment.tomlfile import read_regular
-from .provenance import _fsync_dir, atomic_write_text, provenance, write_provenance, write_table
+from .chunkfiles import (CHUNK_SUFFIX, INDEX_NAME, JSON_SUFFIX, ChunkFormatError, VerifiedIndex, columns_of,
+                         decode_chunk, decode_json_chunk, encode_chunk, file_identity, sha256_hex)
+from .provenance import _fsync_dir, atomic_write_bytes, atomic_write_text, provenance, write_provenance, write_table
 
 __all__ = ["ResultStore", "MemoryStore", "StoreError", "check_rows"]
 
 _CHUNK_PREFIX = "chunk-"
+#: 4: chunks are Parquet files, their facts and digest in the file's metadata (schema-3 JSON chunks
+#: are migrated by a writing store: verified, rewritten as Parquet, removed);
 #: 3: the digest is keyed with the user's key (schema-2 chunks, unkeyed, are foreign: run again);
 #: 2: chunks carry a digest (schema-1 chunks are quarantined and run again).
-_SCHEMA = 3
+_SCHEMA = 4
 #: What the results key signs (:func:`ocp_crane.codegen.user_key`: one key per purpose).
 RESULTS_KEY_PURPOSE = "results"
 _LOCK_NAME = ".lock"
@@ -263,9 +274,15 @@ class ResultStore:
         self.name = name
         self.readonly = bool(readonly)
         self.provenance = provenance(config, seeds=seeds)
-        self.quarantined, self.unverified, self.rejected = [], [], []
+        self.quarantined, self.unverified, self.rejected, self.migrated = [], [], [], []
         self._key = results_key()
         self._lock = None
+        #: chunk -> SHA-256 of the bytes verified (by key and plan, or read-only unverified): what is read later
+        self._verified: dict[int, str] = {}
+        #: chunk files verified in full at start-up (the others were vouched for by the index)
+        self.verified_in_full = 0
+        self._index = VerifiedIndex(self.folder / INDEX_NAME, self._key, self.config_hash)
+        self._index.load()
         if self.readonly:
             if not self.manifest_path.exists():
                 raise StoreError(f"{self.folder} holds no results (no manifest.json)")
@@ -338,17 +355,30 @@ class ResultStore:
         atomic_write_text(self.manifest_path, json.dumps(manifest, indent=1, sort_keys=True))
 
     def _chunk_path(self, chunk: int) -> Path:
-        return self.chunk_dir / f"{_CHUNK_PREFIX}{chunk:06d}.json"
+        return self.chunk_dir / f"{_CHUNK_PREFIX}{chunk:06d}{CHUNK_SUFFIX}"
 
-    def _chunk_files(self) -> dict[int, Path]:
+    def _files_of(self, suffix: str) -> dict[int, Path]:
         out = {}
         if self.chunk_dir.is_dir():
-            for p in self.chunk_dir.glob(f"{_CHUNK_PREFIX}*.json"):
+            for p in self.chunk_dir.glob(f"{_CHUNK_PREFIX}*{suffix}"):
                 try:
-                    out[int(p.stem[len(_CHUNK_PREFIX):])] = p
+                    out[int(p.name[len(_CHUNK_PREFIX):-len(suffix)])] = p
                 except ValueError:
                     continue
         return out
+
+    def _path_of(self, chunk: int) -> Path:
+        """The file of a stored chunk: Parquet, else the JSON of before (a read-only store of an old folder)."""
+        path = self._chunk_path(chunk)
+        if not path.exists():
+            legacy = path.with_name(path.name[:-len(CHUNK_SUFFIX)] + JSON_SUFFIX)
+            if legacy.exists():
+                return legacy
+        return path
+
+    def _chunk_files(self) -> dict[int, Path]:
+        """Chunk index -> its file: Parquet, else (a folder not yet migrated, read-only) the JSON of before."""
+        return {**self._files_of(JSON_SUFFIX), **self._files_of(CHUNK_SUFFIX)}
 
     def completed(self) -> set[int]:
         """Indices of the chunks whose file exists (verified at start-up)."""
@@ -359,26 +389,88 @@ class ResultStore:
         self._unverified_ok = set()
         for chunk, path in sorted(self._chunk_files().items()):
             try:
-                self._load(chunk, path)
+                self._verified[chunk] = self._check_file(chunk, path)
             except _Unsigned as exc:
                 self.unverified.append((chunk, str(exc)))
                 self._unverified_ok.add(chunk)
+                self._verified[chunk] = exc.sha256
             except StoreError as exc:
                 self.rejected.append((chunk, str(exc).split(": ", 1)[-1]))
 
+    def _check_file(self, chunk: int, path: Path) -> str:
+        """Verify one chunk file, unread if the index vouches for it; the SHA-256 of its verified bytes.
+
+        The index (:class:`~studies.run.chunkfiles.VerifiedIndex`) vouches only for a file whose
+        identity (size, mtime, ctime, inode) is the one recorded, under this user's key, when it
+        was verified; anything else is read and verified in full (and recorded).
+
+        Raises
+        ------
+        StoreError
+            As :meth:`read_chunk` (:class:`_Unsigned`, with ``sha256``, when only the key fails).
+        """
+        record = self._index.lookup(path, chunk)
+        if record is not None:
+            return record["sha256"]
+        identity = file_identity(path)  # before reading: a change while reading makes the record stale
+        try:
+            data = _read_bounded(path, MAX_CHUNK_BYTES)
+        except (OSError, ValueError) as exc:
+            raise StoreError(f"{path}: cannot be read ({exc})") from None
+        sha = sha256_hex(data)
+        self.verified_in_full += 1
+        try:
+            facts, _ = self._verify_bytes(chunk, path, data)
+        except _Unsigned as exc:
+            exc.sha256 = sha
+            raise
+        if path.name.endswith(CHUNK_SUFFIX):
+            self._index.record(path, chunk, sha, facts.get("digest"), identity)
+        return sha
+
     def _verify_all(self) -> None:
-        """Quarantine every chunk file that fails :meth:`read_chunk` (start-up of a writing store)."""
-        for chunk, path in sorted(self._chunk_files().items()):
+        """Quarantine every chunk file that fails :meth:`read_chunk`, migrate JSON chunks (start-up of a writing store).
+
+        A JSON chunk of the previous format that verifies (key and plan) is rewritten as
+        Parquet with the same rows, code version and facts, and then removed (:attr:`migrated`);
+        one that fails is quarantined like any other. A kill in between leaves both files:
+        the Parquet one is verified, the JSON one removed at the next start.
+        """
+        parquet, legacy = self._files_of(CHUNK_SUFFIX), self._files_of(JSON_SUFFIX)
+        for chunk, path in sorted(parquet.items()):
             try:
-                self._load(chunk, path)
+                self._verified[chunk] = self._check_file(chunk, path)
             except StoreError as exc:
-                qdir = self.folder / "quarantine"
-                qdir.mkdir(exist_ok=True)
-                dest = qdir / f"{path.name}.{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{os.getpid()}"
-                os.replace(path, dest)
-                self.quarantined.append((chunk, str(exc).split(": ", 1)[-1], dest))
-        if self.quarantined:
+                self._quarantine(chunk, path, exc)
+        for chunk, path in sorted(legacy.items()):
+            if self._chunk_path(chunk).exists():  # migrated by a session killed before it removed the JSON
+                path.unlink()
+                continue
+            try:
+                facts, rows = self._load_facts(chunk, path)
+            except StoreError as exc:
+                self._quarantine(chunk, path, exc)
+                continue
+            self._write(chunk, rows, code_version=facts.get("code_version"),
+                        info={**(facts.get("info") if isinstance(facts.get("info"), dict) else {}),
+                              "migrated_from": "json"})
+            path.unlink()
+            self.migrated.append(chunk)
+        if self.quarantined or self.migrated:
             _fsync_dir(self.chunk_dir)
+        if self.migrated and self.manifest.get("schema") != _SCHEMA:
+            self.manifest["schema"] = _SCHEMA
+            atomic_write_text(self.manifest_path, json.dumps(self.manifest, indent=1, sort_keys=True))
+        names = {self._chunk_path(c).name for c in self._verified}
+        if self.verified_in_full or self._index.ignored or self._index.names() != names:
+            self._index.rewrite(names)  # one record per verified file: stale, bad and duplicate lines go
+
+    def _quarantine(self, chunk: int, path: Path, exc: StoreError) -> None:
+        qdir = self.folder / "quarantine"
+        qdir.mkdir(exist_ok=True)
+        dest = qdir / f"{path.name}.{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{os.getpid()}"
+        os.replace(path, dest)
+        self.quarantined.append((chunk, str(exc).split(": ", 1)[-1], dest))
 
     def _check_writable(self):
         if self.readonly:
@@ -402,10 +494,23 @@ class ResultStore:
         self._check_writable()
         if not 0 <= chunk < self.n_chunks:
             raise StoreError(f"chunk {chunk} is outside the plan [0, {self.n_chunks})")
-        doc = {"schema": _SCHEMA, "chunk": int(chunk), "config_hash": self.config_hash,
-               "code_version": self.provenance["code_version"], "info": dict(info or {}),
-               "digest": chunk_digest(self._key, self.config_hash, chunk, rows), "rows": rows}
-        atomic_write_text(self._chunk_path(chunk), json.dumps(doc, allow_nan=True))
+        self._write(chunk, rows, code_version=self.provenance["code_version"], info=info)
+
+    def _write(self, chunk: int, rows: list[dict], *, code_version, info) -> None:
+        """The Parquet file of a chunk, written atomically; its digest over the rows as they read back."""
+        try:
+            table, stored = columns_of(rows)
+        except ChunkFormatError as exc:
+            raise StoreError(f"chunk {chunk}: {exc}") from None
+        facts = {"schema": _SCHEMA, "chunk": int(chunk), "config_hash": self.config_hash,
+                 "code_version": code_version, "info": dict(info or {}),
+                 "digest": chunk_digest(self._key, self.config_hash, chunk, stored)}
+        data = encode_chunk(table, facts)
+        path = self._chunk_path(chunk)
+        atomic_write_bytes(path, data)
+        sha = sha256_hex(data)
+        self._index.append(self._index.record(path, chunk, sha, facts["digest"], file_identity(path)))
+        self._verified[chunk] = sha
 
     def read_chunk(self, chunk: int) -> list[dict]:
         """The rows of one chunk file, verified by key and by plan.
@@ -419,7 +524,7 @@ class ResultStore:
             do not match their keyed digest (edited, another user's, or written before the
             key) or are not the plan's.
         """
-        path = self._chunk_path(chunk)
+        path = self._path_of(chunk)
         try:
             return self._load(chunk, path)
         except _Unsigned as exc:
@@ -429,18 +534,31 @@ class ResultStore:
 
     def _load(self, chunk: int, path: Path) -> list[dict]:
         """Read and verify ``path`` as chunk ``chunk``; :class:`_Unsigned` if only the key fails."""
+        return self._load_facts(chunk, path)[1]
+
+    def _load_facts(self, chunk: int, path: Path) -> tuple[dict, list[dict]]:
+        """The facts and verified rows of ``path`` as chunk ``chunk`` (Parquet, or the JSON of before)."""
         if not 0 <= chunk < self.n_chunks:
             raise StoreError(f"{path}: chunk {chunk} is outside the plan [0, {self.n_chunks})")
         try:
-            doc = json.loads(_read_bounded(path, MAX_CHUNK_BYTES).decode("utf-8"))
-        except (OSError, ValueError, RecursionError) as exc:  # ValueError: bad JSON or UTF-8 (a truncated file)
+            data = _read_bounded(path, MAX_CHUNK_BYTES)
+        except (OSError, ValueError) as exc:
             raise StoreError(f"{path}: cannot be read ({exc})") from None
-        if not isinstance(doc, dict) or not isinstance(doc.get("rows"), list):
-            raise StoreError(f"{path}: is not a chunk file")
+        return self._verify_bytes(chunk, path, data)
+
+    def _verify_bytes(self, chunk: int, path: Path, data: bytes) -> tuple[dict, list[dict]]:
+        """Verify a chunk file's bytes by its facts, the plan and the key; its facts and rows."""
+        try:
+            if path.name.endswith(JSON_SUFFIX):
+                doc, rows = decode_json_chunk(data)
+            else:
+                doc, table = decode_chunk(data)
+                rows = table.to_pylist()
+        except ChunkFormatError as exc:
+            raise StoreError(f"{path}: {exc}") from None
         if doc.get("config_hash") != self.config_hash or doc.get("chunk") != chunk:
             raise StoreError(f"{path}: belongs to config {str(doc.get('config_hash'))[:12]} chunk "
                              f"{doc.get('chunk')}, not to this campaign's chunk {chunk}")
-        rows = doc["rows"]
         if self.plan is not None:
             try:
                 check_rows(self.plan[chunk], rows)
@@ -453,7 +571,7 @@ class ResultStore:
                 and hmac.compare_digest(digest, chunk_digest(self._key, self.config_hash, chunk, rows))):
             raise _Unsigned("not signed by this user's key (written by another user or machine, by a version "
                             "before the key, or edited)", rows)
-        return rows
+        return doc, rows
 
     def rows(self) -> list[dict]:
         """Every stored row, sorted by ``run``.
@@ -465,15 +583,51 @@ class ResultStore:
         """
         return _sorted_runs(self, self.folder)
 
-    def table(self):
+    def table(self, columns=None):
         """The stored rows as a DataFrame (one row per run), tagged with the campaign.
+
+        Only the bytes verified at start-up are decoded (each chunk file's SHA-256 is compared
+        with the verified one; a file changed since is verified again, and refused if it fails),
+        and of them only ``columns``: one chunk's bytes and the columns asked for are in memory
+        at a time.
+
+        Parameters
+        ----------
+        columns : sequence of str, optional
+            The row fields to load (``run`` always comes too); default every field.
 
         Returns
         -------
         pandas.DataFrame
             The row fields plus ``campaign`` and ``config_hash``, sorted by ``run``.
+
+        Raises
+        ------
+        StoreError
+            A run stored twice, or a chunk file that changed since start-up and fails verification.
         """
-        return _tagged_table(self)
+        want = None if columns is None else list(dict.fromkeys(["run", *columns]))
+        return _frame_of(self, [self._chunk_table(c, want) for c in sorted(self.completed())], self.folder)
+
+    def _chunk_table(self, chunk: int, columns):
+        """The Arrow table of one stored chunk's verified bytes (only ``columns``, if given)."""
+        path = self._path_of(chunk)
+        try:
+            data = _read_bounded(path, MAX_CHUNK_BYTES)
+        except (OSError, ValueError) as exc:
+            raise StoreError(f"{path}: cannot be read ({exc})") from None
+        if self._verified.get(chunk) != sha256_hex(data):  # changed since it was verified: verify these bytes
+            try:
+                self._verify_bytes(chunk, path, data)
+            except _Unsigned as exc:
+                raise StoreError(f"{path}: {exc}") from None
+        try:
+            if path.name.endswith(JSON_SUFFIX):
+                table = columns_of(decode_json_chunk(data)[1])[0]
+                return table if columns is None else table.select([c for c in columns if c in table.column_names])
+            return decode_chunk(data, columns)[1]
+        except ChunkFormatError as exc:
+            raise StoreError(f"{path}: {exc}") from None
 
     def write_table(self, df, filename: str, *, notes: dict | None = None) -> Path:
         """Write a DataFrame as a plain CSV, its units and provenance beside it in a JSON.
@@ -552,7 +706,7 @@ def _sorted_runs(store, where) -> list[dict]:
     return rows
 
 
-def _tagged_table(store):
+def _tagged_table(store, columns=None):
     import pandas as pd
 
     from ..result import Outcome
@@ -562,6 +716,33 @@ def _tagged_table(store):
         if "outcome" not in r:  # a chunk stored before rows recorded their outcome
             r["outcome"] = Outcome.of_status(r["status"]).value
     df = pd.DataFrame(rows)
+    if columns is not None:
+        df = df[[c for c in dict.fromkeys(["run", *columns]) if c in df.columns]]
+    df["campaign"] = store.name
+    df["config_hash"] = store.config_hash
+    return df
+
+
+def _frame_of(store, tables: list, where):
+    """One DataFrame of the chunks' Arrow tables: sorted by ``run``, a run stored twice refused, tagged."""
+    import numpy as np
+    import pandas as pd
+    import pyarrow as pa
+
+    if not tables or not any(t.num_columns for t in tables):
+        df = pd.DataFrame()
+    else:
+        table = pa.concat_tables(tables, promote_options="permissive")  # int and float chunks of a column: float
+        runs = table.column("run").to_numpy()
+        order = np.argsort(runs, kind="stable")
+        dup = runs[order][1:][np.diff(runs[order]) == 0]
+        if len(dup):
+            raise StoreError(f"{where}: runs stored twice: {sorted(set(dup.tolist()))[:10]}")
+        df = table.take(pa.array(order)).to_pandas()
+        if "outcome" not in df.columns and "status" in df.columns:  # chunks stored before rows recorded it
+            from ..result import Outcome
+
+            df["outcome"] = [Outcome.of_status(s).value for s in df["status"]]
     df["campaign"] = store.name
     df["config_hash"] = store.config_hash
     return df
@@ -607,6 +788,6 @@ class MemoryStore:
         """Every row, sorted by ``run``."""
         return _sorted_runs(self, f"campaign {self.name!r}")
 
-    def table(self):
-        """The rows as a DataFrame tagged with ``campaign`` and ``config_hash``."""
-        return _tagged_table(self)
+    def table(self, columns=None):
+        """The rows as a DataFrame tagged with ``campaign`` and ``config_hash`` (only ``columns``, and ``run``, if given)."""
+        return _tagged_table(self, columns)
