@@ -152,7 +152,7 @@ def test_a_tuning_name_cannot_put_its_database_outside_the_output_folder(tmp_pat
     with pytest.raises(ValueError, match="outside"):
         storage_urls(evil, tmp_path)
     (url,) = storage_urls(_tuning(), tmp_path).values()
-    assert Path(url[len("sqlite:///"):]).parent == (tmp_path / "tuning").resolve()
+    assert Path(url[len("journal:"):]).parent == (tmp_path / "tuning").resolve()
 
 
 def test_nnsmc_centers_are_bounded_by_size():

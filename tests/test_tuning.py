@@ -99,9 +99,13 @@ _KILLED = textwrap.dedent("""
 """)
 
 
-def test_sigkill_and_restart_gives_the_planned_trials_and_the_same_trials_as_uninterrupted(tmp_path):
+@pytest.mark.parametrize("kind", ["journal", pytest.param("sqlite", marks=pytest.mark.slow)])
+def test_sigkill_and_restart_gives_the_planned_trials_and_the_same_trials_as_uninterrupted(tmp_path, kind, capfd):
+    """Issue 27, must show 3 (the journal storage, the default); the SQLite path a user names, slow."""
+    from studies.tuning.storage import journal_url, open_storage
+
     tuning = small_tuning()
-    url = f"sqlite:///{tmp_path / 'killed.db'}"
+    url = journal_url(tmp_path / "killed.journal") if kind == "journal" else f"sqlite:///{tmp_path / 'killed.db'}"
     marker = tmp_path / "marker"
     script = _KILLED.format(root=str(ROOT), tests=str(ROOT / "tests"), marker=str(marker), url=url)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -118,17 +122,21 @@ def test_sigkill_and_restart_gives_the_planned_trials_and_the_same_trials_as_uni
         if proc.poll() is None:
             proc.kill()
     name = study_name(tuning, "pid", 3, "single")
-    before = optuna.load_study(study_name=name, storage=url).trials
+    before = optuna.load_study(study_name=name, storage=open_storage(url)).trials
     assert [t.state.name for t in before] == ["COMPLETE"] * 3 + ["RUNNING"]
     run_trials(tuning, "pid", 3, "single", url)  # restart
-    after = optuna.load_study(study_name=name, storage=url).trials
-    assert [t.state.name for t in after] == ["COMPLETE"] * tuning.trials
-    assert sorted(t.user_attrs["slot"] for t in after) == list(range(tuning.trials))
+    assert "number 3) was orphaned" in capfd.readouterr().err  # the warning names the orphaned trial
+    after = optuna.load_study(study_name=name, storage=open_storage(url)).trials
+    # the killed trial failed, its parameters run again: the planned trials, none lost or duplicated
+    assert [t.state.name for t in after] == ["COMPLETE"] * 3 + ["FAIL"] + ["COMPLETE"] * (tuning.trials - 3)
+    done = sorted((t for t in after if t.state.name == "COMPLETE"), key=lambda t: t.user_attrs["slot"])
+    assert [t.user_attrs["slot"] for t in done] == list(range(tuning.trials))
+    assert len({tuple(sorted(t.params.items())) for t in done}) == tuning.trials
+    assert after[4].params == before[3].params and after[4].user_attrs["rerun_of"] == 3  # re-run, not re-drawn
     # an uninterrupted run with the same seed, one worker: the same trials
-    ref = run_trials(tuning, "pid", 3, "single", f"sqlite:///{tmp_path / 'whole.db'}").trials
-    assert [t.params for t in after] == [t.params for t in ref]
-    assert [t.values for t in after] == [t.values for t in ref]
-    assert after[3].params == before[3].params  # the killed trial was re-run, not re-drawn
+    ref = run_trials(tuning, "pid", 3, "single", journal_url(tmp_path / "whole.journal")).trials
+    assert [t.params for t in done] == [t.params for t in ref]
+    assert [t.values for t in done] == [t.values for t in ref]
 
 
 # -- equal budgets, logged metrics, fronts --------------------------------------------------------
@@ -306,9 +314,11 @@ def test_one_shared_database_holds_every_study(tmp_path):
     url = f"sqlite:///{tmp_path / 'shared.db'}"
     result = run_tuning(tuning, tmp_path / "out", storage=url, heldout=False)
     assert set(storage_urls(tuning, tmp_path, url).values()) == {url}
-    assert len(optuna.get_all_study_summaries(url)) == len(tuning.jobs()) == 2
+    names = {s.study_name for s in optuna.get_all_study_summaries(url)}
+    assert names >= {study_name(tuning, *job) for job in tuning.jobs()} and len(tuning.jobs()) == 2
+    assert names - {study_name(tuning, *job) for job in tuning.jobs()} == {"t-" + tuning.study_key + "-judgement-t2"}
     assert result.evaluations().tolist() == [2 * tuning.training.n_runs] * 2
-    assert not list((tmp_path / "out" / "tuning").glob("*.db"))
+    assert not list((tmp_path / "out" / "tuning").glob("*.db")) + list((tmp_path / "out" / "tuning").glob("*.journal"))
 
 
 # -- the defaults are the first trial -------------------------------------------------------------

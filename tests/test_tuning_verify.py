@@ -1,5 +1,7 @@
-"""Tuning databases verified (issue 26, H5): each SQLite tampering refused, the gains of the true best written."""
+"""Tuning storages verified (issue 26, H5): each tampering of a journal file (the default) or an SQLite
+database refused, the gains of the true best written."""
 
+import json
 import sqlite3
 
 import optuna
@@ -24,12 +26,17 @@ def _tuning(trials=3):
                   objective=Objective(terms={"mse": 1.0}), trials=trials)
 
 
-@pytest.fixture(scope="module")
-def tuned(tmp_path_factory):
+@pytest.fixture(scope="module", params=["journal", "sqlite"])
+def tuned(tmp_path_factory, request):
+    """A tuning in its default journal file, or in an SQLite file the user names (inside the folder)."""
     folder = tmp_path_factory.mktemp("tune") / "out"
     tuning = _tuning()
-    result = run_tuning(tuning, folder, heldout=False)
-    (url,) = storage_urls(tuning, folder).values()
+    storage = None
+    if request.param == "sqlite":
+        folder.mkdir()
+        storage = f"sqlite:///{folder / 'named.db'}"
+    result = run_tuning(tuning, folder, heldout=False, storage=storage)
+    (url,) = set(storage_urls(tuning, folder, storage).values())
     return tuning, folder, url, result
 
 
@@ -97,13 +104,80 @@ def _delete_seal(url):
     return number
 
 
-TAMPERINGS = {"edited value": _edit_value, "edited parameter": _edit_param, "deleted attribute": _delete_seal,
-              "copied trial": _copy_trial}
+# -- the same four tamperings of a journal file (its lines are JSON operations) ----------------------
+def _journal(url):
+    return url[len("journal:"):]
+
+
+def _journal_worst(url):
+    from studies.tuning.storage import open_storage
+
+    st = open_storage(url)
+    (summary,) = [s for s in optuna.get_all_study_summaries(st) if "-judgement-" not in s.study_name]
+    done = optuna.load_study(study_name=summary.study_name, storage=st).get_trials(
+        states=(optuna.trial.TrialState.COMPLETE,))
+    return max(done, key=lambda t: t.value)
+
+
+def _rewrite(url, edit):
+    path = _journal(url)
+    with open(path) as f:
+        logs = [json.loads(line) for line in f]
+    with open(path, "w") as f:
+        f.writelines(json.dumps(log) + "\n" for log in edit(logs))
+
+
+def _j_edit_value(url):
+    t = _journal_worst(url)
+    _rewrite(url, lambda logs: [{**g, "values": [-1.0]} if g["op_code"] == 6 and g["trial_id"] == t._trial_id
+                                and g["state"] == 1 else g for g in logs])
+    return t.number
+
+
+def _j_edit_param(url):
+    t = _journal_worst(url)
+    _rewrite(url, lambda logs: [{**g, "param_value_internal": g["param_value_internal"] * 1.01}
+                                if g["op_code"] == 5 and g["trial_id"] == t._trial_id else g for g in logs])
+    return t.number
+
+
+def _j_delete_seal(url):
+    t = _journal_worst(url)
+    _rewrite(url, lambda logs: [g for g in logs if not (g["op_code"] == 8 and g["trial_id"] == t._trial_id
+                                                         and "seal" in g["user_attr"])])
+    return t.number
+
+
+def _j_copy_trial(url):
+    """A copy of the worst trial, with its seal, appended as a new trial (made to look the best)."""
+    from optuna.distributions import distribution_to_json
+
+    t = _journal_worst(url)
+    study_id = next(g["study_id"] for g in _logs(url) if g["op_code"] == 4 and "study_id" in g)
+    copy = {"op_code": 4, "worker_id": "forger", "study_id": study_id, "state": 1, "value": -1.0, "values": None,
+            "datetime_start": None, "distributions": {k: distribution_to_json(d) for k, d in t.distributions.items()},
+            "params": {k: t.distributions[k].to_internal_repr(v) for k, v in t.params.items()},
+            "user_attrs": t.user_attrs, "system_attrs": {}, "intermediate_values": {}}
+    _rewrite(url, lambda logs: logs + [copy])
+    number = sum(g["op_code"] == 4 and g["study_id"] == study_id for g in _logs(url)) - 1
+    return number
+
+
+def _logs(url):
+    with open(_journal(url)) as f:
+        return [json.loads(line) for line in f]
+
+
+TAMPERINGS = {"edited value": (_edit_value, _j_edit_value), "edited parameter": (_edit_param, _j_edit_param),
+              "deleted attribute": (_delete_seal, _j_delete_seal), "copied trial": (_copy_trial, _j_copy_trial)}
 
 
 def test_the_written_gains_are_those_of_the_true_best_trial(tuned):
+    from studies.tuning.storage import open_storage
+    from studies.tuning.trials import study_name
+
     tuning, folder, url, result = tuned
-    study = optuna.load_study(study_name=optuna.get_all_study_summaries(url)[0].study_name, storage=url)
+    study = optuna.load_study(study_name=study_name(tuning, "pid", 0, "single"), storage=open_storage(url))
     best = min(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)), key=lambda t: (t.value, t.number))
     point, gains, row = result.tuned[("pid", 0)]
     assert int(row["number"]) == best.number and point == best.params  # exactly its parameters
@@ -111,16 +185,17 @@ def test_the_written_gains_are_those_of_the_true_best_trial(tuned):
 
 
 @pytest.mark.parametrize("kind", sorted(TAMPERINGS))
-def test_each_sqlite_tampering_is_refused_on_resume_naming_the_trial(tuned, tmp_path, kind):
+def test_each_tampering_is_refused_on_resume_naming_the_trial(tuned, tmp_path, kind):
     import shutil
 
     tuning, folder, url, _ = tuned
     copy = tmp_path / "out"
     shutil.copytree(folder, copy)
-    (copy_url,) = storage_urls(tuning, copy).values()
-    number = TAMPERINGS[kind](copy_url)
+    storage = None if url.startswith("journal:") else url.replace(str(folder), str(copy))
+    (copy_url,) = set(storage_urls(tuning, copy, storage).values())
+    number = TAMPERINGS[kind][copy_url.startswith("journal:")](copy_url)
     with pytest.raises(TrialCheckError, match=rf"trial\(s\) {number} fail their seal"):
-        run_tuning(tuning, copy, heldout=False)  # resume: refused before any trial runs or any gains
+        run_tuning(tuning, copy, heldout=False, storage=storage)  # resume: refused before any trial runs or gains
 
 
 def test_a_best_trial_that_does_not_reproduce_its_objective_is_refused():

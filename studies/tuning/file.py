@@ -16,7 +16,7 @@ A complete file (see ``examples/tune_paper.toml``)::
     multi_objective = true           # also NSGA-II on [objective] pareto, same budget
     population = 10                  # NSGA-II population
     output = "out/tune-paper"        # optional, relative to this file (default results/tune/<name>)
-    storage = "postgresql://u@host/db"   # optional; default one SQLite file per study in <output>/tuning/
+    storage = "postgresql://u@host/db"   # optional; default one journal file per study in <output>/tuning/
 
     [convergence]                    # optional: run each study until converged, trials the ceiling
     tolerance = 0.005                # at most 0.5 % better ...
@@ -84,7 +84,7 @@ from ..experiment import (LIMITS, PAPER_CLAIMS, Checker, ExecutorSettings, Stati
 
 __all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "check_storage_url"]
 
-#: A tuning name: it names the studies and their SQLite files in ``<output>/tuning/``, so no path parts.
+#: A tuning name: it names the studies and their journal files in ``<output>/tuning/``, so no path parts.
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")
 #: Storage URL back ends (SQLAlchemy dialects Optuna's RDB storage runs on).
 STORAGE_BACKENDS = ("sqlite", "postgresql", "mysql")

@@ -22,7 +22,7 @@ import numpy as np
 from ..experiment import canonical_json
 from .spec import TUNED_SUFFIX, Tuning
 from .trials import (best_trials, create_studies, evaluate_gains, front_dominance, hypervolume_2d, kendall_tau,
-                     open_storage, pareto_front, run_trials, study_name, trial_line, trials_table)
+                     pareto_front, run_trials, study_name, trial_line, trials_table)
 from .verify import check_studies, confirm_best
 
 __all__ = ["TuningResult", "run_tuning"]
@@ -35,21 +35,72 @@ WIDENED = "[widened box]"
 def storage_urls(tuning: Tuning, folder, storage: str | None = None) -> dict:
     """``{(controller, seed, mode): storage URL}`` of every study of ``tuning``.
 
-    With a ``storage`` URL (a PostgreSQL database shared by several machines) every study
-    lives there. By default each study has its own SQLite file,
-    ``<folder>/tuning/<study name>.db``: two processes writing one SQLite file wait for each
-    other's locks (measured: 250-360 ms per trial instead of 170 ms with one file each).
+    With a ``storage`` URL (a database the user named: PostgreSQL shared by several machines, an
+    SQLite file) every study lives there. By default each study has its own journal file,
+    ``<folder>/tuning/<study name>.journal`` (:mod:`~studies.tuning.storage`): the studies of a
+    pool never wait for each other's locks, and any number of processes of this machine can
+    share each one.
     """
+    from .storage import journal_url
+
     if storage:
         return {job: storage for job in tuning.jobs()}
     base = Path(folder).resolve() / "tuning"
     urls = {}
     for c, s, m in tuning.jobs():
-        path = base / f"{study_name(tuning, c, s, m)}.db"
+        path = base / f"{study_name(tuning, c, s, m)}.journal"
         if path.resolve().parent != base:  # a name with path parts (the tuning file refuses them)
-            raise ValueError(f"tuning name {tuning.name!r} would put its database outside {base}")
-        urls[(c, s, m)] = f"sqlite:///{path}"
+            raise ValueError(f"tuning name {tuning.name!r} would put its storage outside {base}")
+        urls[(c, s, m)] = journal_url(path)
     return urls
+
+
+def migrate_sqlite_studies(tuning: Tuning, folder) -> list[Path]:
+    """Copy every study of an older tuning folder (one SQLite file per study, ``tuning/<name>.db``)
+    into its journal file, once; returns the SQLite files copied (left in place, no longer read).
+
+    Optuna's ``copy_study`` keeps the trials' numbers, parameters, values and attributes, so their
+    seals verify; the journal is written beside and renamed into place, so a kill mid-copy leaves
+    no half journal.
+    """
+    import optuna
+
+    from .storage import JOURNAL, creation_lock, open_storage
+
+    done = []
+    for job, url in storage_urls(tuning, folder).items():
+        journal = Path(url[len(JOURNAL):])
+        db = journal.with_suffix(".db")
+        if journal.exists() or not db.is_file():
+            continue
+        with creation_lock(url):
+            if journal.exists():  # another worker migrated it meanwhile
+                continue
+            part = journal.with_name(journal.name + ".migrating")
+            part.unlink(missing_ok=True)
+            optuna.copy_study(from_study_name=study_name(tuning, *job), from_storage=open_storage(f"sqlite:///{db}"),
+                              to_storage=open_storage(JOURNAL + str(part)))
+            part.replace(journal)
+            Path(str(part) + ".lock").unlink(missing_ok=True)
+        done.append(db)
+    return done
+
+
+def claim_judgement(tuning: Tuning, urls: dict) -> bool:
+    """Whether this process is the one to judge a plan that several workers completed: the
+    first to create the study ``<name>-<key>-judgement-t<trials>`` in the first study's storage
+    (creating a study that exists fails, in every storage, for all but one process)."""
+    import optuna
+
+    from .storage import open_storage
+
+    url = urls[tuning.jobs()[0]]
+    try:
+        optuna.create_study(study_name=f"{tuning.name}-{tuning.study_key}-judgement-t{tuning.trials}",
+                            storage=open_storage(url) if isinstance(url, str) else url)
+    except optuna.exceptions.DuplicatedStudyError:
+        return False
+    return True
 
 
 def tuned_label(controller: str, seed: int) -> str:
@@ -57,42 +108,53 @@ def tuned_label(controller: str, seed: int) -> str:
     return f"{controller}{TUNED_SUFFIX}-s{seed}"
 
 
-def tune_job(job, on_trial=None) -> dict:
+def tune_job(job, on_trial=None, executor=None) -> dict:
     """Run one study to its planned trials (the function executors map; picklable job).
 
     Parameters
     ----------
     job : tuple
-        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, created, lines)``;
-        ``created``: the storage's tables exist already (a shared database); ``lines``: print
-        one line per finished trial on this process's stderr (:func:`~studies.tuning.trials.trial_line`).
+        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, lines)``; the
+        study exists (:func:`~studies.tuning.trials.create_studies`); ``lines``: print one line
+        per finished trial on this process's stderr (:func:`~studies.tuning.trials.trial_line`).
     on_trial : callable, optional
         Called instead with every finished trial's ``info`` (:func:`~studies.tuning.trials.run_trials`).
+    executor : studies.run.executors.Executor, optional
+        Runs each trial's closed loops (a Dask cluster: the storage stays in this process).
 
     Returns
     -------
     dict
         ``controller``, ``seed``, ``mode``, ``complete`` (complete trials in the study), ``new``
-        (completed by this call), ``wall_time`` [s].
+        (trials this call completed), ``ran`` (closed loops this call ran), ``was_complete``
+        (no trial was added while it ran: the study was complete before), ``wall_time`` [s].
     """
     import time
 
     import optuna
 
+    from .storage import open_storage
+
     start = time.perf_counter()
-    config_json, url, controller, seed, mode, n_trials, created, lines = job
+    config_json, url, controller, seed, mode, n_trials, lines = job
     tuning = Tuning.from_config(json.loads(config_json))
-    storage = open_storage(url, created=created)
+    storage = open_storage(url, created=True)
     done = (optuna.trial.TrialState.COMPLETE,)
     name = study_name(tuning, controller, seed, mode)
-    before = 0
-    if name in {s.study_name for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}:
-        before = len(optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False, states=done))
-    study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials,
-                       on_trial=on_trial or (_print_trial if lines else None))
+    before = len(optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False, states=done))
+    mine = {"new": 0, "ran": 0}
+    show = on_trial or (_print_trial if lines else None)
+
+    def count(info):
+        mine["new"] += 1
+        mine["ran"] += info["ran"]
+        if show is not None:
+            show(info)
+
+    study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials, on_trial=count, executor=executor)
     n = len(study.get_trials(deepcopy=False, states=done))
-    return {"controller": controller, "seed": seed, "mode": mode, "complete": n, "new": n - before,
-            "wall_time": time.perf_counter() - start}
+    return {"controller": controller, "seed": seed, "mode": mode, "complete": n, **mine,
+            "was_complete": n == before, "wall_time": time.perf_counter() - start}
 
 
 def _print_trial(info: dict) -> None:
@@ -160,7 +222,11 @@ class TuningResult:
     training_ranks : pandas.DataFrame or None
         The best training value's rank per (seed, budget fraction).
     summary : dict
-        Wall times, evaluations.
+        Wall times; ``trials_run`` and ``evaluations_run``: the trials and closed loops this
+        process ran.
+    judged : bool
+        This process judged the tuning (False: several workers completed the plan and another
+        one judges it; then only ``trials`` and ``convergence`` are filled).
     """
 
     tuning: Tuning
@@ -183,6 +249,7 @@ class TuningResult:
     training_ranks: object = None
     rank_intervals: object = None
     summary: dict = field(default_factory=dict)
+    judged: bool = True
 
     @property
     def criterion(self):
@@ -211,12 +278,14 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     ----------
     tuning : Tuning
     output : path-like
-        Folder of the default SQLite storage (:func:`storage_urls`).
+        Folder of the default journal storage (:func:`storage_urls`; an older folder's SQLite
+        files are copied into journals first, :func:`migrate_sqlite_studies`).
     storage : str, optional
         One Optuna storage URL for every study (``postgresql://...`` to share the tuning
         with other machines).
     executor : studies.run.executors.Executor, optional
-        Runs the studies in parallel (one study per job) and the held-out campaign's chunks.
+        Runs the studies in parallel (one study per job) and the held-out campaign's chunks;
+        a Dask executor runs only closed loops (the studies and their storage stay here).
     heldout : bool
         Also run the held-out campaign.
     progress : callable, optional
@@ -231,21 +300,26 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     Returns
     -------
     TuningResult
+        Not judged (``judged`` False) when other workers ran the same plan and one of them
+        claimed the judgement (:func:`claim_judgement`).
     """
     import time
 
     from ..run import SerialExecutor
 
     executor = executor or SerialExecutor()
-    urls = storage_urls(tuning, output, storage)
     (Path(output) / "tuning").mkdir(parents=True, exist_ok=True)
+    migrated = [] if storage else migrate_sqlite_studies(tuning, output)
+    if migrated and progress:
+        progress(f"copied {len(migrated)} SQLite studies of {Path(output) / 'tuning'} into journal files "
+                 "(the .db files are no longer read: delete them)")
+    urls = storage_urls(tuning, output, storage)
     start = time.perf_counter()
     cj = canonical_json(tuning.to_config())
-    if storage:  # one shared database: its tables and studies are made once, before the workers
-        create_studies(tuning, storage)
-    # (one file per study: each worker makes its own)
-    here = executor.kind == "serial" or len(tuning.jobs()) == 1
-    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(storage), bool(progress) and not here)
+    create_studies(tuning, urls)  # tables, studies and defaults once, under each storage's creation lock
+    # on a Dask cluster the storage stays here: the studies run in this process, their closed loops there
+    here = executor.kind in ("serial", "dask") or len(tuning.jobs()) == 1
+    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(progress) and not here)
             for c, s, m in tuning.jobs()]
     import sys
 
@@ -265,26 +339,34 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
                 say(trial_line(info))
                 pbar.update(1)
 
-            results = [tune_job(j, on_trial) for j in jobs]
+            ex = executor if executor.kind == "dask" else None
+            results = [tune_job(j, on_trial, ex) for j in jobs]
         else:
             results = []
             for _, r in executor.map_unordered(tune_job, jobs):
                 results.append(r)
                 say(f"{r['controller']} ({r['mode']}, seed {r['seed']}): {r['complete']} trials, "
-                    f"{r['new']} run now in {r['wall_time']:.1f} s")
+                    f"{r['new']} run by this worker in {r['wall_time']:.1f} s")
                 pbar.update(1)
     tune_time = time.perf_counter() - start
     new_trials = sum(r["new"] for r in results)
     study_times = {(r["controller"], r["seed"], r["mode"]): r["wall_time"] for r in results}
+    summary = {"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
+               "evaluations_run": sum(r["ran"] for r in results)}
     check_studies(tuning, urls)  # every finished trial sealed by this user, before any is read
     table = trials_table(tuning, urls)
+    # several workers completed the plan: one judges it (a re-run of a complete tuning judges again)
+    judge = all(r["was_complete"] for r in results) or claim_judgement(tuning, urls)
+    if not judge:
+        result = TuningResult(tuning=tuning, trials=table, tuned={}, judged=False, summary=summary)
+        _convergence(result)
+        result.summary["wall_time"] = time.perf_counter() - start
+        return result
     tuned = best_trials(tuning, table)
     # the best trials reproduce their stored objective before their gains are used or written
     confirm_best(tuning, tuned, evaluate=lambda c, g: tuning.objective.summarize(
         evaluate_gains(tuning, c, g, executor=executor).runs))
-    result = TuningResult(tuning=tuning, trials=table, tuned=tuned,
-                          summary={"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
-                                   "evaluations_run": new_trials * tuning.training.n_runs})
+    result = TuningResult(tuning=tuning, trials=table, tuned=tuned, summary=summary)
     _convergence(result)
     if heldout:
         _judge(result, executor=executor, statistics=statistics)

@@ -18,14 +18,14 @@ A :class:`Tuning` tunes each listed controller over its declared search space
   result is written by :func:`store_trial`; :func:`best_trials` picks the tuned gains;
 - with a :class:`~studies.tuning.spec.Convergence` a single-objective study stops when it holds.
 
-Storage is Optuna's RDB storage (by default one SQLite file per study under ``tuning/`` in the
-output folder; any SQLAlchemy URL such as ``postgresql://user@host/db`` to share one tuning
-between machines).
-Trials are numbered by *slot* (the count of completed trials when a trial is asked), and
-the sampler is re-seeded from ``(seed, slot)`` before each ask, so a tuning killed at any
-point and restarted ends with the planned number of trials, none duplicated (a trial whose
-worker died is re-evaluated with its stored parameters) and, with one worker, the same
-trials as an uninterrupted run.
+Storage (:mod:`~studies.tuning.storage`) is a journal file per study under ``tuning/`` in the
+output folder by default, or a database the user names (``postgresql://user@host/db`` to share
+one tuning between machines). Any number of workers may run one study
+(:mod:`~studies.tuning.schedule`): trials are placed by *slot* and each trial's sampler is seeded
+from ``(seed, slot)``, so a tuning killed at any point and restarted, or shared by several
+workers, ends with the planned number of trials, none lost or evaluated twice (a trial whose
+worker died is failed and its parameters run again) and, with one worker, the same trials as
+an uninterrupted run.
 
 The held-out judgement (:meth:`Tuning.heldout_campaign`, :func:`heldout_table`) runs the tuned and
 the default gains on draws the tuner never saw (:func:`check_disjoint` checks it).
@@ -34,8 +34,6 @@ the default gains on draws the tuner never saw (:func:`check_disjoint` checks it
 from __future__ import annotations
 
 import math
-import os
-import socket
 
 import numpy as np
 
@@ -68,54 +66,46 @@ def make_sampler(kind: str, seed: int, *, population: int = 10):
     raise ValueError(f"sampler = {kind!r} is not allowed: must be one of {SAMPLERS + MO_SAMPLERS}")
 
 
-def open_storage(url: str, *, created: bool = False):
-    """Optuna RDB storage at ``url``.
-
-    SQLite runs in write-ahead-log mode with ``synchronous = NORMAL``: a commit is then not
-    an ``fsync`` (a trial makes ~20 of them), and a killed process loses nothing committed
-    (only a power cut can lose the last commits). A lock held by another worker is waited
-    for up to 60 s.
-    """
-    import optuna
-
-    kw = {}
-    if url.startswith("sqlite:///"):
-        import sqlite3
-
-        path = url[len("sqlite:///"):]
-
-        def connect():
-            conn = sqlite3.connect(path, timeout=60, check_same_thread=False)
-            conn.execute("PRAGMA journal_mode=WAL")
-            conn.execute("PRAGMA synchronous=NORMAL")
-            return conn
-
-        kw = {"creator": connect}
-    # a worker opens a storage whose tables the parent created: skip the schema checks (~2 s)
-    return optuna.storages.RDBStorage(url, engine_kwargs=kw, skip_compatibility_check=created,
-                                      skip_table_creation=created)
-
-
 def study_name(tuning: Tuning, controller: str, seed: int, mode: str) -> str:
     """Name of the Optuna study of one (controller, seed, mode)."""
     return f"{tuning.name}-{tuning.study_key}-{controller}-{mode}-s{seed}"
 
 
 def create_studies(tuning: Tuning, storage) -> None:
-    """Create the storages' tables and every study of ``tuning`` (before workers start: two
-    workers creating the same tables race).
+    """Create the storages' tables and every study of ``tuning``, each with its enqueued defaults,
+    under the storage's creation lock (:func:`~studies.tuning.storage.creation_lock`): several
+    workers started at once on a fresh storage make each table, study and default trial once.
 
     ``storage``: one URL or storage for every study, or ``{(controller, seed, mode): URL}``.
     """
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    opened = {}
     for c, s, m in tuning.jobs():
-        st = _storage_of(storage, (c, s, m), opened)
-        study = optuna.create_study(study_name=study_name(tuning, c, s, m), storage=st, load_if_exists=True,
-                                    directions=["minimize", "minimize"] if m == "pareto" else ["minimize"])
-        enqueue_default(study, tuning.space(c))
+        url = storage[(c, s, m)] if isinstance(storage, dict) else storage
+        open_study(tuning, c, s, m, url)
+
+
+def open_study(tuning: Tuning, controller: str, seed: int, mode: str, storage):
+    """The study of (controller, seed, mode) in ``storage`` (a URL, opened and created under its
+    creation lock, or an opened storage), with the defaults enqueued if it holds no trial.
+
+    Returns
+    -------
+    (optuna.Study, optuna storage)
+    """
+    import optuna
+
+    from .storage import creation_lock, open_storage
+
+    url = storage if isinstance(storage, str) else None
+    with creation_lock(url):
+        st = open_storage(url) if url is not None else storage
+        study = optuna.create_study(study_name=study_name(tuning, controller, seed, mode), storage=st,
+                                    load_if_exists=True,
+                                    directions=["minimize", "minimize"] if mode == "pareto" else ["minimize"])
+        enqueue_default(study, tuning.space(controller))
+    return study, st
 
 
 def enqueue_default(study, space) -> bool:
@@ -126,7 +116,7 @@ def enqueue_default(study, space) -> bool:
     """
     if study.get_trials(deepcopy=False):
         return False
-    study.enqueue_trial(space.default_point(), user_attrs={"default": True})
+    study.enqueue_trial(space.default_point(), user_attrs={"default": True, "slot": 0})
     return True
 
 
@@ -136,6 +126,8 @@ def _storage_of(storage, job, opened: dict):
     if not isinstance(url, str):
         return url
     if url not in opened:
+        from .storage import open_storage
+
         opened[url] = open_storage(url)
     return opened[url]
 
@@ -165,26 +157,6 @@ def evaluate_gains(tuning: Tuning, controller: str, gains: dict, *, executor=Non
     return execute_campaign(tuning.training_campaign(controller, gains), executor=executor)
 
 
-def _worker_id() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}"
-
-
-def _is_stale(trial) -> bool:
-    """A running trial whose worker process on this host is gone (killed, crashed)."""
-    host, _, pid = str(trial.user_attrs.get("worker", "")).rpartition(":")
-    if host != socket.gethostname() or not pid.isdigit():
-        return False
-    if int(pid) == os.getpid():
-        return True
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return True
-    except PermissionError:
-        return False
-    return False
-
-
 def trial_line(info: dict) -> str:
     """One line for a finished trial (what ``crane tune`` prints)::
 
@@ -201,8 +173,16 @@ def trial_line(info: dict) -> str:
 
 
 def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *, evaluate=None,
-               n_trials: int | None = None, executor=None, stop_after: int | None = None, on_trial=None):
-    """Run the trials of one (controller, seed, mode) study until it holds ``n_trials`` complete ones.
+               n_trials: int | None = None, executor=None, stop_after: int | None = None, on_trial=None,
+               on_orphan=None, poll: float = 0.5):
+    """Run trials of one (controller, seed, mode) study until it holds ``n_trials`` complete ones.
+
+    Any number of processes may run this on one study at once (:mod:`~studies.tuning.schedule`):
+    each asks the next trial, the sampler seeded from the trial's slot; a trial whose parameters
+    another trial holds reuses that one's value (waiting for it if it is still running); a trial
+    whose worker is gone is failed and its parameters run again; when the trials left are other
+    workers' running ones, this call waits for them (polling every ``poll`` s) so that it ends
+    only when the study holds its planned trials.
 
     Parameters
     ----------
@@ -212,7 +192,8 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         Sampler seed.
     mode : {"single", "pareto"}
     storage : str or optuna storage
-        Where the study lives (created if absent, resumed if present).
+        Where the study lives (a URL: opened and the study created under its creation lock;
+        resumed if present).
     evaluate : callable, optional
         ``evaluate(controller, gains_dict) -> summary`` (default: :meth:`Objective.summarize` of
         :func:`evaluate_gains`, the closed loops); a test injects a known function here.
@@ -225,98 +206,154 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     on_trial : callable, optional
         ``on_trial(info)`` after every trial this call finishes; ``info`` holds ``controller``,
         ``seed``, ``mode``, ``trial`` (its slot), ``planned``, ``value``, ``best`` (best
-        single-objective value so far, None in the Pareto mode), ``best_trial`` and ``notes``
-        (:func:`trial_line` formats it).
+        single-objective value so far, None in the Pareto mode), ``best_trial``, ``notes``
+        (:func:`trial_line` formats it) and ``ran`` (closed loops this trial ran here).
+    on_orphan : callable, optional
+        ``on_orphan(message)`` for every orphaned trial this call failed (default: a warning
+        line on stderr).
+    poll : float
+        Seconds between looks at the storage while waiting for other workers.
 
     Returns
     -------
     optuna.Study
     """
+    import time
+    import warnings
+
     import optuna
+
+    from .schedule import Heartbeat, TrialSeededSampler, reclaim_stale, trial_slot, worker_id
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     space = tuning.space(controller)
     n_trials = tuning.trials if n_trials is None else n_trials
     evaluate = evaluate or (lambda c, g: tuning.objective.summarize(evaluate_gains(tuning, c, g, executor=executor).runs))
-    storage = open_storage(storage) if isinstance(storage, str) else storage
-    directions = ["minimize", "minimize"] if mode == "pareto" else ["minimize"]
-    kind = "nsga2" if mode == "pareto" else tuning.sampler
-    name = study_name(tuning, controller, seed, mode)
-    study = optuna.create_study(study_name=name, storage=storage, directions=directions, load_if_exists=True)
+    study, storage = open_study(tuning, controller, seed, mode, storage)
     check_study(study)  # a resumed study's finished trials are this user's, unedited (TrialCheckError)
     study.set_user_attr("evaluations_per_trial", tuning.training.n_runs)
     study.set_user_attr("controller", controller)
-    enqueue_default(study, space)
+    kind = "nsga2" if mode == "pareto" else tuning.sampler
+    study.sampler = TrialSeededSampler(lambda s: make_sampler(kind, s, population=tuning.population), seed)
     State = optuna.trial.TrialState
+    me = worker_id()
+    name = study.study_name
+
+    def orphaned():
+        for number, slot, worker, rerun in reclaim_stale(study, storage, space.names):
+            msg = (f"warning: {name} trial {slot + 1} (number {number}) was orphaned by worker {worker}, "
+                   + ("which died: failed, its parameters run again" if rerun else
+                      "which died while drawing it: failed, its slot drawn again"))
+            (on_orphan or _warn)(msg)
 
     best = [math.inf, None]  # single objective: best value so far and its slot
 
-    def report(slot, value, notes=()):
+    def report(slot, value, ran, notes=()):
         if mode == "single" and value < best[0]:
             best[:] = [value, slot]
         if on_trial is not None:
             on_trial({"controller": controller, "seed": seed, "mode": mode, "trial": slot, "planned": n_trials,
                       "value": value, "best": best[0] if mode == "single" else None, "best_trial": best[1],
-                      "notes": tuple(notes)})
+                      "notes": tuple(notes), "ran": ran})
 
     if mode == "single":
-        for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
+        for t in study.get_trials(deepcopy=False, states=(State.COMPLETE,)):
             if t.value < best[0]:
                 best[:] = [t.value, t.user_attrs.get("slot", t.number)]
 
-    def finish(trial_id, number, values):
-        try:
-            summary = evaluate(controller, space.gains_dict(values))
-        except (ValueError, ArithmeticError) as exc:  # gains the controller refuses (e.g. a singular design)
-            n = tuning.training.n_runs
-            summary = {"evaluations": n, "failed": n, "error": str(exc).splitlines()[0][:300]}
-        return store_trial(study, storage, trial_id, number, summary, tuning.objective, mode)
-
-    # a trial whose worker died: re-evaluate it with its stored parameters (no trial lost)
-    for t in study.get_trials(deepcopy=False, states=(State.RUNNING,)):
-        if _is_stale(t):
-            if set(t.params) == set(space.names):
-                storage.set_trial_user_attr(t._trial_id, "worker", _worker_id())
-                report(t.user_attrs.get("slot", t.number), finish(t._trial_id, t.number, space.check(dict(t.params))),
-                       ("re-run after its worker died",))
-            else:  # died while suggesting: nothing evaluated, its slot is asked again
-                storage.set_trial_user_attr(t._trial_id, "abandoned", True)  # not a result: no row in trials.csv
-                study.tell(t.number, state=State.FAIL)
     new = 0
     criterion = tuning.convergence if mode == "single" else None
     while True:
-        trials = study.get_trials(deepcopy=False, states=(State.COMPLETE, State.RUNNING))
+        orphaned()
+        trials = study.get_trials(deepcopy=False, states=(State.COMPLETE, State.RUNNING, State.WAITING))
+        complete = sum(t.state == State.COMPLETE for t in trials)
         if criterion is not None and criterion.holds(study_values(study), len(space.tunables)):
             break
-        if len(trials) >= n_trials or (stop_after is not None and new >= stop_after):
+        if complete >= n_trials or (stop_after is not None and new >= stop_after):
             break
-        slot = sum(t.state == State.COMPLETE for t in trials)
-        study.sampler = make_sampler(kind, run_seed(seed, slot), population=tuning.population)
-        trial = study.ask()
-        trial.set_user_attr("worker", _worker_id())
-        trial.set_user_attr("slot", slot)
-        values = _suggest(trial, space)
-        notes = ("the defaults",) if trial.user_attrs.get("default") else ()
-        twin = _evaluated_twin(trials, values)
+        if len(trials) >= n_trials and not any(t.state == State.WAITING for t in trials):
+            time.sleep(poll)  # the trials left run on other workers: wait for them (or for their orphans)
+            continue
+        with warnings.catch_warnings():  # Optuna warns that heartbeats are meant for Study.optimize: we beat ourselves
+            warnings.filterwarnings("ignore", "Heartbeat of storage", UserWarning)
+            trial = study.ask()
         try:
-            space.check(values)
-        except ValueError:  # a declared constraint fails: the worst value, same budget
-            trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
-            w = tuning.objective.worst
-            value = (w, w) if mode == "pareto" else w
-            seal_trial(storage, trial._trial_id, study.study_name, value)
-            study.tell(trial, value)
-            notes += ("outside a declared constraint",)
-        else:
-            if twin is not None:  # parameters evaluated before (NSGA-II re-proposes): its value, no closed loop
-                summary = {**twin.user_attrs.get("metrics", {}), "evaluations": 0, "reused_from": twin.number}
-                value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode)
-                notes += (f"the parameters of trial {twin.user_attrs.get('slot', twin.number) + 1}: reused",)
-            else:
-                value = finish(trial._trial_id, trial.number, values)
-        report(slot, value, notes)
+            with Heartbeat(storage, trial._trial_id):
+                trial.set_user_attr("worker", me)
+                slot = trial_slot(study, trial)
+                if "slot" not in trial.user_attrs:
+                    trial.set_user_attr("slot", slot)
+                values = _suggest(trial, space)
+                notes = ("the defaults",) if trial.user_attrs.get("default") else ()
+                if "rerun_of" in trial.user_attrs:
+                    notes += (f"a re-run of number {trial.user_attrs['rerun_of']}, orphaned",)
+                value, ran, more = _evaluate_trial(study, storage, trial, values, tuning, controller, mode,
+                                                   evaluate, poll, orphaned)
+        except optuna.exceptions.UpdateFinishedTrialError:  # failed by another worker as stale: its re-run counts
+            (on_orphan or _warn)(f"warning: {name} number {trial.number} was failed by another worker as "
+                                 "orphaned (no heartbeat within the grace period): its re-run counts, not this")
+            continue
+        report(slot, value, ran, notes + more)
         new += 1
     return study
+
+
+def _warn(msg: str) -> None:
+    import sys
+
+    print(f"  {msg}", file=sys.stderr, flush=True)
+
+
+def _evaluate_trial(study, storage, trial, values, tuning, controller, mode, evaluate, poll, orphaned):
+    """Evaluate (or reuse) one asked trial and tell it: ``(value, closed loops run, notes)``."""
+    space = tuning.space(controller)
+    try:
+        space.check(values)
+    except ValueError:  # a declared constraint fails: the worst value, same budget
+        trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
+        w = tuning.objective.worst
+        value = (w, w) if mode == "pareto" else w
+        seal_trial(storage, trial._trial_id, study.study_name, value)
+        study.tell(trial, value)
+        return value, 0, ("outside a declared constraint",)
+    twin = _evaluated_twin(study, trial.number, values, poll, orphaned)
+    if twin is not None:  # parameters evaluated before (NSGA-II re-proposes, or another worker drew them)
+        summary = {**twin.user_attrs.get("metrics", {}), "evaluations": 0, "reused_from": twin.number}
+        value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode)
+        return value, 0, (f"the parameters of trial {twin.user_attrs.get('slot', twin.number) + 1}: reused",)
+    try:
+        summary = evaluate(controller, space.gains_dict(values))
+    except (ValueError, ArithmeticError) as exc:  # gains the controller refuses (e.g. a singular design)
+        n = tuning.training.n_runs
+        summary = {"evaluations": n, "failed": n, "error": str(exc).splitlines()[0][:300]}
+    value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode)
+    return value, tuning.training.n_runs, ()
+
+
+def _evaluated_twin(study, number: int, values: dict, poll: float, orphaned):
+    """A complete trial of ``study`` with exactly the parameters ``values`` (not itself a reuse),
+    waiting while a running trial numbered before ``number`` holds them; None if there is none.
+
+    Only earlier trials are waited for, so two workers that drew the same point never wait for
+    each other; a twin whose worker dies is failed by ``orphaned()`` and stops the wait.
+    """
+    import time
+
+    import optuna
+
+    State = optuna.trial.TrialState
+    while True:
+        running = False
+        for t in study.get_trials(deepcopy=False, states=(State.COMPLETE, State.RUNNING)):
+            if t.number == number or t.params != values:
+                continue
+            if t.state == State.COMPLETE and "reused_from" not in t.user_attrs.get("metrics", {}):
+                return t
+            running |= t.state == State.RUNNING and t.number < number
+        if not running:
+            return None
+        time.sleep(poll)
+        orphaned()
 
 
 def store_trial(study, storage, trial_id, number, summary: dict, objective: Objective, mode: str):
@@ -328,17 +365,6 @@ def store_trial(study, storage, trial_id, number, summary: dict, objective: Obje
     seal_trial(storage, trial_id, study.study_name, value)  # keyed: a later edit of the database is refused
     study.tell(number, value)
     return value
-
-
-def _evaluated_twin(trials, values: dict):
-    """A complete trial among ``trials`` with exactly the parameters ``values`` (not re-reused), or None."""
-    import optuna
-
-    for t in trials:
-        if (t.state == optuna.trial.TrialState.COMPLETE and t.params == values
-                and "reused_from" not in t.user_attrs.get("metrics", {})):
-            return t
-    return None
 
 
 def study_values(study) -> list:
@@ -367,7 +393,7 @@ def trials_table(tuning: Tuning, storage):
             continue
         study = optuna.load_study(study_name=name, storage=st)
         for t in study.get_trials(deepcopy=False):
-            if t.user_attrs.get("abandoned"):  # a kill's leftover (run_trials asked its slot again)
+            if t.state == optuna.trial.TrialState.FAIL:  # abandoned by a dead worker (its slot was run again)
                 continue
             row = {"controller": controller, "seed": seed, "mode": mode, "number": t.number,
                    "slot": t.user_attrs.get("slot"), "state": t.state.name,
@@ -397,9 +423,10 @@ def best_trials(tuning: Tuning, table) -> dict:
 
 def _point_value(tunable, value):
     """A parameter as a table row holds it, back in the tunable's type (a choice's own value)."""
-    if hasattr(tunable, "choices"):
+    if hasattr(tunable, "choices"):  # a table column of booleans alone holds numpy's bools
+        flag = isinstance(value, (bool, np.bool_))
         for c in tunable.choices:
-            if value == c and (isinstance(value, bool) or not isinstance(c, bool)):
+            if value == c and flag == isinstance(c, bool):
                 return c
         return value
     return int(value) if tunable.integer else float(value)

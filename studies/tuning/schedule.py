@@ -1,0 +1,198 @@
+"""Trial scheduling shared by any number of workers on one study.
+
+- **A trial's slot** (:func:`trial_slot`) is its place in the plan: its number less the
+  abandoned trials numbered before it (every ``FAIL`` trial of a tuning is abandoned: a failed
+  evaluation is told as a ``COMPLETE`` trial with the worst value), or, for an enqueued trial,
+  the slot it was enqueued with (the defaults 0, a re-run its original's). The sampler of each
+  trial is seeded from ``(seed, slot)`` (:class:`TrialSeededSampler`): trial numbers are unique
+  across workers, so concurrent workers draw different points, and a single worker's trials do
+  not depend on where it was killed.
+- **Orphaned trials** (:func:`reclaim_stale`): a running trial whose worker is gone is failed
+  (one worker wins: a finished trial cannot be failed twice) and its parameters are enqueued
+  again with its slot, so the plan still ends with its trials, none lost or evaluated twice.
+  Gone means: on this host, its process no longer exists (pid and start time, so a reused pid
+  is not mistaken for it); in a database, no heartbeat for :data:`~studies.tuning.storage.GRACE_PERIOD`
+  seconds (:class:`Heartbeat` beats while a trial is evaluated). A journal file is for one
+  machine, so only the first rule applies to it.
+
+Imports Optuna: import it where trials run, not at package import.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+
+import optuna
+from optuna.trial import TrialState
+
+from ..experiment import run_seed
+
+__all__ = ["worker_id", "trial_slot", "TrialSeededSampler", "reclaim_stale", "Heartbeat", "StaleTrials"]
+
+
+def _start_time(pid: int) -> str | None:
+    """The start time of process ``pid`` in clock ticks since boot (Linux ``/proc``), or None."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()[19].decode()
+    except (OSError, IndexError):
+        return None
+
+
+def worker_id() -> str:
+    """``host:pid:start``: this process, told apart from a later one that reuses its pid."""
+    return f"{socket.gethostname()}:{os.getpid()}:{_start_time(os.getpid()) or ''}"
+
+
+def worker_is_gone(worker: str) -> bool:
+    """Whether the process ``worker`` (:func:`worker_id`) ran on this host and exists no more.
+
+    A worker of another host is never judged here (a database's heartbeats judge it).
+    """
+    host, _, rest = str(worker).partition(":")
+    pid, _, start = rest.partition(":")
+    if host != socket.gethostname() or not pid.isdigit():
+        return False
+    if int(pid) == os.getpid():  # this very process: a trial it left running before a restart of the loop
+        return not start or start == _start_time(os.getpid())
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    now = _start_time(int(pid))
+    return bool(start) and now is not None and now != start
+
+
+def trial_slot(study, trial) -> int:
+    """The slot of ``trial`` (a FrozenTrial of ``study``): see the module docstring."""
+    if "slot" in trial.user_attrs:
+        return int(trial.user_attrs["slot"])
+    failed = study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
+    return trial.number - sum(t.number < trial.number for t in failed)
+
+
+class TrialSeededSampler(optuna.samplers.BaseSampler):
+    """A sampler made afresh for each trial, seeded from ``(seed, slot)``.
+
+    Parameters
+    ----------
+    make : callable
+        ``make(seed) -> sampler`` (:func:`~studies.tuning.trials.make_sampler` of the study's kind).
+    seed : int
+        The study's sampler seed.
+    """
+
+    def __init__(self, make, seed: int) -> None:
+        self._make, self._seed = make, seed
+        self._inner = make(seed)
+
+    def before_trial(self, study, trial) -> None:
+        self._inner = self._make(run_seed(self._seed, trial_slot(study, trial)))
+        self._inner.before_trial(study, trial)
+
+    def infer_relative_search_space(self, study, trial):
+        return self._inner.infer_relative_search_space(study, trial)
+
+    def sample_relative(self, study, trial, search_space):
+        return self._inner.sample_relative(study, trial, search_space)
+
+    def sample_independent(self, study, trial, param_name, param_distribution):
+        return self._inner.sample_independent(study, trial, param_name, param_distribution)
+
+    def after_trial(self, study, trial, state, values) -> None:
+        self._inner.after_trial(study, trial, state, values)
+
+    def reseed_rng(self) -> None:
+        self._inner.reseed_rng()
+
+
+class StaleTrials:
+    """The heartbeat-stale trial callback of a database storage: keeps the trials this process failed."""
+
+    def __init__(self) -> None:
+        self.found = []
+
+    def __call__(self, study, trial) -> None:
+        self.found.append(trial)
+
+
+def reclaim_stale(study, storage, names) -> list:
+    """Fail every running trial of ``study`` whose worker is gone; enqueue its parameters again.
+
+    Parameters
+    ----------
+    study : optuna.Study
+    storage : optuna storage
+        The study's storage (a database's heartbeats are read when it has them).
+    names : collection of str
+        The space's parameter names: a trial that holds them all is re-run with them, one that
+        died while suggesting is only failed (its slot is drawn again).
+
+    Returns
+    -------
+    list of (int, int, str, bool)
+        ``(number, slot, worker, re-run)`` of every trial this call failed (another worker
+        failing it first is not counted here).
+    """
+    from optuna.storages import fail_stale_trials
+    from optuna.storages._heartbeat import is_heartbeat_enabled
+
+    failed = []
+    if is_heartbeat_enabled(storage) and isinstance(storage.get_heartbeat_stale_trial_callback(), StaleTrials):
+        notes = storage.get_heartbeat_stale_trial_callback()
+        notes.found.clear()
+        fail_stale_trials(study)  # Optuna's: only the trials this process managed to fail are reported
+        failed += notes.found
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        if worker_is_gone(t.user_attrs.get("worker", "")):
+            try:
+                storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
+            except optuna.exceptions.UpdateFinishedTrialError:  # another worker failed (or finished) it first
+                continue
+            failed.append(t)
+    out = []
+    for t in failed:
+        slot = trial_slot(study, t) if "slot" not in t.user_attrs else int(t.user_attrs["slot"])
+        rerun = set(t.params) == set(names)
+        if rerun:
+            attrs = {"slot": slot, "rerun_of": t.number}
+            if t.user_attrs.get("default"):
+                attrs["default"] = True
+            study.enqueue_trial(dict(t.params), user_attrs=attrs)
+        out.append((t.number, slot, str(t.user_attrs.get("worker", "?")), rerun))
+    return out
+
+
+class Heartbeat:
+    """A thread recording a database trial's heartbeat every interval while it is evaluated
+    (a context manager; nothing for a storage without heartbeats)."""
+
+    def __init__(self, storage, trial_id: int) -> None:
+        from optuna.storages._heartbeat import is_heartbeat_enabled
+
+        self._storage, self._trial_id = storage, trial_id
+        self._on = is_heartbeat_enabled(storage)
+        self._stop = threading.Event()
+        self._thread = None
+
+    def __enter__(self):
+        if self._on:
+            self._storage.record_heartbeat(self._trial_id)
+            interval = self._storage.get_heartbeat_interval()
+
+            def beat():
+                while not self._stop.wait(interval):
+                    self._storage.record_heartbeat(self._trial_id)
+
+            self._thread = threading.Thread(target=beat, name="trial-heartbeat", daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()

@@ -1,0 +1,216 @@
+"""Where a tuning's trials live: a journal file per study by default, a database when the user names one.
+
+- **Journal** (the default, ``journal:<path>``): Optuna's :class:`~optuna.storages.JournalStorage`
+  on an append-only file, ``<output>/tuning/<study name>.journal``. A trial costs a few appended
+  lines (no ORM, no transaction per attribute). Several processes on one machine share it:
+  appends are serialised by an ``flock`` on ``<file>.lock`` (:class:`FlockLock`), which the kernel
+  releases when its holder dies, so a killed worker never leaves a stale lock (Optuna's
+  lock-file locks wait out a 30 s grace period), and a line torn by a kill mid-append is cut off
+  by the next writer (:class:`RepairingJournalBackend`). Not for a network file system: use a
+  database across machines.
+- **Database** (``sqlite:///...``, ``postgresql://...``, ``mysql://...``, given on the command line
+  or in the tuning file): Optuna's RDB storage with heartbeats (:data:`HEARTBEAT_INTERVAL`,
+  :data:`GRACE_PERIOD`), so a trial whose worker died on another machine is found stale.
+
+:func:`creation_lock` serialises the creation of tables and studies (and the enqueued defaults)
+between processes: a file lock for journals and SQLite, an advisory lock on the server for
+PostgreSQL and MySQL (several workers started at once on a fresh database raced on the schema).
+
+Imports Optuna: import it where a storage is opened, not at package import.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+
+from optuna.storages.journal import JournalFileBackend
+from optuna.storages.journal._file import BaseJournalFileLock  # the base of Optuna's own file locks (not exported)
+
+__all__ = ["JOURNAL", "HEARTBEAT_INTERVAL", "GRACE_PERIOD", "FlockLock", "RepairingJournalBackend",
+           "journal_url", "open_storage", "creation_lock", "is_journal"]
+
+#: Prefix of a journal storage's URL (``journal:/abs/path/study.journal``); internal, never a user's.
+JOURNAL = "journal:"
+#: Seconds between a running trial's heartbeats in a database storage.
+HEARTBEAT_INTERVAL = 10
+#: Seconds without a heartbeat after which a running trial is stale (its worker is taken as dead).
+GRACE_PERIOD = 60
+
+
+def journal_url(path) -> str:
+    """The storage URL of the journal file ``path``."""
+    return JOURNAL + os.path.abspath(os.fspath(path))
+
+
+def is_journal(url) -> bool:
+    return isinstance(url, str) and url.startswith(JOURNAL)
+
+
+def _flock(path: str):
+    """An open descriptor of ``path`` (created 0600) holding an exclusive ``flock``."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+class FlockLock(BaseJournalFileLock):
+    """An exclusive ``flock`` on ``<filepath>.lock``: processes of one machine take turns; the
+    kernel drops it when the holder exits or is killed."""
+
+    def __init__(self, filepath: str) -> None:
+        self._path = filepath + ".lock"
+        self._fd = None
+
+    def acquire(self) -> bool:
+        self._fd = _flock(self._path)
+        return True
+
+    def release(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)  # closing the descriptor drops the lock
+
+
+class RepairingJournalBackend(JournalFileBackend):
+    """Optuna's journal file with :class:`FlockLock`, cutting a line torn by a killed writer.
+
+    Every writer appends whole lines under the lock, so a last line without its newline was
+    left by a writer that died mid-append (its operation never happened); it is truncated
+    before the next append, which would otherwise glue a valid line onto it and make the
+    journal unreadable.
+    """
+
+    def __init__(self, file_path: str) -> None:
+        super().__init__(file_path, lock_obj=FlockLock(file_path))
+
+    def append_logs(self, logs) -> None:
+        import json
+
+        with _held(self._lock):
+            with open(self._file_path, "rb+") as f:
+                end = f.seek(0, os.SEEK_END)
+                if end:
+                    f.seek(end - 1)
+                    if f.read(1) != b"\n":
+                        f.truncate(_last_line_end(f, end))
+                f.seek(0, os.SEEK_END)
+                f.write(("\n".join(json.dumps(log, separators=(",", ":")) for log in logs) + "\n").encode())
+                f.flush()
+                os.fsync(f.fileno())
+
+
+def _last_line_end(f, end: int) -> int:
+    """Offset just past the last newline before ``end`` in file ``f`` (0 if none)."""
+    pos = end
+    while pos > 0:
+        step = min(pos, 65536)
+        f.seek(pos - step)
+        block = f.read(step)
+        i = block.rfind(b"\n")
+        if i >= 0:
+            return pos - step + i + 1
+        pos -= step
+    return 0
+
+
+@contextlib.contextmanager
+def _held(lock):
+    lock.acquire()
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def open_storage(url: str, *, created: bool = False, heartbeat: tuple[int, int] | None = None):
+    """The Optuna storage at ``url``.
+
+    Parameters
+    ----------
+    url : str
+        ``journal:<path>`` (:func:`journal_url`) or an SQLAlchemy URL.
+    created : bool
+        A database's tables exist already (made under :func:`creation_lock`): skip the schema
+        checks (~2 s).
+    heartbeat : (int, int), optional
+        A database's heartbeat interval and grace period [s] (default :data:`HEARTBEAT_INTERVAL`,
+        :data:`GRACE_PERIOD`).
+
+    SQLite runs in write-ahead-log mode with ``synchronous = NORMAL`` (a commit is not an
+    ``fsync``; a killed process loses nothing committed) and waits up to 60 s for another
+    worker's lock.
+    """
+    import optuna
+
+    if is_journal(url):
+        return optuna.storages.JournalStorage(RepairingJournalBackend(url[len(JOURNAL):]))
+    kw = {}
+    if url.startswith("sqlite:///"):
+        import sqlite3
+
+        path = url[len("sqlite:///"):]
+
+        def connect():
+            conn = sqlite3.connect(path, timeout=60, check_same_thread=False)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=NORMAL")
+            return conn
+
+        kw = {"creator": connect}
+    interval, grace = heartbeat or (HEARTBEAT_INTERVAL, GRACE_PERIOD)
+    import warnings
+
+    with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return optuna.storages.RDBStorage(url, engine_kwargs=kw, skip_compatibility_check=created,
+                                          skip_table_creation=created, heartbeat_interval=interval,
+                                          grace_period=grace)
+
+
+#: Key of the advisory lock under which tables and studies are created on a database server.
+_ADVISORY_KEY = 0x6372616E65  # "crane"
+
+
+@contextlib.contextmanager
+def creation_lock(url):
+    """Hold a lock shared by every process creating tables or studies at ``url``.
+
+    A journal or SQLite file: an ``flock`` on ``<file>.create.lock``; PostgreSQL: a session
+    advisory lock, MySQL: ``GET_LOCK`` (both dropped by the server if the holder dies). Any
+    other storage (in memory, an opened object): no lock.
+    """
+    if not isinstance(url, str):
+        yield
+        return
+    path = url[len(JOURNAL):] if is_journal(url) else url[len("sqlite:///"):] if url.startswith("sqlite:///") else None
+    if path is not None:
+        fd = _flock(path + ".create.lock")
+        try:
+            yield
+        finally:
+            os.close(fd)
+        return
+    import sqlalchemy
+
+    engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool)
+    backend = engine.dialect.name
+    take, drop = {"postgresql": ("SELECT pg_advisory_lock(:k)", "SELECT pg_advisory_unlock(:k)"),
+                  "mysql": ("SELECT GET_LOCK(:k, -1)", "SELECT RELEASE_LOCK(:k)")}.get(backend, (None, None))
+    try:
+        with engine.connect() as conn:
+            key = _ADVISORY_KEY if backend == "postgresql" else "ocp-crane-tuning"
+            if take:
+                conn.execute(sqlalchemy.text(take), {"k": key})
+            try:
+                yield
+            finally:
+                if drop:
+                    conn.execute(sqlalchemy.text(drop), {"k": key})
+    finally:
+        engine.dispose()

@@ -1,0 +1,101 @@
+"""Tuning storage: the journal file (locks, a torn last line), the migration of SQLite tuning folders."""
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import optuna
+import pytest
+
+from studies.tuning.results import run_tuning, storage_urls
+from studies.tuning.storage import JOURNAL, RepairingJournalBackend, creation_lock, journal_url, open_storage
+from studies.tuning.trials import study_name
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_tuning import small_tuning  # noqa: E402
+
+
+def test_a_line_torn_by_a_killed_writer_is_cut_and_the_journal_stays_readable(tmp_path):
+    path = tmp_path / "s.journal"
+    backend = RepairingJournalBackend(str(path))
+    backend.append_logs([{"op_code": 0, "a": 1}, {"op_code": 0, "a": 2}])
+    whole = path.read_bytes()
+    with open(path, "ab") as f:  # a writer killed mid-append: half a line, no newline
+        f.write(b'{"op_code": 0, "a": ')
+    backend.append_logs([{"op_code": 0, "a": 3}])
+    assert path.read_bytes() == whole + b'{"op_code":0,"a":3}\n'
+    assert [g["a"] for g in RepairingJournalBackend(str(path)).read_logs(0)] == [1, 2, 3]
+    # Optuna's own backend glues the next line onto the torn one: that operation is lost, and the
+    # journal unreadable once anything follows it
+    plain = tmp_path / "p.journal"
+    plain.write_bytes(whole + b'{"op_code": 0, "a": ')
+    backend = optuna.storages.journal.JournalFileBackend(str(plain))
+    backend.append_logs([{"op_code": 0, "a": 3}])
+    assert [g["a"] for g in optuna.storages.journal.JournalFileBackend(str(plain)).read_logs(0)] == [1, 2]
+    backend.append_logs([{"op_code": 0, "a": 4}])
+    with pytest.raises(json.JSONDecodeError):
+        list(optuna.storages.journal.JournalFileBackend(str(plain)).read_logs(0))
+
+
+def test_the_journal_lock_is_exclusive_between_processes_and_dropped_when_its_holder_dies(tmp_path):
+    import fcntl
+    import signal
+    import subprocess
+    import time
+
+    path = tmp_path / "s.journal"
+    holder = subprocess.Popen([sys.executable, "-c", f"""
+import sys; sys.path.insert(0, {str(Path(__file__).parents[1])!r})
+from studies.tuning.storage import FlockLock
+FlockLock({str(path)!r}).acquire(); print("held", flush=True)
+import time; time.sleep(60)
+"""], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        fd = os.open(str(path) + ".lock", os.O_RDWR)
+        with pytest.raises(BlockingIOError):  # held by the other process
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(10)
+        t0 = time.monotonic()
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # free at once: no grace period to wait out
+        assert time.monotonic() - t0 < 1.0
+        os.close(fd)
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+
+
+def test_creation_lock_serialises_a_journal_or_sqlite_file_and_passes_other_storages(tmp_path):
+    import fcntl
+
+    url = journal_url(tmp_path / "s.journal")
+    with creation_lock(url):
+        fd = os.open(str(tmp_path / "s.journal") + ".create.lock", os.O_RDWR)
+        with pytest.raises(BlockingIOError):
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.close(fd)
+    with creation_lock(optuna.storages.InMemoryStorage()):
+        pass
+
+
+def test_an_older_sqlite_tuning_folder_is_copied_into_journals_and_resumes_with_its_trials(tmp_path):
+    """The one-time migration: the SQLite studies of tuning/<name>.db are copied (trials, numbers,
+    seals), the .db left in place, and the tuning resumes from them."""
+    tuning = small_tuning(controllers=("pid",), trials=2)
+    out = tmp_path / "out"
+    (out / "tuning").mkdir(parents=True)
+    name = study_name(tuning, "pid", 0, "single")
+    db = out / "tuning" / f"{name}.db"
+    run_tuning(tuning, out, storage=f"sqlite:///{db}", heldout=False)  # the layout before journals
+    old = optuna.load_study(study_name=name, storage=f"sqlite:///{db}").trials
+    lines = []
+    result = run_tuning(small_tuning(controllers=("pid",), trials=3), out, heldout=False, progress=lines.append)
+    assert any("copied 1 SQLite studies" in line for line in lines)
+    (url,) = storage_urls(tuning, out).values()
+    assert url.startswith(JOURNAL) and Path(url[len(JOURNAL):]).is_file() and db.is_file()
+    new = optuna.load_study(study_name=name, storage=open_storage(url)).trials
+    assert [(t.number, t.params, t.values, t.user_attrs["seal"]) for t in new[:2]] == \
+        [(t.number, t.params, t.values, t.user_attrs["seal"]) for t in old]
+    assert [t.state.name for t in new] == ["COMPLETE"] * 3 and result.summary["trials_run"] == 1
