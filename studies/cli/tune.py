@@ -3,15 +3,18 @@
 The file is validated whole first (:func:`studies.tuning.file.load_tuning_file`): a bad
 file is one line on stderr, exit status 2, and no output folder. Then every (controller,
 sampler seed, mode) Optuna study runs to its planned trials (studies in parallel on the
-executor), resuming whatever the storage holds (one SQLite file per study in ``<output>/tuning/``,
-or the file's ``storage`` URL), and the tuned gains are judged on the held-out draws. The folder
-gets the files of :mod:`studies.tuning.report`.
+executor), resuming whatever the storage holds (one journal file per study in ``<output>/tuning/``,
+or the database of ``--storage`` or the file's ``storage``), and the tuned gains are judged on the
+held-out draws. The folder gets the files of :mod:`studies.tuning.report`, each renamed into place
+when complete.
 
-Several machines can share one tuning: give every machine the same file with
-``storage = "postgresql://user@host/db"`` (or ``--storage``) and run ``crane tune`` on each;
-Optuna hands each trial to one worker (the trial count is then reached, not exceeded by
-more than one trial per worker; the exact trials depend on timing: a fixed seed reproduces
-a tuning exactly only with one worker).
+Several workers can share one tuning: several ``crane tune`` processes on one machine with the
+same file and output folder (the journal files), or on several machines with the same
+``--storage postgresql://user@host/db``. Each ends when the studies hold exactly their planned
+trials (:func:`~studies.tuning.trials.run_trials`: no parameters evaluated twice, a dead worker's
+trial run again), prints what it ran itself, and the judgement is made by one of them (the first
+to claim it in the storage); the exact trials depend on timing: a fixed seed reproduces a tuning
+exactly only with one worker.
 """
 
 from __future__ import annotations
@@ -43,7 +46,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--output", default=None, metavar="DIR",
                    help="output folder (default: the file's [tuning] output, else results/tune/<name>)")
     p.add_argument("--storage", default=None, metavar="URL",
-                   help="Optuna storage URL shared by several machines (e.g. postgresql://user@host/db)")
+                   help="a database for the trials, e.g. postgresql://user@host/db shared by several machines "
+                        "(default: one journal file per study in <output>/tuning, shared by this machine's workers; "
+                        "a server named by the file needs --trust-address)")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -53,6 +58,28 @@ def add_commands(subparsers) -> None:
 def _err(msg: str) -> int:
     print(f"crane tune: error: {msg}", file=sys.stderr)
     return 2
+
+
+def _write_once(result, output: Path, *, figures: bool) -> list[Path]:
+    """:func:`~studies.tuning.report.write_tuning` into a staging folder, then each file renamed into
+    ``output``: a reader (or another worker re-judging) never sees a half-written file."""
+    import os
+    import shutil
+
+    from ..tuning import write_tuning
+
+    stage = output / f".judgement-{os.getpid()}"
+    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        paths = []
+        for p in write_tuning(result, stage, figures=figures):
+            dest = output / p.relative_to(stage)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(p, dest)
+            paths.append(dest)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return paths
 
 
 def _cmd_tune(args) -> int:
@@ -68,6 +95,14 @@ def _cmd_tune(args) -> int:
         why = check_storage_url(args.storage)
         if why:
             return _err(f"--storage {args.storage!r}: {why}")
+    if args.storage is None and tf.storage and not tf.storage.startswith("sqlite:"):
+        # a server the file names is an address: the rule of studies/cli/trust.py (command line, or the flag)
+        where = f"{tf.source}: [tuning] storage = {tf.storage!r}"
+        if args.check and not args.trust_address:
+            print(f"note: {where} is used only with --trust-address", file=sys.stderr)
+        elif not args.trust_address:
+            return _err(f"{where} is not used without confirmation: a file you received must not make crane "
+                        "connect to a server; pass --trust-address if you trust it, or give --storage URL")
     tuning = tf.tuning if args.trials is None else replace(tf.tuning, trials=args.trials)
     output = Path(args.output) if args.output else tf.output
     from .trust import resolve_executor
@@ -82,7 +117,7 @@ def _cmd_tune(args) -> int:
           f"{tuning.heldout.n_runs} draws; config {tuning.config_hash[:12]}; output {output}")
     if args.check:
         return 0
-    from ..tuning import TrialCheckError, run_tuning, write_tuning
+    from ..tuning import TrialCheckError, run_tuning
     from ..tuning.report import heldout_summary
     from ..run.executors import ExecutorError
     from .study import _sigterm_as_interrupt
@@ -102,11 +137,15 @@ def _cmd_tune(args) -> int:
         print(f"\ninterrupted: the completed trials are stored in {args.storage or tf.storage or output}; "
               "run the same command again to resume", file=sys.stderr)
         return 130
-    paths = write_tuning(result, output, figures=not args.no_figures)
     s = result.summary
     n, total = s["evaluations_run"], int(result.evaluations().sum())
-    print(f"tuned in {s['tune_time']:.1f} s: {s['trials_run']} trials, {n} closed loops run now "
-          f"({n / max(s['tune_time'], 1e-9):.0f} per s), {total} stored; total {s['wall_time']:.1f} s")
+    print(f"tuned in {s['tune_time']:.1f} s: {s['trials_run']} trials and {n} closed loops run by this worker "
+          f"({n / max(s['tune_time'], 1e-9):.0f} per s), {total} closed loops stored; total {s['wall_time']:.1f} s")
+    if not result.judged:
+        print(f"the plan is complete: another worker sharing {args.storage or tf.storage or output / 'tuning'} "
+              "judges it and writes the results (run the same command again to judge it here)")
+        return 0
+    paths = _write_once(result, output, figures=not args.no_figures)
     table = heldout_summary(result, metrics=("mse",))
     if table is not None:
         for r in table.itertuples():

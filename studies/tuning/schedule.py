@@ -32,13 +32,19 @@ from ..experiment import run_seed
 __all__ = ["worker_id", "trial_slot", "TrialSeededSampler", "reclaim_stale", "Heartbeat", "StaleTrials"]
 
 
-def _start_time(pid: int) -> str | None:
-    """The start time of process ``pid`` in clock ticks since boot (Linux ``/proc``), or None."""
+def _stat(pid: int) -> tuple[str, str] | None:
+    """State and start time (clock ticks since boot) of process ``pid`` (Linux ``/proc``), or None."""
     try:
         with open(f"/proc/{pid}/stat", "rb") as f:
-            return f.read().rsplit(b")", 1)[1].split()[19].decode()
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return fields[0].decode(), fields[19].decode()
     except (OSError, IndexError):
         return None
+
+
+def _start_time(pid: int) -> str | None:
+    st = _stat(pid)
+    return None if st is None else st[1]
 
 
 def worker_id() -> str:
@@ -63,8 +69,10 @@ def worker_is_gone(worker: str) -> bool:
         return True
     except PermissionError:
         return False
-    now = _start_time(int(pid))
-    return bool(start) and now is not None and now != start
+    now = _stat(int(pid))
+    if now is not None and now[0] in ("Z", "X"):  # killed, not yet reaped by its parent
+        return True
+    return bool(start) and now is not None and now[1] != start
 
 
 def trial_slot(study, trial) -> int:
