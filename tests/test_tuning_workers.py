@@ -113,3 +113,34 @@ def test_three_workers_started_at_once_on_a_fresh_journal_end_at_the_plan_with_o
     counts = [json.loads(out.splitlines()[-1])["trials"] for out, _ in outs]
     victim = sum(t.user_attrs["worker"].split(":")[1] == str(procs[0].pid) for t in done)
     assert sum(counts) + victim == TRIALS and all(c >= 1 for c in counts)
+
+
+class _ClusterStandIn:
+    """An executor that calls itself a Dask cluster and records what it is given to run."""
+
+    kind = "dask"
+
+    def __init__(self):
+        self.calls = []
+
+    def map_unordered(self, fn, items):
+        items = list(items)
+        self.calls.append((fn, items))
+        for i, item in enumerate(items):
+            yield i, fn(item)
+
+
+def test_on_a_dask_cluster_the_storage_stays_in_the_client_and_the_workers_only_run_closed_loops(tmp_path):
+    """The storage's path must never reach a worker (its folder may not exist there)."""
+    import pickle
+
+    from studies.tuning.results import run_tuning, tune_job
+
+    tuning = small_tuning(controllers=("pid", "hsmc"), trials=2)
+    ex = _ClusterStandIn()
+    result = run_tuning(tuning, tmp_path / "out", executor=ex, heldout=False)
+    assert result.summary["trials_run"] == 4 and len(ex.calls) >= 4  # each trial's campaign went to the cluster
+    for fn, items in ex.calls:
+        assert fn is not tune_job
+        sent = pickle.dumps((fn, items))
+        assert b"journal:" not in sent and str(tmp_path).encode() not in sent
