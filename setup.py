@@ -1,10 +1,13 @@
 """The wheel also carries the files the README and docs name beside the packages.
 
 ``pyproject.toml`` holds the project's metadata; this file only adds to the build: the examples
-(``examples/**/*.toml``), the golden values (``tests/golden/*.json``) and the docs' study files
-(``docs/*.toml``) are copied into the built package as ``studies/_shipped/<same path>``, where
-:func:`studies.cli.common.shipped_file` finds them when there is no checkout
-(``MANIFEST.in`` puts them into the sdist, from which ``python -m build`` builds the wheel).
+(``examples/**/*.toml``), the golden values (``tests/golden/*.json``) and the documentation's
+sources (``docs/``: pages, ``conf.py``, its extensions, static files and study files) are copied
+into the built package as ``studies/_shipped/<same path>``, where
+:func:`studies.cli.common.shipped_file` finds them when there is no checkout (``crane study``,
+``tune`` and ``robustness`` take a shipped example by name, ``crane docs`` builds the site from a
+copy of the sources). ``MANIFEST.in`` puts them into the sdist, from which ``python -m build``
+builds the wheel.
 """
 
 import shutil
@@ -14,7 +17,21 @@ from setuptools import setup
 from setuptools.command.build_py import build_py
 
 #: Globs, relative to the project root, of the files shipped inside the package.
-SHIPPED = ("examples/**/*.toml", "tests/golden/*.json", "docs/*.toml")
+SHIPPED = ("examples/**/*.toml", "tests/golden/*.json",
+           "docs/*.md", "docs/*.py", "docs/*.toml", "docs/*.json", "docs/_ext/*.py", "docs/_static/*.*")
+
+
+def copy_shipped(root: Path, target: Path) -> list[Path]:
+    """Copy :data:`SHIPPED` from the project ``root`` to ``target`` (``<build>/studies/_shipped``),
+    keeping their paths; returns the copies."""
+    copies = []
+    for pattern in SHIPPED:
+        for src in sorted(root.glob(pattern)):
+            dest = target / src.relative_to(root)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, dest)
+            copies.append(dest)
+    return copies
 
 
 class BuildWithShippedFiles(build_py):
@@ -24,13 +41,8 @@ class BuildWithShippedFiles(build_py):
         super().run()
         if getattr(self, "editable_mode", False):  # an editable install reads the checkout itself
             return
-        root = Path(__file__).resolve().parent
-        target = Path(self.build_lib) / "studies" / "_shipped"
-        for pattern in SHIPPED:
-            for src in sorted(root.glob(pattern)):
-                dest = target / src.relative_to(root)
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copyfile(src, dest)
+        copy_shipped(Path(__file__).resolve().parent, Path(self.build_lib) / "studies" / "_shipped")
 
 
-setup(cmdclass={"build_py": BuildWithShippedFiles})
+if __name__ == "__main__":  # setuptools runs this file as __main__; tests import copy_shipped
+    setup(cmdclass={"build_py": BuildWithShippedFiles})

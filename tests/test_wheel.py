@@ -41,7 +41,9 @@ def test_the_wheel_carries_the_packages_and_the_shipped_files(wheel):
     for name in ("ocp_crane/__init__.py", "controllers/__init__.py", "studies/cli/__init__.py",
                  "studies/report/animation.py", "studies/_shipped/examples/paper_claims.toml",
                  "studies/_shipped/examples/robustness/quick.toml", "studies/_shipped/tests/golden/floors.json",
-                 "studies/_shipped/docs/study_fast.toml"):
+                 "studies/_shipped/docs/study_fast.toml", "studies/_shipped/docs/conf.py",
+                 "studies/_shipped/docs/index.md", "studies/_shipped/docs/_ext/crane_docs.py",
+                 "studies/_shipped/docs/_static/crane.css"):
         assert name in names, name
     assert not any(n.startswith(("tests/", "docs/", "benchmarks/")) for n in names)
 

@@ -661,9 +661,21 @@ def display_label(spec) -> str:
     return f"{spec.label} (preview)" if getattr(gains, "preview", False) is True else spec.label
 
 
+def checkout_root() -> Path:
+    """The folder above the packages: a checkout's root when running from one."""
+    return Path(__file__).resolve().parents[2]
+
+
+def packaged_root() -> Path:
+    """Where a wheel keeps the shipped files (``studies/_shipped``, written by ``setup.py`` build_py)."""
+    from importlib import resources
+
+    return Path(str(resources.files("studies") / "_shipped"))
+
+
 def shipped_file(relative) -> Path:
     """A file the README names beside the packages (``examples/...``, ``tests/golden/...``,
-    ``docs/*.toml``): the checkout's when running from one, else the copy a wheel carries in
+    ``docs/...``): the checkout's when running from one, else the copy a wheel carries in
     ``studies/_shipped`` (``setup.py``).
 
     Raises
@@ -671,13 +683,49 @@ def shipped_file(relative) -> Path:
     FileNotFoundError
         Neither has it.
     """
-    from importlib import resources
-
     relative = Path(relative)
-    checkout = Path(__file__).resolve().parents[2] / relative
-    if checkout.exists():
-        return checkout
-    packaged = Path(str(resources.files("studies") / "_shipped" / relative))
-    if packaged.exists():
-        return packaged
+    for root in (checkout_root(), packaged_root()):
+        if (root / relative).exists():
+            return root / relative
     raise FileNotFoundError(f"{relative} is neither in a checkout nor in the installed package")
+
+
+def input_file(text: str, command: str) -> tuple[Path, bool]:
+    """The file ``crane <command> FILE`` reads, and whether it is a shipped example.
+
+    ``text`` as given when it exists. Otherwise a shipped file named by its README path
+    (``examples/paper_claims.toml``) or by its path inside ``examples/`` (``paper_claims.toml``,
+    ``robustness/quick.toml``, ``.toml`` optional) is taken from the checkout or, installed from
+    a wheel, from the package, with one line on stderr saying which file is used. Anything else
+    is returned unchanged, so the command's reader reports it missing in its usual line.
+
+    Parameters
+    ----------
+    text : str
+        The command-line argument.
+    command : str
+        The subcommand, for the message (``study``, ``tune``, ``robustness``).
+
+    Returns
+    -------
+    path : Path
+    shipped : bool
+        True when the file is a shipped copy (its folder is not the user's to write in: the
+        command writes under ``results/<command>/``).
+    """
+    given = Path(text)
+    if given.exists() or given.is_absolute() or ".." in given.parts or not text.strip():
+        return given, False
+    names = [given] if given.parts[0] in ("examples", "docs") else [Path("examples") / given]
+    if given.suffix != ".toml":
+        names = [n.with_name(n.name + ".toml") for n in names] + names
+    for name in names:
+        try:
+            found = shipped_file(name)
+        except FileNotFoundError:
+            continue
+        if found.is_file():
+            print(f"crane {command}: {text} is not in {Path.cwd()}; using the shipped {name.as_posix()} "
+                  f"({found})", file=sys.stderr, flush=True)
+            return found, True
+    return given, False

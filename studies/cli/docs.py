@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-__all__ = ["add_commands", "build_docs", "DOCS_DIR", "PROFILES", "WARNINGS_FILE"]
+__all__ = ["add_commands", "build_docs", "packaged_docs_source", "DOCS_DIR", "PROFILES", "WARNINGS_FILE"]
 
 #: The Sphinx source folder of a checkout (``docs/`` beside the packages).
 DOCS_DIR = Path(__file__).resolve().parents[2] / "docs"
@@ -55,7 +55,7 @@ def build_docs(*, profile: str = "fast", out=None, config=None, source=None, bui
     source = Path(source) if source is not None else DOCS_DIR
     if not (source / "conf.py").is_file():
         raise ValueError(f"no Sphinx site at {source} (conf.py missing): `crane docs` builds the docs/ "
-                         "folder of a source checkout")
+                         "folder of a source checkout or the sources an installed wheel ships")
     out = Path(out) if out is not None else source / "_build" / builder
     out.mkdir(parents=True, exist_ok=True)
     # -E: a fresh environment every time, so warnings of unchanged pages are reported again;
@@ -88,7 +88,35 @@ def build_docs(*, profile: str = "fast", out=None, config=None, source=None, bui
     return build_main(args + ["-D", "crane_docs_generated=1", str(source), str(out)])
 
 
+def packaged_docs_source(work: Path) -> Path:
+    """A writable copy of the docs sources a wheel ships (``studies/_shipped/docs``) in ``work``.
+
+    Sphinx and the results pages write into the source folder (``_generated/``, ``api/``), which an
+    installed package must not receive, so the sources are copied to ``work/docs`` (refreshed on
+    every build; ``_generated/`` stays, so a rebuild resumes its campaign), with the shipped
+    ``examples/`` beside them (the full profile's study files are ``../examples/...``).
+
+    Raises
+    ------
+    ValueError
+        The installed package ships no docs sources.
+    """
+    import shutil
+
+    from .common import packaged_root
+
+    packaged = packaged_root()
+    if not (packaged / "docs" / "conf.py").is_file():
+        raise ValueError("no docs sources here: crane docs builds the docs/ folder of a source checkout "
+                         "or of an installed wheel, and this installation has neither")
+    for folder in ("docs", "examples"):
+        if (packaged / folder).is_dir():  # copyfile: the copies are the user's, not read-only like the package
+            shutil.copytree(packaged / folder, work / folder, dirs_exist_ok=True, copy_function=shutil.copyfile)
+    return work / "docs"
+
+
 def _cmd_docs(args) -> int:
+    from ..experiment.settings import default_output
     from .common import check_output_dir, require_extra
 
     # the [docs] extra, checked before the study runs
@@ -99,14 +127,25 @@ def _cmd_docs(args) -> int:
     if args.config is not None and not Path(args.config).is_file():
         print(f"crane docs: error: --config {args.config} is not a file", file=sys.stderr)
         return 2
+    source, out = DOCS_DIR, Path(args.out) if args.out else DOCS_DIR / "_build" / "html"
+    if not (DOCS_DIR / "conf.py").is_file():  # installed from a wheel: no checkout beside the packages
+        work = default_output("docs")
+        try:
+            source = packaged_docs_source(work / "source")
+        except (ValueError, OSError) as exc:
+            print(f"crane docs: error: {exc}", file=sys.stderr)
+            return 2
+        out = Path(args.out) if args.out else work / "html"
+        print(f"crane docs: no checkout here; building the installed package's docs sources, copied into "
+              f"{source}", file=sys.stderr, flush=True)
     print(f"crane docs: building the site ({args.profile} profile: the results pages run their study "
           "first) ...", file=sys.stderr, flush=True)
     try:
-        status = build_docs(profile=args.profile, out=args.out, config=args.config, quiet=not args.verbose)
+        status = build_docs(profile=args.profile, out=out, config=args.config, source=source,
+                            quiet=not args.verbose)
     except ValueError as exc:
         print(f"crane docs: error: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else DOCS_DIR / "_build" / "html"
     if status == 0:
         print(f"crane docs: built {out / 'index.html'} ({args.profile} profile)")
     else:
@@ -130,7 +169,9 @@ def add_commands(subparsers) -> None:
                     "(docs/study_<profile>.toml and its uncertainty campaign).")
     p.add_argument("--profile", choices=PROFILES, default="fast",
                    help="fast: a few seconds of simulation (CI); full: the release study (default fast)")
-    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default docs/_build/html)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output folder (default docs/_build/html in a checkout; installed from a wheel, "
+                        "results/docs/html, built from a copy of the shipped sources in results/docs/source)")
     p.add_argument("--config", metavar="FILE", default=None,
                    help="study file replacing the comparison study (default docs/study_<profile>.toml)")
     p.add_argument("--verbose", action="store_true", help="show Sphinx's progress output")

@@ -23,7 +23,9 @@ def add_commands(sub) -> None:
                                    "fewer design modes, parameter errors, sensor noise, input delays and rate "
                                    "limits, plus the worst case over a parameter box; write runs.csv and "
                                    "a heat map (studies/robustness/matrix.py).")
-    p.add_argument("config", metavar="CONFIG.toml", help="a TOML file with a [robustness] table")
+    p.add_argument("config", metavar="CONFIG.toml",
+                   help="a TOML file with a [robustness] table; a shipped example not in this folder "
+                        "(examples/robustness/quick.toml, or robustness/quick) is taken from the installed package")
     p.add_argument("--out", type=Path, default=Path("results/robustness"), metavar="DIR",
                    help="output folder (default results/robustness)")
     p.add_argument("--no-figure", action="store_true", help="skip the heat map")
@@ -34,8 +36,10 @@ def add_commands(sub) -> None:
 def _cmd_robustness(args) -> int:
     from ..robustness import RobustnessConfig, run_robustness, summarize_matrix, worst_points
 
+    from .common import input_file
+
     try:
-        config = RobustnessConfig.from_toml(args.config)
+        config = RobustnessConfig.from_toml(input_file(args.config, "robustness")[0])
     except (ValueError, TypeError) as exc:
         print(f"crane robustness: error: {exc}", file=sys.stderr)
         return 2

@@ -42,7 +42,9 @@ def add_commands(subparsers) -> None:
         "study", help="run a paired uncertainty campaign described in a TOML study file",
         description="Run (or resume) the campaign of a TOML study file and write its tables, "
                     "statistics and figures. See studies/experiment/studyfile.py or examples/*.toml.")
-    p.add_argument("config", metavar="CONFIG.toml", help="the study file")
+    p.add_argument("config", metavar="CONFIG.toml",
+                   help="the study file; a shipped example not in this folder (examples/paper_claims.toml, "
+                        "or paper_claims) is taken from the installed package")
     add_executor_options(p, file_kind="study file")
     p.add_argument("--workers", type=int, default=None, help="processes / Dask workers (default: the cores)")
     p.add_argument("--output", default=None,
@@ -80,12 +82,17 @@ def _err(msg: str) -> int:
 
 
 def _cmd_study(args) -> int:
+    from ..experiment.settings import default_output
     from ..experiment.studyfile import StudyFileError, load_study_file
+    from .common import input_file
 
+    path, shipped = input_file(args.config, "study")
     try:
-        study = load_study_file(args.config, allow_import=args.allow_import)
+        study = load_study_file(path, allow_import=args.allow_import)
     except StudyFileError as exc:
         return _err(str(exc))
+    if shipped:  # a packaged file's folder is not the user's: the one output root
+        study = replace(study, output=default_output("study", study.campaign.name))
     from ..experiment.settings import MAX_WORKERS
 
     if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:

@@ -58,8 +58,10 @@ def _err(msg: str) -> int:
 def _cmd_tune(args) -> int:
     from ..tuning import TuningFileError, load_tuning_file
 
+    from .common import input_file
+
     try:
-        tf = load_tuning_file(args.config)
+        tf = load_tuning_file(input_file(args.config, "tune")[0])
     except TuningFileError as exc:
         return _err(str(exc))
     if args.storage is not None:
