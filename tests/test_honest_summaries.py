@@ -51,6 +51,25 @@ def test_reason_when_no_arm_settles_and_when_all_pairs_are_used():
                             finite_baseline=1.0) == ""
 
 
+def test_when_neither_arm_settles_the_pairs_are_not_comparable_not_ties():
+    runs = _campaign(12)
+    runs.loc[runs["controller"] != "hsmc", "settling_time"] = math.inf  # now no arm settles in any pair
+    kw = dict(metrics=["settling_time"], baseline="pid", n_resamples=200)
+    effects = S.compare_effects(runs, **kw)
+    assert set(effects["verdict"]) == {"not comparable"}  # not "equivalent": every ratio is inf / inf = 1
+    lines = comparison_lines(S.compare_controllers(runs, **kw), effects)
+    assert [x.split("/ pid", 1)[1].strip() for x in lines] == ["not comparable: neither arm settled (12 pairs)"] * 2
+    # one arm settling in a single pair is evidence again: the rule applies
+    runs.loc[(runs["controller"] == "pid") & (runs["draw"] == 0), "settling_time"] = 3.0
+    e = S.paired_effect(runs.loc[runs["controller"] == "hsmc", "settling_time"],
+                        runs.loc[runs["controller"] == "pid", "settling_time"], n_resamples=200)
+    assert e["verdict"] != "not comparable" and e["finite_baseline"] == 1 / 12
+    # identical finite arms stay equivalent
+    assert S.paired_effect([2.0, 3.0, 4.0], [2.0, 3.0, 4.0], n_resamples=200)["verdict"] == "equivalent"
+    assert S.paired_effect([math.inf] * 3, [math.inf] * 3, n_resamples=200)["verdict"] == "not comparable"
+    assert "not comparable" in S.EFFECT_VERDICTS and "not comparable" in S.EFFECT_RULE
+
+
 def test_box_plot_marks_the_never_settled_arm_and_carries_units():
     from studies.report.campaign_figures import distribution_figure
 
@@ -102,7 +121,11 @@ def test_crane_study_says_why_says_what_it_does_and_lists_every_file(tmp_path, c
     cap = capsys.readouterr()
     out, err = cap.out, cap.err
     assert not re.search(r"\bnan\b", out, re.IGNORECASE), out
-    assert "n = 0: no run settled in either arm (of 3 pairs)" in out
+    # neither arm settled: not comparable, not "equivalent" (the ties inf / inf say nothing), in effects.csv too
+    line = next(x for x in out.splitlines() if "settling_time" in x and "lqr" in x)
+    assert line.endswith("not comparable: neither arm settled (3 pairs)") and "equivalent" not in line, line
+    effects = pd.read_csv(tmp_path / "study" / "effects.csv")
+    assert effects.set_index("metric").loc["settling_time", "verdict"] == "not comparable"
     # no silence between the header and the first chunk, the last chunk and the tables, the tables and the figures
     for phase in ("setting up: serial executor", "statistics: 1 controller(s) against the baseline on 2 metric(s)",
                   f"figures: drawing into {tmp_path / 'study' / 'figures'}"):

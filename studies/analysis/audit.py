@@ -305,7 +305,7 @@ def _effect_text(e: dict, a: str, b: str, ev: CampaignEvidence) -> str:
 
 
 _EFFECT_TO_AUDIT = {"holds": HOLDS, "fails": DOES_NOT_HOLD, "equivalent": DOES_NOT_HOLD,
-                    "inconclusive": INCONCLUSIVE}
+                    "inconclusive": INCONCLUSIVE, "not comparable": INCONCLUSIVE}  # neither arm settled
 
 
 def _comparative_rows(ev: CampaignEvidence | None, tol: AuditTolerances) -> list[AuditRow]:

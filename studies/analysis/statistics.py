@@ -772,11 +772,12 @@ def _claim_pvalue(a, b, bound: float, alternative: str) -> tuple[float, str]:
 #: Default practical-equivalence margin on ratios: within ``[1 - 0.05, 1 + 0.05]`` is "no difference".
 DEFAULT_MARGIN = 0.05
 #: Verdicts of a comparison "controller lower than baseline" (:func:`paired_effect`).
-EFFECT_VERDICTS = ("holds", "fails", "equivalent", "inconclusive")
+EFFECT_VERDICTS = ("holds", "fails", "equivalent", "inconclusive", "not comparable")
 #: The rule of :func:`paired_effect`'s verdict, as printed beside the tables.
 EFFECT_RULE = ("verdict on the CI of the median paired ratio r = median(a_i / b_i) (inf kept: a run "
                "that never settles is worse than any that does): holds if CI < 1 - margin, fails if "
-               "CI > 1 + margin, equivalent if CI within [1 - margin, 1 + margin], else inconclusive")
+               "CI > 1 + margin, equivalent if CI within [1 - margin, 1 + margin], else inconclusive; "
+               "not comparable if no run of either arm has a finite value (neither settled)")
 #: Resamples per chunk of :func:`median_ratio_ci` (bounds memory: chunk x n indices).
 _CHUNK = 1000
 
@@ -968,7 +969,9 @@ def paired_effect(values, baseline_values, *, margin: float = DEFAULT_MARGIN, co
         ``finite_baseline`` (fraction of kept runs with a finite value: for a settling time,
         the fraction that settled), ``median_controller``, ``median_baseline``,
         ``median_ratio`` with ``median_ratio_low``/``median_ratio_high``, ``rank_p``
-        (:func:`rank_pvalue`), ``margin``, ``verdict`` (:func:`effect_verdict`), ``ci_method``
+        (:func:`rank_pvalue`), ``margin``, ``verdict`` (:func:`effect_verdict`; ``"not comparable"``
+        when no kept run of either arm is finite: every pair is ``inf / inf``, a tie by
+        construction that says nothing about the controllers), ``ci_method``
         (:func:`median_ratio_interval`) and ``rank_method`` (:func:`signed_rank_test`).
     """
     _check_margin(margin)
@@ -993,6 +996,8 @@ def paired_effect(values, baseline_values, *, margin: float = DEFAULT_MARGIN, co
                median_baseline=float(np.quantile(b, 0.5, method="inverted_cdf")),
                median_ratio=med, median_ratio_low=lo, median_ratio_high=hi, rank_p=rank_p,
                verdict=effect_verdict(lo, hi, margin), ci_method=ci_method, rank_method=rank_method)
+    if not (np.isfinite(a).any() or np.isfinite(b).any()):  # neither arm settled: no evidence either way
+        out["verdict"] = "not comparable"
     return out
 
 

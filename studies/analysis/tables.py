@@ -238,7 +238,9 @@ def comparison_lines(comparisons, effects=None) -> list[str]:
     effects : pandas.DataFrame, optional
         Rows of :func:`studies.analysis.statistics.compare_effects` (the every-pair-kept table of
         the docs' study page): where a comparison drops pairs, its line gives the reason, the
-        finite (settled) percentage of each arm and the median paired ratio with every pair kept.
+        finite (settled) percentage of each arm and the median paired ratio with every pair kept;
+        where no run of either arm settled, only ``not comparable: neither arm settled (n pairs)``
+        (every pair is ``inf / inf``, a tie by construction, not an equivalence).
 
     Returns
     -------
@@ -253,6 +255,9 @@ def comparison_lines(comparisons, effects=None) -> list[str]:
         e = eff.get((r.scenario, r.metric, r.controller))
         fc = e.finite_controller if e is not None else math.nan
         fb = e.finite_baseline if e is not None else math.nan
+        if e is not None and e.verdict == "not comparable":  # every pair inf / inf: a tie that says nothing
+            lines.append(f"{head} not comparable: neither arm {what_finite_means(r.metric)} ({e.n_pairs} pairs)")
+            continue
         why = undefined_reason(r.metric, r.controller, r.baseline, n=int(r.n), n_total=n_total,
                                finite_controller=fc, finite_baseline=fb)
         kept = "" if e is None or not why else (
