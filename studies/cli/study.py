@@ -55,6 +55,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--export", choices=("netcdf", "mat"), action="append", default=None,
                    help="also write the runs table as study.nc (NetCDF, for xarray) or study.mat (MATLAB) in the "
                         "output folder, with units and provenance; may be given twice")
+    p.add_argument("--gains-path", action="append", default=[], metavar="PATH",
+                   help="a gains file, or a folder of them, outside the study file's folder that its gains_file "
+                        "entries may name (a file you receive reads only inside its own folder); may be repeated")
     p.add_argument("--allow-import", action="store_true",
                    help="accept 'module:Class' controller names in the file: they import and run the code "
                         "they name, so use this only for a file you trust")
@@ -88,7 +91,7 @@ def _cmd_study(args) -> int:
 
     path, shipped = input_file(args.config, "study")
     try:
-        study = load_study_file(path, allow_import=args.allow_import)
+        study = load_study_file(path, allow_import=args.allow_import, gains_paths=args.gains_path)
     except StudyFileError as exc:
         return _err(str(exc))
     if shipped:  # a packaged file's folder is not the user's: the one output root

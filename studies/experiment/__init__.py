@@ -16,7 +16,7 @@ from .settings import (EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, Statistics
                        default_output, executor_from_table)
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, controller_spec, run_seed
 from .studyfile import Study, StudyFileError, load_study_file, parse_study_file
-from .tomlfile import LIMITS, Checker, TomlFileError, as_toml, first_line, read_regular, read_toml
+from .tomlfile import LIMITS, Checker, TomlFileError, as_toml, first_line, read_regular, read_toml, stays_inside
 from .waves import WaveLoad
 
 __all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "MAX_PERIODS", "check_metrics", "Claim", "ClaimResult", "PAPER_CLAIMS",
@@ -28,4 +28,4 @@ __all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "MAX_PERIODS", "check_met
            "ExecutorSettings",
            "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "executor_from_table", "bootstrap_from_table", "default_output", "ControllerSpec", "ParameterRange", "controller_spec", "run_seed",
            "UNCERTAIN_PARAMETERS", "Study", "StudyFileError", "load_study_file", "parse_study_file", "TomlFileError", "LIMITS", "read_toml", "read_regular",
-           "Checker", "as_toml", "first_line"]
+           "Checker", "as_toml", "first_line", "stays_inside"]

@@ -40,7 +40,8 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
                                      # "module:Class" path only with allow_import / --allow-import)
     label = "pid"                    # table name (optional, default: name)
     gains = { Kp = 450.0 }           # overrides of the controller's gains (optional)
-    # gains_file = "tuned/pid-3f2a....toml"   # or: tuned gains from `crane tune` (relative to this file)
+    # gains_file = "tuned/pid-3f2a....toml"   # or: tuned gains from `crane tune` (relative to this file,
+                                     # inside its folder; elsewhere only with crane study --gains-path)
     options = {}                     # keyword options of the controller (optional)
 
     [executor]
@@ -76,7 +77,9 @@ at most :data:`studies.experiment.campaign.MAX_DRAWS`, runs of at most
 :data:`studies.experiment.settings.MAX_WORKERS`. ``output`` is a relative path that stays inside the
 study file's folder (``crane study --output`` chooses any other place); without it a study writes
 to ``results/study/<name>`` in the working directory, like every command
-(:func:`studies.experiment.settings.default_output`); ``name`` is a plain name (letters, digits, ``._+-``).
+(:func:`studies.experiment.settings.default_output`); a ``gains_file`` likewise lies inside the
+folder (symbolic links followed: a link out of it is outside), unless the person running the command names that
+file or its folder (``crane study --gains-path``); ``name`` is a plain name (letters, digits, ``._+-``).
 
 The campaign itself (what is simulated) is hashed for provenance and resume; the executor,
 the output folder and the statistics are not part of that hash, so the same study resumes
@@ -99,7 +102,7 @@ from .claims import PAPER_CLAIMS, Claim
 from .scenarios import Scenario
 from .specs import UNCERTAIN_PARAMETERS, ControllerSpec, ParameterRange, build_gains
 from .settings import ExecutorSettings, StatisticsSettings, bootstrap_from_table, default_output, executor_from_table
-from .tomlfile import Checker, TomlFileError, as_toml, first_line, read_toml
+from .tomlfile import Checker, TomlFileError, as_toml, first_line, read_toml, stays_inside, within
 
 __all__ = ["Study", "StudyFileError", "load_study_file", "parse_study_file"]
 
@@ -152,7 +155,7 @@ _TOP = {"study": ("table", True), "plant": ("table", False), "reference": ("tabl
         "parameters": ("table", False),
         "controllers": ("list[table]", True), "executor": ("table", False),
         "statistics": ("table", False)}
-def load_study_file(path, *, allow_import: bool = False) -> Study:
+def load_study_file(path, *, allow_import: bool = False, gains_paths=()) -> Study:
     """Read and validate a study file.
 
     Parameters
@@ -162,6 +165,10 @@ def load_study_file(path, *, allow_import: bool = False) -> Study:
     allow_import : bool
         Accept ``module:Class`` controller names, which import and run code the file names
         (off: such a file is refused; the file may come from someone else).
+    gains_paths : sequence of path-like
+        Gains files, or folders of them, that a ``gains_file`` outside the study file's folder
+        may name: given by the person running the command (``crane study --gains-path``), never
+        by the file.
 
     Returns
     -------
@@ -175,10 +182,12 @@ def load_study_file(path, *, allow_import: bool = False) -> Study:
     """
     path = Path(path)
     doc = read_toml(path, error=StudyFileError, what="a study file is a page of TOML")
-    return parse_study_file(doc, source=path.name, base=path.parent, allow_import=allow_import)
+    return parse_study_file(doc, source=path.name, base=path.parent, allow_import=allow_import,
+                            gains_paths=gains_paths)
 
 
-def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_import: bool = False) -> Study:
+def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_import: bool = False,
+                     gains_paths=()) -> Study:
     """Validate a parsed study document (see the module docstring) into a :class:`Study`.
 
     Parameters
@@ -192,6 +201,8 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
         directory's ``results/study/<name>``).
     allow_import : bool
         Accept ``module:Class`` controller names (see :func:`load_study_file`).
+    gains_paths : sequence of path-like
+        See :func:`load_study_file`.
 
     Raises
     ------
@@ -262,9 +273,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
         out = st["output"]
         if not out.strip():
             ck.value("[study]", "output", out, "must name a folder relative to the study file")
-        inside = os.path.normpath(out)
-        if os.path.isabs(out) or out.startswith("~") or inside == ".." or inside.startswith(".." + os.sep) \
-                or "\0" in out:
+        if not stays_inside(out):
             ck.value("[study]", "output", out, "must stay inside the study file's folder (a relative path "
                                                "without ..); use crane study --output for another place")
     if st["seed"] < 0:
@@ -351,9 +360,13 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
                 ck.fail(where, "gains and gains_file are not allowed together: give one")
             from .gainsfile import load_gains_file
 
-            gpath = Path(c["gains_file"])
+            gpath = Path(base) / c["gains_file"]  # an absolute gains_file stays absolute
+            if not any(within(gpath, allowed) for allowed in (base, *gains_paths)):  # links followed
+                ck.value(where, "gains_file", c["gains_file"], "must lie inside the study file's folder; a gains file "
+                         "elsewhere is read only when you name it, or its folder, on the command line: "
+                         "crane study --gains-path PATH")
             try:
-                tuned_name, tuned_gains, _ = load_gains_file(gpath if gpath.is_absolute() else Path(base) / gpath)
+                tuned_name, tuned_gains, _ = load_gains_file(gpath)
             except ValueError as exc:
                 ck.fail(where + " gains_file:", first_line(exc))
             if tuned_name != c["name"]:

@@ -21,7 +21,8 @@ import stat
 import tomllib
 from pathlib import Path
 
-__all__ = ["TomlFileError", "LIMITS", "read_toml", "read_regular", "Checker", "as_toml", "first_line"]
+__all__ = ["TomlFileError", "LIMITS", "read_toml", "read_regular", "Checker", "as_toml", "first_line",
+           "stays_inside", "within"]
 
 #: The limits of every file read: its size [bytes] and its nesting (tables, arrays, dotted-key
 #: parts), both checked before parsing (a 500-level file exhausted the parser's recursion, a
@@ -217,3 +218,18 @@ def first_line(msg: str) -> str:
     return str(msg).splitlines()[0]
 
 
+def stays_inside(text: str) -> bool:
+    """Whether ``text``, a path that a file names relative to its own folder, stays inside that
+    folder: not absolute, no ``~``, never above it through ``..``, no NUL (a file from someone else
+    must not make a command write or read elsewhere; the command line may name any place)."""
+    inside = os.path.normpath(text) if text and "\0" not in text else ".."
+    return not (os.path.isabs(text) or text.startswith("~") or inside == ".." or inside.startswith(".." + os.sep))
+
+
+def within(path, folder) -> bool:
+    """Whether ``path`` is ``folder`` or lies inside it once both are resolved (symbolic links followed)."""
+    try:
+        Path(path).resolve().relative_to(Path(folder).resolve())
+    except (ValueError, OSError):
+        return False
+    return True

@@ -15,7 +15,7 @@ A complete file (see ``examples/tune_paper.toml``)::
     seeds = [0, 1, 2]                # sampler seeds (rank stability)
     multi_objective = true           # also NSGA-II on [objective] pareto, same budget
     population = 10                  # NSGA-II population
-    output = "out/tune-paper"        # optional, relative to this file (default results/tune/<name>)
+    output = "out/tune-paper"        # optional, inside this file's folder (default results/tune/<name>)
     storage = "postgresql://u@host/db"   # optional; default one SQLite file per study in <output>/tuning/
 
     [convergence]                    # optional: run each study until converged, trials the ceiling
@@ -80,7 +80,7 @@ from pathlib import Path
 
 from ..experiment import (LIMITS, PAPER_CLAIMS, Checker, ExecutorSettings, StatisticsSettings, TomlFileError, as_toml,
                           bootstrap_from_table, check_metrics, executor_from_table, first_line, parse_study_file,
-                          read_toml)
+                          read_toml, stays_inside)
 
 __all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "check_storage_url"]
 
@@ -237,6 +237,9 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
     if "output" in tu and (not tu["output"].strip() or tu["output"].startswith("~") or "\0" in tu["output"]):
         ck.value("[tuning]", "output", tu["output"], "must name a folder relative to this file (~ is not expanded: "
                                                      "write the path)")
+    if "output" in tu and not stays_inside(tu["output"]):  # a received file must not write elsewhere
+        ck.value("[tuning]", "output", tu["output"], "must stay inside the tuning file's folder (a relative path "
+                                                     "without ..); use crane tune --output for another place")
     if "storage" in tu:
         why = check_storage_url(tu["storage"])
         if why:
@@ -358,10 +361,8 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
         ck.fail("[heldout]", first_line(exc))
     from ..experiment import default_output
 
-    if "output" in tu:  # named in the file: relative to it
-        output = Path(tu["output"])
-        if not output.is_absolute():
-            output = Path(os.path.normpath(Path(base) / output))
+    if "output" in tu:  # named in the file: relative to it, inside its folder (checked above)
+        output = Path(os.path.normpath(Path(base) / tu["output"]))
     else:  # the working directory's results/tune/<name>, like every command
         output = default_output("tune", tu["name"])
     return TuningFile(tuning=tuning, output=output, storage=tu.get("storage"), executor=executor,
