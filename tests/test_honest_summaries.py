@@ -70,6 +70,17 @@ def test_when_neither_arm_settles_the_pairs_are_not_comparable_not_ties():
     assert "not comparable" in S.EFFECT_VERDICTS and "not comparable" in S.EFFECT_RULE
 
 
+def test_a_metric_measured_after_settling_is_undefined_not_failed_when_no_run_settled():
+    runs = _campaign(6).assign(max_error_settled=math.nan)  # no run settled: no window after settling
+    kw = dict(metrics=["max_error_settled"], baseline="pid", n_resamples=200)
+    lines = comparison_lines(S.compare_controllers(runs, **kw), S.compare_effects(runs, **kw))
+    assert [x.split("/ pid", 1)[1].strip() for x in lines] == [
+        "n = 0 of 6 pairs: undefined in the others (it is measured after settling: runs that never settled, "
+        "or failed)"] * 2  # and no every-pair-kept addition: no pair was kept
+    assert undefined_reason("mse", "a", "b", n=0, n_total=4, finite_controller=math.nan,
+                            finite_baseline=math.nan) == "n = 0 of 4 pairs: undefined in the others (failed runs, or an empty window)"
+
+
 def test_box_plot_marks_the_never_settled_arm_and_carries_units():
     from studies.report.campaign_figures import distribution_figure
 

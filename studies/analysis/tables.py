@@ -180,7 +180,8 @@ def undefined_reason(metric: str, controller: str, baseline: str, *, n: int, n_t
     -------
     str
         E.g. ``"hsmc never settled (0 of 100 runs)"``, ``"n = 0: no run settled in either arm (of 100
-        pairs)"``, ``"n = 31 of 100 pairs: survivors only"``.
+        pairs)"``, ``"n = 31 of 100 pairs: survivors only"``, ``"n = 0 of 100 pairs: undefined in the
+        others (it is measured after settling: runs that never settled, or failed)"``.
     """
     if n >= n_total:
         return ""
@@ -193,8 +194,11 @@ def undefined_reason(metric: str, controller: str, baseline: str, *, n: int, n_t
             return f"{controller} never {verb} (0 of {n_total} runs)"
         if fb == 0:
             return f"{baseline} never {verb} (0 of {n_total} runs)"
-        if math.isnan(fc) or math.isnan(fb):
-            return f"n = {n} of {n_total} pairs: the other runs failed"
+        if math.isnan(fc) or math.isnan(fb):  # no pair with both values defined
+            label = METRICS[metric].label if metric in METRICS else ""
+            cause = ("it is measured after settling: runs that never settled, or failed" if "settling" in label
+                     else "failed runs, or an empty window")
+            return f"n = {n} of {n_total} pairs: undefined in the others ({cause})"
         return f"n = {n} of {n_total} pairs: too few pairs with both runs finite"
     return f"n = {n} of {n_total} pairs: survivors only"
 
@@ -260,7 +264,7 @@ def comparison_lines(comparisons, effects=None) -> list[str]:
             continue
         why = undefined_reason(r.metric, r.controller, r.baseline, n=int(r.n), n_total=n_total,
                                finite_controller=fc, finite_baseline=fb)
-        kept = "" if e is None or not why else (
+        kept = "" if e is None or not why or e.n_pairs < 2 else (  # with < 2 pairs kept it adds nothing
             f"; every pair kept: median ratio {format_value(e.median_ratio)} [{format_value(e.median_ratio_low)}, "
             f"{format_value(e.median_ratio_high)}], {'settled' if 'settl' in r.metric else 'finite'} "
             f"{finite_text(fc, fb)}, {e.verdict}")
