@@ -110,6 +110,8 @@ def test_robustness_runs_the_shipped_matrix(probe):
     result, out, err, site, work = probe
     assert result["status"]["robustness"] == "ran"
     assert f"({site / 'studies' / '_shipped' / 'examples' / 'robustness' / 'quick.toml'})" in err
+    # what runs is said before the first condition (which takes seconds)
+    assert "robustness: pid, lqr, hsmc on none, 1 seed(s) per condition; output results/robustness" in err
 
 
 def test_docs_build_from_a_writable_copy_of_the_shipped_sources(probe):

@@ -50,6 +50,9 @@ def _cmd_robustness(args) -> int:
         print(bad_out, file=sys.stderr)
         return 2
     start = time.perf_counter()
+    if not args.quiet:  # the first condition takes seconds: say what runs before it
+        print(f"robustness: {', '.join(config.controllers)} on {', '.join(config.scenarios)}, {config.seeds} seed(s) "
+              f"per condition; output {args.out}", file=sys.stderr, flush=True)
 
     def progress(done, total, label):
         if not args.quiet:
