@@ -13,9 +13,11 @@ Every command of the README in order, in a folder (a fresh clone), as a Markdown
 
     PYTHONPATH=/tmp/clone python benchmarks/bench_readme.py --all --cwd /tmp/clone --log /tmp/readme-logs
 
-``--limit S`` interrupts a command after ``S`` seconds with SIGINT (Ctrl-C, which every resumable
-command handles), for the commands that run for hours (``crane tune examples/tune_paper.toml``);
-the row then says ``interrupted``. Nothing here is a test: it prints measurements.
+``--limit S`` interrupts a command after ``S`` seconds with SIGINT to its process group (what
+Ctrl-C in a terminal does; every resumable command handles it), for the commands that run much
+longer (``crane tune examples/tune_paper.toml``); the row then says how long the command took to
+stop after it (killed with SIGKILL when it has not stopped ``--grace`` seconds later). Nothing here
+is a test: it prints measurements.
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ class Timing:
     load_before: float
     load_after: float
     interrupted: bool
+    stopped_after: float | None  # seconds from SIGINT to the exit (None: not interrupted, or killed)
     first_line: str
     last_line: str
 
@@ -80,13 +83,14 @@ def _lines(data: bytes) -> list[str]:
     return [line for line in data.decode(errors="replace").splitlines() if line.strip()]
 
 
-def run_timed(command: str, cwd: str | None = None, limit: float | None = None, log: Path | None = None) -> Timing:
+def run_timed(command: str, cwd: str | None = None, limit: float | None = None, log: Path | None = None,
+              grace: float = 60.0) -> Timing:
     """Run ``command`` (a README command, see :func:`as_run`) through bash in ``cwd`` and time it.
 
     Parameters
     ----------
     limit : float, optional
-        Seconds after which the command's process group gets SIGINT (then SIGKILL 60 s later).
+        Seconds after which the command's process group gets SIGINT (then SIGKILL ``grace`` s later).
     log : Path, optional
         File that receives everything the command wrote (stdout and stderr, interleaved).
     """
@@ -104,7 +108,7 @@ def run_timed(command: str, cwd: str | None = None, limit: float | None = None, 
         if limit is not None and not interrupted and elapsed > limit:
             os.killpg(proc.pid, signal.SIGINT)
             interrupted = True
-        if interrupted and not killed and elapsed > limit + 60:
+        if interrupted and not killed and elapsed > limit + grace:
             os.killpg(proc.pid, signal.SIGKILL)
             killed = True
         for key, _ in selector.select(timeout=0.5):
@@ -123,7 +127,8 @@ def run_timed(command: str, cwd: str | None = None, limit: float | None = None, 
     lines = _lines(bytes(output))
     return Timing(command=command, exit_code=proc.returncode, first_output=first_output, wall=wall,
                   cpu=usage.ru_utime + usage.ru_stime, load_before=load_before, load_after=os.getloadavg()[0],
-                  interrupted=interrupted, first_line=lines[0][:100] if lines else "",
+                  interrupted=interrupted, stopped_after=wall - limit if interrupted and not killed else None,
+                  first_line=lines[0][:100] if lines else "",
                   last_line=lines[-1][:100] if lines else "")
 
 
@@ -134,7 +139,10 @@ HEADER = ("| command | exit | first output (s) | wall (s) | CPU (s) | load befor
 def row(t: Timing) -> str:
     """A Markdown table row of ``t``."""
     first = "none" if t.first_output is None else f"{t.first_output:.2f}"
-    code = f"{t.exit_code} (interrupted)" if t.interrupted else str(t.exit_code)
+    code = str(t.exit_code)
+    if t.interrupted:
+        code += (" (killed: SIGINT did not stop it)" if t.stopped_after is None
+                 else f" (SIGINT, stopped {t.stopped_after:.1f} s later)")
     return (f"| `{t.command}` | {code} | {first} | {t.wall:.1f} | {t.cpu:.1f} | "
             f"{t.load_before:.2f} / {t.load_after:.2f} |")
 
@@ -145,6 +153,7 @@ def main(argv=None) -> int:
     parser.add_argument("--all", action="store_true", help="every command of README_COMMANDS, in order")
     parser.add_argument("--cwd", help="the folder to run in (a fresh clone); default: this one")
     parser.add_argument("--limit", type=float, help="interrupt (SIGINT) a command after this many seconds")
+    parser.add_argument("--grace", type=float, default=60.0, help="seconds after SIGINT before SIGKILL (default 60)")
     parser.add_argument("--log", help="folder for one log file per command")
     parser.add_argument("--only", nargs="+", type=int, help="with --all: run only these indices of the list (0-based)")
     args = parser.parse_args(argv)
@@ -160,7 +169,7 @@ def main(argv=None) -> int:
     print(HEADER, flush=True)
     for i in indices:
         log = log_dir / f"{i:02d}.log" if log_dir else None
-        t = run_timed(commands[i], cwd=args.cwd, limit=args.limit, log=log)
+        t = run_timed(commands[i], cwd=args.cwd, limit=args.limit, log=log, grace=args.grace)
         print(row(t), flush=True)
         print(f"<!-- {i}: first line: {t.first_line!r}; last line: {t.last_line!r} -->", flush=True)
     return 0
