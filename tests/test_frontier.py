@@ -249,3 +249,56 @@ def test_causal_reference_says_when_knowing_the_disturbance_matters(frontiers):
     windy = sc.with_(name="qp-windy-v1", disturbance=get_scenario("low-v1").disturbance)
     ref = FD.causal_reference(windy, windy.run_seeds(1)[0], cache=False)
     assert ref.value_of_hindsight > 0 and ref.metrics.shape == (len(f.points), 3)
+
+
+def test_delayed_optimum_is_the_qp_over_the_received_inputs_and_replays_through_the_delayed_loop(frontiers):
+    # one sample of delay: the plant receives 0 N over the first period and any sequence after it;
+    # the drag-free problem over the received inputs is the QP without the first input's column,
+    # and the received optimum replays bit for bit as the shifted command through InputDelay
+    from scipy.optimize import lsq_linear
+
+    from controllers.realtime import InputDelay
+    from ocp_crane.ocp import FrontierOcp, HindsightOcp, transcribe_frontier
+    from studies.experiment.realism import SAMPLED_DATA
+
+    sc, seed, _ = frontiers["qp-v1"]
+    sc = sc.with_(name="qp-short-v1", duration=3.0)  # 30 periods: a few seconds of CPU
+    delayed = sc.with_(name="qp-delayed-v1", actuation=SAMPLED_DATA)
+    assert FR.input_delay(delayed) == 1 and FR.no_frontier_reason(delayed) is None
+    assert FR.frontier_key(delayed, seed, None, FR.FAST_GRID) != FR.frontier_key(sc, seed, None, FR.FAST_GRID)
+    K, dt, lam = sc.n_periods, sc.dt, 1e-8
+    plant = plant_for(sc.plant, dt)
+    run = HindsightOcp(plant=plant, params=plant.param_vector(sc.plant),
+                       forcing=sc.forcing([seed], plant.n_sines)[:, 0, :], reference=sc.reference_array()[:, 0],
+                       x0=plant.model.rest_state(sc.x0), input_delay=1)
+    sol = transcribe_frontier(FrontierOcp(run=run, activity_weight=lam), u_start=np.full(K, 50.0))
+    assert sol.inputs[0] == 0.0
+    p_free, G = _linear_responses(sc, seed)
+    b0 = sc.reference_array()[:, 0] - p_free
+    D = np.diff(np.eye(K), axis=0)[:, 1:]            # the activity of (0, v_1, ..., v_{K-1})
+    A = np.vstack([G[:, 1:] / math.sqrt(K + 1), math.sqrt(lam / dt) * D])
+    qp = lsq_linear(A, np.r_[b0 / math.sqrt(K + 1), np.zeros(K - 1)], bounds=(sc.u_min, sc.u_max),
+                    method="bvls", tol=1e-14)
+    assert np.max(np.abs(sol.inputs[1:] - qp.x)) < 1e-3 * sc.u_max
+    assert sol.objective == pytest.approx(np.sum((A @ qp.x - np.r_[b0 / math.sqrt(K + 1),
+                                                                          np.zeros(K - 1)]) ** 2), rel=1e-6)
+    replay = FR.replay_metrics(delayed, seed, sol.inputs)[0]
+    command = np.r_[sol.inputs[1:], 0.0]              # what a controller computes one sample earlier
+    r = closed_loop(plant, InputDelay(Replay(command, dt=dt, u_min=sc.u_min, u_max=sc.u_max), samples=1),
+                    reference=sc.reference_array(), forcing=sc.forcing([seed], plant.n_sines),
+                    x0=plant.model.rest_state(sc.x0), seeds=[seed], params=[sc.plant],
+                    move=sc.reference.last_move)[0]
+    np.testing.assert_array_equal(replay, [M.mse(r), M.chattering_energy(r), M.sway_after_move(r)])
+    with pytest.raises(ValueError, match="HindsightOcp.input_delay"):
+        HindsightOcp(plant=plant, params=run.params, forcing=run.forcing, reference=run.reference, x0=run.x0,
+                     input_delay=K)
+
+
+def test_a_scenario_with_actuator_dynamics_has_no_frontier():
+    from studies.experiment import get_scenario
+
+    sc = get_scenario("actuator-v1")
+    assert FR.no_frontier_reason(sc) == "no frontier: actuator dynamics not in the hindsight problem"
+    with pytest.raises(ValueError, match="actuator dynamics not in the hindsight problem"):
+        FR.hindsight_frontier(sc, 0, cache=False)
+    assert FR.no_frontier_reason(get_scenario("sensor-v1")) is None  # the quantizer acts on measurements only

@@ -7,7 +7,15 @@ continuously), its run-time parameters, the forcing of every period, the referen
 initial state and the input bounds::
 
     min_{u_0..u_{K-1}}  1/(K+1) sum_{k=0}^{K} (x_k - x_d,k)^2
-    s.t. x_{k+1} = Phi(x_k, u_k, t_k, forcing_k),  x_0 given,  u_min <= u_k <= u_max
+    s.t. x_{k+1} = Phi(x_k, u_k, t_k, forcing_k),  x_0 given,  u_min <= u_k <= u_max,
+         u_k = 0 for k < d
+
+``u_k`` is the input the plant *receives* over period ``k``. With ``d`` samples of computation
+delay (:class:`controllers.realtime.InputDelay`: the input computed at ``t_k`` acts from
+``t_{k+d}``, 0 N before the first one arrives) the plant receives 0 N over the first ``d``
+periods whatever the controller does, and any sequence afterwards: optimising over the
+received sequence with its first ``d`` values fixed at 0 N is the hindsight problem of the
+delayed loop (the command sequence is the received one shifted by ``d``).
 
 Its transcription (:func:`transcribe_hindsight`) is the multiple shooting of the tracking OCP
 over the whole run (the states of every period are decision variables, the period map one
@@ -54,6 +62,9 @@ class HindsightOcp:
         The initial state.
     u_min, u_max : float
         Input bounds [N], ``u_min < u_max``.
+    input_delay : int
+        ``d``, samples of computation delay in ``[0, K)``: the received inputs of the first ``d``
+        periods are 0 N (module docstring).
 
     Raises
     ------
@@ -68,6 +79,7 @@ class HindsightOcp:
     x0: np.ndarray
     u_min: float = -200.0
     u_max: float = 200.0
+    input_delay: int = 0
 
     def __post_init__(self):
         if not isinstance(self.plant, Plant):
@@ -86,6 +98,11 @@ class HindsightOcp:
         if not (math.isfinite(self.u_min) and math.isfinite(self.u_max) and self.u_min < self.u_max):
             raise ValueError(f"HindsightOcp.u_min, u_max = {self.u_min!r}, {self.u_max!r} are not allowed: "
                              "need finite u_min < u_max")
+        d = self.input_delay
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or not 0 <= d < K:
+            raise ValueError(f"HindsightOcp.input_delay = {d!r} is not allowed: must be an integer in [0, {K - 1}] "
+                             "[samples]")
+        object.__setattr__(self, "input_delay", int(d))
         object.__setattr__(self, "reference", ref)
         object.__setattr__(self, "forcing", F)
         object.__setattr__(self, "x0", x0)
@@ -167,6 +184,7 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
         Bound on the RMS tip deflection over ``sway_rows`` [m], > 0; None: no bound.
     u_start : ndarray, shape (K,), optional
         The start's input [N] (its states are the plant's response to it); default ``u = 0``.
+        Its first ``problem.input_delay`` values are replaced by 0 N.
     tol, max_iter
         IPOPT's tolerance and iteration limit.
     """
@@ -217,12 +235,15 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
     # the start: the plant's response to u_start (a trajectory satisfying the dynamics)
     u0 = np.zeros(K) if u_start is None else np.clip(np.asarray(u_start, dtype=float).reshape(K),
                                                        problem.u_min, problem.u_max)
+    d = problem.input_delay
+    u0[:d] = 0.0  # the delay's queue: nothing computed has arrived yet
     xs = [x0]
     for k in range(K):
         xs.append(plant.step(xs[-1], float(u0[k]), k * dt, forcing[k], p))
     w0 = np.r_[np.array(xs[1:]).reshape(-1), u0]
     lbx = np.r_[np.full(nx * K, -np.inf), np.full(K, problem.u_min)]
     ubx = np.r_[np.full(nx * K, np.inf), np.full(K, problem.u_max)]
+    lbx[nx * K:nx * K + d] = ubx[nx * K:nx * K + d] = 0.0  # the delayed periods receive 0 N
     lbg = np.zeros(g.numel())
     ubg = np.zeros(g.numel())
     if sway_bound is not None:
@@ -249,6 +270,7 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
         raise RuntimeError(f"IPOPT stopped with {status!r} after {iterations} iterations (Gauss-Newton, "
                            "then exact Hessian)")
     u = np.clip(np.array(out["x"][nx * K:]).reshape(-1), problem.u_min, problem.u_max)
+    u[:d] = 0.0  # exactly (IPOPT keeps fixed variables at their bound, but say so)
     u.setflags(write=False)
     return HindsightSolution(inputs=u, objective=float(out["f"]), status=f"{status} ({hessian})",
                              iterations=iterations, solve_time=elapsed)

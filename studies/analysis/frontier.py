@@ -25,6 +25,15 @@ MSE floor of :mod:`studies.analysis.floors` (same problem, same transcription).
 The sway bounds are fractions of the unbounded point's own sway at the same ``lambda``
 (:attr:`FrontierGrid.sway_fractions`), so every bound is active.
 
+Sampled-data realism (:attr:`Scenario.actuation <studies.experiment.scenarios.Scenario>`): with
+``d`` samples of computation delay the problem is over the input the plant *receives*, whose
+first ``d`` periods are 0 N (:class:`ocp_crane.ocp.HindsightOcp`'s ``input_delay``), so a point
+is comparable to the delayed closed loops (their recorded input is the received one too); a
+point's ``inputs`` are that received sequence, replayed without the delay. Quantization and
+sensor noise act on the measurements only: an open-loop input does not see them. An actuator
+lag or rate limit is *not* in the problem: such a scenario has no frontier
+(:func:`no_frontier_reason`; :func:`hindsight_frontier` refuses it).
+
 Every run as a distance to it: :mod:`studies.analysis.frontier_distances`.
 
 Frontiers are cached on disk (``ocp_crane.cache_dir() / "frontiers"``) as JSON, keyed by the
@@ -57,7 +66,8 @@ from ..run.simulation import closed_loop
 from .floors import _problem, floor_key, read_cache_body, write_cache_body
 
 __all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "replay_metrics", "frontier_key",
-           "frontier_folder", "seed_cache", "FAST_GRID", "FULL_GRID", "SWAY_RESOLUTION"]
+           "frontier_folder", "seed_cache", "no_frontier_reason", "input_delay", "FAST_GRID", "FULL_GRID",
+           "SWAY_RESOLUTION"]
 
 #: Version of the frontier problem and of its cache files (a change invalidates every cached frontier).
 FRONTIER_FORMAT = 1
@@ -293,12 +303,31 @@ def replay_metrics(scenario: Scenario, seed: int, inputs, params: CraneParams | 
     return np.array([[M.mse(r), M.chattering_energy(r), M.sway_after_move(r, delay=sway_delay)] for r in runs])
 
 
+def no_frontier_reason(scenario: Scenario) -> str | None:
+    """Why ``scenario`` has no frontier (its actuator's dynamics are not in the problem), or None when it has one."""
+    a = scenario.actuation
+    if a is not None and (a.lag is not None or a.rate_limit is not None):
+        return "no frontier: actuator dynamics not in the hindsight problem"
+    return None
+
+
+def input_delay(scenario: Scenario) -> int:
+    """The samples of computation delay of ``scenario``'s loop (0 without an actuation)."""
+    return 0 if scenario.actuation is None else scenario.actuation.input_delay
+
+
 def frontier_key(scenario: Scenario, seed: int, params: CraneParams | None, grid: FrontierGrid) -> str:
-    """Hash [hex] of the run's problem (:func:`~studies.analysis.floors.floor_key`), the grid and the window."""
+    """Hash [hex] of the run's problem (:func:`~studies.analysis.floors.floor_key`), the grid and the window.
+
+    The input delay enters only when there is one (the keys of undelayed runs are those of
+    before the delay was part of the problem).
+    """
     h = hashlib.sha256()
     h.update(floor_key(scenario, seed, params).encode())
-    h.update(json.dumps({"format": FRONTIER_FORMAT, "grid": grid.to_dict(),
-                         "move": scenario.reference.last_move.time}, sort_keys=True).encode())
+    head = {"format": FRONTIER_FORMAT, "grid": grid.to_dict(), "move": scenario.reference.last_move.time}
+    if input_delay(scenario):
+        head["input_delay"] = input_delay(scenario)
+    h.update(json.dumps(head, sort_keys=True).encode())
     return h.hexdigest()
 
 
@@ -391,11 +420,16 @@ def hindsight_frontier(scenario: Scenario, seed: int, *, params: CraneParams | N
 
     Raises
     ------
+    ValueError
+        A scenario without a frontier (:func:`no_frontier_reason`) or a bad grid.
     RuntimeError
         When no start of a point converges (the statuses are in the message); nothing is cached.
     """
     if not isinstance(grid, FrontierGrid):
         raise ValueError(f"grid must be a FrontierGrid, got {type(grid).__name__}")
+    reason = no_frontier_reason(scenario)
+    if reason is not None:
+        raise ValueError(f"{scenario.name}: {reason} ({scenario.actuation.describe()})")
     key = frontier_key(scenario, seed, params, grid)
     path = _cache_path(scenario, seed, key)
     if cache:
@@ -436,7 +470,7 @@ def _starts(n: int, previous, K: int, u_min: float, u_max: float, seed: int) -> 
 def _solve(scenario, seed, params, grid, key, tol, max_iter) -> Frontier:
     plant, p, forcing, ref, x0, prm = _problem(scenario, seed, params)
     run = HindsightOcp(plant=plant, params=p, forcing=forcing, reference=ref[:, 0], x0=x0,
-                       u_min=scenario.u_min, u_max=scenario.u_max)
+                       u_min=scenario.u_min, u_max=scenario.u_max, input_delay=input_delay(scenario))
     t_sway = min(scenario.reference.last_move.time + grid.sway_delay, scenario.duration)
     K = scenario.n_periods
     specs, inputs, objectives, spreads = [], [], [], []
@@ -504,6 +538,8 @@ def _read_cached(path: Path, key, scenario, seed, params, grid) -> Frontier | No
             u = np.asarray(u, dtype=float)
             if not (np.all(np.isfinite(u)) and u.min() >= scenario.u_min and u.max() <= scenario.u_max):
                 raise ValueError(f"point {i}'s inputs are outside the bounds")
+            if np.any(u[:input_delay(scenario)] != 0.0):
+                raise ValueError(f"point {i}'s inputs are not 0 N over the {input_delay(scenario)} delayed periods")
             b = None if e["sway_bound"] is None else _number(e["sway_bound"], "sway_bound", True)
             specs.append((_number(e["activity_weight"], "activity_weight", True), b,
                           _number(e["objective"], "objective"), _number(e["spread"], "spread", True),
