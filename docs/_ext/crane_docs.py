@@ -139,7 +139,11 @@ def frontier_stage(gen: Path, profile: str) -> None:
 
     The fast profile seeds the cache from :data:`FAST_FRONTIERS` (validated by replay when read), so
     a cold machine does not solve, and leaves the causal reference (floor solves) to the full profile.
+    The faithful twins of the headline scenarios among the cases run too (their distance only where a
+    frontier is cached), for the page's headline table of both plant variants.
     """
+    from studies.analysis.headline import headline_pairs
+    from studies.experiment import get_scenario
     from studies.analysis import frontier as FR
     from studies.analysis import frontier_distances as FD
     from studies.report import frontier_figure, frontier_page
@@ -150,8 +154,9 @@ def frontier_stage(gen: Path, profile: str) -> None:
         if profile == "fast":  # a cold machine (CI) reads the stored frontiers, validated by replay, not a solve
             FR.seed_cache(FAST_FRONTIERS, cases, grid=FR.FAST_GRID)
         controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if with_nmpc else [])
+        twins = [get_scenario(b) for a, b in headline_pairs(cases) if b not in cases]
         fr_result, frontiers, verdicts = FD.frontier_comparison(list(cases.values()), controllers,
-                                                                grid=getattr(FR, grid_name))
+                                                                grid=getattr(FR, grid_name), companions=twins)
         flags = dict(zip(verdicts.scenario, verdicts.discriminating))
         (gen / "figures").mkdir(parents=True, exist_ok=True)
         paths = {}

@@ -37,7 +37,9 @@ lag or rate limit is *not* in the problem: such a scenario has no frontier
 Every run as a distance to it: :mod:`studies.analysis.frontier_distances`.
 
 Frontiers are cached on disk (``ocp_crane.cache_dir() / "frontiers"``) as JSON, keyed by the
-floor's problem hash and the grid; a cached file is untrusted data: it is used only when every
+floor's problem hash and the grid (a file of another scenario or seed with the same key is the
+same problem, and is read too: e.g. ``sensor-v1`` and ``move-1.2-v1``, whose measurements alone
+differ); a cached file is untrusted data: it is used only when every
 point's input is within the bounds and replays to its stored metrics (relative 1e-9).
 :func:`seed_cache` fills the cache from a file of stored frontiers (``docs/frontiers_fast.json``,
 written by ``benchmarks/bench_frontier.py --write``) so that a cold machine need not solve;
@@ -66,7 +68,7 @@ from ..run.simulation import closed_loop
 from .floors import _problem, floor_key, read_cache_body, write_cache_body
 
 __all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "replay_metrics", "frontier_key",
-           "frontier_folder", "seed_cache", "no_frontier_reason", "input_delay", "FAST_GRID", "FULL_GRID",
+           "frontier_folder", "seed_cache", "cached_frontier", "no_frontier_reason", "input_delay", "FAST_GRID", "FULL_GRID",
            "SWAY_RESOLUTION"]
 
 #: Version of the frontier problem and of its cache files (a change invalidates every cached frontier).
@@ -431,15 +433,36 @@ def hindsight_frontier(scenario: Scenario, seed: int, *, params: CraneParams | N
     if reason is not None:
         raise ValueError(f"{scenario.name}: {reason} ({scenario.actuation.describe()})")
     key = frontier_key(scenario, seed, params, grid)
-    path = _cache_path(scenario, seed, key)
     if cache:
-        hit = _read_cached(path, key, scenario, int(seed), params, grid)
+        hit = cached_frontier(scenario, seed, params=params, grid=grid)
         if hit is not None:
             return hit
     frontier = _solve(scenario, int(seed), params, grid, key, tol, max_iter)
     if cache:
-        _write_cached(path, frontier)
+        _write_cached(_cache_path(scenario, seed, key), frontier)
     return frontier
+
+
+def cached_frontier(scenario: Scenario, seed: int, *, params: CraneParams | None = None,
+                    grid: FrontierGrid = FAST_GRID) -> Frontier | None:
+    """The frontier of the run from :func:`frontier_folder` (validated by replay), or None: never a solve.
+
+    The run's own file first, then any file of the same problem (the same key: another scenario
+    name or seed with the same plant, forcing, reference, bounds, delay and grid). None too for a
+    scenario without a frontier (:func:`no_frontier_reason`). An untrustworthy file is ignored
+    with a warning (module docstring).
+    """
+    if no_frontier_reason(scenario) is not None:
+        return None
+    key = frontier_key(scenario, seed, params, grid)
+    own = _cache_path(scenario, seed, key)
+    others = sorted(p for p in frontier_folder().glob(f"*-{key[:24]}.json") if p != own) \
+        if frontier_folder().is_dir() else []
+    for path in (own, *others):
+        hit = _read_cached(path, key, scenario, int(seed), params, grid)
+        if hit is not None:
+            return hit
+    return None
 
 
 def _best_of_starts(problem: FrontierOcp, starts: list, tol, max_iter):

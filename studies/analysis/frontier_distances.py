@@ -32,7 +32,8 @@ import numpy as np
 from ocp_crane import CraneParams
 
 from ..experiment.scenarios import Scenario
-from .frontier import FAST_GRID, FrontierGrid, frontier_key, hindsight_frontier, replay_metrics
+from .frontier import (FAST_GRID, FrontierGrid, cached_frontier, frontier_key, hindsight_frontier, no_frontier_reason,
+                       replay_metrics)
 
 __all__ = ["attach_frontier", "discrimination", "frontier_comparison", "causal_reference", "CausalReference",
            "frontier_cases", "SHIPPED_FAST", "DISCRIMINATION_THRESHOLD", "FRONTIER_TOLERANCE", "HINDSIGHT_MATTERS",
@@ -79,12 +80,14 @@ def frontier_cases() -> dict:
 
 
 
-def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = True):
+def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = True, solve: bool = True):
     """``result`` with every run's distance to its hindsight frontier (:data:`FRONTIER_COLUMNS`).
 
     One frontier per run (its scenario, seed and drawn plant: the chunk plan of the result's
     campaign), read from the runs table's ``mse``, ``chattering_energy`` and ``sway_after_move``
-    columns. Runs that did not finish get NaN.
+    columns. Runs that did not finish get NaN, and so do the runs of a scenario without a
+    frontier (:func:`~studies.analysis.frontier.no_frontier_reason`: an actuator lag or rate limit)
+    and, with ``solve=False``, the runs whose frontier is not cached.
 
     Parameters
     ----------
@@ -93,6 +96,8 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
     grid : FrontierGrid
     cache : bool
         Use the frontier cache.
+    solve : bool
+        Solve a frontier that is not cached (tens of minutes for a 60 s scenario); False: NaN.
 
     Returns
     -------
@@ -117,10 +122,19 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
     for row in result.runs[["scenario", "draw", "seed", "mse", "chattering_energy", "sway_after_move"]].itertuples(
             index=False):
         sc, prm = plan[(row.scenario, int(row.draw))]
+        if no_frontier_reason(sc) is not None:
+            for c in FRONTIER_COLUMNS:
+                cols[c].append(math.nan)
+            continue
         k = frontier_key(sc, int(row.seed), prm, grid)
         if k not in memo:
-            memo[k] = hindsight_frontier(sc, int(row.seed), params=prm, grid=grid, cache=cache)
+            memo[k] = (hindsight_frontier(sc, int(row.seed), params=prm, grid=grid, cache=cache) if solve
+                       else cached_frontier(sc, int(row.seed), params=prm, grid=grid) if cache else None)
         f = memo[k]
+        if f is None:  # not cached, not solved
+            for c in FRONTIER_COLUMNS:
+                cols[c].append(math.nan)
+            continue
         fm = float(f.mse_at(row.chattering_energy)[0]) if math.isfinite(row.mse) else math.nan
         cols["frontier_mse"].append(fm)
         cols["frontier_excess_mse"].append(row.mse / fm - 1.0 if math.isfinite(fm) else math.nan)
@@ -178,31 +192,39 @@ def causal_reference(scenario: Scenario, seed: int, *, params: CraneParams | Non
                            metrics=metrics)
 
 
-def frontier_comparison(scenarios, controllers=SHIPPED_FAST, *, grid: FrontierGrid = FAST_GRID, cache: bool = True):
+def frontier_comparison(scenarios, controllers=SHIPPED_FAST, *, grid: FrontierGrid = FAST_GRID, cache: bool = True,
+                        companions=()):
     """Run ``controllers`` on ``scenarios`` (one seed each) and measure them against their frontiers.
 
     Parameters
     ----------
     scenarios : sequence of Scenario
+        Each one's frontier is read from the cache or solved.
     controllers : sequence of str
         Registered controller names (default gains).
     grid : FrontierGrid
     cache : bool
+    companions : sequence of Scenario
+        Run too (e.g. the faithful twins of the headline tables), with a distance only where
+        their frontier is cached (never solved; needs ``cache``).
 
     Returns
     -------
     result : CampaignResult
         With the distance columns (:func:`attach_frontier`).
     frontiers : dict of str to Frontier
-        Per scenario name.
+        Per scenario name of ``scenarios``.
     verdicts : pandas.DataFrame
         :func:`discrimination` of the runs.
     """
     from ..run import run_study
 
-    scenarios = list(scenarios)
+    scenarios, companions = list(scenarios), list(companions)
+    if companions and not cache:
+        raise ValueError("companions need the frontier cache (cache=True): their frontiers are never solved")
     frontiers = {sc.name: hindsight_frontier(sc, sc.run_seeds(1)[0], grid=grid, cache=cache) for sc in scenarios}
-    result = attach_frontier(run_study(list(controllers), scenarios, progress=False), grid=grid, cache=cache)
+    result = attach_frontier(run_study(list(controllers), scenarios + companions, progress=False), grid=grid,
+                             cache=cache, solve=not companions)  # with companions: the scenarios' are cached now
     return result, frontiers, discrimination(result.runs)
 
 
@@ -219,7 +241,8 @@ def discrimination(runs, *, threshold: float = DISCRIMINATION_THRESHOLD):
     Returns
     -------
     pandas.DataFrame
-        One row per scenario: ``spread`` (largest minus smallest controller median of
+        One row per scenario with a distance (a scenario whose runs have none is left out):
+        ``spread`` (largest minus smallest controller median of
         ``frontier_excess_mse``), ``best``, ``worst`` (the controllers), ``controllers`` (how
         many had a finite median) and ``discriminating`` (``spread >= threshold``; False with
         fewer than two controllers).
@@ -232,6 +255,8 @@ def discrimination(runs, *, threshold: float = DISCRIMINATION_THRESHOLD):
         raise ValueError("runs has no frontier_excess_mse column: attach_frontier first")
     rows = []
     for sc, sub in runs.groupby("scenario", sort=False):
+        if sub["frontier_excess_mse"].isna().all():
+            continue  # no frontier (none cached, or none defined): no verdict
         med = sub.groupby("controller", sort=False)["frontier_excess_mse"].median().dropna()
         spread = float(med.max() - med.min()) if len(med) >= 2 else math.nan
         rows.append({"scenario": sc, "spread": spread, "best": med.idxmin() if len(med) else "",

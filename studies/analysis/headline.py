@@ -5,7 +5,10 @@ Each scenario that discriminates runs on the consistent plant and has a ``-faith
 the paper's (:data:`studies.experiment.scenarios.HEADLINE_PAIRS`). :func:`headline_table` puts
 a metric's mean on the two beside each other, with the share of runs the limit-cycle detector
 flags on each: a controller that is good on the paper's plant and oscillates on the consistent
-one (or the reverse) shows it in one row.
+one (or the reverse) shows it in one row. Where the runs carry their distance to the hindsight
+frontier (:func:`~studies.analysis.frontier_distances.attach_frontier`), its mean is beside
+them (NaN where no frontier is cached, or the scenario has none: :func:`headline_notes` says
+which).
 """
 
 from __future__ import annotations
@@ -14,10 +17,20 @@ from typing import Sequence
 
 from .tables import summarize
 
-__all__ = ["headline_table", "HEADLINE_VARIANTS"]
+__all__ = ["headline_table", "headline_notes", "headline_pairs", "HEADLINE_VARIANTS", "DISTANCE_LABEL"]
 
 #: The two plant variants in the order the headline tables show them.
 HEADLINE_VARIANTS = ("consistent", "faithful")
+#: The distance column's name in the headline table (``<label> (<variant>)``).
+DISTANCE_LABEL = "excess MSE vs frontier"
+
+
+def headline_pairs(names) -> list[tuple[str, str]]:
+    """The :data:`~studies.experiment.scenarios.HEADLINE_PAIRS` with a side among ``names``, in their order."""
+    from ..experiment.scenarios import HEADLINE_PAIRS
+
+    names = set(names)
+    return [pair for pair in HEADLINE_PAIRS if names & set(pair)]
 
 
 def headline_table(runs, metric: str = "mse", pairs: Sequence[tuple[str, str]] | None = None):
@@ -42,7 +55,8 @@ def headline_table(runs, metric: str = "mse", pairs: Sequence[tuple[str, str]] |
         controllers in first-seen order: ``scenario`` (the consistent one's name),
         ``controller``, then for each variant of :data:`HEADLINE_VARIANTS` ``<metric> (<variant>)``
         and ``limit cycles (<variant>)`` (the fraction of valid runs flagged, NaN without the
-        column).
+        column), then, when ``runs`` has ``frontier_excess_mse``, ``excess MSE vs frontier
+        (<variant>)`` (:data:`DISTANCE_LABEL`: the mean excess MSE at equal activity [-]).
     """
     import math
 
@@ -51,7 +65,8 @@ def headline_table(runs, metric: str = "mse", pairs: Sequence[tuple[str, str]] |
     if pairs is None:
         from ..experiment.scenarios import HEADLINE_PAIRS as pairs
     lc = ["limit_cycle"] if "limit_cycle" in runs.columns else []
-    summary = summarize(runs, [metric, *lc]).set_index(["scenario", "controller"])
+    dist = ["frontier_excess_mse"] if "frontier_excess_mse" in runs.columns else []
+    summary = summarize(runs, [metric, *lc, *dist]).set_index(["scenario", "controller"])
     controllers = list(dict.fromkeys(runs["controller"]))
     rows = []
     for pair in pairs:
@@ -66,5 +81,35 @@ def headline_table(runs, metric: str = "mse", pairs: Sequence[tuple[str, str]] |
                 row[f"{metric} ({variant})"] = summary.loc[(name, controller), metric] if have else math.nan
                 row[f"limit cycles ({variant})"] = (summary.loc[(name, controller), "limit_cycle"]
                                                     if have and lc else math.nan)
+            for variant, name in zip(HEADLINE_VARIANTS, pair) if dist else ():
+                have = (name, controller) in summary.index
+                row[f"{DISTANCE_LABEL} ({variant})"] = (summary.loc[(name, controller), "frontier_excess_mse"]
+                                                        if have else math.nan)
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def headline_notes(runs, pairs: Sequence[tuple[str, str]] | None = None, scenarios: dict | None = None) -> list[str]:
+    """One line per scenario of ``runs``' headline pairs that shows no distance, saying why.
+
+    ``"actuator-v1: no frontier: actuator dynamics not in the hindsight problem"`` for a
+    scenario whose problem lacks its actuator; ``"<name>: no cached frontier"`` for one whose runs
+    have no ``frontier_excess_mse`` (the frontier was not cached; ``benchmarks/bench_frontier.py``
+    solves it). ``scenarios`` (``{name: Scenario}``, default the ready-made ones) says which
+    actuator a scenario has; a name in neither is taken to have a frontier.
+    """
+    from ..experiment.scenarios import SCENARIOS
+    from .frontier import no_frontier_reason
+
+    if pairs is None:
+        pairs = headline_pairs(runs["scenario"])
+    known = {**SCENARIOS, **(scenarios or {})}
+    out = []
+    for name in (n for pair in pairs for n in pair if n in set(runs["scenario"])):
+        reason = no_frontier_reason(known[name]) if name in known else None
+        if reason is not None:
+            out.append(f"{name}: {reason}")
+        elif "frontier_excess_mse" not in runs.columns or runs.loc[runs.scenario == name,
+                                                                    "frontier_excess_mse"].isna().all():
+            out.append(f"{name}: no cached frontier")
+    return out

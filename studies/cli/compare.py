@@ -52,6 +52,12 @@ def add_commands(sub) -> None:
     p.add_argument("--scenarios", nargs="+", type=scenario_name, metavar="NAME",
                    help=f"scenarios, with or without version (default: {', '.join(PAPER_CONDITIONS)}). "
                         "Known: " + scenarios_help())
+    p.add_argument("--plants", choices=("given", "both"), default="given",
+                   help="given (default): the scenarios as named; both: each scenario of a headline pair "
+                        "(sea, move-*, actuator, sensor) also on its other plant variant, consistent first "
+                        "(twice the runs). When a headline pair's scenario runs, a headline table puts the "
+                        "two plants side by side with the limit-cycle share and the excess MSE over the "
+                        "hindsight frontier where one is cached (docs/decisions.md#sampled-data-realism)")
     p.add_argument("--gains", nargs="+", type=Path, default=(), metavar="FILE",
                    help="tuned-gains files (written by `crane tune`): each adds its controller with those "
                         "gains, labelled <controller>-tuned, next to the defaults")
@@ -93,6 +99,12 @@ def _cmd_compare(args) -> int:
         print(f"crane compare: error: {exc}", file=sys.stderr)
         return 2
     names = args.scenarios or (QUICK_SCENARIOS if args.quick else PAPER_CONDITIONS)
+    if args.plants == "both":
+        if args.model is not None:
+            print("crane compare: error: --plants both and --model exclude each other (both runs each headline "
+                  "scenario on the two plant variants)", file=sys.stderr)
+            return 2
+        names = _with_twins(names)
     scs = apply_experiment(resolve_scenarios(names, args.entry, args.model), args)
     options = parse_controller_options(args.controller_options, controllers)
     controllers = controller_specs(controllers, options)
@@ -139,6 +151,7 @@ def _cmd_compare(args) -> int:
         print(f"note: {line}")
     for row in _not_ok(study.runs).itertuples(index=False):
         print(f"note: {row.controller} on {row.scenario} (seed {row.seed}): {row.status}")
+    _print_headline(study, scs, labels)
     print(f"wrote {paths['md']}, {paths['csv']}, {paths['tex']}, {paths['summary']}, "
           f"{len(figs)} figure(s) in {out / 'figures'}, the study in {out / 'study'} "
           f"({time.perf_counter() - start:.1f} s)")
@@ -232,3 +245,38 @@ def _tuned_specs(paths) -> list:
         labels.add(label)
         specs.append(ControllerSpec(controller, label=label, gains=gains))
     return specs
+
+
+def _with_twins(names) -> list[str]:
+    """``names`` (versioned or not) with the other side of each headline pair, consistent first, in order."""
+    from ..experiment.scenarios import HEADLINE_PAIRS, get_scenario
+
+    out = []
+    for n in names:
+        full = get_scenario(n).name
+        pair = next((p for p in HEADLINE_PAIRS if full in p), (full,))
+        out += [m for m in pair if m not in out]
+    return out
+
+
+def _print_headline(study, scenarios, labels) -> None:
+    """The headline table (both plant variants side by side) when a headline pair's scenario ran.
+
+    Distances to the hindsight frontier from the cache only (never a solve: tens of minutes per
+    60 s scenario), validated by replay; a scenario without one is named in a note.
+    """
+    from ..analysis.frontier_distances import attach_frontier
+    from ..analysis.headline import headline_notes, headline_pairs, headline_table
+    from ..analysis.tables import to_markdown
+
+    pairs = headline_pairs(study.runs["scenario"])
+    if not pairs:
+        return
+    runs = attach_frontier(study, solve=False).runs.replace({"controller": labels})
+    print()
+    print("Headline: MSE [m²], the share of runs with a limit cycle and the excess MSE over the hindsight frontier "
+          "at equal activity [-] (fast grid), consistent plant first (docs/decisions.md#sampled-data-realism)")
+    print()
+    print(to_markdown(headline_table(runs, pairs=pairs)))
+    for line in headline_notes(runs, pairs, scenarios={s.name: s for s in scenarios}):
+        print(f"note: {line}")

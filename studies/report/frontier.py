@@ -13,7 +13,7 @@ import numpy as np
 
 from .campaign_figures import _pyplot
 
-__all__ = ["frontier_figure"]
+__all__ = ["frontier_figure", "frontier_page", "headline_section"]
 
 
 def frontier_figure(frontier, runs=None, *, discriminating: bool | None = None, title: str | None = None):
@@ -88,7 +88,9 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
     Returns
     -------
     str
-        MyST Markdown of a whole page.
+        MyST Markdown of a whole page: an introduction, one section per frontier, and, when
+        ``result`` ran a headline pair (:data:`studies.experiment.scenarios.HEADLINE_PAIRS`), the
+        headline table of both plant variants (:func:`headline_section`).
     """
     import pandas as pd
 
@@ -145,4 +147,28 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
         out += ["Controllers against it:", "", to_markdown(dist), ""]
         if figures and name in figures:
             out += [f"![{name}: runs against the frontier]({figures[name]})", ""]
+    out += headline_section(result.runs)
     return "\n".join(out)
+
+
+def headline_section(runs, scenarios: dict | None = None) -> list[str]:
+    """The headline table's section (lines of Markdown): both plant variants side by side, consistent first.
+
+    Empty when ``runs`` has no scenario of a headline pair. The MSE, the share of runs with a
+    limit cycle and, where ``runs`` carries it, the excess MSE over the frontier at equal activity;
+    a note per scenario without a distance says why (:func:`studies.analysis.headline.headline_notes`).
+    """
+    from ..analysis.headline import headline_notes, headline_pairs, headline_table
+    from ..analysis.tables import to_markdown
+
+    pairs = headline_pairs(runs["scenario"])
+    if not pairs:
+        return []
+    out = ["## Both plant variants", "",
+           "The headline table: each scenario on the consistent plant (Newton's law for the whole system) and "
+           "on the paper's faithful one (the water forces never reach the trolley), side by side, the "
+           "consistent one first (docs/decisions.md#sampled-data-realism): the MSE [m²], the share of runs the "
+           "limit-cycle detector flags, and the excess MSE over the hindsight frontier at equal activity [-] "
+           "where a frontier is cached.", "", to_markdown(headline_table(runs, pairs=pairs)), ""]
+    out += [f"- {line}" for line in headline_notes(runs, pairs, scenarios)]
+    return out + [""]
