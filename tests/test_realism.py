@@ -4,6 +4,7 @@ scenarios' definitions, and the one-sample delay caught by both the 60 s metrics
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -265,3 +266,38 @@ def test_a_campaign_applies_the_scenarios_actuator_to_every_controller():
             force.append(a * force[-1] + (1 - a) * command)
         assert np.allclose(res.inputs[:-1], force[:-1], rtol=0, atol=1e-9), ctrl
         assert np.any(res.signals["rate_limited"][:-1] == 1.0), ctrl  # the limit did bind
+
+
+def test_study_file_delay_key_is_checked_applied_and_hashed_only_when_given():
+    from studies.experiment.studyfile import StudyFileError, parse_study_file
+
+    def doc(**realism):
+        d = {"study": {"name": "delay", "seed": 1, "draws": 1, "scenarios": ["move-1.2", "actuator", "none"]},
+             "controllers": [{"name": "pid"}]}
+        return {**d, "realism": realism} if realism is not None else d
+
+    plain = parse_study_file({k: v for k, v in doc().items() if k != "realism"}).campaign
+    assert plain.delay_samples is None and "delay_samples" not in plain.to_config()
+    assert plain.scenario("move-1.2").actuation.input_delay == 1      # the scenarios' own delay
+    assert plain.scenario("none").actuation is None
+    two = parse_study_file(doc(delay_samples=2)).campaign
+    assert two.scenario("move-1.2").actuation.input_delay == 2
+    act = two.scenario("actuator").actuation
+    assert (act.input_delay, act.lag, act.rate_limit) == (2, 0.2, 1000.0)  # the actuator is kept
+    assert two.scenario("none").actuation.input_delay == 2           # the paper's ideal loop gets it too
+    zero = parse_study_file(doc(delay_samples=0)).campaign
+    assert zero.scenario("move-1.2").actuation is None               # an ideal actuation is none
+    assert zero.scenario("actuator").actuation.input_delay == 0
+    # in the hash only when given: given as the scenarios' own value it is still a different campaign
+    same = parse_study_file(doc(delay_samples=1)).campaign
+    assert same.scenario("move-1.2") == plain.scenario("move-1.2")
+    assert len({plain.config_hash, same.config_hash, two.config_hash, zero.config_hash}) == 4
+    assert parse_study_file(doc()).campaign.config_hash == plain.config_hash  # an empty [realism]
+    for bad, words in ((-1, "[realism] delay_samples = -1 is not allowed: must be an integer in [0, 100]"),
+                       (101, "delay_samples = 101 is not allowed"), (1.5, "delay_samples"), (True, "delay_samples")):
+        with pytest.raises(StudyFileError, match=re.escape(words)):
+            parse_study_file(doc(delay_samples=bad))
+    with pytest.raises(StudyFileError, match="unknown key 'delay_sample'.*did you mean 'delay_samples'"):
+        parse_study_file(doc(delay_sample=1))
+    with pytest.raises(ValueError, match="Campaign.delay_samples"):
+        dataclasses.replace(plain, delay_samples=-3)

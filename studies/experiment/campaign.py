@@ -138,6 +138,12 @@ class Campaign:
         The information setting (:func:`studies.run.simulation.closed_loop`): ``"preview"``
         (default) hands every controller the whole reference before a run, and NMPC and the LQ
         tracker use its next samples; ``"sample"``: no controller sees a future reference.
+    delay_samples : int, optional
+        Samples of computation delay for every controller of every scenario, in
+        ``[0, MAX_INPUT_DELAY]`` (:class:`~studies.experiment.realism.Actuation`'s
+        ``input_delay``; the scenario's actuator and quantizer are kept); None (default): each
+        scenario's own (one sample on the discriminating scenarios, none on the paper's). In the
+        configuration (and its hash) only when given (a study file's ``[realism]``).
 
     Raises
     ------
@@ -162,6 +168,7 @@ class Campaign:
     reference: object = None
     sensitivity: bool = False
     information: str = "preview"
+    delay_samples: int | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip():
@@ -216,6 +223,10 @@ class Campaign:
                 raise ValueError(f"Campaign.seed_indices = {idx[:5]!r} is not allowed: must be {self.draws} distinct "
                                  "integers in [0, 2**32 - 1], one per draw")
             object.__setattr__(self, "seed_indices", tuple(int(i) for i in idx))
+        if self.delay_samples is not None:
+            from .realism import MAX_INPUT_DELAY
+
+            check_integer("Campaign", "delay_samples", self.delay_samples, 0, MAX_INPUT_DELAY)
         if not isinstance(self.sensitivity, bool):
             raise ValueError(f"Campaign.sensitivity = {self.sensitivity!r} is not allowed: must be True or False")
         if not isinstance(self.scenario_seeds, bool):
@@ -335,7 +346,7 @@ class Campaign:
         return [run_seed(base, i) for i in indices]
 
     def scenario(self, name: str) -> Scenario:
-        """The scenario ``name`` with the campaign's plant overrides and duration."""
+        """The scenario ``name`` with the campaign's plant overrides, duration, reference and delay."""
         given = dict(zip(self.scenario_names, self.scenarios))
         sc = given.get(name, name)
         sc = get_scenario(sc) if isinstance(sc, str) else sc
@@ -348,6 +359,10 @@ class Campaign:
             changes["duration"] = self.duration
         if self.reference is not None:  # a study file's [reference]
             changes["reference"] = self.reference
+        if self.delay_samples is not None:  # a study file's [realism]: the delay, the rest of the actuation kept
+            from .realism import Actuation
+
+            changes["actuation"] = replace(sc.actuation or Actuation(), input_delay=int(self.delay_samples))
         return sc.with_(**changes) if changes else sc
 
     def draw_params(self, scenario, draws) -> list[CraneParams]:
@@ -375,6 +390,8 @@ class Campaign:
             config["sensitivity"] = True
         if self.information != "preview":  # only when not the default, like sensitivity
             config["information"] = self.information
+        if self.delay_samples is not None:  # only when given: the hash of every campaign without it is unchanged
+            config["delay_samples"] = int(self.delay_samples)
         return config
 
     @classmethod

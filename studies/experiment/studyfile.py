@@ -31,6 +31,12 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     target = 1.5                     # [m]; step: target, time, start; quintic: start,
     duration = 4.0                   # target, duration, t0; switching: targets, times
 
+    [realism]                        # sampled-data realism of every scenario (optional)
+    delay_samples = 1                # samples of computation delay for every controller, in
+                                     # [0, 100] (default: each scenario's own: 1 on the
+                                     # discriminating scenarios, 0 on the paper's); in the
+                                     # campaign's config hash only when given
+
     [parameters]                     # uncertain parameters, SI units
     C_a = { low = 0.6, high = 1.0 }
     EI = { low = 1.2e6, high = 1.8e6, scale = "log" }
@@ -148,8 +154,9 @@ _STATISTICS = {"baseline": ("str", False), "confidence": ("float", False), "resa
                "margin": ("float", False)}
 _CLAIM = {"name": ("str", True), "metric": ("str", True), "controller": ("str", True),
           "baseline": ("str", True), "min_reduction": ("float", True), "source": ("str", False)}
+_REALISM = {"delay_samples": ("int", False)}
 _TOP = {"study": ("table", True), "plant": ("table", False), "reference": ("table", False),
-        "parameters": ("table", False),
+        "realism": ("table", False), "parameters": ("table", False),
         "controllers": ("list[table]", True), "executor": ("table", False),
         "statistics": ("table", False)}
 def load_study_file(path, *, allow_import: bool = False) -> Study:
@@ -229,6 +236,17 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
             reference = reference_from_table(doc["reference"])
         except (ValueError, TypeError) as exc:
             ck.fail("[reference]", first_line(exc))
+
+    # [realism]
+    realism = doc.get("realism", {})
+    ck.keys("[realism]", realism, _REALISM)
+    delay_samples = realism.get("delay_samples")
+    if delay_samples is not None:
+        from .realism import MAX_INPUT_DELAY
+
+        if not 0 <= delay_samples <= MAX_INPUT_DELAY:
+            ck.value("[realism]", "delay_samples", delay_samples,
+                     f"must be an integer in [0, {MAX_INPUT_DELAY}] (samples of computation delay)")
 
     # [parameters]
     ranges = []
@@ -418,6 +436,7 @@ def parse_study_file(doc: dict, *, source: str = "<study>", base=".", allow_impo
                             duration=st.get("duration"), design=design, metrics=tuple(metrics),
                             chunk_size=st.get("chunk_size", 50), integrator=integrator,
                             scenario_seeds=st.get("scenario_seeds", False), information=information,
+                            delay_samples=delay_samples,
                             **({"reference": reference} if reference is not None else {}))
     except ValueError as exc:  # pragma: no cover - every field was checked above
         ck.fail("[study]", first_line(exc))
