@@ -54,3 +54,16 @@ def test_compare_plants_both_adds_the_twins_and_refuses_a_model(capsys):
                                                                     "sea-v1", "sea-faithful-v1", "none-v1"]
     assert main(["compare", "--plants", "both", "--model", "faithful", "--scenarios", "move-1.2"]) == 2
     assert "--plants both and --model exclude each other" in capsys.readouterr().err
+
+
+def test_headline_section_of_the_results_page():
+    from studies.report.frontier import headline_section
+
+    lines = headline_section(_runs())
+    text = "\n".join(lines)
+    assert lines[0] == "## Both plant variants" and "consistent one first" in text
+    rows = [line.split("|")[1:3] for line in lines if line.startswith("| ") and "---" not in line][1:]
+    assert [[c.strip() for c in r] for r in rows] == [["move-1.2-v1", "pid"], ["actuator-v1", "pid"]]
+    assert f"{DISTANCE_LABEL} (faithful)" in text
+    assert "- actuator-v1: no frontier: actuator dynamics not in the hindsight problem" in text
+    assert headline_section(_runs()[lambda r: r.scenario == "none-v1"]) == []  # no pair: no section
