@@ -62,7 +62,7 @@ def test_headline_section_of_the_results_page():
     lines = headline_section(_runs())
     text = "\n".join(lines)
     assert lines[0] == "## Both plant variants" and "consistent one first" in text
-    rows = [line.split("|")[1:3] for line in lines if line.startswith("| ") and "---" not in line][1:]
+    rows = [line.split("|")[1:3] for line in text.splitlines() if line.startswith("| ") and "---" not in line][1:]
     assert [[c.strip() for c in r] for r in rows] == [["move-1.2-v1", "pid"], ["actuator-v1", "pid"]]
     assert f"{DISTANCE_LABEL} (faithful)" in text
     assert "- actuator-v1: no frontier: actuator dynamics not in the hindsight problem" in text
