@@ -253,7 +253,8 @@ def test_every_front_point_is_non_dominated_among_its_controllers_heldout_evalua
     # hypervolume fractions of the best front found lie in [0, 1]; the reference is the defaults' median
     hv = result.hypervolume
     assert set(hv["controller"]) == {"pid", "hsmc"}
-    assert ((hv["fraction_of_best"] >= 0) & (hv["fraction_of_best"] <= 1 + 1e-12)).all()
+    assert ((hv["hypervolume_fraction"] >= 0) & (hv["hypervolume_fraction"] <= 1 + 1e-12)).all()
+    assert hv["yardstick"].str.startswith("best front found").all()  # no frontier cached for drawn plants
     d = ev[(ev["source"] == "default")]
     assert result.reference == pytest.approx((np.median(d["mse_penalised"]), np.median(d["chattering_energy_objective"])))
     # fronts.csv: raw metrics and penalised objectives in separate columns

@@ -8,7 +8,7 @@ The paired statistics load ``scipy.stats`` (a second): their names are imported 
 
 from .audit import AuditReport, AuditTolerances, audit_report, measured_from_runs, run_audit
 from .floors import Floor, attach_floors, mse_floor
-from .frontier import FAST_GRID, FULL_GRID, Frontier, FrontierGrid, FrontierPoint, hindsight_frontier
+from .frontier import FAST_GRID, FULL_GRID, Frontier, FrontierGrid, FrontierPoint, cached_frontier, hindsight_frontier
 from .frontier_distances import attach_frontier, causal_reference, discrimination, frontier_comparison
 from .judgement import judge, run_campaign
 from .headline import headline_table
@@ -22,7 +22,7 @@ _STATISTICS = ("compare_controllers", "compare_effects", "evaluate_claims", "cla
                "paired_comparison", "paired_effect")
 
 __all__ = ["run_audit", "AuditReport", "AuditTolerances", "audit_report", "measured_from_runs", "attach_floors",
-           "mse_floor", "Floor", "hindsight_frontier", "attach_frontier", "discrimination", "frontier_comparison", "causal_reference", "Frontier",
+           "mse_floor", "Floor", "hindsight_frontier", "cached_frontier", "attach_frontier", "discrimination", "frontier_comparison", "causal_reference", "Frontier",
            "FrontierGrid", "FrontierPoint", "FAST_GRID", "FULL_GRID", "run_campaign", "judge", "headline_table", "margins_table", "PAPER_TABLE", "PAPER_TEXT",
            "consistency_checks", "summarize", "comparison_table", "to_markdown", "to_latex", "write_tables",
            "format_value", "clamped_frequencies", "variant_frequencies", "mode_convergence", "step_convergence",

@@ -57,7 +57,7 @@ from ..run.simulation import closed_loop
 from .floors import _problem, floor_key, read_cache_body, write_cache_body
 
 __all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "replay_metrics", "frontier_key",
-           "frontier_folder", "seed_cache", "FAST_GRID", "FULL_GRID", "SWAY_RESOLUTION"]
+           "frontier_folder", "seed_cache", "cached_frontier", "FAST_GRID", "FULL_GRID", "SWAY_RESOLUTION"]
 
 #: Version of the frontier problem and of its cache files (a change invalidates every cached frontier).
 FRONTIER_FORMAT = 1
@@ -406,6 +406,13 @@ def hindsight_frontier(scenario: Scenario, seed: int, *, params: CraneParams | N
     if cache:
         _write_cached(path, frontier)
     return frontier
+
+
+def cached_frontier(scenario: Scenario, seed: int, *, params: CraneParams | None = None,
+                    grid: FrontierGrid = FAST_GRID) -> Frontier | None:
+    """The run's frontier from the cache (validated as :func:`hindsight_frontier` reads it), or None: never solves."""
+    key = frontier_key(scenario, seed, params, grid)
+    return _read_cached(_cache_path(scenario, seed, key), key, scenario, int(seed), params, grid)
 
 
 def _best_of_starts(problem: FrontierOcp, starts: list, tol, max_iter):

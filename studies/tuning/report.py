@@ -247,15 +247,15 @@ def tuning_markdown(result) -> str:
         lines += ["Kendall's tau of the held-out ranking between seeds: "
                   + ", ".join(f"{a} vs {b}: {t:.2f}" for (a, b), t in result.tau.items()), ""]
     if result.hypervolume is not None:
-        hv = result.hypervolume.groupby("controller")["fraction_of_best"].agg(["mean", "std", "min", "max"]).reset_index()
+        hv = result.hypervolume.groupby("controller")["hypervolume_fraction"].agg(["mean", "std", "min", "max"]).reset_index()
         a, b = tu.objective.pareto
         lines += [f"## Pareto fronts on the held-out draws: hypervolume at the reference point "
                   f"({result.reference[0]:.4g}, {result.reference[1]:.4g})", "",
                   f"Each front: the non-dominated points among the controller's held-out evaluations (its defaults, "
                   f"its tuned gains, its NSGA-II training front), objectives `{a}` plus penalties and `{b}`. "
                   f"Reference point: {result.summary.get('reference_rule', 'given')}. Hypervolume as a fraction "
-                  "of the best front found (every controller's held-out fronts together; the hindsight frontier "
-                  "is not yet the yardstick), over the seeds:", "", _md(hv)]
+                  f"of the yardstick's at the same point, over the seeds; the yardstick: "
+                  f"{result.hypervolume['yardstick'].iloc[0]} (`hypervolume.csv`, column `yardstick`):", "", _md(hv)]
         if result.dominance:
             dom = pd.DataFrame([{"front": a, "over": b, "fraction dominated": f}
                                 for (a, b), f in result.dominance.items() if f > 0])

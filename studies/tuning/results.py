@@ -141,8 +141,9 @@ class TuningResult:
         Every held-out evaluation the fronts are drawn from (:func:`heldout_points`).
     hypervolume : pandas.DataFrame or None
         Hypervolume per (controller, seed) at the common reference point, and as a fraction
-        of the best front found (every controller's together; the hindsight frontier's once
-        it exists).
+        of the hindsight frontier's where every held-out run's frontier is cached, else of the
+        best front found (every controller's together); the ``yardstick`` column says which
+        (:func:`hypervolume_fractions`).
     reference : tuple or None
         The common hypervolume reference point (given, or the median of the controllers'
         default held-out points: where the defaults live).
@@ -397,7 +398,7 @@ def heldout_points(result: TuningResult, candidates: dict) -> object:
 
 def best_front(fronts: dict) -> np.ndarray:
     """The non-dominated points of every front together: the best front found, the yardstick of
-    :func:`hypervolume_fractions` unless a hindsight frontier is given as its ``yardstick``."""
+    :func:`hypervolume_fractions` when no hindsight frontier is given."""
     allp = [f for f in fronts.values() if len(f)]
     if not allp:
         return np.zeros((0, 2))
@@ -405,19 +406,110 @@ def best_front(fronts: dict) -> np.ndarray:
     return union[pareto_front(union)]
 
 
-def hypervolume_fractions(fronts: dict, reference, yardstick=None) -> object:
-    """Hypervolume of every front at ``reference`` and as a fraction of the yardstick's (default
-    :func:`best_front`: each front's points are among its points, so the fraction is in [0, 1];
-    NaN when the yardstick dominates nothing inside the reference box). pandas DataFrame."""
+#: The metrics of a hindsight frontier's points (:mod:`studies.analysis.frontier`): fronts in
+#: other metrics have no frontier yardstick.
+FRONTIER_METRICS = ("mse", "chattering_energy")
+
+
+def heldout_frontier(campaigns, pareto, lookup=None) -> tuple:
+    """The hindsight frontier of the held-out draws as a whole, in the fronts' coordinates, when
+    every held-out run's frontier is cached.
+
+    A front point is a mean over the held-out runs (every run weighs the same), so the yardstick
+    is the mean over the runs of each run's unbounded frontier point at the same activity weight
+    ``lambda``: the mean of per-run minimisers of ``MSE + lambda activity`` minimises the mean of
+    that sum, so it lies on the trade-off of the means (where the points are global optima).
+    Its MSE is the raw MSE: a lower bound on a front's penalised one.
+
+    Parameters
+    ----------
+    campaigns : sequence of Campaign
+        The held-out campaigns (the training box's and the widened box's draws).
+    pareto : tuple of 2 str
+        The fronts' metrics (:attr:`~studies.tuning.spec.Objective.pareto`).
+    lookup : callable, optional
+        ``lookup(scenario, seed, params, grid) -> Frontier or None``; default the cache only
+        (:func:`~studies.analysis.frontier.cached_frontier`: nothing is solved).
+
+    Returns
+    -------
+    points : ndarray, shape (n, 2), or None
+        (mean MSE [m^2], mean activity [N^2/s]) per ``lambda``, non-dominated; None when some
+        run has no cached frontier (on one grid: the full grid's, else the fast grid's) or the
+        fronts are in other metrics.
+    yardstick : str
+        What the fractions are against (a column of ``hypervolume.csv``).
+    """
+    from ..analysis import FAST_GRID, FULL_GRID, cached_frontier
+
+    if tuple(pareto) != FRONTIER_METRICS:
+        return None, (f"best front found (the fronts are in {tuple(pareto)}, a frontier in {FRONTIER_METRICS})")
+    if lookup is None:
+        def lookup(sc, seed, prm, grid):
+            return cached_frontier(sc, seed, params=prm, grid=grid)
+    plan = [(ch.scenario, int(seed), prm) for cp in campaigns for ch in cp.chunks()
+            for seed, prm in zip(ch.seeds, ch.params)]
+    if not plan:
+        return None, "best front found (no held-out runs)"
+    for grid_name, grid in (("full", FULL_GRID), ("fast", FAST_GRID)):
+        per_run = []
+        for sc, seed, prm in plan:
+            f = lookup(sc, seed, prm, grid)
+            if f is None:
+                break
+            free = sorted((p.activity_weight, p.mse, p.activity) for p in f.points if p.sway_bound is None)
+            per_run.append([(m, a) for _, m, a in free])
+        if len(per_run) == len(plan) and len({len(r) for r in per_run}) == 1:
+            mean = np.mean(np.array(per_run, dtype=float), axis=0)  # (lambdas, 2), every run weighs the same
+            return (mean[pareto_front(mean)],
+                    f"hindsight frontier ({grid_name} grid, mean of {len(plan)} held-out runs per lambda)")
+    return None, f"best front found (no cached hindsight frontier for every one of the {len(plan)} held-out runs)"
+
+
+def hypervolume_fractions(fronts: dict, reference, yardstick=None, yardstick_name: str | None = None) -> object:
+    """Hypervolume of every front at ``reference`` and as a fraction of a yardstick's.
+
+    Parameters
+    ----------
+    fronts : dict
+        ``{(controller, seed): array (n, 2)}``.
+    reference : tuple of 2 float
+        The common reference point.
+    yardstick : array_like, shape (m, 2), optional
+        The hindsight frontier's points (:func:`heldout_frontier`). Default: the best front
+        found (:func:`best_front`). A frontier is known only at its grid's points, so a front
+        can pass between them: the denominator is the hypervolume of the yardstick's points
+        together with every front's (their non-dominated set), which is the frontier's own
+        wherever it dominates every front, and each fraction lies in [0, 1].
+    yardstick_name : str, optional
+        What the yardstick is (the ``yardstick`` column).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Per front: ``hypervolume``, ``hypervolume_fraction`` (NaN when the yardstick dominates
+        nothing inside the reference box), ``yardstick``, ``yardstick_hypervolume``,
+        ``beyond_yardstick`` (front points no yardstick point weakly dominates; 0 without a
+        frontier), ``front_points``, ``reference_1``, ``reference_2``.
+    """
     import pandas as pd
 
-    yard = best_front(fronts) if yardstick is None else np.asarray(yardstick, dtype=float)
+    found = best_front(fronts)
+    if yardstick is None:
+        yard, name, given = found, yardstick_name or "best front found", np.zeros((0, 2))
+    else:
+        given = np.asarray(yardstick, dtype=float).reshape(-1, 2)
+        union = np.vstack([given, found])
+        yard, name = union[pareto_front(union)], yardstick_name or "hindsight frontier"
     total = hypervolume_2d(yard, reference) if len(yard) else 0.0
     rows = []
     for (c, s), f in fronts.items():
         hv = hypervolume_2d(f, reference) if len(f) else 0.0
+        beyond = sum(1 for p in np.asarray(f).reshape(-1, 2) if not np.any(np.all(given <= p, axis=1))) \
+            if len(given) else 0
         rows.append({"controller": c, "seed": s, "hypervolume": hv,
-                     "fraction_of_best": hv / total if total > 0 else math.nan, "front_points": len(f),
+                     "hypervolume_fraction": hv / total if total > 0 else math.nan, "yardstick": name,
+                     "yardstick_hypervolume": total, "beyond_yardstick": beyond, "front_points": len(f),
                      "reference_1": reference[0], "reference_2": reference[1]})
     return pd.DataFrame(rows)
 
@@ -447,8 +539,12 @@ def _fronts(result: TuningResult, points) -> None:
         how = "the median of the controllers' default held-out points"
     result.reference = ref
     result.summary["reference_rule"] = how
-    if ref is not None:
-        result.hypervolume = hypervolume_fractions(fronts, ref)
+    if ref is not None:  # against the hindsight frontier where every held-out run's is cached
+        campaigns = [r.campaign for r in (result.heldout_result, result.heldout_widened_result)
+                     if r is not None and r.campaign is not None]
+        yard, name = heldout_frontier(campaigns, tuning.objective.pareto)
+        result.summary["yardstick"] = name
+        result.hypervolume = hypervolume_fractions(fronts, ref, yardstick=yard, yardstick_name=name)
     first = tuning.seeds[0]
     result.dominance = front_dominance({c: f for (c, s), f in fronts.items() if s == first})
 

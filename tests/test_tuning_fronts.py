@@ -1,0 +1,89 @@
+"""Held-out fronts judged against a yardstick: hypervolume fractions of the hindsight frontier's
+(closed forms), the held-out frontier as the mean of per-run frontier points."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from studies.experiment import ParameterRange
+from studies.tuning import DrawSpec, Objective, Tuning
+from studies.tuning.results import heldout_frontier, hypervolume_fractions
+
+PARAMS = (ParameterRange(name="C_d", low=0.6, high=1.0),)
+FRONTIER = [(1.0, 4.0), (2.0, 2.0), (4.0, 1.0)]  # staircase area at (5, 5): 1 + 6 + 4 = 11
+REF = (5.0, 5.0)
+
+
+def test_fractions_of_a_known_frontier_are_closed_forms():
+    fronts = {("a", 0): np.array([(2.0, 4.0), (4.0, 2.0)]),  # area 2 + 3 = 5
+              ("b", 0): np.array([(3.0, 3.0)])}               # area 2 x 2 = 4
+    hv = hypervolume_fractions(fronts, REF, yardstick=FRONTIER, yardstick_name="frontier X").set_index("controller")
+    assert hv.loc["a", "hypervolume"] == pytest.approx(5.0)
+    assert hv.loc["a", "yardstick_hypervolume"] == pytest.approx(11.0)
+    assert hv.loc["a", "hypervolume_fraction"] == pytest.approx(5 / 11)
+    assert hv.loc["b", "hypervolume_fraction"] == pytest.approx(4 / 11)
+    assert set(hv["yardstick"]) == {"frontier X"} and set(hv["beyond_yardstick"]) == {0}
+    # without a frontier: the best front found, {(2, 4), (3, 3), (4, 2)}, area 1 + 2 + 3 = 6
+    best = hypervolume_fractions(fronts, REF).set_index("controller")
+    assert best.loc["a", "hypervolume_fraction"] == pytest.approx(5 / 6)
+    assert best.loc["b", "hypervolume_fraction"] == pytest.approx(4 / 6)
+    assert set(best["yardstick"]) == {"best front found"}
+
+
+def test_a_front_passing_between_the_frontiers_points_is_counted_and_stays_below_one():
+    # (1.5, 3) is dominated by no frontier point: the denominator is the union's area, 11 + 0.5
+    hv = hypervolume_fractions({("c", 0): np.array([(1.5, 3.0)])}, REF, yardstick=FRONTIER)
+    row = hv.iloc[0]
+    assert row["beyond_yardstick"] == 1
+    assert row["yardstick_hypervolume"] == pytest.approx(11.5)
+    assert row["hypervolume_fraction"] == pytest.approx(3.5 * 2.0 / 11.5)
+
+
+def _campaign():
+    tuning = Tuning(name="t", controllers=("pid",),
+                    training=DrawSpec(scenarios=("none",), draws=2, seed=1, parameters=PARAMS, duration=2.0),
+                    heldout=DrawSpec(scenarios=("none", "random"), draws=3, seed=2, parameters=PARAMS, duration=2.0),
+                    objective=Objective(terms={"mse": 1.0}), trials=1)
+    return tuning.heldout_campaign({})
+
+
+def _fake_lookup(index, grids=("fast",), missing=()):
+    """Run ``i``'s frontier: at the j-th lambda (MSE, activity) = (1 / (j + 1) + i, j + 2 i), and a
+    sway-bounded point at (0, 0) that must not enter (it would dominate everything)."""
+    def lookup(sc, seed, prm, grid):
+        i = index[(sc.name, seed)]
+        name = "fast" if grid.activity_weights == (0.0, 1e-8, 1e-6) else "full"
+        if name not in grids or i in missing:
+            return None
+        pts = [SimpleNamespace(activity_weight=lam, sway_bound=None, mse=1 / (j + 1) + i, activity=j + 2.0 * i)
+               for j, lam in enumerate((0.0, 1e-8, 1e-6))]
+        pts.append(SimpleNamespace(activity_weight=0.0, sway_bound=0.1, mse=0.0, activity=0.0))
+        return SimpleNamespace(points=pts[::-1])  # in any order: sorted by lambda
+    return lookup
+
+
+def test_the_heldout_frontier_is_the_mean_of_every_runs_point_per_lambda():
+    camp = _campaign()
+    runs = [(ch.scenario.name, s) for ch in camp.chunks() for s in ch.seeds]
+    index = {r: i for i, r in enumerate(runs)}
+    n = len(runs)
+    assert n == 6
+    pts, name = heldout_frontier([camp], ("mse", "chattering_energy"), lookup=_fake_lookup(index))
+    expected = np.array([(1 / (j + 1) + (n - 1) / 2, j + (n - 1.0)) for j in range(3)])
+    assert np.allclose(np.sort(pts, axis=0), np.sort(expected, axis=0))
+    assert name.startswith("hindsight frontier (fast grid") and f"{n} held-out runs" in name
+    # the full grid first when it is cached for every run
+    _, name = heldout_frontier([camp], ("mse", "chattering_energy"), lookup=_fake_lookup(index, ("full", "fast")))
+    assert "full grid" in name
+    # one run without a cached frontier: no yardstick, the table says why
+    pts, name = heldout_frontier([camp], ("mse", "chattering_energy"), lookup=_fake_lookup(index, missing={4}))
+    assert pts is None and name.startswith("best front found") and "6 held-out runs" in name
+    # fronts in other metrics than the frontier's
+    pts, name = heldout_frontier([camp], ("mse", "tip_peak"), lookup=_fake_lookup(index))
+    assert pts is None and "tip_peak" in name
+
+
+def test_cache_only_lookup_finds_no_frontier_for_drawn_plants():
+    pts, name = heldout_frontier([_campaign()], ("mse", "chattering_energy"))
+    assert pts is None and name.startswith("best front found")
