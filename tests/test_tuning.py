@@ -262,6 +262,8 @@ def test_every_front_point_is_non_dominated_among_its_controllers_heldout_evalua
     fronts = pd.read_csv(tmp_path / "fronts.csv")
     assert {"mse", "penalty", "mse_penalised", "chattering_energy", "saturation_fraction"} <= set(fronts.columns)
     assert np.allclose(fronts["mse_penalised"], fronts["mse"] + fronts["penalty"])
+    att = pd.read_csv(tmp_path / "attainment.csv")  # one seed: best = 50 % = worst = the front
+    assert set(att["level"]) == {"best", "50%", "worst"} and set(att["controller"]) == {"pid", "hsmc"}
 
 
 def test_no_trial_parameters_are_evaluated_twice_in_one_study():

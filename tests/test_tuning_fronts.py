@@ -87,3 +87,58 @@ def test_the_heldout_frontier_is_the_mean_of_every_runs_point_per_lambda():
 def test_cache_only_lookup_finds_no_frontier_for_drawn_plants():
     pts, name = heldout_frontier([_campaign()], ("mse", "chattering_energy"))
     assert pts is None and name.startswith("best front found")
+
+
+# -- attainment curves across seeds -----------------------------------------------------------
+SEED_FRONTS = [np.array([(1.0, 3.0), (3.0, 1.0)]), np.array([(2.0, 2.0)]), np.array([(0.5, 5.0), (4.0, 0.5)])]
+
+
+def test_attainment_curves_of_three_synthetic_fronts_are_the_known_staircases():
+    from studies.tuning.attainment import attainment_curve
+
+    # worked by hand from the step functions f_i(x) at x = 0.5, 1, 2, 3, 4
+    best = [(0.5, 5), (1, 3), (2, 2), (3, 1), (4, 0.5)]  # the union's non-dominated points
+    median = [(1, 5), (2, 3), (3, 2), (4, 1)]             # corners mixing seeds: (1, 5) is no front's point
+    worst = [(2, 5), (4, 2)]                              # attained by every seed
+    for k, expected in ((1, best), (2, median), (3, worst)):
+        assert np.array_equal(attainment_curve(SEED_FRONTS, k), np.array(expected, dtype=float)), k
+    with pytest.raises(ValueError, match="k = 4"):
+        attainment_curve(SEED_FRONTS, 4)
+
+
+def test_a_curve_bounds_exactly_the_points_attained_by_k_seeds():
+    """Against counting: on random fronts, z is attained by >= k seeds iff a k-curve corner weakly dominates it."""
+    from studies.tuning.attainment import attainment_curve
+
+    rng = np.random.default_rng(3)
+    fronts = [rng.uniform(0, 1, (rng.integers(1, 6), 2)) for _ in range(5)]
+    Z = rng.uniform(0, 1.2, (400, 2))
+    count = np.array([sum(np.any(np.all(f <= z, axis=1)) for f in fronts) for z in Z])
+    for k in range(1, 6):
+        corners = attainment_curve(fronts, k)
+        covered = np.array([np.any(np.all(corners <= z, axis=1)) for z in Z])
+        assert np.array_equal(covered, count >= k), k
+        assert np.all(np.diff(corners[:, 0]) > 0) and np.all(np.diff(corners[:, 1]) < 0)
+
+
+def test_the_attainment_table_and_figure_give_best_median_and_worst_per_controller():
+    import matplotlib.pyplot as plt
+
+    from studies.tuning.attainment import attainment_table, plot_attainment
+
+    fronts = {("pid", s): f for s, f in enumerate(SEED_FRONTS)}
+    fronts[("lqr", 0)] = np.array([(1.0, 1.0)])
+    t = attainment_table(fronts, ("mse_penalised", "chattering_energy_objective"))
+    pid = t[t["controller"] == "pid"]
+    assert dict(zip(pid["level"], pid["k"])) == {"best": 1, "50%": 2, "worst": 3}
+    med = pid[pid["level"] == "50%"].sort_values("corner")
+    assert np.array_equal(med[["mse_penalised", "chattering_energy_objective"]].to_numpy(),
+                          [(1, 5), (2, 3), (3, 2), (4, 1)])
+    lqr = t[t["controller"] == "lqr"]  # one seed: the three curves are its front
+    assert len(lqr) == 3 and set(lqr["k"]) == {1}
+    fig = plot_attainment(t, ("mse_penalised", "chattering_energy_objective"))
+    gids = {ln.get_gid() for ln in fig.axes[0].get_lines()}
+    assert {"attainment:pid:50%", "attainment:pid:best", "attainment:pid:worst"} <= gids
+    line = next(ln for ln in fig.axes[0].get_lines() if ln.get_gid() == "attainment:pid:worst")
+    assert np.array_equal(line.get_xydata(), [(2, 5), (4, 2)])
+    plt.close(fig)

@@ -15,7 +15,10 @@
     fronts.csv, hypervolume.csv      the held-out fronts (raw metrics, penalty and penalised objectives
                                      in separate columns) and their hypervolumes
     figures/tuning_curve.png         best objective so far against trials: median and band over seeds
+    attainment.csv                   per controller the best-seed, 50 % and worst-seed attainment
+                                     curves of its held-out fronts (:mod:`studies.tuning.attainment`)
     figures/pareto.png               every controller's front; the weighted-sum optimum marked
+    figures/attainment.png           the attainment curves
     summary.md                       the tables above in Markdown (:func:`tuning_markdown`)
 """
 
@@ -289,6 +292,7 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
               "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume,
               "convergence.csv": result.convergence, "rank_intervals.csv": result.rank_intervals}
     tables["fronts.csv"] = result.front_table  # raw metric means, penalty, penalised objectives apart
+    tables["attainment.csv"] = result.attainment
     for name, df in tables.items():
         if df is not None and len(df):
             df.to_csv(folder / name, index=False)
@@ -303,6 +307,13 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
                 continue
             plt.close(fn(result, folder / "figures" / name))
             paths.append(folder / "figures" / name)
+        if result.attainment is not None and len(result.attainment):
+            from .attainment import plot_attainment
+
+            a, b = tu.objective.pareto
+            plt.close(plot_attainment(result.attainment, (f"{a}_penalised", f"{b}_objective"),
+                                      folder / "figures" / "attainment.png"))
+            paths.append(folder / "figures" / "attainment.png")
     return paths
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..experiment import canonical_json
+from .attainment import attainment_table
 from .spec import TUNED_SUFFIX, Tuning
 from .trials import (best_trials, create_studies, evaluate_gains, front_dominance, hypervolume_2d, kendall_tau,
                      open_storage, pareto_front, run_trials, study_name, trial_line, trials_table)
@@ -139,6 +140,9 @@ class TuningResult:
         apart (``fronts.csv``).
     front_evaluations : pandas.DataFrame or None
         Every held-out evaluation the fronts are drawn from (:func:`heldout_points`).
+    attainment : pandas.DataFrame or None
+        Per controller the best-seed, 50 % and worst-seed attainment curves of its fronts over
+        the sampler seeds (:func:`~studies.tuning.attainment.attainment_table`).
     hypervolume : pandas.DataFrame or None
         Hypervolume per (controller, seed) at the common reference point, and as a fraction
         of the hindsight frontier's where every held-out run's frontier is cached, else of the
@@ -177,6 +181,7 @@ class TuningResult:
     fronts: dict = field(default_factory=dict)
     front_table: object = None
     front_evaluations: object = None
+    attainment: object = None
     hypervolume: object = None
     reference: tuple | None = None
     dominance: dict = field(default_factory=dict)
@@ -531,6 +536,7 @@ def _fronts(result: TuningResult, points) -> None:
     import pandas as pd
 
     result.front_table = pd.concat(members, ignore_index=True) if members else None
+    result.attainment = attainment_table(fronts, tuple(cols))
     if tuning.reference is not None:
         ref, how = tuple(tuning.reference), "given in the tuning file"
     else:  # where the defaults live: the median of the controllers' defaults, per objective
