@@ -456,6 +456,15 @@ def test_the_tuning_report_has_bands_over_seeds_and_says_what_converged(mo_tunin
     text = tuning_markdown(result)
     assert "## Convergence" in text and "| pid | no (1 of 1 seeds not)" in text
     assert "asks for >= 5 seeds" in text
+    # held-out ranks at a quarter, half and all of the trials: the gains each study had then, run held out
+    hr = result.heldout_ranks
+    assert set(hr["budget"]) == {0.25, 0.5, 1.0} and set(hr["controller"]) == {"pid", "hsmc"}
+    runs = result.heldout_runs
+    for row in hr.itertuples():
+        assert (runs["controller"] == row.label).any()  # every ranked label ran on the held-out draws
+        if row.budget == 1.0:
+            assert row.label == f"{row.controller}-tuned-s0"
+    assert {"heldout_budget_rank_min", "heldout_budget_flips"} <= set(result.rank_intervals.columns)
 
 
 # -- held-out that generalises --------------------------------------------------------------------

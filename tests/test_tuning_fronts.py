@@ -142,3 +142,53 @@ def test_the_attainment_table_and_figure_give_best_median_and_worst_per_controll
     line = next(ln for ln in fig.axes[0].get_lines() if ln.get_gid() == "attainment:pid:worst")
     assert np.array_equal(line.get_xydata(), [(2, 5), (4, 2)])
     plt.close(fig)
+
+
+# -- held-out ranks over budgets --------------------------------------------------------------
+def _trials(tuning, values, controller="pid", seed=0):
+    """A trials table of one single-objective study: trial n has value values[n] and omega = n + 1."""
+    import pandas as pd
+
+    point = tuning.space(controller).default_point()
+    rows = []
+    for n, v in enumerate(values):
+        p = {**point, "omega": float(n + 1)} if controller == "pid" else point
+        rows.append({"mode": "single", "state": "COMPLETE", "controller": controller, "seed": seed, "slot": n,
+                     "number": n, "value": v, "default": n == 0, **{f"param_{k}": x for k, x in p.items()}})
+    return pd.DataFrame(rows)
+
+
+def test_the_gains_at_each_budget_are_the_best_trial_among_its_first_trials():
+    from studies.tuning.results import BUDGETS, budget_trials
+
+    tuning = Tuning(name="t", controllers=("pid",),
+                    training=DrawSpec(scenarios=("none",), draws=2, seed=1, parameters=PARAMS, duration=2.0),
+                    heldout=DrawSpec(scenarios=("none", "random"), draws=3, seed=2, parameters=PARAMS, duration=2.0),
+                    objective=Objective(terms={"mse": 1.0}), trials=8)
+    at = budget_trials(tuning, _trials(tuning, [5, 3, 4, 1, 2, 0.5, 6, 0.5]))
+    # first 2 trials -> trial 1; first 4 -> trial 3; all 8 -> trial 5 (tied with 7: the earliest)
+    assert [int(at[("pid", 0, f)][2]["number"]) for f in BUDGETS] == [1, 3, 5]
+    assert [at[("pid", 0, f)][0]["omega"] for f in BUDGETS] == [2.0, 4.0, 6.0]
+
+
+def test_heldout_ranks_over_budgets_show_the_flips():
+    import pandas as pd
+
+    from studies.tuning.results import heldout_budget_ranks
+
+    # held-out MSE per label: a is better than b at the quarter budget, worse after; c always last
+    mse = {"a-q": 0.1, "b-q": 0.2, "a-h": 0.3, "b-h": 0.15, "a": 0.3, "b": 0.15, "c": 0.9}
+    runs = pd.DataFrame([{"controller": lab, "outcome": "ok", "mse": m + d, "chattering_energy": 0.0,
+                          "saturation_fraction": 0.0, "tip_peak": 0.0} for lab, m in mse.items() for d in (-0.01, 0.01)])
+    labels = {("a", 0, 0.25): ("a-q", 3), ("a", 0, 0.5): ("a-h", 9), ("a", 0, 1.0): ("a", 9),
+              ("b", 0, 0.25): ("b-q", 1), ("b", 0, 0.5): ("b-h", 6), ("b", 0, 1.0): ("b", 6),
+              ("c", 0, 0.25): ("c", 0), ("c", 0, 0.5): ("c", 0), ("c", 0, 1.0): ("c", 0)}
+    tuning = SimpleNamespace(seeds=(0,), controllers=("a", "b", "c"), objective=Objective(terms={"mse": 1.0}))
+    t = heldout_budget_ranks(tuning, runs, labels)
+    rank = {(r.controller, r.budget): r.rank for r in t.itertuples()}
+    assert [rank[("a", f)] for f in (0.25, 0.5, 1.0)] == [1, 2, 2]
+    assert [rank[("b", f)] for f in (0.25, 0.5, 1.0)] == [2, 1, 1]
+    assert set(t[t["controller"] == "c"]["rank"]) == {3}
+    flips = t.groupby("controller")["flips"].first()
+    assert flips["a"] and flips["b"] and not flips["c"]
+    assert t[(t["controller"] == "a") & (t["budget"] == 0.25)]["heldout_objective"].iloc[0] == pytest.approx(0.1)

@@ -11,6 +11,8 @@
                                      where the tuned result is worse than the default
     convergence.csv                  per study: trials, converged, trials to convergence
     rank_intervals.csv               per controller: rank min / median / max over seeds (and budgets)
+    heldout_ranks.csv                held-out rank per seed and budget (the gains at a quarter, half
+                                     and all of the trials), with the flips
     claims.csv                       claims with default and with tuned controllers (held-out)
     fronts.csv, hypervolume.csv      the held-out fronts (raw metrics, penalty and penalised objectives
                                      in separate columns) and their hypervolumes
@@ -244,7 +246,8 @@ def tuning_markdown(result) -> str:
               "", _md(heldout_summary(result)), "## Held-out objective and rank", "", _md(result.ranking)]
     if result.rank_intervals is not None and len(result.rank_intervals):
         lines += ["Ranks over the sampler seeds (held-out) and over seeds and budgets of a quarter, half and all "
-                  "of the trials (training); a rank whose min and max differ flips:", "",
+                  "of the trials (held-out: the gains each study had at that budget, `heldout_ranks.csv`; and "
+                  "training); a rank whose min and max differ flips:", "",
                   _md(result.rank_intervals, "g")]
     if result.tau:
         lines += ["Kendall's tau of the held-out ranking between seeds: "
@@ -290,7 +293,8 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
                                       point=point, meta=meta))
     tables = {"trials.csv": result.trials, "heldout.csv": result.heldout, "heldout_runs.csv": result.heldout_runs,
               "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume,
-              "convergence.csv": result.convergence, "rank_intervals.csv": result.rank_intervals}
+              "convergence.csv": result.convergence, "rank_intervals.csv": result.rank_intervals,
+              "heldout_ranks.csv": result.heldout_ranks}
     tables["fronts.csv"] = result.front_table  # raw metric means, penalty, penalised objectives apart
     tables["attainment.csv"] = result.attainment
     for name, df in tables.items():

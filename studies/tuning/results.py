@@ -159,11 +159,14 @@ class TuningResult:
         a fixed-count tuning), ``trials_to_convergence`` (the first trial count at which it
         held; NaN if never) and ``improvement`` (over the last window at the end).
     rank_intervals : pandas.DataFrame or None
-        Per controller: the held-out rank's min / median / max over the seeds, the training
-        rank's over seeds and budgets (a quarter, half and all of each study's trials), and
-        whether each flips.
+        Per controller: the held-out rank's min / median / max over the seeds, the held-out
+        and the training rank's over seeds and budgets (a quarter, half and all of each study's
+        trials), and whether each flips.
     training_ranks : pandas.DataFrame or None
         The best training value's rank per (seed, budget fraction).
+    heldout_ranks : pandas.DataFrame or None
+        The held-out rank per (seed, budget fraction) of the gains each study had at that budget
+        (:func:`heldout_budget_ranks`), with the flips.
     summary : dict
         Wall times, evaluations.
     """
@@ -187,6 +190,7 @@ class TuningResult:
     dominance: dict = field(default_factory=dict)
     convergence: object = None
     training_ranks: object = None
+    heldout_ranks: object = None
     rank_intervals: object = None
     summary: dict = field(default_factory=dict)
 
@@ -298,6 +302,34 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     return result
 
 
+#: Fractions of each study's trials at which the ranks are taken (training and held out).
+BUDGETS = (0.25, 0.5, 1.0)
+
+
+def budget_trials(tuning: Tuning, table) -> dict:
+    """``{(controller, seed, fraction): (point, gains_dict, row)}``: per single-objective study
+    and budget fraction of :data:`BUDGETS`, the best trial among its first ``ceil(fraction n)``
+    (in trial order; ties to the earliest), the gains a tuning stopped there would have given."""
+    from .trials import _point_value
+
+    out = {}
+    done = table[(table["mode"] == "single") & (table["state"] == "COMPLETE")] if len(table) else table
+    for (c, s), sub in done.groupby(["controller", "seed"], sort=False):
+        sub = sub.sort_values(["slot", "number"]).reset_index(drop=True)
+        space = tuning.space(c)
+        for frac in BUDGETS:
+            first = sub.iloc[:max(1, math.ceil(frac * len(sub)))]
+            row = first.sort_values(["value", "number"]).iloc[0]
+            point = {t.name: _point_value(t, row[f"param_{t.name}"]) for t in space.tunables}
+            out[(c, int(s), frac)] = (point, space.gains_dict(point), row)
+    return out
+
+
+def budget_label(controller: str, seed: int, fraction: float) -> str:
+    """Label of the gains tuned with a ``fraction`` of the trials in the held-out campaign."""
+    return f"{tuned_label(controller, seed)}-at{round(100 * fraction)}"
+
+
 def _convergence(result: TuningResult) -> None:
     """Convergence per study, and the training ranks at a quarter, half and all of the budget."""
     import pandas as pd
@@ -318,7 +350,7 @@ def _convergence(result: TuningResult) -> None:
     result.convergence = pd.DataFrame(rows)
     ranks = []
     for s in result.tuning.seeds:
-        for frac in (0.25, 0.5, 1.0):
+        for frac in BUDGETS:
             scores = {c: b[max(0, math.ceil(frac * len(b)) - 1)] for (c, ss), b in curves.items() if ss == s}
             order = sorted(scores, key=lambda n: (scores[n], n))
             ranks += [{"controller": c, "seed": s, "budget": frac, "rank": order.index(c) + 1} for c in order]
@@ -326,12 +358,14 @@ def _convergence(result: TuningResult) -> None:
     result.rank_intervals = rank_intervals(None, result.training_ranks)
 
 
-def rank_intervals(ranking, training_ranks) -> object:
-    """Per controller: the held-out rank's min / median / max over seeds, the training rank's
-    over seeds and budgets, and whether either flips (min != max). pandas DataFrame."""
+def rank_intervals(ranking, training_ranks, heldout_ranks=None) -> object:
+    """Per controller: the held-out rank's min / median / max over seeds, the held-out rank's
+    over seeds and budgets (``heldout_ranks``, :func:`heldout_budget_ranks`), the training
+    rank's over seeds and budgets, and whether each flips (min != max). pandas DataFrame."""
     import pandas as pd
 
     rows = []
+    hb = heldout_ranks if heldout_ranks is not None and len(heldout_ranks) else None
     held = ranking[ranking["seed"] != "default"] if ranking is not None else None
     for c in dict.fromkeys(training_ranks["controller"]) if len(training_ranks) else ():
         row = {"controller": c}
@@ -339,11 +373,57 @@ def rank_intervals(ranking, training_ranks) -> object:
             r = held[held["controller"] == c]["rank"].astype(float)
             row.update(heldout_rank_min=int(r.min()), heldout_rank_median=float(r.median()),
                        heldout_rank_max=int(r.max()), heldout_flips=bool(r.min() != r.max()))
+        if hb is not None:
+            r = hb[hb["controller"] == c]["rank"]
+            row.update(heldout_budget_rank_min=int(r.min()), heldout_budget_rank_max=int(r.max()),
+                       heldout_budget_flips=bool(r.min() != r.max()))
         tr = training_ranks[training_ranks["controller"] == c]["rank"]
         row.update(training_rank_min=int(tr.min()), training_rank_max=int(tr.max()),
                    training_flips=bool(tr.min() != tr.max()))
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def heldout_budget_ranks(tuning: Tuning, runs, labels: dict) -> object:
+    """The held-out rank per (seed, budget): every controller's gains at a quarter, half and all
+    of its trials judged by the tuning objective on the held-out runs.
+
+    Parameters
+    ----------
+    tuning : Tuning
+    runs : pandas.DataFrame
+        The held-out rows (both boxes' draws).
+    labels : dict
+        ``{(controller, seed, fraction): (label, trial number)}``: the held-out label that ran
+        those gains (the tuned label at the whole budget, the defaults' where the best trial was
+        the defaults, else :func:`budget_label`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``seed``, ``budget``, ``controller``, ``trial``, ``label``, ``heldout_objective``,
+        ``rank`` (1 = best, ties by name), ``flips`` (the controller's held-out rank differs
+        between this seed's budgets).
+    """
+    import pandas as pd
+
+    cache, rows = {}, []
+    for s in tuning.seeds:
+        for frac in BUDGETS:
+            scores = {}
+            for c in tuning.controllers:
+                if (c, s, frac) not in labels:
+                    continue
+                label, number = labels[(c, s, frac)]
+                if label not in cache:
+                    cache[label] = tuning.objective.value(tuning.objective.summarize(runs[runs["controller"] == label]))
+                scores[c] = (cache[label], number, label)
+            order = sorted(scores, key=lambda n: (scores[n][0], n))
+            rows += [{"seed": s, "budget": frac, "controller": c, "trial": scores[c][1], "label": scores[c][2],
+                      "heldout_objective": scores[c][0], "rank": order.index(c) + 1} for c in order]
+    t = pd.DataFrame(rows, columns=["seed", "budget", "controller", "trial", "label", "heldout_objective", "rank"])
+    spread = t.groupby(["seed", "controller"])["rank"].transform(lambda r: r.min() != r.max())
+    return t.assign(flips=spread.astype(bool))
 
 
 def front_candidates(result: TuningResult) -> dict:
@@ -566,7 +646,20 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
     tuned = {tuned_label(c, s): (c, g) for (c, s), (_, g, _) in result.tuned.items()}
     # the Pareto studies' training fronts are candidates: their fronts are drawn on held-out runs
     candidates = front_candidates(result) if tuning.multi_objective else {}
-    labels = {**tuned, **{lab: (c, g) for lab, (c, _, _, g) in candidates.items()}}
+    # the gains at a quarter and half of each study's trials, judged held out too (one label per
+    # distinct trial: the tuned gains' own label, or the defaults' where trial 0 was still the best)
+    budget_labels, at_budget, judged_at = {}, {}, {}
+    for (c, s, frac), (_, g, row) in budget_trials(tuning, result.trials).items():
+        number = int(row["number"])
+        if number == int(result.tuned[(c, s)][2]["number"]):
+            label = tuned_label(c, s)
+        elif bool(row.get("default", False)):
+            label = c
+        else:
+            label = at_budget.setdefault((c, s, number), budget_label(c, s, frac))
+            budget_labels[label] = (c, g)
+        judged_at[(c, s, frac)] = (label, number)
+    labels = {**tuned, **budget_labels, **{lab: (c, g) for lab, (c, _, _, g) in candidates.items()}}
     campaign = tuning.heldout_campaign(labels)
     ex = executor if not campaign.in_memory_only else None
     result.heldout_result = execute_campaign(campaign, executor=ex)
@@ -613,7 +706,8 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
         rows.append({"seed": "default", "controller": c, "heldout_objective": defaults[c], "rank": math.nan,
                      "default_objective": defaults[c], "worse_than_default": False, "converged": None})
     result.ranking = pd.DataFrame(rows)
-    result.rank_intervals = rank_intervals(result.ranking, result.training_ranks)
+    result.heldout_ranks = heldout_budget_ranks(tuning, runs, judged_at)
+    result.rank_intervals = rank_intervals(result.ranking, result.training_ranks, result.heldout_ranks)
     result.tau = kendall_tau(rankings) if len(rankings) > 1 else {}
     if tuning.claims:
         claims = list(tuning.claims)
