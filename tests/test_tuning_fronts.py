@@ -179,7 +179,8 @@ def test_heldout_ranks_over_budgets_show_the_flips():
     # held-out MSE per label: a is better than b at the quarter budget, worse after; c always last
     mse = {"a-q": 0.1, "b-q": 0.2, "a-h": 0.3, "b-h": 0.15, "a": 0.3, "b": 0.15, "c": 0.9}
     runs = pd.DataFrame([{"controller": lab, "outcome": "ok", "mse": m + d, "chattering_energy": 0.0,
-                          "saturation_fraction": 0.0, "tip_peak": 0.0} for lab, m in mse.items() for d in (-0.01, 0.01)])
+                          "saturation_fraction": 0.0, "tip_peak": 0.0}
+                         for lab, m in mse.items() for d in (-0.01, 0.01)])
     labels = {("a", 0, 0.25): ("a-q", 3), ("a", 0, 0.5): ("a-h", 9), ("a", 0, 1.0): ("a", 9),
               ("b", 0, 0.25): ("b-q", 1), ("b", 0, 0.5): ("b-h", 6), ("b", 0, 1.0): ("b", 6),
               ("c", 0, 0.25): ("c", 0), ("c", 0, 0.5): ("c", 0), ("c", 0, 1.0): ("c", 0)}

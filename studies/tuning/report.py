@@ -253,7 +253,8 @@ def tuning_markdown(result) -> str:
         lines += ["Kendall's tau of the held-out ranking between seeds: "
                   + ", ".join(f"{a} vs {b}: {t:.2f}" for (a, b), t in result.tau.items()), ""]
     if result.hypervolume is not None:
-        hv = result.hypervolume.groupby("controller")["hypervolume_fraction"].agg(["mean", "std", "min", "max"]).reset_index()
+        hv = (result.hypervolume.groupby("controller")["hypervolume_fraction"]
+              .agg(["mean", "std", "min", "max"]).reset_index())
         a, b = tu.objective.pareto
         lines += [f"## Pareto fronts on the held-out draws: hypervolume at the reference point "
                   f"({result.reference[0]:.4g}, {result.reference[1]:.4g})", "",
