@@ -58,6 +58,11 @@ def add_commands(sub) -> None:
     add_common(p)
     add_experiment_options(p)
     add_controller_options(p)
+    p.add_argument("--information", choices=("preview", "sample"), default="preview",
+                   help="what the controllers know of the reference (docs/decisions.md#information-settings): "
+                        "preview (default: NMPC and lq-preview see it over their horizon, marked '(preview)') "
+                        "or sample (no controller sees the future reference; those that could are marked "
+                        "'(sample)')")
     p.add_argument("--format", choices=FIGURE_FORMATS, default="png", help="figure format (default png)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr (the same as --no-progress)")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
@@ -97,6 +102,9 @@ def _cmd_compare(args) -> int:
     options = parse_controller_options(args.controller_options, controllers)
     controllers = controller_specs(controllers, options)
     labels = {(c if isinstance(c, str) else c.label): display_label(c) for c in controllers}
+    if args.information == "sample":  # the previewing controllers are held to the current sample: said in every table
+        labels = {k: v.removesuffix(" (preview)") + (" (sample)" if v.endswith(" (preview)") else "")
+                  for k, v in labels.items()}
     out = check_output_dir(args.out)  # before any run: a bad folder costs no simulation
     if "netcdf" in (args.export or ()):  # .mat needs SciPy only
         require_extra("xarray", "interop", "crane compare --export netcdf")
@@ -115,23 +123,28 @@ def _cmd_compare(args) -> int:
     if preview:
         print(f"  {', '.join(preview)}: sees the reference over its prediction horizon; the others see only "
               "its current sample (docs/decisions.md#nmpc)")
+    if args.information == "sample":
+        print("  information setting: sample by sample, no controller sees the future reference "
+              "(docs/decisions.md#information-settings)")
     sys.stdout.flush()
     if not quiet:
         _prepare_plants(scs)
-    study = run_study(controllers, scs, n_seeds=args.seeds, progress=not quiet)
+    study = run_study(controllers, scs, n_seeds=args.seeds, progress=not quiet, information=args.information)
     try:
         study.write(out / "study", timeseries=not args.no_timeseries)
         # the tables say which controller previews
         marked = replace(study, runs=study.runs.replace({"controller": labels}))
         paths = write_tables(marked, out)
-        note = f"; {', '.join(preview)} previews the reference" if preview else ""
+        note = (f"; {', '.join(preview)} previews the reference" if preview else
+                "; sample by sample: no controller sees the future reference" if args.information == "sample" else "")
         figs = [] if args.no_figures else plot_scenarios(study, out / "figures", fmt=args.format,
                                                          descriptions={s.name: s.description + note for s in scs})
     except OSError as exc:  # full disk, folder removed meanwhile
         print(f"crane compare: error: writing the results into {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     print()
-    print("Means over seeds; ∞ = never settled, — = undefined; settling, rise and overshoot measure the "
+    print(f"Means over seeds{'; information setting sample by sample' if args.information == 'sample' else ''}; "
+          "∞ = never settled, — = undefined; settling, rise and overshoot measure the "
           f"reference's last move{_last_moves(scs)}")
     print()
     print(to_markdown(comparison_table(marked.runs)))

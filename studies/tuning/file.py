@@ -17,6 +17,8 @@ A complete file (see ``examples/tune_paper.toml``)::
     population = 10                  # NSGA-II population
     output = "out/tune-paper"        # optional, relative to this file (default results/tune/<name>)
     storage = "postgresql://u@host/db"   # optional; default one SQLite file per study in <output>/tuning/
+    information = "sample"           # optional: no controller sees the future reference (default
+                                     # "preview": NMPC and lq-preview see it over their horizon)
 
     [convergence]                    # optional: run each study until converged, trials the ceiling
     tolerance = 0.005                # at most 0.5 % better ...
@@ -78,9 +80,9 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..experiment import (LIMITS, PAPER_CLAIMS, Checker, ExecutorSettings, StatisticsSettings, TomlFileError, as_toml,
-                          bootstrap_from_table, check_metrics, executor_from_table, first_line, parse_study_file,
-                          read_toml)
+from ..experiment import (INFORMATION_SETTINGS, LIMITS, PAPER_CLAIMS, Checker, ExecutorSettings, StatisticsSettings,
+                          TomlFileError, as_toml, bootstrap_from_table, check_metrics, executor_from_table, first_line,
+                          parse_study_file, read_toml)
 
 __all__ = ["TuningFile", "TuningFileError", "load_tuning_file", "check_storage_url"]
 
@@ -174,7 +176,8 @@ _TOP = {"tuning": ("table", True), "convergence": ("table", False), "parameters"
         "space": ("table", False), "executor": ("table", False), "statistics": ("table", False)}
 _TUNING = {"name": ("str", True), "controllers": ("list[str]", True), "sampler": ("str", False),
            "trials": ("int", True), "seeds": ("any", False), "multi_objective": ("bool", False),
-           "population": ("int", False), "output": ("str", False), "storage": ("str", False)}
+           "population": ("int", False), "output": ("str", False), "storage": ("str", False),
+           "information": ("str", False)}
 _DRAWS = {"scenarios": ("list[str]", True), "draws": ("int", True), "seed": ("int", True),
           "duration": ("float", False)}
 _HELDOUT = {**_DRAWS, "outside": ("float", False), "widen": ("float", False)}
@@ -241,6 +244,9 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
         why = check_storage_url(tu["storage"])
         if why:
             ck.value("[tuning]", "storage", tu["storage"], why)
+    information = tu.get("information", "preview")
+    if information not in INFORMATION_SETTINGS:
+        ck.value("[tuning]", "information", information, f"must be one of {', '.join(INFORMATION_SETTINGS)}")
     if not 2 <= tu.get("population", 10) <= 10_000:
         ck.value("[tuning]", "population", tu["population"], "must be an integer in [2, 10000]")
 
@@ -353,7 +359,7 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
                         seeds=tuple(seeds), multi_objective=tu.get("multi_objective", False),
                         population=tu.get("population", 10), spaces=spaces,
                         reference=None if reference is None else tuple(float(v) for v in reference), claims=claims,
-                        convergence=convergence)
+                        convergence=convergence, information=information)
     except ValueError as exc:  # the held-out draws overlap the training ones
         ck.fail("[heldout]", first_line(exc))
     from ..experiment import default_output

@@ -214,6 +214,14 @@ def _convergence_table(result):
     return pd.DataFrame(rows)
 
 
+#: The information setting of a tuning in one sentence (docs/decisions.md#information-settings).
+_INFORMATION = {
+    "preview": "Information setting *H-step preview*: NMPC and lq-preview see the reference over their horizon, "
+               "the others sample by sample.",
+    "sample": "Information setting *sample by sample*: no controller sees the future reference.",
+}
+
+
 def tuning_markdown(result) -> str:
     """The tuning's tables in Markdown: budget, held-out comparison, ranking, tau, fronts, claims."""
     import pandas as pd
@@ -227,7 +235,7 @@ def tuning_markdown(result) -> str:
              + " + ".join(f"{w:g} {m}" for m, w in tu.objective.terms.items())
              + f" + penalties (saturation beyond {tu.objective.saturation_limit:g}"
              + ("" if tu.objective.tip_bound is None else f", tip beyond {tu.objective.tip_bound:g} m")
-             + f"); a failed run scores {tu.objective.worst:g}.", "",
+             + f"); a failed run scores {tu.objective.worst:g}. " + _INFORMATION[tu.information], "",
              "## Closed-loop evaluations per controller", ""]
     ev = result.evaluations().reset_index()
     cr = result.criterion

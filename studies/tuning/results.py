@@ -681,9 +681,10 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
     kw = {} if statistics is None else dict(confidence=statistics.confidence, n_resamples=statistics.resamples,
                                             method=statistics.method, seed=statistics.seed)
     result.heldout = heldout_table(runs, {lab: c for lab, (c, _) in tuned.items()}, **kw)
-    if len(result.heldout):  # how each held-out scenario differs from the training
+    if len(result.heldout):  # how each held-out scenario differs from the training, in which setting
         kinds = dict(zip(runs["scenario"], runs["kind"]))
         result.heldout.insert(1, "kind", result.heldout["scenario"].map(kinds))
+        result.heldout.insert(2, "information", tuning.information)
     # the held-out ranking per seed: the tuning objective on the held-out runs
     rows, rankings = [], {}
     defaults = {c: tuning.objective.value(tuning.objective.summarize(runs[runs["controller"] == c]))
@@ -705,8 +706,8 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
     for c in tuning.controllers:  # the defaults, for reference
         rows.append({"seed": "default", "controller": c, "heldout_objective": defaults[c], "rank": math.nan,
                      "default_objective": defaults[c], "worse_than_default": False, "converged": None})
-    result.ranking = pd.DataFrame(rows)
-    result.heldout_ranks = heldout_budget_ranks(tuning, runs, judged_at)
+    result.ranking = pd.DataFrame(rows).assign(information=tuning.information)  # the setting, in the table
+    result.heldout_ranks = heldout_budget_ranks(tuning, runs, judged_at).assign(information=tuning.information)
     result.rank_intervals = rank_intervals(result.ranking, result.training_ranks, result.heldout_ranks)
     result.tau = kendall_tau(rankings) if len(rankings) > 1 else {}
     if tuning.claims:

@@ -17,8 +17,8 @@ import numpy as np
 
 from ocp_crane.checks import integer
 
-from ..experiment import (DEFAULT_METRICS, MAX_DRAWS, Campaign, Claim, ControllerSpec, ParameterRange, check_metrics,
-                          config_hash, run_seed)
+from ..experiment import (DEFAULT_METRICS, INFORMATION_SETTINGS, MAX_DRAWS, Campaign, Claim, ControllerSpec,
+                          ParameterRange, check_metrics, config_hash, run_seed)
 
 __all__ = ["Tuning", "DrawSpec", "Objective", "Convergence"]
 
@@ -210,12 +210,14 @@ class DrawSpec:
         """The draws from the parameters' own box (all of them without ``outside``)."""
         return self if self.n_outside == 0 else replace(self, draws=self.draws - self.n_outside, outside=0.0)
 
-    def campaign(self, name: str, controllers, metrics, *, chunk_size: int | None = None) -> Campaign:
-        """The campaign of ``controllers`` (ControllerSpecs) on these draws."""
+    def campaign(self, name: str, controllers, metrics, *, chunk_size: int | None = None,
+                 information: str = "preview") -> Campaign:
+        """The campaign of ``controllers`` (ControllerSpecs) on these draws, in the information
+        setting ``information`` (:attr:`Campaign.information <studies.experiment.campaign.Campaign>`)."""
         return Campaign(name=name, controllers=tuple(controllers), scenarios=self.scenarios,
                         parameters=self.parameters, draws=self.draws, seed=self.seed, plant=self.plant,
                         duration=self.duration, metrics=tuple(metrics),
-                        chunk_size=chunk_size or self.draws)
+                        chunk_size=chunk_size or self.draws, information=information)
 
     def to_config(self) -> dict:
         """The draws as a plain dict (hashed with the tuning; ``outside`` and ``widen`` only when
@@ -426,6 +428,10 @@ class Tuning:
     convergence : Convergence, optional
         Run each single-objective study until this criterion holds (within ``trials``);
         ``None``: exactly ``trials`` trials. The Pareto mode always runs ``trials``.
+    information : {"preview", "sample"}
+        The information setting of every training and held-out run (docs/decisions.md#information-settings):
+        ``"preview"`` (default) hands the reference over their horizon to the controllers that
+        can use it (NMPC, ``lq-preview``); ``"sample"``: no controller sees the future reference.
     """
 
     name: str
@@ -442,8 +448,12 @@ class Tuning:
     reference: tuple | None = None
     claims: tuple = ()
     convergence: Convergence | None = None
+    information: str = "preview"
 
     def __post_init__(self):
+        if self.information not in INFORMATION_SETTINGS:
+            raise ValueError(f"Tuning.information = {self.information!r} is not allowed: must be one of "
+                             f"{INFORMATION_SETTINGS}")
         object.__setattr__(self, "controllers", tuple(self.controllers))
         object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
         if not self.controllers or len(set(self.controllers)) != len(self.controllers):
@@ -468,7 +478,7 @@ class Tuning:
     def training_campaign(self, controller: str = "pid", gains: dict | None = None) -> Campaign:
         """The campaign of one trial: ``controller`` with ``gains`` on the training draws."""
         return self.training.campaign(f"{self.name}-train", (ControllerSpec(controller, gains=gains or {}),),
-                                      self.objective.metrics)
+                                      self.objective.metrics, information=self.information)
 
     def heldout_campaign(self, tuned: dict) -> Campaign:
         """Every controller with its defaults and its tuned gains on the held-out draws of the
@@ -476,14 +486,16 @@ class Tuning:
 
         ``tuned`` maps a label (``pid-tuned-s0``) to ``(controller, gains)``.
         """
-        return self.heldout.inside().campaign(f"{self.name}-heldout", self._heldout_specs(tuned), self._heldout_metrics)
+        return self.heldout.inside().campaign(f"{self.name}-heldout", self._heldout_specs(tuned), self._heldout_metrics,
+                                              information=self.information)
 
     def heldout_widened_campaign(self, tuned: dict) -> Campaign | None:
         """The same controllers on the held-out draws from the widened box (``[heldout] outside``), or None."""
         wide = self.heldout.widened()
         if wide is None:
             return None
-        return wide.campaign(f"{self.name}-heldout-widened", self._heldout_specs(tuned), self._heldout_metrics)
+        return wide.campaign(f"{self.name}-heldout-widened", self._heldout_specs(tuned), self._heldout_metrics,
+                             information=self.information)
 
     def _heldout_specs(self, tuned: dict) -> list:
         specs = [ControllerSpec(c) for c in self.controllers]
@@ -514,6 +526,8 @@ class Tuning:
             c["trials"] = self.trials
         if with_trials and self.convergence is not None:  # absent when off: fixed-count hashes stand
             c["convergence"] = self.convergence.to_config()
+        if self.information != "preview":  # absent at the default: the hashes of tunings without it stand
+            c["information"] = self.information
         return c
 
     @classmethod
