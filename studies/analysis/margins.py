@@ -44,10 +44,11 @@ import numpy as np
 
 from ocp_crane.blas import one_thread
 
-__all__ = ["Margins", "Crossing", "Loop", "DiscreteSystem", "pid_system", "lqr_system", "plant_system", "linear_form",
+__all__ = ["Margins", "Crossing", "Loop", "DiscreteSystem", "pid_system", "lqr_system", "lq_preview_system",
+           "plant_system", "linear_form",
            "loop_of", "loop_margins", "margins_of", "frequency_response", "frequency_grid", "closed_loop_poles",
            "margins_table", "margin_cases", "margins_row", "describe", "MarginCase", "MARGIN_CASES",
-           "DAMPING_CASES", "MARGIN_UNITS", "LINEAR_FORMS", "CROSSING_TOLERANCE", "MAX_DELAY_SAMPLES"]
+           "DAMPING_CASES", "MARGIN_UNITS", "LINEAR_FORMS", "REFERENCE_PATHS", "CROSSING_TOLERANCE", "MAX_DELAY_SAMPLES"]
 
 #: A crossing is kept when ``||L| - 1| <= tol`` (gain) or ``|arg L + 180°| <= tol`` degrees
 #: (phase, wrapped) at the bisected frequency.
@@ -307,12 +308,51 @@ def lqr_system(controller):
     return DiscreteSystem(closed @ I_LC, closed @ L, -K @ I_LC, -K @ L, controller.dt)
 
 
+def lq_preview_system(controller):
+    """A :class:`controllers.lq_preview.LqPreviewController` as a discrete system ``y -> u``.
+
+    Its law is ``u = -Kx x_hat - Ku u_prev + u_ref``: a static gain on the lifted state
+    ``[x_hat, u_prev]`` (as the LQR's on ``x_hat``) plus ``u_ref``, the reference's part, a
+    linear function of the reference alone (previewed or held) and zero at rest: feed-forward,
+    outside the loop, so the preview does not change the margins. With the current-form
+    Kalman filter predicted with the controller's own input (``x_hat = x_bar + L (y - C x_bar)``,
+    ``x_bar+ = Ad x_hat + Bd u``, ``u_prev+ = u``) the state ``[x_bar, u_prev]`` gives
+    ``u = -Kx (I - L C) x_bar - Ku u_prev - Kx L y``.
+
+    Returns
+    -------
+    DiscreteSystem
+        ``nx + 1`` states, 5 inputs, 1 output, sample time ``controller.dt``.
+    """
+    Ad, Bd, L, C = controller._Ad, controller._Bd[:, None], controller._L, controller._C
+    d = controller.design_
+    Kx, Ku = d.Kx[None, :], float(d.Ku)
+    n = Ad.shape[0]
+    I_LC = np.eye(n) - L @ C
+    Cu = np.hstack([-Kx @ I_LC, [[-Ku]]])            # u = Cu [x_bar; u_prev] + Du y
+    Du = -Kx @ L
+    A = np.vstack([np.hstack([Ad @ I_LC, np.zeros((n, 1))]) + Bd @ Cu, Cu])
+    B = np.vstack([Ad @ L + Bd @ Du, Du])
+    return DiscreteSystem(A, B, Cu, Du, controller.dt)
+
+
 #: Controller name -> its linear form ``controller -> DiscreteSystem`` (``y`` (5) -> ``u``).
 #: The LQ controllers only: the sliding-mode laws (HSMC, NN-SMC, the proposed one) switch, and
 #: NMPC's linear part is not defined apart from its constraints.
 LINEAR_FORMS = {
     "pid": lambda controller: pid_system(controller.gains, controller.dt),
     "lqr": lqr_system,
+    "lq-preview": lq_preview_system,
+}
+
+#: What of each linear controller's reference path the margins leave out (a column of
+#: :func:`margins_table`): the loop is broken at the plant input at rest, so a path from the
+#: reference alone is feed-forward and changes no margin.
+REFERENCE_PATHS = {
+    "pid": "the reference enters through the error (zero at rest)",
+    "lqr": "none beyond the state error (zero at rest)",
+    "lq-preview": "the previewed (or held) reference over the horizon: feed-forward, outside the loop; "
+                  "the margins are the same with and without preview",
 }
 
 
@@ -721,7 +761,8 @@ class MarginCase:
         """The :func:`margins_table` row."""
         return {"controller": self.controller, "case": self.case, "design": describe(self.design),
                 "plant": describe(self.plant), "input_delay": self.input_delay, **margins_row(self.margins),
-                "phase_margin_loss": self.design_margins.phase_margin - self.margins.phase_margin}
+                "phase_margin_loss": self.design_margins.phase_margin - self.margins.phase_margin,
+                "reference_path": REFERENCE_PATHS.get(self.controller, "")}
 
 
 def margin_cases(controllers=("pid", "lqr"), cases=None, *, dt: float = 0.1, input_delays=(0, 1),
@@ -791,8 +832,9 @@ def margins_table(controllers=("pid", "lqr"), cases=None, *, dt: float = 0.1, in
         ``controller, case, design, plant, input_delay, stable, spectral_radius, gain_margin,
         gain_margin_db, gain_margin_frequency, gain_margin_low, phase_margin, crossover,
         delay_margin`` (from the crossings), ``delay_margin_samples`` (from eigenvalues),
-        ``stable_gains, crossings, confirmed`` and ``phase_margin_loss``: the phase margin on the
-        design model minus that on the plant (same delay).
+        ``stable_gains, crossings, confirmed``, ``phase_margin_loss``: the phase margin on the
+        design model minus that on the plant (same delay), and ``reference_path``: what of the
+        reference path is feed-forward and outside the margins (:data:`REFERENCE_PATHS`).
     """
     import pandas as pd
 
@@ -805,7 +847,7 @@ MARGIN_UNITS = {"controller": "", "case": "", "design": "", "plant": "", "input_
                 "spectral_radius": "-", "gain_margin": "-", "gain_margin_db": "dB", "gain_margin_frequency": "rad/s",
                 "gain_margin_low": "-", "phase_margin": "deg", "crossover": "rad/s", "delay_margin": "s",
                 "delay_margin_samples": "samples", "stable_gains": "-", "crossings": "", "confirmed": "",
-                "phase_margin_loss": "deg"}
+                "phase_margin_loss": "deg", "reference_path": ""}
 
 
 def margins_row(m: Margins) -> dict:

@@ -53,7 +53,8 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("margins", help="stability margins of PID and LQR: both variants, mismatches, delay, damping",
                        description="Gain, phase and delay margins of the controllers with a linear form (PID, "
-                                   "LQR with its Kalman filter), each loop broken at the plant input: crossings "
+                                   "LQR with its Kalman filter, lq-preview's feedback part: its preview is "
+                                   "feed-forward), each loop broken at the plant input: crossings "
                                    "found on the sampled loop's frequency response and checked, every gain "
                                    "margin confirmed by closed-loop eigenvalues, delay margins from loops with "
                                    "delay states (studies/analysis/margins.py). Writes margins.csv and Bode and "
@@ -143,11 +144,11 @@ def _cmd_margins(args) -> int:
                     file = out / f"{kind}_{stem}.{args.format}"
                     plot(c.loop, c.margins, title=title, path=file)
                     figures.append(file)
-    head = f"{'controller':<6} {'case':<36} {'delay':>5} {'stable':>6} {'GM':>7} {'GM low':>7} {'PM [deg]':>8} " \
+    head = f"{'controller':<10} {'case':<36} {'delay':>5} {'stable':>6} {'GM':>7} {'GM low':>7} {'PM [deg]':>8} " \
            f"{'at [rad/s]':>10} {'DM [ms]':>8} {'DM [samples]':>12} {'confirmed':>9}"
     print(head)
     for r in table.itertuples():
-        print(f"{r.controller:<6} {r.case[:36]:<36} {r.input_delay:>5} {_num(r.stable):>6} {_num(r.gain_margin):>7} "
+        print(f"{r.controller:<10} {r.case[:36]:<36} {r.input_delay:>5} {_num(r.stable):>6} {_num(r.gain_margin):>7} "
               f"{_num(r.gain_margin_low):>7} {_num(r.phase_margin):>8} {_num(r.crossover):>10} "
               f"{_num(r.delay_margin * 1e3):>8} {_num(r.delay_margin_samples, '{:.0f}'):>12} {_num(r.confirmed):>9}"
               + ("" if r.stable else f"   stable gains {r.stable_gains}"))
