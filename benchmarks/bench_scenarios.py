@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     ok = runs.groupby(["scenario", "controller"])["status"].agg(lambda s: (s == "ok").mean()).rename("ok")
     table = runs.groupby(["scenario", "controller"], sort=False)[list(COLUMNS)].mean().join(ok)
     print(table.to_string(float_format=lambda v: f"{v:.4g}"))
-    bad = runs[runs["status"] != "ok"][["scenario", "controller", "seed_index", "status"]]
+    bad = runs[runs["status"] != "ok"][["scenario", "controller", "seed", "status"]]
     if len(bad):
         print(bad.to_string())
     print(f"\n{len(runs)} runs in {elapsed:.0f} s, load average {os.getloadavg()[0]:.2f}\n")
