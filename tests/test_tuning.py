@@ -261,7 +261,8 @@ def test_every_front_point_is_non_dominated_among_its_controllers_heldout_evalua
     # hypervolume fractions of the best front found lie in [0, 1]; the reference is the defaults' median
     hv = result.hypervolume
     assert set(hv["controller"]) == {"pid", "hsmc"}
-    assert ((hv["fraction_of_best"] >= 0) & (hv["fraction_of_best"] <= 1 + 1e-12)).all()
+    assert ((hv["hypervolume_fraction"] >= 0) & (hv["hypervolume_fraction"] <= 1 + 1e-12)).all()
+    assert hv["yardstick"].str.startswith("best front found").all()  # no frontier cached for drawn plants
     d = ev[(ev["source"] == "default")]
     assert result.reference == pytest.approx((np.median(d["mse_penalised"]), np.median(d["chattering_energy_objective"])))
     # fronts.csv: raw metrics and penalised objectives in separate columns
@@ -269,6 +270,8 @@ def test_every_front_point_is_non_dominated_among_its_controllers_heldout_evalua
     fronts = pd.read_csv(tmp_path / "fronts.csv")
     assert {"mse", "penalty", "mse_penalised", "chattering_energy", "saturation_fraction"} <= set(fronts.columns)
     assert np.allclose(fronts["mse_penalised"], fronts["mse"] + fronts["penalty"])
+    att = pd.read_csv(tmp_path / "attainment.csv")  # one seed: best = 50 % = worst = the front
+    assert set(att["level"]) == {"best", "50%", "worst"} and set(att["controller"]) == {"pid", "hsmc"}
 
 
 def test_no_trial_parameters_are_evaluated_twice_in_one_study():
@@ -463,6 +466,15 @@ def test_the_tuning_report_has_bands_over_seeds_and_says_what_converged(mo_tunin
     text = tuning_markdown(result)
     assert "## Convergence" in text and "| pid | no (1 of 1 seeds not)" in text
     assert "asks for >= 5 seeds" in text
+    # held-out ranks at a quarter, half and all of the trials: the gains each study had then, run held out
+    hr = result.heldout_ranks
+    assert set(hr["budget"]) == {0.25, 0.5, 1.0} and set(hr["controller"]) == {"pid", "hsmc"}
+    runs = result.heldout_runs
+    for row in hr.itertuples():
+        assert (runs["controller"] == row.label).any()  # every ranked label ran on the held-out draws
+        if row.budget == 1.0:
+            assert row.label == f"{row.controller}-tuned-s0"
+    assert {"heldout_budget_rank_min", "heldout_budget_flips"} <= set(result.rank_intervals.columns)
 
 
 # -- held-out that generalises --------------------------------------------------------------------

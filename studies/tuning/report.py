@@ -11,11 +11,16 @@
                                      where the tuned result is worse than the default
     convergence.csv                  per study: trials, converged, trials to convergence
     rank_intervals.csv               per controller: rank min / median / max over seeds (and budgets)
+    heldout_ranks.csv                held-out rank per seed and budget (the gains at a quarter, half
+                                     and all of the trials), with the flips
     claims.csv                       claims with default and with tuned controllers (held-out)
     fronts.csv, hypervolume.csv      the held-out fronts (raw metrics, penalty and penalised objectives
                                      in separate columns) and their hypervolumes
     figures/tuning_curve.png         best objective so far against trials: median and band over seeds
+    attainment.csv                   per controller the best-seed, 50 % and worst-seed attainment
+                                     curves of its held-out fronts (:mod:`studies.tuning.attainment`)
     figures/pareto.png               every controller's front; the weighted-sum optimum marked
+    figures/attainment.png           the attainment curves
     summary.md                       the tables above in Markdown (:func:`tuning_markdown`)
 """
 
@@ -209,6 +214,14 @@ def _convergence_table(result):
     return pd.DataFrame(rows)
 
 
+#: The information setting of a tuning in one sentence (docs/decisions.md#information-settings).
+_INFORMATION = {
+    "preview": "Information setting *H-step preview*: NMPC and lq-preview see the reference over their horizon, "
+               "the others sample by sample.",
+    "sample": "Information setting *sample by sample*: no controller sees the future reference.",
+}
+
+
 def tuning_markdown(result) -> str:
     """The tuning's tables in Markdown: budget, held-out comparison, ranking, tau, fronts, claims."""
     import pandas as pd
@@ -222,7 +235,7 @@ def tuning_markdown(result) -> str:
              + " + ".join(f"{w:g} {m}" for m, w in tu.objective.terms.items())
              + f" + penalties (saturation beyond {tu.objective.saturation_limit:g}"
              + ("" if tu.objective.tip_bound is None else f", tip beyond {tu.objective.tip_bound:g} m")
-             + f"); a failed run scores {tu.objective.worst:g}.", "",
+             + f"); a failed run scores {tu.objective.worst:g}. " + _INFORMATION[tu.information], "",
              "## Closed-loop evaluations per controller", ""]
     ev = result.evaluations().reset_index()
     cr = result.criterion
@@ -241,21 +254,23 @@ def tuning_markdown(result) -> str:
               "", _md(heldout_summary(result)), "## Held-out objective and rank", "", _md(result.ranking)]
     if result.rank_intervals is not None and len(result.rank_intervals):
         lines += ["Ranks over the sampler seeds (held-out) and over seeds and budgets of a quarter, half and all "
-                  "of the trials (training); a rank whose min and max differ flips:", "",
+                  "of the trials (held-out: the gains each study had at that budget, `heldout_ranks.csv`; and "
+                  "training); a rank whose min and max differ flips:", "",
                   _md(result.rank_intervals, "g")]
     if result.tau:
         lines += ["Kendall's tau of the held-out ranking between seeds: "
                   + ", ".join(f"{a} vs {b}: {t:.2f}" for (a, b), t in result.tau.items()), ""]
     if result.hypervolume is not None:
-        hv = result.hypervolume.groupby("controller")["fraction_of_best"].agg(["mean", "std", "min", "max"]).reset_index()
+        hv = (result.hypervolume.groupby("controller")["hypervolume_fraction"]
+              .agg(["mean", "std", "min", "max"]).reset_index())
         a, b = tu.objective.pareto
         lines += [f"## Pareto fronts on the held-out draws: hypervolume at the reference point "
                   f"({result.reference[0]:.4g}, {result.reference[1]:.4g})", "",
                   f"Each front: the non-dominated points among the controller's held-out evaluations (its defaults, "
                   f"its tuned gains, its NSGA-II training front), objectives `{a}` plus penalties and `{b}`. "
                   f"Reference point: {result.summary.get('reference_rule', 'given')}. Hypervolume as a fraction "
-                  "of the best front found (every controller's held-out fronts together; the hindsight frontier "
-                  "is not yet the yardstick), over the seeds:", "", _md(hv)]
+                  f"of the yardstick's at the same point, over the seeds; the yardstick: "
+                  f"{result.hypervolume['yardstick'].iloc[0]} (`hypervolume.csv`, column `yardstick`):", "", _md(hv)]
         if result.dominance:
             dom = pd.DataFrame([{"front": a, "over": b, "fraction dominated": f}
                                 for (a, b), f in result.dominance.items() if f > 0])
@@ -287,8 +302,10 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
                                       point=point, meta=meta))
     tables = {"trials.csv": result.trials, "heldout.csv": result.heldout, "heldout_runs.csv": result.heldout_runs,
               "ranking.csv": result.ranking, "claims.csv": result.claims, "hypervolume.csv": result.hypervolume,
-              "convergence.csv": result.convergence, "rank_intervals.csv": result.rank_intervals}
+              "convergence.csv": result.convergence, "rank_intervals.csv": result.rank_intervals,
+              "heldout_ranks.csv": result.heldout_ranks}
     tables["fronts.csv"] = result.front_table  # raw metric means, penalty, penalised objectives apart
+    tables["attainment.csv"] = result.attainment
     for name, df in tables.items():
         if df is not None and len(df):
             df.to_csv(folder / name, index=False)
@@ -303,6 +320,13 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
                 continue
             plt.close(fn(result, folder / "figures" / name))
             paths.append(folder / "figures" / name)
+        if result.attainment is not None and len(result.attainment):
+            from .attainment import plot_attainment
+
+            a, b = tu.objective.pareto
+            plt.close(plot_attainment(result.attainment, (f"{a}_penalised", f"{b}_objective"),
+                                      folder / "figures" / "attainment.png"))
+            paths.append(folder / "figures" / "attainment.png")
     return paths
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..experiment import canonical_json
+from .attainment import attainment_table
 from .spec import TUNED_SUFFIX, Tuning
 from .trials import (best_trials, create_studies, evaluate_gains, front_dominance, hypervolume_2d, kendall_tau,
                      pareto_front, run_trials, study_name, trial_line, trials_table)
@@ -201,10 +202,14 @@ class TuningResult:
         apart (``fronts.csv``).
     front_evaluations : pandas.DataFrame or None
         Every held-out evaluation the fronts are drawn from (:func:`heldout_points`).
+    attainment : pandas.DataFrame or None
+        Per controller the best-seed, 50 % and worst-seed attainment curves of its fronts over
+        the sampler seeds (:func:`~studies.tuning.attainment.attainment_table`).
     hypervolume : pandas.DataFrame or None
         Hypervolume per (controller, seed) at the common reference point, and as a fraction
-        of the best front found (every controller's together; the hindsight frontier's once
-        it exists).
+        of the hindsight frontier's where every held-out run's frontier is cached, else of the
+        best front found (every controller's together); the ``yardstick`` column says which
+        (:func:`hypervolume_fractions`).
     reference : tuple or None
         The common hypervolume reference point (given, or the median of the controllers'
         default held-out points: where the defaults live).
@@ -216,11 +221,14 @@ class TuningResult:
         a fixed-count tuning), ``trials_to_convergence`` (the first trial count at which it
         held; NaN if never) and ``improvement`` (over the last window at the end).
     rank_intervals : pandas.DataFrame or None
-        Per controller: the held-out rank's min / median / max over the seeds, the training
-        rank's over seeds and budgets (a quarter, half and all of each study's trials), and
-        whether each flips.
+        Per controller: the held-out rank's min / median / max over the seeds, the held-out
+        and the training rank's over seeds and budgets (a quarter, half and all of each study's
+        trials), and whether each flips.
     training_ranks : pandas.DataFrame or None
         The best training value's rank per (seed, budget fraction).
+    heldout_ranks : pandas.DataFrame or None
+        The held-out rank per (seed, budget fraction) of the gains each study had at that budget
+        (:func:`heldout_budget_ranks`), with the flips.
     summary : dict
         Wall times; ``trials_run`` and ``evaluations_run``: the trials and closed loops this
         process ran.
@@ -242,11 +250,13 @@ class TuningResult:
     fronts: dict = field(default_factory=dict)
     front_table: object = None
     front_evaluations: object = None
+    attainment: object = None
     hypervolume: object = None
     reference: tuple | None = None
     dominance: dict = field(default_factory=dict)
     convergence: object = None
     training_ranks: object = None
+    heldout_ranks: object = None
     rank_intervals: object = None
     summary: dict = field(default_factory=dict)
     judged: bool = True
@@ -374,6 +384,34 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     return result
 
 
+#: Fractions of each study's trials at which the ranks are taken (training and held out).
+BUDGETS = (0.25, 0.5, 1.0)
+
+
+def budget_trials(tuning: Tuning, table) -> dict:
+    """``{(controller, seed, fraction): (point, gains_dict, row)}``: per single-objective study
+    and budget fraction of :data:`BUDGETS`, the best trial among its first ``ceil(fraction n)``
+    (in trial order; ties to the earliest), the gains a tuning stopped there would have given."""
+    from .trials import _point_value
+
+    out = {}
+    done = table[(table["mode"] == "single") & (table["state"] == "COMPLETE")] if len(table) else table
+    for (c, s), sub in done.groupby(["controller", "seed"], sort=False):
+        sub = sub.sort_values(["slot", "number"]).reset_index(drop=True)
+        space = tuning.space(c)
+        for frac in BUDGETS:
+            first = sub.iloc[:max(1, math.ceil(frac * len(sub)))]
+            row = first.sort_values(["value", "number"]).iloc[0]
+            point = {t.name: _point_value(t, row[f"param_{t.name}"]) for t in space.tunables}
+            out[(c, int(s), frac)] = (point, space.gains_dict(point), row)
+    return out
+
+
+def budget_label(controller: str, seed: int, fraction: float) -> str:
+    """Label of the gains tuned with a ``fraction`` of the trials in the held-out campaign."""
+    return f"{tuned_label(controller, seed)}-at{round(100 * fraction)}"
+
+
 def _convergence(result: TuningResult) -> None:
     """Convergence per study, and the training ranks at a quarter, half and all of the budget."""
     import pandas as pd
@@ -394,7 +432,7 @@ def _convergence(result: TuningResult) -> None:
     result.convergence = pd.DataFrame(rows)
     ranks = []
     for s in result.tuning.seeds:
-        for frac in (0.25, 0.5, 1.0):
+        for frac in BUDGETS:
             scores = {c: b[max(0, math.ceil(frac * len(b)) - 1)] for (c, ss), b in curves.items() if ss == s}
             order = sorted(scores, key=lambda n: (scores[n], n))
             ranks += [{"controller": c, "seed": s, "budget": frac, "rank": order.index(c) + 1} for c in order]
@@ -402,12 +440,14 @@ def _convergence(result: TuningResult) -> None:
     result.rank_intervals = rank_intervals(None, result.training_ranks)
 
 
-def rank_intervals(ranking, training_ranks) -> object:
-    """Per controller: the held-out rank's min / median / max over seeds, the training rank's
-    over seeds and budgets, and whether either flips (min != max). pandas DataFrame."""
+def rank_intervals(ranking, training_ranks, heldout_ranks=None) -> object:
+    """Per controller: the held-out rank's min / median / max over seeds, the held-out rank's
+    over seeds and budgets (``heldout_ranks``, :func:`heldout_budget_ranks`), the training
+    rank's over seeds and budgets, and whether each flips (min != max). pandas DataFrame."""
     import pandas as pd
 
     rows = []
+    hb = heldout_ranks if heldout_ranks is not None and len(heldout_ranks) else None
     held = ranking[ranking["seed"] != "default"] if ranking is not None else None
     for c in dict.fromkeys(training_ranks["controller"]) if len(training_ranks) else ():
         row = {"controller": c}
@@ -415,11 +455,57 @@ def rank_intervals(ranking, training_ranks) -> object:
             r = held[held["controller"] == c]["rank"].astype(float)
             row.update(heldout_rank_min=int(r.min()), heldout_rank_median=float(r.median()),
                        heldout_rank_max=int(r.max()), heldout_flips=bool(r.min() != r.max()))
+        if hb is not None:
+            r = hb[hb["controller"] == c]["rank"]
+            row.update(heldout_budget_rank_min=int(r.min()), heldout_budget_rank_max=int(r.max()),
+                       heldout_budget_flips=bool(r.min() != r.max()))
         tr = training_ranks[training_ranks["controller"] == c]["rank"]
         row.update(training_rank_min=int(tr.min()), training_rank_max=int(tr.max()),
                    training_flips=bool(tr.min() != tr.max()))
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def heldout_budget_ranks(tuning: Tuning, runs, labels: dict) -> object:
+    """The held-out rank per (seed, budget): every controller's gains at a quarter, half and all
+    of its trials judged by the tuning objective on the held-out runs.
+
+    Parameters
+    ----------
+    tuning : Tuning
+    runs : pandas.DataFrame
+        The held-out rows (both boxes' draws).
+    labels : dict
+        ``{(controller, seed, fraction): (label, trial number)}``: the held-out label that ran
+        those gains (the tuned label at the whole budget, the defaults' where the best trial was
+        the defaults, else :func:`budget_label`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``seed``, ``budget``, ``controller``, ``trial``, ``label``, ``heldout_objective``,
+        ``rank`` (1 = best, ties by name), ``flips`` (the controller's held-out rank differs
+        between this seed's budgets).
+    """
+    import pandas as pd
+
+    cache, rows = {}, []
+    for s in tuning.seeds:
+        for frac in BUDGETS:
+            scores = {}
+            for c in tuning.controllers:
+                if (c, s, frac) not in labels:
+                    continue
+                label, number = labels[(c, s, frac)]
+                if label not in cache:
+                    cache[label] = tuning.objective.value(tuning.objective.summarize(runs[runs["controller"] == label]))
+                scores[c] = (cache[label], number, label)
+            order = sorted(scores, key=lambda n: (scores[n][0], n))
+            rows += [{"seed": s, "budget": frac, "controller": c, "trial": scores[c][1], "label": scores[c][2],
+                      "heldout_objective": scores[c][0], "rank": order.index(c) + 1} for c in order]
+    t = pd.DataFrame(rows, columns=["seed", "budget", "controller", "trial", "label", "heldout_objective", "rank"])
+    spread = t.groupby(["seed", "controller"])["rank"].transform(lambda r: r.min() != r.max())
+    return t.assign(flips=spread.astype(bool))
 
 
 def front_candidates(result: TuningResult) -> dict:
@@ -479,7 +565,7 @@ def heldout_points(result: TuningResult, candidates: dict) -> object:
 
 def best_front(fronts: dict) -> np.ndarray:
     """The non-dominated points of every front together: the best front found, the yardstick of
-    :func:`hypervolume_fractions` unless a hindsight frontier is given as its ``yardstick``."""
+    :func:`hypervolume_fractions` when no hindsight frontier is given."""
     allp = [f for f in fronts.values() if len(f)]
     if not allp:
         return np.zeros((0, 2))
@@ -487,19 +573,110 @@ def best_front(fronts: dict) -> np.ndarray:
     return union[pareto_front(union)]
 
 
-def hypervolume_fractions(fronts: dict, reference, yardstick=None) -> object:
-    """Hypervolume of every front at ``reference`` and as a fraction of the yardstick's (default
-    :func:`best_front`: each front's points are among its points, so the fraction is in [0, 1];
-    NaN when the yardstick dominates nothing inside the reference box). pandas DataFrame."""
+#: The metrics of a hindsight frontier's points (:mod:`studies.analysis.frontier`): fronts in
+#: other metrics have no frontier yardstick.
+FRONTIER_METRICS = ("mse", "chattering_energy")
+
+
+def heldout_frontier(campaigns, pareto, lookup=None) -> tuple:
+    """The hindsight frontier of the held-out draws as a whole, in the fronts' coordinates, when
+    every held-out run's frontier is cached.
+
+    A front point is a mean over the held-out runs (every run weighs the same), so the yardstick
+    is the mean over the runs of each run's unbounded frontier point at the same activity weight
+    ``lambda``: the mean of per-run minimisers of ``MSE + lambda activity`` minimises the mean of
+    that sum, so it lies on the trade-off of the means (where the points are global optima).
+    Its MSE is the raw MSE: a lower bound on a front's penalised one.
+
+    Parameters
+    ----------
+    campaigns : sequence of Campaign
+        The held-out campaigns (the training box's and the widened box's draws).
+    pareto : tuple of 2 str
+        The fronts' metrics (:attr:`~studies.tuning.spec.Objective.pareto`).
+    lookup : callable, optional
+        ``lookup(scenario, seed, params, grid) -> Frontier or None``; default the cache only
+        (:func:`~studies.analysis.frontier.cached_frontier`: nothing is solved).
+
+    Returns
+    -------
+    points : ndarray, shape (n, 2), or None
+        (mean MSE [m^2], mean activity [N^2/s]) per ``lambda``, non-dominated; None when some
+        run has no cached frontier (on one grid: the full grid's, else the fast grid's) or the
+        fronts are in other metrics.
+    yardstick : str
+        What the fractions are against (a column of ``hypervolume.csv``).
+    """
+    from ..analysis import FAST_GRID, FULL_GRID, cached_frontier
+
+    if tuple(pareto) != FRONTIER_METRICS:
+        return None, (f"best front found (the fronts are in {tuple(pareto)}, a frontier in {FRONTIER_METRICS})")
+    if lookup is None:
+        def lookup(sc, seed, prm, grid):
+            return cached_frontier(sc, seed, params=prm, grid=grid)
+    plan = [(ch.scenario, int(seed), prm) for cp in campaigns for ch in cp.chunks()
+            for seed, prm in zip(ch.seeds, ch.params)]
+    if not plan:
+        return None, "best front found (no held-out runs)"
+    for grid_name, grid in (("full", FULL_GRID), ("fast", FAST_GRID)):
+        per_run = []
+        for sc, seed, prm in plan:
+            f = lookup(sc, seed, prm, grid)
+            if f is None:
+                break
+            free = sorted((p.activity_weight, p.mse, p.activity) for p in f.points if p.sway_bound is None)
+            per_run.append([(m, a) for _, m, a in free])
+        if len(per_run) == len(plan) and len({len(r) for r in per_run}) == 1:
+            mean = np.mean(np.array(per_run, dtype=float), axis=0)  # (lambdas, 2), every run weighs the same
+            return (mean[pareto_front(mean)],
+                    f"hindsight frontier ({grid_name} grid, mean of {len(plan)} held-out runs per lambda)")
+    return None, f"best front found (no cached hindsight frontier for every one of the {len(plan)} held-out runs)"
+
+
+def hypervolume_fractions(fronts: dict, reference, yardstick=None, yardstick_name: str | None = None) -> object:
+    """Hypervolume of every front at ``reference`` and as a fraction of a yardstick's.
+
+    Parameters
+    ----------
+    fronts : dict
+        ``{(controller, seed): array (n, 2)}``.
+    reference : tuple of 2 float
+        The common reference point.
+    yardstick : array_like, shape (m, 2), optional
+        The hindsight frontier's points (:func:`heldout_frontier`). Default: the best front
+        found (:func:`best_front`). A frontier is known only at its grid's points, so a front
+        can pass between them: the denominator is the hypervolume of the yardstick's points
+        together with every front's (their non-dominated set), which is the frontier's own
+        wherever it dominates every front, and each fraction lies in [0, 1].
+    yardstick_name : str, optional
+        What the yardstick is (the ``yardstick`` column).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Per front: ``hypervolume``, ``hypervolume_fraction`` (NaN when the yardstick dominates
+        nothing inside the reference box), ``yardstick``, ``yardstick_hypervolume``,
+        ``beyond_yardstick`` (front points no yardstick point weakly dominates; 0 without a
+        frontier), ``front_points``, ``reference_1``, ``reference_2``.
+    """
     import pandas as pd
 
-    yard = best_front(fronts) if yardstick is None else np.asarray(yardstick, dtype=float)
+    found = best_front(fronts)
+    if yardstick is None:
+        yard, name, given = found, yardstick_name or "best front found", np.zeros((0, 2))
+    else:
+        given = np.asarray(yardstick, dtype=float).reshape(-1, 2)
+        union = np.vstack([given, found])
+        yard, name = union[pareto_front(union)], yardstick_name or "hindsight frontier"
     total = hypervolume_2d(yard, reference) if len(yard) else 0.0
     rows = []
     for (c, s), f in fronts.items():
         hv = hypervolume_2d(f, reference) if len(f) else 0.0
+        beyond = sum(1 for p in np.asarray(f).reshape(-1, 2) if not np.any(np.all(given <= p, axis=1))) \
+            if len(given) else 0
         rows.append({"controller": c, "seed": s, "hypervolume": hv,
-                     "fraction_of_best": hv / total if total > 0 else math.nan, "front_points": len(f),
+                     "hypervolume_fraction": hv / total if total > 0 else math.nan, "yardstick": name,
+                     "yardstick_hypervolume": total, "beyond_yardstick": beyond, "front_points": len(f),
                      "reference_1": reference[0], "reference_2": reference[1]})
     return pd.DataFrame(rows)
 
@@ -521,6 +698,7 @@ def _fronts(result: TuningResult, points) -> None:
     import pandas as pd
 
     result.front_table = pd.concat(members, ignore_index=True) if members else None
+    result.attainment = attainment_table(fronts, tuple(cols))
     if tuning.reference is not None:
         ref, how = tuple(tuning.reference), "given in the tuning file"
     else:  # where the defaults live: the median of the controllers' defaults, per objective
@@ -529,8 +707,12 @@ def _fronts(result: TuningResult, points) -> None:
         how = "the median of the controllers' default held-out points"
     result.reference = ref
     result.summary["reference_rule"] = how
-    if ref is not None:
-        result.hypervolume = hypervolume_fractions(fronts, ref)
+    if ref is not None:  # against the hindsight frontier where every held-out run's is cached
+        campaigns = [r.campaign for r in (result.heldout_result, result.heldout_widened_result)
+                     if r is not None and r.campaign is not None]
+        yard, name = heldout_frontier(campaigns, tuning.objective.pareto)
+        result.summary["yardstick"] = name
+        result.hypervolume = hypervolume_fractions(fronts, ref, yardstick=yard, yardstick_name=name)
     first = tuning.seeds[0]
     result.dominance = front_dominance({c: f for (c, s), f in fronts.items() if s == first})
 
@@ -546,7 +728,20 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
     tuned = {tuned_label(c, s): (c, g) for (c, s), (_, g, _) in result.tuned.items()}
     # the Pareto studies' training fronts are candidates: their fronts are drawn on held-out runs
     candidates = front_candidates(result) if tuning.multi_objective else {}
-    labels = {**tuned, **{lab: (c, g) for lab, (c, _, _, g) in candidates.items()}}
+    # the gains at a quarter and half of each study's trials, judged held out too (one label per
+    # distinct trial: the tuned gains' own label, or the defaults' where trial 0 was still the best)
+    budget_labels, at_budget, judged_at = {}, {}, {}
+    for (c, s, frac), (_, g, row) in budget_trials(tuning, result.trials).items():
+        number = int(row["number"])
+        if number == int(result.tuned[(c, s)][2]["number"]):
+            label = tuned_label(c, s)
+        elif bool(row.get("default", False)):
+            label = c
+        else:
+            label = at_budget.setdefault((c, s, number), budget_label(c, s, frac))
+            budget_labels[label] = (c, g)
+        judged_at[(c, s, frac)] = (label, number)
+    labels = {**tuned, **budget_labels, **{lab: (c, g) for lab, (c, _, _, g) in candidates.items()}}
     campaign = tuning.heldout_campaign(labels)
     ex = executor if not campaign.in_memory_only else None
     result.heldout_result = execute_campaign(campaign, executor=ex)
@@ -568,9 +763,10 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
     kw = {} if statistics is None else dict(confidence=statistics.confidence, n_resamples=statistics.resamples,
                                             method=statistics.method, seed=statistics.seed)
     result.heldout = heldout_table(runs, {lab: c for lab, (c, _) in tuned.items()}, **kw)
-    if len(result.heldout):  # how each held-out scenario differs from the training
+    if len(result.heldout):  # how each held-out scenario differs from the training, in which setting
         kinds = dict(zip(runs["scenario"], runs["kind"]))
         result.heldout.insert(1, "kind", result.heldout["scenario"].map(kinds))
+        result.heldout.insert(2, "information", tuning.information)
     # the held-out ranking per seed: the tuning objective on the held-out runs
     rows, rankings = [], {}
     defaults = {c: tuning.objective.value(tuning.objective.summarize(runs[runs["controller"] == c]))
@@ -592,8 +788,9 @@ def _judge(result: TuningResult, *, executor, statistics) -> None:
     for c in tuning.controllers:  # the defaults, for reference
         rows.append({"seed": "default", "controller": c, "heldout_objective": defaults[c], "rank": math.nan,
                      "default_objective": defaults[c], "worse_than_default": False, "converged": None})
-    result.ranking = pd.DataFrame(rows)
-    result.rank_intervals = rank_intervals(result.ranking, result.training_ranks)
+    result.ranking = pd.DataFrame(rows).assign(information=tuning.information)  # the setting, in the table
+    result.heldout_ranks = heldout_budget_ranks(tuning, runs, judged_at).assign(information=tuning.information)
+    result.rank_intervals = rank_intervals(result.ranking, result.training_ranks, result.heldout_ranks)
     result.tau = kendall_tau(rankings) if len(rankings) > 1 else {}
     if tuning.claims:
         claims = list(tuning.claims)
