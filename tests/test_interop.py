@@ -23,7 +23,7 @@ from studies.interop import (ENV_IDS, ControllerPolicy, CraneEnv, CraneVectorEnv
                              result_to_dataset, write_mat, write_netcdf)
 from studies.metrics import control_energy, mse  # noqa: E402
 
-TOL = 1e-12
+TOL = 0.0  # bit for bit: the env and closed_loop compute the same operations
 NOISE = (1e-3, 2e-3, 1e-3, 2e-3, 1e-4)
 
 
@@ -33,15 +33,16 @@ def _noisy(name="random", **changes):
 
 
 def _episode(env, act, seed):
-    """Run one episode; ``act(obs, info) -> action``; return the stacked trajectory."""
+    """Run one episode; ``act(obs, info) -> action``; return the stacked trajectory (with the
+    exact float64 observations, ``info["observation_exact"]``)."""
     obs, info = env.reset(seed=seed)
-    states, observations, actions, rewards = [env.state], [obs], [], []
+    states, observations, actions, rewards = [env.state], [info["observation_exact"]], [], []
     while True:
         a = act(obs, info)
         obs, r, terminated, truncated, info = env.step(a)
         actions.append(float(np.asarray(a).reshape(-1)[0]))
         states.append(env.state)
-        observations.append(obs)
+        observations.append(info["observation_exact"])
         rewards.append(r)
         if terminated or truncated:
             return (np.array(states), np.array(observations), np.array(actions), np.array(rewards),
@@ -49,8 +50,9 @@ def _episode(env, act, seed):
 
 
 # -- 1. Gymnasium's checker, registration --------------------------------------------------
-_EXPECTED = ("A Box observation space minimum value is -infinity", "A Box observation space maximum value is "
-             "infinity", "For Box action spaces, we recommend using a symmetric and normalized space")
+# the force action space (the default, what a controller gives) is not normalised: Gymnasium says so;
+# actions="normalised" has no warning at all (tests/test_env_conventions.py)
+_EXPECTED = ("For Box action spaces, we recommend using a symmetric and normalized space",)
 
 
 @pytest.mark.parametrize("env_id", ["OcpCrane/Track-random-v0", "OcpCrane/Switch-v0"])
@@ -251,7 +253,7 @@ def test_vector_env_reset_seeding_matches_gymnasium_conventions():
         CraneVectorEnv("none", num_envs=0)
     venv.action_space.seed(0)
     obs, *_ = venv.step(venv.action_space.sample())
-    assert obs.shape == (3, 8) and obs.dtype == np.float64
+    assert obs.shape == (3, 8) and obs.dtype == np.float32
 
 
 # -- the wrappers: an agent in a study ---------------------------------------------------------

@@ -10,28 +10,42 @@ shipped controller's actions reproduces ``closed_loop`` for the same scenario an
 
 ==============  ===============================================================================
 observation     ``[x, x', w(L), w_t(L), w_y(L)]`` measured (with the scenario's sensor noise),
-                then ``[x_d, x_d', x_d'']``: shape (8,), float64, units
-                m, m/s, m, m/s, -, m, m/s, m/s² (:data:`OBSERVATION_LABELS`)
-action          trolley force ``u`` [N], shape (1,), in ``[u_min, u_max]`` of the scenario
-                (actions outside are clipped, like a controller's)
+                then ``[x_d, x_d', x_d'']``: shape (8,), float32, units
+                m, m/s, m, m/s, -, m, m/s, m/s² (:data:`OBSERVATION_LABELS`), in finite bounds
+                (:meth:`EpisodeSource.observation_bounds`): the trolley within the validity
+                envelope's track, the tip within its ``|w(L)| <= w_max``, the other measurements
+                within what the plant's :class:`~ocp_crane.StateEnvelope` allows (``sum_j |C_ij|
+                limit_j``), each widened by 8 noise standard deviations, the reference within its
+                own range (a constant entry within +-1); a noisy value beyond is clipped. ``info["observation_exact"]`` is the
+                unrounded float64 observation (what ``closed_loop`` gives a controller)
+action          ``actions="force"`` (default): the trolley force ``u`` [N], shape (1,), float64, in
+                ``[u_min, u_max]`` of the scenario; ``actions="normalised"``: ``a`` in ``[-1, 1]``,
+                float32, the force ``u = c + h a`` with ``c = (u_max + u_min) / 2`` and
+                ``h = (u_max - u_min) / 2`` (``u = u_max a`` for symmetric bounds).
+                Actions outside are clipped, like a controller's
 reward          ``-(w_e (e_{k+1}^2 + [k = 0] e_0^2) / (K + 1) + w_u dt u_k^2)`` for the step from
                 ``t_k`` to ``t_{k+1}``, ``e = x - x_d`` the true tracking error: over a whole
                 episode the rewards sum to ``-(w_e mse + w_u control_energy)``, the metrics
                 :func:`studies.metrics.mse` and :func:`studies.metrics.control_energy` of the same
-                run (:class:`RewardWeights`)
+                run (:class:`RewardWeights`). Its two terms are ``info["reward_tracking"]`` and
+                ``info["reward_effort"]`` (their sum is the reward, bit for bit)
 terminated      the state left the scenario's validity envelope
                 (:class:`~studies.experiment.envelope.ValidityEnvelope`, the one a study marks
                 invalid runs by) or the plant diverged; the state is then held at its last valid
                 value and ``info["status"]`` says why
-truncated       the scenario's duration is reached (``K = duration / dt`` steps)
+truncated       the scenario's duration is reached (``K = duration / dt`` steps, the registered
+                ``max_episode_steps``)
 ==============  ===============================================================================
 
 ``reset(seed=s)`` starts the run with run seed ``s`` (the seed a study gives
 ``closed_loop``): the disturbance noise, the sensor noise and, if ``parameters`` are given,
 the plant parameters are functions of it. ``reset()`` without a seed draws the next run
 seed from the environment's generator, so a sequence of resets after ``reset(seed=s)`` is
-reproducible. ``info`` carries ``time`` [s], ``run_seed``, ``status`` and, after a reset,
-the plant parameters ``params``.
+reproducible. ``info`` carries ``time`` [s], ``run_seed``, ``status``, ``observation_exact``,
+the step's reward terms ``reward_tracking`` and ``reward_effort``, the episode's constraint
+violations so far (``input_at_bound``: steps whose force was at ``u_min`` or ``u_max`` after
+clipping; ``tip_beyond_envelope``: steps that ended with ``|w(L)| > w_max``, which also
+terminate the episode) and, after a reset, the plant parameters ``params``.
 
 The registered ids (:data:`ENV_IDS`) are made by ``gymnasium.make`` after
 ``import studies.interop`` (or directly as ``gymnasium.make("studies.interop:OcpCrane/Track-v0")``).
@@ -47,14 +61,16 @@ import numpy as np
 from gymnasium import spaces
 
 from ocp_crane import SimulationDiverged
+from ocp_crane.batched import matvec_rows
 
 from ..experiment.envelope import ValidityEnvelope
 from ..experiment.scenarios import SCENARIOS, Scenario, get_scenario
 from ..run.batch import plant_for
 from ..run.simulation import measurement_rng
 
-__all__ = ["CraneEnv", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS",
-           "PARAMETER_STREAM", "register_envs", "env_id"]
+__all__ = ["CraneEnv", "RewardWeights", "OBSERVATION_LABELS", "ENV_IDS", "ACTION_KINDS",
+           "PARAMETER_STREAM", "register_envs", "env_id", "observation_bounds", "to_observation32",
+           "force_from_normalised"]
 
 #: Observation entries, in order: the five measurements, then the reference.
 OBSERVATION_LABELS = ("x", "x_dot", "w_tip", "w_tip_dot", "w_tip_slope", "x_d", "x_d_dot", "x_d_ddot")
@@ -63,6 +79,62 @@ PARAMETER_STREAM = 0xA9A
 #: Version of the environments' definition (observation, action, reward, termination).
 ENV_VERSION = 0
 _FAMILIES = {"step": "Track", "quintic": "Smooth", "switching": "Switch"}
+#: The action spaces: forces [N], or ``[-1, 1]`` mapped to ``[u_min, u_max]``.
+ACTION_KINDS = ("force", "normalised")
+#: Noise standard deviations by which the measurement bounds are widened (a larger draw is clipped).
+NOISE_SIGMAS = 8.0
+
+
+def observation_bounds(scenario, envelope=None) -> tuple[np.ndarray, np.ndarray]:
+    """Finite bounds ``(low, high)`` (8,) float32 of the observations of ``scenario``.
+
+    The trolley's position within the validity envelope's track and the tip deflection within
+    its ``w_max`` (a state beyond ends the episode and is not observed), the other
+    measurements within ``sum_j |C_ij| limit_j`` of the plant's
+    :class:`~ocp_crane.StateEnvelope` (a state beyond diverged), each widened by
+    :data:`NOISE_SIGMAS` standard deviations of the sensor noise; the reference within its own
+    range (a constant entry within +-1 of it). Rounded outwards to float32.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    envelope : ValidityEnvelope, optional
+        Default: the scenario's.
+    """
+    envelope = scenario.validity if envelope is None else envelope
+    lo_x, hi_x, w_max = envelope.limits(scenario)
+    plant = plant_for(scenario.plant, scenario.dt)
+    model, env = plant.model, plant.envelope
+    limit = np.full(model.nx, env.velocity)
+    limit[0], limit[1:model.nz] = env.position, env.modal
+    C = model.output_matrix[:5]
+    reach = np.abs(C) @ limit
+    sigma = np.zeros(5) if scenario.measurement_noise is None else np.asarray(scenario.measurement_noise, float)
+    margin = NOISE_SIGMAS * sigma
+    low, high = -reach - margin, reach + margin
+    low[0], high[0] = lo_x - margin[0], hi_x + margin[0]
+    low[2], high[2] = -w_max - margin[2], w_max + margin[2]
+    ref = scenario.reference_array()
+    r_lo, r_hi = ref.min(axis=0), ref.max(axis=0)
+    flat = r_hi == r_lo  # a constant entry (a step's x_d'): a box of width 2, not 0
+    r_lo, r_hi = np.where(flat, r_lo - 1.0, r_lo), np.where(flat, r_hi + 1.0, r_hi)
+    low = np.concatenate([low, r_lo])
+    high = np.concatenate([high, r_hi])
+    low32, high32 = low.astype(np.float32), high.astype(np.float32)
+    low32 = np.where(low32 > low, np.nextafter(low32, np.float32(-np.inf)), low32)
+    high32 = np.where(high32 < high, np.nextafter(high32, np.float32(np.inf)), high32)
+    return low32, high32
+
+
+def to_observation32(observation, low, high) -> np.ndarray:
+    """The float32 observation an agent sees: ``observation`` (..., 8) rounded, then clipped to ``[low, high]``."""
+    return np.clip(np.asarray(observation).astype(np.float32), low, high)
+
+
+def force_from_normalised(a, u_min: float, u_max: float) -> np.ndarray:
+    """Forces [N] of normalised actions ``a`` (clipped to [-1, 1]): ``c + h a``, ``c``, ``h`` the bounds' centre and half-width."""
+    centre, half = 0.5 * (u_max + u_min), 0.5 * (u_max - u_min)
+    return centre + half * np.clip(np.asarray(a, dtype=float), -1.0, 1.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -114,9 +186,11 @@ class EpisodeSource:
     envelope : ValidityEnvelope, optional
         Default: the scenario's (:attr:`Scenario.validity`).
     reward : RewardWeights, optional
+    actions : {"force", "normalised"}
+        The action space (:data:`ACTION_KINDS`, see the module docstring).
     """
 
-    def __init__(self, scenario="none-v1", *, parameters=(), envelope=None, reward=None):
+    def __init__(self, scenario="none-v1", *, parameters=(), envelope=None, reward=None, actions="force"):
         from ..experiment.specs import ParameterRange
 
         sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
@@ -133,6 +207,9 @@ class EpisodeSource:
             raise ValueError(f"envelope = {envelope!r} is not allowed: must be a ValidityEnvelope")
         if not isinstance(reward, RewardWeights):
             raise ValueError(f"reward = {reward!r} is not allowed: must be a RewardWeights")
+        if actions not in ACTION_KINDS:
+            raise ValueError(f"actions = {actions!r} is not allowed: must be one of {', '.join(ACTION_KINDS)}")
+        self.actions = actions
         self.scenario, self.parameters, self.envelope, self.weights = sc, params, envelope, reward
         self.limits = envelope.limits(sc)  # (x_min, x_max, w_max) [m]
         self.plant = plant_for(sc.plant, sc.dt)
@@ -145,6 +222,7 @@ class EpisodeSource:
         self.L = sc.plant.L
         self.noise_std = None if sc.measurement_noise is None else np.asarray(sc.measurement_noise)
         self.nominal_vector = self.plant.param_vector(sc.plant)
+        self.obs_low, self.obs_high = observation_bounds(sc, envelope)
 
     def draw_params(self, run_seed: int):
         """The plant parameters of the run with ``run_seed`` (the scenario's without ``parameters``)."""
@@ -177,15 +255,22 @@ class EpisodeSource:
             noise = np.stack([measurement_rng(s).standard_normal((self.K + 1, 5)) for s in seeds]) * self.noise_std
         return forcing, params, P, noise
 
-    def observe(self, X: np.ndarray, k: np.ndarray, noise) -> np.ndarray:
-        """Observations (B, 8) of states ``X`` (B, nx) at samples ``k`` (B,)."""
-        Y = X @ self.C.T
+    def observe(self, X: np.ndarray, k: np.ndarray, noise) -> tuple[np.ndarray, np.ndarray]:
+        """Observations of states ``X`` (B, nx) at samples ``k`` (B,): the agent's (B, 8) float32
+        and the exact ones (B, 8) float64 (the measurements as ``closed_loop`` computes them)."""
+        Y = matvec_rows(X, self.C)  # closed_loop's fixed-order products: the same bits
         if noise is not None:
             Y = Y + noise
-        return np.concatenate([Y, self.reference[k]], axis=1)
+        exact = np.concatenate([Y, self.reference[k]], axis=1)
+        return to_observation32(exact, self.obs_low, self.obs_high), exact
 
-    def rewards(self, X_prev: np.ndarray, X_next: np.ndarray, u: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """Rewards (B,) of the steps from samples ``k`` to ``k + 1`` (see the module docstring)."""
+    def tips(self, X: np.ndarray) -> np.ndarray:
+        """Tip deflections w(L) (B,) [m] of states ``X`` (B, nx)."""
+        return matvec_rows(X, self.C[2:3])[:, 0]
+
+    def rewards(self, X_prev: np.ndarray, X_next: np.ndarray, u: np.ndarray, k: np.ndarray):
+        """Rewards (B,) of the steps from samples ``k`` to ``k + 1`` (see the module docstring),
+        and their terms ``(tracking, effort)`` (B,) each (``reward = tracking + effort``, bit for bit)."""
         e1 = X_next[:, 0] - self.reference[k + 1, 0]
         sq = e1 * e1
         first = k == 0
@@ -193,7 +278,8 @@ class EpisodeSource:
             e0 = X_prev[:, 0] - self.reference[0, 0]
             sq = sq + np.where(first, e0 * e0, 0.0)
         w = self.weights
-        return -(w.tracking * sq / (self.K + 1) + w.effort * self.dt * u * u)
+        cost_e, cost_u = w.tracking * sq / (self.K + 1), w.effort * self.dt * u * u
+        return -(cost_e + cost_u), -cost_e, -cost_u  # -(a + b) == -a + -b exactly: rounding is symmetric
 
     def validate(self, X_next: np.ndarray, t_next: np.ndarray):
         """``(bad, reasons)``: which runs (B,) stop at ``X_next`` (B, nx), and why (``{run: message}``).
@@ -201,7 +287,7 @@ class EpisodeSource:
         A run stops when it leaves the scenario's validity envelope or the plant's own
         :class:`~ocp_crane.StateEnvelope` (a non-finite or runaway state, :meth:`ocp_crane.Plant.check`).
         """
-        tip = X_next @ self.C[2]
+        tip = self.tips(X_next)
         bad = self.envelope.outside(X_next[:, 0], tip, self.limits)
         try:
             self.plant.check(X_next, 0.0)
@@ -225,12 +311,20 @@ class EpisodeSource:
     def spaces(self):
         """``(observation_space, action_space)`` of one run."""
         sc = self.scenario
-        obs = spaces.Box(-np.inf, np.inf, shape=(len(OBSERVATION_LABELS),), dtype=np.float64)
-        act = spaces.Box(sc.u_min, sc.u_max, shape=(1,), dtype=np.float64)
+        obs = spaces.Box(self.obs_low, self.obs_high, shape=(len(OBSERVATION_LABELS),), dtype=np.float32)
+        if self.actions == "normalised":
+            act = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        else:
+            act = spaces.Box(sc.u_min, sc.u_max, shape=(1,), dtype=np.float64)
         return obs, act
 
+    def at_bound(self, u: np.ndarray) -> np.ndarray:
+        """Which forces ``u`` (B,) [N] (clipped) are at ``u_min`` or ``u_max``."""
+        return (u <= self.scenario.u_min) | (u >= self.scenario.u_max)
+
     def clip(self, action, batch: int) -> np.ndarray:
-        """Actions as forces (batch,) [N], clipped to the scenario's bounds; non-finite or not numbers is an error."""
+        """Actions as forces (batch,) [N], clipped to the scenario's bounds (a normalised action
+        mapped first, :func:`force_from_normalised`); non-finite or not numbers is an error."""
         raw = np.asarray(action)
         if raw.dtype.kind not in "fiu":  # "1" and True would pass float(): a string or a flag is no force
             raise ValueError(f"action {action!r} is not allowed: must be numbers (forces [N]), not "
@@ -241,6 +335,8 @@ class EpisodeSource:
         u = u.reshape(batch)
         if not np.all(np.isfinite(u)):
             raise ValueError(f"action {u!r} is not allowed: must be finite forces [N]")
+        if self.actions == "normalised":
+            u = force_from_normalised(u, self.scenario.u_min, self.scenario.u_max)
         return np.clip(u, self.scenario.u_min, self.scenario.u_max)
 
 
@@ -256,6 +352,9 @@ class CraneEnv(gym.Env):
     envelope : ValidityEnvelope, optional
         Default: the scenario's.
     reward : RewardWeights, optional
+    actions : {"force", "normalised"}
+        Forces [N] (default, what a controller gives) or ``[-1, 1]`` mapped to ``[u_min, u_max]``
+        (what an agent's library expects).
     render_mode : {None, "rgb_array"}
         ``"rgb_array"``: :meth:`render` returns an image of the trolley and the deflected load.
 
@@ -272,9 +371,10 @@ class CraneEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, scenario="none-v1", *, parameters=(), envelope=None, reward=None,
+    def __init__(self, scenario="none-v1", *, parameters=(), envelope=None, reward=None, actions="force",
                  render_mode=None):
-        self.source = EpisodeSource(scenario, parameters=parameters, envelope=envelope, reward=reward)
+        self.source = EpisodeSource(scenario, parameters=parameters, envelope=envelope, reward=reward,
+                                    actions=actions)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode = {render_mode!r} is not allowed: must be None or 'rgb_array'")
         self.render_mode = render_mode
@@ -291,9 +391,10 @@ class CraneEnv(gym.Env):
 
         Returns
         -------
-        observation : ndarray, shape (8,)
+        observation : ndarray, shape (8,), float32
         info : dict
-            ``time`` [s], ``run_seed``, ``status``, ``params`` (the plant's CraneParams).
+            ``time`` [s], ``run_seed``, ``status``, ``observation_exact``, the violation counts
+            (0), ``params`` (the plant's CraneParams).
         """
         super().reset(seed=seed)
         run_seed = int(seed) if seed is not None else int(self.np_random.integers(2**32))
@@ -305,18 +406,22 @@ class CraneEnv(gym.Env):
         self._X = src.x0.copy()
         self._k = 0
         self._status = "ok"
+        self._counts = {"input_at_bound": 0, "tip_beyond_envelope": 0}
+        self._terms = {}
         return self._observation(), self._info(params=params[0])
 
     def step(self, action):
-        """Hold the force ``action`` [N] over one period.
+        """Hold the force ``action`` [N] (or the normalised action's force) over one period.
 
         Returns
         -------
-        observation : ndarray, shape (8,)
+        observation : ndarray, shape (8,), float32
         reward : float
         terminated, truncated : bool
         info : dict
-            ``time`` [s], ``run_seed``, ``status`` (``"ok"`` or why the run terminated).
+            ``time`` [s], ``run_seed``, ``status`` (``"ok"`` or why the run terminated),
+            ``observation_exact``, ``reward_tracking``, ``reward_effort``, ``input_at_bound``,
+            ``tip_beyond_envelope`` (see the module docstring).
         """
         if self._X is None:
             raise gym.error.ResetNeeded("call reset() before step()")
@@ -327,11 +432,13 @@ class CraneEnv(gym.Env):
         X_next = self.source.plant.step(self._X, float(u[0]), k * src.dt, self._forcing[k], self._P)
         kk = np.array([k])
         bad, reasons = src.validate(X_next[None, :], (kk + 1) * src.dt)
+        self._count(u, X_next[None, :])
         terminated = bool(bad[0])
         if terminated:
             self._status = reasons[0]
             X_next = self._X  # hold the last valid state, as closed_loop does
-        reward = float(src.rewards(self._X[None, :], X_next[None, :], u, kk)[0])
+        reward, tracking, effort = (float(v[0]) for v in src.rewards(self._X[None, :], X_next[None, :], u, kk))
+        self._terms = {"reward_tracking": tracking, "reward_effort": effort}
         self._X = X_next
         self._k = k + 1
         truncated = not terminated and self._k == src.K
@@ -368,10 +475,18 @@ class CraneEnv(gym.Env):
     def _observation(self):
         k = np.array([self._k])
         noise = None if self._noise is None else self._noise[k]
-        return self.source.observe(self._X[None, :], k, noise)[0]
+        obs, exact = self.source.observe(self._X[None, :], k, noise)
+        self._exact = exact[0]
+        return obs[0]
+
+    def _count(self, u, X_next):
+        src = self.source
+        self._counts["input_at_bound"] += int(src.at_bound(u)[0])
+        self._counts["tip_beyond_envelope"] += int(abs(src.tips(X_next)[0]) > src.limits[2])
 
     def _info(self, **extra):
-        return {"time": self.time, "run_seed": self._run_seed, "status": self._status, **extra}
+        return {"time": self.time, "run_seed": self._run_seed, "status": self._status,
+                "observation_exact": self._exact.copy(), **self._terms, **self._counts, **extra}
 
 
 def env_id(scenario: str) -> str:
@@ -412,7 +527,9 @@ def register_envs() -> list[str]:
 
     Each id has the single environment :class:`CraneEnv` as entry point and
     :class:`~studies.interop.vector_env.CraneVectorEnv` as vector entry point
-    (``gymnasium.make_vec(id, num_envs=B)``).
+    (``gymnasium.make_vec(id, num_envs=B)``), and the scenario's number of periods as
+    ``max_episode_steps``. ``gymnasium.make(id, actions="normalised")`` gives the action
+    space in ``[-1, 1]``.
 
     Returns
     -------
@@ -425,6 +542,7 @@ def register_envs() -> list[str]:
             continue
         gym.register(id=eid, entry_point="studies.interop.env:CraneEnv",
                      vector_entry_point="studies.interop.vector_env:CraneVectorEnv",
+                     max_episode_steps=get_scenario(scenario).n_periods,
                      kwargs={"scenario": scenario}, nondeterministic=False)
         new.append(eid)
     return new

@@ -31,6 +31,14 @@ class ControllerPolicy:
     controller : controllers.base.Controller
         Built for the environment's scenario (its ``dt`` and bounds), e.g.
         ``make_controller("lqr", design_params=sc.design_params, dt=sc.dt)``.
+    actions : {"force", "normalised"}
+        The environment's action space: the force [N], or the force mapped to ``[-1, 1]`` by the
+        controller's bounds (the inverse of :func:`~studies.interop.env.force_from_normalised`,
+        exact up to one rounding).
+
+    The controller reads ``info["observation_exact"]`` when the environment gives it (the
+    float64 measurements ``closed_loop`` gives a controller, so the episode reproduces it bit
+    for bit), else the observation.
 
     Examples
     --------
@@ -45,10 +53,15 @@ class ControllerPolicy:
     ((1,), True)
     """
 
-    def __init__(self, controller: Controller):
+    def __init__(self, controller: Controller, actions: str = "force"):
+        from .env import ACTION_KINDS
+
         if not isinstance(controller, Controller):
             raise ValueError(f"controller = {controller!r} is not allowed: must be a controllers.base.Controller")
+        if actions not in ACTION_KINDS:
+            raise ValueError(f"actions = {actions!r} is not allowed: must be one of {', '.join(ACTION_KINDS)}")
         self.controller = controller
+        self.actions = actions
         self.last_info_ = None
 
     def reset(self, *, seed=None, batch_size: int | None = None) -> None:
@@ -69,7 +82,7 @@ class ControllerPolicy:
             If the copies of a vector environment are at different times (a batched
             controller steps all its runs at one time).
         """
-        obs = np.asarray(observation, dtype=float)
+        obs = np.asarray(info.get("observation_exact", observation), dtype=float)
         single = obs.ndim == 1
         obs2 = obs[None, :] if single else obs
         t = np.asarray(info["time"], dtype=float)
@@ -78,6 +91,9 @@ class ControllerPolicy:
                              "one time (reset them together, or use one policy per copy)")
         u, self.last_info_ = self.controller.step(float(t.flat[0]), obs2[:, :5], obs2[:, 5:8])
         u = np.asarray(u, dtype=float).reshape(-1, 1)
+        if self.actions == "normalised":
+            c = self.controller
+            u = (u - 0.5 * (c.u_max + c.u_min)) / (0.5 * (c.u_max - c.u_min))
         return u[0] if single else u
 
 
@@ -87,9 +103,11 @@ class PolicyController(Controller):
     Parameters
     ----------
     policy : callable
-        ``policy(observations) -> actions`` with observations (B, 8) as the environment
-        gives them (:data:`~studies.interop.env.OBSERVATION_LABELS`) and actions (B,) or
-        (B, 1) [N]; clipped to ``[u_min, u_max]`` by the contract.
+        ``policy(observations) -> actions`` with observations (B, 8) float32 as the environment
+        gives them (:data:`~studies.interop.env.OBSERVATION_LABELS`, rounded to float32 and
+        clipped to ``observation_bounds``, :func:`~studies.interop.env.to_observation32`) and
+        actions (B,) or (B, 1): forces [N], or normalised actions in ``[-1, 1]`` with
+        ``actions="normalised"``; the force is clipped to ``[u_min, u_max]`` by the contract.
     dt : float
         Sample period [s].
     u_min, u_max : float
@@ -99,19 +117,41 @@ class PolicyController(Controller):
     reset : callable, optional
         ``reset(rngs)`` called at every :meth:`reset` with one generator per run (for a
         stateful or stochastic policy).
+    actions : {"force", "normalised"}
+        What the policy returns (the environment's ``actions``): a normalised action is mapped
+        to the force as the environment maps it (:func:`~studies.interop.env.force_from_normalised`).
+    observation_bounds : (ndarray, ndarray), optional
+        ``(low, high)`` (8,) float32 the observations are clipped to (the environment's,
+        :func:`~studies.interop.env.observation_bounds`); without them, only rounded.
+
+    With the same scenario, seeds, ``actions`` and bounds, a closed loop of this controller
+    equals the environment stepped by ``policy`` bit for bit.
 
     Examples
     --------
     >>> ctrl = PolicyController(lambda obs: 100.0 * (obs[:, 5] - obs[:, 0]), dt=0.1, name="p-law")
     >>> ctrl.reset(seed=0)
-    >>> u, info = ctrl.step(0.0, np.zeros((1, 5)), np.array([[1.2, 0.0, 0.0]]))
-    >>> u.tolist(), info["u_raw"].tolist()
-    ([120.0], [120.0])
+    >>> u, info = ctrl.step(0.0, np.zeros((1, 5)), np.array([[1.25, 0.0, 0.0]]))
+    >>> u.tolist(), info["u_raw"].tolist()       # the policy saw float32 observations
+    ([125.0], [125.0])
     """
 
     def __init__(self, policy: Callable, *, dt: float = 0.1, u_min: float = -200.0, u_max: float = 200.0,
-                 name: str = "policy", reset: Callable | None = None):
+                 name: str = "policy", reset: Callable | None = None, actions: str = "force",
+                 observation_bounds=None):
+        from .env import ACTION_KINDS
+
         super().__init__(dt=dt, u_min=u_min, u_max=u_max)
+        if actions not in ACTION_KINDS:
+            raise ValueError(f"actions = {actions!r} is not allowed: must be one of {', '.join(ACTION_KINDS)}")
+        if observation_bounds is None:
+            low = high = None
+        else:
+            low, high = (np.asarray(b, dtype=np.float32) for b in observation_bounds)
+            if low.shape != (8,) or high.shape != (8,) or not np.all(low <= high):
+                raise ValueError(f"observation_bounds = {observation_bounds!r} is not allowed: must be "
+                                 "(low, high), 8 values each, low <= high")
+        self.actions, self.observation_bounds = actions, (low, high)
         if not callable(policy):
             raise ValueError(f"policy = {policy!r} is not allowed: must be callable observations -> actions")
         if not isinstance(name, str) or not name:
@@ -125,19 +165,31 @@ class PolicyController(Controller):
             self._reset_hook(rngs)
 
     def _step(self, t, y, r):
-        obs = np.concatenate([y, r], axis=1)
+        from .env import force_from_normalised, to_observation32
+
+        low, high = self.observation_bounds
+        obs = np.concatenate([y, r], axis=1).astype(np.float32)
+        if low is not None:
+            obs = to_observation32(obs, low, high)
         u = np.asarray(self.policy(obs), dtype=float)
         B = y.shape[0]
         if u.size != B:
             raise ControllerError(f"{self.name}: the policy returned shape {u.shape} for {B} observation(s): "
                                   f"expected ({B},) or ({B}, 1)")
-        return u.reshape(B), {}
+        u = u.reshape(B)
+        if self.actions == "normalised":
+            if not np.all(np.isfinite(u)):  # the contract reports a non-finite input; clip would hide it
+                return u, {}
+            u = force_from_normalised(u, self.u_min, self.u_max)
+        return u, {}
 
 
-def policy_spec(policy: Callable, name: str = "policy", reset: Callable | None = None):
+def policy_spec(policy: Callable, name: str = "policy", reset: Callable | None = None, actions: str = "force"):
     """A :class:`~studies.experiment.specs.ControllerSpec` for ``run_study`` that wraps ``policy``.
 
-    Each scenario gets a :class:`PolicyController` with its ``dt`` and input bounds.
+    Each scenario gets a :class:`PolicyController` with its ``dt``, input bounds and the
+    environment's observation bounds (:func:`~studies.interop.env.observation_bounds`), so
+    the policy sees in a study what it sees in :class:`~studies.interop.env.CraneEnv`.
 
     Examples
     --------
@@ -149,7 +201,10 @@ def policy_spec(policy: Callable, name: str = "policy", reset: Callable | None =
     """
     from ..experiment.specs import ControllerSpec
 
+    from .env import observation_bounds
+
     def factory(sc):
-        return PolicyController(policy, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max, name=name, reset=reset)
+        return PolicyController(policy, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max, name=name, reset=reset,
+                                actions=actions, observation_bounds=observation_bounds(sc))
 
     return ControllerSpec(name, factory)

@@ -16,8 +16,11 @@ Seeding and autoreset follow Gymnasium 1.x:
   seed from its generator, as ``CraneEnv.reset()`` does) and returns the new first
   observation with reward 0 and ``terminated = truncated = False``.
 
-``info`` holds arrays over the copies: ``time`` [s] and ``run_seed``, each with its
-``_time``/``_run_seed`` mask, as Gymnasium's vector environments do.
+``info`` holds arrays over the copies, each with its ``_<key>`` mask, as Gymnasium's vector
+environments do: ``time`` [s], ``run_seed``, ``observation_exact`` (B, 8), and the single
+environment's ``reward_tracking``, ``reward_effort`` (after a step; 0 for a copy that was
+reset) and the episode's violation counts ``input_at_bound``, ``tip_beyond_envelope`` (a
+copy's counts are those of the episode its observation belongs to).
 """
 
 from __future__ import annotations
@@ -45,6 +48,11 @@ class CraneVectorEnv(VectorEnv):
         Plant parameters drawn at every reset of a copy (as :class:`~studies.interop.env.CraneEnv`).
     envelope : ValidityEnvelope, optional
     reward : RewardWeights, optional
+    actions : {"force", "normalised"}
+        The action space (as :class:`~studies.interop.env.CraneEnv`).
+    max_episode_steps : int, optional
+        Truncate after this many steps, at most the scenario's ``K`` (default; what
+        ``gymnasium.make_vec`` passes from the registration).
     render_mode : None
         Rendering is the single environment's.
 
@@ -67,13 +75,19 @@ class CraneVectorEnv(VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, scenario="none-v1", num_envs: int = 1, *, parameters=(), envelope=None,
-                 reward=None, render_mode=None):
+                 reward=None, actions="force", max_episode_steps=None, render_mode=None):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r} is not allowed: must be an integer >= 1")
         if render_mode is not None:
             raise ValueError(f"render_mode = {render_mode!r} is not allowed: the vector environment "
                              "does not render (render a CraneEnv)")
-        self.source = src = EpisodeSource(scenario, parameters=parameters, envelope=envelope, reward=reward)
+        self.source = src = EpisodeSource(scenario, parameters=parameters, envelope=envelope, reward=reward,
+                                          actions=actions)
+        T = src.K if max_episode_steps is None else max_episode_steps
+        if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or not 1 <= T <= src.K:
+            raise ValueError(f"max_episode_steps = {max_episode_steps!r} is not allowed: must be an integer in "
+                             f"[1, {src.K}] (the scenario's number of periods)")
+        self.max_episode_steps = int(T)
         self.scenario = src.scenario
         self.num_envs = B = int(num_envs)
         self.single_observation_space, self.single_action_space = src.spaces()
@@ -87,6 +101,10 @@ class CraneVectorEnv(VectorEnv):
         self._autoreset = np.zeros(B, dtype=bool)
         self._status = ["ok"] * B
         self._forcing = self._P = self._noise = None
+        self._exact = None
+        self._counts = {"input_at_bound": np.zeros(B, dtype=np.int64),
+                        "tip_beyond_envelope": np.zeros(B, dtype=np.int64)}
+        self._terms = {"reward_tracking": np.zeros(B), "reward_effort": np.zeros(B)}
         # one parameter column for every copy when nothing is drawn: the plant broadcasts it
         self._shared_P = not src.parameters
 
@@ -103,9 +121,9 @@ class CraneVectorEnv(VectorEnv):
 
         Returns
         -------
-        observations : ndarray, shape (B, 8)
+        observations : ndarray, shape (B, 8), float32
         info : dict
-            ``time`` (B,) [s], ``run_seed`` (B,), with their masks.
+            Arrays over the copies with their masks (see the module docstring).
         """
         B = self.num_envs
         if seed is None:
@@ -125,6 +143,8 @@ class CraneVectorEnv(VectorEnv):
         self._noise = None if src.noise_std is None else np.empty((B, src.K + 1, 5))
         self._reset_copies(np.arange(B), seeds)
         self._autoreset[:] = False
+        for v in self._terms.values():
+            v[:] = 0.0
         return self._observations(), self._info()
 
     def step(self, actions):
@@ -132,11 +152,11 @@ class CraneVectorEnv(VectorEnv):
 
         Returns
         -------
-        observations : ndarray, shape (B, 8)
+        observations : ndarray, shape (B, 8), float32
         rewards : ndarray, shape (B,)
         terminations, truncations : ndarray of bool, shape (B,)
         info : dict
-            ``time`` (B,) [s], ``run_seed`` (B,), with their masks.
+            Arrays over the copies with their masks (see the module docstring).
         """
         if self._X is None:
             raise RuntimeError("call reset() before step()")
@@ -152,17 +172,22 @@ class CraneVectorEnv(VectorEnv):
             X_prev = self._X[live]
             X_next = self._advance(live, k, u[live])
             bad, reasons = src.validate(X_next, (k + 1) * src.dt)
+            self._counts["input_at_bound"][live] += src.at_bound(u[live])
+            self._counts["tip_beyond_envelope"][live] += np.abs(src.tips(X_next)) > src.limits[2]
             if bad.any():
                 X_next[bad] = X_prev[bad]  # hold the last valid state
                 for j, msg in reasons.items():
                     self._status[live[j]] = msg
-            rewards[live] = src.rewards(X_prev, X_next, u[live], k)
+            rewards[live], self._terms["reward_tracking"][live], self._terms["reward_effort"][live] = \
+                src.rewards(X_prev, X_next, u[live], k)
             self._X[live] = X_next
             self._k[live] = k + 1
             terminated[live] = bad
-            truncated[live] = ~bad & (k + 1 == src.K)
+            truncated[live] = ~bad & (k + 1 == self.max_episode_steps)
         if restart.size:
             self._reset_copies(restart, [None] * restart.size)
+            for v in self._terms.values():
+                v[restart] = 0.0
         self._autoreset = terminated | truncated
         return self._observations(), rewards, terminated, truncated, self._info()
 
@@ -216,16 +241,23 @@ class CraneVectorEnv(VectorEnv):
         self._seeds[idx] = run_seeds
         self._X[idx] = src.x0
         self._k[idx] = 0
+        for v in self._counts.values():
+            v[idx] = 0
         for i in idx:
             self._status[i] = "ok"
 
     def _observations(self):
         k = self._k
         noise = None if self._noise is None else self._noise[np.arange(self.num_envs), k]
-        return self.source.observe(self._X, k, noise)
+        obs, self._exact = self.source.observe(self._X, k, noise)
+        return obs
 
     def _info(self):
         B = self.num_envs
-        mask = np.ones(B, dtype=bool)
-        return {"time": self._k * self.source.dt, "_time": mask, "run_seed": self._seeds.copy(),
-                "_run_seed": mask.copy()}
+        values = {"time": self._k * self.source.dt, "run_seed": self._seeds.copy(),
+                  "observation_exact": self._exact.copy(),
+                  **{k: v.copy() for k, v in self._terms.items()}, **{k: v.copy() for k, v in self._counts.items()}}
+        info = {}
+        for key, value in values.items():
+            info[key], info["_" + key] = value, np.ones(B, dtype=bool)
+        return info
