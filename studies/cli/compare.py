@@ -54,7 +54,11 @@ def add_commands(sub) -> None:
                         "Known: " + scenarios_help())
     p.add_argument("--gains", nargs="+", type=Path, default=(), metavar="FILE",
                    help="tuned-gains files (written by `crane tune`): each adds its controller with those "
-                        "gains, labelled <controller>-tuned, next to the defaults")
+                        "gains, labelled <controller>-tuned, next to the defaults; a policy file (written by "
+                        "`crane train`) adds its trained policy, labelled by its name")
+    p.add_argument("--allow-pickle", action="store_true",
+                   help="load a Stable-Baselines3 .zip given to --gains (it unpickles Python objects: its code "
+                        "runs here; never done without this flag)")
     add_common(p)
     add_experiment_options(p)
     add_controller_options(p)
@@ -88,7 +92,7 @@ def _cmd_compare(args) -> int:
               file=sys.stderr)
         return 2
     try:
-        controllers = list(controllers) + _tuned_specs(args.gains)
+        controllers = list(controllers) + _tuned_specs(args.gains, allow_pickle=args.allow_pickle)
     except ValueError as exc:
         print(f"crane compare: error: {exc}", file=sys.stderr)
         return 2
@@ -187,7 +191,9 @@ def _print_plugins(controllers, usable) -> None:
     from controllers.plugins import plugin_origin
 
     names = {c if isinstance(c, str) else c.name for c in controllers}
-    joined = [n for n in names if n not in CONTROLLER_NAMES + ABLATION_NAMES]
+    # a factory spec (a policy file's trained policy) is no plug-in: it comes from a file
+    factories = {c.name for c in controllers if not isinstance(c, str) and c.factory is not None}
+    joined = [n for n in names if n not in CONTROLLER_NAMES + ABLATION_NAMES and n not in factories]
     if joined:
         print("  plug-ins: " + ", ".join(f"{n} ({plugin_origin(n)})" for n in sorted(joined)))
     left = [n for n in usable if n not in names]
@@ -217,13 +223,23 @@ def _prepare_plants(scenarios) -> None:
         print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
 
 
-def _tuned_specs(paths) -> list:
-    """One ControllerSpec per tuned-gains file, labelled ``<controller>-tuned`` (``-tuned-2``, ...)."""
+def _tuned_specs(paths, *, allow_pickle: bool = False) -> list:
+    """One ControllerSpec per tuned-gains file, labelled ``<controller>-tuned`` (``-tuned-2``, ...),
+    or per policy file (:mod:`studies.interop.policyfile`), labelled by its name."""
     from ..experiment.gainsfile import load_gains_file
     from ..experiment.specs import ControllerSpec
+    from ..interop.policyfile import is_policy_file, policy_file_spec
 
     specs, labels = [], set()
     for path in paths:
+        if is_policy_file(path):
+            spec = policy_file_spec(path, allow_pickle=allow_pickle)
+            if spec.label in labels:
+                raise ValueError(f"{path.name}: a second controller labelled {spec.label!r}: give each policy its "
+                                 "own name")
+            labels.add(spec.label)
+            specs.append(spec)
+            continue
         controller, gains, _ = load_gains_file(path)
         label, k = f"{controller}-tuned", 1
         while label in labels:

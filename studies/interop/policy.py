@@ -20,6 +20,8 @@ import numpy as np
 
 from controllers import Controller, ControllerError
 
+from .conventions import ACTION_KINDS, force_from_normalised, observation_bounds, to_observation32
+
 __all__ = ["ControllerPolicy", "PolicyController", "policy_spec"]
 
 
@@ -54,8 +56,6 @@ class ControllerPolicy:
     """
 
     def __init__(self, controller: Controller, actions: str = "force"):
-        from .env import ACTION_KINDS
-
         if not isinstance(controller, Controller):
             raise ValueError(f"controller = {controller!r} is not allowed: must be a controllers.base.Controller")
         if actions not in ACTION_KINDS:
@@ -139,8 +139,6 @@ class PolicyController(Controller):
     def __init__(self, policy: Callable, *, dt: float = 0.1, u_min: float = -200.0, u_max: float = 200.0,
                  name: str = "policy", reset: Callable | None = None, actions: str = "force",
                  observation_bounds=None):
-        from .env import ACTION_KINDS
-
         super().__init__(dt=dt, u_min=u_min, u_max=u_max)
         if actions not in ACTION_KINDS:
             raise ValueError(f"actions = {actions!r} is not allowed: must be one of {', '.join(ACTION_KINDS)}")
@@ -165,8 +163,6 @@ class PolicyController(Controller):
             self._reset_hook(rngs)
 
     def _step(self, t, y, r):
-        from .env import force_from_normalised, to_observation32
-
         low, high = self.observation_bounds
         obs = np.concatenate([y, r], axis=1).astype(np.float32)
         if low is not None:
@@ -200,8 +196,6 @@ def policy_spec(policy: Callable, name: str = "policy", reset: Callable | None =
     [['pd-agent', 'ok'], ['pid', 'ok']]
     """
     from ..experiment.specs import ControllerSpec
-
-    from .env import observation_bounds
 
     def factory(sc):
         return PolicyController(policy, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max, name=name, reset=reset,
