@@ -18,7 +18,8 @@ class _Parser(argparse.ArgumentParser):
 # Modules that add subcommands, one per subcommand: each has ``add_commands(subparsers)``.
 _COMMAND_MODULES = ("studies.cli.model", "studies.cli.compare", "studies.cli.simulate", "studies.cli.audit",
                     "studies.cli.study", "studies.cli.docs", "studies.cli.robustness",
-                    "studies.cli.tune", "studies.cli.cache", "studies.cli.margins", "studies.cli.verify")
+                    "studies.cli.tune", "studies.cli.cache", "studies.cli.margins", "studies.cli.verify",
+                    "studies.cli.train")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -131,9 +131,13 @@ class EpisodeSource:
     reward : RewardWeights, optional
     actions : {"force", "normalised"}
         The action space (:data:`ACTION_KINDS`, see the module docstring).
+    draws : dict, optional
+        ``{run_seed: CraneParams}``: fixed plants of given run seeds (a campaign's draws, what
+        ``crane train`` trains on); instead of ``parameters``.
     """
 
-    def __init__(self, scenario="none-v1", *, parameters=(), envelope=None, reward=None, actions="force"):
+    def __init__(self, scenario="none-v1", *, parameters=(), envelope=None, reward=None, actions="force",
+                 draws=None):
         from ..experiment.specs import ParameterRange
 
         sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
@@ -152,7 +156,12 @@ class EpisodeSource:
             raise ValueError(f"reward = {reward!r} is not allowed: must be a RewardWeights")
         if actions not in ACTION_KINDS:
             raise ValueError(f"actions = {actions!r} is not allowed: must be one of {', '.join(ACTION_KINDS)}")
-        self.actions = actions
+        draws = dict(draws or {})
+        if draws and params:
+            raise ValueError("draws and parameters are not allowed together: give fixed draws or ranges")
+        if not all(isinstance(p, type(sc.plant)) for p in draws.values()):
+            raise ValueError("draws is not allowed: must map run seeds to CraneParams")
+        self.actions, self.draws = actions, {int(k): v for k, v in draws.items()}
         self.scenario, self.parameters, self.envelope, self.weights = sc, params, envelope, reward
         self.limits = envelope.limits(sc)  # (x_min, x_max, w_max) [m]
         self.plant = plant_for(sc.plant, sc.dt)
@@ -168,7 +177,10 @@ class EpisodeSource:
         self.obs_low, self.obs_high = observation_bounds(sc, envelope)
 
     def draw_params(self, run_seed: int):
-        """The plant parameters of the run with ``run_seed`` (the scenario's without ``parameters``)."""
+        """The plant parameters of the run with ``run_seed`` (a fixed draw's, or drawn from
+        ``parameters``, else the scenario's)."""
+        if int(run_seed) in self.draws:
+            return self.draws[int(run_seed)]
         if not self.parameters:
             return self.scenario.plant
         u = np.random.default_rng([int(run_seed), PARAMETER_STREAM]).random(len(self.parameters))

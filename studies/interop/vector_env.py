@@ -50,6 +50,9 @@ class CraneVectorEnv(VectorEnv):
     reward : RewardWeights, optional
     actions : {"force", "normalised"}
         The action space (as :class:`~studies.interop.env.CraneEnv`).
+    draws : dict, optional
+        ``{run_seed: CraneParams}``: fixed plants of given run seeds (as
+        :class:`~studies.interop.env.EpisodeSource`).
     max_episode_steps : int, optional
         Truncate after this many steps, at most the scenario's ``K`` (default; what
         ``gymnasium.make_vec`` passes from the registration).
@@ -75,14 +78,14 @@ class CraneVectorEnv(VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, scenario="none-v1", num_envs: int = 1, *, parameters=(), envelope=None,
-                 reward=None, actions="force", max_episode_steps=None, render_mode=None):
+                 reward=None, actions="force", draws=None, max_episode_steps=None, render_mode=None):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r} is not allowed: must be an integer >= 1")
         if render_mode is not None:
             raise ValueError(f"render_mode = {render_mode!r} is not allowed: the vector environment "
                              "does not render (render a CraneEnv)")
         self.source = src = EpisodeSource(scenario, parameters=parameters, envelope=envelope, reward=reward,
-                                          actions=actions)
+                                          actions=actions, draws=draws)
         T = src.K if max_episode_steps is None else max_episode_steps
         if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or not 1 <= T <= src.K:
             raise ValueError(f"max_episode_steps = {max_episode_steps!r} is not allowed: must be an integer in "
@@ -106,7 +109,7 @@ class CraneVectorEnv(VectorEnv):
                         "tip_beyond_envelope": np.zeros(B, dtype=np.int64)}
         self._terms = {"reward_tracking": np.zeros(B), "reward_effort": np.zeros(B)}
         # one parameter column for every copy when nothing is drawn: the plant broadcasts it
-        self._shared_P = not src.parameters
+        self._shared_P = not src.parameters and not src.draws
 
     # -- the Gymnasium API ------------------------------------------------------------
     def reset(self, *, seed=None, options: dict | None = None):
@@ -190,6 +193,25 @@ class CraneVectorEnv(VectorEnv):
                 v[restart] = 0.0
         self._autoreset = terminated | truncated
         return self._observations(), rewards, terminated, truncated, self._info()
+
+    def reset_copies(self, indices, seeds) -> np.ndarray:
+        """Start new runs in copies ``indices`` now, with run seeds ``seeds`` (one each), instead
+        of at their next step (what a same-step autoreset, Stable-Baselines3's, needs).
+
+        Returns
+        -------
+        observations : ndarray, shape (B, 8), float32
+            Of every copy (the others unchanged).
+        """
+        idx = np.asarray(indices, dtype=int)
+        seeds = [int(s) for s in seeds]
+        if len(seeds) != idx.size:
+            raise ValueError(f"seeds has {len(seeds)} entries: expected one per index ({idx.size})")
+        self._reset_copies(idx, seeds)
+        self._autoreset[idx] = False
+        for v in self._terms.values():
+            v[idx] = 0.0
+        return self._observations()
 
     def close_extras(self, **kwargs):
         """Nothing to release (no subprocesses, no figures)."""

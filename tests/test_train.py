@@ -1,0 +1,120 @@
+"""crane train: a short PPO run improves the held-out objective over the untrained policy,
+deterministically (fixed seed, one thread); a training interrupted (stopped, or killed with SIGKILL)
+and restarted ends with the planned steps and the same policy bit for bit; the policy file it writes
+reloads and runs in crane compare."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("safetensors")
+
+from studies.interop.policyfile import load_policy_file  # noqa: E402
+from studies.interop.training import (CHECKPOINT, TrainFileError, load_train_file, plan,  # noqa: E402
+                                      read_checkpoint, train)
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ROOT / "examples" / "train_tiny.toml"
+BUDGET = 96.0  # 6 rollouts of 16 simulated seconds: ~1500 steps
+
+
+def _tiny(tmp_path, name, budget=BUDGET, evaluate_every=3):
+    tf = load_train_file(TINY)
+    settings = replace(tf.settings, budget=budget, evaluate_every=evaluate_every)
+    return replace(tf, settings=settings, output=tmp_path / name)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    tf = _tiny(tmp_path_factory.mktemp("train"), "whole")
+    return tf, train(tf, progress=False)
+
+
+def test_a_short_ppo_run_improves_the_heldout_objective(uninterrupted):
+    tf, out = uninterrupted
+    p = plan(tf)
+    assert p["rollouts"] == 6 and p["timesteps"] == 6 * 4 * 40 and out["finished"]
+    curve = out["curve"]
+    assert [r["rollout"] for r in curve] == [0, 3, 6]
+    assert curve[-1]["heldout_objective"] < 0.8 * curve[0]["heldout_objective"], curve
+    assert all(r["failed"] == 0 for r in curve)
+    policy, meta = load_policy_file(out["policy"])
+    assert meta["config_hash"] == tf.config_hash and meta["training"]["timesteps"] == p["timesteps"]
+    assert meta["heldout"]["objective"] == curve[-1]["heldout_objective"]
+
+
+def _weights(out):
+    return (Path(out["policy"]).with_suffix(".safetensors")).read_bytes()
+
+
+def test_stopped_and_resumed_equals_uninterrupted_bit_for_bit(uninterrupted, tmp_path):
+    _, whole = uninterrupted
+    tf = _tiny(tmp_path, "resumed")
+    part = train(tf, progress=False, stop_after=4)
+    assert not part["finished"] and "policy" not in part
+    meta, _ = read_checkpoint(tf.output, tf.config_hash)
+    assert meta["iteration"] == 4
+    rest = train(tf, progress=False)
+    assert rest["rollouts_done"] == 6 and rest["finished"]
+    assert _weights(rest) == _weights(whole)  # the same policy, bit for bit (and so the same judgement)
+    assert rest["curve"] == whole["curve"]
+    # another configuration in the same folder is refused, and an edited checkpoint too
+    other = replace(tf, settings=replace(tf.settings, learning_rate=5e-4), config={**tf.config, "x": 1})
+    with pytest.raises(TrainFileError, match="another configuration"):
+        train(other, progress=False)
+    tensors = tf.output / json.loads((tf.output / CHECKPOINT).read_text())["tensors"]
+    tensors.write_bytes(tensors.read_bytes()[:-1] + b"\0")
+    with pytest.raises(TrainFileError, match="hash differs"):
+        read_checkpoint(tf.output, tf.config_hash)
+
+
+def test_a_bad_training_file_is_one_line_exit_2(tmp_path, capsys):
+    from studies.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TINY.read_text().replace('algorithm = "ppo"', 'algorithm = "a2c"'))
+    assert main(["train", str(bad), "--check"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "crane train: error: bad.toml: [train] algorithm = 'a2c' is not allowed: must be one of ppo", err
+    bad.write_text(TINY.read_text().replace("draws = 4", "draws = 0"))
+    assert main(["train", str(bad), "--check"]) == 2
+    assert "[training] draws = 0" in capsys.readouterr().err
+    assert main(["train", str(TINY), "--check", "--output", str(tmp_path / "o")]) == 0
+    assert "6400 steps, 640 simulated closed-loop seconds" in capsys.readouterr().out
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow  # two crane processes (imports, compile cache) and a full tiny training: ~1 min
+def test_killed_with_sigkill_and_restarted_ends_with_the_same_policy(uninterrupted, tmp_path):
+    _, whole = uninterrupted
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY.read_text().replace("budget = 640.0", f"budget = {BUDGET}")
+                   .replace("evaluate_every = 10", "evaluate_every = 3"))
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "studies.cli", "train", str(cfg), "--output", str(out), "--quiet", "--no-figures"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        ck = out / CHECKPOINT
+        if ck.exists() and json.loads(ck.read_text())["iteration"] >= 2:
+            break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    meta = json.loads((out / CHECKPOINT).read_text())
+    assert 2 <= meta["iteration"] < 6, meta["iteration"]  # killed mid-training, its checkpoint intact
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert (out / "policy.safetensors").read_bytes() == _weights(whole)
+    assert json.loads((out / CHECKPOINT).read_text())["iteration"] == 6
