@@ -8,37 +8,34 @@ environment steps per second (one step = one run advanced by one period) of
 - ``vector``: one :class:`~studies.interop.CraneVectorEnv` with ``num_envs = B``,
 - ``plant``: the bare batched :meth:`ocp_crane.Plant.step` on ``(B, nx)`` states with each
   run's forcing (no observation, reward, envelope check or bookkeeping),
+- ``kernel``: the plant's kernel alone on arrays bound once (:meth:`ocp_crane.Plant.bind`: no
+  copy in or out), the floor any environment step pays,
 
-at B = 1 and B = 1024, in one process, inside one episode (no reset in the timed window; the
-validity envelope is widened so that the random forces end no episode).
-Targets at B = 1024: vector >= 50x single, vector >= 80 % of plant.
+at B = 1, 64 and 1024, in one process, inside one episode (no reset in the timed window; the
+validity envelope is widened so that the random forces end no episode), CPU seconds,
+alternated. Targets (issue 27): a single environment's step <= 40 us; at B = 1024 the vector
+environment >= 90 % of the bare plant's steps per second.
 
-Run: ``OMP_NUM_THREADS=1 python benchmarks/bench_env.py [--steps N] [--repeats R]``
+Run: ``python benchmarks/bench_env.py [--steps N] [--repeats R] [--sizes 1 64 1024]``
 """
 
 from __future__ import annotations
 
-import argparse
-import time
+import _common  # noqa: F401  (thread limits before numpy)
 
-import numpy as np
+import argparse  # noqa: E402
+import time  # noqa: E402
 
-from studies.experiment import ValidityEnvelope
-from studies.interop import CraneEnv, CraneVectorEnv
+import numpy as np  # noqa: E402
+
+from _common import load, machine_line, median  # noqa: E402
+from studies.experiment import ValidityEnvelope  # noqa: E402
+from studies.interop import CraneEnv, CraneVectorEnv  # noqa: E402
 
 SCENARIO = "high-v1"
 # wide enough that random forces never end an episode inside the timed window (a terminated
 # copy would reset and fall out of step: that is not the case measured here)
 ENVELOPE = ValidityEnvelope(tip_fraction=1.0, track=(-100.0, 100.0))
-
-
-def _median_time(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def bench(B: int, steps: int, repeats: int) -> dict:
@@ -49,21 +46,21 @@ def bench(B: int, steps: int, repeats: int) -> dict:
     def single():
         for i, e in enumerate(envs):
             e.reset(seed=i)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for k in range(steps):
             a = actions[k]
             for i, e in enumerate(envs):
                 e.step(a[i])
-        return time.perf_counter() - t0
+        return time.process_time() - t0
 
     venv = CraneVectorEnv(SCENARIO, num_envs=B, envelope=ENVELOPE)
 
     def vector():
         venv.reset(seed=0)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for k in range(steps):
             _, _, term, trunc, _ = venv.step(actions[k])
-        elapsed = time.perf_counter() - t0
+        elapsed = time.process_time() - t0
         if term.any() or trunc.any():
             raise RuntimeError("an episode ended inside the timed window: use fewer --steps")
         return elapsed
@@ -76,16 +73,33 @@ def bench(B: int, steps: int, repeats: int) -> dict:
 
     def bare():
         X = np.broadcast_to(src.x0, (B, plant.model.nx)).copy()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for k in range(steps):
             X = plant.step(X, U[k], k * src.dt, Fk[k], src.nominal_vector)
-        return time.perf_counter() - t0
+        return time.process_time() - t0
 
-    out = {}
-    for name, fn in (("single", single), ("vector", vector), ("plant", bare)):
+    nx = plant.model.nx
+    Xk = np.empty((steps + 1, B, nx))
+    Uk = np.ascontiguousarray(actions[:, :, 0])
+    Fs = np.ascontiguousarray(forcing[:, :steps].transpose(1, 0, 2))
+    bound = plant.bind(src.nominal_vector, x=Xk[:-1], u=Uk, forcing=Fs, out=Xk[1:])
+
+    def kernel():
+        Xk[0] = src.x0
+        t0 = time.process_time()
+        for k in range(steps):
+            bound.step(k, k * src.dt)
+        return time.process_time() - t0
+
+    variants = {"single": single, "vector": vector, "plant": bare, "kernel": kernel}
+    for fn in variants.values():
         fn()  # warm up (compiled plant, caches)
-        t = float(np.median([fn() for _ in range(repeats)]))
-        out[name] = B * steps / t
+    # each variant returns its own timed window (CPU seconds); alternated rounds
+    seconds = {n: [] for n in variants}
+    for r in range(repeats):
+        for n in (list(variants) if r % 2 == 0 else list(variants)[::-1]):
+            seconds[n].append(variants[n]())
+    out = {n: B * steps / median(ts) for n, ts in seconds.items()}
     # the same trajectories: the vector env and the single envs agree (a benchmark of equals)
     single()
     vector()
@@ -98,16 +112,21 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=50, help="periods per timed run (default 50, < 200)")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per variant, median (default 3)")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes B")
     args = ap.parse_args()
-    print(f"scenario {SCENARIO}, {args.steps} steps per timed run, median of {args.repeats}")
-    print(f"{'B':>6} {'single [steps/s]':>17} {'vector [steps/s]':>17} {'plant [steps/s]':>16} "
-          f"{'vector/single':>14} {'vector/plant':>13} {'max |dx|':>9}")
-    for B in (1, 1024):
+    print(machine_line())
+    print(f"scenario {SCENARIO}, {args.steps} steps per timed run, CPU seconds, median of {args.repeats} "
+          "alternated rounds")
+    print(f"{'B':>6} {'single [steps/s]':>17} {'single [us/step]':>17} {'vector [steps/s]':>17} "
+          f"{'plant [steps/s]':>16} {'kernel [steps/s]':>17} {'vector/plant':>13} {'vector/kernel':>14} "
+          f"{'max |dx|':>9}")
+    for B in args.sizes:
         r = bench(B, args.steps, args.repeats)
-        print(f"{B:>6} {r['single']:>17.0f} {r['vector']:>17.0f} {r['plant']:>16.0f} "
-              f"{r['vector'] / r['single']:>13.2f}x {100 * r['vector'] / r['plant']:>12.1f}% "
-              f"{r['max_state_difference']:>9.1e}")
-    print("targets at B = 1024: vector/single >= 50x, vector/plant >= 80 %")
+        print(f"{B:>6} {r['single']:>17.0f} {1e6 / r['single']:>17.2f} {r['vector']:>17.0f} {r['plant']:>16.0f} "
+              f"{r['kernel']:>17.0f} {100 * r['vector'] / r['plant']:>12.1f}% "
+              f"{100 * r['vector'] / r['kernel']:>13.1f}% {r['max_state_difference']:>9.1e}")
+    print(f"targets: a single environment's step <= 40 us; at B = 1024 vector/plant >= 90 %; load average "
+          f"now {load():.2f}")
 
 
 if __name__ == "__main__":

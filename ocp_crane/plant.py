@@ -27,7 +27,7 @@ from .kernel import PlantKernel
 from .model import RUNTIME_PARAMETERS, STRUCTURAL_PARAMETERS, CraneModel, max_frequency
 from .params import CraneParams
 
-__all__ = ["Plant", "Sinusoid", "forcing_vector", "SimulationDiverged", "StateEnvelope", "substeps_for",
+__all__ = ["Plant", "RunStepper", "Sinusoid", "forcing_vector", "SimulationDiverged", "StateEnvelope", "substeps_for",
            "ETD_MAX_STEP", "RK4_OMEGA_H", "RK4_MAX_OMEGA_H"]
 
 
@@ -587,6 +587,24 @@ class Plant:
                                 substeps=self.substeps, h=self.dt / self.substeps,
                                 output_matrix=self.model.output_matrix, limits=self._limits)
 
+    def bind_run(self, params=None, *, forcing, x0) -> "RunStepper":
+        """One run's whole episode bound to the kernel: the one-run path of an environment.
+
+        Parameters
+        ----------
+        params : array_like, shape (n_p,), optional
+            Run-time parameters (default the model's own).
+        forcing : array_like, shape (K, n_forcing)
+            Forcing coefficients of each period.
+        x0 : array_like, shape (nx,)
+            State at sample 0.
+
+        Returns
+        -------
+        RunStepper
+        """
+        return RunStepper(self, params, forcing, x0)
+
     def _blocked(self, p: np.ndarray, B: int) -> np.ndarray:
         # the kernel's constants laid out for B runs (one block for shared parameters);
         # the same parameters come back at every step of a run: keep the last layout
@@ -679,6 +697,53 @@ class Plant:
                 f"simulation diverged at t = {t:.4f} s: state {label} = {value:.6g} {why}"
                 + (f" (run {run} of the batch)" if x2.shape[0] > 1 else ""),
                 time=t, state=label, run=int(run))
+
+
+class RunStepper:
+    """One run stepped through arrays bound once (:meth:`Plant.bind_run`).
+
+    A step writes the input, makes one kernel call and returns the number of bad runs: no
+    argument conversion, no allocation. The trajectory is kept: ``states[k]`` (nx,) and
+    ``outputs[k]`` (ny,) (``C x``, the fixed order of :func:`ocp_crane.batched.matvec_rows`,
+    the same bits as :func:`~studies.run.simulation.closed_loop` stores) for ``k = 0..K``.
+    """
+
+    def __init__(self, plant: Plant, params, forcing, x0):
+        model = plant.model
+        F = np.asarray(forcing, dtype=float)
+        if F.ndim != 2 or F.shape[1] != plant.n_forcing or F.shape[0] < 1:
+            raise ValueError(f"forcing has shape {F.shape}: expected (K, {plant.n_forcing}) with K >= 1")
+        K = F.shape[0]
+        p = plant.default_params if params is None else np.asarray(params, dtype=float)
+        if p.shape != plant.default_params.shape:
+            raise ValueError(f"params has shape {p.shape}: expected ({len(plant.default_params)},)")
+        self.n_periods, self.dt = K, plant.dt
+        self._states = np.empty((K + 1, 1, model.nx))
+        self._outputs = np.empty((K + 1, 1, model.output_matrix.shape[0]))
+        self._states[0, 0] = x0
+        matvec_rows(self._states[0], model.output_matrix, out=self._outputs[0])
+        self._u = np.zeros((K, 1))
+        self._forcing = np.ascontiguousarray(F).reshape(K, 1, plant.n_forcing)
+        self._bound = plant.bind(p, x=self._states[:-1], u=self._u, forcing=self._forcing, out=self._states[1:],
+                                 outputs=self._outputs[1:])
+        self.states, self.outputs = self._states[:, 0], self._outputs[:, 0]
+
+    def step(self, k: int, u: float) -> int:
+        """Hold ``u`` [N] over period ``k``: ``states[k + 1]`` and ``outputs[k + 1]`` are written.
+
+        Returns
+        -------
+        int
+            1 if the new state is out of the plant's envelope or not finite
+            (:meth:`Plant.check` says why), else 0.
+        """
+        self._u[k, 0] = u
+        return self._bound.step(k, k * self.dt)
+
+    def hold(self, k: int) -> None:
+        """Sample ``k + 1`` repeats sample ``k`` (a stopped run keeps its last good state)."""
+        self.states[k + 1] = self.states[k]
+        self.outputs[k + 1] = self.outputs[k]
 
 
 _KERNELS: dict = {}

@@ -47,6 +47,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ocp_crane import SimulationDiverged
+from ocp_crane.batched import matvec_rows
 
 from ..experiment.envelope import ValidityEnvelope
 from ..experiment.scenarios import SCENARIOS, Scenario, get_scenario
@@ -145,6 +146,7 @@ class EpisodeSource:
         self.L = sc.plant.L
         self.noise_std = None if sc.measurement_noise is None else np.asarray(sc.measurement_noise)
         self.nominal_vector = self.plant.param_vector(sc.plant)
+        self._x_ref = self.reference[:, 0].tolist()  # x_d [m] per sample, as floats for the one-run path
 
     def draw_params(self, run_seed: int):
         """The plant parameters of the run with ``run_seed`` (the scenario's without ``parameters``)."""
@@ -177,12 +179,23 @@ class EpisodeSource:
             noise = np.stack([measurement_rng(s).standard_normal((self.K + 1, 5)) for s in seeds]) * self.noise_std
         return forcing, params, P, noise
 
-    def observe(self, X: np.ndarray, k: np.ndarray, noise) -> np.ndarray:
-        """Observations (B, 8) of states ``X`` (B, nx) at samples ``k`` (B,)."""
-        Y = X @ self.C.T
+    def observe(self, Y: np.ndarray, k: np.ndarray, noise) -> np.ndarray:
+        """Observations (B, 8) from the outputs ``Y`` (B, >= 5) (``C x``, :func:`ocp_crane.batched.matvec_rows`'s
+        order, as the plant's kernel writes them) at samples ``k`` (B,)."""
+        Y = Y[:, :5]
         if noise is not None:
             Y = Y + noise
         return np.concatenate([Y, self.reference[k]], axis=1)
+
+    def observe_one(self, y: np.ndarray, k: int, noise) -> np.ndarray:
+        """:meth:`observe` of one run: outputs ``y`` (>= 5,), sample ``k``, its noise (5,) or None."""
+        obs = np.empty(len(OBSERVATION_LABELS))
+        if noise is None:
+            obs[:5] = y[:5]
+        else:
+            np.add(y[:5], noise, out=obs[:5])
+        obs[5:] = self.reference[k]
+        return obs
 
     def rewards(self, X_prev: np.ndarray, X_next: np.ndarray, u: np.ndarray, k: np.ndarray) -> np.ndarray:
         """Rewards (B,) of the steps from samples ``k`` to ``k + 1`` (see the module docstring)."""
@@ -195,16 +208,36 @@ class EpisodeSource:
         w = self.weights
         return -(w.tracking * sq / (self.K + 1) + w.effort * self.dt * u * u)
 
-    def validate(self, X_next: np.ndarray, t_next: np.ndarray):
+    def reward_one(self, x_prev: float, x_next: float, u: float, k: int) -> float:
+        """:meth:`rewards` of one run on floats: trolley positions [m] at ``k`` and ``k + 1``,
+        input [N] (the same operations in the same order: the same bits)."""
+        e1 = x_next - self._x_ref[k + 1]
+        sq = e1 * e1
+        if k == 0:
+            e0 = x_prev - self._x_ref[0]
+            sq = sq + e0 * e0
+        w = self.weights
+        return -(w.tracking * sq / (self.K + 1) + w.effort * self.dt * u * u)
+
+    def outside_one(self, x: float, tip: float) -> bool:
+        """:meth:`ValidityEnvelope.outside` of one state: trolley ``x`` and tip ``tip`` [m] (NaN: outside)."""
+        lo, hi, w_max = self.limits
+        return not (lo <= x <= hi and abs(tip) <= w_max)
+
+    def validate(self, X_next: np.ndarray, t_next: np.ndarray, *, tip=None, diverged: bool = True):
         """``(bad, reasons)``: which runs (B,) stop at ``X_next`` (B, nx), and why (``{run: message}``).
 
         A run stops when it leaves the scenario's validity envelope or the plant's own
         :class:`~ocp_crane.StateEnvelope` (a non-finite or runaway state, :meth:`ocp_crane.Plant.check`).
+        ``tip`` (B,) [m] is ``w(L)`` when known (the kernel's output); ``diverged=False`` says
+        the plant's kernel found every run inside its envelope.
         """
-        tip = X_next @ self.C[2]
+        if tip is None:
+            tip = matvec_rows(X_next, self.C[2:3])[:, 0]  # per run, not a BLAS product across the batch
         bad = self.envelope.outside(X_next[:, 0], tip, self.limits)
         try:
-            self.plant.check(X_next, 0.0)
+            if diverged:
+                self.plant.check(X_next, 0.0)
         except SimulationDiverged:
             for i in range(X_next.shape[0]):
                 try:
@@ -239,9 +272,19 @@ class EpisodeSource:
         if u.size != batch:
             raise ValueError(f"action has shape {u.shape}: expected {batch} value(s), (1,) per run")
         u = u.reshape(batch)
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise ValueError(f"action {u!r} is not allowed: must be finite forces [N]")
-        return np.clip(u, self.scenario.u_min, self.scenario.u_max)
+        # np.clip's value on finite forces, without its Python wrapper (a vector env's every step)
+        return np.minimum(np.maximum(u, self.scenario.u_min, out=u), self.scenario.u_max, out=u)
+
+    def clip_one(self, action) -> float:
+        """:meth:`clip` of one action, as a float [N] (a float64 array of one value: no array work)."""
+        if type(action) is np.ndarray and action.dtype == np.float64 and action.size == 1:
+            u = action.item()
+            if not math.isfinite(u):
+                raise ValueError(f"action {action!r} is not allowed: must be finite forces [N]")
+            return float(min(max(u, self.scenario.u_min), self.scenario.u_max))
+        return float(self.clip(action, 1)[0])
 
 
 class CraneEnv(gym.Env):
@@ -302,7 +345,9 @@ class CraneEnv(gym.Env):
         self._forcing, self._P = forcing[0], P[0]
         self._noise = None if noise is None else noise[0]
         self._params, self._run_seed = params[0], run_seed
-        self._X = src.x0.copy()
+        # the episode bound to the plant's kernel once: a step is one call, no conversion
+        self._run = src.plant.bind_run(P[0], forcing=forcing[0], x0=src.x0)
+        self._X = self._run.states[0]
         self._k = 0
         self._status = "ok"
         return self._observation(), self._info(params=params[0])
@@ -323,15 +368,15 @@ class CraneEnv(gym.Env):
         src, k = self.source, self._k
         if k >= src.K or self._status != "ok":
             raise gym.error.ResetNeeded(f"the episode has ended (t = {k * src.dt:.4f} s): call reset()")
-        u = src.clip(action, 1)
-        X_next = self.source.plant.step(self._X, float(u[0]), k * src.dt, self._forcing[k], self._P)
-        kk = np.array([k])
-        bad, reasons = src.validate(X_next[None, :], (kk + 1) * src.dt)
-        terminated = bool(bad[0])
+        u = src.clip_one(action)
+        run = self._run
+        diverged = run.step(k, u)
+        X_next = run.states[k + 1]
+        terminated = bool(diverged) or src.outside_one(X_next[0], run.outputs[k + 1, 2])
         if terminated:
-            self._status = reasons[0]
-            X_next = self._X  # hold the last valid state, as closed_loop does
-        reward = float(src.rewards(self._X[None, :], X_next[None, :], u, kk)[0])
+            self._status = src.validate(X_next[None, :], np.array([k + 1]) * src.dt)[1][0]
+            run.hold(k)  # hold the last valid state, as closed_loop does
+        reward = float(src.reward_one(self._X[0], X_next[0], u, k))
         self._X = X_next
         self._k = k + 1
         truncated = not terminated and self._k == src.K
@@ -366,9 +411,8 @@ class CraneEnv(gym.Env):
         return self._k * self.source.dt
 
     def _observation(self):
-        k = np.array([self._k])
-        noise = None if self._noise is None else self._noise[k]
-        return self.source.observe(self._X[None, :], k, noise)[0]
+        k = self._k
+        return self.source.observe_one(self._run.outputs[k], k, None if self._noise is None else self._noise[k])
 
     def _info(self, **extra):
         return {"time": self.time, "run_seed": self._run_seed, "status": self._status, **extra}

@@ -27,6 +27,8 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ocp_crane.batched import matvec_rows
+
 from .env import EpisodeSource
 
 __all__ = ["CraneVectorEnv"]
@@ -120,9 +122,13 @@ class CraneVectorEnv(VectorEnv):
             self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
         src = self.source
         self._X = np.empty((B, src.plant.model.nx))
-        self._forcing = np.empty((B, src.K, src.plant.n_forcing))
+        # sample-major memory (a period's forcing of every copy contiguous, as the kernel reads it),
+        # indexed [copy, sample]
+        self._forcing = np.empty((src.K, B, src.plant.n_forcing)).transpose(1, 0, 2)
         self._P = np.empty((B, len(src.nominal_vector)))
         self._noise = None if src.noise_std is None else np.empty((B, src.K + 1, 5))
+        self._Y = np.empty((B, src.plant.model.output_matrix.shape[0]))  # the outputs C x of the states
+        self._bound = None  # the kernel bound to these arrays, at the first step in step
         self._reset_copies(np.arange(B), seeds)
         self._autoreset[:] = False
         return self._observations(), self._info()
@@ -142,13 +148,28 @@ class CraneVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         src, B = self.source, self.num_envs
         u = src.clip(actions, B)
+        k = self._k
+        if not self._autoreset.any() and (k == k[0]).all():  # every copy at the same sample: one call, bound arrays
+            X_prev = self._X
+            X_next, Y_next, diverged = self._advance_bound(int(k[0]), u)
+            k_next = k + 1
+            bad, reasons = src.validate(X_next, k_next * src.dt, tip=Y_next[:, 2], diverged=diverged)
+            if bad.any():
+                X_next[bad], Y_next[bad] = X_prev[bad], self._Y[bad]  # hold the last valid state
+                for j, msg in reasons.items():
+                    self._status[j] = msg
+            rewards = src.rewards(X_prev, X_next, u, k)
+            self._X[...], self._Y[...], self._k = X_next, Y_next, k_next
+            terminated, truncated = bad, ~bad & (k_next == src.K)
+            self._autoreset = terminated | truncated
+            return self._observations(), rewards, terminated, truncated, self._info()
         rewards = np.zeros(B)
         terminated = np.zeros(B, dtype=bool)
         truncated = np.zeros(B, dtype=bool)
         restart = np.flatnonzero(self._autoreset)
         live = np.flatnonzero(~self._autoreset)
+        k = self._k[live]
         if live.size:
-            k = self._k[live]
             X_prev = self._X[live]
             X_next = self._advance(live, k, u[live])
             bad, reasons = src.validate(X_next, (k + 1) * src.dt)
@@ -158,6 +179,7 @@ class CraneVectorEnv(VectorEnv):
                     self._status[live[j]] = msg
             rewards[live] = src.rewards(X_prev, X_next, u[live], k)
             self._X[live] = X_next
+            self._Y[live] = matvec_rows(X_next, src.plant.model.output_matrix)
             self._k[live] = k + 1
             terminated[live] = bad
             truncated[live] = ~bad & (k + 1 == src.K)
@@ -179,6 +201,25 @@ class CraneVectorEnv(VectorEnv):
     def status(self) -> list[str]:
         """Per copy: ``"ok"`` or why its current episode terminated."""
         return list(self._status)
+
+    def _advance_bound(self, k: int, u):
+        """Every copy from sample ``k`` through the kernel bound to the copies' arrays: ``(X_next, Y_next,
+        diverged)``, the new states (B, nx) and outputs (B, ny) in buffers the next call overwrites."""
+        if self._bound is None:
+            src = self.source
+            K, B = src.K, self.num_envs
+
+            def every_sample(a):  # the same memory at every sample index the kernel reads or writes
+                return np.lib.stride_tricks.as_strided(a, (K,) + a.shape, (0,) + a.strides)
+
+            self._U, self._X_next, self._Y_next = np.empty(B), np.empty_like(self._X), np.empty_like(self._Y)
+            P = src.nominal_vector if self._shared_P else self._P
+            self._bound = src.plant.bind(P, x=every_sample(self._X), u=every_sample(self._U),
+                                         forcing=self._forcing.transpose(1, 0, 2), out=every_sample(self._X_next),
+                                         outputs=every_sample(self._Y_next))
+        self._U[...] = u
+        diverged = self._bound.step(k, k * self.source.dt) > 0
+        return self._X_next, self._Y_next, diverged
 
     def _advance(self, idx, k, u):
         # one compiled call per distinct sample index (one call while the copies are in step)
@@ -215,14 +256,17 @@ class CraneVectorEnv(VectorEnv):
             self._noise[idx] = noise
         self._seeds[idx] = run_seeds
         self._X[idx] = src.x0
+        self._Y[idx] = matvec_rows(self._X[idx], src.plant.model.output_matrix)
         self._k[idx] = 0
+        if not self._shared_P:
+            self._bound = None  # other parameters: the kernel's constants are laid out again
         for i in idx:
             self._status[i] = "ok"
 
     def _observations(self):
         k = self._k
         noise = None if self._noise is None else self._noise[np.arange(self.num_envs), k]
-        return self.source.observe(self._X, k, noise)
+        return self.source.observe(self._Y, k, noise)
 
     def _info(self):
         B = self.num_envs

@@ -1,0 +1,97 @@
+"""The environments' stepping paths, bit for bit: the one-run stepper bound to the kernel
+(:meth:`ocp_crane.Plant.bind_run`), the single environment against ``closed_loop``, the vector
+environment's bound path against single environments."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gymnasium")
+
+from controllers import make_controller  # noqa: E402
+from ocp_crane.batched import matvec_rows  # noqa: E402
+from studies import closed_loop, get_scenario, plant_for  # noqa: E402
+from studies.experiment import ParameterRange, ValidityEnvelope  # noqa: E402
+from studies.interop import ControllerPolicy, CraneEnv, CraneVectorEnv  # noqa: E402
+
+NOISE = (1e-3, 2e-3, 1e-3, 2e-3, 1e-4)
+
+
+def test_run_stepper_equals_the_plants_step_and_holds():
+    sc = get_scenario("high")
+    plant = plant_for(sc.plant, sc.dt)
+    F = sc.forcing([7], plant.n_sines)[:, 0]  # (K, n_forcing)
+    p = plant.param_vector(sc.plant)
+    run = plant.bind_run(p, forcing=F[:6], x0=plant.model.rest_state(sc.x0))
+    x = run.states[0].copy()
+    for k, u in enumerate([150.0, -80.0, 0.0, 200.0, -200.0]):
+        assert run.step(k, u) == 0
+        x = plant.step(x, u, k * sc.dt, F[k], p)
+        assert np.array_equal(run.states[k + 1], x)
+        assert np.array_equal(run.outputs[k + 1], matvec_rows(x[None], plant.model.output_matrix)[0])
+    run.hold(5)
+    assert np.array_equal(run.states[6], run.states[5]) and np.array_equal(run.outputs[6], run.outputs[5])
+    # a state far outside the plant's envelope is counted
+    bad = plant.bind_run(p, forcing=F[:1], x0=np.full(plant.model.nx, 1e4))
+    assert bad.step(0, 0.0) == 1
+    with pytest.raises(ValueError, match="forcing has shape"):
+        plant.bind_run(p, forcing=F[0], x0=x)
+    with pytest.raises(ValueError, match="params has shape"):
+        plant.bind_run(p[:3], forcing=F, x0=x)
+
+
+def test_single_env_equals_closed_loop_bit_for_bit():
+    # the env's states and measurements are the kernel's, with closed_loop's fixed-order outputs
+    sc = get_scenario("random")
+    sc = sc.with_(name=f"{sc.base_name}-noisy-v1", measurement_noise=NOISE, duration=5.0)
+    seed = sc.run_seeds(2)[1]
+    plant = plant_for(sc.plant, sc.dt)
+    ref = closed_loop(plant, make_controller("pid", design_params=sc.design_params, dt=sc.dt),
+                      reference=sc.reference_array(), forcing=sc.forcing([seed], plant.n_sines),
+                      x0=plant.model.rest_state(sc.x0), seeds=[seed], measurement_noise=sc.measurement_noise,
+                      params=[sc.plant])[0]
+    env = CraneEnv(sc)
+    policy = ControllerPolicy(make_controller("pid", design_params=sc.design_params, dt=sc.dt))
+    policy.reset(seed=seed)
+    obs, info = env.reset(seed=seed)
+    states, observations, actions = [env.state], [obs], []
+    truncated = False
+    while not truncated:
+        a = policy(obs, info)
+        obs, _, terminated, truncated, info = env.step(a)
+        assert not terminated
+        actions.append(float(np.asarray(a).reshape(-1)[0]))
+        states.append(env.state)
+        observations.append(obs)
+    O = np.array(observations)
+    assert np.array_equal(np.array(states), ref.states)
+    assert np.array_equal(O[:, :5], ref.measurements)
+    assert np.array_equal(O[:, 5:], ref.reference)
+    assert np.array_equal(np.array(actions), ref.inputs[:-1])
+
+
+def test_vector_env_bound_path_equals_single_envs_bit_for_bit():
+    # copies in step (the kernel bound to the copies' arrays), drawn parameters, sensor noise,
+    # until they truncate together and restart
+    sc = get_scenario("high")
+    sc = sc.with_(name=f"{sc.base_name}-noisy-v1", measurement_noise=NOISE, duration=0.5)
+    kw = dict(parameters=(ParameterRange(name="C_d", low=0.6, high=1.0),),
+              envelope=ValidityEnvelope(tip_fraction=1.0, track=(-100.0, 100.0)))
+    B = 6  # one block of four runs and two on the scalar path
+    venv = CraneVectorEnv(sc, num_envs=B, **kw)
+    envs = [CraneEnv(sc, **kw) for _ in range(B)]
+    obs, _ = venv.reset(seed=40)
+    assert np.array_equal(obs, np.stack([e.reset(seed=40 + i)[0] for i, e in enumerate(envs)]))
+    rng = np.random.default_rng(1)
+    done = np.zeros(B, dtype=bool)
+    for step in range(sc.n_periods + 3):
+        actions = rng.uniform(-250.0, 250.0, size=(B, 1))
+        obs, rew, term, trunc, _ = venv.step(actions)
+        for i, e in enumerate(envs):
+            o, r = (e.reset()[0], 0.0) if done[i] else e.step(actions[i])[:2]
+            assert np.array_equal(obs[i], o) and rew[i] == r
+            assert np.array_equal(venv.states[i], e.state)
+        assert not term.any()
+        done = term | trunc
+    assert venv._bound is not None  # the bound path ran
