@@ -55,7 +55,7 @@ def test_single_env_equals_closed_loop_bit_for_bit():
     policy = ControllerPolicy(make_controller("pid", design_params=sc.design_params, dt=sc.dt))
     policy.reset(seed=seed)
     obs, info = env.reset(seed=seed)
-    states, observations, actions = [env.state], [obs], []
+    states, observations, actions = [env.state], [info["observation_exact"]], []
     truncated = False
     while not truncated:
         a = policy(obs, info)
@@ -63,7 +63,7 @@ def test_single_env_equals_closed_loop_bit_for_bit():
         assert not terminated
         actions.append(float(np.asarray(a).reshape(-1)[0]))
         states.append(env.state)
-        observations.append(obs)
+        observations.append(info["observation_exact"])
     O = np.array(observations)
     assert np.array_equal(np.array(states), ref.states)
     assert np.array_equal(O[:, :5], ref.measurements)

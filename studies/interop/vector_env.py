@@ -177,13 +177,16 @@ class CraneVectorEnv(VectorEnv):
             X_next, Y_next, diverged = self._advance_bound(int(k[0]), u)
             k_next = k + 1
             bad, reasons = src.validate(X_next, k_next * src.dt, tip=Y_next[:, 2], diverged=diverged)
+            self._counts["input_at_bound"] += src.at_bound(u)
+            self._counts["tip_beyond_envelope"] += np.abs(Y_next[:, 2]) > src.limits[2]
             if bad.any():
                 X_next[bad], Y_next[bad] = X_prev[bad], self._Y[bad]  # hold the last valid state
                 for j, msg in reasons.items():
                     self._status[j] = msg
-            rewards = src.rewards(X_prev, X_next, u, k)
+            rewards, self._terms["reward_tracking"][...], self._terms["reward_effort"][...] = \
+                src.rewards(X_prev, X_next, u, k)
             self._X[...], self._Y[...], self._k = X_next, Y_next, k_next
-            terminated, truncated = bad, ~bad & (k_next == src.K)
+            terminated, truncated = bad, ~bad & (k_next == self.max_episode_steps)
             self._autoreset = terminated | truncated
             return self._observations(), rewards, terminated, truncated, self._info()
         rewards = np.zeros(B)
