@@ -1,6 +1,7 @@
 """The house: one name, one place; imports flow one way."""
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -14,13 +15,23 @@ PROTOCOL_NAMES = {"add_commands"}  # every studies/cli module registers its subc
 LAYERS = ("cli", "interop", "tuning", "robustness", "report", "analysis", "run", "experiment", "base")
 
 
+@functools.cache
+def _parse(text: str) -> ast.Module:
+    return ast.parse(text)
+
+
+def _tree(path: Path) -> ast.Module:
+    """The module's syntax tree, parsed once per text in the session (the checks only read it)."""
+    return _parse(path.read_text(encoding="utf-8"))
+
+
 def _modules():
     for pkg in PACKAGES:
         yield from sorted((ROOT / pkg).rglob("*.py"))
 
 
 def _public_definitions(path: Path):
-    tree = ast.parse(path.read_text(encoding="utf-8"))
+    tree = _tree(path)
     for node in tree.body:
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
             yield node.name
@@ -67,7 +78,7 @@ def _layer(module: str) -> str:
 
 
 def _imports(path: Path, module: str):
-    tree = ast.parse(path.read_text(encoding="utf-8"))
+    tree = _tree(path)
     package = module.rsplit(".", 1)[0] if path.name != "__init__.py" else module
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
@@ -104,7 +115,7 @@ def re_exporting_modules(paths) -> list:
     for path in paths:
         if path.name == "__init__.py":
             continue
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = _tree(path)
         defined = [n for n in _public_definitions(path) if n != "__all__"]
         imports = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
         if imports and not defined and not any(isinstance(n, (ast.If, ast.Expr)) and not _is_docstring(n)
@@ -184,7 +195,7 @@ def concepts_defined_twice(paths) -> dict:
     """``{concept: [places]}`` for a concept whose constant, or the substep rule itself, has two homes."""
     where: dict = {}
     for path in paths:
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = _tree(path)
         rel = str(path.relative_to(ROOT))
         for name, line in _literal_definitions(tree):
             for concept, names in CONCEPT_CONSTANTS.items():
@@ -223,7 +234,7 @@ def _private_methods_of(package: str) -> set:
     """Names of the private methods (``_x``, not dunders) defined in ``package``'s classes."""
     out = set()
     for path in (ROOT / package).rglob("*.py"):
-        for cls in (n for n in ast.walk(ast.parse(path.read_text(encoding="utf-8"))) if isinstance(n, ast.ClassDef)):
+        for cls in (n for n in ast.walk(_tree(path)) if isinstance(n, ast.ClassDef)):
             out |= {f.name for f in cls.body if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
                     and _private(f.name)}
     return out
@@ -238,11 +249,11 @@ def private_reads(paths, package: str = "ocp_crane") -> list:
     name, a private attribute of an imported module, a private method only ``package`` defines."""
     inside = set(_private_methods_of(package))
     for path in paths:
-        for cls in (n for n in ast.walk(ast.parse(path.read_text(encoding="utf-8"))) if isinstance(n, ast.ClassDef)):
+        for cls in (n for n in ast.walk(_tree(path)) if isinstance(n, ast.ClassDef)):
             inside -= {f.name for f in cls.body if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))}
     out = []
     for path in paths:
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = _tree(path)
         rel = str(path.relative_to(ROOT))
         bound = set()
         for node in ast.walk(tree):
