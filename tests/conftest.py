@@ -63,3 +63,51 @@ def golden_rows(golden_study):
     from golden.make_golden import rows_of
 
     return rows_of(golden_study)
+
+
+#: What the "importing X does not import Y" checks look for.
+WATCHED_MODULES = ("torch", "controllers.proposed", "gymnasium", "xarray")
+
+_IMPORT_PROBE = r"""
+import json, sys
+WATCHED = {watched!r}
+out = {{}}
+def seen(step):
+    out[step] = sorted(m for m in WATCHED if m in sys.modules)
+import ocp_crane
+ocp_crane.CraneModel()
+seen("ocp_crane")
+import controllers
+seen("controllers")
+import studies
+seen("studies")
+try:
+    import gymnasium
+except ImportError:
+    out["gym_prefix"] = None
+else:
+    out["gym_prefix"] = gymnasium.make("studies.interop:OcpCrane/Track-low-v0").unwrapped.scenario.name
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="session")
+def fresh_imports():
+    """What one fresh interpreter holds after each step of importing the packages, in order.
+
+    Steps (each imports more than the one before, so a module absent after a step is absent
+    from a process that imported only that much): ``"ocp_crane"`` (imported and a
+    ``CraneModel()`` built), ``"controllers"``, ``"studies"``: each maps to the sorted names of
+    :data:`WATCHED_MODULES` loaded by then; ``"gym_prefix"``: the scenario name of
+    ``gymnasium.make("studies.interop:OcpCrane/Track-low-v0")`` (``None`` without gymnasium).
+    One interpreter serves every such check (tests/test_model.py, test_controllers.py,
+    test_interop.py): a start costs about a second of CPU.
+    """
+    import json
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _IMPORT_PROBE.format(watched=WATCHED_MODULES)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import re
-import subprocess
 import sys
 from dataclasses import FrozenInstanceError, replace
 
@@ -35,12 +34,8 @@ def controller(name):
 
 
 # -- the contract ----------------------------------------------------------------------
-def test_registry_is_lazy_and_checked():
-    code = ("import sys, controllers, ocp_crane; "
-            "assert 'torch' not in sys.modules, 'torch imported'; "
-            "assert 'controllers.proposed' not in sys.modules; print('ok')")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
-    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+def test_registry_is_lazy_and_checked(fresh_imports):
+    assert not {"torch", "controllers.proposed"} & set(fresh_imports["controllers"]), fresh_imports
     with pytest.raises(ValueError, match="must be one of .*'pid'.*'proposed'"):
         make_controller("fuzzy")
     with pytest.raises(TypeError):

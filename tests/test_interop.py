@@ -4,8 +4,6 @@ single environments, the controller/policy wrappers, the NetCDF and .mat exports
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import warnings
 
 import numpy as np
@@ -76,16 +74,9 @@ def test_every_ready_made_scenario_has_an_id_and_make_vec_gives_the_batched_env(
     assert envs.observation_space.shape == (4, 8) and envs.action_space.shape == (4, 1)
 
 
-def test_import_is_lazy_and_the_module_prefix_registers():
-    code = ("import sys, studies, ocp_crane\n"
-            "assert 'gymnasium' not in sys.modules and 'xarray' not in sys.modules, 'studies imported them'\n"
-            "assert 'torch' not in sys.modules\n"
-            "import gymnasium as gym\n"
-            "env = gym.make('studies.interop:OcpCrane/Track-low-v0')\n"
-            "print(env.unwrapped.scenario.name)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "low-v1"
+def test_import_is_lazy_and_the_module_prefix_registers(fresh_imports):
+    assert not {"gymnasium", "xarray", "torch"} & set(fresh_imports["studies"]), fresh_imports
+    assert fresh_imports["gym_prefix"] == "low-v1"
 
 
 # -- 2. the environment reproduces closed_loop -----------------------------------------------

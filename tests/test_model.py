@@ -1,8 +1,6 @@
 """The symbolic model against closed forms and independent methods."""
 
 import dataclasses
-import sys
-import subprocess
 
 import numpy as np
 import pytest
@@ -144,9 +142,8 @@ def test_faithful_mass_matrix_is_non_symmetric_consistent_is_symmetric(model, co
     assert np.all(np.linalg.eigvalsh(Mc) > 0)
 
 
-def test_import_ocp_crane_does_not_import_torch():
-    code = "import sys, ocp_crane; ocp_crane.CraneModel(); sys.exit('torch' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+def test_import_ocp_crane_does_not_import_torch(fresh_imports):
+    assert "torch" not in fresh_imports["ocp_crane"], fresh_imports
 
 
 @pytest.mark.parametrize("variant", ["faithful", "consistent"])
