@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from ocp_crane import checks
 from ocp_crane.batched import dot_rows, matvec_rows
@@ -124,16 +125,57 @@ class LqrDesign:
         return self.dt is not None
 
 
+def solve_lqr(A, B, Q, R, *, discrete: bool = False):
+    """The LQR gain of ``(A, B)`` under the weights ``(Q, R)``: ``(K, P, poles)``.
+
+    Continuous (``x' = A x + B u``, minimising ``int (x'Q x + u'R u) dt``) or discrete
+    (``x_{k+1} = A x_k + B u_k``, minimising ``sum_k (x_k'Q x_k + u_k'R u_k)``). SciPy's Riccati
+    solver called exactly as ``control.lqr`` / ``control.dlqr`` call it without slycot, so the
+    bits are the same, without importing python-control (about a second of CPU per process).
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, m)
+    Q : array_like, shape (n, n)
+        Symmetric state weight (per second, or per step when ``discrete``).
+    R : array_like, shape (m, m)
+        Symmetric input weight (likewise).
+    discrete : bool
+        Solve the discrete Riccati equation instead of the continuous one.
+
+    Returns
+    -------
+    K : ndarray, shape (m, n)
+        The gain, ``u = -K x``.
+    P : ndarray, shape (n, n)
+        The Riccati solution.
+    poles : ndarray, shape (n,)
+        Eigenvalues of ``A - B K`` (complex).
+    """
+    A, B, Q, R = (np.array(M, ndmin=2, dtype=float) for M in (A, B, Q, R))
+    if not discrete:
+        P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+        K = np.linalg.solve(R, B.T @ P)
+        poles, _ = np.linalg.eig(A - B @ K)
+        return K, P, poles
+    S = np.zeros((Q.shape[0], R.shape[1]))  # dlqr's zero cross weight
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R, e=None, s=S)
+    K = scipy.linalg.solve(B.T @ P @ B + R, B.T @ P @ A + S.T)
+    return K, P, scipy.linalg.eigvals(A - B @ K)
+
+
 def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
                weights: LqrWeights | None = None, model=None, dt: float | None = None) -> LqrDesign:
     """Design the LQR on the exact linearization at rest, for the sampled loop or in continuous time.
 
     With ``dt`` the design is discrete (docs/decisions.md#lqr): the linearization is sampled
-    with a zero-order hold over ``dt`` and ``control.dlqr`` minimises
+    with a zero-order hold over ``dt`` and the discrete Riccati equation minimises
     ``sum_k dt (x_k'Q x_k + u_k'R u_k)`` on that model, which knows the hold and the
     sampling (the continuous gain run at 10 Hz does not: the flexible modes above the Nyquist
-    frequency alias). Without ``dt``, ``control.lqr`` minimises ``int (x'Q x + u'R u) dt`` on
-    the continuous model (the NMPC's terminal cost and fallback use this one).
+    frequency alias). Without ``dt``, the continuous one minimises ``int (x'Q x + u'R u) dt`` on
+    the continuous model (the NMPC's terminal cost and fallback use this one); both by
+    :func:`solve_lqr` (python-control's bits: tests/test_lqr.py).
 
     Parameters
     ----------
@@ -160,11 +202,9 @@ def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
     Raises
     ------
     ValueError
-        If a weight has the wrong shape, ``dt`` is not a period, or ``model`` was built from
-        other parameters.
+        If a weight has the wrong shape or is not symmetric, ``dt`` is not a period, or
+        ``model`` was built from other parameters.
     """
-    import control  # deferred: slow to import
-
     from ocp_crane import CraneModel
 
     if dt is not None:
@@ -190,13 +230,16 @@ def design_lqr(design_params=None, *, Q=None, R=None, integral: bool = False,
         raise ValueError(f"Q has shape {Q.shape}, expected {(A.shape[0],) * 2}")
     if R.shape != (1, 1):
         raise ValueError(f"R has shape {R.shape}, expected (1, 1)")
+    for name, M in (("Q", Q), ("R", R)):
+        if not np.all(np.abs(M - M.T) < np.finfo(float).eps):
+            raise ValueError(f"{name} = {M.tolist()} is not allowed: a weight must be symmetric")
     with one_thread():  # a design's bits must not depend on the thread count
         if dt is None:
-            K, P, E = control.lqr(A, B, Q, R)
+            K, P, E = solve_lqr(A, B, Q, R)
             return LqrDesign(K=np.asarray(K), P=np.asarray(P), A=A, B=B, Q=Q, R=R,
                              closed_loop_poles=np.asarray(E), integral=integral, params=params)
         Ad, Bd = discretize(A, B, dt)
-        K, P, E = control.dlqr(Ad, Bd, Q * dt, R * dt)
+        K, P, E = solve_lqr(Ad, Bd, Q * dt, R * dt, discrete=True)
     return LqrDesign(K=np.asarray(K), P=np.asarray(P), A=A, B=B, Q=Q, R=R, closed_loop_poles=np.asarray(E),
                      integral=integral, params=params, dt=dt, Ad=Ad, Bd=Bd)
 

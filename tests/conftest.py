@@ -66,7 +66,7 @@ def golden_rows(golden_study):
 
 
 #: What the "importing X does not import Y" checks look for.
-WATCHED_MODULES = ("torch", "controllers.proposed", "gymnasium", "xarray")
+WATCHED_MODULES = ("torch", "controllers.proposed", "gymnasium", "xarray", "control")
 
 _IMPORT_PROBE = r"""
 import json, sys
@@ -81,6 +81,8 @@ import controllers
 seen("controllers")
 import studies
 seen("studies")
+controllers.make_controller("lqr")
+seen("lqr")
 try:
     import gymnasium
 except ImportError:
@@ -97,11 +99,11 @@ def fresh_imports():
 
     Steps (each imports more than the one before, so a module absent after a step is absent
     from a process that imported only that much): ``"ocp_crane"`` (imported and a
-    ``CraneModel()`` built), ``"controllers"``, ``"studies"``: each maps to the sorted names of
-    :data:`WATCHED_MODULES` loaded by then; ``"gym_prefix"``: the scenario name of
+    ``CraneModel()`` built), ``"controllers"``, ``"studies"``, ``"lqr"`` (an LQR controller
+    made): each maps to the sorted names of :data:`WATCHED_MODULES` loaded by then; ``"gym_prefix"``: the scenario name of
     ``gymnasium.make("studies.interop:OcpCrane/Track-low-v0")`` (``None`` without gymnasium).
     One interpreter serves every such check (tests/test_model.py, test_controllers.py,
-    test_interop.py): a start costs about a second of CPU.
+    test_interop.py, test_lqr.py): a start costs about a second of CPU.
     """
     import json
     import subprocess

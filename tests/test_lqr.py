@@ -112,6 +112,22 @@ def test_discrete_gain_equals_direct_discrete_riccati_solution(sampled_design):
     np.testing.assert_allclose(np.sort_complex(z), np.sort_complex(d.closed_loop_poles), rtol=1e-7, atol=1e-12)
 
 
+@pytest.mark.parametrize("dt", [None, 0.1], ids=["continuous", "discrete"])
+@pytest.mark.parametrize("integral", [False, True], ids=["plain", "integral"])
+def test_design_has_python_controls_bits_without_importing_it(dt, integral, fresh_imports):
+    """design_lqr solves the Riccati equation as control.lqr / control.dlqr do with SciPy: the same bits."""
+    d = design_lqr(CraneParams(), integral=integral, dt=dt)
+    if dt is None:
+        K, P, E = control.lqr(d.A, d.B, d.Q, d.R, method="scipy")
+    else:
+        K, P, E = control.dlqr(d.Ad, d.Bd, d.Q * dt, d.R * dt, method="scipy")
+    for name, ours, theirs in (("K", d.K, K), ("P", d.P, P), ("poles", d.closed_loop_poles, E)):
+        np.testing.assert_array_equal(ours, theirs, err_msg=name)
+    assert "control" not in fresh_imports["lqr"], fresh_imports  # making an LQR does not import it
+    with pytest.raises(ValueError, match=r"Q = .* a weight must be symmetric"):
+        design_lqr(CraneParams(n_modes=1), Q=np.triu(np.ones((4, 4))), dt=dt)
+
+
 def test_discrete_design_knows_the_aliased_modes_the_continuous_one_does_not():
     """The continuous gain sees the 3rd and 4th modes at 59.5 and 116 rad/s, above the Nyquist
     frequency (31.4 rad/s); sampled at 10 Hz they alias to about 3.3 and 9.8 rad/s, next to the
