@@ -35,7 +35,9 @@ def default_revision() -> str:
     return added[-1] + "^"
 
 
-def _load(name: str, package: str, rev: str, path: str):
+def load_module(name: str, package: str, rev: str, path: str):
+    """The file ``path`` of revision ``rev`` executed as the module ``name`` of ``package`` (its relative imports
+    resolve to today's package)."""
     source = _git("show", f"{rev}:{path}")
     spec = importlib.util.spec_from_loader(name, loader=None)
     module = importlib.util.module_from_spec(spec)
@@ -61,8 +63,8 @@ class Baseline:
     def __init__(self, rev: str | None = None):
         rev = rev or default_revision()
         self.revision = _git("rev-parse", rev).strip()
-        self.plant = _load("ocp_crane._baseline_plant", "ocp_crane", self.revision, "ocp_crane/plant.py")
-        self.simulation = _load("studies.run._baseline_simulation", "studies.run", self.revision,
+        self.plant = load_module("ocp_crane._baseline_plant", "ocp_crane", self.revision, "ocp_crane/plant.py")
+        self.simulation = load_module("studies.run._baseline_simulation", "studies.run", self.revision,
                                 "studies/run/simulation.py")
         from studies.run.batch import PlantCache
 

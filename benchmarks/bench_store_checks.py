@@ -18,9 +18,7 @@ campaign (the simulation plus the keyed store, against the simulation plus the o
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -32,14 +30,10 @@ BASE = "0279463"
 
 
 def _old_store():
-    """The store module of commit BASE, as ``studies.run._store_base`` (its relative imports resolve)."""
-    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{BASE}:studies/run/store.py"], check=True,
-                         capture_output=True, text=True).stdout
-    spec = importlib.util.spec_from_loader("studies.run._store_base", loader=None)
-    module = importlib.util.module_from_spec(spec)
-    module.__package__ = "studies.run"
-    exec(compile(src, f"{BASE}:studies/run/store.py", "exec"), module.__dict__)
-    return module
+    """The store module of commit BASE, as ``studies.run._store_base``."""
+    from _baseline import load_module
+
+    return load_module("studies.run._store_base", "studies.run", BASE, "studies/run/store.py")
 
 
 def _cycle(make, chunks, check=None, plan=None):
