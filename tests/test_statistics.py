@@ -249,8 +249,9 @@ class _Counting:
 
 
 def test_bca_work_is_linear_in_the_pairs():
-    """10x the pairs is 10x the work with the closed-form jackknife; the jackknife by evaluation
-    (scipy's, O(n^2)) is ~85x over the same sizes: the count tells them apart."""
+    """Must show 3 of issue 28, counted (not timed): 10^5 pairs are 10x the work of 10^4 with the
+    closed-form jackknife; the jackknife by evaluation (scipy's, O(n^2)) is ~85x from 500 to 5000
+    pairs (at 10^5 it would evaluate 10^10 values): the count tells them apart."""
     from studies.analysis import statistics as st
 
     def work(n, closed_form):
@@ -261,7 +262,7 @@ def test_bca_work_is_linear_in_the_pairs():
         assert iv.method == "BCa" and iv.resamples == 200
         return c.values
 
-    linear = work(5000, True) / work(500, True)
+    linear = work(10**5, True) / work(10**4, True)
     quadratic = work(5000, False) / work(500, False)
     assert 9.9 < linear < 10.1, linear
     assert quadratic > 50, quadratic
