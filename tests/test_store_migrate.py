@@ -1,5 +1,5 @@
 """Must show 4 of issue 28: a folder of JSON chunks, as the store wrote them before Parquet, resumes
-(migrated to Parquet on the first writing open) to the same ``runs.csv`` bytes and statistics."""
+(migrated to Parquet on the first writing open) to the same ``runs.csv``, ``runs.parquet`` and statistics bytes."""
 
 import json
 
@@ -37,7 +37,8 @@ def _old_folder(folder, c):
 
 def _written(result, folder):
     result.write(folder)
-    return {name: (folder / name).read_bytes() for name in ("runs.csv", "statistics.csv", "effects.csv")}
+    names = ("runs.csv", "runs.parquet", "statistics.csv", "effects.csv")
+    return {name: (folder / name).read_bytes() for name in names}
 
 
 def test_a_json_folder_resumes_migrated_to_the_same_runs_csv_bytes_and_statistics(tmp_path, capsys):
