@@ -53,7 +53,8 @@ def test_a_result_folder_has_runs_parquet_read_back_bit_for_bit_and_by_column(tm
     runs.loc[0, "mse"] = 0.1 + 0.2  # not the shortest repr's double after a CSV round trip at every precision
     result = CampaignResult(name="cols", config=CONFIG, runs=runs, provenance=provenance(CONFIG))
     folder = result.write(tmp_path / "out")
-    assert (folder / "runs.parquet").is_file() and (folder / "runs.csv").is_file()
+    assert result.table_files() == ["runs.csv", "runs.parquet"]  # what crane study's "wrote" line lists
+    assert all((folder / name).is_file() for name in result.table_files())
     back = load_result(folder)
     pd.testing.assert_frame_equal(back.runs, runs)
     bits = [struct.pack("<d", v) for v in runs["iae"]]

@@ -140,8 +140,8 @@ class CampaignResult:
 
     # -- the one writer ----------------------------------------------------------------
     def table_files(self) -> list[str]:
-        """The tables :meth:`write` writes: ``runs.csv``, then each judgement table the result has."""
-        return ["runs.csv", *(name for attr, name in JUDGEMENT_TABLES.items()
+        """The tables :meth:`write` writes: ``runs.csv``, ``runs.parquet``, then each judgement table the result has."""
+        return ["runs.csv", RUNS_PARQUET, *(name for attr, name in JUDGEMENT_TABLES.items()
                               if getattr(self, attr) is not None and len(getattr(self, attr)))]
 
     def write(self, folder, *, timeseries: bool = True) -> Path:
@@ -170,7 +170,7 @@ class CampaignResult:
         atomic_write_bytes(folder / RUNS_PARQUET, _parquet_of(self.runs, {"campaign": self.name,
                                                                           "config_hash": self.config_hash}))
         tables = {name: attr for attr, name in JUDGEMENT_TABLES.items()}
-        for filename in self.table_files()[1:]:
+        for filename in self.table_files()[2:]:
             write_table(folder / filename, getattr(self, tables[filename]), name=self.name,
                         provenance=self.provenance, notes=self.notes)
         units = {"scenario plant and design parameters": PARAM_UNITS,
