@@ -36,7 +36,8 @@ CHUNK_SUFFIX = ".parquet"
 JSON_SUFFIX = ".json"  # the previous format: read for migration only
 #: The schema-metadata key of a chunk file's facts.
 META_KEY = b"ocp_crane.chunk"
-#: zstd level: 61 B/run at level 3 on real rows (issue 28); higher levels gain little on ~100 rows.
+#: zstd level: 127 B/run at level 3 on a chunk of 250 synthetic rows of a real campaign's width (tests/store_files.py),
+#: 125 B/run at level 19: higher levels gain little on a few hundred rows.
 _ZSTD_LEVEL = 3
 
 
