@@ -9,6 +9,7 @@ on a journal file and on a PostgreSQL server that the test starts in a temporary
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -66,8 +67,30 @@ def _start_workers(tmp_path, url, n=3):
     return procs, log, marker, go
 
 
+def _kill_all(procs):
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+
+
+def _kill_first_and_collect(procs, timeout):
+    """SIGKILL the first process, wait for the others (killed if still running after ``timeout`` s);
+    their ``(stdout, stderr)``, each having exited 0."""
+    try:
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait(10)
+        outs = [p.communicate(timeout=timeout) for p in procs[1:]]
+    finally:
+        _kill_all(procs)
+    assert [p.returncode for p in procs[1:]] == [0, 0], [err[-2000:] for _, err in outs]
+    return outs
+
+
 def test_three_workers_started_at_once_on_a_fresh_journal_end_at_the_plan_with_one_killed(tmp_path):
-    url = journal_url(tmp_path / "shared.journal")
+    _three_workers_one_killed(tmp_path, journal_url(tmp_path / "shared.journal"))
+
+
+def _three_workers_one_killed(tmp_path, url):
     procs, log, marker, go = _start_workers(tmp_path, url)
     try:
         deadline = time.time() + 120
@@ -80,14 +103,10 @@ def test_three_workers_started_at_once_on_a_fresh_journal_end_at_the_plan_with_o
             assert procs[0].poll() is None, procs[0].communicate()[1]
             assert time.time() < deadline
             time.sleep(0.02)
-        procs[0].send_signal(signal.SIGKILL)
-        procs[0].wait(10)
-        outs = [p.communicate(timeout=120) for p in procs[1:]]
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-    assert [p.returncode for p in procs[1:]] == [0, 0], [err for _, err in outs]
+    except BaseException:
+        _kill_all(procs)
+        raise
+    outs = _kill_first_and_collect(procs, 120)
     tuning = small_tuning(trials=TRIALS)
     storage = open_storage(url)
     assert [s.study_name for s in optuna.get_all_study_summaries(storage)] == [study_name(tuning, "pid", 0, "single")]
@@ -144,3 +163,194 @@ def test_on_a_dask_cluster_the_storage_stays_in_the_client_and_the_workers_only_
         assert fn is not tune_job
         sent = pickle.dumps((fn, items))
         assert b"journal:" not in sent and str(tmp_path).encode() not in sent
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")  # Optuna's, on ask(): we beat ourselves
+def test_a_database_trial_without_heartbeat_for_the_grace_period_is_failed_and_its_parameters_enqueued(tmp_path):
+    """Another host's worker cannot be asked whether it lives: its trial's heartbeats tell."""
+    from studies.tuning.schedule import Heartbeat, reclaim_stale
+
+    storage = open_storage(f"sqlite:///{tmp_path / 'hb.db'}", heartbeat=(1, 2))
+    study = optuna.create_study(study_name="hb", storage=storage)
+    alive, dead = study.ask(), study.ask()
+    for t in (alive, dead):
+        t.set_user_attr("worker", "elsewhere:1:1")  # not this host: only heartbeats judge it
+        t.suggest_float("x", 0.0, 1.0)
+    storage.record_heartbeat(dead._trial_id)  # one beat, then silence
+    with Heartbeat(storage, alive._trial_id):
+        time.sleep(3.5)
+        found = reclaim_stale(study, storage, ["x"])
+    assert found == [(dead.number, dead.number, "elsewhere:1:1", True)]
+    states = {t.number: t.state.name for t in study.trials}
+    assert states[alive.number] == "RUNNING" and states[dead.number] == "FAIL"
+    (again,) = [t for t in study.trials if t.state.name == "WAITING"]
+    assert study._storage.get_trial(again._trial_id).system_attrs["fixed_params"] == dead.params
+    assert again.user_attrs == {"slot": dead.number, "rerun_of": dead.number}
+    assert reclaim_stale(study, storage, ["x"]) == []  # failed once, by one worker
+
+
+def test_a_trial_its_worker_never_signed_is_orphaned_after_the_grace_period(tmp_path):
+    """A worker killed between asking a trial and writing its name leaves a running trial with no
+    pid to look up (and, in a database, no heartbeat yet): once old enough it is failed too."""
+    from studies.tuning.schedule import reclaim_stale
+
+    storage = open_storage(journal_url(tmp_path / "u.journal"))
+    study = optuna.create_study(study_name="u", storage=storage)
+    lost = study.ask()
+    assert reclaim_stale(study, storage, ["x"]) == []  # just asked: its worker may be writing its name
+    assert reclaim_stale(study, storage, ["x"], unclaimed_after=0.0) == [(lost.number, lost.number, "unknown", False)]
+    assert [t.state.name for t in study.trials] == ["FAIL"]  # nothing drawn: only failed, its slot drawn again
+
+
+# -- slow: a real PostgreSQL server, real `crane tune` processes ----------------------------------------
+def _pg_bin():
+    import glob
+
+    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
+    return Path(found[-1]).parent if found else None
+
+
+@pytest.fixture(scope="module")
+def postgres():
+    """A PostgreSQL server in a temporary folder on 127.0.0.1 (a free port), its database ``tuning``;
+    skipped where Debian's server binaries or the psycopg driver are absent."""
+    import shutil
+    import socket
+
+    bin_ = _pg_bin()
+    if bin_ is None:
+        pytest.skip("no PostgreSQL server binaries under /usr/lib/postgresql/*/bin (apt-get install postgresql)")
+    psycopg = pytest.importorskip("psycopg", reason="the postgres extra is not installed (pip install -e '.[postgres]')")
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="crane-pg-"))  # not under pytest's 0700 root folder: the server user enters it
+    run_as = []
+    if os.geteuid() == 0:  # the server refuses to run as root: run it as Debian's postgres user
+        import pwd
+
+        try:
+            pw = pwd.getpwnam("postgres")
+        except KeyError:
+            pytest.skip("running as root and there is no postgres user to run the server as")
+        os.chown(folder, pw.pw_uid, pw.pw_gid)
+        run_as = ["runuser", "-u", "postgres", "--"]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    data = folder / "data"
+    made = subprocess.run(run_as + [str(bin_ / "initdb"), "-D", str(data), "-U", "crane", "-A", "trust", "--no-sync",
+                                    "-E", "UTF8"], capture_output=True, text=True)
+    if made.returncode:
+        shutil.rmtree(folder, ignore_errors=True)
+        pytest.fail(f"initdb failed: {made.stderr.strip()[-500:]}")
+    opts = f"-c listen_addresses=127.0.0.1 -p {port} -k {folder} -c fsync=off"
+    subprocess.run(run_as + [str(bin_ / "pg_ctl"), "-D", str(data), "-o", opts, "-l", str(folder / "log"), "-w",
+                             "start"], check=True, capture_output=True)
+    try:
+        with psycopg.connect(f"postgresql://crane@127.0.0.1:{port}/postgres", autocommit=True) as con:
+            con.execute("CREATE DATABASE tuning")
+        yield f"postgresql://crane@127.0.0.1:{port}/tuning"
+    finally:
+        subprocess.run(run_as + [str(bin_ / "pg_ctl"), "-D", str(data), "-m", "immediate", "stop"],
+                       capture_output=True)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_three_workers_started_at_once_on_a_fresh_postgresql_database_end_at_the_plan_with_one_killed(
+        tmp_path, postgres):
+    _three_workers_one_killed(tmp_path, postgres)
+
+
+_TINY = """
+[tuning]
+name = "shared"
+controllers = ["pid"]
+trials = 8
+seeds = [0]
+
+[parameters]
+C_d = { low = 0.6, high = 1.0 }
+
+[training]
+scenarios = ["none"]
+draws = 4
+seed = 11
+duration = 20.0
+
+[heldout]
+scenarios = ["none", "random"]
+draws = 2
+seed = 12
+duration = 5.0
+
+[objective]
+terms = { mse = 1.0 }
+
+[statistics]
+resamples = 200
+claims = "none"
+"""
+
+
+def _three_crane_tune_one_killed(tmp_path, storage=None):
+    """Three ``crane tune`` processes on one file and output folder, started together; one killed
+    after its first trial (mid-trial, most likely)."""
+    import threading
+
+    (tmp_path / "tiny.toml").write_text(_TINY)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "studies.cli", "tune", str(tmp_path / "tiny.toml"), "--output", str(out),
+           "--no-figures"] + (["--storage", storage] if storage else [])
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(3)]
+    first = threading.Event()
+    victim_err = []
+
+    def watch():
+        for line in procs[0].stderr:
+            victim_err.append(line)
+            if " trial " in line:
+                first.set()
+
+    threading.Thread(target=watch, daemon=True).start()
+    try:
+        assert first.wait(300), "".join(victim_err)
+        time.sleep(0.05)
+    except BaseException:
+        _kill_all(procs)
+        raise
+    outs = _kill_first_and_collect(procs, 600)
+    from studies.tuning import load_tuning_file
+    from studies.tuning.results import storage_urls
+
+    tuning = load_tuning_file(tmp_path / "tiny.toml").tuning
+    (url,) = set(storage_urls(tuning, out, storage).values())
+    trials = optuna.load_study(study_name=study_name(tuning, "pid", 0, "single"), storage=open_storage(url)).trials
+    done = [t for t in trials if t.state.name == "COMPLETE"]
+    failed = [t for t in trials if t.state.name == "FAIL"]
+    assert len(done) == tuning.trials and len({tuple(sorted(t.params.items())) for t in done}) == tuning.trials
+    names = set(tuning.space("pid").names)
+    for t in failed:  # killed mid-trial: its parameters run again; killed while drawing them: its slot drawn again
+        reruns = [d for d in done if d.user_attrs.get("rerun_of") == t.number]
+        assert [d.params for d in reruns] == ([t.params] if set(t.params) == names else []), (t.number, t.params)
+    assert sorted(d.user_attrs["slot"] for d in done) == list(range(tuning.trials))
+    # one judgement, written by one of the survivors; each says what it ran itself
+    judged = [o for o, _ in outs if "wrote " in o]
+    assert len(judged) == 1 and sum("another worker" in o for o, _ in outs) == 1, [o for o, _ in outs]
+    assert (out / "summary.md").is_file() and not list(out.glob(".judgement-*"))
+    ran = [int(re.search(r"^tuned in [\d.]+ s: (\d+) trials", o, re.M).group(1)) for o, _ in outs]
+    victim = sum(t.user_attrs["worker"].split(":")[1] == str(procs[0].pid) for t in done)
+    assert sum(ran) + victim == tuning.trials
+    return failed
+
+
+@pytest.mark.slow
+def test_three_crane_tune_processes_on_one_output_folder_share_its_journal(tmp_path):
+    _three_crane_tune_one_killed(tmp_path)
+
+
+@pytest.mark.slow
+def test_three_crane_tune_processes_share_a_postgresql_database(tmp_path, postgres):
+    _three_crane_tune_one_killed(tmp_path, postgres)

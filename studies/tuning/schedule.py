@@ -13,7 +13,8 @@
   Gone means: on this host, its process no longer exists (pid and start time, so a reused pid
   is not mistaken for it); in a database, no heartbeat for :data:`~studies.tuning.storage.GRACE_PERIOD`
   seconds (:class:`Heartbeat` beats while a trial is evaluated). A journal file is for one
-  machine, so only the first rule applies to it.
+  machine, so only the first rule applies to it. A trial that no worker signed (its worker died
+  between asking it and writing its name) is orphaned once it is older than the grace period.
 
 Imports Optuna: import it where trials run, not at package import.
 """
@@ -128,7 +129,14 @@ class StaleTrials:
         self.found.append(trial)
 
 
-def reclaim_stale(study, storage, names) -> list:
+def _unclaimed(trial, after: float, now) -> bool:
+    """A running trial that no worker ever signed (its worker died between asking it and writing
+    its ``worker`` attribute, milliseconds) and that started more than ``after`` seconds ago."""
+    start = trial.datetime_start
+    return "worker" not in trial.user_attrs and start is not None and (now - start).total_seconds() > after
+
+
+def reclaim_stale(study, storage, names, *, unclaimed_after: float | None = None) -> list:
     """Fail every running trial of ``study`` whose worker is gone; enqueue its parameters again.
 
     Parameters
@@ -139,6 +147,10 @@ def reclaim_stale(study, storage, names) -> list:
     names : collection of str
         The space's parameter names: a trial that holds them all is re-run with them, one that
         died while suggesting is only failed (its slot is drawn again).
+    unclaimed_after : float, optional
+        Seconds after which a running trial without a ``worker`` attribute (its worker died
+        right after asking it: no pid to look up, no heartbeat yet) is taken as orphaned;
+        default the database's grace period, or :data:`~studies.tuning.storage.GRACE_PERIOD`.
 
     Returns
     -------
@@ -150,13 +162,24 @@ def reclaim_stale(study, storage, names) -> list:
     from optuna.storages._heartbeat import is_heartbeat_enabled
 
     failed = []
-    if is_heartbeat_enabled(storage) and isinstance(storage.get_heartbeat_stale_trial_callback(), StaleTrials):
-        notes = storage.get_heartbeat_stale_trial_callback()
+    notes = getattr(storage, "heartbeat_stale_trial_callback", getattr(storage, "failed_trial_callback", None))
+    if is_heartbeat_enabled(storage) and isinstance(notes, StaleTrials):  # a database opened by open_storage
         notes.found.clear()
-        fail_stale_trials(study)  # Optuna's: only the trials this process managed to fail are reported
+        import warnings
+
+        with warnings.catch_warnings():  # "experimental" since Optuna 2.9
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            fail_stale_trials(study)  # Optuna's: only the trials this process managed to fail are reported
         failed += notes.found
+    import datetime
+
+    from .storage import GRACE_PERIOD
+
+    if unclaimed_after is None:
+        unclaimed_after = getattr(storage, "grace_period", None) or GRACE_PERIOD
+    now = datetime.datetime.now()
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        if worker_is_gone(t.user_attrs.get("worker", "")):
+        if worker_is_gone(t.user_attrs.get("worker", "")) or _unclaimed(t, unclaimed_after, now):
             try:
                 storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
             except optuna.exceptions.UpdateFinishedTrialError:  # another worker failed (or finished) it first
@@ -171,7 +194,7 @@ def reclaim_stale(study, storage, names) -> list:
             if t.user_attrs.get("default"):
                 attrs["default"] = True
             study.enqueue_trial(dict(t.params), user_attrs=attrs)
-        out.append((t.number, slot, str(t.user_attrs.get("worker", "?")), rerun))
+        out.append((t.number, slot, str(t.user_attrs.get("worker", "unknown")), rerun))
     return out
 
 

@@ -166,11 +166,16 @@ def open_storage(url: str, *, created: bool = False, heartbeat: tuple[int, int] 
     interval, grace = heartbeat or (HEARTBEAT_INTERVAL, GRACE_PERIOD)
     import warnings
 
+    from .schedule import StaleTrials
+
     with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return optuna.storages.RDBStorage(url, engine_kwargs=kw, skip_compatibility_check=created,
-                                          skip_table_creation=created, heartbeat_interval=interval,
-                                          grace_period=grace)
+        args = dict(engine_kwargs=kw, skip_compatibility_check=created, skip_table_creation=created,
+                    heartbeat_interval=interval, grace_period=grace)
+        try:
+            return optuna.storages.RDBStorage(url, heartbeat_stale_trial_callback=StaleTrials(), **args)
+        except TypeError:  # Optuna before 4.9 names it failed_trial_callback
+            return optuna.storages.RDBStorage(url, failed_trial_callback=StaleTrials(), **args)
 
 
 #: Key of the advisory lock under which tables and studies are created on a database server.
