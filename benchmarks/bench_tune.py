@@ -2,41 +2,75 @@
 
 Five controllers (PID, LQR, HSMC, NN-SMC, proposed) x ``--trials`` TPE trials x ``--draws``
 training draws of the random-disturbance step (20 s): by default 5 x 60 x 20 = 6000 closed
-loops, one Optuna study per controller, the studies spread over ``--workers`` processes, the
-trials stored in SQLite. The script prints
+loops, one Optuna study per controller, each in its journal file (the default storage), on
+``--workers`` processes. Each layout (``--layouts``: ``study`` = one study per worker, the
+default of ``crane tune``; ``shared`` = every worker on every study, ``--share-studies``) runs
+in this process, alternated over ``--rounds``. For each run the script prints
 
-- the baseline, measured first in this process: the same controllers' campaigns of ``--draws``
-  draws through :func:`studies.run.pipeline.execute_campaign` with the default gains (no
-  Optuna), seconds per closed loop per core;
-- the tuning's wall time, closed loops per second, and its ratio to the ideal
-  ``baseline x loops / workers`` (1.0 = Optuna, SQLite and the process pool cost nothing);
-- the load average before and after (the machine may be shared: read the ratio with it).
+- the wall time and closed loops per second;
+- the **ratio to the ideal**: wall time / (simulation time / workers), where the simulation
+  time is what the workers spent evaluating trials (closed loops, their set-up and summaries,
+  timed around each evaluation inside the worker: the very trials of this run). 1.0 = Optuna,
+  the storage, the pool and imbalance cost nothing;
+- **Optuna's share**: of the workers' time in the studies, what is not evaluating trials
+  (Optuna's sampler and storage, the seals, the scheduling);
+- **imbalance**: the workers' idle share, 1 - (worker-seconds in studies) / (workers x wall);
+- the ratio to a second, independent ideal: the same controllers' campaigns with the default
+  gains through :func:`studies.run.execute_campaign`, measured first, serially in this process
+  (tuned gains cost more or less than the defaults: read it beside the first);
+- the machine, its load average before and after, and the thread settings.
 
 Usage::
 
-    python benchmarks/bench_tune.py [--trials 60] [--draws 20] [--workers 2]
+    python benchmarks/bench_tune.py [--trials 60] [--draws 20] [--workers 2] [--rounds 1]
+                                    [--layouts study shared]
 """
 
 from __future__ import annotations
 
-import os
-
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import _common  # noqa: F401  (thread limits before numpy)
 
 import argparse  # noqa: E402
+import os  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 
-from studies.tuning import run_tuning  # noqa: E402
+from _common import load, machine_line  # noqa: E402
 from studies.experiment import ControllerSpec, ParameterRange  # noqa: E402
-from studies.tuning import DrawSpec, Tuning  # noqa: E402
-from studies.run import LocalExecutor  # noqa: E402
-from studies.run import execute_campaign  # noqa: E402
+from studies.run import LocalExecutor, execute_campaign  # noqa: E402
+from studies.tuning import DrawSpec, Tuning, run_tuning  # noqa: E402
 
 CONTROLLERS = ("pid", "lqr", "hsmc", "nnsmc", "proposed")
 PARAMETERS = (ParameterRange(name="C_a", low=0.6, high=1.0), ParameterRange(name="C_d", low=0.6, high=1.0),
               ParameterRange(name="m_r", low=40.0, high=60.0))
+LAYOUTS = {"study": False, "shared": True}
+
+
+def _baseline(tuning: Tuning, repeats: int) -> dict:
+    """Seconds per closed loop of each controller's default gains (execute_campaign, serial, here)."""
+    per_loop = {}
+    for c in CONTROLLERS:
+        campaign = tuning.training.campaign("base", (ControllerSpec(c),), tuning.objective.metrics)
+        execute_campaign(campaign)  # warm-up: imports, compiled plant, torch
+        start = time.perf_counter()
+        for _ in range(repeats):
+            execute_campaign(campaign)
+        per_loop[c] = (time.perf_counter() - start) / (repeats * tuning.training.n_runs)
+    return per_loop
+
+
+def _run(tuning: Tuning, workers: int, share: bool) -> dict:
+    with tempfile.TemporaryDirectory() as folder, LocalExecutor(workers) as executor:
+        start = time.perf_counter()
+        result = run_tuning(tuning, folder, executor=executor, heldout=False, share_studies=share)
+        wall = time.perf_counter() - start
+    s = result.summary
+    loops = int(result.evaluations().sum())
+    planned = len(CONTROLLERS) * tuning.trials * tuning.training.n_runs
+    if loops != planned:
+        raise RuntimeError(f"{loops} closed loops stored, {planned} planned")
+    in_studies = sum(s["study_times"].values())
+    return {"wall": wall, "loops": loops, "eval": s["eval_time"], "in_studies": in_studies}
 
 
 def main() -> None:
@@ -44,40 +78,36 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=60)
     ap.add_argument("--draws", type=int, default=20)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=1, help="alternated rounds of the layouts")
+    ap.add_argument("--layouts", nargs="+", choices=sorted(LAYOUTS), default=["study", "shared"])
     ap.add_argument("--baseline-repeats", type=int, default=2)
     args = ap.parse_args()
     tuning = Tuning(name="bench", controllers=CONTROLLERS,
                     training=DrawSpec(scenarios=("random",), draws=args.draws, seed=1, parameters=PARAMETERS),
                     heldout=DrawSpec(scenarios=("random", "low"), draws=2, seed=2, parameters=PARAMETERS),
                     trials=args.trials)
+    print(machine_line())
     load0 = os.getloadavg()
-    # baseline: the same closed loops without Optuna, serially in this process (after a warm-up)
-    per_loop = {}
-    for c in CONTROLLERS:
-        campaign = tuning.training.campaign("base", (ControllerSpec(c),), tuning.objective.metrics)
-        execute_campaign(campaign)  # warm-up: imports, compiled plant, torch
-        start = time.perf_counter()
-        for _ in range(args.baseline_repeats):
-            execute_campaign(campaign)
-        per_loop[c] = (time.perf_counter() - start) / (args.baseline_repeats * tuning.training.n_runs)
-    loops = len(CONTROLLERS) * args.trials * tuning.training.n_runs
-    ideal = sum(per_loop.values()) * args.trials * tuning.training.n_runs / args.workers
+    per_loop = _baseline(tuning, args.baseline_repeats)
+    n = tuning.training.n_runs
+    ideal_default = sum(per_loop.values()) * args.trials * n / args.workers
     print("baseline (execute_campaign, default gains, 1 core): "
           + ", ".join(f"{c} {1e3 * v:.1f} ms" for c, v in per_loop.items()) + " per 20-s closed loop")
-    with tempfile.TemporaryDirectory() as folder, LocalExecutor(args.workers) as executor:
-        start = time.perf_counter()
-        result = run_tuning(tuning, folder, executor=executor, heldout=False)
-        wall = time.perf_counter() - start
-    done = int(result.evaluations().sum())
-    assert done == loops, (done, loops)
+    print(f"tuning: {len(CONTROLLERS)} controllers x {args.trials} trials x {n} draws = "
+          f"{len(CONTROLLERS) * args.trials * n} closed loops on {args.workers} workers (journal storage)")
+    for r in range(args.rounds):
+        order = args.layouts if r % 2 == 0 else args.layouts[::-1]
+        for layout in order:
+            before = load()
+            m = _run(tuning, args.workers, LAYOUTS[layout])
+            ideal = m["eval"] / args.workers
+            print(f"  {layout:<6} round {r + 1}: {m['wall']:.1f} s, {m['loops'] / m['wall']:.0f} closed loops/s; "
+                  f"ratio to ideal {m['wall'] / ideal:.2f} (simulation {m['eval']:.1f} s / {args.workers}); "
+                  f"Optuna's share {1 - m['eval'] / m['in_studies']:.1%}; "
+                  f"imbalance {1 - m['in_studies'] / (args.workers * m['wall']):.1%}; "
+                  f"ratio to the default-gains ideal {m['wall'] / ideal_default:.2f} ({ideal_default:.1f} s); "
+                  f"load {before:.2f} -> {load():.2f}")
     load1 = os.getloadavg()
-    print(f"tuning: {len(CONTROLLERS)} controllers x {args.trials} trials x {tuning.training.n_runs} draws = "
-          f"{loops} closed loops in {wall:.1f} s on {args.workers} workers: {loops / wall:.0f} evaluations/s "
-          f"(target: 6000 in <= 30 s = 200/s)")
-    print(f"ratio to the ideal (baseline / workers, {ideal:.1f} s): {wall / ideal:.2f}")
-    times = result.summary["study_times"]
-    print("wall time of each study in its worker: " + ", ".join(f"{c} {t:.1f} s" for (c, _, _), t in times.items())
-          + f" (sum {sum(times.values()):.1f} s)")
     print(f"load average (1, 5, 15 min): before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
           f"after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} on {os.cpu_count()} cores")
 

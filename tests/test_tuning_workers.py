@@ -165,6 +165,36 @@ def test_on_a_dask_cluster_the_storage_stays_in_the_client_and_the_workers_only_
         assert b"journal:" not in sent and str(tmp_path).encode() not in sent
 
 
+def test_on_a_process_pool_one_study_per_worker_repeats_the_serial_trials_and_shared_studies_end_at_the_plan(
+        tmp_path):
+    """The default layout gives every study to one worker: its trials are the serial run's, bit
+    for bit. With ``share_studies`` both workers work on both studies and each still ends with
+    exactly its planned trials, one per slot, no parameters twice."""
+    from studies.run import LocalExecutor
+    from studies.tuning.results import run_tuning
+
+    tuning = small_tuning(trials=4)
+
+    def trials(folder):
+        return {job: [(t.user_attrs["slot"], t.params, t.value) for t in sorted(
+                    optuna.load_study(study_name=study_name(tuning, *job), storage=open_storage(url)).trials,
+                    key=lambda t: t.user_attrs["slot"]) if t.state.name == "COMPLETE"]
+                for job, url in storage_urls(tuning, folder).items()}
+
+    from studies.tuning.results import storage_urls
+
+    run_tuning(tuning, tmp_path / "serial", heldout=False)
+    with LocalExecutor(2) as ex:
+        alone = run_tuning(tuning, tmp_path / "alone", executor=ex, heldout=False)
+        shared = run_tuning(tuning, tmp_path / "shared", executor=ex, heldout=False, share_studies=True)
+    assert trials(tmp_path / "alone") == trials(tmp_path / "serial")
+    assert alone.summary["trials_run"] == shared.summary["trials_run"] == 8
+    for rows in trials(tmp_path / "shared").values():
+        assert [slot for slot, _, _ in rows] == list(range(4))
+        assert len({tuple(sorted(p.items())) for _, p, _ in rows}) == 4
+    assert 0 < shared.summary["eval_time"] <= sum(shared.summary["study_times"].values())
+
+
 @pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")  # Optuna's, on ask(): we beat ourselves
 def test_a_database_trial_without_heartbeat_for_the_grace_period_is_failed_and_its_parameters_enqueued(tmp_path):
     """Another host's worker cannot be asked whether it lives: its trial's heartbeats tell."""

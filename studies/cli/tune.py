@@ -49,6 +49,9 @@ def add_commands(subparsers) -> None:
                    help="a database for the trials, e.g. postgresql://user@host/db shared by several machines "
                         "(default: one journal file per study in <output>/tuning, shared by this machine's workers; "
                         "a server named by the file needs --trust-address)")
+    p.add_argument("--share-studies", action="store_true",
+                   help="on a process pool, every worker works on every study (no worker idles at the end; the "
+                        "trials then depend on timing: the default, one study per worker, repeats them exactly)")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -130,7 +133,7 @@ def _cmd_tune(args) -> int:
         with _sigterm_as_interrupt(), open_executor(ex, security, worker_timeout=args.worker_timeout) as executor:
             result = run_tuning(tuning, output, storage=args.storage or tf.storage, executor=executor,
                                 progress=None if args.quiet else progress, bar=not args.quiet,
-                                statistics=tf.statistics)
+                                statistics=tf.statistics, share_studies=args.share_studies)
     except (ExecutorError, TrialCheckError) as exc:  # WorkersLost too: the completed trials are stored, a rerun resumes
         return _err(str(exc))
     except KeyboardInterrupt:

@@ -114,9 +114,10 @@ def tune_job(job, on_trial=None, executor=None) -> dict:
     Parameters
     ----------
     job : tuple
-        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, lines)``; the
+        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, lines, wait)``; the
         study exists (:func:`~studies.tuning.trials.create_studies`); ``lines``: print one line
-        per finished trial on this process's stderr (:func:`~studies.tuning.trials.trial_line`).
+        per finished trial on this process's stderr (:func:`~studies.tuning.trials.trial_line`);
+        ``wait``: wait for other workers' running trials at the end (False: leave them to them).
     on_trial : callable, optional
         Called instead with every finished trial's ``info`` (:func:`~studies.tuning.trials.run_trials`).
     executor : studies.run.executors.Executor, optional
@@ -127,7 +128,9 @@ def tune_job(job, on_trial=None, executor=None) -> dict:
     dict
         ``controller``, ``seed``, ``mode``, ``complete`` (complete trials in the study), ``new``
         (trials this call completed), ``ran`` (closed loops this call ran), ``was_complete``
-        (no trial was added while it ran: the study was complete before), ``wall_time`` [s].
+        (no trial was added while it ran: the study was complete before), ``wall_time`` [s],
+        ``eval_time`` [s] (of it, evaluating trials: closed loops, their set-up and summaries;
+        the rest is Optuna, the storage and the scheduling).
     """
     import time
 
@@ -136,25 +139,67 @@ def tune_job(job, on_trial=None, executor=None) -> dict:
     from .storage import open_storage
 
     start = time.perf_counter()
-    config_json, url, controller, seed, mode, n_trials, lines = job
+    config_json, url, controller, seed, mode, n_trials, lines, wait = job
     tuning = Tuning.from_config(json.loads(config_json))
     storage = open_storage(url, created=True)
     done = (optuna.trial.TrialState.COMPLETE,)
     name = study_name(tuning, controller, seed, mode)
     before = len(optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False, states=done))
-    mine = {"new": 0, "ran": 0}
+    mine = {"new": 0, "ran": 0, "eval_time": 0.0}
     show = on_trial or (_print_trial if lines else None)
 
     def count(info):
         mine["new"] += 1
         mine["ran"] += info["ran"]
+        mine["eval_time"] += info["seconds"]
         if show is not None:
             show(info)
 
-    study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials, on_trial=count, executor=executor)
+    study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials, on_trial=count, executor=executor,
+                       wait=wait)
     n = len(study.get_trials(deepcopy=False, states=done))
     return {"controller": controller, "seed": seed, "mode": mode, "complete": n, **mine,
             "was_complete": n == before, "wall_time": time.perf_counter() - start}
+
+
+def _pooled(jobs, executor, say, pbar, *, share: bool) -> list:
+    """Run ``jobs`` (one per study) on a process pool; with ``share``, every study shared by all
+    its workers.
+
+    Shared, each study is queued once per worker, in a row, each copy leaving the study when
+    every trial left runs on another worker (``wait`` False): the workers start on the first
+    study together and move on as it fills, so none idles while another finishes a long study
+    alone. Then each study not yet complete is finished here, waiting for the trials other
+    processes run (and re-running orphans). Returns one result per study, its copies' counts added.
+    """
+    share = max(1, int(getattr(executor, "workers", 1) or 1)) if share else 1
+    copies = [job[:-1] + (False,) for job in jobs for _ in range(share)]
+    merged, left = {}, {job[2:5]: share for job in jobs}
+    for _, r in executor.map_unordered(tune_job, copies):
+        key = (r["controller"], r["seed"], r["mode"])
+        merged[key] = _merge(merged.get(key), r)
+        left[key] -= 1
+        if not left[key]:
+            pbar.update(1)
+    results = []
+    for job in jobs:
+        key = job[2:5]
+        r = merged[key]
+        if r["complete"] < job[5]:  # a study stopped early by convergence returns here at once
+            r = _merge(r, tune_job(job))
+        say(f"{key[0]} ({key[2]}, seed {key[1]}): {r['complete']} trials, {r['new']} run by this pool "
+            f"in {r['wall_time']:.1f} worker-s")
+        results.append(r)
+    return results
+
+
+def _merge(a: dict | None, b: dict) -> dict:
+    """Two :func:`tune_job` results of one study, as one."""
+    if a is None:
+        return dict(b)
+    return {**a, "complete": max(a["complete"], b["complete"]), "new": a["new"] + b["new"], "ran": a["ran"] + b["ran"],
+            "was_complete": a["was_complete"] and b["was_complete"], "wall_time": a["wall_time"] + b["wall_time"],
+            "eval_time": a["eval_time"] + b["eval_time"]}
 
 
 def _print_trial(info: dict) -> None:
@@ -222,8 +267,10 @@ class TuningResult:
     training_ranks : pandas.DataFrame or None
         The best training value's rank per (seed, budget fraction).
     summary : dict
-        Wall times; ``trials_run`` and ``evaluations_run``: the trials and closed loops this
-        process ran.
+        Wall times (``tune_time``; ``study_times``: worker-seconds per study); ``trials_run`` and
+        ``evaluations_run``: the trials and closed loops this process ran; ``eval_time``: the
+        worker-seconds of it spent evaluating trials (the rest went to Optuna, the storage and
+        the scheduling).
     judged : bool
         This process judged the tuning (False: several workers completed the plan and another
         one judges it; then only ``trials`` and ``convergence`` are filled).
@@ -271,7 +318,7 @@ class TuningResult:
 
 
 def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=None, heldout: bool = True,
-               progress=None, bar: bool = False, statistics=None) -> TuningResult:
+               progress=None, bar: bool = False, statistics=None, share_studies: bool = False) -> TuningResult:
     """Run (or resume) every study of ``tuning`` and judge the tuned gains on the held-out draws.
 
     Parameters
@@ -286,6 +333,10 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     executor : studies.run.executors.Executor, optional
         Runs the studies in parallel (one study per job) and the held-out campaign's chunks;
         a Dask executor runs only closed loops (the studies and their storage stay here).
+    share_studies : bool
+        On a process pool, every worker works on every study (:func:`_pooled`): no worker idles
+        while another finishes a long study, but a study's trials then depend on timing. The
+        default, one study per worker, gives the same trials on every run.
     heldout : bool
         Also run the held-out campaign.
     progress : callable, optional
@@ -319,7 +370,7 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     create_studies(tuning, urls)  # tables, studies and defaults once, under each storage's creation lock
     # on a Dask cluster the storage stays here: the studies run in this process, their closed loops there
     here = executor.kind in ("serial", "dask") or len(tuning.jobs()) == 1
-    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(progress) and not here)
+    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(progress) and not here, True)
             for c, s, m in tuning.jobs()]
     import sys
 
@@ -342,17 +393,13 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
             ex = executor if executor.kind == "dask" else None
             results = [tune_job(j, on_trial, ex) for j in jobs]
         else:
-            results = []
-            for _, r in executor.map_unordered(tune_job, jobs):
-                results.append(r)
-                say(f"{r['controller']} ({r['mode']}, seed {r['seed']}): {r['complete']} trials, "
-                    f"{r['new']} run by this worker in {r['wall_time']:.1f} s")
-                pbar.update(1)
+            results = _pooled(jobs, executor, say, pbar, share=share_studies)
     tune_time = time.perf_counter() - start
     new_trials = sum(r["new"] for r in results)
     study_times = {(r["controller"], r["seed"], r["mode"]): r["wall_time"] for r in results}
     summary = {"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
-               "evaluations_run": sum(r["ran"] for r in results)}
+               "evaluations_run": sum(r["ran"] for r in results),
+               "eval_time": sum(r["eval_time"] for r in results)}
     check_studies(tuning, urls)  # every finished trial sealed by this user, before any is read
     table = trials_table(tuning, urls)
     # several workers completed the plan: one judges it (a re-run of a complete tuning judges again)

@@ -174,7 +174,7 @@ def trial_line(info: dict) -> str:
 
 def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *, evaluate=None,
                n_trials: int | None = None, executor=None, stop_after: int | None = None, on_trial=None,
-               on_orphan=None, poll: float = 0.5):
+               on_orphan=None, poll: float = 0.5, wait: bool = True):
     """Run trials of one (controller, seed, mode) study until it holds ``n_trials`` complete ones.
 
     Any number of processes may run this on one study at once (:mod:`~studies.tuning.schedule`):
@@ -182,7 +182,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     another trial holds reuses that one's value (waiting for it if it is still running); a trial
     whose worker is gone is failed and its parameters run again; when the trials left are other
     workers' running ones, this call waits for them (polling every ``poll`` s) so that it ends
-    only when the study holds its planned trials.
+    only when the study holds its planned trials (unless ``wait`` is False).
 
     Parameters
     ----------
@@ -207,12 +207,16 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         ``on_trial(info)`` after every trial this call finishes; ``info`` holds ``controller``,
         ``seed``, ``mode``, ``trial`` (its slot), ``planned``, ``value``, ``best`` (best
         single-objective value so far, None in the Pareto mode), ``best_trial``, ``notes``
-        (:func:`trial_line` formats it) and ``ran`` (closed loops this trial ran here).
+        (:func:`trial_line` formats it), ``ran`` (closed loops this trial ran here) and
+        ``seconds`` (wall time of its evaluation [s]: the closed loops, their set-up and summary).
     on_orphan : callable, optional
         ``on_orphan(message)`` for every orphaned trial this call failed (default: a warning
         line on stderr).
     poll : float
         Seconds between looks at the storage while waiting for other workers.
+    wait : bool
+        Wait for other workers' running trials at the end; False: return as soon as every
+        trial left is running elsewhere (a pool worker moves on to the next study).
 
     Returns
     -------
@@ -248,13 +252,13 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
 
     best = [math.inf, None]  # single objective: best value so far and its slot
 
-    def report(slot, value, ran, notes=()):
+    def report(slot, value, ran, seconds, notes=()):
         if mode == "single" and value < best[0]:
             best[:] = [value, slot]
         if on_trial is not None:
             on_trial({"controller": controller, "seed": seed, "mode": mode, "trial": slot, "planned": n_trials,
                       "value": value, "best": best[0] if mode == "single" else None, "best_trial": best[1],
-                      "notes": tuple(notes), "ran": ran})
+                      "notes": tuple(notes), "ran": ran, "seconds": seconds})
 
     if mode == "single":
         for t in study.get_trials(deepcopy=False, states=(State.COMPLETE,)):
@@ -272,6 +276,8 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         if complete >= n_trials or (stop_after is not None and new >= stop_after):
             break
         if len(trials) >= n_trials and not any(t.state == State.WAITING for t in trials):
+            if not wait:
+                break
             time.sleep(poll)  # the trials left run on other workers: wait for them (or for their orphans)
             continue
         with warnings.catch_warnings():  # Optuna warns that heartbeats are meant for Study.optimize: we beat ourselves
@@ -287,13 +293,13 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
                 notes = ("the defaults",) if trial.user_attrs.get("default") else ()
                 if "rerun_of" in trial.user_attrs:
                     notes += (f"a re-run of number {trial.user_attrs['rerun_of']}, orphaned",)
-                value, ran, more = _evaluate_trial(study, storage, trial, values, tuning, controller, mode,
+                value, ran, seconds, more = _evaluate_trial(study, storage, trial, values, tuning, controller, mode,
                                                    evaluate, poll, orphaned)
         except optuna.exceptions.UpdateFinishedTrialError:  # failed by another worker as stale: its re-run counts
             (on_orphan or _warn)(f"warning: {name} number {trial.number} was failed by another worker as "
                                  "orphaned (no heartbeat within the grace period): its re-run counts, not this")
             continue
-        report(slot, value, ran, notes + more)
+        report(slot, value, ran, seconds, notes + more)
         new += 1
     return study
 
@@ -305,7 +311,7 @@ def _warn(msg: str) -> None:
 
 
 def _evaluate_trial(study, storage, trial, values, tuning, controller, mode, evaluate, poll, orphaned):
-    """Evaluate (or reuse) one asked trial and tell it: ``(value, closed loops run, notes)``."""
+    """Evaluate (or reuse) one asked trial and tell it: ``(value, closed loops run, seconds evaluating, notes)``."""
     space = tuning.space(controller)
     try:
         space.check(values)
@@ -315,19 +321,23 @@ def _evaluate_trial(study, storage, trial, values, tuning, controller, mode, eva
         value = (w, w) if mode == "pareto" else w
         seal_trial(storage, trial._trial_id, study.study_name, value)
         study.tell(trial, value)
-        return value, 0, ("outside a declared constraint",)
+        return value, 0, 0.0, ("outside a declared constraint",)
     twin = _evaluated_twin(study, trial.number, values, poll, orphaned)
     if twin is not None:  # parameters evaluated before (NSGA-II re-proposes, or another worker drew them)
         summary = {**twin.user_attrs.get("metrics", {}), "evaluations": 0, "reused_from": twin.number}
         value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode)
-        return value, 0, (f"the parameters of trial {twin.user_attrs.get('slot', twin.number) + 1}: reused",)
+        return value, 0, 0.0, (f"the parameters of trial {twin.user_attrs.get('slot', twin.number) + 1}: reused",)
+    import time
+
+    start = time.perf_counter()
     try:
         summary = evaluate(controller, space.gains_dict(values))
     except (ValueError, ArithmeticError) as exc:  # gains the controller refuses (e.g. a singular design)
         n = tuning.training.n_runs
         summary = {"evaluations": n, "failed": n, "error": str(exc).splitlines()[0][:300]}
+    seconds = time.perf_counter() - start
     value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode)
-    return value, tuning.training.n_runs, ()
+    return value, tuning.training.n_runs, seconds, ()
 
 
 def _evaluated_twin(study, number: int, values: dict, poll: float, orphaned):
