@@ -351,7 +351,9 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
     except BaseException:
         _kill_all(procs)
         raise
+    killed = time.time()
     outs = _kill_first_and_collect(procs, 600)
+    ended = time.time() - killed
     from studies.tuning import load_tuning_file
     from studies.tuning.results import storage_urls
 
@@ -360,7 +362,13 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
     trials = optuna.load_study(study_name=study_name(tuning, "pid", 0, "single"), storage=open_storage(url)).trials
     done = [t for t in trials if t.state.name == "COMPLETE"]
     failed = [t for t in trials if t.state.name == "FAIL"]
-    assert len(done) == tuning.trials and len({tuple(sorted(t.params.items())) for t in done}) == tuning.trials
+    distinct = len({tuple(sorted(t.params.items())) for t in done})
+    lost = tuning.trials - len({d.user_attrs["slot"] for d in done})
+    print(f"\n3 crane tune on {'a journal file' if storage is None else 'PostgreSQL'}, one SIGKILLed: planned "
+          f"{tuning.trials}, completed {len(done)}, repeated {len(done) - distinct}, lost {lost}; killed trials "
+          f"failed {len(failed)} (re-run {sum('rerun_of' in d.user_attrs for d in done)}); the survivors ended "
+          f"{ended:.1f} s after the kill")
+    assert len(done) == tuning.trials and distinct == tuning.trials
     names = set(tuning.space("pid").names)
     for t in failed:  # killed mid-trial: its parameters run again; killed while drawing them: its slot drawn again
         reruns = [d for d in done if d.user_attrs.get("rerun_of") == t.number]

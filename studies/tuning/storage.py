@@ -84,6 +84,10 @@ class RepairingJournalBackend(JournalFileBackend):
     left by a writer that died mid-append (its operation never happened); it is truncated
     before the next append, which would otherwise glue a valid line onto it and make the
     journal unreadable.
+
+    Appends are not ``fsync``-ed (like SQLite's ``synchronous = NORMAL`` here): a killed process
+    loses nothing written, a crash of the machine may lose the last operations, whose trials
+    are then run again on resume (a torn last line is cut as above).
     """
 
     def __init__(self, file_path: str) -> None:
@@ -101,8 +105,7 @@ class RepairingJournalBackend(JournalFileBackend):
                         f.truncate(_last_line_end(f, end))
                 f.seek(0, os.SEEK_END)
                 f.write(("\n".join(json.dumps(log, separators=(",", ":")) for log in logs) + "\n").encode())
-                f.flush()
-                os.fsync(f.fileno())
+                f.flush()  # no fsync (Optuna's backend makes one per append, ~6 ms each, ten per trial)
 
 
 def _last_line_end(f, end: int) -> int:

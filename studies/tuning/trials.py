@@ -243,12 +243,14 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     me = worker_id()
     name = study.study_name
 
-    def orphaned():
-        for number, slot, worker, rerun in reclaim_stale(study, storage, space.names):
+    def orphaned() -> int:
+        found = reclaim_stale(study, storage, space.names)
+        for number, slot, worker, rerun in found:
             msg = (f"warning: {name} trial {slot + 1} (number {number}) was orphaned by worker {worker}, "
                    + ("which died: failed, its parameters run again" if rerun else
                       "which died while drawing it: failed, its slot drawn again"))
             (on_orphan or _warn)(msg)
+        return len(found)
 
     best = [math.inf, None]  # single objective: best value so far and its slot
 
@@ -267,8 +269,8 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
 
     new = 0
     criterion = tuning.convergence if mode == "single" else None
+    orphaned()  # trials left running by a killed run of this study
     while True:
-        orphaned()
         trials = study.get_trials(deepcopy=False, states=(State.COMPLETE, State.RUNNING, State.WAITING))
         complete = sum(t.state == State.COMPLETE for t in trials)
         if criterion is not None and criterion.holds(study_values(study), len(space.tunables)):
@@ -276,6 +278,9 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         if complete >= n_trials or (stop_after is not None and new >= stop_after):
             break
         if len(trials) >= n_trials and not any(t.state == State.WAITING for t in trials):
+            # the study is full: orphans are looked for here (once per trial would cost a storage read each)
+            if orphaned():
+                continue
             if not wait:
                 break
             time.sleep(poll)  # the trials left run on other workers: wait for them (or for their orphans)
