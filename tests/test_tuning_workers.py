@@ -114,7 +114,9 @@ def _three_workers_one_killed(tmp_path, url):
     done = [t for t in trials if t.state.name == "COMPLETE"]
     failed = [t for t in trials if t.state.name == "FAIL"]
     # exactly the planned trials, one default, no parameters twice
-    assert len(done) == TRIALS and len(trials) == TRIALS + 1 and len(failed) == 1
+    surplus = [t for t in failed if t.user_attrs.get("surplus")]  # asked past the plan in a race for the last slot
+    failed = [t for t in failed if t not in surplus]
+    assert len(done) == TRIALS and len(trials) == TRIALS + 1 + len(surplus) and len(failed) == 1
     assert sum(bool(t.user_attrs.get("default")) for t in done) == 1
     assert len({tuple(sorted(t.params.items())) for t in done}) == TRIALS
     # the killed worker's trial was failed, and its parameters run again in its slot
@@ -195,6 +197,18 @@ def test_on_a_process_pool_one_study_per_worker_repeats_the_serial_trials_and_sh
     assert 0 < shared.summary["eval_time"] <= sum(shared.summary["study_times"].values())
 
 
+def test_a_trial_asked_past_the_plan_by_a_racing_worker_is_surplus(tmp_path):
+    """Two workers that both saw one slot left both ask: the later-numbered trial is past the plan."""
+    from studies.tuning.trials import _surplus
+
+    study = optuna.create_study(study_name="s", storage=open_storage(journal_url(tmp_path / "s.journal")))
+    study.tell(study.ask(), 1.0)
+    study.tell(study.ask(), state=optuna.trial.TrialState.FAIL)  # abandoned: holds no slot
+    mine, theirs = study.ask(), study.ask()  # both saw 1 of 2 slots left
+    assert not _surplus(study, mine.number, 2) and _surplus(study, theirs.number, 2)
+    assert not _surplus(study, theirs.number, 3)
+
+
 @pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")  # Optuna's, on ask(): we beat ourselves
 def test_a_database_trial_without_heartbeat_for_the_grace_period_is_failed_and_its_parameters_enqueued(tmp_path):
     """Another host's worker cannot be asked whether it lives: its trial's heartbeats tell."""
@@ -229,7 +243,9 @@ def test_a_trial_its_worker_never_signed_is_orphaned_after_the_grace_period(tmp_
     lost = study.ask()
     assert reclaim_stale(study, storage, ["x"]) == []  # just asked: its worker may be writing its name
     assert reclaim_stale(study, storage, ["x"], unclaimed_after=0.0) == [(lost.number, lost.number, "unknown", False)]
-    assert [t.state.name for t in study.trials] == ["FAIL"]  # nothing drawn: only failed, its slot drawn again
+    failed, again = study.trials  # nothing drawn: its slot queued again, to be drawn anew
+    assert failed.state.name == "FAIL" and again.state.name == "WAITING" and not again.params
+    assert again.user_attrs == {"slot": lost.number, "redraw_of": lost.number}
 
 
 # -- slow: a real PostgreSQL server, real `crane tune` processes ----------------------------------------
@@ -361,7 +377,7 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
     (url,) = set(storage_urls(tuning, out, storage).values())
     trials = optuna.load_study(study_name=study_name(tuning, "pid", 0, "single"), storage=open_storage(url)).trials
     done = [t for t in trials if t.state.name == "COMPLETE"]
-    failed = [t for t in trials if t.state.name == "FAIL"]
+    failed = [t for t in trials if t.state.name == "FAIL" and not t.user_attrs.get("surplus")]
     distinct = len({tuple(sorted(t.params.items())) for t in done})
     lost = tuning.trials - len({d.user_attrs["slot"] for d in done})
     print(f"\n3 crane tune on {'a journal file' if storage is None else 'PostgreSQL'}, one SIGKILLed: planned "
@@ -371,8 +387,9 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
     assert len(done) == tuning.trials and distinct == tuning.trials
     names = set(tuning.space("pid").names)
     for t in failed:  # killed mid-trial: its parameters run again; killed while drawing them: its slot drawn again
-        reruns = [d for d in done if d.user_attrs.get("rerun_of") == t.number]
-        assert [d.params for d in reruns] == ([t.params] if set(t.params) == names else []), (t.number, t.params)
+        again = [d for d in done if t.number in (d.user_attrs.get("rerun_of"), d.user_attrs.get("redraw_of"))]
+        assert len(again) == 1 and ("rerun_of" in again[0].user_attrs) == (set(t.params) == names), t.number
+        assert set(t.params) != names or again[0].params == t.params
     assert sorted(d.user_attrs["slot"] for d in done) == list(range(tuning.trials))
     # one judgement, written by one of the survivors; each says what it ran itself
     judged = [o for o, _ in outs if "wrote " in o]

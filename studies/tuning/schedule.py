@@ -8,8 +8,10 @@
   across workers, so concurrent workers draw different points, and a single worker's trials do
   not depend on where it was killed.
 - **Orphaned trials** (:func:`reclaim_stale`): a running trial whose worker is gone is failed
-  (one worker wins: a finished trial cannot be failed twice) and its parameters are enqueued
-  again with its slot, so the plan still ends with its trials, none lost or evaluated twice.
+  (one worker wins: a finished trial cannot be failed twice) and its slot enqueued again, with
+  its parameters when it had drawn them, so the plan still ends with its trials, none lost or
+  evaluated twice (and a trial asked past the plan by two workers racing for the last slot is
+  failed at once, holding none).
   Gone means: on this host, its process no longer exists (pid and start time, so a reused pid
   is not mistaken for it); in a database, no heartbeat for :data:`~studies.tuning.storage.GRACE_PERIOD`
   seconds (:class:`Heartbeat` beats while a trial is evaluated). A journal file is for one
@@ -146,7 +148,7 @@ def reclaim_stale(study, storage, names, *, unclaimed_after: float | None = None
         The study's storage (a database's heartbeats are read when it has them).
     names : collection of str
         The space's parameter names: a trial that holds them all is re-run with them, one that
-        died while suggesting is only failed (its slot is drawn again).
+        died while suggesting has its slot drawn again.
     unclaimed_after : float, optional
         Seconds after which a running trial without a ``worker`` attribute (its worker died
         right after asking it: no pid to look up, no heartbeat yet) is taken as orphaned;
@@ -189,11 +191,15 @@ def reclaim_stale(study, storage, names, *, unclaimed_after: float | None = None
     for t in failed:
         slot = trial_slot(study, t) if "slot" not in t.user_attrs else int(t.user_attrs["slot"])
         rerun = set(t.params) == set(names)
+        # its slot is queued again, so the slots of later trials stay put: with its parameters when
+        # it had drawn them all, with those it was enqueued with (the defaults), else drawn anew
         if rerun:
-            attrs = {"slot": slot, "rerun_of": t.number}
-            if t.user_attrs.get("default"):
-                attrs["default"] = True
-            study.enqueue_trial(dict(t.params), user_attrs=attrs)
+            params, attrs = dict(t.params), {"slot": slot, "rerun_of": t.number}
+        else:
+            params, attrs = dict(t.system_attrs.get("fixed_params", {})), {"slot": slot, "redraw_of": t.number}
+        if t.user_attrs.get("default"):
+            attrs["default"] = True
+        study.enqueue_trial(params, user_attrs=attrs)
         out.append((t.number, slot, str(t.user_attrs.get("worker", "unknown")), rerun))
     return out
 

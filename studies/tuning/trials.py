@@ -288,6 +288,10 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         with warnings.catch_warnings():  # Optuna warns that heartbeats are meant for Study.optimize: we beat ourselves
             warnings.filterwarnings("ignore", "Heartbeat of storage", UserWarning)
             trial = study.ask()
+        if _surplus(study, trial.number, n_trials):  # another worker took the last slot at the same moment
+            storage.set_trial_user_attr(trial._trial_id, "surplus", True)
+            storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)  # abandoned: no slot
+            continue
         try:
             with Heartbeat(storage, trial._trial_id):
                 trial.set_user_attr("worker", me)
@@ -307,6 +311,16 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         report(slot, value, ran, seconds, notes + more)
         new += 1
     return study
+
+
+def _surplus(study, number: int, n_trials: int) -> bool:
+    """Whether trial ``number`` is past the plan: ``n_trials`` trials numbered before it are
+    complete, running or waiting (two workers that saw one slot left both asked a trial)."""
+    import optuna
+
+    State = optuna.trial.TrialState
+    live = study.get_trials(deepcopy=False, states=(State.COMPLETE, State.RUNNING, State.WAITING))
+    return sum(t.number < number for t in live) >= n_trials
 
 
 def _warn(msg: str) -> None:
