@@ -9,6 +9,7 @@ on a journal file and on a PostgreSQL server that the test starts in a temporary
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -66,8 +67,30 @@ def _start_workers(tmp_path, url, n=3):
     return procs, log, marker, go
 
 
+def _kill_all(procs):
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+
+
+def _kill_first_and_collect(procs, timeout):
+    """SIGKILL the first process, wait for the others (killed if still running after ``timeout`` s);
+    their ``(stdout, stderr)``, each having exited 0."""
+    try:
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait(10)
+        outs = [p.communicate(timeout=timeout) for p in procs[1:]]
+    finally:
+        _kill_all(procs)
+    assert [p.returncode for p in procs[1:]] == [0, 0], [err[-2000:] for _, err in outs]
+    return outs
+
+
 def test_three_workers_started_at_once_on_a_fresh_journal_end_at_the_plan_with_one_killed(tmp_path):
-    url = journal_url(tmp_path / "shared.journal")
+    _three_workers_one_killed(tmp_path, journal_url(tmp_path / "shared.journal"))
+
+
+def _three_workers_one_killed(tmp_path, url):
     procs, log, marker, go = _start_workers(tmp_path, url)
     try:
         deadline = time.time() + 120
@@ -80,14 +103,10 @@ def test_three_workers_started_at_once_on_a_fresh_journal_end_at_the_plan_with_o
             assert procs[0].poll() is None, procs[0].communicate()[1]
             assert time.time() < deadline
             time.sleep(0.02)
-        procs[0].send_signal(signal.SIGKILL)
-        procs[0].wait(10)
-        outs = [p.communicate(timeout=120) for p in procs[1:]]
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-    assert [p.returncode for p in procs[1:]] == [0, 0], [err for _, err in outs]
+    except BaseException:
+        _kill_all(procs)
+        raise
+    outs = _kill_first_and_collect(procs, 120)
     tuning = small_tuning(trials=TRIALS)
     storage = open_storage(url)
     assert [s.study_name for s in optuna.get_all_study_summaries(storage)] == [study_name(tuning, "pid", 0, "single")]
@@ -95,7 +114,9 @@ def test_three_workers_started_at_once_on_a_fresh_journal_end_at_the_plan_with_o
     done = [t for t in trials if t.state.name == "COMPLETE"]
     failed = [t for t in trials if t.state.name == "FAIL"]
     # exactly the planned trials, one default, no parameters twice
-    assert len(done) == TRIALS and len(trials) == TRIALS + 1 and len(failed) == 1
+    surplus = [t for t in failed if t.user_attrs.get("surplus")]  # asked past the plan in a race for the last slot
+    failed = [t for t in failed if t not in surplus]
+    assert len(done) == TRIALS and len(trials) == TRIALS + 1 + len(surplus) and len(failed) == 1
     assert sum(bool(t.user_attrs.get("default")) for t in done) == 1
     assert len({tuple(sorted(t.params.items())) for t in done}) == TRIALS
     # the killed worker's trial was failed, and its parameters run again in its slot
@@ -144,3 +165,247 @@ def test_on_a_dask_cluster_the_storage_stays_in_the_client_and_the_workers_only_
         assert fn is not tune_job
         sent = pickle.dumps((fn, items))
         assert b"journal:" not in sent and str(tmp_path).encode() not in sent
+
+
+def test_on_a_process_pool_one_study_per_worker_repeats_the_serial_trials_and_shared_studies_end_at_the_plan(
+        tmp_path):
+    """The default layout gives every study to one worker: its trials are the serial run's, bit
+    for bit. With ``share_studies`` both workers work on both studies and each still ends with
+    exactly its planned trials, one per slot, no parameters twice."""
+    from studies.run import LocalExecutor
+    from studies.tuning.results import run_tuning
+
+    tuning = small_tuning(trials=4)
+
+    def trials(folder):
+        return {job: [(t.user_attrs["slot"], t.params, t.value) for t in sorted(
+                    optuna.load_study(study_name=study_name(tuning, *job), storage=open_storage(url)).trials,
+                    key=lambda t: t.user_attrs["slot"]) if t.state.name == "COMPLETE"]
+                for job, url in storage_urls(tuning, folder).items()}
+
+    from studies.tuning.results import storage_urls
+
+    run_tuning(tuning, tmp_path / "serial", heldout=False)
+    with LocalExecutor(2) as ex:
+        alone = run_tuning(tuning, tmp_path / "alone", executor=ex, heldout=False)
+        shared = run_tuning(tuning, tmp_path / "shared", executor=ex, heldout=False, share_studies=True)
+    assert trials(tmp_path / "alone") == trials(tmp_path / "serial")
+    assert alone.summary["trials_run"] == shared.summary["trials_run"] == 8
+    for rows in trials(tmp_path / "shared").values():
+        assert [slot for slot, _, _ in rows] == list(range(4))
+        assert len({tuple(sorted(p.items())) for _, p, _ in rows}) == 4
+    assert 0 < shared.summary["eval_time"] <= sum(shared.summary["study_times"].values())
+
+
+def test_a_trial_asked_past_the_plan_by_a_racing_worker_is_surplus(tmp_path):
+    """Two workers that both saw one slot left both ask: the later-numbered trial is past the plan."""
+    from studies.tuning.trials import _surplus
+
+    study = optuna.create_study(study_name="s", storage=open_storage(journal_url(tmp_path / "s.journal")))
+    study.tell(study.ask(), 1.0)
+    study.tell(study.ask(), state=optuna.trial.TrialState.FAIL)  # abandoned: holds no slot
+    mine, theirs = study.ask(), study.ask()  # both saw 1 of 2 slots left
+    assert not _surplus(study, mine.number, 2) and _surplus(study, theirs.number, 2)
+    assert not _surplus(study, theirs.number, 3)
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage:UserWarning")  # Optuna's, on ask(): we beat ourselves
+def test_a_database_trial_without_heartbeat_for_the_grace_period_is_failed_and_its_parameters_enqueued(tmp_path):
+    """Another host's worker cannot be asked whether it lives: its trial's heartbeats tell."""
+    from studies.tuning.schedule import Heartbeat, reclaim_stale
+
+    storage = open_storage(f"sqlite:///{tmp_path / 'hb.db'}", heartbeat=(1, 2))
+    study = optuna.create_study(study_name="hb", storage=storage)
+    alive, dead = study.ask(), study.ask()
+    for t in (alive, dead):
+        t.set_user_attr("worker", "elsewhere:1:1")  # not this host: only heartbeats judge it
+        t.suggest_float("x", 0.0, 1.0)
+    storage.record_heartbeat(dead._trial_id)  # one beat, then silence
+    with Heartbeat(storage, alive._trial_id):
+        time.sleep(3.5)
+        found = reclaim_stale(study, storage, ["x"])
+    assert found == [(dead.number, dead.number, "elsewhere:1:1", True)]
+    states = {t.number: t.state.name for t in study.trials}
+    assert states[alive.number] == "RUNNING" and states[dead.number] == "FAIL"
+    (again,) = [t for t in study.trials if t.state.name == "WAITING"]
+    assert study._storage.get_trial(again._trial_id).system_attrs["fixed_params"] == dead.params
+    assert again.user_attrs == {"slot": dead.number, "rerun_of": dead.number}
+    assert reclaim_stale(study, storage, ["x"]) == []  # failed once, by one worker
+
+
+def test_a_trial_its_worker_never_signed_is_orphaned_after_the_grace_period(tmp_path):
+    """A worker killed between asking a trial and writing its name leaves a running trial with no
+    pid to look up (and, in a database, no heartbeat yet): once old enough it is failed too."""
+    from studies.tuning.schedule import reclaim_stale
+
+    storage = open_storage(journal_url(tmp_path / "u.journal"))
+    study = optuna.create_study(study_name="u", storage=storage)
+    lost = study.ask()
+    assert reclaim_stale(study, storage, ["x"]) == []  # just asked: its worker may be writing its name
+    assert reclaim_stale(study, storage, ["x"], unclaimed_after=0.0) == [(lost.number, lost.number, "unknown", False)]
+    failed, again = study.trials  # nothing drawn: its slot queued again, to be drawn anew
+    assert failed.state.name == "FAIL" and again.state.name == "WAITING" and not again.params
+    assert again.user_attrs == {"slot": lost.number, "redraw_of": lost.number}
+
+
+# -- slow: a real PostgreSQL server, real `crane tune` processes ----------------------------------------
+def _pg_bin():
+    import glob
+
+    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
+    return Path(found[-1]).parent if found else None
+
+
+@pytest.fixture(scope="module")
+def postgres():
+    """A PostgreSQL server in a temporary folder on 127.0.0.1 (a free port), its database ``tuning``;
+    skipped where Debian's server binaries or the psycopg driver are absent."""
+    import shutil
+    import socket
+
+    bin_ = _pg_bin()
+    if bin_ is None:
+        pytest.skip("no PostgreSQL server binaries under /usr/lib/postgresql/*/bin (apt-get install postgresql)")
+    psycopg = pytest.importorskip("psycopg", reason="the postgres extra is not installed (pip install -e '.[postgres]')")
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="crane-pg-"))  # not under pytest's 0700 root folder: the server user enters it
+    run_as = []
+    if os.geteuid() == 0:  # the server refuses to run as root: run it as Debian's postgres user
+        import pwd
+
+        try:
+            pw = pwd.getpwnam("postgres")
+        except KeyError:
+            pytest.skip("running as root and there is no postgres user to run the server as")
+        os.chown(folder, pw.pw_uid, pw.pw_gid)
+        run_as = ["runuser", "-u", "postgres", "--"]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    data = folder / "data"
+    made = subprocess.run(run_as + [str(bin_ / "initdb"), "-D", str(data), "-U", "crane", "-A", "trust", "--no-sync",
+                                    "-E", "UTF8"], capture_output=True, text=True)
+    if made.returncode:
+        shutil.rmtree(folder, ignore_errors=True)
+        pytest.fail(f"initdb failed: {made.stderr.strip()[-500:]}")
+    opts = f"-c listen_addresses=127.0.0.1 -p {port} -k {folder} -c fsync=off"
+    subprocess.run(run_as + [str(bin_ / "pg_ctl"), "-D", str(data), "-o", opts, "-l", str(folder / "log"), "-w",
+                             "start"], check=True, capture_output=True)
+    try:
+        with psycopg.connect(f"postgresql://crane@127.0.0.1:{port}/postgres", autocommit=True) as con:
+            con.execute("CREATE DATABASE tuning")
+        yield f"postgresql://crane@127.0.0.1:{port}/tuning"
+    finally:
+        subprocess.run(run_as + [str(bin_ / "pg_ctl"), "-D", str(data), "-m", "immediate", "stop"],
+                       capture_output=True)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_three_workers_started_at_once_on_a_fresh_postgresql_database_end_at_the_plan_with_one_killed(
+        tmp_path, postgres):
+    _three_workers_one_killed(tmp_path, postgres)
+
+
+_TINY = """
+[tuning]
+name = "shared"
+controllers = ["pid"]
+trials = 8
+seeds = [0]
+
+[parameters]
+C_d = { low = 0.6, high = 1.0 }
+
+[training]
+scenarios = ["none"]
+draws = 4
+seed = 11
+duration = 20.0
+
+[heldout]
+scenarios = ["none", "random"]
+draws = 2
+seed = 12
+duration = 5.0
+
+[objective]
+terms = { mse = 1.0 }
+
+[statistics]
+resamples = 200
+claims = "none"
+"""
+
+
+def _three_crane_tune_one_killed(tmp_path, storage=None):
+    """Three ``crane tune`` processes on one file and output folder, started together; one killed
+    after its first trial (mid-trial, most likely)."""
+    import threading
+
+    (tmp_path / "tiny.toml").write_text(_TINY)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "studies.cli", "tune", str(tmp_path / "tiny.toml"), "--output", str(out),
+           "--no-figures"] + (["--storage", storage] if storage else [])
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(3)]
+    first = threading.Event()
+    victim_err = []
+
+    def watch():
+        for line in procs[0].stderr:
+            victim_err.append(line)
+            if " trial " in line:
+                first.set()
+
+    threading.Thread(target=watch, daemon=True).start()
+    try:
+        assert first.wait(300), "".join(victim_err)
+        time.sleep(0.05)
+    except BaseException:
+        _kill_all(procs)
+        raise
+    killed = time.time()
+    outs = _kill_first_and_collect(procs, 600)
+    ended = time.time() - killed
+    from studies.tuning import load_tuning_file
+    from studies.tuning.results import storage_urls
+
+    tuning = load_tuning_file(tmp_path / "tiny.toml").tuning
+    (url,) = set(storage_urls(tuning, out, storage).values())
+    trials = optuna.load_study(study_name=study_name(tuning, "pid", 0, "single"), storage=open_storage(url)).trials
+    done = [t for t in trials if t.state.name == "COMPLETE"]
+    failed = [t for t in trials if t.state.name == "FAIL" and not t.user_attrs.get("surplus")]
+    distinct = len({tuple(sorted(t.params.items())) for t in done})
+    lost = tuning.trials - len({d.user_attrs["slot"] for d in done})
+    print(f"\n3 crane tune on {'a journal file' if storage is None else 'PostgreSQL'}, one SIGKILLed: planned "
+          f"{tuning.trials}, completed {len(done)}, repeated {len(done) - distinct}, lost {lost}; killed trials "
+          f"failed {len(failed)} (re-run {sum('rerun_of' in d.user_attrs for d in done)}); the survivors ended "
+          f"{ended:.1f} s after the kill")
+    assert len(done) == tuning.trials and distinct == tuning.trials
+    names = set(tuning.space("pid").names)
+    for t in failed:  # killed mid-trial: its parameters run again; killed while drawing them: its slot drawn again
+        again = [d for d in done if t.number in (d.user_attrs.get("rerun_of"), d.user_attrs.get("redraw_of"))]
+        assert len(again) == 1 and ("rerun_of" in again[0].user_attrs) == (set(t.params) == names), t.number
+        assert set(t.params) != names or again[0].params == t.params
+    assert sorted(d.user_attrs["slot"] for d in done) == list(range(tuning.trials))
+    # one judgement, written by one of the survivors; each says what it ran itself
+    judged = [o for o, _ in outs if "wrote " in o]
+    assert len(judged) == 1 and sum("another worker" in o for o, _ in outs) == 1, [o for o, _ in outs]
+    assert (out / "summary.md").is_file() and not list(out.glob(".judgement-*"))
+    ran = [int(re.search(r"^tuned in [\d.]+ s: (\d+) trials", o, re.M).group(1)) for o, _ in outs]
+    victim = sum(t.user_attrs["worker"].split(":")[1] == str(procs[0].pid) for t in done)
+    assert sum(ran) + victim == tuning.trials
+    return failed
+
+
+@pytest.mark.slow
+def test_three_crane_tune_processes_on_one_output_folder_share_its_journal(tmp_path):
+    _three_crane_tune_one_killed(tmp_path)
+
+
+@pytest.mark.slow
+def test_three_crane_tune_processes_share_a_postgresql_database(tmp_path, postgres):
+    _three_crane_tune_one_killed(tmp_path, postgres)

@@ -84,6 +84,10 @@ class RepairingJournalBackend(JournalFileBackend):
     left by a writer that died mid-append (its operation never happened); it is truncated
     before the next append, which would otherwise glue a valid line onto it and make the
     journal unreadable.
+
+    Appends are not ``fsync``-ed (like SQLite's ``synchronous = NORMAL`` here): a killed process
+    loses nothing written, a crash of the machine may lose the last operations, whose trials
+    are then run again on resume (a torn last line is cut as above).
     """
 
     def __init__(self, file_path: str) -> None:
@@ -101,8 +105,7 @@ class RepairingJournalBackend(JournalFileBackend):
                         f.truncate(_last_line_end(f, end))
                 f.seek(0, os.SEEK_END)
                 f.write(("\n".join(json.dumps(log, separators=(",", ":")) for log in logs) + "\n").encode())
-                f.flush()
-                os.fsync(f.fileno())
+                f.flush()  # no fsync (Optuna's backend makes one per append, ~6 ms each, ten per trial)
 
 
 def _last_line_end(f, end: int) -> int:
@@ -166,11 +169,16 @@ def open_storage(url: str, *, created: bool = False, heartbeat: tuple[int, int] 
     interval, grace = heartbeat or (HEARTBEAT_INTERVAL, GRACE_PERIOD)
     import warnings
 
+    from .schedule import StaleTrials
+
     with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return optuna.storages.RDBStorage(url, engine_kwargs=kw, skip_compatibility_check=created,
-                                          skip_table_creation=created, heartbeat_interval=interval,
-                                          grace_period=grace)
+        args = dict(engine_kwargs=kw, skip_compatibility_check=created, skip_table_creation=created,
+                    heartbeat_interval=interval, grace_period=grace)
+        try:
+            return optuna.storages.RDBStorage(url, heartbeat_stale_trial_callback=StaleTrials(), **args)
+        except TypeError:  # Optuna before 4.9 names it failed_trial_callback
+            return optuna.storages.RDBStorage(url, failed_trial_callback=StaleTrials(), **args)
 
 
 #: Key of the advisory lock under which tables and studies are created on a database server.
