@@ -137,6 +137,7 @@ def test_bad_paths_formats_and_overrides_fail_in_one_line_before_any_run(case, a
     (["study", str(ROOT / "examples" / "smoke.toml"), "--executor", "dask"], "distributed",
      "pip install -e '.[dist]'"),
     (["compare", "--quick", "--export", "mat", "--export", "netcdf"], "xarray", "pip install -e '.[interop]'"),
+    (["study", str(ROOT / "examples" / "smoke.toml"), "--export", "netcdf"], "xarray", "pip install -e '.[interop]'"),
 ])
 def test_a_missing_extra_gives_the_install_command(argv, module, fix, monkeypatch, no_runs, capsys, tmp_path):
     import importlib.util

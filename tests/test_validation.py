@@ -99,7 +99,7 @@ def test_sign_convention_printed_diverges_or_saturates():
     assert df.loc["printed", "saturation_fraction"] > 0.5
     assert df.loc["printed", "mse"] > 100 * df.loc["spec", "mse"]
     text = pages.sign_convention_page(df.reset_index())
-    assert "`printed`" in text and "fraction saturated" in text
+    assert "`printed`" in text and "fraction clipped" in text
 
 
 def test_validation_page_renders_every_table(params):

@@ -87,8 +87,10 @@ def _err(msg: str) -> int:
 def _cmd_study(args) -> int:
     from ..experiment.settings import default_output
     from ..experiment.studyfile import StudyFileError, load_study_file
-    from .common import input_file
+    from .common import input_file, require_extra
 
+    if "netcdf" in (args.export or ()):  # before the file and any run; .mat needs SciPy only
+        require_extra("xarray", "interop", "crane study --export netcdf")
     path, shipped = input_file(args.config, "study")
     try:
         study = load_study_file(path, allow_import=args.allow_import, gains_paths=args.gains_path)

@@ -256,11 +256,11 @@ def sign_convention_page(check) -> str:
     table = table.rename(columns={
         "convention": "sign convention", "ok": "status", "duration": "run length [s]",
         "max_abs_position": "max abs(x) [m]", "final_abs_error": "abs(e) at the end [m]",
-        "mse": "MSE [m²]", "saturation_fraction": "fraction saturated [-]"})
+        "mse": "MSE [m²]", "saturation_fraction": "fraction clipped [-]"})
     return ("The proposed controller with its default gains, once with our `e1 = x - x_d` "
             "(`sign_convention=\"spec\"`) and once with the paper's printed `e1 = x_d - x` "
             "(`\"printed\"`), everything else equal; computed when this page was built.\n\n"
-            + to_markdown(table, formats={"run length [s]": "{:.1f}", "fraction saturated [-]": "{:.2f}"}))
+            + to_markdown(table, formats={"run length [s]": "{:.1f}", "fraction clipped [-]": "{:.2f}"}))
 
 
 # -- the Scenarios and metrics page ---------------------------------------------------
