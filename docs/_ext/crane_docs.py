@@ -63,6 +63,7 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     from studies.analysis import to_markdown
     from studies.analysis import sign_convention_check
     from studies.cli import main as crane_main
+    from studies.cli.common import preview_labels
     from studies.analysis import run_campaign
     from studies.experiment import load_study_file
     from studies.report import pages
@@ -90,10 +91,11 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     c = study.campaign
     with stage("results/comparison", f"{c.n_runs} runs of {comparison_file.name}"):
         result = run_campaign(c, keep_series=True)
+        labels = preview_labels(c.controllers, c.information)  # nmpc (preview) in the tables and captions
         figs = plot_scenarios(result, gen / "figures", descriptions={s: c.scenario(s).description for s in c.scenarios})
         (gen / "comparison.md").write_text(pages.comparison_page(
             result, figures={p.stem: f"figures/{p.name}" for p in figs}, source=comparison_file.name,
-            title=f"Controller comparison ({profile} profile)"))
+            title=f"Controller comparison ({profile} profile)", labels=labels))
 
     # the one audit computation, as `crane audit --draws AUDIT_DRAWS` runs it (a paired campaign of its own)
     with stage("results/audit", f"the paper's claims on {AUDIT_SCENARIO}, {AUDIT_DRAWS} paired plants"):

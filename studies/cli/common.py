@@ -661,6 +661,37 @@ def display_label(spec) -> str:
     return f"{spec.label} (preview)" if getattr(gains, "preview", False) is True else spec.label
 
 
+def preview_labels(controllers, information: str = "preview") -> dict[str, str]:
+    """Each controller's label mapped to its :func:`display_label` (``{"nmpc": "nmpc (preview)", ...}``);
+    every label maps to itself in the ``"sample"`` information setting, where no controller previews.
+
+    Parameters
+    ----------
+    controllers : sequence of ControllerSpec or str
+    information : {"preview", "sample"}
+        The campaign's information setting (:attr:`studies.experiment.Campaign.information`).
+    """
+    return {(c if isinstance(c, str) else c.label): display_label(c) if information == "preview"
+            else (c if isinstance(c, str) else c.label) for c in controllers}
+
+
+def preview_note(labels: dict[str, str]) -> str | None:
+    """The header line that says which controllers preview the reference (None when none does)."""
+    preview = [v for v in labels.values() if v.endswith("(preview)")]
+    if not preview:
+        return None
+    return (f"  {', '.join(preview)}: sees the reference over its prediction horizon; the others see only "
+            "its current sample (docs/decisions.md#nmpc)")
+
+
+def relabel(table, labels: dict[str, str]):
+    """``table`` (runs, comparisons or effects) with its ``controller`` and ``baseline`` columns shown
+    through ``labels`` (:func:`preview_labels`); None stays None. The stored results keep the plain labels."""
+    if table is None:
+        return None
+    return table.replace({c: labels for c in ("controller", "baseline") if c in table.columns})
+
+
 def checkout_root() -> Path:
     """The folder above the packages: a checkout's root when running from one."""
     return Path(__file__).resolve().parents[2]

@@ -11,9 +11,9 @@ from pathlib import Path
 from controllers import ABLATION_NAMES, CONTROLLER_NAMES  # the shipped controllers (no module is imported)
 
 from .common import (FIGURE_FORMATS, add_common, add_controller_options, add_experiment_options, apply_experiment,
-                     check_compile_cache, check_output_dir, controller_name, controller_specs, display_label,
-                     options_text, parse_controller_options, require_extra, resolve_scenarios, run_config_hash,
-                     scenario_name, scenarios_help)
+                     check_compile_cache, check_output_dir, controller_name, controller_specs, options_text,
+                     parse_controller_options, preview_labels, preview_note, relabel, require_extra,
+                     resolve_scenarios, run_config_hash, scenario_name, scenarios_help)
 
 __all__ = ["add_commands", "QUICK_SCENARIOS"]
 
@@ -96,7 +96,7 @@ def _cmd_compare(args) -> int:
     scs = apply_experiment(resolve_scenarios(names, args.entry, args.model), args)
     options = parse_controller_options(args.controller_options, controllers)
     controllers = controller_specs(controllers, options)
-    labels = {(c if isinstance(c, str) else c.label): display_label(c) for c in controllers}
+    labels = preview_labels(controllers)
     out = check_output_dir(args.out)  # before any run: a bad folder costs no simulation
     if "netcdf" in (args.export or ()):  # .mat needs SciPy only
         require_extra("xarray", "interop", "crane compare --export netcdf")
@@ -111,10 +111,9 @@ def _cmd_compare(args) -> int:
     if options:
         print(f"  controller options: {options_text(args.controller_options)} (in each config hash)")
     _print_plugins(controllers, plugins)
-    preview = [v for v in labels.values() if v.endswith("(preview)")]
-    if preview:
-        print(f"  {', '.join(preview)}: sees the reference over its prediction horizon; the others see only "
-              "its current sample (docs/decisions.md#nmpc)")
+    note = preview_note(labels)
+    if note:
+        print(note)
     sys.stdout.flush()
     if not quiet:
         _prepare_plants(scs)
@@ -122,8 +121,9 @@ def _cmd_compare(args) -> int:
     try:
         study.write(out / "study", timeseries=not args.no_timeseries)
         # the tables say which controller previews
-        marked = replace(study, runs=study.runs.replace({"controller": labels}))
+        marked = replace(study, runs=relabel(study.runs, labels))
         paths = write_tables(marked, out)
+        preview = [v for v in labels.values() if v.endswith("(preview)")]
         note = f"; {', '.join(preview)} previews the reference" if preview else ""
         figs = [] if args.no_figures else plot_scenarios(study, out / "figures", fmt=args.format,
                                                          descriptions={s.name: s.description + note for s in scs})

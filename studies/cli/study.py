@@ -87,7 +87,7 @@ def _err(msg: str) -> int:
 def _cmd_study(args) -> int:
     from ..experiment.settings import default_output
     from ..experiment.studyfile import StudyFileError, load_study_file
-    from .common import input_file, require_extra
+    from .common import input_file, preview_labels, preview_note, require_extra
 
     if "netcdf" in (args.export or ()):  # before the file and any run; .mat needs SciPy only
         require_extra("xarray", "interop", "crane study --export netcdf")
@@ -119,6 +119,9 @@ def _cmd_study(args) -> int:
     print(f"study {c.name!r}: {c.n_runs} runs = {len(c.scenarios)} scenario(s) x "
           f"{len(c.controllers)} controller(s) x {c.draws} draws, {len(c.chunks())} chunks; "
           f"config {c.config_hash[:12]}; output {study.output}")
+    note = preview_note(preview_labels(c.controllers, c.information))
+    if note:
+        print(note)
     if args.check:
         return 0
     with _sigterm_as_interrupt():
@@ -202,6 +205,7 @@ def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_t
     from ..analysis.judgement import judge
     from ..run.pipeline import execute_campaign
     from ..run.executors import ExecutorError, WorkersLost
+    from .common import preview_labels, relabel
     from .trust import open_executor
 
     c = study.campaign
@@ -271,17 +275,18 @@ def _run_in_store(study, store, *, figures, quiet, security, export=(), worker_t
             for r in result.claims_across.itertuples():
                 print(f"  claim {r.name!r} across {r.scenarios} scenarios: {r.verdict}")
             print(f"  (rule: {result.claims_across.rule.iloc[0]})")
+    labels = preview_labels(c.controllers, c.information)  # nmpc (preview) where it is shown
     if result.comparisons is not None:
         from ..analysis.tables import comparison_lines
 
-        for line in comparison_lines(result.comparisons, result.effects):
+        for line in comparison_lines(relabel(result.comparisons, labels), relabel(result.effects, labels)):
             print(line)
     drawn = []
     if figures:
         from ..report.campaign_figures import save_figures
 
         say(f"figures: drawing into {study.output / 'figures'}")
-        drawn = save_figures(result, study.output / "figures")
+        drawn = save_figures(result, study.output / "figures", labels=labels)
     # every file: the tables (each with its .units.json), the provenance, the figures
     files = [*result.table_files(), "provenance.json", *([f"figures/ ({len(drawn)} PNG)"] if figures else [])]
     print(f"wrote {study.output}/: {', '.join(files)}; each CSV with its .units.json")

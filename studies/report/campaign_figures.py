@@ -123,7 +123,7 @@ def comparison_figure(comparisons, *, scenario: str | None = None, tag: str = ""
     return fig
 
 
-def save_figures(result, folder, *, metrics=None) -> list:
+def save_figures(result, folder, *, metrics=None, labels=None) -> list:
     """Write every distribution and comparison figure of a result as PNG into ``folder``.
 
     Parameters
@@ -133,6 +133,9 @@ def save_figures(result, folder, *, metrics=None) -> list:
     folder : path
     metrics : sequence of str, optional
         Default: the result's metrics.
+    labels : dict of str to str, optional
+        The name drawn for each controller label (``{"nmpc": "nmpc (preview)"}``, from
+        :func:`studies.cli.common.preview_labels`); default: the labels themselves.
 
     Returns
     -------
@@ -143,6 +146,10 @@ def save_figures(result, folder, *, metrics=None) -> list:
 
     plt = _pyplot()
     runs, comparisons = result.runs, result.comparisons
+    if labels:  # shown names only: the file names keep the scenario, never a label
+        runs = runs.replace({"controller": labels})
+        if comparisons is not None:
+            comparisons = comparisons.replace({"controller": labels, "baseline": labels})
     metrics = result.metrics if metrics is None else list(metrics)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

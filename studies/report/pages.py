@@ -347,7 +347,7 @@ def _description(name: str) -> str:
 
 
 def comparison_page(result, *, figures: dict | None = None, title: str = "Controller comparison",
-                    source: str = "") -> str:
+                    source: str = "", labels: dict | None = None) -> str:
     """The comparison page: per scenario, the mean of every metric per controller.
 
     Parameters
@@ -362,6 +362,9 @@ def comparison_page(result, *, figures: dict | None = None, title: str = "Contro
         Page title.
     source : str
         The study file's name, for the provenance.
+    labels : dict of str to str, optional
+        The name shown for each controller label (``{"nmpc": "nmpc (preview)"}``, from
+        :func:`studies.cli.common.preview_labels`); default: the labels themselves.
 
     Returns
     -------
@@ -370,7 +373,8 @@ def comparison_page(result, *, figures: dict | None = None, title: str = "Contro
     """
     from ..analysis.tables import comparison_table
 
-    runs = result.runs
+    runs = result.runs.replace({"controller": labels}) if labels else result.runs
+    preview = [v for v in (labels or {}).values() if v.endswith("(preview)")]
     metrics = result.metrics
     table = comparison_table(runs, metrics)
     ok = _runs_ok(runs)
@@ -404,7 +408,8 @@ def comparison_page(result, *, figures: dict | None = None, title: str = "Contro
         if figures and name in figures:
             md.append(f":::{{figure}} {figures[name]}\n:name: fig-{name}\n:width: 100%\n\n"
                       f"Scenario `{name}`, first draw: trolley position and reference, load tip "
-                      "deflection w(L) and applied input u, controllers overlaid.\n:::\n")
+                      "deflection w(L) and applied input u, controllers overlaid"
+                      + (f"; {', '.join(preview)} previews the reference" if preview else "") + ".\n:::\n")
     bad = runs[runs["outcome"] != "ok"]
     if len(bad):
         md.append("\n## Runs that did not finish\n\n"
