@@ -145,19 +145,22 @@ def test_a_plugin_that_breaks_the_contract_is_refused_with_the_checks_message(si
 # -- plug-ins cannot break the paper comparison ----------------------------------------------
 @pytest.fixture
 def broken_site(tmp_path, monkeypatch):
-    """In this process: an installed package with a good plug-in (the docs' PD) and one whose module
-    is missing, found through ``sys.path`` like any installed distribution."""
+    """In this process: an installed package with a good plug-in (the docs' PD), one whose module
+    is missing and one that fails the contract check, found through ``sys.path`` like any installed
+    distribution."""
     from controllers import plugins
 
     pkg = tmp_path / "crane_plugin_mixed"
     pkg.mkdir()
     (pkg / "__init__.py").write_text("")
     (pkg / "pd.py").write_text((ROOT / "docs" / "_ext" / "crane_example.py").read_text())
+    (pkg / "broken.py").write_text(BROKEN)
     info = tmp_path / "crane_plugin_mixed-0.1.dist-info"
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: crane-plugin-mixed\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text("[ocp_crane.controllers]\nmixedpd = crane_plugin_mixed.pd:PdController\n"
-                                           "ghost = crane_plugin_mixed.missing:Ghost\n")
+                                           "ghost = crane_plugin_mixed.missing:Ghost\n"
+                                           "noisy = crane_plugin_mixed.broken:Noisy\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     plugins.refresh()
     yield tmp_path
@@ -183,10 +186,12 @@ def test_a_broken_plugin_leaves_compare_quick_to_the_shipped_controllers(broken_
                              "--out", tmp_path / "q"], capsys)
     assert rc == 0, err
     # (a 1 s run also warns that switch-random's last move comes after its end)
-    warnings = [ln for ln in err.splitlines() if "plug-in" in ln]
-    assert len(warnings) == 1, err  # one line naming the broken plug-in and why
+    warnings = sorted(ln for ln in err.splitlines() if "plug-in" in ln)
+    assert len(warnings) == 2, err  # one line per broken plug-in, naming it and why
     assert warnings[0].startswith("crane compare: warning: plug-in 'ghost' skipped:")
     assert "ModuleNotFoundError" in warnings[0] and "crane_plugin_mixed.missing" in warnings[0]
+    assert warnings[1].startswith("crane compare: warning: plug-in 'noisy' skipped:")
+    assert "seed determinism" in warnings[1]
     runs = pd.read_csv(tmp_path / "q" / "study" / "runs.csv")
     shipped = [c for c in CONTROLLER_NAMES if c != "nmpc"]
     assert list(dict.fromkeys(runs["controller"])) == shipped and (runs["status"] == "ok").all()
@@ -202,16 +207,17 @@ def test_with_plugins_adds_the_good_ones_and_lists_them_in_the_header(broken_sit
     assert rc == 0, err
     assert out.startswith("Comparison: pid, mixedpd on none-custom-v1")
     assert "  plug-ins: mixedpd (crane_plugin_mixed.pd:PdController)" in out
-    assert len(err.strip().splitlines()) == 1 and "'ghost' skipped" in err
+    assert len(err.strip().splitlines()) == 2 and "'ghost' skipped" in err and "'noisy' skipped" in err
     runs = pd.read_csv(tmp_path / "w" / "study" / "runs.csv")
     assert list(runs["controller"]) == ["pid", "mixedpd"]
 
 
-def test_a_broken_plugin_named_on_the_command_line_is_refused_in_one_line(broken_site, capsys):
+@pytest.mark.parametrize("name, why", [("ghost", "failed to load"), ("noisy", "seed determinism")])
+def test_a_broken_plugin_named_on_the_command_line_is_refused_in_one_line(broken_site, capsys, name, why):
     from studies.cli import main
 
     with pytest.raises(SystemExit) as info:
-        main(["compare", "--controllers", "pid", "ghost"])
+        main(["compare", "--controllers", "pid", name])
     err = capsys.readouterr().err
     assert info.value.code == 2 and len(err.strip().splitlines()) == 1, err
-    assert "argument --controllers" in err and "'ghost'" in err and "failed to load" in err
+    assert "argument --controllers" in err and f"'{name}'" in err and why in err, err
