@@ -321,14 +321,17 @@ def test_run_study_names_a_factory_by_the_controller_it_builds():
 
 
 _BLOCK = """
+import os
 import sys
+
+BLOCKED = set(os.environ["CRANE_TEST_BLOCK"].split(","))
 
 
 class Block:
     \"\"\"Refuse to import these packages, as if they were not installed.\"\"\"
 
     def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] in {"gymnasium", "xarray"}:
+        if name.split(".")[0] in BLOCKED:
             raise ModuleNotFoundError(f"No module named {name!r}", name=name)
 
 
@@ -336,7 +339,7 @@ sys.meta_path.insert(0, Block())
 from studies.cli import main
 
 rc = main(sys.argv[1:])
-assert "gymnasium" not in sys.modules and "xarray" not in sys.modules, "the export imported them"
+assert not BLOCKED & set(sys.modules), "the export imported them"
 import studies.interop  # the exports import without Gymnasium; the environments say what is missing
 
 try:
@@ -349,15 +352,30 @@ sys.exit(rc)
 """
 
 
+def _compare_blocking(blocked: str, fmt: str, out):
+    """``crane compare --export fmt`` of one short pid run in a fresh interpreter that cannot import ``blocked``."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1", CRANE_TEST_BLOCK=blocked)
+    proc = subprocess.run([sys.executable, "-c", _BLOCK, "compare", "--controllers", "pid", "--scenarios", "none",
+                           "--duration", "2", "--no-figures", "--no-timeseries", "--quiet", "--export", fmt,
+                           "--out", str(out)], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def test_export_netcdf_needs_xarray_but_not_gymnasium(tmp_path):
+    xr = pytest.importorskip("xarray")
+    out = tmp_path / "cmp"
+    proc = _compare_blocking("gymnasium", "netcdf", out)
+    assert f"wrote {out / 'study.nc'}" in proc.stdout
+    with xr.open_dataset(out / "study.nc") as ds:
+        assert ds["u"].attrs["units"] == "N" and ds["u"].shape[-1] == 21
+
+
 def test_export_mat_needs_neither_gymnasium_nor_xarray(tmp_path):
     from scipy.io import loadmat
 
-    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     out = tmp_path / "cmp"
-    proc = subprocess.run([sys.executable, "-c", _BLOCK, "compare", "--controllers", "pid", "--scenarios", "none",
-                           "--duration", "2", "--no-figures", "--no-timeseries", "--quiet", "--export", "mat",
-                           "--out", str(out)], capture_output=True, text=True, env=env, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    proc = _compare_blocking("gymnasium,xarray", "mat", out)
     assert f"wrote {out / 'study.mat'}" in proc.stdout
     m = loadmat(out / "study.mat", simplify_cells=True)
     assert m["controller"] == "pid" and m["u"].shape == (21,) and m["units"]["u"] == "N"
