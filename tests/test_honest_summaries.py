@@ -70,6 +70,22 @@ def test_when_neither_arm_settles_the_pairs_are_not_comparable_not_ties():
     assert "not comparable" in S.EFFECT_VERDICTS and "not comparable" in S.EFFECT_RULE
 
 
+def test_a_metric_measured_after_settling_counts_the_pairs_with_a_value_not_every_pair():
+    """``max_error_settled`` has no value for a run that never settled: the line says how many pairs have
+    one, not "survivors only" (no run failed) nor "every pair kept ... settled 100 / 100 %"."""
+    runs = _campaign(40)
+    runs["max_error_settled"] = np.where(np.isfinite(runs["settling_time"]), 0.02, math.nan)
+    kw = dict(metrics=["max_error_settled"], baseline="pid", n_resamples=200)
+    lines = comparison_lines(S.compare_controllers(runs, **kw), S.compare_effects(runs, **kw))
+    lqr = next(x for x in lines if "lqr" in x)  # lqr settles in 10 of 40 runs, pid in all
+    assert "(n = 10 of 40 pairs: defined in both runs (it is measured after settling" in lqr, lqr
+    assert "; every pair with a value (10 of 40): median ratio 1 [1, 1], equivalent" in lqr, lqr
+    assert "every pair kept" not in lqr and "survivors" not in lqr and "100 / 100" not in lqr
+    # a settling time keeps every pair (never settled = inf) and stays "survivors only" for the ratio of means
+    line = next(x for x in _lines(_campaign(40)) if "lqr" in x and "settling_time" in x)
+    assert "survivors only" in line and "every pair kept" in line, line
+
+
 def test_a_metric_measured_after_settling_is_undefined_not_failed_when_no_run_settled():
     runs = _campaign(6).assign(max_error_settled=math.nan)  # no run settled: no window after settling
     kw = dict(metrics=["max_error_settled"], baseline="pid", n_resamples=200)

@@ -162,8 +162,15 @@ def what_finite_means(metric: str) -> str:
     return "had a finite value"
 
 
+def _undefined_cause(metric: str) -> str:
+    """Why a value of ``metric`` is undefined (``nan``): its window, or a failed run."""
+    label = METRICS[metric].label if metric in METRICS else ""
+    return ("it is measured after settling: runs that never settled, or failed" if "settling" in label
+            else "failed runs, or an empty window")
+
+
 def undefined_reason(metric: str, controller: str, baseline: str, *, n: int, n_total: int,
-                     finite_controller: float, finite_baseline: float) -> str:
+                     finite_controller: float, finite_baseline: float, n_undefined: int = 0) -> str:
     """Why a paired comparison of means uses fewer than all pairs, or ``""`` when it uses them all.
 
     Parameters
@@ -175,13 +182,18 @@ def undefined_reason(metric: str, controller: str, baseline: str, *, n: int, n_t
         Pairs in all (used and dropped).
     finite_controller, finite_baseline : float
         Fraction of kept runs with a finite value per arm, in [0, 1] (``nan``: none kept).
+    n_undefined : int
+        Pairs in which a value is undefined (``nan``) in either run (``paired_effect``'s
+        ``n_failed``): with all of the dropped pairs undefined, the line says so instead of
+        "survivors only".
 
     Returns
     -------
     str
         E.g. ``"hsmc never settled (0 of 100 runs)"``, ``"n = 0: no run settled in either arm (of 100
         pairs)"``, ``"n = 31 of 100 pairs: survivors only"``, ``"n = 0 of 100 pairs: undefined in the
-        others (it is measured after settling: runs that never settled, or failed)"``.
+        others (it is measured after settling: runs that never settled, or failed)"``, ``"n = 34 of
+        100 pairs: defined in both runs (it is measured after settling: ...)"``.
     """
     if n >= n_total:
         return ""
@@ -195,11 +207,10 @@ def undefined_reason(metric: str, controller: str, baseline: str, *, n: int, n_t
         if fb == 0:
             return f"{baseline} never {verb} (0 of {n_total} runs)"
         if math.isnan(fc) or math.isnan(fb):  # no pair with both values defined
-            label = METRICS[metric].label if metric in METRICS else ""
-            cause = ("it is measured after settling: runs that never settled, or failed" if "settling" in label
-                     else "failed runs, or an empty window")
-            return f"n = {n} of {n_total} pairs: undefined in the others ({cause})"
+            return f"n = {n} of {n_total} pairs: undefined in the others ({_undefined_cause(metric)})"
         return f"n = {n} of {n_total} pairs: too few pairs with both runs finite"
+    if n_undefined >= n_total - n:  # every dropped pair is undefined, none only infinite
+        return f"n = {n} of {n_total} pairs: defined in both runs ({_undefined_cause(metric)})"
     return f"n = {n} of {n_total} pairs: survivors only"
 
 
@@ -242,8 +253,9 @@ def comparison_lines(comparisons, effects=None) -> list[str]:
     effects : pandas.DataFrame, optional
         Rows of :func:`studies.analysis.statistics.compare_effects` (the every-pair-kept table of
         the docs' study page): where a comparison drops pairs, its line gives the reason, the
-        finite (settled) percentage of each arm and the median paired ratio with every pair kept;
-        where no run of either arm settled, only ``not comparable: neither arm settled (n pairs)``
+        finite (settled) percentage of each arm and the median paired ratio with every pair kept
+        (every pair *with a value*, and how many, when some have none: a metric measured after
+        settling has none for a run that never settled); where no run of either arm settled, only ``not comparable: neither arm settled (n pairs)``
         (every pair is ``inf / inf``, a tie by construction, not an equivalence).
 
     Returns
@@ -262,12 +274,19 @@ def comparison_lines(comparisons, effects=None) -> list[str]:
         if e is not None and e.verdict == "not comparable":  # every pair inf / inf: a tie that says nothing
             lines.append(f"{head} not comparable: neither arm {what_finite_means(r.metric)} ({e.n_pairs} pairs)")
             continue
+        undefined = int(e.n_failed) if e is not None else 0
         why = undefined_reason(r.metric, r.controller, r.baseline, n=int(r.n), n_total=n_total,
-                               finite_controller=fc, finite_baseline=fb)
-        kept = "" if e is None or not why or e.n_pairs < 2 else (  # with < 2 pairs kept it adds nothing
-            f"; every pair kept: median ratio {format_value(e.median_ratio)} [{format_value(e.median_ratio_low)}, "
-            f"{format_value(e.median_ratio_high)}], {'settled' if 'settl' in r.metric else 'finite'} "
-            f"{finite_text(fc, fb)}, {e.verdict}")
+                               finite_controller=fc, finite_baseline=fb, n_undefined=undefined)
+        kept = ""
+        if e is not None and why and e.n_pairs >= 2:  # with < 2 pairs kept it adds nothing
+            ratio = (f"median ratio {format_value(e.median_ratio)} [{format_value(e.median_ratio_low)}, "
+                     f"{format_value(e.median_ratio_high)}]")
+            finite = f"{'settled' if 'settl' in r.metric else 'finite'} {finite_text(fc, fb)}, "
+            if not undefined:
+                kept = f"; every pair kept: {ratio}, {finite}{e.verdict}"
+            else:  # pairs without a value cannot be kept: say how many are, and no vacuous 100 / 100 %
+                finite = finite if fc < 1 or fb < 1 else ""
+                kept = f"; every pair with a value ({e.n_pairs} of {n_total}): {ratio}, {finite}{e.verdict}"
         if r.n < 2:
             lines.append(f"{head} {why}{kept}")
             continue
