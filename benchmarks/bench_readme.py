@@ -83,6 +83,15 @@ def _lines(data: bytes) -> list[str]:
     return [line for line in data.decode(errors="replace").splitlines() if line.strip()]
 
 
+def _terminal_signals() -> None:
+    """In the child: Ctrl-C and Ctrl-\\ as a terminal delivers them. A process started in the
+    background of a non-interactive shell (``cmd &``, ``nohup``) inherits SIGINT and SIGQUIT
+    ignored, and Python then installs no KeyboardInterrupt handler: the measured command would
+    never see the SIGINT of ``--limit``."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGQUIT, signal.SIG_DFL)
+
+
 def run_timed(command: str, cwd: str | None = None, limit: float | None = None, log: Path | None = None,
               grace: float = 60.0) -> Timing:
     """Run ``command`` (a README command, see :func:`as_run`) through bash in ``cwd`` and time it.
@@ -97,7 +106,8 @@ def run_timed(command: str, cwd: str | None = None, limit: float | None = None, 
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     proc = subprocess.Popen(["bash", "-c", as_run(command)], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, start_new_session=True)
+                            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, start_new_session=True,
+                            preexec_fn=_terminal_signals)
     selector = selectors.DefaultSelector()
     for stream in (proc.stdout, proc.stderr):
         os.set_blocking(stream.fileno(), False)
