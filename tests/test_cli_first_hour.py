@@ -100,6 +100,8 @@ def bad_commands(a_file):
                                   "plant.n_modes takes an integer: '2.5' is not a whole number (e.g. 2 or 3)"),
         "compare --reference arity": (["compare", "--quick", "--reference", "quintic:0,1.2"],
                                       "quintic needs 3 values (START, TARGET, DURATION), got 2"),
+        "compare --gains no match": (["compare", "--quick", "--gains", "results/tune/t/tuned/*.toml"],
+                                     "no file matches this pattern"),
         "compare --option form": (["compare", "--quick", "--option", "horizon=30"], "CONTROLLER.KEY=VALUE"),
         "compare --option not run": (["compare", "--quick", "--option", "nmpc.horizon=30"],
                                      "controller 'nmpc' is not in this run"),

@@ -224,6 +224,9 @@ def _tuned_specs(paths) -> list:
 
     specs, labels = [], set()
     for path in paths:
+        if not path.exists() and any(ch in str(path) for ch in "*?["):  # the shell found no match
+            raise ValueError(f"--gains {path}: no file matches this pattern (the shell passed it on as it is); "
+                             f"`crane tune` writes the files of {path.parent} when the tuning has finished")
         controller, gains, _ = load_gains_file(path)
         label, k = f"{controller}-tuned", 1
         while label in labels:
