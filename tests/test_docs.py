@@ -108,6 +108,18 @@ def test_the_build_reports_its_stages(site_build):
     assert "crane docs: running the cells of interop" in err and re.search(r"interop: 7 cells in", err)
 
 
+def test_a_tuning_page_reports_each_finished_study_not_each_trial(capsys):
+    """The fair comparison's tuning (two minutes in CI) is not silent, and prints one line per study."""
+    say = crane_docs.study_done("results/fair")
+    for line in ("pid seed 0 trial 5/6: objective 0.07, best 0.06 (trial 2)",
+                 "pid mo seed 1 trial 6/6: objective 0.07, best 0.06 (trial 2)",
+                 "lqr seed 0 trial 16/60: objective 0.1", "judging on the held-out draws"):
+        say(line)
+    assert capsys.readouterr().err.splitlines() == [
+        "crane docs: results/fair: pid mo seed 1 trial 6/6: objective 0.07, best 0.06 (trial 2)",
+        "crane docs: results/fair: judging on the held-out draws"]
+
+
 def _tiny_site(tmp_path, cell: str, timeout: int):
     src = tmp_path / "src"
     src.mkdir()

@@ -54,6 +54,19 @@ def stage(page: str, what: str):
     print(f"crane docs: {page}: done in {time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True)
 
 
+def study_done(page: str):
+    """A tuning's progress callback that prints one line per finished study, not per trial
+    (``crane docs: results/fair: pid seed 0 trial 6/6: objective ...``): minutes of a tuning are never
+    silent, and its 100-odd trials do not flood the build's output."""
+    import re
+
+    def say(msg: str) -> None:
+        if not re.search(r"\btrial \d+/\d+:", msg) or re.search(r"\btrial (\d+)/\1:", msg):
+            print(f"crane docs: {page}: {msg}", file=sys.stderr, flush=True)
+
+    return say
+
+
 def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     """Write every generated page into ``srcdir``; return the Results pages written.
 
@@ -125,7 +138,8 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
             if old != tuned or "dirty" in code or "unknown" in code:
                 shutil.rmtree(old, ignore_errors=True)
         (gen / "fair.md").write_text(fair_comparison_page(DOCS_DIR / TUNING[profile], tuned,
-                                                          figures_url=f"tuning/{tag}/figures"))
+                                                          figures_url=f"tuning/{tag}/figures",
+                                                          progress=study_done("results/fair")))
 
     frontier_stage(gen, profile)
 

@@ -306,7 +306,7 @@ def write_tuning(result, folder, *, figures: bool = True) -> list[Path]:
     return paths
 
 
-def fair_comparison_page(config, folder, *, executor=None, figures_url: str = "figures") -> str:
+def fair_comparison_page(config, folder, *, executor=None, figures_url: str = "figures", progress=None) -> str:
     """Run (or resume) the tuning file ``config`` in ``folder`` and return a "Fair comparison" page.
 
     The page is :func:`tuning_markdown` with the tuning curve and the Pareto fronts; a docs
@@ -321,6 +321,8 @@ def fair_comparison_page(config, folder, *, executor=None, figures_url: str = "f
     executor : studies.run.executors.Executor, optional
     figures_url : str
         Where the page finds ``folder/figures`` (relative to the page).
+    progress : callable, optional
+        Called with each progress line of :func:`run_tuning` (one per trial run).
 
     Returns
     -------
@@ -331,7 +333,8 @@ def fair_comparison_page(config, folder, *, executor=None, figures_url: str = "f
     from .results import run_tuning
 
     tf = load_tuning_file(config)
-    result = run_tuning(tf.tuning, folder, storage=tf.storage, executor=executor, statistics=tf.statistics)
+    result = run_tuning(tf.tuning, folder, storage=tf.storage, executor=executor, statistics=tf.statistics,
+                        progress=progress)
     write_tuning(result, folder)
     body = tuning_markdown(result).split("\n", 1)[1]
     figs = f"![tuning curve]({figures_url}/tuning_curve.png)\n"
