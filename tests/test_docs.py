@@ -120,6 +120,26 @@ def test_a_tuning_page_reports_each_finished_study_not_each_trial(capsys):
         "crane docs: results/fair: judging on the held-out draws"]
 
 
+def test_sphinx_reading_and_writing_report_each_page(tmp_path):
+    """`crane docs` runs Sphinx quietly: its reading (one line per page) and writing still say what they do."""
+    import subprocess
+
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "conf.py").write_text("import sys\nsys.path.insert(0, %r)\nextensions = ['myst_parser', 'crane_docs']\n"
+                                 "crane_docs_generated = 1\n" % str(DOCS / "_ext"))
+    (src / "index.md").write_text("# Tiny\n\n```{toctree}\nother\n```\n")
+    (src / "other.md").write_text("# Other\n\nText.\n")
+    done = subprocess.run([sys.executable, "-m", "sphinx", "-q", "-W", "-b", "html", str(src), str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    lines = [ln for ln in done.stderr.splitlines() if ln.startswith("crane docs: ")]
+    assert lines[:3] == ["crane docs: reading 2 page(s) ...", "crane docs: read index (1/2)",
+                         "crane docs: read other (2/2)"], done.stderr
+    assert lines[3] == "crane docs: writing the html pages ..." and re.fullmatch(
+        r"crane docs: pages written in [0-9.]+ s", lines[4]) and len(lines) == 5, done.stderr
+
+
 def _tiny_site(tmp_path, cell: str, timeout: int):
     src = tmp_path / "src"
     src.mkdir()

@@ -186,6 +186,36 @@ def frontier_stage(gen: Path, profile: str) -> None:
                                                        causal=causal))
 
 
+#: Sphinx's own phases (it runs with ``-q`` under ``crane docs``): pages to read, read so far, start.
+_PHASE = {"pages": 0, "read": 0, "start": 0.0}
+
+
+def _say(line: str) -> None:
+    print(f"crane docs: {line}", file=sys.stderr, flush=True)
+
+
+def _on_read_started(app, env, docnames):
+    _PHASE.update(pages=len(docnames), read=0, start=time.perf_counter())
+    if docnames:
+        _say(f"reading {len(docnames)} page(s) ...")
+
+
+def _on_page_read(app, doctree):
+    """One line per page read: the API pages and the worked examples take seconds each."""
+    _PHASE["read"] += 1
+    _say(f"read {app.env.docname} ({_PHASE['read']}/{_PHASE['pages']})")
+
+
+def _on_write_started(app, builder):
+    _PHASE["start"] = time.perf_counter()
+    _say(f"writing the {builder.name} pages ...")
+
+
+def _on_build_finished(app, exception):
+    if exception is None:
+        _say(f"pages written in {time.perf_counter() - _PHASE['start']:.1f} s")
+
+
 def _on_builder_inited(app):
     if app.config.crane_docs_generated:  # `crane docs` has just written them
         return
@@ -201,4 +231,9 @@ def setup(app):
     app.add_config_value("crane_docs_config", os.environ.get("CRANE_DOCS_CONFIG", ""), "env")
     app.add_config_value("crane_docs_generated", 0, "env")  # 1: the pages are already written
     app.connect("builder-inited", _on_builder_inited)
+    # progress through Sphinx's own reading and writing, which `crane docs` runs quietly
+    app.connect("env-before-read-docs", _on_read_started)
+    app.connect("doctree-read", _on_page_read)
+    app.connect("write-started", _on_write_started)
+    app.connect("build-finished", _on_build_finished)
     return {"version": "2", "parallel_read_safe": True, "parallel_write_safe": True}
