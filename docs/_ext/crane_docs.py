@@ -54,6 +54,19 @@ def stage(page: str, what: str):
     print(f"crane docs: {page}: done in {time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True)
 
 
+def study_done(page: str):
+    """A tuning's progress callback that prints one line per finished study, not per trial
+    (``crane docs: results/fair: pid seed 0 trial 6/6: objective ...``): minutes of a tuning are never
+    silent, and its 100-odd trials do not flood the build's output."""
+    import re
+
+    def say(msg: str) -> None:
+        if not re.search(r"\btrial \d+/\d+:", msg) or re.search(r"\btrial (\d+)/\1:", msg):
+            print(f"crane docs: {page}: {msg}", file=sys.stderr, flush=True)
+
+    return say
+
+
 def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     """Write every generated page into ``srcdir``; return the Results pages written.
 
@@ -63,6 +76,7 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     from studies.analysis import to_markdown
     from studies.analysis import sign_convention_check
     from studies.cli import main as crane_main
+    from studies.cli.common import preview_labels
     from studies.analysis import run_campaign
     from studies.experiment import load_study_file
     from studies.report import pages
@@ -90,10 +104,11 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
     c = study.campaign
     with stage("results/comparison", f"{c.n_runs} runs of {comparison_file.name}"):
         result = run_campaign(c, keep_series=True)
+        labels = preview_labels(c.controllers, c.information)  # nmpc (preview) in the tables and captions
         figs = plot_scenarios(result, gen / "figures", descriptions={s: c.scenario(s).description for s in c.scenarios})
         (gen / "comparison.md").write_text(pages.comparison_page(
             result, figures={p.stem: f"figures/{p.name}" for p in figs}, source=comparison_file.name,
-            title=f"Controller comparison ({profile} profile)"))
+            title=f"Controller comparison ({profile} profile)", labels=labels))
 
     # the one audit computation, as `crane audit --draws AUDIT_DRAWS` runs it (a paired campaign of its own)
     with stage("results/audit", f"the paper's claims on {AUDIT_SCENARIO}, {AUDIT_DRAWS} paired plants"):
@@ -123,7 +138,8 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
             if old != tuned or "dirty" in code or "unknown" in code:
                 shutil.rmtree(old, ignore_errors=True)
         (gen / "fair.md").write_text(fair_comparison_page(DOCS_DIR / TUNING[profile], tuned,
-                                                          figures_url=f"tuning/{tag}/figures"))
+                                                          figures_url=f"tuning/{tag}/figures",
+                                                          progress=study_done("results/fair")))
 
     frontier_stage(gen, profile)
 
@@ -175,6 +191,36 @@ def frontier_stage(gen: Path, profile: str) -> None:
                                                        causal=causal))
 
 
+#: Sphinx's own phases (it runs with ``-q`` under ``crane docs``): pages to read, read so far, start.
+_PHASE = {"pages": 0, "read": 0, "start": 0.0}
+
+
+def _say(line: str) -> None:
+    print(f"crane docs: {line}", file=sys.stderr, flush=True)
+
+
+def _on_read_started(app, env, docnames):
+    _PHASE.update(pages=len(docnames), read=0, start=time.perf_counter())
+    if docnames:
+        _say(f"reading {len(docnames)} page(s) ...")
+
+
+def _on_page_read(app, doctree):
+    """One line per page read: the API pages and the worked examples take seconds each."""
+    _PHASE["read"] += 1
+    _say(f"read {app.env.docname} ({_PHASE['read']}/{_PHASE['pages']})")
+
+
+def _on_write_started(app, builder):
+    _PHASE["start"] = time.perf_counter()
+    _say(f"writing the {builder.name} pages ...")
+
+
+def _on_build_finished(app, exception):
+    if exception is None:
+        _say(f"pages written in {time.perf_counter() - _PHASE['start']:.1f} s")
+
+
 def _on_builder_inited(app):
     if app.config.crane_docs_generated:  # `crane docs` has just written them
         return
@@ -190,4 +236,9 @@ def setup(app):
     app.add_config_value("crane_docs_config", os.environ.get("CRANE_DOCS_CONFIG", ""), "env")
     app.add_config_value("crane_docs_generated", 0, "env")  # 1: the pages are already written
     app.connect("builder-inited", _on_builder_inited)
+    # progress through Sphinx's own reading and writing, which `crane docs` runs quietly
+    app.connect("env-before-read-docs", _on_read_started)
+    app.connect("doctree-read", _on_page_read)
+    app.connect("write-started", _on_write_started)
+    app.connect("build-finished", _on_build_finished)
     return {"version": "2", "parallel_read_safe": True, "parallel_write_safe": True}

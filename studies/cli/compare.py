@@ -11,9 +11,9 @@ from pathlib import Path
 from controllers import ABLATION_NAMES, CONTROLLER_NAMES  # the shipped controllers (no module is imported)
 
 from .common import (FIGURE_FORMATS, add_common, add_controller_options, add_experiment_options, apply_experiment,
-                     check_compile_cache, check_output_dir, controller_name, controller_specs, display_label,
-                     options_text, parse_controller_options, require_extra, resolve_scenarios, run_config_hash,
-                     scenario_name, scenarios_help)
+                     check_compile_cache, check_output_dir, controller_name, controller_specs, options_text,
+                     parse_controller_options, preview_labels, preview_note, relabel, require_extra,
+                     resolve_scenarios, run_config_hash, scenario_name, scenarios_help)
 
 __all__ = ["add_commands", "QUICK_SCENARIOS"]
 
@@ -117,10 +117,7 @@ def _cmd_compare(args) -> int:
     scs = apply_experiment(resolve_scenarios(names, args.entry, args.model), args)
     options = parse_controller_options(args.controller_options, controllers)
     controllers = controller_specs(controllers, options)
-    labels = {(c if isinstance(c, str) else c.label): display_label(c) for c in controllers}
-    if args.information == "sample":  # the previewing controllers are held to the current sample: said in every table
-        labels = {k: v.removesuffix(" (preview)") + (" (sample)" if v.endswith(" (preview)") else "")
-                  for k, v in labels.items()}
+    labels = preview_labels(controllers, args.information)
     out = check_output_dir(args.out)  # before any run: a bad folder costs no simulation
     if "netcdf" in (args.export or ()):  # .mat needs SciPy only
         require_extra("xarray", "interop", "crane compare --export netcdf")
@@ -135,10 +132,9 @@ def _cmd_compare(args) -> int:
     if options:
         print(f"  controller options: {options_text(args.controller_options)} (in each config hash)")
     _print_plugins(controllers, plugins)
-    preview = [v for v in labels.values() if v.endswith("(preview)")]
-    if preview:
-        print(f"  {', '.join(preview)}: sees the reference over its prediction horizon; the others see only "
-              "its current sample (docs/decisions.md#nmpc)")
+    note = preview_note(labels)
+    if note:
+        print(note)
     if args.information == "sample":
         print("  information setting: sample by sample, no controller sees the future reference "
               "(docs/decisions.md#information-settings)")
@@ -149,8 +145,9 @@ def _cmd_compare(args) -> int:
     try:
         study.write(out / "study", timeseries=not args.no_timeseries)
         # the tables say which controller previews
-        marked = replace(study, runs=study.runs.replace({"controller": labels}))
+        marked = replace(study, runs=relabel(study.runs, labels))
         paths = write_tables(marked, out)
+        preview = [v for v in labels.values() if v.endswith("(preview)")]
         note = (f"; {', '.join(preview)} previews the reference" if preview else
                 "; sample by sample: no controller sees the future reference" if args.information == "sample" else "")
         figs = [] if args.no_figures else plot_scenarios(study, out / "figures", fmt=args.format,
@@ -258,6 +255,9 @@ def _tuned_specs(paths, *, allow_pickle: bool = False) -> list:
 
     specs, labels = [], set()
     for path in paths:
+        if not path.exists() and any(ch in str(path) for ch in "*?["):  # the shell found no match
+            raise ValueError(f"--gains {path}: no file matches this pattern (the shell passed it on as it is); "
+                             f"`crane tune` writes the files of {path.parent} when the tuning has finished")
         if is_policy_file(path):
             spec = policy_file_spec(path, allow_pickle=allow_pickle)
             if spec.label in labels:
