@@ -6,7 +6,10 @@ to it, and which scenarios discriminate (docs/results.md#frontier).
 
 ``--write`` stores the fast-profile frontiers as docs/frontiers_fast.json (what the default
 suite and the docs' fast profile seed their cache with, ``frontier.seed_cache``; validated by
-replay when read). ``--rekey`` keeps the fixture's optimal inputs and re-replays them when the plant's bits moved by rounding only (every metric within 1e-6 of the
+replay when read). ``--add-cached CASE ...`` adds (or replaces) the entries of those cases in
+docs/frontiers_fast.json from the frontier cache, without a solve (each validated by replay when
+read from the cache, none written when one is missing): a long frontier solved once in the
+background (``hindsight_frontier``) is stored without solving the others again. ``--rekey`` keeps the fixture's optimal inputs and re-replays them when the plant's bits moved by rounding only (every metric within 1e-6 of the
 stored one; otherwise it refuses: the problem changed and needs a fresh solve).
 """
 
@@ -31,9 +34,13 @@ def main(argv=None):
     ap.add_argument("--write", action="store_true", help="write docs/frontiers_fast.json (fast grid)")
     ap.add_argument("--cases", nargs="*", default=None)
     ap.add_argument("--rekey", action="store_true", help="re-replay the fixture's inputs (rounding-level plant change)")
+    ap.add_argument("--add-cached", nargs="+", default=None, metavar="CASE",
+                    help="store these cases' cached fast-grid frontiers in docs/frontiers_fast.json (no solve)")
     args = ap.parse_args(argv)
     if args.rekey:
         return rekey()
+    if args.add_cached:
+        return add_cached(args.add_cached)
     grid = FR.FAST_GRID if args.grid == "fast" else FR.FULL_GRID
     print(f"load average {os.getloadavg()}")
     controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if args.nmpc else [])
@@ -64,6 +71,29 @@ def main(argv=None):
         out = HERE.parent / "docs" / "frontiers_fast.json"
         out.write_text(json.dumps(fixture))
         print(f"wrote {out}")
+
+
+def add_cached(names):
+    """Put the cached fast-grid frontiers of ``names`` (frontier cases) into docs/frontiers_fast.json."""
+    out = HERE.parent / "docs" / "frontiers_fast.json"
+    fixture = json.loads(out.read_text()) if out.is_file() else []
+    cases = FD.frontier_cases()
+    entries = {}
+    for name in names:
+        if name not in cases:
+            raise SystemExit(f"{name!r} is not a frontier case: {sorted(cases)}")
+        sc = cases[name]
+        seed = sc.run_seeds(1)[0]
+        t0 = time.perf_counter()
+        f = FR.cached_frontier(sc, seed, grid=FR.FAST_GRID)
+        if f is None:
+            raise SystemExit(f"{name}: no valid cached frontier on the fast grid (solve it first)")
+        entries[name] = FR.cache_body(f)
+        print(f"{name}: read and validated in {time.perf_counter() - t0:.2f} s")
+        print(f.table().to_string(index=False))
+    fixture = [e for e in fixture if e["case"] not in entries] + [{"case": n, "body": b} for n, b in entries.items()]
+    out.write_text(json.dumps(fixture))
+    print(f"wrote {out}: {[e['case'] for e in fixture]}")
 
 
 def rekey(rtol: float = 1e-6):

@@ -68,7 +68,7 @@ from ..run.simulation import closed_loop
 from .floors import _problem, floor_key, read_cache_body, write_cache_body
 
 __all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "replay_metrics", "frontier_key",
-           "frontier_folder", "seed_cache", "cached_frontier", "no_frontier_reason", "input_delay", "FAST_GRID", "FULL_GRID",
+           "frontier_folder", "seed_cache", "cached_frontier", "cache_body", "no_frontier_reason", "input_delay", "FAST_GRID", "FULL_GRID",
            "SWAY_RESOLUTION"]
 
 #: Version of the frontier problem and of its cache files (a change invalidates every cached frontier).
@@ -584,10 +584,14 @@ def _read_cached(path: Path, key, scenario, seed, params, grid) -> Frontier | No
     return Frontier(scenario=scenario.name, seed=int(seed), points=tuple(points), grid=grid, key=key, cached=True)
 
 
-def _write_cached(path: Path, frontier: Frontier) -> None:
-    body = {"format": FRONTIER_FORMAT, "key": frontier.key, "scenario": frontier.scenario, "seed": frontier.seed,
+def cache_body(frontier: Frontier) -> dict:
+    """A frontier as the JSON body of its cache file (and of an entry of a stored-frontiers file)."""
+    return {"format": FRONTIER_FORMAT, "key": frontier.key, "scenario": frontier.scenario, "seed": frontier.seed,
             "grid": frontier.grid.to_dict(),
             "points": [{"activity_weight": p.activity_weight, "sway_bound": p.sway_bound, "mse": p.mse,
                         "activity": p.activity, "sway": p.sway, "objective": p.objective, "spread": p.spread,
                         "inputs": [float(v) for v in p.inputs]} for p in frontier.points]}
-    write_cache_body(path, body)
+
+
+def _write_cached(path: Path, frontier: Frontier) -> None:
+    write_cache_body(path, cache_body(frontier))
