@@ -2,8 +2,11 @@
 (lambda, MSE, activity, sway), its cost cold and cached, every shipped controller's distance
 to it, and which scenarios discriminate (docs/results.md#frontier).
 
-    PYTHONPATH=$PWD python benchmarks/bench_frontier.py [--grid fast|full] [--nmpc] [--write]
+    PYTHONPATH=$PWD python benchmarks/bench_frontier.py [--grid fast|full] [--nmpc] [--write] [--stored]
 
+``--stored`` reads the fast-grid frontiers from docs/frontiers_fast.json (seeded into a temporary
+cache and validated by replay, as the default suite and the docs' fast profile do) instead of
+solving them, and prints the same tables: the distances without tens of minutes of solves.
 ``--write`` stores the fast-profile frontiers as docs/frontiers_fast.json (what the default
 suite and the docs' fast profile seed their cache with, ``frontier.seed_cache``; validated by
 replay when read). ``--add-cached CASE ...`` adds (or replaces) the entries of those cases in
@@ -34,6 +37,8 @@ def main(argv=None):
     ap.add_argument("--write", action="store_true", help="write docs/frontiers_fast.json (fast grid)")
     ap.add_argument("--cases", nargs="*", default=None)
     ap.add_argument("--rekey", action="store_true", help="re-replay the fixture's inputs (rounding-level plant change)")
+    ap.add_argument("--stored", action="store_true",
+                    help="read the frontiers from docs/frontiers_fast.json (fast grid, validated by replay), no solve")
     ap.add_argument("--add-cached", nargs="+", default=None, metavar="CASE",
                     help="store these cases' cached fast-grid frontiers in docs/frontiers_fast.json (no solve)")
     args = ap.parse_args(argv)
@@ -44,25 +49,30 @@ def main(argv=None):
     grid = FR.FAST_GRID if args.grid == "fast" else FR.FULL_GRID
     print(f"load average {os.getloadavg()}")
     controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if args.nmpc else [])
+    if args.stored and (args.write or args.grid != "fast"):
+        raise SystemExit("--stored reads the fast grid's stored frontiers: not with --write or --grid full")
     fixture = []
     for name, sc in FD.frontier_cases().items():
         if args.cases and name not in args.cases:
             continue
         seed = sc.run_seeds(1)[0]
         with tempfile.TemporaryDirectory() as tmp:
-            FR.frontier_folder = lambda: Path(tmp)  # a cold cache: measure the solve
+            FR.frontier_folder = lambda: Path(tmp)  # a cold cache: measure the solve (or the stored file's read)
+            if args.stored and name not in FR.seed_cache(HERE.parent / "docs" / "frontiers_fast.json", FD.frontier_cases()):
+                print(f"\n## {name}: no stored frontier for this problem (skipped)")
+                continue
             t0 = time.perf_counter()
             f = FR.hindsight_frontier(sc, seed, grid=grid)
-            cold = time.perf_counter() - t0
+            first = time.perf_counter() - t0
             t0 = time.perf_counter()
             hit = FR.hindsight_frontier(sc, seed, grid=grid)
             warm = time.perf_counter() - t0
-            assert hit.cached
+            assert hit.cached and f.cached == args.stored
             body = json.loads(next(Path(tmp).glob("*.json")).read_text())
             study = FD.attach_frontier(run_study(controllers, [sc], progress=False), grid=grid)
         fixture.append({"case": name, "body": body})
-        print(f"\n## {name} ({sc.description}), seed {seed}: {len(f.points)} points, "
-              f"cold {cold:.1f} s (IPOPT {f.solve_time:.1f} s), cached {warm:.2f} s")
+        how = f"stored, read and validated {first:.2f} s" if args.stored else f"cold {first:.1f} s (IPOPT {f.solve_time:.1f} s)"
+        print(f"\n## {name} ({sc.description}), seed {seed}: {len(f.points)} points, {how}, cached {warm:.2f} s")
         print(f.table().to_string(index=False))
         cols = ["controller", "mse", "chattering_energy", "sway_after_move", *FD.FRONTIER_COLUMNS]
         print(study.runs[cols].to_string(index=False))
