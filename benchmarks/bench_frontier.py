@@ -102,6 +102,8 @@ def add_cached(names):
         print(f"{name}: read and validated in {time.perf_counter() - t0:.2f} s")
         print(f.table().to_string(index=False))
     fixture = [e for e in fixture if e["case"] not in entries] + [{"case": n, "body": b} for n, b in entries.items()]
+    order = list(cases)  # the cases' order (what seed_cache returns)
+    fixture.sort(key=lambda e: order.index(e["case"]) if e["case"] in order else len(order))
     out.write_text(json.dumps(fixture))
     print(f"wrote {out}: {[e['case'] for e in fixture]}")
 

@@ -42,9 +42,9 @@ __all__ = ["attach_frontier", "discrimination", "frontier_comparison", "causal_r
 #: Spread [-] of the controllers' median excess MSE at equal activity below which a scenario
 #: does not discriminate: 10 percentage points of MSE. A choice, above the fast grid's
 #: resolution on the paper's step (the gap between its interpolated frontier and its
-#: supporting-line bound is 9.9 % at default PID's activity); measured with default gains, the
-#: step spreads by 7.9 points on the fast grid and 6.8 on a six-weight grid, the sea-state
-#: stand-in by 90 (benchmarks/bench_frontier.py; the docs' frontier page shows the current numbers).
+#: supporting-line bound is 9.9 % at default PID's activity); measured with default gains on the
+#: fast grid, the step spreads by 7.0 points, the sea-state stand-in by 90
+#: (``benchmarks/bench_frontier.py --stored``; the docs' frontier page shows the current numbers).
 DISCRIMINATION_THRESHOLD = 0.10
 #: How far [-] a run may lie below its frontier's supporting-line bound
 #: (``mse >= (1 - tolerance) B(activity)``): IPOPT's local optimum where the problem is not convex.
@@ -59,23 +59,28 @@ FRONTIER_COLUMNS = ("frontier_mse", "frontier_excess_mse", "frontier_excess_mse_
 def frontier_cases() -> dict:
     """``{name: Scenario}``: the runs the yardstick is shown and tested on (each scenario's first seed).
 
-    The paper's step (``none-v1``); ``sea-stand-in-v1``, a stand-in for the sea-state
-    regulation scenarios, which have no stored frontier yet (a 0.3 m move the actuator never
-    saturates on, and a 100 N force near the 0.6 Hz pendulum mode distributed along the load:
-    rejecting it decides the MSE, not the saturated transient); ``qp-v1``, drag-free with one
-    mode over 6 s, where every frontier point is a convex QP (a proven floor).
+    The paper's step (``none-v1``); ``move-0.3-20s-v1``, the first 20 s of the move family's
+    smallest move (``move-0.3-v1``: 0.3 m, which the actuator never saturates on, with one sample
+    of delay; a 60 s frontier costs tens of minutes of solves, 20 s about as much as the step);
+    ``sea-stand-in-v1``, a stand-in for the sea-state regulation scenarios, which have no stored
+    frontier yet (a 0.3 m move and a 100 N force near the 0.6 Hz pendulum mode distributed along
+    the load: rejecting it decides the MSE, not the saturated transient); ``qp-v1``, drag-free with
+    one mode over 6 s, where every frontier point is a convex QP (a proven floor).
     """
     from ocp_crane import Sinusoid
 
     from ..experiment import Disturbance, Step, get_scenario
 
     step = get_scenario("none-v1")
+    small = get_scenario("move-0.3-v1")
+    small = small.with_(name="move-0.3-20s-v1", duration=20.0, description=f"the first 20 s of move-0.3-v1: "
+                        f"{small.description.replace(', 60 s', '')}")
     sea = step.with_(name="sea-stand-in-v1", reference=Step(target=0.3),
                      disturbance=Disturbance(name="resonant", sines=(Sinusoid(100.0, 0.6),), entry="distributed"),
                      description="stand-in: 0.3 m move, 100 N at 0.6 Hz distributed on the load")
     qp = step.with_(name="qp-v1", duration=6.0, plant=CraneParams(n_modes=1, C_d=0.0),
                     description="drag-free, one mode, 6 s: the frontier problem is a convex QP")
-    return {"none-v1": step, "sea-stand-in-v1": sea, "qp-v1": qp}
+    return {"none-v1": step, "move-0.3-20s-v1": small, "sea-stand-in-v1": sea, "qp-v1": qp}
 
 
 
