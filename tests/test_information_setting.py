@@ -85,3 +85,32 @@ def test_crane_compare_information_sample_runs_and_labels_the_setting(tmp_path, 
     assert "lq-preview (sample)" in (out / "comparison.md").read_text()  # the written table says it too
     prov = json.loads((out / "study" / "provenance.json").read_text())
     assert '"information": "sample"' in json.dumps(prov)
+
+
+def test_crane_tune_information_overrides_the_file_and_writes_beside_it(tmp_path, capsys):
+    import re
+
+    from studies.cli import main
+    from studies.tuning.file import parse_tuning_file
+
+    doc = _tuning_doc(output="out")
+    (tmp_path / "t.toml").write_text(
+        '[tuning]\nname = "t"\ncontrollers = ["pid"]\ntrials = 2\noutput = "out"\n'
+        '[parameters]\nC_d = { low = 0.6, high = 1.0 }\n'
+        '[training]\nscenarios = ["none"]\ndraws = 2\nseed = 1\nduration = 2.0\n'
+        '[heldout]\nscenarios = ["none", "random"]\ndraws = 2\nseed = 2\nduration = 2.0\n'
+        '[statistics]\nclaims = "none"\n')
+
+    def plan(*extra):
+        assert main(["tune", str(tmp_path / "t.toml"), "--check", *extra]) == 0
+        line = capsys.readouterr().out
+        return re.search(r"information (\w+); config (\w+); output (\S+)", line).groups()
+
+    sample = parse_tuning_file(_tuning_doc(information="sample")).tuning.config_hash[:12]
+    default = parse_tuning_file(doc).tuning.config_hash[:12]
+    assert plan() == ("preview", default, str(tmp_path / "out"))
+    assert plan("--information", "preview") == ("preview", default, str(tmp_path / "out"))  # the file's: no change
+    # the other setting: the hash a file saying it has, in a folder beside the file's
+    assert plan("--information", "sample") == ("sample", sample, str(tmp_path / "out-sample"))
+    assert plan("--information", "sample", "--output", str(tmp_path / "x"))[2] == str(tmp_path / "x")
+    assert not (tmp_path / "out").exists() and not (tmp_path / "out-sample").exists()  # --check runs nothing

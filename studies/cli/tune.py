@@ -40,6 +40,10 @@ def add_commands(subparsers) -> None:
 
     p.add_argument("--trials", type=int_in(1, MAX_TRIALS), default=None, metavar="N",
                    help="override [tuning] trials (more trials resume the same studies)")
+    p.add_argument("--information", choices=("preview", "sample"), default=None,
+                   help="override [tuning] information (docs/decisions.md#information-settings): the other "
+                        "setting is another tuning (another configuration hash); without --output its folder "
+                        "is the file's with -<setting> appended, so the two settings' reports stand side by side")
     p.add_argument("--output", default=None, metavar="DIR",
                    help="output folder (default: the file's [tuning] output, else results/tune/<name>)")
     p.add_argument("--storage", default=None, metavar="URL",
@@ -70,6 +74,10 @@ def _cmd_tune(args) -> int:
             return _err(f"--storage {args.storage!r}: {why}")
     tuning = tf.tuning if args.trials is None else replace(tf.tuning, trials=args.trials)
     output = Path(args.output) if args.output else tf.output
+    if args.information is not None and args.information != tuning.information:
+        tuning = replace(tuning, information=args.information)
+        if not args.output:
+            output = output.with_name(f"{output.name}-{args.information}")
     from .trust import resolve_executor
 
     ex, security = resolve_executor(args, tf.executor, tf.source, check=args.check)
@@ -79,7 +87,8 @@ def _cmd_tune(args) -> int:
           f"{' x 2 modes' if tuning.multi_objective else ''} = {n_jobs} studies of "
           f"{'up to ' if tuning.convergence else ''}{tuning.trials} trials x "
           f"{tuning.training.n_runs} training draws ({per} closed loops each); held-out "
-          f"{tuning.heldout.n_runs} draws; config {tuning.config_hash[:12]}; output {output}")
+          f"{tuning.heldout.n_runs} draws; information {tuning.information}; config {tuning.config_hash[:12]}; "
+          f"output {output}")
     if args.check:
         return 0
     from ..tuning import TrialCheckError, run_tuning, write_tuning
