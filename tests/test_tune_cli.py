@@ -61,6 +61,9 @@ BAD = [
     ('claims = "none"', 'claims = "none"\n[convergence]\npatience = 3', ["[convergence]", "patience"]),
     ("seed = 2\n", "seed = 2\noutside = 1.5\n", ["[heldout]", "outside = 1.5", "[0, 1)"]),
     ("seed = 1\n", "seed = 1\noutside = 0.5\n", ["[training]", "outside"]),
+    ("seed = 2\n", "seed = 2\noutside = 0.34\n", ["[heldout]", "draws = 3", "2 draw(s) inside the box and 1 "
+                                                 "outside", "at least 2 of each"]),
+    ("draws = 3\n", "draws = 1\n", ["[heldout]", "draws = 1", "1 draw per scenario", "at least 2"]),
 ]
 
 

@@ -41,7 +41,7 @@ A complete file (see ``examples/tune_paper.toml``)::
 
     [heldout]                        # the draws it is judged on: other seeds, other draws,
     scenarios = ["none", "random", "low"]   # and a scenario type the training lacks
-    draws = 20
+    draws = 20                       # >= 2 inside the box and >= 2 outside it: paired intervals
     seed = 12
     outside = 0.5                    # optional: this fraction of the draws from a widened box
     widen = 2.0                      # ... each range this many times wider about its centre
@@ -272,6 +272,15 @@ def parse_tuning_file(doc: dict, *, source: str = "<tuning>", base=".") -> Tunin
                                    duration=c.duration, plant=c.plant, **extra)
         except ValueError as exc:
             ck.fail(f"[{part}]", first_line(exc).replace("DrawSpec.", ""))
+    # the held-out table pairs tuned and default per (scenario, kind): one draw of a kind gives a
+    # row with neither means nor interval (studies.analysis.statistics._comparison_or_empty)
+    ho = draws["heldout"]
+    per_kind = [k for k in (ho.draws - ho.n_outside, ho.n_outside) if k]
+    if min(per_kind) < 2:
+        ck.value("[heldout]", "draws", ho.draws,
+                 (f"with outside = {ho.outside} it gives {ho.draws - ho.n_outside} draw(s) inside the box and "
+                  f"{ho.n_outside} outside" if ho.n_outside else "it gives 1 draw per scenario")
+                 + ": the paired held-out comparison needs at least 2 of each")
 
     # [convergence]: run each study until it holds, [tuning] trials the ceiling
     convergence = None
