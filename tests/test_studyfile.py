@@ -9,7 +9,7 @@ from studies.cli import main
 from studies.experiment import StudyFileError, load_study_file
 
 EXAMPLES = sorted(p for p in (Path(__file__).parent.parent / "examples").glob("*.toml")
-                  if not p.name.startswith("tune_"))  # tuning files: tests/test_tune_cli.py
+                  if not p.name.startswith(("tune_", "train_")))  # tests/test_tune_cli.py, tests/test_train.py
 
 GOOD = """
 [study]

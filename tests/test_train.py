@@ -25,10 +25,10 @@ from studies.interop.training import (CHECKPOINT, TrainFileError, load_train_fil
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ROOT / "examples" / "train_tiny.toml"
-BUDGET = 96.0  # 6 rollouts of 16 simulated seconds: ~1500 steps
+BUDGET = 64.0  # 4 rollouts of 16 simulated seconds: 640 steps
 
 
-def _tiny(tmp_path, name, budget=BUDGET, evaluate_every=3):
+def _tiny(tmp_path, name, budget=BUDGET, evaluate_every=2):
     tf = load_train_file(TINY)
     settings = replace(tf.settings, budget=budget, evaluate_every=evaluate_every)
     return replace(tf, settings=settings, output=tmp_path / name)
@@ -43,9 +43,9 @@ def uninterrupted(tmp_path_factory):
 def test_a_short_ppo_run_improves_the_heldout_objective(uninterrupted):
     tf, out = uninterrupted
     p = plan(tf)
-    assert p["rollouts"] == 6 and p["timesteps"] == 6 * 4 * 40 and out["finished"]
+    assert p["rollouts"] == 4 and p["timesteps"] == 4 * 4 * 40 and out["finished"]
     curve = out["curve"]
-    assert [r["rollout"] for r in curve] == [0, 3, 6]
+    assert [r["rollout"] for r in curve] == [0, 2, 4]
     assert curve[-1]["heldout_objective"] < 0.8 * curve[0]["heldout_objective"], curve
     assert all(r["failed"] == 0 for r in curve)
     policy, meta = load_policy_file(out["policy"])
@@ -60,12 +60,12 @@ def _weights(out):
 def test_stopped_and_resumed_equals_uninterrupted_bit_for_bit(uninterrupted, tmp_path):
     _, whole = uninterrupted
     tf = _tiny(tmp_path, "resumed")
-    part = train(tf, progress=False, stop_after=4)
+    part = train(tf, progress=False, stop_after=3)
     assert not part["finished"] and "policy" not in part
     meta, _ = read_checkpoint(tf.output, tf.config_hash)
-    assert meta["iteration"] == 4
+    assert meta["iteration"] == 3
     rest = train(tf, progress=False)
-    assert rest["rollouts_done"] == 6 and rest["finished"]
+    assert rest["rollouts_done"] == 4 and rest["finished"]
     assert _weights(rest) == _weights(whole)  # the same policy, bit for bit (and so the same judgement)
     assert rest["curve"] == whole["curve"]
     # another configuration in the same folder is refused, and an edited checkpoint too
@@ -94,12 +94,18 @@ def test_a_bad_training_file_is_one_line_exit_2(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("path", sorted((ROOT / "examples").glob("train_*.toml")), ids=lambda p: p.name)
+def test_the_example_training_files_validate(path):
+    tf = load_train_file(path)
+    assert plan(tf)["simulated_seconds"] == pytest.approx(tf.settings.budget, rel=0.05)
+
+
 @pytest.mark.slow  # two crane processes (imports, compile cache) and a full tiny training: ~1 min
 def test_killed_with_sigkill_and_restarted_ends_with_the_same_policy(uninterrupted, tmp_path):
     _, whole = uninterrupted
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY.read_text().replace("budget = 640.0", f"budget = {BUDGET}")
-                   .replace("evaluate_every = 10", "evaluate_every = 3"))
+                   .replace("evaluate_every = 10", "evaluate_every = 2"))
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "studies.cli", "train", str(cfg), "--output", str(out), "--quiet", "--no-figures"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -113,8 +119,8 @@ def test_killed_with_sigkill_and_restarted_ends_with_the_same_policy(uninterrupt
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     meta = json.loads((out / CHECKPOINT).read_text())
-    assert 2 <= meta["iteration"] < 6, meta["iteration"]  # killed mid-training, its checkpoint intact
+    assert 2 <= meta["iteration"] < 4, meta["iteration"]  # killed mid-training, its checkpoint intact
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     assert (out / "policy.safetensors").read_bytes() == _weights(whole)
-    assert json.loads((out / CHECKPOINT).read_text())["iteration"] == 6
+    assert json.loads((out / CHECKPOINT).read_text())["iteration"] == 4

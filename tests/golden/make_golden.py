@@ -136,7 +136,7 @@ def example_hashes():
     from studies.experiment import load_study_file
 
     return {p.name: load_study_file(p).campaign.config_hash for p in sorted((ROOT / "examples").glob("*.toml"))
-            if not p.name.startswith("tune_")}  # tuning files are not study files
+            if not p.name.startswith(("tune_", "train_"))}  # tuning and training files are not study files
 
 
 def _child_rows(env: dict) -> list:
