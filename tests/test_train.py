@@ -20,8 +20,8 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("safetensors")
 
 from studies.interop.policyfile import load_policy_file  # noqa: E402
-from studies.interop.training import (CHECKPOINT, TrainFileError, load_train_file, plan,  # noqa: E402
-                                      read_checkpoint, train)
+from studies.interop.training import (CHECKPOINT, TrainFileError, load_train_file,  # noqa: E402
+                                      parse_train_file, plan, read_checkpoint, train)
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ROOT / "examples" / "train_tiny.toml"
@@ -85,7 +85,7 @@ def test_a_bad_training_file_is_one_line_exit_2(tmp_path, capsys):
     bad.write_text(TINY.read_text().replace('algorithm = "ppo"', 'algorithm = "a2c"'))
     assert main(["train", str(bad), "--check"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == "crane train: error: bad.toml: [train] algorithm = 'a2c' is not allowed: must be one of ppo", err
+    assert err == "crane train: error: bad.toml: [train] algorithm = 'a2c' is not allowed: must be one of ppo, sac", err
     bad.write_text(TINY.read_text().replace("draws = 4", "draws = 0"))
     assert main(["train", str(bad), "--check"]) == 2
     assert "[training] draws = 0" in capsys.readouterr().err
@@ -98,6 +98,42 @@ def test_a_bad_training_file_is_one_line_exit_2(tmp_path, capsys):
 def test_the_example_training_files_validate(path):
     tf = load_train_file(path)
     assert plan(tf)["simulated_seconds"] == pytest.approx(tf.settings.budget, rel=0.05)
+
+
+def _tiny_sac(folder, budget=32.0):
+    """The tiny file with SAC (its PPO-only keys dropped): 2 rollouts of 160 steps."""
+    import tomllib
+
+    doc = tomllib.loads(TINY.read_text())
+    for k in ("n_epochs", "log_std_init"):
+        doc["train"].pop(k)
+    doc["train"].update(algorithm="sac", budget=budget, evaluate_every=1, learning_starts=100, batch_size=32)
+    return replace(parse_train_file(doc, source="sac.toml", base=ROOT / "examples"), output=folder)
+
+
+def test_sac_trains_and_resumes_bit_for_bit_with_its_replay_buffer(tmp_path):
+    whole = train(_tiny_sac(tmp_path / "whole"), progress=False)
+    assert whole["finished"] and [r["rollout"] for r in whole["curve"]] == [0, 1, 2]
+    policy, meta = load_policy_file(whole["policy"])
+    assert meta["algorithm"] == "sac" and policy.squash == "tanh" and "n_epochs" not in meta["training"]
+    assert all(r["failed"] == 0 for r in whole["curve"])
+    tf = _tiny_sac(tmp_path / "resumed")
+    train(tf, progress=False, stop_after=1)
+    ck, tensors = read_checkpoint(tf.output, tf.config_hash)
+    assert ck["buffer"] == {"pos": 40, "full": False} and tensors["buffer.observations"].shape == (40, 4, 8)
+    rest = train(tf, progress=False)  # the second rollout samples the first one's transitions
+    assert _weights(rest) == _weights(whole) and rest["curve"] == whole["curve"]
+
+
+def test_a_key_of_the_other_algorithm_is_one_line(tmp_path, capsys):
+    from studies.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TINY.read_text().replace('algorithm = "ppo"', 'algorithm = "sac"'))
+    assert main(["train", str(bad), "--check"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("crane train: error: bad.toml: [train] n_epochs is a PPO setting: not used by "
+                   "algorithm = 'sac'"), err
 
 
 @pytest.mark.slow  # two crane processes (imports, compile cache) and a full tiny training: ~1 min

@@ -1,4 +1,4 @@
-"""``crane train CONFIG.toml``: train a learned controller (PPO) on the tuner's training draws.
+"""``crane train CONFIG.toml``: train a learned controller (PPO or SAC) on the tuner's training draws.
 
 The file is validated whole first (:func:`studies.interop.training.load_train_file`): a bad
 file is one line on stderr, exit status 2, and no output folder. Then the training runs to its
@@ -29,8 +29,9 @@ def add_commands(subparsers) -> None:
     from .common import int_in
 
     p = subparsers.add_parser(
-        "train", help="train a learned controller (PPO) on the tuner's training draws; judge it on held-out draws",
-        description="Train a Stable-Baselines3 PPO policy on the training draws of the file (the tuning file's "
+        "train", help="train a learned controller (PPO or SAC) on the tuner's training draws; judge it on held-out "
+                      "draws",
+        description="Train a Stable-Baselines3 PPO or SAC policy on the training draws of the file (the tuning file's "
                     "[training] rules), its budget in simulated closed-loop seconds; resumable (checkpoints in "
                     "the output folder). Writes a policy file for crane compare --gains, the learning curve and "
                     "the held-out runs. See studies/interop/training.py or examples/train_paper.toml.")

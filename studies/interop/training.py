@@ -1,4 +1,4 @@
-"""Training a learned controller: Stable-Baselines3 PPO on the tuner's training draws, resumable.
+"""Training a learned controller: Stable-Baselines3 PPO or SAC on the tuner's training draws, resumable.
 
 ``crane train CONFIG.toml`` (:mod:`studies.cli.train`) reads a training file
 (:func:`load_train_file`): a ``[train]`` table and the tables a tuning file has for its draws
@@ -7,22 +7,30 @@ checked by the tuning file's rules, :mod:`studies.tuning.file`)::
 
     [train]
     name = "train-tiny"
-    algorithm = "ppo"            # ppo
+    algorithm = "ppo"            # ppo or sac
     budget = 480.0               # simulated closed-loop seconds of experience [s]
     seed = 0
     hidden = [64, 64]            # the actor's and the critic's hidden layers
     learning_rate = 3e-4
-    n_epochs = 10
-    batch_size = 64
+    batch_size = 64              # PPO: minibatch of a rollout; SAC: sampled from the replay buffer
     gamma = 0.99
-    gae_lambda = 0.95
-    ent_coef = 0.0
-    clip_range = 0.2
-    log_std_init = -0.5          # initial exploration: std exp(-0.5) of the normalised action
     normalise_reward = true      # VecNormalize's reward scaling (observations are always normalised)
     checkpoint_every = 1         # rollouts between checkpoints
     evaluate_every = 5           # rollouts between held-out evaluations (the learning curve)
     output = "out/train"         # optional, relative to this file (default results/train/<name>)
+    # PPO only
+    n_epochs = 10
+    gae_lambda = 0.95
+    ent_coef = 0.0
+    clip_range = 0.2
+    log_std_init = -0.5          # initial exploration: std exp(-0.5) of the normalised action
+    # SAC only (entropy coefficient tuned automatically, target entropy -1)
+    buffer_size = 1000000        # replay buffer [transitions] (at most the planned steps are kept)
+    learning_starts = 100        # steps of uniform random actions before the first update
+    tau = 0.005                  # soft update of the target critics
+    gradient_steps = 1           # updates per environment step of every copy
+
+A key of the other algorithm is an error (one line), not ignored.
 
 How it trains (:func:`train`). Every training draw (scenario x parameter draw x run seed, the
 ones :meth:`studies.tuning.Tuning.training_campaign` runs) is one copy of a
@@ -35,7 +43,10 @@ policy's and optimizer's tensors, VecNormalize's statistics and counters: what a
 (``checkpoint-<rollout>.safetensors`` and ``checkpoint.json``, written atomically, plain arrays
 and JSON, nothing pickled). A training killed (even by SIGKILL) and started again resumes from
 its last checkpoint and ends with the same policy bit for bit (one torch thread, the same
-machine), having lost at most the rollouts since that checkpoint.
+machine), having lost at most the rollouts since that checkpoint. For SAC the replay buffer is part
+of that state (its filled rows, in the checkpoint's tensors), and so are the actor's, the critics'
+and the entropy coefficient's optimizers (what Stable-Baselines3 itself saves,
+``_get_torch_save_params``).
 
 The learning curve is the held-out objective (:class:`studies.tuning.Objective` on the
 ``[heldout]`` draws inside the parameter box) of the deterministic policy
@@ -62,9 +73,12 @@ __all__ = ["TrainSettings", "TrainFile", "TrainFileError", "load_train_file", "t
            "heldout_judgement", "TRAIN_ALGORITHMS"]
 
 #: What ``[train] algorithm`` may name.
-TRAIN_ALGORITHMS = ("ppo",)
+TRAIN_ALGORITHMS = ("ppo", "sac")
 #: Version of the training procedure (in the configuration hash).
-TRAIN_VERSION = 1
+TRAIN_VERSION = 2
+#: The ``[train]`` keys of one algorithm only (given for the other: an error).
+ONLY_FOR = {"n_epochs": "ppo", "gae_lambda": "ppo", "ent_coef": "ppo", "clip_range": "ppo", "log_std_init": "ppo",
+            "buffer_size": "sac", "learning_starts": "sac", "tau": "sac", "gradient_steps": "sac"}
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")
 _TOP = {"train": ("table", True), "parameters": ("table", False), "plant": ("table", False),
         "training": ("table", True), "heldout": ("table", True), "objective": ("table", False)}
@@ -73,7 +87,8 @@ _TRAIN = {"name": ("str", True), "algorithm": ("str", False), "budget": ("float"
           "batch_size": ("int", False), "gamma": ("float", False), "gae_lambda": ("float", False),
           "ent_coef": ("float", False), "clip_range": ("float", False), "log_std_init": ("float", False),
           "normalise_reward": ("bool", False), "checkpoint_every": ("int", False),
-          "evaluate_every": ("int", False), "output": ("str", False)}
+          "evaluate_every": ("int", False), "output": ("str", False), "buffer_size": ("int", False),
+          "learning_starts": ("int", False), "tau": ("float", False), "gradient_steps": ("int", False)}
 
 
 class TrainFileError(TomlFileError):
@@ -110,6 +125,10 @@ class TrainSettings:
     normalise_reward: bool = True
     checkpoint_every: int = 1
     evaluate_every: int = 5
+    buffer_size: int = 1_000_000
+    learning_starts: int = 100
+    tau: float = 0.005
+    gradient_steps: int = 1
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not _NAME.match(self.name):
@@ -139,10 +158,14 @@ class TrainSettings:
                              "true or false")
         _in("TrainSettings", "checkpoint_every", self.checkpoint_every, 1, 10**6, integer=True)
         _in("TrainSettings", "evaluate_every", self.evaluate_every, 1, 10**6, integer=True)
+        _in("TrainSettings", "buffer_size", self.buffer_size, 1, 10**8, integer=True)
+        _in("TrainSettings", "learning_starts", self.learning_starts, 0, 10**9, integer=True)
+        _in("TrainSettings", "tau", self.tau, 0.0, 1.0, open_low=True)
+        _in("TrainSettings", "gradient_steps", self.gradient_steps, 1, 10**4, integer=True)
 
     def to_config(self) -> dict:
-        """Plain values (the policy file's ``[training]`` table)."""
-        c = asdict(self)
+        """Plain values of the keys this algorithm uses (the policy file's ``[training]`` table)."""
+        c = {k: v for k, v in asdict(self).items() if ONLY_FOR.get(k, self.algorithm) == self.algorithm}
         c["hidden"] = list(self.hidden)
         return c
 
@@ -181,6 +204,10 @@ def parse_train_file(doc: dict, *, source: str = "<train>", base=".") -> TrainFi
     tr = doc["train"]
     ck.keys("[train]", tr, _TRAIN)
     kw = {k: v for k, v in tr.items() if k != "output"}
+    algorithm = kw.get("algorithm", "ppo")
+    for k in kw:
+        if ONLY_FOR.get(k, algorithm) != algorithm and algorithm in TRAIN_ALGORITHMS:
+            ck.fail("[train]", f"{k} is a {ONLY_FOR[k].upper()} setting: not used by algorithm = {algorithm!r}")
     try:
         settings = TrainSettings(**kw)
     except ValueError as exc:
@@ -342,36 +369,77 @@ def _iteration_seed(seed: int, iteration: int) -> int:
     return int(np.random.SeedSequence([seed, iteration, 0x7A1]).generate_state(1)[0])
 
 
-def _state_tensors(model, vecnorm) -> dict:
-    """Everything a rollout boundary carries, as named numpy arrays."""
-    out = {f"policy.{k}": v.detach().cpu().numpy().copy() for k, v in model.policy.state_dict().items()}
-    opt = model.policy.optimizer.state_dict()
-    for i, st in opt["state"].items():
-        for k, v in st.items():
-            out[f"optimizer.{i}.{k}"] = np.asarray(v.detach().cpu().numpy() if hasattr(v, "detach") else v).copy()
+def _torch_state(model):
+    """``(modules and optimizers, tensors)``: the attribute paths Stable-Baselines3 saves."""
+    from stable_baselines3.common.save_util import recursive_getattr
+
+    state_dicts, variables = model._get_torch_save_params()
+    return ({name: recursive_getattr(model, name) for name in state_dicts},
+            {name: recursive_getattr(model, name) for name in variables})
+
+
+#: The replay buffer's arrays a checkpoint holds (its filled rows).
+_BUFFER = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def _state_tensors(model, vecnorm) -> tuple[dict, dict]:
+    """Everything a rollout boundary carries: ``(named numpy arrays, plain values for the json)``."""
+    import torch
+
+    out, extra = {}, {}
+    objects, variables = _torch_state(model)
+    for name, obj in objects.items():
+        if isinstance(obj, torch.nn.Module):
+            out.update({f"module.{name}.{k}": v.detach().cpu().numpy().copy() for k, v in obj.state_dict().items()})
+        else:  # an optimizer: its per-parameter state (the hyperparameters are the configuration's)
+            for i, st in obj.state_dict()["state"].items():
+                for k, v in st.items():
+                    out[f"optim.{name}.{i}.{k}"] = np.asarray(v.detach().cpu().numpy() if hasattr(v, "detach")
+                                                              else v).copy()
+    for name, var in variables.items():
+        out[f"var.{name}"] = var.detach().cpu().numpy().copy()
+    buffer = getattr(model, "replay_buffer", None)
+    if buffer is not None:
+        rows = buffer.buffer_size if buffer.full else buffer.pos
+        out.update({f"buffer.{k}": np.ascontiguousarray(getattr(buffer, k)[:rows]) for k in _BUFFER})
+        extra["buffer"] = {"pos": int(buffer.pos), "full": bool(buffer.full)}
     for part in ("obs_rms", "ret_rms"):
         rms = getattr(vecnorm, part)
         out[f"vecnorm.{part}.mean"] = np.asarray(rms.mean, dtype=float).reshape(-1)
         out[f"vecnorm.{part}.var"] = np.asarray(rms.var, dtype=float).reshape(-1)
         out[f"vecnorm.{part}.count"] = np.asarray([rms.count], dtype=float)
-    return out
+    return out, extra
 
 
-def _load_state(model, vecnorm, tensors: dict) -> None:
+def _load_state(model, vecnorm, tensors: dict, meta: dict) -> None:
     import torch
 
-    sd = model.policy.state_dict()
-    if {f"policy.{k}" for k in sd} != {k for k in tensors if k.startswith("policy.")}:
-        raise ValueError("the checkpoint's policy tensors are not this configuration's")
-    model.policy.load_state_dict({k: torch.from_numpy(tensors[f"policy.{k}"].copy()) for k in sd})
-    opt = model.policy.optimizer.state_dict()
-    state = {}
-    for key, v in tensors.items():
-        if key.startswith("optimizer."):
-            _, i, k = key.split(".", 2)
-            state.setdefault(int(i), {})[k] = torch.from_numpy(v.copy())
-    opt["state"] = state
-    model.policy.optimizer.load_state_dict(opt)
+    objects, variables = _torch_state(model)
+    for name, obj in objects.items():
+        if isinstance(obj, torch.nn.Module):
+            sd = obj.state_dict()
+            prefix = f"module.{name}."
+            if {prefix + k for k in sd} != {k for k in tensors if k.startswith(prefix)}:
+                raise ValueError(f"the checkpoint's {name} tensors are not this configuration's")
+            obj.load_state_dict({k: torch.from_numpy(tensors[prefix + k].copy()) for k in sd})
+        else:
+            opt, state, prefix = obj.state_dict(), {}, f"optim.{name}."
+            for key, v in tensors.items():
+                if key.startswith(prefix):
+                    i, k = key[len(prefix):].split(".", 1)
+                    state.setdefault(int(i), {})[k] = torch.from_numpy(v.copy())
+            opt["state"] = state
+            obj.load_state_dict(opt)
+    with torch.no_grad():
+        for name, var in variables.items():
+            var.copy_(torch.from_numpy(tensors[f"var.{name}"].copy()))
+    buffer = getattr(model, "replay_buffer", None)
+    if buffer is not None:
+        b = meta["buffer"]
+        for k in _BUFFER:
+            rows = tensors[f"buffer.{k}"]
+            getattr(buffer, k)[:len(rows)] = rows
+        buffer.pos, buffer.full = int(b["pos"]), bool(b["full"])
     for part in ("obs_rms", "ret_rms"):
         rms = getattr(vecnorm, part)
         shape = np.shape(rms.mean)
@@ -394,10 +462,11 @@ def _save_checkpoint(folder: Path, model, vecnorm, meta: dict) -> None:
 
     from safetensors.numpy import save
 
-    blob = save(_state_tensors(model, vecnorm))
+    tensors, extra = _state_tensors(model, vecnorm)
+    blob = save(tensors)
     name = f"checkpoint-{meta['iteration']:06d}.safetensors"
     _atomic_write(folder / name, blob)
-    meta = {**meta, "tensors": name, "sha256": hashlib.sha256(blob).hexdigest()}
+    meta = {**meta, **extra, "tensors": name, "sha256": hashlib.sha256(blob).hexdigest()}
     _atomic_write(folder / CHECKPOINT, (json.dumps(meta, indent=1) + "\n").encode())
     for old in folder.glob("checkpoint-*.safetensors"):  # the one the json names is the only one kept
         if old.name != name:
@@ -436,19 +505,29 @@ def read_checkpoint(folder: Path, config_hash_: str):
 
 
 # -- the training loop ------------------------------------------------------------------------
-def _model(tf: TrainFile, env, *, fresh_seed: int):
-    from stable_baselines3 import PPO
+def _model(tf: TrainFile, env, *, fresh_seed: int, timesteps: int):
     from stable_baselines3.common.vec_env import VecNormalize
 
     s = tf.settings
     vecnorm = VecNormalize(env, norm_obs=True, norm_reward=s.normalise_reward, gamma=s.gamma)
     n_steps = env.n_periods
+    common = {"learning_rate": s.learning_rate, "gamma": s.gamma, "seed": fresh_seed, "device": "cpu", "verbose": 0}
+    if s.algorithm == "sac":
+        from stable_baselines3 import SAC
+
+        # the buffer holds whole rows of every copy: at most the planned steps
+        buffer = max(env.num_envs, min(s.buffer_size, timesteps))
+        model = SAC("MlpPolicy", vecnorm, buffer_size=buffer, learning_starts=s.learning_starts,
+                    batch_size=s.batch_size, tau=s.tau, train_freq=1, gradient_steps=s.gradient_steps,
+                    policy_kwargs={"net_arch": {"pi": list(s.hidden), "qf": list(s.hidden)}}, **common)
+        return model, vecnorm
+    from stable_baselines3 import PPO
+
     batch = min(s.batch_size, n_steps * env.num_envs)
     model = PPO("MlpPolicy", vecnorm, n_steps=n_steps, batch_size=batch, n_epochs=s.n_epochs,
-                learning_rate=s.learning_rate, gamma=s.gamma, gae_lambda=s.gae_lambda, ent_coef=s.ent_coef,
-                clip_range=s.clip_range, seed=fresh_seed, device="cpu", verbose=0,
+                gae_lambda=s.gae_lambda, ent_coef=s.ent_coef, clip_range=s.clip_range,
                 policy_kwargs={"net_arch": {"pi": list(s.hidden), "vf": list(s.hidden)},
-                               "log_std_init": s.log_std_init})
+                               "log_std_init": s.log_std_init}, **common)
     return model, vecnorm
 
 
@@ -488,7 +567,6 @@ def train(tf: TrainFile, *, workers: int = 1, progress: bool = True, stop_after:
         updates), ``wall_seconds``.
     """
     import torch
-    from stable_baselines3.common.utils import set_random_seed
 
     from .policyfile import from_sb3, save_policy
 
@@ -499,12 +577,12 @@ def train(tf: TrainFile, *, workers: int = 1, progress: bool = True, stop_after:
     p = plan(tf)
     s = tf.settings
     env = DrawsVecEnv(tf.tuning)
-    model, vecnorm = _model(tf, env, fresh_seed=s.seed)
+    model, vecnorm = _model(tf, env, fresh_seed=s.seed, timesteps=p["timesteps"])
     start, curve = 0, []
     ck = read_checkpoint(folder, tf.config_hash)
     if ck is not None:
         meta, tensors = ck
-        _load_state(model, vecnorm, tensors)
+        _load_state(model, vecnorm, tensors, meta)
         start, curve = int(meta["iteration"]), list(meta["curve"])
         model.num_timesteps = int(meta["num_timesteps"])
         model._n_updates = int(meta.get("n_updates", 0))
@@ -530,7 +608,7 @@ def train(tf: TrainFile, *, workers: int = 1, progress: bool = True, stop_after:
     for it in range(start, p["rollouts"]):
         if stop_after is not None and done_here >= stop_after:
             break
-        set_random_seed(_iteration_seed(s.seed, it))
+        model.set_random_seed(_iteration_seed(s.seed, it))  # random, numpy, torch, the action space (SAC's warm-up)
         model._last_obs = None  # every rollout starts from a reset: episodes align with rollouts
         model.learn(total_timesteps=p["steps_per_rollout"], reset_num_timesteps=False)
         steps += p["steps_per_rollout"]
