@@ -84,6 +84,14 @@ def test_results_page_has_tables_figures_and_provenance(site):
     for name in frontier_cases():  # per scenario: its frontier figure and whether it discriminates
         assert f'src="../_images/frontier_{name}.png"' in frontier, name
     assert "does not discriminate" in frontier and "discriminates" in frontier
+    learned = (out / "_generated" / "learned.html").read_text()
+    from studies.interop.training import load_train_file
+
+    tf = load_train_file(DOCS / crane_docs.TRAINING["fast"])
+    assert tf.config_hash[:12] in learned and "learning_curve.png" in learned and "not in its training" in learned
+    rows = re.findall(rf"<td[^>]*><p>{re.escape(tf.settings.name)}</p></td>", learned)
+    assert len(rows) >= len(tf.tuning.heldout.scenarios) + 1  # the held-out rows and the frontier row
+    assert "Distance to the hindsight frontier" in learned
 
 
 @pytest.mark.docs
@@ -103,7 +111,8 @@ def test_model_page_shows_the_validation_tables(site):
 def test_the_build_reports_its_stages(site_build):
     """Progress while the results pages compute and the worked example runs: never minutes of silence."""
     _, _, err = site_build
-    for page in ("results/comparison", "results/audit", "results/campaign", "results/fair", "results/frontier"):
+    for page in ("results/comparison", "results/audit", "results/campaign", "results/fair", "results/frontier",
+                 "results/learned"):
         assert f"crane docs: {page}: " in err and re.search(rf"crane docs: {page}: done in [0-9.]+ s", err), page
     assert "crane docs: running the cells of interop" in err and re.search(r"interop: 7 cells in", err)
 

@@ -29,6 +29,8 @@ AUDIT_DRAWS = 10  # paired uncertain plants of the docs' audit campaign
 FRONTIER = {"fast": ("FAST_GRID", False), "full": ("FULL_GRID", True)}
 #: Per profile: the tuning file of the "Fair comparison" page (a release tunes examples/tune_paper.toml).
 TUNING = {"fast": "tune_fast.toml", "full": "../examples/tune_paper.toml"}
+#: Per profile: the training file of the "Learned controllers" page (the same draws as :data:`TUNING`'s).
+TRAINING = {"fast": "train_fast.toml", "full": "../examples/train_paper.toml"}
 #: The fast profile's frontiers, stored (``benchmarks/bench_frontier.py --write``): seeded into the cache.
 FAST_FRONTIERS = DOCS_DIR / "frontiers_fast.json"
 
@@ -125,17 +127,19 @@ def generate(srcdir, profile: str = "fast", comparison=None) -> list[str]:
         (gen / "fair.md").write_text(fair_comparison_page(DOCS_DIR / TUNING[profile], tuned,
                                                           figures_url=f"tuning/{tag}/figures"))
 
-    frontier_stage(gen, profile)
+    frontier_runs = frontier_stage(gen, profile)
+    learned_stage(gen, profile, tag, code, frontier_runs)
 
-    pages_written = ["comparison", "audit", "campaign", "fair", "frontier"]
+    pages_written = ["comparison", "audit", "campaign", "fair", "frontier", "learned"]
     toc = "\n".join(f"/_generated/{p}" for p in pages_written)
     write_if_changed(gen / "fragments" / "results_toc.md", f"```{{toctree}}\n:maxdepth: 2\n\n{toc}\n```\n")
     return pages_written
 
 
-def frontier_stage(gen: Path, profile: str) -> None:
+def frontier_stage(gen: Path, profile: str):
     """The "results/frontier" page: each reference case's hindsight frontier (cached on disk) and the
-    controllers against it, written under ``gen``.
+    controllers against it, written under ``gen``; returns the controllers' runs there (with the
+    frontier columns).
 
     The fast profile seeds the cache from :data:`FAST_FRONTIERS` (validated by replay when read), so
     a cold machine does not solve, and leaves the causal reference (floor solves) to the full profile.
@@ -168,6 +172,31 @@ def frontier_stage(gen: Path, profile: str) -> None:
         (gen / "frontier.md").write_text(frontier_page(fr_result, frontiers, verdicts, figures=paths, profile=profile,
                                                        descriptions={n: sc.description for n, sc in cases.items()},
                                                        causal=causal))
+    return fr_result.runs
+
+
+def learned_stage(gen: Path, profile: str, tag: str, code: str, frontier_runs) -> None:
+    """The "results/learned" page: the profile's training (resumed from its checkpoints on the same
+    committed code, so a rebuild trains nothing) judged beside the shipped controllers, on the held-out
+    draws and against the frontier (``frontier_runs``: :func:`frontier_stage`'s, whose cache it reads)."""
+    from studies.analysis import frontier as FR
+    from studies.analysis.frontier_distances import SHIPPED_FAST
+    from studies.interop.trainpage import learned_controllers_page
+    from studies.tuning.file import load_tuning_file
+
+    trained = gen / "training" / tag
+    with stage("results/learned", f"the training of {TRAINING[profile]} (resumed where stored)"):
+        for old in (gen / "training").glob("*"):
+            if old != trained or "dirty" in code or "unknown" in code:
+                shutil.rmtree(old, ignore_errors=True)
+        tuning = load_tuning_file(DOCS_DIR / TUNING[profile]).tuning
+        campaign = tuning.training_campaign()
+        per_trial = sum(campaign.scenario(n).n_periods * campaign.scenario(n).dt for n in campaign.scenario_names)
+        (gen / "learned.md").write_text(learned_controllers_page(
+            DOCS_DIR / TRAINING[profile], trained, controllers=SHIPPED_FAST,
+            tuning_budget=(tuning.name, tuning.trials * per_trial * campaign.draws),
+            frontier_grid=getattr(FR, FRONTIER[profile][0]), frontier_runs=frontier_runs,
+            figures_url=f"training/{tag}/figures"))
 
 
 def _on_builder_inited(app):

@@ -112,24 +112,7 @@ def _write(tf, out, *, fmt: str, figures: bool) -> list:
     runs.to_csv(folder / "heldout.csv", index=False)
     paths.append(folder / "heldout.csv")
     if figures:
-        paths.append(_figure(curve, folder / f"learning_curve.{fmt}", tf.settings.name))
+        from ..interop.trainpage import learning_curve_figure
+
+        paths.append(learning_curve_figure(curve, folder / f"learning_curve.{fmt}", tf.settings.name))
     return paths
-
-
-def _figure(curve, path, name):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(curve["simulated_seconds"], curve["heldout_objective"], "o-", label=name)
-    ax.set(xlabel="simulated closed-loop seconds of experience [s]", ylabel="held-out objective",
-           title="learning curve (one seed)")
-    ax.set_yscale("log")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
