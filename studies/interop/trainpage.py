@@ -21,17 +21,16 @@ TABLE_METRICS = (("mse", "m²"), ("chattering_energy", "N²/s"), ("saturation_fr
                  ("compute_time_mean", "s"))
 
 
-def heldout_comparison(tuning, policy, name: str, controllers=()):
-    """The policy and ``controllers`` (registered names, default gains) on the held-out draws.
+def heldout_comparison(tuning, controllers):
+    """``controllers`` on the held-out draws of ``tuning``.
 
     Parameters
     ----------
     tuning : studies.tuning.Tuning
         Its ``heldout`` draws (inside the parameter box) and objective.
-    policy : studies.interop.policyfile.MlpPolicy
-    name : str
-        The policy's label.
-    controllers : sequence of str
+    controllers : sequence of str or ControllerSpec
+        Registered names (their defaults) or specs: a policy's (:func:`~studies.interop.policy.policy_spec`,
+        :func:`~studies.interop.policyfile.policy_file_spec`), tuned gains.
 
     Returns
     -------
@@ -45,13 +44,10 @@ def heldout_comparison(tuning, policy, name: str, controllers=()):
     """
     import pandas as pd
 
-    from ..experiment.specs import ControllerSpec
     from ..run import execute_campaign
-    from .policy import policy_spec
 
-    specs = [policy_spec(policy, name=name, actions="normalised")] + [ControllerSpec(c) for c in controllers]
     metrics = tuple(dict.fromkeys(tuple(tuning.objective.metrics) + tuple(m for m, _ in TABLE_METRICS)))
-    campaign = tuning.heldout.inside().campaign(f"{tuning.name}-learned", specs, metrics)
+    campaign = tuning.heldout.inside().campaign(f"{tuning.name}-learned", _specs(controllers), metrics)
     runs = execute_campaign(campaign).runs
     rows = []
     for (ctrl, sc), g in runs.groupby(["controller", "scenario"], sort=False):
@@ -60,6 +56,12 @@ def heldout_comparison(tuning, policy, name: str, controllers=()):
                      **{m: float(g[m].mean()) for m, _ in TABLE_METRICS},
                      "failed": summary["failed"], "objective": tuning.objective.value(summary)})
     return pd.DataFrame(rows), runs
+
+
+def _specs(controllers) -> list:
+    from ..experiment.specs import ControllerSpec
+
+    return [c if isinstance(c, ControllerSpec) else ControllerSpec(c) for c in controllers]
 
 
 def verdicts(table, name: str, *, trained_on=()) -> list[str]:
@@ -83,9 +85,10 @@ def verdicts(table, name: str, *, trained_on=()) -> list[str]:
             out.append(f"`{sc}` ({seen}): {int(mine.failed.iloc[0])} failed run(s).")
             continue
         if best.controller == name:
-            second = g[g.controller != name].mse.min()
+            rest = g[g.controller != name]
+            nxt = rest.loc[rest.mse.idxmin()]
             out.append(f"`{sc}` ({seen}): the lowest MSE of the {len(g)} controllers, {mse:.3g} m² "
-                       f"({second / mse:.2g}x below the next, {g.loc[g[g.controller != name].mse.idxmin()].controller}).")
+                       f"({float(nxt.mse) / mse:.2g}x below the next, {nxt.controller}).")
         else:
             out.append(f"`{sc}` ({seen}): rank {ranked.index(name) + 1} of {len(g)} by MSE, {mse:.3g} m², "
                        f"{mse / float(best.mse):.2g}x the best ({best.controller}, {float(best.mse):.3g} m²).")
@@ -131,7 +134,7 @@ def learned_controllers_page(config, folder, *, controllers=(), tuning_budget=No
         A training file (:func:`studies.interop.training.load_train_file`).
     folder : path-like
         Its output folder (checkpoints: a rebuild resumes, here a finished training is only reloaded).
-    controllers : sequence of str
+    controllers : sequence of str or ControllerSpec
         Shipped controllers to judge beside the policy (default gains).
     tuning_budget : tuple (str, float), optional
         ``(name, simulated seconds)`` of one tuning study's budget, stated beside the training's.
@@ -165,7 +168,10 @@ def learned_controllers_page(config, folder, *, controllers=(), tuning_budget=No
     name = s.name
     (folder / "figures").mkdir(parents=True, exist_ok=True)
     learning_curve_figure(curve, folder / "figures" / "learning_curve.png", name)
-    table, _ = heldout_comparison(tf.tuning, out["mlp"], name, controllers)
+    from .policy import policy_spec
+
+    table, _ = heldout_comparison(tf.tuning, [policy_spec(out["mlp"], name=name, actions="normalised"),
+                                              *controllers])
     trained_on = tuple(tf.tuning.training.scenarios)
     first, last = curve.iloc[0], curve.iloc[-1]
     budget = (f" A tuning study of {{doc}}`the fair comparison </_generated/fair>` (`{tuning_budget[0]}`) spends "
@@ -182,7 +188,8 @@ def learned_controllers_page(config, folder, *, controllers=(), tuning_budget=No
         f"**Training**: {p['rollouts']} rollouts of {p['steps_per_rollout']} steps = {p['timesteps']} environment "
         f"steps, {p['simulated_seconds']:g} simulated closed-loop seconds.{budget} "
         f"Held-out objective {first.heldout_objective:.4g} untrained, {last.heldout_objective:.4g} after training "
-        f"(best {curve.heldout_objective.min():.4g}, at {curve.loc[curve.heldout_objective.idxmin(), 'simulated_seconds']:g} s).",
+        f"(best {curve.heldout_objective.min():.4g}, at "
+        f"{curve.loc[curve.heldout_objective.idxmin(), 'simulated_seconds']:g} s).",
         "", f"![learning curve]({figures_url}/learning_curve.png)", "",
         "## What it does well and badly", "",
         *[f"- {v}" for v in verdicts(table, name, trained_on=trained_on)], "",
@@ -201,12 +208,11 @@ def _frontier_section(policy, name, controllers, grid, others=None) -> list[str]
 
     from ..analysis import frontier_distances as FD
     from ..analysis.tables import to_markdown
-    from ..experiment.specs import ControllerSpec
     from ..run import run_study
     from .policy import policy_spec
 
     cases = FD.frontier_cases()
-    specs = [policy_spec(policy, name=name, actions="normalised")] + [ControllerSpec(c) for c in controllers]
+    specs = [policy_spec(policy, name=name, actions="normalised")] + _specs(controllers)
     result = FD.attach_frontier(run_study(specs, list(cases.values()), progress=False), grid=grid)
     runs = result.runs if others is None else pd.concat([result.runs, others], ignore_index=True)
     t = runs.pivot_table(index="controller", columns="scenario", values="frontier_excess_mse", aggfunc="median",

@@ -1,0 +1,70 @@
+"""Learned policies beside tuned controllers, judged on a training file's held-out draws.
+
+    PYTHONPATH=. python benchmarks/bench_learned.py docs/train_fast.toml \\
+        --gains results/train/docs-learned-fast/policy.toml results/train/train-sac/policy.toml \\
+                docs/_generated/tuning/<tag>/tuned/*.toml
+
+Every policy file and tuned-gains file (the ones ``crane compare --gains`` takes) and the shipped
+controllers with their defaults run on the held-out draws inside the file's parameter box
+(:func:`studies.interop.trainpage.heldout_comparison`) and on the hindsight frontier's reference
+cases (cached frontiers, the fast grid). One row per controller: the means over every held-out run
+of MSE [m²], chattering energy [N²/s], saturation fraction [-] and compute time per control step
+[s] (with its ratio to PID's with its defaults, measured in the same campaign), failed runs, and the
+median ``frontier_excess_mse`` [-] over the reference cases. Compute times depend on the machine's
+load: the load average is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from _common import machine_line
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("train_file", help="a training file: its [heldout] draws and objective")
+    ap.add_argument("--gains", nargs="*", default=[], help="policy files and tuned-gains files")
+    ap.add_argument("--controllers", nargs="*", default=["pid", "lqr", "hsmc", "nnsmc", "proposed"],
+                    help="shipped controllers with their defaults")
+    ap.add_argument("--no-frontier", action="store_true", help="skip the frontier's reference cases")
+    args = ap.parse_args()
+    print(machine_line())
+
+    from studies.analysis import frontier as FR
+    from studies.analysis import frontier_distances as FD
+    from studies.analysis.tables import to_markdown
+    from studies.cli.compare import _tuned_specs
+    from studies.experiment.specs import ControllerSpec
+    from studies.interop.trainpage import heldout_comparison
+    from studies.interop.training import load_train_file
+    from studies.run import run_study
+
+    tf = load_train_file(args.train_file)
+    specs = _tuned_specs([Path(p) for p in args.gains]) + [ControllerSpec(c) for c in args.controllers]
+    table, runs = heldout_comparison(tf.tuning, specs)
+    per = runs.groupby("controller", sort=False).agg(
+        mse=("mse", "mean"), chattering_energy=("chattering_energy", "mean"),
+        saturation_fraction=("saturation_fraction", "mean"), compute_time_mean=("compute_time_mean", "mean"),
+        failed=("outcome", lambda o: int((o != "ok").sum())), runs=("outcome", "size")).reset_index()
+    if "pid" in set(per.controller):
+        pid = float(per.loc[per.controller == "pid", "compute_time_mean"].iloc[0])
+        per["compute_vs_pid"] = per.compute_time_mean / pid
+    if not args.no_frontier:
+        cases = FD.frontier_cases()
+        FR.seed_cache(ROOT / "docs" / "frontiers_fast.json", cases, grid=FR.FAST_GRID)
+        fr = FD.attach_frontier(run_study(specs, list(cases.values()), progress=False), grid=FR.FAST_GRID)
+        median = fr.runs.groupby("controller")["frontier_excess_mse"].median()
+        per["frontier_excess_mse_median"] = per.controller.map(median)
+    print(f"held-out draws of {Path(args.train_file).name}: {tf.tuning.heldout.draws} per scenario of "
+          f"{', '.join(tf.tuning.heldout.scenarios)} (training: {', '.join(tf.tuning.training.scenarios)})")
+    print(to_markdown(per))
+    print()
+    print(to_markdown(table))
+
+
+if __name__ == "__main__":
+    main()
