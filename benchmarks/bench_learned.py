@@ -10,7 +10,8 @@ controllers with their defaults run on the held-out draws inside the file's para
 cases (cached frontiers, the fast grid). One row per controller: the means over every held-out run
 of MSE [m²], chattering energy [N²/s], saturation fraction [-] and compute time per control step
 [s] (with its ratio to PID's with its defaults, measured in the same campaign), failed runs, and the
-median ``frontier_excess_mse`` [-] over the reference cases. Compute times depend on the machine's
+median ``frontier_excess_mse`` [-] and ``frontier_epsilon`` [decades] over the reference cases
+(the first is undefined where a run's chattering energy is below the frontier's smallest). Compute times depend on the machine's
 load: the load average is printed.
 """
 
@@ -57,8 +58,8 @@ def main():
         cases = FD.frontier_cases()
         FR.seed_cache(ROOT / "docs" / "frontiers_fast.json", cases, grid=FR.FAST_GRID)
         fr = FD.attach_frontier(run_study(specs, list(cases.values()), progress=False), grid=FR.FAST_GRID)
-        median = fr.runs.groupby("controller")["frontier_excess_mse"].median()
-        per["frontier_excess_mse_median"] = per.controller.map(median)
+        for col in ("frontier_excess_mse", "frontier_epsilon"):  # the first is none below the frontier's activity
+            per[f"{col}_median"] = per.controller.map(fr.runs.groupby("controller")[col].median())
     print(f"held-out draws of {Path(args.train_file).name}: {tf.tuning.heldout.draws} per scenario of "
           f"{', '.join(tf.tuning.heldout.scenarios)} (training: {', '.join(tf.tuning.training.scenarios)})")
     print(to_markdown(per))

@@ -222,5 +222,7 @@ def _frontier_section(policy, name, controllers, grid, others=None) -> list[str]
     where = [f"`{sc}`: rank {r.index(name) + 1} of {len(r)}" for sc, r in rank.items() if name in r]
     return ["## Distance to the hindsight frontier", "",
             "`frontier_excess_mse` [-] = MSE / (the frontier's MSE at the run's control activity) - 1 on the "
-            "reference cases of {doc}`/_generated/frontier` (nominal plant, one seed; 0 is on the frontier). "
+            "reference cases of {doc}`/_generated/frontier` (nominal plant, one seed; 0 is on the frontier; "
+            "none where the run's chattering energy is below the frontier's smallest: no frontier point to compare "
+            "with, a gentler controller than any the frontier's grid holds). "
             f"The policy: {'; '.join(where)}.", "", to_markdown(t), ""]
