@@ -107,13 +107,13 @@ def _tiny_sac(folder, budget=32.0):
     doc = tomllib.loads(TINY.read_text())
     for k in ("n_epochs", "log_std_init"):
         doc["train"].pop(k)
-    doc["train"].update(algorithm="sac", budget=budget, evaluate_every=1, learning_starts=100, batch_size=32)
+    doc["train"].update(algorithm="sac", budget=budget, evaluate_every=2, learning_starts=100, batch_size=32)
     return replace(parse_train_file(doc, source="sac.toml", base=ROOT / "examples"), output=folder)
 
 
 def test_sac_trains_and_resumes_bit_for_bit_with_its_replay_buffer(tmp_path):
     whole = train(_tiny_sac(tmp_path / "whole"), progress=False)
-    assert whole["finished"] and [r["rollout"] for r in whole["curve"]] == [0, 1, 2]
+    assert whole["finished"] and [r["rollout"] for r in whole["curve"]] == [0, 2]
     policy, meta = load_policy_file(whole["policy"])
     assert meta["algorithm"] == "sac" and policy.squash == "tanh" and "n_epochs" not in meta["training"]
     assert all(r["failed"] == 0 for r in whole["curve"])
