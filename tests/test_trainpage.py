@@ -24,9 +24,11 @@ def test_the_verdicts_are_the_tables_ranks_ratios_and_ranges():
     assert lines[0] == "`none` (in its training): rank 3 of 3 by MSE, 0.5 m², 5x the best (pid, 0.1 m²)."
     assert lines[1] == ("`high` (**not in its training**): the lowest MSE of the 3 controllers, 0.05 m² "
                         "(2x below the next, pid).")
-    assert lines[2] == "Mean chattering energy 5: above all of them (the controllers: 1 to 2)."
-    assert lines[3] == "Mean saturation fraction 0.2: within their range (the controllers: 0.1 to 0.3)."
-    assert lines[4] == "Mean compute time per step 1e-05: below all of them (the controllers: 2e-05 to 3e-05)."
+    assert lines[2] == ("On the scenarios absent from its training, its MSE is 0.1x its MSE on those in it (the "
+                        "controllers: 1x to 1x).")
+    assert lines[3] == "Mean chattering energy 5: above all of them (the controllers: 1 to 2)."
+    assert lines[4] == "Mean saturation fraction 0.2: within their range (the controllers: 0.1 to 0.3)."
+    assert lines[5] == "Mean compute time per step 1e-05: below all of them (the controllers: 2e-05 to 3e-05)."
 
 
 def test_a_failed_run_is_said_not_ranked():

@@ -68,8 +68,9 @@ def verdicts(table, name: str, *, trained_on=()) -> list[str]:
     """Sentences on what the policy ``name`` does well and badly, from :func:`heldout_comparison`'s table.
 
     Per scenario: its rank by MSE among the controllers and its MSE against the best one's, and
-    whether the scenario was in its training; then its chattering, saturation and compute time
-    per step against the controllers' range. Pure: the same table gives the same sentences.
+    whether the scenario was in its training; then how its MSE moves from the scenarios in its
+    training to the others (beside the controllers' same ratio), and its chattering, saturation and
+    compute time per step against the controllers' range. Pure: the same table gives the same sentences.
     """
     out = []
     others = table[table.controller != name]
@@ -93,6 +94,12 @@ def verdicts(table, name: str, *, trained_on=()) -> list[str]:
             out.append(f"`{sc}` ({seen}): rank {ranked.index(name) + 1} of {len(g)} by MSE, {mse:.3g} m², "
                        f"{mse / float(best.mse):.2g}x the best ({best.controller}, {float(best.mse):.3g} m²).")
     mine, rest = table[table.controller == name], others
+    unseen = ~table.scenario.isin(tuple(trained_on))
+    if trained_on and unseen.any() and (~unseen).any() and not mine.empty and not rest.empty:
+        ratio = (table[unseen].groupby("controller").mse.mean() / table[~unseen].groupby("controller").mse.mean())
+        r, lo, hi = float(ratio[name]), float(ratio.drop(name).min()), float(ratio.drop(name).max())
+        out.append(f"On the scenarios absent from its training, its MSE is {r:.3g}x its MSE on those in it (the "
+                   f"controllers: {lo:.3g}x to {hi:.3g}x).")
     if not mine.empty and not rest.empty:
         for col, what in (("chattering_energy", "chattering energy"), ("saturation_fraction", "saturation fraction"),
                           ("compute_time_mean", "compute time per step")):
