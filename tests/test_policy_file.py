@@ -51,6 +51,17 @@ def test_the_forward_pass_is_the_documented_closed_form():
         MlpPolicy(weights=(p.weights[0], np.zeros((2, 5), np.float32)), biases=p.biases)
 
 
+def test_the_fast_layer_product_is_matvec_rows_bit_for_bit():
+    from ocp_crane.batched import matvec_rows
+    from studies.interop import policyfile
+
+    rng = np.random.default_rng(3)
+    for B, m, n in ((1, 32, 8), (7, 64, 32), (40, 1, 64), (3, 5, 1)):
+        X = rng.standard_normal((B, n)) * 10.0 ** rng.uniform(-4, 4, (B, n))
+        M = rng.standard_normal((m, n)) * 10.0 ** rng.uniform(-2, 2, (m, n))
+        assert policyfile._ordered_matvec(X, M).tobytes() == matvec_rows(X, M).tobytes(), (B, m, n)
+
+
 def test_a_saved_policy_reloads_bit_identically_and_gives_the_same_closed_loop(saved):
     policy, path = saved
     assert is_policy_file(path) and (path.parent / "agent.safetensors").is_file()

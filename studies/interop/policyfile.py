@@ -84,9 +84,11 @@ class MlpPolicy:
     ``z = clip((o - mean) / sqrt(var + epsilon), -clip, clip)``, then every hidden layer
     ``h = act(W h + b)``, then the output ``a = W h + b`` squashed (``tanh``) or clipped to
     ``[-1, 1]`` (``none``): what Stable-Baselines3's deterministic ``predict`` computes for
-    its MLP policies under ``VecNormalize``. The products are
-    :func:`ocp_crane.batched.matvec_rows` in float64, so a run's action does not depend on its
-    batch (``check_controller`` demands it bit for bit).
+    its MLP policies under ``VecNormalize``. The products are the sums of
+    :func:`ocp_crane.batched.matvec_rows` in float64 (each product rounded once, summed over the
+    input index in order), so a run's action does not depend on its batch (``check_controller``
+    demands it bit for bit); for small layers as one ``np.add.accumulate`` over the products
+    (:func:`_ordered_matvec`: the same bits, a tenth of the time for one run).
 
     Parameters
     ----------
@@ -169,7 +171,7 @@ class MlpPolicy:
         h = self.normalise(np.atleast_2d(observations))
         last = len(self._W64) - 1
         for i, (W, b) in enumerate(zip(self._W64, self._b64)):
-            h = matvec_rows(h, W) + b
+            h = _ordered_matvec(h, W) + b
             if i < last:
                 h = np.tanh(h) if self.activation == "tanh" else np.maximum(h, 0.0)
         a = h[:, 0]
@@ -181,6 +183,21 @@ class MlpPolicy:
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             out[f"layer{i}.weight"], out[f"layer{i}.bias"] = np.ascontiguousarray(w), np.ascontiguousarray(b)
         return out
+
+
+#: Above this many products (batch x outputs x inputs) a layer goes through matvec_rows' loop.
+_ACCUMULATE_LIMIT = 2_000_000
+
+
+def _ordered_matvec(X, M) -> np.ndarray:
+    """:func:`ocp_crane.batched.matvec_rows` (``(B, n) x (m, n) -> (B, m)``), bit for bit: the
+    products ``X[b, j] M[i, j]`` each rounded once, then added in order of ``j`` by
+    ``np.add.accumulate`` (a running sum, ``r_j = r_(j-1) + p_j``: the loop's additions), in a
+    few array operations instead of one per input; large layers take the loop (memory)."""
+    B, n = X.shape
+    if n == 0 or B * M.shape[0] * n > _ACCUMULATE_LIMIT:
+        return matvec_rows(X, M)
+    return np.add.accumulate(X[:, None, :] * M[None, :, :], axis=2)[..., -1]
 
 
 def save_policy(path, policy: MlpPolicy, *, name: str, algorithm: str, training: dict | None = None,
