@@ -84,8 +84,10 @@ def _cmd_train(args) -> int:
     written = _write(tf, out, fmt=args.format, figures=not args.no_figures)
     first, last = out["curve"][0], out["curve"][-1]
     print(f"held-out objective: {first['heldout_objective']:.6g} untrained -> {last['heldout_objective']:.6g} "
-          f"after {last['simulated_seconds']:g} simulated s; {out['steps_per_second']:.0f} steps/s "
-          f"({out['wall_seconds']:.1f} s this run)")
+          f"after {last['simulated_seconds']:g} simulated s")
+    print(f"this run: {out['wall_seconds']:.1f} s ({out['learn_seconds']:.1f} s training: "
+          f"{out['steps_per_second']:.0f} steps/s with the updates, {out['env_steps_per_second']:.0f} steps/s inside "
+          f"the vector environment; {out['evaluation_seconds']:.1f} s held-out evaluations)")
     for path in written:
         print(f"  wrote {path}")
     return 0

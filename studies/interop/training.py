@@ -282,6 +282,7 @@ def _vec_env_class():
             super().__init__(sum(v.num_envs for v, _ in self.parts), first.single_observation_space,
                              first.single_action_space)
             self._actions = None
+            self.step_seconds = 0.0  # wall time inside step_wait (the environments' own cost)
 
         def reset(self):
             return np.concatenate([v.reset(seed=seeds)[0] for v, seeds in self.parts])
@@ -290,6 +291,7 @@ def _vec_env_class():
             self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs, 1)
 
         def step_wait(self):
+            t0 = time.perf_counter()
             obs, rews, dones, infos, start = [], [], [], [], 0
             for venv, seeds in self.parts:
                 n = venv.num_envs
@@ -307,6 +309,7 @@ def _vec_env_class():
                 dones.append(done)
                 infos += info
                 start += n
+            self.step_seconds += time.perf_counter() - t0
             return np.concatenate(obs), np.concatenate(rews), np.concatenate(dones), infos
 
         def close(self):
@@ -564,7 +567,9 @@ def train(tf: TrainFile, *, workers: int = 1, progress: bool = True, stop_after:
     dict
         ``policy`` (the policy file), ``curve`` (rows), ``plan``, ``rollouts_done``,
         ``steps_per_second`` (environment steps per wall second of this call's rollouts and
-        updates), ``wall_seconds``.
+        updates, held-out evaluations excluded), ``env_steps_per_second`` (per wall second inside
+        the vector environment's steps alone), ``learn_seconds``, ``evaluation_seconds`` and
+        ``wall_seconds`` (this call's).
     """
     import torch
 
@@ -588,29 +593,36 @@ def train(tf: TrainFile, *, workers: int = 1, progress: bool = True, stop_after:
         model._n_updates = int(meta.get("n_updates", 0))
         say(f"resuming from rollout {start} of {p['rollouts']} ({folder / CHECKPOINT})")
 
+    t_eval = [0.0]
+
     def evaluate(iteration):
+        t0 = time.perf_counter()
         policy = from_sb3(model, vecnorm)
         value, summary, _ = heldout_judgement(tf.tuning, policy, s.name)
         row = {"rollout": iteration, "timesteps": iteration * p["steps_per_rollout"],
                "simulated_seconds": iteration * p["seconds_per_rollout"], "heldout_objective": value,
                **{m: summary[m] for m in tf.tuning.objective.metrics}, "failed": summary["failed"]}
         curve.append(row)
+        t_eval[0] += time.perf_counter() - t0
         say(f"rollout {iteration}: held-out objective {value:.6g}")
 
+    t0 = time.perf_counter()
     if not curve:
         evaluate(0)
     from tqdm import tqdm
 
     bar = tqdm(total=p["rollouts"], initial=start, unit="rollout", disable=not progress, desc=s.name,
                dynamic_ncols=True)
-    t0, steps, done_here = time.perf_counter(), 0, 0
+    steps, done_here, t_learn = 0, 0, 0.0
     vecnorm.training = True
     for it in range(start, p["rollouts"]):
         if stop_after is not None and done_here >= stop_after:
             break
         model.set_random_seed(_iteration_seed(s.seed, it))  # random, numpy, torch, the action space (SAC's warm-up)
         model._last_obs = None  # every rollout starts from a reset: episodes align with rollouts
+        t1 = time.perf_counter()
         model.learn(total_timesteps=p["steps_per_rollout"], reset_num_timesteps=False)
+        t_learn += time.perf_counter() - t1
         steps += p["steps_per_rollout"]
         done_here += 1
         n = it + 1
@@ -628,7 +640,9 @@ def train(tf: TrainFile, *, workers: int = 1, progress: bool = True, stop_after:
     wall = time.perf_counter() - t0
     finished = not (stop_after is not None and done_here >= stop_after and start + done_here < p["rollouts"])
     out = {"plan": p, "curve": curve, "rollouts_done": start + done_here, "wall_seconds": wall,
-           "steps_per_second": steps / wall if wall > 0 else float("nan"), "finished": finished}
+           "learn_seconds": t_learn, "evaluation_seconds": t_eval[0], "finished": finished,
+           "steps_per_second": steps / t_learn if t_learn > 0 else float("nan"),
+           "env_steps_per_second": steps / env.step_seconds if env.step_seconds > 0 else float("nan")}
     if finished:
         policy = from_sb3(model, vecnorm)
         last = curve[-1]
