@@ -35,3 +35,10 @@ def test_a_failed_run_is_said_not_ranked():
     t = _table()
     t.loc[(t.controller == "agent") & (t.scenario == "none"), ["mse", "failed"]] = [float("inf"), 2]
     assert verdicts(t, "agent")[0] == "`none` (**not in its training**): 2 failed run(s)."
+
+
+def test_the_curve_sentence_counts_the_rises():
+    from studies.interop.trainpage import _monotone
+
+    assert _monotone([3.0, 2.0, 1.0]).startswith("It fell at every evaluation")
+    assert _monotone([1.2, 2.4, 1.1, 3.4, 0.44]).startswith("It rose at 2 of the 4 evaluations after the first")

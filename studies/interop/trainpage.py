@@ -196,7 +196,8 @@ def learned_controllers_page(config, folder, *, controllers=(), tuning_budget=No
         f"steps, {p['simulated_seconds']:g} simulated closed-loop seconds.{budget} "
         f"Held-out objective {first.heldout_objective:.4g} untrained, {last.heldout_objective:.4g} after training "
         f"(best {curve.heldout_objective.min():.4g}, at "
-        f"{curve.loc[curve.heldout_objective.idxmin(), 'simulated_seconds']:g} s).",
+        f"{curve.loc[curve.heldout_objective.idxmin(), 'simulated_seconds']:g} s). "
+        f"{_monotone(curve.heldout_objective.to_numpy())}",
         "", f"![learning curve]({figures_url}/learning_curve.png)", "",
         "## What it does well and badly", "",
         *[f"- {v}" for v in verdicts(table, name, trained_on=trained_on)], "",
@@ -208,6 +209,15 @@ def learned_controllers_page(config, folder, *, controllers=(), tuning_budget=No
         lines += _frontier_section(out["mlp"], name, () if frontier_runs is not None else controllers,
                                    frontier_grid, frontier_runs)
     return "\n".join(lines)
+
+
+def _monotone(values) -> str:
+    """A sentence on how steadily the held-out objective fell (one training seed: no band)."""
+    rises = int(sum(b > a for a, b in zip(values[:-1], values[1:])))
+    if rises == 0:
+        return "It fell at every evaluation (one training seed: no band over seeds)."
+    return (f"It rose at {rises} of the {len(values) - 1} evaluations after the first: the learning is noisy, and "
+            "with one training seed the page cannot say how much of the final value is luck.")
 
 
 def _frontier_section(policy, name, controllers, grid, others=None) -> list[str]:
