@@ -1,4 +1,4 @@
-"""``crane train CONFIG.toml``: train a learned controller (PPO) on the tuner's training draws.
+"""``crane train CONFIG.toml``: train a learned controller (PPO or SAC) on the tuner's training draws.
 
 The file is validated whole first (:func:`studies.interop.training.load_train_file`): a bad
 file is one line on stderr, exit status 2, and no output folder. Then the training runs to its
@@ -29,8 +29,9 @@ def add_commands(subparsers) -> None:
     from .common import int_in
 
     p = subparsers.add_parser(
-        "train", help="train a learned controller (PPO) on the tuner's training draws; judge it on held-out draws",
-        description="Train a Stable-Baselines3 PPO policy on the training draws of the file (the tuning file's "
+        "train", help="train a learned controller (PPO or SAC) on the tuner's training draws; judge it on held-out "
+                      "draws",
+        description="Train a Stable-Baselines3 PPO or SAC policy on the training draws of the file (the tuning file's "
                     "[training] rules), its budget in simulated closed-loop seconds; resumable (checkpoints in "
                     "the output folder). Writes a policy file for crane compare --gains, the learning curve and "
                     "the held-out runs. See studies/interop/training.py or examples/train_paper.toml.")
@@ -83,8 +84,10 @@ def _cmd_train(args) -> int:
     written = _write(tf, out, fmt=args.format, figures=not args.no_figures)
     first, last = out["curve"][0], out["curve"][-1]
     print(f"held-out objective: {first['heldout_objective']:.6g} untrained -> {last['heldout_objective']:.6g} "
-          f"after {last['simulated_seconds']:g} simulated s; {out['steps_per_second']:.0f} steps/s "
-          f"({out['wall_seconds']:.1f} s this run)")
+          f"after {last['simulated_seconds']:g} simulated s")
+    print(f"this run: {out['wall_seconds']:.1f} s ({out['learn_seconds']:.1f} s training: "
+          f"{out['steps_per_second']:.0f} steps/s with the updates, {out['env_steps_per_second']:.0f} steps/s inside "
+          f"the vector environment; {out['evaluation_seconds']:.1f} s held-out evaluations)")
     for path in written:
         print(f"  wrote {path}")
     return 0
@@ -111,24 +114,7 @@ def _write(tf, out, *, fmt: str, figures: bool) -> list:
     runs.to_csv(folder / "heldout.csv", index=False)
     paths.append(folder / "heldout.csv")
     if figures:
-        paths.append(_figure(curve, folder / f"learning_curve.{fmt}", tf.settings.name))
+        from ..interop.trainpage import learning_curve_figure
+
+        paths.append(learning_curve_figure(curve, folder / f"learning_curve.{fmt}", tf.settings.name))
     return paths
-
-
-def _figure(curve, path, name):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(curve["simulated_seconds"], curve["heldout_objective"], "o-", label=name)
-    ax.set(xlabel="simulated closed-loop seconds of experience [s]", ylabel="held-out objective",
-           title="learning curve (one seed)")
-    ax.set_yscale("log")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
