@@ -186,7 +186,7 @@ class ClampedIntegrator:
         if self.clamp:
             u_try = u_rest - gain * trial
             frozen = ((u_try > self.u_max) & (e < 0)) | ((u_try < self.u_min) & (e > 0))
-            trial = np.where(frozen, self.value_, trial)
+            np.copyto(trial, self.value_, where=frozen)
         self.value_ = trial
         return trial
 

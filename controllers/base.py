@@ -25,7 +25,9 @@ A controller never holds the plant: model-based controllers get their own design
 from __future__ import annotations
 
 import abc
+import collections.abc
 import inspect
+import math
 import time
 from typing import ClassVar, Sequence
 
@@ -135,7 +137,7 @@ class Controller(abc.ABC):
             raise ValueError(f"batch_size = {batch_size!r} is not allowed: must be an integer >= 1")
         self.batch_size_ = int(batch_size)
         self.k_ = 0
-        self._reset([np.random.default_rng(s) for s in seeds])
+        self._reset(_Generators(seeds))
 
     def step(self, t: float, y, r, *, check: bool = True) -> tuple[np.ndarray, dict]:
         """One sample: measurement ``y`` (B, 5) and reference ``r`` (B, 3) to input ``u`` (B,).
@@ -161,8 +163,10 @@ class Controller(abc.ABC):
         if self.batch_size_ is None:
             raise ControllerError(f"{self.name}: call reset() before step()")
         B = self.batch_size_
-        y = np.asarray(y, dtype=float)
-        r = np.asarray(r, dtype=float)
+        if type(y) is not np.ndarray or y.dtype != np.float64:  # a float64 array goes as it is (no call)
+            y = np.asarray(y, dtype=float)
+        if type(r) is not np.ndarray or r.dtype != np.float64:
+            r = np.asarray(r, dtype=float)
         if y.shape != (B, N_MEASUREMENTS):
             raise ControllerError(f"{self.name}: measurement has shape {y.shape}, expected {(B, N_MEASUREMENTS)}")
         if r.shape != (B, N_REFERENCE):
@@ -170,7 +174,8 @@ class Controller(abc.ABC):
         start = time.perf_counter()
         u_raw, signals = self._step(float(t), y, r)
         elapsed = time.perf_counter() - start
-        u_raw = np.asarray(u_raw, dtype=float)
+        if type(u_raw) is not np.ndarray or u_raw.dtype != np.float64:
+            u_raw = np.asarray(u_raw, dtype=float)
         if u_raw.shape != (B,):
             if u_raw.size != B:
                 raise ControllerError(f"{self.name}: _step returned an input of shape {u_raw.shape}, "
@@ -178,7 +183,7 @@ class Controller(abc.ABC):
             u_raw = u_raw.reshape(B)
         # one pass over everything (a sum is non-finite iff a term is); name the culprit after
         self.nonfinite_ = {}
-        if not np.isfinite(self._finite_total(u_raw, signals)):
+        if not math.isfinite(self._finite_total(u_raw, signals)):
             for key, value in (("u", u_raw), *signals.items()):
                 v = np.asarray(value)
                 bad = ~np.isfinite(v) if v.shape == (B,) else np.full(B, not np.all(np.isfinite(v)))
@@ -192,7 +197,9 @@ class Controller(abc.ABC):
         info = dict(signals)
         info["u_raw"] = u_raw
         info["compute_time"] = elapsed
-        return np.clip(u_raw, self.u_min, self.u_max), info
+        # np.clip's values (NaN kept), without its Python wrapper
+        u = np.maximum(u_raw, self.u_min)
+        return np.minimum(u, self.u_max, out=u), info
 
     def preview_reference(self, reference: np.ndarray) -> None:
         """Receive the whole reference before a run: ``(K+1, B, 3)``, ``x_d, x_d', x_d''`` at ``k dt``.
@@ -215,8 +222,8 @@ class Controller(abc.ABC):
 
     # -- to implement -------------------------------------------------------------
     @abc.abstractmethod
-    def _reset(self, rngs: list[np.random.Generator]) -> None:
-        """Set the initial state for ``len(rngs)`` runs; ``rngs[i]`` seeds run ``i``."""
+    def _reset(self, rngs: Sequence[np.random.Generator]) -> None:
+        """Set the initial state for ``len(rngs)`` runs; ``rngs[i]`` seeds run ``i`` (made when first read)."""
 
     @abc.abstractmethod
     def _step(self, t: float, y: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, dict]:
@@ -247,6 +254,34 @@ class Controller(abc.ABC):
                 default = CraneParams()
             defaults[arg] = default
         return defaults
+
+
+class _Generators(collections.abc.Sequence):
+    """One generator per run, ``default_rng(seeds[i])``, each made when first read and kept.
+
+    Most controllers only ask how many runs there are; making 250 generators they never
+    draw from cost a tenth of a PID closed loop.
+    """
+
+    def __init__(self, seeds):
+        self._seeds = list(seeds)
+        self._made: dict[int, np.random.Generator] = {}
+        for i, s in enumerate(self._seeds):
+            if not (s is None or (isinstance(s, (int, np.integer)) and not isinstance(s, bool) and s >= 0)):
+                # anything but a plain seed is made now: a seed numpy refuses raises here, as before
+                self._made[i] = np.random.default_rng(s)
+
+    def __len__(self) -> int:
+        return len(self._seeds)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        i = range(len(self))[i]  # negative indices; IndexError outside
+        rng = self._made.get(i)
+        if rng is None:
+            rng = self._made[i] = np.random.default_rng(self._seeds[i])
+        return rng
 
 
 def _non_finite_measurement(y: np.ndarray) -> str:

@@ -142,10 +142,17 @@ class PidController(Controller):
 
     def _step(self, t, y, r):
         g = self.gains
+        # the input and the signals are rows of one fresh block: one finiteness sum (_finite_total)
+        self._block = block = np.empty((5, y.shape[0]))
+        u, p, i, d, integral = block
         e1 = y[:, 0] - r[:, 0]
         v = y[:, 1] if g.derivative == "measurement" else y[:, 1] - r[:, 1]
-        p = -g.Kp * e1
-        d = -g.Kd * v
-        integral = self._integrator.update(e1, p + d, g.Ki)
-        i = -g.Ki * integral
-        return p + i + d, {"p": p, "i": i, "d": d, "int_e1": integral.copy()}
+        np.multiply(-g.Kp, e1, out=p)
+        np.multiply(-g.Kd, v, out=d)
+        integral[...] = self._integrator.update(e1, p + d, g.Ki)
+        np.multiply(-g.Ki, integral, out=i)
+        np.add(np.add(p, i, out=u), d, out=u)  # (p + i) + d
+        return u, {"p": p, "i": i, "d": d, "int_e1": integral}
+
+    def _finite_total(self, u_raw, signals):
+        return np.add.reduce(self._block, axis=None)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -18,6 +19,7 @@ RUNTIME_PARAMETERS = ("m_t", "m_r", "d", "EI", "c", "rho", "C_a", "C_d", "curren
                       "modal_damping_ratio")
 #: Parameters built into the symbolic structure (mode shapes, quadrature, variant).
 STRUCTURAL_PARAMETERS = ("L", "n_modes", "n_quad", "model")
+_RUNTIME, _STRUCTURAL = operator.attrgetter(*RUNTIME_PARAMETERS), operator.attrgetter(*STRUCTURAL_PARAMETERS)
 
 #: Names of the rows of :attr:`CraneModel.outputs`.
 OUTPUT_LABELS = ("x", "x_dot", "w_tip", "w_tip_dot", "w_tip_slope", "root_shear")
@@ -209,12 +211,14 @@ class CraneModel:
         params = self.params if params is None else params
         if not isinstance(params, CraneParams):
             raise ValueError(f"params must be a CraneParams, got {type(params).__name__}")
-        for name in STRUCTURAL_PARAMETERS:
-            if getattr(params, name) != getattr(self.params, name):
-                raise ValueError(
-                    f"CraneParams.{name} = {getattr(params, name)!r} is not allowed here: it is "
-                    f"structural and this model was built with {name} = {getattr(self.params, name)!r}")
-        return np.array([getattr(params, k) for k in RUNTIME_PARAMETERS], dtype=float)
+        # one getter per group (a closed loop of many draws asks for every draw's vector)
+        if _STRUCTURAL(params) != _STRUCTURAL(self.params):
+            for name in STRUCTURAL_PARAMETERS:
+                if getattr(params, name) != getattr(self.params, name):
+                    raise ValueError(
+                        f"CraneParams.{name} = {getattr(params, name)!r} is not allowed here: it is "
+                        f"structural and this model was built with {name} = {getattr(self.params, name)!r}")
+        return np.array(_RUNTIME(params), dtype=float)
 
     @property
     def storage_mass_matrix(self) -> np.ndarray:

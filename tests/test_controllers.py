@@ -268,3 +268,23 @@ def test_clamped_integrator_holds_only_while_saturated_outwards():
     plain = ClampedIntegrator(dt=0.5, u_min=-10.0, u_max=10.0, clamp=False)
     plain.reset(4)
     np.testing.assert_array_equal(plain.update(e, u_rest, gain=2.0), e * 0.5)
+
+
+def test_reset_generators_are_the_seeds_own_and_a_bad_seed_is_refused_at_reset():
+    """``_reset`` gets one generator per run, made when first read: each the run seed's own stream."""
+    seen = {}
+
+    class _Draws(PidController):
+        def _reset(self, rngs):
+            super()._reset(rngs)
+            seen["first"] = [g.standard_normal(3) for g in rngs]
+            seen["again"] = rngs[-1] is rngs[2]
+            seen["slice"] = [g is h for g, h in zip(rngs[1:], list(rngs)[1:])]
+
+    c = _Draws(dt=DT)
+    c.reset(seed=[4, 7, 11], batch_size=3)
+    for s, got in zip((4, 7, 11), seen["first"]):
+        np.testing.assert_array_equal(got, np.random.default_rng(s).standard_normal(3))
+    assert seen["again"] and seen["slice"] == [True, True]
+    with pytest.raises(ValueError):  # PID never draws: numpy refuses the seed at reset all the same
+        PidController(dt=DT).reset(seed=-1)

@@ -181,11 +181,13 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
         for key, val in info.items():
             if key == "compute_time":
                 continue
-            val = np.asarray(val)
+            if type(val) is not np.ndarray:
+                val = np.asarray(val)
             if val.shape == (B,):
-                if key not in signals_t:
-                    signals_t[key] = np.empty((K + 1, B), dtype=val.dtype)
-                signals_t[key][k] = val
+                series = signals_t.get(key)
+                if series is None:
+                    series = signals_t[key] = np.empty((K + 1, B), dtype=val.dtype)
+                series[k] = val
         if k == K:
             break
         # a stopped run's input (maybe NaN) is not applied
