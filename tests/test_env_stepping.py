@@ -95,3 +95,33 @@ def test_vector_env_bound_path_equals_single_envs_bit_for_bit():
         assert not term.any()
         done = term | trunc
     assert venv._bound is not None  # the bound path ran
+
+
+def test_vector_env_terminations_in_step_equal_single_envs_bit_for_bit():
+    # a narrow track: copies leave it while in step (the bound path holds their last valid state
+    # in the buffers it swaps), fall out of step, restart; every step equals the single envs
+    sc = get_scenario("random")
+    sc = sc.with_(name=f"{sc.base_name}-noisy-v1", measurement_noise=NOISE, duration=1.0)
+    kw = dict(envelope=ValidityEnvelope(track=(-0.5, 0.05)))
+    B = 5
+    venv = CraneVectorEnv(sc, num_envs=B, **kw)
+    envs = [CraneEnv(sc, **kw) for _ in range(B)]
+    venv.reset(seed=100)
+    for i, e in enumerate(envs):
+        e.reset(seed=100 + i)
+    rng = np.random.default_rng(0)
+    done = np.zeros(B, dtype=bool)
+    terminated_in_step = False
+    for _ in range(27):
+        in_step = venv._in_step is not None
+        actions = rng.uniform(-200, 250, size=(B, 1)) * np.array([[1.0], [0.2], [1.0], [0.1], [0.5]])
+        obs, rew, term, trunc, info = venv.step(actions)
+        terminated_in_step |= in_step and term.any()
+        for i, e in enumerate(envs):
+            o, r, te, tr = (e.reset()[0], 0.0, False, False) if done[i] else e.step(actions[i])[:4]
+            assert np.array_equal(obs[i], o) and rew[i] == r and term[i] == te and trunc[i] == tr
+            assert np.array_equal(venv.states[i], e.state)
+            if te:
+                assert venv.status[i] == e._status != "ok"
+        done = term | trunc
+    assert terminated_in_step and len(set(venv._k.tolist())) > 1

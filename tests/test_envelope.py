@@ -58,3 +58,18 @@ def test_envelope_checks_and_hash():
             ValidityEnvelope(**bad)
     r = run_study(["pid"], [tight], progress=False)
     assert r.runs.status.iloc[0].startswith("invalid") and "0.01 L = 0.1 m" in r.runs.status.iloc[0]
+
+
+def test_all_inside_is_no_state_outside_nan_included():
+    limits = (-1.0, 2.0, 0.5)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        x = rng.uniform(-1.2, 2.2, size=7)
+        w = rng.uniform(-0.6, 0.6, size=7)
+        if rng.random() < 0.1:
+            (x if rng.random() < 0.5 else w)[rng.integers(7)] = np.nan
+        if rng.random() < 0.5:  # mostly inside, the case the shortcut is for
+            x, w = np.clip(x, -1.0, 2.0), np.clip(w, -0.5, 0.5)
+        assert ValidityEnvelope.all_inside(x, w, limits) == (not ValidityEnvelope.outside(x, w, limits).any())
+    # the bounds themselves are inside, as in outside()
+    assert ValidityEnvelope.all_inside(np.array([-1.0, 2.0]), np.array([0.5, -0.5]), limits)

@@ -78,6 +78,14 @@ class ValidityEnvelope:
         x, w = np.asarray(position), np.asarray(tip)
         return ~((x >= lo) & (x <= hi) & (np.abs(w) <= w_max))
 
+    @staticmethod
+    def all_inside(position: np.ndarray, tip: np.ndarray, limits) -> bool:
+        """Whether no state of the arrays ``position``, ``tip`` [m] is :meth:`outside` ``limits``: one
+        reduction per bound (a NaN makes it ``False``), for a batch that is usually all inside."""
+        lo, hi, w_max = limits
+        return bool(np.minimum.reduce(position, axis=None) >= lo and np.maximum.reduce(position, axis=None) <= hi
+                    and np.maximum.reduce(np.abs(tip), axis=None) <= w_max)
+
     def check(self, result, scenario) -> str | None:
         """Why ``result`` left the envelope (time and state), or ``None`` when it stayed inside.
 

@@ -179,13 +179,16 @@ class EpisodeSource:
             noise = np.stack([measurement_rng(s).standard_normal((self.K + 1, 5)) for s in seeds]) * self.noise_std
         return forcing, params, P, noise
 
-    def observe(self, Y: np.ndarray, k: np.ndarray, noise) -> np.ndarray:
+    def observe(self, Y: np.ndarray, k, noise) -> np.ndarray:
         """Observations (B, 8) from the outputs ``Y`` (B, >= 5) (``C x``, :func:`ocp_crane.batched.matvec_rows`'s
-        order, as the plant's kernel writes them) at samples ``k`` (B,)."""
-        Y = Y[:, :5]
-        if noise is not None:
-            Y = Y + noise
-        return np.concatenate([Y, self.reference[k]], axis=1)
+        order, as the plant's kernel writes them) at samples ``k`` (B,), or one sample ``k`` (int) for all."""
+        obs = np.empty((Y.shape[0], len(OBSERVATION_LABELS)))
+        if noise is None:
+            obs[:, :5] = Y[:, :5]
+        else:
+            np.add(Y[:, :5], noise, out=obs[:, :5])
+        obs[:, 5:] = self.reference[k]
+        return obs
 
     def observe_one(self, y: np.ndarray, k: int, noise) -> np.ndarray:
         """:meth:`observe` of one run: outputs ``y`` (>= 5,), sample ``k``, its noise (5,) or None."""
@@ -198,11 +201,12 @@ class EpisodeSource:
         return obs
 
     def rewards(self, X_prev: np.ndarray, X_next: np.ndarray, u: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """Rewards (B,) of the steps from samples ``k`` to ``k + 1`` (see the module docstring)."""
+        """Rewards (B,) of the steps from samples ``k`` (B,) to ``k + 1``, or one sample ``k`` (int) for all
+        (see the module docstring)."""
         e1 = X_next[:, 0] - self.reference[k + 1, 0]
         sq = e1 * e1
-        first = k == 0
-        if first.any():
+        first = k == 0  # (B,), or a bool for one sample k
+        if first if type(first) is bool else first.any():
             e0 = X_prev[:, 0] - self.reference[0, 0]
             sq = sq + np.where(first, e0 * e0, 0.0)
         w = self.weights
@@ -264,18 +268,22 @@ class EpisodeSource:
 
     def clip(self, action, batch: int) -> np.ndarray:
         """Actions as forces (batch,) [N], clipped to the scenario's bounds; non-finite or not numbers is an error."""
-        raw = np.asarray(action)
+        raw = action if type(action) is np.ndarray else np.asarray(action)
         if raw.dtype.kind not in "fiu":  # "1" and True would pass float(): a string or a flag is no force
             raise ValueError(f"action {action!r} is not allowed: must be numbers (forces [N]), not "
                              f"{'booleans' if raw.dtype.kind == 'b' else 'strings or objects'}")
-        u = raw.astype(float)
-        if u.size != batch:
-            raise ValueError(f"action has shape {u.shape}: expected {batch} value(s), (1,) per run")
-        u = u.reshape(batch)
-        if not np.isfinite(u).all():
+        if raw.size != batch:
+            raise ValueError(f"action has shape {raw.shape}: expected {batch} value(s), (1,) per run")
+        u = raw.reshape(batch)
+        if u.dtype != np.float64:
+            u = u.astype(float)
+        # one sum first (finite when every force is; an overflow to inf only costs the exact look)
+        if not math.isfinite(np.add.reduce(u)) and not np.isfinite(u).all():
             raise ValueError(f"action {u!r} is not allowed: must be finite forces [N]")
-        # np.clip's value on finite forces, without its Python wrapper (a vector env's every step)
-        return np.minimum(np.maximum(u, self.scenario.u_min, out=u), self.scenario.u_max, out=u)
+        # np.clip's value on finite forces, without its Python wrapper (a vector env's every step);
+        # a new array: the caller's actions are not written
+        clipped = np.maximum(u, self.scenario.u_min)
+        return np.minimum(clipped, self.scenario.u_max, out=clipped)
 
     def clip_one(self, action) -> float:
         """:meth:`clip` of one action, as a float [N] (a float64 array of one value: no array work)."""

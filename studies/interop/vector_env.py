@@ -87,8 +87,10 @@ class CraneVectorEnv(VectorEnv):
         self._k = np.zeros(B, dtype=int)
         self._seeds = np.zeros(B, dtype=np.int64)
         self._autoreset = np.zeros(B, dtype=bool)
+        self._every_copy = np.ones(B, dtype=bool)  # the info masks' value (each info gets a copy)
         self._status = ["ok"] * B
         self._forcing = self._P = self._noise = None
+        self._in_step = self._bound = self._pairs = None
         # one parameter column for every copy when nothing is drawn: the plant broadcasts it
         self._shared_P = not src.parameters
 
@@ -129,8 +131,10 @@ class CraneVectorEnv(VectorEnv):
         self._noise = None if src.noise_std is None else np.empty((B, src.K + 1, 5))
         self._Y = np.empty((B, src.plant.model.output_matrix.shape[0]))  # the outputs C x of the states
         self._bound = None  # the kernel bound to these arrays, at the first step in step
+        self._pairs = None  # the current and the spare (states, outputs) buffers of the bound path
         self._reset_copies(np.arange(B), seeds)
         self._autoreset[:] = False
+        self._in_step = 0  # the sample every copy is at (None: out of step or a copy waits for its reset)
         return self._observations(), self._info()
 
     def step(self, actions):
@@ -148,21 +152,8 @@ class CraneVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         src, B = self.source, self.num_envs
         u = src.clip(actions, B)
-        k = self._k
-        if not self._autoreset.any() and (k == k[0]).all():  # every copy at the same sample: one call, bound arrays
-            X_prev = self._X
-            X_next, Y_next, diverged = self._advance_bound(int(k[0]), u)
-            k_next = k + 1
-            bad, reasons = src.validate(X_next, k_next * src.dt, tip=Y_next[:, 2], diverged=diverged)
-            if bad.any():
-                X_next[bad], Y_next[bad] = X_prev[bad], self._Y[bad]  # hold the last valid state
-                for j, msg in reasons.items():
-                    self._status[j] = msg
-            rewards = src.rewards(X_prev, X_next, u, k)
-            self._X[...], self._Y[...], self._k = X_next, Y_next, k_next
-            terminated, truncated = bad, ~bad & (k_next == src.K)
-            self._autoreset = terminated | truncated
-            return self._observations(), rewards, terminated, truncated, self._info()
+        if self._in_step is not None:  # every copy at the same sample: one call, bound arrays
+            return self._step_in_step(self._in_step, u)
         rewards = np.zeros(B)
         terminated = np.zeros(B, dtype=bool)
         truncated = np.zeros(B, dtype=bool)
@@ -186,7 +177,36 @@ class CraneVectorEnv(VectorEnv):
         if restart.size:
             self._reset_copies(restart, [None] * restart.size)
         self._autoreset = terminated | truncated
+        k = self._k
+        self._in_step = int(k[0]) if not self._autoreset.any() and (k == k[0]).all() else None
         return self._observations(), rewards, terminated, truncated, self._info()
+
+    def _step_in_step(self, k: int, u: np.ndarray):
+        """:meth:`step` of copies that are all at sample ``k``, none waiting for its reset: one kernel
+        call into the spare buffers, which then become the current ones (no copy in or out)."""
+        src, B = self.source, self.num_envs
+        X_prev, Y_prev = self._X, self._Y
+        X_next, Y_next, diverged = self._advance_bound(k, u)
+        k_next = k + 1
+        ended = k_next == src.K
+        if not diverged and src.envelope.all_inside(X_next[:, 0], Y_next[:, 2], src.limits):
+            terminated = np.zeros(B, dtype=bool)
+        else:
+            terminated, reasons = src.validate(X_next, np.full(B, k_next) * src.dt, tip=Y_next[:, 2],
+                                               diverged=diverged)
+            if terminated.any():  # hold the last valid state
+                X_next[terminated], Y_next[terminated] = X_prev[terminated], Y_prev[terminated]
+                for j, msg in reasons.items():
+                    self._status[j] = msg
+                ended = True
+        rewards = src.rewards(X_prev, X_next, u, k)
+        self._X, self._Y = X_next, Y_next
+        self._k += 1
+        truncated = ~terminated if k_next == src.K else np.zeros(B, dtype=bool)
+        self._autoreset = terminated | truncated
+        self._in_step = None if ended else k_next
+        noise = None if self._noise is None else self._noise[:, k_next]
+        return src.observe(Y_next, k_next, noise), rewards, terminated, truncated, self._info()
 
     def close_extras(self, **kwargs):
         """Nothing to release (no subprocesses, no figures)."""
@@ -204,7 +224,11 @@ class CraneVectorEnv(VectorEnv):
 
     def _advance_bound(self, k: int, u):
         """Every copy from sample ``k`` through the kernel bound to the copies' arrays: ``(X_next, Y_next,
-        diverged)``, the new states (B, nx) and outputs (B, ny) in buffers the next call overwrites."""
+        diverged)``, the new states (B, nx) and outputs (B, ny) in the spare buffers.
+
+        Two pairs of buffers (states, outputs) and two bindings, one from each pair into the other:
+        the caller makes the spare pair the current one (:meth:`_step_in_step`), so nothing is copied.
+        """
         if self._bound is None:
             src = self.source
             K, B = src.K, self.num_envs
@@ -212,14 +236,22 @@ class CraneVectorEnv(VectorEnv):
             def every_sample(a):  # the same memory at every sample index the kernel reads or writes
                 return np.lib.stride_tricks.as_strided(a, (K,) + a.shape, (0,) + a.strides)
 
-            self._U, self._X_next, self._Y_next = np.empty(B), np.empty_like(self._X), np.empty_like(self._Y)
+            current = (self._X, self._Y)
+            if self._pairs is None or all(X is not self._X for X, _ in self._pairs):
+                self._U = np.empty(B)
+                self._pairs = (current, (np.empty_like(self._X), np.empty_like(self._Y)))
+            spare = self._pairs[1] if self._pairs[0][0] is self._X else self._pairs[0]
             P = src.nominal_vector if self._shared_P else self._P
-            self._bound = src.plant.bind(P, x=every_sample(self._X), u=every_sample(self._U),
-                                         forcing=self._forcing.transpose(1, 0, 2), out=every_sample(self._X_next),
-                                         outputs=every_sample(self._Y_next))
+            forcing = self._forcing.transpose(1, 0, 2)
+            # keyed by the current states' buffer (both buffers are kept alive by the values)
+            self._bound = {id(a[0]): (src.plant.bind(P, x=every_sample(a[0]), u=every_sample(self._U),
+                                                     forcing=forcing, out=every_sample(b[0]),
+                                                     outputs=every_sample(b[1])), b)
+                           for a, b in ((current, spare), (spare, current))}
+        bound, (X_next, Y_next) = self._bound[id(self._X)]
         self._U[...] = u
-        diverged = self._bound.step(k, k * self.source.dt) > 0
-        return self._X_next, self._Y_next, diverged
+        diverged = bound.step(k, k * self.source.dt) > 0
+        return X_next, Y_next, diverged
 
     def _advance(self, idx, k, u):
         # one compiled call per distinct sample index (one call while the copies are in step)
@@ -269,7 +301,6 @@ class CraneVectorEnv(VectorEnv):
         return self.source.observe(self._Y, k, noise)
 
     def _info(self):
-        B = self.num_envs
-        mask = np.ones(B, dtype=bool)
-        return {"time": self._k * self.source.dt, "_time": mask, "run_seed": self._seeds.copy(),
+        mask = self._every_copy
+        return {"time": self._k * self.source.dt, "_time": mask.copy(), "run_seed": self._seeds.copy(),
                 "_run_seed": mask.copy()}
