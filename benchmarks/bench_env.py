@@ -11,10 +11,16 @@ environment steps per second (one step = one run advanced by one period) of
 - ``kernel``: the plant's kernel alone on arrays bound once (:meth:`ocp_crane.Plant.bind`: no
   copy in or out), the floor any environment step pays,
 
-at B = 1, 64 and 1024, in one process, inside one episode (no reset in the timed window; the
-validity envelope is widened so that the random forces end no episode), CPU seconds,
-alternated. Targets (issue 27): a single environment's step <= 40 us; at B = 1024 the vector
-environment >= 90 % of the bare plant's steps per second.
+inside one episode (no reset in the timed window; the validity envelope is widened so that
+the random forces end no episode), and, over the scenario's whole duration (K periods), of
+
+- ``closed_loop``: :func:`studies.run.closed_loop` with the PID controller, results included,
+- ``kernel run``: what the same runs cost the kernel alone: closed_loop's storage (states,
+  outputs and forces, run-major) allocated, bound and stepped K times with the inputs given,
+
+at B = 1, 64 and 1024, in one process, CPU seconds, alternated rounds, medians. Targets
+(issue 27): a single environment's step <= 40 us; the vector environment >= 90 % of the bare
+kernel's steps per second; ``closed_loop`` <= 1.15x the kernel run.
 
 Run: ``python benchmarks/bench_env.py [--steps N] [--repeats R] [--sizes 1 64 1024]``
 """
@@ -29,8 +35,10 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from _common import load, machine_line, median  # noqa: E402
+from controllers import make_controller  # noqa: E402
 from studies.experiment import ValidityEnvelope  # noqa: E402
 from studies.interop import CraneEnv, CraneVectorEnv  # noqa: E402
+from studies.run import closed_loop  # noqa: E402
 
 SCENARIO = "high-v1"
 # wide enough that random forces never end an episode inside the timed window (a terminated
@@ -91,7 +99,34 @@ def bench(B: int, steps: int, repeats: int) -> dict:
             bound.step(k, k * src.dt)
         return time.process_time() - t0
 
-    variants = {"single": single, "vector": vector, "plant": bare, "kernel": kernel}
+    # the whole scenario: closed_loop against the kernel stepping the same runs into the same storage
+    sc, K = src.scenario, src.K
+    seeds = sc.run_seeds(B)
+    F_all = np.ascontiguousarray(sc.forcing(seeds, plant.n_sines))  # (K, B, n_forcing)
+    R = sc.reference_array()
+    x0 = plant.model.rest_state(sc.x0)
+    U_all = np.random.default_rng(1).uniform(-200.0, 200.0, size=(K, B))
+    n_y = plant.model.output_matrix.shape[0]
+
+    def loop():
+        ctrl = make_controller("pid", design_params=sc.design_params, dt=sc.dt)
+        t0 = time.process_time()
+        closed_loop(plant, ctrl, reference=R, forcing=F_all, x0=x0, seeds=seeds, params=sc.plant)
+        return time.process_time() - t0
+
+    def kernel_run():
+        t0 = time.process_time()
+        states, outputs, forces = np.empty((B, K + 1, nx)), np.empty((B, K + 1, n_y)), np.empty((B, K + 1, 2))
+        states[:, 0] = x0
+        by_sample = states.transpose(1, 0, 2)
+        run = plant.bind(plant.param_vector(sc.plant), x=by_sample, u=U_all, forcing=F_all, out=by_sample[1:],
+                         outputs=outputs.transpose(1, 0, 2)[1:], forces=forces.transpose(1, 0, 2))
+        for k in range(K):
+            run.step(k, k * src.dt)
+        return time.process_time() - t0
+
+    variants = {"single": single, "vector": vector, "plant": bare, "kernel": kernel, "closed_loop": loop,
+                "kernel_run": kernel_run}
     for fn in variants.values():
         fn()  # warm up (compiled plant, caches)
     # each variant returns its own timed window (CPU seconds); alternated rounds
@@ -100,6 +135,8 @@ def bench(B: int, steps: int, repeats: int) -> dict:
         for n in (list(variants) if r % 2 == 0 else list(variants)[::-1]):
             seconds[n].append(variants[n]())
     out = {n: B * steps / median(ts) for n, ts in seconds.items()}
+    for n in ("closed_loop", "kernel_run"):
+        out[n] = B * K / median(seconds[n])
     # the same trajectories: the vector env and the single envs agree (a benchmark of equals)
     single()
     vector()
@@ -115,18 +152,19 @@ def main():
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes B")
     args = ap.parse_args()
     print(machine_line())
-    print(f"scenario {SCENARIO}, {args.steps} steps per timed run, CPU seconds, median of {args.repeats} "
-          "alternated rounds")
-    print(f"{'B':>6} {'single [steps/s]':>17} {'single [us/step]':>17} {'vector [steps/s]':>17} "
-          f"{'plant [steps/s]':>16} {'kernel [steps/s]':>17} {'vector/plant':>13} {'vector/kernel':>14} "
-          f"{'max |dx|':>9}")
+    print(f"scenario {SCENARIO}, {args.steps} steps per timed env run, closed_loop (PID) and the kernel run over "
+          f"the whole scenario; CPU seconds, median of {args.repeats} alternated rounds; steps/s = run-steps/s")
+    print(f"{'B':>6} {'single [us/step]':>17} {'vector [steps/s]':>17} {'plant [steps/s]':>16} "
+          f"{'kernel [steps/s]':>17} {'vector/plant':>13} {'vector/kernel':>14} {'closed_loop [steps/s]':>22} "
+          f"{'kernel run [steps/s]':>21} {'closed_loop/kernel run [time]':>30} {'max |dx|':>9}")
     for B in args.sizes:
         r = bench(B, args.steps, args.repeats)
-        print(f"{B:>6} {r['single']:>17.0f} {1e6 / r['single']:>17.2f} {r['vector']:>17.0f} {r['plant']:>16.0f} "
+        print(f"{B:>6} {1e6 / r['single']:>17.2f} {r['vector']:>17.0f} {r['plant']:>16.0f} "
               f"{r['kernel']:>17.0f} {100 * r['vector'] / r['plant']:>12.1f}% "
-              f"{100 * r['vector'] / r['kernel']:>13.1f}% {r['max_state_difference']:>9.1e}")
-    print(f"targets: a single environment's step <= 40 us; at B = 1024 vector/plant >= 90 %; load average "
-          f"now {load():.2f}")
+              f"{100 * r['vector'] / r['kernel']:>13.1f}% {r['closed_loop']:>22.0f} {r['kernel_run']:>21.0f} "
+              f"{r['kernel_run'] / r['closed_loop']:>29.3f}x {r['max_state_difference']:>9.1e}", flush=True)
+    print(f"targets: a single environment's step <= 40 us; vector/kernel >= 90 %; closed_loop <= 1.15x the kernel "
+          f"run; load average now {load():.2f}")
 
 
 if __name__ == "__main__":

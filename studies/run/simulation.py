@@ -118,8 +118,12 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
         plist = [params] * B if not isinstance(params, (list, tuple)) else list(params)
         if len(plist) != B:
             raise ValueError(f"params has {len(plist)} entries: expected one per run (B = {B})")
-        P = np.stack([plant.param_vector(p) for p in plist])
-        if np.all(P == P[0]):
+        vectors = {}  # one vector per distinct object (a batch often repeats one CraneParams)
+        for p in plist:
+            if id(p) not in vectors:
+                vectors[id(p)] = plant.param_vector(p)
+        P = next(iter(vectors.values())) if len(vectors) == 1 else np.stack([vectors[id(p)] for p in plist])
+        if P.ndim == 2 and np.all(P == P[0]):
             # one set of the kernel's constants for every run: the same arithmetic per run,
             # less memory to stream
             P = P[0]
@@ -213,7 +217,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             outputs[stopped, k + 1] = outputs[stopped, k]
 
     time_axis = np.arange(K + 1) * dt
-    if shear_scale is not None:
+    if shear_scale is not None and np.any(shear_scale != 1.0):  # (x * 1.0 is x: skipped)
         outputs[:, :, 5] *= np.reshape(shear_scale, (-1, 1))
     if meas is None:
         meas = outputs[:, :, :5]
@@ -222,13 +226,17 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     dist[:, K] = plant.force(time_axis[K], F[K - 1])  # the last sample, with the last period's forcing
     for arr in (states, outputs, meas, inputs, dist, ctime, time_axis, *signals.values()):
         arr.flags.writeable = False  # results are frozen; the runs share these buffers
+    # each run's reference its own rows (one copy for the batch, not B strided copies)
+    references = list(np.array(R.transpose(1, 0, 2)))
+    # per-run views made by iterating the batch axis, cut where a run stopped early
+    series = [list(a) for a in (states, outputs, meas, inputs, dist, references)]
+    signal_runs = {k_: list(v) for k_, v in signals.items()}
     results = []
-    for i in range(B):
-        n = end[i]
+    for i, n in enumerate(end.tolist()):
+        x_i, y_i, m_i, u_i, d_i, r_i = (a[i] if n == K + 1 else a[i][:n] for a in series)
         results.append(Result(
-            time=time_axis[:n], states=states[i, :n], outputs=outputs[i, :n],
-            measurements=meas[i, :n], reference=np.array(R[:n, i]), inputs=inputs[i, :n],
-            disturbance=dist[i, :n], signals={k_: v[i, :n] for k_, v in signals.items()},
+            time=time_axis[:n], states=x_i, outputs=y_i, measurements=m_i, reference=r_i, inputs=u_i,
+            disturbance=d_i, signals={k_: v[i] if n == K + 1 else v[i][:n] for k_, v in signal_runs.items()},
             compute_time=ctime[:n], controller=label or controller.name, scenario=scenario,
             seed=seeds[i], status=status[i], outcome=outcome[i], state_labels=model.state_labels,
             output_labels=model.output_labels, u_min=controller.u_min, u_max=controller.u_max,
