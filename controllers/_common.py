@@ -185,8 +185,11 @@ class ClampedIntegrator:
         trial = self.value_ + e * self.dt
         if self.clamp:
             u_try = u_rest - gain * trial
-            frozen = ((u_try > self.u_max) & (e < 0)) | ((u_try < self.u_min) & (e > 0))
-            np.copyto(trial, self.value_, where=frozen)
+            # nothing to hold while every trial input is inside the bounds (two reductions; a NaN
+            # fails them and takes the full test, where it holds nothing)
+            if not (np.minimum.reduce(u_try) >= self.u_min and np.maximum.reduce(u_try) <= self.u_max):
+                frozen = ((u_try > self.u_max) & (e < 0)) | ((u_try < self.u_min) & (e > 0))
+                np.copyto(trial, self.value_, where=frozen)
         self.value_ = trial
         return trial
 

@@ -268,6 +268,15 @@ def test_clamped_integrator_holds_only_while_saturated_outwards():
     plain = ClampedIntegrator(dt=0.5, u_min=-10.0, u_max=10.0, clamp=False)
     plain.reset(4)
     np.testing.assert_array_equal(plain.update(e, u_rest, gain=2.0), e * 0.5)
+    # every trial input inside the bounds (the shortcut): nothing held; one outside among them: held
+    integ.reset(4)
+    np.testing.assert_array_equal(integ.update(e, np.zeros(4), gain=2.0), e * 0.5)
+    integ.reset(4)
+    np.testing.assert_array_equal(integ.update(e, np.array([0.0, 0.0, 0.0, 20.0]), gain=2.0),
+                                  [-0.5, 0.5, -0.5, 0.5])
+    integ.reset(4)
+    np.testing.assert_array_equal(integ.update(e, np.array([0.0, 0.0, 20.0, 0.0]), gain=2.0),
+                                  [-0.5, 0.5, 0.0, 0.5])
 
 
 def test_reset_generators_are_the_seeds_own_and_a_bad_seed_is_refused_at_reset():
