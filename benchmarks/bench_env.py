@@ -9,7 +9,8 @@ environment steps per second (one step = one run advanced by one period) of
 - ``plant``: the bare batched :meth:`ocp_crane.Plant.step` on ``(B, nx)`` states with each
   run's forcing (no observation, reward, envelope check or bookkeeping),
 - ``kernel``: the plant's kernel alone on arrays bound once (:meth:`ocp_crane.Plant.bind`: no
-  copy in or out), the floor any environment step pays,
+  copy in or out), writing the states only (the environments also have it write the outputs
+  their observations need): the floor any environment step pays,
 
 inside one episode (no reset in the timed window; the validity envelope is widened so that
 the random forces end no episode), and, over the scenario's whole duration (K periods), of
@@ -18,7 +19,8 @@ the random forces end no episode), and, over the scenario's whole duration (K pe
 - ``kernel run``: what the same runs cost the kernel alone: closed_loop's storage (states,
   outputs and forces, run-major) allocated, bound and stepped K times with the inputs given,
 
-at B = 1, 64 and 1024, in one process, CPU seconds, alternated rounds, medians. Targets
+at B = 1, 64 and 1024, in one process, CPU seconds, alternated rounds, medians (the ratios
+also from each variant's fastest round, the least disturbed by other load). Targets
 (issue 27): a single environment's step <= 40 us; the vector environment >= 90 % of the bare
 kernel's steps per second; ``closed_loop`` <= 1.15x the kernel run.
 
@@ -137,6 +139,9 @@ def bench(B: int, steps: int, repeats: int) -> dict:
     out = {n: B * steps / median(ts) for n, ts in seconds.items()}
     for n in ("closed_loop", "kernel_run"):
         out[n] = B * K / median(seconds[n])
+    # the same ratios from the fastest rounds (the least disturbed by other load)
+    out["vector/kernel min"] = min(seconds["kernel"]) / min(seconds["vector"])
+    out["closed_loop/kernel run min"] = min(seconds["closed_loop"]) / min(seconds["kernel_run"])
     # the same trajectories: the vector env and the single envs agree (a benchmark of equals)
     single()
     vector()
@@ -148,21 +153,24 @@ def bench(B: int, steps: int, repeats: int) -> dict:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=50, help="periods per timed run (default 50, < 200)")
-    ap.add_argument("--repeats", type=int, default=3, help="timed runs per variant, median (default 3)")
+    ap.add_argument("--repeats", type=int, default=5, help="timed runs per variant, median (default 5)")
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes B")
     args = ap.parse_args()
     print(machine_line())
     print(f"scenario {SCENARIO}, {args.steps} steps per timed env run, closed_loop (PID) and the kernel run over "
           f"the whole scenario; CPU seconds, median of {args.repeats} alternated rounds; steps/s = run-steps/s")
+    print("ratios from the medians, [from the fastest rounds]")
     print(f"{'B':>6} {'single [us/step]':>17} {'vector [steps/s]':>17} {'plant [steps/s]':>16} "
-          f"{'kernel [steps/s]':>17} {'vector/plant':>13} {'vector/kernel':>14} {'closed_loop [steps/s]':>22} "
+          f"{'kernel [steps/s]':>17} {'vector/plant':>13} {'vector/kernel':>22} {'closed_loop [steps/s]':>22} "
           f"{'kernel run [steps/s]':>21} {'closed_loop/kernel run [time]':>30} {'max |dx|':>9}")
     for B in args.sizes:
         r = bench(B, args.steps, args.repeats)
         print(f"{B:>6} {1e6 / r['single']:>17.2f} {r['vector']:>17.0f} {r['plant']:>16.0f} "
               f"{r['kernel']:>17.0f} {100 * r['vector'] / r['plant']:>12.1f}% "
-              f"{100 * r['vector'] / r['kernel']:>13.1f}% {r['closed_loop']:>22.0f} {r['kernel_run']:>21.0f} "
-              f"{r['kernel_run'] / r['closed_loop']:>29.3f}x {r['max_state_difference']:>9.1e}", flush=True)
+              f"{100 * r['vector'] / r['kernel']:>12.1f}% [{100 * r['vector/kernel min']:>5.1f}%] "
+              f"{r['closed_loop']:>22.0f} {r['kernel_run']:>21.0f} "
+              f"{r['kernel_run'] / r['closed_loop']:>20.3f}x [{r['closed_loop/kernel run min']:.3f}x] "
+              f"{r['max_state_difference']:>9.1e}", flush=True)
     print(f"targets: a single environment's step <= 40 us; vector/kernel >= 90 %; closed_loop <= 1.15x the kernel "
           f"run; load average now {load():.2f}")
 
