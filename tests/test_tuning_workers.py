@@ -67,6 +67,21 @@ def _start_workers(tmp_path, url, n=3):
     return procs, log, marker, go
 
 
+def _tally(where: str, trials, planned: int, ended: float):
+    """Print planned / completed / repeated / lost of a study's ``trials`` (for the record: run with
+    ``-s``); returns its complete, killed (failed, not surplus) and surplus trials."""
+    done = [t for t in trials if t.state.name == "COMPLETE"]
+    surplus = [t for t in trials if t.state.name == "FAIL" and t.user_attrs.get("surplus")]
+    failed = [t for t in trials if t.state.name == "FAIL" and t not in surplus]
+    repeated = len(done) - len({tuple(sorted(t.params.items())) for t in done})
+    lost = planned - len({d.user_attrs.get("slot") for d in done})
+    again = sum("rerun_of" in d.user_attrs or "redraw_of" in d.user_attrs for d in done)
+    print(f"\n3 workers on {where}, one SIGKILLed: planned {planned}, completed {len(done)}, repeated {repeated}, "
+          f"lost {lost}; killed trials failed {len(failed)}, their slots run again {again}; surplus asks "
+          f"{len(surplus)}; the survivors ended {ended:.1f} s after the kill")
+    return done, failed, surplus
+
+
 def _kill_all(procs):
     for p in procs:
         if p.poll() is None:
@@ -106,16 +121,16 @@ def _three_workers_one_killed(tmp_path, url):
     except BaseException:
         _kill_all(procs)
         raise
+    killed = time.time()
     outs = _kill_first_and_collect(procs, 120)
+    ended = time.time() - killed
     tuning = small_tuning(trials=TRIALS)
     storage = open_storage(url)
     assert [s.study_name for s in optuna.get_all_study_summaries(storage)] == [study_name(tuning, "pid", 0, "single")]
     trials = optuna.load_study(study_name=study_name(tuning, "pid", 0, "single"), storage=storage).trials
-    done = [t for t in trials if t.state.name == "COMPLETE"]
-    failed = [t for t in trials if t.state.name == "FAIL"]
-    # exactly the planned trials, one default, no parameters twice
-    surplus = [t for t in failed if t.user_attrs.get("surplus")]  # asked past the plan in a race for the last slot
-    failed = [t for t in failed if t not in surplus]
+    where = "a journal file" if url.startswith("journal:") else "PostgreSQL"
+    done, failed, surplus = _tally(f"{where} (run_trials, {TRIALS} trials)", trials, TRIALS, ended)
+    # exactly the planned trials, one default, no parameters twice (surplus: asked past the plan in a race)
     assert len(done) == TRIALS and len(trials) == TRIALS + 1 + len(surplus) and len(failed) == 1
     assert sum(bool(t.user_attrs.get("default")) for t in done) == 1
     assert len({tuple(sorted(t.params.items())) for t in done}) == TRIALS
@@ -376,15 +391,9 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
     tuning = load_tuning_file(tmp_path / "tiny.toml").tuning
     (url,) = set(storage_urls(tuning, out, storage).values())
     trials = optuna.load_study(study_name=study_name(tuning, "pid", 0, "single"), storage=open_storage(url)).trials
-    done = [t for t in trials if t.state.name == "COMPLETE"]
-    failed = [t for t in trials if t.state.name == "FAIL" and not t.user_attrs.get("surplus")]
-    distinct = len({tuple(sorted(t.params.items())) for t in done})
-    lost = tuning.trials - len({d.user_attrs["slot"] for d in done})
-    print(f"\n3 crane tune on {'a journal file' if storage is None else 'PostgreSQL'}, one SIGKILLed: planned "
-          f"{tuning.trials}, completed {len(done)}, repeated {len(done) - distinct}, lost {lost}; killed trials "
-          f"failed {len(failed)} (re-run {sum('rerun_of' in d.user_attrs for d in done)}); the survivors ended "
-          f"{ended:.1f} s after the kill")
-    assert len(done) == tuning.trials and distinct == tuning.trials
+    where = "a journal file" if storage is None else "PostgreSQL"
+    done, failed, _ = _tally(f"{where} (crane tune, {tuning.trials} trials)", trials, tuning.trials, ended)
+    assert len(done) == tuning.trials and len({tuple(sorted(t.params.items())) for t in done}) == tuning.trials
     names = set(tuning.space("pid").names)
     for t in failed:  # killed mid-trial: its parameters run again; killed while drawing them: its slot drawn again
         again = [d for d in done if t.number in (d.user_attrs.get("rerun_of"), d.user_attrs.get("redraw_of"))]
