@@ -49,17 +49,35 @@ def test_crane_study_marks_the_previewing_controller_in_its_header_lines_and_fig
     from studies.cli import main
 
     drawn = []
-    real = cf.distribution_figure
-    monkeypatch.setattr(cf, "distribution_figure", lambda runs, *a, **k: drawn.append(set(runs["controller"]))
-                        or real(runs, *a, **k))
+    monkeypatch.setattr(cf, "save_figures", lambda result, folder, **k: drawn.append(k.get("labels")) or [])
     (tmp_path / "s.toml").write_text(STUDY.format(information=""))
     assert main(["study", str(tmp_path / "s.toml"), "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "  lq-preview (preview): sees the reference over its prediction horizon" in out, out
     assert any("lq-preview (preview) / pid" in line for line in out.splitlines() if "mse" in line), out
-    assert drawn == [{"pid", "lq-preview (preview)"}]
+    assert drawn == [{"pid": "pid", "lq-preview": "lq-preview (preview)"}]
     # the stored runs keep the plain label (a resumed or verified folder matches its plan)
     assert set(pd.read_csv(tmp_path / "out" / "runs.csv")["controller"]) == {"pid", "lq-preview"}
+
+
+def test_campaign_figures_draw_the_marked_names(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    import studies.report.campaign_figures as cf
+
+    runs = pd.DataFrame({"scenario": "none-v1", "controller": ["pid", "lq-preview"] * 2, "draw": [0, 0, 1, 1],
+                         "outcome": "ok", "status": "ok", "mse": [1.0, 0.9, 1.1, 0.95]})
+    comparisons = pd.DataFrame({"scenario": ["none-v1"], "metric": ["mse"], "controller": ["lq-preview"],
+                                "baseline": ["pid"], "ratio": [0.9], "ratio_low": [0.85], "ratio_high": [0.95]})
+    seen = []
+    monkeypatch.setattr(cf, "distribution_figure", lambda r, *a, **k: seen.append(set(r["controller"]))
+                        or cf._pyplot().figure())
+    monkeypatch.setattr(cf, "comparison_figure", lambda c, **k: seen.append(set(c["controller"]) | set(c["baseline"]))
+                        or cf._pyplot().figure())
+    result = SimpleNamespace(runs=runs, comparisons=comparisons, metrics=["mse"])
+    assert len(cf.save_figures(result, tmp_path, labels={"lq-preview": "lq-preview (preview)"})) == 2
+    assert seen == [{"pid", "lq-preview (preview)"}, {"pid", "lq-preview (preview)"}]
+    assert set(runs["controller"]) == {"pid", "lq-preview"}  # the result itself is not changed
 
 
 def test_sample_by_sample_nothing_is_marked(tmp_path, capsys):
