@@ -45,6 +45,11 @@ def _default_output(name, p, tmp_path):
         text = (ROOT / "examples" / "tune_fast.toml").read_text()
         (tmp_path / "t.toml").write_text(text)
         return load_tuning_file(tmp_path / "t.toml").output
+    if name == "train":
+        from studies.interop.training import load_train_file
+
+        (tmp_path / "t.toml").write_text((ROOT / "examples" / "train_tiny.toml").read_text())
+        return load_train_file(tmp_path / "t.toml").output
     if name == "audit":  # writes audit.md and the runs only with --out
         assert action is not None and action.default is None
         return None
@@ -59,6 +64,7 @@ def test_every_subcommand_writes_under_results_by_default(tmp_path):
         found[name] = _default_output(name, p, tmp_path)
     expected = {"compare": "results/compare", "simulate": "results/simulate", "margins": "results/margins",
                 "robustness": "results/robustness", "study": "results/study/r", "tune": "results/tune/tune-fast",
+                "train": "results/train/train-tiny",
                 "audit": None}
     assert {k: (None if v is None else v.as_posix()) for k, v in found.items()} == expected
     # relative to the working directory, never to the file (tmp_path) nor absolute

@@ -94,6 +94,18 @@ def test_a_bad_training_file_is_one_line_exit_2(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("output", ["../elsewhere", "/tmp/elsewhere", "~/elsewhere", "a/../../b"])
+def test_a_training_files_output_stays_inside_its_folder(tmp_path, output):
+    # a file you receive must not write elsewhere: the rule of study and tuning files
+    text = TINY.read_text().replace("[train]\n", f"[train]\noutput = {output!r}\n", 1)
+    assert f"output = {output!r}" in text
+    (tmp_path / "t.toml").write_text(text)
+    with pytest.raises(TrainFileError, match="must stay inside the training file's folder"):
+        load_train_file(tmp_path / "t.toml")
+    (tmp_path / "t.toml").write_text(TINY.read_text().replace("[train]\n", "[train]\noutput = 'out/x'\n", 1))
+    assert load_train_file(tmp_path / "t.toml").output == tmp_path / "out" / "x"
+
+
 @pytest.mark.parametrize("path", sorted((ROOT / "examples").glob("train_*.toml")), ids=lambda p: p.name)
 def test_the_example_training_files_validate(path):
     tf = load_train_file(path)

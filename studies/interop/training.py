@@ -67,7 +67,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..experiment import Checker, TomlFileError, config_hash, first_line, read_toml
+from ..experiment import Checker, TomlFileError, config_hash, first_line, read_toml, stays_inside
 
 __all__ = ["TrainSettings", "TrainFile", "TrainFileError", "load_train_file", "train", "DrawsVecEnv",
            "heldout_judgement", "TRAIN_ALGORITHMS"]
@@ -226,9 +226,10 @@ def parse_train_file(doc: dict, *, source: str = "<train>", base=".") -> TrainFi
                               "episode of every draw)")
     if "output" in tr:
         out = tr["output"]
-        if not out.strip() or out.startswith("~") or "\0" in out:
-            ck.value("[train]", "output", out, "must name a folder relative to this file")
-        output = Path(out) if Path(out).is_absolute() else Path(os.path.normpath(Path(base) / out))
+        if not stays_inside(out):  # a received file must not write elsewhere (as study and tuning files)
+            ck.value("[train]", "output", out, "must stay inside the training file's folder (a relative path "
+                                               "without ..); use crane train --output for another place")
+        output = Path(os.path.normpath(Path(base) / out))
     else:
         output = default_output("train", settings.name)
     config = {"version": TRAIN_VERSION, "train": {k: v for k, v in settings.to_config().items() if k != "budget"},

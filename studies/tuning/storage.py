@@ -45,6 +45,7 @@ def journal_url(path) -> str:
 
 
 def is_journal(url) -> bool:
+    """Whether the storage ``url`` names a journal file (``journal:PATH``), not a database."""
     return isinstance(url, str) and url.startswith(JOURNAL)
 
 
@@ -68,10 +69,12 @@ class FlockLock(BaseJournalFileLock):
         self._fd = None
 
     def acquire(self) -> bool:
+        """Wait for the lock and hold it; True (Optuna's lock interface)."""
         self._fd = _flock(self._path)
         return True
 
     def release(self) -> None:
+        """Drop the lock (a no-op when it is not held)."""
         fd, self._fd = self._fd, None
         if fd is not None:
             os.close(fd)  # closing the descriptor drops the lock
