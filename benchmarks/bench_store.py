@@ -27,7 +27,12 @@ Each step runs in a fresh process, so its CPU (``process_time``) and peak memory
 
 Prints one line per size and step with both formats and their ratio, and the load average.
 
+``--plan`` measures instead what a campaign at the cap keeps in memory besides its runs table:
+the chunk plan of ``examples/paper_claims.toml`` (5 controllers x 4 scenarios) with
+``MAX_DRAWS`` draws and chunks of 50 draws (CPU and the rise of ``ru_maxrss``).
+
     python benchmarks/bench_store.py [--sizes 1e4,1e5,1e6] [--tmp DIR]
+    python benchmarks/bench_store.py --plan
 """
 
 from __future__ import annotations
@@ -119,6 +124,23 @@ def _step(fmt: str, step: str, folder: Path, n_chunks: int) -> dict:
     return out
 
 
+def _plan_at_the_cap() -> None:
+    from dataclasses import replace
+
+    from studies.experiment import MAX_DRAWS
+    from studies.experiment.studyfile import load_study_file
+
+    campaign = replace(load_study_file(ROOT / "examples" / "paper_claims.toml").campaign, draws=MAX_DRAWS,
+                       chunk_size=50)
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    cpu = time.process_time()
+    plan = campaign.chunks()
+    cpu = time.process_time() - cpu
+    rise = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024
+    print(f"plan of examples/paper_claims.toml at MAX_DRAWS = {MAX_DRAWS:,}: {campaign.n_runs:,} runs in {len(plan):,} "
+          f"chunks, {cpu:.1f} s CPU, peak memory +{rise:.0f} MiB; load average {os.getloadavg()[0]:.1f}")
+
+
 def _resumed(n_chunks: int) -> range:
     """The chunks the ``resume`` step removes and writes again: the last 2 %, at least one."""
     return range(n_chunks - max(1, n_chunks // 50), n_chunks)
@@ -136,6 +158,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1e4,1e5,1e6", help="runs, comma-separated")
     ap.add_argument("--tmp", default=None, help="folder for the stores (default: the system's temporary folder)")
+    ap.add_argument("--plan", action="store_true", help="the memory of a campaign's plan at MAX_DRAWS instead")
     ap.add_argument("--step", help=argparse.SUPPRESS)
     ap.add_argument("--format", help=argparse.SUPPRESS)
     ap.add_argument("--folder", help=argparse.SUPPRESS)
@@ -148,6 +171,9 @@ def main() -> None:
     from _common import machine_line
 
     print(machine_line(), flush=True)
+    if args.plan:
+        _plan_at_the_cap()
+        return
     print("runs | step | json CPU [s] (wall) | parquet CPU [s] (wall) | json/parquet CPU | peak MiB json/parquet | "
           "load", flush=True)
     for size in (int(float(s)) for s in args.sizes.split(",")):
