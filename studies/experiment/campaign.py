@@ -60,8 +60,10 @@ DEFAULT_METRICS = ("mse", "iae", "settling_time", "chattering_energy", "control_
 UNREPRODUCIBLE_METRICS = ("compute_time_mean", "compute_time_max", "deadline_miss_fraction")
 #: Plant integrators (:class:`ocp_crane.Plant` ``method``).
 PLANT_INTEGRATORS = ("etdrk4", "rk4")
-#: Most draws per (scenario, controller): 100,000 paired runs resolve any difference a
-#: campaign can show; more only fills the disk (the plan, the draws and the rows are in memory).
+#: Most draws per (scenario, controller). At the cap, examples/paper_claims.toml is 2e6 runs: its plan
+#: takes 182 MiB (measured), its runs table about 1.5 GiB (766 MiB measured at 1e6 runs) and its statistics
+#: about 80 s CPU per metric; ten times more would need about 17 GB of a 24 GB machine and 2.6 h of
+#: statistics for intervals already within 0.3 % (docs/decisions.md#campaign-stores).
 MAX_DRAWS = 100_000
 
 

@@ -16,7 +16,8 @@ migrated (:class:`studies.run.store.ResultStore`) or verified read-only.
 :class:`VerifiedIndex` is the store's record of chunk files it has verified: a resuming store
 trusts a chunk file unread only while its ``(size, mtime, ctime, inode)`` are those recorded
 when it was verified, and each record carries an HMAC under the user's key, so the index is
-untrusted input that can only save work, never make an unverified chunk count.
+untrusted input that can only save work, never make an unverified chunk count. Why, and what
+it costs at 10^6 runs: docs/decisions.md#campaign-stores.
 """
 
 from __future__ import annotations
