@@ -11,7 +11,7 @@
 
 Usage::
 
-    PYTHONPATH=. python benchmarks/bench_dask.py [--workers 1 2 4] [--draws 12] [--repeat 2] [--many 1000 4000]
+    PYTHONPATH=. python benchmarks/bench_dask.py [--workers 1 2 4] [--draws 12] [--chunk-size 2] [--repeat 2] [--many 1000 4000]
 
 Prints the load average; on a machine with fewer cores than workers the efficiency is bounded by
 cores / workers.
@@ -44,10 +44,10 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "OPENBLAS_
        "MKL_NUM_THREADS": "1"}
 
 
-def campaign(draws: int, seed: int = 3) -> Campaign:
+def campaign(draws: int, seed: int = 3, chunk_size: int = 2) -> Campaign:
     return Campaign(name="bench-dask", controllers=(ControllerSpec(name="pid"), ControllerSpec(name="proposed")),
                     scenarios=("random", "low"), draws=draws, seed=seed, plant={"n_modes": 2}, duration=10.0,
-                    chunk_size=2, parameters=(ParameterRange(name="C_a", low=0.6, high=1.0),),
+                    chunk_size=chunk_size, parameters=(ParameterRange(name="C_a", low=0.6, high=1.0),),
                     metrics=("mse", "chattering_energy"))
 
 
@@ -80,10 +80,10 @@ def wait_for_workers(client, n: int) -> None:
         time.sleep(0.1)
 
 
-def scaling(file: Path, address: str, counts, draws: int, repeat: int) -> None:
+def scaling(file: Path, address: str, counts, draws: int, repeat: int, chunk_size: int = 2) -> None:
     from distributed import Client
 
-    c = campaign(draws)
+    c = campaign(draws, chunk_size=chunk_size)
     print(f"fixed campaign: {c.n_runs} runs in {len(c.chunks())} chunks, duration 10 s, n_modes 2; "
           f"worker counts alternated {repeat} times, the best of each shown")
     walls: dict = {n: [] for n in counts}
@@ -163,6 +163,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--draws", type=int, default=12)
+    ap.add_argument("--chunk-size", type=int, default=2, help="draws per chunk of the timed campaign")
     ap.add_argument("--repeat", type=int, default=2, help="rounds over the worker counts (the best of each is shown)")
     ap.add_argument("--many", type=int, nargs="*", default=[1000, 4000],
                     help="item counts of the memory measurement (none: skip)")
@@ -175,7 +176,7 @@ def main() -> None:
 
             address = json.loads(file.read_text())["address"]
             if args.workers:
-                scaling(file, address, args.workers, args.draws, args.repeat)
+                scaling(file, address, args.workers, args.draws, args.repeat, args.chunk_size)
             if args.many:
                 print(f"scheduler memory, items of {CHUNK_BYTES} B (a pickled chunk's size, `len` on 2 workers):")
                 memory(file, address, scheduler.pid, args.many)
