@@ -31,10 +31,11 @@ resamples = 100
 """
 
 
-def test_preview_labels_mark_the_controllers_that_preview_and_none_sample_by_sample():
+def test_preview_labels_mark_the_controllers_that_preview_and_sample_by_sample_say_so():
     names = ["pid", "nmpc", "lq-preview"]
     assert preview_labels(names) == {"pid": "pid", "nmpc": "nmpc (preview)", "lq-preview": "lq-preview (preview)"}
-    assert preview_labels(names, "sample") == {n: n for n in names}
+    # sample by sample, a controller that could preview is held to the current sample: its label says so
+    assert preview_labels(names, "sample") == {"pid": "pid", "nmpc": "nmpc (sample)", "lq-preview": "lq-preview (sample)"}
     assert preview_note(preview_labels(names, "sample")) is None
     assert preview_note(preview_labels(names)).startswith("  nmpc (preview), lq-preview (preview): sees the reference")
     table = pd.DataFrame({"controller": ["nmpc", "pid"], "baseline": ["pid", "pid"], "x": [1.0, 2.0]})

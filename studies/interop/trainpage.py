@@ -14,10 +14,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-__all__ = ["heldout_comparison", "verdicts", "learned_controllers_page", "learning_curve_figure", "TABLE_METRICS"]
+__all__ = ["heldout_comparison", "verdicts", "learned_controllers_page", "learning_curve_figure", "LEARNED_TABLE_METRICS"]
 
 #: The held-out table's metrics: (column, unit).
-TABLE_METRICS = (("mse", "m²"), ("chattering_energy", "N²/s"), ("saturation_fraction", "-"),
+LEARNED_TABLE_METRICS = (("mse", "m²"), ("chattering_energy", "N²/s"), ("saturation_fraction", "-"),
                  ("compute_time_mean", "s"))
 
 
@@ -35,7 +35,7 @@ def heldout_comparison(tuning, controllers):
     Returns
     -------
     table : pandas.DataFrame
-        One row per controller and scenario: the means of :data:`TABLE_METRICS` over the draws
+        One row per controller and scenario: the means of :data:`LEARNED_TABLE_METRICS` over the draws
         (MSE [m²], chattering energy [N²/s], saturation fraction [-], compute time per step [s]),
         ``failed`` (runs not ``ok``) and ``objective`` (:meth:`studies.tuning.Objective.value`
         of the controller's runs of that scenario).
@@ -46,14 +46,14 @@ def heldout_comparison(tuning, controllers):
 
     from ..run import execute_campaign
 
-    metrics = tuple(dict.fromkeys(tuple(tuning.objective.metrics) + tuple(m for m, _ in TABLE_METRICS)))
+    metrics = tuple(dict.fromkeys(tuple(tuning.objective.metrics) + tuple(m for m, _ in LEARNED_TABLE_METRICS)))
     campaign = tuning.heldout.inside().campaign(f"{tuning.name}-learned", _specs(controllers), metrics)
     runs = execute_campaign(campaign).runs
     rows = []
     for (ctrl, sc), g in runs.groupby(["controller", "scenario"], sort=False):
         summary = tuning.objective.summarize(g)
         rows.append({"controller": ctrl, "scenario": sc,
-                     **{m: float(g[m].mean()) for m, _ in TABLE_METRICS},
+                     **{m: float(g[m].mean()) for m, _ in LEARNED_TABLE_METRICS},
                      "failed": summary["failed"], "objective": tuning.objective.value(summary)})
     return pd.DataFrame(rows), runs
 
