@@ -410,8 +410,8 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
     return failed
 
 
-@pytest.mark.slow
 def test_three_crane_tune_processes_on_one_output_folder_share_its_journal(tmp_path):
+    # three `crane tune` processes as a user starts them, one killed (about 8 s: in the default suite)
     _three_crane_tune_one_killed(tmp_path)
 
 
