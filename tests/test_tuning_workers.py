@@ -317,7 +317,6 @@ def postgres():
         shutil.rmtree(folder, ignore_errors=True)
 
 
-@pytest.mark.slow
 def test_three_workers_started_at_once_on_a_fresh_postgresql_database_end_at_the_plan_with_one_killed(
         tmp_path, postgres):
     _three_workers_one_killed(tmp_path, postgres)
