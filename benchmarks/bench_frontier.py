@@ -3,6 +3,10 @@
 to it, and which scenarios discriminate (docs/results.md#frontier).
 
     PYTHONPATH=$PWD python benchmarks/bench_frontier.py [--grid fast|full] [--nmpc] [--write] [--stored]
+        [--gains FILE ...]
+
+``--gains`` adds tuned gains (files written by ``crane tune``), each labelled ``<controller>-tuned``
+as in ``crane compare --gains``, next to the defaults.
 
 ``--stored`` reads the fast-grid frontiers from docs/frontiers_fast.json (seeded into a temporary
 cache and validated by replay, as the default suite and the docs' fast profile do) instead of
@@ -25,6 +29,7 @@ from pathlib import Path
 
 from studies.analysis import frontier as FR
 from studies.analysis import frontier_distances as FD
+from studies.cli.compare import _tuned_specs
 from studies.run import run_study
 
 HERE = Path(__file__).resolve().parent
@@ -37,6 +42,8 @@ def main(argv=None):
     ap.add_argument("--write", action="store_true", help="write docs/frontiers_fast.json (fast grid)")
     ap.add_argument("--cases", nargs="*", default=None)
     ap.add_argument("--rekey", action="store_true", help="re-replay the fixture's inputs (rounding-level plant change)")
+    ap.add_argument("--gains", nargs="+", type=Path, default=(), metavar="FILE",
+                    help="tuned-gains files (crane tune): each adds <controller>-tuned next to the defaults")
     ap.add_argument("--stored", action="store_true",
                     help="read the frontiers from docs/frontiers_fast.json (fast grid, validated by replay), no solve")
     ap.add_argument("--add-cached", nargs="+", default=None, metavar="CASE",
@@ -48,7 +55,7 @@ def main(argv=None):
         return add_cached(args.add_cached)
     grid = FR.FAST_GRID if args.grid == "fast" else FR.FULL_GRID
     print(f"load average {os.getloadavg()}")
-    controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if args.nmpc else [])
+    controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if args.nmpc else []) + _tuned_specs(args.gains)
     if args.stored and (args.write or args.grid != "fast"):
         raise SystemExit("--stored reads the fast grid's stored frontiers: not with --write or --grid full")
     fixture = []
