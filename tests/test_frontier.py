@@ -145,7 +145,7 @@ def test_drag_free_frontier_is_a_proven_floor_below_every_controller(frontiers, 
 def test_discrimination_rule(study):
     d = FD.discrimination(study.runs).set_index("scenario")
     assert not d.loc["none-v1", "discriminating"], d     # the paper's step: saturated, every controller alike
-    assert d.loc["move-0.3-20s-v1", "discriminating"], d  # a new scenario (the move family's smallest move)
+    assert d.loc["move-0.3-v1", "discriminating"], d      # a new scenario (the move family's smallest move)
     assert d.loc["sea-stand-in-v1", "discriminating"], d
     assert (d.controllers == len(FD.SHIPPED_FAST)).all()
     with pytest.raises(ValueError, match="threshold"):

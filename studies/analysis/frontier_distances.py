@@ -59,9 +59,8 @@ FRONTIER_COLUMNS = ("frontier_mse", "frontier_excess_mse", "frontier_excess_mse_
 def frontier_cases() -> dict:
     """``{name: Scenario}``: the runs the yardstick is shown and tested on (each scenario's first seed).
 
-    The paper's step (``none-v1``); ``move-0.3-20s-v1``, the first 20 s of the move family's
-    smallest move (``move-0.3-v1``: 0.3 m, which the actuator never saturates on, with one sample
-    of delay; a 60 s frontier costs tens of minutes of solves, 20 s about as much as the step);
+    The paper's step (``none-v1``); ``move-0.3-v1``, the move family's smallest move (0.3 m,
+    which the actuator never saturates on, one sample of delay, 60 s);
     ``sea-stand-in-v1``, a stand-in for the sea-state regulation scenarios, which have no stored
     frontier yet (a 0.3 m move and a 100 N force near the 0.6 Hz pendulum mode distributed along
     the load: rejecting it decides the MSE, not the saturated transient); ``qp-v1``, drag-free with
@@ -72,15 +71,12 @@ def frontier_cases() -> dict:
     from ..experiment import Disturbance, Step, get_scenario
 
     step = get_scenario("none-v1")
-    small = get_scenario("move-0.3-v1")
-    small = small.with_(name="move-0.3-20s-v1", duration=20.0, description=f"the first 20 s of move-0.3-v1: "
-                        f"{small.description.replace(', 60 s', '')}")
     sea = step.with_(name="sea-stand-in-v1", reference=Step(target=0.3),
                      disturbance=Disturbance(name="resonant", sines=(Sinusoid(100.0, 0.6),), entry="distributed"),
                      description="stand-in: 0.3 m move, 100 N at 0.6 Hz distributed on the load")
     qp = step.with_(name="qp-v1", duration=6.0, plant=CraneParams(n_modes=1, C_d=0.0),
                     description="drag-free, one mode, 6 s: the frontier problem is a convex QP")
-    return {"none-v1": step, "move-0.3-20s-v1": small, "sea-stand-in-v1": sea, "qp-v1": qp}
+    return {"none-v1": step, "move-0.3-v1": get_scenario("move-0.3-v1"), "sea-stand-in-v1": sea, "qp-v1": qp}
 
 
 
