@@ -1,4 +1,4 @@
-"""The hindsight trade-off frontier of the paper's step and the stand-in scenarios: its points
+"""The hindsight trade-off frontier of the reference cases (frontier_distances.frontier_cases): its points
 (lambda, MSE, activity, sway), its cost cold and cached, every shipped controller's distance
 to it, and which scenarios discriminate (docs/results.md#frontier).
 
