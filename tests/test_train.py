@@ -6,6 +6,7 @@ reloads and runs in crane compare."""
 from __future__ import annotations
 
 import json
+import re
 import os
 import signal
 import subprocess
@@ -172,3 +173,92 @@ def test_killed_with_sigkill_and_restarted_ends_with_the_same_policy(uninterrupt
     assert done.returncode == 0, done.stderr
     assert (out / "policy.safetensors").read_bytes() == _weights(whole)
     assert json.loads((out / CHECKPOINT).read_text())["iteration"] == 4
+
+
+# -- training seeds as bands, deadline misses, both information settings ----------------------
+def _two_seeds_doc():
+    """The tiny file with seeds = [0, 1] (and nothing else changed)."""
+    import tomllib
+
+    doc = tomllib.loads(TINY.read_text())
+    doc["train"].pop("seed")
+    doc["train"].update(seeds=[0, 1])
+    return doc
+
+
+def test_seeds_give_one_training_per_seed_with_the_one_seed_files_hash():
+    from studies.interop.training import per_seed
+
+    tf = parse_train_file(_two_seeds_doc(), source="t.toml", base=ROOT / "examples")
+    runs = per_seed(tf)
+    assert [r.settings.seed for r in runs] == [0, 1] and all(not r.settings.seeds for r in runs)
+    assert [r.output for r in runs] == [tf.output / "seed-0", tf.output / "seed-1"]
+    # seed 0's training is the one of the shipped one-seed file (the same hash: the same checkpoints and policy)
+    assert runs[0].config_hash == load_train_file(TINY).config_hash == (
+        "79c25bb6e7f0065c702a3578c78ced6673840558d9a618454f69f7b1f2f88151")
+    assert runs[1].config_hash != runs[0].config_hash
+    assert per_seed(load_train_file(TINY)) == [load_train_file(TINY)]
+    with pytest.raises(ValueError, match="train each of per_seed"):
+        train(tf, progress=False)
+    for bad, msg in (({"seed": 0}, "seed and seeds are both given"), ({"seeds": []}, "seeds = [] is not allowed"),
+                     ({"seeds": [1, 1]}, "seeds = [1, 1] is not allowed: must be up to 64 distinct")):
+        doc = _two_seeds_doc()
+        doc["train"].update(bad)
+        with pytest.raises(TrainFileError, match=re.escape(msg)):
+            parse_train_file(doc, source="t.toml")
+
+
+def test_the_curve_bands_are_the_median_lowest_and_highest_over_seeds():
+    import pandas as pd
+
+    from studies.interop.training import curve_bands
+
+    curve = pd.DataFrame({"seed": [0, 0, 1, 1, 2, 2], "simulated_seconds": [0.0, 16.0] * 3,
+                          "heldout_objective": [3.0, 1.0, 5.0, 2.0, 4.0, 0.5]})
+    b = curve_bands(curve)
+    assert b.simulated_seconds.tolist() == [0.0, 16.0] and b.seeds.tolist() == [3, 3]
+    assert b["median"].tolist() == [4.0, 1.0] and b.low.tolist() == [3.0, 0.5] and b.high.tolist() == [5.0, 2.0]
+
+
+def test_crane_train_with_two_seeds_sample_by_sample_writes_bands_and_deadline_misses(tmp_path, capsys):
+    import pandas as pd
+
+    from studies.cli import main
+
+    cfg = tmp_path / "two.toml"
+    cfg.write_text(TINY.read_text().replace("seed = 0\n", "seeds = [0, 1]\n").replace("budget = 640.0", "budget = 16.0")
+                   .replace("evaluate_every = 10", "evaluate_every = 1"))
+    assert main(["train", str(cfg), "--output", str(tmp_path / "o"), "--quiet", "--information", "sample"]) == 0
+    text = capsys.readouterr().out
+    assert "2 training seeds [0, 1], one training each" in text and "over the 2 seeds: final held-out" in text
+    out = tmp_path / "o"
+    curve, heldout = pd.read_csv(out / "curve.csv"), pd.read_csv(out / "heldout.csv")
+    assert sorted(curve.seed.unique()) == [0, 1] and curve.groupby("seed").size().tolist() == [2, 2]
+    assert (out / "learning_curve.png").stat().st_size > 0
+    for s in (0, 1):
+        assert load_policy_file(out / f"seed-{s}" / "policy.toml")[1]["training"]["seed"] == s
+        assert pd.read_csv(out / f"seed-{s}" / "curve.csv").heldout_objective.tolist() == \
+            curve[curve.seed == s].heldout_objective.tolist()
+    assert set(heldout.information) == {"sample"} and sorted(heldout.seed.unique()) == [0, 1]
+    # a deadline miss is a step whose compute time exceeds dt: a run misses iff its slowest step does
+    dt = load_train_file(TINY).tuning.training_campaign().scenario("none").dt
+    assert heldout.deadline_miss_fraction.between(0.0, 1.0).all()
+    assert ((heldout.deadline_miss_fraction > 0) == (heldout.compute_time_max > dt)).all()
+
+
+def test_a_policy_is_judged_the_same_in_both_information_settings_a_previewing_controller_not(uninterrupted):
+    from studies.interop.policy import policy_spec
+    from studies.interop.trainpage import heldout_comparison
+
+    tf, out = uninterrupted
+    spec = policy_spec(out["mlp"], name="agent", actions="normalised")
+    # the reference switches at 9 s (a constant one gives a previewing controller nothing to see ahead)
+    tuning = replace(tf.tuning, heldout=replace(tf.tuning.heldout, scenarios=("switch-none",), duration=12.0))
+    tables = {i: heldout_comparison(replace(tuning, information=i), [spec, "lq-preview"])[0].set_index(
+        ["controller", "scenario"]) for i in ("preview", "sample")}
+    p, s = tables["preview"], tables["sample"]
+    assert set(p.information) == {"preview"} and set(s.information) == {"sample"}
+    assert (p.loc["agent", "mse"] == s.loc["agent", "mse"]).all()  # bit for bit: it sees the current sample only
+    assert (p.loc["agent", "objective"] == s.loc["agent", "objective"]).all()
+    assert (p.loc["lq-preview", "mse"] != s.loc["lq-preview", "mse"]).all()
+    assert p.deadline_miss_fraction.between(0.0, 1.0).all()

@@ -9,7 +9,7 @@ checked by the tuning file's rules, :mod:`studies.tuning.file`)::
     name = "train-tiny"
     algorithm = "ppo"            # ppo or sac
     budget = 480.0               # simulated closed-loop seconds of experience [s]
-    seed = 0
+    seed = 0                     # or seeds = [0, 1, 2]: one training (and policy file) per seed
     hidden = [64, 64]            # the actor's and the critic's hidden layers
     learning_rate = 3e-4
     batch_size = 64              # PPO: minibatch of a rollout; SAC: sampled from the replay buffer
@@ -30,7 +30,11 @@ checked by the tuning file's rules, :mod:`studies.tuning.file`)::
     tau = 0.005                  # soft update of the target critics
     gradient_steps = 1           # updates per environment step of every copy
 
-A key of the other algorithm is an error (one line), not ignored.
+A key of the other algorithm is an error (one line), not ignored. With ``seeds`` (instead of
+``seed``) every seed is a training of its own (:func:`per_seed`: its folder ``seed-<s>`` in the
+output folder, its checkpoints, its policy file, its configuration hash: the one of the same file
+with ``seed = s``); the learning curve then draws the median and the band (lowest to highest) over
+the seeds (:func:`curve_bands`).
 
 How it trains (:func:`train`). Every training draw (scenario x parameter draw x run seed, the
 ones :meth:`studies.tuning.Tuning.training_campaign` runs) is one copy of a
@@ -70,7 +74,7 @@ import numpy as np
 from ..experiment import Checker, TomlFileError, config_hash, first_line, read_toml, stays_inside
 
 __all__ = ["TrainSettings", "TrainFile", "TrainFileError", "load_train_file", "train", "DrawsVecEnv",
-           "heldout_judgement", "TRAIN_ALGORITHMS"]
+           "heldout_judgement", "TRAIN_ALGORITHMS", "per_seed", "curve_bands"]
 
 #: What ``[train] algorithm`` may name.
 TRAIN_ALGORITHMS = ("ppo", "sac")
@@ -83,6 +87,7 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")
 _TOP = {"train": ("table", True), "parameters": ("table", False), "plant": ("table", False),
         "training": ("table", True), "heldout": ("table", True), "objective": ("table", False)}
 _TRAIN = {"name": ("str", True), "algorithm": ("str", False), "budget": ("float", True), "seed": ("int", False),
+          "seeds": ("any", False),
           "hidden": ("any", False), "learning_rate": ("float", False), "n_epochs": ("int", False),
           "batch_size": ("int", False), "gamma": ("float", False), "gae_lambda": ("float", False),
           "ent_coef": ("float", False), "clip_range": ("float", False), "log_std_init": ("float", False),
@@ -113,6 +118,7 @@ class TrainSettings:
     budget: float
     algorithm: str = "ppo"
     seed: int = 0
+    seeds: tuple = ()
     hidden: tuple = (64, 64)
     learning_rate: float = 3e-4
     n_epochs: int = 10
@@ -139,6 +145,15 @@ class TrainSettings:
                              f"{', '.join(TRAIN_ALGORITHMS)}")
         _in("TrainSettings", "budget", self.budget, 0.0, 1e9, open_low=True)
         _in("TrainSettings", "seed", self.seed, 0, 2**32 - 1, integer=True)
+        seeds = tuple(self.seeds) if isinstance(self.seeds, (list, tuple)) else None
+        if seeds is None or len(seeds) > 64 or len(set(seeds)) != len(seeds) or not all(
+                isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= 2**32 - 1 for x in seeds):
+            raise ValueError(f"TrainSettings.seeds = {self.seeds!r} is not allowed: must be up to 64 distinct "
+                             "integers in [0, 4294967295]")
+        if seeds and self.seed != seeds[0]:
+            raise ValueError(f"TrainSettings.seed = {self.seed!r} is not allowed with seeds: give one of seed and "
+                             "seeds")
+        object.__setattr__(self, "seeds", seeds)
         hidden = tuple(self.hidden) if isinstance(self.hidden, (list, tuple)) else None
         if not hidden or len(hidden) > 8 or not all(isinstance(h, int) and not isinstance(h, bool) and 1 <= h <= 4096
                                                     for h in hidden):
@@ -165,7 +180,8 @@ class TrainSettings:
 
     def to_config(self) -> dict:
         """Plain values of the keys this algorithm uses (the policy file's ``[training]`` table)."""
-        c = {k: v for k, v in asdict(self).items() if ONLY_FOR.get(k, self.algorithm) == self.algorithm}
+        c = {k: v for k, v in asdict(self).items()
+             if ONLY_FOR.get(k, self.algorithm) == self.algorithm and k != "seeds"}  # one seed's training
         c["hidden"] = list(self.hidden)
         return c
 
@@ -204,6 +220,12 @@ def parse_train_file(doc: dict, *, source: str = "<train>", base=".") -> TrainFi
     tr = doc["train"]
     ck.keys("[train]", tr, _TRAIN)
     kw = {k: v for k, v in tr.items() if k != "output"}
+    if "seeds" in kw:
+        if "seed" in kw:
+            ck.fail("[train]", "seed and seeds are both given: give one (seeds = [..] trains one policy per seed)")
+        if not isinstance(kw["seeds"], list) or not kw["seeds"]:
+            ck.value("[train]", "seeds", kw["seeds"], "must be a non-empty list of integers")
+        kw["seed"] = kw["seeds"][0]
     algorithm = kw.get("algorithm", "ppo")
     for k in kw:
         if ONLY_FOR.get(k, algorithm) != algorithm and algorithm in TRAIN_ALGORITHMS:
@@ -236,6 +258,37 @@ def parse_train_file(doc: dict, *, source: str = "<train>", base=".") -> TrainFi
               "training": tuning.training.to_config(), "heldout": tuning.heldout.to_config(),
               "objective": tuning.objective.to_config()}
     return TrainFile(settings=settings, tuning=tuning, output=output, source=source, config=config)
+
+
+def per_seed(tf: TrainFile) -> list[TrainFile]:
+    """One :class:`TrainFile` per training seed: ``[tf]`` for a file with one ``seed``; with
+    ``seeds``, the file with ``seed = s`` writing into ``<output>/seed-<s>`` for every ``s``."""
+    s = tf.settings
+    if not s.seeds:
+        return [tf]
+    from dataclasses import replace
+
+    return [replace(tf, settings=replace(s, seed=x, seeds=()), output=Path(tf.output) / f"seed-{x}",
+                    config={**tf.config, "train": {**tf.config["train"], "seed": x}}) for x in s.seeds]
+
+
+def curve_bands(curve):
+    """The learning curve over training seeds: per evaluation, the median and the band.
+
+    Parameters
+    ----------
+    curve : pandas.DataFrame
+        Rows of :func:`train`'s ``curve`` with a ``seed`` column (one training per seed; the same
+        evaluation points, as the seeds share the plan).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Per ``simulated_seconds`` [s]: ``median``, ``low`` and ``high`` (the lowest and the highest
+        held-out objective over the seeds [-]) and ``seeds`` (how many seeds have that point).
+    """
+    g = curve.groupby("simulated_seconds", sort=True).heldout_objective
+    return (g.agg(median="median", low="min", high="max", seeds="size").reset_index())
 
 
 # -- the environment Stable-Baselines3 steps ---------------------------------------------------
@@ -359,7 +412,8 @@ def heldout_judgement(tuning, policy, name: str, *, metrics=()):
 
     spec = policy_spec(policy, name=name, actions="normalised")
     names = tuple(dict.fromkeys(tuple(tuning.objective.metrics) + tuple(metrics)))
-    campaign = tuning.heldout.inside().campaign(f"{tuning.name}-heldout", [spec], names)
+    campaign = tuning.heldout.inside().campaign(f"{tuning.name}-heldout", [spec], names,
+                                                information=tuning.information)
     runs = execute_campaign(campaign).runs
     summary = tuning.objective.summarize(runs)
     return tuning.objective.value(summary), summary, runs
@@ -576,6 +630,9 @@ def train(tf: TrainFile, *, workers: int = 1, progress: bool = True, stop_after:
 
     from .policyfile import from_sb3, save_policy
 
+    if tf.settings.seeds:
+        raise ValueError(f"train: {tf.settings.name!r} has {len(tf.settings.seeds)} training seeds: train each of "
+                         "per_seed(tf)")
     say = log or (lambda line: None)
     torch.set_num_threads(int(workers))
     folder = Path(tf.output)

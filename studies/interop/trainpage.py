@@ -18,7 +18,7 @@ __all__ = ["heldout_comparison", "verdicts", "learned_controllers_page", "learni
 
 #: The held-out table's metrics: (column, unit).
 LEARNED_TABLE_METRICS = (("mse", "m²"), ("chattering_energy", "N²/s"), ("saturation_fraction", "-"),
-                 ("compute_time_mean", "s"))
+                         ("compute_time_mean", "s"), ("deadline_miss_fraction", "-"))
 
 
 def heldout_comparison(tuning, controllers):
@@ -27,7 +27,8 @@ def heldout_comparison(tuning, controllers):
     Parameters
     ----------
     tuning : studies.tuning.Tuning
-        Its ``heldout`` draws (inside the parameter box) and objective.
+        Its ``heldout`` draws (inside the parameter box), objective and information setting
+        (``replace(tuning, information="sample")`` judges every controller sample by sample).
     controllers : sequence of str or ControllerSpec
         Registered names (their defaults) or specs: a policy's (:func:`~studies.interop.policy.policy_spec`,
         :func:`~studies.interop.policyfile.policy_file_spec`), tuned gains.
@@ -36,8 +37,9 @@ def heldout_comparison(tuning, controllers):
     -------
     table : pandas.DataFrame
         One row per controller and scenario: the means of :data:`LEARNED_TABLE_METRICS` over the draws
-        (MSE [m²], chattering energy [N²/s], saturation fraction [-], compute time per step [s]),
-        ``failed`` (runs not ``ok``) and ``objective`` (:meth:`studies.tuning.Objective.value`
+        (MSE [m²], chattering energy [N²/s], saturation fraction [-], compute time per step [s],
+        deadline misses: the fraction of steps whose compute time exceeds the period ``dt`` [-]),
+        ``information`` (``tuning.information``, the setting the campaign ran in), ``failed`` (runs not ``ok``) and ``objective`` (:meth:`studies.tuning.Objective.value`
         of the controller's runs of that scenario).
     runs : pandas.DataFrame
         The campaign's rows.
@@ -47,12 +49,13 @@ def heldout_comparison(tuning, controllers):
     from ..run import execute_campaign
 
     metrics = tuple(dict.fromkeys(tuple(tuning.objective.metrics) + tuple(m for m, _ in LEARNED_TABLE_METRICS)))
-    campaign = tuning.heldout.inside().campaign(f"{tuning.name}-learned", _specs(controllers), metrics)
+    campaign = tuning.heldout.inside().campaign(f"{tuning.name}-learned", _specs(controllers), metrics,
+                                                information=tuning.information)
     runs = execute_campaign(campaign).runs
     rows = []
     for (ctrl, sc), g in runs.groupby(["controller", "scenario"], sort=False):
         summary = tuning.objective.summarize(g)
-        rows.append({"controller": ctrl, "scenario": sc,
+        rows.append({"controller": ctrl, "scenario": sc, "information": tuning.information,
                      **{m: float(g[m].mean()) for m, _ in LEARNED_TABLE_METRICS},
                      "failed": summary["failed"], "objective": tuning.objective.value(summary)})
     return pd.DataFrame(rows), runs
@@ -111,17 +114,29 @@ def verdicts(table, name: str, *, trained_on=()) -> list[str]:
 
 
 def learning_curve_figure(curve, path, name):
-    """The held-out objective against the simulated seconds of experience (``curve``: the rows of
-    :func:`~studies.interop.training.train`'s ``curve``), saved to ``path``; returns ``path``."""
+    """The held-out objective against the simulated seconds of experience, saved to ``path``; returns ``path``.
+
+    ``curve``: the rows of :func:`~studies.interop.training.train`'s ``curve``; with a ``seed``
+    column of several training seeds, the median over the seeds and the band from the lowest to
+    the highest (:func:`~studies.interop.training.curve_bands`).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .training import curve_bands
+
+    n = int(curve["seed"].nunique()) if "seed" in curve else 1
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(curve["simulated_seconds"], curve["heldout_objective"], "o-", label=name)
+    if n > 1:
+        b = curve_bands(curve)
+        ax.fill_between(b.simulated_seconds, b.low, b.high, alpha=0.3, label=f"lowest to highest of {n} seeds")
+        ax.plot(b.simulated_seconds, b["median"], "o-", label=f"{name}: median")
+    else:
+        ax.plot(curve["simulated_seconds"], curve["heldout_objective"], "o-", label=name)
     ax.set(xlabel="simulated closed-loop seconds of experience [s]", ylabel="held-out objective",
-           title="learning curve (one training seed)")
+           title=f"learning curve ({n} training seed{'s' if n > 1 else ''})")
     ax.set_yscale("log")
     ax.grid(alpha=0.3)
     ax.legend()
@@ -190,7 +205,9 @@ def learned_controllers_page(config, folder, *, controllers=(), tuning_budget=No
         f"`crane train {Path(config).name}` (configuration {tf.config_hash[:12]}) on the {p['draws']} training draws "
         f"({', '.join(f'`{x}`' for x in trained_on)}), then judged like every controller: a policy file in a "
         "campaign, on held-out draws it never saw (the environment's conventions: `studies.interop.conventions`; "
-        "the training: `crane train --help`). This is the docs' small training, not a converged policy: a "
+        "the training: `crane train --help`). The policy observes the current sample of the reference only, so its "
+        f"runs are the same in both information settings; the tables below are in the "
+        f"`{tf.tuning.information}` setting (`crane train --information`, docs/decisions.md#information-settings). This is the docs' small training, not a converged policy: a "
         "release trains `examples/train_paper.toml`.", "",
         f"**Training**: {p['rollouts']} rollouts of {p['steps_per_rollout']} steps = {p['timesteps']} environment "
         f"steps, {p['simulated_seconds']:g} simulated closed-loop seconds.{budget} "
@@ -203,7 +220,8 @@ def learned_controllers_page(config, folder, *, controllers=(), tuning_budget=No
         *[f"- {v}" for v in verdicts(table, name, trained_on=trained_on)], "",
         f"## Held-out draws ({tf.tuning.heldout.draws} per scenario, default gains for the controllers)", "",
         "Means over the draws: MSE [m²], chattering energy [N²/s], saturation fraction [-], compute time per "
-        "control step [s] (this machine, this build); `objective` is the file's objective on the scenario's runs.",
+        "control step [s] (this machine, this build), `deadline_miss_fraction` [-] the fraction of steps whose "
+        "compute time exceeds the sample period dt; `objective` is the file's objective on the scenario's runs.",
         "", to_markdown(table), ""]
     if frontier_grid is not None:
         lines += _frontier_section(out["mlp"], name, () if frontier_runs is not None else controllers,
