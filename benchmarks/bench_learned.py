@@ -15,7 +15,9 @@ median ``frontier_excess_mse`` [-] and ``frontier_epsilon`` [decades] over the r
 (the first is undefined where a run's chattering energy is below the frontier's smallest). Compute times depend on the machine's
 load: the load average is printed. ``--information sample`` runs everything sample by sample
 (docs/decisions.md#information-settings): previewing controllers are marked ``(sample)`` and their
-rows change; a policy sees only the current sample, so its rows stay the same.
+rows change where the reference changes ahead of them (target switching; on a step at t = 0, the
+held-out scenarios of the shipped training files, the two settings coincide); a policy sees only
+the current sample, so its rows stay the same (but for the compute times).
 """
 
 from __future__ import annotations
@@ -76,7 +78,8 @@ def main():
           f"{', '.join(tf.tuning.heldout.scenarios)} (training: {', '.join(tf.tuning.training.scenarios)})")
     could = [c.label for c in specs if display_label(c).endswith(" (preview)")]
     print(f"information setting {args.information}; previewing controllers: {', '.join(could) or 'none'}"
-          + ("" if args.information == "preview" or not could else " (held to the current sample here)")
+          + ("" if args.information == "preview" or not could else " (held to the current sample here; on a step "
+                                                                   "at t = 0 the settings coincide)")
           + "; a learned policy sees only the current sample (its rows are the same in both settings)")
     print(to_markdown(relabel(per, labels)))
     print()

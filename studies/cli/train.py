@@ -53,7 +53,8 @@ def add_commands(subparsers) -> None:
                    help="torch threads (default 1: the training is then bit-reproducible)")
     p.add_argument("--information", choices=("preview", "sample"), default="preview",
                    help="the information setting of the held-out judgement (docs/decisions.md#information-settings; "
-                        "the policy sees only the current sample: its runs are the same in both)")
+                        "the policy sees only the current sample: its runs are the same in both; "
+                        "benchmarks/bench_learned.py --information judges previewing controllers beside it)")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     p.add_argument("--format", choices=FIGURE_FORMATS, default="png", help="figure format (default png)")
     p.add_argument("--no-figures", action="store_true", help="skip the learning-curve figure")
