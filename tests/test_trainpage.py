@@ -29,6 +29,10 @@ def test_the_verdicts_are_the_tables_ranks_ratios_and_ranges():
     assert lines[3] == "Mean chattering energy 5: above all of them (the controllers: 1 to 2)."
     assert lines[4] == "Mean saturation fraction 0.2: within their range (the controllers: 0.1 to 0.3)."
     assert lines[5] == "Mean compute time per step 1e-05: below all of them (the controllers: 2e-05 to 3e-05)."
+    assert len(lines) == 6  # no deadline-miss column: no sentence on it
+    t = _table().assign(deadline_miss_fraction=lambda d: d.controller.map({"agent": 0.0, "pid": 0.0, "lqr": 0.25}))
+    assert verdicts(t, "agent", trained_on=("none",))[6] == (
+        "Mean deadline-miss fraction (steps whose compute time > dt) 0: within their range (the controllers: 0 to 0.25).")
 
 
 def test_a_failed_run_is_said_not_ranked():

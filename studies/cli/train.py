@@ -45,7 +45,9 @@ def add_commands(subparsers) -> None:
         description="Train a Stable-Baselines3 PPO or SAC policy on the training draws of the file (the tuning file's "
                     "[training] rules), its budget in simulated closed-loop seconds; resumable (checkpoints in "
                     "the output folder). Writes a policy file for crane compare --gains, the learning curve and "
-                    "the held-out runs. See studies/interop/training.py or examples/train_paper.toml.")
+                    "the held-out runs (compute time per step, deadline misses). [train] seeds = [..] trains one policy per "
+                    "seed (in seed-<s>/) and draws the learning curve as the median and band over the seeds. See "
+                    "studies/interop/training.py or examples/train_paper.toml.")
     p.add_argument("config", metavar="CONFIG.toml", help="the training file")
     p.add_argument("--output", default=None, metavar="DIR",
                    help="output folder (default: the file's [train] output, else results/train/<name>)")

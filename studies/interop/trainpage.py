@@ -72,8 +72,8 @@ def verdicts(table, name: str, *, trained_on=()) -> list[str]:
 
     Per scenario: its rank by MSE among the controllers and its MSE against the best one's, and
     whether the scenario was in its training; then how its MSE moves from the scenarios in its
-    training to the others (beside the controllers' same ratio), and its chattering, saturation and
-    compute time per step against the controllers' range. Pure: the same table gives the same sentences.
+    training to the others (beside the controllers' same ratio), and its chattering, saturation,
+    compute time per step and deadline misses (where the table has them) against the controllers' range. Pure: the same table gives the same sentences.
     """
     out = []
     others = table[table.controller != name]
@@ -105,7 +105,10 @@ def verdicts(table, name: str, *, trained_on=()) -> list[str]:
                    f"controllers: {lo:.3g}x to {hi:.3g}x).")
     if not mine.empty and not rest.empty:
         for col, what in (("chattering_energy", "chattering energy"), ("saturation_fraction", "saturation fraction"),
-                          ("compute_time_mean", "compute time per step")):
+                          ("compute_time_mean", "compute time per step"),
+                          ("deadline_miss_fraction", "deadline-miss fraction (steps whose compute time > dt)")):
+            if col not in table:
+                continue
             per = rest.groupby("controller")[col].mean()
             v, lo, hi = float(mine[col].mean()), float(per.min()), float(per.max())
             where = "below all of them" if v < lo else "above all of them" if v > hi else "within their range"
