@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field
 
 import numpy as np
 
@@ -162,6 +162,52 @@ class Result:
     mse_floor: float | None = None
     invalid: str | None = None
     meta: dict = field(default_factory=dict)
+
+    @classmethod
+    def batch(cls, common: dict, runs: list) -> list:
+        """One :class:`Result` per entry of ``runs``, without the per-field work of ``__init__``.
+
+        Parameters
+        ----------
+        common : dict
+            Fields shared by every run (the same objects in each: arrays must be read-only).
+        runs : list of dict
+            Each run's own fields; every dict has the same keys. ``common`` and a run's keys
+            together name every field without a default (the defaults fill the rest;
+            ``meta`` is a fresh dict per run unless given).
+
+        The field names are checked once for the whole batch (ValueError naming an unknown or
+        missing field), not once per run; the values are stored as given, as ``__init__``
+        would store them.
+        """
+        if not runs:
+            return []
+        fields_ = cls.__dataclass_fields__
+        given = set(common) | set(runs[0])
+        unknown = sorted(given - set(fields_))
+        missing = sorted(n for n, f in fields_.items() if n not in given and f.default is MISSING
+                         and f.default_factory is MISSING)
+        if unknown or missing or set(common) & set(runs[0]):
+            raise ValueError(f"Result.batch fields = {sorted(given)!r} are not allowed: unknown {unknown}, "
+                             f"missing {missing}, given twice {sorted(set(common) & set(runs[0]))}")
+        base = {n: f.default for n, f in fields_.items() if n not in given and f.default is not MISSING}
+        base.update(common)
+        fresh_meta = "meta" not in given
+        keys = set(runs[0])
+        new = object.__new__
+        out = []
+        for run in runs:
+            if run.keys() != keys:
+                raise ValueError(f"Result.batch runs' fields = {sorted(run)!r} are not allowed: must be "
+                                 f"the first run's {sorted(keys)!r}")
+            r = new(cls)
+            d = r.__dict__
+            d.update(base)
+            d.update(run)
+            if fresh_meta:
+                d["meta"] = {}
+            out.append(r)
+        return out
 
     @property
     def ok(self) -> bool:

@@ -84,3 +84,33 @@ def test_throw_raises_for_the_whole_batch(setting):
     with pytest.raises(SimulationDiverged, match="run 2 of the batch"):
         closed_loop(plant, make_controller("pid", dt=sc.dt), reference=sc.reference_array(), forcing=F,
                     seeds=seeds)
+
+
+def test_result_batch_equals_the_constructor_and_checks_its_fields_once():
+    import dataclasses
+
+    from studies.result import Outcome, Result
+
+    t = np.arange(3) * 0.1
+    common = {"controller": "pid", "scenario": "s", "u_min": -1.0, "u_max": 2.0}
+    runs = [{"time": t, "states": np.full((3, 2), i), "outputs": np.zeros((3, 6)), "measurements": np.zeros((3, 5)),
+             "reference": np.zeros((3, 3)), "inputs": np.full(3, i), "disturbance": np.zeros((3, 2)),
+             "signals": {"p": np.ones(3)}, "compute_time": np.zeros(3), "seed": i,
+             "outcome": Outcome.DIVERGED if i else Outcome.OK} for i in range(2)]
+    made = Result.batch(common, runs)
+    direct = [Result(**common, **run) for run in runs]
+    for a, b in zip(made, direct):
+        for f in dataclasses.fields(Result):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            assert type(x) is type(y) and (x is y or np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y), f.name
+    assert made[0].meta is not made[1].meta  # a fresh dict per run, as the default factory gives
+    assert made[1].ok is False and made[0].ok is True
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        made[0].seed = 3
+    with pytest.raises(ValueError, match="unknown \\['colour'\\]"):
+        Result.batch({**common, "colour": 1}, runs)
+    with pytest.raises(ValueError, match="missing \\['time'\\]"):
+        Result.batch(common, [{k: v for k, v in r.items() if k != "time"} for r in runs])
+    with pytest.raises(ValueError, match="first run's"):
+        Result.batch(common, [runs[0], {**runs[1], "status": "x"}])
+    assert Result.batch(common, []) == []

@@ -144,12 +144,12 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     matvec_rows(X, C, out=outputs[:, 0])
     # with noise the controller sees other values than the outputs: stored apart
     meas = np.empty((B, K + 1, 5)) if noise_rngs is not None else None
-    # scalar series are written time-major (a contiguous row per sample, not B strided
-    # values) and transposed once at the end
-    inputs_t = np.empty((K + 1, B))
+    # scalar series are written batch-major, one column per sample (cheaper than a
+    # time-major buffer transposed at the end: that touches twice the fresh memory)
+    inputs = np.empty((B, K + 1))
     applied = np.empty((1, B))  # the input the plant holds (a stopped run's is 0)
     ctime = np.empty(K + 1)
-    signals_t: dict[str, np.ndarray] = {}
+    signals: dict[str, np.ndarray] = {}
     alive = np.ones(B, dtype=bool)
     all_alive = True
     end = np.full(B, K + 1)  # number of valid samples per run
@@ -180,7 +180,7 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                     outcome[i] = Outcome.DIVERGED
                     end[i] = k + 1
                     alive[i] = all_alive = False
-        inputs_t[k] = u
+        inputs[:, k] = u
         ctime[k] = info.get("compute_time", np.nan) / B
         for key, val in info.items():
             if key == "compute_time":
@@ -188,10 +188,10 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
             if type(val) is not np.ndarray:
                 val = np.asarray(val)
             if val.shape == (B,):
-                series = signals_t.get(key)
+                series = signals.get(key)
                 if series is None:
-                    series = signals_t[key] = np.empty((K + 1, B), dtype=val.dtype)
-                series[k] = val
+                    series = signals[key] = np.empty((B, K + 1), dtype=val.dtype)
+                series[:, k] = val
         if k == K:
             break
         # a stopped run's input (maybe NaN) is not applied
@@ -221,8 +221,6 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
         outputs[:, :, 5] *= np.reshape(shear_scale, (-1, 1))
     if meas is None:
         meas = outputs[:, :, :5]
-    inputs = np.ascontiguousarray(inputs_t.T)
-    signals = {key: np.ascontiguousarray(val.T) for key, val in signals_t.items()}
     dist[:, K] = plant.force(time_axis[K], F[K - 1])  # the last sample, with the last period's forcing
     for arr in (states, outputs, meas, inputs, dist, ctime, time_axis, *signals.values()):
         arr.flags.writeable = False  # results are frozen; the runs share these buffers
@@ -231,14 +229,17 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     # per-run views made by iterating the batch axis, cut where a run stopped early
     series = [list(a) for a in (states, outputs, meas, inputs, dist, references)]
     signal_runs = {k_: list(v) for k_, v in signals.items()}
-    results = []
+    runs = []
     for i, n in enumerate(end.tolist()):
-        x_i, y_i, m_i, u_i, d_i, r_i = (a[i] if n == K + 1 else a[i][:n] for a in series)
-        results.append(Result(
-            time=time_axis[:n], states=x_i, outputs=y_i, measurements=m_i, reference=r_i, inputs=u_i,
-            disturbance=d_i, signals={k_: v[i] if n == K + 1 else v[i][:n] for k_, v in signal_runs.items()},
-            compute_time=ctime[:n], controller=label or controller.name, scenario=scenario,
-            seed=seeds[i], status=status[i], outcome=outcome[i], state_labels=model.state_labels,
-            output_labels=model.output_labels, u_min=controller.u_min, u_max=controller.u_max,
-            move=move, meta=dict(meta or {})))
-    return results
+        whole = n == K + 1
+        x_i, y_i, m_i, u_i, d_i, r_i = (a[i] if whole else a[i][:n] for a in series)
+        runs.append({
+            "time": time_axis if whole else time_axis[:n], "states": x_i, "outputs": y_i, "measurements": m_i,
+            "reference": r_i, "inputs": u_i, "disturbance": d_i,
+            "signals": {k_: v[i] if whole else v[i][:n] for k_, v in signal_runs.items()},
+            "compute_time": ctime if whole else ctime[:n], "seed": seeds[i], "status": status[i],
+            "outcome": outcome[i], "meta": dict(meta or {})})
+    common = {"controller": label or controller.name, "scenario": scenario, "state_labels": model.state_labels,
+              "output_labels": model.output_labels, "u_min": controller.u_min, "u_max": controller.u_max,
+              "move": move}
+    return Result.batch(common, runs)
