@@ -48,7 +48,7 @@ def test_the_journal_lock_is_exclusive_between_processes_and_dropped_when_its_ho
     holder = subprocess.Popen([sys.executable, "-c", f"""
 import sys; sys.path.insert(0, {str(Path(__file__).parents[1])!r})
 from studies.tuning.storage import FlockLock
-FlockLock({str(path)!r}).acquire(); print("held", flush=True)
+lock = FlockLock({str(path)!r}); lock.acquire(); print("held", flush=True)  # held while the object lives
 import time; time.sleep(60)
 """], stdout=subprocess.PIPE, text=True)
     try:
@@ -99,3 +99,23 @@ def test_an_older_sqlite_tuning_folder_is_copied_into_journals_and_resumes_with_
     assert [(t.number, t.params, t.values, t.user_attrs["seal"]) for t in new[:2]] == \
         [(t.number, t.params, t.values, t.user_attrs["seal"]) for t in old]
     assert [t.state.name for t in new] == ["COMPLETE"] * 3 and result.summary["trials_run"] == 1
+
+
+def test_two_backends_on_one_journal_see_each_others_appends_and_a_copy_opens_its_own_descriptors(tmp_path):
+    import pickle
+
+    path = tmp_path / "s.journal"
+    a, b = RepairingJournalBackend(str(path)), RepairingJournalBackend(str(path))
+    a.append_logs([{"op_code": 0, "a": 1}])
+    assert [g["a"] for g in b.read_logs(0)] == [1]
+    assert list(b.read_logs(1)) == []  # the file has not grown: nothing (and no read)
+    a.append_logs([{"op_code": 0, "a": 2}])
+    assert [g["a"] for g in b.read_logs(1)] == [2]
+    with open(path, "ab") as f:  # a torn line: not a log, and the next append cuts it
+        f.write(b'{"op_code": 0, "a": ')
+    assert list(b.read_logs(2)) == []
+    c = pickle.loads(pickle.dumps(a))  # another process's copy: no descriptor of this one
+    assert c._fd is None and c._lock._fd is None
+    c.append_logs([{"op_code": 0, "a": 3}])
+    assert [g["a"] for g in b.read_logs(2)] == [3]
+    assert [g["a"] for g in RepairingJournalBackend(str(path)).read_logs(0)] == [1, 2, 3]

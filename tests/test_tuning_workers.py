@@ -401,7 +401,14 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
     assert sorted(d.user_attrs["slot"] for d in done) == list(range(tuning.trials))
     # one judgement, written by one of the survivors; each says what it ran itself
     judged = [o for o, _ in outs if "wrote " in o]
-    assert len(judged) == 1 and sum("another worker" in o for o, _ in outs) == 1, [o for o, _ in outs]
+    if not judged and not failed and all("another worker" in o for o, _ in outs):
+        # the victim died between trials, after the plan was full, holding the judgement it had
+        # claimed: as its survivors say, the same command run again judges the plan
+        again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+        assert again.returncode == 0 and "wrote " in again.stdout, again.stdout + again.stderr[-2000:]
+        judged = [again.stdout]
+    else:
+        assert len(judged) == 1 and sum("another worker" in o for o, _ in outs) == 1, [o for o, _ in outs]
     assert (out / "summary.md").is_file() and not list(out.glob(".judgement-*"))
     ran = [int(re.search(r"^tuned in [\d.]+ s: (\d+) trials", o, re.M).group(1)) for o, _ in outs]
     victim = sum(t.user_attrs["worker"].split(":")[1] == str(procs[0].pid) for t in done)

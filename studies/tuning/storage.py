@@ -60,24 +60,47 @@ def _flock(path: str):
     return fd
 
 
+def _close_own(fd, pid) -> None:
+    """Close ``fd`` if this process (``pid``) opened it (a forked copy leaves its parent's alone)."""
+    if fd is not None and pid == os.getpid():
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
 class FlockLock(BaseJournalFileLock):
     """An exclusive ``flock`` on ``<filepath>.lock``: processes of one machine take turns; the
-    kernel drops it when the holder exits or is killed."""
+    kernel drops it when the holder exits or is killed.
+
+    The lock file stays open between appends (one ``flock`` call each way, not an open and a
+    close per append); a forked or unpickled copy opens its own, since a descriptor shared
+    with another process would share its lock too.
+    """
 
     def __init__(self, filepath: str) -> None:
         self._path = filepath + ".lock"
         self._fd = None
+        self._pid = None
+
+    def __getstate__(self) -> dict:
+        return {"_path": self._path, "_fd": None, "_pid": None}
+
+    def __del__(self) -> None:
+        _close_own(self._fd, self._pid)
 
     def acquire(self) -> bool:
         """Wait for the lock and hold it; True (Optuna's lock interface)."""
-        self._fd = _flock(self._path)
+        if self._fd is None or self._pid != os.getpid():
+            self._fd = os.open(self._path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+            self._pid = os.getpid()
+        fcntl.flock(self._fd, fcntl.LOCK_EX)
         return True
 
     def release(self) -> None:
         """Drop the lock (a no-op when it is not held)."""
-        fd, self._fd = self._fd, None
-        if fd is not None:
-            os.close(fd)  # closing the descriptor drops the lock
+        if self._fd is not None and self._pid == os.getpid():
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
 
 
 class RepairingJournalBackend(JournalFileBackend):
@@ -95,29 +118,51 @@ class RepairingJournalBackend(JournalFileBackend):
 
     def __init__(self, file_path: str) -> None:
         super().__init__(file_path, lock_obj=FlockLock(file_path))
+        self._fd = self._fd_pid = None
+
+    def __del__(self) -> None:
+        _close_own(self._fd, self._fd_pid)
+
+    def read_logs(self, log_number_from: int):
+        """The logs from number ``log_number_from`` on (Optuna's reader), none without opening the
+        file when it has not grown past what was read (most reads: a storage syncs before every
+        get, ~26 times per trial)."""
+        end = self._log_number_offset.get(log_number_from)
+        if end is not None and os.stat(self._file_path).st_size == end:
+            return iter(())
+        return super().read_logs(log_number_from)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_fd": None, "_fd_pid": None}  # a descriptor is this process's only
+
+    def _descriptor(self) -> int:
+        """This process's descriptor of the journal (opened once, reopened after a fork)."""
+        if self._fd is None or self._fd_pid != os.getpid():
+            self._fd = os.open(self._file_path, os.O_RDWR | os.O_CLOEXEC)
+            self._fd_pid = os.getpid()
+        return self._fd
 
     def append_logs(self, logs) -> None:
         import json
 
+        data = ("\n".join(json.dumps(log, separators=(",", ":")) for log in logs) + "\n").encode()
         with _held(self._lock):
-            with open(self._file_path, "rb+") as f:
-                end = f.seek(0, os.SEEK_END)
-                if end:
-                    f.seek(end - 1)
-                    if f.read(1) != b"\n":
-                        f.truncate(_last_line_end(f, end))
-                f.seek(0, os.SEEK_END)
-                f.write(("\n".join(json.dumps(log, separators=(",", ":")) for log in logs) + "\n").encode())
-                f.flush()  # no fsync (Optuna's backend makes one per append, ~6 ms each, ten per trial)
+            fd = self._descriptor()
+            end = os.fstat(fd).st_size
+            if end and os.pread(fd, 1, end - 1) != b"\n":
+                end = _last_line_end(fd, end)
+                os.ftruncate(fd, end)
+            while data:  # no fsync (Optuna's backend makes one per append, ~6 ms each, ten per trial)
+                n = os.pwrite(fd, data, end)
+                data, end = data[n:], end + n
 
 
-def _last_line_end(f, end: int) -> int:
-    """Offset just past the last newline before ``end`` in file ``f`` (0 if none)."""
+def _last_line_end(fd: int, end: int) -> int:
+    """Offset just past the last newline before ``end`` in the file open as ``fd`` (0 if none)."""
     pos = end
     while pos > 0:
         step = min(pos, 65536)
-        f.seek(pos - step)
-        block = f.read(step)
+        block = os.pread(fd, step, pos - step)
         i = block.rfind(b"\n")
         if i >= 0:
             return pos - step + i + 1
