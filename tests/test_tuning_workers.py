@@ -407,6 +407,7 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
         again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
         assert again.returncode == 0 and "wrote " in again.stdout, again.stdout + again.stderr[-2000:]
         judged = [again.stdout]
+        print("the victim died holding the judgement: the command run again judged the plan")
     else:
         assert len(judged) == 1 and sum("another worker" in o for o, _ in outs) == 1, [o for o, _ in outs]
     assert (out / "summary.md").is_file() and not list(out.glob(".judgement-*"))
