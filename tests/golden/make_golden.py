@@ -34,8 +34,9 @@ TIMING = ("compute_time_mean", "compute_time_max", "deadline_miss_fraction")
 #: spread is one sample (one perturbation direction) of a chaotic run's amplification, the
 #: cross-kernel difference another: their ratio was <= 1.9 on 32 sensitive runs (16 per tree,
 #: before and after the plant kernel, sandybridge and prescott kernels), and 6.8 (sandybridge)
-#: and 11.4 (prescott) for one run of tests/kernel_grid.py, whose one-ulp spread is small.
-SENSITIVE_FACTOR = 10.0
+#: and 11.4 (prescott) for one run of tests/kernel_grid.py, whose one-ulp spread is small
+#: (NN-SMC's limit cycle on random-v1, regulation_mse): 30 leaves that run a margin of 2.6.
+SENSITIVE_FACTOR = 30.0
 #: Smallest relative tolerance of a metric of a well-posed run.
 MIN_RTOL = 1e-10
 
