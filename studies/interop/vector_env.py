@@ -155,8 +155,6 @@ class CraneVectorEnv(VectorEnv):
         self._pairs = None  # the current and the spare (states, outputs) buffers of the bound path
         self._reset_copies(np.arange(B), seeds)
         self._autoreset[:] = False
-        for v in self._terms.values():
-            v[:] = 0.0
         self._in_step = 0  # the sample every copy is at (None: out of step or a copy waits for its reset)
         return self._observations(), self._info()
 
@@ -186,9 +184,9 @@ class CraneVectorEnv(VectorEnv):
         if live.size:
             X_prev = self._X[live]
             X_next = self._advance(live, k, u[live])
-            bad, reasons = src.validate(X_next, (k + 1) * src.dt)
-            self._counts["input_at_bound"][live] += src.at_bound(u[live])
-            self._counts["tip_beyond_envelope"][live] += np.abs(src.tips(X_next)) > src.limits[2]
+            tip = src.tips(X_next)
+            bad, reasons = src.validate(X_next, (k + 1) * src.dt, tip=tip)
+            self._count_violations(live, u[live], tip)
             if bad.any():
                 X_next[bad] = X_prev[bad]  # hold the last valid state
                 for j, msg in reasons.items():
@@ -202,11 +200,8 @@ class CraneVectorEnv(VectorEnv):
             truncated[live] = ~bad & (k + 1 == self.max_episode_steps)
         if restart.size:
             self._reset_copies(restart, [None] * restart.size)
-            for v in self._terms.values():
-                v[restart] = 0.0
         self._autoreset = terminated | truncated
-        k = self._k
-        self._in_step = int(k[0]) if not self._autoreset.any() and (k == k[0]).all() else None
+        self._sync_in_step()
         return self._observations(), rewards, terminated, truncated, self._info()
 
     def reset_copies(self, indices, seeds) -> np.ndarray:
@@ -224,11 +219,19 @@ class CraneVectorEnv(VectorEnv):
             raise ValueError(f"seeds has {len(seeds)} entries: expected one per index ({idx.size})")
         self._reset_copies(idx, seeds)
         self._autoreset[idx] = False
-        for v in self._terms.values():
-            v[idx] = 0.0
+        self._sync_in_step()
+        return self._observations()
+
+    def _sync_in_step(self):
+        """The bound path's sample: every copy's, when all are at one and none waits for its reset."""
         k = self._k
         self._in_step = int(k[0]) if not self._autoreset.any() and (k == k[0]).all() else None
-        return self._observations()
+
+    def _count_violations(self, idx, u: np.ndarray, tip: np.ndarray):
+        """Add the steps of copies ``idx`` (indices or a slice) whose force ``u`` was at a bound or whose
+        tip deflection ``tip`` [m] (before any hold) lay beyond the envelope."""
+        self._counts["input_at_bound"][idx] += self.source.at_bound(u)
+        self._counts["tip_beyond_envelope"][idx] += np.abs(tip) > self.source.limits[2]
 
     def _step_in_step(self, k: int, u: np.ndarray):
         """:meth:`step` of copies that are all at sample ``k``, none waiting for its reset: one kernel
@@ -238,8 +241,7 @@ class CraneVectorEnv(VectorEnv):
         X_next, Y_next, diverged = self._advance_bound(k, u)
         k_next = k + 1
         ended = k_next == self.max_episode_steps
-        self._counts["input_at_bound"] += src.at_bound(u)
-        self._counts["tip_beyond_envelope"] += np.abs(Y_next[:, 2]) > src.limits[2]
+        self._count_violations(slice(None), u, Y_next[:, 2])
         if not diverged and src.envelope.all_inside(X_next[:, 0], Y_next[:, 2], src.limits):
             terminated = np.zeros(B, dtype=bool)
         else:
@@ -343,7 +345,7 @@ class CraneVectorEnv(VectorEnv):
         self._X[idx] = src.x0
         self._Y[idx] = matvec_rows(self._X[idx], src.plant.model.output_matrix)
         self._k[idx] = 0
-        for v in self._counts.values():
+        for v in (*self._counts.values(), *self._terms.values()):
             v[idx] = 0
         if not self._shared_P:
             self._bound = None  # other parameters: the kernel's constants are laid out again
