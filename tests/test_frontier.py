@@ -48,16 +48,27 @@ def study(frontiers):
 
 
 def test_frontier_points_replay_through_the_closed_loop(frontiers):
+    # the received inputs played back, and (with a delay or an actuator) the commands that deliver
+    # them played back one delay earlier through the scenario's own actuation in the loop
+    from ocp_crane.ocp.hindsight import actuator_commands
+
     for name, (sc, seed, f) in frontiers.items():
         plant = plant_for(sc.plant, sc.dt)
+        a = sc.actuation
         for p in f.points:
-            r = closed_loop(plant, Replay(p.inputs, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max),
-                            reference=sc.reference_array(), forcing=sc.forcing([seed], plant.n_sines),
-                            x0=plant.model.rest_state(sc.x0), seeds=[seed], params=[sc.plant],
-                            move=sc.reference.last_move)[0]
-            assert M.mse(r) == pytest.approx(p.mse, rel=1e-9, abs=0), name
-            assert M.chattering_energy(r) == pytest.approx(p.activity, rel=1e-9, abs=0), name
-            assert M.sway_after_move(r) == pytest.approx(p.sway, rel=1e-9, abs=0), name
+            ctrls = [Replay(p.inputs, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max)]
+            if a is not None:
+                cmd = actuator_commands(p.inputs, dt=sc.dt, lag=a.lag)[a.input_delay:]
+                ctrls.append(sc.actuated(Replay(cmd, dt=sc.dt, u_min=sc.u_min, u_max=sc.u_max)))
+            for ctrl in ctrls:
+                r = closed_loop(plant, ctrl, reference=sc.reference_array(), forcing=sc.forcing([seed], plant.n_sines),
+                                x0=plant.model.rest_state(sc.x0), seeds=[seed], params=[sc.plant],
+                                move=sc.reference.last_move)[0]
+                assert M.mse(r) == pytest.approx(p.mse, rel=1e-9, abs=0), name
+                assert M.chattering_energy(r) == pytest.approx(p.activity, rel=1e-9, abs=0), name
+                assert M.sway_after_move(r) == pytest.approx(p.sway, rel=1e-9, abs=0), name
+            if a is not None and a.rate_limit is not None:  # the optimum respects the limit: the loop's acts at rounding
+                assert np.max(np.abs(np.diff(np.r_[0.0, cmd]))) <= a.rate_limit * sc.dt * (1 + 1e-12), name
             assert p.inputs.min() >= sc.u_min and p.inputs.max() <= sc.u_max
             if p.sway_bound is not None:  # the bound holds (IPOPT's constraint tolerance)
                 assert p.sway <= p.sway_bound * (1 + 1e-6), name
@@ -130,6 +141,44 @@ def test_drag_free_frontier_matches_the_independent_qp(frontiers):
             assert np.max(np.abs(p.inputs - qp.x)) < 1e-3 * sc.u_max
 
 
+def test_drag_free_frontier_through_a_lag_and_a_rate_limit_matches_the_independent_qp(frontiers):
+    # the actuator written as a state: f_{k+1} = a f_k + (1 - a) r_k from f_0 = 0 (a = exp(-dt/tau)),
+    # the command r = cumsum of its steps, each step boxed by the rate limit (r_0 = 0: the delay);
+    # the input bounds are left out and checked inactive at the QP's optimum, so it is the optimum
+    # of the bounded problem too; solved by scipy's bounded least squares on the plant's impulse responses
+    from scipy.optimize import lsq_linear
+
+    sc, seed, f = frontiers["qp-actuator-v1"]
+    act = sc.actuation
+    assert sc.plant.C_d == 0.0 and act.lag is not None and act.rate_limit is not None and act.input_delay == 1
+    K, dt, step = sc.n_periods, sc.dt, act.rate_limit * sc.dt
+    p_free, G = _linear_responses(sc.with_(actuation=None), seed)
+    a, lag = math.exp(-dt / act.lag), np.zeros((K, K))   # the lag's response to a unit command in period j
+    for j in range(K):
+        state = 0.0
+        for k in range(j + 1, K):
+            state = a * state + (1 - a) * (k - 1 == j)
+            lag[k, j] = state
+    S = np.tril(np.ones((K, K)))[:, 1:]                 # r = S dr, r_0 = 0
+    D = np.diff(np.eye(K), axis=0)
+    b0 = sc.reference_array()[:, 0] - p_free
+    for p in (q for q in f.points if q.sway_bound is None):
+        A = np.vstack([G @ lag @ S / math.sqrt(K + 1), math.sqrt(p.activity_weight / dt) * D @ lag @ S])
+        b = np.r_[b0 / math.sqrt(K + 1), np.zeros(K - 1)]
+        qp = lsq_linear(A, b, bounds=(-step, step), method="bvls", tol=1e-14, max_iter=100 * K)
+        assert qp.status > 0, qp.message                     # converged (not the iteration limit)
+        r = S @ qp.x
+        assert sc.u_min < r.min() and r.max() < sc.u_max      # the bounds are inactive
+        if p.activity_weight == 0:                           # the rate limit binds (else the test could not fail)
+            assert np.sum(np.abs(qp.x) > step * (1 - 1e-9)) >= 5
+        u = lag @ r
+        mse = float(np.mean((p_free + G @ u - sc.reference_array()[:, 0]) ** 2))
+        activity = float(np.sum(np.diff(u) ** 2) / dt)
+        assert p.mse + p.activity_weight * p.activity == pytest.approx(mse + p.activity_weight * activity, rel=1e-6)
+        if p.activity_weight > 0:
+            assert p.mse == pytest.approx(mse, rel=1e-6) and p.activity == pytest.approx(activity, rel=1e-6)
+
+
 def test_drag_free_frontier_is_a_proven_floor_below_every_controller(frontiers, study):
     # convex: each point is the global optimum of MSE + lambda activity, so the supporting lines
     # bound every input's MSE at its activity, with no tolerance but rounding
@@ -186,6 +235,10 @@ def test_bad_settings_name_the_field(frontiers):
     for field, value in (("activity_weight", -1.0), ("sway_bound", 0.0), ("sway_start", 1e3)):
         with pytest.raises(ValueError, match=f"FrontierOcp.{field}"):
             FrontierOcp(run=run, **{field: value})
+    for field, value in (("lag", 0.0), ("rate_limit", math.inf), ("lag", True)):
+        with pytest.raises(ValueError, match=f"HindsightOcp.{field}"):
+            HindsightOcp(plant=plant, params=run.params, forcing=run.forcing, reference=run.reference, x0=run.x0,
+                         **{field: value})
 
 
 @pytest.mark.slow  # ~20 s cold: the fixture's drag-free frontier solved again
@@ -265,7 +318,7 @@ def test_delayed_optimum_is_the_qp_over_the_received_inputs_and_replays_through_
     sc, seed, _ = frontiers["qp-v1"]
     sc = sc.with_(name="qp-short-v1", duration=3.0)  # 30 periods: a few seconds of CPU
     delayed = sc.with_(name="qp-delayed-v1", actuation=SAMPLED_DATA)
-    assert FR.input_delay(delayed) == 1 and FR.no_frontier_reason(delayed) is None
+    assert FR.input_delay(delayed) == 1
     assert FR.frontier_key(delayed, seed, None, FR.FAST_GRID) != FR.frontier_key(sc, seed, None, FR.FAST_GRID)
     K, dt, lam = sc.n_periods, sc.dt, 1e-8
     plant = plant_for(sc.plant, dt)
@@ -295,11 +348,15 @@ def test_delayed_optimum_is_the_qp_over_the_received_inputs_and_replays_through_
                      input_delay=K)
 
 
-def test_a_scenario_with_actuator_dynamics_has_no_frontier():
-    from studies.experiment import get_scenario
+def test_the_key_names_the_actuator_only_when_it_has_a_lag_or_a_rate_limit():
+    from studies.experiment import Actuation, get_scenario
 
     sc = get_scenario("actuator-v1")
-    assert FR.no_frontier_reason(sc) == "no frontier: actuator dynamics not in the hindsight problem"
-    with pytest.raises(ValueError, match="actuator dynamics not in the hindsight problem"):
-        FR.hindsight_frontier(sc, 0, cache=False)
-    assert FR.no_frontier_reason(get_scenario("sensor-v1")) is None  # the quantizer acts on measurements only
+    seed = sc.run_seeds(1)[0]
+    keys = {FR.frontier_key(sc.with_(actuation=Actuation(input_delay=1, **kw)), seed, None, FR.FAST_GRID)
+            for kw in ({}, {"lag": 0.2}, {"rate_limit": 1000.0}, {"lag": 0.2, "rate_limit": 1000.0},
+                       {"lag": 0.3, "rate_limit": 1000.0})}
+    assert len(keys) == 5
+    # the quantizer acts on measurements only: the key of sensor-v1 is that of the delayed move
+    assert FR.frontier_key(get_scenario("sensor-v1"), seed, None, FR.FAST_GRID) == \
+        FR.frontier_key(get_scenario("move-1.2-v1"), seed, None, FR.FAST_GRID)

@@ -42,8 +42,7 @@ def test_headline_notes_say_why_a_distance_is_missing():
     runs = _runs()
     assert headline_pairs(runs.scenario) == [("move-1.2-v1", "move-1.2-faithful-v1"),
                                              ("actuator-v1", "actuator-faithful-v1")]
-    assert headline_notes(runs) == ["move-1.2-faithful-v1: no cached frontier",
-                                    "actuator-v1: no frontier: actuator dynamics not in the hindsight problem"]
+    assert headline_notes(runs) == ["move-1.2-faithful-v1: no cached frontier", "actuator-v1: no cached frontier"]
 
 
 def test_compare_plants_both_adds_the_twins_and_refuses_a_model(capsys):
@@ -65,5 +64,5 @@ def test_headline_section_of_the_results_page():
     rows = [line.split("|")[1:3] for line in text.splitlines() if line.startswith("| ") and "---" not in line][1:]
     assert [[c.strip() for c in r] for r in rows] == [["move-1.2-v1", "pid"], ["actuator-v1", "pid"]]
     assert f"{DISTANCE_LABEL} (faithful)" in text
-    assert "- actuator-v1: no frontier: actuator dynamics not in the hindsight problem" in text
+    assert "- actuator-v1: no cached frontier" in text
     assert headline_section(_runs()[lambda r: r.scenario == "none-v1"]) == []  # no pair: no section

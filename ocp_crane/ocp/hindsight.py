@@ -17,6 +17,20 @@ periods whatever the controller does, and any sequence afterwards: optimising ov
 received sequence with its first ``d`` values fixed at 0 N is the hindsight problem of the
 delayed loop (the command sequence is the received one shifted by ``d``).
 
+An actuator between the delay and the plant (:class:`controllers.realtime.RateLimit`, then
+:class:`controllers.realtime.FirstOrderLag`, the loop's order) is a block of linear
+constraints on the received sequence (:func:`actuator_commands`, :func:`actuator_inputs`).
+The actuator's command ``r_k`` (what reaches it over period ``k``, after the delay: 0 N for
+``k < d``) is bounded, ``u_min <= r_k <= u_max`` (the loop clips it there), and with a rate
+limit ``rho`` its steps are, ``|r_k - r_{k-1}| <= rho dt`` (``r_{-1} = 0``). With a lag of
+time constant ``tau`` the received force is ``f_0 = 0``, ``f_{k+1} = a f_k + (1 - a) r_k``,
+``a = exp(-dt / tau)``: the command is the bidiagonal (sparse) linear map
+``r_k = (f_{k+1} - a f_k) / (1 - a)`` of the received inputs, so the problem stays over
+``f`` (the period map's input) with the command's bounds and rate limit as linear
+inequalities; ``f_0 .. f_d`` are 0 N. Without a lag ``r = f``. A solution is projected onto
+the limits (the loop's arithmetic), so replayed through the loop with its actuator the
+limiter does not act and the plant receives the solution's inputs (to rounding).
+
 Its transcription (:func:`transcribe_hindsight`) is the multiple shooting of the tracking OCP
 over the whole run (the states of every period are decision variables, the period map one
 shooting interval), solved by IPOPT: first with the Hessian of the cost only (Gauss-Newton,
@@ -38,7 +52,8 @@ import numpy as np
 from ..model import RUNTIME_PARAMETERS, CraneModel
 from ..plant import Plant
 
-__all__ = ["HindsightOcp", "HindsightSolution", "transcribe_hindsight", "solve_whole_run", "GN_ITERATIONS"]
+__all__ = ["HindsightOcp", "HindsightSolution", "transcribe_hindsight", "solve_whole_run", "actuator_commands",
+           "actuator_inputs", "GN_ITERATIONS"]
 
 #: Iterations of the Gauss-Newton attempt before the exact Hessian takes over.
 GN_ITERATIONS = 60
@@ -65,6 +80,10 @@ class HindsightOcp:
     input_delay : int
         ``d``, samples of computation delay in ``[0, K)``: the received inputs of the first ``d``
         periods are 0 N (module docstring).
+    lag : float or None
+        The actuator's first-order lag, time constant [s], finite and > 0; None: none.
+    rate_limit : float or None
+        The actuator's largest command rate [N/s], finite and > 0; None: none.
 
     Raises
     ------
@@ -80,6 +99,8 @@ class HindsightOcp:
     u_min: float = -200.0
     u_max: float = 200.0
     input_delay: int = 0
+    lag: float | None = None
+    rate_limit: float | None = None
 
     def __post_init__(self):
         if not isinstance(self.plant, Plant):
@@ -103,6 +124,13 @@ class HindsightOcp:
             raise ValueError(f"HindsightOcp.input_delay = {d!r} is not allowed: must be an integer in [0, {K - 1}] "
                              "[samples]")
         object.__setattr__(self, "input_delay", int(d))
+        for name, unit in (("lag", "s"), ("rate_limit", "N/s")):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                                  or v <= 0):
+                raise ValueError(f"HindsightOcp.{name} = {v!r} is not allowed: must be None or finite and > 0 [{unit}]")
+            if v is not None:
+                object.__setattr__(self, name, float(v))
         object.__setattr__(self, "reference", ref)
         object.__setattr__(self, "forcing", F)
         object.__setattr__(self, "x0", x0)
@@ -113,6 +141,11 @@ class HindsightOcp:
         """``K``, the number of periods (inputs)."""
         return self.reference.size - 1
 
+    @property
+    def zero_periods(self) -> int:
+        """The first periods whose received input is 0 N: ``d``, and ``f_0`` behind a lag."""
+        return self.input_delay + (self.lag is not None)
+
 
 @dataclass(frozen=True)
 class HindsightSolution:
@@ -121,7 +154,12 @@ class HindsightSolution:
     Attributes
     ----------
     inputs : ndarray, shape (K,)
-        The optimal input per period [N], clipped to the bounds (read-only).
+        The optimal input the plant receives per period [N], clipped to the bounds (read-only);
+        behind an actuator, :func:`actuator_inputs` of :attr:`commands`.
+    commands : ndarray, shape (K,)
+        The actuator's command per period [N] (module docstring; the received inputs without an
+        actuator), within its bounds and rate limit (read-only). A controller computes it
+        ``input_delay`` samples earlier.
     objective : float
         IPOPT's objective [m²] at the optimum.
     status : str
@@ -133,6 +171,7 @@ class HindsightSolution:
     """
 
     inputs: np.ndarray = field(repr=False)
+    commands: np.ndarray = field(repr=False)
     objective: float
     status: str
     iterations: int
@@ -171,7 +210,7 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
     """The one transcription of the whole-run problems (the floor and every frontier point).
 
     ``min MSE + activity_weight * sum_k (u_k - u_{k-1})^2 / dt`` subject to the period map,
-    the input bounds and, with ``sway_bound``, ``mean_{k in sway_rows} w_tip,k^2 <= sway_bound^2``.
+    the input bounds, the actuator's limits (module docstring) and, with ``sway_bound``, ``mean_{k in sway_rows} w_tip,k^2 <= sway_bound^2``.
 
     Parameters
     ----------
@@ -184,7 +223,8 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
         Bound on the RMS tip deflection over ``sway_rows`` [m], > 0; None: no bound.
     u_start : ndarray, shape (K,), optional
         The start's input [N] (its states are the plant's response to it); default ``u = 0``.
-        Its first ``problem.input_delay`` values are replaced by 0 N.
+        Its first ``problem.zero_periods`` values are replaced by 0 N, and behind an actuator
+        its commands are projected onto the limits (a start the actuator can deliver).
     tol, max_iter
         IPOPT's tolerance and iteration limit.
     """
@@ -215,7 +255,8 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
         J = J + activity_weight * ca.sumsqr(U[:, 1:] - U[:, :-1]) / dt
         D = np.diff(np.eye(K), axis=0)
         Hu = 2.0 * activity_weight / dt * (D.T @ D)
-    lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel() + (sway_bound is not None))
+    act, act_lb, act_ub = _actuator_block(problem)  # linear rows in the received inputs
+    lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel() + (sway_bound is not None) + act.size1())
     H = lf * ca.MX(ca.sparsify(ca.triu(ca.diagcat(*[ca.DM(b) for b in Hx], ca.DM(Hu)))))
     ng = g.numel()
     if sway_bound is not None:
@@ -230,13 +271,16 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
         for k in rows[rows >= 1]:
             Hs[k - 1] = 2.0 * scale * np.outer(C2, C2)
         H = H + lg[ng] * ca.MX(ca.sparsify(ca.triu(ca.diagcat(*[ca.DM(b) for b in Hs], ca.DM.zeros(K, K)))))
+    n_nonlinear = g.numel()
+    g = ca.vertcat(g, ca.mtimes(act, U.T))  # the actuator's rows: linear, no Hessian
     hess = ca.Function("nlp_hess_l", [w, ca.MX.sym("p", 0), lf, lg], [H],
                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     # the start: the plant's response to u_start (a trajectory satisfying the dynamics)
     u0 = np.zeros(K) if u_start is None else np.clip(np.asarray(u_start, dtype=float).reshape(K),
                                                        problem.u_min, problem.u_max)
-    d = problem.input_delay
-    u0[:d] = 0.0  # the delay's queue: nothing computed has arrived yet
+    d = problem.zero_periods
+    u0[:d] = 0.0  # the delay's queue: nothing computed has arrived yet (nor has the lag moved)
+    u0 = _feasible(problem, u0)
     xs = [x0]
     for k in range(K):
         xs.append(plant.step(xs[-1], float(u0[k]), k * dt, forcing[k], p))
@@ -247,7 +291,8 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
     lbg = np.zeros(g.numel())
     ubg = np.zeros(g.numel())
     if sway_bound is not None:
-        lbg[-1], ubg[-1] = -np.inf, 1.0
+        lbg[n_nonlinear - 1], ubg[n_nonlinear - 1] = -np.inf, 1.0
+    lbg[n_nonlinear:], ubg[n_nonlinear:] = act_lb, act_ub
     # the Gauss-Newton Hessian (the cost's) first: enough for a single step (24 iterations on
     # none-v1); the drag's curvature matters for target switching, where it stalls: then the
     # exact Hessian (27 iterations on a 12 s switch, ~2x the cost per iteration)
@@ -271,6 +316,95 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
                            "then exact Hessian)")
     u = np.clip(np.array(out["x"][nx * K:]).reshape(-1), problem.u_min, problem.u_max)
     u[:d] = 0.0  # exactly (IPOPT keeps fixed variables at their bound, but say so)
-    u.setflags(write=False)
-    return HindsightSolution(inputs=u, objective=float(out["f"]), status=f"{status} ({hessian})",
+    r = _project(problem, actuator_commands(u, dt=dt, lag=problem.lag))  # onto the limits (IPOPT's tolerance)
+    u = actuator_inputs(r, dt=dt, lag=problem.lag, u_min=problem.u_min, u_max=problem.u_max)
+    for a in (u, r):
+        a.setflags(write=False)
+    return HindsightSolution(inputs=u, commands=r, objective=float(out["f"]), status=f"{status} ({hessian})",
                              iterations=iterations, solve_time=elapsed)
+
+
+# -- the actuator (module docstring): a block of linear constraints on the received inputs ---------
+
+def actuator_commands(inputs, *, dt: float, lag: float | None) -> np.ndarray:
+    """The actuator's commands [N], shape (K,), that make a lag of time constant ``lag`` [s] deliver ``inputs``.
+
+    ``r_k = (f_{k+1} - a f_k) / (1 - a)``, ``a = exp(-dt / lag)``, for ``k < K - 1``; the last
+    command acts after the run and repeats the one before. Without a lag, ``inputs`` itself
+    (a copy). ``inputs`` (shape (K,), [N]) must start at 0 N behind a lag (``f_0 = 0``).
+    """
+    f = np.array(inputs, dtype=float).reshape(-1)
+    if lag is None or f.size < 2:
+        return f
+    a = math.exp(-dt / lag)
+    r = (f[1:] - a * f[:-1]) / (1.0 - a)
+    return np.r_[r, r[-1]]
+
+
+def actuator_inputs(commands, *, dt: float, lag: float | None, u_min: float, u_max: float) -> np.ndarray:
+    """The inputs [N], shape (K,), the plant receives from ``commands`` [N]: the lag's force, or the command clipped.
+
+    The arithmetic of :class:`controllers.realtime.FirstOrderLag` (``f_0 = 0``,
+    ``f_{k+1} = a f_k + (1 - a) clip(r_k)``, ``a = exp(-dt / lag)``), so that a replay through
+    the loop's actuator receives the same inputs.
+    """
+    r = np.clip(np.asarray(commands, dtype=float).reshape(-1), u_min, u_max)
+    if lag is None:
+        return r
+    a = math.exp(-dt / lag)
+    f = np.zeros(r.size)
+    for k in range(r.size - 1):
+        f[k + 1] = a * f[k] + (1.0 - a) * r[k]
+    return f
+
+
+def _project(problem: HindsightOcp, commands) -> np.ndarray:
+    """``commands`` within the bounds and, step by step, the rate limit (0 N over the delay)."""
+    r = np.clip(np.asarray(commands, dtype=float), problem.u_min, problem.u_max)
+    r[:problem.input_delay] = 0.0
+    if problem.rate_limit is not None:
+        step, prev = problem.rate_limit * problem.plant.dt, 0.0
+        for k in range(r.size):
+            r[k] = prev = prev + min(max(r[k] - prev, -step), step)
+    return r
+
+
+def _feasible(problem: HindsightOcp, inputs) -> np.ndarray:
+    """A received sequence the actuator can deliver, near ``inputs`` (a start): its commands projected."""
+    if problem.lag is None and problem.rate_limit is None:
+        return inputs
+    dt = problem.plant.dt
+    r = _project(problem, actuator_commands(inputs, dt=dt, lag=problem.lag))
+    return actuator_inputs(r, dt=dt, lag=problem.lag, u_min=problem.u_min, u_max=problem.u_max)
+
+
+def _actuator_block(problem: HindsightOcp):
+    """``(A, lb, ub)``: the actuator's limits as ``lb <= A f <= ub`` on the received inputs ``f`` (sparse DM)."""
+    K, dt = problem.periods, problem.plant.dt
+    entries, lb, ub = {}, [], []  # (row, column) -> coefficient
+
+    def add(row, terms, sign=1.0):
+        for c, v in terms:
+            entries[row, c] = entries.get((row, c), 0.0) + sign * v
+
+    if problem.lag is not None:  # the commands r_k = (f_{k+1} - a f_k) / (1 - a), k < K - 1, and their bounds
+        a = math.exp(-dt / problem.lag)
+        R = [((k + 1, 1.0 / (1.0 - a)), (k, -a / (1.0 - a))) for k in range(K - 1)]
+        for k, terms in enumerate(R):
+            add(k, terms)
+        lb += [problem.u_min] * len(R)
+        ub += [problem.u_max] * len(R)
+    else:
+        R = [((k, 1.0),) for k in range(K)]  # r = f: its bounds are the variables'
+    if problem.rate_limit is not None:  # |r_k - r_{k-1}| <= rate dt, r_{-1} = 0
+        step, base = problem.rate_limit * dt, len(lb)
+        for k in range(len(R)):
+            add(base + k, R[k])
+            if k:
+                add(base + k, R[k - 1], -1.0)
+        lb += [-step] * len(R)
+        ub += [step] * len(R)
+    if not lb:
+        return ca.DM(0, K), np.zeros(0), np.zeros(0)
+    rows, cols = zip(*entries)
+    return ca.DM.triplet(list(rows), list(cols), list(entries.values()), len(lb), K), np.array(lb), np.array(ub)

@@ -29,10 +29,13 @@ Sampled-data realism (:attr:`Scenario.actuation <studies.experiment.scenarios.Sc
 ``d`` samples of computation delay the problem is over the input the plant *receives*, whose
 first ``d`` periods are 0 N (:class:`ocp_crane.ocp.HindsightOcp`'s ``input_delay``), so a point
 is comparable to the delayed closed loops (their recorded input is the received one too); a
-point's ``inputs`` are that received sequence, replayed without the delay. Quantization and
-sensor noise act on the measurements only: an open-loop input does not see them. An actuator
-lag or rate limit is *not* in the problem: such a scenario has no frontier
-(:func:`no_frontier_reason`; :func:`hindsight_frontier` refuses it).
+point's ``inputs`` are that received sequence. An actuator lag and rate limit are in the
+problem too (the command's bounds and rate limit as linear constraints on the received
+inputs, :mod:`ocp_crane.ocp.hindsight`). A point is replayed (:func:`replay_metrics`) as the
+commands that deliver its inputs (:func:`ocp_crane.ocp.hindsight.actuator_commands`), computed
+one delay earlier and sent through the scenario's own actuation in the loop, so its metrics are
+those of the loop with the delay and the actuator in it. Quantization and sensor noise act on
+the measurements only: an open-loop input does not see them.
 
 Every run as a distance to it: :mod:`studies.analysis.frontier_distances`.
 
@@ -61,6 +64,7 @@ import numpy as np
 from controllers import Controller
 from ocp_crane import CraneParams, cache_dir
 from ocp_crane.ocp import FrontierOcp, HindsightOcp, transcribe_frontier
+from ocp_crane.ocp.hindsight import actuator_commands
 
 from .. import metrics as M
 from ..experiment.scenarios import Scenario
@@ -68,7 +72,7 @@ from ..run.simulation import closed_loop
 from .floors import _problem, floor_key, read_cache_body, write_cache_body
 
 __all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "replay_metrics", "frontier_key",
-           "frontier_folder", "seed_cache", "cached_frontier", "cache_body", "no_frontier_reason", "input_delay", "FAST_GRID", "FULL_GRID",
+           "frontier_folder", "seed_cache", "cached_frontier", "cache_body", "input_delay", "FAST_GRID", "FULL_GRID",
            "SWAY_RESOLUTION"]
 
 #: Version of the frontier problem and of its cache files (a change invalidates every cached frontier).
@@ -284,12 +288,19 @@ def replay_metrics(scenario: Scenario, seed: int, inputs, params: CraneParams | 
                    *, sway_delay: float = M.SWAY_DELAY) -> np.ndarray:
     """``(mse, activity, sway)`` of open-loop inputs replayed through :func:`closed_loop`, shape (B, 3).
 
+    With the scenario's actuation (a delay, an actuator) the inputs are what the plant receives:
+    they are replayed as the commands that deliver them
+    (:func:`~ocp_crane.ocp.hindsight.actuator_commands`), computed ``d`` samples earlier and sent
+    through the scenario's actuation in the loop (module docstring). Inputs the actuator cannot
+    deliver (a jump above its rate limit, a nonzero input before the delay or the lag) replay to
+    what it does deliver instead.
+
     Parameters
     ----------
     scenario, seed, params
         The run (as :func:`hindsight_frontier`).
     inputs : array_like, shape (B, K) or (K,)
-        Inputs [N] held over each period, one row per replay.
+        Inputs [N] received over each period, one row per replay.
     sway_delay : float
         The delay of :func:`~studies.metrics.sway_after_move` [s].
     """
@@ -298,19 +309,17 @@ def replay_metrics(scenario: Scenario, seed: int, inputs, params: CraneParams | 
     B, K = U.shape
     if K != scenario.n_periods:
         raise ValueError(f"inputs have {K} periods: expected {scenario.n_periods}")
-    ctrl = _Playback(U, dt=scenario.dt, u_min=scenario.u_min, u_max=scenario.u_max)
+    if scenario.actuation is None:
+        ctrl = _Playback(U, dt=scenario.dt, u_min=scenario.u_min, u_max=scenario.u_max)
+    else:
+        a, d = scenario.actuation, scenario.actuation.input_delay
+        R = np.array([actuator_commands(u, dt=scenario.dt, lag=a.lag) for u in U])
+        C = np.hstack([R[:, d:], np.repeat(R[:, -1:], d, axis=1)])  # computed d samples earlier
+        ctrl = scenario.actuated(_Playback(C, dt=scenario.dt, u_min=scenario.u_min, u_max=scenario.u_max))
     runs = closed_loop(plant, ctrl, reference=scenario.reference_array(),
                        forcing=np.repeat(forcing[:, None, :], B, axis=1), x0=np.tile(x0, (B, 1)),
                        seeds=[int(seed)] * B, params=[params] * B, move=scenario.reference.last_move)
     return np.array([[M.mse(r), M.chattering_energy(r), M.sway_after_move(r, delay=sway_delay)] for r in runs])
-
-
-def no_frontier_reason(scenario: Scenario) -> str | None:
-    """Why ``scenario`` has no frontier (its actuator's dynamics are not in the problem), or None when it has one."""
-    a = scenario.actuation
-    if a is not None and (a.lag is not None or a.rate_limit is not None):
-        return "no frontier: actuator dynamics not in the hindsight problem"
-    return None
 
 
 def input_delay(scenario: Scenario) -> int:
@@ -321,14 +330,17 @@ def input_delay(scenario: Scenario) -> int:
 def frontier_key(scenario: Scenario, seed: int, params: CraneParams | None, grid: FrontierGrid) -> str:
     """Hash [hex] of the run's problem (:func:`~studies.analysis.floors.floor_key`), the grid and the window.
 
-    The input delay enters only when there is one (the keys of undelayed runs are those of
-    before the delay was part of the problem).
+    The input delay enters only when there is one, the actuator (lag, rate limit) only when it
+    has either (the keys of the other runs are those of before these were part of the problem).
     """
     h = hashlib.sha256()
     h.update(floor_key(scenario, seed, params).encode())
     head = {"format": FRONTIER_FORMAT, "grid": grid.to_dict(), "move": scenario.reference.last_move.time}
     if input_delay(scenario):
         head["input_delay"] = input_delay(scenario)
+    a = scenario.actuation
+    if a is not None and (a.lag is not None or a.rate_limit is not None):
+        head["actuator"] = {"lag": a.lag, "rate_limit": a.rate_limit}
     h.update(json.dumps(head, sort_keys=True).encode())
     return h.hexdigest()
 
@@ -423,15 +435,12 @@ def hindsight_frontier(scenario: Scenario, seed: int, *, params: CraneParams | N
     Raises
     ------
     ValueError
-        A scenario without a frontier (:func:`no_frontier_reason`) or a bad grid.
+        A bad grid.
     RuntimeError
         When no start of a point converges (the statuses are in the message); nothing is cached.
     """
     if not isinstance(grid, FrontierGrid):
         raise ValueError(f"grid must be a FrontierGrid, got {type(grid).__name__}")
-    reason = no_frontier_reason(scenario)
-    if reason is not None:
-        raise ValueError(f"{scenario.name}: {reason} ({scenario.actuation.describe()})")
     key = frontier_key(scenario, seed, params, grid)
     if cache:
         hit = cached_frontier(scenario, seed, params=params, grid=grid)
@@ -448,12 +457,9 @@ def cached_frontier(scenario: Scenario, seed: int, *, params: CraneParams | None
     """The frontier of the run from :func:`frontier_folder` (validated by replay), or None: never a solve.
 
     The run's own file first, then any file of the same problem (the same key: another scenario
-    name or seed with the same plant, forcing, reference, bounds, delay and grid). None too for a
-    scenario without a frontier (:func:`no_frontier_reason`). An untrustworthy file is ignored
-    with a warning (module docstring).
+    name or seed with the same plant, forcing, reference, bounds, delay, actuator and grid). An
+    untrustworthy file is ignored with a warning (module docstring).
     """
-    if no_frontier_reason(scenario) is not None:
-        return None
     key = frontier_key(scenario, seed, params, grid)
     own = _cache_path(scenario, seed, key)
     others = sorted(p for p in frontier_folder().glob(f"*-{key[:24]}.json") if p != own) \
@@ -492,8 +498,10 @@ def _starts(n: int, previous, K: int, u_min: float, u_max: float, seed: int) -> 
 
 def _solve(scenario, seed, params, grid, key, tol, max_iter) -> Frontier:
     plant, p, forcing, ref, x0, prm = _problem(scenario, seed, params)
+    a = scenario.actuation
     run = HindsightOcp(plant=plant, params=p, forcing=forcing, reference=ref[:, 0], x0=x0,
-                       u_min=scenario.u_min, u_max=scenario.u_max, input_delay=input_delay(scenario))
+                       u_min=scenario.u_min, u_max=scenario.u_max, input_delay=input_delay(scenario),
+                       lag=None if a is None else a.lag, rate_limit=None if a is None else a.rate_limit)
     t_sway = min(scenario.reference.last_move.time + grid.sway_delay, scenario.duration)
     K = scenario.n_periods
     specs, inputs, objectives, spreads = [], [], [], []

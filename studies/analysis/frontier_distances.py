@@ -32,8 +32,7 @@ import numpy as np
 from ocp_crane import CraneParams
 
 from ..experiment.scenarios import Scenario
-from .frontier import (FAST_GRID, FrontierGrid, cached_frontier, frontier_key, hindsight_frontier, no_frontier_reason,
-                       replay_metrics)
+from .frontier import FAST_GRID, FrontierGrid, cached_frontier, frontier_key, hindsight_frontier, replay_metrics
 
 __all__ = ["attach_frontier", "discrimination", "frontier_comparison", "causal_reference", "CausalReference",
            "frontier_cases", "SHIPPED_FAST", "DISCRIMINATION_THRESHOLD", "FRONTIER_TOLERANCE", "HINDSIGHT_MATTERS",
@@ -64,11 +63,13 @@ def frontier_cases() -> dict:
     ``sea-stand-in-v1``, a stand-in for the sea-state regulation scenarios, which have no stored
     frontier yet (a 0.3 m move and a 100 N force near the 0.6 Hz pendulum mode distributed along
     the load: rejecting it decides the MSE, not the saturated transient); ``qp-v1``, drag-free with
-    one mode over 6 s, where every frontier point is a convex QP (a proven floor).
+    one mode over 6 s, where every frontier point is a convex QP (a proven floor);
+    ``qp-actuator-v1``, the same plant moving 0.3 m through one sample of delay, a 0.2 s lag and a
+    250 N/s rate limit (the rate limit binds at the floor, the bounds do not: still a convex QP).
     """
     from ocp_crane import Sinusoid
 
-    from ..experiment import Disturbance, Step, get_scenario
+    from ..experiment import Actuation, Disturbance, Step, get_scenario
 
     step = get_scenario("none-v1")
     sea = step.with_(name="sea-stand-in-v1", reference=Step(target=0.3),
@@ -76,7 +77,12 @@ def frontier_cases() -> dict:
                      description="stand-in: 0.3 m move, 100 N at 0.6 Hz distributed on the load")
     qp = step.with_(name="qp-v1", duration=6.0, plant=CraneParams(n_modes=1, C_d=0.0),
                     description="drag-free, one mode, 6 s: the frontier problem is a convex QP")
-    return {"none-v1": step, "move-0.3-v1": get_scenario("move-0.3-v1"), "sea-stand-in-v1": sea, "qp-v1": qp}
+    qp_actuator = qp.with_(name="qp-actuator-v1", reference=Step(target=0.3),
+                           actuation=Actuation(input_delay=1, lag=0.2, rate_limit=250.0),
+                           description="drag-free, one mode, 6 s, 0.3 m through a 0.2 s lag and a 250 N/s rate limit "
+                                       "(one sample of delay): a convex QP")
+    return {"none-v1": step, "move-0.3-v1": get_scenario("move-0.3-v1"), "sea-stand-in-v1": sea, "qp-v1": qp,
+            "qp-actuator-v1": qp_actuator}
 
 
 
@@ -86,9 +92,8 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
 
     One frontier per run (its scenario, seed and drawn plant: the chunk plan of the result's
     campaign), read from the runs table's ``mse``, ``chattering_energy`` and ``sway_after_move``
-    columns. Runs that did not finish get NaN, and so do the runs of a scenario without a
-    frontier (:func:`~studies.analysis.frontier.no_frontier_reason`: an actuator lag or rate limit)
-    and, with ``solve=False``, the runs whose frontier is not cached.
+    columns. Runs that did not finish get NaN, and so do, with ``solve=False``, the runs whose
+    frontier is not cached.
 
     Parameters
     ----------
@@ -123,10 +128,6 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
     for row in result.runs[["scenario", "draw", "seed", "mse", "chattering_energy", "sway_after_move"]].itertuples(
             index=False):
         sc, prm = plan[(row.scenario, int(row.draw))]
-        if no_frontier_reason(sc) is not None:
-            for c in FRONTIER_COLUMNS:
-                cols[c].append(math.nan)
-            continue
         k = frontier_key(sc, int(row.seed), prm, grid)
         if k not in memo:
             memo[k] = (hindsight_frontier(sc, int(row.seed), params=prm, grid=grid, cache=cache) if solve

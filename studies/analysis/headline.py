@@ -7,8 +7,7 @@ a metric's mean on the two beside each other, with the share of runs the limit-c
 flags on each: a controller that is good on the paper's plant and oscillates on the consistent
 one (or the reverse) shows it in one row. Where the runs carry their distance to the hindsight
 frontier (:func:`~studies.analysis.frontier_distances.attach_frontier`), its mean is beside
-them (NaN where no frontier is cached, or the scenario has none: :func:`headline_notes` says
-which).
+them (NaN where no frontier is cached: :func:`headline_notes` says which).
 """
 
 from __future__ import annotations
@@ -89,27 +88,17 @@ def headline_table(runs, metric: str = "mse", pairs: Sequence[tuple[str, str]] |
     return pd.DataFrame(rows)
 
 
-def headline_notes(runs, pairs: Sequence[tuple[str, str]] | None = None, scenarios: dict | None = None) -> list[str]:
+def headline_notes(runs, pairs: Sequence[tuple[str, str]] | None = None) -> list[str]:
     """One line per scenario of ``runs``' headline pairs that shows no distance, saying why.
 
-    ``"actuator-v1: no frontier: actuator dynamics not in the hindsight problem"`` for a
-    scenario whose problem lacks its actuator; ``"<name>: no cached frontier"`` for one whose runs
-    have no ``frontier_excess_mse`` (the frontier was not cached; ``benchmarks/bench_frontier.py``
-    solves it). ``scenarios`` (``{name: Scenario}``, default the ready-made ones) says which
-    actuator a scenario has; a name in neither is taken to have a frontier.
+    ``"<name>: no cached frontier"`` for one whose runs have no ``frontier_excess_mse`` (the
+    frontier was not cached; ``benchmarks/bench_frontier.py`` solves it).
     """
-    from ..experiment.scenarios import SCENARIOS
-    from .frontier import no_frontier_reason
-
     if pairs is None:
         pairs = headline_pairs(runs["scenario"])
-    known = {**SCENARIOS, **(scenarios or {})}
     out = []
     for name in (n for pair in pairs for n in pair if n in set(runs["scenario"])):
-        reason = no_frontier_reason(known[name]) if name in known else None
-        if reason is not None:
-            out.append(f"{name}: {reason}")
-        elif "frontier_excess_mse" not in runs.columns or runs.loc[runs.scenario == name,
-                                                                    "frontier_excess_mse"].isna().all():
+        if "frontier_excess_mse" not in runs.columns or runs.loc[runs.scenario == name,
+                                                                 "frontier_excess_mse"].isna().all():
             out.append(f"{name}: no cached frontier")
     return out

@@ -165,7 +165,7 @@ def _cmd_compare(args) -> int:
         print(f"note: {line}")
     for row in _not_ok(study.runs).itertuples(index=False):
         print(f"note: {row.controller} on {row.scenario} (seed {row.seed}): {row.status}")
-    _print_headline(study, scs, labels)
+    _print_headline(study, labels)
     print(f"wrote {paths['md']}, {paths['csv']}, {paths['tex']}, {paths['summary']}, "
           f"{len(figs)} figure(s) in {out / 'figures'}, the study in {out / 'study'} "
           f"({time.perf_counter() - start:.1f} s)")
@@ -288,7 +288,7 @@ def _with_twins(names) -> list[str]:
     return out
 
 
-def _print_headline(study, scenarios, labels) -> None:
+def _print_headline(study, labels) -> None:
     """The headline table (both plant variants side by side) when a headline pair's scenario ran.
 
     Distances to the hindsight frontier from the cache only (never a solve: tens of minutes per
@@ -307,5 +307,5 @@ def _print_headline(study, scenarios, labels) -> None:
           "at equal activity [-] (fast grid), consistent plant first (docs/decisions.md#sampled-data-realism)")
     print()
     print(to_markdown(headline_table(runs, pairs=pairs)))
-    for line in headline_notes(runs, pairs, scenarios={s.name: s for s in scenarios}):
+    for line in headline_notes(runs, pairs):
         print(f"note: {line}")

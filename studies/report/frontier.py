@@ -151,7 +151,7 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
     return "\n".join(out)
 
 
-def headline_section(runs, scenarios: dict | None = None) -> list[str]:
+def headline_section(runs) -> list[str]:
     """The headline table's section (lines of Markdown): both plant variants side by side, consistent first.
 
     Empty when ``runs`` has no scenario of a headline pair. The MSE, the share of runs with a
@@ -170,5 +170,5 @@ def headline_section(runs, scenarios: dict | None = None) -> list[str]:
            "consistent one first (docs/decisions.md#sampled-data-realism): the MSE [m²], the share of runs the "
            "limit-cycle detector flags, and the excess MSE over the hindsight frontier at equal activity [-] "
            "where a frontier is cached.", "", to_markdown(headline_table(runs, pairs=pairs)), ""]
-    out += [f"- {line}" for line in headline_notes(runs, pairs, scenarios)]
+    out += [f"- {line}" for line in headline_notes(runs, pairs)]
     return out + [""]
