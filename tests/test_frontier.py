@@ -201,6 +201,34 @@ def test_discrimination_rule(study):
         FD.discrimination(study.runs, threshold=0)
 
 
+def test_one_arbitrarily_bad_controller_does_not_make_a_scenario_discriminate():
+    # a synthetic runs table (the rule is a pure function of it): five controllers within 4 points
+    # of each other on three seeds; then one of them made arbitrarily bad, and a tuned one too
+    import pandas as pd
+
+    rng = np.random.default_rng(3)
+    base = {"pid": 0.03, "lqr": 0.02, "hsmc": 0.04, "nnsmc": 0.06, "proposed": 0.05}
+
+    def table(excess):
+        return pd.DataFrame([{"scenario": "flat-v1", "controller": c, "seed": s,
+                              "frontier_excess_mse": m + 0.002 * rng.standard_normal()}
+                             for c, m in excess.items() for s in range(3)])
+
+    calm = FD.discrimination(table(base)).iloc[0]
+    assert not calm.discriminating and calm.spread == pytest.approx(0.03, abs=0.01)
+    assert calm.spread_low <= calm.spread <= calm.spread_high and calm.best == "lqr"
+    for bad in (0.5, 50.0, 1e6):
+        d = FD.discrimination(table({**base, "nnsmc": bad})).iloc[0]
+        assert not d.discriminating and d.worst == "nnsmc" and d.spread < FD.DISCRIMINATION_THRESHOLD, bad
+    # a badly tuned copy is no default-gain run: left out (judged on the registered names)
+    tuned = pd.concat([table(base), table({"proposed-tuned": 1e3})])
+    assert FD.discrimination(tuned).iloc[0].controllers == len(base)
+    # two controllers far from the best do make it discriminate; fewer than three give no verdict
+    assert FD.discrimination(table({**base, "nnsmc": 0.5, "proposed": 0.4})).iloc[0].discriminating
+    few = FD.discrimination(table({"pid": 0.0, "lqr": 1.0})).iloc[0]
+    assert not few.discriminating and math.isnan(few.spread)
+
+
 def test_cached_frontier_is_validated_on_read(frontiers, tmp_path, monkeypatch):
     sc, seed, f = frontiers["qp-v1"]
     monkeypatch.setattr(FR, "frontier_folder", lambda: tmp_path)

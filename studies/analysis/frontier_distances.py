@@ -15,16 +15,23 @@ Distances (columns of the runs table, :func:`attach_frontier`):
   many decades the run must improve in every coordinate at once to reach a frontier point
   (> 0 above the frontier; sways below :data:`~studies.analysis.frontier.SWAY_RESOLUTION` count as that).
 
-A scenario is *non-discriminating* (:func:`discrimination`) when the spread (largest minus
-smallest) of the shipped controllers' median ``frontier_excess_mse`` is below
-:data:`DISCRIMINATION_THRESHOLD`: the controllers are then all the same distance from what is
-achievable (to the grid's resolution), and a ranking on it says little.
+A scenario is *non-discriminating* (:func:`discrimination`) when the robust spread of the
+shipped controllers' median ``frontier_excess_mse`` is below :data:`DISCRIMINATION_THRESHOLD`:
+the controllers are then all the same distance from what is achievable (to the grid's
+resolution), and a ranking on it says little. The spread is from the best controller to the
+*second-worst* (the largest minus the smallest median with the worst left out), judged on the
+default-gain runs (the rows labelled with a registered controller's name; tuned gains, labelled
+``<name>-tuned``, are left out), so one badly tuned or broken controller cannot make a scenario
+discriminate: at least two controllers must lie the threshold above the best. It needs three
+controllers. With several seeds a bootstrap over the seeds (runs resampled together across the
+controllers) gives its 95 % interval.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,15 +42,14 @@ from ..experiment.scenarios import Scenario
 from .frontier import FAST_GRID, FrontierGrid, cached_frontier, frontier_key, hindsight_frontier, replay_metrics
 
 __all__ = ["attach_frontier", "discrimination", "frontier_comparison", "causal_reference", "CausalReference",
-           "frontier_cases", "SHIPPED_FAST", "DISCRIMINATION_THRESHOLD", "FRONTIER_TOLERANCE", "HINDSIGHT_MATTERS",
+           "frontier_cases", "SHIPPED_FAST", "DISCRIMINATION_THRESHOLD", "MIN_CONTROLLERS", "FRONTIER_TOLERANCE", "HINDSIGHT_MATTERS",
            "FRONTIER_COLUMNS"]
 
-#: Spread [-] of the controllers' median excess MSE at equal activity below which a scenario
-#: does not discriminate: 10 percentage points of MSE. A choice, above the fast grid's
-#: resolution on the paper's step (the gap between its interpolated frontier and its
-#: supporting-line bound is 9.9 % at default PID's activity); measured with default gains on the
-#: fast grid, the step spreads by 7.0 points, the sea-state stand-in by 90
-#: (``benchmarks/bench_frontier.py --stored``; the docs' frontier page shows the current numbers).
+#: Spread [-] (best to second-worst, module docstring) of the controllers' median excess MSE at
+#: equal activity below which a scenario does not discriminate: 10 percentage points of MSE. A
+#: choice, above the fast grid's resolution on the paper's step (the gap between its
+#: interpolated frontier and its supporting-line bound is 9.9 % at default PID's activity); the
+#: docs' frontier page shows the current spreads (``benchmarks/bench_frontier.py --stored``).
 DISCRIMINATION_THRESHOLD = 0.10
 #: How far [-] a run may lie below its frontier's supporting-line bound
 #: (``mse >= (1 - tolerance) B(activity)``): IPOPT's local optimum where the problem is not convex.
@@ -230,24 +236,37 @@ def frontier_comparison(scenarios, controllers=SHIPPED_FAST, *, grid: FrontierGr
     return result, frontiers, discrimination(result.runs)
 
 
-def discrimination(runs, *, threshold: float = DISCRIMINATION_THRESHOLD):
+#: Fewest controllers with a median for a verdict: the spread leaves the worst out.
+MIN_CONTROLLERS = 3
+#: Bootstrap resamples of the seeds behind the spread's interval (a fixed generator: reproducible).
+_BOOTSTRAP = 2000
+
+
+def discrimination(runs, *, threshold: float = DISCRIMINATION_THRESHOLD, controllers=None):
     """Per scenario: does it discriminate between the controllers (module docstring)?
+
+    A pure function of the runs table.
 
     Parameters
     ----------
     runs : pandas.DataFrame
-        With ``scenario``, ``controller`` and ``frontier_excess_mse`` (:func:`attach_frontier`).
+        With ``scenario``, ``controller``, ``seed`` and ``frontier_excess_mse`` (:func:`attach_frontier`).
     threshold : float
         :data:`DISCRIMINATION_THRESHOLD` [-], > 0.
+    controllers : sequence of str, optional
+        The controller labels judged; default the registered controllers' names
+        (:func:`controllers.controller_names`: the default gains).
 
     Returns
     -------
     pandas.DataFrame
-        One row per scenario with a distance (a scenario whose runs have none is left out):
-        ``spread`` (largest minus smallest controller median of
-        ``frontier_excess_mse``), ``best``, ``worst`` (the controllers), ``controllers`` (how
-        many had a finite median) and ``discriminating`` (``spread >= threshold``; False with
-        fewer than two controllers).
+        One row per scenario with a distance (a scenario whose judged runs have none is left
+        out): ``spread`` (the second-largest minus the smallest controller median of
+        ``frontier_excess_mse`` [-]), ``spread_low``, ``spread_high`` (its 95 % bootstrap
+        interval over the seeds [-]; NaN with one seed), ``best``, ``second_worst``, ``worst``
+        (the controllers), ``controllers`` (how many had a finite median) and
+        ``discriminating`` (``spread >= threshold``; False with fewer than
+        :data:`MIN_CONTROLLERS` controllers).
     """
     import pandas as pd
 
@@ -255,13 +274,44 @@ def discrimination(runs, *, threshold: float = DISCRIMINATION_THRESHOLD):
         raise ValueError(f"threshold = {threshold!r} is not allowed: must be finite and > 0")
     if "frontier_excess_mse" not in runs.columns:
         raise ValueError("runs has no frontier_excess_mse column: attach_frontier first")
+    if controllers is None:
+        from controllers import controller_names
+
+        controllers = controller_names()
+    judged = runs[runs["controller"].isin(list(controllers))]
     rows = []
-    for sc, sub in runs.groupby("scenario", sort=False):
+    for sc, sub in judged.groupby("scenario", sort=False):
         if sub["frontier_excess_mse"].isna().all():
-            continue  # no frontier (none cached, or none defined): no verdict
-        med = sub.groupby("controller", sort=False)["frontier_excess_mse"].median().dropna()
-        spread = float(med.max() - med.min()) if len(med) >= 2 else math.nan
-        rows.append({"scenario": sc, "spread": spread, "best": med.idxmin() if len(med) else "",
-                     "worst": med.idxmax() if len(med) else "", "controllers": int(len(med)),
-                     "discriminating": bool(len(med) >= 2 and spread >= threshold)})
+            continue  # no frontier cached: no verdict
+        runs_by_seed = sub.pivot_table(index="seed", columns="controller", values="frontier_excess_mse",
+                                       aggfunc="median", sort=False, dropna=False)
+        med = sub.groupby("controller", sort=False)["frontier_excess_mse"].median().dropna().sort_values(kind="stable")
+        enough = len(med) >= MIN_CONTROLLERS
+        spread = float(med.iloc[-2] - med.iloc[0]) if enough else math.nan
+        low = high = math.nan
+        if enough and len(runs_by_seed) >= 2:
+            low, high = _spread_interval(runs_by_seed[med.index].to_numpy())
+        rows.append({"scenario": sc, "spread": spread, "spread_low": low, "spread_high": high,
+                     "best": med.index[0] if len(med) else "", "second_worst": med.index[-2] if len(med) >= 2 else "",
+                     "worst": med.index[-1] if len(med) else "", "controllers": int(len(med)),
+                     "discriminating": bool(enough and spread >= threshold)})
     return pd.DataFrame(rows)
+
+
+def _spread_interval(per_seed: np.ndarray) -> tuple[float, float]:
+    """The 2.5 and 97.5 % points of the robust spread over seeds resampled with replacement.
+
+    ``per_seed`` has shape (seeds, controllers); a seed is drawn for every controller at once.
+    """
+    n = per_seed.shape[0]
+    idx = np.random.default_rng(0).integers(0, n, size=(_BOOTSTRAP, n))
+    with warnings.catch_warnings():  # a resample where a controller has no finite run: NaN, dropped
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.sort(np.nanmedian(per_seed[idx], axis=1), axis=1)  # (B, controllers), NaN last
+    finite = np.isfinite(med).sum(axis=1)
+    ok = finite >= MIN_CONTROLLERS
+    if not ok.any():
+        return math.nan, math.nan
+    rows = np.flatnonzero(ok)
+    spread = med[rows, finite[rows] - 2] - med[rows, 0]
+    return float(np.percentile(spread, 2.5)), float(np.percentile(spread, 97.5))

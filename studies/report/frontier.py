@@ -111,8 +111,9 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
            "in decades of (MSE, activity, sway). The reference is the hindsight one (the disturbance known) "
            "in every table.", "",
            f"A scenario *does not discriminate* when the spread of the controllers' median excess MSE at "
-           f"equal activity is below {DISCRIMINATION_THRESHOLD:.0%}: they are all the same distance from "
-           f"what is achievable, to the grid's resolution. No run may lie below the supporting-line bound by "
+           f"equal activity, from the best to the second-worst (the worst left out, so one badly tuned "
+           f"controller cannot decide it; default gains), is below {DISCRIMINATION_THRESHOLD:.0%}: they are "
+           f"all the same distance from what is achievable, to the grid's resolution. No run may lie below the supporting-line bound by "
            f"more than {FRONTIER_TOLERANCE:.0%} (the optimizer's local optimum); below the interpolated "
            f"frontier it may, where the grid is coarse.", ""]
     if causal is None:
@@ -134,7 +135,7 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
         if v is not None:
             word = "**discriminates**" if v["discriminating"] else "**does not discriminate**"
             out += [f"This scenario {word}: spread {v['spread']:.1%} of excess MSE at equal activity "
-                    f"(best {v['best']}, worst {v['worst']}).", ""]
+                    f"(best {v['best']}, second-worst {v['second_worst']}; worst {v['worst']}).", ""]
         tab = f.table().rename(columns={"lambda": "λ [m² s/N²]", "sway_bound": "sway bound [m]", "mse": "MSE [m²]",
                                         "activity": "activity [N²/s]", "sway": "sway [m]", "spread": "start spread [-]"})
         out += [f"Frontier ({len(f.points)} points):", "", to_markdown(tab), ""]
