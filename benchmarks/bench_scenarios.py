@@ -1,8 +1,8 @@
-"""What the shipped controllers (default gains) get on the scenarios that discriminate, and
+"""What the shipped controllers (default gains) get on the headline scenarios (sampled-data realism), and
 which of them go unstable with the default one sample of computation delay.
 
 Not a timing: a measurement for the docs (docs/scenarios_metrics.md). For each scenario of
-:data:`studies.experiment.scenarios.DISCRIMINATING` and its faithful twin, every controller of
+:data:`studies.experiment.scenarios.HEADLINE_SCENARIOS` and its faithful twin, every controller of
 ``--controllers`` is run for ``--seeds`` seeds (60 s, one sample of delay); the table gives the
 means of the engineer's metrics and the limit-cycle detector's verdict, frequency and growth.
 ``--no-delay`` runs the same scenarios without the delay (the paper's ideal loop) to show which
@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controllers", default=",".join(CONTROLLER_NAMES))
     ap.add_argument("--seeds", type=int, default=1)
-    ap.add_argument("--scenarios", default=None, help="comma-separated subset of the discriminating scenarios")
+    ap.add_argument("--scenarios", default=None, help="comma-separated subset of the headline scenarios")
     ap.add_argument("--no-delay", action="store_true", help="the same scenarios without the delay")
     args = ap.parse_args(argv)
     names = [n for pair in HEADLINE_PAIRS for n in pair]

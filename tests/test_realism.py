@@ -1,4 +1,4 @@
-"""Scenarios that discriminate and sampled-data realism (issue 22): the new metrics on signals
+"""The headline scenarios and sampled-data realism (issue 22): the new metrics on signals
 with closed-form answers, the actuator and encoder wrappers, the JONSWAP wave load, the new
 scenarios' definitions, and the one-sample delay caught by both the 60 s metrics and the margins."""
 
@@ -13,7 +13,7 @@ from controllers import check_controller, make_controller
 from controllers.realtime import FirstOrderLag, InputDelay, Quantizer, with_actuation
 from studies import metrics as M
 from studies.experiment.realism import SAMPLED_DATA, Actuation
-from studies.experiment.scenarios import (DISCRIMINATING, HEADLINE_PAIRS, MOVE_SIZES, PAPER_CONDITIONS, SCENARIOS,
+from studies.experiment.scenarios import (HEADLINE_PAIRS, HEADLINE_SCENARIOS, MOVE_SIZES, PAPER_CONDITIONS, SCENARIOS,
                                           get_scenario, with_damping)
 from studies.experiment.waves import WaveLoad, jonswap_shape
 from test_metrics import make_result
@@ -166,14 +166,14 @@ def test_sea_scenario_puts_the_waves_on_the_distributed_channel_only():
 
 # -- the scenarios ----------------------------------------------------------------
 def test_new_scenarios_are_realistic_by_default_and_paired_consistent_first():
-    assert len(DISCRIMINATING) == 3 + len(MOVE_SIZES)
-    for name in DISCRIMINATING:
+    assert len(HEADLINE_SCENARIOS) == 3 + len(MOVE_SIZES)
+    for name in HEADLINE_SCENARIOS:
         sc = SCENARIOS[name]
         assert sc.duration >= 60.0 and sc.actuation.input_delay == 1 and sc.plant.model == "consistent"
         twin = SCENARIOS[name.replace("-v1", "-faithful-v1")]
         assert twin.plant.model == "faithful" and dataclasses.replace(twin, name=name, plant=sc.plant,
                                                                        description=sc.description) == sc
-    assert [p[0] for p in HEADLINE_PAIRS] == list(DISCRIMINATING)
+    assert [p[0] for p in HEADLINE_PAIRS] == list(HEADLINE_SCENARIOS)
     for name in PAPER_CONDITIONS:  # the paper's conditions keep the paper's ideal loop
         assert SCENARIOS[name].actuation is None and SCENARIOS[name].duration in (20.0, 30.0)
     assert get_scenario("actuator").actuation == Actuation(input_delay=1, lag=0.2, rate_limit=1000.0)

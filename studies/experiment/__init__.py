@@ -10,7 +10,7 @@ from .gainsfile import GainsFileError, load_gains_file, write_gains_file
 from .plan import Chunk, memory_estimate
 from .references import Quintic, Reference, Step, TargetSwitching, parse_reference
 from .realism import DAMPING_RATIOS, SAMPLED_DATA, Actuation
-from .scenarios import (DISCRIMINATING, HEADLINE_PAIRS, MAX_PERIODS, PAPER_CONDITIONS, SCENARIOS, Scenario,
+from .scenarios import (HEADLINE_PAIRS, HEADLINE_SCENARIOS, MAX_PERIODS, PAPER_CONDITIONS, SCENARIOS, Scenario,
                         get_scenario, with_damping)
 from .settings import (EXECUTOR_KINDS, MAX_WORKERS, ExecutorSettings, StatisticsSettings, bootstrap_from_table,
                        default_output, executor_from_table)
@@ -23,7 +23,7 @@ __all__ = ["Campaign", "DEFAULT_METRICS", "INFORMATION_SETTINGS", "MAX_DRAWS", "
            "BOOTSTRAP_METHODS", "MAX_RESAMPLES", "config_hash", "canonical_json",
            "Disturbance", "DISTURBANCES", "ValidityEnvelope", "DEFAULT_ENVELOPE", "GainsFileError", "load_gains_file",
            "write_gains_file", "Chunk", "memory_estimate", "Reference", "Step", "Quintic", "TargetSwitching",
-           "parse_reference", "Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "DISCRIMINATING",
+           "parse_reference", "Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "HEADLINE_SCENARIOS",
            "HEADLINE_PAIRS", "with_damping", "Actuation", "SAMPLED_DATA", "DAMPING_RATIOS", "WaveLoad",
            "ExecutorSettings",
            "StatisticsSettings", "EXECUTOR_KINDS", "MAX_WORKERS", "executor_from_table", "bootstrap_from_table", "default_output", "ControllerSpec", "ParameterRange", "controller_spec", "run_seed",

@@ -144,7 +144,7 @@ class Campaign:
         Samples of computation delay for every controller of every scenario, in
         ``[0, MAX_INPUT_DELAY]`` (:class:`~studies.experiment.realism.Actuation`'s
         ``input_delay``; the scenario's actuator and quantizer are kept); None (default): each
-        scenario's own (one sample on the discriminating scenarios, none on the paper's). In the
+        scenario's own (one sample on the headline scenarios, none on the paper's). In the
         configuration (and its hash) only when given (a study file's ``[realism]``).
 
     Raises

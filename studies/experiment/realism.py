@@ -16,8 +16,8 @@ field             effect
 ``quantization``  the resolution of each of the 5 measurements (an encoder's count)
 ================  ===============================================================
 
-:data:`SAMPLED_DATA` (one sample of delay, nothing else) is the default of the scenarios
-that discriminate (:data:`studies.experiment.scenarios.DISCRIMINATING`); the paper's
+:data:`SAMPLED_DATA` (one sample of delay, nothing else) is the default of the headline
+scenarios (:data:`studies.experiment.scenarios.HEADLINE_SCENARIOS`); the paper's
 conditions have none, as in the paper.
 
 Structural damping is the other stated choice: the new scenarios keep the paper's viscous

@@ -22,8 +22,9 @@ name                    run
                         none, low, high, random
 ======================  ============================================================
 
-The scenarios that discriminate (:data:`DISCRIMINATING`, docs/decisions.md#sampled-data-realism)
-run 60 s on the consistent plant with one sample of computation delay for every controller
+The headline scenarios (:data:`HEADLINE_SCENARIOS`, docs/decisions.md#sampled-data-realism: ours,
+with sampled-data realism; whether each one discriminates is the frontier's verdict,
+:func:`studies.analysis.frontier_distances.discrimination`) run 60 s on the consistent plant with one sample of computation delay for every controller
 (:data:`~studies.experiment.realism.SAMPLED_DATA`); each has a ``-faithful`` twin on the
 paper's plant (:data:`HEADLINE_PAIRS`, the consistent one first):
 
@@ -57,7 +58,7 @@ from .references import Quintic, Reference, Step, TargetSwitching
 from .specs import run_seed
 from .waves import WaveLoad
 
-__all__ = ["Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "DISCRIMINATING", "HEADLINE_PAIRS",
+__all__ = ["Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "HEADLINE_SCENARIOS", "HEADLINE_PAIRS",
            "MOVE_SIZES", "with_damping"]
 
 #: Most controller periods in one run (``duration / dt``): 100,000 is 10,000 s at 10 Hz; a run
@@ -313,8 +314,8 @@ _SENSOR_NOISE = (1e-3, 1e-3, 1e-3, 1e-3, 1e-4)
 _ENCODER = (1e-4, 1e-3, 0.0, 0.0, 0.0)
 
 
-def _discriminating_scenarios() -> dict[str, Scenario]:
-    """The scenarios that discriminate, each on the consistent plant then its faithful twin."""
+def _headline_scenarios() -> dict[str, Scenario]:
+    """The headline scenarios (sampled-data realism), each on the consistent plant then its faithful twin."""
     step = Step(target=1.2)
     sea = WaveLoad(name="sea", significant_force=60.0, peak_period=8.0)
     current = 0.2  # m/s: k_d L U^2 = 82 N of steady drag, 41 % of the actuator (consistent plant)
@@ -369,11 +370,11 @@ def with_damping(scenario: Scenario, ratio: float) -> Scenario:
 #: The ready-made scenarios, by versioned name (listed in the module docstring).
 #:
 #: :meta hide-value:
-SCENARIOS: dict[str, Scenario] = {**_paper_scenarios(), **_discriminating_scenarios()}
-#: The scenarios that discriminate (consistent plant, one sample of delay, 60 s).
-DISCRIMINATING = tuple(n for n in SCENARIOS if SCENARIOS[n].actuation is not None and "-faithful" not in n)
-#: The headline tables' pairs: each discriminating scenario on the consistent plant, then on the faithful one.
-HEADLINE_PAIRS = tuple((n, n.replace("-v1", "-faithful-v1")) for n in DISCRIMINATING)
+SCENARIOS: dict[str, Scenario] = {**_paper_scenarios(), **_headline_scenarios()}
+#: The headline scenarios: ours, with sampled-data realism (consistent plant, one sample of delay, 60 s).
+HEADLINE_SCENARIOS = tuple(n for n in SCENARIOS if SCENARIOS[n].actuation is not None and "-faithful" not in n)
+#: The headline tables' pairs: each headline scenario on the consistent plant, then on the faithful one.
+HEADLINE_PAIRS = tuple((n, n.replace("-v1", "-faithful-v1")) for n in HEADLINE_SCENARIOS)
 #: The paper's conditions: the four disturbances on the step, and target switching under each.
 PAPER_CONDITIONS = ("none-v1", "low-v1", "high-v1", "random-v1",
                     "switch-none-v1", "switch-low-v1", "switch-high-v1", "switch-random-v1")

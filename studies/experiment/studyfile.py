@@ -34,7 +34,7 @@ A complete file (every table but ``[study]`` and ``[[controllers]]`` is optional
     [realism]                        # sampled-data realism of every scenario (optional)
     delay_samples = 1                # samples of computation delay for every controller, in
                                      # [0, 100] (default: each scenario's own: 1 on the
-                                     # discriminating scenarios, 0 on the paper's); in the
+                                     # headline scenarios, 0 on the paper's); in the
                                      # campaign's config hash only when given
 
     [parameters]                     # uncertain parameters, SI units
