@@ -210,7 +210,8 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
     """The one transcription of the whole-run problems (the floor and every frontier point).
 
     ``min MSE + activity_weight * sum_k (u_k - u_{k-1})^2 / dt`` subject to the period map,
-    the input bounds, the actuator's limits (module docstring) and, with ``sway_bound``, ``mean_{k in sway_rows} w_tip,k^2 <= sway_bound^2``.
+    the input bounds, the actuator's limits (module docstring) and, with ``sway_bound``,
+    ``mean_{k in sway_rows} w_tip,k^2 <= sway_bound^2``.
 
     Parameters
     ----------

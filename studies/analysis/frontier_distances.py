@@ -71,7 +71,9 @@ def frontier_cases() -> dict:
     the load: rejecting it decides the MSE, not the saturated transient); ``qp-v1``, drag-free with
     one mode over 6 s, where every frontier point is a convex QP (a proven floor);
     ``qp-actuator-v1``, the same plant moving 0.3 m through one sample of delay, a 0.2 s lag and a
-    250 N/s rate limit (the rate limit binds at the floor, the bounds do not: still a convex QP).
+    250 N/s rate limit (the rate limit binds at the floor, the bounds do not: still a convex QP);
+    ``actuator-v1``, the 1.2 m move through one sample of delay, a 0.2 s lag and a 1000 N/s rate
+    limit (60 s).
     """
     from ocp_crane import Sinusoid
 
@@ -88,7 +90,7 @@ def frontier_cases() -> dict:
                            description="drag-free, one mode, 6 s, 0.3 m through a 0.2 s lag and a 250 N/s rate limit "
                                        "(one sample of delay): a convex QP")
     return {"none-v1": step, "move-0.3-v1": get_scenario("move-0.3-v1"), "sea-stand-in-v1": sea, "qp-v1": qp,
-            "qp-actuator-v1": qp_actuator}
+            "qp-actuator-v1": qp_actuator, "actuator-v1": get_scenario("actuator-v1")}
 
 
 
