@@ -53,6 +53,10 @@ __all__ = ["attach_frontier", "discrimination", "frontier_comparison", "causal_r
 DISCRIMINATION_THRESHOLD = 0.10
 #: How far [-] a run may lie below its frontier's supporting-line bound
 #: (``mse >= (1 - tolerance) B(activity)``): IPOPT's local optimum where the problem is not convex.
+#: The closest shipped run, default NMPC on ``move-0.3-v1`` (0.87 % above the bound, which is the
+#: floor there), is a real gap, not a local optimum: the floor is the same to 10 digits from six
+#: starts (the stored input, NMPC's own, zero, three random walks), and the optimum solved at
+#: ``lambda = 9.3e-11`` (activity 6.2e5 N²/s, 6 % below NMPC's) has an MSE 0.31 % below NMPC's.
 FRONTIER_TOLERANCE = 0.01
 #: The shipped controllers the default suite and the fast docs run against the frontier (NMPC,
 #: which compiles its solver, in the full profile and the benchmark).
