@@ -6,7 +6,8 @@ to it, and which scenarios discriminate (docs/results.md#frontier).
         [--gains FILE ...]
 
 ``--gains`` adds tuned gains (files written by ``crane tune``), each labelled ``<controller>-tuned``
-as in ``crane compare --gains``, next to the defaults.
+as in ``crane compare --gains``, next to the defaults; the verdicts are then printed twice, on the
+default gains (the rule's own) and with the tuned labels judged too.
 
 ``--stored`` reads the fast-grid frontiers from docs/frontiers_fast.json (seeded into a temporary
 cache and validated by replay, as the default suite and the docs' fast profile do) instead of
@@ -84,6 +85,10 @@ def main(argv=None):
         cols = ["controller", "mse", "chattering_energy", "sway_after_move", *FD.FRONTIER_COLUMNS]
         print(study.runs[cols].to_string(index=False))
         print(FD.discrimination(study.runs).to_string(index=False))
+        if args.gains:  # the rule judges the default gains; with every label, one bad tuning still cannot decide it
+            labels = list(dict.fromkeys(study.runs.controller))
+            print("with the tuned gains judged too:")
+            print(FD.discrimination(study.runs, controllers=labels).to_string(index=False))
     if args.write and args.grid == "fast":
         out = HERE.parent / "docs" / "frontiers_fast.json"
         out.write_text(json.dumps(fixture))
