@@ -114,3 +114,24 @@ def test_result_batch_equals_the_constructor_and_checks_its_fields_once():
     with pytest.raises(ValueError, match="first run's"):
         Result.batch(common, [runs[0], {**runs[1], "status": "x"}])
     assert Result.batch(common, []) == []
+
+
+def test_a_shared_reference_is_one_frozen_array_and_per_run_references_stay_each_runs(setting):
+    sc, plant, seeds, F = setting
+    R = sc.reference_array()
+
+    def loop(reference):
+        return closed_loop(plant, make_controller("pid", dt=sc.dt), reference=reference, forcing=F, seeds=seeds,
+                           params=sc.plant)
+
+    shared = loop(R)
+    assert shared[0].reference is shared[2].reference and np.array_equal(shared[1].reference, R)
+    assert not shared[0].reference.flags.writeable and not shared[0].signals["p"].flags.writeable
+    # a per-run reference (K+1, B, 3): each run its own rows, the runs' bits as with the shared one
+    own = np.stack([R, R + 0.25, R], axis=1)
+    per_run = loop(own)
+    for i, r in enumerate(per_run):
+        assert np.array_equal(r.reference, own[:, i]) and not r.reference.flags.writeable
+    for name in FIELDS[1:]:
+        assert np.array_equal(getattr(per_run[2], name), getattr(shared[2], name))
+    assert not np.array_equal(per_run[1].inputs, shared[1].inputs)

@@ -144,9 +144,6 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     matvec_rows(X, C, out=outputs[:, 0])
     # with noise the controller sees other values than the outputs: stored apart
     meas = np.empty((B, K + 1, 5)) if noise_rngs is not None else None
-    # scalar series are written batch-major, one column per sample (cheaper than a
-    # time-major buffer transposed at the end: that touches twice the fresh memory)
-    inputs = np.empty((B, K + 1))
     applied = np.empty((1, B))  # the input the plant holds (a stopped run's is 0)
     ctime = np.empty(K + 1)
     signals: dict[str, np.ndarray] = {}
@@ -180,6 +177,16 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                     outcome[i] = Outcome.DIVERGED
                     end[i] = k + 1
                     alive[i] = all_alive = False
+        if k == 0:
+            # scalar series, batch-major, one column per sample (cheaper than a time-major buffer
+            # transposed at the end: that touches twice the fresh memory): the input and the
+            # first sample's float (B,) signals are rows of one block, one allocation large
+            # enough for huge pages (fewer page faults and TLB misses in the strided writes)
+            first = [key for key, val in info.items() if key != "compute_time" and type(val) is np.ndarray
+                     and val.shape == (B,) and val.dtype == np.float64]
+            block = np.empty((1 + len(first), B, K + 1))
+            inputs = block[0]
+            signals.update(zip(first, block[1:]))
         inputs[:, k] = u
         ctime[k] = info.get("compute_time", np.nan) / B
         for key, val in info.items():
@@ -224,21 +231,29 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     dist[:, K] = plant.force(time_axis[K], F[K - 1])  # the last sample, with the last period's forcing
     for arr in (states, outputs, meas, inputs, dist, ctime, time_axis, *signals.values()):
         arr.flags.writeable = False  # results are frozen; the runs share these buffers
-    # each run's reference its own rows (one copy for the batch, not B strided copies)
-    references = list(np.array(R.transpose(1, 0, 2)))
+    # each run's reference rows: one array for every run when the batch shares one reference
+    # (broadcast), else one copy for the batch (not B strided copies)
+    if R.strides[1] == 0:
+        references = np.array(R[:, 0])
+        references.flags.writeable = False
+        references = [references] * B
+    else:
+        references = np.array(R.transpose(1, 0, 2))
+        references.flags.writeable = False
     # per-run views made by iterating the batch axis, cut where a run stopped early
-    series = [list(a) for a in (states, outputs, meas, inputs, dist, references)]
-    signal_runs = {k_: list(v) for k_, v in signals.items()}
+    names = list(signals)
+    columns = [*map(list, (states, outputs, meas, inputs, dist)), list(references), *map(list, signals.values())]
+    meta = meta or {}
     runs = []
-    for i, n in enumerate(end.tolist()):
-        whole = n == K + 1
-        x_i, y_i, m_i, u_i, d_i, r_i = (a[i] if whole else a[i][:n] for a in series)
-        runs.append({
-            "time": time_axis if whole else time_axis[:n], "states": x_i, "outputs": y_i, "measurements": m_i,
-            "reference": r_i, "inputs": u_i, "disturbance": d_i,
-            "signals": {k_: v[i] if whole else v[i][:n] for k_, v in signal_runs.items()},
-            "compute_time": ctime if whole else ctime[:n], "seed": seeds[i], "status": status[i],
-            "outcome": outcome[i], "meta": dict(meta or {})})
+    for n, seed, why, how, row in zip(end.tolist(), seeds, status, outcome, zip(*columns)):
+        if n == K + 1:
+            t_i, c_i = time_axis, ctime
+        else:
+            t_i, c_i, row = time_axis[:n], ctime[:n], [a[:n] for a in row]
+        x_i, y_i, m_i, u_i, d_i, r_i, *s_i = row
+        runs.append({"time": t_i, "states": x_i, "outputs": y_i, "measurements": m_i, "reference": r_i,
+                     "inputs": u_i, "disturbance": d_i, "signals": dict(zip(names, s_i)), "compute_time": c_i,
+                     "seed": seed, "status": why, "outcome": how, "meta": dict(meta)})
     common = {"controller": label or controller.name, "scenario": scenario, "state_labels": model.state_labels,
               "output_labels": model.output_labels, "u_min": controller.u_min, "u_max": controller.u_max,
               "move": move}
