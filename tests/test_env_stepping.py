@@ -125,3 +125,35 @@ def test_vector_env_terminations_in_step_equal_single_envs_bit_for_bit():
                 assert venv.status[i] == e._status != "ok"
         done = term | trunc
     assert terminated_in_step and len(set(venv._k.tolist())) > 1
+
+
+def test_vector_env_compiled_post_step_equals_its_numpy_path_bit_for_bit():
+    # the bound path's counts, envelope check, rewards and observations in C against NumPy: sensor
+    # noise, drawn parameters, a narrow track (terminations in step take the exact path), every
+    # array of every step and info
+    from studies.interop.post_step import post_step_library
+
+    if post_step_library() is None:
+        pytest.skip("no C compiler: the vector env has only its NumPy path")
+    sc = get_scenario("random")
+    sc = sc.with_(name=f"{sc.base_name}-noisy-v1", measurement_noise=NOISE, duration=1.0)
+    kw = dict(parameters=(ParameterRange(name="C_d", low=0.6, high=1.0),), envelope=ValidityEnvelope(track=(-0.5, 0.05)))
+    B = 7
+    fast, slow = CraneVectorEnv(sc, num_envs=B, **kw), CraneVectorEnv(sc, num_envs=B, **kw)
+    slow.compiled_post_step = False
+    for a, b in zip(fast.reset(seed=5), slow.reset(seed=5)):
+        assert a is not b
+    rng = np.random.default_rng(3)
+    compiled = 0
+    for _ in range(40):
+        in_step = fast._in_step is not None
+        actions = rng.uniform(-250.0, 250.0, size=(B, 1)) * np.linspace(0.1, 1.0, B)[:, None]
+        got, want = fast.step(actions), slow.step(actions)
+        compiled += in_step and bool(fast._post)
+        for x, y in zip(got[:4], want[:4]):
+            assert x.dtype == y.dtype and np.array_equal(x, y)
+        assert got[4].keys() == want[4].keys()
+        for key in want[4]:
+            assert np.array_equal(got[4][key], want[4][key]), key
+        assert np.array_equal(fast.states, slow.states) and fast.status == slow.status
+    assert compiled >= 4

@@ -63,8 +63,10 @@ def observation_bounds(scenario, envelope=None) -> tuple[np.ndarray, np.ndarray]
 
 
 def to_observation32(observation, low, high) -> np.ndarray:
-    """The float32 observation an agent sees: ``observation`` (..., 8) rounded, then clipped to ``[low, high]``."""
-    return np.clip(np.asarray(observation).astype(np.float32), low, high)
+    """The float32 observation an agent sees: ``observation`` (..., 8) rounded, then clipped to ``[low, high]``
+    (broadcast against it: bounds of the observation's own shape take numpy's one-pass loop)."""
+    rounded = np.asarray(observation).astype(np.float32)
+    return np.clip(rounded, low, high, out=rounded)
 
 
 def force_from_normalised(a, u_min: float, u_max: float) -> np.ndarray:

@@ -175,6 +175,7 @@ class EpisodeSource:
         self.noise_std = None if sc.measurement_noise is None else np.asarray(sc.measurement_noise)
         self.nominal_vector = self.plant.param_vector(sc.plant)
         self.obs_low, self.obs_high = observation_bounds(sc, envelope)
+        self._batch_bounds = None
         self._x_ref = self.reference[:, 0].tolist()  # x_d [m] per sample, as floats for the one-run path
 
     def draw_params(self, run_seed: int):
@@ -222,7 +223,19 @@ class EpisodeSource:
         else:
             np.add(Y[:, :5], noise, out=obs[:, :5])
         obs[:, 5:] = self.reference[k]
-        return to_observation32(obs, self.obs_low, self.obs_high), obs
+        low, high = self._bounds_for(obs.shape[0])
+        return to_observation32(obs, low, high), obs
+
+    def _bounds_for(self, B: int) -> tuple[np.ndarray, np.ndarray]:
+        # the bounds repeated for B runs (read-only, kept for the last B): the clip of a batch is
+        # then one contiguous pass, not B passes of 8 values
+        bounds = self._batch_bounds
+        if bounds is None or bounds[0].shape[0] != B:
+            bounds = self._batch_bounds = tuple(np.broadcast_to(b, (B, b.size)).copy() for b in
+                                                (self.obs_low, self.obs_high))
+            for b in bounds:
+                b.flags.writeable = False
+        return bounds
 
     def observe_one(self, y: np.ndarray, k: int, noise) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`observe` of one run: outputs ``y`` (>= 5,), sample ``k``, its noise (5,) or None;
@@ -239,19 +252,26 @@ class EpisodeSource:
         """Tip deflections w(L) (B,) [m] of states ``X`` (B, nx)."""
         return matvec_rows(X, self.C[2:3])[:, 0]
 
-    def rewards(self, X_prev: np.ndarray, X_next: np.ndarray, u: np.ndarray, k):
+    def rewards(self, X_prev: np.ndarray, X_next: np.ndarray, u: np.ndarray, k, terms=None):
         """Rewards (B,) of the steps from samples ``k`` (B,) to ``k + 1``, or one sample ``k`` (int) for all
         (see the module docstring), and their terms ``(tracking, effort)`` (B,) each
-        (``reward = tracking + effort``, bit for bit)."""
+        (``reward = tracking + effort``, bit for bit), written into ``terms`` (two (B,) arrays) when given."""
         e1 = X_next[:, 0] - self.reference[k + 1, 0]
-        sq = e1 * e1
+        sq = np.multiply(e1, e1, out=e1)
         first = k == 0  # (B,), or a bool for one sample k
         if first if type(first) is bool else first.any():
             e0 = X_prev[:, 0] - self.reference[0, 0]
             sq = sq + np.where(first, e0 * e0, 0.0)
         w = self.weights
-        cost_e, cost_u = w.tracking * sq / (self.K + 1), w.effort * self.dt * u * u
-        return -(cost_e + cost_u), -cost_e, -cost_u  # -(a + b) == -a + -b exactly: rounding is symmetric
+        cost_e = np.multiply(w.tracking, sq, out=sq)
+        cost_e /= self.K + 1
+        cost_u = w.effort * self.dt * u
+        cost_u *= u
+        reward = np.add(cost_e, cost_u)
+        tracking, effort = (None, None) if terms is None else terms
+        # -(a + b) == -a + -b exactly: rounding is symmetric
+        return (np.negative(reward, out=reward), np.negative(cost_e, out=tracking),
+                np.negative(cost_u, out=effort))
 
     def reward_one(self, x_prev: float, x_next: float, u: float, k: int) -> tuple[float, float, float]:
         """:meth:`rewards` of one run on floats: trolley positions [m] at ``k`` and ``k + 1``,

@@ -4,7 +4,10 @@
 plants advance together through the batched :meth:`ocp_crane.Plant.step` (one call per
 period while the copies are in step; copies that fell out of step after an early
 termination are grouped by their sample index, so every copy sees the same time as its
-single environment would). Copy ``i`` equals a single ``CraneEnv`` given the same seeds.
+single environment would). While they are in step, the kernel is bound to the copies' arrays
+and what follows it (violation counts, the envelope check, rewards, observations) is one
+compiled call (:mod:`studies.interop.post_step`, the same bits as the NumPy path). Copy ``i``
+equals a single ``CraneEnv`` given the same seeds.
 
 Seeding and autoreset follow Gymnasium 1.x:
 
@@ -32,7 +35,8 @@ from gymnasium.vector.utils import batch_space
 
 from ocp_crane.batched import matvec_rows
 
-from .env import EpisodeSource
+from .env import OBSERVATION_LABELS, EpisodeSource
+from .post_step import PostStep, post_step_library
 
 __all__ = ["CraneVectorEnv"]
 
@@ -104,14 +108,21 @@ class CraneVectorEnv(VectorEnv):
         self._k = np.zeros(B, dtype=int)
         self._seeds = np.zeros(B, dtype=np.int64)
         self._autoreset = np.zeros(B, dtype=bool)
-        self._every_copy = np.ones(B, dtype=bool)  # the info masks' value (each info gets a copy)
         self._status = ["ok"] * B
         self._forcing = self._P = self._noise = None
         self._exact = None
-        self._counts = {"input_at_bound": np.zeros(B, dtype=np.int64),
-                        "tip_beyond_envelope": np.zeros(B, dtype=np.int64)}
-        self._terms = {"reward_tracking": np.zeros(B), "reward_effort": np.zeros(B)}
+        # the counts and the reward terms are rows of one block each: an info copies each block once
+        self._count_block, self._term_block = np.zeros((2, B), dtype=np.int64), np.zeros((2, B))
+        self._counts = dict(zip(("input_at_bound", "tip_beyond_envelope"), self._count_block))
+        self._terms = dict(zip(("reward_tracking", "reward_effort"), self._term_block))
         self._in_step = self._bound = self._pairs = None
+        #: The bound path's counts, envelope check, rewards and observations in one compiled call
+        #: (:mod:`studies.interop.post_step`; the same bits as the NumPy path, which ``False`` selects).
+        self.compiled_post_step = True
+        (lo, hi, w_max), sc, w = src.limits, src.scenario, src.weights
+        self._post_constants = np.array([lo, hi, w_max, sc.u_min, sc.u_max, src.reference[0, 0], w.tracking,
+                                         src.K + 1, w.effort * src.dt], dtype=float)
+        self._post, self._post_out = {}, None
         # one parameter column for every copy when nothing is drawn: the plant broadcasts it
         self._shared_P = not src.parameters and not src.draws
 
@@ -241,26 +252,34 @@ class CraneVectorEnv(VectorEnv):
         X_next, Y_next, diverged = self._advance_bound(k, u)
         k_next = k + 1
         ended = k_next == self.max_episode_steps
-        self._count_violations(slice(None), u, Y_next[:, 2])
-        if not diverged and src.envelope.all_inside(X_next[:, 0], Y_next[:, 2], src.limits):
+        noise = None if self._noise is None else self._noise[:, k_next]
+        post = self._post.get(id(X_next)) if self.compiled_post_step else None
+        if post is not None:  # counts, envelope, rewards and observations in one compiled pass
+            inside = not post(k_next) and not diverged
+            reward, self._exact, obs = self._post_out
+            rewards, obs = reward.copy(), obs.copy()  # the caller's own (the exact values: _info copies)
+        else:
+            self._count_violations(slice(None), u, Y_next[:, 2])
+            inside = not diverged and src.envelope.all_inside(X_next[:, 0], Y_next[:, 2], src.limits)
+        if inside:
             terminated = np.zeros(B, dtype=bool)
         else:
             terminated, reasons = src.validate(X_next, np.full(B, k_next) * src.dt, tip=Y_next[:, 2],
                                                diverged=diverged)
-            if terminated.any():  # hold the last valid state
+            if terminated.any():  # hold the last valid state (then rewards and observations of the held states)
                 X_next[terminated], Y_next[terminated] = X_prev[terminated], Y_prev[terminated]
                 for j, msg in reasons.items():
                     self._status[j] = msg
                 ended = True
-        rewards, self._terms["reward_tracking"][...], self._terms["reward_effort"][...] = \
-            src.rewards(X_prev, X_next, u, k)
+                post = None
+        if post is None:
+            rewards = src.rewards(X_prev, X_next, u, k, terms=self._term_block)[0]
+            obs, self._exact = src.observe(Y_next, k_next, noise)
         self._X, self._Y = X_next, Y_next
         self._k += 1
         truncated = ~terminated if k_next == self.max_episode_steps else np.zeros(B, dtype=bool)
         self._autoreset = terminated | truncated
         self._in_step = None if ended else k_next
-        noise = None if self._noise is None else self._noise[:, k_next]
-        obs, self._exact = src.observe(Y_next, k_next, noise)
         return obs, rewards, terminated, truncated, self._info()
 
     def close_extras(self, **kwargs):
@@ -303,6 +322,18 @@ class CraneVectorEnv(VectorEnv):
                                                      forcing=forcing, out=every_sample(b[0]),
                                                      outputs=every_sample(b[1])), b)
                            for a, b in ((current, spare), (spare, current))}
+            self._post = {}
+            fn = post_step_library()
+            if fn is not None:  # keyed by the new states' buffer
+                if self._post_out is None:
+                    self._post_out = (np.empty(B), np.empty((B, len(OBSERVATION_LABELS))),
+                                      np.empty((B, len(OBSERVATION_LABELS)), dtype=np.float32))
+                reward, exact, obs = self._post_out
+                self._post = {id(b[0]): PostStep(fn, X_next=b[0], X_prev=a[0], Y=b[1], u=self._U, noise=self._noise,
+                                                 reference=src.reference, constants=self._post_constants,
+                                                 low32=src.obs_low, high32=src.obs_high, counts=self._count_block,
+                                                 reward=reward, terms=self._term_block, exact=exact, obs=obs)
+                              for a, b in ((current, spare), (spare, current))}
         bound, (X_next, Y_next) = self._bound[id(self._X)]
         self._U[...] = u
         diverged = bound.step(k, k * self.source.dt) > 0
@@ -359,11 +390,11 @@ class CraneVectorEnv(VectorEnv):
         return obs
 
     def _info(self):
-        mask = self._every_copy
+        # every value its own memory (rows of fresh blocks), every mask too (all True: each copy has them)
         values = {"time": self._k * self.source.dt, "run_seed": self._seeds.copy(),
-                  "observation_exact": self._exact.copy(),
-                  **{k: v.copy() for k, v in self._terms.items()}, **{k: v.copy() for k, v in self._counts.items()}}
+                  "observation_exact": self._exact.copy(), **dict(zip(self._terms, self._term_block.copy())),
+                  **dict(zip(self._counts, self._count_block.copy()))}
         info = {}
-        for key, value in values.items():
-            info[key], info["_" + key] = value, mask.copy()
+        for (key, value), mask in zip(values.items(), np.ones((len(values), self.num_envs), dtype=bool)):
+            info[key], info["_" + key] = value, mask
         return info
