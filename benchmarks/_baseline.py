@@ -20,6 +20,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -68,14 +70,18 @@ class Baseline:
                                 "studies/run/simulation.py")
         from studies.run.batch import PlantCache
 
-        cls, made = self.plant.Plant, []
+        made = []
+
+        class _Old(self.plant.Plant):
+            def prepare(self, params):  # the set-up as it was: one parameter vector per draw
+                return np.stack([self.param_vector(p) for p in params])
 
         class _Cache(PlantCache):
             @staticmethod
             def _new(nominal, dt, method, substeps, thread):
                 from ocp_crane import CraneModel
 
-                made.append(cls(CraneModel(nominal), dt=dt, method=method, substeps=substeps))
+                made.append(_Old(CraneModel(nominal), dt=dt, method=method, substeps=substeps))
                 return made[-1]
 
         self.plants, self._made = _Cache(), made
@@ -88,24 +94,18 @@ class Baseline:
 
     @contextlib.contextmanager
     def legacy_pipeline(self):
-        """The campaign pipeline on the old plant and closed loop inside the block."""
-        import numpy as np
-
+        """The campaign pipeline on the old plants and closed loop inside the block (the chunk's
+        plant from :attr:`plants`, its set-up one vector per draw, the old ``closed_loop``)."""
         from studies.run import batch, pipeline
 
-        def old_setup(campaign, name):  # the scenario set-up as it was: one vector per draw
-            sc = campaign.scenario(name)
-            drawn = campaign.draw_params(sc, range(campaign.draws))
-            plant = self.plants.get(sc.plant, sc.dt, method=campaign.integrator, drawn=drawn)
-            P = np.stack([plant.param_vector(p) for p in drawn])
-            return sc, drawn, plant, P, campaign.run_seeds(sc.name)
+        old = self.simulation.closed_loop
 
-        saved = batch.closed_loop, pipeline._scenario_setup, dict(pipeline._SETUPS)
-        batch.closed_loop, pipeline._scenario_setup = self.simulation.closed_loop, old_setup
-        pipeline._SETUPS.clear()
+        def closed_loop(*args, information="preview", **kwargs):  # the old loop had no information setting
+            return old(*args, **kwargs)
+
+        saved = batch.closed_loop, pipeline.PLANTS
+        batch.closed_loop, pipeline.PLANTS = closed_loop, self.plants
         try:
             yield
         finally:
-            batch.closed_loop, pipeline._scenario_setup = saved[0], saved[1]
-            pipeline._SETUPS.clear()
-            pipeline._SETUPS.update(saved[2])
+            batch.closed_loop, pipeline.PLANTS = saved

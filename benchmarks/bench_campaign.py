@@ -213,7 +213,6 @@ def _stages(args):
 
     from _baseline import Baseline
     from controllers import make_controller
-    from studies.run import pipeline
     from studies.run.batch import PLANTS
     from studies.run.simulation import closed_loop
 
@@ -224,17 +223,13 @@ def _stages(args):
     print(f"\n1000 PID runs on one core ({len(jobs)} chunks of 250, {args.integrator}, N = 4, 20 s, random); "
           f"old path: revision {base.revision[:12]}, new: the working tree; CPU time, median of {args.repeats}")
 
-    def chunks(setup):  # each chunk's plant, parameters, forcing, seeds
-        sc_, drawn, plant, P, seeds_all = setup(camp, sc.name)
-        for c in camp.chunks():
-            draws = list(range(c.start, c.stop))
-            seeds = [seeds_all[i] for i in draws]
-            yield plant, P[draws], [drawn[i] for i in draws], sc_.forcing(seeds, plant.n_sines), seeds
+    def chunks(plants):  # each chunk's plant, parameter vectors (its set-up), drawn plants, forcing, seeds
+        for c in jobs:
+            plant = plants.get(c.scenario.plant, c.scenario.dt, method=c.integrator, substeps=c.substeps)
+            params, seeds = list(c.params), list(c.seeds)
+            yield plant, plant.prepare(params), params, c.scenario.forcing(seeds, plant.n_sines), seeds
 
-    new_setup = pipeline._scenario_setup
-    with base.legacy_pipeline():
-        old_setup = pipeline._scenario_setup
-    old_chunks, new_chunks = list(chunks(old_setup)), list(chunks(new_setup))
+    old_chunks, new_chunks = list(chunks(base.plants)), list(chunks(PLANTS))
     R, x0 = sc.reference_array(), None
     K = R.shape[0] - 1
     U = 150.0 * np.sin(np.linspace(0, 6, K))[:, None]
@@ -275,11 +270,10 @@ def _stages(args):
     def clear(name):
         if not name.endswith("set-up"):
             return
-        pipeline._SETUPS.clear()
         if name.startswith("old"):
             base.clear_set_up()
         else:
-            plant = PLANTS.get(sc.plant, sc.dt, method=camp.integrator)
+            plant = new_chunks[0][0]
             plant._setup_cache.clear()
             plant._local.__dict__.clear()
 
