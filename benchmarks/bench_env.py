@@ -24,7 +24,12 @@ also from each variant's fastest round, the least disturbed by other load). Targ
 (issue 27): a single environment's step <= 40 us; the vector environment >= 90 % of the bare
 kernel's steps per second; ``closed_loop`` <= 1.15x the kernel run.
 
-Run: ``python benchmarks/bench_env.py [--steps N] [--repeats R] [--sizes 1 64 1024]``
+With ``--baseline REV`` the rounds also run ``closed_loop`` and the PID controller of git
+revision ``REV`` (``studies/run/simulation.py``, ``controllers/pid.py`` and its
+``controllers/_common.py``, loaded beside today's: ``benchmarks/_baseline.py``) on the same
+runs, and print its ratio to the same kernel run: old against new in one process.
+
+Run: ``python benchmarks/bench_env.py [--steps N] [--repeats R] [--sizes 1 64 1024] [--baseline REV]``
 """
 
 from __future__ import annotations
@@ -48,7 +53,18 @@ SCENARIO = "high-v1"
 ENVELOPE = ValidityEnvelope(tip_fraction=1.0, track=(-100.0, 100.0))
 
 
-def bench(B: int, steps: int, repeats: int) -> dict:
+def baseline_loop(rev: str):
+    """``closed_loop`` and a PID maker of revision ``rev`` (loaded beside today's modules)."""
+    from _baseline import load_module
+
+    sim = load_module("studies.run._baseline_simulation", "studies.run", rev, "studies/run/simulation.py")
+    common = load_module("controllers._baseline_common", "controllers", rev, "controllers/_common.py")
+    pid = load_module("controllers._baseline_pid", "controllers", rev, "controllers/pid.py")
+    pid.ClampedIntegrator = common.ClampedIntegrator  # its own integrator, not today's
+    return sim.closed_loop, lambda design_params, dt: pid.PidController(design_params=design_params, dt=dt)
+
+
+def bench(B: int, steps: int, repeats: int, baseline=None) -> dict:
     actions = np.random.default_rng(0).uniform(-200.0, 200.0, size=(steps, B, 1))
 
     envs = [CraneEnv(SCENARIO, envelope=ENVELOPE) for _ in range(B)]
@@ -110,11 +126,15 @@ def bench(B: int, steps: int, repeats: int) -> dict:
     U_all = np.random.default_rng(1).uniform(-200.0, 200.0, size=(K, B))
     n_y = plant.model.output_matrix.shape[0]
 
-    def loop():
-        ctrl = make_controller("pid", design_params=sc.design_params, dt=sc.dt)
-        t0 = time.process_time()
-        closed_loop(plant, ctrl, reference=R, forcing=F_all, x0=x0, seeds=seeds, params=sc.plant)
-        return time.process_time() - t0
+    def timed_loop(run, make):
+        def loop():
+            ctrl = make(design_params=sc.design_params, dt=sc.dt)
+            t0 = time.process_time()
+            run(plant, ctrl, reference=R, forcing=F_all, x0=x0, seeds=seeds, params=sc.plant)
+            return time.process_time() - t0
+        return loop
+
+    loop = timed_loop(closed_loop, lambda **kw: make_controller("pid", **kw))
 
     def kernel_run():
         t0 = time.process_time()
@@ -129,6 +149,8 @@ def bench(B: int, steps: int, repeats: int) -> dict:
 
     variants = {"single": single, "vector": vector, "plant": bare, "kernel": kernel, "closed_loop": loop,
                 "kernel_run": kernel_run}
+    if baseline is not None:
+        variants["closed_loop_old"] = timed_loop(*baseline)
     for fn in variants.values():
         fn()  # warm up (compiled plant, caches)
     # each variant returns its own timed window (CPU seconds); alternated rounds
@@ -137,11 +159,13 @@ def bench(B: int, steps: int, repeats: int) -> dict:
         for n in (list(variants) if r % 2 == 0 else list(variants)[::-1]):
             seconds[n].append(variants[n]())
     out = {n: B * steps / median(ts) for n, ts in seconds.items()}
-    for n in ("closed_loop", "kernel_run"):
+    loops = [n for n in ("closed_loop", "closed_loop_old") if n in seconds]
+    for n in (*loops, "kernel_run"):
         out[n] = B * K / median(seconds[n])
     # the same ratios from the fastest rounds (the least disturbed by other load)
     out["vector/kernel min"] = min(seconds["kernel"]) / min(seconds["vector"])
-    out["closed_loop/kernel run min"] = min(seconds["closed_loop"]) / min(seconds["kernel_run"])
+    for n in loops:
+        out[f"{n}/kernel run min"] = min(seconds[n]) / min(seconds["kernel_run"])
     # the same trajectories: the vector env and the single envs agree (a benchmark of equals)
     single()
     vector()
@@ -155,7 +179,9 @@ def main():
     ap.add_argument("--steps", type=int, default=50, help="periods per timed run (default 50, < 200)")
     ap.add_argument("--repeats", type=int, default=5, help="timed runs per variant, median (default 5)")
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024], help="batch sizes B")
+    ap.add_argument("--baseline", metavar="REV", help="also closed_loop and PID of this git revision, alternated")
     args = ap.parse_args()
+    baseline = None if args.baseline is None else baseline_loop(args.baseline)
     print(machine_line())
     print(f"scenario {SCENARIO}, {args.steps} steps per timed env run, closed_loop (PID) and the kernel run over "
           f"the whole scenario; CPU seconds, median of {args.repeats} alternated rounds; steps/s = run-steps/s")
@@ -164,13 +190,18 @@ def main():
           f"{'kernel [steps/s]':>17} {'vector/plant':>13} {'vector/kernel':>22} {'closed_loop [steps/s]':>22} "
           f"{'kernel run [steps/s]':>21} {'closed_loop/kernel run [time]':>30} {'max |dx|':>9}")
     for B in args.sizes:
-        r = bench(B, args.steps, args.repeats)
+        r = bench(B, args.steps, args.repeats, baseline)
         print(f"{B:>6} {1e6 / r['single']:>17.2f} {r['vector']:>17.0f} {r['plant']:>16.0f} "
               f"{r['kernel']:>17.0f} {100 * r['vector'] / r['plant']:>12.1f}% "
               f"{100 * r['vector'] / r['kernel']:>12.1f}% [{100 * r['vector/kernel min']:>5.1f}%] "
               f"{r['closed_loop']:>22.0f} {r['kernel_run']:>21.0f} "
               f"{r['kernel_run'] / r['closed_loop']:>20.3f}x [{r['closed_loop/kernel run min']:.3f}x] "
               f"{r['max_state_difference']:>9.1e}", flush=True)
+        if baseline is not None:
+            print(f"{'':>6} closed_loop of {args.baseline}: {r['closed_loop_old']:.0f} steps/s, "
+                  f"{r['kernel_run'] / r['closed_loop_old']:.3f}x [{r['closed_loop_old/kernel run min']:.3f}x] the "
+                  f"kernel run (today's: {r['kernel_run'] / r['closed_loop']:.3f}x [{r['closed_loop/kernel run min']:.3f}x])",
+                  flush=True)
     print(f"targets: a single environment's step <= 40 us; vector/kernel >= 90 %; closed_loop <= 1.15x the kernel "
           f"run; load average now {load():.2f}")
 
