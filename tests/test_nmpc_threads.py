@@ -1,5 +1,4 @@
-"""The OCP solvers and the NMPC step run with one BLAS thread, whatever the environment asks for,
-and with the garbage collector paused (a caller's ``gc.disable()`` kept).
+"""The OCP solvers and the NMPC step run with one BLAS thread, whatever the environment asks for.
 
 A child process is started with ``OPENBLAS_NUM_THREADS=2``; there the thread count of every
 loaded BLAS is recorded (threadpoolctl) from inside the solves: in the condensed real-time
@@ -19,7 +18,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
-import gc
 import json
 import numpy as np
 from threadpoolctl import threadpool_info
@@ -34,13 +32,11 @@ def blas_threads():
 
 
 seen = {"outside": [blas_threads()]}
-collecting = {"outside": [gc.isenabled()]}  # the garbage collector: paused inside a solve phase
 
 
 def recording(name, fn):
     def wrapper(*args, **kwargs):
         seen.setdefault(name, []).append(blas_threads())
-        collecting.setdefault(name, []).append(gc.isenabled())
         return fn(*args, **kwargs)
     return wrapper
 
@@ -52,7 +48,6 @@ class Recorded:
 
     def __call__(self, *args, **kwargs):
         seen.setdefault(self._name, []).append(blas_threads())
-        collecting.setdefault(self._name, []).append(gc.isenabled())
         return self._solver(*args, **kwargs)
 
     def __getattr__(self, attr):
@@ -76,19 +71,12 @@ for s in (condensed, structured):
     assert sol.success, sol.return_status
     s.feedback(s.prepare((sol.x, sol.u)), sol.x[0], x_ref=x_ref)
     seen["outside"].append(blas_threads())
-    collecting["outside"].append(gc.isenabled())
-gc.disable()  # a caller's choice is kept
-condensed.feedback(condensed.prepare((sol.x, sol.u)), sol.x[0], x_ref=x_ref)
-collecting["kept disabled"] = [not gc.isenabled()]
-gc.enable()
 rti._feedback_condensed = recording("nmpc step", feedback)
 ctrl.reset(seed=0, batch_size=2)
 for k in range(3):
     ctrl.step(0.1 * k, np.zeros((2, 5)), np.array([[1.2, 0.0, 0.0]] * 2))
 seen["outside"].append(blas_threads())
-collecting["outside"].append(gc.isenabled())
 print("THREADS " + json.dumps(seen))
-print("GC " + json.dumps(collecting))
 """
 
 
@@ -105,8 +93,3 @@ def test_solvers_run_with_one_blas_thread_whatever_the_environment_says():
     for name in ("condensed prepare", "condensed feedback", "structured qp", "nmpc step"):
         assert seen.get(name), f"{name}: never called"
         assert all(t == [1] for t in seen[name]), f"{name}: {seen[name]}"
-    # the collector paused inside every solve phase, enabled outside, a caller's disable kept
-    collecting = json.loads(next(line for line in done.stdout.splitlines() if line.startswith("GC "))[3:])
-    assert all(collecting["outside"]) and collecting["kept disabled"] == [True]
-    for name in ("condensed prepare", "condensed feedback", "structured qp", "nmpc step"):
-        assert collecting[name] and not any(collecting[name]), f"{name}: {collecting[name]}"

@@ -8,8 +8,6 @@ same machine do not recompile.
 
 from __future__ import annotations
 
-import functools
-import gc
 import math
 import time
 from dataclasses import dataclass
@@ -22,30 +20,6 @@ from .problem import _input_scale
 
 __all__ = ["SolverOptions", "OcpSolver", "OcpSolution", "Preparation", "STATUS_CODES", "SOLVERS",
            "QP_SOLVERS", "DENSE_QP_SOLVERS"]
-
-def _phase(method):
-    """Decorate a solve phase: one BLAS thread (:func:`ocp_crane.blas.limited`) and no garbage
-    collection inside it.
-
-    Python's cyclic collector runs when enough objects were allocated, wherever that happens:
-    inside a sample's solve it adds its pause (the older generations' of every live object) to
-    that sample's latency. Paused for the phase (when it was enabled: a caller's
-    ``gc.disable()`` is kept), it runs at the next allocation after it, between samples. Only
-    cycles wait; reference counting frees everything else at once, so memory does not grow.
-    """
-    inner = limited(method)
-
-    @functools.wraps(method)
-    def wrapper(*args, **kwargs):
-        if not gc.isenabled():
-            return inner(*args, **kwargs)
-        gc.disable()
-        try:
-            return inner(*args, **kwargs)
-        finally:
-            gc.enable()
-    return wrapper
-
 
 #: Numeric solver status reported per solve (and per run by the NMPC controller).
 STATUS_CODES = {
@@ -302,7 +276,7 @@ class OcpSolver:
         return np.array(xs)
 
     # -- solving ------------------------------------------------------------------
-    @_phase
+    @limited
     def prepare(self, guess, *, u_prev: float = 0.0) -> "Preparation":
         """The preparation phase: everything that does not need the next state.
 
@@ -328,7 +302,7 @@ class OcpSolver:
         lin = self.nlpsol.prepare(w0) if self.options.rti else None
         return Preparation(self, w0, lin, time.perf_counter() - start)
 
-    @_phase
+    @limited
     def feedback(self, prepared: "Preparation", x0, *, x_ref=None, u_prev: float = 0.0, lam_x=None,
                  lam_g=None) -> OcpSolution:
         """The feedback phase: the OCP from the state ``x0``, at a point made by :meth:`prepare`.
@@ -406,7 +380,7 @@ class OcpSolver:
                            solve_time=prepared.prepare_time + elapsed, lam_x=lam_xs, lam_g=lam_gs,
                            prepare_time=prepared.prepare_time, feedback_time=elapsed)
 
-    @_phase
+    @limited
     def solve(self, x0, *, x_ref=None, u_prev: float = 0.0, guess=None, lam_x=None, lam_g=None) -> OcpSolution:
         """Solve the OCP from the state ``x0``: :meth:`prepare` at the guess with ``x0`` first, then :meth:`feedback`.
 
