@@ -175,30 +175,23 @@ class ClampedIntegrator:
     def reset(self, batch_size: int) -> None:
         """Zero the integral for ``batch_size`` runs."""
         self.value_ = np.zeros(batch_size)
-        self._trial_input = np.empty(batch_size)
 
-    def update(self, e: np.ndarray, u_rest: np.ndarray, gain: float, *, out: np.ndarray | None = None) -> np.ndarray:
-        """Integrate the error ``e`` (B,); return the new integral (B,): a fresh array, or a copy
-        written into ``out`` (B,) (the integrator's own state never aliases it).
+    def update(self, e: np.ndarray, u_rest: np.ndarray, gain: float) -> np.ndarray:
+        """Integrate the error ``e`` (B,); return the new integral (B,) (a fresh array).
 
         ``u_rest`` (B,) [N] is the input without the integral term, ``gain`` >= 0 the
         integral gain [N per unit of the integral].
         """
-        trial = np.multiply(e, self.dt)
-        np.add(self.value_, trial, out=trial)
+        trial = self.value_ + e * self.dt
         if self.clamp:
-            u_try = np.multiply(gain, trial, out=self._trial_input)
-            np.subtract(u_rest, u_try, out=u_try)
+            u_try = u_rest - gain * trial
             # nothing to hold while every trial input is inside the bounds (two reductions; a NaN
             # fails them and takes the full test, where it holds nothing)
             if not (np.minimum.reduce(u_try) >= self.u_min and np.maximum.reduce(u_try) <= self.u_max):
                 frozen = ((u_try > self.u_max) & (e < 0)) | ((u_try < self.u_min) & (e > 0))
                 np.copyto(trial, self.value_, where=frozen)
         self.value_ = trial
-        if out is None:
-            return trial
-        np.copyto(out, trial)
-        return out
+        return trial
 
 
 def discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -139,19 +139,17 @@ class PidController(Controller):
 
     def _reset(self, rngs):
         self._integrator.reset(len(rngs))
-        self._scratch = np.empty((3, len(rngs)))  # e1, x' - x_d', p + d: this sample's only
 
     def _step(self, t, y, r):
         g = self.gains
         # the input and the signals are rows of one fresh block: one finiteness sum (_finite_total)
         self._block = block = np.empty((5, y.shape[0]))
         u, p, i, d, integral = block
-        e1, v, rest = self._scratch
-        np.subtract(y[:, 0], r[:, 0], out=e1)
-        v = y[:, 1] if g.derivative == "measurement" else np.subtract(y[:, 1], r[:, 1], out=v)
+        e1 = y[:, 0] - r[:, 0]
+        v = y[:, 1] if g.derivative == "measurement" else y[:, 1] - r[:, 1]
         np.multiply(-g.Kp, e1, out=p)
         np.multiply(-g.Kd, v, out=d)
-        self._integrator.update(e1, np.add(p, d, out=rest), g.Ki, out=integral)
+        integral[...] = self._integrator.update(e1, p + d, g.Ki)
         np.multiply(-g.Ki, integral, out=i)
         np.add(np.add(p, i, out=u), d, out=u)  # (p + i) + d
         return u, {"p": p, "i": i, "d": d, "int_e1": integral}

@@ -272,12 +272,6 @@ def test_clamped_integrator_holds_only_while_saturated_outwards():
     integ.reset(4)
     np.testing.assert_array_equal(integ.update(e, np.array([0.0, 0.0, 20.0, 0.0]), gain=2.0),
                                   [-0.5, 0.5, 0.0, 0.5])
-    # into a caller's buffer: the same values, and the integrator's state is not that buffer
-    out = np.full(4, np.nan)
-    assert integ.update(e, u_rest, gain=2.0, out=out) is out
-    np.testing.assert_array_equal(out, [-0.5, 1.0, -0.5, 0.5])
-    out[:] = 7.0
-    np.testing.assert_array_equal(integ.value_, [-0.5, 1.0, -0.5, 0.5])
 
 
 def test_reset_generators_are_the_seeds_own_and_a_bad_seed_is_refused_at_reset():
