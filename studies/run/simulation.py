@@ -144,6 +144,9 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
     matvec_rows(X, C, out=outputs[:, 0])
     # with noise the controller sees other values than the outputs: stored apart
     meas = np.empty((B, K + 1, 5)) if noise_rngs is not None else None
+    # scalar series are written batch-major, one column per sample (cheaper than a
+    # time-major buffer transposed at the end: that touches twice the fresh memory)
+    inputs = np.empty((B, K + 1))
     applied = np.empty((1, B))  # the input the plant holds (a stopped run's is 0)
     ctime = np.empty(K + 1)
     signals: dict[str, np.ndarray] = {}
@@ -177,16 +180,6 @@ def closed_loop(plant: Plant, controller: Controller, *, reference, forcing=None
                     outcome[i] = Outcome.DIVERGED
                     end[i] = k + 1
                     alive[i] = all_alive = False
-        if k == 0:
-            # scalar series, batch-major, one column per sample (cheaper than a time-major buffer
-            # transposed at the end: that touches twice the fresh memory): the input and the
-            # first sample's float (B,) signals are rows of one block, one allocation large
-            # enough for huge pages (fewer page faults and TLB misses in the strided writes)
-            first = [key for key, val in info.items() if key != "compute_time" and type(val) is np.ndarray
-                     and val.shape == (B,) and val.dtype == np.float64]
-            block = np.empty((1 + len(first), B, K + 1))
-            inputs = block[0]
-            signals.update(zip(first, block[1:]))
         inputs[:, k] = u
         ctime[k] = info.get("compute_time", np.nan) / B
         for key, val in info.items():
