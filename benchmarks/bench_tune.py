@@ -3,9 +3,9 @@
 Five controllers (PID, LQR, HSMC, NN-SMC, proposed) x ``--trials`` TPE trials x ``--draws``
 training draws of the random-disturbance step (20 s): by default 5 x 60 x 20 = 6000 closed
 loops, one Optuna study per controller, each in its journal file (the default storage), on
-``--workers`` processes. Each layout (``--layouts``: ``study`` = one study per worker, the
-default of ``crane tune``; ``shared`` = every worker on every study, ``--share-studies``) runs
-in this process, alternated over ``--rounds``. For each run the script prints
+``--workers`` processes, each worker taking the next trial of whichever study is free (the
+layout of ``crane tune``: the trials are those of a serial run). The runs are repeated
+``--rounds`` times in this process. For each run the script prints
 
 - the wall time and closed loops per second;
 - the **ratio to the ideal**: wall time / (simulation time / workers), where the simulation
@@ -14,7 +14,10 @@ in this process, alternated over ``--rounds``. For each run the script prints
   the storage, the pool and imbalance cost nothing;
 - **Optuna's share**: of the workers' time in the studies, what is not evaluating trials
   (Optuna's sampler and storage, the seals, the scheduling);
-- **imbalance**: the workers' idle share, 1 - (worker-seconds in studies) / (workers x wall);
+- **idle**: 1 - (worker-seconds in studies) / (workers x wall): spawning the workers, their
+  start-up (of which reading the tuning and importing Optuna is printed), waiting for a free
+  study, and this process's work outside the pool (creating the studies; checking every seal
+  and reading the trials' table after it: its seconds are printed);
 - the ratio to a second, independent ideal: the same controllers' campaigns with the default
   gains through :func:`studies.run.execute_campaign`, measured first, serially in this process
   (tuned gains cost more or less than the defaults: read it beside the first);
@@ -23,7 +26,6 @@ in this process, alternated over ``--rounds``. For each run the script prints
 Usage::
 
     python benchmarks/bench_tune.py [--trials 60] [--draws 20] [--workers 2] [--rounds 1]
-                                    [--layouts study shared]
 """
 
 from __future__ import annotations
@@ -43,7 +45,6 @@ from studies.tuning import DrawSpec, Tuning, run_tuning  # noqa: E402
 CONTROLLERS = ("pid", "lqr", "hsmc", "nnsmc", "proposed")
 PARAMETERS = (ParameterRange(name="C_a", low=0.6, high=1.0), ParameterRange(name="C_d", low=0.6, high=1.0),
               ParameterRange(name="m_r", low=40.0, high=60.0))
-LAYOUTS = {"study": False, "shared": True}
 
 
 def _baseline(tuning: Tuning, repeats: int) -> dict:
@@ -59,10 +60,10 @@ def _baseline(tuning: Tuning, repeats: int) -> dict:
     return per_loop
 
 
-def _run(tuning: Tuning, workers: int, share: bool) -> dict:
+def _run(tuning: Tuning, workers: int) -> dict:
     with tempfile.TemporaryDirectory() as folder, LocalExecutor(workers) as executor:
         start = time.perf_counter()
-        result = run_tuning(tuning, folder, executor=executor, heldout=False, share_studies=share)
+        result = run_tuning(tuning, folder, executor=executor, heldout=False)
         wall = time.perf_counter() - start
     s = result.summary
     loops = int(result.evaluations().sum())
@@ -70,7 +71,8 @@ def _run(tuning: Tuning, workers: int, share: bool) -> dict:
     if loops != planned:
         raise RuntimeError(f"{loops} closed loops stored, {planned} planned")
     in_studies = sum(s["study_times"].values())
-    return {"wall": wall, "loops": loops, "eval": s["eval_time"], "in_studies": in_studies}
+    return {"wall": wall, "loops": loops, "eval": s["eval_time"], "in_studies": in_studies,
+            "setup": s["worker_setup"], "tune": s["tune_time"], "studies": s["study_times"]}
 
 
 def main() -> None:
@@ -78,8 +80,7 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=60)
     ap.add_argument("--draws", type=int, default=20)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--rounds", type=int, default=1, help="alternated rounds of the layouts")
-    ap.add_argument("--layouts", nargs="+", choices=sorted(LAYOUTS), default=["study", "shared"])
+    ap.add_argument("--rounds", type=int, default=1, help="runs of the tuning")
     ap.add_argument("--baseline-repeats", type=int, default=2)
     args = ap.parse_args()
     tuning = Tuning(name="bench", controllers=CONTROLLERS,
@@ -96,17 +97,18 @@ def main() -> None:
     print(f"tuning: {len(CONTROLLERS)} controllers x {args.trials} trials x {n} draws = "
           f"{len(CONTROLLERS) * args.trials * n} closed loops on {args.workers} workers (journal storage)")
     for r in range(args.rounds):
-        order = args.layouts if r % 2 == 0 else args.layouts[::-1]
-        for layout in order:
-            before = load()
-            m = _run(tuning, args.workers, LAYOUTS[layout])
-            ideal = m["eval"] / args.workers
-            print(f"  {layout:<6} round {r + 1}: {m['wall']:.1f} s, {m['loops'] / m['wall']:.0f} closed loops/s; "
-                  f"ratio to ideal {m['wall'] / ideal:.2f} (simulation {m['eval']:.1f} s / {args.workers}); "
-                  f"Optuna's share {1 - m['eval'] / m['in_studies']:.1%}; "
-                  f"imbalance {1 - m['in_studies'] / (args.workers * m['wall']):.1%}; "
-                  f"ratio to the default-gains ideal {m['wall'] / ideal_default:.2f} ({ideal_default:.1f} s); "
-                  f"load {before:.2f} -> {load():.2f}")
+        before = load()
+        m = _run(tuning, args.workers)
+        ideal = m["eval"] / args.workers
+        capacity = args.workers * m["wall"]
+        print(f"  round {r + 1}: {m['wall']:.1f} s, {m['loops'] / m['wall']:.0f} closed loops/s; "
+              f"ratio to ideal {m['wall'] / ideal:.2f} (simulation {m['eval']:.1f} s / {args.workers}); "
+              f"Optuna's share {1 - m['eval'] / m['in_studies']:.1%}; "
+              f"idle {1 - m['in_studies'] / capacity:.1%} (of it reading the tuning and importing Optuna "
+              f"{m['setup'] / capacity:.1%}, outside the pool {m['wall'] - m['tune']:.1f} s); "
+              f"ratio to the default-gains ideal {m['wall'] / ideal_default:.2f} ({ideal_default:.1f} s); "
+              f"load {before:.2f} -> {load():.2f}")
+        print("    worker-seconds per study: " + ", ".join(f"{job[0]} {t:.1f}" for job, t in m["studies"].items()))
     load1 = os.getloadavg()
     print(f"load average (1, 5, 15 min): before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
           f"after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} on {os.cpu_count()} cores")

@@ -319,7 +319,7 @@ def test_one_shared_database_holds_every_study(tmp_path):
     assert set(storage_urls(tuning, tmp_path, url).values()) == {url}
     names = {s.study_name for s in optuna.get_all_study_summaries(url)}
     assert names >= {study_name(tuning, *job) for job in tuning.jobs()} and len(tuning.jobs()) == 2
-    assert names - {study_name(tuning, *job) for job in tuning.jobs()} == {"t-" + tuning.study_key + "-judgement-t2"}
+    assert names - {study_name(tuning, *job) for job in tuning.jobs()} == {"t-" + tuning.study_key + "-judgement-t2-g0"}
     assert result.evaluations().tolist() == [2 * tuning.training.n_runs] * 2
     assert not list((tmp_path / "out" / "tuning").glob("*.db")) + list((tmp_path / "out" / "tuning").glob("*.journal"))
 

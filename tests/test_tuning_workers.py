@@ -47,10 +47,14 @@ _WORKER = textwrap.dedent("""
         time.sleep(0.25)
         return summary((g.get("Kp", 450.0) / 450.0 - 1.3) ** 2 + (g.get("Kd", 450.0) / 450.0 - 0.7) ** 2)
     mine = []
+    def after(info):  # workers take turns on the study: until the victim has its trial, give it a chance
+        mine.append(info)
+        if not os.path.exists({marker!r}):
+            time.sleep(0.3)
     open({go!r} + ".ready-" + str(os.getpid()), "w").close()
     while not os.path.exists({go!r}):  # every worker starts at the same moment
         time.sleep(0.01)
-    run_trials(tuning, "pid", 0, "single", {url!r}, evaluate=evaluate, on_trial=mine.append, poll=0.1)
+    run_trials(tuning, "pid", 0, "single", {url!r}, evaluate=evaluate, on_trial=after, poll=0.1)
     print(json.dumps({{"pid": os.getpid(), "trials": len(mine)}}))
 """)
 
@@ -148,7 +152,7 @@ def _three_workers_one_killed(tmp_path, url):
     # each worker counts its own trials: they add up to the plan with the victim's completed ones
     counts = [json.loads(out.splitlines()[-1])["trials"] for out, _ in outs]
     victim = sum(t.user_attrs["worker"].split(":")[1] == str(procs[0].pid) for t in done)
-    assert sum(counts) + victim == TRIALS and all(c >= 1 for c in counts)
+    assert sum(counts) + victim == TRIALS  # (taking turns, one survivor may have run them all after the kill)
 
 
 class _ClusterStandIn:
@@ -182,15 +186,13 @@ def test_on_a_dask_cluster_the_storage_stays_in_the_client_and_the_workers_only_
         assert b"journal:" not in sent and str(tmp_path).encode() not in sent
 
 
-def test_on_a_process_pool_one_study_per_worker_repeats_the_serial_trials_and_shared_studies_end_at_the_plan(
-        tmp_path):
-    """The default layout gives every study to one worker: its trials are the serial run's, bit
-    for bit. With ``share_studies`` both workers work on both studies and each still ends with
-    exactly its planned trials, one per slot, no parameters twice."""
+def test_on_a_process_pool_the_workers_share_the_studies_and_repeat_the_serial_trials(tmp_path):
+    """The workers take trials of both studies in turn: each study's trials are the serial run's,
+    bit for bit, one per slot."""
     from studies.run import LocalExecutor
     from studies.tuning.results import run_tuning
 
-    tuning = small_tuning(trials=4)
+    tuning = small_tuning(trials=6)
 
     def trials(folder):
         return {job: [(t.user_attrs["slot"], t.params, t.value) for t in sorted(
@@ -202,14 +204,12 @@ def test_on_a_process_pool_one_study_per_worker_repeats_the_serial_trials_and_sh
 
     run_tuning(tuning, tmp_path / "serial", heldout=False)
     with LocalExecutor(2) as ex:
-        alone = run_tuning(tuning, tmp_path / "alone", executor=ex, heldout=False)
-        shared = run_tuning(tuning, tmp_path / "shared", executor=ex, heldout=False, share_studies=True)
-    assert trials(tmp_path / "alone") == trials(tmp_path / "serial")
-    assert alone.summary["trials_run"] == shared.summary["trials_run"] == 8
-    for rows in trials(tmp_path / "shared").values():
-        assert [slot for slot, _, _ in rows] == list(range(4))
-        assert len({tuple(sorted(p.items())) for _, p, _ in rows}) == 4
-    assert 0 < shared.summary["eval_time"] <= sum(shared.summary["study_times"].values())
+        pooled = run_tuning(tuning, tmp_path / "pooled", executor=ex, heldout=False)
+    serial = trials(tmp_path / "serial")
+    assert trials(tmp_path / "pooled") == serial and pooled.summary["trials_run"] == 12
+    for rows in serial.values():
+        assert [slot for slot, _, _ in rows] == list(range(6))
+    assert 0 < pooled.summary["eval_time"] <= sum(pooled.summary["study_times"].values())
 
 
 def test_a_trial_asked_past_the_plan_by_a_racing_worker_is_surplus(tmp_path):
@@ -353,34 +353,43 @@ claims = "none"
 """
 
 
-def _three_crane_tune_one_killed(tmp_path, storage=None):
-    """Three ``crane tune`` processes on one file and output folder, started together; one killed
-    after its first trial (mid-trial, most likely)."""
-    import threading
-
+def _crane_tune(tmp_path, out, storage=None):
+    """The ``crane tune`` command line of the tiny tuning file into ``out``, and its environment."""
     (tmp_path / "tiny.toml").write_text(_TINY)
-    out = tmp_path / "out"
     cmd = [sys.executable, "-m", "studies.cli", "tune", str(tmp_path / "tiny.toml"), "--output", str(out),
            "--no-figures"] + (["--storage", storage] if storage else [])
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    return cmd, {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+
+
+def _three_crane_tune_one_killed(tmp_path, storage=None):
+    """Three ``crane tune`` processes on one file and output folder, started together; the first to
+    finish a trial is killed just after (while it runs its next one, most likely: the workers
+    take turns on the study, and the one that just told a trial asks the next)."""
+    import threading
+
+    out = tmp_path / "out"
+    cmd, env = _crane_tune(tmp_path, out, storage)
     procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for _ in range(3)]
-    first = threading.Event()
-    victim_err = []
+    first, errs = [], [[] for _ in procs]
+    told = threading.Event()
 
-    def watch():
-        for line in procs[0].stderr:
-            victim_err.append(line)
-            if " trial " in line:
-                first.set()
+    def watch(i):
+        for line in procs[i].stderr:
+            errs[i].append(line)
+            if " trial " in line and not told.is_set():
+                first.append(i)
+                told.set()
 
-    threading.Thread(target=watch, daemon=True).start()
+    for i in range(3):
+        threading.Thread(target=watch, args=(i,), daemon=True).start()
     try:
-        assert first.wait(300), "".join(victim_err)
+        assert told.wait(300), ["".join(e) for e in errs]
         time.sleep(0.05)
     except BaseException:
         _kill_all(procs)
         raise
+    procs.insert(0, procs.pop(first[0]))  # the victim first
     killed = time.time()
     outs = _kill_first_and_collect(procs, 600)
     ended = time.time() - killed
@@ -399,22 +408,71 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
         assert len(again) == 1 and ("rerun_of" in again[0].user_attrs) == (set(t.params) == names), t.number
         assert set(t.params) != names or again[0].params == t.params
     assert sorted(d.user_attrs["slot"] for d in done) == list(range(tuning.trials))
-    # one judgement, written by one of the survivors; each says what it ran itself
+    # one judgement, written by one of the survivors (the other waited for it); each says what it ran itself
     judged = [o for o, _ in outs if "wrote " in o]
-    if not judged and not failed and all("another worker" in o for o, _ in outs):
-        # the victim died between trials, after the plan was full, holding the judgement it had
-        # claimed: as its survivors say, the same command run again judges the plan
-        again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
-        assert again.returncode == 0 and "wrote " in again.stdout, again.stdout + again.stderr[-2000:]
-        judged = [again.stdout]
-        print("the victim died holding the judgement: the command run again judged the plan")
-    else:
-        assert len(judged) == 1 and sum("another worker" in o for o, _ in outs) == 1, [o for o, _ in outs]
+    assert len(judged) == 1 and sum("another worker" in o for o, _ in outs) == 1, [o + e[-1500:] for o, e in outs]
     assert (out / "summary.md").is_file() and not list(out.glob(".judgement-*"))
     ran = [int(re.search(r"^tuned in [\d.]+ s: (\d+) trials", o, re.M).group(1)) for o, _ in outs]
     victim = sum(t.user_attrs["worker"].split(":")[1] == str(procs[0].pid) for t in done)
     assert sum(ran) + victim == tuning.trials
     return failed
+
+
+_CLAIMER = textwrap.dedent("""
+    import sys, time
+    sys.path.insert(0, {root!r})
+    from studies.tuning import load_tuning_file
+    from studies.tuning.results import judgement_lease, storage_urls
+    from studies.tuning.trials import create_studies
+    tuning = load_tuning_file({toml!r}).tuning
+    urls = storage_urls(tuning, {out!r})
+    create_studies(tuning, urls)
+    assert judgement_lease(tuning, urls).acquire()
+    print("claimed", flush=True)
+    time.sleep(600)
+""")
+
+
+def test_a_survivor_takes_over_the_judgement_of_a_killed_claimer_and_writes_the_uninterrupted_results(tmp_path):
+    """A worker holds the judgement of a plan and is SIGKILLed while another ``crane tune`` waits for
+    it: the survivor takes the lease over and writes the results, the files of an uninterrupted run."""
+    import threading
+
+    alone, shared = tmp_path / "alone", tmp_path / "shared"
+    cmd, env = _crane_tune(tmp_path, alone)
+    first = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0 and "wrote " in first.stdout, first.stderr[-2000:]
+    (shared / "tuning").mkdir(parents=True)
+    claimer = subprocess.Popen([sys.executable, "-c", _CLAIMER.format(root=str(ROOT), toml=str(tmp_path / "tiny.toml"),
+                                                                     out=str(shared))],
+                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    survivor = None
+    try:
+        assert claimer.stdout.readline().strip() == "claimed", claimer.communicate(timeout=60)[1][-2000:]
+        survivor = subprocess.Popen(_crane_tune(tmp_path, shared)[0], env=env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+        waiting, err = threading.Event(), []
+
+        def watch():
+            for line in survivor.stderr:
+                err.append(line)
+                if "waiting for it" in line:
+                    waiting.set()
+
+        threading.Thread(target=watch, daemon=True).start()
+        assert waiting.wait(300), "".join(err)[-3000:]
+        claimer.kill()
+        claimer.wait(10)
+        out = survivor.communicate(timeout=300)[0]
+    finally:
+        _kill_all([p for p in (claimer, survivor) if p is not None])
+    assert survivor.returncode == 0 and "wrote " in out, "".join(err)[-3000:]
+    assert any("judging it here" in line for line in err), "".join(err)[-3000:]
+    files = sorted(p.relative_to(alone) for p in alone.rglob("*") if p.is_file() and "tuning" not in p.parts)
+    assert files and files == sorted(p.relative_to(shared) for p in shared.rglob("*")
+                                     if p.is_file() and "tuning" not in p.parts)
+    for f in files:
+        assert (alone / f).read_bytes() == (shared / f).read_bytes(), f
 
 
 def test_three_crane_tune_processes_on_one_output_folder_share_its_journal(tmp_path):

@@ -13,8 +13,8 @@ same file and output folder (the journal files), or on several machines with the
 ``--storage postgresql://user@host/db``. Each ends when the studies hold exactly their planned
 trials (:func:`~studies.tuning.trials.run_trials`: no parameters evaluated twice, a dead worker's
 trial run again), prints what it ran itself, and the judgement is made by one of them (the first
-to claim it in the storage); the exact trials depend on timing: a fixed seed reproduces a tuning
-exactly only with one worker.
+to claim it in the storage). Every study's trials are asked in turn, each once the one before
+it ended, so a fixed seed gives the serial run's trials whatever the workers.
 """
 
 from __future__ import annotations
@@ -53,9 +53,6 @@ def add_commands(subparsers) -> None:
                    help="a database for the trials, e.g. postgresql://user@host/db shared by several machines "
                         "(default: one journal file per study in <output>/tuning, shared by this machine's workers; "
                         "a server named by the file needs --trust-address)")
-    p.add_argument("--share-studies", action="store_true",
-                   help="on a process pool, every worker works on every study (no worker idles at the end; the "
-                        "trials then depend on timing: the default, one study per worker, repeats them exactly)")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -144,7 +141,8 @@ def _cmd_tune(args) -> int:
         with _sigterm_as_interrupt(), open_executor(ex, security, worker_timeout=args.worker_timeout) as executor:
             result = run_tuning(tuning, output, storage=args.storage or tf.storage, executor=executor,
                                 progress=None if args.quiet else progress, bar=not args.quiet,
-                                statistics=tf.statistics, share_studies=args.share_studies)
+                                statistics=tf.statistics,
+                                write=lambda r: _write_once(r, output, figures=not args.no_figures))
     except (ExecutorError, TrialCheckError) as exc:  # WorkersLost too: the completed trials are stored, a rerun resumes
         return _err(str(exc))
     except KeyboardInterrupt:
@@ -157,9 +155,9 @@ def _cmd_tune(args) -> int:
           f"({n / max(s['tune_time'], 1e-9):.0f} per s), {total} closed loops stored; total {s['wall_time']:.1f} s")
     if not result.judged:
         print(f"the plan is complete: another worker sharing {args.storage or tf.storage or output / 'tuning'} "
-              "judges it and writes the results (run the same command again to judge it here)")
+              f"judged it: the results are in {output}")
         return 0
-    paths = _write_once(result, output, figures=not args.no_figures)
+    paths = result.written
     table = heldout_summary(result, metrics=("mse",))
     if table is not None:
         for r in table.itertuples():

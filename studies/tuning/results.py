@@ -22,8 +22,8 @@ import numpy as np
 from ..experiment import canonical_json
 from .attainment import attainment_table
 from .spec import TUNED_SUFFIX, Tuning
-from .trials import (best_trials, create_studies, evaluate_gains, front_dominance, hypervolume_2d, kendall_tau,
-                     pareto_front, run_trials, study_name, trial_line, trials_table)
+from .trials import (BLOCKED, DONE, StudyRunner, best_trials, create_studies, evaluate_gains, front_dominance,
+                     hypervolume_2d, kendall_tau, pareto_front, study_name, trial_line, trials_table)
 from .verify import check_studies, confirm_best
 
 __all__ = ["TuningResult", "run_tuning"]
@@ -87,21 +87,16 @@ def migrate_sqlite_studies(tuning: Tuning, folder) -> list[Path]:
     return done
 
 
-def claim_judgement(tuning: Tuning, urls: dict) -> bool:
-    """Whether this process is the one to judge a plan that several workers completed: the
-    first to create the study ``<name>-<key>-judgement-t<trials>`` in the first study's storage
-    (creating a study that exists fails, in every storage, for all but one process)."""
-    import optuna
-
+def judgement_lease(tuning: Tuning, urls: dict, *, say=None):
+    """The lease on judging a plan that several workers completed
+    (:class:`~studies.tuning.schedule.JudgementLease`, in the first study's storage, named
+    ``<name>-<key>-judgement-t<trials>``): one worker judges, and a survivor takes over if it dies."""
+    from .schedule import JudgementLease
     from .storage import open_storage
 
     url = urls[tuning.jobs()[0]]
-    try:
-        optuna.create_study(study_name=f"{tuning.name}-{tuning.study_key}-judgement-t{tuning.trials}",
-                            storage=open_storage(url) if isinstance(url, str) else url)
-    except optuna.exceptions.DuplicatedStudyError:
-        return False
-    return True
+    return JudgementLease(open_storage(url) if isinstance(url, str) else url,
+                          f"{tuning.name}-{tuning.study_key}-judgement-t{tuning.trials}", say=say)
 
 
 def tuned_label(controller: str, seed: int) -> str:
@@ -110,15 +105,14 @@ def tuned_label(controller: str, seed: int) -> str:
 
 
 def tune_job(job, on_trial=None, executor=None) -> dict:
-    """Run one study to its planned trials (the function executors map; picklable job).
+    """Run one study to its planned trials (the function the serial and Dask paths call; picklable job).
 
     Parameters
     ----------
     job : tuple
-        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, lines, wait)``; the
+        ``(tuning config JSON, storage URL, controller, seed, mode, n_trials, lines)``; the
         study exists (:func:`~studies.tuning.trials.create_studies`); ``lines``: print one line
-        per finished trial on this process's stderr (:func:`~studies.tuning.trials.trial_line`);
-        ``wait``: wait for other workers' running trials at the end (False: leave them to them).
+        per finished trial on this process's stderr (:func:`~studies.tuning.trials.trial_line`).
     on_trial : callable, optional
         Called instead with every finished trial's ``info`` (:func:`~studies.tuning.trials.run_trials`).
     executor : studies.run.executors.Executor, optional
@@ -135,63 +129,107 @@ def tune_job(job, on_trial=None, executor=None) -> dict:
     """
     import time
 
-    import optuna
-
     from .storage import open_storage
 
     start = time.perf_counter()
-    config_json, url, controller, seed, mode, n_trials, lines, wait = job
+    config_json, url, controller, seed, mode, n_trials, lines = job
     tuning = Tuning.from_config(json.loads(config_json))
-    storage = open_storage(url, created=True)
-    done = (optuna.trial.TrialState.COMPLETE,)
-    name = study_name(tuning, controller, seed, mode)
-    before = len(optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False, states=done))
-    mine = {"new": 0, "ran": 0, "eval_time": 0.0}
-    show = on_trial or (_print_trial if lines else None)
-
-    def count(info):
-        mine["new"] += 1
-        mine["ran"] += info["ran"]
-        mine["eval_time"] += info["seconds"]
-        if show is not None:
-            show(info)
-
-    study = run_trials(tuning, controller, seed, mode, storage, n_trials=n_trials, on_trial=count, executor=executor,
-                       wait=wait)
-    n = len(study.get_trials(deepcopy=False, states=done))
-    return {"controller": controller, "seed": seed, "mode": mode, "complete": n, **mine,
-            "was_complete": n == before, "wall_time": time.perf_counter() - start}
+    runner = StudyRunner(tuning, controller, seed, mode, open_storage(url, created=True), n_trials=n_trials,
+                         executor=executor, on_trial=on_trial or (_print_trial if lines else None))
+    while (state := runner.step()) != DONE:
+        if state == BLOCKED:
+            time.sleep(0.5)  # another process's worker runs the next trial (or died: its orphan is failed)
+    return _tally(runner, time.perf_counter() - start)
 
 
-def _pooled(jobs, executor, say, pbar, *, share: bool) -> list:
-    """Run ``jobs`` (one per study) on a process pool; with ``share``, every study shared by all
-    its workers.
+def _tally(runner: StudyRunner, seconds: float) -> dict:
+    """What a :class:`~studies.tuning.trials.StudyRunner` did, in ``seconds`` (:func:`tune_job`'s dict)."""
+    return {"controller": runner.controller, "seed": runner.seed, "mode": runner.mode, "complete": runner.complete,
+            "new": runner.evaluated, "ran": runner.loops, "eval_time": runner.seconds,
+            "was_complete": runner.complete == runner.complete_at_open, "wall_time": seconds}
 
-    Shared, each study is queued once per worker, in a row, each copy leaving the study when
-    every trial left runs on another worker (``wait`` False): the workers start on the first
-    study together and move on as it fills, so none idles while another finishes a long study
-    alone. Then each study not yet complete is finished here, waiting for the trials other
-    processes run (and re-running orphans). Returns one result per study, its copies' counts added.
+
+def tune_studies(bundle) -> dict:
+    """A pool worker's part of a tuning: trials of every study of ``bundle``, one at a time, until
+    none is left to it (the function a process pool maps; picklable bundle).
+
+    Each step runs the next trial of the study with the fewest complete trials among those whose
+    last trial has ended (:meth:`~studies.tuning.trials.StudyRunner.step`), so the workers move
+    between studies and the studies end together; every study's trials are still asked in
+    turn, so they are the serial run's. The worker returns when every study left has a trial
+    running on another worker (a dead worker's trial is failed first and its slot run here).
+
+    Parameters
+    ----------
+    bundle : tuple
+        ``(tuning config JSON, [(storage URL, controller, seed, mode), ...], n_trials, lines)``.
+
+    Returns
+    -------
+    dict
+        ``studies``: one :func:`tune_job` dict per study (``wall_time``: this worker's seconds in
+        it, opening it included); ``setup`` [s]: reading the tuning and importing Optuna before
+        the first study; ``wall_time`` [s]: the whole call.
     """
-    share = max(1, int(getattr(executor, "workers", 1) or 1)) if share else 1
-    copies = [job[:-1] + (False,) for job in jobs for _ in range(share)]
-    merged, left = {}, {job[2:5]: share for job in jobs}
-    for _, r in executor.map_unordered(tune_job, copies):
-        key = (r["controller"], r["seed"], r["mode"])
-        merged[key] = _merge(merged.get(key), r)
-        left[key] -= 1
-        if not left[key]:
-            pbar.update(1)
+    import time
+
+    start = time.perf_counter()
+    config_json, studies, n_trials, lines = bundle
+    tuning = Tuning.from_config(json.loads(config_json))
+    from .storage import open_storage
+
+    setup = time.perf_counter() - start
+    opened, runners, spent = {}, [], []
+    for url, controller, seed, mode in studies:
+        t = time.perf_counter()
+        if url not in opened:
+            opened[url] = open_storage(url, created=True)
+        runners.append(StudyRunner(tuning, controller, seed, mode, opened[url], n_trials=n_trials,
+                                   on_trial=_print_trial if lines else None))
+        spent.append(time.perf_counter() - t)
+    active = list(range(len(runners)))
+    while active:
+        ran = False
+        for i in sorted(active, key=lambda i: (runners[i].complete, i)):
+            t = time.perf_counter()
+            state = runners[i].step(orphans=False)
+            spent[i] += time.perf_counter() - t
+            if state == DONE:
+                active.remove(i)
+            elif state != BLOCKED:
+                ran = True
+                break
+        if not ran and not any(runners[i].orphaned() for i in active):
+            break  # every study left runs on another worker: leave it to that one
+    return {"studies": [_tally(r, t) for r, t in zip(runners, spent)], "setup": setup,
+            "wall_time": time.perf_counter() - start}
+
+
+def _pooled(jobs, executor, say, pbar) -> tuple:
+    """Run ``jobs`` (one per study) on a process pool: every worker on every study
+    (:func:`tune_studies`), then each study not yet complete finished here, waiting for the
+    trials other processes run (and re-running orphans). Returns one result per study, the
+    workers' counts added, and the workers' start-up seconds."""
+    workers = max(1, int(getattr(executor, "workers", 1) or 1))
+    cj, n_trials, lines = jobs[0][0], jobs[0][5], jobs[0][6]
+    bundle = (cj, [job[1:5] for job in jobs], n_trials, lines)
+    merged, setup = {}, 0.0
+    for _, out in executor.map_unordered(tune_studies, [bundle] * workers):
+        setup += out["setup"]
+        for r in out["studies"]:
+            key = (r["controller"], r["seed"], r["mode"])
+            merged[key] = _merge(merged.get(key), r)
     results = []
     for job in jobs:
         key = job[2:5]
         r = merged[key]
-        if r["complete"] < job[5]:  # a study stopped early by convergence returns here at once
+        if r["complete"] < job[5]:  # trials left to other processes (or stopped early by convergence)
             r = _merge(r, tune_job(job))
         say(f"{key[0]} ({key[2]}, seed {key[1]}): {r['complete']} trials, {r['new']} run by this pool "
             f"in {r['wall_time']:.1f} worker-s")
+        pbar.update(1)
         results.append(r)
-    return results
+    return results, setup
 
 
 def _merge(a: dict | None, b: dict) -> dict:
@@ -278,10 +316,13 @@ class TuningResult:
         Wall times (``tune_time``; ``study_times``: worker-seconds per study); ``trials_run`` and
         ``evaluations_run``: the trials and closed loops this process ran; ``eval_time``: the
         worker-seconds of it spent evaluating trials (the rest went to Optuna, the storage and
-        the scheduling).
+        the scheduling); ``worker_setup``: the pool workers' seconds reading the tuning and
+        importing before their first study (0 without a pool).
     judged : bool
         This process judged the tuning (False: several workers completed the plan and another
-        one judges it; then only ``trials`` and ``convergence`` are filled).
+        one judged it; then only ``trials`` and ``convergence`` are filled).
+    written : list of Path
+        What ``run_tuning(write=...)`` wrote.
     """
 
     tuning: Tuning
@@ -307,6 +348,7 @@ class TuningResult:
     rank_intervals: object = None
     summary: dict = field(default_factory=dict)
     judged: bool = True
+    written: list = field(default_factory=list)
 
     @property
     def criterion(self):
@@ -328,7 +370,7 @@ class TuningResult:
 
 
 def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=None, heldout: bool = True,
-               progress=None, bar: bool = False, statistics=None, share_studies: bool = False) -> TuningResult:
+               progress=None, bar: bool = False, statistics=None, write=None) -> TuningResult:
     """Run (or resume) every study of ``tuning`` and judge the tuned gains on the held-out draws.
 
     Parameters
@@ -341,12 +383,9 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
         One Optuna storage URL for every study (``postgresql://...`` to share the tuning
         with other machines).
     executor : studies.run.executors.Executor, optional
-        Runs the studies in parallel (one study per job) and the held-out campaign's chunks;
-        a Dask executor runs only closed loops (the studies and their storage stay here).
-    share_studies : bool
-        On a process pool, every worker works on every study (:func:`_pooled`): no worker idles
-        while another finishes a long study, but a study's trials then depend on timing. The
-        default, one study per worker, gives the same trials on every run.
+        Runs the studies in parallel and the held-out campaign's chunks: on a process pool every
+        worker takes trials of every study in turn (:func:`tune_studies`), the trials those of
+        a serial run; a Dask executor runs only closed loops (the studies and their storage stay here).
     heldout : bool
         Also run the held-out campaign.
     progress : callable, optional
@@ -357,12 +396,15 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
         A progress bar on stderr (tqdm): trials when the studies run here, studies otherwise.
     statistics : StatisticsSettings, optional
         Confidence, resamples, method and seed of the paired intervals.
+    write : callable, optional
+        ``write(result) -> paths``: writes the results while this process holds the judgement
+        (if it dies first, a survivor judges and writes them); the paths go to ``result.written``.
 
     Returns
     -------
     TuningResult
-        Not judged (``judged`` False) when other workers ran the same plan and one of them
-        claimed the judgement (:func:`claim_judgement`).
+        Not judged (``judged`` False) when other workers ran the same plan and another one
+        judged it and wrote the results (:func:`judgement_lease`: this call waits for that).
     """
     import time
 
@@ -380,8 +422,7 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     create_studies(tuning, urls)  # tables, studies and defaults once, under each storage's creation lock
     # on a Dask cluster the storage stays here: the studies run in this process, their closed loops there
     here = executor.kind in ("serial", "dask") or len(tuning.jobs()) == 1
-    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(progress) and not here, True)
-            for c, s, m in tuning.jobs()]
+    jobs = [(cj, urls[(c, s, m)], c, s, m, tuning.trials, bool(progress) and not here) for c, s, m in tuning.jobs()]
     import sys
 
     from tqdm import tqdm
@@ -401,32 +442,43 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
                 pbar.update(1)
 
             ex = executor if executor.kind == "dask" else None
-            results = [tune_job(j, on_trial, ex) for j in jobs]
+            results, setup = [tune_job(j, on_trial, ex) for j in jobs], 0.0
         else:
-            results = _pooled(jobs, executor, say, pbar, share=share_studies)
+            results, setup = _pooled(jobs, executor, say, pbar)
     tune_time = time.perf_counter() - start
     new_trials = sum(r["new"] for r in results)
     study_times = {(r["controller"], r["seed"], r["mode"]): r["wall_time"] for r in results}
     summary = {"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
                "evaluations_run": sum(r["ran"] for r in results),
-               "eval_time": sum(r["eval_time"] for r in results)}
+               "eval_time": sum(r["eval_time"] for r in results), "worker_setup": setup}
     check_studies(tuning, urls)  # every finished trial sealed by this user, before any is read
     table = trials_table(tuning, urls)
-    # several workers completed the plan: one judges it (a re-run of a complete tuning judges again)
-    judge = all(r["was_complete"] for r in results) or claim_judgement(tuning, urls)
-    if not judge:
-        result = TuningResult(tuning=tuning, trials=table, tuned={}, judged=False, summary=summary)
+    # several workers completed the plan: one judges it, under a lease a survivor takes over if
+    # its holder dies (a re-run of a complete tuning judges again)
+    lease = None
+    if not all(r["was_complete"] for r in results):
+        lease = judgement_lease(tuning, urls, say=progress)
+        if not lease.acquire():
+            result = TuningResult(tuning=tuning, trials=table, tuned={}, judged=False, summary=summary)
+            _convergence(result)
+            result.summary["wall_time"] = time.perf_counter() - start
+            return result
+    try:
+        tuned = best_trials(tuning, table)
+        # the best trials reproduce their stored objective before their gains are used or written
+        confirm_best(tuning, tuned, evaluate=lambda c, g: tuning.objective.summarize(
+            evaluate_gains(tuning, c, g, executor=executor).runs))
+        result = TuningResult(tuning=tuning, trials=table, tuned=tuned, summary=summary)
         _convergence(result)
-        result.summary["wall_time"] = time.perf_counter() - start
-        return result
-    tuned = best_trials(tuning, table)
-    # the best trials reproduce their stored objective before their gains are used or written
-    confirm_best(tuning, tuned, evaluate=lambda c, g: tuning.objective.summarize(
-        evaluate_gains(tuning, c, g, executor=executor).runs))
-    result = TuningResult(tuning=tuning, trials=table, tuned=tuned, summary=summary)
-    _convergence(result)
-    if heldout:
-        _judge(result, executor=executor, statistics=statistics)
+        if heldout:
+            _judge(result, executor=executor, statistics=statistics)
+        if write is not None:
+            result.written = list(write(result))
+        if lease is not None:
+            lease.done()
+    finally:
+        if lease is not None:
+            lease.release()  # an error: the lease is given up (nothing after done)
     result.summary["wall_time"] = time.perf_counter() - start
     return result
 

@@ -4,9 +4,10 @@
   abandoned trials numbered before it (every ``FAIL`` trial of a tuning is abandoned: a failed
   evaluation is told as a ``COMPLETE`` trial with the worst value), or, for an enqueued trial,
   the slot it was enqueued with (the defaults 0, a re-run its original's). The sampler of each
-  trial is seeded from ``(seed, slot)`` (:class:`TrialSeededSampler`): trial numbers are unique
-  across workers, so concurrent workers draw different points, and a single worker's trials do
-  not depend on where it was killed.
+  trial is seeded from ``(seed, slot)`` (:class:`TrialSeededSampler`), and a worker asks a trial
+  only when no other trial of the study runs (under :func:`~studies.tuning.storage.ask_lock`),
+  so the sampler sees exactly the trials a serial run saw: the trials do not depend on the
+  workers nor on where a run was killed.
 - **Orphaned trials** (:func:`reclaim_stale`): a running trial whose worker is gone is failed
   (one worker wins: a finished trial cannot be failed twice) and its slot enqueued again, with
   its parameters when it had drawn them, so the plan still ends with its trials, none lost or
@@ -32,7 +33,8 @@ from optuna.trial import TrialState
 
 from ..experiment import run_seed
 
-__all__ = ["worker_id", "trial_slot", "TrialSeededSampler", "reclaim_stale", "Heartbeat", "StaleTrials"]
+__all__ = ["worker_id", "trial_slot", "TrialSeededSampler", "reclaim_stale", "Heartbeat", "StaleTrials",
+           "JudgementLease"]
 
 
 def _stat(pid: int) -> tuple[str, str] | None:
@@ -102,7 +104,9 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
         self._inner = make(seed)
 
     def before_trial(self, study, trial) -> None:
-        self._inner = self._make(run_seed(self._seed, trial_slot(study, trial)))
+        inner = self._make(run_seed(self._seed, trial_slot(study, trial)))
+        _keep_search_space(self._inner, inner)
+        self._inner = inner
         self._inner.before_trial(study, trial)
 
     def infer_relative_search_space(self, study, trial):
@@ -119,6 +123,22 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
 
     def reseed_rng(self) -> None:
         self._inner.reseed_rng()
+
+
+def _keep_search_space(old, new) -> None:
+    """Hand a TPE sampler's intersection search space on to the next trial's sampler.
+
+    The space is the intersection of the distributions of every finished trial; a fresh one
+    recomputes it over all trials (~0.7 ms per trial at 60 trials, growing with the study), the
+    handed-on one reads only the trials finished since. Both give the same space, so the draws
+    are the same.
+    """
+    from optuna.samplers import TPESampler
+    from optuna.search_space import IntersectionSearchSpace
+
+    if type(old) is type(new) is TPESampler and isinstance(getattr(old, "_search_space", None),
+                                                            IntersectionSearchSpace):
+        new._search_space = old._search_space
 
 
 class StaleTrials:
@@ -233,3 +253,109 @@ class Heartbeat:
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
+
+
+class JudgementLease:
+    """The right to judge a tuning that several workers completed: one holder at a time, taken
+    over by a survivor when its holder dies.
+
+    The lease is a study of generation ``k``, ``<base>-g<k>``, in ``storage``: creating a study
+    that exists fails in every storage for all but one process, so one worker holds generation
+    ``k``. Its holder signs it (``claimer``: :func:`worker_id`) and beats (``beat``: the time,
+    every ``interval`` s, from a thread); when it has written the results it marks it ``judged``.
+    A worker that finds generation ``k`` held waits (polling every ``poll`` s) until it is judged
+    (then it does not judge) or its holder is gone, and then claims generation ``k + 1``. Gone
+    means: on this host, the process no longer exists (pid and start time); on any host, no beat
+    for ``grace`` s; a holder that gave up (an error) marks it ``abandoned``; a generation never
+    signed (its creator died between creating and signing it) is gone once seen unsigned for
+    ``grace`` s.
+
+    Parameters
+    ----------
+    storage : optuna storage
+    base : str
+        The lease's study name without its generation.
+    poll, interval, grace : float
+        Seconds (defaults: 0.5, :data:`~studies.tuning.storage.HEARTBEAT_INTERVAL`,
+        :data:`~studies.tuning.storage.GRACE_PERIOD`).
+    say : callable, optional
+        ``say(message)`` once when this worker starts waiting, and when it takes a lease over.
+    """
+
+    def __init__(self, storage, base: str, *, poll: float = 0.5, interval: float | None = None,
+                 grace: float | None = None, say=None) -> None:
+        from .storage import GRACE_PERIOD, HEARTBEAT_INTERVAL
+
+        self._storage, self._base, self._poll, self._say = storage, base, poll, say
+        self._interval = HEARTBEAT_INTERVAL if interval is None else interval
+        self._grace = GRACE_PERIOD if grace is None else grace
+        self._study_id = None
+        self._stop = threading.Event()
+        self._thread = None
+        self.generation = None
+
+    def acquire(self) -> bool:
+        """Wait until this process holds the lease (True) or another worker's judgement is written (False)."""
+        import time
+
+        k, said = 0, False
+        while True:
+            name = f"{self._base}-g{k}"
+            try:
+                sid = self._storage.create_new_study([optuna.study.StudyDirection.MINIMIZE], name)
+            except optuna.exceptions.DuplicatedStudyError:
+                sid = self._storage.get_study_id_from_name(name)
+            else:
+                self._storage.set_study_user_attr(sid, "claimer", worker_id())
+                self._storage.set_study_user_attr(sid, "beat", time.time())
+                self._study_id, self.generation = sid, k
+                self._thread = threading.Thread(target=self._beat, name="judgement-lease", daemon=True)
+                self._thread.start()
+                if k and self._say:
+                    self._say(f"the worker judging this tuning died (lease {k - 1}): judging it here")
+                return True
+            unsigned_since = None
+            while True:
+                attrs = self._storage.get_study_user_attrs(sid)
+                if attrs.get("judged"):
+                    return False
+                claimer = attrs.get("claimer")
+                now = time.time()
+                if claimer is None:
+                    unsigned_since = unsigned_since or now
+                    gone = now - unsigned_since > self._grace
+                else:
+                    gone = (attrs.get("abandoned") or worker_is_gone(claimer)
+                            or now - float(attrs.get("beat", 0.0)) > self._grace)
+                if gone:
+                    break
+                if not said and self._say:
+                    self._say(f"the judgement is claimed by worker {claimer or 'unknown'}: waiting for it to "
+                              "write the results (taken over here if it dies)")
+                    said = True
+                time.sleep(self._poll)
+            k += 1
+
+    def _beat(self) -> None:
+        import time
+
+        while not self._stop.wait(self._interval):
+            self._storage.set_study_user_attr(self._study_id, "beat", time.time())
+
+    def _end(self, attr: str) -> None:
+        if self._study_id is None:
+            return
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        self._storage.set_study_user_attr(self._study_id, attr, True)
+        self._study_id = None
+
+    def done(self) -> None:
+        """The results are written: the waiting workers end without judging."""
+        self._end("judged")
+
+    def release(self) -> None:
+        """Give the lease up without judging (an error): a waiting worker takes it over at once.
+        Nothing after :meth:`done`."""
+        self._end("abandoned")

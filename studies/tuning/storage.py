@@ -29,7 +29,7 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.storages.journal._file import BaseJournalFileLock  # the base of Optuna's own file locks (not exported)
 
 __all__ = ["JOURNAL", "HEARTBEAT_INTERVAL", "GRACE_PERIOD", "FlockLock", "RepairingJournalBackend",
-           "journal_url", "open_storage", "creation_lock", "is_journal"]
+           "journal_url", "open_storage", "creation_lock", "ask_lock", "is_journal"]
 
 #: Prefix of a journal storage's URL (``journal:/abs/path/study.journal``); internal, never a user's.
 JOURNAL = "journal:"
@@ -60,11 +60,12 @@ def _flock(path: str):
     return fd
 
 
-def _close_own(fd, pid) -> None:
-    """Close ``fd`` if this process (``pid``) opened it (a forked copy leaves its parent's alone)."""
-    if fd is not None and pid == os.getpid():
+def _close_own(fd, pid, getpid=os.getpid, close=os.close) -> None:
+    """Close ``fd`` if this process (``pid``) opened it (a forked copy leaves its parent's alone).
+    The functions are bound here: a ``__del__`` at interpreter exit finds the module's globals gone."""
+    if fd is not None and pid == getpid():
         try:
-            os.close(fd)
+            close(fd)
         except OSError:
             pass
 
@@ -86,8 +87,8 @@ class FlockLock(BaseJournalFileLock):
     def __getstate__(self) -> dict:
         return {"_path": self._path, "_fd": None, "_pid": None}
 
-    def __del__(self) -> None:
-        _close_own(self._fd, self._pid)
+    def __del__(self, _close=_close_own) -> None:
+        _close(self._fd, self._pid)
 
     def acquire(self) -> bool:
         """Wait for the lock and hold it; True (Optuna's lock interface)."""
@@ -120,8 +121,8 @@ class RepairingJournalBackend(JournalFileBackend):
         super().__init__(file_path, lock_obj=FlockLock(file_path))
         self._fd = self._fd_pid = None
 
-    def __del__(self) -> None:
-        _close_own(self._fd, self._fd_pid)
+    def __del__(self, _close=_close_own) -> None:
+        _close(self._fd, self._fd_pid)
 
     def read_logs(self, log_number_from: int):
         """The logs from number ``log_number_from`` on (Optuna's reader), none without opening the
@@ -177,6 +178,26 @@ def _held(lock):
         yield
     finally:
         lock.release()
+
+
+@contextlib.contextmanager
+def ask_lock(storage):
+    """Hold the lock under which one worker at a time asks a trial of a study in ``storage``;
+    yields whether there is one.
+
+    A journal file: an ``flock`` on ``<file>.ask.lock`` (one descriptor per process, kept open;
+    the kernel drops the lock when its holder dies). Any other storage: no lock, False (two
+    workers may then ask at once; :meth:`~studies.tuning.trials.StudyRunner.step` drops the later trial).
+    """
+    backend = getattr(storage, "_backend", None)
+    if not isinstance(backend, RepairingJournalBackend):
+        yield False
+        return
+    lock = backend.__dict__.get("_ask_lock")
+    if lock is None:
+        lock = backend._ask_lock = FlockLock(backend._file_path + ".ask")
+    with _held(lock):
+        yield True
 
 
 def open_storage(url: str, *, created: bool = False, heartbeat: tuple[int, int] | None = None):

@@ -21,11 +21,13 @@ A :class:`Tuning` tunes each listed controller over its declared search space
 Storage (:mod:`~studies.tuning.storage`) is a journal file per study under ``tuning/`` in the
 output folder by default, or a database the user names (``postgresql://user@host/db`` to share
 one tuning between machines). Any number of workers may run one study
-(:mod:`~studies.tuning.schedule`): trials are placed by *slot* and each trial's sampler is seeded
-from ``(seed, slot)``, so a tuning killed at any point and restarted, or shared by several
-workers, ends with the planned number of trials, none lost or evaluated twice (a trial whose
-worker died is failed and its parameters run again) and, with one worker, the same trials as
-an uninterrupted run.
+(:mod:`~studies.tuning.schedule`), taking turns: a trial is asked only once every earlier trial
+of the plan is complete, trials are placed by *slot* and each trial's sampler is seeded from
+``(seed, slot)``, so a tuning killed at any point and restarted, or shared by several workers,
+ends with the planned number of trials, none lost or evaluated twice (a trial whose worker died
+is failed and its parameters run again), and with the same trials as an uninterrupted serial
+run. A process pool gets its parallelism from the studies: each worker takes the next trial of
+whichever study is free (:func:`~studies.tuning.results.tune_studies`).
 
 The held-out judgement (:meth:`Tuning.heldout_campaign`, :func:`heldout_table`) runs the tuned and
 the default gains on draws the tuner never saw (:func:`check_disjoint` checks it).
@@ -41,7 +43,7 @@ from ..experiment import run_seed
 from .spec import MO_SAMPLERS, SAMPLERS, Objective, Tuning
 from .verify import check_study, seal_trial
 
-__all__ = ["evaluate_gains", "run_trials", "trials_table", "pareto_front", "hypervolume_2d"]
+__all__ = ["evaluate_gains", "run_trials", "StudyRunner", "trials_table", "pareto_front", "hypervolume_2d"]
 
 
 # -- the trial loop -------------------------------------------------------------------
@@ -177,12 +179,13 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
                on_orphan=None, poll: float = 0.5, wait: bool = True):
     """Run trials of one (controller, seed, mode) study until it holds ``n_trials`` complete ones.
 
-    Any number of processes may run this on one study at once (:mod:`~studies.tuning.schedule`):
-    each asks the next trial, the sampler seeded from the trial's slot; a trial whose parameters
-    another trial holds reuses that one's value (waiting for it if it is still running); a trial
-    whose worker is gone is failed and its parameters run again; when the trials left are other
-    workers' running ones, this call waits for them (polling every ``poll`` s) so that it ends
-    only when the study holds its planned trials (unless ``wait`` is False).
+    Any number of processes may run this on one study at once (:mod:`~studies.tuning.schedule`),
+    taking turns: a trial is asked only when every earlier trial of the plan is complete (the
+    sampler then sees exactly the trials a serial run saw, so the trials are the serial run's
+    whatever the workers); a trial whose parameters another trial holds reuses that one's
+    value; a trial whose worker is gone is failed and its parameters run again; while another
+    worker's trial runs, this call waits for it (polling every ``poll`` s) so that it ends only
+    when the study holds its planned trials (unless ``wait`` is False).
 
     Parameters
     ----------
@@ -215,102 +218,174 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
     poll : float
         Seconds between looks at the storage while waiting for other workers.
     wait : bool
-        Wait for other workers' running trials at the end; False: return as soon as every
-        trial left is running elsewhere (a pool worker moves on to the next study).
+        Wait for other workers' running trials; False: return as soon as the next trial must
+        wait for one (a pool worker moves on to another study: :func:`run_studies`).
 
     Returns
     -------
     optuna.Study
     """
     import time
-    import warnings
 
-    import optuna
+    runner = StudyRunner(tuning, controller, seed, mode, storage, evaluate=evaluate, n_trials=n_trials,
+                         executor=executor, on_trial=on_trial, on_orphan=on_orphan, poll=poll)
+    new = 0
+    while stop_after is None or new < stop_after:
+        state = runner.step()
+        if state == DONE or (state == BLOCKED and not wait):
+            break
+        if state == BLOCKED:
+            time.sleep(poll)  # the next trial waits for another worker's (or for its orphan)
+        new += state == RAN
+    return runner.study
 
-    from .schedule import Heartbeat, TrialSeededSampler, reclaim_stale, trial_slot, worker_id
 
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    space = tuning.space(controller)
-    n_trials = tuning.trials if n_trials is None else n_trials
-    evaluate = evaluate or (lambda c, g: tuning.objective.summarize(evaluate_gains(tuning, c, g, executor=executor).runs))
-    study, storage = open_study(tuning, controller, seed, mode, storage)
-    check_study(study)  # a resumed study's finished trials are this user's, unedited (TrialCheckError)
-    study.set_user_attr("evaluations_per_trial", tuning.training.n_runs)
-    study.set_user_attr("controller", controller)
-    kind = "nsga2" if mode == "pareto" else tuning.sampler
-    study.sampler = TrialSeededSampler(lambda s: make_sampler(kind, s, population=tuning.population), seed)
-    State = optuna.trial.TrialState
-    me = worker_id()
-    name = study.study_name
+#: What :meth:`StudyRunner.step` did: ran a trial, found the next one waiting for another
+#: worker's, found the study complete, or did something else (failed an orphan, dropped a
+#: surplus ask: look again at once).
+RAN, BLOCKED, DONE, AGAIN = "ran", "blocked", "done", "again"
 
-    def orphaned() -> int:
-        found = reclaim_stale(study, storage, space.names)
+
+class StudyRunner:
+    """One study opened for trials, run one trial at a time (:meth:`step`).
+
+    The parameters are :func:`run_trials`'s. Opening checks a resumed study's seals
+    (:func:`~studies.tuning.verify.check_study`), signs it and seeds its sampler per slot.
+    ``study`` is the Optuna study, ``complete`` its complete trials at the last look
+    (``complete_at_open`` when opened), and ``evaluated`` / ``loops`` / ``seconds`` count the
+    trials, closed loops and evaluation seconds of this runner.
+    """
+
+    def __init__(self, tuning: Tuning, controller: str, seed: int, mode: str, storage, *, evaluate=None,
+                 n_trials: int | None = None, executor=None, on_trial=None, on_orphan=None, poll: float = 0.5):
+        import optuna
+
+        from .schedule import TrialSeededSampler, worker_id
+        from .verify import trials_key
+
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        self.tuning, self.controller, self.seed, self.mode = tuning, controller, seed, mode
+        self.space = tuning.space(controller)
+        self.n_trials = tuning.trials if n_trials is None else n_trials
+        self._evaluate = evaluate or (lambda c, g: tuning.objective.summarize(
+            evaluate_gains(tuning, c, g, executor=executor).runs))
+        self.study, self.storage = open_study(tuning, controller, seed, mode, storage)
+        check_study(self.study)  # a resumed study's finished trials are this user's, unedited (TrialCheckError)
+        self.study.set_user_attr("evaluations_per_trial", tuning.training.n_runs)
+        self.study.set_user_attr("controller", controller)
+        kind = "nsga2" if mode == "pareto" else tuning.sampler
+        self.study.sampler = TrialSeededSampler(lambda s: make_sampler(kind, s, population=tuning.population), seed)
+        self._key = trials_key()  # read once: every trial is sealed with it
+        self._me = worker_id()
+        self._on_trial, self._on_orphan, self._poll = on_trial, on_orphan, poll
+        self._criterion = tuning.convergence if mode == "single" else None
+        self.best = [math.inf, None]  # single objective: best value so far and its slot
+        if mode == "single":
+            for t in self.study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
+                if t.value < self.best[0]:
+                    self.best[:] = [t.value, t.user_attrs.get("slot", t.number)]
+        self.evaluated, self.loops, self.seconds = 0, 0, 0.0
+        self.orphaned()  # trials left running by a killed run of this study
+        self._look()
+        self.complete_at_open = self.complete
+
+    def orphaned(self) -> int:
+        """Fail the running trials whose worker is gone (their slots queued again); how many."""
+        from .schedule import reclaim_stale
+
+        found = reclaim_stale(self.study, self.storage, self.space.names)
         for number, slot, worker, rerun in found:
-            msg = (f"warning: {name} trial {slot + 1} (number {number}) was orphaned by worker {worker}, "
-                   + ("which died: failed, its parameters run again" if rerun else
-                      "which died while drawing it: failed, its slot drawn again"))
-            (on_orphan or _warn)(msg)
+            msg = (f"warning: {self.study.study_name} trial {slot + 1} (number {number}) was orphaned by worker "
+                   f"{worker}, " + ("which died: failed, its parameters run again" if rerun else
+                                    "which died while drawing it: failed, its slot drawn again"))
+            (self._on_orphan or _warn)(msg)
         return len(found)
 
-    best = [math.inf, None]  # single objective: best value so far and its slot
+    def _look(self):
+        """The trials of the plan (complete, running, waiting); sets ``complete``."""
+        import optuna
 
-    def report(slot, value, ran, seconds, notes=()):
-        if mode == "single" and value < best[0]:
-            best[:] = [value, slot]
-        if on_trial is not None:
-            on_trial({"controller": controller, "seed": seed, "mode": mode, "trial": slot, "planned": n_trials,
-                      "value": value, "best": best[0] if mode == "single" else None, "best_trial": best[1],
-                      "notes": tuple(notes), "ran": ran, "seconds": seconds})
+        State = optuna.trial.TrialState
+        trials = self.study.get_trials(deepcopy=False, states=(State.COMPLETE, State.RUNNING, State.WAITING))
+        self.complete = sum(t.state == State.COMPLETE for t in trials)
+        return trials
 
-    if mode == "single":
-        for t in study.get_trials(deepcopy=False, states=(State.COMPLETE,)):
-            if t.value < best[0]:
-                best[:] = [t.value, t.user_attrs.get("slot", t.number)]
+    def _done(self) -> bool:
+        """The study held its planned trials at the last look, or its convergence criterion holds."""
+        return self.complete >= self.n_trials or (
+            self._criterion is not None and self._criterion.holds(study_values(self.study), len(self.space.tunables)))
 
-    new = 0
-    criterion = tuning.convergence if mode == "single" else None
-    orphaned()  # trials left running by a killed run of this study
-    while True:
-        trials = study.get_trials(deepcopy=False, states=(State.COMPLETE, State.RUNNING, State.WAITING))
-        complete = sum(t.state == State.COMPLETE for t in trials)
-        if criterion is not None and criterion.holds(study_values(study), len(space.tunables)):
-            break
-        if complete >= n_trials or (stop_after is not None and new >= stop_after):
-            break
-        if len(trials) >= n_trials and not any(t.state == State.WAITING for t in trials):
-            # the study is full: orphans are looked for here (once per trial would cost a storage read each)
-            if orphaned():
-                continue
-            if not wait:
-                break
-            time.sleep(poll)  # the trials left run on other workers: wait for them (or for their orphans)
-            continue
-        with warnings.catch_warnings():  # Optuna warns that heartbeats are meant for Study.optimize: we beat ourselves
-            warnings.filterwarnings("ignore", "Heartbeat of storage", UserWarning)
-            trial = study.ask()
-        if _surplus(study, trial.number, n_trials):  # another worker took the last slot at the same moment
-            storage.set_trial_user_attr(trial._trial_id, "surplus", True)
-            storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)  # abandoned: no slot
-            continue
+    def step(self, *, orphans: bool = True) -> str:
+        """Run the study's next trial if no other is running: :data:`RAN`, :data:`BLOCKED`
+        (another worker's trial runs; with ``orphans`` a dead worker's is failed first, giving
+        :data:`AGAIN`), :data:`DONE` or :data:`AGAIN`."""
+        import warnings
+
+        import optuna
+
+        from .schedule import Heartbeat, trial_slot
+        from .storage import ask_lock
+
+        State = optuna.trial.TrialState
+        running = any(t.state == State.RUNNING for t in self._look())
+        if self._done():
+            return DONE
+        if running:
+            return AGAIN if orphans and self.orphaned() else BLOCKED
+        with ask_lock(self.storage) as locked:  # one worker asks at a time: only once the last trial ended
+            if locked and any(t.state == State.RUNNING for t in self._look()):
+                return BLOCKED
+            with warnings.catch_warnings():  # Optuna: heartbeats are meant for Study.optimize (we beat ourselves)
+                warnings.filterwarnings("ignore", "Heartbeat of storage", UserWarning)
+                trial = self.study.ask()
+            trial.set_user_attr("worker", self._me)
+        if _surplus(self.study, trial.number, self.n_trials) or (not locked and _collided(self.study, trial)):
+            # past the plan, or asked at the same moment as another worker's (a storage without an ask lock)
+            self.storage.set_trial_user_attr(trial._trial_id, "surplus", True)
+            self.storage.set_trial_state_values(trial._trial_id, State.FAIL)  # abandoned: holds no slot
+            return AGAIN
         try:
-            with Heartbeat(storage, trial._trial_id):
-                trial.set_user_attr("worker", me)
-                slot = trial_slot(study, trial)
+            with Heartbeat(self.storage, trial._trial_id):
+                slot = trial_slot(self.study, trial)
                 if "slot" not in trial.user_attrs:
                     trial.set_user_attr("slot", slot)
-                values = _suggest(trial, space)
+                values = _suggest(trial, self.space)
                 notes = ("the defaults",) if trial.user_attrs.get("default") else ()
                 if "rerun_of" in trial.user_attrs:
                     notes += (f"a re-run of number {trial.user_attrs['rerun_of']}, orphaned",)
-                value, ran, seconds, more = _evaluate_trial(study, storage, trial, values, tuning, controller, mode,
-                                                   evaluate, poll, orphaned)
+                value, ran, seconds, more = _evaluate_trial(self, trial, values)
         except optuna.exceptions.UpdateFinishedTrialError:  # failed by another worker as stale: its re-run counts
-            (on_orphan or _warn)(f"warning: {name} number {trial.number} was failed by another worker as "
-                                 "orphaned (no heartbeat within the grace period): its re-run counts, not this")
-            continue
-        report(slot, value, ran, seconds, notes + more)
-        new += 1
-    return study
+            (self._on_orphan or _warn)(f"warning: {self.study.study_name} number {trial.number} was failed by "
+                                       "another worker as orphaned (no heartbeat within the grace period): its "
+                                       "re-run counts, not this")
+            return AGAIN
+        self.evaluated += 1
+        self.loops += ran
+        self.seconds += seconds
+        self.complete += 1  # no other trial of the plan completed meanwhile: it was the only one running
+        self._report(slot, value, ran, seconds, notes + more)
+        return RAN
+
+    def _report(self, slot, value, ran, seconds, notes=()):
+        if self.mode == "single" and value < self.best[0]:
+            self.best[:] = [value, slot]
+        if self._on_trial is not None:
+            self._on_trial({"controller": self.controller, "seed": self.seed, "mode": self.mode, "trial": slot,
+                            "planned": self.n_trials, "value": value,
+                            "best": self.best[0] if self.mode == "single" else None, "best_trial": self.best[1],
+                            "notes": tuple(notes), "ran": ran, "seconds": seconds})
+
+
+def _collided(study, trial) -> bool:
+    """Whether a fresh trial was asked while another trial of the plan, numbered before it, was
+    running (two workers asked at once on a storage without :func:`~studies.tuning.storage.ask_lock`):
+    the earlier one goes on, this one is dropped (an enqueued trial, holding its slot, never is)."""
+    import optuna
+
+    if "slot" in trial.user_attrs:
+        return False
+    running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
+    return any(t.number < trial.number for t in running)
 
 
 def _surplus(study, number: int, n_trials: int) -> bool:
@@ -329,33 +404,35 @@ def _warn(msg: str) -> None:
     print(f"  {msg}", file=sys.stderr, flush=True)
 
 
-def _evaluate_trial(study, storage, trial, values, tuning, controller, mode, evaluate, poll, orphaned):
-    """Evaluate (or reuse) one asked trial and tell it: ``(value, closed loops run, seconds evaluating, notes)``."""
-    space = tuning.space(controller)
+def _evaluate_trial(runner: StudyRunner, trial, values):
+    """Evaluate (or reuse) one asked trial of ``runner``'s study and tell it:
+    ``(value, closed loops run, seconds evaluating, notes)``."""
+    tuning, study, storage, mode = runner.tuning, runner.study, runner.storage, runner.mode
     try:
-        space.check(values)
+        runner.space.check(values)
     except ValueError:  # a declared constraint fails: the worst value, same budget
         trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
         w = tuning.objective.worst
         value = (w, w) if mode == "pareto" else w
-        seal_trial(storage, trial._trial_id, study.study_name, value)
+        seal_trial(storage, trial._trial_id, study.study_name, value, key=runner._key)
         study.tell(trial, value)
         return value, 0, 0.0, ("outside a declared constraint",)
-    twin = _evaluated_twin(study, trial.number, values, poll, orphaned)
+    twin = _evaluated_twin(study, trial.number, values, runner._poll, runner.orphaned)
     if twin is not None:  # parameters evaluated before (NSGA-II re-proposes, or another worker drew them)
         summary = {**twin.user_attrs.get("metrics", {}), "evaluations": 0, "reused_from": twin.number}
-        value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode)
+        value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode,
+                            key=runner._key)
         return value, 0, 0.0, (f"the parameters of trial {twin.user_attrs.get('slot', twin.number) + 1}: reused",)
     import time
 
     start = time.perf_counter()
     try:
-        summary = evaluate(controller, space.gains_dict(values))
+        summary = runner._evaluate(runner.controller, runner.space.gains_dict(values))
     except (ValueError, ArithmeticError) as exc:  # gains the controller refuses (e.g. a singular design)
         n = tuning.training.n_runs
         summary = {"evaluations": n, "failed": n, "error": str(exc).splitlines()[0][:300]}
     seconds = time.perf_counter() - start
-    value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode)
+    value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode, key=runner._key)
     return value, tuning.training.n_runs, seconds, ()
 
 
@@ -385,13 +462,13 @@ def _evaluated_twin(study, number: int, values: dict, poll: float, orphaned):
         orphaned()
 
 
-def store_trial(study, storage, trial_id, number, summary: dict, objective: Objective, mode: str):
+def store_trial(study, storage, trial_id, number, summary: dict, objective: Objective, mode: str, *, key=None):
     """Store a finished trial: every metric of ``summary`` as one attribute (one commit, not one
-    per metric), its seal (:func:`~studies.tuning.verify.seal_trial`), then its value(s), which it
-    returns. The one place a trial's result is written."""
+    per metric), its seal (:func:`~studies.tuning.verify.seal_trial`, under ``key``: default
+    this user's), then its value(s), which it returns. The one place a trial's result is written."""
     storage.set_trial_user_attr(trial_id, "metrics", summary)
     value = objective.values(summary) if mode == "pareto" else objective.value(summary)
-    seal_trial(storage, trial_id, study.study_name, value)  # keyed: a later edit of the database is refused
+    seal_trial(storage, trial_id, study.study_name, value, key=key)  # keyed: a later edit of the database is refused
     study.tell(number, value)
     return value
 

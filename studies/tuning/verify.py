@@ -26,7 +26,7 @@ import hmac
 import json
 import math
 
-__all__ = ["TrialCheckError", "trial_seal", "seal_trial", "check_study", "check_studies", "confirm_best"]
+__all__ = ["TrialCheckError", "trials_key", "trial_seal", "seal_trial", "check_study", "check_studies", "confirm_best"]
 
 TRIALS_KEY_PURPOSE = "tuning trials"
 SEAL_ATTR = "seal"
@@ -36,7 +36,8 @@ class TrialCheckError(ValueError):
     """A tuning database whose trials fail their seal, or a best trial that does not reproduce (one line)."""
 
 
-def _key() -> bytes:
+def trials_key() -> bytes:
+    """This user's key for sealing trials (read from the key folder: a runner reads it once)."""
     from ocp_crane.codegen import user_key
 
     return user_key(TRIALS_KEY_PURPOSE)
@@ -67,16 +68,18 @@ def trial_seal(key: bytes, study_name: str, number: int, params: dict, values, m
     return hmac.new(key, body.encode(), hashlib.sha256).hexdigest()
 
 
-def seal_trial(storage, trial_id: int, study_name: str, objective) -> None:
-    """Seal trial ``trial_id`` before its ``objective`` (a float, or a tuple of two) is told.
+def seal_trial(storage, trial_id: int, study_name: str, objective, *, key: bytes | None = None) -> None:
+    """Seal trial ``trial_id`` before its ``objective`` (a float, or a tuple of two) is told,
+    under ``key`` (default :func:`trials_key`).
 
     Its parameters and ``"metrics"`` attribute are read back from ``storage``, exactly what a
     later :func:`check_study` reads.
     """
     trial = storage.get_trial(trial_id)
     values = list(objective) if isinstance(objective, (tuple, list)) else [objective]
-    storage.set_trial_user_attr(trial_id, SEAL_ATTR, trial_seal(_key(), study_name, trial.number, trial.params,
-                                                                values, trial.user_attrs.get("metrics", {})))
+    seal = trial_seal(key or trials_key(), study_name, trial.number, trial.params, values,
+                      trial.user_attrs.get("metrics", {}))
+    storage.set_trial_user_attr(trial_id, SEAL_ATTR, seal)
 
 
 def check_study(study, *, where: str = "") -> None:
@@ -89,7 +92,7 @@ def check_study(study, *, where: str = "") -> None:
     """
     import optuna
 
-    key = _key()
+    key = trials_key()
     bad = []
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
         seal = t.user_attrs.get(SEAL_ATTR)
