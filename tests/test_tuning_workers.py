@@ -381,17 +381,26 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
                 first.append(i)
                 told.set()
 
-    for i in range(3):
-        threading.Thread(target=watch, args=(i,), daemon=True).start()
+    watchers = [threading.Thread(target=watch, args=(i,), daemon=True) for i in range(3)]
+    for w in watchers:
+        w.start()
     try:
         assert told.wait(300), ["".join(e) for e in errs]
         time.sleep(0.05)
-    except BaseException:
+        victim = procs[first[0]]
+        victim.send_signal(signal.SIGKILL)
+        victim.wait(10)
+        killed = time.time()
+        outs = []
+        for i, p in enumerate(procs):  # the watchers read every stderr to its end; stdout is a few lines
+            if p is not victim:
+                p.wait(600)
+                watchers[i].join(10)
+                outs.append((p.stdout.read(), "".join(errs[i])))
+    finally:
         _kill_all(procs)
-        raise
+    assert [p.returncode for p in procs if p is not victim] == [0, 0], [err[-2000:] for _, err in outs]
     procs.insert(0, procs.pop(first[0]))  # the victim first
-    killed = time.time()
-    outs = _kill_first_and_collect(procs, 600)
     ended = time.time() - killed
     from studies.tuning import load_tuning_file
     from studies.tuning.results import storage_urls
@@ -408,11 +417,14 @@ def _three_crane_tune_one_killed(tmp_path, storage=None):
         assert len(again) == 1 and ("rerun_of" in again[0].user_attrs) == (set(t.params) == names), t.number
         assert set(t.params) != names or again[0].params == t.params
     assert sorted(d.user_attrs["slot"] for d in done) == list(range(tuning.trials))
-    # one judgement, written by one of the survivors (the other waited for it); each says what it ran itself
-    judged = [o for o, _ in outs if "wrote " in o]
-    assert len(judged) == 1 and sum("another worker" in o for o, _ in outs) == 1, [o + e[-1500:] for o, e in outs]
-    assert (out / "summary.md").is_file() and not list(out.glob(".judgement-*"))
+    # one judgement under the lease, written by one of the survivors (the other waited for it), unless a
+    # survivor started so late that it found the plan complete: that one judges again, as any re-run does
     ran = [int(re.search(r"^tuned in [\d.]+ s: (\d+) trials", o, re.M).group(1)) for o, _ in outs]
+    judged = [o for o, _ in outs if "wrote " in o]
+    waited = [o for o, _ in outs if "another worker" in o]
+    assert len(judged) + len(waited) == 2 and judged, [o + e[-1500:] for o, e in outs]
+    assert len(judged) == 1 or 0 in ran, [o + e[-1500:] for o, e in outs]
+    assert (out / "summary.md").is_file() and not list(out.glob(".judgement-*"))
     victim = sum(t.user_attrs["worker"].split(":")[1] == str(procs[0].pid) for t in done)
     assert sum(ran) + victim == tuning.trials
     return failed

@@ -219,7 +219,7 @@ def run_trials(tuning: Tuning, controller: str, seed: int, mode: str, storage, *
         Seconds between looks at the storage while waiting for other workers.
     wait : bool
         Wait for other workers' running trials; False: return as soon as the next trial must
-        wait for one (a pool worker moves on to another study: :func:`run_studies`).
+        wait for one (a pool worker moves on to another study: :func:`~studies.tuning.results.tune_studies`).
 
     Returns
     -------
