@@ -18,6 +18,9 @@ layout of ``crane tune``: the trials are those of a serial run). The runs are re
   start-up (of which reading the tuning and importing Optuna is printed), waiting for a free
   study, and this process's work outside the pool (creating the studies; checking every seal
   and reading the trials' table after it: its seconds are printed);
+- the same in CPU seconds of the workers' processes (robust to a loaded machine, where a
+  worker gets less than its core; a compiler they run is not counted): Optuna's share of
+  the CPU in the studies, and that CPU as a share of workers x wall;
 - the ratio to a second, independent ideal: the same controllers' campaigns with the default
   gains through :func:`studies.run.execute_campaign`, measured first, serially in this process
   (tuned gains cost more or less than the defaults: read it beside the first);
@@ -72,7 +75,8 @@ def _run(tuning: Tuning, workers: int) -> dict:
         raise RuntimeError(f"{loops} closed loops stored, {planned} planned")
     in_studies = sum(s["study_times"].values())
     return {"wall": wall, "loops": loops, "eval": s["eval_time"], "in_studies": in_studies,
-            "setup": s["worker_setup"], "tune": s["tune_time"], "studies": s["study_times"]}
+            "setup": s["worker_setup"], "tune": s["tune_time"], "studies": s["study_times"],
+            "cpu": s["study_cpu"], "eval_cpu": s["eval_cpu"]}
 
 
 def main() -> None:
@@ -108,6 +112,9 @@ def main() -> None:
               f"{m['setup'] / capacity:.1%}, outside the pool {m['wall'] - m['tune']:.1f} s); "
               f"ratio to the default-gains ideal {m['wall'] / ideal_default:.2f} ({ideal_default:.1f} s); "
               f"load {before:.2f} -> {load():.2f}")
+        print(f"    CPU: evaluations {m['eval_cpu']:.1f} s of the workers' {m['cpu']:.1f} s in the studies "
+              f"(Optuna's share in CPU {1 - m['eval_cpu'] / m['cpu']:.1%}); the workers' CPU in studies is "
+              f"{m['cpu'] / capacity:.0%} of workers x wall")
         print("    worker-seconds per study: " + ", ".join(f"{job[0]} {t:.1f}" for job, t in m["studies"].items()))
     load1 = os.getloadavg()
     print(f"load average (1, 5, 15 min): before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "

@@ -445,6 +445,7 @@ _CLAIMER = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # two `crane tune` runs and a claimer, ~25 s; the lease alone is tested in the default suite
 def test_a_survivor_takes_over_the_judgement_of_a_killed_claimer_and_writes_the_uninterrupted_results(tmp_path):
     """A worker holds the judgement of a plan and is SIGKILLed while another ``crane tune`` waits for
     it: the survivor takes the lease over and writes the results, the files of an uninterrupted run."""
@@ -495,3 +496,52 @@ def test_three_crane_tune_processes_on_one_output_folder_share_its_journal(tmp_p
 @pytest.mark.slow
 def test_three_crane_tune_processes_share_a_postgresql_database(tmp_path, postgres):
     _three_crane_tune_one_killed(tmp_path, postgres)
+
+
+def test_a_judgement_lease_is_taken_over_when_its_holder_is_gone_and_never_while_it_lives(tmp_path):
+    """Generation k of the lease is held; another worker waits while its holder lives and beats, takes
+    generation k + 1 when the holder's process is gone, its beat is older than the grace period (another
+    host) or it gave the lease up; a judged lease ends every waiter without judging."""
+    import threading
+
+    from studies.tuning.schedule import JudgementLease
+
+    storage = open_storage(journal_url(tmp_path / "lease.journal"))
+
+    def held_by(name, claimer, beat):
+        sid = storage.create_new_study([optuna.study.StudyDirection.MINIMIZE], name)
+        storage.set_study_user_attr(sid, "claimer", claimer)
+        storage.set_study_user_attr(sid, "beat", beat)
+        return sid
+
+    def lease(base, **kw):
+        return JudgementLease(storage, base, poll=0.02, grace=5.0, **kw)
+
+    # a live holder on another host, beating: the waiter waits, and takes over once its beat is stale
+    sid = held_by("a-g0", "elsewhere:123:456", time.time())
+    said, got = [], []
+    waiter = threading.Thread(target=lambda: got.append(lease("a", say=said.append).acquire()), daemon=True)
+    waiter.start()
+    time.sleep(0.3)
+    assert waiter.is_alive() and not got and "waiting for it" in said[0]
+    storage.set_study_user_attr(sid, "beat", time.time() - 10.0)  # no beat for longer than the grace period
+    waiter.join(5)
+    assert got == [True] and "judging it here" in said[-1]
+    # a holder on this host whose process is gone (a pid that exists no more): taken over at once
+    import socket
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    held_by("b-g0", f"{socket.gethostname()}:{dead.stdout.strip()}:1", time.time())
+    taken = lease("b")
+    assert taken.acquire() and taken.generation == 1
+    # judged: a later worker does not judge; given up without judging: the next one takes it over
+    taken.done()
+    assert lease("b").acquire() is False
+    given_up = lease("c")
+    assert given_up.acquire() and given_up.generation == 0
+    given_up.release()
+    again = lease("c")
+    assert again.acquire() and again.generation == 1
+    again.done()
+    again.release()  # nothing after done: still judged
+    assert lease("c").acquire() is False

@@ -125,13 +125,14 @@ def tune_job(job, on_trial=None, executor=None) -> dict:
         (trials this call completed), ``ran`` (closed loops this call ran), ``was_complete``
         (no trial was added while it ran: the study was complete before), ``wall_time`` [s],
         ``eval_time`` [s] (of it, evaluating trials: closed loops, their set-up and summaries;
-        the rest is Optuna, the storage and the scheduling).
+        the rest is Optuna, the storage and the scheduling); ``cpu_time`` and ``eval_cpu``: the
+        same in this process's CPU seconds (a compiler it runs is not counted).
     """
     import time
 
     from .storage import open_storage
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     config_json, url, controller, seed, mode, n_trials, lines = job
     tuning = Tuning.from_config(json.loads(config_json))
     runner = StudyRunner(tuning, controller, seed, mode, open_storage(url, created=True), n_trials=n_trials,
@@ -139,14 +140,15 @@ def tune_job(job, on_trial=None, executor=None) -> dict:
     while (state := runner.step()) != DONE:
         if state == BLOCKED:
             time.sleep(0.5)  # another process's worker runs the next trial (or died: its orphan is failed)
-    return _tally(runner, time.perf_counter() - start)
+    return _tally(runner, time.perf_counter() - start, time.process_time() - cpu)
 
 
-def _tally(runner: StudyRunner, seconds: float) -> dict:
-    """What a :class:`~studies.tuning.trials.StudyRunner` did, in ``seconds`` (:func:`tune_job`'s dict)."""
+def _tally(runner: StudyRunner, seconds: float, cpu: float) -> dict:
+    """What a :class:`~studies.tuning.trials.StudyRunner` did, in ``seconds`` and ``cpu`` CPU
+    seconds of this process (:func:`tune_job`'s dict)."""
     return {"controller": runner.controller, "seed": runner.seed, "mode": runner.mode, "complete": runner.complete,
-            "new": runner.evaluated, "ran": runner.loops, "eval_time": runner.seconds,
-            "was_complete": runner.complete == runner.complete_at_open, "wall_time": seconds}
+            "new": runner.evaluated, "ran": runner.loops, "eval_time": runner.seconds, "eval_cpu": runner.cpu,
+            "was_complete": runner.complete == runner.complete_at_open, "wall_time": seconds, "cpu_time": cpu}
 
 
 def tune_studies(bundle) -> dict:
@@ -167,8 +169,8 @@ def tune_studies(bundle) -> dict:
     Returns
     -------
     dict
-        ``studies``: one :func:`tune_job` dict per study (``wall_time``: this worker's seconds in
-        it, opening it included); ``setup`` [s]: reading the tuning and importing Optuna before
+        ``studies``: one :func:`tune_job` dict per study (``wall_time`` / ``cpu_time``: this
+        worker's seconds / CPU seconds in it, opening it included); ``setup`` [s]: reading the tuning and importing Optuna before
         the first study; ``wall_time`` [s]: the whole call.
     """
     import time
@@ -179,21 +181,23 @@ def tune_studies(bundle) -> dict:
     from .storage import open_storage
 
     setup = time.perf_counter() - start
-    opened, runners, spent = {}, [], []
+    opened, runners, spent, cpu = {}, [], [], []
     for url, controller, seed, mode in studies:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         if url not in opened:
             opened[url] = open_storage(url, created=True)
         runners.append(StudyRunner(tuning, controller, seed, mode, opened[url], n_trials=n_trials,
                                    on_trial=_print_trial if lines else None))
         spent.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     active = list(range(len(runners)))
     while active:
         ran = False
         for i in sorted(active, key=lambda i: (runners[i].complete, i)):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             state = runners[i].step(orphans=False)
             spent[i] += time.perf_counter() - t
+            cpu[i] += time.process_time() - c
             if state == DONE:
                 active.remove(i)
             elif state != BLOCKED:
@@ -201,7 +205,7 @@ def tune_studies(bundle) -> dict:
                 break
         if not ran and not any(runners[i].orphaned() for i in active):
             break  # every study left runs on another worker: leave it to that one
-    return {"studies": [_tally(r, t) for r, t in zip(runners, spent)], "setup": setup,
+    return {"studies": [_tally(r, t, c) for r, t, c in zip(runners, spent, cpu)], "setup": setup,
             "wall_time": time.perf_counter() - start}
 
 
@@ -237,8 +241,8 @@ def _merge(a: dict | None, b: dict) -> dict:
     if a is None:
         return dict(b)
     return {**a, "complete": max(a["complete"], b["complete"]), "new": a["new"] + b["new"], "ran": a["ran"] + b["ran"],
-            "was_complete": a["was_complete"] and b["was_complete"], "wall_time": a["wall_time"] + b["wall_time"],
-            "eval_time": a["eval_time"] + b["eval_time"]}
+            "was_complete": a["was_complete"] and b["was_complete"],
+            **{k: a[k] + b[k] for k in ("wall_time", "eval_time", "cpu_time", "eval_cpu")}}
 
 
 def _print_trial(info: dict) -> None:
@@ -317,7 +321,9 @@ class TuningResult:
         ``evaluations_run``: the trials and closed loops this process ran; ``eval_time``: the
         worker-seconds of it spent evaluating trials (the rest went to Optuna, the storage and
         the scheduling); ``worker_setup``: the pool workers' seconds reading the tuning and
-        importing before their first study (0 without a pool).
+        importing before their first study (0 without a pool); ``study_cpu`` and ``eval_cpu``:
+        the CPU seconds of the processes running the studies, in them and evaluating (a
+        compiler they run, and a Dask cluster's closed loops, not counted).
     judged : bool
         This process judged the tuning (False: several workers completed the plan and another
         one judged it; then only ``trials`` and ``convergence`` are filled).
@@ -450,7 +456,8 @@ def run_tuning(tuning: Tuning, output, *, storage: str | None = None, executor=N
     study_times = {(r["controller"], r["seed"], r["mode"]): r["wall_time"] for r in results}
     summary = {"tune_time": tune_time, "study_times": study_times, "trials_run": new_trials,
                "evaluations_run": sum(r["ran"] for r in results),
-               "eval_time": sum(r["eval_time"] for r in results), "worker_setup": setup}
+               "eval_time": sum(r["eval_time"] for r in results), "worker_setup": setup,
+               "study_cpu": sum(r["cpu_time"] for r in results), "eval_cpu": sum(r["eval_cpu"] for r in results)}
     check_studies(tuning, urls)  # every finished trial sealed by this user, before any is read
     table = trials_table(tuning, urls)
     # several workers completed the plan: one judges it, under a lease a survivor takes over if

@@ -252,8 +252,8 @@ class StudyRunner:
     The parameters are :func:`run_trials`'s. Opening checks a resumed study's seals
     (:func:`~studies.tuning.verify.check_study`), signs it and seeds its sampler per slot.
     ``study`` is the Optuna study, ``complete`` its complete trials at the last look
-    (``complete_at_open`` when opened), and ``evaluated`` / ``loops`` / ``seconds`` count the
-    trials, closed loops and evaluation seconds of this runner.
+    (``complete_at_open`` when opened), and ``evaluated`` / ``loops`` / ``seconds`` / ``cpu``
+    count the trials, closed loops, evaluation seconds and this process's CPU seconds in them.
     """
 
     def __init__(self, tuning: Tuning, controller: str, seed: int, mode: str, storage, *, evaluate=None,
@@ -284,7 +284,7 @@ class StudyRunner:
             for t in self.study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
                 if t.value < self.best[0]:
                     self.best[:] = [t.value, t.user_attrs.get("slot", t.number)]
-        self.evaluated, self.loops, self.seconds = 0, 0, 0.0
+        self.evaluated, self.loops, self.seconds, self.cpu = 0, 0, 0.0, 0.0
         self.orphaned()  # trials left running by a killed run of this study
         self._look()
         self.complete_at_open = self.complete
@@ -425,13 +425,14 @@ def _evaluate_trial(runner: StudyRunner, trial, values):
         return value, 0, 0.0, (f"the parameters of trial {twin.user_attrs.get('slot', twin.number) + 1}: reused",)
     import time
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     try:
         summary = runner._evaluate(runner.controller, runner.space.gains_dict(values))
     except (ValueError, ArithmeticError) as exc:  # gains the controller refuses (e.g. a singular design)
         n = tuning.training.n_runs
         summary = {"evaluations": n, "failed": n, "error": str(exc).splitlines()[0][:300]}
     seconds = time.perf_counter() - start
+    runner.cpu += time.process_time() - cpu
     value = store_trial(study, storage, trial._trial_id, trial.number, summary, tuning.objective, mode, key=runner._key)
     return value, tuning.training.n_runs, seconds, ()
 
