@@ -81,6 +81,24 @@ def test_samplers_find_the_known_optimum_of_a_quadratic_in_the_lqr_log_weights(s
     assert len(study.trials) == trials
 
 
+def test_a_kept_tpe_sampler_seeded_per_trial_draws_what_a_fresh_sampler_per_trial_draws(monkeypatch):
+    """The TPE sampler is kept and reseeded per slot (schedule._reseed); building a fresh seeded
+    one per trial (the independent reference) gives the very same 25 trials (15 past start-up)."""
+    from studies.tuning import schedule
+
+    star = {"position": 0.2, "velocity": 3.0, "modal": 1.5, "modal_rate": 0.3}
+
+    def evaluate(c, g):
+        return summary(sum(math.log(g[k] / star[k]) ** 2 for k in star if k in g))
+
+    tuning = small_tuning(controllers=("lqr",), trials=25)
+    kept = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    monkeypatch.setattr(schedule, "_reseed", lambda sampler, seed: False)
+    fresh = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    assert len(kept) == 25 and [t.params for t in kept] == [t.params for t in fresh]
+    assert len({tuple(sorted(t.params.items())) for t in kept}) == 25
+
+
 # -- resume -------------------------------------------------------------------------------
 _KILLED = textwrap.dedent("""
     import os, sys, time

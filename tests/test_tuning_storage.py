@@ -9,7 +9,8 @@ import optuna
 import pytest
 
 from studies.tuning.results import run_tuning, storage_urls
-from studies.tuning.storage import JOURNAL, RepairingJournalBackend, creation_lock, journal_url, open_storage
+from studies.tuning.storage import (JOURNAL, RepairingJournalBackend, batched, creation_lock, journal_url,
+                                    open_storage)
 from studies.tuning.trials import study_name
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -119,3 +120,73 @@ def test_two_backends_on_one_journal_see_each_others_appends_and_a_copy_opens_it
     c.append_logs([{"op_code": 0, "a": 3}])
     assert [g["a"] for g in b.read_logs(2)] == [3]
     assert [g["a"] for g in RepairingJournalBackend(str(path)).read_logs(0)] == [1, 2, 3]
+
+
+def test_a_batch_is_one_append_and_a_storage_never_reads_back_its_own_appends(tmp_path, monkeypatch):
+    """Inside batched() nothing is written; at its end one write holds every operation, and a
+    fresh reader of the file replays the same trial. The writing storage itself never opens the
+    file to read (its own appends are handed over from memory); another writer's lines it reads."""
+    from optuna.storages.journal import JournalFileBackend
+
+    from studies.tuning import storage as module
+
+    path = tmp_path / "s.journal"
+    st = open_storage(journal_url(path))
+    study = optuna.create_study(study_name="s", storage=st)
+    reads, writes = [], []
+    read, write = JournalFileBackend.read_logs, module._write
+    monkeypatch.setattr(JournalFileBackend, "read_logs", lambda self, n: reads.append(n) or read(self, n))
+    monkeypatch.setattr(module, "_write", lambda fd, data, end: writes.append(data) or write(fd, data, end))
+    size = path.stat().st_size
+    with batched(st) as one:
+        trial = study.ask()
+        trial.set_user_attr("worker", "w")
+        x = trial.suggest_float("x", 0.0, 1.0)
+        y = trial.suggest_int("y", 0, 9)
+        assert path.stat().st_size == size and study.trials[0].params == {"x": x, "y": y}  # replayed from memory
+    assert one and len(writes) == 1 and writes[0].count(b"\n") == 4  # trial, attribute, two parameters
+    study.tell(trial, x + y)
+    assert len(writes) == 2 and path.stat().st_size == size + sum(map(len, writes))
+    assert reads == []
+    again = optuna.load_study(study_name="s", storage=open_storage(journal_url(path)))
+    assert again.trials == study.trials and again.trials[0].user_attrs == {"worker": "w"}
+    again.set_user_attr("other", 1)  # another writer: read from the file
+    assert study.user_attrs == {"other": 1} and len(reads) == 2  # the other reader's first read, and this one
+    with batched(optuna.storages.InMemoryStorage()) as one:  # not a journal: nothing changes
+        assert one is False
+
+
+def test_a_process_killed_inside_a_batch_writes_none_of_it_and_leaves_the_lock_free(tmp_path):
+    import subprocess
+
+    path = tmp_path / "s.journal"
+    script = f"""
+import os, signal, sys; sys.path.insert(0, {str(Path(__file__).parents[1])!r})
+import optuna
+from studies.tuning.storage import batched, journal_url, open_storage
+st = open_storage(journal_url({str(path)!r}))
+study = optuna.create_study(study_name="s", storage=st)
+t = study.ask(); t.suggest_float("x", 0.0, 1.0); study.tell(t, 1.0)
+with batched(st):
+    t = study.ask(); t.suggest_float("x", 0.0, 1.0); t.set_user_attr("a", 1)
+    os.kill(os.getpid(), signal.SIGKILL)
+"""
+    proc = subprocess.run([sys.executable, "-c", script], timeout=60)
+    assert proc.returncode == -9
+    study = optuna.load_study(study_name="s", storage=open_storage(journal_url(path)))
+    assert [t.state.name for t in study.trials] == ["COMPLETE"]  # the batch's trial never happened
+    study.enqueue_trial({"x": 0.5})  # the lock is free: this append does not wait
+    assert len(study.trials) == 2
+
+
+def test_a_backend_hands_its_own_appends_back_then_reads_another_writers_after_them(tmp_path):
+    path = tmp_path / "s.journal"
+    a, b = RepairingJournalBackend(str(path)), RepairingJournalBackend(str(path))
+    a.append_logs([{"op_code": 0, "a": 1}])
+    b.append_logs([{"op_code": 0, "a": 2}])  # after a's, before a reads
+    a.append_logs([{"op_code": 0, "a": 3}])  # the file no longer ends at a's reader: read from the file
+    assert [g["a"] for g in a.read_logs(0)] == [1, 2, 3]
+    a.append_logs([{"op_code": 0, "a": 4}])
+    b.append_logs([{"op_code": 0, "a": 5}])
+    assert [g["a"] for g in a.read_logs(3)] == [4, 5]  # its own from memory, then b's from the file
+    assert [g["a"] for g in RepairingJournalBackend(str(path)).read_logs(0)] == [1, 2, 3, 4, 5]

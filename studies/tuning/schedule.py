@@ -89,7 +89,11 @@ def trial_slot(study, trial) -> int:
 
 
 class TrialSeededSampler(optuna.samplers.BaseSampler):
-    """A sampler made afresh for each trial, seeded from ``(seed, slot)``.
+    """A sampler seeded afresh for each trial from ``(seed, slot)``.
+
+    A TPE sampler is kept and its two random states seeded again (:func:`_reseed`: the state a
+    new ``TPESampler(seed=...)`` starts from, so the draws are a fresh one's, without building
+    one and its two entropy-seeded random states per trial); any other kind is made anew.
 
     Parameters
     ----------
@@ -104,9 +108,9 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
         self._inner = make(seed)
 
     def before_trial(self, study, trial) -> None:
-        inner = self._make(run_seed(self._seed, trial_slot(study, trial)))
-        _keep_search_space(self._inner, inner)
-        self._inner = inner
+        seed = run_seed(self._seed, trial_slot(study, trial))
+        if not _reseed(self._inner, seed):
+            self._inner = self._make(seed)
         self._inner.before_trial(study, trial)
 
     def infer_relative_search_space(self, study, trial):
@@ -125,20 +129,21 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
         self._inner.reseed_rng()
 
 
-def _keep_search_space(old, new) -> None:
-    """Hand a TPE sampler's intersection search space on to the next trial's sampler.
+def _reseed(sampler, seed: int) -> bool:
+    """Seed a TPE sampler's random states (its own and its start-up random sampler's) as
+    ``TPESampler(seed=seed)`` seeds them; False (nothing done) for any other kind.
 
-    The space is the intersection of the distributions of every finished trial; a fresh one
-    recomputes it over all trials (~0.7 ms per trial at 60 trials, growing with the study), the
-    handed-on one reads only the trials finished since. Both give the same space, so the draws
-    are the same.
+    A TPE sampler holds nothing else that a trial changes but its intersection search space,
+    which a fresh one would recompute to the same over all trials (~0.7 ms per trial at 60
+    trials) and the kept one updates from the trials finished since: the draws are a fresh one's.
     """
     from optuna.samplers import TPESampler
-    from optuna.search_space import IntersectionSearchSpace
 
-    if type(old) is type(new) is TPESampler and isinstance(getattr(old, "_search_space", None),
-                                                            IntersectionSearchSpace):
-        new._search_space = old._search_space
+    if type(sampler) is not TPESampler:
+        return False
+    sampler._rng.rng.seed(seed)
+    sampler._random_sampler._rng.rng.seed(seed)
+    return True
 
 
 class StaleTrials:

@@ -23,13 +23,15 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import itertools
+import json
 import os
 
 from optuna.storages.journal import JournalFileBackend
 from optuna.storages.journal._file import BaseJournalFileLock  # the base of Optuna's own file locks (not exported)
 
 __all__ = ["JOURNAL", "HEARTBEAT_INTERVAL", "GRACE_PERIOD", "FlockLock", "RepairingJournalBackend",
-           "journal_url", "open_storage", "creation_lock", "ask_lock", "is_journal"]
+           "journal_url", "open_storage", "creation_lock", "ask_lock", "batched", "is_journal"]
 
 #: Prefix of a journal storage's URL (``journal:/abs/path/study.journal``); internal, never a user's.
 JOURNAL = "journal:"
@@ -105,12 +107,18 @@ class FlockLock(BaseJournalFileLock):
 
 
 class RepairingJournalBackend(JournalFileBackend):
-    """Optuna's journal file with :class:`FlockLock`, cutting a line torn by a killed writer.
+    """Optuna's journal file with :class:`FlockLock`, cutting a line torn by a killed writer,
+    handing this process's own appends to its reader without reading them back, and writing a
+    :meth:`batch` of operations as one append.
 
     Every writer appends whole lines under the lock, so a last line without its newline was
     left by a writer that died mid-append (its operation never happened); it is truncated
     before the next append, which would otherwise glue a valid line onto it and make the
     journal unreadable.
+
+    An append that finds the file ending where this process's reader stopped (no other writer
+    in between) keeps its logs, parsed from the very lines written, and the storage's next read
+    gets them from memory: the file is read only for what other processes wrote.
 
     Appends are not ``fsync``-ed (like SQLite's ``synchronous = NORMAL`` here): a killed process
     loses nothing written, a crash of the machine may lose the last operations, whose trials
@@ -120,21 +128,43 @@ class RepairingJournalBackend(JournalFileBackend):
     def __init__(self, file_path: str) -> None:
         super().__init__(file_path, lock_obj=FlockLock(file_path))
         self._fd = self._fd_pid = None
+        self._read_to = 0  # logs handed to the reader (they end at _log_number_offset[_read_to] when registered)
+        self._pending = []  # logs this process appended after those, not yet handed to the reader
+        self._batch = None  # the lines of a batch not yet written (bytearray), in batch()
 
     def __del__(self, _close=_close_own) -> None:
         _close(self._fd, self._fd_pid)
 
+    def __getstate__(self) -> dict:  # a descriptor, a batch and the logs kept for a reader are this process's only
+        return {**self.__dict__, "_fd": None, "_fd_pid": None, "_read_to": 0, "_pending": [], "_batch": None}
+
     def read_logs(self, log_number_from: int):
-        """The logs from number ``log_number_from`` on (Optuna's reader), none without opening the
-        file when it has not grown past what was read (most reads: a storage syncs before every
-        get, ~26 times per trial)."""
+        """The logs from number ``log_number_from`` on (Optuna's reader): this process's own
+        appends from memory, the file only past them, and nothing without opening the file when
+        it has not grown past what was read (a storage syncs before every get, ~26 times per trial)."""
+        pending, self._pending = self._pending, []
+        if self._batch is not None:  # the file holds nothing new (the lock is held): the batch so far
+            if log_number_from != self._read_to:
+                raise RuntimeError(f"journal {self._file_path}: read from log {log_number_from} inside a batch "
+                                   f"(its reader is at {self._read_to})")
+            self._read_to += len(pending)
+            return iter(pending)
+        if pending and log_number_from == self._read_to:
+            n = self._read_to = log_number_from + len(pending)
+            if os.stat(self._file_path).st_size == self._log_number_offset[n]:
+                return iter(pending)
+            return itertools.chain(pending, self._read_file(n))
         end = self._log_number_offset.get(log_number_from)
         if end is not None and os.stat(self._file_path).st_size == end:
+            self._read_to = log_number_from
             return iter(())
-        return super().read_logs(log_number_from)
+        return self._read_file(log_number_from)
 
-    def __getstate__(self) -> dict:
-        return {**self.__dict__, "_fd": None, "_fd_pid": None}  # a descriptor is this process's only
+    def _read_file(self, n: int):
+        self._read_to = n
+        for log in super().read_logs(n):
+            yield log
+            n = self._read_to = n + 1
 
     def _descriptor(self) -> int:
         """This process's descriptor of the journal (opened once, reopened after a fork)."""
@@ -143,19 +173,72 @@ class RepairingJournalBackend(JournalFileBackend):
             self._fd_pid = os.getpid()
         return self._fd
 
-    def append_logs(self, logs) -> None:
-        import json
+    def _end(self, fd: int) -> int:
+        """The file's end with a torn last line cut off (the lock held)."""
+        end = os.fstat(fd).st_size
+        if end and os.pread(fd, 1, end - 1) != b"\n":
+            end = _last_line_end(fd, end)
+            os.ftruncate(fd, end)
+        return end
 
-        data = ("\n".join(json.dumps(log, separators=(",", ":")) for log in logs) + "\n").encode()
+    def _keep(self, lines: list) -> None:
+        """Keep the logs of ``lines`` (written at the end of what the reader has, nothing between)
+        for the reader, and register where each ends."""
+        n = self._read_to + len(self._pending)
+        offsets = self._log_number_offset
+        for line in lines:
+            offsets[n + 1] = offsets[n] + len(line)
+            n += 1
+        self._pending += [json.loads(line) for line in lines]
+
+    def append_logs(self, logs) -> None:
+        lines = [(json.dumps(log, separators=(",", ":")) + "\n").encode() for log in logs]
+        if self._batch is not None:
+            self._batch += b"".join(lines)
+            self._keep(lines)
+            return
         with _held(self._lock):
             fd = self._descriptor()
-            end = os.fstat(fd).st_size
-            if end and os.pread(fd, 1, end - 1) != b"\n":
-                end = _last_line_end(fd, end)
-                os.ftruncate(fd, end)
-            while data:  # no fsync (Optuna's backend makes one per append, ~6 ms each, ten per trial)
-                n = os.pwrite(fd, data, end)
-                data, end = data[n:], end + n
+            end = self._end(fd)
+            own = self._log_number_offset.get(self._read_to + len(self._pending)) == end
+            _write(fd, b"".join(lines), end)
+        if own:
+            self._keep(lines)
+
+    @contextlib.contextmanager
+    def batch(self, storage):
+        """Hold the journal's lock and write every operation of ``storage`` (this backend's
+        :class:`~optuna.storages.JournalStorage`) made inside as one append at the end; yields
+        True (False, and no batch, when the file holds a line the reader could not take).
+
+        Nobody else appends meanwhile, so the storage's replay of the batch (from memory) is
+        the file's. A process killed inside writes nothing of it: its operations never happened.
+        Reentrant (an inner batch is the outer one's)."""
+        if self._batch is not None:
+            yield True
+            return
+        with _held(self._lock):
+            fd = self._descriptor()
+            end = self._end(fd)
+            with storage._thread_lock:
+                storage._sync_with_backend()
+            if self._pending or self._log_number_offset.get(self._read_to) != end:
+                yield False
+                return
+            self._batch = bytearray()
+            try:
+                yield True
+            finally:
+                data, self._batch = bytes(self._batch), None
+                _write(fd, data, end)
+
+
+def _write(fd: int, data: bytes, end: int) -> None:
+    """Write ``data`` at offset ``end`` of ``fd`` (no fsync: Optuna's backend makes one per append,
+    ~6 ms each, ten per trial)."""
+    while data:
+        n = os.pwrite(fd, data, end)
+        data, end = data[n:], end + n
 
 
 def _last_line_end(fd: int, end: int) -> int:
@@ -198,6 +281,19 @@ def ask_lock(storage):
         lock = backend._ask_lock = FlockLock(backend._file_path + ".ask")
     with _held(lock):
         yield True
+
+
+@contextlib.contextmanager
+def batched(storage):
+    """Write the operations made inside as one append when ``storage`` is a journal file
+    (:meth:`RepairingJournalBackend.batch`: the journal's lock held throughout); yields whether
+    they are. Any other storage: nothing changes, False."""
+    backend = getattr(storage, "_backend", None)
+    if not isinstance(backend, RepairingJournalBackend):
+        yield False
+        return
+    with backend.batch(storage) as one:
+        yield one
 
 
 def open_storage(url: str, *, created: bool = False, heartbeat: tuple[int, int] | None = None):

@@ -323,8 +323,8 @@ class StudyRunner:
 
         import optuna
 
-        from .schedule import Heartbeat, trial_slot
-        from .storage import ask_lock
+        from .schedule import Heartbeat
+        from .storage import ask_lock, batched
 
         State = optuna.trial.TrialState
         running = any(t.state == State.RUNNING for t in self._look())
@@ -332,27 +332,24 @@ class StudyRunner:
             return DONE
         if running:
             return AGAIN if orphans and self.orphaned() else BLOCKED
-        with ask_lock(self.storage) as locked:  # one worker asks at a time: only once the last trial ended
+        # one worker asks at a time, only once the last trial ended; a journal gets the trial, its
+        # worker, slot and parameters in one append (nobody else writes it meanwhile)
+        with ask_lock(self.storage) as locked, batched(self.storage) as one_append:
             if locked and any(t.state == State.RUNNING for t in self._look()):
                 return BLOCKED
             with warnings.catch_warnings():  # Optuna: heartbeats are meant for Study.optimize (we beat ourselves)
                 warnings.filterwarnings("ignore", "Heartbeat of storage", UserWarning)
                 trial = self.study.ask()
             trial.set_user_attr("worker", self._me)
-        if _surplus(self.study, trial.number, self.n_trials) or (not locked and _collided(self.study, trial)):
-            # past the plan, or asked at the same moment as another worker's (a storage without an ask lock)
-            self.storage.set_trial_user_attr(trial._trial_id, "surplus", True)
-            self.storage.set_trial_state_values(trial._trial_id, State.FAIL)  # abandoned: holds no slot
-            return AGAIN
+            if _surplus(self.study, trial.number, self.n_trials) or (not locked and _collided(self.study, trial)):
+                # past the plan, or asked at the same moment as another worker's (a storage without an ask lock)
+                self.storage.set_trial_user_attr(trial._trial_id, "surplus", True)
+                self.storage.set_trial_state_values(trial._trial_id, State.FAIL)  # abandoned: holds no slot
+                return AGAIN
+            drawn = self._draw(trial) if one_append else None
         try:
             with Heartbeat(self.storage, trial._trial_id):
-                slot = trial_slot(self.study, trial)
-                if "slot" not in trial.user_attrs:
-                    trial.set_user_attr("slot", slot)
-                values = _suggest(trial, self.space)
-                notes = ("the defaults",) if trial.user_attrs.get("default") else ()
-                if "rerun_of" in trial.user_attrs:
-                    notes += (f"a re-run of number {trial.user_attrs['rerun_of']}, orphaned",)
+                slot, values, notes = drawn or self._draw(trial)
                 value, ran, seconds, more = _evaluate_trial(self, trial, values)
         except optuna.exceptions.UpdateFinishedTrialError:  # failed by another worker as stale: its re-run counts
             (self._on_orphan or _warn)(f"warning: {self.study.study_name} number {trial.number} was failed by "
@@ -365,6 +362,19 @@ class StudyRunner:
         self.complete += 1  # no other trial of the plan completed meanwhile: it was the only one running
         self._report(slot, value, ran, seconds, notes + more)
         return RAN
+
+    def _draw(self, trial):
+        """Sign an asked trial's slot and draw its parameters: ``(slot, values, notes)``."""
+        from .schedule import trial_slot
+
+        slot = trial_slot(self.study, trial)
+        if "slot" not in trial.user_attrs:
+            trial.set_user_attr("slot", slot)
+        values = _suggest(trial, self.space)
+        notes = ("the defaults",) if trial.user_attrs.get("default") else ()
+        if "rerun_of" in trial.user_attrs:
+            notes += (f"a re-run of number {trial.user_attrs['rerun_of']}, orphaned",)
+        return slot, values, notes
 
     def _report(self, slot, value, ran, seconds, notes=()):
         if self.mode == "single" and value < self.best[0]:
@@ -411,11 +421,14 @@ def _evaluate_trial(runner: StudyRunner, trial, values):
     try:
         runner.space.check(values)
     except ValueError:  # a declared constraint fails: the worst value, same budget
-        trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
+        from .storage import batched
+
         w = tuning.objective.worst
         value = (w, w) if mode == "pareto" else w
-        seal_trial(storage, trial._trial_id, study.study_name, value, key=runner._key)
-        study.tell(trial, value)
+        with batched(storage):
+            trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
+            seal_trial(storage, trial._trial_id, study.study_name, value, key=runner._key)
+            study.tell(trial, value)
         return value, 0, 0.0, ("outside a declared constraint",)
     twin = _evaluated_twin(study, trial.number, values, runner._poll, runner.orphaned)
     if twin is not None:  # parameters evaluated before (NSGA-II re-proposes, or another worker drew them)
@@ -466,11 +479,16 @@ def _evaluated_twin(study, number: int, values: dict, poll: float, orphaned):
 def store_trial(study, storage, trial_id, number, summary: dict, objective: Objective, mode: str, *, key=None):
     """Store a finished trial: every metric of ``summary`` as one attribute (one commit, not one
     per metric), its seal (:func:`~studies.tuning.verify.seal_trial`, under ``key``: default
-    this user's), then its value(s), which it returns. The one place a trial's result is written."""
-    storage.set_trial_user_attr(trial_id, "metrics", summary)
+    this user's), then its value(s), which it returns. The one place a trial's result is written:
+    in a journal, as one append (:func:`~studies.tuning.storage.batched`), so a kill leaves the
+    trial running (its parameters run again on resume) or complete and sealed, nothing between."""
+    from .storage import batched
+
     value = objective.values(summary) if mode == "pareto" else objective.value(summary)
-    seal_trial(storage, trial_id, study.study_name, value, key=key)  # keyed: a later edit of the database is refused
-    study.tell(number, value)
+    with batched(storage):
+        storage.set_trial_user_attr(trial_id, "metrics", summary)
+        seal_trial(storage, trial_id, study.study_name, value, key=key)  # keyed: a later edit of the database is refused
+        study.tell(number, value)
     return value
 
 
