@@ -1,8 +1,9 @@
 """Where a tuning's trials live: a journal file per study by default, a database when the user names one.
 
 - **Journal** (the default, ``journal:<path>``): Optuna's :class:`~optuna.storages.JournalStorage`
-  on an append-only file, ``<output>/tuning/<study name>.journal``. A trial costs a few appended
-  lines (no ORM, no transaction per attribute). Several processes on one machine share it:
+  on an append-only file, ``<output>/tuning/<study name>.journal``. A trial costs two appends
+  of a few lines each (:func:`batched`: no ORM, no transaction per attribute), and a process
+  never reads back what it appended itself. Several processes on one machine share it:
   appends are serialised by an ``flock`` on ``<file>.lock`` (:class:`FlockLock`), which the kernel
   releases when its holder dies, so a killed worker never leaves a stale lock (Optuna's
   lock-file locks wait out a 30 s grace period), and a line torn by a kill mid-append is cut off
