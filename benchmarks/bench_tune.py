@@ -50,6 +50,14 @@ PARAMETERS = (ParameterRange(name="C_a", low=0.6, high=1.0), ParameterRange(name
               ParameterRange(name="m_r", low=40.0, high=60.0))
 
 
+def bench_tuning(trials: int, draws: int) -> Tuning:
+    """The benchmark's tuning: :data:`CONTROLLERS`, ``trials`` TPE trials of ``draws`` training draws."""
+    return Tuning(name="bench", controllers=CONTROLLERS,
+                  training=DrawSpec(scenarios=("random",), draws=draws, seed=1, parameters=PARAMETERS),
+                  heldout=DrawSpec(scenarios=("random", "low"), draws=2, seed=2, parameters=PARAMETERS),
+                  trials=trials)
+
+
 def _baseline(tuning: Tuning, repeats: int) -> dict:
     """Seconds per closed loop of each controller's default gains (execute_campaign, serial, here)."""
     per_loop = {}
@@ -87,10 +95,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1, help="runs of the tuning")
     ap.add_argument("--baseline-repeats", type=int, default=2)
     args = ap.parse_args()
-    tuning = Tuning(name="bench", controllers=CONTROLLERS,
-                    training=DrawSpec(scenarios=("random",), draws=args.draws, seed=1, parameters=PARAMETERS),
-                    heldout=DrawSpec(scenarios=("random", "low"), draws=2, seed=2, parameters=PARAMETERS),
-                    trials=args.trials)
+    tuning = bench_tuning(args.trials, args.draws)
     print(machine_line())
     load0 = os.getloadavg()
     per_loop = _baseline(tuning, args.baseline_repeats)

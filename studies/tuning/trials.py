@@ -487,7 +487,7 @@ def store_trial(study, storage, trial_id, number, summary: dict, objective: Obje
     value = objective.values(summary) if mode == "pareto" else objective.value(summary)
     with batched(storage):
         storage.set_trial_user_attr(trial_id, "metrics", summary)
-        seal_trial(storage, trial_id, study.study_name, value, key=key)  # keyed: a later edit of the database is refused
+        seal_trial(storage, trial_id, study.study_name, value, key=key)  # keyed: a later edit is refused
         study.tell(number, value)
     return value
 
