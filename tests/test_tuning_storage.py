@@ -190,3 +190,15 @@ def test_a_backend_hands_its_own_appends_back_then_reads_another_writers_after_t
     b.append_logs([{"op_code": 0, "a": 5}])
     assert [g["a"] for g in a.read_logs(3)] == [4, 5]  # its own from memory, then b's from the file
     assert [g["a"] for g in RepairingJournalBackend(str(path)).read_logs(0)] == [1, 2, 3, 4, 5]
+
+
+def test_a_batch_over_a_line_the_reader_could_not_take_is_no_batch(tmp_path):
+    path = tmp_path / "s.journal"
+    st = open_storage(journal_url(path))
+    optuna.create_study(study_name="s", storage=st)
+    with open(path, "ab") as f:  # a whole line that is not a log: the reader stops before it
+        f.write(b"not a log\n")
+    with batched(st) as one:
+        assert one is False
+    with batched(st) as one:  # the lock was released: taken again at once
+        assert one is False

@@ -223,15 +223,18 @@ class RepairingJournalBackend(JournalFileBackend):
             end = self._end(fd)
             with storage._thread_lock:
                 storage._sync_with_backend()
-            if self._pending or self._log_number_offset.get(self._read_to) != end:
-                yield False
+                whole = not self._pending and self._log_number_offset.get(self._read_to) == end
+                if whole:
+                    self._batch = bytearray()
+            if whole:
+                try:
+                    yield True
+                finally:
+                    with storage._thread_lock:  # the storage's other threads append under it
+                        data, self._batch = bytes(self._batch), None
+                    _write(fd, data, end)
                 return
-            self._batch = bytearray()
-            try:
-                yield True
-            finally:
-                data, self._batch = bytes(self._batch), None
-                _write(fd, data, end)
+        yield False
 
 
 def _write(fd: int, data: bytes, end: int) -> None:
