@@ -198,7 +198,10 @@ def test_a_batch_over_a_line_the_reader_could_not_take_is_no_batch(tmp_path):
     optuna.create_study(study_name="s", storage=st)
     with open(path, "ab") as f:  # a whole line that is not a log: the reader stops before it
         f.write(b"not a log\n")
+    import fcntl
+
     with batched(st) as one:
         assert one is False
-    with batched(st) as one:  # the lock was released: taken again at once
-        assert one is False
+        fd = os.open(str(path) + ".lock", os.O_RDWR)  # the lock is not held meanwhile: another descriptor takes it
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.close(fd)
