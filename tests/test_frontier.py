@@ -55,7 +55,7 @@ def test_frontier_points_replay_through_the_closed_loop(frontiers):
                             reference=sc.reference_array(), forcing=sc.forcing([seed], plant.n_sines),
                             x0=plant.model.rest_state(sc.x0), seeds=[seed], params=[sc.plant],
                             move=sc.reference.last_move)[0]
-            assert M.mse(r) == pytest.approx(p.mse, rel=1e-9, abs=0), name
+            assert FR.yardstick_metric(sc)(r) == pytest.approx(p.mse, rel=1e-9, abs=0), name
             assert M.chattering_energy(r) == pytest.approx(p.activity, rel=1e-9, abs=0), name
             assert M.sway_after_move(r) == pytest.approx(p.sway, rel=1e-9, abs=0), name
             assert p.inputs.min() >= sc.u_min and p.inputs.max() <= sc.u_max
@@ -89,7 +89,9 @@ def test_no_shipped_controller_lies_below_its_frontier(study):
     assert below.empty, below[["scenario", "controller", "mse", "chattering_energy", "frontier_excess_mse_max"]]
     # the interpolated frontier lies above the bound: the true excess is between the two columns
     assert (runs.frontier_excess_mse <= runs.frontier_excess_mse_max + 1e-12).all()
-    assert np.allclose(runs.frontier_excess_mse, runs.mse / runs.frontier_mse - 1)
+    yardstick = {n: sc.yardstick for n, sc in FD.frontier_cases().items()}
+    track = np.where(runs.scenario.map(yardstick) == "mse", runs.mse, runs.regulation_mse)  # its scenario's metric
+    assert np.allclose(runs.frontier_excess_mse, track / runs.frontier_mse - 1)
     # no run dominates a frontier point in (MSE, activity, sway) by more than the tolerance
     assert (runs.frontier_epsilon > np.log10(1 - FD.FRONTIER_TOLERANCE)).all(), runs.frontier_epsilon
 
@@ -303,3 +305,71 @@ def test_a_scenario_with_actuator_dynamics_has_no_frontier():
     with pytest.raises(ValueError, match="actuator dynamics not in the hindsight problem"):
         FR.hindsight_frontier(sc, 0, cache=False)
     assert FR.no_frontier_reason(get_scenario("sensor-v1")) is None  # the quantizer acts on measurements only
+
+
+def _regulation_qp_case():
+    """Drag-free, one mode, 12 s, the sea state's waves on the load: a regulation scenario whose problem is a QP."""
+    from ocp_crane import CraneParams
+    from studies.experiment import get_scenario
+
+    sea = get_scenario("sea-v1")
+    assert sea.yardstick == "regulation_mse"
+    return sea.with_(name="qp-regulation-v1", duration=12.0, plant=CraneParams(n_modes=1, C_d=0.0),
+                     actuation=None, description="drag-free, one mode, 12 s, waves: regulation from 10 s on")
+
+
+def test_windowed_frontier_replays_and_equals_the_qp_with_no_weight_before_the_window(tmp_path, monkeypatch):
+    # the regulation yardstick: the problem minimises the MSE over t >= t_m + 10 s (regulation_mse's
+    # window), its points replay to that metric, and on the drag-free plant each point is the QP
+    # with zero weight on the errors before the window
+    from scipy.optimize import lsq_linear
+
+    monkeypatch.setattr(FR, "frontier_folder", lambda: tmp_path)
+    sc = _regulation_qp_case()
+    seed = sc.run_seeds(1)[0]
+    assert FR.tracking_start(sc) == 10.0 and FR.yardstick_metric(sc) is M.regulation_mse
+    whole = sc.with_(yardstick="mse")
+    assert FR.frontier_key(sc, seed, None, FR.FAST_GRID) != FR.frontier_key(whole, seed, None, FR.FAST_GRID)
+    assert sc.to_dict() == whole.to_dict()  # an analysis choice: not the run's (nor a campaign's hash)
+    grid = FR.FrontierGrid(activity_weights=(1e-8,), sway_fractions=(0.5,), starts=1)
+    f = FR.hindsight_frontier(sc, seed, grid=grid)
+    assert FR.hindsight_frontier(sc, seed, grid=grid).cached  # its own file, validated by the windowed replay
+    plant = plant_for(sc.plant, sc.dt)
+    K, dt = sc.n_periods, sc.dt
+    p_free, G = _linear_responses(sc, seed)
+    b0 = sc.reference_array()[:, 0] - p_free
+    W = sc.time >= 10.0 - 1e-9                        # the window; zero weight before it
+    D = np.diff(np.eye(K), axis=0)
+    for p in f.points:
+        r = closed_loop(plant, Replay(p.inputs, dt=dt, u_min=sc.u_min, u_max=sc.u_max),
+                        reference=sc.reference_array(), forcing=sc.forcing([seed], plant.n_sines),
+                        x0=plant.model.rest_state(sc.x0), seeds=[seed], params=[sc.plant],
+                        move=sc.reference.last_move)[0]
+        assert M.regulation_mse(r) == pytest.approx(p.mse, rel=1e-9, abs=0)
+        assert M.chattering_energy(r) == pytest.approx(p.activity, rel=1e-9, abs=0)
+        assert M.sway_after_move(r) == pytest.approx(p.sway, rel=1e-9, abs=0)
+        assert p.objective == pytest.approx(p.mse + p.activity_weight * p.activity, rel=1e-6)
+        if p.sway_bound is not None:
+            assert p.sway <= p.sway_bound * (1 + 1e-6)
+            continue
+        A = np.vstack([G[W] / math.sqrt(W.sum()), math.sqrt(p.activity_weight / dt) * D])
+        b = np.r_[b0[W] / math.sqrt(W.sum()), np.zeros(K - 1)]
+        qp = lsq_linear(A, b, bounds=(sc.u_min, sc.u_max), method="bvls", tol=1e-14)
+        mse = float(np.mean((p_free + G @ qp.x - sc.reference_array()[:, 0])[W] ** 2))
+        act = float(np.sum(np.diff(qp.x) ** 2) / dt)
+        # lambda > 0: strictly convex, the same minimiser
+        assert p.mse + p.activity_weight * p.activity == pytest.approx(mse + p.activity_weight * act, rel=1e-6)
+        assert p.mse == pytest.approx(mse, rel=1e-6) and p.activity == pytest.approx(act, rel=1e-6)
+        assert np.max(np.abs(p.inputs - qp.x)) < 1e-3 * sc.u_max
+        # the window matters: the whole-run QP's input regulates worse after the move
+        Aw = np.vstack([G / math.sqrt(K + 1), math.sqrt(p.activity_weight / dt) * D])
+        qw = lsq_linear(Aw, np.r_[b0 / math.sqrt(K + 1), np.zeros(K - 1)], bounds=(sc.u_min, sc.u_max),
+                        method="bvls", tol=1e-14)
+        ratio = np.mean((p_free + G @ qw.x - sc.reference_array()[:, 0])[W] ** 2) / p.mse
+        assert ratio > 1.5, ratio
+    with pytest.raises(ValueError, match="Scenario.yardstick"):
+        sc.with_(yardstick="iae")
+    with pytest.raises(ValueError, match="HindsightOcp.tracking_start"):
+        from ocp_crane.ocp import HindsightOcp
+        HindsightOcp(plant=plant, params=plant.param_vector(sc.plant), forcing=sc.forcing([seed], plant.n_sines)[:, 0],
+                     reference=sc.reference_array()[:, 0], x0=plant.model.rest_state(0.0), tracking_start=-1.0)

@@ -4,9 +4,13 @@ One point of the frontier is :class:`FrontierOcp`, the :class:`~ocp_crane.ocp.Hi
 of a run (its plant's own period map, disturbance realization, reference, initial state and
 input bounds) with an activity term and a sway constraint::
 
-    min_{u_0..u_{K-1}}  1/(K+1) sum_{k=0}^{K} (x_k - x_d,k)^2  +  lambda sum_{k=1}^{K-1} (u_k - u_{k-1})^2 / dt
+    min_{u_0..u_{K-1}}  1/|T| sum_{k in T} (x_k - x_d,k)^2  +  lambda sum_{k=1}^{K-1} (u_k - u_{k-1})^2 / dt
     s.t. x_{k+1} = Phi(x_k, u_k, t_k, forcing_k),  x_0 given,  u_min <= u_k <= u_max,
          1/|W| sum_{k in W} w_tip,k^2 <= s_max^2         (W: the samples t_k >= t_sway)
+
+``T`` is the run's tracking window (:attr:`HindsightOcp.tracking_rows
+<ocp_crane.ocp.HindsightOcp.tracking_rows>`): the whole run, or for regulation the samples
+from ``tracking_start`` on.
 
 The activity is the chattering energy of :func:`studies.metrics.chattering_energy` and the
 sway the RMS tip deflection of :func:`studies.metrics.sway_after_move` (the same sums, the

@@ -6,9 +6,13 @@ plant's own period map (:attr:`ocp_crane.Plant.step_function`, the disturbance e
 continuously), its run-time parameters, the forcing of every period, the reference, the
 initial state and the input bounds::
 
-    min_{u_0..u_{K-1}}  1/(K+1) sum_{k=0}^{K} (x_k - x_d,k)^2
+    min_{u_0..u_{K-1}}  1/|T| sum_{k in T} (x_k - x_d,k)^2        (T: the samples t_k >= t_track)
     s.t. x_{k+1} = Phi(x_k, u_k, t_k, forcing_k),  x_0 given,  u_min <= u_k <= u_max,
          u_k = 0 for k < d
+
+The tracking window ``T`` is the whole run (``k = 0..K``, :func:`studies.metrics.mse`) by
+default; a regulation problem tracks from ``t_track`` on (e.g. 10 s after the move,
+:func:`studies.metrics.regulation_mse`), the inputs before it free but for their bounds.
 
 ``u_k`` is the input the plant *receives* over period ``k``. With ``d`` samples of computation
 delay (:class:`controllers.realtime.InputDelay`: the input computed at ``t_k`` acts from
@@ -65,6 +69,9 @@ class HindsightOcp:
     input_delay : int
         ``d``, samples of computation delay in ``[0, K)``: the received inputs of the first ``d``
         periods are 0 N (module docstring).
+    tracking_start : float
+        ``t_track`` [s], in ``[0, K dt]``: the cost is the mean squared error over the samples
+        ``t_k = k dt >= t_track`` (the metrics' window test, to 1e-9 s); 0: the whole run.
 
     Raises
     ------
@@ -80,6 +87,7 @@ class HindsightOcp:
     u_min: float = -200.0
     u_max: float = 200.0
     input_delay: int = 0
+    tracking_start: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.plant, Plant):
@@ -103,6 +111,11 @@ class HindsightOcp:
             raise ValueError(f"HindsightOcp.input_delay = {d!r} is not allowed: must be an integer in [0, {K - 1}] "
                              "[samples]")
         object.__setattr__(self, "input_delay", int(d))
+        ts = self.tracking_start
+        if isinstance(ts, bool) or not isinstance(ts, (int, float)) or not 0 <= ts <= K * self.plant.dt + 1e-9:
+            raise ValueError(f"HindsightOcp.tracking_start = {ts!r} is not allowed: must be in "
+                             f"[0, {K * self.plant.dt:g}] s")
+        object.__setattr__(self, "tracking_start", float(ts))
         object.__setattr__(self, "reference", ref)
         object.__setattr__(self, "forcing", F)
         object.__setattr__(self, "x0", x0)
@@ -112,6 +125,12 @@ class HindsightOcp:
     def periods(self) -> int:
         """``K``, the number of periods (inputs)."""
         return self.reference.size - 1
+
+    @property
+    def tracking_rows(self) -> np.ndarray:
+        """The samples ``k`` (in ``0..K``) of the tracking window, ``k dt >= t_track`` (to 1e-9 s)."""
+        t = np.arange(self.periods + 1) * self.plant.dt
+        return np.flatnonzero(t >= self.tracking_start - 1e-9)
 
 
 @dataclass(frozen=True)
@@ -170,7 +189,8 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
                     max_iter: int = 300) -> HindsightSolution:
     """The one transcription of the whole-run problems (the floor and every frontier point).
 
-    ``min MSE + activity_weight * sum_k (u_k - u_{k-1})^2 / dt`` subject to the period map,
+    ``min MSE + activity_weight * sum_k (u_k - u_{k-1})^2 / dt`` (the MSE over the problem's
+    :attr:`~HindsightOcp.tracking_rows`) subject to the period map,
     the input bounds and, with ``sway_bound``, ``mean_{k in sway_rows} w_tip,k^2 <= sway_bound^2``.
 
     Parameters
@@ -205,11 +225,13 @@ def solve_whole_run(problem: HindsightOcp, *, activity_weight: float = 0.0, sway
               ca.repmat(ca.DM(etd), 1, K))
     g = ca.reshape(Xn - X, -1, 1)
     e = ca.mtimes(ca.DM(C0).T, Xall) - ca.DM(problem.reference).T
-    J = ca.sumsqr(e) / (K + 1)
+    track = problem.tracking_rows
+    J = ca.sumsqr(e if track.size == K + 1 else e[:, track.tolist()]) / track.size
     w = ca.vertcat(ca.reshape(X, -1, 1), U.T)
-    # Hessian of the cost (constant): 2/(K+1) c0 c0' on every state block; on the inputs the
+    # Hessian of the cost (constant): 2/|T| c0 c0' on the tracked state blocks; on the inputs the
     # activity's 2 lambda/dt D'D (D the first difference)
-    Hx = [2.0 / (K + 1) * np.outer(C0, C0) for _ in range(K)]
+    tracked = set(track.tolist())
+    Hx = [2.0 / track.size * np.outer(C0, C0) * (k in tracked) for k in range(1, K + 1)]
     Hu = np.zeros((K, K))
     if activity_weight > 0 and K > 1:
         J = J + activity_weight * ca.sumsqr(U[:, 1:] - U[:, :-1]) / dt

@@ -8,7 +8,14 @@ known in hindsight, on the plant's own period map and input bounds: the points o
 by the same pure functions on the replayed optimum (:func:`~studies.run.simulation.closed_loop`
 with the optimal input played back):
 
-- MSE: :func:`studies.metrics.mse` [m²], the whole run;
+- MSE: the scenario's yardstick (:attr:`Scenario.yardstick <studies.experiment.scenarios.Scenario>`,
+  :func:`yardstick_metric`) [m²]: :func:`studies.metrics.mse`, the whole run, or for a
+  regulation scenario :func:`studies.metrics.regulation_mse`, the samples from
+  :data:`~studies.metrics.TRANSIENT_WINDOW` (10 s) after the last move's start on. The problem
+  minimises the same window (:func:`tracking_start`, the ``tracking_start`` of
+  :class:`ocp_crane.ocp.HindsightOcp`), and a run's distance is measured on the same column
+  (:func:`studies.analysis.frontier_distances.attach_frontier`); the inputs before the window
+  are then free but for their bounds, the activity and the sway bound;
 - activity: :func:`studies.metrics.chattering_energy` ``sum (u_k - u_{k-1})^2 / dt`` [N²/s].
   Chosen over the total variation ``sum |du|`` (better at bang-bang inputs) because it is
   quadratic: the drag-free problem is then a convex QP with a unique minimiser per
@@ -69,7 +76,7 @@ from .floors import _problem, floor_key, read_cache_body, write_cache_body
 
 __all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "replay_metrics", "frontier_key",
            "frontier_folder", "seed_cache", "cached_frontier", "cache_body", "no_frontier_reason", "input_delay", "FAST_GRID", "FULL_GRID",
-           "SWAY_RESOLUTION"]
+           "SWAY_RESOLUTION", "tracking_start", "yardstick_metric"]
 
 #: Version of the frontier problem and of its cache files (a change invalidates every cached frontier).
 FRONTIER_FORMAT = 1
@@ -302,7 +309,22 @@ def replay_metrics(scenario: Scenario, seed: int, inputs, params: CraneParams | 
     runs = closed_loop(plant, ctrl, reference=scenario.reference_array(),
                        forcing=np.repeat(forcing[:, None, :], B, axis=1), x0=np.tile(x0, (B, 1)),
                        seeds=[int(seed)] * B, params=[params] * B, move=scenario.reference.last_move)
-    return np.array([[M.mse(r), M.chattering_energy(r), M.sway_after_move(r, delay=sway_delay)] for r in runs])
+    track = yardstick_metric(scenario)
+    return np.array([[track(r), M.chattering_energy(r), M.sway_after_move(r, delay=sway_delay)] for r in runs])
+
+
+def yardstick_metric(scenario: Scenario):
+    """The metric [m²] of ``scenario``'s yardstick (its :attr:`~studies.experiment.scenarios.Scenario.yardstick`):
+    :func:`studies.metrics.mse` or :func:`studies.metrics.regulation_mse` (a pure function of a run)."""
+    return {"mse": M.mse, "regulation_mse": M.regulation_mse}[scenario.yardstick]
+
+
+def tracking_start(scenario: Scenario) -> float:
+    """The first sample time [s] of the yardstick's window (:func:`yardstick_metric`): 0 for the whole-run MSE,
+    the last move's start plus :data:`~studies.metrics.TRANSIENT_WINDOW` for ``regulation_mse``."""
+    if scenario.yardstick == "mse":
+        return 0.0
+    return min(scenario.reference.last_move.time + M.TRANSIENT_WINDOW, scenario.duration)
 
 
 def no_frontier_reason(scenario: Scenario) -> str | None:
@@ -321,14 +343,18 @@ def input_delay(scenario: Scenario) -> int:
 def frontier_key(scenario: Scenario, seed: int, params: CraneParams | None, grid: FrontierGrid) -> str:
     """Hash [hex] of the run's problem (:func:`~studies.analysis.floors.floor_key`), the grid and the window.
 
-    The input delay enters only when there is one (the keys of undelayed runs are those of
-    before the delay was part of the problem).
+    The input delay enters only when there is one, the yardstick (:func:`yardstick_metric`) and its
+    window only when it is not the whole-run MSE (the keys of undelayed whole-run problems are
+    those of before either was part of the problem).
     """
     h = hashlib.sha256()
     h.update(floor_key(scenario, seed, params).encode())
     head = {"format": FRONTIER_FORMAT, "grid": grid.to_dict(), "move": scenario.reference.last_move.time}
     if input_delay(scenario):
         head["input_delay"] = input_delay(scenario)
+    if scenario.yardstick != "mse":
+        head["yardstick"] = scenario.yardstick
+        head["tracking_start"] = tracking_start(scenario)
     h.update(json.dumps(head, sort_keys=True).encode())
     return h.hexdigest()
 
@@ -493,7 +519,8 @@ def _starts(n: int, previous, K: int, u_min: float, u_max: float, seed: int) -> 
 def _solve(scenario, seed, params, grid, key, tol, max_iter) -> Frontier:
     plant, p, forcing, ref, x0, prm = _problem(scenario, seed, params)
     run = HindsightOcp(plant=plant, params=p, forcing=forcing, reference=ref[:, 0], x0=x0,
-                       u_min=scenario.u_min, u_max=scenario.u_max, input_delay=input_delay(scenario))
+                       u_min=scenario.u_min, u_max=scenario.u_max, input_delay=input_delay(scenario),
+                       tracking_start=tracking_start(scenario))
     t_sway = min(scenario.reference.last_move.time + grid.sway_delay, scenario.duration)
     K = scenario.n_periods
     specs, inputs, objectives, spreads = [], [], [], []

@@ -2,8 +2,10 @@
 
 Distances (columns of the runs table, :func:`attach_frontier`):
 
-- ``frontier_excess_mse`` [-]: ``mse / F(activity) - 1``, ``F`` the frontier's MSE at the
-  run's activity: the lower envelope of the points in (activity, MSE), non-increasing,
+- ``frontier_excess_mse`` [-]: ``mse / F(activity) - 1``, ``mse`` the run's value of its
+  scenario's yardstick (:attr:`Scenario.yardstick <studies.experiment.scenarios.Scenario>`: the
+  ``mse`` column, or ``regulation_mse`` for a regulation scenario, the metric the frontier
+  minimises), ``F`` the frontier's MSE at the run's activity: the lower envelope of the points in (activity, MSE), non-increasing,
   interpolated linearly in ``log10(activity)``, equal to the floor beyond the largest
   activity, ``nan`` below the smallest (not covered by the grid);
 - ``frontier_excess_mse_max`` [-]: ``mse / B(activity) - 1``, ``B`` the supporting-line bound
@@ -86,7 +88,8 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
 
     One frontier per run (its scenario, seed and drawn plant: the chunk plan of the result's
     campaign), read from the runs table's ``mse``, ``chattering_energy`` and ``sway_after_move``
-    columns. Runs that did not finish get NaN, and so do the runs of a scenario without a
+    columns (``regulation_mse`` instead of ``mse`` for a scenario whose
+    :attr:`~studies.experiment.scenarios.Scenario.yardstick` it is). Runs that did not finish get NaN, and so do the runs of a scenario without a
     frontier (:func:`~studies.analysis.frontier.no_frontier_reason`: an actuator lag or rate limit)
     and, with ``solve=False``, the runs whose frontier is not cached.
 
@@ -114,14 +117,18 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
     if result.campaign is None:
         raise ValueError(f"result {result.name!r} has no campaign (read from a folder?): frontiers need the "
                          "runs' plan")
-    need = {"mse", "chattering_energy", "sway_after_move"}
+    plan = {(ch.name, d): (ch.scenario, prm) for ch in result.campaign.chunks() for d, prm in zip(ch.draws, ch.params)}
+    need = {"chattering_energy", "sway_after_move", *(sc.yardstick for sc, _ in plan.values())}
     if not need <= set(result.runs.columns):
         raise ValueError(f"the runs table lacks {sorted(need - set(result.runs.columns))}: the frontier's "
                          "distances need them")
-    plan = {(ch.name, d): (ch.scenario, prm) for ch in result.campaign.chunks() for d, prm in zip(ch.draws, ch.params)}
     memo, cols = {}, {c: [] for c in FRONTIER_COLUMNS}
-    for row in result.runs[["scenario", "draw", "seed", "mse", "chattering_energy", "sway_after_move"]].itertuples(
-            index=False):
+    metric = result.runs["scenario"].map({name: sc.yardstick for (name, _), (sc, _) in plan.items()})
+    track = np.full(len(result.runs), np.nan)  # each run's yardstick value
+    for m in set(metric):
+        track[(metric == m).to_numpy()] = result.runs.loc[metric == m, m].to_numpy(dtype=float)
+    for row in result.runs[["scenario", "draw", "seed", "chattering_energy", "sway_after_move"]].assign(
+            mse=track).itertuples(index=False):
         sc, prm = plan[(row.scenario, int(row.draw))]
         if no_frontier_reason(sc) is not None:
             for c in FRONTIER_COLUMNS:

@@ -38,6 +38,12 @@ name                    run
                         1000 N/s rate limit
 ``sensor-v1``           step 0 -> 1.2 m, sensor noise and a 0.1 mm trolley encoder
 ======================  ============================================================
+
+Each scenario names the metric its yardstick (the hindsight frontier,
+:mod:`studies.analysis.frontier`) minimises and measures the runs on
+(:attr:`Scenario.yardstick`): the whole-run ``mse`` by default, ``regulation_mse`` (from 10 s
+after the move on) for the regulation scenarios ``sea-v1`` and its twin, where the whole run's
+MSE would be the move's.
 """
 
 from __future__ import annotations
@@ -58,7 +64,11 @@ from .specs import run_seed
 from .waves import WaveLoad
 
 __all__ = ["Scenario", "SCENARIOS", "PAPER_CONDITIONS", "get_scenario", "DISCRIMINATING", "HEADLINE_PAIRS",
-           "MOVE_SIZES", "with_damping"]
+           "MOVE_SIZES", "with_damping", "YARDSTICKS"]
+
+#: The metrics a scenario's yardstick can use (:attr:`Scenario.yardstick`, names of
+#: :mod:`studies.metrics`): the whole run's MSE, or the MSE from 10 s after the move on.
+YARDSTICKS = ("mse", "regulation_mse")
 
 #: Most controller periods in one run (``duration / dt``): 100,000 is 10,000 s at 10 Hz; a run
 #: keeps its whole time series (~0.1 kB per period and run), so longer runs do not fit.
@@ -112,6 +122,13 @@ class Scenario:
         enters :meth:`to_dict`.
     description : str
         One line for tables and ``--help``.
+    yardstick : str
+        The tracking metric of the scenario's hindsight frontier (:data:`YARDSTICKS`): what it
+        minimises and what a run's distance to it is measured on. ``"mse"``: the whole run
+        (:func:`studies.metrics.mse`); ``"regulation_mse"``: from 10 s after the move on
+        (:func:`studies.metrics.regulation_mse`), for a regulation scenario. An analysis choice:
+        it changes no run, so it is not in :meth:`to_dict` (nor a campaign's hash); the
+        frontier's key has its window.
 
     Raises
     ------
@@ -140,6 +157,7 @@ class Scenario:
     envelope: ValidityEnvelope | None = None
     description: str = ""
     actuation: Actuation | None = None
+    yardstick: str = "mse"
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not _NAME.match(self.name):
@@ -185,6 +203,8 @@ class Scenario:
             _fail("actuation", self.actuation, "must be a studies.experiment.realism.Actuation or None")
         if self.actuation is not None and self.actuation.is_ideal:
             object.__setattr__(self, "actuation", None)
+        if self.yardstick not in YARDSTICKS:
+            _fail("yardstick", self.yardstick, f"must be one of {YARDSTICKS}")
 
     # -- derived ------------------------------------------------------------------
     @property
@@ -267,6 +287,7 @@ class Scenario:
     def to_dict(self) -> dict:
         """A JSON-ready description (nested dataclasses as dicts, the reference's kind named)."""
         d = dataclasses.asdict(self)
+        del d["yardstick"]  # the analysis's choice, not the run's (the class docstring)
         d["reference"] = {"kind": self.reference.kind, **dataclasses.asdict(self.reference)}
         d["design"] = None if self.design is None else dataclasses.asdict(self.design)
         d["mismatch"] = self.mismatch
@@ -319,7 +340,7 @@ def _discriminating_scenarios() -> dict[str, Scenario]:
     sea = WaveLoad(name="sea", significant_force=60.0, peak_period=8.0)
     current = 0.2  # m/s: k_d L U^2 = 82 N of steady drag, 41 % of the actuator (consistent plant)
     base = [
-        dict(name="sea", reference=step, disturbance=sea, current=current,
+        dict(name="sea", reference=step, disturbance=sea, current=current, yardstick="regulation_mse",
              description=f"{_words(step)}, then regulation under a {current:g} m/s current and "
                          f"{sea.describe()}; one sample of delay, 60 s"),
         *[dict(name=f"move-{s:g}", reference=Step(target=s), description=f"{_words(Step(target=s))}, no disturbance; "
@@ -341,6 +362,7 @@ def _discriminating_scenarios() -> dict[str, Scenario]:
             out[name] = Scenario(name=name, plant=plant, reference=b["reference"],
                                  disturbance=b.get("disturbance", DISTURBANCES["none"]), duration=60.0,
                                  measurement_noise=b.get("noise"), actuation=b.get("actuation", SAMPLED_DATA),
+                                 yardstick=b.get("yardstick", "mse"),
                                  description=b["description"] + f" ({variant} plant)")
     return out
 
