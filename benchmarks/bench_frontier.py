@@ -81,7 +81,10 @@ def main(argv=None):
         how = f"stored, read and validated {first:.2f} s" if args.stored else f"cold {first:.1f} s (IPOPT {f.solve_time:.1f} s)"
         print(f"\n## {name} ({sc.description}), seed {seed}: {len(f.points)} points, {how}, cached {warm:.2f} s")
         print(f.table().to_string(index=False))
-        cols = ["controller", "mse", "chattering_energy", "sway_after_move", *FD.FRONTIER_COLUMNS]
+        cols = ["controller", "mse", *([sc.yardstick] if sc.yardstick != "mse" else []), "chattering_energy",
+                "sway_after_move", *FD.FRONTIER_COLUMNS]  # the distances are on the scenario's yardstick
+        if sc.yardstick != "mse":
+            print(f"yardstick: {sc.yardstick} (the frontier's MSE column is this metric)")
         print(study.runs[cols].to_string(index=False))
         print(FD.discrimination(study.runs).to_string(index=False))
     if args.write and args.grid == "fast":

@@ -192,6 +192,10 @@ class Frontier:
     solve_time : float
         Wall-clock time of the solves [s] (``0`` when read from the cache).
     cached : bool
+    yardstick : str
+        What the points' ``mse`` is: the scenario's
+        :attr:`~studies.experiment.scenarios.Scenario.yardstick` (``"mse"``, the whole run, or
+        ``"regulation_mse"``), the runs table's column a run is compared on.
     """
 
     scenario: str
@@ -201,6 +205,7 @@ class Frontier:
     key: str
     solve_time: float = 0.0
     cached: bool = False
+    yardstick: str = "mse"
 
     @property
     def floor(self) -> float:
@@ -553,7 +558,8 @@ def _solve(scenario, seed, params, grid, key, tol, max_iter) -> Frontier:
     points = tuple(FrontierPoint(activity_weight=lam, sway_bound=b, mse=float(m[0]), activity=float(m[1]),
                                  sway=float(m[2]), objective=float(o), spread=float(s), inputs=u)
                    for (lam, b), m, o, s, u in zip(specs, metrics, objectives, spreads, inputs))
-    return Frontier(scenario=scenario.name, seed=seed, points=points, grid=grid, key=key, solve_time=elapsed)
+    return Frontier(scenario=scenario.name, seed=seed, points=points, grid=grid, key=key, solve_time=elapsed,
+                    yardstick=scenario.yardstick)
 
 
 _FIELDS = {"format", "key", "scenario", "seed", "grid", "points"}
@@ -608,7 +614,8 @@ def _read_cached(path: Path, key, scenario, seed, params, grid) -> Frontier | No
         u.setflags(write=False)
         points.append(FrontierPoint(activity_weight=lam, sway_bound=b, mse=float(m[0]), activity=float(m[1]),
                                     sway=float(m[2]), objective=obj, spread=spread, inputs=u))
-    return Frontier(scenario=scenario.name, seed=int(seed), points=tuple(points), grid=grid, key=key, cached=True)
+    return Frontier(scenario=scenario.name, seed=int(seed), points=tuple(points), grid=grid, key=key, cached=True,
+                    yardstick=scenario.yardstick)
 
 
 def cache_body(frontier: Frontier) -> dict:

@@ -15,6 +15,9 @@ from .campaign_figures import _pyplot
 
 __all__ = ["frontier_figure", "frontier_page", "headline_section"]
 
+#: The axis label of each yardstick (:attr:`studies.experiment.scenarios.Scenario.yardstick`).
+_MSE_LABEL = {"mse": "MSE [m²]", "regulation_mse": "regulation MSE, from 10 s after the move [m²]"}
+
 
 def frontier_figure(frontier, runs=None, *, discriminating: bool | None = None, title: str | None = None):
     """One scenario's frontier and runs.
@@ -23,7 +26,9 @@ def frontier_figure(frontier, runs=None, *, discriminating: bool | None = None, 
     ----------
     frontier : studies.analysis.frontier.Frontier
     runs : pandas.DataFrame, optional
-        Rows of this scenario: ``controller``, ``mse`` [m²], ``chattering_energy`` [N²/s].
+        Rows of this scenario: ``controller``, the frontier's yardstick column (``mse`` or
+        ``regulation_mse``, :attr:`Frontier.yardstick <studies.analysis.frontier.Frontier>`) [m²],
+        ``chattering_energy`` [N²/s].
     discriminating : bool, optional
         Said in the title when given.
     title : str, optional
@@ -49,12 +54,12 @@ def frontier_figure(frontier, runs=None, *, discriminating: bool | None = None, 
     ax.axhline(frontier.floor, color="0.6", lw=0.8, ls=":", label=f"MSE floor {frontier.floor:.4g} m²")
     if runs is not None and len(runs):
         for c, sub in runs.groupby("controller", sort=False):
-            a, m = sub["chattering_energy"].to_numpy(float), sub["mse"].to_numpy(float)
+            a, m = sub["chattering_energy"].to_numpy(float), sub[frontier.yardstick].to_numpy(float)
             ok = np.isfinite(a) & np.isfinite(m) & (a > 0)
             ax.plot(a[ok], m[ok], "x" if len(sub) < 5 else ".", ms=7, label=str(c))
     ax.set_xscale("log")
     ax.set_xlabel("activity: chattering Σ(Δu)²/dt [N²/s]")
-    ax.set_ylabel("MSE [m²]")
+    ax.set_ylabel(_MSE_LABEL[frontier.yardstick])
     head = title or frontier.scenario
     if discriminating is not None:
         head += " — " + ("discriminates" if discriminating else "does not discriminate")
@@ -131,6 +136,11 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
                     + ("it matters (above 5 %): the causal reference (the calm frontier replayed here) is "
                        "the fairer yardstick, and the tables below still use the hindsight one." if c.matters else
                        "it does not matter (at most 5 %): the tables use the hindsight reference."), ""]
+        if f.yardstick != "mse":
+            out += [f"A regulation scenario: its yardstick is `{f.yardstick}`, the MSE from 10 s after the move on "
+                    "({func}`studies.metrics.regulation_mse`); the frontier minimises it (the inputs before the "
+                    "window free but for their bounds, the activity and the sway bound) and every MSE below is "
+                    "that one.", ""]
         if v is not None:
             word = "**discriminates**" if v["discriminating"] else "**does not discriminate**"
             out += [f"This scenario {word}: spread {v['spread']:.1%} of excess MSE at equal activity "
@@ -138,7 +148,7 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
         tab = f.table().rename(columns={"lambda": "λ [m² s/N²]", "sway_bound": "sway bound [m]", "mse": "MSE [m²]",
                                         "activity": "activity [N²/s]", "sway": "sway [m]", "spread": "start spread [-]"})
         out += [f"Frontier ({len(f.points)} points):", "", to_markdown(tab), ""]
-        dist = pd.DataFrame({"controller": runs.controller, "MSE [m²]": runs.mse,
+        dist = pd.DataFrame({"controller": runs.controller, "MSE [m²]": runs[f.yardstick],
                              "activity [N²/s]": runs.chattering_energy, "sway [m]": runs.sway_after_move,
                              "frontier MSE at equal activity [m²]": runs.frontier_mse,
                              "excess MSE at equal activity [-]": runs.frontier_excess_mse,
