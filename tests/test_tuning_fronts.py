@@ -82,6 +82,15 @@ def test_the_heldout_frontier_is_the_mean_of_every_runs_point_per_lambda():
     # fronts in other metrics than the frontier's
     pts, name = heldout_frontier([camp], ("mse", "tip_peak"), lookup=_fake_lookup(index))
     assert pts is None and "tip_peak" in name
+    # a regulation scenario's frontier is in regulation_mse (Scenario.yardstick): not the fronts' mse
+    sea = Tuning(name="t", controllers=("pid",), training=_draws("none", 1), heldout=_draws("sea", 2),
+                 objective=Objective(terms={"mse": 1.0}), trials=1).heldout_campaign({})
+    pts, name = heldout_frontier([sea], ("mse", "chattering_energy"), lookup=_fake_lookup({}))
+    assert pts is None and "sea-v1 is in another metric" in name
+
+
+def _draws(scenario, seed):
+    return DrawSpec(scenarios=(scenario,), draws=1, seed=seed, parameters=PARAMS, duration=2.0)
 
 
 def test_cache_only_lookup_finds_no_frontier_for_drawn_plants():

@@ -665,6 +665,9 @@ def heldout_frontier(campaigns, pareto, lookup=None) -> tuple:
             for seed, prm in zip(ch.seeds, ch.params)]
     if not plan:
         return None, "best front found (no held-out runs)"
+    other = sorted({sc.name for sc, _, _ in plan if sc.yardstick != FRONTIER_METRICS[0]})
+    if other:  # their frontier's MSE is another metric (Scenario.yardstick) than the fronts'
+        return None, f"best front found (the frontier of {', '.join(other)} is in another metric than {pareto[0]})"
     for grid_name, grid in (("full", FULL_GRID), ("fast", FAST_GRID)):
         per_run = []
         for sc, seed, prm in plan:
