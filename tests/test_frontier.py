@@ -41,10 +41,19 @@ def frontiers(tmp_path_factory):
     mp.undo()
 
 
+#: The cases the default suite runs the controllers on (every stored frontier is validated by replay;
+#: the controllers' runs on the other 60 s cases cost ~2 s each: under the slow mark).
+STUDY_CASES = ("none-v1", "move-0.3-v1", "sea-v1", "sea-stand-in-v1", "qp-v1")
+
+
+def _study(frontiers, names):
+    scs = [frontiers[n][0] for n in names if n in frontiers]
+    return FD.attach_frontier(run_study(list(FD.SHIPPED_FAST), scs, progress=False), grid=FR.FAST_GRID)
+
+
 @pytest.fixture(scope="module")
 def study(frontiers):
-    scs = [sc for sc, _, _ in frontiers.values()]
-    return FD.attach_frontier(run_study(list(FD.SHIPPED_FAST), scs, progress=False), grid=FR.FAST_GRID)
+    return _study(frontiers, STUDY_CASES)
 
 
 def test_frontier_points_replay_through_the_closed_loop(frontiers):
@@ -81,7 +90,17 @@ def test_mse_along_the_frontier_is_non_increasing_in_activity(frontiers):
 
 
 def test_no_shipped_controller_lies_below_its_frontier(study):
-    runs = study.runs
+    _assert_none_below(study.runs)
+
+
+@pytest.mark.slow  # the controllers on the other stored 60 s frontiers (~2 s per case)
+def test_no_shipped_controller_lies_below_the_other_stored_frontiers(frontiers):
+    others = [n for n in frontiers if n not in STUDY_CASES]
+    assert others
+    _assert_none_below(_study(frontiers, others).runs)
+
+
+def _assert_none_below(runs):
     assert runs.frontier_excess_mse.notna().all(), runs[["scenario", "controller", "frontier_excess_mse"]]
     # below the supporting-line bound (what the points prove if they are global optima): never,
     # beyond the stated tolerance
@@ -207,7 +226,7 @@ def test_tables_statistics_figure_and_page_read_the_distances(frontiers, study):
                          "ε-indicator to the frontier [decades]"]
     # paired effects on the distance: the same rows, paired by scenario and draw
     eff = compare_effects(study.runs, metrics=["frontier_excess_mse"], baseline="pid")
-    assert set(eff.metric) == {"frontier_excess_mse"} and len(eff) == (len(FD.SHIPPED_FAST) - 1) * len(frontiers)
+    assert set(eff.metric) == {"frontier_excess_mse"} and len(eff) == (len(FD.SHIPPED_FAST) - 1) * study.runs.scenario.nunique()
     verdicts = FD.discrimination(study.runs)
     fig = frontier_figure(frontiers["qp-v1"][2], study.runs[study.runs.scenario == "qp-v1"], discriminating=True)
     assert len(fig.axes[0].lines) >= 3 + len(FD.SHIPPED_FAST) and "discriminates" in fig.axes[0].get_title()
@@ -216,7 +235,7 @@ def test_tables_statistics_figure_and_page_read_the_distances(frontiers, study):
     page = frontier_page(study, {k: v[2] for k, v in frontiers.items()}, verdicts, figures={"qp-v1": "f.png"},
                          causal=causal)
     assert "20.0% above the floor; it matters" in page
-    for name in frontiers:
+    for name in frontiers:  # every stored frontier gets a section
         assert f"## {name}" in page
     assert "![qp-v1: runs against the frontier](f.png)" in page and "discriminat" in page
     assert "computed in the full (release) profile" not in page

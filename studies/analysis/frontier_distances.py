@@ -78,7 +78,12 @@ def frontier_cases() -> dict:
                      description="stand-in: 0.3 m move, 100 N at 0.6 Hz distributed on the load")
     qp = step.with_(name="qp-v1", duration=6.0, plant=CraneParams(n_modes=1, C_d=0.0),
                     description="drag-free, one mode, 6 s: the frontier problem is a convex QP")
-    return {"none-v1": step, "move-0.3-v1": get_scenario("move-0.3-v1"), "sea-stand-in-v1": sea, "qp-v1": qp}
+    moves = {n: get_scenario(n) for n in STORED_MOVES}
+    return {"none-v1": step, **moves, "sea-stand-in-v1": sea, "qp-v1": qp}
+
+
+#: The moves of the family (``move-<s>-v1``) with a stored fast-grid frontier (``docs/frontiers_fast.json``).
+STORED_MOVES = ("move-0.3-v1", "move-0.6-v1")
 
 
 
