@@ -324,6 +324,11 @@ def test_a_scenario_with_actuator_dynamics_has_no_frontier():
     with pytest.raises(ValueError, match="actuator dynamics not in the hindsight problem"):
         FR.hindsight_frontier(sc, 0, cache=False)
     assert FR.no_frontier_reason(get_scenario("sensor-v1")) is None  # the quantizer acts on measurements only
+    # noise and quantization do not enter the open-loop optimum: sensor-v1's frontier is move-1.2-v1's
+    sensor, move = get_scenario("sensor-v1"), get_scenario("move-1.2-v1")
+    assert sensor.run_seeds(1) == move.run_seeds(1)
+    seed = sensor.run_seeds(1)[0]
+    assert FR.frontier_key(sensor, seed, None, FR.FAST_GRID) == FR.frontier_key(move, seed, None, FR.FAST_GRID)
 
 
 def _regulation_qp_case():
