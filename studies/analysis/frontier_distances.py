@@ -79,7 +79,7 @@ def frontier_cases() -> dict:
     qp = step.with_(name="qp-v1", duration=6.0, plant=CraneParams(n_modes=1, C_d=0.0),
                     description="drag-free, one mode, 6 s: the frontier problem is a convex QP")
     moves = {n: get_scenario(n) for n in STORED_MOVES}
-    return {"none-v1": step, **moves, "sea-stand-in-v1": sea, "qp-v1": qp}
+    return {"none-v1": step, **moves, "sea-v1": get_scenario("sea-v1"), "sea-stand-in-v1": sea, "qp-v1": qp}
 
 
 #: The moves of the family (``move-<s>-v1``) with a stored fast-grid frontier (``docs/frontiers_fast.json``).
