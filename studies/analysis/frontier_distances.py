@@ -61,12 +61,13 @@ FRONTIER_COLUMNS = ("frontier_mse", "frontier_excess_mse", "frontier_excess_mse_
 def frontier_cases() -> dict:
     """``{name: Scenario}``: the runs the yardstick is shown and tested on (each scenario's first seed).
 
-    The paper's step (``none-v1``); ``move-0.3-v1``, the move family's smallest move (0.3 m,
-    which the actuator never saturates on, one sample of delay, 60 s);
-    ``sea-stand-in-v1``, a stand-in for the sea-state regulation scenarios, which have no stored
-    frontier yet (a 0.3 m move and a 100 N force near the 0.6 Hz pendulum mode distributed along
-    the load: rejecting it decides the MSE, not the saturated transient); ``qp-v1``, drag-free with
-    one mode over 6 s, where every frontier point is a convex QP (a proven floor).
+    The paper's step (``none-v1``); the moves of :data:`STORED_MOVES` (one sample of delay, 60 s;
+    at 0.3 m the actuator never saturates; ``sensor-v1`` shares ``move-1.2-v1``'s problem key);
+    ``sea-v1``, regulation under a current and waves, on its ``regulation_mse`` yardstick;
+    ``sea-stand-in-v1``, a disturbed move (a 0.3 m move and a 100 N force near the 0.6 Hz
+    pendulum mode distributed along the load: rejecting it decides the whole-run MSE, not the
+    saturated transient); ``qp-v1``, drag-free with one mode over 6 s, where every frontier point
+    is a convex QP (a proven floor).
     """
     from ocp_crane import Sinusoid
 
