@@ -16,7 +16,8 @@ suite and the docs' fast profile seed their cache with, ``frontier.seed_cache``;
 replay when read). ``--add-cached CASE ...`` adds (or replaces) the entries of those cases in
 docs/frontiers_fast.json from the frontier cache, without a solve (each validated by replay when
 read from the cache, none written when one is missing): a long frontier solved once in the
-background (``hindsight_frontier``) is stored without solving the others again. ``--rekey`` keeps the fixture's optimal inputs and re-replays them when the plant's bits moved by rounding only (every metric within 1e-6 of the
+background (``hindsight_frontier``) is stored without solving the others again. ``--causal CASE ...`` gives the causal reference of those cases (the calm run's frontier replayed with the disturbance,
+``frontier_distances.causal_reference``) on the fast grid's weights without sway bounds (it solves both). ``--rekey`` keeps the fixture's optimal inputs and re-replays them when the plant's bits moved by rounding only (every metric within 1e-6 of the
 stored one; otherwise it refuses: the problem changed and needs a fresh solve).
 """
 
@@ -46,6 +47,9 @@ def main(argv=None):
                     help="tuned-gains files (crane tune): each adds <controller>-tuned next to the defaults")
     ap.add_argument("--stored", action="store_true",
                     help="read the frontiers from docs/frontiers_fast.json (fast grid, validated by replay), no solve")
+    ap.add_argument("--causal", nargs="+", default=None, metavar="CASE",
+                    help="the causal reference of these cases (the calm plan replayed with the disturbance) on the "
+                         "unbounded points of the fast grid's weights (solves)")
     ap.add_argument("--add-cached", nargs="+", default=None, metavar="CASE",
                     help="store these cases' cached fast-grid frontiers in docs/frontiers_fast.json (no solve)")
     args = ap.parse_args(argv)
@@ -53,6 +57,8 @@ def main(argv=None):
         return rekey()
     if args.add_cached:
         return add_cached(args.add_cached)
+    if args.causal:
+        return causal(args.causal)
     grid = FR.FAST_GRID if args.grid == "fast" else FR.FULL_GRID
     print(f"load average {os.getloadavg()}")
     controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if args.nmpc else []) + _tuned_specs(args.gains)
@@ -116,6 +122,20 @@ def add_cached(names):
     fixture.sort(key=lambda e: order.index(e["case"]) if e["case"] in order else len(order))
     out.write_text(json.dumps(fixture))
     print(f"wrote {out}: {[e['case'] for e in fixture]}")
+
+
+def causal(names):
+    """The value of knowing the disturbance (FD.causal_reference) per case, on the fast grid's weights without bounds."""
+    grid = FR.FrontierGrid(activity_weights=FR.FAST_GRID.activity_weights, sway_fractions=(), starts=1)
+    print(f"load average {os.getloadavg()}")
+    cases = FD.frontier_cases()
+    for name in names:
+        sc = cases[name]
+        c0, t0 = time.process_time(), time.perf_counter()
+        ref = FD.causal_reference(sc, sc.run_seeds(1)[0], grid=grid)
+        print(f"{name} ({sc.yardstick}): the calm plan's points on the disturbed run (mse, activity, sway) "
+              f"{ref.metrics.tolist()}; value of hindsight at the floor {ref.value_of_hindsight:.4g} "
+              f"(matters: {ref.matters}); cpu {time.process_time() - c0:.1f} s, wall {time.perf_counter() - t0:.1f} s")
 
 
 def rekey(rtol: float = 1e-6):
