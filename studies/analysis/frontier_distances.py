@@ -84,7 +84,7 @@ def frontier_cases() -> dict:
 
 
 #: The moves of the family (``move-<s>-v1``) with a stored fast-grid frontier (``docs/frontiers_fast.json``).
-STORED_MOVES = ("move-0.3-v1", "move-0.6-v1", "move-1.2-v1", "move-2-v1")
+STORED_MOVES = ("move-0.3-v1", "move-0.6-v1", "move-1.2-v1", "move-2-v1", "move-3-v1")
 
 
 
