@@ -33,7 +33,7 @@ import numpy as np
 
 from ocp_crane import CraneParams
 
-from ..experiment.scenarios import Scenario
+from ..experiment.scenarios import MOVE_SIZES, Scenario
 from .frontier import (FAST_GRID, FrontierGrid, cached_frontier, frontier_key, hindsight_frontier, no_frontier_reason,
                        replay_metrics)
 
@@ -83,8 +83,9 @@ def frontier_cases() -> dict:
     return {"none-v1": step, **moves, "sea-v1": get_scenario("sea-v1"), "sea-stand-in-v1": sea, "qp-v1": qp}
 
 
-#: The moves of the family (``move-<s>-v1``) with a stored fast-grid frontier (``docs/frontiers_fast.json``).
-STORED_MOVES = ("move-0.3-v1", "move-0.6-v1", "move-1.2-v1", "move-2-v1", "move-3-v1")
+#: The moves of the family (``move-<s>-v1``, every size of :data:`~studies.experiment.scenarios.MOVE_SIZES`),
+#: each with a stored fast-grid frontier (``docs/frontiers_fast.json``).
+STORED_MOVES = tuple(f"move-{s:g}-v1" for s in MOVE_SIZES)
 
 
 
