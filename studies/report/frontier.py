@@ -15,6 +15,8 @@ from .campaign_figures import _pyplot
 
 __all__ = ["frontier_figure", "frontier_page", "headline_section"]
 
+#: A frontier floor [m²] below this is zero to the solver's precision (a 0.03 mm RMS error): the page says so.
+ZERO_FLOOR = 1e-9
 #: The axis label of each yardstick (:attr:`studies.experiment.scenarios.Scenario.yardstick`).
 _MSE_LABEL = {"mse": "MSE [m²]", "regulation_mse": "regulation MSE, from 10 s after the move [m²]"}
 
@@ -141,6 +143,11 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
                     "({func}`studies.metrics.regulation_mse`); the frontier minimises it (the inputs before the "
                     "window free but for their bounds, the activity and the sway bound) and every MSE below is "
                     "that one.", ""]
+        if f.floor < ZERO_FLOOR:
+            out += [f"Its hindsight floor is zero to the solver's precision ({f.floor:.2g} m²): with the disturbance "
+                    "known the tracked coordinate can be held exactly, so the excess ratios below are not a scale "
+                    "(every controller is many orders of magnitude above it) and the hindsight reference credits "
+                    "knowledge no controller has: the causal reference is the fairer one here.", ""]
         if v is not None:
             word = "**discriminates**" if v["discriminating"] else "**does not discriminate**"
             out += [f"This scenario {word}: spread {v['spread']:.1%} of excess MSE at equal activity "
