@@ -63,6 +63,7 @@ def frontier_cases() -> dict:
 
     The paper's step (``none-v1``); the moves of :data:`STORED_MOVES` (one sample of delay, 60 s;
     at 0.3 m the actuator never saturates; ``sensor-v1`` shares ``move-1.2-v1``'s problem key);
+    the faithful twins of :data:`STORED_TWINS` (the headline tables' second plant variant);
     ``sea-v1``, regulation under a current and waves, on its ``regulation_mse`` yardstick;
     ``sea-stand-in-v1``, a disturbed move (a 0.3 m move and a 100 N force near the 0.6 Hz
     pendulum mode distributed along the load: rejecting it decides the whole-run MSE, not the
@@ -80,12 +81,15 @@ def frontier_cases() -> dict:
     qp = step.with_(name="qp-v1", duration=6.0, plant=CraneParams(n_modes=1, C_d=0.0),
                     description="drag-free, one mode, 6 s: the frontier problem is a convex QP")
     moves = {n: get_scenario(n) for n in STORED_MOVES}
-    return {"none-v1": step, **moves, "sea-v1": get_scenario("sea-v1"), "sea-stand-in-v1": sea, "qp-v1": qp}
+    twins = {n: get_scenario(n) for n in STORED_TWINS}
+    return {"none-v1": step, **moves, **twins, "sea-v1": get_scenario("sea-v1"), "sea-stand-in-v1": sea, "qp-v1": qp}
 
 
 #: The moves of the family (``move-<s>-v1``, every size of :data:`~studies.experiment.scenarios.MOVE_SIZES`),
 #: each with a stored fast-grid frontier (``docs/frontiers_fast.json``).
 STORED_MOVES = tuple(f"move-{s:g}-v1" for s in MOVE_SIZES)
+#: The faithful twins (:data:`~studies.experiment.scenarios.HEADLINE_PAIRS`) with a stored fast-grid frontier.
+STORED_TWINS = ("move-0.3-faithful-v1",)
 
 
 
