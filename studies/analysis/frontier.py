@@ -8,7 +8,14 @@ known in hindsight, on the plant's own period map and input bounds: the points o
 by the same pure functions on the replayed optimum (:func:`~studies.run.simulation.closed_loop`
 with the optimal input played back):
 
-- MSE: :func:`studies.metrics.mse` [m²], the whole run;
+- MSE: the scenario's yardstick (:attr:`Scenario.yardstick <studies.experiment.scenarios.Scenario>`,
+  :func:`yardstick_metric`) [m²]: :func:`studies.metrics.mse`, the whole run, or for a
+  regulation scenario :func:`studies.metrics.regulation_mse`, the samples from
+  :data:`~studies.metrics.TRANSIENT_WINDOW` (10 s) after the last move's start on. The problem
+  minimises the same window (:func:`tracking_start`, the ``tracking_start`` of
+  :class:`ocp_crane.ocp.HindsightOcp`), and a run's distance is measured on the same column
+  (:func:`studies.analysis.frontier_distances.attach_frontier`); the inputs before the window
+  are then free but for their bounds, the activity and the sway bound;
 - activity: :func:`studies.metrics.chattering_energy` ``sum (u_k - u_{k-1})^2 / dt`` [N²/s].
   Chosen over the total variation ``sum |du|`` (better at bang-bang inputs) because it is
   quadratic: the drag-free problem is then a convex QP with a unique minimiser per
@@ -73,7 +80,7 @@ from .floors import _problem, floor_key, read_cache_body, write_cache_body
 
 __all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "replay_metrics", "frontier_key",
            "frontier_folder", "seed_cache", "cached_frontier", "cache_body", "input_delay", "FAST_GRID", "FULL_GRID",
-           "SWAY_RESOLUTION"]
+           "SWAY_RESOLUTION", "tracking_start", "yardstick_metric"]
 
 #: Version of the frontier problem and of its cache files (a change invalidates every cached frontier).
 FRONTIER_FORMAT = 1
@@ -189,6 +196,10 @@ class Frontier:
     solve_time : float
         Wall-clock time of the solves [s] (``0`` when read from the cache).
     cached : bool
+    yardstick : str
+        What the points' ``mse`` is: the scenario's
+        :attr:`~studies.experiment.scenarios.Scenario.yardstick` (``"mse"``, the whole run, or
+        ``"regulation_mse"``), the runs table's column a run is compared on.
     """
 
     scenario: str
@@ -198,6 +209,7 @@ class Frontier:
     key: str
     solve_time: float = 0.0
     cached: bool = False
+    yardstick: str = "mse"
 
     @property
     def floor(self) -> float:
@@ -319,7 +331,22 @@ def replay_metrics(scenario: Scenario, seed: int, inputs, params: CraneParams | 
     runs = closed_loop(plant, ctrl, reference=scenario.reference_array(),
                        forcing=np.repeat(forcing[:, None, :], B, axis=1), x0=np.tile(x0, (B, 1)),
                        seeds=[int(seed)] * B, params=[params] * B, move=scenario.reference.last_move)
-    return np.array([[M.mse(r), M.chattering_energy(r), M.sway_after_move(r, delay=sway_delay)] for r in runs])
+    track = yardstick_metric(scenario)
+    return np.array([[track(r), M.chattering_energy(r), M.sway_after_move(r, delay=sway_delay)] for r in runs])
+
+
+def yardstick_metric(scenario: Scenario):
+    """The metric [m²] of ``scenario``'s yardstick (its :attr:`~studies.experiment.scenarios.Scenario.yardstick`):
+    :func:`studies.metrics.mse` or :func:`studies.metrics.regulation_mse` (a pure function of a run)."""
+    return {"mse": M.mse, "regulation_mse": M.regulation_mse}[scenario.yardstick]
+
+
+def tracking_start(scenario: Scenario) -> float:
+    """The first sample time [s] of the yardstick's window (:func:`yardstick_metric`): 0 for the whole-run MSE,
+    the last move's start plus :data:`~studies.metrics.TRANSIENT_WINDOW` for ``regulation_mse``."""
+    if scenario.yardstick == "mse":
+        return 0.0
+    return min(scenario.reference.last_move.time + M.TRANSIENT_WINDOW, scenario.duration)
 
 
 def input_delay(scenario: Scenario) -> int:
@@ -331,7 +358,8 @@ def frontier_key(scenario: Scenario, seed: int, params: CraneParams | None, grid
     """Hash [hex] of the run's problem (:func:`~studies.analysis.floors.floor_key`), the grid and the window.
 
     The input delay enters only when there is one, the actuator (lag, rate limit) only when it
-    has either (the keys of the other runs are those of before these were part of the problem).
+    has either, the yardstick (:func:`yardstick_metric`) and its window only when it is not the
+    whole-run MSE (the keys of the other runs are those of before these were part of the problem).
     """
     h = hashlib.sha256()
     h.update(floor_key(scenario, seed, params).encode())
@@ -341,6 +369,9 @@ def frontier_key(scenario: Scenario, seed: int, params: CraneParams | None, grid
     a = scenario.actuation
     if a is not None and (a.lag is not None or a.rate_limit is not None):
         head["actuator"] = {"lag": a.lag, "rate_limit": a.rate_limit}
+    if scenario.yardstick != "mse":
+        head["yardstick"] = scenario.yardstick
+        head["tracking_start"] = tracking_start(scenario)
     h.update(json.dumps(head, sort_keys=True).encode())
     return h.hexdigest()
 
@@ -501,7 +532,8 @@ def _solve(scenario, seed, params, grid, key, tol, max_iter) -> Frontier:
     a = scenario.actuation
     run = HindsightOcp(plant=plant, params=p, forcing=forcing, reference=ref[:, 0], x0=x0,
                        u_min=scenario.u_min, u_max=scenario.u_max, input_delay=input_delay(scenario),
-                       lag=None if a is None else a.lag, rate_limit=None if a is None else a.rate_limit)
+                       lag=None if a is None else a.lag, rate_limit=None if a is None else a.rate_limit,
+                       tracking_start=tracking_start(scenario))
     t_sway = min(scenario.reference.last_move.time + grid.sway_delay, scenario.duration)
     K = scenario.n_periods
     specs, inputs, objectives, spreads = [], [], [], []
@@ -534,7 +566,8 @@ def _solve(scenario, seed, params, grid, key, tol, max_iter) -> Frontier:
     points = tuple(FrontierPoint(activity_weight=lam, sway_bound=b, mse=float(m[0]), activity=float(m[1]),
                                  sway=float(m[2]), objective=float(o), spread=float(s), inputs=u)
                    for (lam, b), m, o, s, u in zip(specs, metrics, objectives, spreads, inputs))
-    return Frontier(scenario=scenario.name, seed=seed, points=points, grid=grid, key=key, solve_time=elapsed)
+    return Frontier(scenario=scenario.name, seed=seed, points=points, grid=grid, key=key, solve_time=elapsed,
+                    yardstick=scenario.yardstick)
 
 
 _FIELDS = {"format", "key", "scenario", "seed", "grid", "points"}
@@ -589,7 +622,8 @@ def _read_cached(path: Path, key, scenario, seed, params, grid) -> Frontier | No
         u.setflags(write=False)
         points.append(FrontierPoint(activity_weight=lam, sway_bound=b, mse=float(m[0]), activity=float(m[1]),
                                     sway=float(m[2]), objective=obj, spread=spread, inputs=u))
-    return Frontier(scenario=scenario.name, seed=int(seed), points=tuple(points), grid=grid, key=key, cached=True)
+    return Frontier(scenario=scenario.name, seed=int(seed), points=tuple(points), grid=grid, key=key, cached=True,
+                    yardstick=scenario.yardstick)
 
 
 def cache_body(frontier: Frontier) -> dict:

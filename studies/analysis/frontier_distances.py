@@ -2,8 +2,10 @@
 
 Distances (columns of the runs table, :func:`attach_frontier`):
 
-- ``frontier_excess_mse`` [-]: ``mse / F(activity) - 1``, ``F`` the frontier's MSE at the
-  run's activity: the lower envelope of the points in (activity, MSE), non-increasing,
+- ``frontier_excess_mse`` [-]: ``mse / F(activity) - 1``, ``mse`` the run's value of its
+  scenario's yardstick (:attr:`Scenario.yardstick <studies.experiment.scenarios.Scenario>`: the
+  ``mse`` column, or ``regulation_mse`` for a regulation scenario, the metric the frontier
+  minimises), ``F`` the frontier's MSE at the run's activity: the lower envelope of the points in (activity, MSE), non-increasing,
   interpolated linearly in ``log10(activity)``, equal to the floor beyond the largest
   activity, ``nan`` below the smallest (not covered by the grid);
 - ``frontier_excess_mse_max`` [-]: ``mse / B(activity) - 1``, ``B`` the supporting-line bound
@@ -38,7 +40,7 @@ import numpy as np
 
 from ocp_crane import CraneParams
 
-from ..experiment.scenarios import Scenario
+from ..experiment.scenarios import MOVE_SIZES, Scenario
 from .frontier import FAST_GRID, FrontierGrid, cached_frontier, frontier_key, hindsight_frontier, replay_metrics
 
 __all__ = ["attach_frontier", "discrimination", "frontier_comparison", "causal_reference", "CausalReference",
@@ -68,12 +70,14 @@ FRONTIER_COLUMNS = ("frontier_mse", "frontier_excess_mse", "frontier_excess_mse_
 def frontier_cases() -> dict:
     """``{name: Scenario}``: the runs the yardstick is shown and tested on (each scenario's first seed).
 
-    The paper's step (``none-v1``); ``move-0.3-v1``, the move family's smallest move (0.3 m,
-    which the actuator never saturates on, one sample of delay, 60 s);
-    ``sea-stand-in-v1``, a stand-in for the sea-state regulation scenarios, which have no stored
-    frontier yet (a 0.3 m move and a 100 N force near the 0.6 Hz pendulum mode distributed along
-    the load: rejecting it decides the MSE, not the saturated transient); ``qp-v1``, drag-free with
-    one mode over 6 s, where every frontier point is a convex QP (a proven floor);
+    The paper's step (``none-v1``); the moves of :data:`STORED_MOVES` (one sample of delay, 60 s;
+    at 0.3 m the actuator never saturates; ``sensor-v1`` shares ``move-1.2-v1``'s problem key);
+    the faithful twins of :data:`STORED_TWINS` (the headline tables' second plant variant);
+    ``sea-v1``, regulation under a current and waves, on its ``regulation_mse`` yardstick;
+    ``sea-stand-in-v1``, a disturbed move (a 0.3 m move and a 100 N force near the 0.6 Hz
+    pendulum mode distributed along the load: rejecting it decides the whole-run MSE, not the
+    saturated transient); ``qp-v1``, drag-free with one mode over 6 s, where every frontier point
+    is a convex QP (a proven floor);
     ``qp-actuator-v1``, the same plant moving 0.3 m through one sample of delay, a 0.2 s lag and a
     250 N/s rate limit (the rate limit binds at the floor, the bounds do not: still a convex QP);
     ``actuator-v1``, the 1.2 m move through one sample of delay, a 0.2 s lag and a 1000 N/s rate
@@ -93,8 +97,17 @@ def frontier_cases() -> dict:
                            actuation=Actuation(input_delay=1, lag=0.2, rate_limit=250.0),
                            description="drag-free, one mode, 6 s, 0.3 m through a 0.2 s lag and a 250 N/s rate limit "
                                        "(one sample of delay): a convex QP")
-    return {"none-v1": step, "move-0.3-v1": get_scenario("move-0.3-v1"), "sea-stand-in-v1": sea, "qp-v1": qp,
+    moves = {n: get_scenario(n) for n in STORED_MOVES}
+    twins = {n: get_scenario(n) for n in STORED_TWINS}
+    return {"none-v1": step, **moves, **twins, "sea-v1": get_scenario("sea-v1"), "sea-stand-in-v1": sea, "qp-v1": qp,
             "qp-actuator-v1": qp_actuator, "actuator-v1": get_scenario("actuator-v1")}
+
+
+#: The moves of the family (``move-<s>-v1``, every size of :data:`~studies.experiment.scenarios.MOVE_SIZES`),
+#: each with a stored fast-grid frontier (``docs/frontiers_fast.json``).
+STORED_MOVES = tuple(f"move-{s:g}-v1" for s in MOVE_SIZES)
+#: The faithful twins (:data:`~studies.experiment.scenarios.HEADLINE_PAIRS`) with a stored fast-grid frontier.
+STORED_TWINS = ("move-0.3-faithful-v1",)
 
 
 
@@ -104,8 +117,9 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
 
     One frontier per run (its scenario, seed and drawn plant: the chunk plan of the result's
     campaign), read from the runs table's ``mse``, ``chattering_energy`` and ``sway_after_move``
-    columns. Runs that did not finish get NaN, and so do, with ``solve=False``, the runs whose
-    frontier is not cached.
+    columns (``regulation_mse`` instead of ``mse`` for a scenario whose
+    :attr:`~studies.experiment.scenarios.Scenario.yardstick` it is). Runs that did not finish get
+    NaN, and so do, with ``solve=False``, the runs whose frontier is not cached.
 
     Parameters
     ----------
@@ -131,14 +145,18 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
     if result.campaign is None:
         raise ValueError(f"result {result.name!r} has no campaign (read from a folder?): frontiers need the "
                          "runs' plan")
-    need = {"mse", "chattering_energy", "sway_after_move"}
+    plan = {(ch.name, d): (ch.scenario, prm) for ch in result.campaign.chunks() for d, prm in zip(ch.draws, ch.params)}
+    need = {"chattering_energy", "sway_after_move", *(sc.yardstick for sc, _ in plan.values())}
     if not need <= set(result.runs.columns):
         raise ValueError(f"the runs table lacks {sorted(need - set(result.runs.columns))}: the frontier's "
                          "distances need them")
-    plan = {(ch.name, d): (ch.scenario, prm) for ch in result.campaign.chunks() for d, prm in zip(ch.draws, ch.params)}
     memo, cols = {}, {c: [] for c in FRONTIER_COLUMNS}
-    for row in result.runs[["scenario", "draw", "seed", "mse", "chattering_energy", "sway_after_move"]].itertuples(
-            index=False):
+    metric = result.runs["scenario"].map({name: sc.yardstick for (name, _), (sc, _) in plan.items()})
+    track = np.full(len(result.runs), np.nan)  # each run's yardstick value
+    for m in set(metric):
+        track[(metric == m).to_numpy()] = result.runs.loc[metric == m, m].to_numpy(dtype=float)
+    for row in result.runs[["scenario", "draw", "seed", "chattering_energy", "sway_after_move"]].assign(
+            mse=track).itertuples(index=False):
         sc, prm = plan[(row.scenario, int(row.draw))]
         k = frontier_key(sc, int(row.seed), prm, grid)
         if k not in memo:
