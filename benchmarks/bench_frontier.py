@@ -14,7 +14,8 @@ cache and validated by replay, as the default suite and the docs' fast profile d
 solving them, and prints the same tables: the distances without tens of minutes of solves.
 ``--write`` stores the fast-profile frontiers as docs/frontiers_fast.json (what the default
 suite and the docs' fast profile seed their cache with, ``frontier.seed_cache``; validated by
-replay when read). ``--add-cached CASE ...`` adds (or replaces) the entries of those cases in
+replay when read). ``--add-cached CASE ...`` adds (or replaces) the entries of those cases (or of
+the calm plans of ``frontier_distances.causal_cases``, e.g. ``sea-calm-v1``) in
 docs/frontiers_fast.json from the frontier cache, without a solve (each validated by replay when
 read from the cache, none written when one is missing): a long frontier solved once in the
 background (``hindsight_frontier``) is stored without solving the others again. ``--causal CASE ...`` gives the causal reference of those cases (the calm run's frontier replayed with the disturbance,
@@ -72,7 +73,7 @@ def main(argv=None):
         seed = sc.run_seeds(1)[0]
         with tempfile.TemporaryDirectory() as tmp:
             FR.frontier_folder = lambda: Path(tmp)  # a cold cache: measure the solve (or the stored file's read)
-            if args.stored and name not in FR.seed_cache(HERE.parent / "docs" / "frontiers_fast.json", FD.frontier_cases()):
+            if args.stored and name not in FD.seed_stored(HERE.parent / "docs" / "frontiers_fast.json"):
                 print(f"\n## {name}: no stored frontier for this problem (skipped)")
                 continue
             t0 = time.perf_counter()
@@ -83,13 +84,16 @@ def main(argv=None):
             warm = time.perf_counter() - t0
             assert hit.cached and f.cached == args.stored
             body = json.loads(next(Path(tmp).glob("*.json")).read_text())
+            t0 = time.perf_counter()
             study = FD.attach_frontier(run_study(controllers, [sc], progress=False), grid=grid)
+            dist = time.perf_counter() - t0
         fixture.append({"case": name, "body": body})
         how = f"stored, read and validated {first:.2f} s" if args.stored else f"cold {first:.1f} s (IPOPT {f.solve_time:.1f} s)"
-        print(f"\n## {name} ({sc.description}), seed {seed}: {len(f.points)} points, {how}, cached {warm:.2f} s")
+        print(f"\n## {name} ({sc.description}), seed {seed}: {len(f.points)} points, {how}, cached {warm:.2f} s; "
+              f"the controllers run and their distances {dist:.1f} s (reference: {', '.join(set(study.runs.reference))})")
         print(f.table().to_string(index=False))
         cols = ["controller", "mse", *([sc.yardstick] if sc.yardstick != "mse" else []), "chattering_energy",
-                "sway_after_move", *FD.FRONTIER_COLUMNS]  # the distances are on the scenario's yardstick
+                "sway_after_move", "reference", *FD.FRONTIER_COLUMNS]  # the distances are on the scenario's yardstick
         if sc.yardstick != "mse":
             print(f"yardstick: {sc.yardstick} (the frontier's MSE column is this metric)")
         print(study.runs[cols].to_string(index=False))
@@ -100,23 +104,26 @@ def main(argv=None):
             print(FD.discrimination(study.runs, controllers=labels).to_string(index=False))
     if args.write and args.grid == "fast":
         out = HERE.parent / "docs" / "frontiers_fast.json"
-        out.write_text(json.dumps(fixture))
+        calm = FD.causal_cases()  # the stored calm plans are kept (--add-cached replaces them)
+        kept = [e for e in json.loads(out.read_text()) if e["case"] in calm] if out.is_file() else []
+        out.write_text(json.dumps(fixture + kept))
         print(f"wrote {out}")
 
 
 def add_cached(names):
-    """Put the cached fast-grid frontiers of ``names`` (frontier cases) into docs/frontiers_fast.json."""
+    """Put the cached frontiers of ``names`` (frontier cases on the fast grid, calm plans on theirs) into docs/frontiers_fast.json."""
     out = HERE.parent / "docs" / "frontiers_fast.json"
     fixture = json.loads(out.read_text()) if out.is_file() else []
-    cases = FD.frontier_cases()
+    calm = FD.causal_cases()  # the calm plans of the causal references, on their own grid
+    cases = {**FD.frontier_cases(), **calm}
     entries = {}
     for name in names:
         if name not in cases:
-            raise SystemExit(f"{name!r} is not a frontier case: {sorted(cases)}")
+            raise SystemExit(f"{name!r} is not a frontier case or a calm plan: {sorted(cases)}")
         sc = cases[name]
         seed = sc.run_seeds(1)[0]
         t0 = time.perf_counter()
-        f = FR.cached_frontier(sc, seed, grid=FR.FAST_GRID)
+        f = FR.cached_frontier(sc, seed, grid=FD.CAUSAL_GRID if name in calm else FR.FAST_GRID)
         if f is None:
             raise SystemExit(f"{name}: no valid cached frontier on the fast grid (solve it first)")
         entries[name] = FR.cache_body(f)
@@ -131,7 +138,7 @@ def add_cached(names):
 
 def causal(names):
     """The value of knowing the disturbance (FD.causal_reference) per case, on the fast grid's weights without bounds."""
-    grid = FR.FrontierGrid(activity_weights=FR.FAST_GRID.activity_weights, sway_fractions=(), starts=1)
+    grid = FD.CAUSAL_GRID
     print(f"load average {os.getloadavg()}")
     cases = FD.frontier_cases()
     for name in names:
@@ -149,19 +156,22 @@ def rekey(rtol: float = 1e-6):
 
     out = HERE.parent / "docs" / "frontiers_fast.json"
     fixture = json.loads(out.read_text())
+    calm = FD.causal_cases()
+    cases = {**FD.frontier_cases(), **calm}
     for entry in fixture:
-        sc = FD.frontier_cases()[entry["case"]]
+        sc = cases[entry["case"]]
+        grid = FD.CAUSAL_GRID if entry["case"] in calm else FR.FAST_GRID
         seed = sc.run_seeds(1)[0]
         body = entry["body"]
         U = np.array([p["inputs"] for p in body["points"]])
-        replay = FR.replay_metrics(sc, seed, U)
+        replay = FR.replay_metrics(sc, seed, U, sway_delay=grid.sway_delay)
         stored = np.array([[p["mse"], p["activity"], p["sway"]] for p in body["points"]])
         worst = float(np.nanmax(np.abs(replay - stored) / np.abs(stored)))
         if not worst <= rtol:
             raise SystemExit(f"{entry['case']}: the stored optima replay {worst:.2g} away (> {rtol:g}): re-solve with --write")
         for p, m in zip(body["points"], replay):
             p["mse"], p["activity"], p["sway"] = (float(v) for v in m)
-        body["key"] = FR.frontier_key(sc, seed, None, FR.FAST_GRID)
+        body["key"] = FR.frontier_key(sc, seed, None, grid)
         print(f"{entry['case']}: re-keyed, largest relative change {worst:.2g}")
     out.write_text(json.dumps(fixture))
 

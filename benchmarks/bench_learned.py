@@ -69,7 +69,7 @@ def main():
         per["compute_vs_pid"] = per.compute_time_mean / pid
     if not args.no_frontier:
         cases = FD.frontier_cases()
-        FR.seed_cache(ROOT / "docs" / "frontiers_fast.json", cases, grid=FR.FAST_GRID)
+        FD.seed_stored(ROOT / "docs" / "frontiers_fast.json")
         fr = FD.attach_frontier(run_study(specs, list(cases.values()), progress=False, information=args.information),
                                 grid=FR.FAST_GRID)
         for col in ("frontier_excess_mse", "frontier_epsilon"):  # the first is none below the frontier's activity

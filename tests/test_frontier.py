@@ -29,8 +29,8 @@ def frontiers(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setattr(FR, "frontier_folder", lambda: folder)
     cases = FD.frontier_cases()
-    # every case seeded: a skipped one means the fixture is for another problem (regenerate it)
-    assert FR.seed_cache(FIXTURE, cases) == list(cases)
+    # every case seeded, and the calm plans: a skipped one means the fixture is for another problem (regenerate it)
+    assert FD.seed_stored(FIXTURE) == list(cases) + list(FD.causal_cases())
     out = {}
     for name, sc in cases.items():
         seed = sc.run_seeds(1)[0]
@@ -117,13 +117,15 @@ def _assert_none_below(runs):
     # beyond the stated tolerance
     below = runs[runs.frontier_excess_mse_max < -FD.FRONTIER_TOLERANCE]
     assert below.empty, below[["scenario", "controller", "mse", "chattering_energy", "frontier_excess_mse_max"]]
-    # the interpolated frontier lies above the bound: the true excess is between the two columns
-    assert (runs.frontier_excess_mse <= runs.frontier_excess_mse_max + 1e-12).all()
+    # the interpolated frontier lies above the bound: the true excess is between the two columns (the
+    # hindsight reference's; against a causal plan a run may lie below: it beats the plan)
+    hind = runs.reference == "hindsight"
+    assert (runs.frontier_excess_mse[hind] <= runs.frontier_excess_mse_max[hind] + 1e-12).all()
     yardstick = {n: sc.yardstick for n, sc in FD.frontier_cases().items()}
     track = np.where(runs.scenario.map(yardstick) == "mse", runs.mse, runs.regulation_mse)  # its scenario's metric
     assert np.allclose(runs.frontier_excess_mse, track / runs.frontier_mse - 1)
     # no run dominates a frontier point in (MSE, activity, sway) by more than the tolerance
-    assert (runs.frontier_epsilon > np.log10(1 - FD.FRONTIER_TOLERANCE)).all(), runs.frontier_epsilon
+    assert (runs.frontier_epsilon[hind] > np.log10(1 - FD.FRONTIER_TOLERANCE)).all(), runs.frontier_epsilon
 
 
 def _linear_responses(sc, seed):
@@ -354,6 +356,63 @@ def test_causal_reference_says_when_knowing_the_disturbance_matters(frontiers):
     windy = sc.with_(name="qp-windy-v1", disturbance=get_scenario("low-v1").disturbance)
     ref = FD.causal_reference(windy, windy.run_seeds(1)[0], cache=False)
     assert ref.value_of_hindsight > 0 and ref.metrics.shape == (len(f.points), 3)
+
+
+#: sea-v1's calm plan (the stored sea-calm-v1 frontier, CAUSAL_GRID) replayed with the waves: (mse, activity,
+#: sway) per point, from the run that solved both frontiers (benchmarks/bench_frontier.py --causal sea-v1).
+SEA_CAUSAL = [[0.002448144151465127, 143178.46834443166, 0.007086301491878084],
+              [0.0027245416952330513, 5392.271715780242, 0.006813639691725847],
+              [0.002090228138746876, 1404.1385050070396, 0.006602849345305041]]
+
+
+def test_sea_v1_causal_reference_is_the_stored_calm_plan_replayed_without_a_solve(frontiers, monkeypatch):
+    def no_solve(*args, **kwargs):
+        raise AssertionError("solved: the calm plan should be read from the stored frontiers")
+
+    monkeypatch.setattr(FR, "_solve", no_solve)
+    sc, seed, f = frontiers["sea-v1"]
+    ref = FD.causal_reference(sc, seed, hindsight=f)  # may solve, but must not need to
+    assert ref.metrics == pytest.approx(np.array(SEA_CAUSAL), rel=1e-9, abs=0)
+    assert ref.value_of_hindsight == pytest.approx(SEA_CAUSAL[0][0] / f.floor - 1, rel=1e-9) and ref.matters
+    # its curve: the lower envelope of the three points is the lambda = 1e-6 plan alone (least activity
+    # and least MSE), so the reference is that MSE from its activity on, and not covered below it
+    act = [SEA_CAUSAL[2][1] / 2, SEA_CAUSAL[2][1], 1e5, 1e9]
+    assert np.isnan(ref.mse_at(act)[0]) and np.all(ref.mse_at(act)[1:] == SEA_CAUSAL[2][0])
+    # without the disturbance's frontier it is read from the cache too, the same numbers
+    assert FD.causal_reference(sc, seed, solve=False) is None  # the plan's grid: no sea-v1 frontier stored on it
+    assert FD.causal_reference(sc, seed, hindsight=f, solve=False).metrics.tolist() == ref.metrics.tolist()
+
+
+def test_distances_are_against_the_causal_reference_where_it_matters(frontiers, study):
+    runs = study.runs
+    sea = runs[runs.scenario == "sea-v1"]
+    assert len(sea) == len(FD.SHIPPED_FAST) and set(sea.reference) == {"causal"}
+    sc, seed, f = frontiers["sea-v1"]
+    ref = FD.causal_reference(sc, seed, hindsight=f, solve=False)
+    assert np.allclose(sea.frontier_mse, ref.mse_at(sea.chattering_energy.to_numpy()), rtol=1e-12, atol=0)
+    assert np.allclose(sea.frontier_excess_mse, sea.regulation_mse / SEA_CAUSAL[2][0] - 1, rtol=1e-9, atol=0)
+    assert np.allclose(sea.frontier_epsilon, [ref.epsilon(*r) for r in sea[["regulation_mse", "chattering_energy",
+                                                                             "sway_after_move"]].to_numpy()])
+    # the bound stays the hindsight frontier's (the test that no run lies below the frontier)
+    assert np.allclose(sea.frontier_excess_mse_max, sea.regulation_mse / f.lower_bound(sea.chattering_energy) - 1)
+    assert (sea.frontier_excess_mse_max > 1e6).all()  # the hindsight floor is zero: no scale
+    # the others keep the hindsight reference; sea-stand-in-v1's calm plan is stored and knowing its
+    # disturbance is worth less than HINDSIGHT_MATTERS
+    assert set(runs[runs.scenario != "sea-v1"].reference) == {"hindsight"}
+    sc, seed, f = frontiers["sea-stand-in-v1"]
+    standin = FD.causal_reference(sc, seed, hindsight=f, solve=False)
+    assert standin is not None and not standin.matters and standin.value_of_hindsight <= FD.HINDSIGHT_MATTERS
+    assert standin.value_of_hindsight == pytest.approx(0.01972, rel=1e-3)  # bench_frontier.py --causal sea-stand-in-v1
+    # the table says which reference its distances use
+    from studies.analysis import comparison_table
+
+    tab = comparison_table(runs, ["mse", "chattering_energy"])
+    assert tab.columns[-1] == "reference"
+    assert dict(zip(tab.scenario, tab.reference)) == {n: "causal" if n == "sea-v1" else "hindsight" for n in tab.scenario}
+    # the verdict is on the causal distances: sea-v1's spread from them
+    v = FD.discrimination(runs).set_index("scenario").loc["sea-v1"]
+    med = sea.groupby("controller").frontier_excess_mse.median().sort_values()
+    assert v.spread == pytest.approx(med.iloc[-2] - med.iloc[0], rel=1e-12)
 
 
 def test_delayed_optimum_is_the_qp_over_the_received_inputs_and_replays_through_the_delayed_loop(frontiers):

@@ -172,7 +172,7 @@ def frontier_stage(gen: Path, profile: str):
     cases = FD.frontier_cases()
     with stage("results/frontier", f"the hindsight frontiers of {', '.join(cases)} ({grid_name})"):
         if profile == "fast":  # a cold machine (CI) reads the stored frontiers, validated by replay, not a solve
-            FR.seed_cache(FAST_FRONTIERS, cases, grid=FR.FAST_GRID)
+            FD.seed_stored(FAST_FRONTIERS)  # and the stored calm plans: sea-v1's causal reference by replay
         controllers = list(FD.SHIPPED_FAST) + (["nmpc"] if with_nmpc else [])
         twins = [get_scenario(b) for a, b in headline_pairs(cases) if b not in cases]
         fr_result, frontiers, verdicts = FD.frontier_comparison(list(cases.values()), controllers,

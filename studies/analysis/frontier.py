@@ -80,7 +80,7 @@ from .floors import _problem, floor_key, read_cache_body, write_cache_body
 
 __all__ = ["FrontierGrid", "FrontierPoint", "Frontier", "hindsight_frontier", "replay_metrics", "frontier_key",
            "frontier_folder", "seed_cache", "cached_frontier", "cache_body", "input_delay", "FAST_GRID", "FULL_GRID",
-           "SWAY_RESOLUTION", "tracking_start", "yardstick_metric"]
+           "SWAY_RESOLUTION", "tracking_start", "yardstick_metric", "lower_envelope", "envelope_at", "epsilon_indicator"]
 
 #: Version of the frontier problem and of its cache files (a change invalidates every cached frontier).
 FRONTIER_FORMAT = 1
@@ -217,35 +217,12 @@ class Frontier:
         return min(p.mse for p in self.points)
 
     def curve(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(activity, mse)``: the lower envelope of the points, activity increasing, MSE non-increasing.
-
-        A point is kept when no point with at most its activity has a smaller MSE.
-        """
-        pts = sorted(((p.activity, p.mse) for p in self.points), key=lambda v: (v[0], v[1]))
-        act, mse, best = [], [], math.inf
-        for a, m in pts:
-            if m < best:
-                act.append(a)
-                mse.append(m)
-                best = m
-        return np.asarray(act), np.asarray(mse)
+        """``(activity, mse)``: the lower envelope of the points (:func:`lower_envelope`)."""
+        return lower_envelope([p.activity for p in self.points], [p.mse for p in self.points])
 
     def mse_at(self, activity) -> np.ndarray:
-        """The frontier's MSE [m²] at ``activity`` [N²/s] (interpolated; module docstring).
-
-        Returns an array of ``activity``'s shape: linear in ``log10(activity)`` between the
-        curve's points, the floor beyond the largest activity, ``nan`` below the smallest.
-        """
-        a = np.atleast_1d(np.asarray(activity, dtype=float))
-        act, mse = self.curve()
-        out = np.full(a.shape, np.nan)
-        la = np.log10(np.maximum(act, 1e-300))
-        ok = np.isfinite(a) & (a >= act[0])
-        if act.size == 1:
-            out[ok] = mse[0]
-        else:
-            out[ok] = np.interp(np.log10(np.maximum(a[ok], 1e-300)), la, mse)  # clamps above: the floor
-        return out
+        """The frontier's MSE [m²] at ``activity`` [N²/s] (:func:`envelope_at` of :meth:`curve`)."""
+        return envelope_at(*self.curve(), activity)
 
     def lower_bound(self, activity) -> np.ndarray:
         """The supporting-line bound [m²] on the MSE at ``activity`` [N²/s]: ``max_i MSE_i - lambda_i (a - a_i)``.
@@ -261,14 +238,8 @@ class Frontier:
         return np.max(lines[:, :1].T + lines[:, 1:2].T * (lines[:, 2:3].T - a[:, None]), axis=1)
 
     def epsilon(self, mse: float, activity: float, sway: float) -> float:
-        """The additive epsilon-indicator [decades] of a run (module docstring); nan for a nan metric."""
-        r = np.array([mse, activity, sway], dtype=float)
-        if not np.all(np.isfinite(r)):
-            return math.nan
-        F = np.array([[p.mse, p.activity, p.sway] for p in self.points])
-        floor = np.array([1e-300, 1e-300, SWAY_RESOLUTION])
-        lr, lf = np.log10(np.maximum(r, floor)), np.log10(np.maximum(F, floor))
-        return float(np.min(np.max(lr[None, :] - lf, axis=1)))
+        """The additive epsilon-indicator [decades] of a run (:func:`epsilon_indicator` on the points)."""
+        return epsilon_indicator([[p.mse, p.activity, p.sway] for p in self.points], mse, activity, sway)
 
     def table(self):
         """One row per point: ``lambda``, the sway bound, MSE, activity, sway, spread, label (a DataFrame)."""
@@ -277,6 +248,54 @@ class Frontier:
         return pd.DataFrame([{"lambda": p.activity_weight, "sway_bound": p.sway_bound, "mse": p.mse,
                               "activity": p.activity, "sway": p.sway, "spread": p.spread, "label": p.label}
                              for p in self.points])
+
+
+def lower_envelope(activity, mse) -> tuple[np.ndarray, np.ndarray]:
+    """``(activity, mse)`` of the points on their lower envelope: activity increasing, MSE non-increasing.
+
+    ``activity`` [N²/s] and ``mse`` [m²] have shape (n,); a point is kept when no point with at
+    most its activity has a smaller MSE.
+    """
+    pts = sorted(zip(np.asarray(activity, dtype=float), np.asarray(mse, dtype=float)), key=lambda v: (v[0], v[1]))
+    act, out, best = [], [], math.inf
+    for a, m in pts:
+        if m < best:
+            act.append(a)
+            out.append(m)
+            best = m
+    return np.asarray(act), np.asarray(out)
+
+
+def envelope_at(act: np.ndarray, mse: np.ndarray, activity) -> np.ndarray:
+    """The envelope ``(act, mse)`` (:func:`lower_envelope`) at ``activity`` [N²/s]: an array of its shape [m²].
+
+    Linear in ``log10(activity)`` between the envelope's points, its last MSE beyond the largest
+    activity, ``nan`` below the smallest (not covered).
+    """
+    a = np.atleast_1d(np.asarray(activity, dtype=float))
+    out = np.full(a.shape, np.nan)
+    la = np.log10(np.maximum(act, 1e-300))
+    ok = np.isfinite(a) & (a >= act[0])
+    if act.size == 1:
+        out[ok] = mse[0]
+    else:
+        out[ok] = np.interp(np.log10(np.maximum(a[ok], 1e-300)), la, mse)  # clamps above: the floor
+    return out
+
+
+def epsilon_indicator(points, mse: float, activity: float, sway: float) -> float:
+    """The additive epsilon-indicator [decades] of a run against ``points`` (shape (n, 3): MSE, activity, sway).
+
+    ``min_f max_i (log10 r_i - log10 f_i)`` (:mod:`studies.analysis.frontier_distances`); sways below
+    :data:`SWAY_RESOLUTION` count as that; nan for a nan metric.
+    """
+    r = np.array([mse, activity, sway], dtype=float)
+    if not np.all(np.isfinite(r)):
+        return math.nan
+    F = np.asarray(points, dtype=float)
+    floor = np.array([1e-300, 1e-300, SWAY_RESOLUTION])
+    lr, lf = np.log10(np.maximum(r, floor)), np.log10(np.maximum(F, floor))
+    return float(np.min(np.max(lr[None, :] - lf, axis=1)))
 
 
 class _Playback(Controller):
@@ -385,7 +404,7 @@ def _cache_path(scenario: Scenario, seed: int, key: str) -> Path:
     return frontier_folder() / f"{scenario.name}-{int(seed)}-{key[:24]}.json"
 
 
-def seed_cache(path, cases: dict, *, grid: FrontierGrid = FAST_GRID) -> list[str]:
+def seed_cache(path, cases: dict, *, grid: FrontierGrid = FAST_GRID, grids: dict | None = None) -> list[str]:
     """Write the stored frontiers of ``path`` whose key matches the current problem into :func:`frontier_folder`.
 
     The file is a JSON list of ``{"case": name, "body": cache file}`` (``benchmarks/bench_frontier.py
@@ -404,6 +423,9 @@ def seed_cache(path, cases: dict, *, grid: FrontierGrid = FAST_GRID) -> list[str
         frontier is of the case's first run seed (``scenario.run_seeds(1)[0]``) on its nominal plant.
     grid : FrontierGrid
         The grid the stored frontiers were solved on.
+    grids : dict of str to FrontierGrid, optional
+        Another grid for some cases (e.g. the calm plans of the causal references,
+        :data:`studies.analysis.frontier_distances.CAUSAL_GRID`).
 
     Returns
     -------
@@ -431,7 +453,7 @@ def seed_cache(path, cases: dict, *, grid: FrontierGrid = FAST_GRID) -> list[str
             continue
         sc = cases[name]
         seed = sc.run_seeds(1)[0]
-        key = frontier_key(sc, seed, None, grid)
+        key = frontier_key(sc, seed, None, (grids or {}).get(name, grid))
         if e["body"].get("key") != key:
             warnings.warn(f"{path}: skipping the case {name!r}: stored for another problem (regenerate with "
                           "benchmarks/bench_frontier.py --write)", RuntimeWarning, stacklevel=2)

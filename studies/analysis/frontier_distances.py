@@ -17,6 +17,19 @@ Distances (columns of the runs table, :func:`attach_frontier`):
   many decades the run must improve in every coordinate at once to reach a frontier point
   (> 0 above the frontier; sways below :data:`~studies.analysis.frontier.SWAY_RESOLUTION` count as that).
 
+Against which reference (the ``reference`` column): ``"hindsight"``, the frontier, or
+``"causal"``, where knowing the disturbance matters (:attr:`CausalReference.matters`: the calm
+run's floor plan replayed on the disturbed run is more than :data:`HINDSIGHT_MATTERS` above the
+floor) and the calm plan is cached (never solved here; stored for :data:`CAUSAL_PLANS`). Then
+``frontier_mse``, ``frontier_excess_mse`` and ``frontier_epsilon`` are taken against the causal
+plan's points replayed with the disturbance, the same way: the lower envelope of the points in
+(activity, MSE) interpolated in ``log10(activity)`` (:meth:`CausalReference.mse_at`; NaN below
+its smallest activity), and the epsilon-indicator against its points. A negative excess against
+the causal plan is allowed and meaningful (the controller beats the plan: feedback knows the
+disturbance as it comes). ``frontier_excess_mse_max`` stays on the hindsight frontier's
+supporting-line bound (a causal plan proves no bound): the test that no controller lies below
+the frontier is on it.
+
 A scenario is *non-discriminating* (:func:`discrimination`) when the robust spread of the
 shipped controllers' median ``frontier_excess_mse`` is below :data:`DISCRIMINATION_THRESHOLD`:
 the controllers are then all the same distance from what is achievable (to the grid's
@@ -41,10 +54,11 @@ import numpy as np
 from ocp_crane import CraneParams
 
 from ..experiment.scenarios import MOVE_SIZES, Scenario
-from .frontier import FAST_GRID, FrontierGrid, cached_frontier, frontier_key, hindsight_frontier, replay_metrics
+from .frontier import (FAST_GRID, Frontier, FrontierGrid, cached_frontier, envelope_at, epsilon_indicator, frontier_key,
+                       hindsight_frontier, lower_envelope, replay_metrics, seed_cache)
 
 __all__ = ["attach_frontier", "discrimination", "frontier_comparison", "causal_reference", "CausalReference",
-           "frontier_cases", "SHIPPED_FAST", "DISCRIMINATION_THRESHOLD", "MIN_CONTROLLERS", "FRONTIER_TOLERANCE", "HINDSIGHT_MATTERS",
+           "frontier_cases", "causal_cases", "calm_scenario", "seed_stored", "CAUSAL_GRID", "CAUSAL_PLANS", "SHIPPED_FAST", "DISCRIMINATION_THRESHOLD", "MIN_CONTROLLERS", "FRONTIER_TOLERANCE", "HINDSIGHT_MATTERS",
            "FRONTIER_COLUMNS"]
 
 #: Spread [-] (best to second-worst, module docstring) of the controllers' median excess MSE at
@@ -63,7 +77,7 @@ FRONTIER_TOLERANCE = 0.01
 #: The shipped controllers the default suite and the fast docs run against the frontier (NMPC,
 #: which compiles its solver, in the full profile and the benchmark).
 SHIPPED_FAST = ("pid", "lqr", "hsmc", "nnsmc", "proposed")
-#: The distance columns :func:`attach_frontier` fills in.
+#: The distance columns :func:`attach_frontier` fills in (and ``reference``, which one they are taken against).
 FRONTIER_COLUMNS = ("frontier_mse", "frontier_excess_mse", "frontier_excess_mse_max", "frontier_epsilon")
 
 
@@ -108,6 +122,36 @@ def frontier_cases() -> dict:
 STORED_MOVES = tuple(f"move-{s:g}-v1" for s in MOVE_SIZES)
 #: The faithful twins (:data:`~studies.experiment.scenarios.HEADLINE_PAIRS`) with a stored fast-grid frontier.
 STORED_TWINS = ("move-0.3-faithful-v1",)
+#: The grid of the causal plans: the fast grid's weights, no sway bound (the calm run's frontier
+#: without the bounded points).
+CAUSAL_GRID = FrontierGrid(activity_weights=FAST_GRID.activity_weights, sway_fractions=(), starts=1)
+#: The frontier cases whose calm plan (on :data:`CAUSAL_GRID`) is stored in ``docs/frontiers_fast.json``
+#: (:func:`causal_cases`): their causal reference needs replays only.
+CAUSAL_PLANS = ("sea-v1", "sea-stand-in-v1")
+
+
+def calm_scenario(scenario: Scenario) -> Scenario:
+    """``scenario`` without its disturbance, named ``<base>-calm-v<version>``: the causal plan's run."""
+    from ..experiment.disturbances import DISTURBANCES
+
+    return scenario.with_(name=f"{scenario.base_name}-calm-v{scenario.version}", disturbance=DISTURBANCES["none"])
+
+
+def causal_cases() -> dict:
+    """``{name: Scenario}``: the calm runs of :data:`CAUSAL_PLANS`, whose frontiers (:data:`CAUSAL_GRID`) are stored."""
+    cases = frontier_cases()
+    return {c.name: c for c in (calm_scenario(cases[n]) for n in CAUSAL_PLANS)}
+
+
+def seed_stored(path) -> list[str]:
+    """Seed the frontier cache with the stored frontiers of ``path`` (``docs/frontiers_fast.json``).
+
+    The frontier cases on :data:`~studies.analysis.frontier.FAST_GRID` and the calm plans of
+    :func:`causal_cases` on :data:`CAUSAL_GRID` (:func:`~studies.analysis.frontier.seed_cache`:
+    each validated by replay when read). Returns the cases written.
+    """
+    calm = causal_cases()
+    return seed_cache(path, {**frontier_cases(), **calm}, grid=FAST_GRID, grids=dict.fromkeys(calm, CAUSAL_GRID))
 
 
 
@@ -134,8 +178,11 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
     Returns
     -------
     CampaignResult
-        Its runs with the columns ``frontier_mse`` [m²] (the frontier at the run's activity),
-        ``frontier_excess_mse`` [-], ``frontier_excess_mse_max`` [-] and ``frontier_epsilon`` [decades].
+        Its runs with the columns ``reference`` (``"hindsight"``, ``"causal"`` where the causal
+        reference matters and its calm plan is cached on :data:`CAUSAL_GRID`: module docstring;
+        ``""`` without a frontier), ``frontier_mse`` [m²] (the reference at the run's activity),
+        ``frontier_excess_mse`` [-], ``frontier_excess_mse_max`` [-] (always the hindsight bound)
+        and ``frontier_epsilon`` [decades].
 
     Raises
     ------
@@ -150,7 +197,7 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
     if not need <= set(result.runs.columns):
         raise ValueError(f"the runs table lacks {sorted(need - set(result.runs.columns))}: the frontier's "
                          "distances need them")
-    memo, cols = {}, {c: [] for c in FRONTIER_COLUMNS}
+    memo, cols = {}, {c: [] for c in ("reference", *FRONTIER_COLUMNS)}
     metric = result.runs["scenario"].map({name: sc.yardstick for (name, _), (sc, _) in plan.items()})
     track = np.full(len(result.runs), np.nan)  # each run's yardstick value
     for m in set(metric):
@@ -160,19 +207,26 @@ def attach_frontier(result, *, grid: FrontierGrid = FAST_GRID, cache: bool = Tru
         sc, prm = plan[(row.scenario, int(row.draw))]
         k = frontier_key(sc, int(row.seed), prm, grid)
         if k not in memo:
-            memo[k] = (hindsight_frontier(sc, int(row.seed), params=prm, grid=grid, cache=cache) if solve
-                       else cached_frontier(sc, int(row.seed), params=prm, grid=grid) if cache else None)
-        f = memo[k]
+            f = (hindsight_frontier(sc, int(row.seed), params=prm, grid=grid, cache=cache) if solve
+                 else cached_frontier(sc, int(row.seed), params=prm, grid=grid) if cache else None)
+            c = None  # the causal reference where its calm plan is cached (never solved here) and it matters
+            if f is not None and cache and sc.disturbance.name != "none":
+                c = causal_reference(sc, int(row.seed), params=prm, hindsight=f, solve=False)
+            memo[k] = (f, c if c is not None and c.matters else None)
+        f, c = memo[k]
         if f is None:  # not cached, not solved
-            for c in FRONTIER_COLUMNS:
-                cols[c].append(math.nan)
+            cols["reference"].append("")
+            for name in FRONTIER_COLUMNS:
+                cols[name].append(math.nan)
             continue
-        fm = float(f.mse_at(row.chattering_energy)[0]) if math.isfinite(row.mse) else math.nan
+        ref = c if c is not None else f
+        fm = float(ref.mse_at(row.chattering_energy)[0]) if math.isfinite(row.mse) else math.nan
+        cols["reference"].append("hindsight" if c is None else "causal")
         cols["frontier_mse"].append(fm)
         cols["frontier_excess_mse"].append(row.mse / fm - 1.0 if math.isfinite(fm) else math.nan)
         lb = float(f.lower_bound(row.chattering_energy)[0]) if math.isfinite(row.chattering_energy) else math.nan
         cols["frontier_excess_mse_max"].append(row.mse / lb - 1.0 if math.isfinite(row.mse) and lb > 0 else math.nan)
-        cols["frontier_epsilon"].append(f.epsilon(row.mse, row.chattering_energy, row.sway_after_move))
+        cols["frontier_epsilon"].append(ref.epsilon(row.mse, row.chattering_energy, row.sway_after_move))
     return dataclasses.replace(result, runs=result.runs.assign(**cols))
 
 
@@ -201,21 +255,62 @@ class CausalReference:
     matters: bool
     metrics: np.ndarray
 
+    def mse_at(self, activity) -> np.ndarray:
+        """The plan's MSE [m²] at ``activity`` [N²/s]: the lower envelope of :attr:`metrics` interpolated as the frontier's.
+
+        Linear in ``log10(activity)``, the smallest MSE beyond the largest activity, ``nan`` below
+        the smallest (:func:`~studies.analysis.frontier.envelope_at`).
+        """
+        return envelope_at(*lower_envelope(self.metrics[:, 1], self.metrics[:, 0]), activity)
+
+    def epsilon(self, mse: float, activity: float, sway: float) -> float:
+        """The additive epsilon-indicator [decades] of a run against the plan's points."""
+        return epsilon_indicator(self.metrics, mse, activity, sway)
+
 
 def causal_reference(scenario: Scenario, seed: int, *, params: CraneParams | None = None,
-                     grid: FrontierGrid = FAST_GRID, cache: bool = True) -> CausalReference:
+                     grid: FrontierGrid = CAUSAL_GRID, hindsight: Frontier | None = None, cache: bool = True,
+                     solve: bool = True) -> CausalReference | None:
     """The open-loop plan made without the disturbance, replayed with it (:class:`CausalReference`).
 
     The plan is causal (it uses no disturbance sample), so no feedback controller needs to
     beat it; where it is far above the hindsight frontier (more than :data:`HINDSIGHT_MATTERS`
     at the floor), the hindsight frontier credits knowledge no controller has, and a table
-    should say which reference it uses.
-    """
-    from ..experiment.disturbances import DISTURBANCES
+    should say which reference it uses (:func:`attach_frontier`).
 
-    calm = scenario.with_(name=f"{scenario.base_name}-calm-v{scenario.version}", disturbance=DISTURBANCES["none"])
-    plan = hindsight_frontier(calm, seed, params=params, grid=grid, cache=cache)
-    real = hindsight_frontier(scenario, seed, params=params, grid=grid, cache=cache)
+    Parameters
+    ----------
+    scenario : Scenario
+        The disturbed run's scenario.
+    seed : int
+    params : CraneParams, optional
+        The run's plant; default ``scenario.plant``.
+    grid : FrontierGrid
+        The plan's grid (the calm run's frontier, :func:`calm_scenario`; with a ``floor`` point).
+    hindsight : Frontier, optional
+        The disturbed run's frontier, whose floor the value of hindsight is taken against;
+        default its frontier on ``grid`` (read or solved).
+    cache : bool
+    solve : bool
+        Solve the frontiers that are not cached; False: None when the plan (or, without
+        ``hindsight``, the disturbed run's frontier) is not cached. With a cached plan and
+        ``hindsight`` given: replays only.
+
+    Returns
+    -------
+    CausalReference or None
+    """
+    calm = calm_scenario(scenario)
+
+    def frontier(sc):
+        if solve:
+            return hindsight_frontier(sc, seed, params=params, grid=grid, cache=cache)
+        return cached_frontier(sc, seed, params=params, grid=grid) if cache else None
+
+    plan = frontier(calm)
+    real = hindsight if hindsight is not None or plan is None else frontier(scenario)
+    if plan is None or real is None:
+        return None
     metrics = replay_metrics(scenario, seed, np.array([p.inputs for p in plan.points]), params,
                              sway_delay=grid.sway_delay)
     k = next(i for i, p in enumerate(plan.points) if p.label == "floor")

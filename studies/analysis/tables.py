@@ -87,8 +87,8 @@ def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
     With floors computed (an ``excess_mse`` column with values, :func:`studies.analysis.floors.attach_floors`)
     the excess MSE is shown beside the MSE, and so are the distances to the hindsight frontier
     when computed (:data:`DISTANCE_COLUMNS`, :func:`studies.analysis.frontier_distances.attach_frontier`;
-    the reference is the hindsight one: the disturbance known); with runs outside their validity envelope, their
-    number (``invalid runs``).
+    with a last column ``reference`` naming what they are taken against, ``hindsight`` or ``causal``, per
+    scenario); with runs outside their validity envelope, their number (``invalid runs``).
 
     Returns
     -------
@@ -108,7 +108,12 @@ def comparison_table(runs, metrics: Sequence[str] = TABLE_METRICS):
     invalid = ["n_invalid"] if s["n_invalid"].any() else []  # shown whenever a run is invalid
     # shown whenever a run is sensitive: its values hold on another CPU only to its spread
     sensitive = ["n_sensitive"] if "n_sensitive" in s.columns and s["n_sensitive"].any() else []
-    s = s[["scenario", "controller", *invalid, *sensitive, *metrics]]
+    reference = []
+    if "reference" in runs.columns and any(c in metrics for c in DISTANCE_COLUMNS):  # what the distances are against
+        s = s.assign(reference=s.scenario.map(runs.groupby("scenario", sort=False)["reference"].agg(
+            lambda r: "/".join(sorted(set(r) - {""})))))
+        reference = ["reference"]
+    s = s[["scenario", "controller", *invalid, *sensitive, *metrics, *reference]]
     return s.rename(columns={m: metric_header(m) for m in metrics} | {"n_invalid": "invalid runs",
                                                                "n_sensitive": "sensitive runs"})
 

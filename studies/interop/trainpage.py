@@ -258,9 +258,12 @@ def _frontier_section(policy, name, controllers, grid, others=None) -> list[str]
     t.columns.name = None
     rank = {sc: runs[runs.scenario == sc].sort_values("frontier_excess_mse").controller.tolist() for sc in cases}
     where = [f"`{sc}`: rank {r.index(name) + 1} of {len(r)}" for sc, r in rank.items() if name in r]
+    causal = sorted(set(runs.scenario[runs.get("reference", pd.Series("", index=runs.index)) == "causal"]))
     return ["## Distance to the hindsight frontier", "",
             "`frontier_excess_mse` [-] = MSE / (the frontier's MSE at the run's control activity) - 1 on the "
             "reference cases of {doc}`/_generated/frontier` (nominal plant, one seed; 0 is on the frontier; "
             "none where the run's chattering energy is below the frontier's smallest: no frontier point to compare "
             "with, a gentler controller than any the frontier's grid holds). "
-            f"The policy: {'; '.join(where)}.", "", to_markdown(t), ""]
+            + (f"Against the causal reference (the calm run's plan replayed with the disturbance, where knowing it "
+               f"matters) on {', '.join(f'`{c}`' for c in causal)}: a negative value beats the plan. " if causal else "")
+            + f"The policy: {'; '.join(where)}.", "", to_markdown(t), ""]

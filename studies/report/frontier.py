@@ -115,8 +115,12 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
            "to it: its MSE over the frontier's MSE at equal activity (interpolated in log activity), minus 1; "
            "the same over the frontier's supporting-line bound (the largest the excess can be if the points "
            "are global optima: the true excess lies between the two); and the additive ε-indicator "
-           "in decades of (MSE, activity, sway). The reference is the hindsight one (the disturbance known) "
-           "in every table.", "",
+           "in decades of (MSE, activity, sway). Each table names its reference (the `reference` column): the "
+           "hindsight one (the disturbance known), or, where knowing the disturbance matters (more than 5 % at "
+           "the floor) and the calm run's plan is stored, the causal one: the calm run's frontier replayed with "
+           "the disturbance, its lower envelope interpolated the same way "
+           "({func}`studies.analysis.frontier_distances.attach_frontier`). Against a causal plan an excess may be "
+           "negative (the controller beats the plan); the bound column stays the hindsight frontier's.", "",
            f"A scenario *does not discriminate* when the spread of the controllers' median excess MSE at "
            f"equal activity, from the best to the second-worst (the worst left out, so one badly tuned "
            f"controller cannot decide it; default gains), is below {DISCRIMINATION_THRESHOLD:.0%}: they are "
@@ -137,7 +141,8 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
             out += [f"Knowing the disturbance: the floor's plan made without it, replayed on this run, is "
                     f"{c.value_of_hindsight:.1%} above the floor; "
                     + ("it matters (above 5 %): the causal reference (the calm frontier replayed here) is "
-                       "the fairer yardstick, and the tables below still use the hindsight one." if c.matters else
+                       "the fairer yardstick, and the tables below use it where its plan is stored (their "
+                       "`reference` column)." if c.matters else
                        "it does not matter (at most 5 %): the tables use the hindsight reference."), ""]
         if f.yardstick != "mse":
             out += [f"A regulation scenario: its yardstick is `{f.yardstick}`, the MSE from 10 s after the move on "
@@ -156,7 +161,7 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
         tab = f.table().rename(columns={"lambda": "λ [m² s/N²]", "sway_bound": "sway bound [m]", "mse": "MSE [m²]",
                                         "activity": "activity [N²/s]", "sway": "sway [m]", "spread": "start spread [-]"})
         out += [f"Frontier ({len(f.points)} points):", "", to_markdown(tab), ""]
-        dist = pd.DataFrame({"controller": runs.controller, "MSE [m²]": runs[f.yardstick],
+        dist = pd.DataFrame({"controller": runs.controller, "reference": runs.reference, "MSE [m²]": runs[f.yardstick],
                              "activity [N²/s]": runs.chattering_energy, "sway [m]": runs.sway_after_move,
                              "frontier MSE at equal activity [m²]": runs.frontier_mse,
                              "excess MSE at equal activity [-]": runs.frontier_excess_mse,
