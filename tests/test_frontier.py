@@ -388,7 +388,7 @@ def test_distances_are_against_the_causal_reference_where_it_matters(frontiers, 
     sea = runs[runs.scenario == "sea-v1"]
     assert len(sea) == len(FD.SHIPPED_FAST) and set(sea.reference) == {"causal"}
     sc, seed, f = frontiers["sea-v1"]
-    ref = FD.causal_reference(sc, seed, hindsight=f, solve=False)
+    ref, f_sea = FD.causal_reference(sc, seed, hindsight=f, solve=False), f
     assert np.allclose(sea.frontier_mse, ref.mse_at(sea.chattering_energy.to_numpy()), rtol=1e-12, atol=0)
     assert np.allclose(sea.frontier_excess_mse, sea.regulation_mse / SEA_CAUSAL[2][0] - 1, rtol=1e-9, atol=0)
     assert np.allclose(sea.frontier_epsilon, [ref.epsilon(*r) for r in sea[["regulation_mse", "chattering_energy",
@@ -409,6 +409,13 @@ def test_distances_are_against_the_causal_reference_where_it_matters(frontiers, 
     tab = comparison_table(runs, ["mse", "chattering_energy"])
     assert tab.columns[-1] == "reference"
     assert dict(zip(tab.scenario, tab.reference)) == {n: "causal" if n == "sea-v1" else "hindsight" for n in tab.scenario}
+    # and so does the page (the docs' fast profile gives the stored plans' causal references)
+    from studies.report import frontier_page
+
+    page = frontier_page(study, {"sea-v1": f_sea}, FD.discrimination(runs), causal={"sea-v1": ref})
+    assert "it matters (above 5 %)" in page and "the tables below use it" in page
+    cells = {c.strip() for line in page.splitlines() if line.startswith("|") for c in line.split("|")}
+    assert "causal" in cells and "hindsight" not in cells  # only sea-v1's section
     # the verdict is on the causal distances: sea-v1's spread from them
     v = FD.discrimination(runs).set_index("scenario").loc["sea-v1"]
     med = sea.groupby("controller").frontier_excess_mse.median().sort_values()

@@ -158,7 +158,9 @@ def frontier_stage(gen: Path, profile: str):
     frontier columns).
 
     The fast profile seeds the cache from :data:`FAST_FRONTIERS` (validated by replay when read), so
-    a cold machine does not solve, and leaves the causal reference (floor solves) to the full profile.
+    a cold machine does not solve, and gives the causal reference of the stored calm plans only
+    (:data:`~studies.analysis.frontier_distances.CAUSAL_PLANS`, by replay), the others' (floor solves)
+    in the full profile.
     The faithful twins of the headline scenarios among the cases run too (their distance only where a
     frontier is cached), for the page's headline table of both plant variants.
     """
@@ -186,6 +188,10 @@ def frontier_stage(gen: Path, profile: str):
             paths[name] = f"figures/frontier_{name}.png"
         # the value of knowing the disturbance, at the floor (two floor solves per disturbed case: a release only)
         causal = None
+        if profile == "fast":  # the stored calm plans, replayed with the disturbance (no solve)
+            causal = {n: FD.causal_reference(cases[n], cases[n].run_seeds(1)[0], hindsight=frontiers[n], solve=False)
+                      for n in FD.CAUSAL_PLANS}
+            causal = {n: c for n, c in causal.items() if c is not None}
         if profile == "full":
             floors_only = FR.FrontierGrid(activity_weights=(0.0,), sway_fractions=(), starts=1)
             causal = {n: FD.causal_reference(sc, sc.run_seeds(1)[0], grid=floors_only) for n, sc in cases.items()

@@ -130,6 +130,9 @@ def frontier_page(result, frontiers: dict, verdicts, *, figures: dict | None = N
     if causal is None:
         out += ["The value of knowing the disturbance (the causal reference) is computed in the full "
                 "(release) profile.", ""]
+    elif profile != "full":
+        out += ["The value of knowing the disturbance (the causal reference) is given where the calm run's plan "
+                "is stored; of the other disturbed scenarios, in the full (release) profile.", ""]
     for name, f in frontiers.items():
         runs = result.runs[result.runs.scenario == name]
         v = verdict.loc[name] if name in verdict.index else None
