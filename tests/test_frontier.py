@@ -350,12 +350,12 @@ def test_seed_cache_skips_entries_for_another_problem_naming_the_case(tmp_path, 
 def test_causal_reference_says_when_knowing_the_disturbance_matters(frontiers):
     from studies.experiment import get_scenario
 
-    sc, seed, f = frontiers["qp-v1"]
+    sc, seed, _ = frontiers["qp-v1"]
     calm = FD.causal_reference(sc, seed, cache=False)  # no disturbance: the plan is the optimum
     assert calm.value_of_hindsight == pytest.approx(0.0, abs=1e-9) and not calm.matters
     windy = sc.with_(name="qp-windy-v1", disturbance=get_scenario("low-v1").disturbance)
     ref = FD.causal_reference(windy, windy.run_seeds(1)[0], cache=False)
-    assert ref.value_of_hindsight > 0 and ref.metrics.shape == (len(f.points), 3)
+    assert ref.value_of_hindsight > 0 and ref.metrics.shape == (len(FD.CAUSAL_GRID.activity_weights), 3)
 
 
 #: sea-v1's calm plan (the stored sea-calm-v1 frontier, CAUSAL_GRID) replayed with the waves: (mse, activity,
