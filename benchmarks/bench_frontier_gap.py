@@ -43,7 +43,7 @@ def main(argv=None):
     seed = sc.run_seeds(1)[0]
     with tempfile.TemporaryDirectory() as tmp:
         FR.frontier_folder = lambda: Path(tmp)
-        if args.case not in FR.seed_cache(HERE.parent / "docs" / "frontiers_fast.json", cases):
+        if args.case not in FD.seed_stored(HERE.parent / "docs" / "frontiers_fast.json"):
             raise SystemExit(f"{args.case}: no stored frontier for this problem")
         f = FR.hindsight_frontier(sc, seed)
     res = next(iter(run_study([args.controller], [sc], progress=False).series.values()))
