@@ -28,6 +28,7 @@ True
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, fields, is_dataclass
 
@@ -278,11 +279,16 @@ class SearchSpace:
             return getattr(self.gains_type, self.builder)(**values)
         return self.gains_type(**values)
 
+    @functools.cached_property
+    def _default_gains(self):
+        """``gains_type()`` (frozen: built once per space, not once per trial)."""
+        return self.gains_type()
+
     def gains_dict(self, values: dict) -> dict:
         """The gain overrides at ``values``, as a plain dict of the gains class's fields
         (what :class:`studies.ControllerSpec` ``gains`` and a tuned-gains file hold)."""
         g = self.gains(values)
-        default = self.gains_type()
+        default = self._default_gains
         # a nested options object (NMPC's weights) as the plain table of its fields
         return {f.name: asdict(v) if is_dataclass(v := getattr(g, f.name)) else v
                 for f in fields(g) if getattr(g, f.name) != getattr(default, f.name)}

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,50 @@ def test_a_kept_tpe_sampler_seeded_per_trial_draws_what_a_fresh_sampler_per_tria
     fresh = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
     assert len(kept) == 25 and [t.params for t in kept] == [t.params for t in fresh]
     assert len({tuple(sorted(t.params.items())) for t in kept}) == 25
+
+
+def test_compiled_truncnorm_equals_optunas_own_functions_bit_for_bit():
+    """studies.tuning.tpe_kernels: the compiled log-ndtr and erf give Optuna's bits on every branch
+    (edges, NaN, +-inf, the series below -20 left to Optuna's scalar function), any shape and stride."""
+    from optuna.samplers._tpe import _erf, _truncnorm
+
+    from studies.tuning import tpe_kernels
+
+    assert tpe_kernels.check_against_optuna()
+    rng = np.random.default_rng(5)
+    a = np.concatenate([rng.normal(0, 8, 3000), [-20.0, -25.0, 6.0, np.nan, -np.inf, np.inf]])
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for x in (a, a[::3], a[:2400].reshape(40, 60).T, a[:1500]):
+            want, got = _truncnorm._log_ndtr(x), tpe_kernels.log_ndtr(x)
+            assert got.shape == want.shape and np.array_equal(got.view(np.int64), want.view(np.int64))
+            want, got = _erf.erf(x), tpe_kernels.erf(x)
+            assert got.shape == want.shape and np.array_equal(got.view(np.int64), want.view(np.int64))
+
+
+def test_the_compiled_truncnorm_draws_the_stock_samplers_trials(monkeypatch):
+    """The tuning's draws run with the compiled truncated normal (counted) and give the very trials
+    of Optuna's own functions (the block disabled), 25 trials of a 4-D study, 15 past start-up."""
+    import contextlib
+
+    from studies.tuning import schedule, tpe_kernels
+
+    star = {"position": 0.2, "velocity": 3.0, "modal": 1.5, "modal_rate": 0.3}
+
+    def evaluate(c, g):
+        return summary(sum(math.log(g[k] / star[k]) ** 2 for k in star if k in g))
+
+    calls = []
+    inner = tpe_kernels.log_ndtr
+    monkeypatch.setattr(tpe_kernels, "log_ndtr", lambda a: calls.append(1) or inner(a))
+    tuning = small_tuning(controllers=("lqr",), trials=25)
+    fast = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    assert len(calls) > 15  # the Newton steps of every TPE draw went through it
+    monkeypatch.setattr(schedule, "compiled_truncnorm", lambda: contextlib.nullcontext(False))
+    n = len(calls)
+    stock = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    assert len(calls) == n and len(fast) == 25
+    assert [t.params for t in fast] == [t.params for t in stock]
 
 
 # -- resume -------------------------------------------------------------------------------

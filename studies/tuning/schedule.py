@@ -32,6 +32,7 @@ import optuna
 from optuna.trial import TrialState
 
 from ..experiment import run_seed
+from .tpe_kernels import compiled_truncnorm
 
 __all__ = ["worker_id", "trial_slot", "TrialSeededSampler", "reclaim_stale", "Heartbeat", "StaleTrials",
            "JudgementLease"]
@@ -117,10 +118,12 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
         return self._inner.infer_relative_search_space(study, trial)
 
     def sample_relative(self, study, trial, search_space):
-        return self._inner.sample_relative(study, trial, search_space)
+        with compiled_truncnorm():  # Optuna's draw, its scalar loops compiled: the same bits
+            return self._inner.sample_relative(study, trial, search_space)
 
     def sample_independent(self, study, trial, param_name, param_distribution):
-        return self._inner.sample_independent(study, trial, param_name, param_distribution)
+        with compiled_truncnorm():
+            return self._inner.sample_independent(study, trial, param_name, param_distribution)
 
     def after_trial(self, study, trial, state, values) -> None:
         self._inner.after_trial(study, trial, state, values)
