@@ -390,11 +390,14 @@ class CraneVectorEnv(VectorEnv):
         return obs
 
     def _info(self):
-        # every value its own memory (rows of fresh blocks), every mask too (all True: each copy has them)
-        values = {"time": self._k * self.source.dt, "run_seed": self._seeds.copy(),
-                  "observation_exact": self._exact.copy(), **dict(zip(self._terms, self._term_block.copy())),
-                  **dict(zip(self._counts, self._count_block.copy()))}
-        info = {}
-        for (key, value), mask in zip(values.items(), np.ones((len(values), self.num_envs), dtype=bool)):
-            info[key], info["_" + key] = value, mask
-        return info
+        # every value its own memory (rows of fresh blocks), every mask too (all True: each copy has
+        # them); written out, not built in a loop: this runs at every step of every copy
+        terms, counts = self._term_block.copy(), self._count_block.copy()
+        masks = np.ones((7, self.num_envs), dtype=bool)
+        return {"time": self._k * self.source.dt, "_time": masks[0],
+                "run_seed": self._seeds.copy(), "_run_seed": masks[1],
+                "observation_exact": self._exact.copy(), "_observation_exact": masks[2],
+                "reward_tracking": terms[0], "_reward_tracking": masks[3],
+                "reward_effort": terms[1], "_reward_effort": masks[4],
+                "input_at_bound": counts[0], "_input_at_bound": masks[5],
+                "tip_beyond_envelope": counts[1], "_tip_beyond_envelope": masks[6]}
