@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -43,6 +44,37 @@ def test_latin_hypercube_one_draw_per_stratum_within_ranges():
     assert sorted(np.floor((np.log(v[:, 1]) - np.log(1e6)) / np.log(2.0) * 50).astype(int)) == list(range(50))
     assert np.array_equal(v, _campaign(draws=50).parameter_table())
     assert not np.array_equal(v, _campaign(draws=50, seed=4).parameter_table())
+
+
+def test_latin_hypercube_is_scipys_bit_for_bit_and_a_campaign_does_not_import_scipy_stats():
+    """studies.experiment.campaign.latin_hypercube against scipy.stats.qmc.LatinHypercube (given a
+    Generator, scipy draws from a spawned child: so does unit_draws), and the robustness box's
+    integer seed; a fresh process builds a campaign's parameter table without scipy.stats."""
+    import subprocess
+    import sys
+
+    from scipy.stats import qmc
+
+    from studies.experiment.campaign import latin_hypercube
+
+    for seed in (0, 3, 2**40 + 1):
+        for n, d in ((1, 1), (7, 3), (64, 5)):
+            child = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, 0x1A7]).spawn(1)[0]))
+            assert np.array_equal(latin_hypercube(n, d, child),
+                                  qmc.LatinHypercube(d=d, rng=np.random.default_rng([seed, 0x1A7])).random(n))
+            assert np.array_equal(latin_hypercube(n, d, np.random.default_rng(seed)),
+                                  qmc.LatinHypercube(d=d, seed=seed).random(n))  # the box: seed=int
+    for seed in (0, 5):
+        want = qmc.LatinHypercube(d=2, rng=np.random.default_rng([seed, 0x1A7])).random(30)
+        assert np.array_equal(_campaign(draws=30, seed=seed).unit_draws(), want)
+    code = ("import sys; sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r}); "
+            "from test_campaign import _campaign; _campaign(draws=9).parameter_table(); "
+            "print('scipy.stats' in sys.modules)")
+    root = str(Path(__file__).resolve().parents[1])
+    out = subprocess.run([sys.executable, "-c", code.format(root=root, tests=str(Path(__file__).parent))],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
 
 
 def test_run_seeds_derive_from_campaign_seed_and_draw():

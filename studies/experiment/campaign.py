@@ -4,7 +4,7 @@ A :class:`Campaign` runs every listed controller on every listed scenario for ``
 uncertain plants. Draw ``i`` fixes
 
 - the plant parameters: a Latin hypercube over the :class:`ParameterRange` s
-  (:class:`scipy.stats.qmc.LatinHypercube` seeded by the campaign seed), applied to the
+  (:func:`latin_hypercube`, scipy's LatinHypercube, seeded by the campaign seed), applied to the
   scenario's nominal plant;
 - the run seed ``SeedSequence([seed, i]).generate_state(1)[0]``, which seeds the disturbance
   noise (and the controllers' initial state and the sensor noise),
@@ -90,6 +90,23 @@ def check_metrics(names, *, timings: bool = False) -> tuple:
             raise ValueError(f"metric {n!r} {why}: allowed are {', '.join(allowed)}")
     return tuple(names)
 
+
+
+def latin_hypercube(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` Latin-hypercube samples in ``[0, 1)^d``, shape (n, d), drawn from ``rng``.
+
+    The samples of :class:`scipy.stats.qmc.LatinHypercube` (scrambled, strength 1, no
+    optimization; scipy >= 1.15) for the generator it draws from (a child it spawns when given a
+    ``Generator``): uniform jitters, then one shuffled permutation of the strata per dimension.
+    Written here so that the draws do not depend on scipy's version (before 1.15 it drew from the
+    generator itself) and so that a worker does not import ``scipy.stats`` (about a second) for them;
+    ``tests/test_campaign.py`` checks it against scipy bit for bit.
+    """
+    jitter = rng.uniform(size=(n, d))
+    strata = np.tile(np.arange(1, n + 1), (d, 1))
+    for row in strata:
+        rng.shuffle(row)
+    return (strata.T - jitter) / n
 
 @dataclass(frozen=True, kw_only=True)
 class Campaign:
@@ -323,14 +340,9 @@ class Campaign:
         d = len(self.parameters)
         if d == 0:
             return np.zeros((self.draws, 0))
-        from scipy.stats import qmc  # imported here: scipy.stats takes a second to import
-
-        gen = np.random.default_rng([self.seed, 0x1A7])
-        try:
-            sampler = qmc.LatinHypercube(d=d, rng=gen)
-        except TypeError:  # scipy < 1.15 calls it ``seed``
-            sampler = qmc.LatinHypercube(d=d, seed=gen)
-        return sampler.random(self.draws)
+        # scipy's LatinHypercube given default_rng([seed, 0x1A7]) draws from its first spawned child
+        child = np.random.SeedSequence([self.seed, 0x1A7]).spawn(1)[0]
+        return latin_hypercube(self.draws, d, np.random.Generator(np.random.PCG64(child)))
 
     def parameter_table(self) -> np.ndarray:
         """Drawn parameter values (SI), shape (draws, n_parameters), columns as ``parameters``."""

@@ -65,7 +65,7 @@ def search_box(evaluate, k: int, box: float, *, vertices: bool = True, draws: in
         Every point evaluated -> ``(score, stage)`` with stage ``"vertex"``, ``"lhs"`` or
         ``"search"``, in evaluation order.
     """
-    from scipy.stats import qmc
+    from ..experiment.campaign import latin_hypercube
 
     evaluated: dict = {}
 
@@ -77,7 +77,7 @@ def search_box(evaluate, k: int, box: float, *, vertices: bool = True, draws: in
     if vertices:
         run(box_vertices(k, box), "vertex")
     if draws > 0:
-        lhs = qmc.LatinHypercube(d=k, seed=seed).random(draws)
+        lhs = latin_hypercube(draws, k, np.random.default_rng(seed))  # scipy's LatinHypercube(seed=seed)
         run([tuple(float(-box + 2 * box * u) for u in row) for row in lhs], "lhs")
     step = box / 2
     for _ in range(rounds):
