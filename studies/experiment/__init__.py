@@ -1,7 +1,7 @@
 """What is simulated, resolved and checked before anything runs: scenarios, controllers' specs,
 campaigns and their plans, and the files that describe them (study, tuned-gains)."""
 
-from .campaign import DEFAULT_METRICS, INFORMATION_SETTINGS, MAX_DRAWS, Campaign, check_metrics
+from .campaign import DEFAULT_METRICS, INFORMATION_SETTINGS, MAX_DRAWS, Campaign, check_metrics, latin_hypercube
 from .claims import BOOTSTRAP_METHODS, MAX_RESAMPLES, PAPER_CLAIMS, Claim, ClaimResult
 from .config import canonical_json, config_hash
 from .disturbances import DISTURBANCES, Disturbance
@@ -19,7 +19,7 @@ from .studyfile import Study, StudyFileError, load_study_file, parse_study_file
 from .tomlfile import LIMITS, Checker, TomlFileError, as_toml, first_line, read_regular, read_toml, stays_inside
 from .waves import WaveLoad
 
-__all__ = ["Campaign", "DEFAULT_METRICS", "INFORMATION_SETTINGS", "MAX_DRAWS", "MAX_PERIODS", "check_metrics", "Claim", "ClaimResult", "PAPER_CLAIMS",
+__all__ = ["Campaign", "DEFAULT_METRICS", "INFORMATION_SETTINGS", "MAX_DRAWS", "MAX_PERIODS", "check_metrics", "latin_hypercube", "Claim", "ClaimResult", "PAPER_CLAIMS",
            "BOOTSTRAP_METHODS", "MAX_RESAMPLES", "config_hash", "canonical_json",
            "Disturbance", "DISTURBANCES", "ValidityEnvelope", "DEFAULT_ENVELOPE", "GainsFileError", "load_gains_file",
            "write_gains_file", "Chunk", "memory_estimate", "Reference", "Step", "Quintic", "TargetSwitching",

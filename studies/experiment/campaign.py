@@ -45,7 +45,7 @@ from .plan import Chunk, _resolved_draws
 from .scenarios import Scenario, get_scenario
 from .specs import ControllerSpec, ParameterRange, check_integer, check_number, run_seed
 
-__all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "check_metrics"]
+__all__ = ["Campaign", "DEFAULT_METRICS", "MAX_DRAWS", "check_metrics", "latin_hypercube"]
 
 #: What the controllers design with: the scenario's nominal plant, or each run's drawn plant.
 DESIGN_MODES = ("nominal", "drawn")

@@ -65,7 +65,7 @@ def search_box(evaluate, k: int, box: float, *, vertices: bool = True, draws: in
         Every point evaluated -> ``(score, stage)`` with stage ``"vertex"``, ``"lhs"`` or
         ``"search"``, in evaluation order.
     """
-    from ..experiment.campaign import latin_hypercube
+    from ..experiment import latin_hypercube
 
     evaluated: dict = {}
 
