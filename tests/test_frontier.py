@@ -321,8 +321,9 @@ def test_tables_statistics_figure_and_page_read_the_distances(frontiers, study):
     for name in frontiers:  # every stored frontier gets a section
         assert f"## {name}" in page
     assert "![qp-v1: runs against the frontier](f.png)" in page and "discriminat" in page
-    # sea-v1 on its regulation yardstick: the page names the metric, and says its floor is zero
-    assert "its yardstick is `regulation_mse`" in page and page.count("zero to the solver's precision") == 1
+    # sea-v1 and its faithful twin on their regulation yardstick: the page names the metric, and says
+    # their floors are zero (the only stored cases whose floor is)
+    assert "its yardstick is `regulation_mse`" in page and page.count("zero to the solver's precision") == 2
     assert "computed in the full (release) profile" not in page
     # the fast profile computes no causal reference: the page says where it is, and no case claims one
     fast = frontier_page(study, {k: v[2] for k, v in frontiers.items()}, verdicts, causal=None)

@@ -122,13 +122,13 @@ def frontier_cases() -> dict:
 STORED_MOVES = tuple(f"move-{s:g}-v1" for s in MOVE_SIZES)
 #: The faithful twins (:data:`~studies.experiment.scenarios.HEADLINE_PAIRS`) with a stored fast-grid frontier.
 STORED_TWINS = ("move-0.3-faithful-v1", "move-0.6-faithful-v1", "move-1.2-faithful-v1", "move-2-faithful-v1",
-                "move-3-faithful-v1", "actuator-faithful-v1")
+                "move-3-faithful-v1", "actuator-faithful-v1", "sea-faithful-v1")
 #: The grid of the causal plans: the fast grid's weights, no sway bound (the calm run's frontier
 #: without the bounded points).
 CAUSAL_GRID = FrontierGrid(activity_weights=FAST_GRID.activity_weights, sway_fractions=(), starts=1)
 #: The frontier cases whose calm plan (on :data:`CAUSAL_GRID`) is stored in ``docs/frontiers_fast.json``
 #: (:func:`causal_cases`): their causal reference needs replays only.
-CAUSAL_PLANS = ("sea-v1", "sea-stand-in-v1")
+CAUSAL_PLANS = ("sea-v1", "sea-stand-in-v1", "sea-faithful-v1")
 
 
 def calm_scenario(scenario: Scenario) -> Scenario:
