@@ -83,8 +83,9 @@ def test_samplers_find_the_known_optimum_of_a_quadratic_in_the_lqr_log_weights(s
 
 
 def test_a_kept_tpe_sampler_seeded_per_trial_draws_what_a_fresh_sampler_per_trial_draws(monkeypatch):
-    """The TPE sampler is kept and reseeded per slot (schedule._reseed); building a fresh seeded
-    one per trial (the independent reference) gives the very same 25 trials (15 past start-up)."""
+    """The TPE sampler is kept and reseeded per slot (schedule._reseed), with its caches
+    (schedule._kept); building a fresh stock one per trial (the independent reference) gives the
+    very same 25 trials (15 past start-up)."""
     from studies.tuning import schedule
 
     star = {"position": 0.2, "velocity": 3.0, "modal": 1.5, "modal_rate": 0.3}
@@ -95,9 +96,45 @@ def test_a_kept_tpe_sampler_seeded_per_trial_draws_what_a_fresh_sampler_per_tria
     tuning = small_tuning(controllers=("lqr",), trials=25)
     kept = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
     monkeypatch.setattr(schedule, "_reseed", lambda sampler, seed: False)
+    monkeypatch.setattr(schedule, "_kept", lambda sampler: sampler)
     fresh = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
     assert len(kept) == 25 and [t.params for t in kept] == [t.params for t in fresh]
     assert len({tuple(sorted(t.params.items())) for t in kept}) == 25
+
+
+def test_a_kept_tpe_samplers_observations_and_search_space_are_optunas():
+    """schedule._kept: the cached internal representation of the trials equals Optuna's own
+    (values and dtypes: floats, ints, choices, a trial without every parameter skipped, a
+    running one computed afresh), before and after more trials, and the intersection search
+    space is Optuna's, a copy."""
+    from studies.tuning import schedule
+
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=3))
+    ours = schedule._kept(optuna.samplers.TPESampler(seed=0, multivariate=True))
+    stock = optuna.samplers.TPESampler(seed=0, multivariate=True)
+
+    def objective(trial):
+        x = trial.suggest_float("x", 1e-3, 1.0, log=True)
+        n = trial.suggest_int("n", 1, 9)
+        c = trial.suggest_categorical("c", [True, "b", 3.0])
+        if trial.number % 4 == 1:
+            return x
+        return x + n + (c == "b") + trial.suggest_float("z", -1.0, 1.0)
+
+    for rounds in (6, 5):
+        study.optimize(objective, n_trials=rounds)
+        study.ask().suggest_float("x", 1e-3, 1.0, log=True)  # a running trial
+        space = stock._search_space.calculate(study)
+        got = ours._search_space.calculate(study)
+        assert got == space and all(got[k] is not v for k, v in space.items())
+        assert list(got) == ["c", "n", "x"]
+        trials = study.get_trials(deepcopy=False)
+        for sub in (space, {**space, "z": optuna.distributions.FloatDistribution(-1.0, 1.0)}, {}):
+            want, have = stock._get_internal_repr(trials, sub, study), ours._get_internal_repr(trials, sub, study)
+            assert want.keys() == have.keys()
+            for k in want:
+                assert have[k].dtype == want[k].dtype and np.array_equal(have[k], want[k])
+                assert 0 < len(have[k]) == sum(sub.keys() <= t.params.keys() for t in trials) < len(trials)
 
 
 def test_compiled_truncnorm_equals_optunas_own_functions_bit_for_bit():

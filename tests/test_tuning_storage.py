@@ -144,7 +144,7 @@ def test_a_batch_is_one_append_and_a_storage_never_reads_back_its_own_appends(tm
         x = trial.suggest_float("x", 0.0, 1.0)
         y = trial.suggest_int("y", 0, 9)
         assert path.stat().st_size == size and study.trials[0].params == {"x": x, "y": y}  # replayed from memory
-    assert one and len(writes) == 1 and writes[0].count(b"\n") == 4  # trial, attribute, two parameters
+    assert one and len(writes) == 1 and writes[0].count(b"\n") == 1  # the trial created with its attribute and parameters
     study.tell(trial, x + y)
     assert len(writes) == 2 and path.stat().st_size == size + sum(map(len, writes))
     assert reads == []
@@ -205,3 +205,67 @@ def test_a_batch_over_a_line_the_reader_could_not_take_is_no_batch(tmp_path):
         fd = os.open(str(path) + ".lock", os.O_RDWR)  # the lock is not held meanwhile: another descriptor takes it
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         os.close(fd)
+
+
+def test_a_batch_writes_a_new_trial_as_one_creation_log_that_stock_optuna_replays_as_its_writer_holds_it(tmp_path):
+    """A trial created in a batch is written with its attributes and parameters in its creation log
+    (up to the first other operation); an enqueued trial, a batch left by an exception and an
+    operation refused inside are written as they were made. Optuna's own storage on the file
+    replays every trial equal to the writer's, and so does a fresh one of ours."""
+    from optuna.distributions import FloatDistribution
+    from optuna.storages.journal import JournalFileBackend
+
+    path = tmp_path / "s.journal"
+    st = open_storage(journal_url(path))
+    study = optuna.create_study(study_name="s", storage=st)
+    sizes = [path.read_bytes().count(b"\n")]
+
+    def lines():
+        sizes.append(path.read_bytes().count(b"\n"))
+        return sizes[-1] - sizes[-2]
+
+    with batched(st):
+        t = study.ask()
+        t.set_user_attr("worker", "w")
+        t.set_user_attr("nested", {"a": [1, 2.5], "b": None})
+        st.set_trial_system_attr(t._trial_id, "s", "x")
+        t.suggest_float("x", 0.0, 1.0)
+        t.suggest_int("n", 1, 9, log=True)
+        t.suggest_categorical("c", [True, "two", 3.0])
+    assert lines() == 1
+    study.tell(t, 1.0)
+    assert lines() == 1
+    with batched(st):  # folded up to the state change, which stays a log of its own
+        t = study.ask()
+        t.suggest_float("x", 0.0, 1.0)
+        st.set_trial_user_attr(t._trial_id, "surplus", True)
+        st.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
+    assert lines() == 2
+    study.enqueue_trial({"x": 0.5}, user_attrs={"slot": 2})
+    lines()
+    with batched(st):  # an enqueued trial: popped, not created here
+        t = study.ask()
+        t.suggest_float("x", 0.0, 1.0)
+    assert lines() == 2
+    study.tell(t, 2.0)
+    lines()
+    with batched(st):  # an operation refused inside (another kind of distribution for x): as made
+        t = study.ask()
+        with pytest.raises(ValueError):
+            t.suggest_categorical("x", ["a", "b"])
+        t.suggest_float("y", 0.0, 1.0)
+    assert lines() == 3 and "x" not in study.trials[-1].params
+    with pytest.raises(RuntimeError), batched(st):  # left by an exception: as made
+        t = study.ask()
+        t.suggest_float("x", 0.0, 1.0)
+        raise RuntimeError
+    assert lines() == 2
+    assert study.trials[1].user_attrs == {"surplus": True} and study.trials[0].system_attrs == {"s": "x"}
+    assert study.trials[0].distributions["n"] == optuna.distributions.IntDistribution(1, 9, log=True)
+    assert isinstance(study.trials[0].distributions["x"], FloatDistribution)
+    stock = optuna.storages.JournalStorage(JournalFileBackend(str(path)))
+    assert optuna.load_study(study_name="s", storage=stock).trials == study.trials
+    assert optuna.load_study(study_name="s", storage=open_storage(journal_url(path))).trials == study.trials
+    other = optuna.load_study(study_name="s", storage=open_storage(journal_url(path)))
+    other.enqueue_trial({"x": 0.25})  # another writer after the batches: read from the file
+    assert len(study.trials) == 6 and study.trials[-1].state.name == "WAITING"

@@ -24,11 +24,16 @@ Imports Optuna: import it where trials run, not at package import.
 
 from __future__ import annotations
 
+import copy
+import functools
 import os
 import socket
 import threading
 
+import numpy as np
 import optuna
+from optuna.search_space import IntersectionSearchSpace
+from optuna.search_space.intersection import _calculate as _intersection  # Optuna's (private) update of it
 from optuna.trial import TrialState
 
 from ..experiment import run_seed
@@ -106,12 +111,12 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
 
     def __init__(self, make, seed: int) -> None:
         self._make, self._seed = make, seed
-        self._inner = make(seed)
+        self._inner = _kept(make(seed))
 
     def before_trial(self, study, trial) -> None:
         seed = run_seed(self._seed, trial_slot(study, trial))
         if not _reseed(self._inner, seed):
-            self._inner = self._make(seed)
+            self._inner = _kept(self._make(seed))
         self._inner.before_trial(study, trial)
 
     def infer_relative_search_space(self, study, trial):
@@ -130,6 +135,58 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
 
     def reseed_rng(self) -> None:
         self._inner.reseed_rng()
+
+
+def _kept(sampler):
+    """``sampler``, a TPE sampler given two caches that do not change its draws: its
+    intersection search space hands out a shallow copy of itself (the distributions hold only
+    numbers and tuples; Optuna deep-copies it per trial), and each finished trial's parameters
+    in their internal representation are computed once (:func:`_internal_repr`), not once per
+    later trial. Any other kind is returned as it is."""
+    from optuna.samplers import TPESampler
+
+    if type(sampler) is TPESampler and type(sampler._search_space) is IntersectionSearchSpace:
+        sampler._search_space.__class__ = _ShallowIntersectionSearchSpace
+        sampler._get_internal_repr = functools.partial(_internal_repr, sampler, {})
+    return sampler
+
+
+class _ShallowIntersectionSearchSpace(IntersectionSearchSpace):
+    """Optuna's :class:`~optuna.search_space.IntersectionSearchSpace`, its result a shallow copy."""
+
+    def calculate(self, study, use_cache: bool = False) -> dict:
+        if self._study_id is None:
+            self._study_id = study._study_id
+        elif self._study_id != study._study_id:
+            raise ValueError("`IntersectionSearchSpace` cannot handle multiple studies.")
+        self._search_space, self._cached_trial_number = _intersection(
+            study._get_trials(deepcopy=False, use_cache=use_cache), self._include_pruned, self._search_space,
+            self._cached_trial_number)
+        return {name: copy.copy(d) for name, d in sorted((self._search_space or {}).items(), key=lambda x: x[0])}
+
+
+def _internal_repr(sampler, cache: dict, trials, search_space: dict, study) -> dict:
+    """``TPESampler._get_internal_repr`` (the observations ``{name: array}`` of ``trials`` in
+    ``search_space``) with a finished trial's row computed once per search space: a finished
+    trial's parameters never change. ``cache`` holds the rows by trial id for one storage, study
+    and search space (another empties it)."""
+    space = tuple(search_space.items())
+    if cache.get("storage") is not study._storage or cache.get("study") != study._study_id or cache.get("space") != space:
+        cache.clear()
+        cache.update(storage=study._storage, study=study._study_id, space=space, rows={})
+    rows, names, found = cache["rows"], search_space.keys(), []
+    for trial in trials:
+        finished = trial.state.is_finished()
+        row = rows.get(trial._trial_id) if finished else None
+        if row is None:
+            params = sampler._get_params(trial, study)
+            row = tuple(d.to_internal_repr(params[n]) for n, d in space) if names <= params.keys() else ()
+            if finished:
+                rows[trial._trial_id] = row
+        if row:
+            found.append(row)
+    columns = zip(*found) if found else ([] for _ in space)
+    return {name: np.asarray(list(column)) for (name, _), column in zip(space, columns)}
 
 
 def _reseed(sampler, seed: int) -> bool:

@@ -23,6 +23,7 @@ Imports Optuna: import it where a storage is opened, not at package import.
 from __future__ import annotations
 
 import contextlib
+import enum
 import fcntl
 import itertools
 import json
@@ -131,7 +132,7 @@ class RepairingJournalBackend(JournalFileBackend):
         self._fd = self._fd_pid = None
         self._read_to = 0  # logs handed to the reader (they end at _log_number_offset[_read_to] when registered)
         self._pending = []  # logs this process appended after those, not yet handed to the reader
-        self._batch = None  # the lines of a batch not yet written (bytearray), in batch()
+        self._batch = None  # the logs of a batch not yet written, in batch()
 
     def __del__(self, _close=_close_own) -> None:
         _close(self._fd, self._fd_pid)
@@ -182,29 +183,30 @@ class RepairingJournalBackend(JournalFileBackend):
             os.ftruncate(fd, end)
         return end
 
-    def _keep(self, lines: list) -> None:
-        """Keep the logs of ``lines`` (written at the end of what the reader has, nothing between)
+    def _keep(self, logs: list, lines: list) -> None:
+        """Keep ``logs`` (their ``lines`` written at the end of what the reader has, nothing between)
         for the reader, and register where each ends."""
         n = self._read_to + len(self._pending)
         offsets = self._log_number_offset
         for line in lines:
             offsets[n + 1] = offsets[n] + len(line)
             n += 1
-        self._pending += [json.loads(line) for line in lines]
+        self._pending += [_as_read(log, line) for log, line in zip(logs, lines)]
 
     def append_logs(self, logs) -> None:
-        lines = [(json.dumps(log, separators=(",", ":")) + "\n").encode() for log in logs]
-        if self._batch is not None:
-            self._batch += b"".join(lines)
-            self._keep(lines)
+        if self._batch is not None:  # written at the batch's end (folded): the reader gets them now
+            kept = [_as_read(log) for log in logs]
+            self._batch += kept
+            self._pending += kept
             return
+        lines = [_line(log) for log in logs]
         with _held(self._lock):
             fd = self._descriptor()
             end = self._end(fd)
             own = self._log_number_offset.get(self._read_to + len(self._pending)) == end
             _write(fd, b"".join(lines), end)
         if own:
-            self._keep(lines)
+            self._keep(logs, lines)
 
     @contextlib.contextmanager
     def batch(self, storage):
@@ -213,8 +215,11 @@ class RepairingJournalBackend(JournalFileBackend):
         True (False, and no batch, when the file holds a line the reader could not take).
 
         Nobody else appends meanwhile, so the storage's replay of the batch (from memory) is
-        the file's. A process killed inside writes nothing of it: its operations never happened.
-        Reentrant (an inner batch is the outer one's)."""
+        the file's. A trial created inside is written as one creation log holding the
+        attributes and parameters set on it next (:func:`_fold`: Optuna's own log of a trial
+        created with them, which any reader replays to the same trial), so a reader applies
+        one log, not one per parameter. A process killed inside writes nothing of it: its
+        operations never happened. Reentrant (an inner batch is the outer one's)."""
         if self._batch is not None:
             yield True
             return
@@ -223,18 +228,97 @@ class RepairingJournalBackend(JournalFileBackend):
             end = self._end(fd)
             with storage._thread_lock:
                 storage._sync_with_backend()
-                whole = not self._pending and self._log_number_offset.get(self._read_to) == end
+                start = self._read_to
+                whole = not self._pending and self._log_number_offset.get(start) == end
                 if whole:
-                    self._batch = bytearray()
+                    self._batch, first_id = [], len(storage._replay_result._trials)
             if whole:
+                clean = False
                 try:
                     yield True
+                    clean = True
                 finally:
                     with storage._thread_lock:  # the storage's other threads append under it
-                        data, self._batch = bytes(self._batch), None
-                    _write(fd, data, end)
+                        storage._sync_with_backend()  # every log of the batch replayed here
+                        logs, self._batch = self._batch, None
+                        lines = [_line(log) for log in (_fold(logs, first_id, storage._replay_result)
+                                                        if clean else logs)]
+                        # the reader replayed len(logs) logs: number them as the file's lines
+                        storage._replay_result.log_number_read -= len(logs) - len(lines)
+                        offsets, n = self._log_number_offset, start
+                        for line in lines:
+                            offsets[n + 1] = offsets[n] + len(line)
+                            n += 1
+                        self._read_to = n
+                    _write(fd, b"".join(lines), end)
                 return
         yield False
+
+
+_SCALARS = (str, int, float, bool, type(None))
+#: Operations on a trial that :func:`_fold` puts into the log that created it.
+_FOLDED = {5: ("params", "param_name", "param_value_internal"), 8: ("user_attrs", "user_attr", None),
+           9: ("system_attrs", "system_attr", None)}  # op_code: (field of the creation log, key, value)
+
+
+def _line(log: dict) -> bytes:
+    return (json.dumps(log, separators=(",", ":")) + "\n").encode()
+
+
+def _as_read(log: dict, line: bytes | None = None) -> dict:
+    """``log`` as a reader parses it from its line (``json.loads``), without the round trip when
+    json would give it back equal: scalars and one level of plain containers, enums as ints
+    (``op_code``, ``state``); the containers copied, so the caller's objects are not shared."""
+    out = {}
+    for k, v in log.items():
+        t = type(v)
+        if t in _SCALARS:
+            out[k] = v
+        elif isinstance(v, enum.IntEnum):
+            out[k] = int(v)
+        elif t is dict and all(type(a) is str and type(b) in _SCALARS for a, b in v.items()):
+            out[k] = dict(v)
+        elif t is list and all(type(b) in _SCALARS for b in v):
+            out[k] = list(v)
+        else:
+            return json.loads(line if line is not None else _line(log))
+    return out
+
+
+def _fold(logs: list, first_id: int, replay) -> list:
+    """The logs of a batch with every trial created in it (a plain ``CREATE_TRIAL``: running, no
+    template) written as one creation log holding the parameters, user and system attributes
+    then set on it, in order (Optuna's log of a trial created with them, as ``enqueue_trial``
+    writes one). Folding a trial stops at the first other operation (or a parameter set twice),
+    so nothing changes order. ``first_id``: the id of the batch's first created trial. When the
+    storage ``replay`` lacks a folded parameter (its operation was refused inside the batch: a
+    reader skips it), nothing is folded."""
+    out, target, trial_id, folded = [], None, first_id - 1, []
+    for log in logs:
+        op = log["op_code"]
+        if op == 4:
+            trial_id += 1
+            if log.keys() == {"op_code", "worker_id", "study_id", "datetime_start"}:
+                target = {**log, "distributions": {}, "params": {}, "user_attrs": {}, "system_attrs": {}}
+                out.append(target)
+                folded.append((target, trial_id))
+                continue
+        elif (target is not None and op in _FOLDED and log.get("trial_id") == trial_id
+              and log["worker_id"] == target["worker_id"] and log.get("param_name") not in target["params"]):
+            field, key, value = _FOLDED[op]
+            if value is None:
+                target[field].update(log[key])
+            else:
+                target[field][log[key]] = log[value]
+                target["distributions"][log[key]] = log["distribution"]
+            continue
+        target = None
+        out.append(log)
+    for log, trial_id in folded:
+        trial = replay._trials.get(trial_id)
+        if trial is None or not log["params"].keys() <= trial.params.keys():
+            return logs
+    return out
 
 
 def _write(fd: int, data: bytes, end: int) -> None:

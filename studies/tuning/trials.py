@@ -428,7 +428,7 @@ def _evaluate_trial(runner: StudyRunner, trial, values):
         with batched(storage):
             trial.set_user_attr("metrics", {"evaluations": tuning.training.n_runs, "failed": -1})
             seal_trial(storage, trial._trial_id, study.study_name, value, key=runner._key)
-            study.tell(trial, value)
+            _tell(study, trial, value)
         return value, 0, 0.0, ("outside a declared constraint",)
     twin = _evaluated_twin(study, trial.number, values, runner._poll, runner.orphaned)
     if twin is not None:  # parameters evaluated before (NSGA-II re-proposes, or another worker drew them)
@@ -488,8 +488,15 @@ def store_trial(study, storage, trial_id, number, summary: dict, objective: Obje
     with batched(storage):
         storage.set_trial_user_attr(trial_id, "metrics", summary)
         seal_trial(storage, trial_id, study.study_name, value, key=key)  # keyed: a later edit is refused
-        study.tell(number, value)
+        _tell(study, number, value)
     return value
+
+
+def _tell(study, trial, value) -> None:
+    """``study.tell(trial, value)`` without the deep copy of the told trial it returns (unused here)."""
+    from optuna.study._tell import _tell_with_warning
+
+    _tell_with_warning(study, trial, value)
 
 
 def study_values(study) -> list:
