@@ -132,7 +132,7 @@ class RepairingJournalBackend(JournalFileBackend):
         self._fd = self._fd_pid = None
         self._read_to = 0  # logs handed to the reader (they end at _log_number_offset[_read_to] when registered)
         self._pending = []  # logs this process appended after those, not yet handed to the reader
-        self._batch = None  # the logs of a batch not yet written, in batch()
+        self._batch = None  # the logs of a batch not yet written, with their lines when made, in batch()
 
     def __del__(self, _close=_close_own) -> None:
         _close(self._fd, self._fd_pid)
@@ -191,13 +191,13 @@ class RepairingJournalBackend(JournalFileBackend):
         for line in lines:
             offsets[n + 1] = offsets[n] + len(line)
             n += 1
-        self._pending += [_as_read(log, line) for log, line in zip(logs, lines)]
+        self._pending += [_as_read(log, line)[0] for log, line in zip(logs, lines)]
 
     def append_logs(self, logs) -> None:
         if self._batch is not None:  # written at the batch's end (folded): the reader gets them now
             kept = [_as_read(log) for log in logs]
             self._batch += kept
-            self._pending += kept
+            self._pending += [log for log, _ in kept]
             return
         lines = [_line(log) for log in logs]
         with _held(self._lock):
@@ -241,8 +241,8 @@ class RepairingJournalBackend(JournalFileBackend):
                     with storage._thread_lock:  # the storage's other threads append under it
                         storage._sync_with_backend()  # every log of the batch replayed here
                         logs, self._batch = self._batch, None
-                        lines = [_line(log) for log in (_fold(logs, first_id, storage._replay_result)
-                                                        if clean else logs)]
+                        lines = [line or _line(log) for log, line in (_fold(logs, first_id, storage._replay_result)
+                                                                      if clean else logs)]
                         # the reader replayed len(logs) logs: number them as the file's lines
                         storage._replay_result.log_number_read -= len(logs) - len(lines)
                         offsets, n = self._log_number_offset, start
@@ -265,10 +265,11 @@ def _line(log: dict) -> bytes:
     return (json.dumps(log, separators=(",", ":")) + "\n").encode()
 
 
-def _as_read(log: dict, line: bytes | None = None) -> dict:
-    """``log`` as a reader parses it from its line (``json.loads``), without the round trip when
-    json would give it back equal: scalars and one level of plain containers, enums as ints
-    (``op_code``, ``state``); the containers copied, so the caller's objects are not shared."""
+def _as_read(log: dict, line: bytes | None = None) -> tuple:
+    """``(log as a reader parses it from its line, the line or None)``: ``json.loads`` of the line
+    (made here if not given), or without the round trip when json would give the log back
+    equal: scalars and one level of plain containers, enums as ints (``op_code``, ``state``);
+    the containers copied, so the caller's objects are not shared."""
     out = {}
     for k, v in log.items():
         t = type(v)
@@ -281,26 +282,27 @@ def _as_read(log: dict, line: bytes | None = None) -> dict:
         elif t is list and all(type(b) in _SCALARS for b in v):
             out[k] = list(v)
         else:
-            return json.loads(line if line is not None else _line(log))
-    return out
+            line = line or _line(log)
+            return json.loads(line), line
+    return out, line
 
 
 def _fold(logs: list, first_id: int, replay) -> list:
-    """The logs of a batch with every trial created in it (a plain ``CREATE_TRIAL``: running, no
-    template) written as one creation log holding the parameters, user and system attributes
-    then set on it, in order (Optuna's log of a trial created with them, as ``enqueue_trial``
-    writes one). Folding a trial stops at the first other operation (or a parameter set twice),
-    so nothing changes order. ``first_id``: the id of the batch's first created trial. When the
-    storage ``replay`` lacks a folded parameter (its operation was refused inside the batch: a
-    reader skips it), nothing is folded."""
+    """The ``(log, line)`` pairs of a batch with every trial created in it (a plain ``CREATE_TRIAL``:
+    running, no template) written as one creation log (its line None) holding the parameters,
+    user and system attributes then set on it, in order (Optuna's log of a trial created with
+    them, as ``enqueue_trial`` writes one). Folding a trial stops at the first other operation
+    (or a parameter set twice), so nothing changes order. ``first_id``: the id of the batch's
+    first created trial. When the storage ``replay`` lacks a folded parameter (its operation was
+    refused inside the batch: a reader skips it), nothing is folded."""
     out, target, trial_id, folded = [], None, first_id - 1, []
-    for log in logs:
+    for log, line in logs:
         op = log["op_code"]
         if op == 4:
             trial_id += 1
             if log.keys() == {"op_code", "worker_id", "study_id", "datetime_start"}:
                 target = {**log, "distributions": {}, "params": {}, "user_attrs": {}, "system_attrs": {}}
-                out.append(target)
+                out.append((target, None))
                 folded.append((target, trial_id))
                 continue
         elif (target is not None and op in _FOLDED and log.get("trial_id") == trial_id
@@ -313,7 +315,7 @@ def _fold(logs: list, first_id: int, replay) -> list:
                 target["distributions"][log[key]] = log["distribution"]
             continue
         target = None
-        out.append(log)
+        out.append((log, line))
     for log, trial_id in folded:
         trial = replay._trials.get(trial_id)
         if trial is None or not log["params"].keys() <= trial.params.keys():
