@@ -23,16 +23,20 @@ Imports Optuna: import it where a storage is opened, not at package import.
 from __future__ import annotations
 
 import contextlib
+import copy
 import enum
 import fcntl
 import itertools
 import json
 import os
 
+from optuna.distributions import check_distribution_compatibility, distribution_to_json
+from optuna.storages import JournalStorage
 from optuna.storages.journal import JournalFileBackend
+from optuna.storages.journal._storage import JournalOperation
 from optuna.storages.journal._file import BaseJournalFileLock  # the base of Optuna's own file locks (not exported)
 
-__all__ = ["JOURNAL", "HEARTBEAT_INTERVAL", "GRACE_PERIOD", "FlockLock", "RepairingJournalBackend",
+__all__ = ["JOURNAL", "HEARTBEAT_INTERVAL", "GRACE_PERIOD", "FlockLock", "RepairingJournalBackend", "BatchedJournalStorage",
            "journal_url", "open_storage", "creation_lock", "ask_lock", "batched", "is_journal"]
 
 #: Prefix of a journal storage's URL (``journal:/abs/path/study.journal``); internal, never a user's.
@@ -323,6 +327,44 @@ def _fold(logs: list, first_id: int, replay) -> list:
     return out
 
 
+class BatchedJournalStorage(JournalStorage):
+    """Optuna's :class:`~optuna.storages.JournalStorage`, setting a parameter inside a
+    :meth:`RepairingJournalBackend.batch` without the JSON round trip of its distribution.
+
+    The log written is Optuna's; this process applies it with the distribution object itself, by the rules of Optuna's replay
+    (the trial must be running, the distribution compatible with the parameter's first
+    appearance in the study), instead of handing it to the reader and parsing the distribution
+    back. Outside a batch, and for every other operation, it is Optuna's."""
+
+    def set_trial_param(self, trial_id: int, param_name: str, param_value_internal: float, distribution) -> None:
+        backend = self._backend
+        if not isinstance(backend, RepairingJournalBackend) or backend._batch is None:
+            return super().set_trial_param(trial_id, param_name, param_value_internal, distribution)
+        with self._thread_lock:
+            self._sync_with_backend()
+            replay = self._replay_result
+            log = {"op_code": JournalOperation.SET_TRIAL_PARAM, "worker_id": replay.worker_id, "trial_id": trial_id,
+                   "param_name": param_name, "param_value_internal": param_value_internal,
+                   "distribution": distribution_to_json(distribution)}
+            entry = _as_read(log)
+            backend._batch.append(entry)
+            backend._read_to += 1  # read by this process's reader: applied here
+            replay.log_number_read += 1
+            if not replay._trial_exists_and_updatable(trial_id, log):  # raises: the log is this worker's
+                return
+            study_id = replay._trial_id_to_study_id[trial_id]
+            for prev_id in replay._study_id_to_trial_ids[study_id]:
+                prev = replay._trials[prev_id]
+                if param_name in prev.params:
+                    check_distribution_compatibility(prev.distributions[param_name], distribution)
+                    break
+            trial = copy.copy(replay._trials[trial_id])
+            distribution = copy.copy(distribution)  # the reader's own object, as one parsed from the log
+            trial.params = {**trial.params, param_name: distribution.to_external_repr(entry[0]["param_value_internal"])}
+            trial.distributions = {**trial.distributions, param_name: distribution}
+            replay._trials[trial_id] = trial
+
+
 def _write(fd: int, data: bytes, end: int) -> None:
     """Write ``data`` at offset ``end`` of ``fd`` (no fsync: Optuna's backend makes one per append,
     ~6 ms each, ten per trial)."""
@@ -407,7 +449,7 @@ def open_storage(url: str, *, created: bool = False, heartbeat: tuple[int, int] 
     import optuna
 
     if is_journal(url):
-        return optuna.storages.JournalStorage(RepairingJournalBackend(url[len(JOURNAL):]))
+        return BatchedJournalStorage(RepairingJournalBackend(url[len(JOURNAL):]))
     kw = {}
     if url.startswith("sqlite:///"):
         import sqlite3
