@@ -1,9 +1,11 @@
 """Where a tuning's trials live: a journal file per study by default, a database when the user names one.
 
 - **Journal** (the default, ``journal:<path>``): Optuna's :class:`~optuna.storages.JournalStorage`
-  on an append-only file, ``<output>/tuning/<study name>.journal``. A trial costs two appends
-  of a few lines each (:func:`batched`: no ORM, no transaction per attribute), and a process
-  never reads back what it appended itself. Several processes on one machine share it:
+  on an append-only file, ``<output>/tuning/<study name>.journal`` (:class:`BatchedJournalStorage`).
+  A trial costs two appends (:func:`batched`: no ORM, no transaction per attribute): one line
+  creating it with its worker, slot and parameters (Optuna's own log of a trial created with
+  them: stock Optuna reads the file), a few lines for its result; a process never reads back
+  what it appended itself. Several processes on one machine share it:
   appends are serialised by an ``flock`` on ``<file>.lock`` (:class:`FlockLock`), which the kernel
   releases when its holder dies, so a killed worker never leaves a stale lock (Optuna's
   lock-file locks wait out a 30 s grace period), and a line torn by a kill mid-append is cut off
@@ -23,7 +25,6 @@ Imports Optuna: import it where a storage is opened, not at package import.
 from __future__ import annotations
 
 import contextlib
-import copy
 import enum
 import fcntl
 import itertools
@@ -243,17 +244,16 @@ class RepairingJournalBackend(JournalFileBackend):
                     clean = True
                 finally:
                     with storage._thread_lock:  # the storage's other threads append under it
-                        storage._sync_with_backend()  # every log of the batch replayed here
                         logs, self._batch = self._batch, None
-                        lines = [line or _line(log) for log, line in (_fold(logs, first_id, storage._replay_result)
-                                                                      if clean else logs)]
-                        # the reader replayed len(logs) logs: number them as the file's lines
-                        storage._replay_result.log_number_read -= len(logs) - len(lines)
-                        offsets, n = self._log_number_offset, start
-                        for line in lines:
+                        fold = clean and not self._pending  # every log of the batch replayed here
+                        pairs = _fold(logs, first_id, storage._replay_result) if fold else logs
+                        lines = [line or _line(log) for log, line in pairs]
+                        if fold:  # the reader replayed len(logs) logs: number them as the file's lines
+                            storage._replay_result.log_number_read -= len(logs) - len(lines)
+                            self._read_to = start + len(lines)
+                        offsets = self._log_number_offset
+                        for n, line in enumerate(lines, start):
                             offsets[n + 1] = offsets[n] + len(line)
-                            n += 1
-                        self._read_to = n
                     _write(fd, b"".join(lines), end)
                 return
         yield False
@@ -358,11 +358,19 @@ class BatchedJournalStorage(JournalStorage):
                 if param_name in prev.params:
                     check_distribution_compatibility(prev.distributions[param_name], distribution)
                     break
-            trial = copy.copy(replay._trials[trial_id])
-            distribution = copy.copy(distribution)  # the reader's own object, as one parsed from the log
+            trial = _shallow(replay._trials[trial_id])
+            distribution = _shallow(distribution)  # the reader's own object, as one parsed from the log
             trial.params = {**trial.params, param_name: distribution.to_external_repr(entry[0]["param_value_internal"])}
             trial.distributions = {**trial.distributions, param_name: distribution}
             replay._trials[trial_id] = trial
+
+
+def _shallow(obj):
+    """``copy.copy(obj)`` for an object whose state is its ``__dict__`` (Optuna's trials and
+    distributions: no slots, no copy hooks), without the pickle protocol's detour."""
+    out = object.__new__(type(obj))
+    out.__dict__.update(obj.__dict__)
+    return out
 
 
 def _write(fd: int, data: bytes, end: int) -> None:
