@@ -137,6 +137,56 @@ def test_a_kept_tpe_samplers_observations_and_search_space_are_optunas():
                 assert 0 < len(have[k]) == sum(sub.keys() <= t.params.keys() for t in trials) < len(trials)
 
 
+def test_the_kept_tpe_samplers_parzen_kernels_are_optunas_bit_for_bit():
+    """schedule._ColumnsParzenEstimator (every numerical parameter's kernels computed together)
+    builds Optuna's own estimator to the bit: log, linear, integer, stepped and categorical
+    parameters, 0 to 30 observations, tied observations, both clip and end-point rules."""
+    from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
+    from optuna.samplers._tpe.parzen_estimator import _ParzenEstimator, _ParzenEstimatorParameters
+    from optuna.samplers._tpe.sampler import default_weights
+
+    from studies.tuning import schedule
+
+    rng = np.random.default_rng(4)
+    space = {"a": FloatDistribution(1e-3, 10.0, log=True), "b": FloatDistribution(-5.0, 5.0),
+             "c": IntDistribution(1, 9), "d": IntDistribution(1, 64, log=True),
+             "e": CategoricalDistribution([True, "x", 3.0]), "f": FloatDistribution(0.0, 1.0, step=0.1)}
+
+    def draw(n):
+        obs = {"a": np.exp(rng.uniform(np.log(1e-3), np.log(10.0), n)), "b": rng.uniform(-5, 5, n),
+               "c": rng.integers(1, 10, n).astype(float), "d": rng.integers(1, 65, n).astype(float),
+               "e": rng.integers(0, 3, n), "f": np.round(rng.uniform(0, 10, n)) / 10}
+        for v in obs.values():
+            v[1:3] = v[0]  # ties (and a repeated point)
+        return obs
+
+    def flat(estimator):
+        m = estimator._mixture_distribution
+        return [m.weights] + [(type(d), *d) for d in m.distributions]
+
+    for magic in (True, False):
+        for endpoints in (True, False):
+            parameters = _ParzenEstimatorParameters(1.0, magic, endpoints, default_weights, True)
+            for n in (0, 1, 2, 3, 4, 7, 30):
+                obs = {k: v[:n] for k, v in draw(max(n, 3)).items()}
+                for sub in (space, {k: space[k] for k in "ab"}):
+                    got = flat(schedule._ColumnsParzenEstimator({k: obs[k] for k in sub}, sub, parameters))
+                    want = flat(_ParzenEstimator({k: obs[k] for k in sub}, sub, parameters))
+                    assert len(got) == len(want)
+                    for g, w in zip(got, want):
+                        if isinstance(w, np.ndarray):
+                            assert g.dtype == w.dtype and np.array_equal(g.view(np.int64), w.view(np.int64))
+                            continue
+                        assert len(g) == len(w) and g[0] is w[0]
+                        for x, y in zip(g[1:], w[1:]):
+                            if isinstance(y, np.ndarray):
+                                assert x.dtype == y.dtype and x.shape == y.shape
+                                assert np.array_equal(x.view(np.int64), y.view(np.int64)) if y.dtype == float \
+                                    else np.array_equal(x, y)
+                            else:
+                                assert x == y and type(x) is type(y)
+
+
 def test_compiled_truncnorm_equals_optunas_own_functions_bit_for_bit():
     """studies.tuning.tpe_kernels: the compiled log-ndtr and erf give Optuna's bits on every branch
     (edges, NaN, +-inf, the series below -20 left to Optuna's scalar function), any shape and stride."""

@@ -32,6 +32,12 @@ import threading
 
 import numpy as np
 import optuna
+from optuna.distributions import CategoricalDistribution
+from optuna.samplers._tpe.parzen_estimator import EPS, _ParzenEstimator
+from optuna.samplers._tpe.probability_distributions import (_BatchedDiscreteTruncLogNormDistributions,
+                                                            _BatchedDiscreteTruncNormDistributions,
+                                                            _BatchedTruncLogNormDistributions,
+                                                            _BatchedTruncNormDistributions)
 from optuna.search_space import IntersectionSearchSpace
 from optuna.search_space.intersection import _calculate as _intersection  # Optuna's (private) update of it
 from optuna.trial import TrialState
@@ -138,16 +144,19 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
 
 
 def _kept(sampler):
-    """``sampler``, a TPE sampler given two caches that do not change its draws: its
-    intersection search space hands out a shallow copy of itself (the distributions hold only
-    numbers and tuples; Optuna deep-copies it per trial), and each finished trial's parameters
-    in their internal representation are computed once (:func:`_internal_repr`), not once per
-    later trial. Any other kind is returned as it is."""
+    """``sampler``, a TPE sampler made cheaper without changing its draws: its intersection
+    search space hands out a shallow copy of itself (the distributions hold only numbers and
+    tuples; Optuna deep-copies it per trial), each finished trial's parameters in their internal
+    representation are computed once (:func:`_internal_repr`), not once per later trial, and its
+    Parzen estimators compute the kernels of all numerical parameters together
+    (:class:`_ColumnsParzenEstimator`). Any other kind is returned as it is."""
     from optuna.samplers import TPESampler
 
     if type(sampler) is TPESampler and type(sampler._search_space) is IntersectionSearchSpace:
         sampler._search_space.__class__ = _ShallowIntersectionSearchSpace
         sampler._get_internal_repr = functools.partial(_internal_repr, sampler, {})
+        if sampler._parzen_estimator_cls is _ParzenEstimator:
+            sampler._parzen_estimator_cls = _ColumnsParzenEstimator
     return sampler
 
 
@@ -187,6 +196,77 @@ def _internal_repr(sampler, cache: dict, trials, search_space: dict, study) -> d
             found.append(row)
     columns = zip(*found) if found else ([] for _ in space)
     return {name: np.asarray(list(column)) for (name, _), column in zip(space, columns)}
+
+
+class _ColumnsParzenEstimator(_ParzenEstimator):
+    """Optuna's Parzen estimator with the kernels of every numerical parameter computed together
+    (:func:`_numerical_kernels`) instead of one parameter at a time: the same operations on the
+    same numbers, element by element, so the same kernels."""
+
+    def __init__(self, observations, search_space, parameters, predetermined_weights=None) -> None:
+        self._kernels = _numerical_kernels(observations, search_space, parameters)
+        super().__init__(observations, search_space, parameters, predetermined_weights)
+        del self._kernels
+
+    def _calculate_distributions(self, observations, param_name, search_space, parameters):
+        kernels = self._kernels.get(param_name)
+        if kernels is None:
+            return super()._calculate_distributions(observations, param_name, search_space, parameters)
+        return kernels
+
+
+def _numerical_kernels(observations: dict, search_space: dict, parameters) -> dict:
+    """``{name: kernels}`` of the numerical parameters, as Optuna's
+    ``_ParzenEstimator._calculate_numerical_distributions`` makes them one parameter at a time:
+    the bounds widened by half a step, logarithms of the same column views of the same matrix,
+    each column sorted by the same ``argsort``, the neighbour distances, the end-point rule, the
+    clip to ``[(high - low) / min(100, n + 2), high - low]`` (or ``EPS``), the prior kernel
+    appended. Empty (Optuna's path) without observations or numerical parameters."""
+    names = [p for p, d in search_space.items() if not isinstance(d, CategoricalDistribution)]
+    n = len(next(iter(observations.values()))) if observations else 0
+    if not names or not n:
+        return {}
+    columns = np.array([observations[p] for p in search_space]).T  # Optuna's matrix: its columns, its views
+    index = {p: i for i, p in enumerate(search_space)}
+    mus, lows, highs = [], [], []
+    for p in names:
+        d, column = search_space[p], columns[:, index[p]]
+        low, high = d.low, d.high
+        if d.step is not None:
+            low -= d.step / 2
+            high += d.step / 2
+        if d.log:
+            column, low, high = np.log(column), np.log(low), np.log(high)
+        mus.append(column)
+        lows.append(low)
+        highs.append(high)
+    mu = np.stack(mus, axis=1)
+    order = np.argsort(mu, axis=0)
+    ends = np.empty((n + 2, len(names)), dtype=float)
+    ends[0], ends[-1] = lows, highs
+    ends[1:-1] = np.take_along_axis(mu, order, axis=0)
+    sorted_sigmas = np.maximum(ends[1:-1] - ends[0:-2], ends[2:] - ends[1:-1])
+    if not parameters.consider_endpoints and ends.shape[0] >= 4:
+        sorted_sigmas[0] = ends[2] - ends[1]
+        sorted_sigmas[-1] = ends[-2] - ends[-3]
+    sigma = np.empty_like(sorted_sigmas)
+    np.put_along_axis(sigma, order, sorted_sigmas, axis=0)  # back in observation order
+    low, high = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
+    width = high - low
+    floor = width / min(100.0, 1.0 + (n + 1)) if parameters.consider_magic_clip else np.full_like(width, EPS)
+    mu_all, sigma_all = np.empty((len(names), n + 1)), np.empty((len(names), n + 1))  # a row per parameter
+    mu_all[:, :n], mu_all[:, n] = mu.T, 0.5 * (low + high)  # the prior kernel last
+    sigma_all[:, :n], sigma_all[:, n] = np.clip(sigma, floor, width).T, width
+    out = {}
+    for j, p in enumerate(names):
+        d, m, s = search_space[p], mu_all[j], sigma_all[j]
+        if d.step is None:
+            out[p] = (_BatchedTruncLogNormDistributions if d.log else _BatchedTruncNormDistributions)(
+                m, s, d.low, d.high)
+        else:
+            out[p] = (_BatchedDiscreteTruncLogNormDistributions if d.log else _BatchedDiscreteTruncNormDistributions)(
+                m, s, d.low, d.high, d.step)
+    return out
 
 
 def _reseed(sampler, seed: int) -> bool:
