@@ -144,7 +144,7 @@ def test_a_batch_is_one_append_and_a_storage_never_reads_back_its_own_appends(tm
         x = trial.suggest_float("x", 0.0, 1.0)
         y = trial.suggest_int("y", 0, 9)
         assert path.stat().st_size == size and study.trials[0].params == {"x": x, "y": y}  # replayed from memory
-    assert one and len(writes) == 1 and writes[0].count(b"\n") == 1  # the trial created with its attribute and parameters
+    assert one and len(writes) == 1 and writes[0].count(b"\n") == 1  # the trial created with its attribute, parameters
     study.tell(trial, x + y)
     assert len(writes) == 2 and path.stat().st_size == size + sum(map(len, writes))
     assert reads == []

@@ -472,11 +472,14 @@ def test_a_survivor_takes_over_the_judgement_of_a_killed_claimer_and_writes_the_
                 if "waiting for it" in line:
                     waiting.set()
 
-        threading.Thread(target=watch, daemon=True).start()
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
         assert waiting.wait(300), "".join(err)[-3000:]
         claimer.kill()
         claimer.wait(10)
-        out = survivor.communicate(timeout=300)[0]
+        survivor.wait(300)  # its few stdout lines fit the pipe; stderr is the watcher's alone
+        out = survivor.stdout.read()  # (communicate() would race the watcher for stderr's lines)
+        watcher.join(60)
     finally:
         _kill_all([p for p in (claimer, survivor) if p is not None])
     assert survivor.returncode == 0 and "wrote " in out, "".join(err)[-3000:]

@@ -180,7 +180,8 @@ def _internal_repr(sampler, cache: dict, trials, search_space: dict, study) -> d
     trial's parameters never change. ``cache`` holds the rows by trial id for one storage, study
     and search space (another empties it)."""
     space = tuple(search_space.items())
-    if cache.get("storage") is not study._storage or cache.get("study") != study._study_id or cache.get("space") != space:
+    if (cache.get("storage") is not study._storage or cache.get("study") != study._study_id
+            or cache.get("space") != space):
         cache.clear()
         cache.update(storage=study._storage, study=study._study_id, space=space, rows={})
     rows, names, found = cache["rows"], search_space.keys(), []

@@ -37,7 +37,8 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.storages.journal._storage import JournalOperation
 from optuna.storages.journal._file import BaseJournalFileLock  # the base of Optuna's own file locks (not exported)
 
-__all__ = ["JOURNAL", "HEARTBEAT_INTERVAL", "GRACE_PERIOD", "FlockLock", "RepairingJournalBackend", "BatchedJournalStorage",
+__all__ = ["JOURNAL", "HEARTBEAT_INTERVAL", "GRACE_PERIOD", "FlockLock", "RepairingJournalBackend",
+           "BatchedJournalStorage",
            "journal_url", "open_storage", "creation_lock", "ask_lock", "batched", "is_journal"]
 
 #: Prefix of a journal storage's URL (``journal:/abs/path/study.journal``); internal, never a user's.
@@ -331,10 +332,10 @@ class BatchedJournalStorage(JournalStorage):
     """Optuna's :class:`~optuna.storages.JournalStorage`, setting a parameter inside a
     :meth:`RepairingJournalBackend.batch` without the JSON round trip of its distribution.
 
-    The log written is Optuna's; this process applies it with the distribution object itself, by the rules of Optuna's replay
-    (the trial must be running, the distribution compatible with the parameter's first
-    appearance in the study), instead of handing it to the reader and parsing the distribution
-    back. Outside a batch, and for every other operation, it is Optuna's."""
+    The log written is Optuna's; this process applies it with the distribution object itself,
+    by the rules of Optuna's replay (the trial must be running, the distribution compatible with
+    the parameter's first appearance in the study), instead of handing it to the reader and
+    parsing the distribution back. Outside a batch, and for every other operation, it is Optuna's."""
 
     def set_trial_param(self, trial_id: int, param_name: str, param_value_internal: float, distribution) -> None:
         backend = self._backend
