@@ -83,8 +83,9 @@ def test_samplers_find_the_known_optimum_of_a_quadratic_in_the_lqr_log_weights(s
 
 
 def test_a_kept_tpe_sampler_seeded_per_trial_draws_what_a_fresh_sampler_per_trial_draws(monkeypatch):
-    """The TPE sampler is kept and reseeded per slot (schedule._reseed); building a fresh seeded
-    one per trial (the independent reference) gives the very same 25 trials (15 past start-up)."""
+    """The TPE sampler is kept and reseeded per slot (schedule._reseed), with its caches
+    (schedule._kept); building a fresh stock one per trial (the independent reference) gives the
+    very same 25 trials (15 past start-up)."""
     from studies.tuning import schedule
 
     star = {"position": 0.2, "velocity": 3.0, "modal": 1.5, "modal_rate": 0.3}
@@ -95,9 +96,95 @@ def test_a_kept_tpe_sampler_seeded_per_trial_draws_what_a_fresh_sampler_per_tria
     tuning = small_tuning(controllers=("lqr",), trials=25)
     kept = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
     monkeypatch.setattr(schedule, "_reseed", lambda sampler, seed: False)
+    monkeypatch.setattr(schedule, "_kept", lambda sampler: sampler)
     fresh = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
     assert len(kept) == 25 and [t.params for t in kept] == [t.params for t in fresh]
     assert len({tuple(sorted(t.params.items())) for t in kept}) == 25
+
+
+def test_a_kept_tpe_samplers_observations_and_search_space_are_optunas():
+    """schedule._kept: the cached internal representation of the trials equals Optuna's own
+    (values and dtypes: floats, ints, choices, a trial without every parameter skipped, a
+    running one computed afresh), before and after more trials, and the intersection search
+    space is Optuna's, a copy."""
+    from studies.tuning import schedule
+
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=3))
+    ours = schedule._kept(optuna.samplers.TPESampler(seed=0, multivariate=True))
+    stock = optuna.samplers.TPESampler(seed=0, multivariate=True)
+
+    def objective(trial):
+        x = trial.suggest_float("x", 1e-3, 1.0, log=True)
+        n = trial.suggest_int("n", 1, 9)
+        c = trial.suggest_categorical("c", [True, "b", 3.0])
+        if trial.number % 4 == 1:
+            return x
+        return x + n + (c == "b") + trial.suggest_float("z", -1.0, 1.0)
+
+    for rounds in (6, 5):
+        study.optimize(objective, n_trials=rounds)
+        study.ask().suggest_float("x", 1e-3, 1.0, log=True)  # a running trial
+        space = stock._search_space.calculate(study)
+        got = ours._search_space.calculate(study)
+        assert got == space and all(got[k] is not v for k, v in space.items())
+        assert list(got) == ["c", "n", "x"]
+        trials = study.get_trials(deepcopy=False)
+        for sub in (space, {**space, "z": optuna.distributions.FloatDistribution(-1.0, 1.0)}, {}):
+            want, have = stock._get_internal_repr(trials, sub, study), ours._get_internal_repr(trials, sub, study)
+            assert want.keys() == have.keys()
+            for k in want:
+                assert have[k].dtype == want[k].dtype and np.array_equal(have[k], want[k])
+                assert 0 < len(have[k]) == sum(sub.keys() <= t.params.keys() for t in trials) < len(trials)
+
+
+def test_the_kept_tpe_samplers_parzen_kernels_are_optunas_bit_for_bit():
+    """schedule._ColumnsParzenEstimator (every numerical parameter's kernels computed together)
+    builds Optuna's own estimator to the bit: log, linear, integer, stepped and categorical
+    parameters, 0 to 30 observations, tied observations, both clip and end-point rules."""
+    from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
+    from optuna.samplers._tpe.parzen_estimator import _ParzenEstimator, _ParzenEstimatorParameters
+    from optuna.samplers._tpe.sampler import default_weights
+
+    from studies.tuning import schedule
+
+    rng = np.random.default_rng(4)
+    space = {"a": FloatDistribution(1e-3, 10.0, log=True), "b": FloatDistribution(-5.0, 5.0),
+             "c": IntDistribution(1, 9), "d": IntDistribution(1, 64, log=True),
+             "e": CategoricalDistribution([True, "x", 3.0]), "f": FloatDistribution(0.0, 1.0, step=0.1)}
+
+    def draw(n):
+        obs = {"a": np.exp(rng.uniform(np.log(1e-3), np.log(10.0), n)), "b": rng.uniform(-5, 5, n),
+               "c": rng.integers(1, 10, n).astype(float), "d": rng.integers(1, 65, n).astype(float),
+               "e": rng.integers(0, 3, n), "f": np.round(rng.uniform(0, 10, n)) / 10}
+        for v in obs.values():
+            v[1:3] = v[0]  # ties (and a repeated point)
+        return obs
+
+    def flat(estimator):
+        m = estimator._mixture_distribution
+        return [m.weights] + [(type(d), *d) for d in m.distributions]
+
+    for magic in (True, False):
+        for endpoints in (True, False):
+            parameters = _ParzenEstimatorParameters(1.0, magic, endpoints, default_weights, True)
+            for n in (0, 1, 2, 3, 4, 7, 30):
+                obs = {k: v[:n] for k, v in draw(max(n, 3)).items()}
+                for sub in (space, {k: space[k] for k in "ab"}):
+                    got = flat(schedule._ColumnsParzenEstimator({k: obs[k] for k in sub}, sub, parameters))
+                    want = flat(_ParzenEstimator({k: obs[k] for k in sub}, sub, parameters))
+                    assert len(got) == len(want)
+                    for g, w in zip(got, want):
+                        if isinstance(w, np.ndarray):
+                            assert g.dtype == w.dtype and np.array_equal(g.view(np.int64), w.view(np.int64))
+                            continue
+                        assert len(g) == len(w) and g[0] is w[0]
+                        for x, y in zip(g[1:], w[1:]):
+                            if isinstance(y, np.ndarray):
+                                assert x.dtype == y.dtype and x.shape == y.shape
+                                assert np.array_equal(x.view(np.int64), y.view(np.int64)) if y.dtype == float \
+                                    else np.array_equal(x, y)
+                            else:
+                                assert x == y and type(x) is type(y)
 
 
 def test_compiled_truncnorm_equals_optunas_own_functions_bit_for_bit():

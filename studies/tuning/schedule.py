@@ -24,11 +24,22 @@ Imports Optuna: import it where trials run, not at package import.
 
 from __future__ import annotations
 
+import copy
+import functools
 import os
 import socket
 import threading
 
+import numpy as np
 import optuna
+from optuna.distributions import CategoricalDistribution
+from optuna.samplers._tpe.parzen_estimator import EPS, _ParzenEstimator
+from optuna.samplers._tpe.probability_distributions import (_BatchedDiscreteTruncLogNormDistributions,
+                                                            _BatchedDiscreteTruncNormDistributions,
+                                                            _BatchedTruncLogNormDistributions,
+                                                            _BatchedTruncNormDistributions)
+from optuna.search_space import IntersectionSearchSpace
+from optuna.search_space.intersection import _calculate as _intersection  # Optuna's (private) update of it
 from optuna.trial import TrialState
 
 from ..experiment import run_seed
@@ -106,12 +117,12 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
 
     def __init__(self, make, seed: int) -> None:
         self._make, self._seed = make, seed
-        self._inner = make(seed)
+        self._inner = _kept(make(seed))
 
     def before_trial(self, study, trial) -> None:
         seed = run_seed(self._seed, trial_slot(study, trial))
         if not _reseed(self._inner, seed):
-            self._inner = self._make(seed)
+            self._inner = _kept(self._make(seed))
         self._inner.before_trial(study, trial)
 
     def infer_relative_search_space(self, study, trial):
@@ -130,6 +141,133 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
 
     def reseed_rng(self) -> None:
         self._inner.reseed_rng()
+
+
+def _kept(sampler):
+    """``sampler``, a TPE sampler made cheaper without changing its draws: its intersection
+    search space hands out a shallow copy of itself (the distributions hold only numbers and
+    tuples; Optuna deep-copies it per trial), each finished trial's parameters in their internal
+    representation are computed once (:func:`_internal_repr`), not once per later trial, and its
+    Parzen estimators compute the kernels of all numerical parameters together
+    (:class:`_ColumnsParzenEstimator`). Any other kind is returned as it is."""
+    from optuna.samplers import TPESampler
+
+    if type(sampler) is TPESampler and type(sampler._search_space) is IntersectionSearchSpace:
+        sampler._search_space.__class__ = _ShallowIntersectionSearchSpace
+        sampler._get_internal_repr = functools.partial(_internal_repr, sampler, {})
+        if sampler._parzen_estimator_cls is _ParzenEstimator:
+            sampler._parzen_estimator_cls = _ColumnsParzenEstimator
+    return sampler
+
+
+class _ShallowIntersectionSearchSpace(IntersectionSearchSpace):
+    """Optuna's :class:`~optuna.search_space.IntersectionSearchSpace`, its result a shallow copy."""
+
+    def calculate(self, study, use_cache: bool = False) -> dict:
+        if self._study_id is None:
+            self._study_id = study._study_id
+        elif self._study_id != study._study_id:
+            raise ValueError("`IntersectionSearchSpace` cannot handle multiple studies.")
+        self._search_space, self._cached_trial_number = _intersection(
+            study._get_trials(deepcopy=False, use_cache=use_cache), self._include_pruned, self._search_space,
+            self._cached_trial_number)
+        return {name: copy.copy(d) for name, d in sorted((self._search_space or {}).items(), key=lambda x: x[0])}
+
+
+def _internal_repr(sampler, cache: dict, trials, search_space: dict, study) -> dict:
+    """``TPESampler._get_internal_repr`` (the observations ``{name: array}`` of ``trials`` in
+    ``search_space``) with a finished trial's row computed once per search space: a finished
+    trial's parameters never change. ``cache`` holds the rows by trial id for one storage, study
+    and search space (another empties it)."""
+    space = tuple(search_space.items())
+    if (cache.get("storage") is not study._storage or cache.get("study") != study._study_id
+            or cache.get("space") != space):
+        cache.clear()
+        cache.update(storage=study._storage, study=study._study_id, space=space, rows={})
+    rows, names, found = cache["rows"], search_space.keys(), []
+    for trial in trials:
+        finished = trial.state.is_finished()
+        row = rows.get(trial._trial_id) if finished else None
+        if row is None:
+            params = sampler._get_params(trial, study)
+            row = tuple(d.to_internal_repr(params[n]) for n, d in space) if names <= params.keys() else ()
+            if finished:
+                rows[trial._trial_id] = row
+        if row:
+            found.append(row)
+    columns = zip(*found) if found else ([] for _ in space)
+    return {name: np.asarray(list(column)) for (name, _), column in zip(space, columns)}
+
+
+class _ColumnsParzenEstimator(_ParzenEstimator):
+    """Optuna's Parzen estimator with the kernels of every numerical parameter computed together
+    (:func:`_numerical_kernels`) instead of one parameter at a time: the same operations on the
+    same numbers, element by element, so the same kernels."""
+
+    def __init__(self, observations, search_space, parameters, predetermined_weights=None) -> None:
+        self._kernels = _numerical_kernels(observations, search_space, parameters)
+        super().__init__(observations, search_space, parameters, predetermined_weights)
+        del self._kernels
+
+    def _calculate_distributions(self, observations, param_name, search_space, parameters):
+        kernels = self._kernels.get(param_name)
+        if kernels is None:
+            return super()._calculate_distributions(observations, param_name, search_space, parameters)
+        return kernels
+
+
+def _numerical_kernels(observations: dict, search_space: dict, parameters) -> dict:
+    """``{name: kernels}`` of the numerical parameters, as Optuna's
+    ``_ParzenEstimator._calculate_numerical_distributions`` makes them one parameter at a time:
+    the bounds widened by half a step, logarithms of the same column views of the same matrix,
+    each column sorted by the same ``argsort``, the neighbour distances, the end-point rule, the
+    clip to ``[(high - low) / min(100, n + 2), high - low]`` (or ``EPS``), the prior kernel
+    appended. Empty (Optuna's path) without observations or numerical parameters."""
+    names = [p for p, d in search_space.items() if not isinstance(d, CategoricalDistribution)]
+    n = len(next(iter(observations.values()))) if observations else 0
+    if not names or not n:
+        return {}
+    columns = np.array([observations[p] for p in search_space]).T  # Optuna's matrix: its columns, its views
+    index = {p: i for i, p in enumerate(search_space)}
+    mus, lows, highs = [], [], []
+    for p in names:
+        d, column = search_space[p], columns[:, index[p]]
+        low, high = d.low, d.high
+        if d.step is not None:
+            low -= d.step / 2
+            high += d.step / 2
+        if d.log:
+            column, low, high = np.log(column), np.log(low), np.log(high)
+        mus.append(column)
+        lows.append(low)
+        highs.append(high)
+    mu = np.stack(mus, axis=1)
+    order = np.argsort(mu, axis=0)
+    ends = np.empty((n + 2, len(names)), dtype=float)
+    ends[0], ends[-1] = lows, highs
+    ends[1:-1] = np.take_along_axis(mu, order, axis=0)
+    sorted_sigmas = np.maximum(ends[1:-1] - ends[0:-2], ends[2:] - ends[1:-1])
+    if not parameters.consider_endpoints and ends.shape[0] >= 4:
+        sorted_sigmas[0] = ends[2] - ends[1]
+        sorted_sigmas[-1] = ends[-2] - ends[-3]
+    sigma = np.empty_like(sorted_sigmas)
+    np.put_along_axis(sigma, order, sorted_sigmas, axis=0)  # back in observation order
+    low, high = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
+    width = high - low
+    floor = width / min(100.0, 1.0 + (n + 1)) if parameters.consider_magic_clip else np.full_like(width, EPS)
+    mu_all, sigma_all = np.empty((len(names), n + 1)), np.empty((len(names), n + 1))  # a row per parameter
+    mu_all[:, :n], mu_all[:, n] = mu.T, 0.5 * (low + high)  # the prior kernel last
+    sigma_all[:, :n], sigma_all[:, n] = np.clip(sigma, floor, width).T, width
+    out = {}
+    for j, p in enumerate(names):
+        d, m, s = search_space[p], mu_all[j], sigma_all[j]
+        if d.step is None:
+            out[p] = (_BatchedTruncLogNormDistributions if d.log else _BatchedTruncNormDistributions)(
+                m, s, d.low, d.high)
+        else:
+            out[p] = (_BatchedDiscreteTruncLogNormDistributions if d.log else _BatchedDiscreteTruncNormDistributions)(
+                m, s, d.low, d.high, d.step)
+    return out
 
 
 def _reseed(sampler, seed: int) -> bool:

@@ -1,9 +1,11 @@
 """Where a tuning's trials live: a journal file per study by default, a database when the user names one.
 
 - **Journal** (the default, ``journal:<path>``): Optuna's :class:`~optuna.storages.JournalStorage`
-  on an append-only file, ``<output>/tuning/<study name>.journal``. A trial costs two appends
-  of a few lines each (:func:`batched`: no ORM, no transaction per attribute), and a process
-  never reads back what it appended itself. Several processes on one machine share it:
+  on an append-only file, ``<output>/tuning/<study name>.journal`` (:class:`BatchedJournalStorage`).
+  A trial costs two appends (:func:`batched`: no ORM, no transaction per attribute): one line
+  creating it with its worker, slot and parameters (Optuna's own log of a trial created with
+  them: stock Optuna reads the file), a few lines for its result; a process never reads back
+  what it appended itself. Several processes on one machine share it:
   appends are serialised by an ``flock`` on ``<file>.lock`` (:class:`FlockLock`), which the kernel
   releases when its holder dies, so a killed worker never leaves a stale lock (Optuna's
   lock-file locks wait out a 30 s grace period), and a line torn by a kill mid-append is cut off
@@ -23,15 +25,20 @@ Imports Optuna: import it where a storage is opened, not at package import.
 from __future__ import annotations
 
 import contextlib
+import enum
 import fcntl
 import itertools
 import json
 import os
 
+from optuna.distributions import check_distribution_compatibility, distribution_to_json
+from optuna.storages import JournalStorage
 from optuna.storages.journal import JournalFileBackend
+from optuna.storages.journal._storage import JournalOperation
 from optuna.storages.journal._file import BaseJournalFileLock  # the base of Optuna's own file locks (not exported)
 
 __all__ = ["JOURNAL", "HEARTBEAT_INTERVAL", "GRACE_PERIOD", "FlockLock", "RepairingJournalBackend",
+           "BatchedJournalStorage",
            "journal_url", "open_storage", "creation_lock", "ask_lock", "batched", "is_journal"]
 
 #: Prefix of a journal storage's URL (``journal:/abs/path/study.journal``); internal, never a user's.
@@ -131,7 +138,7 @@ class RepairingJournalBackend(JournalFileBackend):
         self._fd = self._fd_pid = None
         self._read_to = 0  # logs handed to the reader (they end at _log_number_offset[_read_to] when registered)
         self._pending = []  # logs this process appended after those, not yet handed to the reader
-        self._batch = None  # the lines of a batch not yet written (bytearray), in batch()
+        self._batch = None  # the logs of a batch not yet written, with their lines when made, in batch()
 
     def __del__(self, _close=_close_own) -> None:
         _close(self._fd, self._fd_pid)
@@ -182,29 +189,30 @@ class RepairingJournalBackend(JournalFileBackend):
             os.ftruncate(fd, end)
         return end
 
-    def _keep(self, lines: list) -> None:
-        """Keep the logs of ``lines`` (written at the end of what the reader has, nothing between)
+    def _keep(self, logs: list, lines: list) -> None:
+        """Keep ``logs`` (their ``lines`` written at the end of what the reader has, nothing between)
         for the reader, and register where each ends."""
         n = self._read_to + len(self._pending)
         offsets = self._log_number_offset
         for line in lines:
             offsets[n + 1] = offsets[n] + len(line)
             n += 1
-        self._pending += [json.loads(line) for line in lines]
+        self._pending += [_as_read(log, line)[0] for log, line in zip(logs, lines)]
 
     def append_logs(self, logs) -> None:
-        lines = [(json.dumps(log, separators=(",", ":")) + "\n").encode() for log in logs]
-        if self._batch is not None:
-            self._batch += b"".join(lines)
-            self._keep(lines)
+        if self._batch is not None:  # written at the batch's end (folded): the reader gets them now
+            kept = [_as_read(log) for log in logs]
+            self._batch += kept
+            self._pending += [log for log, _ in kept]
             return
+        lines = [_line(log) for log in logs]
         with _held(self._lock):
             fd = self._descriptor()
             end = self._end(fd)
             own = self._log_number_offset.get(self._read_to + len(self._pending)) == end
             _write(fd, b"".join(lines), end)
         if own:
-            self._keep(lines)
+            self._keep(logs, lines)
 
     @contextlib.contextmanager
     def batch(self, storage):
@@ -213,8 +221,11 @@ class RepairingJournalBackend(JournalFileBackend):
         True (False, and no batch, when the file holds a line the reader could not take).
 
         Nobody else appends meanwhile, so the storage's replay of the batch (from memory) is
-        the file's. A process killed inside writes nothing of it: its operations never happened.
-        Reentrant (an inner batch is the outer one's)."""
+        the file's. A trial created inside is written as one creation log holding the
+        attributes and parameters set on it next (:func:`_fold`: Optuna's own log of a trial
+        created with them, which any reader replays to the same trial), so a reader applies
+        one log, not one per parameter. A process killed inside writes nothing of it: its
+        operations never happened. Reentrant (an inner batch is the outer one's)."""
         if self._batch is not None:
             yield True
             return
@@ -223,18 +234,144 @@ class RepairingJournalBackend(JournalFileBackend):
             end = self._end(fd)
             with storage._thread_lock:
                 storage._sync_with_backend()
-                whole = not self._pending and self._log_number_offset.get(self._read_to) == end
+                start = self._read_to
+                whole = not self._pending and self._log_number_offset.get(start) == end
                 if whole:
-                    self._batch = bytearray()
+                    self._batch, first_id = [], len(storage._replay_result._trials)
             if whole:
+                clean = False
                 try:
                     yield True
+                    clean = True
                 finally:
                     with storage._thread_lock:  # the storage's other threads append under it
-                        data, self._batch = bytes(self._batch), None
-                    _write(fd, data, end)
+                        logs, self._batch = self._batch, None
+                        fold = clean and not self._pending  # every log of the batch replayed here
+                        pairs = _fold(logs, first_id, storage._replay_result) if fold else logs
+                        lines = [line or _line(log) for log, line in pairs]
+                        if fold:  # the reader replayed len(logs) logs: number them as the file's lines
+                            storage._replay_result.log_number_read -= len(logs) - len(lines)
+                            self._read_to = start + len(lines)
+                        offsets = self._log_number_offset
+                        for n, line in enumerate(lines, start):
+                            offsets[n + 1] = offsets[n] + len(line)
+                    _write(fd, b"".join(lines), end)
                 return
         yield False
+
+
+_SCALARS = (str, int, float, bool, type(None))
+#: Operations on a trial that :func:`_fold` puts into the log that created it.
+_FOLDED = {5: ("params", "param_name", "param_value_internal"), 8: ("user_attrs", "user_attr", None),
+           9: ("system_attrs", "system_attr", None)}  # op_code: (field of the creation log, key, value)
+
+
+def _line(log: dict) -> bytes:
+    return (json.dumps(log, separators=(",", ":")) + "\n").encode()
+
+
+def _as_read(log: dict, line: bytes | None = None) -> tuple:
+    """``(log as a reader parses it from its line, the line or None)``: ``json.loads`` of the line
+    (made here if not given), or without the round trip when json would give the log back
+    equal: scalars and one level of plain containers, enums as ints (``op_code``, ``state``);
+    the containers copied, so the caller's objects are not shared."""
+    out = {}
+    for k, v in log.items():
+        t = type(v)
+        if t in _SCALARS:
+            out[k] = v
+        elif isinstance(v, enum.IntEnum):
+            out[k] = int(v)
+        elif t is dict and all(type(a) is str and type(b) in _SCALARS for a, b in v.items()):
+            out[k] = dict(v)
+        elif t is list and all(type(b) in _SCALARS for b in v):
+            out[k] = list(v)
+        else:
+            line = line or _line(log)
+            return json.loads(line), line
+    return out, line
+
+
+def _fold(logs: list, first_id: int, replay) -> list:
+    """The ``(log, line)`` pairs of a batch with every trial created in it (a plain ``CREATE_TRIAL``:
+    running, no template) written as one creation log (its line None) holding the parameters,
+    user and system attributes then set on it, in order (Optuna's log of a trial created with
+    them, as ``enqueue_trial`` writes one). Folding a trial stops at the first other operation
+    (or a parameter set twice), so nothing changes order. ``first_id``: the id of the batch's
+    first created trial. When the storage ``replay`` lacks a folded parameter (its operation was
+    refused inside the batch: a reader skips it), nothing is folded."""
+    out, target, trial_id, folded = [], None, first_id - 1, []
+    for log, line in logs:
+        op = log["op_code"]
+        if op == 4:
+            trial_id += 1
+            if log.keys() == {"op_code", "worker_id", "study_id", "datetime_start"}:
+                target = {**log, "distributions": {}, "params": {}, "user_attrs": {}, "system_attrs": {}}
+                out.append((target, None))
+                folded.append((target, trial_id))
+                continue
+        elif (target is not None and op in _FOLDED and log.get("trial_id") == trial_id
+              and log["worker_id"] == target["worker_id"] and log.get("param_name") not in target["params"]):
+            field, key, value = _FOLDED[op]
+            if value is None:
+                target[field].update(log[key])
+            else:
+                target[field][log[key]] = log[value]
+                target["distributions"][log[key]] = log["distribution"]
+            continue
+        target = None
+        out.append((log, line))
+    for log, trial_id in folded:
+        trial = replay._trials.get(trial_id)
+        if trial is None or not log["params"].keys() <= trial.params.keys():
+            return logs
+    return out
+
+
+class BatchedJournalStorage(JournalStorage):
+    """Optuna's :class:`~optuna.storages.JournalStorage`, setting a parameter inside a
+    :meth:`RepairingJournalBackend.batch` without the JSON round trip of its distribution.
+
+    The log written is Optuna's; this process applies it with the distribution object itself,
+    by the rules of Optuna's replay (the trial must be running, the distribution compatible with
+    the parameter's first appearance in the study), instead of handing it to the reader and
+    parsing the distribution back. Outside a batch, and for every other operation, it is Optuna's."""
+
+    def set_trial_param(self, trial_id: int, param_name: str, param_value_internal: float, distribution) -> None:
+        backend = self._backend
+        if not isinstance(backend, RepairingJournalBackend) or backend._batch is None:
+            return super().set_trial_param(trial_id, param_name, param_value_internal, distribution)
+        with self._thread_lock:
+            self._sync_with_backend()
+            replay = self._replay_result
+            log = {"op_code": JournalOperation.SET_TRIAL_PARAM, "worker_id": replay.worker_id, "trial_id": trial_id,
+                   "param_name": param_name, "param_value_internal": param_value_internal,
+                   "distribution": distribution_to_json(distribution)}
+            entry = _as_read(log)
+            backend._batch.append(entry)
+            backend._read_to += 1  # read by this process's reader: applied here
+            replay.log_number_read += 1
+            if not replay._trial_exists_and_updatable(trial_id, log):  # raises: the log is this worker's
+                return
+            study_id = replay._trial_id_to_study_id[trial_id]
+            for prev_id in replay._study_id_to_trial_ids[study_id]:
+                prev = replay._trials[prev_id]
+                if param_name in prev.params:
+                    check_distribution_compatibility(prev.distributions[param_name], distribution)
+                    break
+            trial = _shallow(replay._trials[trial_id])
+            distribution = _shallow(distribution)  # the reader's own object, as one parsed from the log
+            trial.params = {**trial.params, param_name: distribution.to_external_repr(entry[0]["param_value_internal"])}
+            trial.distributions = {**trial.distributions, param_name: distribution}
+            replay._trials[trial_id] = trial
+
+
+def _shallow(obj):
+    """``copy.copy(obj)`` for an object whose state is its ``__dict__`` (Optuna's trials and
+    distributions: no slots, no copy hooks), without the pickle protocol's detour."""
+    out = object.__new__(type(obj))
+    out.__dict__.update(obj.__dict__)
+    return out
 
 
 def _write(fd: int, data: bytes, end: int) -> None:
@@ -321,7 +458,7 @@ def open_storage(url: str, *, created: bool = False, heartbeat: tuple[int, int] 
     import optuna
 
     if is_journal(url):
-        return optuna.storages.JournalStorage(RepairingJournalBackend(url[len(JOURNAL):]))
+        return BatchedJournalStorage(RepairingJournalBackend(url[len(JOURNAL):]))
     kw = {}
     if url.startswith("sqlite:///"):
         import sqlite3
