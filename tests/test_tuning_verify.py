@@ -135,9 +135,32 @@ def _j_edit_value(url):
 
 
 def _j_edit_param(url):
+    """One parameter of the worst trial scaled by 1.01 where the journal holds it: its own log
+    (op 5, set trial param) or the log creating the trial with its parameters (op 4: a trial
+    asked in a batch is one line; the n-th creation log makes trial id n)."""
     t = _journal_worst(url)
-    _rewrite(url, lambda logs: [{**g, "param_value_internal": g["param_value_internal"] * 1.01}
-                                if g["op_code"] == 5 and g["trial_id"] == t._trial_id else g for g in logs])
+    edited = []
+
+    def edit(logs):
+        out, created = [], -1
+        for g in logs:
+            if g["op_code"] == 4 and "study_id" in g:
+                created += 1
+                floats = sorted(n for n, v in g.get("params", {}).items()
+                                if "FloatDistribution" in g["distributions"][n] and v != 0)  # not a choice's index
+                if created == t._trial_id and floats and not edited:
+                    name = floats[0]
+                    g = {**g, "params": {**g["params"], name: g["params"][name] * 1.01}}
+                    edited.append(("creation log", name))
+            elif (g["op_code"] == 5 and g["trial_id"] == t._trial_id and not edited
+                  and "FloatDistribution" in g["distribution"] and g["param_value_internal"] != 0):
+                g = {**g, "param_value_internal": g["param_value_internal"] * 1.01}
+                edited.append(("parameter log", g["param_name"]))
+            out.append(g)
+        return out
+
+    _rewrite(url, edit)
+    assert len(edited) == 1, edited  # the tampering happened: the refusal below is the seal's doing
     return t.number
 
 

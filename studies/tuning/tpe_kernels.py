@@ -137,8 +137,12 @@ def check_against_optuna() -> bool:
     if done is not None:
         return done
     ok = False
-    if _library() is not None:
-        stock_log_ndtr, _, stock_erf = _optuna_functions()
+    try:
+        stock = _optuna_functions()
+    except (ImportError, AttributeError):  # an Optuna without these functions: its own code runs
+        stock = None
+    if stock is not None and _library() is not None:
+        stock_log_ndtr, _, stock_erf = stock
         a = _probe()
         grid = a[: a.size // 7 * 7].reshape(-1, 7)[:, 1:4]  # a strided view
         same = lambda p, q: p.shape == q.shape and p.dtype == q.dtype and np.array_equal(  # noqa: E731
