@@ -36,6 +36,7 @@ from __future__ import annotations
 import _common  # noqa: F401  (thread limits before numpy)
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
 import os  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -56,6 +57,27 @@ def bench_tuning(trials: int, draws: int) -> Tuning:
                   training=DrawSpec(scenarios=("random",), draws=draws, seed=1, parameters=PARAMETERS),
                   heldout=DrawSpec(scenarios=("random", "low"), draws=2, seed=2, parameters=PARAMETERS),
                   trials=trials)
+
+
+@contextlib.contextmanager
+def tpe_settings(candidates: int = 24, startup: int = 10):
+    """Within the block, every TPE sampler a tuning makes has ``n_ei_candidates = candidates`` and
+    ``n_startup_trials = startup`` (the tuning's own: 24 and 10): other trials, for measuring
+    what a cheaper setting saves and costs. TPESampler's own attributes (it has no setters)."""
+    from studies.tuning import trials
+
+    make = trials.make_sampler
+
+    def make_sampler(kind, seed, *, population=10):
+        sampler = make(kind, seed, population=population)
+        sampler._n_ei_candidates, sampler._n_startup_trials = candidates, startup
+        return sampler
+
+    trials.make_sampler = make_sampler
+    try:
+        yield
+    finally:
+        trials.make_sampler = make
 
 
 def _baseline(tuning: Tuning, repeats: int) -> dict:

@@ -28,24 +28,15 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 
 from _common import load, machine_line  # noqa: E402
-from bench_tune import CONTROLLERS, bench_tuning  # noqa: E402
+from bench_tune import CONTROLLERS, bench_tuning, tpe_settings  # noqa: E402
 from studies.tuning import trials  # noqa: E402
 from studies.tuning.storage import journal_url  # noqa: E402
 
 
 def run_setting(tuning, candidates: int, startup: int, seeds) -> dict:
     """``{(controller, seed): (best objective, ms CPU per trial outside the evaluations)}``."""
-    make = trials.make_sampler
-
-    def make_sampler(kind, seed, *, population=10):
-        sampler = make(kind, seed, population=population)
-        sampler._n_ei_candidates = candidates  # TPESampler's own attributes (no setters)
-        sampler._n_startup_trials = startup
-        return sampler
-
-    trials.make_sampler = make_sampler
     out = {}
-    try:
+    with tpe_settings(candidates, startup):
         for seed in seeds:
             for c in CONTROLLERS:
                 spent = [0.0]
@@ -63,8 +54,6 @@ def run_setting(tuning, candidates: int, startup: int, seeds) -> dict:
                     cpu = time.process_time() - start
                     values = [t.value for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
                 out[(c, seed)] = (min(values), 1e3 * (cpu - spent[0]) / len(values))
-    finally:
-        trials.make_sampler = make
     return out
 
 

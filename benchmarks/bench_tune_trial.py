@@ -26,7 +26,7 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 
 from _common import load, machine_line  # noqa: E402
-from bench_tune import CONTROLLERS, bench_tuning  # noqa: E402
+from bench_tune import CONTROLLERS, bench_tuning, tpe_settings  # noqa: E402
 from studies.tuning import Tuning  # noqa: E402
 from studies.tuning import schedule, trials  # noqa: E402
 from studies.tuning.storage import journal_url  # noqa: E402
@@ -66,15 +66,6 @@ def main() -> None:
     ap.add_argument("--candidates", type=int, default=24, help="TPE's n_ei_candidates")
     args = ap.parse_args()
     tuning = bench_tuning(args.trials, args.draws)
-    if args.candidates != 24:
-        make = trials.make_sampler
-
-        def make_sampler(kind, seed, *, population=10):
-            sampler = make(kind, seed, population=population)
-            sampler._n_ei_candidates = args.candidates  # TPESampler's own attribute (no setter)
-            return sampler
-
-        trials.make_sampler = make_sampler
     print(machine_line())
     print(f"{len(CONTROLLERS)} studies x {args.trials} trials x {tuning.training.n_runs} draws, serial, journal "
           f"storage, sampler seed {args.seed}, {args.candidates} EI candidates")
@@ -86,19 +77,20 @@ def main() -> None:
             kept[key] = tuning.objective.summarize(trials.evaluate_gains(tuning, controller, gains).runs)
         return kept[key]
 
-    per_trial, per_draw = [], []
-    for c in CONTROLLERS:
-        _, _, first = _study(tuning, c, args.seed, evaluate)  # the real evaluations, kept
-        n = len(kept)
-        runs = [_study(tuning, c, args.seed, evaluate) for _ in range(args.repeats)]
-        if len(kept) != n or any(r[2] != first for r in runs):
-            raise RuntimeError(f"{c}: the timed runs drew other trials than the first")
-        cpu = [1e3 * r[0] / args.trials for r in runs]
-        draw = [1e3 * r[1] / args.trials for r in runs]
-        per_trial.append(min(cpu))
-        per_draw.append(min(draw))
-        print(f"  {c}: outside the evaluation {min(cpu):.2f}-{max(cpu):.2f} ms CPU per trial, of it the TPE draw "
-              f"{min(draw):.2f}-{max(draw):.2f} ms; best objective {min(v for _, v in first):.6g}; load {load():.2f}")
+    with tpe_settings(candidates=args.candidates):
+        per_trial, per_draw = [], []
+        for c in CONTROLLERS:
+            _, _, first = _study(tuning, c, args.seed, evaluate)  # the real evaluations, kept
+            n = len(kept)
+            runs = [_study(tuning, c, args.seed, evaluate) for _ in range(args.repeats)]
+            if len(kept) != n or any(r[2] != first for r in runs):
+                raise RuntimeError(f"{c}: the timed runs drew other trials than the first")
+            cpu = [1e3 * r[0] / args.trials for r in runs]
+            draw = [1e3 * r[1] / args.trials for r in runs]
+            per_trial.append(min(cpu))
+            per_draw.append(min(draw))
+            print(f"  {c}: outside the evaluation {min(cpu):.2f}-{max(cpu):.2f} ms CPU per trial, of it the TPE draw "
+                  f"{min(draw):.2f}-{max(draw):.2f} ms; best objective {min(v for _, v in first):.6g}; load {load():.2f}")
     print(f"mean over the controllers (the fastest run of each): {sum(per_trial) / len(per_trial):.2f} ms per trial, "
           f"of it the draw {sum(per_draw) / len(per_draw):.2f} ms")
     la = os.getloadavg()
