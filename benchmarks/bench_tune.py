@@ -15,9 +15,10 @@ layout of ``crane tune``: the trials are those of a serial run). The runs are re
 - **Optuna's share**: of the workers' time in the studies, what is not evaluating trials
   (Optuna's sampler and storage, the seals, the scheduling);
 - **idle**: 1 - (worker-seconds in studies) / (workers x wall): spawning the workers, their
-  start-up (of which reading the tuning and importing Optuna is printed), waiting for a free
-  study, and this process's work outside the pool (creating the studies; checking every seal
-  and reading the trials' table after it: its seconds are printed);
+  start-up (of which reading the tuning, importing Optuna and checking the compiled TPE draw
+  is printed), waiting for a free study, and this process's work outside the pool (creating
+  the studies; checking every seal and reading the trials' table after it: its seconds are
+  printed);
 - the same in CPU seconds of the workers' processes (robust to a loaded machine, where a
   worker gets less than its core; a compiler they run is not counted): Optuna's share of
   the CPU in the studies, and that CPU as a share of workers x wall;
@@ -135,7 +136,7 @@ def main() -> None:
         print(f"  round {r + 1}: {m['wall']:.1f} s, {m['loops'] / m['wall']:.0f} closed loops/s; "
               f"ratio to ideal {m['wall'] / ideal:.2f} (simulation {m['eval']:.1f} s / {args.workers}); "
               f"Optuna's share {1 - m['eval'] / m['in_studies']:.1%}; "
-              f"idle {1 - m['in_studies'] / capacity:.1%} (of it reading the tuning and importing Optuna "
+              f"idle {1 - m['in_studies'] / capacity:.1%} (of it reading the tuning, importing Optuna and checking the draw "
               f"{m['setup'] / capacity:.1%}, outside the pool {m['wall'] - m['tune']:.1f} s); "
               f"ratio to the default-gains ideal {m['wall'] / ideal_default:.2f} ({ideal_default:.1f} s); "
               f"load {before:.2f} -> {load():.2f}")

@@ -181,3 +181,32 @@ def test_study_file_text_fuzz_never_escapes(tmp_path_factory, text):
     with pytest.raises(StudyFileError) as err:
         load_study_file(path)
     assert "\n" not in str(err.value)
+
+
+_json_leaf = st.one_of(st.none(), st.booleans(), st.integers(min_value=-10**20, max_value=10**20),
+                       st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=5),
+                       st.builds(np.float64, st.floats(allow_nan=False)), st.sampled_from([-0.0, 5e-324, 1e308]))
+_json_value = st.recursive(_json_leaf, lambda inner: st.one_of(
+    st.lists(inner, max_size=3), st.tuples(inner, inner),
+    st.dictionaries(st.one_of(st.text(max_size=3), st.integers(0, 3)), inner, max_size=3)), max_leaves=12)
+
+
+@FAST
+@given(log=st.dictionaries(st.text(max_size=4), _json_value, max_size=4))
+def test_a_journal_log_handed_to_its_reader_is_what_json_gives_back(log):
+    """studies.tuning.storage._as_read (a process's own appends kept for its reader without the
+    JSON round trip where that is a plain copy): what ``json.loads`` of the line gives (the same
+    repr: types, key types, NaN and -0.0 as well as values),
+    nested containers, tuples, non-string keys, numpy scalars and NaN included; and a copy."""
+    import json
+
+    from studies.tuning.storage import _as_read, _line
+
+    log = {"op_code": 8, **log}
+    got, line = _as_read(log)
+    want = json.loads(_line(log))
+    assert repr(got) == repr(want)
+    assert line is None or line == _line(log)
+    for k, v in log.items():
+        if isinstance(v, (dict, list, tuple)):
+            assert got[k] is not v

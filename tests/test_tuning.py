@@ -206,9 +206,10 @@ def test_compiled_truncnorm_equals_optunas_own_functions_bit_for_bit():
             assert got.shape == want.shape and np.array_equal(got.view(np.int64), want.view(np.int64))
 
 
-def test_the_compiled_truncnorm_draws_the_stock_samplers_trials(monkeypatch):
-    """The tuning's draws run with the compiled truncated normal (counted) and give the very trials
-    of Optuna's own functions (the block disabled), 25 trials of a 4-D study, 15 past start-up."""
+def test_the_compiled_draw_gives_the_stock_samplers_trials(monkeypatch):
+    """The tuning's TPE draws run through the compiled mixture (its samples and both densities
+    counted) and give the very trials of Optuna's own sampler (no kept caches, no compiled
+    code): 25 trials of a 4-D study, 15 past start-up."""
     import contextlib
 
     from studies.tuning import schedule, tpe_kernels
@@ -219,16 +220,91 @@ def test_the_compiled_truncnorm_draws_the_stock_samplers_trials(monkeypatch):
         return summary(sum(math.log(g[k] / star[k]) ** 2 for k in star if k in g))
 
     calls = []
-    inner = tpe_kernels.log_ndtr
-    monkeypatch.setattr(tpe_kernels, "log_ndtr", lambda a: calls.append(1) or inner(a))
+    for name in ("sample", "log_pdf"):
+        inner = getattr(tpe_kernels.CompiledMixture, name)
+        monkeypatch.setattr(tpe_kernels.CompiledMixture, name,
+                            lambda self, *a, _f=inner, _n=name: calls.append(_n) or _f(self, *a))
     tuning = small_tuning(controllers=("lqr",), trials=25)
     fast = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
-    assert len(calls) > 15  # the Newton steps of every TPE draw went through it
+    assert calls.count("sample") == 15 and calls.count("log_pdf") == 30  # every draw past start-up
     monkeypatch.setattr(schedule, "compiled_truncnorm", lambda: contextlib.nullcontext(False))
+    monkeypatch.setattr(schedule, "_kept", lambda sampler: sampler)  # Optuna's TPE sampler as it ships
     n = len(calls)
     stock = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
     assert len(calls) == n and len(fast) == 25
     assert [t.params for t in fast] == [t.params for t in stock]
+
+
+def _random_mixture(rng, trial: int):
+    """An Optuna Parzen estimator's mixture over a random space (log, linear and categorical
+    parameters, 0-150 observations, some on the bounds, both end-point rules)."""
+    from optuna.distributions import CategoricalDistribution, FloatDistribution
+    from optuna.samplers._tpe.parzen_estimator import _ParzenEstimator, _ParzenEstimatorParameters
+    from optuna.samplers._tpe.sampler import default_weights
+
+    space = {}
+    for j in range(int(rng.integers(1, 17))):
+        kind = rng.integers(0, 4)
+        if kind == 0:
+            space[f"p{j}"] = FloatDistribution(1e-3, 10 ** rng.uniform(-2, 4), log=True)
+        elif kind == 1:
+            space[f"p{j}"] = FloatDistribution(-rng.uniform(0, 500), rng.uniform(0.1, 5))
+        elif kind == 2 and trial % 3 == 0:
+            space[f"p{j}"] = CategoricalDistribution([True, False, "x"])
+        else:
+            space[f"p{j}"] = FloatDistribution(0.0, 4.0)
+    n = int(rng.integers(0, 150 if trial % 7 == 0 else 70))
+    obs = {}
+    for k, d in space.items():
+        if isinstance(d, CategoricalDistribution):
+            obs[k] = rng.integers(0, 3, n)
+        elif d.log:
+            obs[k] = np.exp(rng.uniform(np.log(d.low), np.log(d.high), n))
+        else:
+            obs[k] = rng.uniform(d.low, d.high, n)
+            if n > 3 and trial % 5 == 0:
+                obs[k][:2], obs[k][2] = d.high, d.low
+    parameters = _ParzenEstimatorParameters(1.0, True, bool(trial % 2), default_weights, True)
+    return _ParzenEstimator(obs, space, parameters)._mixture_distribution
+
+
+def test_the_compiled_mixture_samples_and_evaluates_as_optunas_bit_for_bit():
+    """studies.tuning.tpe_kernels.CompiledMixture against Optuna's _MixtureOfProductDistribution
+    on 150 random mixtures: the same draws from the same seed and the same log densities at
+    them, to the bit, also where Optuna's own functions compute a part (2000 elements and more:
+    large batches, many kernels), the random stream left where Optuna's leaves it; a stepped
+    parameter is refused (Optuna's path)."""
+    from optuna.distributions import FloatDistribution, IntDistribution
+    from optuna.samplers._tpe.parzen_estimator import _ParzenEstimator, _ParzenEstimatorParameters
+    from optuna.samplers._tpe.sampler import default_weights
+
+    from studies.tuning import tpe_kernels
+
+    assert tpe_kernels.check_mixture_against_optuna()
+    rng = np.random.default_rng(6)
+    same = lambda p, q: p.shape == q.shape and np.array_equal(p.view(np.int64), q.view(np.int64))  # noqa: E731
+    large = 0
+    with tpe_kernels.compiled_truncnorm(), warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for trial in range(150):
+            mixture = _random_mixture(rng, trial)
+            ours = tpe_kernels.compiled_mixture(mixture)
+            batch = 200 if trial % 11 == 0 else 24
+            n_numerical = len(ours.columns)
+            large += n_numerical * max(batch, len(mixture.weights)) >= 2000
+            seed = int(rng.integers(1 << 30))
+            stock_rng, our_rng = np.random.RandomState(seed), np.random.RandomState(seed)
+            want, got = mixture.sample(stock_rng, batch), ours.sample(our_rng, batch)
+            assert same(got, want), trial
+            assert stock_rng.randint(1 << 30) == our_rng.randint(1 << 30)  # the stream where Optuna's left it
+            assert same(ours.log_pdf(want), mixture.log_pdf(want)), trial
+        assert large >= 5  # Optuna's own functions took part
+        stepped = _ParzenEstimator({"i": np.array([1.0, 3.0]), "x": np.array([0.5, 0.2])},
+                                   {"i": IntDistribution(1, 9), "x": FloatDistribution(0.0, 1.0)},
+                                   _ParzenEstimatorParameters(1.0, True, False, default_weights, True))
+        assert tpe_kernels.compiled_mixture(stepped._mixture_distribution) is None
+        with pytest.raises(ValueError, match="stepped"):
+            tpe_kernels.CompiledMixture(stepped._mixture_distribution)
 
 
 # -- resume -------------------------------------------------------------------------------

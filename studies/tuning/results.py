@@ -170,8 +170,8 @@ def tune_studies(bundle) -> dict:
     -------
     dict
         ``studies``: one :func:`tune_job` dict per study (``wall_time`` / ``cpu_time``: this
-        worker's seconds / CPU seconds in it, opening it included); ``setup`` [s]: reading the tuning and importing Optuna before
-        the first study; ``wall_time`` [s]: the whole call.
+        worker's seconds / CPU seconds in it, opening it included); ``setup`` [s]: reading the tuning, importing Optuna
+        and checking the compiled TPE draw before the first study; ``wall_time`` [s]: the whole call.
     """
     import time
 
@@ -180,6 +180,10 @@ def tune_studies(bundle) -> dict:
     tuning = Tuning.from_config(json.loads(config_json))
     from .storage import open_storage
 
+    if tuning.sampler == "tpe":  # the compiled draw's once-per-process check: with the set-up, not in a trial
+        from .tpe_kernels import check_mixture_against_optuna
+
+        check_mixture_against_optuna()
     setup = time.perf_counter() - start
     opened, runners, spent, cpu = {}, [], [], []
     for url, controller, seed, mode in studies:

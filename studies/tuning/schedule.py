@@ -34,6 +34,7 @@ import numpy as np
 import optuna
 from optuna.distributions import CategoricalDistribution
 from optuna.samplers._tpe.parzen_estimator import EPS, _ParzenEstimator
+from optuna.samplers._tpe.sampler import default_weights
 from optuna.samplers._tpe.probability_distributions import (_BatchedDiscreteTruncLogNormDistributions,
                                                             _BatchedDiscreteTruncNormDistributions,
                                                             _BatchedTruncLogNormDistributions,
@@ -43,7 +44,7 @@ from optuna.search_space.intersection import _calculate as _intersection  # Optu
 from optuna.trial import TrialState
 
 from ..experiment import run_seed
-from .tpe_kernels import compiled_truncnorm
+from .tpe_kernels import compiled_mixture, compiled_truncnorm
 
 __all__ = ["worker_id", "trial_slot", "TrialSeededSampler", "reclaim_stale", "Heartbeat", "StaleTrials",
            "JudgementLease"]
@@ -178,15 +179,17 @@ def _internal_repr(sampler, cache: dict, trials, search_space: dict, study) -> d
     """``TPESampler._get_internal_repr`` (the observations ``{name: array}`` of ``trials`` in
     ``search_space``) with a finished trial's row computed once per search space: a finished
     trial's parameters never change. ``cache`` holds the rows by trial id for one storage, study
-    and search space (another empties it)."""
+    and search space (another empties it). Without categorical parameters every row is floats
+    and the columns are made from one matrix (the same float64 arrays as one per column)."""
     space = tuple(search_space.items())
     if (cache.get("storage") is not study._storage or cache.get("study") != study._study_id
             or cache.get("space") != space):
         cache.clear()
-        cache.update(storage=study._storage, study=study._study_id, space=space, rows={})
+        cache.update(storage=study._storage, study=study._study_id, space=space, rows={},
+                     floats=not any(isinstance(d, CategoricalDistribution) for _, d in space))
     rows, names, found = cache["rows"], search_space.keys(), []
     for trial in trials:
-        finished = trial.state.is_finished()
+        finished = trial.state in _FINISHED
         row = rows.get(trial._trial_id) if finished else None
         if row is None:
             params = sampler._get_params(trial, study)
@@ -195,19 +198,43 @@ def _internal_repr(sampler, cache: dict, trials, search_space: dict, study) -> d
                 rows[trial._trial_id] = row
         if row:
             found.append(row)
+    if found and cache["floats"]:
+        matrix = np.array(found, dtype=float).T.copy()  # a contiguous row per parameter
+        return {name: matrix[j] for j, (name, _) in enumerate(space)}
     columns = zip(*found) if found else ([] for _ in space)
     return {name: np.asarray(list(column)) for (name, _), column in zip(space, columns)}
+
+
+_FINISHED = frozenset(s for s in TrialState if s.is_finished())
+
+
+@functools.lru_cache(maxsize=8)
+def _default_weights(n: int) -> np.ndarray:
+    """Optuna's checked ``default_weights(n)``, read-only: a draw asks for the same two or three
+    sizes as the last one (a pure function of ``n``: its ramp and flat part)."""
+    w = _ParzenEstimator._call_weights_func(default_weights, n)
+    w.flags.writeable = False
+    return w
 
 
 class _ColumnsParzenEstimator(_ParzenEstimator):
     """Optuna's Parzen estimator with the kernels of every numerical parameter computed together
     (:func:`_numerical_kernels`) instead of one parameter at a time: the same operations on the
-    same numbers, element by element, so the same kernels."""
+    same numbers, element by element, so the same kernels; Optuna's default weights computed
+    once per size; its mixture sampled and evaluated by
+    :class:`~studies.tuning.tpe_kernels.CompiledMixture` (the same bits) where that may be used."""
 
     def __init__(self, observations, search_space, parameters, predetermined_weights=None) -> None:
-        self._kernels = _numerical_kernels(observations, search_space, parameters)
+        self._kernels, packed = _numerical_kernels(observations, search_space, parameters)
         super().__init__(observations, search_space, parameters, predetermined_weights)
         del self._kernels
+        self._compiled = compiled_mixture(self._mixture_distribution, packed)
+
+    @staticmethod
+    def _call_weights_func(weights_func, n: int) -> np.ndarray:
+        if weights_func is default_weights:  # Optuna's copies the array it is handed: read-only is safe
+            return _default_weights(n)
+        return _ParzenEstimator._call_weights_func(weights_func, n)
 
     def _calculate_distributions(self, observations, param_name, search_space, parameters):
         kernels = self._kernels.get(param_name)
@@ -215,22 +242,35 @@ class _ColumnsParzenEstimator(_ParzenEstimator):
             return super()._calculate_distributions(observations, param_name, search_space, parameters)
         return kernels
 
+    def sample(self, rng, size: int) -> dict:
+        if self._compiled is None:
+            return super().sample(rng, size)
+        return self._untransform(self._compiled.sample(rng, size))
 
-def _numerical_kernels(observations: dict, search_space: dict, parameters) -> dict:
-    """``{name: kernels}`` of the numerical parameters, as Optuna's
+    def log_pdf(self, samples_dict: dict):
+        if self._compiled is None:
+            return super().log_pdf(samples_dict)
+        return self._compiled.log_pdf(self._transform(samples_dict))
+
+
+def _numerical_kernels(observations: dict, search_space: dict, parameters) -> tuple:
+    """``({name: kernels}, packed)`` of the numerical parameters, the kernels as Optuna's
     ``_ParzenEstimator._calculate_numerical_distributions`` makes them one parameter at a time:
     the bounds widened by half a step, logarithms of the same column views of the same matrix,
     each column sorted by the same ``argsort``, the neighbour distances, the end-point rule, the
     clip to ``[(high - low) / min(100, n + 2), high - low]`` (or ``EPS``), the prior kernel
-    appended. Empty (Optuna's path) without observations or numerical parameters."""
+    appended. ``packed``: the same kernels in :class:`~studies.tuning.tpe_kernels.CompiledMixture`'s
+    layout (the kernels' arrays are views of it), None with a stepped parameter. ``({}, None)``
+    (Optuna's path) without observations or numerical parameters."""
     names = [p for p, d in search_space.items() if not isinstance(d, CategoricalDistribution)]
     n = len(next(iter(observations.values()))) if observations else 0
     if not names or not n:
-        return {}
+        return {}, None
     columns = np.array([observations[p] for p in search_space]).T  # Optuna's matrix: its columns, its views
     index = {p: i for i, p in enumerate(search_space)}
-    mus, lows, highs = [], [], []
-    for p in names:
+    m, nk = len(names), n + 1
+    mu, lows, highs = np.empty((n, m)), [], []
+    for j, p in enumerate(names):
         d, column = search_space[p], columns[:, index[p]]
         low, high = d.low, d.high
         if d.step is not None:
@@ -238,36 +278,41 @@ def _numerical_kernels(observations: dict, search_space: dict, parameters) -> di
             high += d.step / 2
         if d.log:
             column, low, high = np.log(column), np.log(low), np.log(high)
-        mus.append(column)
+        mu[:, j] = column
         lows.append(low)
         highs.append(high)
-    mu = np.stack(mus, axis=1)
-    order = np.argsort(mu, axis=0)
-    ends = np.empty((n + 2, len(names)), dtype=float)
+    order, every = np.argsort(mu, axis=0), np.arange(m)
+    ends = np.empty((n + 2, m), dtype=float)
     ends[0], ends[-1] = lows, highs
-    ends[1:-1] = np.take_along_axis(mu, order, axis=0)
+    ends[1:-1] = mu[order, every]  # each column sorted
     sorted_sigmas = np.maximum(ends[1:-1] - ends[0:-2], ends[2:] - ends[1:-1])
     if not parameters.consider_endpoints and ends.shape[0] >= 4:
         sorted_sigmas[0] = ends[2] - ends[1]
         sorted_sigmas[-1] = ends[-2] - ends[-3]
     sigma = np.empty_like(sorted_sigmas)
-    np.put_along_axis(sigma, order, sorted_sigmas, axis=0)  # back in observation order
+    sigma[order, every] = sorted_sigmas  # back in observation order
     low, high = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
     width = high - low
     floor = width / min(100.0, 1.0 + (n + 1)) if parameters.consider_magic_clip else np.full_like(width, EPS)
-    mu_all, sigma_all = np.empty((len(names), n + 1)), np.empty((len(names), n + 1))  # a row per parameter
+    packed = np.empty(2 * m * nk + 4 * m)  # mu (m, nk), sigma (m, nk), (low, high, log, column) per parameter
+    mu_all, sigma_all = packed[: m * nk].reshape(m, nk), packed[m * nk: 2 * m * nk].reshape(m, nk)
     mu_all[:, :n], mu_all[:, n] = mu.T, 0.5 * (low + high)  # the prior kernel last
     sigma_all[:, :n], sigma_all[:, n] = np.clip(sigma, floor, width).T, width
-    out = {}
+    out, dims, stepped = {}, [], False
     for j, p in enumerate(names):
-        d, m, s = search_space[p], mu_all[j], sigma_all[j]
+        d, m_, s = search_space[p], mu_all[j], sigma_all[j]
         if d.step is None:
-            out[p] = (_BatchedTruncLogNormDistributions if d.log else _BatchedTruncNormDistributions)(
-                m, s, d.low, d.high)
+            k = out[p] = (_BatchedTruncLogNormDistributions if d.log else _BatchedTruncNormDistributions)(
+                m_, s, d.low, d.high)
+            dims.append((k.adapted_low, k.adapted_high, float(d.log), float(index[p])))
         else:
             out[p] = (_BatchedDiscreteTruncLogNormDistributions if d.log else _BatchedDiscreteTruncNormDistributions)(
-                m, s, d.low, d.high, d.step)
-    return out
+                m_, s, d.low, d.high, d.step)
+            stepped = True
+    if stepped:
+        return out, None
+    packed[2 * m * nk:] = np.ravel(dims)
+    return out, packed
 
 
 def _reseed(sampler, seed: int) -> bool:

@@ -273,23 +273,37 @@ def _line(log: dict) -> bytes:
 def _as_read(log: dict, line: bytes | None = None) -> tuple:
     """``(log as a reader parses it from its line, the line or None)``: ``json.loads`` of the line
     (made here if not given), or without the round trip when json would give the log back
-    equal: scalars and one level of plain containers, enums as ints (``op_code``, ``state``);
-    the containers copied, so the caller's objects are not shared."""
-    out = {}
-    for k, v in log.items():
-        t = type(v)
-        if t in _SCALARS:
-            out[k] = v
-        elif isinstance(v, enum.IntEnum):
-            out[k] = int(v)
-        elif t is dict and all(type(a) is str and type(b) in _SCALARS for a, b in v.items()):
-            out[k] = dict(v)
-        elif t is list and all(type(b) in _SCALARS for b in v):
-            out[k] = list(v)
-        else:
-            line = line or _line(log)
-            return json.loads(line), line
-    return out, line
+    equal: plain data (scalars, lists, tuples as lists, dicts with string keys, at any depth),
+    enums as ints (``op_code``, ``state``); the containers copied, so the caller's objects are
+    not shared."""
+    try:
+        return _json_copy(log), line
+    except _NotPlain:
+        line = line or _line(log)
+        return json.loads(line), line
+
+
+class _NotPlain(Exception):
+    """A value whose JSON round trip is not a plain copy (a float subclass, a non-string key, ...)."""
+
+
+def _json_copy(v):
+    """``json.loads(json.dumps(v))`` for plain data, without the text (:class:`_NotPlain` otherwise)."""
+    t = type(v)
+    if t in _SCALARS:
+        return v
+    if t is dict:
+        out = {}
+        for k, x in v.items():
+            if type(k) is not str:
+                raise _NotPlain
+            out[k] = _json_copy(x)
+        return out
+    if t is list or t is tuple:
+        return [_json_copy(x) for x in v]
+    if isinstance(v, enum.IntEnum):
+        return int(v)
+    raise _NotPlain
 
 
 def _fold(logs: list, first_id: int, replay) -> list:
