@@ -180,6 +180,8 @@ def tune_studies(bundle) -> dict:
     tuning = Tuning.from_config(json.loads(config_json))
     from .storage import open_storage
 
+    from . import schedule, verify  # noqa: F401  (what the studies import: with the set-up, not in the first one)
+
     if tuning.sampler == "tpe":  # the compiled draw's once-per-process check: with the set-up, not in a trial
         from .tpe_kernels import check_mixture_against_optuna
 

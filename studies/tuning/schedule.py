@@ -44,7 +44,7 @@ from optuna.search_space.intersection import _calculate as _intersection  # Optu
 from optuna.trial import TrialState
 
 from ..experiment import run_seed
-from .tpe_kernels import compiled_mixture, compiled_truncnorm
+from .tpe_kernels import compiled_mixture, compiled_parzen_kernels, compiled_truncnorm
 
 __all__ = ["worker_id", "trial_slot", "TrialSeededSampler", "reclaim_stale", "Heartbeat", "StaleTrials",
            "JudgementLease"]
@@ -259,13 +259,24 @@ def _numerical_kernels(observations: dict, search_space: dict, parameters) -> tu
     the bounds widened by half a step, logarithms of the same column views of the same matrix,
     each column sorted by the same ``argsort``, the neighbour distances, the end-point rule, the
     clip to ``[(high - low) / min(100, n + 2), high - low]`` (or ``EPS``), the prior kernel
-    appended. ``packed``: the same kernels in :class:`~studies.tuning.tpe_kernels.CompiledMixture`'s
-    layout (the kernels' arrays are views of it), None with a stepped parameter. ``({}, None)``
+    appended (without a stepped parameter, compiled: :func:`~studies.tuning.tpe_kernels.compiled_parzen_kernels`).
+    ``packed``: the same kernels in :class:`~studies.tuning.tpe_kernels.CompiledMixture`'s layout
+    (the kernels' arrays are views of it), None with a stepped parameter. ``({}, None)``
     (Optuna's path) without observations or numerical parameters."""
     names = [p for p, d in search_space.items() if not isinstance(d, CategoricalDistribution)]
     n = len(next(iter(observations.values()))) if observations else 0
     if not names or not n:
         return {}, None
+    if all(search_space[p].step is None for p in names):
+        index = {p: i for i, p in enumerate(search_space)}
+        kernels = compiled_parzen_kernels([observations[p] for p in names], [search_space[p] for p in names],
+                                          [index[p] for p in names], parameters.consider_endpoints,
+                                          parameters.consider_magic_clip, EPS)
+        if kernels is not None:
+            mu_all, sigma_all, packed = kernels
+            return {p: (_BatchedTruncLogNormDistributions if search_space[p].log else _BatchedTruncNormDistributions)(
+                mu_all[j], sigma_all[j], search_space[p].low, search_space[p].high)
+                for j, p in enumerate(names)}, packed
     columns = np.array([observations[p] for p in search_space]).T  # Optuna's matrix: its columns, its views
     index = {p: i for i, p in enumerate(search_space)}
     m, nk = len(names), n + 1

@@ -41,7 +41,7 @@ import warnings
 import numpy as np
 
 __all__ = ["compiled_truncnorm", "check_against_optuna", "check_mixture_against_optuna", "compiled_mixture",
-           "CompiledMixture", "log_ndtr", "erf"]
+           "compiled_parzen_kernels", "CompiledMixture", "log_ndtr", "erf"]
 
 _SOURCE = r"""#include <math.h>
 #include <stdint.h>
@@ -244,6 +244,68 @@ void mixture_log_pdf_terms(const double *kern, int64_t nk, int64_t m, double *ws
         }
 }
 
+/* optuna _ParzenEstimator._calculate_numerical_distributions for m unstepped parameters at
+   once, in two halves around numpy's argsort (its order, ties included, is numpy's alone).
+   obs: (m, n) the observations of each parameter; bounds: (m, 4) its low, high, 1.0 if log and
+   its column in the search space. parzen_mus writes mu (m, n): the observations or their log,
+   and lh (m, 2): low and high or their log. */
+void parzen_mus(const double *obs, const double *bounds, int64_t m, int64_t n, double *mu, double *lh) {
+    for (int64_t j = 0; j < m; j++) {
+        int is_log = bounds[4 * j + 2] != 0.0;
+        for (int64_t i = 0; i < n; i++) mu[j * n + i] = is_log ? log(obs[j * n + i]) : obs[j * n + i];
+        lh[2 * j] = is_log ? log(bounds[4 * j]) : bounds[4 * j];
+        lh[2 * j + 1] = is_log ? log(bounds[4 * j + 1]) : bounds[4 * j + 1];
+    }
+}
+
+static double np_maximum(double a, double b) { return (a >= b || isnan(a)) ? a : b; }
+static double np_clip(double x, double lo, double hi) {
+    x = isnan(x) ? x : (x > lo ? x : lo);
+    return isnan(x) ? x : (x < hi ? x : hi);
+}
+
+/* The second half: with order (m, n) numpy's argsort of each row of mu, each parameter's
+   neighbour distances (the end-point rule unless endpoints), put back in observation order,
+   clipped to [width / min(100, n + 2) (or eps without magic), width], the prior kernel
+   (0.5 (low + high), width) appended: written to kern, CompiledMixture's layout (mu (m, n + 1),
+   sigma (m, n + 1), then per parameter the distribution's adapted low and high, 1.0 if log, its
+   column). work: n + 2 + n doubles. */
+void parzen_kernels(const double *mu, const double *lh, const int64_t *order, int64_t m, int64_t n,
+                    int64_t endpoints, int64_t magic, double eps, const double *bounds, double *kern,
+                    double *work) {
+    int64_t nk = n + 1;
+    double *e = work, *ss = work + n + 2;
+    for (int64_t j = 0; j < m; j++) {
+        const double *mj = mu + j * n;
+        const int64_t *oj = order + j * n;
+        double low = lh[2 * j], high = lh[2 * j + 1];
+        e[0] = low;
+        e[n + 1] = high;
+        for (int64_t i = 0; i < n; i++) e[i + 1] = mj[oj[i]];
+        for (int64_t i = 0; i < n; i++) ss[i] = np_maximum(e[i + 1] - e[i], e[i + 2] - e[i + 1]);
+        if (!endpoints && n + 2 >= 4) {
+            ss[0] = e[2] - e[1];
+            ss[n - 1] = e[n] - e[n - 1];
+        }
+        double width = high - low;
+        double floor_ = magic ? width / fmin(100.0, 1.0 + (double)(n + 1)) : eps;
+        double *mu_all = kern + j * nk, *sigma_all = kern + m * nk + j * nk;
+        for (int64_t i = 0; i < n; i++) {
+            mu_all[i] = mj[i];
+            sigma_all[oj[i]] = np_clip(ss[i], floor_, width);
+        }
+        mu_all[n] = 0.5 * (low + high);
+        sigma_all[n] = width;
+    }
+    for (int64_t j = 0; j < m; j++) {  /* low and high: lh is their log in a log dimension */
+        double *d = kern + 2 * m * nk + 4 * j;
+        d[0] = lh[2 * j];
+        d[1] = lh[2 * j + 1];
+        d[2] = bounds[4 * j + 2];
+        d[3] = bounds[4 * j + 3];
+    }
+}
+
 /* libm's exp, log, log1p and expm1 of x[0..n), written to out[0..4n) (numpy's are checked
    against them: the compiled mixture computes with libm's) */
 void libm4(const double *x, double *out, int64_t n) {
@@ -280,7 +342,9 @@ class _Library:
         p, i = ctypes.c_void_p, ctypes.c_int64
         for name, res, args in (("log_ndtr", None, [p, p, i, p]), ("erf_all", None, [p, p, i]),
                                 ("libm4", None, [p, p, i]), ("mixture_sample", i, [p, i, i, p, i, i, p]),
-                                ("mixture_log_pdf_terms", None, [p, i, i, p, i, i, p])):
+                                ("mixture_log_pdf_terms", None, [p, i, i, p, i, i, p]),
+                                ("parzen_mus", None, [p, p, i, i, p, p]),
+                                ("parzen_kernels", None, [p, p, p, i, i, i, i, ctypes.c_double, p, p, p])):
             f = getattr(dll, name)
             f.restype, f.argtypes = res, args
             setattr(self, name, f)
@@ -543,6 +607,37 @@ def compiled_mixture(mixture, packed: np.ndarray | None = None):
                               if not isinstance(d, _BatchedCategoricalDistributions)):
         return None
     return CompiledMixture(mixture, packed)
+
+
+def compiled_parzen_kernels(columns, distributions, indices, consider_endpoints: bool, consider_magic_clip: bool,
+                            eps: float):
+    """The kernels of unstepped numerical parameters as Optuna's
+    ``_ParzenEstimator._calculate_numerical_distributions`` makes them one at a time (the same
+    operations; numpy's ``argsort`` orders them), packed in :class:`CompiledMixture`'s layout:
+    ``(mu (m, n + 1), sigma (m, n + 1), packed)``, the first two views of the last. None where
+    Optuna's own must compute them (:func:`check_mixture_against_optuna` false: libm's ``log``
+    is not numpy's here).
+
+    ``columns``: m arrays of n observations (internal representation); ``distributions``: their
+    ``FloatDistribution`` objects, none stepped; ``indices``: each parameter's column in the
+    search space; the three Parzen-estimator settings as Optuna's parameters hold them."""
+    if not check_mixture_against_optuna():
+        return None
+    lib = _library()
+    m, n = len(distributions), len(columns[0])
+    nk = n + 1
+    buffer, address = _WORKSPACE.get(2 * m * n + 6 * m + 2 * n + 2)
+    buffer[: m * n].reshape(m, n)[...] = columns
+    at_bounds, at_mu = m * n, m * n + 4 * m
+    at_lh = at_mu + m * n
+    buffer[at_bounds: at_mu] = [v for d, i in zip(distributions, indices) for v in (d.low, d.high, float(d.log), i)]
+    lib.parzen_mus(address, address + 8 * at_bounds, m, n, address + 8 * at_mu, address + 8 * at_lh)
+    order = np.argsort(buffer[at_mu: at_lh].reshape(m, n), axis=1)  # numpy's order of each row (ties as Optuna's)
+    packed = np.empty(2 * m * nk + 4 * m)
+    lib.parzen_kernels(address + 8 * at_mu, address + 8 * at_lh, order.ctypes.data, m, n, int(consider_endpoints),
+                       int(consider_magic_clip), eps, address + 8 * at_bounds, packed.ctypes.data,
+                       address + 8 * (at_lh + 2 * m))
+    return packed[: m * nk].reshape(m, nk), packed[m * nk: 2 * m * nk].reshape(m, nk), packed
 
 
 def _probe_mixtures():
