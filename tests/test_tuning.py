@@ -206,6 +206,15 @@ def test_compiled_truncnorm_equals_optunas_own_functions_bit_for_bit():
             assert got.shape == want.shape and np.array_equal(got.view(np.int64), want.view(np.int64))
 
 
+def _needs_libm_numpy():
+    """Skip where numpy's exp/log are not libm's (numpy's AVX-512 versions): the compiled draw is
+    off there by design (checked by the test of the switch), Optuna's own code draws."""
+    from studies.tuning import tpe_kernels
+
+    if tpe_kernels._library() is not None and not tpe_kernels._numpy_is_libm():
+        pytest.skip("numpy's exp/log differ from libm's on this CPU: the compiled TPE draw is off here")
+
+
 def test_the_compiled_draw_gives_the_stock_samplers_trials(monkeypatch):
     """The tuning's TPE draws run through the compiled mixture (its samples and both densities
     counted) and give the very trials of Optuna's own sampler (no kept caches, no compiled
@@ -214,6 +223,7 @@ def test_the_compiled_draw_gives_the_stock_samplers_trials(monkeypatch):
 
     from studies.tuning import schedule, tpe_kernels
 
+    _needs_libm_numpy()
     star = {"position": 0.2, "velocity": 3.0, "modal": 1.5, "modal_rate": 0.3}
 
     def evaluate(c, g):
@@ -280,6 +290,7 @@ def test_the_compiled_mixture_samples_and_evaluates_as_optunas_bit_for_bit():
 
     from studies.tuning import tpe_kernels
 
+    _needs_libm_numpy()
     assert tpe_kernels.check_mixture_against_optuna()
     rng = np.random.default_rng(6)
     same = lambda p, q: p.shape == q.shape and np.array_equal(p.view(np.int64), q.view(np.int64))  # noqa: E731
@@ -305,6 +316,36 @@ def test_the_compiled_mixture_samples_and_evaluates_as_optunas_bit_for_bit():
         assert tpe_kernels.compiled_mixture(stepped._mixture_distribution) is None
         with pytest.raises(ValueError, match="stepped"):
             tpe_kernels.CompiledMixture(stepped._mixture_distribution)
+
+
+def test_the_compiled_draw_is_off_where_numpy_is_not_libm_and_the_trials_stay_optunas(monkeypatch):
+    """Where numpy's exp/log differ from libm's (numpy's AVX-512 versions; simulated here) the
+    check fails, no compiled mixture or kernels are made, and a study draws stock Optuna's trials."""
+    import contextlib
+
+    from studies.tuning import schedule, tpe_kernels
+
+    if tpe_kernels._library() is None:
+        pytest.skip("no C compiler: the compiled draw is off anyway")
+    monkeypatch.setattr(tpe_kernels, "_STATE", {k: v for k, v in tpe_kernels._STATE.items() if k != "mixture_ok"})
+    monkeypatch.setattr(tpe_kernels, "_numpy_is_libm", lambda: False)
+    assert not tpe_kernels.check_mixture_against_optuna()
+    assert tpe_kernels.compiled_parzen_kernels([np.array([0.5])], [optuna.distributions.FloatDistribution(0, 1)],
+                                               [0], True, True, 1e-12) is None
+    made = []
+    monkeypatch.setattr(tpe_kernels, "CompiledMixture", lambda *a: made.append(1))
+    star = {"position": 0.2, "velocity": 3.0, "modal": 1.5, "modal_rate": 0.3}
+
+    def evaluate(c, g):
+        return summary(sum(math.log(g[k] / star[k]) ** 2 for k in star if k in g))
+
+    tuning = small_tuning(controllers=("lqr",), trials=15)
+    ours = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    assert not made
+    monkeypatch.setattr(schedule, "compiled_truncnorm", lambda: contextlib.nullcontext(False))
+    monkeypatch.setattr(schedule, "_kept", lambda sampler: sampler)
+    stock = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    assert [t.params for t in ours] == [t.params for t in stock]
 
 
 # -- resume -------------------------------------------------------------------------------

@@ -18,12 +18,16 @@ in C (``-ffp-contract=off``, no fast-math; libm's ``exp``, ``log``, ``log1p``, `
   are summed in numpy's order. The Newton iteration stops, as Optuna's, when every element of
   the call has converged. Where Optuna's arrays reach 2000 elements (its ``erf`` changes
   method there) or a start value is NaN, Optuna's own functions compute that part.
+- :func:`compiled_parzen_kernels`: the Parzen estimator's kernels of the unstepped numerical
+  parameters (``_calculate_numerical_distributions``: logs, neighbour distances, end-point
+  rule, clip, prior kernel), numpy's ``argsort`` ordering them between two compiled halves
+  (its order of tied observations is numpy's alone), packed as :class:`CompiledMixture` reads them.
 
-Both are used only when the library was built (a C compiler, :func:`ocp_crane.codegen.compile_library`)
+All are used only when the library was built (a C compiler, :func:`ocp_crane.codegen.compile_library`)
 and, once per process, equal Optuna's own code bit for bit on a probe (:func:`check_against_optuna`,
 :func:`check_mixture_against_optuna`): every branch and edge of the scalar functions; numpy's
 ``exp``, ``log``, ``log1p`` and ``expm1`` equal to libm's on contiguous and strided arrays (numpy
-has its own SIMD versions on some CPUs: there the mixture is left to Optuna); and whole mixtures
+has its own SIMD versions on some CPUs: there the mixture and the kernels are left to Optuna); and whole mixtures
 (log and linear parameters, categorical ones, bounds on the observations, 0 to 60 observations)
 sampled and evaluated by both. An Optuna or numpy that computes anything else keeps its own
 code. The trials are therefore those of the stock sampler (``tests/test_tuning.py`` checks a
@@ -623,6 +627,11 @@ def compiled_parzen_kernels(columns, distributions, indices, consider_endpoints:
     search space; the three Parzen-estimator settings as Optuna's parameters hold them."""
     if not check_mixture_against_optuna():
         return None
+    return _parzen_kernels(columns, distributions, indices, consider_endpoints, consider_magic_clip, eps)
+
+
+def _parzen_kernels(columns, distributions, indices, consider_endpoints, consider_magic_clip, eps):
+    """:func:`compiled_parzen_kernels` without the check (the check's own probe calls it)."""
     lib = _library()
     m, n = len(distributions), len(columns[0])
     nk = n + 1
@@ -641,9 +650,9 @@ def compiled_parzen_kernels(columns, distributions, indices, consider_endpoints:
 
 
 def _probe_mixtures():
-    """Optuna mixtures over ``(distributions, observations)`` covering the compiled paths: log and
-    linear parameters, a categorical one, observations on the bounds, 0, 1, 7 and 60 observations
-    (Parzen estimators as the TPE sampler builds them, both end-point rules)."""
+    """``(mixture, observations, search space, parameters)`` of Optuna's Parzen estimators (as the
+    TPE sampler builds them) covering the compiled paths: log and linear parameters, a categorical
+    one, observations on the bounds and tied, 0, 1, 7 and 60 observations, both end-point rules."""
     from optuna.distributions import CategoricalDistribution, FloatDistribution
     from optuna.samplers._tpe.parzen_estimator import _ParzenEstimator, _ParzenEstimatorParameters
     from optuna.samplers._tpe.sampler import default_weights
@@ -658,9 +667,11 @@ def _probe_mixtures():
                "c": rng.integers(0, 3, n), "d": rng.uniform(0, 4, n), "e": np.exp(rng.uniform(np.log(0.01), 0, n))}
         if n > 3:
             obs["b"][:2], obs["d"][2], obs["a"][3] = 0.0, 0.0, 1e3  # on the bounds
+            obs["e"][4:6] = obs["e"][1]  # ties
         sub = space if n != 7 else {k: space[k] for k in "abde"}
         parameters = _ParzenEstimatorParameters(1.0, True, endpoints, default_weights, True)
-        out.append(_ParzenEstimator({k: obs[k] for k in sub}, sub, parameters)._mixture_distribution)
+        out.append((_ParzenEstimator({k: obs[k] for k in sub}, sub, parameters)._mixture_distribution,
+                    {k: obs[k] for k in sub}, sub, parameters))
     return out
 
 
@@ -682,10 +693,10 @@ def _numpy_is_libm() -> bool:
 
 
 def check_mixture_against_optuna() -> bool:
-    """Whether :class:`CompiledMixture` equals Optuna's mixture bit for bit (False without a
-    compiler): :func:`check_against_optuna`, numpy's transcendental functions equal to libm's,
-    and the :func:`_probe_mixtures` sampled (the same seeds) and evaluated at the samples by both.
-    Computed once per process."""
+    """Whether :class:`CompiledMixture` and :func:`compiled_parzen_kernels` equal Optuna's code
+    bit for bit (False without a compiler): :func:`check_against_optuna`, numpy's transcendental
+    functions equal to libm's, the :func:`_probe_mixtures` sampled (the same seeds) and evaluated
+    at the samples by both, and their numerical kernels built by both. Computed once per process."""
     with _LOCK:
         done = _STATE.get("mixture_ok")
     if done is not None:
@@ -693,20 +704,34 @@ def check_mixture_against_optuna() -> bool:
     ok = False
     if check_against_optuna() and _numpy_is_libm():
         try:
-            mixtures = _probe_mixtures()
+            probes = _probe_mixtures()
         except (ImportError, AttributeError, TypeError):  # another Optuna: its own code runs
-            mixtures = None
-        if mixtures is not None:
-            ok = True
+            probes = None
+        if probes is not None:
             with compiled_truncnorm(), warnings.catch_warnings(), np.errstate(all="ignore"):
                 warnings.simplefilter("ignore", RuntimeWarning)
-                for seed, mixture in enumerate(mixtures):
-                    ours = CompiledMixture(mixture)
-                    want = mixture.sample(np.random.RandomState(seed), 24)
-                    got = ours.sample(np.random.RandomState(seed), 24)
-                    if not (_same(got, want) and _same(ours.log_pdf(want), mixture.log_pdf(want))):
-                        ok = False
-                        break
+                ok = all(_probe_ok(seed, *probe) for seed, probe in enumerate(probes))
     with _LOCK:
         _STATE["mixture_ok"] = ok
     return ok
+
+
+def _probe_ok(seed: int, mixture, observations: dict, space: dict, parameters) -> bool:
+    """One probe of :func:`check_mixture_against_optuna`: draws, densities, kernels."""
+    from optuna.distributions import CategoricalDistribution
+    from optuna.samplers._tpe.parzen_estimator import EPS
+
+    ours = CompiledMixture(mixture)
+    want = mixture.sample(np.random.RandomState(seed), 24)
+    if not (_same(ours.sample(np.random.RandomState(seed), 24), want)
+            and _same(ours.log_pdf(want), mixture.log_pdf(want))):
+        return False
+    names = [p for p, d in space.items() if not isinstance(d, CategoricalDistribution)]
+    if not len(next(iter(observations.values()))):
+        return True
+    index = {p: i for i, p in enumerate(space)}
+    mu, sigma, _ = _parzen_kernels([observations[p] for p in names], [space[p] for p in names],
+                                   [index[p] for p in names], parameters.consider_endpoints,
+                                   parameters.consider_magic_clip, EPS)
+    stock = [mixture.distributions[index[p]] for p in names]
+    return all(_same(mu[j], d.mu) and _same(sigma[j], d.sigma) for j, d in enumerate(stock))
