@@ -82,22 +82,33 @@ def test_samplers_find_the_known_optimum_of_a_quadratic_in_the_lqr_log_weights(s
     assert len(study.trials) == trials
 
 
+def _lqr_log_distance(controller, gains):
+    """The summary of sum_i log(w_i / w_i*)^2 over the LQR weights drawn (a known optimum w*)."""
+    star = {"position": 0.2, "velocity": 3.0, "modal": 1.5, "modal_rate": 0.3}
+    return summary(sum(math.log(gains[k] / star[k]) ** 2 for k in star if k in gains))
+
+
+def _stock_tpe(monkeypatch):
+    """Optuna's TPE sampler as it ships inside TrialSeededSampler: no kept caches, no compiled code."""
+    import contextlib
+
+    from studies.tuning import schedule
+
+    monkeypatch.setattr(schedule, "compiled_truncnorm", lambda: contextlib.nullcontext(False))
+    monkeypatch.setattr(schedule, "_kept", lambda sampler: sampler)
+
+
 def test_a_kept_tpe_sampler_seeded_per_trial_draws_what_a_fresh_sampler_per_trial_draws(monkeypatch):
     """The TPE sampler is kept and reseeded per slot (schedule._reseed), with its caches
     (schedule._kept); building a fresh stock one per trial (the independent reference) gives the
     very same 25 trials (15 past start-up)."""
     from studies.tuning import schedule
 
-    star = {"position": 0.2, "velocity": 3.0, "modal": 1.5, "modal_rate": 0.3}
-
-    def evaluate(c, g):
-        return summary(sum(math.log(g[k] / star[k]) ** 2 for k in star if k in g))
-
     tuning = small_tuning(controllers=("lqr",), trials=25)
-    kept = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    kept = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=_lqr_log_distance).trials
     monkeypatch.setattr(schedule, "_reseed", lambda sampler, seed: False)
     monkeypatch.setattr(schedule, "_kept", lambda sampler: sampler)
-    fresh = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    fresh = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=_lqr_log_distance).trials
     assert len(kept) == 25 and [t.params for t in kept] == [t.params for t in fresh]
     assert len({tuple(sorted(t.params.items())) for t in kept}) == 25
 
@@ -219,28 +230,20 @@ def test_the_compiled_draw_gives_the_stock_samplers_trials(monkeypatch):
     """The tuning's TPE draws run through the compiled mixture (its samples and both densities
     counted) and give the very trials of Optuna's own sampler (no kept caches, no compiled
     code): 25 trials of a 4-D study, 15 past start-up."""
-    import contextlib
-
-    from studies.tuning import schedule, tpe_kernels
+    from studies.tuning import tpe_kernels
 
     _needs_libm_numpy()
-    star = {"position": 0.2, "velocity": 3.0, "modal": 1.5, "modal_rate": 0.3}
-
-    def evaluate(c, g):
-        return summary(sum(math.log(g[k] / star[k]) ** 2 for k in star if k in g))
-
     calls = []
     for name in ("sample", "log_pdf"):
         inner = getattr(tpe_kernels.CompiledMixture, name)
         monkeypatch.setattr(tpe_kernels.CompiledMixture, name,
                             lambda self, *a, _f=inner, _n=name: calls.append(_n) or _f(self, *a))
     tuning = small_tuning(controllers=("lqr",), trials=25)
-    fast = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    fast = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=_lqr_log_distance).trials
     assert calls.count("sample") == 15 and calls.count("log_pdf") == 30  # every draw past start-up
-    monkeypatch.setattr(schedule, "compiled_truncnorm", lambda: contextlib.nullcontext(False))
-    monkeypatch.setattr(schedule, "_kept", lambda sampler: sampler)  # Optuna's TPE sampler as it ships
+    _stock_tpe(monkeypatch)
     n = len(calls)
-    stock = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    stock = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=_lqr_log_distance).trials
     assert len(calls) == n and len(fast) == 25
     assert [t.params for t in fast] == [t.params for t in stock]
 
@@ -321,9 +324,7 @@ def test_the_compiled_mixture_samples_and_evaluates_as_optunas_bit_for_bit():
 def test_the_compiled_draw_is_off_where_numpy_is_not_libm_and_the_trials_stay_optunas(monkeypatch):
     """Where numpy's exp/log differ from libm's (numpy's AVX-512 versions; simulated here) the
     check fails, no compiled mixture or kernels are made, and a study draws stock Optuna's trials."""
-    import contextlib
-
-    from studies.tuning import schedule, tpe_kernels
+    from studies.tuning import tpe_kernels
 
     if tpe_kernels._library() is None:
         pytest.skip("no C compiler: the compiled draw is off anyway")
@@ -334,17 +335,11 @@ def test_the_compiled_draw_is_off_where_numpy_is_not_libm_and_the_trials_stay_op
                                                [0], True, True, 1e-12) is None
     made = []
     monkeypatch.setattr(tpe_kernels, "CompiledMixture", lambda *a: made.append(1))
-    star = {"position": 0.2, "velocity": 3.0, "modal": 1.5, "modal_rate": 0.3}
-
-    def evaluate(c, g):
-        return summary(sum(math.log(g[k] / star[k]) ** 2 for k in star if k in g))
-
     tuning = small_tuning(controllers=("lqr",), trials=15)
-    ours = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    ours = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=_lqr_log_distance).trials
     assert not made
-    monkeypatch.setattr(schedule, "compiled_truncnorm", lambda: contextlib.nullcontext(False))
-    monkeypatch.setattr(schedule, "_kept", lambda sampler: sampler)
-    stock = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=evaluate).trials
+    _stock_tpe(monkeypatch)
+    stock = run_trials(tuning, "lqr", 0, "single", optuna.storages.InMemoryStorage(), evaluate=_lqr_log_distance).trials
     assert [t.params for t in ours] == [t.params for t in stock]
 
 

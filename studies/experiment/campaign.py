@@ -91,7 +91,6 @@ def check_metrics(names, *, timings: bool = False) -> tuple:
     return tuple(names)
 
 
-
 def latin_hypercube(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
     """``n`` Latin-hypercube samples in ``[0, 1)^d``, shape (n, d), drawn from ``rng``.
 
@@ -107,6 +106,7 @@ def latin_hypercube(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
     for row in strata:
         rng.shuffle(row)
     return (strata.T - jitter) / n
+
 
 @dataclass(frozen=True, kw_only=True)
 class Campaign:

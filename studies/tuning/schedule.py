@@ -260,15 +260,16 @@ def _numerical_kernels(observations: dict, search_space: dict, parameters) -> tu
     each column sorted by the same ``argsort``, the neighbour distances, the end-point rule, the
     clip to ``[(high - low) / min(100, n + 2), high - low]`` (or ``EPS``), the prior kernel
     appended (without a stepped parameter, compiled: :func:`~studies.tuning.tpe_kernels.compiled_parzen_kernels`).
-    ``packed``: the same kernels in :class:`~studies.tuning.tpe_kernels.CompiledMixture`'s layout
-    (the kernels' arrays are views of it), None with a stepped parameter. ``({}, None)``
-    (Optuna's path) without observations or numerical parameters."""
+    ``packed``: the compiled kernels in :class:`~studies.tuning.tpe_kernels.CompiledMixture`'s
+    layout (the kernels' arrays are views of it), None from the NumPy path (a stepped parameter,
+    or no compiled draw here). ``({}, None)`` (Optuna's path) without observations or numerical
+    parameters."""
     names = [p for p, d in search_space.items() if not isinstance(d, CategoricalDistribution)]
     n = len(next(iter(observations.values()))) if observations else 0
     if not names or not n:
         return {}, None
+    index = {p: i for i, p in enumerate(search_space)}
     if all(search_space[p].step is None for p in names):
-        index = {p: i for i, p in enumerate(search_space)}
         kernels = compiled_parzen_kernels([observations[p] for p in names], [search_space[p] for p in names],
                                           [index[p] for p in names], parameters.consider_endpoints,
                                           parameters.consider_magic_clip, EPS)
@@ -278,8 +279,7 @@ def _numerical_kernels(observations: dict, search_space: dict, parameters) -> tu
                 mu_all[j], sigma_all[j], search_space[p].low, search_space[p].high)
                 for j, p in enumerate(names)}, packed
     columns = np.array([observations[p] for p in search_space]).T  # Optuna's matrix: its columns, its views
-    index = {p: i for i, p in enumerate(search_space)}
-    m, nk = len(names), n + 1
+    m = len(names)
     mu, lows, highs = np.empty((n, m)), [], []
     for j, p in enumerate(names):
         d, column = search_space[p], columns[:, index[p]]
@@ -305,25 +305,21 @@ def _numerical_kernels(observations: dict, search_space: dict, parameters) -> tu
     low, high = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
     width = high - low
     floor = width / min(100.0, 1.0 + (n + 1)) if parameters.consider_magic_clip else np.full_like(width, EPS)
-    packed = np.empty(2 * m * nk + 4 * m)  # mu (m, nk), sigma (m, nk), (low, high, log, column) per parameter
-    mu_all, sigma_all = packed[: m * nk].reshape(m, nk), packed[m * nk: 2 * m * nk].reshape(m, nk)
+    mu_all, sigma_all = np.empty((m, n + 1)), np.empty((m, n + 1))  # a row per parameter
     mu_all[:, :n], mu_all[:, n] = mu.T, 0.5 * (low + high)  # the prior kernel last
     sigma_all[:, :n], sigma_all[:, n] = np.clip(sigma, floor, width).T, width
-    out, dims, stepped = {}, [], False
+    out = {}
     for j, p in enumerate(names):
         d, m_, s = search_space[p], mu_all[j], sigma_all[j]
         if d.step is None:
-            k = out[p] = (_BatchedTruncLogNormDistributions if d.log else _BatchedTruncNormDistributions)(
+            out[p] = (_BatchedTruncLogNormDistributions if d.log else _BatchedTruncNormDistributions)(
                 m_, s, d.low, d.high)
-            dims.append((k.adapted_low, k.adapted_high, float(d.log), float(index[p])))
         else:
             out[p] = (_BatchedDiscreteTruncLogNormDistributions if d.log else _BatchedDiscreteTruncNormDistributions)(
                 m_, s, d.low, d.high, d.step)
-            stepped = True
-    if stepped:
-        return out, None
-    packed[2 * m * nk:] = np.ravel(dims)
-    return out, packed
+    # no packing for the compiled mixture here: this path runs only where it is off (a stepped
+    # parameter, or the check failed and compiled_mixture gives None)
+    return out, None
 
 
 def _reseed(sampler, seed: int) -> bool:
